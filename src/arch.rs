@@ -1,0 +1,469 @@
+//! The architecture spec: the one description of the network.
+//!
+//! [`LAYERS`] lists the layers in execution order. The int8 runtime
+//! ([`crate::model`]) walks it, the host tools build the trainable float
+//! model from it, the quantizer and the blob follow its order, and
+//! [`ARCH_HASH`] fingerprints it so that a blob for another network is
+//! refused. Change [`ARCH`] and everything follows.
+//!
+//! The network is the paper's U-Net, scaled to a microcontroller budget:
+//!
+//! ```text
+//! raster 7@64 ─ enc1 (2 conv) ─────────────────────────────── skip1 8@64 ─┐
+//!                 └ pool ─ enc2 (2 conv) ───────────── skip2 16@32 ─┐      │
+//!                            └ pool ─ enc3 (2 conv) 32@16           │      │
+//!                                       dilated 2, 4, 8 (+ residual)│      │
+//!                                       attention: K, Q ─ softmax   │      │
+//!                                       F' = W ⊙ F + F              │      │
+//!                                       └ up ─ concat ─ dec2 (2 conv)      │
+//!                                                        └ up ─ concat ─ dec1 (2 conv) ─ head
+//! ```
+//!
+//! Every layer's output is one tensor, numbered by the layer's index; a
+//! layer's `inputs` name earlier layers (or [`INPUT`], the raster). Two
+//! inputs to a convolution are concatenated along channels.
+
+use crate::geometry::{CELLS, GRID};
+use crate::raster::channel;
+
+/// Sizes of the network; everything else is derived.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct ArchSpec {
+    /// Channels of the input raster.
+    pub input_channels: usize,
+    /// Channels at the 64, 32 and 16 cell levels.
+    pub widths: [usize; 3],
+    /// Dilations of the three bottleneck convolutions.
+    pub dilations: [usize; 3],
+    /// Channels of the attention unit's K and Q branches.
+    pub attention_channels: usize,
+}
+
+/// The shipped architecture.
+pub const ARCH: ArchSpec = ArchSpec {
+    input_channels: channel::COUNT,
+    widths: [8, 16, 32],
+    dilations: [2, 4, 8],
+    attention_channels: 8,
+};
+
+/// What a layer computes.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+#[cfg_attr(feature = "defmt", derive(defmt::Format))]
+#[repr(u8)]
+pub enum LayerKind {
+    /// 3x3 or 1x1 convolution with bias, zero-point padding and optional ReLU;
+    /// two inputs are concatenated along channels.
+    Conv = 1,
+    /// 2x2 max-pool, stride 2 (output shares the input's scale).
+    MaxPool = 2,
+    /// Nearest-neighbour upsampling x2 (output shares the input's scale).
+    Upsample = 3,
+    /// Element-wise sum of two tensors (the bottleneck's residuals).
+    Add = 4,
+    /// Attention weights: `W = softmax over positions of Σ_c K_c · Q_c`.
+    Softmax = 5,
+    /// Attention gate: `F' = W ⊙ F + F`.
+    Gate = 6,
+    /// 1x1 convolution to one channel, then `T · sigmoid` through a table to the EOM.
+    Head = 7,
+}
+
+impl LayerKind {
+    /// The kind with this `repr(u8)` code.
+    pub const fn from_code(code: u8) -> Option<Self> {
+        Some(match code {
+            1 => Self::Conv,
+            2 => Self::MaxPool,
+            3 => Self::Upsample,
+            4 => Self::Add,
+            5 => Self::Softmax,
+            6 => Self::Gate,
+            7 => Self::Head,
+            _ => return None,
+        })
+    }
+}
+
+/// `inputs` entry for the raster.
+pub const INPUT: u8 = u8::MAX - 1;
+/// `inputs` entry for "no second input".
+pub const NONE: u8 = u8::MAX;
+
+/// One layer of the spec.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct Layer {
+    /// What it computes.
+    pub kind: LayerKind,
+    /// A stable name: also the prefix of its float tensors (`enc1a.weight`).
+    pub name: &'static str,
+    /// Earlier layers (or [`INPUT`]) it reads; [`NONE`] when unused.
+    pub inputs: [u8; 2],
+    /// Channels read (both inputs together for a concatenating conv).
+    pub in_channels: usize,
+    /// Channels written.
+    pub out_channels: usize,
+    /// Side of the output in cells.
+    pub size: usize,
+    /// Kernel side (convolutions), else 0.
+    pub kernel: usize,
+    /// Kernel dilation (convolutions), else 0.
+    pub dilation: usize,
+    /// ReLU after the convolution.
+    pub relu: bool,
+}
+
+impl Layer {
+    const fn new(kind: LayerKind, name: &'static str, inputs: [u8; 2], in_channels: usize, out_channels: usize, size: usize) -> Self {
+        Self { kind, name, inputs, in_channels, out_channels, size, kernel: 0, dilation: 0, relu: false }
+    }
+
+    const fn conv(name: &'static str, inputs: [u8; 2], in_channels: usize, out_channels: usize, size: usize, dilation: usize, relu: bool) -> Self {
+        Self { kind: LayerKind::Conv, name, inputs, in_channels, out_channels, size, kernel: 3, dilation, relu }
+    }
+
+    /// Weights of a convolution (`out · in · k · k`), else 0.
+    pub const fn weight_count(&self) -> usize {
+        match self.kind {
+            LayerKind::Conv | LayerKind::Head => self.out_channels * self.in_channels * self.kernel * self.kernel,
+            _ => 0,
+        }
+    }
+
+    /// Trainable parameters: weights and biases.
+    pub const fn parameters(&self) -> usize {
+        match self.kind {
+            LayerKind::Conv | LayerKind::Head => self.weight_count() + self.out_channels,
+            _ => 0,
+        }
+    }
+
+    /// Multiply-accumulates of one inference (padding taps included, as usual).
+    pub const fn macs(&self) -> usize {
+        let cells = self.size * self.size;
+        match self.kind {
+            LayerKind::Conv | LayerKind::Head => self.weight_count() * cells,
+            LayerKind::Softmax => self.in_channels * cells,
+            LayerKind::Gate => self.out_channels * cells,
+            _ => 0,
+        }
+    }
+
+    /// Bytes of the int8 output tensor kept in the workspace arena.
+    ///
+    /// The softmax writes attention weights into their own scratch and the
+    /// head writes the caller's [`Eom`](crate::Eom), so both are 0.
+    pub const fn output_bytes(&self) -> usize {
+        match self.kind {
+            LayerKind::Softmax | LayerKind::Head => 0,
+            _ => self.out_channels * self.size * self.size,
+        }
+    }
+}
+
+impl ArchSpec {
+    /// The layers in execution order.
+    pub const fn layers(&self) -> [Layer; LAYER_COUNT] {
+        let [w1, w2, w3] = self.widths;
+        let [d1, d2, d3] = self.dilations;
+        let (g1, g2, g3) = (GRID, GRID / 2, GRID / 4);
+        let a = self.attention_channels;
+        use LayerKind::*;
+        [
+            /* 0 */ Layer::conv("enc1a", [INPUT, NONE], self.input_channels, w1, g1, 1, true),
+            /* 1 */ Layer::conv("enc1b", [0, NONE], w1, w1, g1, 1, true),
+            /* 2 */ Layer::new(MaxPool, "pool1", [1, NONE], w1, w1, g2),
+            /* 3 */ Layer::conv("enc2a", [2, NONE], w1, w2, g2, 1, true),
+            /* 4 */ Layer::conv("enc2b", [3, NONE], w2, w2, g2, 1, true),
+            /* 5 */ Layer::new(MaxPool, "pool2", [4, NONE], w2, w2, g3),
+            /* 6 */ Layer::conv("enc3a", [5, NONE], w2, w3, g3, 1, true),
+            /* 7 */ Layer::conv("enc3b", [6, NONE], w3, w3, g3, 1, true),
+            /* 8 */ Layer::conv("dil1", [7, NONE], w3, w3, g3, d1, true),
+            /* 9 */ Layer::new(Add, "res1", [7, 8], w3, w3, g3),
+            /* 10 */ Layer::conv("dil2", [9, NONE], w3, w3, g3, d2, true),
+            /* 11 */ Layer::new(Add, "res2", [9, 10], w3, w3, g3),
+            /* 12 */ Layer::conv("dil3", [11, NONE], w3, w3, g3, d3, true),
+            /* 13 */ Layer::new(Add, "res3", [11, 12], w3, w3, g3),
+            /* 14 */ Layer::conv("key", [13, NONE], w3, a, g3, 1, false),
+            /* 15 */ Layer::conv("query", [13, NONE], w3, a, g3, 1, false),
+            /* 16 */ Layer::new(Softmax, "softmax", [14, 15], a, 1, g3),
+            /* 17 */ Layer::new(Gate, "gate", [13, 16], w3, w3, g3),
+            /* 18 */ Layer::new(Upsample, "up2", [17, NONE], w3, w3, g2),
+            /* 19 */ Layer::conv("dec2a", [4, 18], w2 + w3, w2, g2, 1, true),
+            /* 20 */ Layer::conv("dec2b", [19, NONE], w2, w2, g2, 1, true),
+            /* 21 */ Layer::new(Upsample, "up1", [20, NONE], w2, w2, g1),
+            /* 22 */ Layer::conv("dec1a", [1, 21], w1 + w2, w1, g1, 1, true),
+            /* 23 */ Layer::conv("dec1b", [22, NONE], w1, w1, g1, 1, true),
+            /* 24 */
+            Layer { kind: Head, name: "head", inputs: [23, NONE], in_channels: w1, out_channels: 1, size: g1, kernel: 1, dilation: 1, relu: false },
+        ]
+    }
+
+    /// Trainable parameters of the whole network.
+    pub const fn parameters(&self) -> usize {
+        let layers = self.layers();
+        let mut total = 0;
+        let mut i = 0;
+        while i < LAYER_COUNT {
+            total += layers[i].parameters();
+            i += 1;
+        }
+        total
+    }
+
+    /// Multiply-accumulates of one inference.
+    pub const fn macs(&self) -> usize {
+        let layers = self.layers();
+        let mut total = 0;
+        let mut i = 0;
+        while i < LAYER_COUNT {
+            total += layers[i].macs();
+            i += 1;
+        }
+        total
+    }
+
+    /// FNV-1a hash of every field of every layer (names included): the blob's architecture check.
+    pub const fn hash(&self) -> u32 {
+        const fn eat(mut h: u32, v: usize) -> u32 {
+            let bytes = (v as u32).to_le_bytes();
+            let mut i = 0;
+            while i < 4 {
+                h ^= bytes[i] as u32;
+                h = h.wrapping_mul(0x0100_0193);
+                i += 1;
+            }
+            h
+        }
+        let layers = self.layers();
+        let mut h = eat(0x811c_9dc5, self.input_channels);
+        let mut i = 0;
+        while i < LAYER_COUNT {
+            let l = &layers[i];
+            let name = l.name.as_bytes();
+            let mut j = 0;
+            while j < name.len() {
+                h = eat(h, name[j] as usize);
+                j += 1;
+            }
+            h = eat(h, l.kind as usize);
+            h = eat(h, l.inputs[0] as usize);
+            h = eat(h, l.inputs[1] as usize);
+            h = eat(h, l.in_channels);
+            h = eat(h, l.out_channels);
+            h = eat(h, l.size);
+            h = eat(h, l.kernel);
+            h = eat(h, l.dilation);
+            h = eat(h, l.relu as usize);
+            i += 1;
+        }
+        h
+    }
+}
+
+/// Number of layers of the spec.
+pub const LAYER_COUNT: usize = 25;
+/// The shipped layers in execution order.
+pub const LAYERS: [Layer; LAYER_COUNT] = ARCH.layers();
+/// Fingerprint of [`LAYERS`], recorded in every blob.
+pub const ARCH_HASH: u32 = ARCH.hash();
+/// Trainable parameters of the shipped network.
+pub const PARAMETERS: usize = ARCH.parameters();
+/// Multiply-accumulates per inference of the shipped network.
+pub const MACS: usize = ARCH.macs();
+/// Index of the softmax layer (its weights live in their own scratch).
+pub const SOFTMAX_LAYER: usize = 16;
+/// Positions the attention softmax runs over (the bottleneck's cells).
+pub const ATTENTION_POSITIONS: usize = LAYERS[SOFTMAX_LAYER].size * LAYERS[SOFTMAX_LAYER].size;
+
+// The contract's budget, checked at compile time.
+const _: () = assert!(MACS <= 40_000_000, "over the MAC budget");
+const _: () = assert!(PARAMETERS <= 200_000, "over the parameter budget");
+const _: () = assert!(ARENA_BYTES + 6 * ATTENTION_POSITIONS <= 192 * 1024, "over the RAM budget");
+const _: () = assert!(CELLS == GRID * GRID);
+
+/// The last layer that reads the output of `layer` (itself when none does).
+pub const fn last_use(layer: usize) -> usize {
+    let mut last = layer;
+    let mut i = layer + 1;
+    while i < LAYER_COUNT {
+        if LAYERS[i].inputs[0] as usize == layer || LAYERS[i].inputs[1] as usize == layer {
+            last = i;
+        }
+        i += 1;
+    }
+    last
+}
+
+/// Two outputs are alive at the same time (their lifetimes, from the producing
+/// layer to the last reader, intersect).
+pub const fn overlap_in_time(a: usize, b: usize) -> bool {
+    a <= last_use(b) && b <= last_use(a)
+}
+
+/// Largest sum of output bytes alive at once: no plan can use less arena.
+pub const PEAK_LIVE_BYTES: usize = {
+    let mut peak = 0;
+    let mut step = 0;
+    while step < LAYER_COUNT {
+        let mut live = 0;
+        let mut t = 0;
+        while t <= step {
+            if last_use(t) >= step {
+                live += LAYERS[t].output_bytes();
+            }
+            t += 1;
+        }
+        if live > peak {
+            peak = live;
+        }
+        step += 1;
+    }
+    peak
+};
+
+/// Offset of each layer's output in the arena.
+///
+/// Planned at compile time the way TFLite Micro's greedy planner does it:
+/// outputs are placed largest first, each at the lowest offset where it
+/// overlaps no already placed output that is alive at the same time.
+pub const PLAN: [usize; LAYER_COUNT] = {
+    // Placement order: by size, descending; ties by layer index.
+    let mut order = [0usize; LAYER_COUNT];
+    let mut i = 0;
+    while i < LAYER_COUNT {
+        order[i] = i;
+        i += 1;
+    }
+    let mut i = 0;
+    while i < LAYER_COUNT {
+        let mut j = i + 1;
+        while j < LAYER_COUNT {
+            if LAYERS[order[j]].output_bytes() > LAYERS[order[i]].output_bytes() {
+                let t = order[i];
+                order[i] = order[j];
+                order[j] = t;
+            }
+            j += 1;
+        }
+        i += 1;
+    }
+    let mut offsets = [0usize; LAYER_COUNT];
+    let mut placed = [false; LAYER_COUNT];
+    let mut k = 0;
+    while k < LAYER_COUNT {
+        let t = order[k];
+        let bytes = LAYERS[t].output_bytes();
+        // Candidates: 0, and the end of every placed tensor alive with `t`.
+        let mut best = usize::MAX;
+        let mut c = 0;
+        while c <= LAYER_COUNT {
+            let candidate = if c == LAYER_COUNT {
+                0
+            } else if placed[c] && overlap_in_time(c, t) {
+                offsets[c] + LAYERS[c].output_bytes()
+            } else {
+                c += 1;
+                continue;
+            };
+            let mut fits = true;
+            let mut o = 0;
+            while o < LAYER_COUNT {
+                if placed[o] && overlap_in_time(o, t) {
+                    let (start, end) = (offsets[o], offsets[o] + LAYERS[o].output_bytes());
+                    if candidate < end && start < candidate + bytes {
+                        fits = false;
+                    }
+                }
+                o += 1;
+            }
+            if fits && candidate < best {
+                best = candidate;
+            }
+            c += 1;
+        }
+        offsets[t] = if bytes == 0 { 0 } else { best };
+        placed[t] = bytes != 0;
+        k += 1;
+    }
+    offsets
+};
+
+/// Bytes of the arena that holds every activation, per [`PLAN`].
+pub const ARENA_BYTES: usize = {
+    let mut end = 0;
+    let mut i = 0;
+    while i < LAYER_COUNT {
+        let e = PLAN[i] + LAYERS[i].output_bytes();
+        if e > end {
+            end = e;
+        }
+        i += 1;
+    }
+    end
+};
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn shipped_network_fits_the_budget() {
+        assert!(MACS <= 40_000_000, "{MACS}");
+        assert!(PARAMETERS <= 200_000, "{PARAMETERS}");
+        // The plan is within 1.1x of the least any plan can use.
+        assert!(ARENA_BYTES * 10 <= PEAK_LIVE_BYTES * 11, "{ARENA_BYTES} vs {PEAK_LIVE_BYTES}");
+    }
+
+    #[test]
+    fn inputs_come_first_and_shapes_chain() {
+        for (i, layer) in LAYERS.iter().enumerate() {
+            let mut channels = 0;
+            for &input in layer.inputs.iter().filter(|&&x| x != NONE) {
+                if input == INPUT {
+                    channels += ARCH.input_channels;
+                    continue;
+                }
+                assert!((input as usize) < i, "{}", layer.name);
+                let from = &LAYERS[input as usize];
+                let expected_size = match layer.kind {
+                    LayerKind::MaxPool => from.size / 2,
+                    LayerKind::Upsample => from.size * 2,
+                    _ => from.size,
+                };
+                assert_eq!(layer.size, expected_size, "{}", layer.name);
+                channels += from.out_channels;
+            }
+            match layer.kind {
+                // Add and gate read two tensors of the same channels; softmax reads K and Q.
+                LayerKind::Add | LayerKind::Gate | LayerKind::Softmax => {}
+                _ => assert_eq!(layer.in_channels, channels, "{}", layer.name),
+            }
+        }
+        assert_eq!(LAYERS[SOFTMAX_LAYER].kind, LayerKind::Softmax);
+    }
+
+    #[test]
+    fn plan_never_overlaps_live_tensors() {
+        for a in 0..LAYER_COUNT {
+            for b in 0..a {
+                let (sa, sb) = (LAYERS[a].output_bytes(), LAYERS[b].output_bytes());
+                if sa == 0 || sb == 0 || !overlap_in_time(a, b) {
+                    continue;
+                }
+                let disjoint = PLAN[a] + sa <= PLAN[b] || PLAN[b] + sb <= PLAN[a];
+                assert!(disjoint, "{} and {}", LAYERS[a].name, LAYERS[b].name);
+            }
+        }
+    }
+
+    #[test]
+    fn hash_sees_every_change() {
+        let mut other = ARCH;
+        other.attention_channels = 4;
+        assert_ne!(other.hash(), ARCH_HASH);
+        other = ARCH;
+        other.dilations = [2, 4, 6];
+        assert_ne!(other.hash(), ARCH_HASH);
+    }
+}

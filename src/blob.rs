@@ -1,0 +1,470 @@
+//! The weights blob: one self-checking little-endian file per quantized model.
+//!
+//! ```text
+//! offset  size           field
+//! 0       4              magic "EOMQ"
+//! 4       2              format version (VERSION)
+//! 6       2              layer count (arch::LAYER_COUNT)
+//! 8       4              total length in bytes, CRC included
+//! 12      4              architecture hash (arch::ARCH_HASH)
+//! 16      2              input channels
+//! 18      2              reserved, 0
+//! 20      88 x layers    layer records, in arch::LAYERS order (below)
+//! ...                    data sections, each 4-byte aligned
+//! len-4   4              CRC-32 (IEEE) of every byte before it
+//! ```
+//!
+//! A layer record:
+//!
+//! ```text
+//! 0  u8 kind   1 u8 relu   2 u8 kernel   3 u8 dilation
+//! 4  u16 in_channels   6 u16 out_channels   8 u16 size   10 u16 reserved
+//! 12 i32 input zero point   16 i32 second input zero point   20 i32 output zero point
+//! 24 3 x (i32 multiplier, i32 shift)   scalar requantizations (add: a, b, out;
+//!                                       gate: out; softmax: logit gap to table index)
+//! 48 f32 input scale   52 f32 output scale   (for tools only; inference never reads them)
+//! 56 4 x (u32 offset, u32 length)      data sections: conv and head: weights, bias,
+//!                                       per-channel (multiplier, shift); head: + U5F3 table;
+//!                                       softmax: exp table
+//! ```
+//!
+//! [`Weights::parse`] checks all of it once and then only borrows: the int8
+//! weights are read in place from the caller's bytes (flash on a
+//! microcontroller). Each kind of damage has its own [`Error`]: a short file
+//! is [`Error::Truncated`], a changed byte [`Error::Checksum`] (or, in the
+//! first 12 bytes, [`Error::BadMagic`], [`Error::UnsupportedVersion`],
+//! [`Error::Truncated`] / [`Error::TrailingBytes`] for the length field), an
+//! intact blob of another network [`Error::ArchitectureMismatch`].
+
+use crate::arch::{LayerKind, ARCH, ARCH_HASH, INPUT, LAYERS, LAYER_COUNT, NONE};
+use crate::ops::{attention, head::MAX_BITS};
+use crate::quant::{MAX_SHIFT, MIN_SHIFT};
+use crate::Error;
+
+/// The first four bytes of every blob.
+pub const MAGIC: [u8; 4] = *b"EOMQ";
+/// The format version this kernel reads and writes.
+pub const VERSION: u16 = 1;
+/// Bytes of the header.
+pub const HEADER_BYTES: usize = 20;
+/// Bytes of one layer record.
+pub const RECORD_BYTES: usize = 88;
+/// Data sections per record.
+pub const SECTIONS: usize = 4;
+/// Zero point of the raster: its values are already int8 at scale 1/127.
+pub const RASTER_ZERO_POINT: i32 = 0;
+/// Scale of the raster (127 = 1.0).
+pub const RASTER_SCALE: f32 = 1.0 / 127.0;
+
+const CRC_TABLE: [u32; 256] = {
+    let mut table = [0u32; 256];
+    let mut i = 0;
+    while i < 256 {
+        let mut c = i as u32;
+        let mut k = 0;
+        while k < 8 {
+            c = if c & 1 != 0 { 0xEDB8_8320 ^ (c >> 1) } else { c >> 1 };
+            k += 1;
+        }
+        table[i] = c;
+        i += 1;
+    }
+    table
+};
+
+/// CRC-32 (IEEE 802.3, as zlib and PNG) of a byte stream.
+pub fn crc32(bytes: impl IntoIterator<Item = u8>) -> u32 {
+    !bytes.into_iter().fold(!0u32, |c, b| CRC_TABLE[((c ^ b as u32) & 0xFF) as usize] ^ (c >> 8))
+}
+
+fn u16_at(bytes: &[u8], at: usize) -> Option<u16> {
+    match bytes.get(at..at + 2) {
+        Some(&[a, b]) => Some(u16::from_le_bytes([a, b])),
+        _ => None,
+    }
+}
+
+fn u32_at(bytes: &[u8], at: usize) -> Option<u32> {
+    match bytes.get(at..at + 4) {
+        Some(&[a, b, c, d]) => Some(u32::from_le_bytes([a, b, c, d])),
+        _ => None,
+    }
+}
+
+fn i32_at(bytes: &[u8], at: usize) -> Option<i32> {
+    u32_at(bytes, at).map(|v| v as i32)
+}
+
+/// One layer's quantization parameters, borrowed from the blob.
+#[derive(Clone, Copy, Debug, Default)]
+pub struct LayerRecord<'a> {
+    /// Zero point of the (first) input.
+    pub input_zero_point: i32,
+    /// Zero point of the second input (add, softmax), else equal to the first.
+    pub second_zero_point: i32,
+    /// Zero point of the output.
+    pub output_zero_point: i32,
+    /// Scalar requantizations, `(multiplier, shift)`.
+    pub requant: [(i32, i32); 3],
+    /// Input scale, for tools.
+    pub input_scale: f32,
+    /// Output scale, for tools.
+    pub output_scale: f32,
+    /// Data sections (empty when unused).
+    pub sections: [&'a [u8]; SECTIONS],
+}
+
+/// A parsed, checked blob. Borrows the bytes; copies nothing.
+#[derive(Clone, Copy, Debug)]
+pub struct Weights<'a> {
+    records: [LayerRecord<'a>; LAYER_COUNT],
+}
+
+impl<'a> Weights<'a> {
+    /// Checks a blob (framing, checksum, architecture, every record) and borrows it.
+    pub fn parse(bytes: &'a [u8]) -> Result<Self, Error> {
+        if bytes.len() < HEADER_BYTES {
+            return Err(Error::Truncated);
+        }
+        if bytes.get(0..4) != Some(&MAGIC[..]) {
+            return Err(Error::BadMagic);
+        }
+        let version = u16_at(bytes, 4).ok_or(Error::Truncated)?;
+        if version != VERSION {
+            return Err(Error::UnsupportedVersion(version));
+        }
+        let total = u32_at(bytes, 8).ok_or(Error::Truncated)? as usize;
+        if bytes.len() < total || total < HEADER_BYTES + 4 {
+            return Err(Error::Truncated);
+        }
+        if bytes.len() > total {
+            return Err(Error::TrailingBytes);
+        }
+        let body_end = total - 4;
+        let stored_crc = u32_at(bytes, body_end).ok_or(Error::Truncated)?;
+        let body = bytes.get(..body_end).ok_or(Error::Truncated)?;
+        if crc32(body.iter().copied()) != stored_crc {
+            return Err(Error::Checksum);
+        }
+        let layer_count = u16_at(bytes, 6).unwrap_or(0) as usize;
+        let hash = u32_at(bytes, 12).unwrap_or(0);
+        let input_channels = u16_at(bytes, 16).unwrap_or(0) as usize;
+        if hash != ARCH_HASH || layer_count != LAYER_COUNT || input_channels != ARCH.input_channels {
+            return Err(Error::ArchitectureMismatch);
+        }
+        let data_start = HEADER_BYTES + RECORD_BYTES * LAYER_COUNT;
+        if data_start > body_end {
+            return Err(Error::BadLayer { layer: 0 });
+        }
+
+        if let Some(layer) = first_record_off_spec(body) {
+            return Err(Error::BadLayer { layer: layer as u8 });
+        }
+        let mut records = [LayerRecord::default(); LAYER_COUNT];
+        for (index, slot) in records.iter_mut().enumerate() {
+            let bad = Error::BadLayer { layer: index as u8 };
+            let at = HEADER_BYTES + index * RECORD_BYTES;
+            let raw = body.get(at..at + RECORD_BYTES).ok_or(bad)?;
+            *slot = read_record(raw, body, data_start).ok_or(bad)?;
+        }
+        for (index, record) in records.iter().enumerate() {
+            if !consistent(index, record, &records) {
+                return Err(Error::BadLayer { layer: index as u8 });
+            }
+        }
+        Ok(Self { records })
+    }
+
+    /// The parameters of layer `index` (of [`LAYERS`]).
+    pub fn layer(&self, index: usize) -> Option<&LayerRecord<'a>> {
+        self.records.get(index)
+    }
+
+    /// All layer records, in [`LAYERS`] order.
+    pub fn layers(&self) -> &[LayerRecord<'a>; LAYER_COUNT] {
+        &self.records
+    }
+}
+
+fn read_record<'a>(raw: &[u8], body: &'a [u8], data_start: usize) -> Option<LayerRecord<'a>> {
+    let mut sections: [&'a [u8]; SECTIONS] = [&[]; SECTIONS];
+    for (s, section) in sections.iter_mut().enumerate() {
+        let offset = u32_at(raw, 56 + 8 * s)? as usize;
+        let len = u32_at(raw, 60 + 8 * s)? as usize;
+        if len > 0 {
+            let end = offset.checked_add(len)?;
+            if offset < data_start {
+                return None;
+            }
+            *section = body.get(offset..end)?;
+        }
+    }
+    let requant = |i: usize| Some((i32_at(raw, 24 + 8 * i)?, i32_at(raw, 28 + 8 * i)?));
+    Some(LayerRecord {
+        input_zero_point: i32_at(raw, 12)?,
+        second_zero_point: i32_at(raw, 16)?,
+        output_zero_point: i32_at(raw, 20)?,
+        requant: [requant(0)?, requant(1)?, requant(2)?],
+        input_scale: f32::from_bits(u32_at(raw, 48)?),
+        output_scale: f32::from_bits(u32_at(raw, 52)?),
+        sections,
+    })
+}
+
+fn valid_requant((multiplier, shift): (i32, i32)) -> bool {
+    multiplier >= 0 && (MIN_SHIFT..=MAX_SHIFT).contains(&shift)
+}
+
+fn valid_zero_point(zp: i32) -> bool {
+    (-128..=127).contains(&zp)
+}
+
+fn per_channel_requant_ok(bytes: &[u8]) -> bool {
+    bytes
+        .chunks_exact(8)
+        .all(|pair| valid_requant((i32_at(pair, 0).unwrap_or(-1), i32_at(pair, 4).unwrap_or(0))))
+}
+
+/// Output zero point of whatever feeds input slot `input` of a layer.
+fn source_zero_point(input: u8, records: &[LayerRecord<'_>]) -> Option<i32> {
+    match input {
+        NONE => None,
+        INPUT => Some(RASTER_ZERO_POINT),
+        i => records.get(i as usize).map(|r| r.output_zero_point),
+    }
+}
+
+/// Record `index` agrees with the spec and with the records that feed it.
+fn consistent(index: usize, r: &LayerRecord<'_>, records: &[LayerRecord<'_>]) -> bool {
+    let Some(layer) = LAYERS.get(index) else {
+        return false;
+    };
+    let zps_ok = [r.input_zero_point, r.second_zero_point, r.output_zero_point]
+        .iter()
+        .all(|&zp| valid_zero_point(zp))
+        && r.requant.iter().all(|&q| valid_requant(q));
+    let first = source_zero_point(layer.inputs[0], records);
+    let second = source_zero_point(layer.inputs[1], records);
+    let feeds_ok = first == Some(r.input_zero_point) && second.is_none_or(|zp| zp == r.second_zero_point);
+    let [s0, s1, s2, s3] = r.sections;
+    let (out, inp, k) = (layer.out_channels, layer.in_channels, layer.kernel);
+    let kind_ok = match layer.kind {
+        LayerKind::Conv => {
+            // Concatenated inputs share one zero point (and scale).
+            second.is_none_or(|zp| zp == r.input_zero_point)
+                && s0.len() == out * inp * k * k
+                && s1.len() == 4 * out
+                && s2.len() == 8 * out
+                && s3.is_empty()
+                && per_channel_requant_ok(s2)
+        }
+        LayerKind::MaxPool | LayerKind::Upsample => {
+            r.output_zero_point == r.input_zero_point && r.sections.iter().all(|s| s.is_empty())
+        }
+        LayerKind::Add | LayerKind::Gate => r.sections.iter().all(|s| s.is_empty()),
+        LayerKind::Softmax => {
+            let entries = s0.len() / 4;
+            s0.len() % 4 == 0
+                && (1..=attention::MAX_TABLE_LEN).contains(&entries)
+                && u32_at(s0, 0) == Some(attention::TABLE_ONE)
+                && s0.chunks_exact(4).all(|e| u32_at(e, 0).is_some_and(|v| v <= attention::TABLE_ONE))
+                && s1.is_empty()
+                && s2.is_empty()
+                && s3.is_empty()
+        }
+        LayerKind::Head => {
+            s0.len() == inp
+                && s1.len() == 4
+                && s2.len() == 8
+                && per_channel_requant_ok(s2)
+                && s3.len() == 256
+                && s3.iter().all(|&b| b <= MAX_BITS)
+        }
+    };
+    zps_ok && feeds_ok && kind_ok
+}
+
+/// The record header bytes the spec dictates for layer `index`.
+fn spec_header(index: usize) -> [u8; 12] {
+    let mut h = [0u8; 12];
+    if let Some(l) = LAYERS.get(index) {
+        h[0] = l.kind as u8;
+        h[1] = l.relu as u8;
+        h[2] = l.kernel as u8;
+        h[3] = l.dilation as u8;
+        h[4..6].copy_from_slice(&(l.in_channels as u16).to_le_bytes());
+        h[6..8].copy_from_slice(&(l.out_channels as u16).to_le_bytes());
+        h[8..10].copy_from_slice(&(l.size as u16).to_le_bytes());
+    }
+    h
+}
+
+/// The first record whose kind and shape bytes differ from the spec's.
+fn first_record_off_spec(body: &[u8]) -> Option<usize> {
+    (0..LAYER_COUNT).find(|&i| {
+        let at = HEADER_BYTES + i * RECORD_BYTES;
+        body.get(at..at + 12) != Some(&spec_header(i)[..])
+    })
+}
+
+#[cfg(feature = "std")]
+pub use writer::{encode, encode_for, random_blob, LayerParams};
+
+/// The writer: host side, beside the parser so one module owns the format.
+#[cfg(feature = "std")]
+mod writer {
+    use super::*;
+    use std::vec::Vec;
+
+    /// One layer's quantized parameters, owned, ready to encode.
+    #[derive(Clone, Debug, Default, PartialEq)]
+    pub struct LayerParams {
+        /// Zero point of the (first) input.
+        pub input_zero_point: i32,
+        /// Zero point of the second input (or the first again).
+        pub second_zero_point: i32,
+        /// Zero point of the output.
+        pub output_zero_point: i32,
+        /// Scalar requantizations.
+        pub requant: [(i32, i32); 3],
+        /// Input scale (informational).
+        pub input_scale: f32,
+        /// Output scale (informational).
+        pub output_scale: f32,
+        /// Data sections.
+        pub sections: [Vec<u8>; SECTIONS],
+    }
+
+    /// Encodes a blob for the shipped architecture.
+    pub fn encode(layers: &[LayerParams]) -> Vec<u8> {
+        encode_for(layers, VERSION, ARCH_HASH)
+    }
+
+    /// Encodes a blob with an explicit version and architecture hash (tests of refusals).
+    pub fn encode_for(layers: &[LayerParams], version: u16, arch_hash: u32) -> Vec<u8> {
+        let data_start = HEADER_BYTES + RECORD_BYTES * layers.len();
+        let mut data = Vec::new();
+        let mut records = Vec::with_capacity(RECORD_BYTES * layers.len());
+        for (index, layer) in layers.iter().enumerate() {
+            let mut rec = Vec::with_capacity(RECORD_BYTES);
+            rec.extend_from_slice(&spec_header(index));
+            for zp in [layer.input_zero_point, layer.second_zero_point, layer.output_zero_point] {
+                rec.extend_from_slice(&zp.to_le_bytes());
+            }
+            for (m, s) in layer.requant {
+                rec.extend_from_slice(&m.to_le_bytes());
+                rec.extend_from_slice(&s.to_le_bytes());
+            }
+            rec.extend_from_slice(&layer.input_scale.to_bits().to_le_bytes());
+            rec.extend_from_slice(&layer.output_scale.to_bits().to_le_bytes());
+            for section in &layer.sections {
+                while data.len() % 4 != 0 {
+                    data.push(0);
+                }
+                let offset = if section.is_empty() { 0 } else { data_start + data.len() };
+                rec.extend_from_slice(&(offset as u32).to_le_bytes());
+                rec.extend_from_slice(&(section.len() as u32).to_le_bytes());
+                data.extend_from_slice(section);
+            }
+            debug_assert_eq!(rec.len(), RECORD_BYTES);
+            records.extend_from_slice(&rec);
+        }
+        let total = data_start + data.len() + 4;
+        let mut out = Vec::with_capacity(total);
+        out.extend_from_slice(&MAGIC);
+        out.extend_from_slice(&version.to_le_bytes());
+        out.extend_from_slice(&(layers.len() as u16).to_le_bytes());
+        out.extend_from_slice(&(total as u32).to_le_bytes());
+        out.extend_from_slice(&arch_hash.to_le_bytes());
+        out.extend_from_slice(&(ARCH.input_channels as u16).to_le_bytes());
+        out.extend_from_slice(&0u16.to_le_bytes());
+        out.extend_from_slice(&records);
+        out.extend_from_slice(&data);
+        let crc = crc32(out.iter().copied());
+        out.extend_from_slice(&crc.to_le_bytes());
+        out
+    }
+
+    /// A valid blob with random weights (deterministic per `seed`): for
+    /// tests, benchmarks and firmware bring-up before trained weights exist.
+    ///
+    /// Scales are chosen so that activations stay in range: ReLU outputs use
+    /// zero point -128, K, Q and the head logit zero point 0.
+    pub fn random_blob(seed: u64) -> Vec<u8> {
+        use crate::quant::quantize_multiplier;
+        let mut state = seed.wrapping_mul(0x9E37_79B9_7F4A_7C15) | 1;
+        let mut next = move || {
+            state ^= state << 13;
+            state ^= state >> 7;
+            state ^= state << 17;
+            state
+        };
+        let mut zp_out = [0i32; LAYER_COUNT];
+        let zp_of = |input: u8, zp_out: &[i32; LAYER_COUNT]| match input {
+            INPUT => RASTER_ZERO_POINT,
+            NONE => 0,
+            i => zp_out[i as usize],
+        };
+        let mut layers = Vec::new();
+        for (index, l) in LAYERS.iter().enumerate() {
+            let zin = zp_of(l.inputs[0], &zp_out);
+            let z2 = if l.inputs[1] == NONE { zin } else { zp_of(l.inputs[1], &zp_out) };
+            let mut p = LayerParams {
+                input_zero_point: zin,
+                second_zero_point: z2,
+                input_scale: 0.05,
+                output_scale: 0.05,
+                ..LayerParams::default()
+            };
+            let fan_in = (l.in_channels * l.kernel * l.kernel).max(1) as f64;
+            let per_channel = |p: &mut LayerParams, next: &mut dyn FnMut() -> u64, out: usize, count: usize| {
+                p.sections[0] = (0..count).map(|_| (next() % 255) as u8 ^ 0x80).map(|b| b.max(1)).collect();
+                p.sections[1] = (0..out).flat_map(|_| ((next() % 2001) as i32 - 1000).to_le_bytes()).collect();
+                let (m, s) = quantize_multiplier(1.0 / (fan_in.sqrt() * 60.0 * (1.0 + (next() % 100) as f64 / 100.0)));
+                p.sections[2] = (0..out).flat_map(|_| [m.to_le_bytes(), s.to_le_bytes()].concat()).collect();
+            };
+            match l.kind {
+                LayerKind::Conv => {
+                    p.output_zero_point = if l.relu { -128 } else { 0 };
+                    per_channel(&mut p, &mut next, l.out_channels, l.weight_count());
+                }
+                LayerKind::MaxPool | LayerKind::Upsample => p.output_zero_point = zin,
+                LayerKind::Add => {
+                    p.output_zero_point = -128;
+                    p.requant = [quantize_multiplier(0.5), quantize_multiplier(0.5), quantize_multiplier(1.0 / (1 << 19) as f64)];
+                }
+                LayerKind::Softmax => {
+                    p.requant[0] = quantize_multiplier(0.01 * 64.0);
+                    p.sections[0] = attention::exp_table(1.0 / 64.0, 1024).iter().flat_map(|e| e.to_le_bytes()).collect();
+                }
+                LayerKind::Gate => {
+                    p.output_zero_point = -128;
+                    p.requant[0] = quantize_multiplier(1.0 / (1u32 << 16) as f64);
+                }
+                LayerKind::Head => {
+                    per_channel(&mut p, &mut next, 1, l.in_channels);
+                    p.sections[3] = (0..256)
+                        .map(|i| {
+                            let x = (i as f64 - 128.0) * 0.04;
+                            let t = crate::geometry::T as f64 / (1.0 + (-x).exp());
+                            (8.0 * t).floor().clamp(0.0, MAX_BITS as f64) as u8
+                        })
+                        .collect();
+                }
+            }
+            zp_out[index] = p.output_zero_point;
+            layers.push(p);
+        }
+        encode(&layers)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn crc_matches_the_standard_check_value() {
+        assert_eq!(crc32(*b"123456789"), 0xCBF4_3926);
+    }
+}

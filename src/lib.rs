@@ -1,0 +1,126 @@
+//! # eomap: earliest occupancy maps on a microcontroller
+//!
+//! For every cell of the 50 m x 50 m critical region around a car, eomap
+//! predicts the *earliest* time within the next 3 s at which any vehicle,
+//! seen or not yet seen, may be there (Ren et al., "Safety-aware Motion
+//! Prediction with Unseen Vehicles for Autonomous Driving", ICCV 2021). A
+//! planner then throws out every candidate trajectory that could meet
+//! another vehicle ([`Eom::first_conflict`]).
+//!
+//! This crate is the part that links into vehicle firmware: `no_std`, no
+//! heap, no `unsafe`, int8 arithmetic only, and every buffer sized at compile
+//! time. Its modules follow the data:
+//!
+//! | module | what |
+//! | --- | --- |
+//! | [`geometry`] | the region, the grid, time steps, cell ↔ ego-frame conversions |
+//! | [`scene`] | what the car knows: lanes, polygons, tracks (bounded `heapless` lists) |
+//! | [`raster`] | the rasterizer: a scene becomes the 7-channel int8 input |
+//! | [`arch`] | the one architecture spec: layers, parameter and MAC counts, the memory plan |
+//! | [`quant`] | requantization: Q31 multipliers, gemmlowp rounding |
+//! | [`ops`] | int8 ops, each with a plain reference next to the fast path |
+//! | [`blob`] | the weights blob: zero-copy checked parser (and, with `std`, the writer) |
+//! | [`model`] | inference in a caller-owned [`Workspace`] |
+//! | [`eom`] | the output map and the planner query |
+//!
+//! ```
+//! use eomap::{Eom, Model, Raster, Scene, Weights, Workspace, geometry::HISTORY_LEN, scene::Pose};
+//! # fn main() -> Result<(), eomap::Error> {
+//! # let blob = eomap::blob::random_blob(1);
+//! // Once, at start-up: check the blob and keep the workspace in a static.
+//! let model = Model::new(Weights::parse(&blob)?);
+//! let mut workspace = Box::new(Workspace::new());
+//!
+//! // Every perception frame: the scene in the ego frame, then one inference.
+//! let mut scene = Scene::new(4.6, 1.9);
+//! for _ in 0..HISTORY_LEN {
+//!     scene.ego.push(Some(Pose::new(0.0, 0.0, 0.0)));
+//! }
+//! let mut raster = Raster::new();
+//! raster.draw(&scene)?;
+//! let mut eom = Eom::free();
+//! model.predict(&raster, &mut workspace, &mut eom);
+//!
+//! // The planner asks whether a candidate trajectory meets anything.
+//! let straight: Vec<Pose> = (0..30).map(|k| Pose::new(k as f32, 0.0, 0.0)).collect();
+//! let verdict = eom.first_conflict(&straight, 4.6, 1.9, 2)?;
+//! # let _ = verdict;
+//! # Ok(()) }
+//! ```
+#![no_std]
+#![forbid(unsafe_code)]
+#![warn(missing_docs)]
+
+#[cfg(feature = "std")]
+extern crate std;
+
+pub mod arch;
+pub mod blob;
+pub mod eom;
+pub mod geometry;
+pub mod model;
+pub mod ops;
+pub mod quant;
+pub mod raster;
+pub mod scene;
+
+pub use blob::Weights;
+pub use eom::{Eom, Verdict};
+pub use model::{Model, Workspace};
+pub use raster::Raster;
+pub use scene::Scene;
+
+/// Everything that can go wrong, each case distinct so callers can react.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+#[cfg_attr(feature = "defmt", derive(defmt::Format))]
+pub enum Error {
+    /// A coordinate, size or heading is NaN or infinite.
+    NonFinite,
+    /// A box with no area, a polygon with fewer than three corners or no area, a lane with no length.
+    DegenerateShape,
+    /// A list would exceed its compile-time capacity.
+    Capacity,
+    /// A track holds no step, or the ego lacks part of its history.
+    ShortHistory,
+    /// A tensor or parameter slice has the wrong length for the op.
+    Shape,
+    /// The blob ends before its header says it does.
+    Truncated,
+    /// The blob does not start with `EOMQ`.
+    BadMagic,
+    /// The blob's format version is not the one this kernel reads.
+    UnsupportedVersion(u16),
+    /// The blob has bytes past the length its header gives.
+    TrailingBytes,
+    /// The blob's CRC-32 does not match its contents.
+    Checksum,
+    /// The blob was made for another network architecture.
+    ArchitectureMismatch,
+    /// A layer record disagrees with the architecture spec or with itself.
+    BadLayer {
+        /// Index of the layer in [`arch::LAYERS`].
+        layer: u8,
+    },
+}
+
+impl core::fmt::Display for Error {
+    fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
+        match self {
+            Error::NonFinite => f.write_str("a number is NaN or infinite"),
+            Error::DegenerateShape => f.write_str("a shape has no length or no area"),
+            Error::Capacity => f.write_str("a list is over its capacity"),
+            Error::ShortHistory => f.write_str("a track has too little history"),
+            Error::Shape => f.write_str("a tensor has the wrong shape"),
+            Error::Truncated => f.write_str("the blob is truncated"),
+            Error::BadMagic => f.write_str("not an eomap blob (bad magic)"),
+            Error::UnsupportedVersion(v) => write!(f, "unsupported blob version {v}"),
+            Error::TrailingBytes => f.write_str("the blob has trailing bytes"),
+            Error::Checksum => f.write_str("the blob's checksum does not match (corrupted)"),
+            Error::ArchitectureMismatch => f.write_str("the blob is for another architecture"),
+            Error::BadLayer { layer } => write!(f, "layer {layer} of the blob is invalid"),
+        }
+    }
+}
+
+#[cfg(feature = "std")]
+impl std::error::Error for Error {}

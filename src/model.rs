@@ -1,0 +1,194 @@
+//! Inference: the spec's layers, one after another, in a caller-owned workspace.
+//!
+//! ## Memory plan
+//! Every layer's int8 output lives in one arena at the offset
+//! [`arch::PLAN`] gives it, computed at compile time from the spec: outputs
+//! are placed largest first, each at the lowest offset where it overlaps no
+//! output alive at the same time (TFLite Micro's greedy planner). The arena
+//! is [`arch::ARENA_BYTES`]; no plan can use less than
+//! [`arch::PEAK_LIVE_BYTES`], the most output bytes ever alive at once (the
+//! decoder's last concatenation: skip1, the upsampled dec2 output and the
+//! dec1a output). Skip connections are not copied: a convolution with two
+//! inputs reads them as their channel concatenation. Besides the arena the
+//! workspace holds the attention softmax's logits (`i32`) and weights (Q15),
+//! one per bottleneck cell. The raster and the [`Eom`] belong to the caller.
+
+use crate::arch::{self, LayerKind, ARENA_BYTES, ATTENTION_POSITIONS, INPUT, LAYERS, NONE, PLAN};
+use crate::blob::{LayerRecord, Weights};
+use crate::eom::Eom;
+use crate::ops::{add, attention, conv, head, pool, upsample};
+use crate::raster::Raster;
+use crate::Error;
+
+/// Scratch for one inference, sized at compile time. `const`-constructible,
+/// so firmware can keep it in a `static`; reused by every call.
+#[derive(Clone)]
+pub struct Workspace {
+    arena: [i8; ARENA_BYTES],
+    logits: [i32; ATTENTION_POSITIONS],
+    attention: [u16; ATTENTION_POSITIONS],
+}
+
+/// Bytes of a [`Workspace`]: all the RAM inference needs besides the raster,
+/// the [`Eom`] and a small stack.
+pub const WORKSPACE_BYTES: usize = core::mem::size_of::<Workspace>();
+
+impl Default for Workspace {
+    fn default() -> Self {
+        Self::new()
+    }
+}
+
+impl Workspace {
+    /// A zeroed workspace.
+    pub const fn new() -> Self {
+        Self {
+            arena: [0; ARENA_BYTES],
+            logits: [0; ATTENTION_POSITIONS],
+            attention: [0; ATTENTION_POSITIONS],
+        }
+    }
+
+    /// The int8 output of `layer` as left by the last inference, while its
+    /// arena region has not been reused by a later layer (see [`arch::last_use`]).
+    /// For tools that compare activations; empty for layers without one.
+    pub fn output(&self, layer: usize) -> &[i8] {
+        let bytes = LAYERS.get(layer).map_or(0, |l| l.output_bytes());
+        let start = PLAN.get(layer).copied().unwrap_or(0);
+        self.arena.get(start..start + bytes).unwrap_or(&[])
+    }
+
+    /// The attention weights of the last inference (Q15, one per bottleneck cell).
+    pub fn attention(&self) -> &[u16] {
+        &self.attention
+    }
+}
+
+/// A network ready to run: the checked weights.
+#[derive(Clone, Copy, Debug)]
+pub struct Model<'a> {
+    weights: Weights<'a>,
+}
+
+fn range_of(layer: usize) -> (usize, usize) {
+    let start = PLAN.get(layer).copied().unwrap_or(0);
+    (start, start + LAYERS.get(layer).map_or(0, |l| l.output_bytes()))
+}
+
+/// Splits the arena into the output region and (shared) input regions,
+/// which the plan guarantees are disjoint.
+fn split<'w>(arena: &'w mut [i8], out: (usize, usize), inputs: [(usize, usize); 2]) -> Result<(&'w mut [i8], [&'w [i8]; 2]), Error> {
+    let (left, rest) = arena.split_at_mut_checked(out.0).ok_or(Error::Shape)?;
+    let (output, right) = rest.split_at_mut_checked(out.1 - out.0).ok_or(Error::Shape)?;
+    let (left, right): (&[i8], &[i8]) = (left, right);
+    let pick = |(s, e): (usize, usize)| -> Result<&'w [i8], Error> {
+        if s == e {
+            Ok(&[])
+        } else if e <= out.0 {
+            left.get(s..e).ok_or(Error::Shape)
+        } else if s >= out.1 {
+            right.get(s - out.1..e - out.1).ok_or(Error::Shape)
+        } else {
+            Err(Error::Shape)
+        }
+    };
+    Ok((output, [pick(inputs[0])?, pick(inputs[1])?]))
+}
+
+fn conv_params<'a>(layer: &arch::Layer, r: &LayerRecord<'a>) -> conv::Conv<'a> {
+    conv::Conv {
+        in_channels: layer.in_channels,
+        out_channels: layer.out_channels,
+        size: layer.size,
+        kernel: layer.kernel,
+        dilation: layer.dilation,
+        input_zero_point: r.input_zero_point,
+        output_zero_point: r.output_zero_point,
+        relu: layer.relu,
+        weights: r.sections[0],
+        bias: r.sections[1],
+        requant: r.sections[2],
+    }
+}
+
+impl<'a> Model<'a> {
+    /// A model over parsed weights.
+    pub const fn new(weights: Weights<'a>) -> Self {
+        Self { weights }
+    }
+
+    /// The weights it runs.
+    pub fn weights(&self) -> &Weights<'a> {
+        &self.weights
+    }
+
+    /// Runs the network on `raster` and writes the earliest occupancy map to `out`.
+    ///
+    /// Only integer arithmetic; the same bytes on every target. With weights
+    /// from [`Weights::parse`] it does not fail: an error would mean a shape
+    /// bug in the kernel, and is reported rather than panicking.
+    pub fn predict(&self, raster: &Raster, ws: &mut Workspace, out: &mut Eom) -> Result<(), Error> {
+        for (index, layer) in LAYERS.iter().enumerate() {
+            let record = self.weights.layer(index).ok_or(Error::Shape)?;
+            let inputs = layer.inputs.map(|i| match i {
+                NONE | INPUT => (0, 0),
+                i => range_of(i as usize),
+            });
+            let (output, [a, b]) = split(&mut ws.arena, range_of(index), inputs)?;
+            let a = if layer.inputs[0] == INPUT { raster.as_slice() } else { a };
+            let from = LAYERS.get(layer.inputs[0] as usize).map_or(layer.size, |l| l.size);
+            match layer.kind {
+                LayerKind::Conv => {
+                    let parts = [a, b];
+                    let parts = if layer.inputs[1] == NONE { &parts[..1] } else { &parts[..] };
+                    conv::conv2d(&conv_params(layer, record), parts, output)?;
+                }
+                LayerKind::MaxPool => pool::max_pool_2x2(layer.in_channels, from, a, output)?,
+                LayerKind::Upsample => upsample::upsample_2x(layer.in_channels, from, a, output)?,
+                LayerKind::Add => {
+                    let p = add::Add {
+                        a_zero_point: record.input_zero_point,
+                        b_zero_point: record.second_zero_point,
+                        out_zero_point: record.output_zero_point,
+                        a_requant: record.requant[0],
+                        b_requant: record.requant[1],
+                        out_requant: record.requant[2],
+                    };
+                    add::add(&p, a, b, output)?;
+                }
+                LayerKind::Softmax => {
+                    let p = attention::Softmax {
+                        channels: layer.in_channels,
+                        positions: ATTENTION_POSITIONS,
+                        key_zero_point: record.input_zero_point,
+                        query_zero_point: record.second_zero_point,
+                        index_requant: record.requant[0],
+                        table: record.sections[0],
+                    };
+                    attention::softmax(&p, a, b, &mut ws.logits, &mut ws.attention)?;
+                }
+                LayerKind::Gate => {
+                    let p = attention::Gate {
+                        zero_point: record.input_zero_point,
+                        out_zero_point: record.output_zero_point,
+                        requant: record.requant[0],
+                    };
+                    attention::gate(&p, a, &ws.attention, output)?;
+                }
+                LayerKind::Head => {
+                    let p = head::Head {
+                        in_channels: layer.in_channels,
+                        input_zero_point: record.input_zero_point,
+                        output_zero_point: record.output_zero_point,
+                        weights: record.sections[0],
+                        bias: record.sections[1],
+                        requant: record.sections[2],
+                        table: record.sections[3],
+                    };
+                    head::head(&p, a, out.cells_mut())?;
+                }
+            }
+        }
+        Ok(())
+    }
+}

@@ -1,0 +1,68 @@
+//! Element-wise addition of two int8 tensors of different scales, as
+//! TFLite's int8 ADD: both inputs are shifted left by 20 bits for headroom,
+//! rescaled to a common scale (twice the larger input scale), summed, and the
+//! sum requantized to the output scale.
+
+use crate::quant::{multiply_by_quantized_multiplier as mbqm, reference as exact};
+use crate::Error;
+
+/// Headroom bits of the int8 ADD (TFLite's `left_shift`).
+pub const LEFT_SHIFT: u32 = 20;
+
+/// Zero points and the three requantizations of an addition.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Default)]
+pub struct Add {
+    /// Zero point of the first input.
+    pub a_zero_point: i32,
+    /// Zero point of the second input.
+    pub b_zero_point: i32,
+    /// Zero point of the output.
+    pub out_zero_point: i32,
+    /// `a_scale / (2 · max scale)` as `(multiplier, shift)`.
+    pub a_requant: (i32, i32),
+    /// `b_scale / (2 · max scale)` as `(multiplier, shift)`.
+    pub b_requant: (i32, i32),
+    /// `2 · max scale / (2^20 · out_scale)` as `(multiplier, shift)`.
+    pub out_requant: (i32, i32),
+}
+
+fn check(a: &[i8], b: &[i8], out: &[i8]) -> Result<(), Error> {
+    if a.len() == b.len() && a.len() == out.len() {
+        Ok(())
+    } else {
+        Err(Error::Shape)
+    }
+}
+
+impl Add {
+    fn one(&self, a: i8, b: i8) -> i8 {
+        let a = mbqm((a as i32 - self.a_zero_point) << LEFT_SHIFT, self.a_requant.0, self.a_requant.1);
+        let b = mbqm((b as i32 - self.b_zero_point) << LEFT_SHIFT, self.b_requant.0, self.b_requant.1);
+        let sum = mbqm(a.saturating_add(b), self.out_requant.0, self.out_requant.1);
+        sum.saturating_add(self.out_zero_point).clamp(-128, 127) as i8
+    }
+}
+
+/// Fast path: one pass, zipped slices.
+pub fn add(p: &Add, a: &[i8], b: &[i8], out: &mut [i8]) -> Result<(), Error> {
+    check(a, b, out)?;
+    for ((o, &x), &y) in out.iter_mut().zip(a).zip(b) {
+        *o = p.one(x, y);
+    }
+    Ok(())
+}
+
+/// Reference: the same steps from the exact requantization, in `i64`.
+pub fn add_reference(p: &Add, a: &[i8], b: &[i8], out: &mut [i8]) -> Result<(), Error> {
+    check(a, b, out)?;
+    for i in 0..out.len() {
+        let sa = ((a[i] as i64 - p.a_zero_point as i64) * (1 << LEFT_SHIFT)) as i32;
+        let sb = ((b[i] as i64 - p.b_zero_point as i64) * (1 << LEFT_SHIFT)) as i32;
+        let ra = exact::multiply_by_quantized_multiplier(sa, p.a_requant.0, p.a_requant.1) as i64;
+        let rb = exact::multiply_by_quantized_multiplier(sb, p.b_requant.0, p.b_requant.1) as i64;
+        let sum = (ra + rb).clamp(i32::MIN as i64, i32::MAX as i64) as i32;
+        let r = exact::multiply_by_quantized_multiplier(sum, p.out_requant.0, p.out_requant.1) as i64;
+        out[i] = (r + p.out_zero_point as i64).clamp(-128, 127) as i8;
+    }
+    Ok(())
+}

@@ -1,0 +1,179 @@
+//! The unseen-aware self-attention unit, integer only.
+//!
+//! K and Q are two convolution branches over the bottleneck features F. At
+//! each position `p` the logit is `l_p = Σ_c K_c,p · Q_c,p`; the weights are
+//! `W = softmax over all positions of l`; the output is `F' = W ⊙ F + F`,
+//! `W` broadcast over channels.
+//!
+//! ## Softmax without floats and without overflow
+//! TFLite Micro's int8 softmax sums exponentials in Q12.19 and overflows
+//! once that sum reaches 512, and int8 probabilities flush everything below
+//! 1/256 to zero: both break a softmax over hundreds of positions. Here:
+//!
+//! 1. `d_p = max(l) - l_p >= 0` in `i32` (exact);
+//! 2. `index_p = round(d_p · scale_K · scale_Q / step)` through a Q31
+//!    requantization, clamped to the table: the logit gap in units of `step`;
+//! 3. `e_p = table[index_p] = round(2^16 · exp(-index_p · step))`, a table
+//!    the quantizer stores in the blob (`e_0 = 2^16`);
+//! 4. `W_p = round(2^15 · e_p / Σ e)` in `u32`: `Σ e <= positions · 2^16`
+//!    cannot overflow for up to 2^15 positions, and `W` keeps 15 bits.
+//!
+//! **Error bound** (tested against an `f64` softmax): with the quantizer's
+//! `step = 1/64` nat, the gap is off by at most half a step, so each `e_p` is
+//! within `exp(1/128) - 1 < 0.8 %` plus half a table unit, and
+//! `|W_p - W_p,exact| <= 0.02 · W_p,exact + 4 / 2^15`.
+//!
+//! The gate then needs no division: `(F - z_F) · (2^15 + W_p)` fits in `i32`
+//! and one requantization (`scale_F / (2^15 · scale_out)`) gives `F'`.
+
+use super::le_u32;
+use crate::quant::{multiply_by_quantized_multiplier as mbqm, requantize_to_i8};
+use crate::Error;
+
+/// `W` is held with this many fractional bits (`1.0 = 2^15`).
+pub const WEIGHT_BITS: u32 = 15;
+/// Value of `e_0` in the exponential table.
+pub const TABLE_ONE: u32 = 1 << 16;
+/// Most entries an exponential table may hold.
+pub const MAX_TABLE_LEN: usize = 4096;
+
+/// Parameters of the attention softmax.
+#[derive(Clone, Copy, Debug)]
+pub struct Softmax<'a> {
+    /// Channels of K (and of Q).
+    pub channels: usize,
+    /// Positions the softmax runs over.
+    pub positions: usize,
+    /// Zero point of K.
+    pub key_zero_point: i32,
+    /// Zero point of Q.
+    pub query_zero_point: i32,
+    /// `scale_K · scale_Q / step` as `(multiplier, shift)`.
+    pub index_requant: (i32, i32),
+    /// Little-endian `u32` entries `round(2^16 · exp(-i · step))`.
+    pub table: &'a [u8],
+}
+
+impl Softmax<'_> {
+    fn check(&self, key: &[i8], query: &[i8], logits: &[i32], weights: &[u16]) -> Result<(), Error> {
+        let n = self.channels * self.positions;
+        let entries = self.table.len() / 4;
+        let ok = key.len() == n
+            && query.len() == n
+            && logits.len() == self.positions
+            && weights.len() == self.positions
+            && self.positions > 0
+            && self.positions <= 1 << 15
+            && self.table.len() % 4 == 0
+            && (1..=MAX_TABLE_LEN).contains(&entries)
+            && le_u32(self.table, 0) == TABLE_ONE
+            && (0..entries).all(|i| le_u32(self.table, i) <= TABLE_ONE);
+        if ok {
+            Ok(())
+        } else {
+            Err(Error::Shape)
+        }
+    }
+}
+
+/// Attention weights `W` (Q15, summing to about 2^15) from K and Q.
+///
+/// `logits` is scratch of `positions` entries; `weights` receives `W`.
+pub fn softmax(p: &Softmax<'_>, key: &[i8], query: &[i8], logits: &mut [i32], weights: &mut [u16]) -> Result<(), Error> {
+    p.check(key, query, logits, weights)?;
+    logits.fill(0);
+    for (k_plane, q_plane) in key.chunks_exact(p.positions).zip(query.chunks_exact(p.positions)) {
+        for ((l, &k), &q) in logits.iter_mut().zip(k_plane).zip(q_plane) {
+            *l += (k as i32 - p.key_zero_point) * (q as i32 - p.query_zero_point);
+        }
+    }
+    let max = logits.iter().copied().max().unwrap_or(0);
+    let last = (p.table.len() / 4 - 1) as i32;
+    let mut sum: u32 = 0;
+    for l in logits.iter_mut() {
+        let index = mbqm(max - *l, p.index_requant.0, p.index_requant.1).clamp(0, last);
+        let e = le_u32(p.table, index as usize);
+        sum += e;
+        // Keep e_p in place of the logit until the sum is known.
+        *l = e as i32;
+    }
+    // sum >= e at the maximum = 2^16 > 0.
+    let sum = sum.max(1);
+    for (w, &e) in weights.iter_mut().zip(logits.iter()) {
+        let scaled = ((e as u32) << WEIGHT_BITS) + sum / 2;
+        *w = (scaled / sum) as u16;
+    }
+    Ok(())
+}
+
+/// Reference softmax in `f64` from the real logit scale: what [`softmax`] approximates.
+#[cfg(feature = "std")]
+pub fn softmax_reference_f64(p: &Softmax<'_>, logit_scale: f64, key: &[i8], query: &[i8]) -> std::vec::Vec<f64> {
+    let logits: std::vec::Vec<f64> = (0..p.positions)
+        .map(|pos| {
+            (0..p.channels)
+                .map(|c| {
+                    let k = key[c * p.positions + pos] as f64 - p.key_zero_point as f64;
+                    let q = query[c * p.positions + pos] as f64 - p.query_zero_point as f64;
+                    k * q * logit_scale
+                })
+                .sum()
+        })
+        .collect();
+    let max = logits.iter().copied().fold(f64::NEG_INFINITY, f64::max);
+    let exps: std::vec::Vec<f64> = logits.iter().map(|l| (l - max).exp()).collect();
+    let sum: f64 = exps.iter().sum();
+    exps.into_iter().map(|e| e / sum).collect()
+}
+
+/// The exponential table for a `step` in nats and `entries` entries (host side).
+#[cfg(feature = "std")]
+pub fn exp_table(step: f64, entries: usize) -> std::vec::Vec<u32> {
+    (0..entries)
+        .map(|i| (TABLE_ONE as f64 * (-(i as f64) * step).exp()).round() as u32)
+        .collect()
+}
+
+/// Parameters of the gate `F' = W ⊙ F + F`.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Default)]
+pub struct Gate {
+    /// Zero point of F.
+    pub zero_point: i32,
+    /// Zero point of F'.
+    pub out_zero_point: i32,
+    /// `scale_F / (2^15 · scale_out)` as `(multiplier, shift)`.
+    pub requant: (i32, i32),
+}
+
+fn check_gate(features: &[i8], weights: &[u16], out: &[i8]) -> Result<(), Error> {
+    if !weights.is_empty() && features.len() % weights.len() == 0 && out.len() == features.len() {
+        Ok(())
+    } else {
+        Err(Error::Shape)
+    }
+}
+
+/// Fast path: one pass per channel plane.
+pub fn gate(p: &Gate, features: &[i8], weights: &[u16], out: &mut [i8]) -> Result<(), Error> {
+    check_gate(features, weights, out)?;
+    let positions = weights.len();
+    for (f_plane, o_plane) in features.chunks_exact(positions).zip(out.chunks_exact_mut(positions)) {
+        for ((o, &f), &w) in o_plane.iter_mut().zip(f_plane).zip(weights) {
+            let v = (f as i32 - p.zero_point) * ((1 << WEIGHT_BITS) + w as i32);
+            *o = requantize_to_i8(v, p.requant.0, p.requant.1, p.out_zero_point, -128, 127);
+        }
+    }
+    Ok(())
+}
+
+/// Reference: by index, with the exact requantization.
+pub fn gate_reference(p: &Gate, features: &[i8], weights: &[u16], out: &mut [i8]) -> Result<(), Error> {
+    check_gate(features, weights, out)?;
+    let positions = weights.len();
+    for i in 0..features.len() {
+        let v = (features[i] as i64 - p.zero_point as i64) * ((1i64 << WEIGHT_BITS) + weights[i % positions] as i64);
+        let r = crate::quant::reference::multiply_by_quantized_multiplier(v as i32, p.requant.0, p.requant.1) as i64;
+        out[i] = (r + p.out_zero_point as i64).clamp(-128, 127) as i8;
+    }
+    Ok(())
+}

@@ -1,0 +1,94 @@
+//! The head: a 1x1 convolution to one channel, then `T · sigmoid` through a
+//! 256-entry table from the int8 logit to the `U5F3` bits of the EOM.
+//!
+//! The table is built by the quantizer (`floor(8 · T · sigmoid(x)) / 8` for
+//! the real value `x` of every int8 code) and stored in the blob, so no
+//! transcendental function runs on the device.
+
+use super::le_i32;
+use crate::quant::requantize_to_i8;
+use crate::Error;
+use fixed::types::U5F3;
+
+/// Largest `U5F3` bit pattern a table may hold: `T = 30` steps.
+pub const MAX_BITS: u8 = (crate::geometry::T * 8) as u8;
+
+/// Parameters of the head.
+#[derive(Clone, Copy, Debug)]
+pub struct Head<'a> {
+    /// Channels of the input.
+    pub in_channels: usize,
+    /// Zero point of the input.
+    pub input_zero_point: i32,
+    /// Zero point of the int8 logit.
+    pub output_zero_point: i32,
+    /// `in_channels` int8 weights.
+    pub weights: &'a [u8],
+    /// One little-endian `i32` bias.
+    pub bias: &'a [u8],
+    /// One `(multiplier, shift)` pair.
+    pub requant: &'a [u8],
+    /// 256 `U5F3` bit patterns, indexed by `logit + 128`.
+    pub table: &'a [u8],
+}
+
+impl Head<'_> {
+    fn check(&self, input: &[i8], out: &[U5F3]) -> Result<(), Error> {
+        let ok = self.weights.len() == self.in_channels
+            && self.bias.len() == 4
+            && self.requant.len() == 8
+            && self.table.len() == 256
+            && self.table.iter().all(|&b| b <= MAX_BITS)
+            && input.len() == self.in_channels * out.len();
+        if ok {
+            Ok(())
+        } else {
+            Err(Error::Shape)
+        }
+    }
+
+    fn logit_to_bits(&self, acc: i32) -> u8 {
+        let q = requantize_to_i8(acc, le_i32(self.requant, 0), le_i32(self.requant, 1), self.output_zero_point, -128, 127);
+        self.table.get((q as i32 + 128) as usize).copied().unwrap_or(0)
+    }
+}
+
+/// Fast path: accumulate the channels plane by plane into `out`-sized `i32` rows.
+pub fn head(p: &Head<'_>, input: &[i8], out: &mut [U5F3]) -> Result<(), Error> {
+    p.check(input, out)?;
+    let cells = out.len();
+    let bias = le_i32(p.bias, 0);
+    const CHUNK: usize = 64;
+    for (start, out_chunk) in (0..cells).step_by(CHUNK).zip(out.chunks_mut(CHUNK)) {
+        let mut acc = [bias; CHUNK];
+        for (plane, &w) in input.chunks_exact(cells).zip(p.weights) {
+            let w = w as i8 as i32;
+            let Some(values) = plane.get(start..start + out_chunk.len()) else {
+                continue;
+            };
+            for (a, &v) in acc.iter_mut().zip(values) {
+                *a += w * (v as i32 - p.input_zero_point);
+            }
+        }
+        for (o, &a) in out_chunk.iter_mut().zip(acc.iter()) {
+            *o = U5F3::from_bits(p.logit_to_bits(a));
+        }
+    }
+    Ok(())
+}
+
+/// Reference: one cell at a time, `i64` accumulation.
+pub fn head_reference(p: &Head<'_>, input: &[i8], out: &mut [U5F3]) -> Result<(), Error> {
+    p.check(input, out)?;
+    let cells = out.len();
+    for cell in 0..cells {
+        let mut acc = le_i32(p.bias, 0) as i64;
+        for c in 0..p.in_channels {
+            acc += (p.weights[c] as i8 as i64) * (input[c * cells + cell] as i64 - p.input_zero_point as i64);
+        }
+        let scaled = crate::quant::reference::multiply_by_quantized_multiplier(acc as i32, le_i32(p.requant, 0), le_i32(p.requant, 1));
+        let q = (scaled as i64 + p.output_zero_point as i64).clamp(-128, 127);
+        out[cell] = U5F3::from_bits(p.table[(q + 128) as usize]);
+    }
+    Ok(())
+}

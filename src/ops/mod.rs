@@ -1,0 +1,44 @@
+//! int8 operators with TFLite's conventions.
+//!
+//! Each op has a fast path (what inference runs) and, beside it, a plain
+//! reference written for obviousness: straight loops over every index, wide
+//! integers, explicit bounds checks. Tests draw random shapes and values and
+//! require the two to agree bit for bit (the softmax: within the bound its
+//! module documents, against an `f64` reference).
+//!
+//! Tensors are channel-major (`[C][H][W]`, H = W = `size`), int8. Per-channel
+//! parameters arrive as the little-endian bytes of the blob and are read in
+//! place, never copied: `bias` is one `i32` per output channel, `requant` a
+//! `(multiplier, shift)` pair of `i32`s per output channel.
+//!
+//! Every op checks its shapes first and returns [`Error::Shape`](crate::Error::Shape)
+//! rather than indexing out of bounds.
+
+pub mod add;
+pub mod attention;
+pub mod conv;
+pub mod head;
+pub mod pool;
+pub mod upsample;
+
+/// The `index`-th little-endian `i32` of `bytes` (0 past the end; callers check lengths first).
+pub(crate) fn le_i32(bytes: &[u8], index: usize) -> i32 {
+    match bytes.get(index * 4..index * 4 + 4) {
+        Some(&[a, b, c, d]) => i32::from_le_bytes([a, b, c, d]),
+        _ => 0,
+    }
+}
+
+/// The `index`-th little-endian `u32` of `bytes` (0 past the end).
+pub(crate) fn le_u32(bytes: &[u8], index: usize) -> u32 {
+    le_i32(bytes, index) as u32
+}
+
+/// The lower clamp of an int8 output: the zero point after a ReLU, else -128.
+pub(crate) fn activation_min(relu: bool, zero_point: i32) -> i32 {
+    if relu {
+        zero_point.clamp(-128, 127)
+    } else {
+        -128
+    }
+}

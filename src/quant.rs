@@ -1,0 +1,193 @@
+//! Requantization with gemmlowp's rounding, as TFLite's int8 kernels use it.
+//!
+//! A real multiplier `M` (for a conv: `in_scale · w_scale / out_scale`) is
+//! stored as a Q31 `multiplier` in `[2^30, 2^31)` and a power-of-two `shift`
+//! with `M ≈ multiplier · 2^(shift - 31)`. Applying it is two integer steps,
+//! each rounding explicitly:
+//!
+//! 1. [`saturating_rounding_doubling_high_mul`]: `round(a·b / 2^31)`, ties
+//!    towards +∞, saturating the single overflow case `MIN · MIN`;
+//! 2. [`rounding_divide_by_pot`]: `round(x / 2^e)`, ties away from zero.
+//!
+//! The functions use only `i32`/`i64` arithmetic, so results are the same on
+//! every target. [`reference`] computes the same values from their exact
+//! rational definitions in `i128`, for the tests.
+
+/// Smallest shift a layer may use (a right shift by 31).
+pub const MIN_SHIFT: i32 = -31;
+/// Largest shift a layer may use (a left shift by 30).
+pub const MAX_SHIFT: i32 = 30;
+
+/// `round(a·b / 2^31)` with ties towards +∞; `MIN · MIN` saturates to `MAX`.
+pub fn saturating_rounding_doubling_high_mul(a: i32, b: i32) -> i32 {
+    if a == i32::MIN && b == i32::MIN {
+        return i32::MAX;
+    }
+    let ab = a as i64 * b as i64;
+    let nudge: i64 = if ab >= 0 { 1 << 30 } else { 1 - (1 << 30) };
+    ((ab + nudge) / (1i64 << 31)) as i32
+}
+
+/// `round(x / 2^exponent)` with ties away from zero, for `exponent` in `0..=31`
+/// (larger exponents are taken as 31).
+pub fn rounding_divide_by_pot(x: i32, exponent: u32) -> i32 {
+    let exponent = exponent.min(31);
+    let mask = ((1i64 << exponent) - 1) as i32;
+    let remainder = x & mask;
+    let threshold = (mask >> 1) + i32::from(x < 0);
+    (x >> exponent) + i32::from(remainder > threshold)
+}
+
+/// `x · multiplier · 2^(shift - 31)`, rounded as TFLite does: a left shift
+/// (saturating) for positive `shift`, then the high multiply, then a rounding
+/// right shift for negative `shift`.
+pub fn multiply_by_quantized_multiplier(x: i32, multiplier: i32, shift: i32) -> i32 {
+    let shift = shift.clamp(MIN_SHIFT, MAX_SHIFT);
+    let left = shift.max(0) as u32;
+    let right = (-shift).max(0) as u32;
+    let shifted = (x as i64) << left;
+    let shifted = shifted.clamp(i32::MIN as i64, i32::MAX as i64) as i32;
+    rounding_divide_by_pot(saturating_rounding_doubling_high_mul(shifted, multiplier), right)
+}
+
+/// An accumulator requantized to int8: `zero_point + M·acc`, clamped to `[min, max]`.
+pub fn requantize_to_i8(acc: i32, multiplier: i32, shift: i32, zero_point: i32, min: i32, max: i32) -> i8 {
+    let scaled = multiply_by_quantized_multiplier(acc, multiplier, shift);
+    scaled.saturating_add(zero_point).clamp(min, max) as i8
+}
+
+/// The same functions from their exact definitions, in `i128`.
+pub mod reference {
+    /// Exact `floor(a·b / 2^31 + 1/2)`, saturated to `i32`.
+    pub fn saturating_rounding_doubling_high_mul(a: i32, b: i32) -> i32 {
+        let ab = a as i128 * b as i128;
+        let rounded = (ab + (1i128 << 30)).div_euclid(1i128 << 31);
+        rounded.clamp(i32::MIN as i128, i32::MAX as i128) as i32
+    }
+
+    /// Exact `x / 2^e` rounded to nearest, ties away from zero.
+    pub fn rounding_divide_by_pot(x: i32, exponent: u32) -> i32 {
+        let e = exponent.min(31);
+        if e == 0 {
+            return x;
+        }
+        let magnitude = (x as i128).abs();
+        let rounded = (magnitude + (1i128 << (e - 1))) >> e;
+        (if x < 0 { -rounded } else { rounded }) as i32
+    }
+
+    /// [`super::multiply_by_quantized_multiplier`] composed from the exact parts.
+    pub fn multiply_by_quantized_multiplier(x: i32, multiplier: i32, shift: i32) -> i32 {
+        let shift = shift.clamp(super::MIN_SHIFT, super::MAX_SHIFT);
+        let shifted = if shift > 0 {
+            (x as i128 * (1i128 << shift)).clamp(i32::MIN as i128, i32::MAX as i128) as i32
+        } else {
+            x
+        };
+        let high = saturating_rounding_doubling_high_mul(shifted, multiplier);
+        rounding_divide_by_pot(high, (-shift).max(0) as u32)
+    }
+}
+
+/// Splits a positive real multiplier into a Q31 multiplier and a shift
+/// (TFLite's `QuantizeMultiplier`). Host side only: it needs `f64` maths.
+///
+/// Returns `(0, 0)` for zero or tiny multipliers, and saturates very large
+/// ones at the largest representable shift.
+#[cfg(feature = "std")]
+pub fn quantize_multiplier(real: f64) -> (i32, i32) {
+    if !(real > 0.0) || !real.is_finite() {
+        return (0, 0);
+    }
+    let mut shift = real.log2().floor() as i32 + 1;
+    let mut q = (real * 2f64.powi(31 - shift)).round() as i64;
+    if q == 1 << 31 {
+        q /= 2;
+        shift += 1;
+    }
+    if shift < MIN_SHIFT {
+        return (0, 0);
+    }
+    if shift > MAX_SHIFT {
+        return (i32::MAX, MAX_SHIFT);
+    }
+    (q as i32, shift)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn high_mul_edge_cases() {
+        assert_eq!(saturating_rounding_doubling_high_mul(i32::MIN, i32::MIN), i32::MAX);
+        assert_eq!(saturating_rounding_doubling_high_mul(i32::MAX, i32::MAX), i32::MAX - 1);
+        assert_eq!(saturating_rounding_doubling_high_mul(i32::MIN, i32::MAX), i32::MIN + 1);
+        // Exact halves: 1·2^30 / 2^31 = 0.5 rounds up, -0.5 rounds up to 0.
+        assert_eq!(saturating_rounding_doubling_high_mul(1, 1 << 30), 1);
+        assert_eq!(saturating_rounding_doubling_high_mul(-1, 1 << 30), 0);
+        assert_eq!(saturating_rounding_doubling_high_mul(-3, 1 << 30), -1);
+        assert_eq!(saturating_rounding_doubling_high_mul(0, i32::MIN), 0);
+    }
+
+    #[test]
+    fn divide_by_pot_edge_cases() {
+        assert_eq!(rounding_divide_by_pot(5, 1), 3);
+        assert_eq!(rounding_divide_by_pot(-5, 1), -3);
+        assert_eq!(rounding_divide_by_pot(4, 1), 2);
+        assert_eq!(rounding_divide_by_pot(-7, 2), -2);
+        assert_eq!(rounding_divide_by_pot(i32::MIN, 31), -1);
+        assert_eq!(rounding_divide_by_pot(i32::MAX, 31), 1);
+        assert_eq!(rounding_divide_by_pot(i32::MAX, 0), i32::MAX);
+        assert_eq!(rounding_divide_by_pot(i32::MIN, 0), i32::MIN);
+    }
+
+    #[test]
+    fn fast_equals_reference_on_edges_and_random_values() {
+        let edges = [i32::MIN, i32::MIN + 1, -(1 << 30), -3, -1, 0, 1, 3, 1 << 30, i32::MAX - 1, i32::MAX];
+        for &a in &edges {
+            for &b in &edges {
+                assert_eq!(
+                    saturating_rounding_doubling_high_mul(a, b),
+                    reference::saturating_rounding_doubling_high_mul(a, b),
+                    "{a} {b}"
+                );
+                for e in 0..=31 {
+                    assert_eq!(rounding_divide_by_pot(a, e), reference::rounding_divide_by_pot(a, e));
+                }
+                for shift in [MIN_SHIFT, -20, -1, 0, 1, 7, MAX_SHIFT] {
+                    assert_eq!(
+                        multiply_by_quantized_multiplier(a, b, shift),
+                        reference::multiply_by_quantized_multiplier(a, b, shift),
+                        "{a} {b} {shift}"
+                    );
+                }
+            }
+        }
+        let mut state = 0x9E37_79B9_7F4A_7C15u64;
+        for _ in 0..200_000 {
+            state ^= state << 13;
+            state ^= state >> 7;
+            state ^= state << 17;
+            let (x, m) = (state as i32, (state >> 32) as i32);
+            let shift = (state >> 58) as i32 - 31;
+            assert_eq!(
+                multiply_by_quantized_multiplier(x, m, shift),
+                reference::multiply_by_quantized_multiplier(x, m, shift)
+            );
+        }
+    }
+
+    #[cfg(feature = "std")]
+    #[test]
+    fn quantized_multiplier_round_trips() {
+        for &real in &[1e-6, 0.0012, 0.25, 0.5, 0.75, 0.999_999_999_9, 1.0, 3.7, 1234.5] {
+            let (m, s) = quantize_multiplier(real);
+            assert!((1 << 30..=i32::MAX).contains(&m), "{real}: {m}");
+            let back = m as f64 * 2f64.powi(s - 31);
+            assert!((back / real - 1.0).abs() < 1e-9, "{real} -> {back}");
+        }
+        assert_eq!(quantize_multiplier(0.0), (0, 0));
+        assert_eq!(quantize_multiplier(f64::NAN), (0, 0));
+    }
+}
