@@ -1,1 +1,54 @@
-fn main() {}
+//! One inference and one rasterization on the host, with the spec's MAC count
+//! so that criterion's time converts to MACs per second:
+//! `cargo bench -p eomap --bench inference`.
+
+use criterion::{criterion_group, criterion_main, Criterion, Throughput};
+use eomap::geometry::{Point, HISTORY_LEN};
+use eomap::scene::{AgentClass, Lane, Pose, Track};
+use eomap::{arch, blob::random_blob, Eom, Model, Raster, Scene, Weights, Workspace};
+use std::hint::black_box;
+
+fn scene() -> Scene {
+    let mut scene = Scene::new(4.6, 1.9);
+    for k in 0..HISTORY_LEN {
+        scene.ego.push(Some(Pose::new(-0.8 * (HISTORY_LEN - 1 - k) as f32, 0.0, 0.0)));
+    }
+    for lane in 0..4 {
+        let y = -5.25 + 3.5 * lane as f32;
+        scene.push_lane(Lane::new(&[Point::new(-10.0, y), Point::new(40.0, y)], 3.5).unwrap()).unwrap();
+    }
+    for i in 0..20 {
+        let mut car = Track::new(AgentClass::Vehicle, 4.5, 1.9);
+        for k in 0..HISTORY_LEN {
+            car.push(Some(Pose::new(35.0 - 2.5 * i as f32 - 0.8 * k as f32, -5.25 + 3.5 * (i % 4) as f32, 0.0)));
+        }
+        scene.push_agent(car).unwrap();
+    }
+    scene
+}
+
+fn bench(c: &mut Criterion) {
+    let blob = random_blob(1);
+    let model = Model::new(Weights::parse(&blob).unwrap());
+    let scene = scene();
+    let mut raster = Raster::new();
+    raster.draw(&scene).unwrap();
+    let mut ws = Box::new(Workspace::new());
+    let mut eom = Eom::free();
+
+    let mut group = c.benchmark_group("kernel");
+    group.throughput(Throughput::Elements(arch::MACS as u64));
+    group.bench_function("predict (elements = MACs)", |b| {
+        b.iter(|| model.predict(black_box(&raster), &mut ws, &mut eom).unwrap())
+    });
+    group.throughput(Throughput::Elements(1));
+    group.bench_function("rasterize 20 agents, 4 lanes", |b| b.iter(|| raster.draw(black_box(&scene)).unwrap()));
+    group.finish();
+}
+
+criterion_group! {
+    name = benches;
+    config = Criterion::default().sample_size(30);
+    targets = bench
+}
+criterion_main!(benches);

@@ -1,0 +1,88 @@
+//! The blob parser refuses every kind of damage with its own error.
+
+use eomap::blob::{self, encode_for, random_blob, Weights, HEADER_BYTES, RECORD_BYTES, VERSION};
+use eomap::{arch, Error};
+
+#[test]
+fn a_random_blob_parses() {
+    let bytes = random_blob(7);
+    let weights = Weights::parse(&bytes).expect("valid");
+    assert_eq!(weights.layers().len(), arch::LAYER_COUNT);
+    // Zero-copy: the conv weights are a view into the caller's bytes.
+    let w = weights.layer(0).unwrap().sections[0];
+    let range = bytes.as_ptr_range();
+    assert!(range.contains(&w.as_ptr()));
+}
+
+#[test]
+fn every_truncation_is_refused() {
+    let bytes = random_blob(1);
+    for len in 0..bytes.len() {
+        let err = Weights::parse(&bytes[..len]).unwrap_err();
+        assert!(matches!(err, Error::Truncated), "len {len}: {err:?}");
+    }
+    let mut longer = bytes.clone();
+    longer.push(0);
+    assert_eq!(Weights::parse(&longer).unwrap_err(), Error::TrailingBytes);
+}
+
+#[test]
+fn every_flipped_byte_is_refused() {
+    let bytes = random_blob(2);
+    for at in 0..bytes.len() {
+        let mut bad = bytes.clone();
+        bad[at] ^= 0x20;
+        let err = Weights::parse(&bad).unwrap_err();
+        let expected_ok = match at {
+            0..=3 => err == Error::BadMagic,
+            4..=5 => matches!(err, Error::UnsupportedVersion(_)),
+            8..=11 => matches!(err, Error::Truncated | Error::TrailingBytes),
+            _ => err == Error::Checksum,
+        };
+        assert!(expected_ok, "byte {at}: {err:?}");
+    }
+}
+
+#[test]
+fn wrong_version_and_architecture_have_their_own_errors() {
+    // Re-encode the records of a valid blob with another version and hash.
+    let bytes = random_blob(3);
+    let weights = Weights::parse(&bytes).unwrap();
+    let layers: Vec<blob::LayerParams> = weights
+        .layers()
+        .iter()
+        .map(|r| blob::LayerParams {
+            input_zero_point: r.input_zero_point,
+            second_zero_point: r.second_zero_point,
+            output_zero_point: r.output_zero_point,
+            requant: r.requant,
+            input_scale: r.input_scale,
+            output_scale: r.output_scale,
+            sections: r.sections.map(|s| s.to_vec()),
+        })
+        .collect();
+    assert_eq!(encode_for(&layers, VERSION, arch::ARCH_HASH), bytes, "the writer round-trips");
+    assert_eq!(Weights::parse(&encode_for(&layers, VERSION + 1, arch::ARCH_HASH)).unwrap_err(), Error::UnsupportedVersion(VERSION + 1));
+    assert_eq!(Weights::parse(&encode_for(&layers, VERSION, arch::ARCH_HASH ^ 1)).unwrap_err(), Error::ArchitectureMismatch);
+
+    // A record that breaks a rule of the format, with a valid checksum, names its layer.
+    let mut bad = layers.clone();
+    bad[3].sections[0].pop();
+    assert_eq!(Weights::parse(&blob::encode(&bad)).unwrap_err(), Error::BadLayer { layer: 3 });
+    let mut bad = layers.clone();
+    bad[2].output_zero_point += 1; // a max-pool must keep its input's zero point
+    assert!(matches!(Weights::parse(&blob::encode(&bad)).unwrap_err(), Error::BadLayer { layer: 2 | 3 }));
+    let mut bad = layers.clone();
+    bad[0].requant[0].1 = 99;
+    bad[0].sections[2][4] = 99; // shift of channel 0 out of range
+    assert_eq!(Weights::parse(&blob::encode(&bad)).unwrap_err(), Error::BadLayer { layer: 0 });
+    let mut bad = layers;
+    bad[24].sections[3][0] = 250; // past T in U5F3
+    assert_eq!(Weights::parse(&blob::encode(&bad)).unwrap_err(), Error::BadLayer { layer: 24 });
+}
+
+#[test]
+fn layout_constants_match_the_docs() {
+    assert_eq!(HEADER_BYTES, 20);
+    assert_eq!(RECORD_BYTES, 88);
+}

@@ -1,0 +1,237 @@
+//! Every fast op against its plain reference, on random shapes and values.
+
+use eomap::ops::{add, attention, conv, head, pool, upsample};
+use eomap::quant::quantize_multiplier;
+use fixed::types::U5F3;
+use rand::rngs::SmallRng;
+use rand::{Rng, SeedableRng};
+
+fn bytes_i8(rng: &mut SmallRng, n: usize) -> Vec<i8> {
+    (0..n).map(|_| rng.random::<i8>()).collect()
+}
+
+fn requant_bytes(rng: &mut SmallRng, channels: usize, fan_in: usize) -> Vec<u8> {
+    (0..channels)
+        .flat_map(|_| {
+            let real = rng.random_range(0.2..3.0) / (fan_in as f64 * 40.0);
+            let (m, s) = quantize_multiplier(real);
+            [m.to_le_bytes(), s.to_le_bytes()].concat()
+        })
+        .collect()
+}
+
+#[test]
+fn conv_fast_equals_reference() {
+    let mut rng = SmallRng::seed_from_u64(1);
+    for case in 0..60 {
+        let size = [1, 2, 3, 5, 8, 16, 17, 32][rng.random_range(0..8)];
+        let kernel = if rng.random_bool(0.2) { 1 } else { 3 };
+        let dilation = [1, 1, 2, 4, 8][rng.random_range(0..5)];
+        let parts: Vec<usize> = if rng.random_bool(0.3) {
+            vec![rng.random_range(1..6), rng.random_range(1..6)]
+        } else {
+            vec![rng.random_range(1..9)]
+        };
+        let in_channels: usize = parts.iter().sum();
+        let out_channels = rng.random_range(1..7);
+        let cells = size * size;
+        let inputs: Vec<Vec<i8>> = parts.iter().map(|&c| bytes_i8(&mut rng, c * cells)).collect();
+        let weights: Vec<u8> = (0..out_channels * in_channels * kernel * kernel).map(|_| rng.random()).collect();
+        let bias: Vec<u8> = (0..out_channels).flat_map(|_| rng.random_range(-30_000i32..30_000).to_le_bytes()).collect();
+        let requant = requant_bytes(&mut rng, out_channels, in_channels * kernel * kernel);
+        let p = conv::Conv {
+            in_channels,
+            out_channels,
+            size,
+            kernel,
+            dilation,
+            input_zero_point: rng.random_range(-128..=127),
+            output_zero_point: rng.random_range(-128..=127),
+            relu: rng.random_bool(0.5),
+            weights: &weights,
+            bias: &bias,
+            requant: &requant,
+        };
+        let refs: Vec<&[i8]> = inputs.iter().map(Vec::as_slice).collect();
+        let mut fast = vec![0i8; out_channels * cells];
+        let mut slow = vec![1i8; out_channels * cells];
+        conv::conv2d(&p, &refs, &mut fast).unwrap();
+        conv::conv2d_reference(&p, &refs, &mut slow).unwrap();
+        assert_eq!(fast, slow, "case {case}: {size} k{kernel} d{dilation} {parts:?}->{out_channels}");
+        // Two inputs are their concatenation.
+        let joined: Vec<i8> = inputs.concat();
+        let mut concat = vec![0i8; out_channels * cells];
+        conv::conv2d_reference(&p, &[&joined], &mut concat).unwrap();
+        assert_eq!(fast, concat);
+        // Outputs are not all clamped: the test is not vacuous.
+        if case == 0 {
+            assert!(fast.iter().any(|&v| v != fast[0]));
+        }
+    }
+}
+
+#[test]
+fn conv_rejects_wrong_shapes() {
+    let w = [0u8; 9];
+    let b = [0u8; 4];
+    let r = [0u8; 8];
+    let p = conv::Conv {
+        in_channels: 1,
+        out_channels: 1,
+        size: 4,
+        kernel: 3,
+        dilation: 1,
+        input_zero_point: 0,
+        output_zero_point: 0,
+        relu: false,
+        weights: &w,
+        bias: &b,
+        requant: &r,
+    };
+    let mut out = [0i8; 16];
+    assert_eq!(conv::conv2d(&p, &[&[0i8; 15]], &mut out), Err(eomap::Error::Shape));
+    assert_eq!(conv::conv2d(&p, &[&[0i8; 16]], &mut out[..8]), Err(eomap::Error::Shape));
+    let big = conv::Conv { size: 65, ..p };
+    let mut out = vec![0i8; 65 * 65];
+    assert_eq!(conv::conv2d(&big, &[&vec![0i8; 65 * 65]], &mut out), Err(eomap::Error::Shape));
+}
+
+#[test]
+fn pool_and_upsample_fast_equal_reference() {
+    let mut rng = SmallRng::seed_from_u64(2);
+    for _ in 0..50 {
+        let channels = rng.random_range(1..9);
+        let size = 2 * rng.random_range(1..33);
+        let input = bytes_i8(&mut rng, channels * size * size);
+        let mut fast = vec![0i8; input.len() / 4];
+        let mut slow = vec![1i8; input.len() / 4];
+        pool::max_pool_2x2(channels, size, &input, &mut fast).unwrap();
+        pool::max_pool_2x2_reference(channels, size, &input, &mut slow).unwrap();
+        assert_eq!(fast, slow);
+
+        let mut fast = vec![0i8; input.len() * 4];
+        let mut slow = vec![1i8; input.len() * 4];
+        upsample::upsample_2x(channels, size, &input, &mut fast).unwrap();
+        upsample::upsample_2x_reference(channels, size, &input, &mut slow).unwrap();
+        assert_eq!(fast, slow);
+    }
+    assert!(pool::max_pool_2x2(1, 3, &[0; 9], &mut [0; 2]).is_err());
+}
+
+#[test]
+fn add_fast_equals_reference() {
+    let mut rng = SmallRng::seed_from_u64(3);
+    for _ in 0..200 {
+        let (sa, sb, so) = (rng.random_range(0.001..0.2), rng.random_range(0.001..0.2), rng.random_range(0.001..0.4));
+        let max = f64::max(sa, sb);
+        let p = add::Add {
+            a_zero_point: rng.random_range(-128..=127),
+            b_zero_point: rng.random_range(-128..=127),
+            out_zero_point: rng.random_range(-128..=127),
+            a_requant: quantize_multiplier(sa / (2.0 * max)),
+            b_requant: quantize_multiplier(sb / (2.0 * max)),
+            out_requant: quantize_multiplier(2.0 * max / ((1 << add::LEFT_SHIFT) as f64 * so)),
+        };
+        let a = bytes_i8(&mut rng, 300);
+        let b = bytes_i8(&mut rng, 300);
+        let (mut fast, mut slow) = (vec![0i8; 300], vec![1i8; 300]);
+        add::add(&p, &a, &b, &mut fast).unwrap();
+        add::add_reference(&p, &a, &b, &mut slow).unwrap();
+        assert_eq!(fast, slow);
+        // And both are the real sum to within one output step.
+        for i in 0..300 {
+            let real = sa * (a[i] as f64 - p.a_zero_point as f64) + sb * (b[i] as f64 - p.b_zero_point as f64);
+            let q = (real / so).round() + p.out_zero_point as f64;
+            if (-127.0..=126.0).contains(&q) {
+                assert!((fast[i] as f64 - q).abs() <= 1.0, "{} vs {q}", fast[i]);
+            }
+        }
+    }
+}
+
+#[test]
+fn softmax_is_within_its_documented_bound() {
+    let mut rng = SmallRng::seed_from_u64(4);
+    let step = 1.0 / 64.0;
+    let table: Vec<u8> = attention::exp_table(step, 1024).iter().flat_map(|e| e.to_le_bytes()).collect();
+    for case in 0..100 {
+        let channels = rng.random_range(1..9);
+        let positions = [1, 7, 256, 1024, 4096][case % 5];
+        // From flat (all logits near equal: the case that overflows TFLite Micro) to peaked.
+        let logit_scale = [1e-7, 1e-4, 1e-3, 0.01][rng.random_range(0..4)];
+        let p = attention::Softmax {
+            channels,
+            positions,
+            key_zero_point: rng.random_range(-20..20),
+            query_zero_point: rng.random_range(-20..20),
+            index_requant: quantize_multiplier(logit_scale / step),
+            table: &table,
+        };
+        let key = bytes_i8(&mut rng, channels * positions);
+        let query = bytes_i8(&mut rng, channels * positions);
+        let mut logits = vec![0i32; positions];
+        let mut weights = vec![0u16; positions];
+        attention::softmax(&p, &key, &query, &mut logits, &mut weights).unwrap();
+        let exact = attention::softmax_reference_f64(&p, logit_scale, &key, &query);
+        for (i, (&w, &e)) in weights.iter().zip(&exact).enumerate() {
+            let w = w as f64 / 32768.0;
+            assert!((w - e).abs() <= 0.02 * e + 4.0 / 32768.0, "case {case} pos {i}: {w} vs {e}");
+        }
+        let total: f64 = weights.iter().map(|&w| w as f64 / 32768.0).sum();
+        assert!((total - 1.0).abs() < 0.01 + positions as f64 / 65536.0, "{total}");
+    }
+}
+
+#[test]
+fn gate_fast_equals_reference_and_real_value() {
+    let mut rng = SmallRng::seed_from_u64(5);
+    for _ in 0..100 {
+        let (sf, so) = (rng.random_range(0.01..0.1), rng.random_range(0.02..0.2));
+        let p = attention::Gate {
+            zero_point: rng.random_range(-128..=0),
+            out_zero_point: rng.random_range(-128..=0),
+            requant: quantize_multiplier(sf / (32768.0 * so)),
+        };
+        let positions = 64;
+        let features = bytes_i8(&mut rng, 5 * positions);
+        let weights: Vec<u16> = (0..positions).map(|_| rng.random_range(0..=32768)).collect();
+        let (mut fast, mut slow) = (vec![0i8; features.len()], vec![1i8; features.len()]);
+        attention::gate(&p, &features, &weights, &mut fast).unwrap();
+        attention::gate_reference(&p, &features, &weights, &mut slow).unwrap();
+        assert_eq!(fast, slow);
+        for i in 0..features.len() {
+            let w = weights[i % positions] as f64 / 32768.0;
+            let real = sf * (features[i] as f64 - p.zero_point as f64) * (1.0 + w);
+            let q = ((real / so).round() + p.out_zero_point as f64).clamp(-128.0, 127.0);
+            assert!((fast[i] as f64 - q).abs() <= 1.0);
+        }
+    }
+}
+
+#[test]
+fn head_fast_equals_reference() {
+    let mut rng = SmallRng::seed_from_u64(6);
+    for _ in 0..50 {
+        let in_channels = rng.random_range(1..12);
+        let cells = rng.random_range(1..300);
+        let weights: Vec<u8> = (0..in_channels).map(|_| rng.random()).collect();
+        let bias = rng.random_range(-5000i32..5000).to_le_bytes();
+        let requant = requant_bytes(&mut rng, 1, in_channels);
+        let table: Vec<u8> = (0..256).map(|i| (i * 240 / 255) as u8).collect();
+        let p = head::Head {
+            in_channels,
+            input_zero_point: rng.random_range(-128..=127),
+            output_zero_point: rng.random_range(-128..=127),
+            weights: &weights,
+            bias: &bias,
+            requant: &requant,
+            table: &table,
+        };
+        let input = bytes_i8(&mut rng, in_channels * cells);
+        let mut fast = vec![U5F3::ZERO; cells];
+        let mut slow = vec![U5F3::MAX; cells];
+        head::head(&p, &input, &mut fast).unwrap();
+        head::head_reference(&p, &input, &mut slow).unwrap();
+        assert_eq!(fast, slow);
+    }
+}
