@@ -11,16 +11,24 @@ use std::hint::black_box;
 fn scene() -> Scene {
     let mut scene = Scene::new(4.6, 1.9);
     for k in 0..HISTORY_LEN {
-        scene.ego.push(Some(Pose::new(-0.8 * (HISTORY_LEN - 1 - k) as f32, 0.0, 0.0)));
+        scene
+            .ego
+            .push(Some(Pose::new(-0.8 * (HISTORY_LEN - 1 - k) as f32, 0.0, 0.0)));
     }
     for lane in 0..4 {
         let y = -5.25 + 3.5 * lane as f32;
-        scene.push_lane(Lane::new(&[Point::new(-10.0, y), Point::new(40.0, y)], 3.5).unwrap()).unwrap();
+        scene
+            .push_lane(Lane::new(&[Point::new(-10.0, y), Point::new(40.0, y)], 3.5).unwrap())
+            .unwrap();
     }
     for i in 0..20 {
         let mut car = Track::new(AgentClass::Vehicle, 4.5, 1.9);
         for k in 0..HISTORY_LEN {
-            car.push(Some(Pose::new(35.0 - 2.5 * i as f32 - 0.8 * k as f32, -5.25 + 3.5 * (i % 4) as f32, 0.0)));
+            car.push(Some(Pose::new(
+                35.0 - 2.5 * i as f32 - 0.8 * k as f32,
+                -5.25 + 3.5 * (i % 4) as f32,
+                0.0,
+            )));
         }
         scene.push_agent(car).unwrap();
     }
@@ -42,7 +50,9 @@ fn bench(c: &mut Criterion) {
         b.iter(|| model.predict(black_box(&raster), &mut ws, &mut eom).unwrap())
     });
     group.throughput(Throughput::Elements(1));
-    group.bench_function("rasterize 20 agents, 4 lanes", |b| b.iter(|| raster.draw(black_box(&scene)).unwrap()));
+    group.bench_function("rasterize 20 agents, 4 lanes", |b| {
+        b.iter(|| raster.draw(black_box(&scene)).unwrap())
+    });
     group.finish();
 }
 

@@ -114,12 +114,47 @@ pub struct Layer {
 }
 
 impl Layer {
-    const fn new(kind: LayerKind, name: &'static str, inputs: [u8; 2], in_channels: usize, out_channels: usize, size: usize) -> Self {
-        Self { kind, name, inputs, in_channels, out_channels, size, kernel: 0, dilation: 0, relu: false }
+    const fn new(
+        kind: LayerKind,
+        name: &'static str,
+        inputs: [u8; 2],
+        in_channels: usize,
+        out_channels: usize,
+        size: usize,
+    ) -> Self {
+        Self {
+            kind,
+            name,
+            inputs,
+            in_channels,
+            out_channels,
+            size,
+            kernel: 0,
+            dilation: 0,
+            relu: false,
+        }
     }
 
-    const fn conv(name: &'static str, inputs: [u8; 2], in_channels: usize, out_channels: usize, size: usize, dilation: usize, relu: bool) -> Self {
-        Self { kind: LayerKind::Conv, name, inputs, in_channels, out_channels, size, kernel: 3, dilation, relu }
+    const fn conv(
+        name: &'static str,
+        inputs: [u8; 2],
+        in_channels: usize,
+        out_channels: usize,
+        size: usize,
+        dilation: usize,
+        relu: bool,
+    ) -> Self {
+        Self {
+            kind: LayerKind::Conv,
+            name,
+            inputs,
+            in_channels,
+            out_channels,
+            size,
+            kernel: 3,
+            dilation,
+            relu,
+        }
     }
 
     /// Weights of a convolution (`out · in · k · k`), else 0.
@@ -195,7 +230,17 @@ impl ArchSpec {
             /* 22 */ Layer::conv("dec1a", [1, 21], w1 + w2, w1, g1, 1, true),
             /* 23 */ Layer::conv("dec1b", [22, NONE], w1, w1, g1, 1, true),
             /* 24 */
-            Layer { kind: Head, name: "head", inputs: [23, NONE], in_channels: w1, out_channels: 1, size: g1, kernel: 1, dilation: 1, relu: false },
+            Layer {
+                kind: Head,
+                name: "head",
+                inputs: [23, NONE],
+                in_channels: w1,
+                out_channels: 1,
+                size: g1,
+                kernel: 1,
+                dilation: 1,
+                relu: false,
+            },
         ]
     }
 
@@ -279,8 +324,13 @@ pub const ATTENTION_POSITIONS: usize = LAYERS[SOFTMAX_LAYER].size * LAYERS[SOFTM
 // The contract's budget, checked at compile time.
 const _: () = assert!(MACS <= 40_000_000, "over the MAC budget");
 const _: () = assert!(PARAMETERS <= 200_000, "over the parameter budget");
-const _: () = assert!(ARENA_BYTES + 6 * ATTENTION_POSITIONS <= 192 * 1024, "over the RAM budget");
+const _: () = assert!(
+    ARENA_BYTES + 6 * ATTENTION_POSITIONS <= 192 * 1024,
+    "over the RAM budget"
+);
 const _: () = assert!(CELLS == GRID * GRID);
+// The memory plan is within 1.1x of the least any plan can use.
+const _: () = assert!(ARENA_BYTES * 10 <= PEAK_LIVE_BYTES * 11, "memory plan too loose");
 
 /// The last layer that reads the output of `layer` (itself when none does).
 pub const fn last_use(layer: usize) -> usize {
@@ -406,14 +456,6 @@ pub const ARENA_BYTES: usize = {
 #[cfg(test)]
 mod tests {
     use super::*;
-
-    #[test]
-    fn shipped_network_fits_the_budget() {
-        assert!(MACS <= 40_000_000, "{MACS}");
-        assert!(PARAMETERS <= 200_000, "{PARAMETERS}");
-        // The plan is within 1.1x of the least any plan can use.
-        assert!(ARENA_BYTES * 10 <= PEAK_LIVE_BYTES * 11, "{ARENA_BYTES} vs {PEAK_LIVE_BYTES}");
-    }
 
     #[test]
     fn inputs_come_first_and_shapes_chain() {

@@ -74,7 +74,9 @@ const CRC_TABLE: [u32; 256] = {
 
 /// CRC-32 (IEEE 802.3, as zlib and PNG) of a byte stream.
 pub fn crc32(bytes: impl IntoIterator<Item = u8>) -> u32 {
-    !bytes.into_iter().fold(!0u32, |c, b| CRC_TABLE[((c ^ b as u32) & 0xFF) as usize] ^ (c >> 8))
+    !bytes
+        .into_iter()
+        .fold(!0u32, |c, b| CRC_TABLE[((c ^ b as u32) & 0xFF) as usize] ^ (c >> 8))
 }
 
 fn u16_at(bytes: &[u8], at: usize) -> Option<u16> {
@@ -267,7 +269,9 @@ fn consistent(index: usize, r: &LayerRecord<'_>, records: &[LayerRecord<'_>]) ->
             s0.len() % 4 == 0
                 && (1..=attention::MAX_TABLE_LEN).contains(&entries)
                 && u32_at(s0, 0) == Some(attention::TABLE_ONE)
-                && s0.chunks_exact(4).all(|e| u32_at(e, 0).is_some_and(|v| v <= attention::TABLE_ONE))
+                && s0
+                    .chunks_exact(4)
+                    .all(|e| u32_at(e, 0).is_some_and(|v| v <= attention::TABLE_ONE))
                 && s1.is_empty()
                 && s2.is_empty()
                 && s3.is_empty()
@@ -408,7 +412,11 @@ mod writer {
         let mut layers = Vec::new();
         for (index, l) in LAYERS.iter().enumerate() {
             let zin = zp_of(l.inputs[0], &zp_out);
-            let z2 = if l.inputs[1] == NONE { zin } else { zp_of(l.inputs[1], &zp_out) };
+            let z2 = if l.inputs[1] == NONE {
+                zin
+            } else {
+                zp_of(l.inputs[1], &zp_out)
+            };
             let mut p = LayerParams {
                 input_zero_point: zin,
                 second_zero_point: z2,
@@ -418,10 +426,17 @@ mod writer {
             };
             let fan_in = (l.in_channels * l.kernel * l.kernel).max(1) as f64;
             let per_channel = |p: &mut LayerParams, next: &mut dyn FnMut() -> u64, out: usize, count: usize| {
-                p.sections[0] = (0..count).map(|_| (next() % 255) as u8 ^ 0x80).map(|b| b.max(1)).collect();
-                p.sections[1] = (0..out).flat_map(|_| ((next() % 2001) as i32 - 1000).to_le_bytes()).collect();
+                p.sections[0] = (0..count)
+                    .map(|_| (next() % 255) as u8 ^ 0x80)
+                    .map(|b| b.max(1))
+                    .collect();
+                p.sections[1] = (0..out)
+                    .flat_map(|_| ((next() % 2001) as i32 - 1000).to_le_bytes())
+                    .collect();
                 let (m, s) = quantize_multiplier(1.0 / (fan_in.sqrt() * 60.0 * (1.0 + (next() % 100) as f64 / 100.0)));
-                p.sections[2] = (0..out).flat_map(|_| [m.to_le_bytes(), s.to_le_bytes()].concat()).collect();
+                p.sections[2] = (0..out)
+                    .flat_map(|_| [m.to_le_bytes(), s.to_le_bytes()].concat())
+                    .collect();
             };
             match l.kind {
                 LayerKind::Conv => {
@@ -431,11 +446,18 @@ mod writer {
                 LayerKind::MaxPool | LayerKind::Upsample => p.output_zero_point = zin,
                 LayerKind::Add => {
                     p.output_zero_point = -128;
-                    p.requant = [quantize_multiplier(0.5), quantize_multiplier(0.5), quantize_multiplier(1.0 / (1 << 19) as f64)];
+                    p.requant = [
+                        quantize_multiplier(0.5),
+                        quantize_multiplier(0.5),
+                        quantize_multiplier(1.0 / (1 << 19) as f64),
+                    ];
                 }
                 LayerKind::Softmax => {
                     p.requant[0] = quantize_multiplier(0.01 * 64.0);
-                    p.sections[0] = attention::exp_table(1.0 / 64.0, 1024).iter().flat_map(|e| e.to_le_bytes()).collect();
+                    p.sections[0] = attention::exp_table(1.0 / 64.0, 1024)
+                        .iter()
+                        .flat_map(|e| e.to_le_bytes())
+                        .collect();
                 }
                 LayerKind::Gate => {
                     p.output_zero_point = -128;

@@ -80,14 +80,23 @@ impl Eom {
     /// a vehicle may be there by the time the ego is, less the margin. Cells
     /// outside the region cannot be judged and are skipped. The answer is the
     /// earliest such step, and its first cell in row-major order.
-    pub fn first_conflict(&self, trajectory: &[Pose], length: f32, width: f32, margin_steps: u8) -> Result<Verdict, Error> {
+    pub fn first_conflict(
+        &self,
+        trajectory: &[Pose],
+        length: f32,
+        width: f32,
+        margin_steps: u8,
+    ) -> Result<Verdict, Error> {
         if !(length.is_finite() && width.is_finite()) {
             return Err(Error::NonFinite);
         }
         if length <= 0.0 || width <= 0.0 {
             return Err(Error::DegenerateShape);
         }
-        if trajectory.iter().any(|p| !(p.x.is_finite() && p.y.is_finite() && p.heading.is_finite())) {
+        if trajectory
+            .iter()
+            .any(|p| !(p.x.is_finite() && p.y.is_finite() && p.heading.is_finite()))
+        {
             return Err(Error::NonFinite);
         }
         let cells = self.cells();
@@ -136,7 +145,14 @@ impl defmt::Format for Verdict {
         match self {
             Verdict::Clear => defmt::write!(f, "Clear"),
             Verdict::Conflict { step, cell, earliest } => {
-                defmt::write!(f, "Conflict at step {=u8} cell ({=u8}, {=u8}), earliest {=u8}/8", step, cell.row, cell.col, earliest.to_bits())
+                defmt::write!(
+                    f,
+                    "Conflict at step {=u8} cell ({=u8}, {=u8}), earliest {=u8}/8",
+                    step,
+                    cell.row,
+                    cell.col,
+                    earliest.to_bits()
+                )
             }
         }
     }
@@ -171,7 +187,10 @@ mod tests {
         // The ego at 10 m/s reaches 20 m at step 20: later than 12, conflict.
         let fast: [Pose; 30] = core::array::from_fn(|k| Pose::new(k as f32, 0.0, 0.0));
         let verdict = eom.first_conflict(&fast, 4.5, 1.9, 0).unwrap();
-        assert!(matches!(verdict, Verdict::Conflict { cell: c, .. } if c == cell), "{verdict:?}");
+        assert!(
+            matches!(verdict, Verdict::Conflict { cell: c, .. } if c == cell),
+            "{verdict:?}"
+        );
         // Staying put is clear; so is a trajectory that passes 20 m before step 12 minus the margin.
         let stay = [Pose::default(); 30];
         assert_eq!(eom.first_conflict(&stay, 4.5, 1.9, 2).unwrap(), Verdict::Clear);

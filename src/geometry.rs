@@ -125,6 +125,18 @@ pub fn in_region(p: Point) -> bool {
     p.x < AHEAD_M && p.x >= -BEHIND_M && p.y <= SIDE_M && p.y > -SIDE_M
 }
 
+/// Square root to f32 precision on every target: micromath's fast estimate
+/// (a few per cent off) refined by three Newton steps, in plain f32 arithmetic.
+pub fn sqrt(x: f32) -> f32 {
+    if x <= 0.0 || !x.is_finite() {
+        return if x == 0.0 { 0.0 } else { x.max(0.0) };
+    }
+    let mut s = micromath::F32Ext::sqrt(x);
+    s = 0.5 * (s + x / s);
+    s = 0.5 * (s + x / s);
+    0.5 * (s + x / s)
+}
+
 /// Inclusive range of cell indices along one axis overlapped by `[lo, hi]` in
 /// fractional cell units, clipped to the grid; `None` when it misses the grid.
 pub(crate) fn index_span(lo: f32, hi: f32) -> Option<(usize, usize)> {
@@ -163,6 +175,16 @@ mod tests {
                 assert_eq!(cell_of(cell.centre()), Some(cell));
             }
         }
+    }
+
+    #[test]
+    fn sqrt_is_accurate() {
+        for &x in &[1e-6f32, 0.5, 2.0, 2500.0, 1e6] {
+            let s = sqrt(x);
+            assert!((s * s / x - 1.0).abs() < 1e-6, "{x}: {s}");
+        }
+        assert_eq!(sqrt(0.0), 0.0);
+        assert_eq!(sqrt(-1.0), 0.0);
     }
 
     #[test]

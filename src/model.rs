@@ -77,7 +77,11 @@ fn range_of(layer: usize) -> (usize, usize) {
 
 /// Splits the arena into the output region and (shared) input regions,
 /// which the plan guarantees are disjoint.
-fn split<'w>(arena: &'w mut [i8], out: (usize, usize), inputs: [(usize, usize); 2]) -> Result<(&'w mut [i8], [&'w [i8]; 2]), Error> {
+fn split<'w>(
+    arena: &'w mut [i8],
+    out: (usize, usize),
+    inputs: [(usize, usize); 2],
+) -> Result<(&'w mut [i8], [&'w [i8]; 2]), Error> {
     let (left, rest) = arena.split_at_mut_checked(out.0).ok_or(Error::Shape)?;
     let (output, right) = rest.split_at_mut_checked(out.1 - out.0).ok_or(Error::Shape)?;
     let (left, right): (&[i8], &[i8]) = (left, right);
@@ -140,7 +144,11 @@ impl<'a> Model<'a> {
             match layer.kind {
                 LayerKind::Conv => {
                     let parts = [a, b];
-                    let parts = if layer.inputs[1] == NONE { &parts[..1] } else { &parts[..] };
+                    let parts = if layer.inputs[1] == NONE {
+                        &parts[..1]
+                    } else {
+                        &parts[..]
+                    };
                     conv::conv2d(&conv_params(layer, record), parts, output)?;
                 }
                 LayerKind::MaxPool => pool::max_pool_2x2(layer.in_channels, from, a, output)?,

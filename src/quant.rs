@@ -96,7 +96,7 @@ pub mod reference {
 /// ones at the largest representable shift.
 #[cfg(feature = "std")]
 pub fn quantize_multiplier(real: f64) -> (i32, i32) {
-    if !(real > 0.0) || !real.is_finite() {
+    if real.is_nan() || real <= 0.0 || !real.is_finite() {
         return (0, 0);
     }
     let mut shift = real.log2().floor() as i32 + 1;
@@ -144,7 +144,19 @@ mod tests {
 
     #[test]
     fn fast_equals_reference_on_edges_and_random_values() {
-        let edges = [i32::MIN, i32::MIN + 1, -(1 << 30), -3, -1, 0, 1, 3, 1 << 30, i32::MAX - 1, i32::MAX];
+        let edges = [
+            i32::MIN,
+            i32::MIN + 1,
+            -(1 << 30),
+            -3,
+            -1,
+            0,
+            1,
+            3,
+            1 << 30,
+            i32::MAX - 1,
+            i32::MAX,
+        ];
         for &a in &edges {
             for &b in &edges {
                 assert_eq!(

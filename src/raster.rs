@@ -11,11 +11,13 @@
 //!   them ([`polygon_cells`], [`lane_cells`]).
 //!
 //! All maths is `f32` through `micromath`, the same code on the host and on
-//! the Cortex-M7, so rasters are bit-exact across targets.
+//! the Cortex-M7, so rasters are bit-exact across targets. Its functions are
+//! called by path (`F32Ext::sin(x)`), never as methods: with the `std`
+//! feature on, a method call would silently pick std's (different) `sin`.
 
 use crate::geometry::{
-    cell_centre, col_of, in_region, index_span, row_of, Point, CELLS, CELL_M, FRAMES,
-    FRAME_INTENSITY, FRAME_STEPS_AGO, GRID,
+    cell_centre, col_of, in_region, index_span, row_of, Point, CELLS, CELL_M, FRAMES, FRAME_INTENSITY, FRAME_STEPS_AGO,
+    GRID,
 };
 use crate::scene::{AgentClass, Lane, Pose, Scene};
 use crate::Error;
@@ -83,9 +85,7 @@ impl Raster {
 
     /// One channel plane, row-major (empty if `channel` is out of range).
     pub fn plane(&self, channel: usize) -> &[i8] {
-        self.data
-            .get(channel * CELLS..(channel + 1) * CELLS)
-            .unwrap_or(&[])
+        self.data.get(channel * CELLS..(channel + 1) * CELLS).unwrap_or(&[])
     }
 
     /// Value at `(channel, row, col)`, or `None` outside.
@@ -162,7 +162,7 @@ fn set(plane: &mut [i8], index: usize, value: i8) {
 
 /// A unit-range value as int8 (`round(v·127)`), clamped.
 fn unit_to_i8(v: f32) -> i8 {
-    (v * 127.0).round().clamp(-127.0, 127.0) as i8
+    F32Ext::round(v * 127.0).clamp(-127.0, 127.0) as i8
 }
 
 /// Calls `f(index)` for every cell an oriented box overlaps (separating axes).
@@ -170,7 +170,7 @@ fn unit_to_i8(v: f32) -> i8 {
 /// The box is centred on `pose` with `length` along the heading and `width`
 /// across. Touching a cell only along its border does not count.
 pub fn box_cells(pose: Pose, length: f32, width: f32, mut f: impl FnMut(usize)) {
-    let (sin, cos) = (pose.heading.sin(), pose.heading.cos());
+    let (sin, cos) = (F32Ext::sin(pose.heading), F32Ext::cos(pose.heading));
     let (abs_sin, abs_cos) = (sin.abs(), cos.abs());
     let (half_l, half_w) = (0.5 * length, 0.5 * width);
     let half_cell = 0.5 * CELL_M;
@@ -255,7 +255,7 @@ pub fn lane_cells(lane: &Lane, mut f: impl FnMut(usize, f32, f32)) {
         if length_sq <= 0.0 || !length_sq.is_finite() {
             continue;
         }
-        let length = length_sq.sqrt();
+        let length = crate::geometry::sqrt(length_sq);
         let (cos, sin) = (dx / length, dy / length);
         let rows = index_span(
             row_of(a.x.max(b.x) + half_width) - 0.5,
@@ -335,8 +335,14 @@ mod tests {
         raster.draw(&scene).unwrap();
         let present = cell_of(Point::new(0.0, 0.5)).unwrap();
         let behind = cell_of(Point::new(-10.0 + 0.4, 0.5)).unwrap();
-        assert_eq!(raster.get(channel::EGO, present.row as usize, present.col as usize), Some(127));
-        assert_eq!(raster.get(channel::EGO, behind.row as usize, behind.col as usize), Some(89));
+        assert_eq!(
+            raster.get(channel::EGO, present.row as usize, present.col as usize),
+            Some(127)
+        );
+        assert_eq!(
+            raster.get(channel::EGO, behind.row as usize, behind.col as usize),
+            Some(89)
+        );
     }
 
     #[test]
@@ -365,7 +371,9 @@ mod tests {
         let before = raster.clone();
 
         let mut scene = ego_scene();
-        scene.push_crosswalk(Polygon::new(&[Point::new(0.0, 0.0), Point::new(1.0, 1.0)]).unwrap()).unwrap();
+        scene
+            .push_crosswalk(Polygon::new(&[Point::new(0.0, 0.0), Point::new(1.0, 1.0)]).unwrap())
+            .unwrap();
         assert_eq!(raster.draw(&scene), Err(Error::DegenerateShape));
 
         let mut scene = ego_scene();

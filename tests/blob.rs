@@ -61,24 +61,46 @@ fn wrong_version_and_architecture_have_their_own_errors() {
             sections: r.sections.map(|s| s.to_vec()),
         })
         .collect();
-    assert_eq!(encode_for(&layers, VERSION, arch::ARCH_HASH), bytes, "the writer round-trips");
-    assert_eq!(Weights::parse(&encode_for(&layers, VERSION + 1, arch::ARCH_HASH)).unwrap_err(), Error::UnsupportedVersion(VERSION + 1));
-    assert_eq!(Weights::parse(&encode_for(&layers, VERSION, arch::ARCH_HASH ^ 1)).unwrap_err(), Error::ArchitectureMismatch);
+    assert_eq!(
+        encode_for(&layers, VERSION, arch::ARCH_HASH),
+        bytes,
+        "the writer round-trips"
+    );
+    assert_eq!(
+        Weights::parse(&encode_for(&layers, VERSION + 1, arch::ARCH_HASH)).unwrap_err(),
+        Error::UnsupportedVersion(VERSION + 1)
+    );
+    assert_eq!(
+        Weights::parse(&encode_for(&layers, VERSION, arch::ARCH_HASH ^ 1)).unwrap_err(),
+        Error::ArchitectureMismatch
+    );
 
     // A record that breaks a rule of the format, with a valid checksum, names its layer.
     let mut bad = layers.clone();
     bad[3].sections[0].pop();
-    assert_eq!(Weights::parse(&blob::encode(&bad)).unwrap_err(), Error::BadLayer { layer: 3 });
+    assert_eq!(
+        Weights::parse(&blob::encode(&bad)).unwrap_err(),
+        Error::BadLayer { layer: 3 }
+    );
     let mut bad = layers.clone();
     bad[2].output_zero_point += 1; // a max-pool must keep its input's zero point
-    assert!(matches!(Weights::parse(&blob::encode(&bad)).unwrap_err(), Error::BadLayer { layer: 2 | 3 }));
+    assert!(matches!(
+        Weights::parse(&blob::encode(&bad)).unwrap_err(),
+        Error::BadLayer { layer: 2 | 3 }
+    ));
     let mut bad = layers.clone();
     bad[0].requant[0].1 = 99;
     bad[0].sections[2][4] = 99; // shift of channel 0 out of range
-    assert_eq!(Weights::parse(&blob::encode(&bad)).unwrap_err(), Error::BadLayer { layer: 0 });
+    assert_eq!(
+        Weights::parse(&blob::encode(&bad)).unwrap_err(),
+        Error::BadLayer { layer: 0 }
+    );
     let mut bad = layers;
     bad[24].sections[3][0] = 250; // past T in U5F3
-    assert_eq!(Weights::parse(&blob::encode(&bad)).unwrap_err(), Error::BadLayer { layer: 24 });
+    assert_eq!(
+        Weights::parse(&blob::encode(&bad)).unwrap_err(),
+        Error::BadLayer { layer: 24 }
+    );
 }
 
 #[test]

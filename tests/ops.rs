@@ -36,8 +36,12 @@ fn conv_fast_equals_reference() {
         let out_channels = rng.random_range(1..7);
         let cells = size * size;
         let inputs: Vec<Vec<i8>> = parts.iter().map(|&c| bytes_i8(&mut rng, c * cells)).collect();
-        let weights: Vec<u8> = (0..out_channels * in_channels * kernel * kernel).map(|_| rng.random()).collect();
-        let bias: Vec<u8> = (0..out_channels).flat_map(|_| rng.random_range(-30_000i32..30_000).to_le_bytes()).collect();
+        let weights: Vec<u8> = (0..out_channels * in_channels * kernel * kernel)
+            .map(|_| rng.random())
+            .collect();
+        let bias: Vec<u8> = (0..out_channels)
+            .flat_map(|_| rng.random_range(-30_000i32..30_000).to_le_bytes())
+            .collect();
         let requant = requant_bytes(&mut rng, out_channels, in_channels * kernel * kernel);
         let p = conv::Conv {
             in_channels,
@@ -57,7 +61,10 @@ fn conv_fast_equals_reference() {
         let mut slow = vec![1i8; out_channels * cells];
         conv::conv2d(&p, &refs, &mut fast).unwrap();
         conv::conv2d_reference(&p, &refs, &mut slow).unwrap();
-        assert_eq!(fast, slow, "case {case}: {size} k{kernel} d{dilation} {parts:?}->{out_channels}");
+        assert_eq!(
+            fast, slow,
+            "case {case}: {size} k{kernel} d{dilation} {parts:?}->{out_channels}"
+        );
         // Two inputs are their concatenation.
         let joined: Vec<i8> = inputs.concat();
         let mut concat = vec![0i8; out_channels * cells];
@@ -93,7 +100,10 @@ fn conv_rejects_wrong_shapes() {
     assert_eq!(conv::conv2d(&p, &[&[0i8; 16]], &mut out[..8]), Err(eomap::Error::Shape));
     let big = conv::Conv { size: 65, ..p };
     let mut out = vec![0i8; 65 * 65];
-    assert_eq!(conv::conv2d(&big, &[&vec![0i8; 65 * 65]], &mut out), Err(eomap::Error::Shape));
+    assert_eq!(
+        conv::conv2d(&big, &[&vec![0i8; 65 * 65]], &mut out),
+        Err(eomap::Error::Shape)
+    );
 }
 
 #[test]
@@ -122,7 +132,11 @@ fn pool_and_upsample_fast_equal_reference() {
 fn add_fast_equals_reference() {
     let mut rng = SmallRng::seed_from_u64(3);
     for _ in 0..200 {
-        let (sa, sb, so) = (rng.random_range(0.001..0.2), rng.random_range(0.001..0.2), rng.random_range(0.001..0.4));
+        let (sa, sb, so) = (
+            rng.random_range(0.001..0.2),
+            rng.random_range(0.001..0.2),
+            rng.random_range(0.001..0.4),
+        );
         let max = f64::max(sa, sb);
         let p = add::Add {
             a_zero_point: rng.random_range(-128..=127),
@@ -153,7 +167,10 @@ fn add_fast_equals_reference() {
 fn softmax_is_within_its_documented_bound() {
     let mut rng = SmallRng::seed_from_u64(4);
     let step = 1.0 / 64.0;
-    let table: Vec<u8> = attention::exp_table(step, 1024).iter().flat_map(|e| e.to_le_bytes()).collect();
+    let table: Vec<u8> = attention::exp_table(step, 1024)
+        .iter()
+        .flat_map(|e| e.to_le_bytes())
+        .collect();
     for case in 0..100 {
         let channels = rng.random_range(1..9);
         let positions = [1, 7, 256, 1024, 4096][case % 5];
@@ -175,7 +192,10 @@ fn softmax_is_within_its_documented_bound() {
         let exact = attention::softmax_reference_f64(&p, logit_scale, &key, &query);
         for (i, (&w, &e)) in weights.iter().zip(&exact).enumerate() {
             let w = w as f64 / 32768.0;
-            assert!((w - e).abs() <= 0.02 * e + 4.0 / 32768.0, "case {case} pos {i}: {w} vs {e}");
+            assert!(
+                (w - e).abs() <= 0.02 * e + 4.0 / 32768.0,
+                "case {case} pos {i}: {w} vs {e}"
+            );
         }
         let total: f64 = weights.iter().map(|&w| w as f64 / 32768.0).sum();
         assert!((total - 1.0).abs() < 0.01 + positions as f64 / 65536.0, "{total}");

@@ -36,8 +36,16 @@ fn check(a: &[i8], b: &[i8], out: &[i8]) -> Result<(), Error> {
 
 impl Add {
     fn one(&self, a: i8, b: i8) -> i8 {
-        let a = mbqm((a as i32 - self.a_zero_point) << LEFT_SHIFT, self.a_requant.0, self.a_requant.1);
-        let b = mbqm((b as i32 - self.b_zero_point) << LEFT_SHIFT, self.b_requant.0, self.b_requant.1);
+        let a = mbqm(
+            (a as i32 - self.a_zero_point) << LEFT_SHIFT,
+            self.a_requant.0,
+            self.a_requant.1,
+        );
+        let b = mbqm(
+            (b as i32 - self.b_zero_point) << LEFT_SHIFT,
+            self.b_requant.0,
+            self.b_requant.1,
+        );
         let sum = mbqm(a.saturating_add(b), self.out_requant.0, self.out_requant.1);
         sum.saturating_add(self.out_zero_point).clamp(-128, 127) as i8
     }

@@ -79,7 +79,13 @@ impl Softmax<'_> {
 /// Attention weights `W` (Q15, summing to about 2^15) from K and Q.
 ///
 /// `logits` is scratch of `positions` entries; `weights` receives `W`.
-pub fn softmax(p: &Softmax<'_>, key: &[i8], query: &[i8], logits: &mut [i32], weights: &mut [u16]) -> Result<(), Error> {
+pub fn softmax(
+    p: &Softmax<'_>,
+    key: &[i8],
+    query: &[i8],
+    logits: &mut [i32],
+    weights: &mut [u16],
+) -> Result<(), Error> {
     p.check(key, query, logits, weights)?;
     logits.fill(0);
     for (k_plane, q_plane) in key.chunks_exact(p.positions).zip(query.chunks_exact(p.positions)) {

@@ -75,7 +75,11 @@ pub fn conv2d(p: &Conv<'_>, inputs: &[&[i8]], out: &mut [i8]) -> Result<(), Erro
     let acc = &mut row_acc[..n];
 
     let per_output = p.in_channels * k * k;
-    for (co, (out_plane, w_co)) in out.chunks_exact_mut(cells).zip(p.weights.chunks_exact(per_output)).enumerate() {
+    for (co, (out_plane, w_co)) in out
+        .chunks_exact_mut(cells)
+        .zip(p.weights.chunks_exact(per_output))
+        .enumerate()
+    {
         let bias = le_i32(p.bias, co);
         let (multiplier, shift) = (le_i32(p.requant, 2 * co), le_i32(p.requant, 2 * co + 1));
         for (y, out_row) in out_plane.chunks_exact_mut(n).enumerate() {
@@ -148,7 +152,11 @@ pub fn conv2d_reference(p: &Conv<'_>, inputs: &[&[i8]], out: &mut [i8]) -> Resul
                     }
                 }
                 let acc = acc.clamp(i32::MIN as i64, i32::MAX as i64) as i32;
-                let scaled = exact::multiply_by_quantized_multiplier(acc, le_i32(p.requant, 2 * co), le_i32(p.requant, 2 * co + 1));
+                let scaled = exact::multiply_by_quantized_multiplier(
+                    acc,
+                    le_i32(p.requant, 2 * co),
+                    le_i32(p.requant, 2 * co + 1),
+                );
                 let q = (scaled as i64 + p.output_zero_point as i64)
                     .clamp(activation_min(p.relu, p.output_zero_point) as i64, 127);
                 out[co * cells + (y * n + x) as usize] = q as i8;

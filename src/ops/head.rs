@@ -48,7 +48,14 @@ impl Head<'_> {
     }
 
     fn logit_to_bits(&self, acc: i32) -> u8 {
-        let q = requantize_to_i8(acc, le_i32(self.requant, 0), le_i32(self.requant, 1), self.output_zero_point, -128, 127);
+        let q = requantize_to_i8(
+            acc,
+            le_i32(self.requant, 0),
+            le_i32(self.requant, 1),
+            self.output_zero_point,
+            -128,
+            127,
+        );
         self.table.get((q as i32 + 128) as usize).copied().unwrap_or(0)
     }
 }
@@ -86,7 +93,11 @@ pub fn head_reference(p: &Head<'_>, input: &[i8], out: &mut [U5F3]) -> Result<()
         for c in 0..p.in_channels {
             acc += (p.weights[c] as i8 as i64) * (input[c * cells + cell] as i64 - p.input_zero_point as i64);
         }
-        let scaled = crate::quant::reference::multiply_by_quantized_multiplier(acc as i32, le_i32(p.requant, 0), le_i32(p.requant, 1));
+        let scaled = crate::quant::reference::multiply_by_quantized_multiplier(
+            acc as i32,
+            le_i32(p.requant, 0),
+            le_i32(p.requant, 1),
+        );
         let q = (scaled as i64 + p.output_zero_point as i64).clamp(-128, 127);
         out[cell] = U5F3::from_bits(p.table[(q + 128) as usize]);
     }

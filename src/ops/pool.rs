@@ -34,7 +34,10 @@ pub fn max_pool_2x2_reference(channels: usize, size: usize, input: &[i8], out: &
         for y in 0..half {
             for x in 0..half {
                 let at = |dy: usize, dx: usize| input[(c * size + 2 * y + dy) * size + 2 * x + dx];
-                out[(c * half + y) * half + x] = [at(0, 0), at(0, 1), at(1, 0), at(1, 1)].into_iter().max().unwrap_or(i8::MIN);
+                out[(c * half + y) * half + x] = [at(0, 0), at(0, 1), at(1, 0), at(1, 1)]
+                    .into_iter()
+                    .max()
+                    .unwrap_or(i8::MIN);
             }
         }
     }

@@ -1,0 +1,30 @@
+#!/usr/bin/env bash
+# The test command of the README, and what .ci/run calls.
+# Sets up what it needs on a fresh machine, says what it skipped and why.
+set -euo pipefail
+cd "$(dirname "$0")/.."
+
+TARGET=thumbv7em-none-eabihf
+if ! rustup target list --installed 2>/dev/null | grep -qx "$TARGET"; then
+    echo "== installing the $TARGET target"
+    rustup target add "$TARGET"
+fi
+if ! command -v qemu-system-arm >/dev/null 2>&1; then
+    if [ "$(id -u)" = 0 ] && command -v apt-get >/dev/null 2>&1; then
+        echo "== installing qemu-system-arm"
+        (apt-get install -y qemu-system-arm || { apt-get update && apt-get install -y qemu-system-arm; }) >/dev/null
+    else
+        echo "== SKIP installing qemu-system-arm: not root or no apt-get; firmware tests will skip"
+    fi
+fi
+
+echo "== format and lints"
+cargo fmt --all --check
+cargo clippy --workspace --all-targets --quiet -- -D warnings
+
+echo "== the kernel for the Cortex-M7 (no_std, no alloc), plain and with defmt"
+cargo build --quiet --release --target "$TARGET" -p eomap
+cargo build --quiet --release --target "$TARGET" -p eomap --features defmt
+
+echo "== tests (release: the numerics are heavy)"
+cargo test --release --workspace
