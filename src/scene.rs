@@ -10,9 +10,9 @@ use crate::Error;
 use heapless::{HistoryBuf, Vec};
 
 /// Most lanes a scene holds.
-pub const MAX_LANES: usize = 64;
+pub const MAX_LANES: usize = 96;
 /// Most points of one lane centre line.
-pub const MAX_LANE_POINTS: usize = 32;
+pub const MAX_LANE_POINTS: usize = 24;
 /// Most crosswalk polygons.
 pub const MAX_CROSSWALKS: usize = 16;
 /// Most drivable-area polygons.

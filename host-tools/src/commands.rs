@@ -1,0 +1,272 @@
+//! The `eomap` subcommands.
+
+use crate::baselines::{self, Baseline};
+use crate::metrics::{Metrics, Row};
+use crate::render::sample_picture;
+use crate::sample::{make_sample, Sample};
+use crate::shard::{self, Shard};
+use crate::sim::{sample_times, simulate_scene};
+use crate::world::{self, WorldScene};
+use anyhow::{bail, Context, Result};
+use eomap::geometry::{CELLS, GRID};
+use eomap::raster::channel;
+use indicatif::ParallelProgressIterator;
+use rayon::prelude::*;
+use safetensors::tensor::{Dtype, TensorView};
+use serde::Serialize;
+use std::collections::BTreeMap;
+use std::path::Path;
+use std::time::Instant;
+
+/// Writes a data set directory whole: shards go to a temporary directory
+/// beside `out`, which then replaces `out`. An existing `out` is replaced only
+/// if it holds nothing but shards, so no other file is ever lost.
+pub fn write_dataset(out: &Path, shards: &[Shard]) -> Result<()> {
+    let parent = match out.parent() {
+        Some(p) if !p.as_os_str().is_empty() => p,
+        _ => Path::new("."),
+    };
+    std::fs::create_dir_all(parent).with_context(|| format!("cannot create {}", parent.display()))?;
+    if out.exists() {
+        let foreign = std::fs::read_dir(out)
+            .with_context(|| format!("{} exists and is not a directory", out.display()))?
+            .filter_map(|e| e.ok())
+            .find(|e| e.path().extension().is_none_or(|x| x != "safetensors"));
+        if let Some(f) = foreign {
+            bail!("refusing to replace {}: it holds {}, not only shards", out.display(), f.path().display());
+        }
+    }
+    let tmp = tempfile::Builder::new().prefix(".eomap-data-").tempdir_in(parent)?;
+    for (i, s) in shards.iter().enumerate() {
+        s.write(&tmp.path().join(format!("shard-{i:05}.safetensors")))?;
+    }
+    if out.exists() {
+        std::fs::remove_dir_all(out).with_context(|| format!("cannot replace {}", out.display()))?;
+    }
+    let tmp = tmp.keep();
+    std::fs::rename(&tmp, out).with_context(|| format!("cannot move the data set into {}", out.display()))?;
+    Ok(())
+}
+
+fn shards_of(samples: &[Sample], shard_size: usize, source: &str, seed: Option<u64>) -> Vec<Shard> {
+    samples.chunks(shard_size.max(1)).map(|c| Shard::from_samples(c, source, seed)).collect()
+}
+
+fn unseen_share(samples: &[Sample]) -> f64 {
+    let n = samples.iter().filter(|s| s.unseen.iter().any(|&u| u != 0)).count();
+    100.0 * n as f64 / samples.len().max(1) as f64
+}
+
+/// `eomap simulate`.
+pub fn simulate(scenes: u64, seed: u64, out: &Path, scenes_out: Option<&Path>, shard_size: usize) -> Result<()> {
+    if scenes == 0 {
+        bail!("--scenes must be at least 1");
+    }
+    let start = Instant::now();
+    let results: Vec<(Option<WorldScene>, Vec<Sample>)> = (0..scenes)
+        .into_par_iter()
+        .progress_with(crate::progress(scenes, "simulate"))
+        .map(|i| {
+            let world = simulate_scene(seed, i);
+            let samples: Vec<Sample> = sample_times(&world).into_iter().filter_map(|t| make_sample(&world, t)).collect();
+            (scenes_out.map(|_| world), samples)
+        })
+        .collect();
+    let samples: Vec<Sample> = results.iter().flat_map(|(_, s)| s.iter().cloned()).collect();
+    if samples.is_empty() {
+        bail!("the simulation produced no sample");
+    }
+    let elapsed = start.elapsed().as_secs_f64();
+    let source = format!("eomap simulate --scenes {scenes} --seed {seed}");
+    write_dataset(out, &shards_of(&samples, shard_size, &source, Some(seed)))?;
+    if let Some(path) = scenes_out {
+        let worlds: Vec<WorldScene> = results.into_iter().filter_map(|(w, _)| w).collect();
+        world::write_scenes(path, &worlds)?;
+    }
+    println!(
+        "{} samples from {scenes} scenes in {elapsed:.1} s ({:.0} samples/s); {:.1}% with unseen vehicles; written to {}",
+        samples.len(),
+        samples.len() as f64 / elapsed,
+        unseen_share(&samples),
+        out.display()
+    );
+    Ok(())
+}
+
+/// `eomap samples`: world scenes from a JSON-lines file to shards.
+pub fn samples_from_scenes(input: &Path, out: &Path) -> Result<()> {
+    let worlds = world::read_scenes(input)?;
+    let samples: Vec<Sample> = worlds
+        .par_iter()
+        .flat_map_iter(|w| {
+            let times: Vec<usize> = (eomap::geometry::HISTORY_STEPS..w.steps()).collect();
+            times.into_iter().filter_map(|t| make_sample(w, t)).collect::<Vec<_>>()
+        })
+        .collect();
+    if samples.is_empty() {
+        bail!("{}: no scene has 2 s of history and 3 s of future for its ego", input.display());
+    }
+    write_dataset(out, &shards_of(&samples, 4096, &input.display().to_string(), None))?;
+    println!("{} samples, {:.1}% with unseen vehicles, written to {}", samples.len(), unseen_share(&samples), out.display());
+    Ok(())
+}
+
+/// A predictor `eval` can run on every sample.
+pub trait Method: Sync {
+    /// Name in tables, JSON and dumps.
+    fn name(&self) -> &str;
+    /// The EOM (U5F3 bits) for sample `i`.
+    fn predict(&self, data: &Shard, i: usize) -> Vec<u8>;
+}
+
+/// A physics baseline as a [`Method`].
+pub struct BaselineMethod(pub Baseline);
+
+/// The input's drivable mask of sample `i`.
+pub fn drivable(data: &Shard, i: usize) -> Vec<bool> {
+    data.input(i)[channel::DRIVABLE * CELLS..(channel::DRIVABLE + 1) * CELLS].iter().map(|&v| v > 0).collect()
+}
+
+impl Method for BaselineMethod {
+    fn name(&self) -> &str {
+        self.0.name()
+    }
+    fn predict(&self, data: &Shard, i: usize) -> Vec<u8> {
+        baselines::predict(self.0, &data.agents(i), &drivable(data, i))
+    }
+}
+
+/// Metrics of every method over the data, and (if asked) every prediction.
+pub fn evaluate(data: &Shard, methods: &[&dyn Method], keep: bool) -> (Vec<Metrics>, Vec<Vec<u8>>) {
+    let n = data.len();
+    let per_sample: Vec<Vec<Vec<u8>>> = (0..n)
+        .into_par_iter()
+        .progress_with(crate::progress(n as u64, "evaluate"))
+        .map(|i| methods.iter().map(|m| m.predict(data, i)).collect())
+        .collect();
+    let mut metrics = vec![Metrics::default(); methods.len()];
+    let mut kept = vec![Vec::new(); if keep { methods.len() } else { 0 }];
+    for (i, preds) in per_sample.iter().enumerate() {
+        let d = drivable(data, i);
+        for (k, p) in preds.iter().enumerate() {
+            metrics[k].add(p, data.eom(i), data.unseen(i), &d);
+            if keep {
+                kept[k].extend_from_slice(p);
+            }
+        }
+    }
+    (metrics, kept)
+}
+
+/// The table in the paper's layout.
+pub fn format_table(names: &[&str], rows: &[Row]) -> String {
+    let mut s = format!(
+        "{:<8} {:>7} {:>9} {:>7} {:>7} {:>7} {:>8} {:>9}\n",
+        "method", "MR %", "MR drv %", "Aggr", "UR0.3", "UR0.5", "UR0.7", "MSE"
+    );
+    for (n, r) in names.iter().zip(rows) {
+        s += &format!(
+            "{:<8} {:>7.2} {:>9.2} {:>7.2} {:>7.1} {:>7.1} {:>8.1} {:>9.2}\n",
+            n.to_uppercase(),
+            r.mr,
+            r.mr_drivable,
+            r.aggressiveness,
+            r.ur_03,
+            r.ur_05,
+            r.ur_07,
+            r.mse
+        );
+    }
+    s
+}
+
+#[derive(Serialize)]
+struct EvalJson<'a> {
+    n_samples: u64,
+    n_unseen_samples: u64,
+    models: BTreeMap<&'a str, Row>,
+}
+
+/// `eomap eval`.
+pub fn eval(data_dir: &Path, with_baselines: bool, json: Option<&Path>, dump: Option<&Path>) -> Result<()> {
+    let data = shard::read_dir(data_dir)?;
+    if data.is_empty() {
+        bail!("{} holds no sample", data_dir.display());
+    }
+    let baseline_methods: Vec<BaselineMethod> =
+        if with_baselines { Baseline::ALL.iter().map(|&b| BaselineMethod(b)).collect() } else { vec![] };
+    let methods: Vec<&dyn Method> = baseline_methods.iter().map(|m| m as &dyn Method).collect();
+    if methods.is_empty() {
+        bail!("nothing to evaluate: pass --baselines");
+    }
+    let (metrics, preds) = evaluate(&data, &methods, dump.is_some());
+    let names: Vec<&str> = methods.iter().map(|m| m.name()).collect();
+    let rows: Vec<Row> = metrics.iter().map(Metrics::row).collect();
+    println!(
+        "{} samples, {} with unseen vehicles ({})",
+        metrics[0].samples(),
+        metrics[0].unseen_samples(),
+        data_dir.display()
+    );
+    print!("{}", format_table(&names, &rows));
+    if let Some(path) = json {
+        let out = EvalJson {
+            n_samples: metrics[0].samples(),
+            n_unseen_samples: metrics[0].unseen_samples(),
+            models: names.iter().copied().zip(rows.iter().copied()).collect(),
+        };
+        crate::io::write_bytes(path, serde_json::to_string_pretty(&out)?.as_bytes())?;
+    }
+    if let Some(path) = dump {
+        let n = data.len();
+        let shape = vec![n, GRID, GRID];
+        let mut tensors = vec![
+            ("eom".to_string(), TensorView::new(Dtype::U8, shape.clone(), &data.eom)?),
+            ("unseen".to_string(), TensorView::new(Dtype::U8, shape.clone(), &data.unseen)?),
+        ];
+        for (name, p) in names.iter().zip(&preds) {
+            tensors.push((format!("pred.{name}"), TensorView::new(Dtype::U8, shape.clone(), p)?));
+        }
+        let bytes = safetensors::serialize(tensors, None)?;
+        crate::io::write_bytes(path, &bytes)?;
+    }
+    Ok(())
+}
+
+/// `eomap render`.
+pub fn render(data_dir: &Path, out: &Path, limit: usize, dump: Option<&Path>) -> Result<()> {
+    let data = shard::read_dir(data_dir)?;
+    let dumped = match dump {
+        Some(path) => {
+            let bytes = std::fs::read(path).with_context(|| format!("cannot read {}", path.display()))?;
+            let t = safetensors::SafeTensors::deserialize(&bytes).with_context(|| format!("{} is not a dump", path.display()))?;
+            let mut preds = Vec::new();
+            for (name, view) in t.tensors() {
+                if let Some(method) = name.strip_prefix("pred.") {
+                    if view.shape() != [data.len(), GRID, GRID] {
+                        bail!("{}: `{name}` has shape {:?}, not that of {}", path.display(), view.shape(), data_dir.display());
+                    }
+                    preds.push((method.to_string(), view.data().to_vec()));
+                }
+            }
+            preds.sort();
+            Some(preds)
+        }
+        None => None,
+    };
+    // Samples with unseen vehicles first: they are the point of the pictures.
+    let mut order: Vec<usize> = (0..data.len()).collect();
+    order.sort_by_key(|&i| !data.unseen(i).iter().any(|&u| u != 0));
+    std::fs::create_dir_all(out).with_context(|| format!("cannot create {}", out.display()))?;
+    for &i in order.iter().take(limit) {
+        let predictions: Vec<(&str, Vec<u8>)> = match &dumped {
+            Some(preds) => preds.iter().map(|(n, p)| (n.as_str(), p[i * CELLS..(i + 1) * CELLS].to_vec())).collect(),
+            None => Baseline::ALL.iter().map(|&b| (b.name(), BaselineMethod(b).predict(&data, i))).collect(),
+        };
+        let img = sample_picture(data.input(i), data.eom(i), data.unseen(i), &predictions);
+        let name = data.ids[i].replace(['@', '/'], "_");
+        img.save(&out.join(format!("{i:05}-{name}.png")))?;
+    }
+    println!("{} pictures in {}", limit.min(data.len()), out.display());
+    Ok(())
+}

@@ -1,0 +1,38 @@
+//! # eomap-tools: the host side of eomap
+//!
+//! Everything that makes, checks and explains the data and the models of the
+//! [`eomap`] kernel, with the kernel's own geometry, rasterizer and
+//! inference (never a copy):
+//!
+//! | module | what |
+//! | --- | --- |
+//! | [`world`] | scenes in world coordinates, the JSON-lines scene format |
+//! | [`sim`] | the traffic simulator with unseen vehicles |
+//! | [`sample`] | world scene → ego-frame raster, ground-truth EOM, unseen mask |
+//! | [`shard`] | dataset shards (safetensors) |
+//! | [`metrics`] | MR, Aggressiveness, UR, MSE, exactly as `DESIGN.md` |
+//! | [`baselines`] | the CV, CA, CM, CY physics models |
+//! | [`commands`] | the `eomap` subcommands |
+//! | [`render`] | PNG pictures of samples and predictions |
+
+pub mod baselines;
+pub mod commands;
+pub mod io;
+pub mod metrics;
+pub mod render;
+pub mod sample;
+pub mod shard;
+pub mod sim;
+pub mod world;
+
+/// A progress bar in the project's style, hidden when not on a terminal.
+pub fn progress(len: u64, what: &str) -> indicatif::ProgressBar {
+    let bar = indicatif::ProgressBar::new(len);
+    bar.set_style(
+        indicatif::ProgressStyle::with_template("{msg:>10} [{bar:40}] {pos}/{len} {per_sec} eta {eta}")
+            .expect("valid template")
+            .progress_chars("=> "),
+    );
+    bar.set_message(what.to_string());
+    bar
+}

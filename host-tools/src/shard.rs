@@ -1,0 +1,275 @@
+//! Dataset shards: safetensors files readable from PyTorch with `safetensors`.
+//!
+//! | tensor | dtype | shape | content |
+//! | --- | --- | --- | --- |
+//! | `input` | I8 | `[N, 7, 64, 64]` | the kernel's raster |
+//! | `eom` | U8 | `[N, 64, 64]` | ground-truth earliest occupancy, steps 0..=30 |
+//! | `unseen` | U8 | `[N, 64, 64]` | unseen-vehicle mask, 0/1 |
+//! | `agents` | F32 | `[N, 64, 16]` | seen agents for the physics baselines (below) |
+//!
+//! `agents` rows: `valid, class (0 vehicle, 1 pedestrian, 2 cyclist), length,
+//! width`, then for 0 s, -0.5 s, -1.0 s each `observed, x, y, heading` in the
+//! ego frame. Metadata: `format` = `eomap-shard-1`, `source`, `seed`, and
+//! `samples`, a JSON list of `scene@present_step` ids.
+//!
+//! A data directory holds `*.safetensors` shards, read in name order.
+
+use crate::sample::{AgentKinematics, Sample};
+use crate::world::Class;
+use anyhow::{bail, Context, Result};
+use eomap::geometry::{CELLS, GRID};
+use eomap::raster::channel;
+use eomap::scene::{Pose, MAX_AGENTS};
+use safetensors::tensor::{Dtype, TensorView};
+use safetensors::SafeTensors;
+use std::collections::HashMap;
+use std::path::{Path, PathBuf};
+
+/// Format tag in every shard's metadata.
+pub const FORMAT: &str = "eomap-shard-1";
+/// Floats per agent row.
+pub const AGENT_FIELDS: usize = 16;
+/// Raster values per sample.
+pub const INPUT_LEN: usize = channel::COUNT * CELLS;
+
+/// Samples in memory, column-wise as in the file.
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct Shard {
+    /// `[N, 7, 64, 64]`.
+    pub input: Vec<i8>,
+    /// `[N, 64, 64]`.
+    pub eom: Vec<u8>,
+    /// `[N, 64, 64]`.
+    pub unseen: Vec<u8>,
+    /// `[N, 64, 16]`.
+    pub agents: Vec<f32>,
+    /// `scene@present` per sample.
+    pub ids: Vec<String>,
+    /// Where the samples come from.
+    pub source: String,
+    /// The seed, when simulated.
+    pub seed: Option<u64>,
+}
+
+fn encode_agents(agents: &[AgentKinematics]) -> Vec<f32> {
+    let mut rows = vec![0f32; MAX_AGENTS * AGENT_FIELDS];
+    for (row, a) in rows.chunks_exact_mut(AGENT_FIELDS).zip(agents.iter().take(MAX_AGENTS)) {
+        row[0] = 1.0;
+        row[1] = match a.class {
+            Class::Vehicle => 0.0,
+            Class::Pedestrian => 1.0,
+            Class::Cyclist => 2.0,
+        };
+        row[2] = a.size[0];
+        row[3] = a.size[1];
+        for (j, pose) in a.poses.iter().enumerate() {
+            if let Some(p) = pose {
+                row[4 + 4 * j..8 + 4 * j].copy_from_slice(&[1.0, p.x, p.y, p.heading]);
+            }
+        }
+    }
+    rows
+}
+
+/// The seen agents of one sample, decoded from its rows.
+pub fn decode_agents(rows: &[f32]) -> Vec<AgentKinematics> {
+    rows.chunks_exact(AGENT_FIELDS)
+        .filter(|r| r[0] == 1.0)
+        .map(|r| AgentKinematics {
+            size: [r[2], r[3]],
+            class: match r[1] as u8 {
+                1 => Class::Pedestrian,
+                2 => Class::Cyclist,
+                _ => Class::Vehicle,
+            },
+            poses: [0, 1, 2].map(|j| (r[4 + 4 * j] == 1.0).then(|| Pose::new(r[5 + 4 * j], r[6 + 4 * j], r[7 + 4 * j]))),
+        })
+        .collect()
+}
+
+impl Shard {
+    /// Samples held.
+    pub fn len(&self) -> usize {
+        self.ids.len()
+    }
+
+    /// Holds no sample.
+    pub fn is_empty(&self) -> bool {
+        self.ids.is_empty()
+    }
+
+    /// Columns from samples.
+    pub fn from_samples(samples: &[Sample], source: &str, seed: Option<u64>) -> Self {
+        let mut s = Shard { source: source.to_string(), seed, ..Shard::default() };
+        for sample in samples {
+            s.input.extend_from_slice(sample.input.as_slice());
+            s.eom.extend_from_slice(&sample.eom);
+            s.unseen.extend_from_slice(&sample.unseen);
+            s.agents.extend(encode_agents(&sample.agents));
+            s.ids.push(format!("{}@{}", sample.scene, sample.present));
+        }
+        s
+    }
+
+    /// Sample `i`'s raster.
+    pub fn input(&self, i: usize) -> &[i8] {
+        &self.input[i * INPUT_LEN..(i + 1) * INPUT_LEN]
+    }
+
+    /// Sample `i`'s ground truth.
+    pub fn eom(&self, i: usize) -> &[u8] {
+        &self.eom[i * CELLS..(i + 1) * CELLS]
+    }
+
+    /// Sample `i`'s unseen mask.
+    pub fn unseen(&self, i: usize) -> &[u8] {
+        &self.unseen[i * CELLS..(i + 1) * CELLS]
+    }
+
+    /// Sample `i`'s seen agents.
+    pub fn agents(&self, i: usize) -> Vec<AgentKinematics> {
+        decode_agents(&self.agents[i * MAX_AGENTS * AGENT_FIELDS..(i + 1) * MAX_AGENTS * AGENT_FIELDS])
+    }
+
+    /// The safetensors bytes.
+    pub fn to_bytes(&self) -> Result<Vec<u8>> {
+        let n = self.len();
+        let agents: Vec<u8> = self.agents.iter().flat_map(|v| v.to_le_bytes()).collect();
+        let input: Vec<u8> = self.input.iter().map(|&v| v as u8).collect();
+        let tensors = vec![
+            ("input", TensorView::new(Dtype::I8, vec![n, channel::COUNT, GRID, GRID], &input)?),
+            ("eom", TensorView::new(Dtype::U8, vec![n, GRID, GRID], &self.eom)?),
+            ("unseen", TensorView::new(Dtype::U8, vec![n, GRID, GRID], &self.unseen)?),
+            ("agents", TensorView::new(Dtype::F32, vec![n, MAX_AGENTS, AGENT_FIELDS], &agents)?),
+        ];
+        let mut meta = HashMap::new();
+        meta.insert("format".to_string(), FORMAT.to_string());
+        meta.insert("source".to_string(), self.source.clone());
+        meta.insert("seed".to_string(), self.seed.map(|s| s.to_string()).unwrap_or_default());
+        meta.insert("samples".to_string(), serde_json::to_string(&self.ids)?);
+        Ok(safetensors::serialize(tensors, Some(meta))?)
+    }
+
+    /// Writes the shard atomically.
+    pub fn write(&self, path: &Path) -> Result<()> {
+        crate::io::write_bytes(path, &self.to_bytes()?)
+    }
+
+    /// Reads and checks a shard; errors name the file and the tensor.
+    pub fn read(path: &Path) -> Result<Self> {
+        let bytes = std::fs::read(path).with_context(|| format!("cannot read {}", path.display()))?;
+        Self::from_bytes(&bytes).with_context(|| format!("{} is not an eomap shard", path.display()))
+    }
+
+    /// Parses and checks shard bytes.
+    pub fn from_bytes(bytes: &[u8]) -> Result<Self> {
+        let (_, metadata) = SafeTensors::read_metadata(bytes).context("not a safetensors file (truncated or foreign)")?;
+        let meta = metadata.metadata().clone().unwrap_or_default();
+        if meta.get("format").map(String::as_str) != Some(FORMAT) {
+            bail!("metadata `format` is not {FORMAT}");
+        }
+        let ids: Vec<String> =
+            serde_json::from_str(meta.get("samples").map_or("", String::as_str)).context("metadata `samples`")?;
+        let tensors = SafeTensors::deserialize(bytes).context("not a safetensors file")?;
+        let n = ids.len();
+        let get = |name: &str, dtype: Dtype, shape: Vec<usize>| -> Result<Vec<u8>> {
+            let t = tensors.tensor(name).with_context(|| format!("tensor `{name}` is missing"))?;
+            if t.dtype() != dtype || t.shape() != shape.as_slice() {
+                bail!("tensor `{name}` is {:?} {:?}, expected {:?} {:?}", t.dtype(), t.shape(), dtype, shape);
+            }
+            Ok(t.data().to_vec())
+        };
+        let input = get("input", Dtype::I8, vec![n, channel::COUNT, GRID, GRID])?;
+        let eom = get("eom", Dtype::U8, vec![n, GRID, GRID])?;
+        let unseen = get("unseen", Dtype::U8, vec![n, GRID, GRID])?;
+        let agents = get("agents", Dtype::F32, vec![n, MAX_AGENTS, AGENT_FIELDS])?;
+        if let Some(v) = eom.iter().find(|&&v| v as usize > eomap::geometry::T) {
+            bail!("tensor `eom` holds {v}, past T");
+        }
+        if unseen.iter().any(|&v| v > 1) {
+            bail!("tensor `unseen` is not 0/1");
+        }
+        Ok(Shard {
+            input: input.into_iter().map(|v| v as i8).collect(),
+            eom,
+            unseen,
+            agents: agents.chunks_exact(4).map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]])).collect(),
+            ids,
+            source: meta.get("source").cloned().unwrap_or_default(),
+            seed: meta.get("seed").and_then(|s| s.parse().ok()),
+        })
+    }
+}
+
+/// The shard files of a data directory, in name order (a file is taken as one shard).
+pub fn shard_paths(dir: &Path) -> Result<Vec<PathBuf>> {
+    if dir.is_file() {
+        return Ok(vec![dir.to_path_buf()]);
+    }
+    let mut paths: Vec<PathBuf> = std::fs::read_dir(dir)
+        .with_context(|| format!("cannot read data directory {}", dir.display()))?
+        .filter_map(|e| e.ok().map(|e| e.path()))
+        .filter(|p| p.extension().is_some_and(|e| e == "safetensors"))
+        .collect();
+    paths.sort();
+    if paths.is_empty() {
+        bail!("no .safetensors shards in {}", dir.display());
+    }
+    Ok(paths)
+}
+
+/// All samples of a data directory as one shard.
+pub fn read_dir(dir: &Path) -> Result<Shard> {
+    let mut all = Shard::default();
+    for path in shard_paths(dir)? {
+        let s = Shard::read(&path)?;
+        all.input.extend(s.input);
+        all.eom.extend(s.eom);
+        all.unseen.extend(s.unseen);
+        all.agents.extend(s.agents);
+        all.ids.extend(s.ids);
+        if all.source.is_empty() {
+            all.source = s.source;
+            all.seed = s.seed;
+        }
+    }
+    Ok(all)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn tiny() -> Shard {
+        Shard {
+            input: (0..2 * INPUT_LEN).map(|i| (i % 251) as i8).collect(),
+            eom: (0..2 * CELLS).map(|i| (i % 31) as u8).collect(),
+            unseen: (0..2 * CELLS).map(|i| (i % 2) as u8).collect(),
+            agents: (0..2 * MAX_AGENTS * AGENT_FIELDS).map(|i| i as f32).collect(),
+            ids: vec!["a@20".into(), "a@30".into()],
+            source: "test".into(),
+            seed: Some(3),
+        }
+    }
+
+    #[test]
+    fn round_trip() {
+        let s = tiny();
+        assert_eq!(Shard::from_bytes(&s.to_bytes().unwrap()).unwrap(), s);
+    }
+
+    #[test]
+    fn damaged_or_foreign_files_are_refused() {
+        let bytes = tiny().to_bytes().unwrap();
+        for cut in [0, 7, 100, bytes.len() / 2, bytes.len() - 1] {
+            assert!(Shard::from_bytes(&bytes[..cut]).is_err(), "cut at {cut}");
+        }
+        let data = [0u8; 4];
+        let foreign =
+            safetensors::serialize(vec![("x", TensorView::new(Dtype::U8, vec![4], &data).unwrap())], None).unwrap();
+        let err = format!("{:#}", Shard::from_bytes(&foreign).unwrap_err());
+        assert!(err.contains("format"), "{err}");
+        let dir = tempfile::tempdir().unwrap();
+        assert!(format!("{:#}", read_dir(dir.path()).unwrap_err()).contains("no .safetensors"));
+    }
+}

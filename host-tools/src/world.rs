@@ -1,0 +1,226 @@
+//! Scenes in world coordinates: what the simulator writes and the importers
+//! produce, and what users bring from their own logs.
+//!
+//! ## File format: JSON lines
+//! One [`WorldScene`] per line. Coordinates are metres in any fixed world
+//! frame, headings radians counter-clockwise from +x, tracks sampled at 10 Hz
+//! (`DT` = 0.1 s) on a common clock: `states[i]` is time `i · 0.1 s`, `null`
+//! where the object was not observed.
+//!
+//! ```json
+//! {"id":"sim-7-3","source":"simulate seed 7",
+//!  "lanes":[{"centre":[[0,0],[50,0]],"width":3.5,"successors":[1]}],
+//!  "crosswalks":[[[10,-4],[14,-4],[14,4],[10,4]]],
+//!  "drivable":[],
+//!  "tracks":[{"id":0,"class":"vehicle","length":4.6,"width":1.9,
+//!             "states":[{"x":0,"y":0,"heading":0}, null]}],
+//!  "ego":0}
+//! ```
+//!
+//! `class` is `vehicle`, `pedestrian` or `cyclist`; `ego` is the index of the
+//! self-driving car's track. `successors` (lane indices) is optional.
+
+use anyhow::{bail, Context, Result};
+use serde::{Deserialize, Serialize};
+use std::io::{BufRead, Write};
+use std::path::Path;
+
+/// An agent's state at one time step.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+pub struct State {
+    /// World x, metres.
+    pub x: f32,
+    /// World y, metres.
+    pub y: f32,
+    /// Heading, radians counter-clockwise from +x.
+    pub heading: f32,
+}
+
+/// Road-user class, as in the scene files.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Class {
+    /// Cars, vans, trucks, buses.
+    Vehicle,
+    /// People on foot.
+    Pedestrian,
+    /// Bicycles.
+    Cyclist,
+}
+
+impl From<Class> for eomap::scene::AgentClass {
+    fn from(c: Class) -> Self {
+        match c {
+            Class::Vehicle => Self::Vehicle,
+            Class::Pedestrian => Self::Pedestrian,
+            Class::Cyclist => Self::Cyclist,
+        }
+    }
+}
+
+/// One object's track at 10 Hz.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct WorldTrack {
+    /// Identifier, unique in the scene.
+    pub id: i64,
+    /// What it is.
+    pub class: Class,
+    /// Box length, metres.
+    pub length: f32,
+    /// Box width, metres.
+    pub width: f32,
+    /// State per time step, `None` when not observed.
+    pub states: Vec<Option<State>>,
+}
+
+impl WorldTrack {
+    /// The state at step `t`, if observed.
+    pub fn at(&self, t: usize) -> Option<State> {
+        self.states.get(t).copied().flatten()
+    }
+}
+
+/// A lane: centre line in the direction of travel.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct WorldLane {
+    /// Centre line points `[x, y]`.
+    pub centre: Vec<[f32; 2]>,
+    /// Full width, metres.
+    pub width: f32,
+    /// Lanes (indices) a vehicle can continue into.
+    #[serde(default)]
+    pub successors: Vec<usize>,
+}
+
+/// A whole scene.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct WorldScene {
+    /// Identifier, unique in a data set.
+    pub id: String,
+    /// Where it came from (command and seed, or source file).
+    pub source: String,
+    /// Lanes.
+    pub lanes: Vec<WorldLane>,
+    /// Crosswalk polygons.
+    #[serde(default)]
+    pub crosswalks: Vec<Vec<[f32; 2]>>,
+    /// Drivable polygons beyond the lanes.
+    #[serde(default)]
+    pub drivable: Vec<Vec<[f32; 2]>>,
+    /// All tracks, the ego's included.
+    pub tracks: Vec<WorldTrack>,
+    /// Index of the ego track.
+    pub ego: usize,
+}
+
+impl WorldScene {
+    /// Number of time steps (the longest track).
+    pub fn steps(&self) -> usize {
+        self.tracks.iter().map(|t| t.states.len()).max().unwrap_or(0)
+    }
+
+    /// Checks what JSON cannot: indices in range, finite numbers, positive sizes.
+    pub fn validate(&self) -> Result<()> {
+        if self.ego >= self.tracks.len() {
+            bail!("ego index {} but only {} tracks", self.ego, self.tracks.len());
+        }
+        for (i, lane) in self.lanes.iter().enumerate() {
+            if lane.centre.len() < 2 {
+                bail!("lane {i} has fewer than 2 points");
+            }
+            if !(lane.width > 0.0 && lane.width.is_finite()) {
+                bail!("lane {i} has width {}", lane.width);
+            }
+            if lane.centre.iter().flatten().any(|v| !v.is_finite()) {
+                bail!("lane {i} has a non-finite point");
+            }
+            if let Some(s) = lane.successors.iter().find(|&&s| s >= self.lanes.len()) {
+                bail!("lane {i} has successor {s} past the {} lanes", self.lanes.len());
+            }
+        }
+        for (kind, polys) in [("crosswalk", &self.crosswalks), ("drivable polygon", &self.drivable)] {
+            for (i, p) in polys.iter().enumerate() {
+                if p.len() < 3 || p.iter().flatten().any(|v| !v.is_finite()) {
+                    bail!("{kind} {i} needs at least 3 finite points");
+                }
+            }
+        }
+        for (i, t) in self.tracks.iter().enumerate() {
+            if !(t.length > 0.0 && t.width > 0.0 && t.length.is_finite() && t.width.is_finite()) {
+                bail!("track {i} (id {}) has size {} x {}", t.id, t.length, t.width);
+            }
+            if t.states.iter().flatten().any(|s| !(s.x.is_finite() && s.y.is_finite() && s.heading.is_finite())) {
+                bail!("track {i} (id {}) has a non-finite state", t.id);
+            }
+        }
+        Ok(())
+    }
+}
+
+/// Reads a JSON-lines scene file; a bad line is an error naming the file, the line and why.
+pub fn read_scenes(path: &Path) -> Result<Vec<WorldScene>> {
+    let file = std::fs::File::open(path).with_context(|| format!("cannot open {}", path.display()))?;
+    let mut scenes = Vec::new();
+    for (n, line) in std::io::BufReader::new(file).lines().enumerate() {
+        let line = line.with_context(|| format!("{}: cannot read line {}", path.display(), n + 1))?;
+        if line.trim().is_empty() {
+            continue;
+        }
+        let scene: WorldScene =
+            serde_json::from_str(&line).with_context(|| format!("{} line {}: not a scene", path.display(), n + 1))?;
+        scene.validate().with_context(|| format!("{} line {}", path.display(), n + 1))?;
+        scenes.push(scene);
+    }
+    Ok(scenes)
+}
+
+/// Writes scenes as JSON lines, atomically.
+pub fn write_scenes(path: &Path, scenes: &[WorldScene]) -> Result<()> {
+    crate::io::write_atomic(path, |w| {
+        for s in scenes {
+            serde_json::to_writer(&mut *w, s)?;
+            w.write_all(b"\n")?;
+        }
+        Ok(())
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn bad_lines_are_named() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("s.jsonl");
+        let good = WorldScene {
+            id: "a".into(),
+            source: "test".into(),
+            lanes: vec![WorldLane { centre: vec![[0.0, 0.0], [10.0, 0.0]], width: 3.5, successors: vec![] }],
+            crosswalks: vec![],
+            drivable: vec![],
+            tracks: vec![WorldTrack {
+                id: 1,
+                class: Class::Vehicle,
+                length: 4.0,
+                width: 2.0,
+                states: vec![Some(State { x: 0.0, y: 0.0, heading: 0.0 }), None],
+            }],
+            ego: 0,
+        };
+        write_scenes(&path, &[good.clone(), good.clone()]).unwrap();
+        assert_eq!(read_scenes(&path).unwrap(), vec![good.clone(), good.clone()]);
+
+        let mut text = std::fs::read_to_string(&path).unwrap();
+        text.push_str("{\"id\": 3}\n");
+        std::fs::write(&path, &text).unwrap();
+        let err = format!("{:#}", read_scenes(&path).unwrap_err());
+        assert!(err.contains("line 3"), "{err}");
+
+        let mut bad = good;
+        bad.ego = 5;
+        write_scenes(&path, &[bad]).unwrap();
+        let err = format!("{:#}", read_scenes(&path).unwrap_err());
+        assert!(err.contains("line 1") && err.contains("ego index 5"), "{err}");
+    }
+}
