@@ -105,7 +105,11 @@ mod tests {
         let agent = AgentKinematics {
             size: [4.0, 2.0],
             class: Class::Vehicle,
-            poses: [Some(Pose::new(0.0, 10.0, 0.0)), Some(Pose::new(-5.0, 10.0, 0.0)), Some(Pose::new(-10.0, 10.0, 0.0))],
+            poses: [
+                Some(Pose::new(0.0, 10.0, 0.0)),
+                Some(Pose::new(-5.0, 10.0, 0.0)),
+                Some(Pose::new(-10.0, 10.0, 0.0)),
+            ],
         };
         assert_eq!(kinematics(&agent), (10.0, 0.0, 0.0));
         let bits = predict(Baseline::Cv, &[agent], &[true; CELLS]);

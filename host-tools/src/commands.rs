@@ -33,7 +33,11 @@ pub fn write_dataset(out: &Path, shards: &[Shard]) -> Result<()> {
             .filter_map(|e| e.ok())
             .find(|e| e.path().extension().is_none_or(|x| x != "safetensors"));
         if let Some(f) = foreign {
-            bail!("refusing to replace {}: it holds {}, not only shards", out.display(), f.path().display());
+            bail!(
+                "refusing to replace {}: it holds {}, not only shards",
+                out.display(),
+                f.path().display()
+            );
         }
     }
     let tmp = tempfile::Builder::new().prefix(".eomap-data-").tempdir_in(parent)?;
@@ -49,7 +53,10 @@ pub fn write_dataset(out: &Path, shards: &[Shard]) -> Result<()> {
 }
 
 fn shards_of(samples: &[Sample], shard_size: usize, source: &str, seed: Option<u64>) -> Vec<Shard> {
-    samples.chunks(shard_size.max(1)).map(|c| Shard::from_samples(c, source, seed)).collect()
+    samples
+        .chunks(shard_size.max(1))
+        .map(|c| Shard::from_samples(c, source, seed))
+        .collect()
 }
 
 fn unseen_share(samples: &[Sample]) -> f64 {
@@ -68,7 +75,10 @@ pub fn simulate(scenes: u64, seed: u64, out: &Path, scenes_out: Option<&Path>, s
         .progress_with(crate::progress(scenes, "simulate"))
         .map(|i| {
             let world = simulate_scene(seed, i);
-            let samples: Vec<Sample> = sample_times(&world).into_iter().filter_map(|t| make_sample(&world, t)).collect();
+            let samples: Vec<Sample> = sample_times(&world)
+                .into_iter()
+                .filter_map(|t| make_sample(&world, t))
+                .collect();
             (scenes_out.map(|_| world), samples)
         })
         .collect();
@@ -104,10 +114,18 @@ pub fn samples_from_scenes(input: &Path, out: &Path) -> Result<()> {
         })
         .collect();
     if samples.is_empty() {
-        bail!("{}: no scene has 2 s of history and 3 s of future for its ego", input.display());
+        bail!(
+            "{}: no scene has 2 s of history and 3 s of future for its ego",
+            input.display()
+        );
     }
     write_dataset(out, &shards_of(&samples, 4096, &input.display().to_string(), None))?;
-    println!("{} samples, {:.1}% with unseen vehicles, written to {}", samples.len(), unseen_share(&samples), out.display());
+    println!(
+        "{} samples, {:.1}% with unseen vehicles, written to {}",
+        samples.len(),
+        unseen_share(&samples),
+        out.display()
+    );
     Ok(())
 }
 
@@ -124,7 +142,10 @@ pub struct BaselineMethod(pub Baseline);
 
 /// The input's drivable mask of sample `i`.
 pub fn drivable(data: &Shard, i: usize) -> Vec<bool> {
-    data.input(i)[channel::DRIVABLE * CELLS..(channel::DRIVABLE + 1) * CELLS].iter().map(|&v| v > 0).collect()
+    data.input(i)[channel::DRIVABLE * CELLS..(channel::DRIVABLE + 1) * CELLS]
+        .iter()
+        .map(|&v| v > 0)
+        .collect()
 }
 
 impl Method for BaselineMethod {
@@ -193,8 +214,11 @@ pub fn eval(data_dir: &Path, with_baselines: bool, json: Option<&Path>, dump: Op
     if data.is_empty() {
         bail!("{} holds no sample", data_dir.display());
     }
-    let baseline_methods: Vec<BaselineMethod> =
-        if with_baselines { Baseline::ALL.iter().map(|&b| BaselineMethod(b)).collect() } else { vec![] };
+    let baseline_methods: Vec<BaselineMethod> = if with_baselines {
+        Baseline::ALL.iter().map(|&b| BaselineMethod(b)).collect()
+    } else {
+        vec![]
+    };
     let methods: Vec<&dyn Method> = baseline_methods.iter().map(|m| m as &dyn Method).collect();
     if methods.is_empty() {
         bail!("nothing to evaluate: pass --baselines");
@@ -222,7 +246,10 @@ pub fn eval(data_dir: &Path, with_baselines: bool, json: Option<&Path>, dump: Op
         let shape = vec![n, GRID, GRID];
         let mut tensors = vec![
             ("eom".to_string(), TensorView::new(Dtype::U8, shape.clone(), &data.eom)?),
-            ("unseen".to_string(), TensorView::new(Dtype::U8, shape.clone(), &data.unseen)?),
+            (
+                "unseen".to_string(),
+                TensorView::new(Dtype::U8, shape.clone(), &data.unseen)?,
+            ),
         ];
         for (name, p) in names.iter().zip(&preds) {
             tensors.push((format!("pred.{name}"), TensorView::new(Dtype::U8, shape.clone(), p)?));
@@ -239,12 +266,18 @@ pub fn render(data_dir: &Path, out: &Path, limit: usize, dump: Option<&Path>) ->
     let dumped = match dump {
         Some(path) => {
             let bytes = std::fs::read(path).with_context(|| format!("cannot read {}", path.display()))?;
-            let t = safetensors::SafeTensors::deserialize(&bytes).with_context(|| format!("{} is not a dump", path.display()))?;
+            let t = safetensors::SafeTensors::deserialize(&bytes)
+                .with_context(|| format!("{} is not a dump", path.display()))?;
             let mut preds = Vec::new();
             for (name, view) in t.tensors() {
                 if let Some(method) = name.strip_prefix("pred.") {
                     if view.shape() != [data.len(), GRID, GRID] {
-                        bail!("{}: `{name}` has shape {:?}, not that of {}", path.display(), view.shape(), data_dir.display());
+                        bail!(
+                            "{}: `{name}` has shape {:?}, not that of {}",
+                            path.display(),
+                            view.shape(),
+                            data_dir.display()
+                        );
                     }
                     preds.push((method.to_string(), view.data().to_vec()));
                 }
@@ -260,8 +293,14 @@ pub fn render(data_dir: &Path, out: &Path, limit: usize, dump: Option<&Path>) ->
     std::fs::create_dir_all(out).with_context(|| format!("cannot create {}", out.display()))?;
     for &i in order.iter().take(limit) {
         let predictions: Vec<(&str, Vec<u8>)> = match &dumped {
-            Some(preds) => preds.iter().map(|(n, p)| (n.as_str(), p[i * CELLS..(i + 1) * CELLS].to_vec())).collect(),
-            None => Baseline::ALL.iter().map(|&b| (b.name(), BaselineMethod(b).predict(&data, i))).collect(),
+            Some(preds) => preds
+                .iter()
+                .map(|(n, p)| (n.as_str(), p[i * CELLS..(i + 1) * CELLS].to_vec()))
+                .collect(),
+            None => Baseline::ALL
+                .iter()
+                .map(|&b| (b.name(), BaselineMethod(b).predict(&data, i)))
+                .collect(),
         };
         let img = sample_picture(data.input(i), data.eom(i), data.unseen(i), &predictions);
         let name = data.ids[i].replace(['@', '/'], "_");

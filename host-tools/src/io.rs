@@ -18,7 +18,8 @@ pub fn write_atomic(path: &Path, fill: impl FnOnce(&mut BufWriter<&mut std::fs::
         fill(&mut w).with_context(|| format!("while writing {}", path.display()))?;
         w.flush()?;
     }
-    tmp.persist(path).with_context(|| format!("cannot rename into {}", path.display()))?;
+    tmp.persist(path)
+        .with_context(|| format!("cannot rename into {}", path.display()))?;
     Ok(())
 }
 

@@ -6,7 +6,11 @@ use std::path::PathBuf;
 use std::process::ExitCode;
 
 #[derive(Parser)]
-#[command(name = "eomap", version, about = "Earliest occupancy maps: data, evaluation and pictures for the eomap kernel")]
+#[command(
+    name = "eomap",
+    version,
+    about = "Earliest occupancy maps: data, evaluation and pictures for the eomap kernel"
+)]
 struct Cli {
     #[command(subcommand)]
     command: Command,
@@ -76,13 +80,20 @@ enum Command {
 fn main() -> ExitCode {
     let cli = Cli::parse();
     let result = match cli.command {
-        Command::Simulate { scenes, seed, out, scenes_out, shard_size } => {
-            commands::simulate(scenes, seed, &out, scenes_out.as_deref(), shard_size)
-        }
+        Command::Simulate {
+            scenes,
+            seed,
+            out,
+            scenes_out,
+            shard_size,
+        } => commands::simulate(scenes, seed, &out, scenes_out.as_deref(), shard_size),
         Command::Samples { input, out } => commands::samples_from_scenes(&input, &out),
-        Command::Eval { data, baselines, json, dump } => {
-            commands::eval(&data, baselines, json.as_deref(), dump.as_deref())
-        }
+        Command::Eval {
+            data,
+            baselines,
+            json,
+            dump,
+        } => commands::eval(&data, baselines, json.as_deref(), dump.as_deref()),
         Command::Render { data, out, limit, dump } => commands::render(&data, &out, limit, dump.as_deref()),
     };
     match result {

@@ -140,7 +140,11 @@ impl Metrics {
             ur_03: ur(0),
             ur_05: ur(1),
             ur_07: ur(2),
-            mse: if self.cells == 0 { 0.0 } else { self.squared_error_sum / self.cells as f64 },
+            mse: if self.cells == 0 {
+                0.0
+            } else {
+                self.squared_error_sum / self.cells as f64
+            },
         }
     }
 }
@@ -168,7 +172,11 @@ mod tests {
         assert_eq!(r.mr, 0.0);
         assert_eq!(r.mse, 0.0);
         // Cells with E != 0: 8 of them; mean of 31 - E.
-        let expected = [5, 10, 30, 30, 30, 2, 3, 29].iter().map(|&e| 31.0 - e as f64).sum::<f64>() / 8.0;
+        let expected = [5, 10, 30, 30, 30, 2, 3, 29]
+            .iter()
+            .map(|&e| 31.0 - e as f64)
+            .sum::<f64>()
+            / 8.0;
         assert!((r.aggressiveness - expected).abs() < 1e-12);
     }
 

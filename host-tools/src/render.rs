@@ -27,7 +27,11 @@ pub struct Image {
 impl Image {
     /// A blank image of `colour`.
     pub fn new(width: usize, height: usize, colour: [u8; 3]) -> Self {
-        Self { width, height, rgb: colour.repeat(width * height) }
+        Self {
+            width,
+            height,
+            rgb: colour.repeat(width * height),
+        }
     }
 
     fn put(&mut self, x: usize, y: usize, c: [u8; 3]) {
@@ -143,7 +147,11 @@ pub fn input_colour(input: &[i8], cell: usize) -> [u8; 3] {
     if v(channel::CROSSWALK) > 0 {
         c = blend(c, [120, 120, 160], 0.6);
     }
-    for (ch, colour) in [(channel::VEHICLES, [255, 210, 0]), (channel::VULNERABLE, [255, 120, 0]), (channel::EGO, [230, 0, 0])] {
+    for (ch, colour) in [
+        (channel::VEHICLES, [255, 210, 0]),
+        (channel::VULNERABLE, [255, 120, 0]),
+        (channel::EGO, [230, 0, 0]),
+    ] {
         let a = v(ch);
         if a > 0 {
             c = blend(c, colour, a as f32 / 127.0);
@@ -165,11 +173,19 @@ pub fn eom_colour(bits: u8) -> [u8; 3] {
 }
 
 fn outline_unseen(img: &mut Image, x0: usize, unseen: &[u8]) {
-    let at = |r: isize, c: isize| r >= 0 && c >= 0 && r < GRID as isize && c < GRID as isize && unseen[r as usize * GRID + c as usize] != 0;
+    let at = |r: isize, c: isize| {
+        r >= 0 && c >= 0 && r < GRID as isize && c < GRID as isize && unseen[r as usize * GRID + c as usize] != 0
+    };
     for r in 0..GRID as isize {
         for c in 0..GRID as isize {
             if at(r, c) && !(at(r - 1, c) && at(r + 1, c) && at(r, c - 1) && at(r, c + 1)) {
-                img.fill(x0 + c as usize * SCALE, r as usize * SCALE + 14, SCALE, SCALE, [255, 0, 255]);
+                img.fill(
+                    x0 + c as usize * SCALE,
+                    r as usize * SCALE + 14,
+                    SCALE,
+                    SCALE,
+                    [255, 0, 255],
+                );
             }
         }
     }
@@ -188,7 +204,13 @@ pub fn sample_picture(input: &[i8], eom_steps: &[u8], unseen: &[u8], predictions
     img.text(x_of(0), 2, 2, "input", [255, 255, 255]);
     for cell in 0..CELLS {
         let (r, c) = (cell / GRID, cell % GRID);
-        img.fill(x_of(0) + c * SCALE, 14 + r * SCALE, SCALE, SCALE, input_colour(input, cell));
+        img.fill(
+            x_of(0) + c * SCALE,
+            14 + r * SCALE,
+            SCALE,
+            SCALE,
+            input_colour(input, cell),
+        );
     }
     for (k, (name, bits)) in maps.iter().enumerate() {
         let x0 = x_of(k + 1);
@@ -210,7 +232,13 @@ pub fn sample_picture(input: &[i8], eom_steps: &[u8], unseen: &[u8], predictions
     img.fill(x0 + bar_w + 4, y, 10, 10, eom_colour((T * 8) as u8));
     for s in 0..=3 {
         let x = x0 + (s as f32 / (T as f32 * DT) * bar_w as f32) as usize;
-        img.text(x.saturating_sub(2).min(x0 + bar_w - 8), y + 13, 2, &format!("{s}s"), [255, 255, 255]);
+        img.text(
+            x.saturating_sub(2).min(x0 + bar_w - 8),
+            y + 13,
+            2,
+            &format!("{s}s"),
+            [255, 255, 255],
+        );
     }
     img.text(x0 + bar_w + 18, y, 2, "free", [255, 255, 255]);
     img

@@ -4,7 +4,9 @@
 //! `DESIGN.md` defines them.
 
 use crate::world::{Class, State, WorldScene, WorldTrack};
-use eomap::geometry::{in_region, Point, AHEAD_M, BEHIND_M, CELLS, FRAME_STEPS_AGO, HISTORY_LEN, HISTORY_STEPS, SIDE_M, T};
+use eomap::geometry::{
+    in_region, Point, AHEAD_M, BEHIND_M, CELLS, FRAME_STEPS_AGO, HISTORY_LEN, HISTORY_STEPS, SIDE_M, T,
+};
 use eomap::raster::{box_cells, channel};
 use eomap::scene::{
     Lane, Polygon, Pose, Track, MAX_AGENTS, MAX_CROSSWALKS, MAX_DRIVABLE, MAX_LANES, MAX_LANE_POINTS,
@@ -54,7 +56,11 @@ pub struct EgoFrame {
 impl EgoFrame {
     /// The frame of `ego`'s state.
     pub fn new(origin: State) -> Self {
-        Self { origin, cos: origin.heading.cos(), sin: origin.heading.sin() }
+        Self {
+            origin,
+            cos: origin.heading.cos(),
+            sin: origin.heading.sin(),
+        }
     }
 
     /// A world point in the ego frame.
@@ -253,8 +259,9 @@ pub fn ego_scene(world: &WorldScene, present: usize) -> Option<(Scene, EgoFrame)
         if i == world.ego {
             continue;
         }
-        let history: Vec<Option<Pose>> =
-            (present - HISTORY_STEPS..=present).map(|t| track.at(t).map(|s| frame.pose(s))).collect();
+        let history: Vec<Option<Pose>> = (present - HISTORY_STEPS..=present)
+            .map(|t| track.at(t).map(|s| frame.pose(s)))
+            .collect();
         let nearest = history
             .iter()
             .flatten()
@@ -281,7 +288,9 @@ pub fn ego_scene(world: &WorldScene, present: usize) -> Option<(Scene, EgoFrame)
 /// The sample at `present`, or `None` when the ego lacks 2 s of history or 3 s of future.
 pub fn make_sample(world: &WorldScene, present: usize) -> Option<Sample> {
     let ego_track = world.tracks.get(world.ego)?;
-    (present..present + T).all(|t| ego_track.at(t).is_some()).then_some(())?;
+    (present..present + T)
+        .all(|t| ego_track.at(t).is_some())
+        .then_some(())?;
     let (scene, frame) = ego_scene(world, present)?;
     let mut input = Raster::new();
     input.draw(&scene).ok()?;
@@ -310,7 +319,12 @@ pub fn make_sample(world: &WorldScene, present: usize) -> Option<Sample> {
             });
         }
         if is_seen {
-            let pose_ago = |ago: usize| present.checked_sub(ago).and_then(|t| track.at(t)).map(|s| frame.pose(s));
+            let pose_ago = |ago: usize| {
+                present
+                    .checked_sub(ago)
+                    .and_then(|t| track.at(t))
+                    .map(|s| frame.pose(s))
+            };
             agents.push(AgentKinematics {
                 size: [track.length, track.width],
                 class: track.class,
@@ -341,22 +355,38 @@ mod tests {
             class: Class::Vehicle,
             length: 4.0,
             width: 2.0,
-            states: (0..steps).map(|t| Some(State { x: x0 + v * t as f32 * 0.1, y, heading: h })).collect(),
+            states: (0..steps)
+                .map(|t| {
+                    Some(State {
+                        x: x0 + v * t as f32 * 0.1,
+                        y,
+                        heading: h,
+                    })
+                })
+                .collect(),
         };
         WorldScene {
             id: "t".into(),
             source: "test".into(),
             lanes: vec![
-                WorldLane { centre: vec![[-100.0, -1.75], [200.0, -1.75]], width: 3.5, successors: vec![] },
-                WorldLane { centre: vec![[200.0, 1.75], [-100.0, 1.75]], width: 3.5, successors: vec![] },
+                WorldLane {
+                    centre: vec![[-100.0, -1.75], [200.0, -1.75]],
+                    width: 3.5,
+                    successors: vec![],
+                },
+                WorldLane {
+                    centre: vec![[200.0, 1.75], [-100.0, 1.75]],
+                    width: 3.5,
+                    successors: vec![],
+                },
             ],
             crosswalks: vec![],
             drivable: vec![],
-            // Ego at 10 m/s; a car ahead in the same lane; an oncoming car 90 m ahead at 15 m/s (unseen, enters).
+            // Ego at 10 m/s; a car ahead in the same lane; an oncoming car 60 m ahead at present, at 15 m/s (unseen, enters).
             tracks: vec![
                 track(0, 0.0, 10.0, -1.75, 0.0),
-                track(1, 40.0, 10.0, -1.75, 0.0),
-                track(2, 150.0, -15.0, 1.75, std::f32::consts::PI),
+                track(1, 20.0, 10.0, -1.75, 0.0),
+                track(2, 110.0, -15.0, 1.75, std::f32::consts::PI),
             ],
             ego: 0,
         }
@@ -366,23 +396,24 @@ mod tests {
     fn ground_truth_follows_the_contract() {
         let world = straight_scene();
         let s = make_sample(&world, 20).unwrap();
+        // Ego frame: the ego lane is y = 0, the oncoming lane y = 3.5.
         // Off-road cells are 0, the car ahead is at 0 where it is now, free road is T.
         let row_of = |x: f32, y: f32| eomap::geometry::cell_of(Point::new(x, y)).unwrap().index();
         assert_eq!(s.eom[row_of(10.0, 20.0)], 0, "off-road");
-        assert_eq!(s.eom[row_of(20.0, -1.75)], 0, "the car ahead is at x = 20 now");
-        assert_eq!(s.eom[row_of(0.0, -1.75)], T as u8, "the ego is never its own obstacle");
-        // The oncoming car: at present (t=2 s) at x = 150 - 30 = 120 world, ego at 20: 100 m ahead.
-        // It enters the region (40 m) after 60 m at 25 m/s closing... its own speed is 15 m/s in the
-        // world: it reaches ego-frame x = 40 - 2 (its half length) when 100 - 15k·0.1 - 10k·0.1 < 42.
-        assert!(s.unseen.iter().any(|&u| u == 1), "oncoming car is unseen and enters");
-        let cell = row_of(39.0, 1.75);
+        assert_eq!(s.eom[row_of(20.0, 0.0)], 0, "the car ahead is 20 m ahead now");
+        assert_eq!(s.eom[row_of(0.0, 0.0)], T as u8, "the ego is never its own obstacle");
+        assert_eq!(s.eom[row_of(10.0, 3.5)], T as u8, "the oncoming car passes 10 m after 3 s");
+        // The oncoming car is 60 m ahead at present; in the frame of now it reaches the front edge
+        // (its front at 40 m) after 18 m, at step 12.
+        assert!(s.unseen.contains(&1), "oncoming car is unseen and enters");
+        let cell = row_of(39.0, 3.5);
         assert!(s.eom[cell] > 0 && s.eom[cell] < T as u8, "{}", s.eom[cell]);
         assert_eq!(s.unseen[cell], 1);
         // Seen: the car ahead only.
         assert_eq!(s.agents.len(), 1);
         assert_eq!(s.drawn_agents, 1);
         // The car ahead is drawn in the vehicle channel at full intensity.
-        assert_eq!(s.input.plane(channel::VEHICLES)[row_of(20.0, -1.75)], 127);
+        assert_eq!(s.input.plane(channel::VEHICLES)[row_of(20.0, 0.0)], 127);
     }
 
     #[test]
@@ -395,8 +426,14 @@ mod tests {
 
     #[test]
     fn simplify_keeps_corners() {
-        let pts: Vec<Point> = (0..=20).map(|i| Point::new(i as f32, 0.0)).chain((1..=20).map(|i| Point::new(20.0, i as f32))).collect();
+        let pts: Vec<Point> = (0..=20)
+            .map(|i| Point::new(i as f32, 0.0))
+            .chain((1..=20).map(|i| Point::new(20.0, i as f32)))
+            .collect();
         let s = simplify(&pts, 0.05);
-        assert_eq!(s, vec![Point::new(0.0, 0.0), Point::new(20.0, 0.0), Point::new(20.0, 20.0)]);
+        assert_eq!(
+            s,
+            vec![Point::new(0.0, 0.0), Point::new(20.0, 0.0), Point::new(20.0, 20.0)]
+        );
     }
 }

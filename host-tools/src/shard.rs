@@ -82,7 +82,8 @@ pub fn decode_agents(rows: &[f32]) -> Vec<AgentKinematics> {
                 2 => Class::Cyclist,
                 _ => Class::Vehicle,
             },
-            poses: [0, 1, 2].map(|j| (r[4 + 4 * j] == 1.0).then(|| Pose::new(r[5 + 4 * j], r[6 + 4 * j], r[7 + 4 * j]))),
+            poses: [0, 1, 2]
+                .map(|j| (r[4 + 4 * j] == 1.0).then(|| Pose::new(r[5 + 4 * j], r[6 + 4 * j], r[7 + 4 * j]))),
         })
         .collect()
 }
@@ -100,7 +101,11 @@ impl Shard {
 
     /// Columns from samples.
     pub fn from_samples(samples: &[Sample], source: &str, seed: Option<u64>) -> Self {
-        let mut s = Shard { source: source.to_string(), seed, ..Shard::default() };
+        let mut s = Shard {
+            source: source.to_string(),
+            seed,
+            ..Shard::default()
+        };
         for sample in samples {
             s.input.extend_from_slice(sample.input.as_slice());
             s.eom.extend_from_slice(&sample.eom);
@@ -137,10 +142,16 @@ impl Shard {
         let agents: Vec<u8> = self.agents.iter().flat_map(|v| v.to_le_bytes()).collect();
         let input: Vec<u8> = self.input.iter().map(|&v| v as u8).collect();
         let tensors = vec![
-            ("input", TensorView::new(Dtype::I8, vec![n, channel::COUNT, GRID, GRID], &input)?),
+            (
+                "input",
+                TensorView::new(Dtype::I8, vec![n, channel::COUNT, GRID, GRID], &input)?,
+            ),
             ("eom", TensorView::new(Dtype::U8, vec![n, GRID, GRID], &self.eom)?),
             ("unseen", TensorView::new(Dtype::U8, vec![n, GRID, GRID], &self.unseen)?),
-            ("agents", TensorView::new(Dtype::F32, vec![n, MAX_AGENTS, AGENT_FIELDS], &agents)?),
+            (
+                "agents",
+                TensorView::new(Dtype::F32, vec![n, MAX_AGENTS, AGENT_FIELDS], &agents)?,
+            ),
         ];
         let mut meta = HashMap::new();
         meta.insert("format".to_string(), FORMAT.to_string());
@@ -163,7 +174,8 @@ impl Shard {
 
     /// Parses and checks shard bytes.
     pub fn from_bytes(bytes: &[u8]) -> Result<Self> {
-        let (_, metadata) = SafeTensors::read_metadata(bytes).context("not a safetensors file (truncated or foreign)")?;
+        let (_, metadata) =
+            SafeTensors::read_metadata(bytes).context("not a safetensors file (truncated or foreign)")?;
         let meta = metadata.metadata().clone().unwrap_or_default();
         if meta.get("format").map(String::as_str) != Some(FORMAT) {
             bail!("metadata `format` is not {FORMAT}");
@@ -173,9 +185,17 @@ impl Shard {
         let tensors = SafeTensors::deserialize(bytes).context("not a safetensors file")?;
         let n = ids.len();
         let get = |name: &str, dtype: Dtype, shape: Vec<usize>| -> Result<Vec<u8>> {
-            let t = tensors.tensor(name).with_context(|| format!("tensor `{name}` is missing"))?;
+            let t = tensors
+                .tensor(name)
+                .with_context(|| format!("tensor `{name}` is missing"))?;
             if t.dtype() != dtype || t.shape() != shape.as_slice() {
-                bail!("tensor `{name}` is {:?} {:?}, expected {:?} {:?}", t.dtype(), t.shape(), dtype, shape);
+                bail!(
+                    "tensor `{name}` is {:?} {:?}, expected {:?} {:?}",
+                    t.dtype(),
+                    t.shape(),
+                    dtype,
+                    shape
+                );
             }
             Ok(t.data().to_vec())
         };
@@ -193,7 +213,10 @@ impl Shard {
             input: input.into_iter().map(|v| v as i8).collect(),
             eom,
             unseen,
-            agents: agents.chunks_exact(4).map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]])).collect(),
+            agents: agents
+                .chunks_exact(4)
+                .map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]]))
+                .collect(),
             ids,
             source: meta.get("source").cloned().unwrap_or_default(),
             seed: meta.get("seed").and_then(|s| s.parse().ok()),

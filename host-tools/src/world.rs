@@ -149,7 +149,11 @@ impl WorldScene {
             if !(t.length > 0.0 && t.width > 0.0 && t.length.is_finite() && t.width.is_finite()) {
                 bail!("track {i} (id {}) has size {} x {}", t.id, t.length, t.width);
             }
-            if t.states.iter().flatten().any(|s| !(s.x.is_finite() && s.y.is_finite() && s.heading.is_finite())) {
+            if t.states
+                .iter()
+                .flatten()
+                .any(|s| !(s.x.is_finite() && s.y.is_finite() && s.heading.is_finite()))
+            {
                 bail!("track {i} (id {}) has a non-finite state", t.id);
             }
         }
@@ -168,7 +172,9 @@ pub fn read_scenes(path: &Path) -> Result<Vec<WorldScene>> {
         }
         let scene: WorldScene =
             serde_json::from_str(&line).with_context(|| format!("{} line {}: not a scene", path.display(), n + 1))?;
-        scene.validate().with_context(|| format!("{} line {}", path.display(), n + 1))?;
+        scene
+            .validate()
+            .with_context(|| format!("{} line {}", path.display(), n + 1))?;
         scenes.push(scene);
     }
     Ok(scenes)
@@ -196,7 +202,11 @@ mod tests {
         let good = WorldScene {
             id: "a".into(),
             source: "test".into(),
-            lanes: vec![WorldLane { centre: vec![[0.0, 0.0], [10.0, 0.0]], width: 3.5, successors: vec![] }],
+            lanes: vec![WorldLane {
+                centre: vec![[0.0, 0.0], [10.0, 0.0]],
+                width: 3.5,
+                successors: vec![],
+            }],
             crosswalks: vec![],
             drivable: vec![],
             tracks: vec![WorldTrack {
@@ -204,7 +214,14 @@ mod tests {
                 class: Class::Vehicle,
                 length: 4.0,
                 width: 2.0,
-                states: vec![Some(State { x: 0.0, y: 0.0, heading: 0.0 }), None],
+                states: vec![
+                    Some(State {
+                        x: 0.0,
+                        y: 0.0,
+                        heading: 0.0,
+                    }),
+                    None,
+                ],
             }],
             ego: 0,
         };

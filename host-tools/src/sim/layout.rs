@@ -218,13 +218,24 @@ fn add_parking(layout: &mut Layout, rng: &mut impl Rng, start: V2, dir: V2, leng
 fn add_crosswalk(layout: &mut Layout, at: V2, along_road: V2, half_road: f32) {
     let polygon = rect(at, along_road, 2.0, half_road + 0.5);
     let side = left_of(along_road);
-    let ends = [add(at, scale(side, -(half_road + 1.5))), add(at, scale(side, half_road + 1.5))];
+    let ends = [
+        add(at, scale(side, -(half_road + 1.5))),
+        add(at, scale(side, half_road + 1.5)),
+    ];
     layout.crosswalks.push(Crosswalk { polygon, ends });
 }
 
 /// A junction with arms in the given directions; `priority_arms` (for
 /// unsignalised junctions) are the main road.
-fn junction(layout: &mut Layout, rng: &mut impl Rng, arm_angles: &[f32], road: &Road, signalised: bool, priority_arms: &[usize], arm_length: f32) {
+fn junction(
+    layout: &mut Layout,
+    rng: &mut impl Rng,
+    arm_angles: &[f32],
+    road: &Road,
+    signalised: bool,
+    priority_arms: &[usize],
+    arm_length: f32,
+) {
     let j = layout.junctions.len();
     let radius = road.half_width() + 4.0;
     let arms: Vec<V2> = arm_angles.iter().map(|&a| unit(a)).collect();
@@ -236,10 +247,12 @@ fn junction(layout: &mut Layout, rng: &mut impl Rng, arm_angles: &[f32], road: &
         let far = scale(dir, arm_length);
         let near = scale(dir, radius);
         let n = (arm_length / 20.0) as usize;
-        let reference: Vec<V2> = (0..=n).map(|i| {
-            let t = i as f32 / n as f32;
-            [far[0] + (near[0] - far[0]) * t, far[1] + (near[1] - far[1]) * t]
-        }).collect();
+        let reference: Vec<V2> = (0..=n)
+            .map(|i| {
+                let t = i as f32 / n as f32;
+                [far[0] + (near[0] - far[0]) * t, far[1] + (near[1] - far[1]) * t]
+            })
+            .collect();
         let (fwd, bwd) = add_road(layout, &reference, road);
         for &l in &fwd {
             layout.lanes[l].approach = Some((j, a));
@@ -249,7 +262,14 @@ fn junction(layout: &mut Layout, rng: &mut impl Rng, arm_angles: &[f32], road: &
         let inward = scale(dir, -1.0);
         add_crosswalk(layout, scale(dir, radius + 2.5), inward, road.half_width());
         if rng.random_bool(0.5) {
-            add_parking(layout, rng, add(scale(dir, radius + 8.0), [0.0, 0.0]), dir, arm_length - radius - 20.0, road.width * road.lanes_bwd as f32);
+            add_parking(
+                layout,
+                rng,
+                add(scale(dir, radius + 8.0), [0.0, 0.0]),
+                dir,
+                arm_length - radius - 20.0,
+                road.width * road.lanes_bwd as f32,
+            );
         }
     }
     // Connectors.
@@ -264,7 +284,13 @@ fn junction(layout: &mut Layout, rng: &mut impl Rng, arm_angles: &[f32], road: &
             let outbound = arms[b];
             let cross = inbound[0] * outbound[1] - inbound[1] * outbound[0];
             let dot = inbound[0] * outbound[0] + inbound[1] * outbound[1];
-            let turn = if dot > 0.7 { Turn::Straight } else if cross > 0.0 { Turn::Left } else { Turn::Right };
+            let turn = if dot > 0.7 {
+                Turn::Straight
+            } else if cross > 0.0 {
+                Turn::Left
+            } else {
+                Turn::Right
+            };
             let (ins, outs) = (&incoming[a], &outgoing[b]);
             let pairs: Vec<(usize, usize)> = match turn {
                 Turn::Straight => ins.iter().zip(outs.iter()).map(|(&i, &o)| (i, o)).collect(),
@@ -294,7 +320,11 @@ fn junction(layout: &mut Layout, rng: &mut impl Rng, arm_angles: &[f32], road: &
         }
     }
     let n = 16;
-    layout.drivable.push((0..n).map(|k| scale(unit(k as f32 / n as f32 * TAU), radius + 0.5)).collect());
+    layout.drivable.push(
+        (0..n)
+            .map(|k| scale(unit(k as f32 / n as f32 * TAU), radius + 0.5))
+            .collect(),
+    );
     layout.junctions.push(Junction {
         centre: [0.0, 0.0],
         radius,
@@ -319,9 +349,21 @@ pub fn random_layout(rng: &mut impl Rng) -> Layout {
             let reference: Vec<V2> = (0..=17).map(|i| [-length + 20.0 * i as f32, 0.0]).collect();
             add_road(&mut layout, &reference, &road);
             if rng.random_bool(0.5) {
-                add_crosswalk(&mut layout, [rng.random_range(-30.0..60.0), 0.0], [1.0, 0.0], road.half_width());
+                add_crosswalk(
+                    &mut layout,
+                    [rng.random_range(-30.0..60.0), 0.0],
+                    [1.0, 0.0],
+                    road.half_width(),
+                );
             }
-            add_parking(&mut layout, rng, [-length, 0.0], [1.0, 0.0], 2.0 * length - 10.0, road.width * road.lanes_fwd as f32);
+            add_parking(
+                &mut layout,
+                rng,
+                [-length, 0.0],
+                [1.0, 0.0],
+                2.0 * length - 10.0,
+                road.width * road.lanes_fwd as f32,
+            );
         }
         1 => {
             layout.kind = "curve";
@@ -338,7 +380,9 @@ pub fn random_layout(rng: &mut impl Rng) -> Layout {
         }
         2 => {
             layout.kind = "cross";
-            let angles: Vec<f32> = (0..4).map(|k| k as f32 * FRAC_PI_2 + rng.random_range(-0.15..0.15)).collect();
+            let angles: Vec<f32> = (0..4)
+                .map(|k| k as f32 * FRAC_PI_2 + rng.random_range(-0.15..0.15))
+                .collect();
             let signalised = rng.random_bool(0.7);
             junction(&mut layout, rng, &angles, &road, signalised, &[0, 2], length);
         }
@@ -350,7 +394,10 @@ pub fn random_layout(rng: &mut impl Rng) -> Layout {
         }
         _ => {
             layout.kind = "merge";
-            let main = Road { lanes_bwd: road.lanes_bwd, ..road };
+            let main = Road {
+                lanes_bwd: road.lanes_bwd,
+                ..road
+            };
             let before: Vec<V2> = (0..=9).map(|i| [-length + (length / 9.0) * i as f32, 0.0]).collect();
             let after: Vec<V2> = (0..=9).map(|i| [(length / 9.0) * i as f32, 0.0]).collect();
             let (fb, bb) = add_road(&mut layout, &before, &main);
@@ -370,7 +417,12 @@ pub fn random_layout(rng: &mut impl Rng) -> Layout {
             r.successors = vec![*fa.last().unwrap()];
             layout.lanes.push(r);
             // Merging vehicles yield by car following: the lane after the merge is shared.
-            let taper = vec![[-60.0, outer_y - 6.0], [0.0, outer_y - 1.0], [0.0, outer_y + 1.0], [-60.0, outer_y + 1.0]];
+            let taper = vec![
+                [-60.0, outer_y - 6.0],
+                [0.0, outer_y - 1.0],
+                [0.0, outer_y + 1.0],
+                [-60.0, outer_y + 1.0],
+            ];
             layout.drivable.push(taper);
         }
     }

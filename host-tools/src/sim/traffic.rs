@@ -54,7 +54,10 @@ impl Path {
         let (a, b) = (self.points[i], self.points[i + 1]);
         let seg = (self.s[i + 1] - self.s[i]).max(1e-6);
         let t = ((at - self.s[i]) / seg).clamp(0.0, 1.0);
-        ([a[0] + (b[0] - a[0]) * t, a[1] + (b[1] - a[1]) * t], (b[1] - a[1]).atan2(b[0] - a[0]))
+        (
+            [a[0] + (b[0] - a[0]) * t, a[1] + (b[1] - a[1]) * t],
+            (b[1] - a[1]).atan2(b[0] - a[0]),
+        )
     }
 
     /// The route lane at arc length `at`, and where that lane starts and ends on the path.
@@ -77,7 +80,14 @@ struct Driver {
 #[derive(Clone, Debug)]
 enum Motion {
     /// Follows a path with IDM.
-    Drive { path: Path, s: f32, v: f32, driver: Driver, stopped_s: f32, cleared_stop: usize },
+    Drive {
+        path: Path,
+        s: f32,
+        v: f32,
+        driver: Driver,
+        stopped_s: f32,
+        cleared_stop: usize,
+    },
     /// Walks a straight line.
     Walk { from: V2, to: V2, t: f32, speed: f32 },
     /// Stands still.
@@ -159,9 +169,8 @@ impl World {
                     let heading_diff = crate::sample::wrap_angle(o.pose.1 - h).abs();
                     // Same-direction road users and pedestrians block; crossing
                     // vehicles are left to the junction rules.
-                    let blocks = o.class == Class::Pedestrian
-                        || heading_diff < 1.0
-                        || matches!(o.motion, Motion::Parked);
+                    let blocks =
+                        o.class == Class::Pedestrian || heading_diff < 1.0 || matches!(o.motion, Motion::Parked);
                     if blocks {
                         let gap = (d + along - 0.5 * (a.length + o.length)).max(0.1);
                         let speed = match &o.motion {
@@ -245,7 +254,14 @@ impl World {
                 continue;
             }
             *update = Some(match &a.motion {
-                Motion::Drive { path, s, v, driver, stopped_s, cleared_stop } => {
+                Motion::Drive {
+                    path,
+                    s,
+                    v,
+                    driver,
+                    stopped_s,
+                    cleared_stop,
+                } => {
                     let (s, v) = (*s, *v);
                     let mut gap_speed = self.leader(i, path, s, v);
                     if let Some(stop) = self.stop_ahead(i, path, s, v, *stopped_s, *cleared_stop) {
@@ -258,7 +274,9 @@ impl World {
                     let interaction = gap_speed.map_or(0.0, |(gap, lead_v)| {
                         let dv = v - lead_v;
                         let desired = driver.min_gap
-                            + (v * driver.headway_s + v * dv / (2.0 * (driver.max_accel * driver.comfortable_decel).sqrt())).max(0.0);
+                            + (v * driver.headway_s
+                                + v * dv / (2.0 * (driver.max_accel * driver.comfortable_decel).sqrt()))
+                            .max(0.0);
                         (desired / gap).powi(2)
                     });
                     let accel = (driver.max_accel * (free - interaction)).clamp(-8.0, driver.max_accel);
@@ -274,11 +292,23 @@ impl World {
                             cleared = next;
                         }
                     }
-                    Motion::Drive { path: path.clone(), s: new_s, v: new_v, driver: driver.clone(), stopped_s: stopped, cleared_stop: cleared }
+                    Motion::Drive {
+                        path: path.clone(),
+                        s: new_s,
+                        v: new_v,
+                        driver: driver.clone(),
+                        stopped_s: stopped,
+                        cleared_stop: cleared,
+                    }
                 }
                 Motion::Walk { from, to, t, speed } => {
                     let len = (to[0] - from[0]).hypot(to[1] - from[1]).max(0.1);
-                    Motion::Walk { from: *from, to: *to, t: t + speed * DT / len, speed: *speed }
+                    Motion::Walk {
+                        from: *from,
+                        to: *to,
+                        t: t + speed * DT / len,
+                        speed: *speed,
+                    }
                 }
                 Motion::Parked => Motion::Parked,
             });
@@ -311,8 +341,22 @@ impl World {
 
     fn spawn(&mut self, class: Class, length: f32, width: f32, pose: (V2, f32), motion: Motion) -> usize {
         let track = self.tracks.len();
-        self.tracks.push(WorldTrack { id: track as i64, class, length, width, states: vec![None; self.step] });
-        self.agents.push(Agent { track, class, length, width, pose, motion, alive: true });
+        self.tracks.push(WorldTrack {
+            id: track as i64,
+            class,
+            length,
+            width,
+            states: vec![None; self.step],
+        });
+        self.agents.push(Agent {
+            track,
+            class,
+            length,
+            width,
+            pose,
+            motion,
+            alive: true,
+        });
         self.agents.len() - 1
     }
 
@@ -331,14 +375,24 @@ impl World {
         let route = random_route(&self.layout, rng, lane);
         let path = Path::new(&self.layout, &route);
         let (length, width, driver) = if class == Class::Cyclist {
-            let d = Driver { desired_speed: rng.random_range(3.5..6.5), max_accel: 1.0, comfortable_decel: 2.0, headway_s: 1.0, min_gap: 1.5 };
+            let d = Driver {
+                desired_speed: rng.random_range(3.5..6.5),
+                max_accel: 1.0,
+                comfortable_decel: 2.0,
+                headway_s: 1.0,
+                min_gap: 1.5,
+            };
             (rng.random_range(1.6..1.9), rng.random_range(0.55..0.7), d)
         } else {
             let (l, w) = vehicle_size(rng);
             let heavy = l > 6.5;
             let d = Driver {
                 desired_speed: rng.random_range(8.0..16.5) * if heavy { 0.85 } else { 1.0 },
-                max_accel: if heavy { rng.random_range(0.7..1.3) } else { rng.random_range(1.2..2.5) },
+                max_accel: if heavy {
+                    rng.random_range(0.7..1.3)
+                } else {
+                    rng.random_range(1.2..2.5)
+                },
                 comfortable_decel: rng.random_range(1.5..3.0),
                 headway_s: rng.random_range(1.0..1.8),
                 min_gap: rng.random_range(1.5..3.0),
@@ -347,13 +401,24 @@ impl World {
         };
         let v = driver.desired_speed * rng.random_range(0.6..1.0);
         let pose = path.at(0.0);
-        let motion = Motion::Drive { path, s: 0.0, v, driver, stopped_s: 0.0, cleared_stop: usize::MAX };
+        let motion = Motion::Drive {
+            path,
+            s: 0.0,
+            v,
+            driver,
+            stopped_s: 0.0,
+            cleared_stop: usize::MAX,
+        };
         Some(self.spawn(class, length, width, pose, motion))
     }
 
     fn record(&mut self) {
         for a in &self.agents {
-            let state = a.alive.then_some(State { x: a.pose.0[0], y: a.pose.0[1], heading: a.pose.1 });
+            let state = a.alive.then_some(State {
+                x: a.pose.0[0],
+                y: a.pose.0[1],
+                heading: a.pose.1,
+            });
             self.tracks[a.track].states.push(state);
         }
         self.step += 1;
@@ -375,13 +440,20 @@ pub fn simulate_scene(seed: u64, index: u64) -> WorldScene {
             has_predecessor[s] = true;
         }
     }
-    let entries: Vec<usize> = (0..layout.lanes.len()).filter(|&l| !has_predecessor[l] && layout.lanes[l].junction.is_none()).collect();
+    let entries: Vec<usize> = (0..layout.lanes.len())
+        .filter(|&l| !has_predecessor[l] && layout.lanes[l].junction.is_none())
+        .collect();
     // Arrivals per entry lane per second: light to dense.
     let rate = rng.random_range(0.04..0.4);
     let cyclist_rate = rng.random_range(0.0..0.03);
     let pedestrian_rate = rng.random_range(0.0..0.15);
 
-    let mut world = World { layout, agents: Vec::new(), tracks: Vec::new(), step: 0 };
+    let mut world = World {
+        layout,
+        agents: Vec::new(),
+        tracks: Vec::new(),
+        step: 0,
+    };
     let slots: Vec<(V2, f32)> = world.layout.parking.iter().flat_map(|p| p.slots.clone()).collect();
     for (p, h) in slots {
         let (l, w) = vehicle_size(&mut rng);
@@ -404,7 +476,11 @@ pub fn simulate_scene(seed: u64, index: u64) -> WorldScene {
         for c in 0..world.layout.crosswalks.len() {
             if rng.random::<f32>() < pedestrian_rate * DT {
                 let cw = &world.layout.crosswalks[c];
-                let (from, to) = if rng.random_bool(0.5) { (cw.ends[0], cw.ends[1]) } else { (cw.ends[1], cw.ends[0]) };
+                let (from, to) = if rng.random_bool(0.5) {
+                    (cw.ends[0], cw.ends[1])
+                } else {
+                    (cw.ends[1], cw.ends[0])
+                };
                 let jitter = rng.random_range(-1.2..1.2);
                 let along = [to[1] - from[1], from[0] - to[0]];
                 let n = along[0].hypot(along[1]).max(1e-6);
@@ -412,7 +488,18 @@ pub fn simulate_scene(seed: u64, index: u64) -> WorldScene {
                 let (from, to) = ([from[0] + off[0], from[1] + off[1]], [to[0] + off[0], to[1] + off[1]]);
                 let speed = rng.random_range(1.0..1.7);
                 let size = rng.random_range(0.4..0.7);
-                world.spawn(Class::Pedestrian, size, size, (from, 0.0), Motion::Walk { from, to, t: 0.0, speed });
+                world.spawn(
+                    Class::Pedestrian,
+                    size,
+                    size,
+                    (from, 0.0),
+                    Motion::Walk {
+                        from,
+                        to,
+                        t: 0.0,
+                        speed,
+                    },
+                );
             }
         }
         if ego.is_none() && step >= warm_steps - 30 {
@@ -438,10 +525,19 @@ pub fn simulate_scene(seed: u64, index: u64) -> WorldScene {
         lanes: layout
             .lanes
             .iter()
-            .map(|l| WorldLane { centre: l.points.clone(), width: l.width, successors: l.successors.clone() })
+            .map(|l| WorldLane {
+                centre: l.points.clone(),
+                width: l.width,
+                successors: l.successors.clone(),
+            })
             .collect(),
         crosswalks: layout.crosswalks.iter().map(|c| c.polygon.clone()).collect(),
-        drivable: layout.drivable.iter().cloned().chain(layout.parking.iter().map(|p| p.polygon.clone())).collect(),
+        drivable: layout
+            .drivable
+            .iter()
+            .cloned()
+            .chain(layout.parking.iter().map(|p| p.polygon.clone()))
+            .collect(),
         tracks,
         ego: ego.unwrap_or(0),
     }
@@ -452,8 +548,13 @@ pub fn simulate_scene(seed: u64, index: u64) -> WorldScene {
 pub fn sample_times(scene: &WorldScene) -> Vec<usize> {
     let ego = &scene.tracks[scene.ego];
     let valid: Vec<usize> = (0..ego.states.len()).filter(|&t| ego.at(t).is_some()).collect();
-    let (Some(&first), Some(&last)) = (valid.first(), valid.last()) else { return vec![] };
+    let (Some(&first), Some(&last)) = (valid.first(), valid.last()) else {
+        return vec![];
+    };
     let history = eomap::geometry::HISTORY_STEPS;
     let future = eomap::geometry::T;
-    (first + history..last.saturating_sub(future - 1)).step_by(5).filter(|&t| (t - history..t + future).all(|k| ego.at(k).is_some())).collect()
+    (first + history..last.saturating_sub(future - 1))
+        .step_by(5)
+        .filter(|&t| (t - history..t + future).all(|k| ego.at(k).is_some()))
+        .collect()
 }
