@@ -132,6 +132,19 @@ impl<'a> Model<'a> {
     /// from [`Weights::parse`] it does not fail: an error would mean a shape
     /// bug in the kernel, and is reported rather than panicking.
     pub fn predict(&self, raster: &Raster, ws: &mut Workspace, out: &mut Eom) -> Result<(), Error> {
+        self.predict_observed(raster, ws, out, |_, _| {})
+    }
+
+    /// [`Model::predict`], calling `observe(layer, output)` after every layer
+    /// with that layer's int8 output (empty for the softmax and the head), so
+    /// that tools can compare each layer with the float model.
+    pub fn predict_observed(
+        &self,
+        raster: &Raster,
+        ws: &mut Workspace,
+        out: &mut Eom,
+        mut observe: impl FnMut(usize, &[i8]),
+    ) -> Result<(), Error> {
         for (index, layer) in LAYERS.iter().enumerate() {
             let record = self.weights.layer(index).ok_or(Error::Shape)?;
             let inputs = layer.inputs.map(|i| match i {
@@ -196,6 +209,7 @@ impl<'a> Model<'a> {
                     head::head(&p, a, out.cells_mut())?;
                 }
             }
+            observe(index, ws.output(index));
         }
         Ok(())
     }

@@ -5,6 +5,8 @@
 //! [`Error::Capacity`] instead of growing; [`Scene::validate`] checks the
 //! numbers (finite, non-degenerate) before anything is drawn.
 
+pub mod wire;
+
 use crate::geometry::{Point, HISTORY_LEN};
 use crate::Error;
 use heapless::{HistoryBuf, Vec};

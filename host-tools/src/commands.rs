@@ -134,7 +134,7 @@ pub trait Method: Sync {
     /// Name in tables, JSON and dumps.
     fn name(&self) -> &str;
     /// The EOM (U5F3 bits) for sample `i`.
-    fn predict(&self, data: &Shard, i: usize) -> Vec<u8>;
+    fn predict(&self, data: &Shard, i: usize) -> Result<Vec<u8>>;
 }
 
 /// A physics baseline as a [`Method`].
@@ -152,19 +152,75 @@ impl Method for BaselineMethod {
     fn name(&self) -> &str {
         self.0.name()
     }
-    fn predict(&self, data: &Shard, i: usize) -> Vec<u8> {
-        baselines::predict(self.0, &data.agents(i), &drivable(data, i))
+    fn predict(&self, data: &Shard, i: usize) -> Result<Vec<u8>> {
+        Ok(baselines::predict(self.0, &data.agents(i), &drivable(data, i)))
+    }
+}
+
+/// The float model as a [`Method`] (candle on the CPU, one sample at a time;
+/// candle parallelises inside each convolution).
+pub struct FloatMethod(crate::model::FloatModel);
+
+impl FloatMethod {
+    /// Loads weights, refusing missing or misshapen tensors.
+    pub fn load(path: &Path) -> Result<Self> {
+        Ok(Self(crate::model::FloatModel::load(path, &candle_core::Device::Cpu, true)?))
+    }
+}
+
+impl Method for FloatMethod {
+    fn name(&self) -> &str {
+        "float"
+    }
+    fn predict(&self, data: &Shard, i: usize) -> Result<Vec<u8>> {
+        let x = crate::model::input_tensor(&[data.input(i)], &candle_core::Device::Cpu)?;
+        let out = self.0.forward(&x, false)?;
+        Ok(crate::model::to_bits(&out.steps)?.remove(0))
+    }
+}
+
+/// The int8 kernel (the no_std crate itself) as a [`Method`].
+pub struct Int8Method {
+    blob: Vec<u8>,
+}
+
+impl Int8Method {
+    /// Reads and checks a blob.
+    pub fn load(path: &Path) -> Result<Self> {
+        let blob = std::fs::read(path).with_context(|| format!("cannot read {}", path.display()))?;
+        eomap::Weights::parse(&blob).map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))?;
+        Ok(Self { blob })
+    }
+
+    /// From blob bytes already in memory.
+    pub fn from_bytes(blob: Vec<u8>) -> Result<Self> {
+        eomap::Weights::parse(&blob).map_err(|e| anyhow::anyhow!("blob: {e}"))?;
+        Ok(Self { blob })
+    }
+}
+
+impl Method for Int8Method {
+    fn name(&self) -> &str {
+        "int8"
+    }
+    fn predict(&self, data: &Shard, i: usize) -> Result<Vec<u8>> {
+        let model = eomap::Model::new(eomap::Weights::parse(&self.blob).map_err(|e| anyhow::anyhow!("blob: {e}"))?);
+        let raster = eomap::Raster::from_slice(data.input(i)).context("raster size")?;
+        let mut ws = Box::new(eomap::Workspace::new());
+        let mut eom = eomap::Eom::free();
+        model.predict(&raster, &mut ws, &mut eom).map_err(|e| anyhow::anyhow!("inference: {e}"))?;
+        Ok(eom.bits().collect())
     }
 }
 
 /// Metrics of every method over the data, and (if asked) every prediction.
-pub fn evaluate(data: &Shard, methods: &[&dyn Method], keep: bool) -> (Vec<Metrics>, Vec<Vec<u8>>) {
+pub fn evaluate(data: &Shard, methods: &[&dyn Method], keep: bool) -> Result<(Vec<Metrics>, Vec<Vec<u8>>)> {
     let n = data.len();
     let per_sample: Vec<Vec<Vec<u8>>> = (0..n)
         .into_par_iter()
         .progress_with(crate::progress(n as u64, "evaluate"))
-        .map(|i| methods.iter().map(|m| m.predict(data, i)).collect())
-        .collect();
+        .map(|i| methods.iter().map(|m| m.predict(data, i)).collect::<Result<Vec<_>>>())
+        .collect::<Result<_>>()?;
     let mut metrics = vec![Metrics::default(); methods.len()];
     let mut kept = vec![Vec::new(); if keep { methods.len() } else { 0 }];
     for (i, preds) in per_sample.iter().enumerate() {
@@ -176,7 +232,7 @@ pub fn evaluate(data: &Shard, methods: &[&dyn Method], keep: bool) -> (Vec<Metri
             }
         }
     }
-    (metrics, kept)
+    Ok((metrics, kept))
 }
 
 /// The table in the paper's layout.
@@ -209,7 +265,14 @@ struct EvalJson<'a> {
 }
 
 /// `eomap eval`.
-pub fn eval(data_dir: &Path, with_baselines: bool, json: Option<&Path>, dump: Option<&Path>) -> Result<()> {
+pub fn eval(
+    data_dir: &Path,
+    with_baselines: bool,
+    float: Option<&Path>,
+    int8: Option<&Path>,
+    json: Option<&Path>,
+    dump: Option<&Path>,
+) -> Result<()> {
     let data = shard::read_dir(data_dir)?;
     if data.is_empty() {
         bail!("{} holds no sample", data_dir.display());
@@ -219,11 +282,19 @@ pub fn eval(data_dir: &Path, with_baselines: bool, json: Option<&Path>, dump: Op
     } else {
         vec![]
     };
-    let methods: Vec<&dyn Method> = baseline_methods.iter().map(|m| m as &dyn Method).collect();
-    if methods.is_empty() {
-        bail!("nothing to evaluate: pass --baselines");
+    let float_method = float.map(FloatMethod::load).transpose()?;
+    let mut methods: Vec<&dyn Method> = baseline_methods.iter().map(|m| m as &dyn Method).collect();
+    if let Some(m) = &float_method {
+        methods.push(m);
     }
-    let (metrics, preds) = evaluate(&data, &methods, dump.is_some());
+    let int8_method = int8.map(Int8Method::load).transpose()?;
+    if let Some(m) = &int8_method {
+        methods.push(m);
+    }
+    if methods.is_empty() {
+        bail!("nothing to evaluate: pass --baselines, --float or --int8");
+    }
+    let (metrics, preds) = evaluate(&data, &methods, dump.is_some())?;
     let names: Vec<&str> = methods.iter().map(|m| m.name()).collect();
     let rows: Vec<Row> = metrics.iter().map(Metrics::row).collect();
     println!(
@@ -299,7 +370,7 @@ pub fn render(data_dir: &Path, out: &Path, limit: usize, dump: Option<&Path>) ->
                 .collect(),
             None => Baseline::ALL
                 .iter()
-                .map(|&b| (b.name(), BaselineMethod(b).predict(&data, i)))
+                .map(|&b| (b.name(), baselines::predict(b, &data.agents(i), &drivable(&data, i))))
                 .collect(),
         };
         let img = sample_picture(data.input(i), data.eom(i), data.unseen(i), &predictions);
@@ -308,4 +379,90 @@ pub fn render(data_dir: &Path, out: &Path, limit: usize, dump: Option<&Path>) ->
     }
     println!("{} pictures in {}", limit.min(data.len()), out.display());
     Ok(())
+}
+
+/// `eomap quantize`.
+pub fn quantize(weights: &Path, calib: &Path, out: &Path, safe: bool, limit: usize) -> Result<()> {
+    let model = crate::model::FloatModel::load(weights, &candle_core::Device::Cpu, true)?;
+    let data = shard::read_dir(calib)?;
+    if data.is_empty() {
+        bail!("the calibration set {} is empty", calib.display());
+    }
+    let q = crate::quantize::quantize(&model, &data, limit, safe)?;
+    crate::io::write_bytes(out, &q.blob)?;
+    println!("activation ranges tried on {} calibration samples:", data.len().min(limit));
+    println!("{:<12} {:>14} {:>16}", "method", "int8 later %", "mean |diff| st");
+    for (m, later, diff) in &q.tried {
+        let kept = if *m == q.method { "  <- kept" } else { "" };
+        println!("{:<12} {:>14.3} {:>16.4}{kept}", format!("{m:?}"), later, diff);
+    }
+    if safe {
+        println!("--safe: head table lowered by {} / 8 steps", q.head_offset);
+    }
+    println!("{:<8} {:>12} {:>6} {:>10}", "layer", "scale", "zp", "SQNR dB");
+    for l in &q.layers {
+        let (scale, zp) = l.output.map_or((String::from("-"), String::from("-")), |p| (format!("{:.6}", p.scale), p.zero_point.to_string()));
+        let sqnr = l.sqnr_db.map_or(String::from("-"), |v| format!("{v:.1}"));
+        println!("{:<8} {:>12} {:>6} {:>10}", l.name, scale, zp, sqnr);
+    }
+    println!("wrote {} ({} bytes)", out.display(), q.blob.len());
+    Ok(())
+}
+
+/// Tolerances of `eomap check`.
+#[derive(Clone, Copy, Debug)]
+pub struct Tolerances {
+    /// Largest |MR(int8) - MR(float)|, percentage points.
+    pub max_dmr: f64,
+    /// Largest |UR_α(int8) - UR_α(float)|, points, for each α.
+    pub max_dur: f64,
+    /// Largest share of cells where int8 is later than float, %.
+    pub max_later: f64,
+}
+
+/// `eomap check`: float against int8; `Ok(false)` when outside tolerance.
+pub fn check(data_dir: &Path, float: &Path, int8: &Path, tol: Tolerances) -> Result<bool> {
+    let data = shard::read_dir(data_dir)?;
+    if data.is_empty() {
+        bail!("{} holds no sample", data_dir.display());
+    }
+    let f = FloatMethod::load(float)?;
+    let q = Int8Method::load(int8)?;
+    let methods: Vec<&dyn Method> = vec![&f, &q];
+    let (metrics, preds) = evaluate(&data, &methods, true)?;
+    let rows: Vec<Row> = metrics.iter().map(Metrics::row).collect();
+    println!("{} samples, {} with unseen vehicles", metrics[0].samples(), metrics[0].unseen_samples());
+    print!("{}", format_table(&["float", "int8"], &rows));
+    let (a, b) = (rows[0], rows[1]);
+    let d = [b.mr - a.mr, b.ur_03 - a.ur_03, b.ur_05 - a.ur_05, b.ur_07 - a.ur_07];
+    println!("{:<8} {:>7.3} {:>9} {:>7} {:>7.2} {:>7.2} {:>8.2}", "diff", d[0], "", "", d[1], d[2], d[3]);
+    let mut later_cells = 0u64;
+    let mut worst: Vec<(u64, usize)> = Vec::new();
+    for i in 0..data.len() {
+        let (pf, pq) = (&preds[0][i * CELLS..(i + 1) * CELLS], &preds[1][i * CELLS..(i + 1) * CELLS]);
+        let later = pf.iter().zip(pq).filter(|(x, y)| y > x).count() as u64;
+        later_cells += later;
+        worst.push((later, i));
+    }
+    let later_pct = 100.0 * later_cells as f64 / (data.len() * CELLS) as f64;
+    println!("int8 later than float on {later_pct:.3}% of cells");
+    worst.sort_by(|x, y| y.cmp(x));
+    println!("worst samples (cells where int8 is later):");
+    for (n, i) in worst.iter().take(5) {
+        println!("  {:>5} cells  {}", n, data.ids[*i]);
+    }
+    let ok = d[0].abs() <= tol.max_dmr && d[1..].iter().all(|x| x.abs() <= tol.max_dur) && later_pct <= tol.max_later;
+    println!(
+        "{}: |dMR| <= {}, |dUR| <= {}, later <= {}%",
+        if ok { "PASS" } else { "FAIL" },
+        tol.max_dmr,
+        tol.max_dur,
+        tol.max_later
+    );
+    Ok(ok)
+}
+
+/// The blob tools use when none is named: a random-weights blob until trained weights are bundled.
+pub fn default_blob() -> (Vec<u8>, String) {
+    (eomap::blob::random_blob(1), "a random-weights blob (seed 1)".to_string())
 }

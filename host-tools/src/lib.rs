@@ -12,17 +12,25 @@
 //! | [`shard`] | dataset shards (safetensors) |
 //! | [`metrics`] | MR, Aggressiveness, UR, MSE, exactly as `DESIGN.md` |
 //! | [`baselines`] | the CV, CA, CM, CY physics models |
+//! | [`model`] | the float U-Net in candle, built from the kernel's spec |
+//! | [`quantize`] | post-training int8 quantization to the kernel's blob |
+//! | [`train`] | the paper's losses, Adam, checkpoints and resume |
 //! | [`commands`] | the `eomap` subcommands |
+//! | [`firmware`] | build, run and compare the Cortex-M7 firmware under QEMU |
 //! | [`render`] | PNG pictures of samples and predictions |
 
 pub mod baselines;
 pub mod commands;
+pub mod firmware;
 pub mod io;
 pub mod metrics;
+pub mod model;
+pub mod quantize;
 pub mod render;
 pub mod sample;
 pub mod shard;
 pub mod sim;
+pub mod train;
 pub mod world;
 
 /// A progress bar in the project's style, hidden when not on a terminal.

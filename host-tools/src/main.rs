@@ -45,6 +45,39 @@ enum Command {
         #[arg(long)]
         out: PathBuf,
     },
+    /// Train the float model with the paper's losses (resumes from OUT.ckpt.safetensors if present).
+    Train {
+        /// Training data directory.
+        #[arg(long)]
+        data: PathBuf,
+        /// Where the weights go (safetensors).
+        #[arg(long)]
+        out: PathBuf,
+        /// Validation data, evaluated after every epoch.
+        #[arg(long)]
+        val: Option<PathBuf>,
+        /// Passes over the training data.
+        #[arg(long, default_value_t = 4)]
+        epochs: usize,
+        /// Seed of initialisation and shuffling.
+        #[arg(long, default_value_t = 1)]
+        seed: u64,
+        /// Samples per step.
+        #[arg(long, default_value_t = 16)]
+        batch: usize,
+        /// Adam learning rate.
+        #[arg(long, default_value_t = 1e-4)]
+        lr: f64,
+        /// Leave out a loss term or the attention unit (the paper's Table 3).
+        #[arg(long, value_enum)]
+        ablate: Option<eomap_tools::train::Ablation>,
+        /// Use at most this many training samples.
+        #[arg(long)]
+        max_samples: Option<usize>,
+        /// Stop after this many steps.
+        #[arg(long)]
+        max_steps: Option<usize>,
+    },
     /// Print the metrics table: physics baselines and models on a data set.
     Eval {
         /// Data directory (or one shard).
@@ -53,12 +86,72 @@ enum Command {
         /// Evaluate the four physics baselines.
         #[arg(long)]
         baselines: bool,
+        /// Evaluate these float weights (safetensors).
+        #[arg(long)]
+        float: Option<PathBuf>,
+        /// Evaluate this int8 blob with the no_std kernel.
+        #[arg(long)]
+        int8: Option<PathBuf>,
         /// Write the metrics as JSON here.
         #[arg(long)]
         json: Option<PathBuf>,
         /// Write truth and predictions as a safetensors dump here.
         #[arg(long)]
         dump: Option<PathBuf>,
+    },
+    /// Quantize float weights to the kernel's int8 blob.
+    Quantize {
+        /// Float weights (safetensors).
+        #[arg(long)]
+        weights: PathBuf,
+        /// Calibration data directory.
+        #[arg(long)]
+        calib: PathBuf,
+        /// Where the blob goes.
+        #[arg(long)]
+        out: PathBuf,
+        /// Lower the head so int8 is later than float on at most 0.1% of calibration cells.
+        #[arg(long)]
+        safe: bool,
+        /// Calibration samples used at most.
+        #[arg(long, default_value_t = 512)]
+        limit: usize,
+    },
+    /// Check that the int8 kernel agrees with the float model; exits 1 outside tolerance.
+    Check {
+        /// Data directory.
+        #[arg(long)]
+        data: PathBuf,
+        /// Float weights.
+        #[arg(long)]
+        float: PathBuf,
+        /// int8 blob.
+        #[arg(long)]
+        int8: PathBuf,
+        /// Largest |MR(int8) - MR(float)| in percentage points.
+        #[arg(long, default_value_t = 0.1)]
+        max_dmr: f64,
+        /// Largest |UR(int8) - UR(float)| in points, for every alpha.
+        #[arg(long, default_value_t = 1.0)]
+        max_dur: f64,
+        /// Largest share of cells where int8 is later than float, %.
+        #[arg(long, default_value_t = 0.5)]
+        max_later: f64,
+    },
+    /// Build the Cortex-M7 firmware with baked scenes, run it under QEMU, compare with the host.
+    Firmware {
+        /// World scenes (JSON lines, as `simulate --scenes-out` writes); default: a fresh simulation.
+        #[arg(long)]
+        data: Option<PathBuf>,
+        /// Number of scenes to bake in.
+        #[arg(long, default_value_t = 8)]
+        scenes: usize,
+        /// Blob to run (default: the bundled one).
+        #[arg(long)]
+        blob: Option<PathBuf>,
+        /// Seed of the fresh simulation.
+        #[arg(long, default_value_t = 9001)]
+        seed: u64,
     },
     /// Draw PNG pictures of samples: input, truth, baseline predictions, unseen vehicles.
     Render {
@@ -88,19 +181,55 @@ fn main() -> ExitCode {
             shard_size,
         } => commands::simulate(scenes, seed, &out, scenes_out.as_deref(), shard_size),
         Command::Samples { input, out } => commands::samples_from_scenes(&input, &out),
-        Command::Eval {
-            data,
-            baselines,
-            json,
-            dump,
-        } => commands::eval(&data, baselines, json.as_deref(), dump.as_deref()),
+        Command::Train { data, out, val, epochs, seed, batch, lr, ablate, max_samples, max_steps } => {
+            let cfg = eomap_tools::train::TrainConfig {
+                data,
+                val,
+                out,
+                epochs,
+                seed,
+                batch,
+                lr,
+                ablate,
+                max_samples,
+                checkpoint_every: 200,
+                max_steps,
+            };
+            eomap_tools::train::train(&cfg).map(|row| {
+                if let Some(row) = row {
+                    println!(
+                        "validation: MR {:.2}%  UR0.3 {:.1}%  UR0.5 {:.1}%  UR0.7 {:.1}%  aggressiveness {:.2}",
+                        row.mr, row.ur_03, row.ur_05, row.ur_07, row.aggressiveness
+                    )
+                }
+            })
+        }
+        Command::Eval { data, baselines, float, int8, json, dump } => {
+            commands::eval(&data, baselines, float.as_deref(), int8.as_deref(), json.as_deref(), dump.as_deref())
+        }
+        Command::Firmware { data, scenes, blob, seed } => {
+            match eomap_tools::firmware::firmware(data.as_deref(), scenes, blob.as_deref(), seed) {
+                Ok(true) => Ok(()),
+                Ok(false) => return ExitCode::from(1),
+                Err(e) => Err(e),
+            }
+        }
+        Command::Quantize { weights, calib, out, safe, limit } => commands::quantize(&weights, &calib, &out, safe, limit),
+        Command::Check { data, float, int8, max_dmr, max_dur, max_later } => {
+            let tol = commands::Tolerances { max_dmr, max_dur, max_later };
+            match commands::check(&data, &float, &int8, tol) {
+                Ok(true) => Ok(()),
+                Ok(false) => return ExitCode::from(1),
+                Err(e) => Err(e),
+            }
+        }
         Command::Render { data, out, limit, dump } => commands::render(&data, &out, limit, dump.as_deref()),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,
         Err(e) => {
             eprintln!("error: {e:#}");
-            ExitCode::FAILURE
+            ExitCode::from(2)
         }
     }
 }

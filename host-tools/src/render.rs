@@ -49,6 +49,16 @@ impl Image {
         }
     }
 
+    /// A 2-pixel line from `a` to `b`.
+    pub fn line(&mut self, a: (f64, f64), b: (f64, f64), c: [u8; 3]) {
+        let n = ((b.0 - a.0).abs().max((b.1 - a.1).abs()).ceil() as usize).max(1);
+        for k in 0..=n {
+            let t = k as f64 / n as f64;
+            let (x, y) = (a.0 + (b.0 - a.0) * t, a.1 + (b.1 - a.1) * t);
+            self.fill(x as usize, y as usize, 2, 2, c);
+        }
+    }
+
     /// Writes a PNG, atomically.
     pub fn save(&self, path: &Path) -> Result<()> {
         crate::io::write_atomic(path, |w| {

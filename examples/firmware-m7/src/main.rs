@@ -1,0 +1,162 @@
+//! eomap on a Cortex-M7: rasterize baked scenes, run the int8 model, print
+//! digests, instruction counts and stack use over semihosting.
+//!
+//! Output, one line per scene, then a summary:
+//! `scene 3 raster 1a2b3c4d eom 5e6f7a8b ticks 4321000`
+//! `stack-peak 2048`
+//! Under `qemu-system-arm -icount shift=0` one instruction is 1 ns; SysTick
+//! runs on the 25 MHz core clock, so one tick is 40 instructions.
+
+#![no_std]
+#![no_main]
+
+use core::sync::atomic::{AtomicU32, Ordering};
+use cortex_m::peripheral::syst::SystClkSource;
+use cortex_m_rt::{entry, exception};
+use cortex_m_semihosting::{debug, hprintln};
+use eomap::scene::wire::Scenes;
+use eomap::{Eom, Model, Raster, Scene, Weights, Workspace};
+
+static BLOB: &[u8] = include_bytes!(concat!(env!("OUT_DIR"), "/blob.bin"));
+static SCENES: &[u8] = include_bytes!(concat!(env!("OUT_DIR"), "/scenes.bin"));
+
+/// SysTick wraps counted by its exception (the 24-bit counter wraps every 16.7 M ticks).
+static WRAPS: AtomicU32 = AtomicU32::new(0);
+const RELOAD: u32 = 0x00FF_FFFF;
+const PAINT: u32 = 0xA5A5_A5A5;
+
+#[exception]
+fn SysTick() {
+    WRAPS.fetch_add(1, Ordering::Relaxed);
+}
+
+fn ticks(syst: &cortex_m::peripheral::SYST) -> u64 {
+    loop {
+        let before = WRAPS.load(Ordering::Relaxed);
+        let current = syst.cvr.read() & RELOAD;
+        if WRAPS.load(Ordering::Relaxed) == before {
+            return before as u64 * (RELOAD as u64 + 1) + (RELOAD - current) as u64;
+        }
+    }
+}
+
+extern "C" {
+    static mut __ebss: u32;
+    static mut _stack_start: u32;
+}
+
+/// Paints the free RAM between the end of .bss and the current stack pointer.
+fn paint_stack() {
+    let sp = cortex_m::register::msp::read() as usize;
+    let mut p = core::ptr::addr_of_mut!(__ebss) as usize;
+    while p + 64 < sp {
+        // SAFETY: between the end of .bss and 64 bytes below the live stack
+        // pointer nothing is in use: this RAM is only ever reached by the stack.
+        unsafe { core::ptr::write_volatile(p as *mut u32, PAINT) };
+        p += 4;
+    }
+}
+
+/// Bytes of stack ever used: from the top of RAM down to the lowest overwritten paint.
+fn stack_peak() -> usize {
+    let top = core::ptr::addr_of_mut!(_stack_start) as usize;
+    let mut p = core::ptr::addr_of_mut!(__ebss) as usize;
+    // SAFETY: reads of RAM inside the region painted above.
+    while p < top && unsafe { core::ptr::read_volatile(p as *const u32) } == PAINT {
+        p += 4;
+    }
+    top - p
+}
+
+#[entry]
+fn main() -> ! {
+    paint_stack();
+    let mut core = cortex_m::Peripherals::take().unwrap_or_else(|| fail("no peripherals"));
+    core.SYST.set_clock_source(SystClkSource::Core);
+    core.SYST.set_reload(RELOAD);
+    core.SYST.clear_current();
+    core.SYST.enable_interrupt();
+    core.SYST.enable_counter();
+
+    let workspace: &'static mut Workspace =
+        cortex_m::singleton!(: Workspace = Workspace::new()).unwrap_or_else(|| fail("workspace taken"));
+    let scene: &'static mut Scene =
+        cortex_m::singleton!(: Scene = Scene::new(4.6, 1.9)).unwrap_or_else(|| fail("scene taken"));
+    let raster: &'static mut Raster = cortex_m::singleton!(: Raster = Raster::new()).unwrap_or_else(|| fail("raster taken"));
+    let eom: &'static mut Eom = cortex_m::singleton!(: Eom = Eom::free()).unwrap_or_else(|| fail("eom taken"));
+
+    let model = match Weights::parse(BLOB) {
+        Ok(w) => Model::new(w),
+        Err(e) => fail_with("blob", e),
+    };
+    let scenes = match Scenes::parse(SCENES) {
+        Ok(s) => s,
+        Err(e) => fail_with("scenes", e),
+    };
+    hprintln!("eomap firmware: {} scenes, blob {} bytes", scenes.len(), BLOB.len());
+    for i in 0..scenes.len() {
+        if let Err(e) = scenes.decode(i, scene) {
+            fail_with("scene decode", e);
+        }
+        let t0 = ticks(&core.SYST);
+        let drawn = raster.draw(scene);
+        let t1 = ticks(&core.SYST);
+        if let Err(e) = drawn {
+            fail_with("rasterize", e);
+        }
+        if let Err(e) = model.predict(raster, workspace, eom) {
+            fail_with("predict", e);
+        }
+        let t2 = ticks(&core.SYST);
+        hprintln!(
+            "scene {} raster {:08x} eom {:08x} raster-ticks {} ticks {}",
+            i,
+            raster.digest(),
+            eom.digest(),
+            t1 - t0,
+            t2 - t1
+        );
+    }
+    hprintln!("stack-peak {}", stack_peak());
+    debug::exit(debug::EXIT_SUCCESS);
+    loop {
+        cortex_m::asm::wfi();
+    }
+}
+
+fn fail(what: &str) -> ! {
+    hprintln!("error: {}", what);
+    debug::exit(debug::EXIT_FAILURE);
+    loop {
+        cortex_m::asm::wfi();
+    }
+}
+
+fn fail_with(what: &str, e: eomap::Error) -> ! {
+    hprintln!("error: {}: {}", what, e);
+    debug::exit(debug::EXIT_FAILURE);
+    loop {
+        cortex_m::asm::wfi();
+    }
+}
+
+#[cfg(feature = "panic-never")]
+#[panic_handler]
+fn panic(_: &core::panic::PanicInfo) -> ! {
+    extern "C" {
+        /// Deliberately undefined: linking fails while any panic is reachable.
+        fn eomap_firmware_has_a_reachable_panic() -> !;
+    }
+    // SAFETY: never linked unless a panic path exists, in which case the link fails.
+    unsafe { eomap_firmware_has_a_reachable_panic() }
+}
+
+#[cfg(not(feature = "panic-never"))]
+#[panic_handler]
+fn panic(info: &core::panic::PanicInfo) -> ! {
+    hprintln!("panic: {}", info);
+    debug::exit(debug::EXIT_FAILURE);
+    loop {
+        cortex_m::asm::wfi();
+    }
+}

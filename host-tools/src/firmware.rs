@@ -1,0 +1,238 @@
+//! `eomap firmware`: build the Cortex-M7 firmware with baked scenes, run it
+//! under QEMU, run the same scenes through the host build of the kernel, and
+//! compare.
+
+use crate::sample::ego_scene;
+use crate::sim::{sample_times, simulate_scene};
+use crate::world::{read_scenes, WorldScene};
+use anyhow::{bail, Context, Result};
+use eomap::scene::wire::{self, Scenes};
+use eomap::{Eom, Model, Raster, Scene, Weights, Workspace};
+use object::{Object, ObjectSection};
+use std::path::{Path, PathBuf};
+use std::process::Command;
+
+/// QEMU instructions per SysTick tick: `-icount shift=0` is 1 ns per
+/// instruction and SysTick counts the 25 MHz core clock.
+pub const INSTRUCTIONS_PER_TICK: u64 = 40;
+
+/// What one scene gave on each side.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub struct SceneRun {
+    /// CRC-32 of the raster.
+    pub raster: u32,
+    /// CRC-32 of the EOM.
+    pub eom: u32,
+    /// SysTick ticks of the rasterizer (device only).
+    pub raster_ticks: u64,
+    /// SysTick ticks of one inference (device only).
+    pub ticks: u64,
+}
+
+/// Section sizes and stack use of the firmware.
+#[derive(Clone, Debug, Default)]
+pub struct Memory {
+    /// Code.
+    pub text: u64,
+    /// Constants, the weights blob and the scenes included.
+    pub rodata: u64,
+    /// Initialised RAM.
+    pub data: u64,
+    /// Zeroed RAM (the workspace, raster, EOM, scene).
+    pub bss: u64,
+    /// Peak stack, measured by painting.
+    pub stack_peak: u64,
+}
+
+/// The firmware crate's directory.
+pub fn firmware_dir() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("../examples/firmware-m7")
+}
+
+/// `n` ego-frame scenes: from world scenes (JSON lines) or a fresh simulation, spread over scenes.
+pub fn pick_scenes(worlds: Option<&Path>, n: usize, seed: u64) -> Result<Vec<Scene>> {
+    // One scene per world scene, from the middle of the ego's drive (else any valid time).
+    let pick = |w: &WorldScene| -> Option<Scene> {
+        let times = sample_times(w);
+        let candidates: Vec<usize> = if times.is_empty() { (20..w.steps()).collect() } else { times };
+        candidates
+            .iter()
+            .skip(candidates.len() / 2)
+            .chain(candidates.iter())
+            .filter_map(|&t| ego_scene(w, t).map(|(scene, _)| scene))
+            .find(|scene| Raster::new().draw(scene).is_ok())
+    };
+    let mut out = Vec::new();
+    match worlds {
+        Some(path) => {
+            let worlds = read_scenes(path)?;
+            out.extend(worlds.iter().cycle().take(4 * n.max(1)).filter_map(pick).take(n));
+        }
+        None => out.extend((0..10 * n as u64 + 10).map(|i| simulate_scene(seed, i)).filter_map(|w| pick(&w)).take(n)),
+    }
+    if out.len() < n {
+        bail!("found only {} usable scenes of {n}", out.len());
+    }
+    out.truncate(n);
+    Ok(out)
+}
+
+/// The same scenes through the host build of the kernel.
+pub fn host_run(blob: &[u8], scenes_bin: &[u8]) -> Result<Vec<SceneRun>> {
+    let model = Model::new(Weights::parse(blob).map_err(|e| anyhow::anyhow!("blob: {e}"))?);
+    let scenes = Scenes::parse(scenes_bin).map_err(|e| anyhow::anyhow!("scenes: {e}"))?;
+    let mut ws = Box::new(Workspace::new());
+    let mut scene = Box::new(Scene::new(4.6, 1.9));
+    let mut raster = Raster::new();
+    let mut eom = Eom::free();
+    (0..scenes.len())
+        .map(|i| {
+            scenes.decode(i, &mut scene).map_err(|e| anyhow::anyhow!("scene {i}: {e}"))?;
+            raster.draw(&scene).map_err(|e| anyhow::anyhow!("scene {i}: {e}"))?;
+            model.predict(&raster, &mut ws, &mut eom).map_err(|e| anyhow::anyhow!("scene {i}: {e}"))?;
+            Ok(SceneRun { raster: raster.digest(), eom: eom.digest(), raster_ticks: 0, ticks: 0 })
+        })
+        .collect()
+}
+
+/// Builds the firmware; returns the ELF path and whether the panic-never link held.
+pub fn build(data_dir: &Path) -> Result<(PathBuf, bool, String)> {
+    let dir = firmware_dir();
+    let target_dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("../target/firmware");
+    let run = |features: &[&str]| -> Result<std::process::Output> {
+        Command::new(std::env::var("CARGO").unwrap_or_else(|_| "cargo".into()))
+            .current_dir(&dir)
+            .args(["build", "--release", "--quiet"])
+            .args(features)
+            .env("EOMAP_FIRMWARE_DATA", data_dir)
+            .env("CARGO_TARGET_DIR", &target_dir)
+            .output()
+            .context("cannot run cargo to build the firmware")
+    };
+    let strict = run(&["--features", "panic-never"])?;
+    let (never, notes) = if strict.status.success() {
+        (true, String::new())
+    } else {
+        let err = String::from_utf8_lossy(&strict.stderr).to_string();
+        let plain = run(&[])?;
+        if !plain.status.success() {
+            bail!("the firmware does not build:\n{}", String::from_utf8_lossy(&plain.stderr));
+        }
+        (false, err)
+    };
+    Ok((target_dir.join("thumbv7em-none-eabihf/release/eomap-firmware-m7"), never, notes))
+}
+
+/// Runs the ELF under QEMU and parses its lines.
+pub fn run_qemu(elf: &Path) -> Result<(Vec<SceneRun>, u64, String)> {
+    let out = Command::new("qemu-system-arm")
+        .args(["-machine", "mps2-an500", "-cpu", "cortex-m7", "-nographic"])
+        .args(["-semihosting-config", "enable=on,target=native", "-icount", "shift=0", "-kernel"])
+        .arg(elf)
+        .output()
+        .context("cannot run qemu-system-arm (install it: apt-get install -y qemu-system-arm)")?;
+    let text = String::from_utf8_lossy(&out.stdout).to_string();
+    if !out.status.success() {
+        bail!("the firmware failed under QEMU:\n{text}{}", String::from_utf8_lossy(&out.stderr));
+    }
+    let mut runs = Vec::new();
+    let mut stack = 0;
+    for line in text.lines() {
+        let f: Vec<&str> = line.split_whitespace().collect();
+        match f.as_slice() {
+            ["scene", _, "raster", r, "eom", e, "raster-ticks", rt, "ticks", t] => runs.push(SceneRun {
+                raster: u32::from_str_radix(r, 16)?,
+                eom: u32::from_str_radix(e, 16)?,
+                raster_ticks: rt.parse()?,
+                ticks: t.parse()?,
+            }),
+            ["stack-peak", s] => stack = s.parse()?,
+            _ => {}
+        }
+    }
+    Ok((runs, stack, text))
+}
+
+/// Section sizes of the ELF.
+pub fn sections(elf: &Path) -> Result<Memory> {
+    let bytes = std::fs::read(elf).with_context(|| format!("cannot read {}", elf.display()))?;
+    let file = object::File::parse(&*bytes)?;
+    let size = |name: &str| file.section_by_name(name).map_or(0, |s| s.size());
+    Ok(Memory { text: size(".text"), rodata: size(".rodata"), data: size(".data"), bss: size(".bss"), stack_peak: 0 })
+}
+
+/// The whole `eomap firmware` run. Returns whether every digest matched.
+pub fn firmware(worlds: Option<&Path>, n: usize, blob_path: Option<&Path>, seed: u64) -> Result<bool> {
+    let (blob, blob_name) = match blob_path {
+        Some(p) => (std::fs::read(p).with_context(|| format!("cannot read {}", p.display()))?, p.display().to_string()),
+        None => crate::commands::default_blob(),
+    };
+    Weights::parse(&blob).map_err(|e| anyhow::anyhow!("{blob_name}: {e}"))?;
+    let scenes = pick_scenes(worlds, n, seed)?;
+    let scenes_bin = wire::encode(&scenes);
+    let data = tempfile::tempdir()?;
+    std::fs::write(data.path().join("blob.bin"), &blob)?;
+    std::fs::write(data.path().join("scenes.bin"), &scenes_bin)?;
+    println!("building the firmware with {n} scenes and {blob_name} ...");
+    let (elf, panic_never, notes) = build(data.path())?;
+    let (device, stack, log) = run_qemu(&elf)?;
+    let host = host_run(&blob, &scenes_bin)?;
+    if device.len() != host.len() {
+        bail!("the firmware reported {} scenes of {}:\n{log}", device.len(), host.len());
+    }
+    let macs = eomap::arch::MACS as f64;
+    println!("{:>5} {:>10} {:>10} {:>6} {:>14} {:>10} {:>12}", "scene", "raster", "eom", "equal", "instr/infer", "instr/MAC", "raster instr");
+    let mut all_equal = true;
+    for (i, (d, h)) in device.iter().zip(&host).enumerate() {
+        let equal = d.raster == h.raster && d.eom == h.eom;
+        all_equal &= equal;
+        let instr = d.ticks * INSTRUCTIONS_PER_TICK;
+        println!(
+            "{:>5} {:>10} {:>10} {:>6} {:>14} {:>10.2} {:>12}",
+            i,
+            format!("{:08x}", d.raster),
+            format!("{:08x}", d.eom),
+            if equal { "yes" } else { "NO" },
+            instr,
+            instr as f64 / macs,
+            d.raster_ticks * INSTRUCTIONS_PER_TICK
+        );
+    }
+    let instr: Vec<u64> = device.iter().map(|d| d.ticks * INSTRUCTIONS_PER_TICK).collect();
+    let (lo, hi) = (instr.iter().min().copied().unwrap_or(0), instr.iter().max().copied().unwrap_or(0));
+    let mut sorted = instr.clone();
+    sorted.sort();
+    let median = sorted.get(sorted.len() / 2).copied().unwrap_or(0);
+    println!(
+        "inference: median {median} instructions ({:.2} per MAC over {} MACs), spread {:.3}% (min {lo}, max {hi})",
+        median as f64 / macs,
+        eomap::arch::MACS,
+        100.0 * (hi - lo) as f64 / lo.max(1) as f64
+    );
+    let mut mem = sections(&elf)?;
+    mem.stack_peak = stack;
+    let ram = mem.data + mem.bss + mem.stack_peak;
+    println!(
+        "memory: .text {} B, .rodata {} B (blob {} B, scenes {} B), .data {} B, .bss {} B, peak stack {} B; RAM {} B ({:.1} KiB)",
+        mem.text,
+        mem.rodata,
+        blob.len(),
+        scenes_bin.len(),
+        mem.data,
+        mem.bss,
+        mem.stack_peak,
+        ram,
+        ram as f64 / 1024.0
+    );
+    println!(
+        "kernel workspace {} B; panic-never link: {}",
+        eomap::model::WORKSPACE_BYTES,
+        if panic_never { "holds (no panic is reachable)" } else { "fails: a panic path is reachable" }
+    );
+    if !panic_never {
+        let first: Vec<&str> = notes.lines().filter(|l| l.contains("panic") || l.contains("undefined")).take(8).collect();
+        println!("{}", first.join("\n"));
+    }
+    println!("{}", if all_equal { "all digests equal" } else { "DIGEST MISMATCH" });
+    Ok(all_equal)
+}

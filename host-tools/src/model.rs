@@ -1,0 +1,209 @@
+//! The float model in candle, built from the kernel's architecture spec
+//! ([`eomap::arch::LAYERS`]): one forward step per spec layer, the same ops
+//! as the int8 graph, so the quantizer can calibrate every layer's output.
+//!
+//! ## Tensor names (for PyTorch users)
+//! `weights/eomap-f32.safetensors` holds, for every convolution layer of
+//! the spec (`enc1a`, `enc1b`, `enc2a`, `enc2b`, `enc3a`, `enc3b`, `dil1`,
+//! `dil2`, `dil3`, `key`, `query`, `dec2a`, `dec2b`, `dec1a`, `dec1b`,
+//! `head`), `NAME.weight` F32 `[out, in, k, k]` and `NAME.bias` F32 `[out]`,
+//! as `torch.nn.Conv2d` stores them. The input is the raster divided by 127;
+//! the output is `T · sigmoid(head)` in steps.
+
+use anyhow::{bail, Context, Result};
+use candle_core::{DType, Device, Tensor, Var};
+use eomap::arch::{LayerKind, INPUT, LAYERS, NONE};
+use eomap::geometry::{GRID, T};
+use std::collections::HashMap;
+use std::path::Path;
+
+/// The trainable float U-Net.
+pub struct FloatModel {
+    /// `(weight, bias)` per spec layer that has parameters.
+    pub params: Vec<Option<(Var, Var)>>,
+    /// Run the attention unit (off for the `attention` ablation: `F' = F`).
+    pub attention: bool,
+}
+
+/// What a forward pass gives.
+pub struct Forward {
+    /// Predicted earliest occupancy in steps, `[B, 64, 64]`, in `[0, T]`.
+    pub steps: Tensor,
+    /// Every layer's output when asked (`None` otherwise): the head's entry is its logit.
+    pub outputs: Vec<Option<Tensor>>,
+}
+
+/// He-normal weights from our own seeded generator (candle's CPU RNG cannot be seeded).
+fn kaiming(rng: &mut impl rand::Rng, out: usize, inp: usize, k: usize, dev: &Device) -> Result<Tensor> {
+    let std = (2.0 / (inp * k * k) as f64).sqrt();
+    let normal = rand_distr::Normal::new(0.0, std)?;
+    let v: Vec<f32> = (0..out * inp * k * k).map(|_| rng.sample(normal) as f32).collect();
+    Ok(Tensor::from_vec(v, (out, inp, k, k), dev)?)
+}
+
+impl FloatModel {
+    /// A freshly initialised model: He initialisation; the head's bias starts at
+    /// -1 (P ≈ 8 steps, "early" and far from sigmoid saturation). Starting late
+    /// lets the hard loss (γ_h = 1000) slam every cell to 0 in the first steps,
+    /// where the sigmoid saturates and training stalls — measured: an all-zero
+    /// map after 120 steps at lr 1e-3.
+    pub fn new(dev: &Device, seed: u64, attention: bool) -> Result<Self> {
+        let mut rng = <rand_chacha::ChaCha8Rng as rand::SeedableRng>::seed_from_u64(seed);
+        let mut params = Vec::new();
+        for l in LAYERS.iter() {
+            params.push(match l.kind {
+                LayerKind::Conv | LayerKind::Head => {
+                    let w = kaiming(&mut rng, l.out_channels, l.in_channels, l.kernel, dev)?;
+                    let w = if l.relu { w } else { (w * 0.5)? };
+                    let b = if l.kind == LayerKind::Head {
+                        Tensor::full(-1f32, l.out_channels, dev)?
+                    } else {
+                        Tensor::zeros(l.out_channels, DType::F32, dev)?
+                    };
+                    Some((Var::from_tensor(&w)?, Var::from_tensor(&b)?))
+                }
+                _ => None,
+            });
+        }
+        Ok(Self { params, attention })
+    }
+
+    /// All trainable variables with their names, in spec order.
+    pub fn named_vars(&self) -> Vec<(String, Var)> {
+        let mut out = Vec::new();
+        for (l, p) in LAYERS.iter().zip(&self.params) {
+            if let Some((w, b)) = p {
+                out.push((format!("{}.weight", l.name), w.clone()));
+                out.push((format!("{}.bias", l.name), b.clone()));
+            }
+        }
+        out
+    }
+
+    /// Saves the weights as safetensors (atomically), with `metadata`.
+    pub fn save(&self, path: &Path, metadata: &HashMap<String, String>) -> Result<()> {
+        let tensors: Vec<(String, Tensor)> =
+            self.named_vars().into_iter().map(|(n, v)| (n, v.as_tensor().clone())).collect();
+        save_tensors(path, &tensors, metadata)
+    }
+
+    /// Loads weights, checking every tensor's presence and shape against the spec.
+    pub fn load(path: &Path, dev: &Device, attention: bool) -> Result<Self> {
+        let tensors = candle_core::safetensors::load(path, dev).with_context(|| format!("cannot read weights {}", path.display()))?;
+        let mut params = Vec::new();
+        for l in LAYERS.iter() {
+            params.push(match l.kind {
+                LayerKind::Conv | LayerKind::Head => {
+                    let get = |suffix: &str, shape: &[usize]| -> Result<Var> {
+                        let name = format!("{}.{suffix}", l.name);
+                        let t = tensors.get(&name).with_context(|| format!("{}: tensor `{name}` is missing", path.display()))?;
+                        if t.dims() != shape {
+                            bail!("{}: tensor `{name}` has shape {:?}, the spec says {:?}", path.display(), t.dims(), shape);
+                        }
+                        Ok(Var::from_tensor(&t.to_dtype(DType::F32)?)?)
+                    };
+                    let w = get("weight", &[l.out_channels, l.in_channels, l.kernel, l.kernel])?;
+                    let b = get("bias", &[l.out_channels])?;
+                    Some((w, b))
+                }
+                _ => None,
+            });
+        }
+        Ok(Self { params, attention })
+    }
+
+    /// Runs the network on `input` (`[B, 7, 64, 64]`, raster / 127).
+    pub fn forward(&self, input: &Tensor, keep_outputs: bool) -> Result<Forward> {
+        let mut outputs: Vec<Option<Tensor>> = Vec::with_capacity(LAYERS.len());
+        let mut steps = None;
+        for (i, l) in LAYERS.iter().enumerate() {
+            let get = |slot: u8| -> Result<Tensor> {
+                match slot {
+                    INPUT => Ok(input.clone()),
+                    NONE => bail!("layer {} reads no input", l.name),
+                    j => outputs[j as usize].clone().context("layer output dropped"),
+                }
+            };
+            let a = get(l.inputs[0])?;
+            let out = match l.kind {
+                LayerKind::Conv | LayerKind::Head => {
+                    let x = if l.inputs[1] == NONE { a } else { Tensor::cat(&[&a, &get(l.inputs[1])?], 1)? };
+                    let (w, b) = self.params[i].as_ref().context("conv without parameters")?;
+                    let pad = l.dilation * (l.kernel / 2);
+                    let y = x.conv2d(w.as_tensor(), pad, 1, l.dilation.max(1), 1)?;
+                    let y = y.broadcast_add(&b.as_tensor().reshape((1, l.out_channels, 1, 1))?)?;
+                    if l.relu {
+                        y.relu()?
+                    } else {
+                        y
+                    }
+                }
+                LayerKind::MaxPool => a.max_pool2d(2)?,
+                LayerKind::Upsample => {
+                    let (_, _, h, w) = a.dims4()?;
+                    a.upsample_nearest2d(2 * h, 2 * w)?
+                }
+                LayerKind::Add => (a + get(l.inputs[1])?)?,
+                LayerKind::Softmax => {
+                    let q = get(l.inputs[1])?;
+                    let (b, _, h, w) = a.dims4()?;
+                    let logits = (a * q)?.sum_keepdim(1)?.reshape((b, h * w))?;
+                    candle_nn::ops::softmax_last_dim(&logits)?.reshape((b, 1, h, w))?
+                }
+                LayerKind::Gate => {
+                    if self.attention {
+                        let weights = get(l.inputs[1])?;
+                        (&a + a.broadcast_mul(&weights)?)?
+                    } else {
+                        a
+                    }
+                }
+            };
+            if l.kind == LayerKind::Head {
+                let p = (candle_nn::ops::sigmoid(&out)? * T as f64)?;
+                steps = Some(p.reshape((p.dim(0)?, GRID, GRID))?);
+            }
+            outputs.push(Some(out));
+            // Free what no later layer reads, unless asked to keep everything.
+            if !keep_outputs {
+                for (j, o) in outputs.iter_mut().enumerate().take(i + 1) {
+                    if eomap::arch::last_use(j) <= i {
+                        *o = None;
+                    }
+                }
+            }
+        }
+        Ok(Forward { steps: steps.context("no head")?, outputs })
+    }
+}
+
+/// Writes named tensors as safetensors, atomically.
+pub fn save_tensors(path: &Path, tensors: &[(String, Tensor)], metadata: &HashMap<String, String>) -> Result<()> {
+    let data: Vec<(String, Vec<u8>, Vec<usize>)> = tensors
+        .iter()
+        .map(|(n, t)| {
+            let v: Vec<f32> = t.flatten_all()?.to_vec1()?;
+            Ok((n.clone(), v.iter().flat_map(|x| x.to_le_bytes()).collect(), t.dims().to_vec()))
+        })
+        .collect::<Result<_>>()?;
+    let views: Vec<(String, safetensors::tensor::TensorView<'_>)> = data
+        .iter()
+        .map(|(n, b, s)| Ok((n.clone(), safetensors::tensor::TensorView::new(safetensors::Dtype::F32, s.clone(), b)?)))
+        .collect::<Result<_>>()?;
+    let bytes = safetensors::serialize(views, Some(metadata.clone()))?;
+    crate::io::write_bytes(path, &bytes)
+}
+
+/// A batch of rasters as the model's input: `[B, 7, 64, 64]` f32, value / 127.
+pub fn input_tensor(rasters: &[&[i8]], dev: &Device) -> Result<Tensor> {
+    let data: Vec<f32> = rasters.iter().flat_map(|r| r.iter().map(|&v| v as f32 / 127.0)).collect();
+    Ok(Tensor::from_vec(data, (rasters.len(), eomap::raster::channel::COUNT, GRID, GRID), dev)?)
+}
+
+/// Float predictions as `U5F3` bits: `floor(8 · clamp(p, 0, T))`.
+pub fn to_bits(steps: &Tensor) -> Result<Vec<Vec<u8>>> {
+    let b = steps.dim(0)?;
+    let v: Vec<f32> = steps.flatten_all()?.to_vec1()?;
+    Ok(v.chunks(GRID * GRID).take(b).map(|c| c.iter().map(|&p| eomap::eom::quantize_time(p).to_bits()).collect()).collect())
+}
+

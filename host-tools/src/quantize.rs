@@ -1,0 +1,411 @@
+//! Post-training int8 quantization with TFLite's conventions, to the kernel's blob.
+//!
+//! - Weights: symmetric per output channel, `[-127, 127]`.
+//! - Activations: asymmetric per tensor, ranges calibrated on real samples by
+//!   one of three [`RangeMethod`]s; the quantizer tries all three and keeps
+//!   the one whose int8 model agrees best with the float one on the
+//!   calibration set (fewest cells where int8 is later than float, then the
+//!   smallest mean absolute difference).
+//! - Shared scales where the contract requires them: a max-pool and an
+//!   upsample keep their input's scale, and the two inputs of a concatenation
+//!   share one (union of their ranges).
+//! - Biases `int32` at `in_scale · w_scale`; requantization multipliers by
+//!   `quantize_multiplier`; the softmax's exponential table and the head's
+//!   `T · sigmoid` table are computed here and stored in the blob.
+//! - `--safe` lowers the head table by the smallest offset (in 1/8 steps) that
+//!   keeps int8 later than float on at most 0.1 % of calibration cells.
+
+use crate::model::{input_tensor, FloatModel};
+use crate::shard::Shard;
+use anyhow::{bail, Context, Result};
+use candle_core::Device;
+use eomap::arch::{LayerKind, INPUT, LAYERS, LAYER_COUNT, NONE};
+use eomap::blob::{encode, LayerParams, RASTER_SCALE, RASTER_ZERO_POINT};
+use eomap::geometry::T;
+use eomap::ops::{add::LEFT_SHIFT, attention, head::MAX_BITS};
+use eomap::quant::quantize_multiplier;
+use eomap::{Eom, Model, Raster, Weights, Workspace};
+
+/// How an activation range is chosen from calibration values.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum RangeMethod {
+    /// The observed minimum and maximum.
+    MinMax,
+    /// The 0.01 % and 99.99 % quantiles.
+    Percentile,
+    /// The clipping range (shrunk from min/max) with the least int8 mean squared error.
+    Mse,
+}
+
+impl RangeMethod {
+    /// All methods, in the order tried.
+    pub const ALL: [RangeMethod; 3] = [RangeMethod::MinMax, RangeMethod::Percentile, RangeMethod::Mse];
+}
+
+/// Per-layer float output values seen on the calibration set (a bounded reservoir) and exact extremes.
+#[derive(Clone, Debug, Default)]
+struct Observed {
+    min: f32,
+    max: f32,
+    sample: Vec<f32>,
+}
+
+/// Asymmetric int8 parameters of a tensor.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct QParams {
+    /// Real value of one step.
+    pub scale: f64,
+    /// Code of real 0.
+    pub zero_point: i32,
+}
+
+impl QParams {
+    /// Parameters covering `[lo, hi]` (widened to contain 0).
+    pub fn from_range(lo: f32, hi: f32) -> Self {
+        let (lo, hi) = (lo.min(0.0) as f64, hi.max(0.0) as f64);
+        let scale = ((hi - lo) / 255.0).max(1e-8);
+        let zero_point = (-128.0 - lo / scale).round().clamp(-128.0, 127.0) as i32;
+        Self { scale, zero_point }
+    }
+
+    fn quantize(&self, v: f32) -> i32 {
+        ((v as f64 / self.scale).round() as i32 + self.zero_point).clamp(-128, 127)
+    }
+
+    fn dequantize(&self, q: i32) -> f64 {
+        (q - self.zero_point) as f64 * self.scale
+    }
+}
+
+/// What the quantizer reports per layer.
+#[derive(Clone, Debug)]
+pub struct LayerReport {
+    /// Spec name.
+    pub name: &'static str,
+    /// Output scale and zero point (none for softmax and head).
+    pub output: Option<QParams>,
+    /// SQNR of the int8 output against the float output, dB.
+    pub sqnr_db: Option<f64>,
+}
+
+/// Calibration: the float model's layer outputs over (up to) `limit` samples.
+fn observe(model: &FloatModel, data: &Shard, limit: usize) -> Result<Vec<Observed>> {
+    let dev = Device::Cpu;
+    let mut obs = vec![Observed { min: f32::INFINITY, max: f32::NEG_INFINITY, sample: vec![] }; LAYER_COUNT];
+    let n = data.len().min(limit);
+    let bar = crate::progress(n as u64, "calibrate");
+    for start in (0..n).step_by(8) {
+        let idx: Vec<usize> = (start..(start + 8).min(n)).collect();
+        let rasters: Vec<&[i8]> = idx.iter().map(|&i| data.input(i)).collect();
+        let out = model.forward(&input_tensor(&rasters, &dev)?, true)?;
+        for (k, o) in out.outputs.iter().enumerate() {
+            let Some(t) = o else { continue };
+            if LAYERS[k].kind == LayerKind::Softmax {
+                continue;
+            }
+            let v: Vec<f32> = t.flatten_all()?.to_vec1()?;
+            let ob = &mut obs[k];
+            for &x in &v {
+                ob.min = ob.min.min(x);
+                ob.max = ob.max.max(x);
+            }
+            // Keep a deterministic thinned sample: every 97th value.
+            ob.sample.extend(v.iter().step_by(97));
+        }
+        bar.inc(idx.len() as u64);
+    }
+    bar.finish_and_clear();
+    Ok(obs)
+}
+
+fn choose_range(ob: &Observed, method: RangeMethod) -> (f32, f32) {
+    if ob.sample.is_empty() || !ob.min.is_finite() {
+        return (0.0, 1.0);
+    }
+    match method {
+        RangeMethod::MinMax => (ob.min, ob.max),
+        RangeMethod::Percentile => {
+            let mut s = ob.sample.clone();
+            s.sort_by(f32::total_cmp);
+            let at = |q: f64| s[((s.len() - 1) as f64 * q).round() as usize];
+            (at(0.0001).min(0.0), at(0.9999))
+        }
+        RangeMethod::Mse => {
+            let mut best = (f64::INFINITY, (ob.min, ob.max));
+            for k in 0..40 {
+                let f = 1.0 - 0.02 * k as f32;
+                let (lo, hi) = (ob.min * f, ob.max * f);
+                let q = QParams::from_range(lo, hi);
+                let err: f64 = ob.sample.iter().map(|&x| (q.dequantize(q.quantize(x)) - x as f64).powi(2)).sum();
+                if err < best.0 {
+                    best = (err, (lo, hi));
+                }
+            }
+            best.1
+        }
+    }
+}
+
+/// Union-find over layers whose outputs must share one scale.
+fn shared_groups() -> Vec<usize> {
+    let mut parent: Vec<usize> = (0..LAYER_COUNT).collect();
+    fn find(p: &mut [usize], x: usize) -> usize {
+        let mut r = x;
+        while p[r] != r {
+            r = p[r];
+        }
+        p[x] = r;
+        r
+    }
+    let union = |p: &mut Vec<usize>, a: usize, b: usize| {
+        let (ra, rb) = (find(p, a), find(p, b));
+        p[ra] = rb;
+    };
+    for (i, l) in LAYERS.iter().enumerate() {
+        let [a, b] = l.inputs;
+        match l.kind {
+            LayerKind::MaxPool | LayerKind::Upsample => union(&mut parent, i, a as usize),
+            LayerKind::Conv if b != NONE => union(&mut parent, a as usize, b as usize),
+            _ => {}
+        }
+    }
+    (0..LAYER_COUNT).map(|i| find(&mut parent, i)).collect()
+}
+
+/// Output quantization of every layer for a range method.
+fn activation_params(obs: &[Observed], method: RangeMethod) -> Vec<Option<QParams>> {
+    let groups = shared_groups();
+    let ranges: Vec<(f32, f32)> = obs.iter().map(|o| choose_range(o, method)).collect();
+    (0..LAYER_COUNT)
+        .map(|i| match LAYERS[i].kind {
+            LayerKind::Softmax => None,
+            _ => {
+                let (lo, hi) = (0..LAYER_COUNT)
+                    .filter(|&j| groups[j] == groups[i] && LAYERS[j].kind != LayerKind::Softmax)
+                    .map(|j| ranges[j])
+                    .fold((f32::INFINITY, f32::NEG_INFINITY), |(a, b), (lo, hi)| (a.min(lo), b.max(hi)));
+                Some(QParams::from_range(lo, hi))
+            }
+        })
+        .collect()
+}
+
+fn input_params(slot: u8, act: &[Option<QParams>]) -> QParams {
+    match slot {
+        INPUT => QParams { scale: RASTER_SCALE as f64, zero_point: RASTER_ZERO_POINT },
+        i => act[i as usize].unwrap_or(QParams { scale: 1.0, zero_point: 0 }),
+    }
+}
+
+fn le_bytes<T: Copy, const N: usize>(v: &[T], f: impl Fn(T) -> [u8; N]) -> Vec<u8> {
+    v.iter().flat_map(|&x| f(x)).collect()
+}
+
+/// Step of the softmax table, nats.
+pub const SOFTMAX_STEP: f64 = 1.0 / 64.0;
+/// Entries of the softmax table (16 nats).
+pub const SOFTMAX_ENTRIES: usize = 1024;
+
+/// The blob's layer records for given activation parameters and head offset (1/8 steps).
+pub fn layer_params(model: &FloatModel, act: &[Option<QParams>], head_offset: u8) -> Result<Vec<LayerParams>> {
+    let mut layers = Vec::new();
+    for (i, l) in LAYERS.iter().enumerate() {
+        let qin = input_params(l.inputs[0], act);
+        let q2 = if l.inputs[1] == NONE { qin } else { input_params(l.inputs[1], act) };
+        let mut p = LayerParams {
+            input_zero_point: qin.zero_point,
+            second_zero_point: q2.zero_point,
+            input_scale: qin.scale as f32,
+            ..LayerParams::default()
+        };
+        if let Some(q) = act[i] {
+            p.output_zero_point = q.zero_point;
+            p.output_scale = q.scale as f32;
+        }
+        match l.kind {
+            LayerKind::Conv | LayerKind::Head => {
+                let (w, b) = model.params[i].as_ref().with_context(|| format!("layer {} has no weights", l.name))?;
+                let w: Vec<f32> = w.as_tensor().flatten_all()?.to_vec1()?;
+                let b: Vec<f32> = b.as_tensor().to_vec1()?;
+                let per = w.len() / l.out_channels;
+                let out_q = act[i].context("conv without output parameters")?;
+                let (mut wq, mut bias, mut requant) = (Vec::new(), Vec::new(), Vec::new());
+                for c in 0..l.out_channels {
+                    let wc = &w[c * per..(c + 1) * per];
+                    let max = wc.iter().fold(0f32, |m, &x| m.max(x.abs())).max(1e-12);
+                    let ws = max as f64 / 127.0;
+                    wq.extend(wc.iter().map(|&x| ((x as f64 / ws).round().clamp(-127.0, 127.0) as i8) as u8));
+                    bias.push((b[c] as f64 / (qin.scale * ws)).round().clamp(i32::MIN as f64, i32::MAX as f64) as i32);
+                    let (m, s) = quantize_multiplier(qin.scale * ws / out_q.scale);
+                    requant.push(m);
+                    requant.push(s);
+                }
+                p.sections[0] = wq;
+                p.sections[1] = le_bytes(&bias, i32::to_le_bytes);
+                p.sections[2] = le_bytes(&requant, i32::to_le_bytes);
+                if l.kind == LayerKind::Head {
+                    p.sections[3] = (0..256)
+                        .map(|k| {
+                            let x = out_q.dequantize(k - 128);
+                            let t = T as f64 / (1.0 + (-x).exp());
+                            ((8.0 * t).floor() - head_offset as f64).clamp(0.0, MAX_BITS as f64) as u8
+                        })
+                        .collect();
+                }
+            }
+            LayerKind::MaxPool | LayerKind::Upsample => {}
+            LayerKind::Add => {
+                let out = act[i].context("add without output parameters")?;
+                let twice_max = 2.0 * qin.scale.max(q2.scale);
+                p.requant = [
+                    quantize_multiplier(qin.scale / twice_max),
+                    quantize_multiplier(q2.scale / twice_max),
+                    quantize_multiplier(twice_max / ((1u64 << LEFT_SHIFT) as f64 * out.scale)),
+                ];
+            }
+            LayerKind::Softmax => {
+                p.requant[0] = quantize_multiplier(qin.scale * q2.scale / SOFTMAX_STEP);
+                p.sections[0] = le_bytes(&attention::exp_table(SOFTMAX_STEP, SOFTMAX_ENTRIES), u32::to_le_bytes);
+            }
+            LayerKind::Gate => {
+                let out = act[i].context("gate without output parameters")?;
+                p.requant[0] = quantize_multiplier(qin.scale / ((1u64 << attention::WEIGHT_BITS) as f64 * out.scale));
+            }
+        }
+        layers.push(p);
+    }
+    Ok(layers)
+}
+
+/// int8 predictions (U5F3 bits) of a blob on the first `n` samples.
+pub fn int8_predictions(blob: &[u8], data: &Shard, n: usize) -> Result<Vec<Vec<u8>>> {
+    use rayon::prelude::*;
+    let weights = Weights::parse(blob).map_err(|e| anyhow::anyhow!("blob: {e}"))?;
+    let model = Model::new(weights);
+    (0..n.min(data.len()))
+        .into_par_iter()
+        .map_init(
+            || Box::new(Workspace::new()),
+            |ws, i| {
+                let raster = Raster::from_slice(data.input(i)).context("raster size")?;
+                let mut eom = Eom::free();
+                model.predict(&raster, ws, &mut eom).map_err(|e| anyhow::anyhow!("inference: {e}"))?;
+                Ok(eom.bits().collect())
+            },
+        )
+        .collect()
+}
+
+/// Float predictions (U5F3 bits) on the first `n` samples.
+pub fn float_predictions(model: &FloatModel, data: &Shard, n: usize) -> Result<Vec<Vec<u8>>> {
+    let dev = Device::Cpu;
+    let mut out = Vec::new();
+    for start in (0..n.min(data.len())).step_by(16) {
+        let idx: Vec<usize> = (start..(start + 16).min(n.min(data.len()))).collect();
+        let rasters: Vec<&[i8]> = idx.iter().map(|&i| data.input(i)).collect();
+        let f = model.forward(&input_tensor(&rasters, &dev)?, false)?;
+        out.extend(crate::model::to_bits(&f.steps)?);
+    }
+    Ok(out)
+}
+
+/// Share of cells where int8 is later than float, and the mean |int8 - float| in steps.
+pub fn agreement(int8: &[Vec<u8>], float: &[Vec<u8>]) -> (f64, f64) {
+    let (mut later, mut diff, mut n) = (0u64, 0f64, 0u64);
+    for (a, b) in int8.iter().zip(float) {
+        for (&x, &y) in a.iter().zip(b) {
+            later += (x > y) as u64;
+            diff += (x as f64 - y as f64).abs() / 8.0;
+            n += 1;
+        }
+    }
+    (100.0 * later as f64 / n.max(1) as f64, diff / n.max(1) as f64)
+}
+
+/// What `quantize` produced.
+pub struct Quantized {
+    /// The blob.
+    pub blob: Vec<u8>,
+    /// The range method kept.
+    pub method: RangeMethod,
+    /// Per-method agreement on the calibration set: (method, % later, mean |diff|).
+    pub tried: Vec<(RangeMethod, f64, f64)>,
+    /// Head offset in 1/8 steps (0 unless `safe`).
+    pub head_offset: u8,
+    /// Per-layer report.
+    pub layers: Vec<LayerReport>,
+}
+
+/// Quantizes `model` with calibration `data` (at most `limit` samples).
+pub fn quantize(model: &FloatModel, data: &Shard, limit: usize, safe: bool) -> Result<Quantized> {
+    if data.is_empty() {
+        bail!("the calibration set is empty");
+    }
+    let n = data.len().min(limit);
+    let obs = observe(model, data, n)?;
+    let float = float_predictions(model, data, n)?;
+    let mut tried = Vec::new();
+    let mut best: Option<(f64, f64, RangeMethod, Vec<Option<QParams>>)> = None;
+    for method in RangeMethod::ALL {
+        let act = activation_params(&obs, method);
+        let blob = encode(&layer_params(model, &act, 0)?);
+        let int8 = int8_predictions(&blob, data, n)?;
+        let (later, diff) = agreement(&int8, &float);
+        tried.push((method, later, diff));
+        if best.as_ref().is_none_or(|b| (later, diff) < (b.0, b.1)) {
+            best = Some((later, diff, method, act));
+        }
+    }
+    let (_, _, method, act) = best.context("no range method")?;
+    let mut head_offset = 0u8;
+    if safe {
+        loop {
+            let blob = encode(&layer_params(model, &act, head_offset)?);
+            let (later, _) = agreement(&int8_predictions(&blob, data, n)?, &float);
+            if later <= 0.1 || head_offset >= 80 {
+                break;
+            }
+            head_offset += 1;
+        }
+    }
+    let blob = encode(&layer_params(model, &act, head_offset)?);
+    let layers = layer_report(model, &blob, &act, data, n.min(64))?;
+    Ok(Quantized { blob, method, tried, head_offset, layers })
+}
+
+/// SQNR of every layer's int8 output against the float output on `n` samples.
+fn layer_report(model: &FloatModel, blob: &[u8], act: &[Option<QParams>], data: &Shard, n: usize) -> Result<Vec<LayerReport>> {
+    let weights = Weights::parse(blob).map_err(|e| anyhow::anyhow!("blob: {e}"))?;
+    let int8 = Model::new(weights);
+    let mut ws = Box::new(Workspace::new());
+    let mut signal = vec![0f64; LAYER_COUNT];
+    let mut noise = vec![0f64; LAYER_COUNT];
+    for i in 0..n {
+        let f = model.forward(&input_tensor(&[data.input(i)], &Device::Cpu)?, true)?;
+        let floats: Vec<Option<Vec<f32>>> =
+            f.outputs.iter().map(|o| o.as_ref().and_then(|t| t.flatten_all().ok()?.to_vec1().ok())).collect();
+        let raster = Raster::from_slice(data.input(i)).context("raster size")?;
+        let mut eom = Eom::free();
+        int8.predict_observed(&raster, &mut ws, &mut eom, |k, q| {
+            if let (Some(qp), Some(Some(fv))) = (act[k], floats.get(k)) {
+                if q.len() == fv.len() {
+                    for (&qi, &fi) in q.iter().zip(fv) {
+                        let d = qp.dequantize(qi as i32);
+                        signal[k] += (fi as f64).powi(2);
+                        noise[k] += (d - fi as f64).powi(2);
+                    }
+                }
+            }
+        })
+        .map_err(|e| anyhow::anyhow!("inference: {e}"))?;
+    }
+    Ok(LAYERS
+        .iter()
+        .enumerate()
+        .map(|(k, l)| LayerReport {
+            name: l.name,
+            output: act[k],
+            sqnr_db: (noise[k] > 0.0 && signal[k] > 0.0).then(|| 10.0 * (signal[k] / noise[k]).log10()),
+        })
+        .collect())
+}
