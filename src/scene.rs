@@ -9,7 +9,7 @@ pub mod wire;
 
 use crate::geometry::{Point, HISTORY_LEN};
 use crate::Error;
-use heapless::{HistoryBuf, Vec};
+use heapless::Vec;
 
 /// Most lanes a scene holds.
 pub const MAX_LANES: usize = 96;
@@ -76,7 +76,47 @@ pub struct Track {
     pub length: f32,
     /// Box width across the heading, metres.
     pub width: f32,
-    history: HistoryBuf<Option<Pose>, HISTORY_LEN>,
+    history: History,
+}
+
+/// A fixed ring of the last [`HISTORY_LEN`] steps, newest last. Hand-rolled
+/// over `get`/`get_mut` (not `heapless::HistoryBuf`) so that no bounds check
+/// can panic in firmware.
+#[derive(Clone, Debug)]
+struct History {
+    steps: [Option<Pose>; HISTORY_LEN],
+    /// Index the next step is written to.
+    next: usize,
+    len: usize,
+}
+
+impl History {
+    const fn new() -> Self {
+        Self { steps: [None; HISTORY_LEN], next: 0, len: 0 }
+    }
+
+    fn write(&mut self, step: Option<Pose>) {
+        if let Some(slot) = self.steps.get_mut(self.next) {
+            *slot = step;
+        }
+        self.next = if self.next + 1 >= HISTORY_LEN { 0 } else { self.next + 1 };
+        self.len = (self.len + 1).min(HISTORY_LEN);
+    }
+
+    /// The step `ago` steps before the newest, if held.
+    fn get(&self, ago: usize) -> Option<Option<Pose>> {
+        if ago >= self.len {
+            return None;
+        }
+        // newest is at next - 1; walk back `ago` steps, modulo the ring.
+        let back = ago + 1;
+        let index = if back <= self.next { self.next - back } else { self.next + HISTORY_LEN - back };
+        self.steps.get(index).copied()
+    }
+
+    fn iter(&self) -> impl Iterator<Item = Option<Pose>> + '_ {
+        (0..self.len).rev().filter_map(|ago| self.get(ago))
+    }
 }
 
 impl Track {
@@ -86,7 +126,7 @@ impl Track {
             class,
             length,
             width,
-            history: HistoryBuf::new(),
+            history: History::new(),
         }
     }
 
@@ -97,26 +137,17 @@ impl Track {
 
     /// Steps held, at most [`HISTORY_LEN`].
     pub fn len(&self) -> usize {
-        self.history.len()
+        self.history.len
     }
 
     /// No step held yet.
     pub fn is_empty(&self) -> bool {
-        self.history.is_empty()
+        self.history.len == 0
     }
 
     /// The pose `steps_ago` steps before the present, if held and observed.
     pub fn pose_ago(&self, steps_ago: usize) -> Option<Pose> {
-        let len = self.history.len();
-        if steps_ago >= len {
-            return None;
-        }
-        // `oldest_ordered` runs oldest first: the present is the last.
-        self.history
-            .oldest_ordered()
-            .nth(len - 1 - steps_ago)
-            .copied()
-            .flatten()
+        self.history.get(steps_ago).flatten()
     }
 
     fn validate(&self) -> Result<(), Error> {
@@ -126,7 +157,7 @@ impl Track {
         if self.length <= 0.0 || self.width <= 0.0 {
             return Err(Error::DegenerateShape);
         }
-        if self.history.is_empty() {
+        if self.is_empty() {
             return Err(Error::ShortHistory);
         }
         if self.history.iter().flatten().any(|p| !p.is_finite()) {
@@ -183,14 +214,8 @@ impl Polygon {
 
     /// Twice the signed area (shoelace), positive counter-clockwise.
     pub fn doubled_area(&self) -> f32 {
-        let n = self.points.len();
-        (0..n)
-            .map(|i| {
-                let a = self.points[i];
-                let b = self.points[(i + 1) % n];
-                a.x * b.y - b.x * a.y
-            })
-            .sum()
+        let next = self.points.iter().cycle().skip(1);
+        self.points.iter().zip(next).map(|(a, b)| a.x * b.y - b.x * a.y).sum()
     }
 
     fn validate(&self) -> Result<(), Error> {
@@ -262,10 +287,38 @@ impl Scene {
         self.drivable.iter().try_for_each(Polygon::validate)?;
         self.agents.iter().try_for_each(Track::validate)?;
         self.ego.validate()?;
-        let ego_complete = self.ego.len() == HISTORY_LEN && self.ego.history.iter().all(Option::is_some);
+        let ego_complete = self.ego.len() == HISTORY_LEN && self.ego.history.iter().all(|p| p.is_some());
         if !ego_complete {
             return Err(Error::ShortHistory);
         }
         Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn history_keeps_the_newest_steps_across_wrap_around() {
+        let mut t = Track::new(AgentClass::Vehicle, 4.0, 2.0);
+        assert_eq!(t.pose_ago(0), None);
+        for k in 0..25 {
+            t.push(if k == 23 { None } else { Some(Pose::new(k as f32, 0.0, 0.0)) });
+        }
+        assert_eq!(t.len(), HISTORY_LEN);
+        assert_eq!(t.pose_ago(0), Some(Pose::new(24.0, 0.0, 0.0)));
+        assert_eq!(t.pose_ago(1), None, "not observed at that step");
+        assert_eq!(t.pose_ago(20), Some(Pose::new(4.0, 0.0, 0.0)));
+        assert_eq!(t.pose_ago(21), None, "older than the ring");
+    }
+
+    #[test]
+    fn polygon_area_is_signed() {
+        let square = [Point::new(0.0, 0.0), Point::new(2.0, 0.0), Point::new(2.0, 2.0), Point::new(0.0, 2.0)];
+        assert_eq!(Polygon::new(&square).unwrap().doubled_area(), 8.0);
+        let mut cw = square;
+        cw.reverse();
+        assert_eq!(Polygon::new(&cw).unwrap().doubled_area(), -8.0);
     }
 }

@@ -230,7 +230,7 @@ pub fn firmware(worlds: Option<&Path>, n: usize, blob_path: Option<&Path>, seed:
         if panic_never { "holds (no panic is reachable)" } else { "fails: a panic path is reachable" }
     );
     if !panic_never {
-        let first: Vec<&str> = notes.lines().filter(|l| l.contains("panic") || l.contains("undefined")).take(8).collect();
+        let first: Vec<&str> = notes.lines().filter(|l| l.contains("referenced by")).take(20).collect();
         println!("{}", first.join("\n"));
     }
     println!("{}", if all_equal { "all digests equal" } else { "DIGEST MISMATCH" });

@@ -88,13 +88,14 @@ pub fn softmax(
 ) -> Result<(), Error> {
     p.check(key, query, logits, weights)?;
     logits.fill(0);
-    for (k_plane, q_plane) in key.chunks_exact(p.positions).zip(query.chunks_exact(p.positions)) {
+    let positions = p.positions.max(1); // `check` holds; `.max(1)` lets the compiler see no panic
+    for (k_plane, q_plane) in key.chunks_exact(positions).zip(query.chunks_exact(positions)) {
         for ((l, &k), &q) in logits.iter_mut().zip(k_plane).zip(q_plane) {
             *l += (k as i32 - p.key_zero_point) * (q as i32 - p.query_zero_point);
         }
     }
     let max = logits.iter().copied().max().unwrap_or(0);
-    let last = (p.table.len() / 4 - 1) as i32;
+    let last = (p.table.len() / 4).saturating_sub(1) as i32;
     let mut sum: u32 = 0;
     for l in logits.iter_mut() {
         let index = mbqm(max - *l, p.index_requant.0, p.index_requant.1).clamp(0, last);
@@ -162,7 +163,7 @@ fn check_gate(features: &[i8], weights: &[u16], out: &[i8]) -> Result<(), Error>
 /// Fast path: one pass per channel plane.
 pub fn gate(p: &Gate, features: &[i8], weights: &[u16], out: &mut [i8]) -> Result<(), Error> {
     check_gate(features, weights, out)?;
-    let positions = weights.len();
+    let positions = weights.len().max(1);
     for (f_plane, o_plane) in features.chunks_exact(positions).zip(out.chunks_exact_mut(positions)) {
         for ((o, &f), &w) in o_plane.iter_mut().zip(f_plane).zip(weights) {
             let v = (f as i32 - p.zero_point) * ((1 << WEIGHT_BITS) + w as i32);

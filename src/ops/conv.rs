@@ -47,7 +47,7 @@ impl Conv<'_> {
             && self.size <= GRID
             && self.kernel % 2 == 1
             && self.dilation > 0
-            && inputs.iter().all(|part| part.len() % cells == 0)
+            && inputs.iter().all(|part| part.len().checked_rem(cells) == Some(0))
             && input_len == self.in_channels * cells
             && out.len() == self.out_channels * cells
             && self.weights.len() == self.out_channels * self.in_channels * k2
@@ -66,15 +66,18 @@ impl Conv<'_> {
 /// no bounds tests and padding taps are skipped, not multiplied by zero.
 pub fn conv2d(p: &Conv<'_>, inputs: &[&[i8]], out: &mut [i8]) -> Result<(), Error> {
     p.check(inputs, out)?;
-    let (n, k, d) = (p.size, p.kernel, p.dilation);
-    let cells = n * n;
+    // Sizes carry `.max(1)` and slices come from `get`: `check` has made them
+    // valid already; this only lets the compiler prove that nothing here can
+    // panic (the firmware links with a panic handler that must stay unreachable).
+    let (n, k, d) = (p.size.max(1), p.kernel.max(1), p.dilation);
+    let (cells, k2) = (n * n, (k * k).max(1));
+    let per_output = (p.in_channels * k2).max(1);
     let pad = (k / 2 * d) as isize;
     let zp = p.input_zero_point;
     let act_min = activation_min(p.relu, p.output_zero_point);
     let mut row_acc = [0i32; GRID];
-    let acc = &mut row_acc[..n];
+    let acc = row_acc.get_mut(..n).ok_or(Error::Shape)?;
 
-    let per_output = p.in_channels * k * k;
     for (co, (out_plane, w_co)) in out
         .chunks_exact_mut(cells)
         .zip(p.weights.chunks_exact(per_output))
@@ -85,7 +88,7 @@ pub fn conv2d(p: &Conv<'_>, inputs: &[&[i8]], out: &mut [i8]) -> Result<(), Erro
         for (y, out_row) in out_plane.chunks_exact_mut(n).enumerate() {
             acc.fill(bias);
             let planes = inputs.iter().flat_map(|part| part.chunks_exact(cells));
-            for (plane, w_ci) in planes.zip(w_co.chunks_exact(k * k)) {
+            for (plane, w_ci) in planes.zip(w_co.chunks_exact(k2)) {
                 for (ky, w_row) in w_ci.chunks_exact(k).enumerate() {
                     let iy = y as isize + (ky * d) as isize - pad;
                     if iy < 0 || iy >= n as isize {

@@ -63,7 +63,7 @@ impl Head<'_> {
 /// Fast path: accumulate the channels plane by plane into `out`-sized `i32` rows.
 pub fn head(p: &Head<'_>, input: &[i8], out: &mut [U5F3]) -> Result<(), Error> {
     p.check(input, out)?;
-    let cells = out.len();
+    let cells = out.len().max(1);
     let bias = le_i32(p.bias, 0);
     const CHUNK: usize = 64;
     for (start, out_chunk) in (0..cells).step_by(CHUNK).zip(out.chunks_mut(CHUNK)) {

@@ -105,7 +105,7 @@ impl<'a> Scenes<'a> {
         if bytes.len() > total {
             return Err(Error::TrailingBytes);
         }
-        let (body, crc) = bytes.split_at(total - 4);
+        let (body, crc) = bytes.split_at_checked(total - 4).ok_or(Error::Truncated)?;
         if crate::blob::crc32(body.iter().copied()).to_le_bytes() != crc {
             return Err(Error::Checksum);
         }

@@ -1,0 +1,38 @@
+//! The Cortex-M7 firmware under QEMU agrees with the host, bit for bit.
+//!
+//! Skips (with a message) when `qemu-system-arm` or the thumbv7em target is
+//! missing, unless `EOMAP_REQUIRE_QEMU=1` (set by `.ci/run`) makes that a failure.
+
+use assert_cmd::Command;
+
+fn tool_missing() -> Option<String> {
+    let qemu = std::process::Command::new("qemu-system-arm").arg("--version").output();
+    if qemu.map(|o| !o.status.success()).unwrap_or(true) {
+        return Some("qemu-system-arm is not installed".into());
+    }
+    let targets = std::process::Command::new("rustup").args(["target", "list", "--installed"]).output();
+    match targets {
+        Ok(o) if String::from_utf8_lossy(&o.stdout).lines().any(|l| l == "thumbv7em-none-eabihf") => None,
+        _ => Some("the thumbv7em-none-eabihf target is not installed".into()),
+    }
+}
+
+#[test]
+fn firmware_digests_equal_the_host_and_no_panic_is_reachable() {
+    if let Some(why) = tool_missing() {
+        if std::env::var("EOMAP_REQUIRE_QEMU").is_ok_and(|v| v == "1") {
+            panic!("EOMAP_REQUIRE_QEMU=1 but {why}");
+        }
+        eprintln!("SKIP firmware test: {why}");
+        return;
+    }
+    let out = Command::cargo_bin("eomap").unwrap().args(["firmware", "--scenes", "3"]).output().unwrap();
+    let text = String::from_utf8_lossy(&out.stdout);
+    assert!(out.status.success(), "{text}\n{}", String::from_utf8_lossy(&out.stderr));
+    assert!(text.contains("all digests equal"), "{text}");
+    assert!(text.contains("panic-never link: holds"), "{text}");
+    // Three scene rows, each with equal digests and the same instruction count.
+    let rows: Vec<&str> = text.lines().filter(|l| l.trim_start().starts_with(char::is_numeric)).collect();
+    assert_eq!(rows.len(), 3, "{text}");
+    assert!(rows.iter().all(|r| r.contains(" yes ")), "{text}");
+}
