@@ -103,6 +103,37 @@ pub fn simulate(scenes: u64, seed: u64, out: &Path, scenes_out: Option<&Path>, s
     Ok(())
 }
 
+/// `eomap import-womd`.
+pub fn import_womd(inputs: &[std::path::PathBuf], out: &Path, scenes_out: Option<&Path>) -> Result<()> {
+    let mut worlds = Vec::new();
+    for path in inputs {
+        worlds.extend(crate::womd::read_file(path)?);
+    }
+    let samples: Vec<Sample> = worlds
+        .par_iter()
+        .flat_map_iter(|w| crate::womd::present_steps(w).filter_map(|t| make_sample(w, t)).collect::<Vec<_>>())
+        .collect();
+    if samples.is_empty() {
+        bail!("no sample: no scenario has 2 s of history and 3 s of future for its self-driving car");
+    }
+    let source = format!("eomap import-womd {}", inputs.iter().map(|p| p.display().to_string()).collect::<Vec<_>>().join(" "));
+    write_dataset(out, &shards_of(&samples, 4096, &source, None))?;
+    if let Some(path) = scenes_out {
+        world::write_scenes(path, &worlds)?;
+    }
+    let drawn: Vec<usize> = samples.iter().map(|s| s.drawn_agents).collect();
+    println!(
+        "{} scenarios, {} samples, {:.1}% with unseen vehicles, {}..{} agents drawn per sample; written to {}",
+        worlds.len(),
+        samples.len(),
+        unseen_share(&samples),
+        drawn.iter().min().unwrap_or(&0),
+        drawn.iter().max().unwrap_or(&0),
+        out.display()
+    );
+    Ok(())
+}
+
 /// `eomap samples`: world scenes from a JSON-lines file to shards.
 pub fn samples_from_scenes(input: &Path, out: &Path) -> Result<()> {
     let worlds = world::read_scenes(input)?;

@@ -7,6 +7,7 @@
 //! | module | what |
 //! | --- | --- |
 //! | [`world`] | scenes in world coordinates, the JSON-lines scene format |
+//! | [`womd`] | Waymo Open Motion Dataset TFRecords to world scenes |
 //! | [`sim`] | the traffic simulator with unseen vehicles |
 //! | [`sample`] | world scene → ego-frame raster, ground-truth EOM, unseen mask |
 //! | [`shard`] | dataset shards (safetensors) |
@@ -31,6 +32,7 @@ pub mod sample;
 pub mod shard;
 pub mod sim;
 pub mod train;
+pub mod womd;
 pub mod world;
 
 /// A progress bar in the project's style, hidden when not on a terminal.

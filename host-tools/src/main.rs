@@ -36,6 +36,18 @@ enum Command {
         #[arg(long, default_value_t = 4096)]
         shard_size: usize,
     },
+    /// Import Waymo Open Motion Dataset scenarios (TFRecord) as samples at every present step 20..=60.
+    ImportWomd {
+        /// TFRecord files.
+        #[arg(long, num_args = 1.., required = true)]
+        input: Vec<PathBuf>,
+        /// Output directory for the shards.
+        #[arg(long)]
+        out: PathBuf,
+        /// Also write the world scenes as JSON lines here.
+        #[arg(long)]
+        scenes_out: Option<PathBuf>,
+    },
     /// Turn world scenes (JSON lines) into samples and shards.
     Samples {
         /// JSON-lines scene file.
@@ -180,6 +192,7 @@ fn main() -> ExitCode {
             scenes_out,
             shard_size,
         } => commands::simulate(scenes, seed, &out, scenes_out.as_deref(), shard_size),
+        Command::ImportWomd { input, out, scenes_out } => commands::import_womd(&input, &out, scenes_out.as_deref()),
         Command::Samples { input, out } => commands::samples_from_scenes(&input, &out),
         Command::Train { data, out, val, epochs, seed, batch, lr, ablate, max_samples, max_steps } => {
             let cfg = eomap_tools::train::TrainConfig {
