@@ -138,10 +138,13 @@ impl Adam {
         let c2 = 1.0 - Self::B2.powi(self.t as i32);
         for (k, (_, var)) in self.vars.iter().enumerate() {
             let Some(g) = grads.get(var.as_tensor()) else { continue };
-            self.m[k] = ((&self.m[k] * Self::B1)? + (g * (1.0 - Self::B1))?)?;
-            self.v[k] = ((&self.v[k] * Self::B2)? + (g.sqr()? * (1.0 - Self::B2))?)?;
+            // Detached: otherwise each moment keeps the graph of every earlier step alive
+            // (measured: 24 GB and the OOM killer after ~300 steps).
+            let g = g.detach();
+            self.m[k] = ((&self.m[k] * Self::B1)? + (&g * (1.0 - Self::B1))?)?.detach();
+            self.v[k] = ((&self.v[k] * Self::B2)? + (g.sqr()? * (1.0 - Self::B2))?)?.detach();
             let update = ((&self.m[k] / c1)? / ((&self.v[k] / c2)?.sqrt()? + Self::EPS)?)?;
-            var.set(&(var.as_tensor() - (update * self.lr)?)?)?;
+            var.set(&(var.as_tensor() - (update * self.lr)?)?.detach())?;
         }
         Ok(())
     }
