@@ -497,3 +497,36 @@ pub fn check(data_dir: &Path, float: &Path, int8: &Path, tol: Tolerances) -> Res
 pub fn default_blob() -> (Vec<u8>, String) {
     (eomap::blob::random_blob(1), "a random-weights blob (seed 1)".to_string())
 }
+
+/// Where the shipped weights live.
+pub fn weights_dir() -> std::path::PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("../weights")
+}
+
+/// `eomap demo`: a fresh synthetic validation set, the baselines, the float
+/// model and the bundled int8 kernel, the agreement, and pictures.
+pub fn demo(out: &Path, scenes: u64, seed: u64) -> Result<()> {
+    let float = weights_dir().join("eomap-f32.safetensors");
+    let int8 = weights_dir().join("eomap-int8.bin");
+    for p in [&float, &int8] {
+        if !p.exists() {
+            bail!("{} is missing: the demo needs the shipped weights", p.display());
+        }
+    }
+    std::fs::create_dir_all(out).with_context(|| format!("cannot create {}", out.display()))?;
+    let data = out.join("data");
+    println!("== 1. simulate {scenes} fresh scenes (seed {seed})");
+    simulate(scenes, seed, &data, None, 4096)?;
+    println!("\n== 2. metrics: physics baselines, float model, int8 kernel");
+    let dump = out.join("predictions.safetensors");
+    eval(&data, true, Some(&float), Some(&int8), Some(&out.join("metrics.json")), Some(&dump))?;
+    println!("\n== 3. float vs int8 agreement");
+    let ok = check(&data, &float, &int8, Tolerances { max_dmr: 0.1, max_dur: 1.0, max_later: 0.5 })?;
+    println!("\n== 4. pictures");
+    render(&data, &out.join("pictures"), 8, Some(&dump))?;
+    println!("\ndemo written to {} (metrics.json, predictions.safetensors, pictures/)", out.display());
+    if !ok {
+        bail!("int8 and float disagree beyond the tolerances on this set");
+    }
+    Ok(())
+}

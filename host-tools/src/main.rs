@@ -165,6 +165,18 @@ enum Command {
         #[arg(long, default_value_t = 9001)]
         seed: u64,
     },
+    /// The main job: fresh synthetic data, baselines, float and int8 models, agreement, pictures.
+    Demo {
+        /// Folder for everything the demo writes.
+        #[arg(long, default_value = "eomap-demo")]
+        out: PathBuf,
+        /// Scenes to simulate.
+        #[arg(long, default_value_t = 40)]
+        scenes: u64,
+        /// Seed of the fresh set.
+        #[arg(long, default_value_t = 2027)]
+        seed: u64,
+    },
     /// Draw PNG pictures of samples: input, truth, baseline predictions, unseen vehicles.
     Render {
         /// Data directory (or one shard).
@@ -220,6 +232,7 @@ fn main() -> ExitCode {
         Command::Eval { data, baselines, float, int8, json, dump } => {
             commands::eval(&data, baselines, float.as_deref(), int8.as_deref(), json.as_deref(), dump.as_deref())
         }
+        Command::Demo { out, scenes, seed } => commands::demo(&out, scenes, seed),
         Command::Firmware { data, scenes, blob, seed } => {
             match eomap_tools::firmware::firmware(data.as_deref(), scenes, blob.as_deref(), seed) {
                 Ok(true) => Ok(()),
