@@ -4,8 +4,8 @@
 
 use criterion::{criterion_group, criterion_main, Criterion, Throughput};
 use eomap::geometry::{Point, HISTORY_LEN};
-use eomap::scene::{AgentClass, Lane, Pose, Track};
 use eomap::ops::conv;
+use eomap::scene::{AgentClass, Lane, Pose, Track};
 use eomap::{arch, blob::random_blob, Eom, Model, Raster, Scene, Weights, Workspace};
 use std::hint::black_box;
 
@@ -61,24 +61,14 @@ fn bench(c: &mut Criterion) {
     let layer = &arch::LAYERS[22];
     let weights = Weights::parse(&blob).unwrap();
     let r = weights.layer(22).unwrap();
-    let p = conv::Conv {
-        in_channels: layer.in_channels,
-        out_channels: layer.out_channels,
-        size: layer.size,
-        kernel: layer.kernel,
-        dilation: layer.dilation,
-        input_zero_point: r.input_zero_point,
-        output_zero_point: r.output_zero_point,
-        relu: layer.relu,
-        weights: r.sections[0],
-        bias: r.sections[1],
-        requant: r.sections[2],
-    };
+    let p = eomap::model::params::conv(layer, r);
     let input: Vec<i8> = (0..layer.in_channels * 4096).map(|i| (i * 37 % 251) as i8).collect();
     let mut out = vec![0i8; layer.out_channels * 4096];
     let mut group = c.benchmark_group("conv dec1a (elements = MACs)");
     group.throughput(Throughput::Elements(layer.macs() as u64));
-    group.bench_function("fast", |b| b.iter(|| conv::conv2d(&p, &[black_box(&input)], &mut out).unwrap()));
+    group.bench_function("fast", |b| {
+        b.iter(|| conv::conv2d(&p, &[black_box(&input)], &mut out).unwrap())
+    });
     group.bench_function("reference", |b| {
         b.iter(|| conv::conv2d_reference(&p, &[black_box(&input)], &mut out).unwrap())
     });

@@ -99,19 +99,73 @@ fn split<'w>(
     Ok((output, [pick(inputs[0])?, pick(inputs[1])?]))
 }
 
-fn conv_params<'a>(layer: &arch::Layer, r: &LayerRecord<'a>) -> conv::Conv<'a> {
-    conv::Conv {
-        in_channels: layer.in_channels,
-        out_channels: layer.out_channels,
-        size: layer.size,
-        kernel: layer.kernel,
-        dilation: layer.dilation,
-        input_zero_point: r.input_zero_point,
-        output_zero_point: r.output_zero_point,
-        relu: layer.relu,
-        weights: r.sections[0],
-        bias: r.sections[1],
-        requant: r.sections[2],
+/// The op parameters of a spec layer from its blob record: the one place that
+/// maps records to ops, for inference, the reference interpreter in the tests
+/// and the benchmarks.
+pub mod params {
+    use super::*;
+
+    /// A convolution's parameters.
+    pub fn conv<'a>(layer: &arch::Layer, r: &LayerRecord<'a>) -> conv::Conv<'a> {
+        conv::Conv {
+            in_channels: layer.in_channels,
+            out_channels: layer.out_channels,
+            size: layer.size,
+            kernel: layer.kernel,
+            dilation: layer.dilation,
+            input_zero_point: r.input_zero_point,
+            output_zero_point: r.output_zero_point,
+            relu: layer.relu,
+            weights: r.sections[0],
+            bias: r.sections[1],
+            requant: r.sections[2],
+        }
+    }
+
+    /// An addition's parameters.
+    pub fn add(r: &LayerRecord<'_>) -> add::Add {
+        add::Add {
+            a_zero_point: r.input_zero_point,
+            b_zero_point: r.second_zero_point,
+            out_zero_point: r.output_zero_point,
+            a_requant: r.requant[0],
+            b_requant: r.requant[1],
+            out_requant: r.requant[2],
+        }
+    }
+
+    /// The attention softmax's parameters.
+    pub fn softmax<'a>(layer: &arch::Layer, r: &LayerRecord<'a>) -> attention::Softmax<'a> {
+        attention::Softmax {
+            channels: layer.in_channels,
+            positions: ATTENTION_POSITIONS,
+            key_zero_point: r.input_zero_point,
+            query_zero_point: r.second_zero_point,
+            index_requant: r.requant[0],
+            table: r.sections[0],
+        }
+    }
+
+    /// The attention gate's parameters.
+    pub fn gate(r: &LayerRecord<'_>) -> attention::Gate {
+        attention::Gate {
+            zero_point: r.input_zero_point,
+            out_zero_point: r.output_zero_point,
+            requant: r.requant[0],
+        }
+    }
+
+    /// The head's parameters.
+    pub fn head<'a>(layer: &arch::Layer, r: &LayerRecord<'a>) -> head::Head<'a> {
+        head::Head {
+            in_channels: layer.in_channels,
+            input_zero_point: r.input_zero_point,
+            output_zero_point: r.output_zero_point,
+            weights: r.sections[0],
+            bias: r.sections[1],
+            requant: r.sections[2],
+            table: r.sections[3],
+        }
     }
 }
 
@@ -162,51 +216,17 @@ impl<'a> Model<'a> {
                     } else {
                         &parts[..]
                     };
-                    conv::conv2d(&conv_params(layer, record), parts, output)?;
+                    conv::conv2d(&params::conv(layer, record), parts, output)?;
                 }
                 LayerKind::MaxPool => pool::max_pool_2x2(layer.in_channels, from, a, output)?,
                 LayerKind::Upsample => upsample::upsample_2x(layer.in_channels, from, a, output)?,
-                LayerKind::Add => {
-                    let p = add::Add {
-                        a_zero_point: record.input_zero_point,
-                        b_zero_point: record.second_zero_point,
-                        out_zero_point: record.output_zero_point,
-                        a_requant: record.requant[0],
-                        b_requant: record.requant[1],
-                        out_requant: record.requant[2],
-                    };
-                    add::add(&p, a, b, output)?;
-                }
+                LayerKind::Add => add::add(&params::add(record), a, b, output)?,
                 LayerKind::Softmax => {
-                    let p = attention::Softmax {
-                        channels: layer.in_channels,
-                        positions: ATTENTION_POSITIONS,
-                        key_zero_point: record.input_zero_point,
-                        query_zero_point: record.second_zero_point,
-                        index_requant: record.requant[0],
-                        table: record.sections[0],
-                    };
-                    attention::softmax(&p, a, b, &mut ws.logits, &mut ws.attention)?;
+                    attention::softmax(&params::softmax(layer, record), a, b, &mut ws.logits, &mut ws.attention)?
                 }
-                LayerKind::Gate => {
-                    let p = attention::Gate {
-                        zero_point: record.input_zero_point,
-                        out_zero_point: record.output_zero_point,
-                        requant: record.requant[0],
-                    };
-                    attention::gate(&p, a, &ws.attention, output)?;
-                }
+                LayerKind::Gate => attention::gate(&params::gate(record), a, &ws.attention, output)?,
                 LayerKind::Head => {
-                    let p = head::Head {
-                        in_channels: layer.in_channels,
-                        input_zero_point: record.input_zero_point,
-                        output_zero_point: record.output_zero_point,
-                        weights: record.sections[0],
-                        bias: record.sections[1],
-                        requant: record.sections[2],
-                        table: record.sections[3],
-                    };
-                    head::head(&p, a, out.cells_mut())?;
+                    head::head(&params::head(layer, record), a, out.cells_mut())?;
                 }
             }
             observe(index, ws.output(index));

@@ -92,7 +92,11 @@ struct History {
 
 impl History {
     const fn new() -> Self {
-        Self { steps: [None; HISTORY_LEN], next: 0, len: 0 }
+        Self {
+            steps: [None; HISTORY_LEN],
+            next: 0,
+            len: 0,
+        }
     }
 
     fn write(&mut self, step: Option<Pose>) {
@@ -110,7 +114,11 @@ impl History {
         }
         // newest is at next - 1; walk back `ago` steps, modulo the ring.
         let back = ago + 1;
-        let index = if back <= self.next { self.next - back } else { self.next + HISTORY_LEN - back };
+        let index = if back <= self.next {
+            self.next - back
+        } else {
+            self.next + HISTORY_LEN - back
+        };
         self.steps.get(index).copied()
     }
 
@@ -304,7 +312,11 @@ mod tests {
         let mut t = Track::new(AgentClass::Vehicle, 4.0, 2.0);
         assert_eq!(t.pose_ago(0), None);
         for k in 0..25 {
-            t.push(if k == 23 { None } else { Some(Pose::new(k as f32, 0.0, 0.0)) });
+            t.push(if k == 23 {
+                None
+            } else {
+                Some(Pose::new(k as f32, 0.0, 0.0))
+            });
         }
         assert_eq!(t.len(), HISTORY_LEN);
         assert_eq!(t.pose_ago(0), Some(Pose::new(24.0, 0.0, 0.0)));
@@ -315,7 +327,12 @@ mod tests {
 
     #[test]
     fn polygon_area_is_signed() {
-        let square = [Point::new(0.0, 0.0), Point::new(2.0, 0.0), Point::new(2.0, 2.0), Point::new(0.0, 2.0)];
+        let square = [
+            Point::new(0.0, 0.0),
+            Point::new(2.0, 0.0),
+            Point::new(2.0, 2.0),
+            Point::new(0.0, 2.0),
+        ];
         assert_eq!(Polygon::new(&square).unwrap().doubled_area(), 8.0);
         let mut cw = square;
         cw.reverse();

@@ -3,7 +3,7 @@
 
 use eomap::arch::{self, LayerKind, ATTENTION_POSITIONS, INPUT, LAYERS, NONE};
 use eomap::geometry::{CELLS, HISTORY_LEN};
-use eomap::model::WORKSPACE_BYTES;
+use eomap::model::{params, WORKSPACE_BYTES};
 use eomap::ops::{add, attention, conv, head, pool, upsample};
 use eomap::scene::{AgentClass, Lane, Pose, Track};
 use eomap::{blob::random_blob, geometry::Point, Eom, Model, Raster, Scene, Weights, Workspace};
@@ -50,68 +50,19 @@ fn reference_predict(weights: &Weights<'_>, raster: &Raster) -> Eom {
         match layer.kind {
             LayerKind::Conv => {
                 let joined = [a, b].concat();
-                let p = conv::Conv {
-                    in_channels: layer.in_channels,
-                    out_channels: layer.out_channels,
-                    size: layer.size,
-                    kernel: layer.kernel,
-                    dilation: layer.dilation,
-                    input_zero_point: r.input_zero_point,
-                    output_zero_point: r.output_zero_point,
-                    relu: layer.relu,
-                    weights: r.sections[0],
-                    bias: r.sections[1],
-                    requant: r.sections[2],
-                };
-                conv::conv2d_reference(&p, &[&joined], &mut out).unwrap();
+                conv::conv2d_reference(&params::conv(layer, r), &[&joined], &mut out).unwrap();
             }
             LayerKind::MaxPool => pool::max_pool_2x2_reference(layer.in_channels, from, &a, &mut out).unwrap(),
             LayerKind::Upsample => upsample::upsample_2x_reference(layer.in_channels, from, &a, &mut out).unwrap(),
-            LayerKind::Add => {
-                let p = add::Add {
-                    a_zero_point: r.input_zero_point,
-                    b_zero_point: r.second_zero_point,
-                    out_zero_point: r.output_zero_point,
-                    a_requant: r.requant[0],
-                    b_requant: r.requant[1],
-                    out_requant: r.requant[2],
-                };
-                add::add_reference(&p, &a, &b, &mut out).unwrap();
-            }
+            LayerKind::Add => add::add_reference(&params::add(r), &a, &b, &mut out).unwrap(),
             LayerKind::Softmax => {
                 // The softmax has no second integer implementation: its fast path is checked
                 // against f64 in tests/ops.rs; here it supplies W to the reference gate.
-                let p = attention::Softmax {
-                    channels: layer.in_channels,
-                    positions: ATTENTION_POSITIONS,
-                    key_zero_point: r.input_zero_point,
-                    query_zero_point: r.second_zero_point,
-                    index_requant: r.requant[0],
-                    table: r.sections[0],
-                };
                 let mut logits = vec![0i32; ATTENTION_POSITIONS];
-                attention::softmax(&p, &a, &b, &mut logits, &mut attention_weights).unwrap();
+                attention::softmax(&params::softmax(layer, r), &a, &b, &mut logits, &mut attention_weights).unwrap();
             }
-            LayerKind::Gate => {
-                let p = attention::Gate {
-                    zero_point: r.input_zero_point,
-                    out_zero_point: r.output_zero_point,
-                    requant: r.requant[0],
-                };
-                attention::gate_reference(&p, &a, &attention_weights, &mut out).unwrap();
-            }
-            LayerKind::Head => {
-                let p = head::Head {
-                    in_channels: layer.in_channels,
-                    input_zero_point: r.input_zero_point,
-                    output_zero_point: r.output_zero_point,
-                    weights: r.sections[0],
-                    bias: r.sections[1],
-                    requant: r.sections[2],
-                    table: r.sections[3],
-                };
-                head::head_reference(&p, &a, eom.cells_mut()).unwrap();
-            }
+            LayerKind::Gate => attention::gate_reference(&params::gate(r), &a, &attention_weights, &mut out).unwrap(),
+            LayerKind::Head => head::head_reference(&params::head(layer, r), &a, eom.cells_mut()).unwrap(),
         }
         outputs.push(out);
     }

@@ -111,12 +111,23 @@ pub fn import_womd(inputs: &[std::path::PathBuf], out: &Path, scenes_out: Option
     }
     let samples: Vec<Sample> = worlds
         .par_iter()
-        .flat_map_iter(|w| crate::womd::present_steps(w).filter_map(|t| make_sample(w, t)).collect::<Vec<_>>())
+        .flat_map_iter(|w| {
+            crate::womd::present_steps(w)
+                .filter_map(|t| make_sample(w, t))
+                .collect::<Vec<_>>()
+        })
         .collect();
     if samples.is_empty() {
         bail!("no sample: no scenario has 2 s of history and 3 s of future for its self-driving car");
     }
-    let source = format!("eomap import-womd {}", inputs.iter().map(|p| p.display().to_string()).collect::<Vec<_>>().join(" "));
+    let source = format!(
+        "eomap import-womd {}",
+        inputs
+            .iter()
+            .map(|p| p.display().to_string())
+            .collect::<Vec<_>>()
+            .join(" ")
+    );
     write_dataset(out, &shards_of(&samples, 4096, &source, None))?;
     if let Some(path) = scenes_out {
         world::write_scenes(path, &worlds)?;
@@ -195,7 +206,11 @@ pub struct FloatMethod(crate::model::FloatModel);
 impl FloatMethod {
     /// Loads weights, refusing missing or misshapen tensors.
     pub fn load(path: &Path) -> Result<Self> {
-        Ok(Self(crate::model::FloatModel::load(path, &candle_core::Device::Cpu, true)?))
+        Ok(Self(crate::model::FloatModel::load(
+            path,
+            &candle_core::Device::Cpu,
+            true,
+        )?))
     }
 }
 
@@ -239,7 +254,9 @@ impl Method for Int8Method {
         let raster = eomap::Raster::from_slice(data.input(i)).context("raster size")?;
         let mut ws = Box::new(eomap::Workspace::new());
         let mut eom = eomap::Eom::free();
-        model.predict(&raster, &mut ws, &mut eom).map_err(|e| anyhow::anyhow!("inference: {e}"))?;
+        model
+            .predict(&raster, &mut ws, &mut eom)
+            .map_err(|e| anyhow::anyhow!("inference: {e}"))?;
         Ok(eom.bits().collect())
     }
 }
@@ -421,7 +438,10 @@ pub fn quantize(weights: &Path, calib: &Path, out: &Path, safe: bool, limit: usi
     }
     let q = crate::quantize::quantize(&model, &data, limit, safe)?;
     crate::io::write_bytes(out, &q.blob)?;
-    println!("activation ranges tried on {} calibration samples:", data.len().min(limit));
+    println!(
+        "activation ranges tried on {} calibration samples:",
+        data.len().min(limit)
+    );
     println!("{:<12} {:>14} {:>16}", "method", "int8 later %", "mean |diff| st");
     for (m, later, diff) in &q.tried {
         let kept = if *m == q.method { "  <- kept" } else { "" };
@@ -432,7 +452,9 @@ pub fn quantize(weights: &Path, calib: &Path, out: &Path, safe: bool, limit: usi
     }
     println!("{:<8} {:>12} {:>6} {:>10}", "layer", "scale", "zp", "SQNR dB");
     for l in &q.layers {
-        let (scale, zp) = l.output.map_or((String::from("-"), String::from("-")), |p| (format!("{:.6}", p.scale), p.zero_point.to_string()));
+        let (scale, zp) = l.output.map_or((String::from("-"), String::from("-")), |p| {
+            (format!("{:.6}", p.scale), p.zero_point.to_string())
+        });
         let sqnr = l.sqnr_db.map_or(String::from("-"), |v| format!("{v:.1}"));
         println!("{:<8} {:>12} {:>6} {:>10}", l.name, scale, zp, sqnr);
     }
@@ -462,15 +484,25 @@ pub fn check(data_dir: &Path, float: &Path, int8: &Path, tol: Tolerances) -> Res
     let methods: Vec<&dyn Method> = vec![&f, &q];
     let (metrics, preds) = evaluate(&data, &methods, true)?;
     let rows: Vec<Row> = metrics.iter().map(Metrics::row).collect();
-    println!("{} samples, {} with unseen vehicles", metrics[0].samples(), metrics[0].unseen_samples());
+    println!(
+        "{} samples, {} with unseen vehicles",
+        metrics[0].samples(),
+        metrics[0].unseen_samples()
+    );
     print!("{}", format_table(&["float", "int8"], &rows));
     let (a, b) = (rows[0], rows[1]);
     let d = [b.mr - a.mr, b.ur_03 - a.ur_03, b.ur_05 - a.ur_05, b.ur_07 - a.ur_07];
-    println!("{:<8} {:>7.3} {:>9} {:>7} {:>7.2} {:>7.2} {:>8.2}", "diff", d[0], "", "", d[1], d[2], d[3]);
+    println!(
+        "{:<8} {:>7.3} {:>9} {:>7} {:>7.2} {:>7.2} {:>8.2}",
+        "diff", d[0], "", "", d[1], d[2], d[3]
+    );
     let mut later_cells = 0u64;
     let mut worst: Vec<(u64, usize)> = Vec::new();
     for i in 0..data.len() {
-        let (pf, pq) = (&preds[0][i * CELLS..(i + 1) * CELLS], &preds[1][i * CELLS..(i + 1) * CELLS]);
+        let (pf, pq) = (
+            &preds[0][i * CELLS..(i + 1) * CELLS],
+            &preds[1][i * CELLS..(i + 1) * CELLS],
+        );
         let later = pf.iter().zip(pq).filter(|(x, y)| y > x).count() as u64;
         later_cells += later;
         worst.push((later, i));
@@ -495,7 +527,10 @@ pub fn check(data_dir: &Path, float: &Path, int8: &Path, tol: Tolerances) -> Res
 
 /// The blob tools use when none is named: a random-weights blob until trained weights are bundled.
 pub fn default_blob() -> (Vec<u8>, String) {
-    (eomap::blob::random_blob(1), "a random-weights blob (seed 1)".to_string())
+    (
+        eomap::blob::random_blob(1),
+        "a random-weights blob (seed 1)".to_string(),
+    )
 }
 
 /// Where the shipped weights live.
@@ -519,12 +554,31 @@ pub fn demo(out: &Path, scenes: u64, seed: u64) -> Result<()> {
     simulate(scenes, seed, &data, None, 4096)?;
     println!("\n== 2. metrics: physics baselines, float model, int8 kernel");
     let dump = out.join("predictions.safetensors");
-    eval(&data, true, Some(&float), Some(&int8), Some(&out.join("metrics.json")), Some(&dump))?;
+    eval(
+        &data,
+        true,
+        Some(&float),
+        Some(&int8),
+        Some(&out.join("metrics.json")),
+        Some(&dump),
+    )?;
     println!("\n== 3. float vs int8 agreement");
-    let ok = check(&data, &float, &int8, Tolerances { max_dmr: 0.1, max_dur: 1.0, max_later: 0.5 })?;
+    let ok = check(
+        &data,
+        &float,
+        &int8,
+        Tolerances {
+            max_dmr: 0.1,
+            max_dur: 1.0,
+            max_later: 0.5,
+        },
+    )?;
     println!("\n== 4. pictures");
     render(&data, &out.join("pictures"), 8, Some(&dump))?;
-    println!("\ndemo written to {} (metrics.json, predictions.safetensors, pictures/)", out.display());
+    println!(
+        "\ndemo written to {} (metrics.json, predictions.safetensors, pictures/)",
+        out.display()
+    );
     if !ok {
         bail!("int8 and float disagree beyond the tolerances on this set");
     }

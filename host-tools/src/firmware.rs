@@ -54,7 +54,11 @@ pub fn pick_scenes(worlds: Option<&Path>, n: usize, seed: u64) -> Result<Vec<Sce
     // One scene per world scene, from the middle of the ego's drive (else any valid time).
     let pick = |w: &WorldScene| -> Option<Scene> {
         let times = sample_times(w);
-        let candidates: Vec<usize> = if times.is_empty() { (20..w.steps()).collect() } else { times };
+        let candidates: Vec<usize> = if times.is_empty() {
+            (20..w.steps()).collect()
+        } else {
+            times
+        };
         candidates
             .iter()
             .skip(candidates.len() / 2)
@@ -68,7 +72,12 @@ pub fn pick_scenes(worlds: Option<&Path>, n: usize, seed: u64) -> Result<Vec<Sce
             let worlds = read_scenes(path)?;
             out.extend(worlds.iter().cycle().take(4 * n.max(1)).filter_map(pick).take(n));
         }
-        None => out.extend((0..10 * n as u64 + 10).map(|i| simulate_scene(seed, i)).filter_map(|w| pick(&w)).take(n)),
+        None => out.extend(
+            (0..10 * n as u64 + 10)
+                .map(|i| simulate_scene(seed, i))
+                .filter_map(|w| pick(&w))
+                .take(n),
+        ),
     }
     if out.len() < n {
         bail!("found only {} usable scenes of {n}", out.len());
@@ -87,10 +96,19 @@ pub fn host_run(blob: &[u8], scenes_bin: &[u8]) -> Result<Vec<SceneRun>> {
     let mut eom = Eom::free();
     (0..scenes.len())
         .map(|i| {
-            scenes.decode(i, &mut scene).map_err(|e| anyhow::anyhow!("scene {i}: {e}"))?;
+            scenes
+                .decode(i, &mut scene)
+                .map_err(|e| anyhow::anyhow!("scene {i}: {e}"))?;
             raster.draw(&scene).map_err(|e| anyhow::anyhow!("scene {i}: {e}"))?;
-            model.predict(&raster, &mut ws, &mut eom).map_err(|e| anyhow::anyhow!("scene {i}: {e}"))?;
-            Ok(SceneRun { raster: raster.digest(), eom: eom.digest(), raster_ticks: 0, ticks: 0 })
+            model
+                .predict(&raster, &mut ws, &mut eom)
+                .map_err(|e| anyhow::anyhow!("scene {i}: {e}"))?;
+            Ok(SceneRun {
+                raster: raster.digest(),
+                eom: eom.digest(),
+                raster_ticks: 0,
+                ticks: 0,
+            })
         })
         .collect()
 }
@@ -116,24 +134,40 @@ pub fn build(data_dir: &Path) -> Result<(PathBuf, bool, String)> {
         let err = String::from_utf8_lossy(&strict.stderr).to_string();
         let plain = run(&[])?;
         if !plain.status.success() {
-            bail!("the firmware does not build:\n{}", String::from_utf8_lossy(&plain.stderr));
+            bail!(
+                "the firmware does not build:\n{}",
+                String::from_utf8_lossy(&plain.stderr)
+            );
         }
         (false, err)
     };
-    Ok((target_dir.join("thumbv7em-none-eabihf/release/eomap-firmware-m7"), never, notes))
+    Ok((
+        target_dir.join("thumbv7em-none-eabihf/release/eomap-firmware-m7"),
+        never,
+        notes,
+    ))
 }
 
 /// Runs the ELF under QEMU and parses its lines.
 pub fn run_qemu(elf: &Path) -> Result<(Vec<SceneRun>, u64, String)> {
     let out = Command::new("qemu-system-arm")
         .args(["-machine", "mps2-an500", "-cpu", "cortex-m7", "-nographic"])
-        .args(["-semihosting-config", "enable=on,target=native", "-icount", "shift=0", "-kernel"])
+        .args([
+            "-semihosting-config",
+            "enable=on,target=native",
+            "-icount",
+            "shift=0",
+            "-kernel",
+        ])
         .arg(elf)
         .output()
         .context("cannot run qemu-system-arm (install it: apt-get install -y qemu-system-arm)")?;
     let text = String::from_utf8_lossy(&out.stdout).to_string();
     if !out.status.success() {
-        bail!("the firmware failed under QEMU:\n{text}{}", String::from_utf8_lossy(&out.stderr));
+        bail!(
+            "the firmware failed under QEMU:\n{text}{}",
+            String::from_utf8_lossy(&out.stderr)
+        );
     }
     let mut runs = Vec::new();
     let mut stack = 0;
@@ -158,13 +192,22 @@ pub fn sections(elf: &Path) -> Result<Memory> {
     let bytes = std::fs::read(elf).with_context(|| format!("cannot read {}", elf.display()))?;
     let file = object::File::parse(&*bytes)?;
     let size = |name: &str| file.section_by_name(name).map_or(0, |s| s.size());
-    Ok(Memory { text: size(".text"), rodata: size(".rodata"), data: size(".data"), bss: size(".bss"), stack_peak: 0 })
+    Ok(Memory {
+        text: size(".text"),
+        rodata: size(".rodata"),
+        data: size(".data"),
+        bss: size(".bss"),
+        stack_peak: 0,
+    })
 }
 
 /// The whole `eomap firmware` run. Returns whether every digest matched.
 pub fn firmware(worlds: Option<&Path>, n: usize, blob_path: Option<&Path>, seed: u64) -> Result<bool> {
     let (blob, blob_name) = match blob_path {
-        Some(p) => (std::fs::read(p).with_context(|| format!("cannot read {}", p.display()))?, p.display().to_string()),
+        Some(p) => (
+            std::fs::read(p).with_context(|| format!("cannot read {}", p.display()))?,
+            p.display().to_string(),
+        ),
         None => crate::commands::default_blob(),
     };
     Weights::parse(&blob).map_err(|e| anyhow::anyhow!("{blob_name}: {e}"))?;
@@ -178,10 +221,17 @@ pub fn firmware(worlds: Option<&Path>, n: usize, blob_path: Option<&Path>, seed:
     let (device, stack, log) = run_qemu(&elf)?;
     let host = host_run(&blob, &scenes_bin)?;
     if device.len() != host.len() {
-        bail!("the firmware reported {} scenes of {}:\n{log}", device.len(), host.len());
+        bail!(
+            "the firmware reported {} scenes of {}:\n{log}",
+            device.len(),
+            host.len()
+        );
     }
     let macs = eomap::arch::MACS as f64;
-    println!("{:>5} {:>10} {:>10} {:>6} {:>14} {:>10} {:>12}", "scene", "raster", "eom", "equal", "instr/infer", "instr/MAC", "raster instr");
+    println!(
+        "{:>5} {:>10} {:>10} {:>6} {:>14} {:>10} {:>12}",
+        "scene", "raster", "eom", "equal", "instr/infer", "instr/MAC", "raster instr"
+    );
     let mut all_equal = true;
     for (i, (d, h)) in device.iter().zip(&host).enumerate() {
         let equal = d.raster == h.raster && d.eom == h.eom;
@@ -199,7 +249,10 @@ pub fn firmware(worlds: Option<&Path>, n: usize, blob_path: Option<&Path>, seed:
         );
     }
     let instr: Vec<u64> = device.iter().map(|d| d.ticks * INSTRUCTIONS_PER_TICK).collect();
-    let (lo, hi) = (instr.iter().min().copied().unwrap_or(0), instr.iter().max().copied().unwrap_or(0));
+    let (lo, hi) = (
+        instr.iter().min().copied().unwrap_or(0),
+        instr.iter().max().copied().unwrap_or(0),
+    );
     let mut sorted = instr.clone();
     sorted.sort();
     let median = sorted.get(sorted.len() / 2).copied().unwrap_or(0);
@@ -227,12 +280,23 @@ pub fn firmware(worlds: Option<&Path>, n: usize, blob_path: Option<&Path>, seed:
     println!(
         "kernel workspace {} B; panic-never link: {}",
         eomap::model::WORKSPACE_BYTES,
-        if panic_never { "holds (no panic is reachable)" } else { "fails: a panic path is reachable" }
+        if panic_never {
+            "holds (no panic is reachable)"
+        } else {
+            "fails: a panic path is reachable"
+        }
     );
     if !panic_never {
         let first: Vec<&str> = notes.lines().filter(|l| l.contains("referenced by")).take(20).collect();
         println!("{}", first.join("\n"));
     }
-    println!("{}", if all_equal { "all digests equal" } else { "DIGEST MISMATCH" });
+    println!(
+        "{}",
+        if all_equal {
+            "all digests equal"
+        } else {
+            "DIGEST MISMATCH"
+        }
+    );
     Ok(all_equal)
 }

@@ -206,7 +206,18 @@ fn main() -> ExitCode {
         } => commands::simulate(scenes, seed, &out, scenes_out.as_deref(), shard_size),
         Command::ImportWomd { input, out, scenes_out } => commands::import_womd(&input, &out, scenes_out.as_deref()),
         Command::Samples { input, out } => commands::samples_from_scenes(&input, &out),
-        Command::Train { data, out, val, epochs, seed, batch, lr, ablate, max_samples, max_steps } => {
+        Command::Train {
+            data,
+            out,
+            val,
+            epochs,
+            seed,
+            batch,
+            lr,
+            ablate,
+            max_samples,
+            max_steps,
+        } => {
             let cfg = eomap_tools::train::TrainConfig {
                 data,
                 val,
@@ -229,20 +240,52 @@ fn main() -> ExitCode {
                 }
             })
         }
-        Command::Eval { data, baselines, float, int8, json, dump } => {
-            commands::eval(&data, baselines, float.as_deref(), int8.as_deref(), json.as_deref(), dump.as_deref())
-        }
+        Command::Eval {
+            data,
+            baselines,
+            float,
+            int8,
+            json,
+            dump,
+        } => commands::eval(
+            &data,
+            baselines,
+            float.as_deref(),
+            int8.as_deref(),
+            json.as_deref(),
+            dump.as_deref(),
+        ),
         Command::Demo { out, scenes, seed } => commands::demo(&out, scenes, seed),
-        Command::Firmware { data, scenes, blob, seed } => {
-            match eomap_tools::firmware::firmware(data.as_deref(), scenes, blob.as_deref(), seed) {
-                Ok(true) => Ok(()),
-                Ok(false) => return ExitCode::from(1),
-                Err(e) => Err(e),
-            }
-        }
-        Command::Quantize { weights, calib, out, safe, limit } => commands::quantize(&weights, &calib, &out, safe, limit),
-        Command::Check { data, float, int8, max_dmr, max_dur, max_later } => {
-            let tol = commands::Tolerances { max_dmr, max_dur, max_later };
+        Command::Firmware {
+            data,
+            scenes,
+            blob,
+            seed,
+        } => match eomap_tools::firmware::firmware(data.as_deref(), scenes, blob.as_deref(), seed) {
+            Ok(true) => Ok(()),
+            Ok(false) => return ExitCode::from(1),
+            Err(e) => Err(e),
+        },
+        Command::Quantize {
+            weights,
+            calib,
+            out,
+            safe,
+            limit,
+        } => commands::quantize(&weights, &calib, &out, safe, limit),
+        Command::Check {
+            data,
+            float,
+            int8,
+            max_dmr,
+            max_dur,
+            max_later,
+        } => {
+            let tol = commands::Tolerances {
+                max_dmr,
+                max_dur,
+                max_later,
+            };
             match commands::check(&data, &float, &int8, tol) {
                 Ok(true) => Ok(()),
                 Ok(false) => return ExitCode::from(1),

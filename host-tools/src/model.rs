@@ -82,23 +82,34 @@ impl FloatModel {
 
     /// Saves the weights as safetensors (atomically), with `metadata`.
     pub fn save(&self, path: &Path, metadata: &HashMap<String, String>) -> Result<()> {
-        let tensors: Vec<(String, Tensor)> =
-            self.named_vars().into_iter().map(|(n, v)| (n, v.as_tensor().clone())).collect();
+        let tensors: Vec<(String, Tensor)> = self
+            .named_vars()
+            .into_iter()
+            .map(|(n, v)| (n, v.as_tensor().clone()))
+            .collect();
         save_tensors(path, &tensors, metadata)
     }
 
     /// Loads weights, checking every tensor's presence and shape against the spec.
     pub fn load(path: &Path, dev: &Device, attention: bool) -> Result<Self> {
-        let tensors = candle_core::safetensors::load(path, dev).with_context(|| format!("cannot read weights {}", path.display()))?;
+        let tensors = candle_core::safetensors::load(path, dev)
+            .with_context(|| format!("cannot read weights {}", path.display()))?;
         let mut params = Vec::new();
         for l in LAYERS.iter() {
             params.push(match l.kind {
                 LayerKind::Conv | LayerKind::Head => {
                     let get = |suffix: &str, shape: &[usize]| -> Result<Var> {
                         let name = format!("{}.{suffix}", l.name);
-                        let t = tensors.get(&name).with_context(|| format!("{}: tensor `{name}` is missing", path.display()))?;
+                        let t = tensors
+                            .get(&name)
+                            .with_context(|| format!("{}: tensor `{name}` is missing", path.display()))?;
                         if t.dims() != shape {
-                            bail!("{}: tensor `{name}` has shape {:?}, the spec says {:?}", path.display(), t.dims(), shape);
+                            bail!(
+                                "{}: tensor `{name}` has shape {:?}, the spec says {:?}",
+                                path.display(),
+                                t.dims(),
+                                shape
+                            );
                         }
                         Ok(Var::from_tensor(&t.to_dtype(DType::F32)?)?)
                     };
@@ -127,7 +138,11 @@ impl FloatModel {
             let a = get(l.inputs[0])?;
             let out = match l.kind {
                 LayerKind::Conv | LayerKind::Head => {
-                    let x = if l.inputs[1] == NONE { a } else { Tensor::cat(&[&a, &get(l.inputs[1])?], 1)? };
+                    let x = if l.inputs[1] == NONE {
+                        a
+                    } else {
+                        Tensor::cat(&[&a, &get(l.inputs[1])?], 1)?
+                    };
                     let (w, b) = self.params[i].as_ref().context("conv without parameters")?;
                     let pad = l.dilation * (l.kernel / 2);
                     let y = x.conv2d(w.as_tensor(), pad, 1, l.dilation.max(1), 1)?;
@@ -173,7 +188,10 @@ impl FloatModel {
                 }
             }
         }
-        Ok(Forward { steps: steps.context("no head")?, outputs })
+        Ok(Forward {
+            steps: steps.context("no head")?,
+            outputs,
+        })
     }
 }
 
@@ -183,12 +201,21 @@ pub fn save_tensors(path: &Path, tensors: &[(String, Tensor)], metadata: &HashMa
         .iter()
         .map(|(n, t)| {
             let v: Vec<f32> = t.flatten_all()?.to_vec1()?;
-            Ok((n.clone(), v.iter().flat_map(|x| x.to_le_bytes()).collect(), t.dims().to_vec()))
+            Ok((
+                n.clone(),
+                v.iter().flat_map(|x| x.to_le_bytes()).collect(),
+                t.dims().to_vec(),
+            ))
         })
         .collect::<Result<_>>()?;
     let views: Vec<(String, safetensors::tensor::TensorView<'_>)> = data
         .iter()
-        .map(|(n, b, s)| Ok((n.clone(), safetensors::tensor::TensorView::new(safetensors::Dtype::F32, s.clone(), b)?)))
+        .map(|(n, b, s)| {
+            Ok((
+                n.clone(),
+                safetensors::tensor::TensorView::new(safetensors::Dtype::F32, s.clone(), b)?,
+            ))
+        })
         .collect::<Result<_>>()?;
     let bytes = safetensors::serialize(views, Some(metadata.clone()))?;
     crate::io::write_bytes(path, &bytes)
@@ -196,14 +223,23 @@ pub fn save_tensors(path: &Path, tensors: &[(String, Tensor)], metadata: &HashMa
 
 /// A batch of rasters as the model's input: `[B, 7, 64, 64]` f32, value / 127.
 pub fn input_tensor(rasters: &[&[i8]], dev: &Device) -> Result<Tensor> {
-    let data: Vec<f32> = rasters.iter().flat_map(|r| r.iter().map(|&v| v as f32 / 127.0)).collect();
-    Ok(Tensor::from_vec(data, (rasters.len(), eomap::raster::channel::COUNT, GRID, GRID), dev)?)
+    let data: Vec<f32> = rasters
+        .iter()
+        .flat_map(|r| r.iter().map(|&v| v as f32 / 127.0))
+        .collect();
+    Ok(Tensor::from_vec(
+        data,
+        (rasters.len(), eomap::raster::channel::COUNT, GRID, GRID),
+        dev,
+    )?)
 }
 
 /// Float predictions as `U5F3` bits: `floor(8 · clamp(p, 0, T))`.
 pub fn to_bits(steps: &Tensor) -> Result<Vec<Vec<u8>>> {
     let b = steps.dim(0)?;
     let v: Vec<f32> = steps.flatten_all()?.to_vec1()?;
-    Ok(v.chunks(GRID * GRID).take(b).map(|c| c.iter().map(|&p| eomap::eom::quantize_time(p).to_bits()).collect()).collect())
+    Ok(v.chunks(GRID * GRID)
+        .take(b)
+        .map(|c| c.iter().map(|&p| eomap::eom::quantize_time(p).to_bits()).collect())
+        .collect())
 }
-

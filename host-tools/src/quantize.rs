@@ -91,7 +91,14 @@ pub struct LayerReport {
 /// Calibration: the float model's layer outputs over (up to) `limit` samples.
 fn observe(model: &FloatModel, data: &Shard, limit: usize) -> Result<Vec<Observed>> {
     let dev = Device::Cpu;
-    let mut obs = vec![Observed { min: f32::INFINITY, max: f32::NEG_INFINITY, sample: vec![] }; LAYER_COUNT];
+    let mut obs = vec![
+        Observed {
+            min: f32::INFINITY,
+            max: f32::NEG_INFINITY,
+            sample: vec![]
+        };
+        LAYER_COUNT
+    ];
     let n = data.len().min(limit);
     let bar = crate::progress(n as u64, "calibrate");
     for start in (0..n).step_by(8) {
@@ -136,7 +143,11 @@ fn choose_range(ob: &Observed, method: RangeMethod) -> (f32, f32) {
                 let f = 1.0 - 0.02 * k as f32;
                 let (lo, hi) = (ob.min * f, ob.max * f);
                 let q = QParams::from_range(lo, hi);
-                let err: f64 = ob.sample.iter().map(|&x| (q.dequantize(q.quantize(x)) - x as f64).powi(2)).sum();
+                let err: f64 = ob
+                    .sample
+                    .iter()
+                    .map(|&x| (q.dequantize(q.quantize(x)) - x as f64).powi(2))
+                    .sum();
                 if err < best.0 {
                     best = (err, (lo, hi));
                 }
@@ -183,7 +194,9 @@ fn activation_params(obs: &[Observed], method: RangeMethod) -> Vec<Option<QParam
                 let (lo, hi) = (0..LAYER_COUNT)
                     .filter(|&j| groups[j] == groups[i] && LAYERS[j].kind != LayerKind::Softmax)
                     .map(|j| ranges[j])
-                    .fold((f32::INFINITY, f32::NEG_INFINITY), |(a, b), (lo, hi)| (a.min(lo), b.max(hi)));
+                    .fold((f32::INFINITY, f32::NEG_INFINITY), |(a, b), (lo, hi)| {
+                        (a.min(lo), b.max(hi))
+                    });
                 Some(QParams::from_range(lo, hi))
             }
         })
@@ -192,8 +205,14 @@ fn activation_params(obs: &[Observed], method: RangeMethod) -> Vec<Option<QParam
 
 fn input_params(slot: u8, act: &[Option<QParams>]) -> QParams {
     match slot {
-        INPUT => QParams { scale: RASTER_SCALE as f64, zero_point: RASTER_ZERO_POINT },
-        i => act[i as usize].unwrap_or(QParams { scale: 1.0, zero_point: 0 }),
+        INPUT => QParams {
+            scale: RASTER_SCALE as f64,
+            zero_point: RASTER_ZERO_POINT,
+        },
+        i => act[i as usize].unwrap_or(QParams {
+            scale: 1.0,
+            zero_point: 0,
+        }),
     }
 }
 
@@ -211,7 +230,11 @@ pub fn layer_params(model: &FloatModel, act: &[Option<QParams>], head_offset: u8
     let mut layers = Vec::new();
     for (i, l) in LAYERS.iter().enumerate() {
         let qin = input_params(l.inputs[0], act);
-        let q2 = if l.inputs[1] == NONE { qin } else { input_params(l.inputs[1], act) };
+        let q2 = if l.inputs[1] == NONE {
+            qin
+        } else {
+            input_params(l.inputs[1], act)
+        };
         let mut p = LayerParams {
             input_zero_point: qin.zero_point,
             second_zero_point: q2.zero_point,
@@ -224,7 +247,9 @@ pub fn layer_params(model: &FloatModel, act: &[Option<QParams>], head_offset: u8
         }
         match l.kind {
             LayerKind::Conv | LayerKind::Head => {
-                let (w, b) = model.params[i].as_ref().with_context(|| format!("layer {} has no weights", l.name))?;
+                let (w, b) = model.params[i]
+                    .as_ref()
+                    .with_context(|| format!("layer {} has no weights", l.name))?;
                 let w: Vec<f32> = w.as_tensor().flatten_all()?.to_vec1()?;
                 let b: Vec<f32> = b.as_tensor().to_vec1()?;
                 let per = w.len() / l.out_channels;
@@ -234,8 +259,15 @@ pub fn layer_params(model: &FloatModel, act: &[Option<QParams>], head_offset: u8
                     let wc = &w[c * per..(c + 1) * per];
                     let max = wc.iter().fold(0f32, |m, &x| m.max(x.abs())).max(1e-12);
                     let ws = max as f64 / 127.0;
-                    wq.extend(wc.iter().map(|&x| ((x as f64 / ws).round().clamp(-127.0, 127.0) as i8) as u8));
-                    bias.push((b[c] as f64 / (qin.scale * ws)).round().clamp(i32::MIN as f64, i32::MAX as f64) as i32);
+                    wq.extend(
+                        wc.iter()
+                            .map(|&x| ((x as f64 / ws).round().clamp(-127.0, 127.0) as i8) as u8),
+                    );
+                    bias.push(
+                        (b[c] as f64 / (qin.scale * ws))
+                            .round()
+                            .clamp(i32::MIN as f64, i32::MAX as f64) as i32,
+                    );
                     let (m, s) = quantize_multiplier(qin.scale * ws / out_q.scale);
                     requant.push(m);
                     requant.push(s);
@@ -289,7 +321,9 @@ pub fn int8_predictions(blob: &[u8], data: &Shard, n: usize) -> Result<Vec<Vec<u
             |ws, i| {
                 let raster = Raster::from_slice(data.input(i)).context("raster size")?;
                 let mut eom = Eom::free();
-                model.predict(&raster, ws, &mut eom).map_err(|e| anyhow::anyhow!("inference: {e}"))?;
+                model
+                    .predict(&raster, ws, &mut eom)
+                    .map_err(|e| anyhow::anyhow!("inference: {e}"))?;
                 Ok(eom.bits().collect())
             },
         )
@@ -370,20 +404,35 @@ pub fn quantize(model: &FloatModel, data: &Shard, limit: usize, safe: bool) -> R
     }
     let blob = encode(&layer_params(model, &act, head_offset)?);
     let layers = layer_report(model, &blob, &act, data, n.min(64))?;
-    Ok(Quantized { blob, method, tried, head_offset, layers })
+    Ok(Quantized {
+        blob,
+        method,
+        tried,
+        head_offset,
+        layers,
+    })
 }
 
 /// SQNR of every layer's int8 output against the float output on `n` samples.
-fn layer_report(model: &FloatModel, blob: &[u8], act: &[Option<QParams>], data: &Shard, n: usize) -> Result<Vec<LayerReport>> {
+fn layer_report(
+    model: &FloatModel,
+    blob: &[u8],
+    act: &[Option<QParams>],
+    data: &Shard,
+    n: usize,
+) -> Result<Vec<LayerReport>> {
     let weights = Weights::parse(blob).map_err(|e| anyhow::anyhow!("blob: {e}"))?;
     let int8 = Model::new(weights);
     let mut ws = Box::new(Workspace::new());
-    let mut signal = vec![0f64; LAYER_COUNT];
-    let mut noise = vec![0f64; LAYER_COUNT];
+    let mut signal = [0f64; LAYER_COUNT];
+    let mut noise = [0f64; LAYER_COUNT];
     for i in 0..n {
         let f = model.forward(&input_tensor(&[data.input(i)], &Device::Cpu)?, true)?;
-        let floats: Vec<Option<Vec<f32>>> =
-            f.outputs.iter().map(|o| o.as_ref().and_then(|t| t.flatten_all().ok()?.to_vec1().ok())).collect();
+        let floats: Vec<Option<Vec<f32>>> = f
+            .outputs
+            .iter()
+            .map(|o| o.as_ref().and_then(|t| t.flatten_all().ok()?.to_vec1().ok()))
+            .collect();
         let raster = Raster::from_slice(data.input(i)).context("raster size")?;
         let mut eom = Eom::free();
         int8.predict_observed(&raster, &mut ws, &mut eom, |k, q| {

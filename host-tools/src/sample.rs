@@ -402,7 +402,11 @@ mod tests {
         assert_eq!(s.eom[row_of(10.0, 20.0)], 0, "off-road");
         assert_eq!(s.eom[row_of(20.0, 0.0)], 0, "the car ahead is 20 m ahead now");
         assert_eq!(s.eom[row_of(0.0, 0.0)], T as u8, "the ego is never its own obstacle");
-        assert_eq!(s.eom[row_of(10.0, 3.5)], T as u8, "the oncoming car passes 10 m after 3 s");
+        assert_eq!(
+            s.eom[row_of(10.0, 3.5)],
+            T as u8,
+            "the oncoming car passes 10 m after 3 s"
+        );
         // The oncoming car is 60 m ahead at present; in the frame of now it reaches the front edge
         // (its front at 40 m) after 18 m, at step 12.
         assert!(s.unseen.contains(&1), "oncoming car is unseen and enters");

@@ -105,7 +105,10 @@ pub fn losses(p: &Tensor, e: &Tensor, m: &Tensor, ablate: Option<Ablation>) -> R
         total = (total + (&unseen * GAMMA_UNSEEN)?)?;
     }
     let scalar = |t: &Tensor| -> Result<f32> { Ok(t.to_scalar::<f32>()?) };
-    Ok(Losses { terms: [scalar(&rec)?, scalar(&hard)?, scalar(&soft)?, scalar(&unseen)?], total })
+    Ok(Losses {
+        terms: [scalar(&rec)?, scalar(&hard)?, scalar(&soft)?, scalar(&unseen)?],
+        total,
+    })
 }
 
 /// Adam over a fixed list of variables.
@@ -160,8 +163,14 @@ impl Adam {
 
     fn restore(&mut self, tensors: &HashMap<String, Tensor>, t: u64) -> Result<()> {
         for (k, (name, _)) in self.vars.iter().enumerate() {
-            self.m[k] = tensors.get(&format!("adam.m.{name}")).context("checkpoint lacks Adam moments")?.clone();
-            self.v[k] = tensors.get(&format!("adam.v.{name}")).context("checkpoint lacks Adam moments")?.clone();
+            self.m[k] = tensors
+                .get(&format!("adam.m.{name}"))
+                .context("checkpoint lacks Adam moments")?
+                .clone();
+            self.v[k] = tensors
+                .get(&format!("adam.v.{name}"))
+                .context("checkpoint lacks Adam moments")?
+                .clone();
         }
         self.t = t;
         Ok(())
@@ -171,8 +180,14 @@ impl Adam {
 fn batch_targets(data: &Shard, idx: &[usize], dev: &Device) -> Result<(Tensor, Tensor, Tensor)> {
     let rasters: Vec<&[i8]> = idx.iter().map(|&i| data.input(i)).collect();
     let x = input_tensor(&rasters, dev)?;
-    let e: Vec<f32> = idx.iter().flat_map(|&i| data.eom(i).iter().map(|&v| v as f32)).collect();
-    let m: Vec<f32> = idx.iter().flat_map(|&i| data.unseen(i).iter().map(|&v| v as f32)).collect();
+    let e: Vec<f32> = idx
+        .iter()
+        .flat_map(|&i| data.eom(i).iter().map(|&v| v as f32))
+        .collect();
+    let m: Vec<f32> = idx
+        .iter()
+        .flat_map(|&i| data.unseen(i).iter().map(|&v| v as f32))
+        .collect();
     let shape = (idx.len(), GRID, GRID);
     Ok((x, Tensor::from_vec(e, shape, dev)?, Tensor::from_vec(m, shape, dev)?))
 }
@@ -219,11 +234,16 @@ pub fn train(cfg: &TrainConfig) -> Result<Option<Row>> {
 
     let ckpt = checkpoint_path(&cfg.out);
     if ckpt.exists() {
-        let tensors = candle_core::safetensors::load(&ckpt, &dev).with_context(|| format!("cannot read checkpoint {}", ckpt.display()))?;
+        let tensors = candle_core::safetensors::load(&ckpt, &dev)
+            .with_context(|| format!("cannot read checkpoint {}", ckpt.display()))?;
         let bytes = std::fs::read(&ckpt)?;
         let (_, meta) = safetensors::SafeTensors::read_metadata(&bytes)?;
         let meta = meta.metadata().clone().unwrap_or_default();
-        let num = |k: &str| -> Result<u64> { meta.get(k).and_then(|v| v.parse().ok()).with_context(|| format!("checkpoint lacks `{k}`")) };
+        let num = |k: &str| -> Result<u64> {
+            meta.get(k)
+                .and_then(|v| v.parse().ok())
+                .with_context(|| format!("checkpoint lacks `{k}`"))
+        };
         for (name, var) in model.named_vars() {
             var.set(tensors.get(&name).with_context(|| format!("checkpoint lacks {name}"))?)?;
         }
@@ -234,16 +254,24 @@ pub fn train(cfg: &TrainConfig) -> Result<Option<Row>> {
     }
 
     let (csv_path, png_path) = curve_paths(&cfg.out);
-    let mut curve = if epoch0 > 0 || step0 > 0 { std::fs::read_to_string(&csv_path).unwrap_or_default() } else { String::new() };
+    let mut curve = if epoch0 > 0 || step0 > 0 {
+        std::fs::read_to_string(&csv_path).unwrap_or_default()
+    } else {
+        String::new()
+    };
     if curve.is_empty() {
-        curve.push_str("epoch,step,loss,l_rec,l_h,l_s,l_u,val_mr,val_ur_0.3,val_ur_0.5,val_ur_0.7,val_aggressiveness\n");
+        curve
+            .push_str("epoch,step,loss,l_rec,l_h,l_s,l_u,val_mr,val_ur_0.3,val_ur_0.5,val_ur_0.7,val_aggressiveness\n");
     }
     let start = Instant::now();
     let mut total_steps = epoch0 * steps_per_epoch + step0;
     let mut last_row = None;
     let save_ckpt = |model: &FloatModel, adam: &Adam, epoch: usize, step: usize, curve: &str| -> Result<()> {
-        let mut tensors: Vec<(String, Tensor)> =
-            model.named_vars().into_iter().map(|(n, v)| (n, v.as_tensor().clone())).collect();
+        let mut tensors: Vec<(String, Tensor)> = model
+            .named_vars()
+            .into_iter()
+            .map(|(n, v)| (n, v.as_tensor().clone()))
+            .collect();
         tensors.extend(adam.state());
         let mut meta = HashMap::new();
         meta.insert("epoch".into(), epoch.to_string());
@@ -255,7 +283,9 @@ pub fn train(cfg: &TrainConfig) -> Result<Option<Row>> {
 
     'epochs: for epoch in epoch0..cfg.epochs {
         let mut order: Vec<usize> = (0..data.len()).collect();
-        order.shuffle(&mut ChaCha8Rng::seed_from_u64(cfg.seed ^ (epoch as u64).wrapping_mul(0x9E37_79B9)));
+        order.shuffle(&mut ChaCha8Rng::seed_from_u64(
+            cfg.seed ^ (epoch as u64).wrapping_mul(0x9E37_79B9),
+        ));
         let bar = crate::progress(steps_per_epoch as u64, &format!("epoch {}", epoch + 1));
         bar.set_position(step0 as u64);
         let mut sums = [0f64; 5];
@@ -294,14 +324,29 @@ pub fn train(cfg: &TrainConfig) -> Result<Option<Row>> {
             if cfg.max_steps.is_some_and(|n| total_steps >= n) {
                 bar.finish();
                 let c = counted.max(1) as f64;
-                curve += &format!("{epoch},{total_steps},{:.5},{:.5},{:.6},{:.5},{:.7},,,,,\n", sums[0] / c, sums[1] / c, sums[2] / c, sums[3] / c, sums[4] / c);
+                curve += &format!(
+                    "{epoch},{total_steps},{:.5},{:.5},{:.6},{:.5},{:.7},,,,,\n",
+                    sums[0] / c,
+                    sums[1] / c,
+                    sums[2] / c,
+                    sums[3] / c,
+                    sums[4] / c
+                );
                 break 'epochs;
             }
         }
         bar.finish();
         step0 = 0;
         let c = counted.max(1) as f64;
-        let mut line = format!("{},{total_steps},{:.5},{:.5},{:.6},{:.5},{:.7}", epoch + 1, sums[0] / c, sums[1] / c, sums[2] / c, sums[3] / c, sums[4] / c);
+        let mut line = format!(
+            "{},{total_steps},{:.5},{:.5},{:.6},{:.5},{:.7}",
+            epoch + 1,
+            sums[0] / c,
+            sums[1] / c,
+            sums[2] / c,
+            sums[3] / c,
+            sums[4] / c
+        );
         if let Some(val) = &val {
             let row = evaluate_float(&model, val, &dev, 32)?.row();
             eprintln!(
@@ -315,7 +360,10 @@ pub fn train(cfg: &TrainConfig) -> Result<Option<Row>> {
                 row.aggressiveness,
                 start.elapsed().as_secs_f64()
             );
-            line += &format!(",{:.4},{:.2},{:.2},{:.2},{:.3}", row.mr, row.ur_03, row.ur_05, row.ur_07, row.aggressiveness);
+            line += &format!(
+                ",{:.4},{:.2},{:.2},{:.2},{:.3}",
+                row.mr, row.ur_03, row.ur_05, row.ur_07, row.aggressiveness
+            );
             last_row = Some(row);
         } else {
             line += ",,,,,";
@@ -330,7 +378,10 @@ pub fn train(cfg: &TrainConfig) -> Result<Option<Row>> {
     meta.insert("seed".into(), cfg.seed.to_string());
     meta.insert("epochs".into(), cfg.epochs.to_string());
     meta.insert("samples".into(), data.len().to_string());
-    meta.insert("ablate".into(), cfg.ablate.map(|a| format!("{a:?}").to_lowercase()).unwrap_or_default());
+    meta.insert(
+        "ablate".into(),
+        cfg.ablate.map(|a| format!("{a:?}").to_lowercase()).unwrap_or_default(),
+    );
     meta.insert("wall_seconds".into(), format!("{:.0}", start.elapsed().as_secs_f64()));
     model.save(&cfg.out, &meta)?;
     crate::io::write_bytes(&csv_path, curve.as_bytes())?;
@@ -364,16 +415,27 @@ fn plot_curve(csv: &str, path: &Path) -> Result<()> {
     let (w, h) = (640usize, 240usize);
     let mut img = Image::new(2 * w + 30, h + 40, [255, 255, 255]);
     for (panel, (col, label)) in [(2usize, "loss"), (7usize, "val mr")].iter().enumerate() {
-        let values: Vec<f64> = rows.iter().filter_map(|r| r.get(*col).copied()).filter(|v| v.is_finite()).collect();
+        let values: Vec<f64> = rows
+            .iter()
+            .filter_map(|r| r.get(*col).copied())
+            .filter(|v| v.is_finite())
+            .collect();
         let x0 = 10 + panel * (w + 10);
         img.text(x0, 4, 2, label, [0, 0, 0]);
         if values.is_empty() {
             continue;
         }
-        let (lo, hi) = values.iter().fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), &v| (a.min(v), b.max(v)));
+        let (lo, hi) = values
+            .iter()
+            .fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), &v| (a.min(v), b.max(v)));
         let span = (hi - lo).max(1e-9);
         let point = |i: usize, v: f64| {
-            let x = x0 + if values.len() > 1 { i * (w - 10) / (values.len() - 1) } else { w / 2 };
+            let x = x0
+                + if values.len() > 1 {
+                    i * (w - 10) / (values.len() - 1)
+                } else {
+                    w / 2
+                };
             (x as f64, 20.0 + (hi - v) / span * (h - 20) as f64)
         };
         for (i, pair) in values.windows(2).enumerate() {
@@ -385,4 +447,3 @@ fn plot_curve(csv: &str, path: &Path) -> Result<()> {
     }
     img.save(path)
 }
-

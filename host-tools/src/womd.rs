@@ -158,7 +158,9 @@ pub fn read_records(bytes: &[u8]) -> Result<Vec<&[u8]>> {
     let mut at = 0usize;
     while at < bytes.len() {
         let n = records.len();
-        let header = bytes.get(at..at + 12).with_context(|| format!("record {n}: truncated header at byte {at}"))?;
+        let header = bytes
+            .get(at..at + 12)
+            .with_context(|| format!("record {n}: truncated header at byte {at}"))?;
         let len_bytes = &header[..8];
         let stored = u32::from_le_bytes([header[8], header[9], header[10], header[11]]);
         if masked_crc(len_bytes) != stored {
@@ -167,8 +169,15 @@ pub fn read_records(bytes: &[u8]) -> Result<Vec<&[u8]>> {
         let len = u64::from_le_bytes(len_bytes.try_into().expect("8 bytes")) as usize;
         let start = at + 12;
         let end = start.checked_add(len).context("record length overflows")?;
-        let data = bytes.get(start..end).with_context(|| format!("record {n}: truncated: {len} bytes announced, {} present", bytes.len().saturating_sub(start)))?;
-        let crc = bytes.get(end..end + 4).with_context(|| format!("record {n}: truncated data checksum"))?;
+        let data = bytes.get(start..end).with_context(|| {
+            format!(
+                "record {n}: truncated: {len} bytes announced, {} present",
+                bytes.len().saturating_sub(start)
+            )
+        })?;
+        let crc = bytes
+            .get(end..end + 4)
+            .with_context(|| format!("record {n}: truncated data checksum"))?;
         if masked_crc(data) != u32::from_le_bytes([crc[0], crc[1], crc[2], crc[3]]) {
             bail!("record {n}: data checksum mismatch (corrupted)");
         }
@@ -179,7 +188,9 @@ pub fn read_records(bytes: &[u8]) -> Result<Vec<&[u8]>> {
 }
 
 fn points(pts: &[proto::MapPoint]) -> Vec<[f32; 2]> {
-    pts.iter().map(|p| [p.x.unwrap_or(0.0) as f32, p.y.unwrap_or(0.0) as f32]).collect()
+    pts.iter()
+        .map(|p| [p.x.unwrap_or(0.0) as f32, p.y.unwrap_or(0.0) as f32])
+        .collect()
 }
 
 /// A decoded scenario as a world scene.
@@ -198,7 +209,9 @@ pub fn convert(s: &proto::Scenario, source: &str) -> Result<WorldScene> {
         };
         let now = s.current_time_index.unwrap_or(0) as usize;
         let valid = |st: &&proto::ObjectState| st.valid.unwrap_or(false);
-        let Some(sized) = t.states.get(now).filter(valid).or_else(|| t.states.iter().find(valid)) else { continue };
+        let Some(sized) = t.states.get(now).filter(valid).or_else(|| t.states.iter().find(valid)) else {
+            continue;
+        };
         let (length, width) = (sized.length.unwrap_or(0.0), sized.width.unwrap_or(0.0));
         if !(length > 0.0 && width > 0.0) {
             continue;
@@ -217,7 +230,13 @@ pub fn convert(s: &proto::Scenario, source: &str) -> Result<WorldScene> {
         if i == sdc {
             ego = Some(tracks.len());
         }
-        tracks.push(WorldTrack { id: t.id.unwrap_or(i as i32) as i64, class, length, width, states });
+        tracks.push(WorldTrack {
+            id: t.id.unwrap_or(i as i32) as i64,
+            class,
+            length,
+            width,
+            states,
+        });
     }
     let ego = ego.with_context(|| format!("scenario {id}: the self-driving car (track {sdc}) has no valid state"))?;
 
@@ -231,7 +250,11 @@ pub fn convert(s: &proto::Scenario, source: &str) -> Result<WorldScene> {
                 continue;
             }
             lane_index.insert(f.id.unwrap_or(-1), lanes.len());
-            lanes.push(WorldLane { centre: points(&lane.polyline), width: DEFAULT_LANE_WIDTH_M, successors: vec![] });
+            lanes.push(WorldLane {
+                centre: points(&lane.polyline),
+                width: DEFAULT_LANE_WIDTH_M,
+                successors: vec![],
+            });
             exits.push(lane.exit_lanes.clone());
         } else if let Some(cw) = &f.crosswalk {
             if cw.polygon.len() >= 3 {
@@ -242,7 +265,15 @@ pub fn convert(s: &proto::Scenario, source: &str) -> Result<WorldScene> {
     for (lane, exit) in lanes.iter_mut().zip(exits) {
         lane.successors = exit.iter().filter_map(|e| lane_index.get(e).copied()).collect();
     }
-    let scene = WorldScene { id, source: source.to_string(), lanes, crosswalks, drivable: vec![], tracks, ego };
+    let scene = WorldScene {
+        id,
+        source: source.to_string(),
+        lanes,
+        crosswalks,
+        drivable: vec![],
+        tracks,
+        ego,
+    };
     scene.validate().with_context(|| format!("scenario {}", scene.id))?;
     Ok(scene)
 }
@@ -259,7 +290,8 @@ pub fn read_file(path: &Path) -> Result<Vec<WorldScene>> {
         .iter()
         .enumerate()
         .map(|(i, r)| {
-            let s = proto::Scenario::decode(*r).with_context(|| format!("{} record {i}: not a Scenario protobuf", path.display()))?;
+            let s = proto::Scenario::decode(*r)
+                .with_context(|| format!("{} record {i}: not a Scenario protobuf", path.display()))?;
             convert(&s, &format!("{} record {i}", path.display()))
         })
         .collect()

@@ -11,7 +11,14 @@ fn eomap() -> Command {
 
 fn simulate(out: &Path, seed: u64, scenes: u64) -> String {
     let o = eomap()
-        .args(["simulate", "--scenes", &scenes.to_string(), "--seed", &seed.to_string(), "--out"])
+        .args([
+            "simulate",
+            "--scenes",
+            &scenes.to_string(),
+            "--seed",
+            &seed.to_string(),
+            "--out",
+        ])
         .arg(out)
         .output()
         .unwrap();
@@ -43,7 +50,15 @@ fn eval_writes_json_and_a_dump_that_recomputes_the_metrics() {
     let data_dir = dir.path().join("d");
     simulate(&data_dir, 3, 4);
     let (json, dump) = (dir.path().join("m.json"), dir.path().join("dump.safetensors"));
-    let o = eomap().args(["eval", "--baselines", "--data"]).arg(&data_dir).arg("--json").arg(&json).arg("--dump").arg(&dump).output().unwrap();
+    let o = eomap()
+        .args(["eval", "--baselines", "--data"])
+        .arg(&data_dir)
+        .arg("--json")
+        .arg(&json)
+        .arg("--dump")
+        .arg(&dump)
+        .output()
+        .unwrap();
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
     let table = String::from_utf8(o.stdout).unwrap();
     for name in ["CV", "CA", "CM", "CY", "MR %", "UR0.3", "MSE"] {
@@ -52,7 +67,15 @@ fn eval_writes_json_and_a_dump_that_recomputes_the_metrics() {
     let v: serde_json::Value = serde_json::from_slice(&std::fs::read(&json).unwrap()).unwrap();
     let data = read_dir(&data_dir).unwrap();
     assert_eq!(v["n_samples"], data.len() as u64);
-    for key in ["mr", "mr_drivable", "aggressiveness", "ur_0.3", "ur_0.5", "ur_0.7", "mse"] {
+    for key in [
+        "mr",
+        "mr_drivable",
+        "aggressiveness",
+        "ur_0.3",
+        "ur_0.5",
+        "ur_0.7",
+        "mse",
+    ] {
         assert!(v["models"]["cv"][key].is_number(), "{key}");
     }
     let bytes = std::fs::read(&dump).unwrap();
@@ -61,12 +84,25 @@ fn eval_writes_json_and_a_dump_that_recomputes_the_metrics() {
     let mut m = Metrics::default();
     for i in 0..data.len() {
         let drivable: Vec<bool> = data.input(i)[..4096].iter().map(|&x| x > 0).collect();
-        m.add(&pred.data()[i * 4096..(i + 1) * 4096], data.eom(i), data.unseen(i), &drivable);
+        m.add(
+            &pred.data()[i * 4096..(i + 1) * 4096],
+            data.eom(i),
+            data.unseen(i),
+            &drivable,
+        );
     }
     assert!((m.row().mr - v["models"]["cv"]["mr"].as_f64().unwrap()).abs() < 1e-9);
 
     let pictures = dir.path().join("pics");
-    let o = eomap().args(["render", "--limit", "2", "--data"]).arg(&data_dir).arg("--out").arg(&pictures).arg("--dump").arg(&dump).output().unwrap();
+    let o = eomap()
+        .args(["render", "--limit", "2", "--data"])
+        .arg(&data_dir)
+        .arg("--out")
+        .arg(&pictures)
+        .arg("--dump")
+        .arg(&dump)
+        .output()
+        .unwrap();
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
     let pngs: Vec<_> = std::fs::read_dir(&pictures).unwrap().collect();
     assert_eq!(pngs.len(), 2);
@@ -76,7 +112,11 @@ fn eval_writes_json_and_a_dump_that_recomputes_the_metrics() {
 fn bad_input_is_a_clear_error_and_leaves_nothing_behind() {
     let dir = tempfile::tempdir().unwrap();
     let missing = dir.path().join("nope");
-    let o = eomap().args(["eval", "--baselines", "--data"]).arg(&missing).output().unwrap();
+    let o = eomap()
+        .args(["eval", "--baselines", "--data"])
+        .arg(&missing)
+        .output()
+        .unwrap();
     assert!(!o.status.success());
     assert!(String::from_utf8_lossy(&o.stderr).contains("nope"));
 
@@ -87,25 +127,45 @@ fn bad_input_is_a_clear_error_and_leaves_nothing_behind() {
     let bytes = std::fs::read(&shard).unwrap();
     std::fs::write(&shard, &bytes[..bytes.len() / 3]).unwrap();
     let json = dir.path().join("m.json");
-    let o = eomap().args(["eval", "--baselines", "--data"]).arg(&data_dir).arg("--json").arg(&json).output().unwrap();
+    let o = eomap()
+        .args(["eval", "--baselines", "--data"])
+        .arg(&data_dir)
+        .arg("--json")
+        .arg(&json)
+        .output()
+        .unwrap();
     assert!(!o.status.success());
     let err = String::from_utf8_lossy(&o.stderr);
     assert!(err.contains("shard-00000.safetensors"), "{err}");
     assert!(!json.exists(), "no output after a failed run");
     std::fs::write(&shard, b"hello").unwrap();
-    let o = eomap().args(["eval", "--baselines", "--data"]).arg(&data_dir).output().unwrap();
+    let o = eomap()
+        .args(["eval", "--baselines", "--data"])
+        .arg(&data_dir)
+        .output()
+        .unwrap();
     assert!(!o.status.success());
     assert!(Shard::read(&shard).is_err());
 
     // An unknown flag value.
-    let o = eomap().args(["simulate", "--scenes", "many", "--out"]).arg(dir.path().join("x")).output().unwrap();
+    let o = eomap()
+        .args(["simulate", "--scenes", "many", "--out"])
+        .arg(dir.path().join("x"))
+        .output()
+        .unwrap();
     assert!(!o.status.success());
     assert!(!dir.path().join("x").exists());
 
     // A scene file with a bad line names the line.
     let scenes = dir.path().join("s.jsonl");
     std::fs::write(&scenes, "{\"id\":\"a\"}\n").unwrap();
-    let o = eomap().args(["samples", "--input"]).arg(&scenes).arg("--out").arg(dir.path().join("y")).output().unwrap();
+    let o = eomap()
+        .args(["samples", "--input"])
+        .arg(&scenes)
+        .arg("--out")
+        .arg(dir.path().join("y"))
+        .output()
+        .unwrap();
     assert!(!o.status.success());
     assert!(String::from_utf8_lossy(&o.stderr).contains("line 1"));
     assert!(!dir.path().join("y").exists());
@@ -114,7 +174,11 @@ fn bad_input_is_a_clear_error_and_leaves_nothing_behind() {
     let mine = dir.path().join("mine");
     std::fs::create_dir(&mine).unwrap();
     std::fs::write(mine.join("notes.txt"), "keep me").unwrap();
-    let o = eomap().args(["simulate", "--scenes", "1", "--out"]).arg(&mine).output().unwrap();
+    let o = eomap()
+        .args(["simulate", "--scenes", "1", "--out"])
+        .arg(&mine)
+        .output()
+        .unwrap();
     assert!(!o.status.success());
     assert_eq!(std::fs::read_to_string(mine.join("notes.txt")).unwrap(), "keep me");
 }

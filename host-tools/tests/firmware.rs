@@ -10,9 +10,17 @@ fn tool_missing() -> Option<String> {
     if qemu.map(|o| !o.status.success()).unwrap_or(true) {
         return Some("qemu-system-arm is not installed".into());
     }
-    let targets = std::process::Command::new("rustup").args(["target", "list", "--installed"]).output();
+    let targets = std::process::Command::new("rustup")
+        .args(["target", "list", "--installed"])
+        .output();
     match targets {
-        Ok(o) if String::from_utf8_lossy(&o.stdout).lines().any(|l| l == "thumbv7em-none-eabihf") => None,
+        Ok(o)
+            if String::from_utf8_lossy(&o.stdout)
+                .lines()
+                .any(|l| l == "thumbv7em-none-eabihf") =>
+        {
+            None
+        }
         _ => Some("the thumbv7em-none-eabihf target is not installed".into()),
     }
 }
@@ -26,13 +34,20 @@ fn firmware_digests_equal_the_host_and_no_panic_is_reachable() {
         eprintln!("SKIP firmware test: {why}");
         return;
     }
-    let out = Command::cargo_bin("eomap").unwrap().args(["firmware", "--scenes", "3"]).output().unwrap();
+    let out = Command::cargo_bin("eomap")
+        .unwrap()
+        .args(["firmware", "--scenes", "3"])
+        .output()
+        .unwrap();
     let text = String::from_utf8_lossy(&out.stdout);
     assert!(out.status.success(), "{text}\n{}", String::from_utf8_lossy(&out.stderr));
     assert!(text.contains("all digests equal"), "{text}");
     assert!(text.contains("panic-never link: holds"), "{text}");
     // Three scene rows, each with equal digests and the same instruction count.
-    let rows: Vec<&str> = text.lines().filter(|l| l.trim_start().starts_with(char::is_numeric)).collect();
+    let rows: Vec<&str> = text
+        .lines()
+        .filter(|l| l.trim_start().starts_with(char::is_numeric))
+        .collect();
     assert_eq!(rows.len(), 3, "{text}");
     assert!(rows.iter().all(|r| r.contains(" yes ")), "{text}");
 }

@@ -13,7 +13,12 @@ fn tiny_shard(scenes: u64, per_scene: usize) -> Shard {
     let samples: Vec<_> = (0..scenes)
         .flat_map(|i| {
             let w = simulate_scene(77, i);
-            sample_times(&w).into_iter().step_by(7).take(per_scene).filter_map(move |t| make_sample(&w, t)).collect::<Vec<_>>()
+            sample_times(&w)
+                .into_iter()
+                .step_by(7)
+                .take(per_scene)
+                .filter_map(move |t| make_sample(&w, t))
+                .collect::<Vec<_>>()
         })
         .collect();
     Shard::from_samples(&samples, "test", Some(77))
@@ -23,10 +28,20 @@ fn batch(data: &Shard, n: usize) -> (candle_core::Tensor, candle_core::Tensor, c
     let dev = Device::Cpu;
     let idx: Vec<usize> = (0..n.min(data.len())).collect();
     let x = input_tensor(&idx.iter().map(|&i| data.input(i)).collect::<Vec<_>>(), &dev).unwrap();
-    let e: Vec<f32> = idx.iter().flat_map(|&i| data.eom(i).iter().map(|&v| v as f32)).collect();
-    let m: Vec<f32> = idx.iter().flat_map(|&i| data.unseen(i).iter().map(|&v| v as f32)).collect();
+    let e: Vec<f32> = idx
+        .iter()
+        .flat_map(|&i| data.eom(i).iter().map(|&v| v as f32))
+        .collect();
+    let m: Vec<f32> = idx
+        .iter()
+        .flat_map(|&i| data.unseen(i).iter().map(|&v| v as f32))
+        .collect();
     let shape = (idx.len(), 64, 64);
-    (x, candle_core::Tensor::from_vec(e, shape, &dev).unwrap(), candle_core::Tensor::from_vec(m, shape, &dev).unwrap())
+    (
+        x,
+        candle_core::Tensor::from_vec(e, shape, &dev).unwrap(),
+        candle_core::Tensor::from_vec(m, shape, &dev).unwrap(),
+    )
 }
 
 #[test]
@@ -49,8 +64,22 @@ fn loss_falls_and_weights_round_trip() {
     let path = dir.path().join("w.safetensors");
     model.save(&path, &HashMap::new()).unwrap();
     let loaded = FloatModel::load(&path, &Device::Cpu, true).unwrap();
-    let a: Vec<f32> = model.forward(&x, false).unwrap().steps.flatten_all().unwrap().to_vec1().unwrap();
-    let b: Vec<f32> = loaded.forward(&x, false).unwrap().steps.flatten_all().unwrap().to_vec1().unwrap();
+    let a: Vec<f32> = model
+        .forward(&x, false)
+        .unwrap()
+        .steps
+        .flatten_all()
+        .unwrap()
+        .to_vec1()
+        .unwrap();
+    let b: Vec<f32> = loaded
+        .forward(&x, false)
+        .unwrap()
+        .steps
+        .flatten_all()
+        .unwrap()
+        .to_vec1()
+        .unwrap();
     assert_eq!(a, b);
 }
 
@@ -85,6 +114,9 @@ fn bad_weights_and_empty_calibration_are_refused_by_name() {
     assert!(err.contains("dec2a.weight") && err.contains("missing"), "{err}");
 
     let empty = Shard::default();
-    let err = format!("{:#}", eomap_tools::quantize::quantize(&model, &empty, 8, false).err().unwrap());
+    let err = format!(
+        "{:#}",
+        eomap_tools::quantize::quantize(&model, &empty, 8, false).err().unwrap()
+    );
     assert!(err.contains("empty"), "{err}");
 }

@@ -6,7 +6,8 @@ use eomap_tools::womd::{present_steps, read_file};
 use std::path::PathBuf;
 
 fn data() -> Option<PathBuf> {
-    let path = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../shared/data/womd/motion_data_one_scenario.tfrecord");
+    let path =
+        PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../shared/data/womd/motion_data_one_scenario.tfrecord");
     if path.exists() {
         return Some(path);
     }
@@ -59,9 +60,15 @@ fn damaged_files_are_refused_with_a_clear_error() {
     let err = format!("{:#}", read_file(&write("flipped.tfrecord", &flipped)).unwrap_err());
     assert!(err.contains("record 0") && err.contains("checksum"), "{err}");
 
-    let err = format!("{:#}", read_file(&write("short.tfrecord", &bytes[..bytes.len() - 1000])).unwrap_err());
+    let err = format!(
+        "{:#}",
+        read_file(&write("short.tfrecord", &bytes[..bytes.len() - 1000])).unwrap_err()
+    );
     assert!(err.contains("truncated"), "{err}");
 
-    let err = format!("{:#}", read_file(&write("text.tfrecord", b"this is not a TFRecord file at all")).unwrap_err());
+    let err = format!(
+        "{:#}",
+        read_file(&write("text.tfrecord", b"this is not a TFRecord file at all")).unwrap_err()
+    );
     assert!(err.contains("not a valid TFRecord"), "{err}");
 }

@@ -19,7 +19,9 @@ pub fn max_pool_2x2(channels: usize, size: usize, input: &[i8], out: &mut [i8]) 
     // `.max(1)` and `split_at_checked` only let the compiler see there is no panic: `check` holds.
     let half = (size / 2).max(1);
     for (rows, out_row) in input.chunks_exact((2 * size).max(1)).zip(out.chunks_exact_mut(half)) {
-        let Some((top, bottom)) = rows.split_at_checked(size) else { continue };
+        let Some((top, bottom)) = rows.split_at_checked(size) else {
+            continue;
+        };
         for ((o, t), b) in out_row.iter_mut().zip(top.chunks_exact(2)).zip(bottom.chunks_exact(2)) {
             *o = t[0].max(t[1]).max(b[0]).max(b[1]);
         }

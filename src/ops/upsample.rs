@@ -17,8 +17,13 @@ pub fn upsample_2x(channels: usize, size: usize, input: &[i8], out: &mut [i8]) -
     check(channels, size, input, out)?;
     // `.max(1)` and `split_at_mut_checked` only let the compiler see there is no panic: `check` holds.
     let wide = 2 * size;
-    for (in_row, out_rows) in input.chunks_exact(size.max(1)).zip(out.chunks_exact_mut((2 * wide).max(1))) {
-        let Some((first, second)) = out_rows.split_at_mut_checked(wide) else { continue };
+    for (in_row, out_rows) in input
+        .chunks_exact(size.max(1))
+        .zip(out.chunks_exact_mut((2 * wide).max(1)))
+    {
+        let Some((first, second)) = out_rows.split_at_mut_checked(wide) else {
+            continue;
+        };
         for (pair, &v) in first.chunks_exact_mut(2).zip(in_row) {
             pair.fill(v);
         }

@@ -128,7 +128,10 @@ impl<'a> Scenes<'a> {
         if index >= self.len() {
             return Err(Error::Shape);
         }
-        let mut r = Reader { bytes: self.body, at: HEADER };
+        let mut r = Reader {
+            bytes: self.body,
+            at: HEADER,
+        };
         for i in 0..=index {
             let counts = [r.u16()?, r.u16()?, r.u16()?, r.u16()?];
             let ego = r.track()?;
@@ -240,8 +243,18 @@ mod tests {
         for k in 0..HISTORY_LEN {
             s.ego.push(Some(Pose::new(-(20 - k as i32) as f32 * 0.5, 0.0, 0.0)));
         }
-        s.push_lane(Lane::new(&[Point::new(-10.0, 0.0), Point::new(40.0, 1.0)], 3.5).unwrap()).unwrap();
-        s.push_crosswalk(Polygon::new(&[Point::new(20.0, -5.0), Point::new(24.0, -5.0), Point::new(24.0, 5.0), Point::new(20.0, 5.0)]).unwrap()).unwrap();
+        s.push_lane(Lane::new(&[Point::new(-10.0, 0.0), Point::new(40.0, 1.0)], 3.5).unwrap())
+            .unwrap();
+        s.push_crosswalk(
+            Polygon::new(&[
+                Point::new(20.0, -5.0),
+                Point::new(24.0, -5.0),
+                Point::new(24.0, 5.0),
+                Point::new(20.0, 5.0),
+            ])
+            .unwrap(),
+        )
+        .unwrap();
         let mut t = Track::new(AgentClass::Pedestrian, 0.5, 0.5);
         t.push(None);
         t.push(Some(Pose::new(22.0, 3.0, 1.0)));
@@ -251,7 +264,13 @@ mod tests {
 
     #[test]
     fn round_trip_draws_the_same_raster() {
-        let scenes = [scene(), Scene { agents: heapless::Vec::new(), ..scene() }];
+        let scenes = [
+            scene(),
+            Scene {
+                agents: heapless::Vec::new(),
+                ..scene()
+            },
+        ];
         let bytes = encode(&scenes);
         let parsed = Scenes::parse(&bytes).unwrap();
         assert_eq!(parsed.len(), 2);
