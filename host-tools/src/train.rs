@@ -6,12 +6,17 @@
 //!
 //! - `L_rec = mean (P - E)²`
 //! - `L_h = mean sigmoid(β (P - E))` — the hard loss: never late
-//! - `L_s = -mean P` — the soft loss: not too early
+//! - `L_s = -mean P / T` — the soft loss: not too early
 //! - `L_u = mean M · sigmoid(β (P - E))` — the unseen loss
 //!
-//! `β = 100`, `γ_h = γ_u = 1000`. With this normalisation a cell's optimum
-//! sits about 0.12 steps before the truth, which the `U5F3` output (1/8
-//! step, rounded down) keeps on the safe side.
+//! `β = 100`, `γ_h = γ_u = 1000`. `L_s` is divided by the horizon `T`: with
+//! `-mean P` alone, `L_rec + L_s` balance at `P = E + 1/2`, half a step
+//! late, outside the 0.05-step band where `σ(β(P - E))` still has a gradient,
+//! so the hard loss never catches those cells (measured: validation MR 4.6 %
+//! after one epoch, mostly off-road cells held at P ≈ 0.5). Divided by `T`,
+//! the balance is at `E + 1/60`, inside the band, and the hard loss settles
+//! each cell about 0.1 step early, which the `U5F3` output (1/8 step,
+//! rounded down) keeps on the safe side.
 //!
 //! Optimiser: Adam (β1 0.9, β2 0.999, ε 1e-8), written out here so that its
 //! moments go into the checkpoint and an interrupted run resumes exactly.
@@ -92,7 +97,7 @@ pub fn losses(p: &Tensor, e: &Tensor, m: &Tensor, ablate: Option<Ablation>) -> R
     let rec = diff.sqr()?.mean_all()?;
     let late = candle_nn::ops::sigmoid(&(&diff * BETA)?)?;
     let hard = late.mean_all()?;
-    let soft = p.mean_all()?.neg()?;
+    let soft = (p.mean_all()?.neg()? / eomap::geometry::T as f64)?;
     let unseen = (m * &late)?.mean_all()?;
     let mut total = rec.clone();
     if ablate != Some(Ablation::Hard) {
