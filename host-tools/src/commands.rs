@@ -312,37 +312,50 @@ struct EvalJson<'a> {
     models: BTreeMap<&'a str, Row>,
 }
 
-/// `eomap eval`.
-pub fn eval(
-    data_dir: &Path,
-    with_baselines: bool,
-    float: Option<&Path>,
-    int8: Option<&Path>,
-    json: Option<&Path>,
-    dump: Option<&Path>,
-) -> Result<()> {
+/// What `eomap eval` (and `check` and `demo`) run and write.
+#[derive(Clone, Debug, Default)]
+pub struct EvalOptions<'a> {
+    /// Run the four physics baselines.
+    pub baselines: bool,
+    /// Float weights to run.
+    pub float: Option<&'a Path>,
+    /// int8 blob to run.
+    pub int8: Option<&'a Path>,
+    /// Where the metrics JSON goes.
+    pub json: Option<&'a Path>,
+    /// Where the predictions dump goes.
+    pub dump: Option<&'a Path>,
+    /// With both models: the agreement to require.
+    pub tolerances: Option<Tolerances>,
+}
+
+/// `eomap eval`: every method once over the data, the table, the JSON and
+/// dump files, and with float and int8 both present the agreement between
+/// them. Returns `false` when a requested tolerance is exceeded.
+pub fn eval(data_dir: &Path, o: &EvalOptions<'_>) -> Result<bool> {
     let data = shard::read_dir(data_dir)?;
     if data.is_empty() {
         bail!("{} holds no sample", data_dir.display());
     }
-    let baseline_methods: Vec<BaselineMethod> = if with_baselines {
+    let baseline_methods: Vec<BaselineMethod> = if o.baselines {
         Baseline::ALL.iter().map(|&b| BaselineMethod(b)).collect()
     } else {
         vec![]
     };
-    let float_method = float.map(FloatMethod::load).transpose()?;
+    let float_method = o.float.map(FloatMethod::load).transpose()?;
+    let int8_method = o.int8.map(Int8Method::load).transpose()?;
     let mut methods: Vec<&dyn Method> = baseline_methods.iter().map(|m| m as &dyn Method).collect();
     if let Some(m) = &float_method {
         methods.push(m);
     }
-    let int8_method = int8.map(Int8Method::load).transpose()?;
     if let Some(m) = &int8_method {
         methods.push(m);
     }
     if methods.is_empty() {
         bail!("nothing to evaluate: pass --baselines, --float or --int8");
     }
-    let (metrics, preds) = evaluate(&data, &methods, dump.is_some())?;
+    let both = float_method.is_some() && int8_method.is_some();
+    let (metrics, preds) = evaluate(&data, &methods, o.dump.is_some() || both)?;
     let names: Vec<&str> = methods.iter().map(|m| m.name()).collect();
     let rows: Vec<Row> = metrics.iter().map(Metrics::row).collect();
     println!(
@@ -352,7 +365,7 @@ pub fn eval(
         data_dir.display()
     );
     print!("{}", format_table(&names, &rows));
-    if let Some(path) = json {
+    if let Some(path) = o.json {
         let out = EvalJson {
             n_samples: metrics[0].samples(),
             n_unseen_samples: metrics[0].unseen_samples(),
@@ -360,9 +373,8 @@ pub fn eval(
         };
         crate::io::write_bytes(path, serde_json::to_string_pretty(&out)?.as_bytes())?;
     }
-    if let Some(path) = dump {
-        let n = data.len();
-        let shape = vec![n, GRID, GRID];
+    if let Some(path) = o.dump {
+        let shape = vec![data.len(), GRID, GRID];
         let mut tensors = vec![
             ("eom".to_string(), TensorView::new(Dtype::U8, shape.clone(), &data.eom)?),
             (
@@ -373,10 +385,61 @@ pub fn eval(
         for (name, p) in names.iter().zip(&preds) {
             tensors.push((format!("pred.{name}"), TensorView::new(Dtype::U8, shape.clone(), p)?));
         }
-        let bytes = safetensors::serialize(tensors, None)?;
-        crate::io::write_bytes(path, &bytes)?;
+        crate::io::write_bytes(path, &safetensors::serialize(tensors, None)?)?;
     }
-    Ok(())
+    if !both {
+        return Ok(true);
+    }
+    let (f, q) = (names.len() - 2, names.len() - 1);
+    Ok(agreement(
+        &data,
+        (&rows[f], &preds[f]),
+        (&rows[q], &preds[q]),
+        o.tolerances,
+    ))
+}
+
+/// Prints how int8 differs from float; `false` when outside `tol`.
+fn agreement(data: &Shard, float: (&Row, &[u8]), int8: (&Row, &[u8]), tol: Option<Tolerances>) -> bool {
+    let (a, b) = (float.0, int8.0);
+    let d = [b.mr - a.mr, b.ur_03 - a.ur_03, b.ur_05 - a.ur_05, b.ur_07 - a.ur_07];
+    println!(
+        "int8 - float: MR {:+.3} points, UR0.3 {:+.2}, UR0.5 {:+.2}, UR0.7 {:+.2}, aggressiveness {:+.3}",
+        d[0],
+        d[1],
+        d[2],
+        d[3],
+        b.aggressiveness - a.aggressiveness
+    );
+    let mut worst: Vec<(usize, usize)> = (0..data.len())
+        .map(|i| {
+            let cells = i * CELLS..(i + 1) * CELLS;
+            let later = float.1[cells.clone()]
+                .iter()
+                .zip(&int8.1[cells])
+                .filter(|(x, y)| y > x)
+                .count();
+            (later, i)
+        })
+        .collect();
+    let later_cells: usize = worst.iter().map(|w| w.0).sum();
+    let later_pct = 100.0 * later_cells as f64 / (data.len() * CELLS) as f64;
+    println!("int8 later than float on {later_pct:.3}% of cells");
+    worst.sort_by(|x, y| y.cmp(x));
+    println!("worst samples (cells where int8 is later than float):");
+    for (n, i) in worst.iter().take(5) {
+        println!("  {n:>5}  {}", data.ids[*i]);
+    }
+    let Some(tol) = tol else { return true };
+    let ok = d[0].abs() <= tol.max_dmr && d[1..].iter().all(|x| x.abs() <= tol.max_dur) && later_pct <= tol.max_later;
+    println!(
+        "{}: |dMR| <= {} points, |dUR| <= {} points, int8 later on <= {}% of cells",
+        if ok { "PASS" } else { "FAIL" },
+        tol.max_dmr,
+        tol.max_dur,
+        tol.max_later
+    );
+    ok
 }
 
 /// `eomap render`.
@@ -473,63 +536,11 @@ pub struct Tolerances {
     pub max_later: f64,
 }
 
-/// `eomap check`: float against int8; `Ok(false)` when outside tolerance.
-pub fn check(data_dir: &Path, float: &Path, int8: &Path, tol: Tolerances) -> Result<bool> {
-    let data = shard::read_dir(data_dir)?;
-    if data.is_empty() {
-        bail!("{} holds no sample", data_dir.display());
-    }
-    let f = FloatMethod::load(float)?;
-    let q = Int8Method::load(int8)?;
-    let methods: Vec<&dyn Method> = vec![&f, &q];
-    let (metrics, preds) = evaluate(&data, &methods, true)?;
-    let rows: Vec<Row> = metrics.iter().map(Metrics::row).collect();
-    println!(
-        "{} samples, {} with unseen vehicles",
-        metrics[0].samples(),
-        metrics[0].unseen_samples()
-    );
-    print!("{}", format_table(&["float", "int8"], &rows));
-    let (a, b) = (rows[0], rows[1]);
-    let d = [b.mr - a.mr, b.ur_03 - a.ur_03, b.ur_05 - a.ur_05, b.ur_07 - a.ur_07];
-    println!(
-        "{:<8} {:>7.3} {:>9} {:>7} {:>7.2} {:>7.2} {:>8.2}",
-        "diff", d[0], "", "", d[1], d[2], d[3]
-    );
-    let mut later_cells = 0u64;
-    let mut worst: Vec<(u64, usize)> = Vec::new();
-    for i in 0..data.len() {
-        let (pf, pq) = (
-            &preds[0][i * CELLS..(i + 1) * CELLS],
-            &preds[1][i * CELLS..(i + 1) * CELLS],
-        );
-        let later = pf.iter().zip(pq).filter(|(x, y)| y > x).count() as u64;
-        later_cells += later;
-        worst.push((later, i));
-    }
-    let later_pct = 100.0 * later_cells as f64 / (data.len() * CELLS) as f64;
-    println!("int8 later than float on {later_pct:.3}% of cells");
-    worst.sort_by(|x, y| y.cmp(x));
-    println!("worst samples (cells where int8 is later):");
-    for (n, i) in worst.iter().take(5) {
-        println!("  {:>5} cells  {}", n, data.ids[*i]);
-    }
-    let ok = d[0].abs() <= tol.max_dmr && d[1..].iter().all(|x| x.abs() <= tol.max_dur) && later_pct <= tol.max_later;
-    println!(
-        "{}: |dMR| <= {}, |dUR| <= {}, later <= {}%",
-        if ok { "PASS" } else { "FAIL" },
-        tol.max_dmr,
-        tol.max_dur,
-        tol.max_later
-    );
-    Ok(ok)
-}
-
-/// The blob tools use when none is named: a random-weights blob until trained weights are bundled.
+/// The blob tools use when none is named: the bundled one.
 pub fn default_blob() -> (Vec<u8>, String) {
     (
-        eomap::blob::random_blob(1),
-        "a random-weights blob (seed 1)".to_string(),
+        eomap::BUNDLED_BLOB.to_vec(),
+        "the bundled blob (weights/eomap-int8.bin)".to_string(),
     )
 }
 
@@ -552,28 +563,24 @@ pub fn demo(out: &Path, scenes: u64, seed: u64) -> Result<()> {
     let data = out.join("data");
     println!("== 1. simulate {scenes} fresh scenes (seed {seed})");
     simulate(scenes, seed, &data, None, 4096)?;
-    println!("\n== 2. metrics: physics baselines, float model, int8 kernel");
+    println!("\n== 2. metrics of the physics baselines, the float model and the int8 kernel, and their agreement");
     let dump = out.join("predictions.safetensors");
-    eval(
+    let ok = eval(
         &data,
-        true,
-        Some(&float),
-        Some(&int8),
-        Some(&out.join("metrics.json")),
-        Some(&dump),
-    )?;
-    println!("\n== 3. float vs int8 agreement");
-    let ok = check(
-        &data,
-        &float,
-        &int8,
-        Tolerances {
-            max_dmr: 0.1,
-            max_dur: 1.0,
-            max_later: 0.5,
+        &EvalOptions {
+            baselines: true,
+            float: Some(&float),
+            int8: Some(&int8),
+            json: Some(&out.join("metrics.json")),
+            dump: Some(&dump),
+            tolerances: Some(Tolerances {
+                max_dmr: 0.1,
+                max_dur: 1.0,
+                max_later: 0.5,
+            }),
         },
     )?;
-    println!("\n== 4. pictures");
+    println!("\n== 3. pictures");
     render(&data, &out.join("pictures"), 8, Some(&dump))?;
     println!(
         "\ndemo written to {} (metrics.json, predictions.safetensors, pictures/)",

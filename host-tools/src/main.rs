@@ -247,25 +247,25 @@ fn main() -> ExitCode {
             int8,
             json,
             dump,
-        } => commands::eval(
-            &data,
-            baselines,
-            float.as_deref(),
-            int8.as_deref(),
-            json.as_deref(),
-            dump.as_deref(),
-        ),
+        } => {
+            let o = commands::EvalOptions {
+                baselines,
+                float: float.as_deref(),
+                int8: int8.as_deref(),
+                json: json.as_deref(),
+                dump: dump.as_deref(),
+                tolerances: None,
+            };
+            commands::eval(&data, &o).map(|_| ())
+        }
         Command::Demo { out, scenes, seed } => commands::demo(&out, scenes, seed),
-        Command::Firmware {
-            data,
-            scenes,
-            blob,
-            seed,
-        } => match eomap_tools::firmware::firmware(data.as_deref(), scenes, blob.as_deref(), seed) {
-            Ok(true) => Ok(()),
-            Ok(false) => return ExitCode::from(1),
-            Err(e) => Err(e),
-        },
+        Command::Firmware { data, scenes, blob, seed } => {
+            match eomap_tools::firmware::firmware(data.as_deref(), scenes, blob.as_deref(), seed) {
+                Ok(true) => Ok(()),
+                Ok(false) => return ExitCode::from(1),
+                Err(e) => Err(e),
+            }
+        }
         Command::Quantize {
             weights,
             calib,
@@ -281,12 +281,17 @@ fn main() -> ExitCode {
             max_dur,
             max_later,
         } => {
-            let tol = commands::Tolerances {
-                max_dmr,
-                max_dur,
-                max_later,
+            let o = commands::EvalOptions {
+                float: Some(&float),
+                int8: Some(&int8),
+                tolerances: Some(commands::Tolerances {
+                    max_dmr,
+                    max_dur,
+                    max_later,
+                }),
+                ..Default::default()
             };
-            match commands::check(&data, &float, &int8, tol) {
+            match commands::eval(&data, &o) {
                 Ok(true) => Ok(()),
                 Ok(false) => return ExitCode::from(1),
                 Err(e) => Err(e),

@@ -144,8 +144,7 @@ impl FloatModel {
                         Tensor::cat(&[&a, &get(l.inputs[1])?], 1)?
                     };
                     let (w, b) = self.params[i].as_ref().context("conv without parameters")?;
-                    let pad = l.dilation * (l.kernel / 2);
-                    let y = x.conv2d(w.as_tensor(), pad, 1, l.dilation.max(1), 1)?;
+                    let y = conv2d_same(&x, w.as_tensor(), l.dilation.max(1))?;
                     let y = y.broadcast_add(&b.as_tensor().reshape((1, l.out_channels, 1, 1))?)?;
                     if l.relu {
                         y.relu()?
@@ -193,6 +192,31 @@ impl FloatModel {
             outputs,
         })
     }
+}
+
+/// "Same" convolution, stride 1, zero padding, by explicit im2col and a matmul.
+///
+/// Not `Tensor::conv2d`: candle 0.9.2's CPU conv2d returns wrong values for
+/// some shapes of this network (measured against a naive loop: max error 11.3
+/// for 16 -> 32 channels at 16x16 with the padding argument, 13.5 for the
+/// dilation-8 layer with explicit padding), and the int8 kernel computes the
+/// exact convolution. `tests` check this one against a naive loop on every
+/// convolution shape of the spec.
+pub fn conv2d_same(x: &Tensor, w: &Tensor, dilation: usize) -> Result<Tensor> {
+    let (b, cin, h, wd) = x.dims4()?;
+    let (cout, _, k, _) = w.dims4()?;
+    let pad = dilation * (k / 2);
+    let padded = x.pad_with_zeros(2, pad, pad)?.pad_with_zeros(3, pad, pad)?;
+    let mut taps = Vec::with_capacity(k * k);
+    for ky in 0..k {
+        for kx in 0..k {
+            taps.push(padded.narrow(2, ky * dilation, h)?.narrow(3, kx * dilation, wd)?);
+        }
+    }
+    // [B, cin, k·k, H, W] -> [B, cin·k·k, H·W]: the weight layout [cout][cin][ky][kx].
+    let cols = Tensor::stack(&taps, 2)?.reshape((b, cin * k * k, h * wd))?;
+    let weights = w.reshape((1, cout, cin * k * k))?.broadcast_as((b, cout, cin * k * k))?.contiguous()?;
+    Ok(weights.matmul(&cols)?.reshape((b, cout, h, wd))?)
 }
 
 /// Writes named tensors as safetensors, atomically.
