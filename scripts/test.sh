@@ -27,4 +27,4 @@ cargo build --quiet --release --target "$TARGET" -p eomap
 cargo build --quiet --release --target "$TARGET" -p eomap --features defmt
 
 echo "== tests (release: the numerics are heavy)"
-cargo test --release --workspace
+cargo test --release --workspace --no-fail-fast
