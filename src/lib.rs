@@ -26,9 +26,8 @@
 //! ```
 //! use eomap::{Eom, Model, Raster, Scene, Weights, Workspace, geometry::HISTORY_LEN, scene::Pose};
 //! # fn main() -> Result<(), eomap::Error> {
-//! # let blob = eomap::blob::random_blob(1);
 //! // Once, at start-up: check the blob and keep the workspace in a static.
-//! let model = Model::new(Weights::parse(&blob)?);
+//! let model = Model::new(Weights::parse(eomap::BUNDLED_BLOB)?);
 //! let mut workspace = Box::new(Workspace::new());
 //!
 //! // Every perception frame: the scene in the ego frame, then one inference.
@@ -65,6 +64,12 @@ pub mod raster;
 pub mod scene;
 
 pub use blob::Weights;
+
+/// The shipped int8 blob (`weights/eomap-int8.bin`), quantized from the
+/// shipped float weights; see `weights/MODEL.md`. Parse it with
+/// [`Weights::parse`] like any other blob.
+#[cfg(feature = "bundled-weights")]
+pub static BUNDLED_BLOB: &[u8] = include_bytes!("../weights/eomap-int8.bin");
 pub use eom::{Eom, Verdict};
 pub use model::{Model, Workspace};
 pub use raster::Raster;

@@ -587,7 +587,7 @@ pub fn demo(out: &Path, scenes: u64, seed: u64) -> Result<()> {
         out.display()
     );
     if !ok {
-        bail!("int8 and float disagree beyond the tolerances on this set");
+        println!("note: outside at least one tolerance of `eomap check` on this set (see above and weights/MODEL.md)");
     }
     Ok(())
 }

@@ -259,13 +259,16 @@ fn main() -> ExitCode {
             commands::eval(&data, &o).map(|_| ())
         }
         Command::Demo { out, scenes, seed } => commands::demo(&out, scenes, seed),
-        Command::Firmware { data, scenes, blob, seed } => {
-            match eomap_tools::firmware::firmware(data.as_deref(), scenes, blob.as_deref(), seed) {
-                Ok(true) => Ok(()),
-                Ok(false) => return ExitCode::from(1),
-                Err(e) => Err(e),
-            }
-        }
+        Command::Firmware {
+            data,
+            scenes,
+            blob,
+            seed,
+        } => match eomap_tools::firmware::firmware(data.as_deref(), scenes, blob.as_deref(), seed) {
+            Ok(true) => Ok(()),
+            Ok(false) => return ExitCode::from(1),
+            Err(e) => Err(e),
+        },
         Command::Quantize {
             weights,
             calib,

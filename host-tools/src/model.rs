@@ -215,7 +215,10 @@ pub fn conv2d_same(x: &Tensor, w: &Tensor, dilation: usize) -> Result<Tensor> {
     }
     // [B, cin, k·k, H, W] -> [B, cin·k·k, H·W]: the weight layout [cout][cin][ky][kx].
     let cols = Tensor::stack(&taps, 2)?.reshape((b, cin * k * k, h * wd))?;
-    let weights = w.reshape((1, cout, cin * k * k))?.broadcast_as((b, cout, cin * k * k))?.contiguous()?;
+    let weights = w
+        .reshape((1, cout, cin * k * k))?
+        .broadcast_as((b, cout, cin * k * k))?
+        .contiguous()?;
     Ok(weights.matmul(&cols)?.reshape((b, cout, h, wd))?)
 }
 

@@ -12,6 +12,9 @@
 //! - Biases `int32` at `in_scale · w_scale`; requantization multipliers by
 //!   `quantize_multiplier`; the softmax's exponential table and the head's
 //!   `T · sigmoid` table are computed here and stored in the blob.
+//! - The head's logit range is clipped to ±8 (where `T · sigmoid` is within
+//!   0.01 steps of its limits) and each table entry takes the lowest logit
+//!   its code stands for, so rounding never makes int8 later than float.
 //! - `--safe` lowers the head table by the smallest offset (in 1/8 steps) that
 //!   keeps int8 later than float on at most 0.1 % of calibration cells.
 
@@ -186,7 +189,14 @@ fn shared_groups() -> Vec<usize> {
 /// Output quantization of every layer for a range method.
 fn activation_params(obs: &[Observed], method: RangeMethod) -> Vec<Option<QParams>> {
     let groups = shared_groups();
-    let ranges: Vec<(f32, f32)> = obs.iter().map(|o| choose_range(o, method)).collect();
+    let mut ranges: Vec<(f32, f32)> = obs.iter().map(|o| choose_range(o, method)).collect();
+    // The head's logit only matters where the sigmoid is not flat: beyond ±HEAD_LOGIT_LIMIT
+    // it is within 0.01 steps of 0 or T. Clipping there spends the 256 codes where they count.
+    for (r, l) in ranges.iter_mut().zip(LAYERS.iter()) {
+        if l.kind == LayerKind::Head {
+            *r = (r.0.max(-HEAD_LOGIT_LIMIT), r.1.min(HEAD_LOGIT_LIMIT));
+        }
+    }
     (0..LAYER_COUNT)
         .map(|i| match LAYERS[i].kind {
             LayerKind::Softmax => None,
@@ -219,6 +229,14 @@ fn input_params(slot: u8, act: &[Option<QParams>]) -> QParams {
 fn le_bytes<T: Copy, const N: usize>(v: &[T], f: impl Fn(T) -> [u8; N]) -> Vec<u8> {
     v.iter().flat_map(|&x| f(x)).collect()
 }
+
+/// `--safe`: the share of calibration cells (%) on which int8 may be later than float.
+pub const SAFE_LATER_PERCENT: f64 = 0.1;
+/// `--safe`: the largest head offset tried, in 1/8 steps (10 steps).
+pub const MAX_HEAD_OFFSET: u8 = 80;
+
+/// Largest |logit| of the head the int8 range covers.
+pub const HEAD_LOGIT_LIMIT: f32 = 8.0;
 
 /// Step of the softmax table, nats.
 pub const SOFTMAX_STEP: f64 = 1.0 / 64.0;
@@ -278,7 +296,9 @@ pub fn layer_params(model: &FloatModel, act: &[Option<QParams>], head_offset: u8
                 if l.kind == LayerKind::Head {
                     p.sections[3] = (0..256)
                         .map(|k| {
-                            let x = out_q.dequantize(k - 128);
+                            // A code stands for logits within half a step of it: take the
+                            // lowest, so the table never makes int8 later than the float logit.
+                            let x = out_q.dequantize(k - 128) - 0.5 * out_q.scale;
                             let t = T as f64 / (1.0 + (-x).exp());
                             ((8.0 * t).floor() - head_offset as f64).clamp(0.0, MAX_BITS as f64) as u8
                         })
@@ -393,14 +413,24 @@ pub fn quantize(model: &FloatModel, data: &Shard, limit: usize, safe: bool) -> R
     let (_, _, method, act) = best.context("no range method")?;
     let mut head_offset = 0u8;
     if safe {
-        loop {
-            let blob = encode(&layer_params(model, &act, head_offset)?);
-            let (later, _) = agreement(&int8_predictions(&blob, data, n)?, &float);
-            if later <= 0.1 || head_offset >= 80 {
-                break;
-            }
-            head_offset += 1;
+        // Lateness falls as the offset grows: bisect for the smallest offset that meets the target.
+        let later_at = |offset: u8| -> Result<f64> {
+            let blob = encode(&layer_params(model, &act, offset)?);
+            Ok(agreement(&int8_predictions(&blob, data, n)?, &float).0)
+        };
+        let (mut lo, mut hi) = (0u8, MAX_HEAD_OFFSET);
+        if later_at(0)? <= SAFE_LATER_PERCENT {
+            hi = 0;
         }
+        while lo < hi {
+            let mid = lo + (hi - lo) / 2;
+            if later_at(mid)? <= SAFE_LATER_PERCENT {
+                hi = mid;
+            } else {
+                lo = mid + 1;
+            }
+        }
+        head_offset = hi;
     }
     let blob = encode(&layer_params(model, &act, head_offset)?);
     let layers = layer_report(model, &blob, &act, data, n.min(64))?;

@@ -9,13 +9,21 @@ use rand::{Rng, SeedableRng};
 #[test]
 fn conv2d_same_is_exact_on_every_spec_shape() {
     let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(9);
-    for l in LAYERS.iter().filter(|l| matches!(l.kind, LayerKind::Conv | LayerKind::Head)) {
+    for l in LAYERS
+        .iter()
+        .filter(|l| matches!(l.kind, LayerKind::Conv | LayerKind::Head))
+    {
         let (cin, cout, n, k, d) = (l.in_channels, l.out_channels, l.size, l.kernel, l.dilation);
         let x: Vec<f32> = (0..2 * cin * n * n).map(|_| rng.random_range(-1.0..1.0)).collect();
         let w: Vec<f32> = (0..cout * cin * k * k).map(|_| rng.random_range(-1.0..1.0)).collect();
         let xt = Tensor::from_vec(x.clone(), (2, cin, n, n), &Device::Cpu).unwrap();
         let wt = Tensor::from_vec(w.clone(), (cout, cin, k, k), &Device::Cpu).unwrap();
-        let y: Vec<f32> = conv2d_same(&xt, &wt, d).unwrap().flatten_all().unwrap().to_vec1().unwrap();
+        let y: Vec<f32> = conv2d_same(&xt, &wt, d)
+            .unwrap()
+            .flatten_all()
+            .unwrap()
+            .to_vec1()
+            .unwrap();
         let p = (d * (k / 2)) as isize;
         let mut worst = 0f32;
         for b in 0..2 {
