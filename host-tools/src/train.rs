@@ -182,7 +182,8 @@ impl Adam {
     }
 }
 
-fn batch_targets(data: &Shard, idx: &[usize], dev: &Device) -> Result<(Tensor, Tensor, Tensor)> {
+/// A batch as tensors: input `[B, 7, 64, 64]`, truth `E` and unseen mask `M` `[B, 64, 64]`.
+pub fn batch_targets(data: &Shard, idx: &[usize], dev: &Device) -> Result<(Tensor, Tensor, Tensor)> {
     let rasters: Vec<&[i8]> = idx.iter().map(|&i| data.input(i)).collect();
     let x = input_tensor(&rasters, dev)?;
     let e: Vec<f32> = idx
@@ -209,6 +210,17 @@ pub fn evaluate_float(model: &FloatModel, data: &Shard, dev: &Device, batch: usi
         }
     }
     Ok(metrics)
+}
+
+/// The curve's first columns: epoch (1-based, in progress for a partial row),
+/// steps so far, and the mean loss and terms over the epoch's steps.
+fn loss_columns(epoch: usize, steps: usize, sums: &[f64; 5], counted: usize) -> String {
+    let c = counted.max(1) as f64;
+    let m = sums.map(|v| v / c);
+    format!(
+        "{epoch},{steps},{:.5},{:.5},{:.6},{:.5},{:.7}",
+        m[0], m[1], m[2], m[3], m[4]
+    )
 }
 
 fn checkpoint_path(out: &Path) -> PathBuf {
@@ -328,30 +340,15 @@ pub fn train(cfg: &TrainConfig) -> Result<Option<Row>> {
             }
             if cfg.max_steps.is_some_and(|n| total_steps >= n) {
                 bar.finish();
-                let c = counted.max(1) as f64;
-                curve += &format!(
-                    "{epoch},{total_steps},{:.5},{:.5},{:.6},{:.5},{:.7},,,,,\n",
-                    sums[0] / c,
-                    sums[1] / c,
-                    sums[2] / c,
-                    sums[3] / c,
-                    sums[4] / c
-                );
+                curve += &loss_columns(epoch + 1, total_steps, &sums, counted);
+                curve += ",,,,,\n";
                 break 'epochs;
             }
         }
         bar.finish();
         step0 = 0;
         let c = counted.max(1) as f64;
-        let mut line = format!(
-            "{},{total_steps},{:.5},{:.5},{:.6},{:.5},{:.7}",
-            epoch + 1,
-            sums[0] / c,
-            sums[1] / c,
-            sums[2] / c,
-            sums[3] / c,
-            sums[4] / c
-        );
+        let mut line = loss_columns(epoch + 1, total_steps, &sums, counted);
         if let Some(val) = &val {
             let row = evaluate_float(&model, val, &dev, 32)?.row();
             eprintln!(

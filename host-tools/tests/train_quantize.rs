@@ -2,11 +2,11 @@
 //! takes, and bad inputs are refused by name.
 
 use candle_core::Device;
-use eomap_tools::model::{input_tensor, FloatModel};
+use eomap_tools::model::FloatModel;
 use eomap_tools::sample::make_sample;
 use eomap_tools::shard::Shard;
 use eomap_tools::sim::{sample_times, simulate_scene};
-use eomap_tools::train::{losses, Adam};
+use eomap_tools::train::{batch_targets, losses, Adam};
 use std::collections::HashMap;
 
 fn tiny_shard(scenes: u64, per_scene: usize) -> Shard {
@@ -25,23 +25,8 @@ fn tiny_shard(scenes: u64, per_scene: usize) -> Shard {
 }
 
 fn batch(data: &Shard, n: usize) -> (candle_core::Tensor, candle_core::Tensor, candle_core::Tensor) {
-    let dev = Device::Cpu;
     let idx: Vec<usize> = (0..n.min(data.len())).collect();
-    let x = input_tensor(&idx.iter().map(|&i| data.input(i)).collect::<Vec<_>>(), &dev).unwrap();
-    let e: Vec<f32> = idx
-        .iter()
-        .flat_map(|&i| data.eom(i).iter().map(|&v| v as f32))
-        .collect();
-    let m: Vec<f32> = idx
-        .iter()
-        .flat_map(|&i| data.unseen(i).iter().map(|&v| v as f32))
-        .collect();
-    let shape = (idx.len(), 64, 64);
-    (
-        x,
-        candle_core::Tensor::from_vec(e, shape, &dev).unwrap(),
-        candle_core::Tensor::from_vec(m, shape, &dev).unwrap(),
-    )
+    batch_targets(data, &idx, &Device::Cpu).unwrap()
 }
 
 #[test]
