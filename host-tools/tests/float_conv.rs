@@ -52,3 +52,65 @@ fn conv2d_same_is_exact_on_every_spec_shape() {
         assert!(worst < 1e-3, "{}: max error {worst}", l.name);
     }
 }
+
+/// The columns built from candle's own ops (pad, narrow, stack): slow, but
+/// differentiated by candle's autograd, so it is the reference for the
+/// custom op's backward pass.
+fn im2col_by_candle_ops(x: &Tensor, k: usize, d: usize) -> Tensor {
+    let (b, c, h, w) = x.dims4().unwrap();
+    let pad = d * (k / 2);
+    let padded = x
+        .pad_with_zeros(2, pad, pad)
+        .unwrap()
+        .pad_with_zeros(3, pad, pad)
+        .unwrap();
+    let mut taps = Vec::new();
+    for ky in 0..k {
+        for kx in 0..k {
+            taps.push(padded.narrow(2, ky * d, h).unwrap().narrow(3, kx * d, w).unwrap());
+        }
+    }
+    Tensor::stack(&taps, 2).unwrap().reshape((b, c * k * k, h * w)).unwrap()
+}
+
+#[test]
+fn im2col_gradient_equals_candle_autograd() {
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(11);
+    for (c, n, k, d) in [(3, 9, 3, 1), (2, 16, 3, 2), (4, 8, 3, 8), (5, 7, 1, 1)] {
+        let x: Vec<f32> = (0..2 * c * n * n).map(|_| rng.random_range(-1.0..1.0)).collect();
+        let g: Vec<f32> = (0..2 * c * k * k * n * n)
+            .map(|_| rng.random_range(-1.0..1.0))
+            .collect();
+        let x = candle_core::Var::from_vec(x, (2, c, n, n), &Device::Cpu).unwrap();
+        let g = Tensor::from_vec(g, (2, c * k * k, n * n), &Device::Cpu).unwrap();
+        let ours = x
+            .apply_op1(eomap_tools::model::Im2Col { kernel: k, dilation: d })
+            .unwrap();
+        let reference = im2col_by_candle_ops(x.as_tensor(), k, d);
+        let forward_error: f32 = (&ours - &reference)
+            .unwrap()
+            .abs()
+            .unwrap()
+            .max_all()
+            .unwrap()
+            .to_scalar()
+            .unwrap();
+        assert_eq!(forward_error, 0.0, "forward c={c} n={n} k={k} d={d}");
+        let grad_of = |cols: &Tensor| {
+            let grads = (cols * &g).unwrap().sum_all().unwrap().backward().unwrap();
+            grads.get(x.as_tensor()).unwrap().clone()
+        };
+        let backward_error: f32 = (grad_of(&ours) - grad_of(&reference))
+            .unwrap()
+            .abs()
+            .unwrap()
+            .max_all()
+            .unwrap()
+            .to_scalar()
+            .unwrap();
+        assert!(
+            backward_error < 1e-5,
+            "backward c={c} n={n} k={k} d={d}: {backward_error}"
+        );
+    }
+}

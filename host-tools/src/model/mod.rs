@@ -17,6 +17,9 @@ use eomap::geometry::{GRID, T};
 use std::collections::HashMap;
 use std::path::Path;
 
+mod im2col;
+pub use im2col::Im2Col;
+
 /// The trainable float U-Net.
 pub struct FloatModel {
     /// `(weight, bias)` per spec layer that has parameters.
@@ -194,7 +197,7 @@ impl FloatModel {
     }
 }
 
-/// "Same" convolution, stride 1, zero padding, by explicit im2col and a matmul.
+/// "Same" convolution, stride 1, zero padding, by [`Im2Col`] and a matmul.
 ///
 /// Not `Tensor::conv2d`: candle 0.9.2's CPU conv2d returns wrong values for
 /// some shapes of this network (measured against a naive loop: max error 11.3
@@ -203,18 +206,10 @@ impl FloatModel {
 /// exact convolution. `tests` check this one against a naive loop on every
 /// convolution shape of the spec.
 pub fn conv2d_same(x: &Tensor, w: &Tensor, dilation: usize) -> Result<Tensor> {
-    let (b, cin, h, wd) = x.dims4()?;
-    let (cout, _, k, _) = w.dims4()?;
-    let pad = dilation * (k / 2);
-    let padded = x.pad_with_zeros(2, pad, pad)?.pad_with_zeros(3, pad, pad)?;
-    let mut taps = Vec::with_capacity(k * k);
-    for ky in 0..k {
-        for kx in 0..k {
-            taps.push(padded.narrow(2, ky * dilation, h)?.narrow(3, kx * dilation, wd)?);
-        }
-    }
-    // [B, cin, k·k, H, W] -> [B, cin·k·k, H·W]: the weight layout [cout][cin][ky][kx].
-    let cols = Tensor::stack(&taps, 2)?.reshape((b, cin * k * k, h * wd))?;
+    let (b, _, h, wd) = x.dims4()?;
+    let (cout, cin, k, _) = w.dims4()?;
+    let cols = x.contiguous()?.apply_op1(Im2Col { kernel: k, dilation })?;
+    // The weight layout [cout][cin][ky][kx] is the columns' row order.
     let weights = w
         .reshape((1, cout, cin * k * k))?
         .broadcast_as((b, cout, cin * k * k))?
