@@ -15,7 +15,8 @@
 //! | --- | --- |
 //! | [`geometry`] | the region, the grid, time steps, cell ↔ ego-frame conversions |
 //! | [`scene`] | what the car knows: lanes, polygons, tracks (bounded `heapless` lists) |
-//! | [`raster`] | the rasterizer: a scene becomes the 7-channel int8 input |
+//! | [`kinematics`] | physics extrapolation of a track (the prior channel, the baselines) |
+//! | [`raster`] | the rasterizer: a scene becomes the 8-channel int8 input |
 //! | [`arch`] | the one architecture spec: layers, parameter and MAC counts, the memory plan |
 //! | [`quant`] | requantization: Q31 multipliers, gemmlowp rounding |
 //! | [`ops`] | int8 ops, each with a plain reference next to the fast path |
@@ -57,6 +58,7 @@ pub mod arch;
 pub mod blob;
 pub mod eom;
 pub mod geometry;
+pub mod kinematics;
 pub mod model;
 pub mod ops;
 pub mod quant;

@@ -16,6 +16,7 @@
 use crate::arch::{self, LayerKind, ARENA_BYTES, ATTENTION_POSITIONS, INPUT, LAYERS, NONE, PLAN};
 use crate::blob::{LayerRecord, Weights};
 use crate::eom::Eom;
+use fixed::types::U5F3;
 use crate::ops::{add, attention, conv, head, pool, upsample};
 use crate::raster::Raster;
 use crate::Error;
@@ -169,6 +170,17 @@ pub mod params {
     }
 }
 
+/// Sets to 0 the cells `raster` already shows occupied now
+/// ([`Raster::known_occupied`]): ground truth is 0 there by definition, so the
+/// network need not learn it, and the float model does the same.
+pub fn clear_known_occupied(raster: &Raster, eom: &mut Eom) {
+    for (i, cell) in eom.cells_mut().iter_mut().enumerate() {
+        if raster.known_occupied(i) {
+            *cell = U5F3::ZERO;
+        }
+    }
+}
+
 impl<'a> Model<'a> {
     /// A model over parsed weights.
     pub const fn new(weights: Weights<'a>) -> Self {
@@ -181,6 +193,9 @@ impl<'a> Model<'a> {
     }
 
     /// Runs the network on `raster` and writes the earliest occupancy map to `out`.
+    ///
+    /// Cells the raster already shows as occupied ([`Raster::known_occupied`])
+    /// are 0 whatever the network says, as in the float model.
     ///
     /// Only integer arithmetic; the same bytes on every target. With weights
     /// from [`Weights::parse`] it does not fail: an error would mean a shape
@@ -227,6 +242,7 @@ impl<'a> Model<'a> {
                 LayerKind::Gate => attention::gate(&params::gate(record), a, &ws.attention, output)?,
                 LayerKind::Head => {
                     head::head(&params::head(layer, record), a, out.cells_mut())?;
+                    clear_known_occupied(raster, out);
                 }
             }
             observe(index, ws.output(index));

@@ -1,4 +1,4 @@
-//! The rasterizer: a [`Scene`] in the ego frame becomes the 7-channel int8
+//! The rasterizer: a [`Scene`] in the ego frame becomes the 8-channel int8
 //! input of the network.
 //!
 //! Host tools draw training inputs *and* ground truth with the coverage
@@ -17,8 +17,9 @@
 
 use crate::geometry::{
     cell_centre, col_of, in_region, index_span, row_of, Point, CELLS, CELL_M, FRAMES, FRAME_INTENSITY, FRAME_STEPS_AGO,
-    GRID,
+    GRID, T,
 };
+use crate::kinematics::{Kinematics, Model};
 use crate::scene::{AgentClass, Lane, Pose, Scene};
 use crate::Error;
 use micromath::F32Ext;
@@ -39,8 +40,12 @@ pub mod channel {
     pub const VULNERABLE: usize = 5;
     /// The ego's own history boxes with fade.
     pub const EGO: usize = 6;
+    /// Physics prior: the earliest step `k` at which the constant magnitude of
+    /// acceleration and yaw rate rollout of a seen agent covers the cell, as
+    /// `round(127·(T − k)/T)` (127 = occupied now), 0 where none does.
+    pub const PRIOR: usize = 7;
     /// Number of channels.
-    pub const COUNT: usize = 7;
+    pub const COUNT: usize = 8;
 }
 
 /// Value of a filled map cell.
@@ -100,6 +105,15 @@ impl Raster {
         crate::blob::crc32(self.data.iter().map(|&v| v as u8))
     }
 
+    /// Whether cell `index` is occupied now by what the raster itself shows:
+    /// outside the drivable area, or under a seen agent's present box (prior
+    /// value 127). Ground truth is 0 there by definition, so the model's
+    /// output is set to 0 there too ([`crate::Model::predict`]).
+    pub fn known_occupied(&self, index: usize) -> bool {
+        let at = |channel: usize| self.plane(channel).get(index).copied().unwrap_or(0);
+        at(channel::DRIVABLE) <= 0 || at(channel::PRIOR) == FULL
+    }
+
     fn plane_mut(&mut self, channel: usize) -> &mut [i8] {
         self.data
             .get_mut(channel * CELLS..(channel + 1) * CELLS)
@@ -150,8 +164,41 @@ impl Raster {
             }
         }
         debug_assert_eq!(FRAMES, FRAME_STEPS_AGO.len());
+
+        // The prior: where the seen agents go if they keep their motion. The
+        // network then spends its capacity on what physics cannot know
+        // (unseen vehicles, intent) instead of relearning extrapolation.
+        let prior = self.plane_mut(channel::PRIOR);
+        for agent in scene.agents.iter().filter(|a| is_seen(a)) {
+            let Some(now) = agent.pose_ago(0) else { continue };
+            let motion = Kinematics::from_poses(Some(now), agent.pose_ago(5), agent.pose_ago(10));
+            motion.rollout(PRIOR_MODEL, now, |k, pose| {
+                let value = prior_value(k);
+                box_cells(pose, agent.length, agent.width, |i| {
+                    if let Some(v) = prior.get_mut(i) {
+                        *v = (*v).max(value);
+                    }
+                });
+            });
+        }
         Ok(())
     }
+}
+
+/// The physics model of the prior channel: the best baseline on our data (MR).
+pub const PRIOR_MODEL: Model = Model::Cm;
+
+/// The prior channel's value for step `k`: `round(127·(T − k)/T)`.
+pub const fn prior_value(k: usize) -> i8 {
+    let left = if k < T { T - k } else { 0 };
+    ((left * FULL as usize + T / 2) / T) as i8
+}
+
+/// A track drawn in at least one history frame: the network has seen it.
+fn is_seen(agent: &crate::scene::Track) -> bool {
+    FRAME_STEPS_AGO
+        .iter()
+        .any(|&ago| agent.pose_ago(ago).is_some_and(|p| in_region(p.centre())))
 }
 
 fn set(plane: &mut [i8], index: usize, value: i8) {
@@ -288,6 +335,38 @@ mod tests {
     use super::*;
     use crate::geometry::{cell_of, HISTORY_LEN};
     use crate::scene::{Polygon, Track};
+
+    #[test]
+    fn prior_marks_where_a_moving_car_goes_and_when() {
+        // A car at 10 m/s along +x, now at x = 0, y = 10: one metre per step.
+        let mut scene = ego_scene();
+        let mut car = Track::new(AgentClass::Vehicle, 4.0, 2.0);
+        for k in 0..HISTORY_LEN {
+            car.push(Some(Pose::new(k as f32 - (HISTORY_LEN - 1) as f32, 10.0, 0.0)));
+        }
+        scene.push_agent(car).unwrap();
+        // A parked car seen only outside the region: never in the prior.
+        let mut outside = Track::new(AgentClass::Vehicle, 4.0, 2.0);
+        for _ in 0..HISTORY_LEN {
+            outside.push(Some(Pose::new(60.0, 0.0, 0.0)));
+        }
+        scene.push_agent(outside).unwrap();
+        let mut raster = Raster::new();
+        raster.draw(&scene).unwrap();
+        let prior = |x: f32, y: f32| raster.plane(channel::PRIOR)[cell_of(Point::new(x, y)).unwrap().index()];
+        assert_eq!(prior(0.0, 10.0), FULL);
+        // The front (x + 2) reaches x = 12 at k = 10: value round(127·20/30) = 85, within a step.
+        let v = prior(12.0, 10.0);
+        assert!((prior_value(11)..=prior_value(9)).contains(&v), "{v}");
+        assert!(prior(12.0, 10.0) > prior(20.0, 10.0));
+        assert_eq!(prior(12.0, -10.0), 0);
+        assert_eq!(prior(39.0, 0.0), 0);
+        assert_eq!((prior_value(0), prior_value(T - 1), prior_value(T)), (127, 4, 0));
+        // The present box is known occupied, even on a map without drivable area.
+        let here = cell_of(Point::new(0.0, 10.0)).unwrap().index();
+        let ahead = cell_of(Point::new(12.0, 10.0)).unwrap().index();
+        assert!(raster.known_occupied(here) && raster.known_occupied(ahead));
+    }
 
     fn ego_scene() -> Scene {
         let mut scene = Scene::new(4.5, 1.9);

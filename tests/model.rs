@@ -66,6 +66,7 @@ fn reference_predict(weights: &Weights<'_>, raster: &Raster) -> Eom {
         }
         outputs.push(out);
     }
+    eomap::model::clear_known_occupied(raster, &mut eom);
     eom
 }
 

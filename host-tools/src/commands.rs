@@ -192,7 +192,7 @@ pub fn drivable(data: &Shard, i: usize) -> Vec<bool> {
 
 impl Method for BaselineMethod {
     fn name(&self) -> &str {
-        self.0.name()
+        baselines::name(self.0)
     }
     fn predict(&self, data: &Shard, i: usize) -> Result<Vec<u8>> {
         Ok(baselines::predict(self.0, &data.agents(i), &drivable(data, i)))
@@ -338,7 +338,7 @@ pub fn eval(data_dir: &Path, o: &EvalOptions<'_>) -> Result<bool> {
         bail!("{} holds no sample", data_dir.display());
     }
     let baseline_methods: Vec<BaselineMethod> = if o.baselines {
-        Baseline::ALL.iter().map(|&b| BaselineMethod(b)).collect()
+        baselines::ALL.iter().map(|&b| BaselineMethod(b)).collect()
     } else {
         vec![]
     };
@@ -479,9 +479,9 @@ pub fn render(data_dir: &Path, out: &Path, limit: usize, dump: Option<&Path>) ->
                 .iter()
                 .map(|(n, p)| (n.as_str(), p[i * CELLS..(i + 1) * CELLS].to_vec()))
                 .collect(),
-            None => Baseline::ALL
+            None => baselines::ALL
                 .iter()
-                .map(|&b| (b.name(), baselines::predict(b, &data.agents(i), &drivable(&data, i))))
+                .map(|&b| (baselines::name(b), baselines::predict(b, &data.agents(i), &drivable(&data, i))))
                 .collect(),
         };
         let img = sample_picture(data.input(i), data.eom(i), data.unseen(i), &predictions);

@@ -89,6 +89,9 @@ enum Command {
         /// Stop after this many steps.
         #[arg(long)]
         max_steps: Option<usize>,
+        /// Learning-rate schedule over the run (its length: --max-steps, or all epochs).
+        #[arg(long, value_enum, default_value_t)]
+        schedule: eomap_tools::train::Schedule,
     },
     /// Print the metrics table: physics baselines and models on a data set.
     Eval {
@@ -232,6 +235,7 @@ fn main() -> ExitCode {
             ablate,
             max_samples,
             max_steps,
+            schedule,
         } => {
             let cfg = eomap_tools::train::TrainConfig {
                 data,
@@ -245,6 +249,7 @@ fn main() -> ExitCode {
                 max_samples,
                 checkpoint_every: 200,
                 max_steps,
+                schedule,
             };
             eomap_tools::train::train(&cfg).map(|row| {
                 if let Some(row) = row {

@@ -11,10 +11,11 @@
 //!   share one (union of their ranges).
 //! - Biases `int32` at `in_scale · w_scale`; requantization multipliers by
 //!   `quantize_multiplier`; the softmax's exponential table and the head's
-//!   `T · sigmoid` table are computed here and stored in the blob.
-//! - The head's logit range is clipped to ±8 (where `T · sigmoid` is within
-//!   0.01 steps of its limits) and each table entry takes the lowest logit
-//!   its code stands for, so rounding never makes int8 later than float.
+//!   `min(31 · sigmoid, T)` table are computed here and stored in the blob.
+//! - The head's logit range is clipped to [`HEAD_LOGIT_RANGE`], where the
+//!   output is already 0 or `T` in `U5F3`, and each table entry takes the
+//!   lowest logit its code stands for, so rounding never makes int8 later
+//!   than float.
 //! - `--safe` lowers the head table by the smallest offset (in 1/8 steps) that
 //!   keeps int8 later than float on at most 0.1 % of calibration cells.
 
@@ -23,8 +24,8 @@ use crate::shard::Shard;
 use anyhow::{bail, Context, Result};
 use candle_core::Device;
 use eomap::arch::{LayerKind, INPUT, LAYERS, LAYER_COUNT, NONE};
+use eomap::ops::head::HEAD_SCALE;
 use eomap::blob::{encode, LayerParams, RASTER_SCALE, RASTER_ZERO_POINT};
-use eomap::geometry::T;
 use eomap::ops::{add::LEFT_SHIFT, attention, head::MAX_BITS};
 use eomap::quant::quantize_multiplier;
 use eomap::{Eom, Model, Raster, Weights, Workspace};
@@ -190,11 +191,12 @@ fn shared_groups() -> Vec<usize> {
 fn activation_params(obs: &[Observed], method: RangeMethod) -> Vec<Option<QParams>> {
     let groups = shared_groups();
     let mut ranges: Vec<(f32, f32)> = obs.iter().map(|o| choose_range(o, method)).collect();
-    // The head's logit only matters where the sigmoid is not flat: beyond ±HEAD_LOGIT_LIMIT
-    // it is within 0.01 steps of 0 or T. Clipping there spends the 256 codes where they count.
+    // The head's logit only matters where the output is not saturated: outside
+    // HEAD_LOGIT_RANGE it is 0 or T in U5F3. Clipping there spends the 256 codes where they count.
+    let (lo, hi) = HEAD_LOGIT_RANGE;
     for (r, l) in ranges.iter_mut().zip(LAYERS.iter()) {
         if l.kind == LayerKind::Head {
-            *r = (r.0.max(-HEAD_LOGIT_LIMIT), r.1.min(HEAD_LOGIT_LIMIT));
+            *r = (r.0.max(lo), r.1.min(hi));
         }
     }
     (0..LAYER_COUNT)
@@ -235,8 +237,9 @@ pub const SAFE_LATER_PERCENT: f64 = 0.1;
 /// `--safe`: the largest head offset tried, in 1/8 steps (10 steps).
 pub const MAX_HEAD_OFFSET: u8 = 80;
 
-/// Largest |logit| of the head the int8 range covers.
-pub const HEAD_LOGIT_LIMIT: f32 = 8.0;
+/// The head's logit range the int8 code covers: below -6, `31 · sigmoid` is
+/// under 1/8 step (0 in `U5F3`); above 3.5 it is over `T` (clamped).
+pub const HEAD_LOGIT_RANGE: (f32, f32) = (-6.0, 3.5);
 
 /// Step of the softmax table, nats.
 pub const SOFTMAX_STEP: f64 = 1.0 / 64.0;
@@ -299,7 +302,7 @@ pub fn layer_params(model: &FloatModel, act: &[Option<QParams>], head_offset: u8
                             // A code stands for logits within half a step of it: take the
                             // lowest, so the table never makes int8 later than the float logit.
                             let x = out_q.dequantize(k - 128) - 0.5 * out_q.scale;
-                            let t = T as f64 / (1.0 + (-x).exp());
+                            let t = HEAD_SCALE as f64 / (1.0 + (-x).exp());
                             ((8.0 * t).floor() - head_offset as f64).clamp(0.0, MAX_BITS as f64) as u8
                         })
                         .collect();

@@ -81,6 +81,32 @@ pub struct TrainConfig {
     pub checkpoint_every: usize,
     /// Stop after this many steps in total (for tests and quick measurements).
     pub max_steps: Option<usize>,
+    /// How the learning rate changes over the run.
+    pub schedule: Schedule,
+}
+
+/// Learning-rate schedule.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Default, clap::ValueEnum)]
+pub enum Schedule {
+    /// The same rate throughout.
+    #[default]
+    Constant,
+    /// Half a cosine from the rate down to 1 % of it at the last step.
+    Cosine,
+}
+
+impl Schedule {
+    /// The rate at step `done` (0-based) of `total`, from the base rate `lr`.
+    pub fn rate(self, lr: f64, done: usize, total: usize) -> f64 {
+        match self {
+            Schedule::Constant => lr,
+            Schedule::Cosine => {
+                let progress = (done as f64 / total.max(1) as f64).min(1.0);
+                let floor = 0.01 * lr;
+                floor + 0.5 * (lr - floor) * (1.0 + (std::f64::consts::PI * progress).cos())
+            }
+        }
+    }
 }
 
 /// The loss terms of one batch.
@@ -182,7 +208,7 @@ impl Adam {
     }
 }
 
-/// A batch as tensors: input `[B, 7, 64, 64]`, truth `E` and unseen mask `M` `[B, 64, 64]`.
+/// A batch as tensors: input `[B, 8, 64, 64]`, truth `E` and unseen mask `M` `[B, 64, 64]`.
 pub fn batch_targets(data: &Shard, idx: &[usize], dev: &Device) -> Result<(Tensor, Tensor, Tensor)> {
     let rasters: Vec<&[i8]> = idx.iter().map(|&i| data.input(i)).collect();
     let x = input_tensor(&rasters, dev)?;
@@ -282,6 +308,9 @@ pub fn train(cfg: &TrainConfig) -> Result<Option<Row>> {
     }
     let start = Instant::now();
     let mut total_steps = epoch0 * steps_per_epoch + step0;
+    let planned_steps = cfg
+        .max_steps
+        .map_or(cfg.epochs * steps_per_epoch, |n| n.min(cfg.epochs * steps_per_epoch));
     let mut last_row = None;
     let save_ckpt = |model: &FloatModel, adam: &Adam, epoch: usize, step: usize, curve: &str| -> Result<()> {
         let mut tensors: Vec<(String, Tensor)> = model
@@ -309,6 +338,7 @@ pub fn train(cfg: &TrainConfig) -> Result<Option<Row>> {
         let mut counted = 0usize;
         for (step, idx) in order.chunks(cfg.batch).enumerate().skip(step0) {
             let (x, e, m) = batch_targets(&data, idx, &dev)?;
+            adam.lr = cfg.schedule.rate(cfg.lr, total_steps, planned_steps);
             let out = model.forward(&x, false)?;
             let l = losses(&out.steps, &e, &m, cfg.ablate)?;
             adam.step(&l.total)?;

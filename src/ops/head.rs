@@ -1,14 +1,20 @@
-//! The head: a 1x1 convolution to one channel, then `T · sigmoid` through a
-//! 256-entry table from the int8 logit to the `U5F3` bits of the EOM.
+//! The head: a 1x1 convolution to one channel, then `min(31 · sigmoid, T)`
+//! through a 256-entry table from the int8 logit to the `U5F3` bits of the EOM.
 //!
-//! The table is built by the quantizer (`floor(8 · T · sigmoid(x)) / 8` for
-//! the real value `x` of every int8 code) and stored in the blob, so no
+//! The table is built by the quantizer (`floor(8 · min(31 · sigmoid(x), T)) / 8`
+//! for the real value `x` of every int8 code) and stored in the blob, so no
 //! transcendental function runs on the device.
 
 use super::le_i32;
 use crate::quant::requantize_to_i8;
 use crate::Error;
 use fixed::types::U5F3;
+
+/// The head's sigmoid scale in steps, `T + 1` as in the paper's own code
+/// (`31 · sigmoid`), clamped to `T`: with `T · sigmoid` the output never
+/// reaches `T`, so no cell could ever be predicted free and every drivable
+/// cell would count as "predicted occupied" in the unseen recall.
+pub const HEAD_SCALE: f32 = (crate::geometry::T + 1) as f32;
 
 /// Largest `U5F3` bit pattern a table may hold: `T = 30` steps.
 pub const MAX_BITS: u8 = (crate::geometry::T * 8) as u8;

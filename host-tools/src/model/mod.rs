@@ -8,12 +8,14 @@
 //! `dil2`, `dil3`, `key`, `query`, `dec2a`, `dec2b`, `dec1a`, `dec1b`,
 //! `head`), `NAME.weight` F32 `[out, in, k, k]` and `NAME.bias` F32 `[out]`,
 //! as `torch.nn.Conv2d` stores them. The input is the raster divided by 127;
-//! the output is `T · sigmoid(head)` in steps.
+//! the output is `min(31 · sigmoid(head), T)` in steps, set to 0 on the cells the
+//! input shows occupied now ([`free_mask`]).
 
 use anyhow::{bail, Context, Result};
 use candle_core::{DType, Device, Tensor, Var};
 use eomap::arch::{LayerKind, INPUT, LAYERS, NONE};
 use eomap::geometry::{GRID, T};
+use eomap::ops::head::HEAD_SCALE;
 use std::collections::HashMap;
 use std::path::Path;
 
@@ -30,7 +32,8 @@ pub struct FloatModel {
 
 /// What a forward pass gives.
 pub struct Forward {
-    /// Predicted earliest occupancy in steps, `[B, 64, 64]`, in `[0, T]`.
+    /// Predicted earliest occupancy in steps, `[B, 64, 64]`, in `[0, T]`:
+    /// `min(31 · sigmoid(logit), T)`, 0 where the input shows the cell occupied.
     pub steps: Tensor,
     /// Every layer's output when asked (`None` otherwise): the head's entry is its logit.
     pub outputs: Vec<Option<Tensor>>,
@@ -177,8 +180,9 @@ impl FloatModel {
                 }
             };
             if l.kind == LayerKind::Head {
-                let p = (candle_nn::ops::sigmoid(&out)? * T as f64)?;
-                steps = Some(p.reshape((p.dim(0)?, GRID, GRID))?);
+                let p = (candle_nn::ops::sigmoid(&out)? * HEAD_SCALE as f64)?.minimum(T as f64)?;
+                let p = (p.reshape((p.dim(0)?, GRID, GRID))? * free_mask(input)?)?;
+                steps = Some(p);
             }
             outputs.push(Some(out));
             // Free what no later layer reads, unless asked to keep everything.
@@ -195,6 +199,16 @@ impl FloatModel {
             outputs,
         })
     }
+}
+
+/// `[B, 64, 64]`: 0 where the input shows the cell occupied now, 1 elsewhere,
+/// as [`eomap::raster::Raster::known_occupied`] (drivable ≤ 0 or prior = 127).
+pub fn free_mask(input: &Tensor) -> Result<Tensor> {
+    use eomap::raster::channel;
+    let plane = |c: usize| -> Result<Tensor> { Ok(input.narrow(1, c, 1)?.squeeze(1)?) };
+    let drivable = plane(channel::DRIVABLE)?.gt(0.0)?;
+    let not_present = plane(channel::PRIOR)?.lt(1.0)?;
+    Ok((drivable * not_present)?.to_dtype(DType::F32)?)
 }
 
 /// "Same" convolution, stride 1, zero padding, by [`Im2Col`] and a matmul.
