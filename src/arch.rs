@@ -65,7 +65,7 @@ pub enum LayerKind {
     Softmax = 5,
     /// Attention gate: `F' = W ⊙ F + F`.
     Gate = 6,
-    /// 1x1 convolution to one channel, then `T · sigmoid` through a table to the EOM.
+    /// 1x1 convolution to one channel, then `min(31 · sigmoid, T)` through a table to the EOM.
     Head = 7,
 }
 

@@ -493,13 +493,16 @@ pub fn render(data_dir: &Path, out: &Path, limit: usize, dump: Option<&Path>) ->
 }
 
 /// `eomap quantize`.
-pub fn quantize(weights: &Path, calib: &Path, out: &Path, safe: bool, limit: usize) -> Result<()> {
+pub fn quantize(weights: &Path, calib: &Path, out: &Path, max_later_percent: f64, limit: usize) -> Result<()> {
     let model = crate::model::FloatModel::load(weights, &candle_core::Device::Cpu, true)?;
     let data = shard::read_dir(calib)?;
     if data.is_empty() {
         bail!("the calibration set {} is empty", calib.display());
     }
-    let q = crate::quantize::quantize(&model, &data, limit, safe)?;
+    if !(0.0..=100.0).contains(&max_later_percent) {
+        bail!("--max-later must be a share in 0..=100 %, not {max_later_percent}");
+    }
+    let q = crate::quantize::quantize(&model, &data, limit, max_later_percent)?;
     crate::io::write_bytes(out, &q.blob)?;
     println!(
         "activation ranges tried on {} calibration samples:",
@@ -510,9 +513,23 @@ pub fn quantize(weights: &Path, calib: &Path, out: &Path, safe: bool, limit: usi
         let kept = if *m == q.method { "  <- kept" } else { "" };
         println!("{:<12} {:>14.3} {:>16.4}{kept}", format!("{m:?}"), later, diff);
     }
-    if safe {
-        println!("--safe: head table lowered by {} / 8 steps", q.head_offset);
+    let c = &q.offset_cost;
+    println!(
+        "head table lowered by {}/8 steps: int8 later than float on {:.3}% of calibration cells (target {max_later_percent}%, {:.3}% without)",
+        q.head_offset, c.later.1, c.later.0
+    );
+    println!("{:<14} {:>7} {:>7} {:>7} {:>7} {:>7}", "calibration", "MR %", "Aggr", "UR0.3", "UR0.5", "UR0.7");
+    for (name, r) in [("float", c.float), ("int8, no offset", c.plain), ("int8", c.offset)] {
+        println!(
+            "{name:<14} {:>7.3} {:>7.3} {:>7.1} {:>7.1} {:>7.1}",
+            r.mr, r.aggressiveness, r.ur_03, r.ur_05, r.ur_07
+        );
     }
+    println!(
+        "the offset costs {:+.3} aggressiveness and moves MR by {:+.3} points",
+        c.offset.aggressiveness - c.plain.aggressiveness,
+        c.offset.mr - c.plain.mr
+    );
     println!("{:<8} {:>12} {:>6} {:>10}", "layer", "scale", "zp", "SQNR dB");
     for l in &q.layers {
         let (scale, zp) = l.output.map_or((String::from("-"), String::from("-")), |p| {

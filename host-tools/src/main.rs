@@ -126,8 +126,11 @@ enum Command {
         #[arg(long)]
         out: PathBuf,
         /// Lower the head so int8 is later than float on at most 0.1% of calibration cells.
-        #[arg(long)]
+        #[arg(long, conflicts_with = "max_later")]
         safe: bool,
+        /// Lower the head so int8 is later than float on at most this share (%) of calibration cells.
+        #[arg(long, default_value_t = eomap_tools::quantize::DEFAULT_MAX_LATER_PERCENT)]
+        max_later: f64,
         /// Calibration samples used at most.
         #[arg(long, default_value_t = 512)]
         limit: usize,
@@ -294,8 +297,16 @@ fn main() -> ExitCode {
             calib,
             out,
             safe,
+            max_later,
             limit,
-        } => commands::quantize(&weights, &calib, &out, safe, limit),
+        } => {
+            let max_later = if safe {
+                eomap_tools::quantize::SAFE_LATER_PERCENT
+            } else {
+                max_later
+            };
+            commands::quantize(&weights, &calib, &out, max_later, limit)
+        }
         Command::Check {
             data,
             float,

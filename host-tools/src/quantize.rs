@@ -16,10 +16,17 @@
 //!   output is already 0 or `T` in `U5F3`, and each table entry takes the
 //!   lowest logit its code stands for, so rounding never makes int8 later
 //!   than float.
-//! - `--safe` lowers the head table by the smallest offset (in 1/8 steps) that
-//!   keeps int8 later than float on at most 0.1 % of calibration cells.
+//! - The head table is then lowered by the smallest offset (in 1/8 steps,
+//!   never on the saturated `T` entries) that keeps int8 later than float on
+//!   at most `--max-later` % of calibration cells (default
+//!   [`DEFAULT_MAX_LATER_PERCENT`]; `--safe` is [`SAFE_LATER_PERCENT`]).
+//!   Why: int8 noise is symmetric, so without an offset int8 is later than
+//!   float on about half the cells between 0 and `T`, mostly by one 1/8-step
+//!   code. The cost, in aggressiveness and MR on the calibration set, is
+//!   reported.
 
 use crate::model::{input_tensor, FloatModel};
+use crate::metrics::{Metrics, Row};
 use crate::shard::Shard;
 use anyhow::{bail, Context, Result};
 use candle_core::Device;
@@ -234,7 +241,10 @@ fn le_bytes<T: Copy, const N: usize>(v: &[T], f: impl Fn(T) -> [u8; N]) -> Vec<u
 
 /// `--safe`: the share of calibration cells (%) on which int8 may be later than float.
 pub const SAFE_LATER_PERCENT: f64 = 0.1;
-/// `--safe`: the largest head offset tried, in 1/8 steps (10 steps).
+/// The default share: half of `eomap check`'s tolerance (0.5 %), a margin for
+/// data the calibration set has not seen.
+pub const DEFAULT_MAX_LATER_PERCENT: f64 = 0.25;
+/// The largest head offset tried, in 1/8 steps (10 steps).
 pub const MAX_HEAD_OFFSET: u8 = 80;
 
 /// The head's logit range the int8 code covers: below -6, `31 · sigmoid` is
@@ -303,7 +313,14 @@ pub fn layer_params(model: &FloatModel, act: &[Option<QParams>], head_offset: u8
                             // lowest, so the table never makes int8 later than the float logit.
                             let x = out_q.dequantize(k - 128) - 0.5 * out_q.scale;
                             let t = HEAD_SCALE as f64 / (1.0 + (-x).exp());
-                            ((8.0 * t).floor() - head_offset as f64).clamp(0.0, MAX_BITS as f64) as u8
+                            let bits = (8.0 * t).floor().min(MAX_BITS as f64);
+                            // "Free for the whole horizon" stays free: the float model is
+                            // exactly T there too, so int8 cannot be later.
+                            if bits >= MAX_BITS as f64 {
+                                MAX_BITS
+                            } else {
+                                (bits - head_offset as f64).max(0.0) as u8
+                            }
                         })
                         .collect();
                 }
@@ -387,14 +404,39 @@ pub struct Quantized {
     pub method: RangeMethod,
     /// Per-method agreement on the calibration set: (method, % later, mean |diff|).
     pub tried: Vec<(RangeMethod, f64, f64)>,
-    /// Head offset in 1/8 steps (0 unless `safe`).
+    /// Head offset in 1/8 steps.
     pub head_offset: u8,
+    /// Calibration metrics of int8 without the offset and with it, and of float.
+    pub offset_cost: OffsetCost,
     /// Per-layer report.
     pub layers: Vec<LayerReport>,
 }
 
-/// Quantizes `model` with calibration `data` (at most `limit` samples).
-pub fn quantize(model: &FloatModel, data: &Shard, limit: usize, safe: bool) -> Result<Quantized> {
+/// What the head offset costs, on the calibration set.
+#[derive(Clone, Copy, Debug)]
+pub struct OffsetCost {
+    /// int8 later than float, % of cells: without the offset, with it.
+    pub later: (f64, f64),
+    /// Metrics of the float model.
+    pub float: Row,
+    /// Metrics of int8 without the offset.
+    pub plain: Row,
+    /// Metrics of int8 with the offset.
+    pub offset: Row,
+}
+
+fn calibration_row(bits: &[Vec<u8>], data: &Shard) -> Row {
+    let mut m = Metrics::default();
+    for (i, b) in bits.iter().enumerate() {
+        m.add(b, data.eom(i), data.unseen(i), &crate::commands::drivable(data, i));
+    }
+    m.row()
+}
+
+/// Quantizes `model` with calibration `data` (at most `limit` samples), the
+/// head offset chosen so that int8 is later than float on at most
+/// `max_later_percent` % of calibration cells.
+pub fn quantize(model: &FloatModel, data: &Shard, limit: usize, max_later_percent: f64) -> Result<Quantized> {
     if data.is_empty() {
         bail!("the calibration set is empty");
     }
@@ -414,34 +456,39 @@ pub fn quantize(model: &FloatModel, data: &Shard, limit: usize, safe: bool) -> R
         }
     }
     let (_, _, method, act) = best.context("no range method")?;
-    let mut head_offset = 0u8;
-    if safe {
-        // Lateness falls as the offset grows: bisect for the smallest offset that meets the target.
-        let later_at = |offset: u8| -> Result<f64> {
-            let blob = encode(&layer_params(model, &act, offset)?);
-            Ok(agreement(&int8_predictions(&blob, data, n)?, &float).0)
-        };
-        let (mut lo, mut hi) = (0u8, MAX_HEAD_OFFSET);
-        if later_at(0)? <= SAFE_LATER_PERCENT {
-            hi = 0;
-        }
-        while lo < hi {
-            let mid = lo + (hi - lo) / 2;
-            if later_at(mid)? <= SAFE_LATER_PERCENT {
-                hi = mid;
-            } else {
-                lo = mid + 1;
-            }
-        }
-        head_offset = hi;
+    // Lateness falls as the offset grows: bisect for the smallest offset that meets the target.
+    let predict_at = |offset: u8| -> Result<Vec<Vec<u8>>> {
+        int8_predictions(&encode(&layer_params(model, &act, offset)?), data, n)
+    };
+    let plain = predict_at(0)?;
+    let (mut lo, mut hi) = (0u8, MAX_HEAD_OFFSET);
+    if agreement(&plain, &float).0 <= max_later_percent {
+        hi = 0;
     }
+    while lo < hi {
+        let mid = lo + (hi - lo) / 2;
+        if agreement(&predict_at(mid)?, &float).0 <= max_later_percent {
+            hi = mid;
+        } else {
+            lo = mid + 1;
+        }
+    }
+    let head_offset = hi;
     let blob = encode(&layer_params(model, &act, head_offset)?);
+    let lowered = int8_predictions(&blob, data, n)?;
+    let offset_cost = OffsetCost {
+        later: (agreement(&plain, &float).0, agreement(&lowered, &float).0),
+        float: calibration_row(&float, data),
+        plain: calibration_row(&plain, data),
+        offset: calibration_row(&lowered, data),
+    };
     let layers = layer_report(model, &blob, &act, data, n.min(64))?;
     Ok(Quantized {
         blob,
         method,
         tried,
         head_offset,
+        offset_cost,
         layers,
     })
 }

@@ -2,7 +2,7 @@
 //!
 //! | tensor | dtype | shape | content |
 //! | --- | --- | --- | --- |
-//! | `input` | I8 | `[N, 7, 64, 64]` | the kernel's raster |
+//! | `input` | I8 | `[N, 8, 64, 64]` | the kernel's raster |
 //! | `eom` | U8 | `[N, 64, 64]` | ground-truth earliest occupancy, steps 0..=30 |
 //! | `unseen` | U8 | `[N, 64, 64]` | unseen-vehicle mask, 0/1 |
 //! | `agents` | F32 | `[N, 64, 16]` | seen agents for the physics baselines (below) |
@@ -35,7 +35,7 @@ pub const INPUT_LEN: usize = channel::COUNT * CELLS;
 /// Samples in memory, column-wise as in the file.
 #[derive(Clone, Debug, Default, PartialEq)]
 pub struct Shard {
-    /// `[N, 7, 64, 64]`.
+    /// `[N, 8, 64, 64]`.
     pub input: Vec<i8>,
     /// `[N, 64, 64]`.
     pub eom: Vec<u8>,

@@ -54,6 +54,8 @@ pub enum Ablation {
     Unseen,
     /// Without the attention unit.
     Attention,
+    /// Without the physics prior input channel (not in the paper).
+    Prior,
 }
 
 /// Settings of a run.
@@ -270,7 +272,8 @@ pub fn train(cfg: &TrainConfig) -> Result<Option<Row>> {
     }
     let val = cfg.val.as_deref().map(shard::read_dir).transpose()?;
     let attention = cfg.ablate != Some(Ablation::Attention);
-    let model = FloatModel::new(&dev, cfg.seed, attention)?;
+    let mut model = FloatModel::new(&dev, cfg.seed, attention)?;
+    model.prior = cfg.ablate != Some(Ablation::Prior);
     let mut adam = Adam::new(model.named_vars(), cfg.lr)?;
     let steps_per_epoch = data.len().div_ceil(cfg.batch);
     let (mut epoch0, mut step0) = (0usize, 0usize);

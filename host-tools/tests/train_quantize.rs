@@ -36,14 +36,20 @@ fn loss_falls_and_weights_round_trip() {
     let model = FloatModel::new(&Device::Cpu, 3, true).unwrap();
     let mut adam = Adam::new(model.named_vars(), 1e-3).unwrap();
     let mut history = Vec::new();
+    let mut rec = Vec::new();
     for _ in 0..25 {
         let out = model.forward(&x, false).unwrap();
         let l = losses(&out.steps, &e, &m, None).unwrap();
         history.push(l.total.to_scalar::<f32>().unwrap());
+        rec.push(l.terms[0]);
         adam.step(&l.total).unwrap();
     }
+    // Cells where P = E (the known-occupied ones, P = E = 0) add a constant
+    // γ_h·σ(0) = 500 each to the mean hard loss, so the total cannot fall far;
+    // the reconstruction term shows the learning.
     let (first, last) = (history[0], history[history.len() - 1]);
-    assert!(last < 0.8 * first, "loss {first} -> {last}: {history:?}");
+    assert!(last < 0.95 * first, "loss {first} -> {last}: {history:?}");
+    assert!(rec[24] < 0.8 * rec[0], "L_rec {rec:?}");
 
     let dir = tempfile::tempdir().unwrap();
     let path = dir.path().join("w.safetensors");
@@ -72,7 +78,7 @@ fn loss_falls_and_weights_round_trip() {
 fn quantized_blob_is_accepted_and_tracks_the_float_layers() {
     let data = tiny_shard(2, 4);
     let model = FloatModel::new(&Device::Cpu, 5, true).unwrap();
-    let q = eomap_tools::quantize::quantize(&model, &data, 8, false).unwrap();
+    let q = eomap_tools::quantize::quantize(&model, &data, 8, eomap_tools::quantize::DEFAULT_MAX_LATER_PERCENT).unwrap();
     eomap::Weights::parse(&q.blob).expect("the kernel takes the blob");
     assert_eq!(q.tried.len(), 3);
     let first = &q.layers[0];
@@ -101,7 +107,7 @@ fn bad_weights_and_empty_calibration_are_refused_by_name() {
     let empty = Shard::default();
     let err = format!(
         "{:#}",
-        eomap_tools::quantize::quantize(&model, &empty, 8, false).err().unwrap()
+        eomap_tools::quantize::quantize(&model, &empty, 8, eomap_tools::quantize::DEFAULT_MAX_LATER_PERCENT).err().unwrap()
     );
     assert!(err.contains("empty"), "{err}");
 }

@@ -28,6 +28,9 @@ pub struct FloatModel {
     pub params: Vec<Option<(Var, Var)>>,
     /// Run the attention unit (off for the `attention` ablation: `F' = F`).
     pub attention: bool,
+    /// Feed the physics prior channel (off for the `prior` ablation: the
+    /// network sees it as 0; the known-occupied mask still uses it).
+    pub prior: bool,
 }
 
 /// What a forward pass gives.
@@ -71,7 +74,11 @@ impl FloatModel {
                 _ => None,
             });
         }
-        Ok(Self { params, attention })
+        Ok(Self {
+            params,
+            attention,
+            prior: true,
+        })
     }
 
     /// All trainable variables with their names, in spec order.
@@ -126,11 +133,24 @@ impl FloatModel {
                 _ => None,
             });
         }
-        Ok(Self { params, attention })
+        Ok(Self {
+            params,
+            attention,
+            prior: true,
+        })
     }
 
-    /// Runs the network on `input` (`[B, 7, 64, 64]`, raster / 127).
+    /// Runs the network on `input` (`[B, 8, 64, 64]`, raster / 127).
     pub fn forward(&self, input: &Tensor, keep_outputs: bool) -> Result<Forward> {
+        let mask = free_mask(input)?;
+        let input = &if self.prior {
+            input.clone()
+        } else {
+            let prior = eomap::raster::channel::PRIOR;
+            const { assert!(eomap::raster::channel::PRIOR + 1 == eomap::raster::channel::COUNT) };
+            let zeros = input.narrow(1, prior, 1)?.zeros_like()?;
+            Tensor::cat(&[&input.narrow(1, 0, prior)?, &zeros], 1)?
+        };
         let mut outputs: Vec<Option<Tensor>> = Vec::with_capacity(LAYERS.len());
         let mut steps = None;
         for (i, l) in LAYERS.iter().enumerate() {
@@ -181,7 +201,7 @@ impl FloatModel {
             };
             if l.kind == LayerKind::Head {
                 let p = (candle_nn::ops::sigmoid(&out)? * HEAD_SCALE as f64)?.minimum(T as f64)?;
-                let p = (p.reshape((p.dim(0)?, GRID, GRID))? * free_mask(input)?)?;
+                let p = (p.reshape((p.dim(0)?, GRID, GRID))? * &mask)?;
                 steps = Some(p);
             }
             outputs.push(Some(out));
@@ -257,7 +277,7 @@ pub fn save_tensors(path: &Path, tensors: &[(String, Tensor)], metadata: &HashMa
     crate::io::write_bytes(path, &bytes)
 }
 
-/// A batch of rasters as the model's input: `[B, 7, 64, 64]` f32, value / 127.
+/// A batch of rasters as the model's input: `[B, 8, 64, 64]` f32, value / 127.
 pub fn input_tensor(rasters: &[&[i8]], dev: &Device) -> Result<Tensor> {
     let data: Vec<f32> = rasters
         .iter()
