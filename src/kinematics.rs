@@ -81,7 +81,11 @@ impl Kinematics {
     /// Calls `f(k, pose)` for `k = 0 .. T-1`: the present pose, then `model`'s
     /// extrapolation stepped at `DT`.
     pub fn rollout(&self, model: Model, start: Pose, mut f: impl FnMut(usize, Pose)) {
-        let acceleration = if model.uses_acceleration() { self.acceleration } else { 0.0 };
+        let acceleration = if model.uses_acceleration() {
+            self.acceleration
+        } else {
+            0.0
+        };
         let yaw_rate = if model.uses_yaw_rate() { self.yaw_rate } else { 0.0 };
         let (mut pose, mut speed) = (start, self.speed);
         for k in 0..T {

@@ -16,10 +16,10 @@
 use crate::arch::{self, LayerKind, ARENA_BYTES, ATTENTION_POSITIONS, INPUT, LAYERS, NONE, PLAN};
 use crate::blob::{LayerRecord, Weights};
 use crate::eom::Eom;
-use fixed::types::U5F3;
 use crate::ops::{add, attention, conv, head, pool, upsample};
 use crate::raster::Raster;
 use crate::Error;
+use fixed::types::U5F3;
 
 /// Scratch for one inference, sized at compile time. `const`-constructible,
 /// so firmware can keep it in a `static`; reused by every call.

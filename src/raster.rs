@@ -190,7 +190,7 @@ pub const PRIOR_MODEL: Model = Model::Cm;
 
 /// The prior channel's value for step `k`: `round(127·(T − k)/T)`.
 pub const fn prior_value(k: usize) -> i8 {
-    let left = if k < T { T - k } else { 0 };
+    let left = T.saturating_sub(k);
     ((left * FULL as usize + T / 2) / T) as i8
 }
 

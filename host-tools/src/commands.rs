@@ -481,7 +481,12 @@ pub fn render(data_dir: &Path, out: &Path, limit: usize, dump: Option<&Path>) ->
                 .collect(),
             None => baselines::ALL
                 .iter()
-                .map(|&b| (baselines::name(b), baselines::predict(b, &data.agents(i), &drivable(&data, i))))
+                .map(|&b| {
+                    (
+                        baselines::name(b),
+                        baselines::predict(b, &data.agents(i), &drivable(&data, i)),
+                    )
+                })
                 .collect(),
         };
         let img = sample_picture(data.input(i), data.eom(i), data.unseen(i), &predictions);
@@ -518,7 +523,10 @@ pub fn quantize(weights: &Path, calib: &Path, out: &Path, max_later_percent: f64
         "head table lowered by {}/8 steps: int8 later than float on {:.3}% of calibration cells (target {max_later_percent}%, {:.3}% without)",
         q.head_offset, c.later.1, c.later.0
     );
-    println!("{:<14} {:>7} {:>7} {:>7} {:>7} {:>7}", "calibration", "MR %", "Aggr", "UR0.3", "UR0.5", "UR0.7");
+    println!(
+        "{:<14} {:>7} {:>7} {:>7} {:>7} {:>7}",
+        "calibration", "MR %", "Aggr", "UR0.3", "UR0.5", "UR0.7"
+    );
     for (name, r) in [("float", c.float), ("int8, no offset", c.plain), ("int8", c.offset)] {
         println!(
             "{name:<14} {:>7.3} {:>7.3} {:>7.1} {:>7.1} {:>7.1}",

@@ -18,6 +18,14 @@ pub fn write_atomic(path: &Path, fill: impl FnOnce(&mut BufWriter<&mut std::fs::
         fill(&mut w).with_context(|| format!("while writing {}", path.display()))?;
         w.flush()?;
     }
+    // A temporary file is private (0600); the result is an ordinary file.
+    #[cfg(unix)]
+    {
+        use std::os::unix::fs::PermissionsExt;
+        tmp.as_file()
+            .set_permissions(std::fs::Permissions::from_mode(0o644))
+            .with_context(|| format!("cannot set the mode of {}", path.display()))?;
+    }
     tmp.persist(path)
         .with_context(|| format!("cannot rename into {}", path.display()))?;
     Ok(())

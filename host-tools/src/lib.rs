@@ -14,6 +14,7 @@
 //! | [`metrics`] | MR, Aggressiveness, UR, MSE, exactly as `DESIGN.md` |
 //! | [`baselines`] | the CV, CA, CM, CY physics models |
 //! | [`model`] | the float U-Net in candle, built from the kernel's spec |
+//! | [`margin`] | a safety margin on the head, calibrated to a target MR |
 //! | [`quantize`] | post-training int8 quantization to the kernel's blob |
 //! | [`train`] | the paper's losses, Adam, checkpoints and resume |
 //! | [`commands`] | the `eomap` subcommands |
@@ -24,6 +25,7 @@ pub mod baselines;
 pub mod commands;
 pub mod firmware;
 pub mod io;
+pub mod margin;
 pub mod metrics;
 pub mod model;
 pub mod quantize;

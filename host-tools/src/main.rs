@@ -114,6 +114,21 @@ enum Command {
         #[arg(long)]
         dump: Option<PathBuf>,
     },
+    /// Lower the head's bias until the float model's MR on held-out data is at most a target.
+    Margin {
+        /// Float weights (safetensors).
+        #[arg(long)]
+        weights: PathBuf,
+        /// Calibration data directory (not the set you report on).
+        #[arg(long)]
+        calib: PathBuf,
+        /// Target missing rate, %.
+        #[arg(long)]
+        max_mr: f64,
+        /// Where the shifted weights go.
+        #[arg(long)]
+        out: PathBuf,
+    },
     /// Quantize float weights to the kernel's int8 blob.
     Quantize {
         /// Float weights (safetensors).
@@ -292,6 +307,12 @@ fn main() -> ExitCode {
             Ok(false) => return ExitCode::from(1),
             Err(e) => Err(e),
         },
+        Command::Margin {
+            weights,
+            calib,
+            max_mr,
+            out,
+        } => eomap_tools::margin::run(&weights, &calib, max_mr, &out),
         Command::Quantize {
             weights,
             calib,

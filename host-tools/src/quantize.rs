@@ -16,8 +16,8 @@
 //!   output is already 0 or `T` in `U5F3`, and each table entry takes the
 //!   lowest logit its code stands for, so rounding never makes int8 later
 //!   than float.
-//! - The head table is then lowered by the smallest offset (in 1/8 steps,
-//!   never on the saturated `T` entries) that keeps int8 later than float on
+//! - The head table is then lowered by the smallest offset (in 1/8 steps;
+//!   `T` entries stay `T`, and no entry above 0 goes below 1/8) that keeps int8 later than float on
 //!   at most `--max-later` % of calibration cells (default
 //!   [`DEFAULT_MAX_LATER_PERCENT`]; `--safe` is [`SAFE_LATER_PERCENT`]).
 //!   Why: int8 noise is symmetric, so without an offset int8 is later than
@@ -25,14 +25,14 @@
 //!   code. The cost, in aggressiveness and MR on the calibration set, is
 //!   reported.
 
-use crate::model::{input_tensor, FloatModel};
 use crate::metrics::{Metrics, Row};
+use crate::model::{input_tensor, FloatModel};
 use crate::shard::Shard;
 use anyhow::{bail, Context, Result};
 use candle_core::Device;
 use eomap::arch::{LayerKind, INPUT, LAYERS, LAYER_COUNT, NONE};
-use eomap::ops::head::HEAD_SCALE;
 use eomap::blob::{encode, LayerParams, RASTER_SCALE, RASTER_ZERO_POINT};
+use eomap::ops::head::HEAD_SCALE;
 use eomap::ops::{add::LEFT_SHIFT, attention, head::MAX_BITS};
 use eomap::quant::quantize_multiplier;
 use eomap::{Eom, Model, Raster, Weights, Workspace};
@@ -316,10 +316,14 @@ pub fn layer_params(model: &FloatModel, act: &[Option<QParams>], head_offset: u8
                             let bits = (8.0 * t).floor().min(MAX_BITS as f64);
                             // "Free for the whole horizon" stays free: the float model is
                             // exactly T there too, so int8 cannot be later.
+                            // And "soon" stays soon: an entry above 0 is not lowered to "occupied
+                            // now" (0), which would take its cells out of the unseen recall's P̂.
                             if bits >= MAX_BITS as f64 {
                                 MAX_BITS
+                            } else if bits >= 1.0 {
+                                (bits - head_offset as f64).max(1.0) as u8
                             } else {
-                                (bits - head_offset as f64).max(0.0) as u8
+                                0
                             }
                         })
                         .collect();

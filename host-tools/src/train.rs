@@ -251,6 +251,14 @@ fn loss_columns(epoch: usize, steps: usize, sums: &[f64; 5], counted: usize) -> 
     )
 }
 
+/// The curve's validation columns, each with its leading comma.
+fn val_columns(r: &Row) -> String {
+    format!(
+        ",{:.4},{:.2},{:.2},{:.2},{:.3}",
+        r.mr, r.ur_03, r.ur_05, r.ur_07, r.aggressiveness
+    )
+}
+
 fn checkpoint_path(out: &Path) -> PathBuf {
     out.with_extension("ckpt.safetensors")
 }
@@ -372,6 +380,8 @@ pub fn train(cfg: &TrainConfig) -> Result<Option<Row>> {
                 save_ckpt(&model, &adam, epoch, step + 1, &curve)?;
             }
             if cfg.max_steps.is_some_and(|n| total_steps >= n) {
+                // Trained past the last validation: the final row is measured below.
+                last_row = None;
                 bar.finish();
                 curve += &loss_columns(epoch + 1, total_steps, &sums, counted);
                 curve += ",,,,,\n";
@@ -395,10 +405,7 @@ pub fn train(cfg: &TrainConfig) -> Result<Option<Row>> {
                 row.aggressiveness,
                 start.elapsed().as_secs_f64()
             );
-            line += &format!(
-                ",{:.4},{:.2},{:.2},{:.2},{:.3}",
-                row.mr, row.ur_03, row.ur_05, row.ur_07, row.aggressiveness
-            );
+            line += &val_columns(&row);
             last_row = Some(row);
         } else {
             line += ",,,,,";
@@ -419,14 +426,21 @@ pub fn train(cfg: &TrainConfig) -> Result<Option<Row>> {
     );
     meta.insert("wall_seconds".into(), format!("{:.0}", start.elapsed().as_secs_f64()));
     model.save(&cfg.out, &meta)?;
+    let row = match (last_row, &val) {
+        (Some(r), _) => Some(r),
+        (None, Some(v)) => {
+            // Stopped by --max-steps inside an epoch: validate the final weights, on the curve too.
+            let r = evaluate_float(&model, v, &dev, 32)?.row();
+            if let Some(open_row) = curve.strip_suffix(",,,,,\n") {
+                curve = format!("{open_row}{}\n", val_columns(&r));
+            }
+            Some(r)
+        }
+        (None, None) => None,
+    };
     crate::io::write_bytes(&csv_path, curve.as_bytes())?;
     plot_curve(&curve, &png_path)?;
     let _ = std::fs::remove_file(&ckpt);
-    let row = match (last_row, &val) {
-        (Some(r), _) => Some(r),
-        (None, Some(v)) => Some(evaluate_float(&model, v, &dev, 32)?.row()),
-        (None, None) => None,
-    };
     let mut stderr = std::io::stderr();
     let seconds = start.elapsed().as_secs_f64();
     let trained = total_steps - (epoch0 * steps_per_epoch + step0);

@@ -78,7 +78,8 @@ fn loss_falls_and_weights_round_trip() {
 fn quantized_blob_is_accepted_and_tracks_the_float_layers() {
     let data = tiny_shard(2, 4);
     let model = FloatModel::new(&Device::Cpu, 5, true).unwrap();
-    let q = eomap_tools::quantize::quantize(&model, &data, 8, eomap_tools::quantize::DEFAULT_MAX_LATER_PERCENT).unwrap();
+    let q =
+        eomap_tools::quantize::quantize(&model, &data, 8, eomap_tools::quantize::DEFAULT_MAX_LATER_PERCENT).unwrap();
     eomap::Weights::parse(&q.blob).expect("the kernel takes the blob");
     assert_eq!(q.tried.len(), 3);
     let first = &q.layers[0];
@@ -107,7 +108,35 @@ fn bad_weights_and_empty_calibration_are_refused_by_name() {
     let empty = Shard::default();
     let err = format!(
         "{:#}",
-        eomap_tools::quantize::quantize(&model, &empty, 8, eomap_tools::quantize::DEFAULT_MAX_LATER_PERCENT).err().unwrap()
+        eomap_tools::quantize::quantize(&model, &empty, 8, eomap_tools::quantize::DEFAULT_MAX_LATER_PERCENT)
+            .err()
+            .unwrap()
+    );
+    assert!(err.contains("empty"), "{err}");
+}
+
+#[test]
+fn margin_meets_its_target_by_trading_aggressiveness() {
+    let data = tiny_shard(2, 4);
+    // A fresh model is late on many cells; ask for half its MR.
+    let model = FloatModel::new(&Device::Cpu, 5, true).unwrap();
+    let before = eomap_tools::train::evaluate_float(&model, &data, &Device::Cpu, 8)
+        .unwrap()
+        .row();
+    assert!(before.mr > 0.0, "{before:?}");
+    let target = before.mr / 2.0;
+    let m = eomap_tools::margin::calibrate(&model, &data, target).unwrap();
+    assert!(m.shift > 0.0 && m.after.mr <= target, "{m:?}");
+    assert!(m.after.aggressiveness > m.before.aggressiveness, "{m:?}");
+    // The model keeps the shift: evaluating again gives the calibrated row.
+    let again = eomap_tools::train::evaluate_float(&model, &data, &Device::Cpu, 8)
+        .unwrap()
+        .row();
+    assert_eq!(again.mr, m.after.mr);
+    // Nothing to calibrate on is an error, not a silent no-op.
+    let err = format!(
+        "{:#}",
+        eomap_tools::margin::calibrate(&model, &Shard::default(), 1.0).unwrap_err()
     );
     assert!(err.contains("empty"), "{err}");
 }
