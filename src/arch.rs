@@ -9,7 +9,7 @@
 //! The network is the paper's U-Net, scaled to a microcontroller budget:
 //!
 //! ```text
-//! raster 7@64 ─ enc1 (2 conv) ─────────────────────────────── skip1 8@64 ─┐
+//! raster 8@64 ─ enc1 (2 conv) ─────────────────────────────── skip1 8@64 ─┐
 //!                 └ pool ─ enc2 (2 conv) ───────────── skip2 16@32 ─┐      │
 //!                            └ pool ─ enc3 (2 conv) 32@16           │      │
 //!                                       dilated 2, 4, 8 (+ residual)│      │

@@ -27,10 +27,7 @@ fn bundled_blob_agrees_with_the_float_weights() {
         .arg(&float)
         .arg("--int8")
         .arg(&int8)
-        // MR and UR must agree to the bar (0.1 and 1 point); the share of cells where
-        // int8 is later than float is 12.4 % on the validation set, above the 0.5 % bar (open,
-        // see weights/MODEL.md), so it is held here to what the shipped blob does.
-        .args(["--max-later", "15"])
+        // The bar, the check's defaults: |dMR| <= 0.1, |dUR| <= 1, later on <= 0.5 %.
         .output()
         .unwrap();
     let text = String::from_utf8_lossy(&out.stdout);
