@@ -39,7 +39,7 @@
 //! let mut raster = Raster::new();
 //! raster.draw(&scene)?;
 //! let mut eom = Eom::free();
-//! model.predict(&raster, &mut workspace, &mut eom);
+//! model.predict(&raster, &mut workspace, &mut eom)?;
 //!
 //! // The planner asks whether a candidate trajectory meets anything.
 //! let straight: Vec<Pose> = (0..30).map(|k| Pose::new(k as f32, 0.0, 0.0)).collect();

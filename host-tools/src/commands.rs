@@ -513,10 +513,20 @@ pub fn quantize(weights: &Path, calib: &Path, out: &Path, max_later_percent: f64
         "activation ranges tried on {} calibration samples:",
         data.len().min(limit)
     );
-    println!("{:<12} {:>14} {:>16}", "method", "int8 later %", "mean |diff| st");
-    for (m, later, diff) in &q.tried {
-        let kept = if *m == q.method { "  <- kept" } else { "" };
-        println!("{:<12} {:>14.3} {:>16.4}{kept}", format!("{m:?}"), later, diff);
+    println!(
+        "{:<12} {:<16} {:>14} {:>16}",
+        "ranges", "bias correction", "int8 later %", "mean |diff| st"
+    );
+    for t in &q.tried {
+        let kept = if *t == q.kept { "  <- kept" } else { "" };
+        let corrected = if t.bias_corrected { "yes" } else { "no" };
+        println!(
+            "{:<12} {:<16} {:>14.3} {:>16.4}{kept}",
+            format!("{:?}", t.method),
+            corrected,
+            t.later,
+            t.mean_diff
+        );
     }
     let c = &q.offset_cost;
     println!(

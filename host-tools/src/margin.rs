@@ -9,13 +9,12 @@
 //! set must not be the set the result is reported on.
 
 use crate::metrics::Row;
-use crate::model::FloatModel;
+use crate::model::{read_metadata, FloatModel};
 use crate::shard;
 use crate::train::evaluate_float;
 use anyhow::{bail, Context, Result};
 use candle_core::Device;
 use eomap::arch::{LayerKind, LAYERS};
-use std::collections::HashMap;
 use std::path::Path;
 
 /// The largest head-bias shift tried, in logits.
@@ -97,9 +96,11 @@ pub fn run(weights: &Path, calib: &Path, max_mr: f64, out: &Path) -> Result<()> 
             r.mr, r.aggressiveness, r.ur_03, r.ur_05, r.ur_07
         );
     }
-    let mut meta = HashMap::new();
+    // The training record carries over, so the shipped file still says how it was trained.
+    let mut meta = read_metadata(weights)?;
     meta.insert("margin_from".into(), weights.display().to_string());
     meta.insert("margin_shift_logits".into(), format!("{:.4}", m.shift));
+    meta.insert("margin_max_mr_percent".into(), format!("{max_mr}"));
     meta.insert("margin_calibration".into(), data.source.clone());
     model.save(out, &meta)?;
     println!("wrote {}", out.display());

@@ -10,7 +10,9 @@
 //!   upsample keep their input's scale, and the two inputs of a concatenation
 //!   share one (union of their ranges).
 //! - Biases `int32` at `in_scale · w_scale`; requantization multipliers by
-//!   `quantize_multiplier`; the softmax's exponential table and the head's
+//!   `quantize_multiplier`; every range method is tried with and without
+//!   [`bias_correction`], and the combination that agrees best is kept; the
+//!   softmax's exponential table and the head's
 //!   `min(31 · sigmoid, T)` table are computed here and stored in the blob.
 //! - The head's logit range is clipped to [`HEAD_LOGIT_RANGE`], where the
 //!   output is already 0 or `T` in `U5F3`, and each table entry takes the
@@ -29,7 +31,7 @@ use crate::metrics::{Metrics, Row};
 use crate::model::{input_tensor, FloatModel};
 use crate::shard::Shard;
 use anyhow::{bail, Context, Result};
-use candle_core::Device;
+use candle_core::{Device, Tensor};
 use eomap::arch::{LayerKind, INPUT, LAYERS, LAYER_COUNT, NONE};
 use eomap::blob::{encode, LayerParams, RASTER_SCALE, RASTER_ZERO_POINT};
 use eomap::ops::head::HEAD_SCALE;
@@ -256,8 +258,18 @@ pub const SOFTMAX_STEP: f64 = 1.0 / 64.0;
 /// Entries of the softmax table (16 nats).
 pub const SOFTMAX_ENTRIES: usize = 1024;
 
-/// The blob's layer records for given activation parameters and head offset (1/8 steps).
-pub fn layer_params(model: &FloatModel, act: &[Option<QParams>], head_offset: u8) -> Result<Vec<LayerParams>> {
+/// Per layer, the per-output-channel amount (real units) taken off a convolution's bias by
+/// [bias correction](bias_correction); `None` for layers without one.
+pub type BiasCorrection = Vec<Option<Vec<f64>>>;
+
+/// The blob's layer records for given activation parameters, head offset (1/8 steps) and bias
+/// correction (empty: none).
+pub fn layer_params(
+    model: &FloatModel,
+    act: &[Option<QParams>],
+    head_offset: u8,
+    correction: &[Option<Vec<f64>>],
+) -> Result<Vec<LayerParams>> {
     let mut layers = Vec::new();
     for (i, l) in LAYERS.iter().enumerate() {
         let qin = input_params(l.inputs[0], act);
@@ -283,19 +295,15 @@ pub fn layer_params(model: &FloatModel, act: &[Option<QParams>], head_offset: u8
                     .with_context(|| format!("layer {} has no weights", l.name))?;
                 let w: Vec<f32> = w.as_tensor().flatten_all()?.to_vec1()?;
                 let b: Vec<f32> = b.as_tensor().to_vec1()?;
-                let per = w.len() / l.out_channels;
                 let out_q = act[i].context("conv without output parameters")?;
-                let (mut wq, mut bias, mut requant) = (Vec::new(), Vec::new(), Vec::new());
-                for c in 0..l.out_channels {
-                    let wc = &w[c * per..(c + 1) * per];
-                    let max = wc.iter().fold(0f32, |m, &x| m.max(x.abs())).max(1e-12);
-                    let ws = max as f64 / 127.0;
-                    wq.extend(
-                        wc.iter()
-                            .map(|&x| ((x as f64 / ws).round().clamp(-127.0, 127.0) as i8) as u8),
-                    );
+                let shift = correction.get(i).and_then(Option::as_ref);
+                let (codes, scales) = channel_weights(&w, l.out_channels);
+                let wq: Vec<u8> = codes.iter().map(|&c| c as u8).collect();
+                let (mut bias, mut requant) = (Vec::new(), Vec::new());
+                for (c, &ws) in scales.iter().enumerate() {
+                    let corrected = b[c] as f64 - shift.and_then(|v| v.get(c)).copied().unwrap_or(0.0);
                     bias.push(
-                        (b[c] as f64 / (qin.scale * ws))
+                        (corrected / (qin.scale * ws))
                             .round()
                             .clamp(i32::MIN as f64, i32::MAX as f64) as i32,
                     );
@@ -400,14 +408,123 @@ pub fn agreement(int8: &[Vec<u8>], float: &[Vec<u8>]) -> (f64, f64) {
     (100.0 * later as f64 / n.max(1) as f64, diff / n.max(1) as f64)
 }
 
+/// Samples the bias correction is measured on (at most).
+pub const BIAS_CORRECTION_SAMPLES: usize = 128;
+
+/// Per-output-channel symmetric int8 weights `[-127, 127]` of one layer, and each channel's scale.
+pub fn channel_weights(w: &[f32], out_channels: usize) -> (Vec<i8>, Vec<f64>) {
+    let per = w.len() / out_channels.max(1);
+    let (mut codes, mut scales) = (Vec::with_capacity(w.len()), Vec::with_capacity(out_channels));
+    for wc in w.chunks(per.max(1)) {
+        let max = wc.iter().fold(0f32, |m, &x| m.max(x.abs())).max(1e-12);
+        let ws = max as f64 / 127.0;
+        codes.extend(wc.iter().map(|&x| (x as f64 / ws).round().clamp(-127.0, 127.0) as i8));
+        scales.push(ws);
+    }
+    (codes, scales)
+}
+
+/// Bias correction (Nagel et al., "Data-Free Quantization Through Weight
+/// Equalization and Bias Correction", ICCV 2019, §4.2, with the expectation
+/// taken over calibration data instead of batch-norm statistics).
+///
+/// Rounding a channel's weights adds `conv(x, ε)` to its pre-activation,
+/// with `ε` the weights' rounding error; over inputs that are mostly
+/// positive (after a ReLU, or the raster) its mean is not zero. This takes
+/// that mean, per convolution and output channel, over the float model's own
+/// inputs to the layer on the calibration set, off the bias.
+///
+/// Why not measure `int8 − float` at the layer outputs instead: most raster
+/// cells are alike (empty road), so a channel's output rounding error is
+/// nearly the same constant on most cells and does not average out; taking
+/// it off the bias moves those cells across a rounding boundary (measured:
+/// corrections oscillating with a gain of about 3.7). The weight error alone
+/// is linear in the input and averages cleanly.
+pub fn bias_correction(model: &FloatModel, data: &Shard, n: usize) -> Result<BiasCorrection> {
+    let dev = Device::Cpu;
+    let n = n.min(data.len()).min(BIAS_CORRECTION_SAMPLES);
+    // The weights' rounding error, per layer with weights: ε = dequantized − float.
+    let mut errors: Vec<Option<Tensor>> = Vec::with_capacity(LAYER_COUNT);
+    for (i, l) in LAYERS.iter().enumerate() {
+        errors.push(match (&model.params[i], l.kind) {
+            (Some((w, _)), LayerKind::Conv | LayerKind::Head) => {
+                let t = w.as_tensor();
+                let v: Vec<f32> = t.flatten_all()?.to_vec1()?;
+                let (codes, scales) = channel_weights(&v, l.out_channels);
+                let per = v.len() / l.out_channels.max(1);
+                let eps: Vec<f32> = v
+                    .iter()
+                    .enumerate()
+                    .map(|(j, &x)| (codes[j] as f64 * scales[j / per.max(1)] - x as f64) as f32)
+                    .collect();
+                Some(Tensor::from_vec(eps, t.dims(), &dev)?)
+            }
+            _ => None,
+        });
+    }
+    let mut sums: Vec<Option<Vec<f64>>> = errors
+        .iter()
+        .zip(LAYERS.iter())
+        .map(|(e, l)| e.as_ref().map(|_| vec![0.0; l.out_channels]))
+        .collect();
+    for start in (0..n).step_by(8) {
+        let idx: Vec<usize> = (start..(start + 8).min(n)).collect();
+        let rasters: Vec<&[i8]> = idx.iter().map(|&i| data.input(i)).collect();
+        let input = input_tensor(&rasters, &dev)?;
+        let f = model.forward(&input, true)?;
+        let tensor = |slot: u8| -> Result<Tensor> {
+            match slot {
+                INPUT => Ok(input.clone()),
+                j => f.outputs[j as usize].clone().context("layer output dropped"),
+            }
+        };
+        for (i, l) in LAYERS.iter().enumerate() {
+            let (Some(eps), Some(sum)) = (&errors[i], &mut sums[i]) else {
+                continue;
+            };
+            let x = if l.inputs[1] == NONE {
+                tensor(l.inputs[0])?
+            } else {
+                Tensor::cat(&[&tensor(l.inputs[0])?, &tensor(l.inputs[1])?], 1)?
+            };
+            let shift: Vec<f32> = crate::model::conv2d_same(&x, eps, l.dilation.max(1))?
+                .mean_keepdim(3)?
+                .mean_keepdim(2)?
+                .sum_keepdim(0)?
+                .flatten_all()?
+                .to_vec1()?;
+            for (s, &v) in sum.iter_mut().zip(&shift) {
+                *s += v as f64;
+            }
+        }
+    }
+    Ok(sums
+        .into_iter()
+        .map(|s| s.map(|v| v.into_iter().map(|x| x / n.max(1) as f64).collect()))
+        .collect())
+}
+
+/// One way of calibrating, and how well its int8 model agrees with float.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Calibration {
+    /// How the activation ranges were chosen.
+    pub method: RangeMethod,
+    /// Whether [`bias_correction`] was applied.
+    pub bias_corrected: bool,
+    /// Share of calibration cells where int8 is later than float, %.
+    pub later: f64,
+    /// Mean |int8 − float|, steps.
+    pub mean_diff: f64,
+}
+
 /// What `quantize` produced.
 pub struct Quantized {
     /// The blob.
     pub blob: Vec<u8>,
-    /// The range method kept.
-    pub method: RangeMethod,
-    /// Per-method agreement on the calibration set: (method, % later, mean |diff|).
-    pub tried: Vec<(RangeMethod, f64, f64)>,
+    /// Every calibration tried, with its agreement on the calibration set (head offset 0).
+    pub tried: Vec<Calibration>,
+    /// The one kept: fewest cells where int8 is later than float, then the smallest mean difference.
+    pub kept: Calibration,
     /// Head offset in 1/8 steps.
     pub head_offset: u8,
     /// Calibration metrics of int8 without the offset and with it, and of float.
@@ -447,22 +564,32 @@ pub fn quantize(model: &FloatModel, data: &Shard, limit: usize, max_later_percen
     let n = data.len().min(limit);
     let obs = observe(model, data, n)?;
     let float = float_predictions(model, data, n)?;
+    let correction = bias_correction(model, data, n)?;
     let mut tried = Vec::new();
-    let mut best: Option<(f64, f64, RangeMethod, Vec<Option<QParams>>)> = None;
+    let mut best: Option<(f64, f64, Calibration, Vec<Option<QParams>>)> = None;
     for method in RangeMethod::ALL {
         let act = activation_params(&obs, method);
-        let blob = encode(&layer_params(model, &act, 0)?);
-        let int8 = int8_predictions(&blob, data, n)?;
-        let (later, diff) = agreement(&int8, &float);
-        tried.push((method, later, diff));
-        if best.as_ref().is_none_or(|b| (later, diff) < (b.0, b.1)) {
-            best = Some((later, diff, method, act));
+        for bias_corrected in [false, true] {
+            let shifts: &[Option<Vec<f64>>] = if bias_corrected { &correction } else { &[] };
+            let blob = encode(&layer_params(model, &act, 0, shifts)?);
+            let (later, diff) = agreement(&int8_predictions(&blob, data, n)?, &float);
+            let tried_here = Calibration {
+                method,
+                bias_corrected,
+                later,
+                mean_diff: diff,
+            };
+            tried.push(tried_here);
+            if best.as_ref().is_none_or(|b| (later, diff) < (b.0, b.1)) {
+                best = Some((later, diff, tried_here, act.clone()));
+            }
         }
     }
-    let (_, _, method, act) = best.context("no range method")?;
+    let (_, _, kept, act) = best.context("no range method")?;
+    let correction = if kept.bias_corrected { correction } else { Vec::new() };
     // Lateness falls as the offset grows: bisect for the smallest offset that meets the target.
     let predict_at = |offset: u8| -> Result<Vec<Vec<u8>>> {
-        int8_predictions(&encode(&layer_params(model, &act, offset)?), data, n)
+        int8_predictions(&encode(&layer_params(model, &act, offset, &correction)?), data, n)
     };
     let plain = predict_at(0)?;
     let (mut lo, mut hi) = (0u8, MAX_HEAD_OFFSET);
@@ -478,7 +605,7 @@ pub fn quantize(model: &FloatModel, data: &Shard, limit: usize, max_later_percen
         }
     }
     let head_offset = hi;
-    let blob = encode(&layer_params(model, &act, head_offset)?);
+    let blob = encode(&layer_params(model, &act, head_offset, &correction)?);
     let lowered = int8_predictions(&blob, data, n)?;
     let offset_cost = OffsetCost {
         later: (agreement(&plain, &float).0, agreement(&lowered, &float).0),
@@ -489,8 +616,8 @@ pub fn quantize(model: &FloatModel, data: &Shard, limit: usize, max_later_percen
     let layers = layer_report(model, &blob, &act, data, n.min(64))?;
     Ok(Quantized {
         blob,
-        method,
         tried,
+        kept,
         head_offset,
         offset_cost,
         layers,

@@ -81,7 +81,9 @@ fn quantized_blob_is_accepted_and_tracks_the_float_layers() {
     let q =
         eomap_tools::quantize::quantize(&model, &data, 8, eomap_tools::quantize::DEFAULT_MAX_LATER_PERCENT).unwrap();
     eomap::Weights::parse(&q.blob).expect("the kernel takes the blob");
-    assert_eq!(q.tried.len(), 3);
+    // Three range methods, each with and without bias correction; the kept one is among them.
+    assert_eq!(q.tried.len(), 6);
+    assert!(q.tried.contains(&q.kept));
     let first = &q.layers[0];
     assert_eq!(first.name, "enc1a");
     assert!(first.sqnr_db.unwrap() > 25.0, "{:?}", first.sqnr_db);
@@ -139,4 +141,62 @@ fn margin_meets_its_target_by_trading_aggressiveness() {
         eomap_tools::margin::calibrate(&model, &Shard::default(), 1.0).unwrap_err()
     );
     assert!(err.contains("empty"), "{err}");
+}
+
+#[test]
+fn bias_correction_cancels_the_mean_weight_rounding_error() {
+    use eomap_tools::model::{conv2d_same, input_tensor};
+    use eomap_tools::quantize::{bias_correction, channel_weights};
+    let data = tiny_shard(2, 3);
+    let model = FloatModel::new(&Device::Cpu, 11, true).unwrap();
+    let correction = bias_correction(&model, &data, 64).unwrap();
+    // The first convolution reads the raster, which int8 represents exactly: its output
+    // differs from float only by the weights' rounding, so the correction must cancel
+    // the per-channel mean of that difference over the calibration inputs.
+    let layer = &eomap::arch::LAYERS[0];
+    let (w, _) = model.params[0].as_ref().unwrap();
+    let float_w: Vec<f32> = w.as_tensor().flatten_all().unwrap().to_vec1().unwrap();
+    let (codes, scales) = channel_weights(&float_w, layer.out_channels);
+    let per = float_w.len() / layer.out_channels;
+    let dequantized: Vec<f32> = codes
+        .iter()
+        .enumerate()
+        .map(|(j, &c)| (c as f64 * scales[j / per]) as f32)
+        .collect();
+    let dequantized = candle_core::Tensor::from_vec(dequantized, w.as_tensor().dims(), &Device::Cpu).unwrap();
+    let rasters: Vec<&[i8]> = (0..data.len()).map(|i| data.input(i)).collect();
+    let x = input_tensor(&rasters, &Device::Cpu).unwrap();
+    let mean_error: Vec<f32> = (conv2d_same(&x, &dequantized, 1).unwrap() - conv2d_same(&x, w.as_tensor(), 1).unwrap())
+        .unwrap()
+        .mean_keepdim(3)
+        .unwrap()
+        .mean_keepdim(2)
+        .unwrap()
+        .mean_keepdim(0)
+        .unwrap()
+        .flatten_all()
+        .unwrap()
+        .to_vec1()
+        .unwrap();
+    let shifts = correction[0].as_ref().expect("a convolution has a correction");
+    assert_eq!(shifts.len(), layer.out_channels);
+    let largest = mean_error.iter().fold(0f32, |m, e| m.max(e.abs()));
+    assert!(
+        largest > 1e-5,
+        "rounding leaves a mean error to correct: {mean_error:?}"
+    );
+    for (c, (&e, &s)) in mean_error.iter().zip(shifts).enumerate() {
+        // Taking the shift off the bias leaves no mean error.
+        assert!(
+            (e as f64 - s).abs() < 1e-3 * largest as f64 + 1e-7,
+            "channel {c}: error {e}, shift {s}"
+        );
+    }
+    // Layers without weights get none.
+    for (l, c) in eomap::arch::LAYERS.iter().zip(&correction) {
+        assert_eq!(
+            c.is_some(),
+            l.kind == eomap::arch::LayerKind::Conv || l.kind == eomap::arch::LayerKind::Head
+        );
+    }
 }

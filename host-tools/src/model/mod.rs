@@ -251,6 +251,14 @@ pub fn conv2d_same(x: &Tensor, w: &Tensor, dilation: usize) -> Result<Tensor> {
     Ok(weights.matmul(&cols)?.reshape((b, cout, h, wd))?)
 }
 
+/// The metadata of a safetensors file (what `train` or `margin` recorded), empty if it has none.
+pub fn read_metadata(path: &Path) -> Result<HashMap<String, String>> {
+    let bytes = std::fs::read(path).with_context(|| format!("cannot read weights {}", path.display()))?;
+    let (_, header) = safetensors::SafeTensors::read_metadata(&bytes)
+        .with_context(|| format!("{}: not a safetensors file", path.display()))?;
+    Ok(header.metadata().clone().unwrap_or_default())
+}
+
 /// Writes named tensors as safetensors, atomically.
 pub fn save_tensors(path: &Path, tensors: &[(String, Tensor)], metadata: &HashMap<String, String>) -> Result<()> {
     let data: Vec<(String, Vec<u8>, Vec<usize>)> = tensors
