@@ -92,6 +92,9 @@ enum Command {
         /// Learning-rate schedule over the run (its length: --max-steps, or all epochs).
         #[arg(long, value_enum, default_value_t)]
         schedule: eomap_tools::train::Schedule,
+        /// Steps between checkpoints (and rows of the training curve); every epoch ends with one too.
+        #[arg(long, default_value_t = 200, value_parser = clap::value_parser!(u64).range(1..))]
+        checkpoint_every: u64,
     },
     /// Print the metrics table: physics baselines and models on a data set.
     Eval {
@@ -254,6 +257,7 @@ fn main() -> ExitCode {
             max_samples,
             max_steps,
             schedule,
+            checkpoint_every,
         } => {
             let cfg = eomap_tools::train::TrainConfig {
                 data,
@@ -265,7 +269,7 @@ fn main() -> ExitCode {
                 lr,
                 ablate,
                 max_samples,
-                checkpoint_every: 200,
+                checkpoint_every: checkpoint_every as usize,
                 max_steps,
                 schedule,
             };

@@ -241,10 +241,13 @@ pub fn evaluate_float(model: &FloatModel, data: &Shard, dev: &Device, batch: usi
 }
 
 /// The curve's first columns: epoch (1-based, in progress for a partial row),
-/// steps so far, and the mean loss and terms over the epoch's steps.
+/// steps so far, and the mean loss and terms over the `counted` steps since
+/// the previous row (empty when there were none).
 fn loss_columns(epoch: usize, steps: usize, sums: &[f64; 5], counted: usize) -> String {
-    let c = counted.max(1) as f64;
-    let m = sums.map(|v| v / c);
+    if counted == 0 {
+        return format!("{epoch},{steps},,,,,");
+    }
+    let m = sums.map(|v| v / counted as f64);
     format!(
         "{epoch},{steps},{:.5},{:.5},{:.6},{:.5},{:.7}",
         m[0], m[1], m[2], m[3], m[4]
@@ -285,6 +288,7 @@ pub fn train(cfg: &TrainConfig) -> Result<Option<Row>> {
     let mut adam = Adam::new(model.named_vars(), cfg.lr)?;
     let steps_per_epoch = data.len().div_ceil(cfg.batch);
     let (mut epoch0, mut step0) = (0usize, 0usize);
+    let mut resumed_curve = None;
 
     let ckpt = checkpoint_path(&cfg.out);
     if ckpt.exists() {
@@ -302,17 +306,16 @@ pub fn train(cfg: &TrainConfig) -> Result<Option<Row>> {
             var.set(tensors.get(&name).with_context(|| format!("checkpoint lacks {name}"))?)?;
         }
         adam.restore(&tensors, num("adam_t")?)?;
+        resumed_curve = meta.get("curve").cloned();
         epoch0 = num("epoch")? as usize;
         step0 = num("step_in_epoch")? as usize;
         eprintln!("resuming {} at epoch {epoch0}, step {step0}", ckpt.display());
     }
 
     let (csv_path, png_path) = curve_paths(&cfg.out);
-    let mut curve = if epoch0 > 0 || step0 > 0 {
-        std::fs::read_to_string(&csv_path).unwrap_or_default()
-    } else {
-        String::new()
-    };
+    // A resumed run takes its curve from the checkpoint, written in the same atomic file as
+    // the weights, so an interruption can neither lose nor repeat a row.
+    let mut curve = resumed_curve.unwrap_or_default();
     if curve.is_empty() {
         curve
             .push_str("epoch,step,loss,l_rec,l_h,l_s,l_u,val_mr,val_ur_0.3,val_ur_0.5,val_ur_0.7,val_aggressiveness\n");
@@ -334,6 +337,7 @@ pub fn train(cfg: &TrainConfig) -> Result<Option<Row>> {
         meta.insert("epoch".into(), epoch.to_string());
         meta.insert("step_in_epoch".into(), step.to_string());
         meta.insert("adam_t".into(), adam.t.to_string());
+        meta.insert("curve".into(), curve.to_string());
         save_tensors(&ckpt, &tensors, &meta)?;
         crate::io::write_bytes(&csv_path, curve.as_bytes())
     };
@@ -347,6 +351,8 @@ pub fn train(cfg: &TrainConfig) -> Result<Option<Row>> {
         bar.set_position(step0 as u64);
         let mut sums = [0f64; 5];
         let mut counted = 0usize;
+        // The curve's rows: one per checkpoint, the mean over the steps since the last row.
+        let (mut window, mut window_steps) = ([0f64; 5], 0usize);
         for (step, idx) in order.chunks(cfg.batch).enumerate().skip(step0) {
             let (x, e, m) = batch_targets(&data, idx, &dev)?;
             adam.lr = cfg.schedule.rate(cfg.lr, total_steps, planned_steps);
@@ -357,11 +363,19 @@ pub fn train(cfg: &TrainConfig) -> Result<Option<Row>> {
             if !total.is_finite() {
                 bail!("the loss diverged at epoch {epoch}, step {step}");
             }
-            sums[0] += total;
-            for k in 0..4 {
-                sums[k + 1] += l.terms[k] as f64;
+            let terms = [
+                total,
+                l.terms[0] as f64,
+                l.terms[1] as f64,
+                l.terms[2] as f64,
+                l.terms[3] as f64,
+            ];
+            for k in 0..5 {
+                sums[k] += terms[k];
+                window[k] += terms[k];
             }
             counted += 1;
+            window_steps += 1;
             total_steps += 1;
             bar.inc(1);
             if step % 10 == 0 {
@@ -376,22 +390,25 @@ pub fn train(cfg: &TrainConfig) -> Result<Option<Row>> {
                     sums[4] / c
                 ));
             }
-            if (step + 1) % cfg.checkpoint_every == 0 {
-                save_ckpt(&model, &adam, epoch, step + 1, &curve)?;
-            }
             if cfg.max_steps.is_some_and(|n| total_steps >= n) {
                 // Trained past the last validation: the final row is measured below.
                 last_row = None;
                 bar.finish();
-                curve += &loss_columns(epoch + 1, total_steps, &sums, counted);
+                curve += &loss_columns(epoch + 1, total_steps, &window, window_steps);
                 curve += ",,,,,\n";
                 break 'epochs;
+            }
+            if (step + 1) % cfg.checkpoint_every == 0 && step + 1 < steps_per_epoch {
+                curve += &loss_columns(epoch + 1, total_steps, &window, window_steps);
+                curve += ",,,,,\n";
+                (window, window_steps) = ([0f64; 5], 0);
+                save_ckpt(&model, &adam, epoch, step + 1, &curve)?;
             }
         }
         bar.finish();
         step0 = 0;
         let c = counted.max(1) as f64;
-        let mut line = loss_columns(epoch + 1, total_steps, &sums, counted);
+        let mut line = loss_columns(epoch + 1, total_steps, &window, window_steps);
         if let Some(val) = &val {
             let row = evaluate_float(&model, val, &dev, 32)?.row();
             eprintln!(

@@ -1,0 +1,118 @@
+//! `eomap train` end to end: killed at a random point after its first
+//! checkpoint and run again, it ends with exactly the weights of a run that
+//! was never interrupted, and its curve has a row per checkpoint.
+
+use assert_cmd::cargo::CommandCargoExt;
+use std::collections::HashMap;
+use std::path::Path;
+use std::process::{Command, Stdio};
+use std::time::{Duration, Instant};
+
+fn train_args(data: &Path, out: &Path) -> Vec<String> {
+    [
+        "train",
+        "--data",
+        data.to_str().unwrap(),
+        "--val",
+        data.to_str().unwrap(),
+        "--out",
+        out.to_str().unwrap(),
+        "--epochs",
+        "3",
+        "--batch",
+        "2",
+        "--max-samples",
+        "10",
+        "--checkpoint-every",
+        "2",
+        "--lr",
+        "1e-3",
+        "--schedule",
+        "cosine",
+    ]
+    .map(String::from)
+    .to_vec()
+}
+
+/// Runs `eomap train` to the end; returns what it said on stderr.
+fn run_to_end(data: &Path, out: &Path) -> String {
+    let o = Command::cargo_bin("eomap")
+        .unwrap()
+        .args(train_args(data, out))
+        .output()
+        .unwrap();
+    let said = String::from_utf8_lossy(&o.stderr).into_owned();
+    assert!(o.status.success(), "{said}");
+    said
+}
+
+fn tensors(path: &Path) -> HashMap<String, Vec<u8>> {
+    let bytes = std::fs::read(path).unwrap();
+    let st = safetensors::SafeTensors::deserialize(&bytes).unwrap();
+    st.tensors()
+        .into_iter()
+        .map(|(name, view)| (name, view.data().to_vec()))
+        .collect()
+}
+
+#[test]
+fn an_interrupted_run_resumes_to_the_same_weights() {
+    let dir = tempfile::tempdir().unwrap();
+    let data = dir.path().join("data");
+    let sim = Command::cargo_bin("eomap")
+        .unwrap()
+        .args(["simulate", "--scenes", "2", "--seed", "5", "--out"])
+        .arg(&data)
+        .output()
+        .unwrap();
+    assert!(sim.status.success());
+
+    let straight = dir.path().join("straight.safetensors");
+    run_to_end(&data, &straight);
+
+    // The same run, killed once its first checkpoint is on disk, then started again.
+    let resumed = dir.path().join("resumed.safetensors");
+    let ckpt = resumed.with_extension("ckpt.safetensors");
+    let mut child = Command::cargo_bin("eomap")
+        .unwrap()
+        .args(train_args(&data, &resumed))
+        .stdout(Stdio::null())
+        .stderr(Stdio::null())
+        .spawn()
+        .unwrap();
+    let start = Instant::now();
+    while !ckpt.exists() && start.elapsed() < Duration::from_secs(120) {
+        if child.try_wait().unwrap().is_some() {
+            break;
+        }
+        std::thread::sleep(Duration::from_millis(5));
+    }
+    let finished_alone = child.try_wait().unwrap().is_some();
+    child.kill().ok();
+    child.wait().unwrap();
+    assert!(!finished_alone, "the run ended before it could be interrupted");
+    assert!(ckpt.exists(), "no checkpoint was written");
+    assert!(!resumed.exists(), "weights were written before the run ended");
+    let said = run_to_end(&data, &resumed);
+    assert!(said.contains("resuming"), "the second run started afresh: {said}");
+    assert!(!ckpt.exists(), "the checkpoint outlived the finished run");
+    assert_eq!(tensors(&straight), tensors(&resumed), "resumed weights differ");
+
+    // 5 steps per epoch, a row at steps 2 and 4 of each epoch and one at its end
+    // with the validation columns: 9 rows, the same whether interrupted or not.
+    let curve = std::fs::read_to_string(resumed.with_extension("curve.csv")).unwrap();
+    assert_eq!(
+        curve,
+        std::fs::read_to_string(straight.with_extension("curve.csv")).unwrap()
+    );
+    let rows: Vec<Vec<&str>> = curve.lines().skip(1).map(|l| l.split(',').collect()).collect();
+    let steps: Vec<&str> = rows.iter().map(|r| r[1]).collect();
+    assert_eq!(steps, ["2", "4", "5", "7", "9", "10", "12", "14", "15"]);
+    for r in &rows {
+        assert_eq!(r.len(), 12, "{r:?}");
+        assert!(r[2].parse::<f64>().unwrap().is_finite(), "{r:?}");
+        let validated = r[1].parse::<u32>().unwrap() % 5 == 0;
+        assert_eq!(!r[7].is_empty(), validated, "validation only at epoch ends: {r:?}");
+    }
+    assert!(resumed.with_extension("curve.png").exists());
+}
