@@ -471,7 +471,7 @@ pub fn train(cfg: &TrainConfig) -> Result<Option<Row>> {
 }
 
 /// Draws the loss (left) and validation MR (right) per logged row.
-fn plot_curve(csv: &str, path: &Path) -> Result<()> {
+pub fn plot_curve(csv: &str, path: &Path) -> Result<()> {
     use crate::render::Image;
     let rows: Vec<Vec<f64>> = csv
         .lines()
