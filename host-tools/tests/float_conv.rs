@@ -87,30 +87,21 @@ fn im2col_gradient_equals_candle_autograd() {
             .apply_op1(eomap_tools::model::Im2Col { kernel: k, dilation: d })
             .unwrap();
         let reference = im2col_by_candle_ops(x.as_tensor(), k, d);
-        let forward_error: f32 = (&ours - &reference)
-            .unwrap()
-            .abs()
-            .unwrap()
-            .max_all()
-            .unwrap()
-            .to_scalar()
-            .unwrap();
+        let forward_error = max_abs_difference(&ours, &reference);
         assert_eq!(forward_error, 0.0, "forward c={c} n={n} k={k} d={d}");
         let grad_of = |cols: &Tensor| {
             let grads = (cols * &g).unwrap().sum_all().unwrap().backward().unwrap();
             grads.get(x.as_tensor()).unwrap().clone()
         };
-        let backward_error: f32 = (grad_of(&ours) - grad_of(&reference))
-            .unwrap()
-            .abs()
-            .unwrap()
-            .max_all()
-            .unwrap()
-            .to_scalar()
-            .unwrap();
+        let backward_error = max_abs_difference(&grad_of(&ours), &grad_of(&reference));
         assert!(
             backward_error < 1e-5,
             "backward c={c} n={n} k={k} d={d}: {backward_error}"
         );
     }
+}
+
+/// `max |a − b|` over all elements.
+fn max_abs_difference(a: &Tensor, b: &Tensor) -> f32 {
+    (a - b).unwrap().abs().unwrap().max_all().unwrap().to_scalar().unwrap()
 }
