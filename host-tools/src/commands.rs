@@ -206,11 +206,7 @@ pub struct FloatMethod(crate::model::FloatModel);
 impl FloatMethod {
     /// Loads weights, refusing missing or misshapen tensors.
     pub fn load(path: &Path) -> Result<Self> {
-        Ok(Self(crate::model::FloatModel::load(
-            path,
-            &candle_core::Device::Cpu,
-            true,
-        )?))
+        Ok(Self(crate::model::FloatModel::load(path, &candle_core::Device::Cpu)?))
     }
 }
 
@@ -499,7 +495,13 @@ pub fn render(data_dir: &Path, out: &Path, limit: usize, dump: Option<&Path>) ->
 
 /// `eomap quantize`.
 pub fn quantize(weights: &Path, calib: &Path, out: &Path, max_later_percent: f64, limit: usize) -> Result<()> {
-    let model = crate::model::FloatModel::load(weights, &candle_core::Device::Cpu, true)?;
+    let model = crate::model::FloatModel::load(weights, &candle_core::Device::Cpu)?;
+    if !model.attention || !model.prior {
+        bail!(
+            "{} was trained with a part ablated (--ablate): the int8 kernel runs the whole network",
+            weights.display()
+        );
+    }
     let data = shard::read_dir(calib)?;
     if data.is_empty() {
         bail!("the calibration set {} is empty", calib.display());

@@ -77,7 +77,7 @@ pub fn run(weights: &Path, calib: &Path, max_mr: f64, out: &Path) -> Result<()> 
     if !(0.0..=100.0).contains(&max_mr) {
         bail!("--max-mr must be a share in 0..=100 %, not {max_mr}");
     }
-    let model = FloatModel::load(weights, &Device::Cpu, true)?;
+    let model = FloatModel::load(weights, &Device::Cpu)?;
     let data = shard::read_dir(calib)?;
     let m = calibrate(&model, &data, max_mr).with_context(|| format!("calibrating on {}", calib.display()))?;
     println!(

@@ -54,7 +54,7 @@ fn loss_falls_and_weights_round_trip() {
     let dir = tempfile::tempdir().unwrap();
     let path = dir.path().join("w.safetensors");
     model.save(&path, &HashMap::new()).unwrap();
-    let loaded = FloatModel::load(&path, &Device::Cpu, true).unwrap();
+    let loaded = FloatModel::load(&path, &Device::Cpu).unwrap();
     let a: Vec<f32> = model
         .forward(&x, false)
         .unwrap()
@@ -72,6 +72,21 @@ fn loss_falls_and_weights_round_trip() {
         .to_vec1()
         .unwrap();
     assert_eq!(a, b);
+
+    // Weights trained with a part ablated load as they were trained, and the quantizer
+    // refuses them: the kernel runs the whole network.
+    for (ablated, attention, prior) in [("attention", false, true), ("prior", true, false)] {
+        let path = dir.path().join(format!("{ablated}.safetensors"));
+        model
+            .save(&path, &HashMap::from([("ablate".to_string(), ablated.to_string())]))
+            .unwrap();
+        let loaded = FloatModel::load(&path, &Device::Cpu).unwrap();
+        assert_eq!((loaded.attention, loaded.prior), (attention, prior), "{ablated}");
+        let out = dir.path().join("never.bin");
+        let err = eomap_tools::commands::quantize(&path, dir.path(), &out, 0.25, 8).unwrap_err();
+        assert!(format!("{err:#}").contains("ablate"), "{err:#}");
+        assert!(!out.exists());
+    }
 }
 
 #[test]
@@ -104,7 +119,7 @@ fn bad_weights_and_empty_calibration_are_refused_by_name() {
         t.tensors().into_iter().filter(|(n, _)| n != "dec2a.weight").collect();
     let partial = dir.path().join("partial.safetensors");
     std::fs::write(&partial, safetensors::serialize(kept, None).unwrap()).unwrap();
-    let err = format!("{:#}", FloatModel::load(&partial, &Device::Cpu, true).err().unwrap());
+    let err = format!("{:#}", FloatModel::load(&partial, &Device::Cpu).err().unwrap());
     assert!(err.contains("dec2a.weight") && err.contains("missing"), "{err}");
 
     let empty = Shard::default();

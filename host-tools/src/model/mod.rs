@@ -103,8 +103,11 @@ impl FloatModel {
         save_tensors(path, &tensors, metadata)
     }
 
-    /// Loads weights, checking every tensor's presence and shape against the spec.
-    pub fn load(path: &Path, dev: &Device, attention: bool) -> Result<Self> {
+    /// Loads weights, checking every tensor's presence and shape against the spec. Weights
+    /// trained with `--ablate attention` or `--ablate prior` (as their metadata says) load
+    /// as they were trained: without the attention unit, or with the prior channel zeroed.
+    pub fn load(path: &Path, dev: &Device) -> Result<Self> {
+        let ablated = read_metadata(path)?.get("ablate").cloned().unwrap_or_default();
         let tensors = candle_core::safetensors::load(path, dev)
             .with_context(|| format!("cannot read weights {}", path.display()))?;
         let mut params = Vec::new();
@@ -135,8 +138,8 @@ impl FloatModel {
         }
         Ok(Self {
             params,
-            attention,
-            prior: true,
+            attention: ablated != "attention",
+            prior: ablated != "prior",
         })
     }
 
