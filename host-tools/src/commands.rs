@@ -496,12 +496,7 @@ pub fn render(data_dir: &Path, out: &Path, limit: usize, dump: Option<&Path>) ->
 /// `eomap quantize`.
 pub fn quantize(weights: &Path, calib: &Path, out: &Path, max_later_percent: f64, limit: usize) -> Result<()> {
     let model = crate::model::FloatModel::load(weights, &candle_core::Device::Cpu)?;
-    if !model.attention || !model.prior {
-        bail!(
-            "{} was trained with a part ablated (--ablate): the int8 kernel runs the whole network",
-            weights.display()
-        );
-    }
+    crate::quantize::ensure_whole_network(&model).with_context(|| format!("quantizing {}", weights.display()))?;
     let data = shard::read_dir(calib)?;
     if data.is_empty() {
         bail!("the calibration set {} is empty", calib.display());

@@ -424,6 +424,17 @@ pub fn channel_weights(w: &[f32], out_channels: usize) -> (Vec<i8>, Vec<f64>) {
     (codes, scales)
 }
 
+/// The weights as int8 represents them: [`channel_weights`] turned back into real values.
+pub fn dequantized_channel_weights(w: &[f32], out_channels: usize) -> Vec<f32> {
+    let (codes, scales) = channel_weights(w, out_channels);
+    let per = (w.len() / out_channels.max(1)).max(1);
+    codes
+        .iter()
+        .enumerate()
+        .map(|(j, &c)| (c as f64 * scales[j / per]) as f32)
+        .collect()
+}
+
 /// Bias correction (Nagel et al., "Data-Free Quantization Through Weight
 /// Equalization and Bias Correction", ICCV 2019, §4.2, with the expectation
 /// taken over calibration data instead of batch-norm statistics).
@@ -450,14 +461,8 @@ pub fn bias_correction(model: &FloatModel, data: &Shard, n: usize) -> Result<Bia
             (Some((w, _)), LayerKind::Conv | LayerKind::Head) => {
                 let t = w.as_tensor();
                 let v: Vec<f32> = t.flatten_all()?.to_vec1()?;
-                let (codes, scales) = channel_weights(&v, l.out_channels);
-                let per = v.len() / l.out_channels.max(1);
-                let eps: Vec<f32> = v
-                    .iter()
-                    .enumerate()
-                    .map(|(j, &x)| (codes[j] as f64 * scales[j / per.max(1)] - x as f64) as f32)
-                    .collect();
-                Some(Tensor::from_vec(eps, t.dims(), &dev)?)
+                let dequantized = Tensor::from_vec(dequantized_channel_weights(&v, l.out_channels), t.dims(), &dev)?;
+                Some((dequantized - t)?)
             }
             _ => None,
         });
@@ -554,10 +559,19 @@ fn calibration_row(bits: &[Vec<u8>], data: &Shard) -> Row {
     m.row()
 }
 
+/// Refuses weights trained with a part ablated: the int8 kernel runs the whole network.
+pub fn ensure_whole_network(model: &FloatModel) -> Result<()> {
+    if !model.attention || !model.prior {
+        bail!("the weights were trained with a part ablated (--ablate): the int8 kernel runs the whole network");
+    }
+    Ok(())
+}
+
 /// Quantizes `model` with calibration `data` (at most `limit` samples), the
 /// head offset chosen so that int8 is later than float on at most
 /// `max_later_percent` % of calibration cells.
 pub fn quantize(model: &FloatModel, data: &Shard, limit: usize, max_later_percent: f64) -> Result<Quantized> {
+    ensure_whole_network(model)?;
     if data.is_empty() {
         bail!("the calibration set is empty");
     }
@@ -566,7 +580,7 @@ pub fn quantize(model: &FloatModel, data: &Shard, limit: usize, max_later_percen
     let float = float_predictions(model, data, n)?;
     let correction = bias_correction(model, data, n)?;
     let mut tried = Vec::new();
-    let mut best: Option<(f64, f64, Calibration, Vec<Option<QParams>>)> = None;
+    let mut best: Option<(Calibration, Vec<Option<QParams>>)> = None;
     for method in RangeMethod::ALL {
         let act = activation_params(&obs, method);
         for bias_corrected in [false, true] {
@@ -580,12 +594,15 @@ pub fn quantize(model: &FloatModel, data: &Shard, limit: usize, max_later_percen
                 mean_diff: diff,
             };
             tried.push(tried_here);
-            if best.as_ref().is_none_or(|b| (later, diff) < (b.0, b.1)) {
-                best = Some((later, diff, tried_here, act.clone()));
+            if best
+                .as_ref()
+                .is_none_or(|(b, _)| (later, diff) < (b.later, b.mean_diff))
+            {
+                best = Some((tried_here, act.clone()));
             }
         }
     }
-    let (_, _, kept, act) = best.context("no range method")?;
+    let (kept, act) = best.context("no range method")?;
     let correction = if kept.bias_corrected { correction } else { Vec::new() };
     // Lateness falls as the offset grows: bisect for the smallest offset that meets the target.
     let predict_at = |offset: u8| -> Result<Vec<Vec<u8>>> {

@@ -292,11 +292,8 @@ pub fn train(cfg: &TrainConfig) -> Result<Option<Row>> {
 
     let ckpt = checkpoint_path(&cfg.out);
     if ckpt.exists() {
-        let tensors = candle_core::safetensors::load(&ckpt, &dev)
+        let (tensors, meta) = crate::model::read_safetensors(&ckpt, &dev)
             .with_context(|| format!("cannot read checkpoint {}", ckpt.display()))?;
-        let bytes = std::fs::read(&ckpt)?;
-        let (_, meta) = safetensors::SafeTensors::read_metadata(&bytes)?;
-        let meta = meta.metadata().clone().unwrap_or_default();
         let num = |k: &str| -> Result<u64> {
             meta.get(k)
                 .and_then(|v| v.parse().ok())

@@ -4,6 +4,8 @@
 use assert_cmd::Command;
 use std::path::PathBuf;
 
+mod common;
+
 #[test]
 fn bundled_blob_agrees_with_the_float_weights() {
     let weights = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../weights");
@@ -12,13 +14,7 @@ fn bundled_blob_agrees_with_the_float_weights() {
     assert_eq!(std::fs::read(&int8).unwrap(), eomap::BUNDLED_BLOB);
     let dir = tempfile::tempdir().unwrap();
     let data = dir.path().join("d");
-    let sim = Command::cargo_bin("eomap")
-        .unwrap()
-        .args(["simulate", "--scenes", "6", "--seed", "31337", "--out"])
-        .arg(&data)
-        .output()
-        .unwrap();
-    assert!(sim.status.success());
+    common::simulate(&data, 31337, 6);
     let out = Command::cargo_bin("eomap")
         .unwrap()
         .args(["check", "--data"])

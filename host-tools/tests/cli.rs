@@ -1,29 +1,14 @@
 //! The `eomap` command end to end on small data.
 
 use assert_cmd::Command;
+use common::simulate;
 use eomap_tools::metrics::Metrics;
 use eomap_tools::shard::{read_dir, Shard};
-use std::path::Path;
+
+mod common;
 
 fn eomap() -> Command {
     Command::cargo_bin("eomap").unwrap()
-}
-
-fn simulate(out: &Path, seed: u64, scenes: u64) -> String {
-    let o = eomap()
-        .args([
-            "simulate",
-            "--scenes",
-            &scenes.to_string(),
-            "--seed",
-            &seed.to_string(),
-            "--out",
-        ])
-        .arg(out)
-        .output()
-        .unwrap();
-    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
-    String::from_utf8(o.stdout).unwrap()
 }
 
 #[test]

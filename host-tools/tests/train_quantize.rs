@@ -161,7 +161,7 @@ fn margin_meets_its_target_by_trading_aggressiveness() {
 #[test]
 fn bias_correction_cancels_the_mean_weight_rounding_error() {
     use eomap_tools::model::{conv2d_same, input_tensor};
-    use eomap_tools::quantize::{bias_correction, channel_weights};
+    use eomap_tools::quantize::{bias_correction, dequantized_channel_weights};
     let data = tiny_shard(2, 3);
     let model = FloatModel::new(&Device::Cpu, 11, true).unwrap();
     let correction = bias_correction(&model, &data, 64).unwrap();
@@ -171,13 +171,7 @@ fn bias_correction_cancels_the_mean_weight_rounding_error() {
     let layer = &eomap::arch::LAYERS[0];
     let (w, _) = model.params[0].as_ref().unwrap();
     let float_w: Vec<f32> = w.as_tensor().flatten_all().unwrap().to_vec1().unwrap();
-    let (codes, scales) = channel_weights(&float_w, layer.out_channels);
-    let per = float_w.len() / layer.out_channels;
-    let dequantized: Vec<f32> = codes
-        .iter()
-        .enumerate()
-        .map(|(j, &c)| (c as f64 * scales[j / per]) as f32)
-        .collect();
+    let dequantized = dequantized_channel_weights(&float_w, layer.out_channels);
     let dequantized = candle_core::Tensor::from_vec(dequantized, w.as_tensor().dims(), &Device::Cpu).unwrap();
     let rasters: Vec<&[i8]> = (0..data.len()).map(|i| data.input(i)).collect();
     let x = input_tensor(&rasters, &Device::Cpu).unwrap();

@@ -8,6 +8,8 @@ use std::path::Path;
 use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
+mod common;
+
 fn train_args(data: &Path, out: &Path) -> Vec<String> {
     [
         "train",
@@ -59,13 +61,7 @@ fn tensors(path: &Path) -> HashMap<String, Vec<u8>> {
 fn an_interrupted_run_resumes_to_the_same_weights() {
     let dir = tempfile::tempdir().unwrap();
     let data = dir.path().join("data");
-    let sim = Command::cargo_bin("eomap")
-        .unwrap()
-        .args(["simulate", "--scenes", "2", "--seed", "5", "--out"])
-        .arg(&data)
-        .output()
-        .unwrap();
-    assert!(sim.status.success());
+    common::simulate(&data, 5, 2);
 
     let straight = dir.path().join("straight.safetensors");
     run_to_end(&data, &straight);

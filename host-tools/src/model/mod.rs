@@ -107,9 +107,8 @@ impl FloatModel {
     /// trained with `--ablate attention` or `--ablate prior` (as their metadata says) load
     /// as they were trained: without the attention unit, or with the prior channel zeroed.
     pub fn load(path: &Path, dev: &Device) -> Result<Self> {
-        let ablated = read_metadata(path)?.get("ablate").cloned().unwrap_or_default();
-        let tensors = candle_core::safetensors::load(path, dev)
-            .with_context(|| format!("cannot read weights {}", path.display()))?;
+        let (tensors, metadata) = read_safetensors(path, dev)?;
+        let ablated = metadata.get("ablate").cloned().unwrap_or_default();
         let mut params = Vec::new();
         for l in LAYERS.iter() {
             params.push(match l.kind {
@@ -257,9 +256,22 @@ pub fn conv2d_same(x: &Tensor, w: &Tensor, dilation: usize) -> Result<Tensor> {
 /// The metadata of a safetensors file (what `train` or `margin` recorded), empty if it has none.
 pub fn read_metadata(path: &Path) -> Result<HashMap<String, String>> {
     let bytes = std::fs::read(path).with_context(|| format!("cannot read weights {}", path.display()))?;
-    let (_, header) = safetensors::SafeTensors::read_metadata(&bytes)
+    metadata_of(&bytes, path)
+}
+
+fn metadata_of(bytes: &[u8], path: &Path) -> Result<HashMap<String, String>> {
+    let (_, header) = safetensors::SafeTensors::read_metadata(bytes)
         .with_context(|| format!("{}: not a safetensors file", path.display()))?;
     Ok(header.metadata().clone().unwrap_or_default())
+}
+
+/// A safetensors file's tensors and metadata, from one read of the file.
+pub fn read_safetensors(path: &Path, dev: &Device) -> Result<(HashMap<String, Tensor>, HashMap<String, String>)> {
+    let bytes = std::fs::read(path).with_context(|| format!("cannot read weights {}", path.display()))?;
+    let metadata = metadata_of(&bytes, path)?;
+    let tensors = candle_core::safetensors::load_buffer(&bytes, dev)
+        .with_context(|| format!("cannot read weights {}", path.display()))?;
+    Ok((tensors, metadata))
 }
 
 /// Writes named tensors as safetensors, atomically.
