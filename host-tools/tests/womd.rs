@@ -3,18 +3,46 @@
 
 use eomap_tools::sample::make_sample;
 use eomap_tools::womd::{present_steps, read_file};
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
+
+const SCENARIO: &str = "womd/motion_data_one_scenario.tfrecord";
+
+/// Where the project's shared data may be, in order: `EOMAP_SHARED_DATA`; `../shared/data`
+/// beside this checkout; and, for a clone of a local repository (a clean clone in a
+/// temporary folder), `../shared/data` beside the repository it was cloned from.
+fn candidates() -> Vec<PathBuf> {
+    let workspace = Path::new(env!("CARGO_MANIFEST_DIR")).join("..");
+    let mut dirs: Vec<PathBuf> = std::env::var_os("EOMAP_SHARED_DATA")
+        .map(PathBuf::from)
+        .into_iter()
+        .collect();
+    dirs.push(workspace.join("../shared/data"));
+    let origin = std::process::Command::new("git")
+        .args(["remote", "get-url", "origin"])
+        .current_dir(&workspace)
+        .output()
+        .ok()
+        .filter(|o| o.status.success())
+        .map(|o| PathBuf::from(String::from_utf8_lossy(&o.stdout).trim()));
+    if let Some(origin) = origin.filter(|p| p.is_dir()) {
+        dirs.push(origin.join("../shared/data"));
+    }
+    dirs.into_iter().map(|d| d.join(SCENARIO)).collect()
+}
 
 fn data() -> Option<PathBuf> {
-    let path =
-        PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../shared/data/womd/motion_data_one_scenario.tfrecord");
-    if path.exists() {
-        return Some(path);
+    let tried = candidates();
+    if let Some(path) = tried.iter().find(|p| p.exists()) {
+        return Some(path.clone());
     }
+    let list: Vec<String> = tried.iter().map(|p| p.display().to_string()).collect();
     if std::env::var("EOMAP_REQUIRE_DATA").is_ok_and(|v| v == "1") {
-        panic!("EOMAP_REQUIRE_DATA=1 but {} is missing", path.display());
+        panic!(
+            "EOMAP_REQUIRE_DATA=1 but the scenario is in none of: {}",
+            list.join(", ")
+        );
     }
-    eprintln!("SKIP: {} is missing", path.display());
+    eprintln!("SKIP: the scenario is in none of: {}", list.join(", "));
     None
 }
 
