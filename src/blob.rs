@@ -23,7 +23,8 @@
 //! 24 3 x (i32 multiplier, i32 shift)   scalar requantizations (add: a, b, out;
 //!                                       gate: out; softmax: logit gap to table index)
 //! 48 f32 input scale   52 f32 output scale   (for tools only; inference never reads them)
-//! 56 4 x (u32 offset, u32 length)      data sections: conv and head: weights, bias,
+//! 56 4 x (u32 offset, u32 length)      data sections: conv and head: weights
+//!                                       ([out][ky][kx][in] int8), bias,
 //!                                       per-channel (multiplier, shift); head: + U5F3 table;
 //!                                       softmax: exp table
 //! ```
@@ -44,7 +45,11 @@ use crate::Error;
 /// The first four bytes of every blob.
 pub const MAGIC: [u8; 4] = *b"EOMQ";
 /// The format version this kernel reads and writes.
-pub const VERSION: u16 = 1;
+///
+/// Version 2 stores convolution weights `[out][ky][kx][in]` (TFLite's OHWI),
+/// the order the channels-last kernel reduces in; version 1 stored them
+/// `[out][in][ky][kx]` and is otherwise identical ([`upgrade_v1`] converts).
+pub const VERSION: u16 = 2;
 /// Bytes of the header.
 pub const HEADER_BYTES: usize = 20;
 /// Bytes of one layer record.
@@ -312,13 +317,84 @@ fn first_record_off_spec(body: &[u8]) -> Option<usize> {
 }
 
 #[cfg(feature = "std")]
-pub use writer::{encode, encode_for, random_blob, LayerParams};
+pub use writer::{encode, encode_for, ohwi_from_oihw, random_blob, upgrade_v1, LayerParams};
 
 /// The writer: host side, beside the parser so one module owns the format.
 #[cfg(feature = "std")]
 mod writer {
     use super::*;
     use std::vec::Vec;
+
+    /// Convolution weights `[out][in][ky][kx]` (PyTorch's and candle's order)
+    /// rearranged to the blob's `[out][ky][kx][in]`.
+    pub fn ohwi_from_oihw<T: Copy>(weights: &[T], out_channels: usize, in_channels: usize, kernel: usize) -> Vec<T> {
+        let taps = kernel * kernel;
+        let mut ohwi = Vec::with_capacity(weights.len());
+        for co in 0..out_channels {
+            for tap in 0..taps {
+                for ci in 0..in_channels {
+                    if let Some(&w) = weights.get((co * in_channels + ci) * taps + tap) {
+                        ohwi.push(w);
+                    }
+                }
+            }
+        }
+        ohwi
+    }
+
+    /// A version-1 blob (weights `[out][in][ky][kx]`) rewritten as the
+    /// current version: the same numbers, the weights in the current order.
+    /// Checks the old blob's framing and checksum first.
+    pub fn upgrade_v1(bytes: &[u8]) -> Result<Vec<u8>, Error> {
+        if bytes.len() < HEADER_BYTES + 4 {
+            return Err(Error::Truncated);
+        }
+        if bytes.get(0..4) != Some(&MAGIC[..]) {
+            return Err(Error::BadMagic);
+        }
+        match u16_at(bytes, 4) {
+            Some(1) => {}
+            Some(v) => return Err(Error::UnsupportedVersion(v)),
+            None => return Err(Error::Truncated),
+        }
+        let total = u32_at(bytes, 8).ok_or(Error::Truncated)? as usize;
+        if bytes.len() != total {
+            return Err(if bytes.len() < total {
+                Error::Truncated
+            } else {
+                Error::TrailingBytes
+            });
+        }
+        let body = &bytes[..total - 4];
+        if crc32(body.iter().copied()) != u32_at(bytes, total - 4).ok_or(Error::Truncated)? {
+            return Err(Error::Checksum);
+        }
+        if u32_at(bytes, 12) != Some(ARCH_HASH) {
+            return Err(Error::ArchitectureMismatch);
+        }
+        let mut out = body.to_vec();
+        out[4..6].copy_from_slice(&VERSION.to_le_bytes());
+        for (index, layer) in LAYERS.iter().enumerate() {
+            if layer.kind != LayerKind::Conv {
+                continue;
+            }
+            let bad = Error::BadLayer { layer: index as u8 };
+            let at = HEADER_BYTES + index * RECORD_BYTES + 56;
+            let (offset, len) = (
+                u32_at(body, at).ok_or(bad)? as usize,
+                u32_at(body, at + 4).ok_or(bad)? as usize,
+            );
+            let old = body.get(offset..offset + len).ok_or(bad)?;
+            if len != layer.weight_count() {
+                return Err(bad);
+            }
+            let new = ohwi_from_oihw(old, layer.out_channels, layer.in_channels, layer.kernel);
+            out[offset..offset + len].copy_from_slice(&new);
+        }
+        let crc = crc32(out.iter().copied());
+        out.extend_from_slice(&crc.to_le_bytes());
+        Ok(out)
+    }
 
     /// One layer's quantized parameters, owned, ready to encode.
     #[derive(Clone, Debug, Default, PartialEq)]

@@ -8,7 +8,8 @@
 //! another vehicle ([`Eom::first_conflict`]).
 //!
 //! This crate is the part that links into vehicle firmware: `no_std`, no
-//! heap, no `unsafe`, int8 arithmetic only, and every buffer sized at compile
+//! heap, int8 arithmetic only, no `unsafe` outside the one DSP module
+//! ([`ops::mac`], whose safe twin it is tested against), and every buffer sized at compile
 //! time. Its modules follow the data:
 //!
 //! | module | what |
@@ -48,7 +49,8 @@
 //! # Ok(()) }
 //! ```
 #![no_std]
-#![forbid(unsafe_code)]
+// One module, `ops::mac`, allows `unsafe` for the Cortex-M DSP multiply-accumulate.
+#![deny(unsafe_code)]
 #![warn(missing_docs)]
 
 #[cfg(feature = "std")]

@@ -1,7 +1,7 @@
 //! Inference: the spec's layers, one after another, in a caller-owned workspace.
 //!
 //! ## Memory plan
-//! Every layer's int8 output lives in one arena at the offset
+//! Every layer's int8 output (channels-last, `[H][W][C]`) lives in one arena at the offset
 //! [`arch::PLAN`] gives it, computed at compile time from the spec: outputs
 //! are placed largest first, each at the lowest offset where it overlaps no
 //! output alive at the same time (TFLite Micro's greedy planner). The arena
@@ -16,7 +16,7 @@
 use crate::arch::{self, LayerKind, ARENA_BYTES, ATTENTION_POSITIONS, INPUT, LAYERS, NONE, PLAN};
 use crate::blob::{LayerRecord, Weights};
 use crate::eom::Eom;
-use crate::ops::{add, attention, conv, head, pool, upsample};
+use crate::ops::{add, attention, conv, head, pool, upsample, Layout};
 use crate::raster::Raster;
 use crate::Error;
 use fixed::types::U5F3;
@@ -114,6 +114,11 @@ pub mod params {
             size: layer.size,
             kernel: layer.kernel,
             dilation: layer.dilation,
+            input_layout: if layer.inputs[0] == INPUT {
+                Layout::ChannelsFirst
+            } else {
+                Layout::ChannelsLast
+            },
             input_zero_point: r.input_zero_point,
             output_zero_point: r.output_zero_point,
             relu: layer.relu,

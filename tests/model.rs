@@ -30,7 +30,7 @@ fn scene() -> Scene {
     scene
 }
 
-/// The spec interpreted with reference ops, one `Vec` per layer, concatenations materialized.
+/// The spec interpreted with reference ops, one `Vec` per layer.
 fn reference_predict(weights: &Weights<'_>, raster: &Raster) -> Eom {
     let mut outputs: Vec<Vec<i8>> = Vec::new();
     let mut attention_weights = vec![0u16; ATTENTION_POSITIONS];
@@ -49,8 +49,8 @@ fn reference_predict(weights: &Weights<'_>, raster: &Raster) -> Eom {
         let mut out = vec![0i8; layer.output_bytes()];
         match layer.kind {
             LayerKind::Conv => {
-                let joined = [a, b].concat();
-                conv::conv2d_reference(&params::conv(layer, r), &[&joined], &mut out).unwrap();
+                let parts: Vec<&[i8]> = [&a[..], &b[..]].into_iter().filter(|t| !t.is_empty()).collect();
+                conv::conv2d_reference(&params::conv(layer, r), &parts, &mut out).unwrap();
             }
             LayerKind::MaxPool => pool::max_pool_2x2_reference(layer.in_channels, from, &a, &mut out).unwrap(),
             LayerKind::Upsample => upsample::upsample_2x_reference(layer.in_channels, from, &a, &mut out).unwrap(),

@@ -1,6 +1,7 @@
 //! Every fast op against its plain reference, on random shapes and values.
 
-use eomap::ops::{add, attention, conv, head, pool, upsample};
+use eomap::arch::{LayerKind, LAYERS};
+use eomap::ops::{add, attention, conv, head, pool, upsample, Layout};
 use eomap::quant::quantize_multiplier;
 use fixed::types::U5F3;
 use rand::rngs::SmallRng;
@@ -43,12 +44,18 @@ fn conv_fast_equals_reference() {
             .flat_map(|_| rng.random_range(-30_000i32..30_000).to_le_bytes())
             .collect();
         let requant = requant_bytes(&mut rng, out_channels, in_channels * kernel * kernel);
+        let input_layout = if rng.random_bool(0.3) {
+            Layout::ChannelsFirst
+        } else {
+            Layout::ChannelsLast
+        };
         let p = conv::Conv {
             in_channels,
             out_channels,
             size,
             kernel,
             dilation,
+            input_layout,
             input_zero_point: rng.random_range(-128..=127),
             output_zero_point: rng.random_range(-128..=127),
             relu: rng.random_bool(0.5),
@@ -65,8 +72,18 @@ fn conv_fast_equals_reference() {
             fast, slow,
             "case {case}: {size} k{kernel} d{dilation} {parts:?}->{out_channels}"
         );
-        // Two inputs are their concatenation.
-        let joined: Vec<i8> = inputs.concat();
+        // Two inputs are their concatenation along channels.
+        let joined: Vec<i8> = match input_layout {
+            Layout::ChannelsFirst => inputs.concat(),
+            Layout::ChannelsLast => (0..cells)
+                .flat_map(|at| {
+                    inputs
+                        .iter()
+                        .zip(&parts)
+                        .flat_map(move |(t, &c)| t[at * c..(at + 1) * c].to_vec())
+                })
+                .collect(),
+        };
         let mut concat = vec![0i8; out_channels * cells];
         conv::conv2d_reference(&p, &[&joined], &mut concat).unwrap();
         assert_eq!(fast, concat);
@@ -74,6 +91,54 @@ fn conv_fast_equals_reference() {
         if case == 0 {
             assert!(fast.iter().any(|&v| v != fast[0]));
         }
+    }
+}
+
+/// Every convolution shape of the spec (channels, size, dilation, a
+/// concatenated second input, the channels-first raster), weights and inputs
+/// over the full int8 range: the fast path (on this target's layout and
+/// multiply-accumulate) equals the reference.
+#[test]
+fn conv_fast_equals_reference_on_every_spec_layer() {
+    let mut rng = SmallRng::seed_from_u64(11);
+    for (index, l) in LAYERS.iter().enumerate().filter(|(_, l)| l.kind == LayerKind::Conv) {
+        let cells = l.size * l.size;
+        let parts: Vec<usize> = match l.inputs {
+            [a, b] if b != eomap::arch::NONE => vec![LAYERS[a as usize].out_channels, LAYERS[b as usize].out_channels],
+            _ => vec![l.in_channels],
+        };
+        let inputs: Vec<Vec<i8>> = parts.iter().map(|&c| bytes_i8(&mut rng, c * cells)).collect();
+        let weights: Vec<u8> = (0..l.weight_count()).map(|_| rng.random()).collect();
+        let bias: Vec<u8> = (0..l.out_channels)
+            .flat_map(|_| rng.random_range(-100_000i32..100_000).to_le_bytes())
+            .collect();
+        let requant = requant_bytes(&mut rng, l.out_channels, l.in_channels * 9);
+        let p = conv::Conv {
+            in_channels: l.in_channels,
+            out_channels: l.out_channels,
+            size: l.size,
+            kernel: l.kernel,
+            dilation: l.dilation,
+            input_layout: if index == 0 {
+                Layout::ChannelsFirst
+            } else {
+                Layout::ChannelsLast
+            },
+            input_zero_point: rng.random_range(-128..=127),
+            output_zero_point: if l.relu { -128 } else { 0 },
+            relu: l.relu,
+            weights: &weights,
+            bias: &bias,
+            requant: &requant,
+        };
+        let refs: Vec<&[i8]> = inputs.iter().map(Vec::as_slice).collect();
+        let mut fast = vec![0i8; l.out_channels * cells];
+        let mut slow = vec![1i8; l.out_channels * cells];
+        conv::conv2d(&p, &refs, &mut fast).unwrap();
+        conv::conv2d_reference(&p, &refs, &mut slow).unwrap();
+        assert_eq!(fast, slow, "{}", l.name);
+        let distinct: std::collections::BTreeSet<i8> = fast.iter().copied().collect();
+        assert!(distinct.len() > 20, "{}: outputs nearly constant", l.name);
     }
 }
 
@@ -88,6 +153,7 @@ fn conv_rejects_wrong_shapes() {
         size: 4,
         kernel: 3,
         dilation: 1,
+        input_layout: Layout::ChannelsLast,
         input_zero_point: 0,
         output_zero_point: 0,
         relu: false,
@@ -220,7 +286,7 @@ fn gate_fast_equals_reference_and_real_value() {
         attention::gate_reference(&p, &features, &weights, &mut slow).unwrap();
         assert_eq!(fast, slow);
         for i in 0..features.len() {
-            let w = weights[i % positions] as f64 / 32768.0;
+            let w = weights[i / 5] as f64 / 32768.0;
             let real = sf * (features[i] as f64 - p.zero_point as f64) * (1.0 + w);
             let q = ((real / so).round() + p.out_zero_point as f64).clamp(-128.0, 127.0);
             assert!((fast[i] as f64 - q).abs() <= 1.0);

@@ -623,3 +623,20 @@ pub fn demo(out: &Path, scenes: u64, seed: u64) -> Result<()> {
     }
     Ok(())
 }
+
+/// `eomap upgrade-blob`: a version-1 blob rewritten in the current format
+/// (weights reordered, nothing requantized), checked by the parser before it is written.
+pub fn upgrade_blob(input: &Path, out: &Path) -> Result<()> {
+    let old = std::fs::read(input).with_context(|| format!("cannot read {}", input.display()))?;
+    let new = eomap::blob::upgrade_v1(&old).map_err(|e| anyhow::anyhow!("{}: {e}", input.display()))?;
+    eomap::Weights::parse(&new)
+        .map_err(|e| anyhow::anyhow!("{}: the upgraded blob is refused: {e}", input.display()))?;
+    crate::io::write_bytes(out, &new)?;
+    println!(
+        "{} (version 1) -> {} (version {})",
+        input.display(),
+        out.display(),
+        eomap::blob::VERSION
+    );
+    Ok(())
+}

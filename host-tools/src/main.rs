@@ -153,6 +153,16 @@ enum Command {
         #[arg(long, default_value_t = 512)]
         limit: usize,
     },
+    /// Rewrite a version-1 blob (weights `[out][in][ky][kx]`) in the current
+    /// format: the same numbers, so the same maps, bit for bit.
+    UpgradeBlob {
+        /// The version-1 blob.
+        #[arg(long)]
+        input: PathBuf,
+        /// Where the upgraded blob goes.
+        #[arg(long)]
+        out: PathBuf,
+    },
     /// Check that the int8 kernel agrees with the float model; exits 1 outside tolerance.
     Check {
         /// Data directory.
@@ -332,6 +342,7 @@ fn main() -> ExitCode {
             };
             commands::quantize(&weights, &calib, &out, max_later, limit)
         }
+        Command::UpgradeBlob { input, out } => commands::upgrade_blob(&input, &out),
         Command::Check {
             data,
             float,

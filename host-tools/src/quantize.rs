@@ -299,6 +299,8 @@ pub fn layer_params(
                 let shift = correction.get(i).and_then(Option::as_ref);
                 let (codes, scales) = channel_weights(&w, l.out_channels);
                 let wq: Vec<u8> = codes.iter().map(|&c| c as u8).collect();
+                // candle's [out][in][ky][kx] to the blob's [out][ky][kx][in].
+                let wq = eomap::blob::ohwi_from_oihw(&wq, l.out_channels, l.in_channels, l.kernel);
                 let (mut bias, mut requant) = (Vec::new(), Vec::new());
                 for (c, &ws) in scales.iter().enumerate() {
                     let corrected = b[c] as f64 - shift.and_then(|v| v.get(c)).copied().unwrap_or(0.0);
@@ -656,10 +658,14 @@ fn layer_report(
     let mut noise = [0f64; LAYER_COUNT];
     for i in 0..n {
         let f = model.forward(&input_tensor(&[data.input(i)], &Device::Cpu)?, true)?;
+        // Float outputs are [1][C][H][W]; the kernel's are channels-last.
         let floats: Vec<Option<Vec<f32>>> = f
             .outputs
             .iter()
-            .map(|o| o.as_ref().and_then(|t| t.flatten_all().ok()?.to_vec1().ok()))
+            .map(|o| {
+                o.as_ref()
+                    .and_then(|t| t.permute((0, 2, 3, 1)).ok()?.flatten_all().ok()?.to_vec1().ok())
+            })
             .collect();
         let raster = Raster::from_slice(data.input(i)).context("raster size")?;
         let mut eom = Eom::free();

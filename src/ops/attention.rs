@@ -3,7 +3,7 @@
 //! K and Q are two convolution branches over the bottleneck features F. At
 //! each position `p` the logit is `l_p = Σ_c K_c,p · Q_c,p`; the weights are
 //! `W = softmax over all positions of l`; the output is `F' = W ⊙ F + F`,
-//! `W` broadcast over channels.
+//! `W` broadcast over channels. Tensors are channels-last.
 //!
 //! ## Softmax without floats and without overflow
 //! TFLite Micro's int8 softmax sums exponentials in Q12.19 and overflows
@@ -88,11 +88,14 @@ pub fn softmax(
 ) -> Result<(), Error> {
     p.check(key, query, logits, weights)?;
     logits.fill(0);
-    let positions = p.positions.max(1); // `check` holds; `.max(1)` lets the compiler see no panic
-    for (k_plane, q_plane) in key.chunks_exact(positions).zip(query.chunks_exact(positions)) {
-        for ((l, &k), &q) in logits.iter_mut().zip(k_plane).zip(q_plane) {
-            *l += (k as i32 - p.key_zero_point) * (q as i32 - p.query_zero_point);
-        }
+    let channels = p.channels.max(1); // `check` holds; `.max(1)` lets the compiler see no panic
+    let pixels = key.chunks_exact(channels).zip(query.chunks_exact(channels));
+    for (l, (k, q)) in logits.iter_mut().zip(pixels) {
+        *l = k
+            .iter()
+            .zip(q)
+            .map(|(&k, &q)| (k as i32 - p.key_zero_point) * (q as i32 - p.query_zero_point))
+            .sum();
     }
     let max = logits.iter().copied().max().unwrap_or(0);
     let last = (p.table.len() / 4).saturating_sub(1) as i32;
@@ -120,8 +123,8 @@ pub fn softmax_reference_f64(p: &Softmax<'_>, logit_scale: f64, key: &[i8], quer
         .map(|pos| {
             (0..p.channels)
                 .map(|c| {
-                    let k = key[c * p.positions + pos] as f64 - p.key_zero_point as f64;
-                    let q = query[c * p.positions + pos] as f64 - p.query_zero_point as f64;
+                    let k = key[pos * p.channels + c] as f64 - p.key_zero_point as f64;
+                    let q = query[pos * p.channels + c] as f64 - p.query_zero_point as f64;
                     k * q * logit_scale
                 })
                 .sum()
@@ -160,13 +163,15 @@ fn check_gate(features: &[i8], weights: &[u16], out: &[i8]) -> Result<(), Error>
     }
 }
 
-/// Fast path: one pass per channel plane.
+/// Fast path: one pass over the pixels, `W` read once per pixel (channels-last).
 pub fn gate(p: &Gate, features: &[i8], weights: &[u16], out: &mut [i8]) -> Result<(), Error> {
     check_gate(features, weights, out)?;
-    let positions = weights.len().max(1);
-    for (f_plane, o_plane) in features.chunks_exact(positions).zip(out.chunks_exact_mut(positions)) {
-        for ((o, &f), &w) in o_plane.iter_mut().zip(f_plane).zip(weights) {
-            let v = (f as i32 - p.zero_point) * ((1 << WEIGHT_BITS) + w as i32);
+    let channels = (features.len() / weights.len().max(1)).max(1);
+    let pixels = features.chunks_exact(channels).zip(out.chunks_exact_mut(channels));
+    for ((f_pixel, o_pixel), &w) in pixels.zip(weights) {
+        let gain = (1 << WEIGHT_BITS) + w as i32;
+        for (o, &f) in o_pixel.iter_mut().zip(f_pixel) {
+            let v = (f as i32 - p.zero_point) * gain;
             *o = requantize_to_i8(v, p.requant.0, p.requant.1, p.out_zero_point, -128, 127);
         }
     }
@@ -176,9 +181,9 @@ pub fn gate(p: &Gate, features: &[i8], weights: &[u16], out: &mut [i8]) -> Resul
 /// Reference: by index, with the exact requantization.
 pub fn gate_reference(p: &Gate, features: &[i8], weights: &[u16], out: &mut [i8]) -> Result<(), Error> {
     check_gate(features, weights, out)?;
-    let positions = weights.len();
+    let channels = features.len() / weights.len();
     for i in 0..features.len() {
-        let v = (features[i] as i64 - p.zero_point as i64) * ((1i64 << WEIGHT_BITS) + weights[i % positions] as i64);
+        let v = (features[i] as i64 - p.zero_point as i64) * ((1i64 << WEIGHT_BITS) + weights[i / channels] as i64);
         let r = crate::quant::reference::multiply_by_quantized_multiplier(v as i32, p.requant.0, p.requant.1) as i64;
         out[i] = (r + p.out_zero_point as i64).clamp(-128, 127) as i8;
     }

@@ -1,17 +1,37 @@
 //! 2-D convolution, stride 1, "same" padding with the input zero point,
 //! optional dilation and ReLU, per-output-channel requantization.
 //!
+//! Activations are channels-last (`[H][W][C]`, see [`super::Layout`]); the
+//! first layer reads the caller's channels-first raster. Weights are
+//! `[out][ky][kx][in]` int8 bytes (TFLite's OHWI), so one output channel's
+//! reduction runs tap by tap over contiguous input channels.
+//!
 //! Two input tensors are read as their concatenation along channels, which
 //! is how the decoder's skip connections are joined without a copy: both must
 //! share one scale and zero point (the quantizer sees to it), exactly as
 //! TFLite Micro requires of an int8 concatenation.
 
-use super::{activation_min, le_i32};
+use super::mac::{self, Columns, MAX_DEPTH};
+use super::{activation_min, le_i32, Layout};
 use crate::geometry::GRID;
 use crate::quant::{reference as exact, requantize_to_i8};
 use crate::Error;
 
-/// A convolution's shape and parameters. Weights are `[out][in][k][k]` int8 bytes.
+/// Most output channels of any convolution of the spec (per-channel
+/// parameters are decoded once per call into a table of this size).
+pub const MAX_OUT_CHANNELS: usize = {
+    let mut max = 0;
+    let mut i = 0;
+    while i < crate::arch::LAYER_COUNT {
+        if crate::arch::LAYERS[i].out_channels > max {
+            max = crate::arch::LAYERS[i].out_channels;
+        }
+        i += 1;
+    }
+    max
+};
+
+/// A convolution's shape and parameters. Weights are `[out][ky][kx][in]` int8 bytes.
 #[derive(Clone, Copy, Debug)]
 pub struct Conv<'a> {
     /// Input channels (all inputs together).
@@ -24,13 +44,15 @@ pub struct Conv<'a> {
     pub kernel: usize,
     /// Spacing of the kernel taps.
     pub dilation: usize,
+    /// Element order of the input(s); the output is always channels-last.
+    pub input_layout: Layout,
     /// Zero point of the input(s): also the padding value.
     pub input_zero_point: i32,
     /// Zero point of the output.
     pub output_zero_point: i32,
     /// Clamp the output at the zero point (ReLU).
     pub relu: bool,
-    /// `out · in · k · k` int8 weights.
+    /// `out · k · k · in` int8 weights.
     pub weights: &'a [u8],
     /// `out` little-endian `i32` biases at scale `in_scale · w_scale`.
     pub bias: &'a [u8],
@@ -39,18 +61,27 @@ pub struct Conv<'a> {
 }
 
 impl Conv<'_> {
+    /// Length of one output channel's reduction: `in_channels · k²`.
+    pub const fn depth(&self) -> usize {
+        self.in_channels * self.kernel * self.kernel
+    }
+
     fn check(&self, inputs: &[&[i8]], out: &[i8]) -> Result<(), Error> {
         let cells = self.size * self.size;
-        let k2 = self.kernel * self.kernel;
         let input_len: usize = inputs.iter().map(|part| part.len()).sum();
         let ok = self.size > 0
             && self.size <= GRID
             && self.kernel % 2 == 1
             && self.dilation > 0
+            && self.in_channels > 0
+            && self.out_channels > 0
+            && self.depth() <= MAX_DEPTH
+            && self.out_channels <= MAX_OUT_CHANNELS
+            && self.input_zero_point.unsigned_abs() <= 128
             && inputs.iter().all(|part| part.len().checked_rem(cells) == Some(0))
             && input_len == self.in_channels * cells
             && out.len() == self.out_channels * cells
-            && self.weights.len() == self.out_channels * self.in_channels * k2
+            && self.weights.len() == self.out_channels * self.depth()
             && self.bias.len() == 4 * self.out_channels
             && self.requant.len() == 8 * self.out_channels;
         if ok {
@@ -61,59 +92,104 @@ impl Conv<'_> {
     }
 }
 
-/// Fast path: for each output row, accumulate one kernel tap at a time over
-/// the whole row (a contiguous slice of the input row), so the inner loop has
-/// no bounds tests and padding taps are skipped, not multiplied by zero.
-pub fn conv2d(p: &Conv<'_>, inputs: &[&[i8]], out: &mut [i8]) -> Result<(), Error> {
-    p.check(inputs, out)?;
-    // Sizes carry `.max(1)` and slices come from `get`: `check` has made them
-    // valid already; this only lets the compiler prove that nothing here can
-    // panic (the firmware links with a panic handler that must stay unreachable).
-    let (n, k, d) = (p.size.max(1), p.kernel.max(1), p.dilation);
-    let (cells, k2) = (n * n, (k * k).max(1));
-    let per_output = (p.in_channels * k2).max(1);
-    let pad = (k / 2 * d) as isize;
-    let zp = p.input_zero_point;
-    let act_min = activation_min(p.relu, p.output_zero_point);
-    let mut row_acc = [0i32; GRID];
-    let acc = row_acc.get_mut(..n).ok_or(Error::Shape)?;
+/// One output channel's bias and requantization, decoded from the blob's bytes once per call.
+#[derive(Clone, Copy, Default)]
+struct Channel {
+    bias: i32,
+    multiplier: i32,
+    shift: i32,
+}
 
-    for (co, (out_plane, w_co)) in out
-        .chunks_exact_mut(cells)
-        .zip(p.weights.chunks_exact(per_output))
-        .enumerate()
-    {
-        let bias = le_i32(p.bias, co);
-        let (multiplier, shift) = (le_i32(p.requant, 2 * co), le_i32(p.requant, 2 * co + 1));
-        for (y, out_row) in out_plane.chunks_exact_mut(n).enumerate() {
-            acc.fill(bias);
-            let planes = inputs.iter().flat_map(|part| part.chunks_exact(cells));
-            for (plane, w_ci) in planes.zip(w_co.chunks_exact(k2)) {
-                for (ky, w_row) in w_ci.chunks_exact(k).enumerate() {
-                    let iy = y as isize + (ky * d) as isize - pad;
-                    if iy < 0 || iy >= n as isize {
-                        continue;
-                    }
-                    let Some(in_row) = plane.get(iy as usize * n..(iy as usize + 1) * n) else {
-                        continue;
-                    };
-                    for (kx, &w) in w_row.iter().enumerate() {
-                        let dx = (kx * d) as isize - pad;
-                        let x0 = (-dx).max(0) as usize;
-                        let x1 = (n as isize - dx).min(n as isize).max(0) as usize;
-                        let src = in_row.get((x0 as isize + dx) as usize..(x1 as isize + dx).max(0) as usize);
-                        let (Some(dst), Some(src)) = (acc.get_mut(x0..x1), src) else {
-                            continue;
-                        };
-                        let w = w as i8 as i32;
-                        for (a, &v) in dst.iter_mut().zip(src) {
-                            *a += w * (v as i32 - zp);
+/// Fills the columns of output pixels `(y, x0)` and `(y, x1)` with
+/// `input − zero point` for every tap and input channel, 0 for taps in the padding.
+fn gather(p: &Conv<'_>, inputs: &[&[i8]], y: usize, xs: [usize; 2], columns: &mut Columns) {
+    let (n, k, d) = (p.size, p.kernel, p.dilation);
+    let pad = k / 2 * d;
+    let zp = p.input_zero_point as i16;
+    let cells = n * n;
+    for (pixel, &x) in xs.iter().enumerate() {
+        for ky in 0..k {
+            for kx in 0..k {
+                let k0 = (ky * k + kx) * p.in_channels;
+                let (iy, ix) = ((y + ky * d).wrapping_sub(pad), (x + kx * d).wrapping_sub(pad));
+                if iy >= n || ix >= n {
+                    columns.put_zeros(pixel, k0, p.in_channels);
+                    continue;
+                }
+                let at = iy * n + ix;
+                let mut k = k0;
+                for part in inputs {
+                    let channels = part.len() / cells.max(1);
+                    match p.input_layout {
+                        Layout::ChannelsLast => {
+                            if let Some(src) = part.get(at * channels..(at + 1) * channels) {
+                                columns.put_run(pixel, k, src, zp);
+                            }
+                        }
+                        Layout::ChannelsFirst => {
+                            for c in 0..channels {
+                                let v = part.get(c * cells + at).copied().unwrap_or(0);
+                                columns.put(pixel, k + c, v as i16 - zp);
+                            }
                         }
                     }
+                    k += channels;
                 }
             }
-            for (o, &a) in out_row.iter_mut().zip(acc.iter()) {
-                *o = requantize_to_i8(a, multiplier, shift, p.output_zero_point, act_min, 127);
+        }
+    }
+}
+
+/// Fast path: output pixels two at a time. Their int16 columns are gathered
+/// once (padding decided there, so the multiply loop has no border tests),
+/// then every pair of output channels is one [`mac::dot_2x2`] tile,
+/// requantized at the tile's end.
+pub fn conv2d(p: &Conv<'_>, inputs: &[&[i8]], out: &mut [i8]) -> Result<(), Error> {
+    p.check(inputs, out)?;
+    let (n, depth, outs) = (p.size, p.depth(), p.out_channels);
+    let act_min = activation_min(p.relu, p.output_zero_point);
+    let mut channels = [Channel::default(); MAX_OUT_CHANNELS];
+    for (co, ch) in channels.iter_mut().enumerate().take(outs) {
+        *ch = Channel {
+            bias: le_i32(p.bias, co),
+            multiplier: le_i32(p.requant, 2 * co),
+            shift: le_i32(p.requant, 2 * co + 1),
+        };
+    }
+    let requantize = |ch: &Channel, sum: i32| {
+        requantize_to_i8(
+            ch.bias.wrapping_add(sum),
+            ch.multiplier,
+            ch.shift,
+            p.output_zero_point,
+            act_min,
+            127,
+        )
+    };
+    let mut columns = Columns::new();
+    for y in 0..n {
+        for x in (0..n).step_by(2) {
+            // An odd last column computes its pixel twice and keeps one.
+            let x1 = (x + 1).min(n - 1);
+            gather(p, inputs, y, [x, x1], &mut columns);
+            let (first, second) = ((y * n + x) * outs, (y * n + x1) * outs);
+            for co in (0..outs).step_by(2) {
+                let co1 = (co + 1).min(outs - 1);
+                let w0 = p.weights.get(co * depth..(co + 1) * depth).unwrap_or(&[]);
+                let w1 = p.weights.get(co1 * depth..(co1 + 1) * depth).unwrap_or(&[]);
+                let [s00, s01, s10, s11] = mac::dot_2x2(&columns, depth, w0, w1);
+                let (c0, c1) = (&channels[co % MAX_OUT_CHANNELS], &channels[co1 % MAX_OUT_CHANNELS]);
+                let results = [
+                    (first + co, c0, s00),
+                    (second + co, c0, s01),
+                    (first + co1, c1, s10),
+                    (second + co1, c1, s11),
+                ];
+                for (at, ch, sum) in results {
+                    if let Some(o) = out.get_mut(at) {
+                        *o = requantize(ch, sum);
+                    }
+                }
             }
         }
     }
@@ -130,11 +206,16 @@ pub fn conv2d_reference(p: &Conv<'_>, inputs: &[&[i8]], out: &mut [i8]) -> Resul
         if y < 0 || y >= n || x < 0 || x >= n {
             return p.input_zero_point as i64;
         }
+        let at = (y * n + x) as usize;
         let mut c = c;
         for part in inputs {
             let channels = part.len() / cells;
             if c < channels {
-                return part[c * cells + (y * n + x) as usize] as i64;
+                let index = match p.input_layout {
+                    Layout::ChannelsLast => at * channels + c,
+                    Layout::ChannelsFirst => c * cells + at,
+                };
+                return part[index] as i64;
             }
             c -= channels;
         }
@@ -144,10 +225,10 @@ pub fn conv2d_reference(p: &Conv<'_>, inputs: &[&[i8]], out: &mut [i8]) -> Resul
         for y in 0..n {
             for x in 0..n {
                 let mut acc = le_i32(p.bias, co) as i64;
-                for ci in 0..p.in_channels {
-                    for ky in 0..k {
-                        for kx in 0..k {
-                            let w_index = ((co * p.in_channels + ci) as i64 * k + ky) * k + kx;
+                for ky in 0..k {
+                    for kx in 0..k {
+                        for ci in 0..p.in_channels {
+                            let w_index = ((co as i64 * k + ky) * k + kx) * p.in_channels as i64 + ci as i64;
                             let w = p.weights[w_index as usize] as i8 as i64;
                             let v = value(ci, y + (ky - k / 2) * d, x + (kx - k / 2) * d);
                             acc += w * (v - p.input_zero_point as i64);
@@ -162,7 +243,7 @@ pub fn conv2d_reference(p: &Conv<'_>, inputs: &[&[i8]], out: &mut [i8]) -> Resul
                 );
                 let q = (scaled as i64 + p.output_zero_point as i64)
                     .clamp(activation_min(p.relu, p.output_zero_point) as i64, 127);
-                out[co * cells + (y * n + x) as usize] = q as i8;
+                out[(y * n + x) as usize * p.out_channels + co] = q as i8;
             }
         }
     }

@@ -66,26 +66,16 @@ impl Head<'_> {
     }
 }
 
-/// Fast path: accumulate the channels plane by plane into `out`-sized `i32` rows.
+/// Fast path: one dot product over each pixel's contiguous channels (channels-last).
 pub fn head(p: &Head<'_>, input: &[i8], out: &mut [U5F3]) -> Result<(), Error> {
     p.check(input, out)?;
-    let cells = out.len().max(1);
     let bias = le_i32(p.bias, 0);
-    const CHUNK: usize = 64;
-    for (start, out_chunk) in (0..cells).step_by(CHUNK).zip(out.chunks_mut(CHUNK)) {
-        let mut acc = [bias; CHUNK];
-        for (plane, &w) in input.chunks_exact(cells).zip(p.weights) {
-            let w = w as i8 as i32;
-            let Some(values) = plane.get(start..start + out_chunk.len()) else {
-                continue;
-            };
-            for (a, &v) in acc.iter_mut().zip(values) {
-                *a += w * (v as i32 - p.input_zero_point);
-            }
-        }
-        for (o, &a) in out_chunk.iter_mut().zip(acc.iter()) {
-            *o = U5F3::from_bits(p.logit_to_bits(a));
-        }
+    let channels = p.in_channels.max(1); // `check` holds; `.max(1)` lets the compiler see no panic
+    for (o, pixel) in out.iter_mut().zip(input.chunks_exact(channels)) {
+        let acc = pixel.iter().zip(p.weights).fold(bias, |acc, (&v, &w)| {
+            acc.wrapping_add(w as i8 as i32 * (v as i32 - p.input_zero_point))
+        });
+        *o = U5F3::from_bits(p.logit_to_bits(acc));
     }
     Ok(())
 }
@@ -97,7 +87,7 @@ pub fn head_reference(p: &Head<'_>, input: &[i8], out: &mut [U5F3]) -> Result<()
     for cell in 0..cells {
         let mut acc = le_i32(p.bias, 0) as i64;
         for c in 0..p.in_channels {
-            acc += (p.weights[c] as i8 as i64) * (input[c * cells + cell] as i64 - p.input_zero_point as i64);
+            acc += (p.weights[c] as i8 as i64) * (input[cell * p.in_channels + c] as i64 - p.input_zero_point as i64);
         }
         let scaled = crate::quant::reference::multiply_by_quantized_multiplier(
             acc as i32,

@@ -6,7 +6,11 @@
 //! require the two to agree bit for bit (the softmax: within the bound its
 //! module documents, against an `f64` reference).
 //!
-//! Tensors are channel-major (`[C][H][W]`, H = W = `size`), int8. Per-channel
+//! Activations are channels-last (`[H][W][C]`, H = W = `size`), int8, as in
+//! TFLite and CMSIS-NN: a pixel's channels are contiguous, so the
+//! convolution widens them with word loads and a two-input concatenation is
+//! read part by part at each pixel. Only the raster, which the caller owns, is
+//! channels-first ([`Layout`]). Per-channel
 //! parameters arrive as the little-endian bytes of the blob and are read in
 //! place, never copied: `bias` is one `i32` per output channel, `requant` a
 //! `(multiplier, shift)` pair of `i32`s per output channel.
@@ -18,8 +22,19 @@ pub mod add;
 pub mod attention;
 pub mod conv;
 pub mod head;
+pub mod mac;
 pub mod pool;
 pub mod upsample;
+
+/// The order of a tensor's elements.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+#[cfg_attr(feature = "defmt", derive(defmt::Format))]
+pub enum Layout {
+    /// `[H][W][C]`: every activation of the network.
+    ChannelsLast,
+    /// `[C][H][W]`: the raster (one plane per input channel).
+    ChannelsFirst,
+}
 
 /// The `index`-th little-endian `i32` of `bytes` (0 past the end; callers check lengths first).
 pub(crate) fn le_i32(bytes: &[u8], index: usize) -> i32 {

@@ -1,10 +1,10 @@
-//! 2x2 max-pool, stride 2. The output keeps the input's scale and zero
-//! point, so the maximum of int8 values is the int8 of the maximum.
+//! 2x2 max-pool, stride 2, channels-last. The output keeps the input's scale
+//! and zero point, so the maximum of int8 values is the int8 of the maximum.
 
 use crate::Error;
 
 fn check(channels: usize, size: usize, input: &[i8], out: &[i8]) -> Result<(), Error> {
-    let ok = size % 2 == 0 && input.len() == channels * size * size && out.len() * 4 == input.len();
+    let ok = channels > 0 && size % 2 == 0 && input.len() == channels * size * size && out.len() * 4 == input.len();
     if ok {
         Ok(())
     } else {
@@ -12,18 +12,23 @@ fn check(channels: usize, size: usize, input: &[i8], out: &[i8]) -> Result<(), E
     }
 }
 
-/// Fast path: two input rows at a time, pairs of columns by `chunks_exact`.
-/// `size` is the input side.
+/// Fast path: two input rows at a time; each output pixel is the lane-wise
+/// maximum of four contiguous pixels' channels. `size` is the input side.
 pub fn max_pool_2x2(channels: usize, size: usize, input: &[i8], out: &mut [i8]) -> Result<(), Error> {
     check(channels, size, input, out)?;
     // `.max(1)` and `split_at_checked` only let the compiler see there is no panic: `check` holds.
-    let half = (size / 2).max(1);
-    for (rows, out_row) in input.chunks_exact((2 * size).max(1)).zip(out.chunks_exact_mut(half)) {
-        let Some((top, bottom)) = rows.split_at_checked(size) else {
+    let (c, row) = (channels.max(1), (size * channels).max(1));
+    for (rows, out_row) in input.chunks_exact(2 * row).zip(out.chunks_exact_mut((row / 2).max(1))) {
+        let Some((top, bottom)) = rows.split_at_checked(row) else {
             continue;
         };
-        for ((o, t), b) in out_row.iter_mut().zip(top.chunks_exact(2)).zip(bottom.chunks_exact(2)) {
-            *o = t[0].max(t[1]).max(b[0]).max(b[1]);
+        let pairs = top.chunks_exact(2 * c).zip(bottom.chunks_exact(2 * c));
+        for (o, (t, b)) in out_row.chunks_exact_mut(c).zip(pairs) {
+            let (t0, t1) = t.split_at(c);
+            let (b0, b1) = b.split_at(c);
+            for ((((o, &p), &q), &r), &s) in o.iter_mut().zip(t0).zip(t1).zip(b0).zip(b1) {
+                *o = p.max(q).max(r.max(s));
+            }
         }
     }
     Ok(())
@@ -33,11 +38,11 @@ pub fn max_pool_2x2(channels: usize, size: usize, input: &[i8], out: &mut [i8]) 
 pub fn max_pool_2x2_reference(channels: usize, size: usize, input: &[i8], out: &mut [i8]) -> Result<(), Error> {
     check(channels, size, input, out)?;
     let half = size / 2;
-    for c in 0..channels {
-        for y in 0..half {
-            for x in 0..half {
-                let at = |dy: usize, dx: usize| input[(c * size + 2 * y + dy) * size + 2 * x + dx];
-                out[(c * half + y) * half + x] = [at(0, 0), at(0, 1), at(1, 0), at(1, 1)]
+    for y in 0..half {
+        for x in 0..half {
+            for c in 0..channels {
+                let at = |dy: usize, dx: usize| input[((2 * y + dy) * size + 2 * x + dx) * channels + c];
+                out[(y * half + x) * channels + c] = [at(0, 0), at(0, 1), at(1, 0), at(1, 1)]
                     .into_iter()
                     .max()
                     .unwrap_or(i8::MIN);

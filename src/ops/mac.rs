@@ -1,0 +1,340 @@
+//! Multiply-accumulate kernels for the convolution: the one module of the
+//! crate allowed `unsafe`, for the Cortex-M DSP instructions.
+//!
+//! The convolution ([`super::conv`]) widens the int8 inputs of two output
+//! pixels to int16 with the input zero point taken off (`x − z`, so padding
+//! is 0) into [`Columns`], then asks [`dot_2x2`] for a 2 output channels ×
+//! 2 pixels tile of dot products against the int8 weights. Where the
+//! columns' elements sit is this module's business ([`Columns::slot`]),
+//! chosen per target so that the inner loop does no shuffling:
+//!
+//! - **Cortex-M with DSP** (`thumbv7em`): per group of four reduction
+//!   indices `k0..k3`, the words `(x_k0, x_k2)`, `(x_k1, x_k3)` of pixel 0,
+//!   then the same of pixel 1. One word load of four weights and two
+//!   `SXTB16` give `(w_k0, w_k2)` and `(w_k1, w_k3)`, so every `SMLAD` does two
+//!   multiply-adds with no repacking: 18 instructions for 16 MACs plus the
+//!   loop branch (CMSIS-NN's `arm_nn_mat_mult_kernel_s8_s16` does 20). Stable
+//!   Rust has no `__smlad`, and LLVM does not form `SMLAD` from safe code
+//!   here, hence `asm!`.
+//! - **Everywhere else**: each pixel's column in reduction order, so that the
+//!   safe loop of [`dot_2x2`] vectorizes (`pmaddwd` on x86-64).
+//!
+//! Both compute the same integer sums in wrapping `i32` arithmetic, so the
+//! result is the same on every target; [`dot_2x2_portable`] is the safe path
+//! and is compiled everywhere, and the tests (on the host, and in the
+//! firmware under QEMU) hold the DSP path to it bit for bit.
+#![allow(unsafe_code)]
+
+use crate::arch::{LayerKind, LAYERS, LAYER_COUNT};
+
+/// The longest reduction of any convolution of the spec (`in_channels · k²`).
+pub const MAX_DEPTH: usize = {
+    let mut max = 0;
+    let mut i = 0;
+    while i < LAYER_COUNT {
+        let l = &LAYERS[i];
+        if matches!(l.kind, LayerKind::Conv) && l.weight_count() / l.out_channels > max {
+            max = l.weight_count() / l.out_channels;
+        }
+        i += 1;
+    }
+    max
+};
+
+/// Reduction indices per group of the DSP layout.
+const GROUP: usize = 4;
+/// Room for two pixels' columns, rounded up to whole groups.
+const HALVES: usize = 2 * MAX_DEPTH.div_ceil(GROUP) * GROUP;
+
+/// The int16 columns of two output pixels (`x − z` for every tap and input
+/// channel), in the layout of this target.
+#[derive(Clone)]
+#[repr(C, align(8))]
+pub struct Columns {
+    halves: [i16; HALVES],
+}
+
+impl Default for Columns {
+    fn default() -> Self {
+        Self::new()
+    }
+}
+
+/// The DSP layout is used: a Cortex-M (or other 32-bit Arm) with the DSP extension.
+const DSP: bool = cfg!(all(target_arch = "arm", target_feature = "dsp"));
+
+impl Columns {
+    /// Bytes of a [`Columns`] (kept on the stack of [`super::conv::conv2d`]).
+    pub const BYTES: usize = core::mem::size_of::<Self>();
+
+    /// Zeroed columns.
+    pub const fn new() -> Self {
+        Self { halves: [0; HALVES] }
+    }
+
+    /// Index of reduction index `k` of `pixel` (0 or 1).
+    #[inline(always)]
+    const fn slot(pixel: usize, k: usize) -> usize {
+        if DSP {
+            // Group g of pixel p: halves 8g + 4p + [k0, k2, k1, k3].
+            2 * GROUP * (k / GROUP) + GROUP * pixel + ((k & 1) << 1 | (k >> 1) & 1)
+        } else {
+            pixel * (HALVES / 2) + k
+        }
+    }
+
+    /// Sets reduction index `k` of `pixel` to `value` (ignored past the end).
+    #[inline(always)]
+    pub fn put(&mut self, pixel: usize, k: usize, value: i16) {
+        if let Some(h) = self.halves.get_mut(Self::slot(pixel, k)) {
+            *h = value;
+        }
+    }
+
+    /// Sets `src.len()` consecutive reduction indices from `k` of `pixel` to
+    /// `src − zero_point`.
+    #[inline(always)]
+    pub fn put_run(&mut self, pixel: usize, k: usize, src: &[i8], zero_point: i16) {
+        if DSP && k % GROUP == 0 && src.len() % GROUP == 0 {
+            let start = Self::slot(pixel, k);
+            for (g, four) in src.chunks_exact(GROUP).enumerate() {
+                let at = start + 2 * GROUP * g;
+                if let Some(dst) = self.halves.get_mut(at..at + GROUP) {
+                    let [a, b, c, d] = [four[0], four[1], four[2], four[3]].map(|v| v as i16 - zero_point);
+                    dst.copy_from_slice(&[a, c, b, d]);
+                }
+            }
+        } else if !DSP {
+            let start = Self::slot(pixel, k);
+            if let Some(dst) = self.halves.get_mut(start..start + src.len()) {
+                for (h, &v) in dst.iter_mut().zip(src) {
+                    *h = v as i16 - zero_point;
+                }
+            }
+        } else {
+            for (i, &v) in src.iter().enumerate() {
+                self.put(pixel, k + i, v as i16 - zero_point);
+            }
+        }
+    }
+
+    /// Sets `len` consecutive reduction indices from `k` of `pixel` to 0 (padding).
+    #[inline(always)]
+    pub fn put_zeros(&mut self, pixel: usize, k: usize, len: usize) {
+        if !DSP {
+            let start = Self::slot(pixel, k);
+            if let Some(dst) = self.halves.get_mut(start..start + len) {
+                dst.fill(0);
+            }
+        } else {
+            for i in 0..len {
+                self.put(pixel, k + i, 0);
+            }
+        }
+    }
+
+    /// Reduction index `k` of `pixel` (0 past the end).
+    #[inline(always)]
+    fn get(&self, pixel: usize, k: usize) -> i32 {
+        self.halves.get(Self::slot(pixel, k)).map_or(0, |&h| h as i32)
+    }
+}
+
+/// `[w0·x0, w0·x1, w1·x0, w1·x1]` over the first `depth` reduction indices:
+/// two output channels' int8 weights `w0`, `w1` against the columns of
+/// pixels 0 and 1, in wrapping `i32` arithmetic. Weights past `depth` are
+/// ignored; missing ones count as 0.
+#[inline]
+pub fn dot_2x2(columns: &Columns, depth: usize, w0: &[u8], w1: &[u8]) -> [i32; 4] {
+    #[cfg(all(target_arch = "arm", target_feature = "dsp"))]
+    {
+        dsp::dot_2x2(columns, depth, w0, w1)
+    }
+    #[cfg(not(all(target_arch = "arm", target_feature = "dsp")))]
+    {
+        dot_2x2_vectorizable(columns, depth, w0, w1)
+    }
+}
+
+/// The safe path, for any layout: one reduction index at a time.
+pub fn dot_2x2_portable(columns: &Columns, depth: usize, w0: &[u8], w1: &[u8]) -> [i32; 4] {
+    let mut acc = [0i32; 4];
+    for k in 0..depth {
+        let (a, b) = (columns.get(0, k), columns.get(1, k));
+        let u = w0.get(k).map_or(0, |&w| w as i8 as i32);
+        let v = w1.get(k).map_or(0, |&w| w as i8 as i32);
+        acc[0] = acc[0].wrapping_add(u * a);
+        acc[1] = acc[1].wrapping_add(u * b);
+        acc[2] = acc[2].wrapping_add(v * a);
+        acc[3] = acc[3].wrapping_add(v * b);
+    }
+    acc
+}
+
+/// The safe path shaped for the autovectorizer (columns in reduction order):
+/// fixed-width chunks with lane-wise partial sums, so LLVM turns every chunk
+/// into widening multiply-adds (`pmaddwd`) without a dependency chain.
+#[cfg(not(all(target_arch = "arm", target_feature = "dsp")))]
+fn dot_2x2_vectorizable(columns: &Columns, depth: usize, w0: &[u8], w1: &[u8]) -> [i32; 4] {
+    const LANES: usize = 16;
+    let depth = depth.min(w0.len()).min(w1.len()).min(HALVES / 2);
+    let (col0, col1) = columns.halves.split_at(HALVES / 2);
+    let (a, b) = (&col0[..depth], &col1[..depth]);
+    let (w0, w1) = (&w0[..depth], &w1[..depth]);
+    let mut lanes = [[0i32; LANES]; 4];
+    let chunks = a
+        .chunks_exact(LANES)
+        .zip(b.chunks_exact(LANES))
+        .zip(w0.chunks_exact(LANES).zip(w1.chunks_exact(LANES)));
+    for ((a, b), (u, v)) in chunks {
+        for i in 0..LANES {
+            let (x, y) = (a[i] as i32, b[i] as i32);
+            let (p, q) = (u[i] as i8 as i32, v[i] as i8 as i32);
+            lanes[0][i] = lanes[0][i].wrapping_add(p * x);
+            lanes[1][i] = lanes[1][i].wrapping_add(p * y);
+            lanes[2][i] = lanes[2][i].wrapping_add(q * x);
+            lanes[3][i] = lanes[3][i].wrapping_add(q * y);
+        }
+    }
+    let mut acc = lanes.map(|l| l.iter().fold(0i32, |s, &v| s.wrapping_add(v)));
+    let tail = depth - depth % LANES;
+    for k in tail..depth {
+        let (x, y) = (a[k] as i32, b[k] as i32);
+        let (p, q) = (w0[k] as i8 as i32, w1[k] as i8 as i32);
+        acc[0] = acc[0].wrapping_add(p * x);
+        acc[1] = acc[1].wrapping_add(p * y);
+        acc[2] = acc[2].wrapping_add(q * x);
+        acc[3] = acc[3].wrapping_add(q * y);
+    }
+    acc
+}
+
+#[cfg(all(target_arch = "arm", target_feature = "dsp"))]
+mod dsp {
+    use super::{Columns, GROUP};
+
+    /// [`super::dot_2x2`] with `SMLAD`: whole groups in assembly, the tail in Rust.
+    #[inline]
+    pub fn dot_2x2(columns: &Columns, depth: usize, w0: &[u8], w1: &[u8]) -> [i32; 4] {
+        let depth = depth.min(w0.len()).min(w1.len()).min(columns.halves.len() / 2);
+        let groups = depth / GROUP;
+        let (mut a00, mut a01, mut a10, mut a11) = (0i32, 0i32, 0i32, 0i32);
+        if groups > 0 {
+            let stride = (w1.as_ptr() as isize).wrapping_sub(w0.as_ptr() as isize);
+            // SAFETY: the loop runs `groups` times; iteration g reads the words
+            // at `columns + 16g + {0, 4, 8, 12}` (2 GROUP halves of each pixel:
+            // inside `halves`, since `2 · GROUP · groups <= 2 · depth <= halves.len()`,
+            // and 4-aligned, since `Columns` is 8-aligned and 16g is a multiple of 4),
+            // and the (possibly unaligned, which the Cortex-M7 allows for LDR)
+            // words at `w0 + 4g` and `w0 + stride + 4g = w1 + 4g`, inside `w0`
+            // and `w1` since `GROUP · groups <= depth <= len`. It writes only
+            // the registers it names, touches no stack, and clobbers the flags
+            // (not marked `preserves_flags`).
+            unsafe {
+                core::arch::asm!(
+                    "2:",
+                    "ldr {t0}, [{w}]",
+                    "ldrd {x0}, {x1}, [{c}]",
+                    "sxtb16 {t1}, {t0}, ror #8",
+                    "sxtb16 {t0}, {t0}",
+                    "smlad {a00}, {t0}, {x0}, {a00}",
+                    "smlad {a00}, {t1}, {x1}, {a00}",
+                    "ldrd {x0}, {x1}, [{c}, #8]",
+                    "smlad {a01}, {t0}, {x0}, {a01}",
+                    "smlad {a01}, {t1}, {x1}, {a01}",
+                    "ldr {t0}, [{w}, {stride}]",
+                    "sxtb16 {t1}, {t0}, ror #8",
+                    "sxtb16 {t0}, {t0}",
+                    "smlad {a11}, {t0}, {x0}, {a11}",
+                    "smlad {a11}, {t1}, {x1}, {a11}",
+                    "ldrd {x0}, {x1}, [{c}], #16",
+                    "smlad {a10}, {t0}, {x0}, {a10}",
+                    "smlad {a10}, {t1}, {x1}, {a10}",
+                    "add {w}, {w}, #4",
+                    "subs {n}, {n}, #1",
+                    "bne 2b",
+                    w = inout(reg) w0.as_ptr() => _,
+                    c = inout(reg) columns.halves.as_ptr() => _,
+                    n = inout(reg) groups => _,
+                    stride = in(reg) stride,
+                    a00 = inout(reg) a00,
+                    a01 = inout(reg) a01,
+                    a10 = inout(reg) a10,
+                    a11 = inout(reg) a11,
+                    t0 = out(reg) _,
+                    t1 = out(reg) _,
+                    x0 = out(reg) _,
+                    x1 = out(reg) _,
+                    options(nostack, readonly),
+                );
+            }
+        }
+        let mut acc = [a00, a01, a10, a11];
+        for k in groups * GROUP..depth {
+            let (a, b) = (columns.get(0, k), columns.get(1, k));
+            let u = w0.get(k).map_or(0, |&w| w as i8 as i32);
+            let v = w1.get(k).map_or(0, |&w| w as i8 as i32);
+            acc[0] = acc[0].wrapping_add(u * a);
+            acc[1] = acc[1].wrapping_add(u * b);
+            acc[2] = acc[2].wrapping_add(v * a);
+            acc[3] = acc[3].wrapping_add(v * b);
+        }
+        acc
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn fill(seed: u32, depth: usize) -> (Columns, [u8; MAX_DEPTH], [u8; MAX_DEPTH]) {
+        let mut state = seed | 1;
+        let mut next = move || {
+            state ^= state << 13;
+            state ^= state >> 17;
+            state ^= state << 5;
+            state
+        };
+        let mut columns = Columns::new();
+        for p in 0..2 {
+            for k in 0..depth {
+                columns.put(p, k, (next() % 511) as i16 - 255);
+            }
+        }
+        let (mut w0, mut w1) = ([0u8; MAX_DEPTH], [0u8; MAX_DEPTH]);
+        w0.iter_mut().chain(w1.iter_mut()).for_each(|w| *w = next() as u8);
+        (columns, w0, w1)
+    }
+
+    #[test]
+    fn dot_equals_the_portable_path_at_every_depth() {
+        for depth in 0..=MAX_DEPTH {
+            let (columns, w0, w1) = fill(depth as u32 + 7, depth);
+            assert_eq!(
+                dot_2x2(&columns, depth, &w0, &w1),
+                dot_2x2_portable(&columns, depth, &w0, &w1),
+                "depth {depth}"
+            );
+        }
+    }
+
+    #[test]
+    fn runs_and_zeros_land_where_single_puts_do() {
+        let src: [i8; 12] = [-128, -1, 0, 1, 127, 5, -7, 9, 33, -90, 64, -64];
+        for k in [0, 3, 4, 8] {
+            let (mut run, mut one) = (Columns::new(), Columns::new());
+            for p in 0..2 {
+                run.put_run(p, k, &src, -3);
+                for (i, &v) in src.iter().enumerate() {
+                    one.put(p, k + i, v as i16 + 3);
+                }
+            }
+            assert_eq!(run.halves, one.halves, "k {k}");
+            run.put_zeros(1, k, src.len());
+            for i in 0..src.len() {
+                assert_eq!(run.get(1, k + i), 0);
+                assert_eq!(run.get(0, k + i), src[i] as i32 + 3);
+            }
+        }
+    }
+}
