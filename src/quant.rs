@@ -19,17 +19,22 @@ pub const MIN_SHIFT: i32 = -31;
 pub const MAX_SHIFT: i32 = 30;
 
 /// `round(a·b / 2^31)` with ties towards +∞; `MIN · MIN` saturates to `MAX`.
+///
+/// gemmlowp writes it as `(ab + nudge) / 2^31` with a sign-dependent nudge
+/// and a division that truncates towards zero; for every `ab` that equals
+/// `(ab + 2^30) >> 31` (an arithmetic shift, i.e. `floor(ab / 2^31 + 1/2)`),
+/// which is one multiply-long, an add and a shift on a 32-bit core.
+#[inline]
 pub fn saturating_rounding_doubling_high_mul(a: i32, b: i32) -> i32 {
     if a == i32::MIN && b == i32::MIN {
         return i32::MAX;
     }
-    let ab = a as i64 * b as i64;
-    let nudge: i64 = if ab >= 0 { 1 << 30 } else { 1 - (1 << 30) };
-    ((ab + nudge) / (1i64 << 31)) as i32
+    ((a as i64 * b as i64 + (1 << 30)) >> 31) as i32
 }
 
 /// `round(x / 2^exponent)` with ties away from zero, for `exponent` in `0..=31`
 /// (larger exponents are taken as 31).
+#[inline]
 pub fn rounding_divide_by_pot(x: i32, exponent: u32) -> i32 {
     let exponent = exponent.min(31);
     let mask = ((1i64 << exponent) - 1) as i32;
@@ -42,18 +47,66 @@ pub fn rounding_divide_by_pot(x: i32, exponent: u32) -> i32 {
 /// (saturating) for positive `shift`, then the high multiply, then a rounding
 /// right shift for negative `shift`.
 pub fn multiply_by_quantized_multiplier(x: i32, multiplier: i32, shift: i32) -> i32 {
-    let shift = shift.clamp(MIN_SHIFT, MAX_SHIFT);
-    let left = shift.max(0) as u32;
-    let right = (-shift).max(0) as u32;
-    let shifted = (x as i64) << left;
-    let shifted = shifted.clamp(i32::MIN as i64, i32::MAX as i64) as i32;
-    rounding_divide_by_pot(saturating_rounding_doubling_high_mul(shifted, multiplier), right)
+    Requantizer::new(multiplier, shift).apply(x)
 }
 
 /// An accumulator requantized to int8: `zero_point + M·acc`, clamped to `[min, max]`.
 pub fn requantize_to_i8(acc: i32, multiplier: i32, shift: i32, zero_point: i32, min: i32, max: i32) -> i8 {
     let scaled = multiply_by_quantized_multiplier(acc, multiplier, shift);
     scaled.saturating_add(zero_point).clamp(min, max) as i8
+}
+
+/// [`multiply_by_quantized_multiplier`] with its shift decoded once, for
+/// kernels that apply one multiplier to many accumulators (a convolution's
+/// output channel): the same results, without re-deriving the shifts and
+/// masks for every output.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub struct Requantizer {
+    multiplier: i32,
+    left: u32,
+    right: u32,
+    mask: i32,
+}
+
+impl Requantizer {
+    /// Decodes `(multiplier, shift)`; the shift is clamped to `MIN_SHIFT..=MAX_SHIFT`.
+    pub const fn new(multiplier: i32, shift: i32) -> Self {
+        let shift = if shift < MIN_SHIFT {
+            MIN_SHIFT
+        } else if shift > MAX_SHIFT {
+            MAX_SHIFT
+        } else {
+            shift
+        };
+        let left = if shift > 0 { shift as u32 } else { 0 };
+        let right = if shift < 0 { (-shift) as u32 } else { 0 };
+        Self {
+            multiplier,
+            left,
+            right,
+            mask: ((1i64 << right) - 1) as i32,
+        }
+    }
+
+    /// `x · multiplier · 2^(shift - 31)`, exactly as [`multiply_by_quantized_multiplier`].
+    #[inline]
+    pub fn apply(&self, x: i32) -> i32 {
+        let shifted = if self.left == 0 {
+            x
+        } else {
+            ((x as i64) << self.left).clamp(i32::MIN as i64, i32::MAX as i64) as i32
+        };
+        let high = saturating_rounding_doubling_high_mul(shifted, self.multiplier);
+        let remainder = high & self.mask;
+        let threshold = (self.mask >> 1) + i32::from(high < 0);
+        (high >> self.right) + i32::from(remainder > threshold)
+    }
+
+    /// `zero_point + apply(acc)`, clamped to `[min, max]`, as [`requantize_to_i8`].
+    #[inline]
+    pub fn to_i8(&self, acc: i32, zero_point: i32, min: i32, max: i32) -> i8 {
+        self.apply(acc).saturating_add(zero_point).clamp(min, max) as i8
+    }
 }
 
 /// The same functions from their exact definitions, in `i128`.

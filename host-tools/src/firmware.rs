@@ -149,7 +149,7 @@ pub fn build(data_dir: &Path) -> Result<(PathBuf, bool, String)> {
 }
 
 /// Runs the ELF under QEMU and parses its lines.
-pub fn run_qemu(elf: &Path) -> Result<(Vec<SceneRun>, u64, String)> {
+pub fn run_qemu(elf: &Path) -> Result<DeviceRun> {
     let out = Command::new("qemu-system-arm")
         .args(["-machine", "mps2-an500", "-cpu", "cortex-m7", "-nographic"])
         .args([
@@ -171,6 +171,8 @@ pub fn run_qemu(elf: &Path) -> Result<(Vec<SceneRun>, u64, String)> {
     }
     let mut runs = Vec::new();
     let mut stack = 0;
+    let mut layers = vec![0u64; eomap::arch::LAYER_COUNT];
+    let mut mac_checked = 0;
     for line in text.lines() {
         let f: Vec<&str> = line.split_whitespace().collect();
         match f.as_slice() {
@@ -181,10 +183,66 @@ pub fn run_qemu(elf: &Path) -> Result<(Vec<SceneRun>, u64, String)> {
                 ticks: t.parse()?,
             }),
             ["stack-peak", s] => stack = s.parse()?,
+            ["layer", l, "ticks", t] => {
+                if let Some(slot) = layers.get_mut(l.parse::<usize>()?) {
+                    *slot = t.parse()?;
+                }
+            }
+            ["mac-check", n, "depths", "equal"] => mac_checked = n.parse()?,
             _ => {}
         }
     }
-    Ok((runs, stack, text))
+    if mac_checked == 0 {
+        bail!("the firmware did not report its multiply-accumulate check:\n{text}");
+    }
+    Ok(DeviceRun {
+        scenes: runs,
+        stack_peak: stack,
+        layer_ticks: layers,
+        mac_checked,
+        log: text,
+    })
+}
+
+/// What the firmware printed under QEMU.
+#[derive(Clone, Debug)]
+pub struct DeviceRun {
+    /// One entry per scene.
+    pub scenes: Vec<SceneRun>,
+    /// Peak stack in bytes.
+    pub stack_peak: u64,
+    /// SysTick ticks of each layer of the first scene's inference.
+    pub layer_ticks: Vec<u64>,
+    /// Reduction depths at which the device's multiply-accumulate equalled the portable one.
+    pub mac_checked: usize,
+    /// The whole output.
+    pub log: String,
+}
+
+/// The per-layer table of the first scene: instructions, MACs, instructions per MAC.
+fn print_layers(layer_ticks: &[u64]) {
+    println!(
+        "{:>3} {:<8} {:>12} {:>10} {:>10}",
+        "#", "layer", "instr", "MACs", "instr/MAC"
+    );
+    let mut total = 0;
+    for (i, (layer, &t)) in eomap::arch::LAYERS.iter().zip(layer_ticks).enumerate() {
+        let instr = t * INSTRUCTIONS_PER_TICK;
+        total += instr;
+        let macs = layer.macs();
+        let per = if macs > 0 {
+            format!("{:.2}", instr as f64 / macs as f64)
+        } else {
+            "-".into()
+        };
+        println!("{i:>3} {:<8} {instr:>12} {macs:>10} {per:>10}", layer.name);
+    }
+    println!(
+        "    {:<8} {total:>12} {:>10} {:>10.2}",
+        "all",
+        eomap::arch::MACS,
+        total as f64 / eomap::arch::MACS as f64
+    );
 }
 
 /// Section sizes of the ELF.
@@ -218,7 +276,8 @@ pub fn firmware(worlds: Option<&Path>, n: usize, blob_path: Option<&Path>, seed:
     std::fs::write(data.path().join("scenes.bin"), &scenes_bin)?;
     println!("building the firmware with {n} scenes and {blob_name} ...");
     let (elf, panic_never, notes) = build(data.path())?;
-    let (device, stack, log) = run_qemu(&elf)?;
+    let run = run_qemu(&elf)?;
+    let (device, stack, log) = (&run.scenes, run.stack_peak, &run.log);
     let host = host_run(&blob, &scenes_bin)?;
     if device.len() != host.len() {
         bail!(
@@ -228,6 +287,11 @@ pub fn firmware(worlds: Option<&Path>, n: usize, blob_path: Option<&Path>, seed:
         );
     }
     let macs = eomap::arch::MACS as f64;
+    print_layers(&run.layer_ticks);
+    println!(
+        "multiply-accumulate on the device: equal to the portable path at all {} reduction depths",
+        run.mac_checked
+    );
     println!(
         "{:>5} {:>10} {:>10} {:>6} {:>14} {:>10} {:>12}",
         "scene", "raster", "eom", "equal", "instr/infer", "instr/MAC", "raster instr"

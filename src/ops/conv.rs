@@ -14,7 +14,7 @@
 use super::mac::{self, Columns, MAX_DEPTH};
 use super::{activation_min, le_i32, Layout};
 use crate::geometry::GRID;
-use crate::quant::{reference as exact, requantize_to_i8};
+use crate::quant::{reference as exact, Requantizer};
 use crate::Error;
 
 /// Most output channels of any convolution of the spec (per-channel
@@ -96,8 +96,7 @@ impl Conv<'_> {
 #[derive(Clone, Copy, Default)]
 struct Channel {
     bias: i32,
-    multiplier: i32,
-    shift: i32,
+    requantizer: Requantizer,
 }
 
 /// Fills the columns of output pixels `(y, x0)` and `(y, x1)` with
@@ -107,12 +106,49 @@ fn gather(p: &Conv<'_>, inputs: &[&[i8]], y: usize, xs: [usize; 2], columns: &mu
     let pad = k / 2 * d;
     let zp = p.input_zero_point as i16;
     let cells = n * n;
+    let channels_last = p.input_layout == Layout::ChannelsLast;
     for (pixel, &x) in xs.iter().enumerate() {
         for ky in 0..k {
+            let iy = (y + ky * d).wrapping_sub(pad);
+            let row_k = ky * k * p.in_channels;
+            if iy >= n {
+                columns.put_zeros(pixel, row_k, k * p.in_channels);
+                continue;
+            }
+            // One input, dilation 1, the whole kernel row inside: the row's taps
+            // are one contiguous run of pixels, so one copy.
+            let first = x.wrapping_sub(pad);
+            if let ([part], true, true) = (inputs, channels_last && d == 1, first < n && x + pad < n) {
+                let at = (iy * n + first) * p.in_channels;
+                if let Some(src) = part.get(at..at + k * p.in_channels) {
+                    columns.put_run(pixel, row_k, src, zp);
+                }
+                continue;
+            }
+            // The channels-first raster, a 3-wide row inside for both pixels: one
+            // 4-byte window of each plane holds pixel 0's taps (0..3) and pixel 1's (1..4).
+            let x0 = xs[0];
+            let window = !channels_last && d == 1 && k == 3 && xs[1] == x0 + 1 && x0 >= 1 && x0 + 3 <= n;
+            if let ([part], true) = (inputs, window) {
+                if pixel == 0 {
+                    let first = x0 - 1;
+                    for c in 0..p.in_channels {
+                        let at = c * cells + iy * n + first;
+                        if let Some(&[a, b, e, f]) = part.get(at..at + 4) {
+                            for (kx, (u, v)) in [(a, b), (b, e), (e, f)].into_iter().enumerate() {
+                                let kk = row_k + kx * p.in_channels + c;
+                                columns.put(0, kk, u as i16 - zp);
+                                columns.put(1, kk, v as i16 - zp);
+                            }
+                        }
+                    }
+                }
+                continue;
+            }
             for kx in 0..k {
-                let k0 = (ky * k + kx) * p.in_channels;
-                let (iy, ix) = ((y + ky * d).wrapping_sub(pad), (x + kx * d).wrapping_sub(pad));
-                if iy >= n || ix >= n {
+                let k0 = row_k + kx * p.in_channels;
+                let ix = (x + kx * d).wrapping_sub(pad);
+                if ix >= n {
                     columns.put_zeros(pixel, k0, p.in_channels);
                     continue;
                 }
@@ -120,17 +156,18 @@ fn gather(p: &Conv<'_>, inputs: &[&[i8]], y: usize, xs: [usize; 2], columns: &mu
                 let mut k = k0;
                 for part in inputs {
                     let channels = part.len() / cells.max(1);
-                    match p.input_layout {
-                        Layout::ChannelsLast => {
-                            if let Some(src) = part.get(at * channels..(at + 1) * channels) {
-                                columns.put_run(pixel, k, src, zp);
-                            }
+                    if channels_last {
+                        if let Some(src) = part.get(at * channels..(at + 1) * channels) {
+                            columns.put_run(pixel, k, src, zp);
                         }
-                        Layout::ChannelsFirst => {
-                            for c in 0..channels {
-                                let v = part.get(c * cells + at).copied().unwrap_or(0);
-                                columns.put(pixel, k + c, v as i16 - zp);
-                            }
+                    } else {
+                        let value = |c: usize| part.get(c * cells + at).copied().unwrap_or(0);
+                        let whole = channels - channels % 4;
+                        for c in (0..whole).step_by(4) {
+                            columns.put4(pixel, k + c, [value(c), value(c + 1), value(c + 2), value(c + 3)], zp);
+                        }
+                        for c in whole..channels {
+                            columns.put(pixel, k + c, value(c) as i16 - zp);
                         }
                     }
                     k += channels;
@@ -146,50 +183,52 @@ fn gather(p: &Conv<'_>, inputs: &[&[i8]], y: usize, xs: [usize; 2], columns: &mu
 /// requantized at the tile's end.
 pub fn conv2d(p: &Conv<'_>, inputs: &[&[i8]], out: &mut [i8]) -> Result<(), Error> {
     p.check(inputs, out)?;
-    let (n, depth, outs) = (p.size, p.depth(), p.out_channels);
+    let (n, depth, outs) = (p.size, p.depth().max(1), p.out_channels);
     let act_min = activation_min(p.relu, p.output_zero_point);
     let mut channels = [Channel::default(); MAX_OUT_CHANNELS];
     for (co, ch) in channels.iter_mut().enumerate().take(outs) {
         *ch = Channel {
             bias: le_i32(p.bias, co),
-            multiplier: le_i32(p.requant, 2 * co),
-            shift: le_i32(p.requant, 2 * co + 1),
+            requantizer: Requantizer::new(le_i32(p.requant, 2 * co), le_i32(p.requant, 2 * co + 1)),
         };
     }
     let requantize = |ch: &Channel, sum: i32| {
-        requantize_to_i8(
-            ch.bias.wrapping_add(sum),
-            ch.multiplier,
-            ch.shift,
-            p.output_zero_point,
-            act_min,
-            127,
-        )
+        ch.requantizer
+            .to_i8(ch.bias.wrapping_add(sum), p.output_zero_point, act_min, 127)
     };
     let mut columns = Columns::new();
+    // The two output pixels of a tile, written back together.
+    let mut pixels = [[0i8; MAX_OUT_CHANNELS]; 2];
     for y in 0..n {
         for x in (0..n).step_by(2) {
             // An odd last column computes its pixel twice and keeps one.
             let x1 = (x + 1).min(n - 1);
             gather(p, inputs, y, [x, x1], &mut columns);
-            let (first, second) = ((y * n + x) * outs, (y * n + x1) * outs);
-            for co in (0..outs).step_by(2) {
-                let co1 = (co + 1).min(outs - 1);
-                let w0 = p.weights.get(co * depth..(co + 1) * depth).unwrap_or(&[]);
-                let w1 = p.weights.get(co1 * depth..(co1 + 1) * depth).unwrap_or(&[]);
+            let [px0, px1] = &mut pixels;
+            let mut pairs = p.weights.chunks_exact(2 * depth);
+            let outputs = px0.chunks_exact_mut(2).zip(px1.chunks_exact_mut(2));
+            let params = channels.chunks_exact(2);
+            for (((o0, o1), pair), ch) in outputs.zip(pairs.by_ref()).zip(params) {
+                let (w0, w1) = pair.split_at(depth);
                 let [s00, s01, s10, s11] = mac::dot_2x2(&columns, depth, w0, w1);
-                let (c0, c1) = (&channels[co % MAX_OUT_CHANNELS], &channels[co1 % MAX_OUT_CHANNELS]);
-                let results = [
-                    (first + co, c0, s00),
-                    (second + co, c0, s01),
-                    (first + co1, c1, s10),
-                    (second + co1, c1, s11),
-                ];
-                for (at, ch, sum) in results {
-                    if let Some(o) = out.get_mut(at) {
-                        *o = requantize(ch, sum);
-                    }
+                let (c0, c1) = (&ch[0], &ch[1]);
+                o0.copy_from_slice(&[requantize(c0, s00), requantize(c1, s10)]);
+                o1.copy_from_slice(&[requantize(c0, s01), requantize(c1, s11)]);
+            }
+            // An odd last channel: a tile with the same weights twice.
+            if outs % 2 == 1 {
+                let (w, co) = (pairs.remainder(), outs - 1);
+                let [s00, s01, ..] = mac::dot_2x2(&columns, depth, w, w);
+                if let (Some(c), Some(o0), Some(o1)) = (channels.get(co), px0.get_mut(co), px1.get_mut(co)) {
+                    (*o0, *o1) = (requantize(c, s00), requantize(c, s01));
                 }
+            }
+            let (first, second) = ((y * n + x) * outs, (y * n + x1) * outs);
+            if let (Some(dst), Some(src)) = (out.get_mut(second..second + outs), px1.get(..outs)) {
+                dst.copy_from_slice(src);
+            }
+            if let (Some(dst), Some(src)) = (out.get_mut(first..first + outs), px0.get(..outs)) {
+                dst.copy_from_slice(src);
             }
         }
     }

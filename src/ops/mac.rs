@@ -60,8 +60,8 @@ impl Default for Columns {
     }
 }
 
-/// The DSP layout is used: a Cortex-M (or other 32-bit Arm) with the DSP extension.
-const DSP: bool = cfg!(all(target_arch = "arm", target_feature = "dsp"));
+/// The DSP layout is used: a `thumbv7em` target (Cortex-M4/M7), see `build.rs`.
+const DSP: bool = cfg!(eomap_dsp);
 
 impl Columns {
     /// Bytes of a [`Columns`] (kept on the stack of [`super::conv::conv2d`]).
@@ -91,29 +91,48 @@ impl Columns {
         }
     }
 
+    /// Sets reduction indices `k..k + 4` of `pixel` to `four − zero_point`.
+    #[inline(always)]
+    pub fn put4(&mut self, pixel: usize, k: usize, four: [i8; 4], zero_point: i16) {
+        if DSP && k % GROUP == 0 {
+            // One group: the halves (x0, x2, x1, x3), i.e. the words SXTB16 makes.
+            let start = Self::slot(pixel, k);
+            let (even, odd) = widen4(u32::from_le_bytes(four.map(|v| v as u8)), zero_point);
+            if let Some(dst) = self.halves.get_mut(start..start + GROUP) {
+                dst.copy_from_slice(&[even as i16, (even >> 16) as i16, odd as i16, (odd >> 16) as i16]);
+            }
+        } else {
+            for (i, &v) in four.iter().enumerate() {
+                self.put(pixel, k + i, v as i16 - zero_point);
+            }
+        }
+    }
+
     /// Sets `src.len()` consecutive reduction indices from `k` of `pixel` to
     /// `src − zero_point`.
     #[inline(always)]
     pub fn put_run(&mut self, pixel: usize, k: usize, src: &[i8], zero_point: i16) {
-        if DSP && k % GROUP == 0 && src.len() % GROUP == 0 {
+        if DSP && k % GROUP == 0 {
+            let whole = src.len() - src.len() % GROUP;
             let start = Self::slot(pixel, k);
-            for (g, four) in src.chunks_exact(GROUP).enumerate() {
-                let at = start + 2 * GROUP * g;
-                if let Some(dst) = self.halves.get_mut(at..at + GROUP) {
-                    let [a, b, c, d] = [four[0], four[1], four[2], four[3]].map(|v| v as i16 - zero_point);
-                    dst.copy_from_slice(&[a, c, b, d]);
-                }
+            // Whole groups are 8 halves apart; the last needs only its own 4.
+            let end = (start + 2 * whole).saturating_sub(GROUP);
+            if let (Some(dst), Some(body)) = (self.halves.get_mut(start..end), src.get(..whole)) {
+                widen_run(dst, body, zero_point);
             }
-        } else if !DSP {
+            for (i, &v) in src.iter().enumerate().skip(whole) {
+                self.put(pixel, k + i, v as i16 - zero_point);
+            }
+        } else if DSP {
+            for (i, &v) in src.iter().enumerate() {
+                self.put(pixel, k + i, v as i16 - zero_point);
+            }
+        } else {
             let start = Self::slot(pixel, k);
             if let Some(dst) = self.halves.get_mut(start..start + src.len()) {
                 for (h, &v) in dst.iter_mut().zip(src) {
                     *h = v as i16 - zero_point;
                 }
-            }
-        } else {
-            for (i, &v) in src.iter().enumerate() {
-                self.put(pixel, k + i, v as i16 - zero_point);
             }
         }
     }
@@ -121,7 +140,14 @@ impl Columns {
     /// Sets `len` consecutive reduction indices from `k` of `pixel` to 0 (padding).
     #[inline(always)]
     pub fn put_zeros(&mut self, pixel: usize, k: usize, len: usize) {
-        if !DSP {
+        if DSP && k % GROUP == 0 && len % GROUP == 0 {
+            for g in 0..len / GROUP {
+                let start = Self::slot(pixel, k + GROUP * g);
+                if let Some(dst) = self.halves.get_mut(start..start + GROUP) {
+                    dst.fill(0);
+                }
+            }
+        } else if !DSP {
             let start = Self::slot(pixel, k);
             if let Some(dst) = self.halves.get_mut(start..start + len) {
                 dst.fill(0);
@@ -140,17 +166,103 @@ impl Columns {
     }
 }
 
+/// Four int8 lanes `[x0, x1, x2, x3]` (little-endian in `word`) minus
+/// `zero_point`, as the int16 pairs `(x0, x2)` and `(x1, x3)` (low half first).
+#[inline(always)]
+pub fn widen4(word: u32, zero_point: i16) -> (u32, u32) {
+    #[cfg(eomap_dsp)]
+    {
+        dsp::widen4(word, zero_point)
+    }
+    #[cfg(not(eomap_dsp))]
+    {
+        widen4_portable(word, zero_point)
+    }
+}
+
+/// The safe [`widen4`].
+pub fn widen4_portable(word: u32, zero_point: i16) -> (u32, u32) {
+    let lane = |i: u32| ((word >> (8 * i)) as u8 as i8 as i16).wrapping_sub(zero_point) as u16 as u32;
+    (lane(0) | lane(2) << 16, lane(1) | lane(3) << 16)
+}
+
+/// The DSP layout's runs: every four bytes of `src` (whole groups) become
+/// the group `(x0, x2, x1, x3) − z` at the start of each 8 halves of `dst`
+/// (the other 4 belong to the other pixel and are left alone; the last group
+/// needs only its own 4 halves).
+#[cfg_attr(not(eomap_dsp), allow(dead_code))]
+#[inline(always)]
+fn widen_run(dst: &mut [i16], src: &[i8], zero_point: i16) {
+    #[cfg(eomap_dsp)]
+    {
+        dsp::widen_run(dst, src, zero_point)
+    }
+    #[cfg(not(eomap_dsp))]
+    {
+        widen_run_portable(dst, src, zero_point)
+    }
+}
+
+/// The safe [`widen_run`].
+#[cfg_attr(eomap_dsp, allow(dead_code))]
+fn widen_run_portable(dst: &mut [i16], src: &[i8], zero_point: i16) {
+    for (group, four) in dst.chunks_mut(2 * GROUP).zip(src.chunks_exact(GROUP)) {
+        let (even, odd) = widen4_portable(
+            u32::from_le_bytes([four[0], four[1], four[2], four[3]].map(|v| v as u8)),
+            zero_point,
+        );
+        for (h, v) in group
+            .iter_mut()
+            .zip([even as i16, (even >> 16) as i16, odd as i16, (odd >> 16) as i16])
+        {
+            *h = v;
+        }
+    }
+}
+
+/// Self-check of the column writers on this target (used by the tests and
+/// run by the firmware under QEMU, where the DSP layout is live): for every
+/// start `k` and length up to [`MAX_DEPTH`], [`Columns::put_run`] and
+/// [`Columns::put_zeros`] leave exactly what single [`Columns::put`]s do, for
+/// both pixels, without touching anything else. Returns the number of
+/// starts checked, or 0 at the first difference.
+pub fn check_columns() -> usize {
+    let src: [i8; MAX_DEPTH] = core::array::from_fn(|i| (i as i32 * 37 - 128) as i8);
+    let mut checked = 0;
+    for k in 0..=MAX_DEPTH {
+        let len = MAX_DEPTH - k;
+        let (mut run, mut single) = (Columns::new(), Columns::new());
+        run.halves.fill(99);
+        single.halves.fill(99);
+        let pixel = k % 2;
+        run.put_run(pixel, k, &src[..len], -5);
+        for (i, &v) in src[..len].iter().enumerate() {
+            single.put(pixel, k + i, v as i16 + 5);
+        }
+        let zeros = len.min(13);
+        run.put_zeros(1 - pixel, k, zeros);
+        for i in 0..zeros {
+            single.put(1 - pixel, k + i, 0);
+        }
+        if run.halves != single.halves {
+            return 0;
+        }
+        checked += 1;
+    }
+    checked
+}
+
 /// `[w0·x0, w0·x1, w1·x0, w1·x1]` over the first `depth` reduction indices:
 /// two output channels' int8 weights `w0`, `w1` against the columns of
 /// pixels 0 and 1, in wrapping `i32` arithmetic. Weights past `depth` are
 /// ignored; missing ones count as 0.
 #[inline]
 pub fn dot_2x2(columns: &Columns, depth: usize, w0: &[u8], w1: &[u8]) -> [i32; 4] {
-    #[cfg(all(target_arch = "arm", target_feature = "dsp"))]
+    #[cfg(eomap_dsp)]
     {
         dsp::dot_2x2(columns, depth, w0, w1)
     }
-    #[cfg(not(all(target_arch = "arm", target_feature = "dsp")))]
+    #[cfg(not(eomap_dsp))]
     {
         dot_2x2_vectorizable(columns, depth, w0, w1)
     }
@@ -174,7 +286,7 @@ pub fn dot_2x2_portable(columns: &Columns, depth: usize, w0: &[u8], w1: &[u8]) -
 /// The safe path shaped for the autovectorizer (columns in reduction order):
 /// fixed-width chunks with lane-wise partial sums, so LLVM turns every chunk
 /// into widening multiply-adds (`pmaddwd`) without a dependency chain.
-#[cfg(not(all(target_arch = "arm", target_feature = "dsp")))]
+#[cfg(not(eomap_dsp))]
 fn dot_2x2_vectorizable(columns: &Columns, depth: usize, w0: &[u8], w1: &[u8]) -> [i32; 4] {
     const LANES: usize = 16;
     let depth = depth.min(w0.len()).min(w1.len()).min(HALVES / 2);
@@ -209,9 +321,99 @@ fn dot_2x2_vectorizable(columns: &Columns, depth: usize, w0: &[u8], w1: &[u8]) -
     acc
 }
 
-#[cfg(all(target_arch = "arm", target_feature = "dsp"))]
+#[cfg(eomap_dsp)]
 mod dsp {
     use super::{Columns, GROUP};
+
+    /// One group of four reduction indices for the 2x2 tile: the weight
+    /// words of both channels (`[w]`, `[w + stride]`) split by `SXTB16` into
+    /// int16 pairs, eight `SMLAD`s against the four column words at `[c]`,
+    /// then `w += 4`, `c += 16`. 18 instructions for 16 MACs.
+    macro_rules! group {
+        () => {
+            concat!(
+                "ldr {t0}, [{w}]\n",
+                "ldrd {x0}, {x1}, [{c}]\n",
+                "sxtb16 {t1}, {t0}, ror #8\n",
+                "sxtb16 {t0}, {t0}\n",
+                "smlad {a00}, {t0}, {x0}, {a00}\n",
+                "smlad {a00}, {t1}, {x1}, {a00}\n",
+                "ldrd {x0}, {x1}, [{c}, #8]\n",
+                "smlad {a01}, {t0}, {x0}, {a01}\n",
+                "smlad {a01}, {t1}, {x1}, {a01}\n",
+                "ldr {t0}, [{w}, {stride}]\n",
+                "sxtb16 {t1}, {t0}, ror #8\n",
+                "sxtb16 {t0}, {t0}\n",
+                "smlad {a11}, {t0}, {x0}, {a11}\n",
+                "smlad {a11}, {t1}, {x1}, {a11}\n",
+                "ldrd {x0}, {x1}, [{c}], #16\n",
+                "smlad {a10}, {t0}, {x0}, {a10}\n",
+                "smlad {a10}, {t1}, {x1}, {a10}\n",
+                "add {w}, {w}, #4\n",
+            )
+        };
+    }
+
+    /// [`super::widen4`] with `SXTB16` and `SSUB16`.
+    #[inline(always)]
+    pub fn widen4(word: u32, zero_point: i16) -> (u32, u32) {
+        let zeros = (zero_point as u16 as u32) * 0x0001_0001;
+        let (even, odd): (u32, u32);
+        // SAFETY: register-only arithmetic; no memory, no stack, no flags.
+        unsafe {
+            core::arch::asm!(
+                "sxtb16 {even}, {word}",
+                "sxtb16 {odd}, {word}, ror #8",
+                "ssub16 {even}, {even}, {zeros}",
+                "ssub16 {odd}, {odd}, {zeros}",
+                word = in(reg) word,
+                zeros = in(reg) zeros,
+                even = out(reg) even,
+                odd = out(reg) odd,
+                options(pure, nomem, nostack, preserves_flags),
+            );
+        }
+        (even, odd)
+    }
+
+    /// [`super::widen_run`] in assembly: 8 instructions per four inputs.
+    #[inline(always)]
+    pub fn widen_run(dst: &mut [i16], src: &[i8], zero_point: i16) {
+        let groups = (src.len() / GROUP).min((dst.len() + GROUP) / (2 * GROUP));
+        if groups == 0 || dst.as_ptr() as usize % 4 != 0 {
+            return super::widen_run_portable(dst, src, zero_point);
+        }
+        let zeros = (zero_point as u16 as u32) * 0x0001_0001;
+        // SAFETY: `groups` iterations; iteration g reads the (possibly
+        // unaligned, allowed for LDR) word at `src + 4g`, inside `src` since
+        // `4 · groups <= src.len()`, and writes the two words at `dst + 16g`
+        // bytes, i.e. halves `8g..8g + 4`, inside `dst` since
+        // `8 · (groups - 1) + 4 <= dst.len()` halves,
+        // and 4-aligned as STRD needs (checked above; `16g` keeps it). `dst` is
+        // a unique borrow, so nothing else sees the writes. No stack; the loop
+        // clobbers the flags.
+        unsafe {
+            core::arch::asm!(
+                "2:",
+                "ldr {w}, [{s}], #4",
+                "sxtb16 {e}, {w}",
+                "sxtb16 {o}, {w}, ror #8",
+                "ssub16 {e}, {e}, {z}",
+                "ssub16 {o}, {o}, {z}",
+                "strd {e}, {o}, [{d}], #16",
+                "subs {n}, {n}, #1",
+                "bne 2b",
+                s = inout(reg) src.as_ptr() => _,
+                d = inout(reg) dst.as_mut_ptr() => _,
+                n = inout(reg) groups => _,
+                z = in(reg) zeros,
+                w = out(reg) _,
+                e = out(reg) _,
+                o = out(reg) _,
+                options(nostack),
+            );
+        }
+    }
 
     /// [`super::dot_2x2`] with `SMLAD`: whole groups in assembly, the tail in Rust.
     #[inline]
@@ -221,52 +423,57 @@ mod dsp {
         let (mut a00, mut a01, mut a10, mut a11) = (0i32, 0i32, 0i32, 0i32);
         if groups > 0 {
             let stride = (w1.as_ptr() as isize).wrapping_sub(w0.as_ptr() as isize);
-            // SAFETY: the loop runs `groups` times; iteration g reads the words
-            // at `columns + 16g + {0, 4, 8, 12}` (2 GROUP halves of each pixel:
-            // inside `halves`, since `2 · GROUP · groups <= 2 · depth <= halves.len()`,
-            // and 4-aligned, since `Columns` is 8-aligned and 16g is a multiple of 4),
-            // and the (possibly unaligned, which the Cortex-M7 allows for LDR)
-            // words at `w0 + 4g` and `w0 + stride + 4g = w1 + 4g`, inside `w0`
-            // and `w1` since `GROUP · groups <= depth <= len`. It writes only
-            // the registers it names, touches no stack, and clobbers the flags
-            // (not marked `preserves_flags`).
+            let (pairs, odd) = (groups / 2, groups % 2);
+            let (mut w, mut c) = (w0.as_ptr(), columns.halves.as_ptr());
+            // SAFETY: the two blocks run `2 · pairs + odd = groups` groups; group g
+            // reads the words at `c + 16g + {0, 4, 8, 12}` (two GROUP halves of
+            // each pixel: inside `halves`, since `2 · GROUP · groups <= 2 · depth
+            // <= halves.len()`, and 4-aligned as LDRD needs, since `Columns` is
+            // 8-aligned and 16g is a multiple of 4), and the possibly unaligned
+            // words (which the Cortex-M4/M7 allow for LDR) at `w + 4g` and
+            // `w + stride + 4g = w1 + 4g`, inside `w0` and `w1` since
+            // `GROUP · groups <= depth <= len`. The blocks write only the
+            // registers they name and touch no stack; the loop clobbers the flags.
             unsafe {
-                core::arch::asm!(
-                    "2:",
-                    "ldr {t0}, [{w}]",
-                    "ldrd {x0}, {x1}, [{c}]",
-                    "sxtb16 {t1}, {t0}, ror #8",
-                    "sxtb16 {t0}, {t0}",
-                    "smlad {a00}, {t0}, {x0}, {a00}",
-                    "smlad {a00}, {t1}, {x1}, {a00}",
-                    "ldrd {x0}, {x1}, [{c}, #8]",
-                    "smlad {a01}, {t0}, {x0}, {a01}",
-                    "smlad {a01}, {t1}, {x1}, {a01}",
-                    "ldr {t0}, [{w}, {stride}]",
-                    "sxtb16 {t1}, {t0}, ror #8",
-                    "sxtb16 {t0}, {t0}",
-                    "smlad {a11}, {t0}, {x0}, {a11}",
-                    "smlad {a11}, {t1}, {x1}, {a11}",
-                    "ldrd {x0}, {x1}, [{c}], #16",
-                    "smlad {a10}, {t0}, {x0}, {a10}",
-                    "smlad {a10}, {t1}, {x1}, {a10}",
-                    "add {w}, {w}, #4",
-                    "subs {n}, {n}, #1",
-                    "bne 2b",
-                    w = inout(reg) w0.as_ptr() => _,
-                    c = inout(reg) columns.halves.as_ptr() => _,
-                    n = inout(reg) groups => _,
-                    stride = in(reg) stride,
-                    a00 = inout(reg) a00,
-                    a01 = inout(reg) a01,
-                    a10 = inout(reg) a10,
-                    a11 = inout(reg) a11,
-                    t0 = out(reg) _,
-                    t1 = out(reg) _,
-                    x0 = out(reg) _,
-                    x1 = out(reg) _,
-                    options(nostack, readonly),
-                );
+                if pairs > 0 {
+                    core::arch::asm!(
+                        "2:",
+                        group!(),
+                        group!(),
+                        "subs {n}, {n}, #1",
+                        "bne 2b",
+                        w = inout(reg) w => w,
+                        c = inout(reg) c => c,
+                        n = inout(reg) pairs => _,
+                        stride = in(reg) stride,
+                        a00 = inout(reg) a00,
+                        a01 = inout(reg) a01,
+                        a10 = inout(reg) a10,
+                        a11 = inout(reg) a11,
+                        t0 = out(reg) _,
+                        t1 = out(reg) _,
+                        x0 = out(reg) _,
+                        x1 = out(reg) _,
+                        options(nostack, readonly),
+                    );
+                }
+                if odd > 0 {
+                    core::arch::asm!(
+                        group!(),
+                        w = inout(reg) w => _,
+                        c = inout(reg) c => _,
+                        stride = in(reg) stride,
+                        a00 = inout(reg) a00,
+                        a01 = inout(reg) a01,
+                        a10 = inout(reg) a10,
+                        a11 = inout(reg) a11,
+                        t0 = out(reg) _,
+                        t1 = out(reg) _,
+                        x0 = out(reg) _,
+                        x1 = out(reg) _,
+                        options(nostack, readonly, preserves_flags),
+                    );
+                }
             }
         }
         let mut acc = [a00, a01, a10, a11];
@@ -316,6 +523,38 @@ mod tests {
                 "depth {depth}"
             );
         }
+    }
+
+    #[test]
+    fn widen_equals_the_portable_path() {
+        for word in [0u32, 0x8000_7f01, 0xffff_ffff, 0x7f80_017f, 0x1234_5678] {
+            for zp in [-128i16, -1, 0, 1, 127, 128] {
+                assert_eq!(widen4(word, zp), widen4_portable(word, zp));
+                let (even, odd) = widen4_portable(word, zp);
+                let lane = |i: u32| (word >> (8 * i)) as u8 as i8 as i16 - zp;
+                assert_eq!([even as i16, (even >> 16) as i16], [lane(0), lane(2)]);
+                assert_eq!([odd as i16, (odd >> 16) as i16], [lane(1), lane(3)]);
+            }
+        }
+    }
+
+    #[test]
+    fn widened_runs_equal_the_portable_path() {
+        let src: [i8; 16] = [-128, -1, 0, 1, 127, 5, -7, 9, 33, -90, 64, -64, 2, 3, 4, 5];
+        for zp in [-128i16, 0, 77, 128] {
+            // 28 halves: the last group has only its own 4.
+            let (mut fast, mut slow) = ([7i16; 28], [7i16; 28]);
+            widen_run(&mut fast, &src, zp);
+            widen_run_portable(&mut slow, &src, zp);
+            assert_eq!(fast, slow);
+            assert_eq!(&slow[..8], &[-128 - zp, -zp, -1 - zp, 1 - zp, 7, 7, 7, 7]);
+            assert_eq!(slow[24..], [2 - zp, 4 - zp, 3 - zp, 5 - zp]);
+        }
+    }
+
+    #[test]
+    fn every_run_lands_where_single_puts_do() {
+        assert_eq!(check_columns(), MAX_DEPTH + 1);
     }
 
     #[test]

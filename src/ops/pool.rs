@@ -24,8 +24,9 @@ pub fn max_pool_2x2(channels: usize, size: usize, input: &[i8], out: &mut [i8]) 
         };
         let pairs = top.chunks_exact(2 * c).zip(bottom.chunks_exact(2 * c));
         for (o, (t, b)) in out_row.chunks_exact_mut(c).zip(pairs) {
-            let (t0, t1) = t.split_at(c);
-            let (b0, b1) = b.split_at(c);
+            let (Some((t0, t1)), Some((b0, b1))) = (t.split_at_checked(c), b.split_at_checked(c)) else {
+                continue;
+            };
             for ((((o, &p), &q), &r), &s) in o.iter_mut().zip(t0).zip(t1).zip(b0).zip(b1) {
                 *o = p.max(q).max(r.max(s));
             }

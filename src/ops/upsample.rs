@@ -22,11 +22,13 @@ pub fn upsample_2x(channels: usize, size: usize, input: &[i8], out: &mut [i8]) -
             continue;
         };
         for (pair, pixel) in first.chunks_exact_mut(2 * c).zip(in_row.chunks_exact(c)) {
-            let (left, right) = pair.split_at_mut(c);
-            left.copy_from_slice(pixel);
-            right.copy_from_slice(pixel);
+            for (o, &v) in pair.iter_mut().zip(pixel.iter().cycle()) {
+                *o = v;
+            }
         }
-        second.copy_from_slice(first);
+        for (s, &f) in second.iter_mut().zip(first.iter()) {
+            *s = f;
+        }
     }
     Ok(())
 }

@@ -2,6 +2,8 @@
 //! digests, instruction counts and stack use over semihosting.
 //!
 //! Output, one line per scene, then a summary:
+//! `mac-check 433 depths equal` (the DSP column writer and multiply-accumulate against the portable ones)
+//! `layer 0 ticks 12345` (one line per layer, first scene only)
 //! `scene 3 raster 1a2b3c4d eom 5e6f7a8b ticks 4321000`
 //! `stack-peak 2048`
 //! Under `qemu-system-arm -icount shift=0` one instruction is 1 ns; SysTick
@@ -14,6 +16,8 @@ use core::sync::atomic::{AtomicU32, Ordering};
 use cortex_m::peripheral::syst::SystClkSource;
 use cortex_m_rt::{entry, exception};
 use cortex_m_semihosting::{debug, hprintln};
+use eomap::arch::LAYER_COUNT;
+use eomap::ops::mac::{self, Columns, MAX_DEPTH};
 use eomap::scene::wire::Scenes;
 use eomap::{Eom, Model, Raster, Scene, Weights, Workspace};
 
@@ -94,6 +98,11 @@ fn main() -> ! {
         Err(e) => fail_with("scenes", e),
     };
     hprintln!("eomap firmware: {} scenes, blob {} bytes", scenes.len(), BLOB.len());
+    if mac::check_columns() != MAX_DEPTH + 1 {
+        fail("mac-check: the DSP column writer differs from single puts");
+    }
+    let checked = check_mac();
+    hprintln!("mac-check {} depths equal", checked);
     for i in 0..scenes.len() {
         if let Err(e) = scenes.decode(i, scene) {
             fail_with("scene decode", e);
@@ -104,10 +113,25 @@ fn main() -> ! {
         if let Err(e) = drawn {
             fail_with("rasterize", e);
         }
-        if let Err(e) = model.predict(raster, workspace, eom) {
+        // Per-layer ticks, from the end of the previous layer to the end of this one.
+        let mut layer_ticks = [0u64; LAYER_COUNT];
+        let mut last = t1;
+        let observed = model.predict_observed(raster, workspace, eom, |layer, _| {
+            let now = ticks(&core.SYST);
+            if let Some(t) = layer_ticks.get_mut(layer) {
+                *t = now - last;
+            }
+            last = now;
+        });
+        if let Err(e) = observed {
             fail_with("predict", e);
         }
         let t2 = ticks(&core.SYST);
+        if i == 0 {
+            for (layer, t) in layer_ticks.iter().enumerate() {
+                hprintln!("layer {} ticks {}", layer, t);
+            }
+        }
         hprintln!(
             "scene {} raster {:08x} eom {:08x} raster-ticks {} ticks {}",
             i,
@@ -122,6 +146,33 @@ fn main() -> ! {
     loop {
         cortex_m::asm::wfi();
     }
+}
+
+/// The target's multiply-accumulate (SMLAD on this core) against the
+/// portable one, at every reduction depth of the spec, on pseudo-random
+/// columns and weights over the full int8/int16 range. Returns the depths checked.
+fn check_mac() -> usize {
+    let mut state = 0x2545_f491u32;
+    let mut next = move || {
+        state ^= state << 13;
+        state ^= state >> 17;
+        state ^= state << 5;
+        state
+    };
+    let (mut w0, mut w1) = ([0u8; MAX_DEPTH], [0u8; MAX_DEPTH]);
+    let mut columns = Columns::new();
+    for depth in 0..=MAX_DEPTH {
+        for pixel in 0..2 {
+            for k in 0..depth {
+                columns.put(pixel, k, (next() % 511) as i16 - 255);
+            }
+        }
+        w0.iter_mut().chain(w1.iter_mut()).for_each(|w| *w = next() as u8);
+        if mac::dot_2x2(&columns, depth, &w0, &w1) != mac::dot_2x2_portable(&columns, depth, &w0, &w1) {
+            fail("mac-check: the DSP multiply-accumulate differs from the portable one");
+        }
+    }
+    MAX_DEPTH + 1
 }
 
 fn fail(what: &str) -> ! {
