@@ -24,7 +24,7 @@ pub const MAX_SHIFT: i32 = 30;
 /// and a division that truncates towards zero; for every `ab` that equals
 /// `(ab + 2^30) >> 31` (an arithmetic shift, i.e. `floor(ab / 2^31 + 1/2)`),
 /// which is one multiply-long, an add and a shift on a 32-bit core.
-#[inline]
+#[inline(always)]
 pub fn saturating_rounding_doubling_high_mul(a: i32, b: i32) -> i32 {
     if a == i32::MIN && b == i32::MIN {
         return i32::MAX;
@@ -89,7 +89,7 @@ impl Requantizer {
     }
 
     /// `x · multiplier · 2^(shift - 31)`, exactly as [`multiply_by_quantized_multiplier`].
-    #[inline]
+    #[inline(always)]
     pub fn apply(&self, x: i32) -> i32 {
         let shifted = if self.left == 0 {
             x
@@ -103,7 +103,7 @@ impl Requantizer {
     }
 
     /// `zero_point + apply(acc)`, clamped to `[min, max]`, as [`requantize_to_i8`].
-    #[inline]
+    #[inline(always)]
     pub fn to_i8(&self, acc: i32, zero_point: i32, min: i32, max: i32) -> i8 {
         self.apply(acc).saturating_add(zero_point).clamp(min, max) as i8
     }

@@ -101,6 +101,7 @@ struct Channel {
 
 /// Fills the columns of output pixels `(y, x0)` and `(y, x1)` with
 /// `input − zero point` for every tap and input channel, 0 for taps in the padding.
+#[inline(always)]
 fn gather(p: &Conv<'_>, inputs: &[&[i8]], y: usize, xs: [usize; 2], columns: &mut Columns) {
     let (n, k, d) = (p.size, p.kernel, p.dilation);
     let pad = k / 2 * d;
@@ -183,6 +184,28 @@ fn gather(p: &Conv<'_>, inputs: &[&[i8]], y: usize, xs: [usize; 2], columns: &mu
 /// requantized at the tile's end.
 pub fn conv2d(p: &Conv<'_>, inputs: &[&[i8]], out: &mut [i8]) -> Result<(), Error> {
     p.check(inputs, out)?;
+    mac::with_vector_extensions(Fast { p, inputs, out });
+    Ok(())
+}
+
+/// [`conv2d_checked`] as a [`mac::Kernel`], so that it is compiled for the host's vector extension.
+struct Fast<'p, 'a, 'i, 'o> {
+    p: &'p Conv<'a>,
+    inputs: &'i [&'i [i8]],
+    out: &'o mut [i8],
+}
+
+impl mac::Kernel for Fast<'_, '_, '_, '_> {
+    type Output = ();
+    #[inline(always)]
+    fn run<M: mac::Mac>(self) {
+        conv2d_checked::<M>(self.p, self.inputs, self.out)
+    }
+}
+
+/// [`conv2d`] once `check` has passed.
+#[inline(always)]
+fn conv2d_checked<M: mac::Mac>(p: &Conv<'_>, inputs: &[&[i8]], out: &mut [i8]) {
     let (n, depth, outs) = (p.size, p.depth().max(1), p.out_channels);
     let act_min = activation_min(p.relu, p.output_zero_point);
     let mut channels = [Channel::default(); MAX_OUT_CHANNELS];
@@ -210,7 +233,7 @@ pub fn conv2d(p: &Conv<'_>, inputs: &[&[i8]], out: &mut [i8]) -> Result<(), Erro
             let params = channels.chunks_exact(2);
             for (((o0, o1), pair), ch) in outputs.zip(pairs.by_ref()).zip(params) {
                 let (w0, w1) = pair.split_at(depth);
-                let [s00, s01, s10, s11] = mac::dot_2x2(&columns, depth, w0, w1);
+                let [s00, s01, s10, s11] = M::dot_2x2(&columns, depth, w0, w1);
                 let (c0, c1) = (&ch[0], &ch[1]);
                 o0.copy_from_slice(&[requantize(c0, s00), requantize(c1, s10)]);
                 o1.copy_from_slice(&[requantize(c0, s01), requantize(c1, s11)]);
@@ -218,7 +241,7 @@ pub fn conv2d(p: &Conv<'_>, inputs: &[&[i8]], out: &mut [i8]) -> Result<(), Erro
             // An odd last channel: a tile with the same weights twice.
             if outs % 2 == 1 {
                 let (w, co) = (pairs.remainder(), outs - 1);
-                let [s00, s01, ..] = mac::dot_2x2(&columns, depth, w, w);
+                let [s00, s01, ..] = M::dot_2x2(&columns, depth, w, w);
                 if let (Some(c), Some(o0), Some(o1)) = (channels.get(co), px0.get_mut(co), px1.get_mut(co)) {
                     (*o0, *o1) = (requantize(c, s00), requantize(c, s01));
                 }
@@ -232,7 +255,6 @@ pub fn conv2d(p: &Conv<'_>, inputs: &[&[i8]], out: &mut [i8]) -> Result<(), Erro
             }
         }
     }
-    Ok(())
 }
 
 /// Reference: every output, every tap, padding read as the zero point,

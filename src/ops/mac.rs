@@ -256,7 +256,7 @@ pub fn check_columns() -> usize {
 /// two output channels' int8 weights `w0`, `w1` against the columns of
 /// pixels 0 and 1, in wrapping `i32` arithmetic. Weights past `depth` are
 /// ignored; missing ones count as 0.
-#[inline]
+#[inline(always)]
 pub fn dot_2x2(columns: &Columns, depth: usize, w0: &[u8], w1: &[u8]) -> [i32; 4] {
     #[cfg(eomap_dsp)]
     {
@@ -265,6 +265,149 @@ pub fn dot_2x2(columns: &Columns, depth: usize, w0: &[u8], w1: &[u8]) -> [i32; 4
     #[cfg(not(eomap_dsp))]
     {
         dot_2x2_vectorizable(columns, depth, w0, w1)
+    }
+}
+
+/// The multiply-accumulate a [`Kernel`] is handed: [`dot_2x2`] (the target's
+/// own) or, on x86-64 hosts with AVX2, the same sums with AVX2 intrinsics.
+/// Sealed: only [`with_vector_extensions`] picks one.
+pub trait Mac: sealed::Sealed {
+    /// As [`dot_2x2`].
+    fn dot_2x2(columns: &Columns, depth: usize, w0: &[u8], w1: &[u8]) -> [i32; 4];
+}
+
+mod sealed {
+    pub trait Sealed {}
+}
+
+/// The target's own multiply-accumulate, [`dot_2x2`].
+pub struct Baseline;
+impl sealed::Sealed for Baseline {}
+impl Mac for Baseline {
+    #[inline(always)]
+    fn dot_2x2(columns: &Columns, depth: usize, w0: &[u8], w1: &[u8]) -> [i32; 4] {
+        dot_2x2(columns, depth, w0, w1)
+    }
+}
+
+/// A loop nest to run with [`with_vector_extensions`]. `run` must be
+/// `#[inline(always)]`, and so must everything it calls that should be
+/// vectorized: only code inlined into the dispatching function is compiled
+/// with the extension.
+pub trait Kernel {
+    /// What the kernel returns.
+    type Output;
+    /// Runs it with the multiply-accumulate `M`.
+    fn run<M: Mac>(self) -> Self::Output;
+}
+
+/// Runs `kernel` compiled for the best vector extension this host has: with
+/// the `std` feature on x86-64, AVX2 when the CPU reports it (`vpmaddwd` on
+/// 16 int16 lanes), else the baseline. Both compute the same integer sums,
+/// so the results are the same bit for bit.
+#[inline(always)]
+pub fn with_vector_extensions<K: Kernel>(kernel: K) -> K::Output {
+    #[cfg(all(not(eomap_dsp), feature = "std", target_arch = "x86_64"))]
+    {
+        if std::is_x86_feature_detected!("avx2") {
+            // SAFETY: the CPU has AVX2 (checked just above), the one
+            // requirement of calling a function compiled with it.
+            return unsafe { avx2::run(kernel) };
+        }
+    }
+    kernel.run::<Baseline>()
+}
+
+#[cfg(all(not(eomap_dsp), feature = "std", target_arch = "x86_64"))]
+mod avx2 {
+    use super::{Columns, Kernel, Mac, HALVES};
+    use core::arch::x86_64::*;
+
+    /// Runs a kernel compiled with AVX2, handing it [`Avx2`].
+    #[target_feature(enable = "avx2")]
+    pub fn run<K: Kernel>(kernel: K) -> K::Output {
+        kernel.run::<Avx2>()
+    }
+
+    /// [`super::dot_2x2`] with AVX2. Only [`run`] names it, so it only runs
+    /// on a CPU that has AVX2.
+    pub struct Avx2;
+    impl super::sealed::Sealed for Avx2 {}
+    impl Mac for Avx2 {
+        #[inline(always)]
+        fn dot_2x2(columns: &Columns, depth: usize, w0: &[u8], w1: &[u8]) -> [i32; 4] {
+            // SAFETY: `Avx2` is private to this module and only `run`, which
+            // needs AVX2 to be called, instantiates kernels with it.
+            unsafe { dot_2x2(columns, depth, w0, w1) }
+        }
+    }
+
+    /// 16 int16 columns × 16 int8 weights per step: `vpmovsxbw` widens the
+    /// weights, `vpmaddwd` multiplies and adds pairs, four accumulators of
+    /// eight `i32` lanes, summed across lanes at the end; then one 8-wide
+    /// step if 8 indices remain (every spec depth is a multiple of 8) and
+    /// the rest in scalar code. Integer sums in any order: the same result as
+    /// [`super::dot_2x2_portable`].
+    #[target_feature(enable = "avx2")]
+    fn dot_2x2(columns: &Columns, depth: usize, w0: &[u8], w1: &[u8]) -> [i32; 4] {
+        let depth = depth.min(w0.len()).min(w1.len()).min(HALVES / 2);
+        let (col0, col1) = columns.halves.split_at(HALVES / 2);
+        let steps = depth / 16;
+        let (mut a00, mut a01, mut a10, mut a11) = (
+            _mm256_setzero_si256(),
+            _mm256_setzero_si256(),
+            _mm256_setzero_si256(),
+            _mm256_setzero_si256(),
+        );
+        for i in 0..steps {
+            let at = 16 * i;
+            // SAFETY: `at + 16 <= depth`, within `col0`, `col1` (HALVES / 2 each),
+            // `w0` and `w1` (checked above); unaligned loads.
+            let (x0, x1, u, v) = unsafe {
+                (
+                    _mm256_loadu_si256(col0.as_ptr().add(at).cast()),
+                    _mm256_loadu_si256(col1.as_ptr().add(at).cast()),
+                    _mm256_cvtepi8_epi16(_mm_loadu_si128(w0.as_ptr().add(at).cast())),
+                    _mm256_cvtepi8_epi16(_mm_loadu_si128(w1.as_ptr().add(at).cast())),
+                )
+            };
+            a00 = _mm256_add_epi32(a00, _mm256_madd_epi16(u, x0));
+            a01 = _mm256_add_epi32(a01, _mm256_madd_epi16(u, x1));
+            a10 = _mm256_add_epi32(a10, _mm256_madd_epi16(v, x0));
+            a11 = _mm256_add_epi32(a11, _mm256_madd_epi16(v, x1));
+        }
+        // Across lanes: three `vphaddd` and one add give [a00, a01, a10, a11].
+        let sums = _mm256_hadd_epi32(_mm256_hadd_epi32(a00, a01), _mm256_hadd_epi32(a10, a11));
+        let mut total = _mm_add_epi32(_mm256_castsi256_si128(sums), _mm256_extracti128_si256::<1>(sums));
+        let mut k = 16 * steps;
+        if depth - k >= 8 {
+            // SAFETY: `k + 8 <= depth`, within the columns and weights as above.
+            let (x0, x1, u, v) = unsafe {
+                (
+                    _mm_loadu_si128(col0.as_ptr().add(k).cast()),
+                    _mm_loadu_si128(col1.as_ptr().add(k).cast()),
+                    _mm_cvtepi8_epi16(_mm_loadl_epi64(w0.as_ptr().add(k).cast())),
+                    _mm_cvtepi8_epi16(_mm_loadl_epi64(w1.as_ptr().add(k).cast())),
+                )
+            };
+            let (t00, t01) = (_mm_madd_epi16(u, x0), _mm_madd_epi16(u, x1));
+            let (t10, t11) = (_mm_madd_epi16(v, x0), _mm_madd_epi16(v, x1));
+            let tail = _mm_hadd_epi32(_mm_hadd_epi32(t00, t01), _mm_hadd_epi32(t10, t11));
+            total = _mm_add_epi32(total, tail);
+            k += 8;
+        }
+        let mut acc = [0i32; 4];
+        // SAFETY: `acc` has room for the 4 lanes.
+        unsafe { _mm_storeu_si128(acc.as_mut_ptr().cast(), total) };
+        for k in k..depth {
+            let (x, y) = (col0[k] as i32, col1[k] as i32);
+            let (p, q) = (w0[k] as i8 as i32, w1[k] as i8 as i32);
+            acc[0] = acc[0].wrapping_add(p * x);
+            acc[1] = acc[1].wrapping_add(p * y);
+            acc[2] = acc[2].wrapping_add(q * x);
+            acc[3] = acc[3].wrapping_add(q * y);
+        }
+        acc
     }
 }
 
@@ -284,41 +427,21 @@ pub fn dot_2x2_portable(columns: &Columns, depth: usize, w0: &[u8], w1: &[u8]) -
 }
 
 /// The safe path shaped for the autovectorizer (columns in reduction order):
-/// fixed-width chunks with lane-wise partial sums, so LLVM turns every chunk
-/// into widening multiply-adds (`pmaddwd`) without a dependency chain.
+/// one plain `i16 × i8 → i32` sum per output, the pattern LLVM turns into
+/// widening multiply-adds (`pmaddwd`).
 #[cfg(not(eomap_dsp))]
+#[inline(always)]
 fn dot_2x2_vectorizable(columns: &Columns, depth: usize, w0: &[u8], w1: &[u8]) -> [i32; 4] {
-    const LANES: usize = 16;
     let depth = depth.min(w0.len()).min(w1.len()).min(HALVES / 2);
     let (col0, col1) = columns.halves.split_at(HALVES / 2);
     let (a, b) = (&col0[..depth], &col1[..depth]);
     let (w0, w1) = (&w0[..depth], &w1[..depth]);
-    let mut lanes = [[0i32; LANES]; 4];
-    let chunks = a
-        .chunks_exact(LANES)
-        .zip(b.chunks_exact(LANES))
-        .zip(w0.chunks_exact(LANES).zip(w1.chunks_exact(LANES)));
-    for ((a, b), (u, v)) in chunks {
-        for i in 0..LANES {
-            let (x, y) = (a[i] as i32, b[i] as i32);
-            let (p, q) = (u[i] as i8 as i32, v[i] as i8 as i32);
-            lanes[0][i] = lanes[0][i].wrapping_add(p * x);
-            lanes[1][i] = lanes[1][i].wrapping_add(p * y);
-            lanes[2][i] = lanes[2][i].wrapping_add(q * x);
-            lanes[3][i] = lanes[3][i].wrapping_add(q * y);
-        }
-    }
-    let mut acc = lanes.map(|l| l.iter().fold(0i32, |s, &v| s.wrapping_add(v)));
-    let tail = depth - depth % LANES;
-    for k in tail..depth {
-        let (x, y) = (a[k] as i32, b[k] as i32);
-        let (p, q) = (w0[k] as i8 as i32, w1[k] as i8 as i32);
-        acc[0] = acc[0].wrapping_add(p * x);
-        acc[1] = acc[1].wrapping_add(p * y);
-        acc[2] = acc[2].wrapping_add(q * x);
-        acc[3] = acc[3].wrapping_add(q * y);
-    }
-    acc
+    let dot = |c: &[i16], w: &[u8]| {
+        c.iter()
+            .zip(w)
+            .fold(0i32, |s, (&x, &w)| s.wrapping_add(x as i32 * (w as i8 as i32)))
+    };
+    [dot(a, w0), dot(b, w0), dot(a, w1), dot(b, w1)]
 }
 
 #[cfg(eomap_dsp)]
@@ -515,13 +638,20 @@ mod tests {
 
     #[test]
     fn dot_equals_the_portable_path_at_every_depth() {
+        struct Dot<'a>(&'a Columns, usize, &'a [u8], &'a [u8]);
+        impl Kernel for Dot<'_> {
+            type Output = [i32; 4];
+            fn run<M: Mac>(self) -> [i32; 4] {
+                M::dot_2x2(self.0, self.1, self.2, self.3)
+            }
+        }
         for depth in 0..=MAX_DEPTH {
             let (columns, w0, w1) = fill(depth as u32 + 7, depth);
-            assert_eq!(
-                dot_2x2(&columns, depth, &w0, &w1),
-                dot_2x2_portable(&columns, depth, &w0, &w1),
-                "depth {depth}"
-            );
+            let portable = dot_2x2_portable(&columns, depth, &w0, &w1);
+            assert_eq!(dot_2x2(&columns, depth, &w0, &w1), portable, "depth {depth}");
+            // The host's vector extension (AVX2 where the CPU has it), as inference uses it.
+            let vector = with_vector_extensions(Dot(&columns, depth, &w0, &w1));
+            assert_eq!(vector, portable, "depth {depth}");
         }
     }
 
