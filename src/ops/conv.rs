@@ -11,7 +11,7 @@
 //! share one scale and zero point (the quantizer sees to it), exactly as
 //! TFLite Micro requires of an int8 concatenation.
 
-use super::mac::{self, Columns, MAX_DEPTH};
+use super::mac::{self, Columns, Window, MAX_DEPTH};
 use super::{activation_min, le_i32, Layout};
 use crate::geometry::GRID;
 use crate::quant::{reference as exact, Requantizer};
@@ -108,6 +108,49 @@ fn gather(p: &Conv<'_>, inputs: &[&[i8]], y: usize, xs: [usize; 2], columns: &mu
     let zp = p.input_zero_point as i16;
     let cells = n * n;
     let channels_last = p.input_layout == Layout::ChannelsLast;
+    // The interior (every tap of both pixels inside): whole windows, no border
+    // tests (where the layout gains from it; see `mac::WINDOWS`).
+    let [x0, x1] = xs;
+    let inside = y >= pad && y + pad < n && x0 >= pad && x1 + pad < n && x1 == x0 + 1;
+    if mac::WINDOWS && channels_last && inside {
+        let corner = (y - pad) * n + (x0 - pad);
+        let mut all = true;
+        let mut k_offset = 0;
+        for part in inputs {
+            let c = part.len() / cells.max(1);
+            let window = if inputs.len() == 1 && d == 1 {
+                // One input, no dilation: a kernel row is one run of k pixels.
+                Window {
+                    start: corner * c,
+                    row_stride: n * c,
+                    rows: k,
+                    tap_stride: 0,
+                    taps: 1,
+                    run: k * c,
+                    k_stride: k * c,
+                    k_offset: 0,
+                    pixel_step: c,
+                }
+            } else {
+                Window {
+                    start: corner * c,
+                    row_stride: d * n * c,
+                    rows: k,
+                    tap_stride: d * c,
+                    taps: k,
+                    run: c,
+                    k_stride: p.in_channels,
+                    k_offset,
+                    pixel_step: c,
+                }
+            };
+            all &= columns.put_window(part, &window, zp);
+            k_offset += c;
+        }
+        if all {
+            return;
+        }
+    }
     for (pixel, &x) in xs.iter().enumerate() {
         for ky in 0..k {
             let iy = (y + ky * d).wrapping_sub(pad);

@@ -54,11 +54,41 @@ pub struct Columns {
     halves: [i16; HALVES],
 }
 
+/// Where [`Columns::put_window`] reads and writes (see there).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub struct Window {
+    /// Offset of pixel 0's first byte.
+    pub start: usize,
+    /// Bytes between kernel rows.
+    pub row_stride: usize,
+    /// Kernel rows.
+    pub rows: usize,
+    /// Bytes between the runs of one row.
+    pub tap_stride: usize,
+    /// Runs per row.
+    pub taps: usize,
+    /// Bytes per run.
+    pub run: usize,
+    /// Reduction indices between runs.
+    pub k_stride: usize,
+    /// Reduction index of the first run.
+    pub k_offset: usize,
+    /// Bytes from pixel 0's data to pixel 1's.
+    pub pixel_step: usize,
+}
+
 impl Default for Columns {
     fn default() -> Self {
         Self::new()
     }
 }
+
+/// Whether the convolution should gather interior pixels with
+/// [`Columns::put_window`]: on the DSP layout it writes both pixels' groups
+/// in one pass (measured: 93 M → 85 M instructions per inference on the
+/// Cortex-M7); on the host layout it was slower than the per-row runs
+/// (0.68 → 0.99 s for 215 maps), so the host keeps those.
+pub const WINDOWS: bool = DSP;
 
 /// The DSP layout is used: a `thumbv7em` target (Cortex-M4/M7), see `build.rs`.
 const DSP: bool = cfg!(eomap_dsp);
@@ -137,6 +167,45 @@ impl Columns {
         }
     }
 
+    /// Fills both pixels from one channels-last input whose taps are all
+    /// inside (no padding): for every row `r < rows` and tap `t < taps`, the
+    /// `run` bytes at `src[start + r·row_stride + t·tap_stride..]` (pixel 0)
+    /// and `pixel_step` bytes further on (pixel 1) become reduction indices
+    /// `(r·taps + t)·k_stride + k_offset..`, minus `zero_point`. Returns false,
+    /// writing nothing, if any of it is out of bounds.
+    #[inline(always)]
+    pub fn put_window(&mut self, src: &[i8], w: &Window, zero_point: i16) -> bool {
+        let last_src = w.start
+            + (w.rows.max(1) - 1) * w.row_stride
+            + (w.taps.max(1) - 1) * w.tap_stride
+            + w.pixel_step
+            + w.run;
+        let last_k = ((w.rows * w.taps).max(1) - 1) * w.k_stride + w.k_offset + w.run;
+        if w.rows == 0 || w.taps == 0 || last_src > src.len() || last_k > HALVES / 2 {
+            return false;
+        }
+        for r in 0..w.rows {
+            for t in 0..w.taps {
+                let at = w.start + r * w.row_stride + t * w.tap_stride;
+                let k = (r * w.taps + t) * w.k_stride + w.k_offset;
+                let (Some(a), Some(b)) = (src.get(at..at + w.run), src.get(at + w.pixel_step..at + w.pixel_step + w.run))
+                else {
+                    continue;
+                };
+                if DSP && k % GROUP == 0 && w.run % GROUP == 0 {
+                    let start = Self::slot(0, k);
+                    if let Some(dst) = self.halves.get_mut(start..start + 2 * w.run) {
+                        widen_pair_run(dst, a, b, zero_point);
+                    }
+                } else {
+                    self.put_run(0, k, a, zero_point);
+                    self.put_run(1, k, b, zero_point);
+                }
+            }
+        }
+        true
+    }
+
     /// Sets `len` consecutive reduction indices from `k` of `pixel` to 0 (padding).
     #[inline(always)]
     pub fn put_zeros(&mut self, pixel: usize, k: usize, len: usize) {
@@ -203,6 +272,30 @@ fn widen_run(dst: &mut [i16], src: &[i8], zero_point: i16) {
     }
 }
 
+/// Both pixels' runs into whole DSP groups: `a` to pixel 0's halves and `b`
+/// to pixel 1's, of the `2 · a.len()` halves of `dst`.
+#[cfg_attr(not(eomap_dsp), allow(dead_code))]
+#[inline(always)]
+fn widen_pair_run(dst: &mut [i16], a: &[i8], b: &[i8], zero_point: i16) {
+    #[cfg(eomap_dsp)]
+    {
+        dsp::widen_pair_run(dst, a, b, zero_point)
+    }
+    #[cfg(not(eomap_dsp))]
+    {
+        widen_pair_run_portable(dst, a, b, zero_point)
+    }
+}
+
+/// The safe [`widen_pair_run`].
+#[cfg_attr(eomap_dsp, allow(dead_code))]
+fn widen_pair_run_portable(dst: &mut [i16], a: &[i8], b: &[i8], zero_point: i16) {
+    widen_run_portable(dst, a, zero_point);
+    if let Some(rest) = dst.get_mut(GROUP..) {
+        widen_run_portable(rest, b, zero_point);
+    }
+}
+
 /// The safe [`widen_run`].
 #[cfg_attr(eomap_dsp, allow(dead_code))]
 fn widen_run_portable(dst: &mut [i16], src: &[i8], zero_point: i16) {
@@ -224,8 +317,9 @@ fn widen_run_portable(dst: &mut [i16], src: &[i8], zero_point: i16) {
 /// run by the firmware under QEMU, where the DSP layout is live): for every
 /// start `k` and length up to [`MAX_DEPTH`], [`Columns::put_run`] and
 /// [`Columns::put_zeros`] leave exactly what single [`Columns::put`]s do, for
-/// both pixels, without touching anything else. Returns the number of
-/// starts checked, or 0 at the first difference.
+/// both pixels, without touching anything else, and three
+/// [`Columns::put_window`] shapes do too. Returns the number of cases
+/// checked (`MAX_DEPTH + 4`), or 0 at the first difference.
 pub fn check_columns() -> usize {
     let src: [i8; MAX_DEPTH] = core::array::from_fn(|i| (i as i32 * 37 - 128) as i8);
     let mut checked = 0;
@@ -245,6 +339,41 @@ pub fn check_columns() -> usize {
             single.put(1 - pixel, k + i, 0);
         }
         if run.halves != single.halves {
+            return 0;
+        }
+        checked += 1;
+    }
+    // Windows: a 3x3 kernel over 4-channel pixels of an 8-wide image, one
+    // copy of the whole row (taps 1) and one run per tap (taps 3, the
+    // second input of a concatenation at k_offset 4), against single puts.
+    let image: [i8; 8 * 8 * 8] = core::array::from_fn(|i| (i as i32 * 53 - 100) as i8);
+    for (taps, run, k_stride, k_offset, channels) in [(1, 24, 24, 0, 8), (3, 4, 12, 4, 8), (3, 8, 8, 0, 8)] {
+        let w = Window {
+            start: 8 * channels + channels,
+            row_stride: 8 * channels,
+            rows: 3,
+            tap_stride: channels,
+            taps,
+            run,
+            k_stride,
+            k_offset,
+            pixel_step: channels,
+        };
+        let (mut window, mut single) = (Columns::new(), Columns::new());
+        if !window.put_window(&image, &w, 9) {
+            return 0;
+        }
+        for r in 0..w.rows {
+            for t in 0..w.taps {
+                let at = w.start + r * w.row_stride + t * w.tap_stride;
+                let k = (r * w.taps + t) * w.k_stride + w.k_offset;
+                for i in 0..w.run {
+                    single.put(0, k + i, image[at + i] as i16 - 9);
+                    single.put(1, k + i, image[at + w.pixel_step + i] as i16 - 9);
+                }
+            }
+        }
+        if window.halves != single.halves {
             return 0;
         }
         checked += 1;
@@ -538,6 +667,51 @@ mod dsp {
         }
     }
 
+    /// [`super::widen_pair_run`] in assembly: 15 instructions per four inputs of each pixel.
+    #[inline(always)]
+    pub fn widen_pair_run(dst: &mut [i16], a: &[i8], b: &[i8], zero_point: i16) {
+        let groups = (a.len() / GROUP).min(b.len() / GROUP).min(dst.len() / (2 * GROUP));
+        if groups == 0 || dst.as_ptr() as usize % 8 != 0 {
+            return super::widen_pair_run_portable(dst, a, b, zero_point);
+        }
+        let zeros = (zero_point as u16 as u32) * 0x0001_0001;
+        let step = (b.as_ptr() as isize).wrapping_sub(a.as_ptr() as isize);
+        // SAFETY: `groups` iterations; iteration g reads the (possibly
+        // unaligned, allowed for LDR) words at `a + 4g` and `a + step + 4g =
+        // b + 4g`, inside `a` and `b` since `4 · groups <= len`, and writes the
+        // four words at `dst + 16g` bytes (halves `8g..8g + 8`), inside `dst`
+        // since `8 · groups <= dst.len()`, 8-aligned (checked above) as STRD
+        // needs. `dst` is a unique borrow. No stack; the loop clobbers the flags.
+        unsafe {
+            core::arch::asm!(
+                "2:",
+                "ldr {w}, [{s}, {step}]",
+                "sxtb16 {e}, {w}",
+                "sxtb16 {o}, {w}, ror #8",
+                "ssub16 {e}, {e}, {z}",
+                "ssub16 {o}, {o}, {z}",
+                "strd {e}, {o}, [{d}, #8]",
+                "ldr {w}, [{s}], #4",
+                "sxtb16 {e}, {w}",
+                "sxtb16 {o}, {w}, ror #8",
+                "ssub16 {e}, {e}, {z}",
+                "ssub16 {o}, {o}, {z}",
+                "strd {e}, {o}, [{d}], #16",
+                "subs {n}, {n}, #1",
+                "bne 2b",
+                s = inout(reg) a.as_ptr() => _,
+                d = inout(reg) dst.as_mut_ptr() => _,
+                n = inout(reg) groups => _,
+                step = in(reg) step,
+                z = in(reg) zeros,
+                w = out(reg) _,
+                e = out(reg) _,
+                o = out(reg) _,
+                options(nostack),
+            );
+        }
+    }
+
     /// [`super::dot_2x2`] with `SMLAD`: whole groups in assembly, the tail in Rust.
     #[inline]
     pub fn dot_2x2(columns: &Columns, depth: usize, w0: &[u8], w1: &[u8]) -> [i32; 4] {
@@ -684,7 +858,7 @@ mod tests {
 
     #[test]
     fn every_run_lands_where_single_puts_do() {
-        assert_eq!(check_columns(), MAX_DEPTH + 1);
+        assert_eq!(check_columns(), MAX_DEPTH + 4);
     }
 
     #[test]

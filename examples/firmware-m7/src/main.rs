@@ -98,7 +98,7 @@ fn main() -> ! {
         Err(e) => fail_with("scenes", e),
     };
     hprintln!("eomap firmware: {} scenes, blob {} bytes", scenes.len(), BLOB.len());
-    if mac::check_columns() != MAX_DEPTH + 1 {
+    if mac::check_columns() != MAX_DEPTH + 4 {
         fail("mac-check: the DSP column writer differs from single puts");
     }
     let checked = check_mac();
