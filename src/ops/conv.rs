@@ -92,6 +92,9 @@ impl Conv<'_> {
     }
 }
 
+/// Channel groups of four the raster gather keeps windows for (the raster has 8 channels).
+const RASTER_GROUPS: usize = 4;
+
 /// One output channel's bias and requantization, decoded from the blob's bytes once per call.
 #[derive(Clone, Copy, Default)]
 struct Channel {
@@ -174,7 +177,26 @@ fn gather(p: &Conv<'_>, inputs: &[&[i8]], y: usize, xs: [usize; 2], columns: &mu
             let x0 = xs[0];
             let window = !channels_last && d == 1 && k == 3 && xs[1] == x0 + 1 && x0 >= 1 && x0 + 3 <= n;
             if let ([part], true) = (inputs, window) {
-                if pixel == 0 {
+                if pixel == 0 && p.in_channels % 4 == 0 && p.in_channels <= RASTER_GROUPS * 4 {
+                    // Each plane's 4-byte window once, then every tap's channels
+                    // four at a time: one group per tap and pixel.
+                    let first = x0 - 1;
+                    let mut windows = [[0i8; 4]; RASTER_GROUPS * 4];
+                    for (c, window) in windows.iter_mut().enumerate().take(p.in_channels) {
+                        let at = c * cells + iy * n + first;
+                        if let Some(&[a, b, e, f]) = part.get(at..at + 4) {
+                            *window = [a, b, e, f];
+                        }
+                    }
+                    for kx in 0..3 {
+                        for (g, four) in windows.chunks_exact(4).take(p.in_channels / 4).enumerate() {
+                            let kk = row_k + kx * p.in_channels + 4 * g;
+                            columns.put4(0, kk, [four[0][kx], four[1][kx], four[2][kx], four[3][kx]], zp);
+                            let kx1 = kx + 1;
+                            columns.put4(1, kk, [four[0][kx1], four[1][kx1], four[2][kx1], four[3][kx1]], zp);
+                        }
+                    }
+                } else if pixel == 0 {
                     let first = x0 - 1;
                     for c in 0..p.in_channels {
                         let at = c * cells + iy * n + first;

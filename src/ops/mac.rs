@@ -184,6 +184,12 @@ impl Columns {
         if w.rows == 0 || w.taps == 0 || last_src > src.len() || last_k > HALVES / 2 {
             return false;
         }
+        #[cfg(eomap_dsp)]
+        if w.k_stride % GROUP == 0 && w.k_offset % GROUP == 0 && w.run % GROUP == 0 {
+            // Checked above: every read inside `src`, every index below `HALVES / 2`.
+            dsp::widen_window(&mut self.halves, src, w, zero_point);
+            return true;
+        }
         for r in 0..w.rows {
             for t in 0..w.taps {
                 let at = w.start + r * w.row_stride + t * w.tap_stride;
@@ -192,15 +198,8 @@ impl Columns {
                 else {
                     continue;
                 };
-                if DSP && k % GROUP == 0 && w.run % GROUP == 0 {
-                    let start = Self::slot(0, k);
-                    if let Some(dst) = self.halves.get_mut(start..start + 2 * w.run) {
-                        widen_pair_run(dst, a, b, zero_point);
-                    }
-                } else {
-                    self.put_run(0, k, a, zero_point);
-                    self.put_run(1, k, b, zero_point);
-                }
+                self.put_run(0, k, a, zero_point);
+                self.put_run(1, k, b, zero_point);
             }
         }
         true
@@ -269,30 +268,6 @@ fn widen_run(dst: &mut [i16], src: &[i8], zero_point: i16) {
     #[cfg(not(eomap_dsp))]
     {
         widen_run_portable(dst, src, zero_point)
-    }
-}
-
-/// Both pixels' runs into whole DSP groups: `a` to pixel 0's halves and `b`
-/// to pixel 1's, of the `2 · a.len()` halves of `dst`.
-#[cfg_attr(not(eomap_dsp), allow(dead_code))]
-#[inline(always)]
-fn widen_pair_run(dst: &mut [i16], a: &[i8], b: &[i8], zero_point: i16) {
-    #[cfg(eomap_dsp)]
-    {
-        dsp::widen_pair_run(dst, a, b, zero_point)
-    }
-    #[cfg(not(eomap_dsp))]
-    {
-        widen_pair_run_portable(dst, a, b, zero_point)
-    }
-}
-
-/// The safe [`widen_pair_run`].
-#[cfg_attr(eomap_dsp, allow(dead_code))]
-fn widen_pair_run_portable(dst: &mut [i16], a: &[i8], b: &[i8], zero_point: i16) {
-    widen_run_portable(dst, a, zero_point);
-    if let Some(rest) = dst.get_mut(GROUP..) {
-        widen_run_portable(rest, b, zero_point);
     }
 }
 
@@ -575,7 +550,7 @@ fn dot_2x2_vectorizable(columns: &Columns, depth: usize, w0: &[u8], w1: &[u8]) -
 
 #[cfg(eomap_dsp)]
 mod dsp {
-    use super::{Columns, GROUP};
+    use super::{Columns, Window, GROUP};
 
     /// One group of four reduction indices for the 2x2 tile: the weight
     /// words of both channels (`[w]`, `[w + stride]`) split by `SXTB16` into
@@ -667,48 +642,61 @@ mod dsp {
         }
     }
 
-    /// [`super::widen_pair_run`] in assembly: 15 instructions per four inputs of each pixel.
+    /// [`super::Columns::put_window`] on the DSP layout, for windows whose
+    /// runs are whole groups (`k_stride`, `k_offset`, `run` multiples of 4):
+    /// per run, an assembly loop of 15 instructions per four inputs of each
+    /// pixel; the caller has checked the bounds (see `put_window`).
     #[inline(always)]
-    pub fn widen_pair_run(dst: &mut [i16], a: &[i8], b: &[i8], zero_point: i16) {
-        let groups = (a.len() / GROUP).min(b.len() / GROUP).min(dst.len() / (2 * GROUP));
-        if groups == 0 || dst.as_ptr() as usize % 8 != 0 {
-            return super::widen_pair_run_portable(dst, a, b, zero_point);
-        }
+    pub fn widen_window(halves: &mut [i16; super::HALVES], src: &[i8], w: &Window, zero_point: i16) {
         let zeros = (zero_point as u16 as u32) * 0x0001_0001;
-        let step = (b.as_ptr() as isize).wrapping_sub(a.as_ptr() as isize);
-        // SAFETY: `groups` iterations; iteration g reads the (possibly
-        // unaligned, allowed for LDR) words at `a + 4g` and `a + step + 4g =
-        // b + 4g`, inside `a` and `b` since `4 · groups <= len`, and writes the
-        // four words at `dst + 16g` bytes (halves `8g..8g + 8`), inside `dst`
-        // since `8 · groups <= dst.len()`, 8-aligned (checked above) as STRD
-        // needs. `dst` is a unique borrow. No stack; the loop clobbers the flags.
-        unsafe {
-            core::arch::asm!(
-                "2:",
-                "ldr {w}, [{s}, {step}]",
-                "sxtb16 {e}, {w}",
-                "sxtb16 {o}, {w}, ror #8",
-                "ssub16 {e}, {e}, {z}",
-                "ssub16 {o}, {o}, {z}",
-                "strd {e}, {o}, [{d}, #8]",
-                "ldr {w}, [{s}], #4",
-                "sxtb16 {e}, {w}",
-                "sxtb16 {o}, {w}, ror #8",
-                "ssub16 {e}, {e}, {z}",
-                "ssub16 {o}, {o}, {z}",
-                "strd {e}, {o}, [{d}], #16",
-                "subs {n}, {n}, #1",
-                "bne 2b",
-                s = inout(reg) a.as_ptr() => _,
-                d = inout(reg) dst.as_mut_ptr() => _,
-                n = inout(reg) groups => _,
-                step = in(reg) step,
-                z = in(reg) zeros,
-                w = out(reg) _,
-                e = out(reg) _,
-                o = out(reg) _,
-                options(nostack),
-            );
+        let groups = w.run / GROUP;
+        if groups == 0 {
+            return;
+        }
+        for r in 0..w.rows {
+            for t in 0..w.taps {
+                let at = w.start + r * w.row_stride + t * w.tap_stride;
+                let k = (r * w.taps + t) * w.k_stride + w.k_offset;
+                // With k a multiple of 4, group k / 4 starts at half 8 · k / 4 = 2k.
+                let (a, d) = (src.as_ptr().wrapping_add(at), halves.as_mut_ptr().wrapping_add(2 * k));
+                // SAFETY: `put_window` checked `at + pixel_step + run <= src.len()`
+                // for the last row and tap (so for every one: strides are
+                // non-negative) and `k + run <= HALVES / 2`. Iteration g reads the
+                // (possibly unaligned, allowed for LDR) words at `a + 4g` and
+                // `a + pixel_step + 4g`, inside `src` as `4g + 4 <= run`, and writes
+                // the four words at `d + 16g` bytes, halves `2k + 8g .. + 8 <=
+                // 2 (k + run) <= HALVES`, inside `halves` (a unique borrow) and
+                // 4-aligned (`halves` is 8-aligned, 2k is a multiple of 8 halves)
+                // as STRD needs. No stack; the loop clobbers the flags.
+                unsafe {
+                    core::arch::asm!(
+                        "2:",
+                        "ldr {w}, [{s}, {step}]",
+                        "sxtb16 {e}, {w}",
+                        "sxtb16 {o}, {w}, ror #8",
+                        "ssub16 {e}, {e}, {z}",
+                        "ssub16 {o}, {o}, {z}",
+                        "strd {e}, {o}, [{d}, #8]",
+                        "ldr {w}, [{s}], #4",
+                        "sxtb16 {e}, {w}",
+                        "sxtb16 {o}, {w}, ror #8",
+                        "ssub16 {e}, {e}, {z}",
+                        "ssub16 {o}, {o}, {z}",
+                        "strd {e}, {o}, [{d}], #16",
+                        "subs {n}, {n}, #1",
+                        "bne 2b",
+                        s = inout(reg) a => _,
+                        d = inout(reg) d => _,
+                        n = inout(reg) groups => _,
+                        step = in(reg) w.pixel_step,
+                        z = in(reg) zeros,
+                        w = out(reg) _,
+                        e = out(reg) _,
+                        o = out(reg) _,
+                        options(nostack),
+                    );
+                }
+            }
         }
     }
 
