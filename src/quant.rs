@@ -102,6 +102,11 @@ impl Requantizer {
         (high >> self.right) + i32::from(remainder > threshold)
     }
 
+    /// `(multiplier, left shift, right shift, 2^right − 1)`, for vectorized kernels.
+    pub const fn parts(&self) -> (i32, u32, u32, i32) {
+        (self.multiplier, self.left, self.right, self.mask)
+    }
+
     /// `zero_point + apply(acc)`, clamped to `[min, max]`, as [`requantize_to_i8`].
     #[inline(always)]
     pub fn to_i8(&self, acc: i32, zero_point: i32, min: i32, max: i32) -> i8 {

@@ -223,22 +223,29 @@ impl Method for FloatMethod {
 
 /// The int8 kernel (the no_std crate itself) as a [`Method`].
 pub struct Int8Method {
-    blob: Vec<u8>,
+    weights: eomap::Weights<'static>,
 }
 
 impl Int8Method {
     /// Reads and checks a blob.
     pub fn load(path: &Path) -> Result<Self> {
         let blob = std::fs::read(path).with_context(|| format!("cannot read {}", path.display()))?;
-        eomap::Weights::parse(&blob).map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))?;
-        Ok(Self { blob })
+        Self::from_bytes(blob).map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))
     }
 
-    /// From blob bytes already in memory.
+    /// From blob bytes already in memory. The bytes are kept for the rest of
+    /// the process (a command loads a blob or two), so the blob is parsed
+    /// and checked once, not once per sample.
     pub fn from_bytes(blob: Vec<u8>) -> Result<Self> {
-        eomap::Weights::parse(&blob).map_err(|e| anyhow::anyhow!("blob: {e}"))?;
-        Ok(Self { blob })
+        let blob: &'static [u8] = Box::leak(blob.into_boxed_slice());
+        let weights = eomap::Weights::parse(blob).map_err(|e| anyhow::anyhow!("blob: {e}"))?;
+        Ok(Self { weights })
     }
+}
+
+thread_local! {
+    /// One kernel workspace per evaluation thread, reused for every sample.
+    static WORKSPACE: std::cell::RefCell<Box<eomap::Workspace>> = std::cell::RefCell::new(Box::default());
 }
 
 impl Method for Int8Method {
@@ -246,12 +253,11 @@ impl Method for Int8Method {
         "int8"
     }
     fn predict(&self, data: &Shard, i: usize) -> Result<Vec<u8>> {
-        let model = eomap::Model::new(eomap::Weights::parse(&self.blob).map_err(|e| anyhow::anyhow!("blob: {e}"))?);
+        let model = eomap::Model::new(self.weights);
         let raster = eomap::Raster::from_slice(data.input(i)).context("raster size")?;
-        let mut ws = Box::new(eomap::Workspace::new());
         let mut eom = eomap::Eom::free();
-        model
-            .predict(&raster, &mut ws, &mut eom)
+        WORKSPACE
+            .with_borrow_mut(|ws| model.predict(&raster, ws, &mut eom))
             .map_err(|e| anyhow::anyhow!("inference: {e}"))?;
         Ok(eom.bits().collect())
     }

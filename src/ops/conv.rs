@@ -11,7 +11,7 @@
 //! share one scale and zero point (the quantizer sees to it), exactly as
 //! TFLite Micro requires of an int8 concatenation.
 
-use super::mac::{self, Columns, Window, MAX_DEPTH};
+use super::mac::{self, Columns, Quad, Window, MAX_DEPTH};
 use super::{activation_min, le_i32, Layout};
 use crate::geometry::GRID;
 use crate::quant::{reference as exact, Requantizer};
@@ -245,8 +245,8 @@ fn gather(p: &Conv<'_>, inputs: &[&[i8]], y: usize, xs: [usize; 2], columns: &mu
 
 /// Fast path: output pixels two at a time. Their int16 columns are gathered
 /// once (padding decided there, so the multiply loop has no border tests),
-/// then every pair of output channels is one [`mac::dot_2x2`] tile,
-/// requantized at the tile's end.
+/// then every four output channels are one [`mac::Mac::tile_4x2`] tile (the
+/// rest [`mac::dot_2x2`] pairs), requantized at the tile's end.
 pub fn conv2d(p: &Conv<'_>, inputs: &[&[i8]], out: &mut [i8]) -> Result<(), Error> {
     p.check(inputs, out)?;
     mac::with_vector_extensions(Fast { p, inputs, out });
@@ -284,6 +284,20 @@ fn conv2d_checked<M: mac::Mac>(p: &Conv<'_>, inputs: &[&[i8]], out: &mut [i8]) {
         ch.requantizer
             .to_i8(ch.bias.wrapping_add(sum), p.output_zero_point, act_min, 127)
     };
+    let mut quad_params = [Quad::default(); MAX_OUT_CHANNELS / 4];
+    for (q, ch) in quad_params.iter_mut().zip(channels.chunks_exact(4)) {
+        *q = Quad::new(
+            [ch[0].bias, ch[1].bias, ch[2].bias, ch[3].bias],
+            [
+                ch[0].requantizer,
+                ch[1].requantizer,
+                ch[2].requantizer,
+                ch[3].requantizer,
+            ],
+            p.output_zero_point,
+            act_min,
+        );
+    }
     let mut columns = Columns::new();
     // The two output pixels of a tile, written back together.
     let mut pixels = [[0i8; MAX_OUT_CHANNELS]; 2];
@@ -293,9 +307,22 @@ fn conv2d_checked<M: mac::Mac>(p: &Conv<'_>, inputs: &[&[i8]], out: &mut [i8]) {
             let x1 = (x + 1).min(n - 1);
             gather(p, inputs, y, [x, x1], &mut columns);
             let [px0, px1] = &mut pixels;
-            let mut pairs = p.weights.chunks_exact(2 * depth);
-            let outputs = px0.chunks_exact_mut(2).zip(px1.chunks_exact_mut(2));
-            let params = channels.chunks_exact(2);
+            // Four output channels at a time, then a pair, then a single one.
+            let mut quads = p.weights.chunks_exact(4 * depth);
+            let outputs = px0.chunks_exact_mut(4).zip(px1.chunks_exact_mut(4));
+            for (((o0, o1), four), q) in outputs.zip(quads.by_ref()).zip(&quad_params) {
+                let (a, b) = four.split_at(2 * depth);
+                let ((w0, w1), (w2, w3)) = (a.split_at(depth), b.split_at(depth));
+                let [r0, r1] = M::tile_4x2(&columns, depth, [w0, w1, w2, w3], q);
+                o0.copy_from_slice(&r0);
+                o1.copy_from_slice(&r1);
+            }
+            let done = outs - outs % 4;
+            let mut pairs = quads.remainder().chunks_exact(2 * depth);
+            let tail0 = px0.get_mut(done..).unwrap_or(&mut []);
+            let tail1 = px1.get_mut(done..).unwrap_or(&mut []);
+            let outputs = tail0.chunks_exact_mut(2).zip(tail1.chunks_exact_mut(2));
+            let params = channels.get(done..).unwrap_or(&[]).chunks_exact(2);
             for (((o0, o1), pair), ch) in outputs.zip(pairs.by_ref()).zip(params) {
                 let (w0, w1) = pair.split_at(depth);
                 let [s00, s01, s10, s11] = M::dot_2x2(&columns, depth, w0, w1);

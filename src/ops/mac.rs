@@ -26,6 +26,7 @@
 #![allow(unsafe_code)]
 
 use crate::arch::{LayerKind, LAYERS, LAYER_COUNT};
+use crate::quant::Requantizer;
 
 /// The longest reduction of any convolution of the spec (`in_channels · k²`).
 pub const MAX_DEPTH: usize = {
@@ -88,7 +89,7 @@ impl Default for Columns {
 /// in one pass (measured: 93 M → 85 M instructions per inference on the
 /// Cortex-M7); on the host layout it was slower than the per-row runs
 /// (0.68 → 0.99 s for 215 maps), so the host keeps those.
-pub const WINDOWS: bool = DSP;
+pub const WINDOWS: bool = true;
 
 /// The DSP layout is used: a `thumbv7em` target (Cortex-M4/M7), see `build.rs`.
 const DSP: bool = cfg!(eomap_dsp);
@@ -175,11 +176,8 @@ impl Columns {
     /// writing nothing, if any of it is out of bounds.
     #[inline(always)]
     pub fn put_window(&mut self, src: &[i8], w: &Window, zero_point: i16) -> bool {
-        let last_src = w.start
-            + (w.rows.max(1) - 1) * w.row_stride
-            + (w.taps.max(1) - 1) * w.tap_stride
-            + w.pixel_step
-            + w.run;
+        let last_src =
+            w.start + (w.rows.max(1) - 1) * w.row_stride + (w.taps.max(1) - 1) * w.tap_stride + w.pixel_step + w.run;
         let last_k = ((w.rows * w.taps).max(1) - 1) * w.k_stride + w.k_offset + w.run;
         if w.rows == 0 || w.taps == 0 || last_src > src.len() || last_k > HALVES / 2 {
             return false;
@@ -194,8 +192,10 @@ impl Columns {
             for t in 0..w.taps {
                 let at = w.start + r * w.row_stride + t * w.tap_stride;
                 let k = (r * w.taps + t) * w.k_stride + w.k_offset;
-                let (Some(a), Some(b)) = (src.get(at..at + w.run), src.get(at + w.pixel_step..at + w.pixel_step + w.run))
-                else {
+                let (Some(a), Some(b)) = (
+                    src.get(at..at + w.run),
+                    src.get(at + w.pixel_step..at + w.pixel_step + w.run),
+                ) else {
                     continue;
                 };
                 self.put_run(0, k, a, zero_point);
@@ -378,6 +378,67 @@ pub fn dot_2x2(columns: &Columns, depth: usize, w0: &[u8], w1: &[u8]) -> [i32; 4
 pub trait Mac: sealed::Sealed {
     /// As [`dot_2x2`].
     fn dot_2x2(columns: &Columns, depth: usize, w0: &[u8], w1: &[u8]) -> [i32; 4];
+
+    /// Four output channels × the two pixels, requantized: `[pixel][channel]`.
+    /// By default two [`dot_2x2`] tiles and [`Quad::requantize`].
+    #[inline(always)]
+    fn tile_4x2(columns: &Columns, depth: usize, w: [&[u8]; 4], q: &Quad) -> [[i8; 4]; 2] {
+        let [a00, a01, a10, a11] = Self::dot_2x2(columns, depth, w[0], w[1]);
+        let [b00, b01, b10, b11] = Self::dot_2x2(columns, depth, w[2], w[3]);
+        q.requantize([[a00, a10, b00, b10], [a01, a11, b01, b11]])
+    }
+}
+
+/// Four output channels' bias and requantization, with the output's zero
+/// point and lower clamp: what [`Mac::tile_4x2`] needs.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub struct Quad {
+    /// Biases.
+    pub bias: [i32; 4],
+    /// Requantizers.
+    pub requantizers: [Requantizer; 4],
+    /// Zero point of the output.
+    pub zero_point: i32,
+    /// Lower clamp (the zero point after a ReLU, else -128).
+    pub min: i32,
+    /// The requantizers' multipliers, right shifts and remainder masks, lane by lane.
+    lanes: [[i32; 4]; 3],
+    /// See [`Quad::vectorizable`].
+    vectorizable: bool,
+}
+
+impl Quad {
+    /// The quad of four channels' biases and requantizers.
+    pub fn new(bias: [i32; 4], requantizers: [Requantizer; 4], zero_point: i32, min: i32) -> Self {
+        let parts = requantizers.map(|r| r.parts());
+        let vectorizable =
+            parts.iter().all(|&(m, left, _, _)| m >= 0 && left == 0) && (-128..=127).contains(&zero_point);
+        Self {
+            bias,
+            requantizers,
+            zero_point,
+            min,
+            lanes: [parts.map(|p| p.0), parts.map(|p| p.2 as i32), parts.map(|p| p.3)],
+            vectorizable,
+        }
+    }
+
+    /// `sums[pixel][channel]` plus bias, requantized to int8: the scalar definition.
+    #[inline(always)]
+    pub fn requantize(&self, sums: [[i32; 4]; 2]) -> [[i8; 4]; 2] {
+        sums.map(|pixel| {
+            core::array::from_fn(|c| {
+                self.requantizers[c].to_i8(self.bias[c].wrapping_add(pixel[c]), self.zero_point, self.min, 127)
+            })
+        })
+    }
+
+    /// Whether every shift is a right shift, every multiplier non-negative
+    /// and the zero point an int8 (all a valid blob has): the case the vector
+    /// requantization handles.
+    pub fn vectorizable(&self) -> bool {
+        self.vectorizable
+    }
 }
 
 mod sealed {
@@ -424,7 +485,7 @@ pub fn with_vector_extensions<K: Kernel>(kernel: K) -> K::Output {
 
 #[cfg(all(not(eomap_dsp), feature = "std", target_arch = "x86_64"))]
 mod avx2 {
-    use super::{Columns, Kernel, Mac, HALVES};
+    use super::{Columns, Kernel, Mac, Quad, HALVES};
     use core::arch::x86_64::*;
 
     /// Runs a kernel compiled with AVX2, handing it [`Avx2`].
@@ -444,6 +505,132 @@ mod avx2 {
             // needs AVX2 to be called, instantiates kernels with it.
             unsafe { dot_2x2(columns, depth, w0, w1) }
         }
+
+        #[inline(always)]
+        fn tile_4x2(columns: &Columns, depth: usize, w: [&[u8]; 4], q: &Quad) -> [[i8; 4]; 2] {
+            // SAFETY: as for `dot_2x2` above.
+            unsafe { tile_4x2(columns, depth, w, q) }
+        }
+    }
+
+    /// [`Mac::tile_4x2`]: eight `vpmaddwd` accumulators (4 channels × 2
+    /// pixels) per 16 reduction indices, then the sums requantized eight at a
+    /// time ([`requantize8`]) when the quad allows it.
+    #[target_feature(enable = "avx2")]
+    fn tile_4x2(columns: &Columns, depth: usize, w: [&[u8]; 4], q: &Quad) -> [[i8; 4]; 2] {
+        let depth = w.iter().fold(depth.min(HALVES / 2), |d, w| d.min(w.len()));
+        let (col0, col1) = columns.halves.split_at(HALVES / 2);
+        let steps = depth / 16;
+        let mut acc = [[_mm256_setzero_si256(); 2]; 4];
+        for i in 0..steps {
+            let at = 16 * i;
+            // SAFETY: `at + 16 <= depth`, within both columns (HALVES / 2
+            // each) and all four weight slices (checked above); unaligned loads.
+            let (x0, x1) = unsafe {
+                (
+                    _mm256_loadu_si256(col0.as_ptr().add(at).cast()),
+                    _mm256_loadu_si256(col1.as_ptr().add(at).cast()),
+                )
+            };
+            for (a, w) in acc.iter_mut().zip(w) {
+                // SAFETY: as above.
+                let u = unsafe { _mm256_cvtepi8_epi16(_mm_loadu_si128(w.as_ptr().add(at).cast())) };
+                a[0] = _mm256_add_epi32(a[0], _mm256_madd_epi16(u, x0));
+                a[1] = _mm256_add_epi32(a[1], _mm256_madd_epi16(u, x1));
+            }
+        }
+        // Per pixel, three `vphaddd` leave each channel's sum of lanes 0..4
+        // in the low half and of lanes 4..8 in the high half.
+        let reduce = |p: usize| {
+            let h = _mm256_hadd_epi32(
+                _mm256_hadd_epi32(acc[0][p], acc[1][p]),
+                _mm256_hadd_epi32(acc[2][p], acc[3][p]),
+            );
+            _mm_add_epi32(_mm256_castsi256_si128(h), _mm256_extracti128_si256::<1>(h))
+        };
+        let (mut p0, mut p1) = (reduce(0), reduce(1));
+        let mut k = 16 * steps;
+        if depth - k >= 8 {
+            // SAFETY: `k + 8 <= depth`, within the columns and weights as above.
+            let (x0, x1) = unsafe {
+                (
+                    _mm_loadu_si128(col0.as_ptr().add(k).cast()),
+                    _mm_loadu_si128(col1.as_ptr().add(k).cast()),
+                )
+            };
+            // SAFETY: as above; 8 bytes of each weight slice.
+            let u = w.map(|w| unsafe { _mm_cvtepi8_epi16(_mm_loadl_epi64(w.as_ptr().add(k).cast())) });
+            let t0 = [0, 1, 2, 3].map(|c| _mm_madd_epi16(u[c], x0));
+            let t1 = [0, 1, 2, 3].map(|c| _mm_madd_epi16(u[c], x1));
+            let sum4 = |t: [__m128i; 4]| _mm_hadd_epi32(_mm_hadd_epi32(t[0], t[1]), _mm_hadd_epi32(t[2], t[3]));
+            p0 = _mm_add_epi32(p0, sum4(t0));
+            p1 = _mm_add_epi32(p1, sum4(t1));
+            k += 8;
+        }
+        if k < depth || !q.vectorizable() {
+            let mut sums = [[0i32; 4]; 2];
+            // SAFETY: each row of `sums` has room for 4 lanes.
+            unsafe {
+                _mm_storeu_si128(sums[0].as_mut_ptr().cast(), p0);
+                _mm_storeu_si128(sums[1].as_mut_ptr().cast(), p1);
+            }
+            for k in k..depth {
+                let (x, y) = (col0[k] as i32, col1[k] as i32);
+                for (c, w) in w.iter().enumerate() {
+                    let v = w[k] as i8 as i32;
+                    sums[0][c] = sums[0][c].wrapping_add(v * x);
+                    sums[1][c] = sums[1][c].wrapping_add(v * y);
+                }
+            }
+            return q.requantize(sums);
+        }
+        requantize8(_mm256_set_m128i(p1, p0), q)
+    }
+
+    /// [`Quad::requantize`] on eight lanes `[pixel 0: c0..c3, pixel 1: c0..c3]`
+    /// for a [`Quad::vectorizable`] quad, step by step as [`crate::quant::Requantizer::apply`]:
+    /// the bias added (wrapping), the doubling high multiply as
+    /// `(x · m + 2^30) >> 31` on 64-bit even and odd lanes (no `MIN · MIN`:
+    /// multipliers are non-negative), the rounding right shift with its
+    /// remainder test, then the zero point and the clamp (the value is first
+    /// clamped to ±2^16, which cannot change the int8 result and keeps the
+    /// add from overflowing, as `saturating_add` would not either).
+    #[target_feature(enable = "avx2")]
+    fn requantize8(sums: __m256i, q: &Quad) -> [[i8; 4]; 2] {
+        // SAFETY: each array holds the 4 lanes read.
+        let lanes = |v: &[i32; 4]| _mm256_broadcastsi128_si256(unsafe { _mm_loadu_si128(v.as_ptr().cast()) });
+        let bias = lanes(&q.bias);
+        let [multiplier, right, mask] = [lanes(&q.lanes[0]), lanes(&q.lanes[1]), lanes(&q.lanes[2])];
+        let x = _mm256_add_epi32(sums, bias);
+        let round = _mm256_set1_epi64x(1 << 30);
+        let even = _mm256_srli_epi64::<31>(_mm256_add_epi64(_mm256_mul_epi32(x, multiplier), round));
+        let odd = _mm256_add_epi64(
+            _mm256_mul_epi32(_mm256_srli_epi64::<32>(x), _mm256_srli_epi64::<32>(multiplier)),
+            round,
+        );
+        // Bits 31..63 of each product: the even lanes' low words, the odd lanes' moved up.
+        let high = _mm256_blend_epi32::<0b1010_1010>(even, _mm256_slli_epi64::<1>(odd));
+        let remainder = _mm256_and_si256(high, mask);
+        // threshold = (mask >> 1) + (high < 0); `cmpgt` gives −1 for true.
+        let threshold = _mm256_sub_epi32(
+            _mm256_srai_epi32::<1>(mask),
+            _mm256_cmpgt_epi32(_mm256_setzero_si256(), high),
+        );
+        let shifted = _mm256_sub_epi32(_mm256_srav_epi32(high, right), _mm256_cmpgt_epi32(remainder, threshold));
+        let bound = _mm256_set1_epi32(1 << 16);
+        let limited = _mm256_min_epi32(
+            _mm256_max_epi32(shifted, _mm256_sub_epi32(_mm256_setzero_si256(), bound)),
+            bound,
+        );
+        let out = _mm256_add_epi32(limited, _mm256_set1_epi32(q.zero_point));
+        let out = _mm256_min_epi32(_mm256_max_epi32(out, _mm256_set1_epi32(q.min)), _mm256_set1_epi32(127));
+        let mut v = [0i32; 8];
+        // SAFETY: `v` has room for the 8 lanes.
+        unsafe { _mm256_storeu_si256(v.as_mut_ptr().cast(), out) };
+        [
+            [v[0] as i8, v[1] as i8, v[2] as i8, v[3] as i8],
+            [v[4] as i8, v[5] as i8, v[6] as i8, v[7] as i8],
+        ]
     }
 
     /// 16 int16 columns × 16 int8 weights per step: `vpmovsxbw` widens the
