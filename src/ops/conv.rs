@@ -308,23 +308,31 @@ fn conv2d_checked<M: mac::Mac>(p: &Conv<'_>, inputs: &[&[i8]], out: &mut [i8]) {
             gather(p, inputs, y, [x, x1], &mut columns);
             let [px0, px1] = &mut pixels;
             // Four output channels at a time, then a pair, then a single one.
-            let mut quads = p.weights.chunks_exact(4 * depth);
+            let mut quads = p.weights.chunks_exact((4 * depth).max(1));
             let outputs = px0.chunks_exact_mut(4).zip(px1.chunks_exact_mut(4));
-            for (((o0, o1), four), q) in outputs.zip(quads.by_ref()).zip(&quad_params) {
-                let (a, b) = four.split_at(2 * depth);
-                let ((w0, w1), (w2, w3)) = (a.split_at(depth), b.split_at(depth));
+            let quad_count = if M::QUADS { outs / 4 } else { 0 };
+            for (((o0, o1), four), q) in outputs.zip(quads.by_ref()).zip(&quad_params).take(quad_count) {
+                let Some((a, b)) = four.split_at_checked(2 * depth) else {
+                    continue;
+                };
+                let (Some((w0, w1)), Some((w2, w3))) = (a.split_at_checked(depth), b.split_at_checked(depth)) else {
+                    continue;
+                };
                 let [r0, r1] = M::tile_4x2(&columns, depth, [w0, w1, w2, w3], q);
                 o0.copy_from_slice(&r0);
                 o1.copy_from_slice(&r1);
             }
-            let done = outs - outs % 4;
-            let mut pairs = quads.remainder().chunks_exact(2 * depth);
+            let done = 4 * quad_count;
+            let rest = p.weights.get(done * depth..).unwrap_or(&[]);
+            let mut pairs = rest.chunks_exact((2 * depth).max(1));
             let tail0 = px0.get_mut(done..).unwrap_or(&mut []);
             let tail1 = px1.get_mut(done..).unwrap_or(&mut []);
             let outputs = tail0.chunks_exact_mut(2).zip(tail1.chunks_exact_mut(2));
             let params = channels.get(done..).unwrap_or(&[]).chunks_exact(2);
             for (((o0, o1), pair), ch) in outputs.zip(pairs.by_ref()).zip(params) {
-                let (w0, w1) = pair.split_at(depth);
+                let Some((w0, w1)) = pair.split_at_checked(depth) else {
+                    continue;
+                };
                 let [s00, s01, s10, s11] = M::dot_2x2(&columns, depth, w0, w1);
                 let (c0, c1) = (&ch[0], &ch[1]);
                 o0.copy_from_slice(&[requantize(c0, s00), requantize(c1, s10)]);

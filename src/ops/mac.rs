@@ -343,8 +343,9 @@ pub fn check_columns() -> usize {
                 let at = w.start + r * w.row_stride + t * w.tap_stride;
                 let k = (r * w.taps + t) * w.k_stride + w.k_offset;
                 for i in 0..w.run {
-                    single.put(0, k + i, image[at + i] as i16 - 9);
-                    single.put(1, k + i, image[at + w.pixel_step + i] as i16 - 9);
+                    let value = |at: usize| image.get(at).map_or(0, |&v| v as i16 - 9);
+                    single.put(0, k + i, value(at + i));
+                    single.put(1, k + i, value(at + w.pixel_step + i));
                 }
             }
         }
@@ -376,6 +377,11 @@ pub fn dot_2x2(columns: &Columns, depth: usize, w0: &[u8], w1: &[u8]) -> [i32; 4
 /// own) or, on x86-64 hosts with AVX2, the same sums with AVX2 intrinsics.
 /// Sealed: only [`with_vector_extensions`] picks one.
 pub trait Mac: sealed::Sealed {
+    /// Whether [`Mac::tile_4x2`] is faster than two [`Mac::dot_2x2`] tiles
+    /// (it is with AVX2, whose requantization runs eight lanes at a time; on
+    /// the Cortex-M7 the pairs measured 2.5 % fewer instructions).
+    const QUADS: bool = false;
+
     /// As [`dot_2x2`].
     fn dot_2x2(columns: &Columns, depth: usize, w0: &[u8], w1: &[u8]) -> [i32; 4];
 
@@ -499,6 +505,8 @@ mod avx2 {
     pub struct Avx2;
     impl super::sealed::Sealed for Avx2 {}
     impl Mac for Avx2 {
+        const QUADS: bool = true;
+
         #[inline(always)]
         fn dot_2x2(columns: &Columns, depth: usize, w0: &[u8], w1: &[u8]) -> [i32; 4] {
             // SAFETY: `Avx2` is private to this module and only `run`, which

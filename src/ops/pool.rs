@@ -18,11 +18,16 @@ pub fn max_pool_2x2(channels: usize, size: usize, input: &[i8], out: &mut [i8]) 
     check(channels, size, input, out)?;
     // `.max(1)` and `split_at_checked` only let the compiler see there is no panic: `check` holds.
     let (c, row) = (channels.max(1), (size * channels).max(1));
-    for (rows, out_row) in input.chunks_exact(2 * row).zip(out.chunks_exact_mut((row / 2).max(1))) {
+    for (rows, out_row) in input
+        .chunks_exact((2 * row).max(1))
+        .zip(out.chunks_exact_mut((row / 2).max(1)))
+    {
         let Some((top, bottom)) = rows.split_at_checked(row) else {
             continue;
         };
-        let pairs = top.chunks_exact(2 * c).zip(bottom.chunks_exact(2 * c));
+        let pairs = top
+            .chunks_exact((2 * c).max(1))
+            .zip(bottom.chunks_exact((2 * c).max(1)));
         for (o, (t, b)) in out_row.chunks_exact_mut(c).zip(pairs) {
             let (Some((t0, t1)), Some((b0, b1))) = (t.split_at_checked(c), b.split_at_checked(c)) else {
                 continue;

@@ -17,11 +17,11 @@ pub fn upsample_2x(channels: usize, size: usize, input: &[i8], out: &mut [i8]) -
     check(channels, size, input, out)?;
     // `.max(1)` and `split_at_mut_checked` only let the compiler see there is no panic: `check` holds.
     let (c, row) = (channels.max(1), (size * channels).max(1));
-    for (in_row, out_rows) in input.chunks_exact(row).zip(out.chunks_exact_mut(4 * row)) {
+    for (in_row, out_rows) in input.chunks_exact(row).zip(out.chunks_exact_mut((4 * row).max(1))) {
         let Some((first, second)) = out_rows.split_at_mut_checked(2 * row) else {
             continue;
         };
-        for (pair, pixel) in first.chunks_exact_mut(2 * c).zip(in_row.chunks_exact(c)) {
+        for (pair, pixel) in first.chunks_exact_mut((2 * c).max(1)).zip(in_row.chunks_exact(c)) {
             for (o, &v) in pair.iter_mut().zip(pixel.iter().cycle()) {
                 *o = v;
             }
