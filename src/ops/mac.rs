@@ -1057,9 +1057,9 @@ mod tests {
             }
             assert_eq!(run.halves, one.halves, "k {k}");
             run.put_zeros(1, k, src.len());
-            for i in 0..src.len() {
+            for (i, &v) in src.iter().enumerate() {
                 assert_eq!(run.get(1, k + i), 0);
-                assert_eq!(run.get(0, k + i), src[i] as i32 + 3);
+                assert_eq!(run.get(0, k + i), v as i32 + 3);
             }
         }
     }
