@@ -43,11 +43,23 @@ fn firmware_digests_equal_the_host_and_no_panic_is_reachable() {
     assert!(out.status.success(), "{text}\n{}", String::from_utf8_lossy(&out.stderr));
     assert!(text.contains("all digests equal"), "{text}");
     assert!(text.contains("panic-never link: holds"), "{text}");
-    // Three scene rows, each with equal digests and the same instruction count.
-    let rows: Vec<&str> = text
+    // Three scene rows (scene, raster, eom, equal, ...), each with equal digests.
+    let rows: Vec<Vec<&str>> = text
         .lines()
-        .filter(|l| l.trim_start().starts_with(char::is_numeric))
+        .map(|l| l.split_whitespace().collect::<Vec<_>>())
+        .filter(|f| f.len() == 7 && matches!(f[3], "yes" | "NO"))
         .collect();
     assert_eq!(rows.len(), 3, "{text}");
-    assert!(rows.iter().all(|r| r.contains(" yes ")), "{text}");
+    assert!(rows.iter().all(|r| r[3] == "yes"), "{text}");
+    // The per-layer table: every layer of the spec, then the whole network.
+    for layer in eomap::arch::LAYERS.iter() {
+        assert!(
+            text.lines().any(|l| l.split_whitespace().nth(1) == Some(layer.name)),
+            "no row for {}: {text}",
+            layer.name
+        );
+    }
+    assert!(text.lines().any(|l| l.trim_start().starts_with("all ")), "{text}");
+    // The DSP multiply-accumulate was checked on the device against the portable one.
+    assert!(text.contains("multiply-accumulate on the device: equal"), "{text}");
 }
