@@ -3,7 +3,7 @@
 //! rescaled to a common scale (twice the larger input scale), summed, and the
 //! sum requantized to the output scale.
 
-use crate::quant::{multiply_by_quantized_multiplier as mbqm, reference as exact};
+use crate::quant::{reference as exact, Requantizer};
 use crate::Error;
 
 /// Headroom bits of the int8 ADD (TFLite's `left_shift`).
@@ -34,28 +34,20 @@ fn check(a: &[i8], b: &[i8], out: &[i8]) -> Result<(), Error> {
     }
 }
 
-impl Add {
-    fn one(&self, a: i8, b: i8) -> i8 {
-        let a = mbqm(
-            (a as i32 - self.a_zero_point) << LEFT_SHIFT,
-            self.a_requant.0,
-            self.a_requant.1,
-        );
-        let b = mbqm(
-            (b as i32 - self.b_zero_point) << LEFT_SHIFT,
-            self.b_requant.0,
-            self.b_requant.1,
-        );
-        let sum = mbqm(a.saturating_add(b), self.out_requant.0, self.out_requant.1);
-        sum.saturating_add(self.out_zero_point).clamp(-128, 127) as i8
-    }
-}
-
-/// Fast path: one pass, zipped slices.
+/// Fast path: an int8 input has only 256 values, so each input's rescaling
+/// is tabulated once (256 `i32`s per input, on the stack), leaving one table
+/// look-up per input and one requantization per element.
 pub fn add(p: &Add, a: &[i8], b: &[i8], out: &mut [i8]) -> Result<(), Error> {
     check(a, b, out)?;
+    let table = |zero_point: i32, (multiplier, shift): (i32, i32)| -> [i32; 256] {
+        let r = Requantizer::new(multiplier, shift);
+        core::array::from_fn(|i| r.apply(((i as i32 - 128) - zero_point) << LEFT_SHIFT))
+    };
+    let (ta, tb) = (table(p.a_zero_point, p.a_requant), table(p.b_zero_point, p.b_requant));
+    let sum = Requantizer::new(p.out_requant.0, p.out_requant.1);
     for ((o, &x), &y) in out.iter_mut().zip(a).zip(b) {
-        *o = p.one(x, y);
+        let (sa, sb) = (ta[(x as i32 + 128) as u8 as usize], tb[(y as i32 + 128) as u8 as usize]);
+        *o = sum.to_i8(sa.saturating_add(sb), p.out_zero_point, -128, 127);
     }
     Ok(())
 }

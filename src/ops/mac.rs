@@ -474,12 +474,18 @@ pub trait Kernel {
 
 /// Runs `kernel` compiled for the best vector extension this host has: with
 /// the `std` feature on x86-64, AVX2 when the CPU reports it (`vpmaddwd` on
-/// 16 int16 lanes), else the baseline. Both compute the same integer sums,
+/// 16 int16 lanes), with AVX-VNNI too where it has that (`vpdpwssd`), else
+/// the baseline. Both compute the same integer sums,
 /// so the results are the same bit for bit.
 #[inline(always)]
 pub fn with_vector_extensions<K: Kernel>(kernel: K) -> K::Output {
     #[cfg(all(not(eomap_dsp), feature = "std", target_arch = "x86_64"))]
     {
+        if std::is_x86_feature_detected!("avx2") && std::is_x86_feature_detected!("avxvnni") {
+            // SAFETY: the CPU has AVX2 and AVX-VNNI (checked just above), the
+            // one requirement of calling a function compiled with them.
+            return unsafe { avx2::run_vnni(kernel) };
+        }
         if std::is_x86_feature_detected!("avx2") {
             // SAFETY: the CPU has AVX2 (checked just above), the one
             // requirement of calling a function compiled with it.
@@ -498,6 +504,33 @@ mod avx2 {
     #[target_feature(enable = "avx2")]
     pub fn run<K: Kernel>(kernel: K) -> K::Output {
         kernel.run::<Avx2>()
+    }
+
+    /// Runs a kernel compiled with AVX2 and AVX-VNNI, handing it [`Vnni`].
+    #[target_feature(enable = "avx2,avxvnni")]
+    pub fn run_vnni<K: Kernel>(kernel: K) -> K::Output {
+        kernel.run::<Vnni>()
+    }
+
+    /// [`Avx2`] whose 4x2 tile accumulates with AVX-VNNI. Only [`run_vnni`]
+    /// names it, so it only runs on a CPU that has both.
+    pub struct Vnni;
+    impl super::sealed::Sealed for Vnni {}
+    impl Mac for Vnni {
+        const QUADS: bool = true;
+
+        #[inline(always)]
+        fn dot_2x2(columns: &Columns, depth: usize, w0: &[u8], w1: &[u8]) -> [i32; 4] {
+            // SAFETY: `Vnni` is private to this module and only `run_vnni`, which
+            // needs AVX2 and AVX-VNNI to be called, instantiates kernels with it.
+            unsafe { dot_2x2(columns, depth, w0, w1) }
+        }
+
+        #[inline(always)]
+        fn tile_4x2(columns: &Columns, depth: usize, w: [&[u8]; 4], q: &Quad) -> [[i8; 4]; 2] {
+            // SAFETY: as for `dot_2x2` above.
+            unsafe { tile_4x2_vnni(columns, depth, w, q) }
+        }
     }
 
     /// [`super::dot_2x2`] with AVX2. Only [`run`] names it, so it only runs
@@ -524,75 +557,92 @@ mod avx2 {
     /// [`Mac::tile_4x2`]: eight `vpmaddwd` accumulators (4 channels × 2
     /// pixels) per 16 reduction indices, then the sums requantized eight at a
     /// time ([`requantize8`]) when the quad allows it.
-    #[target_feature(enable = "avx2")]
-    fn tile_4x2(columns: &Columns, depth: usize, w: [&[u8]; 4], q: &Quad) -> [[i8; 4]; 2] {
-        let depth = w.iter().fold(depth.min(HALVES / 2), |d, w| d.min(w.len()));
-        let (col0, col1) = columns.halves.split_at(HALVES / 2);
-        let steps = depth / 16;
-        let mut acc = [[_mm256_setzero_si256(); 2]; 4];
-        for i in 0..steps {
-            let at = 16 * i;
-            // SAFETY: `at + 16 <= depth`, within both columns (HALVES / 2
-            // each) and all four weight slices (checked above); unaligned loads.
-            let (x0, x1) = unsafe {
-                (
-                    _mm256_loadu_si256(col0.as_ptr().add(at).cast()),
-                    _mm256_loadu_si256(col1.as_ptr().add(at).cast()),
-                )
-            };
-            for (a, w) in acc.iter_mut().zip(w) {
-                // SAFETY: as above.
-                let u = unsafe { _mm256_cvtepi8_epi16(_mm_loadu_si128(w.as_ptr().add(at).cast())) };
-                a[0] = _mm256_add_epi32(a[0], _mm256_madd_epi16(u, x0));
-                a[1] = _mm256_add_epi32(a[1], _mm256_madd_epi16(u, x1));
-            }
-        }
-        // Per pixel, three `vphaddd` leave each channel's sum of lanes 0..4
-        // in the low half and of lanes 4..8 in the high half.
-        let reduce = |p: usize| {
-            let h = _mm256_hadd_epi32(
-                _mm256_hadd_epi32(acc[0][p], acc[1][p]),
-                _mm256_hadd_epi32(acc[2][p], acc[3][p]),
-            );
-            _mm_add_epi32(_mm256_castsi256_si128(h), _mm256_extracti128_si256::<1>(h))
-        };
-        let (mut p0, mut p1) = (reduce(0), reduce(1));
-        let mut k = 16 * steps;
-        if depth - k >= 8 {
-            // SAFETY: `k + 8 <= depth`, within the columns and weights as above.
-            let (x0, x1) = unsafe {
-                (
-                    _mm_loadu_si128(col0.as_ptr().add(k).cast()),
-                    _mm_loadu_si128(col1.as_ptr().add(k).cast()),
-                )
-            };
-            // SAFETY: as above; 8 bytes of each weight slice.
-            let u = w.map(|w| unsafe { _mm_cvtepi8_epi16(_mm_loadl_epi64(w.as_ptr().add(k).cast())) });
-            let t0 = [0, 1, 2, 3].map(|c| _mm_madd_epi16(u[c], x0));
-            let t1 = [0, 1, 2, 3].map(|c| _mm_madd_epi16(u[c], x1));
-            let sum4 = |t: [__m128i; 4]| _mm_hadd_epi32(_mm_hadd_epi32(t[0], t[1]), _mm_hadd_epi32(t[2], t[3]));
-            p0 = _mm_add_epi32(p0, sum4(t0));
-            p1 = _mm_add_epi32(p1, sum4(t1));
-            k += 8;
-        }
-        if k < depth || !q.vectorizable() {
-            let mut sums = [[0i32; 4]; 2];
-            // SAFETY: each row of `sums` has room for 4 lanes.
-            unsafe {
-                _mm_storeu_si128(sums[0].as_mut_ptr().cast(), p0);
-                _mm_storeu_si128(sums[1].as_mut_ptr().cast(), p1);
-            }
-            for k in k..depth {
-                let (x, y) = (col0[k] as i32, col1[k] as i32);
-                for (c, w) in w.iter().enumerate() {
-                    let v = w[k] as i8 as i32;
-                    sums[0][c] = sums[0][c].wrapping_add(v * x);
-                    sums[1][c] = sums[1][c].wrapping_add(v * y);
+    macro_rules! tile_4x2_body {
+        ($columns:ident, $depth:ident, $w:ident, $q:ident, $madd:expr) => {{
+            let (columns, depth, w, q) = ($columns, $depth, $w, $q);
+            let depth = w.iter().fold(depth.min(HALVES / 2), |d, w| d.min(w.len()));
+            let (col0, col1) = columns.halves.split_at(HALVES / 2);
+            let steps = depth / 16;
+            let mut acc = [[_mm256_setzero_si256(); 2]; 4];
+            for i in 0..steps {
+                let at = 16 * i;
+                // SAFETY: `at + 16 <= depth`, within both columns (HALVES / 2
+                // each) and all four weight slices (checked above); unaligned loads.
+                let (x0, x1) = unsafe {
+                    (
+                        _mm256_loadu_si256(col0.as_ptr().add(at).cast()),
+                        _mm256_loadu_si256(col1.as_ptr().add(at).cast()),
+                    )
+                };
+                for (a, w) in acc.iter_mut().zip(w) {
+                    // SAFETY: as above.
+                    let u = unsafe { _mm256_cvtepi8_epi16(_mm_loadu_si128(w.as_ptr().add(at).cast())) };
+                    a[0] = $madd(a[0], u, x0);
+                    a[1] = $madd(a[1], u, x1);
                 }
             }
-            return q.requantize(sums);
-        }
-        requantize8(_mm256_set_m128i(p1, p0), q)
+            // Per pixel, three `vphaddd` leave each channel's sum of lanes 0..4
+            // in the low half and of lanes 4..8 in the high half.
+            let reduce = |p: usize| {
+                let h = _mm256_hadd_epi32(
+                    _mm256_hadd_epi32(acc[0][p], acc[1][p]),
+                    _mm256_hadd_epi32(acc[2][p], acc[3][p]),
+                );
+                _mm_add_epi32(_mm256_castsi256_si128(h), _mm256_extracti128_si256::<1>(h))
+            };
+            let (mut p0, mut p1) = (reduce(0), reduce(1));
+            let mut k = 16 * steps;
+            if depth - k >= 8 {
+                // SAFETY: `k + 8 <= depth`, within the columns and weights as above.
+                let (x0, x1) = unsafe {
+                    (
+                        _mm_loadu_si128(col0.as_ptr().add(k).cast()),
+                        _mm_loadu_si128(col1.as_ptr().add(k).cast()),
+                    )
+                };
+                // SAFETY: as above; 8 bytes of each weight slice.
+                let u = w.map(|w| unsafe { _mm_cvtepi8_epi16(_mm_loadl_epi64(w.as_ptr().add(k).cast())) });
+                let t0 = [0, 1, 2, 3].map(|c| _mm_madd_epi16(u[c], x0));
+                let t1 = [0, 1, 2, 3].map(|c| _mm_madd_epi16(u[c], x1));
+                let sum4 = |t: [__m128i; 4]| _mm_hadd_epi32(_mm_hadd_epi32(t[0], t[1]), _mm_hadd_epi32(t[2], t[3]));
+                p0 = _mm_add_epi32(p0, sum4(t0));
+                p1 = _mm_add_epi32(p1, sum4(t1));
+                k += 8;
+            }
+            if k < depth || !q.vectorizable() {
+                let mut sums = [[0i32; 4]; 2];
+                // SAFETY: each row of `sums` has room for 4 lanes.
+                unsafe {
+                    _mm_storeu_si128(sums[0].as_mut_ptr().cast(), p0);
+                    _mm_storeu_si128(sums[1].as_mut_ptr().cast(), p1);
+                }
+                for k in k..depth {
+                    let (x, y) = (col0[k] as i32, col1[k] as i32);
+                    for (c, w) in w.iter().enumerate() {
+                        let v = w[k] as i8 as i32;
+                        sums[0][c] = sums[0][c].wrapping_add(v * x);
+                        sums[1][c] = sums[1][c].wrapping_add(v * y);
+                    }
+                }
+                return q.requantize(sums);
+            }
+            requantize8(_mm256_set_m128i(p1, p0), q)
+        }};
+    }
+
+    #[target_feature(enable = "avx2")]
+    fn tile_4x2(columns: &Columns, depth: usize, w: [&[u8]; 4], q: &Quad) -> [[i8; 4]; 2] {
+        tile_4x2_body!(columns, depth, w, q, |a, u, x| _mm256_add_epi32(
+            a,
+            _mm256_madd_epi16(u, x)
+        ))
+    }
+
+    /// [`tile_4x2`] with AVX-VNNI: `vpdpwssd` multiplies, adds pairs and
+    /// accumulates in one instruction.
+    #[target_feature(enable = "avx2,avxvnni")]
+    fn tile_4x2_vnni(columns: &Columns, depth: usize, w: [&[u8]; 4], q: &Quad) -> [[i8; 4]; 2] {
+        tile_4x2_body!(columns, depth, w, q, |a, u, x| _mm256_dpwssd_avx_epi32(a, u, x))
     }
 
     /// [`Quad::requantize`] on eight lanes `[pixel 0: c0..c3, pixel 1: c0..c3]`
@@ -1010,6 +1060,72 @@ mod tests {
             let vector = with_vector_extensions(Dot(&columns, depth, &w0, &w1));
             assert_eq!(vector, portable, "depth {depth}");
         }
+    }
+
+    /// Every multiply-accumulate this host can run (AVX2, AVX2 with
+    /// AVX-VNNI, the baseline), on 4x2 tiles at every depth with random
+    /// weights and requantizers, against the portable sums requantized by
+    /// the scalar definition.
+    #[test]
+    fn every_host_tile_equals_the_portable_path() {
+        struct Tile<'a>(&'a Columns, usize, [&'a [u8]; 4], &'a Quad);
+        impl Kernel for Tile<'_> {
+            type Output = [[i8; 4]; 2];
+            fn run<M: Mac>(self) -> [[i8; 4]; 2] {
+                M::tile_4x2(self.0, self.1, self.2, self.3)
+            }
+        }
+        let mut ran = 0;
+        for depth in 0..=MAX_DEPTH {
+            let (columns, w0, w1) = fill(depth as u32 * 3 + 1, depth);
+            let (_, w2, w3) = fill(depth as u32 * 5 + 2, depth);
+            let w = [&w0[..], &w1[..], &w2[..], &w3[..]];
+            let shift = -((depth % 20) as i32) - 2;
+            let q = Quad::new(
+                [depth as i32 * 97 - 20_000, 7, -300, 123_456],
+                [0, 1, 2, 3].map(|c| Requantizer::new((1 << 30) + c * 99_991 + depth as i32, shift)),
+                depth as i32 % 200 - 100,
+                if depth % 2 == 0 { -128 } else { depth as i32 % 200 - 100 },
+            );
+            let [a00, a01, a10, a11] = dot_2x2_portable(&columns, depth, w[0], w[1]);
+            let [b00, b01, b10, b11] = dot_2x2_portable(&columns, depth, w[2], w[3]);
+            let expected = q.requantize([[a00, a10, b00, b10], [a01, a11, b01, b11]]);
+            assert_eq!(
+                Baseline::tile_4x2(&columns, depth, w, &q),
+                expected,
+                "baseline, depth {depth}"
+            );
+            assert_eq!(
+                with_vector_extensions(Tile(&columns, depth, w, &q)),
+                expected,
+                "depth {depth}"
+            );
+            #[cfg(all(not(eomap_dsp), feature = "std", target_arch = "x86_64"))]
+            {
+                if std::is_x86_feature_detected!("avx2") {
+                    // SAFETY: AVX2 is present (checked).
+                    assert_eq!(
+                        unsafe { avx2::run(Tile(&columns, depth, w, &q)) },
+                        expected,
+                        "avx2 {depth}"
+                    );
+                    ran += 1;
+                }
+                if std::is_x86_feature_detected!("avx2") && std::is_x86_feature_detected!("avxvnni") {
+                    // SAFETY: AVX2 and AVX-VNNI are present (checked).
+                    assert_eq!(
+                        unsafe { avx2::run_vnni(Tile(&columns, depth, w, &q)) },
+                        expected,
+                        "vnni {depth}"
+                    );
+                    ran += 1;
+                }
+            }
+        }
+        // Where the host has the extensions, say how many tiles ran on them.
+        #[cfg(feature = "std")]
+        std::println!("vector tiles checked: {ran}");
+        let _ = ran;
     }
 
     #[test]
