@@ -64,7 +64,7 @@ impl Softmax<'_> {
             && weights.len() == self.positions
             && self.positions > 0
             && self.positions <= 1 << 15
-            && self.table.len() % 4 == 0
+            && self.table.len().is_multiple_of(4)
             && (1..=MAX_TABLE_LEN).contains(&entries)
             && le_u32(self.table, 0) == TABLE_ONE
             && (0..entries).all(|i| le_u32(self.table, i) <= TABLE_ONE);
@@ -156,7 +156,7 @@ pub struct Gate {
 }
 
 fn check_gate(features: &[i8], weights: &[u16], out: &[i8]) -> Result<(), Error> {
-    if !weights.is_empty() && features.len() % weights.len() == 0 && out.len() == features.len() {
+    if !weights.is_empty() && features.len().is_multiple_of(weights.len()) && out.len() == features.len() {
         Ok(())
     } else {
         Err(Error::Shape)

@@ -177,7 +177,7 @@ fn gather(p: &Conv<'_>, inputs: &[&[i8]], y: usize, xs: [usize; 2], columns: &mu
             let x0 = xs[0];
             let window = !channels_last && d == 1 && k == 3 && xs[1] == x0 + 1 && x0 >= 1 && x0 + 3 <= n;
             if let ([part], true) = (inputs, window) {
-                if pixel == 0 && p.in_channels % 4 == 0 && p.in_channels <= RASTER_GROUPS * 4 {
+                if pixel == 0 && p.in_channels.is_multiple_of(4) && p.in_channels <= RASTER_GROUPS * 4 {
                     // Each plane's 4-byte window once, then every tap's channels
                     // four at a time: one group per tap and pixel.
                     let first = x0 - 1;

@@ -125,7 +125,7 @@ impl Columns {
     /// Sets reduction indices `k..k + 4` of `pixel` to `four − zero_point`.
     #[inline(always)]
     pub fn put4(&mut self, pixel: usize, k: usize, four: [i8; 4], zero_point: i16) {
-        if DSP && k % GROUP == 0 {
+        if DSP && k.is_multiple_of(GROUP) {
             // One group: the halves (x0, x2, x1, x3), i.e. the words SXTB16 makes.
             let start = Self::slot(pixel, k);
             let (even, odd) = widen4(u32::from_le_bytes(four.map(|v| v as u8)), zero_point);
@@ -143,7 +143,7 @@ impl Columns {
     /// `src − zero_point`.
     #[inline(always)]
     pub fn put_run(&mut self, pixel: usize, k: usize, src: &[i8], zero_point: i16) {
-        if DSP && k % GROUP == 0 {
+        if DSP && k.is_multiple_of(GROUP) {
             let whole = src.len() - src.len() % GROUP;
             let start = Self::slot(pixel, k);
             // Whole groups are 8 halves apart; the last needs only its own 4.
@@ -183,7 +183,7 @@ impl Columns {
             return false;
         }
         #[cfg(eomap_dsp)]
-        if w.k_stride % GROUP == 0 && w.k_offset % GROUP == 0 && w.run % GROUP == 0 {
+        if w.k_stride.is_multiple_of(GROUP) && w.k_offset.is_multiple_of(GROUP) && w.run.is_multiple_of(GROUP) {
             // Checked above: every read inside `src`, every index below `HALVES / 2`.
             dsp::widen_window(&mut self.halves, src, w, zero_point);
             return true;
@@ -208,7 +208,7 @@ impl Columns {
     /// Sets `len` consecutive reduction indices from `k` of `pixel` to 0 (padding).
     #[inline(always)]
     pub fn put_zeros(&mut self, pixel: usize, k: usize, len: usize) {
-        if DSP && k % GROUP == 0 && len % GROUP == 0 {
+        if DSP && k.is_multiple_of(GROUP) && len.is_multiple_of(GROUP) {
             for g in 0..len / GROUP {
                 let start = Self::slot(pixel, k + GROUP * g);
                 if let Some(dst) = self.halves.get_mut(start..start + GROUP) {
@@ -852,7 +852,7 @@ mod dsp {
     #[inline(always)]
     pub fn widen_run(dst: &mut [i16], src: &[i8], zero_point: i16) {
         let groups = (src.len() / GROUP).min((dst.len() + GROUP) / (2 * GROUP));
-        if groups == 0 || dst.as_ptr() as usize % 4 != 0 {
+        if groups == 0 || !(dst.as_ptr() as usize).is_multiple_of(4) {
             return super::widen_run_portable(dst, src, zero_point);
         }
         let zeros = (zero_point as u16 as u32) * 0x0001_0001;

@@ -4,7 +4,8 @@
 use crate::Error;
 
 fn check(channels: usize, size: usize, input: &[i8], out: &[i8]) -> Result<(), Error> {
-    let ok = channels > 0 && size % 2 == 0 && input.len() == channels * size * size && out.len() * 4 == input.len();
+    let ok =
+        channels > 0 && size.is_multiple_of(2) && input.len() == channels * size * size && out.len() * 4 == input.len();
     if ok {
         Ok(())
     } else {

@@ -226,7 +226,8 @@ impl World {
         let junction = l.junction?;
         let (_, arm) = self.layout.lanes[lane].approach?;
         let arms = self.layout.junctions[junction].arms.len();
-        let opposite = |a: usize| arms == 4 && a == (arm + 2) % 4 || arms == 3 && a != arm && (a + arm) % 2 == 0;
+        let opposite =
+            |a: usize| arms == 4 && a == (arm + 2) % 4 || arms == 3 && a != arm && (a + arm).is_multiple_of(2);
         let must_stop = match l.control {
             Control::Signal(phase) => {
                 let (green, left) = self.signal_green(junction, phase);
