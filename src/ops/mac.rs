@@ -798,13 +798,14 @@ mod dsp {
     use super::{Columns, Window, GROUP};
 
     /// One group of four reduction indices for the 2x2 tile: the weight
-    /// words of both channels (`[w]`, `[w + stride]`) split by `SXTB16` into
-    /// int16 pairs, eight `SMLAD`s against the four column words at `[c]`,
-    /// then `w += 4`, `c += 16`. 18 instructions for 16 MACs.
+    /// words of both channels (`[w]`, then `w += 4` and `[w + stride]` with
+    /// `stride = w1 − w0 − 4`) split by `SXTB16` into int16 pairs, eight
+    /// `SMLAD`s against the four column words at `[c]`, then `c += 16`.
+    /// 17 instructions for 16 MACs.
     macro_rules! group {
         () => {
             concat!(
-                "ldr {t0}, [{w}]\n",
+                "ldr {t0}, [{w}], #4\n",
                 "ldrd {x0}, {x1}, [{c}]\n",
                 "sxtb16 {t1}, {t0}, ror #8\n",
                 "sxtb16 {t0}, {t0}\n",
@@ -821,7 +822,6 @@ mod dsp {
                 "ldrd {x0}, {x1}, [{c}], #16\n",
                 "smlad {a10}, {t0}, {x0}, {a10}\n",
                 "smlad {a10}, {t1}, {x1}, {a10}\n",
-                "add {w}, {w}, #4\n",
             )
         };
     }
@@ -953,28 +953,32 @@ mod dsp {
         let (mut a00, mut a01, mut a10, mut a11) = (0i32, 0i32, 0i32, 0i32);
         if groups > 0 {
             let stride = (w1.as_ptr() as isize).wrapping_sub(w0.as_ptr() as isize);
-            let (pairs, odd) = (groups / 2, groups % 2);
+            // The first weight load post-increments `w`, so the second one's offset is 4 less.
+            let stride = stride.wrapping_sub(4);
+            let (quads, rest) = (groups / 4, groups % 4);
             let (mut w, mut c) = (w0.as_ptr(), columns.halves.as_ptr());
-            // SAFETY: the two blocks run `2 · pairs + odd = groups` groups; group g
+            // SAFETY: the two loops run `4 · quads + rest = groups` groups; group g
             // reads the words at `c + 16g + {0, 4, 8, 12}` (two GROUP halves of
             // each pixel: inside `halves`, since `2 · GROUP · groups <= 2 · depth
             // <= halves.len()`, and 4-aligned as LDRD needs, since `Columns` is
             // 8-aligned and 16g is a multiple of 4), and the possibly unaligned
-            // words (which the Cortex-M4/M7 allow for LDR) at `w + 4g` and
-            // `w + stride + 4g = w1 + 4g`, inside `w0` and `w1` since
-            // `GROUP · groups <= depth <= len`. The blocks write only the
-            // registers they name and touch no stack; the loop clobbers the flags.
+            // words (which the Cortex-M4/M7 allow for LDR) at `w0 + 4g` and
+            // `w0 + 4 (g + 1) + stride = w1 + 4g`, inside `w0` and `w1` since
+            // `GROUP · groups <= depth <= len`. The loops write only the
+            // registers they name, touch no stack, and clobber the flags.
             unsafe {
-                if pairs > 0 {
+                if quads > 0 {
                     core::arch::asm!(
                         "2:",
                         group!(),
                         group!(),
+                        group!(),
+                        group!(),
                         "subs {n}, {n}, #1",
                         "bne 2b",
-                        w = inout(reg) w => w,
-                        c = inout(reg) c => c,
-                        n = inout(reg) pairs => _,
+                        w = inout(reg) w,
+                        c = inout(reg) c,
+                        n = inout(reg) quads => _,
                         stride = in(reg) stride,
                         a00 = inout(reg) a00,
                         a01 = inout(reg) a01,
@@ -987,11 +991,15 @@ mod dsp {
                         options(nostack, readonly),
                     );
                 }
-                if odd > 0 {
+                if rest > 0 {
                     core::arch::asm!(
+                        "2:",
                         group!(),
+                        "subs {n}, {n}, #1",
+                        "bne 2b",
                         w = inout(reg) w => _,
                         c = inout(reg) c => _,
+                        n = inout(reg) rest => _,
                         stride = in(reg) stride,
                         a00 = inout(reg) a00,
                         a01 = inout(reg) a01,
@@ -1001,7 +1009,7 @@ mod dsp {
                         t1 = out(reg) _,
                         x0 = out(reg) _,
                         x1 = out(reg) _,
-                        options(nostack, readonly, preserves_flags),
+                        options(nostack, readonly),
                     );
                 }
             }
