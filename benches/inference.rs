@@ -1,8 +1,8 @@
 //! One inference and one rasterization on the host, with the spec's MAC count
-//! so that criterion's time converts to MACs per second:
-//! `cargo bench -p eomap --bench inference`.
+//! so that criterion's time converts to MACs per second, then a per-layer
+//! table: `cargo bench -p eomap --bench inference`.
 
-use criterion::{criterion_group, criterion_main, Criterion, Throughput};
+use criterion::{criterion_group, Criterion, Throughput};
 use eomap::geometry::{Point, HISTORY_LEN};
 use eomap::ops::conv;
 use eomap::scene::{AgentClass, Lane, Pose, Track};
@@ -80,4 +80,53 @@ criterion_group! {
     config = Criterion::default().sample_size(30);
     targets = bench
 }
-criterion_main!(benches);
+/// Median time of every layer over 50 inferences (between the ends of
+/// consecutive layers, through `predict_observed`), with its MACs per second:
+/// where a change to an op shows.
+fn layer_table() {
+    let blob = random_blob(1);
+    let model = Model::new(Weights::parse(&blob).unwrap());
+    let mut raster = Raster::new();
+    raster.draw(&scene()).unwrap();
+    let mut ws = Box::new(Workspace::new());
+    let mut eom = Eom::free();
+    let mut times = vec![Vec::new(); arch::LAYER_COUNT];
+    for _ in 0..50 {
+        let mut last = std::time::Instant::now();
+        model
+            .predict_observed(&raster, &mut ws, &mut eom, |layer, _| {
+                let now = std::time::Instant::now();
+                times[layer].push(now - last);
+                last = now;
+            })
+            .unwrap();
+    }
+    println!(
+        "{:>3} {:<8} {:>10} {:>10} {:>8}",
+        "#", "layer", "median µs", "MACs", "GMAC/s"
+    );
+    let mut total = 0.0;
+    for (i, (layer, t)) in arch::LAYERS.iter().zip(&mut times).enumerate() {
+        t.sort();
+        let us = t[t.len() / 2].as_secs_f64() * 1e6;
+        total += us;
+        let rate = if layer.macs() > 0 {
+            format!("{:.1}", layer.macs() as f64 / us / 1e3)
+        } else {
+            "-".into()
+        };
+        println!("{i:>3} {:<8} {us:>10.1} {:>10} {rate:>8}", layer.name, layer.macs());
+    }
+    println!(
+        "    {:<8} {total:>10.1} {:>10} {:>8.1}",
+        "all",
+        arch::MACS,
+        arch::MACS as f64 / total / 1e3
+    );
+}
+
+fn main() {
+    benches();
+    layer_table();
+    Criterion::default().configure_from_args().final_summary();
+}

@@ -453,6 +453,24 @@ pub const ARENA_BYTES: usize = {
     end
 };
 
+/// Bytes of the raster as the first layer reads it (channels-last).
+pub const RASTER_BYTES: usize = ARCH.input_channels * CELLS;
+
+/// Where inference puts the channels-last copy of the raster: arena bytes
+/// that the first layer's output does not use (nothing else is alive then),
+/// so the copy costs no RAM.
+pub const RASTER_AT: usize = if PLAN[0] >= RASTER_BYTES {
+    0
+} else {
+    PLAN[0] + LAYERS[0].output_bytes()
+};
+const _: () = assert!(RASTER_AT + RASTER_BYTES <= ARENA_BYTES, "no room for the raster copy");
+const _: () = assert!(
+    RASTER_AT + RASTER_BYTES <= PLAN[0] || PLAN[0] + LAYERS[0].output_bytes() <= RASTER_AT,
+    "the raster copy overlaps the first layer's output"
+);
+const _: () = assert!(LAYERS[0].inputs[0] == INPUT && LAYERS[0].inputs[1] == NONE);
+
 #[cfg(test)]
 mod tests {
     use super::*;

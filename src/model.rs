@@ -11,9 +11,14 @@
 //! dec1a output). Skip connections are not copied: a convolution with two
 //! inputs reads them as their channel concatenation. Besides the arena the
 //! workspace holds the attention softmax's logits (`i32`) and weights (Q15),
-//! one per bottleneck cell. The raster and the [`Eom`] belong to the caller.
+//! one per bottleneck cell. The raster and the [`Eom`] belong to the caller;
+//! the first layer reads a channels-last copy of the raster that inference
+//! writes into arena bytes nothing uses before the first layer's output
+//! exists ([`arch::RASTER_AT`]).
 
-use crate::arch::{self, LayerKind, ARENA_BYTES, ATTENTION_POSITIONS, INPUT, LAYERS, NONE, PLAN};
+use crate::arch::{
+    self, LayerKind, ARENA_BYTES, ATTENTION_POSITIONS, INPUT, LAYERS, NONE, PLAN, RASTER_AT, RASTER_BYTES,
+};
 use crate::blob::{LayerRecord, Weights};
 use crate::eom::Eom;
 use crate::ops::{add, attention, conv, head, pool, upsample, Layout};
@@ -219,14 +224,21 @@ impl<'a> Model<'a> {
         out: &mut Eom,
         mut observe: impl FnMut(usize, &[i8]),
     ) -> Result<(), Error> {
+        // The first layer reads the raster channels-last, like every other
+        // layer its input: a copy in arena bytes free until then (`arch::RASTER_AT`).
+        let copy = ws
+            .arena
+            .get_mut(RASTER_AT..RASTER_AT + RASTER_BYTES)
+            .ok_or(Error::Shape)?;
+        raster.write_channels_last(copy)?;
         for (index, layer) in LAYERS.iter().enumerate() {
             let record = self.weights.layer(index).ok_or(Error::Shape)?;
             let inputs = layer.inputs.map(|i| match i {
-                NONE | INPUT => (0, 0),
+                NONE => (0, 0),
+                INPUT => (RASTER_AT, RASTER_AT + RASTER_BYTES),
                 i => range_of(i as usize),
             });
             let (output, [a, b]) = split(&mut ws.arena, range_of(index), inputs)?;
-            let a = if layer.inputs[0] == INPUT { raster.as_slice() } else { a };
             let from = LAYERS.get(layer.inputs[0] as usize).map_or(layer.size, |l| l.size);
             match layer.kind {
                 LayerKind::Conv => {
@@ -236,7 +248,11 @@ impl<'a> Model<'a> {
                     } else {
                         &parts[..]
                     };
-                    conv::conv2d(&params::conv(layer, record), parts, output)?;
+                    let p = conv::Conv {
+                        input_layout: Layout::ChannelsLast,
+                        ..params::conv(layer, record)
+                    };
+                    conv::conv2d(&p, parts, output)?;
                 }
                 LayerKind::MaxPool => pool::max_pool_2x2(layer.in_channels, from, a, output)?,
                 LayerKind::Upsample => upsample::upsample_2x(layer.in_channels, from, a, output)?,

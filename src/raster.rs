@@ -88,6 +88,21 @@ impl Raster {
         &self.data
     }
 
+    /// The values channels-last (`[row][col][channel]`, the network's
+    /// activation layout) into `out`; `Error::Shape` unless `out` has room
+    /// for exactly all of them.
+    pub fn write_channels_last(&self, out: &mut [i8]) -> Result<(), crate::Error> {
+        if out.len() != self.data.len() {
+            return Err(crate::Error::Shape);
+        }
+        for (cell, pixel) in out.chunks_exact_mut(channel::COUNT).enumerate() {
+            for (c, v) in pixel.iter_mut().enumerate() {
+                *v = self.data.get(c * CELLS + cell).copied().unwrap_or(0);
+            }
+        }
+        Ok(())
+    }
+
     /// One channel plane, row-major (empty if `channel` is out of range).
     pub fn plane(&self, channel: usize) -> &[i8] {
         self.data.get(channel * CELLS..(channel + 1) * CELLS).unwrap_or(&[])

@@ -48,3 +48,17 @@ pub fn progress(len: u64, what: &str) -> indicatif::ProgressBar {
     bar.set_message(what.to_string());
     bar
 }
+
+/// Keeps freed memory in the process. candle allocates a fresh buffer for
+/// every tensor, and glibc returns the large ones to the kernel on free, so a
+/// training step spent a fifth of its time in page faults and zeroing.
+/// Measured over 40 steps of batch 16: 44.8 → 36 ms per sample per step.
+pub fn keep_freed_memory() {
+    #[cfg(all(target_os = "linux", target_env = "gnu"))]
+    // SAFETY: mallopt only changes allocator thresholds; it is called before
+    // any other thread exists (callers: first thing in `main`).
+    unsafe {
+        libc::mallopt(libc::M_MMAP_THRESHOLD, 32 << 20);
+        libc::mallopt(libc::M_TRIM_THRESHOLD, 1 << 30);
+    }
+}

@@ -631,6 +631,7 @@ mod avx2 {
     }
 
     #[target_feature(enable = "avx2")]
+    #[inline]
     fn tile_4x2(columns: &Columns, depth: usize, w: [&[u8]; 4], q: &Quad) -> [[i8; 4]; 2] {
         tile_4x2_body!(columns, depth, w, q, |a, u, x| _mm256_add_epi32(
             a,
@@ -641,6 +642,7 @@ mod avx2 {
     /// [`tile_4x2`] with AVX-VNNI: `vpdpwssd` multiplies, adds pairs and
     /// accumulates in one instruction.
     #[target_feature(enable = "avx2,avxvnni")]
+    #[inline]
     fn tile_4x2_vnni(columns: &Columns, depth: usize, w: [&[u8]; 4], q: &Quad) -> [[i8; 4]; 2] {
         tile_4x2_body!(columns, depth, w, q, |a, u, x| _mm256_dpwssd_avx_epi32(a, u, x))
     }
@@ -654,6 +656,7 @@ mod avx2 {
     /// clamped to ±2^16, which cannot change the int8 result and keeps the
     /// add from overflowing, as `saturating_add` would not either).
     #[target_feature(enable = "avx2")]
+    #[inline]
     fn requantize8(sums: __m256i, q: &Quad) -> [[i8; 4]; 2] {
         // SAFETY: each array holds the 4 lanes read.
         let lanes = |v: &[i32; 4]| _mm256_broadcastsi128_si256(unsafe { _mm_loadu_si128(v.as_ptr().cast()) });
