@@ -3,6 +3,7 @@
 //! rescaled to a common scale (twice the larger input scale), summed, and the
 //! sum requantized to the output scale.
 
+use super::mac::{self, Mac, Tabulated};
 use crate::quant::{reference as exact, Requantizer};
 use crate::Error;
 
@@ -36,20 +37,43 @@ fn check(a: &[i8], b: &[i8], out: &[i8]) -> Result<(), Error> {
 
 /// Fast path: an int8 input has only 256 values, so each input's rescaling
 /// is tabulated once (256 `i32`s per input, on the stack), leaving one table
-/// look-up per input and one requantization per element.
+/// look-up per input and one requantization per element (eight at a time
+/// with AVX2 on the host, [`mac::with_vector_extensions`]).
 pub fn add(p: &Add, a: &[i8], b: &[i8], out: &mut [i8]) -> Result<(), Error> {
     check(a, b, out)?;
     let table = |zero_point: i32, (multiplier, shift): (i32, i32)| -> [i32; 256] {
         let r = Requantizer::new(multiplier, shift);
         core::array::from_fn(|i| r.apply(((i as i32 - 128) - zero_point) << LEFT_SHIFT))
     };
-    let (ta, tb) = (table(p.a_zero_point, p.a_requant), table(p.b_zero_point, p.b_requant));
-    let sum = Requantizer::new(p.out_requant.0, p.out_requant.1);
-    for ((o, &x), &y) in out.iter_mut().zip(a).zip(b) {
-        let (sa, sb) = (ta[(x as i32 + 128) as u8 as usize], tb[(y as i32 + 128) as u8 as usize]);
-        *o = sum.to_i8(sa.saturating_add(sb), p.out_zero_point, -128, 127);
-    }
+    let tabulated = Tabulated::new(
+        table(p.a_zero_point, p.a_requant),
+        table(p.b_zero_point, p.b_requant),
+        Requantizer::new(p.out_requant.0, p.out_requant.1),
+        p.out_zero_point,
+    );
+    mac::with_vector_extensions(Fast {
+        t: &tabulated,
+        a,
+        b,
+        out,
+    });
     Ok(())
+}
+
+/// [`Mac::add_tabulated`] as a [`mac::Kernel`].
+struct Fast<'t, 'a, 'o> {
+    t: &'t Tabulated,
+    a: &'a [i8],
+    b: &'a [i8],
+    out: &'o mut [i8],
+}
+
+impl mac::Kernel for Fast<'_, '_, '_> {
+    type Output = ();
+    #[inline(always)]
+    fn run<M: Mac>(self) {
+        M::add_tabulated(self.t, self.a, self.b, self.out)
+    }
 }
 
 /// Reference: the same steps from the exact requantization, in `i64`.

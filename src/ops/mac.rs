@@ -385,6 +385,15 @@ pub trait Mac: sealed::Sealed {
     /// As [`dot_2x2`].
     fn dot_2x2(columns: &Columns, depth: usize, w0: &[u8], w1: &[u8]) -> [i32; 4];
 
+    /// The int8 addition from its two inputs' tables, element by element
+    /// ([`Tabulated::one`]); AVX2 does eight at a time.
+    #[inline(always)]
+    fn add_tabulated(t: &Tabulated, a: &[i8], b: &[i8], out: &mut [i8]) {
+        for ((o, &x), &y) in out.iter_mut().zip(a).zip(b) {
+            *o = t.one(x, y);
+        }
+    }
+
     /// Four output channels × the two pixels, requantized: `[pixel][channel]`.
     /// By default two [`dot_2x2`] tiles and [`Quad::requantize`].
     #[inline(always)]
@@ -392,6 +401,55 @@ pub trait Mac: sealed::Sealed {
         let [a00, a01, a10, a11] = Self::dot_2x2(columns, depth, w[0], w[1]);
         let [b00, b01, b10, b11] = Self::dot_2x2(columns, depth, w[2], w[3]);
         q.requantize([[a00, a10, b00, b10], [a01, a11, b01, b11]])
+    }
+}
+
+/// An int8 addition with each input's rescaling tabulated over its 256
+/// values (see [`super::add`]): `out = sum(a[x] + b[y])`.
+#[derive(Clone, Debug)]
+pub struct Tabulated {
+    /// `a[x + 128]`: the first input's value `x` rescaled.
+    pub a: [i32; 256],
+    /// `b[y + 128]`: the second input's value `y` rescaled.
+    pub b: [i32; 256],
+    /// The sum's requantization.
+    pub sum: Requantizer,
+    /// Zero point of the output.
+    pub zero_point: i32,
+    /// Whether every table entry is within ±2^28 (so the sum of two cannot
+    /// saturate), the sum's shift is a right shift, its multiplier
+    /// non-negative and the zero point an int8: what the vector path needs.
+    vectorizable: bool,
+}
+
+impl Tabulated {
+    /// The tables and the sum's requantization.
+    pub fn new(a: [i32; 256], b: [i32; 256], sum: Requantizer, zero_point: i32) -> Self {
+        let (m, left, _, _) = sum.parts();
+        let small = |t: &[i32; 256]| t.iter().all(|v| v.unsigned_abs() < 1 << 28);
+        let vectorizable = small(&a) && small(&b) && m >= 0 && left == 0 && (-128..=127).contains(&zero_point);
+        Self {
+            a,
+            b,
+            sum,
+            zero_point,
+            vectorizable,
+        }
+    }
+
+    /// One element: both tables, the saturating sum, its requantization.
+    #[inline(always)]
+    pub fn one(&self, x: i8, y: i8) -> i8 {
+        let (sa, sb) = (
+            self.a[(x as i32 + 128) as u8 as usize],
+            self.b[(y as i32 + 128) as u8 as usize],
+        );
+        self.sum.to_i8(sa.saturating_add(sb), self.zero_point, -128, 127)
+    }
+
+    /// See the field of that name.
+    pub fn vectorizable(&self) -> bool {
+        self.vectorizable
     }
 }
 
@@ -531,6 +589,12 @@ mod avx2 {
             // SAFETY: as for `dot_2x2` above.
             unsafe { tile_4x2_vnni(columns, depth, w, q) }
         }
+
+        #[inline(always)]
+        fn add_tabulated(t: &super::Tabulated, a: &[i8], b: &[i8], out: &mut [i8]) {
+            // SAFETY: as for `dot_2x2` above.
+            unsafe { add_tabulated(t, a, b, out) }
+        }
     }
 
     /// [`super::dot_2x2`] with AVX2. Only [`run`] names it, so it only runs
@@ -551,6 +615,12 @@ mod avx2 {
         fn tile_4x2(columns: &Columns, depth: usize, w: [&[u8]; 4], q: &Quad) -> [[i8; 4]; 2] {
             // SAFETY: as for `dot_2x2` above.
             unsafe { tile_4x2(columns, depth, w, q) }
+        }
+
+        #[inline(always)]
+        fn add_tabulated(t: &super::Tabulated, a: &[i8], b: &[i8], out: &mut [i8]) {
+            // SAFETY: as for `dot_2x2` above.
+            unsafe { add_tabulated(t, a, b, out) }
         }
     }
 
@@ -663,6 +733,25 @@ mod avx2 {
         let bias = lanes(&q.bias);
         let [multiplier, right, mask] = [lanes(&q.lanes[0]), lanes(&q.lanes[1]), lanes(&q.lanes[2])];
         let x = _mm256_add_epi32(sums, bias);
+        let v = to_i8_lanes(x, multiplier, right, mask, q.zero_point, q.min);
+        [
+            [v[0] as i8, v[1] as i8, v[2] as i8, v[3] as i8],
+            [v[4] as i8, v[5] as i8, v[6] as i8, v[7] as i8],
+        ]
+    }
+
+    /// `Requantizer::to_i8` on eight lanes with per-lane multiplier (non-negative),
+    /// right shift and remainder mask, no left shift (see [`requantize8`]).
+    #[target_feature(enable = "avx2")]
+    #[inline]
+    fn to_i8_lanes(
+        x: __m256i,
+        multiplier: __m256i,
+        right: __m256i,
+        mask: __m256i,
+        zero_point: i32,
+        min: i32,
+    ) -> [i32; 8] {
         let round = _mm256_set1_epi64x(1 << 30);
         let even = _mm256_srli_epi64::<31>(_mm256_add_epi64(_mm256_mul_epi32(x, multiplier), round));
         let odd = _mm256_add_epi64(
@@ -683,15 +772,51 @@ mod avx2 {
             _mm256_max_epi32(shifted, _mm256_sub_epi32(_mm256_setzero_si256(), bound)),
             bound,
         );
-        let out = _mm256_add_epi32(limited, _mm256_set1_epi32(q.zero_point));
-        let out = _mm256_min_epi32(_mm256_max_epi32(out, _mm256_set1_epi32(q.min)), _mm256_set1_epi32(127));
+        let out = _mm256_add_epi32(limited, _mm256_set1_epi32(zero_point));
+        let out = _mm256_min_epi32(_mm256_max_epi32(out, _mm256_set1_epi32(min)), _mm256_set1_epi32(127));
         let mut v = [0i32; 8];
         // SAFETY: `v` has room for the 8 lanes.
         unsafe { _mm256_storeu_si256(v.as_mut_ptr().cast(), out) };
-        [
-            [v[0] as i8, v[1] as i8, v[2] as i8, v[3] as i8],
-            [v[4] as i8, v[5] as i8, v[6] as i8, v[7] as i8],
-        ]
+        v
+    }
+
+    /// [`Mac::add_tabulated`] with AVX2: eight elements at a time, both
+    /// tables read with `vpgatherdd`, the sum requantized by [`to_i8_lanes`];
+    /// the last `len % 8` elements (and sums that [`super::Tabulated::vectorizable`]
+    /// refuses) by the scalar definition.
+    #[target_feature(enable = "avx2")]
+    pub fn add_tabulated(t: &super::Tabulated, a: &[i8], b: &[i8], out: &mut [i8]) {
+        let len = a.len().min(b.len()).min(out.len());
+        let mut done = 0;
+        if t.vectorizable() {
+            let (m, _, right, mask) = t.sum.parts();
+            let (m, right, mask) = (
+                _mm256_set1_epi32(m),
+                _mm256_set1_epi32(right as i32),
+                _mm256_set1_epi32(mask),
+            );
+            let bias = _mm256_set1_epi32(128);
+            for ((a8, b8), o8) in a.chunks_exact(8).zip(b.chunks_exact(8)).zip(out.chunks_exact_mut(8)) {
+                // SAFETY: 8 bytes of each chunk are read; every gathered index is
+                // `x + 128` for an int8 `x`, inside the 256-entry tables.
+                let (sa, sb) = unsafe {
+                    let xa = _mm256_add_epi32(_mm256_cvtepi8_epi32(_mm_loadl_epi64(a8.as_ptr().cast())), bias);
+                    let xb = _mm256_add_epi32(_mm256_cvtepi8_epi32(_mm_loadl_epi64(b8.as_ptr().cast())), bias);
+                    (
+                        _mm256_i32gather_epi32::<4>(t.a.as_ptr(), xa),
+                        _mm256_i32gather_epi32::<4>(t.b.as_ptr(), xb),
+                    )
+                };
+                let v = to_i8_lanes(_mm256_add_epi32(sa, sb), m, right, mask, t.zero_point, -128);
+                for (o, v) in o8.iter_mut().zip(v) {
+                    *o = v as i8;
+                }
+                done += 8;
+            }
+        }
+        for ((o, &x), &y) in out[done..len].iter_mut().zip(&a[done..len]).zip(&b[done..len]) {
+            *o = t.one(x, y);
+        }
     }
 
     /// 16 int16 columns × 16 int8 weights per step: `vpmovsxbw` widens the
