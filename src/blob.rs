@@ -48,7 +48,8 @@ pub const MAGIC: [u8; 4] = *b"EOMQ";
 ///
 /// Version 2 stores convolution weights `[out][ky][kx][in]` (TFLite's OHWI),
 /// the order the channels-last kernel reduces in; version 1 stored them
-/// `[out][in][ky][kx]` and is otherwise identical ([`upgrade_v1`] converts).
+/// `[out][in][ky][kx]` and is otherwise identical (`upgrade_v1`, with the
+/// `std` feature, converts).
 pub const VERSION: u16 = 2;
 /// Bytes of the header.
 pub const HEADER_BYTES: usize = 20;

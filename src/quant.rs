@@ -10,7 +10,7 @@
 //! 2. [`rounding_divide_by_pot`]: `round(x / 2^e)`, ties away from zero.
 //!
 //! The functions use only `i32`/`i64` arithmetic, so results are the same on
-//! every target. [`reference`] computes the same values from their exact
+//! every target. [`reference`](mod@reference) computes the same values from their exact
 //! rational definitions in `i128`, for the tests.
 
 /// Smallest shift a layer may use (a right shift by 31).

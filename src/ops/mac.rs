@@ -5,7 +5,7 @@
 //! pixels to int16 with the input zero point taken off (`x − z`, so padding
 //! is 0) into [`Columns`], then asks [`dot_2x2`] for a 2 output channels ×
 //! 2 pixels tile of dot products against the int8 weights. Where the
-//! columns' elements sit is this module's business ([`Columns::slot`]),
+//! columns' elements sit is this module's business (`Columns::slot`),
 //! chosen per target so that the inner loop does no shuffling:
 //!
 //! - **Cortex-M with DSP** (`thumbv7em`): per group of four reduction
