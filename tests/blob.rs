@@ -108,3 +108,62 @@ fn layout_constants_match_the_docs() {
     assert_eq!(HEADER_BYTES, 20);
     assert_eq!(RECORD_BYTES, 88);
 }
+
+/// A version-1 blob (weights `[out][in][ky][kx]`) made from a version-2 one
+/// by the inverse rearrangement, written here by index, not by the code
+/// under test: `upgrade_v1` gives the version-2 bytes back, and refuses
+/// what is not an intact version-1 blob.
+#[test]
+fn a_version_1_blob_upgrades_to_the_same_numbers() {
+    let bytes = random_blob(5);
+    let weights = Weights::parse(&bytes).unwrap();
+    let layers: Vec<blob::LayerParams> = weights
+        .layers()
+        .iter()
+        .zip(arch::LAYERS.iter())
+        .map(|(r, l)| {
+            let mut sections = r.sections.map(|s| s.to_vec());
+            if l.kind == arch::LayerKind::Conv {
+                let (o, i, k) = (l.out_channels, l.in_channels, l.kernel);
+                let ohwi = &sections[0];
+                let mut oihw = vec![0u8; ohwi.len()];
+                for co in 0..o {
+                    for ci in 0..i {
+                        for ky in 0..k {
+                            for kx in 0..k {
+                                oihw[((co * i + ci) * k + ky) * k + kx] = ohwi[((co * k + ky) * k + kx) * i + ci];
+                            }
+                        }
+                    }
+                }
+                sections[0] = oihw;
+            }
+            blob::LayerParams {
+                input_zero_point: r.input_zero_point,
+                second_zero_point: r.second_zero_point,
+                output_zero_point: r.output_zero_point,
+                requant: r.requant,
+                input_scale: r.input_scale,
+                output_scale: r.output_scale,
+                sections,
+            }
+        })
+        .collect();
+    let v1 = encode_for(&layers, 1, arch::ARCH_HASH);
+    assert_ne!(v1[20..], bytes[20..], "the weights moved");
+    assert_eq!(Weights::parse(&v1).unwrap_err(), Error::UnsupportedVersion(1));
+    assert_eq!(blob::upgrade_v1(&v1).unwrap(), bytes);
+
+    assert_eq!(
+        blob::upgrade_v1(&bytes).unwrap_err(),
+        Error::UnsupportedVersion(VERSION)
+    );
+    assert_eq!(blob::upgrade_v1(&v1[..v1.len() - 1]).unwrap_err(), Error::Truncated);
+    let mut flipped = v1.clone();
+    flipped[HEADER_BYTES + 7] ^= 1;
+    assert_eq!(blob::upgrade_v1(&flipped).unwrap_err(), Error::Checksum);
+    assert_eq!(
+        blob::upgrade_v1(&encode_for(&layers, 1, arch::ARCH_HASH ^ 1)).unwrap_err(),
+        Error::ArchitectureMismatch
+    );
+}

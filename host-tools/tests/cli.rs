@@ -167,3 +167,62 @@ fn bad_input_is_a_clear_error_and_leaves_nothing_behind() {
     assert!(!o.status.success());
     assert_eq!(std::fs::read_to_string(mine.join("notes.txt")).unwrap(), "keep me");
 }
+
+#[test]
+fn upgrade_blob_rewrites_version_1_and_refuses_the_rest() {
+    let dir = tempfile::tempdir().unwrap();
+    // The bundled blob is already version 2: a clear error, nothing written.
+    let bundled = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../weights/eomap-int8.bin");
+    let out = dir.path().join("up.bin");
+    let o = eomap()
+        .args(["upgrade-blob", "--input"])
+        .arg(&bundled)
+        .arg("--out")
+        .arg(&out)
+        .output()
+        .unwrap();
+    assert!(!o.status.success());
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(err.contains("unsupported blob version 2"), "{err}");
+    assert!(!out.exists());
+    // Its version-1 form (weights back to [out][in][ky][kx]) upgrades to it byte for byte.
+    let v2 = std::fs::read(&bundled).unwrap();
+    let weights = eomap::Weights::parse(&v2).unwrap();
+    let layers: Vec<eomap::blob::LayerParams> = weights
+        .layers()
+        .iter()
+        .zip(eomap::arch::LAYERS.iter())
+        .map(|(r, l)| {
+            let mut sections = r.sections.map(|s| s.to_vec());
+            if l.kind == eomap::arch::LayerKind::Conv {
+                let (o, i, taps) = (l.out_channels, l.in_channels, l.kernel * l.kernel);
+                sections[0] = (0..o * i * taps)
+                    .map(|n| {
+                        let (co, ci, tap) = (n / (i * taps), n / taps % i, n % taps);
+                        r.sections[0][(co * taps + tap) * i + ci]
+                    })
+                    .collect();
+            }
+            eomap::blob::LayerParams {
+                input_zero_point: r.input_zero_point,
+                second_zero_point: r.second_zero_point,
+                output_zero_point: r.output_zero_point,
+                requant: r.requant,
+                input_scale: r.input_scale,
+                output_scale: r.output_scale,
+                sections,
+            }
+        })
+        .collect();
+    let v1_path = dir.path().join("v1.bin");
+    std::fs::write(&v1_path, eomap::blob::encode_for(&layers, 1, eomap::arch::ARCH_HASH)).unwrap();
+    let o = eomap()
+        .args(["upgrade-blob", "--input"])
+        .arg(&v1_path)
+        .arg("--out")
+        .arg(&out)
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    assert_eq!(std::fs::read(&out).unwrap(), v2);
+}
