@@ -24,7 +24,8 @@
 //!                                       gate: out; softmax: logit gap to table index)
 //! 48 f32 input scale   52 f32 output scale   (for tools only; inference never reads them)
 //! 56 4 x (u32 offset, u32 length)      data sections: conv and head: weights
-//!                                       ([out][ky][kx][in] int8), bias,
+//!                                       (conv: [out][ky][kx][in] int8 values as
+//!                                       i16 LE; head: int8), bias,
 //!                                       per-channel (multiplier, shift); head: + U5F3 table;
 //!                                       softmax: exp table
 //! ```
@@ -47,9 +48,11 @@ pub const MAGIC: [u8; 4] = *b"EOMQ";
 /// The format version this kernel reads and writes.
 ///
 /// Version 2 stores convolution weights `[out][ky][kx][in]` (TFLite's OHWI),
-/// the order the channels-last kernel reduces in; version 1 stored them
-/// `[out][in][ky][kx]` and is otherwise identical (`upgrade_v1`, with the
-/// `std` feature, converts).
+/// the order the channels-last kernel reduces in, each int8 value as a
+/// little-endian `i16` so that one 32-bit load is the two operands of one
+/// `SMLAD` (and 16 of them one `vpmaddwd` operand) with no unpacking;
+/// version 1 stored them `[out][in][ky][kx]`, one byte each, and is otherwise
+/// identical (`upgrade_v1`, with the `std` feature, converts).
 pub const VERSION: u16 = 2;
 /// Bytes of the header.
 pub const HEADER_BYTES: usize = 20;
@@ -258,9 +261,14 @@ fn consistent(index: usize, r: &LayerRecord<'_>, records: &[LayerRecord<'_>]) ->
     let (out, inp, k) = (layer.out_channels, layer.in_channels, layer.kernel);
     let kind_ok = match layer.kind {
         LayerKind::Conv => {
-            // Concatenated inputs share one zero point (and scale).
+            // Concatenated inputs share one zero point (and scale); weights
+            // are int8 values (TFLite's symmetric [-127, 127]) stored as i16.
             second.is_none_or(|zp| zp == r.input_zero_point)
-                && s0.len() == out * inp * k * k
+                && s0.len() == 2 * out * inp * k * k
+                && s0.chunks_exact(2).all(|w| match w {
+                    &[a, b] => (-127..=127).contains(&i16::from_le_bytes([a, b])),
+                    _ => false,
+                })
                 && s1.len() == 4 * out
                 && s2.len() == 8 * out
                 && s3.is_empty()
@@ -318,7 +326,7 @@ fn first_record_off_spec(body: &[u8]) -> Option<usize> {
 }
 
 #[cfg(feature = "std")]
-pub use writer::{encode, encode_for, ohwi_from_oihw, random_blob, upgrade_v1, LayerParams};
+pub use writer::{conv_weight_section, encode, encode_for, ohwi_from_oihw, random_blob, upgrade_v1, LayerParams};
 
 /// The writer: host side, beside the parser so one module owns the format.
 #[cfg(feature = "std")]
@@ -341,6 +349,15 @@ mod writer {
             }
         }
         ohwi
+    }
+
+    /// Convolution weights `[out][in][ky][kx]` int8 (as the quantizer makes
+    /// them) as the blob's section: `[out][ky][kx][in]`, each an `i16` LE.
+    pub fn conv_weight_section(weights: &[i8], out_channels: usize, in_channels: usize, kernel: usize) -> Vec<u8> {
+        ohwi_from_oihw(weights, out_channels, in_channels, kernel)
+            .into_iter()
+            .flat_map(|w| (w as i16).to_le_bytes())
+            .collect()
     }
 
     /// A version-1 blob (weights `[out][in][ky][kx]`) rewritten as the
@@ -373,27 +390,34 @@ mod writer {
         if u32_at(bytes, 12) != Some(ARCH_HASH) {
             return Err(Error::ArchitectureMismatch);
         }
-        let mut out = body.to_vec();
-        out[4..6].copy_from_slice(&VERSION.to_le_bytes());
+        // Re-encode: the records as they are, the conv weights rearranged and widened.
+        let data_start = HEADER_BYTES + RECORD_BYTES * LAYER_COUNT;
+        let mut layers = Vec::with_capacity(LAYER_COUNT);
         for (index, layer) in LAYERS.iter().enumerate() {
-            if layer.kind != LayerKind::Conv {
-                continue;
-            }
             let bad = Error::BadLayer { layer: index as u8 };
-            let at = HEADER_BYTES + index * RECORD_BYTES + 56;
-            let (offset, len) = (
-                u32_at(body, at).ok_or(bad)? as usize,
-                u32_at(body, at + 4).ok_or(bad)? as usize,
-            );
-            let old = body.get(offset..offset + len).ok_or(bad)?;
-            if len != layer.weight_count() {
-                return Err(bad);
+            let raw = body.get(HEADER_BYTES + index * RECORD_BYTES..).ok_or(bad)?;
+            let r = read_record(raw, body, data_start).ok_or(bad)?;
+            let mut sections = r.sections.map(|s| s.to_vec());
+            if layer.kind == LayerKind::Conv {
+                if r.sections[0].len() != layer.weight_count() {
+                    return Err(bad);
+                }
+                let oihw: Vec<i8> = r.sections[0].iter().map(|&b| b as i8).collect();
+                sections[0] = conv_weight_section(&oihw, layer.out_channels, layer.in_channels, layer.kernel);
             }
-            let new = ohwi_from_oihw(old, layer.out_channels, layer.in_channels, layer.kernel);
-            out[offset..offset + len].copy_from_slice(&new);
+            layers.push(LayerParams {
+                input_zero_point: r.input_zero_point,
+                second_zero_point: r.second_zero_point,
+                output_zero_point: r.output_zero_point,
+                requant: r.requant,
+                input_scale: r.input_scale,
+                output_scale: r.output_scale,
+                sections,
+            });
         }
-        let crc = crc32(out.iter().copied());
-        out.extend_from_slice(&crc.to_le_bytes());
+        let out = encode(&layers);
+        // The result must be a blob this kernel accepts.
+        Weights::parse(&out)?;
         Ok(out)
     }
 
@@ -503,10 +527,8 @@ mod writer {
             };
             let fan_in = (l.in_channels * l.kernel * l.kernel).max(1) as f64;
             let per_channel = |p: &mut LayerParams, next: &mut dyn FnMut() -> u64, out: usize, count: usize| {
-                p.sections[0] = (0..count)
-                    .map(|_| (next() % 255) as u8 ^ 0x80)
-                    .map(|b| b.max(1))
-                    .collect();
+                // Int8 values in [-127, 127] (one byte each; the caller widens conv weights).
+                p.sections[0] = (0..count).map(|_| ((next() % 255) as i32 - 127) as i8 as u8).collect();
                 p.sections[1] = (0..out)
                     .flat_map(|_| ((next() % 2001) as i32 - 1000).to_le_bytes())
                     .collect();
@@ -519,6 +541,8 @@ mod writer {
                 LayerKind::Conv => {
                     p.output_zero_point = if l.relu { -128 } else { 0 };
                     per_channel(&mut p, &mut next, l.out_channels, l.weight_count());
+                    let values: Vec<i8> = p.sections[0].iter().map(|&b| b as i8).collect();
+                    p.sections[0] = values.iter().flat_map(|&w| (w as i16).to_le_bytes()).collect();
                 }
                 LayerKind::MaxPool | LayerKind::Upsample => p.output_zero_point = zin,
                 LayerKind::Add => {

@@ -72,8 +72,19 @@ pub use blob::Weights;
 /// The shipped int8 blob (`weights/eomap-int8.bin`), quantized from the
 /// shipped float weights; see `weights/MODEL.md`. Parse it with
 /// [`Weights::parse`] like any other blob.
+///
+/// It is 4-byte aligned, as any blob should be placed for speed: the
+/// Cortex-M7's multiply-accumulate then loads weight pairs with `LDRD`.
 #[cfg(feature = "bundled-weights")]
-pub static BUNDLED_BLOB: &[u8] = include_bytes!("../weights/eomap-int8.bin");
+pub static BUNDLED_BLOB: &[u8] = &BUNDLED.0;
+
+#[cfg(feature = "bundled-weights")]
+#[repr(C, align(4))]
+struct Aligned<const N: usize>([u8; N]);
+
+#[cfg(feature = "bundled-weights")]
+static BUNDLED: Aligned<{ include_bytes!("../weights/eomap-int8.bin").len() }> =
+    Aligned(*include_bytes!("../weights/eomap-int8.bin"));
 pub use eom::{Eom, Verdict};
 pub use model::{Model, Workspace};
 pub use raster::Raster;

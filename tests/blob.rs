@@ -109,10 +109,11 @@ fn layout_constants_match_the_docs() {
     assert_eq!(RECORD_BYTES, 88);
 }
 
-/// A version-1 blob (weights `[out][in][ky][kx]`) made from a version-2 one
-/// by the inverse rearrangement, written here by index, not by the code
-/// under test: `upgrade_v1` gives the version-2 bytes back, and refuses
-/// what is not an intact version-1 blob.
+/// A version-1 blob (weights `[out][in][ky][kx]`, one byte each) made from a
+/// version-2 one (`[out][ky][kx][in]`, `i16` each) by the inverse
+/// rearrangement, written here by index, not by the code under test:
+/// `upgrade_v1` gives the version-2 bytes back, and refuses what is not an
+/// intact version-1 blob.
 #[test]
 fn a_version_1_blob_upgrades_to_the_same_numbers() {
     let bytes = random_blob(5);
@@ -126,12 +127,14 @@ fn a_version_1_blob_upgrades_to_the_same_numbers() {
             if l.kind == arch::LayerKind::Conv {
                 let (o, i, k) = (l.out_channels, l.in_channels, l.kernel);
                 let ohwi = &sections[0];
-                let mut oihw = vec![0u8; ohwi.len()];
+                let mut oihw = vec![0u8; ohwi.len() / 2];
                 for co in 0..o {
                     for ci in 0..i {
                         for ky in 0..k {
                             for kx in 0..k {
-                                oihw[((co * i + ci) * k + ky) * k + kx] = ohwi[((co * k + ky) * k + kx) * i + ci];
+                                let at = 2 * (((co * k + ky) * k + kx) * i + ci);
+                                let w = i16::from_le_bytes([ohwi[at], ohwi[at + 1]]);
+                                oihw[((co * i + ci) * k + ky) * k + kx] = i8::try_from(w).unwrap() as u8;
                             }
                         }
                     }

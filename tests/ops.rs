@@ -37,8 +37,9 @@ fn conv_fast_equals_reference() {
         let out_channels = rng.random_range(1..7);
         let cells = size * size;
         let inputs: Vec<Vec<i8>> = parts.iter().map(|&c| bytes_i8(&mut rng, c * cells)).collect();
+        // Any i16 weights (int8 values come from blobs; the op is exact for all).
         let weights: Vec<u8> = (0..out_channels * in_channels * kernel * kernel)
-            .map(|_| rng.random())
+            .flat_map(|_| rng.random::<i16>().to_le_bytes())
             .collect();
         let bias: Vec<u8> = (0..out_channels)
             .flat_map(|_| rng.random_range(-30_000i32..30_000).to_le_bytes())
@@ -108,7 +109,9 @@ fn conv_fast_equals_reference_on_every_spec_layer() {
             _ => vec![l.in_channels],
         };
         let inputs: Vec<Vec<i8>> = parts.iter().map(|&c| bytes_i8(&mut rng, c * cells)).collect();
-        let weights: Vec<u8> = (0..l.weight_count()).map(|_| rng.random()).collect();
+        let weights: Vec<u8> = (0..l.weight_count())
+            .flat_map(|_| (rng.random_range(-127..=127i16)).to_le_bytes())
+            .collect();
         let bias: Vec<u8> = (0..l.out_channels)
             .flat_map(|_| rng.random_range(-100_000i32..100_000).to_le_bytes())
             .collect();
@@ -144,7 +147,7 @@ fn conv_fast_equals_reference_on_every_spec_layer() {
 
 #[test]
 fn conv_rejects_wrong_shapes() {
-    let w = [0u8; 9];
+    let w = [0u8; 18];
     let b = [0u8; 4];
     let r = [0u8; 8];
     let p = conv::Conv {

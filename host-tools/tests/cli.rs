@@ -185,7 +185,7 @@ fn upgrade_blob_rewrites_version_1_and_refuses_the_rest() {
     let err = String::from_utf8_lossy(&o.stderr);
     assert!(err.contains("unsupported blob version 2"), "{err}");
     assert!(!out.exists());
-    // Its version-1 form (weights back to [out][in][ky][kx]) upgrades to it byte for byte.
+    // Its version-1 form (weights back to [out][in][ky][kx], a byte each) upgrades to it byte for byte.
     let v2 = std::fs::read(&bundled).unwrap();
     let weights = eomap::Weights::parse(&v2).unwrap();
     let layers: Vec<eomap::blob::LayerParams> = weights
@@ -199,7 +199,8 @@ fn upgrade_blob_rewrites_version_1_and_refuses_the_rest() {
                 sections[0] = (0..o * i * taps)
                     .map(|n| {
                         let (co, ci, tap) = (n / (i * taps), n / taps % i, n % taps);
-                        r.sections[0][(co * taps + tap) * i + ci]
+                        let at = 2 * ((co * taps + tap) * i + ci);
+                        i16::from_le_bytes([r.sections[0][at], r.sections[0][at + 1]]) as i8 as u8
                     })
                     .collect();
             }

@@ -3,8 +3,10 @@
 //!
 //! Activations are channels-last (`[H][W][C]`, see [`super::Layout`]); the
 //! first layer reads the caller's channels-first raster. Weights are
-//! `[out][ky][kx][in]` int8 bytes (TFLite's OHWI), so one output channel's
-//! reduction runs tap by tap over contiguous input channels.
+//! `[out][ky][kx][in]` (TFLite's OHWI), so one output channel's reduction
+//! runs tap by tap over contiguous input channels; each int8 value is stored
+//! as a little-endian `i16`, the operand width of the multiply-accumulate
+//! instructions, so the inner loops load them and never unpack them.
 //!
 //! Two input tensors are read as their concatenation along channels, which
 //! is how the decoder's skip connections are joined without a copy: both must
@@ -31,7 +33,7 @@ pub const MAX_OUT_CHANNELS: usize = {
     max
 };
 
-/// A convolution's shape and parameters. Weights are `[out][ky][kx][in]` int8 bytes.
+/// A convolution's shape and parameters. Weights are `[out][ky][kx][in]`, each a little-endian `i16`.
 #[derive(Clone, Copy, Debug)]
 pub struct Conv<'a> {
     /// Input channels (all inputs together).
@@ -52,7 +54,8 @@ pub struct Conv<'a> {
     pub output_zero_point: i32,
     /// Clamp the output at the zero point (ReLU).
     pub relu: bool,
-    /// `out · k · k · in` int8 weights.
+    /// `out · k · k · in` weights, each a little-endian `i16` (int8 values
+    /// for a blob's; any `i16` computes exactly).
     pub weights: &'a [u8],
     /// `out` little-endian `i32` biases at scale `in_scale · w_scale`.
     pub bias: &'a [u8],
@@ -81,7 +84,7 @@ impl Conv<'_> {
             && inputs.iter().all(|part| part.len().checked_rem(cells) == Some(0))
             && input_len == self.in_channels * cells
             && out.len() == self.out_channels * cells
-            && self.weights.len() == self.out_channels * self.depth()
+            && self.weights.len() == 2 * self.out_channels * self.depth()
             && self.bias.len() == 4 * self.out_channels
             && self.requant.len() == 8 * self.out_channels;
         if ok {
@@ -308,14 +311,15 @@ fn conv2d_checked<M: mac::Mac>(p: &Conv<'_>, inputs: &[&[i8]], out: &mut [i8]) {
             gather(p, inputs, y, [x, x1], &mut columns);
             let [px0, px1] = &mut pixels;
             // Four output channels at a time, then a pair, then a single one.
-            let mut quads = p.weights.chunks_exact((4 * depth).max(1));
+            let mut quads = p.weights.chunks_exact((8 * depth).max(1));
             let outputs = px0.chunks_exact_mut(4).zip(px1.chunks_exact_mut(4));
             let quad_count = if M::QUADS { outs / 4 } else { 0 };
             for (((o0, o1), four), q) in outputs.zip(quads.by_ref()).zip(&quad_params).take(quad_count) {
-                let Some((a, b)) = four.split_at_checked(2 * depth) else {
+                let Some((a, b)) = four.split_at_checked(4 * depth) else {
                     continue;
                 };
-                let (Some((w0, w1)), Some((w2, w3))) = (a.split_at_checked(depth), b.split_at_checked(depth)) else {
+                let (Some((w0, w1)), Some((w2, w3))) = (a.split_at_checked(2 * depth), b.split_at_checked(2 * depth))
+                else {
                     continue;
                 };
                 let [r0, r1] = M::tile_4x2(&columns, depth, [w0, w1, w2, w3], q);
@@ -323,14 +327,14 @@ fn conv2d_checked<M: mac::Mac>(p: &Conv<'_>, inputs: &[&[i8]], out: &mut [i8]) {
                 o1.copy_from_slice(&r1);
             }
             let done = 4 * quad_count;
-            let rest = p.weights.get(done * depth..).unwrap_or(&[]);
-            let mut pairs = rest.chunks_exact((2 * depth).max(1));
+            let rest = p.weights.get(2 * done * depth..).unwrap_or(&[]);
+            let mut pairs = rest.chunks_exact((4 * depth).max(1));
             let tail0 = px0.get_mut(done..).unwrap_or(&mut []);
             let tail1 = px1.get_mut(done..).unwrap_or(&mut []);
             let outputs = tail0.chunks_exact_mut(2).zip(tail1.chunks_exact_mut(2));
             let params = channels.get(done..).unwrap_or(&[]).chunks_exact(2);
             for (((o0, o1), pair), ch) in outputs.zip(pairs.by_ref()).zip(params) {
-                let Some((w0, w1)) = pair.split_at_checked(depth) else {
+                let Some((w0, w1)) = pair.split_at_checked(2 * depth) else {
                     continue;
                 };
                 let [s00, s01, s10, s11] = M::dot_2x2(&columns, depth, w0, w1);
@@ -389,8 +393,8 @@ pub fn conv2d_reference(p: &Conv<'_>, inputs: &[&[i8]], out: &mut [i8]) -> Resul
                 for ky in 0..k {
                     for kx in 0..k {
                         for ci in 0..p.in_channels {
-                            let w_index = ((co as i64 * k + ky) * k + kx) * p.in_channels as i64 + ci as i64;
-                            let w = p.weights[w_index as usize] as i8 as i64;
+                            let w_index = (((co as i64 * k + ky) * k + kx) * p.in_channels as i64 + ci as i64) as usize;
+                            let w = i16::from_le_bytes([p.weights[2 * w_index], p.weights[2 * w_index + 1]]) as i64;
                             let v = value(ci, y + (ky - k / 2) * d, x + (kx - k / 2) * d);
                             acc += w * (v - p.input_zero_point as i64);
                         }

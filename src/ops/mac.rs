@@ -9,13 +9,15 @@
 //! chosen per target so that the inner loop does no shuffling:
 //!
 //! - **Cortex-M with DSP** (`thumbv7em`): per group of four reduction
-//!   indices `k0..k3`, the words `(x_k0, x_k2)`, `(x_k1, x_k3)` of pixel 0,
-//!   then the same of pixel 1. One word load of four weights and two
-//!   `SXTB16` give `(w_k0, w_k2)` and `(w_k1, w_k3)`, so every `SMLAD` does two
-//!   multiply-adds with no repacking: 18 instructions for 16 MACs plus the
-//!   loop branch (CMSIS-NN's `arm_nn_mat_mult_kernel_s8_s16` does 20). Stable
-//!   Rust has no `__smlad`, and LLVM does not form `SMLAD` from safe code
-//!   here, hence `asm!`.
+//!   indices `k0..k3`, the words `(x_k0, x_k1)`, `(x_k2, x_k3)` of pixel 0,
+//!   then the same of pixel 1. The weights are stored as `i16` (see
+//!   [`crate::blob::VERSION`]), so a word of weights is the other operand of
+//!   one `SMLAD` as it is: 13 instructions for 16 MACs with `LDRD` weight
+//!   loads (weights 4-byte aligned in memory), 15 with `LDR`s otherwise,
+//!   plus a quarter of a loop branch (CMSIS-NN's `arm_nn_mat_mult_kernel_s8_s16`,
+//!   which unpacks int8 weights with `SXTB16`, does 20). Stable Rust has no
+//!   `__smlad`, and LLVM does not form `SMLAD` from safe code here, hence
+//!   `asm!`.
 //! - **Everywhere else**: each pixel's column in reduction order, so that the
 //!   safe loop of [`dot_2x2`] vectorizes (`pmaddwd` on x86-64).
 //!
@@ -107,8 +109,8 @@ impl Columns {
     #[inline(always)]
     const fn slot(pixel: usize, k: usize) -> usize {
         if DSP {
-            // Group g of pixel p: halves 8g + 4p + [k0, k2, k1, k3].
-            2 * GROUP * (k / GROUP) + GROUP * pixel + ((k & 1) << 1 | (k >> 1) & 1)
+            // Group g of pixel p: halves 8g + 4p + [k0, k1, k2, k3].
+            2 * GROUP * (k / GROUP) + GROUP * pixel + k % GROUP
         } else {
             pixel * (HALVES / 2) + k
         }
@@ -126,11 +128,11 @@ impl Columns {
     #[inline(always)]
     pub fn put4(&mut self, pixel: usize, k: usize, four: [i8; 4], zero_point: i16) {
         if DSP && k.is_multiple_of(GROUP) {
-            // One group: the halves (x0, x2, x1, x3), i.e. the words SXTB16 makes.
+            // One group: the words (x0, x1), (x2, x3).
             let start = Self::slot(pixel, k);
-            let (even, odd) = widen4(u32::from_le_bytes(four.map(|v| v as u8)), zero_point);
+            let (low, high) = widen4(u32::from_le_bytes(four.map(|v| v as u8)), zero_point);
             if let Some(dst) = self.halves.get_mut(start..start + GROUP) {
-                dst.copy_from_slice(&[even as i16, (even >> 16) as i16, odd as i16, (odd >> 16) as i16]);
+                dst.copy_from_slice(&[low as i16, (low >> 16) as i16, high as i16, (high >> 16) as i16]);
             }
         } else {
             for (i, &v) in four.iter().enumerate() {
@@ -235,7 +237,7 @@ impl Columns {
 }
 
 /// Four int8 lanes `[x0, x1, x2, x3]` (little-endian in `word`) minus
-/// `zero_point`, as the int16 pairs `(x0, x2)` and `(x1, x3)` (low half first).
+/// `zero_point`, as the int16 pairs `(x0, x1)` and `(x2, x3)` (low half first).
 #[inline(always)]
 pub fn widen4(word: u32, zero_point: i16) -> (u32, u32) {
     #[cfg(eomap_dsp)]
@@ -251,11 +253,11 @@ pub fn widen4(word: u32, zero_point: i16) -> (u32, u32) {
 /// The safe [`widen4`].
 pub fn widen4_portable(word: u32, zero_point: i16) -> (u32, u32) {
     let lane = |i: u32| ((word >> (8 * i)) as u8 as i8 as i16).wrapping_sub(zero_point) as u16 as u32;
-    (lane(0) | lane(2) << 16, lane(1) | lane(3) << 16)
+    (lane(0) | lane(1) << 16, lane(2) | lane(3) << 16)
 }
 
 /// The DSP layout's runs: every four bytes of `src` (whole groups) become
-/// the group `(x0, x2, x1, x3) − z` at the start of each 8 halves of `dst`
+/// the group `(x0, x1, x2, x3) − z` at the start of each 8 halves of `dst`
 /// (the other 4 belong to the other pixel and are left alone; the last group
 /// needs only its own 4 halves).
 #[cfg_attr(not(eomap_dsp), allow(dead_code))]
@@ -630,14 +632,15 @@ mod avx2 {
     macro_rules! tile_4x2_body {
         ($columns:ident, $depth:ident, $w:ident, $q:ident, $madd:expr) => {{
             let (columns, depth, w, q) = ($columns, $depth, $w, $q);
-            let depth = w.iter().fold(depth.min(HALVES / 2), |d, w| d.min(w.len()));
+            let depth = w.iter().fold(depth.min(HALVES / 2), |d, w| d.min(w.len() / 2));
             let (col0, col1) = columns.halves.split_at(HALVES / 2);
             let steps = depth / 16;
             let mut acc = [[_mm256_setzero_si256(); 2]; 4];
             for i in 0..steps {
                 let at = 16 * i;
-                // SAFETY: `at + 16 <= depth`, within both columns (HALVES / 2
-                // each) and all four weight slices (checked above); unaligned loads.
+                // SAFETY: `at + 16 <= depth`: halves `at..at + 16` are within both
+                // columns (HALVES / 2 each) and bytes `2 at..2 at + 32` within all
+                // four weight rows (`2 · depth <= len`, checked above); unaligned loads.
                 let (x0, x1) = unsafe {
                     (
                         _mm256_loadu_si256(col0.as_ptr().add(at).cast()),
@@ -646,7 +649,7 @@ mod avx2 {
                 };
                 for (a, w) in acc.iter_mut().zip(w) {
                     // SAFETY: as above.
-                    let u = unsafe { _mm256_cvtepi8_epi16(_mm_loadu_si128(w.as_ptr().add(at).cast())) };
+                    let u = unsafe { _mm256_loadu_si256(w.as_ptr().add(2 * at).cast()) };
                     a[0] = $madd(a[0], u, x0);
                     a[1] = $madd(a[1], u, x1);
                 }
@@ -670,8 +673,8 @@ mod avx2 {
                         _mm_loadu_si128(col1.as_ptr().add(k).cast()),
                     )
                 };
-                // SAFETY: as above; 8 bytes of each weight slice.
-                let u = w.map(|w| unsafe { _mm_cvtepi8_epi16(_mm_loadl_epi64(w.as_ptr().add(k).cast())) });
+                // SAFETY: as above; bytes `2k..2k + 16` of each weight row.
+                let u = w.map(|w| unsafe { _mm_loadu_si128(w.as_ptr().add(2 * k).cast()) });
                 let t0 = [0, 1, 2, 3].map(|c| _mm_madd_epi16(u[c], x0));
                 let t1 = [0, 1, 2, 3].map(|c| _mm_madd_epi16(u[c], x1));
                 let sum4 = |t: [__m128i; 4]| _mm_hadd_epi32(_mm_hadd_epi32(t[0], t[1]), _mm_hadd_epi32(t[2], t[3]));
@@ -689,7 +692,7 @@ mod avx2 {
                 for k in k..depth {
                     let (x, y) = (col0[k] as i32, col1[k] as i32);
                     for (c, w) in w.iter().enumerate() {
-                        let v = w[k] as i8 as i32;
+                        let v = super::weight(w, k);
                         sums[0][c] = sums[0][c].wrapping_add(v * x);
                         sums[1][c] = sums[1][c].wrapping_add(v * y);
                     }
@@ -819,15 +822,15 @@ mod avx2 {
         }
     }
 
-    /// 16 int16 columns × 16 int8 weights per step: `vpmovsxbw` widens the
-    /// weights, `vpmaddwd` multiplies and adds pairs, four accumulators of
+    /// 16 int16 columns × 16 int16 weights per step: `vpmaddwd` multiplies
+    /// and adds pairs, four accumulators of
     /// eight `i32` lanes, summed across lanes at the end; then one 8-wide
     /// step if 8 indices remain (every spec depth is a multiple of 8) and
     /// the rest in scalar code. Integer sums in any order: the same result as
     /// [`super::dot_2x2_portable`].
     #[target_feature(enable = "avx2")]
     fn dot_2x2(columns: &Columns, depth: usize, w0: &[u8], w1: &[u8]) -> [i32; 4] {
-        let depth = depth.min(w0.len()).min(w1.len()).min(HALVES / 2);
+        let depth = depth.min(w0.len() / 2).min(w1.len() / 2).min(HALVES / 2);
         let (col0, col1) = columns.halves.split_at(HALVES / 2);
         let steps = depth / 16;
         let (mut a00, mut a01, mut a10, mut a11) = (
@@ -838,14 +841,15 @@ mod avx2 {
         );
         for i in 0..steps {
             let at = 16 * i;
-            // SAFETY: `at + 16 <= depth`, within `col0`, `col1` (HALVES / 2 each),
-            // `w0` and `w1` (checked above); unaligned loads.
+            // SAFETY: `at + 16 <= depth`: halves `at..at + 16` within `col0`, `col1`
+            // (HALVES / 2 each), bytes `2 at..2 at + 32` within `w0` and `w1`
+            // (`2 · depth <= len`, checked above); unaligned loads.
             let (x0, x1, u, v) = unsafe {
                 (
                     _mm256_loadu_si256(col0.as_ptr().add(at).cast()),
                     _mm256_loadu_si256(col1.as_ptr().add(at).cast()),
-                    _mm256_cvtepi8_epi16(_mm_loadu_si128(w0.as_ptr().add(at).cast())),
-                    _mm256_cvtepi8_epi16(_mm_loadu_si128(w1.as_ptr().add(at).cast())),
+                    _mm256_loadu_si256(w0.as_ptr().add(2 * at).cast()),
+                    _mm256_loadu_si256(w1.as_ptr().add(2 * at).cast()),
                 )
             };
             a00 = _mm256_add_epi32(a00, _mm256_madd_epi16(u, x0));
@@ -863,8 +867,8 @@ mod avx2 {
                 (
                     _mm_loadu_si128(col0.as_ptr().add(k).cast()),
                     _mm_loadu_si128(col1.as_ptr().add(k).cast()),
-                    _mm_cvtepi8_epi16(_mm_loadl_epi64(w0.as_ptr().add(k).cast())),
-                    _mm_cvtepi8_epi16(_mm_loadl_epi64(w1.as_ptr().add(k).cast())),
+                    _mm_loadu_si128(w0.as_ptr().add(2 * k).cast()),
+                    _mm_loadu_si128(w1.as_ptr().add(2 * k).cast()),
                 )
             };
             let (t00, t01) = (_mm_madd_epi16(u, x0), _mm_madd_epi16(u, x1));
@@ -878,7 +882,7 @@ mod avx2 {
         unsafe { _mm_storeu_si128(acc.as_mut_ptr().cast(), total) };
         for k in k..depth {
             let (x, y) = (col0[k] as i32, col1[k] as i32);
-            let (p, q) = (w0[k] as i8 as i32, w1[k] as i8 as i32);
+            let (p, q) = (super::weight(w0, k), super::weight(w1, k));
             acc[0] = acc[0].wrapping_add(p * x);
             acc[1] = acc[1].wrapping_add(p * y);
             acc[2] = acc[2].wrapping_add(q * x);
@@ -888,13 +892,21 @@ mod avx2 {
     }
 }
 
+/// Weight `k` of a row of little-endian `i16` weights (0 past the end).
+#[inline(always)]
+fn weight(row: &[u8], k: usize) -> i32 {
+    match row.get(2 * k..2 * k + 2) {
+        Some(&[a, b]) => i16::from_le_bytes([a, b]) as i32,
+        _ => 0,
+    }
+}
+
 /// The safe path, for any layout: one reduction index at a time.
 pub fn dot_2x2_portable(columns: &Columns, depth: usize, w0: &[u8], w1: &[u8]) -> [i32; 4] {
     let mut acc = [0i32; 4];
     for k in 0..depth {
         let (a, b) = (columns.get(0, k), columns.get(1, k));
-        let u = w0.get(k).map_or(0, |&w| w as i8 as i32);
-        let v = w1.get(k).map_or(0, |&w| w as i8 as i32);
+        let (u, v) = (weight(w0, k), weight(w1, k));
         acc[0] = acc[0].wrapping_add(u * a);
         acc[1] = acc[1].wrapping_add(u * b);
         acc[2] = acc[2].wrapping_add(v * a);
@@ -909,14 +921,14 @@ pub fn dot_2x2_portable(columns: &Columns, depth: usize, w0: &[u8], w1: &[u8]) -
 #[cfg(not(eomap_dsp))]
 #[inline(always)]
 fn dot_2x2_vectorizable(columns: &Columns, depth: usize, w0: &[u8], w1: &[u8]) -> [i32; 4] {
-    let depth = depth.min(w0.len()).min(w1.len()).min(HALVES / 2);
+    let depth = depth.min(w0.len() / 2).min(w1.len() / 2).min(HALVES / 2);
     let (col0, col1) = columns.halves.split_at(HALVES / 2);
     let (a, b) = (&col0[..depth], &col1[..depth]);
-    let (w0, w1) = (&w0[..depth], &w1[..depth]);
+    let (w0, w1) = (&w0[..2 * depth], &w1[..2 * depth]);
     let dot = |c: &[i16], w: &[u8]| {
-        c.iter()
-            .zip(w)
-            .fold(0i32, |s, (&x, &w)| s.wrapping_add(x as i32 * (w as i8 as i32)))
+        c.iter().zip(w.chunks_exact(2)).fold(0i32, |s, (&x, w)| {
+            s.wrapping_add(x as i32 * i16::from_le_bytes([w[0], w[1]]) as i32)
+        })
     };
     [dot(a, w0), dot(b, w0), dot(a, w1), dot(b, w1)]
 }
@@ -925,26 +937,23 @@ fn dot_2x2_vectorizable(columns: &Columns, depth: usize, w0: &[u8], w1: &[u8]) -
 mod dsp {
     use super::{Columns, Window, GROUP};
 
-    /// One group of four reduction indices for the 2x2 tile: the weight
-    /// words of both channels (`[w]`, then `w += 4` and `[w + stride]` with
-    /// `stride = w1 − w0 − 4`) split by `SXTB16` into int16 pairs, eight
-    /// `SMLAD`s against the four column words at `[c]`, then `c += 16`.
-    /// 17 instructions for 16 MACs.
+    /// One group of four reduction indices for the 2x2 tile: the `i16`
+    /// weight words of channel 0 (`[w0]`, two words) and channel 1 (`[w1]`)
+    /// against the four column words at `[c]` (pixel 0's two, then pixel
+    /// 1's), eight `SMLAD`s; `w0`, `w1` advance by 8 bytes and `c` by 16.
+    /// `$load` loads a pair of weight words: one `LDRD` (13 instructions a
+    /// group) where the weights are 4-byte aligned, two `LDR`s (15) elsewhere.
     macro_rules! group {
-        () => {
+        ($load0:literal, $load1:literal) => {
             concat!(
-                "ldr {t0}, [{w}], #4\n",
                 "ldrd {x0}, {x1}, [{c}]\n",
-                "sxtb16 {t1}, {t0}, ror #8\n",
-                "sxtb16 {t0}, {t0}\n",
+                $load0,
                 "smlad {a00}, {t0}, {x0}, {a00}\n",
                 "smlad {a00}, {t1}, {x1}, {a00}\n",
                 "ldrd {x0}, {x1}, [{c}, #8]\n",
                 "smlad {a01}, {t0}, {x0}, {a01}\n",
                 "smlad {a01}, {t1}, {x1}, {a01}\n",
-                "ldr {t0}, [{w}, {stride}]\n",
-                "sxtb16 {t1}, {t0}, ror #8\n",
-                "sxtb16 {t0}, {t0}\n",
+                $load1,
                 "smlad {a11}, {t0}, {x0}, {a11}\n",
                 "smlad {a11}, {t1}, {x1}, {a11}\n",
                 "ldrd {x0}, {x1}, [{c}], #16\n",
@@ -954,29 +963,75 @@ mod dsp {
         };
     }
 
-    /// [`super::widen4`] with `SXTB16` and `SSUB16`.
+    /// The `LDRD` loads of [`group`].
+    macro_rules! aligned {
+        () => {
+            group!("ldrd {t0}, {t1}, [{w0}], #8\n", "ldrd {t0}, {t1}, [{w1}], #8\n")
+        };
+    }
+
+    /// The `LDR` loads of [`group`].
+    macro_rules! unaligned {
+        () => {
+            group!(
+                "ldr {t0}, [{w0}], #4\nldr {t1}, [{w0}], #4\n",
+                "ldr {t0}, [{w1}], #4\nldr {t1}, [{w1}], #4\n"
+            )
+        };
+    }
+
+    /// A loop of `$n` iterations of the given groups over the tile's registers.
+    macro_rules! tile_loop {
+        ($n:expr, $w0:ident, $w1:ident, $c:ident, $acc:ident, $($body:tt)*) => {
+            core::arch::asm!(
+                "2:",
+                $($body)*
+                "subs {n}, {n}, #1",
+                "bne 2b",
+                w0 = inout(reg) $w0,
+                w1 = inout(reg) $w1,
+                c = inout(reg) $c,
+                n = inout(reg) $n => _,
+                a00 = inout(reg) $acc[0],
+                a01 = inout(reg) $acc[1],
+                a10 = inout(reg) $acc[2],
+                a11 = inout(reg) $acc[3],
+                t0 = out(reg) _,
+                t1 = out(reg) _,
+                x0 = out(reg) _,
+                x1 = out(reg) _,
+                options(nostack, readonly),
+            )
+        };
+    }
+
+    /// [`super::widen4`] with `SXTB16`, `PKHBT`/`PKHTB` and `SSUB16`.
     #[inline(always)]
     pub fn widen4(word: u32, zero_point: i16) -> (u32, u32) {
         let zeros = (zero_point as u16 as u32) * 0x0001_0001;
-        let (even, odd): (u32, u32);
+        let (low, high): (u32, u32);
         // SAFETY: register-only arithmetic; no memory, no stack, no flags.
         unsafe {
             core::arch::asm!(
-                "sxtb16 {even}, {word}",
-                "sxtb16 {odd}, {word}, ror #8",
-                "ssub16 {even}, {even}, {zeros}",
-                "ssub16 {odd}, {odd}, {zeros}",
+                "sxtb16 {e}, {word}",
+                "sxtb16 {o}, {word}, ror #8",
+                "pkhbt {low}, {e}, {o}, lsl #16",
+                "pkhtb {high}, {o}, {e}, asr #16",
+                "ssub16 {low}, {low}, {zeros}",
+                "ssub16 {high}, {high}, {zeros}",
                 word = in(reg) word,
                 zeros = in(reg) zeros,
-                even = out(reg) even,
-                odd = out(reg) odd,
+                e = out(reg) _,
+                o = out(reg) _,
+                low = out(reg) low,
+                high = out(reg) high,
                 options(pure, nomem, nostack, preserves_flags),
             );
         }
-        (even, odd)
+        (low, high)
     }
 
-    /// [`super::widen_run`] in assembly: 8 instructions per four inputs.
+    /// [`super::widen_run`] in assembly: 10 instructions per four inputs.
     #[inline(always)]
     pub fn widen_run(dst: &mut [i16], src: &[i8], zero_point: i16) {
         let groups = (src.len() / GROUP).min((dst.len() + GROUP) / (2 * GROUP));
@@ -998,9 +1053,11 @@ mod dsp {
                 "ldr {w}, [{s}], #4",
                 "sxtb16 {e}, {w}",
                 "sxtb16 {o}, {w}, ror #8",
-                "ssub16 {e}, {e}, {z}",
+                "pkhbt {w}, {e}, {o}, lsl #16",
+                "pkhtb {o}, {o}, {e}, asr #16",
+                "ssub16 {w}, {w}, {z}",
                 "ssub16 {o}, {o}, {z}",
-                "strd {e}, {o}, [{d}], #16",
+                "strd {w}, {o}, [{d}], #16",
                 "subs {n}, {n}, #1",
                 "bne 2b",
                 s = inout(reg) src.as_ptr() => _,
@@ -1017,7 +1074,7 @@ mod dsp {
 
     /// [`super::Columns::put_window`] on the DSP layout, for windows whose
     /// runs are whole groups (`k_stride`, `k_offset`, `run` multiples of 4):
-    /// per run, an assembly loop of 15 instructions per four inputs of each
+    /// per run, an assembly loop of 19 instructions per four inputs of each
     /// pixel; the caller has checked the bounds (see `put_window`).
     #[inline(always)]
     pub fn widen_window(halves: &mut [i16; super::HALVES], src: &[i8], w: &Window, zero_point: i16) {
@@ -1047,15 +1104,19 @@ mod dsp {
                         "ldr {w}, [{s}, {step}]",
                         "sxtb16 {e}, {w}",
                         "sxtb16 {o}, {w}, ror #8",
-                        "ssub16 {e}, {e}, {z}",
+                        "pkhbt {w}, {e}, {o}, lsl #16",
+                        "pkhtb {o}, {o}, {e}, asr #16",
+                        "ssub16 {w}, {w}, {z}",
                         "ssub16 {o}, {o}, {z}",
-                        "strd {e}, {o}, [{d}, #8]",
+                        "strd {w}, {o}, [{d}, #8]",
                         "ldr {w}, [{s}], #4",
                         "sxtb16 {e}, {w}",
                         "sxtb16 {o}, {w}, ror #8",
-                        "ssub16 {e}, {e}, {z}",
+                        "pkhbt {w}, {e}, {o}, lsl #16",
+                        "pkhtb {o}, {o}, {e}, asr #16",
+                        "ssub16 {w}, {w}, {z}",
                         "ssub16 {o}, {o}, {z}",
-                        "strd {e}, {o}, [{d}], #16",
+                        "strd {w}, {o}, [{d}], #16",
                         "subs {n}, {n}, #1",
                         "bne 2b",
                         s = inout(reg) a => _,
@@ -1076,77 +1137,51 @@ mod dsp {
     /// [`super::dot_2x2`] with `SMLAD`: whole groups in assembly, the tail in Rust.
     #[inline]
     pub fn dot_2x2(columns: &Columns, depth: usize, w0: &[u8], w1: &[u8]) -> [i32; 4] {
-        let depth = depth.min(w0.len()).min(w1.len()).min(columns.halves.len() / 2);
+        let depth = depth.min(w0.len() / 2).min(w1.len() / 2).min(columns.halves.len() / 2);
         let groups = depth / GROUP;
-        let (mut a00, mut a01, mut a10, mut a11) = (0i32, 0i32, 0i32, 0i32);
+        let mut acc = [0i32; 4];
         if groups > 0 {
-            let stride = (w1.as_ptr() as isize).wrapping_sub(w0.as_ptr() as isize);
-            // The first weight load post-increments `w`, so the second one's offset is 4 less.
-            let stride = stride.wrapping_sub(4);
             let (quads, rest) = (groups / 4, groups % 4);
-            let (mut w, mut c) = (w0.as_ptr(), columns.halves.as_ptr());
-            // SAFETY: the two loops run `4 · quads + rest = groups` groups; group g
+            let (mut p0, mut p1, mut c) = (w0.as_ptr(), w1.as_ptr(), columns.halves.as_ptr());
+            let aligned = (p0 as usize | p1 as usize) % 4 == 0;
+            // SAFETY: the loops run `4 · quads + rest = groups` groups; group g
             // reads the words at `c + 16g + {0, 4, 8, 12}` (two GROUP halves of
             // each pixel: inside `halves`, since `2 · GROUP · groups <= 2 · depth
             // <= halves.len()`, and 4-aligned as LDRD needs, since `Columns` is
-            // 8-aligned and 16g is a multiple of 4), and the possibly unaligned
-            // words (which the Cortex-M4/M7 allow for LDR) at `w0 + 4g` and
-            // `w0 + 4 (g + 1) + stride = w1 + 4g`, inside `w0` and `w1` since
-            // `GROUP · groups <= depth <= len`. The loops write only the
+            // 8-aligned and 16g is a multiple of 4), and the 8 bytes at
+            // `w0 + 8g` and at `w1 + 8g`, inside `w0` and `w1` since
+            // `2 · GROUP · groups <= 2 · depth <= len`: with LDRD only when both
+            // are 4-aligned (checked just above; 8g keeps it), else with LDR,
+            // which the Cortex-M4/M7 allow unaligned. The loops write only the
             // registers they name, touch no stack, and clobber the flags.
             unsafe {
-                if quads > 0 {
-                    core::arch::asm!(
-                        "2:",
-                        group!(),
-                        group!(),
-                        group!(),
-                        group!(),
-                        "subs {n}, {n}, #1",
-                        "bne 2b",
-                        w = inout(reg) w,
-                        c = inout(reg) c,
-                        n = inout(reg) quads => _,
-                        stride = in(reg) stride,
-                        a00 = inout(reg) a00,
-                        a01 = inout(reg) a01,
-                        a10 = inout(reg) a10,
-                        a11 = inout(reg) a11,
-                        t0 = out(reg) _,
-                        t1 = out(reg) _,
-                        x0 = out(reg) _,
-                        x1 = out(reg) _,
-                        options(nostack, readonly),
-                    );
+                match (aligned, quads > 0) {
+                    (true, true) => tile_loop!(quads, p0, p1, c, acc, aligned!(), aligned!(), aligned!(), aligned!(),),
+                    (false, true) => {
+                        tile_loop!(
+                            quads,
+                            p0,
+                            p1,
+                            c,
+                            acc,
+                            unaligned!(),
+                            unaligned!(),
+                            unaligned!(),
+                            unaligned!(),
+                        )
+                    }
+                    _ => {}
                 }
-                if rest > 0 {
-                    core::arch::asm!(
-                        "2:",
-                        group!(),
-                        "subs {n}, {n}, #1",
-                        "bne 2b",
-                        w = inout(reg) w => _,
-                        c = inout(reg) c => _,
-                        n = inout(reg) rest => _,
-                        stride = in(reg) stride,
-                        a00 = inout(reg) a00,
-                        a01 = inout(reg) a01,
-                        a10 = inout(reg) a10,
-                        a11 = inout(reg) a11,
-                        t0 = out(reg) _,
-                        t1 = out(reg) _,
-                        x0 = out(reg) _,
-                        x1 = out(reg) _,
-                        options(nostack, readonly),
-                    );
+                match (aligned, rest > 0) {
+                    (true, true) => tile_loop!(rest, p0, p1, c, acc, aligned!(),),
+                    (false, true) => tile_loop!(rest, p0, p1, c, acc, unaligned!(),),
+                    _ => {}
                 }
             }
         }
-        let mut acc = [a00, a01, a10, a11];
         for k in groups * GROUP..depth {
             let (a, b) = (columns.get(0, k), columns.get(1, k));
-            let u = w0.get(k).map_or(0, |&w| w as i8 as i32);
-            let v = w1.get(k).map_or(0, |&w| w as i8 as i32);
+            let (u, v) = (super::weight(w0, k), super::weight(w1, k));
             acc[0] = acc[0].wrapping_add(u * a);
             acc[1] = acc[1].wrapping_add(u * b);
             acc[2] = acc[2].wrapping_add(v * a);
@@ -1160,7 +1195,7 @@ mod dsp {
 mod tests {
     use super::*;
 
-    fn fill(seed: u32, depth: usize) -> (Columns, [u8; MAX_DEPTH], [u8; MAX_DEPTH]) {
+    fn fill(seed: u32, depth: usize) -> (Columns, [u8; 2 * MAX_DEPTH], [u8; 2 * MAX_DEPTH]) {
         let mut state = seed | 1;
         let mut next = move || {
             state ^= state << 13;
@@ -1174,7 +1209,8 @@ mod tests {
                 columns.put(p, k, (next() % 511) as i16 - 255);
             }
         }
-        let (mut w0, mut w1) = ([0u8; MAX_DEPTH], [0u8; MAX_DEPTH]);
+        // Any i16 weights: the kernels are exact for all of them.
+        let (mut w0, mut w1) = ([0u8; 2 * MAX_DEPTH], [0u8; 2 * MAX_DEPTH]);
         w0.iter_mut().chain(w1.iter_mut()).for_each(|w| *w = next() as u8);
         (columns, w0, w1)
     }
@@ -1269,10 +1305,10 @@ mod tests {
         for word in [0u32, 0x8000_7f01, 0xffff_ffff, 0x7f80_017f, 0x1234_5678] {
             for zp in [-128i16, -1, 0, 1, 127, 128] {
                 assert_eq!(widen4(word, zp), widen4_portable(word, zp));
-                let (even, odd) = widen4_portable(word, zp);
+                let (low, high) = widen4_portable(word, zp);
                 let lane = |i: u32| (word >> (8 * i)) as u8 as i8 as i16 - zp;
-                assert_eq!([even as i16, (even >> 16) as i16], [lane(0), lane(2)]);
-                assert_eq!([odd as i16, (odd >> 16) as i16], [lane(1), lane(3)]);
+                assert_eq!([low as i16, (low >> 16) as i16], [lane(0), lane(1)]);
+                assert_eq!([high as i16, (high >> 16) as i16], [lane(2), lane(3)]);
             }
         }
     }
@@ -1286,8 +1322,8 @@ mod tests {
             widen_run(&mut fast, &src, zp);
             widen_run_portable(&mut slow, &src, zp);
             assert_eq!(fast, slow);
-            assert_eq!(&slow[..8], &[-128 - zp, -zp, -1 - zp, 1 - zp, 7, 7, 7, 7]);
-            assert_eq!(slow[24..], [2 - zp, 4 - zp, 3 - zp, 5 - zp]);
+            assert_eq!(&slow[..8], &[-128 - zp, -1 - zp, -zp, 1 - zp, 7, 7, 7, 7]);
+            assert_eq!(slow[24..], [2 - zp, 3 - zp, 4 - zp, 5 - zp]);
         }
     }
 

@@ -21,7 +21,13 @@ use eomap::ops::mac::{self, Columns, MAX_DEPTH};
 use eomap::scene::wire::Scenes;
 use eomap::{Eom, Model, Raster, Scene, Weights, Workspace};
 
-static BLOB: &[u8] = include_bytes!(concat!(env!("OUT_DIR"), "/blob.bin"));
+/// The blob, 4-byte aligned: the kernel's multiply-accumulate then loads
+/// weight pairs with LDRD (13 instructions per 16 MACs instead of 15).
+#[repr(C, align(4))]
+struct Aligned<const N: usize>([u8; N]);
+static BLOB_BYTES: Aligned<{ include_bytes!(concat!(env!("OUT_DIR"), "/blob.bin")).len() }> =
+    Aligned(*include_bytes!(concat!(env!("OUT_DIR"), "/blob.bin")));
+static BLOB: &[u8] = &BLOB_BYTES.0;
 static SCENES: &[u8] = include_bytes!(concat!(env!("OUT_DIR"), "/scenes.bin"));
 
 /// SysTick wraps counted by its exception (the 24-bit counter wraps every 16.7 M ticks).
@@ -159,7 +165,7 @@ fn check_mac() -> usize {
         state ^= state << 5;
         state
     };
-    let (mut w0, mut w1) = ([0u8; MAX_DEPTH], [0u8; MAX_DEPTH]);
+    let (mut w0, mut w1) = ([0u8; 2 * MAX_DEPTH], [0u8; 2 * MAX_DEPTH]);
     let mut columns = Columns::new();
     for depth in 0..=MAX_DEPTH {
         for pixel in 0..2 {
@@ -168,8 +174,12 @@ fn check_mac() -> usize {
             }
         }
         w0.iter_mut().chain(w1.iter_mut()).for_each(|w| *w = next() as u8);
-        if mac::dot_2x2(&columns, depth, &w0, &w1) != mac::dot_2x2_portable(&columns, depth, &w0, &w1) {
-            fail("mac-check: the DSP multiply-accumulate differs from the portable one");
+        // Aligned weights take the LDRD loop, weights one byte off the LDR one.
+        for offset in [0, 1] {
+            let (a, b) = (w0.get(offset..).unwrap_or(&[]), w1.get(offset..).unwrap_or(&[]));
+            if mac::dot_2x2(&columns, depth, a, b) != mac::dot_2x2_portable(&columns, depth, a, b) {
+                fail("mac-check: the DSP multiply-accumulate differs from the portable one");
+            }
         }
     }
     MAX_DEPTH + 1
