@@ -298,12 +298,11 @@ pub fn layer_params(
                 let out_q = act[i].context("conv without output parameters")?;
                 let shift = correction.get(i).and_then(Option::as_ref);
                 let (codes, scales) = channel_weights(&w, l.out_channels);
-                let wq: Vec<i8> = codes.iter().map(|&c| c as i8).collect();
                 let wq: Vec<u8> = if l.kind == LayerKind::Conv {
                     // candle's [out][in][ky][kx] to the blob's [out][ky][kx][in], as i16.
-                    eomap::blob::conv_weight_section(&wq, l.out_channels, l.in_channels, l.kernel)
+                    eomap::blob::conv_weight_section(&codes, l.out_channels, l.in_channels, l.kernel)
                 } else {
-                    wq.iter().map(|&c| c as u8).collect()
+                    codes.iter().map(|&c| c as u8).collect()
                 };
                 let (mut bias, mut requant) = (Vec::new(), Vec::new());
                 for (c, &ws) in scales.iter().enumerate() {

@@ -1178,6 +1178,8 @@ mod dsp {
                     _ => {}
                 }
             }
+            // The pointers end past the groups; nothing reads them after the loops.
+            let _ = (p0, p1, c);
         }
         for k in groups * GROUP..depth {
             let (a, b) = (columns.get(0, k), columns.get(1, k));
