@@ -1143,7 +1143,7 @@ mod dsp {
         if groups > 0 {
             let (quads, rest) = (groups / 4, groups % 4);
             let (mut p0, mut p1, mut c) = (w0.as_ptr(), w1.as_ptr(), columns.halves.as_ptr());
-            let aligned = (p0 as usize | p1 as usize) % 4 == 0;
+            let aligned = (p0 as usize | p1 as usize).is_multiple_of(4);
             // SAFETY: the loops run `4 · quads + rest = groups` groups; group g
             // reads the words at `c + 16g + {0, 4, 8, 12}` (two GROUP halves of
             // each pixel: inside `halves`, since `2 · GROUP · groups <= 2 · depth
