@@ -157,6 +157,11 @@ fn gather(p: &Conv<'_>, inputs: &[&[i8]], y: usize, xs: [usize; 2], columns: &mu
             return;
         }
     }
+    // A border pair: tap by tap, both pixels together where both are inside,
+    // zeros (padding) where neither is.
+    if mac::WINDOWS && channels_last && x1 == x0 + 1 && border_pair(p, inputs, y, x0, columns) {
+        return;
+    }
     for (pixel, &x) in xs.iter().enumerate() {
         for ky in 0..k {
             let iy = (y + ky * d).wrapping_sub(pad);
@@ -244,6 +249,64 @@ fn gather(p: &Conv<'_>, inputs: &[&[i8]], y: usize, xs: [usize; 2], columns: &mu
             }
         }
     }
+}
+
+/// The columns of the adjacent pixels `(y, x0)`, `(y, x0 + 1)` when some of
+/// their taps fall in the padding: every kernel row outside is zeros; in a
+/// row inside, each tap inside for both pixels is one [`Columns::put_window`]
+/// run per input, a tap inside for one pixel a [`Columns::put_run`], a tap
+/// outside for both zeros. Returns false (nothing trusted) if a window was refused.
+#[inline(always)]
+fn border_pair(p: &Conv<'_>, inputs: &[&[i8]], y: usize, x0: usize, columns: &mut Columns) -> bool {
+    let (n, k, d, cin) = (p.size, p.kernel, p.dilation, p.in_channels);
+    let pad = k / 2 * d;
+    let zp = p.input_zero_point as i16;
+    let cells = n * n;
+    for ky in 0..k {
+        let iy = (y + ky * d).wrapping_sub(pad);
+        let row_k = ky * k * cin;
+        if iy >= n {
+            columns.put_zeros(0, row_k, k * cin);
+            columns.put_zeros(1, row_k, k * cin);
+            continue;
+        }
+        for kx in 0..k {
+            let k0 = row_k + kx * cin;
+            let ix0 = (x0 + kx * d).wrapping_sub(pad);
+            let ix1 = ix0.wrapping_add(1);
+            let (in0, in1) = (ix0 < n, ix1 < n);
+            let mut k_part = k0;
+            for part in inputs {
+                let c = part.len() / cells.max(1);
+                if in0 && in1 {
+                    let w = Window {
+                        start: (iy * n + ix0) * c,
+                        row_stride: 0,
+                        rows: 1,
+                        tap_stride: 0,
+                        taps: 1,
+                        run: c,
+                        k_stride: 0,
+                        k_offset: k_part,
+                        pixel_step: c,
+                    };
+                    if !columns.put_window(part, &w, zp) {
+                        return false;
+                    }
+                } else {
+                    for (pixel, (inside, ix)) in [(in0, ix0), (in1, ix1)].into_iter().enumerate() {
+                        let at = (iy * n + ix) * c;
+                        match part.get(at..at + c) {
+                            Some(src) if inside => columns.put_run(pixel, k_part, src, zp),
+                            _ => columns.put_zeros(pixel, k_part, c),
+                        }
+                    }
+                }
+                k_part += c;
+            }
+        }
+    }
+    true
 }
 
 /// Fast path: output pixels two at a time. Their int16 columns are gathered
