@@ -111,7 +111,9 @@ struct Channel {
 fn gather(p: &Conv<'_>, inputs: &[&[i8]], y: usize, xs: [usize; 2], columns: &mut Columns) {
     let (n, k, d) = (p.size, p.kernel, p.dilation);
     let pad = k / 2 * d;
-    let zp = p.input_zero_point as i16;
+    // Raw inputs (the zero point is folded into the bias, see `conv2d_checked`),
+    // so the padding is the zero point itself.
+    let (zp, padding) = (0i16, p.input_zero_point as i16);
     let cells = n * n;
     let channels_last = p.input_layout == Layout::ChannelsLast;
     // The interior (every tap of both pixels inside): whole windows, no border
@@ -167,7 +169,7 @@ fn gather(p: &Conv<'_>, inputs: &[&[i8]], y: usize, xs: [usize; 2], columns: &mu
             let iy = (y + ky * d).wrapping_sub(pad);
             let row_k = ky * k * p.in_channels;
             if iy >= n {
-                columns.put_zeros(pixel, row_k, k * p.in_channels);
+                columns.put_fill(pixel, row_k, k * p.in_channels, padding);
                 continue;
             }
             // One input, dilation 1, the whole kernel row inside: the row's taps
@@ -223,7 +225,7 @@ fn gather(p: &Conv<'_>, inputs: &[&[i8]], y: usize, xs: [usize; 2], columns: &mu
                 let k0 = row_k + kx * p.in_channels;
                 let ix = (x + kx * d).wrapping_sub(pad);
                 if ix >= n {
-                    columns.put_zeros(pixel, k0, p.in_channels);
+                    columns.put_fill(pixel, k0, p.in_channels, padding);
                     continue;
                 }
                 let at = iy * n + ix;
@@ -260,14 +262,15 @@ fn gather(p: &Conv<'_>, inputs: &[&[i8]], y: usize, xs: [usize; 2], columns: &mu
 fn border_pair(p: &Conv<'_>, inputs: &[&[i8]], y: usize, x0: usize, columns: &mut Columns) -> bool {
     let (n, k, d, cin) = (p.size, p.kernel, p.dilation, p.in_channels);
     let pad = k / 2 * d;
-    let zp = p.input_zero_point as i16;
+    // Raw inputs, padding the zero point (as in `gather`).
+    let (zp, padding) = (0i16, p.input_zero_point as i16);
     let cells = n * n;
     for ky in 0..k {
         let iy = (y + ky * d).wrapping_sub(pad);
         let row_k = ky * k * cin;
         if iy >= n {
-            columns.put_zeros(0, row_k, k * cin);
-            columns.put_zeros(1, row_k, k * cin);
+            columns.put_fill(0, row_k, k * cin, padding);
+            columns.put_fill(1, row_k, k * cin, padding);
             continue;
         }
         for kx in 0..k {
@@ -298,7 +301,7 @@ fn border_pair(p: &Conv<'_>, inputs: &[&[i8]], y: usize, x0: usize, columns: &mu
                         let at = (iy * n + ix) * c;
                         match part.get(at..at + c) {
                             Some(src) if inside => columns.put_run(pixel, k_part, src, zp),
-                            _ => columns.put_zeros(pixel, k_part, c),
+                            _ => columns.put_fill(pixel, k_part, c, padding),
                         }
                     }
                 }
@@ -340,9 +343,21 @@ fn conv2d_checked<M: mac::Mac>(p: &Conv<'_>, inputs: &[&[i8]], out: &mut [i8]) {
     let (n, depth, outs) = (p.size, p.depth().max(1), p.out_channels);
     let act_min = activation_min(p.relu, p.output_zero_point);
     let mut channels = [Channel::default(); MAX_OUT_CHANNELS];
-    for (co, ch) in channels.iter_mut().enumerate().take(outs) {
+    // The columns hold raw inputs (padding: the zero point), so
+    // `Σ w · (x − z) = Σ w · x − z · Σ w`: the second term joins the bias,
+    // and the gathers subtract nothing.
+    let row_bytes = (2 * depth).max(1);
+    for ((co, ch), row) in channels
+        .iter_mut()
+        .enumerate()
+        .take(outs)
+        .zip(p.weights.chunks_exact(row_bytes))
+    {
+        let weight_sum = row
+            .chunks_exact(2)
+            .fold(0i32, |s, w| s.wrapping_add(i16::from_le_bytes([w[0], w[1]]) as i32));
         *ch = Channel {
-            bias: le_i32(p.bias, co),
+            bias: le_i32(p.bias, co).wrapping_sub(p.input_zero_point.wrapping_mul(weight_sum)),
             requantizer: Requantizer::new(le_i32(p.requant, 2 * co), le_i32(p.requant, 2 * co + 1)),
         };
     }

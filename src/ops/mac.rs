@@ -207,24 +207,31 @@ impl Columns {
         true
     }
 
-    /// Sets `len` consecutive reduction indices from `k` of `pixel` to 0 (padding).
+    /// Sets `len` consecutive reduction indices from `k` of `pixel` to 0.
     #[inline(always)]
     pub fn put_zeros(&mut self, pixel: usize, k: usize, len: usize) {
+        self.put_fill(pixel, k, len, 0);
+    }
+
+    /// Sets `len` consecutive reduction indices from `k` of `pixel` to
+    /// `value` (padding: 0 for columns of `x − z`, `z` for raw columns).
+    #[inline(always)]
+    pub fn put_fill(&mut self, pixel: usize, k: usize, len: usize, value: i16) {
         if DSP && k.is_multiple_of(GROUP) && len.is_multiple_of(GROUP) {
             for g in 0..len / GROUP {
                 let start = Self::slot(pixel, k + GROUP * g);
                 if let Some(dst) = self.halves.get_mut(start..start + GROUP) {
-                    dst.fill(0);
+                    dst.fill(value);
                 }
             }
         } else if !DSP {
             let start = Self::slot(pixel, k);
             if let Some(dst) = self.halves.get_mut(start..start + len) {
-                dst.fill(0);
+                dst.fill(value);
             }
         } else {
             for i in 0..len {
-                self.put(pixel, k + i, 0);
+                self.put(pixel, k + i, value);
             }
         }
     }
@@ -1031,12 +1038,36 @@ mod dsp {
         (low, high)
     }
 
-    /// [`super::widen_run`] in assembly: 10 instructions per four inputs.
+    /// [`super::widen_run`] in assembly: 8 instructions per four inputs (10 with a zero point to subtract).
     #[inline(always)]
     pub fn widen_run(dst: &mut [i16], src: &[i8], zero_point: i16) {
         let groups = (src.len() / GROUP).min((dst.len() + GROUP) / (2 * GROUP));
         if groups == 0 || !(dst.as_ptr() as usize).is_multiple_of(4) {
             return super::widen_run_portable(dst, src, zero_point);
+        }
+        if zero_point == 0 {
+            // SAFETY: as below, without the subtraction.
+            unsafe {
+                core::arch::asm!(
+                    "2:",
+                    "ldr {w}, [{s}], #4",
+                    "sxtb16 {e}, {w}",
+                    "sxtb16 {o}, {w}, ror #8",
+                    "pkhbt {w}, {e}, {o}, lsl #16",
+                    "pkhtb {o}, {o}, {e}, asr #16",
+                    "strd {w}, {o}, [{d}], #16",
+                    "subs {n}, {n}, #1",
+                    "bne 2b",
+                    s = inout(reg) src.as_ptr() => _,
+                    d = inout(reg) dst.as_mut_ptr() => _,
+                    n = inout(reg) groups => _,
+                    w = out(reg) _,
+                    e = out(reg) _,
+                    o = out(reg) _,
+                    options(nostack),
+                );
+            }
+            return;
         }
         let zeros = (zero_point as u16 as u32) * 0x0001_0001;
         // SAFETY: `groups` iterations; iteration g reads the (possibly
@@ -1074,8 +1105,9 @@ mod dsp {
 
     /// [`super::Columns::put_window`] on the DSP layout, for windows whose
     /// runs are whole groups (`k_stride`, `k_offset`, `run` multiples of 4):
-    /// per run, an assembly loop of 19 instructions per four inputs of each
-    /// pixel; the caller has checked the bounds (see `put_window`).
+    /// per run, an assembly loop of 15 instructions per four inputs of each
+    /// pixel (19 with a zero point to subtract); the caller has checked the
+    /// bounds (see `put_window`).
     #[inline(always)]
     pub fn widen_window(halves: &mut [i16; super::HALVES], src: &[i8], w: &Window, zero_point: i16) {
         let zeros = (zero_point as u16 as u32) * 0x0001_0001;
@@ -1099,36 +1131,64 @@ mod dsp {
                 // 4-aligned (`halves` is 8-aligned, 2k is a multiple of 8 halves)
                 // as STRD needs. No stack; the loop clobbers the flags.
                 unsafe {
-                    core::arch::asm!(
-                        "2:",
-                        "ldr {w}, [{s}, {step}]",
-                        "sxtb16 {e}, {w}",
-                        "sxtb16 {o}, {w}, ror #8",
-                        "pkhbt {w}, {e}, {o}, lsl #16",
-                        "pkhtb {o}, {o}, {e}, asr #16",
-                        "ssub16 {w}, {w}, {z}",
-                        "ssub16 {o}, {o}, {z}",
-                        "strd {w}, {o}, [{d}, #8]",
-                        "ldr {w}, [{s}], #4",
-                        "sxtb16 {e}, {w}",
-                        "sxtb16 {o}, {w}, ror #8",
-                        "pkhbt {w}, {e}, {o}, lsl #16",
-                        "pkhtb {o}, {o}, {e}, asr #16",
-                        "ssub16 {w}, {w}, {z}",
-                        "ssub16 {o}, {o}, {z}",
-                        "strd {w}, {o}, [{d}], #16",
-                        "subs {n}, {n}, #1",
-                        "bne 2b",
-                        s = inout(reg) a => _,
-                        d = inout(reg) d => _,
-                        n = inout(reg) groups => _,
-                        step = in(reg) w.pixel_step,
-                        z = in(reg) zeros,
-                        w = out(reg) _,
-                        e = out(reg) _,
-                        o = out(reg) _,
-                        options(nostack),
-                    );
+                    if zero_point == 0 {
+                        core::arch::asm!(
+                            "2:",
+                            "ldr {w}, [{s}, {step}]",
+                            "sxtb16 {e}, {w}",
+                            "sxtb16 {o}, {w}, ror #8",
+                            "pkhbt {w}, {e}, {o}, lsl #16",
+                            "pkhtb {o}, {o}, {e}, asr #16",
+                            "strd {w}, {o}, [{d}, #8]",
+                            "ldr {w}, [{s}], #4",
+                            "sxtb16 {e}, {w}",
+                            "sxtb16 {o}, {w}, ror #8",
+                            "pkhbt {w}, {e}, {o}, lsl #16",
+                            "pkhtb {o}, {o}, {e}, asr #16",
+                            "strd {w}, {o}, [{d}], #16",
+                            "subs {n}, {n}, #1",
+                            "bne 2b",
+                            s = inout(reg) a => _,
+                            d = inout(reg) d => _,
+                            n = inout(reg) groups => _,
+                            step = in(reg) w.pixel_step,
+                            w = out(reg) _,
+                            e = out(reg) _,
+                            o = out(reg) _,
+                            options(nostack),
+                        );
+                    } else {
+                        core::arch::asm!(
+                            "2:",
+                            "ldr {w}, [{s}, {step}]",
+                            "sxtb16 {e}, {w}",
+                            "sxtb16 {o}, {w}, ror #8",
+                            "pkhbt {w}, {e}, {o}, lsl #16",
+                            "pkhtb {o}, {o}, {e}, asr #16",
+                            "ssub16 {w}, {w}, {z}",
+                            "ssub16 {o}, {o}, {z}",
+                            "strd {w}, {o}, [{d}, #8]",
+                            "ldr {w}, [{s}], #4",
+                            "sxtb16 {e}, {w}",
+                            "sxtb16 {o}, {w}, ror #8",
+                            "pkhbt {w}, {e}, {o}, lsl #16",
+                            "pkhtb {o}, {o}, {e}, asr #16",
+                            "ssub16 {w}, {w}, {z}",
+                            "ssub16 {o}, {o}, {z}",
+                            "strd {w}, {o}, [{d}], #16",
+                            "subs {n}, {n}, #1",
+                            "bne 2b",
+                            s = inout(reg) a => _,
+                            d = inout(reg) d => _,
+                            n = inout(reg) groups => _,
+                            step = in(reg) w.pixel_step,
+                            z = in(reg) zeros,
+                            w = out(reg) _,
+                            e = out(reg) _,
+                            o = out(reg) _,
+                            options(nostack),
+                        );
+                    }
                 }
             }
         }
