@@ -22,12 +22,17 @@ pub fn upsample_2x(channels: usize, size: usize, input: &[i8], out: &mut [i8]) -
             continue;
         };
         for (pair, pixel) in first.chunks_exact_mut((2 * c).max(1)).zip(in_row.chunks_exact(c)) {
-            for (o, &v) in pair.iter_mut().zip(pixel.iter().cycle()) {
-                *o = v;
+            let Some((left, right)) = pair.split_at_mut_checked(c) else {
+                continue;
+            };
+            // Equal lengths by construction; the tests only let the compiler see it.
+            if left.len() == pixel.len() && right.len() == pixel.len() {
+                left.copy_from_slice(pixel);
+                right.copy_from_slice(pixel);
             }
         }
-        for (s, &f) in second.iter_mut().zip(first.iter()) {
-            *s = f;
+        if second.len() == first.len() {
+            second.copy_from_slice(first);
         }
     }
     Ok(())
