@@ -27,7 +27,7 @@
 //! and one requantization (`scale_F / (2^15 · scale_out)`) gives `F'`.
 
 use super::le_u32;
-use crate::quant::{multiply_by_quantized_multiplier as mbqm, requantize_to_i8};
+use crate::quant::Requantizer;
 use crate::Error;
 
 /// `W` is held with this many fractional bits (`1.0 = 2^15`).
@@ -98,10 +98,11 @@ pub fn softmax(
             .sum();
     }
     let max = logits.iter().copied().max().unwrap_or(0);
+    let index_requant = Requantizer::new(p.index_requant.0, p.index_requant.1);
     let last = (p.table.len() / 4).saturating_sub(1) as i32;
     let mut sum: u32 = 0;
     for l in logits.iter_mut() {
-        let index = mbqm(max - *l, p.index_requant.0, p.index_requant.1).clamp(0, last);
+        let index = index_requant.apply(max - *l).clamp(0, last);
         let e = le_u32(p.table, index as usize);
         sum += e;
         // Keep e_p in place of the logit until the sum is known.
@@ -167,12 +168,13 @@ fn check_gate(features: &[i8], weights: &[u16], out: &[i8]) -> Result<(), Error>
 pub fn gate(p: &Gate, features: &[i8], weights: &[u16], out: &mut [i8]) -> Result<(), Error> {
     check_gate(features, weights, out)?;
     let channels = (features.len() / weights.len().max(1)).max(1);
+    let requant = Requantizer::new(p.requant.0, p.requant.1);
     let pixels = features.chunks_exact(channels).zip(out.chunks_exact_mut(channels));
     for ((f_pixel, o_pixel), &w) in pixels.zip(weights) {
         let gain = (1 << WEIGHT_BITS) + w as i32;
         for (o, &f) in o_pixel.iter_mut().zip(f_pixel) {
             let v = (f as i32 - p.zero_point) * gain;
-            *o = requantize_to_i8(v, p.requant.0, p.requant.1, p.out_zero_point, -128, 127);
+            *o = requant.to_i8(v, p.out_zero_point, -128, 127);
         }
     }
     Ok(())

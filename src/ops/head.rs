@@ -6,7 +6,7 @@
 //! transcendental function runs on the device.
 
 use super::le_i32;
-use crate::quant::requantize_to_i8;
+use crate::quant::Requantizer;
 use crate::Error;
 use fixed::types::U5F3;
 
@@ -53,15 +53,8 @@ impl Head<'_> {
         }
     }
 
-    fn logit_to_bits(&self, acc: i32) -> u8 {
-        let q = requantize_to_i8(
-            acc,
-            le_i32(self.requant, 0),
-            le_i32(self.requant, 1),
-            self.output_zero_point,
-            -128,
-            127,
-        );
+    fn logit_to_bits(&self, requant: &Requantizer, acc: i32) -> u8 {
+        let q = requant.to_i8(acc, self.output_zero_point, -128, 127);
         self.table.get((q as i32 + 128) as usize).copied().unwrap_or(0)
     }
 }
@@ -69,13 +62,17 @@ impl Head<'_> {
 /// Fast path: one dot product over each pixel's contiguous channels (channels-last).
 pub fn head(p: &Head<'_>, input: &[i8], out: &mut [U5F3]) -> Result<(), Error> {
     p.check(input, out)?;
-    let bias = le_i32(p.bias, 0);
+    // `Σ w · (v − z) = Σ w · v − z · Σ w`: the zero point joins the bias.
+    let weight_sum = p.weights.iter().fold(0i32, |s, &w| s.wrapping_add(w as i8 as i32));
+    let bias = le_i32(p.bias, 0).wrapping_sub(p.input_zero_point.wrapping_mul(weight_sum));
+    let requant = Requantizer::new(le_i32(p.requant, 0), le_i32(p.requant, 1));
     let channels = p.in_channels.max(1); // `check` holds; `.max(1)` lets the compiler see no panic
     for (o, pixel) in out.iter_mut().zip(input.chunks_exact(channels)) {
-        let acc = pixel.iter().zip(p.weights).fold(bias, |acc, (&v, &w)| {
-            acc.wrapping_add(w as i8 as i32 * (v as i32 - p.input_zero_point))
-        });
-        *o = U5F3::from_bits(p.logit_to_bits(acc));
+        let acc = pixel
+            .iter()
+            .zip(p.weights)
+            .fold(bias, |acc, (&v, &w)| acc.wrapping_add(w as i8 as i32 * v as i32));
+        *o = U5F3::from_bits(p.logit_to_bits(&requant, acc));
     }
     Ok(())
 }
