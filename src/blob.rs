@@ -406,13 +406,8 @@ mod writer {
                 sections[0] = conv_weight_section(&oihw, layer.out_channels, layer.in_channels, layer.kernel);
             }
             layers.push(LayerParams {
-                input_zero_point: r.input_zero_point,
-                second_zero_point: r.second_zero_point,
-                output_zero_point: r.output_zero_point,
-                requant: r.requant,
-                input_scale: r.input_scale,
-                output_scale: r.output_scale,
                 sections,
+                ..LayerParams::from_record(&r)
             });
         }
         let out = encode(&layers);
@@ -438,6 +433,21 @@ mod writer {
         pub output_scale: f32,
         /// Data sections.
         pub sections: [Vec<u8>; SECTIONS],
+    }
+
+    impl LayerParams {
+        /// The parameters a parsed record holds, owned (to re-encode or edit a blob).
+        pub fn from_record(r: &LayerRecord<'_>) -> Self {
+            Self {
+                input_zero_point: r.input_zero_point,
+                second_zero_point: r.second_zero_point,
+                output_zero_point: r.output_zero_point,
+                requant: r.requant,
+                input_scale: r.input_scale,
+                output_scale: r.output_scale,
+                sections: r.sections.map(|s| s.to_vec()),
+            }
+        }
     }
 
     /// Encodes a blob for the shipped architecture.

@@ -48,19 +48,7 @@ fn wrong_version_and_architecture_have_their_own_errors() {
     // Re-encode the records of a valid blob with another version and hash.
     let bytes = random_blob(3);
     let weights = Weights::parse(&bytes).unwrap();
-    let layers: Vec<blob::LayerParams> = weights
-        .layers()
-        .iter()
-        .map(|r| blob::LayerParams {
-            input_zero_point: r.input_zero_point,
-            second_zero_point: r.second_zero_point,
-            output_zero_point: r.output_zero_point,
-            requant: r.requant,
-            input_scale: r.input_scale,
-            output_scale: r.output_scale,
-            sections: r.sections.map(|s| s.to_vec()),
-        })
-        .collect();
+    let layers: Vec<blob::LayerParams> = weights.layers().iter().map(blob::LayerParams::from_record).collect();
     assert_eq!(
         encode_for(&layers, VERSION, arch::ARCH_HASH),
         bytes,
@@ -142,13 +130,8 @@ fn a_version_1_blob_upgrades_to_the_same_numbers() {
                 sections[0] = oihw;
             }
             blob::LayerParams {
-                input_zero_point: r.input_zero_point,
-                second_zero_point: r.second_zero_point,
-                output_zero_point: r.output_zero_point,
-                requant: r.requant,
-                input_scale: r.input_scale,
-                output_scale: r.output_scale,
                 sections,
+                ..blob::LayerParams::from_record(r)
             }
         })
         .collect();

@@ -205,13 +205,8 @@ fn upgrade_blob_rewrites_version_1_and_refuses_the_rest() {
                     .collect();
             }
             eomap::blob::LayerParams {
-                input_zero_point: r.input_zero_point,
-                second_zero_point: r.second_zero_point,
-                output_zero_point: r.output_zero_point,
-                requant: r.requant,
-                input_scale: r.input_scale,
-                output_scale: r.output_scale,
                 sections,
+                ..eomap::blob::LayerParams::from_record(r)
             }
         })
         .collect();

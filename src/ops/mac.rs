@@ -579,59 +579,46 @@ mod avx2 {
         kernel.run::<Vnni>()
     }
 
-    /// [`Avx2`] whose 4x2 tile accumulates with AVX-VNNI. Only [`run_vnni`]
+    /// The [`Mac`] of a type that only its run function (which needs the
+    /// type's features to be called) instantiates kernels with, so every
+    /// `unsafe` call below runs on a CPU that has them; `$tile` is its 4x2 tile.
+    macro_rules! vector_mac {
+        ($ty:ident, $tile:ident) => {
+            impl super::sealed::Sealed for $ty {}
+            impl Mac for $ty {
+                const QUADS: bool = true;
+
+                #[inline(always)]
+                fn dot_2x2(columns: &Columns, depth: usize, w0: &[u8], w1: &[u8]) -> [i32; 4] {
+                    // SAFETY: the type is private to this module and only its
+                    // run function, which needs the features, instantiates kernels with it.
+                    unsafe { dot_2x2(columns, depth, w0, w1) }
+                }
+
+                #[inline(always)]
+                fn tile_4x2(columns: &Columns, depth: usize, w: [&[u8]; 4], q: &Quad) -> [[i8; 4]; 2] {
+                    // SAFETY: as for `dot_2x2` above.
+                    unsafe { $tile(columns, depth, w, q) }
+                }
+
+                #[inline(always)]
+                fn add_tabulated(t: &super::Tabulated, a: &[i8], b: &[i8], out: &mut [i8]) {
+                    // SAFETY: as for `dot_2x2` above.
+                    unsafe { add_tabulated(t, a, b, out) }
+                }
+            }
+        };
+    }
+
+    /// AVX2 with the 4x2 tile accumulating by AVX-VNNI. Only [`run_vnni`]
     /// names it, so it only runs on a CPU that has both.
     pub struct Vnni;
-    impl super::sealed::Sealed for Vnni {}
-    impl Mac for Vnni {
-        const QUADS: bool = true;
+    vector_mac!(Vnni, tile_4x2_vnni);
 
-        #[inline(always)]
-        fn dot_2x2(columns: &Columns, depth: usize, w0: &[u8], w1: &[u8]) -> [i32; 4] {
-            // SAFETY: `Vnni` is private to this module and only `run_vnni`, which
-            // needs AVX2 and AVX-VNNI to be called, instantiates kernels with it.
-            unsafe { dot_2x2(columns, depth, w0, w1) }
-        }
-
-        #[inline(always)]
-        fn tile_4x2(columns: &Columns, depth: usize, w: [&[u8]; 4], q: &Quad) -> [[i8; 4]; 2] {
-            // SAFETY: as for `dot_2x2` above.
-            unsafe { tile_4x2_vnni(columns, depth, w, q) }
-        }
-
-        #[inline(always)]
-        fn add_tabulated(t: &super::Tabulated, a: &[i8], b: &[i8], out: &mut [i8]) {
-            // SAFETY: as for `dot_2x2` above.
-            unsafe { add_tabulated(t, a, b, out) }
-        }
-    }
-
-    /// [`super::dot_2x2`] with AVX2. Only [`run`] names it, so it only runs
-    /// on a CPU that has AVX2.
+    /// [`super::dot_2x2`] and the 4x2 tile with AVX2. Only [`run`] names it,
+    /// so it only runs on a CPU that has AVX2.
     pub struct Avx2;
-    impl super::sealed::Sealed for Avx2 {}
-    impl Mac for Avx2 {
-        const QUADS: bool = true;
-
-        #[inline(always)]
-        fn dot_2x2(columns: &Columns, depth: usize, w0: &[u8], w1: &[u8]) -> [i32; 4] {
-            // SAFETY: `Avx2` is private to this module and only `run`, which
-            // needs AVX2 to be called, instantiates kernels with it.
-            unsafe { dot_2x2(columns, depth, w0, w1) }
-        }
-
-        #[inline(always)]
-        fn tile_4x2(columns: &Columns, depth: usize, w: [&[u8]; 4], q: &Quad) -> [[i8; 4]; 2] {
-            // SAFETY: as for `dot_2x2` above.
-            unsafe { tile_4x2(columns, depth, w, q) }
-        }
-
-        #[inline(always)]
-        fn add_tabulated(t: &super::Tabulated, a: &[i8], b: &[i8], out: &mut [i8]) {
-            // SAFETY: as for `dot_2x2` above.
-            unsafe { add_tabulated(t, a, b, out) }
-        }
-    }
+    vector_mac!(Avx2, tile_4x2);
 
     /// [`Mac::tile_4x2`]: eight `vpmaddwd` accumulators (4 channels × 2
     /// pixels) per 16 reduction indices, then the sums requantized eight at a
@@ -887,14 +874,7 @@ mod avx2 {
         let mut acc = [0i32; 4];
         // SAFETY: `acc` has room for the 4 lanes.
         unsafe { _mm_storeu_si128(acc.as_mut_ptr().cast(), total) };
-        for k in k..depth {
-            let (x, y) = (col0[k] as i32, col1[k] as i32);
-            let (p, q) = (super::weight(w0, k), super::weight(w1, k));
-            acc[0] = acc[0].wrapping_add(p * x);
-            acc[1] = acc[1].wrapping_add(p * y);
-            acc[2] = acc[2].wrapping_add(q * x);
-            acc[3] = acc[3].wrapping_add(q * y);
-        }
+        super::accumulate_2x2(&mut acc, columns, w0, w1, k..depth);
         acc
     }
 }
@@ -911,7 +891,15 @@ fn weight(row: &[u8], k: usize) -> i32 {
 /// The safe path, for any layout: one reduction index at a time.
 pub fn dot_2x2_portable(columns: &Columns, depth: usize, w0: &[u8], w1: &[u8]) -> [i32; 4] {
     let mut acc = [0i32; 4];
-    for k in 0..depth {
+    accumulate_2x2(&mut acc, columns, w0, w1, 0..depth);
+    acc
+}
+
+/// Adds reduction indices `ks` to a 2x2 tile's sums one by one (the
+/// portable path, and the tails the vector paths leave).
+#[inline(always)]
+fn accumulate_2x2(acc: &mut [i32; 4], columns: &Columns, w0: &[u8], w1: &[u8], ks: core::ops::Range<usize>) {
+    for k in ks {
         let (a, b) = (columns.get(0, k), columns.get(1, k));
         let (u, v) = (weight(w0, k), weight(w1, k));
         acc[0] = acc[0].wrapping_add(u * a);
@@ -919,7 +907,6 @@ pub fn dot_2x2_portable(columns: &Columns, depth: usize, w0: &[u8], w1: &[u8]) -
         acc[2] = acc[2].wrapping_add(v * a);
         acc[3] = acc[3].wrapping_add(v * b);
     }
-    acc
 }
 
 /// The safe path shaped for the autovectorizer (columns in reduction order):
