@@ -387,7 +387,14 @@ fn conv2d_checked<M: mac::Mac>(p: &Conv<'_>, inputs: &[&[i8]], out: &mut [i8]) {
             // An odd last column computes its pixel twice and keeps one.
             let x1 = (x + 1).min(n - 1);
             gather(p, inputs, y, [x, x1], &mut columns);
-            let [px0, px1] = &mut pixels;
+            // Adjacent output pixels are adjacent in the output: written in
+            // place; an odd last column goes through the scratch pixels.
+            let first = (y * n + x) * outs;
+            let [scratch0, scratch1] = &mut pixels;
+            let (px0, px1): (&mut [i8], &mut [i8]) = match out.get_mut(first..first + 2 * outs) {
+                Some(both) if x1 == x + 1 => both.split_at_mut(outs.min(both.len())),
+                _ => (&mut scratch0[..], &mut scratch1[..]),
+            };
             // Four output channels at a time, then a pair, then a single one.
             let mut quads = p.weights.chunks_exact((8 * depth).max(1));
             let outputs = px0.chunks_exact_mut(4).zip(px1.chunks_exact_mut(4));
@@ -428,12 +435,12 @@ fn conv2d_checked<M: mac::Mac>(p: &Conv<'_>, inputs: &[&[i8]], out: &mut [i8]) {
                     (*o0, *o1) = (requantize(c, s00), requantize(c, s01));
                 }
             }
-            let (first, second) = ((y * n + x) * outs, (y * n + x1) * outs);
-            if let (Some(dst), Some(src)) = (out.get_mut(second..second + outs), px1.get(..outs)) {
-                dst.copy_from_slice(src);
-            }
-            if let (Some(dst), Some(src)) = (out.get_mut(first..first + outs), px0.get(..outs)) {
-                dst.copy_from_slice(src);
+            if x1 == x {
+                if let (Some(dst), Some(src)) = (out.get_mut(first..first + outs), scratch0.get(..outs)) {
+                    if dst.len() == src.len() {
+                        dst.copy_from_slice(src);
+                    }
+                }
             }
         }
     }
