@@ -353,9 +353,16 @@ fn conv2d_checked<M: mac::Mac>(p: &Conv<'_>, inputs: &[&[i8]], out: &mut [i8]) {
         .take(outs)
         .zip(p.weights.chunks_exact(row_bytes))
     {
-        let weight_sum = row
-            .chunks_exact(2)
-            .fold(0i32, |s, w| s.wrapping_add(i16::from_le_bytes([w[0], w[1]]) as i32));
+        // Two weights per word read.
+        let mut words = row.chunks_exact(4);
+        let weight_sum = words.by_ref().fold(0i32, |s, w| {
+            let v = u32::from_le_bytes([w[0], w[1], w[2], w[3]]);
+            s.wrapping_add(v as i16 as i32).wrapping_add((v >> 16) as i16 as i32)
+        });
+        let weight_sum = match words.remainder() {
+            &[a, b] => weight_sum.wrapping_add(i16::from_le_bytes([a, b]) as i32),
+            _ => weight_sum,
+        };
         *ch = Channel {
             bias: le_i32(p.bias, co).wrapping_sub(p.input_zero_point.wrapping_mul(weight_sum)),
             requantizer: Requantizer::new(le_i32(p.requant, 2 * co), le_i32(p.requant, 2 * co + 1)),

@@ -66,6 +66,18 @@ pub fn head(p: &Head<'_>, input: &[i8], out: &mut [U5F3]) -> Result<(), Error> {
     let weight_sum = p.weights.iter().fold(0i32, |s, &w| s.wrapping_add(w as i8 as i32));
     let bias = le_i32(p.bias, 0).wrapping_sub(p.input_zero_point.wrapping_mul(weight_sum));
     let requant = Requantizer::new(le_i32(p.requant, 0), le_i32(p.requant, 1));
+    // The spec's head reads 8 channels: a fixed-size dot product the compiler unrolls.
+    if let Ok(w) = <&[u8; 8]>::try_from(p.weights) {
+        let w = w.map(|w| w as i8 as i32);
+        for (o, pixel) in out.iter_mut().zip(input.chunks_exact(8)) {
+            let acc = pixel
+                .iter()
+                .zip(&w)
+                .fold(bias, |acc, (&v, &w)| acc.wrapping_add(w * v as i32));
+            *o = U5F3::from_bits(p.logit_to_bits(&requant, acc));
+        }
+        return Ok(());
+    }
     let channels = p.in_channels.max(1); // `check` holds; `.max(1)` lets the compiler see no panic
     for (o, pixel) in out.iter_mut().zip(input.chunks_exact(channels)) {
         let acc = pixel
