@@ -86,13 +86,6 @@ impl Default for Columns {
     }
 }
 
-/// Whether the convolution should gather interior pixels with
-/// [`Columns::put_window`]: on the DSP layout it writes both pixels' groups
-/// in one pass (measured: 93 M → 85 M instructions per inference on the
-/// Cortex-M7); on the host layout it was slower than the per-row runs
-/// (0.68 → 0.99 s for 215 maps), so the host keeps those.
-pub const WINDOWS: bool = true;
-
 /// The DSP layout is used: a `thumbv7em` target (Cortex-M4/M7), see `build.rs`.
 const DSP: bool = cfg!(eomap_dsp);
 
