@@ -1,12 +1,15 @@
 //! Multiply-accumulate kernels for the convolution: the one module of the
-//! crate allowed `unsafe`, for the Cortex-M DSP instructions.
+//! crate allowed `unsafe`, for the Cortex-M DSP instructions and the x86-64
+//! vector intrinsics.
 //!
 //! The convolution ([`super::conv`]) widens the int8 inputs of two output
-//! pixels to int16 with the input zero point taken off (`x − z`, so padding
-//! is 0) into [`Columns`], then asks [`dot_2x2`] for a 2 output channels ×
-//! 2 pixels tile of dot products against the int8 weights. Where the
-//! columns' elements sit is this module's business (`Columns::slot`),
-//! chosen per target so that the inner loop does no shuffling:
+//! pixels to int16 into [`Columns`] (the raw values: the convolution folds
+//! the input zero point into its bias, so padding is the zero point), then
+//! asks for tiles of dot products against the `i16` weights: 2 output
+//! channels × 2 pixels ([`dot_2x2`]), or 4 × 2 requantized ([`Mac::tile_4x2`])
+//! where the vector width pays. Where the columns' elements sit is this
+//! module's business (`Columns::slot`), chosen per target so that the inner
+//! loop does no shuffling:
 //!
 //! - **Cortex-M with DSP** (`thumbv7em`): per group of four reduction
 //!   indices `k0..k3`, the words `(x_k0, x_k1)`, `(x_k2, x_k3)` of pixel 0,
@@ -19,12 +22,14 @@
 //!   `__smlad`, and LLVM does not form `SMLAD` from safe code here, hence
 //!   `asm!`.
 //! - **Everywhere else**: each pixel's column in reduction order, so that the
-//!   safe loop of [`dot_2x2`] vectorizes (`pmaddwd` on x86-64).
+//!   safe loop of [`dot_2x2`] vectorizes; with the `std` feature on x86-64,
+//!   [`with_vector_extensions`] runs the convolution and the addition
+//!   compiled for AVX2 (and AVX-VNNI) when the CPU has them.
 //!
-//! Both compute the same integer sums in wrapping `i32` arithmetic, so the
+//! All compute the same integer sums in wrapping `i32` arithmetic, so the
 //! result is the same on every target; [`dot_2x2_portable`] is the safe path
 //! and is compiled everywhere, and the tests (on the host, and in the
-//! firmware under QEMU) hold the DSP path to it bit for bit.
+//! firmware under QEMU) hold every other path to it bit for bit.
 #![allow(unsafe_code)]
 
 use crate::arch::{LayerKind, LAYERS, LAYER_COUNT};
