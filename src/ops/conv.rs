@@ -105,8 +105,9 @@ struct Channel {
     requantizer: Requantizer,
 }
 
-/// Fills the columns of output pixels `(y, x0)` and `(y, x1)` with
-/// `input − zero point` for every tap and input channel, 0 for taps in the padding.
+/// Fills the columns of output pixels `(y, x0)` and `(y, x1)` with the raw
+/// input for every tap and input channel, the input zero point for taps in
+/// the padding (the zero point is folded into the bias, see [`conv2d`]).
 #[inline(always)]
 fn gather(p: &Conv<'_>, inputs: &[&[i8]], y: usize, xs: [usize; 2], columns: &mut Columns) {
     let (n, k, d) = (p.size, p.kernel, p.dilation);
@@ -314,7 +315,8 @@ fn border_pair(p: &Conv<'_>, inputs: &[&[i8]], y: usize, x0: usize, columns: &mu
 }
 
 /// Fast path: output pixels two at a time. Their int16 columns are gathered
-/// once (padding decided there, so the multiply loop has no border tests),
+/// once (padding decided there, so the multiply loop has no border tests;
+/// raw inputs, the zero point folded into the bias as `z · Σw`),
 /// then every four output channels are one [`mac::Mac::tile_4x2`] tile (the
 /// rest [`mac::dot_2x2`] pairs), requantized at the tile's end.
 pub fn conv2d(p: &Conv<'_>, inputs: &[&[i8]], out: &mut [i8]) -> Result<(), Error> {

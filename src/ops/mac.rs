@@ -54,8 +54,9 @@ const GROUP: usize = 4;
 /// Room for two pixels' columns, rounded up to whole groups.
 const HALVES: usize = 2 * MAX_DEPTH.div_ceil(GROUP) * GROUP;
 
-/// The int16 columns of two output pixels (`x − z` for every tap and input
-/// channel), in the layout of this target.
+/// The int16 columns of two output pixels (one value for every tap and
+/// input channel: the convolution writes raw inputs and pads with the zero
+/// point; the writers can also subtract a zero point), in the layout of this target.
 #[derive(Clone)]
 #[repr(C, align(8))]
 pub struct Columns {
