@@ -317,7 +317,8 @@ fn border_pair(p: &Conv<'_>, inputs: &[&[i8]], y: usize, x0: usize, columns: &mu
 /// Fast path: output pixels two at a time. Their int16 columns are gathered
 /// once (padding decided there, so the multiply loop has no border tests;
 /// raw inputs, the zero point folded into the bias as `z · Σw`),
-/// then every four output channels are one [`mac::Mac::tile_4x2`] tile (the
+/// then every four output channels are one [`mac::Mac::tile_4x2`] tile where
+/// the target prefers quads (AVX2; on the Cortex-M7 all are pairs; the
 /// rest [`mac::dot_2x2`] pairs), requantized at the tile's end.
 pub fn conv2d(p: &Conv<'_>, inputs: &[&[i8]], out: &mut [i8]) -> Result<(), Error> {
     p.check(inputs, out)?;
