@@ -95,9 +95,6 @@ impl Conv<'_> {
     }
 }
 
-/// Channel groups of four the raster gather keeps windows for (the raster has 8 channels).
-const RASTER_GROUPS: usize = 4;
-
 /// One output channel's bias and requantization, decoded from the blob's bytes once per call.
 #[derive(Clone, Copy, Default)]
 struct Channel {
@@ -114,7 +111,7 @@ fn gather(p: &Conv<'_>, inputs: &[&[i8]], y: usize, xs: [usize; 2], columns: &mu
     let pad = k / 2 * d;
     // Raw inputs (the zero point is folded into the bias, see `conv2d_checked`),
     // so the padding is the zero point itself.
-    let (zp, padding) = (0i16, p.input_zero_point as i16);
+    let padding = p.input_zero_point as i16;
     let cells = n * n;
     let channels_last = p.input_layout == Layout::ChannelsLast;
     // The interior (every tap of both pixels inside): whole windows, no border
@@ -154,7 +151,7 @@ fn gather(p: &Conv<'_>, inputs: &[&[i8]], y: usize, xs: [usize; 2], columns: &mu
                     pixel_step: c,
                 }
             };
-            all &= columns.put_window(part, &window, zp);
+            all &= columns.put_window(part, &window);
             k_offset += c;
         }
         if all {
@@ -180,46 +177,7 @@ fn gather(p: &Conv<'_>, inputs: &[&[i8]], y: usize, xs: [usize; 2], columns: &mu
             if let ([part], true, true) = (inputs, channels_last && d == 1, first < n && x + pad < n) {
                 let at = (iy * n + first) * p.in_channels;
                 if let Some(src) = part.get(at..at + k * p.in_channels) {
-                    columns.put_run(pixel, row_k, src, zp);
-                }
-                continue;
-            }
-            // The channels-first raster, a 3-wide row inside for both pixels: one
-            // 4-byte window of each plane holds pixel 0's taps (0..3) and pixel 1's (1..4).
-            let x0 = xs[0];
-            let window = !channels_last && d == 1 && k == 3 && xs[1] == x0 + 1 && x0 >= 1 && x0 + 3 <= n;
-            if let ([part], true) = (inputs, window) {
-                if pixel == 0 && p.in_channels.is_multiple_of(4) && p.in_channels <= RASTER_GROUPS * 4 {
-                    // Each plane's 4-byte window once, then every tap's channels
-                    // four at a time: one group per tap and pixel.
-                    let first = x0 - 1;
-                    let mut windows = [[0i8; 4]; RASTER_GROUPS * 4];
-                    for (c, window) in windows.iter_mut().enumerate().take(p.in_channels) {
-                        let at = c * cells + iy * n + first;
-                        if let Some(&[a, b, e, f]) = part.get(at..at + 4) {
-                            *window = [a, b, e, f];
-                        }
-                    }
-                    for kx in 0..3 {
-                        for (g, four) in windows.chunks_exact(4).take(p.in_channels / 4).enumerate() {
-                            let kk = row_k + kx * p.in_channels + 4 * g;
-                            columns.put4(0, kk, [four[0][kx], four[1][kx], four[2][kx], four[3][kx]], zp);
-                            let kx1 = kx + 1;
-                            columns.put4(1, kk, [four[0][kx1], four[1][kx1], four[2][kx1], four[3][kx1]], zp);
-                        }
-                    }
-                } else if pixel == 0 {
-                    let first = x0 - 1;
-                    for c in 0..p.in_channels {
-                        let at = c * cells + iy * n + first;
-                        if let Some(&[a, b, e, f]) = part.get(at..at + 4) {
-                            for (kx, (u, v)) in [(a, b), (b, e), (e, f)].into_iter().enumerate() {
-                                let kk = row_k + kx * p.in_channels + c;
-                                columns.put(0, kk, u as i16 - zp);
-                                columns.put(1, kk, v as i16 - zp);
-                            }
-                        }
-                    }
+                    columns.put_run(pixel, row_k, src);
                 }
                 continue;
             }
@@ -236,16 +194,16 @@ fn gather(p: &Conv<'_>, inputs: &[&[i8]], y: usize, xs: [usize; 2], columns: &mu
                     let channels = part.len() / cells.max(1);
                     if channels_last {
                         if let Some(src) = part.get(at * channels..(at + 1) * channels) {
-                            columns.put_run(pixel, k, src, zp);
+                            columns.put_run(pixel, k, src);
                         }
                     } else {
                         let value = |c: usize| part.get(c * cells + at).copied().unwrap_or(0);
                         let whole = channels - channels % 4;
                         for c in (0..whole).step_by(4) {
-                            columns.put4(pixel, k + c, [value(c), value(c + 1), value(c + 2), value(c + 3)], zp);
+                            columns.put4(pixel, k + c, [value(c), value(c + 1), value(c + 2), value(c + 3)]);
                         }
                         for c in whole..channels {
-                            columns.put(pixel, k + c, value(c) as i16 - zp);
+                            columns.put(pixel, k + c, value(c) as i16);
                         }
                     }
                     k += channels;
@@ -265,7 +223,7 @@ fn border_pair(p: &Conv<'_>, inputs: &[&[i8]], y: usize, x0: usize, columns: &mu
     let (n, k, d, cin) = (p.size, p.kernel, p.dilation, p.in_channels);
     let pad = k / 2 * d;
     // Raw inputs, padding the zero point (as in `gather`).
-    let (zp, padding) = (0i16, p.input_zero_point as i16);
+    let padding = p.input_zero_point as i16;
     let cells = n * n;
     for ky in 0..k {
         let iy = (y + ky * d).wrapping_sub(pad);
@@ -295,14 +253,14 @@ fn border_pair(p: &Conv<'_>, inputs: &[&[i8]], y: usize, x0: usize, columns: &mu
                         k_offset: k_part,
                         pixel_step: c,
                     };
-                    if !columns.put_window(part, &w, zp) {
+                    if !columns.put_window(part, &w) {
                         return false;
                     }
                 } else {
                     for (pixel, (inside, ix)) in [(in0, ix0), (in1, ix1)].into_iter().enumerate() {
                         let at = (iy * n + ix) * c;
                         match part.get(at..at + c) {
-                            Some(src) if inside => columns.put_run(pixel, k_part, src, zp),
+                            Some(src) if inside => columns.put_run(pixel, k_part, src),
                             _ => columns.put_fill(pixel, k_part, c, padding),
                         }
                     }
@@ -376,8 +334,10 @@ fn conv2d_checked<M: mac::Mac>(p: &Conv<'_>, inputs: &[&[i8]], out: &mut [i8]) {
         ch.requantizer
             .to_i8(ch.bias.wrapping_add(sum), p.output_zero_point, act_min, 127)
     };
+    // Quads only where the target's multiply-accumulate takes them.
     let mut quad_params = [Quad::default(); MAX_OUT_CHANNELS / 4];
-    for (q, ch) in quad_params.iter_mut().zip(channels.chunks_exact(4)) {
+    let quad_count = if M::QUADS { outs / 4 } else { 0 };
+    for (q, ch) in quad_params.iter_mut().zip(channels.chunks_exact(4)).take(quad_count) {
         *q = Quad::new(
             [ch[0].bias, ch[1].bias, ch[2].bias, ch[3].bias],
             [
@@ -409,7 +369,6 @@ fn conv2d_checked<M: mac::Mac>(p: &Conv<'_>, inputs: &[&[i8]], out: &mut [i8]) {
             // Four output channels at a time, then a pair, then a single one.
             let mut quads = p.weights.chunks_exact((8 * depth).max(1));
             let outputs = px0.chunks_exact_mut(4).zip(px1.chunks_exact_mut(4));
-            let quad_count = if M::QUADS { outs / 4 } else { 0 };
             for (((o0, o1), four), q) in outputs.zip(quads.by_ref()).zip(&quad_params).take(quad_count) {
                 let Some((a, b)) = four.split_at_checked(4 * depth) else {
                     continue;

@@ -56,7 +56,7 @@ const HALVES: usize = 2 * MAX_DEPTH.div_ceil(GROUP) * GROUP;
 
 /// The int16 columns of two output pixels (one value for every tap and
 /// input channel: the convolution writes raw inputs and pads with the zero
-/// point; the writers can also subtract a zero point), in the layout of this target.
+/// point), in the layout of this target.
 #[derive(Clone)]
 #[repr(C, align(8))]
 pub struct Columns {
@@ -123,47 +123,46 @@ impl Columns {
         }
     }
 
-    /// Sets reduction indices `k..k + 4` of `pixel` to `four − zero_point`.
+    /// Sets reduction indices `k..k + 4` of `pixel` to `four`.
     #[inline(always)]
-    pub fn put4(&mut self, pixel: usize, k: usize, four: [i8; 4], zero_point: i16) {
+    pub fn put4(&mut self, pixel: usize, k: usize, four: [i8; 4]) {
         if DSP && k.is_multiple_of(GROUP) {
             // One group: the words (x0, x1), (x2, x3).
             let start = Self::slot(pixel, k);
-            let (low, high) = widen4(u32::from_le_bytes(four.map(|v| v as u8)), zero_point);
+            let (low, high) = widen4(u32::from_le_bytes(four.map(|v| v as u8)));
             if let Some(dst) = self.halves.get_mut(start..start + GROUP) {
                 dst.copy_from_slice(&[low as i16, (low >> 16) as i16, high as i16, (high >> 16) as i16]);
             }
         } else {
             for (i, &v) in four.iter().enumerate() {
-                self.put(pixel, k + i, v as i16 - zero_point);
+                self.put(pixel, k + i, v as i16);
             }
         }
     }
 
-    /// Sets `src.len()` consecutive reduction indices from `k` of `pixel` to
-    /// `src − zero_point`.
+    /// Sets `src.len()` consecutive reduction indices from `k` of `pixel` to `src`.
     #[inline(always)]
-    pub fn put_run(&mut self, pixel: usize, k: usize, src: &[i8], zero_point: i16) {
+    pub fn put_run(&mut self, pixel: usize, k: usize, src: &[i8]) {
         if DSP && k.is_multiple_of(GROUP) {
             let whole = src.len() - src.len() % GROUP;
             let start = Self::slot(pixel, k);
             // Whole groups are 8 halves apart; the last needs only its own 4.
             let end = (start + 2 * whole).saturating_sub(GROUP);
             if let (Some(dst), Some(body)) = (self.halves.get_mut(start..end), src.get(..whole)) {
-                widen_run(dst, body, zero_point);
+                widen_run(dst, body);
             }
             for (i, &v) in src.iter().enumerate().skip(whole) {
-                self.put(pixel, k + i, v as i16 - zero_point);
+                self.put(pixel, k + i, v as i16);
             }
         } else if DSP {
             for (i, &v) in src.iter().enumerate() {
-                self.put(pixel, k + i, v as i16 - zero_point);
+                self.put(pixel, k + i, v as i16);
             }
         } else {
             let start = Self::slot(pixel, k);
             if let Some(dst) = self.halves.get_mut(start..start + src.len()) {
                 for (h, &v) in dst.iter_mut().zip(src) {
-                    *h = v as i16 - zero_point;
+                    *h = v as i16;
                 }
             }
         }
@@ -173,10 +172,10 @@ impl Columns {
     /// inside (no padding): for every row `r < rows` and tap `t < taps`, the
     /// `run` bytes at `src[start + r·row_stride + t·tap_stride..]` (pixel 0)
     /// and `pixel_step` bytes further on (pixel 1) become reduction indices
-    /// `(r·taps + t)·k_stride + k_offset..`, minus `zero_point`. Returns false,
-    /// writing nothing, if any of it is out of bounds.
+    /// `(r·taps + t)·k_stride + k_offset..`. Returns false, writing nothing,
+    /// if any of it is out of bounds.
     #[inline(always)]
-    pub fn put_window(&mut self, src: &[i8], w: &Window, zero_point: i16) -> bool {
+    pub fn put_window(&mut self, src: &[i8], w: &Window) -> bool {
         let last_src =
             w.start + (w.rows.max(1) - 1) * w.row_stride + (w.taps.max(1) - 1) * w.tap_stride + w.pixel_step + w.run;
         let last_k = ((w.rows * w.taps).max(1) - 1) * w.k_stride + w.k_offset + w.run;
@@ -186,7 +185,7 @@ impl Columns {
         #[cfg(eomap_dsp)]
         if w.k_stride.is_multiple_of(GROUP) && w.k_offset.is_multiple_of(GROUP) && w.run.is_multiple_of(GROUP) {
             // Checked above: every read inside `src`, every index below `HALVES / 2`.
-            dsp::widen_window(&mut self.halves, src, w, zero_point);
+            dsp::widen_window(&mut self.halves, src, w);
             return true;
         }
         for r in 0..w.rows {
@@ -199,8 +198,8 @@ impl Columns {
                 ) else {
                     continue;
                 };
-                self.put_run(0, k, a, zero_point);
-                self.put_run(1, k, b, zero_point);
+                self.put_run(0, k, a);
+                self.put_run(1, k, b);
             }
         }
         true
@@ -213,7 +212,7 @@ impl Columns {
     }
 
     /// Sets `len` consecutive reduction indices from `k` of `pixel` to
-    /// `value` (padding: 0 for columns of `x − z`, `z` for raw columns).
+    /// `value` (the padding: the input zero point, as the columns are raw).
     #[inline(always)]
     pub fn put_fill(&mut self, pixel: usize, k: usize, len: usize, value: i16) {
         if DSP && k.is_multiple_of(GROUP) && len.is_multiple_of(GROUP) {
@@ -242,51 +241,50 @@ impl Columns {
     }
 }
 
-/// Four int8 lanes `[x0, x1, x2, x3]` (little-endian in `word`) minus
-/// `zero_point`, as the int16 pairs `(x0, x1)` and `(x2, x3)` (low half first).
+/// Four int8 lanes `[x0, x1, x2, x3]` (little-endian in `word`) as the
+/// int16 pairs `(x0, x1)` and `(x2, x3)` (low half first).
 #[inline(always)]
-pub fn widen4(word: u32, zero_point: i16) -> (u32, u32) {
+pub fn widen4(word: u32) -> (u32, u32) {
     #[cfg(eomap_dsp)]
     {
-        dsp::widen4(word, zero_point)
+        dsp::widen4(word)
     }
     #[cfg(not(eomap_dsp))]
     {
-        widen4_portable(word, zero_point)
+        widen4_portable(word)
     }
 }
 
 /// The safe [`widen4`].
-pub fn widen4_portable(word: u32, zero_point: i16) -> (u32, u32) {
-    let lane = |i: u32| ((word >> (8 * i)) as u8 as i8 as i16).wrapping_sub(zero_point) as u16 as u32;
+pub fn widen4_portable(word: u32) -> (u32, u32) {
+    let lane = |i: u32| (word >> (8 * i)) as u8 as i8 as i16 as u16 as u32;
     (lane(0) | lane(1) << 16, lane(2) | lane(3) << 16)
 }
 
 /// The DSP layout's runs: every four bytes of `src` (whole groups) become
-/// the group `(x0, x1, x2, x3) − z` at the start of each 8 halves of `dst`
+/// the group `(x0, x1, x2, x3)` at the start of each 8 halves of `dst`
 /// (the other 4 belong to the other pixel and are left alone; the last group
 /// needs only its own 4 halves).
 #[cfg_attr(not(eomap_dsp), allow(dead_code))]
 #[inline(always)]
-fn widen_run(dst: &mut [i16], src: &[i8], zero_point: i16) {
+fn widen_run(dst: &mut [i16], src: &[i8]) {
     #[cfg(eomap_dsp)]
     {
-        dsp::widen_run(dst, src, zero_point)
+        dsp::widen_run(dst, src)
     }
     #[cfg(not(eomap_dsp))]
     {
-        widen_run_portable(dst, src, zero_point)
+        widen_run_portable(dst, src)
     }
 }
 
 /// The safe [`widen_run`].
 #[cfg_attr(eomap_dsp, allow(dead_code))]
-fn widen_run_portable(dst: &mut [i16], src: &[i8], zero_point: i16) {
+fn widen_run_portable(dst: &mut [i16], src: &[i8]) {
     for (group, four) in dst.chunks_mut(2 * GROUP).zip(src.chunks_exact(GROUP)) {
-        let (even, odd) = widen4_portable(
-            u32::from_le_bytes([four[0], four[1], four[2], four[3]].map(|v| v as u8)),
-            zero_point,
-        );
+        let (even, odd) = widen4_portable(u32::from_le_bytes(
+            [four[0], four[1], four[2], four[3]].map(|v| v as u8),
+        ));
         for (h, v) in group
             .iter_mut()
             .zip([even as i16, (even >> 16) as i16, odd as i16, (odd >> 16) as i16])
@@ -312,9 +310,9 @@ pub fn check_columns() -> usize {
         run.halves.fill(99);
         single.halves.fill(99);
         let pixel = k % 2;
-        run.put_run(pixel, k, &src[..len], -5);
+        run.put_run(pixel, k, &src[..len]);
         for (i, &v) in src[..len].iter().enumerate() {
-            single.put(pixel, k + i, v as i16 + 5);
+            single.put(pixel, k + i, v as i16);
         }
         let zeros = len.min(13);
         run.put_zeros(1 - pixel, k, zeros);
@@ -343,7 +341,7 @@ pub fn check_columns() -> usize {
             pixel_step: channels,
         };
         let (mut window, mut single) = (Columns::new(), Columns::new());
-        if !window.put_window(&image, &w, 9) {
+        if !window.put_window(&image, &w) {
             return 0;
         }
         for r in 0..w.rows {
@@ -351,7 +349,7 @@ pub fn check_columns() -> usize {
                 let at = w.start + r * w.row_stride + t * w.tap_stride;
                 let k = (r * w.taps + t) * w.k_stride + w.k_offset;
                 for i in 0..w.run {
-                    let value = |at: usize| image.get(at).map_or(0, |&v| v as i16 - 9);
+                    let value = |at: usize| image.get(at).map_or(0, |&v| v as i16);
                     single.put(0, k + i, value(at + i));
                     single.put(1, k + i, value(at + w.pixel_step + i));
                 }
@@ -998,10 +996,9 @@ mod dsp {
         };
     }
 
-    /// [`super::widen4`] with `SXTB16`, `PKHBT`/`PKHTB` and `SSUB16`.
+    /// [`super::widen4`] with `SXTB16` and `PKHBT`/`PKHTB`.
     #[inline(always)]
-    pub fn widen4(word: u32, zero_point: i16) -> (u32, u32) {
-        let zeros = (zero_point as u16 as u32) * 0x0001_0001;
+    pub fn widen4(word: u32) -> (u32, u32) {
         let (low, high): (u32, u32);
         // SAFETY: register-only arithmetic; no memory, no stack, no flags.
         unsafe {
@@ -1010,10 +1007,7 @@ mod dsp {
                 "sxtb16 {o}, {word}, ror #8",
                 "pkhbt {low}, {e}, {o}, lsl #16",
                 "pkhtb {high}, {o}, {e}, asr #16",
-                "ssub16 {low}, {low}, {zeros}",
-                "ssub16 {high}, {high}, {zeros}",
                 word = in(reg) word,
-                zeros = in(reg) zeros,
                 e = out(reg) _,
                 o = out(reg) _,
                 low = out(reg) low,
@@ -1024,38 +1018,13 @@ mod dsp {
         (low, high)
     }
 
-    /// [`super::widen_run`] in assembly: 8 instructions per four inputs (10 with a zero point to subtract).
+    /// [`super::widen_run`] in assembly: 8 instructions per four inputs.
     #[inline(always)]
-    pub fn widen_run(dst: &mut [i16], src: &[i8], zero_point: i16) {
+    pub fn widen_run(dst: &mut [i16], src: &[i8]) {
         let groups = (src.len() / GROUP).min((dst.len() + GROUP) / (2 * GROUP));
         if groups == 0 || !(dst.as_ptr() as usize).is_multiple_of(4) {
-            return super::widen_run_portable(dst, src, zero_point);
+            return super::widen_run_portable(dst, src);
         }
-        if zero_point == 0 {
-            // SAFETY: as below, without the subtraction.
-            unsafe {
-                core::arch::asm!(
-                    "2:",
-                    "ldr {w}, [{s}], #4",
-                    "sxtb16 {e}, {w}",
-                    "sxtb16 {o}, {w}, ror #8",
-                    "pkhbt {w}, {e}, {o}, lsl #16",
-                    "pkhtb {o}, {o}, {e}, asr #16",
-                    "strd {w}, {o}, [{d}], #16",
-                    "subs {n}, {n}, #1",
-                    "bne 2b",
-                    s = inout(reg) src.as_ptr() => _,
-                    d = inout(reg) dst.as_mut_ptr() => _,
-                    n = inout(reg) groups => _,
-                    w = out(reg) _,
-                    e = out(reg) _,
-                    o = out(reg) _,
-                    options(nostack),
-                );
-            }
-            return;
-        }
-        let zeros = (zero_point as u16 as u32) * 0x0001_0001;
         // SAFETY: `groups` iterations; iteration g reads the (possibly
         // unaligned, allowed for LDR) word at `src + 4g`, inside `src` since
         // `4 · groups <= src.len()`, and writes the two words at `dst + 16g`
@@ -1072,15 +1041,12 @@ mod dsp {
                 "sxtb16 {o}, {w}, ror #8",
                 "pkhbt {w}, {e}, {o}, lsl #16",
                 "pkhtb {o}, {o}, {e}, asr #16",
-                "ssub16 {w}, {w}, {z}",
-                "ssub16 {o}, {o}, {z}",
                 "strd {w}, {o}, [{d}], #16",
                 "subs {n}, {n}, #1",
                 "bne 2b",
                 s = inout(reg) src.as_ptr() => _,
                 d = inout(reg) dst.as_mut_ptr() => _,
                 n = inout(reg) groups => _,
-                z = in(reg) zeros,
                 w = out(reg) _,
                 e = out(reg) _,
                 o = out(reg) _,
@@ -1092,11 +1058,9 @@ mod dsp {
     /// [`super::Columns::put_window`] on the DSP layout, for windows whose
     /// runs are whole groups (`k_stride`, `k_offset`, `run` multiples of 4):
     /// per run, an assembly loop of 15 instructions per four inputs of each
-    /// pixel (19 with a zero point to subtract); the caller has checked the
-    /// bounds (see `put_window`).
+    /// pixel; the caller has checked the bounds (see `put_window`).
     #[inline(always)]
-    pub fn widen_window(halves: &mut [i16; super::HALVES], src: &[i8], w: &Window, zero_point: i16) {
-        let zeros = (zero_point as u16 as u32) * 0x0001_0001;
+    pub fn widen_window(halves: &mut [i16; super::HALVES], src: &[i8], w: &Window) {
         let groups = w.run / GROUP;
         if groups == 0 {
             return;
@@ -1117,64 +1081,31 @@ mod dsp {
                 // 4-aligned (`halves` is 8-aligned, 2k is a multiple of 8 halves)
                 // as STRD needs. No stack; the loop clobbers the flags.
                 unsafe {
-                    if zero_point == 0 {
-                        core::arch::asm!(
-                            "2:",
-                            "ldr {w}, [{s}, {step}]",
-                            "sxtb16 {e}, {w}",
-                            "sxtb16 {o}, {w}, ror #8",
-                            "pkhbt {w}, {e}, {o}, lsl #16",
-                            "pkhtb {o}, {o}, {e}, asr #16",
-                            "strd {w}, {o}, [{d}, #8]",
-                            "ldr {w}, [{s}], #4",
-                            "sxtb16 {e}, {w}",
-                            "sxtb16 {o}, {w}, ror #8",
-                            "pkhbt {w}, {e}, {o}, lsl #16",
-                            "pkhtb {o}, {o}, {e}, asr #16",
-                            "strd {w}, {o}, [{d}], #16",
-                            "subs {n}, {n}, #1",
-                            "bne 2b",
-                            s = inout(reg) a => _,
-                            d = inout(reg) d => _,
-                            n = inout(reg) groups => _,
-                            step = in(reg) w.pixel_step,
-                            w = out(reg) _,
-                            e = out(reg) _,
-                            o = out(reg) _,
-                            options(nostack),
-                        );
-                    } else {
-                        core::arch::asm!(
-                            "2:",
-                            "ldr {w}, [{s}, {step}]",
-                            "sxtb16 {e}, {w}",
-                            "sxtb16 {o}, {w}, ror #8",
-                            "pkhbt {w}, {e}, {o}, lsl #16",
-                            "pkhtb {o}, {o}, {e}, asr #16",
-                            "ssub16 {w}, {w}, {z}",
-                            "ssub16 {o}, {o}, {z}",
-                            "strd {w}, {o}, [{d}, #8]",
-                            "ldr {w}, [{s}], #4",
-                            "sxtb16 {e}, {w}",
-                            "sxtb16 {o}, {w}, ror #8",
-                            "pkhbt {w}, {e}, {o}, lsl #16",
-                            "pkhtb {o}, {o}, {e}, asr #16",
-                            "ssub16 {w}, {w}, {z}",
-                            "ssub16 {o}, {o}, {z}",
-                            "strd {w}, {o}, [{d}], #16",
-                            "subs {n}, {n}, #1",
-                            "bne 2b",
-                            s = inout(reg) a => _,
-                            d = inout(reg) d => _,
-                            n = inout(reg) groups => _,
-                            step = in(reg) w.pixel_step,
-                            z = in(reg) zeros,
-                            w = out(reg) _,
-                            e = out(reg) _,
-                            o = out(reg) _,
-                            options(nostack),
-                        );
-                    }
+                    core::arch::asm!(
+                        "2:",
+                        "ldr {w}, [{s}, {step}]",
+                        "sxtb16 {e}, {w}",
+                        "sxtb16 {o}, {w}, ror #8",
+                        "pkhbt {w}, {e}, {o}, lsl #16",
+                        "pkhtb {o}, {o}, {e}, asr #16",
+                        "strd {w}, {o}, [{d}, #8]",
+                        "ldr {w}, [{s}], #4",
+                        "sxtb16 {e}, {w}",
+                        "sxtb16 {o}, {w}, ror #8",
+                        "pkhbt {w}, {e}, {o}, lsl #16",
+                        "pkhtb {o}, {o}, {e}, asr #16",
+                        "strd {w}, {o}, [{d}], #16",
+                        "subs {n}, {n}, #1",
+                        "bne 2b",
+                        s = inout(reg) a => _,
+                        d = inout(reg) d => _,
+                        n = inout(reg) groups => _,
+                        step = in(reg) w.pixel_step,
+                        w = out(reg) _,
+                        e = out(reg) _,
+                        o = out(reg) _,
+                        options(nostack),
+                    );
                 }
             }
         }
@@ -1351,28 +1282,24 @@ mod tests {
     #[test]
     fn widen_equals_the_portable_path() {
         for word in [0u32, 0x8000_7f01, 0xffff_ffff, 0x7f80_017f, 0x1234_5678] {
-            for zp in [-128i16, -1, 0, 1, 127, 128] {
-                assert_eq!(widen4(word, zp), widen4_portable(word, zp));
-                let (low, high) = widen4_portable(word, zp);
-                let lane = |i: u32| (word >> (8 * i)) as u8 as i8 as i16 - zp;
-                assert_eq!([low as i16, (low >> 16) as i16], [lane(0), lane(1)]);
-                assert_eq!([high as i16, (high >> 16) as i16], [lane(2), lane(3)]);
-            }
+            assert_eq!(widen4(word), widen4_portable(word));
+            let (low, high) = widen4_portable(word);
+            let lane = |i: u32| (word >> (8 * i)) as u8 as i8 as i16;
+            assert_eq!([low as i16, (low >> 16) as i16], [lane(0), lane(1)]);
+            assert_eq!([high as i16, (high >> 16) as i16], [lane(2), lane(3)]);
         }
     }
 
     #[test]
     fn widened_runs_equal_the_portable_path() {
         let src: [i8; 16] = [-128, -1, 0, 1, 127, 5, -7, 9, 33, -90, 64, -64, 2, 3, 4, 5];
-        for zp in [-128i16, 0, 77, 128] {
-            // 28 halves: the last group has only its own 4.
-            let (mut fast, mut slow) = ([7i16; 28], [7i16; 28]);
-            widen_run(&mut fast, &src, zp);
-            widen_run_portable(&mut slow, &src, zp);
-            assert_eq!(fast, slow);
-            assert_eq!(&slow[..8], &[-128 - zp, -1 - zp, -zp, 1 - zp, 7, 7, 7, 7]);
-            assert_eq!(slow[24..], [2 - zp, 3 - zp, 4 - zp, 5 - zp]);
-        }
+        // 28 halves: the last group has only its own 4.
+        let (mut fast, mut slow) = ([7i16; 28], [7i16; 28]);
+        widen_run(&mut fast, &src);
+        widen_run_portable(&mut slow, &src);
+        assert_eq!(fast, slow);
+        assert_eq!(&slow[..8], &[-128, -1, 0, 1, 7, 7, 7, 7]);
+        assert_eq!(slow[24..], [2, 3, 4, 5]);
     }
 
     #[test]
@@ -1386,16 +1313,16 @@ mod tests {
         for k in [0, 3, 4, 8] {
             let (mut run, mut one) = (Columns::new(), Columns::new());
             for p in 0..2 {
-                run.put_run(p, k, &src, -3);
+                run.put_run(p, k, &src);
                 for (i, &v) in src.iter().enumerate() {
-                    one.put(p, k + i, v as i16 + 3);
+                    one.put(p, k + i, v as i16);
                 }
             }
             assert_eq!(run.halves, one.halves, "k {k}");
             run.put_zeros(1, k, src.len());
             for (i, &v) in src.iter().enumerate() {
                 assert_eq!(run.get(1, k + i), 0);
-                assert_eq!(run.get(0, k + i), v as i32 + 3);
+                assert_eq!(run.get(0, k + i), v as i32);
             }
         }
     }
