@@ -134,35 +134,8 @@ pub struct Weights<'a> {
 impl<'a> Weights<'a> {
     /// Checks a blob (framing, checksum, architecture, every record) and borrows it.
     pub fn parse(bytes: &'a [u8]) -> Result<Self, Error> {
-        if bytes.len() < HEADER_BYTES {
-            return Err(Error::Truncated);
-        }
-        if bytes.get(0..4) != Some(&MAGIC[..]) {
-            return Err(Error::BadMagic);
-        }
-        let version = u16_at(bytes, 4).ok_or(Error::Truncated)?;
-        if version != VERSION {
-            return Err(Error::UnsupportedVersion(version));
-        }
-        let total = u32_at(bytes, 8).ok_or(Error::Truncated)? as usize;
-        if bytes.len() < total || total < HEADER_BYTES + 4 {
-            return Err(Error::Truncated);
-        }
-        if bytes.len() > total {
-            return Err(Error::TrailingBytes);
-        }
-        let body_end = total - 4;
-        let stored_crc = u32_at(bytes, body_end).ok_or(Error::Truncated)?;
-        let body = bytes.get(..body_end).ok_or(Error::Truncated)?;
-        if crc32(body.iter().copied()) != stored_crc {
-            return Err(Error::Checksum);
-        }
-        let layer_count = u16_at(bytes, 6).unwrap_or(0) as usize;
-        let hash = u32_at(bytes, 12).unwrap_or(0);
-        let input_channels = u16_at(bytes, 16).unwrap_or(0) as usize;
-        if hash != ARCH_HASH || layer_count != LAYER_COUNT || input_channels != ARCH.input_channels {
-            return Err(Error::ArchitectureMismatch);
-        }
+        let body = frame(bytes, VERSION)?;
+        let body_end = body.len();
         let data_start = HEADER_BYTES + RECORD_BYTES * LAYER_COUNT;
         if data_start > body_end {
             return Err(Error::BadLayer { layer: 0 });
@@ -195,6 +168,42 @@ impl<'a> Weights<'a> {
     pub fn layers(&self) -> &[LayerRecord<'a>; LAYER_COUNT] {
         &self.records
     }
+}
+
+/// The framing of a blob of format `version`, checked in the order a reader
+/// meets it (magic, version, length, CRC, architecture): the bytes before
+/// the CRC.
+fn frame(bytes: &[u8], version: u16) -> Result<&[u8], Error> {
+    if bytes.len() < HEADER_BYTES {
+        return Err(Error::Truncated);
+    }
+    if bytes.get(0..4) != Some(&MAGIC[..]) {
+        return Err(Error::BadMagic);
+    }
+    let found = u16_at(bytes, 4).ok_or(Error::Truncated)?;
+    if found != version {
+        return Err(Error::UnsupportedVersion(found));
+    }
+    let total = u32_at(bytes, 8).ok_or(Error::Truncated)? as usize;
+    if bytes.len() < total || total < HEADER_BYTES + 4 {
+        return Err(Error::Truncated);
+    }
+    if bytes.len() > total {
+        return Err(Error::TrailingBytes);
+    }
+    let body_end = total - 4;
+    let stored_crc = u32_at(bytes, body_end).ok_or(Error::Truncated)?;
+    let body = bytes.get(..body_end).ok_or(Error::Truncated)?;
+    if crc32(body.iter().copied()) != stored_crc {
+        return Err(Error::Checksum);
+    }
+    let layer_count = u16_at(bytes, 6).unwrap_or(0) as usize;
+    let hash = u32_at(bytes, 12).unwrap_or(0);
+    let input_channels = u16_at(bytes, 16).unwrap_or(0) as usize;
+    if hash != ARCH_HASH || layer_count != LAYER_COUNT || input_channels != ARCH.input_channels {
+        return Err(Error::ArchitectureMismatch);
+    }
+    Ok(body)
 }
 
 fn read_record<'a>(raw: &[u8], body: &'a [u8], data_start: usize) -> Option<LayerRecord<'a>> {
@@ -364,32 +373,7 @@ mod writer {
     /// current version: the same numbers, the weights in the current order.
     /// Checks the old blob's framing and checksum first.
     pub fn upgrade_v1(bytes: &[u8]) -> Result<Vec<u8>, Error> {
-        if bytes.len() < HEADER_BYTES + 4 {
-            return Err(Error::Truncated);
-        }
-        if bytes.get(0..4) != Some(&MAGIC[..]) {
-            return Err(Error::BadMagic);
-        }
-        match u16_at(bytes, 4) {
-            Some(1) => {}
-            Some(v) => return Err(Error::UnsupportedVersion(v)),
-            None => return Err(Error::Truncated),
-        }
-        let total = u32_at(bytes, 8).ok_or(Error::Truncated)? as usize;
-        if bytes.len() != total {
-            return Err(if bytes.len() < total {
-                Error::Truncated
-            } else {
-                Error::TrailingBytes
-            });
-        }
-        let body = &bytes[..total - 4];
-        if crc32(body.iter().copied()) != u32_at(bytes, total - 4).ok_or(Error::Truncated)? {
-            return Err(Error::Checksum);
-        }
-        if u32_at(bytes, 12) != Some(ARCH_HASH) {
-            return Err(Error::ArchitectureMismatch);
-        }
+        let body = frame(bytes, 1)?;
         // Re-encode: the records as they are, the conv weights rearranged and widened.
         let data_start = HEADER_BYTES + RECORD_BYTES * LAYER_COUNT;
         let mut layers = Vec::with_capacity(LAYER_COUNT);
