@@ -40,7 +40,6 @@
 
 use crate::arch::{LayerKind, ARCH, ARCH_HASH, INPUT, LAYERS, LAYER_COUNT, NONE};
 use crate::ops::{attention, head::MAX_BITS};
-use crate::quant::{MAX_SHIFT, MIN_SHIFT};
 use crate::Error;
 
 /// The first four bytes of every blob.
@@ -152,9 +151,7 @@ impl<'a> Weights<'a> {
             *slot = read_record(raw, body, data_start).ok_or(bad)?;
         }
         for (index, record) in records.iter().enumerate() {
-            if !consistent(index, record, &records) {
-                return Err(Error::BadLayer { layer: index as u8 });
-            }
+            check_record(index, record, &records)?;
         }
         Ok(Self { records })
     }
@@ -232,7 +229,7 @@ fn read_record<'a>(raw: &[u8], body: &'a [u8], data_start: usize) -> Option<Laye
 }
 
 fn valid_requant((multiplier, shift): (i32, i32)) -> bool {
-    multiplier >= 0 && (MIN_SHIFT..=MAX_SHIFT).contains(&shift)
+    crate::quant::valid_multiplier(multiplier, shift)
 }
 
 fn valid_zero_point(zp: i32) -> bool {
@@ -254,62 +251,148 @@ fn source_zero_point(input: u8, records: &[LayerRecord<'_>]) -> Option<i32> {
     }
 }
 
-/// Record `index` agrees with the spec and with the records that feed it.
-fn consistent(index: usize, r: &LayerRecord<'_>, records: &[LayerRecord<'_>]) -> bool {
-    let Some(layer) = LAYERS.get(index) else {
-        return false;
-    };
+/// The first output channel whose worst-case accumulation does not fit an
+/// `i32` ([`crate::quant::accumulation_fits`]): `weights` holds one row of
+/// `row_len` values per channel, each `value_bytes` wide (2: the conv's
+/// `i16`, 1: the head's `i8`), `bias` one `i32` per channel.
+fn first_overflowing_channel(
+    weights: &[u8],
+    value_bytes: usize,
+    row_len: usize,
+    bias: &[u8],
+    zero_point: i32,
+) -> Option<usize> {
+    let row_bytes = (row_len * value_bytes).max(1);
+    weights
+        .chunks(row_bytes)
+        .zip(bias.chunks_exact(4))
+        .position(|(row, b)| {
+            let abs_sum: u64 = row
+                .chunks_exact(value_bytes)
+                .map(|v| match v {
+                    &[a, b] => i16::from_le_bytes([a, b]).unsigned_abs() as u64,
+                    &[a] => (a as i8).unsigned_abs() as u64,
+                    _ => 0,
+                })
+                .sum();
+            !crate::quant::accumulation_fits(i32_at(b, 0).unwrap_or(i32::MAX), abs_sum, zero_point)
+        })
+}
+
+/// Record `index` agrees with the spec and with the records that feed it,
+/// and every value in it computes exactly: each kind of violation its own
+/// [`Error`], naming the layer.
+fn check_record(index: usize, r: &LayerRecord<'_>, records: &[LayerRecord<'_>]) -> Result<(), Error> {
+    let layer = LAYERS.get(index).ok_or(Error::BadLayer { layer: index as u8 })?;
+    let at = index as u8;
+    let bad = Error::BadLayer { layer: at };
+    let require = |ok: bool, error: Error| if ok { Ok(()) } else { Err(error) };
+
+    // Zero points: int8, and equal to the output zero point of what feeds them.
+    let first = source_zero_point(layer.inputs[0], records);
+    let second = source_zero_point(layer.inputs[1], records);
     let zps_ok = [r.input_zero_point, r.second_zero_point, r.output_zero_point]
         .iter()
         .all(|&zp| valid_zero_point(zp))
-        && r.requant.iter().all(|&q| valid_requant(q));
-    let first = source_zero_point(layer.inputs[0], records);
-    let second = source_zero_point(layer.inputs[1], records);
-    let feeds_ok = first == Some(r.input_zero_point) && second.is_none_or(|zp| zp == r.second_zero_point);
+        && first == Some(r.input_zero_point)
+        && second.is_none_or(|zp| zp == r.second_zero_point);
+    require(zps_ok, Error::BadZeroPoint { layer: at })?;
+    require(
+        r.requant.iter().all(|&q| valid_requant(q)),
+        Error::BadRequantization { layer: at },
+    )?;
+    require(
+        r.input_scale.is_finite() && r.output_scale.is_finite() && r.input_scale >= 0.0 && r.output_scale >= 0.0,
+        bad,
+    )?;
+
     let [s0, s1, s2, s3] = r.sections;
     let (out, inp, k) = (layer.out_channels, layer.in_channels, layer.kernel);
-    let kind_ok = match layer.kind {
+    match layer.kind {
         LayerKind::Conv => {
-            // Concatenated inputs share one zero point (and scale); weights
-            // are int8 values (TFLite's symmetric [-127, 127]) stored as i16.
-            second.is_none_or(|zp| zp == r.input_zero_point)
-                && s0.len() == 2 * out * inp * k * k
-                && s0.chunks_exact(2).all(|w| match w {
-                    &[a, b] => (-127..=127).contains(&i16::from_le_bytes([a, b])),
-                    _ => false,
-                })
-                && s1.len() == 4 * out
-                && s2.len() == 8 * out
-                && s3.is_empty()
-                && per_channel_requant_ok(s2)
+            require(
+                s0.len() == 2 * out * inp * k * k && s1.len() == 4 * out && s2.len() == 8 * out && s3.is_empty(),
+                bad,
+            )?;
+            // Concatenated inputs share one zero point (and scale).
+            require(
+                second.is_none_or(|zp| zp == r.input_zero_point),
+                Error::BadZeroPoint { layer: at },
+            )?;
+            // Weights are int8 values (TFLite's symmetric [-127, 127]) stored as i16.
+            let weights_ok = s0.chunks_exact(2).all(|w| match w {
+                &[a, b] => (-127..=127).contains(&i16::from_le_bytes([a, b])),
+                _ => false,
+            });
+            require(weights_ok, Error::BadWeight { layer: at })?;
+            require(per_channel_requant_ok(s2), Error::BadRequantization { layer: at })?;
+            if let Some(channel) = first_overflowing_channel(s0, 2, inp * k * k, s1, r.input_zero_point) {
+                return Err(Error::AccumulatorRange {
+                    layer: at,
+                    channel: channel as u16,
+                });
+            }
         }
         LayerKind::MaxPool | LayerKind::Upsample => {
-            r.output_zero_point == r.input_zero_point && r.sections.iter().all(|s| s.is_empty())
+            require(r.sections.iter().all(|s| s.is_empty()), bad)?;
+            require(
+                r.output_zero_point == r.input_zero_point,
+                Error::BadZeroPoint { layer: at },
+            )?;
         }
-        LayerKind::Add | LayerKind::Gate => r.sections.iter().all(|s| s.is_empty()),
+        LayerKind::Gate => require(r.sections.iter().all(|s| s.is_empty()), bad)?,
+        LayerKind::Add => {
+            require(r.sections.iter().all(|s| s.is_empty()), bad)?;
+            // Both rescaled inputs together must fit the i32 sum.
+            let add = crate::ops::add::Add {
+                a_zero_point: r.input_zero_point,
+                b_zero_point: r.second_zero_point,
+                out_zero_point: r.output_zero_point,
+                a_requant: r.requant[0],
+                b_requant: r.requant[1],
+                out_requant: r.requant[2],
+            };
+            require(add.fits(), Error::BadRequantization { layer: at })?;
+        }
         LayerKind::Softmax => {
             let entries = s0.len() / 4;
-            s0.len() % 4 == 0
-                && (1..=attention::MAX_TABLE_LEN).contains(&entries)
-                && u32_at(s0, 0) == Some(attention::TABLE_ONE)
+            require(
+                s0.len() % 4 == 0
+                    && (1..=attention::MAX_TABLE_LEN).contains(&entries)
+                    && s1.is_empty()
+                    && s2.is_empty()
+                    && s3.is_empty(),
+                bad,
+            )?;
+            let table_ok = u32_at(s0, 0) == Some(attention::TABLE_ONE)
                 && s0
                     .chunks_exact(4)
-                    .all(|e| u32_at(e, 0).is_some_and(|v| v <= attention::TABLE_ONE))
-                && s1.is_empty()
-                && s2.is_empty()
-                && s3.is_empty()
+                    .all(|e| u32_at(e, 0).is_some_and(|v| v <= attention::TABLE_ONE));
+            require(table_ok, Error::BadTable { layer: at })?;
         }
         LayerKind::Head => {
-            s0.len() == inp
-                && s1.len() == 4
-                && s2.len() == 8
-                && per_channel_requant_ok(s2)
-                && s3.len() == 256
-                && s3.iter().all(|&b| b <= MAX_BITS)
+            require(
+                s0.len() == inp && s1.len() == 4 && s2.len() == 8 && s3.len() == 256,
+                bad,
+            )?;
+            require(s0.iter().all(|&w| w as i8 != i8::MIN), Error::BadWeight { layer: at })?;
+            require(per_channel_requant_ok(s2), Error::BadRequantization { layer: at })?;
+            require(s3.iter().all(|&b| b <= MAX_BITS), Error::BadTable { layer: at })?;
+            if let Some(channel) = first_overflowing_channel(s0, 1, inp, s1, r.input_zero_point) {
+                return Err(Error::AccumulatorRange {
+                    layer: at,
+                    channel: channel as u16,
+                });
+            }
         }
-    };
-    zps_ok && feeds_ok && kind_ok
+    }
+    Ok(())
 }
+
+// The attention's logits and the softmax sum fit their integers for the
+// spec's shapes (the ops check the same bounds for any caller).
+const _: () = assert!(LAYERS[crate::arch::SOFTMAX_LAYER].in_channels <= attention::MAX_CHANNELS);
+const _: () = assert!(crate::arch::ATTENTION_POSITIONS <= 1 << 15);
 
 /// The record header bytes the spec dictates for layer `index`.
 fn spec_header(index: usize) -> [u8; 12] {

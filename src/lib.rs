@@ -116,11 +116,49 @@ pub enum Error {
     Checksum,
     /// The blob was made for another network architecture.
     ArchitectureMismatch,
-    /// A layer record disagrees with the architecture spec or with itself.
+    /// A layer record disagrees with the architecture spec or with itself
+    /// (a section of the wrong length, a shape byte off the spec).
     BadLayer {
         /// Index of the layer in [`arch::LAYERS`].
         layer: u8,
     },
+    /// A zero point is outside int8, or differs from the output zero point
+    /// of the layer that feeds it.
+    BadZeroPoint {
+        /// Index of the layer in [`arch::LAYERS`].
+        layer: u8,
+    },
+    /// A requantization is outside TFLite's range: the multiplier neither 0
+    /// nor in `[2^30, 2^31)`, or the shift outside `quant::MIN_SHIFT..=quant::MAX_SHIFT`
+    /// (or, for an addition's inputs, a rescaling that could overflow the sum).
+    BadRequantization {
+        /// Index of the layer in [`arch::LAYERS`].
+        layer: u8,
+    },
+    /// A weight is outside the symmetric int8 range `[-127, 127]`.
+    BadWeight {
+        /// Index of the layer in [`arch::LAYERS`].
+        layer: u8,
+    },
+    /// A look-up table (the head's `U5F3` codes, the softmax's exponentials)
+    /// holds a value outside its range.
+    BadTable {
+        /// Index of the layer in [`arch::LAYERS`].
+        layer: u8,
+    },
+    /// The worst-case accumulation of an output channel,
+    /// `|bias| + Σ|w| · (128 + |z|)`, does not fit an `i32`: some input would
+    /// wrap the accumulator, so the blob cannot be computed exactly.
+    AccumulatorRange {
+        /// Index of the layer in [`arch::LAYERS`].
+        layer: u8,
+        /// The output channel.
+        channel: u16,
+    },
+    /// An op's parameters could overflow its `i32` arithmetic on some input
+    /// (the op-level twin of [`Error::AccumulatorRange`], for callers that
+    /// build op parameters themselves).
+    Overflow,
 }
 
 impl core::fmt::Display for Error {
@@ -138,6 +176,17 @@ impl core::fmt::Display for Error {
             Error::Checksum => f.write_str("the blob's checksum does not match (corrupted)"),
             Error::ArchitectureMismatch => f.write_str("the blob is for another architecture"),
             Error::BadLayer { layer } => write!(f, "layer {layer} of the blob is invalid"),
+            Error::BadZeroPoint { layer } => write!(f, "layer {layer} of the blob has a zero point out of range"),
+            Error::BadRequantization { layer } => {
+                write!(f, "layer {layer} of the blob has a multiplier or shift out of range")
+            }
+            Error::BadWeight { layer } => write!(f, "layer {layer} of the blob has a weight outside [-127, 127]"),
+            Error::BadTable { layer } => write!(f, "layer {layer} of the blob has a table entry out of range"),
+            Error::AccumulatorRange { layer, channel } => write!(
+                f,
+                "layer {layer}, output channel {channel}: the worst-case accumulation does not fit 32 bits"
+            ),
+            Error::Overflow => f.write_str("the op's parameters could overflow its 32-bit arithmetic"),
         }
     }
 }

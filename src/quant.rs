@@ -56,6 +56,29 @@ pub fn requantize_to_i8(acc: i32, multiplier: i32, shift: i32, zero_point: i32, 
     scaled.saturating_add(zero_point).clamp(min, max) as i8
 }
 
+/// Whether a multiplier and shift are in TFLite's range: the multiplier 0
+/// or in `[2^30, 2^31)` (a normalized Q31 mantissa), the shift in
+/// `MIN_SHIFT..=MAX_SHIFT`. [`Requantizer`] computes any `i32` exactly; the
+/// range is what every writer of a correct blob produces, so anything else
+/// is damage.
+pub const fn valid_multiplier(multiplier: i32, shift: i32) -> bool {
+    (multiplier == 0 || multiplier >= 1 << 30) && shift >= MIN_SHIFT && shift <= MAX_SHIFT
+}
+
+/// Whether an `i32` accumulation `bias + Σ w·(x − z)` over int8 inputs `x`
+/// can never leave `i32`, whatever the inputs and whatever order the fast
+/// kernels sum in: `|bias| + Σ|w| · (128 + |z|) <= i32::MAX`.
+///
+/// The bound covers the exact sum (`|x − z| <= 128 + |z|`) and the partial
+/// sums of the zero-point-folded form the kernels use, `(bias − z·Σw) + Σ w·x`
+/// (`|z·Σw| <= |z|·Σ|w|`, `|Σ w·x| <= 128·Σ|w|`), so every add the kernels
+/// make (all `wrapping_*`, to link without a panic path) never wraps.
+pub const fn accumulation_fits(bias: i32, abs_weight_sum: u64, zero_point: i32) -> bool {
+    let per_weight = 128 + (zero_point as i64).unsigned_abs();
+    let worst = (bias as i64).unsigned_abs() as u128 + abs_weight_sum as u128 * per_weight as u128;
+    worst <= i32::MAX as u128
+}
+
 /// [`multiply_by_quantized_multiplier`] with its shift decoded once, for
 /// kernels that apply one multiplier to many accumulators (a convolution's
 /// output channel): the same results, without re-deriving the shifts and

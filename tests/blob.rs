@@ -63,31 +63,80 @@ fn wrong_version_and_architecture_have_their_own_errors() {
         Error::ArchitectureMismatch
     );
 
-    // A record that breaks a rule of the format, with a valid checksum, names its layer.
-    let mut bad = layers.clone();
-    bad[3].sections[0].pop();
+    // A record that breaks a rule of the format, with a valid checksum, names
+    // its layer and the kind of damage.
+    let refused = |edit: &dyn Fn(&mut Vec<blob::LayerParams>)| {
+        let mut bad = layers.clone();
+        edit(&mut bad);
+        Weights::parse(&blob::encode(&bad)).unwrap_err()
+    };
+    assert_eq!(refused(&|b| drop(b[3].sections[0].pop())), Error::BadLayer { layer: 3 });
+    // A max-pool must keep its input's zero point.
+    assert_eq!(refused(&|b| b[2].output_zero_point += 1), Error::BadZeroPoint { layer: 2 });
+    assert_eq!(refused(&|b| b[5].output_zero_point = 128), Error::BadZeroPoint { layer: 5 });
+    // Shifts and multipliers in TFLite's range only.
+    assert_eq!(refused(&|b| b[0].sections[2][4] = 99), Error::BadRequantization { layer: 0 });
     assert_eq!(
-        Weights::parse(&blob::encode(&bad)).unwrap_err(),
-        Error::BadLayer { layer: 3 }
+        refused(&|b| b[1].sections[2][..4].copy_from_slice(&5i32.to_le_bytes())),
+        Error::BadRequantization { layer: 1 }
     );
-    let mut bad = layers.clone();
-    bad[2].output_zero_point += 1; // a max-pool must keep its input's zero point
-    assert!(matches!(
-        Weights::parse(&blob::encode(&bad)).unwrap_err(),
-        Error::BadLayer { layer: 2 | 3 }
-    ));
-    let mut bad = layers.clone();
-    bad[0].requant[0].1 = 99;
-    bad[0].sections[2][4] = 99; // shift of channel 0 out of range
+    assert_eq!(refused(&|b| b[24].requant[2].1 = -32), Error::BadRequantization { layer: 24 });
+    // An addition whose rescaled inputs could overflow their i32 sum.
+    let add = arch::LAYERS.iter().position(|l| l.kind == arch::LayerKind::Add).unwrap();
     assert_eq!(
-        Weights::parse(&blob::encode(&bad)).unwrap_err(),
-        Error::BadLayer { layer: 0 }
+        refused(&|b| b[add].requant[0] = (i32::MAX, 12)),
+        Error::BadRequantization { layer: add as u8 }
     );
-    let mut bad = layers;
-    bad[24].sections[3][0] = 250; // past T in U5F3
+    // Weights outside the symmetric int8 range.
     assert_eq!(
-        Weights::parse(&blob::encode(&bad)).unwrap_err(),
-        Error::BadLayer { layer: 24 }
+        refused(&|b| b[4].sections[0][..2].copy_from_slice(&128i16.to_le_bytes())),
+        Error::BadWeight { layer: 4 }
+    );
+    assert_eq!(refused(&|b| b[24].sections[0][0] = 0x80), Error::BadWeight { layer: 24 });
+    // Tables: U5F3 past T, an exponential table not starting at one.
+    assert_eq!(refused(&|b| b[24].sections[3][0] = 250), Error::BadTable { layer: 24 });
+    let softmax = arch::SOFTMAX_LAYER;
+    assert_eq!(
+        refused(&|b| b[softmax].sections[0][0] ^= 1),
+        Error::BadTable { layer: softmax as u8 }
+    );
+    // A bias that leaves no headroom: some input would wrap the accumulator.
+    assert_eq!(
+        refused(&|b| b[6].sections[1][12..16].copy_from_slice(&(i32::MAX - 1000).to_le_bytes())),
+        Error::AccumulatorRange { layer: 6, channel: 3 }
+    );
+    assert_eq!(
+        refused(&|b| b[24].sections[1].copy_from_slice(&i32::MIN.to_le_bytes())),
+        Error::AccumulatorRange { layer: 24, channel: 0 }
+    );
+}
+
+/// The accumulation bound is exact at its edge: a bias that leaves exactly
+/// the headroom the weights need parses, one more does not.
+#[test]
+fn the_accumulation_bound_is_tight() {
+    let bytes = random_blob(11);
+    let weights = Weights::parse(&bytes).unwrap();
+    let mut layers: Vec<blob::LayerParams> = weights.layers().iter().map(blob::LayerParams::from_record).collect();
+    let (index, layer) = (7, arch::LAYERS[7]);
+    assert_eq!(layer.kind, arch::LayerKind::Conv);
+    let depth = layer.in_channels * layer.kernel * layer.kernel;
+    let row = &layers[index].sections[0][..2 * depth];
+    let abs_sum: i64 = row
+        .chunks_exact(2)
+        .map(|w| (i16::from_le_bytes([w[0], w[1]]) as i64).abs())
+        .sum();
+    let headroom = abs_sum * (128 + (layers[index].input_zero_point as i64).abs());
+    let edge = (i32::MAX as i64 - headroom) as i32;
+    layers[index].sections[1][..4].copy_from_slice(&edge.to_le_bytes());
+    assert!(Weights::parse(&blob::encode(&layers)).is_ok());
+    layers[index].sections[1][..4].copy_from_slice(&(edge + 1).to_le_bytes());
+    assert_eq!(
+        Weights::parse(&blob::encode(&layers)).unwrap_err(),
+        Error::AccumulatorRange {
+            layer: index as u8,
+            channel: 0
+        }
     );
 }
 

@@ -305,13 +305,28 @@ pub fn layer_params(
                     codes.iter().map(|&c| c as u8).collect()
                 };
                 let (mut bias, mut requant) = (Vec::new(), Vec::new());
+                let depth = codes.len() / l.out_channels.max(1);
                 for (c, &ws) in scales.iter().enumerate() {
                     let corrected = b[c] as f64 - shift.and_then(|v| v.get(c)).copied().unwrap_or(0.0);
-                    bias.push(
-                        (corrected / (qin.scale * ws))
-                            .round()
-                            .clamp(i32::MIN as f64, i32::MAX as f64) as i32,
-                    );
+                    let code = (corrected / (qin.scale * ws))
+                        .round()
+                        .clamp(i32::MIN as f64, i32::MAX as f64) as i32;
+                    // The kernel accepts only what it computes exactly: the bias must leave
+                    // the worst-case input headroom in the i32 accumulator.
+                    let abs_sum: u64 = codes[c * depth..(c + 1) * depth]
+                        .iter()
+                        .map(|&w| w.unsigned_abs() as u64)
+                        .sum();
+                    if !eomap::quant::accumulation_fits(code, abs_sum, qin.zero_point) {
+                        bail!(
+                            "tensor {}.bias, channel {c}: the bias {} at scale {:e} leaves the int8 \
+                             accumulator no headroom (the weights' scales are too small for it)",
+                            l.name,
+                            b[c],
+                            qin.scale * ws
+                        );
+                    }
+                    bias.push(code);
                     let (m, s) = quantize_multiplier(qin.scale * ws / out_q.scale);
                     requant.push(m);
                     requant.push(s);
@@ -628,6 +643,8 @@ pub fn quantize(model: &FloatModel, data: &Shard, limit: usize, max_later_percen
     }
     let head_offset = hi;
     let blob = encode(&layer_params(model, &act, head_offset, &correction)?);
+    // Never hand out a blob the kernel would refuse.
+    Weights::parse(&blob).map_err(|e| anyhow::anyhow!("the quantized blob does not pass the kernel's checks: {e}"))?;
     let lowered = int8_predictions(&blob, data, n)?;
     let offset_cost = OffsetCost {
         later: (agreement(&plain, &float).0, agreement(&lowered, &float).0),

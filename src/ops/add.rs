@@ -35,12 +35,36 @@ fn check(a: &[i8], b: &[i8], out: &[i8]) -> Result<(), Error> {
     }
 }
 
+/// Largest `|M · ((x − z) · 2^20)|` over int8 inputs `x`: one input's
+/// rescaled term. The requantization is monotone in `x`, so the extremes
+/// `x = -128` and `x = 127` bound it.
+pub fn rescaled_bound(zero_point: i32, (multiplier, shift): (i32, i32)) -> u32 {
+    let r = Requantizer::new(multiplier, shift);
+    let at =
+        |x: i32| r.apply(((x as i64 - zero_point as i64) << LEFT_SHIFT).clamp(i32::MIN as i64, i32::MAX as i64) as i32);
+    at(-128).unsigned_abs().max(at(127).unsigned_abs())
+}
+
+impl Add {
+    /// Whether the sum of the two rescaled inputs fits an `i32` for every
+    /// pair of int8 inputs (TFLite keeps the input multipliers below 1/2 so
+    /// that it does; a parsed blob always does, `Weights::parse` checks it).
+    pub fn fits(&self) -> bool {
+        let worst = rescaled_bound(self.a_zero_point, self.a_requant) as u64
+            + rescaled_bound(self.b_zero_point, self.b_requant) as u64;
+        worst <= i32::MAX as u64 && self.a_zero_point.unsigned_abs() <= 128 && self.b_zero_point.unsigned_abs() <= 128
+    }
+}
+
 /// Fast path: an int8 input has only 256 values, so each input's rescaling
 /// is tabulated once (256 `i32`s per input, on the stack), leaving one table
 /// look-up per input and one requantization per element (eight at a time
 /// with AVX2 on the host, [`mac::with_vector_extensions`]).
 pub fn add(p: &Add, a: &[i8], b: &[i8], out: &mut [i8]) -> Result<(), Error> {
     check(a, b, out)?;
+    if !p.fits() {
+        return Err(Error::Overflow);
+    }
     let table = |zero_point: i32, (multiplier, shift): (i32, i32)| -> [i32; 256] {
         let r = Requantizer::new(multiplier, shift);
         core::array::from_fn(|i| r.apply(((i as i32 - 128) - zero_point) << LEFT_SHIFT))

@@ -36,6 +36,10 @@ pub const WEIGHT_BITS: u32 = 15;
 pub const TABLE_ONE: u32 = 1 << 16;
 /// Most entries an exponential table may hold.
 pub const MAX_TABLE_LEN: usize = 4096;
+/// Most channels K and Q may have: each logit term is at most `256²` in
+/// magnitude, and the gap `max(l) − l_p` twice a logit, so
+/// `2 · channels · 256² <= i32::MAX` keeps both in `i32`.
+pub const MAX_CHANNELS: usize = (i32::MAX as usize) / (2 * 256 * 256);
 
 /// Parameters of the attention softmax.
 #[derive(Clone, Copy, Debug)]
@@ -64,6 +68,9 @@ impl Softmax<'_> {
             && weights.len() == self.positions
             && self.positions > 0
             && self.positions <= 1 << 15
+            && self.channels <= MAX_CHANNELS
+            && self.key_zero_point.unsigned_abs() <= 128
+            && self.query_zero_point.unsigned_abs() <= 128
             && self.table.len().is_multiple_of(4)
             && (1..=MAX_TABLE_LEN).contains(&entries)
             && le_u32(self.table, 0) == TABLE_ONE
@@ -156,8 +163,14 @@ pub struct Gate {
     pub requant: (i32, i32),
 }
 
-fn check_gate(features: &[i8], weights: &[u16], out: &[i8]) -> Result<(), Error> {
-    if !weights.is_empty() && features.len().is_multiple_of(weights.len()) && out.len() == features.len() {
+/// `(F − z) · (2^15 + W)` is at most `256 · (2^15 + 2^16)` in magnitude
+/// once `|z| <= 128`: always inside `i32`.
+fn check_gate(p: &Gate, features: &[i8], weights: &[u16], out: &[i8]) -> Result<(), Error> {
+    if !weights.is_empty()
+        && features.len().is_multiple_of(weights.len())
+        && out.len() == features.len()
+        && p.zero_point.unsigned_abs() <= 128
+    {
         Ok(())
     } else {
         Err(Error::Shape)
@@ -166,7 +179,7 @@ fn check_gate(features: &[i8], weights: &[u16], out: &[i8]) -> Result<(), Error>
 
 /// Fast path: one pass over the pixels, `W` read once per pixel (channels-last).
 pub fn gate(p: &Gate, features: &[i8], weights: &[u16], out: &mut [i8]) -> Result<(), Error> {
-    check_gate(features, weights, out)?;
+    check_gate(p, features, weights, out)?;
     let channels = (features.len() / weights.len().max(1)).max(1);
     let requant = Requantizer::new(p.requant.0, p.requant.1);
     let pixels = features.chunks_exact(channels).zip(out.chunks_exact_mut(channels));
@@ -182,7 +195,7 @@ pub fn gate(p: &Gate, features: &[i8], weights: &[u16], out: &mut [i8]) -> Resul
 
 /// Reference: by index, with the exact requantization.
 pub fn gate_reference(p: &Gate, features: &[i8], weights: &[u16], out: &mut [i8]) -> Result<(), Error> {
-    check_gate(features, weights, out)?;
+    check_gate(p, features, weights, out)?;
     let channels = features.len() / weights.len();
     for i in 0..features.len() {
         let v = (features[i] as i64 - p.zero_point as i64) * ((1i64 << WEIGHT_BITS) + weights[i / channels] as i64);
