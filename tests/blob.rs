@@ -72,17 +72,32 @@ fn wrong_version_and_architecture_have_their_own_errors() {
     };
     assert_eq!(refused(&|b| drop(b[3].sections[0].pop())), Error::BadLayer { layer: 3 });
     // A max-pool must keep its input's zero point.
-    assert_eq!(refused(&|b| b[2].output_zero_point += 1), Error::BadZeroPoint { layer: 2 });
-    assert_eq!(refused(&|b| b[5].output_zero_point = 128), Error::BadZeroPoint { layer: 5 });
+    assert_eq!(
+        refused(&|b| b[2].output_zero_point += 1),
+        Error::BadZeroPoint { layer: 2 }
+    );
+    assert_eq!(
+        refused(&|b| b[5].output_zero_point = 128),
+        Error::BadZeroPoint { layer: 5 }
+    );
     // Shifts and multipliers in TFLite's range only.
-    assert_eq!(refused(&|b| b[0].sections[2][4] = 99), Error::BadRequantization { layer: 0 });
+    assert_eq!(
+        refused(&|b| b[0].sections[2][4] = 99),
+        Error::BadRequantization { layer: 0 }
+    );
     assert_eq!(
         refused(&|b| b[1].sections[2][..4].copy_from_slice(&5i32.to_le_bytes())),
         Error::BadRequantization { layer: 1 }
     );
-    assert_eq!(refused(&|b| b[24].requant[2].1 = -32), Error::BadRequantization { layer: 24 });
+    assert_eq!(
+        refused(&|b| b[24].requant[2].1 = -32),
+        Error::BadRequantization { layer: 24 }
+    );
     // An addition whose rescaled inputs could overflow their i32 sum.
-    let add = arch::LAYERS.iter().position(|l| l.kind == arch::LayerKind::Add).unwrap();
+    let add = arch::LAYERS
+        .iter()
+        .position(|l| l.kind == arch::LayerKind::Add)
+        .unwrap();
     assert_eq!(
         refused(&|b| b[add].requant[0] = (i32::MAX, 12)),
         Error::BadRequantization { layer: add as u8 }
@@ -92,7 +107,10 @@ fn wrong_version_and_architecture_have_their_own_errors() {
         refused(&|b| b[4].sections[0][..2].copy_from_slice(&128i16.to_le_bytes())),
         Error::BadWeight { layer: 4 }
     );
-    assert_eq!(refused(&|b| b[24].sections[0][0] = 0x80), Error::BadWeight { layer: 24 });
+    assert_eq!(
+        refused(&|b| b[24].sections[0][0] = 0x80),
+        Error::BadWeight { layer: 24 }
+    );
     // Tables: U5F3 past T, an exponential table not starting at one.
     assert_eq!(refused(&|b| b[24].sections[3][0] = 250), Error::BadTable { layer: 24 });
     let softmax = arch::SOFTMAX_LAYER;

@@ -18,108 +18,101 @@ use std::collections::BTreeMap;
 use std::path::Path;
 use std::time::Instant;
 
-/// Writes a data set directory whole: shards go to a temporary directory
-/// beside `out`, which then replaces `out`. An existing `out` is replaced only
-/// if it holds nothing but shards, so no other file is ever lost.
-pub fn write_dataset(out: &Path, shards: &[Shard]) -> Result<()> {
-    let parent = match out.parent() {
-        Some(p) if !p.as_os_str().is_empty() => p,
-        _ => Path::new("."),
-    };
-    std::fs::create_dir_all(parent).with_context(|| format!("cannot create {}", parent.display()))?;
-    if out.exists() {
-        let foreign = std::fs::read_dir(out)
-            .with_context(|| format!("{} exists and is not a directory", out.display()))?
-            .filter_map(|e| e.ok())
-            .find(|e| e.path().extension().is_none_or(|x| x != "safetensors"));
-        if let Some(f) = foreign {
-            bail!(
-                "refusing to replace {}: it holds {}, not only shards",
-                out.display(),
-                f.path().display()
-            );
+/// Scenes processed together: enough for both cores, few enough that memory
+/// stays flat (a sample is 45 KB; a simulated scene makes about 50).
+const SCENES_PER_BATCH: usize = 64;
+
+/// Running figures of a data command, for its closing line.
+#[derive(Default)]
+struct DataTally {
+    samples: usize,
+    with_unseen: usize,
+    drawn: Option<(usize, usize)>,
+}
+
+impl DataTally {
+    fn add(&mut self, sample: &Sample) {
+        self.samples += 1;
+        self.with_unseen += usize::from(sample.unseen.iter().any(|&u| u != 0));
+        let (lo, hi) = self.drawn.unwrap_or((usize::MAX, 0));
+        self.drawn = Some((lo.min(sample.drawn_agents), hi.max(sample.drawn_agents)));
+    }
+
+    fn unseen_share(&self) -> f64 {
+        100.0 * self.with_unseen as f64 / self.samples.max(1) as f64
+    }
+}
+
+/// Streams the samples of `scenes` (made in parallel, `SCENES_PER_BATCH` at a
+/// time, kept in order) into `data`, and each scene into `scenes_out` if
+/// given. `samples_of` turns a scene into its samples.
+fn stream_samples(
+    scenes: impl Iterator<Item = Result<WorldScene>>,
+    samples_of: impl Fn(&WorldScene) -> Vec<Sample> + Sync,
+    data: &mut crate::io::PendingDataset,
+    mut scenes_out: Option<&mut crate::io::PendingFile>,
+    progress: &indicatif::ProgressBar,
+) -> Result<(usize, DataTally)> {
+    let mut tally = DataTally::default();
+    let mut count = 0;
+    let mut scenes = scenes.peekable();
+    while scenes.peek().is_some() {
+        let batch: Vec<WorldScene> = scenes.by_ref().take(SCENES_PER_BATCH).collect::<Result<_>>()?;
+        let made: Vec<Vec<Sample>> = batch.par_iter().map(&samples_of).collect();
+        for (world, samples) in batch.iter().zip(made) {
+            if let Some(out) = scenes_out.as_deref_mut() {
+                out.fill(|w| world::write_scene(w, world))?;
+            }
+            for sample in samples {
+                tally.add(&sample);
+                data.push(sample)?;
+            }
         }
+        count += batch.len();
+        progress.inc(batch.len() as u64);
     }
-    let tmp = tempfile::Builder::new().prefix(".eomap-data-").tempdir_in(parent)?;
-    for (i, s) in shards.iter().enumerate() {
-        s.write(&tmp.path().join(format!("shard-{i:05}.safetensors")))?;
-    }
-    if out.exists() {
-        std::fs::remove_dir_all(out).with_context(|| format!("cannot replace {}", out.display()))?;
-    }
-    let tmp = tmp.keep();
-    std::fs::rename(&tmp, out).with_context(|| format!("cannot move the data set into {}", out.display()))?;
-    Ok(())
+    progress.finish_and_clear();
+    Ok((count, tally))
 }
 
-fn shards_of(samples: &[Sample], shard_size: usize, source: &str, seed: Option<u64>) -> Vec<Shard> {
-    samples
-        .chunks(shard_size.max(1))
-        .map(|c| Shard::from_samples(c, source, seed))
-        .collect()
-}
-
-fn unseen_share(samples: &[Sample]) -> f64 {
-    let n = samples.iter().filter(|s| s.unseen.iter().any(|&u| u != 0)).count();
-    100.0 * n as f64 / samples.len().max(1) as f64
-}
-
-/// `eomap simulate`.
+/// `eomap simulate`: scenes are simulated and written shard by shard, so
+/// memory stays flat in `scenes`; the outputs appear together at the end.
 pub fn simulate(scenes: u64, seed: u64, out: &Path, scenes_out: Option<&Path>, shard_size: usize) -> Result<()> {
     if scenes == 0 {
         bail!("--scenes must be at least 1");
     }
+    let source = format!("eomap simulate --scenes {scenes} --seed {seed}");
+    let mut data = crate::io::PendingDataset::create(out, shard_size, &source, Some(seed))?;
+    let mut worlds_out = crate::io::PendingFile::create_optional(scenes_out)?;
     let start = Instant::now();
-    let results: Vec<(Option<WorldScene>, Vec<Sample>)> = (0..scenes)
-        .into_par_iter()
-        .progress_with(crate::progress(scenes, "simulate"))
-        .map(|i| {
-            let world = simulate_scene(seed, i);
-            let samples: Vec<Sample> = sample_times(&world)
-                .into_iter()
-                .filter_map(|t| make_sample(&world, t))
-                .collect();
-            (scenes_out.map(|_| world), samples)
-        })
-        .collect();
-    let samples: Vec<Sample> = results.iter().flat_map(|(_, s)| s.iter().cloned()).collect();
-    if samples.is_empty() {
+    let worlds = (0..scenes).map(|i| Ok(simulate_scene(seed, i)));
+    let samples_of = |world: &WorldScene| -> Vec<Sample> {
+        sample_times(world)
+            .into_iter()
+            .filter_map(|t| make_sample(world, t))
+            .collect()
+    };
+    let progress = crate::progress(scenes, "simulate");
+    let (_, tally) = stream_samples(worlds, samples_of, &mut data, worlds_out.as_mut(), &progress)?;
+    if tally.samples == 0 {
         bail!("the simulation produced no sample");
     }
     let elapsed = start.elapsed().as_secs_f64();
-    let source = format!("eomap simulate --scenes {scenes} --seed {seed}");
-    write_dataset(out, &shards_of(&samples, shard_size, &source, Some(seed)))?;
-    if let Some(path) = scenes_out {
-        let worlds: Vec<WorldScene> = results.into_iter().filter_map(|(w, _)| w).collect();
-        world::write_scenes(path, &worlds)?;
-    }
+    data.persist()?;
+    crate::io::persist_all([worlds_out])?;
     println!(
         "{} samples from {scenes} scenes in {elapsed:.1} s ({:.0} samples/s); {:.1}% with unseen vehicles; written to {}",
-        samples.len(),
-        samples.len() as f64 / elapsed,
-        unseen_share(&samples),
+        tally.samples,
+        tally.samples as f64 / elapsed,
+        tally.unseen_share(),
         out.display()
     );
     Ok(())
 }
 
-/// `eomap import-womd`.
+/// `eomap import-womd`: scenario by scenario (memory: a batch of scenarios
+/// and one shard), the outputs appearing together at the end.
 pub fn import_womd(inputs: &[std::path::PathBuf], out: &Path, scenes_out: Option<&Path>) -> Result<()> {
-    let mut worlds = Vec::new();
-    for path in inputs {
-        worlds.extend(crate::womd::read_file(path)?);
-    }
-    let samples: Vec<Sample> = worlds
-        .par_iter()
-        .flat_map_iter(|w| {
-            crate::womd::present_steps(w)
-                .filter_map(|t| make_sample(w, t))
-                .collect::<Vec<_>>()
-        })
-        .collect();
-    if samples.is_empty() {
-        bail!("no sample: no scenario has 2 s of history and 3 s of future for its self-driving car");
-    }
     let source = format!(
         "eomap import-womd {}",
         inputs
@@ -128,44 +121,56 @@ pub fn import_womd(inputs: &[std::path::PathBuf], out: &Path, scenes_out: Option
             .collect::<Vec<_>>()
             .join(" ")
     );
-    write_dataset(out, &shards_of(&samples, 4096, &source, None))?;
-    if let Some(path) = scenes_out {
-        world::write_scenes(path, &worlds)?;
+    let mut data = crate::io::PendingDataset::create(out, 4096, &source, None)?;
+    let mut worlds_out = crate::io::PendingFile::create_optional(scenes_out)?;
+    let mut scenarios: Box<dyn Iterator<Item = Result<WorldScene>>> = Box::new(std::iter::empty());
+    for path in inputs {
+        // Opened (and its emptiness checked) up front; read as the import goes.
+        scenarios = Box::new(scenarios.chain(crate::womd::scenarios(path)?));
     }
-    let drawn: Vec<usize> = samples.iter().map(|s| s.drawn_agents).collect();
+    let samples_of = |w: &WorldScene| -> Vec<Sample> {
+        crate::womd::present_steps(w)
+            .filter_map(|t| make_sample(w, t))
+            .collect()
+    };
+    let progress = indicatif::ProgressBar::hidden();
+    let (count, tally) = stream_samples(scenarios, samples_of, &mut data, worlds_out.as_mut(), &progress)?;
+    if tally.samples == 0 {
+        bail!("no sample: no scenario has 2 s of history and 3 s of future for its self-driving car");
+    }
+    data.persist()?;
+    crate::io::persist_all([worlds_out])?;
+    let (lo, hi) = tally.drawn.unwrap_or_default();
     println!(
-        "{} scenarios, {} samples, {:.1}% with unseen vehicles, {}..{} agents drawn per sample; written to {}",
-        worlds.len(),
-        samples.len(),
-        unseen_share(&samples),
-        drawn.iter().min().unwrap_or(&0),
-        drawn.iter().max().unwrap_or(&0),
+        "{count} scenarios, {} samples, {:.1}% with unseen vehicles, {lo}..{hi} agents drawn per sample; written to {}",
+        tally.samples,
+        tally.unseen_share(),
         out.display()
     );
     Ok(())
 }
 
-/// `eomap samples`: world scenes from a JSON-lines file to shards.
+/// `eomap samples`: world scenes from a JSON-lines file to shards, streamed.
 pub fn samples_from_scenes(input: &Path, out: &Path) -> Result<()> {
-    let worlds = world::read_scenes(input)?;
-    let samples: Vec<Sample> = worlds
-        .par_iter()
-        .flat_map_iter(|w| {
-            let times: Vec<usize> = (eomap::geometry::HISTORY_STEPS..w.steps()).collect();
-            times.into_iter().filter_map(|t| make_sample(w, t)).collect::<Vec<_>>()
-        })
-        .collect();
-    if samples.is_empty() {
+    let mut data = crate::io::PendingDataset::create(out, 4096, &input.display().to_string(), None)?;
+    let samples_of = |w: &WorldScene| -> Vec<Sample> {
+        (eomap::geometry::HISTORY_STEPS..w.steps())
+            .filter_map(|t| make_sample(w, t))
+            .collect()
+    };
+    let progress = indicatif::ProgressBar::hidden();
+    let (_, tally) = stream_samples(world::scenes(input)?, samples_of, &mut data, None, &progress)?;
+    if tally.samples == 0 {
         bail!(
             "{}: no scene has 2 s of history and 3 s of future for its ego",
             input.display()
         );
     }
-    write_dataset(out, &shards_of(&samples, 4096, &input.display().to_string(), None))?;
+    data.persist()?;
     println!(
         "{} samples, {:.1}% with unseen vehicles, written to {}",
-        samples.len(),
-        unseen_share(&samples),
+        tally.samples,
+        tally.unseen_share(),
         out.display()
     );
     Ok(())
@@ -221,6 +226,15 @@ impl Method for FloatMethod {
     }
 }
 
+/// Largest blob file read: a blob for this architecture is 131 KiB and must
+/// fit the Cortex-M7's flash; a file past this bound is refused unread.
+pub const MAX_BLOB_BYTES: u64 = 1 << 20;
+
+/// The bytes of a blob file, refused before reading if larger than any blob.
+pub fn read_blob(path: &Path) -> Result<Vec<u8>> {
+    crate::model::read_bounded(path, MAX_BLOB_BYTES, "blob")
+}
+
 /// The int8 kernel (the no_std crate itself) as a [`Method`].
 pub struct Int8Method {
     weights: eomap::Weights<'static>,
@@ -229,8 +243,7 @@ pub struct Int8Method {
 impl Int8Method {
     /// Reads and checks a blob.
     pub fn load(path: &Path) -> Result<Self> {
-        let blob = std::fs::read(path).with_context(|| format!("cannot read {}", path.display()))?;
-        Self::from_bytes(blob).map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))
+        Self::from_bytes(read_blob(path)?).map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))
     }
 
     /// From blob bytes already in memory. The bytes are kept for the rest of
@@ -335,6 +348,9 @@ pub struct EvalOptions<'a> {
 /// dump files, and with float and int8 both present the agreement between
 /// them. Returns `false` when a requested tolerance is exceeded.
 pub fn eval(data_dir: &Path, o: &EvalOptions<'_>) -> Result<bool> {
+    // Outputs are checked before the work and appear together after it.
+    let mut json_out = crate::io::PendingFile::create_optional(o.json)?;
+    let mut dump_out = crate::io::PendingFile::create_optional(o.dump)?;
     let data = shard::read_dir(data_dir)?;
     if data.is_empty() {
         bail!("{} holds no sample", data_dir.display());
@@ -367,15 +383,15 @@ pub fn eval(data_dir: &Path, o: &EvalOptions<'_>) -> Result<bool> {
         data_dir.display()
     );
     print!("{}", format_table(&names, &rows));
-    if let Some(path) = o.json {
+    if let Some(file) = json_out.as_mut() {
         let out = EvalJson {
             n_samples: metrics[0].samples(),
             n_unseen_samples: metrics[0].unseen_samples(),
             models: names.iter().copied().zip(rows.iter().copied()).collect(),
         };
-        crate::io::write_bytes(path, serde_json::to_string_pretty(&out)?.as_bytes())?;
+        file.set(serde_json::to_string_pretty(&out)?.as_bytes())?;
     }
-    if let Some(path) = o.dump {
+    if let Some(file) = dump_out.as_mut() {
         let shape = vec![data.len(), GRID, GRID];
         let mut tensors = vec![
             ("eom".to_string(), TensorView::new(Dtype::U8, shape.clone(), &data.eom)?),
@@ -387,8 +403,9 @@ pub fn eval(data_dir: &Path, o: &EvalOptions<'_>) -> Result<bool> {
         for (name, p) in names.iter().zip(&preds) {
             tensors.push((format!("pred.{name}"), TensorView::new(Dtype::U8, shape.clone(), p)?));
         }
-        crate::io::write_bytes(path, &safetensors::serialize(tensors, None)?)?;
+        file.set(&safetensors::serialize(tensors, None)?)?;
     }
+    crate::io::persist_all([json_out, dump_out])?;
     if !both {
         return Ok(true);
     }
@@ -446,10 +463,11 @@ fn agreement(data: &Shard, float: (&Row, &[u8]), int8: (&Row, &[u8]), tol: Optio
 
 /// `eomap render`.
 pub fn render(data_dir: &Path, out: &Path, limit: usize, dump: Option<&Path>) -> Result<()> {
+    crate::io::check_output_dir(out)?;
     let data = shard::read_dir(data_dir)?;
     let dumped = match dump {
         Some(path) => {
-            let bytes = std::fs::read(path).with_context(|| format!("cannot read {}", path.display()))?;
+            let bytes = crate::model::read_bounded(path, shard::MAX_SHARD_BYTES, "dump")?;
             let t = safetensors::SafeTensors::deserialize(&bytes)
                 .with_context(|| format!("{} is not a dump", path.display()))?;
             let mut preds = Vec::new();
@@ -475,6 +493,8 @@ pub fn render(data_dir: &Path, out: &Path, limit: usize, dump: Option<&Path>) ->
     let mut order: Vec<usize> = (0..data.len()).collect();
     order.sort_by_key(|&i| !data.unseen(i).iter().any(|&u| u != 0));
     std::fs::create_dir_all(out).with_context(|| format!("cannot create {}", out.display()))?;
+    // The pictures appear together, once all are drawn.
+    let mut pictures = Vec::new();
     for &i in order.iter().take(limit) {
         let predictions: Vec<(&str, Vec<u8>)> = match &dumped {
             Some(preds) => preds
@@ -493,14 +513,18 @@ pub fn render(data_dir: &Path, out: &Path, limit: usize, dump: Option<&Path>) ->
         };
         let img = sample_picture(data.input(i), data.eom(i), data.unseen(i), &predictions);
         let name = data.ids[i].replace(['@', '/'], "_");
-        img.save(&out.join(format!("{i:05}-{name}.png")))?;
+        let mut file = crate::io::PendingFile::create(&out.join(format!("{i:05}-{name}.png")))?;
+        file.fill(|w| img.write_png(w))?;
+        pictures.push(Some(file));
     }
+    crate::io::persist_all(pictures)?;
     println!("{} pictures in {}", limit.min(data.len()), out.display());
     Ok(())
 }
 
 /// `eomap quantize`.
 pub fn quantize(weights: &Path, calib: &Path, out: &Path, max_later_percent: f64, limit: usize) -> Result<()> {
+    let mut pending = crate::io::PendingFile::create(out)?;
     let model = crate::model::FloatModel::load(weights, &candle_core::Device::Cpu)?;
     crate::quantize::ensure_whole_network(&model).with_context(|| format!("quantizing {}", weights.display()))?;
     let data = shard::read_dir(calib)?;
@@ -511,7 +535,8 @@ pub fn quantize(weights: &Path, calib: &Path, out: &Path, max_later_percent: f64
         bail!("--max-later must be a share in 0..=100 %, not {max_later_percent}");
     }
     let q = crate::quantize::quantize(&model, &data, limit, max_later_percent)?;
-    crate::io::write_bytes(out, &q.blob)?;
+    pending.set(&q.blob)?;
+    pending.persist()?;
     println!(
         "activation ranges tried on {} calibration samples:",
         data.len().min(limit)
@@ -633,11 +658,13 @@ pub fn demo(out: &Path, scenes: u64, seed: u64) -> Result<()> {
 /// `eomap upgrade-blob`: a version-1 blob rewritten in the current format
 /// (weights reordered, nothing requantized), checked by the parser before it is written.
 pub fn upgrade_blob(input: &Path, out: &Path) -> Result<()> {
-    let old = std::fs::read(input).with_context(|| format!("cannot read {}", input.display()))?;
+    let mut pending = crate::io::PendingFile::create(out)?;
+    let old = read_blob(input)?;
     let new = eomap::blob::upgrade_v1(&old).map_err(|e| anyhow::anyhow!("{}: {e}", input.display()))?;
     eomap::Weights::parse(&new)
         .map_err(|e| anyhow::anyhow!("{}: the upgraded blob is refused: {e}", input.display()))?;
-    crate::io::write_bytes(out, &new)?;
+    pending.set(&new)?;
+    pending.persist()?;
     println!(
         "{} (version 1) -> {} (version {})",
         input.display(),

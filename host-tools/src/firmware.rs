@@ -262,10 +262,7 @@ pub fn sections(elf: &Path) -> Result<Memory> {
 /// The whole `eomap firmware` run. Returns whether every digest matched.
 pub fn firmware(worlds: Option<&Path>, n: usize, blob_path: Option<&Path>, seed: u64) -> Result<bool> {
     let (blob, blob_name) = match blob_path {
-        Some(p) => (
-            std::fs::read(p).with_context(|| format!("cannot read {}", p.display()))?,
-            p.display().to_string(),
-        ),
+        Some(p) => (crate::commands::read_blob(p)?, p.display().to_string()),
         None => crate::commands::default_blob(),
     };
     Weights::parse(&blob).map_err(|e| anyhow::anyhow!("{blob_name}: {e}"))?;

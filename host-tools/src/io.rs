@@ -1,37 +1,278 @@
 //! Files are written whole or not at all: into a temporary file beside the
 //! target, then renamed over it, so an error never leaves half a file.
+//!
+//! A command that writes several outputs prepares them all *before* its work
+//! ([`PendingFile::create`], [`PendingDataset::create`]): a path that cannot
+//! be written fails at once, with the reason, instead of after minutes of
+//! work. The outputs are filled as the work goes and appear under their
+//! names together, at the end ([`PendingFile::persist`]); an error on the
+//! way leaves nothing behind (the temporaries are removed when dropped).
 
-use anyhow::{Context, Result};
+use crate::shard::Shard;
+use anyhow::{bail, Context, Result};
 use std::io::{BufWriter, Write};
-use std::path::Path;
+use std::path::{Path, PathBuf};
+
+/// The directory `path` goes in, created if missing. If an ancestor is a
+/// regular file, the error says which one, for which output.
+fn output_dir(path: &Path) -> Result<PathBuf> {
+    let dir = match path.parent() {
+        Some(p) if !p.as_os_str().is_empty() => p.to_path_buf(),
+        _ => PathBuf::from("."),
+    };
+    if let Some(file) = dir.ancestors().find(|a| a.is_file()) {
+        bail!(
+            "cannot write {}: {} is a file, not a directory",
+            path.display(),
+            file.display()
+        );
+    }
+    std::fs::create_dir_all(&dir)
+        .with_context(|| format!("cannot write {}: cannot create {}", path.display(), dir.display()))?;
+    Ok(dir)
+}
+
+/// Checks, without creating anything, that `dir` can be an output
+/// directory: it is not a file and no ancestor of it is.
+pub fn check_output_dir(dir: &Path) -> Result<()> {
+    if let Some(file) = dir.ancestors().find(|a| a.is_file()) {
+        bail!(
+            "cannot write into {}: {} is a file, not a directory",
+            dir.display(),
+            file.display()
+        );
+    }
+    Ok(())
+}
+
+/// An output file, prepared before the work: its directory exists and takes
+/// a new file, and the target is not a directory. It appears under its name
+/// only at [`persist`](Self::persist).
+pub struct PendingFile {
+    path: PathBuf,
+    tmp: tempfile::NamedTempFile,
+}
+
+impl PendingFile {
+    /// Checks that `path` can be written and opens its temporary file.
+    pub fn create(path: &Path) -> Result<Self> {
+        if path.is_dir() {
+            bail!("cannot write {}: it is a directory", path.display());
+        }
+        let dir = output_dir(path)?;
+        let tmp = tempfile::Builder::new()
+            .prefix(".eomap-")
+            .tempfile_in(&dir)
+            .with_context(|| format!("cannot write {}: {} takes no new file", path.display(), dir.display()))?;
+        Ok(Self {
+            path: path.to_path_buf(),
+            tmp,
+        })
+    }
+
+    /// [`create`](Self::create) for an optional output.
+    pub fn create_optional(path: Option<&Path>) -> Result<Option<Self>> {
+        path.map(Self::create).transpose()
+    }
+
+    /// The target's path.
+    pub fn path(&self) -> &Path {
+        &self.path
+    }
+
+    /// Fills the temporary file through `fill` (buffered).
+    pub fn fill(&mut self, fill: impl FnOnce(&mut BufWriter<&mut std::fs::File>) -> Result<()>) -> Result<()> {
+        let path = self.path.clone();
+        let mut w = BufWriter::new(self.tmp.as_file_mut());
+        fill(&mut w).with_context(|| format!("while writing {}", path.display()))?;
+        w.flush().with_context(|| format!("while writing {}", path.display()))?;
+        Ok(())
+    }
+
+    /// Sets the contents to `bytes`.
+    pub fn set(&mut self, bytes: &[u8]) -> Result<()> {
+        self.fill(|w| Ok(w.write_all(bytes)?))
+    }
+
+    /// Renames the finished file over its target.
+    pub fn persist(self) -> Result<()> {
+        // A temporary file is private (0600); the result is an ordinary file.
+        #[cfg(unix)]
+        {
+            use std::os::unix::fs::PermissionsExt;
+            self.tmp
+                .as_file()
+                .set_permissions(std::fs::Permissions::from_mode(0o644))
+                .with_context(|| format!("cannot set the mode of {}", self.path.display()))?;
+        }
+        let path = self.path;
+        self.tmp
+            .persist(&path)
+            .with_context(|| format!("cannot rename into {}", path.display()))?;
+        Ok(())
+    }
+}
 
 /// Writes `path` through `fill`, atomically.
 pub fn write_atomic(path: &Path, fill: impl FnOnce(&mut BufWriter<&mut std::fs::File>) -> Result<()>) -> Result<()> {
-    let dir = match path.parent() {
-        Some(p) if !p.as_os_str().is_empty() => p,
-        _ => Path::new("."),
-    };
-    std::fs::create_dir_all(dir).with_context(|| format!("cannot create {}", dir.display()))?;
-    let mut tmp = tempfile::NamedTempFile::new_in(dir).with_context(|| format!("cannot write in {}", dir.display()))?;
-    {
-        let mut w = BufWriter::new(tmp.as_file_mut());
-        fill(&mut w).with_context(|| format!("while writing {}", path.display()))?;
-        w.flush()?;
-    }
-    // A temporary file is private (0600); the result is an ordinary file.
-    #[cfg(unix)]
-    {
-        use std::os::unix::fs::PermissionsExt;
-        tmp.as_file()
-            .set_permissions(std::fs::Permissions::from_mode(0o644))
-            .with_context(|| format!("cannot set the mode of {}", path.display()))?;
-    }
-    tmp.persist(path)
-        .with_context(|| format!("cannot rename into {}", path.display()))?;
-    Ok(())
+    let mut file = PendingFile::create(path)?;
+    file.fill(fill)?;
+    file.persist()
 }
 
 /// Writes bytes to `path`, atomically.
 pub fn write_bytes(path: &Path, bytes: &[u8]) -> Result<()> {
     write_atomic(path, |w| Ok(w.write_all(bytes)?))
+}
+
+/// Persists every prepared output, in order: the last step of a command.
+pub fn persist_all(files: impl IntoIterator<Item = Option<PendingFile>>) -> Result<()> {
+    files.into_iter().flatten().try_for_each(PendingFile::persist)
+}
+
+/// A data set directory, written shard by shard as samples come (so memory
+/// stays flat in the number of samples) into a temporary directory beside
+/// `out`, which replaces `out` at [`persist`](Self::persist). An existing
+/// `out` is replaced only if it holds nothing but shards, so no other file
+/// is ever lost; that is checked before any work.
+pub struct PendingDataset {
+    out: PathBuf,
+    tmp: tempfile::TempDir,
+    shard_size: usize,
+    source: String,
+    seed: Option<u64>,
+    pending: Vec<crate::sample::Sample>,
+    shards: usize,
+    samples: usize,
+}
+
+impl PendingDataset {
+    /// Checks `out` and opens the temporary directory. Shards hold
+    /// `shard_size` samples (at least 1).
+    pub fn create(out: &Path, shard_size: usize, source: &str, seed: Option<u64>) -> Result<Self> {
+        let parent = output_dir(out)?;
+        if out.exists() {
+            let foreign = std::fs::read_dir(out)
+                .with_context(|| format!("{} exists and is not a directory", out.display()))?
+                .filter_map(|e| e.ok())
+                .find(|e| e.path().extension().is_none_or(|x| x != "safetensors"));
+            if let Some(f) = foreign {
+                bail!(
+                    "refusing to replace {}: it holds {}, not only shards",
+                    out.display(),
+                    f.path().display()
+                );
+            }
+        }
+        let tmp = tempfile::Builder::new()
+            .prefix(".eomap-data-")
+            .tempdir_in(&parent)
+            .with_context(|| {
+                format!(
+                    "cannot write {}: {} takes no new directory",
+                    out.display(),
+                    parent.display()
+                )
+            })?;
+        Ok(Self {
+            out: out.to_path_buf(),
+            tmp,
+            shard_size: shard_size.max(1),
+            source: source.to_string(),
+            seed,
+            pending: Vec::new(),
+            shards: 0,
+            samples: 0,
+        })
+    }
+
+    /// Adds a sample; a full shard is written at once.
+    pub fn push(&mut self, sample: crate::sample::Sample) -> Result<()> {
+        self.pending.push(sample);
+        self.samples += 1;
+        if self.pending.len() >= self.shard_size {
+            self.flush()?;
+        }
+        Ok(())
+    }
+
+    /// Samples pushed so far.
+    pub fn samples(&self) -> usize {
+        self.samples
+    }
+
+    fn flush(&mut self) -> Result<()> {
+        if self.pending.is_empty() {
+            return Ok(());
+        }
+        let shard = Shard::from_samples(&self.pending, &self.source, self.seed);
+        self.samples -= self.pending.len();
+        self.pending.clear();
+        self.write_shard(&shard)
+    }
+
+    /// Writes a whole shard as the next one.
+    pub fn write_shard(&mut self, shard: &Shard) -> Result<()> {
+        shard.write(&self.tmp.path().join(format!("shard-{:05}.safetensors", self.shards)))?;
+        self.shards += 1;
+        self.samples += shard.len();
+        Ok(())
+    }
+
+    /// Writes the last shard and moves the directory into place. A data set
+    /// of no sample is an error, and nothing is written.
+    pub fn persist(mut self) -> Result<()> {
+        if self.samples == 0 {
+            bail!("no sample to write to {}", self.out.display());
+        }
+        self.flush()?;
+        if self.out.exists() {
+            std::fs::remove_dir_all(&self.out).with_context(|| format!("cannot replace {}", self.out.display()))?;
+        }
+        let tmp = self.tmp.keep();
+        std::fs::rename(&tmp, &self.out)
+            .with_context(|| format!("cannot move the data set into {}", self.out.display()))?;
+        Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn an_output_under_a_file_names_the_file() {
+        let dir = tempfile::tempdir().unwrap();
+        let file = dir.path().join("afile");
+        std::fs::write(&file, b"x").unwrap();
+        let err = PendingFile::create(&file.join("sub/out.json"))
+            .err()
+            .unwrap()
+            .to_string();
+        assert!(err.contains("afile is a file, not a directory"), "{err}");
+        let err = PendingDataset::create(&file.join("data"), 4, "", None)
+            .err()
+            .unwrap()
+            .to_string();
+        assert!(err.contains("afile is a file, not a directory"), "{err}");
+        let err = PendingFile::create(dir.path()).err().unwrap().to_string();
+        assert!(err.contains("is a directory"), "{err}");
+    }
+
+    #[test]
+    fn nothing_appears_before_persist_and_nothing_is_left_on_error() {
+        let dir = tempfile::tempdir().unwrap();
+        let target = dir.path().join("out.bin");
+        let mut f = PendingFile::create(&target).unwrap();
+        f.set(b"hello").unwrap();
+        assert!(!target.exists());
+        f.persist().unwrap();
+        assert_eq!(std::fs::read(&target).unwrap(), b"hello");
+        // Dropped without persist: the old file stays, no temporary is left.
+        let mut f = PendingFile::create(&target).unwrap();
+        f.set(b"other").unwrap();
+        drop(f);
+        assert_eq!(std::fs::read(&target).unwrap(), b"hello");
+        assert_eq!(std::fs::read_dir(dir.path()).unwrap().count(), 1);
+    }
 }

@@ -21,7 +21,7 @@ enum Command {
     /// Simulate traffic scenes with unseen vehicles and write samples as dataset shards.
     Simulate {
         /// Number of scenes.
-        #[arg(long, default_value_t = 100)]
+        #[arg(long, default_value_t = 100, value_parser = clap::value_parser!(u64).range(1..=10_000_000))]
         scenes: u64,
         /// Random seed: the same seed gives the same data.
         #[arg(long, default_value_t = 1)]
@@ -33,7 +33,7 @@ enum Command {
         #[arg(long)]
         scenes_out: Option<PathBuf>,
         /// Samples per shard file.
-        #[arg(long, default_value_t = 4096)]
+        #[arg(long, default_value_t = 4096, value_parser = shard_size)]
         shard_size: usize,
     },
     /// Import Waymo Open Motion Dataset scenarios (TFRecord) as samples at every present step 20..=60.
@@ -69,25 +69,25 @@ enum Command {
         #[arg(long)]
         val: Option<PathBuf>,
         /// Passes over the training data.
-        #[arg(long, default_value_t = 4)]
+        #[arg(long, default_value_t = 4, value_parser = at_least_one)]
         epochs: usize,
         /// Seed of initialisation and shuffling.
         #[arg(long, default_value_t = 1)]
         seed: u64,
         /// Samples per step.
-        #[arg(long, default_value_t = 16)]
+        #[arg(long, default_value_t = 16, value_parser = at_least_one)]
         batch: usize,
         /// Adam learning rate.
-        #[arg(long, default_value_t = 1e-4)]
+        #[arg(long, default_value_t = 1e-4, value_parser = learning_rate)]
         lr: f64,
         /// Leave out a loss term or the attention unit (the paper's Table 3).
         #[arg(long, value_enum)]
         ablate: Option<eomap_tools::train::Ablation>,
         /// Use at most this many training samples.
-        #[arg(long)]
+        #[arg(long, value_parser = at_least_one)]
         max_samples: Option<usize>,
         /// Stop after this many steps.
-        #[arg(long)]
+        #[arg(long, value_parser = at_least_one)]
         max_steps: Option<usize>,
         /// Learning-rate schedule over the run (its length: --max-steps, or all epochs).
         #[arg(long, value_enum, default_value_t)]
@@ -126,7 +126,7 @@ enum Command {
         #[arg(long)]
         calib: PathBuf,
         /// Target missing rate, %.
-        #[arg(long)]
+        #[arg(long, value_parser = share_percent)]
         max_mr: f64,
         /// Where the shifted weights go.
         #[arg(long)]
@@ -147,10 +147,10 @@ enum Command {
         #[arg(long, conflicts_with = "max_later")]
         safe: bool,
         /// Lower the head so int8 is later than float on at most this share (%) of calibration cells.
-        #[arg(long, default_value_t = eomap_tools::quantize::DEFAULT_MAX_LATER_PERCENT)]
+        #[arg(long, default_value_t = eomap_tools::quantize::DEFAULT_MAX_LATER_PERCENT, value_parser = share_percent)]
         max_later: f64,
         /// Calibration samples used at most.
-        #[arg(long, default_value_t = 512)]
+        #[arg(long, default_value_t = 512, value_parser = at_least_one)]
         limit: usize,
     },
     /// Rewrite a version-1 blob (weights `[out][in][ky][kx]`) in the current
@@ -175,13 +175,13 @@ enum Command {
         #[arg(long)]
         int8: PathBuf,
         /// Largest |MR(int8) - MR(float)| in percentage points.
-        #[arg(long, default_value_t = 0.1)]
+        #[arg(long, default_value_t = 0.1, value_parser = share_percent)]
         max_dmr: f64,
         /// Largest |UR(int8) - UR(float)| in points, for every alpha.
-        #[arg(long, default_value_t = 1.0)]
+        #[arg(long, default_value_t = 1.0, value_parser = share_percent)]
         max_dur: f64,
         /// Largest share of cells where int8 is later than float, %.
-        #[arg(long, default_value_t = 0.5)]
+        #[arg(long, default_value_t = 0.5, value_parser = share_percent)]
         max_later: f64,
     },
     /// Build the Cortex-M7 firmware with baked scenes, run it under QEMU, compare with the host.
@@ -190,7 +190,7 @@ enum Command {
         #[arg(long)]
         data: Option<PathBuf>,
         /// Number of scenes to bake in.
-        #[arg(long, default_value_t = 8)]
+        #[arg(long, default_value_t = 8, value_parser = firmware_scenes)]
         scenes: usize,
         /// Blob to run (default: the bundled one).
         #[arg(long)]
@@ -205,7 +205,7 @@ enum Command {
         #[arg(long, default_value = "eomap-demo")]
         out: PathBuf,
         /// Scenes to simulate.
-        #[arg(long, default_value_t = 40)]
+        #[arg(long, default_value_t = 40, value_parser = clap::value_parser!(u64).range(1..=10_000_000))]
         scenes: u64,
         /// Seed of the fresh set.
         #[arg(long, default_value_t = 2027)]
@@ -220,12 +220,58 @@ enum Command {
         #[arg(long)]
         out: PathBuf,
         /// Pictures to draw (the first N samples with unseen vehicles, then others).
-        #[arg(long, default_value_t = 8)]
+        #[arg(long, default_value_t = 8, value_parser = at_least_one)]
         limit: usize,
         /// Draw predictions from this `eval --dump` file instead of computing the baselines.
         #[arg(long)]
         dump: Option<PathBuf>,
     },
+}
+
+/// A count of at least 1 (0 would train, calibrate or draw nothing and still write).
+fn at_least_one(s: &str) -> Result<usize, String> {
+    match s.parse::<usize>() {
+        Ok(0) => Err("must be at least 1".into()),
+        Ok(n) => Ok(n),
+        Err(e) => Err(format!("not a count: {e}")),
+    }
+}
+
+/// Samples per shard: 1 to `shard::MAX_SHARD_SAMPLES`.
+fn shard_size(s: &str) -> Result<usize, String> {
+    let n = at_least_one(s)?;
+    let max = eomap_tools::shard::MAX_SHARD_SAMPLES;
+    if n > max {
+        return Err(format!("at most {max} samples per shard"));
+    }
+    Ok(n)
+}
+
+/// Scenes baked into the firmware: 1 to 64 (they live in its flash).
+fn firmware_scenes(s: &str) -> Result<usize, String> {
+    let n = at_least_one(s)?;
+    if n > 64 {
+        return Err("at most 64 scenes fit the firmware".into());
+    }
+    Ok(n)
+}
+
+/// A finite share in percent, 0 to 100 (a tolerance or a target).
+fn share_percent(s: &str) -> Result<f64, String> {
+    let v: f64 = s.parse().map_err(|e| format!("not a number: {e}"))?;
+    if !v.is_finite() || !(0.0..=100.0).contains(&v) {
+        return Err(format!("must be a finite share in 0..=100 %, not {s}"));
+    }
+    Ok(v)
+}
+
+/// A learning rate: finite, above 0, at most 1.
+fn learning_rate(s: &str) -> Result<f64, String> {
+    let v: f64 = s.parse().map_err(|e| format!("not a number: {e}"))?;
+    if !v.is_finite() || v <= 0.0 || v > 1.0 {
+        return Err(format!("must be in (0, 1], not {s}"));
+    }
+    Ok(v)
 }
 
 fn main() -> ExitCode {

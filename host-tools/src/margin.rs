@@ -77,6 +77,7 @@ pub fn run(weights: &Path, calib: &Path, max_mr: f64, out: &Path) -> Result<()> 
     if !(0.0..=100.0).contains(&max_mr) {
         bail!("--max-mr must be a share in 0..=100 %, not {max_mr}");
     }
+    let mut pending = crate::io::PendingFile::create(out)?;
     let model = FloatModel::load(weights, &Device::Cpu)?;
     let data = shard::read_dir(calib)?;
     let m = calibrate(&model, &data, max_mr).with_context(|| format!("calibrating on {}", calib.display()))?;
@@ -102,7 +103,8 @@ pub fn run(weights: &Path, calib: &Path, max_mr: f64, out: &Path) -> Result<()> 
     meta.insert("margin_shift_logits".into(), format!("{:.4}", m.shift));
     meta.insert("margin_max_mr_percent".into(), format!("{max_mr}"));
     meta.insert("margin_calibration".into(), data.source.clone());
-    model.save(out, &meta)?;
+    pending.set(&model.to_bytes(&meta)?)?;
+    pending.persist()?;
     println!("wrote {}", out.display());
     Ok(())
 }

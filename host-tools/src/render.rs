@@ -61,15 +61,18 @@ impl Image {
 
     /// Writes a PNG, atomically.
     pub fn save(&self, path: &Path) -> Result<()> {
-        crate::io::write_atomic(path, |w| {
-            let mut enc = png::Encoder::new(w, self.width as u32, self.height as u32);
-            enc.set_color(png::ColorType::Rgb);
-            enc.set_depth(png::BitDepth::Eight);
-            let mut writer = enc.write_header()?;
-            writer.write_image_data(&self.rgb)?;
-            writer.finish()?;
-            Ok(())
-        })
+        crate::io::write_atomic(path, |w| self.write_png(w))
+    }
+
+    /// Encodes the image as PNG into `w`.
+    pub fn write_png(&self, w: &mut impl std::io::Write) -> Result<()> {
+        let mut enc = png::Encoder::new(w, self.width as u32, self.height as u32);
+        enc.set_color(png::ColorType::Rgb);
+        enc.set_depth(png::BitDepth::Eight);
+        let mut writer = enc.write_header()?;
+        writer.write_image_data(&self.rgb)?;
+        writer.finish()?;
+        Ok(())
     }
 
     /// Draws text in a 3x5 pixel font scaled by `s` (digits, `.`, `s`, `-` and letters used in labels).

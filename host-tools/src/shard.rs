@@ -25,10 +25,20 @@ use safetensors::SafeTensors;
 use std::collections::HashMap;
 use std::path::{Path, PathBuf};
 
+/// Most samples a shard holds (`simulate --shard-size` is bounded by it).
+pub const MAX_SHARD_SAMPLES: usize = 16_384;
+/// Largest shard file read: [`MAX_SHARD_SAMPLES`] samples of 45,056 bytes
+/// each (raster, truth, unseen mask, agents) and the metadata; a larger
+/// file is no shard and is refused before it is read.
+pub const MAX_SHARD_BYTES: u64 = (MAX_SHARD_SAMPLES as u64) * 45_056 + (MAX_SHARD_SAMPLES as u64) * 64 + (1 << 20);
+
 /// Format tag in every shard's metadata.
 pub const FORMAT: &str = "eomap-shard-1";
 /// Floats per agent row.
 pub const AGENT_FIELDS: usize = 16;
+/// Largest magnitude of an `agents` value: positions (m), speeds (m/s),
+/// headings and sizes of agents near a 50 m region are all far below it.
+pub const MAX_AGENT_MAGNITUDE: f32 = 1e4;
 /// Raster values per sample.
 pub const INPUT_LEN: usize = channel::COUNT * CELLS;
 
@@ -168,7 +178,7 @@ impl Shard {
 
     /// Reads and checks a shard; errors name the file and the tensor.
     pub fn read(path: &Path) -> Result<Self> {
-        let bytes = std::fs::read(path).with_context(|| format!("cannot read {}", path.display()))?;
+        let bytes = crate::model::read_bounded(path, MAX_SHARD_BYTES, "shard")?;
         Self::from_bytes(&bytes).with_context(|| format!("{} is not an eomap shard", path.display()))
     }
 
@@ -209,14 +219,24 @@ impl Shard {
         if unseen.iter().any(|&v| v > 1) {
             bail!("tensor `unseen` is not 0/1");
         }
+        let agents: Vec<f32> = agents
+            .chunks_exact(4)
+            .map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]]))
+            .collect();
+        if let Some((at, v)) = agents
+            .iter()
+            .enumerate()
+            .find(|(_, v)| !v.is_finite() || v.abs() > MAX_AGENT_MAGNITUDE)
+        {
+            bail!(
+                "tensor `agents` holds {v} at element {at}; values must be finite and within ±{MAX_AGENT_MAGNITUDE:e}"
+            );
+        }
         Ok(Shard {
             input: input.into_iter().map(|v| v as i8).collect(),
             eom,
             unseen,
-            agents: agents
-                .chunks_exact(4)
-                .map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]]))
-                .collect(),
+            agents,
             ids,
             source: meta.get("source").cloned().unwrap_or_default(),
             seed: meta.get("seed").and_then(|s| s.parse().ok()),

@@ -271,6 +271,26 @@ pub fn curve_paths(out: &Path) -> (PathBuf, PathBuf) {
     (out.with_extension("curve.csv"), out.with_extension("curve.png"))
 }
 
+/// The settings a resumed run must share with the run that wrote the
+/// checkpoint (they fix the batches, the schedule and the steps), recorded
+/// in every checkpoint as `setting.NAME`. `--checkpoint-every` may differ.
+fn resume_settings(cfg: &TrainConfig, data: &Shard) -> Vec<(&'static str, String)> {
+    vec![
+        ("--batch", cfg.batch.to_string()),
+        ("--lr", cfg.lr.to_string()),
+        ("--schedule", format!("{:?}", cfg.schedule).to_lowercase()),
+        ("--seed", cfg.seed.to_string()),
+        ("--epochs", cfg.epochs.to_string()),
+        ("--max-steps", cfg.max_steps.map_or("none".into(), |n| n.to_string())),
+        (
+            "--ablate",
+            cfg.ablate.map_or("none".into(), |a| format!("{a:?}").to_lowercase()),
+        ),
+        ("training samples", data.len().to_string()),
+        ("training data", data.source.clone()),
+    ]
+}
+
 /// `eomap train`. Resumes from `OUT.ckpt.safetensors` when it exists.
 pub fn train(cfg: &TrainConfig) -> Result<Option<Row>> {
     let dev = Device::Cpu;
@@ -290,7 +310,10 @@ pub fn train(cfg: &TrainConfig) -> Result<Option<Row>> {
     let (mut epoch0, mut step0) = (0usize, 0usize);
     let mut resumed_curve = None;
 
+    // Every output path is checked before the work.
+    drop(crate::io::PendingFile::create(&cfg.out)?);
     let ckpt = checkpoint_path(&cfg.out);
+    let settings = resume_settings(cfg, &data);
     if ckpt.exists() {
         let (tensors, meta) = crate::model::read_safetensors(&ckpt, &dev)
             .with_context(|| format!("cannot read checkpoint {}", ckpt.display()))?;
@@ -299,6 +322,17 @@ pub fn train(cfg: &TrainConfig) -> Result<Option<Row>> {
                 .and_then(|v| v.parse().ok())
                 .with_context(|| format!("checkpoint lacks `{k}`"))
         };
+        for (name, value) in &settings {
+            match meta.get(&format!("setting.{name}")) {
+                Some(recorded) if recorded == value => {}
+                recorded => bail!(
+                    "checkpoint {} was made with {name} = {}, this run has {value}; resume with the same \
+                     settings, or delete the checkpoint to start afresh",
+                    ckpt.display(),
+                    recorded.map_or("(not recorded)", String::as_str)
+                ),
+            }
+        }
         for (name, var) in model.named_vars() {
             var.set(tensors.get(&name).with_context(|| format!("checkpoint lacks {name}"))?)?;
         }
@@ -318,7 +352,8 @@ pub fn train(cfg: &TrainConfig) -> Result<Option<Row>> {
             .push_str("epoch,step,loss,l_rec,l_h,l_s,l_u,val_mr,val_ur_0.3,val_ur_0.5,val_ur_0.7,val_aggressiveness\n");
     }
     let start = Instant::now();
-    let mut total_steps = epoch0 * steps_per_epoch + step0;
+    let resumed_at = epoch0 * steps_per_epoch + step0;
+    let mut total_steps = resumed_at;
     let planned_steps = cfg
         .max_steps
         .map_or(cfg.epochs * steps_per_epoch, |n| n.min(cfg.epochs * steps_per_epoch));
@@ -335,6 +370,9 @@ pub fn train(cfg: &TrainConfig) -> Result<Option<Row>> {
         meta.insert("step_in_epoch".into(), step.to_string());
         meta.insert("adam_t".into(), adam.t.to_string());
         meta.insert("curve".into(), curve.to_string());
+        for (name, value) in &settings {
+            meta.insert(format!("setting.{name}"), value.clone());
+        }
         save_tensors(&ckpt, &tensors, &meta)?;
         crate::io::write_bytes(&csv_path, curve.as_bytes())
     };
@@ -457,7 +495,7 @@ pub fn train(cfg: &TrainConfig) -> Result<Option<Row>> {
     let _ = std::fs::remove_file(&ckpt);
     let mut stderr = std::io::stderr();
     let seconds = start.elapsed().as_secs_f64();
-    let trained = total_steps - (epoch0 * steps_per_epoch + step0);
+    let trained = total_steps - resumed_at;
     writeln!(
         stderr,
         "wrote {} ({seconds:.0} s, {total_steps} steps, {:.1} ms per sample per step)",

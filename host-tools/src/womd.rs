@@ -152,39 +152,107 @@ pub fn masked_crc(bytes: &[u8]) -> u32 {
     c.rotate_right(15).wrapping_add(0xa282_ead8)
 }
 
-/// The records of a TFRecord file, checksums verified; errors name the record.
-pub fn read_records(bytes: &[u8]) -> Result<Vec<&[u8]>> {
-    let mut records = Vec::new();
-    let mut at = 0usize;
-    while at < bytes.len() {
-        let n = records.len();
-        let header = bytes
-            .get(at..at + 12)
-            .with_context(|| format!("record {n}: truncated header at byte {at}"))?;
+/// Largest TFRecord record read: a WOMD `Scenario` is 1-3 MB; a length past
+/// this is damage, refused before anything of that size is allocated.
+pub const MAX_RECORD_BYTES: u64 = 256 << 20;
+
+/// The records of a TFRecord stream, one at a time, checksums verified;
+/// errors name the record and its byte offset. Memory is one record, never
+/// the file.
+pub struct Records<R> {
+    reader: R,
+    index: usize,
+    at: u64,
+    failed: bool,
+}
+
+impl<R: std::io::Read> Records<R> {
+    /// Records read from `reader`.
+    pub fn new(reader: R) -> Self {
+        Self {
+            reader,
+            index: 0,
+            at: 0,
+            failed: false,
+        }
+    }
+
+    fn next_record(&mut self) -> Result<Option<Vec<u8>>> {
+        let (n, at) = (self.index, self.at);
+        let mut header = [0u8; 12];
+        let got = read_up_to(&mut self.reader, &mut header)?;
+        if got == 0 {
+            return Ok(None);
+        }
+        if got < header.len() {
+            bail!("record {n}: truncated header at byte {at}");
+        }
         let len_bytes = &header[..8];
         let stored = u32::from_le_bytes([header[8], header[9], header[10], header[11]]);
         if masked_crc(len_bytes) != stored {
             bail!("record {n}: length checksum mismatch at byte {at} (not a TFRecord file, or corrupted)");
         }
-        let len = u64::from_le_bytes(len_bytes.try_into().expect("8 bytes")) as usize;
-        let start = at + 12;
-        let end = start.checked_add(len).context("record length overflows")?;
-        let data = bytes.get(start..end).with_context(|| {
-            format!(
-                "record {n}: truncated: {len} bytes announced, {} present",
-                bytes.len().saturating_sub(start)
-            )
-        })?;
-        let crc = bytes
-            .get(end..end + 4)
-            .with_context(|| format!("record {n}: truncated data checksum"))?;
-        if masked_crc(data) != u32::from_le_bytes([crc[0], crc[1], crc[2], crc[3]]) {
+        let len = u64::from_le_bytes([
+            len_bytes[0],
+            len_bytes[1],
+            len_bytes[2],
+            len_bytes[3],
+            len_bytes[4],
+            len_bytes[5],
+            len_bytes[6],
+            len_bytes[7],
+        ]);
+        if len > MAX_RECORD_BYTES {
+            bail!("record {n}: {len} bytes announced, more than any scenario ({MAX_RECORD_BYTES} at most)");
+        }
+        // Read what is there rather than allocate what is announced.
+        let mut data = Vec::new();
+        std::io::Read::read_to_end(&mut std::io::Read::take(&mut self.reader, len), &mut data)?;
+        if (data.len() as u64) < len {
+            bail!("record {n}: truncated: {len} bytes announced, {} present", data.len());
+        }
+        let mut crc = [0u8; 4];
+        if read_up_to(&mut self.reader, &mut crc)? < 4 {
+            bail!("record {n}: truncated data checksum");
+        }
+        if masked_crc(&data) != u32::from_le_bytes(crc) {
             bail!("record {n}: data checksum mismatch (corrupted)");
         }
-        records.push(data);
-        at = end + 4;
+        self.index += 1;
+        self.at += 16 + len;
+        Ok(Some(data))
     }
-    Ok(records)
+}
+
+/// Fills as much of `buf` as the stream has; the count read.
+fn read_up_to(reader: &mut impl std::io::Read, buf: &mut [u8]) -> Result<usize> {
+    let mut got = 0;
+    while got < buf.len() {
+        match reader.read(&mut buf[got..]) {
+            Ok(0) => break,
+            Ok(k) => got += k,
+            Err(e) if e.kind() == std::io::ErrorKind::Interrupted => {}
+            Err(e) => return Err(e.into()),
+        }
+    }
+    Ok(got)
+}
+
+impl<R: std::io::Read> Iterator for Records<R> {
+    type Item = Result<Vec<u8>>;
+    fn next(&mut self) -> Option<Self::Item> {
+        if self.failed {
+            return None;
+        }
+        let record = self.next_record().transpose();
+        self.failed = matches!(record, Some(Err(_)));
+        record
+    }
+}
+
+/// The records of TFRecord bytes, checksums verified; errors name the record.
+pub fn read_records(bytes: &[u8]) -> Result<Vec<Vec<u8>>> {
+    Records::new(bytes).collect()
 }
 
 fn points(pts: &[proto::MapPoint]) -> Vec<[f32; 2]> {
@@ -278,23 +346,25 @@ pub fn convert(s: &proto::Scenario, source: &str) -> Result<WorldScene> {
     Ok(scene)
 }
 
-/// Reads every scenario of a TFRecord file.
-pub fn read_file(path: &Path) -> Result<Vec<WorldScene>> {
+/// The scenarios of a TFRecord file, one at a time (memory: one record).
+pub fn scenarios(path: &Path) -> Result<impl Iterator<Item = Result<WorldScene>> + '_> {
     use prost::Message;
-    let bytes = std::fs::read(path).with_context(|| format!("cannot read {}", path.display()))?;
-    if bytes.is_empty() {
+    let file = std::fs::File::open(path).with_context(|| format!("cannot read {}", path.display()))?;
+    if file.metadata().map(|m| m.len()).unwrap_or(0) == 0 {
         bail!("{}: empty file", path.display());
     }
-    let records = read_records(&bytes).with_context(|| format!("{} is not a valid TFRecord file", path.display()))?;
-    records
-        .iter()
-        .enumerate()
-        .map(|(i, r)| {
-            let s = proto::Scenario::decode(*r)
-                .with_context(|| format!("{} record {i}: not a Scenario protobuf", path.display()))?;
-            convert(&s, &format!("{} record {i}", path.display()))
-        })
-        .collect()
+    let records = Records::new(std::io::BufReader::new(file));
+    Ok(records.enumerate().map(move |(i, r)| {
+        let r = r.with_context(|| format!("{} is not a valid TFRecord file", path.display()))?;
+        let s = proto::Scenario::decode(r.as_slice())
+            .with_context(|| format!("{} record {i}: not a Scenario protobuf", path.display()))?;
+        convert(&s, &format!("{} record {i}", path.display()))
+    }))
+}
+
+/// Reads every scenario of a TFRecord file.
+pub fn read_file(path: &Path) -> Result<Vec<WorldScene>> {
+    scenarios(path)?.collect()
 }
 
 /// Present time steps sampled from a WOMD scenario: every step with 2 s of

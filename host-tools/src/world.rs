@@ -161,34 +161,79 @@ impl WorldScene {
     }
 }
 
-/// Reads a JSON-lines scene file; a bad line is an error naming the file, the line and why.
-pub fn read_scenes(path: &Path) -> Result<Vec<WorldScene>> {
+/// Longest line of a scene file: a 9 s scene with a hundred agents and its
+/// map is well under 16 MB of JSON; a longer line is no scene, and is
+/// refused before it is held whole.
+pub const MAX_SCENE_LINE_BYTES: u64 = 64 << 20;
+
+/// The scenes of a JSON-lines file, one at a time (memory: one line); a bad
+/// line is an error naming the file, the line and why.
+pub fn scenes(path: &Path) -> Result<impl Iterator<Item = Result<WorldScene>> + '_> {
     let file = std::fs::File::open(path).with_context(|| format!("cannot open {}", path.display()))?;
-    let mut scenes = Vec::new();
-    for (n, line) in std::io::BufReader::new(file).lines().enumerate() {
-        let line = line.with_context(|| format!("{}: cannot read line {}", path.display(), n + 1))?;
-        if line.trim().is_empty() {
-            continue;
+    let mut reader = std::io::BufReader::new(file);
+    let mut n = 0usize;
+    let mut failed = false;
+    Ok(std::iter::from_fn(move || {
+        use std::io::Read;
+        loop {
+            if failed {
+                return None;
+            }
+            n += 1;
+            let mut line = Vec::new();
+            let read = (&mut reader)
+                .take(MAX_SCENE_LINE_BYTES + 1)
+                .read_until(b'\n', &mut line)
+                .with_context(|| format!("{}: cannot read line {n}", path.display()));
+            let got = match read {
+                Ok(got) => got,
+                Err(e) => {
+                    failed = true;
+                    return Some(Err(e));
+                }
+            };
+            if got == 0 {
+                return None;
+            }
+            if line.len() as u64 > MAX_SCENE_LINE_BYTES {
+                failed = true;
+                return Some(Err(anyhow::anyhow!(
+                    "{} line {n}: longer than any scene ({MAX_SCENE_LINE_BYTES} bytes at most)",
+                    path.display()
+                )));
+            }
+            if line.iter().all(u8::is_ascii_whitespace) {
+                continue;
+            }
+            let scene = serde_json::from_slice::<WorldScene>(&line)
+                .with_context(|| format!("{} line {n}: not a scene", path.display()))
+                .and_then(|scene| {
+                    scene
+                        .validate()
+                        .with_context(|| format!("{} line {n}", path.display()))?;
+                    Ok(scene)
+                });
+            failed = scene.is_err();
+            return Some(scene);
         }
-        let scene: WorldScene =
-            serde_json::from_str(&line).with_context(|| format!("{} line {}: not a scene", path.display(), n + 1))?;
-        scene
-            .validate()
-            .with_context(|| format!("{} line {}", path.display(), n + 1))?;
-        scenes.push(scene);
-    }
-    Ok(scenes)
+    }))
+}
+
+/// Reads a JSON-lines scene file whole ([`scenes`], collected).
+pub fn read_scenes(path: &Path) -> Result<Vec<WorldScene>> {
+    scenes(path)?.collect()
+}
+
+/// Appends one scene as a JSON line.
+pub fn write_scene(w: &mut impl Write, scene: &WorldScene) -> Result<()> {
+    serde_json::to_writer(&mut *w, scene)?;
+    w.write_all(b"\n")?;
+    Ok(())
 }
 
 /// Writes scenes as JSON lines, atomically.
 pub fn write_scenes(path: &Path, scenes: &[WorldScene]) -> Result<()> {
-    crate::io::write_atomic(path, |w| {
-        for s in scenes {
-            serde_json::to_writer(&mut *w, s)?;
-            w.write_all(b"\n")?;
-        }
-        Ok(())
-    })
+    crate::io::write_atomic(path, |w| scenes.iter().try_for_each(|s| write_scene(w, s)))
 }
 
 #[cfg(test)]

@@ -4,6 +4,7 @@ use assert_cmd::Command;
 use common::simulate;
 use eomap_tools::metrics::Metrics;
 use eomap_tools::shard::{read_dir, Shard};
+use std::path::Path;
 
 mod common;
 
@@ -221,4 +222,192 @@ fn upgrade_blob_rewrites_version_1_and_refuses_the_rest() {
         .unwrap();
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
     assert_eq!(std::fs::read(&out).unwrap(), v2);
+}
+
+/// Every numeric flag has a range: boundary and nonsense values of every
+/// subcommand are refused with a message and a non-zero exit, never a panic,
+/// and nothing is written.
+#[test]
+fn no_flag_value_panics() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    let data = d.join("data");
+    simulate(&data, 2, 1);
+    let data = data.to_str().unwrap();
+    let out = d.join("out");
+    let out = out.to_str().unwrap();
+    let weights = concat!(env!("CARGO_MANIFEST_DIR"), "/../weights/eomap-f32.safetensors");
+    let blob = concat!(env!("CARGO_MANIFEST_DIR"), "/../weights/eomap-int8.bin");
+    let with =
+        |base: &[&str], extra: &[&str]| -> Vec<String> { base.iter().chain(extra).map(|s| s.to_string()).collect() };
+    let sim = |extra: &[&str]| with(&["simulate", "--out", out], extra);
+    let train = |extra: &[&str]| with(&["train", "--data", data, "--out", out], extra);
+    let check = |extra: &[&str]| with(&["check", "--data", data, "--float", weights, "--int8", blob], extra);
+    let quantize = |extra: &[&str]| {
+        with(
+            &["quantize", "--weights", weights, "--calib", data, "--out", out],
+            extra,
+        )
+    };
+    let margin = |extra: &[&str]| with(&["margin", "--weights", weights, "--calib", data, "--out", out], extra);
+    let plain = |args: &[&str]| with(args, &[]);
+    let cases: Vec<Vec<String>> = vec![
+        sim(&["--scenes", "0"]),
+        sim(&["--scenes", "-3"]),
+        sim(&["--scenes", "1e99"]),
+        sim(&["--shard-size", "0"]),
+        sim(&["--shard-size", "99999999999"]),
+        sim(&["--seed", "nan"]),
+        train(&["--batch", "0"]),
+        train(&["--epochs", "0"]),
+        train(&["--max-steps", "0"]),
+        train(&["--max-samples", "0"]),
+        train(&["--lr", "nan"]),
+        train(&["--lr", "-1"]),
+        train(&["--lr", "inf"]),
+        train(&["--checkpoint-every", "0"]),
+        check(&["--max-dmr", "nan"]),
+        check(&["--max-dur", "-1"]),
+        check(&["--max-later", "inf"]),
+        quantize(&["--limit", "0"]),
+        quantize(&["--max-later", "nan"]),
+        quantize(&["--max-later", "101"]),
+        margin(&["--max-mr", "nan"]),
+        margin(&["--max-mr", "-0.5"]),
+        plain(&["firmware", "--scenes", "0"]),
+        plain(&["firmware", "--scenes", "100000"]),
+        plain(&["demo", "--out", out, "--scenes", "0"]),
+        plain(&["render", "--data", data, "--out", out, "--limit", "0"]),
+        plain(&["eval", "--data", data]),
+        plain(&["eval", "--data", out, "--baselines"]),
+        plain(&["upgrade-blob", "--input", weights, "--out", out]),
+        plain(&["firmware", "--blob", weights]),
+        plain(&["render", "--data", data, "--out", out, "--dump", blob]),
+    ];
+    for args in cases {
+        let o = eomap().args(&args).output().unwrap();
+        let err = String::from_utf8_lossy(&o.stderr);
+        assert!(!o.status.success(), "{args:?} succeeded");
+        assert_ne!(o.status.code(), Some(101), "{args:?} panicked: {err}");
+        assert!(!err.contains("panicked at"), "{args:?}: {err}");
+        assert!(err.trim().len() > 10, "{args:?} said nothing: {err}");
+        assert!(!Path::new(out).exists(), "{args:?} wrote {out}");
+    }
+}
+
+/// `weights/eomap-f32.safetensors` with one tensor replaced: its first
+/// value set to `value` (F32), or the whole tensor stored as I32.
+fn edited_weights(path: &Path, tensor: &str, value: Option<f32>) {
+    let shipped = std::fs::read(concat!(env!("CARGO_MANIFEST_DIR"), "/../weights/eomap-f32.safetensors")).unwrap();
+    let st = safetensors::SafeTensors::deserialize(&shipped).unwrap();
+    let mut owned: Vec<(String, safetensors::Dtype, Vec<usize>, Vec<u8>)> = st
+        .tensors()
+        .into_iter()
+        .map(|(n, v)| (n, v.dtype(), v.shape().to_vec(), v.data().to_vec()))
+        .collect();
+    let t = owned.iter_mut().find(|t| t.0 == tensor).unwrap();
+    match value {
+        Some(v) => t.3[..4].copy_from_slice(&v.to_le_bytes()),
+        None => {
+            t.1 = safetensors::Dtype::I32;
+            for w in t.3.chunks_exact_mut(4) {
+                let f = f32::from_le_bytes([w[0], w[1], w[2], w[3]]);
+                w.copy_from_slice(&((f * 100.0) as i32).to_le_bytes());
+            }
+        }
+    }
+    let views: Vec<(String, safetensors::tensor::TensorView<'_>)> = owned
+        .iter()
+        .map(|(n, d, s, b)| {
+            (
+                n.clone(),
+                safetensors::tensor::TensorView::new(*d, s.clone(), b).unwrap(),
+            )
+        })
+        .collect();
+    std::fs::write(path, safetensors::serialize(views, None).unwrap()).unwrap();
+}
+
+/// Non-finite, absurd or wrongly typed floats are refused with the file and
+/// the tensor named, before any output exists; an output path that cannot be
+/// written fails before the work, naming the culprit.
+#[test]
+fn bad_floats_and_bad_paths_are_refused_before_any_work() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    let data = d.join("data");
+    simulate(&data, 3, 2);
+    let out = d.join("out.bin");
+    let run = |args: Vec<std::ffi::OsString>| {
+        let o = eomap().args(&args).output().unwrap();
+        assert!(!o.status.success(), "{args:?} succeeded");
+        String::from_utf8_lossy(&o.stderr).into_owned()
+    };
+    for (name, value, says) in [
+        ("nan.safetensors", Some(f32::NAN), "NaN"),
+        ("inf.safetensors", Some(f32::INFINITY), "inf"),
+        ("huge.safetensors", Some(1e30), "1000000000000000000000000000000"),
+        ("int.safetensors", None, "I32"),
+    ] {
+        let weights = d.join(name);
+        edited_weights(&weights, "enc2a.weight", value);
+        for command in [
+            vec!["eval", "--data"],
+            vec!["quantize", "--out", out.to_str().unwrap(), "--calib"],
+            vec!["margin", "--max-mr", "1", "--out", out.to_str().unwrap(), "--calib"],
+        ] {
+            let weights_flag = if command[0] == "eval" { "--float" } else { "--weights" };
+            let mut args: Vec<std::ffi::OsString> = command.iter().map(Into::into).collect();
+            args.push(data.clone().into());
+            args.push(weights_flag.into());
+            args.push(weights.clone().into());
+            let err = run(args);
+            assert!(
+                err.contains(name) && err.contains("enc2a.weight") && err.contains(says),
+                "{err}"
+            );
+            assert!(!out.exists(), "{command:?} wrote its output");
+        }
+    }
+
+    // A shard whose agents hold NaN.
+    let shard = std::fs::read_dir(&data).unwrap().next().unwrap().unwrap().path();
+    let mut parsed = Shard::read(&shard).unwrap();
+    parsed.agents[5] = f32::NAN;
+    let bad_data = d.join("bad-data");
+    std::fs::create_dir(&bad_data).unwrap();
+    parsed.write(&bad_data.join("shard-00000.safetensors")).unwrap();
+    let err = run(vec![
+        "eval".into(),
+        "--baselines".into(),
+        "--data".into(),
+        bad_data.into(),
+    ]);
+    assert!(err.contains("agents") && err.contains("NaN"), "{err}");
+
+    // Outputs under a regular file: named, and nothing of the work done.
+    let afile = d.join("afile");
+    std::fs::write(&afile, "x").unwrap();
+    let sim_out = d.join("sim");
+    let err = run(vec![
+        "simulate".into(),
+        "--scenes".into(),
+        "1".into(),
+        "--out".into(),
+        sim_out.clone().into(),
+        "--scenes-out".into(),
+        afile.join("scenes.jsonl").into(),
+    ]);
+    assert!(err.contains("afile is a file, not a directory"), "{err}");
+    assert!(!sim_out.exists(), "shards were written before the bad path was seen");
+    let err = run(vec![
+        "eval".into(),
+        "--baselines".into(),
+        "--data".into(),
+        data.clone().into(),
+        "--json".into(),
+        afile.join("m.json").into(),
+    ]);
+    assert!(err.contains("afile is a file, not a directory"), "{err}");
+    assert!(!err.contains("samples,"), "the evaluation ran first: {err}");
 }

@@ -112,3 +112,41 @@ fn an_interrupted_run_resumes_to_the_same_weights() {
     }
     assert!(resumed.with_extension("curve.png").exists());
 }
+
+/// A checkpoint records the settings a resume must match: resuming with
+/// another `--batch` (or learning rate) is an error that names the setting,
+/// and the checkpoint is left as it was.
+#[test]
+fn a_resume_with_other_settings_is_refused() {
+    let dir = tempfile::tempdir().unwrap();
+    let data = dir.path().join("data");
+    common::simulate(&data, 5, 2);
+    let out = dir.path().join("w.safetensors");
+    let ckpt = out.with_extension("ckpt.safetensors");
+    let mut child = Command::cargo_bin("eomap")
+        .unwrap()
+        .args(train_args(&data, &out))
+        .stdout(Stdio::null())
+        .stderr(Stdio::null())
+        .spawn()
+        .unwrap();
+    let start = Instant::now();
+    while !ckpt.exists() && start.elapsed() < Duration::from_secs(120) && child.try_wait().unwrap().is_none() {
+        std::thread::sleep(Duration::from_millis(5));
+    }
+    child.kill().ok();
+    child.wait().unwrap();
+    assert!(ckpt.exists(), "no checkpoint to resume from");
+    let before = std::fs::read(&ckpt).unwrap();
+    for (flag, value) in [("--batch", "4"), ("--lr", "0.002")] {
+        let mut args = train_args(&data, &out);
+        let at = args.iter().position(|a| a == flag).unwrap();
+        args[at + 1] = value.to_string();
+        let o = Command::cargo_bin("eomap").unwrap().args(&args).output().unwrap();
+        let err = String::from_utf8_lossy(&o.stderr);
+        assert!(!o.status.success(), "resumed with {flag} {value}");
+        assert!(err.contains(&format!("{flag} = ")) && err.contains(value), "{err}");
+        assert_eq!(std::fs::read(&ckpt).unwrap(), before, "the checkpoint changed");
+        assert!(!out.exists());
+    }
+}

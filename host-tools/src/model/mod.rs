@@ -95,12 +95,17 @@ impl FloatModel {
 
     /// Saves the weights as safetensors (atomically), with `metadata`.
     pub fn save(&self, path: &Path, metadata: &HashMap<String, String>) -> Result<()> {
+        crate::io::write_bytes(path, &self.to_bytes(metadata)?)
+    }
+
+    /// The weights as the bytes of a safetensors file.
+    pub fn to_bytes(&self, metadata: &HashMap<String, String>) -> Result<Vec<u8>> {
         let tensors: Vec<(String, Tensor)> = self
             .named_vars()
             .into_iter()
             .map(|(n, v)| (n, v.as_tensor().clone()))
             .collect();
-        save_tensors(path, &tensors, metadata)
+        tensors_to_bytes(&tensors, metadata)
     }
 
     /// Loads weights, checking every tensor's presence and shape against the spec. Weights
@@ -126,7 +131,8 @@ impl FloatModel {
                                 shape
                             );
                         }
-                        Ok(Var::from_tensor(&t.to_dtype(DType::F32)?)?)
+                        // `read_safetensors` refused every dtype but F32: nothing is converted.
+                        Ok(Var::from_tensor(t)?)
                     };
                     let w = get("weight", &[l.out_channels, l.in_channels, l.kernel, l.kernel])?;
                     let b = get("bias", &[l.out_channels])?;
@@ -255,7 +261,7 @@ pub fn conv2d_same(x: &Tensor, w: &Tensor, dilation: usize) -> Result<Tensor> {
 
 /// The metadata of a safetensors file (what `train` or `margin` recorded), empty if it has none.
 pub fn read_metadata(path: &Path) -> Result<HashMap<String, String>> {
-    let bytes = std::fs::read(path).with_context(|| format!("cannot read weights {}", path.display()))?;
+    let bytes = read_bounded(path, MAX_TENSOR_FILE_BYTES, "weights")?;
     metadata_of(&bytes, path)
 }
 
@@ -265,10 +271,74 @@ fn metadata_of(bytes: &[u8], path: &Path) -> Result<HashMap<String, String>> {
     Ok(header.metadata().clone().unwrap_or_default())
 }
 
-/// A safetensors file's tensors and metadata, from one read of the file.
+/// Largest magnitude a weight or bias may have. The shipped model's largest is
+/// 2.0 (`head.bias`); a value 500 times that is no trained model but damage
+/// or divergence, and would make the quantizer's scales meaningless.
+pub const MAX_WEIGHT_MAGNITUDE: f32 = 1e3;
+/// Largest magnitude an Adam moment in a checkpoint may have: the first
+/// moment is a running mean of gradients, the second of squared gradients;
+/// a run whose moments reach this has diverged.
+pub const MAX_MOMENT_MAGNITUDE: f32 = 1e12;
+/// Largest float file read (weights, checkpoints): the model's weights and
+/// Adam's two moments are 1.5 MB; anything past this is not one of ours and
+/// is refused before it is read whole.
+pub const MAX_TENSOR_FILE_BYTES: u64 = 64 << 20;
+
+/// Every tensor of a safetensors file is `F32` (never converted: a tensor
+/// stored as another dtype is refused), finite, and within its magnitude
+/// bound ([`MAX_WEIGHT_MAGNITUDE`], or [`MAX_MOMENT_MAGNITUDE`] for `adam.*`).
+/// Errors name the file and the tensor.
+pub fn check_float_tensors(bytes: &[u8], path: &Path) -> Result<()> {
+    let tensors = safetensors::SafeTensors::deserialize(bytes)
+        .with_context(|| format!("{}: not a safetensors file", path.display()))?;
+    for (name, view) in tensors.tensors() {
+        if view.dtype() != safetensors::Dtype::F32 {
+            bail!(
+                "{}: tensor `{name}` is {:?}; eomap reads F32 only and does not convert",
+                path.display(),
+                view.dtype()
+            );
+        }
+        let bound = if name.starts_with("adam.") {
+            MAX_MOMENT_MAGNITUDE
+        } else {
+            MAX_WEIGHT_MAGNITUDE
+        };
+        let values = view
+            .data()
+            .chunks_exact(4)
+            .map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]]));
+        if let Some((at, v)) = values.enumerate().find(|(_, v)| !v.is_finite() || v.abs() > bound) {
+            bail!(
+                "{}: tensor `{name}` holds {v} at element {at}; values must be finite and within ±{bound:e}",
+                path.display()
+            );
+        }
+    }
+    Ok(())
+}
+
+/// The bytes of a file of at most `limit` bytes, refused before it is read
+/// whole if it is larger. `what` names the kind of file in errors.
+pub fn read_bounded(path: &Path, limit: u64, what: &str) -> Result<Vec<u8>> {
+    let len = std::fs::metadata(path)
+        .with_context(|| format!("cannot read {what} {}", path.display()))?
+        .len();
+    if len > limit {
+        bail!(
+            "{}: {len} bytes, larger than any {what} ({limit} bytes at most)",
+            path.display()
+        );
+    }
+    std::fs::read(path).with_context(|| format!("cannot read {what} {}", path.display()))
+}
+
+/// A safetensors file's tensors and metadata, from one read of the file,
+/// after [`check_float_tensors`].
 pub fn read_safetensors(path: &Path, dev: &Device) -> Result<(HashMap<String, Tensor>, HashMap<String, String>)> {
-    let bytes = std::fs::read(path).with_context(|| format!("cannot read weights {}", path.display()))?;
+    let bytes = read_bounded(path, MAX_TENSOR_FILE_BYTES, "weights")?;
     let metadata = metadata_of(&bytes, path)?;
+    check_float_tensors(&bytes, path)?;
     let tensors = candle_core::safetensors::load_buffer(&bytes, dev)
         .with_context(|| format!("cannot read weights {}", path.display()))?;
     Ok((tensors, metadata))
@@ -276,6 +346,11 @@ pub fn read_safetensors(path: &Path, dev: &Device) -> Result<(HashMap<String, Te
 
 /// Writes named tensors as safetensors, atomically.
 pub fn save_tensors(path: &Path, tensors: &[(String, Tensor)], metadata: &HashMap<String, String>) -> Result<()> {
+    crate::io::write_bytes(path, &tensors_to_bytes(tensors, metadata)?)
+}
+
+/// Named tensors and metadata as the bytes of a safetensors file (all F32).
+pub fn tensors_to_bytes(tensors: &[(String, Tensor)], metadata: &HashMap<String, String>) -> Result<Vec<u8>> {
     let data: Vec<(String, Vec<u8>, Vec<usize>)> = tensors
         .iter()
         .map(|(n, t)| {
@@ -296,8 +371,7 @@ pub fn save_tensors(path: &Path, tensors: &[(String, Tensor)], metadata: &HashMa
             ))
         })
         .collect::<Result<_>>()?;
-    let bytes = safetensors::serialize(views, Some(metadata.clone()))?;
-    crate::io::write_bytes(path, &bytes)
+    Ok(safetensors::serialize(views, Some(metadata.clone()))?)
 }
 
 /// A batch of rasters as the model's input: `[B, 8, 64, 64]` f32, value / 127.
