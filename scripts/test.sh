@@ -28,3 +28,9 @@ cargo build --quiet --release --target "$TARGET" -p eomap --features defmt
 
 echo "== tests (release: the numerics are heavy)"
 cargo test --release --workspace --no-fail-fast
+
+echo "== with overflow checks on: every blob that parses computes exactly, the ops against their references"
+cargo test --quiet --profile checked -p eomap --test model --test ops
+
+echo "== fuzz smoke: every target, overflow checks on (scripts/fuzz.sh N runs the long campaigns)"
+bash scripts/fuzz.sh 3000

@@ -269,9 +269,9 @@ fn first_overflowing_channel(
         .position(|(row, b)| {
             let abs_sum: u64 = row
                 .chunks_exact(value_bytes)
-                .map(|v| match v {
-                    &[a, b] => i16::from_le_bytes([a, b]).unsigned_abs() as u64,
-                    &[a] => (a as i8).unsigned_abs() as u64,
+                .map(|v| match *v {
+                    [a, b] => i16::from_le_bytes([a, b]).unsigned_abs() as u64,
+                    [a] => (a as i8).unsigned_abs() as u64,
                     _ => 0,
                 })
                 .sum();

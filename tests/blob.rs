@@ -70,7 +70,7 @@ fn wrong_version_and_architecture_have_their_own_errors() {
         edit(&mut bad);
         Weights::parse(&blob::encode(&bad)).unwrap_err()
     };
-    assert_eq!(refused(&|b| drop(b[3].sections[0].pop())), Error::BadLayer { layer: 3 });
+    assert_eq!(refused(&|b| b[3].sections[0].truncate(1)), Error::BadLayer { layer: 3 });
     // A max-pool must keep its input's zero point.
     assert_eq!(
         refused(&|b| b[2].output_zero_point += 1),

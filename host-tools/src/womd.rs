@@ -348,7 +348,6 @@ pub fn convert(s: &proto::Scenario, source: &str) -> Result<WorldScene> {
 
 /// The scenarios of a TFRecord file, one at a time (memory: one record).
 pub fn scenarios(path: &Path) -> Result<impl Iterator<Item = Result<WorldScene>> + '_> {
-    use prost::Message;
     let file = std::fs::File::open(path).with_context(|| format!("cannot read {}", path.display()))?;
     if file.metadata().map(|m| m.len()).unwrap_or(0) == 0 {
         bail!("{}: empty file", path.display());
@@ -356,10 +355,16 @@ pub fn scenarios(path: &Path) -> Result<impl Iterator<Item = Result<WorldScene>>
     let records = Records::new(std::io::BufReader::new(file));
     Ok(records.enumerate().map(move |(i, r)| {
         let r = r.with_context(|| format!("{} is not a valid TFRecord file", path.display()))?;
-        let s = proto::Scenario::decode(r.as_slice())
-            .with_context(|| format!("{} record {i}: not a Scenario protobuf", path.display()))?;
-        convert(&s, &format!("{} record {i}", path.display()))
+        decode_scenario(&r, &format!("{} record {i}", path.display()))
     }))
+}
+
+/// One TFRecord record's `Scenario` protobuf as a world scene; `source`
+/// names the record in errors.
+pub fn decode_scenario(record: &[u8], source: &str) -> Result<WorldScene> {
+    use prost::Message;
+    let s = proto::Scenario::decode(record).with_context(|| format!("{source}: not a Scenario protobuf"))?;
+    convert(&s, source)
 }
 
 /// Reads every scenario of a TFRecord file.
