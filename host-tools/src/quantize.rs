@@ -297,7 +297,7 @@ pub fn layer_params(
                 let b: Vec<f32> = b.as_tensor().to_vec1()?;
                 let out_q = act[i].context("conv without output parameters")?;
                 let shift = correction.get(i).and_then(Option::as_ref);
-                let (codes, scales) = channel_weights(&w, l.out_channels);
+                let (codes, scales) = channel_weights_fitting(&w, l.out_channels, &b, qin.scale);
                 let wq: Vec<u8> = if l.kind == LayerKind::Conv {
                     // candle's [out][in][ky][kx] to the blob's [out][ky][kx][in], as i16.
                     eomap::blob::conv_weight_section(&codes, l.out_channels, l.in_channels, l.kernel)
@@ -440,6 +440,28 @@ pub fn channel_weights(w: &[f32], out_channels: usize) -> (Vec<i8>, Vec<f64>) {
         let ws = max as f64 / 127.0;
         codes.extend(wc.iter().map(|&x| (x as f64 / ws).round().clamp(-127.0, 127.0) as i8));
         scales.push(ws);
+    }
+    (codes, scales)
+}
+
+/// [`channel_weights`], with each channel's scale raised where needed so
+/// that its bias, at scale `in_scale · w_scale`, stays within `2^30` in
+/// magnitude: with at most `2^30` of the accumulator taken by the bias, the
+/// worst-case input (`Σ|w| · 256 ≤ 1152 · 127 · 256`, about `2^25`) always
+/// fits, so the kernel accepts the blob. Only a channel whose weights are
+/// nearly zero while its bias is not (a dead channel) needs it; the shipped
+/// model has none, so its blob is unchanged.
+pub fn channel_weights_fitting(w: &[f32], out_channels: usize, bias: &[f32], in_scale: f64) -> (Vec<i8>, Vec<f64>) {
+    let (mut codes, mut scales) = channel_weights(w, out_channels);
+    let per = w.len() / out_channels.max(1);
+    for (c, ws) in scales.iter_mut().enumerate() {
+        let floor = bias.get(c).map_or(0.0, |&b| (b as f64).abs()) / (in_scale * (1u64 << 30) as f64);
+        if *ws < floor {
+            *ws = floor;
+            for (code, &x) in codes[c * per..(c + 1) * per].iter_mut().zip(&w[c * per..(c + 1) * per]) {
+                *code = (x as f64 / floor).round().clamp(-127.0, 127.0) as i8;
+            }
+        }
     }
     (codes, scales)
 }
@@ -711,4 +733,36 @@ fn layer_report(
             sqnr_db: (noise[k] > 0.0 && signal[k] > 0.0).then(|| 10.0 * (signal[k] / noise[k]).log10()),
         })
         .collect())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A dead channel (weights about zero, a bias that is not) would need a
+    /// bias code past `i32`; its scale is raised until the kernel accepts it,
+    /// and a live channel beside it keeps its own scale.
+    #[test]
+    fn a_dead_channel_gets_a_scale_its_bias_fits() {
+        let depth = 72;
+        let mut w = vec![1e-9f32; depth];
+        w.extend((0..depth).map(|i| (i as f32 - 36.0) / 100.0));
+        let bias = [0.8f32, 0.1];
+        let in_scale = 0.05;
+        let (plain_codes, plain) = channel_weights(&w, 2);
+        let plain_code = bias[0] as f64 / (in_scale * plain[0]);
+        assert!(plain_code > i32::MAX as f64, "the case needs no fix: {plain_code}");
+        let (codes, scales) = channel_weights_fitting(&w, 2, &bias, in_scale);
+        assert_eq!(scales[1], plain[1]);
+        assert_eq!(codes[depth..], plain_codes[depth..]);
+        for c in 0..2 {
+            let code = (bias[c] as f64 / (in_scale * scales[c])).round();
+            assert!(code.abs() <= (1u64 << 30) as f64, "channel {c}: {code}");
+            let abs_sum: u64 = codes[c * depth..(c + 1) * depth]
+                .iter()
+                .map(|&q| q.unsigned_abs() as u64)
+                .sum();
+            assert!(eomap::quant::accumulation_fits(code as i32, abs_sum, -128));
+        }
+    }
 }
