@@ -9,7 +9,9 @@ use fixed::types::U5F3;
 /// Earliest occupancy time of every cell, in steps of `DT` with 1/8-step
 /// resolution, `0 ..= T`. `T` means "free for the whole horizon"; 0 means
 /// occupied now or not drivable.
+// `repr(transparent)`: the layout is the cells' bytes, so C callers (`eomap-ffi`) can own the storage.
 #[derive(Clone, PartialEq, Eq)]
+#[repr(transparent)]
 pub struct Eom(pub [[U5F3; GRID]; GRID]);
 
 impl core::fmt::Debug for Eom {

@@ -28,7 +28,10 @@ use fixed::types::U5F3;
 
 /// Scratch for one inference, sized at compile time. `const`-constructible,
 /// so firmware can keep it in a `static`; reused by every call.
+// `repr(C)`: a fixed layout of plain integer arrays (every bit pattern valid), so
+// C callers (`eomap-ffi`) can hand over storage of their own.
 #[derive(Clone)]
+#[repr(C)]
 pub struct Workspace {
     arena: [i8; ARENA_BYTES],
     logits: [i32; ATTENTION_POSITIONS],
@@ -252,7 +255,7 @@ impl<'a> Model<'a> {
                         input_layout: Layout::ChannelsLast,
                         ..params::conv(layer, record)
                     };
-                    conv::conv2d(&p, parts, output)?;
+                    conv::conv2d_of_parsed_blob(&p, parts, output)?;
                 }
                 LayerKind::MaxPool => pool::max_pool_2x2(layer.in_channels, from, a, output)?,
                 LayerKind::Upsample => upsample::upsample_2x(layer.in_channels, from, a, output)?,

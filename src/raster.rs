@@ -52,7 +52,9 @@ pub mod channel {
 pub const FULL: i8 = 127;
 
 /// The network input: `[channel::COUNT][GRID][GRID]` int8, channel-major.
+// `repr(transparent)`: the layout is the byte array, so C callers (`eomap-ffi`) can own the storage.
 #[derive(Clone, PartialEq, Eq)]
+#[repr(transparent)]
 pub struct Raster {
     data: [i8; channel::COUNT * CELLS],
 }

@@ -175,6 +175,50 @@ fn conv_rejects_wrong_shapes() {
     );
 }
 
+/// Parameters that some input could overflow are refused by the ops
+/// themselves, for callers that build them without a blob: a bias with no
+/// headroom left for the weights, an addition whose rescaled inputs could
+/// overflow their sum.
+#[test]
+fn ops_refuse_parameters_that_could_overflow() {
+    let mut w = [0u8; 18];
+    w[..2].copy_from_slice(&127i16.to_le_bytes());
+    let r = [0u8; 8];
+    let fits = (i32::MAX - 127 * 128).to_le_bytes();
+    let past = (i32::MAX - 127 * 128 + 1).to_le_bytes();
+    let p = |bias: &'static [u8; 4]| conv::Conv {
+        in_channels: 1,
+        out_channels: 1,
+        size: 4,
+        kernel: 3,
+        dilation: 1,
+        input_layout: Layout::ChannelsLast,
+        input_zero_point: 0,
+        output_zero_point: 0,
+        relu: false,
+        weights: &w,
+        bias,
+        requant: &r,
+    };
+    let (fits, past): (&'static [u8; 4], &'static [u8; 4]) = (Box::leak(Box::new(fits)), Box::leak(Box::new(past)));
+    let mut out = [0i8; 16];
+    assert_eq!(conv::conv2d(&p(fits), &[&[0i8; 16]], &mut out), Ok(()));
+    assert_eq!(
+        conv::conv2d(&p(past), &[&[0i8; 16]], &mut out),
+        Err(eomap::Error::Overflow)
+    );
+
+    let huge = add::Add {
+        a_requant: (i32::MAX, 12),
+        b_requant: (i32::MAX, 12),
+        ..Default::default()
+    };
+    let x = [0i8; 4];
+    let mut o = [0i8; 4];
+    assert_eq!(add::add(&huge, &x, &x, &mut o), Err(eomap::Error::Overflow));
+    assert_eq!(add::add(&add::Add::default(), &x, &x, &mut o), Ok(()));
+}
+
 #[test]
 fn pool_and_upsample_fast_equal_reference() {
     let mut rng = SmallRng::seed_from_u64(2);

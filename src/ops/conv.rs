@@ -258,11 +258,12 @@ fn border_pair(p: &Conv<'_>, inputs: &[&[i8]], y: usize, x0: usize, columns: &mu
                     }
                 } else {
                     for (pixel, (inside, ix)) in [(in0, ix0), (in1, ix1)].into_iter().enumerate() {
-                        // Outside, `iy` or `ix` has wrapped below zero: no index is formed.
-                        let at = inside.then(|| (iy * n + ix) * c);
-                        match at.and_then(|at| part.get(at..at + c)) {
-                            Some(src) => columns.put_run(pixel, k_part, src),
-                            None => columns.put_fill(pixel, k_part, c, padding),
+                        // Outside, `iy` or `ix` has wrapped below zero: the index is formed
+                        // with wrapping arithmetic (no overflow) and used only inside.
+                        let at = iy.wrapping_mul(n).wrapping_add(ix).wrapping_mul(c);
+                        match part.get(at..at.wrapping_add(c)) {
+                            Some(src) if inside => columns.put_run(pixel, k_part, src),
+                            _ => columns.put_fill(pixel, k_part, c, padding),
                         }
                     }
                 }
@@ -281,67 +282,43 @@ fn border_pair(p: &Conv<'_>, inputs: &[&[i8]], y: usize, x0: usize, columns: &mu
 /// rest [`mac::dot_2x2`] pairs), requantized at the tile's end.
 pub fn conv2d(p: &Conv<'_>, inputs: &[&[i8]], out: &mut [i8]) -> Result<(), Error> {
     p.check(inputs, out)?;
-    let channels = fold_zero_point(p)?;
-    mac::with_vector_extensions(Fast {
-        p,
-        channels: &channels,
-        inputs,
-        out,
-    });
+    check_accumulation(p)?;
+    mac::with_vector_extensions(Fast { p, inputs, out });
     Ok(())
 }
 
-/// Every output channel's bias with the input zero point folded in and its
-/// requantizer, or [`Error::Overflow`] if some input could wrap the channel's
-/// `i32` accumulator ([`crate::quant::accumulation_fits`]; a parsed blob never
-/// does, `Weights::parse` checks the same bound).
-///
-/// The columns hold raw inputs (padding: the zero point), so
-/// `Σ w · (x − z) = Σ w · x − z · Σ w`: the second term joins the bias, and
-/// the gathers subtract nothing.
-fn fold_zero_point(p: &Conv<'_>) -> Result<[Channel; MAX_OUT_CHANNELS], Error> {
-    let mut channels = [Channel::default(); MAX_OUT_CHANNELS];
+/// [`conv2d`] for parameters of a blob [`Weights::parse`](crate::Weights::parse)
+/// accepted: the parser has proven every channel's accumulation bound, so
+/// it is not summed again on every call (on the Cortex-M7 that pass over
+/// the weights cost 0.4 M instructions per inference, 0.7 %).
+pub(crate) fn conv2d_of_parsed_blob(p: &Conv<'_>, inputs: &[&[i8]], out: &mut [i8]) -> Result<(), Error> {
+    p.check(inputs, out)?;
+    mac::with_vector_extensions(Fast { p, inputs, out });
+    Ok(())
+}
+
+/// [`Error::Overflow`] if some input could wrap an output channel's `i32`
+/// accumulator ([`crate::quant::accumulation_fits`]); a parsed blob never
+/// does, `Weights::parse` checks the same bound. With the bound, none of the
+/// kernels' `wrapping_*` adds (nor `SMLAD`) ever wraps.
+fn check_accumulation(p: &Conv<'_>) -> Result<(), Error> {
     let row_bytes = (2 * p.depth()).max(1);
-    for ((co, ch), row) in channels
-        .iter_mut()
-        .enumerate()
-        .take(p.out_channels)
-        .zip(p.weights.chunks_exact(row_bytes))
-    {
-        // Two weights per word read.
-        let mut words = row.chunks_exact(4);
-        let (sum, abs_sum) = words.by_ref().fold((0i32, 0u32), |(s, a), w| {
-            let v = u32::from_le_bytes([w[0], w[1], w[2], w[3]]);
-            let (lo, hi) = (v as i16 as i32, (v >> 16) as i16 as i32);
-            (
-                s.wrapping_add(lo).wrapping_add(hi),
-                a.wrapping_add(lo.unsigned_abs()).wrapping_add(hi.unsigned_abs()),
-            )
+    for (co, row) in p.weights.chunks_exact(row_bytes).take(p.out_channels).enumerate() {
+        // `check` bounds the depth to MAX_DEPTH, so this sum of at most
+        // MAX_DEPTH · 2^15 is exact in u32.
+        let abs_sum = row.chunks_exact(2).fold(0u32, |a, w| {
+            a.wrapping_add(i16::from_le_bytes([w[0], w[1]]).unsigned_abs() as u32)
         });
-        let (sum, abs_sum) = match words.remainder() {
-            &[a, b] => {
-                let w = i16::from_le_bytes([a, b]) as i32;
-                (sum.wrapping_add(w), abs_sum.wrapping_add(w.unsigned_abs()))
-            }
-            _ => (sum, abs_sum),
-        };
-        // `check` bounds the depth to MAX_DEPTH, so `abs_sum <= MAX_DEPTH · 2^15` is exact.
-        let bias = le_i32(p.bias, co);
-        if !crate::quant::accumulation_fits(bias, abs_sum as u64, p.input_zero_point) {
+        if !crate::quant::accumulation_fits(le_i32(p.bias, co), abs_sum as u64, p.input_zero_point) {
             return Err(Error::Overflow);
         }
-        *ch = Channel {
-            bias: bias.wrapping_sub(p.input_zero_point.wrapping_mul(sum)),
-            requantizer: Requantizer::new(le_i32(p.requant, 2 * co), le_i32(p.requant, 2 * co + 1)),
-        };
     }
-    Ok(channels)
+    Ok(())
 }
 
 /// [`conv2d_checked`] as a [`mac::Kernel`], so that it is compiled for the host's vector extension.
 struct Fast<'p, 'a, 'i, 'o> {
     p: &'p Conv<'a>,
-    channels: &'p [Channel; MAX_OUT_CHANNELS],
     inputs: &'i [&'i [i8]],
     out: &'o mut [i8],
 }
@@ -350,15 +327,41 @@ impl mac::Kernel for Fast<'_, '_, '_, '_> {
     type Output = ();
     #[inline(always)]
     fn run<M: mac::Mac>(self) {
-        conv2d_checked::<M>(self.p, self.channels, self.inputs, self.out)
+        conv2d_checked::<M>(self.p, self.inputs, self.out)
     }
 }
 
-/// [`conv2d`] once `check` has passed and the zero point is folded.
+/// [`conv2d`] once `check` has passed.
 #[inline(always)]
-fn conv2d_checked<M: mac::Mac>(p: &Conv<'_>, channels: &[Channel; MAX_OUT_CHANNELS], inputs: &[&[i8]], out: &mut [i8]) {
+fn conv2d_checked<M: mac::Mac>(p: &Conv<'_>, inputs: &[&[i8]], out: &mut [i8]) {
     let (n, depth, outs) = (p.size, p.depth().max(1), p.out_channels);
     let act_min = activation_min(p.relu, p.output_zero_point);
+    let mut channels = [Channel::default(); MAX_OUT_CHANNELS];
+    // The columns hold raw inputs (padding: the zero point), so
+    // `Σ w · (x − z) = Σ w · x − z · Σ w`: the second term joins the bias,
+    // and the gathers subtract nothing.
+    let row_bytes = (2 * depth).max(1);
+    for ((co, ch), row) in channels
+        .iter_mut()
+        .enumerate()
+        .take(outs)
+        .zip(p.weights.chunks_exact(row_bytes))
+    {
+        // Two weights per word read.
+        let mut words = row.chunks_exact(4);
+        let weight_sum = words.by_ref().fold(0i32, |s, w| {
+            let v = u32::from_le_bytes([w[0], w[1], w[2], w[3]]);
+            s.wrapping_add(v as i16 as i32).wrapping_add((v >> 16) as i16 as i32)
+        });
+        let weight_sum = match words.remainder() {
+            &[a, b] => weight_sum.wrapping_add(i16::from_le_bytes([a, b]) as i32),
+            _ => weight_sum,
+        };
+        *ch = Channel {
+            bias: le_i32(p.bias, co).wrapping_sub(p.input_zero_point.wrapping_mul(weight_sum)),
+            requantizer: Requantizer::new(le_i32(p.requant, 2 * co), le_i32(p.requant, 2 * co + 1)),
+        };
+    }
     let requantize = |ch: &Channel, sum: i32| {
         ch.requantizer
             .to_i8(ch.bias.wrapping_add(sum), p.output_zero_point, act_min, 127)

@@ -1,0 +1,21 @@
+/* ARM semihosting, as QEMU's -semihosting-config enable=on implements it. */
+#ifndef SEMIHOSTING_H
+#define SEMIHOSTING_H
+#include <stdint.h>
+
+static inline int semihosting_call(int op, const void *arg) {
+    register int r0 __asm__("r0") = op;
+    register const void *r1 __asm__("r1") = arg;
+    __asm__ volatile("bkpt 0xAB" : "+r"(r0) : "r"(r1) : "memory");
+    return r0;
+}
+
+/* SYS_WRITE0: a NUL-terminated string to the host's stdout. */
+static inline void semihosting_write(const char *s) { semihosting_call(0x04, s); }
+
+/* SYS_EXIT: 0 as ADP_Stopped_ApplicationExit (QEMU exits 0), else a run-time error (QEMU exits 1). */
+static inline __attribute__((noreturn)) void semihosting_exit(int code) {
+    semihosting_call(0x18, (const void *)(uintptr_t)(code == 0 ? 0x20026 : 0x20024));
+    for (;;) __asm__ volatile("wfi");
+}
+#endif
