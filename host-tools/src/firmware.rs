@@ -192,10 +192,15 @@ pub fn run_qemu(elf: &Path) -> Result<DeviceRun> {
             _ => {}
         }
     }
-    if mac_checked == 0 {
-        bail!("the firmware did not report its multiply-accumulate check:\n{text}");
-    }
+    let refusals = text
+        .lines()
+        .filter_map(|l| match l.split_whitespace().collect::<Vec<_>>().as_slice() {
+            ["refuse", what, status] => Some((what.to_string(), status.to_string())),
+            _ => None,
+        })
+        .collect();
     Ok(DeviceRun {
+        refusals,
         scenes: runs,
         stack_peak: stack,
         layer_ticks: layers,
@@ -213,8 +218,11 @@ pub struct DeviceRun {
     pub stack_peak: u64,
     /// SysTick ticks of each layer of the first scene's inference.
     pub layer_ticks: Vec<u64>,
-    /// Reduction depths at which the device's multiply-accumulate equalled the portable one.
+    /// Reduction depths at which the device's multiply-accumulate equalled the portable one
+    /// (0: not reported; the C firmware has no access to the kernel's internals).
     pub mac_checked: usize,
+    /// Bad inputs the firmware passed and the status each got (the C firmware's `refuse` lines).
+    pub refusals: Vec<(String, String)>,
     /// The whole output.
     pub log: String,
 }
@@ -274,6 +282,9 @@ pub fn firmware(worlds: Option<&Path>, n: usize, blob_path: Option<&Path>, seed:
     println!("building the firmware with {n} scenes and {blob_name} ...");
     let (elf, panic_never, notes) = build(data.path())?;
     let run = run_qemu(&elf)?;
+    if run.mac_checked == 0 {
+        bail!("the firmware did not report its multiply-accumulate check:\n{}", run.log);
+    }
     let (device, stack, log) = (&run.scenes, run.stack_peak, &run.log);
     let host = host_run(&blob, &scenes_bin)?;
     if device.len() != host.len() {
@@ -351,6 +362,17 @@ pub fn firmware(worlds: Option<&Path>, n: usize, blob_path: Option<&Path>, seed:
         let first: Vec<&str> = notes.lines().filter(|l| l.contains("referenced by")).take(20).collect();
         println!("{}", first.join("\n"));
     }
+    let c_equal = match c_toolchain_missing() {
+        Some(why) => {
+            println!("SKIP C firmware: {why}");
+            if std::env::var("EOMAP_REQUIRE_QEMU").is_ok_and(|v| v == "1") {
+                bail!("EOMAP_REQUIRE_QEMU=1 but {why}");
+            }
+            true
+        }
+        None => c_firmware(data.path(), &blob, &scenes_bin, &host, median, &mem)?,
+    };
+    let all_equal = all_equal && c_equal;
     println!(
         "{}",
         if all_equal {
@@ -360,4 +382,127 @@ pub fn firmware(worlds: Option<&Path>, n: usize, blob_path: Option<&Path>, seed:
         }
     );
     Ok(all_equal)
+}
+
+/// Why the C firmware cannot be built here, if it cannot.
+fn c_toolchain_missing() -> Option<String> {
+    match Command::new("arm-none-eabi-gcc").arg("--version").output() {
+        Ok(o) if o.status.success() => None,
+        _ => Some("arm-none-eabi-gcc is not installed (apt-get install -y gcc-arm-none-eabi libnewlib-arm-none-eabi)".into()),
+    }
+}
+
+/// The C firmware's folder.
+pub fn c_firmware_dir() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("../examples/firmware-c-m7")
+}
+
+/// Bytes as a C array definition, 4-byte aligned (the blob's weights are then read with `LDRD`).
+fn c_array(name: &str, bytes: &[u8]) -> String {
+    let mut out = format!(
+        "const uint8_t {name}[] __attribute__((aligned(4))) = {{\n"
+    );
+    for chunk in bytes.chunks(24) {
+        out.push_str(&chunk.iter().map(|b| format!("{b}")).collect::<Vec<_>>().join(","));
+        out.push_str(",\n");
+    }
+    out.push_str(&format!("}};\nconst size_t {name}_len = sizeof {name};\n"));
+    out
+}
+
+/// Builds `examples/firmware-c-m7` against the `eomap-ffi` staticlib (built for
+/// the Cortex-M7 as the Rust firmware is: fat LTO, one codegen unit) with
+/// `arm-none-eabi-gcc`, the blob and scenes baked in as C arrays. Returns the ELF.
+pub fn build_c(data_dir: &Path, blob: &[u8], scenes_bin: &[u8]) -> Result<PathBuf> {
+    let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("..");
+    let target_dir = root.join("target/firmware-c");
+    let lib = Command::new(std::env::var("CARGO").unwrap_or_else(|_| "cargo".into()))
+        .current_dir(&root)
+        .args(["build", "--release", "--quiet", "-p", "eomap-ffi", "--target", "thumbv7em-none-eabihf"])
+        .env("CARGO_TARGET_DIR", &target_dir)
+        .env("RUSTFLAGS", "-C target-cpu=cortex-m7")
+        .env("CARGO_PROFILE_RELEASE_LTO", "fat")
+        .env("CARGO_PROFILE_RELEASE_CODEGEN_UNITS", "1")
+        .env("CARGO_PROFILE_RELEASE_OPT_LEVEL", "3")
+        .output()
+        .context("cannot run cargo to build eomap-ffi")?;
+    if !lib.status.success() {
+        bail!("eomap-ffi does not build for the Cortex-M7:\n{}", String::from_utf8_lossy(&lib.stderr));
+    }
+    let data_c = data_dir.join("data.c");
+    std::fs::write(
+        &data_c,
+        format!(
+            "#include <stddef.h>\n#include <stdint.h>\n{}{}",
+            c_array("eomap_blob", blob),
+            c_array("eomap_scenes", scenes_bin)
+        ),
+    )?;
+    let dir = c_firmware_dir();
+    let elf = data_dir.join("firmware-c-m7.elf");
+    let gcc = Command::new("arm-none-eabi-gcc")
+        .args(["-mcpu=cortex-m7", "-mthumb", "-mfloat-abi=hard", "-mfpu=fpv5-sp-d16"])
+        .args(["-O2", "-g", "-std=c11", "-Wall", "-Wextra", "-Werror", "-ffreestanding"])
+        .args(["-ffunction-sections", "-fdata-sections", "-nostartfiles"])
+        .arg("-I")
+        .arg(root.join("include"))
+        .arg("-T")
+        .arg(dir.join("link.ld"))
+        .arg(dir.join("startup.c"))
+        .arg(dir.join("main.c"))
+        .arg(&data_c)
+        .arg(target_dir.join("thumbv7em-none-eabihf/release/libeomap_ffi.a"))
+        .args(["-Wl,--gc-sections", "-Wl,-z,noexecstack", "-lc", "-lgcc", "-o"])
+        .arg(&elf)
+        .output()
+        .context("cannot run arm-none-eabi-gcc")?;
+    if !gcc.status.success() {
+        bail!("the C firmware does not build:\n{}", String::from_utf8_lossy(&gcc.stderr));
+    }
+    Ok(elf)
+}
+
+/// Builds and runs the C firmware on the same blob and scenes, compares its
+/// digests with the host's, and prints its figures beside the Rust
+/// firmware's (`rust_median` instructions per inference, `rust_mem`).
+fn c_firmware(data_dir: &Path, blob: &[u8], scenes_bin: &[u8], host: &[SceneRun], rust_median: u64, rust_mem: &Memory) -> Result<bool> {
+    println!("building the C firmware (examples/firmware-c-m7, eomap-ffi, arm-none-eabi-gcc) ...");
+    let elf = build_c(data_dir, blob, scenes_bin)?;
+    let run = run_qemu(&elf)?;
+    let device = &run.scenes;
+    if device.len() != host.len() {
+        bail!("the C firmware reported {} scenes of {}:\n{}", device.len(), host.len(), run.log);
+    }
+    let equal = device.iter().zip(host).all(|(d, h)| d.raster == h.raster && d.eom == h.eom);
+    let mut instr: Vec<u64> = device.iter().map(|d| d.ticks * INSTRUCTIONS_PER_TICK).collect();
+    instr.sort();
+    let median = instr.get(instr.len() / 2).copied().unwrap_or(0);
+    let mut mem = sections(&elf)?;
+    mem.stack_peak = run.stack_peak;
+    println!(
+        "C firmware: {} scenes, digests equal to the host's: {}; bad input refused: {}",
+        device.len(),
+        if equal { "yes" } else { "NO" },
+        run.refusals
+            .iter()
+            .map(|(what, status)| format!("{what} {status}"))
+            .collect::<Vec<_>>()
+            .join(", ")
+    );
+    println!(
+        "{:<11} {:>12} {:>10} {:>9} {:>9} {:>9} {:>8} {:>9}",
+        "firmware", "instr/infer", "instr/MAC", ".text", ".rodata", ".bss", "stack", "RAM"
+    );
+    for (name, m, mem) in [("Rust", rust_median, rust_mem), ("C (ffi)", median, &mem)] {
+        println!(
+            "{name:<11} {m:>12} {:>10.2} {:>9} {:>9} {:>9} {:>8} {:>9}",
+            m as f64 / eomap::arch::MACS as f64,
+            mem.text,
+            mem.rodata,
+            mem.bss,
+            mem.stack_peak,
+            mem.data + mem.bss + mem.stack_peak
+        );
+    }
+    Ok(equal)
 }
