@@ -127,7 +127,7 @@ typedef struct eomap_pose {
 // 0.1 s, oldest first, the last one the present.
 typedef struct eomap_track {
   // 0 vehicle, 1 pedestrian, 2 cyclist.
-  uint8_t class_;
+  uint8_t agent_class;
   // Box length, metres.
   float length;
   // Box width, metres.

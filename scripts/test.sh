@@ -18,6 +18,15 @@ if ! command -v qemu-system-arm >/dev/null 2>&1; then
     fi
 fi
 
+if ! command -v arm-none-eabi-gcc >/dev/null 2>&1; then
+    if [ "$(id -u)" = 0 ] && command -v apt-get >/dev/null 2>&1; then
+        echo "== installing gcc-arm-none-eabi (the C firmware)"
+        (apt-get install -y gcc-arm-none-eabi libnewlib-arm-none-eabi || { apt-get update && apt-get install -y gcc-arm-none-eabi libnewlib-arm-none-eabi; }) >/dev/null
+    else
+        echo "== SKIP installing gcc-arm-none-eabi: not root or no apt-get; the C firmware will skip"
+    fi
+fi
+
 echo "== format and lints"
 cargo fmt --all --check
 cargo clippy --workspace --all-targets --quiet -- -D warnings

@@ -158,7 +158,8 @@ impl Track {
         self.history.get(steps_ago).flatten()
     }
 
-    fn validate(&self) -> Result<(), Error> {
+    /// Checks the box, the numbers and that a step is held ([`Scene::validate`] does it for every track).
+    pub fn validate(&self) -> Result<(), Error> {
         if !(self.length.is_finite() && self.width.is_finite()) {
             return Err(Error::NonFinite);
         }
@@ -193,7 +194,8 @@ impl Lane {
         })
     }
 
-    fn validate(&self) -> Result<(), Error> {
+    /// Checks the numbers and the shape ([`Scene::validate`] does it for every lane).
+    pub fn validate(&self) -> Result<(), Error> {
         if !self.width.is_finite() || self.centre.iter().any(|p| !p.is_finite()) {
             return Err(Error::NonFinite);
         }
@@ -226,7 +228,8 @@ impl Polygon {
         self.points.iter().zip(next).map(|(a, b)| a.x * b.y - b.x * a.y).sum()
     }
 
-    fn validate(&self) -> Result<(), Error> {
+    /// Checks the numbers and the shape ([`Scene::validate`] does it for every polygon).
+    pub fn validate(&self) -> Result<(), Error> {
         if self.points.iter().any(|p| !p.is_finite()) {
             return Err(Error::NonFinite);
         }

@@ -25,7 +25,9 @@
 //! eomap_first_conflict(&eom, trajectory, 30, 4.6f, 1.9f, 2, &v);
 //! ```
 //!
-//! The model borrows the blob: keep it where it is (flash) for as long as
+//! Every `eomap_scene_*` call checks what it adds (numbers finite, shapes
+//! with length or area, classes known, capacities) and adds nothing on an
+//! error, so one bad track never spoils the scene. The model borrows the blob: keep it where it is (flash) for as long as
 //! the model is used. Storage types hold a tag written by their `_init`
 //! function, so storage that was never initialized is refused
 //! (`EOMAP_STATUS_NOT_INITIALIZED`) rather than read.
@@ -244,7 +246,7 @@ pub struct eomap_pose {
 #[derive(Clone, Copy, Debug)]
 pub struct eomap_track {
     /// 0 vehicle, 1 pedestrian, 2 cyclist.
-    pub class: u8,
+    pub agent_class: u8,
     /// Box length, metres.
     pub length: f32,
     /// Box width, metres.
@@ -414,7 +416,7 @@ pub unsafe extern "C" fn eomap_scene_init(scene: *mut eomap_scene, ego_length: f
 
 /// A C track as a kernel track: the class checked, the poses oldest first.
 fn track_of(t: &eomap_track) -> Result<Track, eomap_status> {
-    let class = match t.class {
+    let class = match t.agent_class {
         0 => AgentClass::Vehicle,
         1 => AgentClass::Pedestrian,
         2 => AgentClass::Cyclist,
@@ -453,6 +455,7 @@ pub unsafe extern "C" fn eomap_scene_set_ego(scene: *mut eomap_scene, track: *co
         // SAFETY: per the contract above.
         let (storage, t) = unsafe { (from_mut(scene)?, from_ptr(track)?) };
         let ego = track_of(t)?;
+        ego.validate()?;
         scene_of_mut(storage)?.ego = ego;
         Ok(())
     })())
@@ -468,6 +471,7 @@ pub unsafe extern "C" fn eomap_scene_push_agent(scene: *mut eomap_scene, track: 
         // SAFETY: per the contract above.
         let (storage, t) = unsafe { (from_mut(scene)?, from_ptr(track)?) };
         let agent = track_of(t)?;
+        agent.validate()?;
         scene_of_mut(storage)?.push_agent(agent).map_err(Into::into)
     })())
 }
@@ -488,6 +492,7 @@ pub unsafe extern "C" fn eomap_scene_push_lane(
         let (storage, points) = unsafe { (from_mut(scene)?, slice(points, count)?) };
         let points = points_of(points, EOMAP_MAX_LANE_POINTS)?;
         let lane = Lane::new(&points, width)?;
+        lane.validate()?;
         scene_of_mut(storage)?.push_lane(lane).map_err(Into::into)
     })())
 }
@@ -506,6 +511,7 @@ pub unsafe extern "C" fn eomap_scene_push_crosswalk(
         // SAFETY: per the contract above.
         let (storage, points) = unsafe { (from_mut(scene)?, slice(points, count)?) };
         let polygon = Polygon::new(&points_of(points, EOMAP_MAX_POLYGON_POINTS)?)?;
+        polygon.validate()?;
         scene_of_mut(storage)?.push_crosswalk(polygon).map_err(Into::into)
     })())
 }
@@ -524,6 +530,7 @@ pub unsafe extern "C" fn eomap_scene_push_drivable(
         // SAFETY: per the contract above.
         let (storage, points) = unsafe { (from_mut(scene)?, slice(points, count)?) };
         let polygon = Polygon::new(&points_of(points, EOMAP_MAX_POLYGON_POINTS)?)?;
+        polygon.validate()?;
         scene_of_mut(storage)?.push_drivable(polygon).map_err(Into::into)
     })())
 }
@@ -701,7 +708,7 @@ pub unsafe extern "C" fn eomap_first_conflict(
 /// Takes the value as an integer, so any value a C caller passes is defined.
 #[no_mangle]
 pub extern "C" fn eomap_status_name(status: i32) -> *const c_char {
-    const NAMES: [(eomap_status, &core::ffi::CStr); 23] = [
+    static NAMES: [(eomap_status, &core::ffi::CStr); 23] = [
         (eomap_status::Ok, c"EOMAP_STATUS_OK"),
         (eomap_status::NullPointer, c"EOMAP_STATUS_NULL_POINTER"),
         (eomap_status::BufferTooSmall, c"EOMAP_STATUS_BUFFER_TOO_SMALL"),
@@ -732,7 +739,7 @@ pub extern "C" fn eomap_status_name(status: i32) -> *const c_char {
     NAMES
         .iter()
         .find(|(s, _)| *s as i32 == status)
-        .map_or(c"EOMAP_STATUS_UNKNOWN", |(_, name)| name)
+        .map_or(c"EOMAP_STATUS_UNKNOWN", |&(_, name)| name)
         .as_ptr()
 }
 

@@ -283,7 +283,10 @@ pub fn firmware(worlds: Option<&Path>, n: usize, blob_path: Option<&Path>, seed:
     let (elf, panic_never, notes) = build(data.path())?;
     let run = run_qemu(&elf)?;
     if run.mac_checked == 0 {
-        bail!("the firmware did not report its multiply-accumulate check:\n{}", run.log);
+        bail!(
+            "the firmware did not report its multiply-accumulate check:\n{}",
+            run.log
+        );
     }
     let (device, stack, log) = (&run.scenes, run.stack_peak, &run.log);
     let host = host_run(&blob, &scenes_bin)?;
@@ -388,7 +391,9 @@ pub fn firmware(worlds: Option<&Path>, n: usize, blob_path: Option<&Path>, seed:
 fn c_toolchain_missing() -> Option<String> {
     match Command::new("arm-none-eabi-gcc").arg("--version").output() {
         Ok(o) if o.status.success() => None,
-        _ => Some("arm-none-eabi-gcc is not installed (apt-get install -y gcc-arm-none-eabi libnewlib-arm-none-eabi)".into()),
+        _ => Some(
+            "arm-none-eabi-gcc is not installed (apt-get install -y gcc-arm-none-eabi libnewlib-arm-none-eabi)".into(),
+        ),
     }
 }
 
@@ -399,9 +404,7 @@ pub fn c_firmware_dir() -> PathBuf {
 
 /// Bytes as a C array definition, 4-byte aligned (the blob's weights are then read with `LDRD`).
 fn c_array(name: &str, bytes: &[u8]) -> String {
-    let mut out = format!(
-        "const uint8_t {name}[] __attribute__((aligned(4))) = {{\n"
-    );
+    let mut out = format!("const uint8_t {name}[] __attribute__((aligned(4))) = {{\n");
     for chunk in bytes.chunks(24) {
         out.push_str(&chunk.iter().map(|b| format!("{b}")).collect::<Vec<_>>().join(","));
         out.push_str(",\n");
@@ -418,7 +421,15 @@ pub fn build_c(data_dir: &Path, blob: &[u8], scenes_bin: &[u8]) -> Result<PathBu
     let target_dir = root.join("target/firmware-c");
     let lib = Command::new(std::env::var("CARGO").unwrap_or_else(|_| "cargo".into()))
         .current_dir(&root)
-        .args(["build", "--release", "--quiet", "-p", "eomap-ffi", "--target", "thumbv7em-none-eabihf"])
+        .args([
+            "build",
+            "--release",
+            "--quiet",
+            "-p",
+            "eomap-ffi",
+            "--target",
+            "thumbv7em-none-eabihf",
+        ])
         .env("CARGO_TARGET_DIR", &target_dir)
         .env("RUSTFLAGS", "-C target-cpu=cortex-m7")
         .env("CARGO_PROFILE_RELEASE_LTO", "fat")
@@ -427,7 +438,10 @@ pub fn build_c(data_dir: &Path, blob: &[u8], scenes_bin: &[u8]) -> Result<PathBu
         .output()
         .context("cannot run cargo to build eomap-ffi")?;
     if !lib.status.success() {
-        bail!("eomap-ffi does not build for the Cortex-M7:\n{}", String::from_utf8_lossy(&lib.stderr));
+        bail!(
+            "eomap-ffi does not build for the Cortex-M7:\n{}",
+            String::from_utf8_lossy(&lib.stderr)
+        );
     }
     let data_c = data_dir.join("data.c");
     std::fs::write(
@@ -457,7 +471,10 @@ pub fn build_c(data_dir: &Path, blob: &[u8], scenes_bin: &[u8]) -> Result<PathBu
         .output()
         .context("cannot run arm-none-eabi-gcc")?;
     if !gcc.status.success() {
-        bail!("the C firmware does not build:\n{}", String::from_utf8_lossy(&gcc.stderr));
+        bail!(
+            "the C firmware does not build:\n{}",
+            String::from_utf8_lossy(&gcc.stderr)
+        );
     }
     Ok(elf)
 }
@@ -465,15 +482,30 @@ pub fn build_c(data_dir: &Path, blob: &[u8], scenes_bin: &[u8]) -> Result<PathBu
 /// Builds and runs the C firmware on the same blob and scenes, compares its
 /// digests with the host's, and prints its figures beside the Rust
 /// firmware's (`rust_median` instructions per inference, `rust_mem`).
-fn c_firmware(data_dir: &Path, blob: &[u8], scenes_bin: &[u8], host: &[SceneRun], rust_median: u64, rust_mem: &Memory) -> Result<bool> {
+fn c_firmware(
+    data_dir: &Path,
+    blob: &[u8],
+    scenes_bin: &[u8],
+    host: &[SceneRun],
+    rust_median: u64,
+    rust_mem: &Memory,
+) -> Result<bool> {
     println!("building the C firmware (examples/firmware-c-m7, eomap-ffi, arm-none-eabi-gcc) ...");
     let elf = build_c(data_dir, blob, scenes_bin)?;
     let run = run_qemu(&elf)?;
     let device = &run.scenes;
     if device.len() != host.len() {
-        bail!("the C firmware reported {} scenes of {}:\n{}", device.len(), host.len(), run.log);
+        bail!(
+            "the C firmware reported {} scenes of {}:\n{}",
+            device.len(),
+            host.len(),
+            run.log
+        );
     }
-    let equal = device.iter().zip(host).all(|(d, h)| d.raster == h.raster && d.eom == h.eom);
+    let equal = device
+        .iter()
+        .zip(host)
+        .all(|(d, h)| d.raster == h.raster && d.eom == h.eom);
     let mut instr: Vec<u64> = device.iter().map(|d| d.ticks * INSTRUCTIONS_PER_TICK).collect();
     instr.sort();
     let median = instr.get(instr.len() / 2).copied().unwrap_or(0);

@@ -62,4 +62,32 @@ fn firmware_digests_equal_the_host_and_no_panic_is_reachable() {
     assert!(text.lines().any(|l| l.trim_start().starts_with("all ")), "{text}");
     // The DSP multiply-accumulate was checked on the device against the portable one.
     assert!(text.contains("multiply-accumulate on the device: equal"), "{text}");
+    // The C firmware (through eomap-ffi) gives the host's digests and refuses bad input from C.
+    if text.contains("SKIP C firmware") {
+        eprintln!(
+            "{}",
+            text.lines().find(|l| l.contains("SKIP C firmware")).unwrap_or_default()
+        );
+        return;
+    }
+    assert!(
+        text.contains("C firmware: 3 scenes, digests equal to the host's: yes"),
+        "{text}"
+    );
+    for refusal in [
+        "null-blob EOMAP_STATUS_NULL_POINTER",
+        "short-blob EOMAP_STATUS_TRUNCATED",
+        "foreign-blob EOMAP_STATUS_BAD_MAGIC",
+        "misaligned-workspace EOMAP_STATUS_MISALIGNED",
+        "short-workspace EOMAP_STATUS_BUFFER_TOO_SMALL",
+    ] {
+        assert!(text.contains(refusal), "{refusal}: {text}");
+    }
+    let c_row: Vec<&str> = text
+        .lines()
+        .find(|l| l.starts_with("C (ffi)"))
+        .map(|l| l.split_whitespace().collect())
+        .unwrap_or_default();
+    let per_mac: f64 = c_row.get(3).and_then(|v| v.parse().ok()).unwrap_or(f64::NAN);
+    assert!(per_mac > 1.0 && per_mac < 1.6, "{text}");
 }
