@@ -27,6 +27,15 @@ if ! command -v arm-none-eabi-gcc >/dev/null 2>&1; then
     fi
 fi
 
+if ! python3 -c "import onnxruntime, numpy" >/dev/null 2>&1; then
+    if command -v python3 >/dev/null 2>&1 && python3 -m pip --version >/dev/null 2>&1; then
+        echo "== installing onnxruntime and numpy (the ONNX export's test)"
+        python3 -m pip install --quiet onnxruntime numpy
+    else
+        echo "== SKIP installing onnxruntime: no python3 with pip; the ONNX test will skip"
+    fi
+fi
+
 echo "== format and lints"
 cargo fmt --all --check
 cargo clippy --workspace --all-targets --quiet -- -D warnings

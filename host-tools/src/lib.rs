@@ -28,6 +28,7 @@ pub mod io;
 pub mod margin;
 pub mod metrics;
 pub mod model;
+pub mod onnx;
 pub mod quantize;
 pub mod render;
 pub mod sample;

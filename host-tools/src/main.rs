@@ -163,6 +163,16 @@ enum Command {
         #[arg(long)]
         out: PathBuf,
     },
+    /// Write the float model as an ONNX graph (opset 17): input `raster` [batch, 8, 64, 64] (raster / 127),
+    /// output `eom_steps` [batch, 64, 64] (steps of 0.1 s, known-occupied cells 0).
+    ExportOnnx {
+        /// Float weights (safetensors).
+        #[arg(long)]
+        weights: PathBuf,
+        /// Where the ONNX file goes.
+        #[arg(long)]
+        out: PathBuf,
+    },
     /// Check that the int8 kernel agrees with the float model; exits 1 outside tolerance.
     Check {
         /// Data directory.
@@ -375,6 +385,7 @@ fn main() -> ExitCode {
             commands::quantize(&weights, &calib, &out, max_later, limit)
         }
         Command::UpgradeBlob { input, out } => commands::upgrade_blob(&input, &out),
+        Command::ExportOnnx { weights, out } => eomap_tools::onnx::export(&weights, &out),
         Command::Check {
             data,
             float,
