@@ -471,10 +471,11 @@ pub fn build_c(data_dir: &Path, blob: &[u8], scenes_bin: &[u8]) -> Result<PathBu
         .output()
         .context("cannot run arm-none-eabi-gcc")?;
     if !gcc.status.success() {
-        bail!(
-            "the C firmware does not build:\n{}",
-            String::from_utf8_lossy(&gcc.stderr)
-        );
+        let err = String::from_utf8_lossy(&gcc.stderr);
+        if err.contains("eomap_ffi_has_a_reachable_panic") {
+            bail!("the C firmware does not link: a panic path of eomap-ffi is reachable:\n{err}");
+        }
+        bail!("the C firmware does not build:\n{err}");
     }
     Ok(elf)
 }
@@ -512,7 +513,7 @@ fn c_firmware(
     let mut mem = sections(&elf)?;
     mem.stack_peak = run.stack_peak;
     println!(
-        "C firmware: {} scenes, digests equal to the host's: {}; bad input refused: {}",
+        "C firmware: {} scenes, digests equal to the host's: {}; panic-never link: holds; bad input refused: {}",
         device.len(),
         if equal { "yes" } else { "NO" },
         run.refusals
