@@ -71,7 +71,7 @@ fn firmware_digests_equal_the_host_and_no_panic_is_reachable() {
         return;
     }
     assert!(
-        text.contains("C firmware: 3 scenes, digests equal to the host's: yes"),
+        text.contains("C firmware: 3 scenes, digests equal to the host's: yes; panic-never link: holds"),
         "{text}"
     );
     for refusal in [
