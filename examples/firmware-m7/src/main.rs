@@ -95,7 +95,10 @@ fn main() -> ! {
     let raster: &'static mut Raster = cortex_m::singleton!(: Raster = Raster::new()).unwrap_or_else(|| fail("raster taken"));
     let eom: &'static mut Eom = cortex_m::singleton!(: Eom = Eom::free()).unwrap_or_else(|| fail("eom taken"));
 
-    let model = match Weights::parse(BLOB) {
+    // `black_box`: the blob is a constant of this build, and the optimizer must not
+    // specialize inference to it (a real device may load another blob); measured
+    // instruction counts then do not move with what else is baked in.
+    let model = match Weights::parse(core::hint::black_box(BLOB)) {
         Ok(w) => Model::new(w),
         Err(e) => fail_with("blob", e),
     };
