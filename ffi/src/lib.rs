@@ -497,6 +497,37 @@ pub unsafe extern "C" fn eomap_scene_push_lane(
     })())
 }
 
+/// Where a polygon goes in a scene.
+#[derive(Clone, Copy)]
+enum PolygonKind {
+    Crosswalk,
+    Drivable,
+}
+
+/// The shared body of the two polygon pushes.
+///
+/// # Safety
+/// As [`eomap_scene_push_crosswalk`].
+unsafe fn push_polygon(
+    scene: *mut eomap_scene,
+    points: *const eomap_point,
+    count: usize,
+    kind: PolygonKind,
+) -> eomap_status {
+    status((|| {
+        // SAFETY: per the callers' contract.
+        let (storage, points) = unsafe { (from_mut(scene)?, slice(points, count)?) };
+        let polygon = Polygon::new(&points_of(points, EOMAP_MAX_POLYGON_POINTS)?)?;
+        polygon.validate()?;
+        let scene = scene_of_mut(storage)?;
+        match kind {
+            PolygonKind::Crosswalk => scene.push_crosswalk(polygon),
+            PolygonKind::Drivable => scene.push_drivable(polygon),
+        }
+        .map_err(Into::into)
+    })())
+}
+
 /// Adds a crosswalk polygon (`count` corners).
 ///
 /// # Safety
@@ -507,13 +538,8 @@ pub unsafe extern "C" fn eomap_scene_push_crosswalk(
     points: *const eomap_point,
     count: usize,
 ) -> eomap_status {
-    status((|| {
-        // SAFETY: per the contract above.
-        let (storage, points) = unsafe { (from_mut(scene)?, slice(points, count)?) };
-        let polygon = Polygon::new(&points_of(points, EOMAP_MAX_POLYGON_POINTS)?)?;
-        polygon.validate()?;
-        scene_of_mut(storage)?.push_crosswalk(polygon).map_err(Into::into)
-    })())
+    // SAFETY: the same contract.
+    unsafe { push_polygon(scene, points, count, PolygonKind::Crosswalk) }
 }
 
 /// Adds a drivable polygon beyond the lanes (`count` corners).
@@ -526,13 +552,8 @@ pub unsafe extern "C" fn eomap_scene_push_drivable(
     points: *const eomap_point,
     count: usize,
 ) -> eomap_status {
-    status((|| {
-        // SAFETY: per the contract above.
-        let (storage, points) = unsafe { (from_mut(scene)?, slice(points, count)?) };
-        let polygon = Polygon::new(&points_of(points, EOMAP_MAX_POLYGON_POINTS)?)?;
-        polygon.validate()?;
-        scene_of_mut(storage)?.push_drivable(polygon).map_err(Into::into)
-    })())
+    // SAFETY: the same contract.
+    unsafe { push_polygon(scene, points, count, PolygonKind::Drivable) }
 }
 
 /// The number of scenes in a scene container (`EOMS`), checked (framing and checksum).

@@ -281,6 +281,8 @@ fn no_flag_value_panics() {
         plain(&["eval", "--data", data]),
         plain(&["eval", "--data", out, "--baselines"]),
         plain(&["upgrade-blob", "--input", weights, "--out", out]),
+        plain(&["export-onnx", "--weights", blob, "--out", out]),
+        plain(&["export-onnx", "--weights", data, "--out", out]),
         plain(&["firmware", "--blob", weights]),
         plain(&["render", "--data", data, "--out", out, "--dump", blob]),
     ];
