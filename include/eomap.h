@@ -278,7 +278,8 @@ uint32_t eomap_eom_digest(const struct eomap_eom *eom);
 // # Safety
 // `model` points to an initialized `eomap_model` whose blob is still in
 // place; `raster` to an `eomap_raster`; `workspace` to `workspace_len`
-// writable bytes; `eom` to writable storage of an `eomap_eom`.
+// writable bytes; `eom` to writable storage of an `eomap_eom`; the
+// workspace and the map overlap nothing else passed.
 enum eomap_status eomap_predict(const struct eomap_model *model,
                                 const struct eomap_raster *raster,
                                 void *workspace,

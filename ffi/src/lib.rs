@@ -650,7 +650,8 @@ pub unsafe extern "C" fn eomap_eom_digest(eom: *const eomap_eom) -> u32 {
 /// # Safety
 /// `model` points to an initialized `eomap_model` whose blob is still in
 /// place; `raster` to an `eomap_raster`; `workspace` to `workspace_len`
-/// writable bytes; `eom` to writable storage of an `eomap_eom`.
+/// writable bytes; `eom` to writable storage of an `eomap_eom`; the
+/// workspace and the map overlap nothing else passed.
 #[no_mangle]
 pub unsafe extern "C" fn eomap_predict(
     model: *const eomap_model,

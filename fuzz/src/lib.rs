@@ -91,7 +91,9 @@ const INTERESTING_32: [u32; 10] = [
 
 /// One to four stacked mutations of `input`: bit flips, edge bytes, edge
 /// words (aligned, as the formats' fields are), chunk copies, truncation and
-/// extension; three in four land in `hot` ranges.
+/// extension. With `h` hot ranges a mutation lands in one of them with
+/// probability `h / (h + h/3 + 1)` (1/2 for one range, about 3/4 for many),
+/// anywhere in the input otherwise.
 pub fn mutate(input: &mut Vec<u8>, hot: &[std::ops::Range<usize>], rng: &mut Rng) {
     for _ in 0..1 + rng.below(4) {
         if input.is_empty() {
