@@ -18,7 +18,9 @@
 //! | [`quantize`] | post-training int8 quantization to the kernel's blob |
 //! | [`train`] | the paper's losses, Adam, checkpoints and resume |
 //! | [`commands`] | the `eomap` subcommands |
-//! | [`firmware`] | build, run and compare the Cortex-M7 firmware under QEMU |
+//! | [`firmware`] | build, run and compare the Cortex-M7 firmware under QEMU, Rust and C |
+//! | [`onnx`] | the float model as an ONNX graph |
+//! | [`io`] | outputs checked before the work and written whole, data sets streamed |
 //! | [`render`] | PNG pictures of samples and predictions |
 
 pub mod baselines;
@@ -37,6 +39,31 @@ pub mod sim;
 pub mod train;
 pub mod womd;
 pub mod world;
+
+/// Where a file of the project's shared data (`../shared/data/RELATIVE`) may
+/// be, in order: under `EOMAP_SHARED_DATA`; beside this checkout; and, for a
+/// clone of a local repository (a clean clone in a temporary folder), beside
+/// the repository it was cloned from. The first that exists is the one.
+pub fn shared_data_candidates(relative: &str) -> Vec<std::path::PathBuf> {
+    use std::path::{Path, PathBuf};
+    let workspace = Path::new(env!("CARGO_MANIFEST_DIR")).join("..");
+    let mut dirs: Vec<PathBuf> = std::env::var_os("EOMAP_SHARED_DATA")
+        .map(PathBuf::from)
+        .into_iter()
+        .collect();
+    dirs.push(workspace.join("../shared/data"));
+    let origin = std::process::Command::new("git")
+        .args(["remote", "get-url", "origin"])
+        .current_dir(&workspace)
+        .output()
+        .ok()
+        .filter(|o| o.status.success())
+        .map(|o| PathBuf::from(String::from_utf8_lossy(&o.stdout).trim()));
+    if let Some(origin) = origin.filter(|p| p.is_dir()) {
+        dirs.push(origin.join("../shared/data"));
+    }
+    dirs.into_iter().map(|d| d.join(relative)).collect()
+}
 
 /// A progress bar in the project's style, hidden when not on a terminal.
 pub fn progress(len: u64, what: &str) -> indicatif::ProgressBar {

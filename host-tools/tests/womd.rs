@@ -3,31 +3,12 @@
 
 use eomap_tools::sample::make_sample;
 use eomap_tools::womd::{present_steps, read_file};
-use std::path::{Path, PathBuf};
+use std::path::PathBuf;
 
 const SCENARIO: &str = "womd/motion_data_one_scenario.tfrecord";
 
-/// Where the project's shared data may be, in order: `EOMAP_SHARED_DATA`; `../shared/data`
-/// beside this checkout; and, for a clone of a local repository (a clean clone in a
-/// temporary folder), `../shared/data` beside the repository it was cloned from.
 fn candidates() -> Vec<PathBuf> {
-    let workspace = Path::new(env!("CARGO_MANIFEST_DIR")).join("..");
-    let mut dirs: Vec<PathBuf> = std::env::var_os("EOMAP_SHARED_DATA")
-        .map(PathBuf::from)
-        .into_iter()
-        .collect();
-    dirs.push(workspace.join("../shared/data"));
-    let origin = std::process::Command::new("git")
-        .args(["remote", "get-url", "origin"])
-        .current_dir(&workspace)
-        .output()
-        .ok()
-        .filter(|o| o.status.success())
-        .map(|o| PathBuf::from(String::from_utf8_lossy(&o.stdout).trim()));
-    if let Some(origin) = origin.filter(|p| p.is_dir()) {
-        dirs.push(origin.join("../shared/data"));
-    }
-    dirs.into_iter().map(|d| d.join(SCENARIO)).collect()
+    eomap_tools::shared_data_candidates(SCENARIO)
 }
 
 fn data() -> Option<PathBuf> {

@@ -4,13 +4,11 @@ use crate::{Outcome, Rng, Target};
 use eomap_tools::womd::{decode_scenario, masked_crc, Records};
 use std::path::PathBuf;
 
-/// The shared WOMD scenario, if this checkout has `../shared/data` beside it.
+/// The shared WOMD scenario, where [`eomap_tools::shared_data_candidates`] finds it.
 pub fn womd_path() -> Option<PathBuf> {
-    let path = PathBuf::from(concat!(
-        env!("CARGO_MANIFEST_DIR"),
-        "/../../shared/data/womd/motion_data_one_scenario.tfrecord"
-    ));
-    path.exists().then_some(path)
+    eomap_tools::shared_data_candidates("womd/motion_data_one_scenario.tfrecord")
+        .into_iter()
+        .find(|p| p.exists())
 }
 
 /// `Records` → `decode_scenario` (prost, then the conversion to a world
@@ -22,7 +20,7 @@ pub struct TfRecordTarget {
 impl TfRecordTarget {
     /// Seeds: the real scenario; `Err` says why there is none.
     pub fn new() -> Result<Self, String> {
-        let path = womd_path().ok_or("the shared WOMD scenario (../shared/data/womd) is not present")?;
+        let path = womd_path().ok_or("the shared WOMD scenario (shared/data/womd) is not present")?;
         let bytes = std::fs::read(&path).map_err(|e| format!("{}: {e}", path.display()))?;
         Ok(Self { seeds: vec![bytes] })
     }
