@@ -39,7 +39,8 @@
 //! intact blob of another network [`Error::ArchitectureMismatch`].
 
 use crate::arch::{LayerKind, ARCH, ARCH_HASH, INPUT, LAYERS, LAYER_COUNT, NONE};
-use crate::ops::{attention, head::MAX_BITS};
+use crate::ops::{add::Add, attention, head::MAX_BITS};
+use crate::quant::{first_overflowing_channel, WeightBytes};
 use crate::Error;
 
 /// The first four bytes of every blob.
@@ -122,6 +123,21 @@ pub struct LayerRecord<'a> {
     pub output_scale: f32,
     /// Data sections (empty when unused).
     pub sections: [&'a [u8]; SECTIONS],
+}
+
+impl LayerRecord<'_> {
+    /// An addition's parameters: the record's zero points and its three
+    /// scalar requantizations (a, b, out), as the format lays them out.
+    pub fn add(&self) -> Add {
+        Add {
+            a_zero_point: self.input_zero_point,
+            b_zero_point: self.second_zero_point,
+            out_zero_point: self.output_zero_point,
+            a_requant: self.requant[0],
+            b_requant: self.requant[1],
+            out_requant: self.requant[2],
+        }
+    }
 }
 
 /// A parsed, checked blob. Borrows the bytes; copies nothing.
@@ -251,34 +267,6 @@ fn source_zero_point(input: u8, records: &[LayerRecord<'_>]) -> Option<i32> {
     }
 }
 
-/// The first output channel whose worst-case accumulation does not fit an
-/// `i32` ([`crate::quant::accumulation_fits`]): `weights` holds one row of
-/// `row_len` values per channel, each `value_bytes` wide (2: the conv's
-/// `i16`, 1: the head's `i8`), `bias` one `i32` per channel.
-fn first_overflowing_channel(
-    weights: &[u8],
-    value_bytes: usize,
-    row_len: usize,
-    bias: &[u8],
-    zero_point: i32,
-) -> Option<usize> {
-    let row_bytes = (row_len * value_bytes).max(1);
-    weights
-        .chunks(row_bytes)
-        .zip(bias.chunks_exact(4))
-        .position(|(row, b)| {
-            let abs_sum: u64 = row
-                .chunks_exact(value_bytes)
-                .map(|v| match *v {
-                    [a, b] => i16::from_le_bytes([a, b]).unsigned_abs() as u64,
-                    [a] => (a as i8).unsigned_abs() as u64,
-                    _ => 0,
-                })
-                .sum();
-            !crate::quant::accumulation_fits(i32_at(b, 0).unwrap_or(i32::MAX), abs_sum, zero_point)
-        })
-}
-
 /// Record `index` agrees with the spec and with the records that feed it,
 /// and every value in it computes exactly: each kind of violation its own
 /// [`Error`], naming the layer.
@@ -326,7 +314,8 @@ fn check_record(index: usize, r: &LayerRecord<'_>, records: &[LayerRecord<'_>]) 
             });
             require(weights_ok, Error::BadWeight { layer: at })?;
             require(per_channel_requant_ok(s2), Error::BadRequantization { layer: at })?;
-            if let Some(channel) = first_overflowing_channel(s0, 2, inp * k * k, s1, r.input_zero_point) {
+            if let Some(channel) = first_overflowing_channel(s0, WeightBytes::I16, inp * k * k, s1, r.input_zero_point)
+            {
                 return Err(Error::AccumulatorRange {
                     layer: at,
                     channel: channel as u16,
@@ -344,15 +333,7 @@ fn check_record(index: usize, r: &LayerRecord<'_>, records: &[LayerRecord<'_>]) 
         LayerKind::Add => {
             require(r.sections.iter().all(|s| s.is_empty()), bad)?;
             // Both rescaled inputs together must fit the i32 sum.
-            let add = crate::ops::add::Add {
-                a_zero_point: r.input_zero_point,
-                b_zero_point: r.second_zero_point,
-                out_zero_point: r.output_zero_point,
-                a_requant: r.requant[0],
-                b_requant: r.requant[1],
-                out_requant: r.requant[2],
-            };
-            require(add.fits(), Error::BadRequantization { layer: at })?;
+            require(r.add().fits(), Error::BadRequantization { layer: at })?;
         }
         LayerKind::Softmax => {
             let entries = s0.len() / 4;
@@ -378,7 +359,7 @@ fn check_record(index: usize, r: &LayerRecord<'_>, records: &[LayerRecord<'_>]) 
             require(s0.iter().all(|&w| w as i8 != i8::MIN), Error::BadWeight { layer: at })?;
             require(per_channel_requant_ok(s2), Error::BadRequantization { layer: at })?;
             require(s3.iter().all(|&b| b <= MAX_BITS), Error::BadTable { layer: at })?;
-            if let Some(channel) = first_overflowing_channel(s0, 1, inp, s1, r.input_zero_point) {
+            if let Some(channel) = first_overflowing_channel(s0, WeightBytes::I8, inp, s1, r.input_zero_point) {
                 return Err(Error::AccumulatorRange {
                     layer: at,
                     channel: channel as u16,

@@ -138,14 +138,7 @@ pub mod params {
 
     /// An addition's parameters.
     pub fn add(r: &LayerRecord<'_>) -> add::Add {
-        add::Add {
-            a_zero_point: r.input_zero_point,
-            b_zero_point: r.second_zero_point,
-            out_zero_point: r.output_zero_point,
-            a_requant: r.requant[0],
-            b_requant: r.requant[1],
-            out_requant: r.requant[2],
-        }
+        r.add()
     }
 
     /// The attention softmax's parameters.

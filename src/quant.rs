@@ -79,6 +79,50 @@ pub const fn accumulation_fits(bias: i32, abs_weight_sum: u64, zero_point: i32) 
     worst <= i32::MAX as u128
 }
 
+/// How an op stores its weights, for [`first_overflowing_channel`].
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum WeightBytes {
+    /// One `i8` per weight (the head).
+    I8,
+    /// One little-endian `i16` per int8 weight (the convolutions, blob format 2).
+    I16,
+}
+
+/// The first output channel whose worst-case accumulation does not fit an
+/// `i32` ([`accumulation_fits`]): `weights` holds one row of `depth` weights
+/// per channel, `bias` one little-endian `i32` per channel. The one check
+/// behind `Weights::parse` and the ops' own refusals.
+pub fn first_overflowing_channel(
+    weights: &[u8],
+    layout: WeightBytes,
+    depth: usize,
+    bias: &[u8],
+    zero_point: i32,
+) -> Option<usize> {
+    let width = match layout {
+        WeightBytes::I8 => 1,
+        WeightBytes::I16 => 2,
+    };
+    weights
+        .chunks((depth * width).max(1))
+        .zip(bias.chunks_exact(4))
+        .position(|(row, b)| {
+            let abs_sum: u64 = row
+                .chunks_exact(width)
+                .map(|v| match *v {
+                    [a, b] => i16::from_le_bytes([a, b]).unsigned_abs() as u64,
+                    [a] => (a as i8).unsigned_abs() as u64,
+                    _ => 0,
+                })
+                .sum();
+            let bias = match *b {
+                [a, b, c, d] => i32::from_le_bytes([a, b, c, d]),
+                _ => i32::MAX,
+            };
+            !accumulation_fits(bias, abs_sum, zero_point)
+        })
+}
+
 /// [`multiply_by_quantized_multiplier`] with its shift decoded once, for
 /// kernels that apply one multiplier to many accumulators (a convolution's
 /// output channel): the same results, without re-deriving the shifts and

@@ -273,17 +273,23 @@ pub struct eomap_verdict {
     pub earliest_bits: u8,
 }
 
+/// Null or misaligned for a `T`: the statuses every pointer argument gets first.
+fn check_pointer<T>(ptr: *const T) -> Result<(), eomap_status> {
+    if ptr.is_null() {
+        Err(eomap_status::NullPointer)
+    } else if !(ptr as usize).is_multiple_of(align_of::<T>()) {
+        Err(eomap_status::Misaligned)
+    } else {
+        Ok(())
+    }
+}
+
 /// A shared reference from a C pointer, or the status that says why not.
 ///
 /// # Safety
 /// `ptr`, if not null and aligned, points to a live `T` not written by anyone during the call.
 unsafe fn from_ptr<'a, T>(ptr: *const T) -> Result<&'a T, eomap_status> {
-    if ptr.is_null() {
-        return Err(eomap_status::NullPointer);
-    }
-    if !(ptr as usize).is_multiple_of(align_of::<T>()) {
-        return Err(eomap_status::Misaligned);
-    }
+    check_pointer(ptr)?;
     // SAFETY: not null, aligned; the caller guarantees a live `T`.
     Ok(unsafe { &*ptr })
 }
@@ -293,12 +299,7 @@ unsafe fn from_ptr<'a, T>(ptr: *const T) -> Result<&'a T, eomap_status> {
 /// # Safety
 /// `ptr`, if not null and aligned, points to a live `T` nobody else uses during the call.
 unsafe fn from_mut<'a, T>(ptr: *mut T) -> Result<&'a mut T, eomap_status> {
-    if ptr.is_null() {
-        return Err(eomap_status::NullPointer);
-    }
-    if !(ptr as usize).is_multiple_of(align_of::<T>()) {
-        return Err(eomap_status::Misaligned);
-    }
+    check_pointer(ptr)?;
     // SAFETY: not null, aligned; the caller guarantees a live, unshared `T`.
     Ok(unsafe { &mut *ptr })
 }
@@ -311,12 +312,7 @@ unsafe fn slice<'a, T>(ptr: *const T, len: usize) -> Result<&'a [T], eomap_statu
     if len == 0 {
         return Ok(&[]);
     }
-    if ptr.is_null() {
-        return Err(eomap_status::NullPointer);
-    }
-    if !(ptr as usize).is_multiple_of(align_of::<T>()) {
-        return Err(eomap_status::Misaligned);
-    }
+    check_pointer(ptr)?;
     // SAFETY: not null, aligned; the caller guarantees `len` live `T`s.
     Ok(unsafe { core::slice::from_raw_parts(ptr, len) })
 }
@@ -406,12 +402,17 @@ pub unsafe extern "C" fn eomap_scene_init(scene: *mut eomap_scene, ego_length: f
         if !(ego_length.is_finite() && ego_width.is_finite()) {
             return Err(eomap_status::NonFinite);
         }
-        let ptr = storage.words.as_mut_ptr().wrapping_add(1) as *mut Scene;
-        // SAFETY: inside the storage and aligned (compile-time checks above).
-        unsafe { ptr.write(Scene::new(ego_length, ego_width)) };
-        storage.words[0] = SCENE_TAG;
+        init_scene(storage, ego_length, ego_width);
         Ok(())
     })())
+}
+
+/// Writes an empty scene into `storage` and tags it.
+fn init_scene(storage: &mut eomap_scene, ego_length: f32, ego_width: f32) {
+    let ptr = storage.words.as_mut_ptr().wrapping_add(1) as *mut Scene;
+    // SAFETY: inside the storage and aligned (compile-time checks above).
+    unsafe { ptr.write(Scene::new(ego_length, ego_width)) };
+    storage.words[0] = SCENE_TAG;
 }
 
 /// A C track as a kernel track: the class checked, the poses oldest first.
@@ -586,16 +587,12 @@ pub unsafe extern "C" fn eomap_scene_decode(
         // SAFETY: per the contract above.
         let bytes = unsafe { slice(wire, wire_len)? };
         let scenes = Scenes::parse(bytes)?;
-        // SAFETY: per the contract above (`eomap_scene_init` checks the pointer again).
-        if unsafe { from_mut(scene)? }.words[0] != SCENE_TAG {
-            // SAFETY: as above.
-            let s = unsafe { eomap_scene_init(scene, 4.6, 1.9) };
-            if s != eomap_status::Ok {
-                return Err(s);
-            }
-        }
-        // SAFETY: checked above.
+        // SAFETY: per the contract above.
         let storage = unsafe { from_mut(scene)? };
+        if storage.words[0] != SCENE_TAG {
+            // The decode replaces everything, the ego's box included.
+            init_scene(storage, 4.6, 1.9);
+        }
         scenes.decode(index, scene_of_mut(storage)?).map_err(Into::into)
     })())
 }

@@ -232,7 +232,7 @@ pub const MAX_BLOB_BYTES: u64 = 1 << 20;
 
 /// The bytes of a blob file, refused before reading if larger than any blob.
 pub fn read_blob(path: &Path) -> Result<Vec<u8>> {
-    crate::model::read_bounded(path, MAX_BLOB_BYTES, "blob")
+    crate::io::read_bounded(path, MAX_BLOB_BYTES, "blob")
 }
 
 /// The int8 kernel (the no_std crate itself) as a [`Method`].
@@ -467,7 +467,7 @@ pub fn render(data_dir: &Path, out: &Path, limit: usize, dump: Option<&Path>) ->
     let data = shard::read_dir(data_dir)?;
     let dumped = match dump {
         Some(path) => {
-            let bytes = crate::model::read_bounded(path, shard::MAX_SHARD_BYTES, "dump")?;
+            let bytes = crate::io::read_bounded(path, shard::MAX_SHARD_BYTES, "dump")?;
             let t = safetensors::SafeTensors::deserialize(&bytes)
                 .with_context(|| format!("{} is not a dump", path.display()))?;
             let mut preds = Vec::new();

@@ -49,41 +49,46 @@ pub fn firmware_dir() -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).join("../examples/firmware-m7")
 }
 
+/// One ego-frame scene of a world scene, from the middle of the ego's drive
+/// (else any valid time), that the rasterizer accepts.
+fn pick_scene(w: &WorldScene) -> Option<Scene> {
+    let times = sample_times(w);
+    let candidates: Vec<usize> = if times.is_empty() {
+        (20..w.steps()).collect()
+    } else {
+        times
+    };
+    candidates
+        .iter()
+        .skip(candidates.len() / 2)
+        .chain(candidates.iter())
+        .filter_map(|&t| ego_scene(w, t).map(|(scene, _)| scene))
+        .find(|scene| Raster::new().draw(scene).is_ok())
+}
+
+/// `n` ego-frame scenes of these world scenes, one per world scene in turn.
+pub fn pick_scenes_of(worlds: &[WorldScene], n: usize) -> Result<Vec<Scene>> {
+    let worlds = worlds.iter().cycle().take(4 * n.max(1));
+    enough(worlds.filter_map(pick_scene).take(n).collect(), n)
+}
+
+/// `scenes` if it holds `n`, else the error that says how many were found.
+fn enough(scenes: Vec<Scene>, n: usize) -> Result<Vec<Scene>> {
+    if scenes.len() < n {
+        bail!("found only {} usable scenes of {n}", scenes.len());
+    }
+    Ok(scenes)
+}
+
 /// `n` ego-frame scenes: from world scenes (JSON lines) or a fresh simulation, spread over scenes.
 pub fn pick_scenes(worlds: Option<&Path>, n: usize, seed: u64) -> Result<Vec<Scene>> {
-    // One scene per world scene, from the middle of the ego's drive (else any valid time).
-    let pick = |w: &WorldScene| -> Option<Scene> {
-        let times = sample_times(w);
-        let candidates: Vec<usize> = if times.is_empty() {
-            (20..w.steps()).collect()
-        } else {
-            times
-        };
-        candidates
-            .iter()
-            .skip(candidates.len() / 2)
-            .chain(candidates.iter())
-            .filter_map(|&t| ego_scene(w, t).map(|(scene, _)| scene))
-            .find(|scene| Raster::new().draw(scene).is_ok())
-    };
-    let mut out = Vec::new();
     match worlds {
-        Some(path) => {
-            let worlds = read_scenes(path)?;
-            out.extend(worlds.iter().cycle().take(4 * n.max(1)).filter_map(pick).take(n));
+        Some(path) => pick_scenes_of(&read_scenes(path)?, n),
+        None => {
+            let worlds = (0..10 * n as u64 + 10).map(|i| simulate_scene(seed, i));
+            enough(worlds.filter_map(|w| pick_scene(&w)).take(n).collect(), n)
         }
-        None => out.extend(
-            (0..10 * n as u64 + 10)
-                .map(|i| simulate_scene(seed, i))
-                .filter_map(|w| pick(&w))
-                .take(n),
-        ),
     }
-    if out.len() < n {
-        bail!("found only {} usable scenes of {n}", out.len());
-    }
-    out.truncate(n);
-    Ok(out)
 }
 
 /// The same scenes through the host build of the kernel.

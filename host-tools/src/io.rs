@@ -20,13 +20,7 @@ fn output_dir(path: &Path) -> Result<PathBuf> {
         Some(p) if !p.as_os_str().is_empty() => p.to_path_buf(),
         _ => PathBuf::from("."),
     };
-    if let Some(file) = dir.ancestors().find(|a| a.is_file()) {
-        bail!(
-            "cannot write {}: {} is a file, not a directory",
-            path.display(),
-            file.display()
-        );
-    }
+    check_output_dir(&dir)?;
     std::fs::create_dir_all(&dir)
         .with_context(|| format!("cannot write {}: cannot create {}", path.display(), dir.display()))?;
     Ok(dir)
@@ -125,6 +119,21 @@ pub fn write_bytes(path: &Path, bytes: &[u8]) -> Result<()> {
     write_atomic(path, |w| Ok(w.write_all(bytes)?))
 }
 
+/// The bytes of a file of at most `limit` bytes, refused before it is read
+/// whole if it is larger. `what` names the kind of file in errors.
+pub fn read_bounded(path: &Path, limit: u64, what: &str) -> Result<Vec<u8>> {
+    let len = std::fs::metadata(path)
+        .with_context(|| format!("cannot read {what} {}", path.display()))?
+        .len();
+    if len > limit {
+        bail!(
+            "{}: {len} bytes, larger than any {what} ({limit} bytes at most)",
+            path.display()
+        );
+    }
+    std::fs::read(path).with_context(|| format!("cannot read {what} {}", path.display()))
+}
+
 /// Persists every prepared output, in order: the last step of a command.
 pub fn persist_all(files: impl IntoIterator<Item = Option<PendingFile>>) -> Result<()> {
     files.into_iter().flatten().try_for_each(PendingFile::persist)
@@ -201,21 +210,15 @@ impl PendingDataset {
         self.samples
     }
 
+    /// Writes the pending samples as the next shard.
     fn flush(&mut self) -> Result<()> {
         if self.pending.is_empty() {
             return Ok(());
         }
         let shard = Shard::from_samples(&self.pending, &self.source, self.seed);
-        self.samples -= self.pending.len();
-        self.pending.clear();
-        self.write_shard(&shard)
-    }
-
-    /// Writes a whole shard as the next one.
-    pub fn write_shard(&mut self, shard: &Shard) -> Result<()> {
         shard.write(&self.tmp.path().join(format!("shard-{:05}.safetensors", self.shards)))?;
         self.shards += 1;
-        self.samples += shard.len();
+        self.pending.clear();
         Ok(())
     }
 

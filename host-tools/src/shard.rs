@@ -178,7 +178,7 @@ impl Shard {
 
     /// Reads and checks a shard; errors name the file and the tensor.
     pub fn read(path: &Path) -> Result<Self> {
-        let bytes = crate::model::read_bounded(path, MAX_SHARD_BYTES, "shard")?;
+        let bytes = crate::io::read_bounded(path, MAX_SHARD_BYTES, "shard")?;
         Self::from_bytes(&bytes).with_context(|| format!("{} is not an eomap shard", path.display()))
     }
 

@@ -302,18 +302,11 @@ pub(crate) fn conv2d_of_parsed_blob(p: &Conv<'_>, inputs: &[&[i8]], out: &mut [i
 /// does, `Weights::parse` checks the same bound. With the bound, none of the
 /// kernels' `wrapping_*` adds (nor `SMLAD`) ever wraps.
 fn check_accumulation(p: &Conv<'_>) -> Result<(), Error> {
-    let row_bytes = (2 * p.depth()).max(1);
-    for (co, row) in p.weights.chunks_exact(row_bytes).take(p.out_channels).enumerate() {
-        // `check` bounds the depth to MAX_DEPTH, so this sum of at most
-        // MAX_DEPTH · 2^15 is exact in u32.
-        let abs_sum = row.chunks_exact(2).fold(0u32, |a, w| {
-            a.wrapping_add(i16::from_le_bytes([w[0], w[1]]).unsigned_abs() as u32)
-        });
-        if !crate::quant::accumulation_fits(le_i32(p.bias, co), abs_sum as u64, p.input_zero_point) {
-            return Err(Error::Overflow);
-        }
+    let layout = crate::quant::WeightBytes::I16;
+    match crate::quant::first_overflowing_channel(p.weights, layout, p.depth(), p.bias, p.input_zero_point) {
+        Some(_) => Err(Error::Overflow),
+        None => Ok(()),
     }
-    Ok(())
 }
 
 /// [`conv2d_checked`] as a [`mac::Kernel`], so that it is compiled for the host's vector extension.

@@ -64,11 +64,11 @@ pub fn head(p: &Head<'_>, input: &[i8], out: &mut [U5F3]) -> Result<(), Error> {
     p.check(input, out)?;
     // `Σ w · (v − z) = Σ w · v − z · Σ w`: the zero point joins the bias,
     // once the worst case is known to fit (then no wrapping add below wraps).
-    let weight_sum = p.weights.iter().fold(0i32, |s, &w| s.wrapping_add(w as i8 as i32));
-    let abs_sum = p.weights.iter().map(|&w| (w as i8).unsigned_abs() as u64).sum::<u64>();
-    if !crate::quant::accumulation_fits(le_i32(p.bias, 0), abs_sum, p.input_zero_point) {
+    let layout = crate::quant::WeightBytes::I8;
+    if crate::quant::first_overflowing_channel(p.weights, layout, p.in_channels, p.bias, p.input_zero_point).is_some() {
         return Err(Error::Overflow);
     }
+    let weight_sum = p.weights.iter().fold(0i32, |s, &w| s.wrapping_add(w as i8 as i32));
     let bias = le_i32(p.bias, 0).wrapping_sub(p.input_zero_point.wrapping_mul(weight_sum));
     let requant = Requantizer::new(le_i32(p.requant, 0), le_i32(p.requant, 1));
     // The spec's head reads 8 channels: a fixed-size dot product the compiler unrolls.

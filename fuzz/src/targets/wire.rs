@@ -28,14 +28,9 @@ impl WireTarget {
         }
         if let Some(path) = super::tfrecord::womd_path() {
             let worlds = eomap_tools::womd::read_file(&path).unwrap_or_default();
-            let dir = std::env::temp_dir().join(format!("eomap-fuzz-{}", std::process::id()));
-            let jsonl = dir.join("womd.jsonl");
-            if std::fs::create_dir_all(&dir).is_ok() && eomap_tools::world::write_scenes(&jsonl, &worlds).is_ok() {
-                if let Ok(scenes) = eomap_tools::firmware::pick_scenes(Some(&jsonl), 2, 1) {
-                    seeds.push(wire::encode(&scenes));
-                }
+            if let Ok(scenes) = eomap_tools::firmware::pick_scenes_of(&worlds, 2) {
+                seeds.push(wire::encode(&scenes));
             }
-            let _ = std::fs::remove_dir_all(&dir);
         }
         Self { seeds }
     }

@@ -261,7 +261,7 @@ pub fn conv2d_same(x: &Tensor, w: &Tensor, dilation: usize) -> Result<Tensor> {
 
 /// The metadata of a safetensors file (what `train` or `margin` recorded), empty if it has none.
 pub fn read_metadata(path: &Path) -> Result<HashMap<String, String>> {
-    let bytes = read_bounded(path, MAX_TENSOR_FILE_BYTES, "weights")?;
+    let bytes = crate::io::read_bounded(path, MAX_TENSOR_FILE_BYTES, "weights")?;
     metadata_of(&bytes, path)
 }
 
@@ -318,25 +318,10 @@ pub fn check_float_tensors(bytes: &[u8], path: &Path) -> Result<()> {
     Ok(())
 }
 
-/// The bytes of a file of at most `limit` bytes, refused before it is read
-/// whole if it is larger. `what` names the kind of file in errors.
-pub fn read_bounded(path: &Path, limit: u64, what: &str) -> Result<Vec<u8>> {
-    let len = std::fs::metadata(path)
-        .with_context(|| format!("cannot read {what} {}", path.display()))?
-        .len();
-    if len > limit {
-        bail!(
-            "{}: {len} bytes, larger than any {what} ({limit} bytes at most)",
-            path.display()
-        );
-    }
-    std::fs::read(path).with_context(|| format!("cannot read {what} {}", path.display()))
-}
-
 /// A safetensors file's tensors and metadata, from one read of the file,
 /// after [`check_float_tensors`].
 pub fn read_safetensors(path: &Path, dev: &Device) -> Result<(HashMap<String, Tensor>, HashMap<String, String>)> {
-    let bytes = read_bounded(path, MAX_TENSOR_FILE_BYTES, "weights")?;
+    let bytes = crate::io::read_bounded(path, MAX_TENSOR_FILE_BYTES, "weights")?;
     let metadata = metadata_of(&bytes, path)?;
     check_float_tensors(&bytes, path)?;
     let tensors = candle_core::safetensors::load_buffer(&bytes, dev)
