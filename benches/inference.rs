@@ -6,7 +6,7 @@ use criterion::{criterion_group, Criterion, Throughput};
 use eomap::geometry::{Point, HISTORY_LEN};
 use eomap::ops::conv;
 use eomap::scene::{AgentClass, Lane, Pose, Track};
-use eomap::{arch, blob::random_blob, Eom, Model, Raster, Scene, Weights, Workspace};
+use eomap::{arch, blob::testing::random_blob, Eom, Model, Raster, Scene, Weights, Workspace};
 use std::hint::black_box;
 
 fn scene() -> Scene {

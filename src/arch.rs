@@ -23,8 +23,8 @@
 //! layer's `inputs` name earlier layers (or [`INPUT`], the raster). Two
 //! inputs to a convolution are concatenated along channels.
 
+use crate::channel;
 use crate::geometry::{CELLS, GRID};
-use crate::raster::channel;
 
 /// Sizes of the network; everything else is derived.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]

@@ -39,6 +39,7 @@
 //! intact blob of another network [`Error::ArchitectureMismatch`].
 
 use crate::arch::{LayerKind, ARCH, ARCH_HASH, INPUT, LAYERS, LAYER_COUNT, NONE};
+use crate::crc::crc32;
 use crate::ops::{add::Add, attention, head::MAX_BITS};
 use crate::quant::{first_overflowing_channel, WeightBytes};
 use crate::Error;
@@ -65,29 +66,6 @@ pub const RASTER_ZERO_POINT: i32 = 0;
 /// Scale of the raster (127 = 1.0).
 pub const RASTER_SCALE: f32 = 1.0 / 127.0;
 
-const CRC_TABLE: [u32; 256] = {
-    let mut table = [0u32; 256];
-    let mut i = 0;
-    while i < 256 {
-        let mut c = i as u32;
-        let mut k = 0;
-        while k < 8 {
-            c = if c & 1 != 0 { 0xEDB8_8320 ^ (c >> 1) } else { c >> 1 };
-            k += 1;
-        }
-        table[i] = c;
-        i += 1;
-    }
-    table
-};
-
-/// CRC-32 (IEEE 802.3, as zlib and PNG) of a byte stream.
-pub fn crc32(bytes: impl IntoIterator<Item = u8>) -> u32 {
-    !bytes
-        .into_iter()
-        .fold(!0u32, |c, b| CRC_TABLE[((c ^ b as u32) & 0xFF) as usize] ^ (c >> 8))
-}
-
 fn u16_at(bytes: &[u8], at: usize) -> Option<u16> {
     match bytes.get(at..at + 2) {
         Some(&[a, b]) => Some(u16::from_le_bytes([a, b])),
@@ -106,9 +84,49 @@ fn i32_at(bytes: &[u8], at: usize) -> Option<i32> {
     u32_at(bytes, at).map(|v| v as i32)
 }
 
-/// One layer's quantization parameters, borrowed from the blob.
-#[derive(Clone, Copy, Debug, Default)]
-pub struct LayerRecord<'a> {
+/// Byte offsets of a layer record's fields (the table above): the parser
+/// reads and the writer writes through these, so the two cannot drift.
+pub mod field {
+    /// `u8` layer kind.
+    pub const KIND: usize = 0;
+    /// `u8` 1 if a ReLU follows.
+    pub const RELU: usize = 1;
+    /// `u8` kernel size.
+    pub const KERNEL: usize = 2;
+    /// `u8` dilation.
+    pub const DILATION: usize = 3;
+    /// `u16` input channels.
+    pub const IN_CHANNELS: usize = 4;
+    /// `u16` output channels.
+    pub const OUT_CHANNELS: usize = 6;
+    /// `u16` output rows (= columns).
+    pub const SIZE: usize = 8;
+    /// Bytes fixed by the architecture spec (the fields above and 2 reserved).
+    pub const SPEC_BYTES: usize = 12;
+    /// `i32` zero point of the (first) input.
+    pub const INPUT_ZERO_POINT: usize = 12;
+    /// `i32` zero point of the second input.
+    pub const SECOND_ZERO_POINT: usize = 16;
+    /// `i32` zero point of the output.
+    pub const OUTPUT_ZERO_POINT: usize = 20;
+    /// 3 x (`i32` multiplier, `i32` shift).
+    pub const REQUANT: usize = 24;
+    /// `f32` input scale.
+    pub const INPUT_SCALE: usize = 48;
+    /// `f32` output scale.
+    pub const OUTPUT_SCALE: usize = 52;
+    /// [`super::SECTIONS`] x (`u32` offset, `u32` length).
+    pub const SECTIONS: usize = 56;
+}
+
+const _: () = assert!(field::SECTIONS + 8 * SECTIONS == RECORD_BYTES);
+
+/// One layer's quantization parameters: a layer record with its data
+/// sections, borrowed from a parsed blob ([`LayerRecord`]) or owned by the
+/// writer ([`LayerParams`], with `std`). One type, so a field added to the
+/// format is added once.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct Record<S> {
     /// Zero point of the (first) input.
     pub input_zero_point: i32,
     /// Zero point of the second input (add, softmax), else equal to the first.
@@ -122,10 +140,13 @@ pub struct LayerRecord<'a> {
     /// Output scale, for tools.
     pub output_scale: f32,
     /// Data sections (empty when unused).
-    pub sections: [&'a [u8]; SECTIONS],
+    pub sections: [S; SECTIONS],
 }
 
-impl LayerRecord<'_> {
+/// A layer record borrowed from a parsed blob.
+pub type LayerRecord<'a> = Record<&'a [u8]>;
+
+impl<S> Record<S> {
     /// An addition's parameters: the record's zero points and its three
     /// scalar requantizations (a, b, out), as the format lays them out.
     pub fn add(&self) -> Add {
@@ -222,8 +243,8 @@ fn frame(bytes: &[u8], version: u16) -> Result<&[u8], Error> {
 fn read_record<'a>(raw: &[u8], body: &'a [u8], data_start: usize) -> Option<LayerRecord<'a>> {
     let mut sections: [&'a [u8]; SECTIONS] = [&[]; SECTIONS];
     for (s, section) in sections.iter_mut().enumerate() {
-        let offset = u32_at(raw, 56 + 8 * s)? as usize;
-        let len = u32_at(raw, 60 + 8 * s)? as usize;
+        let offset = u32_at(raw, field::SECTIONS + 8 * s)? as usize;
+        let len = u32_at(raw, field::SECTIONS + 8 * s + 4)? as usize;
         if len > 0 {
             let end = offset.checked_add(len)?;
             if offset < data_start {
@@ -232,14 +253,17 @@ fn read_record<'a>(raw: &[u8], body: &'a [u8], data_start: usize) -> Option<Laye
             *section = body.get(offset..end)?;
         }
     }
-    let requant = |i: usize| Some((i32_at(raw, 24 + 8 * i)?, i32_at(raw, 28 + 8 * i)?));
+    let requant = |i: usize| {
+        let at = field::REQUANT + 8 * i;
+        Some((i32_at(raw, at)?, i32_at(raw, at + 4)?))
+    };
     Some(LayerRecord {
-        input_zero_point: i32_at(raw, 12)?,
-        second_zero_point: i32_at(raw, 16)?,
-        output_zero_point: i32_at(raw, 20)?,
+        input_zero_point: i32_at(raw, field::INPUT_ZERO_POINT)?,
+        second_zero_point: i32_at(raw, field::SECOND_ZERO_POINT)?,
+        output_zero_point: i32_at(raw, field::OUTPUT_ZERO_POINT)?,
         requant: [requant(0)?, requant(1)?, requant(2)?],
-        input_scale: f32::from_bits(u32_at(raw, 48)?),
-        output_scale: f32::from_bits(u32_at(raw, 52)?),
+        input_scale: f32::from_bits(u32_at(raw, field::INPUT_SCALE)?),
+        output_scale: f32::from_bits(u32_at(raw, field::OUTPUT_SCALE)?),
         sections,
     })
 }
@@ -375,17 +399,21 @@ fn check_record(index: usize, r: &LayerRecord<'_>, records: &[LayerRecord<'_>]) 
 const _: () = assert!(LAYERS[crate::arch::SOFTMAX_LAYER].in_channels <= attention::MAX_CHANNELS);
 const _: () = assert!(crate::arch::ATTENTION_POSITIONS <= 1 << 15);
 
-/// The record header bytes the spec dictates for layer `index`.
-fn spec_header(index: usize) -> [u8; 12] {
-    let mut h = [0u8; 12];
+/// The record bytes the spec dictates for layer `index`.
+fn spec_header(index: usize) -> [u8; field::SPEC_BYTES] {
+    let mut h = [0u8; field::SPEC_BYTES];
     if let Some(l) = LAYERS.get(index) {
-        h[0] = l.kind as u8;
-        h[1] = l.relu as u8;
-        h[2] = l.kernel as u8;
-        h[3] = l.dilation as u8;
-        h[4..6].copy_from_slice(&(l.in_channels as u16).to_le_bytes());
-        h[6..8].copy_from_slice(&(l.out_channels as u16).to_le_bytes());
-        h[8..10].copy_from_slice(&(l.size as u16).to_le_bytes());
+        h[field::KIND] = l.kind as u8;
+        h[field::RELU] = l.relu as u8;
+        h[field::KERNEL] = l.kernel as u8;
+        h[field::DILATION] = l.dilation as u8;
+        for (at, value) in [
+            (field::IN_CHANNELS, l.in_channels),
+            (field::OUT_CHANNELS, l.out_channels),
+            (field::SIZE, l.size),
+        ] {
+            h[at..at + 2].copy_from_slice(&(value as u16).to_le_bytes());
+        }
     }
     h
 }
@@ -394,12 +422,12 @@ fn spec_header(index: usize) -> [u8; 12] {
 fn first_record_off_spec(body: &[u8]) -> Option<usize> {
     (0..LAYER_COUNT).find(|&i| {
         let at = HEADER_BYTES + i * RECORD_BYTES;
-        body.get(at..at + 12) != Some(&spec_header(i)[..])
+        body.get(at..at + field::SPEC_BYTES) != Some(&spec_header(i)[..])
     })
 }
 
 #[cfg(feature = "std")]
-pub use writer::{conv_weight_section, encode, encode_for, ohwi_from_oihw, random_blob, upgrade_v1, LayerParams};
+pub use writer::{conv_weight_section, encode, encode_for, ohwi_from_oihw, upgrade_v1, LayerParams};
 
 /// The writer: host side, beside the parser so one module owns the format.
 #[cfg(feature = "std")]
@@ -465,28 +493,12 @@ mod writer {
     }
 
     /// One layer's quantized parameters, owned, ready to encode.
-    #[derive(Clone, Debug, Default, PartialEq)]
-    pub struct LayerParams {
-        /// Zero point of the (first) input.
-        pub input_zero_point: i32,
-        /// Zero point of the second input (or the first again).
-        pub second_zero_point: i32,
-        /// Zero point of the output.
-        pub output_zero_point: i32,
-        /// Scalar requantizations.
-        pub requant: [(i32, i32); 3],
-        /// Input scale (informational).
-        pub input_scale: f32,
-        /// Output scale (informational).
-        pub output_scale: f32,
-        /// Data sections.
-        pub sections: [Vec<u8>; SECTIONS],
-    }
+    pub type LayerParams = Record<Vec<u8>>;
 
     impl LayerParams {
         /// The parameters a parsed record holds, owned (to re-encode or edit a blob).
         pub fn from_record(r: &LayerRecord<'_>) -> Self {
-            Self {
+            Record {
                 input_zero_point: r.input_zero_point,
                 second_zero_point: r.second_zero_point,
                 output_zero_point: r.output_zero_point,
@@ -509,27 +521,27 @@ mod writer {
         let mut data = Vec::new();
         let mut records = Vec::with_capacity(RECORD_BYTES * layers.len());
         for (index, layer) in layers.iter().enumerate() {
-            let mut rec = Vec::with_capacity(RECORD_BYTES);
-            rec.extend_from_slice(&spec_header(index));
-            for zp in [layer.input_zero_point, layer.second_zero_point, layer.output_zero_point] {
-                rec.extend_from_slice(&zp.to_le_bytes());
+            let mut rec = [0u8; RECORD_BYTES];
+            let mut put = |at: usize, bytes: [u8; 4]| rec[at..at + 4].copy_from_slice(&bytes);
+            put(field::INPUT_ZERO_POINT, layer.input_zero_point.to_le_bytes());
+            put(field::SECOND_ZERO_POINT, layer.second_zero_point.to_le_bytes());
+            put(field::OUTPUT_ZERO_POINT, layer.output_zero_point.to_le_bytes());
+            for (i, (m, s)) in layer.requant.iter().enumerate() {
+                put(field::REQUANT + 8 * i, m.to_le_bytes());
+                put(field::REQUANT + 8 * i + 4, s.to_le_bytes());
             }
-            for (m, s) in layer.requant {
-                rec.extend_from_slice(&m.to_le_bytes());
-                rec.extend_from_slice(&s.to_le_bytes());
-            }
-            rec.extend_from_slice(&layer.input_scale.to_bits().to_le_bytes());
-            rec.extend_from_slice(&layer.output_scale.to_bits().to_le_bytes());
-            for section in &layer.sections {
+            put(field::INPUT_SCALE, layer.input_scale.to_bits().to_le_bytes());
+            put(field::OUTPUT_SCALE, layer.output_scale.to_bits().to_le_bytes());
+            for (s, section) in layer.sections.iter().enumerate() {
                 while data.len() % 4 != 0 {
                     data.push(0);
                 }
                 let offset = if section.is_empty() { 0 } else { data_start + data.len() };
-                rec.extend_from_slice(&(offset as u32).to_le_bytes());
-                rec.extend_from_slice(&(section.len() as u32).to_le_bytes());
+                put(field::SECTIONS + 8 * s, (offset as u32).to_le_bytes());
+                put(field::SECTIONS + 8 * s + 4, (section.len() as u32).to_le_bytes());
                 data.extend_from_slice(section);
             }
-            debug_assert_eq!(rec.len(), RECORD_BYTES);
+            rec[..field::SPEC_BYTES].copy_from_slice(&spec_header(index));
             records.extend_from_slice(&rec);
         }
         let total = data_start + data.len() + 4;
@@ -547,6 +559,14 @@ mod writer {
         out.extend_from_slice(&crc.to_le_bytes());
         out
     }
+}
+
+/// Test fixtures (feature `testing`): blobs for tests, benchmarks, fuzzing
+/// and firmware bring-up. Not part of the kernel a product links.
+#[cfg(feature = "testing")]
+pub mod testing {
+    use super::*;
+    use std::vec::Vec;
 
     /// A valid blob with random weights (deterministic per `seed`): for
     /// tests, benchmarks and firmware bring-up before trained weights exist.
@@ -637,15 +657,5 @@ mod writer {
             layers.push(p);
         }
         encode(&layers)
-    }
-}
-
-#[cfg(test)]
-mod tests {
-    use super::*;
-
-    #[test]
-    fn crc_matches_the_standard_check_value() {
-        assert_eq!(crc32(*b"123456789"), 0xCBF4_3926);
     }
 }

@@ -1,8 +1,8 @@
 //! The output: the earliest occupancy map, and the planner's question to it.
 
+use crate::coverage::box_cells;
+use crate::geometry::Pose;
 use crate::geometry::{Cell, GRID, T};
-use crate::raster::box_cells;
-use crate::scene::Pose;
 use crate::Error;
 use fixed::types::U5F3;
 
@@ -70,7 +70,7 @@ impl Eom {
 
     /// CRC-32 of the bit patterns: what firmware prints and host tests compare.
     pub fn digest(&self) -> u32 {
-        crate::blob::crc32(self.bits())
+        crate::crc::crc32(self.bits())
     }
 
     /// The first point where a candidate ego trajectory may meet another vehicle.

@@ -137,15 +137,37 @@ pub fn sqrt(x: f32) -> f32 {
     0.5 * (s + x / s)
 }
 
-/// Inclusive range of cell indices along one axis overlapped by `[lo, hi]` in
-/// fractional cell units, clipped to the grid; `None` when it misses the grid.
-pub(crate) fn index_span(lo: f32, hi: f32) -> Option<(usize, usize)> {
-    if !(lo.is_finite() && hi.is_finite()) || hi < 0.0 || lo >= GRID as f32 {
-        return None;
+/// A pose in the ego frame: centre and heading (radians, 0 = ego heading, counter-clockwise).
+#[derive(Clone, Copy, Debug, PartialEq, Default)]
+pub struct Pose {
+    /// Metres ahead of the ego centre.
+    pub x: f32,
+    /// Metres left of the ego centre.
+    pub y: f32,
+    /// Radians from the ego heading, counter-clockwise.
+    pub heading: f32,
+}
+
+impl Pose {
+    /// A pose at `(x, y)` with `heading`.
+    pub const fn new(x: f32, y: f32, heading: f32) -> Self {
+        Self { x, y, heading }
     }
-    let first = micromath::F32Ext::floor(lo).max(0.0) as usize;
-    let last = (micromath::F32Ext::floor(hi) as usize).min(GRID - 1);
-    (first <= last).then_some((first, last))
+
+    /// The centre as a point.
+    pub fn centre(self) -> Point {
+        Point::new(self.x, self.y)
+    }
+
+    pub(crate) fn is_finite(self) -> bool {
+        self.x.is_finite() && self.y.is_finite() && self.heading.is_finite()
+    }
+}
+
+/// An angle (difference) in [-π, π]: the one wrap of the kernel and the host tools.
+pub fn wrap_angle(a: f32) -> f32 {
+    use core::f32::consts::TAU;
+    a - TAU * micromath::F32Ext::round(a / TAU)
 }
 
 #[cfg(test)]

@@ -9,8 +9,7 @@
 //! 0 where a pose is missing. Poses are stepped at `DT`; speed never goes
 //! below 0. All maths is `micromath`, so host and firmware agree bit for bit.
 
-use crate::geometry::{sqrt, DT, T};
-use crate::scene::Pose;
+use crate::geometry::{sqrt, wrap_angle, Pose, DT, T};
 use micromath::F32Ext;
 
 /// Seconds between the poses the kinematics are taken from.
@@ -49,12 +48,6 @@ pub struct Kinematics {
     pub acceleration: f32,
     /// Change of heading over the last half second, per second.
     pub yaw_rate: f32,
-}
-
-/// An angle difference in [-π, π].
-pub fn wrap_angle(a: f32) -> f32 {
-    use core::f32::consts::TAU;
-    a - TAU * F32Ext::round(a / TAU)
 }
 
 impl Kinematics {

@@ -10,20 +10,24 @@
 //! This crate is the part that links into vehicle firmware: `no_std`, no
 //! heap, int8 arithmetic only, no `unsafe` outside the one DSP module
 //! ([`ops::mac`], whose safe twin it is tested against), and every buffer sized at compile
-//! time. Its modules follow the data:
+//! time. Its modules are layered, each using only those above it in this
+//! table (`ARCHITECTURE.md` draws it; `tests/layers.rs` keeps it so):
 //!
 //! | module | what |
 //! | --- | --- |
-//! | [`geometry`] | the region, the grid, time steps, cell ↔ ego-frame conversions |
+//! | [`geometry`] | the region, the grid, time steps, poses, cell ↔ ego-frame conversions |
+//! | [`crc`] | CRC-32 of blobs, scene messages and digests |
+//! | [`quant`] | requantization: Q31 multipliers, gemmlowp rounding |
+//! | [`channel`] | the input-channel contract: order and encoding of the 8 raster channels |
+//! | [`coverage`] | which cells a box, a polygon or a lane covers |
 //! | [`scene`] | what the car knows: lanes, polygons, tracks (bounded `heapless` lists) |
 //! | [`kinematics`] | physics extrapolation of a track (the prior channel, the baselines) |
 //! | [`raster`] | the rasterizer: a scene becomes the 8-channel int8 input |
 //! | [`arch`] | the one architecture spec: layers, parameter and MAC counts, the memory plan |
-//! | [`quant`] | requantization: Q31 multipliers, gemmlowp rounding |
 //! | [`ops`] | int8 ops, each with a plain reference next to the fast path |
 //! | [`blob`] | the weights blob: zero-copy checked parser (and, with `std`, the writer) |
-//! | [`model`] | inference in a caller-owned [`Workspace`] |
 //! | [`eom`] | the output map and the planner query |
+//! | [`model`] | inference in a caller-owned [`Workspace`] |
 //!
 //! ```
 //! use eomap::{Eom, Model, Raster, Scene, Weights, Workspace, geometry::HISTORY_LEN, scene::Pose};
@@ -58,6 +62,9 @@ extern crate std;
 
 pub mod arch;
 pub mod blob;
+pub mod channel;
+pub mod coverage;
+pub mod crc;
 pub mod eom;
 pub mod geometry;
 pub mod kinematics;

@@ -7,7 +7,9 @@
 
 pub mod wire;
 
-use crate::geometry::{Point, HISTORY_LEN};
+/// Poses are geometry; scenes are made of them.
+pub use crate::geometry::Pose;
+use crate::geometry::{in_region, Point, FRAME_STEPS_AGO, HISTORY_LEN};
 use crate::Error;
 use heapless::Vec;
 
@@ -34,33 +36,6 @@ pub enum AgentClass {
     Pedestrian,
     /// Channel 5.
     Cyclist,
-}
-
-/// A pose in the ego frame: centre and heading (radians, 0 = ego heading, counter-clockwise).
-#[derive(Clone, Copy, Debug, PartialEq, Default)]
-pub struct Pose {
-    /// Metres ahead of the ego centre.
-    pub x: f32,
-    /// Metres left of the ego centre.
-    pub y: f32,
-    /// Radians from the ego heading, counter-clockwise.
-    pub heading: f32,
-}
-
-impl Pose {
-    /// A pose at `(x, y)` with `heading`.
-    pub const fn new(x: f32, y: f32, heading: f32) -> Self {
-        Self { x, y, heading }
-    }
-
-    /// The centre as a point.
-    pub fn centre(self) -> Point {
-        Point::new(self.x, self.y)
-    }
-
-    fn is_finite(self) -> bool {
-        self.x.is_finite() && self.y.is_finite() && self.heading.is_finite()
-    }
 }
 
 /// One road user's recent past at 10 Hz: `None` where it was not observed.
@@ -156,6 +131,16 @@ impl Track {
     /// The pose `steps_ago` steps before the present, if held and observed.
     pub fn pose_ago(&self, steps_ago: usize) -> Option<Pose> {
         self.history.get(steps_ago).flatten()
+    }
+
+    /// Whether the network sees this track: its centre is in the region in
+    /// at least one history frame the raster draws. The prior channel is
+    /// drawn for these tracks only, and the host's unseen mask is the
+    /// future of every other vehicle, so the two mean the same "seen".
+    pub fn is_seen(&self) -> bool {
+        FRAME_STEPS_AGO
+            .iter()
+            .any(|&ago| self.pose_ago(ago).is_some_and(|p| in_region(p.centre())))
     }
 
     /// Checks the box, the numbers and that a step is held ([`Scene::validate`] does it for every track).

@@ -1,6 +1,6 @@
 //! The blob parser refuses every kind of damage with its own error.
 
-use eomap::blob::{self, encode_for, random_blob, Weights, HEADER_BYTES, RECORD_BYTES, VERSION};
+use eomap::blob::{self, encode_for, testing::random_blob, Weights, HEADER_BYTES, RECORD_BYTES, VERSION};
 use eomap::{arch, Error};
 
 #[test]

@@ -7,7 +7,7 @@ use eomap::model::{params, WORKSPACE_BYTES};
 use eomap::ops::{add, attention, conv, head, pool, upsample};
 use eomap::scene::{AgentClass, Lane, Pose, Track};
 use eomap::{blob, quant};
-use eomap::{blob::random_blob, geometry::Point, Eom, Model, Raster, Scene, Weights, Workspace};
+use eomap::{blob::testing::random_blob, geometry::Point, Eom, Model, Raster, Scene, Weights, Workspace};
 use fixed::types::U5F3;
 use rand::rngs::SmallRng;
 use rand::{Rng, SeedableRng};

@@ -622,7 +622,7 @@ pub unsafe extern "C" fn eomap_raster_draw(raster: *mut eomap_raster, scene: *co
 pub unsafe extern "C" fn eomap_raster_digest(raster: *const eomap_raster) -> u32 {
     // SAFETY: per the contract above.
     match unsafe { from_ptr(raster) } {
-        Ok(r) => eomap::blob::crc32(r.values.iter().map(|&v| v as u8)),
+        Ok(r) => eomap::crc::crc32(r.values.iter().map(|&v| v as u8)),
         Err(_) => 0,
     }
 }
@@ -635,7 +635,7 @@ pub unsafe extern "C" fn eomap_raster_digest(raster: *const eomap_raster) -> u32
 pub unsafe extern "C" fn eomap_eom_digest(eom: *const eomap_eom) -> u32 {
     // SAFETY: per the contract above.
     match unsafe { from_ptr(eom) } {
-        Ok(e) => eomap::blob::crc32(e.bits.iter().copied()),
+        Ok(e) => eomap::crc::crc32(e.bits.iter().copied()),
         Err(_) => 0,
     }
 }

@@ -229,7 +229,7 @@ fn worker(target: &dyn Target, runs: u64, seed: u64, crashes: &Path) -> Report {
 fn save_crash(dir: &Path, target: &str, input: &[u8]) -> Option<PathBuf> {
     let dir = dir.join(target);
     std::fs::create_dir_all(&dir).ok()?;
-    let path = dir.join(format!("{:08x}.bin", eomap::blob::crc32(input.iter().copied())));
+    let path = dir.join(format!("{:08x}.bin", eomap::crc::crc32(input.iter().copied())));
     std::fs::write(&path, input).ok()?;
     Some(path)
 }

@@ -74,5 +74,5 @@ fn the_fix_up_crc_is_the_kernel_crc() {
     let bytes: Vec<u8> = (0..10_000u32)
         .map(|i| (i.wrapping_mul(2_654_435_761) >> 13) as u8)
         .collect();
-    assert_eq!(crc32fast::hash(&bytes), eomap::blob::crc32(bytes.iter().copied()));
+    assert_eq!(crc32fast::hash(&bytes), eomap::crc::crc32(bytes.iter().copied()));
 }

@@ -9,9 +9,9 @@
 //! cannot foresee unseen vehicles.
 
 use crate::sample::AgentKinematics;
+use eomap::coverage::box_cells;
 use eomap::geometry::{CELLS, T};
 use eomap::kinematics::{Kinematics, Model};
-use eomap::raster::box_cells;
 
 /// The four physics models, as the kernel's [`Model`] (one implementation).
 pub type Baseline = Model;

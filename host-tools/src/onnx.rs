@@ -15,9 +15,9 @@
 use crate::model::FloatModel;
 use anyhow::{Context, Result};
 use eomap::arch::{LayerKind, INPUT, LAYERS, NONE};
+use eomap::channel;
 use eomap::geometry::{GRID, T};
 use eomap::ops::head::HEAD_SCALE;
-use eomap::raster::channel;
 use prost::Message;
 
 /// The ONNX opset the graph uses.

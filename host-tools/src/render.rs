@@ -3,8 +3,8 @@
 //! and the unseen vehicles outlined.
 
 use anyhow::Result;
+use eomap::channel;
 use eomap::geometry::{CELLS, DT, GRID, T};
-use eomap::raster::channel;
 use std::path::Path;
 
 /// Pixels per cell.

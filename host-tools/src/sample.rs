@@ -4,10 +4,9 @@
 //! `DESIGN.md` defines them.
 
 use crate::world::{Class, State, WorldScene, WorldTrack};
-use eomap::geometry::{
-    in_region, Point, AHEAD_M, BEHIND_M, CELLS, FRAME_STEPS_AGO, HISTORY_LEN, HISTORY_STEPS, SIDE_M, T,
-};
-use eomap::raster::{box_cells, channel};
+use eomap::channel;
+use eomap::coverage::box_cells;
+use eomap::geometry::{in_region, wrap_angle, Point, AHEAD_M, BEHIND_M, CELLS, HISTORY_LEN, HISTORY_STEPS, SIDE_M, T};
 use eomap::scene::{
     Lane, Polygon, Pose, Track, MAX_AGENTS, MAX_CROSSWALKS, MAX_DRIVABLE, MAX_LANES, MAX_LANE_POINTS,
     MAX_POLYGON_POINTS,
@@ -69,23 +68,11 @@ impl EgoFrame {
         Point::new(dx * self.cos + dy * self.sin, -dx * self.sin + dy * self.cos)
     }
 
-    /// A world state in the ego frame, heading wrapped to (-π, π].
+    /// A world state in the ego frame, heading wrapped to [-π, π].
     pub fn pose(&self, s: State) -> Pose {
         let p = self.point(s.x, s.y);
         Pose::new(p.x, p.y, wrap_angle(s.heading - self.origin.heading))
     }
-}
-
-/// An angle in (-π, π].
-pub fn wrap_angle(a: f32) -> f32 {
-    use std::f32::consts::{PI, TAU};
-    let mut a = a % TAU;
-    if a > PI {
-        a -= TAU;
-    } else if a <= -PI {
-        a += TAU;
-    }
-    a
 }
 
 /// Metres beyond the region within which map pieces are kept.
@@ -205,14 +192,13 @@ fn polygons(frame: &EgoFrame, polys: &[Vec<[f32; 2]>], cap: usize) -> Vec<Polygo
         .collect()
 }
 
-/// The track is a seen vehicle or other agent: its centre is in the region at a drawn history frame.
-fn seen(frame: &EgoFrame, track: &WorldTrack, present: usize) -> bool {
-    FRAME_STEPS_AGO.iter().any(|&ago| {
-        present
-            .checked_sub(ago)
-            .and_then(|t| track.at(t))
-            .is_some_and(|s| in_region(frame.pose(s).centre()))
-    })
+/// The kernel's track of `track` over the history up to `present`, in the ego frame.
+fn history_track(frame: &EgoFrame, track: &WorldTrack, present: usize) -> Track {
+    let mut t = Track::new(track.class.into(), track.length, track.width);
+    for step in present.saturating_sub(HISTORY_STEPS)..=present {
+        t.push(track.at(step).map(|s| frame.pose(s)));
+    }
+    t
 }
 
 /// The ego-frame scene the car knows at `present` (map and tracks up to now).
@@ -259,21 +245,14 @@ pub fn ego_scene(world: &WorldScene, present: usize) -> Option<(Scene, EgoFrame)
         if i == world.ego {
             continue;
         }
-        let history: Vec<Option<Pose>> = (present - HISTORY_STEPS..=present)
-            .map(|t| track.at(t).map(|s| frame.pose(s)))
-            .collect();
-        let nearest = history
-            .iter()
-            .flatten()
+        let t = history_track(&frame, track, present);
+        let nearest = (0..HISTORY_LEN)
+            .filter_map(|ago| t.pose_ago(ago))
             .filter(|p| in_region(p.centre()))
             .map(|p| p.x.hypot(p.y))
             .fold(f32::INFINITY, f32::min);
         if !nearest.is_finite() {
             continue;
-        }
-        let mut t = Track::new(track.class.into(), track.length, track.width);
-        for p in history {
-            t.push(p);
         }
         agents.push((nearest, t));
     }
@@ -304,7 +283,8 @@ pub fn make_sample(world: &WorldScene, present: usize) -> Option<Sample> {
         if i == world.ego {
             continue;
         }
-        let is_seen = seen(&frame, track, present);
+        // The kernel's rule, so the unseen mask and the prior channel agree on "seen".
+        let is_seen = history_track(&frame, track, present).is_seen();
         let is_unseen_vehicle = track.class == Class::Vehicle && !is_seen;
         for k in 0..T {
             let Some(state) = track.at(present + k) else { continue };

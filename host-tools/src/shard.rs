@@ -17,8 +17,8 @@
 use crate::sample::{AgentKinematics, Sample};
 use crate::world::Class;
 use anyhow::{bail, Context, Result};
+use eomap::channel;
 use eomap::geometry::{CELLS, GRID};
-use eomap::raster::channel;
 use eomap::scene::{Pose, MAX_AGENTS};
 use safetensors::tensor::{Dtype, TensorView};
 use safetensors::SafeTensors;

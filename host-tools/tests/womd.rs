@@ -46,7 +46,7 @@ fn the_real_scenario_imports_as_41_samples() {
     assert!(unseen >= 30, "{unseen} of 41 samples with unseen vehicles");
 
     // The ego is heading up: its present box covers more rows than columns, around row 51.
-    let ego = samples[0].input.plane(eomap::raster::channel::EGO);
+    let ego = samples[0].input.plane(eomap::channel::EGO);
     let cells: Vec<(usize, usize)> = (0..4096).filter(|&i| ego[i] == 127).map(|i| (i / 64, i % 64)).collect();
     let rows = cells.iter().map(|c| c.0).max().unwrap() - cells.iter().map(|c| c.0).min().unwrap() + 1;
     let cols = cells.iter().map(|c| c.1).max().unwrap() - cells.iter().map(|c| c.1).min().unwrap() + 1;

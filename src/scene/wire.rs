@@ -106,7 +106,7 @@ impl<'a> Scenes<'a> {
             return Err(Error::TrailingBytes);
         }
         let (body, crc) = bytes.split_at_checked(total - 4).ok_or(Error::Truncated)?;
-        if crate::blob::crc32(body.iter().copied()).to_le_bytes() != crc {
+        if crate::crc::crc32(body.iter().copied()).to_le_bytes() != crc {
             return Err(Error::Checksum);
         }
         Ok(Self { body, count })
@@ -227,7 +227,7 @@ pub fn encode(scenes: &[Scene]) -> std::vec::Vec<u8> {
     }
     let total = (out.len() + 4) as u32;
     out[8..12].copy_from_slice(&total.to_le_bytes());
-    let crc = crate::blob::crc32(out.iter().copied());
+    let crc = crate::crc::crc32(out.iter().copied());
     out.extend_from_slice(&crc.to_le_bytes());
     out
 }

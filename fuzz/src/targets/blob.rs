@@ -27,8 +27,8 @@ impl BlobTarget {
         Self {
             seeds: vec![
                 eomap::BUNDLED_BLOB.to_vec(),
-                eomap::blob::random_blob(1),
-                eomap::blob::random_blob(2),
+                eomap::blob::testing::random_blob(1),
+                eomap::blob::testing::random_blob(2),
             ],
             raster,
         }

@@ -154,8 +154,8 @@ impl FloatModel {
         let input = &if self.prior {
             input.clone()
         } else {
-            let prior = eomap::raster::channel::PRIOR;
-            const { assert!(eomap::raster::channel::PRIOR + 1 == eomap::raster::channel::COUNT) };
+            let prior = eomap::channel::PRIOR;
+            const { assert!(eomap::channel::PRIOR + 1 == eomap::channel::COUNT) };
             let zeros = input.narrow(1, prior, 1)?.zeros_like()?;
             Tensor::cat(&[&input.narrow(1, 0, prior)?, &zeros], 1)?
         };
@@ -232,7 +232,7 @@ impl FloatModel {
 /// `[B, 64, 64]`: 0 where the input shows the cell occupied now, 1 elsewhere,
 /// as [`eomap::raster::Raster::known_occupied`] (drivable ≤ 0 or prior = 127).
 pub fn free_mask(input: &Tensor) -> Result<Tensor> {
-    use eomap::raster::channel;
+    use eomap::channel;
     let plane = |c: usize| -> Result<Tensor> { Ok(input.narrow(1, c, 1)?.squeeze(1)?) };
     let drivable = plane(channel::DRIVABLE)?.gt(0.0)?;
     let not_present = plane(channel::PRIOR)?.lt(1.0)?;
@@ -367,7 +367,7 @@ pub fn input_tensor(rasters: &[&[i8]], dev: &Device) -> Result<Tensor> {
         .collect();
     Ok(Tensor::from_vec(
         data,
-        (rasters.len(), eomap::raster::channel::COUNT, GRID, GRID),
+        (rasters.len(), eomap::channel::COUNT, GRID, GRID),
         dev,
     )?)
 }

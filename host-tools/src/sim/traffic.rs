@@ -166,7 +166,7 @@ impl World {
                 let lateral = (-dx * h.sin() + dy * h.cos()).abs();
                 let along = dx * h.cos() + dy * h.sin();
                 if lateral < 0.5 * (a.width + o.width) + 0.2 && along.abs() < 1.5 {
-                    let heading_diff = crate::sample::wrap_angle(o.pose.1 - h).abs();
+                    let heading_diff = eomap::geometry::wrap_angle(o.pose.1 - h).abs();
                     // Same-direction road users and pedestrians block; crossing
                     // vehicles are left to the junction rules.
                     let blocks =

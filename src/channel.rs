@@ -1,0 +1,38 @@
+//! The network's input channels: their order and how each encodes what it
+//! shows. This is the contract between the rasterizer ([`crate::raster`]),
+//! the architecture spec ([`crate::arch`], which takes its input width from
+//! [`COUNT`]), the host's training data and the float model. It depends on
+//! [`crate::geometry`] only.
+
+use crate::geometry::T;
+
+/// Drivable area: 127 inside, 0 outside.
+pub const DRIVABLE: usize = 0;
+/// cos(lane heading - ego heading) x 127, 0 off-lane.
+pub const LANE_COS: usize = 1;
+/// sin(lane heading - ego heading) x 127, 0 off-lane.
+pub const LANE_SIN: usize = 2;
+/// Crosswalks: 127 / 0.
+pub const CROSSWALK: usize = 3;
+/// Vehicle history boxes with fade.
+pub const VEHICLES: usize = 4;
+/// Pedestrian and cyclist history boxes with fade.
+pub const VULNERABLE: usize = 5;
+/// The ego's own history boxes with fade.
+pub const EGO: usize = 6;
+/// Physics prior: the earliest step `k` at which the constant magnitude of
+/// acceleration and yaw rate rollout of a seen agent covers the cell, as
+/// `round(127·(T − k)/T)` (127 = occupied now), 0 where none does.
+pub const PRIOR: usize = 7;
+/// Number of channels.
+pub const COUNT: usize = 8;
+
+/// Value of a filled map cell, and of the present box in the fading
+/// history and prior channels.
+pub const FULL: i8 = 127;
+
+/// The prior channel's value for step `k`: `round(127·(T − k)/T)`.
+pub const fn prior_value(k: usize) -> i8 {
+    let left = T.saturating_sub(k);
+    ((left * FULL as usize + T / 2) / T) as i8
+}
