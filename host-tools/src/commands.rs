@@ -1,12 +1,12 @@
 //! The `eomap` subcommands.
 
-use crate::baselines::{self, Baseline};
-use crate::metrics::{Metrics, Row};
+use crate::eval::baselines::{self, Baseline};
+use crate::eval::metrics::{Metrics, Row};
 use crate::render::sample_picture;
-use crate::sample::{make_sample, Sample};
-use crate::shard::{self, Shard};
-use crate::sim::{sample_times, simulate_scene};
-use crate::world::{self, WorldScene};
+use crate::data::sample::{make_sample, Sample};
+use crate::data::shard::{self, Shard};
+use crate::data::sim::{sample_times, simulate_scene};
+use crate::data::world::{self, WorldScene};
 use anyhow::{bail, Context, Result};
 use eomap::channel;
 use eomap::geometry::{CELLS, GRID};
@@ -126,10 +126,10 @@ pub fn import_womd(inputs: &[std::path::PathBuf], out: &Path, scenes_out: Option
     let mut scenarios: Box<dyn Iterator<Item = Result<WorldScene>>> = Box::new(std::iter::empty());
     for path in inputs {
         // Opened (and its emptiness checked) up front; read as the import goes.
-        scenarios = Box::new(scenarios.chain(crate::womd::scenarios(path)?));
+        scenarios = Box::new(scenarios.chain(crate::data::womd::scenarios(path)?));
     }
     let samples_of = |w: &WorldScene| -> Vec<Sample> {
-        crate::womd::present_steps(w)
+        crate::data::womd::present_steps(w)
             .filter_map(|t| make_sample(w, t))
             .collect()
     };
@@ -206,12 +206,12 @@ impl Method for BaselineMethod {
 
 /// The float model as a [`Method`] (candle on the CPU, one sample at a time;
 /// candle parallelises inside each convolution).
-pub struct FloatMethod(crate::model::FloatModel);
+pub struct FloatMethod(crate::float::model::FloatModel);
 
 impl FloatMethod {
     /// Loads weights, refusing missing or misshapen tensors.
     pub fn load(path: &Path) -> Result<Self> {
-        Ok(Self(crate::model::FloatModel::load(path, &candle_core::Device::Cpu)?))
+        Ok(Self(crate::float::model::FloatModel::load(path, &candle_core::Device::Cpu)?))
     }
 }
 
@@ -220,9 +220,9 @@ impl Method for FloatMethod {
         "float"
     }
     fn predict(&self, data: &Shard, i: usize) -> Result<Vec<u8>> {
-        let x = crate::model::input_tensor(&[data.input(i)], &candle_core::Device::Cpu)?;
+        let x = crate::float::model::input_tensor(&[data.input(i)], &candle_core::Device::Cpu)?;
         let out = self.0.forward(&x, false)?;
-        Ok(crate::model::to_bits(&out.steps)?.remove(0))
+        Ok(crate::float::model::to_bits(&out.steps)?.remove(0))
     }
 }
 
@@ -525,7 +525,7 @@ pub fn render(data_dir: &Path, out: &Path, limit: usize, dump: Option<&Path>) ->
 /// `eomap quantize`.
 pub fn quantize(weights: &Path, calib: &Path, out: &Path, max_later_percent: f64, limit: usize) -> Result<()> {
     let mut pending = crate::io::PendingFile::create(out)?;
-    let model = crate::model::FloatModel::load(weights, &candle_core::Device::Cpu)?;
+    let model = crate::float::model::FloatModel::load(weights, &candle_core::Device::Cpu)?;
     crate::quantize::ensure_whole_network(&model).with_context(|| format!("quantizing {}", weights.display()))?;
     let data = shard::read_dir(calib)?;
     if data.is_empty() {

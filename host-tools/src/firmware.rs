@@ -2,9 +2,9 @@
 //! under QEMU, run the same scenes through the host build of the kernel, and
 //! compare.
 
-use crate::sample::ego_scene;
-use crate::sim::{sample_times, simulate_scene};
-use crate::world::{read_scenes, WorldScene};
+use crate::data::sample::ego_scene;
+use crate::data::sim::{sample_times, simulate_scene};
+use crate::data::world::{read_scenes, WorldScene};
 use anyhow::{bail, Context, Result};
 use eomap::scene::wire::{self, Scenes};
 use eomap::{Eom, Model, Raster, Scene, Weights, Workspace};

@@ -8,7 +8,7 @@
 //! names together, at the end ([`PendingFile::persist`]); an error on the
 //! way leaves nothing behind (the temporaries are removed when dropped).
 
-use crate::shard::Shard;
+use crate::data::shard::Shard;
 use anyhow::{bail, Context, Result};
 use std::io::{BufWriter, Write};
 use std::path::{Path, PathBuf};
@@ -150,7 +150,7 @@ pub struct PendingDataset {
     shard_size: usize,
     source: String,
     seed: Option<u64>,
-    pending: Vec<crate::sample::Sample>,
+    pending: Vec<crate::data::sample::Sample>,
     shards: usize,
     samples: usize,
 }
@@ -196,7 +196,7 @@ impl PendingDataset {
     }
 
     /// Adds a sample; a full shard is written at once.
-    pub fn push(&mut self, sample: crate::sample::Sample) -> Result<()> {
+    pub fn push(&mut self, sample: crate::data::sample::Sample) -> Result<()> {
         self.pending.push(sample);
         self.samples += 1;
         if self.pending.len() >= self.shard_size {

@@ -23,22 +23,14 @@
 //! | [`io`] | outputs checked before the work and written whole, data sets streamed |
 //! | [`render`] | PNG pictures of samples and predictions |
 
-pub mod baselines;
 pub mod commands;
+pub mod data;
+pub mod eval;
 pub mod firmware;
+pub mod float;
 pub mod io;
-pub mod margin;
-pub mod metrics;
-pub mod model;
-pub mod onnx;
 pub mod quantize;
 pub mod render;
-pub mod sample;
-pub mod shard;
-pub mod sim;
-pub mod train;
-pub mod womd;
-pub mod world;
 
 /// Where a file of the project's shared data (`../shared/data/RELATIVE`) may
 /// be, in order: under `EOMAP_SHARED_DATA`; beside this checkout; and, for a

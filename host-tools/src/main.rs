@@ -82,7 +82,7 @@ enum Command {
         lr: f64,
         /// Leave out a loss term or the attention unit (the paper's Table 3).
         #[arg(long, value_enum)]
-        ablate: Option<eomap_tools::train::Ablation>,
+        ablate: Option<eomap_tools::float::train::Ablation>,
         /// Use at most this many training samples.
         #[arg(long, value_parser = at_least_one)]
         max_samples: Option<usize>,
@@ -91,7 +91,7 @@ enum Command {
         max_steps: Option<usize>,
         /// Learning-rate schedule over the run (its length: --max-steps, or all epochs).
         #[arg(long, value_enum, default_value_t)]
-        schedule: eomap_tools::train::Schedule,
+        schedule: eomap_tools::float::train::Schedule,
         /// Steps between checkpoints (and rows of the training curve); every epoch ends with one too.
         #[arg(long, default_value_t = 200, value_parser = clap::value_parser!(u64).range(1..))]
         checkpoint_every: u64,
@@ -250,7 +250,7 @@ fn at_least_one(s: &str) -> Result<usize, String> {
 /// Samples per shard: 1 to `shard::MAX_SHARD_SAMPLES`.
 fn shard_size(s: &str) -> Result<usize, String> {
     let n = at_least_one(s)?;
-    let max = eomap_tools::shard::MAX_SHARD_SAMPLES;
+    let max = eomap_tools::data::shard::MAX_SHARD_SAMPLES;
     if n > max {
         return Err(format!("at most {max} samples per shard"));
     }
@@ -311,7 +311,7 @@ fn main() -> ExitCode {
             schedule,
             checkpoint_every,
         } => {
-            let cfg = eomap_tools::train::TrainConfig {
+            let cfg = eomap_tools::float::train::TrainConfig {
                 data,
                 val,
                 out,
@@ -325,7 +325,7 @@ fn main() -> ExitCode {
                 max_steps,
                 schedule,
             };
-            eomap_tools::train::train(&cfg).map(|row| {
+            eomap_tools::float::train::train(&cfg).map(|row| {
                 if let Some(row) = row {
                     println!(
                         "validation: MR {:.2}%  UR0.3 {:.1}%  UR0.5 {:.1}%  UR0.7 {:.1}%  aggressiveness {:.2}",
@@ -368,7 +368,7 @@ fn main() -> ExitCode {
             calib,
             max_mr,
             out,
-        } => eomap_tools::margin::run(&weights, &calib, max_mr, &out),
+        } => eomap_tools::float::margin::run(&weights, &calib, max_mr, &out),
         Command::Quantize {
             weights,
             calib,
@@ -385,7 +385,7 @@ fn main() -> ExitCode {
             commands::quantize(&weights, &calib, &out, max_later, limit)
         }
         Command::UpgradeBlob { input, out } => commands::upgrade_blob(&input, &out),
-        Command::ExportOnnx { weights, out } => eomap_tools::onnx::export(&weights, &out),
+        Command::ExportOnnx { weights, out } => eomap_tools::float::onnx::export(&weights, &out),
         Command::Check {
             data,
             float,

@@ -3,7 +3,7 @@
 
 use candle_core::{Device, Tensor};
 use eomap::arch::{LayerKind, LAYERS};
-use eomap_tools::model::conv2d_same;
+use eomap_tools::float::model::conv2d_same;
 use rand::{Rng, SeedableRng};
 
 #[test]
@@ -84,7 +84,7 @@ fn im2col_gradient_equals_candle_autograd() {
         let x = candle_core::Var::from_vec(x, (2, c, n, n), &Device::Cpu).unwrap();
         let g = Tensor::from_vec(g, (2, c * k * k, n * n), &Device::Cpu).unwrap();
         let ours = x
-            .apply_op1(eomap_tools::model::Im2Col { kernel: k, dilation: d })
+            .apply_op1(eomap_tools::float::model::Im2Col { kernel: k, dilation: d })
             .unwrap();
         let reference = im2col_by_candle_ops(x.as_tensor(), k, d);
         let forward_error = max_abs_difference(&ours, &reference);

@@ -6,7 +6,7 @@
 //! is a failure.
 
 use assert_cmd::Command;
-use eomap_tools::model::{input_tensor, FloatModel};
+use eomap_tools::float::model::{input_tensor, FloatModel};
 use std::path::Path;
 
 mod common;
@@ -51,7 +51,7 @@ fn onnxruntime_matches_candle_on_the_shipped_weights() {
     // Six samples of a simulated scene, with unseen vehicles among them.
     let data = dir.path().join("data");
     common::simulate(&data, 31, 1);
-    let shard = eomap_tools::shard::read_dir(&data).unwrap();
+    let shard = eomap_tools::data::shard::read_dir(&data).unwrap();
     let picks: Vec<usize> = (0..shard.len()).step_by((shard.len() / 6).max(1)).take(6).collect();
     let rasters: Vec<&[i8]> = picks.iter().map(|&i| shard.input(i)).collect();
     let dev = candle_core::Device::Cpu;

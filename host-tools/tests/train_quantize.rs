@@ -2,11 +2,11 @@
 //! takes, and bad inputs are refused by name.
 
 use candle_core::Device;
-use eomap_tools::model::FloatModel;
-use eomap_tools::sample::make_sample;
-use eomap_tools::shard::Shard;
-use eomap_tools::sim::{sample_times, simulate_scene};
-use eomap_tools::train::{batch_targets, losses, Adam};
+use eomap_tools::float::model::FloatModel;
+use eomap_tools::data::sample::make_sample;
+use eomap_tools::data::shard::Shard;
+use eomap_tools::data::sim::{sample_times, simulate_scene};
+use eomap_tools::float::train::{batch_targets, losses, Adam};
 use std::collections::HashMap;
 
 fn tiny_shard(scenes: u64, per_scene: usize) -> Shard {
@@ -137,30 +137,30 @@ fn margin_meets_its_target_by_trading_aggressiveness() {
     let data = tiny_shard(2, 4);
     // A fresh model is late on many cells; ask for half its MR.
     let model = FloatModel::new(&Device::Cpu, 5, true).unwrap();
-    let before = eomap_tools::train::evaluate_float(&model, &data, &Device::Cpu, 8)
+    let before = eomap_tools::float::train::evaluate_float(&model, &data, &Device::Cpu, 8)
         .unwrap()
         .row();
     assert!(before.mr > 0.0, "{before:?}");
     let target = before.mr / 2.0;
-    let m = eomap_tools::margin::calibrate(&model, &data, target).unwrap();
+    let m = eomap_tools::float::margin::calibrate(&model, &data, target).unwrap();
     assert!(m.shift > 0.0 && m.after.mr <= target, "{m:?}");
     assert!(m.after.aggressiveness > m.before.aggressiveness, "{m:?}");
     // The model keeps the shift: evaluating again gives the calibrated row.
-    let again = eomap_tools::train::evaluate_float(&model, &data, &Device::Cpu, 8)
+    let again = eomap_tools::float::train::evaluate_float(&model, &data, &Device::Cpu, 8)
         .unwrap()
         .row();
     assert_eq!(again.mr, m.after.mr);
     // Nothing to calibrate on is an error, not a silent no-op.
     let err = format!(
         "{:#}",
-        eomap_tools::margin::calibrate(&model, &Shard::default(), 1.0).unwrap_err()
+        eomap_tools::float::margin::calibrate(&model, &Shard::default(), 1.0).unwrap_err()
     );
     assert!(err.contains("empty"), "{err}");
 }
 
 #[test]
 fn bias_correction_cancels_the_mean_weight_rounding_error() {
-    use eomap_tools::model::{conv2d_same, input_tensor};
+    use eomap_tools::float::model::{conv2d_same, input_tensor};
     use eomap_tools::quantize::{bias_correction, dequantized_channel_weights};
     let data = tiny_shard(2, 3);
     let model = FloatModel::new(&Device::Cpu, 11, true).unwrap();

@@ -1,7 +1,7 @@
 //! Shard parsing.
 
 use crate::{Outcome, Rng, Target};
-use eomap_tools::shard::Shard;
+use eomap_tools::data::shard::Shard;
 
 /// `Shard::from_bytes` on mutated shards.
 pub struct ShardTarget {
@@ -11,10 +11,10 @@ pub struct ShardTarget {
 impl ShardTarget {
     /// Seeds: a small simulated shard (three samples).
     pub fn new() -> Self {
-        let scenes = eomap_tools::sim::simulate_scene(5, 0);
-        let samples: Vec<_> = eomap_tools::sim::sample_times(&scenes)
+        let scenes = eomap_tools::data::sim::simulate_scene(5, 0);
+        let samples: Vec<_> = eomap_tools::data::sim::sample_times(&scenes)
             .into_iter()
-            .filter_map(|t| eomap_tools::sample::make_sample(&scenes, t))
+            .filter_map(|t| eomap_tools::data::sample::make_sample(&scenes, t))
             .take(3)
             .collect();
         let shard = Shard::from_samples(&samples, "fuzz seed", Some(5));

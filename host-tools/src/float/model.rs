@@ -19,8 +19,7 @@ use eomap::ops::head::HEAD_SCALE;
 use std::collections::HashMap;
 use std::path::Path;
 
-mod im2col;
-pub use im2col::Im2Col;
+pub use super::im2col::Im2Col;
 
 /// The trainable float U-Net.
 pub struct FloatModel {

@@ -3,7 +3,7 @@
 //! ground-truth earliest occupancy map and the unseen mask, exactly as
 //! `DESIGN.md` defines them.
 
-use crate::world::{Class, State, WorldScene, WorldTrack};
+use crate::data::world::{Class, State, WorldScene, WorldTrack};
 use eomap::channel;
 use eomap::coverage::box_cells;
 use eomap::geometry::{in_region, wrap_angle, Point, AHEAD_M, BEHIND_M, CELLS, HISTORY_LEN, HISTORY_STEPS, SIDE_M, T};
@@ -326,7 +326,7 @@ pub fn make_sample(world: &WorldScene, present: usize) -> Option<Sample> {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::world::{WorldLane, WorldTrack};
+    use crate::data::world::{WorldLane, WorldTrack};
 
     fn straight_scene() -> WorldScene {
         let steps = 60;

@@ -22,9 +22,9 @@
 //! moments go into the checkpoint and an interrupted run resumes exactly.
 
 use crate::commands::drivable;
-use crate::metrics::{Metrics, Row};
-use crate::model::{input_tensor, save_tensors, to_bits, FloatModel};
-use crate::shard::{self, Shard};
+use crate::eval::metrics::{Metrics, Row};
+use crate::float::model::{input_tensor, save_tensors, to_bits, FloatModel};
+use crate::data::shard::{self, Shard};
 use anyhow::{bail, Context, Result};
 use candle_core::{Device, Tensor, Var};
 use eomap::geometry::GRID;
@@ -315,7 +315,7 @@ pub fn train(cfg: &TrainConfig) -> Result<Option<Row>> {
     let ckpt = checkpoint_path(&cfg.out);
     let settings = resume_settings(cfg, &data);
     if ckpt.exists() {
-        let (tensors, meta) = crate::model::read_safetensors(&ckpt, &dev)
+        let (tensors, meta) = crate::float::model::read_safetensors(&ckpt, &dev)
             .with_context(|| format!("cannot read checkpoint {}", ckpt.display()))?;
         let num = |k: &str| -> Result<u64> {
             meta.get(k)

@@ -2,7 +2,7 @@
 //! pedestrians and cyclists; the result is a [`WorldScene`].
 
 use super::layout::{random_layout, transform, Control, Layout, Turn, V2};
-use crate::world::{Class, State, WorldLane, WorldScene, WorldTrack};
+use crate::data::world::{Class, State, WorldLane, WorldScene, WorldTrack};
 use rand::Rng;
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;

@@ -8,10 +8,10 @@
 //! model's MR on a calibration set is at most the target. The calibration
 //! set must not be the set the result is reported on.
 
-use crate::metrics::Row;
-use crate::model::{read_metadata, FloatModel};
-use crate::shard;
-use crate::train::evaluate_float;
+use crate::eval::metrics::Row;
+use crate::float::model::{read_metadata, FloatModel};
+use crate::data::shard;
+use crate::float::train::evaluate_float;
 use anyhow::{bail, Context, Result};
 use candle_core::Device;
 use eomap::arch::{LayerKind, LAYERS};

@@ -15,7 +15,7 @@
 //!   their validity per step: an invalid state is "not observed". The
 //!   self-driving car is the ego.
 
-use crate::world::{Class, State, WorldLane, WorldScene, WorldTrack};
+use crate::data::world::{Class, State, WorldLane, WorldScene, WorldTrack};
 use anyhow::{bail, Context, Result};
 use std::collections::HashMap;
 use std::path::Path;

@@ -27,9 +27,9 @@
 //!   code. The cost, in aggressiveness and MR on the calibration set, is
 //!   reported.
 
-use crate::metrics::{Metrics, Row};
-use crate::model::{input_tensor, FloatModel};
-use crate::shard::Shard;
+use crate::eval::metrics::{Metrics, Row};
+use crate::float::model::{input_tensor, FloatModel};
+use crate::data::shard::Shard;
 use anyhow::{bail, Context, Result};
 use candle_core::{Device, Tensor};
 use eomap::arch::{LayerKind, INPUT, LAYERS, LAYER_COUNT, NONE};
@@ -410,7 +410,7 @@ pub fn float_predictions(model: &FloatModel, data: &Shard, n: usize) -> Result<V
         let idx: Vec<usize> = (start..(start + 16).min(n.min(data.len()))).collect();
         let rasters: Vec<&[i8]> = idx.iter().map(|&i| data.input(i)).collect();
         let f = model.forward(&input_tensor(&rasters, &dev)?, false)?;
-        out.extend(crate::model::to_bits(&f.steps)?);
+        out.extend(crate::float::model::to_bits(&f.steps)?);
     }
     Ok(out)
 }
@@ -534,7 +534,7 @@ pub fn bias_correction(model: &FloatModel, data: &Shard, n: usize) -> Result<Bia
             } else {
                 Tensor::cat(&[&tensor(l.inputs[0])?, &tensor(l.inputs[1])?], 1)?
             };
-            let shift: Vec<f32> = crate::model::conv2d_same(&x, eps, l.dilation.max(1))?
+            let shift: Vec<f32> = crate::float::model::conv2d_same(&x, eps, l.dilation.max(1))?
                 .mean_keepdim(3)?
                 .mean_keepdim(2)?
                 .sum_keepdim(0)?

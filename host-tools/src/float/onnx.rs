@@ -12,7 +12,7 @@
 //! The protobuf messages are the subset of `onnx.proto` this export writes,
 //! with the field numbers of the ONNX IR (version 8), encoded by `prost`.
 
-use crate::model::FloatModel;
+use crate::float::model::FloatModel;
 use anyhow::{Context, Result};
 use eomap::arch::{LayerKind, INPUT, LAYERS, NONE};
 use eomap::channel;

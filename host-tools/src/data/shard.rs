@@ -14,8 +14,8 @@
 //!
 //! A data directory holds `*.safetensors` shards, read in name order.
 
-use crate::sample::{AgentKinematics, Sample};
-use crate::world::Class;
+use crate::data::sample::{AgentKinematics, Sample};
+use crate::data::world::Class;
 use anyhow::{bail, Context, Result};
 use eomap::channel;
 use eomap::geometry::{CELLS, GRID};

@@ -8,7 +8,7 @@
 //! Non-drivable cells are 0. Baselines predict seen agents only: they
 //! cannot foresee unseen vehicles.
 
-use crate::sample::AgentKinematics;
+use crate::data::sample::AgentKinematics;
 use eomap::coverage::box_cells;
 use eomap::geometry::{CELLS, T};
 use eomap::kinematics::{Kinematics, Model};
@@ -55,7 +55,7 @@ pub fn predict(model: Baseline, agents: &[AgentKinematics], drivable: &[bool]) -
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::world::Class;
+    use crate::data::world::Class;
     use eomap::geometry::{cell_of, Point};
     use eomap::scene::Pose;
 
