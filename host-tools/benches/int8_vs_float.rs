@@ -6,9 +6,9 @@
 use candle_core::Device;
 use criterion::{criterion_group, criterion_main, Criterion, Throughput};
 use eomap::{Eom, Model, Raster, Weights, Workspace};
-use eomap_tools::float::model::{input_tensor, FloatModel};
 use eomap_tools::data::sample::ego_scene;
 use eomap_tools::data::sim::{sample_times, simulate_scene};
+use eomap_tools::float::model::{input_tensor, FloatModel};
 use std::hint::black_box;
 use std::path::Path;
 

@@ -275,8 +275,8 @@ pub fn sections(elf: &Path) -> Result<Memory> {
 /// The whole `eomap firmware` run. Returns whether every digest matched.
 pub fn firmware(worlds: Option<&Path>, n: usize, blob_path: Option<&Path>, seed: u64) -> Result<bool> {
     let (blob, blob_name) = match blob_path {
-        Some(p) => (crate::commands::read_blob(p)?, p.display().to_string()),
-        None => crate::commands::default_blob(),
+        Some(p) => (crate::eval::methods::read_blob(p)?, p.display().to_string()),
+        None => crate::eval::methods::default_blob(),
     };
     Weights::parse(&blob).map_err(|e| anyhow::anyhow!("{blob_name}: {e}"))?;
     let scenes = pick_scenes(worlds, n, seed)?;

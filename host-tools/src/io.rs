@@ -2,20 +2,20 @@
 //! target, then renamed over it, so an error never leaves half a file.
 //!
 //! A command that writes several outputs prepares them all *before* its work
-//! ([`PendingFile::create`], [`PendingDataset::create`]): a path that cannot
+//! ([`PendingFile::create`], and for data sets
+//! `data::dataset::PendingDataset::create`): a path that cannot
 //! be written fails at once, with the reason, instead of after minutes of
 //! work. The outputs are filled as the work goes and appear under their
 //! names together, at the end ([`PendingFile::persist`]); an error on the
 //! way leaves nothing behind (the temporaries are removed when dropped).
 
-use crate::data::shard::Shard;
 use anyhow::{bail, Context, Result};
 use std::io::{BufWriter, Write};
 use std::path::{Path, PathBuf};
 
 /// The directory `path` goes in, created if missing. If an ancestor is a
 /// regular file, the error says which one, for which output.
-fn output_dir(path: &Path) -> Result<PathBuf> {
+pub fn output_dir(path: &Path) -> Result<PathBuf> {
     let dir = match path.parent() {
         Some(p) if !p.as_os_str().is_empty() => p.to_path_buf(),
         _ => PathBuf::from("."),
@@ -139,106 +139,6 @@ pub fn persist_all(files: impl IntoIterator<Item = Option<PendingFile>>) -> Resu
     files.into_iter().flatten().try_for_each(PendingFile::persist)
 }
 
-/// A data set directory, written shard by shard as samples come (so memory
-/// stays flat in the number of samples) into a temporary directory beside
-/// `out`, which replaces `out` at [`persist`](Self::persist). An existing
-/// `out` is replaced only if it holds nothing but shards, so no other file
-/// is ever lost; that is checked before any work.
-pub struct PendingDataset {
-    out: PathBuf,
-    tmp: tempfile::TempDir,
-    shard_size: usize,
-    source: String,
-    seed: Option<u64>,
-    pending: Vec<crate::data::sample::Sample>,
-    shards: usize,
-    samples: usize,
-}
-
-impl PendingDataset {
-    /// Checks `out` and opens the temporary directory. Shards hold
-    /// `shard_size` samples (at least 1).
-    pub fn create(out: &Path, shard_size: usize, source: &str, seed: Option<u64>) -> Result<Self> {
-        let parent = output_dir(out)?;
-        if out.exists() {
-            let foreign = std::fs::read_dir(out)
-                .with_context(|| format!("{} exists and is not a directory", out.display()))?
-                .filter_map(|e| e.ok())
-                .find(|e| e.path().extension().is_none_or(|x| x != "safetensors"));
-            if let Some(f) = foreign {
-                bail!(
-                    "refusing to replace {}: it holds {}, not only shards",
-                    out.display(),
-                    f.path().display()
-                );
-            }
-        }
-        let tmp = tempfile::Builder::new()
-            .prefix(".eomap-data-")
-            .tempdir_in(&parent)
-            .with_context(|| {
-                format!(
-                    "cannot write {}: {} takes no new directory",
-                    out.display(),
-                    parent.display()
-                )
-            })?;
-        Ok(Self {
-            out: out.to_path_buf(),
-            tmp,
-            shard_size: shard_size.max(1),
-            source: source.to_string(),
-            seed,
-            pending: Vec::new(),
-            shards: 0,
-            samples: 0,
-        })
-    }
-
-    /// Adds a sample; a full shard is written at once.
-    pub fn push(&mut self, sample: crate::data::sample::Sample) -> Result<()> {
-        self.pending.push(sample);
-        self.samples += 1;
-        if self.pending.len() >= self.shard_size {
-            self.flush()?;
-        }
-        Ok(())
-    }
-
-    /// Samples pushed so far.
-    pub fn samples(&self) -> usize {
-        self.samples
-    }
-
-    /// Writes the pending samples as the next shard.
-    fn flush(&mut self) -> Result<()> {
-        if self.pending.is_empty() {
-            return Ok(());
-        }
-        let shard = Shard::from_samples(&self.pending, &self.source, self.seed);
-        shard.write(&self.tmp.path().join(format!("shard-{:05}.safetensors", self.shards)))?;
-        self.shards += 1;
-        self.pending.clear();
-        Ok(())
-    }
-
-    /// Writes the last shard and moves the directory into place. A data set
-    /// of no sample is an error, and nothing is written.
-    pub fn persist(mut self) -> Result<()> {
-        if self.samples == 0 {
-            bail!("no sample to write to {}", self.out.display());
-        }
-        self.flush()?;
-        if self.out.exists() {
-            std::fs::remove_dir_all(&self.out).with_context(|| format!("cannot replace {}", self.out.display()))?;
-        }
-        let tmp = self.tmp.keep();
-        std::fs::rename(&tmp, &self.out)
-            .with_context(|| format!("cannot move the data set into {}", self.out.display()))?;
-        Ok(())
-    }
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -249,11 +149,6 @@ mod tests {
         let file = dir.path().join("afile");
         std::fs::write(&file, b"x").unwrap();
         let err = PendingFile::create(&file.join("sub/out.json"))
-            .err()
-            .unwrap()
-            .to_string();
-        assert!(err.contains("afile is a file, not a directory"), "{err}");
-        let err = PendingDataset::create(&file.join("data"), 4, "", None)
             .err()
             .unwrap()
             .to_string();

@@ -23,10 +23,11 @@
 //! | [`io`] | outputs checked before the work and written whole, data sets streamed |
 //! | [`render`] | PNG pictures of samples and predictions |
 
-pub mod commands;
+pub mod cli;
 pub mod data;
 pub mod eval;
 pub mod firmware;
+pub mod flags;
 pub mod float;
 pub mod io;
 pub mod quantize;

@@ -2,8 +2,8 @@
 
 use assert_cmd::Command;
 use common::simulate;
-use eomap_tools::eval::metrics::Metrics;
 use eomap_tools::data::shard::{read_dir, Shard};
+use eomap_tools::eval::metrics::Metrics;
 use std::path::Path;
 
 mod common;

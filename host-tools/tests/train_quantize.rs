@@ -2,10 +2,10 @@
 //! takes, and bad inputs are refused by name.
 
 use candle_core::Device;
-use eomap_tools::float::model::FloatModel;
 use eomap_tools::data::sample::make_sample;
 use eomap_tools::data::shard::Shard;
 use eomap_tools::data::sim::{sample_times, simulate_scene};
+use eomap_tools::float::model::FloatModel;
 use eomap_tools::float::train::{batch_targets, losses, Adam};
 use std::collections::HashMap;
 
@@ -83,7 +83,15 @@ fn loss_falls_and_weights_round_trip() {
         let loaded = FloatModel::load(&path, &Device::Cpu).unwrap();
         assert_eq!((loaded.attention, loaded.prior), (attention, prior), "{ablated}");
         let out = dir.path().join("never.bin");
-        let err = eomap_tools::commands::quantize(&path, dir.path(), &out, 0.25, 8).unwrap_err();
+        let args = eomap_tools::cli::quantize::QuantizeArgs {
+            weights: path.clone(),
+            calib: dir.path().to_path_buf(),
+            out: out.clone(),
+            safe: false,
+            max_later: 0.25,
+            limit: 8,
+        };
+        let err = args.run().unwrap_err();
         assert!(format!("{err:#}").contains("ablate"), "{err:#}");
         assert!(!out.exists());
     }
@@ -137,7 +145,7 @@ fn margin_meets_its_target_by_trading_aggressiveness() {
     let data = tiny_shard(2, 4);
     // A fresh model is late on many cells; ask for half its MR.
     let model = FloatModel::new(&Device::Cpu, 5, true).unwrap();
-    let before = eomap_tools::float::train::evaluate_float(&model, &data, &Device::Cpu, 8)
+    let before = eomap_tools::float::train::evaluate_float(&model, &data, 8)
         .unwrap()
         .row();
     assert!(before.mr > 0.0, "{before:?}");
@@ -146,7 +154,7 @@ fn margin_meets_its_target_by_trading_aggressiveness() {
     assert!(m.shift > 0.0 && m.after.mr <= target, "{m:?}");
     assert!(m.after.aggressiveness > m.before.aggressiveness, "{m:?}");
     // The model keeps the shift: evaluating again gives the calibrated row.
-    let again = eomap_tools::float::train::evaluate_float(&model, &data, &Device::Cpu, 8)
+    let again = eomap_tools::float::train::evaluate_float(&model, &data, 8)
         .unwrap()
         .row();
     assert_eq!(again.mr, m.after.mr);
@@ -158,54 +166,94 @@ fn margin_meets_its_target_by_trading_aggressiveness() {
     assert!(err.contains("empty"), "{err}");
 }
 
+/// Bias correction measured by what it claims, on the blob the quantizer
+/// writes: the first convolution's pre-activation as int8 computes it
+/// (the blob's int8 weights and int32 bias at the scales its record holds;
+/// the raster is exact in int8) differs from float by a per-channel mean
+/// error, and the corrected blob's mean error is a small part of the
+/// uncorrected one's.
 #[test]
-fn bias_correction_cancels_the_mean_weight_rounding_error() {
+fn bias_correction_removes_most_of_the_mean_int8_error() {
+    use eomap::arch::{LayerKind, LAYERS};
     use eomap_tools::float::model::{conv2d_same, input_tensor};
-    use eomap_tools::quantize::{bias_correction, dequantized_channel_weights};
+    use eomap_tools::quantize::bias::bias_correction;
+    use eomap_tools::quantize::calibrate::{activation_params, observe, RangeMethod};
+    use eomap_tools::quantize::params::layer_params;
+    let dev = Device::Cpu;
     let data = tiny_shard(2, 3);
-    let model = FloatModel::new(&Device::Cpu, 11, true).unwrap();
+    let model = FloatModel::new(&dev, 11, true).unwrap();
+    let act = activation_params(&observe(&model, &data, 64).unwrap(), RangeMethod::MinMax);
     let correction = bias_correction(&model, &data, 64).unwrap();
-    // The first convolution reads the raster, which int8 represents exactly: its output
-    // differs from float only by the weights' rounding, so the correction must cancel
-    // the per-channel mean of that difference over the calibration inputs.
-    let layer = &eomap::arch::LAYERS[0];
-    let (w, _) = model.params[0].as_ref().unwrap();
-    let float_w: Vec<f32> = w.as_tensor().flatten_all().unwrap().to_vec1().unwrap();
-    let dequantized = dequantized_channel_weights(&float_w, layer.out_channels);
-    let dequantized = candle_core::Tensor::from_vec(dequantized, w.as_tensor().dims(), &Device::Cpu).unwrap();
+    let layer = &LAYERS[0];
+    let (cout, cin, k) = (layer.out_channels, layer.in_channels, layer.kernel);
     let rasters: Vec<&[i8]> = (0..data.len()).map(|i| data.input(i)).collect();
-    let x = input_tensor(&rasters, &Device::Cpu).unwrap();
-    let mean_error: Vec<f32> = (conv2d_same(&x, &dequantized, 1).unwrap() - conv2d_same(&x, w.as_tensor(), 1).unwrap())
+    let x = input_tensor(&rasters, &dev).unwrap();
+    let (w, b) = model.params[0].as_ref().unwrap();
+    let float = conv2d_same(&x, w.as_tensor(), 1)
         .unwrap()
-        .mean_keepdim(3)
-        .unwrap()
-        .mean_keepdim(2)
-        .unwrap()
-        .mean_keepdim(0)
-        .unwrap()
-        .flatten_all()
-        .unwrap()
-        .to_vec1()
+        .broadcast_add(&b.as_tensor().reshape((1, cout, 1, 1)).unwrap())
         .unwrap();
-    let shifts = correction[0].as_ref().expect("a convolution has a correction");
-    assert_eq!(shifts.len(), layer.out_channels);
-    let largest = mean_error.iter().fold(0f32, |m, e| m.max(e.abs()));
+
+    // Per output channel: mean over samples and cells of (int8's pre-activation − float's), real units.
+    let mean_error = |corr: &[Option<Vec<f64>>]| -> Vec<f64> {
+        let blob = eomap::blob::encode(&layer_params(&model, &act, 0, corr).unwrap());
+        let weights = eomap::Weights::parse(&blob).unwrap();
+        let r = weights.layer(0).unwrap();
+        let [codes, bias, requant, _] = r.sections;
+        let word = |s: &[u8], i: usize| i32::from_le_bytes(s[4 * i..4 * i + 4].try_into().unwrap());
+        // The weight scale of channel c from its requantization: m·2^(shift−31) = in·w / out.
+        let w_scale: Vec<f64> = (0..cout)
+            .map(|c| {
+                let (m, shift) = (word(requant, 2 * c), word(requant, 2 * c + 1));
+                m as f64 * 2f64.powi(shift - 31) * r.output_scale as f64 / r.input_scale as f64
+            })
+            .collect();
+        // The blob stores [out][ky][kx][in] as i16; candle wants [out][in][ky][kx].
+        let mut oihw = vec![0f32; cout * cin * k * k];
+        for co in 0..cout {
+            for tap in 0..k * k {
+                for ci in 0..cin {
+                    let at = ((co * k * k + tap) * cin + ci) * 2;
+                    let q = i16::from_le_bytes([codes[at], codes[at + 1]]);
+                    oihw[(co * cin + ci) * k * k + tap] = (q as f64 * w_scale[co]) as f32;
+                }
+            }
+        }
+        let bias: Vec<f32> = (0..cout)
+            .map(|c| (word(bias, c) as f64 * r.input_scale as f64 * w_scale[c]) as f32)
+            .collect();
+        let wq = candle_core::Tensor::from_vec(oihw, w.as_tensor().dims(), &dev).unwrap();
+        let bq = candle_core::Tensor::from_vec(bias, (1, cout, 1, 1), &dev).unwrap();
+        let int8 = conv2d_same(&x, &wq, 1).unwrap().broadcast_add(&bq).unwrap();
+        let per_channel: Vec<f32> = (int8 - &float)
+            .unwrap()
+            .mean_keepdim(3)
+            .unwrap()
+            .mean_keepdim(2)
+            .unwrap()
+            .mean_keepdim(0)
+            .unwrap()
+            .flatten_all()
+            .unwrap()
+            .to_vec1()
+            .unwrap();
+        per_channel.into_iter().map(f64::from).collect()
+    };
+    let mean_abs = |v: &[f64]| v.iter().map(|e| e.abs()).sum::<f64>() / v.len() as f64;
+    let before = mean_error(&[]);
+    let after = mean_error(&correction);
     assert!(
-        largest > 1e-5,
-        "rounding leaves a mean error to correct: {mean_error:?}"
+        mean_abs(&before) > 1e-5,
+        "rounding leaves a mean error to correct: {before:?}"
     );
-    for (c, (&e, &s)) in mean_error.iter().zip(shifts).enumerate() {
-        // Taking the shift off the bias leaves no mean error.
-        assert!(
-            (e as f64 - s).abs() < 1e-3 * largest as f64 + 1e-7,
-            "channel {c}: error {e}, shift {s}"
-        );
-    }
-    // Layers without weights get none.
-    for (l, c) in eomap::arch::LAYERS.iter().zip(&correction) {
-        assert_eq!(
-            c.is_some(),
-            l.kind == eomap::arch::LayerKind::Conv || l.kind == eomap::arch::LayerKind::Head
-        );
+    assert!(
+        mean_abs(&after) < 0.1 * mean_abs(&before),
+        "mean |error| {} before, {} after",
+        mean_abs(&before),
+        mean_abs(&after)
+    );
+    // Layers without weights get no correction.
+    for (l, c) in LAYERS.iter().zip(&correction) {
+        assert_eq!(c.is_some(), matches!(l.kind, LayerKind::Conv | LayerKind::Head));
     }
 }

@@ -2,6 +2,7 @@
 //! Dataset), the samples made from them, and the shards they are stored in.
 //! Depends on [`crate::io`] and the kernel only.
 
+pub mod dataset;
 pub mod sample;
 pub mod shard;
 pub mod sim;

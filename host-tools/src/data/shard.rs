@@ -141,7 +141,15 @@ impl Shard {
         &self.unseen[i * CELLS..(i + 1) * CELLS]
     }
 
-    /// Sample `i`'s seen agents.
+    /// Sample `i`'s drivable mask, as its input raster shows it.
+    pub fn drivable(&self, i: usize) -> Vec<bool> {
+        self.input(i)[channel::DRIVABLE * CELLS..(channel::DRIVABLE + 1) * CELLS]
+            .iter()
+            .map(|&v| v > 0)
+            .collect()
+    }
+
+    /// Sample `i`'s seen agents (their kinematics, for the physics baselines).
     pub fn agents(&self, i: usize) -> Vec<AgentKinematics> {
         decode_agents(&self.agents[i * MAX_AGENTS * AGENT_FIELDS..(i + 1) * MAX_AGENTS * AGENT_FIELDS])
     }
@@ -315,4 +323,13 @@ mod tests {
         let dir = tempfile::tempdir().unwrap();
         assert!(format!("{:#}", read_dir(dir.path()).unwrap_err()).contains("no .safetensors"));
     }
+}
+
+/// Index batches `0..n` of `size` (the last may be shorter): the one batch
+/// loop of the tools that run the float model over a data set.
+pub fn batches(n: usize, size: usize) -> impl Iterator<Item = Vec<usize>> {
+    let size = size.max(1);
+    (0..n)
+        .step_by(size)
+        .map(move |start| (start..(start + size).min(n)).collect())
 }

@@ -64,6 +64,11 @@ fn percent(n: u64, d: u64) -> f64 {
 }
 
 impl Metrics {
+    /// Adds sample `i` of `data`, predicted as `pred_bits`.
+    pub fn add_sample(&mut self, pred_bits: &[u8], data: &crate::data::shard::Shard, i: usize) {
+        self.add(pred_bits, data.eom(i), data.unseen(i), &data.drivable(i));
+    }
+
     /// Adds one sample: prediction bits, truth steps, unseen mask, drivable mask (all row-major cells).
     pub fn add(&mut self, pred_bits: &[u8], eom: &[u8], unseen: &[u8], drivable: &[bool]) {
         let horizon = T as u32 * BITS_PER_STEP;

@@ -7,3 +7,51 @@ pub mod margin;
 pub mod model;
 pub mod onnx;
 pub mod train;
+
+use crate::data::shard::{batches, Shard};
+use crate::eval::Method;
+use anyhow::Result;
+use model::FloatModel;
+use std::path::Path;
+
+/// The float model as a [`Method`] (candle on the CPU, one sample at a time;
+/// candle parallelises inside each convolution).
+pub struct FloatMethod(FloatModel);
+
+impl FloatMethod {
+    /// Loads weights, refusing missing or misshapen tensors.
+    pub fn load(path: &Path) -> Result<Self> {
+        Ok(Self(FloatModel::load(path, &candle_core::Device::Cpu)?))
+    }
+}
+
+impl Method for FloatMethod {
+    fn name(&self) -> &str {
+        "float"
+    }
+    fn predict(&self, data: &Shard, i: usize) -> Result<Vec<u8>> {
+        let x = model::input_tensor(&[data.input(i)], &candle_core::Device::Cpu)?;
+        let out = self.0.forward(&x, false)?;
+        Ok(model::to_bits(&out.steps)?.remove(0))
+    }
+}
+
+/// The float model's maps (U5F3 bits) of the first `n` samples, `batch` at
+/// a time, each handed to `each(i, bits)`: the one batch loop of float inference.
+pub fn predict_bits(
+    model: &FloatModel,
+    data: &Shard,
+    n: usize,
+    batch: usize,
+    mut each: impl FnMut(usize, Vec<u8>),
+) -> Result<()> {
+    let dev = candle_core::Device::Cpu;
+    for idx in batches(n.min(data.len()), batch) {
+        let rasters: Vec<&[i8]> = idx.iter().map(|&i| data.input(i)).collect();
+        let out = model.forward(&model::input_tensor(&rasters, &dev)?, false)?;
+        for (&i, bits) in idx.iter().zip(model::to_bits(&out.steps)?) {
+            each(i, bits);
+        }
+    }
+    Ok(())
+}

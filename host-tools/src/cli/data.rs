@@ -1,0 +1,169 @@
+//! `eomap simulate`, `import-womd` and `samples`: data sets from scenes.
+
+use crate::data::dataset::{stream_samples, PendingDataset};
+use crate::data::sample::{make_sample, Sample};
+use crate::data::sim::{sample_times, simulate_scene};
+use crate::data::world::WorldScene;
+use crate::io::{persist_all, PendingFile};
+use anyhow::{bail, Result};
+use clap::Args;
+use std::path::PathBuf;
+use std::time::Instant;
+
+/// `eomap simulate`: scenes are simulated and written shard by shard, so
+/// memory stays flat in `scenes`; the outputs appear together at the end.
+#[derive(Args, Clone, Debug)]
+pub struct SimulateArgs {
+    /// Number of scenes.
+    #[arg(long, default_value_t = 100, value_parser = clap::value_parser!(u64).range(1..=10_000_000))]
+    pub scenes: u64,
+    /// Random seed: the same seed gives the same data.
+    #[arg(long, default_value_t = 1)]
+    pub seed: u64,
+    /// Output directory for the shards.
+    #[arg(long)]
+    pub out: PathBuf,
+    /// Also write the world scenes as JSON lines here.
+    #[arg(long)]
+    pub scenes_out: Option<PathBuf>,
+    /// Samples per shard file.
+    #[arg(long, default_value_t = 4096, value_parser = crate::flags::shard_size)]
+    pub shard_size: usize,
+}
+
+impl SimulateArgs {
+    /// Simulates and writes the data set.
+    pub fn run(&self) -> Result<()> {
+        let (scenes, seed, out) = (self.scenes, self.seed, self.out.as_path());
+        let source = format!("eomap simulate --scenes {scenes} --seed {seed}");
+        let mut data = PendingDataset::create(out, self.shard_size, &source, Some(seed))?;
+        let mut worlds_out = PendingFile::create_optional(self.scenes_out.as_deref())?;
+        let start = Instant::now();
+        let worlds = (0..scenes).map(|i| Ok(simulate_scene(seed, i)));
+        let samples_of = |world: &WorldScene| -> Vec<Sample> {
+            sample_times(world)
+                .into_iter()
+                .filter_map(|t| make_sample(world, t))
+                .collect()
+        };
+        let progress = crate::progress(scenes, "simulate");
+        let (_, tally) = stream_samples(worlds, samples_of, &mut data, worlds_out.as_mut(), &progress)?;
+        if tally.samples == 0 {
+            bail!("the simulation produced no sample");
+        }
+        let elapsed = start.elapsed().as_secs_f64();
+        data.persist()?;
+        persist_all([worlds_out])?;
+        println!(
+            "{} samples from {scenes} scenes in {elapsed:.1} s ({:.0} samples/s); {:.1}% with unseen vehicles; written to {}",
+            tally.samples,
+            tally.samples as f64 / elapsed,
+            tally.unseen_share(),
+            out.display()
+        );
+        Ok(())
+    }
+}
+
+/// `eomap import-womd`: scenario by scenario (memory: a batch of scenarios
+/// and one shard), the outputs appearing together at the end.
+#[derive(Args, Clone, Debug)]
+pub struct ImportWomdArgs {
+    /// TFRecord files.
+    #[arg(long, num_args = 1.., required = true)]
+    pub input: Vec<PathBuf>,
+    /// Output directory for the shards.
+    #[arg(long)]
+    pub out: PathBuf,
+    /// Also write the world scenes as JSON lines here.
+    #[arg(long)]
+    pub scenes_out: Option<PathBuf>,
+}
+
+impl ImportWomdArgs {
+    /// Imports the scenarios.
+    pub fn run(&self) -> Result<()> {
+        let (inputs, out) = (&self.input, self.out.as_path());
+        let source = format!(
+            "eomap import-womd {}",
+            inputs
+                .iter()
+                .map(|p| p.display().to_string())
+                .collect::<Vec<_>>()
+                .join(" ")
+        );
+        let mut data = PendingDataset::create(out, 4096, &source, None)?;
+        let mut worlds_out = PendingFile::create_optional(self.scenes_out.as_deref())?;
+        let mut scenarios: Box<dyn Iterator<Item = Result<WorldScene>>> = Box::new(std::iter::empty());
+        for path in inputs {
+            // Opened (and its emptiness checked) up front; read as the import goes.
+            scenarios = Box::new(scenarios.chain(crate::data::womd::scenarios(path)?));
+        }
+        let samples_of = |w: &WorldScene| -> Vec<Sample> {
+            crate::data::womd::present_steps(w)
+                .filter_map(|t| make_sample(w, t))
+                .collect()
+        };
+        let progress = indicatif::ProgressBar::hidden();
+        let (count, tally) = stream_samples(scenarios, samples_of, &mut data, worlds_out.as_mut(), &progress)?;
+        if tally.samples == 0 {
+            bail!("no sample: no scenario has 2 s of history and 3 s of future for its self-driving car");
+        }
+        data.persist()?;
+        persist_all([worlds_out])?;
+        let (lo, hi) = tally.drawn.unwrap_or_default();
+        println!(
+            "{count} scenarios, {} samples, {:.1}% with unseen vehicles, {lo}..{hi} agents drawn per sample; written to {}",
+            tally.samples,
+            tally.unseen_share(),
+            out.display()
+        );
+        Ok(())
+    }
+}
+
+/// `eomap samples`: world scenes from a JSON-lines file to shards, streamed.
+#[derive(Args, Clone, Debug)]
+pub struct SamplesArgs {
+    /// JSON-lines scene file.
+    #[arg(long)]
+    pub input: PathBuf,
+    /// Output directory.
+    #[arg(long)]
+    pub out: PathBuf,
+}
+
+impl SamplesArgs {
+    /// Turns the scenes into a data set.
+    pub fn run(&self) -> Result<()> {
+        let (input, out) = (self.input.as_path(), self.out.as_path());
+        let mut data = PendingDataset::create(out, 4096, &input.display().to_string(), None)?;
+        let samples_of = |w: &WorldScene| -> Vec<Sample> {
+            (eomap::geometry::HISTORY_STEPS..w.steps())
+                .filter_map(|t| make_sample(w, t))
+                .collect()
+        };
+        let progress = indicatif::ProgressBar::hidden();
+        let (_, tally) = stream_samples(
+            crate::data::world::scenes(input)?,
+            samples_of,
+            &mut data,
+            None,
+            &progress,
+        )?;
+        if tally.samples == 0 {
+            bail!(
+                "{}: no scene has 2 s of history and 3 s of future for its ego",
+                input.display()
+            );
+        }
+        data.persist()?;
+        println!(
+            "{} samples, {:.1}% with unseen vehicles, written to {}",
+            tally.samples,
+            tally.unseen_share(),
+            out.display()
+        );
+        Ok(())
+    }
+}

@@ -1,0 +1,84 @@
+//! `eomap demo`, the main job.
+
+use super::data::SimulateArgs;
+use super::eval::{eval, EvalOptions, RenderArgs};
+use crate::eval::agreement::Tolerances;
+use crate::eval::methods::weights_dir;
+use anyhow::{bail, Context, Result};
+use clap::Args;
+use std::path::PathBuf;
+
+/// `eomap demo`: a fresh synthetic validation set, the baselines, the float
+/// model and the bundled int8 kernel, the agreement, and pictures.
+#[derive(Args, Clone, Debug)]
+pub struct DemoArgs {
+    /// Folder for everything the demo writes.
+    #[arg(long, default_value = "eomap-demo")]
+    pub out: PathBuf,
+    /// Scenes to simulate.
+    #[arg(long, default_value_t = 40, value_parser = clap::value_parser!(u64).range(1..=10_000_000))]
+    pub scenes: u64,
+    /// Seed of the fresh set.
+    #[arg(long, default_value_t = 2027)]
+    pub seed: u64,
+}
+
+impl DemoArgs {
+    /// Runs the demo.
+    pub fn run(&self) -> Result<()> {
+        let (out, scenes, seed) = (self.out.as_path(), self.scenes, self.seed);
+        let float = weights_dir().join("eomap-f32.safetensors");
+        let int8 = weights_dir().join("eomap-int8.bin");
+        for p in [&float, &int8] {
+            if !p.exists() {
+                bail!("{} is missing: the demo needs the shipped weights", p.display());
+            }
+        }
+        std::fs::create_dir_all(out).with_context(|| format!("cannot create {}", out.display()))?;
+        let data = out.join("data");
+        println!("== 1. simulate {scenes} fresh scenes (seed {seed})");
+        SimulateArgs {
+            scenes,
+            seed,
+            out: data.clone(),
+            scenes_out: None,
+            shard_size: 4096,
+        }
+        .run()?;
+        println!("\n== 2. metrics of the physics baselines, the float model and the int8 kernel, and their agreement");
+        let dump = out.join("predictions.safetensors");
+        let ok = eval(
+            &data,
+            &EvalOptions {
+                baselines: true,
+                float: Some(&float),
+                int8: Some(&int8),
+                json: Some(&out.join("metrics.json")),
+                dump: Some(&dump),
+                tolerances: Some(Tolerances {
+                    max_dmr: 0.1,
+                    max_dur: 1.0,
+                    max_later: 0.5,
+                }),
+            },
+        )?;
+        println!("\n== 3. pictures");
+        RenderArgs {
+            data: data.clone(),
+            out: out.join("pictures"),
+            limit: 8,
+            dump: Some(dump),
+        }
+        .run()?;
+        println!(
+            "\ndemo written to {} (metrics.json, predictions.safetensors, pictures/)",
+            out.display()
+        );
+        if !ok {
+            println!(
+                "note: outside at least one tolerance of `eomap check` on this set (see above and weights/MODEL.md)"
+            );
+        }
+        Ok(())
+    }
+}

@@ -1,0 +1,38 @@
+//! `eomap firmware`: the Cortex-M7 firmware under QEMU against the host.
+
+use anyhow::Result;
+use clap::Args;
+use std::path::PathBuf;
+
+/// Build the Cortex-M7 firmware with baked scenes, run it under QEMU, compare with the host.
+#[derive(Args, Clone, Debug)]
+pub struct FirmwareArgs {
+    /// World scenes (JSON lines, as `simulate --scenes-out` writes); default: a fresh simulation.
+    #[arg(long)]
+    pub data: Option<PathBuf>,
+    /// Number of scenes to bake in.
+    #[arg(long, default_value_t = 8, value_parser = firmware_scenes)]
+    pub scenes: usize,
+    /// Blob to run (default: the bundled one).
+    #[arg(long)]
+    pub blob: Option<PathBuf>,
+    /// Seed of the fresh simulation.
+    #[arg(long, default_value_t = 9001)]
+    pub seed: u64,
+}
+
+impl FirmwareArgs {
+    /// Whether every firmware digest equals the host's.
+    pub fn run(&self) -> Result<bool> {
+        crate::firmware::firmware(self.data.as_deref(), self.scenes, self.blob.as_deref(), self.seed)
+    }
+}
+
+/// Scenes baked into the firmware: 1 to 64 (they live in its flash).
+fn firmware_scenes(s: &str) -> Result<usize, String> {
+    let n = crate::flags::at_least_one(s)?;
+    if n > 64 {
+        return Err("at most 64 scenes fit the firmware".into());
+    }
+    Ok(n)
+}

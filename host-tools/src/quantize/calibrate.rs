@@ -1,0 +1,202 @@
+//! Calibration: the float model's activations on real samples, and the
+//! int8 ranges chosen from them (per tensor, asymmetric; shared where the
+//! contract ties two tensors to one scale).
+
+use crate::data::shard::{batches, Shard};
+use crate::float::model::{input_tensor, FloatModel};
+use anyhow::Result;
+use candle_core::Device;
+use eomap::arch::{LayerKind, INPUT, LAYERS, LAYER_COUNT, NONE};
+use eomap::blob::{RASTER_SCALE, RASTER_ZERO_POINT};
+
+/// The head's logit range the int8 code covers: below -6, `31 · sigmoid` is
+/// under 1/8 step (0 in `U5F3`); above 3.5 it is over `T` (clamped).
+pub const HEAD_LOGIT_RANGE: (f32, f32) = (-6.0, 3.5);
+
+/// How an activation range is chosen from calibration values.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum RangeMethod {
+    /// The observed minimum and maximum.
+    MinMax,
+    /// The 0.01 % and 99.99 % quantiles.
+    Percentile,
+    /// The clipping range (shrunk from min/max) with the least int8 mean squared error.
+    Mse,
+}
+
+impl RangeMethod {
+    /// All methods, in the order tried.
+    pub const ALL: [RangeMethod; 3] = [RangeMethod::MinMax, RangeMethod::Percentile, RangeMethod::Mse];
+}
+
+/// Per-layer float output values seen on the calibration set (a bounded reservoir) and exact extremes.
+#[derive(Clone, Debug, Default)]
+pub struct Observed {
+    min: f32,
+    max: f32,
+    sample: Vec<f32>,
+}
+
+/// Asymmetric int8 parameters of a tensor.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct QParams {
+    /// Real value of one step.
+    pub scale: f64,
+    /// Code of real 0.
+    pub zero_point: i32,
+}
+
+impl QParams {
+    /// Parameters covering `[lo, hi]` (widened to contain 0).
+    pub fn from_range(lo: f32, hi: f32) -> Self {
+        let (lo, hi) = (lo.min(0.0) as f64, hi.max(0.0) as f64);
+        let scale = ((hi - lo) / 255.0).max(1e-8);
+        let zero_point = (-128.0 - lo / scale).round().clamp(-128.0, 127.0) as i32;
+        Self { scale, zero_point }
+    }
+
+    /// The code of `v`.
+    pub fn quantize(&self, v: f32) -> i32 {
+        ((v as f64 / self.scale).round() as i32 + self.zero_point).clamp(-128, 127)
+    }
+
+    /// The real value of code `q`.
+    pub fn dequantize(&self, q: i32) -> f64 {
+        (q - self.zero_point) as f64 * self.scale
+    }
+}
+
+/// Calibration: the float model's layer outputs over (up to) `limit` samples.
+pub fn observe(model: &FloatModel, data: &Shard, limit: usize) -> Result<Vec<Observed>> {
+    let dev = Device::Cpu;
+    let mut obs = vec![
+        Observed {
+            min: f32::INFINITY,
+            max: f32::NEG_INFINITY,
+            sample: vec![]
+        };
+        LAYER_COUNT
+    ];
+    let n = data.len().min(limit);
+    let bar = crate::progress(n as u64, "calibrate");
+    for idx in batches(n, 8) {
+        let rasters: Vec<&[i8]> = idx.iter().map(|&i| data.input(i)).collect();
+        let out = model.forward(&input_tensor(&rasters, &dev)?, true)?;
+        for (k, o) in out.outputs.iter().enumerate() {
+            let Some(t) = o else { continue };
+            if LAYERS[k].kind == LayerKind::Softmax {
+                continue;
+            }
+            let v: Vec<f32> = t.flatten_all()?.to_vec1()?;
+            let ob = &mut obs[k];
+            for &x in &v {
+                ob.min = ob.min.min(x);
+                ob.max = ob.max.max(x);
+            }
+            // Keep a deterministic thinned sample: every 97th value.
+            ob.sample.extend(v.iter().step_by(97));
+        }
+        bar.inc(idx.len() as u64);
+    }
+    bar.finish_and_clear();
+    Ok(obs)
+}
+
+fn choose_range(ob: &Observed, method: RangeMethod) -> (f32, f32) {
+    if ob.sample.is_empty() || !ob.min.is_finite() {
+        return (0.0, 1.0);
+    }
+    match method {
+        RangeMethod::MinMax => (ob.min, ob.max),
+        RangeMethod::Percentile => {
+            let mut s = ob.sample.clone();
+            s.sort_by(f32::total_cmp);
+            let at = |q: f64| s[((s.len() - 1) as f64 * q).round() as usize];
+            (at(0.0001).min(0.0), at(0.9999))
+        }
+        RangeMethod::Mse => {
+            let mut best = (f64::INFINITY, (ob.min, ob.max));
+            for k in 0..40 {
+                let f = 1.0 - 0.02 * k as f32;
+                let (lo, hi) = (ob.min * f, ob.max * f);
+                let q = QParams::from_range(lo, hi);
+                let err: f64 = ob
+                    .sample
+                    .iter()
+                    .map(|&x| (q.dequantize(q.quantize(x)) - x as f64).powi(2))
+                    .sum();
+                if err < best.0 {
+                    best = (err, (lo, hi));
+                }
+            }
+            best.1
+        }
+    }
+}
+
+/// Union-find over layers whose outputs must share one scale.
+fn shared_groups() -> Vec<usize> {
+    let mut parent: Vec<usize> = (0..LAYER_COUNT).collect();
+    fn find(p: &mut [usize], x: usize) -> usize {
+        let mut r = x;
+        while p[r] != r {
+            r = p[r];
+        }
+        p[x] = r;
+        r
+    }
+    let union = |p: &mut Vec<usize>, a: usize, b: usize| {
+        let (ra, rb) = (find(p, a), find(p, b));
+        p[ra] = rb;
+    };
+    for (i, l) in LAYERS.iter().enumerate() {
+        let [a, b] = l.inputs;
+        match l.kind {
+            LayerKind::MaxPool | LayerKind::Upsample => union(&mut parent, i, a as usize),
+            LayerKind::Conv if b != NONE => union(&mut parent, a as usize, b as usize),
+            _ => {}
+        }
+    }
+    (0..LAYER_COUNT).map(|i| find(&mut parent, i)).collect()
+}
+
+/// Output quantization of every layer for a range method.
+pub fn activation_params(obs: &[Observed], method: RangeMethod) -> Vec<Option<QParams>> {
+    let groups = shared_groups();
+    let mut ranges: Vec<(f32, f32)> = obs.iter().map(|o| choose_range(o, method)).collect();
+    // The head's logit only matters where the output is not saturated: outside
+    // HEAD_LOGIT_RANGE it is 0 or T in U5F3. Clipping there spends the 256 codes where they count.
+    let (lo, hi) = HEAD_LOGIT_RANGE;
+    for (r, l) in ranges.iter_mut().zip(LAYERS.iter()) {
+        if l.kind == LayerKind::Head {
+            *r = (r.0.max(lo), r.1.min(hi));
+        }
+    }
+    (0..LAYER_COUNT)
+        .map(|i| match LAYERS[i].kind {
+            LayerKind::Softmax => None,
+            _ => {
+                let (lo, hi) = (0..LAYER_COUNT)
+                    .filter(|&j| groups[j] == groups[i] && LAYERS[j].kind != LayerKind::Softmax)
+                    .map(|j| ranges[j])
+                    .fold((f32::INFINITY, f32::NEG_INFINITY), |(a, b), (lo, hi)| {
+                        (a.min(lo), b.max(hi))
+                    });
+                Some(QParams::from_range(lo, hi))
+            }
+        })
+        .collect()
+}
+
+pub fn input_params(slot: u8, act: &[Option<QParams>]) -> QParams {
+    match slot {
+        INPUT => QParams {
+            scale: RASTER_SCALE as f64,
+            zero_point: RASTER_ZERO_POINT,
+        },
+        i => act[i as usize].unwrap_or(QParams {
+            scale: 1.0,
+            zero_point: 0,
+        }),
+    }
+}

@@ -1,0 +1,255 @@
+//! The blob's parameters from the float weights and the calibrated
+//! activations: per-channel int8 weights, int32 biases, requantization
+//! multipliers and the softmax and head tables (TFLite's conventions).
+
+use super::calibrate::{input_params, QParams};
+use crate::float::model::FloatModel;
+use anyhow::{bail, Context, Result};
+use eomap::arch::{LayerKind, LAYERS, NONE};
+use eomap::blob::LayerParams;
+use eomap::ops::head::{HEAD_SCALE, MAX_BITS};
+use eomap::ops::{add::LEFT_SHIFT, attention};
+use eomap::quant::quantize_multiplier;
+
+/// Step of the softmax table, nats.
+pub const SOFTMAX_STEP: f64 = 1.0 / 64.0;
+/// Entries of the softmax table (16 nats).
+pub const SOFTMAX_ENTRIES: usize = 1024;
+
+/// Per layer, the per-output-channel amount (real units) taken off a convolution's bias by
+/// [bias correction](bias_correction); `None` for layers without one.
+pub type BiasCorrection = Vec<Option<Vec<f64>>>;
+
+fn le_bytes<T: Copy, const N: usize>(v: &[T], f: impl Fn(T) -> [u8; N]) -> Vec<u8> {
+    v.iter().flat_map(|&x| f(x)).collect()
+}
+
+/// The blob's layer records for given activation parameters, head offset (1/8 steps) and bias
+/// correction (empty: none).
+pub fn layer_params(
+    model: &FloatModel,
+    act: &[Option<QParams>],
+    head_offset: u8,
+    correction: &[Option<Vec<f64>>],
+) -> Result<Vec<LayerParams>> {
+    let mut layers = Vec::new();
+    for (i, l) in LAYERS.iter().enumerate() {
+        let qin = input_params(l.inputs[0], act);
+        let q2 = if l.inputs[1] == NONE {
+            qin
+        } else {
+            input_params(l.inputs[1], act)
+        };
+        let mut p = LayerParams {
+            input_zero_point: qin.zero_point,
+            second_zero_point: q2.zero_point,
+            input_scale: qin.scale as f32,
+            ..LayerParams::default()
+        };
+        if let Some(q) = act[i] {
+            p.output_zero_point = q.zero_point;
+            p.output_scale = q.scale as f32;
+        }
+        match l.kind {
+            LayerKind::Conv | LayerKind::Head => {
+                let (w, b) = model.params[i]
+                    .as_ref()
+                    .with_context(|| format!("layer {} has no weights", l.name))?;
+                let w: Vec<f32> = w.as_tensor().flatten_all()?.to_vec1()?;
+                let b: Vec<f32> = b.as_tensor().to_vec1()?;
+                let out_q = act[i].context("conv without output parameters")?;
+                let shift = correction.get(i).and_then(Option::as_ref);
+                let (codes, scales) = channel_weights_fitting(&w, l.out_channels, &b, qin.scale);
+                let wq: Vec<u8> = if l.kind == LayerKind::Conv {
+                    // candle's [out][in][ky][kx] to the blob's [out][ky][kx][in], as i16.
+                    eomap::blob::conv_weight_section(&codes, l.out_channels, l.in_channels, l.kernel)
+                } else {
+                    codes.iter().map(|&c| c as u8).collect()
+                };
+                let (mut bias, mut requant) = (Vec::new(), Vec::new());
+                let depth = codes.len() / l.out_channels.max(1);
+                for (c, &ws) in scales.iter().enumerate() {
+                    let corrected = b[c] as f64 - shift.and_then(|v| v.get(c)).copied().unwrap_or(0.0);
+                    let code = (corrected / (qin.scale * ws))
+                        .round()
+                        .clamp(i32::MIN as f64, i32::MAX as f64) as i32;
+                    // The kernel accepts only what it computes exactly: the bias must leave
+                    // the worst-case input headroom in the i32 accumulator.
+                    let abs_sum: u64 = codes[c * depth..(c + 1) * depth]
+                        .iter()
+                        .map(|&w| w.unsigned_abs() as u64)
+                        .sum();
+                    if !eomap::quant::accumulation_fits(code, abs_sum, qin.zero_point) {
+                        bail!(
+                            "tensor {}.bias, channel {c}: the bias {} at scale {:e} leaves the int8 \
+                             accumulator no headroom (the weights' scales are too small for it)",
+                            l.name,
+                            b[c],
+                            qin.scale * ws
+                        );
+                    }
+                    bias.push(code);
+                    let (m, s) = quantize_multiplier(qin.scale * ws / out_q.scale);
+                    requant.push(m);
+                    requant.push(s);
+                }
+                p.sections[0] = wq;
+                p.sections[1] = le_bytes(&bias, i32::to_le_bytes);
+                p.sections[2] = le_bytes(&requant, i32::to_le_bytes);
+                if l.kind == LayerKind::Head {
+                    p.sections[3] = head_table(out_q, head_offset).to_vec();
+                }
+            }
+            LayerKind::MaxPool | LayerKind::Upsample => {}
+            LayerKind::Add => {
+                let out = act[i].context("add without output parameters")?;
+                let twice_max = 2.0 * qin.scale.max(q2.scale);
+                p.requant = [
+                    quantize_multiplier(qin.scale / twice_max),
+                    quantize_multiplier(q2.scale / twice_max),
+                    quantize_multiplier(twice_max / ((1u64 << LEFT_SHIFT) as f64 * out.scale)),
+                ];
+            }
+            LayerKind::Softmax => {
+                p.requant[0] = quantize_multiplier(qin.scale * q2.scale / SOFTMAX_STEP);
+                p.sections[0] = le_bytes(&attention::exp_table(SOFTMAX_STEP, SOFTMAX_ENTRIES), u32::to_le_bytes);
+            }
+            LayerKind::Gate => {
+                let out = act[i].context("gate without output parameters")?;
+                p.requant[0] = quantize_multiplier(qin.scale / ((1u64 << attention::WEIGHT_BITS) as f64 * out.scale));
+            }
+        }
+        layers.push(p);
+    }
+    Ok(layers)
+}
+
+/// The head's table: for each int8 logit code, the U5F3 map value, from
+/// the float head exactly. A code stands for the logits within half a step
+/// of it; each entry takes the lowest of them, so the table never makes
+/// int8 later than the float logit would. Then lowered by `head_offset`
+/// (1/8 steps), except that "free for the whole horizon" (`T`) stays `T`
+/// (float is exactly `T` there too) and "soon" stays above 0 (0 is
+/// "occupied now", which would take the cell out of the unseen recall's P̂).
+pub fn head_table(logit: QParams, head_offset: u8) -> [u8; 256] {
+    let mut table = [0u8; 256];
+    for (k, entry) in table.iter_mut().enumerate() {
+        let x = logit.dequantize(k as i32 - 128) - 0.5 * logit.scale;
+        let t = HEAD_SCALE as f64 / (1.0 + (-x).exp());
+        let bits = (8.0 * t).floor().min(MAX_BITS as f64);
+        *entry = if bits >= MAX_BITS as f64 {
+            MAX_BITS
+        } else if bits >= 1.0 {
+            (bits - head_offset as f64).max(1.0) as u8
+        } else {
+            0
+        };
+    }
+    table
+}
+
+/// Per-output-channel symmetric int8 weights `[-127, 127]` of one layer, and each channel's scale.
+pub fn channel_weights(w: &[f32], out_channels: usize) -> (Vec<i8>, Vec<f64>) {
+    let per = w.len() / out_channels.max(1);
+    let (mut codes, mut scales) = (Vec::with_capacity(w.len()), Vec::with_capacity(out_channels));
+    for wc in w.chunks(per.max(1)) {
+        let max = wc.iter().fold(0f32, |m, &x| m.max(x.abs())).max(1e-12);
+        let ws = max as f64 / 127.0;
+        codes.extend(wc.iter().map(|&x| (x as f64 / ws).round().clamp(-127.0, 127.0) as i8));
+        scales.push(ws);
+    }
+    (codes, scales)
+}
+
+/// [`channel_weights`], with each channel's scale raised where needed so
+/// that its bias, at scale `in_scale · w_scale`, stays within `2^30` in
+/// magnitude: with at most `2^30` of the accumulator taken by the bias, the
+/// worst-case input (`Σ|w| · 256 ≤ 1152 · 127 · 256`, about `2^25`) always
+/// fits, so the kernel accepts the blob. Only a channel whose weights are
+/// nearly zero while its bias is not (a dead channel) needs it; the shipped
+/// model has none, so its blob is unchanged.
+pub fn channel_weights_fitting(w: &[f32], out_channels: usize, bias: &[f32], in_scale: f64) -> (Vec<i8>, Vec<f64>) {
+    let (mut codes, mut scales) = channel_weights(w, out_channels);
+    let per = w.len() / out_channels.max(1);
+    for (c, ws) in scales.iter_mut().enumerate() {
+        let floor = bias.get(c).map_or(0.0, |&b| (b as f64).abs()) / (in_scale * (1u64 << 30) as f64);
+        if *ws < floor {
+            *ws = floor;
+            for (code, &x) in codes[c * per..(c + 1) * per].iter_mut().zip(&w[c * per..(c + 1) * per]) {
+                *code = (x as f64 / floor).round().clamp(-127.0, 127.0) as i8;
+            }
+        }
+    }
+    (codes, scales)
+}
+
+/// The weights as int8 represents them: [`channel_weights`] turned back into real values.
+pub fn dequantized_channel_weights(w: &[f32], out_channels: usize) -> Vec<f32> {
+    let (codes, scales) = channel_weights(w, out_channels);
+    let per = (w.len() / out_channels.max(1)).max(1);
+    codes
+        .iter()
+        .enumerate()
+        .map(|(j, &c)| (c as f64 * scales[j / per]) as f32)
+        .collect()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Each entry is the float head at its code's lowest logit, rounded
+    /// down to U5F3, checked against a few values worked by hand; the table
+    /// never decreases; an offset lowers the middle only.
+    #[test]
+    fn the_head_table_is_the_float_head_at_each_codes_lowest_logit() {
+        let logit = QParams {
+            scale: 0.04,
+            zero_point: 10,
+        };
+        let table = head_table(logit, 0);
+        // Code c (index c + 128) stands for logits from (c - 10 - 0.5) · 0.04.
+        // 31·σ(x) at x = -0.02 (code 10): 15.345 steps → 122 codes.
+        assert_eq!(table[138], 122);
+        // Code 127: x = 4.66, 31·σ = 30.71 → 245, past T: T (240).
+        assert_eq!(table[255], MAX_BITS);
+        // Code -128: x = -5.54, 31·σ = 0.121 → 0 codes.
+        assert_eq!(table[0], 0);
+        assert!(table.windows(2).all(|w| w[0] <= w[1]));
+        let lowered = head_table(logit, 3);
+        for (a, b) in table.iter().zip(&lowered) {
+            match *a {
+                0 => assert_eq!(*b, 0),
+                MAX_BITS => assert_eq!(*b, MAX_BITS),
+                a => assert_eq!(*b, a.saturating_sub(3).max(1)),
+            }
+        }
+    }
+
+    /// A dead channel (weights about zero, a bias that is not) would need a
+    /// bias code past `i32`; its scale is raised until the kernel accepts it,
+    /// and a live channel beside it keeps its own scale.
+    #[test]
+    fn a_dead_channel_gets_a_scale_its_bias_fits() {
+        let depth = 72;
+        let mut w = vec![1e-9f32; depth];
+        w.extend((0..depth).map(|i| (i as f32 - 36.0) / 100.0));
+        let bias = [0.8f32, 0.1];
+        let in_scale = 0.05;
+        let (plain_codes, plain) = channel_weights(&w, 2);
+        let plain_code = bias[0] as f64 / (in_scale * plain[0]);
+        assert!(plain_code > i32::MAX as f64, "the case needs no fix: {plain_code}");
+        let (codes, scales) = channel_weights_fitting(&w, 2, &bias, in_scale);
+        assert_eq!(scales[1], plain[1]);
+        assert_eq!(codes[depth..], plain_codes[depth..]);
+        for c in 0..2 {
+            let code = (bias[c] as f64 / (in_scale * scales[c])).round();
+            assert!(code.abs() <= (1u64 << 30) as f64, "channel {c}: {code}");
+            let abs_sum: u64 = codes[c * depth..(c + 1) * depth]
+                .iter()
+                .map(|&q| q.unsigned_abs() as u64)
+                .sum();
+            assert!(eomap::quant::accumulation_fits(code as i32, abs_sum, -128));
+        }
+    }
+}
