@@ -574,6 +574,11 @@ pub mod testing {
     /// Scales are chosen so that activations stay in range: ReLU outputs use
     /// zero point -128, K, Q and the head logit zero point 0.
     pub fn random_blob(seed: u64) -> Vec<u8> {
+        encode(&random_layers(seed))
+    }
+
+    /// The layer parameters [`random_blob`] encodes.
+    pub fn random_layers(seed: u64) -> Vec<LayerParams> {
         use crate::quant::quantize_multiplier;
         let mut state = seed.wrapping_mul(0x9E37_79B9_7F4A_7C15) | 1;
         let mut next = move || {
@@ -656,6 +661,6 @@ pub mod testing {
             zp_out[index] = p.output_zero_point;
             layers.push(p);
         }
-        encode(&layers)
+        layers
     }
 }

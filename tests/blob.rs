@@ -158,10 +158,39 @@ fn the_accumulation_bound_is_tight() {
     );
 }
 
+/// The fields of header and records sit where the format's table (the
+/// `blob` module docs, `DESIGN.md`) says, byte for byte: values planted in
+/// the writer's parameters are read back at the documented offsets, written
+/// here as the table's numbers.
 #[test]
-fn layout_constants_match_the_docs() {
-    assert_eq!(HEADER_BYTES, 20);
-    assert_eq!(RECORD_BYTES, 88);
+fn fields_sit_at_the_documented_offsets() {
+    let weights_bytes = random_blob(4);
+    let weights = Weights::parse(&weights_bytes).unwrap();
+    let mut layers: Vec<blob::LayerParams> = weights.layers().iter().map(blob::LayerParams::from_record).collect();
+    let index = 3;
+    let p = &mut layers[index];
+    p.second_zero_point = -77;
+    p.requant[1] = (0x4A0B_0C0D, -5);
+    p.output_scale = 1.5;
+    let bytes = blob::encode(&layers);
+    let at = |offset: usize, len: usize| &bytes[offset..offset + len];
+    assert_eq!(at(0, 4), b"EOMQ");
+    assert_eq!(at(4, 2), &VERSION.to_le_bytes());
+    assert_eq!(at(6, 2), &(arch::LAYER_COUNT as u16).to_le_bytes());
+    assert_eq!(at(8, 4), &(bytes.len() as u32).to_le_bytes());
+    assert_eq!(at(12, 4), &arch::ARCH_HASH.to_le_bytes());
+    let record = 20 + 88 * index;
+    let layer = &arch::LAYERS[index];
+    assert_eq!(at(record, 1), &[layer.kind as u8]);
+    assert_eq!(at(record + 6, 2), &(layer.out_channels as u16).to_le_bytes());
+    assert_eq!(at(record + 16, 4), &(-77i32).to_le_bytes());
+    assert_eq!(at(record + 24 + 8, 4), &0x4A0B_0C0Di32.to_le_bytes());
+    assert_eq!(at(record + 24 + 12, 4), &(-5i32).to_le_bytes());
+    assert_eq!(at(record + 52, 4), &1.5f32.to_bits().to_le_bytes());
+    // The first data section of layer 0 starts right after the records, 4-byte aligned.
+    let first_section = u32::from_le_bytes(at(20 + 56, 4).try_into().unwrap()) as usize;
+    assert_eq!(first_section, 20 + 88 * arch::LAYER_COUNT);
+    assert_eq!((HEADER_BYTES, RECORD_BYTES), (20, 88));
 }
 
 /// A version-1 blob (weights `[out][in][ky][kx]`, one byte each) made from a

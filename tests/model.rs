@@ -1,13 +1,19 @@
 //! Whole-network inference: the planned, fast path against a plain
-//! interpreter of the spec built from the reference ops.
+//! interpreter of the spec written here, from the parameters the blob
+//! writer encodes, with its own requantization and integer softmax.
 
 use eomap::arch::{self, LayerKind, ATTENTION_POSITIONS, INPUT, LAYERS, NONE};
+use eomap::channel;
 use eomap::geometry::{CELLS, HISTORY_LEN};
-use eomap::model::{params, WORKSPACE_BYTES};
-use eomap::ops::{add, attention, conv, head, pool, upsample};
+use eomap::model::WORKSPACE_BYTES;
+use eomap::ops::{add, attention, head};
 use eomap::scene::{AgentClass, Lane, Pose, Track};
 use eomap::{blob, quant};
-use eomap::{blob::testing::random_blob, geometry::Point, Eom, Model, Raster, Scene, Weights, Workspace};
+use eomap::{
+    blob::testing::{random_blob, random_layers},
+    geometry::Point,
+    Eom, Model, Raster, Scene, Weights, Workspace,
+};
 use fixed::types::U5F3;
 use rand::rngs::SmallRng;
 use rand::{Rng, SeedableRng};
@@ -33,44 +39,223 @@ fn scene() -> Scene {
     scene
 }
 
-/// The spec interpreted with reference ops, one `Vec` per layer.
-fn reference_predict(weights: &Weights<'_>, raster: &Raster) -> Eom {
+/// TFLite's `MultiplyByQuantizedMultiplier`, written out here as gemmlowp
+/// writes it (a nudged, truncating high multiply, then a rounding right
+/// shift, ties away from zero), with the kernel's documented saturation of
+/// the left shift: independent of `eomap::quant`.
+fn requantize(x: i64, multiplier: i32, shift: i32) -> i64 {
+    let x = i32::try_from(x).expect("a parsed blob keeps accumulators in i32") as i64;
+    let left = shift.clamp(0, 31) as u32;
+    let right = (-shift).clamp(0, 31) as u32;
+    let shifted = (x << left).clamp(i32::MIN as i64, i32::MAX as i64);
+    let (a, b) = (shifted as i128, multiplier as i128);
+    let high = if a == i32::MIN as i128 && b == i32::MIN as i128 {
+        i32::MAX as i128
+    } else {
+        let ab = a * b;
+        let nudge = if ab >= 0 { 1i128 << 30 } else { 1 - (1i128 << 30) };
+        (ab + nudge) / (1i128 << 31) // truncates toward zero, as C++ does
+    };
+    if right == 0 {
+        return high as i64;
+    }
+    let mask = (1i128 << right) - 1;
+    let remainder = high & mask;
+    let threshold = (mask >> 1) + i128::from(high < 0);
+    ((high >> right) + i128::from(remainder > threshold)) as i64
+}
+
+fn i16_at(bytes: &[u8], i: usize) -> i64 {
+    i16::from_le_bytes([bytes[2 * i], bytes[2 * i + 1]]) as i64
+}
+
+fn i32_at(bytes: &[u8], i: usize) -> i64 {
+    i32::from_le_bytes(bytes[4 * i..4 * i + 4].try_into().unwrap()) as i64
+}
+
+/// The network interpreted from the spec and the parameters the writer
+/// encodes (not the parsed blob, not the kernel's record-to-op mapping, not
+/// its ops): plain loops over every index, `i64` sums, an integer softmax of
+/// its own. Activations are `[y][x][c]`; the raster is `[c][y][x]`.
+fn reference_predict(layers: &[blob::LayerParams], raster: &Raster) -> Eom {
     let mut outputs: Vec<Vec<i8>> = Vec::new();
-    let mut attention_weights = vec![0u16; ATTENTION_POSITIONS];
+    let mut attention_weights: Vec<i64> = Vec::new();
     let mut eom = Eom::free();
-    for (i, layer) in LAYERS.iter().enumerate() {
-        let r = weights.layer(i).unwrap();
-        let get = |input: u8| -> Vec<i8> {
-            match input {
-                INPUT => raster.as_slice().to_vec(),
-                NONE => Vec::new(),
-                j => outputs[j as usize].clone(),
+    let raster_values = raster.as_slice();
+    for (i, (layer, p)) in LAYERS.iter().zip(layers).enumerate() {
+        let n = layer.size;
+        // Input `slot` at (y, x, c) for a tensor of side `side` and `channels` channels.
+        let value = |slot: u8, side: usize, channels: usize, y: usize, x: usize, c: usize| -> i64 {
+            match slot {
+                INPUT => raster_values[c * side * side + y * side + x] as i64,
+                j => outputs[j as usize][(y * side + x) * channels + c] as i64,
             }
         };
-        let (a, b) = (get(layer.inputs[0]), get(layer.inputs[1]));
-        let from = LAYERS.get(layer.inputs[0] as usize).map_or(layer.size, |l| l.size);
+        let channels_of = |slot: u8| match slot {
+            INPUT => arch::ARCH.input_channels,
+            NONE => 0,
+            j => LAYERS[j as usize].out_channels,
+        };
         let mut out = vec![0i8; layer.output_bytes()];
         match layer.kind {
             LayerKind::Conv => {
-                let parts: Vec<&[i8]> = [&a[..], &b[..]].into_iter().filter(|t| !t.is_empty()).collect();
-                conv::conv2d_reference(&params::conv(layer, r), &parts, &mut out).unwrap();
+                let (k, d) = (layer.kernel, layer.dilation);
+                let pad = (k / 2 * d) as i64;
+                let parts = [layer.inputs[0], layer.inputs[1]];
+                let low = if layer.relu { p.output_zero_point as i64 } else { -128 };
+                for y in 0..n {
+                    for x in 0..n {
+                        for co in 0..layer.out_channels {
+                            let mut acc = i32_at(&p.sections[1], co);
+                            for ky in 0..k {
+                                for kx in 0..k {
+                                    let (yy, xx) = (y as i64 + (ky * d) as i64 - pad, x as i64 + (kx * d) as i64 - pad);
+                                    if yy < 0 || xx < 0 || yy >= n as i64 || xx >= n as i64 {
+                                        continue; // padding is the zero point: (z − z) · w = 0
+                                    }
+                                    let mut ci = 0;
+                                    for &slot in parts.iter().filter(|&&s| s != NONE) {
+                                        let channels = channels_of(slot);
+                                        for c in 0..channels {
+                                            let v = value(slot, n, channels, yy as usize, xx as usize, c);
+                                            let w = i16_at(
+                                                &p.sections[0],
+                                                ((co * k + ky) * k + kx) * layer.in_channels + ci,
+                                            );
+                                            acc += w * (v - p.input_zero_point as i64);
+                                            ci += 1;
+                                        }
+                                    }
+                                }
+                            }
+                            let (m, s) = (i32_at(&p.sections[2], 2 * co), i32_at(&p.sections[2], 2 * co + 1));
+                            let q = requantize(acc, m as i32, s as i32) + p.output_zero_point as i64;
+                            out[(y * n + x) * layer.out_channels + co] = q.clamp(low, 127) as i8;
+                        }
+                    }
+                }
             }
-            LayerKind::MaxPool => pool::max_pool_2x2_reference(layer.in_channels, from, &a, &mut out).unwrap(),
-            LayerKind::Upsample => upsample::upsample_2x_reference(layer.in_channels, from, &a, &mut out).unwrap(),
-            LayerKind::Add => add::add_reference(&params::add(r), &a, &b, &mut out).unwrap(),
+            LayerKind::MaxPool => {
+                let c_n = layer.in_channels;
+                for y in 0..n {
+                    for x in 0..n {
+                        for c in 0..c_n {
+                            let taps = [(0, 0), (0, 1), (1, 0), (1, 1)];
+                            let max = taps
+                                .iter()
+                                .map(|&(dy, dx)| value(layer.inputs[0], 2 * n, c_n, 2 * y + dy, 2 * x + dx, c))
+                                .max()
+                                .unwrap();
+                            out[(y * n + x) * c_n + c] = max as i8;
+                        }
+                    }
+                }
+            }
+            LayerKind::Upsample => {
+                let c_n = layer.in_channels;
+                for y in 0..n {
+                    for x in 0..n {
+                        for c in 0..c_n {
+                            out[(y * n + x) * c_n + c] = value(layer.inputs[0], n / 2, c_n, y / 2, x / 2, c) as i8;
+                        }
+                    }
+                }
+            }
+            LayerKind::Add => {
+                let c_n = layer.out_channels;
+                for y in 0..n {
+                    for x in 0..n {
+                        for c in 0..c_n {
+                            let scaled = |slot: u8, zp: i32, (m, s): (i32, i32)| {
+                                requantize((value(slot, n, c_n, y, x, c) - zp as i64) << 20, m, s)
+                            };
+                            let a = scaled(layer.inputs[0], p.input_zero_point, p.requant[0]);
+                            let b = scaled(layer.inputs[1], p.second_zero_point, p.requant[1]);
+                            let (m, s) = p.requant[2];
+                            let q = requantize(a + b, m, s) + p.output_zero_point as i64;
+                            out[(y * n + x) * c_n + c] = q.clamp(-128, 127) as i8;
+                        }
+                    }
+                }
+            }
             LayerKind::Softmax => {
-                // The softmax has no second integer implementation: its fast path is checked
-                // against f64 in tests/ops.rs; here it supplies W to the reference gate.
-                let mut logits = vec![0i32; ATTENTION_POSITIONS];
-                attention::softmax(&params::softmax(layer, r), &a, &b, &mut logits, &mut attention_weights).unwrap();
+                // Logits l = Σ (K − z_K)(Q − z_Q); e = table[round(gap · scale)]; W = round(2^15 · e / Σ e).
+                let c_n = layer.in_channels;
+                let positions = n * n;
+                let logits: Vec<i64> = (0..positions)
+                    .map(|pos| {
+                        (0..c_n)
+                            .map(|c| {
+                                let k = value(layer.inputs[0], n, c_n, pos / n, pos % n, c) - p.input_zero_point as i64;
+                                let q =
+                                    value(layer.inputs[1], n, c_n, pos / n, pos % n, c) - p.second_zero_point as i64;
+                                k * q
+                            })
+                            .sum()
+                    })
+                    .collect();
+                let max = *logits.iter().max().unwrap();
+                let table: Vec<i64> = (0..p.sections[0].len() / 4)
+                    .map(|e| i32_at(&p.sections[0], e) as u32 as i64)
+                    .collect();
+                let (m, s) = p.requant[0];
+                let exps: Vec<i64> = logits
+                    .iter()
+                    .map(|&l| table[requantize(max - l, m, s).clamp(0, table.len() as i64 - 1) as usize])
+                    .collect();
+                let sum: i64 = exps.iter().sum();
+                attention_weights = exps.iter().map(|&e| ((e << 15) + sum / 2) / sum).collect();
             }
-            LayerKind::Gate => attention::gate_reference(&params::gate(r), &a, &attention_weights, &mut out).unwrap(),
-            LayerKind::Head => head::head_reference(&params::head(layer, r), &a, eom.cells_mut()).unwrap(),
+            LayerKind::Gate => {
+                let c_n = layer.out_channels;
+                let (m, s) = p.requant[0];
+                for pos in 0..n * n {
+                    for c in 0..c_n {
+                        let f = value(layer.inputs[0], n, c_n, pos / n, pos % n, c) - p.input_zero_point as i64;
+                        let q = requantize(f * ((1 << 15) + attention_weights[pos]), m, s) + p.output_zero_point as i64;
+                        out[pos * c_n + c] = q.clamp(-128, 127) as i8;
+                    }
+                }
+            }
+            LayerKind::Head => {
+                let c_n = layer.in_channels;
+                let (m, s) = (i32_at(&p.sections[2], 0) as i32, i32_at(&p.sections[2], 1) as i32);
+                for (pos, cell) in eom.cells_mut().iter_mut().enumerate() {
+                    let mut acc = i32_at(&p.sections[1], 0);
+                    for c in 0..c_n {
+                        let v = value(layer.inputs[0], n, c_n, pos / n, pos % n, c);
+                        acc += (p.sections[0][c] as i8 as i64) * (v - p.input_zero_point as i64);
+                    }
+                    let q = (requantize(acc, m, s) + p.output_zero_point as i64).clamp(-128, 127);
+                    *cell = U5F3::from_bits(p.sections[3][(q + 128) as usize]);
+                }
+            }
         }
+        assert_eq!(outputs.len(), i);
         outputs.push(out);
     }
-    eomap::model::clear_known_occupied(raster, &mut eom);
+    // Known-occupied cells (off the drivable area, or under a seen agent's present box) are 0.
+    let plane = |c: usize| &raster_values[c * CELLS..(c + 1) * CELLS];
+    let (drivable, prior) = (plane(channel::DRIVABLE), plane(channel::PRIOR));
+    for (i, cell) in eom.cells_mut().iter_mut().enumerate() {
+        if drivable[i] <= 0 || prior[i] == 127 {
+            *cell = U5F3::from_bits(0);
+        }
+    }
     eom
+}
+
+/// The reference's requantization against TFLite's rounding on hand cases.
+#[test]
+fn the_references_requantization_rounds_as_tflite_does() {
+    let half = 1 << 30; // multiplier 0.5
+    assert_eq!(requantize(3, half, 0), 2); // 1.5 rounds up
+    assert_eq!(requantize(-3, half, 0), -1); // -1.5 rounds up (nudged high multiply)
+    assert_eq!(requantize(6, half, -2), 1); // 3 / 4 = 0.75 → 1
+    assert_eq!(requantize(-10, half, -2), -1); // -5 / 4 = -1.25 → -1
+    assert_eq!(requantize(-12, half, -3), -1); // -6 / 8 = -0.75 → -1
+    assert_eq!(requantize(-4, half, -2), -1); // -2 / 4 = -0.5 → -1, ties away from zero
+    assert_eq!(requantize(5, half, 2), 10); // 5 · 4 · 0.5
 }
 
 #[test]
@@ -79,12 +264,13 @@ fn planned_inference_equals_the_reference_interpreter() {
     raster.draw(&scene()).unwrap();
     let mut ws = Box::new(Workspace::new());
     for seed in 0..3 {
-        let bytes = random_blob(seed);
+        let layers = random_layers(seed);
+        let bytes = blob::encode(&layers);
         let weights = Weights::parse(&bytes).unwrap();
         let model = Model::new(weights);
         let mut eom = Eom::free();
         model.predict(&raster, &mut ws, &mut eom).unwrap();
-        let expected = reference_predict(&weights, &raster);
+        let expected = reference_predict(&layers, &raster);
         assert_eq!(eom, expected, "seed {seed}");
         // Not a constant map: the random network reacts to its input.
         let distinct: std::collections::BTreeSet<U5F3> = eom.cells().iter().copied().collect();
@@ -101,7 +287,6 @@ fn workspace_is_within_a_tenth_of_the_least_possible() {
     let scratch = ATTENTION_POSITIONS * (4 + 2);
     let least = arch::PEAK_LIVE_BYTES + scratch;
     assert!(WORKSPACE_BYTES * 10 <= least * 11, "{WORKSPACE_BYTES} vs {least}");
-    assert_eq!(CELLS, 4096);
 }
 
 /// A blob with every value drawn up to the limits `Weights::parse` enforces:
@@ -258,7 +443,8 @@ fn every_blob_that_parses_computes_exactly() {
     let mut ws = Box::new(Workspace::new());
     let mut distinct_maps = std::collections::BTreeSet::new();
     for case in 0..12 {
-        let bytes = blob::encode(&extreme_layers(&mut rng));
+        let layers = extreme_layers(&mut rng);
+        let bytes = blob::encode(&layers);
         let weights = Weights::parse(&bytes).unwrap_or_else(|e| panic!("case {case}: {e}"));
         let values: Vec<i8> = (0..arch::RASTER_BYTES)
             .map(|_| match rng.random_range(0..4) {
@@ -270,7 +456,7 @@ fn every_blob_that_parses_computes_exactly() {
         let raster = Raster::from_slice(&values).unwrap();
         let mut eom = Eom::free();
         Model::new(weights).predict(&raster, &mut ws, &mut eom).unwrap();
-        assert_eq!(eom, reference_predict(&weights, &raster), "case {case}");
+        assert_eq!(eom, reference_predict(&layers, &raster), "case {case}");
         distinct_maps.insert(eom.cells().to_vec());
     }
     // The draws reach different maps, not one saturated constant.
