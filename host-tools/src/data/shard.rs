@@ -287,6 +287,15 @@ pub fn read_dir(dir: &Path) -> Result<Shard> {
     Ok(all)
 }
 
+/// Index batches `0..n` of `size` (the last may be shorter): the one batch
+/// loop of the tools that run the float model over a data set.
+pub fn batches(n: usize, size: usize) -> impl Iterator<Item = Vec<usize>> {
+    let size = size.max(1);
+    (0..n)
+        .step_by(size)
+        .map(move |start| (start..(start + size).min(n)).collect())
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -323,13 +332,11 @@ mod tests {
         let dir = tempfile::tempdir().unwrap();
         assert!(format!("{:#}", read_dir(dir.path()).unwrap_err()).contains("no .safetensors"));
     }
-}
 
-/// Index batches `0..n` of `size` (the last may be shorter): the one batch
-/// loop of the tools that run the float model over a data set.
-pub fn batches(n: usize, size: usize) -> impl Iterator<Item = Vec<usize>> {
-    let size = size.max(1);
-    (0..n)
-        .step_by(size)
-        .map(move |start| (start..(start + size).min(n)).collect())
+    #[test]
+    fn batches_cover_every_index_once_in_order() {
+        let all: Vec<Vec<usize>> = batches(7, 3).collect();
+        assert_eq!(all, vec![vec![0, 1, 2], vec![3, 4, 5], vec![6]]);
+        assert_eq!(batches(0, 3).count(), 0);
+    }
 }
