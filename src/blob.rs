@@ -30,6 +30,10 @@
 //!                                       softmax: exp table
 //! ```
 //!
+//! The head's "output zero point" is its table index of logit 0 (the
+//! accumulator is requantized straight to an index of the table, which
+//! holds 256 to 4096 entries, a power of two, never decreasing).
+//!
 //! [`Weights::parse`] checks all of it once and then only borrows: the int8
 //! weights are read in place from the caller's bytes (flash on a
 //! microcontroller). Each kind of damage has its own [`Error`]: a short file
@@ -40,7 +44,7 @@
 
 use crate::arch::{LayerKind, ARCH, ARCH_HASH, INPUT, LAYERS, LAYER_COUNT, NONE};
 use crate::crc::crc32;
-use crate::ops::{add::Add, attention, head::MAX_BITS};
+use crate::ops::{add::Add, attention, head};
 use crate::quant::{first_overflowing_channel, WeightBytes};
 use crate::Error;
 
@@ -52,9 +56,14 @@ pub const MAGIC: [u8; 4] = *b"EOMQ";
 /// the order the channels-last kernel reduces in, each int8 value as a
 /// little-endian `i16` so that one 32-bit load is the two operands of one
 /// `SMLAD` (and 16 of them one `vpmaddwd` operand) with no unpacking;
-/// version 1 stored them `[out][in][ky][kx]`, one byte each, and is otherwise
-/// identical (`upgrade_v1`, with the `std` feature, converts).
-pub const VERSION: u16 = 2;
+/// version 1 stored them `[out][in][ky][kx]`, one byte each.
+///
+/// Version 3 requantizes the head's accumulator straight to an index of a
+/// table of up to 4096 entries (its record's output zero point is the index
+/// of logit 0); version 2 went through an int8 logit into 256 entries (index
+/// = logit code + 128). Otherwise the versions are identical, and
+/// `upgrade` (with the `std` feature) converts either to this one.
+pub const VERSION: u16 = 3;
 /// Bytes of the header.
 pub const HEADER_BYTES: usize = 20;
 /// Bytes of one layer record.
@@ -303,9 +312,12 @@ fn check_record(index: usize, r: &LayerRecord<'_>, records: &[LayerRecord<'_>]) 
     // Zero points: int8, and equal to the output zero point of what feeds them.
     let first = source_zero_point(layer.inputs[0], records);
     let second = source_zero_point(layer.inputs[1], records);
-    let zps_ok = [r.input_zero_point, r.second_zero_point, r.output_zero_point]
+    // The head's output "zero point" is a table index, checked with its table below.
+    let output_zp_ok = layer.kind == LayerKind::Head || valid_zero_point(r.output_zero_point);
+    let zps_ok = [r.input_zero_point, r.second_zero_point]
         .iter()
         .all(|&zp| valid_zero_point(zp))
+        && output_zp_ok
         && first == Some(r.input_zero_point)
         && second.is_none_or(|zp| zp == r.second_zero_point);
     require(zps_ok, Error::BadZeroPoint { layer: at })?;
@@ -376,13 +388,14 @@ fn check_record(index: usize, r: &LayerRecord<'_>, records: &[LayerRecord<'_>]) 
             require(table_ok, Error::BadTable { layer: at })?;
         }
         LayerKind::Head => {
-            require(
-                s0.len() == inp && s1.len() == 4 && s2.len() == 8 && s3.len() == 256,
-                bad,
-            )?;
+            require(s0.len() == inp && s1.len() == 4 && s2.len() == 8, bad)?;
             require(s0.iter().all(|&w| w as i8 != i8::MIN), Error::BadWeight { layer: at })?;
             require(per_channel_requant_ok(s2), Error::BadRequantization { layer: at })?;
-            require(s3.iter().all(|&b| b <= MAX_BITS), Error::BadTable { layer: at })?;
+            require(head::valid_table(s3), Error::BadTable { layer: at })?;
+            require(
+                (0..s3.len() as i64).contains(&(r.output_zero_point as i64)),
+                Error::BadZeroPoint { layer: at },
+            )?;
             if let Some(channel) = first_overflowing_channel(s0, WeightBytes::I8, inp, s1, r.input_zero_point) {
                 return Err(Error::AccumulatorRange {
                     layer: at,
@@ -427,7 +440,7 @@ fn first_record_off_spec(body: &[u8]) -> Option<usize> {
 }
 
 #[cfg(feature = "std")]
-pub use writer::{conv_weight_section, encode, encode_for, ohwi_from_oihw, upgrade_v1, LayerParams};
+pub use writer::{conv_weight_section, encode, encode_for, ohwi_from_oihw, upgrade, LayerParams};
 
 /// The writer: host side, beside the parser so one module owns the format.
 #[cfg(feature = "std")]
@@ -461,30 +474,38 @@ mod writer {
             .collect()
     }
 
-    /// A version-1 blob (weights `[out][in][ky][kx]`) rewritten as the
-    /// current version: the same numbers, the weights in the current order.
-    /// Checks the old blob's framing and checksum first.
-    pub fn upgrade_v1(bytes: &[u8]) -> Result<Vec<u8>, Error> {
-        let body = frame(bytes, 1)?;
-        // Re-encode: the records as they are, the conv weights rearranged and widened.
+    /// An older blob rewritten as the current version, the same numbers so
+    /// the same maps: from version 1 the conv weights are rearranged to
+    /// `[out][ky][kx][in]` and widened; from versions 1 and 2 the head's int8
+    /// logit zero point `z` becomes the index of logit 0 in its 256-entry
+    /// table, `z + 128`. Checks the old blob's framing and checksum first.
+    pub fn upgrade(bytes: &[u8]) -> Result<Vec<u8>, Error> {
+        let version = match bytes.get(4..6) {
+            Some(&[a, b]) => u16::from_le_bytes([a, b]),
+            _ => return Err(Error::Truncated),
+        };
+        if version != 1 && version != 2 {
+            return Err(Error::UnsupportedVersion(version));
+        }
+        let body = frame(bytes, version)?;
         let data_start = HEADER_BYTES + RECORD_BYTES * LAYER_COUNT;
         let mut layers = Vec::with_capacity(LAYER_COUNT);
         for (index, layer) in LAYERS.iter().enumerate() {
             let bad = Error::BadLayer { layer: index as u8 };
             let raw = body.get(HEADER_BYTES + index * RECORD_BYTES..).ok_or(bad)?;
             let r = read_record(raw, body, data_start).ok_or(bad)?;
-            let mut sections = r.sections.map(|s| s.to_vec());
-            if layer.kind == LayerKind::Conv {
+            let mut params = LayerParams::from_record(&r);
+            if layer.kind == LayerKind::Conv && version == 1 {
                 if r.sections[0].len() != layer.weight_count() {
                     return Err(bad);
                 }
                 let oihw: Vec<i8> = r.sections[0].iter().map(|&b| b as i8).collect();
-                sections[0] = conv_weight_section(&oihw, layer.out_channels, layer.in_channels, layer.kernel);
+                params.sections[0] = conv_weight_section(&oihw, layer.out_channels, layer.in_channels, layer.kernel);
             }
-            layers.push(LayerParams {
-                sections,
-                ..LayerParams::from_record(&r)
-            });
+            if layer.kind == LayerKind::Head {
+                params.output_zero_point = r.output_zero_point.saturating_add(128);
+            }
+            layers.push(params);
         }
         let out = encode(&layers);
         // The result must be a blob this kernel accepts.
@@ -649,11 +670,15 @@ pub mod testing {
                 }
                 LayerKind::Head => {
                     per_channel(&mut p, &mut next, 1, l.in_channels);
-                    p.sections[3] = (0..256)
+                    // A 1024-entry table, its index at a quarter of the step an int8 logit would have.
+                    let (m, s) = quantize_multiplier(4.0 / (fan_in.sqrt() * 60.0));
+                    p.sections[2] = [m.to_le_bytes(), s.to_le_bytes()].concat();
+                    p.output_zero_point = 512;
+                    p.sections[3] = (0..1024)
                         .map(|i| {
-                            let x = (i as f64 - 128.0) * 0.04;
+                            let x = (i as f64 - 512.0) * 0.01;
                             let t = crate::geometry::T as f64 / (1.0 + (-x).exp());
-                            (8.0 * t).floor().clamp(0.0, MAX_BITS as f64) as u8
+                            (8.0 * t).floor().clamp(0.0, head::MAX_BITS as f64) as u8
                         })
                         .collect();
                 }

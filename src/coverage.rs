@@ -7,8 +7,8 @@
 //! - map polygons and lane corridors cover the cells whose centre is inside
 //!   them ([`polygon_cells`], [`lane_cells`]).
 //!
-//! Each walks a [`CellRange`], the shape's bounding rows and columns clipped
-//! to the grid. It depends on [`crate::geometry`] only. Maths is `f32` through
+//! Each walks a [`CellRange`] (the shape's bounding rows and columns clipped
+//! to the grid) with [`CellRange::for_each`]. It depends on [`crate::geometry`] only. Maths is `f32` through
 //! `micromath` (called by path: with `std` on, a method call would pick std's
 //! different `sin`), so coverage is bit-exact on the host and the Cortex-M7.
 
@@ -34,6 +34,18 @@ impl CellRange {
             cols: span(cols.0, cols.1)?,
         })
     }
+
+    /// Calls `f(row, col)` for every cell, row by row. Plain nested loops,
+    /// not an `Iterator`: on the Cortex-M7 a stepping iterator cost the
+    /// rasterizer 30 % more instructions (measured, `eomap firmware`).
+    #[inline(always)]
+    pub fn for_each(self, mut f: impl FnMut(usize, usize)) {
+        for row in self.rows.0..=self.rows.1 {
+            for col in self.cols.0..=self.cols.1 {
+                f(row, col);
+            }
+        }
+    }
 }
 
 /// Inclusive cell indices along one axis overlapped by `[lo, hi]`, clipped.
@@ -44,42 +56,6 @@ fn span(lo: f32, hi: f32) -> Option<(usize, usize)> {
     let first = F32Ext::floor(lo).max(0.0) as usize;
     let last = (F32Ext::floor(hi) as usize).min(GRID - 1);
     (first <= last).then_some((first, last))
-}
-
-impl IntoIterator for CellRange {
-    type Item = (usize, usize);
-    type IntoIter = Cells;
-
-    fn into_iter(self) -> Cells {
-        Cells {
-            range: self,
-            next: Some((self.rows.0, self.cols.0)),
-        }
-    }
-}
-
-/// The `(row, col)` cells of a [`CellRange`], row by row.
-#[derive(Clone, Debug)]
-pub struct Cells {
-    range: CellRange,
-    next: Option<(usize, usize)>,
-}
-
-impl Iterator for Cells {
-    type Item = (usize, usize);
-
-    fn next(&mut self) -> Option<(usize, usize)> {
-        let (row, col) = self.next?;
-        let (cols, rows) = (self.range.cols, self.range.rows);
-        self.next = if col < cols.1 {
-            Some((row, col + 1))
-        } else if row < rows.1 {
-            Some((row + 1, cols.0))
-        } else {
-            None
-        };
-        Some((row, col))
-    }
 }
 
 /// Calls `f(index)` for every cell an oriented box overlaps (separating axes).
@@ -101,7 +77,8 @@ pub fn box_cells(pose: Pose, length: f32, width: f32, mut f: impl FnMut(usize)) 
         (row_of(pose.x + reach_x), row_of(pose.x - reach_x)),
         (col_of(pose.y + reach_y), col_of(pose.y - reach_y)),
     );
-    for (row, col) in range.into_iter().flatten() {
+    let Some(range) = range else { return };
+    range.for_each(|row, col| {
         let centre = cell_centre(row, col);
         let (dx, dy) = (centre.x - pose.x, centre.y - pose.y);
         let separated = dx.abs() >= reach_x + half_cell
@@ -111,7 +88,7 @@ pub fn box_cells(pose: Pose, length: f32, width: f32, mut f: impl FnMut(usize)) 
         if !separated {
             f(row * GRID + col);
         }
-    }
+    });
 }
 
 /// Calls `f(index)` for every cell whose centre is inside the polygon (even-odd rule).
@@ -128,11 +105,12 @@ pub fn polygon_cells(points: &[Point], mut f: impl FnMut(usize)) {
         (row_of(hi.x) - 0.5, row_of(lo.x) - 0.5 + 1.0),
         (col_of(hi.y) - 0.5, col_of(lo.y) - 0.5 + 1.0),
     );
-    for (row, col) in range.into_iter().flatten() {
+    let Some(range) = range else { return };
+    range.for_each(|row, col| {
         if contains(points, cell_centre(row, col)) {
             f(row * GRID + col);
         }
-    }
+    });
 }
 
 /// Even-odd point-in-polygon test (a ray towards +y).
@@ -178,7 +156,8 @@ pub fn lane_cells(centre: &[Point], width: f32, mut f: impl FnMut(usize, f32, f3
                 col_of(a.y.min(b.y) - half_width) + 0.5,
             ),
         );
-        for (row, col) in range.into_iter().flatten() {
+        let Some(range) = range else { continue };
+        range.for_each(|row, col| {
             let c = cell_centre(row, col);
             let (px, py) = (c.x - a.x, c.y - a.y);
             let along = (px * dx + py * dy) / length_sq;
@@ -187,7 +166,7 @@ pub fn lane_cells(centre: &[Point], width: f32, mut f: impl FnMut(usize, f32, f3
             if ex * ex + ey * ey <= half_width * half_width {
                 f(row * GRID + col, cos, sin);
             }
-        }
+        });
     }
 }
 
@@ -221,7 +200,8 @@ mod tests {
     #[test]
     fn a_cell_range_is_clipped_and_visits_every_cell_once() {
         let range = CellRange::new((-3.2, 1.5), (62.0, 80.0)).unwrap();
-        let cells: heapless::Vec<(usize, usize), 8> = range.into_iter().collect();
+        let mut cells = heapless::Vec::<(usize, usize), 8>::new();
+        range.for_each(|row, col| cells.push((row, col)).unwrap());
         assert_eq!(&cells[..], &[(0, 62), (0, 63), (1, 62), (1, 63)]);
         assert_eq!(CellRange::new((64.0, 70.0), (0.0, 1.0)), None);
         assert_eq!(CellRange::new((0.0, f32::NAN), (0.0, 1.0)), None);

@@ -167,7 +167,7 @@ pub mod params {
         head::Head {
             in_channels: layer.in_channels,
             input_zero_point: r.input_zero_point,
-            output_zero_point: r.output_zero_point,
+            index_zero_point: r.output_zero_point,
             weights: r.sections[0],
             bias: r.sections[1],
             requant: r.sections[2],
@@ -258,7 +258,7 @@ impl<'a> Model<'a> {
                 }
                 LayerKind::Gate => attention::gate(&params::gate(record), a, &ws.attention, output)?,
                 LayerKind::Head => {
-                    head::head(&params::head(layer, record), a, out.cells_mut())?;
+                    head::head_of_parsed_blob(&params::head(layer, record), a, out.cells_mut())?;
                     clear_known_occupied(raster, out);
                 }
             }

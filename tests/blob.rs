@@ -193,24 +193,35 @@ fn fields_sit_at_the_documented_offsets() {
     assert_eq!((HEADER_BYTES, RECORD_BYTES), (20, 88));
 }
 
-/// A version-1 blob (weights `[out][in][ky][kx]`, one byte each) made from a
-/// version-2 one (`[out][ky][kx][in]`, `i16` each) by the inverse
-/// rearrangement, written here by index, not by the code under test:
-/// `upgrade_v1` gives the version-2 bytes back, and refuses what is not an
-/// intact version-1 blob.
+/// Older blobs made from a current one by the inverse changes, written here
+/// by index, not by the code under test: version 2 (the head's int8 logit
+/// zero point `z` where version 3 has the index `z + 128` of a 256-entry
+/// table) and version 1 (also conv weights `[out][in][ky][kx]`, one byte
+/// each). `upgrade` gives the current bytes back from both, and refuses what
+/// is not an intact old blob.
 #[test]
-fn a_version_1_blob_upgrades_to_the_same_numbers() {
-    let bytes = random_blob(5);
-    let weights = Weights::parse(&bytes).unwrap();
-    let layers: Vec<blob::LayerParams> = weights
-        .layers()
+fn older_blobs_upgrade_to_the_same_numbers() {
+    let mut current_layers = blob::testing::random_layers(5);
+    let head = arch::LAYERS
+        .iter()
+        .position(|l| l.kind == arch::LayerKind::Head)
+        .unwrap();
+    // Version 2 could hold only a 256-entry table.
+    current_layers[head].sections[3] = (0..256).map(|i| (i * 240 / 255) as u8).collect();
+    current_layers[head].output_zero_point = 128 + 17;
+    let bytes = blob::encode(&current_layers);
+    Weights::parse(&bytes).unwrap();
+
+    let mut v2_layers = current_layers.clone();
+    v2_layers[head].output_zero_point = 17;
+    let v1_layers: Vec<blob::LayerParams> = v2_layers
         .iter()
         .zip(arch::LAYERS.iter())
-        .map(|(r, l)| {
-            let mut sections = r.sections.map(|s| s.to_vec());
+        .map(|(p, l)| {
+            let mut p = p.clone();
             if l.kind == arch::LayerKind::Conv {
                 let (o, i, k) = (l.out_channels, l.in_channels, l.kernel);
-                let ohwi = &sections[0];
+                let ohwi = &p.sections[0];
                 let mut oihw = vec![0u8; ohwi.len() / 2];
                 for co in 0..o {
                     for ci in 0..i {
@@ -223,29 +234,26 @@ fn a_version_1_blob_upgrades_to_the_same_numbers() {
                         }
                     }
                 }
-                sections[0] = oihw;
+                p.sections[0] = oihw;
             }
-            blob::LayerParams {
-                sections,
-                ..blob::LayerParams::from_record(r)
-            }
+            p
         })
         .collect();
-    let v1 = encode_for(&layers, 1, arch::ARCH_HASH);
+    let v2 = encode_for(&v2_layers, 2, arch::ARCH_HASH);
+    let v1 = encode_for(&v1_layers, 1, arch::ARCH_HASH);
     assert_ne!(v1[20..], bytes[20..], "the weights moved");
-    assert_eq!(Weights::parse(&v1).unwrap_err(), Error::UnsupportedVersion(1));
-    assert_eq!(blob::upgrade_v1(&v1).unwrap(), bytes);
+    for (old, version) in [(&v1, 1), (&v2, 2)] {
+        assert_eq!(Weights::parse(old).unwrap_err(), Error::UnsupportedVersion(version));
+        assert_eq!(blob::upgrade(old).unwrap(), bytes, "version {version}");
+    }
 
-    assert_eq!(
-        blob::upgrade_v1(&bytes).unwrap_err(),
-        Error::UnsupportedVersion(VERSION)
-    );
-    assert_eq!(blob::upgrade_v1(&v1[..v1.len() - 1]).unwrap_err(), Error::Truncated);
+    assert_eq!(blob::upgrade(&bytes).unwrap_err(), Error::UnsupportedVersion(VERSION));
+    assert_eq!(blob::upgrade(&v1[..v1.len() - 1]).unwrap_err(), Error::Truncated);
     let mut flipped = v1.clone();
     flipped[HEADER_BYTES + 7] ^= 1;
-    assert_eq!(blob::upgrade_v1(&flipped).unwrap_err(), Error::Checksum);
+    assert_eq!(blob::upgrade(&flipped).unwrap_err(), Error::Checksum);
     assert_eq!(
-        blob::upgrade_v1(&encode_for(&layers, 1, arch::ARCH_HASH ^ 1)).unwrap_err(),
+        blob::upgrade(&encode_for(&v1_layers, 1, arch::ARCH_HASH ^ 1)).unwrap_err(),
         Error::ArchitectureMismatch
     );
 }

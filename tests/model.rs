@@ -226,8 +226,10 @@ fn reference_predict(layers: &[blob::LayerParams], raster: &Raster) -> Eom {
                         let v = value(layer.inputs[0], n, c_n, pos / n, pos % n, c);
                         acc += (p.sections[0][c] as i8 as i64) * (v - p.input_zero_point as i64);
                     }
-                    let q = (requantize(acc, m, s) + p.output_zero_point as i64).clamp(-128, 127);
-                    *cell = U5F3::from_bits(p.sections[3][(q + 128) as usize]);
+                    // The accumulator goes straight to a table index (format version 3).
+                    let last = p.sections[3].len() as i64 - 1;
+                    let index = (requantize(acc, m, s) + p.output_zero_point as i64).clamp(0, last);
+                    *cell = U5F3::from_bits(p.sections[3][index as usize]);
                 }
             }
         }
@@ -364,7 +366,12 @@ fn extreme_layers(rng: &mut SmallRng) -> Vec<blob::LayerParams> {
                 p.sections[1] = bias;
                 p.sections[2] = requant;
                 if l.kind == LayerKind::Head {
-                    p.sections[3] = (0..256).map(|_| rng.random_range(0..=head::MAX_BITS)).collect();
+                    // Any table length the format allows, any monotone entries, any index of logit 0.
+                    let len = 256usize << rng.random_range(0..=4);
+                    let mut table: Vec<u8> = (0..len).map(|_| rng.random_range(0..=head::MAX_BITS)).collect();
+                    table.sort_unstable();
+                    p.sections[3] = table;
+                    p.output_zero_point = rng.random_range(0..len as i32);
                 }
             }
             LayerKind::MaxPool | LayerKind::Upsample => {}

@@ -350,11 +350,14 @@ fn head_fast_equals_reference() {
         let weights: Vec<u8> = (0..in_channels).map(|_| rng.random()).collect();
         let bias = rng.random_range(-5000i32..5000).to_le_bytes();
         let requant = requant_bytes(&mut rng, 1, in_channels);
-        let table: Vec<u8> = (0..256).map(|i| (i * 240 / 255) as u8).collect();
+        // Any length the format allows; entries monotone, as a sigmoid's are.
+        let len = head::MIN_TABLE_LEN << rng.random_range(0..=4);
+        let mut table: Vec<u8> = (0..len).map(|_| rng.random_range(0..=head::MAX_BITS)).collect();
+        table.sort_unstable();
         let p = head::Head {
             in_channels,
             input_zero_point: rng.random_range(-128..=127),
-            output_zero_point: rng.random_range(-128..=127),
+            index_zero_point: rng.random_range(0..len as i32),
             weights: &weights,
             bias: &bias,
             requant: &requant,
@@ -366,5 +369,38 @@ fn head_fast_equals_reference() {
         head::head(&p, &input, &mut fast).unwrap();
         head::head_reference(&p, &input, &mut slow).unwrap();
         assert_eq!(fast, slow);
+    }
+}
+
+#[test]
+fn head_refuses_tables_off_the_format() {
+    let weights = [1u8; 8];
+    let bias = 0i32.to_le_bytes();
+    let requant = [(1i32 << 30).to_le_bytes(), 0i32.to_le_bytes()].concat();
+    let input = [0i8; 8];
+    let mut out = [U5F3::ZERO; 1];
+    let rising: Vec<u8> = (0..1024).map(|i| (i * 240 / 1023) as u8).collect();
+    let mut falling = rising.clone();
+    falling.swap(10, 900);
+    let past_t: Vec<u8> = (0..256).map(|i| i as u8).collect();
+    for (table, ok) in [
+        (&rising[..], true),
+        (&rising[..512], true),
+        (&rising[..1000], false), // not a power of two
+        (&rising[..128], false),  // shorter than an int8 index
+        (&falling[..], false),
+        (&past_t[..], false),
+    ] {
+        let p = head::Head {
+            in_channels: 8,
+            input_zero_point: 0,
+            index_zero_point: 0,
+            weights: &weights,
+            bias: &bias,
+            requant: &requant,
+            table,
+        };
+        assert_eq!(head::head(&p, &input, &mut out).is_ok(), ok, "{} entries", table.len());
+        assert_eq!(head::head_reference(&p, &input, &mut out).is_ok(), ok);
     }
 }

@@ -88,7 +88,8 @@ fn loss_falls_and_weights_round_trip() {
             calib: dir.path().to_path_buf(),
             out: out.clone(),
             safe: false,
-            max_later: 0.25,
+            max_later: None,
+            head_bits: 12,
             limit: 8,
         };
         let err = args.run().unwrap_err();
@@ -101,8 +102,11 @@ fn loss_falls_and_weights_round_trip() {
 fn quantized_blob_is_accepted_and_tracks_the_float_layers() {
     let data = tiny_shard(2, 4);
     let model = FloatModel::new(&Device::Cpu, 5, true).unwrap();
-    let q =
-        eomap_tools::quantize::quantize(&model, &data, 8, eomap_tools::quantize::DEFAULT_MAX_LATER_PERCENT).unwrap();
+    let options = eomap_tools::quantize::Options {
+        limit: 8,
+        ..Default::default()
+    };
+    let q = eomap_tools::quantize::quantize(&model, &data, options).unwrap();
     eomap::Weights::parse(&q.blob).expect("the kernel takes the blob");
     // Three range methods, each with and without bias correction; the kept one is among them.
     assert_eq!(q.tried.len(), 6);
@@ -133,7 +137,7 @@ fn bad_weights_and_empty_calibration_are_refused_by_name() {
     let empty = Shard::default();
     let err = format!(
         "{:#}",
-        eomap_tools::quantize::quantize(&model, &empty, 8, eomap_tools::quantize::DEFAULT_MAX_LATER_PERCENT)
+        eomap_tools::quantize::quantize(&model, &empty, eomap_tools::quantize::Options::default())
             .err()
             .unwrap()
     );
@@ -182,7 +186,7 @@ fn bias_correction_removes_most_of_the_mean_int8_error() {
     let dev = Device::Cpu;
     let data = tiny_shard(2, 3);
     let model = FloatModel::new(&dev, 11, true).unwrap();
-    let act = activation_params(&observe(&model, &data, 64).unwrap(), RangeMethod::MinMax);
+    let act = activation_params(&observe(&model, &data, 64).unwrap(), RangeMethod::MinMax, 4096);
     let correction = bias_correction(&model, &data, 64).unwrap();
     let layer = &LAYERS[0];
     let (cout, cin, k) = (layer.out_channels, layer.in_channels, layer.kernel);
@@ -196,7 +200,7 @@ fn bias_correction_removes_most_of_the_mean_int8_error() {
 
     // Per output channel: mean over samples and cells of (int8's pre-activation − float's), real units.
     let mean_error = |corr: &[Option<Vec<f64>>]| -> Vec<f64> {
-        let blob = eomap::blob::encode(&layer_params(&model, &act, 0, corr).unwrap());
+        let blob = eomap::blob::encode(&layer_params(&model, &act, (4096, 0), corr).unwrap());
         let weights = eomap::Weights::parse(&blob).unwrap();
         let r = weights.layer(0).unwrap();
         let [codes, bias, requant, _] = r.sections;

@@ -6,12 +6,12 @@ use anyhow::Result;
 use clap::Args;
 use std::path::PathBuf;
 
-/// Rewrite a version-1 blob (weights `[out][in][ky][kx]`) in the current
-/// format: the same numbers, so the same maps, bit for bit. The result is
-/// checked by the parser before it is written.
+/// Rewrite an older blob (format 1 or 2) in the current format: the same
+/// numbers, so the same maps, bit for bit. The result is checked by the
+/// parser before it is written.
 #[derive(Args, Clone, Debug)]
 pub struct UpgradeBlobArgs {
-    /// The version-1 blob.
+    /// The older blob.
     #[arg(long)]
     pub input: PathBuf,
     /// Where the upgraded blob goes.
@@ -25,14 +25,15 @@ impl UpgradeBlobArgs {
         let (input, out) = (self.input.as_path(), self.out.as_path());
         let mut pending = PendingFile::create(out)?;
         let old = read_blob(input)?;
-        let new = eomap::blob::upgrade_v1(&old).map_err(|e| anyhow::anyhow!("{}: {e}", input.display()))?;
+        let new = eomap::blob::upgrade(&old).map_err(|e| anyhow::anyhow!("{}: {e}", input.display()))?;
         eomap::Weights::parse(&new)
             .map_err(|e| anyhow::anyhow!("{}: the upgraded blob is refused: {e}", input.display()))?;
         pending.set(&new)?;
         pending.persist()?;
         println!(
-            "{} (version 1) -> {} (version {})",
+            "{} (version {}) -> {} (version {})",
             input.display(),
+            u16::from_le_bytes([old[4], old[5]]),
             out.display(),
             eomap::blob::VERSION
         );

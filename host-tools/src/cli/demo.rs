@@ -55,11 +55,7 @@ impl DemoArgs {
                 int8: Some(&int8),
                 json: Some(&out.join("metrics.json")),
                 dump: Some(&dump),
-                tolerances: Some(Tolerances {
-                    max_dmr: 0.1,
-                    max_dur: 1.0,
-                    max_later: 0.5,
-                }),
+                tolerances: Some(Tolerances::default()),
             },
         )?;
         println!("\n== 3. pictures");

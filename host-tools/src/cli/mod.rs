@@ -41,8 +41,8 @@ enum Command {
     Margin(margin::MarginArgs),
     /// Quantize float weights to the kernel's int8 blob.
     Quantize(quantize::QuantizeArgs),
-    /// Rewrite a version-1 blob (weights `[out][in][ky][kx]`) in the current
-    /// format: the same numbers, so the same maps, bit for bit.
+    /// Rewrite an older blob (format 1 or 2) in the current format: the same
+    /// numbers, so the same maps, bit for bit.
     UpgradeBlob(blob::UpgradeBlobArgs),
     /// Write the float model as an ONNX graph (opset 17): input `raster` [batch, 8, 64, 64] (raster / 127),
     /// output `eom_steps` [batch, 64, 64] (steps of 0.1 s, known-occupied cells 0).

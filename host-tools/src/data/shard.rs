@@ -149,6 +149,15 @@ impl Shard {
             .collect()
     }
 
+    /// Sample `i`'s decided cells: those its raster does not already show
+    /// occupied ([`eomap::Raster::known_occupied`]), where a map can be wrong.
+    pub fn decided(&self, i: usize) -> Vec<bool> {
+        match eomap::Raster::from_slice(self.input(i)) {
+            Some(raster) => (0..CELLS).map(|c| !raster.known_occupied(c)).collect(),
+            None => vec![false; CELLS],
+        }
+    }
+
     /// Sample `i`'s seen agents (their kinematics, for the physics baselines).
     pub fn agents(&self, i: usize) -> Vec<AgentKinematics> {
         decode_agents(&self.agents[i * MAX_AGENTS * AGENT_FIELDS..(i + 1) * MAX_AGENTS * AGENT_FIELDS])

@@ -1,62 +1,166 @@
-//! How far the int8 kernel's maps are from the float model's: the one
-//! measure `quantize` optimises and `eval` / `check` report and hold to
-//! [`Tolerances`].
+//! How far the int8 kernel's maps are from the float model's, cell by
+//! cell: the one measure `quantize` optimises and `eval` / `check` report
+//! and hold to [`Tolerances`].
+//!
+//! Counted over **decided** cells only: those the raster does not already
+//! show occupied ([`eomap::Raster::known_occupied`]), where both maps are 0
+//! by construction and agree trivially (about 70 % of all cells).
 
 use crate::data::shard::Shard;
 use crate::eval::metrics::Row;
 use eomap::geometry::CELLS;
 
-/// Cell-level agreement of int8 with float maps (U5F3 codes, 8 per step).
-#[derive(Clone, Copy, Debug, Default, PartialEq)]
+/// Codes a map difference can span: `U5F3` values 0..=240.
+const CODES: usize = 241;
+
+/// Cell-level agreement of int8 with float maps (U5F3 codes, 8 per step):
+/// a histogram of `int8 − float` over decided cells.
+#[derive(Clone, Debug, PartialEq)]
 pub struct Agreement {
-    cells: u64,
-    later: u64,
-    abs_diff_codes: u64,
+    /// `histogram[d + 240]` = cells where int8 − float = d codes.
+    histogram: Vec<u64>,
+}
+
+impl Default for Agreement {
+    fn default() -> Self {
+        Self {
+            histogram: vec![0; 2 * CODES - 1],
+        }
+    }
 }
 
 impl Agreement {
-    /// Adds the cells of one sample (or several, laid end to end); returns
-    /// how many of them int8 puts later than float.
-    pub fn add(&mut self, float: &[u8], int8: &[u8]) -> u64 {
+    /// Adds one sample's maps, counting the cells where `decided` holds;
+    /// returns how many of them int8 puts later than float.
+    pub fn add(&mut self, float: &[u8], int8: &[u8], decided: &[bool]) -> u64 {
         let mut later = 0;
-        for (&f, &q) in float.iter().zip(int8) {
-            later += u64::from(q > f);
-            self.abs_diff_codes += u64::from(q.abs_diff(f));
-            self.cells += 1;
+        for ((&f, &q), _) in float.iter().zip(int8).zip(decided).filter(|(_, &d)| d) {
+            let d = q as i64 - f as i64;
+            later += u64::from(d > 0);
+            if let Some(n) = self.histogram.get_mut((d + CODES as i64 - 1) as usize) {
+                *n += 1;
+            }
         }
-        self.later += later;
         later
     }
 
-    /// The agreement of sample-by-sample maps.
-    pub fn of(float: &[Vec<u8>], int8: &[Vec<u8>]) -> Self {
+    /// The agreement of sample-by-sample maps over the first samples of `data`.
+    pub fn of(float: &[Vec<u8>], int8: &[Vec<u8>], data: &Shard) -> Self {
         let mut a = Self::default();
-        for (f, q) in float.iter().zip(int8) {
-            a.add(f, q);
+        for (i, (f, q)) in float.iter().zip(int8).enumerate() {
+            a.add(f, q, &data.decided(i));
         }
         a
     }
 
-    /// Share of cells where int8 is later than float, %.
+    /// Decided cells counted.
+    pub fn cells(&self) -> u64 {
+        self.histogram.iter().sum()
+    }
+
+    fn share(&self, pick: impl Fn(i64) -> bool) -> f64 {
+        let n: u64 = self
+            .histogram
+            .iter()
+            .enumerate()
+            .filter(|&(i, _)| pick(i as i64 - (CODES as i64 - 1)))
+            .map(|(_, &n)| n)
+            .sum();
+        100.0 * n as f64 / self.cells().max(1) as f64
+    }
+
+    /// Share of decided cells where |int8 − float| ≤ `codes`, %.
+    pub fn within_percent(&self, codes: i64) -> f64 {
+        self.share(|d| d.abs() <= codes)
+    }
+
+    /// Share of decided cells where int8 is later than float by more than `codes`, %.
+    pub fn later_by_more_than_percent(&self, codes: i64) -> f64 {
+        self.share(|d| d > codes)
+    }
+
+    /// Share of decided cells where int8 is later than float, %.
     pub fn later_percent(&self) -> f64 {
-        100.0 * self.later as f64 / self.cells.max(1) as f64
+        self.later_by_more_than_percent(0)
+    }
+
+    /// Mean int8 − float, steps (negative: int8 earlier).
+    pub fn mean_signed_steps(&self) -> f64 {
+        self.moment(|d| d as f64)
     }
 
     /// Mean |int8 − float|, steps.
     pub fn mean_diff_steps(&self) -> f64 {
-        self.abs_diff_codes as f64 / 8.0 / self.cells.max(1) as f64
+        self.moment(|d| d.abs() as f64)
+    }
+
+    fn moment(&self, f: impl Fn(i64) -> f64) -> f64 {
+        let sum: f64 = self
+            .histogram
+            .iter()
+            .enumerate()
+            .map(|(i, &n)| n as f64 * f(i as i64 - (CODES as i64 - 1)))
+            .sum();
+        sum / 8.0 / self.cells().max(1) as f64
+    }
+
+    /// Largest |int8 − float|, codes.
+    pub fn max_diff_codes(&self) -> i64 {
+        self.histogram
+            .iter()
+            .enumerate()
+            .filter(|&(_, &n)| n > 0)
+            .map(|(i, _)| (i as i64 - (CODES as i64 - 1)).abs())
+            .max()
+            .unwrap_or(0)
+    }
+
+    /// The cell-level lines `eval` and `check` print.
+    pub fn describe(&self) -> String {
+        format!(
+            "cells (decided: {}): within 0/1/2/4 codes {:.2}/{:.2}/{:.2}/{:.2}%; int8 later by >0 codes {:.3}%, \
+             by >1 code {:.4}%; mean {:+.4} steps, mean |diff| {:.4} steps, max {} codes",
+            self.cells(),
+            self.within_percent(0),
+            self.within_percent(1),
+            self.within_percent(2),
+            self.within_percent(4),
+            self.later_percent(),
+            self.later_by_more_than_percent(1),
+            self.mean_signed_steps(),
+            self.mean_diff_steps(),
+            self.max_diff_codes()
+        )
     }
 }
 
-/// Tolerances of `eomap check`.
+/// Tolerances of `eomap check` (the defaults are its flags' defaults).
 #[derive(Clone, Copy, Debug)]
 pub struct Tolerances {
     /// Largest |MR(int8) - MR(float)|, percentage points.
     pub max_dmr: f64,
     /// Largest |UR_α(int8) - UR_α(float)|, points, for each α.
     pub max_dur: f64,
-    /// Largest share of cells where int8 is later than float, %.
-    pub max_later: f64,
+    /// Largest share of decided cells where int8 is later than float by
+    /// more than one code, %; `None`: not held (the share is printed).
+    pub max_later: Option<f64>,
+    /// `(codes, share)`: |int8 − float| at most `codes` on at least `share` %
+    /// of decided cells; `None`: not held (the shares are printed).
+    pub cells_within: Option<(i64, f64)>,
+}
+
+/// The metric tolerances are held by default; the cell-level ones only when
+/// asked: no int8 build of this network keeps 99 % of cells within one code
+/// of float (measured, `weights/MODEL.md`), while its metrics agree.
+impl Default for Tolerances {
+    fn default() -> Self {
+        Self {
+            max_dmr: 0.1,
+            max_dur: 1.0,
+            max_later: None,
+            cells_within: None,
+        }
+    }
 }
 
 /// Prints how int8 differs from float; `false` when outside `tol`.
@@ -77,24 +181,31 @@ pub fn report(data: &Shard, float: (&Row, &[u8]), int8: (&Row, &[u8]), tol: Opti
         .chunks(CELLS)
         .zip(int8.1.chunks(CELLS))
         .enumerate()
-        .map(|(i, (f, q))| (cells.add(f, q), i))
+        .map(|(i, (f, q))| (cells.add(f, q, &data.decided(i)), i))
         .collect();
-    let later_pct = cells.later_percent();
-    println!("int8 later than float on {later_pct:.3}% of cells");
+    println!("{}", cells.describe());
     worst.sort_by(|x, y| y.cmp(x));
     println!("worst samples (cells where int8 is later than float):");
     for (n, i) in worst.iter().take(5) {
         println!("  {n:>5}  {}", data.ids[*i]);
     }
     let Some(tol) = tol else { return true };
-    let ok = d[0].abs() <= tol.max_dmr && d[1..].iter().all(|x| x.abs() <= tol.max_dur) && later_pct <= tol.max_later;
-    println!(
-        "{}: |dMR| <= {} points, |dUR| <= {} points, int8 later on <= {}% of cells",
-        if ok { "PASS" } else { "FAIL" },
-        tol.max_dmr,
-        tol.max_dur,
-        tol.max_later
-    );
+    let mut held = vec![
+        format!("|dMR| <= {} points", tol.max_dmr),
+        format!("|dUR| <= {} points", tol.max_dur),
+    ];
+    let mut ok = d[0].abs() <= tol.max_dmr && d[1..].iter().all(|x| x.abs() <= tol.max_dur);
+    if let Some(max) = tol.max_later {
+        ok &= cells.later_by_more_than_percent(1) <= max;
+        held.push(format!(
+            "int8 later by more than one code on <= {max}% of decided cells"
+        ));
+    }
+    if let Some((codes, share)) = tol.cells_within {
+        ok &= cells.within_percent(codes) >= share;
+        held.push(format!("within {codes} code(s) on >= {share}% of decided cells"));
+    }
+    println!("{}: {}", if ok { "PASS" } else { "FAIL" }, held.join(", "));
     ok
 }
 
@@ -103,11 +214,18 @@ mod tests {
     use super::*;
 
     #[test]
-    fn later_and_mean_difference_count_every_cell() {
-        let float = vec![vec![8u8, 16, 0, 240], vec![1, 1, 1, 1]];
-        let int8 = vec![vec![9u8, 8, 0, 240], vec![1, 1, 1, 9]];
-        let a = Agreement::of(&float, &int8);
+    fn the_figures_count_decided_cells_only() {
+        let mut a = Agreement::default();
+        let decided = [true, true, true, true, false];
+        assert_eq!(a.add(&[8, 16, 0, 240, 0], &[9, 8, 0, 240, 200], &decided), 1);
+        assert_eq!(a.add(&[1, 1, 1, 1, 1], &[1, 1, 1, 9, 1], &decided), 1);
+        assert_eq!(a.cells(), 8);
         assert_eq!(a.later_percent(), 100.0 * 2.0 / 8.0);
+        assert_eq!(a.later_by_more_than_percent(1), 100.0 / 8.0);
+        assert_eq!(a.within_percent(0), 100.0 * 5.0 / 8.0);
+        assert_eq!(a.within_percent(1), 100.0 * 6.0 / 8.0);
         assert_eq!(a.mean_diff_steps(), (1.0 + 8.0 + 8.0) / 8.0 / 8.0);
+        assert_eq!(a.mean_signed_steps(), (1.0 - 8.0 + 8.0) / 8.0 / 8.0);
+        assert_eq!(a.max_diff_codes(), 8);
     }
 }

@@ -9,8 +9,8 @@ use candle_core::Device;
 use eomap::arch::{LayerKind, INPUT, LAYERS, LAYER_COUNT, NONE};
 use eomap::blob::{RASTER_SCALE, RASTER_ZERO_POINT};
 
-/// The head's logit range the int8 code covers: below -6, `31 · sigmoid` is
-/// under 1/8 step (0 in `U5F3`); above 3.5 it is over `T` (clamped).
+/// The head's logit range its table index covers: below -6, `31 · sigmoid`
+/// is under 1/8 step (0 in `U5F3`); above 3.5 it is over `T` (clamped).
 pub const HEAD_LOGIT_RANGE: (f32, f32) = (-6.0, 3.5);
 
 /// How an activation range is chosen from calibration values.
@@ -52,6 +52,16 @@ impl QParams {
         let (lo, hi) = (lo.min(0.0) as f64, hi.max(0.0) as f64);
         let scale = ((hi - lo) / 255.0).max(1e-8);
         let zero_point = (-128.0 - lo / scale).round().clamp(-128.0, 127.0) as i32;
+        Self { scale, zero_point }
+    }
+
+    /// A table index over `[lo, hi]` (widened to contain 0) with `len`
+    /// entries: one index per `scale`, `zero_point` the index of 0.
+    pub fn index_range(lo: f32, hi: f32, len: usize) -> Self {
+        let (lo, hi) = (lo.min(0.0) as f64, hi.max(0.0) as f64);
+        let last = len.max(2) as f64 - 1.0;
+        let scale = ((hi - lo) / last).max(1e-8);
+        let zero_point = (-lo / scale).round().clamp(0.0, last) as i32;
         Self { scale, zero_point }
     }
 
@@ -160,12 +170,13 @@ fn shared_groups() -> Vec<usize> {
     (0..LAYER_COUNT).map(|i| find(&mut parent, i)).collect()
 }
 
-/// Output quantization of every layer for a range method.
-pub fn activation_params(obs: &[Observed], method: RangeMethod) -> Vec<Option<QParams>> {
+/// Output quantization of every layer for a range method; the head's is
+/// the index of its table of `head_len` entries ([`QParams::index_range`]).
+pub fn activation_params(obs: &[Observed], method: RangeMethod, head_len: usize) -> Vec<Option<QParams>> {
     let groups = shared_groups();
     let mut ranges: Vec<(f32, f32)> = obs.iter().map(|o| choose_range(o, method)).collect();
     // The head's logit only matters where the output is not saturated: outside
-    // HEAD_LOGIT_RANGE it is 0 or T in U5F3. Clipping there spends the 256 codes where they count.
+    // HEAD_LOGIT_RANGE it is 0 or T in U5F3. Clipping there spends the table's indices where they count.
     let (lo, hi) = HEAD_LOGIT_RANGE;
     for (r, l) in ranges.iter_mut().zip(LAYERS.iter()) {
         if l.kind == LayerKind::Head {
@@ -175,6 +186,7 @@ pub fn activation_params(obs: &[Observed], method: RangeMethod) -> Vec<Option<QP
     (0..LAYER_COUNT)
         .map(|i| match LAYERS[i].kind {
             LayerKind::Softmax => None,
+            LayerKind::Head => Some(QParams::index_range(ranges[i].0, ranges[i].1, head_len)),
             _ => {
                 let (lo, hi) = (0..LAYER_COUNT)
                     .filter(|&j| groups[j] == groups[i] && LAYERS[j].kind != LayerKind::Softmax)

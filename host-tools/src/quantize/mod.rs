@@ -4,7 +4,7 @@
 //! - Activations: asymmetric per tensor, ranges calibrated on real samples by
 //!   one of three [`RangeMethod`]s; the quantizer tries all three and keeps
 //!   the one whose int8 model agrees best with the float one on the
-//!   calibration set (fewest cells where int8 is later than float, then the
+//!   calibration set (most decided cells within one `U5F3` code, then the
 //!   smallest mean absolute difference).
 //! - Shared scales where the contract requires them: a max-pool and an
 //!   upsample keep their input's scale, and the two inputs of a concatenation
@@ -14,19 +14,17 @@
 //!   [`bias::bias_correction`], and the combination that agrees best is kept; the
 //!   softmax's exponential table and the head's
 //!   `min(31 · sigmoid, T)` table are computed here and stored in the blob.
-//! - The head's logit range is clipped to [`calibrate::HEAD_LOGIT_RANGE`], where the
-//!   output is already 0 or `T` in `U5F3`, and each table entry takes the
-//!   lowest logit its code stands for ([`params::head_table`]), so rounding
-//!   never makes int8 later than float.
-//! - The head table is then lowered by the smallest offset (in 1/8 steps;
-//!   `T` entries stay `T`, and no entry above 0 goes below 1/8) that keeps int8 later than float on
-//!   at most `--max-later` % of calibration cells (default
-//!   [`DEFAULT_MAX_LATER_PERCENT`]; `--safe` is [`SAFE_LATER_PERCENT`]).
-//!   Why: int8 noise is symmetric, so without an offset int8 is later than
-//!   float on about half the cells between 0 and `T`, mostly by one 1/8-step
-//!   code. The cost, in aggressiveness and MR on the calibration set, is
-//!   reported.
-
+//! - The head never has an int8 logit: its accumulator is requantized
+//!   straight to the index of a table of `2^head_bits` entries (default
+//!   [`DEFAULT_HEAD_BITS`]) over [`calibrate::HEAD_LOGIT_RANGE`], where the
+//!   output is not yet 0 or `T` in `U5F3`. Each entry takes the lowest logit
+//!   its index stands for ([`params::head_table`]), so the table itself never
+//!   makes int8 later than float.
+//! - No offset by default: the head table is used as the float head gives
+//!   it. `--max-later P` (and `--safe`, P = [`SAFE_LATER_PERCENT`]) lowers it
+//!   by the smallest offset (in 1/8 steps; `T` entries stay `T`, and no entry
+//!   above 0 goes below 1/8) that keeps int8 later than float on at most P %
+//!   of calibration cells; its cost in aggressiveness and MR is reported.
 //!
 //! The parts: [`calibrate`] (activation ranges), [`params`] (the blob's
 //! parameters and tables), [`bias`] (bias correction), [`report`] (per-layer
@@ -51,9 +49,8 @@ use params::layer_params;
 
 /// `--safe`: the share of calibration cells (%) on which int8 may be later than float.
 pub const SAFE_LATER_PERCENT: f64 = 0.1;
-/// The default share: half of `eomap check`'s tolerance (0.5 %), a margin for
-/// data the calibration set has not seen.
-pub const DEFAULT_MAX_LATER_PERCENT: f64 = 0.25;
+/// Bits of the head's table index: 4096 entries, 4 KiB of flash.
+pub const DEFAULT_HEAD_BITS: u32 = 12;
 /// The largest head offset tried, in 1/8 steps (10 steps).
 pub const MAX_HEAD_OFFSET: u8 = 80;
 
@@ -64,10 +61,34 @@ pub struct Calibration {
     pub method: RangeMethod,
     /// Whether [`bias::bias_correction`] was applied.
     pub bias_corrected: bool,
-    /// Share of calibration cells where int8 is later than float, %.
+    /// Share of decided calibration cells within one code of float, %.
+    pub within_one: f64,
+    /// Share of decided calibration cells where int8 is later than float, %.
     pub later: f64,
     /// Mean |int8 − float|, steps.
     pub mean_diff: f64,
+}
+
+/// How to quantize.
+#[derive(Clone, Copy, Debug)]
+pub struct Options {
+    /// Calibration samples used at most.
+    pub limit: usize,
+    /// Bits of the head's table index (8..=12).
+    pub head_bits: u32,
+    /// Lower the head table until int8 is later than float on at most this
+    /// share (%) of calibration cells; `None`: no offset.
+    pub max_later: Option<f64>,
+}
+
+impl Default for Options {
+    fn default() -> Self {
+        Self {
+            limit: 512,
+            head_bits: DEFAULT_HEAD_BITS,
+            max_later: None,
+        }
+    }
 }
 
 /// What `quantize` produced.
@@ -76,10 +97,14 @@ pub struct Quantized {
     pub blob: Vec<u8>,
     /// Every calibration tried, with its agreement on the calibration set (head offset 0).
     pub tried: Vec<Calibration>,
-    /// The one kept: fewest cells where int8 is later than float, then the smallest mean difference.
+    /// The one kept: most decided cells within one code, then the smallest mean difference.
     pub kept: Calibration,
     /// Head offset in 1/8 steps.
     pub head_offset: u8,
+    /// Entries of the head table.
+    pub head_len: usize,
+    /// Cell-level agreement on the calibration set, as shipped.
+    pub agreement: Agreement,
     /// Calibration metrics of int8 without the offset and with it, and of float.
     pub offset_cost: OffsetCost,
     /// Per-layer report.
@@ -115,15 +140,17 @@ pub fn ensure_whole_network(model: &FloatModel) -> Result<()> {
     Ok(())
 }
 
-/// Quantizes `model` with calibration `data` (at most `limit` samples), the
-/// head offset chosen so that int8 is later than float on at most
-/// `max_later_percent` % of calibration cells.
-pub fn quantize(model: &FloatModel, data: &Shard, limit: usize, max_later_percent: f64) -> Result<Quantized> {
+/// Quantizes `model` with calibration `data` as `options` say.
+pub fn quantize(model: &FloatModel, data: &Shard, options: Options) -> Result<Quantized> {
     ensure_whole_network(model)?;
     if data.is_empty() {
         bail!("the calibration set is empty");
     }
-    let n = data.len().min(limit);
+    if !(8..=12).contains(&options.head_bits) {
+        bail!("the head table index has 8 to 12 bits, not {}", options.head_bits);
+    }
+    let head_len = 1usize << options.head_bits;
+    let n = data.len().min(options.limit);
     let obs = observe(model, data, n)?;
     let mut float = vec![Vec::new(); n];
     crate::float::predict_bits(model, data, n, 16, |i, bits| float[i] = bits)?;
@@ -131,66 +158,70 @@ pub fn quantize(model: &FloatModel, data: &Shard, limit: usize, max_later_percen
     let mut tried = Vec::new();
     let mut best: Option<(Calibration, Vec<Option<QParams>>)> = None;
     for method in RangeMethod::ALL {
-        let act = activation_params(&obs, method);
+        let act = activation_params(&obs, method, head_len);
         for bias_corrected in [false, true] {
             let shifts: &[Option<Vec<f64>>] = if bias_corrected { &correction } else { &[] };
-            let blob = encode(&layer_params(model, &act, 0, shifts)?);
-            let agreement = Agreement::of(&float, &Int8::parse(&blob)?.predict_all(data, n)?);
-            let (later, diff) = (agreement.later_percent(), agreement.mean_diff_steps());
-            let tried_here = Calibration {
+            let blob = encode(&layer_params(model, &act, (head_len, 0), shifts)?);
+            let agreement = Agreement::of(&float, &Int8::parse(&blob)?.predict_all(data, n)?, data);
+            let here = Calibration {
                 method,
                 bias_corrected,
-                later,
-                mean_diff: diff,
+                within_one: agreement.within_percent(1),
+                later: agreement.later_percent(),
+                mean_diff: agreement.mean_diff_steps(),
             };
-            tried.push(tried_here);
-            if best
-                .as_ref()
-                .is_none_or(|(b, _)| (later, diff) < (b.later, b.mean_diff))
-            {
-                best = Some((tried_here, act.clone()));
+            tried.push(here);
+            let key = |c: &Calibration| (-c.within_one, c.mean_diff);
+            if best.as_ref().is_none_or(|(b, _)| key(&here) < key(b)) {
+                best = Some((here, act.clone()));
             }
         }
     }
     let (kept, act) = best.context("no range method")?;
     let correction = if kept.bias_corrected { correction } else { Vec::new() };
-    // Lateness falls as the offset grows: bisect for the smallest offset that meets the target.
     let predict_at = |offset: u8| -> Result<Vec<Vec<u8>>> {
-        Int8::parse(&encode(&layer_params(model, &act, offset, &correction)?))?.predict_all(data, n)
+        Int8::parse(&encode(&layer_params(model, &act, (head_len, offset), &correction)?))?.predict_all(data, n)
     };
     let plain = predict_at(0)?;
-    let (mut lo, mut hi) = (0u8, MAX_HEAD_OFFSET);
-    if Agreement::of(&float, &plain).later_percent() <= max_later_percent {
-        hi = 0;
-    }
-    while lo < hi {
-        let mid = lo + (hi - lo) / 2;
-        if Agreement::of(&float, &predict_at(mid)?).later_percent() <= max_later_percent {
-            hi = mid;
-        } else {
-            lo = mid + 1;
+    let later_at = |bits: &[Vec<u8>]| Agreement::of(&float, bits, data).later_percent();
+    let head_offset = match options.max_later {
+        None => 0,
+        Some(target) => {
+            // Lateness falls as the offset grows: bisect for the smallest offset that meets the target.
+            let (mut lo, mut hi) = (0u8, MAX_HEAD_OFFSET);
+            if later_at(&plain) <= target {
+                hi = 0;
+            }
+            while lo < hi {
+                let mid = lo + (hi - lo) / 2;
+                if later_at(&predict_at(mid)?) <= target {
+                    hi = mid;
+                } else {
+                    lo = mid + 1;
+                }
+            }
+            hi
         }
-    }
-    let head_offset = hi;
-    let blob = encode(&layer_params(model, &act, head_offset, &correction)?);
+    };
+    let blob = encode(&layer_params(model, &act, (head_len, head_offset), &correction)?);
     // Never hand out a blob the kernel would refuse.
     Weights::parse(&blob).map_err(|e| anyhow::anyhow!("the quantized blob does not pass the kernel's checks: {e}"))?;
-    let lowered = Int8::parse(&blob)?.predict_all(data, n)?;
+    let shipped = Int8::parse(&blob)?.predict_all(data, n)?;
     let offset_cost = OffsetCost {
-        later: (
-            Agreement::of(&float, &plain).later_percent(),
-            Agreement::of(&float, &lowered).later_percent(),
-        ),
+        later: (later_at(&plain), later_at(&shipped)),
         float: calibration_row(&float, data),
         plain: calibration_row(&plain, data),
-        offset: calibration_row(&lowered, data),
+        offset: calibration_row(&shipped, data),
     };
+    let agreement = Agreement::of(&float, &shipped, data);
     let layers = report::layer_report(model, &blob, &act, data, n.min(64))?;
     Ok(Quantized {
         blob,
         tried,
         kept,
         head_offset,
+        head_len,
+        agreement,
         offset_cost,
         layers,
     })

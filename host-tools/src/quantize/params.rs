@@ -24,14 +24,16 @@ fn le_bytes<T: Copy, const N: usize>(v: &[T], f: impl Fn(T) -> [u8; N]) -> Vec<u
     v.iter().flat_map(|&x| f(x)).collect()
 }
 
-/// The blob's layer records for given activation parameters, head offset (1/8 steps) and bias
-/// correction (empty: none).
+/// The blob's layer records for given activation parameters (the head's:
+/// its table index, [`QParams::index_range`]), head table length and offset
+/// (1/8 steps) and bias correction (empty: none).
 pub fn layer_params(
     model: &FloatModel,
     act: &[Option<QParams>],
-    head_offset: u8,
+    head: (usize, u8),
     correction: &[Option<Vec<f64>>],
 ) -> Result<Vec<LayerParams>> {
+    let (head_len, head_offset) = head;
     let mut layers = Vec::new();
     for (i, l) in LAYERS.iter().enumerate() {
         let qin = input_params(l.inputs[0], act);
@@ -97,7 +99,7 @@ pub fn layer_params(
                 p.sections[1] = le_bytes(&bias, i32::to_le_bytes);
                 p.sections[2] = le_bytes(&requant, i32::to_le_bytes);
                 if l.kind == LayerKind::Head {
-                    p.sections[3] = head_table(out_q, head_offset).to_vec();
+                    p.sections[3] = head_table(out_q, head_len, head_offset);
                 }
             }
             LayerKind::MaxPool | LayerKind::Upsample => {}
@@ -124,28 +126,29 @@ pub fn layer_params(
     Ok(layers)
 }
 
-/// The head's table: for each int8 logit code, the U5F3 map value, from
-/// the float head exactly. A code stands for the logits within half a step
-/// of it; each entry takes the lowest of them, so the table never makes
-/// int8 later than the float logit would. Then lowered by `head_offset`
-/// (1/8 steps), except that "free for the whole horizon" (`T`) stays `T`
-/// (float is exactly `T` there too) and "soon" stays above 0 (0 is
-/// "occupied now", which would take the cell out of the unseen recall's P̂).
-pub fn head_table(logit: QParams, head_offset: u8) -> [u8; 256] {
-    let mut table = [0u8; 256];
-    for (k, entry) in table.iter_mut().enumerate() {
-        let x = logit.dequantize(k as i32 - 128) - 0.5 * logit.scale;
-        let t = HEAD_SCALE as f64 / (1.0 + (-x).exp());
-        let bits = (8.0 * t).floor().min(MAX_BITS as f64);
-        *entry = if bits >= MAX_BITS as f64 {
-            MAX_BITS
-        } else if bits >= 1.0 {
-            (bits - head_offset as f64).max(1.0) as u8
-        } else {
-            0
-        };
-    }
-    table
+/// The head's table of `len` entries: for each index, the U5F3 map value,
+/// from the float head exactly. An index `k` stands for the logits within
+/// half an index step of `(k − z) · scale`; each entry takes the lowest of
+/// them, so the table never makes int8 later than the float logit would.
+/// Then lowered by `head_offset` (1/8 steps), except that "free for the
+/// whole horizon" (`T`) stays `T` (float is exactly `T` there too) and
+/// "soon" stays above 0 (0 is "occupied now", which would take the cell out
+/// of the unseen recall's P̂).
+pub fn head_table(index: QParams, len: usize, head_offset: u8) -> Vec<u8> {
+    (0..len)
+        .map(|k| {
+            let x = index.dequantize(k as i32) - 0.5 * index.scale;
+            let t = HEAD_SCALE as f64 / (1.0 + (-x).exp());
+            let bits = (8.0 * t).floor().min(MAX_BITS as f64);
+            if bits >= MAX_BITS as f64 {
+                MAX_BITS
+            } else if bits >= 1.0 {
+                (bits - head_offset as f64).max(1.0) as u8
+            } else {
+                0
+            }
+        })
+        .collect()
 }
 
 /// Per-output-channel symmetric int8 weights `[-127, 127]` of one layer, and each channel's scale.
@@ -203,20 +206,33 @@ mod tests {
     /// never decreases; an offset lowers the middle only.
     #[test]
     fn the_head_table_is_the_float_head_at_each_codes_lowest_logit() {
-        let logit = QParams {
+        let index = QParams {
             scale: 0.04,
-            zero_point: 10,
+            zero_point: 138,
         };
-        let table = head_table(logit, 0);
-        // Code c (index c + 128) stands for logits from (c - 10 - 0.5) · 0.04.
-        // 31·σ(x) at x = -0.02 (code 10): 15.345 steps → 122 codes.
+        let table = head_table(index, 256, 0);
+        assert_eq!(table.len(), 256);
+        // Index k stands for logits from (k - 138 - 0.5) · 0.04.
+        // 31·σ(x) at x = -0.02 (index 138): 15.345 steps → 122 codes.
         assert_eq!(table[138], 122);
-        // Code 127: x = 4.66, 31·σ = 30.71 → 245, past T: T (240).
+        // Index 255: x = 4.66, 31·σ = 30.71 → 245, past T: T (240).
         assert_eq!(table[255], MAX_BITS);
-        // Code -128: x = -5.54, 31·σ = 0.121 → 0 codes.
+        // Index 0: x = -5.54, 31·σ = 0.121 → 0 codes.
         assert_eq!(table[0], 0);
-        assert!(table.windows(2).all(|w| w[0] <= w[1]));
-        let lowered = head_table(logit, 3);
+        assert!(eomap::ops::head::valid_table(&table));
+        // A finer index: index 550 stands for logits from (550 - 552 - 0.5) · 0.01 = -0.025,
+        // 31·σ = 15.306 steps → 122 codes; index 552 from -0.005: 15.461 → 123.
+        let fine = head_table(
+            QParams {
+                scale: 0.01,
+                zero_point: 552,
+            },
+            1024,
+            0,
+        );
+        assert_eq!((fine[550], fine[552]), (122, 123));
+        assert!(eomap::ops::head::valid_table(&fine));
+        let lowered = head_table(index, 256, 3);
         for (a, b) in table.iter().zip(&lowered) {
             match *a {
                 0 => assert_eq!(*b, 0),
