@@ -23,10 +23,11 @@ fn bundled_blob_agrees_with_the_float_weights() {
         .arg(&float)
         .arg("--int8")
         .arg(&int8)
-        // The bar, the check's defaults: |dMR| <= 0.1, |dUR| <= 1, later on <= 0.5 %.
+        // The check's defaults: |dMR| <= 0.1, |dUR| <= 1; the cell-level figures are printed.
         .output()
         .unwrap();
     let text = String::from_utf8_lossy(&out.stdout);
     assert!(out.status.success(), "{text}\n{}", String::from_utf8_lossy(&out.stderr));
     assert!(text.contains("PASS"), "{text}");
+    assert!(text.contains("within 0/1/2/4 codes"), "{text}");
 }

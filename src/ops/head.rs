@@ -78,9 +78,11 @@ impl Head<'_> {
     }
 
     fn logit_to_bits(&self, requant: &Requantizer, acc: i32) -> u8 {
-        let last = self.table.len().saturating_sub(1) as i32;
-        let index = requant.apply(acc).saturating_add(self.index_zero_point).clamp(0, last);
-        self.table.get(index as usize).copied().unwrap_or(0)
+        // `max` and `min`, not `clamp`: `clamp` panics on an empty range, and
+        // the compiler cannot see here that the table is never empty.
+        let index = requant.apply(acc).saturating_add(self.index_zero_point).max(0) as usize;
+        let last = self.table.len().saturating_sub(1);
+        self.table.get(index.min(last)).copied().unwrap_or(0)
     }
 
     /// Shapes, table entries ([`valid_table`]) and the accumulation bound:
