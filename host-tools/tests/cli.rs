@@ -170,58 +170,67 @@ fn bad_input_is_a_clear_error_and_leaves_nothing_behind() {
 }
 
 #[test]
-fn upgrade_blob_rewrites_version_1_and_refuses_the_rest() {
+fn upgrade_blob_rewrites_older_formats_and_refuses_the_rest() {
     let dir = tempfile::tempdir().unwrap();
-    // The bundled blob is already version 2: a clear error, nothing written.
+    // The bundled blob is already the current version: a clear error, nothing written.
     let bundled = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../weights/eomap-int8.bin");
     let out = dir.path().join("up.bin");
-    let o = eomap()
-        .args(["upgrade-blob", "--input"])
-        .arg(&bundled)
-        .arg("--out")
-        .arg(&out)
-        .output()
-        .unwrap();
+    let upgrade = |input: &std::path::Path| {
+        eomap()
+            .args(["upgrade-blob", "--input"])
+            .arg(input)
+            .arg("--out")
+            .arg(&out)
+            .output()
+            .unwrap()
+    };
+    let o = upgrade(&bundled);
     assert!(!o.status.success());
     let err = String::from_utf8_lossy(&o.stderr);
-    assert!(err.contains("unsupported blob version 2"), "{err}");
+    assert!(
+        err.contains(&format!("unsupported blob version {}", eomap::blob::VERSION)),
+        "{err}"
+    );
     assert!(!out.exists());
-    // Its version-1 form (weights back to [out][in][ky][kx], a byte each) upgrades to it byte for byte.
-    let v2 = std::fs::read(&bundled).unwrap();
-    let weights = eomap::Weights::parse(&v2).unwrap();
-    let layers: Vec<eomap::blob::LayerParams> = weights
-        .layers()
+    // A current blob whose head table has 256 entries (all format 1 could hold), and its
+    // version-1 form: weights back to [out][in][ky][kx], a byte each; the head's int8
+    // logit zero point 128 below its index of logit 0. The command gives the current bytes back.
+    let mut layers = eomap::blob::testing::random_layers(9);
+    let head = eomap::arch::LAYERS
+        .iter()
+        .position(|l| l.kind == eomap::arch::LayerKind::Head)
+        .unwrap();
+    layers[head].sections[3] = (0..256).map(|i| (i * 240 / 255) as u8).collect();
+    layers[head].output_zero_point = 140;
+    let current = eomap::blob::encode(&layers);
+    let v1_layers: Vec<eomap::blob::LayerParams> = layers
         .iter()
         .zip(eomap::arch::LAYERS.iter())
-        .map(|(r, l)| {
-            let mut sections = r.sections.map(|s| s.to_vec());
+        .map(|(p, l)| {
+            let mut p = p.clone();
             if l.kind == eomap::arch::LayerKind::Conv {
                 let (o, i, taps) = (l.out_channels, l.in_channels, l.kernel * l.kernel);
-                sections[0] = (0..o * i * taps)
+                let ohwi = p.sections[0].clone();
+                p.sections[0] = (0..o * i * taps)
                     .map(|n| {
                         let (co, ci, tap) = (n / (i * taps), n / taps % i, n % taps);
                         let at = 2 * ((co * taps + tap) * i + ci);
-                        i16::from_le_bytes([r.sections[0][at], r.sections[0][at + 1]]) as i8 as u8
+                        i16::from_le_bytes([ohwi[at], ohwi[at + 1]]) as i8 as u8
                     })
                     .collect();
             }
-            eomap::blob::LayerParams {
-                sections,
-                ..eomap::blob::LayerParams::from_record(r)
+            if l.kind == eomap::arch::LayerKind::Head {
+                p.output_zero_point -= 128;
             }
+            p
         })
         .collect();
     let v1_path = dir.path().join("v1.bin");
-    std::fs::write(&v1_path, eomap::blob::encode_for(&layers, 1, eomap::arch::ARCH_HASH)).unwrap();
-    let o = eomap()
-        .args(["upgrade-blob", "--input"])
-        .arg(&v1_path)
-        .arg("--out")
-        .arg(&out)
-        .output()
-        .unwrap();
+    std::fs::write(&v1_path, eomap::blob::encode_for(&v1_layers, 1, eomap::arch::ARCH_HASH)).unwrap();
+    let o = upgrade(&v1_path);
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
-    assert_eq!(std::fs::read(&out).unwrap(), v2);
+    assert!(String::from_utf8_lossy(&o.stdout).contains("(version 1)"));
+    assert_eq!(std::fs::read(&out).unwrap(), current);
 }
 
 /// Every numeric flag has a range: boundary and nonsense values of every
