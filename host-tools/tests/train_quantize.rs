@@ -154,7 +154,8 @@ fn margin_meets_its_target_by_trading_aggressiveness() {
         .row();
     assert!(before.mr > 0.0, "{before:?}");
     let target = before.mr / 2.0;
-    let m = eomap_tools::float::margin::calibrate(&model, &data, target).unwrap();
+    let m = eomap_tools::float::margin::calibrate(&model, &data, eomap_tools::float::margin::Target::MaxMr(target))
+        .unwrap();
     assert!(m.shift > 0.0 && m.after.mr <= target, "{m:?}");
     assert!(m.after.aggressiveness > m.before.aggressiveness, "{m:?}");
     // The model keeps the shift: evaluating again gives the calibrated row.
@@ -162,10 +163,25 @@ fn margin_meets_its_target_by_trading_aggressiveness() {
         .unwrap()
         .row();
     assert_eq!(again.mr, m.after.mr);
+    // An aggressiveness target below the model's: the bias goes up (a later map) until within it.
+    use eomap_tools::float::margin::Target;
+    let budget = m.after.aggressiveness - 1.0;
+    let a = eomap_tools::float::margin::calibrate(&model, &data, Target::MaxAggressiveness(budget)).unwrap();
+    assert!(a.shift < 0.0 && a.after.aggressiveness <= budget, "{a:?}");
+    assert!(
+        a.after.aggressiveness > budget - 0.2,
+        "the largest shift within the budget: {a:?}"
+    );
+    assert!(a.after.mr >= m.after.mr, "{a:?}");
     // Nothing to calibrate on is an error, not a silent no-op.
     let err = format!(
         "{:#}",
-        eomap_tools::float::margin::calibrate(&model, &Shard::default(), 1.0).unwrap_err()
+        eomap_tools::float::margin::calibrate(
+            &model,
+            &Shard::default(),
+            eomap_tools::float::margin::Target::MaxMr(1.0)
+        )
+        .unwrap_err()
     );
     assert!(err.contains("empty"), "{err}");
 }

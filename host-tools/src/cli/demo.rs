@@ -2,6 +2,7 @@
 
 use super::data::SimulateArgs;
 use super::eval::{eval, EvalOptions, RenderArgs};
+use super::frontier::FrontierArgs;
 use crate::eval::agreement::Tolerances;
 use crate::eval::methods::weights_dir;
 use anyhow::{bail, Context, Result};
@@ -9,7 +10,8 @@ use clap::Args;
 use std::path::PathBuf;
 
 /// `eomap demo`: a fresh synthetic validation set, the baselines, the float
-/// model and the bundled int8 kernel, the agreement, and pictures.
+/// model and the bundled int8 kernel, the agreement, pictures, and the
+/// MR-aggressiveness frontier of every method.
 #[derive(Args, Clone, Debug)]
 pub struct DemoArgs {
     /// Folder for everything the demo writes.
@@ -51,6 +53,7 @@ impl DemoArgs {
             &data,
             &EvalOptions {
                 baselines: true,
+                v_in: None,
                 float: Some(&float),
                 int8: Some(&int8),
                 json: Some(&out.join("metrics.json")),
@@ -66,8 +69,26 @@ impl DemoArgs {
             dump: Some(dump),
         }
         .run()?;
+        println!("\n== 4. the MR-aggressiveness frontier: operating points chosen on a calibration set (seed 2), read on the fresh set");
+        let calib = out.join("calib");
+        SimulateArgs {
+            scenes: 12,
+            seed: 2,
+            out: calib.clone(),
+            scenes_out: None,
+            shard_size: 4096,
+        }
+        .run()?;
+        FrontierArgs {
+            data: data.clone(),
+            calib,
+            float: Some(float.clone()),
+            int8: Some(int8.clone()),
+            out: out.to_path_buf(),
+        }
+        .run()?;
         println!(
-            "\ndemo written to {} (metrics.json, predictions.safetensors, pictures/)",
+            "\ndemo written to {} (metrics.json, predictions.safetensors, pictures/, frontier.json, frontier.png)",
             out.display()
         );
         if !ok {

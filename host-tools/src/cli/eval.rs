@@ -4,6 +4,7 @@
 use crate::data::shard;
 use crate::eval::agreement::{report, Tolerances};
 use crate::eval::baselines;
+use crate::eval::inflow::{self, InflowMethod};
 use crate::eval::methods::{BaselineMethod, Int8};
 use crate::eval::metrics::{Metrics, Row};
 use crate::eval::table::format_table;
@@ -25,9 +26,12 @@ pub struct EvalArgs {
     /// Data directory (or one shard).
     #[arg(long)]
     pub data: PathBuf,
-    /// Evaluate the four physics baselines.
+    /// Evaluate the four physics baselines and the lane-inflow rule `ci`.
     #[arg(long)]
     pub baselines: bool,
+    /// Entry speed of the `ci` rule, m/s (default: calibrated, `eval::inflow::DEFAULT_V_IN`).
+    #[arg(long, value_parser = v_in)]
+    pub v_in: Option<f32>,
     /// Evaluate these float weights (safetensors).
     #[arg(long)]
     pub float: Option<PathBuf>,
@@ -47,6 +51,7 @@ impl EvalArgs {
     pub fn run(&self) -> Result<()> {
         let o = EvalOptions {
             baselines: self.baselines,
+            v_in: self.v_in,
             float: self.float.as_deref(),
             int8: self.int8.as_deref(),
             json: self.json.as_deref(),
@@ -109,13 +114,26 @@ struct EvalJson<'a> {
     n_samples: u64,
     n_unseen_samples: u64,
     models: BTreeMap<&'a str, Row>,
+    /// The trivial map's row on the same samples: the UR a map gets by never saying "free".
+    trivial: Row,
+}
+
+/// An entry speed: finite, 0.5 to 100 m/s.
+fn v_in(s: &str) -> Result<f32, String> {
+    let v: f32 = s.parse().map_err(|e| format!("not a number: {e}"))?;
+    if !v.is_finite() || !(0.5..=100.0).contains(&v) {
+        return Err(format!("must be a speed in 0.5..=100 m/s, not {s}"));
+    }
+    Ok(v)
 }
 
 /// What `eomap eval` (and `check` and `demo`) run and write.
 #[derive(Clone, Debug, Default)]
 pub struct EvalOptions<'a> {
-    /// Run the four physics baselines.
+    /// Run the four physics baselines and `ci`.
     pub baselines: bool,
+    /// `ci`'s entry speed (`None`: the calibrated default).
+    pub v_in: Option<f32>,
     /// Float weights to run.
     pub float: Option<&'a Path>,
     /// int8 blob to run.
@@ -150,7 +168,13 @@ pub fn eval(data_dir: &Path, o: &EvalOptions<'_>) -> Result<bool> {
         (Some(bytes), Some(path)) => Some(Int8::parse(bytes).with_context(|| path.display().to_string())?),
         _ => None,
     };
+    let inflow_method = o.baselines.then(|| InflowMethod {
+        v_in: o.v_in.unwrap_or(inflow::DEFAULT_V_IN),
+    });
     let mut methods: Vec<&dyn Method> = baseline_methods.iter().map(|m| m as &dyn Method).collect();
+    if let Some(m) = &inflow_method {
+        methods.push(m);
+    }
     if let Some(m) = &float_method {
         methods.push(m);
     }
@@ -171,11 +195,17 @@ pub fn eval(data_dir: &Path, o: &EvalOptions<'_>) -> Result<bool> {
         data_dir.display()
     );
     print!("{}", format_table(&names, &rows));
+    let trivial = crate::eval::frontier::trivial_row(&data);
+    println!(
+        "(UR against the trivial map, every decided cell one code below T, on these samples: UR0.3 {:.1}, UR0.5 {:.1}, UR0.7 {:.1})",
+        trivial.ur_03, trivial.ur_05, trivial.ur_07
+    );
     if let Some(file) = json_out.as_mut() {
         let out = EvalJson {
             n_samples: metrics[0].samples(),
             n_unseen_samples: metrics[0].unseen_samples(),
             models: names.iter().copied().zip(rows.iter().copied()).collect(),
+            trivial,
         };
         file.set(serde_json::to_string_pretty(&out)?.as_bytes())?;
     }
@@ -270,15 +300,22 @@ impl RenderArgs {
                     .iter()
                     .map(|(n, p)| (n.as_str(), p[i * CELLS..(i + 1) * CELLS].to_vec()))
                     .collect(),
-                None => baselines::ALL
-                    .iter()
-                    .map(|&b| {
-                        (
-                            baselines::name(b),
-                            baselines::predict(b, &data.agents(i), &data.drivable(i)),
-                        )
-                    })
-                    .collect(),
+                None => {
+                    let mut maps: Vec<(&str, Vec<u8>)> = baselines::ALL
+                        .iter()
+                        .map(|&b| {
+                            (
+                                baselines::name(b),
+                                baselines::predict(b, &data.agents(i), &data.drivable(i)),
+                            )
+                        })
+                        .collect();
+                    let ci = InflowMethod {
+                        v_in: inflow::DEFAULT_V_IN,
+                    };
+                    maps.push(("ci", ci.predict(&data, i)?));
+                    maps
+                }
             };
             let img = sample_picture(data.input(i), data.eom(i), data.unseen(i), &predictions);
             let name = data.ids[i].replace(['@', '/'], "_");

@@ -1,7 +1,7 @@
 //! `eomap margin`: a safety margin on the float head, calibrated on held-out data.
 
 use crate::data::shard;
-use crate::float::margin::calibrate;
+use crate::float::margin::{calibrate, Target};
 use crate::float::model::{read_metadata, FloatModel};
 use crate::io::PendingFile;
 use anyhow::{bail, Context, Result};
@@ -9,7 +9,7 @@ use candle_core::Device;
 use clap::Args;
 use std::path::PathBuf;
 
-/// Lower the head's bias until the float model's MR on held-out data is at most a target.
+/// Shift the head's bias to an operating point on held-out data: MR at most a target, or aggressiveness.
 #[derive(Args, Clone, Debug)]
 pub struct MarginArgs {
     /// Float weights (safetensors).
@@ -18,9 +18,12 @@ pub struct MarginArgs {
     /// Calibration data directory (not the set you report on).
     #[arg(long)]
     pub calib: PathBuf,
-    /// Target missing rate, %.
-    #[arg(long, value_parser = crate::flags::share_percent)]
-    pub max_mr: f64,
+    /// Target missing rate, %: the least aggressive map that meets it.
+    #[arg(long, value_parser = crate::flags::share_percent, required_unless_present = "max_aggr", conflicts_with = "max_aggr")]
+    pub max_mr: Option<f64>,
+    /// Target aggressiveness: the lowest MR within it (the bias may also be raised).
+    #[arg(long, value_parser = aggressiveness)]
+    pub max_aggr: Option<f64>,
     /// Where the shifted weights go.
     #[arg(long)]
     pub out: PathBuf,
@@ -29,21 +32,18 @@ pub struct MarginArgs {
 impl MarginArgs {
     /// Calibrates and writes the shifted weights.
     pub fn run(&self) -> Result<()> {
-        let (weights, calib, max_mr, out) = (
-            self.weights.as_path(),
-            self.calib.as_path(),
-            self.max_mr,
-            self.out.as_path(),
-        );
-        if !(0.0..=100.0).contains(&max_mr) {
-            bail!("--max-mr must be a share in 0..=100 %, not {max_mr}");
-        }
+        let (weights, calib, out) = (self.weights.as_path(), self.calib.as_path(), self.out.as_path());
+        let target = match (self.max_mr, self.max_aggr) {
+            (Some(mr), None) => Target::MaxMr(mr),
+            (None, Some(a)) => Target::MaxAggressiveness(a),
+            _ => bail!("give one of --max-mr and --max-aggr"),
+        };
         let mut pending = PendingFile::create(out)?;
         let model = FloatModel::load(weights, &Device::Cpu)?;
         let data = shard::read_dir(calib)?;
-        let m = calibrate(&model, &data, max_mr).with_context(|| format!("calibrating on {}", calib.display()))?;
+        let m = calibrate(&model, &data, target).with_context(|| format!("calibrating on {}", calib.display()))?;
         println!(
-            "head bias lowered by {:.3} logits ({} samples of {})",
+            "head bias lowered by {:+.3} logits ({} samples of {})",
             m.shift,
             data.len(),
             calib.display()
@@ -62,11 +62,23 @@ impl MarginArgs {
         let mut meta = read_metadata(weights)?;
         meta.insert("margin_from".into(), weights.display().to_string());
         meta.insert("margin_shift_logits".into(), format!("{:.4}", m.shift));
-        meta.insert("margin_max_mr_percent".into(), format!("{max_mr}"));
+        match target {
+            Target::MaxMr(mr) => meta.insert("margin_max_mr_percent".into(), format!("{mr}")),
+            Target::MaxAggressiveness(a) => meta.insert("margin_max_aggressiveness".into(), format!("{a}")),
+        };
         meta.insert("margin_calibration".into(), data.source.clone());
         pending.set(&model.to_bytes(&meta)?)?;
         pending.persist()?;
         println!("wrote {}", out.display());
         Ok(())
     }
+}
+
+/// An aggressiveness target: finite, 0 to 31.
+fn aggressiveness(s: &str) -> Result<f64, String> {
+    let v: f64 = s.parse().map_err(|e| format!("not a number: {e}"))?;
+    if !v.is_finite() || !(0.0..=31.0).contains(&v) {
+        return Err(format!("must be in 0..=31 steps, not {s}"));
+    }
+    Ok(v)
 }

@@ -6,6 +6,7 @@ pub mod data;
 pub mod demo;
 pub mod eval;
 pub mod firmware;
+pub mod frontier;
 pub mod margin;
 pub mod quantize;
 
@@ -37,7 +38,7 @@ enum Command {
     Train(TrainConfig),
     /// Print the metrics table: physics baselines and models on a data set.
     Eval(eval::EvalArgs),
-    /// Lower the head's bias until the float model's MR on held-out data is at most a target.
+    /// Shift the head's bias to an operating point on held-out data (--max-mr or --max-aggr).
     Margin(margin::MarginArgs),
     /// Quantize float weights to the kernel's int8 blob.
     Quantize(quantize::QuantizeArgs),
@@ -49,9 +50,11 @@ enum Command {
     ExportOnnx(blob::ExportOnnxArgs),
     /// Check that the int8 kernel agrees with the float model; exits 1 outside tolerance.
     Check(eval::CheckArgs),
+    /// Every method's MR-aggressiveness frontier: operating points chosen on --calib, read on --data.
+    Frontier(frontier::FrontierArgs),
     /// Build the Cortex-M7 firmware with baked scenes, run it under QEMU, compare with the host.
     Firmware(firmware::FirmwareArgs),
-    /// The main job: fresh synthetic data, baselines, float and int8 models, agreement, pictures.
+    /// The main job: fresh synthetic data, baselines, float and int8 models, agreement, pictures, frontier.
     Demo(demo::DemoArgs),
     /// Draw PNG pictures of samples: input, truth, baseline predictions, unseen vehicles.
     Render(eval::RenderArgs),
@@ -73,6 +76,7 @@ pub fn main() -> ExitCode {
         Command::UpgradeBlob(a) => passed(a.run()),
         Command::ExportOnnx(a) => passed(a.run()),
         Command::Check(a) => a.run(),
+        Command::Frontier(a) => passed(a.run()),
         Command::Firmware(a) => a.run(),
         Command::Demo(a) => passed(a.run()),
         Command::Render(a) => passed(a.run()),

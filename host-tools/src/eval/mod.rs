@@ -4,6 +4,8 @@
 
 pub mod agreement;
 pub mod baselines;
+pub mod frontier;
+pub mod inflow;
 pub mod methods;
 pub mod metrics;
 pub mod table;

@@ -1,4 +1,4 @@
-//! `eomap margin`: a safety margin calibrated on held-out data.
+//! `eomap margin`: an operating point calibrated on held-out data.
 //!
 //! The paper's losses set one trade-off between being late (MR) and being
 //! early (aggressiveness). A user who needs a lower MR than training gave
@@ -29,8 +29,21 @@ pub struct Margin {
     pub after: Row,
 }
 
-/// Lowers `model`'s head bias until its MR on `data` is at most `max_mr` %.
-pub fn calibrate(model: &FloatModel, data: &shard::Shard, max_mr: f64) -> Result<Margin> {
+/// What the margin aims at on the calibration set.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum Target {
+    /// The least aggressive map with MR at most this, %: the head's bias lowered
+    /// by the smallest shift that reaches it (none if already there).
+    MaxMr(f64),
+    /// The lowest MR at aggressiveness at most this: the largest shift
+    /// (negative: the bias raised, the map later) that keeps within it.
+    MaxAggressiveness(f64),
+}
+
+/// Shifts `model`'s head bias to meet `target` on `data` (bisected to
+/// 1/1000 of a logit). MR falls and aggressiveness rises as the shift
+/// grows, so one bisection serves both targets.
+pub fn calibrate(model: &FloatModel, data: &shard::Shard, target: Target) -> Result<Margin> {
     if data.is_empty() {
         bail!("the calibration set is empty");
     }
@@ -46,25 +59,49 @@ pub fn calibrate(model: &FloatModel, data: &shard::Shard, max_mr: f64) -> Result
         Ok(evaluate_float(model, data, 32)?.row())
     };
     let before = row_at(0.0)?;
-    let (mut lo, mut hi) = (0.0, MAX_SHIFT);
-    if before.mr <= max_mr {
-        hi = 0.0;
-    } else if row_at(MAX_SHIFT)?.mr > max_mr {
-        bias.set(&original)?;
-        bail!("MR {max_mr}% is out of reach: a shift of {MAX_SHIFT} logits is not enough");
-    }
-    while hi - lo > 1e-3 {
-        let mid = 0.5 * (lo + hi);
-        if row_at(mid)?.mr <= max_mr {
-            hi = mid;
-        } else {
-            lo = mid;
+    // `ok(row)` holds at large shifts for an MR target and at small ones for an
+    // aggressiveness target; bisect for the boundary nearest the unshifted model.
+    let shift = match target {
+        Target::MaxMr(max_mr) => {
+            let ok = |r: &Row| r.mr <= max_mr;
+            let (mut lo, mut hi) = (0.0, MAX_SHIFT);
+            if ok(&before) {
+                hi = 0.0;
+            } else if !ok(&row_at(MAX_SHIFT)?) {
+                bias.set(&original)?;
+                bail!("MR {max_mr}% is out of reach: a shift of {MAX_SHIFT} logits is not enough");
+            }
+            while hi - lo > 1e-3 {
+                let mid = 0.5 * (lo + hi);
+                if ok(&row_at(mid)?) {
+                    hi = mid;
+                } else {
+                    lo = mid;
+                }
+            }
+            hi
         }
-    }
-    let after = row_at(hi)?;
-    Ok(Margin {
-        shift: hi,
-        before,
-        after,
-    })
+        Target::MaxAggressiveness(max) => {
+            let ok = |r: &Row| r.aggressiveness <= max;
+            let (mut lo, mut hi) = (-MAX_SHIFT, MAX_SHIFT);
+            if !ok(&row_at(lo)?) {
+                bias.set(&original)?;
+                bail!("aggressiveness {max} is out of reach: raising the bias by {MAX_SHIFT} logits is not enough");
+            }
+            if ok(&row_at(hi)?) {
+                lo = hi;
+            }
+            while hi - lo > 1e-3 {
+                let mid = 0.5 * (lo + hi);
+                if ok(&row_at(mid)?) {
+                    lo = mid;
+                } else {
+                    hi = mid;
+                }
+            }
+            lo
+        }
+    };
+    let after = row_at(shift)?;
+    Ok(Margin { shift, before, after })
 }

@@ -10,7 +10,7 @@ pub mod train;
 
 use crate::data::shard::{batches, Shard};
 use crate::eval::Method;
-use anyhow::Result;
+use anyhow::{Context, Result};
 use model::FloatModel;
 use std::path::Path;
 
@@ -54,4 +54,29 @@ pub fn predict_bits(
         }
     }
     Ok(())
+}
+
+/// The float model's maps (U5F3 bits) of every sample of `data` with the
+/// head's logit lowered by each of `shifts` (as `eomap margin` lowers the
+/// bias): one forward pass per sample, the head's sigmoid once per shift,
+/// through the same ops as [`FloatModel::forward`] (a shift of 0 gives its maps).
+pub fn head_bias_maps(model: &FloatModel, data: &Shard, shifts: &[f64]) -> Result<Vec<(f64, Vec<Vec<u8>>)>> {
+    use candle_core::Device;
+    let dev = Device::Cpu;
+    let head = eomap::arch::LAYER_COUNT - 1;
+    let mut out: Vec<(f64, Vec<Vec<u8>>)> = shifts.iter().map(|&s| (s, Vec::with_capacity(data.len()))).collect();
+    for idx in batches(data.len(), 8) {
+        let rasters: Vec<&[i8]> = idx.iter().map(|&i| data.input(i)).collect();
+        let input = model::input_tensor(&rasters, &dev)?;
+        let f = model.forward(&input, true)?;
+        let logit = f.outputs[head].as_ref().context("the head's logit")?;
+        let mask = model::free_mask(&input)?;
+        for (s, maps) in out.iter_mut() {
+            let p = (candle_nn::ops::sigmoid(&(logit - *s)?)? * eomap::ops::head::HEAD_SCALE as f64)?
+                .minimum(eomap::geometry::T as f64)?;
+            let p = (p.reshape((p.dim(0)?, eomap::geometry::GRID, eomap::geometry::GRID))? * &mask)?;
+            maps.extend(model::to_bits(&p)?);
+        }
+    }
+    Ok(out)
 }

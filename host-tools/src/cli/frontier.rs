@@ -1,0 +1,139 @@
+//! `eomap frontier`: every method's MR–aggressiveness trade-off, operating
+//! points chosen on a calibration set and read on a validation set.
+
+use crate::data::shard;
+use crate::eval::frontier::{self, Base, Knob};
+use crate::eval::inflow;
+use crate::eval::methods::{read_blob, Int8};
+use crate::float::model::FloatModel;
+use crate::io::{persist_all, PendingFile};
+use anyhow::{bail, Context, Result};
+use clap::Args;
+use serde::Serialize;
+use std::path::PathBuf;
+
+/// Head-bias shifts tried for the float model, logits (positive: earlier).
+pub const FLOAT_SHIFTS: [f64; 29] = [
+    -6.0, -5.0, -4.0, -3.5, -3.0, -2.5, -2.0, -1.75, -1.5, -1.25, -1.0, -0.75, -0.5, -0.25, 0.0, 0.25, 0.5, 0.75, 1.0,
+    1.25, 1.5, 1.75, 2.0, 2.25, 2.5, 2.75, 3.0, 3.5, 4.0,
+];
+
+/// Each method's MR–aggressiveness frontier: a table, `frontier.json` and `frontier.png` in OUT.
+#[derive(Args, Clone, Debug)]
+pub struct FrontierArgs {
+    /// Validation data: where operating points are read (never chosen).
+    #[arg(long)]
+    pub data: PathBuf,
+    /// Calibration data: where operating points are chosen.
+    #[arg(long)]
+    pub calib: PathBuf,
+    /// Float weights to put on the frontier.
+    #[arg(long)]
+    pub float: Option<PathBuf>,
+    /// int8 blob to put on the frontier.
+    #[arg(long)]
+    pub int8: Option<PathBuf>,
+    /// Folder for frontier.json and frontier.png.
+    #[arg(long)]
+    pub out: PathBuf,
+}
+
+#[derive(Serialize)]
+struct FrontierJson<'a> {
+    calib: SetJson,
+    val: SetJson,
+    budgets: &'a [f64],
+    mr_targets: &'a [f64],
+    trivial: crate::eval::metrics::Row,
+    curves: &'a [frontier::Curve],
+}
+
+#[derive(Serialize)]
+struct SetJson {
+    path: String,
+    source: String,
+    samples: usize,
+}
+
+impl FrontierArgs {
+    /// Measures, prints and writes the frontier.
+    pub fn run(&self) -> Result<()> {
+        let mut json_out = PendingFile::create(&self.out.join("frontier.json"))?;
+        let mut png_out = PendingFile::create(&self.out.join("frontier.png"))?;
+        let calib = shard::read_dir(&self.calib)?;
+        let val = shard::read_dir(&self.data)?;
+        if calib.is_empty() || val.is_empty() {
+            bail!("the calibration and validation sets must hold samples");
+        }
+        let mut methods: Vec<(String, Base, Base, Knob)> = Vec::new();
+        for ((name, c), (_, v)) in frontier::rule_bases(&calib).into_iter().zip(frontier::rule_bases(&val)) {
+            let shipped = match c {
+                Base::Inflow(_) => Knob::Inflow {
+                    v_in: inflow::DEFAULT_V_IN,
+                    steps: 0,
+                },
+                _ => Knob::Shift {
+                    steps: 0,
+                    dilate: false,
+                },
+            };
+            methods.push((name, c, v, shipped));
+        }
+        if let Some(path) = &self.float {
+            let model = FloatModel::load(path, &candle_core::Device::Cpu)?;
+            let maps = |data: &shard::Shard| crate::float::head_bias_maps(&model, data, &FLOAT_SHIFTS);
+            methods.push((
+                "float".into(),
+                Base::Float(maps(&calib)?),
+                Base::Float(maps(&val)?),
+                Knob::HeadBias { logits: 0.0 },
+            ));
+        }
+        if let Some(path) = &self.int8 {
+            let bytes = read_blob(path)?;
+            let int8 = Int8::parse(&bytes).with_context(|| path.display().to_string())?;
+            methods.push((
+                "int8".into(),
+                Base::Int8(int8.predict_all(&calib, calib.len())?),
+                Base::Int8(int8.predict_all(&val, val.len())?),
+                Knob::HeadOffset { eighths: 0 },
+            ));
+        }
+        let curves: Vec<frontier::Curve> = methods
+            .iter()
+            .map(|(name, c, v, shipped)| frontier::curve(name, (c, &calib), (v, &val), *shipped))
+            .collect();
+        let trivial = frontier::trivial_row(&val);
+        println!(
+            "calibration {} ({} samples), validation {} ({} samples)\n",
+            self.calib.display(),
+            calib.len(),
+            self.data.display(),
+            val.len()
+        );
+        print!("{}", frontier::format_tables(&curves, &trivial));
+        let set = |path: &PathBuf, data: &shard::Shard| SetJson {
+            path: path.display().to_string(),
+            source: data.source.clone(),
+            samples: data.len(),
+        };
+        let json = FrontierJson {
+            calib: set(&self.calib, &calib),
+            val: set(&self.data, &val),
+            budgets: &frontier::BUDGETS,
+            mr_targets: &frontier::MR_TARGETS,
+            trivial,
+            curves: &curves,
+        };
+        json_out.set(serde_json::to_string_pretty(&json)?.as_bytes())?;
+        let picture = frontier::plot(&curves);
+        png_out.fill(|w| picture.write_png(w))?;
+        persist_all([Some(json_out), Some(png_out)])?;
+        println!(
+            "wrote {} and {}",
+            self.out.join("frontier.json").display(),
+            self.out.join("frontier.png").display()
+        );
+        Ok(())
+    }
+}

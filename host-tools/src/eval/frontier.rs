@@ -1,0 +1,527 @@
+//! Every method's MR–aggressiveness trade-off, compared where it matters:
+//! at the same aggressiveness (`DESIGN.md`, "MR is read against
+//! aggressiveness, never alone").
+//!
+//! Each method moves along its curve by one knob family:
+//! - physics (CV, CA, CM, CY): a time shift `k` (`P' = clip(P − k, 0, T)` on
+//!   cells with `P > 0`) and a 1-cell dilation over drivable cells;
+//! - `ci`: its entry speed `v_in` and a time shift;
+//! - the float model: a head-bias shift (the logit lowered by `s`, as
+//!   `eomap margin` does);
+//! - the int8 model: its head table's offset (`o` eighths of a step off
+//!   every entry between 0 and `T`, as `quantize --max-later` does),
+//!   applied exactly to its offset-0 map.
+//!
+//! Operating points are chosen on the calibration set and read on the
+//! validation set: for each aggressiveness budget, the knob with the lowest
+//! calibration MR within it; for each MR target, the knob with the lowest
+//! calibration aggressiveness that meets it. Beside every UR stands the UR
+//! of the trivial map (every decided cell one code below `T`) on the same
+//! samples: a UR near it says nothing.
+
+use crate::data::shard::Shard;
+use crate::eval::baselines::{self, Baseline};
+use crate::eval::inflow;
+use crate::eval::metrics::{Metrics, Row};
+use eomap::geometry::{CELLS, GRID, T};
+use rayon::prelude::*;
+use serde::Serialize;
+
+/// Aggressiveness budgets of the table.
+pub const BUDGETS: [f64; 6] = [3.0, 4.0, 6.0, 8.0, 10.0, 13.0];
+/// MR targets of the table, %.
+pub const MR_TARGETS: [f64; 3] = [1.0, 0.6, 0.3];
+
+const FREE: u8 = (T * 8) as u8;
+
+/// A point on a method's curve: which knob, at which value.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize)]
+#[serde(tag = "knob", rename_all = "snake_case")]
+pub enum Knob {
+    /// Physics: earlier by `steps` (later if negative), after an optional 1-cell dilation.
+    Shift {
+        /// Steps earlier.
+        steps: i32,
+        /// Dilate by one cell first.
+        dilate: bool,
+    },
+    /// `ci`: entry speed and a time shift.
+    Inflow {
+        /// m/s.
+        v_in: f32,
+        /// Steps earlier.
+        steps: i32,
+    },
+    /// Float: logits taken off the head's bias.
+    HeadBias {
+        /// Logits.
+        logits: f64,
+    },
+    /// int8: eighths of a step taken off the head table (added if negative).
+    HeadOffset {
+        /// Eighths of a step.
+        eighths: i16,
+    },
+}
+
+impl Knob {
+    /// Short text for tables.
+    pub fn describe(&self) -> String {
+        match *self {
+            Knob::Shift { steps, dilate } => format!("shift {steps:+}{}", if dilate { ", dilated" } else { "" }),
+            Knob::Inflow { v_in, steps } => format!("v_in {v_in} m/s, shift {steps:+}"),
+            Knob::HeadBias { logits } => format!("bias {:+.2}", -logits),
+            Knob::HeadOffset { eighths } => format!("offset {eighths}/8"),
+        }
+    }
+}
+
+/// A method's maps before any knob, for one data set.
+pub enum Base {
+    /// A physics baseline's map per sample.
+    Physics(Vec<Vec<u8>>),
+    /// CM's map (known-occupied cells 0) and the upstream distances per sample.
+    Inflow(Vec<(Vec<u8>, Vec<Option<f32>>)>),
+    /// The float model's maps for each head-bias shift tried (computed by the float layer).
+    Float(Vec<(f64, Vec<Vec<u8>>)>),
+    /// The int8 model's offset-0 map per sample.
+    Int8(Vec<Vec<u8>>),
+}
+
+/// The physics models' and `ci`'s bases on `data`.
+pub fn rule_bases(data: &Shard) -> Vec<(String, Base)> {
+    let mut out: Vec<(String, Base)> = baselines::ALL
+        .iter()
+        .map(|&b| (baselines::name(b).to_string(), Base::Physics(physics_maps(data, b))))
+        .collect();
+    let inflow_base = (0..data.len())
+        .into_par_iter()
+        .map(|i| {
+            let mut cm = baselines::predict(inflow::BASE, &data.agents(i), &data.drivable(i));
+            for (b, decided) in cm.iter_mut().zip(data.decided(i)) {
+                if !decided {
+                    *b = 0;
+                }
+            }
+            (cm, inflow::upstream_distances(data.input(i)))
+        })
+        .collect();
+    out.push(("ci".to_string(), Base::Inflow(inflow_base)));
+    out
+}
+
+fn physics_maps(data: &Shard, b: Baseline) -> Vec<Vec<u8>> {
+    (0..data.len())
+        .into_par_iter()
+        .map(|i| baselines::predict(b, &data.agents(i), &data.drivable(i)))
+        .collect()
+}
+
+/// The knobs tried for a base.
+pub fn knobs(base: &Base) -> Vec<Knob> {
+    match base {
+        Base::Physics(_) => (-10..=15)
+            .flat_map(|steps| [false, true].map(|dilate| Knob::Shift { steps, dilate }))
+            .collect(),
+        Base::Inflow(_) => [5.0f32, 7.5, 10.0, 12.5, 15.0, 20.0, 30.0, 45.0, 60.0]
+            .iter()
+            .flat_map(|&v_in| (-10..=10).map(move |steps| Knob::Inflow { v_in, steps }))
+            .collect(),
+        Base::Float(maps) => maps.iter().map(|(s, _)| Knob::HeadBias { logits: *s }).collect(),
+        Base::Int8(_) => (-80..=40)
+            .step_by(2)
+            .map(|eighths| Knob::HeadOffset { eighths })
+            .collect(),
+    }
+}
+
+/// Earlier by `steps` (later if negative) on cells with `P > 0`.
+pub fn shift(bits: &mut [u8], steps: i32) {
+    for b in bits.iter_mut().filter(|b| **b > 0) {
+        *b = (*b as i32 - 8 * steps).clamp(0, FREE as i32) as u8;
+    }
+}
+
+/// Each cell with `P > 0` takes the earliest time in its 3x3 neighbourhood of drivable cells.
+pub fn dilate(bits: &[u8], drivable: &[bool]) -> Vec<u8> {
+    let mut out = bits.to_vec();
+    for r in 0..GRID {
+        for c in 0..GRID {
+            let i = r * GRID + c;
+            if bits[i] == 0 {
+                continue;
+            }
+            for (dr, dc) in (-1i32..=1).flat_map(|dr| (-1i32..=1).map(move |dc| (dr, dc))) {
+                let (rr, cc) = (r as i32 + dr, c as i32 + dc);
+                if (0..GRID as i32).contains(&rr) && (0..GRID as i32).contains(&cc) {
+                    let j = rr as usize * GRID + cc as usize;
+                    if drivable[j] {
+                        out[i] = out[i].min(bits[j]);
+                    }
+                }
+            }
+        }
+    }
+    out
+}
+
+/// The int8 map with its head table lowered by `eighths` (raised if
+/// negative), applied to its offset-0 map: what the quantizer's offset does
+/// to every table entry (0 and `T` stay; lowered, nothing above 0 goes
+/// below 1/8; raised, nothing goes past `T`).
+pub fn lower_table(bits: &[u8], eighths: i16) -> Vec<u8> {
+    bits.iter()
+        .map(|&b| {
+            if b == 0 || b >= FREE {
+                b
+            } else {
+                (b as i16 - eighths).clamp(1, FREE as i16) as u8
+            }
+        })
+        .collect()
+}
+
+/// Sample `i`'s map of `base` at `knob`.
+fn map_at(base: &Base, knob: Knob, data: &Shard, i: usize) -> Vec<u8> {
+    match (base, knob) {
+        (Base::Physics(maps), Knob::Shift { steps, dilate: d }) => {
+            let mut m = if d {
+                dilate(&maps[i], &data.drivable(i))
+            } else {
+                maps[i].clone()
+            };
+            shift(&mut m, steps);
+            m
+        }
+        (Base::Inflow(bases), Knob::Inflow { v_in, steps }) => {
+            let (cm, distances) = &bases[i];
+            let mut m = inflow::predict(cm, distances, v_in);
+            shift(&mut m, steps);
+            m
+        }
+        (Base::Float(maps), Knob::HeadBias { logits }) => maps
+            .iter()
+            .find(|(s, _)| *s == logits)
+            .map(|(_, m)| m[i].clone())
+            .unwrap_or_default(),
+        (Base::Int8(maps), Knob::HeadOffset { eighths }) => lower_table(&maps[i], eighths),
+        _ => Vec::new(),
+    }
+}
+
+/// Metrics of `base` at `knob` over `data`.
+pub fn row_at(base: &Base, knob: Knob, data: &Shard) -> Row {
+    (0..data.len())
+        .into_par_iter()
+        .fold(Metrics::default, |mut m, i| {
+            m.add_sample(&map_at(base, knob, data, i), data, i);
+            m
+        })
+        .reduce(Metrics::default, |a, b| a.merge(&b))
+        .row()
+}
+
+/// The trivial map's metrics: every decided cell one code below `T`, the rest 0.
+pub fn trivial_row(data: &Shard) -> Row {
+    (0..data.len())
+        .into_par_iter()
+        .fold(Metrics::default, |mut m, i| {
+            let map: Vec<u8> = data.decided(i).iter().map(|&d| if d { FREE - 1 } else { 0 }).collect();
+            debug_assert_eq!(map.len(), CELLS);
+            m.add_sample(&map, data, i);
+            m
+        })
+        .reduce(Metrics::default, |a, b| a.merge(&b))
+        .row()
+}
+
+/// A knob's metrics on both sets.
+#[derive(Clone, Copy, Debug, Serialize)]
+pub struct Point {
+    /// The knob.
+    #[serde(flatten)]
+    pub knob: Knob,
+    /// On the calibration set.
+    pub calib: Row,
+    /// On the validation set.
+    pub val: Row,
+}
+
+/// One method's curve and the operating points chosen on it.
+#[derive(Clone, Debug, Serialize)]
+pub struct Curve {
+    /// Method name.
+    pub method: String,
+    /// Every knob tried.
+    pub points: Vec<Point>,
+    /// The knob as shipped (physics and `ci` as `eval` runs them, the models as shipped).
+    pub shipped: Point,
+    /// For each budget of [`BUDGETS`]: the point with the lowest calibration MR within it.
+    pub at_aggressiveness: Vec<Option<Point>>,
+    /// For each target of [`MR_TARGETS`]: the point with the lowest calibration aggressiveness meeting it.
+    pub at_mr: Vec<Option<Point>>,
+}
+
+/// The curve of one method: every knob measured on both sets, the operating points chosen on `calib`.
+pub fn curve(method: &str, calib: (&Base, &Shard), val: (&Base, &Shard), shipped: Knob) -> Curve {
+    let points: Vec<Point> = knobs(calib.0)
+        .into_iter()
+        .map(|knob| Point {
+            knob,
+            calib: row_at(calib.0, knob, calib.1),
+            val: row_at(val.0, knob, val.1),
+        })
+        .collect();
+    let shipped = points.iter().copied().find(|p| p.knob == shipped).unwrap_or(points[0]);
+    let at_aggressiveness = BUDGETS.iter().map(|&b| lowest_mr_within(&points, b)).collect();
+    let at_mr = MR_TARGETS
+        .iter()
+        .map(|&t| least_aggressive_meeting(&points, t))
+        .collect();
+    Curve {
+        method: method.to_string(),
+        points,
+        shipped,
+        at_aggressiveness,
+        at_mr,
+    }
+}
+
+/// The point with the lowest calibration MR at calibration aggressiveness ≤ `budget`.
+pub fn lowest_mr_within(points: &[Point], budget: f64) -> Option<Point> {
+    points
+        .iter()
+        .copied()
+        .filter(|p| p.calib.aggressiveness <= budget)
+        .min_by(|a, b| (a.calib.mr, a.calib.aggressiveness).total_cmp_pair(&(b.calib.mr, b.calib.aggressiveness)))
+}
+
+/// The point with the lowest calibration aggressiveness at calibration MR ≤ `target`.
+pub fn least_aggressive_meeting(points: &[Point], target: f64) -> Option<Point> {
+    points
+        .iter()
+        .copied()
+        .filter(|p| p.calib.mr <= target)
+        .min_by(|a, b| (a.calib.aggressiveness, a.calib.mr).total_cmp_pair(&(b.calib.aggressiveness, b.calib.mr)))
+}
+
+/// Lexicographic total order on pairs of floats.
+trait TotalCmpPair {
+    fn total_cmp_pair(&self, other: &Self) -> std::cmp::Ordering;
+}
+
+impl TotalCmpPair for (f64, f64) {
+    fn total_cmp_pair(&self, other: &Self) -> std::cmp::Ordering {
+        self.0.total_cmp(&other.0).then(self.1.total_cmp(&other.1))
+    }
+}
+
+/// The tables `eomap frontier` prints: lowest MR at each aggressiveness
+/// budget, lowest aggressiveness at each MR target, read on the validation
+/// set, with UR0.5 at each point and the trivial map's UR beside.
+pub fn format_tables(curves: &[Curve], trivial: &Row) -> String {
+    let mut s = String::from("lowest MR % (validation) at aggressiveness <= budget, operating point chosen on calibration; UR0.5 in brackets\n");
+    s += &format!("{:<7}", "method");
+    for b in BUDGETS {
+        s += &format!(" {:>16}", format!("<= {b}"));
+    }
+    s.push('\n');
+    for c in curves {
+        s += &format!("{:<7}", c.method.to_uppercase());
+        for p in &c.at_aggressiveness {
+            s += &match p {
+                Some(p) => format!(
+                    " {:>16}",
+                    format!("{:.2} ({:.1}) {:.1}", p.val.mr, p.val.ur_05, p.val.aggressiveness)
+                ),
+                None => format!(" {:>16}", "-"),
+            };
+        }
+        s.push('\n');
+    }
+    s += "(each cell: MR (UR0.5) aggressiveness, on validation)\n\n";
+    s += "lowest aggressiveness (validation) at MR <= target, operating point chosen on calibration\n";
+    s += &format!("{:<7}", "method");
+    for t in MR_TARGETS {
+        s += &format!(" {:>18}", format!("MR <= {t} %"));
+    }
+    s.push('\n');
+    for c in curves {
+        s += &format!("{:<7}", c.method.to_uppercase());
+        for p in &c.at_mr {
+            s += &match p {
+                Some(p) => format!(" {:>18}", format!("{:.2} (MR {:.2})", p.val.aggressiveness, p.val.mr)),
+                None => format!(" {:>18}", "-"),
+            };
+        }
+        s.push('\n');
+    }
+    s += &format!(
+        "\ntrivial map (every decided cell one code below T) on validation: UR0.3 {:.1}, UR0.5 {:.1}, UR0.7 {:.1} %, MR {:.2} %, aggressiveness {:.2}\n",
+        trivial.ur_03, trivial.ur_05, trivial.ur_07, trivial.mr, trivial.aggressiveness
+    );
+    s += "as shipped (validation):\n";
+    for c in curves {
+        let r = &c.shipped.val;
+        s += &format!(
+            "  {:<6} {:<26} MR {:.2} %, aggressiveness {:.2}, UR0.5 {:.1}\n",
+            c.method.to_uppercase(),
+            c.shipped.knob.describe(),
+            r.mr,
+            r.aggressiveness,
+            r.ur_05
+        );
+    }
+    s
+}
+
+/// The lower envelope of a curve on the validation set: points no other
+/// point beats on both MR and aggressiveness, by aggressiveness.
+pub fn pareto(points: &[Point]) -> Vec<(f64, f64)> {
+    let mut v: Vec<(f64, f64)> = points.iter().map(|p| (p.val.aggressiveness, p.val.mr)).collect();
+    v.sort_by(|a, b| a.total_cmp_pair(b));
+    let mut front: Vec<(f64, f64)> = Vec::new();
+    for (a, m) in v {
+        if front.last().is_none_or(|&(_, best)| m < best) {
+            front.push((a, m));
+        }
+    }
+    front
+}
+
+/// MR (log scale) against aggressiveness, one curve per method (its
+/// validation envelope), each shipped point a filled square.
+pub fn plot(curves: &[Curve]) -> crate::render::Image {
+    use crate::render::Image;
+    const COLOURS: [[u8; 3]; 7] = [
+        [31, 119, 180],
+        [255, 127, 14],
+        [44, 160, 44],
+        [214, 39, 40],
+        [148, 103, 189],
+        [140, 86, 75],
+        [23, 190, 207],
+    ];
+    let (w, h, left, top) = (900.0, 560.0, 70.0, 30.0);
+    let mut img = Image::new(1000, 650, [255, 255, 255]);
+    let (a_max, mr_lo, mr_hi) = (16.0f64, 0.05f64, 20.0f64);
+    let x = |a: f64| left + a.clamp(0.0, a_max) / a_max * w;
+    let y = |mr: f64| top + (mr_hi.log10() - mr.clamp(mr_lo, mr_hi).log10()) / (mr_hi.log10() - mr_lo.log10()) * h;
+    // Axes and grid.
+    img.line((left, top + h), (left + w, top + h), [0, 0, 0]);
+    img.line((left, top), (left, top + h), [0, 0, 0]);
+    for a in (0..=16).step_by(2) {
+        let xa = x(a as f64);
+        img.line((xa, top + h), (xa, top + h + 5.0), [0, 0, 0]);
+        img.text(xa as usize - 4, (top + h + 10.0) as usize, 2, &a.to_string(), [0, 0, 0]);
+    }
+    for mr in [0.1, 0.3, 1.0, 3.0, 10.0] {
+        let ym = y(mr);
+        img.line((left - 5.0, ym), (left + w, ym), [220, 220, 220]);
+        img.text(8, ym as usize - 6, 2, &format!("{mr}"), [0, 0, 0]);
+    }
+    img.text(
+        (left + w / 2.0) as usize - 80,
+        (top + h + 34.0) as usize,
+        2,
+        "aggressiveness",
+        [0, 0, 0],
+    );
+    img.text(8, 6, 2, "MR % (log)", [0, 0, 0]);
+    for (k, c) in curves.iter().enumerate() {
+        let colour = COLOURS[k % COLOURS.len()];
+        let front = pareto(&c.points);
+        for pair in front.windows(2) {
+            img.line((x(pair[0].0), y(pair[0].1)), (x(pair[1].0), y(pair[1].1)), colour);
+        }
+        let (sx, sy) = (x(c.shipped.val.aggressiveness), y(c.shipped.val.mr));
+        for d in -4..=4 {
+            img.line((sx - 4.0, sy + d as f64), (sx + 4.0, sy + d as f64), colour);
+        }
+        let ly = top + 10.0 + 22.0 * k as f64;
+        img.line((left + w - 150.0, ly + 6.0), (left + w - 120.0, ly + 6.0), colour);
+        img.text(
+            (left + w - 112.0) as usize,
+            ly as usize,
+            2,
+            &c.method.to_uppercase(),
+            colour,
+        );
+    }
+    img
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn shifts_move_only_cells_not_occupied_now_and_stay_in_range() {
+        let mut m = vec![0u8, 8, 80, FREE];
+        shift(&mut m, 3);
+        assert_eq!(m, [0, 0, 56, FREE - 24]);
+        let mut m = vec![0u8, 8, FREE - 8];
+        shift(&mut m, -2);
+        assert_eq!(m, [0, 24, FREE]);
+    }
+
+    #[test]
+    fn lowering_the_table_keeps_0_and_t_and_soon_above_0() {
+        assert_eq!(lower_table(&[0, 1, 5, 100, FREE], 4), [0, 1, 1, 96, FREE]);
+        assert_eq!(lower_table(&[0, 1, 100, 236, FREE], -8), [0, 9, 108, FREE, FREE]);
+    }
+
+    #[test]
+    fn dilation_spreads_the_earliest_drivable_neighbour() {
+        let mut bits = vec![FREE; CELLS];
+        bits[GRID + 1] = 40;
+        bits[0] = 0; // off-road: not drivable, does not spread
+        let mut drivable = vec![true; CELLS];
+        drivable[0] = false;
+        let d = dilate(&bits, &drivable);
+        assert_eq!(d[2], 40);
+        assert_eq!(d[2 * GRID + 2], 40);
+        assert_eq!(d[1], 40);
+        assert_eq!(d[3], FREE);
+        assert_eq!(d[0], 0);
+    }
+
+    fn row(mr: f64, aggressiveness: f64) -> Row {
+        Row {
+            mr,
+            mr_drivable: mr,
+            aggressiveness,
+            ur_03: 0.0,
+            ur_05: 0.0,
+            ur_07: 0.0,
+            mse: 0.0,
+        }
+    }
+
+    /// Operating points are chosen on the calibration rows and read on the
+    /// validation rows: a knob that looks best on validation but breaks the
+    /// budget on calibration is not chosen.
+    #[test]
+    fn the_choice_is_made_on_calibration_and_read_on_validation() {
+        let p = |steps, calib: Row, val: Row| Point {
+            knob: Knob::Shift { steps, dilate: false },
+            calib,
+            val,
+        };
+        let points = vec![
+            p(0, row(2.0, 2.5), row(1.9, 2.6)),
+            p(1, row(1.5, 3.5), row(0.5, 2.9)), // over budget 3 on calibration
+            p(2, row(1.0, 5.0), row(0.9, 5.2)),
+        ];
+        let pick = |budget: f64| lowest_mr_within(&points, budget).map(|q| q.val.mr);
+        assert_eq!(pick(3.0), Some(1.9));
+        assert_eq!(pick(6.0), Some(0.9));
+        assert_eq!(pick(2.0), None);
+        let least = |target: f64| least_aggressive_meeting(&points, target).map(|q| q.val.aggressiveness);
+        assert_eq!(least(1.6), Some(2.9));
+        assert_eq!(least(1.2), Some(5.2));
+        assert_eq!(least(0.5), None);
+        let front = pareto(&points);
+        assert_eq!(front, vec![(2.6, 1.9), (2.9, 0.5)]);
+    }
+}

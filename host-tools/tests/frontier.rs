@@ -1,0 +1,59 @@
+//! `eomap frontier` end to end on two small sets: every method gets a
+//! curve, operating points are chosen within their budgets on the
+//! calibration set, and the table, JSON and picture are written.
+
+use assert_cmd::Command;
+use std::path::PathBuf;
+
+mod common;
+
+#[test]
+fn the_frontier_chooses_on_calibration_and_reads_on_validation() {
+    let dir = tempfile::tempdir().unwrap();
+    let (calib, val, out) = (dir.path().join("calib"), dir.path().join("val"), dir.path().join("out"));
+    common::simulate(&calib, 5, 2);
+    common::simulate(&val, 6, 2);
+    let weights = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../weights");
+    let o = Command::cargo_bin("eomap")
+        .unwrap()
+        .args(["frontier", "--calib"])
+        .arg(&calib)
+        .arg("--data")
+        .arg(&val)
+        .arg("--float")
+        .arg(weights.join("eomap-f32.safetensors"))
+        .arg("--int8")
+        .arg(weights.join("eomap-int8.bin"))
+        .arg("--out")
+        .arg(&out)
+        .output()
+        .unwrap();
+    let text = String::from_utf8_lossy(&o.stdout);
+    assert!(o.status.success(), "{text}\n{}", String::from_utf8_lossy(&o.stderr));
+    assert!(text.contains("trivial map"), "{text}");
+    let json: serde_json::Value = serde_json::from_slice(&std::fs::read(out.join("frontier.json")).unwrap()).unwrap();
+    let curves = json["curves"].as_array().unwrap();
+    let names: Vec<&str> = curves.iter().map(|c| c["method"].as_str().unwrap()).collect();
+    assert_eq!(names, ["cv", "ca", "cm", "cy", "ci", "float", "int8"]);
+    let budgets: Vec<f64> = json["budgets"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|b| b.as_f64().unwrap())
+        .collect();
+    for c in curves {
+        for (chosen, budget) in c["at_aggressiveness"].as_array().unwrap().iter().zip(&budgets) {
+            if chosen.is_null() {
+                continue;
+            }
+            // Within the budget where it was chosen; what validation says is only read.
+            assert!(
+                chosen["calib"]["aggressiveness"].as_f64().unwrap() <= *budget,
+                "{chosen}"
+            );
+            assert!(chosen["val"]["mr"].as_f64().is_some());
+        }
+    }
+    let png = std::fs::read(out.join("frontier.png")).unwrap();
+    assert_eq!(&png[1..4], b"PNG");
+}
