@@ -123,7 +123,7 @@ pub fn knobs(base: &Base) -> Vec<Knob> {
         Base::Physics(_) => (-10..=15)
             .flat_map(|steps| [false, true].map(|dilate| Knob::Shift { steps, dilate }))
             .collect(),
-        Base::Inflow(_) => [5.0f32, 7.5, 10.0, 12.5, 15.0, 20.0, 30.0, 45.0, 60.0]
+        Base::Inflow(_) => [5.0f32, 7.5, 10.0, inflow::DEFAULT_V_IN, 15.0, 20.0, 30.0, 45.0, 60.0]
             .iter()
             .flat_map(|&v_in| (-10..=10).map(move |steps| Knob::Inflow { v_in, steps }))
             .collect(),
@@ -272,7 +272,11 @@ pub fn curve(method: &str, calib: (&Base, &Shard), val: (&Base, &Shard), shipped
             val: row_at(val.0, knob, val.1),
         })
         .collect();
-    let shipped = points.iter().copied().find(|p| p.knob == shipped).unwrap_or(points[0]);
+    let shipped = Point {
+        knob: shipped,
+        calib: row_at(calib.0, shipped, calib.1),
+        val: row_at(val.0, shipped, val.1),
+    };
     let at_aggressiveness = BUDGETS.iter().map(|&b| lowest_mr_within(&points, b)).collect();
     let at_mr = MR_TARGETS
         .iter()
@@ -340,18 +344,21 @@ pub fn format_tables(curves: &[Curve], trivial: &Row) -> String {
         s.push('\n');
     }
     s += "(each cell: MR (UR0.5) aggressiveness, on validation)\n\n";
-    s += "lowest aggressiveness (validation) at MR <= target, operating point chosen on calibration\n";
+    s += "lowest aggressiveness (validation) at MR <= target, operating point chosen on calibration; (MR, UR0.5)\n";
     s += &format!("{:<7}", "method");
     for t in MR_TARGETS {
-        s += &format!(" {:>18}", format!("MR <= {t} %"));
+        s += &format!(" {:>22}", format!("MR <= {t} %"));
     }
     s.push('\n');
     for c in curves {
         s += &format!("{:<7}", c.method.to_uppercase());
         for p in &c.at_mr {
             s += &match p {
-                Some(p) => format!(" {:>18}", format!("{:.2} (MR {:.2})", p.val.aggressiveness, p.val.mr)),
-                None => format!(" {:>18}", "-"),
+                Some(p) => format!(
+                    " {:>22}",
+                    format!("{:.2} (MR {:.2}, {:.1})", p.val.aggressiveness, p.val.mr, p.val.ur_05)
+                ),
+                None => format!(" {:>22}", "-"),
             };
         }
         s.push('\n');
@@ -427,10 +434,20 @@ pub fn plot(curves: &[Curve]) -> crate::render::Image {
         "aggressiveness",
         [0, 0, 0],
     );
-    img.text(8, 6, 2, "MR % (log)", [0, 0, 0]);
+    img.text(
+        8,
+        6,
+        2,
+        "MR % (log scale), on validation; squares: as shipped",
+        [0, 0, 0],
+    );
     for (k, c) in curves.iter().enumerate() {
         let colour = COLOURS[k % COLOURS.len()];
-        let front = pareto(&c.points);
+        // Only what lies inside the axes: a clamped point would draw a false edge.
+        let front: Vec<(f64, f64)> = pareto(&c.points)
+            .into_iter()
+            .filter(|&(a, mr)| a <= a_max && (mr_lo..=mr_hi).contains(&mr))
+            .collect();
         for pair in front.windows(2) {
             img.line((x(pair[0].0), y(pair[0].1)), (x(pair[1].0), y(pair[1].1)), colour);
         }
