@@ -31,6 +31,19 @@ pub const MIN_TABLE_LEN: usize = 256;
 /// Most entries of a head table: a 12-bit index.
 pub const MAX_TABLE_LEN: usize = 4096;
 
+/// A table entry moved `offset` eighths of a step earlier (later if
+/// negative): "occupied now" (0) and "free for the whole horizon"
+/// ([`MAX_BITS`]) stay, every other entry stays between 1/8 step and `T`.
+/// The one rule for the quantizer's head offset and the host's operating
+/// curves, so an offset map is exactly the map of an offset table.
+pub fn offset_entry(bits: u8, offset: i16) -> u8 {
+    if bits == 0 || bits >= MAX_BITS {
+        bits
+    } else {
+        (bits as i16 - offset).clamp(1, MAX_BITS as i16) as u8
+    }
+}
+
 /// Whether `table` is a head table the op and the parser accept: a power of
 /// two of entries from [`MIN_TABLE_LEN`] to [`MAX_TABLE_LEN`], each at most
 /// [`MAX_BITS`], never decreasing (the map is monotone in the logit).

@@ -75,10 +75,10 @@ pub struct CheckArgs {
     #[arg(long)]
     pub int8: PathBuf,
     /// Largest |MR(int8) - MR(float)| in percentage points.
-    #[arg(long, default_value_t = 0.1, value_parser = crate::flags::share_percent)]
+    #[arg(long, default_value_t = Tolerances::default().max_dmr, value_parser = crate::flags::share_percent)]
     pub max_dmr: f64,
     /// Largest |UR(int8) - UR(float)| in points, for every alpha.
-    #[arg(long, default_value_t = 1.0, value_parser = crate::flags::share_percent)]
+    #[arg(long, default_value_t = Tolerances::default().max_dur, value_parser = crate::flags::share_percent)]
     pub max_dur: f64,
     /// Also hold: int8 later than float by more than one code on at most this share (%) of decided cells.
     #[arg(long, value_parser = crate::flags::share_percent)]

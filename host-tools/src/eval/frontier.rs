@@ -96,15 +96,7 @@ pub fn rule_bases(data: &Shard) -> Vec<(String, Base)> {
         .collect();
     let inflow_base = (0..data.len())
         .into_par_iter()
-        .map(|i| {
-            let mut cm = baselines::predict(inflow::BASE, &data.agents(i), &data.drivable(i));
-            for (b, decided) in cm.iter_mut().zip(data.decided(i)) {
-                if !decided {
-                    *b = 0;
-                }
-            }
-            (cm, inflow::upstream_distances(data.input(i)))
-        })
+        .map(|i| (inflow::base_map(data, i), inflow::upstream_distances(data.input(i))))
         .collect();
     out.push(("ci".to_string(), Base::Inflow(inflow_base)));
     out
@@ -171,13 +163,7 @@ pub fn dilate(bits: &[u8], drivable: &[bool]) -> Vec<u8> {
 /// below 1/8; raised, nothing goes past `T`).
 pub fn lower_table(bits: &[u8], eighths: i16) -> Vec<u8> {
     bits.iter()
-        .map(|&b| {
-            if b == 0 || b >= FREE {
-                b
-            } else {
-                (b as i16 - eighths).clamp(1, FREE as i16) as u8
-            }
-        })
+        .map(|&b| eomap::ops::head::offset_entry(b, eighths))
         .collect()
 }
 

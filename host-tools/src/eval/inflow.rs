@@ -130,6 +130,18 @@ pub fn predict(base_bits: &[u8], distances: &[Option<f32>], v_in: f32) -> Vec<u8
         .collect()
 }
 
+/// What `ci` starts from for sample `i`: [`BASE`]'s map with the
+/// known-occupied cells 0, as the learned models have them.
+pub fn base_map(data: &Shard, i: usize) -> Vec<u8> {
+    let mut base = baselines::predict(BASE, &data.agents(i), &data.drivable(i));
+    for (b, decided) in base.iter_mut().zip(data.decided(i)) {
+        if !decided {
+            *b = 0;
+        }
+    }
+    base
+}
+
 /// `ci` as a [`Method`].
 pub struct InflowMethod {
     /// Speed of a vehicle entering the region, m/s.
@@ -141,14 +153,11 @@ impl Method for InflowMethod {
         "ci"
     }
     fn predict(&self, data: &Shard, i: usize) -> Result<Vec<u8>> {
-        let mut base = baselines::predict(BASE, &data.agents(i), &data.drivable(i));
-        // Known-occupied cells are 0, as for the learned models.
-        for (b, decided) in base.iter_mut().zip(data.decided(i)) {
-            if !decided {
-                *b = 0;
-            }
-        }
-        Ok(predict(&base, &upstream_distances(data.input(i)), self.v_in))
+        Ok(predict(
+            &base_map(data, i),
+            &upstream_distances(data.input(i)),
+            self.v_in,
+        ))
     }
 }
 

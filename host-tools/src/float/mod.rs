@@ -72,10 +72,7 @@ pub fn head_bias_maps(model: &FloatModel, data: &Shard, shifts: &[f64]) -> Resul
         let logit = f.outputs[head].as_ref().context("the head's logit")?;
         let mask = model::free_mask(&input)?;
         for (s, maps) in out.iter_mut() {
-            let p = (candle_nn::ops::sigmoid(&(logit - *s)?)? * eomap::ops::head::HEAD_SCALE as f64)?
-                .minimum(eomap::geometry::T as f64)?;
-            let p = (p.reshape((p.dim(0)?, eomap::geometry::GRID, eomap::geometry::GRID))? * &mask)?;
-            maps.extend(model::to_bits(&p)?);
+            maps.extend(model::to_bits(&model::head_steps(&(logit - *s)?, &mask)?)?);
         }
     }
     Ok(out)

@@ -207,9 +207,7 @@ impl FloatModel {
                 }
             };
             if l.kind == LayerKind::Head {
-                let p = (candle_nn::ops::sigmoid(&out)? * HEAD_SCALE as f64)?.minimum(T as f64)?;
-                let p = (p.reshape((p.dim(0)?, GRID, GRID))? * &mask)?;
-                steps = Some(p);
+                steps = Some(head_steps(&out, &mask)?);
             }
             outputs.push(Some(out));
             // Free what no later layer reads, unless asked to keep everything.
@@ -226,6 +224,14 @@ impl FloatModel {
             outputs,
         })
     }
+}
+
+/// The head's map in steps from its logit `[B, 1, 64, 64]`: `min(31 · sigmoid, T)`,
+/// 0 where `mask` (from [`free_mask`]) is 0. The one definition of the head's
+/// output, for the forward pass and for maps at a shifted logit.
+pub fn head_steps(logit: &Tensor, mask: &Tensor) -> Result<Tensor> {
+    let p = (candle_nn::ops::sigmoid(logit)? * HEAD_SCALE as f64)?.minimum(T as f64)?;
+    Ok((p.reshape((p.dim(0)?, GRID, GRID))? * mask)?)
 }
 
 /// `[B, 64, 64]`: 0 where the input shows the cell occupied now, 1 elsewhere,

@@ -140,6 +140,14 @@ pub fn ensure_whole_network(model: &FloatModel) -> Result<()> {
     Ok(())
 }
 
+/// The calibration the search keeps, with its activation parameters and
+/// its int8 maps at offset 0 (reused, not predicted again).
+struct Kept {
+    calibration: Calibration,
+    act: Vec<Option<QParams>>,
+    maps: Vec<Vec<u8>>,
+}
+
 /// Quantizes `model` with calibration `data` as `options` say.
 pub fn quantize(model: &FloatModel, data: &Shard, options: Options) -> Result<Quantized> {
     ensure_whole_network(model)?;
@@ -156,13 +164,14 @@ pub fn quantize(model: &FloatModel, data: &Shard, options: Options) -> Result<Qu
     crate::float::predict_bits(model, data, n, 16, |i, bits| float[i] = bits)?;
     let correction = bias_correction(model, data, n)?;
     let mut tried = Vec::new();
-    let mut best: Option<(Calibration, Vec<Option<QParams>>)> = None;
+    let mut best: Option<Kept> = None;
     for method in RangeMethod::ALL {
         let act = activation_params(&obs, method, head_len);
         for bias_corrected in [false, true] {
             let shifts: &[Option<Vec<f64>>] = if bias_corrected { &correction } else { &[] };
             let blob = encode(&layer_params(model, &act, (head_len, 0), shifts)?);
-            let agreement = Agreement::of(&float, &Int8::parse(&blob)?.predict_all(data, n)?, data);
+            let maps = Int8::parse(&blob)?.predict_all(data, n)?;
+            let agreement = Agreement::of(&float, &maps, data);
             let here = Calibration {
                 method,
                 bias_corrected,
@@ -172,17 +181,24 @@ pub fn quantize(model: &FloatModel, data: &Shard, options: Options) -> Result<Qu
             };
             tried.push(here);
             let key = |c: &Calibration| (-c.within_one, c.mean_diff);
-            if best.as_ref().is_none_or(|(b, _)| key(&here) < key(b)) {
-                best = Some((here, act.clone()));
+            if best.as_ref().is_none_or(|b| key(&here) < key(&b.calibration)) {
+                best = Some(Kept {
+                    calibration: here,
+                    act: act.clone(),
+                    maps,
+                });
             }
         }
     }
-    let (kept, act) = best.context("no range method")?;
+    let Kept {
+        calibration: kept,
+        act,
+        maps: plain,
+    } = best.context("no range method")?;
     let correction = if kept.bias_corrected { correction } else { Vec::new() };
     let predict_at = |offset: u8| -> Result<Vec<Vec<u8>>> {
         Int8::parse(&encode(&layer_params(model, &act, (head_len, offset), &correction)?))?.predict_all(data, n)
     };
-    let plain = predict_at(0)?;
     let later_at = |bits: &[Vec<u8>]| Agreement::of(&float, bits, data).later_percent();
     let head_offset = match options.max_later {
         None => 0,
@@ -206,7 +222,11 @@ pub fn quantize(model: &FloatModel, data: &Shard, options: Options) -> Result<Qu
     let blob = encode(&layer_params(model, &act, (head_len, head_offset), &correction)?);
     // Never hand out a blob the kernel would refuse.
     Weights::parse(&blob).map_err(|e| anyhow::anyhow!("the quantized blob does not pass the kernel's checks: {e}"))?;
-    let shipped = Int8::parse(&blob)?.predict_all(data, n)?;
+    let shipped = if head_offset == 0 {
+        plain.clone()
+    } else {
+        Int8::parse(&blob)?.predict_all(data, n)?
+    };
     let offset_cost = OffsetCost {
         later: (later_at(&plain), later_at(&shipped)),
         float: calibration_row(&float, data),

@@ -139,14 +139,8 @@ pub fn head_table(index: QParams, len: usize, head_offset: u8) -> Vec<u8> {
         .map(|k| {
             let x = index.dequantize(k as i32) - 0.5 * index.scale;
             let t = HEAD_SCALE as f64 / (1.0 + (-x).exp());
-            let bits = (8.0 * t).floor().min(MAX_BITS as f64);
-            if bits >= MAX_BITS as f64 {
-                MAX_BITS
-            } else if bits >= 1.0 {
-                (bits - head_offset as f64).max(1.0) as u8
-            } else {
-                0
-            }
+            let bits = (8.0 * t).floor().min(MAX_BITS as f64) as u8;
+            eomap::ops::head::offset_entry(bits, head_offset as i16)
         })
         .collect()
 }

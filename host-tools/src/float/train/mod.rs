@@ -258,7 +258,7 @@ pub fn train(cfg: &TrainConfig) -> Result<Option<Row>> {
                 ));
             }
             if cfg.max_steps.is_some_and(|n| total_steps >= n) {
-                // Stopped inside an epoch: the final row is validated below.
+                // Stopped inside an epoch: the final row is validated here.
                 bar.finish();
                 last_row = validate(&model)?;
                 curve.push(
