@@ -13,17 +13,46 @@ use anyhow::{bail, Context, Result};
 use std::io::{BufWriter, Write};
 use std::path::{Path, PathBuf};
 
-/// The directory `path` goes in, created if missing. If an ancestor is a
-/// regular file, the error says which one, for which output.
-pub fn output_dir(path: &Path) -> Result<PathBuf> {
+/// The directory `path` goes in, created if missing, and the directories
+/// this created: dropped unkept, they are removed again if still empty, so
+/// an output that never appears leaves no directory behind either. If an
+/// ancestor is a regular file, the error says which one, for which output.
+pub fn output_dir(path: &Path) -> Result<(PathBuf, CreatedDirs)> {
     let dir = match path.parent() {
         Some(p) if !p.as_os_str().is_empty() => p.to_path_buf(),
         _ => PathBuf::from("."),
     };
     check_output_dir(&dir)?;
+    // Deepest first, so they can be removed in this order.
+    let missing: Vec<PathBuf> = dir
+        .ancestors()
+        .take_while(|a| !a.as_os_str().is_empty() && !a.exists())
+        .map(Path::to_path_buf)
+        .collect();
     std::fs::create_dir_all(&dir)
         .with_context(|| format!("cannot write {}: cannot create {}", path.display(), dir.display()))?;
-    Ok(dir)
+    Ok((dir, CreatedDirs(missing)))
+}
+
+/// Directories [`output_dir`] created for an output not yet written:
+/// removed on drop (each only if empty) unless [`keep`](Self::keep) is called.
+#[derive(Debug, Default)]
+pub struct CreatedDirs(Vec<PathBuf>);
+
+impl CreatedDirs {
+    /// The output was written: the directories stay.
+    pub fn keep(mut self) {
+        self.0.clear();
+    }
+}
+
+impl Drop for CreatedDirs {
+    fn drop(&mut self) {
+        for dir in &self.0 {
+            // Fails, and keeps the directory, if anything is in it.
+            let _ = std::fs::remove_dir(dir);
+        }
+    }
 }
 
 /// Checks, without creating anything, that `dir` can be an output
@@ -45,6 +74,8 @@ pub fn check_output_dir(dir: &Path) -> Result<()> {
 pub struct PendingFile {
     path: PathBuf,
     tmp: tempfile::NamedTempFile,
+    // After `tmp`: fields drop in order, so the temporary is gone before its directory is removed.
+    created: CreatedDirs,
 }
 
 impl PendingFile {
@@ -53,7 +84,7 @@ impl PendingFile {
         if path.is_dir() {
             bail!("cannot write {}: it is a directory", path.display());
         }
-        let dir = output_dir(path)?;
+        let (dir, created) = output_dir(path)?;
         let tmp = tempfile::Builder::new()
             .prefix(".eomap-")
             .tempfile_in(&dir)
@@ -61,6 +92,7 @@ impl PendingFile {
         Ok(Self {
             path: path.to_path_buf(),
             tmp,
+            created,
         })
     }
 
@@ -99,10 +131,10 @@ impl PendingFile {
                 .set_permissions(std::fs::Permissions::from_mode(0o644))
                 .with_context(|| format!("cannot set the mode of {}", self.path.display()))?;
         }
-        let path = self.path;
-        self.tmp
-            .persist(&path)
+        let Self { path, tmp, created } = self;
+        tmp.persist(&path)
             .with_context(|| format!("cannot rename into {}", path.display()))?;
+        created.keep();
         Ok(())
     }
 }
@@ -172,5 +204,13 @@ mod tests {
         drop(f);
         assert_eq!(std::fs::read(&target).unwrap(), b"hello");
         assert_eq!(std::fs::read_dir(dir.path()).unwrap().count(), 1);
+        // Nor the directories it created for itself; persisted, they stay.
+        let deep = dir.path().join("a/b/out.json");
+        drop(PendingFile::create(&deep).unwrap());
+        assert!(!dir.path().join("a").exists());
+        let mut f = PendingFile::create(&deep).unwrap();
+        f.set(b"{}").unwrap();
+        f.persist().unwrap();
+        assert_eq!(std::fs::read(&deep).unwrap(), b"{}");
     }
 }

@@ -85,13 +85,15 @@ pub struct PendingDataset {
     pending: Vec<crate::data::sample::Sample>,
     shards: usize,
     samples: usize,
+    // After `tmp`, so the temporary directory is gone before its parents are removed.
+    created: crate::io::CreatedDirs,
 }
 
 impl PendingDataset {
     /// Checks `out` and opens the temporary directory. Shards hold
     /// `shard_size` samples (at least 1).
     pub fn create(out: &Path, shard_size: usize, source: &str, seed: Option<u64>) -> Result<Self> {
-        let parent = output_dir(out)?;
+        let (parent, created) = output_dir(out)?;
         if out.exists() {
             let foreign = std::fs::read_dir(out)
                 .with_context(|| format!("{} exists and is not a directory", out.display()))?
@@ -118,6 +120,7 @@ impl PendingDataset {
         Ok(Self {
             out: out.to_path_buf(),
             tmp,
+            created,
             shard_size: shard_size.max(1),
             source: source.to_string(),
             seed,
@@ -167,6 +170,7 @@ impl PendingDataset {
         let tmp = self.tmp.keep();
         std::fs::rename(&tmp, &self.out)
             .with_context(|| format!("cannot move the data set into {}", self.out.display()))?;
+        self.created.keep();
         Ok(())
     }
 }
