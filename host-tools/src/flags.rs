@@ -38,3 +38,21 @@ pub fn learning_rate(s: &str) -> Result<f64, String> {
     }
     Ok(v)
 }
+
+/// A loss weight: finite and not negative (0 leaves the term out).
+pub fn weight(s: &str) -> Result<f64, String> {
+    let v: f64 = s.parse().map_err(|e| format!("not a number: {e}"))?;
+    if !v.is_finite() || v < 0.0 {
+        return Err(format!("must be finite and at least 0, not {s}"));
+    }
+    Ok(v)
+}
+
+/// A sharpness: finite and above 0.
+pub fn positive_weight(s: &str) -> Result<f64, String> {
+    let v = weight(s)?;
+    if v == 0.0 {
+        return Err("must be above 0".into());
+    }
+    Ok(v)
+}

@@ -6,7 +6,7 @@ use eomap_tools::data::sample::make_sample;
 use eomap_tools::data::shard::Shard;
 use eomap_tools::data::sim::{sample_times, simulate_scene};
 use eomap_tools::float::model::FloatModel;
-use eomap_tools::float::train::{batch_targets, losses, Adam};
+use eomap_tools::float::train::{batch_targets, losses, Adam, LossWeights};
 use std::collections::HashMap;
 
 fn tiny_shard(scenes: u64, per_scene: usize) -> Shard {
@@ -39,7 +39,7 @@ fn loss_falls_and_weights_round_trip() {
     let mut rec = Vec::new();
     for _ in 0..25 {
         let out = model.forward(&x, false).unwrap();
-        let l = losses(&out.steps, &e, &m, None).unwrap();
+        let l = losses(&out.steps, &e, &m, &LossWeights::default(), None).unwrap();
         history.push(l.total.to_scalar::<f32>().unwrap());
         rec.push(l.terms[0]);
         adam.step(&l.total).unwrap();

@@ -114,7 +114,7 @@ fn an_interrupted_run_resumes_to_the_same_weights() {
 }
 
 /// A checkpoint records the settings a resume must match: resuming with
-/// another `--batch` (or learning rate) is an error that names the setting,
+/// another `--batch` (or learning rate, or loss balance) is an error that names the setting,
 /// and the checkpoint is left as it was.
 #[test]
 fn a_resume_with_other_settings_is_refused() {
@@ -149,4 +149,11 @@ fn a_resume_with_other_settings_is_refused() {
         assert_eq!(std::fs::read(&ckpt).unwrap(), before, "the checkpoint changed");
         assert!(!out.exists());
     }
+    let mut args = train_args(&data, &out);
+    args.extend(["--beta".to_string(), "10".to_string()]);
+    let o = Command::cargo_bin("eomap").unwrap().args(&args).output().unwrap();
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(!o.status.success(), "resumed with another loss balance");
+    assert!(err.contains("loss = ") && err.contains("--beta 10 "), "{err}");
+    assert_eq!(std::fs::read(&ckpt).unwrap(), before, "the checkpoint changed");
 }

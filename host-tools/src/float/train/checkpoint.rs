@@ -33,6 +33,7 @@ pub fn settings(cfg: &TrainConfig, data: &Shard) -> Vec<(&'static str, String)> 
             "--ablate",
             cfg.ablate.map_or("none".into(), |a| format!("{a:?}").to_lowercase()),
         ),
+        ("loss", cfg.loss.flags()),
         ("training samples", data.len().to_string()),
         ("training data", data.source.clone()),
     ]

@@ -43,7 +43,7 @@ use std::path::{Path, PathBuf};
 use std::time::Instant;
 
 pub use adam::Adam;
-pub use loss::{losses, Ablation, Losses, BETA, GAMMA_HARD, GAMMA_UNSEEN};
+pub use loss::{losses, Ablation, Late, LossWeights, Losses, BETA, GAMMA_HARD, GAMMA_UNSEEN};
 
 /// Settings of a run (the flags of `eomap train`; the defaults are the
 /// documented recipe of `weights/MODEL.md`).
@@ -70,6 +70,9 @@ pub struct TrainConfig {
     /// Adam learning rate, in (0, 1].
     #[arg(long, default_value_t = 3e-4, value_parser = crate::flags::learning_rate)]
     pub lr: f64,
+    /// The balance of the loss terms.
+    #[command(flatten)]
+    pub loss: LossWeights,
     /// Leave out a loss term or the attention unit (the paper's Table 3).
     #[arg(long, value_enum)]
     pub ablate: Option<Ablation>,
@@ -228,7 +231,7 @@ pub fn train(cfg: &TrainConfig) -> Result<Option<Row>> {
             let (x, e, m) = batch_targets(&data, idx, &dev)?;
             adam.lr = cfg.schedule.rate(cfg.lr, total_steps, planned_steps);
             let out = model.forward(&x, false)?;
-            let l = losses(&out.steps, &e, &m, cfg.ablate)?;
+            let l = losses(&out.steps, &e, &m, &cfg.loss, cfg.ablate)?;
             adam.step(&l.total)?;
             let total = l.total.to_scalar::<f32>()? as f64;
             if !total.is_finite() {
@@ -315,6 +318,8 @@ pub fn train(cfg: &TrainConfig) -> Result<Option<Row>> {
         "ablate".into(),
         cfg.ablate.map(|a| format!("{a:?}").to_lowercase()).unwrap_or_default(),
     );
+    meta.insert("loss".into(), cfg.loss.flags());
+    meta.insert("steps".into(), total_steps.to_string());
     meta.insert("wall_seconds".into(), format!("{:.0}", start.elapsed().as_secs_f64()));
     model.save(&cfg.out, &meta)?;
     crate::io::write_bytes(&csv_path, curve.to_csv().as_bytes())?;
