@@ -132,7 +132,7 @@ const _: () = assert!(field::SECTIONS + 8 * SECTIONS == RECORD_BYTES);
 
 /// One layer's quantization parameters: a layer record with its data
 /// sections, borrowed from a parsed blob ([`LayerRecord`]) or owned by the
-/// writer ([`LayerParams`], with `std`). One type, so a field added to the
+/// writer (`LayerParams`, with `std`). One type, so a field added to the
 /// format is added once.
 #[derive(Clone, Copy, Debug, Default, PartialEq)]
 pub struct Record<S> {

@@ -4,24 +4,21 @@
 //! [`eomap`] kernel, with the kernel's own geometry, rasterizer and
 //! inference (never a copy):
 //!
+//! The modules in layers, bottom to top (`host-tools/tests/layers.rs` holds
+//! every `use` to them; `ARCHITECTURE.md` draws them):
+//!
 //! | module | what |
 //! | --- | --- |
-//! | [`world`] | scenes in world coordinates, the JSON-lines scene format |
-//! | [`womd`] | Waymo Open Motion Dataset TFRecords to world scenes |
-//! | [`sim`] | the traffic simulator with unseen vehicles |
-//! | [`sample`] | world scene → ego-frame raster, ground-truth EOM, unseen mask |
-//! | [`shard`] | dataset shards (safetensors) |
-//! | [`metrics`] | MR, Aggressiveness, UR, MSE, exactly as `DESIGN.md` |
-//! | [`baselines`] | the CV, CA, CM, CY physics models |
-//! | [`model`] | the float U-Net in candle, built from the kernel's spec |
-//! | [`margin`] | a safety margin on the head, calibrated to a target MR |
-//! | [`quantize`] | post-training int8 quantization to the kernel's blob |
-//! | [`train`] | the paper's losses, Adam, checkpoints and resume |
-//! | [`commands`] | the `eomap` subcommands |
-//! | [`firmware`] | build, run and compare the Cortex-M7 firmware under QEMU, Rust and C |
-//! | [`onnx`] | the float model as an ONNX graph |
 //! | [`io`] | outputs checked before the work and written whole, data sets streamed |
 //! | [`render`] | PNG pictures of samples and predictions |
+//! | [`data::world`], [`data::womd`], [`data::sim`] | scenes in world coordinates; Waymo Open Motion Dataset TFRecords to them; the traffic simulator with unseen vehicles |
+//! | [`data::sample`], [`data::shard`], [`data::dataset`] | world scene → ego-frame raster, ground-truth EOM, unseen mask; the shards; the streaming writer |
+//! | [`flags`] | the value parsers the command-line flags share |
+//! | [`eval`] | MR, aggressiveness, UR, MSE exactly as `DESIGN.md`; the physics baselines and the lane-inflow rule `ci`; the int8 runner; cell-level agreement; the frontier |
+//! | [`float`] | the float U-Net in candle, built from the kernel's spec; training (the losses, Adam, checkpoints); the margin; ONNX export |
+//! | [`quantize`] | post-training int8 quantization to the kernel's blob |
+//! | [`firmware`] | build, run and compare the Cortex-M7 firmware under QEMU, Rust and C |
+//! | [`cli`] | the `eomap` subcommands, one `Args` and `run` each |
 
 pub mod cli;
 pub mod data;

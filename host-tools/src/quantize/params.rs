@@ -17,7 +17,7 @@ pub const SOFTMAX_STEP: f64 = 1.0 / 64.0;
 pub const SOFTMAX_ENTRIES: usize = 1024;
 
 /// Per layer, the per-output-channel amount (real units) taken off a convolution's bias by
-/// [bias correction](bias_correction); `None` for layers without one.
+/// [bias correction](super::bias::bias_correction); `None` for layers without one.
 pub type BiasCorrection = Vec<Option<Vec<f64>>>;
 
 fn le_bytes<T: Copy, const N: usize>(v: &[T], f: impl Fn(T) -> [u8; N]) -> Vec<u8> {

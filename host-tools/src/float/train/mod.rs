@@ -18,6 +18,10 @@
 //! each cell about 0.1 step early, which the `U5F3` output (1/8 step,
 //! rounded down) keeps on the safe side.
 //!
+//! These are the defaults; [`LossWeights`] (flags of `eomap train`) moves
+//! every weight and can count lateness linearly instead (`--late linear`,
+//! the pinball loss), so the balance can be swept as a family.
+//!
 //! Optimiser: Adam ([`adam`]). The run is split by what each part owns:
 //! the losses ([`loss`]), the optimiser, the checkpoint that makes a run
 //! resumable ([`checkpoint`]), the typed training curve ([`curve`]) and the
