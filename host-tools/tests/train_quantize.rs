@@ -116,6 +116,48 @@ fn quantized_blob_is_accepted_and_tracks_the_float_layers() {
     assert!(first.sqnr_db.unwrap() > 25.0, "{:?}", first.sqnr_db);
     // Shared scales: a pool keeps its input's zero point and scale.
     assert_eq!(q.layers[2].output, q.layers[1].output);
+    // Every layer with an int8 output says what rounding it alone does to the
+    // map; the softmax and the head have none.
+    for l in &q.layers {
+        let has_grid = l.output.is_some() && l.name != "head";
+        assert_eq!(l.alone.is_some(), has_grid, "{}", l.name);
+        if let Some(a) = &l.alone {
+            assert!(a.cells() > 0, "{}", l.name);
+        }
+    }
+    // The same measure tells a coarse grid from the calibrated one.
+    use eomap_tools::quantize::report::alone_agreement;
+    let grid = |scale_times: f64| -> Vec<Option<eomap_tools::quantize::calibrate::QParams>> {
+        q.layers
+            .iter()
+            .map(|l| {
+                (l.name == "dec1b").then(|| {
+                    let p = l.output.unwrap();
+                    eomap_tools::quantize::calibrate::QParams {
+                        scale: p.scale * scale_times,
+                        zero_point: p.zero_point,
+                    }
+                })
+            })
+            .collect()
+    };
+    let at = q.layers.iter().position(|l| l.name == "dec1b").unwrap();
+    let calibrated = alone_agreement(&model, &grid(1.0), &data, 8).unwrap()[at]
+        .clone()
+        .unwrap();
+    let coarse = alone_agreement(&model, &grid(64.0), &data, 8).unwrap()[at]
+        .clone()
+        .unwrap();
+    assert_eq!(
+        calibrated.within_percent(1),
+        q.layers[at].alone.as_ref().unwrap().within_percent(1)
+    );
+    assert!(
+        coarse.within_percent(1) < calibrated.within_percent(1),
+        "{} against {}",
+        coarse.within_percent(1),
+        calibrated.within_percent(1)
+    );
 }
 
 #[test]

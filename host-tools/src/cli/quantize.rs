@@ -109,13 +109,26 @@ impl QuantizeArgs {
                 c.offset.mr - c.plain.mr
             );
         }
-        println!("{:<8} {:>12} {:>6} {:>10}", "layer", "scale", "zp", "SQNR dB");
+        println!("per layer: int8 output against float (SQNR), and the map with only this layer rounded to int8");
+        println!(
+            "{:<8} {:>12} {:>6} {:>10} {:>16} {:>14}",
+            "layer", "scale", "zp", "SQNR dB", "alone: within 1", "later by >1"
+        );
         for l in &q.layers {
             let (scale, zp) = l.output.map_or((String::from("-"), String::from("-")), |p| {
                 (format!("{:.6}", p.scale), p.zero_point.to_string())
             });
             let sqnr = l.sqnr_db.map_or(String::from("-"), |v| format!("{v:.1}"));
-            println!("{:<8} {:>12} {:>6} {:>10}", l.name, scale, zp, sqnr);
+            let (within, later) = l.alone.as_ref().map_or((String::from("-"), String::from("-")), |a| {
+                (
+                    format!("{:.2} %", a.within_percent(1)),
+                    format!("{:.3} %", a.later_by_more_than_percent(1)),
+                )
+            });
+            println!(
+                "{:<8} {:>12} {:>6} {:>10} {:>16} {:>14}",
+                l.name, scale, zp, sqnr, within, later
+            );
         }
         println!("wrote {} ({} bytes)", out.display(), q.blob.len());
         Ok(())

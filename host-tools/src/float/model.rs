@@ -149,6 +149,18 @@ impl FloatModel {
 
     /// Runs the network on `input` (`[B, 8, 64, 64]`, raster / 127).
     pub fn forward(&self, input: &Tensor, keep_outputs: bool) -> Result<Forward> {
+        self.forward_edited(input, keep_outputs, |_, out| Ok(out))
+    }
+
+    /// [`Self::forward`] with every layer's output passed through `edit(layer, output)`
+    /// before any later layer reads it (the quantizer rounds one layer's output
+    /// to its int8 grid this way, to see what that alone does to the map).
+    pub fn forward_edited(
+        &self,
+        input: &Tensor,
+        keep_outputs: bool,
+        edit: impl Fn(usize, Tensor) -> Result<Tensor>,
+    ) -> Result<Forward> {
         let mask = free_mask(input)?;
         let input = &if self.prior {
             input.clone()
@@ -206,6 +218,7 @@ impl FloatModel {
                     }
                 }
             };
+            let out = edit(i, out)?;
             if l.kind == LayerKind::Head {
                 steps = Some(head_steps(&out, &mask)?);
             }

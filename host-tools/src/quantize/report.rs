@@ -1,10 +1,19 @@
-//! What the quantizer reports: each layer's int8 output against float.
+//! What the quantizer reports: each layer's int8 output against float, and
+//! what rounding that layer alone to int8 does to the map.
+//!
+//! A layer's SQNR says how far its int8 output is from float; it does not say
+//! how much of the map's disagreement comes from it (a 30 dB layer whose
+//! error the next layers average out can cost less than a 38 dB one just
+//! before the head). So each layer is also rounded to its int8 grid alone,
+//! in an otherwise float network, and the map compared with float's cell by
+//! cell.
 
 use super::calibrate::QParams;
-use crate::data::shard::Shard;
-use crate::float::model::{input_tensor, FloatModel};
+use crate::data::shard::{batches, Shard};
+use crate::eval::agreement::Agreement;
+use crate::float::model::{input_tensor, to_bits, FloatModel};
 use anyhow::{Context, Result};
-use candle_core::Device;
+use candle_core::{Device, Tensor};
 use eomap::arch::{LAYERS, LAYER_COUNT};
 
 /// What the quantizer reports per layer.
@@ -16,6 +25,56 @@ pub struct LayerReport {
     pub output: Option<QParams>,
     /// SQNR of the int8 output against the float output, dB.
     pub sqnr_db: Option<f64>,
+    /// The map with only this layer's output rounded to its int8 grid, against
+    /// the float map (`None` for the softmax and the head, whose outputs are
+    /// not int8 activations).
+    pub alone: Option<Agreement>,
+}
+
+/// `t` rounded to the int8 grid of `q` and back: `(clamp(round(t / s) + z) − z) · s`.
+pub fn round_to_grid(t: &Tensor, q: QParams) -> Result<Tensor> {
+    let z = q.zero_point as f64;
+    let codes = ((t / q.scale)?.round()? + z)?.clamp(-128f64, 127f64)?;
+    Ok(((codes - z)? * q.scale)?)
+}
+
+/// For every layer with an int8 output grid in `act` (not the head), the agreement with the float
+/// map of the map whose only rounding is that layer's output, over the
+/// first `n` samples of `data`.
+pub fn alone_agreement(
+    model: &FloatModel,
+    act: &[Option<QParams>],
+    data: &Shard,
+    n: usize,
+) -> Result<Vec<Option<Agreement>>> {
+    let dev = Device::Cpu;
+    let mut float: Vec<Vec<u8>> = Vec::with_capacity(n);
+    crate::float::predict_bits(model, data, n, 16, |_, bits| float.push(bits))?;
+    let mut out = Vec::with_capacity(LAYER_COUNT);
+    for (k, (q, layer)) in act.iter().zip(LAYERS.iter()).enumerate() {
+        // The head's grid is its table's index, not an int8 activation: the
+        // head bits were chosen by their own measure (`weights/MODEL.md`).
+        let (Some(q), false) = (*q, layer.kind == eomap::arch::LayerKind::Head) else {
+            out.push(None);
+            continue;
+        };
+        let mut agreement = Agreement::default();
+        for idx in batches(float.len(), 16) {
+            let rasters: Vec<&[i8]> = idx.iter().map(|&i| data.input(i)).collect();
+            let f = model.forward_edited(&input_tensor(&rasters, &dev)?, false, |j, t| {
+                if j == k {
+                    round_to_grid(&t, q)
+                } else {
+                    Ok(t)
+                }
+            })?;
+            for (&i, bits) in idx.iter().zip(to_bits(&f.steps)?) {
+                agreement.add(&float[i], &bits, &data.decided(i));
+            }
+        }
+        out.push(Some(agreement));
+    }
+    Ok(out)
 }
 
 /// SQNR of every layer's int8 output against the float output on `n` samples.
@@ -57,13 +116,34 @@ pub fn layer_report(
         })
         .map_err(|e| anyhow::anyhow!("inference: {e}"))?;
     }
+    let alone = alone_agreement(model, act, data, n)?;
     Ok(LAYERS
         .iter()
+        .zip(alone)
         .enumerate()
-        .map(|(k, l)| LayerReport {
+        .map(|(k, (l, alone))| LayerReport {
             name: l.name,
             output: act[k],
             sqnr_db: (noise[k] > 0.0 && signal[k] > 0.0).then(|| 10.0 * (signal[k] / noise[k]).log10()),
+            alone,
         })
         .collect())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// By hand: scale 0.5, zero point -128 covers 0 ..= 127.5; values round to
+    /// the nearest half and clamp at both ends.
+    #[test]
+    fn round_to_grid_rounds_and_clamps() {
+        let q = QParams {
+            scale: 0.5,
+            zero_point: -128,
+        };
+        let t = Tensor::new(&[-3.0f32, 0.2, 0.3, 10.74, 200.0], &Device::Cpu).unwrap();
+        let r: Vec<f32> = round_to_grid(&t, q).unwrap().to_vec1().unwrap();
+        assert_eq!(r, vec![0.0, 0.0, 0.5, 10.5, 127.5]);
+    }
 }
