@@ -3,6 +3,8 @@
 //! was never interrupted, and its curve has a row per checkpoint.
 
 use assert_cmd::cargo::CommandCargoExt;
+use candle_core::Device;
+use eomap_tools::float::model::{read_safetensors, save_tensors};
 use std::collections::HashMap;
 use std::path::Path;
 use std::process::{Command, Stdio};
@@ -156,4 +158,25 @@ fn a_resume_with_other_settings_is_refused() {
     assert!(!o.status.success(), "resumed with another loss balance");
     assert!(err.contains("loss = ") && err.contains("--beta 10 "), "{err}");
     assert_eq!(std::fs::read(&ckpt).unwrap(), before, "the checkpoint changed");
+
+    // A checkpoint from before the balance was recorded was made with the
+    // paper's: another balance is still refused, the paper's resumes.
+    let (tensors, mut meta) = read_safetensors(&ckpt, &Device::Cpu).unwrap();
+    assert!(meta.remove("setting.loss").is_some());
+    let tensors: Vec<(String, candle_core::Tensor)> = tensors.into_iter().collect();
+    save_tensors(&ckpt, &tensors, &meta).unwrap();
+    let o = Command::cargo_bin("eomap").unwrap().args(&args).output().unwrap();
+    assert!(
+        !o.status.success(),
+        "resumed an old checkpoint with another loss balance"
+    );
+    let o = Command::cargo_bin("eomap")
+        .unwrap()
+        .args(train_args(&data, &out))
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(o.status.success(), "{err}");
+    assert!(err.contains("resuming"), "{err}");
+    assert!(out.exists());
 }

@@ -49,6 +49,13 @@ pub struct Resumed {
     pub curve: Curve,
 }
 
+/// The value of a setting that checkpoints did not record when they were
+/// first written: a checkpoint without it was made with this value, and
+/// still resumes (the loss balance became settable after the first runs).
+fn made_without(name: &str) -> Option<String> {
+    (name == "loss").then(|| super::LossWeights::default().flags())
+}
+
 /// Loads the checkpoint at `at` into `model` and `adam`, refusing one made
 /// with other `settings`; `None` when there is none.
 pub fn resume(
@@ -69,7 +76,11 @@ pub fn resume(
             .with_context(|| format!("checkpoint lacks `{k}`"))
     };
     for (name, value) in settings {
-        match meta.get(&format!("setting.{name}")) {
+        let recorded = meta
+            .get(&format!("setting.{name}"))
+            .cloned()
+            .or_else(|| made_without(name));
+        match recorded.as_ref() {
             Some(recorded) if recorded == value => {}
             recorded => bail!(
                 "checkpoint {} was made with {name} = {}, this run has {value}; resume with the same \
