@@ -142,10 +142,12 @@ fn quantized_blob_is_accepted_and_tracks_the_float_layers() {
             .collect()
     };
     let at = q.layers.iter().position(|l| l.name == "dec1b").unwrap();
-    let calibrated = alone_agreement(&model, &grid(1.0), &data, 8).unwrap()[at]
+    let mut float = Vec::new();
+    eomap_tools::float::predict_bits(&model, &data, 8, 4, |_, bits| float.push(bits)).unwrap();
+    let calibrated = alone_agreement(&model, &grid(1.0), &data, &float).unwrap()[at]
         .clone()
         .unwrap();
-    let coarse = alone_agreement(&model, &grid(64.0), &data, 8).unwrap()[at]
+    let coarse = alone_agreement(&model, &grid(64.0), &data, &float).unwrap()[at]
         .clone()
         .unwrap();
     assert_eq!(

@@ -5,7 +5,7 @@
 use crate::data::shard::{batches, Shard};
 use crate::float::model::{input_tensor, FloatModel};
 use anyhow::Result;
-use candle_core::Device;
+use candle_core::{Device, Tensor};
 use eomap::arch::{LayerKind, INPUT, LAYERS, LAYER_COUNT, NONE};
 use eomap::blob::{RASTER_SCALE, RASTER_ZERO_POINT};
 
@@ -73,6 +73,14 @@ impl QParams {
     /// The real value of code `q`.
     pub fn dequantize(&self, q: i32) -> f64 {
         (q - self.zero_point) as f64 * self.scale
+    }
+
+    /// [`Self::quantize`] then [`Self::dequantize`], element-wise on a
+    /// tensor: `t` rounded to this int8 grid, in real units.
+    pub fn round_trip(&self, t: &Tensor) -> Result<Tensor> {
+        let z = self.zero_point as f64;
+        let codes = ((t / self.scale)?.round()? + z)?.clamp(-128f64, 127f64)?;
+        Ok(((codes - z)? * self.scale)?)
     }
 }
 

@@ -234,7 +234,7 @@ pub fn quantize(model: &FloatModel, data: &Shard, options: Options) -> Result<Qu
         offset: calibration_row(&shipped, data),
     };
     let agreement = Agreement::of(&float, &shipped, data);
-    let layers = report::layer_report(model, &blob, &act, data, n.min(64))?;
+    let layers = report::layer_report(model, &blob, &act, data, &float, n.min(64))?;
     Ok(Quantized {
         blob,
         tried,

@@ -13,7 +13,7 @@ use crate::data::shard::{batches, Shard};
 use crate::eval::agreement::Agreement;
 use crate::float::model::{input_tensor, to_bits, FloatModel};
 use anyhow::{Context, Result};
-use candle_core::{Device, Tensor};
+use candle_core::Device;
 use eomap::arch::{LAYERS, LAYER_COUNT};
 
 /// What the quantizer reports per layer.
@@ -31,39 +31,33 @@ pub struct LayerReport {
     pub alone: Option<Agreement>,
 }
 
-/// `t` rounded to the int8 grid of `q` and back: `(clamp(round(t / s) + z) − z) · s`.
-pub fn round_to_grid(t: &Tensor, q: QParams) -> Result<Tensor> {
-    let z = q.zero_point as f64;
-    let codes = ((t / q.scale)?.round()? + z)?.clamp(-128f64, 127f64)?;
-    Ok(((codes - z)? * q.scale)?)
-}
-
-/// For every layer with an int8 output grid in `act` (not the head), the agreement with the float
-/// map of the map whose only rounding is that layer's output, over the
-/// first `n` samples of `data`.
+/// For every layer with an int8 output grid in `act` (not the head), the
+/// agreement with `float` (the float model's maps of the first samples of
+/// `data`) of the map whose only rounding is that layer's output.
 pub fn alone_agreement(
     model: &FloatModel,
     act: &[Option<QParams>],
     data: &Shard,
-    n: usize,
+    float: &[Vec<u8>],
 ) -> Result<Vec<Option<Agreement>>> {
     let dev = Device::Cpu;
-    let mut float: Vec<Vec<u8>> = Vec::with_capacity(n);
-    crate::float::predict_bits(model, data, n, 16, |_, bits| float.push(bits))?;
     let mut out = Vec::with_capacity(LAYER_COUNT);
     for (k, (q, layer)) in act.iter().zip(LAYERS.iter()).enumerate() {
         // The head's grid is its table's index, not an int8 activation: the
         // head bits were chosen by their own measure (`weights/MODEL.md`).
-        let (Some(q), false) = (*q, layer.kind == eomap::arch::LayerKind::Head) else {
-            out.push(None);
-            continue;
+        let q = match q {
+            Some(q) if layer.kind != eomap::arch::LayerKind::Head => *q,
+            _ => {
+                out.push(None);
+                continue;
+            }
         };
         let mut agreement = Agreement::default();
         for idx in batches(float.len(), 16) {
             let rasters: Vec<&[i8]> = idx.iter().map(|&i| data.input(i)).collect();
             let f = model.forward_edited(&input_tensor(&rasters, &dev)?, false, |j, t| {
                 if j == k {
-                    round_to_grid(&t, q)
+                    q.round_trip(&t)
                 } else {
                     Ok(t)
                 }
@@ -77,12 +71,15 @@ pub fn alone_agreement(
     Ok(out)
 }
 
-/// SQNR of every layer's int8 output against the float output on `n` samples.
+/// SQNR of every layer's int8 output against the float output on `n`
+/// samples, and each layer's map alone against `float` (the float model's
+/// maps of the first samples of `data`, as the quantizer already has them).
 pub fn layer_report(
     model: &FloatModel,
     blob: &[u8],
     act: &[Option<QParams>],
     data: &Shard,
+    float: &[Vec<u8>],
     n: usize,
 ) -> Result<Vec<LayerReport>> {
     let weights = eomap::Weights::parse(blob).map_err(|e| anyhow::anyhow!("blob: {e}"))?;
@@ -116,7 +113,7 @@ pub fn layer_report(
         })
         .map_err(|e| anyhow::anyhow!("inference: {e}"))?;
     }
-    let alone = alone_agreement(model, act, data, n)?;
+    let alone = alone_agreement(model, act, data, float.get(..n).unwrap_or(float))?;
     Ok(LAYERS
         .iter()
         .zip(alone)
@@ -133,17 +130,21 @@ pub fn layer_report(
 #[cfg(test)]
 mod tests {
     use super::*;
+    use candle_core::Tensor;
 
     /// By hand: scale 0.5, zero point -128 covers 0 ..= 127.5; values round to
-    /// the nearest half and clamp at both ends.
+    /// the nearest half and clamp at both ends, as the scalar round trip does.
     #[test]
-    fn round_to_grid_rounds_and_clamps() {
+    fn round_trip_rounds_and_clamps() {
         let q = QParams {
             scale: 0.5,
             zero_point: -128,
         };
-        let t = Tensor::new(&[-3.0f32, 0.2, 0.3, 10.74, 200.0], &Device::Cpu).unwrap();
-        let r: Vec<f32> = round_to_grid(&t, q).unwrap().to_vec1().unwrap();
+        let values = [-3.0f32, 0.2, 0.3, 10.74, 200.0];
+        let t = Tensor::new(&values, &Device::Cpu).unwrap();
+        let r: Vec<f32> = q.round_trip(&t).unwrap().to_vec1().unwrap();
         assert_eq!(r, vec![0.0, 0.0, 0.5, 10.5, 127.5]);
+        let scalar: Vec<f32> = values.iter().map(|&v| q.dequantize(q.quantize(v)) as f32).collect();
+        assert_eq!(r, scalar);
     }
 }
