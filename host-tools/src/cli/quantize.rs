@@ -130,6 +130,27 @@ impl QuantizeArgs {
                 l.name, scale, zp, sqnr, within, later
             );
         }
+        println!(
+            "each rounding on every layer at once, the rest float (the head's index float): the map against float"
+        );
+        println!("{:<52} {:>16} {:>14}", "rounding", "within 1 code", "later by >1");
+        let s = &q.sources;
+        let finer = 8 + crate::quantize::report::FINER_BITS;
+        for (what, a) in [
+            ("weights to int8 per channel".to_string(), &s.weights),
+            ("activations to their int8 grids".to_string(), &s.activations),
+            (format!("activations to {finer} bits, the same ranges"), &s.finer),
+            (
+                format!("activations to {finer} bits, observed min..max"),
+                &s.finer_full_range,
+            ),
+        ] {
+            println!(
+                "{what:<52} {:>14.2} % {:>12.3} %",
+                a.within_percent(1),
+                a.later_by_more_than_percent(1)
+            );
+        }
         println!("wrote {} ({} bytes)", out.display(), q.blob.len());
         Ok(())
     }

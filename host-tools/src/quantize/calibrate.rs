@@ -78,9 +78,17 @@ impl QParams {
     /// [`Self::quantize`] then [`Self::dequantize`], element-wise on a
     /// tensor: `t` rounded to this int8 grid, in real units.
     pub fn round_trip(&self, t: &Tensor) -> Result<Tensor> {
-        let z = self.zero_point as f64;
-        let codes = ((t / self.scale)?.round()? + z)?.clamp(-128f64, 127f64)?;
-        Ok(((codes - z)? * self.scale)?)
+        self.round_trip_finer(t, 0)
+    }
+
+    /// [`Self::round_trip`] on a grid `2^extra_bits` times finer over the
+    /// same range (an `8 + extra_bits`-bit activation): what a wider
+    /// activation type would buy, measured without building it.
+    pub fn round_trip_finer(&self, t: &Tensor, extra_bits: u32) -> Result<Tensor> {
+        let steps = (1u64 << extra_bits.min(24)) as f64;
+        let (scale, z) = (self.scale / steps, self.zero_point as f64 * steps);
+        let codes = ((t / scale)?.round()? + z)?.clamp(-128.0 * steps, 128.0 * steps - 1.0)?;
+        Ok(((codes - z)? * scale)?)
     }
 }
 

@@ -109,6 +109,8 @@ pub struct Quantized {
     pub offset_cost: OffsetCost,
     /// Per-layer report.
     pub layers: Vec<report::LayerReport>,
+    /// What each kind of rounding, on every layer at once, does to the map.
+    pub sources: report::RoundingSources,
 }
 
 /// What the head offset costs, on the calibration set.
@@ -139,6 +141,9 @@ pub fn ensure_whole_network(model: &FloatModel) -> Result<()> {
     }
     Ok(())
 }
+
+/// Calibration samples the per-layer and rounding-source reports run on (at most).
+pub const REPORT_SAMPLES: usize = 64;
 
 /// The calibration the search keeps, with its activation parameters and
 /// its int8 maps at offset 0 (reused, not predicted again).
@@ -234,7 +239,15 @@ pub fn quantize(model: &FloatModel, data: &Shard, options: Options) -> Result<Qu
         offset: calibration_row(&shipped, data),
     };
     let agreement = Agreement::of(&float, &shipped, data);
-    let layers = report::layer_report(model, &blob, &act, data, &float, n.min(64))?;
+    let layers = report::layer_report(model, &blob, &act, data, &float, n.min(REPORT_SAMPLES))?;
+    let full_range = activation_params(&obs, RangeMethod::MinMax, head_len);
+    let sources = report::rounding_sources(
+        model,
+        &act,
+        &full_range,
+        data,
+        float.get(..n.min(REPORT_SAMPLES)).unwrap_or(&float),
+    )?;
     Ok(Quantized {
         blob,
         tried,
@@ -244,5 +257,6 @@ pub fn quantize(model: &FloatModel, data: &Shard, options: Options) -> Result<Qu
         agreement,
         offset_cost,
         layers,
+        sources,
     })
 }

@@ -7,14 +7,21 @@
 //! before the head). So each layer is also rounded to its int8 grid alone,
 //! in an otherwise float network, and the map compared with float's cell by
 //! cell.
+//!
+//! The per-layer view cannot say whether int8 could ever match float cell by
+//! cell, so [`rounding_sources`] also rounds every layer at once, one kind
+//! of rounding at a time: the weights to their int8 grids; the activations
+//! to theirs; the activations to grids [`FINER_BITS`] bits finer, over the
+//! same ranges and over the observed min..max.
 
 use super::calibrate::QParams;
+use super::params::dequantized_channel_weights;
 use crate::data::shard::{batches, Shard};
 use crate::eval::agreement::Agreement;
 use crate::float::model::{input_tensor, to_bits, FloatModel};
 use anyhow::{Context, Result};
-use candle_core::Device;
-use eomap::arch::{LAYERS, LAYER_COUNT};
+use candle_core::{Device, Tensor, Var};
+use eomap::arch::{LayerKind, LAYERS, LAYER_COUNT};
 
 /// What the quantizer reports per layer.
 #[derive(Clone, Debug)]
@@ -40,7 +47,6 @@ pub fn alone_agreement(
     data: &Shard,
     float: &[Vec<u8>],
 ) -> Result<Vec<Option<Agreement>>> {
-    let dev = Device::Cpu;
     let mut out = Vec::with_capacity(LAYER_COUNT);
     for (k, (q, layer)) in act.iter().zip(LAYERS.iter()).enumerate() {
         // The head's grid is its table's index, not an int8 activation: the
@@ -52,23 +58,103 @@ pub fn alone_agreement(
                 continue;
             }
         };
-        let mut agreement = Agreement::default();
-        for idx in batches(float.len(), 16) {
-            let rasters: Vec<&[i8]> = idx.iter().map(|&i| data.input(i)).collect();
-            let f = model.forward_edited(&input_tensor(&rasters, &dev)?, false, |j, t| {
-                if j == k {
-                    q.round_trip(&t)
-                } else {
-                    Ok(t)
-                }
-            })?;
-            for (&i, bits) in idx.iter().zip(to_bits(&f.steps)?) {
-                agreement.add(&float[i], &bits, &data.decided(i));
-            }
-        }
+        let agreement = agreement_edited(model, data, float, |j, t| if j == k { q.round_trip(&t) } else { Ok(t) })?;
         out.push(Some(agreement));
     }
     Ok(out)
+}
+
+/// Extra bits of the finer activation grids [`rounding_sources`] tries:
+/// 12-bit activations (an int16 type with headroom).
+pub const FINER_BITS: u32 = 4;
+
+/// What each kind of rounding, applied to every layer at once, does to the
+/// map against float (the head's table index stays float in all four).
+#[derive(Clone, Debug)]
+pub struct RoundingSources {
+    /// Weights rounded per channel to int8 (no bias correction), activations float.
+    pub weights: Agreement,
+    /// Activations rounded to their int8 grids, weights float.
+    pub activations: Agreement,
+    /// Activations on grids [`FINER_BITS`] bits finer over the same ranges.
+    pub finer: Agreement,
+    /// Activations on grids [`FINER_BITS`] bits finer over the observed min..max.
+    pub finer_full_range: Agreement,
+}
+
+/// The map of `model` with every layer's output passed through `edit`, against `float`.
+fn agreement_edited(
+    model: &FloatModel,
+    data: &Shard,
+    float: &[Vec<u8>],
+    edit: impl Fn(usize, Tensor) -> Result<Tensor>,
+) -> Result<Agreement> {
+    let mut agreement = Agreement::default();
+    for idx in batches(float.len(), 16) {
+        let rasters: Vec<&[i8]> = idx.iter().map(|&i| data.input(i)).collect();
+        let f = model.forward_edited(&input_tensor(&rasters, &Device::Cpu)?, false, &edit)?;
+        for (&i, bits) in idx.iter().zip(to_bits(&f.steps)?) {
+            agreement.add(&float[i], &bits, &data.decided(i));
+        }
+    }
+    Ok(agreement)
+}
+
+/// Every layer's output but the head's rounded with `round(grid, output)`.
+fn round_activations<'a>(
+    act: &'a [Option<QParams>],
+    round: impl Fn(&QParams, &Tensor) -> Result<Tensor> + 'a,
+) -> impl Fn(usize, Tensor) -> Result<Tensor> + 'a {
+    move |k, t| match act.get(k).copied().flatten() {
+        Some(q) if LAYERS[k].kind != LayerKind::Head => round(&q, &t),
+        _ => Ok(t),
+    }
+}
+
+/// [`RoundingSources`] of `model` on the first samples of `data` (`float`:
+/// the float maps of those samples). `act` are the blob's activation grids,
+/// `full_range` the min..max ones.
+pub fn rounding_sources(
+    model: &FloatModel,
+    act: &[Option<QParams>],
+    full_range: &[Option<QParams>],
+    data: &Shard,
+    float: &[Vec<u8>],
+) -> Result<RoundingSources> {
+    let mut params = Vec::with_capacity(model.params.len());
+    for (p, l) in model.params.iter().zip(LAYERS.iter()) {
+        params.push(match p {
+            Some((w, b)) => {
+                let t = w.as_tensor();
+                let v: Vec<f32> = t.flatten_all()?.to_vec1()?;
+                let rounded = Tensor::from_vec(dequantized_channel_weights(&v, l.out_channels), t.dims(), t.device())?;
+                Some((Var::from_tensor(&rounded)?, b.clone()))
+            }
+            None => None,
+        });
+    }
+    let int8_weights = FloatModel {
+        params,
+        attention: model.attention,
+        prior: model.prior,
+    };
+    let keep = |_: usize, t: Tensor| Ok(t);
+    Ok(RoundingSources {
+        weights: agreement_edited(&int8_weights, data, float, keep)?,
+        activations: agreement_edited(model, data, float, round_activations(act, |q, t| q.round_trip(t)))?,
+        finer: agreement_edited(
+            model,
+            data,
+            float,
+            round_activations(act, |q, t| q.round_trip_finer(t, FINER_BITS)),
+        )?,
+        finer_full_range: agreement_edited(
+            model,
+            data,
+            float,
+            round_activations(full_range, |q, t| q.round_trip_finer(t, FINER_BITS)),
+        )?,
+    })
 }
 
 /// SQNR of every layer's int8 output against the float output on `n`
@@ -146,5 +232,20 @@ mod tests {
         assert_eq!(r, vec![0.0, 0.0, 0.5, 10.5, 127.5]);
         let scalar: Vec<f32> = values.iter().map(|&v| q.dequantize(q.quantize(v)) as f32).collect();
         assert_eq!(r, scalar);
+    }
+
+    /// By hand: four bits finer, the same grid has steps of 1/32 and ends
+    /// one fine step below 128 (the int8 grid's last code plus fifteen).
+    #[test]
+    fn a_finer_round_trip_keeps_the_range_with_smaller_steps() {
+        let q = QParams {
+            scale: 0.5,
+            zero_point: -128,
+        };
+        let t = Tensor::new(&[-3.0f32, 0.2, 10.74, 200.0], &Device::Cpu).unwrap();
+        let r: Vec<f32> = q.round_trip_finer(&t, 4).unwrap().to_vec1().unwrap();
+        assert_eq!(r, vec![0.0, 0.1875, 10.75, 127.96875]);
+        let plain: Vec<f32> = q.round_trip_finer(&t, 0).unwrap().to_vec1().unwrap();
+        assert_eq!(plain, q.round_trip(&t).unwrap().to_vec1::<f32>().unwrap());
     }
 }
