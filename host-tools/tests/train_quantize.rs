@@ -160,6 +160,35 @@ fn quantized_blob_is_accepted_and_tracks_the_float_layers() {
         coarse.within_percent(1),
         calibrated.within_percent(1)
     );
+    // Each kind of rounding, on every layer at once, over the same cells; a
+    // grid 16 times finer over the same ranges costs the map less.
+    let s = &q.sources;
+    for a in [&s.weights, &s.activations, &s.finer, &s.finer_full_range] {
+        assert_eq!(a.cells(), calibrated.cells());
+    }
+    assert!(s.finer.within_percent(1) >= s.activations.within_percent(1));
+    assert!(s.weights.within_percent(0) < 100.0, "rounding these weights moves some cell");
+    // Weights already on their int8 grids lose nothing to the rounding.
+    use eomap_tools::quantize::params::dequantized_channel_weights;
+    for ((w, _), l) in model
+        .params
+        .iter()
+        .zip(eomap::arch::LAYERS.iter())
+        .filter_map(|(p, l)| Some((p.as_ref()?, l)))
+    {
+        let t = w.as_tensor();
+        let v: Vec<f32> = t.flatten_all().unwrap().to_vec1().unwrap();
+        let on_grid =
+            candle_core::Tensor::from_vec(dequantized_channel_weights(&v, l.out_channels), t.dims(), t.device());
+        w.set(&on_grid.unwrap()).unwrap();
+    }
+    let mut on_grid_float = Vec::new();
+    eomap_tools::float::predict_bits(&model, &data, 8, 4, |_, bits| on_grid_float.push(bits)).unwrap();
+    let act: Vec<_> = q.layers.iter().map(|l| l.output).collect();
+    let sources =
+        eomap_tools::quantize::report::rounding_sources(&model, &act, &Vec::new(), &act, &data, &on_grid_float)
+            .unwrap();
+    assert_eq!(sources.weights.within_percent(1), 100.0);
 }
 
 #[test]

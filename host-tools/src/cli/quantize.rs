@@ -137,7 +137,10 @@ impl QuantizeArgs {
         let s = &q.sources;
         let finer = 8 + crate::quantize::report::FINER_BITS;
         for (what, a) in [
-            ("weights to int8 per channel".to_string(), &s.weights),
+            (
+                "weights to int8 per channel, biases as the blob's".to_string(),
+                &s.weights,
+            ),
             ("activations to their int8 grids".to_string(), &s.activations),
             (format!("activations to {finer} bits, the same ranges"), &s.finer),
             (

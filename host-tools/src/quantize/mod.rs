@@ -244,6 +244,7 @@ pub fn quantize(model: &FloatModel, data: &Shard, options: Options) -> Result<Qu
     let sources = report::rounding_sources(
         model,
         &act,
+        &correction,
         &full_range,
         data,
         float.get(..n.min(REPORT_SAMPLES)).unwrap_or(&float),

@@ -15,7 +15,7 @@
 //! same ranges and over the observed min..max.
 
 use super::calibrate::QParams;
-use super::params::dequantized_channel_weights;
+use super::params::{dequantized_channel_weights, BiasCorrection};
 use crate::data::shard::{batches, Shard};
 use crate::eval::agreement::Agreement;
 use crate::float::model::{input_tensor, to_bits, FloatModel};
@@ -72,7 +72,8 @@ pub const FINER_BITS: u32 = 4;
 /// map against float (the head's table index stays float in all four).
 #[derive(Clone, Debug)]
 pub struct RoundingSources {
-    /// Weights rounded per channel to int8 (no bias correction), activations float.
+    /// Weights rounded per channel to int8 and the biases corrected as the
+    /// blob's are, activations float.
     pub weights: Agreement,
     /// Activations rounded to their int8 grids, weights float.
     pub activations: Agreement,
@@ -113,22 +114,31 @@ fn round_activations<'a>(
 
 /// [`RoundingSources`] of `model` on the first samples of `data` (`float`:
 /// the float maps of those samples). `act` are the blob's activation grids,
-/// `full_range` the min..max ones.
+/// `full_range` the min..max ones, `correction` the blob's bias correction
+/// (empty for none).
 pub fn rounding_sources(
     model: &FloatModel,
     act: &[Option<QParams>],
+    correction: &BiasCorrection,
     full_range: &[Option<QParams>],
     data: &Shard,
     float: &[Vec<u8>],
 ) -> Result<RoundingSources> {
     let mut params = Vec::with_capacity(model.params.len());
-    for (p, l) in model.params.iter().zip(LAYERS.iter()) {
+    for (i, (p, l)) in model.params.iter().zip(LAYERS.iter()).enumerate() {
         params.push(match p {
             Some((w, b)) => {
                 let t = w.as_tensor();
                 let v: Vec<f32> = t.flatten_all()?.to_vec1()?;
                 let rounded = Tensor::from_vec(dequantized_channel_weights(&v, l.out_channels), t.dims(), t.device())?;
-                Some((Var::from_tensor(&rounded)?, b.clone()))
+                let mut bias: Vec<f32> = b.as_tensor().to_vec1()?;
+                if let Some(shift) = correction.get(i).and_then(Option::as_ref) {
+                    for (b, s) in bias.iter_mut().zip(shift) {
+                        *b = (*b as f64 - s) as f32;
+                    }
+                }
+                let bias = Tensor::from_vec(bias, l.out_channels, t.device())?;
+                Some((Var::from_tensor(&rounded)?, Var::from_tensor(&bias)?))
             }
             None => None,
         });
