@@ -167,7 +167,10 @@ fn quantized_blob_is_accepted_and_tracks_the_float_layers() {
         assert_eq!(a.cells(), calibrated.cells());
     }
     assert!(s.finer.within_percent(1) >= s.activations.within_percent(1));
-    assert!(s.weights.within_percent(0) < 100.0, "rounding these weights moves some cell");
+    assert!(
+        s.weights.within_percent(0) < 100.0,
+        "rounding these weights moves some cell"
+    );
     // Weights already on their int8 grids lose nothing to the rounding.
     use eomap_tools::quantize::params::dequantized_channel_weights;
     for ((w, _), l) in model
@@ -189,6 +192,50 @@ fn quantized_blob_is_accepted_and_tracks_the_float_layers() {
         eomap_tools::quantize::report::rounding_sources(&model, &act, &Vec::new(), &act, &data, &on_grid_float)
             .unwrap();
     assert_eq!(sources.weights.within_percent(1), 100.0);
+}
+
+/// `--int8-weights`: the model learns through weights rounded to their
+/// int8 grid, saves them on it, and its int8 blob then holds its own
+/// weights (rounding them costs the map nothing).
+#[test]
+fn weights_trained_on_their_int8_grid_are_saved_on_it() {
+    use eomap_tools::float::weight_grid::snapped;
+    let data = tiny_shard(2, 2);
+    let (x, e, m) = batch(&data, 4);
+    let mut model = FloatModel::new(&Device::Cpu, 3, true).unwrap();
+    model.int8_weights = true;
+    let mut adam = Adam::new(model.named_vars(), 1e-3).unwrap();
+    let mut rec = Vec::new();
+    for _ in 0..25 {
+        let out = model.forward(&x, false).unwrap();
+        let l = losses(&out.steps, &e, &m, &LossWeights::default(), None).unwrap();
+        rec.push(l.terms[0]);
+        adam.step(&l.total).unwrap();
+    }
+    assert!(rec[24] < 0.8 * rec[0], "learns through the rounding: L_rec {rec:?}");
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("w.safetensors");
+    model.save(&path, &HashMap::new()).unwrap();
+    let loaded = FloatModel::load(&path, &Device::Cpu).unwrap();
+    let mut on_grid = 0;
+    for ((_, saved), (_, latent)) in loaded.named_vars().iter().zip(model.named_vars()) {
+        let (saved, latent) = (saved.as_tensor(), latent.as_tensor());
+        let values = |t: &candle_core::Tensor| t.flatten_all().unwrap().to_vec1::<f32>().unwrap();
+        if saved.rank() == 4 {
+            assert_eq!(values(saved), values(&snapped(saved).unwrap()), "saved on the grid");
+            assert_eq!(
+                values(saved),
+                values(&snapped(latent).unwrap()),
+                "the latent weights, rounded"
+            );
+            on_grid += 1;
+        } else {
+            assert_eq!(values(saved), values(latent), "biases as trained");
+        }
+    }
+    assert!(on_grid > 10);
+    let q = eomap_tools::quantize::quantize(&loaded, &data, eomap_tools::quantize::Options::default()).unwrap();
+    assert_eq!(q.sources.weights.within_percent(0), 100.0);
 }
 
 #[test]

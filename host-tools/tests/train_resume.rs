@@ -158,11 +158,20 @@ fn a_resume_with_other_settings_is_refused() {
     assert!(!o.status.success(), "resumed with another loss balance");
     assert!(err.contains("loss = ") && err.contains("--beta 10 "), "{err}");
     assert_eq!(std::fs::read(&ckpt).unwrap(), before, "the checkpoint changed");
+    let mut grid_args = train_args(&data, &out);
+    grid_args.push("--int8-weights".to_string());
+    let o = Command::cargo_bin("eomap").unwrap().args(&grid_args).output().unwrap();
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(!o.status.success(), "resumed float weights with --int8-weights");
+    assert!(err.contains("--int8-weights = ") && err.contains("true"), "{err}");
+    assert_eq!(std::fs::read(&ckpt).unwrap(), before, "the checkpoint changed");
 
-    // A checkpoint from before the balance was recorded was made with the
-    // paper's: another balance is still refused, the paper's resumes.
+    // A checkpoint from before the balance and the weights' grid were
+    // recorded was made with the paper's balance and float weights: another
+    // balance is still refused, the paper's resumes.
     let (tensors, mut meta) = read_safetensors(&ckpt, &Device::Cpu).unwrap();
     assert!(meta.remove("setting.loss").is_some());
+    assert!(meta.remove("setting.--int8-weights").is_some());
     let tensors: Vec<(String, candle_core::Tensor)> = tensors.into_iter().collect();
     save_tensors(&ckpt, &tensors, &meta).unwrap();
     let o = Command::cargo_bin("eomap").unwrap().args(&args).output().unwrap();

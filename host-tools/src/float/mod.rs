@@ -7,6 +7,7 @@ pub mod margin;
 pub mod model;
 pub mod onnx;
 pub mod train;
+pub mod weight_grid;
 
 use crate::data::shard::{batches, Shard};
 use crate::eval::Method;

@@ -11,6 +11,7 @@
 //! the output is `min(31 · sigmoid(head), T)` in steps, set to 0 on the cells the
 //! input shows occupied now ([`free_mask`]).
 
+use super::weight_grid;
 use anyhow::{bail, Context, Result};
 use candle_core::{DType, Device, Tensor, Var};
 use eomap::arch::{LayerKind, INPUT, LAYERS, NONE};
@@ -30,6 +31,11 @@ pub struct FloatModel {
     /// Feed the physics prior channel (off for the `prior` ablation: the
     /// network sees it as 0; the known-occupied mask still uses it).
     pub prior: bool,
+    /// Run every convolution with its weights rounded to their int8 grid
+    /// (straight through, [`weight_grid::straight_through`]) and save them
+    /// rounded: `eomap train --int8-weights`. Off for loaded weights, which
+    /// are used as they are.
+    pub int8_weights: bool,
 }
 
 /// What a forward pass gives.
@@ -77,6 +83,7 @@ impl FloatModel {
             params,
             attention,
             prior: true,
+            int8_weights: false,
         })
     }
 
@@ -97,13 +104,16 @@ impl FloatModel {
         crate::io::write_bytes(path, &self.to_bytes(metadata)?)
     }
 
-    /// The weights as the bytes of a safetensors file.
+    /// The weights as the bytes of a safetensors file (with
+    /// [`Self::int8_weights`], the convolutions' weights on their int8 grid,
+    /// as the forward pass used them).
     pub fn to_bytes(&self, metadata: &HashMap<String, String>) -> Result<Vec<u8>> {
-        let tensors: Vec<(String, Tensor)> = self
-            .named_vars()
-            .into_iter()
-            .map(|(n, v)| (n, v.as_tensor().clone()))
-            .collect();
+        let mut tensors = Vec::new();
+        for (name, v) in self.named_vars() {
+            let t = v.as_tensor();
+            let on_grid = self.int8_weights && t.rank() == 4;
+            tensors.push((name, if on_grid { weight_grid::snapped(t)? } else { t.clone() }));
+        }
         tensors_to_bytes(&tensors, metadata)
     }
 
@@ -144,6 +154,7 @@ impl FloatModel {
             params,
             attention: ablated != "attention",
             prior: ablated != "prior",
+            int8_weights: false,
         })
     }
 
@@ -189,7 +200,12 @@ impl FloatModel {
                         Tensor::cat(&[&a, &get(l.inputs[1])?], 1)?
                     };
                     let (w, b) = self.params[i].as_ref().context("conv without parameters")?;
-                    let y = conv2d_same(&x, w.as_tensor(), l.dilation.max(1))?;
+                    let w = if self.int8_weights {
+                        weight_grid::straight_through(w.as_tensor())?
+                    } else {
+                        w.as_tensor().clone()
+                    };
+                    let y = conv2d_same(&x, &w, l.dilation.max(1))?;
                     let y = y.broadcast_add(&b.as_tensor().reshape((1, l.out_channels, 1, 1))?)?;
                     if l.relu {
                         y.relu()?

@@ -4,6 +4,7 @@
 
 use super::calibrate::{input_params, QParams};
 use crate::float::model::FloatModel;
+pub use crate::float::weight_grid::{channel_weights, dequantized_channel_weights};
 use anyhow::{bail, Context, Result};
 use eomap::arch::{LayerKind, LAYERS, NONE};
 use eomap::blob::LayerParams;
@@ -145,19 +146,6 @@ pub fn head_table(index: QParams, len: usize, head_offset: u8) -> Vec<u8> {
         .collect()
 }
 
-/// Per-output-channel symmetric int8 weights `[-127, 127]` of one layer, and each channel's scale.
-pub fn channel_weights(w: &[f32], out_channels: usize) -> (Vec<i8>, Vec<f64>) {
-    let per = w.len() / out_channels.max(1);
-    let (mut codes, mut scales) = (Vec::with_capacity(w.len()), Vec::with_capacity(out_channels));
-    for wc in w.chunks(per.max(1)) {
-        let max = wc.iter().fold(0f32, |m, &x| m.max(x.abs())).max(1e-12);
-        let ws = max as f64 / 127.0;
-        codes.extend(wc.iter().map(|&x| (x as f64 / ws).round().clamp(-127.0, 127.0) as i8));
-        scales.push(ws);
-    }
-    (codes, scales)
-}
-
 /// [`channel_weights`], with each channel's scale raised where needed so
 /// that its bias, at scale `in_scale · w_scale`, stays within `2^30` in
 /// magnitude: with at most `2^30` of the accumulator taken by the bias, the
@@ -178,17 +166,6 @@ pub fn channel_weights_fitting(w: &[f32], out_channels: usize, bias: &[f32], in_
         }
     }
     (codes, scales)
-}
-
-/// The weights as int8 represents them: [`channel_weights`] turned back into real values.
-pub fn dequantized_channel_weights(w: &[f32], out_channels: usize) -> Vec<f32> {
-    let (codes, scales) = channel_weights(w, out_channels);
-    let per = (w.len() / out_channels.max(1)).max(1);
-    codes
-        .iter()
-        .enumerate()
-        .map(|(j, &c)| (c as f64 * scales[j / per]) as f32)
-        .collect()
 }
 
 #[cfg(test)]

@@ -147,6 +147,7 @@ pub fn rounding_sources(
         params,
         attention: model.attention,
         prior: model.prior,
+        int8_weights: false,
     };
     let keep = |_: usize, t: Tensor| Ok(t);
     Ok(RoundingSources {

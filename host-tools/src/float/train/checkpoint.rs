@@ -34,6 +34,7 @@ pub fn settings(cfg: &TrainConfig, data: &Shard) -> Vec<(&'static str, String)> 
             cfg.ablate.map_or("none".into(), |a| format!("{a:?}").to_lowercase()),
         ),
         ("loss", cfg.loss.flags()),
+        ("--int8-weights", cfg.int8_weights.to_string()),
         ("training samples", data.len().to_string()),
         ("training data", data.source.clone()),
     ]
@@ -51,9 +52,14 @@ pub struct Resumed {
 
 /// The value of a setting that checkpoints did not record when they were
 /// first written: a checkpoint without it was made with this value, and
-/// still resumes (the loss balance became settable after the first runs).
+/// still resumes (the loss balance and `--int8-weights` became settable
+/// after the first runs).
 fn made_without(name: &str) -> Option<String> {
-    (name == "loss").then(|| super::LossWeights::default().flags())
+    match name {
+        "loss" => Some(super::LossWeights::default().flags()),
+        "--int8-weights" => Some(false.to_string()),
+        _ => None,
+    }
 }
 
 /// Loads the checkpoint at `at` into `model` and `adam`, refusing one made

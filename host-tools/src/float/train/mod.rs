@@ -80,6 +80,11 @@ pub struct TrainConfig {
     /// Leave out a loss term or the attention unit (the paper's Table 3).
     #[arg(long, value_enum)]
     pub ablate: Option<Ablation>,
+    /// Train with every convolution's weights rounded to their int8 grid
+    /// (per output channel, straight through) and save them rounded: the
+    /// int8 blob then holds the float model's own weights.
+    #[arg(long)]
+    pub int8_weights: bool,
     /// Use at most this many training samples.
     #[arg(long, value_parser = crate::flags::at_least_one)]
     pub max_samples: Option<usize>,
@@ -182,6 +187,7 @@ pub fn train(cfg: &TrainConfig) -> Result<Option<Row>> {
     let attention = cfg.ablate != Some(Ablation::Attention);
     let mut model = FloatModel::new(&dev, cfg.seed, attention)?;
     model.prior = cfg.ablate != Some(Ablation::Prior);
+    model.int8_weights = cfg.int8_weights;
     let mut adam = Adam::new(model.named_vars(), cfg.lr)?;
     let steps_per_epoch = data.len().div_ceil(cfg.batch);
 
@@ -323,6 +329,9 @@ pub fn train(cfg: &TrainConfig) -> Result<Option<Row>> {
         cfg.ablate.map(|a| format!("{a:?}").to_lowercase()).unwrap_or_default(),
     );
     meta.insert("loss".into(), cfg.loss.flags());
+    if cfg.int8_weights {
+        meta.insert("weights".into(), "int8 grid".into());
+    }
     meta.insert("steps".into(), total_steps.to_string());
     meta.insert("wall_seconds".into(), format!("{:.0}", start.elapsed().as_secs_f64()));
     model.save(&cfg.out, &meta)?;
