@@ -166,12 +166,14 @@ fn a_resume_with_other_settings_is_refused() {
     assert!(err.contains("--int8-weights = ") && err.contains("true"), "{err}");
     assert_eq!(std::fs::read(&ckpt).unwrap(), before, "the checkpoint changed");
 
-    // A checkpoint from before the balance and the weights' grid were
-    // recorded was made with the paper's balance and float weights: another
+    // A checkpoint from before the balance, the weights' grid and `--init`
+    // were recorded was made with the paper's balance, float weights and a
+    // fresh initialisation: another
     // balance is still refused, the paper's resumes.
     let (tensors, mut meta) = read_safetensors(&ckpt, &Device::Cpu).unwrap();
     assert!(meta.remove("setting.loss").is_some());
     assert!(meta.remove("setting.--int8-weights").is_some());
+    assert!(meta.remove("setting.--init").is_some());
     let tensors: Vec<(String, candle_core::Tensor)> = tensors.into_iter().collect();
     save_tensors(&ckpt, &tensors, &meta).unwrap();
     let o = Command::cargo_bin("eomap").unwrap().args(&args).output().unwrap();
@@ -188,4 +190,78 @@ fn a_resume_with_other_settings_is_refused() {
     assert!(o.status.success(), "{err}");
     assert!(err.contains("resuming"), "{err}");
     assert!(out.exists());
+}
+
+/// `--init` fine-tunes: at a learning rate too small to move anything the
+/// result is the init weights, not a fresh initialisation; weights trained
+/// with another `--ablate`, or missing, are refused by name.
+#[test]
+fn fine_tuning_starts_from_the_init_weights() {
+    let dir = tempfile::tempdir().unwrap();
+    let data = dir.path().join("data");
+    common::simulate(&data, 5, 2);
+    let run = |extra: &[&str], out: &Path| {
+        let mut args: Vec<String> = [
+            "train",
+            "--data",
+            data.to_str().unwrap(),
+            "--out",
+            out.to_str().unwrap(),
+            "--batch",
+            "2",
+            "--max-samples",
+            "4",
+        ]
+        .map(String::from)
+        .to_vec();
+        args.extend(extra.iter().map(|a| a.to_string()));
+        Command::cargo_bin("eomap").unwrap().args(&args).output().unwrap()
+    };
+    let weights = |path: &Path| -> Vec<f32> {
+        let (t, _) = read_safetensors(path, &Device::Cpu).unwrap();
+        let mut names: Vec<&String> = t.keys().collect();
+        names.sort();
+        names
+            .iter()
+            .flat_map(|n| t[*n].flatten_all().unwrap().to_vec1::<f32>().unwrap())
+            .collect()
+    };
+    let max_diff = |a: &[f32], b: &[f32]| a.iter().zip(b).map(|(x, y)| (x - y).abs()).fold(0f32, f32::max);
+    let trained = dir.path().join("trained.safetensors");
+    assert!(run(&["--max-steps", "2"], &trained).status.success());
+    let tuned = dir.path().join("tuned.safetensors");
+    let o = run(
+        &["--init", trained.to_str().unwrap(), "--lr", "1e-9", "--max-steps", "1"],
+        &tuned,
+    );
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let fresh = dir.path().join("fresh.safetensors");
+    assert!(run(&["--lr", "1e-9", "--max-steps", "1"], &fresh).status.success());
+    let (w, t, f) = (weights(&trained), weights(&tuned), weights(&fresh));
+    assert!(
+        max_diff(&t, &w) < 1e-5,
+        "moved from the init weights by {}",
+        max_diff(&t, &w)
+    );
+    assert!(
+        max_diff(&f, &w) > 1e-4,
+        "two steps moved the weights by only {}",
+        max_diff(&f, &w)
+    );
+    let (_, meta) = read_safetensors(&tuned, &Device::Cpu).unwrap();
+    assert_eq!(meta.get("init").map(String::as_str), trained.to_str());
+
+    let o = run(
+        &["--init", trained.to_str().unwrap(), "--ablate", "attention"],
+        &dir.path().join("x.safetensors"),
+    );
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(!o.status.success() && err.contains("--ablate"), "{err}");
+    let missing = dir.path().join("none.safetensors");
+    let o = run(
+        &["--init", missing.to_str().unwrap()],
+        &dir.path().join("y.safetensors"),
+    );
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(!o.status.success() && err.contains("none.safetensors"), "{err}");
 }

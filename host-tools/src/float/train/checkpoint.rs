@@ -35,6 +35,10 @@ pub fn settings(cfg: &TrainConfig, data: &Shard) -> Vec<(&'static str, String)> 
         ),
         ("loss", cfg.loss.flags()),
         ("--int8-weights", cfg.int8_weights.to_string()),
+        (
+            "--init",
+            cfg.init.as_ref().map_or("none".into(), |p| p.display().to_string()),
+        ),
         ("training samples", data.len().to_string()),
         ("training data", data.source.clone()),
     ]
@@ -52,12 +56,13 @@ pub struct Resumed {
 
 /// The value of a setting that checkpoints did not record when they were
 /// first written: a checkpoint without it was made with this value, and
-/// still resumes (the loss balance and `--int8-weights` became settable
-/// after the first runs).
+/// still resumes (the loss balance, `--int8-weights` and `--init` became
+/// settable after the first runs).
 fn made_without(name: &str) -> Option<String> {
     match name {
         "loss" => Some(super::LossWeights::default().flags()),
         "--int8-weights" => Some(false.to_string()),
+        "--init" => Some("none".into()),
         _ => None,
     }
 }

@@ -80,6 +80,10 @@ pub struct TrainConfig {
     /// Leave out a loss term or the attention unit (the paper's Table 3).
     #[arg(long, value_enum)]
     pub ablate: Option<Ablation>,
+    /// Start from these weights (safetensors) instead of a fresh
+    /// initialisation: fine-tuning, for example with `--int8-weights`.
+    #[arg(long)]
+    pub init: Option<PathBuf>,
     /// Train with every convolution's weights rounded to their int8 grid
     /// (per output channel, straight through) and save them rounded: the
     /// int8 blob then holds the float model's own weights.
@@ -185,8 +189,22 @@ pub fn train(cfg: &TrainConfig) -> Result<Option<Row>> {
     }
     let val = cfg.val.as_deref().map(shard::read_dir).transpose()?;
     let attention = cfg.ablate != Some(Ablation::Attention);
-    let mut model = FloatModel::new(&dev, cfg.seed, attention)?;
-    model.prior = cfg.ablate != Some(Ablation::Prior);
+    let prior = cfg.ablate != Some(Ablation::Prior);
+    let mut model = match &cfg.init {
+        None => FloatModel::new(&dev, cfg.seed, attention)?,
+        Some(path) => {
+            let loaded = FloatModel::load(path, &dev)?;
+            if (loaded.attention, loaded.prior) != (attention, prior) {
+                bail!(
+                    "{} was trained with another --ablate than this run's ({}); pass the same",
+                    path.display(),
+                    cfg.ablate.map_or("none".into(), |a| format!("{a:?}").to_lowercase())
+                );
+            }
+            loaded
+        }
+    };
+    model.prior = prior;
     model.int8_weights = cfg.int8_weights;
     let mut adam = Adam::new(model.named_vars(), cfg.lr)?;
     let steps_per_epoch = data.len().div_ceil(cfg.batch);
@@ -331,6 +349,9 @@ pub fn train(cfg: &TrainConfig) -> Result<Option<Row>> {
     meta.insert("loss".into(), cfg.loss.flags());
     if cfg.int8_weights {
         meta.insert("weights".into(), "int8 grid".into());
+    }
+    if let Some(init) = &cfg.init {
+        meta.insert("init".into(), init.display().to_string());
     }
     meta.insert("steps".into(), total_steps.to_string());
     meta.insert("wall_seconds".into(), format!("{:.0}", start.elapsed().as_secs_f64()));
