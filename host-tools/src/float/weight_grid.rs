@@ -2,7 +2,9 @@
 //! `[-127, 127]`. The quantizer writes the blob's weights on it, and
 //! `eomap train --int8-weights` trains the float model with its weights
 //! rounded to it (straight through), so that the int8 weights are the float
-//! model's own and rounding them costs the map nothing.
+//! model's own and rounding them costs the map nothing (all but a dead
+//! channel's, whose scale the quantizer must raise to fit its bias:
+//! `quantize::params::channel_weights_fitting`).
 
 use anyhow::Result;
 use candle_core::{Tensor, D};
