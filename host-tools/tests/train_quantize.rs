@@ -172,18 +172,9 @@ fn quantized_blob_is_accepted_and_tracks_the_float_layers() {
         "rounding these weights moves some cell"
     );
     // Weights already on their int8 grids lose nothing to the rounding.
-    use eomap_tools::quantize::params::dequantized_channel_weights;
-    for ((w, _), l) in model
-        .params
-        .iter()
-        .zip(eomap::arch::LAYERS.iter())
-        .filter_map(|(p, l)| Some((p.as_ref()?, l)))
-    {
-        let t = w.as_tensor();
-        let v: Vec<f32> = t.flatten_all().unwrap().to_vec1().unwrap();
-        let on_grid =
-            candle_core::Tensor::from_vec(dequantized_channel_weights(&v, l.out_channels), t.dims(), t.device());
-        w.set(&on_grid.unwrap()).unwrap();
+    for (w, _) in model.params.iter().flatten() {
+        w.set(&eomap_tools::float::weight_grid::snapped(w.as_tensor()).unwrap())
+            .unwrap();
     }
     let mut on_grid_float = Vec::new();
     eomap_tools::float::predict_bits(&model, &data, 8, 4, |_, bits| on_grid_float.push(bits)).unwrap();

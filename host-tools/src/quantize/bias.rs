@@ -1,8 +1,9 @@
 //! Bias correction of the int8 weights' rounding error.
 
-use super::params::{dequantized_channel_weights, BiasCorrection};
+use super::params::BiasCorrection;
 use crate::data::shard::{batches, Shard};
 use crate::float::model::{input_tensor, FloatModel};
+use crate::float::weight_grid::snapped;
 use anyhow::{Context, Result};
 use candle_core::{Device, Tensor};
 use eomap::arch::{LayerKind, INPUT, LAYERS, LAYER_COUNT, NONE};
@@ -35,9 +36,7 @@ pub fn bias_correction(model: &FloatModel, data: &Shard, n: usize) -> Result<Bia
         errors.push(match (&model.params[i], l.kind) {
             (Some((w, _)), LayerKind::Conv | LayerKind::Head) => {
                 let t = w.as_tensor();
-                let v: Vec<f32> = t.flatten_all()?.to_vec1()?;
-                let dequantized = Tensor::from_vec(dequantized_channel_weights(&v, l.out_channels), t.dims(), &dev)?;
-                Some((dequantized - t)?)
+                Some((snapped(t)? - t)?)
             }
             _ => None,
         });

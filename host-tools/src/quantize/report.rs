@@ -15,10 +15,11 @@
 //! same ranges and over the observed min..max.
 
 use super::calibrate::QParams;
-use super::params::{dequantized_channel_weights, BiasCorrection};
+use super::params::BiasCorrection;
 use crate::data::shard::{batches, Shard};
 use crate::eval::agreement::Agreement;
 use crate::float::model::{input_tensor, to_bits, FloatModel};
+use crate::float::weight_grid::snapped;
 use anyhow::{Context, Result};
 use candle_core::{Device, Tensor, Var};
 use eomap::arch::{LayerKind, LAYERS, LAYER_COUNT};
@@ -128,16 +129,14 @@ pub fn rounding_sources(
     for (i, (p, l)) in model.params.iter().zip(LAYERS.iter()).enumerate() {
         params.push(match p {
             Some((w, b)) => {
-                let t = w.as_tensor();
-                let v: Vec<f32> = t.flatten_all()?.to_vec1()?;
-                let rounded = Tensor::from_vec(dequantized_channel_weights(&v, l.out_channels), t.dims(), t.device())?;
+                let rounded = snapped(w.as_tensor())?;
                 let mut bias: Vec<f32> = b.as_tensor().to_vec1()?;
                 if let Some(shift) = correction.get(i).and_then(Option::as_ref) {
                     for (b, s) in bias.iter_mut().zip(shift) {
                         *b = (*b as f64 - s) as f32;
                     }
                 }
-                let bias = Tensor::from_vec(bias, l.out_channels, t.device())?;
+                let bias = Tensor::from_vec(bias, l.out_channels, rounded.device())?;
                 Some((Var::from_tensor(&rounded)?, Var::from_tensor(&bias)?))
             }
             None => None,
