@@ -91,6 +91,7 @@ fn loss_falls_and_weights_round_trip() {
             max_later: None,
             head_bits: 12,
             limit: 8,
+            wide_activations: Vec::new(),
         };
         let err = args.run().unwrap_err();
         assert!(format!("{err:#}").contains("ablate"), "{err:#}");
@@ -179,10 +180,28 @@ fn quantized_blob_is_accepted_and_tracks_the_float_layers() {
     let mut on_grid_float = Vec::new();
     eomap_tools::float::predict_bits(&model, &data, 8, 4, |_, bits| on_grid_float.push(bits)).unwrap();
     let act: Vec<_> = q.layers.iter().map(|l| l.output).collect();
-    let sources =
-        eomap_tools::quantize::report::rounding_sources(&model, &act, &Vec::new(), &act, &data, &on_grid_float)
-            .unwrap();
+    use eomap_tools::quantize::report::{parse_wide, rounding_sources};
+    let all = parse_wide(&["all".to_string()]).unwrap();
+    let sources = rounding_sources(&model, &act, &Vec::new(), &act, Some(&all), &data, &on_grid_float).unwrap();
     assert_eq!(sources.weights.within_percent(1), 100.0);
+    // The mixed row with every layer wide is the finer row over the same
+    // ranges; with none wide, it is the int8 activations row.
+    let (wide, finer) = (sources.wide.as_ref().unwrap(), &sources.finer_full_range);
+    assert_eq!(wide.cells(), finer.cells());
+    for codes in [0, 1, 2] {
+        assert_eq!(wide.within_percent(codes), finer.within_percent(codes));
+    }
+    assert_eq!(wide.later_by_more_than_percent(1), finer.later_by_more_than_percent(1));
+    let none = [false; eomap::arch::LAYER_COUNT];
+    let sources = rounding_sources(&model, &act, &Vec::new(), &act, Some(&none), &data, &on_grid_float).unwrap();
+    let (wide, int8) = (sources.wide.as_ref().unwrap(), &sources.activations);
+    for codes in [0, 1, 2] {
+        assert_eq!(wide.within_percent(codes), int8.within_percent(codes));
+    }
+    assert!(
+        finer.within_percent(0) > int8.within_percent(0),
+        "the finer grid moves fewer cells than int8"
+    );
 }
 
 /// `--int8-weights`: the model learns through weights rounded to their

@@ -33,13 +33,24 @@ pub struct QuantizeArgs {
     /// Calibration samples used at most.
     #[arg(long, default_value_t = 512, value_parser = crate::flags::at_least_one)]
     pub limit: usize,
+    /// Also report the map with these layers' activations at 12 bits over their observed
+    /// min..max and every other layer int8 (spec names, comma-separated, or `all`): what wider
+    /// activations on just those layers would buy. The blob is int8 either way.
+    #[arg(long, value_delimiter = ',', value_name = "LAYERS")]
+    pub wide_activations: Vec<String>,
 }
 
 impl QuantizeArgs {
     /// Quantizes and writes the blob.
     pub fn run(&self) -> Result<()> {
         let (weights, calib, out) = (self.weights.as_path(), self.calib.as_path(), self.out.as_path());
+        let wide = if self.wide_activations.is_empty() {
+            None
+        } else {
+            Some(crate::quantize::report::parse_wide(&self.wide_activations).context("--wide-activations")?)
+        };
         let options = Options {
+            wide,
             limit: self.limit,
             head_bits: self.head_bits,
             max_later: if self.safe {
@@ -153,6 +164,21 @@ impl QuantizeArgs {
                 a.within_percent(1),
                 a.later_by_more_than_percent(1)
             );
+        }
+        if let (Some(a), Some(wide)) = (&s.wide, &wide) {
+            let names: Vec<&str> = eomap::arch::LAYERS
+                .iter()
+                .zip(wide)
+                .filter(|(_, w)| **w)
+                .map(|(l, _)| l.name)
+                .collect();
+            println!(
+                "{:<52} {:>14.2} % {:>12.3} %",
+                format!("{finer} bits (min..max) on {}, int8 elsewhere", names.len()),
+                a.within_percent(1),
+                a.later_by_more_than_percent(1)
+            );
+            println!("  (the {finer}-bit layers: {})", names.join(" "));
         }
         println!("wrote {} ({} bytes)", out.display(), q.blob.len());
         Ok(())

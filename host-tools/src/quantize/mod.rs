@@ -79,6 +79,9 @@ pub struct Options {
     /// Lower the head table until int8 is later than float on at most this
     /// share (%) of calibration cells; `None`: no offset.
     pub max_later: Option<f64>,
+    /// Also report the map with these layers' activations on the finer grid
+    /// and the rest int8 ([`report::RoundingSources::wide`]).
+    pub wide: Option<report::Wide>,
 }
 
 impl Default for Options {
@@ -87,6 +90,7 @@ impl Default for Options {
             limit: 512,
             head_bits: DEFAULT_HEAD_BITS,
             max_later: None,
+            wide: None,
         }
     }
 }
@@ -246,6 +250,7 @@ pub fn quantize(model: &FloatModel, data: &Shard, options: Options) -> Result<Qu
         &act,
         &correction,
         &full_range,
+        options.wide.as_ref(),
         data,
         float.get(..n.min(REPORT_SAMPLES)).unwrap_or(&float),
     )?;

@@ -12,7 +12,10 @@
 //! cell, so [`rounding_sources`] also rounds every layer at once, one kind
 //! of rounding at a time: the weights to their int8 grids; the activations
 //! to theirs; the activations to grids [`FINER_BITS`] bits finer, over the
-//! same ranges and over the observed min..max.
+//! same ranges and over the observed min..max. And, when asked, the finer
+//! grid on some layers only, the rest int8 ([`RoundingSources::wide`]): what
+//! a kernel with wider activations on just those layers would give, before
+//! anyone builds it.
 
 use super::calibrate::QParams;
 use super::params::BiasCorrection;
@@ -82,6 +85,45 @@ pub struct RoundingSources {
     pub finer: Agreement,
     /// Activations on grids [`FINER_BITS`] bits finer over the observed min..max.
     pub finer_full_range: Agreement,
+    /// The layers asked for ([`Wide`]) on grids [`FINER_BITS`] bits finer over
+    /// the observed min..max, every other layer on its int8 grid, weights float.
+    pub wide: Option<Agreement>,
+}
+
+/// Which layers' activations to round to the finer grid, by spec index.
+pub type Wide = [bool; LAYER_COUNT];
+
+/// The layers whose activations can be made wider: every layer with an
+/// activation grid (not the softmax, whose weights are a table's output,
+/// nor the head, whose grid is its table's index).
+pub fn can_be_wide(kind: LayerKind) -> bool {
+    !matches!(kind, LayerKind::Softmax | LayerKind::Head)
+}
+
+/// Parses `all` or spec layer names into a [`Wide`] set, refusing a name the
+/// spec does not have or a layer without an activation grid.
+pub fn parse_wide(names: &[String]) -> Result<Wide> {
+    let mut wide = [false; LAYER_COUNT];
+    for name in names {
+        if name == "all" {
+            for (w, l) in wide.iter_mut().zip(LAYERS.iter()) {
+                *w |= can_be_wide(l.kind);
+            }
+            continue;
+        }
+        let Some(k) = LAYERS.iter().position(|l| l.name == name) else {
+            let known: Vec<&str> = LAYERS.iter().filter(|l| can_be_wide(l.kind)).map(|l| l.name).collect();
+            anyhow::bail!(
+                "no layer {name:?} in the spec; the layers are: all, {}",
+                known.join(", ")
+            );
+        };
+        if !can_be_wide(LAYERS[k].kind) {
+            anyhow::bail!("layer {name:?} has no activation grid to widen ({:?})", LAYERS[k].kind);
+        }
+        wide[k] = true;
+    }
+    Ok(wide)
 }
 
 /// The map of `model` with every layer's output passed through `edit`, against `float`.
@@ -113,15 +155,40 @@ fn round_activations<'a>(
     }
 }
 
+/// Every layer's output but the head's rounded: the `wide` ones to the
+/// finer grid over `full_range`, the others to their int8 grid in `act`.
+fn round_mixed<'a>(
+    act: &'a [Option<QParams>],
+    full_range: &'a [Option<QParams>],
+    wide: &'a Wide,
+) -> impl Fn(usize, Tensor) -> Result<Tensor> + 'a {
+    move |k, t| {
+        if LAYERS[k].kind == LayerKind::Head {
+            return Ok(t);
+        }
+        let wide = wide.get(k).copied().unwrap_or(false);
+        match (
+            wide,
+            act.get(k).copied().flatten(),
+            full_range.get(k).copied().flatten(),
+        ) {
+            (true, _, Some(q)) => q.round_trip_finer(&t, FINER_BITS),
+            (false, Some(q), _) => q.round_trip(&t),
+            _ => Ok(t),
+        }
+    }
+}
+
 /// [`RoundingSources`] of `model` on the first samples of `data` (`float`:
 /// the float maps of those samples). `act` are the blob's activation grids,
 /// `full_range` the min..max ones, `correction` the blob's bias correction
-/// (empty for none).
+/// (empty for none), `wide` the layers of the mixed row (none: no such row).
 pub fn rounding_sources(
     model: &FloatModel,
     act: &[Option<QParams>],
     correction: &BiasCorrection,
     full_range: &[Option<QParams>],
+    wide: Option<&Wide>,
     data: &Shard,
     float: &[Vec<u8>],
 ) -> Result<RoundingSources> {
@@ -164,6 +231,15 @@ pub fn rounding_sources(
             float,
             round_activations(full_range, |q, t| q.round_trip_finer(t, FINER_BITS)),
         )?,
+        wide: match wide {
+            Some(wide) => Some(agreement_edited(
+                model,
+                data,
+                float,
+                round_mixed(act, full_range, wide),
+            )?),
+            None => None,
+        },
     })
 }
 
@@ -226,6 +302,30 @@ pub fn layer_report(
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn wide_layers_are_named_as_in_the_spec() {
+        let names = |v: &[&str]| v.iter().map(|s| s.to_string()).collect::<Vec<_>>();
+        let some = parse_wide(&names(&["enc1b", "dec1a"])).unwrap();
+        let picked: Vec<&str> = LAYERS
+            .iter()
+            .zip(some)
+            .filter(|(_, w)| *w)
+            .map(|(l, _)| l.name)
+            .collect();
+        assert_eq!(picked, ["enc1b", "dec1a"]);
+        let all = parse_wide(&names(&["all"])).unwrap();
+        for (l, w) in LAYERS.iter().zip(all) {
+            assert_eq!(w, can_be_wide(l.kind), "{}", l.name);
+        }
+        assert!(!all[LAYER_COUNT - 1], "the head is not an activation");
+        let err = format!("{:#}", parse_wide(&names(&["enc9"])).unwrap_err());
+        assert!(err.contains("enc9") && err.contains("dec1b"), "{err}");
+        for grid_less in ["head", "softmax"] {
+            let err = format!("{:#}", parse_wide(&names(&[grid_less])).unwrap_err());
+            assert!(err.contains(grid_less) && err.contains("no activation grid"), "{err}");
+        }
+    }
     use candle_core::Tensor;
 
     /// By hand: scale 0.5, zero point -128 covers 0 ..= 127.5; values round to
