@@ -162,19 +162,13 @@ fn round_mixed<'a>(
     full_range: &'a [Option<QParams>],
     wide: &'a Wide,
 ) -> impl Fn(usize, Tensor) -> Result<Tensor> + 'a {
+    let int8 = round_activations(act, |q, t| q.round_trip(t));
+    let finer = round_activations(full_range, |q, t| q.round_trip_finer(t, FINER_BITS));
     move |k, t| {
-        if LAYERS[k].kind == LayerKind::Head {
-            return Ok(t);
-        }
-        let wide = wide.get(k).copied().unwrap_or(false);
-        match (
-            wide,
-            act.get(k).copied().flatten(),
-            full_range.get(k).copied().flatten(),
-        ) {
-            (true, _, Some(q)) => q.round_trip_finer(&t, FINER_BITS),
-            (false, Some(q), _) => q.round_trip(&t),
-            _ => Ok(t),
+        if wide.get(k).copied().unwrap_or(false) {
+            finer(k, t)
+        } else {
+            int8(k, t)
         }
     }
 }
@@ -302,6 +296,7 @@ pub fn layer_report(
 #[cfg(test)]
 mod tests {
     use super::*;
+    use candle_core::Tensor;
 
     #[test]
     fn wide_layers_are_named_as_in_the_spec() {
@@ -326,7 +321,6 @@ mod tests {
             assert!(err.contains(grid_less) && err.contains("no activation grid"), "{err}");
         }
     }
-    use candle_core::Tensor;
 
     /// By hand: scale 0.5, zero point -128 covers 0 ..= 127.5; values round to
     /// the nearest half and clamp at both ends, as the scalar round trip does.

@@ -29,10 +29,7 @@ pub fn settings(cfg: &TrainConfig, data: &Shard) -> Vec<(&'static str, String)> 
         ("--seed", cfg.seed.to_string()),
         ("--epochs", cfg.epochs.to_string()),
         ("--max-steps", cfg.max_steps.map_or("none".into(), |n| n.to_string())),
-        (
-            "--ablate",
-            cfg.ablate.map_or("none".into(), |a| format!("{a:?}").to_lowercase()),
-        ),
+        ("--ablate", cfg.ablate.map_or("none".into(), super::Ablation::name)),
         ("loss", cfg.loss.flags()),
         ("--int8-weights", cfg.int8_weights.to_string()),
         (

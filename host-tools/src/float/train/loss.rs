@@ -105,6 +105,13 @@ pub enum Ablation {
     Prior,
 }
 
+impl Ablation {
+    /// The flag's value, as `--ablate` takes it and settings and metadata record it.
+    pub fn name(self) -> String {
+        format!("{self:?}").to_lowercase()
+    }
+}
+
 /// The loss terms of one batch.
 pub struct Losses {
     /// The weighted sum to minimise.

@@ -198,7 +198,7 @@ pub fn train(cfg: &TrainConfig) -> Result<Option<Row>> {
                 bail!(
                     "{} was trained with another --ablate than this run's ({}); pass the same",
                     path.display(),
-                    cfg.ablate.map_or("none".into(), |a| format!("{a:?}").to_lowercase())
+                    cfg.ablate.map_or("none".into(), Ablation::name)
                 );
             }
             loaded
@@ -342,10 +342,7 @@ pub fn train(cfg: &TrainConfig) -> Result<Option<Row>> {
     meta.insert("seed".into(), cfg.seed.to_string());
     meta.insert("epochs".into(), cfg.epochs.to_string());
     meta.insert("samples".into(), data.len().to_string());
-    meta.insert(
-        "ablate".into(),
-        cfg.ablate.map(|a| format!("{a:?}").to_lowercase()).unwrap_or_default(),
-    );
+    meta.insert("ablate".into(), cfg.ablate.map(Ablation::name).unwrap_or_default());
     meta.insert("loss".into(), cfg.loss.flags());
     if cfg.int8_weights {
         meta.insert("weights".into(), "int8 grid".into());
