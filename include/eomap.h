@@ -9,7 +9,7 @@
 #include <stdint.h>
 
 // Bytes of the workspace inference needs (`eomap::Workspace`).
-#define EOMAP_WORKSPACE_BYTES 132608
+#define EOMAP_WORKSPACE_BYTES 83456
 
 // Alignment of the workspace, in bytes.
 #define EOMAP_WORKSPACE_ALIGN 4

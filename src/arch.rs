@@ -187,10 +187,13 @@ impl Layer {
     /// Bytes of the int8 output tensor kept in the workspace arena.
     ///
     /// The softmax writes attention weights into their own scratch and the
-    /// head writes the caller's [`Eom`](crate::Eom), so both are 0.
+    /// head writes the caller's [`Eom`](crate::Eom), so both are 0. So is an
+    /// upsampling: the convolution that reads it reads its input instead,
+    /// each pixel for a 2x2 block ([`crate::ops::conv::Conv::upsampled`]),
+    /// so the four-times-larger copy never exists.
     pub const fn output_bytes(&self) -> usize {
         match self.kind {
-            LayerKind::Softmax | LayerKind::Head => 0,
+            LayerKind::Softmax | LayerKind::Head | LayerKind::Upsample => 0,
             _ => self.out_channels * self.size * self.size,
         }
     }
@@ -332,18 +335,73 @@ const _: () = assert!(CELLS == GRID * GRID);
 // The memory plan is within 1.1x of the least any plan can use.
 const _: () = assert!(ARENA_BYTES * 10 <= PEAK_LIVE_BYTES * 11, "memory plan too loose");
 
+/// Whether layer `i` reads the output of `layer`.
+const fn reads(i: usize, layer: usize) -> bool {
+    LAYERS[i].inputs[0] as usize == layer || LAYERS[i].inputs[1] as usize == layer
+}
+
 /// The last layer that reads the output of `layer` (itself when none does).
+/// An upsampling has no tensor of its own (see [`Layer::output_bytes`]): the
+/// layers that read it read its input, so they are its input's readers too.
 pub const fn last_use(layer: usize) -> usize {
     let mut last = layer;
     let mut i = layer + 1;
     while i < LAYER_COUNT {
-        if LAYERS[i].inputs[0] as usize == layer || LAYERS[i].inputs[1] as usize == layer {
-            last = i;
+        if reads(i, layer) {
+            let through = if matches!(LAYERS[i].kind, LayerKind::Upsample) {
+                last_use(i)
+            } else {
+                i
+            };
+            if through > last {
+                last = through;
+            }
         }
         i += 1;
     }
     last
 }
+
+/// Whether `layer` reads its input number `part` through an upsampling
+/// (the spec's upsampling layer, which has no tensor of its own).
+pub const fn reads_upsampled(layer: usize, part: usize) -> bool {
+    let input = LAYERS[layer].inputs[part];
+    (input as usize) < LAYER_COUNT && matches!(LAYERS[input as usize].kind, LayerKind::Upsample)
+}
+
+/// The layer whose tensor holds what `layer` reads as input number `part`:
+/// the input itself, or for an upsampling the upsampling's input.
+pub const fn stored_input(layer: usize, part: usize) -> u8 {
+    let input = LAYERS[layer].inputs[part];
+    if reads_upsampled(layer, part) {
+        LAYERS[input as usize].inputs[0]
+    } else {
+        input
+    }
+}
+
+// Only a convolution can read through an upsampling, and an upsampling reads a stored tensor.
+const _: () = {
+    let mut i = 0;
+    while i < LAYER_COUNT {
+        let mut part = 0;
+        while part < 2 {
+            if reads_upsampled(i, part) {
+                assert!(
+                    matches!(LAYERS[i].kind, LayerKind::Conv),
+                    "an upsampling read by a non-convolution"
+                );
+                let source = LAYERS[i].inputs[part] as usize;
+                assert!(!matches!(
+                    LAYERS[LAYERS[source].inputs[0] as usize].kind,
+                    LayerKind::Upsample
+                ));
+            }
+            part += 1;
+        }
+        i += 1;
+    }
+};
 
 /// Two outputs are alive at the same time (their lifetimes, from the producing
 /// layer to the last reader, intersect).

@@ -21,7 +21,7 @@ use crate::arch::{
 };
 use crate::blob::{LayerRecord, Weights};
 use crate::eom::Eom;
-use crate::ops::{add, attention, conv, head, pool, upsample, Layout};
+use crate::ops::{add, attention, conv, head, pool, Layout};
 use crate::raster::Raster;
 use crate::Error;
 use fixed::types::U5F3;
@@ -130,6 +130,9 @@ pub mod params {
             input_zero_point: r.input_zero_point,
             output_zero_point: r.output_zero_point,
             relu: layer.relu,
+            upsampled: layer
+                .inputs
+                .map(|i| LAYERS.get(i as usize).is_some_and(|l| l.kind == LayerKind::Upsample)),
             weights: r.sections[0],
             bias: r.sections[1],
             requant: r.sections[2],
@@ -229,7 +232,8 @@ impl<'a> Model<'a> {
         raster.write_channels_last(copy)?;
         for (index, layer) in LAYERS.iter().enumerate() {
             let record = self.weights.layer(index).ok_or(Error::Shape)?;
-            let inputs = layer.inputs.map(|i| match i {
+            // An upsampling has no tensor: its reader reads its input (`arch::stored_input`).
+            let inputs = [arch::stored_input(index, 0), arch::stored_input(index, 1)].map(|i| match i {
                 NONE => (0, 0),
                 INPUT => (RASTER_AT, RASTER_AT + RASTER_BYTES),
                 i => range_of(i as usize),
@@ -251,7 +255,8 @@ impl<'a> Model<'a> {
                     conv::conv2d_of_parsed_blob(&p, parts, output)?;
                 }
                 LayerKind::MaxPool => pool::max_pool_2x2(layer.in_channels, from, a, output)?,
-                LayerKind::Upsample => upsample::upsample_2x(layer.in_channels, from, a, output)?,
+                // Read through by the convolution after it (`conv::Conv::upsampled`).
+                LayerKind::Upsample => {}
                 LayerKind::Add => add::add(&params::add(record), a, b, output)?,
                 LayerKind::Softmax => {
                     attention::softmax(&params::softmax(layer, record), a, b, &mut ws.logits, &mut ws.attention)?

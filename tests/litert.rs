@@ -83,6 +83,7 @@ fn run_conv(case: &Value) {
         input_zero_point: in_zp,
         output_zero_point: out_zp,
         relu: case["relu"].as_bool().unwrap(),
+        upsampled: [false; 2],
         weights: &weights,
         bias: &bias,
         requant: &requant,

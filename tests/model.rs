@@ -96,7 +96,12 @@ fn reference_predict(layers: &[blob::LayerParams], raster: &Raster) -> Eom {
             NONE => 0,
             j => LAYERS[j as usize].out_channels,
         };
-        let mut out = vec![0i8; layer.output_bytes()];
+        // Every layer's tensor written out, the upsamplings' too (the kernel reads
+        // those through; this interpreter keeps nothing clever).
+        let mut out = match layer.kind {
+            LayerKind::Softmax | LayerKind::Head => Vec::new(),
+            _ => vec![0i8; layer.out_channels * n * n],
+        };
         match layer.kind {
             LayerKind::Conv => {
                 let (k, d) = (layer.kernel, layer.dilation);

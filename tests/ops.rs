@@ -1,6 +1,6 @@
 //! Every fast op against its plain reference, on random shapes and values.
 
-use eomap::arch::{LayerKind, LAYERS};
+use eomap::arch::{self, LayerKind, LAYERS};
 use eomap::ops::{add, attention, conv, head, pool, upsample, Layout};
 use eomap::quant::quantize_multiplier;
 use fixed::types::U5F3;
@@ -60,6 +60,7 @@ fn conv_fast_equals_reference() {
             input_zero_point: rng.random_range(-128..=127),
             output_zero_point: rng.random_range(-128..=127),
             relu: rng.random_bool(0.5),
+            upsampled: [false; 2],
             weights: &weights,
             bias: &bias,
             requant: &requant,
@@ -108,7 +109,13 @@ fn conv_fast_equals_reference_on_every_spec_layer() {
             [a, b] if b != eomap::arch::NONE => vec![LAYERS[a as usize].out_channels, LAYERS[b as usize].out_channels],
             _ => vec![l.in_channels],
         };
-        let inputs: Vec<Vec<i8>> = parts.iter().map(|&c| bytes_i8(&mut rng, c * cells)).collect();
+        // Inputs read through an upsampling hold a quarter of the cells.
+        let upsampled = [arch::reads_upsampled(index, 0), arch::reads_upsampled(index, 1)];
+        let inputs: Vec<Vec<i8>> = parts
+            .iter()
+            .zip(upsampled)
+            .map(|(&c, up)| bytes_i8(&mut rng, c * if up { cells / 4 } else { cells }))
+            .collect();
         let weights: Vec<u8> = (0..l.weight_count())
             .flat_map(|_| (rng.random_range(-127..=127i16)).to_le_bytes())
             .collect();
@@ -130,6 +137,7 @@ fn conv_fast_equals_reference_on_every_spec_layer() {
             input_zero_point: rng.random_range(-128..=127),
             output_zero_point: if l.relu { -128 } else { 0 },
             relu: l.relu,
+            upsampled,
             weights: &weights,
             bias: &bias,
             requant: &requant,
@@ -142,6 +150,98 @@ fn conv_fast_equals_reference_on_every_spec_layer() {
         assert_eq!(fast, slow, "{}", l.name);
         let distinct: std::collections::BTreeSet<i8> = fast.iter().copied().collect();
         assert!(distinct.len() > 20, "{}: outputs nearly constant", l.name);
+    }
+}
+
+/// Upsample the inputs `upsampled` marks (channels-last), as the spec's upsampling layer would.
+fn materialize(inputs: &[Vec<i8>], parts: &[usize], upsampled: [bool; 2], half: usize) -> Vec<Vec<i8>> {
+    inputs
+        .iter()
+        .zip(parts)
+        .zip(upsampled)
+        .map(|((t, &c), up)| {
+            if !up {
+                return t.clone();
+            }
+            let mut big = vec![0i8; 4 * t.len()];
+            upsample::upsample_2x(c, half, t, &mut big).unwrap();
+            big
+        })
+        .collect()
+}
+
+/// A convolution reading an input through an upsampling (the decoder's
+/// fused resize) equals the upsampling written out, then the convolution:
+/// fast path and reference, random shapes, padding, dilation, a second input.
+#[test]
+fn conv_through_an_upsampling_equals_upsample_then_conv() {
+    let mut rng = SmallRng::seed_from_u64(12);
+    for case in 0..60 {
+        let half = [1, 2, 3, 4, 8, 16, 32][rng.random_range(0..7)];
+        let size = 2 * half;
+        let kernel = if rng.random_bool(0.2) { 1 } else { 3 };
+        let dilation = [1, 1, 1, 2, 4][rng.random_range(0..5)];
+        let parts: Vec<usize> = if rng.random_bool(0.7) {
+            vec![
+                rng.random_range(1..6) * if rng.random_bool(0.5) { 4 } else { 1 },
+                rng.random_range(1..6) * 4,
+            ]
+        } else {
+            vec![rng.random_range(1..9)]
+        };
+        let upsampled = match parts.len() {
+            1 => [true, false],
+            _ => [[true, false], [false, true], [true, true]][rng.random_range(0..3)],
+        };
+        let in_channels: usize = parts.iter().sum();
+        let out_channels = rng.random_range(1..7);
+        let cells = size * size;
+        let inputs: Vec<Vec<i8>> = parts
+            .iter()
+            .zip(upsampled)
+            .map(|(&c, up)| bytes_i8(&mut rng, c * if up { half * half } else { cells }))
+            .collect();
+        let weights: Vec<u8> = (0..out_channels * in_channels * kernel * kernel)
+            .flat_map(|_| rng.random_range(-127..=127i16).to_le_bytes())
+            .collect();
+        let bias: Vec<u8> = (0..out_channels)
+            .flat_map(|_| rng.random_range(-30_000i32..30_000).to_le_bytes())
+            .collect();
+        let requant = requant_bytes(&mut rng, out_channels, in_channels * kernel * kernel);
+        let p = conv::Conv {
+            in_channels,
+            out_channels,
+            size,
+            kernel,
+            dilation,
+            input_layout: Layout::ChannelsLast,
+            input_zero_point: rng.random_range(-128..=127),
+            output_zero_point: rng.random_range(-128..=127),
+            relu: rng.random_bool(0.5),
+            upsampled,
+            weights: &weights,
+            bias: &bias,
+            requant: &requant,
+        };
+        let refs: Vec<&[i8]> = inputs.iter().map(Vec::as_slice).collect();
+        let mut fast = vec![0i8; out_channels * cells];
+        let mut slow = vec![1i8; out_channels * cells];
+        conv::conv2d(&p, &refs, &mut fast).unwrap();
+        conv::conv2d_reference(&p, &refs, &mut slow).unwrap();
+        let what = format!("case {case}: {size} k{kernel} d{dilation} {parts:?} {upsampled:?}->{out_channels}");
+        assert_eq!(fast, slow, "{what}");
+        let big = materialize(&inputs, &parts, upsampled, half);
+        let big_refs: Vec<&[i8]> = big.iter().map(Vec::as_slice).collect();
+        let mut written_out = vec![2i8; out_channels * cells];
+        let plain = conv::Conv {
+            upsampled: [false; 2],
+            ..p
+        };
+        conv::conv2d_reference(&plain, &big_refs, &mut written_out).unwrap();
+        assert_eq!(fast, written_out, "{what}");
+        if case == 0 {
+            assert!(fast.iter().any(|&v| v != fast[0]));
+        }
     }
 }
 
@@ -160,6 +260,7 @@ fn conv_rejects_wrong_shapes() {
         input_zero_point: 0,
         output_zero_point: 0,
         relu: false,
+        upsampled: [false; 2],
         weights: &w,
         bias: &b,
         requant: &r,
@@ -167,6 +268,23 @@ fn conv_rejects_wrong_shapes() {
     let mut out = [0i8; 16];
     assert_eq!(conv::conv2d(&p, &[&[0i8; 15]], &mut out), Err(eomap::Error::Shape));
     assert_eq!(conv::conv2d(&p, &[&[0i8; 16]], &mut out[..8]), Err(eomap::Error::Shape));
+    // An upsampled input holds a quarter of the cells, channels-last, of an even side.
+    let up = conv::Conv {
+        upsampled: [true, false],
+        ..p
+    };
+    assert_eq!(conv::conv2d(&up, &[&[0i8; 4]], &mut out), Ok(()));
+    assert_eq!(conv::conv2d(&up, &[&[0i8; 16]], &mut out), Err(eomap::Error::Shape));
+    let first = conv::Conv {
+        input_layout: Layout::ChannelsFirst,
+        ..up
+    };
+    assert_eq!(conv::conv2d(&first, &[&[0i8; 4]], &mut out), Err(eomap::Error::Shape));
+    let odd = conv::Conv { size: 3, ..up };
+    assert_eq!(
+        conv::conv2d(&odd, &[&[0i8; 1]], &mut [0i8; 9]),
+        Err(eomap::Error::Shape)
+    );
     let big = conv::Conv { size: 65, ..p };
     let mut out = vec![0i8; 65 * 65];
     assert_eq!(
@@ -196,6 +314,7 @@ fn ops_refuse_parameters_that_could_overflow() {
         input_zero_point: 0,
         output_zero_point: 0,
         relu: false,
+        upsampled: [false; 2],
         weights: &w,
         bias,
         requant: &r,

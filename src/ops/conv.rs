@@ -11,7 +11,11 @@
 //! Two input tensors are read as their concatenation along channels, which
 //! is how the decoder's skip connections are joined without a copy: both must
 //! share one scale and zero point (the quantizer sees to it), exactly as
-//! TFLite Micro requires of an int8 concatenation.
+//! TFLite Micro requires of an int8 concatenation. An input can also be read
+//! through a nearest-neighbour 2x upsampling ([`Conv::upsampled`]): it holds
+//! half the side, and output cell `(y, x)` reads its pixel `(y / 2, x / 2)`,
+//! which is how the decoder's upsamplings run without a tensor four times
+//! their input's size (TFLite Micro would materialize the resize).
 
 use super::mac::{self, Columns, Quad, Window, MAX_DEPTH};
 use super::{activation_min, le_i32, Layout};
@@ -31,6 +35,36 @@ pub const MAX_OUT_CHANNELS: usize = {
         i += 1;
     }
     max
+};
+
+/// Kernel side up to which an upsampled input's kernel rows are kept
+/// written out ([`UPSAMPLED_ROW_BYTES`]); wider kernels read it tap by tap.
+const MAX_ROWS_KEPT: usize = 3;
+
+/// Bytes of the kernel rows of upsampled inputs a convolution keeps written
+/// out (on the stack, per call): for every spec convolution, `kernel` rows
+/// of side `size` of each input it reads through an upsampling, and at
+/// least one such row set for 32 channels at [`GRID`] (3 KiB for the spec).
+pub const UPSAMPLED_ROW_BYTES: usize = {
+    let mut most = MAX_ROWS_KEPT * GRID * 32;
+    let mut i = 0;
+    while i < crate::arch::LAYER_COUNT {
+        let l = &crate::arch::LAYERS[i];
+        let mut bytes = 0;
+        let mut part = 0;
+        while part < 2 {
+            if crate::arch::reads_upsampled(i, part) {
+                let up = &crate::arch::LAYERS[l.inputs[part] as usize];
+                bytes += l.kernel * l.size * up.out_channels;
+            }
+            part += 1;
+        }
+        if bytes > most {
+            most = bytes;
+        }
+        i += 1;
+    }
+    most
 };
 
 /// A convolution's shape and parameters. Weights are `[out][ky][kx][in]`, each a little-endian `i16`.
@@ -54,6 +88,11 @@ pub struct Conv<'a> {
     pub output_zero_point: i32,
     /// Clamp the output at the zero point (ReLU).
     pub relu: bool,
+    /// Which inputs are read through a nearest 2x upsampling: such an input
+    /// holds `(size / 2)²` pixels (`size` even, channels-last), each standing
+    /// for a 2x2 block, exactly as [`super::upsample::upsample_2x`] would
+    /// write it out. An entry past the inputs is ignored.
+    pub upsampled: [bool; 2],
     /// `out · k · k · in` weights, each a little-endian `i16` (int8 values
     /// for a blob's; any `i16` computes exactly).
     pub weights: &'a [u8],
@@ -69,10 +108,47 @@ impl Conv<'_> {
         self.in_channels * self.kernel * self.kernel
     }
 
+    /// Pixels held by input `part`: `size²`, or `(size / 2)²` for an upsampled one.
+    const fn cells_of(&self, part: usize) -> usize {
+        let side = self.side_of(part);
+        side * side
+    }
+
+    /// Side of input `part` in pixels.
+    const fn side_of(&self, part: usize) -> usize {
+        if part < 2 && self.upsampled[part] {
+            self.size / 2
+        } else {
+            self.size
+        }
+    }
+
+    /// The inputs as the gather reads them (past two, none).
+    fn parts<'i>(&self, inputs: &[&'i [i8]]) -> ([Part<'i>; 2], usize) {
+        let mut parts = [Part::default(); 2];
+        for (i, (slot, data)) in parts.iter_mut().zip(inputs).enumerate() {
+            let side = self.side_of(i);
+            *slot = Part {
+                data,
+                channels: data.len() / (side * side).max(1),
+                side,
+                upsampled: self.upsampled[i],
+            };
+        }
+        (parts, inputs.len().min(2))
+    }
+
     fn check(&self, inputs: &[&[i8]], out: &[i8]) -> Result<(), Error> {
         let cells = self.size * self.size;
-        let input_len: usize = inputs.iter().map(|part| part.len()).sum();
+        let input_channels: usize = inputs
+            .iter()
+            .enumerate()
+            .map(|(i, part)| part.len() / self.cells_of(i).max(1))
+            .sum();
+        let any_upsampled = self.upsampled.iter().take(inputs.len()).any(|&u| u);
         let ok = self.size > 0
+            && inputs.len() <= 2
+            && (!any_upsampled || (self.size.is_multiple_of(2) && self.input_layout == Layout::ChannelsLast))
             && self.size <= GRID
             && self.kernel % 2 == 1
             && self.dilation > 0
@@ -81,8 +157,11 @@ impl Conv<'_> {
             && self.depth() <= MAX_DEPTH
             && self.out_channels <= MAX_OUT_CHANNELS
             && self.input_zero_point.unsigned_abs() <= 128
-            && inputs.iter().all(|part| part.len().checked_rem(cells) == Some(0))
-            && input_len == self.in_channels * cells
+            && inputs
+                .iter()
+                .enumerate()
+                .all(|(i, part)| part.len().checked_rem(self.cells_of(i)) == Some(0))
+            && input_channels == self.in_channels
             && out.len() == self.out_channels * cells
             && self.weights.len() == 2 * self.out_channels * self.depth()
             && self.bias.len() == 4 * self.out_channels
@@ -92,6 +171,33 @@ impl Conv<'_> {
         } else {
             Err(Error::Shape)
         }
+    }
+}
+
+/// One input as the gather reads it: channels-last pixels of `side²`, each
+/// standing for one output cell, or for a 2x2 block if `upsampled`.
+#[derive(Clone, Copy, Default)]
+struct Part<'a> {
+    data: &'a [i8],
+    channels: usize,
+    side: usize,
+    upsampled: bool,
+}
+
+impl Part<'_> {
+    /// Offset in `data` of the pixel output cell `(iy, ix)` reads (channels-last);
+    /// wrapping arithmetic, so that an index computed for a tap in the padding
+    /// is merely out of bounds.
+    /// `UP`: whether any input of the call is upsampled (a constant, so that
+    /// convolutions without one compile to the plain indexing).
+    #[inline(always)]
+    fn at<const UP: bool>(&self, iy: usize, ix: usize) -> usize {
+        let (iy, ix) = if UP && self.upsampled {
+            (iy / 2, ix / 2)
+        } else {
+            (iy, ix)
+        };
+        iy.wrapping_mul(self.side).wrapping_add(ix).wrapping_mul(self.channels)
     }
 }
 
@@ -106,7 +212,14 @@ struct Channel {
 /// input for every tap and input channel, the input zero point for taps in
 /// the padding (the zero point is folded into the bias, see [`conv2d`]).
 #[inline(always)]
-fn gather(p: &Conv<'_>, inputs: &[&[i8]], y: usize, xs: [usize; 2], columns: &mut Columns) {
+fn gather<const UP: bool>(
+    p: &Conv<'_>,
+    parts: &[Part<'_>],
+    kept: &KeptRows<'_>,
+    y: usize,
+    xs: [usize; 2],
+    columns: &mut Columns,
+) {
     let (n, k, d) = (p.size, p.kernel, p.dilation);
     let pad = k / 2 * d;
     // Raw inputs (the zero point is folded into the bias, see `conv2d_checked`),
@@ -120,15 +233,37 @@ fn gather(p: &Conv<'_>, inputs: &[&[i8]], y: usize, xs: [usize; 2], columns: &mu
     let [x0, x1] = xs;
     let inside = y >= pad && y + pad < n && x0 >= pad && x1 + pad < n && x1 == x0 + 1;
     if channels_last && inside {
-        let corner = (y - pad) * n + (x0 - pad);
         let mut all = true;
         let mut k_offset = 0;
-        for part in inputs {
-            let c = part.len() / cells.max(1);
-            let window = if inputs.len() == 1 && d == 1 {
+        for (i, part) in parts.iter().enumerate() {
+            let c = part.channels;
+            if UP && part.upsampled {
+                all &= match kept.rows(i) {
+                    // Kernel row `ky` written out at `ky · n · c` (`KeptRows`): a plain window.
+                    Some(rows) => columns.put_window(
+                        rows,
+                        &Window {
+                            start: (x0 - pad) * c,
+                            row_stride: n * c,
+                            rows: k,
+                            tap_stride: d * c,
+                            taps: k,
+                            run: c,
+                            k_stride: p.in_channels,
+                            k_offset,
+                            pixel_step: c,
+                        },
+                    ),
+                    None => upsampled_window::<UP>(p, part, y, x0, k_offset, columns),
+                };
+                k_offset += c;
+                continue;
+            }
+            let start = part.at::<UP>(y - pad, x0 - pad);
+            let window = if parts.len() == 1 && d == 1 {
                 // One input, no dilation: a kernel row is one run of k pixels.
                 Window {
-                    start: corner * c,
+                    start,
                     row_stride: n * c,
                     rows: k,
                     tap_stride: 0,
@@ -140,7 +275,7 @@ fn gather(p: &Conv<'_>, inputs: &[&[i8]], y: usize, xs: [usize; 2], columns: &mu
                 }
             } else {
                 Window {
-                    start: corner * c,
+                    start,
                     row_stride: d * n * c,
                     rows: k,
                     tap_stride: d * c,
@@ -151,7 +286,7 @@ fn gather(p: &Conv<'_>, inputs: &[&[i8]], y: usize, xs: [usize; 2], columns: &mu
                     pixel_step: c,
                 }
             };
-            all &= columns.put_window(part, &window);
+            all &= columns.put_window(part.data, &window);
             k_offset += c;
         }
         if all {
@@ -160,7 +295,7 @@ fn gather(p: &Conv<'_>, inputs: &[&[i8]], y: usize, xs: [usize; 2], columns: &mu
     }
     // A border pair: tap by tap, both pixels together where both are inside,
     // zeros (padding) where neither is.
-    if channels_last && x1 == x0 + 1 && border_pair(p, inputs, y, x0, columns) {
+    if channels_last && x1 == x0 + 1 && border_pair::<UP>(p, parts, y, x0, columns) {
         return;
     }
     for (pixel, &x) in xs.iter().enumerate() {
@@ -174,12 +309,14 @@ fn gather(p: &Conv<'_>, inputs: &[&[i8]], y: usize, xs: [usize; 2], columns: &mu
             // One input, dilation 1, the whole kernel row inside: the row's taps
             // are one contiguous run of pixels, so one copy.
             let first = x.wrapping_sub(pad);
-            if let ([part], true, true) = (inputs, channels_last && d == 1, first < n && x + pad < n) {
-                let at = (iy * n + first) * p.in_channels;
-                if let Some(src) = part.get(at..at + k * p.in_channels) {
-                    columns.put_run(pixel, row_k, src);
+            if let ([part], true, true) = (parts, channels_last && d == 1, first < n && x + pad < n) {
+                if !(UP && part.upsampled) {
+                    let at = part.at::<UP>(iy, first);
+                    if let Some(src) = part.data.get(at..at + k * p.in_channels) {
+                        columns.put_run(pixel, row_k, src);
+                    }
+                    continue;
                 }
-                continue;
             }
             for kx in 0..k {
                 let k0 = row_k + kx * p.in_channels;
@@ -188,16 +325,17 @@ fn gather(p: &Conv<'_>, inputs: &[&[i8]], y: usize, xs: [usize; 2], columns: &mu
                     columns.put_fill(pixel, k0, p.in_channels, padding);
                     continue;
                 }
-                let at = iy * n + ix;
                 let mut k = k0;
-                for part in inputs {
-                    let channels = part.len() / cells.max(1);
+                for part in parts {
+                    let channels = part.channels;
                     if channels_last {
-                        if let Some(src) = part.get(at * channels..(at + 1) * channels) {
+                        let at = part.at::<UP>(iy, ix);
+                        if let Some(src) = part.data.get(at..at + channels) {
                             columns.put_run(pixel, k, src);
                         }
                     } else {
-                        let value = |c: usize| part.get(c * cells + at).copied().unwrap_or(0);
+                        let at = iy * n + ix;
+                        let value = |c: usize| part.data.get(c * cells + at).copied().unwrap_or(0);
                         let whole = channels - channels % 4;
                         for c in (0..whole).step_by(4) {
                             columns.put4(pixel, k + c, [value(c), value(c + 1), value(c + 2), value(c + 3)]);
@@ -213,18 +351,122 @@ fn gather(p: &Conv<'_>, inputs: &[&[i8]], y: usize, xs: [usize; 2], columns: &mu
     }
 }
 
+/// The kernel rows of the current output row of each upsampled input,
+/// written out at full side (each input pixel twice, [`super::upsample::double_row`]):
+/// row `ky` of input `i` at `offset[i] + ky · size · channels`, so that the
+/// interior gather reads them as one window, like any other input. A row is
+/// written again only when the input row it shows changes (every other
+/// output row for dilation 1).
+struct KeptRows<'b> {
+    bytes: &'b mut [i8],
+    /// Where input `i`'s rows start and their length, if they fit.
+    offset: [Option<(usize, usize)>; 2],
+    /// The input row each kernel row holds now.
+    holds: [[usize; MAX_ROWS_KEPT]; 2],
+}
+
+impl<'b> KeptRows<'b> {
+    /// Room in `bytes` for every upsampled input whose rows fit, in order.
+    fn new(p: &Conv<'_>, parts: &[Part<'_>], bytes: &'b mut [i8]) -> Self {
+        let mut offset = [None; 2];
+        let mut used = 0;
+        for (slot, part) in offset.iter_mut().zip(parts) {
+            let need = p.kernel * p.size * part.channels;
+            if part.upsampled && p.kernel <= MAX_ROWS_KEPT && used + need <= bytes.len() {
+                *slot = Some((used, need));
+                used += need;
+            }
+        }
+        Self {
+            bytes,
+            offset,
+            holds: [[usize::MAX; MAX_ROWS_KEPT]; 2],
+        }
+    }
+
+    /// Brings every kept kernel row up to output row `y`.
+    fn advance(&mut self, p: &Conv<'_>, parts: &[Part<'_>], y: usize) {
+        let (n, k, d) = (p.size, p.kernel, p.dilation);
+        let pad = k / 2 * d;
+        for (i, part) in parts.iter().enumerate() {
+            let (Some((start, _)), Some(holds)) = (self.offset.get(i).copied().flatten(), self.holds.get_mut(i)) else {
+                continue;
+            };
+            let (c, half) = (part.channels, part.side);
+            for (ky, held) in holds.iter_mut().enumerate().take(k) {
+                let iy = (y + ky * d).wrapping_sub(pad);
+                if iy >= n || *held == iy / 2 {
+                    continue;
+                }
+                let from = iy / 2 * half * c;
+                let to = start + ky * n * c;
+                if let (Some(src), Some(dst)) =
+                    (part.data.get(from..from + half * c), self.bytes.get_mut(to..to + n * c))
+                {
+                    super::upsample::double_row(c, src, dst);
+                    *held = iy / 2;
+                }
+            }
+        }
+    }
+
+    /// Input `i`'s kept rows, if it has them.
+    fn rows(&self, i: usize) -> Option<&[i8]> {
+        let (start, len) = self.offset.get(i).copied().flatten()?;
+        self.bytes.get(start..start + len)
+    }
+}
+
+/// The interior columns of the adjacent pixels `(y, x0)`, `(y, x0 + 1)` from
+/// an upsampled input (every tap inside): one [`Columns::put_window`] per
+/// tap, both pixels reading one pixel of the input or two neighbouring
+/// ones. Returns false if a window was refused.
+#[inline(always)]
+fn upsampled_window<const UP: bool>(
+    p: &Conv<'_>,
+    part: &Part<'_>,
+    y: usize,
+    x0: usize,
+    k_offset: usize,
+    columns: &mut Columns,
+) -> bool {
+    let (k, d) = (p.kernel, p.dilation);
+    let pad = k / 2 * d;
+    let mut all = true;
+    for ky in 0..k {
+        let iy = y + ky * d - pad;
+        for kx in 0..k {
+            let ix = x0 + kx * d - pad;
+            let start = part.at::<UP>(iy, ix);
+            let window = Window {
+                start,
+                row_stride: 0,
+                rows: 1,
+                tap_stride: 0,
+                taps: 1,
+                run: part.channels,
+                k_stride: 0,
+                k_offset: (ky * k + kx) * p.in_channels + k_offset,
+                // Pixel 1's tap is the same input pixel or the next one.
+                pixel_step: part.at::<UP>(iy, ix + 1).wrapping_sub(start),
+            };
+            all &= columns.put_window(part.data, &window);
+        }
+    }
+    all
+}
+
 /// The columns of the adjacent pixels `(y, x0)`, `(y, x0 + 1)` when some of
 /// their taps fall in the padding: every kernel row outside is zeros; in a
 /// row inside, each tap inside for both pixels is one [`Columns::put_window`]
 /// run per input, a tap inside for one pixel a [`Columns::put_run`], a tap
 /// outside for both zeros. Returns false (nothing trusted) if a window was refused.
 #[inline(always)]
-fn border_pair(p: &Conv<'_>, inputs: &[&[i8]], y: usize, x0: usize, columns: &mut Columns) -> bool {
+fn border_pair<const UP: bool>(p: &Conv<'_>, parts: &[Part<'_>], y: usize, x0: usize, columns: &mut Columns) -> bool {
     let (n, k, d, cin) = (p.size, p.kernel, p.dilation, p.in_channels);
     let pad = k / 2 * d;
     // Raw inputs, padding the zero point (as in `gather`).
     let padding = p.input_zero_point as i16;
-    let cells = n * n;
     for ky in 0..k {
         let iy = (y + ky * d).wrapping_sub(pad);
         let row_k = ky * k * cin;
@@ -239,11 +481,12 @@ fn border_pair(p: &Conv<'_>, inputs: &[&[i8]], y: usize, x0: usize, columns: &mu
             let ix1 = ix0.wrapping_add(1);
             let (in0, in1) = (ix0 < n, ix1 < n);
             let mut k_part = k0;
-            for part in inputs {
-                let c = part.len() / cells.max(1);
+            for part in parts {
+                let c = part.channels;
                 if in0 && in1 {
+                    let start = part.at::<UP>(iy, ix0);
                     let w = Window {
-                        start: (iy * n + ix0) * c,
+                        start,
                         row_stride: 0,
                         rows: 1,
                         tap_stride: 0,
@@ -251,17 +494,17 @@ fn border_pair(p: &Conv<'_>, inputs: &[&[i8]], y: usize, x0: usize, columns: &mu
                         run: c,
                         k_stride: 0,
                         k_offset: k_part,
-                        pixel_step: c,
+                        pixel_step: part.at::<UP>(iy, ix1).wrapping_sub(start),
                     };
-                    if !columns.put_window(part, &w) {
+                    if !columns.put_window(part.data, &w) {
                         return false;
                     }
                 } else {
                     for (pixel, (inside, ix)) in [(in0, ix0), (in1, ix1)].into_iter().enumerate() {
                         // Outside, `iy` or `ix` has wrapped below zero: the index is formed
                         // with wrapping arithmetic (no overflow) and used only inside.
-                        let at = iy.wrapping_mul(n).wrapping_add(ix).wrapping_mul(c);
-                        match part.get(at..at.wrapping_add(c)) {
+                        let at = part.at::<UP>(iy, ix);
+                        match part.data.get(at..at.wrapping_add(c)) {
                             Some(src) if inside => columns.put_run(pixel, k_part, src),
                             _ => columns.put_fill(pixel, k_part, c, padding),
                         }
@@ -327,7 +570,7 @@ impl mac::Kernel for Fast<'_, '_, '_, '_> {
 /// [`conv2d`] once `check` has passed.
 #[inline(always)]
 fn conv2d_checked<M: mac::Mac>(p: &Conv<'_>, inputs: &[&[i8]], out: &mut [i8]) {
-    let (n, depth, outs) = (p.size, p.depth().max(1), p.out_channels);
+    let (depth, outs) = (p.depth().max(1), p.out_channels);
     let act_min = activation_min(p.relu, p.output_zero_point);
     let mut channels = [Channel::default(); MAX_OUT_CHANNELS];
     // The columns hold raw inputs (padding: the zero point), so
@@ -355,10 +598,6 @@ fn conv2d_checked<M: mac::Mac>(p: &Conv<'_>, inputs: &[&[i8]], out: &mut [i8]) {
             requantizer: Requantizer::new(le_i32(p.requant, 2 * co), le_i32(p.requant, 2 * co + 1)),
         };
     }
-    let requantize = |ch: &Channel, sum: i32| {
-        ch.requantizer
-            .to_i8(ch.bias.wrapping_add(sum), p.output_zero_point, act_min, 127)
-    };
     // Quads only where the target's multiply-accumulate takes them.
     let mut quad_params = [Quad::default(); MAX_OUT_CHANNELS / 4];
     let quad_count = if M::QUADS { outs / 4 } else { 0 };
@@ -375,14 +614,65 @@ fn conv2d_checked<M: mac::Mac>(p: &Conv<'_>, inputs: &[&[i8]], out: &mut [i8]) {
             act_min,
         );
     }
+    let (parts, count) = p.parts(inputs);
+    let parts = parts.get(..count).unwrap_or(&[]);
+    // One stack frame's scratch for either instance of `rows`.
     let mut columns = Columns::new();
+    let mut kept_bytes = [0i8; UPSAMPLED_ROW_BYTES];
+    let mut kept = KeptRows::new(p, parts, &mut kept_bytes);
+    let decoded = Decoded {
+        channels: &channels,
+        quads: &quad_params,
+        quad_count,
+        act_min,
+    };
+    if parts.iter().any(|part| part.upsampled) {
+        rows::<M, true>(p, parts, &mut kept, &decoded, &mut columns, out);
+    } else {
+        rows::<M, false>(p, parts, &mut kept, &decoded, &mut columns, out);
+    }
+}
+
+/// A convolution's per-channel parameters, decoded once per call.
+struct Decoded<'c> {
+    channels: &'c [Channel; MAX_OUT_CHANNELS],
+    quads: &'c [Quad; MAX_OUT_CHANNELS / 4],
+    quad_count: usize,
+    act_min: i32,
+}
+
+/// The output rows of [`conv2d_checked`], with the per-channel parameters
+/// decoded; `UP`: some input is read through an upsampling.
+#[inline(always)]
+fn rows<M: mac::Mac, const UP: bool>(
+    p: &Conv<'_>,
+    parts: &[Part<'_>],
+    kept: &mut KeptRows<'_>,
+    decoded: &Decoded<'_>,
+    columns: &mut Columns,
+    out: &mut [i8],
+) {
+    let (n, depth, outs) = (p.size, p.depth().max(1), p.out_channels);
+    let Decoded {
+        channels,
+        quads: quad_params,
+        quad_count,
+        act_min,
+    } = *decoded;
+    let requantize = |ch: &Channel, sum: i32| {
+        ch.requantizer
+            .to_i8(ch.bias.wrapping_add(sum), p.output_zero_point, act_min, 127)
+    };
     // The two output pixels of a tile, written back together.
     let mut pixels = [[0i8; MAX_OUT_CHANNELS]; 2];
     for y in 0..n {
+        if UP {
+            kept.advance(p, parts, y);
+        }
         for x in (0..n).step_by(2) {
             // An odd last column computes its pixel twice and keeps one.
             let x1 = (x + 1).min(n - 1);
-            gather(p, inputs, y, [x, x1], &mut columns);
+            gather::<UP>(p, parts, kept, y, [x, x1], columns);
             // Adjacent output pixels are adjacent in the output: written in
             // place; an odd last column goes through the scratch pixels.
             let first = (y * n + x) * outs;
@@ -394,7 +684,7 @@ fn conv2d_checked<M: mac::Mac>(p: &Conv<'_>, inputs: &[&[i8]], out: &mut [i8]) {
             // Four output channels at a time, then a pair, then a single one.
             let mut quads = p.weights.chunks_exact((8 * depth).max(1));
             let outputs = px0.chunks_exact_mut(4).zip(px1.chunks_exact_mut(4));
-            for (((o0, o1), four), q) in outputs.zip(quads.by_ref()).zip(&quad_params).take(quad_count) {
+            for (((o0, o1), four), q) in outputs.zip(quads.by_ref()).zip(quad_params).take(quad_count) {
                 let Some((a, b)) = four.split_at_checked(4 * depth) else {
                     continue;
                 };
@@ -402,7 +692,7 @@ fn conv2d_checked<M: mac::Mac>(p: &Conv<'_>, inputs: &[&[i8]], out: &mut [i8]) {
                 else {
                     continue;
                 };
-                let [r0, r1] = M::tile_4x2(&columns, depth, [w0, w1, w2, w3], q);
+                let [r0, r1] = M::tile_4x2(columns, depth, [w0, w1, w2, w3], q);
                 o0.copy_from_slice(&r0);
                 o1.copy_from_slice(&r1);
             }
@@ -417,7 +707,7 @@ fn conv2d_checked<M: mac::Mac>(p: &Conv<'_>, inputs: &[&[i8]], out: &mut [i8]) {
                 let Some((w0, w1)) = pair.split_at_checked(2 * depth) else {
                     continue;
                 };
-                let [s00, s01, s10, s11] = M::dot_2x2(&columns, depth, w0, w1);
+                let [s00, s01, s10, s11] = M::dot_2x2(columns, depth, w0, w1);
                 let (c0, c1) = (&ch[0], &ch[1]);
                 o0.copy_from_slice(&[requantize(c0, s00), requantize(c1, s10)]);
                 o1.copy_from_slice(&[requantize(c0, s01), requantize(c1, s11)]);
@@ -425,7 +715,7 @@ fn conv2d_checked<M: mac::Mac>(p: &Conv<'_>, inputs: &[&[i8]], out: &mut [i8]) {
             // An odd last channel: a tile with the same weights twice.
             if outs % 2 == 1 {
                 let (w, co) = (pairs.remainder(), outs - 1);
-                let [s00, s01, ..] = M::dot_2x2(&columns, depth, w, w);
+                let [s00, s01, ..] = M::dot_2x2(columns, depth, w, w);
                 if let (Some(c), Some(o0), Some(o1)) = (channels.get(co), px0.get_mut(co), px1.get_mut(co)) {
                     (*o0, *o1) = (requantize(c, s00), requantize(c, s01));
                 }
@@ -446,14 +736,20 @@ fn conv2d_checked<M: mac::Mac>(p: &Conv<'_>, inputs: &[&[i8]], out: &mut [i8]) {
 pub fn conv2d_reference(p: &Conv<'_>, inputs: &[&[i8]], out: &mut [i8]) -> Result<(), Error> {
     p.check(inputs, out)?;
     let (n, k, d) = (p.size as i64, p.kernel as i64, p.dilation as i64);
-    let cells = (n * n) as usize;
     let value = |c: usize, y: i64, x: i64| -> i64 {
         if y < 0 || y >= n || x < 0 || x >= n {
             return p.input_zero_point as i64;
         }
-        let at = (y * n + x) as usize;
         let mut c = c;
-        for part in inputs {
+        for (i, part) in inputs.iter().enumerate() {
+            // An upsampled input: output cell (y, x) reads pixel (y / 2, x / 2).
+            let (side, y, x) = if p.upsampled.get(i).copied().unwrap_or(false) {
+                (n / 2, y / 2, x / 2)
+            } else {
+                (n, y, x)
+            };
+            let cells = (side * side) as usize;
+            let at = (y * side + x) as usize;
             let channels = part.len() / cells;
             if c < channels {
                 let index = match p.input_layout {

@@ -21,21 +21,46 @@ pub fn upsample_2x(channels: usize, size: usize, input: &[i8], out: &mut [i8]) -
         let Some((first, second)) = out_rows.split_at_mut_checked(2 * row) else {
             continue;
         };
-        for (pair, pixel) in first.chunks_exact_mut((2 * c).max(1)).zip(in_row.chunks_exact(c)) {
-            let Some((left, right)) = pair.split_at_mut_checked(c) else {
-                continue;
-            };
-            // Equal lengths by construction; the tests only let the compiler see it.
-            if left.len() == pixel.len() && right.len() == pixel.len() {
-                left.copy_from_slice(pixel);
-                right.copy_from_slice(pixel);
-            }
-        }
+        double_row(c, in_row, first);
         if second.len() == first.len() {
             second.copy_from_slice(first);
         }
     }
     Ok(())
+}
+
+/// One row upsampled horizontally: every `c`-channel pixel of `in_row`
+/// written twice into `out` (twice its length). The convolution reading an
+/// upsampled input keeps its kernel rows this way ([`super::conv::Conv::upsampled`]).
+#[inline]
+pub(crate) fn double_row(c: usize, in_row: &[i8], out: &mut [i8]) {
+    let c = c.max(1);
+    if c.is_multiple_of(4) {
+        // Word by word: a short `copy_from_slice` is a `memcpy` call on the
+        // Cortex-M7, which for 16-byte pixels cost 2.5x these loads and stores.
+        for (pair, pixel) in out.chunks_exact_mut((2 * c).max(1)).zip(in_row.chunks_exact(c)) {
+            let (left, right) = pair.split_at_mut(c.min(pair.len()));
+            for ((l, r), word) in left
+                .chunks_exact_mut(4)
+                .zip(right.chunks_exact_mut(4))
+                .zip(pixel.chunks_exact(4))
+            {
+                l.copy_from_slice(word);
+                r.copy_from_slice(word);
+            }
+        }
+        return;
+    }
+    for (pair, pixel) in out.chunks_exact_mut((2 * c).max(1)).zip(in_row.chunks_exact(c)) {
+        let Some((left, right)) = pair.split_at_mut_checked(c) else {
+            continue;
+        };
+        // Equal lengths by construction; the tests only let the compiler see it.
+        if left.len() == pixel.len() && right.len() == pixel.len() {
+            left.copy_from_slice(pixel);
+            right.copy_from_slice(pixel);
+        }
+    }
 }
 
 /// Reference: output `(y, x, c)` is input `(y / 2, x / 2, c)`.
