@@ -7,9 +7,12 @@
 //! output alive at the same time (TFLite Micro's greedy planner). The arena
 //! is [`arch::ARENA_BYTES`]; no plan can use less than
 //! [`arch::PEAK_LIVE_BYTES`], the most output bytes ever alive at once (the
-//! decoder's last concatenation: skip1, the upsampled dec2 output and the
-//! dec1a output). Skip connections are not copied: a convolution with two
-//! inputs reads them as their channel concatenation. Besides the arena the
+//! decoder's last concatenation: skip1, the dec2 output and the dec1a
+//! output). Skip connections are not copied: a convolution with two inputs
+//! reads them as their channel concatenation. Nor are the upsamplings
+//! written out: the convolution after each reads its input through it
+//! ([`conv::Conv::upsampled`]), so an upsampling layer has no tensor, and
+//! [`Workspace::output`] and the observer see it empty. Besides the arena the
 //! workspace holds the attention softmax's logits (`i32`) and weights (Q15),
 //! one per bottleneck cell. The raster and the [`Eom`] belong to the caller;
 //! the first layer reads a channels-last copy of the raster that inference
@@ -214,7 +217,7 @@ impl<'a> Model<'a> {
     }
 
     /// [`Model::predict`], calling `observe(layer, output)` after every layer
-    /// with that layer's int8 output (empty for the softmax and the head), so
+    /// with that layer's int8 output (empty for the softmax, the head and the upsamplings), so
     /// that tools can compare each layer with the float model.
     pub fn predict_observed(
         &self,

@@ -279,6 +279,16 @@ pub fn layer_report(
         })
         .map_err(|e| anyhow::anyhow!("inference: {e}"))?;
     }
+    // An upsampling has no int8 tensor of its own (the convolution after it
+    // reads its input through it): its values are its input's, each four
+    // times, so its SQNR is its input's.
+    for (k, l) in LAYERS.iter().enumerate() {
+        if let (LayerKind::Upsample, Some(&from)) = (l.kind, l.inputs.first()) {
+            if let (Some(&s), Some(&e)) = (signal.get(from as usize), noise.get(from as usize)) {
+                (signal[k], noise[k]) = (s, e);
+            }
+        }
+    }
     let alone = alone_agreement(model, act, data, float.get(..n).unwrap_or(float))?;
     Ok(LAYERS
         .iter()
