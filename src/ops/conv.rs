@@ -42,11 +42,12 @@ pub const MAX_OUT_CHANNELS: usize = {
 const MAX_ROWS_KEPT: usize = 3;
 
 /// Bytes of the kernel rows of upsampled inputs a convolution keeps written
-/// out (on the stack, per call): for every spec convolution, `kernel` rows
-/// of side `size` of each input it reads through an upsampling, and at
-/// least one such row set for 32 channels at [`GRID`] (3 KiB for the spec).
+/// out (on the stack, per call): the most any spec convolution needs,
+/// `kernel` rows of side `size` of each input it reads through an
+/// upsampling (3 KiB: `dec1a` and `dec2a` alike). Other shapes whose rows
+/// do not fit read tap by tap.
 pub const UPSAMPLED_ROW_BYTES: usize = {
-    let mut most = MAX_ROWS_KEPT * GRID * 32;
+    let mut most = 0;
     let mut i = 0;
     while i < crate::arch::LAYER_COUNT {
         let l = &crate::arch::LAYERS[i];
