@@ -362,18 +362,17 @@ pub const fn last_use(layer: usize) -> usize {
     last
 }
 
-/// Whether `layer` reads its input number `part` through an upsampling
-/// (the spec's upsampling layer, which has no tensor of its own).
-pub const fn reads_upsampled(layer: usize, part: usize) -> bool {
-    let input = LAYERS[layer].inputs[part];
-    (input as usize) < LAYER_COUNT && matches!(LAYERS[input as usize].kind, LayerKind::Upsample)
+/// Whether the `inputs` entry `slot` names an upsampling layer (which has no
+/// tensor of its own: its reader reads it through, see [`stored_input`]).
+pub const fn is_upsampling(slot: u8) -> bool {
+    (slot as usize) < LAYER_COUNT && matches!(LAYERS[slot as usize].kind, LayerKind::Upsample)
 }
 
 /// The layer whose tensor holds what `layer` reads as input number `part`:
 /// the input itself, or for an upsampling the upsampling's input.
 pub const fn stored_input(layer: usize, part: usize) -> u8 {
     let input = LAYERS[layer].inputs[part];
-    if reads_upsampled(layer, part) {
+    if is_upsampling(input) {
         LAYERS[input as usize].inputs[0]
     } else {
         input
@@ -386,7 +385,7 @@ const _: () = {
     while i < LAYER_COUNT {
         let mut part = 0;
         while part < 2 {
-            if reads_upsampled(i, part) {
+            if is_upsampling(LAYERS[i].inputs[part]) {
                 assert!(
                     matches!(LAYERS[i].kind, LayerKind::Conv),
                     "an upsampling read by a non-convolution"

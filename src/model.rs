@@ -133,9 +133,7 @@ pub mod params {
             input_zero_point: r.input_zero_point,
             output_zero_point: r.output_zero_point,
             relu: layer.relu,
-            upsampled: layer
-                .inputs
-                .map(|i| LAYERS.get(i as usize).is_some_and(|l| l.kind == LayerKind::Upsample)),
+            upsampled: layer.inputs.map(arch::is_upsampling),
             weights: r.sections[0],
             bias: r.sections[1],
             requant: r.sections[2],

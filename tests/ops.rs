@@ -21,6 +21,15 @@ fn requant_bytes(rng: &mut SmallRng, channels: usize, fan_in: usize) -> Vec<u8> 
         .collect()
 }
 
+/// Random biases (small enough for any weights of the random tests) and
+/// requantizations for `channels` outputs of `fan_in` inputs each.
+fn bias_and_requant(rng: &mut SmallRng, channels: usize, fan_in: usize) -> (Vec<u8>, Vec<u8>) {
+    let bias = (0..channels)
+        .flat_map(|_| rng.random_range(-30_000i32..30_000).to_le_bytes())
+        .collect();
+    (bias, requant_bytes(rng, channels, fan_in))
+}
+
 #[test]
 fn conv_fast_equals_reference() {
     let mut rng = SmallRng::seed_from_u64(1);
@@ -41,10 +50,7 @@ fn conv_fast_equals_reference() {
         let weights: Vec<u8> = (0..out_channels * in_channels * kernel * kernel)
             .flat_map(|_| rng.random::<i16>().to_le_bytes())
             .collect();
-        let bias: Vec<u8> = (0..out_channels)
-            .flat_map(|_| rng.random_range(-30_000i32..30_000).to_le_bytes())
-            .collect();
-        let requant = requant_bytes(&mut rng, out_channels, in_channels * kernel * kernel);
+        let (bias, requant) = bias_and_requant(&mut rng, out_channels, in_channels * kernel * kernel);
         let input_layout = if rng.random_bool(0.3) {
             Layout::ChannelsFirst
         } else {
@@ -110,7 +116,7 @@ fn conv_fast_equals_reference_on_every_spec_layer() {
             _ => vec![l.in_channels],
         };
         // Inputs read through an upsampling hold a quarter of the cells.
-        let upsampled = [arch::reads_upsampled(index, 0), arch::reads_upsampled(index, 1)];
+        let upsampled = l.inputs.map(arch::is_upsampling);
         let inputs: Vec<Vec<i8>> = parts
             .iter()
             .zip(upsampled)
@@ -204,10 +210,7 @@ fn conv_through_an_upsampling_equals_upsample_then_conv() {
         let weights: Vec<u8> = (0..out_channels * in_channels * kernel * kernel)
             .flat_map(|_| rng.random_range(-127..=127i16).to_le_bytes())
             .collect();
-        let bias: Vec<u8> = (0..out_channels)
-            .flat_map(|_| rng.random_range(-30_000i32..30_000).to_le_bytes())
-            .collect();
-        let requant = requant_bytes(&mut rng, out_channels, in_channels * kernel * kernel);
+        let (bias, requant) = bias_and_requant(&mut rng, out_channels, in_channels * kernel * kernel);
         let p = conv::Conv {
             in_channels,
             out_channels,

@@ -54,7 +54,7 @@ pub const UPSAMPLED_ROW_BYTES: usize = {
         let mut bytes = 0;
         let mut part = 0;
         while part < 2 {
-            if crate::arch::reads_upsampled(i, part) {
+            if crate::arch::is_upsampling(l.inputs[part]) {
                 let up = &crate::arch::LAYERS[l.inputs[part] as usize];
                 bytes += l.kernel * l.size * up.out_channels;
             }
@@ -186,6 +186,25 @@ struct Part<'a> {
 }
 
 impl Part<'_> {
+    /// The window of one tap for both pixels of a pair: pixel 0 reads what
+    /// output cell `(iy, ix)` reads, pixel 1 what `(iy, ix + 1)` reads (the
+    /// same input pixel or the next one), landing at reduction index `k`.
+    #[inline(always)]
+    fn pair_tap<const UP: bool>(&self, iy: usize, ix: usize, k: usize) -> Window {
+        let start = self.at::<UP>(iy, ix);
+        Window {
+            start,
+            row_stride: 0,
+            rows: 1,
+            tap_stride: 0,
+            taps: 1,
+            run: self.channels,
+            k_stride: 0,
+            k_offset: k,
+            pixel_step: self.at::<UP>(iy, ix.wrapping_add(1)).wrapping_sub(start),
+        }
+    }
+
     /// Offset in `data` of the pixel output cell `(iy, ix)` reads (channels-last);
     /// wrapping arithmetic, so that an index computed for a tap in the padding
     /// is merely out of bounds.
@@ -241,20 +260,7 @@ fn gather<const UP: bool>(
             if UP && part.upsampled {
                 all &= match kept.rows(i) {
                     // Kernel row `ky` written out at `ky · n · c` (`KeptRows`): a plain window.
-                    Some(rows) => columns.put_window(
-                        rows,
-                        &Window {
-                            start: (x0 - pad) * c,
-                            row_stride: n * c,
-                            rows: k,
-                            tap_stride: d * c,
-                            taps: k,
-                            run: c,
-                            k_stride: p.in_channels,
-                            k_offset,
-                            pixel_step: c,
-                        },
-                    ),
+                    Some(rows) => columns.put_window(rows, &tap_by_tap(p, (x0 - pad) * c, n * c, c, k_offset)),
                     None => upsampled_window::<UP>(p, part, y, x0, k_offset, columns),
                 };
                 k_offset += c;
@@ -275,17 +281,7 @@ fn gather<const UP: bool>(
                     pixel_step: c,
                 }
             } else {
-                Window {
-                    start,
-                    row_stride: d * n * c,
-                    rows: k,
-                    tap_stride: d * c,
-                    taps: k,
-                    run: c,
-                    k_stride: p.in_channels,
-                    k_offset,
-                    pixel_step: c,
-                }
+                tap_by_tap(p, start, d * n * c, c, k_offset)
             };
             all &= columns.put_window(part.data, &window);
             k_offset += c;
@@ -349,6 +345,24 @@ fn gather<const UP: bool>(
                 }
             }
         }
+    }
+}
+
+/// The window of one `c`-channel input of an interior pixel pair read tap by
+/// tap: `k` rows `row_stride` apart, `k` taps of `c` values `d · c` apart in
+/// each, landing at reduction index `k_offset` within each tap.
+#[inline(always)]
+fn tap_by_tap(p: &Conv<'_>, start: usize, row_stride: usize, c: usize, k_offset: usize) -> Window {
+    Window {
+        start,
+        row_stride,
+        rows: p.kernel,
+        tap_stride: p.dilation * c,
+        taps: p.kernel,
+        run: c,
+        k_stride: p.in_channels,
+        k_offset,
+        pixel_step: c,
     }
 }
 
@@ -437,21 +451,8 @@ fn upsampled_window<const UP: bool>(
     for ky in 0..k {
         let iy = y + ky * d - pad;
         for kx in 0..k {
-            let ix = x0 + kx * d - pad;
-            let start = part.at::<UP>(iy, ix);
-            let window = Window {
-                start,
-                row_stride: 0,
-                rows: 1,
-                tap_stride: 0,
-                taps: 1,
-                run: part.channels,
-                k_stride: 0,
-                k_offset: (ky * k + kx) * p.in_channels + k_offset,
-                // Pixel 1's tap is the same input pixel or the next one.
-                pixel_step: part.at::<UP>(iy, ix + 1).wrapping_sub(start),
-            };
-            all &= columns.put_window(part.data, &window);
+            let tap = part.pair_tap::<UP>(iy, x0 + kx * d - pad, (ky * k + kx) * p.in_channels + k_offset);
+            all &= columns.put_window(part.data, &tap);
         }
     }
     all
@@ -485,19 +486,7 @@ fn border_pair<const UP: bool>(p: &Conv<'_>, parts: &[Part<'_>], y: usize, x0: u
             for part in parts {
                 let c = part.channels;
                 if in0 && in1 {
-                    let start = part.at::<UP>(iy, ix0);
-                    let w = Window {
-                        start,
-                        row_stride: 0,
-                        rows: 1,
-                        tap_stride: 0,
-                        taps: 1,
-                        run: c,
-                        k_stride: 0,
-                        k_offset: k_part,
-                        pixel_step: part.at::<UP>(iy, ix1).wrapping_sub(start),
-                    };
-                    if !columns.put_window(part.data, &w) {
+                    if !columns.put_window(part.data, &part.pair_tap::<UP>(iy, ix0, k_part)) {
                         return false;
                     }
                 } else {
