@@ -184,14 +184,14 @@ impl Layer {
         }
     }
 
-    /// Bytes of the int8 output tensor kept in the workspace arena.
+    /// Activations (`i16`s) of the output tensor kept in the workspace arena.
     ///
     /// The softmax writes attention weights into their own scratch and the
     /// head writes the caller's [`Eom`](crate::Eom), so both are 0. So is an
     /// upsampling: the convolution that reads it reads its input instead,
     /// each pixel for a 2x2 block ([`crate::ops::conv::Conv::upsampled`]),
     /// so the four-times-larger copy never exists.
-    pub const fn output_bytes(&self) -> usize {
+    pub const fn output_values(&self) -> usize {
         match self.kind {
             LayerKind::Softmax | LayerKind::Head | LayerKind::Upsample => 0,
             _ => self.out_channels * self.size * self.size,
@@ -327,13 +327,10 @@ pub const ATTENTION_POSITIONS: usize = LAYERS[SOFTMAX_LAYER].size * LAYERS[SOFTM
 // The contract's budget, checked at compile time.
 const _: () = assert!(MACS <= 40_000_000, "over the MAC budget");
 const _: () = assert!(PARAMETERS <= 200_000, "over the parameter budget");
-const _: () = assert!(
-    ARENA_BYTES + 6 * ATTENTION_POSITIONS <= 192 * 1024,
-    "over the RAM budget"
-);
+const _: () = assert!(ARENA_BYTES + 6 * ATTENTION_POSITIONS <= 192 * 1024, "over the RAM budget");
 const _: () = assert!(CELLS == GRID * GRID);
 // The memory plan is within 1.1x of the least any plan can use.
-const _: () = assert!(ARENA_BYTES * 10 <= PEAK_LIVE_BYTES * 11, "memory plan too loose");
+const _: () = assert!(ARENA_VALUES * 10 <= PEAK_LIVE_VALUES * 11, "memory plan too loose");
 
 /// Whether layer `i` reads the output of `layer`.
 const fn reads(i: usize, layer: usize) -> bool {
@@ -341,7 +338,7 @@ const fn reads(i: usize, layer: usize) -> bool {
 }
 
 /// The last layer that reads the output of `layer` (itself when none does).
-/// An upsampling has no tensor of its own (see [`Layer::output_bytes`]): the
+/// An upsampling has no tensor of its own (see [`Layer::output_values`]): the
 /// layers that read it read its input, so they are its input's readers too.
 pub const fn last_use(layer: usize) -> usize {
     let mut last = layer;
@@ -408,8 +405,8 @@ pub const fn overlap_in_time(a: usize, b: usize) -> bool {
     a <= last_use(b) && b <= last_use(a)
 }
 
-/// Largest sum of output bytes alive at once: no plan can use less arena.
-pub const PEAK_LIVE_BYTES: usize = {
+/// Largest sum of output activations alive at once: no plan can use less arena.
+pub const PEAK_LIVE_VALUES: usize = {
     let mut peak = 0;
     let mut step = 0;
     while step < LAYER_COUNT {
@@ -417,7 +414,7 @@ pub const PEAK_LIVE_BYTES: usize = {
         let mut t = 0;
         while t <= step {
             if last_use(t) >= step {
-                live += LAYERS[t].output_bytes();
+                live += LAYERS[t].output_values();
             }
             t += 1;
         }
@@ -446,7 +443,7 @@ pub const PLAN: [usize; LAYER_COUNT] = {
     while i < LAYER_COUNT {
         let mut j = i + 1;
         while j < LAYER_COUNT {
-            if LAYERS[order[j]].output_bytes() > LAYERS[order[i]].output_bytes() {
+            if LAYERS[order[j]].output_values() > LAYERS[order[i]].output_values() {
                 let t = order[i];
                 order[i] = order[j];
                 order[j] = t;
@@ -460,7 +457,7 @@ pub const PLAN: [usize; LAYER_COUNT] = {
     let mut k = 0;
     while k < LAYER_COUNT {
         let t = order[k];
-        let bytes = LAYERS[t].output_bytes();
+        let values = LAYERS[t].output_values();
         // Candidates: 0, and the end of every placed tensor alive with `t`.
         let mut best = usize::MAX;
         let mut c = 0;
@@ -468,7 +465,7 @@ pub const PLAN: [usize; LAYER_COUNT] = {
             let candidate = if c == LAYER_COUNT {
                 0
             } else if placed[c] && overlap_in_time(c, t) {
-                offsets[c] + LAYERS[c].output_bytes()
+                offsets[c] + LAYERS[c].output_values()
             } else {
                 c += 1;
                 continue;
@@ -477,8 +474,8 @@ pub const PLAN: [usize; LAYER_COUNT] = {
             let mut o = 0;
             while o < LAYER_COUNT {
                 if placed[o] && overlap_in_time(o, t) {
-                    let (start, end) = (offsets[o], offsets[o] + LAYERS[o].output_bytes());
-                    if candidate < end && start < candidate + bytes {
+                    let (start, end) = (offsets[o], offsets[o] + LAYERS[o].output_values());
+                    if candidate < end && start < candidate + values {
                         fits = false;
                     }
                 }
@@ -489,19 +486,19 @@ pub const PLAN: [usize; LAYER_COUNT] = {
             }
             c += 1;
         }
-        offsets[t] = if bytes == 0 { 0 } else { best };
-        placed[t] = bytes != 0;
+        offsets[t] = if values == 0 { 0 } else { best };
+        placed[t] = values != 0;
         k += 1;
     }
     offsets
 };
 
-/// Bytes of the arena that holds every activation, per [`PLAN`].
-pub const ARENA_BYTES: usize = {
+/// Activations (`i16`s) the arena holds, per [`PLAN`].
+pub const ARENA_VALUES: usize = {
     let mut end = 0;
     let mut i = 0;
     while i < LAYER_COUNT {
-        let e = PLAN[i] + LAYERS[i].output_bytes();
+        let e = PLAN[i] + LAYERS[i].output_values();
         if e > end {
             end = e;
         }
@@ -510,20 +507,23 @@ pub const ARENA_BYTES: usize = {
     end
 };
 
-/// Bytes of the raster as the first layer reads it (channels-last).
-pub const RASTER_BYTES: usize = ARCH.input_channels * CELLS;
+/// Bytes of the arena: two per activation.
+pub const ARENA_BYTES: usize = 2 * ARENA_VALUES;
 
-/// Where inference puts the channels-last copy of the raster: arena bytes
+/// Activations of the raster as the first layer reads it (channels-last).
+pub const RASTER_VALUES: usize = ARCH.input_channels * CELLS;
+
+/// Where inference puts the channels-last copy of the raster: arena values
 /// that the first layer's output does not use (nothing else is alive then),
 /// so the copy costs no RAM.
-pub const RASTER_AT: usize = if PLAN[0] >= RASTER_BYTES {
+pub const RASTER_AT: usize = if PLAN[0] >= RASTER_VALUES {
     0
 } else {
-    PLAN[0] + LAYERS[0].output_bytes()
+    PLAN[0] + LAYERS[0].output_values()
 };
-const _: () = assert!(RASTER_AT + RASTER_BYTES <= ARENA_BYTES, "no room for the raster copy");
+const _: () = assert!(RASTER_AT + RASTER_VALUES <= ARENA_VALUES, "no room for the raster copy");
 const _: () = assert!(
-    RASTER_AT + RASTER_BYTES <= PLAN[0] || PLAN[0] + LAYERS[0].output_bytes() <= RASTER_AT,
+    RASTER_AT + RASTER_VALUES <= PLAN[0] || PLAN[0] + LAYERS[0].output_values() <= RASTER_AT,
     "the raster copy overlaps the first layer's output"
 );
 const _: () = assert!(LAYERS[0].inputs[0] == INPUT && LAYERS[0].inputs[1] == NONE);
@@ -564,7 +564,7 @@ mod tests {
     fn plan_never_overlaps_live_tensors() {
         for a in 0..LAYER_COUNT {
             for b in 0..a {
-                let (sa, sb) = (LAYERS[a].output_bytes(), LAYERS[b].output_bytes());
+                let (sa, sb) = (LAYERS[a].output_values(), LAYERS[b].output_values());
                 if sa == 0 || sb == 0 || !overlap_in_time(a, b) {
                     continue;
                 }

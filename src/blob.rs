@@ -8,7 +8,7 @@
 //! 8       4              total length in bytes, CRC included
 //! 12      4              architecture hash (arch::ARCH_HASH)
 //! 16      2              input channels
-//! 18      2              reserved, 0
+//! 18      2              activation bits, 8 to 12 (ops::ActivationBits)
 //! 20      88 x layers    layer records, in arch::LAYERS order (below)
 //! ...                    data sections, each 4-byte aligned
 //! len-4   4              CRC-32 (IEEE) of every byte before it
@@ -34,6 +34,9 @@
 //! accumulator is requantized straight to an index of the table, which
 //! holds 256 to 4096 entries, a power of two, never decreasing).
 //!
+//! Zero points are of the activation width the header gives (the raster's
+//! is 0 at any width: it is int8 at scale 1/127).
+//!
 //! [`Weights::parse`] checks all of it once and then only borrows: the int8
 //! weights are read in place from the caller's bytes (flash on a
 //! microcontroller). Each kind of damage has its own [`Error`]: a short file
@@ -44,7 +47,7 @@
 
 use crate::arch::{LayerKind, ARCH, ARCH_HASH, INPUT, LAYERS, LAYER_COUNT, NONE};
 use crate::crc::crc32;
-use crate::ops::{add::Add, attention, head};
+use crate::ops::{add::Add, attention, head, ActivationBits};
 use crate::quant::{first_overflowing_channel, WeightBytes};
 use crate::Error;
 
@@ -61,16 +64,20 @@ pub const MAGIC: [u8; 4] = *b"EOMQ";
 /// Version 3 requantizes the head's accumulator straight to an index of a
 /// table of up to 4096 entries (its record's output zero point is the index
 /// of logit 0); version 2 went through an int8 logit into 256 entries (index
-/// = logit code + 128). Otherwise the versions are identical, and
-/// `upgrade` (with the `std` feature) converts either to this one.
-pub const VERSION: u16 = 3;
+/// = logit code + 128).
+///
+/// Version 4 gives the activations' width in the header (bytes 18-19, 8 to
+/// 12 bits; zero points and clamps follow it); versions 1 to 3 were int8.
+/// Otherwise the versions are identical, and `upgrade` (with the `std`
+/// feature) converts any of them to this one at 8 bits, the same numbers.
+pub const VERSION: u16 = 4;
 /// Bytes of the header.
 pub const HEADER_BYTES: usize = 20;
 /// Bytes of one layer record.
 pub const RECORD_BYTES: usize = 88;
 /// Data sections per record.
 pub const SECTIONS: usize = 4;
-/// Zero point of the raster: its values are already int8 at scale 1/127.
+/// Zero point of the raster: its values are already int8 at scale 1/127 (at any activation width).
 pub const RASTER_ZERO_POINT: i32 = 0;
 /// Scale of the raster (127 = 1.0).
 pub const RASTER_SCALE: f32 = 1.0 / 127.0;
@@ -157,9 +164,11 @@ pub type LayerRecord<'a> = Record<&'a [u8]>;
 
 impl<S> Record<S> {
     /// An addition's parameters: the record's zero points and its three
-    /// scalar requantizations (a, b, out), as the format lays them out.
-    pub fn add(&self) -> Add {
+    /// scalar requantizations (a, b, out), as the format lays them out, at
+    /// the blob's activation width.
+    pub fn add(&self, activations: ActivationBits) -> Add {
         Add {
+            activations,
             a_zero_point: self.input_zero_point,
             b_zero_point: self.second_zero_point,
             out_zero_point: self.output_zero_point,
@@ -174,12 +183,18 @@ impl<S> Record<S> {
 #[derive(Clone, Copy, Debug)]
 pub struct Weights<'a> {
     records: [LayerRecord<'a>; LAYER_COUNT],
+    activations: ActivationBits,
 }
 
 impl<'a> Weights<'a> {
     /// Checks a blob (framing, checksum, architecture, every record) and borrows it.
     pub fn parse(bytes: &'a [u8]) -> Result<Self, Error> {
         let body = frame(bytes, VERSION)?;
+        let bits = u16_at(body, 18).ok_or(Error::Truncated)?;
+        let activations = u8::try_from(bits)
+            .ok()
+            .and_then(ActivationBits::new)
+            .ok_or(Error::BadActivationBits(bits))?;
         let body_end = body.len();
         let data_start = HEADER_BYTES + RECORD_BYTES * LAYER_COUNT;
         if data_start > body_end {
@@ -197,9 +212,14 @@ impl<'a> Weights<'a> {
             *slot = read_record(raw, body, data_start).ok_or(bad)?;
         }
         for (index, record) in records.iter().enumerate() {
-            check_record(index, record, &records)?;
+            check_record(index, record, &records, activations)?;
         }
-        Ok(Self { records })
+        Ok(Self { records, activations })
+    }
+
+    /// The width of every activation of the network.
+    pub fn activations(&self) -> ActivationBits {
+        self.activations
     }
 
     /// The parameters of layer `index` (of [`LAYERS`]).
@@ -281,9 +301,7 @@ fn valid_requant((multiplier, shift): (i32, i32)) -> bool {
     crate::quant::valid_multiplier(multiplier, shift)
 }
 
-fn valid_zero_point(zp: i32) -> bool {
-    (-128..=127).contains(&zp)
-}
+
 
 fn per_channel_requant_ok(bytes: &[u8]) -> bool {
     bytes
@@ -303,13 +321,19 @@ fn source_zero_point(input: u8, records: &[LayerRecord<'_>]) -> Option<i32> {
 /// Record `index` agrees with the spec and with the records that feed it,
 /// and every value in it computes exactly: each kind of violation its own
 /// [`Error`], naming the layer.
-fn check_record(index: usize, r: &LayerRecord<'_>, records: &[LayerRecord<'_>]) -> Result<(), Error> {
+fn check_record(
+    index: usize,
+    r: &LayerRecord<'_>,
+    records: &[LayerRecord<'_>],
+    activations: ActivationBits,
+) -> Result<(), Error> {
     let layer = LAYERS.get(index).ok_or(Error::BadLayer { layer: index as u8 })?;
     let at = index as u8;
     let bad = Error::BadLayer { layer: at };
     let require = |ok: bool, error: Error| if ok { Ok(()) } else { Err(error) };
 
-    // Zero points: int8, and equal to the output zero point of what feeds them.
+    // Zero points: of the activation width, and equal to the output zero point of what feeds them.
+    let valid_zero_point = |zp: i32| activations.holds(zp);
     let first = source_zero_point(layer.inputs[0], records);
     let second = source_zero_point(layer.inputs[1], records);
     // The head's output "zero point" is a table index, checked with its table below.
@@ -350,8 +374,14 @@ fn check_record(index: usize, r: &LayerRecord<'_>, records: &[LayerRecord<'_>]) 
             });
             require(weights_ok, Error::BadWeight { layer: at })?;
             require(per_channel_requant_ok(s2), Error::BadRequantization { layer: at })?;
-            if let Some(channel) = first_overflowing_channel(s0, WeightBytes::I16, inp * k * k, s1, r.input_zero_point)
-            {
+            if let Some(channel) = first_overflowing_channel(
+                s0,
+                WeightBytes::I16,
+                inp * k * k,
+                s1,
+                r.input_zero_point,
+                activations,
+            ) {
                 return Err(Error::AccumulatorRange {
                     layer: at,
                     channel: channel as u16,
@@ -369,7 +399,7 @@ fn check_record(index: usize, r: &LayerRecord<'_>, records: &[LayerRecord<'_>]) 
         LayerKind::Add => {
             require(r.sections.iter().all(|s| s.is_empty()), bad)?;
             // Both rescaled inputs together must fit the i32 sum.
-            require(r.add().fits(), Error::BadRequantization { layer: at })?;
+            require(r.add(activations).fits(), Error::BadRequantization { layer: at })?;
         }
         LayerKind::Softmax => {
             let entries = s0.len() / 4;
@@ -396,7 +426,8 @@ fn check_record(index: usize, r: &LayerRecord<'_>, records: &[LayerRecord<'_>]) 
                 (0..s3.len() as i64).contains(&(r.output_zero_point as i64)),
                 Error::BadZeroPoint { layer: at },
             )?;
-            if let Some(channel) = first_overflowing_channel(s0, WeightBytes::I8, inp, s1, r.input_zero_point) {
+            if let Some(channel) = first_overflowing_channel(s0, WeightBytes::I8, inp, s1, r.input_zero_point, activations)
+            {
                 return Err(Error::AccumulatorRange {
                     layer: at,
                     channel: channel as u16,
@@ -478,13 +509,14 @@ mod writer {
     /// the same maps: from version 1 the conv weights are rearranged to
     /// `[out][ky][kx][in]` and widened; from versions 1 and 2 the head's int8
     /// logit zero point `z` becomes the index of logit 0 in its 256-entry
-    /// table, `z + 128`. Checks the old blob's framing and checksum first.
+    /// table, `z + 128`; versions 1 to 3 were int8, so the result says 8
+    /// activation bits. Checks the old blob's framing and checksum first.
     pub fn upgrade(bytes: &[u8]) -> Result<Vec<u8>, Error> {
         let version = match bytes.get(4..6) {
             Some(&[a, b]) => u16::from_le_bytes([a, b]),
             _ => return Err(Error::Truncated),
         };
-        if version != 1 && version != 2 {
+        if !(1..VERSION).contains(&version) {
             return Err(Error::UnsupportedVersion(version));
         }
         let body = frame(bytes, version)?;
@@ -502,12 +534,12 @@ mod writer {
                 let oihw: Vec<i8> = r.sections[0].iter().map(|&b| b as i8).collect();
                 params.sections[0] = conv_weight_section(&oihw, layer.out_channels, layer.in_channels, layer.kernel);
             }
-            if layer.kind == LayerKind::Head {
+            if layer.kind == LayerKind::Head && version <= 2 {
                 params.output_zero_point = r.output_zero_point.saturating_add(128);
             }
             layers.push(params);
         }
-        let out = encode(&layers);
+        let out = encode(&layers, ActivationBits::INT8);
         // The result must be a blob this kernel accepts.
         Weights::parse(&out)?;
         Ok(out)
@@ -531,13 +563,14 @@ mod writer {
         }
     }
 
-    /// Encodes a blob for the shipped architecture.
-    pub fn encode(layers: &[LayerParams]) -> Vec<u8> {
-        encode_for(layers, VERSION, ARCH_HASH)
+    /// Encodes a blob for the shipped architecture, its activations `activations` wide.
+    pub fn encode(layers: &[LayerParams], activations: ActivationBits) -> Vec<u8> {
+        encode_for(layers, VERSION, ARCH_HASH, activations.bits() as u16)
     }
 
-    /// Encodes a blob with an explicit version and architecture hash (tests of refusals).
-    pub fn encode_for(layers: &[LayerParams], version: u16, arch_hash: u32) -> Vec<u8> {
+    /// Encodes a blob with an explicit version, architecture hash and
+    /// activation bits (tests of refusals; versions before 4 had 0 there).
+    pub fn encode_for(layers: &[LayerParams], version: u16, arch_hash: u32, activation_bits: u16) -> Vec<u8> {
         let data_start = HEADER_BYTES + RECORD_BYTES * layers.len();
         let mut data = Vec::new();
         let mut records = Vec::with_capacity(RECORD_BYTES * layers.len());
@@ -573,7 +606,7 @@ mod writer {
         out.extend_from_slice(&(total as u32).to_le_bytes());
         out.extend_from_slice(&arch_hash.to_le_bytes());
         out.extend_from_slice(&(ARCH.input_channels as u16).to_le_bytes());
-        out.extend_from_slice(&0u16.to_le_bytes());
+        out.extend_from_slice(&activation_bits.to_le_bytes());
         out.extend_from_slice(&records);
         out.extend_from_slice(&data);
         let crc = crc32(out.iter().copied());
@@ -589,18 +622,29 @@ pub mod testing {
     use super::*;
     use std::vec::Vec;
 
-    /// A valid blob with random weights (deterministic per `seed`): for
-    /// tests, benchmarks and firmware bring-up before trained weights exist.
-    ///
-    /// Scales are chosen so that activations stay in range: ReLU outputs use
-    /// zero point -128, K, Q and the head logit zero point 0.
+    /// A valid blob with random weights and 12-bit activations, as the
+    /// shipped model (deterministic per `seed`): for tests, benchmarks and
+    /// firmware bring-up before trained weights exist.
     pub fn random_blob(seed: u64) -> Vec<u8> {
-        encode(&random_layers(seed))
+        random_blob_with(seed, ActivationBits::INT12)
     }
 
-    /// The layer parameters [`random_blob`] encodes.
-    pub fn random_layers(seed: u64) -> Vec<LayerParams> {
+    /// [`random_blob`] at another activation width.
+    ///
+    /// Scales are chosen so that activations stay in range: ReLU outputs use
+    /// the lowest value as zero point, K, Q and the head logit zero point 0.
+    pub fn random_blob_with(seed: u64, activations: ActivationBits) -> Vec<u8> {
+        encode(&random_layers(seed, activations), activations)
+    }
+
+    /// The layer parameters [`random_blob_with`] encodes. The same weights
+    /// and biases at every width; the requantizations follow the width, so
+    /// that the activations span the same share of it.
+    pub fn random_layers(seed: u64, activations: ActivationBits) -> Vec<LayerParams> {
         use crate::quant::quantize_multiplier;
+        // Activations 2^(bits - 8) times larger than int8's.
+        let wider = (1u32 << (activations.bits() - 8)) as f64;
+        let lowest = activations.min();
         let mut state = seed.wrapping_mul(0x9E37_79B9_7F4A_7C15) | 1;
         let mut next = move || {
             state ^= state << 13;
@@ -634,7 +678,7 @@ pub mod testing {
                 // Int8 values in [-127, 127] (one byte each; the caller widens conv weights).
                 p.sections[0] = (0..count).map(|_| ((next() % 255) as i32 - 127) as i8 as u8).collect();
                 p.sections[1] = (0..out)
-                    .flat_map(|_| ((next() % 2001) as i32 - 1000).to_le_bytes())
+                    .flat_map(|_| ((((next() % 2001) as i32 - 1000) as f64 * wider) as i32).to_le_bytes())
                     .collect();
                 let (m, s) = quantize_multiplier(1.0 / (fan_in.sqrt() * 60.0 * (1.0 + (next() % 100) as f64 / 100.0)));
                 p.sections[2] = (0..out)
@@ -643,35 +687,37 @@ pub mod testing {
             };
             match l.kind {
                 LayerKind::Conv => {
-                    p.output_zero_point = if l.relu { -128 } else { 0 };
+                    p.output_zero_point = if l.relu { lowest } else { 0 };
                     per_channel(&mut p, &mut next, l.out_channels, l.weight_count());
                     let values: Vec<i8> = p.sections[0].iter().map(|&b| b as i8).collect();
                     p.sections[0] = values.iter().flat_map(|&w| (w as i16).to_le_bytes()).collect();
                 }
                 LayerKind::MaxPool | LayerKind::Upsample => p.output_zero_point = zin,
                 LayerKind::Add => {
-                    p.output_zero_point = -128;
+                    p.output_zero_point = lowest;
+                    // int8: (x − z) · 2^20 · 0.5 / 2^19; wider inputs have fewer headroom bits.
+                    let headroom = (1u64 << Add::left_shift(activations)) as f64;
                     p.requant = [
                         quantize_multiplier(0.5),
                         quantize_multiplier(0.5),
-                        quantize_multiplier(1.0 / (1 << 19) as f64),
+                        quantize_multiplier(2.0 / headroom),
                     ];
                 }
                 LayerKind::Softmax => {
-                    p.requant[0] = quantize_multiplier(0.01 * 64.0);
+                    p.requant[0] = quantize_multiplier(0.01 * 64.0 / (wider * wider));
                     p.sections[0] = attention::exp_table(1.0 / 64.0, 1024)
                         .iter()
                         .flat_map(|e| e.to_le_bytes())
                         .collect();
                 }
                 LayerKind::Gate => {
-                    p.output_zero_point = -128;
+                    p.output_zero_point = lowest;
                     p.requant[0] = quantize_multiplier(1.0 / (1u32 << 16) as f64);
                 }
                 LayerKind::Head => {
                     per_channel(&mut p, &mut next, 1, l.in_channels);
                     // A 1024-entry table, its index at a quarter of the step an int8 logit would have.
-                    let (m, s) = quantize_multiplier(4.0 / (fan_in.sqrt() * 60.0));
+                    let (m, s) = quantize_multiplier(4.0 / (fan_in.sqrt() * 60.0 * wider));
                     p.sections[2] = [m.to_le_bytes(), s.to_le_bytes()].concat();
                     p.output_zero_point = 512;
                     p.sections[3] = (0..1024)

@@ -129,8 +129,8 @@ pub enum Error {
         /// Index of the layer in [`arch::LAYERS`].
         layer: u8,
     },
-    /// A zero point is outside int8, or differs from the output zero point
-    /// of the layer that feeds it.
+    /// A zero point is outside the blob's activation width, or differs from
+    /// the output zero point of the layer that feeds it.
     BadZeroPoint {
         /// Index of the layer in [`arch::LAYERS`].
         layer: u8,
@@ -154,7 +154,7 @@ pub enum Error {
         layer: u8,
     },
     /// The worst-case accumulation of an output channel,
-    /// `|bias| + Σ|w| · (128 + |z|)`, does not fit an `i32`: some input would
+    /// `|bias| + Σ|w| · (2^(bits-1) + |z|)`, does not fit an `i32`: some input would
     /// wrap the accumulator, so the blob cannot be computed exactly.
     AccumulatorRange {
         /// Index of the layer in [`arch::LAYERS`].
@@ -166,6 +166,12 @@ pub enum Error {
     /// (the op-level twin of [`Error::AccumulatorRange`], for callers that
     /// build op parameters themselves).
     Overflow,
+    /// The blob's activation width is not one of 8 to 12 bits.
+    BadActivationBits(u16),
+    /// An input activation of an op lies outside the width its parameters
+    /// give ([`ops::ActivationBits`]): the op's exact-arithmetic bound would
+    /// not hold for it.
+    ActivationRange,
 }
 
 impl core::fmt::Display for Error {
@@ -194,6 +200,10 @@ impl core::fmt::Display for Error {
                 "layer {layer}, output channel {channel}: the worst-case accumulation does not fit 32 bits"
             ),
             Error::Overflow => f.write_str("the op's parameters could overflow its 32-bit arithmetic"),
+            Error::BadActivationBits(bits) => {
+                write!(f, "the blob's activations have {bits} bits; this kernel runs 8 to 12")
+            }
+            Error::ActivationRange => f.write_str("an input activation is outside the op's width"),
         }
     }
 }

@@ -1,12 +1,13 @@
 //! Inference: the spec's layers, one after another, in a caller-owned workspace.
 //!
 //! ## Memory plan
-//! Every layer's int8 output (channels-last, `[H][W][C]`) lives in one arena at the offset
+//! Every layer's output (channels-last, `[H][W][C]`, one `i16` per
+//! activation of the blob's width) lives in one arena at the offset
 //! [`arch::PLAN`] gives it, computed at compile time from the spec: outputs
 //! are placed largest first, each at the lowest offset where it overlaps no
 //! output alive at the same time (TFLite Micro's greedy planner). The arena
-//! is [`arch::ARENA_BYTES`]; no plan can use less than
-//! [`arch::PEAK_LIVE_BYTES`], the most output bytes ever alive at once (the
+//! holds [`arch::ARENA_VALUES`]; no plan can use less than
+//! [`arch::PEAK_LIVE_VALUES`], the most output activations ever alive at once (the
 //! decoder's last concatenation: skip1, the dec2 output and the dec1a
 //! output). Skip connections are not copied: a convolution with two inputs
 //! reads them as their channel concatenation. Nor are the upsamplings
@@ -16,15 +17,15 @@
 //! workspace holds the attention softmax's logits (`i32`) and weights (Q15),
 //! one per bottleneck cell. The raster and the [`Eom`] belong to the caller;
 //! the first layer reads a channels-last copy of the raster that inference
-//! writes into arena bytes nothing uses before the first layer's output
+//! writes into arena values nothing uses before the first layer's output
 //! exists ([`arch::RASTER_AT`]).
 
 use crate::arch::{
-    self, LayerKind, ARENA_BYTES, ATTENTION_POSITIONS, INPUT, LAYERS, NONE, PLAN, RASTER_AT, RASTER_BYTES,
+    self, LayerKind, ARENA_VALUES, ATTENTION_POSITIONS, INPUT, LAYERS, NONE, PLAN, RASTER_AT, RASTER_VALUES,
 };
 use crate::blob::{LayerRecord, Weights};
 use crate::eom::Eom;
-use crate::ops::{add, attention, conv, head, pool, Layout};
+use crate::ops::{add, attention, conv, head, pool, ActivationBits, Layout};
 use crate::raster::Raster;
 use crate::Error;
 use fixed::types::U5F3;
@@ -36,7 +37,7 @@ use fixed::types::U5F3;
 #[derive(Clone)]
 #[repr(C)]
 pub struct Workspace {
-    arena: [i8; ARENA_BYTES],
+    arena: [i16; ARENA_VALUES],
     logits: [i32; ATTENTION_POSITIONS],
     attention: [u16; ATTENTION_POSITIONS],
 }
@@ -55,17 +56,17 @@ impl Workspace {
     /// A zeroed workspace.
     pub const fn new() -> Self {
         Self {
-            arena: [0; ARENA_BYTES],
+            arena: [0; ARENA_VALUES],
             logits: [0; ATTENTION_POSITIONS],
             attention: [0; ATTENTION_POSITIONS],
         }
     }
 
-    /// The int8 output of `layer` as left by the last inference, while its
+    /// The output of `layer` as left by the last inference, while its
     /// arena region has not been reused by a later layer (see [`arch::last_use`]).
     /// For tools that compare activations; empty for layers without one.
-    pub fn output(&self, layer: usize) -> &[i8] {
-        let bytes = LAYERS.get(layer).map_or(0, |l| l.output_bytes());
+    pub fn output(&self, layer: usize) -> &[i16] {
+        let bytes = LAYERS.get(layer).map_or(0, |l| l.output_values());
         let start = PLAN.get(layer).copied().unwrap_or(0);
         self.arena.get(start..start + bytes).unwrap_or(&[])
     }
@@ -84,20 +85,20 @@ pub struct Model<'a> {
 
 fn range_of(layer: usize) -> (usize, usize) {
     let start = PLAN.get(layer).copied().unwrap_or(0);
-    (start, start + LAYERS.get(layer).map_or(0, |l| l.output_bytes()))
+    (start, start + LAYERS.get(layer).map_or(0, |l| l.output_values()))
 }
 
 /// Splits the arena into the output region and (shared) input regions,
 /// which the plan guarantees are disjoint.
 fn split<'w>(
-    arena: &'w mut [i8],
+    arena: &'w mut [i16],
     out: (usize, usize),
     inputs: [(usize, usize); 2],
-) -> Result<(&'w mut [i8], [&'w [i8]; 2]), Error> {
+) -> Result<(&'w mut [i16], [&'w [i16]; 2]), Error> {
     let (left, rest) = arena.split_at_mut_checked(out.0).ok_or(Error::Shape)?;
     let (output, right) = rest.split_at_mut_checked(out.1 - out.0).ok_or(Error::Shape)?;
-    let (left, right): (&[i8], &[i8]) = (left, right);
-    let pick = |(s, e): (usize, usize)| -> Result<&'w [i8], Error> {
+    let (left, right): (&[i16], &[i16]) = (left, right);
+    let pick = |(s, e): (usize, usize)| -> Result<&'w [i16], Error> {
         if s == e {
             Ok(&[])
         } else if e <= out.0 {
@@ -117,8 +118,8 @@ fn split<'w>(
 pub mod params {
     use super::*;
 
-    /// A convolution's parameters.
-    pub fn conv<'a>(layer: &arch::Layer, r: &LayerRecord<'a>) -> conv::Conv<'a> {
+    /// A convolution's parameters, its activations `activations` wide.
+    pub fn conv<'a>(layer: &arch::Layer, r: &LayerRecord<'a>, activations: ActivationBits) -> conv::Conv<'a> {
         conv::Conv {
             in_channels: layer.in_channels,
             out_channels: layer.out_channels,
@@ -133,6 +134,7 @@ pub mod params {
             input_zero_point: r.input_zero_point,
             output_zero_point: r.output_zero_point,
             relu: layer.relu,
+            activations,
             upsampled: layer.inputs.map(arch::is_upsampling),
             weights: r.sections[0],
             bias: r.sections[1],
@@ -141,12 +143,12 @@ pub mod params {
     }
 
     /// An addition's parameters.
-    pub fn add(r: &LayerRecord<'_>) -> add::Add {
-        r.add()
+    pub fn add(r: &LayerRecord<'_>, activations: ActivationBits) -> add::Add {
+        r.add(activations)
     }
 
     /// The attention softmax's parameters.
-    pub fn softmax<'a>(layer: &arch::Layer, r: &LayerRecord<'a>) -> attention::Softmax<'a> {
+    pub fn softmax<'a>(layer: &arch::Layer, r: &LayerRecord<'a>, activations: ActivationBits) -> attention::Softmax<'a> {
         attention::Softmax {
             channels: layer.in_channels,
             positions: ATTENTION_POSITIONS,
@@ -154,23 +156,26 @@ pub mod params {
             query_zero_point: r.second_zero_point,
             index_requant: r.requant[0],
             table: r.sections[0],
+            activations,
         }
     }
 
     /// The attention gate's parameters.
-    pub fn gate(r: &LayerRecord<'_>) -> attention::Gate {
+    pub fn gate(r: &LayerRecord<'_>, activations: ActivationBits) -> attention::Gate {
         attention::Gate {
             zero_point: r.input_zero_point,
             out_zero_point: r.output_zero_point,
             requant: r.requant[0],
+            activations,
         }
     }
 
     /// The head's parameters.
-    pub fn head<'a>(layer: &arch::Layer, r: &LayerRecord<'a>) -> head::Head<'a> {
+    pub fn head<'a>(layer: &arch::Layer, r: &LayerRecord<'a>, activations: ActivationBits) -> head::Head<'a> {
         head::Head {
             in_channels: layer.in_channels,
             input_zero_point: r.input_zero_point,
+            activations,
             index_zero_point: r.output_zero_point,
             weights: r.sections[0],
             bias: r.sections[1],
@@ -215,28 +220,29 @@ impl<'a> Model<'a> {
     }
 
     /// [`Model::predict`], calling `observe(layer, output)` after every layer
-    /// with that layer's int8 output (empty for the softmax, the head and the upsamplings), so
+    /// with that layer's output (empty for the softmax, the head and the upsamplings), so
     /// that tools can compare each layer with the float model.
     pub fn predict_observed(
         &self,
         raster: &Raster,
         ws: &mut Workspace,
         out: &mut Eom,
-        mut observe: impl FnMut(usize, &[i8]),
+        mut observe: impl FnMut(usize, &[i16]),
     ) -> Result<(), Error> {
         // The first layer reads the raster channels-last, like every other
         // layer its input: a copy in arena bytes free until then (`arch::RASTER_AT`).
         let copy = ws
             .arena
-            .get_mut(RASTER_AT..RASTER_AT + RASTER_BYTES)
+            .get_mut(RASTER_AT..RASTER_AT + RASTER_VALUES)
             .ok_or(Error::Shape)?;
         raster.write_channels_last(copy)?;
+        let bits = self.weights.activations();
         for (index, layer) in LAYERS.iter().enumerate() {
             let record = self.weights.layer(index).ok_or(Error::Shape)?;
             // An upsampling has no tensor: its reader reads its input (`arch::stored_input`).
             let inputs = [arch::stored_input(index, 0), arch::stored_input(index, 1)].map(|i| match i {
                 NONE => (0, 0),
-                INPUT => (RASTER_AT, RASTER_AT + RASTER_BYTES),
+                INPUT => (RASTER_AT, RASTER_AT + RASTER_VALUES),
                 i => range_of(i as usize),
             });
             let (output, [a, b]) = split(&mut ws.arena, range_of(index), inputs)?;
@@ -251,20 +257,24 @@ impl<'a> Model<'a> {
                     };
                     let p = conv::Conv {
                         input_layout: Layout::ChannelsLast,
-                        ..params::conv(layer, record)
+                        ..params::conv(layer, record, bits)
                     };
                     conv::conv2d_of_parsed_blob(&p, parts, output)?;
                 }
                 LayerKind::MaxPool => pool::max_pool_2x2(layer.in_channels, from, a, output)?,
                 // Read through by the convolution after it (`conv::Conv::upsampled`).
                 LayerKind::Upsample => {}
-                LayerKind::Add => add::add(&params::add(record), a, b, output)?,
-                LayerKind::Softmax => {
-                    attention::softmax(&params::softmax(layer, record), a, b, &mut ws.logits, &mut ws.attention)?
-                }
-                LayerKind::Gate => attention::gate(&params::gate(record), a, &ws.attention, output)?,
+                LayerKind::Add => add::add(&params::add(record, bits), a, b, output)?,
+                LayerKind::Softmax => attention::softmax(
+                    &params::softmax(layer, record, bits),
+                    a,
+                    b,
+                    &mut ws.logits,
+                    &mut ws.attention,
+                )?,
+                LayerKind::Gate => attention::gate(&params::gate(record, bits), a, &ws.attention, output)?,
                 LayerKind::Head => {
-                    head::head_of_parsed_blob(&params::head(layer, record), a, out.cells_mut())?;
+                    head::head_of_parsed_blob(&params::head(layer, record, bits), a, out.cells_mut())?;
                     clear_known_occupied(raster, out);
                 }
             }

@@ -50,10 +50,90 @@ pub fn multiply_by_quantized_multiplier(x: i32, multiplier: i32, shift: i32) -> 
     Requantizer::new(multiplier, shift).apply(x)
 }
 
-/// An accumulator requantized to int8: `zero_point + M·acc`, clamped to `[min, max]`.
-pub fn requantize_to_i8(acc: i32, multiplier: i32, shift: i32, zero_point: i32, min: i32, max: i32) -> i8 {
-    let scaled = multiply_by_quantized_multiplier(acc, multiplier, shift);
-    scaled.saturating_add(zero_point).clamp(min, max) as i8
+/// An accumulator requantized to an activation: `zero_point + M·acc`, clamped to `[min, max]`.
+pub fn requantize(acc: i32, multiplier: i32, shift: i32, zero_point: i32, min: i32, max: i32) -> i16 {
+    Requantizer::new(multiplier, shift).to_activation(acc, zero_point, min, max)
+}
+
+/// How many bits the activations carry: each is an `i16` in
+/// `[-2^(bits-1), 2^(bits-1) - 1]`, every op clamping its output there
+/// (TFLite's `activation_min`/`activation_max`). From 8 (int8) to 12: at 12
+/// bits the worst-case accumulator of the spec (4096 · 127 · 432 ≈ 2.2e8)
+/// stays far inside `i32`, and an addition keeps 16 bits of headroom.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, PartialOrd, Ord, Hash)]
+#[cfg_attr(feature = "defmt", derive(defmt::Format))]
+pub struct ActivationBits(u8);
+
+impl ActivationBits {
+    /// TFLite's int8.
+    pub const INT8: Self = Self(8);
+    /// 12 bits: what the shipped model runs.
+    pub const INT12: Self = Self(12);
+    /// Fewest bits.
+    pub const MIN: u8 = 8;
+    /// Most bits.
+    pub const MAX: u8 = 12;
+    /// The widest activations, [`Self::MAX`] bits: what compile-time bounds assume.
+    pub const MAX_WIDTH: Self = Self(Self::MAX);
+
+    /// `bits` if it is from [`Self::MIN`] to [`Self::MAX`].
+    pub const fn new(bits: u8) -> Option<Self> {
+        if bits >= Self::MIN && bits <= Self::MAX {
+            Some(Self(bits))
+        } else {
+            None
+        }
+    }
+
+    /// The number of bits.
+    pub const fn bits(self) -> u32 {
+        self.0 as u32
+    }
+
+    /// The lowest value, `-2^(bits-1)`.
+    pub const fn min(self) -> i32 {
+        -(1 << (self.0 - 1))
+    }
+
+    /// The highest value, `2^(bits-1) - 1`.
+    pub const fn max(self) -> i32 {
+        (1 << (self.0 - 1)) - 1
+    }
+
+    /// `2^(bits-1)`: no value is larger in magnitude.
+    pub const fn magnitude(self) -> u32 {
+        1 << (self.0 - 1)
+    }
+
+    /// How many values there are, `2^bits`.
+    pub const fn levels(self) -> usize {
+        1 << self.0
+    }
+
+    /// Whether `value` is one of the activations.
+    pub const fn holds(self, value: i32) -> bool {
+        value >= self.min() && value <= self.max()
+    }
+
+    /// Whether every value of `values` is one of the activations.
+    pub fn holds_all(self, values: &[i16]) -> bool {
+        values.iter().all(|&v| self.holds(v as i32))
+    }
+
+    /// The lower clamp of an output: the zero point after a ReLU, else the lowest value.
+    pub fn output_min(self, relu: bool, zero_point: i32) -> i32 {
+        if relu {
+            zero_point.clamp(self.min(), self.max())
+        } else {
+            self.min()
+        }
+    }
+}
+
+impl Default for ActivationBits {
+    fn default() -> Self {
+        Self::INT8
+    }
 }
 
 /// Whether a multiplier and shift are in TFLite's range: the multiplier 0
@@ -65,16 +145,17 @@ pub const fn valid_multiplier(multiplier: i32, shift: i32) -> bool {
     (multiplier == 0 || multiplier >= 1 << 30) && shift >= MIN_SHIFT && shift <= MAX_SHIFT
 }
 
-/// Whether an `i32` accumulation `bias + Σ w·(x − z)` over int8 inputs `x`
-/// can never leave `i32`, whatever the inputs and whatever order the fast
-/// kernels sum in: `|bias| + Σ|w| · (128 + |z|) <= i32::MAX`.
+/// Whether an `i32` accumulation `bias + Σ w·(x − z)` over inputs `x` of
+/// `bits` ([`ActivationBits`]; `m = 2^(bits-1)`) can never leave `i32`,
+/// whatever the inputs and whatever order the fast kernels sum in:
+/// `|bias| + Σ|w| · (m + |z|) <= i32::MAX`.
 ///
-/// The bound covers the exact sum (`|x − z| <= 128 + |z|`) and the partial
+/// The bound covers the exact sum (`|x − z| <= m + |z|`) and the partial
 /// sums of the zero-point-folded form the kernels use, `(bias − z·Σw) + Σ w·x`
-/// (`|z·Σw| <= |z|·Σ|w|`, `|Σ w·x| <= 128·Σ|w|`), so every add the kernels
+/// (`|z·Σw| <= |z|·Σ|w|`, `|Σ w·x| <= m·Σ|w|`), so every add the kernels
 /// make (all `wrapping_*`, to link without a panic path) never wraps.
-pub const fn accumulation_fits(bias: i32, abs_weight_sum: u64, zero_point: i32) -> bool {
-    let per_weight = 128 + (zero_point as i64).unsigned_abs();
+pub const fn accumulation_fits(bias: i32, abs_weight_sum: u64, zero_point: i32, bits: ActivationBits) -> bool {
+    let per_weight = bits.magnitude() as u64 + (zero_point as i64).unsigned_abs();
     let worst = (bias as i64).unsigned_abs() as u128 + abs_weight_sum as u128 * per_weight as u128;
     worst <= i32::MAX as u128
 }
@@ -98,6 +179,7 @@ pub fn first_overflowing_channel(
     depth: usize,
     bias: &[u8],
     zero_point: i32,
+    bits: ActivationBits,
 ) -> Option<usize> {
     let width = match layout {
         WeightBytes::I8 => 1,
@@ -119,7 +201,7 @@ pub fn first_overflowing_channel(
                 [a, b, c, d] => i32::from_le_bytes([a, b, c, d]),
                 _ => i32::MAX,
             };
-            !accumulation_fits(bias, abs_sum, zero_point)
+            !accumulation_fits(bias, abs_sum, zero_point, bits)
         })
 }
 
@@ -174,10 +256,12 @@ impl Requantizer {
         (self.multiplier, self.left, self.right, self.mask)
     }
 
-    /// `zero_point + apply(acc)`, clamped to `[min, max]`, as [`requantize_to_i8`].
+    /// `zero_point + apply(acc)`, clamped to `[min, max]` (an activation's
+    /// range, inside `i16`), as [`requantize`].
     #[inline(always)]
-    pub fn to_i8(&self, acc: i32, zero_point: i32, min: i32, max: i32) -> i8 {
-        self.apply(acc).saturating_add(zero_point).clamp(min, max) as i8
+    pub fn to_activation(&self, acc: i32, zero_point: i32, min: i32, max: i32) -> i16 {
+        // `max`/`min`, not `clamp`: no panic path for a caller's empty range.
+        self.apply(acc).saturating_add(zero_point).max(min).min(max) as i16
     }
 }
 

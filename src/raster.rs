@@ -57,15 +57,15 @@ impl Raster {
     }
 
     /// The values channels-last (`[row][col][channel]`, the network's
-    /// activation layout) into `out`; `Error::Shape` unless `out` has room
-    /// for exactly all of them.
-    pub fn write_channels_last(&self, out: &mut [i8]) -> Result<(), crate::Error> {
+    /// activation layout, one `i16` per value) into `out`; `Error::Shape`
+    /// unless `out` has room for exactly all of them.
+    pub fn write_channels_last(&self, out: &mut [i16]) -> Result<(), crate::Error> {
         if out.len() != self.data.len() {
             return Err(crate::Error::Shape);
         }
         for (cell, pixel) in out.chunks_exact_mut(channel::COUNT).enumerate() {
             for (c, v) in pixel.iter_mut().enumerate() {
-                *v = self.data.get(c * CELLS + cell).copied().unwrap_or(0);
+                *v = self.data.get(c * CELLS + cell).map_or(0, |&v| v as i16);
             }
         }
         Ok(())

@@ -292,7 +292,7 @@ fn planned_inference_equals_the_reference_interpreter() {
 #[test]
 fn workspace_is_within_a_tenth_of_the_least_possible() {
     let scratch = ATTENTION_POSITIONS * (4 + 2);
-    let least = arch::PEAK_LIVE_BYTES + scratch;
+    let least = arch::PEAK_LIVE_VALUES + scratch;
     assert!(WORKSPACE_BYTES * 10 <= least * 11, "{WORKSPACE_BYTES} vs {least}");
 }
 
@@ -458,7 +458,7 @@ fn every_blob_that_parses_computes_exactly() {
         let layers = extreme_layers(&mut rng);
         let bytes = blob::encode(&layers);
         let weights = Weights::parse(&bytes).unwrap_or_else(|e| panic!("case {case}: {e}"));
-        let values: Vec<i8> = (0..arch::RASTER_BYTES)
+        let values: Vec<i8> = (0..arch::RASTER_VALUES)
             .map(|_| match rng.random_range(0..4) {
                 0 => -128,
                 1 => 127,

@@ -1,14 +1,13 @@
-//! Element-wise addition of two int8 tensors of different scales, as
-//! TFLite's int8 ADD: both inputs are shifted left by 20 bits for headroom,
-//! rescaled to a common scale (twice the larger input scale), summed, and the
-//! sum requantized to the output scale.
+//! Element-wise addition of two tensors of different scales, as TFLite's
+//! int8 ADD: both inputs are shifted left for headroom (20 bits for int8,
+//! [`Add::left_shift`]), rescaled to a common scale (twice the larger input
+//! scale), summed, and the sum requantized to the output scale. Inputs
+//! outside the activations' range count as its nearest end.
 
 use super::mac::{self, Mac, Tabulated};
+use super::ActivationBits;
 use crate::quant::{reference as exact, Requantizer};
 use crate::Error;
-
-/// Headroom bits of the int8 ADD (TFLite's `left_shift`).
-pub const LEFT_SHIFT: u32 = 20;
 
 /// Zero points and the three requantizations of an addition.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Default)]
@@ -23,11 +22,13 @@ pub struct Add {
     pub a_requant: (i32, i32),
     /// `b_scale / (2 · max scale)` as `(multiplier, shift)`.
     pub b_requant: (i32, i32),
-    /// `2 · max scale / (2^20 · out_scale)` as `(multiplier, shift)`.
+    /// `2 · max scale / (2^left_shift · out_scale)` as `(multiplier, shift)`.
     pub out_requant: (i32, i32),
+    /// The activations' width (inputs and output).
+    pub activations: ActivationBits,
 }
 
-fn check(a: &[i8], b: &[i8], out: &[i8]) -> Result<(), Error> {
+fn check(a: &[i16], b: &[i16], out: &[i16]) -> Result<(), Error> {
     if a.len() == b.len() && a.len() == out.len() {
         Ok(())
     } else {
@@ -35,44 +36,85 @@ fn check(a: &[i8], b: &[i8], out: &[i8]) -> Result<(), Error> {
     }
 }
 
-/// Largest `|M · ((x − z) · 2^20)|` over int8 inputs `x`: one input's
-/// rescaled term. The requantization is monotone in `x`, so the extremes
-/// `x = -128` and `x = 127` bound it.
-pub fn rescaled_bound(zero_point: i32, (multiplier, shift): (i32, i32)) -> u32 {
-    let r = Requantizer::new(multiplier, shift);
-    let at =
-        |x: i32| r.apply(((x as i64 - zero_point as i64) << LEFT_SHIFT).clamp(i32::MIN as i64, i32::MAX as i64) as i32);
-    at(-128).unsigned_abs().max(at(127).unsigned_abs())
-}
-
 impl Add {
+    /// Headroom bits (TFLite's `left_shift`): 20 for int8, as TFLite, and one
+    /// fewer per extra bit, so that `(x − z) · 2^left_shift` stays within
+    /// `2^28` for every width.
+    pub const fn left_shift(bits: ActivationBits) -> u32 {
+        28 - bits.bits()
+    }
+
+    /// One input's rescaling: `M · ((x − z) · 2^left_shift)` for an input
+    /// `x` clamped to the activations.
+    #[inline(always)]
+    fn rescale(&self, r: &Requantizer, zero_point: i32, x: i16) -> i32 {
+        let bits = self.activations;
+        let x = (x as i32).max(bits.min()).min(bits.max());
+        r.apply(x.wrapping_sub(zero_point).wrapping_shl(Self::left_shift(bits)))
+    }
+
+    /// Largest `|M · ((x − z) · 2^left_shift)|` over inputs `x`: one
+    /// input's rescaled term. The requantization is monotone in `x`, so the
+    /// extreme inputs bound it.
+    pub fn rescaled_bound(&self, zero_point: i32, (multiplier, shift): (i32, i32)) -> u32 {
+        let r = Requantizer::new(multiplier, shift);
+        let bits = self.activations;
+        let at = |x: i32| {
+            r.apply(
+                ((x as i64 - zero_point as i64) << Self::left_shift(bits)).clamp(i32::MIN as i64, i32::MAX as i64)
+                    as i32,
+            )
+        };
+        at(bits.min()).unsigned_abs().max(at(bits.max()).unsigned_abs())
+    }
+
     /// Whether the sum of the two rescaled inputs fits an `i32` for every
-    /// pair of int8 inputs (TFLite keeps the input multipliers below 1/2 so
-    /// that it does; a parsed blob always does, `Weights::parse` checks it).
+    /// pair of inputs, and both input zero points are inside the activations'
+    /// magnitude (TFLite keeps the input multipliers below 1/2 so that it
+    /// does; a parsed blob always does, `Weights::parse` checks it).
     pub fn fits(&self) -> bool {
-        let worst = rescaled_bound(self.a_zero_point, self.a_requant) as u64
-            + rescaled_bound(self.b_zero_point, self.b_requant) as u64;
-        worst <= i32::MAX as u64 && self.a_zero_point.unsigned_abs() <= 128 && self.b_zero_point.unsigned_abs() <= 128
+        let magnitude = self.activations.magnitude();
+        let worst = self.rescaled_bound(self.a_zero_point, self.a_requant) as u64
+            + self.rescaled_bound(self.b_zero_point, self.b_requant) as u64;
+        worst <= i32::MAX as u64
+            && self.a_zero_point.unsigned_abs() <= magnitude
+            && self.b_zero_point.unsigned_abs() <= magnitude
     }
 }
 
-/// Fast path: an int8 input has only 256 values, so each input's rescaling
+/// Fast path. An int8 input has only 256 values, so each input's rescaling
 /// is tabulated once (256 `i32`s per input, on the stack), leaving one table
 /// look-up per input and one requantization per element (eight at a time
-/// with AVX2 on the host, [`mac::with_vector_extensions`]).
-pub fn add(p: &Add, a: &[i8], b: &[i8], out: &mut [i8]) -> Result<(), Error> {
+/// with AVX2 on the host, [`mac::with_vector_extensions`]). Wider inputs
+/// are rescaled element by element (two tables of 4096 entries would be
+/// 32 KiB of stack).
+pub fn add(p: &Add, a: &[i16], b: &[i16], out: &mut [i16]) -> Result<(), Error> {
     check(a, b, out)?;
     if !p.fits() {
         return Err(Error::Overflow);
     }
-    let table = |zero_point: i32, (multiplier, shift): (i32, i32)| -> [i32; 256] {
-        let r = Requantizer::new(multiplier, shift);
-        core::array::from_fn(|i| r.apply(((i as i32 - 128) - zero_point) << LEFT_SHIFT))
+    let (ra, rb) = (
+        Requantizer::new(p.a_requant.0, p.a_requant.1),
+        Requantizer::new(p.b_requant.0, p.b_requant.1),
+    );
+    let sum = Requantizer::new(p.out_requant.0, p.out_requant.1);
+    if p.activations != ActivationBits::INT8 {
+        let (min, max) = (p.activations.min(), p.activations.max());
+        for ((o, &x), &y) in out.iter_mut().zip(a).zip(b) {
+            let total = p
+                .rescale(&ra, p.a_zero_point, x)
+                .saturating_add(p.rescale(&rb, p.b_zero_point, y));
+            *o = sum.to_activation(total, p.out_zero_point, min, max);
+        }
+        return Ok(());
+    }
+    let table = |r: &Requantizer, zero_point: i32| -> [i32; 256] {
+        core::array::from_fn(|i| p.rescale(r, zero_point, i as i16 - 128))
     };
     let tabulated = Tabulated::new(
-        table(p.a_zero_point, p.a_requant),
-        table(p.b_zero_point, p.b_requant),
-        Requantizer::new(p.out_requant.0, p.out_requant.1),
+        table(&ra, p.a_zero_point),
+        table(&rb, p.b_zero_point),
+        sum,
         p.out_zero_point,
     );
     mac::with_vector_extensions(Fast {
@@ -87,9 +129,9 @@ pub fn add(p: &Add, a: &[i8], b: &[i8], out: &mut [i8]) -> Result<(), Error> {
 /// [`Mac::add_tabulated`] as a [`mac::Kernel`].
 struct Fast<'t, 'a, 'o> {
     t: &'t Tabulated,
-    a: &'a [i8],
-    b: &'a [i8],
-    out: &'o mut [i8],
+    a: &'a [i16],
+    b: &'a [i16],
+    out: &'o mut [i16],
 }
 
 impl mac::Kernel for Fast<'_, '_, '_> {
@@ -101,16 +143,19 @@ impl mac::Kernel for Fast<'_, '_, '_> {
 }
 
 /// Reference: the same steps from the exact requantization, in `i64`.
-pub fn add_reference(p: &Add, a: &[i8], b: &[i8], out: &mut [i8]) -> Result<(), Error> {
+pub fn add_reference(p: &Add, a: &[i16], b: &[i16], out: &mut [i16]) -> Result<(), Error> {
     check(a, b, out)?;
+    let bits = p.activations;
+    let (min, max) = (bits.min() as i64, bits.max() as i64);
+    let shift = 1i64 << Add::left_shift(bits);
     for i in 0..out.len() {
-        let sa = ((a[i] as i64 - p.a_zero_point as i64) * (1 << LEFT_SHIFT)) as i32;
-        let sb = ((b[i] as i64 - p.b_zero_point as i64) * (1 << LEFT_SHIFT)) as i32;
-        let ra = exact::multiply_by_quantized_multiplier(sa, p.a_requant.0, p.a_requant.1) as i64;
-        let rb = exact::multiply_by_quantized_multiplier(sb, p.b_requant.0, p.b_requant.1) as i64;
+        let sa = ((a[i] as i64).clamp(min, max) - p.a_zero_point as i64) * shift;
+        let sb = ((b[i] as i64).clamp(min, max) - p.b_zero_point as i64) * shift;
+        let ra = exact::multiply_by_quantized_multiplier(sa as i32, p.a_requant.0, p.a_requant.1) as i64;
+        let rb = exact::multiply_by_quantized_multiplier(sb as i32, p.b_requant.0, p.b_requant.1) as i64;
         let sum = (ra + rb).clamp(i32::MIN as i64, i32::MAX as i64) as i32;
         let r = exact::multiply_by_quantized_multiplier(sum, p.out_requant.0, p.out_requant.1) as i64;
-        out[i] = (r + p.out_zero_point as i64).clamp(-128, 127) as i8;
+        out[i] = (r + p.out_zero_point as i64).clamp(min, max) as i16;
     }
     Ok(())
 }

@@ -26,7 +26,7 @@
 //! The gate then needs no division: `(F - z_F) · (2^15 + W_p)` fits in `i32`
 //! and one requantization (`scale_F / (2^15 · scale_out)`) gives `F'`.
 
-use super::le_u32;
+use super::{le_u32, ActivationBits};
 use crate::quant::Requantizer;
 use crate::Error;
 
@@ -36,10 +36,13 @@ pub const WEIGHT_BITS: u32 = 15;
 pub const TABLE_ONE: u32 = 1 << 16;
 /// Most entries an exponential table may hold.
 pub const MAX_TABLE_LEN: usize = 4096;
-/// Most channels K and Q may have: each logit term is at most `256²` in
-/// magnitude, and the gap `max(l) − l_p` twice a logit, so
-/// `2 · channels · 256² <= i32::MAX` keeps both in `i32`.
-pub const MAX_CHANNELS: usize = (i32::MAX as usize) / (2 * 256 * 256);
+/// Most channels K and Q may have: with inputs of at most 12 bits each
+/// logit term is at most `4096²` in magnitude, and the gap `max(l) − l_p`
+/// twice a logit, so `2 · channels · 4096² <= i32::MAX` keeps both in `i32`.
+pub const MAX_CHANNELS: usize = {
+    let span = 2 * ActivationBits::MAX_WIDTH.magnitude() as usize;
+    (i32::MAX as usize) / (2 * span * span)
+};
 
 /// Parameters of the attention softmax.
 #[derive(Clone, Copy, Debug)]
@@ -56,10 +59,12 @@ pub struct Softmax<'a> {
     pub index_requant: (i32, i32),
     /// Little-endian `u32` entries `round(2^16 · exp(-i · step))`.
     pub table: &'a [u8],
+    /// The width of K and Q (inputs outside it count as its nearest end).
+    pub activations: ActivationBits,
 }
 
 impl Softmax<'_> {
-    fn check(&self, key: &[i8], query: &[i8], logits: &[i32], weights: &[u16]) -> Result<(), Error> {
+    fn check(&self, key: &[i16], query: &[i16], logits: &[i32], weights: &[u16]) -> Result<(), Error> {
         let n = self.channels * self.positions;
         let entries = self.table.len() / 4;
         let ok = key.len() == n
@@ -69,8 +74,8 @@ impl Softmax<'_> {
             && self.positions > 0
             && self.positions <= 1 << 15
             && self.channels <= MAX_CHANNELS
-            && self.key_zero_point.unsigned_abs() <= 128
-            && self.query_zero_point.unsigned_abs() <= 128
+            && self.key_zero_point.unsigned_abs() <= self.activations.magnitude()
+            && self.query_zero_point.unsigned_abs() <= self.activations.magnitude()
             && self.table.len().is_multiple_of(4)
             && (1..=MAX_TABLE_LEN).contains(&entries)
             && le_u32(self.table, 0) == TABLE_ONE
@@ -88,8 +93,8 @@ impl Softmax<'_> {
 /// `logits` is scratch of `positions` entries; `weights` receives `W`.
 pub fn softmax(
     p: &Softmax<'_>,
-    key: &[i8],
-    query: &[i8],
+    key: &[i16],
+    query: &[i16],
     logits: &mut [i32],
     weights: &mut [u16],
 ) -> Result<(), Error> {
@@ -97,12 +102,13 @@ pub fn softmax(
     logits.fill(0);
     let channels = p.channels.max(1); // `check` holds; `.max(1)` lets the compiler see no panic
     let pixels = key.chunks_exact(channels).zip(query.chunks_exact(channels));
+    let (min, max) = (p.activations.min(), p.activations.max());
+    let value = |v: i16| (v as i32).max(min).min(max);
     for (l, (k, q)) in logits.iter_mut().zip(pixels) {
-        *l = k
-            .iter()
-            .zip(q)
-            .map(|(&k, &q)| (k as i32 - p.key_zero_point) * (q as i32 - p.query_zero_point))
-            .sum();
+        // Inside the bound `check` holds (`MAX_CHANNELS`): no term, sum or gap wraps.
+        *l = k.iter().zip(q).fold(0i32, |sum, (&k, &q)| {
+            sum.wrapping_add((value(k) - p.key_zero_point).wrapping_mul(value(q) - p.query_zero_point))
+        });
     }
     let max = logits.iter().copied().max().unwrap_or(0);
     let index_requant = Requantizer::new(p.index_requant.0, p.index_requant.1);
@@ -126,7 +132,7 @@ pub fn softmax(
 
 /// Reference softmax in `f64` from the real logit scale: what [`softmax`] approximates.
 #[cfg(feature = "std")]
-pub fn softmax_reference_f64(p: &Softmax<'_>, logit_scale: f64, key: &[i8], query: &[i8]) -> std::vec::Vec<f64> {
+pub fn softmax_reference_f64(p: &Softmax<'_>, logit_scale: f64, key: &[i16], query: &[i16]) -> std::vec::Vec<f64> {
     let logits: std::vec::Vec<f64> = (0..p.positions)
         .map(|pos| {
             (0..p.channels)
@@ -161,15 +167,17 @@ pub struct Gate {
     pub out_zero_point: i32,
     /// `scale_F / (2^15 · scale_out)` as `(multiplier, shift)`.
     pub requant: (i32, i32),
+    /// The width of F and F' (inputs outside it count as its nearest end).
+    pub activations: ActivationBits,
 }
 
-/// `(F − z) · (2^15 + W)` is at most `256 · (2^15 + 2^16)` in magnitude
-/// once `|z| <= 128`: always inside `i32`.
-fn check_gate(p: &Gate, features: &[i8], weights: &[u16], out: &[i8]) -> Result<(), Error> {
+/// `(F − z) · (2^15 + W)` is at most `4096 · (2^15 + 2^16)` in magnitude
+/// for inputs of 12 bits and `|z| <= 2048`: always inside `i32`.
+fn check_gate(p: &Gate, features: &[i16], weights: &[u16], out: &[i16]) -> Result<(), Error> {
     if !weights.is_empty()
         && features.len().is_multiple_of(weights.len())
         && out.len() == features.len()
-        && p.zero_point.unsigned_abs() <= 128
+        && p.zero_point.unsigned_abs() <= p.activations.magnitude()
     {
         Ok(())
     } else {
@@ -178,29 +186,32 @@ fn check_gate(p: &Gate, features: &[i8], weights: &[u16], out: &[i8]) -> Result<
 }
 
 /// Fast path: one pass over the pixels, `W` read once per pixel (channels-last).
-pub fn gate(p: &Gate, features: &[i8], weights: &[u16], out: &mut [i8]) -> Result<(), Error> {
+pub fn gate(p: &Gate, features: &[i16], weights: &[u16], out: &mut [i16]) -> Result<(), Error> {
     check_gate(p, features, weights, out)?;
     let channels = (features.len() / weights.len().max(1)).max(1);
     let requant = Requantizer::new(p.requant.0, p.requant.1);
+    let (min, max) = (p.activations.min(), p.activations.max());
     let pixels = features.chunks_exact(channels).zip(out.chunks_exact_mut(channels));
     for ((f_pixel, o_pixel), &w) in pixels.zip(weights) {
         let gain = (1 << WEIGHT_BITS) + w as i32;
         for (o, &f) in o_pixel.iter_mut().zip(f_pixel) {
-            let v = (f as i32 - p.zero_point) * gain;
-            *o = requant.to_i8(v, p.out_zero_point, -128, 127);
+            let v = ((f as i32).max(min).min(max) - p.zero_point) * gain;
+            *o = requant.to_activation(v, p.out_zero_point, min, max);
         }
     }
     Ok(())
 }
 
 /// Reference: by index, with the exact requantization.
-pub fn gate_reference(p: &Gate, features: &[i8], weights: &[u16], out: &mut [i8]) -> Result<(), Error> {
+pub fn gate_reference(p: &Gate, features: &[i16], weights: &[u16], out: &mut [i16]) -> Result<(), Error> {
     check_gate(p, features, weights, out)?;
     let channels = features.len() / weights.len();
+    let (min, max) = (p.activations.min() as i64, p.activations.max() as i64);
     for i in 0..features.len() {
-        let v = (features[i] as i64 - p.zero_point as i64) * ((1i64 << WEIGHT_BITS) + weights[i / channels] as i64);
+        let f = (features[i] as i64).clamp(min, max);
+        let v = (f - p.zero_point as i64) * ((1i64 << WEIGHT_BITS) + weights[i / channels] as i64);
         let r = crate::quant::reference::multiply_by_quantized_multiplier(v as i32, p.requant.0, p.requant.1) as i64;
-        out[i] = (r + p.out_zero_point as i64).clamp(-128, 127) as i8;
+        out[i] = (r + p.out_zero_point as i64).clamp(min, max) as i16;
     }
     Ok(())
 }

@@ -18,7 +18,7 @@
 //! their input's size (TFLite Micro would materialize the resize).
 
 use super::mac::{self, Columns, Quad, Window, MAX_DEPTH};
-use super::{activation_min, le_i32, Layout};
+use super::{le_i32, ActivationBits, Layout};
 use crate::geometry::GRID;
 use crate::quant::{reference as exact, Requantizer};
 use crate::Error;
@@ -38,15 +38,15 @@ pub const MAX_OUT_CHANNELS: usize = {
 };
 
 /// Kernel side up to which an upsampled input's kernel rows are kept
-/// written out ([`UPSAMPLED_ROW_BYTES`]); wider kernels read it tap by tap.
+/// written out ([`UPSAMPLED_ROW_VALUES`]); wider kernels read it tap by tap.
 const MAX_ROWS_KEPT: usize = 3;
 
-/// Bytes of the kernel rows of upsampled inputs a convolution keeps written
-/// out (on the stack, per call): the most any spec convolution needs,
+/// Activations of the kernel rows of upsampled inputs a convolution keeps
+/// written out (on the stack, per call): the most any spec convolution needs,
 /// `kernel` rows of side `size` of each input it reads through an
-/// upsampling (3 KiB: `dec1a` and `dec2a` alike). Other shapes whose rows
-/// do not fit read tap by tap.
-pub const UPSAMPLED_ROW_BYTES: usize = {
+/// upsampling (3,072 values, 6 KiB: `dec1a` and `dec2a` alike). Other shapes
+/// whose rows do not fit read tap by tap.
+pub const UPSAMPLED_ROW_VALUES: usize = {
     let mut most = 0;
     let mut i = 0;
     while i < crate::arch::LAYER_COUNT {
@@ -89,6 +89,9 @@ pub struct Conv<'a> {
     pub output_zero_point: i32,
     /// Clamp the output at the zero point (ReLU).
     pub relu: bool,
+    /// The activations' width: inputs are expected in it (the zero point
+    /// must be), the output is clamped to it.
+    pub activations: ActivationBits,
     /// Which inputs are read through a nearest 2x upsampling: such an input
     /// holds `(size / 2)²` pixels (`size` even, channels-last), each standing
     /// for a 2x2 block, exactly as [`super::upsample::upsample_2x`] would
@@ -125,7 +128,7 @@ impl Conv<'_> {
     }
 
     /// The inputs as the gather reads them (past two, none).
-    fn parts<'i>(&self, inputs: &[&'i [i8]]) -> ([Part<'i>; 2], usize) {
+    fn parts<'i>(&self, inputs: &[&'i [i16]]) -> ([Part<'i>; 2], usize) {
         let mut parts = [Part::default(); 2];
         for (i, (slot, data)) in parts.iter_mut().zip(inputs).enumerate() {
             let side = self.side_of(i);
@@ -139,7 +142,7 @@ impl Conv<'_> {
         (parts, inputs.len().min(2))
     }
 
-    fn check(&self, inputs: &[&[i8]], out: &[i8]) -> Result<(), Error> {
+    fn check(&self, inputs: &[&[i16]], out: &[i16]) -> Result<(), Error> {
         let cells = self.size * self.size;
         let input_channels: usize = inputs
             .iter()
@@ -157,7 +160,7 @@ impl Conv<'_> {
             && self.out_channels > 0
             && self.depth() <= MAX_DEPTH
             && self.out_channels <= MAX_OUT_CHANNELS
-            && self.input_zero_point.unsigned_abs() <= 128
+            && self.input_zero_point.unsigned_abs() <= self.activations.magnitude()
             && inputs
                 .iter()
                 .enumerate()
@@ -179,7 +182,7 @@ impl Conv<'_> {
 /// standing for one output cell, or for a 2x2 block if `upsampled`.
 #[derive(Clone, Copy, Default)]
 struct Part<'a> {
-    data: &'a [i8],
+    data: &'a [i16],
     channels: usize,
     side: usize,
     upsampled: bool,
@@ -373,7 +376,7 @@ fn tap_by_tap(p: &Conv<'_>, start: usize, row_stride: usize, c: usize, k_offset:
 /// written again only when the input row it shows changes (every other
 /// output row for dilation 1).
 struct KeptRows<'b> {
-    bytes: &'b mut [i8],
+    values: &'b mut [i16],
     /// Where input `i`'s rows start and their length, if they fit.
     offset: [Option<(usize, usize)>; 2],
     /// The input row each kernel row holds now.
@@ -381,19 +384,19 @@ struct KeptRows<'b> {
 }
 
 impl<'b> KeptRows<'b> {
-    /// Room in `bytes` for every upsampled input whose rows fit, in order.
-    fn new(p: &Conv<'_>, parts: &[Part<'_>], bytes: &'b mut [i8]) -> Self {
+    /// Room in `values` for every upsampled input whose rows fit, in order.
+    fn new(p: &Conv<'_>, parts: &[Part<'_>], values: &'b mut [i16]) -> Self {
         let mut offset = [None; 2];
         let mut used = 0;
         for (slot, part) in offset.iter_mut().zip(parts) {
             let need = p.kernel * p.size * part.channels;
-            if part.upsampled && p.kernel <= MAX_ROWS_KEPT && used + need <= bytes.len() {
+            if part.upsampled && p.kernel <= MAX_ROWS_KEPT && used + need <= values.len() {
                 *slot = Some((used, need));
                 used += need;
             }
         }
         Self {
-            bytes,
+            values,
             offset,
             holds: [[usize::MAX; MAX_ROWS_KEPT]; 2],
         }
@@ -416,7 +419,7 @@ impl<'b> KeptRows<'b> {
                 let from = iy / 2 * half * c;
                 let to = start + ky * n * c;
                 if let (Some(src), Some(dst)) =
-                    (part.data.get(from..from + half * c), self.bytes.get_mut(to..to + n * c))
+                    (part.data.get(from..from + half * c), self.values.get_mut(to..to + n * c))
                 {
                     super::upsample::double_row(c, src, dst);
                     *held = iy / 2;
@@ -426,9 +429,9 @@ impl<'b> KeptRows<'b> {
     }
 
     /// Input `i`'s kept rows, if it has them.
-    fn rows(&self, i: usize) -> Option<&[i8]> {
+    fn rows(&self, i: usize) -> Option<&[i16]> {
         let (start, len) = self.offset.get(i).copied().flatten()?;
-        self.bytes.get(start..start + len)
+        self.values.get(start..start + len)
     }
 }
 
@@ -513,9 +516,10 @@ fn border_pair<const UP: bool>(p: &Conv<'_>, parts: &[Part<'_>], y: usize, x0: u
 /// then every four output channels are one [`mac::Mac::tile_4x2`] tile where
 /// the target prefers quads (AVX2; on the Cortex-M7 all are pairs; the
 /// rest [`mac::dot_2x2`] pairs), requantized at the tile's end.
-pub fn conv2d(p: &Conv<'_>, inputs: &[&[i8]], out: &mut [i8]) -> Result<(), Error> {
+pub fn conv2d(p: &Conv<'_>, inputs: &[&[i16]], out: &mut [i16]) -> Result<(), Error> {
     p.check(inputs, out)?;
     check_accumulation(p)?;
+    check_inputs(p, inputs)?;
     mac::with_vector_extensions(Fast { p, inputs, out });
     Ok(())
 }
@@ -523,8 +527,10 @@ pub fn conv2d(p: &Conv<'_>, inputs: &[&[i8]], out: &mut [i8]) -> Result<(), Erro
 /// [`conv2d`] for parameters of a blob [`Weights::parse`](crate::Weights::parse)
 /// accepted: the parser has proven every channel's accumulation bound, so
 /// it is not summed again on every call (on the Cortex-M7 that pass over
-/// the weights cost 0.4 M instructions per inference, 0.7 %).
-pub(crate) fn conv2d_of_parsed_blob(p: &Conv<'_>, inputs: &[&[i8]], out: &mut [i8]) -> Result<(), Error> {
+/// the weights cost 0.4 M instructions per inference, 0.7 %), and the
+/// inputs are the model's own, every one clamped to the width by the op
+/// that wrote it (the raster is int8).
+pub(crate) fn conv2d_of_parsed_blob(p: &Conv<'_>, inputs: &[&[i16]], out: &mut [i16]) -> Result<(), Error> {
     p.check(inputs, out)?;
     mac::with_vector_extensions(Fast { p, inputs, out });
     Ok(())
@@ -536,17 +542,34 @@ pub(crate) fn conv2d_of_parsed_blob(p: &Conv<'_>, inputs: &[&[i8]], out: &mut [i
 /// kernels' `wrapping_*` adds (nor `SMLAD`) ever wraps.
 fn check_accumulation(p: &Conv<'_>) -> Result<(), Error> {
     let layout = crate::quant::WeightBytes::I16;
-    match crate::quant::first_overflowing_channel(p.weights, layout, p.depth(), p.bias, p.input_zero_point) {
+    match crate::quant::first_overflowing_channel(
+        p.weights,
+        layout,
+        p.depth(),
+        p.bias,
+        p.input_zero_point,
+        p.activations,
+    ) {
         Some(_) => Err(Error::Overflow),
         None => Ok(()),
+    }
+}
+
+/// [`Error::ActivationRange`] if an input lies outside the activations'
+/// width, for which the accumulation bound would not hold.
+fn check_inputs(p: &Conv<'_>, inputs: &[&[i16]]) -> Result<(), Error> {
+    if inputs.iter().all(|part| p.activations.holds_all(part)) {
+        Ok(())
+    } else {
+        Err(Error::ActivationRange)
     }
 }
 
 /// [`conv2d_checked`] as a [`mac::Kernel`], so that it is compiled for the host's vector extension.
 struct Fast<'p, 'a, 'i, 'o> {
     p: &'p Conv<'a>,
-    inputs: &'i [&'i [i8]],
-    out: &'o mut [i8],
+    inputs: &'i [&'i [i16]],
+    out: &'o mut [i16],
 }
 
 impl mac::Kernel for Fast<'_, '_, '_, '_> {
@@ -559,9 +582,9 @@ impl mac::Kernel for Fast<'_, '_, '_, '_> {
 
 /// [`conv2d`] once `check` has passed.
 #[inline(always)]
-fn conv2d_checked<M: mac::Mac>(p: &Conv<'_>, inputs: &[&[i8]], out: &mut [i8]) {
+fn conv2d_checked<M: mac::Mac>(p: &Conv<'_>, inputs: &[&[i16]], out: &mut [i16]) {
     let (depth, outs) = (p.depth().max(1), p.out_channels);
-    let act_min = activation_min(p.relu, p.output_zero_point);
+    let (act_min, act_max) = (p.activations.output_min(p.relu, p.output_zero_point), p.activations.max());
     let mut channels = [Channel::default(); MAX_OUT_CHANNELS];
     // The columns hold raw inputs (padding: the zero point), so
     // `Σ w · (x − z) = Σ w · x − z · Σ w`: the second term joins the bias,
@@ -601,20 +624,21 @@ fn conv2d_checked<M: mac::Mac>(p: &Conv<'_>, inputs: &[&[i8]], out: &mut [i8]) {
                 ch[3].requantizer,
             ],
             p.output_zero_point,
-            act_min,
+            [act_min, act_max],
         );
     }
     let (parts, count) = p.parts(inputs);
     let parts = parts.get(..count).unwrap_or(&[]);
     // One stack frame's scratch for either instance of `rows`.
     let mut columns = Columns::new();
-    let mut kept_bytes = [0i8; UPSAMPLED_ROW_BYTES];
-    let mut kept = KeptRows::new(p, parts, &mut kept_bytes);
+    let mut kept_values = [0i16; UPSAMPLED_ROW_VALUES];
+    let mut kept = KeptRows::new(p, parts, &mut kept_values);
     let decoded = Decoded {
         channels: &channels,
         quads: &quad_params,
         quad_count,
         act_min,
+        act_max,
     };
     if parts.iter().any(|part| part.upsampled) {
         rows::<M, true>(p, parts, &mut kept, &decoded, &mut columns, out);
@@ -629,6 +653,7 @@ struct Decoded<'c> {
     quads: &'c [Quad; MAX_OUT_CHANNELS / 4],
     quad_count: usize,
     act_min: i32,
+    act_max: i32,
 }
 
 /// The output rows of [`conv2d_checked`], with the per-channel parameters
@@ -640,7 +665,7 @@ fn rows<M: mac::Mac, const UP: bool>(
     kept: &mut KeptRows<'_>,
     decoded: &Decoded<'_>,
     columns: &mut Columns,
-    out: &mut [i8],
+    out: &mut [i16],
 ) {
     let (n, depth, outs) = (p.size, p.depth().max(1), p.out_channels);
     let Decoded {
@@ -648,13 +673,14 @@ fn rows<M: mac::Mac, const UP: bool>(
         quads: quad_params,
         quad_count,
         act_min,
+        act_max,
     } = *decoded;
     let requantize = |ch: &Channel, sum: i32| {
         ch.requantizer
-            .to_i8(ch.bias.wrapping_add(sum), p.output_zero_point, act_min, 127)
+            .to_activation(ch.bias.wrapping_add(sum), p.output_zero_point, act_min, act_max)
     };
     // The two output pixels of a tile, written back together.
-    let mut pixels = [[0i8; MAX_OUT_CHANNELS]; 2];
+    let mut pixels = [[0i16; MAX_OUT_CHANNELS]; 2];
     for y in 0..n {
         if UP {
             kept.advance(p, parts, y);
@@ -667,7 +693,7 @@ fn rows<M: mac::Mac, const UP: bool>(
             // place; an odd last column goes through the scratch pixels.
             let first = (y * n + x) * outs;
             let [scratch0, scratch1] = &mut pixels;
-            let (px0, px1): (&mut [i8], &mut [i8]) = match out.get_mut(first..first + 2 * outs) {
+            let (px0, px1): (&mut [i16], &mut [i16]) = match out.get_mut(first..first + 2 * outs) {
                 Some(both) if x1 == x + 1 => both.split_at_mut(outs.min(both.len())),
                 _ => (&mut scratch0[..], &mut scratch1[..]),
             };
@@ -723,7 +749,7 @@ fn rows<M: mac::Mac, const UP: bool>(
 
 /// Reference: every output, every tap, padding read as the zero point,
 /// `i64` accumulation, requantization from its exact definition.
-pub fn conv2d_reference(p: &Conv<'_>, inputs: &[&[i8]], out: &mut [i8]) -> Result<(), Error> {
+pub fn conv2d_reference(p: &Conv<'_>, inputs: &[&[i16]], out: &mut [i16]) -> Result<(), Error> {
     p.check(inputs, out)?;
     let (n, k, d) = (p.size as i64, p.kernel as i64, p.dilation as i64);
     let value = |c: usize, y: i64, x: i64| -> i64 {
@@ -772,9 +798,11 @@ pub fn conv2d_reference(p: &Conv<'_>, inputs: &[&[i8]], out: &mut [i8]) -> Resul
                     le_i32(p.requant, 2 * co),
                     le_i32(p.requant, 2 * co + 1),
                 );
-                let q = (scaled as i64 + p.output_zero_point as i64)
-                    .clamp(activation_min(p.relu, p.output_zero_point) as i64, 127);
-                out[(y * n + x) as usize * p.out_channels + co] = q as i8;
+                let q = (scaled as i64 + p.output_zero_point as i64).clamp(
+                    p.activations.output_min(p.relu, p.output_zero_point) as i64,
+                    p.activations.max() as i64,
+                );
+                out[(y * n + x) as usize * p.out_channels + co] = q as i16;
             }
         }
     }

@@ -1,7 +1,7 @@
 //! The head: a 1x1 convolution to one channel, then `min(31 · sigmoid, T)`
 //! through a table from the logit to the `U5F3` bits of the EOM.
 //!
-//! The logit is never an int8 activation: the convolution's `i32`
+//! The logit is never an activation: the convolution's `i32`
 //! accumulator is requantized straight to a table index of up to 12 bits
 //! (`clamp(M · acc + z, 0, len − 1)`). An int8 logit would cost half a step
 //! where `31 · sigmoid` is steepest (7.75 steps per logit at its centre, so
@@ -12,7 +12,7 @@
 //! at the lowest logit `x` each index stands for) and stored in the blob,
 //! so no transcendental function runs on the device.
 
-use super::le_i32;
+use super::{le_i32, ActivationBits};
 use crate::quant::Requantizer;
 use crate::Error;
 use fixed::types::U5F3;
@@ -61,6 +61,8 @@ pub struct Head<'a> {
     pub in_channels: usize,
     /// Zero point of the input.
     pub input_zero_point: i32,
+    /// The input's width.
+    pub activations: ActivationBits,
     /// Table index of logit 0: the index is `clamp(M · acc + index_zero_point, 0, len − 1)`.
     pub index_zero_point: i32,
     /// `in_channels` int8 weights.
@@ -75,7 +77,7 @@ pub struct Head<'a> {
 
 impl Head<'_> {
     /// Shapes only (the table's length, not its entries): O(1).
-    fn check_shapes(&self, input: &[i8], out: &[U5F3]) -> Result<(), Error> {
+    fn check_shapes(&self, input: &[i16], out: &[U5F3]) -> Result<(), Error> {
         let len = self.table.len();
         let ok = self.weights.len() == self.in_channels
             && self.bias.len() == 4
@@ -98,12 +100,15 @@ impl Head<'_> {
         self.table.get(index.min(last)).copied().unwrap_or(0)
     }
 
-    /// Shapes, table entries ([`valid_table`]) and the accumulation bound:
-    /// what a caller's own parameters must pass.
-    fn check(&self, input: &[i8], out: &[U5F3]) -> Result<(), Error> {
+    /// Shapes, table entries ([`valid_table`]), the inputs' width and the
+    /// accumulation bound: what a caller's own parameters must pass.
+    fn check(&self, input: &[i16], out: &[U5F3]) -> Result<(), Error> {
         self.check_shapes(input, out)?;
         if !valid_table(self.table) {
             return Err(Error::Shape);
+        }
+        if !self.activations.holds_all(input) {
+            return Err(Error::ActivationRange);
         }
         // `Σ w · (v − z) = Σ w · v − z · Σ w`: the zero point joins the bias
         // once the worst case is known to fit (then no wrapping add wraps).
@@ -114,6 +119,7 @@ impl Head<'_> {
             self.in_channels,
             self.bias,
             self.input_zero_point,
+            self.activations,
         ) {
             Some(_) => Err(Error::Overflow),
             None => Ok(()),
@@ -122,7 +128,7 @@ impl Head<'_> {
 }
 
 /// Fast path: one dot product over each pixel's contiguous channels (channels-last).
-pub fn head(p: &Head<'_>, input: &[i8], out: &mut [U5F3]) -> Result<(), Error> {
+pub fn head(p: &Head<'_>, input: &[i16], out: &mut [U5F3]) -> Result<(), Error> {
     p.check(input, out)?;
     compute(p, input, out);
     Ok(())
@@ -133,13 +139,13 @@ pub fn head(p: &Head<'_>, input: &[i8], out: &mut [U5F3]) -> Result<(), Error> {
 /// accumulation bound, so they are not checked again on every call (on the
 /// Cortex-M7 a pass over a 4096-entry table cost 85 k instructions per
 /// inference).
-pub(crate) fn head_of_parsed_blob(p: &Head<'_>, input: &[i8], out: &mut [U5F3]) -> Result<(), Error> {
+pub(crate) fn head_of_parsed_blob(p: &Head<'_>, input: &[i16], out: &mut [U5F3]) -> Result<(), Error> {
     p.check_shapes(input, out)?;
     compute(p, input, out);
     Ok(())
 }
 
-fn compute(p: &Head<'_>, input: &[i8], out: &mut [U5F3]) {
+fn compute(p: &Head<'_>, input: &[i16], out: &mut [U5F3]) {
     let weight_sum = p.weights.iter().fold(0i32, |s, &w| s.wrapping_add(w as i8 as i32));
     let bias = le_i32(p.bias, 0).wrapping_sub(p.input_zero_point.wrapping_mul(weight_sum));
     let requant = Requantizer::new(le_i32(p.requant, 0), le_i32(p.requant, 1));
@@ -150,7 +156,7 @@ fn compute(p: &Head<'_>, input: &[i8], out: &mut [U5F3]) {
             let acc = pixel
                 .iter()
                 .zip(&w)
-                .fold(bias, |acc, (&v, &w)| acc.wrapping_add(w * v as i32));
+                .fold(bias, |acc, (&v, &w)| acc.wrapping_add(w.wrapping_mul(v as i32)));
             *o = U5F3::from_bits(p.logit_to_bits(&requant, acc));
         }
         return;
@@ -160,13 +166,13 @@ fn compute(p: &Head<'_>, input: &[i8], out: &mut [U5F3]) {
         let acc = pixel
             .iter()
             .zip(p.weights)
-            .fold(bias, |acc, (&v, &w)| acc.wrapping_add(w as i8 as i32 * v as i32));
+            .fold(bias, |acc, (&v, &w)| acc.wrapping_add((w as i8 as i32).wrapping_mul(v as i32)));
         *o = U5F3::from_bits(p.logit_to_bits(&requant, acc));
     }
 }
 
 /// Reference: one cell at a time, `i64` accumulation.
-pub fn head_reference(p: &Head<'_>, input: &[i8], out: &mut [U5F3]) -> Result<(), Error> {
+pub fn head_reference(p: &Head<'_>, input: &[i16], out: &mut [U5F3]) -> Result<(), Error> {
     p.check(input, out)?;
     let cells = out.len();
     for cell in 0..cells {

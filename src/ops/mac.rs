@@ -2,8 +2,8 @@
 //! crate allowed `unsafe`, for the Cortex-M DSP instructions and the x86-64
 //! vector intrinsics.
 //!
-//! The convolution ([`super::conv`]) widens the int8 inputs of two output
-//! pixels to int16 into [`Columns`] (the raw values: the convolution folds
+//! The convolution ([`super::conv`]) copies the `i16` activations of two output
+//! pixels into [`Columns`] (the raw values: the convolution folds
 //! the input zero point into its bias, so padding is the zero point), then
 //! asks for tiles of dot products against the `i16` weights: 2 output
 //! channels × 2 pixels ([`dot_2x2`]), or 4 × 2 requantized ([`Mac::tile_4x2`])
@@ -63,26 +63,27 @@ pub struct Columns {
     halves: [i16; HALVES],
 }
 
-/// Where [`Columns::put_window`] reads and writes (see there).
+/// Where [`Columns::put_window`] reads and writes (see there). Offsets,
+/// strides and lengths in the source count activations (`i16`s).
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
 pub struct Window {
-    /// Offset of pixel 0's first byte.
+    /// Offset of pixel 0's first value.
     pub start: usize,
-    /// Bytes between kernel rows.
+    /// Values between kernel rows.
     pub row_stride: usize,
     /// Kernel rows.
     pub rows: usize,
-    /// Bytes between the runs of one row.
+    /// Values between the runs of one row.
     pub tap_stride: usize,
     /// Runs per row.
     pub taps: usize,
-    /// Bytes per run.
+    /// Values per run.
     pub run: usize,
     /// Reduction indices between runs.
     pub k_stride: usize,
     /// Reduction index of the first run.
     pub k_offset: usize,
-    /// Bytes from pixel 0's data to pixel 1's.
+    /// Values from pixel 0's data to pixel 1's.
     pub pixel_step: usize,
 }
 
@@ -125,57 +126,54 @@ impl Columns {
 
     /// Sets reduction indices `k..k + 4` of `pixel` to `four`.
     #[inline(always)]
-    pub fn put4(&mut self, pixel: usize, k: usize, four: [i8; 4]) {
+    pub fn put4(&mut self, pixel: usize, k: usize, four: [i16; 4]) {
         if DSP && k.is_multiple_of(GROUP) {
-            // One group: the words (x0, x1), (x2, x3).
+            // One group: its four halves are contiguous.
             let start = Self::slot(pixel, k);
-            let (low, high) = widen4(u32::from_le_bytes(four.map(|v| v as u8)));
             if let Some(dst) = self.halves.get_mut(start..start + GROUP) {
-                dst.copy_from_slice(&[low as i16, (low >> 16) as i16, high as i16, (high >> 16) as i16]);
+                dst.copy_from_slice(&four);
             }
         } else {
             for (i, &v) in four.iter().enumerate() {
-                self.put(pixel, k + i, v as i16);
+                self.put(pixel, k + i, v);
             }
         }
     }
 
     /// Sets `src.len()` consecutive reduction indices from `k` of `pixel` to `src`.
     #[inline(always)]
-    pub fn put_run(&mut self, pixel: usize, k: usize, src: &[i8]) {
+    pub fn put_run(&mut self, pixel: usize, k: usize, src: &[i16]) {
         if DSP && k.is_multiple_of(GROUP) {
             let whole = src.len() - src.len() % GROUP;
             let start = Self::slot(pixel, k);
             // Whole groups are 8 halves apart; the last needs only its own 4.
             let end = (start + 2 * whole).saturating_sub(GROUP);
             if let (Some(dst), Some(body)) = (self.halves.get_mut(start..end), src.get(..whole)) {
-                widen_run(dst, body);
+                copy_run(dst, body);
             }
             for (i, &v) in src.iter().enumerate().skip(whole) {
-                self.put(pixel, k + i, v as i16);
+                self.put(pixel, k + i, v);
             }
         } else if DSP {
             for (i, &v) in src.iter().enumerate() {
-                self.put(pixel, k + i, v as i16);
+                self.put(pixel, k + i, v);
             }
         } else {
             let start = Self::slot(pixel, k);
             if let Some(dst) = self.halves.get_mut(start..start + src.len()) {
-                for (h, &v) in dst.iter_mut().zip(src) {
-                    *h = v as i16;
-                }
+                dst.copy_from_slice(src);
             }
         }
     }
 
     /// Fills both pixels from one channels-last input whose taps are all
     /// inside (no padding): for every row `r < rows` and tap `t < taps`, the
-    /// `run` bytes at `src[start + r·row_stride + t·tap_stride..]` (pixel 0)
+    /// `run` values at `src[start + r·row_stride + t·tap_stride..]` (pixel 0)
     /// and `pixel_step` bytes further on (pixel 1) become reduction indices
     /// `(r·taps + t)·k_stride + k_offset..`. Returns false, writing nothing,
     /// if any of it is out of bounds.
     #[inline(always)]
-    pub fn put_window(&mut self, src: &[i8], w: &Window) -> bool {
+    pub fn put_window(&mut self, src: &[i16], w: &Window) -> bool {
         let last_src =
             w.start + (w.rows.max(1) - 1) * w.row_stride + (w.taps.max(1) - 1) * w.tap_stride + w.pixel_step + w.run;
         let last_k = ((w.rows * w.taps).max(1) - 1) * w.k_stride + w.k_offset + w.run;
@@ -185,7 +183,7 @@ impl Columns {
         #[cfg(eomap_dsp)]
         if w.k_stride.is_multiple_of(GROUP) && w.k_offset.is_multiple_of(GROUP) && w.run.is_multiple_of(GROUP) {
             // Checked above: every read inside `src`, every index below `HALVES / 2`.
-            dsp::widen_window(&mut self.halves, src, w);
+            dsp::copy_window(&mut self.halves, src, w);
             return true;
         }
         for r in 0..w.rows {
@@ -241,54 +239,28 @@ impl Columns {
     }
 }
 
-/// Four int8 lanes `[x0, x1, x2, x3]` (little-endian in `word`) as the
-/// int16 pairs `(x0, x1)` and `(x2, x3)` (low half first).
-#[inline(always)]
-pub fn widen4(word: u32) -> (u32, u32) {
-    #[cfg(eomap_dsp)]
-    {
-        dsp::widen4(word)
-    }
-    #[cfg(not(eomap_dsp))]
-    {
-        widen4_portable(word)
-    }
-}
-
-/// The safe [`widen4`].
-pub fn widen4_portable(word: u32) -> (u32, u32) {
-    let lane = |i: u32| (word >> (8 * i)) as u8 as i8 as i16 as u16 as u32;
-    (lane(0) | lane(1) << 16, lane(2) | lane(3) << 16)
-}
-
-/// The DSP layout's runs: every four bytes of `src` (whole groups) become
+/// The DSP layout's runs: every four values of `src` (whole groups) become
 /// the group `(x0, x1, x2, x3)` at the start of each 8 halves of `dst`
 /// (the other 4 belong to the other pixel and are left alone; the last group
 /// needs only its own 4 halves).
 #[cfg_attr(not(eomap_dsp), allow(dead_code))]
 #[inline(always)]
-fn widen_run(dst: &mut [i16], src: &[i8]) {
+fn copy_run(dst: &mut [i16], src: &[i16]) {
     #[cfg(eomap_dsp)]
     {
-        dsp::widen_run(dst, src)
+        dsp::copy_run(dst, src)
     }
     #[cfg(not(eomap_dsp))]
     {
-        widen_run_portable(dst, src)
+        copy_run_portable(dst, src)
     }
 }
 
-/// The safe [`widen_run`].
+/// The safe [`copy_run`].
 #[cfg_attr(eomap_dsp, allow(dead_code))]
-fn widen_run_portable(dst: &mut [i16], src: &[i8]) {
+fn copy_run_portable(dst: &mut [i16], src: &[i16]) {
     for (group, four) in dst.chunks_mut(2 * GROUP).zip(src.chunks_exact(GROUP)) {
-        let (even, odd) = widen4_portable(u32::from_le_bytes(
-            [four[0], four[1], four[2], four[3]].map(|v| v as u8),
-        ));
-        for (h, v) in group
-            .iter_mut()
-            .zip([even as i16, (even >> 16) as i16, odd as i16, (odd >> 16) as i16])
-        {
+        for (h, &v) in group.iter_mut().zip(four) {
             *h = v;
         }
     }
@@ -302,7 +274,7 @@ fn widen_run_portable(dst: &mut [i16], src: &[i8]) {
 /// [`Columns::put_window`] shapes do too. Returns the number of cases
 /// checked (`MAX_DEPTH + 4`), or 0 at the first difference.
 pub fn check_columns() -> usize {
-    let src: [i8; MAX_DEPTH] = core::array::from_fn(|i| (i as i32 * 37 - 128) as i8);
+    let src: [i16; MAX_DEPTH] = core::array::from_fn(|i| (i as i32 * 37 - 2048) as i16);
     let mut checked = 0;
     for k in 0..=MAX_DEPTH {
         let len = MAX_DEPTH - k;
@@ -312,7 +284,7 @@ pub fn check_columns() -> usize {
         let pixel = k % 2;
         run.put_run(pixel, k, &src[..len]);
         for (i, &v) in src[..len].iter().enumerate() {
-            single.put(pixel, k + i, v as i16);
+            single.put(pixel, k + i, v);
         }
         let zeros = len.min(13);
         run.put_zeros(1 - pixel, k, zeros);
@@ -327,7 +299,7 @@ pub fn check_columns() -> usize {
     // Windows: a 3x3 kernel over 4-channel pixels of an 8-wide image, one
     // copy of the whole row (taps 1) and one run per tap (taps 3, the
     // second input of a concatenation at k_offset 4), against single puts.
-    let image: [i8; 8 * 8 * 8] = core::array::from_fn(|i| (i as i32 * 53 - 100) as i8);
+    let image: [i16; 8 * 8 * 8] = core::array::from_fn(|i| (i as i32 * 53 - 2000) as i16);
     for (taps, run, k_stride, k_offset, channels) in [(1, 24, 24, 0, 8), (3, 4, 12, 4, 8), (3, 8, 8, 0, 8)] {
         let w = Window {
             start: 8 * channels + channels,
@@ -349,7 +321,7 @@ pub fn check_columns() -> usize {
                 let at = w.start + r * w.row_stride + t * w.tap_stride;
                 let k = (r * w.taps + t) * w.k_stride + w.k_offset;
                 for i in 0..w.run {
-                    let value = |at: usize| image.get(at).map_or(0, |&v| v as i16);
+                    let value = |at: usize| image.get(at).copied().unwrap_or(0);
                     single.put(0, k + i, value(at + i));
                     single.put(1, k + i, value(at + w.pixel_step + i));
                 }
@@ -394,7 +366,7 @@ pub trait Mac: sealed::Sealed {
     /// The int8 addition from its two inputs' tables, element by element
     /// ([`Tabulated::one`]); AVX2 does eight at a time.
     #[inline(always)]
-    fn add_tabulated(t: &Tabulated, a: &[i8], b: &[i8], out: &mut [i8]) {
+    fn add_tabulated(t: &Tabulated, a: &[i16], b: &[i16], out: &mut [i16]) {
         for ((o, &x), &y) in out.iter_mut().zip(a).zip(b) {
             *o = t.one(x, y);
         }
@@ -403,7 +375,7 @@ pub trait Mac: sealed::Sealed {
     /// Four output channels × the two pixels, requantized: `[pixel][channel]`.
     /// By default two [`dot_2x2`] tiles and [`Quad::requantize`].
     #[inline(always)]
-    fn tile_4x2(columns: &Columns, depth: usize, w: [&[u8]; 4], q: &Quad) -> [[i8; 4]; 2] {
+    fn tile_4x2(columns: &Columns, depth: usize, w: [&[u8]; 4], q: &Quad) -> [[i16; 4]; 2] {
         let [a00, a01, a10, a11] = Self::dot_2x2(columns, depth, w[0], w[1]);
         let [b00, b01, b10, b11] = Self::dot_2x2(columns, depth, w[2], w[3]);
         q.requantize([[a00, a10, b00, b10], [a01, a11, b01, b11]])
@@ -444,13 +416,12 @@ impl Tabulated {
     }
 
     /// One element: both tables, the saturating sum, its requantization.
+    /// Inputs outside int8 count as its nearest end (as [`super::add::add`] says).
     #[inline(always)]
-    pub fn one(&self, x: i8, y: i8) -> i8 {
-        let (sa, sb) = (
-            self.a[(x as i32 + 128) as u8 as usize],
-            self.b[(y as i32 + 128) as u8 as usize],
-        );
-        self.sum.to_i8(sa.saturating_add(sb), self.zero_point, -128, 127)
+    pub fn one(&self, x: i16, y: i16) -> i16 {
+        let index = |v: i16| (v.clamp(-128, 127) + 128) as u8 as usize;
+        let (sa, sb) = (self.a[index(x)], self.b[index(y)]);
+        self.sum.to_activation(sa.saturating_add(sb), self.zero_point, -128, 127)
     }
 
     /// See the field of that name.
@@ -460,7 +431,7 @@ impl Tabulated {
 }
 
 /// Four output channels' bias and requantization, with the output's zero
-/// point and lower clamp: what [`Mac::tile_4x2`] needs.
+/// point and clamp: what [`Mac::tile_4x2`] needs.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
 pub struct Quad {
     /// Biases.
@@ -469,8 +440,10 @@ pub struct Quad {
     pub requantizers: [Requantizer; 4],
     /// Zero point of the output.
     pub zero_point: i32,
-    /// Lower clamp (the zero point after a ReLU, else -128).
+    /// Lower clamp (the zero point after a ReLU, else the activations' lowest value).
     pub min: i32,
+    /// Upper clamp (the activations' highest value).
+    pub max: i32,
     /// The requantizers' multipliers, right shifts and remainder masks, lane by lane.
     lanes: [[i32; 4]; 3],
     /// See [`Quad::vectorizable`].
@@ -479,33 +452,42 @@ pub struct Quad {
 
 impl Quad {
     /// The quad of four channels' biases and requantizers.
-    pub fn new(bias: [i32; 4], requantizers: [Requantizer; 4], zero_point: i32, min: i32) -> Self {
+    pub fn new(bias: [i32; 4], requantizers: [Requantizer; 4], zero_point: i32, [min, max]: [i32; 2]) -> Self {
         let parts = requantizers.map(|r| r.parts());
-        let vectorizable =
-            parts.iter().all(|&(m, left, _, _)| m >= 0 && left == 0) && (-128..=127).contains(&zero_point);
+        let in_i16 = |v: i32| (-(1 << 15)..1 << 15).contains(&v);
+        let vectorizable = parts.iter().all(|&(m, left, _, _)| m >= 0 && left == 0)
+            && in_i16(zero_point)
+            && in_i16(min)
+            && in_i16(max);
         Self {
             bias,
             requantizers,
             zero_point,
             min,
+            max,
             lanes: [parts.map(|p| p.0), parts.map(|p| p.2 as i32), parts.map(|p| p.3)],
             vectorizable,
         }
     }
 
-    /// `sums[pixel][channel]` plus bias, requantized to int8: the scalar definition.
+    /// `sums[pixel][channel]` plus bias, requantized: the scalar definition.
     #[inline(always)]
-    pub fn requantize(&self, sums: [[i32; 4]; 2]) -> [[i8; 4]; 2] {
+    pub fn requantize(&self, sums: [[i32; 4]; 2]) -> [[i16; 4]; 2] {
         sums.map(|pixel| {
             core::array::from_fn(|c| {
-                self.requantizers[c].to_i8(self.bias[c].wrapping_add(pixel[c]), self.zero_point, self.min, 127)
+                self.requantizers[c].to_activation(
+                    self.bias[c].wrapping_add(pixel[c]),
+                    self.zero_point,
+                    self.min,
+                    self.max,
+                )
             })
         })
     }
 
     /// Whether every shift is a right shift, every multiplier non-negative
-    /// and the zero point an int8 (all a valid blob has): the case the vector
-    /// requantization handles.
+    /// and the zero point and clamps `i16`s (all a valid blob has): the case
+    /// the vector requantization handles.
     pub fn vectorizable(&self) -> bool {
         self.vectorizable
     }
@@ -593,13 +575,13 @@ mod avx2 {
                 }
 
                 #[inline(always)]
-                fn tile_4x2(columns: &Columns, depth: usize, w: [&[u8]; 4], q: &Quad) -> [[i8; 4]; 2] {
+                fn tile_4x2(columns: &Columns, depth: usize, w: [&[u8]; 4], q: &Quad) -> [[i16; 4]; 2] {
                     // SAFETY: as for `dot_2x2` above.
                     unsafe { $tile(columns, depth, w, q) }
                 }
 
                 #[inline(always)]
-                fn add_tabulated(t: &super::Tabulated, a: &[i8], b: &[i8], out: &mut [i8]) {
+                fn add_tabulated(t: &super::Tabulated, a: &[i16], b: &[i16], out: &mut [i16]) {
                     // SAFETY: as for `dot_2x2` above.
                     unsafe { add_tabulated(t, a, b, out) }
                 }
@@ -696,7 +678,7 @@ mod avx2 {
 
     #[target_feature(enable = "avx2")]
     #[inline]
-    fn tile_4x2(columns: &Columns, depth: usize, w: [&[u8]; 4], q: &Quad) -> [[i8; 4]; 2] {
+    fn tile_4x2(columns: &Columns, depth: usize, w: [&[u8]; 4], q: &Quad) -> [[i16; 4]; 2] {
         tile_4x2_body!(columns, depth, w, q, |a, u, x| _mm256_add_epi32(
             a,
             _mm256_madd_epi16(u, x)
@@ -707,7 +689,7 @@ mod avx2 {
     /// accumulates in one instruction.
     #[target_feature(enable = "avx2,avxvnni")]
     #[inline]
-    fn tile_4x2_vnni(columns: &Columns, depth: usize, w: [&[u8]; 4], q: &Quad) -> [[i8; 4]; 2] {
+    fn tile_4x2_vnni(columns: &Columns, depth: usize, w: [&[u8]; 4], q: &Quad) -> [[i16; 4]; 2] {
         tile_4x2_body!(columns, depth, w, q, |a, u, x| _mm256_dpwssd_avx_epi32(a, u, x))
     }
 
@@ -721,30 +703,31 @@ mod avx2 {
     /// add from overflowing, as `saturating_add` would not either).
     #[target_feature(enable = "avx2")]
     #[inline]
-    fn requantize8(sums: __m256i, q: &Quad) -> [[i8; 4]; 2] {
+    fn requantize8(sums: __m256i, q: &Quad) -> [[i16; 4]; 2] {
         // SAFETY: each array holds the 4 lanes read.
         let lanes = |v: &[i32; 4]| _mm256_broadcastsi128_si256(unsafe { _mm_loadu_si128(v.as_ptr().cast()) });
         let bias = lanes(&q.bias);
         let [multiplier, right, mask] = [lanes(&q.lanes[0]), lanes(&q.lanes[1]), lanes(&q.lanes[2])];
         let x = _mm256_add_epi32(sums, bias);
-        let v = to_i8_lanes(x, multiplier, right, mask, q.zero_point, q.min);
+        let v = to_lanes(x, multiplier, right, mask, q.zero_point, [q.min, q.max]);
         [
-            [v[0] as i8, v[1] as i8, v[2] as i8, v[3] as i8],
-            [v[4] as i8, v[5] as i8, v[6] as i8, v[7] as i8],
+            [v[0] as i16, v[1] as i16, v[2] as i16, v[3] as i16],
+            [v[4] as i16, v[5] as i16, v[6] as i16, v[7] as i16],
         ]
     }
 
-    /// `Requantizer::to_i8` on eight lanes with per-lane multiplier (non-negative),
-    /// right shift and remainder mask, no left shift (see [`requantize8`]).
+    /// `Requantizer::to_activation` on eight lanes with per-lane multiplier
+    /// (non-negative), right shift and remainder mask, no left shift, and
+    /// zero point and clamps inside `i16` (see [`requantize8`]).
     #[target_feature(enable = "avx2")]
     #[inline]
-    fn to_i8_lanes(
+    fn to_lanes(
         x: __m256i,
         multiplier: __m256i,
         right: __m256i,
         mask: __m256i,
         zero_point: i32,
-        min: i32,
+        [min, max]: [i32; 2],
     ) -> [i32; 8] {
         let round = _mm256_set1_epi64x(1 << 30);
         let even = _mm256_srli_epi64::<31>(_mm256_add_epi64(_mm256_mul_epi32(x, multiplier), round));
@@ -761,13 +744,14 @@ mod avx2 {
             _mm256_cmpgt_epi32(_mm256_setzero_si256(), high),
         );
         let shifted = _mm256_sub_epi32(_mm256_srav_epi32(high, right), _mm256_cmpgt_epi32(remainder, threshold));
+        // ±2^16 cannot change an output clamped inside i16 with an i16 zero point.
         let bound = _mm256_set1_epi32(1 << 16);
         let limited = _mm256_min_epi32(
             _mm256_max_epi32(shifted, _mm256_sub_epi32(_mm256_setzero_si256(), bound)),
             bound,
         );
         let out = _mm256_add_epi32(limited, _mm256_set1_epi32(zero_point));
-        let out = _mm256_min_epi32(_mm256_max_epi32(out, _mm256_set1_epi32(min)), _mm256_set1_epi32(127));
+        let out = _mm256_min_epi32(_mm256_max_epi32(out, _mm256_set1_epi32(min)), _mm256_set1_epi32(max));
         let mut v = [0i32; 8];
         // SAFETY: `v` has room for the 8 lanes.
         unsafe { _mm256_storeu_si256(v.as_mut_ptr().cast(), out) };
@@ -775,11 +759,11 @@ mod avx2 {
     }
 
     /// [`Mac::add_tabulated`] with AVX2: eight elements at a time, both
-    /// tables read with `vpgatherdd`, the sum requantized by [`to_i8_lanes`];
+    /// tables read with `vpgatherdd`, the sum requantized by [`to_lanes`];
     /// the last `len % 8` elements (and sums that [`super::Tabulated::vectorizable`]
     /// refuses) by the scalar definition.
     #[target_feature(enable = "avx2")]
-    pub fn add_tabulated(t: &super::Tabulated, a: &[i8], b: &[i8], out: &mut [i8]) {
+    pub fn add_tabulated(t: &super::Tabulated, a: &[i16], b: &[i16], out: &mut [i16]) {
         let len = a.len().min(b.len()).min(out.len());
         let mut done = 0;
         if t.vectorizable() {
@@ -789,21 +773,24 @@ mod avx2 {
                 _mm256_set1_epi32(right as i32),
                 _mm256_set1_epi32(mask),
             );
+            let (low, high) = (_mm256_set1_epi32(-128), _mm256_set1_epi32(127));
             let bias = _mm256_set1_epi32(128);
+            // An input clamped to int8, then its table index.
+            let index = |v: __m256i| _mm256_add_epi32(_mm256_min_epi32(_mm256_max_epi32(v, low), high), bias);
             for ((a8, b8), o8) in a.chunks_exact(8).zip(b.chunks_exact(8)).zip(out.chunks_exact_mut(8)) {
-                // SAFETY: 8 bytes of each chunk are read; every gathered index is
-                // `x + 128` for an int8 `x`, inside the 256-entry tables.
+                // SAFETY: 8 values (16 bytes) of each chunk are read; every gathered
+                // index is in 0..=255 (clamped just above), inside the 256-entry tables.
                 let (sa, sb) = unsafe {
-                    let xa = _mm256_add_epi32(_mm256_cvtepi8_epi32(_mm_loadl_epi64(a8.as_ptr().cast())), bias);
-                    let xb = _mm256_add_epi32(_mm256_cvtepi8_epi32(_mm_loadl_epi64(b8.as_ptr().cast())), bias);
+                    let xa = index(_mm256_cvtepi16_epi32(_mm_loadu_si128(a8.as_ptr().cast())));
+                    let xb = index(_mm256_cvtepi16_epi32(_mm_loadu_si128(b8.as_ptr().cast())));
                     (
                         _mm256_i32gather_epi32::<4>(t.a.as_ptr(), xa),
                         _mm256_i32gather_epi32::<4>(t.b.as_ptr(), xb),
                     )
                 };
-                let v = to_i8_lanes(_mm256_add_epi32(sa, sb), m, right, mask, t.zero_point, -128);
+                let v = to_lanes(_mm256_add_epi32(sa, sb), m, right, mask, t.zero_point, [-128, 127]);
                 for (o, v) in o8.iter_mut().zip(v) {
-                    *o = v as i8;
+                    *o = v as i16;
                 }
                 done += 8;
             }
@@ -907,7 +894,7 @@ fn accumulate_2x2(acc: &mut [i32; 4], columns: &Columns, w0: &[u8], w1: &[u8], k
 }
 
 /// The safe path shaped for the autovectorizer (columns in reduction order):
-/// one plain `i16 × i8 → i32` sum per output, the pattern LLVM turns into
+/// one plain `i16 × i16 → i32` sum per output, the pattern LLVM turns into
 /// widening multiply-adds (`pmaddwd`).
 #[cfg(not(eomap_dsp))]
 #[inline(always)]
@@ -996,60 +983,33 @@ mod dsp {
         };
     }
 
-    /// [`super::widen4`] with `SXTB16` and `PKHBT`/`PKHTB`.
+    /// [`super::copy_run`] in assembly: 5 instructions per four values.
     #[inline(always)]
-    pub fn widen4(word: u32) -> (u32, u32) {
-        let (low, high): (u32, u32);
-        // SAFETY: register-only arithmetic; no memory, no stack, no flags.
-        unsafe {
-            core::arch::asm!(
-                "sxtb16 {e}, {word}",
-                "sxtb16 {o}, {word}, ror #8",
-                "pkhbt {low}, {e}, {o}, lsl #16",
-                "pkhtb {high}, {o}, {e}, asr #16",
-                word = in(reg) word,
-                e = out(reg) _,
-                o = out(reg) _,
-                low = out(reg) low,
-                high = out(reg) high,
-                options(pure, nomem, nostack, preserves_flags),
-            );
-        }
-        (low, high)
-    }
-
-    /// [`super::widen_run`] in assembly: 8 instructions per four inputs.
-    #[inline(always)]
-    pub fn widen_run(dst: &mut [i16], src: &[i8]) {
+    pub fn copy_run(dst: &mut [i16], src: &[i16]) {
         let groups = (src.len() / GROUP).min((dst.len() + GROUP) / (2 * GROUP));
         if groups == 0 || !(dst.as_ptr() as usize).is_multiple_of(4) {
-            return super::widen_run_portable(dst, src);
+            return super::copy_run_portable(dst, src);
         }
-        // SAFETY: `groups` iterations; iteration g reads the (possibly
-        // unaligned, allowed for LDR) word at `src + 4g`, inside `src` since
-        // `4 · groups <= src.len()`, and writes the two words at `dst + 16g`
-        // bytes, i.e. halves `8g..8g + 4`, inside `dst` since
-        // `8 · (groups - 1) + 4 <= dst.len()` halves,
-        // and 4-aligned as STRD needs (checked above; `16g` keeps it). `dst` is
-        // a unique borrow, so nothing else sees the writes. No stack; the loop
-        // clobbers the flags.
+        // SAFETY: `groups` iterations; iteration g reads the two (possibly
+        // unaligned, allowed for LDR) words at `src + 8g` bytes, inside `src`
+        // since `4 · groups <= src.len()` values, and writes the two words at
+        // `dst + 16g` bytes, i.e. halves `8g..8g + 4`, inside `dst` since
+        // `8 · (groups - 1) + 4 <= dst.len()` halves, and 4-aligned as STRD
+        // needs (checked above; `16g` keeps it). `dst` is a unique borrow, so
+        // nothing else sees the writes. No stack; the loop clobbers the flags.
         unsafe {
             core::arch::asm!(
                 "2:",
-                "ldr {w}, [{s}], #4",
-                "sxtb16 {e}, {w}",
-                "sxtb16 {o}, {w}, ror #8",
-                "pkhbt {w}, {e}, {o}, lsl #16",
-                "pkhtb {o}, {o}, {e}, asr #16",
-                "strd {w}, {o}, [{d}], #16",
+                "ldr {a}, [{s}], #4",
+                "ldr {b}, [{s}], #4",
+                "strd {a}, {b}, [{d}], #16",
                 "subs {n}, {n}, #1",
                 "bne 2b",
                 s = inout(reg) src.as_ptr() => _,
                 d = inout(reg) dst.as_mut_ptr() => _,
                 n = inout(reg) groups => _,
-                w = out(reg) _,
-                e = out(reg) _,
-                o = out(reg) _,
+                a = out(reg) _,
+                b = out(reg) _,
                 options(nostack),
             );
         }
@@ -1057,14 +1017,15 @@ mod dsp {
 
     /// [`super::Columns::put_window`] on the DSP layout, for windows whose
     /// runs are whole groups (`k_stride`, `k_offset`, `run` multiples of 4):
-    /// per run, an assembly loop of 15 instructions per four inputs of each
+    /// per run, an assembly loop of 9 instructions per four values of each
     /// pixel; the caller has checked the bounds (see `put_window`).
     #[inline(always)]
-    pub fn widen_window(halves: &mut [i16; super::HALVES], src: &[i8], w: &Window) {
+    pub fn copy_window(halves: &mut [i16; super::HALVES], src: &[i16], w: &Window) {
         let groups = w.run / GROUP;
         if groups == 0 {
             return;
         }
+        let step = 2 * w.pixel_step;
         for r in 0..w.rows {
             for t in 0..w.taps {
                 let at = w.start + r * w.row_stride + t * w.tap_stride;
@@ -1074,36 +1035,32 @@ mod dsp {
                 // SAFETY: `put_window` checked `at + pixel_step + run <= src.len()`
                 // for the last row and tap (so for every one: strides are
                 // non-negative) and `k + run <= HALVES / 2`. Iteration g reads the
-                // (possibly unaligned, allowed for LDR) words at `a + 4g` and
-                // `a + pixel_step + 4g`, inside `src` as `4g + 4 <= run`, and writes
-                // the four words at `d + 16g` bytes, halves `2k + 8g .. + 8 <=
-                // 2 (k + run) <= HALVES`, inside `halves` (a unique borrow) and
-                // 4-aligned (`halves` is 8-aligned, 2k is a multiple of 8 halves)
-                // as STRD needs. No stack; the loop clobbers the flags.
+                // (possibly unaligned, allowed for LDR) words at `a + 8g`, `+ 4`
+                // bytes and the same `step` bytes (`pixel_step` values) further on,
+                // inside `src` as `4g + 4 <= run`, and writes the four words at
+                // `d + 16g` bytes, halves `2k + 8g .. + 8 <= 2 (k + run) <= HALVES`,
+                // inside `halves` (a unique borrow) and 4-aligned (`halves` is
+                // 8-aligned, 2k is a multiple of 8 halves) as STRD needs. No stack;
+                // the loop clobbers the flags.
                 unsafe {
                     core::arch::asm!(
                         "2:",
-                        "ldr {w}, [{s}, {step}]",
-                        "sxtb16 {e}, {w}",
-                        "sxtb16 {o}, {w}, ror #8",
-                        "pkhbt {w}, {e}, {o}, lsl #16",
-                        "pkhtb {o}, {o}, {e}, asr #16",
-                        "strd {w}, {o}, [{d}, #8]",
-                        "ldr {w}, [{s}], #4",
-                        "sxtb16 {e}, {w}",
-                        "sxtb16 {o}, {w}, ror #8",
-                        "pkhbt {w}, {e}, {o}, lsl #16",
-                        "pkhtb {o}, {o}, {e}, asr #16",
-                        "strd {w}, {o}, [{d}], #16",
+                        "ldr {x}, [{s}, {step}]",
+                        "add {p}, {s}, {step}",
+                        "ldr {y}, [{p}, #4]",
+                        "strd {x}, {y}, [{d}, #8]",
+                        "ldr {y}, [{s}, #4]",
+                        "ldr {x}, [{s}], #8",
+                        "strd {x}, {y}, [{d}], #16",
                         "subs {n}, {n}, #1",
                         "bne 2b",
                         s = inout(reg) a => _,
                         d = inout(reg) d => _,
                         n = inout(reg) groups => _,
-                        step = in(reg) w.pixel_step,
-                        w = out(reg) _,
-                        e = out(reg) _,
-                        o = out(reg) _,
+                        step = in(reg) step,
+                        p = out(reg) _,
+                        x = out(reg) _,
+                        y = out(reg) _,
                         options(nostack),
                     );
                 }
@@ -1185,7 +1142,7 @@ mod tests {
         let mut columns = Columns::new();
         for p in 0..2 {
             for k in 0..depth {
-                columns.put(p, k, (next() % 511) as i16 - 255);
+                columns.put(p, k, (next() % 4095) as i16 - 2047);
             }
         }
         // Any i16 weights: the kernels are exact for all of them.
@@ -1221,8 +1178,8 @@ mod tests {
     fn every_host_tile_equals_the_portable_path() {
         struct Tile<'a>(&'a Columns, usize, [&'a [u8]; 4], &'a Quad);
         impl Kernel for Tile<'_> {
-            type Output = [[i8; 4]; 2];
-            fn run<M: Mac>(self) -> [[i8; 4]; 2] {
+            type Output = [[i16; 4]; 2];
+            fn run<M: Mac>(self) -> [[i16; 4]; 2] {
                 M::tile_4x2(self.0, self.1, self.2, self.3)
             }
         }
@@ -1236,7 +1193,11 @@ mod tests {
                 [depth as i32 * 97 - 20_000, 7, -300, 123_456],
                 [0, 1, 2, 3].map(|c| Requantizer::new((1 << 30) + c * 99_991 + depth as i32, shift)),
                 depth as i32 % 200 - 100,
-                if depth % 2 == 0 { -128 } else { depth as i32 % 200 - 100 },
+                // int8 and 12-bit clamps, with and without a ReLU.
+                [
+                    if depth % 2 == 0 { -2048 } else { depth as i32 % 200 - 100 },
+                    if depth % 3 == 0 { 127 } else { 2047 },
+                ],
             );
             let [a00, a01, a10, a11] = dot_2x2_portable(&columns, depth, w[0], w[1]);
             let [b00, b01, b10, b11] = dot_2x2_portable(&columns, depth, w[2], w[3]);
@@ -1280,25 +1241,14 @@ mod tests {
     }
 
     #[test]
-    fn widen_equals_the_portable_path() {
-        for word in [0u32, 0x8000_7f01, 0xffff_ffff, 0x7f80_017f, 0x1234_5678] {
-            assert_eq!(widen4(word), widen4_portable(word));
-            let (low, high) = widen4_portable(word);
-            let lane = |i: u32| (word >> (8 * i)) as u8 as i8 as i16;
-            assert_eq!([low as i16, (low >> 16) as i16], [lane(0), lane(1)]);
-            assert_eq!([high as i16, (high >> 16) as i16], [lane(2), lane(3)]);
-        }
-    }
-
-    #[test]
-    fn widened_runs_equal_the_portable_path() {
-        let src: [i8; 16] = [-128, -1, 0, 1, 127, 5, -7, 9, 33, -90, 64, -64, 2, 3, 4, 5];
+    fn copied_runs_equal_the_portable_path() {
+        let src: [i16; 16] = [-2048, -1, 0, 1, 2047, 5, -7, 9, 33, -90, 64, -64, 2, 3, 4, 5];
         // 28 halves: the last group has only its own 4.
         let (mut fast, mut slow) = ([7i16; 28], [7i16; 28]);
-        widen_run(&mut fast, &src);
-        widen_run_portable(&mut slow, &src);
+        copy_run(&mut fast, &src);
+        copy_run_portable(&mut slow, &src);
         assert_eq!(fast, slow);
-        assert_eq!(&slow[..8], &[-128, -1, 0, 1, 7, 7, 7, 7]);
+        assert_eq!(&slow[..8], &[-2048, -1, 0, 1, 7, 7, 7, 7]);
         assert_eq!(slow[24..], [2, 3, 4, 5]);
     }
 
@@ -1309,13 +1259,13 @@ mod tests {
 
     #[test]
     fn runs_and_zeros_land_where_single_puts_do() {
-        let src: [i8; 12] = [-128, -1, 0, 1, 127, 5, -7, 9, 33, -90, 64, -64];
+        let src: [i16; 12] = [-2048, -1, 0, 1, 2047, 5, -7, 9, 33, -90, 64, -64];
         for k in [0, 3, 4, 8] {
             let (mut run, mut one) = (Columns::new(), Columns::new());
             for p in 0..2 {
                 run.put_run(p, k, &src);
                 for (i, &v) in src.iter().enumerate() {
-                    one.put(p, k + i, v as i16);
+                    one.put(p, k + i, v);
                 }
             }
             assert_eq!(run.halves, one.halves, "k {k}");

@@ -1,4 +1,5 @@
-//! int8 operators with TFLite's conventions.
+//! Quantized operators with TFLite's conventions, over activations of 8 to
+//! 12 bits ([`ActivationBits`]).
 //!
 //! Each op has a fast path (what inference runs) and, beside it, a plain
 //! reference written for obviousness: straight loops over every index, wide
@@ -6,10 +7,14 @@
 //! require the two to agree bit for bit (the softmax: within the bound its
 //! module documents, against an `f64` reference).
 //!
-//! Activations are channels-last (`[H][W][C]`, H = W = `size`), int8, as in
+//! Activations are channels-last (`[H][W][C]`, H = W = `size`), as in
 //! TFLite and CMSIS-NN: a pixel's channels are contiguous, so the
-//! convolution widens them with word loads and a two-input concatenation is
-//! read part by part at each pixel. Only the raster, which the caller owns, is
+//! convolution copies them with word loads and a two-input concatenation is
+//! read part by part at each pixel. Every activation is an `i16` holding a
+//! value of [`ActivationBits`] bits (TFLite's int8 when 8; 12 for the
+//! shipped model, whose int8 grid cost a code of the map on a quarter of the
+//! cells): the int16 operand the multiply-accumulate instructions take
+//! anyway, so the wider grid costs memory, not multiplies. Only the raster, which the caller owns, is
 //! channels-first ([`Layout`]). Per-channel
 //! parameters arrive as the little-endian bytes of the blob and are read in
 //! place, never copied: `bias` is one `i32` per output channel, `requant` a
@@ -49,11 +54,4 @@ pub(crate) fn le_u32(bytes: &[u8], index: usize) -> u32 {
     le_i32(bytes, index) as u32
 }
 
-/// The lower clamp of an int8 output: the zero point after a ReLU, else -128.
-pub(crate) fn activation_min(relu: bool, zero_point: i32) -> i32 {
-    if relu {
-        zero_point.clamp(-128, 127)
-    } else {
-        -128
-    }
-}
+pub use crate::quant::ActivationBits;

@@ -1,9 +1,9 @@
 //! 2x2 max-pool, stride 2, channels-last. The output keeps the input's scale
-//! and zero point, so the maximum of int8 values is the int8 of the maximum.
+//! and zero point, so the maximum of the quantized values is the quantized maximum.
 
 use crate::Error;
 
-fn check(channels: usize, size: usize, input: &[i8], out: &[i8]) -> Result<(), Error> {
+fn check(channels: usize, size: usize, input: &[i16], out: &[i16]) -> Result<(), Error> {
     let ok =
         channels > 0 && size.is_multiple_of(2) && input.len() == channels * size * size && out.len() * 4 == input.len();
     if ok {
@@ -15,7 +15,7 @@ fn check(channels: usize, size: usize, input: &[i8], out: &[i8]) -> Result<(), E
 
 /// Fast path: two input rows at a time; each output pixel is the lane-wise
 /// maximum of four contiguous pixels' channels. `size` is the input side.
-pub fn max_pool_2x2(channels: usize, size: usize, input: &[i8], out: &mut [i8]) -> Result<(), Error> {
+pub fn max_pool_2x2(channels: usize, size: usize, input: &[i16], out: &mut [i16]) -> Result<(), Error> {
     check(channels, size, input, out)?;
     // `.max(1)` and `split_at_checked` only let the compiler see there is no panic: `check` holds.
     let (c, row) = (channels.max(1), (size * channels).max(1));
@@ -42,7 +42,7 @@ pub fn max_pool_2x2(channels: usize, size: usize, input: &[i8], out: &mut [i8]) 
 }
 
 /// Reference: each output is the maximum over its four inputs, by index.
-pub fn max_pool_2x2_reference(channels: usize, size: usize, input: &[i8], out: &mut [i8]) -> Result<(), Error> {
+pub fn max_pool_2x2_reference(channels: usize, size: usize, input: &[i16], out: &mut [i16]) -> Result<(), Error> {
     check(channels, size, input, out)?;
     let half = size / 2;
     for y in 0..half {
@@ -52,7 +52,7 @@ pub fn max_pool_2x2_reference(channels: usize, size: usize, input: &[i8], out: &
                 out[(y * half + x) * channels + c] = [at(0, 0), at(0, 1), at(1, 0), at(1, 1)]
                     .into_iter()
                     .max()
-                    .unwrap_or(i8::MIN);
+                    .unwrap_or(i16::MIN);
             }
         }
     }

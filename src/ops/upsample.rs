@@ -3,7 +3,7 @@
 
 use crate::Error;
 
-fn check(channels: usize, size: usize, input: &[i8], out: &[i8]) -> Result<(), Error> {
+fn check(channels: usize, size: usize, input: &[i16], out: &[i16]) -> Result<(), Error> {
     if channels > 0 && input.len() == channels * size * size && out.len() == 4 * input.len() {
         Ok(())
     } else {
@@ -13,7 +13,7 @@ fn check(channels: usize, size: usize, input: &[i8], out: &[i8]) -> Result<(), E
 
 /// Fast path: each input row is widened once (every pixel's channels copied
 /// twice) and the widened row written again below. `size` is the input side.
-pub fn upsample_2x(channels: usize, size: usize, input: &[i8], out: &mut [i8]) -> Result<(), Error> {
+pub fn upsample_2x(channels: usize, size: usize, input: &[i16], out: &mut [i16]) -> Result<(), Error> {
     check(channels, size, input, out)?;
     // `.max(1)` and `split_at_mut_checked` only let the compiler see there is no panic: `check` holds.
     let (c, row) = (channels.max(1), (size * channels).max(1));
@@ -33,17 +33,18 @@ pub fn upsample_2x(channels: usize, size: usize, input: &[i8], out: &mut [i8]) -
 /// written twice into `out` (twice its length). The convolution reading an
 /// upsampled input keeps its kernel rows this way ([`super::conv::Conv::upsampled`]).
 #[inline]
-pub(crate) fn double_row(c: usize, in_row: &[i8], out: &mut [i8]) {
+pub(crate) fn double_row(c: usize, in_row: &[i16], out: &mut [i16]) {
     let c = c.max(1);
-    if c.is_multiple_of(4) {
-        // Word by word: a short `copy_from_slice` is a `memcpy` call on the
-        // Cortex-M7, which for 16-byte pixels cost 2.5x these loads and stores.
+    if c.is_multiple_of(2) {
+        // Word by word (two activations): a short `copy_from_slice` is a
+        // `memcpy` call on the Cortex-M7, which for 16-byte pixels cost 2.5x
+        // these loads and stores.
         for (pair, pixel) in out.chunks_exact_mut((2 * c).max(1)).zip(in_row.chunks_exact(c)) {
             let (left, right) = pair.split_at_mut(c.min(pair.len()));
             for ((l, r), word) in left
-                .chunks_exact_mut(4)
-                .zip(right.chunks_exact_mut(4))
-                .zip(pixel.chunks_exact(4))
+                .chunks_exact_mut(2)
+                .zip(right.chunks_exact_mut(2))
+                .zip(pixel.chunks_exact(2))
             {
                 l.copy_from_slice(word);
                 r.copy_from_slice(word);
@@ -64,7 +65,7 @@ pub(crate) fn double_row(c: usize, in_row: &[i8], out: &mut [i8]) {
 }
 
 /// Reference: output `(y, x, c)` is input `(y / 2, x / 2, c)`.
-pub fn upsample_2x_reference(channels: usize, size: usize, input: &[i8], out: &mut [i8]) -> Result<(), Error> {
+pub fn upsample_2x_reference(channels: usize, size: usize, input: &[i16], out: &mut [i16]) -> Result<(), Error> {
     check(channels, size, input, out)?;
     let wide = 2 * size;
     for y in 0..wide {
