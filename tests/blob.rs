@@ -1,7 +1,11 @@
 //! The blob parser refuses every kind of damage with its own error.
 
 use eomap::blob::{self, encode_for, testing::random_blob, Weights, HEADER_BYTES, RECORD_BYTES, VERSION};
+use eomap::ops::ActivationBits;
 use eomap::{arch, Error};
+
+/// The width [`random_blob`] has.
+const BITS: ActivationBits = ActivationBits::INT12;
 
 #[test]
 fn a_random_blob_parses() {
@@ -50,25 +54,37 @@ fn wrong_version_and_architecture_have_their_own_errors() {
     let weights = Weights::parse(&bytes).unwrap();
     let layers: Vec<blob::LayerParams> = weights.layers().iter().map(blob::LayerParams::from_record).collect();
     assert_eq!(
-        encode_for(&layers, VERSION, arch::ARCH_HASH),
+        encode_for(&layers, VERSION, arch::ARCH_HASH, 12),
         bytes,
         "the writer round-trips"
     );
     assert_eq!(
-        Weights::parse(&encode_for(&layers, VERSION + 1, arch::ARCH_HASH)).unwrap_err(),
+        Weights::parse(&encode_for(&layers, VERSION + 1, arch::ARCH_HASH, 12)).unwrap_err(),
         Error::UnsupportedVersion(VERSION + 1)
     );
     assert_eq!(
-        Weights::parse(&encode_for(&layers, VERSION, arch::ARCH_HASH ^ 1)).unwrap_err(),
+        Weights::parse(&encode_for(&layers, VERSION, arch::ARCH_HASH ^ 1, 12)).unwrap_err(),
         Error::ArchitectureMismatch
     );
+    // Activation widths outside 8..=12 bits.
+    for bits in [0, 7, 13, 16, 0x0c00] {
+        assert_eq!(
+            Weights::parse(&encode_for(&layers, VERSION, arch::ARCH_HASH, bits)).unwrap_err(),
+            Error::BadActivationBits(bits)
+        );
+    }
+    // The same records at 8 bits: the 12-bit zero points (ReLU outputs at -2048) no longer fit.
+    assert!(matches!(
+        Weights::parse(&blob::encode(&layers, ActivationBits::INT8)).unwrap_err(),
+        Error::BadZeroPoint { .. }
+    ));
 
     // A record that breaks a rule of the format, with a valid checksum, names
     // its layer and the kind of damage.
     let refused = |edit: &dyn Fn(&mut Vec<blob::LayerParams>)| {
         let mut bad = layers.clone();
         edit(&mut bad);
-        Weights::parse(&blob::encode(&bad)).unwrap_err()
+        Weights::parse(&blob::encode(&bad, BITS)).unwrap_err()
     };
     assert_eq!(refused(&|b| b[3].sections[0].truncate(1)), Error::BadLayer { layer: 3 });
     // A max-pool must keep its input's zero point.
@@ -77,7 +93,7 @@ fn wrong_version_and_architecture_have_their_own_errors() {
         Error::BadZeroPoint { layer: 2 }
     );
     assert_eq!(
-        refused(&|b| b[5].output_zero_point = 128),
+        refused(&|b| b[5].output_zero_point = 2048),
         Error::BadZeroPoint { layer: 5 }
     );
     // Shifts and multipliers in TFLite's range only.
@@ -144,13 +160,13 @@ fn the_accumulation_bound_is_tight() {
         .chunks_exact(2)
         .map(|w| (i16::from_le_bytes([w[0], w[1]]) as i64).abs())
         .sum();
-    let headroom = abs_sum * (128 + (layers[index].input_zero_point as i64).abs());
+    let headroom = abs_sum * (BITS.magnitude() as i64 + (layers[index].input_zero_point as i64).abs());
     let edge = (i32::MAX as i64 - headroom) as i32;
     layers[index].sections[1][..4].copy_from_slice(&edge.to_le_bytes());
-    assert!(Weights::parse(&blob::encode(&layers)).is_ok());
+    assert!(Weights::parse(&blob::encode(&layers, BITS)).is_ok());
     layers[index].sections[1][..4].copy_from_slice(&(edge + 1).to_le_bytes());
     assert_eq!(
-        Weights::parse(&blob::encode(&layers)).unwrap_err(),
+        Weights::parse(&blob::encode(&layers, BITS)).unwrap_err(),
         Error::AccumulatorRange {
             layer: index as u8,
             channel: 0
@@ -172,13 +188,14 @@ fn fields_sit_at_the_documented_offsets() {
     p.second_zero_point = -77;
     p.requant[1] = (0x4A0B_0C0D, -5);
     p.output_scale = 1.5;
-    let bytes = blob::encode(&layers);
+    let bytes = blob::encode(&layers, BITS);
     let at = |offset: usize, len: usize| &bytes[offset..offset + len];
     assert_eq!(at(0, 4), b"EOMQ");
     assert_eq!(at(4, 2), &VERSION.to_le_bytes());
     assert_eq!(at(6, 2), &(arch::LAYER_COUNT as u16).to_le_bytes());
     assert_eq!(at(8, 4), &(bytes.len() as u32).to_le_bytes());
     assert_eq!(at(12, 4), &arch::ARCH_HASH.to_le_bytes());
+    assert_eq!(at(18, 2), &12u16.to_le_bytes());
     let record = 20 + 88 * index;
     let layer = &arch::LAYERS[index];
     assert_eq!(at(record, 1), &[layer.kind as u8]);
@@ -193,15 +210,16 @@ fn fields_sit_at_the_documented_offsets() {
     assert_eq!((HEADER_BYTES, RECORD_BYTES), (20, 88));
 }
 
-/// Older blobs made from a current one by the inverse changes, written here
-/// by index, not by the code under test: version 2 (the head's int8 logit
-/// zero point `z` where version 3 has the index `z + 128` of a 256-entry
-/// table) and version 1 (also conv weights `[out][in][ky][kx]`, one byte
-/// each). `upgrade` gives the current bytes back from both, and refuses what
+/// Older blobs made from a current int8 one by the inverse changes, written
+/// here by index, not by the code under test: version 3 (no activation
+/// width in the header: int8), version 2 (also the head's int8 logit zero
+/// point `z` where version 3 has the index `z + 128` of a 256-entry table)
+/// and version 1 (also conv weights `[out][in][ky][kx]`, one byte each).
+/// `upgrade` gives the current bytes back from all three, and refuses what
 /// is not an intact old blob.
 #[test]
 fn older_blobs_upgrade_to_the_same_numbers() {
-    let mut current_layers = blob::testing::random_layers(5);
+    let mut current_layers = blob::testing::random_layers(5, ActivationBits::INT8);
     let head = arch::LAYERS
         .iter()
         .position(|l| l.kind == arch::LayerKind::Head)
@@ -209,8 +227,9 @@ fn older_blobs_upgrade_to_the_same_numbers() {
     // Version 2 could hold only a 256-entry table.
     current_layers[head].sections[3] = (0..256).map(|i| (i * 240 / 255) as u8).collect();
     current_layers[head].output_zero_point = 128 + 17;
-    let bytes = blob::encode(&current_layers);
+    let bytes = blob::encode(&current_layers, ActivationBits::INT8);
     Weights::parse(&bytes).unwrap();
+    let v3 = encode_for(&current_layers, 3, arch::ARCH_HASH, 0);
 
     let mut v2_layers = current_layers.clone();
     v2_layers[head].output_zero_point = 17;
@@ -239,10 +258,10 @@ fn older_blobs_upgrade_to_the_same_numbers() {
             p
         })
         .collect();
-    let v2 = encode_for(&v2_layers, 2, arch::ARCH_HASH);
-    let v1 = encode_for(&v1_layers, 1, arch::ARCH_HASH);
+    let v2 = encode_for(&v2_layers, 2, arch::ARCH_HASH, 0);
+    let v1 = encode_for(&v1_layers, 1, arch::ARCH_HASH, 0);
     assert_ne!(v1[20..], bytes[20..], "the weights moved");
-    for (old, version) in [(&v1, 1), (&v2, 2)] {
+    for (old, version) in [(&v1, 1), (&v2, 2), (&v3, 3)] {
         assert_eq!(Weights::parse(old).unwrap_err(), Error::UnsupportedVersion(version));
         assert_eq!(blob::upgrade(old).unwrap(), bytes, "version {version}");
     }
@@ -253,7 +272,7 @@ fn older_blobs_upgrade_to_the_same_numbers() {
     flipped[HEADER_BYTES + 7] ^= 1;
     assert_eq!(blob::upgrade(&flipped).unwrap_err(), Error::Checksum);
     assert_eq!(
-        blob::upgrade(&encode_for(&v1_layers, 1, arch::ARCH_HASH ^ 1)).unwrap_err(),
+        blob::upgrade(&encode_for(&v1_layers, 1, arch::ARCH_HASH ^ 1, 0)).unwrap_err(),
         Error::ArchitectureMismatch
     );
 }

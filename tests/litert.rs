@@ -4,12 +4,13 @@
 //! outputs for convolutions (per-channel scales, dilation, ReLU, 1x1),
 //! a concatenation feeding a convolution, additions, a max-pool and a
 //! nearest 2x resize, made by `scripts/litert_golden.py`. Both the fast
-//! paths and the references must give every output byte LiteRT gives.
+//! paths and the references must give every output value LiteRT gives, run
+//! at 8 activation bits (the kernel holds each value in an `i16`).
 //!
 //! The multipliers are derived here from the scales as TFLite derives them
 //! (`double` products of the `float` scales, `QuantizeMultiplier`).
 
-use eomap::ops::{add, conv, pool, upsample, Layout};
+use eomap::ops::{add, conv, pool, upsample, ActivationBits, Layout};
 use eomap::quant::quantize_multiplier;
 use serde_json::Value;
 
@@ -25,6 +26,11 @@ fn ints<T: TryFrom<i64>>(v: &Value) -> Vec<T> {
         .iter()
         .map(|x| T::try_from(x.as_i64().expect("an integer")).ok().expect("in range"))
         .collect()
+}
+
+/// An array of int8 values, each as the `i16` the kernel holds it in.
+fn int8s(v: &Value) -> Vec<i16> {
+    ints::<i8>(v).into_iter().map(i16::from).collect()
 }
 
 fn usize_of(v: &Value) -> usize {
@@ -83,18 +89,19 @@ fn run_conv(case: &Value) {
         input_zero_point: in_zp,
         output_zero_point: out_zp,
         relu: case["relu"].as_bool().unwrap(),
+        activations: ActivationBits::INT8,
         upsampled: [false; 2],
         weights: &weights,
         bias: &bias,
         requant: &requant,
     };
-    let inputs: Vec<Vec<i8>> = case["inputs"].as_array().unwrap().iter().map(ints::<i8>).collect();
-    let refs: Vec<&[i8]> = inputs.iter().map(Vec::as_slice).collect();
-    let expected: Vec<i8> = ints(&case["expected"]);
-    let mut fast = vec![0i8; size * size * out_c];
+    let inputs: Vec<Vec<i16>> = case["inputs"].as_array().unwrap().iter().map(int8s).collect();
+    let refs: Vec<&[i16]> = inputs.iter().map(Vec::as_slice).collect();
+    let expected: Vec<i16> = int8s(&case["expected"]);
+    let mut fast = vec![0i16; size * size * out_c];
     conv::conv2d(&p, &refs, &mut fast).unwrap();
     assert_eq!(fast, expected, "{name}: fast path");
-    let mut reference = vec![0i8; size * size * out_c];
+    let mut reference = vec![0i16; size * size * out_c];
     conv::conv2d_reference(&p, &refs, &mut reference).unwrap();
     assert_eq!(reference, expected, "{name}: reference");
 }
@@ -111,27 +118,30 @@ fn run_add(case: &Value) {
         out_zero_point: out_zp,
         a_requant: quantize_multiplier(a_scale as f64 / twice_max),
         b_requant: quantize_multiplier(b_scale as f64 / twice_max),
-        out_requant: quantize_multiplier(twice_max / ((1u64 << add::LEFT_SHIFT) as f64 * out_scale as f64)),
+        out_requant: quantize_multiplier(
+            twice_max / ((1u64 << add::Add::left_shift(ActivationBits::INT8)) as f64 * out_scale as f64),
+        ),
+        activations: ActivationBits::INT8,
     };
-    let inputs: Vec<Vec<i8>> = case["inputs"].as_array().unwrap().iter().map(ints::<i8>).collect();
-    let expected: Vec<i8> = ints(&case["expected"]);
-    let mut fast = vec![0i8; expected.len()];
+    let inputs: Vec<Vec<i16>> = case["inputs"].as_array().unwrap().iter().map(int8s).collect();
+    let expected: Vec<i16> = int8s(&case["expected"]);
+    let mut fast = vec![0i16; expected.len()];
     add::add(&p, &inputs[0], &inputs[1], &mut fast).unwrap();
     assert_eq!(fast, expected, "{name}: fast path");
-    let mut reference = vec![0i8; expected.len()];
+    let mut reference = vec![0i16; expected.len()];
     add::add_reference(&p, &inputs[0], &inputs[1], &mut reference).unwrap();
     assert_eq!(reference, expected, "{name}: reference");
 }
 
-type Resample = fn(usize, usize, &[i8], &mut [i8]) -> Result<(), eomap::Error>;
+type Resample = fn(usize, usize, &[i16], &mut [i16]) -> Result<(), eomap::Error>;
 
 fn run_resample(case: &Value, fast_op: Resample, reference_op: Resample) {
     let name = case["name"].as_str().unwrap();
     let (size, channels) = (usize_of(&case["size"]), usize_of(&case["channels"]));
-    let input: Vec<i8> = ints(&case["inputs"][0]);
-    let expected: Vec<i8> = ints(&case["expected"]);
+    let input: Vec<i16> = int8s(&case["inputs"][0]);
+    let expected: Vec<i16> = int8s(&case["expected"]);
     for (which, op) in [("fast path", fast_op), ("reference", reference_op)] {
-        let mut out = vec![0i8; expected.len()];
+        let mut out = vec![0i16; expected.len()];
         op(channels, size, &input, &mut out).unwrap();
         assert_eq!(out, expected, "{name}: {which}");
     }

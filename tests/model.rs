@@ -6,11 +6,11 @@ use eomap::arch::{self, LayerKind, ATTENTION_POSITIONS, INPUT, LAYERS, NONE};
 use eomap::channel;
 use eomap::geometry::{CELLS, HISTORY_LEN};
 use eomap::model::WORKSPACE_BYTES;
-use eomap::ops::{add, attention, head};
+use eomap::ops::{add, attention, head, ActivationBits};
 use eomap::scene::{AgentClass, Lane, Pose, Track};
 use eomap::{blob, quant};
 use eomap::{
-    blob::testing::{random_blob, random_layers},
+    blob::testing::{random_blob_with, random_layers},
     geometry::Point,
     Eom, Model, Raster, Scene, Weights, Workspace,
 };
@@ -76,9 +76,10 @@ fn i32_at(bytes: &[u8], i: usize) -> i64 {
 /// The network interpreted from the spec and the parameters the writer
 /// encodes (not the parsed blob, not the kernel's record-to-op mapping, not
 /// its ops): plain loops over every index, `i64` sums, an integer softmax of
-/// its own. Activations are `[y][x][c]`; the raster is `[c][y][x]`.
-fn reference_predict(layers: &[blob::LayerParams], raster: &Raster) -> Eom {
-    let mut outputs: Vec<Vec<i8>> = Vec::new();
+/// its own. Activations are `[y][x][c]`, of `bits` bits; the raster is `[c][y][x]`.
+fn reference_predict(layers: &[blob::LayerParams], bits: u32, raster: &Raster) -> Eom {
+    let (lowest, highest) = (-(1i64 << (bits - 1)), (1i64 << (bits - 1)) - 1);
+    let mut outputs: Vec<Vec<i16>> = Vec::new();
     let mut attention_weights: Vec<i64> = Vec::new();
     let mut eom = Eom::free();
     let raster_values = raster.as_slice();
@@ -100,14 +101,14 @@ fn reference_predict(layers: &[blob::LayerParams], raster: &Raster) -> Eom {
         // those through; this interpreter keeps nothing clever).
         let mut out = match layer.kind {
             LayerKind::Softmax | LayerKind::Head => Vec::new(),
-            _ => vec![0i8; layer.out_channels * n * n],
+            _ => vec![0i16; layer.out_channels * n * n],
         };
         match layer.kind {
             LayerKind::Conv => {
                 let (k, d) = (layer.kernel, layer.dilation);
                 let pad = (k / 2 * d) as i64;
                 let parts = [layer.inputs[0], layer.inputs[1]];
-                let low = if layer.relu { p.output_zero_point as i64 } else { -128 };
+                let low = if layer.relu { p.output_zero_point as i64 } else { lowest };
                 for y in 0..n {
                     for x in 0..n {
                         for co in 0..layer.out_channels {
@@ -135,7 +136,7 @@ fn reference_predict(layers: &[blob::LayerParams], raster: &Raster) -> Eom {
                             }
                             let (m, s) = (i32_at(&p.sections[2], 2 * co), i32_at(&p.sections[2], 2 * co + 1));
                             let q = requantize(acc, m as i32, s as i32) + p.output_zero_point as i64;
-                            out[(y * n + x) * layer.out_channels + co] = q.clamp(low, 127) as i8;
+                            out[(y * n + x) * layer.out_channels + co] = q.clamp(low, highest) as i16;
                         }
                     }
                 }
@@ -151,7 +152,7 @@ fn reference_predict(layers: &[blob::LayerParams], raster: &Raster) -> Eom {
                                 .map(|&(dy, dx)| value(layer.inputs[0], 2 * n, c_n, 2 * y + dy, 2 * x + dx, c))
                                 .max()
                                 .unwrap();
-                            out[(y * n + x) * c_n + c] = max as i8;
+                            out[(y * n + x) * c_n + c] = max as i16;
                         }
                     }
                 }
@@ -161,7 +162,7 @@ fn reference_predict(layers: &[blob::LayerParams], raster: &Raster) -> Eom {
                 for y in 0..n {
                     for x in 0..n {
                         for c in 0..c_n {
-                            out[(y * n + x) * c_n + c] = value(layer.inputs[0], n / 2, c_n, y / 2, x / 2, c) as i8;
+                            out[(y * n + x) * c_n + c] = value(layer.inputs[0], n / 2, c_n, y / 2, x / 2, c) as i16;
                         }
                     }
                 }
@@ -172,13 +173,14 @@ fn reference_predict(layers: &[blob::LayerParams], raster: &Raster) -> Eom {
                     for x in 0..n {
                         for c in 0..c_n {
                             let scaled = |slot: u8, zp: i32, (m, s): (i32, i32)| {
-                                requantize((value(slot, n, c_n, y, x, c) - zp as i64) << 20, m, s)
+                                // TFLite's 20 bits of headroom at int8, one fewer per extra bit.
+                                requantize((value(slot, n, c_n, y, x, c) - zp as i64) << (28 - bits), m, s)
                             };
                             let a = scaled(layer.inputs[0], p.input_zero_point, p.requant[0]);
                             let b = scaled(layer.inputs[1], p.second_zero_point, p.requant[1]);
                             let (m, s) = p.requant[2];
                             let q = requantize(a + b, m, s) + p.output_zero_point as i64;
-                            out[(y * n + x) * c_n + c] = q.clamp(-128, 127) as i8;
+                            out[(y * n + x) * c_n + c] = q.clamp(lowest, highest) as i16;
                         }
                     }
                 }
@@ -218,7 +220,7 @@ fn reference_predict(layers: &[blob::LayerParams], raster: &Raster) -> Eom {
                     for c in 0..c_n {
                         let f = value(layer.inputs[0], n, c_n, pos / n, pos % n, c) - p.input_zero_point as i64;
                         let q = requantize(f * ((1 << 15) + attention_weights[pos]), m, s) + p.output_zero_point as i64;
-                        out[pos * c_n + c] = q.clamp(-128, 127) as i8;
+                        out[pos * c_n + c] = q.clamp(lowest, highest) as i16;
                     }
                 }
             }
@@ -270,15 +272,15 @@ fn planned_inference_equals_the_reference_interpreter() {
     let mut raster = Raster::new();
     raster.draw(&scene()).unwrap();
     let mut ws = Box::new(Workspace::new());
-    for seed in 0..3 {
-        let layers = random_layers(seed);
-        let bytes = blob::encode(&layers);
+    for (seed, bits) in [(0, ActivationBits::INT12), (1, ActivationBits::INT12), (2, ActivationBits::INT8)] {
+        let layers = random_layers(seed, bits);
+        let bytes = blob::encode(&layers, bits);
         let weights = Weights::parse(&bytes).unwrap();
         let model = Model::new(weights);
         let mut eom = Eom::free();
         model.predict(&raster, &mut ws, &mut eom).unwrap();
-        let expected = reference_predict(&layers, &raster);
-        assert_eq!(eom, expected, "seed {seed}");
+        let expected = reference_predict(&layers, bits.bits(), &raster);
+        assert_eq!(eom, expected, "seed {seed}, {} bits", bits.bits());
         // Not a constant map: the random network reacts to its input.
         let distinct: std::collections::BTreeSet<U5F3> = eom.cells().iter().copied().collect();
         assert!(distinct.len() > 3, "seed {seed}: {distinct:?}");
@@ -292,19 +294,20 @@ fn planned_inference_equals_the_reference_interpreter() {
 #[test]
 fn workspace_is_within_a_tenth_of_the_least_possible() {
     let scratch = ATTENTION_POSITIONS * (4 + 2);
-    let least = arch::PEAK_LIVE_VALUES + scratch;
+    let least = 2 * arch::PEAK_LIVE_VALUES + scratch;
     assert!(WORKSPACE_BYTES * 10 <= least * 11, "{WORKSPACE_BYTES} vs {least}");
 }
 
-/// A blob with every value drawn up to the limits `Weights::parse` enforces:
-/// weights at ±127, zero points anywhere in int8, biases that leave just the
-/// headroom the worst-case input needs, multipliers and shifts across
-/// TFLite's whole range, random tables.
-fn extreme_layers(rng: &mut SmallRng) -> Vec<blob::LayerParams> {
-    let base_bytes = random_blob(rng.random());
+/// A blob of `bits`-bit activations with every value drawn up to the limits
+/// `Weights::parse` enforces: weights at ±127, zero points anywhere in the
+/// width, biases that leave just the headroom the worst-case input needs,
+/// multipliers and shifts across TFLite's whole range, random tables.
+fn extreme_layers(rng: &mut SmallRng, bits: ActivationBits) -> Vec<blob::LayerParams> {
+    let base_bytes = random_blob_with(rng.random(), bits);
     let base = Weights::parse(&base_bytes).unwrap();
     let mut layers: Vec<blob::LayerParams> = base.layers().iter().map(blob::LayerParams::from_record).collect();
-    let zp_out = output_zero_points(rng);
+    let zp_out = output_zero_points(rng, bits);
+    let magnitude = bits.magnitude() as i64;
     let zp_of = |input: u8, zp_out: &[i32; arch::LAYER_COUNT]| match input {
         INPUT => blob::RASTER_ZERO_POINT,
         NONE => 0,
@@ -349,7 +352,7 @@ fn extreme_layers(rng: &mut SmallRng) -> Vec<blob::LayerParams> {
                         })
                         .collect();
                     let abs_sum: i64 = row.iter().map(|&w| (w as i64).abs()).sum();
-                    let headroom = i32::MAX as i64 - abs_sum * (128 + (p.input_zero_point as i64).abs());
+                    let headroom = i32::MAX as i64 - abs_sum * (magnitude + (p.input_zero_point as i64).abs());
                     let b = match rng.random_range(0..4) {
                         0 => headroom,
                         1 => -headroom,
@@ -389,6 +392,7 @@ fn extreme_layers(rng: &mut SmallRng) -> Vec<blob::LayerParams> {
                     a_requant: p.requant[0],
                     b_requant: p.requant[1],
                     out_requant: p.requant[2],
+                    activations: bits,
                 };
                 if candidate.fits() {
                     break;
@@ -411,7 +415,7 @@ fn extreme_layers(rng: &mut SmallRng) -> Vec<blob::LayerParams> {
 /// upsample keeps its input's, the two inputs of a concatenation share one,
 /// the raster's is fixed. Tied layers form groups (union-find); each group
 /// draws one zero point.
-fn output_zero_points(rng: &mut SmallRng) -> [i32; arch::LAYER_COUNT] {
+fn output_zero_points(rng: &mut SmallRng, bits: ActivationBits) -> [i32; arch::LAYER_COUNT] {
     let raster = arch::LAYER_COUNT;
     let mut parent: Vec<usize> = (0..=raster).collect();
     fn root(parent: &mut [usize], mut i: usize) -> usize {
@@ -432,7 +436,7 @@ fn output_zero_points(rng: &mut SmallRng) -> [i32; arch::LAYER_COUNT] {
             _ => {}
         }
     }
-    let drawn: Vec<i32> = (0..=raster).map(|_| rng.random_range(-128..=127)).collect();
+    let drawn: Vec<i32> = (0..=raster).map(|_| rng.random_range(bits.min()..=bits.max())).collect();
     let raster_root = root(&mut parent, raster);
     core::array::from_fn(|i| {
         let r = root(&mut parent, i);
@@ -455,8 +459,9 @@ fn every_blob_that_parses_computes_exactly() {
     let mut ws = Box::new(Workspace::new());
     let mut distinct_maps = std::collections::BTreeSet::new();
     for case in 0..12 {
-        let layers = extreme_layers(&mut rng);
-        let bytes = blob::encode(&layers);
+        let bits = if case % 3 == 2 { ActivationBits::INT8 } else { ActivationBits::INT12 };
+        let layers = extreme_layers(&mut rng, bits);
+        let bytes = blob::encode(&layers, bits);
         let weights = Weights::parse(&bytes).unwrap_or_else(|e| panic!("case {case}: {e}"));
         let values: Vec<i8> = (0..arch::RASTER_VALUES)
             .map(|_| match rng.random_range(0..4) {
@@ -468,7 +473,7 @@ fn every_blob_that_parses_computes_exactly() {
         let raster = Raster::from_slice(&values).unwrap();
         let mut eom = Eom::free();
         Model::new(weights).predict(&raster, &mut ws, &mut eom).unwrap();
-        assert_eq!(eom, reference_predict(&layers, &raster), "case {case}");
+        assert_eq!(eom, reference_predict(&layers, bits.bits(), &raster), "case {case}");
         distinct_maps.insert(eom.cells().to_vec());
     }
     // The draws reach different maps, not one saturated constant.
@@ -481,7 +486,8 @@ fn every_blob_that_parses_computes_exactly() {
 fn one_past_the_accumulation_limit_is_refused() {
     let mut rng = SmallRng::seed_from_u64(17);
     for case in 0..20 {
-        let mut layers = extreme_layers(&mut rng);
+        let bits = if case % 2 == 0 { ActivationBits::INT12 } else { ActivationBits::INT8 };
+        let mut layers = extreme_layers(&mut rng, bits);
         let candidates: Vec<usize> = (0..arch::LAYER_COUNT)
             .filter(|&i| matches!(LAYERS[i].kind, LayerKind::Conv | LayerKind::Head))
             .collect();
@@ -498,11 +504,11 @@ fn one_past_the_accumulation_limit_is_refused() {
         } else {
             p.sections[0].iter().map(|&w| (w as i8 as i64).abs()).sum()
         };
-        let headroom = i32::MAX as i64 - abs_sum * (128 + (p.input_zero_point as i64).abs());
+        let headroom = i32::MAX as i64 - abs_sum * (bits.magnitude() as i64 + (p.input_zero_point as i64).abs());
         let past = if rng.random() { headroom + 1 } else { -headroom - 1 };
         p.sections[1][4 * channel..4 * channel + 4].copy_from_slice(&(past as i32).to_le_bytes());
         assert_eq!(
-            Weights::parse(&blob::encode(&layers)).unwrap_err(),
+            Weights::parse(&blob::encode(&layers, bits)).unwrap_err(),
             eomap::Error::AccumulatorRange {
                 layer: index as u8,
                 channel: channel as u16

@@ -1,14 +1,32 @@
-//! Every fast op against its plain reference, on random shapes and values.
+//! Every fast op against its plain reference, on random shapes and values,
+//! at activation widths from int8 to 12 bits.
 
 use eomap::arch::{self, LayerKind, LAYERS};
-use eomap::ops::{add, attention, conv, head, pool, upsample, Layout};
+use eomap::ops::{add, attention, conv, head, pool, upsample, ActivationBits, Layout};
 use eomap::quant::quantize_multiplier;
 use fixed::types::U5F3;
 use rand::rngs::SmallRng;
 use rand::{Rng, SeedableRng};
 
-fn bytes_i8(rng: &mut SmallRng, n: usize) -> Vec<i8> {
-    (0..n).map(|_| rng.random::<i8>()).collect()
+/// `n` random activations over the whole of `bits`, its ends drawn often.
+fn activations(rng: &mut SmallRng, n: usize, bits: ActivationBits) -> Vec<i16> {
+    (0..n)
+        .map(|_| match rng.random_range(0..8) {
+            0 => bits.min() as i16,
+            1 => bits.max() as i16,
+            _ => rng.random_range(bits.min()..=bits.max()) as i16,
+        })
+        .collect()
+}
+
+/// int8, 12 bits (the shipped width) or one between.
+fn random_bits(rng: &mut SmallRng) -> ActivationBits {
+    [ActivationBits::INT8, ActivationBits::new(10).unwrap(), ActivationBits::INT12][rng.random_range(0..3)]
+}
+
+/// A zero point anywhere in `bits`.
+fn zero_point(rng: &mut SmallRng, bits: ActivationBits) -> i32 {
+    rng.random_range(bits.min()..=bits.max())
 }
 
 fn requant_bytes(rng: &mut SmallRng, channels: usize, fan_in: usize) -> Vec<u8> {
@@ -34,6 +52,7 @@ fn bias_and_requant(rng: &mut SmallRng, channels: usize, fan_in: usize) -> (Vec<
 fn conv_fast_equals_reference() {
     let mut rng = SmallRng::seed_from_u64(1);
     for case in 0..60 {
+        let bits = random_bits(&mut rng);
         let size = [1, 2, 3, 5, 8, 16, 17, 32][rng.random_range(0..8)];
         let kernel = if rng.random_bool(0.2) { 1 } else { 3 };
         let dilation = [1, 1, 2, 4, 8][rng.random_range(0..5)];
@@ -45,10 +64,11 @@ fn conv_fast_equals_reference() {
         let in_channels: usize = parts.iter().sum();
         let out_channels = rng.random_range(1..7);
         let cells = size * size;
-        let inputs: Vec<Vec<i8>> = parts.iter().map(|&c| bytes_i8(&mut rng, c * cells)).collect();
-        // Any i16 weights (int8 values come from blobs; the op is exact for all).
+        let inputs: Vec<Vec<i16>> = parts.iter().map(|&c| activations(&mut rng, c * cells, bits)).collect();
+        // Any i16 weights (int8 values come from blobs; the op is exact for
+        // all), narrowed as the inputs widen to keep inside the accumulation bound.
         let weights: Vec<u8> = (0..out_channels * in_channels * kernel * kernel)
-            .flat_map(|_| rng.random::<i16>().to_le_bytes())
+            .flat_map(|_| (rng.random::<i16>() >> (bits.bits() - 8)).to_le_bytes())
             .collect();
         let (bias, requant) = bias_and_requant(&mut rng, out_channels, in_channels * kernel * kernel);
         let input_layout = if rng.random_bool(0.3) {
@@ -63,17 +83,18 @@ fn conv_fast_equals_reference() {
             kernel,
             dilation,
             input_layout,
-            input_zero_point: rng.random_range(-128..=127),
-            output_zero_point: rng.random_range(-128..=127),
+            input_zero_point: zero_point(&mut rng, bits),
+            output_zero_point: zero_point(&mut rng, bits),
             relu: rng.random_bool(0.5),
+            activations: bits,
             upsampled: [false; 2],
             weights: &weights,
             bias: &bias,
             requant: &requant,
         };
-        let refs: Vec<&[i8]> = inputs.iter().map(Vec::as_slice).collect();
-        let mut fast = vec![0i8; out_channels * cells];
-        let mut slow = vec![1i8; out_channels * cells];
+        let refs: Vec<&[i16]> = inputs.iter().map(Vec::as_slice).collect();
+        let mut fast = vec![0i16; out_channels * cells];
+        let mut slow = vec![1i16; out_channels * cells];
         conv::conv2d(&p, &refs, &mut fast).unwrap();
         conv::conv2d_reference(&p, &refs, &mut slow).unwrap();
         assert_eq!(
@@ -81,7 +102,7 @@ fn conv_fast_equals_reference() {
             "case {case}: {size} k{kernel} d{dilation} {parts:?}->{out_channels}"
         );
         // Two inputs are their concatenation along channels.
-        let joined: Vec<i8> = match input_layout {
+        let joined: Vec<i16> = match input_layout {
             Layout::ChannelsFirst => inputs.concat(),
             Layout::ChannelsLast => (0..cells)
                 .flat_map(|at| {
@@ -92,7 +113,7 @@ fn conv_fast_equals_reference() {
                 })
                 .collect(),
         };
-        let mut concat = vec![0i8; out_channels * cells];
+        let mut concat = vec![0i16; out_channels * cells];
         conv::conv2d_reference(&p, &[&joined], &mut concat).unwrap();
         assert_eq!(fast, concat);
         // Outputs are not all clamped: the test is not vacuous.
@@ -104,12 +125,14 @@ fn conv_fast_equals_reference() {
 
 /// Every convolution shape of the spec (channels, size, dilation, a
 /// concatenated second input, the channels-first raster), weights and inputs
-/// over the full int8 range: the fast path (on this target's layout and
+/// over their full ranges: the fast path (on this target's layout and
 /// multiply-accumulate) equals the reference.
 #[test]
 fn conv_fast_equals_reference_on_every_spec_layer() {
     let mut rng = SmallRng::seed_from_u64(11);
     for (index, l) in LAYERS.iter().enumerate().filter(|(_, l)| l.kind == LayerKind::Conv) {
+        // The shipped width, and int8 on every third layer.
+        let bits = if index % 3 == 0 { ActivationBits::INT8 } else { ActivationBits::INT12 };
         let cells = l.size * l.size;
         let parts: Vec<usize> = match l.inputs {
             [a, b] if b != eomap::arch::NONE => vec![LAYERS[a as usize].out_channels, LAYERS[b as usize].out_channels],
@@ -117,10 +140,10 @@ fn conv_fast_equals_reference_on_every_spec_layer() {
         };
         // Inputs read through an upsampling hold a quarter of the cells.
         let upsampled = l.inputs.map(arch::is_upsampling);
-        let inputs: Vec<Vec<i8>> = parts
+        let inputs: Vec<Vec<i16>> = parts
             .iter()
             .zip(upsampled)
-            .map(|(&c, up)| bytes_i8(&mut rng, c * if up { cells / 4 } else { cells }))
+            .map(|(&c, up)| activations(&mut rng, c * if up { cells / 4 } else { cells }, bits))
             .collect();
         let weights: Vec<u8> = (0..l.weight_count())
             .flat_map(|_| (rng.random_range(-127..=127i16)).to_le_bytes())
@@ -140,27 +163,28 @@ fn conv_fast_equals_reference_on_every_spec_layer() {
             } else {
                 Layout::ChannelsLast
             },
-            input_zero_point: rng.random_range(-128..=127),
-            output_zero_point: if l.relu { -128 } else { 0 },
+            input_zero_point: zero_point(&mut rng, bits),
+            output_zero_point: if l.relu { bits.min() } else { 0 },
             relu: l.relu,
+            activations: bits,
             upsampled,
             weights: &weights,
             bias: &bias,
             requant: &requant,
         };
-        let refs: Vec<&[i8]> = inputs.iter().map(Vec::as_slice).collect();
-        let mut fast = vec![0i8; l.out_channels * cells];
-        let mut slow = vec![1i8; l.out_channels * cells];
+        let refs: Vec<&[i16]> = inputs.iter().map(Vec::as_slice).collect();
+        let mut fast = vec![0i16; l.out_channels * cells];
+        let mut slow = vec![1i16; l.out_channels * cells];
         conv::conv2d(&p, &refs, &mut fast).unwrap();
         conv::conv2d_reference(&p, &refs, &mut slow).unwrap();
         assert_eq!(fast, slow, "{}", l.name);
-        let distinct: std::collections::BTreeSet<i8> = fast.iter().copied().collect();
+        let distinct: std::collections::BTreeSet<i16> = fast.iter().copied().collect();
         assert!(distinct.len() > 20, "{}: outputs nearly constant", l.name);
     }
 }
 
 /// Upsample the inputs `upsampled` marks (channels-last), as the spec's upsampling layer would.
-fn materialize(inputs: &[Vec<i8>], parts: &[usize], upsampled: [bool; 2], half: usize) -> Vec<Vec<i8>> {
+fn materialize(inputs: &[Vec<i16>], parts: &[usize], upsampled: [bool; 2], half: usize) -> Vec<Vec<i16>> {
     inputs
         .iter()
         .zip(parts)
@@ -169,7 +193,7 @@ fn materialize(inputs: &[Vec<i8>], parts: &[usize], upsampled: [bool; 2], half: 
             if !up {
                 return t.clone();
             }
-            let mut big = vec![0i8; 4 * t.len()];
+            let mut big = vec![0i16; 4 * t.len()];
             upsample::upsample_2x(c, half, t, &mut big).unwrap();
             big
         })
@@ -183,6 +207,7 @@ fn materialize(inputs: &[Vec<i8>], parts: &[usize], upsampled: [bool; 2], half: 
 fn conv_through_an_upsampling_equals_upsample_then_conv() {
     let mut rng = SmallRng::seed_from_u64(12);
     for case in 0..60 {
+        let bits = random_bits(&mut rng);
         let half = [1, 2, 3, 4, 8, 16, 32][rng.random_range(0..7)];
         let size = 2 * half;
         let kernel = if rng.random_bool(0.2) { 1 } else { 3 };
@@ -202,10 +227,10 @@ fn conv_through_an_upsampling_equals_upsample_then_conv() {
         let in_channels: usize = parts.iter().sum();
         let out_channels = rng.random_range(1..7);
         let cells = size * size;
-        let inputs: Vec<Vec<i8>> = parts
+        let inputs: Vec<Vec<i16>> = parts
             .iter()
             .zip(upsampled)
-            .map(|(&c, up)| bytes_i8(&mut rng, c * if up { half * half } else { cells }))
+            .map(|(&c, up)| activations(&mut rng, c * if up { half * half } else { cells }, bits))
             .collect();
         let weights: Vec<u8> = (0..out_channels * in_channels * kernel * kernel)
             .flat_map(|_| rng.random_range(-127..=127i16).to_le_bytes())
@@ -218,24 +243,25 @@ fn conv_through_an_upsampling_equals_upsample_then_conv() {
             kernel,
             dilation,
             input_layout: Layout::ChannelsLast,
-            input_zero_point: rng.random_range(-128..=127),
-            output_zero_point: rng.random_range(-128..=127),
+            input_zero_point: zero_point(&mut rng, bits),
+            output_zero_point: zero_point(&mut rng, bits),
             relu: rng.random_bool(0.5),
+            activations: bits,
             upsampled,
             weights: &weights,
             bias: &bias,
             requant: &requant,
         };
-        let refs: Vec<&[i8]> = inputs.iter().map(Vec::as_slice).collect();
-        let mut fast = vec![0i8; out_channels * cells];
-        let mut slow = vec![1i8; out_channels * cells];
+        let refs: Vec<&[i16]> = inputs.iter().map(Vec::as_slice).collect();
+        let mut fast = vec![0i16; out_channels * cells];
+        let mut slow = vec![1i16; out_channels * cells];
         conv::conv2d(&p, &refs, &mut fast).unwrap();
         conv::conv2d_reference(&p, &refs, &mut slow).unwrap();
         let what = format!("case {case}: {size} k{kernel} d{dilation} {parts:?} {upsampled:?}->{out_channels}");
         assert_eq!(fast, slow, "{what}");
         let big = materialize(&inputs, &parts, upsampled, half);
-        let big_refs: Vec<&[i8]> = big.iter().map(Vec::as_slice).collect();
-        let mut written_out = vec![2i8; out_channels * cells];
+        let big_refs: Vec<&[i16]> = big.iter().map(Vec::as_slice).collect();
+        let mut written_out = vec![2i16; out_channels * cells];
         let plain = conv::Conv {
             upsampled: [false; 2],
             ..p
@@ -263,35 +289,36 @@ fn conv_rejects_wrong_shapes() {
         input_zero_point: 0,
         output_zero_point: 0,
         relu: false,
+        activations: ActivationBits::INT8,
         upsampled: [false; 2],
         weights: &w,
         bias: &b,
         requant: &r,
     };
-    let mut out = [0i8; 16];
-    assert_eq!(conv::conv2d(&p, &[&[0i8; 15]], &mut out), Err(eomap::Error::Shape));
-    assert_eq!(conv::conv2d(&p, &[&[0i8; 16]], &mut out[..8]), Err(eomap::Error::Shape));
+    let mut out = [0i16; 16];
+    assert_eq!(conv::conv2d(&p, &[&[0i16; 15]], &mut out), Err(eomap::Error::Shape));
+    assert_eq!(conv::conv2d(&p, &[&[0i16; 16]], &mut out[..8]), Err(eomap::Error::Shape));
     // An upsampled input holds a quarter of the cells, channels-last, of an even side.
     let up = conv::Conv {
         upsampled: [true, false],
         ..p
     };
-    assert_eq!(conv::conv2d(&up, &[&[0i8; 4]], &mut out), Ok(()));
-    assert_eq!(conv::conv2d(&up, &[&[0i8; 16]], &mut out), Err(eomap::Error::Shape));
+    assert_eq!(conv::conv2d(&up, &[&[0i16; 4]], &mut out), Ok(()));
+    assert_eq!(conv::conv2d(&up, &[&[0i16; 16]], &mut out), Err(eomap::Error::Shape));
     let first = conv::Conv {
         input_layout: Layout::ChannelsFirst,
         ..up
     };
-    assert_eq!(conv::conv2d(&first, &[&[0i8; 4]], &mut out), Err(eomap::Error::Shape));
+    assert_eq!(conv::conv2d(&first, &[&[0i16; 4]], &mut out), Err(eomap::Error::Shape));
     let odd = conv::Conv { size: 3, ..up };
     assert_eq!(
-        conv::conv2d(&odd, &[&[0i8; 1]], &mut [0i8; 9]),
+        conv::conv2d(&odd, &[&[0i16; 1]], &mut [0i16; 9]),
         Err(eomap::Error::Shape)
     );
     let big = conv::Conv { size: 65, ..p };
-    let mut out = vec![0i8; 65 * 65];
+    let mut out = vec![0i16; 65 * 65];
     assert_eq!(
-        conv::conv2d(&big, &[&vec![0i8; 65 * 65]], &mut out),
+        conv::conv2d(&big, &[&vec![0i16; 65 * 65]], &mut out),
         Err(eomap::Error::Shape)
     );
 }
@@ -317,26 +344,36 @@ fn ops_refuse_parameters_that_could_overflow() {
         input_zero_point: 0,
         output_zero_point: 0,
         relu: false,
+        activations: ActivationBits::INT8,
         upsampled: [false; 2],
         weights: &w,
         bias,
         requant: &r,
     };
     let (fits, past): (&'static [u8; 4], &'static [u8; 4]) = (Box::leak(Box::new(fits)), Box::leak(Box::new(past)));
-    let mut out = [0i8; 16];
-    assert_eq!(conv::conv2d(&p(fits), &[&[0i8; 16]], &mut out), Ok(()));
+    let mut out = [0i16; 16];
+    assert_eq!(conv::conv2d(&p(fits), &[&[0i16; 16]], &mut out), Ok(()));
     assert_eq!(
-        conv::conv2d(&p(past), &[&[0i8; 16]], &mut out),
+        conv::conv2d(&p(past), &[&[0i16; 16]], &mut out),
         Err(eomap::Error::Overflow)
     );
+    // An input outside the width the bound was proven for is refused, not wrapped.
+    let mut wide = [0i16; 16];
+    wide[5] = 128;
+    assert_eq!(
+        conv::conv2d(&p(fits), &[&wide], &mut out),
+        Err(eomap::Error::ActivationRange)
+    );
+    wide[5] = -128;
+    assert_eq!(conv::conv2d(&p(fits), &[&wide], &mut out), Ok(()));
 
     let huge = add::Add {
         a_requant: (i32::MAX, 12),
         b_requant: (i32::MAX, 12),
         ..Default::default()
     };
-    let x = [0i8; 4];
-    let mut o = [0i8; 4];
+    let x = [0i16; 4];
+    let mut o = [0i16; 4];
     assert_eq!(add::add(&huge, &x, &x, &mut o), Err(eomap::Error::Overflow));
     assert_eq!(add::add(&add::Add::default(), &x, &x, &mut o), Ok(()));
 }
@@ -345,17 +382,18 @@ fn ops_refuse_parameters_that_could_overflow() {
 fn pool_and_upsample_fast_equal_reference() {
     let mut rng = SmallRng::seed_from_u64(2);
     for _ in 0..50 {
+        let bits = random_bits(&mut rng);
         let channels = rng.random_range(1..9);
         let size = 2 * rng.random_range(1..33);
-        let input = bytes_i8(&mut rng, channels * size * size);
-        let mut fast = vec![0i8; input.len() / 4];
-        let mut slow = vec![1i8; input.len() / 4];
+        let input = activations(&mut rng, channels * size * size, bits);
+        let mut fast = vec![0i16; input.len() / 4];
+        let mut slow = vec![1i16; input.len() / 4];
         pool::max_pool_2x2(channels, size, &input, &mut fast).unwrap();
         pool::max_pool_2x2_reference(channels, size, &input, &mut slow).unwrap();
         assert_eq!(fast, slow);
 
-        let mut fast = vec![0i8; input.len() * 4];
-        let mut slow = vec![1i8; input.len() * 4];
+        let mut fast = vec![0i16; input.len() * 4];
+        let mut slow = vec![1i16; input.len() * 4];
         upsample::upsample_2x(channels, size, &input, &mut fast).unwrap();
         upsample::upsample_2x_reference(channels, size, &input, &mut slow).unwrap();
         assert_eq!(fast, slow);
@@ -367,6 +405,7 @@ fn pool_and_upsample_fast_equal_reference() {
 fn add_fast_equals_reference() {
     let mut rng = SmallRng::seed_from_u64(3);
     for _ in 0..200 {
+        let bits = random_bits(&mut rng);
         let (sa, sb, so) = (
             rng.random_range(0.001..0.2),
             rng.random_range(0.001..0.2),
@@ -374,16 +413,17 @@ fn add_fast_equals_reference() {
         );
         let max = f64::max(sa, sb);
         let p = add::Add {
-            a_zero_point: rng.random_range(-128..=127),
-            b_zero_point: rng.random_range(-128..=127),
-            out_zero_point: rng.random_range(-128..=127),
+            a_zero_point: zero_point(&mut rng, bits),
+            b_zero_point: zero_point(&mut rng, bits),
+            out_zero_point: zero_point(&mut rng, bits),
             a_requant: quantize_multiplier(sa / (2.0 * max)),
             b_requant: quantize_multiplier(sb / (2.0 * max)),
-            out_requant: quantize_multiplier(2.0 * max / ((1 << add::LEFT_SHIFT) as f64 * so)),
+            out_requant: quantize_multiplier(2.0 * max / ((1u64 << add::Add::left_shift(bits)) as f64 * so)),
+            activations: bits,
         };
-        let a = bytes_i8(&mut rng, 300);
-        let b = bytes_i8(&mut rng, 300);
-        let (mut fast, mut slow) = (vec![0i8; 300], vec![1i8; 300]);
+        let a = activations(&mut rng, 300, bits);
+        let b = activations(&mut rng, 300, bits);
+        let (mut fast, mut slow) = (vec![0i16; 300], vec![1i16; 300]);
         add::add(&p, &a, &b, &mut fast).unwrap();
         add::add_reference(&p, &a, &b, &mut slow).unwrap();
         assert_eq!(fast, slow);
@@ -391,7 +431,7 @@ fn add_fast_equals_reference() {
         for i in 0..300 {
             let real = sa * (a[i] as f64 - p.a_zero_point as f64) + sb * (b[i] as f64 - p.b_zero_point as f64);
             let q = (real / so).round() + p.out_zero_point as f64;
-            if (-127.0..=126.0).contains(&q) {
+            if ((bits.min() + 1) as f64..=(bits.max() - 1) as f64).contains(&q) {
                 assert!((fast[i] as f64 - q).abs() <= 1.0, "{} vs {q}", fast[i]);
             }
         }
@@ -407,6 +447,7 @@ fn softmax_is_within_its_documented_bound() {
         .flat_map(|e| e.to_le_bytes())
         .collect();
     for case in 0..100 {
+        let bits = random_bits(&mut rng);
         let channels = rng.random_range(1..9);
         let positions = [1, 7, 256, 1024, 4096][case % 5];
         // From flat (all logits near equal: the case that overflows TFLite Micro) to peaked.
@@ -418,9 +459,10 @@ fn softmax_is_within_its_documented_bound() {
             query_zero_point: rng.random_range(-20..20),
             index_requant: quantize_multiplier(logit_scale / step),
             table: &table,
+            activations: bits,
         };
-        let key = bytes_i8(&mut rng, channels * positions);
-        let query = bytes_i8(&mut rng, channels * positions);
+        let key = activations(&mut rng, channels * positions, bits);
+        let query = activations(&mut rng, channels * positions, bits);
         let mut logits = vec![0i32; positions];
         let mut weights = vec![0u16; positions];
         attention::softmax(&p, &key, &query, &mut logits, &mut weights).unwrap();
@@ -441,23 +483,25 @@ fn softmax_is_within_its_documented_bound() {
 fn gate_fast_equals_reference_and_real_value() {
     let mut rng = SmallRng::seed_from_u64(5);
     for _ in 0..100 {
+        let bits = random_bits(&mut rng);
         let (sf, so) = (rng.random_range(0.01..0.1), rng.random_range(0.02..0.2));
         let p = attention::Gate {
-            zero_point: rng.random_range(-128..=0),
-            out_zero_point: rng.random_range(-128..=0),
+            zero_point: rng.random_range(bits.min()..=0),
+            out_zero_point: rng.random_range(bits.min()..=0),
             requant: quantize_multiplier(sf / (32768.0 * so)),
+            activations: bits,
         };
         let positions = 64;
-        let features = bytes_i8(&mut rng, 5 * positions);
+        let features = activations(&mut rng, 5 * positions, bits);
         let weights: Vec<u16> = (0..positions).map(|_| rng.random_range(0..=32768)).collect();
-        let (mut fast, mut slow) = (vec![0i8; features.len()], vec![1i8; features.len()]);
+        let (mut fast, mut slow) = (vec![0i16; features.len()], vec![1i16; features.len()]);
         attention::gate(&p, &features, &weights, &mut fast).unwrap();
         attention::gate_reference(&p, &features, &weights, &mut slow).unwrap();
         assert_eq!(fast, slow);
         for i in 0..features.len() {
             let w = weights[i / 5] as f64 / 32768.0;
             let real = sf * (features[i] as f64 - p.zero_point as f64) * (1.0 + w);
-            let q = ((real / so).round() + p.out_zero_point as f64).clamp(-128.0, 127.0);
+            let q = ((real / so).round() + p.out_zero_point as f64).clamp(bits.min() as f64, bits.max() as f64);
             assert!((fast[i] as f64 - q).abs() <= 1.0);
         }
     }
@@ -467,6 +511,7 @@ fn gate_fast_equals_reference_and_real_value() {
 fn head_fast_equals_reference() {
     let mut rng = SmallRng::seed_from_u64(6);
     for _ in 0..50 {
+        let bits = random_bits(&mut rng);
         let in_channels = rng.random_range(1..12);
         let cells = rng.random_range(1..300);
         let weights: Vec<u8> = (0..in_channels).map(|_| rng.random()).collect();
@@ -478,14 +523,15 @@ fn head_fast_equals_reference() {
         table.sort_unstable();
         let p = head::Head {
             in_channels,
-            input_zero_point: rng.random_range(-128..=127),
+            input_zero_point: zero_point(&mut rng, bits),
+            activations: bits,
             index_zero_point: rng.random_range(0..len as i32),
             weights: &weights,
             bias: &bias,
             requant: &requant,
             table: &table,
         };
-        let input = bytes_i8(&mut rng, in_channels * cells);
+        let input = activations(&mut rng, in_channels * cells, bits);
         let mut fast = vec![U5F3::ZERO; cells];
         let mut slow = vec![U5F3::MAX; cells];
         head::head(&p, &input, &mut fast).unwrap();
@@ -499,7 +545,7 @@ fn head_refuses_tables_off_the_format() {
     let weights = [1u8; 8];
     let bias = 0i32.to_le_bytes();
     let requant = [(1i32 << 30).to_le_bytes(), 0i32.to_le_bytes()].concat();
-    let input = [0i8; 8];
+    let input = [0i16; 8];
     let mut out = [U5F3::ZERO; 1];
     let rising: Vec<u8> = (0..1024).map(|i| (i * 240 / 1023) as u8).collect();
     let mut falling = rising.clone();
@@ -516,6 +562,7 @@ fn head_refuses_tables_off_the_format() {
         let p = head::Head {
             in_channels: 8,
             input_zero_point: 0,
+            activations: ActivationBits::INT12,
             index_zero_point: 0,
             weights: &weights,
             bias: &bias,
