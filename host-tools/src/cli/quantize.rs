@@ -1,4 +1,4 @@
-//! `eomap quantize`: float weights to the kernel's int8 blob, with the report.
+//! `eomap quantize`: float weights to the kernel's blob (int8 weights, 12-bit activations by default), with the report.
 
 use crate::data::shard;
 use crate::float::model::FloatModel;
@@ -30,12 +30,17 @@ pub struct QuantizeArgs {
     /// Bits of the head's table index: 2^bits entries (8 is an int8 logit).
     #[arg(long, default_value_t = DEFAULT_HEAD_BITS, value_parser = clap::value_parser!(u32).range(8..=12))]
     pub head_bits: u32,
+    /// Bits of every activation: 8 is TFLite's int8 (half the kernel's RAM for activations),
+    /// 12 the default, on which the map follows float cell by cell.
+    #[arg(long, default_value_t = 12, value_parser = clap::value_parser!(u8).range(8..=12))]
+    pub activation_bits: u8,
     /// Calibration samples used at most.
     #[arg(long, default_value_t = 512, value_parser = crate::flags::at_least_one)]
     pub limit: usize,
-    /// Also report the map with these layers' activations at 12 bits over their observed
-    /// min..max and every other layer int8 (spec names, comma-separated, or `all`): what wider
-    /// activations on just those layers would buy. The blob is int8 either way.
+    /// Also report the map with these layers' activations 4 bits finer than the blob's over
+    /// their observed min..max and every other layer at the blob's width (spec names,
+    /// comma-separated, or `all`): what wider activations on just those layers would buy. The
+    /// blob is the same either way.
     #[arg(long, value_delimiter = ',', value_name = "LAYERS")]
     pub wide_activations: Vec<String>,
 }
@@ -49,8 +54,11 @@ impl QuantizeArgs {
         } else {
             Some(crate::quantize::report::parse_wide(&self.wide_activations).context("--wide-activations")?)
         };
+        let activation_bits = eomap::ops::ActivationBits::new(self.activation_bits)
+            .with_context(|| format!("--activation-bits {}", self.activation_bits))?;
         let options = Options {
             wide,
+            activation_bits,
             limit: self.limit,
             head_bits: self.head_bits,
             max_later: if self.safe {
@@ -69,14 +77,15 @@ impl QuantizeArgs {
         let q = crate::quantize::quantize(&model, &data, options)?;
         pending.set(&q.blob)?;
         pending.persist()?;
+        let bits = activation_bits.bits();
         println!(
-            "activation ranges tried on {} calibration samples (head table of {} entries, no offset):",
+            "{bits}-bit activation ranges tried on {} calibration samples (head table of {} entries, no offset):",
             data.len().min(options.limit),
             q.head_len
         );
         println!(
             "{:<12} {:<16} {:>12} {:>14} {:>16}",
-            "ranges", "bias correction", "within 1 %", "int8 later %", "mean |diff| st"
+            "ranges", "bias correction", "within 1 %", "later %", "mean |diff| st"
         );
         for t in &q.tried {
             let kept = if *t == q.kept { "  <- kept" } else { "" };
@@ -93,7 +102,7 @@ impl QuantizeArgs {
         let c = &q.offset_cost;
         if let Some(target) = options.max_later {
             println!(
-                "head table lowered by {}/8 steps: int8 later than float on {:.3}% of decided calibration cells (target {target}%, {:.3}% without)",
+                "head table lowered by {}/8 steps: the blob later than float on {:.3}% of decided calibration cells (target {target}%, {:.3}% without)",
                 q.head_offset, c.later.1, c.later.0
             );
         }
@@ -103,9 +112,9 @@ impl QuantizeArgs {
             "calibration", "MR %", "Aggr", "UR0.3", "UR0.5", "UR0.7"
         );
         let rows: &[(&str, crate::eval::metrics::Row)] = if q.head_offset > 0 {
-            &[("float", c.float), ("int8, no offset", c.plain), ("int8", c.offset)]
+            &[("float", c.float), ("blob, no offset", c.plain), ("blob", c.offset)]
         } else {
-            &[("float", c.float), ("int8", c.offset)]
+            &[("float", c.float), ("blob", c.offset)]
         };
         for (name, r) in rows {
             println!(
@@ -120,7 +129,9 @@ impl QuantizeArgs {
                 c.offset.mr - c.plain.mr
             );
         }
-        println!("per layer: int8 output against float (SQNR), and the map with only this layer rounded to int8");
+        println!(
+            "per layer: the blob's {bits}-bit output against float (SQNR), and the map with only this layer rounded to its grid"
+        );
         println!(
             "{:<8} {:>12} {:>6} {:>10} {:>16} {:>14}",
             "layer", "scale", "zp", "SQNR dB", "alone: within 1", "later by >1"
@@ -146,13 +157,13 @@ impl QuantizeArgs {
         );
         println!("{:<52} {:>16} {:>14}", "rounding", "within 1 code", "later by >1");
         let s = &q.sources;
-        let finer = 8 + crate::quantize::report::FINER_BITS;
+        let finer = bits + crate::quantize::report::FINER_BITS;
         for (what, a) in [
             (
                 "weights to int8 per channel, biases as the blob's".to_string(),
                 &s.weights,
             ),
-            ("activations to their int8 grids".to_string(), &s.activations),
+            (format!("activations to their {bits}-bit grids"), &s.activations),
             (format!("activations to {finer} bits, the same ranges"), &s.finer),
             (
                 format!("activations to {finer} bits, observed min..max"),
@@ -174,7 +185,7 @@ impl QuantizeArgs {
                 .collect();
             println!(
                 "{:<52} {:>14.2} % {:>12.3} %",
-                format!("{finer} bits (min..max) on {}, int8 elsewhere", names.len()),
+                format!("{finer} bits (min..max) on {}, {bits} elsewhere", names.len()),
                 a.within_percent(1),
                 a.later_by_more_than_percent(1)
             );

@@ -1,6 +1,6 @@
 //! Calibration: the float model's activations on real samples, and the
-//! int8 ranges chosen from them (per tensor, asymmetric; shared where the
-//! contract ties two tensors to one scale).
+//! activation grids chosen from them (per tensor, asymmetric, of the blob's
+//! [`ActivationBits`]; shared where the contract ties two tensors to one scale).
 
 use crate::data::shard::{batches, Shard};
 use crate::float::model::{input_tensor, FloatModel};
@@ -8,6 +8,7 @@ use anyhow::Result;
 use candle_core::{Device, Tensor};
 use eomap::arch::{LayerKind, INPUT, LAYERS, LAYER_COUNT, NONE};
 use eomap::blob::{RASTER_SCALE, RASTER_ZERO_POINT};
+use eomap::ops::ActivationBits;
 
 /// The head's logit range its table index covers: below -6, `31 · sigmoid`
 /// is under 1/8 step (0 in `U5F3`); above 3.5 it is over `T` (clamped).
@@ -20,7 +21,7 @@ pub enum RangeMethod {
     MinMax,
     /// The 0.01 % and 99.99 % quantiles.
     Percentile,
-    /// The clipping range (shrunk from min/max) with the least int8 mean squared error.
+    /// The clipping range (shrunk from min/max) with the least mean squared error on the grid.
     Mse,
 }
 
@@ -37,22 +38,25 @@ pub struct Observed {
     sample: Vec<f32>,
 }
 
-/// Asymmetric int8 parameters of a tensor.
+/// Asymmetric parameters of a tensor: its grid of `bits` codes.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct QParams {
     /// Real value of one step.
     pub scale: f64,
     /// Code of real 0.
     pub zero_point: i32,
+    /// The codes' width (for the head's table index: the kernel's widest, unused).
+    pub bits: ActivationBits,
 }
 
 impl QParams {
-    /// Parameters covering `[lo, hi]` (widened to contain 0).
-    pub fn from_range(lo: f32, hi: f32) -> Self {
+    /// Parameters covering `[lo, hi]` (widened to contain 0) with the codes of `bits`.
+    pub fn from_range(lo: f32, hi: f32, bits: ActivationBits) -> Self {
         let (lo, hi) = (lo.min(0.0) as f64, hi.max(0.0) as f64);
-        let scale = ((hi - lo) / 255.0).max(1e-8);
-        let zero_point = (-128.0 - lo / scale).round().clamp(-128.0, 127.0) as i32;
-        Self { scale, zero_point }
+        let (min, max) = (bits.min() as f64, bits.max() as f64);
+        let scale = ((hi - lo) / (max - min)).max(1e-8);
+        let zero_point = (min - lo / scale).round().clamp(min, max) as i32;
+        Self { scale, zero_point, bits }
     }
 
     /// A table index over `[lo, hi]` (widened to contain 0) with `len`
@@ -62,12 +66,16 @@ impl QParams {
         let last = len.max(2) as f64 - 1.0;
         let scale = ((hi - lo) / last).max(1e-8);
         let zero_point = (-lo / scale).round().clamp(0.0, last) as i32;
-        Self { scale, zero_point }
+        Self {
+            scale,
+            zero_point,
+            bits: ActivationBits::MAX_WIDTH,
+        }
     }
 
     /// The code of `v`.
     pub fn quantize(&self, v: f32) -> i32 {
-        ((v as f64 / self.scale).round() as i32 + self.zero_point).clamp(-128, 127)
+        ((v as f64 / self.scale).round() as i32 + self.zero_point).clamp(self.bits.min(), self.bits.max())
     }
 
     /// The real value of code `q`.
@@ -76,18 +84,19 @@ impl QParams {
     }
 
     /// [`Self::quantize`] then [`Self::dequantize`], element-wise on a
-    /// tensor: `t` rounded to this int8 grid, in real units.
+    /// tensor: `t` rounded to this grid, in real units.
     pub fn round_trip(&self, t: &Tensor) -> Result<Tensor> {
         self.round_trip_finer(t, 0)
     }
 
     /// [`Self::round_trip`] on a grid `2^extra_bits` times finer over the
-    /// same range (an `8 + extra_bits`-bit activation): what a wider
+    /// same range (a `bits + extra_bits`-bit activation): what a wider
     /// activation type would buy, measured without building it.
     pub fn round_trip_finer(&self, t: &Tensor, extra_bits: u32) -> Result<Tensor> {
         let steps = (1u64 << extra_bits.min(24)) as f64;
         let (scale, z) = (self.scale / steps, self.zero_point as f64 * steps);
-        let codes = ((t / scale)?.round()? + z)?.clamp(-128.0 * steps, 128.0 * steps - 1.0)?;
+        let (min, max) = (self.bits.min() as f64, self.bits.max() as f64);
+        let codes = ((t / scale)?.round()? + z)?.clamp(min * steps, (max + 1.0) * steps - 1.0)?;
         Ok(((codes - z)? * scale)?)
     }
 }
@@ -128,7 +137,7 @@ pub fn observe(model: &FloatModel, data: &Shard, limit: usize) -> Result<Vec<Obs
     Ok(obs)
 }
 
-fn choose_range(ob: &Observed, method: RangeMethod) -> (f32, f32) {
+fn choose_range(ob: &Observed, method: RangeMethod, bits: ActivationBits) -> (f32, f32) {
     if ob.sample.is_empty() || !ob.min.is_finite() {
         return (0.0, 1.0);
     }
@@ -145,7 +154,7 @@ fn choose_range(ob: &Observed, method: RangeMethod) -> (f32, f32) {
             for k in 0..40 {
                 let f = 1.0 - 0.02 * k as f32;
                 let (lo, hi) = (ob.min * f, ob.max * f);
-                let q = QParams::from_range(lo, hi);
+                let q = QParams::from_range(lo, hi, bits);
                 let err: f64 = ob
                     .sample
                     .iter()
@@ -186,11 +195,17 @@ fn shared_groups() -> Vec<usize> {
     (0..LAYER_COUNT).map(|i| find(&mut parent, i)).collect()
 }
 
-/// Output quantization of every layer for a range method; the head's is
-/// the index of its table of `head_len` entries ([`QParams::index_range`]).
-pub fn activation_params(obs: &[Observed], method: RangeMethod, head_len: usize) -> Vec<Option<QParams>> {
+/// Output quantization of every layer for a range method, on grids of
+/// `bits`; the head's is the index of its table of `head_len` entries
+/// ([`QParams::index_range`]).
+pub fn activation_params(
+    obs: &[Observed],
+    method: RangeMethod,
+    head_len: usize,
+    bits: ActivationBits,
+) -> Vec<Option<QParams>> {
     let groups = shared_groups();
-    let mut ranges: Vec<(f32, f32)> = obs.iter().map(|o| choose_range(o, method)).collect();
+    let mut ranges: Vec<(f32, f32)> = obs.iter().map(|o| choose_range(o, method, bits)).collect();
     // The head's logit only matters where the output is not saturated: outside
     // HEAD_LOGIT_RANGE it is 0 or T in U5F3. Clipping there spends the table's indices where they count.
     let (lo, hi) = HEAD_LOGIT_RANGE;
@@ -210,21 +225,25 @@ pub fn activation_params(obs: &[Observed], method: RangeMethod, head_len: usize)
                     .fold((f32::INFINITY, f32::NEG_INFINITY), |(a, b), (lo, hi)| {
                         (a.min(lo), b.max(hi))
                     });
-                Some(QParams::from_range(lo, hi))
+                Some(QParams::from_range(lo, hi, bits))
             }
         })
         .collect()
 }
 
+/// The grid of what feeds input `slot`: the raster's (int8 at 1/127, at
+/// any width), or an earlier layer's output grid.
 pub fn input_params(slot: u8, act: &[Option<QParams>]) -> QParams {
     match slot {
         INPUT => QParams {
             scale: RASTER_SCALE as f64,
             zero_point: RASTER_ZERO_POINT,
+            bits: ActivationBits::INT8,
         },
         i => act[i as usize].unwrap_or(QParams {
             scale: 1.0,
             zero_point: 0,
+            bits: ActivationBits::INT8,
         }),
     }
 }

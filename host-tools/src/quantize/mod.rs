@@ -1,9 +1,11 @@
-//! Post-training int8 quantization with TFLite's conventions, to the kernel's blob.
+//! Post-training quantization with TFLite's conventions, to the kernel's blob.
 //!
-//! - Weights: symmetric per output channel, `[-127, 127]`.
-//! - Activations: asymmetric per tensor, ranges calibrated on real samples by
+//! - Weights: int8, symmetric per output channel, `[-127, 127]`.
+//! - Activations: asymmetric per tensor, of [`Options::activation_bits`]
+//!   (12 by default: on int8 grids the map could not follow float cell by
+//!   cell, `weights/MODEL.md`), ranges calibrated on real samples by
 //!   one of three [`RangeMethod`]s; the quantizer tries all three and keeps
-//!   the one whose int8 model agrees best with the float one on the
+//!   the one whose quantized model agrees best with the float one on the
 //!   calibration set (most decided cells within one `U5F3` code, then the
 //!   smallest mean absolute difference).
 //! - Shared scales where the contract requires them: a max-pool and an
@@ -14,7 +16,7 @@
 //!   [`bias::bias_correction`], and the combination that agrees best is kept; the
 //!   softmax's exponential table and the head's
 //!   `min(31 · sigmoid, T)` table are computed here and stored in the blob.
-//! - The head never has an int8 logit: its accumulator is requantized
+//! - The head never has a quantized logit: its accumulator is requantized
 //!   straight to the index of a table of `2^head_bits` entries (default
 //!   [`DEFAULT_HEAD_BITS`]) over [`calibrate::HEAD_LOGIT_RANGE`], where the
 //!   output is not yet 0 or `T` in `U5F3`. Each entry takes the lowest logit
@@ -43,9 +45,8 @@ use crate::float::model::FloatModel;
 use anyhow::{bail, Context, Result};
 use bias::bias_correction;
 use calibrate::{activation_params, observe, QParams, RangeMethod};
-use eomap::blob::encode;
+use eomap::ops::ActivationBits;
 use eomap::Weights;
-use params::layer_params;
 
 /// `--safe`: the share of calibration cells (%) on which int8 may be later than float.
 pub const SAFE_LATER_PERCENT: f64 = 0.1;
@@ -76,6 +77,8 @@ pub struct Options {
     pub limit: usize,
     /// Bits of the head's table index (8..=12).
     pub head_bits: u32,
+    /// Bits of every activation (8..=12).
+    pub activation_bits: ActivationBits,
     /// Lower the head table until int8 is later than float on at most this
     /// share (%) of calibration cells; `None`: no offset.
     pub max_later: Option<f64>,
@@ -89,6 +92,7 @@ impl Default for Options {
         Self {
             limit: 512,
             head_bits: DEFAULT_HEAD_BITS,
+            activation_bits: ActivationBits::INT12,
             max_later: None,
             wide: None,
         }
@@ -167,6 +171,7 @@ pub fn quantize(model: &FloatModel, data: &Shard, options: Options) -> Result<Qu
         bail!("the head table index has 8 to 12 bits, not {}", options.head_bits);
     }
     let head_len = 1usize << options.head_bits;
+    let bits = options.activation_bits;
     let n = data.len().min(options.limit);
     let obs = observe(model, data, n)?;
     let mut float = vec![Vec::new(); n];
@@ -175,10 +180,10 @@ pub fn quantize(model: &FloatModel, data: &Shard, options: Options) -> Result<Qu
     let mut tried = Vec::new();
     let mut best: Option<Kept> = None;
     for method in RangeMethod::ALL {
-        let act = activation_params(&obs, method, head_len);
+        let act = activation_params(&obs, method, head_len, bits);
         for bias_corrected in [false, true] {
             let shifts: &[Option<Vec<f64>>] = if bias_corrected { &correction } else { &[] };
-            let blob = encode(&layer_params(model, &act, (head_len, 0), shifts)?);
+            let blob = params::blob(model, &act, (head_len, 0), shifts, bits)?;
             let maps = Int8::parse(&blob)?.predict_all(data, n)?;
             let agreement = Agreement::of(&float, &maps, data);
             let here = Calibration {
@@ -206,7 +211,7 @@ pub fn quantize(model: &FloatModel, data: &Shard, options: Options) -> Result<Qu
     } = best.context("no range method")?;
     let correction = if kept.bias_corrected { correction } else { Vec::new() };
     let predict_at = |offset: u8| -> Result<Vec<Vec<u8>>> {
-        Int8::parse(&encode(&layer_params(model, &act, (head_len, offset), &correction)?))?.predict_all(data, n)
+        Int8::parse(&params::blob(model, &act, (head_len, offset), &correction, bits)?)?.predict_all(data, n)
     };
     let later_at = |bits: &[Vec<u8>]| Agreement::of(&float, bits, data).later_percent();
     let head_offset = match options.max_later {
@@ -228,7 +233,7 @@ pub fn quantize(model: &FloatModel, data: &Shard, options: Options) -> Result<Qu
             hi
         }
     };
-    let blob = encode(&layer_params(model, &act, (head_len, head_offset), &correction)?);
+    let blob = params::blob(model, &act, (head_len, head_offset), &correction, bits)?;
     // Never hand out a blob the kernel would refuse.
     Weights::parse(&blob).map_err(|e| anyhow::anyhow!("the quantized blob does not pass the kernel's checks: {e}"))?;
     let shipped = if head_offset == 0 {
@@ -244,7 +249,7 @@ pub fn quantize(model: &FloatModel, data: &Shard, options: Options) -> Result<Qu
     };
     let agreement = Agreement::of(&float, &shipped, data);
     let layers = report::layer_report(model, &blob, &act, data, &float, n.min(REPORT_SAMPLES))?;
-    let full_range = activation_params(&obs, RangeMethod::MinMax, head_len);
+    let full_range = activation_params(&obs, RangeMethod::MinMax, head_len, bits);
     let sources = report::rounding_sources(
         model,
         &act,

@@ -1,6 +1,7 @@
 //! The blob's parameters from the float weights and the calibrated
 //! activations: per-channel int8 weights, int32 biases, requantization
-//! multipliers and the softmax and head tables (TFLite's conventions).
+//! multipliers and the softmax and head tables (TFLite's conventions), at
+//! the blob's activation width.
 
 use super::calibrate::{input_params, QParams};
 use crate::float::model::FloatModel;
@@ -9,7 +10,7 @@ use anyhow::{bail, Context, Result};
 use eomap::arch::{LayerKind, LAYERS, NONE};
 use eomap::blob::LayerParams;
 use eomap::ops::head::{HEAD_SCALE, MAX_BITS};
-use eomap::ops::{add::LEFT_SHIFT, attention};
+use eomap::ops::{add::Add, attention, ActivationBits};
 use eomap::quant::quantize_multiplier;
 
 /// Step of the softmax table, nats.
@@ -25,14 +26,26 @@ fn le_bytes<T: Copy, const N: usize>(v: &[T], f: impl Fn(T) -> [u8; N]) -> Vec<u
     v.iter().flat_map(|&x| f(x)).collect()
 }
 
-/// The blob's layer records for given activation parameters (the head's:
-/// its table index, [`QParams::index_range`]), head table length and offset
-/// (1/8 steps) and bias correction (empty: none).
+/// The blob of [`layer_params`], its activations `bits` wide.
+pub fn blob(
+    model: &FloatModel,
+    act: &[Option<QParams>],
+    head: (usize, u8),
+    correction: &[Option<Vec<f64>>],
+    bits: ActivationBits,
+) -> Result<Vec<u8>> {
+    Ok(eomap::blob::encode(&layer_params(model, act, head, correction, bits)?, bits))
+}
+
+/// The blob's layer records for given activation parameters (grids of
+/// `bits`; the head's: its table index, [`QParams::index_range`]), head
+/// table length and offset (1/8 steps) and bias correction (empty: none).
 pub fn layer_params(
     model: &FloatModel,
     act: &[Option<QParams>],
     head: (usize, u8),
     correction: &[Option<Vec<f64>>],
+    bits: ActivationBits,
 ) -> Result<Vec<LayerParams>> {
     let (head_len, head_offset) = head;
     let mut layers = Vec::new();
@@ -82,9 +95,9 @@ pub fn layer_params(
                         .iter()
                         .map(|&w| w.unsigned_abs() as u64)
                         .sum();
-                    if !eomap::quant::accumulation_fits(code, abs_sum, qin.zero_point) {
+                    if !eomap::quant::accumulation_fits(code, abs_sum, qin.zero_point, bits) {
                         bail!(
-                            "tensor {}.bias, channel {c}: the bias {} at scale {:e} leaves the int8 \
+                            "tensor {}.bias, channel {c}: the bias {} at scale {:e} leaves the \
                              accumulator no headroom (the weights' scales are too small for it)",
                             l.name,
                             b[c],
@@ -110,7 +123,7 @@ pub fn layer_params(
                 p.requant = [
                     quantize_multiplier(qin.scale / twice_max),
                     quantize_multiplier(q2.scale / twice_max),
-                    quantize_multiplier(twice_max / ((1u64 << LEFT_SHIFT) as f64 * out.scale)),
+                    quantize_multiplier(twice_max / ((1u64 << Add::left_shift(bits)) as f64 * out.scale)),
                 ];
             }
             LayerKind::Softmax => {
@@ -149,8 +162,8 @@ pub fn head_table(index: QParams, len: usize, head_offset: u8) -> Vec<u8> {
 /// [`channel_weights`], with each channel's scale raised where needed so
 /// that its bias, at scale `in_scale · w_scale`, stays within `2^30` in
 /// magnitude: with at most `2^30` of the accumulator taken by the bias, the
-/// worst-case input (`Σ|w| · 256 ≤ 1152 · 127 · 256`, about `2^25`) always
-/// fits, so the kernel accepts the blob. Only a channel whose weights are
+/// worst-case input (`Σ|w| · 4096 ≤ 1152 · 127 · 4096` at 12 bits, about
+/// `2^29.2`) always fits, so the kernel accepts the blob. Only a channel whose weights are
 /// nearly zero while its bias is not (a dead channel) needs it; the shipped
 /// model has none, so its blob is unchanged.
 pub fn channel_weights_fitting(w: &[f32], out_channels: usize, bias: &[f32], in_scale: f64) -> (Vec<i8>, Vec<f64>) {
@@ -180,6 +193,7 @@ mod tests {
         let index = QParams {
             scale: 0.04,
             zero_point: 138,
+            bits: ActivationBits::MAX_WIDTH,
         };
         let table = head_table(index, 256, 0);
         assert_eq!(table.len(), 256);
@@ -197,6 +211,7 @@ mod tests {
             QParams {
                 scale: 0.01,
                 zero_point: 552,
+                bits: ActivationBits::MAX_WIDTH,
             },
             1024,
             0,
@@ -236,7 +251,12 @@ mod tests {
                 .iter()
                 .map(|&q| q.unsigned_abs() as u64)
                 .sum();
-            assert!(eomap::quant::accumulation_fits(code as i32, abs_sum, -128));
+            assert!(eomap::quant::accumulation_fits(
+                code as i32,
+                abs_sum,
+                -2048,
+                ActivationBits::INT12
+            ));
         }
     }
 }
