@@ -61,9 +61,15 @@ fn bench(c: &mut Criterion) {
     let layer = &arch::LAYERS[22];
     let weights = Weights::parse(&blob).unwrap();
     let r = weights.layer(22).unwrap();
-    let p = eomap::model::params::conv(layer, r);
-    let input: Vec<i8> = (0..layer.in_channels * 4096).map(|i| (i * 37 % 251) as i8).collect();
-    let mut out = vec![0i8; layer.out_channels * 4096];
+    // Its input as one written-out tensor (no upsampling read through), 12-bit values.
+    let p = eomap::ops::conv::Conv {
+        upsampled: [false; 2],
+        ..eomap::model::params::conv(layer, r, weights.activations())
+    };
+    let input: Vec<i16> = (0..layer.in_channels * 4096)
+        .map(|i| (i * 37 % 4093) as i16 - 2046)
+        .collect();
+    let mut out = vec![0i16; layer.out_channels * 4096];
     let mut group = c.benchmark_group("conv dec1a (elements = MACs)");
     group.throughput(Throughput::Elements(layer.macs() as u64));
     group.bench_function("fast", |b| {

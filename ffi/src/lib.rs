@@ -82,6 +82,8 @@ pub enum eomap_status {
     Checksum = 24,
     /// The blob was made for another network architecture.
     ArchitectureMismatch = 25,
+    /// The blob's activations are not 8 to 12 bits wide.
+    BadActivationBits = 26,
     /// A layer record disagrees with the architecture spec.
     BadLayer = 30,
     /// A zero point is out of range or disagrees with its input.
@@ -96,6 +98,8 @@ pub enum eomap_status {
     AccumulatorRange = 35,
     /// An op's parameters could overflow its arithmetic.
     Overflow = 36,
+    /// An op's input activation lies outside its width.
+    ActivationRange = 37,
 }
 
 impl From<Error> for eomap_status {
@@ -119,6 +123,8 @@ impl From<Error> for eomap_status {
             Error::BadTable { .. } => Self::BadTable,
             Error::AccumulatorRange { .. } => Self::AccumulatorRange,
             Error::Overflow => Self::Overflow,
+            Error::BadActivationBits(_) => Self::BadActivationBits,
+            Error::ActivationRange => Self::ActivationRange,
         }
     }
 }
@@ -137,7 +143,7 @@ fn error_layer(e: Error) -> Option<u8> {
 }
 
 /// Bytes of the workspace inference needs (`eomap::Workspace`).
-pub const EOMAP_WORKSPACE_BYTES: usize = 83_456;
+pub const EOMAP_WORKSPACE_BYTES: usize = 165_376;
 /// Alignment of the workspace, in bytes.
 pub const EOMAP_WORKSPACE_ALIGN: usize = 4;
 /// Bytes of a raster: 8 channels of 64 x 64 int8, channel-major.
@@ -727,7 +733,7 @@ pub unsafe extern "C" fn eomap_first_conflict(
 /// Takes the value as an integer, so any value a C caller passes is defined.
 #[no_mangle]
 pub extern "C" fn eomap_status_name(status: i32) -> *const c_char {
-    static NAMES: [(eomap_status, &core::ffi::CStr); 23] = [
+    static NAMES: [(eomap_status, &core::ffi::CStr); 25] = [
         (eomap_status::Ok, c"EOMAP_STATUS_OK"),
         (eomap_status::NullPointer, c"EOMAP_STATUS_NULL_POINTER"),
         (eomap_status::BufferTooSmall, c"EOMAP_STATUS_BUFFER_TOO_SMALL"),
@@ -754,6 +760,8 @@ pub extern "C" fn eomap_status_name(status: i32) -> *const c_char {
         (eomap_status::BadTable, c"EOMAP_STATUS_BAD_TABLE"),
         (eomap_status::AccumulatorRange, c"EOMAP_STATUS_ACCUMULATOR_RANGE"),
         (eomap_status::Overflow, c"EOMAP_STATUS_OVERFLOW"),
+        (eomap_status::BadActivationBits, c"EOMAP_STATUS_BAD_ACTIVATION_BITS"),
+        (eomap_status::ActivationRange, c"EOMAP_STATUS_ACTIVATION_RANGE"),
     ];
     NAMES
         .iter()

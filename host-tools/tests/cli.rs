@@ -195,14 +195,14 @@ fn upgrade_blob_rewrites_older_formats_and_refuses_the_rest() {
     // A current blob whose head table has 256 entries (all format 1 could hold), and its
     // version-1 form: weights back to [out][in][ky][kx], a byte each; the head's int8
     // logit zero point 128 below its index of logit 0. The command gives the current bytes back.
-    let mut layers = eomap::blob::testing::random_layers(9);
+    let mut layers = eomap::blob::testing::random_layers(9, eomap::ops::ActivationBits::INT8);
     let head = eomap::arch::LAYERS
         .iter()
         .position(|l| l.kind == eomap::arch::LayerKind::Head)
         .unwrap();
     layers[head].sections[3] = (0..256).map(|i| (i * 240 / 255) as u8).collect();
     layers[head].output_zero_point = 140;
-    let current = eomap::blob::encode(&layers);
+    let current = eomap::blob::encode(&layers, eomap::ops::ActivationBits::INT8);
     let v1_layers: Vec<eomap::blob::LayerParams> = layers
         .iter()
         .zip(eomap::arch::LAYERS.iter())
@@ -226,7 +226,7 @@ fn upgrade_blob_rewrites_older_formats_and_refuses_the_rest() {
         })
         .collect();
     let v1_path = dir.path().join("v1.bin");
-    std::fs::write(&v1_path, eomap::blob::encode_for(&v1_layers, 1, eomap::arch::ARCH_HASH)).unwrap();
+    std::fs::write(&v1_path, eomap::blob::encode_for(&v1_layers, 1, eomap::arch::ARCH_HASH, 0)).unwrap();
     let o = upgrade(&v1_path);
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
     assert!(String::from_utf8_lossy(&o.stdout).contains("(version 1)"));
@@ -289,6 +289,9 @@ fn no_flag_value_panics() {
         quantize(&["--max-later", "101"]),
         quantize(&["--head-bits", "7"]),
         quantize(&["--head-bits", "13"]),
+        quantize(&["--activation-bits", "7"]),
+        quantize(&["--activation-bits", "16"]),
+        quantize(&["--activation-bits", "x"]),
         quantize(&["--wide-activations", "enc9"]),
         quantize(&["--wide-activations", "dec1a,head"]),
         quantize(&["--wide-activations", "softmax"]),

@@ -90,6 +90,7 @@ fn loss_falls_and_weights_round_trip() {
             safe: false,
             max_later: None,
             head_bits: 12,
+            activation_bits: 12,
             limit: 8,
             wide_activations: Vec::new(),
         };
@@ -136,7 +137,7 @@ fn quantized_blob_is_accepted_and_tracks_the_float_layers() {
                     let p = l.output.unwrap();
                     eomap_tools::quantize::calibrate::QParams {
                         scale: p.scale * scale_times,
-                        zero_point: p.zero_point,
+                        ..p
                     }
                 })
             })
@@ -332,7 +333,8 @@ fn bias_correction_removes_most_of_the_mean_int8_error() {
     let dev = Device::Cpu;
     let data = tiny_shard(2, 3);
     let model = FloatModel::new(&dev, 11, true).unwrap();
-    let act = activation_params(&observe(&model, &data, 64).unwrap(), RangeMethod::MinMax, 4096);
+    let bits = eomap::ops::ActivationBits::INT12;
+    let act = activation_params(&observe(&model, &data, 64).unwrap(), RangeMethod::MinMax, 4096, bits);
     let correction = bias_correction(&model, &data, 64).unwrap();
     let layer = &LAYERS[0];
     let (cout, cin, k) = (layer.out_channels, layer.in_channels, layer.kernel);
@@ -346,7 +348,7 @@ fn bias_correction_removes_most_of_the_mean_int8_error() {
 
     // Per output channel: mean over samples and cells of (int8's pre-activation − float's), real units.
     let mean_error = |corr: &[Option<Vec<f64>>]| -> Vec<f64> {
-        let blob = eomap::blob::encode(&layer_params(&model, &act, (4096, 0), corr).unwrap());
+        let blob = eomap::blob::encode(&layer_params(&model, &act, (4096, 0), corr, bits).unwrap(), bits);
         let weights = eomap::Weights::parse(&blob).unwrap();
         let r = weights.layer(0).unwrap();
         let [codes, bias, requant, _] = r.sections;

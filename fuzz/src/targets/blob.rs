@@ -17,7 +17,7 @@ thread_local! {
 }
 
 impl BlobTarget {
-    /// Seeds: the shipped blob and two random valid ones.
+    /// Seeds: the shipped blob, two random valid ones at its 12 bits and one int8.
     pub fn new() -> Self {
         let scenes = eomap_tools::firmware::pick_scenes(None, 1, 7).unwrap_or_default();
         let mut raster = Raster::new();
@@ -29,6 +29,7 @@ impl BlobTarget {
                 eomap::BUNDLED_BLOB.to_vec(),
                 eomap::blob::testing::random_blob(1),
                 eomap::blob::testing::random_blob(2),
+                eomap::blob::testing::random_blob_with(3, eomap::ops::ActivationBits::INT8),
             ],
             raster,
         }

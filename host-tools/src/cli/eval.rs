@@ -80,14 +80,14 @@ pub struct CheckArgs {
     /// Largest |UR(int8) - UR(float)| in points, for every alpha.
     #[arg(long, default_value_t = Tolerances::default().max_dur, value_parser = crate::flags::share_percent)]
     pub max_dur: f64,
-    /// Also hold: int8 later than float by more than one code on at most this share (%) of decided cells.
-    #[arg(long, value_parser = crate::flags::share_percent)]
-    pub max_later: Option<f64>,
-    /// Also hold: |int8 - float| at most --max-cell-off codes on at least this share (%) of decided cells.
-    #[arg(long, value_parser = crate::flags::share_percent)]
-    pub min_cells_within: Option<f64>,
+    /// Largest share (%) of decided cells on which int8 is later than float by more than one code.
+    #[arg(long, default_value_t = Tolerances::default().max_later, value_parser = crate::flags::share_percent)]
+    pub max_later: f64,
+    /// Least share (%) of decided cells on which |int8 - float| is at most --max-cell-off codes.
+    #[arg(long, default_value_t = Tolerances::default().cells_within.1, value_parser = crate::flags::share_percent)]
+    pub min_cells_within: f64,
     /// The codes (1/8 steps) of --min-cells-within.
-    #[arg(long, default_value_t = 1, value_parser = clap::value_parser!(i64).range(0..=240))]
+    #[arg(long, default_value_t = Tolerances::default().cells_within.0, value_parser = clap::value_parser!(i64).range(0..=240))]
     pub max_cell_off: i64,
 }
 
@@ -101,7 +101,7 @@ impl CheckArgs {
                 max_dmr: self.max_dmr,
                 max_dur: self.max_dur,
                 max_later: self.max_later,
-                cells_within: self.min_cells_within.map(|share| (self.max_cell_off, share)),
+                cells_within: (self.max_cell_off, self.min_cells_within),
             }),
             ..Default::default()
         };

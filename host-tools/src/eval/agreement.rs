@@ -142,23 +142,25 @@ pub struct Tolerances {
     /// Largest |UR_α(int8) - UR_α(float)|, points, for each α.
     pub max_dur: f64,
     /// Largest share of decided cells where int8 is later than float by
-    /// more than one code, %; `None`: not held (the share is printed).
-    pub max_later: Option<f64>,
+    /// more than one code, %.
+    pub max_later: f64,
     /// `(codes, share)`: |int8 − float| at most `codes` on at least `share` %
-    /// of decided cells; `None`: not held (the shares are printed).
-    pub cells_within: Option<(i64, f64)>,
+    /// of decided cells.
+    pub cells_within: (i64, f64),
 }
 
-/// The metric tolerances are held by default; the cell-level ones only when
-/// asked: no int8 build of this network keeps 99 % of cells within one code
-/// of float (measured, `weights/MODEL.md`), while its metrics agree.
+/// The bar the quantized kernel is held to (issue #11): the metrics within
+/// 0.05 MR points and 0.5 UR points, the map within one code of float on
+/// 99 % of decided cells, later by more than one code on at most 0.01 %.
+/// The shipped blob (12-bit activations) meets it; an int8-activation blob
+/// of this network does not (`weights/MODEL.md`).
 impl Default for Tolerances {
     fn default() -> Self {
         Self {
-            max_dmr: 0.1,
-            max_dur: 1.0,
-            max_later: None,
-            cells_within: None,
+            max_dmr: 0.05,
+            max_dur: 0.5,
+            max_later: 0.01,
+            cells_within: (1, 99.0),
         }
     }
 }
@@ -195,16 +197,14 @@ pub fn report(data: &Shard, float: (&Row, &[u8]), int8: (&Row, &[u8]), tol: Opti
         format!("|dUR| <= {} points", tol.max_dur),
     ];
     let mut ok = d[0].abs() <= tol.max_dmr && d[1..].iter().all(|x| x.abs() <= tol.max_dur);
-    if let Some(max) = tol.max_later {
-        ok &= cells.later_by_more_than_percent(1) <= max;
-        held.push(format!(
-            "int8 later by more than one code on <= {max}% of decided cells"
-        ));
-    }
-    if let Some((codes, share)) = tol.cells_within {
-        ok &= cells.within_percent(codes) >= share;
-        held.push(format!("within {codes} code(s) on >= {share}% of decided cells"));
-    }
+    ok &= cells.later_by_more_than_percent(1) <= tol.max_later;
+    held.push(format!(
+        "int8 later by more than one code on <= {}% of decided cells",
+        tol.max_later
+    ));
+    let (codes, share) = tol.cells_within;
+    ok &= cells.within_percent(codes) >= share;
+    held.push(format!("within {codes} code(s) on >= {share}% of decided cells"));
     println!("{}: {}", if ok { "PASS" } else { "FAIL" }, held.join(", "));
     ok
 }

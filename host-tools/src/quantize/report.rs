@@ -1,5 +1,5 @@
-//! What the quantizer reports: each layer's int8 output against float, and
-//! what rounding that layer alone to int8 does to the map.
+//! What the quantizer reports: each layer's quantized output against float,
+//! and what rounding that layer alone to its grid does to the map.
 //!
 //! A layer's SQNR says how far its int8 output is from float; it does not say
 //! how much of the map's disagreement comes from it (a 30 dB layer whose
@@ -339,12 +339,23 @@ mod tests {
         let q = QParams {
             scale: 0.5,
             zero_point: -128,
+            bits: eomap::ops::ActivationBits::INT8,
         };
-        let values = [-3.0f32, 0.2, 0.3, 10.74, 200.0];
+        let values = [-3.0f32, 0.2, 0.3, 10.74, 200.0, 5000.0];
         let t = Tensor::new(&values, &Device::Cpu).unwrap();
         let r: Vec<f32> = q.round_trip(&t).unwrap().to_vec1().unwrap();
-        assert_eq!(r, vec![0.0, 0.0, 0.5, 10.5, 127.5]);
+        assert_eq!(r, vec![0.0, 0.0, 0.5, 10.5, 127.5, 127.5]);
         let scalar: Vec<f32> = values.iter().map(|&v| q.dequantize(q.quantize(v)) as f32).collect();
+        assert_eq!(r, scalar);
+        // At 12 bits, zero point -2048: 0 ..= 2047.5.
+        let wide = QParams {
+            zero_point: -2048,
+            bits: eomap::ops::ActivationBits::INT12,
+            ..q
+        };
+        let r: Vec<f32> = wide.round_trip(&t).unwrap().to_vec1().unwrap();
+        assert_eq!(r, vec![0.0, 0.0, 0.5, 10.5, 200.0, 2047.5]);
+        let scalar: Vec<f32> = values.iter().map(|&v| wide.dequantize(wide.quantize(v)) as f32).collect();
         assert_eq!(r, scalar);
     }
 
@@ -355,6 +366,7 @@ mod tests {
         let q = QParams {
             scale: 0.5,
             zero_point: -128,
+            bits: eomap::ops::ActivationBits::INT8,
         };
         let t = Tensor::new(&[-3.0f32, 0.2, 10.74, 200.0], &Device::Cpu).unwrap();
         let r: Vec<f32> = q.round_trip_finer(&t, 4).unwrap().to_vec1().unwrap();
