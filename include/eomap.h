@@ -9,7 +9,7 @@
 #include <stdint.h>
 
 // Bytes of the workspace inference needs (`eomap::Workspace`).
-#define EOMAP_WORKSPACE_BYTES 83456
+#define EOMAP_WORKSPACE_BYTES 165376
 
 // Alignment of the workspace, in bytes.
 #define EOMAP_WORKSPACE_ALIGN 4
@@ -81,6 +81,8 @@ typedef enum eomap_status {
   EOMAP_STATUS_CHECKSUM = 24,
   // The blob was made for another network architecture.
   EOMAP_STATUS_ARCHITECTURE_MISMATCH = 25,
+  // The blob's activations are not 8 to 12 bits wide.
+  EOMAP_STATUS_BAD_ACTIVATION_BITS = 26,
   // A layer record disagrees with the architecture spec.
   EOMAP_STATUS_BAD_LAYER = 30,
   // A zero point is out of range or disagrees with its input.
@@ -95,6 +97,8 @@ typedef enum eomap_status {
   EOMAP_STATUS_ACCUMULATOR_RANGE = 35,
   // An op's parameters could overflow its arithmetic.
   EOMAP_STATUS_OVERFLOW = 36,
+  // An op's input activation lies outside its width.
+  EOMAP_STATUS_ACTIVATION_RANGE = 37,
 } eomap_status;
 
 // Storage of a model: a checked blob's layer table. Fill it with

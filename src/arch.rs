@@ -327,7 +327,10 @@ pub const ATTENTION_POSITIONS: usize = LAYERS[SOFTMAX_LAYER].size * LAYERS[SOFTM
 // The contract's budget, checked at compile time.
 const _: () = assert!(MACS <= 40_000_000, "over the MAC budget");
 const _: () = assert!(PARAMETERS <= 200_000, "over the parameter budget");
-const _: () = assert!(ARENA_BYTES + 6 * ATTENTION_POSITIONS <= 192 * 1024, "over the RAM budget");
+const _: () = assert!(
+    ARENA_BYTES + 6 * ATTENTION_POSITIONS <= 192 * 1024,
+    "over the RAM budget"
+);
 const _: () = assert!(CELLS == GRID * GRID);
 // The memory plan is within 1.1x of the least any plan can use.
 const _: () = assert!(ARENA_VALUES * 10 <= PEAK_LIVE_VALUES * 11, "memory plan too loose");

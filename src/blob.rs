@@ -301,8 +301,6 @@ fn valid_requant((multiplier, shift): (i32, i32)) -> bool {
     crate::quant::valid_multiplier(multiplier, shift)
 }
 
-
-
 fn per_channel_requant_ok(bytes: &[u8]) -> bool {
     bytes
         .chunks_exact(8)
@@ -374,14 +372,9 @@ fn check_record(
             });
             require(weights_ok, Error::BadWeight { layer: at })?;
             require(per_channel_requant_ok(s2), Error::BadRequantization { layer: at })?;
-            if let Some(channel) = first_overflowing_channel(
-                s0,
-                WeightBytes::I16,
-                inp * k * k,
-                s1,
-                r.input_zero_point,
-                activations,
-            ) {
+            if let Some(channel) =
+                first_overflowing_channel(s0, WeightBytes::I16, inp * k * k, s1, r.input_zero_point, activations)
+            {
                 return Err(Error::AccumulatorRange {
                     layer: at,
                     channel: channel as u16,
@@ -426,7 +419,8 @@ fn check_record(
                 (0..s3.len() as i64).contains(&(r.output_zero_point as i64)),
                 Error::BadZeroPoint { layer: at },
             )?;
-            if let Some(channel) = first_overflowing_channel(s0, WeightBytes::I8, inp, s1, r.input_zero_point, activations)
+            if let Some(channel) =
+                first_overflowing_channel(s0, WeightBytes::I8, inp, s1, r.input_zero_point, activations)
             {
                 return Err(Error::AccumulatorRange {
                     layer: at,

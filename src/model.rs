@@ -148,7 +148,11 @@ pub mod params {
     }
 
     /// The attention softmax's parameters.
-    pub fn softmax<'a>(layer: &arch::Layer, r: &LayerRecord<'a>, activations: ActivationBits) -> attention::Softmax<'a> {
+    pub fn softmax<'a>(
+        layer: &arch::Layer,
+        r: &LayerRecord<'a>,
+        activations: ActivationBits,
+    ) -> attention::Softmax<'a> {
         attention::Softmax {
             channels: layer.in_channels,
             positions: ATTENTION_POSITIONS,

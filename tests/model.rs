@@ -272,7 +272,11 @@ fn planned_inference_equals_the_reference_interpreter() {
     let mut raster = Raster::new();
     raster.draw(&scene()).unwrap();
     let mut ws = Box::new(Workspace::new());
-    for (seed, bits) in [(0, ActivationBits::INT12), (1, ActivationBits::INT12), (2, ActivationBits::INT8)] {
+    for (seed, bits) in [
+        (0, ActivationBits::INT12),
+        (1, ActivationBits::INT12),
+        (2, ActivationBits::INT8),
+    ] {
         let layers = random_layers(seed, bits);
         let bytes = blob::encode(&layers, bits);
         let weights = Weights::parse(&bytes).unwrap();
@@ -436,7 +440,9 @@ fn output_zero_points(rng: &mut SmallRng, bits: ActivationBits) -> [i32; arch::L
             _ => {}
         }
     }
-    let drawn: Vec<i32> = (0..=raster).map(|_| rng.random_range(bits.min()..=bits.max())).collect();
+    let drawn: Vec<i32> = (0..=raster)
+        .map(|_| rng.random_range(bits.min()..=bits.max()))
+        .collect();
     let raster_root = root(&mut parent, raster);
     core::array::from_fn(|i| {
         let r = root(&mut parent, i);
@@ -459,7 +465,11 @@ fn every_blob_that_parses_computes_exactly() {
     let mut ws = Box::new(Workspace::new());
     let mut distinct_maps = std::collections::BTreeSet::new();
     for case in 0..12 {
-        let bits = if case % 3 == 2 { ActivationBits::INT8 } else { ActivationBits::INT12 };
+        let bits = if case % 3 == 2 {
+            ActivationBits::INT8
+        } else {
+            ActivationBits::INT12
+        };
         let layers = extreme_layers(&mut rng, bits);
         let bytes = blob::encode(&layers, bits);
         let weights = Weights::parse(&bytes).unwrap_or_else(|e| panic!("case {case}: {e}"));
@@ -486,7 +496,11 @@ fn every_blob_that_parses_computes_exactly() {
 fn one_past_the_accumulation_limit_is_refused() {
     let mut rng = SmallRng::seed_from_u64(17);
     for case in 0..20 {
-        let bits = if case % 2 == 0 { ActivationBits::INT12 } else { ActivationBits::INT8 };
+        let bits = if case % 2 == 0 {
+            ActivationBits::INT12
+        } else {
+            ActivationBits::INT8
+        };
         let mut layers = extreme_layers(&mut rng, bits);
         let candidates: Vec<usize> = (0..arch::LAYER_COUNT)
             .filter(|&i| matches!(LAYERS[i].kind, LayerKind::Conv | LayerKind::Head))

@@ -21,7 +21,11 @@ fn activations(rng: &mut SmallRng, n: usize, bits: ActivationBits) -> Vec<i16> {
 
 /// int8, 12 bits (the shipped width) or one between.
 fn random_bits(rng: &mut SmallRng) -> ActivationBits {
-    [ActivationBits::INT8, ActivationBits::new(10).unwrap(), ActivationBits::INT12][rng.random_range(0..3)]
+    [
+        ActivationBits::INT8,
+        ActivationBits::new(10).unwrap(),
+        ActivationBits::INT12,
+    ][rng.random_range(0..3)]
 }
 
 /// A zero point anywhere in `bits`.
@@ -132,7 +136,11 @@ fn conv_fast_equals_reference_on_every_spec_layer() {
     let mut rng = SmallRng::seed_from_u64(11);
     for (index, l) in LAYERS.iter().enumerate().filter(|(_, l)| l.kind == LayerKind::Conv) {
         // The shipped width, and int8 on every third layer.
-        let bits = if index % 3 == 0 { ActivationBits::INT8 } else { ActivationBits::INT12 };
+        let bits = if index % 3 == 0 {
+            ActivationBits::INT8
+        } else {
+            ActivationBits::INT12
+        };
         let cells = l.size * l.size;
         let parts: Vec<usize> = match l.inputs {
             [a, b] if b != eomap::arch::NONE => vec![LAYERS[a as usize].out_channels, LAYERS[b as usize].out_channels],
@@ -297,7 +305,10 @@ fn conv_rejects_wrong_shapes() {
     };
     let mut out = [0i16; 16];
     assert_eq!(conv::conv2d(&p, &[&[0i16; 15]], &mut out), Err(eomap::Error::Shape));
-    assert_eq!(conv::conv2d(&p, &[&[0i16; 16]], &mut out[..8]), Err(eomap::Error::Shape));
+    assert_eq!(
+        conv::conv2d(&p, &[&[0i16; 16]], &mut out[..8]),
+        Err(eomap::Error::Shape)
+    );
     // An upsampled input holds a quarter of the cells, channels-last, of an even side.
     let up = conv::Conv {
         upsampled: [true, false],

@@ -226,7 +226,11 @@ fn upgrade_blob_rewrites_older_formats_and_refuses_the_rest() {
         })
         .collect();
     let v1_path = dir.path().join("v1.bin");
-    std::fs::write(&v1_path, eomap::blob::encode_for(&v1_layers, 1, eomap::arch::ARCH_HASH, 0)).unwrap();
+    std::fs::write(
+        &v1_path,
+        eomap::blob::encode_for(&v1_layers, 1, eomap::arch::ARCH_HASH, 0),
+    )
+    .unwrap();
     let o = upgrade(&v1_path);
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
     assert!(String::from_utf8_lossy(&o.stdout).contains("(version 1)"));

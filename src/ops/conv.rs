@@ -341,7 +341,7 @@ fn gather<const UP: bool>(
                             columns.put4(pixel, k + c, [value(c), value(c + 1), value(c + 2), value(c + 3)]);
                         }
                         for c in whole..channels {
-                            columns.put(pixel, k + c, value(c) as i16);
+                            columns.put(pixel, k + c, value(c));
                         }
                     }
                     k += channels;
@@ -418,9 +418,10 @@ impl<'b> KeptRows<'b> {
                 }
                 let from = iy / 2 * half * c;
                 let to = start + ky * n * c;
-                if let (Some(src), Some(dst)) =
-                    (part.data.get(from..from + half * c), self.values.get_mut(to..to + n * c))
-                {
+                if let (Some(src), Some(dst)) = (
+                    part.data.get(from..from + half * c),
+                    self.values.get_mut(to..to + n * c),
+                ) {
                     super::upsample::double_row(c, src, dst);
                     *held = iy / 2;
                 }
@@ -584,7 +585,10 @@ impl mac::Kernel for Fast<'_, '_, '_, '_> {
 #[inline(always)]
 fn conv2d_checked<M: mac::Mac>(p: &Conv<'_>, inputs: &[&[i16]], out: &mut [i16]) {
     let (depth, outs) = (p.depth().max(1), p.out_channels);
-    let (act_min, act_max) = (p.activations.output_min(p.relu, p.output_zero_point), p.activations.max());
+    let (act_min, act_max) = (
+        p.activations.output_min(p.relu, p.output_zero_point),
+        p.activations.max(),
+    );
     let mut channels = [Channel::default(); MAX_OUT_CHANNELS];
     // The columns hold raw inputs (padding: the zero point), so
     // `Σ w · (x − z) = Σ w · x − z · Σ w`: the second term joins the bias,

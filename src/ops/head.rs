@@ -163,10 +163,9 @@ fn compute(p: &Head<'_>, input: &[i16], out: &mut [U5F3]) {
     }
     let channels = p.in_channels.max(1); // `check` holds; `.max(1)` lets the compiler see no panic
     for (o, pixel) in out.iter_mut().zip(input.chunks_exact(channels)) {
-        let acc = pixel
-            .iter()
-            .zip(p.weights)
-            .fold(bias, |acc, (&v, &w)| acc.wrapping_add((w as i8 as i32).wrapping_mul(v as i32)));
+        let acc = pixel.iter().zip(p.weights).fold(bias, |acc, (&v, &w)| {
+            acc.wrapping_add((w as i8 as i32).wrapping_mul(v as i32))
+        });
         *o = U5F3::from_bits(p.logit_to_bits(&requant, acc));
     }
 }

@@ -421,7 +421,8 @@ impl Tabulated {
     pub fn one(&self, x: i16, y: i16) -> i16 {
         let index = |v: i16| (v.clamp(-128, 127) + 128) as u8 as usize;
         let (sa, sb) = (self.a[index(x)], self.b[index(y)]);
-        self.sum.to_activation(sa.saturating_add(sb), self.zero_point, -128, 127)
+        self.sum
+            .to_activation(sa.saturating_add(sb), self.zero_point, -128, 127)
     }
 
     /// See the field of that name.
@@ -1195,7 +1196,11 @@ mod tests {
                 depth as i32 % 200 - 100,
                 // int8 and 12-bit clamps, with and without a ReLU.
                 [
-                    if depth % 2 == 0 { -2048 } else { depth as i32 % 200 - 100 },
+                    if depth % 2 == 0 {
+                        -2048
+                    } else {
+                        depth as i32 % 200 - 100
+                    },
                     if depth % 3 == 0 { 127 } else { 2047 },
                 ],
             );

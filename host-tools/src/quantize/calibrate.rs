@@ -56,7 +56,11 @@ impl QParams {
         let (min, max) = (bits.min() as f64, bits.max() as f64);
         let scale = ((hi - lo) / (max - min)).max(1e-8);
         let zero_point = (min - lo / scale).round().clamp(min, max) as i32;
-        Self { scale, zero_point, bits }
+        Self {
+            scale,
+            zero_point,
+            bits,
+        }
     }
 
     /// A table index over `[lo, hi]` (widened to contain 0) with `len`

@@ -34,7 +34,10 @@ pub fn blob(
     correction: &[Option<Vec<f64>>],
     bits: ActivationBits,
 ) -> Result<Vec<u8>> {
-    Ok(eomap::blob::encode(&layer_params(model, act, head, correction, bits)?, bits))
+    Ok(eomap::blob::encode(
+        &layer_params(model, act, head, correction, bits)?,
+        bits,
+    ))
 }
 
 /// The blob's layer records for given activation parameters (grids of

@@ -355,7 +355,10 @@ mod tests {
         };
         let r: Vec<f32> = wide.round_trip(&t).unwrap().to_vec1().unwrap();
         assert_eq!(r, vec![0.0, 0.0, 0.5, 10.5, 200.0, 2047.5]);
-        let scalar: Vec<f32> = values.iter().map(|&v| wide.dequantize(wide.quantize(v)) as f32).collect();
+        let scalar: Vec<f32> = values
+            .iter()
+            .map(|&v| wide.dequantize(wide.quantize(v)) as f32)
+            .collect();
         assert_eq!(r, scalar);
     }
 
