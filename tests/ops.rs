@@ -438,6 +438,18 @@ fn add_fast_equals_reference() {
         add::add(&p, &a, &b, &mut fast).unwrap();
         add::add_reference(&p, &a, &b, &mut slow).unwrap();
         assert_eq!(fast, slow);
+        // Requantizations with a left shift (no blob has them) take the general path, equally exact.
+        let shifted = add::Add {
+            a_requant: (p.a_requant.0, 1),
+            out_requant: (p.out_requant.0, 2),
+            ..p
+        };
+        if shifted.fits() {
+            let (mut fast, mut slow) = (vec![0i16; 300], vec![1i16; 300]);
+            add::add(&shifted, &a, &b, &mut fast).unwrap();
+            add::add_reference(&shifted, &a, &b, &mut slow).unwrap();
+            assert_eq!(fast, slow, "left shifts");
+        }
         // And both are the real sum to within one output step.
         for i in 0..300 {
             let real = sa * (a[i] as f64 - p.a_zero_point as f64) + sb * (b[i] as f64 - p.b_zero_point as f64);

@@ -82,6 +82,9 @@ impl Add {
     }
 }
 
+/// Elements per pass of a wide addition (256 bytes of stack).
+const CHUNK: usize = 64;
+
 /// Fast path. An int8 input has only 256 values, so each input's rescaling
 /// is tabulated once (256 `i32`s per input, on the stack), leaving one table
 /// look-up per input and one requantization per element (eight at a time
@@ -99,13 +102,7 @@ pub fn add(p: &Add, a: &[i16], b: &[i16], out: &mut [i16]) -> Result<(), Error> 
     );
     let sum = Requantizer::new(p.out_requant.0, p.out_requant.1);
     if p.activations != ActivationBits::INT8 {
-        let (min, max) = (p.activations.min(), p.activations.max());
-        for ((o, &x), &y) in out.iter_mut().zip(a).zip(b) {
-            let total = p
-                .rescale(&ra, p.a_zero_point, x)
-                .saturating_add(p.rescale(&rb, p.b_zero_point, y));
-            *o = sum.to_activation(total, p.out_zero_point, min, max);
-        }
+        add_wide(p, [&ra, &rb, &sum], a, b, out);
         return Ok(());
     }
     let table = |r: &Requantizer, zero_point: i32| -> [i32; 256] {
@@ -124,6 +121,78 @@ pub fn add(p: &Add, a: &[i16], b: &[i16], out: &mut [i16]) -> Result<(), Error> 
         out,
     });
     Ok(())
+}
+
+/// A requantization with a right shift only, its parts in locals: what
+/// every blob's addition has (TFLite keeps the multipliers below 1).
+#[derive(Clone, Copy)]
+struct RightShift {
+    multiplier: i32,
+    right: u32,
+    mask: i32,
+}
+
+impl RightShift {
+    fn of(r: &Requantizer) -> Option<Self> {
+        let (multiplier, left, right, mask) = r.parts();
+        (left == 0).then_some(Self {
+            multiplier,
+            right,
+            mask,
+        })
+    }
+
+    /// [`Requantizer::apply`] for `x != i32::MIN`, where its saturating
+    /// case (`MIN · MIN`) cannot arise: the doubling high multiply, then the
+    /// rounding right shift.
+    #[inline(always)]
+    fn apply(self, x: i32) -> i32 {
+        let high = ((x as i64 * self.multiplier as i64 + (1 << 30)) >> 31) as i32;
+        let remainder = high & self.mask;
+        let threshold = (self.mask >> 1) + i32::from(high < 0);
+        (high >> self.right) + i32::from(remainder > threshold)
+    }
+}
+
+/// The addition of inputs wider than int8, a chunk at a time and one
+/// requantization per pass, so that each pass keeps its parameters in
+/// registers (one pass over all three spilled on the Cortex-M7: 113
+/// instructions per element). With right shifts only, as every blob's, no
+/// value reaches `i32::MIN`: each rescaled input is within `2^28 · M` and
+/// their sum within `i32::MAX` ([`Add::fits`]), so [`RightShift::apply`]
+/// gives what [`Requantizer::apply`] gives; other shifts take the general one.
+fn add_wide(p: &Add, [ra, rb, sum]: [&Requantizer; 3], a: &[i16], b: &[i16], out: &mut [i16]) {
+    let (min, max) = (p.activations.min(), p.activations.max());
+    let (za, zb, shift) = (p.a_zero_point, p.b_zero_point, Add::left_shift(p.activations));
+    let difference =
+        |x: i16, zero_point: i32| ((x as i32).max(min).min(max).wrapping_sub(zero_point)).wrapping_shl(shift);
+    let mut sums = [0i32; CHUNK];
+    let chunks = a.chunks(CHUNK).zip(b.chunks(CHUNK)).zip(out.chunks_mut(CHUNK));
+    if let (Some(fa), Some(fb), Some(fs)) = (RightShift::of(ra), RightShift::of(rb), RightShift::of(sum)) {
+        for ((a, b), out) in chunks {
+            for (s, &x) in sums.iter_mut().zip(a) {
+                *s = fa.apply(difference(x, za));
+            }
+            for (s, &y) in sums.iter_mut().zip(b) {
+                *s = s.saturating_add(fb.apply(difference(y, zb)));
+            }
+            for (o, &s) in out.iter_mut().zip(&sums) {
+                *o = fs.apply(s).saturating_add(p.out_zero_point).max(min).min(max) as i16;
+            }
+        }
+        return;
+    }
+    for ((a, b), out) in chunks {
+        for (s, &x) in sums.iter_mut().zip(a) {
+            *s = p.rescale(ra, za, x);
+        }
+        for (s, &y) in sums.iter_mut().zip(b) {
+            *s = s.saturating_add(p.rescale(rb, zb, y));
+        }
+        for (o, &s) in out.iter_mut().zip(&sums) {
+            *o = sum.to_activation(s, p.out_zero_point, min, max);
+        }
+    }
 }
 
 /// [`Mac::add_tabulated`] as a [`mac::Kernel`].
