@@ -56,3 +56,12 @@ pub fn positive_weight(s: &str) -> Result<f64, String> {
     }
     Ok(v)
 }
+
+/// A range headroom: a finite factor from 1 to 4.
+pub fn range_headroom(s: &str) -> Result<f32, String> {
+    let v: f32 = s.parse().map_err(|e| format!("not a number: {e}"))?;
+    if !v.is_finite() || !(1.0..=4.0).contains(&v) {
+        return Err(format!("must be a factor in 1..=4, not {s}"));
+    }
+    Ok(v)
+}

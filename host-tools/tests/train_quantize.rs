@@ -91,6 +91,7 @@ fn loss_falls_and_weights_round_trip() {
             max_later: None,
             head_bits: 12,
             activation_bits: 12,
+            range_headroom: 1.25,
             limit: 8,
             wide_activations: Vec::new(),
         };
@@ -334,7 +335,12 @@ fn bias_correction_removes_most_of_the_mean_int8_error() {
     let data = tiny_shard(2, 3);
     let model = FloatModel::new(&dev, 11, true).unwrap();
     let bits = eomap::ops::ActivationBits::INT12;
-    let act = activation_params(&observe(&model, &data, 64).unwrap(), RangeMethod::MinMax, 4096, bits);
+    let grids = eomap_tools::quantize::calibrate::Grids {
+        head_len: 4096,
+        bits,
+        headroom: 1.0,
+    };
+    let act = activation_params(&observe(&model, &data, 64).unwrap(), RangeMethod::MinMax, &grids);
     let correction = bias_correction(&model, &data, 64).unwrap();
     let layer = &LAYERS[0];
     let (cout, cin, k) = (layer.out_channels, layer.in_channels, layer.kernel);

@@ -34,6 +34,10 @@ pub struct QuantizeArgs {
     /// 12 the default, on which the map follows float cell by cell.
     #[arg(long, default_value_t = 12, value_parser = clap::value_parser!(u8).range(8..=12))]
     pub activation_bits: u8,
+    /// Widen every activation range by this factor about 0 (1 to 4): room for activations past
+    /// what calibration saw, at the cost of coarser steps (1: the ranges as calibrated).
+    #[arg(long, default_value_t = crate::quantize::calibrate::DEFAULT_HEADROOM, value_parser = crate::flags::range_headroom)]
+    pub range_headroom: f32,
     /// Calibration samples used at most.
     #[arg(long, default_value_t = 512, value_parser = crate::flags::at_least_one)]
     pub limit: usize,
@@ -59,6 +63,7 @@ impl QuantizeArgs {
         let options = Options {
             wide,
             activation_bits,
+            headroom: self.range_headroom,
             limit: self.limit,
             head_bits: self.head_bits,
             max_later: if self.safe {

@@ -199,17 +199,44 @@ fn shared_groups() -> Vec<usize> {
     (0..LAYER_COUNT).map(|i| find(&mut parent, i)).collect()
 }
 
-/// Output quantization of every layer for a range method, on grids of
-/// `bits`; the head's is the index of its table of `head_len` entries
-/// ([`QParams::index_range`]).
-pub fn activation_params(
-    obs: &[Observed],
-    method: RangeMethod,
-    head_len: usize,
-    bits: ActivationBits,
-) -> Vec<Option<QParams>> {
+/// The grids [`activation_params`] makes, besides the range method.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Grids {
+    /// Entries of the head's table.
+    pub head_len: usize,
+    /// Width of every activation.
+    pub bits: ActivationBits,
+    /// Every activation range is widened by this factor about 0 (1: as
+    /// chosen): room for activations past what calibration saw.
+    pub headroom: f32,
+}
+
+/// [`Grids::headroom`] by default: 1.25. Decided on the decision set (seed
+/// 3) for the shipped weights at 12 bits: with the ranges as calibrated,
+/// activations past them clamp and 0.0022 % of decided cells came out later
+/// than float by more than one code (up to 8 codes); at 1.25, none (at most
+/// one code); wider grids are coarser, and lateness returns (0.0001 % at
+/// 1.5, 0.0019 % at 1.75, 0.0024 % at 2, `weights/MODEL.md`).
+pub const DEFAULT_HEADROOM: f32 = 1.25;
+
+/// Output quantization of every layer for a range method, on `grids`: each
+/// activation's range widened by the headroom, on codes of its width; the
+/// head's is the index of its table ([`QParams::index_range`]), over its own
+/// logit range.
+pub fn activation_params(obs: &[Observed], method: RangeMethod, grids: &Grids) -> Vec<Option<QParams>> {
+    let Grids {
+        head_len,
+        bits,
+        headroom,
+    } = *grids;
     let groups = shared_groups();
-    let mut ranges: Vec<(f32, f32)> = obs.iter().map(|o| choose_range(o, method, bits)).collect();
+    let mut ranges: Vec<(f32, f32)> = obs
+        .iter()
+        .map(|o| {
+            let (lo, hi) = choose_range(o, method, bits);
+            (lo * headroom, hi * headroom)
+        })
+        .collect();
     // The head's logit only matters where the output is not saturated: outside
     // HEAD_LOGIT_RANGE it is 0 or T in U5F3. Clipping there spends the table's indices where they count.
     let (lo, hi) = HEAD_LOGIT_RANGE;

@@ -4,7 +4,9 @@
 //! - Activations: asymmetric per tensor, of [`Options::activation_bits`]
 //!   (12 by default: on int8 grids the map could not follow float cell by
 //!   cell, `weights/MODEL.md`), ranges calibrated on real samples by
-//!   one of three [`RangeMethod`]s; the quantizer tries all three and keeps
+//!   one of three [`RangeMethod`]s and widened by a headroom
+//!   ([`calibrate::DEFAULT_HEADROOM`], for activations past what calibration
+//!   saw); the quantizer tries all three methods and keeps
 //!   the one whose quantized model agrees best with the float one on the
 //!   calibration set (most decided cells within one `U5F3` code, then the
 //!   smallest mean absolute difference).
@@ -44,7 +46,7 @@ use crate::eval::metrics::{Metrics, Row};
 use crate::float::model::FloatModel;
 use anyhow::{bail, Context, Result};
 use bias::bias_correction;
-use calibrate::{activation_params, observe, QParams, RangeMethod};
+use calibrate::{activation_params, observe, Grids, QParams, RangeMethod};
 use eomap::ops::ActivationBits;
 use eomap::Weights;
 
@@ -79,6 +81,8 @@ pub struct Options {
     pub head_bits: u32,
     /// Bits of every activation (8..=12).
     pub activation_bits: ActivationBits,
+    /// Every activation range widened by this factor ([`Grids::headroom`]).
+    pub headroom: f32,
     /// Lower the head table until int8 is later than float on at most this
     /// share (%) of calibration cells; `None`: no offset.
     pub max_later: Option<f64>,
@@ -93,6 +97,7 @@ impl Default for Options {
             limit: 512,
             head_bits: DEFAULT_HEAD_BITS,
             activation_bits: ActivationBits::INT12,
+            headroom: calibrate::DEFAULT_HEADROOM,
             max_later: None,
             wide: None,
         }
@@ -172,6 +177,14 @@ pub fn quantize(model: &FloatModel, data: &Shard, options: Options) -> Result<Qu
     }
     let head_len = 1usize << options.head_bits;
     let bits = options.activation_bits;
+    if !(options.headroom.is_finite() && (1.0..=4.0).contains(&options.headroom)) {
+        bail!("the range headroom is 1 to 4, not {}", options.headroom);
+    }
+    let grids = Grids {
+        head_len,
+        bits,
+        headroom: options.headroom,
+    };
     let n = data.len().min(options.limit);
     let obs = observe(model, data, n)?;
     let mut float = vec![Vec::new(); n];
@@ -180,7 +193,7 @@ pub fn quantize(model: &FloatModel, data: &Shard, options: Options) -> Result<Qu
     let mut tried = Vec::new();
     let mut best: Option<Kept> = None;
     for method in RangeMethod::ALL {
-        let act = activation_params(&obs, method, head_len, bits);
+        let act = activation_params(&obs, method, &grids);
         for bias_corrected in [false, true] {
             let shifts: &[Option<Vec<f64>>] = if bias_corrected { &correction } else { &[] };
             let blob = params::blob(model, &act, (head_len, 0), shifts, bits)?;
@@ -249,7 +262,7 @@ pub fn quantize(model: &FloatModel, data: &Shard, options: Options) -> Result<Qu
     };
     let agreement = Agreement::of(&float, &shipped, data);
     let layers = report::layer_report(model, &blob, &act, data, &float, n.min(REPORT_SAMPLES))?;
-    let full_range = activation_params(&obs, RangeMethod::MinMax, head_len, bits);
+    let full_range = activation_params(&obs, RangeMethod::MinMax, &Grids { headroom: 1.0, ..grids });
     let sources = report::rounding_sources(
         model,
         &act,
