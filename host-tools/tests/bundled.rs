@@ -1,5 +1,6 @@
-//! The shipped weights: the bundled int8 blob agrees with the float weights
-//! on a small freshly simulated set, as `eomap check` measures it.
+//! The shipped weights: the bundled blob agrees with the float weights on a
+//! small freshly simulated set, metric by metric and cell by cell, as
+//! `eomap check` measures it with its defaults (issue #11's bar).
 
 use assert_cmd::Command;
 use std::path::PathBuf;
@@ -23,11 +24,87 @@ fn bundled_blob_agrees_with_the_float_weights() {
         .arg(&float)
         .arg("--int8")
         .arg(&int8)
-        // The check's defaults: |dMR| <= 0.1, |dUR| <= 1; the cell-level figures are printed.
+        // The check's defaults: |dMR| <= 0.05, |dUR| <= 0.5, within one code on >= 99 % of
+        // decided cells, later by more than one code on <= 0.01 %.
         .output()
         .unwrap();
     let text = String::from_utf8_lossy(&out.stdout);
     assert!(out.status.success(), "{text}\n{}", String::from_utf8_lossy(&out.stderr));
     assert!(text.contains("PASS"), "{text}");
+    assert!(text.contains("within 1 code(s) on >= 99% of decided cells"), "{text}");
     assert!(text.contains("within 0/1/2/4 codes"), "{text}");
+}
+
+/// The bar tells a blob that follows float cell by cell from one that only
+/// agrees on the metrics: the same weights with int8 activations
+/// (`quantize --activation-bits 8`) keep the metrics but fail the check.
+#[test]
+fn int8_activations_fail_the_cell_level_bar() {
+    let weights = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../weights");
+    let float = weights.join("eomap-f32.safetensors");
+    let dir = tempfile::tempdir().unwrap();
+    let data = dir.path().join("d");
+    common::simulate(&data, 31338, 3);
+    let blob = dir.path().join("int8.bin");
+    let quantize = Command::cargo_bin("eomap")
+        .unwrap()
+        .args([
+            "quantize",
+            "--activation-bits",
+            "8",
+            "--range-headroom",
+            "1",
+            "--limit",
+            "32",
+            "--calib",
+        ])
+        .arg(&data)
+        .arg("--weights")
+        .arg(&float)
+        .arg("--out")
+        .arg(&blob)
+        .output()
+        .unwrap();
+    assert!(
+        quantize.status.success(),
+        "{}",
+        String::from_utf8_lossy(&quantize.stderr)
+    );
+    let check = Command::cargo_bin("eomap")
+        .unwrap()
+        .args(["check", "--data"])
+        .arg(&data)
+        .arg("--float")
+        .arg(&float)
+        .arg("--int8")
+        .arg(&blob)
+        .output()
+        .unwrap();
+    let text = String::from_utf8_lossy(&check.stdout);
+    assert_eq!(check.status.code(), Some(1), "{text}");
+    assert!(text.contains("FAIL"), "{text}");
+    // The metric tolerances alone pass it.
+    let metrics_only = Command::cargo_bin("eomap")
+        .unwrap()
+        .args([
+            "check",
+            "--max-later",
+            "100",
+            "--min-cells-within",
+            "0",
+            "--max-dmr",
+            "0.1",
+            "--max-dur",
+            "1",
+            "--data",
+        ])
+        .arg(&data)
+        .arg("--float")
+        .arg(&float)
+        .arg("--int8")
+        .arg(&blob)
+        .output()
+        .unwrap();
+    let text = String::from_utf8_lossy(&metrics_only.stdout);
+    assert!(metrics_only.status.success(), "{text}");
 }
