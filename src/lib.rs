@@ -8,7 +8,8 @@
 //! another vehicle ([`Eom::first_conflict`]).
 //!
 //! This crate is the part that links into vehicle firmware: `no_std`, no
-//! heap, int8 arithmetic only, no `unsafe` outside the one DSP module
+//! heap, integer arithmetic only (int8 weights, activations of 8 to 12 bits
+//! held in `i16`), no `unsafe` outside the one DSP module
 //! ([`ops::mac`], whose safe twin it is tested against), and every buffer sized at compile
 //! time. Its modules are layered, each using only those above it in this
 //! table (`ARCHITECTURE.md` draws it; `tests/layers.rs` keeps it so):
@@ -17,14 +18,14 @@
 //! | --- | --- |
 //! | [`geometry`] | the region, the grid, time steps, poses, cell ↔ ego-frame conversions |
 //! | [`crc`] | CRC-32 of blobs, scene messages and digests |
-//! | [`quant`] | requantization: Q31 multipliers, gemmlowp rounding |
+//! | [`quant`] | requantization: Q31 multipliers, gemmlowp rounding, the activations' width |
 //! | [`channel`] | the input-channel contract: order and encoding of the 8 raster channels |
 //! | [`coverage`] | which cells a box, a polygon or a lane covers |
 //! | [`scene`] | what the car knows: lanes, polygons, tracks (bounded `heapless` lists) |
 //! | [`kinematics`] | physics extrapolation of a track (the prior channel, the baselines) |
 //! | [`raster`] | the rasterizer: a scene becomes the 8-channel int8 input |
 //! | [`arch`] | the one architecture spec: layers, parameter and MAC counts, the memory plan |
-//! | [`ops`] | int8 ops, each with a plain reference next to the fast path |
+//! | [`ops`] | the quantized ops, each with a plain reference next to the fast path |
 //! | [`blob`] | the weights blob: zero-copy checked parser (and, with `std`, the writer) |
 //! | [`eom`] | the output map and the planner query |
 //! | [`model`] | inference in a caller-owned [`Workspace`] |
@@ -76,8 +77,9 @@ pub mod scene;
 
 pub use blob::Weights;
 
-/// The shipped int8 blob (`weights/eomap-int8.bin`), quantized from the
-/// shipped float weights; see `weights/MODEL.md`. Parse it with
+/// The shipped blob (`weights/eomap-int8.bin`: int8 weights, 12-bit
+/// activations), quantized from the shipped float weights; see
+/// `weights/MODEL.md`. Parse it with
 /// [`Weights::parse`] like any other blob.
 ///
 /// It is 4-byte aligned, as any blob should be placed for speed: the

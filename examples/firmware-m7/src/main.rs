@@ -1,4 +1,4 @@
-//! eomap on a Cortex-M7: rasterize baked scenes, run the int8 model, print
+//! eomap on a Cortex-M7: rasterize baked scenes, run the quantized model, print
 //! digests, instruction counts and stack use over semihosting.
 //!
 //! Output, one line per scene, then a summary:
