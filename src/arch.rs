@@ -1,6 +1,6 @@
 //! The architecture spec: the one description of the network.
 //!
-//! [`LAYERS`] lists the layers in execution order. The int8 runtime
+//! [`LAYERS`] lists the layers in execution order. The quantized runtime
 //! ([`crate::model`]) walks it, the host tools build the trainable float
 //! model from it, the quantizer and the blob follow its order, and
 //! [`ARCH_HASH`] fingerprints it so that a blob for another network is
