@@ -120,7 +120,8 @@ pub fn knobs(base: &Base) -> Vec<Knob> {
             .flat_map(|&v_in| (-10..=10).map(move |steps| Knob::Inflow { v_in, steps }))
             .collect(),
         Base::Float(maps) => maps.iter().map(|(s, _)| Knob::HeadBias { logits: *s }).collect(),
-        Base::Int8(_) => (-80..=40)
+        // From the whole horizon later (every entry but 0 at `T`) to 5 steps earlier.
+        Base::Int8(_) => (-(FREE as i16)..=40)
             .step_by(2)
             .map(|eighths| Knob::HeadOffset { eighths })
             .collect(),
