@@ -29,6 +29,12 @@ pub fn saturating_rounding_doubling_high_mul(a: i32, b: i32) -> i32 {
     if a == i32::MIN && b == i32::MIN {
         return i32::MAX;
     }
+    rounding_doubling_high_mul(a, b)
+}
+
+/// [`saturating_rounding_doubling_high_mul`] where `MIN · MIN` cannot occur.
+#[inline(always)]
+fn rounding_doubling_high_mul(a: i32, b: i32) -> i32 {
     ((a as i64 * b as i64 + (1 << 30)) >> 31) as i32
 }
 
@@ -113,6 +119,18 @@ impl ActivationBits {
     /// Whether `value` is one of the activations.
     pub const fn holds(self, value: i32) -> bool {
         value >= self.min() && value <= self.max()
+    }
+
+    /// `value` clamped to the activations.
+    #[inline(always)]
+    pub const fn clamp(self, value: i32) -> i32 {
+        if value < self.min() {
+            self.min()
+        } else if value > self.max() {
+            self.max()
+        } else {
+            value
+        }
     }
 
     /// Whether every value of `values` is one of the activations.
@@ -245,7 +263,27 @@ impl Requantizer {
         } else {
             ((x as i64) << self.left).clamp(i32::MIN as i64, i32::MAX as i64) as i32
         };
-        let high = saturating_rounding_doubling_high_mul(shifted, self.multiplier);
+        self.round_right(saturating_rounding_doubling_high_mul(shifted, self.multiplier))
+    }
+
+    /// Whether the shift is a left shift (every blob's requantizations but
+    /// the rare gain above one have none).
+    pub const fn shifts_left(&self) -> bool {
+        self.left != 0
+    }
+
+    /// [`Self::apply`] for a requantizer that does not [shift
+    /// left](Self::shifts_left) and an `x` other than `i32::MIN`: the high
+    /// multiply's one saturating case cannot arise, so the result is the
+    /// same without testing for it (what an addition's inner loop needs).
+    #[inline(always)]
+    pub fn apply_without_left_shift(&self, x: i32) -> i32 {
+        self.round_right(rounding_doubling_high_mul(x, self.multiplier))
+    }
+
+    /// The rounding right shift of [`Self::apply`] (ties away from zero).
+    #[inline(always)]
+    fn round_right(&self, high: i32) -> i32 {
         let remainder = high & self.mask;
         let threshold = (self.mask >> 1) + i32::from(high < 0);
         (high >> self.right) + i32::from(remainder > threshold)

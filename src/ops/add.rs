@@ -44,13 +44,20 @@ impl Add {
         28 - bits.bits()
     }
 
-    /// One input's rescaling: `M · ((x − z) · 2^left_shift)` for an input
-    /// `x` clamped to the activations.
+    /// `(x − z) · 2^left_shift` for an input `x` clamped to the activations:
+    /// what each input's rescaling multiplies (within `2^28`).
+    #[inline(always)]
+    fn shifted(&self, zero_point: i32, x: i16) -> i32 {
+        let bits = self.activations;
+        bits.clamp(x as i32)
+            .wrapping_sub(zero_point)
+            .wrapping_shl(Self::left_shift(bits))
+    }
+
+    /// One input's rescaling: `M · ((x − z) · 2^left_shift)`.
     #[inline(always)]
     fn rescale(&self, r: &Requantizer, zero_point: i32, x: i16) -> i32 {
-        let bits = self.activations;
-        let x = (x as i32).max(bits.min()).min(bits.max());
-        r.apply(x.wrapping_sub(zero_point).wrapping_shl(Self::left_shift(bits)))
+        r.apply(self.shifted(zero_point, x))
     }
 
     /// Largest `|M · ((x − z) · 2^left_shift)|` over inputs `x`: one
@@ -123,61 +130,32 @@ pub fn add(p: &Add, a: &[i16], b: &[i16], out: &mut [i16]) -> Result<(), Error> 
     Ok(())
 }
 
-/// A requantization with a right shift only, its parts in locals: what
-/// every blob's addition has (TFLite keeps the multipliers below 1).
-#[derive(Clone, Copy)]
-struct RightShift {
-    multiplier: i32,
-    right: u32,
-    mask: i32,
-}
-
-impl RightShift {
-    fn of(r: &Requantizer) -> Option<Self> {
-        let (multiplier, left, right, mask) = r.parts();
-        (left == 0).then_some(Self {
-            multiplier,
-            right,
-            mask,
-        })
-    }
-
-    /// [`Requantizer::apply`] for `x != i32::MIN`, where its saturating
-    /// case (`MIN · MIN`) cannot arise: the doubling high multiply, then the
-    /// rounding right shift.
-    #[inline(always)]
-    fn apply(self, x: i32) -> i32 {
-        let high = ((x as i64 * self.multiplier as i64 + (1 << 30)) >> 31) as i32;
-        let remainder = high & self.mask;
-        let threshold = (self.mask >> 1) + i32::from(high < 0);
-        (high >> self.right) + i32::from(remainder > threshold)
-    }
-}
-
 /// The addition of inputs wider than int8, a chunk at a time and one
 /// requantization per pass, so that each pass keeps its parameters in
 /// registers (one pass over all three spilled on the Cortex-M7: 113
 /// instructions per element). With right shifts only, as every blob's, no
 /// value reaches `i32::MIN`: each rescaled input is within `2^28 · M` and
-/// their sum within `i32::MAX` ([`Add::fits`]), so [`RightShift::apply`]
-/// gives what [`Requantizer::apply`] gives; other shifts take the general one.
+/// their sum within `i32::MAX` ([`Add::fits`]), so
+/// [`Requantizer::apply_without_left_shift`] gives what [`Requantizer::apply`]
+/// gives; other shifts take the general one.
 fn add_wide(p: &Add, [ra, rb, sum]: [&Requantizer; 3], a: &[i16], b: &[i16], out: &mut [i16]) {
     let (min, max) = (p.activations.min(), p.activations.max());
-    let (za, zb, shift) = (p.a_zero_point, p.b_zero_point, Add::left_shift(p.activations));
-    let difference =
-        |x: i16, zero_point: i32| ((x as i32).max(min).min(max).wrapping_sub(zero_point)).wrapping_shl(shift);
+    let (za, zb) = (p.a_zero_point, p.b_zero_point);
     let mut sums = [0i32; CHUNK];
     let chunks = a.chunks(CHUNK).zip(b.chunks(CHUNK)).zip(out.chunks_mut(CHUNK));
-    if let (Some(fa), Some(fb), Some(fs)) = (RightShift::of(ra), RightShift::of(rb), RightShift::of(sum)) {
+    if [ra, rb, sum].iter().all(|r| !r.shifts_left()) {
         for ((a, b), out) in chunks {
             for (s, &x) in sums.iter_mut().zip(a) {
-                *s = fa.apply(difference(x, za));
+                *s = ra.apply_without_left_shift(p.shifted(za, x));
             }
             for (s, &y) in sums.iter_mut().zip(b) {
-                *s = s.saturating_add(fb.apply(difference(y, zb)));
+                *s = s.saturating_add(rb.apply_without_left_shift(p.shifted(zb, y)));
             }
             for (o, &s) in out.iter_mut().zip(&sums) {
-                *o = fs.apply(s).saturating_add(p.out_zero_point).max(min).min(max) as i16;
+                *o = p
+                    .activations
+                    .clamp(sum.apply_without_left_shift(s).saturating_add(p.out_zero_point))
+                    as i16;
             }
         }
         return;

@@ -102,8 +102,7 @@ pub fn softmax(
     logits.fill(0);
     let channels = p.channels.max(1); // `check` holds; `.max(1)` lets the compiler see no panic
     let pixels = key.chunks_exact(channels).zip(query.chunks_exact(channels));
-    let (min, max) = (p.activations.min(), p.activations.max());
-    let value = |v: i16| (v as i32).max(min).min(max);
+    let value = |v: i16| p.activations.clamp(v as i32);
     for (l, (k, q)) in logits.iter_mut().zip(pixels) {
         // Inside the bound `check` holds (`MAX_CHANNELS`): no term, sum or gap wraps.
         *l = k.iter().zip(q).fold(0i32, |sum, (&k, &q)| {
@@ -195,7 +194,7 @@ pub fn gate(p: &Gate, features: &[i16], weights: &[u16], out: &mut [i16]) -> Res
     for ((f_pixel, o_pixel), &w) in pixels.zip(weights) {
         let gain = (1 << WEIGHT_BITS) + w as i32;
         for (o, &f) in o_pixel.iter_mut().zip(f_pixel) {
-            let v = ((f as i32).max(min).min(max) - p.zero_point) * gain;
+            let v = (p.activations.clamp(f as i32) - p.zero_point) * gain;
             *o = requant.to_activation(v, p.out_zero_point, min, max);
         }
     }
