@@ -52,6 +52,17 @@ fn bias_and_requant(rng: &mut SmallRng, channels: usize, fan_in: usize) -> (Vec<
     (bias, requant_bytes(rng, channels, fan_in))
 }
 
+/// The convolution's fast path and its reference on the same inputs (the
+/// buffers start different, so an output either leaves unwritten shows).
+fn fast_and_reference(p: &conv::Conv<'_>, inputs: &[Vec<i16>]) -> (Vec<i16>, Vec<i16>) {
+    let refs: Vec<&[i16]> = inputs.iter().map(Vec::as_slice).collect();
+    let len = p.out_channels * p.size * p.size;
+    let (mut fast, mut slow) = (vec![0i16; len], vec![1i16; len]);
+    conv::conv2d(p, &refs, &mut fast).unwrap();
+    conv::conv2d_reference(p, &refs, &mut slow).unwrap();
+    (fast, slow)
+}
+
 #[test]
 fn conv_fast_equals_reference() {
     let mut rng = SmallRng::seed_from_u64(1);
@@ -96,11 +107,7 @@ fn conv_fast_equals_reference() {
             bias: &bias,
             requant: &requant,
         };
-        let refs: Vec<&[i16]> = inputs.iter().map(Vec::as_slice).collect();
-        let mut fast = vec![0i16; out_channels * cells];
-        let mut slow = vec![1i16; out_channels * cells];
-        conv::conv2d(&p, &refs, &mut fast).unwrap();
-        conv::conv2d_reference(&p, &refs, &mut slow).unwrap();
+        let (fast, slow) = fast_and_reference(&p, &inputs);
         assert_eq!(
             fast, slow,
             "case {case}: {size} k{kernel} d{dilation} {parts:?}->{out_channels}"
@@ -180,11 +187,7 @@ fn conv_fast_equals_reference_on_every_spec_layer() {
             bias: &bias,
             requant: &requant,
         };
-        let refs: Vec<&[i16]> = inputs.iter().map(Vec::as_slice).collect();
-        let mut fast = vec![0i16; l.out_channels * cells];
-        let mut slow = vec![1i16; l.out_channels * cells];
-        conv::conv2d(&p, &refs, &mut fast).unwrap();
-        conv::conv2d_reference(&p, &refs, &mut slow).unwrap();
+        let (fast, slow) = fast_and_reference(&p, &inputs);
         assert_eq!(fast, slow, "{}", l.name);
         let distinct: std::collections::BTreeSet<i16> = fast.iter().copied().collect();
         assert!(distinct.len() > 20, "{}: outputs nearly constant", l.name);
@@ -260,11 +263,7 @@ fn conv_through_an_upsampling_equals_upsample_then_conv() {
             bias: &bias,
             requant: &requant,
         };
-        let refs: Vec<&[i16]> = inputs.iter().map(Vec::as_slice).collect();
-        let mut fast = vec![0i16; out_channels * cells];
-        let mut slow = vec![1i16; out_channels * cells];
-        conv::conv2d(&p, &refs, &mut fast).unwrap();
-        conv::conv2d_reference(&p, &refs, &mut slow).unwrap();
+        let (fast, slow) = fast_and_reference(&p, &inputs);
         let what = format!("case {case}: {size} k{kernel} d{dilation} {parts:?} {upsampled:?}->{out_channels}");
         assert_eq!(fast, slow, "{what}");
         let big = materialize(&inputs, &parts, upsampled, half);

@@ -3,9 +3,27 @@
 //! `eomap check` measures it with its defaults (issue #11's bar).
 
 use assert_cmd::Command;
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
+use std::process::Output;
 
 mod common;
+
+/// `eomap check` of `blob` against `float` on `data`, with `flags` before the paths
+/// (none: the check's defaults).
+fn check(data: &Path, float: &Path, blob: &Path, flags: &[&str]) -> Output {
+    Command::cargo_bin("eomap")
+        .unwrap()
+        .arg("check")
+        .args(flags)
+        .arg("--data")
+        .arg(data)
+        .arg("--float")
+        .arg(float)
+        .arg("--int8")
+        .arg(blob)
+        .output()
+        .unwrap()
+}
 
 #[test]
 fn bundled_blob_agrees_with_the_float_weights() {
@@ -16,18 +34,9 @@ fn bundled_blob_agrees_with_the_float_weights() {
     let dir = tempfile::tempdir().unwrap();
     let data = dir.path().join("d");
     common::simulate(&data, 31337, 6);
-    let out = Command::cargo_bin("eomap")
-        .unwrap()
-        .args(["check", "--data"])
-        .arg(&data)
-        .arg("--float")
-        .arg(&float)
-        .arg("--int8")
-        .arg(&int8)
-        // The check's defaults: |dMR| <= 0.05, |dUR| <= 0.5, within one code on >= 99 % of
-        // decided cells, later by more than one code on <= 0.01 %.
-        .output()
-        .unwrap();
+    // The check's defaults: |dMR| <= 0.05, |dUR| <= 0.5, within one code on >= 99 % of
+    // decided cells, later by more than one code on <= 0.01 %.
+    let out = check(&data, &float, &int8, &[]);
     let text = String::from_utf8_lossy(&out.stdout);
     assert!(out.status.success(), "{text}\n{}", String::from_utf8_lossy(&out.stderr));
     assert!(text.contains("PASS"), "{text}");
@@ -70,41 +79,22 @@ fn int8_activations_fail_the_cell_level_bar() {
         "{}",
         String::from_utf8_lossy(&quantize.stderr)
     );
-    let check = Command::cargo_bin("eomap")
-        .unwrap()
-        .args(["check", "--data"])
-        .arg(&data)
-        .arg("--float")
-        .arg(&float)
-        .arg("--int8")
-        .arg(&blob)
-        .output()
-        .unwrap();
-    let text = String::from_utf8_lossy(&check.stdout);
-    assert_eq!(check.status.code(), Some(1), "{text}");
+    let out = check(&data, &float, &blob, &[]);
+    let text = String::from_utf8_lossy(&out.stdout);
+    assert_eq!(out.status.code(), Some(1), "{text}");
     assert!(text.contains("FAIL"), "{text}");
     // The metric tolerances alone pass it.
-    let metrics_only = Command::cargo_bin("eomap")
-        .unwrap()
-        .args([
-            "check",
-            "--max-later",
-            "100",
-            "--min-cells-within",
-            "0",
-            "--max-dmr",
-            "0.1",
-            "--max-dur",
-            "1",
-            "--data",
-        ])
-        .arg(&data)
-        .arg("--float")
-        .arg(&float)
-        .arg("--int8")
-        .arg(&blob)
-        .output()
-        .unwrap();
-    let text = String::from_utf8_lossy(&metrics_only.stdout);
-    assert!(metrics_only.status.success(), "{text}");
+    let metrics_only = [
+        "--max-later",
+        "100",
+        "--min-cells-within",
+        "0",
+        "--max-dmr",
+        "0.1",
+        "--max-dur",
+        "1",
+    ];
+    let out = check(&data, &float, &blob, &metrics_only);
+    let text = String::from_utf8_lossy(&out.stdout);
+    assert!(out.status.success(), "{text}");
 }
