@@ -632,8 +632,8 @@ pub mod testing {
     }
 
     /// The layer parameters [`random_blob_with`] encodes. The same weights
-    /// and biases at every width; the requantizations follow the width, so
-    /// that the activations span the same share of it.
+    /// at every width; the biases and requantizations follow the width, so
+    /// that the activations span about the same share of it.
     pub fn random_layers(seed: u64, activations: ActivationBits) -> Vec<LayerParams> {
         use crate::quant::quantize_multiplier;
         // Activations 2^(bits - 8) times larger than int8's.

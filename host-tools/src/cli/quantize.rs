@@ -30,8 +30,8 @@ pub struct QuantizeArgs {
     /// Bits of the head's table index: 2^bits entries (8 is an int8 logit).
     #[arg(long, default_value_t = DEFAULT_HEAD_BITS, value_parser = clap::value_parser!(u32).range(8..=12))]
     pub head_bits: u32,
-    /// Bits of every activation: 8 is TFLite's int8 (half the kernel's RAM for activations),
-    /// 12 the default, on which the map follows float cell by cell.
+    /// Bits of every activation: 8 is TFLite's int8, 12 the default, on which the map follows
+    /// float cell by cell (the kernel holds every activation in an i16 either way).
     #[arg(long, default_value_t = 12, value_parser = clap::value_parser!(u8).range(8..=12))]
     pub activation_bits: u8,
     /// Widen every activation range by this factor about 0 (1 to 4): room for activations past

@@ -219,6 +219,10 @@ pub struct Grids {
 /// 1.5, 0.0019 % at 1.75, 0.0024 % at 2, `weights/MODEL.md`).
 pub const DEFAULT_HEADROOM: f32 = 1.25;
 
+/// The headrooms [`activation_params`] accepts: from none to a factor of 4
+/// (two bits of the grid).
+pub const HEADROOMS: core::ops::RangeInclusive<f32> = 1.0..=4.0;
+
 /// Output quantization of every layer for a range method, on `grids`: each
 /// activation's range widened by the headroom, on codes of its width; the
 /// head's is the index of its table ([`QParams::index_range`]), over its own

@@ -177,7 +177,7 @@ pub fn quantize(model: &FloatModel, data: &Shard, options: Options) -> Result<Qu
     }
     let head_len = 1usize << options.head_bits;
     let bits = options.activation_bits;
-    if !(options.headroom.is_finite() && (1.0..=4.0).contains(&options.headroom)) {
+    if !calibrate::HEADROOMS.contains(&options.headroom) {
         bail!("the range headroom is 1 to 4, not {}", options.headroom);
     }
     let grids = Grids {
