@@ -47,7 +47,7 @@ fn eval_writes_json_and_a_dump_that_recomputes_the_metrics() {
         .unwrap();
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
     let table = String::from_utf8(o.stdout).unwrap();
-    for name in ["CV", "CA", "CM", "CY", "MR %", "UR0.3", "MSE"] {
+    for name in ["CV", "CA", "CM", "CY", "MR %", "MR unseen", "UR0.3", "MSE"] {
         assert!(table.contains(name), "{table}");
     }
     let v: serde_json::Value = serde_json::from_slice(&std::fs::read(&json).unwrap()).unwrap();
@@ -56,6 +56,7 @@ fn eval_writes_json_and_a_dump_that_recomputes_the_metrics() {
     for key in [
         "mr",
         "mr_drivable",
+        "mr_unseen",
         "aggressiveness",
         "ur_0.3",
         "ur_0.5",
@@ -78,6 +79,7 @@ fn eval_writes_json_and_a_dump_that_recomputes_the_metrics() {
         );
     }
     assert!((m.row().mr - v["models"]["cv"]["mr"].as_f64().unwrap()).abs() < 1e-9);
+    assert!((m.row().mr_unseen - v["models"]["cv"]["mr_unseen"].as_f64().unwrap()).abs() < 1e-9);
 
     let pictures = dir.path().join("pics");
     let o = eomap()

@@ -494,6 +494,7 @@ mod tests {
         Row {
             mr,
             mr_drivable: mr,
+            mr_unseen: 0.0,
             aggressiveness,
             ur_03: 0.0,
             ur_05: 0.0,

@@ -5,6 +5,9 @@
 //!
 //! - **MR** = #{P > E} / #cells x 100;
 //! - **MR drivable**: the same over cells the input marks drivable;
+//! - **MR unseen**: the part of MR on the unseen vehicles' cells (M = 1),
+//!   #{P > E, M = 1} / #cells x 100, so that MR − MR unseen is the part on
+//!   the rest: where the misses are, seen traffic or unseen;
 //! - **Aggressiveness** = mean over cells with E != 0 of (C - P), C = T + 1;
 //! - **UR_α**: over samples whose unseen mask M has a cell,
 //!   IoU = |M ∩ {0 < P < T}| / |M|, UR_α = #{IoU > α} / #samples x 100;
@@ -26,6 +29,7 @@ pub struct Metrics {
     missed: u64,
     drivable_cells: u64,
     drivable_missed: u64,
+    unseen_missed: u64,
     occupied_later_cells: u64,
     aggressiveness_sum: f64,
     squared_error_sum: f64,
@@ -40,6 +44,8 @@ pub struct Row {
     pub mr: f64,
     /// Missing rate over drivable cells, %.
     pub mr_drivable: f64,
+    /// The part of `mr` on the unseen vehicles' cells, % of all cells.
+    pub mr_unseen: f64,
     /// Mean of (T + 1 - P) over cells with E != 0.
     pub aggressiveness: f64,
     /// Unseen recall at IoU 0.3, %.
@@ -90,6 +96,7 @@ impl Metrics {
             }
             self.squared_error_sum += (p_steps - e as f64).powi(2);
             if m != 0 {
+                self.unseen_missed += late as u64;
                 mask += 1;
                 covered += (p > 0 && p < horizon) as u64;
             }
@@ -111,6 +118,7 @@ impl Metrics {
         self.missed += other.missed;
         self.drivable_cells += other.drivable_cells;
         self.drivable_missed += other.drivable_missed;
+        self.unseen_missed += other.unseen_missed;
         self.occupied_later_cells += other.occupied_later_cells;
         self.aggressiveness_sum += other.aggressiveness_sum;
         self.squared_error_sum += other.squared_error_sum;
@@ -137,6 +145,7 @@ impl Metrics {
         Row {
             mr: percent(self.missed, self.cells),
             mr_drivable: percent(self.drivable_missed, self.drivable_cells),
+            mr_unseen: percent(self.unseen_missed, self.cells),
             aggressiveness: if self.occupied_later_cells == 0 {
                 0.0
             } else {
@@ -228,6 +237,23 @@ mod tests {
         m.add(&pred, &eom, &[0; N], &[true; N]);
         assert_eq!(m.unseen_samples(), 0);
         assert_eq!(m.row().ur_03, 0.0);
+    }
+
+    /// Three late cells, one of them an unseen vehicle's: a tenth of the
+    /// cells are missed there, two tenths elsewhere.
+    #[test]
+    fn misses_split_between_unseen_cells_and_the_rest() {
+        let eom = [5; N];
+        let mut pred = bits(&[5; N]);
+        pred[..3].fill(6 * 8);
+        let mut unseen = [0u8; N];
+        unseen[2..6].fill(1);
+        let r = run(&pred, &eom, &unseen);
+        assert_eq!((r.mr, r.mr_unseen), (30.0, 10.0));
+        let mut a = Metrics::default();
+        a.add(&pred, &eom, &unseen, &[true; N]);
+        let b = a.clone();
+        assert_eq!(a.merge(&b).row().mr_unseen, 10.0);
     }
 
     #[test]
