@@ -178,7 +178,8 @@ pub fn quantize(model: &FloatModel, data: &Shard, options: Options) -> Result<Qu
     let head_len = 1usize << options.head_bits;
     let bits = options.activation_bits;
     if !calibrate::HEADROOMS.contains(&options.headroom) {
-        bail!("the range headroom is 1 to 4, not {}", options.headroom);
+        let (low, high) = (calibrate::HEADROOMS.start(), calibrate::HEADROOMS.end());
+        bail!("the range headroom is {low} to {high}, not {}", options.headroom);
     }
     let grids = Grids {
         head_len,
