@@ -5,7 +5,7 @@ use crate::data::shard;
 use crate::eval::frontier::{self, Base, Knob};
 use crate::eval::inflow;
 use crate::eval::methods::{read_blob, Int8};
-use crate::float::model::FloatModel;
+use crate::float::model::{FloatModel, HeadKind};
 use crate::io::{persist_all, PendingFile};
 use anyhow::{bail, Context, Result};
 use clap::Args;
@@ -17,6 +17,18 @@ pub const FLOAT_SHIFTS: [f64; 29] = [
     -6.0, -5.0, -4.0, -3.5, -3.0, -2.5, -2.0, -1.75, -1.5, -1.25, -1.0, -0.75, -0.5, -0.25, 0.0, 0.25, 0.5, 0.75, 1.0,
     1.25, 1.5, 1.75, 2.0, 2.25, 2.5, 2.75, 3.0, 3.5, 4.0,
 ];
+
+/// Trade-offs tried for a distributional float model: 48 from 1e-4 to 0.1,
+/// evenly spaced in log (the curve runs from the map saying "soon" almost
+/// everywhere to the free map over that range), and the model's own.
+pub fn cdf_tradeoffs(own: f64) -> Vec<f64> {
+    let (lo, hi, n) = (1e-4f64, 0.1f64, 48);
+    let mut out: Vec<f64> = (0..n).map(|i| lo * (hi / lo).powf(i as f64 / (n - 1) as f64)).collect();
+    out.push(own);
+    out.sort_by(f64::total_cmp);
+    out.dedup();
+    out
+}
 
 /// Each method's MR–aggressiveness frontier: a table, `frontier.json` and `frontier.png` in OUT.
 #[derive(Args, Clone, Debug)]
@@ -81,13 +93,27 @@ impl FrontierArgs {
         }
         if let Some(path) = &self.float {
             let model = FloatModel::load(path, &candle_core::Device::Cpu)?;
-            let maps = |data: &shard::Shard| crate::float::head_bias_maps(&model, data, &FLOAT_SHIFTS);
-            methods.push((
-                "float".into(),
-                Base::Float(maps(&calib)?),
-                Base::Float(maps(&val)?),
-                Knob::HeadBias { logits: 0.0 },
-            ));
+            methods.push(match model.head {
+                HeadKind::Map => {
+                    let maps = |data: &shard::Shard| crate::float::head_bias_maps(&model, data, &FLOAT_SHIFTS);
+                    (
+                        "float".into(),
+                        Base::Float(maps(&calib)?),
+                        Base::Float(maps(&val)?),
+                        Knob::HeadBias { logits: 0.0 },
+                    )
+                }
+                HeadKind::Cdf { lambda } => {
+                    let lambdas = cdf_tradeoffs(lambda);
+                    let maps = |data: &shard::Shard| crate::float::tradeoff_maps(&model, data, &lambdas);
+                    (
+                        "float".into(),
+                        Base::Cdf(maps(&calib)?),
+                        Base::Cdf(maps(&val)?),
+                        Knob::Tradeoff { lambda },
+                    )
+                }
+            });
         }
         if let Some(path) = &self.int8 {
             let bytes = read_blob(path)?;

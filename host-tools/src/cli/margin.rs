@@ -2,14 +2,14 @@
 
 use crate::data::shard;
 use crate::float::margin::{calibrate, Target};
-use crate::float::model::{read_metadata, FloatModel};
+use crate::float::model::{read_metadata, FloatModel, CDF_LAMBDA_KEY};
 use crate::io::PendingFile;
 use anyhow::{bail, Context, Result};
 use candle_core::Device;
 use clap::Args;
 use std::path::PathBuf;
 
-/// Shift the head's bias to an operating point on held-out data: MR at most a target, or aggressiveness.
+/// Move the map to an operating point on held-out data (MR at most a target, or aggressiveness): the head's bias, or a distributional head's trade-off.
 #[derive(Args, Clone, Debug)]
 pub struct MarginArgs {
     /// Float weights (safetensors).
@@ -42,12 +42,11 @@ impl MarginArgs {
         let model = FloatModel::load(weights, &Device::Cpu)?;
         let data = shard::read_dir(calib)?;
         let m = calibrate(&model, &data, target).with_context(|| format!("calibrating on {}", calib.display()))?;
-        println!(
-            "head bias lowered by {:+.3} logits ({} samples of {})",
-            m.shift,
-            data.len(),
-            calib.display()
-        );
+        let moved = match m.lambda {
+            None => format!("head bias lowered by {:+.3} logits", m.shift),
+            Some(lambda) => format!("trade-off lambda {lambda:.4e} (earlier by ln {:+.3})", m.shift),
+        };
+        println!("{moved} ({} samples of {})", data.len(), calib.display());
         println!(
             "{:<8} {:>7} {:>7} {:>7} {:>7} {:>7}",
             "", "MR %", "Aggr", "UR0.3", "UR0.5", "UR0.7"
@@ -61,7 +60,10 @@ impl MarginArgs {
         // The training record carries over, so the shipped file still says how it was trained.
         let mut meta = read_metadata(weights)?;
         meta.insert("margin_from".into(), weights.display().to_string());
-        meta.insert("margin_shift_logits".into(), format!("{:.4}", m.shift));
+        match m.lambda {
+            None => meta.insert("margin_shift_logits".into(), format!("{:.4}", m.shift)),
+            Some(lambda) => meta.insert(CDF_LAMBDA_KEY.into(), lambda.to_string()),
+        };
         match target {
             Target::MaxMr(mr) => meta.insert("margin_max_mr_percent".into(), format!("{mr}")),
             Target::MaxAggressiveness(a) => meta.insert("margin_max_aggressiveness".into(), format!("{a}")),

@@ -57,6 +57,11 @@ pub enum Knob {
         /// Logits.
         logits: f64,
     },
+    /// Float with a distributional head: the decision's trade-off.
+    Tradeoff {
+        /// Miss probability one step of aggressiveness is worth.
+        lambda: f64,
+    },
     /// int8: eighths of a step taken off the head table (added if negative).
     HeadOffset {
         /// Eighths of a step.
@@ -71,6 +76,7 @@ impl Knob {
             Knob::Shift { steps, dilate } => format!("shift {steps:+}{}", if dilate { ", dilated" } else { "" }),
             Knob::Inflow { v_in, steps } => format!("v_in {v_in} m/s, shift {steps:+}"),
             Knob::HeadBias { logits } => format!("bias {:+.2}", -logits),
+            Knob::Tradeoff { lambda } => format!("lambda {lambda:.2e}"),
             Knob::HeadOffset { eighths } => format!("offset {eighths}/8"),
         }
     }
@@ -84,6 +90,8 @@ pub enum Base {
     Inflow(Vec<(Vec<u8>, Vec<Option<f32>>)>),
     /// The float model's maps for each head-bias shift tried (computed by the float layer).
     Float(Vec<(f64, Vec<Vec<u8>>)>),
+    /// A distributional float model's maps for each trade-off tried.
+    Cdf(Vec<(f64, Vec<Vec<u8>>)>),
     /// The int8 model's offset-0 map per sample.
     Int8(Vec<Vec<u8>>),
 }
@@ -120,6 +128,7 @@ pub fn knobs(base: &Base) -> Vec<Knob> {
             .flat_map(|&v_in| (-10..=10).map(move |steps| Knob::Inflow { v_in, steps }))
             .collect(),
         Base::Float(maps) => maps.iter().map(|(s, _)| Knob::HeadBias { logits: *s }).collect(),
+        Base::Cdf(maps) => maps.iter().map(|(l, _)| Knob::Tradeoff { lambda: *l }).collect(),
         // From the whole horizon later (every entry but 0 at `T`) to 5 steps earlier.
         Base::Int8(_) => (-(FREE as i16)..=40)
             .step_by(2)
@@ -186,9 +195,9 @@ fn map_at(base: &Base, knob: Knob, data: &Shard, i: usize) -> Vec<u8> {
             shift(&mut m, steps);
             m
         }
-        (Base::Float(maps), Knob::HeadBias { logits }) => maps
+        (Base::Float(maps), Knob::HeadBias { logits: at }) | (Base::Cdf(maps), Knob::Tradeoff { lambda: at }) => maps
             .iter()
-            .find(|(s, _)| *s == logits)
+            .find(|(s, _)| *s == at)
             .map(|(_, m)| m[i].clone())
             .unwrap_or_default(),
         (Base::Int8(maps), Knob::HeadOffset { eighths }) => lower_table(&maps[i], eighths),

@@ -78,3 +78,21 @@ pub fn head_bias_maps(model: &FloatModel, data: &Shard, shifts: &[f64]) -> Resul
     }
     Ok(out)
 }
+
+/// A distributional model's maps (U5F3 bits) of every sample of `data` at
+/// each trade-off of `lambdas` ([`model::cdf_steps`]): one forward pass per
+/// sample, the decision once per trade-off (the model's own gives its maps).
+pub fn tradeoff_maps(model: &FloatModel, data: &Shard, lambdas: &[f64]) -> Result<Vec<(f64, Vec<Vec<u8>>)>> {
+    let dev = candle_core::Device::Cpu;
+    let mut out: Vec<(f64, Vec<Vec<u8>>)> = lambdas.iter().map(|&l| (l, Vec::with_capacity(data.len()))).collect();
+    for idx in batches(data.len(), 8) {
+        let rasters: Vec<&[i8]> = idx.iter().map(|&i| data.input(i)).collect();
+        let input = model::input_tensor(&rasters, &dev)?;
+        let c = model::cdf_of(&model.forward(&input, false)?.logit)?;
+        let mask = model::free_mask(&input)?;
+        for (lambda, maps) in out.iter_mut() {
+            maps.extend(model::to_bits(&model::cdf_steps(&c, &mask, *lambda)?)?);
+        }
+    }
+    Ok(out)
+}

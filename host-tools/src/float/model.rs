@@ -36,7 +36,45 @@ pub struct FloatModel {
     /// rounded: `eomap train --int8-weights`. Off for loaded weights, which
     /// are used as they are.
     pub int8_weights: bool,
+    /// What the head predicts.
+    pub head: HeadKind,
 }
+
+/// What the head predicts.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum HeadKind {
+    /// The map itself: one logit per cell, `min(31 · sigmoid, T)` steps (the paper's head).
+    Map,
+    /// The distribution of the truth: [`CDF_BINS`] logits per cell, bin `j`
+    /// the log-odds of `Pr(E <= j)`, trained by cross-entropy
+    /// (`eomap train --head cdf`). The map is the decision at trade-off
+    /// `lambda` ([`cdf_steps`]): moving `lambda` moves the map along the
+    /// MR–aggressiveness curve, as the bias shift moves a [`HeadKind::Map`].
+    /// The int8 kernel does not run this head (yet).
+    Cdf {
+        /// Miss probability one step of aggressiveness is worth.
+        lambda: f64,
+    },
+}
+
+impl HeadKind {
+    /// Logits per cell.
+    pub fn bins(self) -> usize {
+        match self {
+            HeadKind::Map => 1,
+            HeadKind::Cdf { .. } => CDF_BINS,
+        }
+    }
+}
+
+/// Bins of the distributional head: one per step of the horizon, `Pr(E <= j)` for j = 0..T-1
+/// (`Pr(E <= T)` is 1).
+pub const CDF_BINS: usize = T;
+/// The distributional head's trade-off when none is recorded: about where
+/// `ci` and the map head sit (aggressiveness 9-12 on the simulated sets).
+pub const CDF_LAMBDA: f64 = 0.004;
+/// Safetensors metadata key of the distributional head's trade-off.
+pub const CDF_LAMBDA_KEY: &str = "cdf_lambda";
 
 /// What a forward pass gives.
 pub struct Forward {
@@ -45,6 +83,8 @@ pub struct Forward {
     pub steps: Tensor,
     /// Every layer's output when asked (`None` otherwise): the head's entry is its logit.
     pub outputs: Vec<Option<Tensor>>,
+    /// The head's output `[B, bins, 64, 64]`.
+    pub logit: Tensor,
 }
 
 /// He-normal weights from our own seeded generator (candle's CPU RNG cannot be seeded).
@@ -84,7 +124,22 @@ impl FloatModel {
             attention,
             prior: true,
             int8_weights: false,
+            head: HeadKind::Map,
         })
+    }
+
+    /// Replaces the head by a fresh distributional one ([`HeadKind::Cdf`]).
+    pub fn with_cdf_head(mut self, seed: u64) -> Result<Self> {
+        let mut rng = <rand_chacha::ChaCha8Rng as rand::SeedableRng>::seed_from_u64(seed ^ 0xCDF);
+        let head = LAYERS.len() - 1;
+        let l = &LAYERS[head];
+        let dev = self.params[head].as_ref().context("head")?.0.device().clone();
+        let w = (kaiming(&mut rng, CDF_BINS, l.in_channels, l.kernel, &dev)? * 0.5)?;
+        // Start at "rarely occupied": Pr = sigmoid(-4) = 1.8 %.
+        let b = Tensor::full(-4f32, CDF_BINS, &dev)?;
+        self.params[head] = Some((Var::from_tensor(&w)?, Var::from_tensor(&b)?));
+        self.head = HeadKind::Cdf { lambda: CDF_LAMBDA };
+        Ok(self)
     }
 
     /// All trainable variables with their names, in spec order.
@@ -123,6 +178,24 @@ impl FloatModel {
     pub fn load(path: &Path, dev: &Device) -> Result<Self> {
         let (tensors, metadata) = read_safetensors(path, dev)?;
         let ablated = metadata.get("ablate").cloned().unwrap_or_default();
+        let head = if tensors.get("head.bias").is_some_and(|t| t.dims() == [CDF_BINS]) {
+            let lambda = match metadata.get(CDF_LAMBDA_KEY) {
+                None => CDF_LAMBDA,
+                Some(v) => v
+                    .parse::<f64>()
+                    .ok()
+                    .filter(|l| l.is_finite() && *l > 0.0)
+                    .with_context(|| {
+                        format!(
+                            "{}: metadata {CDF_LAMBDA_KEY} = {v:?} is no positive number",
+                            path.display()
+                        )
+                    })?,
+            };
+            HeadKind::Cdf { lambda }
+        } else {
+            HeadKind::Map
+        };
         let mut params = Vec::new();
         for l in LAYERS.iter() {
             params.push(match l.kind {
@@ -143,8 +216,13 @@ impl FloatModel {
                         // `read_safetensors` refused every dtype but F32: nothing is converted.
                         Ok(Var::from_tensor(t)?)
                     };
-                    let w = get("weight", &[l.out_channels, l.in_channels, l.kernel, l.kernel])?;
-                    let b = get("bias", &[l.out_channels])?;
+                    let out = if l.kind == LayerKind::Head {
+                        head.bins()
+                    } else {
+                        l.out_channels
+                    };
+                    let w = get("weight", &[out, l.in_channels, l.kernel, l.kernel])?;
+                    let b = get("bias", &[out])?;
                     Some((w, b))
                 }
                 _ => None,
@@ -155,6 +233,7 @@ impl FloatModel {
             attention: ablated != "attention",
             prior: ablated != "prior",
             int8_weights: false,
+            head,
         })
     }
 
@@ -183,6 +262,7 @@ impl FloatModel {
         };
         let mut outputs: Vec<Option<Tensor>> = Vec::with_capacity(LAYERS.len());
         let mut steps = None;
+        let mut logit = None;
         for (i, l) in LAYERS.iter().enumerate() {
             let get = |slot: u8| -> Result<Tensor> {
                 match slot {
@@ -206,7 +286,7 @@ impl FloatModel {
                         w.as_tensor().clone()
                     };
                     let y = conv2d_same(&x, &w, l.dilation.max(1))?;
-                    let y = y.broadcast_add(&b.as_tensor().reshape((1, l.out_channels, 1, 1))?)?;
+                    let y = y.broadcast_add(&b.as_tensor().reshape((1, b.dim(0)?, 1, 1))?)?;
                     if l.relu {
                         y.relu()?
                     } else {
@@ -236,7 +316,11 @@ impl FloatModel {
             };
             let out = edit(i, out)?;
             if l.kind == LayerKind::Head {
-                steps = Some(head_steps(&out, &mask)?);
+                steps = Some(match self.head {
+                    HeadKind::Map => head_steps(&out, &mask)?,
+                    HeadKind::Cdf { lambda } => cdf_steps(&cdf_of(&out)?, &mask, lambda)?,
+                });
+                logit = Some(out.clone());
             }
             outputs.push(Some(out));
             // Free what no later layer reads, unless asked to keep everything.
@@ -251,6 +335,7 @@ impl FloatModel {
         Ok(Forward {
             steps: steps.context("no head")?,
             outputs,
+            logit: logit.context("no head")?,
         })
     }
 }
@@ -261,6 +346,35 @@ impl FloatModel {
 pub fn head_steps(logit: &Tensor, mask: &Tensor) -> Result<Tensor> {
     let p = (candle_nn::ops::sigmoid(logit)? * HEAD_SCALE as f64)?.minimum(T as f64)?;
     Ok((p.reshape((p.dim(0)?, GRID, GRID))? * mask)?)
+}
+
+/// The distributional head's `c_k = Pr(E < k)` for k = 0..=T, `[B, T + 1, 64, 64]`,
+/// from its logits `[B, T, 64, 64]`: `c_0 = 0`, `c_k` the running maximum of
+/// `sigmoid` over bins `0..k` (a distribution function never falls, the bins
+/// are trained one by one).
+pub fn cdf_of(logit: &Tensor) -> Result<Tensor> {
+    let q = candle_nn::ops::sigmoid(logit)?;
+    let mut c = vec![q.narrow(1, 0, 1)?.zeros_like()?];
+    for j in 0..q.dim(1)? {
+        let next = q.narrow(1, j, 1)?.maximum(&c[j])?;
+        c.push(next);
+    }
+    Ok(Tensor::cat(&c, 1)?)
+}
+
+/// The map at trade-off `lambda` from [`cdf_of`]'s `c` `[B, T + 1, 64, 64]`:
+/// per cell the step `k` in 0..=T that minimises `c_k + lambda · (31 - k)`,
+/// the cell's expected miss (`P = k` is late exactly when `E < k`) plus
+/// `lambda` times its aggressiveness; 0 where `mask` is 0. Summed over the
+/// cells this is MR + lambda · aggressiveness (up to the scales of the two
+/// means), so each `lambda` is the best map for its point of the curve when
+/// the probabilities are right. Ties go to the earliest step.
+pub fn cdf_steps(c: &Tensor, mask: &Tensor, lambda: f64) -> Result<Tensor> {
+    let (b, options, h, w) = c.dims4()?;
+    let ks: Vec<f32> = (0..options).map(|k| (lambda * k as f64) as f32).collect();
+    let ks = Tensor::from_vec(ks, (1, options, 1, 1), c.device())?;
+    let k = ks.broadcast_sub(c)?.argmax_keepdim(1)?.to_dtype(DType::F32)?;
+    Ok((k.reshape((b, h, w))? * mask)?)
 }
 
 /// `[B, 64, 64]`: 0 where the input shows the cell occupied now, 1 elsewhere,

@@ -425,6 +425,12 @@ pub fn to_onnx(model: &FloatModel) -> Result<Vec<u8>> {
 pub fn export(weights: &std::path::Path, out: &std::path::Path) -> Result<()> {
     let mut pending = crate::io::PendingFile::create(out)?;
     let model = FloatModel::load(weights, &candle_core::Device::Cpu)?;
+    if model.head != super::model::HeadKind::Map {
+        anyhow::bail!(
+            "{}: a distributional head (--head cdf) has no ONNX export",
+            weights.display()
+        );
+    }
     let bytes = to_onnx(&model)?;
     pending.set(&bytes)?;
     pending.persist()?;

@@ -152,6 +152,9 @@ pub fn ensure_whole_network(model: &FloatModel) -> Result<()> {
     if !model.attention || !model.prior {
         bail!("the weights were trained with a part ablated (--ablate): the int8 kernel runs the whole network");
     }
+    if model.head != crate::float::model::HeadKind::Map {
+        bail!("the weights have a distributional head (--head cdf): the int8 kernel runs the map head only");
+    }
     Ok(())
 }
 

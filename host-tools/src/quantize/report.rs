@@ -208,6 +208,7 @@ pub fn rounding_sources(
         attention: model.attention,
         prior: model.prior,
         int8_weights: false,
+        head: model.head,
     };
     let keep = |_: usize, t: Tensor| Ok(t);
     Ok(RoundingSources {

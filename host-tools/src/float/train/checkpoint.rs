@@ -30,6 +30,7 @@ pub fn settings(cfg: &TrainConfig, data: &Shard) -> Vec<(&'static str, String)> 
         ("--epochs", cfg.epochs.to_string()),
         ("--max-steps", cfg.max_steps.map_or("none".into(), |n| n.to_string())),
         ("--ablate", cfg.ablate.map_or("none".into(), super::Ablation::name)),
+        ("--head", format!("{:?}", cfg.head).to_lowercase()),
         ("loss", cfg.loss.flags()),
         ("--int8-weights", cfg.int8_weights.to_string()),
         (

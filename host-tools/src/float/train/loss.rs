@@ -120,6 +120,27 @@ pub struct Losses {
     pub terms: [f32; 4],
 }
 
+/// The distributional head's loss (experiment): the mean binary cross-entropy
+/// of every bin's logit `z_j` (`[B, bins, 64, 64]`) against `1[E <= j]`, over
+/// the cells `mask` (`[B, 64, 64]`) leaves free. A proper scoring rule: its
+/// minimum is the true `Pr(E <= j)`, so the decision can be taken afterwards.
+pub fn cdf_loss(logit: &Tensor, e: &Tensor, mask: &Tensor) -> Result<Tensor> {
+    let (b, bins, h, w) = logit.dims4()?;
+    let js: Vec<f32> = (0..bins).map(|j| j as f32).collect();
+    let js = Tensor::from_vec(js, (1, bins, 1, 1), logit.device())?;
+    let y = e
+        .reshape((b, 1, h, w))?
+        .broadcast_le(&js)?
+        .to_dtype(candle_core::DType::F32)?;
+    // softplus(z) - y z, stably: relu(z) + ln(1 + exp(-|z|)) - y z.
+    let softplus = (logit.relu()? + ((logit.abs()?.neg()?.exp()? + 1.0)?.log()?))?;
+    let bce = (softplus - (y * logit)?)?;
+    let m = mask.reshape((b, 1, h, w))?;
+    let total = bce.broadcast_mul(&m)?.sum_all()?;
+    let cells = (m.sum_all()? * bins as f64)?;
+    Ok((total / (cells + 1.0)?)?)
+}
+
 /// The paper's loss on predictions `p`, truth `e`, unseen mask `m` (all
 /// `[B, 64, 64]`, steps), balanced by `w`; an ablated term is left out.
 pub fn losses(p: &Tensor, e: &Tensor, m: &Tensor, w: &LossWeights, ablate: Option<Ablation>) -> Result<Losses> {

@@ -34,7 +34,7 @@ pub mod loss;
 
 use crate::data::shard::{self, Shard};
 use crate::eval::metrics::{Metrics, Row};
-use crate::float::model::{input_tensor, FloatModel};
+use crate::float::model::{input_tensor, FloatModel, HeadKind};
 use anyhow::{bail, Result};
 use candle_core::{Device, Tensor};
 use curve::{Curve, LossMeans, Validation};
@@ -47,7 +47,7 @@ use std::path::{Path, PathBuf};
 use std::time::Instant;
 
 pub use adam::Adam;
-pub use loss::{losses, Ablation, Late, LossWeights, Losses, BETA, GAMMA_HARD, GAMMA_UNSEEN};
+pub use loss::{cdf_loss, losses, Ablation, Late, LossWeights, Losses, BETA, GAMMA_HARD, GAMMA_UNSEEN};
 
 /// Settings of a run (the flags of `eomap train`; the defaults are the
 /// documented recipe of `weights/MODEL.md`).
@@ -98,9 +98,24 @@ pub struct TrainConfig {
     /// Stop after this many steps in total.
     #[arg(long, value_parser = crate::flags::at_least_one)]
     pub max_steps: Option<usize>,
+    /// What the head predicts: the map (the paper's losses) or the
+    /// distribution of the truth (cross-entropy; the loss flags are unused).
+    /// With `--init` of a map model, `cdf` puts a fresh head on its trained body.
+    #[arg(long, value_enum, default_value_t)]
+    pub head: HeadFlag,
     /// Learning-rate schedule over the run (its length: --max-steps, or all epochs).
     #[arg(long, value_enum, default_value_t)]
     pub schedule: Schedule,
+}
+
+/// `eomap train --head`.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Default, clap::ValueEnum)]
+pub enum HeadFlag {
+    /// One logit per cell, the map (`HeadKind::Map`), trained with the paper's losses.
+    #[default]
+    Map,
+    /// `Pr(E <= j)` per cell and step (`HeadKind::Cdf`), trained by cross-entropy.
+    Cdf,
 }
 
 /// Learning-rate schedule.
@@ -204,6 +219,14 @@ pub fn train(cfg: &TrainConfig) -> Result<Option<Row>> {
             loaded
         }
     };
+    match (cfg.head, model.head) {
+        (HeadFlag::Cdf, HeadKind::Map) => model = model.with_cdf_head(cfg.seed)?,
+        (HeadFlag::Map, HeadKind::Cdf { .. }) => bail!(
+            "{} has a distributional head; fine-tune it with --head cdf",
+            cfg.init.as_deref().unwrap_or(Path::new("")).display()
+        ),
+        _ => {}
+    }
     model.prior = prior;
     model.int8_weights = cfg.int8_weights;
     let mut adam = Adam::new(model.named_vars(), cfg.lr)?;
@@ -259,7 +282,13 @@ pub fn train(cfg: &TrainConfig) -> Result<Option<Row>> {
             let (x, e, m) = batch_targets(&data, idx, &dev)?;
             adam.lr = cfg.schedule.rate(cfg.lr, total_steps, planned_steps);
             let out = model.forward(&x, false)?;
-            let l = losses(&out.steps, &e, &m, &cfg.loss, cfg.ablate)?;
+            let l = if model.head != HeadKind::Map {
+                let total = loss::cdf_loss(&out.logit, &e, &crate::float::model::free_mask(&x)?)?;
+                // The paper's terms are not computed: the curve's `loss` column is the cross-entropy.
+                Losses { terms: [0.0; 4], total }
+            } else {
+                losses(&out.steps, &e, &m, &cfg.loss, cfg.ablate)?
+            };
             adam.step(&l.total)?;
             let total = l.total.to_scalar::<f32>()? as f64;
             if !total.is_finite() {
@@ -343,7 +372,16 @@ pub fn train(cfg: &TrainConfig) -> Result<Option<Row>> {
     meta.insert("epochs".into(), cfg.epochs.to_string());
     meta.insert("samples".into(), data.len().to_string());
     meta.insert("ablate".into(), cfg.ablate.map(Ablation::name).unwrap_or_default());
-    meta.insert("loss".into(), cfg.loss.flags());
+    meta.insert(
+        "loss".into(),
+        match model.head {
+            HeadKind::Map => cfg.loss.flags(),
+            HeadKind::Cdf { .. } => "cross-entropy of Pr(E <= j)".into(),
+        },
+    );
+    if let HeadKind::Cdf { lambda } = model.head {
+        meta.insert(crate::float::model::CDF_LAMBDA_KEY.into(), lambda.to_string());
+    }
     if cfg.int8_weights {
         meta.insert("weights".into(), "int8 grid".into());
     }

@@ -1,0 +1,212 @@
+//! The distributional head (`eomap train --head cdf`): its decision is the
+//! best step for its trade-off, its loss is the mean cross-entropy, and a
+//! model with it trains, saves, loads, calibrates and reaches the frontier,
+//! while the int8 paths refuse it by name.
+
+use assert_cmd::Command;
+use candle_core::{Device, Tensor};
+use eomap::geometry::T;
+use eomap_tools::float::margin::{calibrate, Target};
+use eomap_tools::float::model::{cdf_of, cdf_steps, FloatModel, HeadKind, CDF_BINS, CDF_LAMBDA, CDF_LAMBDA_KEY};
+use eomap_tools::float::train::{batch_targets, cdf_loss, evaluate_float, Adam};
+use rand::{Rng, SeedableRng};
+use std::collections::HashMap;
+
+mod common;
+
+/// `c_k` and the decision by plain loops: the running maximum of the
+/// sigmoids, then the `k` of least `c_k + λ (31 − k)`.
+fn naive_cost_and_best(logits: &[f32], lambda: f64) -> (Vec<f64>, f64) {
+    let mut c = vec![0.0f64];
+    for &z in logits {
+        let q = 1.0 / (1.0 + (-(z as f64)).exp());
+        c.push(q.max(*c.last().unwrap()));
+    }
+    let cost: Vec<f64> = (0..c.len()).map(|k| c[k] + lambda * (31 - k) as f64).collect();
+    let best = cost.iter().copied().fold(f64::INFINITY, f64::min);
+    (cost, best)
+}
+
+#[test]
+fn the_decision_takes_the_least_expected_miss_plus_lambda_aggressiveness() {
+    // By hand: no vehicle before step 10, then one with probability 1/2.
+    // At λ = 0.01, k = 10 costs 0 + 0.21 and k = 30 costs 0.5 + 0.01: 10.
+    // At λ = 0.1 the step is worth more: k = 30 costs 0.6, k = 10 costs 2.1.
+    let mut logits = vec![-40.0f32; CDF_BINS];
+    for z in logits.iter_mut().skip(10) {
+        *z = 0.0;
+    }
+    let t = Tensor::from_vec(logits.clone(), (1, CDF_BINS, 1, 1), &Device::Cpu).unwrap();
+    let free = Tensor::ones((1, 1, 1), candle_core::DType::F32, &Device::Cpu).unwrap();
+    let at = |lambda: f64, mask: &Tensor| -> f32 {
+        let p = cdf_steps(&cdf_of(&t).unwrap(), mask, lambda).unwrap();
+        p.flatten_all().unwrap().to_vec1::<f32>().unwrap()[0]
+    };
+    assert_eq!(at(0.01, &free), 10.0);
+    assert_eq!(at(0.1, &free), T as f32);
+    // A cell the input shows occupied is 0 whatever the trade-off.
+    assert_eq!(at(0.1, &free.zeros_like().unwrap()), 0.0);
+
+    // Random logits, bins out of order too: the chosen step's cost is the least.
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(7);
+    let cells = 64;
+    let logits: Vec<f32> = (0..CDF_BINS * cells).map(|_| rng.random_range(-9.0..3.0)).collect();
+    let t = Tensor::from_vec(logits.clone(), (1, CDF_BINS, 8, 8), &Device::Cpu).unwrap();
+    let mask = Tensor::ones((1, 8, 8), candle_core::DType::F32, &Device::Cpu).unwrap();
+    for lambda in [1e-4, 3e-3, 0.02, 0.5] {
+        let p: Vec<f32> = cdf_steps(&cdf_of(&t).unwrap(), &mask, lambda)
+            .unwrap()
+            .flatten_all()
+            .unwrap()
+            .to_vec1()
+            .unwrap();
+        for (cell, &k) in p.iter().enumerate() {
+            let own: Vec<f32> = (0..CDF_BINS).map(|j| logits[j * cells + cell]).collect();
+            let (cost, best) = naive_cost_and_best(&own, lambda);
+            assert!(k >= 0.0 && k <= T as f32 && k.fract() == 0.0, "{k}");
+            assert!(
+                (cost[k as usize] - best).abs() < 1e-6,
+                "cell {cell} λ {lambda}: k {k} {cost:?}"
+            );
+        }
+    }
+}
+
+#[test]
+fn the_loss_is_the_mean_cross_entropy_of_the_bins_over_free_cells() {
+    // Two cells: one free with E = 5 and logits z_j = 0.1 j - 1, one masked (its terms are left out).
+    let z: Vec<f32> = (0..CDF_BINS).map(|j| 0.1 * j as f32 - 1.0).collect();
+    let mut logits = Vec::new();
+    for &zj in &z {
+        logits.extend([zj, 5.0]);
+    }
+    let logits = Tensor::from_vec(logits, (1, CDF_BINS, 1, 2), &Device::Cpu).unwrap();
+    let e = Tensor::from_vec(vec![5.0f32, 0.0], (1, 1, 2), &Device::Cpu).unwrap();
+    let mask = Tensor::from_vec(vec![1.0f32, 0.0], (1, 1, 2), &Device::Cpu).unwrap();
+    let by_hand: f64 = z
+        .iter()
+        .enumerate()
+        .map(|(j, &zj)| {
+            let q = 1.0 / (1.0 + (-(zj as f64)).exp());
+            if j >= 5 {
+                -q.ln()
+            } else {
+                -(1.0 - q).ln()
+            }
+        })
+        .sum::<f64>()
+        / (CDF_BINS as f64 + 1.0);
+    let got = cdf_loss(&logits, &e, &mask).unwrap().to_scalar::<f32>().unwrap() as f64;
+    assert!((got - by_hand).abs() < 1e-5, "{got} against {by_hand}");
+}
+
+#[test]
+fn a_distributional_model_trains_round_trips_and_calibrates_its_tradeoff() {
+    let dir = tempfile::tempdir().unwrap();
+    let data_dir = dir.path().join("data");
+    common::simulate(&data_dir, 3, 1);
+    let data = eomap_tools::data::shard::read_dir(&data_dir).unwrap();
+    let idx: Vec<usize> = (0..8.min(data.len())).collect();
+    let (x, e, _) = batch_targets(&data, &idx, &Device::Cpu).unwrap();
+    let model = FloatModel::new(&Device::Cpu, 3, true)
+        .unwrap()
+        .with_cdf_head(3)
+        .unwrap();
+    assert_eq!(model.head, HeadKind::Cdf { lambda: CDF_LAMBDA });
+    let mask = eomap_tools::float::model::free_mask(&x).unwrap();
+    let mut adam = Adam::new(model.named_vars(), 1e-3).unwrap();
+    let mut history = Vec::new();
+    for _ in 0..20 {
+        let out = model.forward(&x, false).unwrap();
+        assert_eq!(out.logit.dims(), [idx.len(), CDF_BINS, 64, 64]);
+        let l = cdf_loss(&out.logit, &e, &mask).unwrap();
+        history.push(l.to_scalar::<f32>().unwrap());
+        adam.step(&l).unwrap();
+    }
+    assert!(history[19] < 0.9 * history[0], "{history:?}");
+
+    // Saved with a trade-off, loaded with it: the same maps.
+    let path = dir.path().join("cdf.safetensors");
+    let meta = HashMap::from([(CDF_LAMBDA_KEY.to_string(), "0.002".to_string())]);
+    model.save(&path, &meta).unwrap();
+    let loaded = FloatModel::load(&path, &Device::Cpu).unwrap();
+    assert_eq!(loaded.head, HeadKind::Cdf { lambda: 0.002 });
+    let maps = |m: &FloatModel| -> Vec<f32> {
+        m.forward(&x, false)
+            .unwrap()
+            .steps
+            .flatten_all()
+            .unwrap()
+            .to_vec1()
+            .unwrap()
+    };
+    let mut at_default = FloatModel::load(&path, &Device::Cpu).unwrap();
+    at_default.head = HeadKind::Cdf { lambda: 0.002 };
+    assert_eq!(maps(&loaded), maps(&at_default));
+
+    // The margin moves the trade-off, not the weights: an MR target below the model's is met.
+    let before = evaluate_float(&loaded, &data, 8).unwrap().row();
+    if before.mr > 0.0 {
+        let m = calibrate(&loaded, &data, Target::MaxMr(before.mr / 2.0)).unwrap();
+        let lambda = m.lambda.expect("a distributional head's margin gives a trade-off");
+        assert!(lambda < 0.002 && m.shift > 0.0, "{m:?}");
+        assert!(
+            m.after.mr <= before.mr / 2.0 && m.after.aggressiveness >= before.aggressiveness,
+            "{m:?}"
+        );
+    }
+    // Half way to the free map (aggressiveness 1): a larger trade-off, a later map.
+    let budget = 1.0 + (before.aggressiveness - 1.0) / 2.0;
+    let m = calibrate(&loaded, &data, Target::MaxAggressiveness(budget)).unwrap();
+    assert!(m.after.aggressiveness <= budget && m.lambda.unwrap() > 0.002, "{m:?}");
+
+    // The int8 paths refuse it by name.
+    let err = format!(
+        "{:#}",
+        eomap_tools::quantize::ensure_whole_network(&loaded).unwrap_err()
+    );
+    assert!(err.contains("distributional head"), "{err}");
+
+    // A trade-off in the metadata that is no positive number is refused when loading.
+    let bad = dir.path().join("bad.safetensors");
+    model
+        .save(&bad, &HashMap::from([(CDF_LAMBDA_KEY.to_string(), "-1".to_string())]))
+        .unwrap();
+    let err = format!("{:#}", FloatModel::load(&bad, &Device::Cpu).err().unwrap());
+    assert!(err.contains(CDF_LAMBDA_KEY), "{err}");
+
+    // `eomap frontier` moves it by its trade-off, and `export-onnx` refuses it.
+    let out = dir.path().join("fr");
+    let o = Command::cargo_bin("eomap")
+        .unwrap()
+        .args(["frontier", "--calib"])
+        .arg(&data_dir)
+        .arg("--data")
+        .arg(&data_dir)
+        .arg("--float")
+        .arg(&path)
+        .arg("--out")
+        .arg(&out)
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let json: serde_json::Value = serde_json::from_slice(&std::fs::read(out.join("frontier.json")).unwrap()).unwrap();
+    let float = json["curves"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .find(|c| c["method"] == "float")
+        .unwrap()
+        .clone();
+    assert_eq!(float["shipped"]["knob"], "tradeoff", "{float}");
+    let o = Command::cargo_bin("eomap")
+        .unwrap()
+        .args(["export-onnx", "--weights"])
+        .arg(&path)
+        .arg("--out")
+        .arg(dir.path().join("x.onnx"))
+        .output()
+        .unwrap();
+    assert!(!o.status.success());
+    assert!(String::from_utf8_lossy(&o.stderr).contains("distributional head"));
+}
