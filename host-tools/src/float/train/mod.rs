@@ -195,6 +195,14 @@ impl Window {
 /// `eomap train`. Resumes from `OUT.ckpt.safetensors` when it exists.
 pub fn train(cfg: &TrainConfig) -> Result<Option<Row>> {
     let dev = Device::Cpu;
+    if cfg.head == HeadFlag::Cdf {
+        if cfg.loss != LossWeights::default() {
+            bail!("the loss flags balance the map head's losses; --head cdf trains by cross-entropy and takes none");
+        }
+        if let Some(a @ (Ablation::Hard | Ablation::Soft | Ablation::Unseen)) = cfg.ablate {
+            bail!("--ablate {} leaves out a map-head loss; --head cdf has none", a.name());
+        }
+    }
     let mut data = shard::read_dir(&cfg.data)?;
     if let Some(n) = cfg.max_samples {
         data.ids.truncate(n);
