@@ -9,7 +9,9 @@
 //! `head`), `NAME.weight` F32 `[out, in, k, k]` and `NAME.bias` F32 `[out]`,
 //! as `torch.nn.Conv2d` stores them. The input is the raster divided by 127;
 //! the output is `min(31 · sigmoid(head), T)` in steps, set to 0 on the cells the
-//! input shows occupied now ([`free_mask`]).
+//! input shows occupied now ([`free_mask`]). A model trained with
+//! `--head cdf` has a 30-channel `head` instead ([`HeadKind::Cdf`]) and its
+//! map is a decision at a trade-off recorded in the metadata ([`cdf_steps`]).
 
 use super::weight_grid;
 use anyhow::{bail, Context, Result};
