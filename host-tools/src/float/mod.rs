@@ -11,7 +11,8 @@ pub mod weight_grid;
 
 use crate::data::shard::{batches, Shard};
 use crate::eval::Method;
-use anyhow::{Context, Result};
+use anyhow::Result;
+use candle_core::Tensor;
 use model::FloatModel;
 use std::path::Path;
 
@@ -62,36 +63,42 @@ pub fn predict_bits(
 /// bias): one forward pass per sample, the head's sigmoid once per shift,
 /// through the same ops as [`FloatModel::forward`] (a shift of 0 gives its maps).
 pub fn head_bias_maps(model: &FloatModel, data: &Shard, shifts: &[f64]) -> Result<Vec<(f64, Vec<Vec<u8>>)>> {
-    use candle_core::Device;
-    let dev = Device::Cpu;
-    let head = eomap::arch::LAYER_COUNT - 1;
-    let mut out: Vec<(f64, Vec<Vec<u8>>)> = shifts.iter().map(|&s| (s, Vec::with_capacity(data.len()))).collect();
-    for idx in batches(data.len(), 8) {
-        let rasters: Vec<&[i8]> = idx.iter().map(|&i| data.input(i)).collect();
-        let input = model::input_tensor(&rasters, &dev)?;
-        let f = model.forward(&input, true)?;
-        let logit = f.outputs[head].as_ref().context("the head's logit")?;
-        let mask = model::free_mask(&input)?;
-        for (s, maps) in out.iter_mut() {
-            maps.extend(model::to_bits(&model::head_steps(&(logit - *s)?, &mask)?)?);
-        }
-    }
-    Ok(out)
+    knob_maps(
+        model,
+        data,
+        shifts,
+        |logit| Ok(logit.clone()),
+        |logit, mask, shift| model::head_steps(&(logit - shift)?, mask),
+    )
 }
 
 /// A distributional model's maps (U5F3 bits) of every sample of `data` at
 /// each trade-off of `lambdas` ([`model::cdf_steps`]): one forward pass per
 /// sample, the decision once per trade-off (the model's own gives its maps).
 pub fn tradeoff_maps(model: &FloatModel, data: &Shard, lambdas: &[f64]) -> Result<Vec<(f64, Vec<Vec<u8>>)>> {
+    knob_maps(model, data, lambdas, model::cdf_of, |c, mask, lambda| {
+        model::cdf_steps(c, mask, lambda)
+    })
+}
+
+/// The one batch loop of the operating curves: per batch one forward pass,
+/// `prepare(head logit)` once, then `map_at(prepared, mask, knob)` per knob.
+fn knob_maps(
+    model: &FloatModel,
+    data: &Shard,
+    knobs: &[f64],
+    prepare: impl Fn(&Tensor) -> Result<Tensor>,
+    map_at: impl Fn(&Tensor, &Tensor, f64) -> Result<Tensor>,
+) -> Result<Vec<(f64, Vec<Vec<u8>>)>> {
     let dev = candle_core::Device::Cpu;
-    let mut out: Vec<(f64, Vec<Vec<u8>>)> = lambdas.iter().map(|&l| (l, Vec::with_capacity(data.len()))).collect();
+    let mut out: Vec<(f64, Vec<Vec<u8>>)> = knobs.iter().map(|&k| (k, Vec::with_capacity(data.len()))).collect();
     for idx in batches(data.len(), 8) {
         let rasters: Vec<&[i8]> = idx.iter().map(|&i| data.input(i)).collect();
         let input = model::input_tensor(&rasters, &dev)?;
-        let c = model::cdf_of(&model.forward(&input, false)?.logit)?;
+        let prepared = prepare(&model.forward(&input, false)?.logit)?;
         let mask = model::free_mask(&input)?;
-        for (lambda, maps) in out.iter_mut() {
-            maps.extend(model::to_bits(&model::cdf_steps(&c, &mask, *lambda)?)?);
+        for (knob, maps) in out.iter_mut() {
+            maps.extend(model::to_bits(&map_at(&prepared, &mask, *knob)?)?);
         }
     }
     Ok(out)

@@ -99,7 +99,7 @@ pub struct TrainConfig {
     #[arg(long, value_parser = crate::flags::at_least_one)]
     pub max_steps: Option<usize>,
     /// What the head predicts: the map (the paper's losses) or the
-    /// distribution of the truth (cross-entropy; the loss flags are unused).
+    /// distribution of the truth (cross-entropy; it refuses the loss flags).
     /// With `--init` of a map model, `cdf` puts a fresh head on its trained body.
     #[arg(long, value_enum, default_value_t)]
     pub head: HeadFlag,
