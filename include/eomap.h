@@ -99,6 +99,8 @@ typedef enum eomap_status {
   EOMAP_STATUS_OVERFLOW = 36,
   // An op's input activation lies outside its width.
   EOMAP_STATUS_ACTIVATION_RANGE = 37,
+  // The distributional head's trade-off is out of range, or the head has none.
+  EOMAP_STATUS_BAD_TRADEOFF = 38,
 } eomap_status;
 
 // Storage of a model: a checked blob's layer table. Fill it with

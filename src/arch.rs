@@ -321,12 +321,66 @@ pub const PARAMETERS: usize = ARCH.parameters();
 pub const MACS: usize = ARCH.macs();
 /// Index of the softmax layer (its weights live in their own scratch).
 pub const SOFTMAX_LAYER: usize = 16;
+/// Index of the head, the last layer.
+pub const HEAD_LAYER: usize = LAYER_COUNT - 1;
+
+/// What the head predicts. The body of the network is the same for both,
+/// so [`ARCH_HASH`] covers both; a blob's head record says which it holds.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+#[cfg_attr(feature = "defmt", derive(defmt::Format))]
+pub enum HeadKind {
+    /// The map itself: one logit per cell, `min(31 · sigmoid, T)` steps
+    /// (the paper's head, [`crate::ops::head`]).
+    Map,
+    /// The distribution of the earliest arrival: [`CDF_BINS`] logits per
+    /// cell, bin `j` the log-odds of `Pr(E <= j)`, and the map the step that
+    /// is best at a trade-off `λ` between missing and aggressiveness
+    /// ([`crate::ops::cdf_head`]). One model serves every operating point.
+    Distribution,
+}
+
+/// Bins of the distributional head: one per step of the horizon.
+pub const CDF_BINS: usize = crate::geometry::T;
+
+/// The head layer of the spec for a kind of head: [`LAYERS`]' last layer,
+/// with [`CDF_BINS`] output channels for [`HeadKind::Distribution`].
+pub const fn head_layer(kind: HeadKind) -> Layer {
+    let mut layer = LAYERS[HEAD_LAYER];
+    if matches!(kind, HeadKind::Distribution) {
+        layer.out_channels = CDF_BINS;
+    }
+    layer
+}
+
+/// The spec layer `index` for a network with a `head` head.
+pub const fn layer_with_head(index: usize, head: HeadKind) -> Layer {
+    if index == HEAD_LAYER {
+        head_layer(head)
+    } else {
+        LAYERS[index]
+    }
+}
+
+/// Multiply-accumulates per inference of the network with a distributional head.
+pub const DISTRIBUTION_MACS: usize = MACS - LAYERS[HEAD_LAYER].macs() + head_layer(HeadKind::Distribution).macs();
+/// Trainable parameters of the network with a distributional head.
+pub const DISTRIBUTION_PARAMETERS: usize =
+    PARAMETERS - LAYERS[HEAD_LAYER].parameters() + head_layer(HeadKind::Distribution).parameters();
 /// Positions the attention softmax runs over (the bottleneck's cells).
 pub const ATTENTION_POSITIONS: usize = LAYERS[SOFTMAX_LAYER].size * LAYERS[SOFTMAX_LAYER].size;
 
 // The contract's budget, checked at compile time.
 const _: () = assert!(MACS <= 40_000_000, "over the MAC budget");
 const _: () = assert!(PARAMETERS <= 200_000, "over the parameter budget");
+const _: () = assert!(
+    DISTRIBUTION_MACS <= 40_000_000,
+    "the distributional head is over the MAC budget"
+);
+const _: () = assert!(
+    DISTRIBUTION_PARAMETERS <= 200_000,
+    "the distributional head is over the parameter budget"
+);
+const _: () = assert!(matches!(LAYERS[HEAD_LAYER].kind, LayerKind::Head) && LAYERS[HEAD_LAYER].out_channels == 1);
 const _: () = assert!(
     ARENA_BYTES + 6 * ATTENTION_POSITIONS <= 192 * 1024,
     "over the RAM budget"

@@ -34,6 +34,14 @@
 //! accumulator is requantized straight to an index of the table, which
 //! holds 256 to 4096 entries, a power of two, never decreasing).
 //!
+//! The head record says which head the blob holds ([`HeadKind`]): 1 output
+//! channel for the map head, [`CDF_BINS`] for the distributional head
+//! (version 5). The distributional head's sections are `[bin][in]` int8
+//! weights, one bias and one `(multiplier, shift)` per bin, and a table of
+//! `Q16` probabilities as little-endian `u16`s; its "second input zero
+//! point" (it reads one input) holds the trade-off `λ` in `Q24`
+//! ([`crate::ops::cdf_head`]).
+//!
 //! Zero points are of the activation width the header gives (the raster's
 //! is 0 at any width: it is int8 at scale 1/127).
 //!
@@ -45,9 +53,12 @@
 //! [`Error::Truncated`] / [`Error::TrailingBytes`] for the length field), an
 //! intact blob of another network [`Error::ArchitectureMismatch`].
 
-use crate::arch::{LayerKind, ARCH, ARCH_HASH, INPUT, LAYERS, LAYER_COUNT, NONE};
+use crate::arch::{
+    head_layer, layer_with_head, HeadKind, Layer, LayerKind, ARCH, ARCH_HASH, CDF_BINS, HEAD_LAYER, INPUT, LAYERS,
+    LAYER_COUNT, NONE,
+};
 use crate::crc::crc32;
-use crate::ops::{add::Add, attention, head, ActivationBits};
+use crate::ops::{add::Add, attention, cdf_head, head, ActivationBits};
 use crate::quant::{first_overflowing_channel, WeightBytes};
 use crate::Error;
 
@@ -68,9 +79,16 @@ pub const MAGIC: [u8; 4] = *b"EOMQ";
 ///
 /// Version 4 gives the activations' width in the header (bytes 18-19, 8 to
 /// 12 bits; zero points and clamps follow it); versions 1 to 3 were int8.
-/// Otherwise the versions are identical, and `upgrade` (with the `std`
-/// feature) converts any of them to this one at 8 bits, the same numbers.
-pub const VERSION: u16 = 4;
+/// Otherwise versions 1 to 4 are identical, and `upgrade` (with the `std`
+/// feature) converts any of them to version 4 at 8 bits, the same numbers.
+///
+/// Version 5 may hold the distributional head ([`HeadKind::Distribution`]);
+/// a blob with the map head is written as version 4
+/// ([`MAP_HEAD_VERSION`]), so firmware with a version-4 kernel still reads
+/// every map-head blob, and refuses a distributional one by its version.
+pub const VERSION: u16 = 5;
+/// The version a blob with the map head is written as (and the oldest this kernel reads).
+pub const MAP_HEAD_VERSION: u16 = 4;
 /// Bytes of the header.
 pub const HEADER_BYTES: usize = 20;
 /// Bytes of one layer record.
@@ -184,12 +202,13 @@ impl<S> Record<S> {
 pub struct Weights<'a> {
     records: [LayerRecord<'a>; LAYER_COUNT],
     activations: ActivationBits,
+    head: HeadKind,
 }
 
 impl<'a> Weights<'a> {
     /// Checks a blob (framing, checksum, architecture, every record) and borrows it.
     pub fn parse(bytes: &'a [u8]) -> Result<Self, Error> {
-        let body = frame(bytes, VERSION)?;
+        let (body, version) = frame(bytes, MAP_HEAD_VERSION..=VERSION)?;
         let bits = u16_at(body, 18).ok_or(Error::Truncated)?;
         let activations = u8::try_from(bits)
             .ok()
@@ -201,7 +220,12 @@ impl<'a> Weights<'a> {
             return Err(Error::BadLayer { layer: 0 });
         }
 
-        if let Some(layer) = first_record_off_spec(body) {
+        let head = head_kind_of(body)
+            .filter(|&h| h == HeadKind::Map || version >= 5)
+            .ok_or(Error::BadLayer {
+                layer: HEAD_LAYER as u8,
+            })?;
+        if let Some(layer) = first_record_off_spec(body, head) {
             return Err(Error::BadLayer { layer: layer as u8 });
         }
         let mut records = [LayerRecord::default(); LAYER_COUNT];
@@ -212,9 +236,44 @@ impl<'a> Weights<'a> {
             *slot = read_record(raw, body, data_start).ok_or(bad)?;
         }
         for (index, record) in records.iter().enumerate() {
-            check_record(index, record, &records, activations)?;
+            check_record(index, record, &records, activations, head)?;
         }
-        Ok(Self { records, activations })
+        Ok(Self {
+            records,
+            activations,
+            head,
+        })
+    }
+
+    /// Which head the network has.
+    pub fn head(&self) -> HeadKind {
+        self.head
+    }
+
+    /// The distributional head's trade-off `λ` in `Q24`
+    /// ([`crate::ops::cdf_head`]); `None` for the map head.
+    pub fn tradeoff(&self) -> Option<i32> {
+        match self.head {
+            HeadKind::Map => None,
+            HeadKind::Distribution => self.records.get(HEAD_LAYER).map(|r| r.second_zero_point),
+        }
+    }
+
+    /// The same weights at another trade-off `λ` (`Q24`, see
+    /// [`cdf_head::tradeoff_q24`]): the one blob serves every operating
+    /// point, and firmware can move along the curve at run time.
+    /// [`Error::BadTradeoff`] for a `λ` out of `1..=2^24` or a map head,
+    /// which has no trade-off (its operating point is in its table).
+    pub fn with_tradeoff(mut self, lambda: i32) -> Result<Self, Error> {
+        let bad = Error::BadTradeoff {
+            layer: HEAD_LAYER as u8,
+        };
+        if self.head != HeadKind::Distribution || !cdf_head::valid_tradeoff(lambda) {
+            return Err(bad);
+        }
+        let head = self.records.get_mut(HEAD_LAYER).ok_or(bad)?;
+        head.second_zero_point = lambda;
+        Ok(self)
     }
 
     /// The width of every activation of the network.
@@ -233,10 +292,10 @@ impl<'a> Weights<'a> {
     }
 }
 
-/// The framing of a blob of format `version`, checked in the order a reader
+/// The framing of a blob of a format in `versions`, checked in the order a reader
 /// meets it (magic, version, length, CRC, architecture): the bytes before
-/// the CRC.
-fn frame(bytes: &[u8], version: u16) -> Result<&[u8], Error> {
+/// the CRC, and the version.
+fn frame(bytes: &[u8], versions: core::ops::RangeInclusive<u16>) -> Result<(&[u8], u16), Error> {
     if bytes.len() < HEADER_BYTES {
         return Err(Error::Truncated);
     }
@@ -244,7 +303,7 @@ fn frame(bytes: &[u8], version: u16) -> Result<&[u8], Error> {
         return Err(Error::BadMagic);
     }
     let found = u16_at(bytes, 4).ok_or(Error::Truncated)?;
-    if found != version {
+    if !versions.contains(&found) {
         return Err(Error::UnsupportedVersion(found));
     }
     let total = u32_at(bytes, 8).ok_or(Error::Truncated)? as usize;
@@ -266,7 +325,7 @@ fn frame(bytes: &[u8], version: u16) -> Result<&[u8], Error> {
     if hash != ARCH_HASH || layer_count != LAYER_COUNT || input_channels != ARCH.input_channels {
         return Err(Error::ArchitectureMismatch);
     }
-    Ok(body)
+    Ok((body, found))
 }
 
 fn read_record<'a>(raw: &[u8], body: &'a [u8], data_start: usize) -> Option<LayerRecord<'a>> {
@@ -324,9 +383,15 @@ fn check_record(
     r: &LayerRecord<'_>,
     records: &[LayerRecord<'_>],
     activations: ActivationBits,
+    head: HeadKind,
 ) -> Result<(), Error> {
-    let layer = LAYERS.get(index).ok_or(Error::BadLayer { layer: index as u8 })?;
+    if index >= LAYER_COUNT {
+        return Err(Error::BadLayer { layer: index as u8 });
+    }
+    let layer = &layer_with_head(index, head);
     let at = index as u8;
+    // The distributional head reads one input; its second zero point is its trade-off.
+    let tradeoff = layer.kind == LayerKind::Head && head == HeadKind::Distribution;
     let bad = Error::BadLayer { layer: at };
     let require = |ok: bool, error: Error| if ok { Ok(()) } else { Err(error) };
 
@@ -336,9 +401,8 @@ fn check_record(
     let second = source_zero_point(layer.inputs[1], records);
     // The head's output "zero point" is a table index, checked with its table below.
     let output_zp_ok = layer.kind == LayerKind::Head || valid_zero_point(r.output_zero_point);
-    let zps_ok = [r.input_zero_point, r.second_zero_point]
-        .iter()
-        .all(|&zp| valid_zero_point(zp))
+    let zps_ok = valid_zero_point(r.input_zero_point)
+        && (tradeoff || valid_zero_point(r.second_zero_point))
         && output_zp_ok
         && first == Some(r.input_zero_point)
         && second.is_none_or(|zp| zp == r.second_zero_point);
@@ -411,12 +475,25 @@ fn check_record(
             require(table_ok, Error::BadTable { layer: at })?;
         }
         LayerKind::Head => {
-            require(s0.len() == inp && s1.len() == 4 && s2.len() == 8, bad)?;
+            require(s0.len() == out * inp && s1.len() == 4 * out && s2.len() == 8 * out, bad)?;
             require(s0.iter().all(|&w| w as i8 != i8::MIN), Error::BadWeight { layer: at })?;
             require(per_channel_requant_ok(s2), Error::BadRequantization { layer: at })?;
-            require(head::valid_table(s3), Error::BadTable { layer: at })?;
+            let entries = match head {
+                HeadKind::Map => {
+                    require(head::valid_table(s3), Error::BadTable { layer: at })?;
+                    s3.len()
+                }
+                HeadKind::Distribution => {
+                    require(cdf_head::valid_table(s3), Error::BadTable { layer: at })?;
+                    require(
+                        cdf_head::valid_tradeoff(r.second_zero_point),
+                        Error::BadTradeoff { layer: at },
+                    )?;
+                    s3.len() / 2
+                }
+            };
             require(
-                (0..s3.len() as i64).contains(&(r.output_zero_point as i64)),
+                (0..entries as i64).contains(&(r.output_zero_point as i64)),
                 Error::BadZeroPoint { layer: at },
             )?;
             if let Some(channel) =
@@ -437,10 +514,11 @@ fn check_record(
 const _: () = assert!(LAYERS[crate::arch::SOFTMAX_LAYER].in_channels <= attention::MAX_CHANNELS);
 const _: () = assert!(crate::arch::ATTENTION_POSITIONS <= 1 << 15);
 
-/// The record bytes the spec dictates for layer `index`.
-fn spec_header(index: usize) -> [u8; field::SPEC_BYTES] {
+/// The record bytes the spec dictates for layer `index` of a network with a `head` head.
+fn spec_header(index: usize, head: HeadKind) -> [u8; field::SPEC_BYTES] {
     let mut h = [0u8; field::SPEC_BYTES];
-    if let Some(l) = LAYERS.get(index) {
+    let layer: Option<Layer> = (index < LAYER_COUNT).then(|| layer_with_head(index, head));
+    if let Some(l) = layer {
         h[field::KIND] = l.kind as u8;
         h[field::RELU] = l.relu as u8;
         h[field::KERNEL] = l.kernel as u8;
@@ -457,15 +535,28 @@ fn spec_header(index: usize) -> [u8; field::SPEC_BYTES] {
 }
 
 /// The first record whose kind and shape bytes differ from the spec's.
-fn first_record_off_spec(body: &[u8]) -> Option<usize> {
+fn first_record_off_spec(body: &[u8], head: HeadKind) -> Option<usize> {
     (0..LAYER_COUNT).find(|&i| {
         let at = HEADER_BYTES + i * RECORD_BYTES;
-        body.get(at..at + field::SPEC_BYTES) != Some(&spec_header(i)[..])
+        body.get(at..at + field::SPEC_BYTES) != Some(&spec_header(i, head)[..])
     })
 }
 
+/// The head whose spec bytes the head record holds, if either.
+fn head_kind_of(body: &[u8]) -> Option<HeadKind> {
+    let at = HEADER_BYTES + HEAD_LAYER * RECORD_BYTES;
+    let found = body.get(at..at + field::SPEC_BYTES)?;
+    [HeadKind::Map, HeadKind::Distribution]
+        .into_iter()
+        .find(|&h| found == &spec_header(HEAD_LAYER, h)[..])
+}
+
+// The two heads differ in their spec bytes (the output channels), so a record says which it is.
+const _: () = assert!(head_layer(HeadKind::Map).out_channels != head_layer(HeadKind::Distribution).out_channels);
+const _: () = assert!(CDF_BINS == cdf_head::BINS);
+
 #[cfg(feature = "std")]
-pub use writer::{conv_weight_section, encode, encode_for, ohwi_from_oihw, upgrade, LayerParams};
+pub use writer::{conv_weight_section, encode, encode_for, head_of, ohwi_from_oihw, upgrade, LayerParams};
 
 /// The writer: host side, beside the parser so one module owns the format.
 #[cfg(feature = "std")]
@@ -510,10 +601,10 @@ mod writer {
             Some(&[a, b]) => u16::from_le_bytes([a, b]),
             _ => return Err(Error::Truncated),
         };
-        if !(1..VERSION).contains(&version) {
+        if !(1..MAP_HEAD_VERSION).contains(&version) {
             return Err(Error::UnsupportedVersion(version));
         }
-        let body = frame(bytes, version)?;
+        let (body, _) = frame(bytes, version..=version)?;
         let data_start = HEADER_BYTES + RECORD_BYTES * LAYER_COUNT;
         let mut layers = Vec::with_capacity(LAYER_COUNT);
         for (index, layer) in LAYERS.iter().enumerate() {
@@ -557,9 +648,23 @@ mod writer {
         }
     }
 
-    /// Encodes a blob for the shipped architecture, its activations `activations` wide.
+    /// The head `layers` hold: distributional when the head has a bias per bin.
+    pub fn head_of(layers: &[LayerParams]) -> HeadKind {
+        match layers.get(HEAD_LAYER) {
+            Some(h) if h.sections[1].len() == 4 * CDF_BINS => HeadKind::Distribution,
+            _ => HeadKind::Map,
+        }
+    }
+
+    /// Encodes a blob for the shipped architecture, its activations
+    /// `activations` wide, with the head [`head_of`] finds: a map head as
+    /// [`MAP_HEAD_VERSION`], a distributional one as [`VERSION`].
     pub fn encode(layers: &[LayerParams], activations: ActivationBits) -> Vec<u8> {
-        encode_for(layers, VERSION, ARCH_HASH, activations.bits() as u16)
+        let version = match head_of(layers) {
+            HeadKind::Map => MAP_HEAD_VERSION,
+            HeadKind::Distribution => VERSION,
+        };
+        encode_for(layers, version, ARCH_HASH, activations.bits() as u16)
     }
 
     /// Encodes a blob with an explicit version, architecture hash and
@@ -589,7 +694,7 @@ mod writer {
                 put(field::SECTIONS + 8 * s + 4, (section.len() as u32).to_le_bytes());
                 data.extend_from_slice(section);
             }
-            rec[..field::SPEC_BYTES].copy_from_slice(&spec_header(index));
+            rec[..field::SPEC_BYTES].copy_from_slice(&spec_header(index, head_of(layers)));
             records.extend_from_slice(&rec);
         }
         let total = data_start + data.len() + 4;
@@ -635,6 +740,19 @@ pub mod testing {
     /// at every width; the biases and requantizations follow the width, so
     /// that the activations span about the same share of it.
     pub fn random_layers(seed: u64, activations: ActivationBits) -> Vec<LayerParams> {
+        random_layers_with_head(seed, activations, HeadKind::Map)
+    }
+
+    /// [`random_blob_with`] with a `head` head: the distributional one
+    /// has random weights per bin, a 1024-entry table of `Q16` sigmoids and
+    /// `λ = 0.004`.
+    pub fn random_blob_with_head(seed: u64, activations: ActivationBits, head: HeadKind) -> Vec<u8> {
+        encode(&random_layers_with_head(seed, activations, head), activations)
+    }
+
+    /// The layer parameters [`random_blob_with_head`] encodes; the body is
+    /// that of [`random_layers`] for the same seed.
+    pub fn random_layers_with_head(seed: u64, activations: ActivationBits, head: HeadKind) -> Vec<LayerParams> {
         use crate::quant::quantize_multiplier;
         // Activations 2^(bits - 8) times larger than int8's.
         let wider = (1u32 << (activations.bits() - 8)) as f64;
@@ -707,6 +825,29 @@ pub mod testing {
                 LayerKind::Gate => {
                     p.output_zero_point = lowest;
                     p.requant[0] = quantize_multiplier(1.0 / (1u32 << 16) as f64);
+                }
+                LayerKind::Head if head == HeadKind::Distribution => {
+                    let bins = CDF_BINS;
+                    per_channel(&mut p, &mut next, bins, bins * l.in_channels);
+                    // Logits rising with the bin, about 0.3 per bin (as a distribution function's).
+                    p.sections[1] = (0..bins as i32)
+                        .flat_map(|j| {
+                            ((((j - 15) * 20_000 + (next() % 2001) as i32 - 1000) as f64 * wider) as i32).to_le_bytes()
+                        })
+                        .collect();
+                    let (m, s) = quantize_multiplier(4.0 / (fan_in.sqrt() * 60.0 * wider));
+                    p.sections[2] = (0..bins)
+                        .flat_map(|_| [m.to_le_bytes(), s.to_le_bytes()].concat())
+                        .collect();
+                    p.output_zero_point = 512;
+                    p.second_zero_point = cdf_head::tradeoff_q24(0.004).unwrap_or(1);
+                    p.sections[3] = (0..1024)
+                        .flat_map(|i| {
+                            let x = (i as f64 - 512.0) * 0.01;
+                            let q = (65536.0 / (1.0 + (-x).exp())).floor().min(65535.0) as u16;
+                            q.to_le_bytes()
+                        })
+                        .collect();
                 }
                 LayerKind::Head => {
                     per_channel(&mut p, &mut next, 1, l.in_channels);

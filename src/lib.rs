@@ -155,6 +155,12 @@ pub enum Error {
         /// Index of the layer in [`arch::LAYERS`].
         layer: u8,
     },
+    /// The distributional head's trade-off `λ` is outside `1..=2^24` (`Q24`),
+    /// or a trade-off was asked of a map head, which has none.
+    BadTradeoff {
+        /// Index of the layer in [`arch::LAYERS`].
+        layer: u8,
+    },
     /// The worst-case accumulation of an output channel,
     /// `|bias| + Σ|w| · (2^(bits-1) + |z|)`, does not fit an `i32`: some input would
     /// wrap the accumulator, so the blob cannot be computed exactly.
@@ -197,6 +203,10 @@ impl core::fmt::Display for Error {
             }
             Error::BadWeight { layer } => write!(f, "layer {layer} of the blob has a weight outside [-127, 127]"),
             Error::BadTable { layer } => write!(f, "layer {layer} of the blob has a table entry out of range"),
+            Error::BadTradeoff { layer } => write!(
+                f,
+                "layer {layer}: the trade-off is outside (0, 1], or the head has none (a map head)"
+            ),
             Error::AccumulatorRange { layer, channel } => write!(
                 f,
                 "layer {layer}, output channel {channel}: the worst-case accumulation does not fit 32 bits"

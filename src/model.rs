@@ -21,11 +21,11 @@
 //! exists ([`arch::RASTER_AT`]).
 
 use crate::arch::{
-    self, LayerKind, ARENA_VALUES, ATTENTION_POSITIONS, INPUT, LAYERS, NONE, PLAN, RASTER_AT, RASTER_VALUES,
+    self, HeadKind, LayerKind, ARENA_VALUES, ATTENTION_POSITIONS, INPUT, LAYERS, NONE, PLAN, RASTER_AT, RASTER_VALUES,
 };
 use crate::blob::{LayerRecord, Weights};
 use crate::eom::Eom;
-use crate::ops::{add, attention, conv, head, pool, ActivationBits, Layout};
+use crate::ops::{add, attention, cdf_head, conv, head, pool, ActivationBits, Layout};
 use crate::raster::Raster;
 use crate::Error;
 use fixed::types::U5F3;
@@ -187,6 +187,25 @@ pub mod params {
             table: r.sections[3],
         }
     }
+
+    /// The distributional head's parameters (its trade-off from the record).
+    pub fn cdf_head<'a>(
+        layer: &arch::Layer,
+        r: &LayerRecord<'a>,
+        activations: ActivationBits,
+    ) -> cdf_head::CdfHead<'a> {
+        cdf_head::CdfHead {
+            in_channels: layer.in_channels,
+            input_zero_point: r.input_zero_point,
+            activations,
+            index_zero_point: r.output_zero_point,
+            weights: r.sections[0],
+            bias: r.sections[1],
+            requant: r.sections[2],
+            table: r.sections[3],
+            tradeoff: r.second_zero_point,
+        }
+    }
 }
 
 /// Sets to 0 the cells `raster` already shows occupied now
@@ -278,7 +297,16 @@ impl<'a> Model<'a> {
                 )?,
                 LayerKind::Gate => attention::gate(&params::gate(record, bits), a, &ws.attention, output)?,
                 LayerKind::Head => {
-                    head::head_of_parsed_blob(&params::head(layer, record, bits), a, out.cells_mut())?;
+                    match self.weights.head() {
+                        HeadKind::Map => {
+                            head::head_of_parsed_blob(&params::head(layer, record, bits), a, out.cells_mut())?
+                        }
+                        HeadKind::Distribution => cdf_head::cdf_head_of_parsed_blob(
+                            &params::cdf_head(layer, record, bits),
+                            a,
+                            out.cells_mut(),
+                        )?,
+                    }
                     clear_known_occupied(raster, out);
                 }
             }

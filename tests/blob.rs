@@ -1,6 +1,8 @@
 //! The blob parser refuses every kind of damage with its own error.
 
-use eomap::blob::{self, encode_for, testing::random_blob, Weights, HEADER_BYTES, RECORD_BYTES, VERSION};
+use eomap::blob::{
+    self, encode_for, testing::random_blob, Weights, HEADER_BYTES, MAP_HEAD_VERSION, RECORD_BYTES, VERSION,
+};
 use eomap::ops::ActivationBits;
 use eomap::{arch, Error};
 
@@ -54,7 +56,7 @@ fn wrong_version_and_architecture_have_their_own_errors() {
     let weights = Weights::parse(&bytes).unwrap();
     let layers: Vec<blob::LayerParams> = weights.layers().iter().map(blob::LayerParams::from_record).collect();
     assert_eq!(
-        encode_for(&layers, VERSION, arch::ARCH_HASH, 12),
+        encode_for(&layers, MAP_HEAD_VERSION, arch::ARCH_HASH, 12),
         bytes,
         "the writer round-trips"
     );
@@ -63,13 +65,13 @@ fn wrong_version_and_architecture_have_their_own_errors() {
         Error::UnsupportedVersion(VERSION + 1)
     );
     assert_eq!(
-        Weights::parse(&encode_for(&layers, VERSION, arch::ARCH_HASH ^ 1, 12)).unwrap_err(),
+        Weights::parse(&encode_for(&layers, MAP_HEAD_VERSION, arch::ARCH_HASH ^ 1, 12)).unwrap_err(),
         Error::ArchitectureMismatch
     );
     // Activation widths outside 8..=12 bits.
     for bits in [0, 7, 13, 16, 0x0c00] {
         assert_eq!(
-            Weights::parse(&encode_for(&layers, VERSION, arch::ARCH_HASH, bits)).unwrap_err(),
+            Weights::parse(&encode_for(&layers, MAP_HEAD_VERSION, arch::ARCH_HASH, bits)).unwrap_err(),
             Error::BadActivationBits(bits)
         );
     }
@@ -191,7 +193,7 @@ fn fields_sit_at_the_documented_offsets() {
     let bytes = blob::encode(&layers, BITS);
     let at = |offset: usize, len: usize| &bytes[offset..offset + len];
     assert_eq!(at(0, 4), b"EOMQ");
-    assert_eq!(at(4, 2), &VERSION.to_le_bytes());
+    assert_eq!(at(4, 2), &MAP_HEAD_VERSION.to_le_bytes());
     assert_eq!(at(6, 2), &(arch::LAYER_COUNT as u16).to_le_bytes());
     assert_eq!(at(8, 4), &(bytes.len() as u32).to_le_bytes());
     assert_eq!(at(12, 4), &arch::ARCH_HASH.to_le_bytes());
@@ -266,7 +268,10 @@ fn older_blobs_upgrade_to_the_same_numbers() {
         assert_eq!(blob::upgrade(old).unwrap(), bytes, "version {version}");
     }
 
-    assert_eq!(blob::upgrade(&bytes).unwrap_err(), Error::UnsupportedVersion(VERSION));
+    assert_eq!(
+        blob::upgrade(&bytes).unwrap_err(),
+        Error::UnsupportedVersion(MAP_HEAD_VERSION)
+    );
     assert_eq!(blob::upgrade(&v1[..v1.len() - 1]).unwrap_err(), Error::Truncated);
     let mut flipped = v1.clone();
     flipped[HEADER_BYTES + 7] ^= 1;
@@ -275,4 +280,58 @@ fn older_blobs_upgrade_to_the_same_numbers() {
         blob::upgrade(&encode_for(&v1_layers, 1, arch::ARCH_HASH ^ 1, 0)).unwrap_err(),
         Error::ArchitectureMismatch
     );
+}
+
+/// A blob with the distributional head: version 5, its head known, and each
+/// kind of damage to that head its own error.
+#[test]
+fn a_distributional_head_parses_and_its_damage_is_named() {
+    use eomap::blob::testing::random_layers_with_head;
+    use eomap::ops::cdf_head;
+    let head = arch::HEAD_LAYER;
+    let layers = random_layers_with_head(5, BITS, arch::HeadKind::Distribution);
+    let bytes = blob::encode(&layers, BITS);
+    assert_eq!(bytes[4..6], VERSION.to_le_bytes());
+    let weights = Weights::parse(&bytes).unwrap();
+    assert_eq!(weights.head(), arch::HeadKind::Distribution);
+    assert_eq!(weights.tradeoff(), cdf_head::tradeoff_q24(0.004));
+    // Version 4 has no distributional head; version 5 holds a map head too.
+    assert_eq!(
+        Weights::parse(&encode_for(&layers, MAP_HEAD_VERSION, arch::ARCH_HASH, 12)).unwrap_err(),
+        Error::BadLayer { layer: head as u8 }
+    );
+    let map = blob::testing::random_layers(5, BITS);
+    let map_v5 = encode_for(&map, VERSION, arch::ARCH_HASH, 12);
+    assert_eq!(Weights::parse(&map_v5).unwrap().head(), arch::HeadKind::Map);
+
+    let refused = |edit: &dyn Fn(&mut blob::LayerParams)| {
+        let mut bad = layers.clone();
+        edit(&mut bad[head]);
+        Weights::parse(&blob::encode(&bad, BITS)).unwrap_err()
+    };
+    let at = head as u8;
+    assert_eq!(refused(&|h| h.second_zero_point = 0), Error::BadTradeoff { layer: at });
+    assert_eq!(
+        refused(&|h| h.second_zero_point = cdf_head::MAX_TRADEOFF + 1),
+        Error::BadTradeoff { layer: at }
+    );
+    assert_eq!(refused(&|h| h.sections[3].swap(3, 1001)), Error::BadTable { layer: at });
+    assert_eq!(
+        refused(&|h| h.sections[3].truncate(1000)),
+        Error::BadTable { layer: at }
+    );
+    assert_eq!(
+        refused(&|h| h.output_zero_point = 1024),
+        Error::BadZeroPoint { layer: at }
+    );
+    assert_eq!(refused(&|h| h.sections[0].truncate(8)), Error::BadLayer { layer: at });
+    assert_eq!(refused(&|h| h.sections[0][17] = 0x80), Error::BadWeight { layer: at });
+    assert_eq!(
+        refused(&|h| h.sections[2][8..12].copy_from_slice(&5i32.to_le_bytes())),
+        Error::BadRequantization { layer: at }
+    );
+    assert!(matches!(
+        refused(&|h| h.sections[1][40..44].copy_from_slice(&i32::MAX.to_le_bytes())),
+        Error::AccumulatorRange { layer, channel: 10 } if layer == at
+    ));
 }

@@ -10,7 +10,7 @@ use eomap::ops::{add, attention, head, ActivationBits};
 use eomap::scene::{AgentClass, Lane, Pose, Track};
 use eomap::{blob, quant};
 use eomap::{
-    blob::testing::{random_blob_with, random_layers},
+    blob::testing::{random_blob_with, random_layers, random_layers_with_head},
     geometry::Point,
     Eom, Model, Raster, Scene, Weights, Workspace,
 };
@@ -224,6 +224,34 @@ fn reference_predict(layers: &[blob::LayerParams], bits: u32, raster: &Raster) -
                     }
                 }
             }
+            // The distributional head (a bias per bin): every bin's probability, then
+            // the step of least `c_k + λ (T + 1 − k)`, in floats (exact for these integers).
+            LayerKind::Head if p.sections[1].len() == 4 * arch::CDF_BINS => {
+                let c_n = layer.in_channels;
+                let lambda = p.second_zero_point as f64 / (1u64 << 24) as f64;
+                let entries = p.sections[3].len() / 2;
+                for (pos, cell) in eom.cells_mut().iter_mut().enumerate() {
+                    let mut c = vec![0.0f64];
+                    for bin in 0..arch::CDF_BINS {
+                        let mut acc = i32_at(&p.sections[1], bin);
+                        for ch in 0..c_n {
+                            let v = value(layer.inputs[0], n, c_n, pos / n, pos % n, ch);
+                            acc += (p.sections[0][bin * c_n + ch] as i8 as i64) * (v - p.input_zero_point as i64);
+                        }
+                        let (m, s) = (
+                            i32_at(&p.sections[2], 2 * bin) as i32,
+                            i32_at(&p.sections[2], 2 * bin + 1) as i32,
+                        );
+                        let index = (requantize(acc, m, s) + p.output_zero_point as i64).clamp(0, entries as i64 - 1);
+                        let at = 2 * index as usize;
+                        let q = u16::from_le_bytes([p.sections[3][at], p.sections[3][at + 1]]) as f64 / 65536.0;
+                        c.push(q.max(c[bin]));
+                    }
+                    let cost = |k: usize| c[k] + lambda * (arch::CDF_BINS + 1 - k) as f64;
+                    let best = (0..=arch::CDF_BINS).fold(0, |b, k| if cost(k) < cost(b) { k } else { b });
+                    *cell = U5F3::from_bits(best as u8 * 8);
+                }
+            }
             LayerKind::Head => {
                 let c_n = layer.in_channels;
                 let (m, s) = (i32_at(&p.sections[2], 0) as i32, i32_at(&p.sections[2], 1) as i32);
@@ -293,6 +321,52 @@ fn planned_inference_equals_the_reference_interpreter() {
         model.predict(&raster, &mut ws, &mut again).unwrap();
         assert_eq!(again, eom);
     }
+}
+
+#[test]
+fn a_distributional_head_equals_the_reference_interpreter_at_every_tradeoff() {
+    let mut raster = Raster::new();
+    raster.draw(&scene()).unwrap();
+    let mut ws = Box::new(Workspace::new());
+    let bits = ActivationBits::INT12;
+    let mut layers = random_layers_with_head(4, bits, arch::HeadKind::Distribution);
+    let bytes = blob::encode(&layers, bits);
+    assert_eq!(bytes[4..6], blob::VERSION.to_le_bytes());
+    let weights = Weights::parse(&bytes).unwrap();
+    assert_eq!(weights.head(), arch::HeadKind::Distribution);
+    // Larger λ, later maps: no cell's step ever moves earlier.
+    let mut last: Option<Eom> = None;
+    for lambda in [0.0005, 0.004, 0.03, 0.2] {
+        let q = eomap::ops::cdf_head::tradeoff_q24(lambda).unwrap();
+        let model = Model::new(weights.with_tradeoff(q).unwrap());
+        let mut eom = Eom::free();
+        model.predict(&raster, &mut ws, &mut eom).unwrap();
+        layers[arch::HEAD_LAYER].second_zero_point = q;
+        let expected = reference_predict(&layers, bits.bits(), &raster);
+        assert_eq!(eom, expected, "λ {lambda}");
+        if let Some(previous) = &last {
+            assert!(eom
+                .cells()
+                .iter()
+                .zip(previous.cells())
+                .all(|(now, before)| now >= before));
+        }
+        let distinct: std::collections::BTreeSet<U5F3> = eom.cells().iter().copied().collect();
+        assert!(distinct.len() > 1, "λ {lambda}: {distinct:?}");
+        last = Some(eom);
+    }
+    // A trade-off out of range, and one asked of a map head, are refused.
+    assert_eq!(
+        weights.with_tradeoff(0).unwrap_err(),
+        eomap::Error::BadTradeoff {
+            layer: arch::HEAD_LAYER as u8
+        }
+    );
+    let map = random_blob_with(4, bits);
+    let map = Weights::parse(&map).unwrap();
+    assert_eq!(map.head(), arch::HeadKind::Map);
+    assert_eq!(map.tradeoff(), None);
+    assert!(map.with_tradeoff(1000).is_err());
 }
 
 #[test]

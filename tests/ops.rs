@@ -2,7 +2,7 @@
 //! at activation widths from int8 to 12 bits.
 
 use eomap::arch::{self, LayerKind, LAYERS};
-use eomap::ops::{add, attention, conv, head, pool, upsample, ActivationBits, Layout};
+use eomap::ops::{add, attention, cdf_head, conv, head, pool, upsample, ActivationBits, Layout};
 use eomap::quant::quantize_multiplier;
 use fixed::types::U5F3;
 use rand::rngs::SmallRng;
@@ -594,4 +594,166 @@ fn head_refuses_tables_off_the_format() {
         assert_eq!(head::head(&p, &input, &mut out).is_ok(), ok, "{} entries", table.len());
         assert_eq!(head::head_reference(&p, &input, &mut out).is_ok(), ok);
     }
+}
+
+/// A probability table of `len` entries, never decreasing (random steps, as trained bins' sigmoids are).
+fn probability_table(rng: &mut SmallRng, len: usize) -> Vec<u8> {
+    let mut entries: Vec<u16> = (0..len).map(|_| rng.random()).collect();
+    entries.sort_unstable();
+    entries.iter().flat_map(|e| e.to_le_bytes()).collect()
+}
+
+#[test]
+fn cdf_head_fast_equals_reference() {
+    let mut rng = SmallRng::seed_from_u64(16);
+    for round in 0..60 {
+        let bits = random_bits(&mut rng);
+        // The spec's 8 channels (the unrolled path) half the time.
+        let in_channels = if round % 2 == 0 { 8 } else { rng.random_range(1..12) };
+        let cells = rng.random_range(1..200);
+        let weights: Vec<u8> = (0..cdf_head::BINS * in_channels)
+            .map(|_| rng.random_range(-127i8..=127) as u8)
+            .collect();
+        let bias: Vec<u8> = (0..cdf_head::BINS)
+            .flat_map(|_| rng.random_range(-5000i32..5000).to_le_bytes())
+            .collect();
+        let requant = requant_bytes(&mut rng, cdf_head::BINS, in_channels);
+        let len = cdf_head::MIN_TABLE_LEN << rng.random_range(0..=4);
+        let table = probability_table(&mut rng, len);
+        // λ over the whole range, its ends often.
+        let tradeoff = match rng.random_range(0..6) {
+            0 => 1,
+            1 => cdf_head::MAX_TRADEOFF,
+            _ => rng.random_range(1..=1 << 20),
+        };
+        let p = cdf_head::CdfHead {
+            in_channels,
+            input_zero_point: zero_point(&mut rng, bits),
+            activations: bits,
+            index_zero_point: rng.random_range(0..len as i32),
+            weights: &weights,
+            bias: &bias,
+            requant: &requant,
+            table: &table,
+            tradeoff,
+        };
+        let input = activations(&mut rng, in_channels * cells, bits);
+        let mut fast = vec![U5F3::ZERO; cells];
+        let mut slow = vec![U5F3::MAX; cells];
+        cdf_head::cdf_head(&p, &input, &mut fast).unwrap();
+        cdf_head::cdf_head_reference(&p, &input, &mut slow).unwrap();
+        assert_eq!(fast, slow, "round {round}");
+    }
+}
+
+/// The decision by hand: every bin's logit is set through its bias alone
+/// (zero weights), and the table is the identity on probabilities, so
+/// `c_k` is known exactly.
+#[test]
+fn cdf_head_picks_the_step_of_least_miss_plus_lambda_aggressiveness() {
+    // Index i stands for probability i / 4096 · 65536 = 16 i (Q16).
+    let table: Vec<u8> = (0..4096u32).flat_map(|i| ((i * 16) as u16).to_le_bytes()).collect();
+    let weights = [0u8; cdf_head::BINS * 8];
+    // Requantization by 1: the bias is the index.
+    let requant: Vec<u8> = (0..cdf_head::BINS)
+        .flat_map(|_| [(1i32 << 30).to_le_bytes(), 1i32.to_le_bytes()].concat())
+        .collect();
+    // No vehicle before step 10, then with probability 1/2 (index 2048), then 3/4 from step 20.
+    let bias: Vec<u8> = (0..cdf_head::BINS)
+        .flat_map(|j| {
+            let index: i32 = match j {
+                0..=9 => 0,
+                10..=19 => 2048,
+                _ => 3072,
+            };
+            index.to_le_bytes()
+        })
+        .collect();
+    let input = [0i16; 8];
+    let decide = |lambda: f64| {
+        let p = cdf_head::CdfHead {
+            in_channels: 8,
+            input_zero_point: 0,
+            activations: ActivationBits::INT12,
+            index_zero_point: 0,
+            weights: &weights,
+            bias: &bias,
+            requant: &requant,
+            table: &table,
+            tradeoff: cdf_head::tradeoff_q24(lambda).unwrap(),
+        };
+        let mut out = [U5F3::ZERO; 1];
+        cdf_head::cdf_head(&p, &input, &mut out).unwrap();
+        let mut reference = [U5F3::MAX; 1];
+        cdf_head::cdf_head_reference(&p, &input, &mut reference).unwrap();
+        assert_eq!(out, reference);
+        out[0].to_bits() / 8
+    };
+    // c_k = 0 up to k = 10 (bins 0..9), 1/2 up to 20, 3/4 after. The cost of k:
+    // λ = 0.01: k = 10 costs 0.21; k = 20 costs 0.5 + 0.11 = 0.61; k = 30: 0.75 + 0.01. So 10.
+    assert_eq!(decide(0.01), 10);
+    // λ = 0.06: 10 costs 1.26, 20 costs 1.16, 30 costs 0.81: 30 (free for the horizon).
+    assert_eq!(decide(0.06), 30);
+    // λ = 0.04: 10 costs 0.84, 20: 0.94, 30: 0.79: 30; λ = 0.03: 0.63, 0.83, 0.78: 10.
+    assert_eq!(decide(0.04), 30);
+    assert_eq!(decide(0.03), 10);
+}
+
+#[test]
+fn cdf_head_refuses_parameters_off_the_format() {
+    let weights = [1u8; cdf_head::BINS * 8];
+    let bias = [0u8; 4 * cdf_head::BINS];
+    let requant: Vec<u8> = (0..cdf_head::BINS)
+        .flat_map(|_| [(1i32 << 30).to_le_bytes(), 0i32.to_le_bytes()].concat())
+        .collect();
+    let input = [0i16; 8];
+    let mut out = [U5F3::ZERO; 1];
+    let rising: Vec<u8> = (0..1024u32).flat_map(|i| ((i * 64) as u16).to_le_bytes()).collect();
+    let mut falling = rising.clone();
+    falling.swap(20, 1800);
+    for (table, tradeoff, ok) in [
+        (&rising[..], 1000, true),
+        (&rising[..1024], 1000, true),
+        (&rising[..1000], 1000, false), // 500 entries: not a power of two
+        (&rising[..256], 1000, false),  // 128 entries: too few
+        (&rising[..1023], 1000, false), // half an entry
+        (&falling[..], 1000, false),
+        (&rising[..], 0, false),
+        (&rising[..], -5, false),
+        (&rising[..], cdf_head::MAX_TRADEOFF + 1, false),
+        (&rising[..], cdf_head::MAX_TRADEOFF, true),
+    ] {
+        let p = cdf_head::CdfHead {
+            in_channels: 8,
+            input_zero_point: 0,
+            activations: ActivationBits::INT12,
+            index_zero_point: 0,
+            weights: &weights,
+            bias: &bias,
+            requant: &requant,
+            table,
+            tradeoff,
+        };
+        let what = format!("{} bytes, λ {tradeoff}", table.len());
+        assert_eq!(cdf_head::cdf_head(&p, &input, &mut out).is_ok(), ok, "{what}");
+        assert_eq!(cdf_head::cdf_head_reference(&p, &input, &mut out).is_ok(), ok, "{what}");
+    }
+    // Weights of the wrong count.
+    let p = cdf_head::CdfHead {
+        in_channels: 8,
+        input_zero_point: 0,
+        activations: ActivationBits::INT12,
+        index_zero_point: 0,
+        weights: &weights[..8],
+        bias: &bias,
+        requant: &requant,
+        table: &rising,
+        tradeoff: 1000,
+    };
+    assert!(cdf_head::cdf_head(&p, &input, &mut out).is_err());
+    assert_eq!(cdf_head::tradeoff_q24(0.0), None);
+    assert_eq!(cdf_head::tradeoff_q24(f64::NAN), None);
+    assert_eq!(cdf_head::tradeoff_q24(1.5), None);
+    assert_eq!(cdf_head::tradeoff_q24(1.0), Some(cdf_head::MAX_TRADEOFF));
+    assert_eq!(cdf_head::tradeoff_q24(0.004), Some(67_109));
 }

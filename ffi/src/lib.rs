@@ -100,6 +100,8 @@ pub enum eomap_status {
     Overflow = 36,
     /// An op's input activation lies outside its width.
     ActivationRange = 37,
+    /// The distributional head's trade-off is out of range, or the head has none.
+    BadTradeoff = 38,
 }
 
 impl From<Error> for eomap_status {
@@ -121,6 +123,7 @@ impl From<Error> for eomap_status {
             Error::BadRequantization { .. } => Self::BadRequantization,
             Error::BadWeight { .. } => Self::BadWeight,
             Error::BadTable { .. } => Self::BadTable,
+            Error::BadTradeoff { .. } => Self::BadTradeoff,
             Error::AccumulatorRange { .. } => Self::AccumulatorRange,
             Error::Overflow => Self::Overflow,
             Error::BadActivationBits(_) => Self::BadActivationBits,
@@ -137,6 +140,7 @@ fn error_layer(e: Error) -> Option<u8> {
         | Error::BadRequantization { layer }
         | Error::BadWeight { layer }
         | Error::BadTable { layer }
+        | Error::BadTradeoff { layer }
         | Error::AccumulatorRange { layer, .. } => Some(layer),
         _ => None,
     }
@@ -733,7 +737,7 @@ pub unsafe extern "C" fn eomap_first_conflict(
 /// Takes the value as an integer, so any value a C caller passes is defined.
 #[no_mangle]
 pub extern "C" fn eomap_status_name(status: i32) -> *const c_char {
-    static NAMES: [(eomap_status, &core::ffi::CStr); 25] = [
+    static NAMES: [(eomap_status, &core::ffi::CStr); 26] = [
         (eomap_status::Ok, c"EOMAP_STATUS_OK"),
         (eomap_status::NullPointer, c"EOMAP_STATUS_NULL_POINTER"),
         (eomap_status::BufferTooSmall, c"EOMAP_STATUS_BUFFER_TOO_SMALL"),
@@ -762,6 +766,7 @@ pub extern "C" fn eomap_status_name(status: i32) -> *const c_char {
         (eomap_status::Overflow, c"EOMAP_STATUS_OVERFLOW"),
         (eomap_status::BadActivationBits, c"EOMAP_STATUS_BAD_ACTIVATION_BITS"),
         (eomap_status::ActivationRange, c"EOMAP_STATUS_ACTIVATION_RANGE"),
+        (eomap_status::BadTradeoff, c"EOMAP_STATUS_BAD_TRADEOFF"),
     ];
     NAMES
         .iter()

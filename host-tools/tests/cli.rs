@@ -190,7 +190,7 @@ fn upgrade_blob_rewrites_older_formats_and_refuses_the_rest() {
     assert!(!o.status.success());
     let err = String::from_utf8_lossy(&o.stderr);
     assert!(
-        err.contains(&format!("unsupported blob version {}", eomap::blob::VERSION)),
+        err.contains(&format!("unsupported blob version {}", eomap::blob::MAP_HEAD_VERSION)),
         "{err}"
     );
     assert!(!out.exists());

@@ -25,6 +25,7 @@
 
 pub mod add;
 pub mod attention;
+pub mod cdf_head;
 pub mod conv;
 pub mod head;
 pub mod mac;

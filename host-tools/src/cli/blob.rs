@@ -35,7 +35,7 @@ impl UpgradeBlobArgs {
             input.display(),
             u16::from_le_bytes([old[4], old[5]]),
             out.display(),
-            eomap::blob::VERSION
+            u16::from_le_bytes([new[4], new[5]])
         );
         Ok(())
     }

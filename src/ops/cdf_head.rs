@@ -1,0 +1,257 @@
+//! The distributional head: a 1x1 convolution to [`BINS`] logits per cell,
+//! each through one shared table to a probability, and the map as the step
+//! that is best at a trade-off `λ` between missing and aggressiveness.
+//!
+//! Bin `j` is the log-odds of `Pr(E <= j)`, `E` the cell's earliest arrival
+//! in steps. With `c_0 = 0` and `c_k = max(p_0, …, p_(k−1))` (a distribution
+//! function never falls; the bins are trained one by one) a prediction
+//! `P = k` is late exactly when `E < k`, with probability `c_k`, and costs
+//! `T + 1 − k` of aggressiveness. The map is the `k` in `0..=T` that
+//! minimises `c_k + λ · (T + 1 − k)`, ties to the earliest step: summed over
+//! the cells this is the missing rate plus `λ` times the aggressiveness, so
+//! each `λ` gives the best map for its point of the curve when the
+//! probabilities are right, and moving `λ` alone moves a model along it.
+//!
+//! All integers: as in [`super::head`], each bin's accumulator is
+//! requantized straight to an index of the table (`clamp(M_j · acc + z, 0,
+//! len − 1)`, one `(M_j, shift_j)` per bin, one table for all); the table
+//! holds `Q16` probabilities (`65536` = 1), never decreasing, so the running
+//! maximum is exact. `λ` is `Q24` (`2^24` = 1), and the decision maximises
+//! `λ · k − 256 · c_k` (the same argmin, in `Q24`): at most `30 · 2^24 +
+//! 2^24`, far inside `i32`.
+
+use super::{le_i32, ActivationBits};
+use crate::quant::Requantizer;
+use crate::Error;
+use fixed::types::U5F3;
+
+/// Bins per cell: one per step of the horizon ([`crate::arch::CDF_BINS`]).
+pub const BINS: usize = crate::arch::CDF_BINS;
+
+/// Fewest entries of the probability table.
+pub const MIN_TABLE_LEN: usize = super::head::MIN_TABLE_LEN;
+/// Most entries of the probability table: a 12-bit index.
+pub const MAX_TABLE_LEN: usize = super::head::MAX_TABLE_LEN;
+
+/// Bits of the fraction of a table probability (`Q16`; the largest entry is 65535).
+pub const PROBABILITY_BITS: u32 = 16;
+/// Bits of the fraction of the trade-off `λ` (`Q24`).
+pub const TRADEOFF_BITS: u32 = 24;
+/// The largest trade-off, `λ = 1`: a miss would then cost no more than one
+/// step of aggressiveness on one cell, far past any useful point.
+pub const MAX_TRADEOFF: i32 = 1 << TRADEOFF_BITS;
+
+/// `λ` as the op takes it: `round(λ · 2^24)`, or `None` unless `λ` is in
+/// `(0, 1]` and at least one `Q24` unit.
+pub fn tradeoff_q24(lambda: f64) -> Option<i32> {
+    if !(lambda > 0.0 && lambda <= 1.0) {
+        return None; // also NaN
+    }
+    // Rounds half up: the value is positive, and `as` truncates toward zero.
+    let q = (lambda * MAX_TRADEOFF as f64 + 0.5) as i32;
+    valid_tradeoff(q).then_some(q)
+}
+
+/// Whether `lambda` (`Q24`) is a trade-off the op accepts: `1..=2^24`.
+pub fn valid_tradeoff(lambda: i32) -> bool {
+    (1..=MAX_TRADEOFF).contains(&lambda)
+}
+
+/// Whether `table` (little-endian `u16` entries) is a probability table the
+/// op and the parser accept: a power of two of entries from
+/// [`MIN_TABLE_LEN`] to [`MAX_TABLE_LEN`], never decreasing.
+pub fn valid_table(table: &[u8]) -> bool {
+    let len = table.len() / 2;
+    table.len().is_multiple_of(2)
+        && (MIN_TABLE_LEN..=MAX_TABLE_LEN).contains(&len)
+        && len.is_power_of_two()
+        && table
+            .chunks_exact(2)
+            .zip(table.chunks_exact(2).skip(1))
+            .all(|(a, b)| u16::from_le_bytes([a[0], a[1]]) <= u16::from_le_bytes([b[0], b[1]]))
+}
+
+/// Parameters of the distributional head.
+#[derive(Clone, Copy, Debug)]
+pub struct CdfHead<'a> {
+    /// Channels of the input.
+    pub in_channels: usize,
+    /// Zero point of the input.
+    pub input_zero_point: i32,
+    /// The input's width.
+    pub activations: ActivationBits,
+    /// Table index of logit 0: bin `j`'s index is `clamp(M_j · acc_j + index_zero_point, 0, len − 1)`.
+    pub index_zero_point: i32,
+    /// `[BINS][in_channels]` int8 weights.
+    pub weights: &'a [u8],
+    /// [`BINS`] little-endian `i32` biases.
+    pub bias: &'a [u8],
+    /// [`BINS`] `(multiplier, shift)` pairs.
+    pub requant: &'a [u8],
+    /// `Q16` probabilities, little-endian `u16`, one per index ([`valid_table`]).
+    pub table: &'a [u8],
+    /// The trade-off `λ`, `Q24` ([`valid_tradeoff`]).
+    pub tradeoff: i32,
+}
+
+impl CdfHead<'_> {
+    /// Shapes and the trade-off (not the table's entries): O(1).
+    fn check_shapes(&self, input: &[i16], out: &[U5F3]) -> Result<(), Error> {
+        let len = self.table.len() / 2;
+        let ok = self.weights.len() == BINS * self.in_channels
+            && self.bias.len() == 4 * BINS
+            && self.requant.len() == 8 * BINS
+            && self.table.len().is_multiple_of(2)
+            && (MIN_TABLE_LEN..=MAX_TABLE_LEN).contains(&len)
+            && len.is_power_of_two()
+            && input.len() == self.in_channels * out.len()
+            && valid_tradeoff(self.tradeoff);
+        if ok {
+            Ok(())
+        } else {
+            Err(Error::Shape)
+        }
+    }
+
+    /// Shapes, the table's entries, the inputs' width and the accumulation
+    /// bound of every bin: what a caller's own parameters must pass.
+    fn check(&self, input: &[i16], out: &[U5F3]) -> Result<(), Error> {
+        self.check_shapes(input, out)?;
+        if !valid_table(self.table) {
+            return Err(Error::Shape);
+        }
+        if !self.activations.holds_all(input) {
+            return Err(Error::ActivationRange);
+        }
+        match crate::quant::first_overflowing_channel(
+            self.weights,
+            crate::quant::WeightBytes::I8,
+            self.in_channels,
+            self.bias,
+            self.input_zero_point,
+            self.activations,
+        ) {
+            Some(_) => Err(Error::Overflow),
+            None => Ok(()),
+        }
+    }
+
+    /// The table's probability at `index`, clamped into the table.
+    fn probability(&self, index: i32) -> i32 {
+        let last = (self.table.len() / 2).saturating_sub(1);
+        let at = (index.max(0) as usize).min(last) * 2;
+        match self.table.get(at..at + 2) {
+            Some(&[a, b]) => u16::from_le_bytes([a, b]) as i32,
+            _ => 0,
+        }
+    }
+}
+
+/// The U5F3 bits of step `k` (at most `T`, so at most [`super::head::MAX_BITS`]).
+fn step_bits(k: usize) -> U5F3 {
+    U5F3::from_bits((k.min(crate::geometry::T) * 8) as u8)
+}
+
+/// Fast path: per cell, the bins one after another, keeping the running
+/// maximum and the best step so far (channels-last input).
+pub fn cdf_head(p: &CdfHead<'_>, input: &[i16], out: &mut [U5F3]) -> Result<(), Error> {
+    p.check(input, out)?;
+    compute(p, input, out);
+    Ok(())
+}
+
+/// [`cdf_head`] for parameters of a blob [`Weights::parse`](crate::Weights::parse)
+/// accepted: the parser has checked the table and the accumulation bounds.
+pub(crate) fn cdf_head_of_parsed_blob(p: &CdfHead<'_>, input: &[i16], out: &mut [U5F3]) -> Result<(), Error> {
+    p.check_shapes(input, out)?;
+    compute(p, input, out);
+    Ok(())
+}
+
+fn compute(p: &CdfHead<'_>, input: &[i16], out: &mut [U5F3]) {
+    let channels = p.in_channels.max(1); // `check` holds; `.max(1)` lets the compiler see no panic
+                                         // Per bin: the bias with the zero point folded in, and its requantizer.
+    let mut bias = [0i32; BINS];
+    let mut requant = [Requantizer::new(0, 0); BINS];
+    for (j, (b, r)) in bias.iter_mut().zip(requant.iter_mut()).enumerate() {
+        let weights = p.weights.get(j * channels..(j + 1) * channels).unwrap_or(&[]);
+        let weight_sum = weights.iter().fold(0i32, |s, &w| s.wrapping_add(w as i8 as i32));
+        *b = le_i32(p.bias, j).wrapping_sub(p.input_zero_point.wrapping_mul(weight_sum));
+        *r = Requantizer::new(le_i32(p.requant, 2 * j), le_i32(p.requant, 2 * j + 1));
+    }
+    // The spec's head reads 8 channels: fixed-size dot products the compiler unrolls.
+    if channels == 8 {
+        let mut w = [[0i32; 8]; BINS];
+        for (j, row) in w.iter_mut().enumerate() {
+            for (c, v) in row.iter_mut().enumerate() {
+                *v = p.weights.get(j * 8 + c).map_or(0, |&w| w as i8 as i32);
+            }
+        }
+        for (o, pixel) in out.iter_mut().zip(input.chunks_exact(8)) {
+            let x: [i32; 8] = core::array::from_fn(|c| pixel.get(c).map_or(0, |&v| v as i32));
+            *o = decide(p, |j| {
+                let (w, b) = (&w[j], bias[j]);
+                let acc = (0..8).fold(b, |acc, c| acc.wrapping_add(w[c].wrapping_mul(x[c])));
+                requant[j].apply(acc)
+            });
+        }
+        return;
+    }
+    for (o, pixel) in out.iter_mut().zip(input.chunks_exact(channels)) {
+        *o = decide(p, |j| {
+            let weights = p.weights.get(j * channels..(j + 1) * channels).unwrap_or(&[]);
+            let acc = pixel.iter().zip(weights).fold(bias[j], |acc, (&v, &w)| {
+                acc.wrapping_add((w as i8 as i32).wrapping_mul(v as i32))
+            });
+            requant[j].apply(acc)
+        });
+    }
+}
+
+/// The best step of one cell, from each bin's requantized accumulator
+/// (`scaled(j)`, before the index zero point).
+#[inline(always)]
+fn decide(p: &CdfHead<'_>, mut scaled: impl FnMut(usize) -> i32) -> U5F3 {
+    let shift = TRADEOFF_BITS - PROBABILITY_BITS;
+    let (mut c, mut best, mut best_k) = (0i32, 0i32, 0usize);
+    for j in 0..BINS {
+        c = c.max(p.probability(scaled(j).saturating_add(p.index_zero_point)));
+        let k = j + 1;
+        let score = p.tradeoff.wrapping_mul(k as i32).wrapping_sub(c << shift);
+        if score > best {
+            best = score;
+            best_k = k;
+        }
+    }
+    step_bits(best_k)
+}
+
+/// Reference: one cell at a time, `i64` accumulation, every `c_k` first,
+/// then the cost `c_k + λ · (T + 1 − k)` of every step.
+pub fn cdf_head_reference(p: &CdfHead<'_>, input: &[i16], out: &mut [U5F3]) -> Result<(), Error> {
+    p.check(input, out)?;
+    let len = p.table.len() as i64 / 2;
+    for cell in 0..out.len() {
+        let mut c = [0i64; BINS + 1];
+        for j in 0..BINS {
+            let mut acc = le_i32(p.bias, j) as i64;
+            for ch in 0..p.in_channels {
+                let w = p.weights[j * p.in_channels + ch] as i8 as i64;
+                acc += w * (input[cell * p.in_channels + ch] as i64 - p.input_zero_point as i64);
+            }
+            let scaled = crate::quant::reference::multiply_by_quantized_multiplier(
+                acc as i32,
+                le_i32(p.requant, 2 * j),
+                le_i32(p.requant, 2 * j + 1),
+            );
+            let index = (scaled as i64 + p.index_zero_point as i64).clamp(0, len - 1) as usize;
+            let probability = u16::from_le_bytes([p.table[2 * index], p.table[2 * index + 1]]) as i64;
+            c[j + 1] = c[j].max(probability);
+        }
+        // Cost in Q24: 256 · c_k + λ · (T + 1 − k); the first of the lowest wins.
+        let cost = |k: usize| (c[k] << (TRADEOFF_BITS - PROBABILITY_BITS)) + p.tradeoff as i64 * (BINS + 1 - k) as i64;
+        let best = (0..=BINS).fold(0, |best, k| if cost(k) < cost(best) { k } else { best });
+        out[cell] = step_bits(best);
+    }
+    Ok(())
+}
