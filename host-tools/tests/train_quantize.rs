@@ -337,6 +337,7 @@ fn bias_correction_removes_most_of_the_mean_int8_error() {
     let bits = eomap::ops::ActivationBits::INT12;
     let grids = eomap_tools::quantize::calibrate::Grids {
         head_len: 4096,
+        head: eomap::arch::HeadKind::Map,
         bits,
         headroom: 1.0,
     };

@@ -118,12 +118,24 @@ impl FrontierArgs {
         if let Some(path) = &self.int8 {
             let bytes = read_blob(path)?;
             let int8 = Int8::parse(&bytes).with_context(|| path.display().to_string())?;
-            methods.push((
-                "int8".into(),
-                Base::Int8(int8.predict_all(&calib, calib.len())?),
-                Base::Int8(int8.predict_all(&val, val.len())?),
-                Knob::HeadOffset { eighths: 0 },
-            ));
+            methods.push(match int8.tradeoff() {
+                None => (
+                    "int8".into(),
+                    Base::Int8(int8.predict_all(&calib, calib.len())?),
+                    Base::Int8(int8.predict_all(&val, val.len())?),
+                    Knob::HeadOffset { eighths: 0 },
+                ),
+                // A distributional blob moves by its trade-off, as the kernel would at each.
+                Some(lambda) => {
+                    let lambdas = cdf_tradeoffs(lambda);
+                    (
+                        "int8".into(),
+                        Base::Cdf(int8.tradeoff_maps(&calib, &lambdas)?),
+                        Base::Cdf(int8.tradeoff_maps(&val, &lambdas)?),
+                        Knob::Tradeoff { lambda },
+                    )
+                }
+            });
         }
         let curves: Vec<frontier::Curve> = methods
             .iter()

@@ -79,6 +79,66 @@ impl<'a> Int8<'a> {
             .map(|i| self.predict(data.input(i)))
             .collect()
     }
+
+    /// Which head the blob holds.
+    pub fn head(&self) -> eomap::arch::HeadKind {
+        self.model.weights().head()
+    }
+
+    /// The trade-off `λ` a distributional blob holds, as a real number.
+    pub fn tradeoff(&self) -> Option<f64> {
+        let one = eomap::ops::cdf_head::MAX_TRADEOFF as f64;
+        self.model.weights().tradeoff().map(|q| q as f64 / one)
+    }
+
+    /// A distributional blob's maps of every sample of `data` at each
+    /// trade-off of `lambdas`, exactly as the kernel makes them at that `λ`
+    /// ([`eomap::Weights::with_tradeoff`]): the network runs once per sample,
+    /// the head once per trade-off on the input it left in the workspace.
+    pub fn tradeoff_maps(&self, data: &Shard, lambdas: &[f64]) -> Result<Vec<(f64, Vec<Vec<u8>>)>> {
+        use eomap::arch::{HEAD_LAYER, LAYERS};
+        use eomap::ops::cdf_head;
+        if self.head() != eomap::arch::HeadKind::Distribution {
+            anyhow::bail!("the blob has a map head: it has no trade-off to move");
+        }
+        let tradeoffs: Vec<i32> = lambdas
+            .iter()
+            .map(|&l| cdf_head::tradeoff_q24(l).with_context(|| format!("trade-off {l} is outside (0, 1]")))
+            .collect::<Result<_>>()?;
+        let weights = self.model.weights();
+        let record = weights.layer(HEAD_LAYER).context("no head record")?;
+        let layer = eomap::arch::head_layer(eomap::arch::HeadKind::Distribution);
+        let per_sample: Vec<Vec<Vec<u8>>> = (0..data.len())
+            .into_par_iter()
+            .map(|i| {
+                let raster = eomap::Raster::from_slice(data.input(i)).context("raster size")?;
+                WORKSPACE.with_borrow_mut(|ws| {
+                    let mut eom = eomap::Eom::free();
+                    self.model
+                        .predict(&raster, ws, &mut eom)
+                        .map_err(|e| anyhow::anyhow!("inference: {e}"))?;
+                    let input = ws.output(LAYERS[HEAD_LAYER].inputs[0] as usize);
+                    tradeoffs
+                        .iter()
+                        .map(|&tradeoff| {
+                            let p = cdf_head::CdfHead {
+                                tradeoff,
+                                ..eomap::model::params::cdf_head(&layer, record, weights.activations())
+                            };
+                            cdf_head::cdf_head(&p, input, eom.cells_mut()).map_err(|e| anyhow::anyhow!("head: {e}"))?;
+                            eomap::model::clear_known_occupied(&raster, &mut eom);
+                            Ok(eom.bits().collect())
+                        })
+                        .collect()
+                })
+            })
+            .collect::<Result<_>>()?;
+        Ok(lambdas
+            .iter()
+            .enumerate()
+            .map(|(k, &l)| (l, per_sample.iter().map(|maps| maps[k].clone()).collect()))
+            .collect())
+    }
 }
 
 thread_local! {

@@ -52,7 +52,7 @@ pub enum HeadKind {
     /// (`eomap train --head cdf`). The map is the decision at trade-off
     /// `lambda` ([`cdf_steps`]): moving `lambda` moves the map along the
     /// MR–aggressiveness curve, as the bias shift moves a [`HeadKind::Map`].
-    /// The int8 kernel does not run this head (yet).
+    /// The int8 kernel runs it as [`eomap::ops::cdf_head`].
     Cdf {
         /// Miss probability one step of aggressiveness is worth.
         lambda: f64,
@@ -62,16 +62,26 @@ pub enum HeadKind {
 impl HeadKind {
     /// Logits per cell.
     pub fn bins(self) -> usize {
+        self.spec().out_channels
+    }
+
+    /// The kernel's kind of head.
+    pub fn kind(self) -> eomap::arch::HeadKind {
         match self {
-            HeadKind::Map => 1,
-            HeadKind::Cdf { .. } => CDF_BINS,
+            HeadKind::Map => eomap::arch::HeadKind::Map,
+            HeadKind::Cdf { .. } => eomap::arch::HeadKind::Distribution,
         }
+    }
+
+    /// The spec's head layer for this head ([`eomap::arch::head_layer`]).
+    pub fn spec(self) -> eomap::arch::Layer {
+        eomap::arch::head_layer(self.kind())
     }
 }
 
 /// Bins of the distributional head: one per step of the horizon, `Pr(E <= j)` for j = 0..T-1
-/// (`Pr(E <= T)` is 1).
-pub const CDF_BINS: usize = T;
+/// (`Pr(E <= T)` is 1). The kernel's constant, so the two cannot drift.
+pub const CDF_BINS: usize = eomap::arch::CDF_BINS;
 /// The distributional head's trade-off when none is recorded: about where
 /// `ci` and the map head sit (aggressiveness 9-12 on the simulated sets).
 pub const CDF_LAMBDA: f64 = 0.004;
@@ -98,6 +108,11 @@ fn kaiming(rng: &mut impl rand::Rng, out: usize, inp: usize, k: usize, dev: &Dev
 }
 
 impl FloatModel {
+    /// The spec's layer `index` with this model's head ([`eomap::arch::layer_with_head`]).
+    pub fn layer(&self, index: usize) -> eomap::arch::Layer {
+        eomap::arch::layer_with_head(index, self.head.kind())
+    }
+
     /// A freshly initialised model: He initialisation; the head's bias starts at
     /// -1 (P ≈ 8 steps, "early" and far from sigmoid saturation). Starting late
     /// lets the hard loss (γ_h = 1000) slam every cell to 0 in the first steps,

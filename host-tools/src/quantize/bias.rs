@@ -41,10 +41,11 @@ pub fn bias_correction(model: &FloatModel, data: &Shard, n: usize) -> Result<Bia
             _ => None,
         });
     }
+    // One sum per output channel (the distributional head has one per bin).
     let mut sums: Vec<Option<Vec<f64>>> = errors
         .iter()
-        .zip(LAYERS.iter())
-        .map(|(e, l)| e.as_ref().map(|_| vec![0.0; l.out_channels]))
+        .enumerate()
+        .map(|(i, e)| e.as_ref().map(|_| vec![0.0; model.layer(i).out_channels]))
         .collect();
     for idx in batches(n, 8) {
         let rasters: Vec<&[i8]> = idx.iter().map(|&i| data.input(i)).collect();

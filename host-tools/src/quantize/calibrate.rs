@@ -14,6 +14,12 @@ use eomap::ops::ActivationBits;
 /// is under 1/8 step (0 in `U5F3`); above 3.5 it is over `T` (clamped).
 pub const HEAD_LOGIT_RANGE: (f32, f32) = (-6.0, 3.5);
 
+/// The distributional head's logit range its table covers: a bin's
+/// probability counts against `λ` per step of aggressiveness, and the
+/// frontier's `λ` go down to 1e-4; `sigmoid(-10) = 4.5e-5` is below that,
+/// and `1 − sigmoid(10)` as small.
+pub const CDF_LOGIT_RANGE: (f32, f32) = (-10.0, 10.0);
+
 /// How an activation range is chosen from calibration values.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum RangeMethod {
@@ -204,6 +210,8 @@ fn shared_groups() -> Vec<usize> {
 pub struct Grids {
     /// Entries of the head's table.
     pub head_len: usize,
+    /// Which head the table is for (the logit range it covers).
+    pub head: eomap::arch::HeadKind,
     /// Width of every activation.
     pub bits: ActivationBits,
     /// Every activation range is widened by this factor about 0 (1: as
@@ -230,6 +238,7 @@ pub const HEADROOMS: core::ops::RangeInclusive<f32> = 1.0..=4.0;
 pub fn activation_params(obs: &[Observed], method: RangeMethod, grids: &Grids) -> Vec<Option<QParams>> {
     let Grids {
         head_len,
+        head,
         bits,
         headroom,
     } = *grids;
@@ -243,7 +252,10 @@ pub fn activation_params(obs: &[Observed], method: RangeMethod, grids: &Grids) -
         .collect();
     // The head's logit only matters where the output is not saturated: outside
     // HEAD_LOGIT_RANGE it is 0 or T in U5F3. Clipping there spends the table's indices where they count.
-    let (lo, hi) = HEAD_LOGIT_RANGE;
+    let (lo, hi) = match head {
+        eomap::arch::HeadKind::Map => HEAD_LOGIT_RANGE,
+        eomap::arch::HeadKind::Distribution => CDF_LOGIT_RANGE,
+    };
     for (r, l) in ranges.iter_mut().zip(LAYERS.iter()) {
         if l.kind == LayerKind::Head {
             *r = (r.0.max(lo), r.1.min(hi));

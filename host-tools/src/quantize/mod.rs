@@ -24,6 +24,11 @@
 //!   output is not yet 0 or `T` in `U5F3`. Each entry takes the lowest logit
 //!   its index stands for ([`params::head_table`]), so the table itself never
 //!   makes int8 later than float.
+//! - A distributional head (`--head cdf`) is quantized the same way, one
+//!   weight scale and requantization per bin, onto one shared table of
+//!   `Q16` probabilities over [`calibrate::CDF_LOGIT_RANGE`]
+//!   ([`params::cdf_table`]), with the model's trade-off `λ` in the record
+//!   (`eomap::ops::cdf_head`).
 //! - No offset by default: the head table is used as the float head gives
 //!   it. `--max-later P` (and `--safe`, P = [`SAFE_LATER_PERCENT`]) lowers it
 //!   by the smallest offset (in 1/8 steps; `T` entries stay `T`, and no entry
@@ -152,9 +157,6 @@ pub fn ensure_whole_network(model: &FloatModel) -> Result<()> {
     if !model.attention || !model.prior {
         bail!("the weights were trained with a part ablated (--ablate): the int8 kernel runs the whole network");
     }
-    if model.head != crate::float::model::HeadKind::Map {
-        bail!("the weights have a distributional head (--head cdf): the int8 kernel runs the map head only");
-    }
     Ok(())
 }
 
@@ -184,8 +186,15 @@ pub fn quantize(model: &FloatModel, data: &Shard, options: Options) -> Result<Qu
         let (low, high) = (calibrate::HEADROOMS.start(), calibrate::HEADROOMS.end());
         bail!("the range headroom is {low} to {high}, not {}", options.headroom);
     }
+    if options.max_later.is_some() && model.head != crate::float::model::HeadKind::Map {
+        bail!(
+            "--max-later and --safe lower a map head's table; a distributional head (--head cdf) moves \
+             by its trade-off instead: choose it with `eomap margin` before quantizing"
+        );
+    }
     let grids = Grids {
         head_len,
+        head: model.head.kind(),
         bits,
         headroom: options.headroom,
     };

@@ -4,13 +4,13 @@
 //! the blob's activation width.
 
 use super::calibrate::{input_params, QParams};
-use crate::float::model::FloatModel;
+use crate::float::model::{FloatModel, HeadKind};
 pub use crate::float::weight_grid::{channel_weights, dequantized_channel_weights};
 use anyhow::{bail, Context, Result};
 use eomap::arch::{LayerKind, LAYERS, NONE};
 use eomap::blob::LayerParams;
 use eomap::ops::head::{HEAD_SCALE, MAX_BITS};
-use eomap::ops::{add::Add, attention, ActivationBits};
+use eomap::ops::{add::Add, attention, cdf_head, ActivationBits};
 use eomap::quant::quantize_multiplier;
 
 /// Step of the softmax table, nats.
@@ -52,7 +52,9 @@ pub fn layer_params(
 ) -> Result<Vec<LayerParams>> {
     let (head_len, head_offset) = head;
     let mut layers = Vec::new();
-    for (i, l) in LAYERS.iter().enumerate() {
+    for i in 0..LAYERS.len() {
+        // The spec's layer, the head with as many channels as the model's head has bins.
+        let l = &model.layer(i);
         let qin = input_params(l.inputs[0], act);
         let q2 = if l.inputs[1] == NONE {
             qin
@@ -115,8 +117,17 @@ pub fn layer_params(
                 p.sections[0] = wq;
                 p.sections[1] = le_bytes(&bias, i32::to_le_bytes);
                 p.sections[2] = le_bytes(&requant, i32::to_le_bytes);
-                if l.kind == LayerKind::Head {
-                    p.sections[3] = head_table(out_q, head_len, head_offset);
+                match (l.kind, model.head) {
+                    (LayerKind::Head, HeadKind::Map) => p.sections[3] = head_table(out_q, head_len, head_offset),
+                    (LayerKind::Head, HeadKind::Cdf { lambda }) => {
+                        if head_offset != 0 {
+                            bail!("a distributional head has no table offset: it moves by its trade-off");
+                        }
+                        p.sections[3] = cdf_table(out_q, head_len);
+                        p.second_zero_point = cdf_head::tradeoff_q24(lambda)
+                            .with_context(|| format!("the trade-off {lambda} is outside (0, 1] in Q24"))?;
+                    }
+                    _ => {}
                 }
             }
             LayerKind::MaxPool | LayerKind::Upsample => {}
@@ -158,6 +169,21 @@ pub fn head_table(index: QParams, len: usize, head_offset: u8) -> Vec<u8> {
             let t = HEAD_SCALE as f64 / (1.0 + (-x).exp());
             let bits = (8.0 * t).floor().min(MAX_BITS as f64) as u8;
             eomap::ops::head::offset_entry(bits, head_offset as i16)
+        })
+        .collect()
+}
+
+/// The distributional head's table of `len` entries: for each index, the
+/// `Q16` probability `sigmoid` of the logit the index stands for, `(k − z) ·
+/// scale`, rounded to the nearest (65535 at most). One table for every bin:
+/// each bin's requantization maps its accumulator onto the same logit grid.
+pub fn cdf_table(index: QParams, len: usize) -> Vec<u8> {
+    let one = (1u32 << cdf_head::PROBABILITY_BITS) as f64;
+    (0..len)
+        .flat_map(|k| {
+            let x = index.dequantize(k as i32);
+            let q = (one / (1.0 + (-x).exp())).round().clamp(0.0, one - 1.0) as u16;
+            q.to_le_bytes()
         })
         .collect()
 }

@@ -187,7 +187,8 @@ pub fn rounding_sources(
     float: &[Vec<u8>],
 ) -> Result<RoundingSources> {
     let mut params = Vec::with_capacity(model.params.len());
-    for (i, (p, l)) in model.params.iter().zip(LAYERS.iter()).enumerate() {
+    for (i, p) in model.params.iter().enumerate() {
+        let l = model.layer(i);
         params.push(match p {
             Some((w, b)) => {
                 let rounded = snapped(w.as_tensor())?;
