@@ -160,12 +160,52 @@ fn a_distributional_model_trains_round_trips_and_calibrates_its_tradeoff() {
     let m = calibrate(&loaded, &data, Target::MaxAggressiveness(budget)).unwrap();
     assert!(m.after.aggressiveness <= budget && m.lambda.unwrap() > 0.002, "{m:?}");
 
-    // The int8 paths refuse it by name.
-    let err = format!(
-        "{:#}",
-        eomap_tools::quantize::ensure_whole_network(&loaded).unwrap_err()
-    );
-    assert!(err.contains("distributional head"), "{err}");
+    // Quantized: a version-5 blob with its trade-off, whose maps the
+    // frontier's per-trade-off path reproduces exactly, and which agrees with float.
+    let blob_path = dir.path().join("cdf.bin");
+    let quantize = |extra: &[&str]| {
+        Command::cargo_bin("eomap")
+            .unwrap()
+            .args(["quantize", "--weights"])
+            .arg(&path)
+            .arg("--calib")
+            .arg(&data_dir)
+            .arg("--out")
+            .arg(&blob_path)
+            .args(extra)
+            .output()
+            .unwrap()
+    };
+    let o = quantize(&["--safe"]);
+    assert!(!o.status.success());
+    assert!(String::from_utf8_lossy(&o.stderr).contains("trade-off"));
+    assert!(!blob_path.exists());
+    let o = quantize(&[]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let bytes = std::fs::read(&blob_path).unwrap();
+    assert_eq!(bytes[4..6], eomap::blob::VERSION.to_le_bytes());
+    let int8 = eomap_tools::eval::methods::Int8::parse(&bytes).unwrap();
+    assert_eq!(int8.head(), eomap::arch::HeadKind::Distribution);
+    let lambda = int8.tradeoff().unwrap();
+    assert!((lambda - 0.002).abs() < 1e-7, "{lambda}");
+    let n = data.len().min(12);
+    let direct = int8.predict_all(&data, n).unwrap();
+    let at = int8.tradeoff_maps(&data, &[lambda, 0.05]).unwrap();
+    assert_eq!(at[0].1[..n], direct[..]);
+    let steps = |m: &Vec<Vec<u8>>| -> u64 { m.iter().flatten().map(|&b| b as u64).sum() };
+    assert!(steps(&at[1].1) >= steps(&at[0].1), "a larger trade-off never makes a map earlier");
+    let float_maps = eomap_tools::float::tradeoff_maps(&loaded, &data, &[lambda]).unwrap();
+    let (mut same, mut cells) = (0usize, 0usize);
+    for (i, (f, q)) in float_maps[0].1.iter().zip(&direct).enumerate() {
+        for ((a, b), decided) in f.iter().zip(q).zip(data.decided(i)) {
+            if decided {
+                cells += 1;
+                same += usize::from(a == b);
+            }
+        }
+    }
+    let share = same as f64 / cells as f64;
+    assert!(share > 0.9, "int8 and float decide the same step on only {share} of the cells");
 
     // A trade-off in the metadata that is no positive number is refused when loading.
     let bad = dir.path().join("bad.safetensors");
@@ -199,6 +239,23 @@ fn a_distributional_model_trains_round_trips_and_calibrates_its_tradeoff() {
         .unwrap()
         .clone();
     assert_eq!(float["shipped"]["knob"], "tradeoff", "{float}");
+    // The blob too.
+    let o = Command::cargo_bin("eomap")
+        .unwrap()
+        .args(["frontier", "--calib"])
+        .arg(&data_dir)
+        .arg("--data")
+        .arg(&data_dir)
+        .arg("--int8")
+        .arg(&blob_path)
+        .arg("--out")
+        .arg(&out)
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let json: serde_json::Value = serde_json::from_slice(&std::fs::read(out.join("frontier.json")).unwrap()).unwrap();
+    let curve = json["curves"].as_array().unwrap().iter().find(|c| c["method"] == "int8").unwrap();
+    assert_eq!(curve["shipped"]["knob"], "tradeoff", "{curve}");
     let o = Command::cargo_bin("eomap")
         .unwrap()
         .args(["export-onnx", "--weights"])
