@@ -197,6 +197,24 @@ enum eomap_status eomap_model_init(const uint8_t *blob,
                                    struct eomap_model *model,
                                    int32_t *layer);
 
+// The trade-off `λ` of a model with the distributional head, in `Q24`
+// (`λ · 2^24`), into `*lambda_q24`. `EOMAP_STATUS_BAD_TRADEOFF` for a model
+// with the map head, which has none.
+//
+// # Safety
+// `model` points to an initialized `eomap_model`; `lambda_q24` to an `int32_t`.
+enum eomap_status eomap_model_tradeoff(const struct eomap_model *model, int32_t *lambda_q24);
+
+// Moves a model with the distributional head to the trade-off `λ =
+// lambda_q24 / 2^24` (1 to 2^24): larger is later and less aggressive. The
+// same blob serves every operating point; nothing is re-checked.
+// `EOMAP_STATUS_BAD_TRADEOFF` (the model unchanged) for a value out of
+// range or a model with the map head.
+//
+// # Safety
+// `model` points to an initialized `eomap_model`, not in use by another call.
+enum eomap_status eomap_model_set_tradeoff(struct eomap_model *model, int32_t lambda_q24);
+
 // Empties `scene` around an ego box of `ego_length` x `ego_width` metres.
 //
 // # Safety

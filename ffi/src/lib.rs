@@ -400,6 +400,47 @@ pub unsafe extern "C" fn eomap_model_init(
     })())
 }
 
+/// The trade-off `λ` of a model with the distributional head, in `Q24`
+/// (`λ · 2^24`), into `*lambda_q24`. `EOMAP_STATUS_BAD_TRADEOFF` for a model
+/// with the map head, which has none.
+///
+/// # Safety
+/// `model` points to an initialized `eomap_model`; `lambda_q24` to an `int32_t`.
+#[no_mangle]
+pub unsafe extern "C" fn eomap_model_tradeoff(model: *const eomap_model, lambda_q24: *mut i32) -> eomap_status {
+    status((|| {
+        // SAFETY: per the contract above.
+        let (storage, out) = unsafe { (from_ptr(model)?, from_mut(lambda_q24)?) };
+        let weights = model_of(storage)?.weights();
+        *out = weights.tradeoff().ok_or(Error::BadTradeoff {
+            layer: eomap::arch::HEAD_LAYER as u8,
+        })?;
+        Ok(())
+    })())
+}
+
+/// Moves a model with the distributional head to the trade-off `λ =
+/// lambda_q24 / 2^24` (1 to 2^24): larger is later and less aggressive. The
+/// same blob serves every operating point; nothing is re-checked.
+/// `EOMAP_STATUS_BAD_TRADEOFF` (the model unchanged) for a value out of
+/// range or a model with the map head.
+///
+/// # Safety
+/// `model` points to an initialized `eomap_model`, not in use by another call.
+#[no_mangle]
+pub unsafe extern "C" fn eomap_model_set_tradeoff(model: *mut eomap_model, lambda_q24: i32) -> eomap_status {
+    status((|| {
+        // SAFETY: per the contract above.
+        let storage = unsafe { from_mut(model)? };
+        let moved = Model::new(model_of(storage)?.weights().with_tradeoff(lambda_q24)?);
+        let ptr = storage.words.as_mut_ptr().wrapping_add(1) as *mut Model<'static>;
+        // SAFETY: the tag says a `Model` lives here (`model_of` checked it);
+        // the new one borrows the same blob, so `'static` means the same as before.
+        unsafe { ptr.write(moved) };
+        Ok(())
+    })())
+}
+
 /// Empties `scene` around an ego box of `ego_length` x `ego_width` metres.
 ///
 /// # Safety

@@ -106,6 +106,23 @@ fn the_c_api_from_c_agrees_with_the_kernel_and_refuses_bad_input() {
     assert!(passed >= 30, "{text}");
     let line = text.lines().find(|l| l.starts_with("raster ")).unwrap();
     assert_eq!(line, expected_line(), "{text}");
+    // The other kind of head: the same calls, the trade-off branch the bundled blob does not take.
+    let bundled = Weights::parse(eomap::BUNDLED_BLOB).unwrap().head();
+    let other = match bundled {
+        eomap::arch::HeadKind::Map => eomap::arch::HeadKind::Distribution,
+        eomap::arch::HeadKind::Distribution => eomap::arch::HeadKind::Map,
+    };
+    let other_blob = dir.join("other.bin");
+    let bits = eomap::ops::ActivationBits::INT12;
+    std::fs::write(&other_blob, eomap::blob::testing::random_blob_with_head(3, bits, other)).unwrap();
+    let run = Command::new(&exe).arg(&other_blob).output().unwrap();
+    let text = String::from_utf8_lossy(&run.stdout);
+    assert!(
+        run.status.success(),
+        "{other:?} head: {text}{}",
+        String::from_utf8_lossy(&run.stderr)
+    );
+    assert!(text.lines().any(|l| l.ends_with(" passed, 0 failed")), "{text}");
     let _ = std::fs::remove_dir_all(&dir);
 }
 

@@ -193,7 +193,10 @@ fn a_distributional_model_trains_round_trips_and_calibrates_its_tradeoff() {
     let at = int8.tradeoff_maps(&data, &[lambda, 0.05]).unwrap();
     assert_eq!(at[0].1[..n], direct[..]);
     let steps = |m: &Vec<Vec<u8>>| -> u64 { m.iter().flatten().map(|&b| b as u64).sum() };
-    assert!(steps(&at[1].1) >= steps(&at[0].1), "a larger trade-off never makes a map earlier");
+    assert!(
+        steps(&at[1].1) >= steps(&at[0].1),
+        "a larger trade-off never makes a map earlier"
+    );
     let float_maps = eomap_tools::float::tradeoff_maps(&loaded, &data, &[lambda]).unwrap();
     let (mut same, mut cells) = (0usize, 0usize);
     for (i, (f, q)) in float_maps[0].1.iter().zip(&direct).enumerate() {
@@ -205,7 +208,10 @@ fn a_distributional_model_trains_round_trips_and_calibrates_its_tradeoff() {
         }
     }
     let share = same as f64 / cells as f64;
-    assert!(share > 0.9, "int8 and float decide the same step on only {share} of the cells");
+    assert!(
+        share > 0.9,
+        "int8 and float decide the same step on only {share} of the cells"
+    );
 
     // A trade-off in the metadata that is no positive number is refused when loading.
     let bad = dir.path().join("bad.safetensors");
@@ -254,7 +260,12 @@ fn a_distributional_model_trains_round_trips_and_calibrates_its_tradeoff() {
         .unwrap();
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
     let json: serde_json::Value = serde_json::from_slice(&std::fs::read(out.join("frontier.json")).unwrap()).unwrap();
-    let curve = json["curves"].as_array().unwrap().iter().find(|c| c["method"] == "int8").unwrap();
+    let curve = json["curves"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .find(|c| c["method"] == "int8")
+        .unwrap();
     assert_eq!(curve["shipped"]["knob"], "tradeoff", "{curve}");
     let o = Command::cargo_bin("eomap")
         .unwrap()

@@ -68,6 +68,22 @@ int main(int argc, char **argv) {
     static eomap_model other;
     expect("null blob", eomap_model_init(NULL, blob_len, &other, NULL), EOMAP_STATUS_NULL_POINTER);
     expect("null model", eomap_model_init(blob, blob_len, NULL, NULL), EOMAP_STATUS_NULL_POINTER);
+    /* The trade-off: a distributional blob moves by it, a map blob has none. */
+    expect("model init again", eomap_model_init(blob, blob_len, &other, NULL), EOMAP_STATUS_OK);
+    int32_t lambda = -1;
+    eomap_status has = eomap_model_tradeoff(&other, &lambda);
+    if (has == EOMAP_STATUS_OK) {
+        if (lambda < 1 || lambda > (1 << 24)) { failed++; printf("FAIL trade-off %d\n", (int)lambda); }
+        expect("set trade-off", eomap_model_set_tradeoff(&other, 1 << 20), EOMAP_STATUS_OK);
+        expect("read it back", eomap_model_tradeoff(&other, &lambda), EOMAP_STATUS_OK);
+        if (lambda != 1 << 20) { failed++; printf("FAIL trade-off read back %d\n", (int)lambda); }
+        expect("trade-off 0", eomap_model_set_tradeoff(&other, 0), EOMAP_STATUS_BAD_TRADEOFF);
+        expect("trade-off past 1", eomap_model_set_tradeoff(&other, (1 << 24) + 1), EOMAP_STATUS_BAD_TRADEOFF);
+    } else {
+        expect("map head has no trade-off", has, EOMAP_STATUS_BAD_TRADEOFF);
+        expect("nor can one be set", eomap_model_set_tradeoff(&other, 1 << 20), EOMAP_STATUS_BAD_TRADEOFF);
+    }
+    expect("null trade-off", eomap_model_tradeoff(&other, NULL), EOMAP_STATUS_NULL_POINTER);
     expect("truncated", eomap_model_init(blob, blob_len - 1, &other, NULL), EOMAP_STATUS_TRUNCATED);
     static uint8_t damaged[1 << 20];
     memcpy(damaged, blob, blob_len);
