@@ -363,6 +363,14 @@ pub const fn layer_with_head(index: usize, head: HeadKind) -> Layer {
 
 /// Multiply-accumulates per inference of the network with a distributional head.
 pub const DISTRIBUTION_MACS: usize = MACS - LAYERS[HEAD_LAYER].macs() + head_layer(HeadKind::Distribution).macs();
+/// Multiply-accumulates per inference of the network with a `head` head.
+pub const fn macs_with(head: HeadKind) -> usize {
+    match head {
+        HeadKind::Map => MACS,
+        HeadKind::Distribution => DISTRIBUTION_MACS,
+    }
+}
+
 /// Trainable parameters of the network with a distributional head.
 pub const DISTRIBUTION_PARAMETERS: usize =
     PARAMETERS - LAYERS[HEAD_LAYER].parameters() + head_layer(HeadKind::Distribution).parameters();

@@ -301,10 +301,12 @@ impl<'a> Model<'a> {
                         HeadKind::Map => {
                             head::head_of_parsed_blob(&params::head(layer, record, bits), a, out.cells_mut())?
                         }
-                        HeadKind::Distribution => cdf_head::cdf_head_of_parsed_blob(
+                        // Only the cells the raster does not already show occupied.
+                        HeadKind::Distribution => cdf_head::cdf_head_of_parsed_blob_where(
                             &params::cdf_head(layer, record, bits),
                             a,
                             out.cells_mut(),
+                            |cell| !raster.known_occupied(cell),
                         )?,
                     }
                     clear_known_occupied(raster, out);

@@ -643,6 +643,14 @@ fn cdf_head_fast_equals_reference() {
         cdf_head::cdf_head(&p, &input, &mut fast).unwrap();
         cdf_head::cdf_head_reference(&p, &input, &mut slow).unwrap();
         assert_eq!(fast, slow, "round {round}");
+        // Only some cells: those as the reference, the others 0.
+        let decided: Vec<bool> = (0..cells).map(|_| rng.random_bool(0.6)).collect();
+        let mut some = vec![U5F3::MAX; cells];
+        cdf_head::cdf_head_where(&p, &input, &mut some, |cell| decided[cell]).unwrap();
+        for cell in 0..cells {
+            let expected = if decided[cell] { slow[cell] } else { U5F3::ZERO };
+            assert_eq!(some[cell], expected, "round {round}, cell {cell}");
+        }
     }
 }
 

@@ -233,13 +233,14 @@ pub struct DeviceRun {
 }
 
 /// The per-layer table of the first scene: instructions, MACs, instructions per MAC.
-fn print_layers(layer_ticks: &[u64]) {
+fn print_layers(layer_ticks: &[u64], head: eomap::arch::HeadKind) {
     println!(
         "{:>3} {:<8} {:>12} {:>10} {:>10}",
         "#", "layer", "instr", "MACs", "instr/MAC"
     );
     let mut total = 0;
-    for (i, (layer, &t)) in eomap::arch::LAYERS.iter().zip(layer_ticks).enumerate() {
+    for (i, &t) in layer_ticks.iter().enumerate().take(eomap::arch::LAYER_COUNT) {
+        let layer = eomap::arch::layer_with_head(i, head);
         let instr = t * INSTRUCTIONS_PER_TICK;
         total += instr;
         let macs = layer.macs();
@@ -253,8 +254,8 @@ fn print_layers(layer_ticks: &[u64]) {
     println!(
         "    {:<8} {total:>12} {:>10} {:>10.2}",
         "all",
-        eomap::arch::MACS,
-        total as f64 / eomap::arch::MACS as f64
+        eomap::arch::macs_with(head),
+        total as f64 / eomap::arch::macs_with(head) as f64
     );
 }
 
@@ -278,7 +279,10 @@ pub fn firmware(worlds: Option<&Path>, n: usize, blob_path: Option<&Path>, seed:
         Some(p) => (crate::eval::methods::read_blob(p)?, p.display().to_string()),
         None => crate::eval::methods::default_blob(),
     };
-    Weights::parse(&blob).map_err(|e| anyhow::anyhow!("{blob_name}: {e}"))?;
+    let head = Weights::parse(&blob)
+        .map_err(|e| anyhow::anyhow!("{blob_name}: {e}"))?
+        .head();
+    let all_macs = eomap::arch::macs_with(head);
     let scenes = pick_scenes(worlds, n, seed)?;
     let scenes_bin = wire::encode(&scenes);
     let data = tempfile::tempdir()?;
@@ -302,8 +306,8 @@ pub fn firmware(worlds: Option<&Path>, n: usize, blob_path: Option<&Path>, seed:
             host.len()
         );
     }
-    let macs = eomap::arch::MACS as f64;
-    print_layers(&run.layer_ticks);
+    let macs = all_macs as f64;
+    print_layers(&run.layer_ticks, head);
     println!(
         "multiply-accumulate on the device: equal to the portable path at all {} reduction depths",
         run.mac_checked
@@ -339,7 +343,7 @@ pub fn firmware(worlds: Option<&Path>, n: usize, blob_path: Option<&Path>, seed:
     println!(
         "inference: median {median} instructions ({:.2} per MAC over {} MACs), spread {:.3}% (min {lo}, max {hi})",
         median as f64 / macs,
-        eomap::arch::MACS,
+        all_macs,
         100.0 * (hi - lo) as f64 / lo.max(1) as f64
     );
     let mut mem = sections(&elf)?;
@@ -498,6 +502,9 @@ fn c_firmware(
 ) -> Result<bool> {
     println!("building the C firmware (examples/firmware-c-m7, eomap-ffi, arm-none-eabi-gcc) ...");
     let elf = build_c(data_dir, blob, scenes_bin)?;
+    let all_macs = Weights::parse(blob)
+        .map(|w| eomap::arch::macs_with(w.head()))
+        .unwrap_or(eomap::arch::MACS);
     let run = run_qemu(&elf)?;
     let device = &run.scenes;
     if device.len() != host.len() {
@@ -534,7 +541,7 @@ fn c_firmware(
     for (name, m, mem) in [("Rust", rust_median, rust_mem), ("C (ffi)", median, &mem)] {
         println!(
             "{name:<11} {m:>12} {:>10.2} {:>9} {:>9} {:>9} {:>8} {:>9}",
-            m as f64 / eomap::arch::MACS as f64,
+            m as f64 / all_macs as f64,
             mem.text,
             mem.rodata,
             mem.bss,

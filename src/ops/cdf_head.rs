@@ -156,19 +156,40 @@ fn step_bits(k: usize) -> U5F3 {
 /// maximum and the best step so far (channels-last input).
 pub fn cdf_head(p: &CdfHead<'_>, input: &[i16], out: &mut [U5F3]) -> Result<(), Error> {
     p.check(input, out)?;
-    compute(p, input, out);
+    compute(p, input, out, |_| true);
     Ok(())
 }
 
-/// [`cdf_head`] for parameters of a blob [`Weights::parse`](crate::Weights::parse)
+/// [`cdf_head`] on the cells `decided(cell)` names only; every other cell
+/// is 0. Inference passes the cells its raster does not already show
+/// occupied, which it sets to 0 anyway
+/// ([`crate::model::clear_known_occupied`]): off the road, most of the
+/// grid, the bins are never computed.
+pub fn cdf_head_where(
+    p: &CdfHead<'_>,
+    input: &[i16],
+    out: &mut [U5F3],
+    decided: impl Fn(usize) -> bool,
+) -> Result<(), Error> {
+    p.check(input, out)?;
+    compute(p, input, out, decided);
+    Ok(())
+}
+
+/// [`cdf_head_where`] for parameters of a blob [`Weights::parse`](crate::Weights::parse)
 /// accepted: the parser has checked the table and the accumulation bounds.
-pub(crate) fn cdf_head_of_parsed_blob(p: &CdfHead<'_>, input: &[i16], out: &mut [U5F3]) -> Result<(), Error> {
+pub(crate) fn cdf_head_of_parsed_blob_where(
+    p: &CdfHead<'_>,
+    input: &[i16],
+    out: &mut [U5F3],
+    decided: impl Fn(usize) -> bool,
+) -> Result<(), Error> {
     p.check_shapes(input, out)?;
-    compute(p, input, out);
+    compute(p, input, out, decided);
     Ok(())
 }
 
-fn compute(p: &CdfHead<'_>, input: &[i16], out: &mut [U5F3]) {
+fn compute(p: &CdfHead<'_>, input: &[i16], out: &mut [U5F3], decided: impl Fn(usize) -> bool) {
     let channels = p.in_channels.max(1); // `check` holds; `.max(1)` lets the compiler see no panic
                                          // Per bin: the bias with the zero point folded in, and its requantizer.
     let mut bias = [0i32; BINS];
@@ -187,7 +208,11 @@ fn compute(p: &CdfHead<'_>, input: &[i16], out: &mut [U5F3]) {
                 *v = p.weights.get(j * 8 + c).map_or(0, |&w| w as i8 as i32);
             }
         }
-        for (o, pixel) in out.iter_mut().zip(input.chunks_exact(8)) {
+        for (cell, (o, pixel)) in out.iter_mut().zip(input.chunks_exact(8)).enumerate() {
+            if !decided(cell) {
+                *o = U5F3::ZERO;
+                continue;
+            }
             let x: [i32; 8] = core::array::from_fn(|c| pixel.get(c).map_or(0, |&v| v as i32));
             *o = decide(p, |j| {
                 let (w, b) = (&w[j], bias[j]);
@@ -197,7 +222,11 @@ fn compute(p: &CdfHead<'_>, input: &[i16], out: &mut [U5F3]) {
         }
         return;
     }
-    for (o, pixel) in out.iter_mut().zip(input.chunks_exact(channels)) {
+    for (cell, (o, pixel)) in out.iter_mut().zip(input.chunks_exact(channels)).enumerate() {
+        if !decided(cell) {
+            *o = U5F3::ZERO;
+            continue;
+        }
         *o = decide(p, |j| {
             let weights = p.weights.get(j * channels..(j + 1) * channels).unwrap_or(&[]);
             let acc = pixel.iter().zip(weights).fold(bias[j], |acc, (&v, &w)| {
@@ -210,9 +239,15 @@ fn compute(p: &CdfHead<'_>, input: &[i16], out: &mut [U5F3]) {
 
 /// The best step of one cell, from each bin's requantized accumulator
 /// (`scaled(j)`, before the index zero point).
+///
+/// Stops as soon as no later step can win: `c` never falls, so no step
+/// after `k` scores more than `λ · T − 256 · c_k`, and a tie goes to the
+/// earlier step. Cells that fill early (near a vehicle) stop after a few
+/// bins, with the same answer as the full loop.
 #[inline(always)]
 fn decide(p: &CdfHead<'_>, mut scaled: impl FnMut(usize) -> i32) -> U5F3 {
     let shift = TRADEOFF_BITS - PROBABILITY_BITS;
+    let ceiling = p.tradeoff.wrapping_mul(BINS as i32);
     let (mut c, mut best, mut best_k) = (0i32, 0i32, 0usize);
     for j in 0..BINS {
         c = c.max(p.probability(scaled(j).saturating_add(p.index_zero_point)));
@@ -221,6 +256,9 @@ fn decide(p: &CdfHead<'_>, mut scaled: impl FnMut(usize) -> i32) -> U5F3 {
         if score > best {
             best = score;
             best_k = k;
+        }
+        if ceiling.wrapping_sub(c << shift) <= best {
+            break;
         }
     }
     step_bits(best_k)
