@@ -1,12 +1,13 @@
 //! `eomap export-onnx` writes a graph onnxruntime runs to candle's float
-//! output within 1e-4 steps, on the shipped weights and simulated samples.
+//! output (within 1e-4 steps for the map head, the same step for the
+//! distributional one), on the shipped weights and simulated samples.
 //!
 //! Needs Python with onnxruntime and numpy (`scripts/test.sh` installs them);
 //! without them the test says SKIP, except under CI (`CI` set), where that
 //! is a failure.
 
 use assert_cmd::Command;
-use eomap_tools::float::model::{input_tensor, FloatModel};
+use eomap_tools::float::model::{input_tensor, FloatModel, HeadKind};
 use std::path::Path;
 
 mod common;
@@ -25,23 +26,16 @@ fn onnxruntime_missing() -> Option<String> {
     }
 }
 
-#[test]
-fn onnxruntime_matches_candle_on_the_shipped_weights() {
-    if let Some(why) = onnxruntime_missing() {
-        if std::env::var_os("CI").is_some() {
-            panic!("under CI, but {why}");
-        }
-        eprintln!("SKIP ONNX test: {why}");
-        return;
-    }
+/// Exports `weights`, runs six simulated samples through onnxruntime and
+/// candle, and returns both outputs (steps, `[6 · 64 · 64]`).
+fn onnx_and_candle(weights: &Path) -> (Vec<f32>, Vec<f32>) {
     let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("..");
-    let weights = root.join("weights/eomap-f32.safetensors");
     let dir = tempfile::tempdir().unwrap();
     let onnx = dir.path().join("eomap.onnx");
     let o = Command::cargo_bin("eomap")
         .unwrap()
         .args(["export-onnx", "--weights"])
-        .arg(&weights)
+        .arg(weights)
         .arg("--out")
         .arg(&onnx)
         .output()
@@ -56,7 +50,7 @@ fn onnxruntime_matches_candle_on_the_shipped_weights() {
     let rasters: Vec<&[i8]> = picks.iter().map(|&i| shard.input(i)).collect();
     let dev = candle_core::Device::Cpu;
     let x = input_tensor(&rasters, &dev).unwrap();
-    let model = FloatModel::load(&weights, &dev).unwrap();
+    let model = FloatModel::load(weights, &dev).unwrap();
     let expected: Vec<f32> = model
         .forward(&x, false)
         .unwrap()
@@ -89,14 +83,65 @@ fn onnxruntime_matches_candle_on_the_shipped_weights() {
         .map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]]))
         .collect();
     assert_eq!(got.len(), expected.len());
+    (got, expected)
+}
+
+/// The map head's output is continuous: within 1e-4 steps everywhere. The
+/// distributional head's is a decision in whole steps: the same step on
+/// all but a near tie in a thousand cells (onnxruntime's sigmoid is not
+/// candle's to the last bit).
+fn assert_agree(weights: &Path, min_distinct: usize) {
+    let (got, expected) = onnx_and_candle(weights);
+    let head = FloatModel::load(weights, &candle_core::Device::Cpu).unwrap().head;
     let max_diff = got
         .iter()
         .zip(&expected)
         .map(|(a, b)| (a - b).abs())
         .fold(0f32, f32::max);
-    eprintln!("{} maps: max |onnxruntime - candle| = {max_diff:e} steps", picks.len());
-    assert!(max_diff <= 1e-4, "max difference {max_diff} steps");
+    let same = got.iter().zip(&expected).filter(|(a, b)| a == b).count() as f64 / got.len() as f64;
+    eprintln!(
+        "{}: max |onnxruntime - candle| = {max_diff:e} steps, the same on {:.4} % of cells",
+        weights.display(),
+        100.0 * same
+    );
+    match head {
+        HeadKind::Map => assert!(max_diff <= 1e-4, "max difference {max_diff} steps"),
+        HeadKind::Cdf { .. } => {
+            assert!(same >= 0.999, "the same step on only {same} of the cells");
+            assert!(got.iter().all(|v| v.fract() == 0.0 && (0.0..=30.0).contains(v)));
+        }
+    }
     // Not a trivial map: the network's output varies across cells.
     let distinct: std::collections::BTreeSet<u32> = got.iter().map(|v| (v * 8.0) as u32).collect();
-    assert!(distinct.len() > 20, "{}", distinct.len());
+    assert!(distinct.len() > min_distinct, "{}", distinct.len());
+}
+
+#[test]
+fn onnxruntime_matches_candle_on_the_shipped_weights_and_the_other_head() {
+    if let Some(why) = onnxruntime_missing() {
+        if std::env::var_os("CI").is_some() {
+            panic!("under CI, but {why}");
+        }
+        eprintln!("SKIP ONNX test: {why}");
+        return;
+    }
+    let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("..");
+    let shipped = root.join("weights/eomap-f32.safetensors");
+    let head = FloatModel::load(&shipped, &candle_core::Device::Cpu).unwrap().head;
+    assert_agree(&shipped, if head == HeadKind::Map { 20 } else { 10 });
+    // The other kind of head, on the shipped body (a fresh head: its maps vary less).
+    let mut other = FloatModel::load(&shipped, &candle_core::Device::Cpu).unwrap();
+    other = match head {
+        HeadKind::Map => other.with_cdf_head(5).unwrap(),
+        HeadKind::Cdf { .. } => {
+            let fresh = FloatModel::new(&candle_core::Device::Cpu, 5, true).unwrap();
+            other.params[eomap::arch::HEAD_LAYER] = fresh.params[eomap::arch::HEAD_LAYER].clone();
+            other.head = HeadKind::Map;
+            other
+        }
+    };
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("other.safetensors");
+    other.save(&path, &std::collections::HashMap::new()).unwrap();
+    assert_agree(&path, 1);
 }

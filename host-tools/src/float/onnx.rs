@@ -6,13 +6,16 @@
 //! the earliest occupancy in steps of 0.1 s, `min(31 · sigmoid(head), 30)`
 //! with the known-occupied cells (not drivable, or occupied now by the prior
 //! channel) set to 0 inside the graph, exactly as `eomap eval --float`
-//! computes it. Convolutions keep their names (`enc1a`, ...), their weights
+//! computes it. For a distributional head (`--head cdf`) the output is its
+//! decision at the trade-off the weights record: the bins' sigmoids, their
+//! running maximum and the first step of the largest `λ · k − c_k`
+//! (`ArgMax`), as `float::model::cdf_steps`. Convolutions keep their names (`enc1a`, ...), their weights
 //! the safetensors names (`enc1a.weight`, `enc1a.bias`).
 //!
 //! The protobuf messages are the subset of `onnx.proto` this export writes,
 //! with the field numbers of the ONNX IR (version 8), encoded by `prost`.
 
-use crate::float::model::FloatModel;
+use crate::float::model::{FloatModel, HeadKind, CDF_BINS};
 use anyhow::{Context, Result};
 use eomap::arch::{LayerKind, INPUT, LAYERS, NONE};
 use eomap::channel;
@@ -263,7 +266,8 @@ pub fn to_onnx(model: &FloatModel) -> Result<Vec<u8>> {
     };
     let mut outputs: Vec<String> = Vec::with_capacity(LAYERS.len());
     let mut head = None;
-    for (i, l) in LAYERS.iter().enumerate() {
+    for i in 0..LAYERS.len() {
+        let l = &model.layer(i);
         let get = |slot: u8| -> Result<String> {
             match slot {
                 INPUT => Ok(input.clone()),
@@ -368,13 +372,46 @@ pub fn to_onnx(model: &FloatModel) -> Result<Vec<u8>> {
         outputs.push(out);
     }
     let head = head.context("no head")?;
-    // min(31 · sigmoid(head), 30), [B, 64, 64].
-    let scale = g.floats("head_scale", &[], &[HEAD_SCALE]);
-    let horizon = g.floats("horizon", &[], &[T as f32]);
     let sig = g.node("Sigmoid", "head.sigmoid", &[&head], vec![]);
-    let scaled = g.node("Mul", "head.scale", &[&sig, &scale], vec![]);
-    let steps = g.node("Min", "head.min", &[&scaled, &horizon], vec![]);
-    let steps = g.node("Squeeze", "head.squeeze", &[&steps, &axis1], vec![]);
+    let steps = match model.head {
+        // min(31 · sigmoid(head), 30), [B, 64, 64].
+        HeadKind::Map => {
+            let scale = g.floats("head_scale", &[], &[HEAD_SCALE]);
+            let horizon = g.floats("horizon", &[], &[T as f32]);
+            let scaled = g.node("Mul", "head.scale", &[&sig, &scale], vec![]);
+            let steps = g.node("Min", "head.min", &[&scaled, &horizon], vec![]);
+            g.node("Squeeze", "head.squeeze", &[&steps, &axis1], vec![])
+        }
+        // The decision at the model's trade-off, as `model::cdf_of` and `model::cdf_steps`:
+        // c_0 = 0, c_(j+1) = max(c_j, sigmoid(bin j)), the first k of the largest λ·k − c_k.
+        HeadKind::Cdf { lambda } => {
+            let bin = |g: &mut Builder, j: usize| {
+                let starts = g.int64s(&format!("cdf.bin{j}.start"), &[j as i64]);
+                let ends = g.int64s(&format!("cdf.bin{j}.end"), &[j as i64 + 1]);
+                g.node("Slice", &format!("cdf.bin{j}"), &[&sig, &starts, &ends, &axis1], vec![])
+            };
+            let nothing = g.floats("cdf.zero", &[], &[0.0]);
+            let first = bin(&mut g, 0);
+            let mut c = vec![g.node("Mul", "cdf.c0", &[&first, &nothing], vec![])];
+            for j in 0..CDF_BINS {
+                let q = if j == 0 { first.clone() } else { bin(&mut g, j) };
+                let next = g.node("Max", &format!("cdf.c{}", j + 1), &[&c[j], &q], vec![]);
+                c.push(next);
+            }
+            let refs: Vec<&str> = c.iter().map(String::as_str).collect();
+            let c = g.node("Concat", "cdf.c", &refs, vec![int("axis", 1)]);
+            let ks: Vec<f32> = (0..=CDF_BINS).map(|k| (lambda * k as f64) as f32).collect();
+            let ks = g.floats("cdf.tradeoff", &[1, CDF_BINS + 1, 1, 1], &ks);
+            let score = g.node("Sub", "cdf.score", &[&ks, &c], vec![]);
+            let best = g.node(
+                "ArgMax",
+                "cdf.best",
+                &[&score],
+                vec![int("axis", 1), int("keepdims", 0), int("select_last_index", 0)],
+            );
+            g.node("Cast", "cdf.steps", &[&best], vec![int("to", FLOAT as i64)])
+        }
+    };
     // The known-occupied mask: drivable > 0 and prior < 1 (as eomap::Raster::known_occupied).
     let plane = |g: &mut Builder, c: usize, name: &str| {
         let starts = g.int64s(&format!("{name}.start"), &[c as i64]);
@@ -425,12 +462,6 @@ pub fn to_onnx(model: &FloatModel) -> Result<Vec<u8>> {
 pub fn export(weights: &std::path::Path, out: &std::path::Path) -> Result<()> {
     let mut pending = crate::io::PendingFile::create(out)?;
     let model = FloatModel::load(weights, &candle_core::Device::Cpu)?;
-    if model.head != super::model::HeadKind::Map {
-        anyhow::bail!(
-            "{}: a distributional head (--head cdf) has no ONNX export",
-            weights.display()
-        );
-    }
     let bytes = to_onnx(&model)?;
     pending.set(&bytes)?;
     pending.persist()?;
