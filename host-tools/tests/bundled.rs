@@ -34,13 +34,18 @@ fn bundled_blob_agrees_with_the_float_weights() {
     let dir = tempfile::tempdir().unwrap();
     let data = dir.path().join("d");
     common::simulate(&data, 31337, 6);
-    // The check's defaults: |dMR| <= 0.05, |dUR| <= 0.5, within one code on >= 99 % of
-    // decided cells, later by more than one code on <= 0.01 %.
+    // The check's defaults for the blob's head: |dMR| <= 0.05, |dUR| <= 0.5, and for a
+    // map head within one code on >= 99 % of decided cells, later by more than one
+    // code on <= 0.01 %; for a distributional head (whole steps) the same step on
+    // >= 98 %, later on <= 0.5 %.
+    let head = eomap::Weights::parse(eomap::BUNDLED_BLOB).unwrap().head();
+    let tol = eomap_tools::eval::agreement::Tolerances::for_head(head);
     let out = check(&data, &float, &int8, &[]);
     let text = String::from_utf8_lossy(&out.stdout);
     assert!(out.status.success(), "{text}\n{}", String::from_utf8_lossy(&out.stderr));
     assert!(text.contains("PASS"), "{text}");
-    assert!(text.contains("within 1 code(s) on >= 99% of decided cells"), "{text}");
+    let bar = format!("within 1 code(s) on >= {}% of decided cells", tol.cells_within.1);
+    assert!(text.contains(&bar), "{text}");
     assert!(text.contains("within 0/1/2/4 codes"), "{text}");
 }
 

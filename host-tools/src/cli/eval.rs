@@ -74,38 +74,69 @@ pub struct CheckArgs {
     /// int8 blob.
     #[arg(long)]
     pub int8: PathBuf,
-    /// Largest |MR(int8) - MR(float)| in percentage points.
-    #[arg(long, default_value_t = Tolerances::default().max_dmr, value_parser = crate::flags::share_percent)]
-    pub max_dmr: f64,
-    /// Largest |UR(int8) - UR(float)| in points, for every alpha.
-    #[arg(long, default_value_t = Tolerances::default().max_dur, value_parser = crate::flags::share_percent)]
-    pub max_dur: f64,
-    /// Largest share (%) of decided cells on which int8 is later than float by more than one code.
-    #[arg(long, default_value_t = Tolerances::default().max_later, value_parser = crate::flags::share_percent)]
-    pub max_later: f64,
-    /// Least share (%) of decided cells on which |int8 - float| is at most --max-cell-off codes.
-    #[arg(long, default_value_t = Tolerances::default().cells_within.1, value_parser = crate::flags::share_percent)]
-    pub min_cells_within: f64,
-    /// The codes (1/8 steps) of --min-cells-within.
-    #[arg(long, default_value_t = Tolerances::default().cells_within.0, value_parser = clap::value_parser!(i64).range(0..=240))]
-    pub max_cell_off: i64,
+    /// Largest |MR(int8) - MR(float)| in percentage points [default: 0.05].
+    #[arg(long, value_parser = crate::flags::share_percent)]
+    pub max_dmr: Option<f64>,
+    /// Largest |UR(int8) - UR(float)| in points, for every alpha [default: 0.5].
+    #[arg(long, value_parser = crate::flags::share_percent)]
+    pub max_dur: Option<f64>,
+    /// Largest share (%) of decided cells on which int8 is later than float
+    /// by more than one code [default: 0.01 for a map head, 0.5 for a
+    /// distributional one, whose map moves in whole steps].
+    #[arg(long, value_parser = crate::flags::share_percent)]
+    pub max_later: Option<f64>,
+    /// Least share (%) of decided cells on which |int8 - float| is at most
+    /// --max-cell-off codes [default: 99 for a map head, 98 for a distributional one].
+    #[arg(long, value_parser = crate::flags::share_percent)]
+    pub min_cells_within: Option<f64>,
+    /// The codes (1/8 steps) of --min-cells-within [default: 1].
+    #[arg(long, value_parser = clap::value_parser!(i64).range(0..=240))]
+    pub max_cell_off: Option<i64>,
 }
 
 impl CheckArgs {
-    /// Whether int8 is within the tolerances of float.
+    /// Whether int8 is within the tolerances of float. Refuses a float
+    /// model and a blob with different heads: they are different models.
     pub fn run(&self) -> Result<bool> {
+        let blob = crate::eval::methods::read_blob(&self.int8)?;
+        let blob_head = eomap::Weights::parse(&blob)
+            .map_err(|e| anyhow::anyhow!("{}: {e}", self.int8.display()))?
+            .head();
+        let float_head = crate::float::model::FloatModel::load(&self.float, &candle_core::Device::Cpu)?
+            .head
+            .kind();
+        if float_head != blob_head {
+            anyhow::bail!(
+                "{} has a {} head and {} a {} head: they are different models",
+                self.float.display(),
+                head_name(float_head),
+                self.int8.display(),
+                head_name(blob_head)
+            );
+        }
+        let default = Tolerances::for_head(blob_head);
         let o = EvalOptions {
             float: Some(&self.float),
             int8: Some(&self.int8),
             tolerances: Some(Tolerances {
-                max_dmr: self.max_dmr,
-                max_dur: self.max_dur,
-                max_later: self.max_later,
-                cells_within: (self.max_cell_off, self.min_cells_within),
+                max_dmr: self.max_dmr.unwrap_or(default.max_dmr),
+                max_dur: self.max_dur.unwrap_or(default.max_dur),
+                max_later: self.max_later.unwrap_or(default.max_later),
+                cells_within: (
+                    self.max_cell_off.unwrap_or(default.cells_within.0),
+                    self.min_cells_within.unwrap_or(default.cells_within.1),
+                ),
             }),
             ..Default::default()
         };
         eval(&self.data, &o)
+    }
+}
+
+fn head_name(head: eomap::arch::HeadKind) -> &'static str {
+    match head {
+        eomap::arch::HeadKind::Map => "map",
+        eomap::arch::HeadKind::Distribution => "distributional",
     }
 }
 

@@ -165,6 +165,25 @@ impl Default for Tolerances {
     }
 }
 
+impl Tolerances {
+    /// The bar for a blob with `head`. A distributional head's map is a
+    /// decision in whole steps (8 codes): where two steps cost about the
+    /// same, a rounding moves the cell by a step or more, and "one code"
+    /// means "the same step". The metric bars stay; the cell bars are the
+    /// same step on 98 % of decided cells and later on at most 0.5 %
+    /// (issue #15's "later ≤ 0.5 %"), measured in `weights/MODEL.md`.
+    pub fn for_head(head: eomap::arch::HeadKind) -> Self {
+        match head {
+            eomap::arch::HeadKind::Map => Self::default(),
+            eomap::arch::HeadKind::Distribution => Self {
+                max_later: 0.5,
+                cells_within: (1, 98.0),
+                ..Self::default()
+            },
+        }
+    }
+}
+
 /// Prints how int8 differs from float; `false` when outside `tol`.
 pub fn report(data: &Shard, float: (&Row, &[u8]), int8: (&Row, &[u8]), tol: Option<Tolerances>) -> bool {
     let (a, b) = (float.0, int8.0);
