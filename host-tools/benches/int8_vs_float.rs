@@ -1,6 +1,7 @@
 //! The shipped network on one simulated raster: the int8 kernel (bundled
-//! blob) against the candle float model (shipped weights), in one run so the
-//! ratio is measured, not assumed. One thread, as a planner's core would run it:
+//! blob) against the candle float model (shipped weights), and the kernel
+//! with the previous map-head blob (`weights/map-head/`), in one run so the
+//! ratios are measured, not assumed. One thread, as a planner's core would run it:
 //! `cargo bench -p eomap-tools --bench int8_vs_float`.
 
 use candle_core::Device;
@@ -32,10 +33,19 @@ fn bench(c: &mut Criterion) {
     let float = FloatModel::load(&weights, &Device::Cpu).expect("the shipped float weights load");
     let input = input_tensor(&[raster.as_slice()], &Device::Cpu).expect("input tensor");
 
+    let map_head = std::fs::read(Path::new(env!("CARGO_MANIFEST_DIR")).join("../weights/map-head/eomap-int8.bin"))
+        .expect("weights/map-head/eomap-int8.bin");
+    let map_head = Model::new(Weights::parse(&map_head).expect("the map-head blob parses"));
+
     let mut group = c.benchmark_group("one map (elements = MACs)");
-    group.throughput(Throughput::Elements(eomap::arch::MACS as u64));
+    group.throughput(Throughput::Elements(
+        eomap::arch::macs_with(model.weights().head()) as u64
+    ));
     group.bench_function("int8 kernel", |b| {
         b.iter(|| model.predict(black_box(&raster), &mut ws, &mut eom).unwrap())
+    });
+    group.bench_function("int8 kernel, map head", |b| {
+        b.iter(|| map_head.predict(black_box(&raster), &mut ws, &mut eom).unwrap())
     });
     // candle's matrix products run on the rayon pool: from inside one of its
     // threads (as in `eomap eval`) they stay on it, from outside every
