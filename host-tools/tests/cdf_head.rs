@@ -221,7 +221,7 @@ fn a_distributional_model_trains_round_trips_and_calibrates_its_tradeoff() {
     let err = format!("{:#}", FloatModel::load(&bad, &Device::Cpu).err().unwrap());
     assert!(err.contains(CDF_LAMBDA_KEY), "{err}");
 
-    // `eomap frontier` moves it by its trade-off, and `export-onnx` refuses it.
+    // `eomap frontier` moves it by its trade-off, and `export-onnx` writes it.
     let out = dir.path().join("fr");
     let o = Command::cargo_bin("eomap")
         .unwrap()
@@ -275,6 +275,6 @@ fn a_distributional_model_trains_round_trips_and_calibrates_its_tradeoff() {
         .arg(dir.path().join("x.onnx"))
         .output()
         .unwrap();
-    assert!(!o.status.success());
-    assert!(String::from_utf8_lossy(&o.stderr).contains("distributional head"));
+    // The ONNX graph takes the decision too (`tests/onnx.rs` runs it against candle).
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
 }

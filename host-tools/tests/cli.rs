@@ -189,10 +189,9 @@ fn upgrade_blob_rewrites_older_formats_and_refuses_the_rest() {
     let o = upgrade(&bundled);
     assert!(!o.status.success());
     let err = String::from_utf8_lossy(&o.stderr);
-    assert!(
-        err.contains(&format!("unsupported blob version {}", eomap::blob::MAP_HEAD_VERSION)),
-        "{err}"
-    );
+    let version = u16::from_le_bytes([eomap::BUNDLED_BLOB[4], eomap::BUNDLED_BLOB[5]]);
+    assert!(version >= eomap::blob::MAP_HEAD_VERSION);
+    assert!(err.contains(&format!("unsupported blob version {version}")), "{err}");
     assert!(!out.exists());
     // A current blob whose head table has 256 entries (all format 1 could hold), and its
     // version-1 form: weights back to [out][in][ky][kx], a byte each; the head's int8
