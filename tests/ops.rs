@@ -603,6 +603,27 @@ fn probability_table(rng: &mut SmallRng, len: usize) -> Vec<u8> {
     entries.iter().flat_map(|e| e.to_le_bytes()).collect()
 }
 
+/// A distributional head over 8 channels at 12 bits, zero points 0: the hand cases' parameters.
+fn cdf_head_of<'a>(
+    weights: &'a [u8],
+    bias: &'a [u8],
+    requant: &'a [u8],
+    table: &'a [u8],
+    tradeoff: i32,
+) -> cdf_head::CdfHead<'a> {
+    cdf_head::CdfHead {
+        in_channels: 8,
+        input_zero_point: 0,
+        activations: ActivationBits::INT12,
+        index_zero_point: 0,
+        weights,
+        bias,
+        requant,
+        table,
+        tradeoff,
+    }
+}
+
 #[test]
 fn cdf_head_fast_equals_reference() {
     let mut rng = SmallRng::seed_from_u64(16);
@@ -679,17 +700,13 @@ fn cdf_head_picks_the_step_of_least_miss_plus_lambda_aggressiveness() {
         .collect();
     let input = [0i16; 8];
     let decide = |lambda: f64| {
-        let p = cdf_head::CdfHead {
-            in_channels: 8,
-            input_zero_point: 0,
-            activations: ActivationBits::INT12,
-            index_zero_point: 0,
-            weights: &weights,
-            bias: &bias,
-            requant: &requant,
-            table: &table,
-            tradeoff: cdf_head::tradeoff_q24(lambda).unwrap(),
-        };
+        let p = cdf_head_of(
+            &weights,
+            &bias,
+            &requant,
+            &table,
+            cdf_head::tradeoff_q24(lambda).unwrap(),
+        );
         let mut out = [U5F3::ZERO; 1];
         cdf_head::cdf_head(&p, &input, &mut out).unwrap();
         let mut reference = [U5F3::MAX; 1];
@@ -731,33 +748,13 @@ fn cdf_head_refuses_parameters_off_the_format() {
         (&rising[..], cdf_head::MAX_TRADEOFF + 1, false),
         (&rising[..], cdf_head::MAX_TRADEOFF, true),
     ] {
-        let p = cdf_head::CdfHead {
-            in_channels: 8,
-            input_zero_point: 0,
-            activations: ActivationBits::INT12,
-            index_zero_point: 0,
-            weights: &weights,
-            bias: &bias,
-            requant: &requant,
-            table,
-            tradeoff,
-        };
+        let p = cdf_head_of(&weights, &bias, &requant, table, tradeoff);
         let what = format!("{} bytes, λ {tradeoff}", table.len());
         assert_eq!(cdf_head::cdf_head(&p, &input, &mut out).is_ok(), ok, "{what}");
         assert_eq!(cdf_head::cdf_head_reference(&p, &input, &mut out).is_ok(), ok, "{what}");
     }
     // Weights of the wrong count.
-    let p = cdf_head::CdfHead {
-        in_channels: 8,
-        input_zero_point: 0,
-        activations: ActivationBits::INT12,
-        index_zero_point: 0,
-        weights: &weights[..8],
-        bias: &bias,
-        requant: &requant,
-        table: &rising,
-        tradeoff: 1000,
-    };
+    let p = cdf_head_of(&weights[..8], &bias, &requant, &rising, 1000);
     assert!(cdf_head::cdf_head(&p, &input, &mut out).is_err());
     assert_eq!(cdf_head::tradeoff_q24(0.0), None);
     assert_eq!(cdf_head::tradeoff_q24(f64::NAN), None);

@@ -222,51 +222,33 @@ fn a_distributional_model_trains_round_trips_and_calibrates_its_tradeoff() {
     assert!(err.contains(CDF_LAMBDA_KEY), "{err}");
 
     // `eomap frontier` moves it by its trade-off, and `export-onnx` writes it.
+    // The float model and its blob, each on the frontier by its trade-off.
     let out = dir.path().join("fr");
-    let o = Command::cargo_bin("eomap")
-        .unwrap()
-        .args(["frontier", "--calib"])
-        .arg(&data_dir)
-        .arg("--data")
-        .arg(&data_dir)
-        .arg("--float")
-        .arg(&path)
-        .arg("--out")
-        .arg(&out)
-        .output()
-        .unwrap();
-    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
-    let json: serde_json::Value = serde_json::from_slice(&std::fs::read(out.join("frontier.json")).unwrap()).unwrap();
-    let float = json["curves"]
-        .as_array()
-        .unwrap()
-        .iter()
-        .find(|c| c["method"] == "float")
-        .unwrap()
-        .clone();
-    assert_eq!(float["shipped"]["knob"], "tradeoff", "{float}");
-    // The blob too.
-    let o = Command::cargo_bin("eomap")
-        .unwrap()
-        .args(["frontier", "--calib"])
-        .arg(&data_dir)
-        .arg("--data")
-        .arg(&data_dir)
-        .arg("--int8")
-        .arg(&blob_path)
-        .arg("--out")
-        .arg(&out)
-        .output()
-        .unwrap();
-    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
-    let json: serde_json::Value = serde_json::from_slice(&std::fs::read(out.join("frontier.json")).unwrap()).unwrap();
-    let curve = json["curves"]
-        .as_array()
-        .unwrap()
-        .iter()
-        .find(|c| c["method"] == "int8")
-        .unwrap();
-    assert_eq!(curve["shipped"]["knob"], "tradeoff", "{curve}");
+    for (flag, model, method) in [("--float", &path, "float"), ("--int8", &blob_path, "int8")] {
+        let o = Command::cargo_bin("eomap")
+            .unwrap()
+            .args(["frontier", "--calib"])
+            .arg(&data_dir)
+            .arg("--data")
+            .arg(&data_dir)
+            .arg(flag)
+            .arg(model)
+            .arg("--out")
+            .arg(&out)
+            .output()
+            .unwrap();
+        assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+        let json: serde_json::Value =
+            serde_json::from_slice(&std::fs::read(out.join("frontier.json")).unwrap()).unwrap();
+        let curve = json["curves"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .find(|c| c["method"] == method)
+            .unwrap()
+            .clone();
+        assert_eq!(curve["shipped"]["knob"], "tradeoff", "{curve}");
+    }
     let o = Command::cargo_bin("eomap")
         .unwrap()
         .args(["export-onnx", "--weights"])
