@@ -220,13 +220,15 @@ impl<'a> Weights<'a> {
             return Err(Error::BadLayer { layer: 0 });
         }
 
-        let head = head_kind_of(body)
-            .filter(|&h| h == HeadKind::Map || version >= 5)
-            .ok_or(Error::BadLayer {
-                layer: HEAD_LAYER as u8,
-            })?;
+        // The head record says which head; one that is neither is off the spec of a map head.
+        let head = head_kind_of(body).unwrap_or(HeadKind::Map);
         if let Some(layer) = first_record_off_spec(body, head) {
             return Err(Error::BadLayer { layer: layer as u8 });
+        }
+        if head == HeadKind::Distribution && version < VERSION {
+            return Err(Error::BadLayer {
+                layer: HEAD_LAYER as u8,
+            });
         }
         let mut records = [LayerRecord::default(); LAYER_COUNT];
         for (index, slot) in records.iter_mut().enumerate() {

@@ -78,9 +78,10 @@ pub mod scene;
 pub use blob::Weights;
 
 /// The shipped blob (`weights/eomap-int8.bin`: int8 weights, 12-bit
-/// activations), quantized from the shipped float weights; see
-/// `weights/MODEL.md`. Parse it with
-/// [`Weights::parse`] like any other blob.
+/// activations, the distributional head at its shipped trade-off, format
+/// 5), quantized from the shipped float weights; see `weights/MODEL.md`.
+/// Parse it with [`Weights::parse`] like any other blob, and move it along
+/// its MR–aggressiveness curve with [`Weights::with_tradeoff`].
 ///
 /// It is 4-byte aligned, as any blob should be placed for speed: the
 /// Cortex-M7's multiply-accumulate then loads weight pairs with `LDRD`.

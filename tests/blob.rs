@@ -300,6 +300,14 @@ fn a_distributional_head_parses_and_its_damage_is_named() {
         Weights::parse(&encode_for(&layers, MAP_HEAD_VERSION, arch::ARCH_HASH, 12)).unwrap_err(),
         Error::BadLayer { layer: head as u8 }
     );
+    // A record off the spec before the head is named first, even when the head's is off too.
+    let mut off_spec = bytes.clone();
+    off_spec[HEADER_BYTES + 3 * RECORD_BYTES + blob::field::KERNEL] = 5;
+    off_spec[HEADER_BYTES + head * RECORD_BYTES + blob::field::OUT_CHANNELS] = 7;
+    let body_end = off_spec.len() - 4;
+    let crc = eomap::crc::crc32(off_spec[..body_end].iter().copied());
+    off_spec[body_end..].copy_from_slice(&crc.to_le_bytes());
+    assert_eq!(Weights::parse(&off_spec).unwrap_err(), Error::BadLayer { layer: 3 });
     let map = blob::testing::random_layers(5, BITS);
     let map_v5 = encode_for(&map, VERSION, arch::ARCH_HASH, 12);
     assert_eq!(Weights::parse(&map_v5).unwrap().head(), arch::HeadKind::Map);

@@ -125,8 +125,9 @@ impl<'a> Int8<'a> {
                                 tradeoff,
                                 ..eomap::model::params::cdf_head(&layer, record, weights.activations())
                             };
-                            cdf_head::cdf_head(&p, input, eom.cells_mut()).map_err(|e| anyhow::anyhow!("head: {e}"))?;
-                            eomap::model::clear_known_occupied(&raster, &mut eom);
+                            // As inference: the cells the raster shows occupied are 0.
+                            cdf_head::cdf_head_where(&p, input, eom.cells_mut(), |cell| !raster.known_occupied(cell))
+                                .map_err(|e| anyhow::anyhow!("head: {e}"))?;
                             Ok(eom.bits().collect())
                         })
                         .collect()
