@@ -299,9 +299,10 @@ impl<'a> Model<'a> {
                 LayerKind::Head => {
                     match self.weights.head() {
                         HeadKind::Map => {
-                            head::head_of_parsed_blob(&params::head(layer, record, bits), a, out.cells_mut())?
+                            head::head_of_parsed_blob(&params::head(layer, record, bits), a, out.cells_mut())?;
+                            clear_known_occupied(raster, out);
                         }
-                        // Only the cells the raster does not already show occupied.
+                        // Only the cells the raster does not already show occupied; the others are 0.
                         HeadKind::Distribution => cdf_head::cdf_head_of_parsed_blob_where(
                             &params::cdf_head(layer, record, bits),
                             a,
@@ -309,7 +310,6 @@ impl<'a> Model<'a> {
                             |cell| !raster.known_occupied(cell),
                         )?,
                     }
-                    clear_known_occupied(raster, out);
                 }
             }
             observe(index, ws.output(index));

@@ -382,7 +382,7 @@ pub fn firmware(worlds: Option<&Path>, n: usize, blob_path: Option<&Path>, seed:
             }
             true
         }
-        None => c_firmware(data.path(), &blob, &scenes_bin, &host, median, &mem)?,
+        None => c_firmware(data.path(), &blob, &scenes_bin, &host, (median, all_macs), &mem)?,
     };
     let all_equal = all_equal && c_equal;
     println!(
@@ -491,20 +491,18 @@ pub fn build_c(data_dir: &Path, blob: &[u8], scenes_bin: &[u8]) -> Result<PathBu
 
 /// Builds and runs the C firmware on the same blob and scenes, compares its
 /// digests with the host's, and prints its figures beside the Rust
-/// firmware's (`rust_median` instructions per inference, `rust_mem`).
+/// firmware's (`rust_median` instructions per inference over the blob's
+/// `all_macs`, `rust_mem`).
 fn c_firmware(
     data_dir: &Path,
     blob: &[u8],
     scenes_bin: &[u8],
     host: &[SceneRun],
-    rust_median: u64,
+    (rust_median, all_macs): (u64, usize),
     rust_mem: &Memory,
 ) -> Result<bool> {
     println!("building the C firmware (examples/firmware-c-m7, eomap-ffi, arm-none-eabi-gcc) ...");
     let elf = build_c(data_dir, blob, scenes_bin)?;
-    let all_macs = Weights::parse(blob)
-        .map(|w| eomap::arch::macs_with(w.head()))
-        .unwrap_or(eomap::arch::MACS);
     let run = run_qemu(&elf)?;
     let device = &run.scenes;
     if device.len() != host.len() {
