@@ -103,3 +103,25 @@ fn int8_activations_fail_the_cell_level_bar() {
     let text = String::from_utf8_lossy(&out.stdout);
     assert!(out.status.success(), "{text}");
 }
+
+/// `check` holds the agreement between one model's two forms only: the
+/// previous map-head float weights against the shipped blob are refused,
+/// naming both, before any sample is predicted.
+#[test]
+fn check_refuses_a_float_model_and_a_blob_with_different_heads() {
+    let weights = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../weights");
+    let (float, int8) = (
+        weights.join("map-head/eomap-f32.safetensors"),
+        weights.join("eomap-int8.bin"),
+    );
+    let dir = tempfile::tempdir().unwrap();
+    let data = dir.path().join("d");
+    common::simulate(&data, 31339, 1);
+    let out = check(&data, &float, &int8, &[]);
+    let err = String::from_utf8_lossy(&out.stderr);
+    let bundled = eomap::Weights::parse(eomap::BUNDLED_BLOB).unwrap().head();
+    assert_eq!(bundled, eomap::arch::HeadKind::Distribution);
+    assert!(!out.status.success());
+    assert!(err.contains("different models"), "{err}");
+    assert!(err.contains("map head") && err.contains("distributional head"), "{err}");
+}

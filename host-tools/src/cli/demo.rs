@@ -3,7 +3,7 @@
 use super::data::SimulateArgs;
 use super::eval::{eval, EvalOptions, RenderArgs};
 use super::frontier::FrontierArgs;
-use crate::eval::agreement::Tolerances;
+use crate::eval::agreement::ToleranceFlags;
 use crate::eval::methods::weights_dir;
 use anyhow::{bail, Context, Result};
 use clap::Args;
@@ -47,9 +47,6 @@ impl DemoArgs {
             shard_size: 4096,
         }
         .run()?;
-        let head = eomap::Weights::parse(&crate::eval::methods::read_blob(&int8)?)
-            .map_err(|e| anyhow::anyhow!("{}: {e}", int8.display()))?
-            .head();
         println!("\n== 2. metrics of the physics baselines, the float model and the int8 kernel, and their agreement");
         let dump = out.join("predictions.safetensors");
         let ok = eval(
@@ -61,7 +58,7 @@ impl DemoArgs {
                 int8: Some(&int8),
                 json: Some(&out.join("metrics.json")),
                 dump: Some(&dump),
-                tolerances: Some(Tolerances::for_head(head)),
+                tolerances: Some(ToleranceFlags::default()),
             },
         )?;
         println!("\n== 3. pictures");

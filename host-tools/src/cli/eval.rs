@@ -2,7 +2,7 @@
 //! against float, pictures.
 
 use crate::data::shard;
-use crate::eval::agreement::{report, Tolerances};
+use crate::eval::agreement::{report, ToleranceFlags};
 use crate::eval::baselines;
 use crate::eval::inflow::{self, InflowMethod};
 use crate::eval::methods::{BaselineMethod, Int8};
@@ -95,37 +95,18 @@ pub struct CheckArgs {
 }
 
 impl CheckArgs {
-    /// Whether int8 is within the tolerances of float. Refuses a float
-    /// model and a blob with different heads: they are different models.
+    /// Whether int8 is within the tolerances of float (a float model and a
+    /// blob with different heads are refused: they are different models).
     pub fn run(&self) -> Result<bool> {
-        let blob = crate::eval::methods::read_blob(&self.int8)?;
-        let blob_head = eomap::Weights::parse(&blob)
-            .map_err(|e| anyhow::anyhow!("{}: {e}", self.int8.display()))?
-            .head();
-        let float_head = crate::float::model::FloatModel::load(&self.float, &candle_core::Device::Cpu)?
-            .head
-            .kind();
-        if float_head != blob_head {
-            anyhow::bail!(
-                "{} has a {} head and {} a {} head: they are different models",
-                self.float.display(),
-                head_name(float_head),
-                self.int8.display(),
-                head_name(blob_head)
-            );
-        }
-        let default = Tolerances::for_head(blob_head);
         let o = EvalOptions {
             float: Some(&self.float),
             int8: Some(&self.int8),
-            tolerances: Some(Tolerances {
-                max_dmr: self.max_dmr.unwrap_or(default.max_dmr),
-                max_dur: self.max_dur.unwrap_or(default.max_dur),
-                max_later: self.max_later.unwrap_or(default.max_later),
-                cells_within: (
-                    self.max_cell_off.unwrap_or(default.cells_within.0),
-                    self.min_cells_within.unwrap_or(default.cells_within.1),
-                ),
+            tolerances: Some(ToleranceFlags {
+                max_dmr: self.max_dmr,
+                max_dur: self.max_dur,
+                max_later: self.max_later,
+                max_cell_off: self.max_cell_off,
+                min_cells_within: self.min_cells_within,
             }),
             ..Default::default()
         };
@@ -173,8 +154,10 @@ pub struct EvalOptions<'a> {
     pub json: Option<&'a Path>,
     /// Where the predictions dump goes.
     pub dump: Option<&'a Path>,
-    /// With both models: the agreement to require.
-    pub tolerances: Option<Tolerances>,
+    /// With both models: the agreement to require (a float model and a blob
+    /// with different heads are then refused), each bar unset the default
+    /// for the blob's head.
+    pub tolerances: Option<ToleranceFlags>,
 }
 
 /// `eomap eval`: every method once over the data, the table, the JSON and
@@ -199,6 +182,21 @@ pub fn eval(data_dir: &Path, o: &EvalOptions<'_>) -> Result<bool> {
         (Some(bytes), Some(path)) => Some(Int8::parse(bytes).with_context(|| path.display().to_string())?),
         _ => None,
     };
+    // The agreement is held between one model's two forms only.
+    let mut tolerances = None;
+    if let (Some(flags), Some(float), Some(int8)) = (o.tolerances, &float_method, &int8_method) {
+        let (float_head, blob_head) = (float.head(), int8.head());
+        if float_head != blob_head {
+            bail!(
+                "{} has a {} head and {} a {} head: they are different models",
+                o.float.map_or(String::new(), |p| p.display().to_string()),
+                head_name(float_head),
+                o.int8.map_or(String::new(), |p| p.display().to_string()),
+                head_name(blob_head)
+            );
+        }
+        tolerances = Some(flags.for_head(blob_head));
+    }
     let inflow_method = o.baselines.then(|| InflowMethod {
         v_in: o.v_in.unwrap_or(inflow::DEFAULT_V_IN),
     });
@@ -259,12 +257,7 @@ pub fn eval(data_dir: &Path, o: &EvalOptions<'_>) -> Result<bool> {
         return Ok(true);
     }
     let (f, q) = (names.len() - 2, names.len() - 1);
-    Ok(report(
-        &data,
-        (&rows[f], &preds[f]),
-        (&rows[q], &preds[q]),
-        o.tolerances,
-    ))
+    Ok(report(&data, (&rows[f], &preds[f]), (&rows[q], &preds[q]), tolerances))
 }
 
 /// `eomap render`: PNG pictures of samples: input, truth, predictions, unseen vehicles.

@@ -184,6 +184,39 @@ impl Tolerances {
     }
 }
 
+/// The bars as `eomap check`'s flags give them: each `None` takes the
+/// default for the blob's head ([`Tolerances::for_head`]), resolved where
+/// the blob is already parsed.
+#[derive(Clone, Copy, Debug, Default)]
+pub struct ToleranceFlags {
+    /// [`Tolerances::max_dmr`].
+    pub max_dmr: Option<f64>,
+    /// [`Tolerances::max_dur`].
+    pub max_dur: Option<f64>,
+    /// [`Tolerances::max_later`].
+    pub max_later: Option<f64>,
+    /// The codes of [`Tolerances::cells_within`].
+    pub max_cell_off: Option<i64>,
+    /// The share of [`Tolerances::cells_within`].
+    pub min_cells_within: Option<f64>,
+}
+
+impl ToleranceFlags {
+    /// The tolerances for a blob with `head`: the flags given, the head's defaults for the rest.
+    pub fn for_head(&self, head: eomap::arch::HeadKind) -> Tolerances {
+        let default = Tolerances::for_head(head);
+        Tolerances {
+            max_dmr: self.max_dmr.unwrap_or(default.max_dmr),
+            max_dur: self.max_dur.unwrap_or(default.max_dur),
+            max_later: self.max_later.unwrap_or(default.max_later),
+            cells_within: (
+                self.max_cell_off.unwrap_or(default.cells_within.0),
+                self.min_cells_within.unwrap_or(default.cells_within.1),
+            ),
+        }
+    }
+}
+
 /// Prints how int8 differs from float; `false` when outside `tol`.
 pub fn report(data: &Shard, float: (&Row, &[u8]), int8: (&Row, &[u8]), tol: Option<Tolerances>) -> bool {
     let (a, b) = (float.0, int8.0);

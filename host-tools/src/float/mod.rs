@@ -25,6 +25,11 @@ impl FloatMethod {
     pub fn load(path: &Path) -> Result<Self> {
         Ok(Self(FloatModel::load(path, &candle_core::Device::Cpu)?))
     }
+
+    /// The kernel's kind of the model's head.
+    pub fn head(&self) -> eomap::arch::HeadKind {
+        self.0.head.kind()
+    }
 }
 
 impl Method for FloatMethod {
