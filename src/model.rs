@@ -242,6 +242,34 @@ impl<'a> Model<'a> {
         self.predict_observed(raster, ws, out, |_, _| {})
     }
 
+    /// After [`Model::predict`] on `raster` with `ws`, the map at another
+    /// trade-off `tradeoff` (`Q24`) without running the network again:
+    /// the map [`Weights::with_tradeoff`] then `predict` would give, from the
+    /// head's input the workspace still holds. For tools that read a whole
+    /// curve; [`Error::BadTradeoff`] for a map head or a `tradeoff` out of range.
+    pub fn map_at_tradeoff(&self, raster: &Raster, ws: &Workspace, tradeoff: i32, out: &mut Eom) -> Result<(), Error> {
+        let bad = Error::BadTradeoff {
+            layer: arch::HEAD_LAYER as u8,
+        };
+        if self.weights.head() != HeadKind::Distribution || !cdf_head::valid_tradeoff(tradeoff) {
+            return Err(bad);
+        }
+        let input = LAYERS.get(arch::HEAD_LAYER).map_or(NONE, |l| l.inputs[0]);
+        self.cdf_head(raster, ws.output(input as usize), tradeoff, out)
+    }
+
+    /// The distributional head at `tradeoff` on `input`, only on the cells
+    /// the raster does not already show occupied; the others are 0.
+    fn cdf_head(&self, raster: &Raster, input: &[i16], tradeoff: i32, out: &mut Eom) -> Result<(), Error> {
+        let record = self.weights.layer(arch::HEAD_LAYER).ok_or(Error::Shape)?;
+        let layer = arch::head_layer(HeadKind::Distribution);
+        let p = cdf_head::CdfHead {
+            tradeoff,
+            ..params::cdf_head(&layer, record, self.weights.activations())
+        };
+        cdf_head::cdf_head_of_parsed_blob_where(&p, input, out.cells_mut(), |cell| !raster.known_occupied(cell))
+    }
+
     /// [`Model::predict`], calling `observe(layer, output)` after every layer
     /// with that layer's output (empty for the softmax, the head and the upsamplings), so
     /// that tools can compare each layer with the float model.
@@ -296,21 +324,13 @@ impl<'a> Model<'a> {
                     &mut ws.attention,
                 )?,
                 LayerKind::Gate => attention::gate(&params::gate(record, bits), a, &ws.attention, output)?,
-                LayerKind::Head => {
-                    match self.weights.head() {
-                        HeadKind::Map => {
-                            head::head_of_parsed_blob(&params::head(layer, record, bits), a, out.cells_mut())?;
-                            clear_known_occupied(raster, out);
-                        }
-                        // Only the cells the raster does not already show occupied; the others are 0.
-                        HeadKind::Distribution => cdf_head::cdf_head_of_parsed_blob_where(
-                            &params::cdf_head(layer, record, bits),
-                            a,
-                            out.cells_mut(),
-                            |cell| !raster.known_occupied(cell),
-                        )?,
+                LayerKind::Head => match self.weights.head() {
+                    HeadKind::Map => {
+                        head::head_of_parsed_blob(&params::head(layer, record, bits), a, out.cells_mut())?;
+                        clear_known_occupied(raster, out);
                     }
-                }
+                    HeadKind::Distribution => self.cdf_head(raster, a, record.second_zero_point, out)?,
+                },
             }
             observe(index, ws.output(index));
         }

@@ -344,6 +344,12 @@ fn a_distributional_head_equals_the_reference_interpreter_at_every_tradeoff() {
         layers[arch::HEAD_LAYER].second_zero_point = q;
         let expected = reference_predict(&layers, bits.bits(), &raster);
         assert_eq!(eom, expected, "λ {lambda}");
+        // The same map from the blob's own trade-off, the head alone run again.
+        let own = Model::new(weights);
+        own.predict(&raster, &mut ws, &mut Eom::free()).unwrap();
+        let mut again = Eom::free();
+        own.map_at_tradeoff(&raster, &ws, q, &mut again).unwrap();
+        assert_eq!(again, expected, "λ {lambda}, the head alone");
         if let Some(previous) = &last {
             assert!(eom
                 .cells()
@@ -367,6 +373,16 @@ fn a_distributional_head_equals_the_reference_interpreter_at_every_tradeoff() {
     assert_eq!(map.head(), arch::HeadKind::Map);
     assert_eq!(map.tradeoff(), None);
     assert!(map.with_tradeoff(1000).is_err());
+    let map = Model::new(map);
+    map.predict(&raster, &mut ws, &mut Eom::free()).unwrap();
+    assert!(matches!(
+        map.map_at_tradeoff(&raster, &ws, 1000, &mut Eom::free()),
+        Err(eomap::Error::BadTradeoff { .. })
+    ));
+    assert!(matches!(
+        Model::new(weights).map_at_tradeoff(&raster, &ws, 0, &mut Eom::free()),
+        Err(eomap::Error::BadTradeoff { .. })
+    ));
 }
 
 #[test]

@@ -96,18 +96,13 @@ impl<'a> Int8<'a> {
     /// ([`eomap::Weights::with_tradeoff`]): the network runs once per sample,
     /// the head once per trade-off on the input it left in the workspace.
     pub fn tradeoff_maps(&self, data: &Shard, lambdas: &[f64]) -> Result<Vec<(f64, Vec<Vec<u8>>)>> {
-        use eomap::arch::{HEAD_LAYER, LAYERS};
-        use eomap::ops::cdf_head;
         if self.head() != eomap::arch::HeadKind::Distribution {
             anyhow::bail!("the blob has a map head: it has no trade-off to move");
         }
         let tradeoffs: Vec<i32> = lambdas
             .iter()
-            .map(|&l| cdf_head::tradeoff_q24(l).with_context(|| format!("trade-off {l} is outside (0, 1]")))
+            .map(|&l| eomap::ops::cdf_head::tradeoff_q24(l).with_context(|| format!("trade-off {l} is outside (0, 1]")))
             .collect::<Result<_>>()?;
-        let weights = self.model.weights();
-        let record = weights.layer(HEAD_LAYER).context("no head record")?;
-        let layer = eomap::arch::head_layer(eomap::arch::HeadKind::Distribution);
         let per_sample: Vec<Vec<Vec<u8>>> = (0..data.len())
             .into_par_iter()
             .map(|i| {
@@ -117,16 +112,11 @@ impl<'a> Int8<'a> {
                     self.model
                         .predict(&raster, ws, &mut eom)
                         .map_err(|e| anyhow::anyhow!("inference: {e}"))?;
-                    let input = ws.output(LAYERS[HEAD_LAYER].inputs[0] as usize);
                     tradeoffs
                         .iter()
                         .map(|&tradeoff| {
-                            let p = cdf_head::CdfHead {
-                                tradeoff,
-                                ..eomap::model::params::cdf_head(&layer, record, weights.activations())
-                            };
-                            // As inference: the cells the raster shows occupied are 0.
-                            cdf_head::cdf_head_where(&p, input, eom.cells_mut(), |cell| !raster.known_occupied(cell))
+                            self.model
+                                .map_at_tradeoff(&raster, ws, tradeoff, &mut eom)
                                 .map_err(|e| anyhow::anyhow!("head: {e}"))?;
                             Ok(eom.bits().collect())
                         })
