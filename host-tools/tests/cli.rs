@@ -31,6 +31,44 @@ fn simulate_is_deterministic_and_has_unseen_vehicles() {
 }
 
 #[test]
+fn occlusion_hides_road_users_from_the_car_but_not_from_the_truth() {
+    let dir = tempfile::tempdir().unwrap();
+    let (plain, hidden) = (dir.path().join("plain"), dir.path().join("hidden"));
+    simulate(&plain, 12, 4);
+    let o = eomap()
+        .args(["simulate", "--scenes", "4", "--seed", "12", "--occlusion", "--out"])
+        .arg(&hidden)
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let (a, b) = (read_dir(&plain).unwrap(), read_dir(&hidden).unwrap());
+    assert_eq!(a.len(), b.len());
+    let unseen = |d: &Shard| {
+        (0..d.len())
+            .map(|i| d.unseen(i).iter().filter(|&&u| u == 1).count())
+            .sum::<usize>()
+    };
+    let mut rasters_differ = 0;
+    for i in 0..a.len() {
+        assert_eq!(
+            a.eom(i),
+            b.eom(i),
+            "sample {i}: the truth does not depend on what the car sees"
+        );
+        // A hidden vehicle may be unseen; a seen one never becomes unseen by hiding others.
+        assert!(a.unseen(i).iter().zip(b.unseen(i)).all(|(&p, &h)| h >= p), "sample {i}");
+        rasters_differ += usize::from(a.input(i) != b.input(i));
+    }
+    assert!(
+        unseen(&b) > unseen(&a),
+        "{} unseen cells with occlusion, {} without",
+        unseen(&b),
+        unseen(&a)
+    );
+    assert!(rasters_differ > 0, "no raster lost a hidden road user");
+}
+
+#[test]
 fn eval_writes_json_and_a_dump_that_recomputes_the_metrics() {
     let dir = tempfile::tempdir().unwrap();
     let data_dir = dir.path().join("d");

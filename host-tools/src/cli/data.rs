@@ -2,7 +2,7 @@
 
 use crate::data::dataset::{stream_samples, PendingDataset};
 use crate::data::sample::{make_sample, Sample};
-use crate::data::sim::{sample_times, simulate_scene};
+use crate::data::sim::{hide_occluded, sample_times, simulate_scene};
 use crate::data::world::WorldScene;
 use crate::io::{persist_all, PendingFile};
 use anyhow::{bail, Result};
@@ -29,17 +29,30 @@ pub struct SimulateArgs {
     /// Samples per shard file.
     #[arg(long, default_value_t = 4096, value_parser = crate::flags::shard_size)]
     pub shard_size: usize,
+    /// Hide from the car the road users it cannot see (behind others, by
+    /// line of sight from its centre): they stay in the ground truth, and one
+    /// hidden through the whole history is an unseen vehicle
+    /// (`data::sim::occlusion`).
+    #[arg(long)]
+    pub occlusion: bool,
 }
 
 impl SimulateArgs {
     /// Simulates and writes the data set.
     pub fn run(&self) -> Result<()> {
         let (scenes, seed, out) = (self.scenes, self.seed, self.out.as_path());
-        let source = format!("eomap simulate --scenes {scenes} --seed {seed}");
+        let occlusion = if self.occlusion { " --occlusion" } else { "" };
+        let source = format!("eomap simulate --scenes {scenes} --seed {seed}{occlusion}");
         let mut data = PendingDataset::create(out, self.shard_size, &source, Some(seed))?;
         let mut worlds_out = PendingFile::create_optional(self.scenes_out.as_deref())?;
         let start = Instant::now();
-        let worlds = (0..scenes).map(|i| Ok(simulate_scene(seed, i)));
+        let worlds = (0..scenes).map(|i| {
+            let mut world = simulate_scene(seed, i);
+            if self.occlusion {
+                hide_occluded(&mut world);
+            }
+            Ok(world)
+        });
         let samples_of = |world: &WorldScene| -> Vec<Sample> {
             sample_times(world)
                 .into_iter()

@@ -45,6 +45,7 @@ impl DemoArgs {
             out: data.clone(),
             scenes_out: None,
             shard_size: 4096,
+            occlusion: false,
         }
         .run()?;
         println!("\n== 2. metrics of the physics baselines, the float model and the int8 kernel, and their agreement");
@@ -77,6 +78,7 @@ impl DemoArgs {
             out: calib.clone(),
             scenes_out: None,
             shard_size: 4096,
+            occlusion: false,
         }
         .run()?;
         FrontierArgs {

@@ -192,11 +192,12 @@ fn polygons(frame: &EgoFrame, polys: &[Vec<[f32; 2]>], cap: usize) -> Vec<Polygo
         .collect()
 }
 
-/// The kernel's track of `track` over the history up to `present`, in the ego frame.
+/// The kernel's track of `track` over the history up to `present`, in the ego
+/// frame, as the car observed it (hidden steps are gaps).
 fn history_track(frame: &EgoFrame, track: &WorldTrack, present: usize) -> Track {
     let mut t = Track::new(track.class.into(), track.length, track.width);
     for step in present.saturating_sub(HISTORY_STEPS)..=present {
-        t.push(track.at(step).map(|s| frame.pose(s)));
+        t.push(track.observed(step).map(|s| frame.pose(s)));
     }
     t
 }
@@ -302,7 +303,7 @@ pub fn make_sample(world: &WorldScene, present: usize) -> Option<Sample> {
             let pose_ago = |ago: usize| {
                 present
                     .checked_sub(ago)
-                    .and_then(|t| track.at(t))
+                    .and_then(|t| track.observed(t))
                     .map(|s| frame.pose(s))
             };
             agents.push(AgentKinematics {
@@ -344,6 +345,7 @@ mod tests {
                     })
                 })
                 .collect(),
+            hidden: Vec::new(),
         };
         WorldScene {
             id: "t".into(),

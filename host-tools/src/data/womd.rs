@@ -304,6 +304,7 @@ pub fn convert(s: &proto::Scenario, source: &str) -> Result<WorldScene> {
             length,
             width,
             states,
+            hidden: Vec::new(),
         });
     }
     let ego = ego.with_context(|| format!("scenario {id}: the self-driving car (track {sdc}) has no valid state"))?;

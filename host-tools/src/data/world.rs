@@ -18,7 +18,11 @@
 //! ```
 //!
 //! `class` is `vehicle`, `pedestrian` or `cyclist`; `ego` is the index of the
-//! self-driving car's track. `successors` (lane indices) is optional.
+//! self-driving car's track. `successors` (lane indices) is optional. A track
+//! may also carry `"hidden":[false,true,...]`, one flag per state: the object
+//! was there (its state is the truth, and counts in the ground truth) but the
+//! car could not see it, so the car's scene leaves it out at that step. The
+//! simulator writes it with `--occlusion`; a missing list hides nothing.
 
 use anyhow::{bail, Context, Result};
 use serde::{Deserialize, Serialize};
@@ -71,12 +75,23 @@ pub struct WorldTrack {
     pub width: f32,
     /// State per time step, `None` when not observed.
     pub states: Vec<Option<State>>,
+    /// Steps at which the object was there but hidden from the car (occluded):
+    /// part of the truth, not of what the car knows. Shorter than `states`
+    /// (or empty) means the rest is not hidden.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub hidden: Vec<bool>,
 }
 
 impl WorldTrack {
-    /// The state at step `t`, if observed.
+    /// The state at step `t`, if known (the truth, seen by the car or not).
     pub fn at(&self, t: usize) -> Option<State> {
         self.states.get(t).copied().flatten()
+    }
+
+    /// The state at step `t` as the car saw it: `None` where unknown or hidden.
+    pub fn observed(&self, t: usize) -> Option<State> {
+        let hidden = self.hidden.get(t).copied().unwrap_or(false);
+        self.at(t).filter(|_| !hidden)
     }
 }
 
@@ -155,6 +170,14 @@ impl WorldScene {
                 .any(|s| !(s.x.is_finite() && s.y.is_finite() && s.heading.is_finite()))
             {
                 bail!("track {i} (id {}) has a non-finite state", t.id);
+            }
+            if t.hidden.len() > t.states.len() {
+                bail!(
+                    "track {i} (id {}) has {} hidden flags for {} states",
+                    t.id,
+                    t.hidden.len(),
+                    t.states.len()
+                );
             }
         }
         Ok(())
@@ -267,6 +290,7 @@ mod tests {
                     }),
                     None,
                 ],
+                hidden: vec![true],
             }],
             ego: 0,
         };
@@ -279,10 +303,39 @@ mod tests {
         let err = format!("{:#}", read_scenes(&path).unwrap_err());
         assert!(err.contains("line 3"), "{err}");
 
-        let mut bad = good;
+        let mut bad = good.clone();
         bad.ego = 5;
         write_scenes(&path, &[bad]).unwrap();
         let err = format!("{:#}", read_scenes(&path).unwrap_err());
         assert!(err.contains("line 1") && err.contains("ego index 5"), "{err}");
+
+        let mut bad = good;
+        bad.tracks[0].hidden = vec![false; 3];
+        write_scenes(&path, &[bad]).unwrap();
+        let err = format!("{:#}", read_scenes(&path).unwrap_err());
+        assert!(err.contains("3 hidden flags for 2 states"), "{err}");
+    }
+
+    #[test]
+    fn a_hidden_state_is_the_truth_but_not_observed() {
+        let s = State {
+            x: 1.0,
+            y: 2.0,
+            heading: 0.0,
+        };
+        let t = WorldTrack {
+            id: 0,
+            class: Class::Vehicle,
+            length: 4.0,
+            width: 2.0,
+            states: vec![Some(s), Some(s), Some(s)],
+            hidden: vec![false, true],
+        };
+        assert_eq!([t.at(0), t.at(1), t.at(2)], [Some(s); 3]);
+        assert_eq!([t.observed(0), t.observed(1), t.observed(2)], [Some(s), None, Some(s)]);
+        assert_eq!(t.observed(3), None);
+        // Written without the list when nothing is hidden, so older files read the same.
+        let plain = WorldTrack { hidden: vec![], ..t };
+        assert!(!serde_json::to_string(&plain).unwrap().contains("hidden"));
     }
 }

@@ -21,9 +21,12 @@
 //!   future.
 //!
 //! Unseen vehicles then come naturally: oncoming and crossing traffic that
-//! enters the critical region within the 3 s.
+//! enters the critical region within the 3 s; with [`occlusion`] also the
+//! road users hidden behind others.
 
 pub mod layout;
+pub mod occlusion;
 mod traffic;
 
+pub use occlusion::hide_occluded;
 pub use traffic::{sample_times, simulate_scene};

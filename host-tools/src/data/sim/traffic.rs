@@ -348,6 +348,7 @@ impl World {
             length,
             width,
             states: vec![None; self.step],
+            hidden: Vec::new(),
         });
         self.agents.push(Agent {
             track,
