@@ -36,3 +36,18 @@ pub const fn prior_value(k: usize) -> i8 {
     let left = T.saturating_sub(k);
     ((left * FULL as usize + T / 2) / T) as i8
 }
+
+/// The step a prior channel value stands for: the `k < T` with
+/// [`prior_value`]`(k) == value`, `None` for 0 (no seen agent's rollout
+/// covers the cell) and for a value no step gives. Values are about 4.2
+/// apart, so the step is exact.
+pub const fn prior_step(value: i8) -> Option<usize> {
+    let mut k = 0;
+    while k < T {
+        if prior_value(k) == value {
+            return Some(k);
+        }
+        k += 1;
+    }
+    None
+}

@@ -214,6 +214,12 @@ mod tests {
         assert_eq!(prior(12.0, -10.0), 0);
         assert_eq!(prior(39.0, 0.0), 0);
         assert_eq!((prior_value(0), prior_value(T - 1), prior_value(T)), (127, 4, 0));
+        // The channel's value gives its step back exactly.
+        assert!((0..T).all(|k| channel::prior_step(prior_value(k)) == Some(k)));
+        assert_eq!(
+            (channel::prior_step(0), channel::prior_step(5), channel::prior_step(-3)),
+            (None, None, None)
+        );
         // The present box is known occupied, even on a map without drivable area.
         let here = cell_of(Point::new(0.0, 10.0)).unwrap().index();
         let ahead = cell_of(Point::new(12.0, 10.0)).unwrap().index();

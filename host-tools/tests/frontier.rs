@@ -57,3 +57,67 @@ fn the_frontier_chooses_on_calibration_and_reads_on_validation() {
     let png = std::fs::read(out.join("frontier.png")).unwrap();
     assert_eq!(&png[1..4], b"PNG");
 }
+
+#[test]
+fn the_floor_only_makes_maps_earlier_and_needs_the_distributional_head() {
+    let dir = tempfile::tempdir().unwrap();
+    let (calib, val, out) = (dir.path().join("calib"), dir.path().join("val"), dir.path().join("out"));
+    common::simulate(&calib, 7, 1);
+    common::simulate(&val, 8, 1);
+    let weights = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../weights");
+    let run = |float: PathBuf| {
+        Command::cargo_bin("eomap")
+            .unwrap()
+            .args(["frontier", "--floor", "--calib"])
+            .arg(&calib)
+            .arg("--data")
+            .arg(&val)
+            .arg("--float")
+            .arg(float)
+            .arg("--out")
+            .arg(&out)
+            .output()
+            .unwrap()
+    };
+    let o = run(weights.join("eomap-f32.safetensors"));
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let json: serde_json::Value = serde_json::from_slice(&std::fs::read(out.join("frontier.json")).unwrap()).unwrap();
+    let curve = |name: &str| {
+        json["curves"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .find(|c| c["method"] == name)
+            .unwrap_or_else(|| panic!("no {name} curve"))
+            .clone()
+    };
+    let (plain, floored) = (curve("float"), curve("float+cm"));
+    let mut compared = 0;
+    for p in floored["points"].as_array().unwrap() {
+        assert_eq!(p["knob"], "tradeoff_floor");
+        let twin = plain["points"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .find(|q| q["lambda"] == p["lambda"])
+            .unwrap();
+        for set in ["calib", "val"] {
+            let (a, b) = (&twin[set], &p[set]);
+            // Earlier maps: never more misses, never less aggressive.
+            assert!(b["mr"].as_f64().unwrap() <= a["mr"].as_f64().unwrap() + 1e-12, "{p}");
+            assert!(
+                b["aggressiveness"].as_f64().unwrap() >= a["aggressiveness"].as_f64().unwrap() - 1e-12,
+                "{p}"
+            );
+        }
+        compared += 1;
+    }
+    assert!(compared >= 5 * 48, "{compared} floored points");
+
+    // The map head has no trade-off to floor: refused, and nothing is written.
+    let out_before = std::fs::read(out.join("frontier.json")).unwrap();
+    let o = run(weights.join("map-head/eomap-f32.safetensors"));
+    assert!(!o.status.success());
+    assert!(String::from_utf8_lossy(&o.stderr).contains("distributional head"));
+    assert_eq!(std::fs::read(out.join("frontier.json")).unwrap(), out_before);
+}

@@ -87,6 +87,7 @@ impl DemoArgs {
             float: Some(float.clone()),
             int8: Some(int8.clone()),
             out: out.to_path_buf(),
+            floor: false,
         }
         .run()?;
         println!(

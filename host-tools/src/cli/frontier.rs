@@ -48,6 +48,12 @@ pub struct FrontierArgs {
     /// Folder for frontier.json and frontier.png.
     #[arg(long)]
     pub out: PathBuf,
+    /// Also measure the distributional float model with its map floored by
+    /// the physics prior (`float+cm`: never later than CM moved 0-4 steps
+    /// earlier, chosen per budget on the calibration set). A measurement of
+    /// a lever: neither the kernel nor the blob has the floor.
+    #[arg(long)]
+    pub floor: bool,
 }
 
 #[derive(Serialize)]
@@ -78,6 +84,7 @@ impl FrontierArgs {
             bail!("the calibration and validation sets must hold samples");
         }
         let mut methods: Vec<(String, Base, Base, Knob)> = Vec::new();
+        let mut floored = None;
         for ((name, c), (_, v)) in frontier::rule_bases(&calib).into_iter().zip(frontier::rule_bases(&val)) {
             let shipped = match c {
                 Base::Inflow(_) => Knob::Inflow {
@@ -93,6 +100,12 @@ impl FrontierArgs {
         }
         if let Some(path) = &self.float {
             let model = FloatModel::load(path, &candle_core::Device::Cpu)?;
+            if self.floor && model.head == HeadKind::Map {
+                bail!(
+                    "--floor measures a distributional head; {} has the map head",
+                    path.display()
+                );
+            }
             methods.push(match model.head {
                 HeadKind::Map => {
                     let maps = |data: &shard::Shard| crate::float::head_bias_maps(&model, data, &FLOAT_SHIFTS);
@@ -106,15 +119,20 @@ impl FrontierArgs {
                 HeadKind::Cdf { lambda } => {
                     let lambdas = cdf_tradeoffs(lambda);
                     let maps = |data: &shard::Shard| crate::float::tradeoff_maps(&model, data, &lambdas);
-                    (
-                        "float".into(),
-                        Base::Cdf(maps(&calib)?),
-                        Base::Cdf(maps(&val)?),
-                        Knob::Tradeoff { lambda },
-                    )
+                    let (c, v) = (maps(&calib)?, maps(&val)?);
+                    if self.floor {
+                        floored = Some((
+                            "float+cm".to_string(),
+                            Base::CdfFloor(c.clone()),
+                            Base::CdfFloor(v.clone()),
+                            Knob::TradeoffFloor { lambda, steps: 0 },
+                        ));
+                    }
+                    ("float".into(), Base::Cdf(c), Base::Cdf(v), Knob::Tradeoff { lambda })
                 }
             });
         }
+        methods.extend(floored);
         if let Some(path) = &self.int8 {
             let bytes = read_blob(path)?;
             let int8 = Int8::parse(&bytes).with_context(|| path.display().to_string())?;

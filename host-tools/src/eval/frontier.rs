@@ -67,6 +67,14 @@ pub enum Knob {
         /// Eighths of a step.
         eighths: i16,
     },
+    /// A distributional float model at a trade-off, its map then never later
+    /// than the physics prior channel's step moved `steps` earlier ([`floor_by_prior`]).
+    TradeoffFloor {
+        /// Miss probability one step of aggressiveness is worth.
+        lambda: f64,
+        /// Steps the prior's step is moved earlier.
+        steps: i32,
+    },
 }
 
 impl Knob {
@@ -78,6 +86,7 @@ impl Knob {
             Knob::HeadBias { logits } => format!("bias {:+.2}", -logits),
             Knob::Tradeoff { lambda } => format!("lambda {lambda:.2e}"),
             Knob::HeadOffset { eighths } => format!("offset {eighths}/8"),
+            Knob::TradeoffFloor { lambda, steps } => format!("lambda {lambda:.2e}, CM floor {:+}", -steps),
         }
     }
 }
@@ -94,7 +103,13 @@ pub enum Base {
     Cdf(Vec<(f64, Vec<Vec<u8>>)>),
     /// The int8 model's offset-0 map per sample.
     Int8(Vec<Vec<u8>>),
+    /// A distributional float model's maps for each trade-off tried, to be
+    /// floored by the prior channel (a measurement: the kernel has no floor).
+    CdfFloor(Vec<(f64, Vec<Vec<u8>>)>),
 }
+
+/// Steps earlier the prior is moved for [`Base::CdfFloor`]'s knobs.
+pub const FLOOR_STEPS: [i32; 5] = [0, 1, 2, 3, 4];
 
 /// The physics models' and `ci`'s bases on `data`.
 pub fn rule_bases(data: &Shard) -> Vec<(String, Base)> {
@@ -129,6 +144,10 @@ pub fn knobs(base: &Base) -> Vec<Knob> {
             .collect(),
         Base::Float(maps) => maps.iter().map(|(s, _)| Knob::HeadBias { logits: *s }).collect(),
         Base::Cdf(maps) => maps.iter().map(|(l, _)| Knob::Tradeoff { lambda: *l }).collect(),
+        Base::CdfFloor(maps) => maps
+            .iter()
+            .flat_map(|(l, _)| FLOOR_STEPS.map(|steps| Knob::TradeoffFloor { lambda: *l, steps }))
+            .collect(),
         // From the whole horizon later (every entry but 0 at `T`) to 5 steps earlier.
         Base::Int8(_) => (-(FREE as i16)..=40)
             .step_by(2)
@@ -177,6 +196,19 @@ pub fn lower_table(bits: &[u8], eighths: i16) -> Vec<u8> {
         .collect()
 }
 
+/// Never later than the physics prior: each cell the prior channel covers
+/// at step `k` (a seen agent's CM rollout, [`eomap::channel::PRIOR`]) gets at
+/// most `max(k - steps, 0)`; cells it does not cover keep their value.
+pub fn floor_by_prior(bits: &mut [u8], raster: &[i8], steps: i32) {
+    let prior = raster.get(eomap::channel::PRIOR * CELLS..).unwrap_or_default();
+    for (b, &v) in bits.iter_mut().zip(prior) {
+        if let Some(k) = eomap::channel::prior_step(v) {
+            let cap = (k as i32 - steps).clamp(0, T as i32) as u8 * 8;
+            *b = (*b).min(cap);
+        }
+    }
+}
+
 /// Sample `i`'s map of `base` at `knob`.
 fn map_at(base: &Base, knob: Knob, data: &Shard, i: usize) -> Vec<u8> {
     match (base, knob) {
@@ -201,6 +233,15 @@ fn map_at(base: &Base, knob: Knob, data: &Shard, i: usize) -> Vec<u8> {
             .map(|(_, m)| m[i].clone())
             .unwrap_or_default(),
         (Base::Int8(maps), Knob::HeadOffset { eighths }) => lower_table(&maps[i], eighths),
+        (Base::CdfFloor(maps), Knob::TradeoffFloor { lambda, steps }) => {
+            let mut m = maps
+                .iter()
+                .find(|(l, _)| *l == lambda)
+                .map(|(_, m)| m[i].clone())
+                .unwrap_or_default();
+            floor_by_prior(&mut m, data.input(i), steps);
+            m
+        }
         _ => Vec::new(),
     }
 }
@@ -396,7 +437,7 @@ pub fn pareto(points: &[Point]) -> Vec<(f64, f64)> {
 /// validation envelope), each shipped point a filled square.
 pub fn plot(curves: &[Curve]) -> crate::render::Image {
     use crate::render::Image;
-    const COLOURS: [[u8; 3]; 7] = [
+    const COLOURS: [[u8; 3]; 8] = [
         [31, 119, 180],
         [255, 127, 14],
         [44, 160, 44],
@@ -404,6 +445,7 @@ pub fn plot(curves: &[Curve]) -> crate::render::Image {
         [148, 103, 189],
         [140, 86, 75],
         [23, 190, 207],
+        [227, 119, 194],
     ];
     let (w, h, left, top) = (900.0, 560.0, 70.0, 30.0);
     let mut img = Image::new(1000, 650, [255, 255, 255]);
@@ -467,6 +509,27 @@ pub fn plot(curves: &[Curve]) -> crate::render::Image {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use eomap::channel::{prior_value, COUNT, PRIOR};
+
+    #[test]
+    fn the_floor_caps_cells_the_prior_covers_and_leaves_the_rest() {
+        let mut raster = vec![0i8; COUNT * CELLS];
+        let prior = &mut raster[PRIOR * CELLS..];
+        prior[0] = prior_value(10); // covered at step 10
+        prior[1] = prior_value(2); // covered at step 2
+        prior[2] = prior_value(20);
+        let mut bits = vec![240u8, 240, 40, 240];
+        floor_by_prior(&mut bits, &raster, 3);
+        // Step 10 - 3 = 7, step 2 - 3 clamps to 0, an earlier map (5) stays, an uncovered cell stays free.
+        assert_eq!(bits, [56, 0, 40, 240]);
+        let mut bits = vec![240u8; 4];
+        floor_by_prior(&mut bits, &raster, 0);
+        assert_eq!(bits, [80, 16, 160, 240]);
+        // A short raster floors nothing rather than panicking.
+        let mut bits = vec![240u8; 4];
+        floor_by_prior(&mut bits, &raster[..10], 0);
+        assert_eq!(bits, [240; 4]);
+    }
 
     #[test]
     fn shifts_move_only_cells_not_occupied_now_and_stay_in_range() {
