@@ -18,7 +18,7 @@
 //!
 //! ```text
 //! 0  u8 kind   1 u8 relu   2 u8 kernel   3 u8 dilation
-//! 4  u16 in_channels   6 u16 out_channels   8 u16 size   10 u16 reserved
+//! 4  u16 in_channels   6 u16 out_channels   8 u16 size   10 u16 reserved (head: floor)
 //! 12 i32 input zero point   16 i32 second input zero point   20 i32 output zero point
 //! 24 3 x (i32 multiplier, i32 shift)   scalar requantizations (add: a, b, out;
 //!                                       gate: out; softmax: logit gap to table index)
@@ -40,7 +40,12 @@
 //! weights, one bias and one `(multiplier, shift)` per bin, and a table of
 //! `Q16` probabilities as little-endian `u16`s; its "second input zero
 //! point" (it reads one input) holds the trade-off `λ` in `Q24`
-//! ([`crate::ops::cdf_head`]).
+//! ([`crate::ops::cdf_head`]). Its "reserved" field is the physics floor
+//! ([`crate::ops::floor`]): 0 for none, `1 + s` for a map never later than
+//! the prior channel's step moved `s` earlier (`s` ≤ 30). Blobs written
+//! before the floor have 0 there, so they read as before; a kernel from
+//! before it refuses a floored blob as [`Error::BadLayer`] rather than
+//! ignoring the floor.
 //!
 //! Zero points are of the activation width the header gives (the raster's
 //! is 0 at any width: it is int8 at scale 1/127).
@@ -58,7 +63,7 @@ use crate::arch::{
     LAYER_COUNT, NONE,
 };
 use crate::crc::crc32;
-use crate::ops::{add::Add, attention, cdf_head, head, ActivationBits};
+use crate::ops::{add::Add, attention, cdf_head, floor, head, ActivationBits};
 use crate::quant::{first_overflowing_channel, WeightBytes};
 use crate::Error;
 
@@ -135,6 +140,8 @@ pub mod field {
     pub const OUT_CHANNELS: usize = 6;
     /// `u16` output rows (= columns).
     pub const SIZE: usize = 8;
+    /// `u16` reserved: 0, except the distributional head's floor code.
+    pub const FLOOR: usize = 10;
     /// Bytes fixed by the architecture spec (the fields above and 2 reserved).
     pub const SPEC_BYTES: usize = 12;
     /// `i32` zero point of the (first) input.
@@ -175,6 +182,8 @@ pub struct Record<S> {
     pub output_scale: f32,
     /// Data sections (empty when unused).
     pub sections: [S; SECTIONS],
+    /// The distributional head's floor code ([`Weights::floor`]); 0 elsewhere.
+    pub floor: u16,
 }
 
 /// A layer record borrowed from a parsed blob.
@@ -278,6 +287,32 @@ impl<'a> Weights<'a> {
         Ok(self)
     }
 
+    /// The physics floor ([`crate::ops::floor`]): the steps the prior is
+    /// moved earlier, or `None` for no floor (and for the map head).
+    pub fn floor(&self) -> Option<u8> {
+        match self.head {
+            HeadKind::Map => None,
+            HeadKind::Distribution => self.records.get(HEAD_LAYER).and_then(|r| floor::steps_of(r.floor)),
+        }
+    }
+
+    /// The same weights with the physics floor at `steps` earlier than the
+    /// prior (`None`: no floor), like [`Weights::with_tradeoff`] a decision
+    /// parameter firmware may change at run time. [`Error::BadTradeoff`] for
+    /// a map head or more than [`floor::MAX_STEPS`] steps.
+    pub fn with_floor(mut self, steps: Option<u8>) -> Result<Self, Error> {
+        let bad = Error::BadTradeoff {
+            layer: HEAD_LAYER as u8,
+        };
+        let code = floor::code_of(steps).ok_or(bad)?;
+        if self.head != HeadKind::Distribution {
+            return Err(bad);
+        }
+        let head = self.records.get_mut(HEAD_LAYER).ok_or(bad)?;
+        head.floor = code;
+        Ok(self)
+    }
+
     /// The width of every activation of the network.
     pub fn activations(&self) -> ActivationBits {
         self.activations
@@ -355,6 +390,7 @@ fn read_record<'a>(raw: &[u8], body: &'a [u8], data_start: usize) -> Option<Laye
         input_scale: f32::from_bits(u32_at(raw, field::INPUT_SCALE)?),
         output_scale: f32::from_bits(u32_at(raw, field::OUTPUT_SCALE)?),
         sections,
+        floor: u16_at(raw, field::FLOOR)?,
     })
 }
 
@@ -488,7 +524,7 @@ fn check_record(
                 HeadKind::Distribution => {
                     require(cdf_head::valid_table(s3), Error::BadTable { layer: at })?;
                     require(
-                        cdf_head::valid_tradeoff(r.second_zero_point),
+                        cdf_head::valid_tradeoff(r.second_zero_point) && floor::valid_code(r.floor),
                         Error::BadTradeoff { layer: at },
                     )?;
                     s3.len() / 2
@@ -536,11 +572,23 @@ fn spec_header(index: usize, head: HeadKind) -> [u8; field::SPEC_BYTES] {
     h
 }
 
+/// Whether record `index`'s spec bytes are the spec's for a `head` head:
+/// all of them, but the distributional head's floor code (checked with the
+/// record, [`check_record`]).
+fn on_spec(found: &[u8], index: usize, head: HeadKind) -> bool {
+    let spec = spec_header(index, head);
+    let free = index == HEAD_LAYER && head == HeadKind::Distribution;
+    let upto = if free { field::FLOOR } else { field::SPEC_BYTES };
+    found.get(..upto) == spec.get(..upto) && found.len() == field::SPEC_BYTES
+}
+
 /// The first record whose kind and shape bytes differ from the spec's.
 fn first_record_off_spec(body: &[u8], head: HeadKind) -> Option<usize> {
     (0..LAYER_COUNT).find(|&i| {
         let at = HEADER_BYTES + i * RECORD_BYTES;
-        body.get(at..at + field::SPEC_BYTES) != Some(&spec_header(i, head)[..])
+        !body
+            .get(at..at + field::SPEC_BYTES)
+            .is_some_and(|found| on_spec(found, i, head))
     })
 }
 
@@ -550,7 +598,7 @@ fn head_kind_of(body: &[u8]) -> Option<HeadKind> {
     let found = body.get(at..at + field::SPEC_BYTES)?;
     [HeadKind::Map, HeadKind::Distribution]
         .into_iter()
-        .find(|&h| found == &spec_header(HEAD_LAYER, h)[..])
+        .find(|&h| on_spec(found, HEAD_LAYER, h))
 }
 
 // The two heads differ in their spec bytes (the output channels), so a record says which it is.
@@ -646,6 +694,7 @@ mod writer {
                 input_scale: r.input_scale,
                 output_scale: r.output_scale,
                 sections: r.sections.map(|s| s.to_vec()),
+                floor: r.floor,
             }
         }
     }
@@ -697,6 +746,7 @@ mod writer {
                 data.extend_from_slice(section);
             }
             rec[..field::SPEC_BYTES].copy_from_slice(&spec_header(index, head_of(layers)));
+            rec[field::FLOOR..field::FLOOR + 2].copy_from_slice(&layer.floor.to_le_bytes());
             records.extend_from_slice(&rec);
         }
         let total = data_start + data.len() + 4;

@@ -24,8 +24,9 @@ use crate::arch::{
     self, HeadKind, LayerKind, ARENA_VALUES, ATTENTION_POSITIONS, INPUT, LAYERS, NONE, PLAN, RASTER_AT, RASTER_VALUES,
 };
 use crate::blob::{LayerRecord, Weights};
+use crate::channel;
 use crate::eom::Eom;
-use crate::ops::{add, attention, cdf_head, conv, head, pool, ActivationBits, Layout};
+use crate::ops::{add, attention, cdf_head, conv, floor, head, pool, ActivationBits, Layout};
 use crate::raster::Raster;
 use crate::Error;
 use fixed::types::U5F3;
@@ -259,7 +260,8 @@ impl<'a> Model<'a> {
     }
 
     /// The distributional head at `tradeoff` on `input`, only on the cells
-    /// the raster does not already show occupied; the others are 0.
+    /// the raster does not already show occupied (the others are 0), then
+    /// the physics floor if the weights have one ([`Weights::floor`]).
     fn cdf_head(&self, raster: &Raster, input: &[i16], tradeoff: i32, out: &mut Eom) -> Result<(), Error> {
         let record = self.weights.layer(arch::HEAD_LAYER).ok_or(Error::Shape)?;
         let layer = arch::head_layer(HeadKind::Distribution);
@@ -267,7 +269,11 @@ impl<'a> Model<'a> {
             tradeoff,
             ..params::cdf_head(&layer, record, self.weights.activations())
         };
-        cdf_head::cdf_head_of_parsed_blob_where(&p, input, out.cells_mut(), |cell| !raster.known_occupied(cell))
+        cdf_head::cdf_head_of_parsed_blob_where(&p, input, out.cells_mut(), |cell| !raster.known_occupied(cell))?;
+        if let Some(steps) = self.weights.floor() {
+            floor::floor_by_prior(out.cells_mut(), raster.plane(channel::PRIOR), steps);
+        }
+        Ok(())
     }
 
     /// [`Model::predict`], calling `observe(layer, output)` after every layer

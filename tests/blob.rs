@@ -323,6 +323,25 @@ fn a_distributional_head_parses_and_its_damage_is_named() {
         refused(&|h| h.second_zero_point = cdf_head::MAX_TRADEOFF + 1),
         Error::BadTradeoff { layer: at }
     );
+    // The physics floor: a code past the horizon is refused; one in range reads back.
+    assert_eq!(refused(&|h| h.floor = 32), Error::BadTradeoff { layer: at });
+    let mut floored = layers.clone();
+    floored[head].floor = 4;
+    assert_eq!(Weights::parse(&blob::encode(&floored, BITS)).unwrap().floor(), Some(3));
+    assert_eq!(weights.floor(), None);
+    // Only the distributional head's record has a floor: anywhere else the field is off the spec.
+    let mut other = layers.clone();
+    other[3].floor = 1;
+    assert_eq!(
+        Weights::parse(&blob::encode(&other, BITS)).unwrap_err(),
+        Error::BadLayer { layer: 3 }
+    );
+    let mut map_floored = map.clone();
+    map_floored[head].floor = 1;
+    assert_eq!(
+        Weights::parse(&blob::encode(&map_floored, BITS)).unwrap_err(),
+        Error::BadLayer { layer: at }
+    );
     assert_eq!(refused(&|h| h.sections[3].swap(3, 1001)), Error::BadTable { layer: at });
     assert_eq!(
         refused(&|h| h.sections[3].truncate(1000)),

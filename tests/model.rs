@@ -4,7 +4,7 @@
 
 use eomap::arch::{self, LayerKind, ATTENTION_POSITIONS, INPUT, LAYERS, NONE};
 use eomap::channel;
-use eomap::geometry::{CELLS, HISTORY_LEN};
+use eomap::geometry::{CELLS, HISTORY_LEN, T};
 use eomap::model::WORKSPACE_BYTES;
 use eomap::ops::{add, attention, head, ActivationBits};
 use eomap::scene::{AgentClass, Lane, Pose, Track};
@@ -279,6 +279,18 @@ fn reference_predict(layers: &[blob::LayerParams], bits: u32, raster: &Raster) -
             *cell = U5F3::from_bits(0);
         }
     }
+    // The physics floor (distributional head, code 1 + s): never later than
+    // the prior's step moved s earlier, the step read back by search.
+    let head = &layers[arch::HEAD_LAYER];
+    if head.floor > 0 && head.sections[1].len() == 4 * arch::CDF_BINS {
+        let s = head.floor as i64 - 1;
+        for (i, cell) in eom.cells_mut().iter_mut().enumerate() {
+            if let Some(k) = (0..T).find(|&k| channel::prior_value(k) == prior[i]) {
+                let cap = ((k as i64 - s).max(0) * 8) as u8;
+                *cell = U5F3::from_bits(cell.to_bits().min(cap));
+            }
+        }
+    }
     eom
 }
 
@@ -361,6 +373,54 @@ fn a_distributional_head_equals_the_reference_interpreter_at_every_tradeoff() {
         assert!(distinct.len() > 1, "λ {lambda}: {distinct:?}");
         last = Some(eom);
     }
+    // The physics floor: the reference's, at the blob's own trade-off, never
+    // later than the prior where it covers a cell, and none is the plain map.
+    assert_eq!(weights.floor(), None);
+    let plain = {
+        let mut eom = Eom::free();
+        Model::new(weights).predict(&raster, &mut ws, &mut eom).unwrap();
+        eom
+    };
+    let prior = raster.plane(channel::PRIOR);
+    let covered = prior.iter().filter(|&&v| channel::prior_step(v).is_some()).count();
+    assert!(covered > 20, "{covered} cells under the prior");
+    let own_tradeoff = weights.tradeoff().unwrap();
+    layers[arch::HEAD_LAYER].second_zero_point = own_tradeoff;
+    let mut changed = false;
+    for steps in [0u8, 2, 30] {
+        let floored = weights.with_floor(Some(steps)).unwrap();
+        assert_eq!(floored.floor(), Some(steps));
+        let model = Model::new(floored);
+        let mut eom = Eom::free();
+        model.predict(&raster, &mut ws, &mut eom).unwrap();
+        layers[arch::HEAD_LAYER].floor = 1 + steps as u16;
+        assert_eq!(eom, reference_predict(&layers, bits.bits(), &raster), "floor {steps}");
+        let mut again = Eom::free();
+        model.map_at_tradeoff(&raster, &ws, own_tradeoff, &mut again).unwrap();
+        assert_eq!(again, eom, "floor {steps}, the head alone");
+        for ((now, before), &v) in eom.cells().iter().zip(plain.cells()).zip(prior) {
+            assert!(now <= before);
+            if let Some(k) = channel::prior_step(v) {
+                assert!(now.to_bits() as usize <= 8 * k.saturating_sub(steps as usize));
+            }
+        }
+        changed |= eom != plain;
+        // Encoded with its floor, the blob parses to the same weights.
+        let bytes = blob::encode(&layers, bits);
+        assert_eq!(Weights::parse(&bytes).unwrap().floor(), Some(steps));
+    }
+    assert!(changed, "no floor changed the map");
+    assert_eq!(
+        weights.with_floor(Some(2)).unwrap().with_floor(None).unwrap().floor(),
+        None
+    );
+    layers[arch::HEAD_LAYER].floor = 0;
+    assert_eq!(
+        weights.with_floor(Some(31)).unwrap_err(),
+        eomap::Error::BadTradeoff {
+            layer: arch::HEAD_LAYER as u8
+        }
+    );
     // A trade-off out of range, and one asked of a map head, are refused.
     assert_eq!(
         weights.with_tradeoff(0).unwrap_err(),
@@ -373,6 +433,7 @@ fn a_distributional_head_equals_the_reference_interpreter_at_every_tradeoff() {
     assert_eq!(map.head(), arch::HeadKind::Map);
     assert_eq!(map.tradeoff(), None);
     assert!(map.with_tradeoff(1000).is_err());
+    assert!(map.with_floor(Some(0)).is_err() && map.floor().is_none());
     let map = Model::new(map);
     map.predict(&raster, &mut ws, &mut Eom::free()).unwrap();
     assert!(matches!(

@@ -762,3 +762,52 @@ fn cdf_head_refuses_parameters_off_the_format() {
     assert_eq!(cdf_head::tradeoff_q24(1.0), Some(cdf_head::MAX_TRADEOFF));
     assert_eq!(cdf_head::tradeoff_q24(0.004), Some(67_109));
 }
+
+#[test]
+fn floor_fast_equals_reference() {
+    use eomap::channel::prior_value;
+    use eomap::ops::floor;
+    let mut rng = SmallRng::seed_from_u64(41);
+    for round in 0..200 {
+        let n = rng.random_range(0..300);
+        // Prior values: mostly real steps, some 0 (not covered), some no step gives.
+        let prior: Vec<i8> = (0..n)
+            .map(|_| match rng.random_range(0..4) {
+                0 => 0,
+                1 => rng.random_range(-128i16..=127) as i8,
+                _ => prior_value(rng.random_range(0..=30)),
+            })
+            .collect();
+        let cells: Vec<U5F3> = (0..n + rng.random_range(0..3))
+            .map(|_| U5F3::from_bits(rng.random_range(0..=240)))
+            .collect();
+        let steps = rng.random_range(0..=floor::MAX_STEPS);
+        let (mut fast, mut reference) = (cells.clone(), cells.clone());
+        floor::floor_by_prior(&mut fast, &prior, steps);
+        floor::floor_by_prior_reference(&mut reference, &prior, steps);
+        assert_eq!(fast, reference, "round {round}");
+        assert!(
+            fast.iter().zip(&cells).all(|(f, c)| f <= c),
+            "round {round}: only ever earlier"
+        );
+    }
+    // A hand case: prior at step 10, floor 3 steps earlier: 7; a map already earlier stays.
+    let mut cells = [U5F3::from_bits(240), U5F3::from_bits(16), U5F3::from_bits(240)];
+    floor::floor_by_prior(&mut cells, &[prior_value(10), prior_value(10), 0], 3);
+    assert_eq!(cells.map(U5F3::to_bits), [56, 16, 240]);
+    // Codes: 0 none, 1 + s for s steps, nothing past the horizon.
+    assert_eq!(
+        (
+            floor::steps_of(0),
+            floor::steps_of(1),
+            floor::steps_of(31),
+            floor::steps_of(32)
+        ),
+        (None, Some(0), Some(30), None)
+    );
+    assert_eq!(
+        (floor::code_of(None), floor::code_of(Some(30)), floor::code_of(Some(31))),
+        (Some(0), Some(31), None)
+    );
+    assert!(floor::valid_code(31) && !floor::valid_code(32));
+}

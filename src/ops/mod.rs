@@ -27,6 +27,7 @@ pub mod add;
 pub mod attention;
 pub mod cdf_head;
 pub mod conv;
+pub mod floor;
 pub mod head;
 pub mod mac;
 pub mod pool;
