@@ -215,6 +215,24 @@ enum eomap_status eomap_model_tradeoff(const struct eomap_model *model, int32_t 
 // `model` points to an initialized `eomap_model`, not in use by another call.
 enum eomap_status eomap_model_set_tradeoff(struct eomap_model *model, int32_t lambda_q24);
 
+// The physics floor of a model with the distributional head into
+// `*steps`: the map is never later than the prior channel's step moved
+// that many steps earlier; -1 for none. `EOMAP_STATUS_BAD_TRADEOFF` for a
+// model with the map head.
+//
+// # Safety
+// `model` points to an initialized `eomap_model`; `steps` to an `int32_t`.
+enum eomap_status eomap_model_floor(const struct eomap_model *model, int32_t *steps);
+
+// Sets the physics floor of a model with the distributional head: `steps`
+// 0 to 30 (the map never later than the prior's step moved that much
+// earlier), or -1 for none. `EOMAP_STATUS_BAD_TRADEOFF` (the model
+// unchanged) for any other value or a model with the map head.
+//
+// # Safety
+// `model` points to an initialized `eomap_model`, not in use by another call.
+enum eomap_status eomap_model_set_floor(struct eomap_model *model, int32_t steps);
+
 // Empties `scene` around an ego box of `ego_length` x `ego_width` metres.
 //
 // # Safety

@@ -441,6 +441,58 @@ pub unsafe extern "C" fn eomap_model_set_tradeoff(model: *mut eomap_model, lambd
     })())
 }
 
+/// The physics floor of a model with the distributional head into
+/// `*steps`: the map is never later than the prior channel's step moved
+/// that many steps earlier; -1 for none. `EOMAP_STATUS_BAD_TRADEOFF` for a
+/// model with the map head.
+///
+/// # Safety
+/// `model` points to an initialized `eomap_model`; `steps` to an `int32_t`.
+#[no_mangle]
+pub unsafe extern "C" fn eomap_model_floor(model: *const eomap_model, steps: *mut i32) -> eomap_status {
+    status((|| {
+        // SAFETY: per the contract above.
+        let (storage, out) = unsafe { (from_ptr(model)?, from_mut(steps)?) };
+        let weights = model_of(storage)?.weights();
+        if weights.head() != eomap::arch::HeadKind::Distribution {
+            return Err(Error::BadTradeoff {
+                layer: eomap::arch::HEAD_LAYER as u8,
+            }
+            .into());
+        }
+        *out = weights.floor().map_or(-1, i32::from);
+        Ok(())
+    })())
+}
+
+/// Sets the physics floor of a model with the distributional head: `steps`
+/// 0 to 30 (the map never later than the prior's step moved that much
+/// earlier), or -1 for none. `EOMAP_STATUS_BAD_TRADEOFF` (the model
+/// unchanged) for any other value or a model with the map head.
+///
+/// # Safety
+/// `model` points to an initialized `eomap_model`, not in use by another call.
+#[no_mangle]
+pub unsafe extern "C" fn eomap_model_set_floor(model: *mut eomap_model, steps: i32) -> eomap_status {
+    status((|| {
+        // SAFETY: per the contract above.
+        let storage = unsafe { from_mut(model)? };
+        let bad = Error::BadTradeoff {
+            layer: eomap::arch::HEAD_LAYER as u8,
+        };
+        let steps = match steps {
+            -1 => None,
+            s => Some(u8::try_from(s).map_err(|_| bad)?),
+        };
+        let moved = Model::new(model_of(storage)?.weights().with_floor(steps)?);
+        let ptr = storage.words.as_mut_ptr().wrapping_add(1) as *mut Model<'static>;
+        // SAFETY: the tag says a `Model` lives here (`model_of` checked it);
+        // the new one borrows the same blob, so `'static` means the same as before.
+        unsafe { ptr.write(moved) };
+        Ok(())
+    })())
+}
+
 /// Empties `scene` around an ego box of `ego_length` x `ego_width` metres.
 ///
 /// # Safety

@@ -213,6 +213,52 @@ fn a_distributional_model_trains_round_trips_and_calibrates_its_tradeoff() {
         "int8 and float decide the same step on only {share} of the cells"
     );
 
+    // The physics floor: the kernel's (`with_floor`) is the host's on the plain
+    // maps; `quantize --floor` writes it; `check` gives float the same rule.
+    for floor in [0u8, 3] {
+        let floored = int8.with_floor(Some(floor)).unwrap();
+        for (i, plain) in direct.iter().enumerate() {
+            let mut by_host = plain.clone();
+            eomap_tools::eval::frontier::floor_by_prior(&mut by_host, data.input(i), floor);
+            assert_eq!(
+                floored.predict(data.input(i)).unwrap(),
+                by_host,
+                "floor {floor}, sample {i}"
+            );
+        }
+    }
+    let floored_path = dir.path().join("cdf-floor.bin");
+    let o = Command::cargo_bin("eomap")
+        .unwrap()
+        .args(["quantize", "--floor", "2", "--weights"])
+        .arg(&path)
+        .arg("--calib")
+        .arg(&data_dir)
+        .arg("--out")
+        .arg(&floored_path)
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let floored_bytes = std::fs::read(&floored_path).unwrap();
+    let floored = eomap_tools::eval::methods::Int8::parse(&floored_bytes).unwrap();
+    assert_eq!(floored.floor(), Some(2));
+    assert_eq!(
+        floored.predict(data.input(0)).unwrap(),
+        int8.with_floor(Some(2)).unwrap().predict(data.input(0)).unwrap()
+    );
+    let o = Command::cargo_bin("eomap")
+        .unwrap()
+        .args(["check", "--data"])
+        .arg(&data_dir)
+        .arg("--float")
+        .arg(&path)
+        .arg("--int8")
+        .arg(&floored_path)
+        .output()
+        .unwrap();
+    let said = String::from_utf8_lossy(&o.stdout);
+    assert!(said.contains("physics floor (2 steps"), "{said}");
+
     // A trade-off in the metadata that is no positive number is refused when loading.
     let bad = dir.path().join("bad.safetensors");
     model
@@ -224,10 +270,14 @@ fn a_distributional_model_trains_round_trips_and_calibrates_its_tradeoff() {
     // `eomap frontier` moves it by its trade-off, and `export-onnx` writes it.
     // The float model and its blob, each on the frontier by its trade-off.
     let out = dir.path().join("fr");
-    for (flag, model, method) in [("--float", &path, "float"), ("--int8", &blob_path, "int8")] {
+    for (flag, model, method) in [
+        ("--float", &path, "float"),
+        ("--int8", &blob_path, "int8"),
+        ("--int8", &floored_path, "int8"),
+    ] {
         let o = Command::cargo_bin("eomap")
             .unwrap()
-            .args(["frontier", "--calib"])
+            .args(["frontier", "--floor", "--calib"])
             .arg(&data_dir)
             .arg("--data")
             .arg(&data_dir)
@@ -248,6 +298,17 @@ fn a_distributional_model_trains_round_trips_and_calibrates_its_tradeoff() {
             .unwrap()
             .clone();
         assert_eq!(curve["shipped"]["knob"], "tradeoff", "{curve}");
+        // With --floor the floored curve sits beside it, its shipped point at the blob's own floor.
+        let floored_curve = json["curves"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .find(|c| c["method"] == format!("{method}+cm"))
+            .unwrap()
+            .clone();
+        assert_eq!(floored_curve["shipped"]["knob"], "tradeoff_floor");
+        let own = if model == &floored_path { 2 } else { 0 };
+        assert_eq!(floored_curve["shipped"]["steps"], own, "{method}");
     }
     let o = Command::cargo_bin("eomap")
         .unwrap()

@@ -94,6 +94,7 @@ fn loss_falls_and_weights_round_trip() {
             range_headroom: 1.25,
             limit: 8,
             wide_activations: Vec::new(),
+            floor: None,
         };
         let err = args.run().unwrap_err();
         assert!(format!("{err:#}").contains("ablate"), "{err:#}");

@@ -79,9 +79,22 @@ int main(int argc, char **argv) {
         if (lambda != 1 << 20) { failed++; printf("FAIL trade-off read back %d\n", (int)lambda); }
         expect("trade-off 0", eomap_model_set_tradeoff(&other, 0), EOMAP_STATUS_BAD_TRADEOFF);
         expect("trade-off past 1", eomap_model_set_tradeoff(&other, (1 << 24) + 1), EOMAP_STATUS_BAD_TRADEOFF);
+        /* The physics floor: none in the shipped blob, set, read back, refused past the horizon. */
+        int32_t steps = 99;
+        expect("floor", eomap_model_floor(&other, &steps), EOMAP_STATUS_OK);
+        if (steps != -1) { failed++; printf("FAIL floor %d in a blob without one\n", (int)steps); }
+        expect("set floor", eomap_model_set_floor(&other, 2), EOMAP_STATUS_OK);
+        expect("read floor", eomap_model_floor(&other, &steps), EOMAP_STATUS_OK);
+        if (steps != 2) { failed++; printf("FAIL floor read back %d\n", (int)steps); }
+        expect("floor 31", eomap_model_set_floor(&other, 31), EOMAP_STATUS_BAD_TRADEOFF);
+        expect("floor -2", eomap_model_set_floor(&other, -2), EOMAP_STATUS_BAD_TRADEOFF);
+        expect("floor off", eomap_model_set_floor(&other, -1), EOMAP_STATUS_OK);
+        expect("read floor off", eomap_model_floor(&other, &steps), EOMAP_STATUS_OK);
+        if (steps != -1) { failed++; printf("FAIL floor off read back %d\n", (int)steps); }
     } else {
         expect("map head has no trade-off", has, EOMAP_STATUS_BAD_TRADEOFF);
         expect("nor can one be set", eomap_model_set_tradeoff(&other, 1 << 20), EOMAP_STATUS_BAD_TRADEOFF);
+        expect("nor a floor", eomap_model_set_floor(&other, 0), EOMAP_STATUS_BAD_TRADEOFF);
     }
     expect("null trade-off", eomap_model_tradeoff(&other, NULL), EOMAP_STATUS_NULL_POINTER);
     expect("truncated", eomap_model_init(blob, blob_len - 1, &other, NULL), EOMAP_STATUS_TRUNCATED);

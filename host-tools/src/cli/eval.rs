@@ -176,12 +176,22 @@ pub fn eval(data_dir: &Path, o: &EvalOptions<'_>) -> Result<bool> {
     } else {
         vec![]
     };
-    let float_method = o.float.map(FloatMethod::load).transpose()?;
+    let mut float_method = o.float.map(FloatMethod::load).transpose()?;
     let blob = o.int8.map(crate::eval::methods::read_blob).transpose()?;
     let int8_method = match (&blob, o.int8) {
         (Some(bytes), Some(path)) => Some(Int8::parse(bytes).with_context(|| path.display().to_string())?),
         _ => None,
     };
+    // A blob's physics floor is a decision rule, not part of the network: the float model gets it too.
+    if let Some(steps) = int8_method.as_ref().and_then(Int8::floor) {
+        if float_method
+            .as_ref()
+            .is_some_and(|f| f.head() == eomap::arch::HeadKind::Distribution)
+        {
+            println!("the blob's physics floor ({steps} steps earlier than the prior) is applied to the float model's maps too");
+            float_method = float_method.map(|f| f.with_floor(Some(steps)));
+        }
+    }
     // The agreement is held between one model's two forms only.
     let mut tolerances = None;
     if let (Some(flags), Some(float), Some(int8)) = (o.tolerances, &float_method, &int8_method) {

@@ -48,10 +48,11 @@ pub struct FrontierArgs {
     /// Folder for frontier.json and frontier.png.
     #[arg(long)]
     pub out: PathBuf,
-    /// Also measure the distributional float model with its map floored by
-    /// the physics prior (`float+cm`: never later than CM moved 0-4 steps
-    /// earlier, chosen per budget on the calibration set). A measurement of
-    /// a lever: neither the kernel nor the blob has the floor.
+    /// Also put the distributional models on the frontier with the physics
+    /// floor (`float+cm`, `int8+cm`: the map never later than the prior's
+    /// step moved 0-4 steps earlier, `ops::floor`), the floor chosen with the
+    /// trade-off per budget on the calibration set. The kernel sets it with
+    /// `Weights::with_floor`; `quantize --floor` writes it into a blob.
     #[arg(long)]
     pub floor: bool,
 }
@@ -136,24 +137,43 @@ impl FrontierArgs {
         if let Some(path) = &self.int8 {
             let bytes = read_blob(path)?;
             let int8 = Int8::parse(&bytes).with_context(|| path.display().to_string())?;
-            methods.push(match int8.tradeoff() {
-                None => (
+            match int8.tradeoff() {
+                None if self.floor => {
+                    bail!(
+                        "--floor measures a distributional head; {} has the map head",
+                        path.display()
+                    )
+                }
+                None => methods.push((
                     "int8".into(),
                     Base::Int8(int8.predict_all(&calib, calib.len())?),
                     Base::Int8(int8.predict_all(&val, val.len())?),
                     Knob::HeadOffset { eighths: 0 },
-                ),
+                )),
                 // A distributional blob moves by its trade-off, as the kernel would at each.
                 Some(lambda) => {
                     let lambdas = cdf_tradeoffs(lambda);
-                    (
-                        "int8".into(),
-                        Base::Cdf(int8.tradeoff_maps(&calib, &lambdas)?),
-                        Base::Cdf(int8.tradeoff_maps(&val, &lambdas)?),
-                        Knob::Tradeoff { lambda },
-                    )
+                    let maps = |m: &Int8| -> Result<_> {
+                        Ok((m.tradeoff_maps(&calib, &lambdas)?, m.tradeoff_maps(&val, &lambdas)?))
+                    };
+                    let (c, v) = maps(&int8)?;
+                    if self.floor {
+                        // Floored at each step count as the kernel floors, from the maps without the blob's own floor.
+                        let (pc, pv) = match int8.floor() {
+                            None => (c.clone(), v.clone()),
+                            Some(_) => maps(&int8.with_floor(None)?)?,
+                        };
+                        let shipped = Knob::TradeoffFloor {
+                            lambda,
+                            steps: int8.floor().unwrap_or(0),
+                        };
+                        methods.push(("int8".into(), Base::Cdf(c), Base::Cdf(v), Knob::Tradeoff { lambda }));
+                        methods.push(("int8+cm".into(), Base::CdfFloor(pc), Base::CdfFloor(pv), shipped));
+                    } else {
+                        methods.push(("int8".into(), Base::Cdf(c), Base::Cdf(v), Knob::Tradeoff { lambda }));
+                    }
                 }
-            });
+            }
         }
         let curves: Vec<frontier::Curve> = methods
             .iter()

@@ -47,6 +47,12 @@ pub struct QuantizeArgs {
     /// blob is the same either way.
     #[arg(long, value_delimiter = ',', value_name = "LAYERS")]
     pub wide_activations: Vec<String>,
+    /// Write the physics floor into the blob (distributional head only): its
+    /// map never later than the prior channel's step moved STEPS earlier
+    /// (`eomap::ops::floor`; `eomap frontier --floor` measures where it
+    /// helps). The report below is of the network, without the floor.
+    #[arg(long, value_name = "STEPS", value_parser = clap::value_parser!(u8).range(0..=30))]
+    pub floor: Option<u8>,
 }
 
 impl QuantizeArgs {
@@ -79,9 +85,22 @@ impl QuantizeArgs {
         if data.is_empty() {
             bail!("the calibration set {} is empty", calib.display());
         }
+        if self.floor.is_some() && model.head.kind() != eomap::arch::HeadKind::Distribution {
+            bail!(
+                "--floor needs a distributional head; {} has the map head",
+                weights.display()
+            );
+        }
         let q = crate::quantize::quantize(&model, &data, options)?;
-        pending.set(&q.blob)?;
+        let blob = match self.floor {
+            Some(steps) => crate::quantize::with_floor(&q.blob, Some(steps))?,
+            None => q.blob.clone(),
+        };
+        pending.set(&blob)?;
         pending.persist()?;
+        if let Some(steps) = self.floor {
+            println!("physics floor written: the map never later than the prior's step moved {steps} earlier");
+        }
         let bits = activation_bits.bits();
         println!(
             "{bits}-bit activation ranges tried on {} calibration samples (head table of {} entries, no offset):",

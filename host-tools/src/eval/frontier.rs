@@ -24,6 +24,7 @@ use crate::eval::baselines::{self, Baseline};
 use crate::eval::inflow;
 use crate::eval::metrics::{Metrics, Row};
 use eomap::geometry::{CELLS, GRID, T};
+use fixed::types::U5F3;
 use rayon::prelude::*;
 use serde::Serialize;
 
@@ -67,13 +68,13 @@ pub enum Knob {
         /// Eighths of a step.
         eighths: i16,
     },
-    /// A distributional float model at a trade-off, its map then never later
-    /// than the physics prior channel's step moved `steps` earlier ([`floor_by_prior`]).
+    /// A distributional model at a trade-off, its map then never later than
+    /// the physics prior channel's step moved `steps` earlier ([`floor_by_prior`]).
     TradeoffFloor {
         /// Miss probability one step of aggressiveness is worth.
         lambda: f64,
         /// Steps the prior's step is moved earlier.
-        steps: i32,
+        steps: u8,
     },
 }
 
@@ -86,7 +87,7 @@ impl Knob {
             Knob::HeadBias { logits } => format!("bias {:+.2}", -logits),
             Knob::Tradeoff { lambda } => format!("lambda {lambda:.2e}"),
             Knob::HeadOffset { eighths } => format!("offset {eighths}/8"),
-            Knob::TradeoffFloor { lambda, steps } => format!("lambda {lambda:.2e}, CM floor {:+}", -steps),
+            Knob::TradeoffFloor { lambda, steps } => format!("lambda {lambda:.2e}, CM floor -{steps}"),
         }
     }
 }
@@ -103,13 +104,14 @@ pub enum Base {
     Cdf(Vec<(f64, Vec<Vec<u8>>)>),
     /// The int8 model's offset-0 map per sample.
     Int8(Vec<Vec<u8>>),
-    /// A distributional float model's maps for each trade-off tried, to be
-    /// floored by the prior channel (a measurement: the kernel has no floor).
+    /// A distributional model's maps (float, or int8 without its floor) for
+    /// each trade-off tried, to be floored by the prior channel at each of
+    /// [`FLOOR_STEPS`], as the kernel floors them ([`floor_by_prior`]).
     CdfFloor(Vec<(f64, Vec<Vec<u8>>)>),
 }
 
 /// Steps earlier the prior is moved for [`Base::CdfFloor`]'s knobs.
-pub const FLOOR_STEPS: [i32; 5] = [0, 1, 2, 3, 4];
+pub const FLOOR_STEPS: [u8; 5] = [0, 1, 2, 3, 4];
 
 /// The physics models' and `ci`'s bases on `data`.
 pub fn rule_bases(data: &Shard) -> Vec<(String, Base)> {
@@ -196,16 +198,18 @@ pub fn lower_table(bits: &[u8], eighths: i16) -> Vec<u8> {
         .collect()
 }
 
-/// Never later than the physics prior: each cell the prior channel covers
-/// at step `k` (a seen agent's CM rollout, [`eomap::channel::PRIOR`]) gets at
-/// most `max(k - steps, 0)`; cells it does not cover keep their value.
-pub fn floor_by_prior(bits: &mut [u8], raster: &[i8], steps: i32) {
-    let prior = raster.get(eomap::channel::PRIOR * CELLS..).unwrap_or_default();
-    for (b, &v) in bits.iter_mut().zip(prior) {
-        if let Some(k) = eomap::channel::prior_step(v) {
-            let cap = (k as i32 - steps).clamp(0, T as i32) as u8 * 8;
-            *b = (*b).min(cap);
-        }
+/// Never later than the physics prior: the kernel's floor
+/// ([`eomap::ops::floor::floor_by_prior`]) on a map of U5F3 bits, with the
+/// prior plane of `raster` (channel-major values); a raster too short to
+/// hold the plane floors nothing.
+pub fn floor_by_prior(bits: &mut [u8], raster: &[i8], steps: u8) {
+    let prior = raster
+        .get(eomap::channel::PRIOR * CELLS..(eomap::channel::PRIOR + 1) * CELLS)
+        .unwrap_or_default();
+    let mut cells: Vec<U5F3> = bits.iter().map(|&b| U5F3::from_bits(b)).collect();
+    eomap::ops::floor::floor_by_prior(&mut cells, prior, steps);
+    for (b, c) in bits.iter_mut().zip(cells) {
+        *b = c.to_bits();
     }
 }
 

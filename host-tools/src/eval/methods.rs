@@ -91,6 +91,24 @@ impl<'a> Int8<'a> {
         self.model.weights().tradeoff().map(|q| q as f64 / one)
     }
 
+    /// The physics floor the blob holds ([`eomap::Weights::floor`]).
+    pub fn floor(&self) -> Option<u8> {
+        self.model.weights().floor()
+    }
+
+    /// The same blob with the physics floor at `steps` (`None`: none), as
+    /// firmware would set it ([`eomap::Weights::with_floor`]).
+    pub fn with_floor(&self, steps: Option<u8>) -> Result<Self> {
+        let weights = self
+            .model
+            .weights()
+            .with_floor(steps)
+            .map_err(|e| anyhow::anyhow!("floor {steps:?}: {e}"))?;
+        Ok(Self {
+            model: eomap::Model::new(weights),
+        })
+    }
+
     /// A distributional blob's maps of every sample of `data` at each
     /// trade-off of `lambdas`, exactly as the kernel makes them at that `λ`
     /// ([`eomap::Weights::with_tradeoff`]): the network runs once per sample,

@@ -18,17 +18,31 @@ use std::path::Path;
 
 /// The float model as a [`Method`] (candle on the CPU, one sample at a time;
 /// candle parallelises inside each convolution).
-pub struct FloatMethod(FloatModel);
+pub struct FloatMethod {
+    model: FloatModel,
+    /// The physics floor its maps get, as the kernel's (`eomap::ops::floor`).
+    floor: Option<u8>,
+}
 
 impl FloatMethod {
     /// Loads weights, refusing missing or misshapen tensors.
     pub fn load(path: &Path) -> Result<Self> {
-        Ok(Self(FloatModel::load(path, &candle_core::Device::Cpu)?))
+        Ok(Self {
+            model: FloatModel::load(path, &candle_core::Device::Cpu)?,
+            floor: None,
+        })
     }
 
     /// The kernel's kind of the model's head.
     pub fn head(&self) -> eomap::arch::HeadKind {
-        self.0.head.kind()
+        self.model.head.kind()
+    }
+
+    /// The same model with its maps floored by the physics prior at `steps`
+    /// (a blob's floor, so that float and int8 are compared with the same
+    /// decision rule).
+    pub fn with_floor(self, steps: Option<u8>) -> Self {
+        Self { floor: steps, ..self }
     }
 }
 
@@ -38,8 +52,12 @@ impl Method for FloatMethod {
     }
     fn predict(&self, data: &Shard, i: usize) -> Result<Vec<u8>> {
         let x = model::input_tensor(&[data.input(i)], &candle_core::Device::Cpu)?;
-        let out = self.0.forward(&x, false)?;
-        Ok(model::to_bits(&out.steps)?.remove(0))
+        let out = self.model.forward(&x, false)?;
+        let mut bits = model::to_bits(&out.steps)?.remove(0);
+        if let Some(steps) = self.floor {
+            crate::eval::frontier::floor_by_prior(&mut bits, data.input(i), steps);
+        }
+        Ok(bits)
     }
 }
 

@@ -297,3 +297,20 @@ pub fn quantize(model: &FloatModel, data: &Shard, options: Options) -> Result<Qu
         sources,
     })
 }
+
+/// `blob` with the physics floor at `steps` earlier than the prior (`None`:
+/// none) written into its head record ([`eomap::Weights::with_floor`]),
+/// re-encoded and checked: every other byte's meaning is kept.
+pub fn with_floor(blob: &[u8], steps: Option<u8>) -> Result<Vec<u8>> {
+    let weights = eomap::Weights::parse(blob)
+        .and_then(|w| w.with_floor(steps))
+        .map_err(|e| anyhow::anyhow!("physics floor {steps:?}: {e}"))?;
+    let layers: Vec<eomap::blob::LayerParams> = (0..eomap::arch::LAYER_COUNT)
+        .map(|i| weights.layer(i).map(eomap::blob::LayerParams::from_record))
+        .collect::<Option<_>>()
+        .context("a layer record is missing")?;
+    let out = eomap::blob::encode(&layers, weights.activations());
+    let again = eomap::Weights::parse(&out).map_err(|e| anyhow::anyhow!("re-encoded blob: {e}"))?;
+    anyhow::ensure!(again.floor() == steps, "the floor did not survive encoding");
+    Ok(out)
+}
