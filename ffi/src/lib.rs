@@ -346,6 +346,21 @@ fn model_of(storage: &eomap_model) -> Result<&Model<'static>, eomap_status> {
     Ok(unsafe { &*ptr })
 }
 
+/// Replaces the model in initialized `storage` by one over its weights as
+/// `change` returns them (a decision parameter moved: the same blob); the
+/// model is unchanged when `change` refuses.
+fn change_weights(
+    storage: &mut eomap_model,
+    change: impl FnOnce(Weights<'static>) -> Result<Weights<'static>, Error>,
+) -> Result<(), eomap_status> {
+    let moved = Model::new(change(*model_of(storage)?.weights())?);
+    let ptr = storage.words.as_mut_ptr().wrapping_add(1) as *mut Model<'static>;
+    // SAFETY: the tag says a `Model` lives here (`model_of` checked it);
+    // the new one borrows the same blob, so `'static` means the same as before.
+    unsafe { ptr.write(moved) };
+    Ok(())
+}
+
 fn scene_of(storage: &eomap_scene) -> Result<&Scene, eomap_status> {
     if storage.words[0] != SCENE_TAG {
         return Err(eomap_status::NotInitialized);
@@ -432,12 +447,7 @@ pub unsafe extern "C" fn eomap_model_set_tradeoff(model: *mut eomap_model, lambd
     status((|| {
         // SAFETY: per the contract above.
         let storage = unsafe { from_mut(model)? };
-        let moved = Model::new(model_of(storage)?.weights().with_tradeoff(lambda_q24)?);
-        let ptr = storage.words.as_mut_ptr().wrapping_add(1) as *mut Model<'static>;
-        // SAFETY: the tag says a `Model` lives here (`model_of` checked it);
-        // the new one borrows the same blob, so `'static` means the same as before.
-        unsafe { ptr.write(moved) };
-        Ok(())
+        change_weights(storage, |w| w.with_tradeoff(lambda_q24))
     })())
 }
 
@@ -484,12 +494,7 @@ pub unsafe extern "C" fn eomap_model_set_floor(model: *mut eomap_model, steps: i
             -1 => None,
             s => Some(u8::try_from(s).map_err(|_| bad)?),
         };
-        let moved = Model::new(model_of(storage)?.weights().with_floor(steps)?);
-        let ptr = storage.words.as_mut_ptr().wrapping_add(1) as *mut Model<'static>;
-        // SAFETY: the tag says a `Model` lives here (`model_of` checked it);
-        // the new one borrows the same blob, so `'static` means the same as before.
-        unsafe { ptr.write(moved) };
-        Ok(())
+        change_weights(storage, |w| w.with_floor(steps))
     })())
 }
 

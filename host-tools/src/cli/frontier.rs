@@ -157,8 +157,10 @@ impl FrontierArgs {
                         Ok((m.tradeoff_maps(&calib, &lambdas)?, m.tradeoff_maps(&val, &lambdas)?))
                     };
                     let (c, v) = maps(&int8)?;
-                    if self.floor {
-                        // Floored at each step count as the kernel floors, from the maps without the blob's own floor.
+                    // Floored at each step count as the kernel floors, from the maps without the blob's own floor.
+                    let floored = if !self.floor {
+                        None
+                    } else {
                         let (pc, pv) = match int8.floor() {
                             None => (c.clone(), v.clone()),
                             Some(_) => maps(&int8.with_floor(None)?)?,
@@ -167,11 +169,10 @@ impl FrontierArgs {
                             lambda,
                             steps: int8.floor().unwrap_or(0),
                         };
-                        methods.push(("int8".into(), Base::Cdf(c), Base::Cdf(v), Knob::Tradeoff { lambda }));
-                        methods.push(("int8+cm".into(), Base::CdfFloor(pc), Base::CdfFloor(pv), shipped));
-                    } else {
-                        methods.push(("int8".into(), Base::Cdf(c), Base::Cdf(v), Knob::Tradeoff { lambda }));
-                    }
+                        Some(("int8+cm".into(), Base::CdfFloor(pc), Base::CdfFloor(pv), shipped))
+                    };
+                    methods.push(("int8".into(), Base::Cdf(c), Base::Cdf(v), Knob::Tradeoff { lambda }));
+                    methods.extend(floored);
                 }
             }
         }
