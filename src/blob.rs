@@ -40,7 +40,9 @@
 //! weights, one bias and one `(multiplier, shift)` per bin, and a table of
 //! `Q16` probabilities as little-endian `u16`s; its "second input zero
 //! point" (it reads one input) holds the trade-off `λ` in `Q24`
-//! ([`crate::ops::cdf_head`]). Its "reserved" field is the physics floor
+//! ([`crate::ops::cdf_head`]). From version 6 its bias section may go on
+//! past the biases with the prior offsets, `[T][bin]` `i32` in each bin's
+//! accumulator units. Its "reserved" field is the physics floor
 //! ([`crate::ops::floor`]): 0 for none, `1 + s` for a map never later than
 //! the prior channel's step moved `s` earlier (`s` ≤ 30). Blobs written
 //! before the floor have 0 there, so they read as before; a kernel from
@@ -91,7 +93,15 @@ pub const MAGIC: [u8; 4] = *b"EOMQ";
 /// a blob with the map head is written as version 4
 /// ([`MAP_HEAD_VERSION`]), so firmware with a version-4 kernel still reads
 /// every map-head blob, and refuses a distributional one by its version.
-pub const VERSION: u16 = 5;
+///
+/// Version 6 may give the distributional head prior offsets
+/// ([`crate::ops::cdf_head`]): its bias section then holds, after the
+/// [`CDF_BINS`] biases, [`cdf_head::PRIOR_OFFSETS_BYTES`] of offsets. A
+/// distributional head without them is written as version 5
+/// ([`DISTRIBUTION_VERSION`]), byte for byte as before.
+pub const VERSION: u16 = 6;
+/// The version a distributional head without prior offsets is written as.
+pub const DISTRIBUTION_VERSION: u16 = 5;
 /// The version a blob with the map head is written as (and the oldest this kernel reads).
 pub const MAP_HEAD_VERSION: u16 = 4;
 /// Bytes of the header.
@@ -234,7 +244,7 @@ impl<'a> Weights<'a> {
         if let Some(layer) = first_record_off_spec(body, head) {
             return Err(Error::BadLayer { layer: layer as u8 });
         }
-        if head == HeadKind::Distribution && version < VERSION {
+        if head == HeadKind::Distribution && version < DISTRIBUTION_VERSION {
             return Err(Error::BadLayer {
                 layer: HEAD_LAYER as u8,
             });
@@ -248,6 +258,12 @@ impl<'a> Weights<'a> {
         }
         for (index, record) in records.iter().enumerate() {
             check_record(index, record, &records, activations, head)?;
+        }
+        // Prior offsets came with version 6: an older blob that has them is damaged.
+        if version < VERSION && records[HEAD_LAYER].sections[1].len() != 4 * head_layer(head).out_channels {
+            return Err(Error::BadLayer {
+                layer: HEAD_LAYER as u8,
+            });
         }
         Ok(Self {
             records,
@@ -311,6 +327,15 @@ impl<'a> Weights<'a> {
         let head = self.records.get_mut(HEAD_LAYER).ok_or(bad)?;
         head.floor = code;
         Ok(self)
+    }
+
+    /// Whether the distributional head has prior offsets ([`crate::ops::cdf_head`]).
+    pub fn prior_offsets(&self) -> bool {
+        self.head == HeadKind::Distribution
+            && self
+                .records
+                .get(HEAD_LAYER)
+                .is_some_and(|r| r.sections[1].len() > 4 * CDF_BINS)
     }
 
     /// The width of every activation of the network.
@@ -513,7 +538,14 @@ fn check_record(
             require(table_ok, Error::BadTable { layer: at })?;
         }
         LayerKind::Head => {
-            require(s0.len() == out * inp && s1.len() == 4 * out && s2.len() == 8 * out, bad)?;
+            // The distributional head's bias section may go on with the prior offsets.
+            let offsets = match head {
+                HeadKind::Distribution => cdf_head::PRIOR_OFFSETS_BYTES,
+                HeadKind::Map => 0,
+            };
+            let bias_ok = s1.len() == 4 * out || (offsets > 0 && s1.len() == 4 * out + offsets);
+            require(s0.len() == out * inp && bias_ok && s2.len() == 8 * out, bad)?;
+            let s1 = s1.get(..4 * out).unwrap_or(&[]);
             require(s0.iter().all(|&w| w as i8 != i8::MIN), Error::BadWeight { layer: at })?;
             require(per_channel_requant_ok(s2), Error::BadRequantization { layer: at })?;
             let entries = match head {
@@ -702,18 +734,26 @@ mod writer {
     /// The head `layers` hold: distributional when the head has a bias per bin.
     pub fn head_of(layers: &[LayerParams]) -> HeadKind {
         match layers.get(HEAD_LAYER) {
-            Some(h) if h.sections[1].len() == 4 * CDF_BINS => HeadKind::Distribution,
+            Some(h) if h.sections[1].len() >= 4 * CDF_BINS => HeadKind::Distribution,
             _ => HeadKind::Map,
         }
     }
 
     /// Encodes a blob for the shipped architecture, its activations
     /// `activations` wide, with the head [`head_of`] finds: a map head as
-    /// [`MAP_HEAD_VERSION`], a distributional one as [`VERSION`].
+    /// [`MAP_HEAD_VERSION`], a distributional one as [`DISTRIBUTION_VERSION`],
+    /// or as [`VERSION`] when it has prior offsets.
     pub fn encode(layers: &[LayerParams], activations: ActivationBits) -> Vec<u8> {
         let version = match head_of(layers) {
             HeadKind::Map => MAP_HEAD_VERSION,
-            HeadKind::Distribution => VERSION,
+            HeadKind::Distribution
+                if layers
+                    .get(HEAD_LAYER)
+                    .is_some_and(|h| h.sections[1].len() > 4 * CDF_BINS) =>
+            {
+                VERSION
+            }
+            HeadKind::Distribution => DISTRIBUTION_VERSION,
         };
         encode_for(layers, version, ARCH_HASH, activations.bits() as u16)
     }

@@ -51,3 +51,27 @@ pub const fn prior_step(value: i8) -> Option<usize> {
     }
     None
 }
+
+/// [`NO_STEP`] or the step of every prior channel value, indexed by the
+/// value's byte (`value as u8`): [`prior_step`] as one load per cell.
+pub const PRIOR_STEP_OF: [u8; 256] = {
+    let mut table = [NO_STEP; 256];
+    let mut k = 0;
+    while k < T {
+        table[prior_value(k) as u8 as usize] = k as u8;
+        k += 1;
+    }
+    table
+};
+
+/// [`PRIOR_STEP_OF`]'s entry for a value no step gives (0 among them).
+pub const NO_STEP: u8 = u8::MAX;
+
+/// [`prior_step`] by [`PRIOR_STEP_OF`].
+#[inline(always)]
+pub fn prior_step_fast(value: i8) -> Option<usize> {
+    match PRIOR_STEP_OF[value as u8 as usize] {
+        NO_STEP => None,
+        k => Some(k as usize),
+    }
+}

@@ -189,22 +189,25 @@ pub mod params {
         }
     }
 
-    /// The distributional head's parameters (its trade-off from the record).
+    /// The distributional head's parameters (its trade-off from the record;
+    /// the bias section's bytes past the biases are the prior offsets).
     pub fn cdf_head<'a>(
         layer: &arch::Layer,
         r: &LayerRecord<'a>,
         activations: ActivationBits,
     ) -> cdf_head::CdfHead<'a> {
+        let (bias, prior_offsets) = r.sections[1].split_at(r.sections[1].len().min(4 * cdf_head::BINS));
         cdf_head::CdfHead {
             in_channels: layer.in_channels,
             input_zero_point: r.input_zero_point,
             activations,
             index_zero_point: r.output_zero_point,
             weights: r.sections[0],
-            bias: r.sections[1],
+            bias,
             requant: r.sections[2],
             table: r.sections[3],
             tradeoff: r.second_zero_point,
+            prior_offsets,
         }
     }
 }
@@ -269,9 +272,12 @@ impl<'a> Model<'a> {
             tradeoff,
             ..params::cdf_head(&layer, record, self.weights.activations())
         };
-        cdf_head::cdf_head_of_parsed_blob_where(&p, input, out.cells_mut(), |cell| !raster.known_occupied(cell))?;
+        let prior = raster.plane(channel::PRIOR);
+        cdf_head::cdf_head_of_parsed_blob_where(&p, input, prior, out.cells_mut(), |cell| {
+            !raster.known_occupied(cell)
+        })?;
         if let Some(steps) = self.weights.floor() {
-            floor::floor_by_prior(out.cells_mut(), raster.plane(channel::PRIOR), steps);
+            floor::floor_by_prior(out.cells_mut(), prior, steps);
         }
         Ok(())
     }

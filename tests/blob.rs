@@ -282,16 +282,35 @@ fn older_blobs_upgrade_to_the_same_numbers() {
     );
 }
 
-/// A blob with the distributional head: version 5, its head known, and each
-/// kind of damage to that head its own error.
+/// A blob with the distributional head: version 5 (6 with prior offsets),
+/// its head known, and each kind of damage to that head its own error.
 #[test]
 fn a_distributional_head_parses_and_its_damage_is_named() {
     use eomap::blob::testing::random_layers_with_head;
+    use eomap::blob::DISTRIBUTION_VERSION;
     use eomap::ops::cdf_head;
     let head = arch::HEAD_LAYER;
     let layers = random_layers_with_head(5, BITS, arch::HeadKind::Distribution);
     let bytes = blob::encode(&layers, BITS);
-    assert_eq!(bytes[4..6], VERSION.to_le_bytes());
+    assert_eq!(bytes[4..6], DISTRIBUTION_VERSION.to_le_bytes());
+    // Prior offsets after the biases: version 6, and a version-5 blob with them is damaged.
+    let mut with_offsets = layers.clone();
+    with_offsets[head].sections[1]
+        .extend((0..cdf_head::PRIOR_OFFSETS_BYTES / 4).flat_map(|i| (i as i32 - 400).to_le_bytes()));
+    let offset_bytes = blob::encode(&with_offsets, BITS);
+    assert_eq!(offset_bytes[4..6], VERSION.to_le_bytes());
+    assert!(Weights::parse(&offset_bytes).unwrap().prior_offsets());
+    assert!(!Weights::parse(&bytes).unwrap().prior_offsets());
+    assert_eq!(
+        Weights::parse(&encode_for(&with_offsets, DISTRIBUTION_VERSION, arch::ARCH_HASH, 12)).unwrap_err(),
+        Error::BadLayer { layer: head as u8 }
+    );
+    let mut short = with_offsets.clone();
+    short[head].sections[1].truncate(4 * cdf_head::BINS + 8);
+    assert_eq!(
+        Weights::parse(&blob::encode(&short, BITS)).unwrap_err(),
+        Error::BadLayer { layer: head as u8 }
+    );
     let weights = Weights::parse(&bytes).unwrap();
     assert_eq!(weights.head(), arch::HeadKind::Distribution);
     assert_eq!(weights.tradeoff(), cdf_head::tradeoff_q24(0.004));

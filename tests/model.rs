@@ -226,18 +226,26 @@ fn reference_predict(layers: &[blob::LayerParams], bits: u32, raster: &Raster) -
             }
             // The distributional head (a bias per bin): every bin's probability, then
             // the step of least `c_k + λ (T + 1 − k)`, in floats (exact for these integers).
-            LayerKind::Head if p.sections[1].len() == 4 * arch::CDF_BINS => {
+            // Prior offsets (after the biases) add row k to a cell the prior reaches at step k.
+            LayerKind::Head if p.sections[1].len() >= 4 * arch::CDF_BINS => {
+                let offsets = p.sections[1].len() > 4 * arch::CDF_BINS;
                 let c_n = layer.in_channels;
                 let lambda = p.second_zero_point as f64 / (1u64 << 24) as f64;
                 let entries = p.sections[3].len() / 2;
                 for (pos, cell) in eom.cells_mut().iter_mut().enumerate() {
                     let mut c = vec![0.0f64];
+                    let prior_value = raster_values[channel::PRIOR * CELLS + pos];
+                    let step = (0..T).find(|&k| offsets && channel::prior_value(k) == prior_value);
                     for bin in 0..arch::CDF_BINS {
                         let mut acc = i32_at(&p.sections[1], bin);
                         for ch in 0..c_n {
                             let v = value(layer.inputs[0], n, c_n, pos / n, pos % n, ch);
                             acc += (p.sections[0][bin * c_n + ch] as i8 as i64) * (v - p.input_zero_point as i64);
                         }
+                        if let Some(k) = step {
+                            acc += i32_at(&p.sections[1], arch::CDF_BINS * (1 + k) + bin);
+                        }
+                        let acc = acc.clamp(i32::MIN as i64, i32::MAX as i64);
                         let (m, s) = (
                             i32_at(&p.sections[2], 2 * bin) as i32,
                             i32_at(&p.sections[2], 2 * bin + 1) as i32,
@@ -282,7 +290,7 @@ fn reference_predict(layers: &[blob::LayerParams], bits: u32, raster: &Raster) -
     // The physics floor (distributional head, code 1 + s): never later than
     // the prior's step moved s earlier, the step read back by search.
     let head = &layers[arch::HEAD_LAYER];
-    if head.floor > 0 && head.sections[1].len() == 4 * arch::CDF_BINS {
+    if head.floor > 0 && head.sections[1].len() >= 4 * arch::CDF_BINS {
         let s = head.floor as i64 - 1;
         for (i, cell) in eom.cells_mut().iter_mut().enumerate() {
             if let Some(k) = (0..T).find(|&k| channel::prior_value(k) == prior[i]) {
@@ -292,6 +300,39 @@ fn reference_predict(layers: &[blob::LayerParams], bits: u32, raster: &Raster) -
         }
     }
     eom
+}
+
+/// Prior offsets: inference equals the reference interpreter, and the
+/// offsets do move the map (cells the prior reaches, and only those).
+#[test]
+fn prior_offsets_equal_the_reference_interpreter() {
+    let mut raster = Raster::new();
+    raster.draw(&scene()).unwrap();
+    let mut ws = Box::new(Workspace::new());
+    let bits = ActivationBits::INT12;
+    let plain = random_layers_with_head(4, bits, arch::HeadKind::Distribution);
+    let mut rng = SmallRng::seed_from_u64(77);
+    let mut layers = plain.clone();
+    // Offsets of the size of a few logits in accumulator units: large enough to move decisions.
+    layers[arch::HEAD_LAYER].sections[1].extend(
+        (0..eomap::ops::cdf_head::PRIOR_OFFSETS_BYTES / 4)
+            .flat_map(|_| rng.random_range(-400_000i32..400_000).to_le_bytes()),
+    );
+    let bytes = blob::encode(&layers, bits);
+    assert_eq!(bytes[4..6], blob::VERSION.to_le_bytes());
+    let weights = Weights::parse(&bytes).unwrap();
+    assert!(weights.prior_offsets());
+    let mut eom = Eom::free();
+    Model::new(weights).predict(&raster, &mut ws, &mut eom).unwrap();
+    assert_eq!(eom, reference_predict(&layers, bits.bits(), &raster));
+    let mut without = Eom::free();
+    Model::new(Weights::parse(&blob::encode(&plain, bits)).unwrap())
+        .predict(&raster, &mut ws, &mut without)
+        .unwrap();
+    let prior = raster.plane(channel::PRIOR);
+    let moved: Vec<usize> = (0..CELLS).filter(|&i| eom.cells()[i] != without.cells()[i]).collect();
+    assert!(!moved.is_empty(), "the offsets moved no cell");
+    assert!(moved.iter().all(|&i| channel::prior_step(prior[i]).is_some()));
 }
 
 /// The reference's requantization against TFLite's rounding on hand cases.
@@ -343,7 +384,7 @@ fn a_distributional_head_equals_the_reference_interpreter_at_every_tradeoff() {
     let bits = ActivationBits::INT12;
     let mut layers = random_layers_with_head(4, bits, arch::HeadKind::Distribution);
     let bytes = blob::encode(&layers, bits);
-    assert_eq!(bytes[4..6], blob::VERSION.to_le_bytes());
+    assert_eq!(bytes[4..6], blob::DISTRIBUTION_VERSION.to_le_bytes());
     let weights = Weights::parse(&bytes).unwrap();
     assert_eq!(weights.head(), arch::HeadKind::Distribution);
     // Larger λ, later maps: no cell's step ever moves earlier.

@@ -621,6 +621,7 @@ fn cdf_head_of<'a>(
         requant,
         table,
         tradeoff,
+        prior_offsets: &[],
     }
 }
 
@@ -647,6 +648,28 @@ fn cdf_head_fast_equals_reference() {
             1 => cdf_head::MAX_TRADEOFF,
             _ => rng.random_range(1..=1 << 20),
         };
+        // Prior offsets two rounds in three, now and then at the ends of i32 (they saturate).
+        let offsets: Vec<u8> = match round % 3 {
+            0 => Vec::new(),
+            _ => (0..eomap::geometry::T * cdf_head::BINS)
+                .flat_map(|_| {
+                    match rng.random_range(0..40) {
+                        0 => i32::MAX,
+                        1 => i32::MIN,
+                        _ => rng.random_range(-20_000i32..20_000),
+                    }
+                    .to_le_bytes()
+                })
+                .collect(),
+        };
+        // The prior plane: every step's value, 0 (no prior) and values no step gives.
+        let prior: Vec<i8> = (0..cells)
+            .map(|_| match rng.random_range(0..4) {
+                0 => 0,
+                1 => rng.random(),
+                _ => eomap::channel::prior_value(rng.random_range(0..eomap::geometry::T)),
+            })
+            .collect();
         let p = cdf_head::CdfHead {
             in_channels,
             input_zero_point: zero_point(&mut rng, bits),
@@ -657,17 +680,18 @@ fn cdf_head_fast_equals_reference() {
             requant: &requant,
             table: &table,
             tradeoff,
+            prior_offsets: &offsets,
         };
         let input = activations(&mut rng, in_channels * cells, bits);
         let mut fast = vec![U5F3::ZERO; cells];
         let mut slow = vec![U5F3::MAX; cells];
-        cdf_head::cdf_head(&p, &input, &mut fast).unwrap();
-        cdf_head::cdf_head_reference(&p, &input, &mut slow).unwrap();
+        cdf_head::cdf_head(&p, &input, &prior, &mut fast).unwrap();
+        cdf_head::cdf_head_reference(&p, &input, &prior, &mut slow).unwrap();
         assert_eq!(fast, slow, "round {round}");
         // Only some cells: those as the reference, the others 0.
         let decided: Vec<bool> = (0..cells).map(|_| rng.random_bool(0.6)).collect();
         let mut some = vec![U5F3::MAX; cells];
-        cdf_head::cdf_head_where(&p, &input, &mut some, |cell| decided[cell]).unwrap();
+        cdf_head::cdf_head_where(&p, &input, &prior, &mut some, |cell| decided[cell]).unwrap();
         for cell in 0..cells {
             let expected = if decided[cell] { slow[cell] } else { U5F3::ZERO };
             assert_eq!(some[cell], expected, "round {round}, cell {cell}");
@@ -708,9 +732,9 @@ fn cdf_head_picks_the_step_of_least_miss_plus_lambda_aggressiveness() {
             cdf_head::tradeoff_q24(lambda).unwrap(),
         );
         let mut out = [U5F3::ZERO; 1];
-        cdf_head::cdf_head(&p, &input, &mut out).unwrap();
+        cdf_head::cdf_head(&p, &input, &[], &mut out).unwrap();
         let mut reference = [U5F3::MAX; 1];
-        cdf_head::cdf_head_reference(&p, &input, &mut reference).unwrap();
+        cdf_head::cdf_head_reference(&p, &input, &[], &mut reference).unwrap();
         assert_eq!(out, reference);
         out[0].to_bits() / 8
     };
@@ -722,6 +746,66 @@ fn cdf_head_picks_the_step_of_least_miss_plus_lambda_aggressiveness() {
     // λ = 0.04: 10 costs 0.84, 20: 0.94, 30: 0.79: 30; λ = 0.03: 0.63, 0.83, 0.78: 10.
     assert_eq!(decide(0.04), 30);
     assert_eq!(decide(0.03), 10);
+}
+
+/// Prior offsets by hand: a head that on its own says "never occupied"
+/// (every bin at index 0), and offsets that set bins `k..` to probability 1
+/// on a cell the prior reaches at step `k`: the map there is `k`, as
+/// physics says, at any trade-off a certain arrival wins; elsewhere it is `T`.
+#[test]
+fn cdf_head_prior_offsets_move_the_bins_of_the_prior_step() {
+    use eomap::channel::prior_value;
+    use eomap::geometry::T;
+    let table: Vec<u8> = (0..4096u32).flat_map(|i| ((i * 16) as u16).to_le_bytes()).collect();
+    let weights = [0u8; cdf_head::BINS * 8];
+    let bias = [0u8; 4 * cdf_head::BINS];
+    let requant: Vec<u8> = (0..cdf_head::BINS)
+        .flat_map(|_| [(1i32 << 30).to_le_bytes(), 1i32.to_le_bytes()].concat())
+        .collect();
+    // Row k: index 4095 (probability ~1) from bin k on.
+    let offsets: Vec<u8> = (0..T)
+        .flat_map(|k| (0..cdf_head::BINS).map(move |j| if j >= k { 4095i32 } else { 0 }))
+        .flat_map(i32::to_le_bytes)
+        .collect();
+    let p = cdf_head::CdfHead {
+        prior_offsets: &offsets,
+        ..cdf_head_of(&weights, &bias, &requant, &table, cdf_head::tradeoff_q24(0.01).unwrap())
+    };
+    let prior = [0, prior_value(3), prior_value(17), 55];
+    let input = [0i16; 8 * 4];
+    let (mut fast, mut slow) = ([U5F3::ZERO; 4], [U5F3::MAX; 4]);
+    cdf_head::cdf_head(&p, &input, &prior, &mut fast).unwrap();
+    cdf_head::cdf_head_reference(&p, &input, &prior, &mut slow).unwrap();
+    assert_eq!(fast, slow);
+    // 55 is no step's value (the prior never writes it): no offsets there.
+    assert_eq!(fast.map(|c| c.to_bits() / 8), [30, 3, 17, 30]);
+    // Offsets need a prior value per cell, and exactly T rows of BINS.
+    let mut out = [U5F3::ZERO; 4];
+    assert!(cdf_head::cdf_head(&p, &input, &prior[..3], &mut out).is_err());
+    let short = cdf_head::CdfHead {
+        prior_offsets: &offsets[4..],
+        ..p
+    };
+    assert!(cdf_head::cdf_head(&short, &input, &prior, &mut out).is_err());
+    assert!(cdf_head::cdf_head_reference(&short, &input, &prior, &mut out).is_err());
+    // Without offsets the plane is not read: any length will do.
+    let none = cdf_head::CdfHead {
+        prior_offsets: &[],
+        ..p
+    };
+    assert!(cdf_head::cdf_head(&none, &input, &[], &mut out).is_ok());
+    assert_eq!(out.map(|c| c.to_bits() / 8), [30; 4]);
+}
+
+#[test]
+fn prior_step_table_equals_the_search() {
+    for value in i8::MIN..=i8::MAX {
+        assert_eq!(
+            eomap::channel::prior_step_fast(value),
+            eomap::channel::prior_step(value),
+            "{value}"
+        );
+    }
 }
 
 #[test]
@@ -750,12 +834,16 @@ fn cdf_head_refuses_parameters_off_the_format() {
     ] {
         let p = cdf_head_of(&weights, &bias, &requant, table, tradeoff);
         let what = format!("{} bytes, λ {tradeoff}", table.len());
-        assert_eq!(cdf_head::cdf_head(&p, &input, &mut out).is_ok(), ok, "{what}");
-        assert_eq!(cdf_head::cdf_head_reference(&p, &input, &mut out).is_ok(), ok, "{what}");
+        assert_eq!(cdf_head::cdf_head(&p, &input, &[], &mut out).is_ok(), ok, "{what}");
+        assert_eq!(
+            cdf_head::cdf_head_reference(&p, &input, &[], &mut out).is_ok(),
+            ok,
+            "{what}"
+        );
     }
     // Weights of the wrong count.
     let p = cdf_head_of(&weights[..8], &bias, &requant, &rising, 1000);
-    assert!(cdf_head::cdf_head(&p, &input, &mut out).is_err());
+    assert!(cdf_head::cdf_head(&p, &input, &[], &mut out).is_err());
     assert_eq!(cdf_head::tradeoff_q24(0.0), None);
     assert_eq!(cdf_head::tradeoff_q24(f64::NAN), None);
     assert_eq!(cdf_head::tradeoff_q24(1.5), None);

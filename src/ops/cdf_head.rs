@@ -19,6 +19,15 @@
 //! maximum is exact. `λ` is `Q24` (`2^24` = 1), and the decision maximises
 //! `λ · k − 256 · c_k` (the same argmin, in `Q24`): at most `30 · 2^24 +
 //! 2^24`, far inside `i32`.
+//!
+//! **Prior offsets** (optional, blob version 6): a table `O[k][j]` in each
+//! bin's accumulator units. A cell the raster's prior channel reaches at
+//! step `k` ([`crate::channel::prior_step`]) adds row `k` to its
+//! accumulators before the requantization (saturating, never wrapping).
+//! The network's layers would have to build a step function of the prior's
+//! value at every bin's threshold; the table gives the head that step, so
+//! the network learns a correction to physics (the float model's
+//! `prior_offsets`).
 
 use super::{le_i32, ActivationBits};
 use crate::quant::Requantizer;
@@ -32,6 +41,9 @@ pub const BINS: usize = crate::arch::CDF_BINS;
 pub const MIN_TABLE_LEN: usize = super::head::MIN_TABLE_LEN;
 /// Most entries of the probability table: a 12-bit index.
 pub const MAX_TABLE_LEN: usize = super::head::MAX_TABLE_LEN;
+
+/// Bytes of the prior offsets: `[T][BINS]` little-endian `i32`.
+pub const PRIOR_OFFSETS_BYTES: usize = 4 * crate::geometry::T * BINS;
 
 /// Bits of the fraction of a table probability (`Q16`; the largest entry is 65535).
 pub const PROBABILITY_BITS: u32 = 16;
@@ -92,13 +104,22 @@ pub struct CdfHead<'a> {
     pub table: &'a [u8],
     /// The trade-off `λ`, `Q24` ([`valid_tradeoff`]).
     pub tradeoff: i32,
+    /// Empty, or [`PRIOR_OFFSETS_BYTES`]: `[T][BINS]` little-endian `i32`
+    /// added to the accumulators of a cell the prior reaches at the row's step.
+    pub prior_offsets: &'a [u8],
 }
 
 impl CdfHead<'_> {
     /// Shapes and the trade-off (not the table's entries): O(1).
-    fn check_shapes(&self, input: &[i16], out: &[U5F3]) -> Result<(), Error> {
+    fn check_shapes(&self, input: &[i16], prior: &[i8], out: &[U5F3]) -> Result<(), Error> {
         let len = self.table.len() / 2;
-        let ok = self.weights.len() == BINS * self.in_channels
+        let offsets_ok = match self.prior_offsets.len() {
+            0 => true,
+            PRIOR_OFFSETS_BYTES => prior.len() == out.len(),
+            _ => false,
+        };
+        let ok = offsets_ok
+            && self.weights.len() == BINS * self.in_channels
             && self.bias.len() == 4 * BINS
             && self.requant.len() == 8 * BINS
             && self.table.len().is_multiple_of(2)
@@ -115,8 +136,8 @@ impl CdfHead<'_> {
 
     /// Shapes, the table's entries, the inputs' width and the accumulation
     /// bound of every bin: what a caller's own parameters must pass.
-    fn check(&self, input: &[i16], out: &[U5F3]) -> Result<(), Error> {
-        self.check_shapes(input, out)?;
+    fn check(&self, input: &[i16], prior: &[i8], out: &[U5F3]) -> Result<(), Error> {
+        self.check_shapes(input, prior, out)?;
         if !valid_table(self.table) {
             return Err(Error::Shape);
         }
@@ -153,10 +174,12 @@ fn step_bits(k: usize) -> U5F3 {
 }
 
 /// Fast path: per cell, the bins one after another, keeping the running
-/// maximum and the best step so far (channels-last input).
-pub fn cdf_head(p: &CdfHead<'_>, input: &[i16], out: &mut [U5F3]) -> Result<(), Error> {
-    p.check(input, out)?;
-    compute(p, input, out, |_| true);
+/// maximum and the best step so far (channels-last input). `prior` is the
+/// raster's prior plane, one value per cell; only read with prior offsets
+/// (without, any slice, empty too).
+pub fn cdf_head(p: &CdfHead<'_>, input: &[i16], prior: &[i8], out: &mut [U5F3]) -> Result<(), Error> {
+    p.check(input, prior, out)?;
+    compute(p, input, prior, out, |_| true);
     Ok(())
 }
 
@@ -168,11 +191,12 @@ pub fn cdf_head(p: &CdfHead<'_>, input: &[i16], out: &mut [U5F3]) -> Result<(), 
 pub fn cdf_head_where(
     p: &CdfHead<'_>,
     input: &[i16],
+    prior: &[i8],
     out: &mut [U5F3],
     decided: impl Fn(usize) -> bool,
 ) -> Result<(), Error> {
-    p.check(input, out)?;
-    compute(p, input, out, decided);
+    p.check(input, prior, out)?;
+    compute(p, input, prior, out, decided);
     Ok(())
 }
 
@@ -181,15 +205,33 @@ pub fn cdf_head_where(
 pub(crate) fn cdf_head_of_parsed_blob_where(
     p: &CdfHead<'_>,
     input: &[i16],
+    prior: &[i8],
     out: &mut [U5F3],
     decided: impl Fn(usize) -> bool,
 ) -> Result<(), Error> {
-    p.check_shapes(input, out)?;
-    compute(p, input, out, decided);
+    p.check_shapes(input, prior, out)?;
+    compute(p, input, prior, out, decided);
     Ok(())
 }
 
-fn compute(p: &CdfHead<'_>, input: &[i16], out: &mut [U5F3], decided: impl Fn(usize) -> bool) {
+/// The prior offsets row of a cell whose prior value is `value`, if the
+/// head has offsets and the prior reaches the cell (`[BINS]` `i32`s).
+#[inline(always)]
+fn offsets_row<'a>(p: &CdfHead<'a>, value: Option<&i8>) -> Option<&'a [u8]> {
+    if p.prior_offsets.is_empty() {
+        return None;
+    }
+    let k = crate::channel::prior_step_fast(*value?)?;
+    p.prior_offsets.get(4 * BINS * k..4 * BINS * (k + 1))
+}
+
+/// Bin `j`'s offset in `row` (0 without a row).
+#[inline(always)]
+fn offset(row: Option<&[u8]>, j: usize) -> i32 {
+    row.map_or(0, |r| le_i32(r, j))
+}
+
+fn compute(p: &CdfHead<'_>, input: &[i16], prior: &[i8], out: &mut [U5F3], decided: impl Fn(usize) -> bool) {
     let channels = p.in_channels.max(1); // `check` holds; `.max(1)` lets the compiler see no panic
                                          // Per bin: the bias with the zero point folded in, and its requantizer.
     let mut bias = [0i32; BINS];
@@ -214,10 +256,11 @@ fn compute(p: &CdfHead<'_>, input: &[i16], out: &mut [U5F3], decided: impl Fn(us
                 continue;
             }
             let x: [i32; 8] = core::array::from_fn(|c| pixel.get(c).map_or(0, |&v| v as i32));
+            let row = offsets_row(p, prior.get(cell));
             *o = decide(p, |j| {
                 let (w, b) = (&w[j], bias[j]);
                 let acc = (0..8).fold(b, |acc, c| acc.wrapping_add(w[c].wrapping_mul(x[c])));
-                requant[j].apply(acc)
+                requant[j].apply(acc.saturating_add(offset(row, j)))
             });
         }
         return;
@@ -227,12 +270,13 @@ fn compute(p: &CdfHead<'_>, input: &[i16], out: &mut [U5F3], decided: impl Fn(us
             *o = U5F3::ZERO;
             continue;
         }
+        let row = offsets_row(p, prior.get(cell));
         *o = decide(p, |j| {
             let weights = p.weights.get(j * channels..(j + 1) * channels).unwrap_or(&[]);
             let acc = pixel.iter().zip(weights).fold(bias[j], |acc, (&v, &w)| {
                 acc.wrapping_add((w as i8 as i32).wrapping_mul(v as i32))
             });
-            requant[j].apply(acc)
+            requant[j].apply(acc.saturating_add(offset(row, j)))
         });
     }
 }
@@ -264,12 +308,18 @@ fn decide(p: &CdfHead<'_>, mut scaled: impl FnMut(usize) -> i32) -> U5F3 {
     step_bits(best_k)
 }
 
-/// Reference: one cell at a time, `i64` accumulation, every `c_k` first,
-/// then the cost `c_k + λ · (T + 1 − k)` of every step.
-pub fn cdf_head_reference(p: &CdfHead<'_>, input: &[i16], out: &mut [U5F3]) -> Result<(), Error> {
-    p.check(input, out)?;
+/// Reference: one cell at a time, `i64` accumulation, the prior's step
+/// found by search ([`crate::channel::prior_step`]) and its offset added
+/// then clamped to `i32`, every `c_k` first, then the cost
+/// `c_k + λ · (T + 1 − k)` of every step.
+pub fn cdf_head_reference(p: &CdfHead<'_>, input: &[i16], prior: &[i8], out: &mut [U5F3]) -> Result<(), Error> {
+    p.check(input, prior, out)?;
     let len = p.table.len() as i64 / 2;
     for cell in 0..out.len() {
+        let step = match p.prior_offsets.is_empty() {
+            true => None,
+            false => crate::channel::prior_step(prior[cell]),
+        };
         let mut c = [0i64; BINS + 1];
         for j in 0..BINS {
             let mut acc = le_i32(p.bias, j) as i64;
@@ -277,6 +327,10 @@ pub fn cdf_head_reference(p: &CdfHead<'_>, input: &[i16], out: &mut [U5F3]) -> R
                 let w = p.weights[j * p.in_channels + ch] as i8 as i64;
                 acc += w * (input[cell * p.in_channels + ch] as i64 - p.input_zero_point as i64);
             }
+            if let Some(k) = step {
+                acc += le_i32(p.prior_offsets, k * BINS + j) as i64;
+            }
+            let acc = acc.clamp(i32::MIN as i64, i32::MAX as i64);
             let scaled = crate::quant::reference::multiply_by_quantized_multiplier(
                 acc as i32,
                 le_i32(p.requant, 2 * j),

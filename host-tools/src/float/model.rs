@@ -40,7 +40,18 @@ pub struct FloatModel {
     pub int8_weights: bool,
     /// What the head predicts.
     pub head: HeadKind,
+    /// The distributional head's prior offsets ([`PRIOR_OFFSETS_NAME`],
+    /// `[T, CDF_BINS]`): a cell the physics prior reaches at step `k` adds
+    /// row `k` to its bins' logits (`eomap train --prior-offsets`). The
+    /// network's own layers cannot easily turn the prior channel's value into
+    /// a step function at each bin's threshold; this table hands the head
+    /// that step directly, so the network learns a correction to physics.
+    /// The kernel runs it in [`eomap::ops::cdf_head`].
+    pub prior_offsets: Option<Var>,
 }
+
+/// Safetensors name of [`FloatModel::prior_offsets`].
+pub const PRIOR_OFFSETS_NAME: &str = "head.prior_offsets";
 
 /// What the head predicts.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -142,7 +153,26 @@ impl FloatModel {
             prior: true,
             int8_weights: false,
             head: HeadKind::Map,
+            prior_offsets: None,
         })
+    }
+
+    /// Adds zero prior offsets to a distributional head (a model that has
+    /// them keeps its own): the map is unchanged until training moves them.
+    pub fn with_prior_offsets(mut self) -> Result<Self> {
+        if self.head == HeadKind::Map {
+            bail!("prior offsets belong to the distributional head; this model has the map head");
+        }
+        if self.prior_offsets.is_none() {
+            let dev = self.params[LAYERS.len() - 1]
+                .as_ref()
+                .context("head")?
+                .0
+                .device()
+                .clone();
+            self.prior_offsets = Some(Var::from_tensor(&Tensor::zeros((T, CDF_BINS), DType::F32, &dev)?)?);
+        }
+        Ok(self)
     }
 
     /// Replaces the head by a fresh distributional one ([`HeadKind::Cdf`]).
@@ -167,6 +197,9 @@ impl FloatModel {
                 out.push((format!("{}.weight", l.name), w.clone()));
                 out.push((format!("{}.bias", l.name), b.clone()));
             }
+        }
+        if let Some(t) = &self.prior_offsets {
+            out.push((PRIOR_OFFSETS_NAME.to_string(), t.clone()));
         }
         out
     }
@@ -245,12 +278,30 @@ impl FloatModel {
                 _ => None,
             });
         }
+        let prior_offsets = match tensors.get(PRIOR_OFFSETS_NAME) {
+            None => None,
+            Some(_) if head == HeadKind::Map => bail!(
+                "{}: tensor `{PRIOR_OFFSETS_NAME}` belongs to the distributional head, and this model has the map head",
+                path.display()
+            ),
+            Some(_) if ablated == "prior" => bail!(
+                "{}: tensor `{PRIOR_OFFSETS_NAME}` reads the prior channel, which `--ablate prior` leaves out",
+                path.display()
+            ),
+            Some(t) if t.dims() != [T, CDF_BINS] => bail!(
+                "{}: tensor `{PRIOR_OFFSETS_NAME}` has shape {:?}, it must be [{T}, {CDF_BINS}]",
+                path.display(),
+                t.dims()
+            ),
+            Some(t) => Some(Var::from_tensor(t)?),
+        };
         Ok(Self {
             params,
             attention: ablated != "attention",
             prior: ablated != "prior",
             int8_weights: false,
             head,
+            prior_offsets,
         })
     }
 
@@ -269,6 +320,10 @@ impl FloatModel {
         edit: impl Fn(usize, Tensor) -> Result<Tensor>,
     ) -> Result<Forward> {
         let mask = free_mask(input)?;
+        let offsets = match &self.prior_offsets {
+            Some(table) => Some(prior_offsets(input, table.as_tensor())?),
+            None => None,
+        };
         let input = &if self.prior {
             input.clone()
         } else {
@@ -331,6 +386,10 @@ impl FloatModel {
                     }
                 }
             };
+            let out = match (&offsets, l.kind) {
+                (Some(o), LayerKind::Head) => (out + o)?,
+                _ => out,
+            };
             let out = edit(i, out)?;
             if l.kind == LayerKind::Head {
                 steps = Some(match self.head {
@@ -355,6 +414,21 @@ impl FloatModel {
             logit: logit.context("no head")?,
         })
     }
+}
+
+/// The prior offsets of every cell, `[B, CDF_BINS, 64, 64]`: row `k` of
+/// `table` (`[T, CDF_BINS]`) where the raster's prior channel (`input`,
+/// `[B, C, 64, 64]`, raster / 127) holds [`eomap::channel::prior_value`]`(k)`,
+/// 0 elsewhere: the cells and rows [`eomap::channel::prior_step`] gives the kernel.
+pub fn prior_offsets(input: &Tensor, table: &Tensor) -> Result<Tensor> {
+    let (b, _, h, w) = input.dims4()?;
+    let v = (input.narrow(1, eomap::channel::PRIOR, 1)? * 127.0)?.round()?;
+    let values: Vec<f32> = (0..T).map(|k| eomap::channel::prior_value(k) as f32).collect();
+    let values = Tensor::from_vec(values, (1, T, 1, 1), input.device())?;
+    // One-hot over the prior's step, `[B, T, H·W]`; no row where the prior is 0.
+    let onehot = v.broadcast_eq(&values)?.to_dtype(DType::F32)?.reshape((b, T, h * w))?;
+    let rows = table.t()?.contiguous()?; // [bins, T]
+    Ok(rows.broadcast_matmul(&onehot)?.reshape((b, CDF_BINS, h, w))?)
 }
 
 /// The head's map in steps from its logit `[B, 1, 64, 64]`: `min(31 · sigmoid, T)`,

@@ -249,6 +249,30 @@ impl Builder {
 }
 
 /// The model's graph, serialized as an ONNX file's bytes.
+/// The head's prior offsets, as `float::model::prior_offsets`: the raster's
+/// prior channel one-hot over its steps (`Equal` against each step's
+/// value), then a 1x1 convolution by the table, `[bins][T]`.
+fn prior_offsets(g: &mut Builder, raster: &str, table: &candle_core::Tensor, axis1: &str) -> Result<String> {
+    let from = g.int64s("prior.start", &[channel::PRIOR as i64]);
+    let to = g.int64s("prior.end", &[channel::PRIOR as i64 + 1]);
+    let prior = g.node("Slice", "prior", &[raster, &from, &to, axis1], vec![]);
+    let full = g.floats("prior.full", &[], &[channel::FULL as f32]);
+    let scaled = g.node("Mul", "prior.scaled", &[&prior, &full], vec![]);
+    let value = g.node("Round", "prior.value", &[&scaled], vec![]);
+    let values: Vec<f32> = (0..T).map(|k| channel::prior_value(k) as f32).collect();
+    let values = g.floats("prior.step_values", &[1, T, 1, 1], &values);
+    let hit = g.node("Equal", "prior.hit", &[&value, &values], vec![]);
+    let onehot = g.node("Cast", "prior.onehot", &[&hit], vec![int("to", FLOAT as i64)]);
+    let rows: Vec<f32> = table.t()?.contiguous()?.flatten_all()?.to_vec1()?;
+    let w = g.floats("head.prior_offsets", &[CDF_BINS, T, 1, 1], &rows);
+    Ok(g.node(
+        "Conv",
+        "prior.offsets",
+        &[&onehot, &w],
+        vec![ints("kernel_shape", &[1, 1])],
+    ))
+}
+
 pub fn to_onnx(model: &FloatModel) -> Result<Vec<u8>> {
     let mut g = Builder::default();
     let axis1 = g.int64s("axes_1", &[1]);
@@ -365,6 +389,13 @@ pub fn to_onnx(model: &FloatModel) -> Result<Vec<u8>> {
                     a
                 }
             }
+        };
+        let out = match (&model.prior_offsets, l.kind) {
+            (Some(table), LayerKind::Head) => {
+                let offsets = prior_offsets(&mut g, &raster, table.as_tensor(), &axis1)?;
+                g.node("Add", "head.with_prior", &[&out, &offsets], vec![])
+            }
+            _ => out,
         };
         if l.kind == LayerKind::Head {
             head = Some(out.clone());

@@ -114,6 +114,16 @@ pub fn layer_params(
                     requant.push(m);
                     requant.push(s);
                 }
+                // The prior offsets go on after the biases, in each bin's accumulator units.
+                if let (LayerKind::Head, Some(table)) = (l.kind, &model.prior_offsets) {
+                    let rows: Vec<Vec<f32>> = table.as_tensor().to_vec2()?;
+                    for row in &rows {
+                        for (j, &o) in row.iter().enumerate() {
+                            let unit = qin.scale * scales.get(j).copied().context("a prior offset past the bins")?;
+                            bias.push((o as f64 / unit).round().clamp(i32::MIN as f64, i32::MAX as f64) as i32);
+                        }
+                    }
+                }
                 p.sections[0] = wq;
                 p.sections[1] = le_bytes(&bias, i32::to_le_bytes);
                 p.sections[2] = le_bytes(&requant, i32::to_le_bytes);

@@ -210,6 +210,7 @@ pub fn rounding_sources(
         prior: model.prior,
         int8_weights: false,
         head: model.head,
+        prior_offsets: model.prior_offsets.clone(),
     };
     let keep = |_: usize, t: Tensor| Ok(t);
     Ok(RoundingSources {

@@ -11,6 +11,8 @@ pub struct Adam {
     m: Vec<Tensor>,
     v: Vec<Tensor>,
     t: u64,
+    /// Per variable, a factor on the learning rate (1 unless [`Adam::scale_rate`]).
+    rate_scale: Vec<f64>,
     /// The learning rate of the next step.
     pub lr: f64,
 }
@@ -25,7 +27,24 @@ impl Adam {
         let zeros = |v: &Var| v.as_tensor().zeros_like();
         let m = vars.iter().map(|(_, v)| zeros(v)).collect::<candle_core::Result<_>>()?;
         let v = vars.iter().map(|(_, v)| zeros(v)).collect::<candle_core::Result<_>>()?;
-        Ok(Self { vars, m, v, t: 0, lr })
+        let rate_scale = vec![1.0; vars.len()];
+        Ok(Self {
+            vars,
+            m,
+            v,
+            t: 0,
+            rate_scale,
+            lr,
+        })
+    }
+
+    /// Makes the variable `name` (if there is one) learn at `scale` times the rate.
+    pub fn scale_rate(&mut self, name: &str, scale: f64) {
+        for ((n, _), s) in self.vars.iter().zip(&mut self.rate_scale) {
+            if n == name {
+                *s = scale;
+            }
+        }
     }
 
     /// Steps taken.
@@ -47,7 +66,8 @@ impl Adam {
             self.m[k] = ((&self.m[k] * Self::B1)? + (&g * (1.0 - Self::B1))?)?.detach();
             self.v[k] = ((&self.v[k] * Self::B2)? + (g.sqr()? * (1.0 - Self::B2))?)?.detach();
             let update = ((&self.m[k] / c1)? / ((&self.v[k] / c2)?.sqrt()? + Self::EPS)?)?;
-            var.set(&(var.as_tensor() - (update * self.lr)?)?.detach())?;
+            let lr = self.lr * self.rate_scale.get(k).copied().unwrap_or(1.0);
+            var.set(&(var.as_tensor() - (update * lr)?)?.detach())?;
         }
         Ok(())
     }

@@ -33,6 +33,7 @@ pub fn settings(cfg: &TrainConfig, data: &Shard) -> Vec<(&'static str, String)> 
         ("--head", format!("{:?}", cfg.head).to_lowercase()),
         ("loss", cfg.loss.flags()),
         ("--int8-weights", cfg.int8_weights.to_string()),
+        ("--prior-offsets", cfg.prior_offsets.to_string()),
         (
             "--init",
             cfg.init.as_ref().map_or("none".into(), |p| p.display().to_string()),

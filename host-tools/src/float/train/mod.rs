@@ -106,7 +106,16 @@ pub struct TrainConfig {
     /// Learning-rate schedule over the run (its length: --max-steps, or all epochs).
     #[arg(long, value_enum, default_value_t)]
     pub schedule: Schedule,
+    /// Give the distributional head a table of prior offsets (`FloatModel::prior_offsets`),
+    /// zero at the start (a model from `--init` that has one keeps it). It learns at
+    /// `PRIOR_OFFSETS_LR_SCALE` times the rate: its entries are logits, the size of the
+    /// bias, not of a weight.
+    #[arg(long)]
+    pub prior_offsets: bool,
 }
+
+/// How much faster than the rest the prior offsets learn.
+pub const PRIOR_OFFSETS_LR_SCALE: f64 = 100.0;
 
 /// `eomap train --head`.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Default, clap::ValueEnum)]
@@ -235,9 +244,19 @@ pub fn train(cfg: &TrainConfig) -> Result<Option<Row>> {
         ),
         _ => {}
     }
+    if cfg.prior_offsets {
+        if cfg.head != HeadFlag::Cdf {
+            bail!("--prior-offsets belongs to the distributional head: pass --head cdf");
+        }
+        if !prior {
+            bail!("--prior-offsets reads the prior channel, which --ablate prior leaves out");
+        }
+        model = model.with_prior_offsets()?;
+    }
     model.prior = prior;
     model.int8_weights = cfg.int8_weights;
     let mut adam = Adam::new(model.named_vars(), cfg.lr)?;
+    adam.scale_rate(crate::float::model::PRIOR_OFFSETS_NAME, PRIOR_OFFSETS_LR_SCALE);
     let steps_per_epoch = data.len().div_ceil(cfg.batch);
 
     // Every output path is checked before the work.
