@@ -183,7 +183,7 @@ fn a_distributional_model_trains_round_trips_and_calibrates_its_tradeoff() {
     let o = quantize(&[]);
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
     let bytes = std::fs::read(&blob_path).unwrap();
-    assert_eq!(bytes[4..6], eomap::blob::VERSION.to_le_bytes());
+    assert_eq!(bytes[4..6], eomap::blob::DISTRIBUTION_VERSION.to_le_bytes());
     let int8 = eomap_tools::eval::methods::Int8::parse(&bytes).unwrap();
     assert_eq!(int8.head(), eomap::arch::HeadKind::Distribution);
     let lambda = int8.tradeoff().unwrap();
@@ -320,4 +320,180 @@ fn a_distributional_model_trains_round_trips_and_calibrates_its_tradeoff() {
         .unwrap();
     // The ONNX graph takes the decision too (`tests/onnx.rs` runs it against candle).
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+}
+
+/// The prior offsets (`train --prior-offsets`): zero at the start, so the
+/// map is the model's own; the float table is row `k` where the kernel's
+/// `prior_step` says `k`; they train, round-trip, quantize into a version-6
+/// blob that agrees with float, and are refused where they do not belong.
+#[test]
+fn prior_offsets_follow_the_kernels_prior_step_and_reach_the_blob() {
+    use eomap_tools::float::model::{prior_offsets, PRIOR_OFFSETS_NAME};
+    let dir = tempfile::tempdir().unwrap();
+    let data_dir = dir.path().join("data");
+    common::simulate(&data_dir, 4, 1);
+    let data = eomap_tools::data::shard::read_dir(&data_dir).unwrap();
+    let idx: Vec<usize> = (0..6.min(data.len())).collect();
+    let (x, _, _) = batch_targets(&data, &idx, &Device::Cpu).unwrap();
+    let model = FloatModel::new(&Device::Cpu, 4, true)
+        .unwrap()
+        .with_cdf_head(4)
+        .unwrap();
+    let before = model
+        .forward(&x, false)
+        .unwrap()
+        .logit
+        .flatten_all()
+        .unwrap()
+        .to_vec1::<f32>()
+        .unwrap();
+    let mut model = model.with_prior_offsets().unwrap();
+    let zero = model
+        .forward(&x, false)
+        .unwrap()
+        .logit
+        .flatten_all()
+        .unwrap()
+        .to_vec1::<f32>()
+        .unwrap();
+    assert_eq!(before, zero, "zero offsets change nothing");
+
+    // A random table: the offsets of each cell are the row of the kernel's prior step.
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(11);
+    let v: Vec<f32> = (0..T * CDF_BINS).map(|_| rng.random_range(-6.0..6.0)).collect();
+    let table = Tensor::from_vec(v.clone(), (T, CDF_BINS), &Device::Cpu).unwrap();
+    let got = prior_offsets(&x, &table).unwrap();
+    let got: Vec<f32> = got.flatten_all().unwrap().to_vec1().unwrap();
+    let cells = 64 * 64;
+    let mut covered = 0;
+    for (b, &i) in idx.iter().enumerate() {
+        let prior = &data.input(i)[eomap::channel::PRIOR * cells..(eomap::channel::PRIOR + 1) * cells];
+        for (cell, &value) in prior.iter().enumerate() {
+            let step = eomap::channel::prior_step(value);
+            covered += usize::from(step.is_some());
+            for j in 0..CDF_BINS {
+                let expected = step.map_or(0.0, |k| v[k * CDF_BINS + j]);
+                assert_eq!(
+                    got[(b * CDF_BINS + j) * cells + cell],
+                    expected,
+                    "sample {i} cell {cell} bin {j}"
+                );
+            }
+        }
+    }
+    assert!(covered > 0, "no prior cell in the samples");
+    model.prior_offsets = Some(candle_core::Var::from_tensor(&table).unwrap());
+
+    // Saved and loaded with the table; quantized into version 6, which agrees with float.
+    let path = dir.path().join("offsets.safetensors");
+    model.save(&path, &HashMap::new()).unwrap();
+    let loaded = FloatModel::load(&path, &Device::Cpu).unwrap();
+    let table_back: Vec<f32> = loaded
+        .prior_offsets
+        .as_ref()
+        .unwrap()
+        .as_tensor()
+        .flatten_all()
+        .unwrap()
+        .to_vec1()
+        .unwrap();
+    assert_eq!(table_back, v);
+    let blob_path = dir.path().join("offsets.bin");
+    let o = Command::cargo_bin("eomap")
+        .unwrap()
+        .args(["quantize", "--weights"])
+        .arg(&path)
+        .arg("--calib")
+        .arg(&data_dir)
+        .arg("--out")
+        .arg(&blob_path)
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let bytes = std::fs::read(&blob_path).unwrap();
+    assert_eq!(bytes[4..6], eomap::blob::VERSION.to_le_bytes());
+    assert!(eomap::Weights::parse(&bytes).unwrap().prior_offsets());
+    let int8 = eomap_tools::eval::methods::Int8::parse(&bytes).unwrap();
+    let lambda = int8.tradeoff().unwrap();
+    let n = data.len().min(12);
+    let direct = int8.predict_all(&data, n).unwrap();
+    let float_maps = eomap_tools::float::tradeoff_maps(&loaded, &data, &[lambda]).unwrap();
+    let without = {
+        let mut m = FloatModel::load(&path, &Device::Cpu).unwrap();
+        m.prior_offsets = None;
+        eomap_tools::float::tradeoff_maps(&m, &data, &[lambda]).unwrap()
+    };
+    let (mut same, mut moved, mut cells_seen) = (0usize, 0usize, 0usize);
+    for (i, (f, q)) in float_maps[0].1.iter().zip(&direct).enumerate() {
+        for (((a, b), c), decided) in f.iter().zip(q).zip(&without[0].1[i]).zip(data.decided(i)) {
+            if decided {
+                cells_seen += 1;
+                same += usize::from(a == b);
+                moved += usize::from(a != c);
+            }
+        }
+    }
+    assert!(moved > 0, "the offsets moved no float cell");
+    let share = same as f64 / cells_seen as f64;
+    assert!(
+        share > 0.9,
+        "int8 and float decide the same step on only {share} of the cells"
+    );
+
+    // Where they do not belong: a map head, and a map-head model whose file has them.
+    let map = FloatModel::new(&Device::Cpu, 4, true).unwrap();
+    assert!(map.with_prior_offsets().is_err());
+    let o = Command::cargo_bin("eomap")
+        .unwrap()
+        .args(["train", "--prior-offsets", "--max-steps", "1", "--data"])
+        .arg(&data_dir)
+        .arg("--out")
+        .arg(dir.path().join("map.safetensors"))
+        .output()
+        .unwrap();
+    assert!(!o.status.success());
+    assert!(String::from_utf8_lossy(&o.stderr).contains("--head cdf"));
+    let bad = dir.path().join("bad.safetensors");
+    let mut tensors: Vec<(String, Tensor)> = FloatModel::new(&Device::Cpu, 4, true)
+        .unwrap()
+        .named_vars()
+        .into_iter()
+        .map(|(n, v)| (n, v.as_tensor().clone()))
+        .collect();
+    tensors.push((PRIOR_OFFSETS_NAME.to_string(), table));
+    eomap_tools::float::model::save_tensors(&bad, &tensors, &HashMap::new()).unwrap();
+    let err = format!("{:#}", FloatModel::load(&bad, &Device::Cpu).err().unwrap());
+    assert!(err.contains(PRIOR_OFFSETS_NAME), "{err}");
+
+    // `eomap train --head cdf --prior-offsets` writes the table.
+    let trained = dir.path().join("trained.safetensors");
+    let o = Command::cargo_bin("eomap")
+        .unwrap()
+        .args([
+            "train",
+            "--head",
+            "cdf",
+            "--prior-offsets",
+            "--max-steps",
+            "2",
+            "--batch",
+            "2",
+            "--data",
+        ])
+        .arg(&data_dir)
+        .arg("--out")
+        .arg(&trained)
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let t = FloatModel::load(&trained, &Device::Cpu).unwrap();
+    let learned: Vec<f32> = t
+        .prior_offsets
+        .unwrap()
+        .as_tensor()
+        .flatten_all()
+        .unwrap()
+        .to_vec1()
+        .unwrap();
+    assert!(learned.iter().any(|&o| o != 0.0), "two steps moved no offset");
 }

@@ -137,6 +137,7 @@ fn onnxruntime_matches_candle_on_the_shipped_weights_and_the_other_head() {
             let fresh = FloatModel::new(&candle_core::Device::Cpu, 5, true).unwrap();
             other.params[eomap::arch::HEAD_LAYER] = fresh.params[eomap::arch::HEAD_LAYER].clone();
             other.head = HeadKind::Map;
+            other.prior_offsets = None;
             other
         }
     };
@@ -144,4 +145,23 @@ fn onnxruntime_matches_candle_on_the_shipped_weights_and_the_other_head() {
     let path = dir.path().join("other.safetensors");
     other.save(&path, &std::collections::HashMap::new()).unwrap();
     assert_agree(&path, 1);
+    // A distributional head with the prior offsets toggled: the graph's
+    // one-hot of the prior channel and its 1x1 convolution, or their absence.
+    if head != HeadKind::Map {
+        let mut toggled = FloatModel::load(&shipped, &candle_core::Device::Cpu).unwrap();
+        toggled.prior_offsets = match toggled.prior_offsets {
+            Some(_) => None,
+            None => {
+                use rand::{Rng, SeedableRng};
+                let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(9);
+                let (t, bins) = (eomap::geometry::T, eomap::arch::CDF_BINS);
+                let v: Vec<f32> = (0..t * bins).map(|_| rng.random_range(-4.0..4.0)).collect();
+                let table = candle_core::Tensor::from_vec(v, (t, bins), &candle_core::Device::Cpu).unwrap();
+                Some(candle_core::Var::from_tensor(&table).unwrap())
+            }
+        };
+        let path = dir.path().join("toggled.safetensors");
+        toggled.save(&path, &std::collections::HashMap::new()).unwrap();
+        assert_agree(&path, 5);
+    }
 }
