@@ -771,13 +771,13 @@ fn cdf_head_prior_offsets_move_the_bins_of_the_prior_step() {
         prior_offsets: &offsets,
         ..cdf_head_of(&weights, &bias, &requant, &table, cdf_head::tradeoff_q24(0.01).unwrap())
     };
-    let prior = [0, prior_value(3), prior_value(17), 55];
+    let prior = [0, prior_value(3), prior_value(17), 57];
     let input = [0i16; 8 * 4];
     let (mut fast, mut slow) = ([U5F3::ZERO; 4], [U5F3::MAX; 4]);
     cdf_head::cdf_head(&p, &input, &prior, &mut fast).unwrap();
     cdf_head::cdf_head_reference(&p, &input, &prior, &mut slow).unwrap();
     assert_eq!(fast, slow);
-    // 55 is no step's value (the prior never writes it): no offsets there.
+    // 57 is no step's value (the prior never writes it): no offsets there.
     assert_eq!(fast.map(|c| c.to_bits() / 8), [30, 3, 17, 30]);
     // Offsets need a prior value per cell, and exactly T rows of BINS.
     let mut out = [U5F3::ZERO; 4];
