@@ -14,6 +14,26 @@ use std::collections::HashMap;
 
 mod common;
 
+/// Runs `eomap` with `args`.
+fn eomap(args: &[&std::ffi::OsStr]) -> std::process::Output {
+    Command::cargo_bin("eomap").unwrap().args(args).output().unwrap()
+}
+
+/// A one-scene simulated set in `dir/data` (seed `seed`), read back, and the
+/// input and truth of its first `n` samples.
+fn small_set(
+    dir: &std::path::Path,
+    seed: u64,
+    n: usize,
+) -> (std::path::PathBuf, eomap_tools::data::shard::Shard, Tensor, Tensor) {
+    let data_dir = dir.join("data");
+    common::simulate(&data_dir, seed, 1);
+    let data = eomap_tools::data::shard::read_dir(&data_dir).unwrap();
+    let idx: Vec<usize> = (0..n.min(data.len())).collect();
+    let (x, e, _) = batch_targets(&data, &idx, &Device::Cpu).unwrap();
+    (data_dir, data, x, e)
+}
+
 /// `c_k` and the decision by plain loops: the running maximum of the
 /// sigmoids, then the `k` of least `c_k + λ (31 − k)`.
 fn naive_cost_and_best(logits: &[f32], lambda: f64) -> (Vec<f64>, f64) {
@@ -103,11 +123,7 @@ fn the_loss_is_the_mean_cross_entropy_of_the_bins_over_free_cells() {
 #[test]
 fn a_distributional_model_trains_round_trips_and_calibrates_its_tradeoff() {
     let dir = tempfile::tempdir().unwrap();
-    let data_dir = dir.path().join("data");
-    common::simulate(&data_dir, 3, 1);
-    let data = eomap_tools::data::shard::read_dir(&data_dir).unwrap();
-    let idx: Vec<usize> = (0..8.min(data.len())).collect();
-    let (x, e, _) = batch_targets(&data, &idx, &Device::Cpu).unwrap();
+    let (data_dir, data, x, e) = small_set(dir.path(), 3, 8);
     let model = FloatModel::new(&Device::Cpu, 3, true)
         .unwrap()
         .with_cdf_head(3)
@@ -118,7 +134,7 @@ fn a_distributional_model_trains_round_trips_and_calibrates_its_tradeoff() {
     let mut history = Vec::new();
     for _ in 0..20 {
         let out = model.forward(&x, false).unwrap();
-        assert_eq!(out.logit.dims(), [idx.len(), CDF_BINS, 64, 64]);
+        assert_eq!(out.logit.dims(), [x.dim(0).unwrap(), CDF_BINS, 64, 64]);
         let l = cdf_loss(&out.logit, &e, &mask).unwrap();
         history.push(l.to_scalar::<f32>().unwrap());
         adam.step(&l).unwrap();
@@ -330,11 +346,8 @@ fn a_distributional_model_trains_round_trips_and_calibrates_its_tradeoff() {
 fn prior_offsets_follow_the_kernels_prior_step_and_reach_the_blob() {
     use eomap_tools::float::model::{prior_offsets, PRIOR_OFFSETS_NAME};
     let dir = tempfile::tempdir().unwrap();
-    let data_dir = dir.path().join("data");
-    common::simulate(&data_dir, 4, 1);
-    let data = eomap_tools::data::shard::read_dir(&data_dir).unwrap();
-    let idx: Vec<usize> = (0..6.min(data.len())).collect();
-    let (x, _, _) = batch_targets(&data, &idx, &Device::Cpu).unwrap();
+    let (data_dir, data, x, _) = small_set(dir.path(), 4, 6);
+    let idx: Vec<usize> = (0..x.dim(0).unwrap()).collect();
     let model = FloatModel::new(&Device::Cpu, 4, true)
         .unwrap()
         .with_cdf_head(4)
@@ -399,16 +412,15 @@ fn prior_offsets_follow_the_kernels_prior_step_and_reach_the_blob() {
         .unwrap();
     assert_eq!(table_back, v);
     let blob_path = dir.path().join("offsets.bin");
-    let o = Command::cargo_bin("eomap")
-        .unwrap()
-        .args(["quantize", "--weights"])
-        .arg(&path)
-        .arg("--calib")
-        .arg(&data_dir)
-        .arg("--out")
-        .arg(&blob_path)
-        .output()
-        .unwrap();
+    let o = eomap(&[
+        "quantize".as_ref(),
+        "--weights".as_ref(),
+        path.as_os_str(),
+        "--calib".as_ref(),
+        data_dir.as_os_str(),
+        "--out".as_ref(),
+        blob_path.as_os_str(),
+    ]);
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
     let bytes = std::fs::read(&blob_path).unwrap();
     assert_eq!(bytes[4..6], eomap::blob::VERSION.to_le_bytes());
