@@ -260,7 +260,10 @@ impl<'a> Weights<'a> {
             check_record(index, record, &records, activations, head)?;
         }
         // Prior offsets came with version 6: an older blob that has them is damaged.
-        if version < VERSION && records[HEAD_LAYER].sections[1].len() != 4 * head_layer(head).out_channels {
+        let has_offsets = records
+            .get(HEAD_LAYER)
+            .is_some_and(|r| r.sections[1].len() != 4 * head_layer(head).out_channels);
+        if version < VERSION && has_offsets {
             return Err(Error::BadLayer {
                 layer: HEAD_LAYER as u8,
             });

@@ -11,7 +11,7 @@
 //! In the blob the floor is the distributional head record's code: 0 for
 //! none, `1 + s` for `s` steps (`s` ≤ [`MAX_STEPS`]).
 
-use crate::channel::prior_step;
+use crate::channel::prior_step_fast;
 use crate::geometry::T;
 use fixed::types::U5F3;
 
@@ -48,7 +48,7 @@ pub const fn valid_code(code: u16) -> bool {
 /// cells it has).
 pub fn floor_by_prior(cells: &mut [U5F3], prior: &[i8], steps: u8) {
     for (cell, &value) in cells.iter_mut().zip(prior) {
-        if let Some(k) = prior_step(value) {
+        if let Some(k) = prior_step_fast(value) {
             let cap = U5F3::from_bits((k.saturating_sub(steps as usize) as u8).saturating_mul(8));
             *cell = (*cell).min(cap);
         }
