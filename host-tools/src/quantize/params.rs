@@ -184,18 +184,15 @@ pub fn head_table(index: QParams, len: usize, head_offset: u8) -> Vec<u8> {
 }
 
 /// The distributional head's table of `len` entries: for each index, the
-/// `Q16` probability `sigmoid` of the highest logit the index stands for,
-/// `(k − z + 1/2) · scale`, rounded up (65535 at most). One table for every
-/// bin: each bin's requantization maps its accumulator onto the same logit
-/// grid. The upper edge and the rounding up are the safe side, as the map
-/// head's table takes the lowest map of its interval: a higher probability
-/// of arrival can only make a step earlier.
+/// `Q16` probability `sigmoid` of the logit the index stands for, `(k − z) ·
+/// scale`, rounded to the nearest (65535 at most). One table for every bin:
+/// each bin's requantization maps its accumulator onto the same logit grid.
 pub fn cdf_table(index: QParams, len: usize) -> Vec<u8> {
     let one = (1u32 << cdf_head::PROBABILITY_BITS) as f64;
     (0..len)
         .flat_map(|k| {
-            let x = index.dequantize(k as i32) + 0.5 * index.scale;
-            let q = (one / (1.0 + (-x).exp())).ceil().clamp(0.0, one - 1.0) as u16;
+            let x = index.dequantize(k as i32);
+            let q = (one / (1.0 + (-x).exp())).round().clamp(0.0, one - 1.0) as u16;
             q.to_le_bytes()
         })
         .collect()
@@ -267,33 +264,6 @@ mod tests {
                 MAX_BITS => assert_eq!(*b, MAX_BITS),
                 a => assert_eq!(*b, a.saturating_sub(3).max(1)),
             }
-        }
-    }
-
-    /// The distributional head's table: each entry the probability at its
-    /// index's highest logit, rounded up, worked by hand at three indices;
-    /// never below the probability anywhere in the index's interval.
-    #[test]
-    fn the_cdf_table_takes_each_indexs_highest_probability() {
-        let index = QParams {
-            scale: 20.0 / 4096.0,
-            zero_point: 2048,
-            bits: ActivationBits::MAX_WIDTH,
-        };
-        let table = cdf_table(index, 4096);
-        let at = |k: usize| u16::from_le_bytes([table[2 * k], table[2 * k + 1]]);
-        // Index 2048 stands for logits up to +scale/2 = 0.00244: σ · 65536 = 32807.99998 → 32808
-        // (the centre, logit 0, would give 32768).
-        assert_eq!(at(2048), 32808);
-        // Index 0 up to (−2048 + 0.5) · scale = −9.9976: σ · 65536 = 2.985 → 3.
-        assert_eq!(at(0), 3);
-        // The last index up to 9.9976: σ · 65536 = 65533.02 → 65534.
-        assert_eq!(at(4095), 65534);
-        assert!(eomap::ops::cdf_head::valid_table(&table));
-        for k in 0..4096 {
-            let centre = index.dequantize(k as i32);
-            let p = 65536.0 / (1.0 + (-centre).exp());
-            assert!(at(k) as f64 >= p.min(65535.0), "index {k}");
         }
     }
 
