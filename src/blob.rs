@@ -199,6 +199,14 @@ pub struct Record<S> {
 /// A layer record borrowed from a parsed blob.
 pub type LayerRecord<'a> = Record<&'a [u8]>;
 
+impl<S: AsRef<[u8]>> Record<S> {
+    /// Whether a distributional head's bias section goes on past its
+    /// biases with the prior offsets ([`cdf_head::PRIOR_OFFSETS_BYTES`]).
+    pub fn has_prior_offsets(&self) -> bool {
+        self.sections[1].as_ref().len() > 4 * CDF_BINS
+    }
+}
+
 impl<S> Record<S> {
     /// An addition's parameters: the record's zero points and its three
     /// scalar requantizations (a, b, out), as the format lays them out, at
@@ -260,10 +268,7 @@ impl<'a> Weights<'a> {
             check_record(index, record, &records, activations, head)?;
         }
         // Prior offsets came with version 6: an older blob that has them is damaged.
-        let has_offsets = records
-            .get(HEAD_LAYER)
-            .is_some_and(|r| r.sections[1].len() != 4 * head_layer(head).out_channels);
-        if version < VERSION && has_offsets {
+        if version < VERSION && records.get(HEAD_LAYER).is_some_and(Record::has_prior_offsets) {
             return Err(Error::BadLayer {
                 layer: HEAD_LAYER as u8,
             });
@@ -334,11 +339,7 @@ impl<'a> Weights<'a> {
 
     /// Whether the distributional head has prior offsets ([`crate::ops::cdf_head`]).
     pub fn prior_offsets(&self) -> bool {
-        self.head == HeadKind::Distribution
-            && self
-                .records
-                .get(HEAD_LAYER)
-                .is_some_and(|r| r.sections[1].len() > 4 * CDF_BINS)
+        self.head == HeadKind::Distribution && self.records.get(HEAD_LAYER).is_some_and(Record::has_prior_offsets)
     }
 
     /// The width of every activation of the network.
@@ -749,13 +750,7 @@ mod writer {
     pub fn encode(layers: &[LayerParams], activations: ActivationBits) -> Vec<u8> {
         let version = match head_of(layers) {
             HeadKind::Map => MAP_HEAD_VERSION,
-            HeadKind::Distribution
-                if layers
-                    .get(HEAD_LAYER)
-                    .is_some_and(|h| h.sections[1].len() > 4 * CDF_BINS) =>
-            {
-                VERSION
-            }
+            HeadKind::Distribution if layers.get(HEAD_LAYER).is_some_and(Record::has_prior_offsets) => VERSION,
             HeadKind::Distribution => DISTRIBUTION_VERSION,
         };
         encode_for(layers, version, ARCH_HASH, activations.bits() as u16)

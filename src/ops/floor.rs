@@ -11,7 +11,7 @@
 //! In the blob the floor is the distributional head record's code: 0 for
 //! none, `1 + s` for `s` steps (`s` ≤ [`MAX_STEPS`]).
 
-use crate::channel::prior_step_fast;
+use crate::channel::{prior_step, prior_step_fast};
 use crate::geometry::T;
 use fixed::types::U5F3;
 
@@ -58,7 +58,7 @@ pub fn floor_by_prior(cells: &mut [U5F3], prior: &[i8], steps: u8) {
 /// Reference: the same, the step found by search and the cap in wide integers.
 pub fn floor_by_prior_reference(cells: &mut [U5F3], prior: &[i8], steps: u8) {
     for (cell, &value) in cells.iter_mut().zip(prior) {
-        if let Some(k) = (0..T).find(|&k| crate::channel::prior_value(k) == value) {
+        if let Some(k) = prior_step(value) {
             let cap = (k as i64 - steps as i64).max(0) * 8;
             let bits = (cell.to_bits() as i64).min(cap);
             *cell = U5F3::from_bits(u8::try_from(bits).unwrap_or(u8::MAX));
