@@ -19,6 +19,12 @@ fn eomap(args: &[&std::ffi::OsStr]) -> std::process::Output {
     Command::cargo_bin("eomap").unwrap().args(args).output().unwrap()
 }
 
+/// A model's prior offsets, flat (`[T][bins]`); it must have them.
+fn offsets_of(model: &FloatModel) -> Vec<f32> {
+    let table = model.prior_offsets.as_ref().expect("the model has prior offsets");
+    table.as_tensor().flatten_all().unwrap().to_vec1().unwrap()
+}
+
 /// A one-scene simulated set in `dir/data` (seed `seed`), read back, and the
 /// input and truth of its first `n` samples.
 fn small_set(
@@ -401,16 +407,7 @@ fn prior_offsets_follow_the_kernels_prior_step_and_reach_the_blob() {
     let path = dir.path().join("offsets.safetensors");
     model.save(&path, &HashMap::new()).unwrap();
     let loaded = FloatModel::load(&path, &Device::Cpu).unwrap();
-    let table_back: Vec<f32> = loaded
-        .prior_offsets
-        .as_ref()
-        .unwrap()
-        .as_tensor()
-        .flatten_all()
-        .unwrap()
-        .to_vec1()
-        .unwrap();
-    assert_eq!(table_back, v);
+    assert_eq!(offsets_of(&loaded), v);
     let blob_path = dir.path().join("offsets.bin");
     let o = eomap(&[
         "quantize".as_ref(),
@@ -499,13 +496,5 @@ fn prior_offsets_follow_the_kernels_prior_step_and_reach_the_blob() {
         .unwrap();
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
     let t = FloatModel::load(&trained, &Device::Cpu).unwrap();
-    let learned: Vec<f32> = t
-        .prior_offsets
-        .unwrap()
-        .as_tensor()
-        .flatten_all()
-        .unwrap()
-        .to_vec1()
-        .unwrap();
-    assert!(learned.iter().any(|&o| o != 0.0), "two steps moved no offset");
+    assert!(offsets_of(&t).iter().any(|&o| o != 0.0), "two steps moved no offset");
 }
