@@ -215,23 +215,45 @@ pub(crate) fn cdf_head_of_parsed_blob_where(
 }
 
 /// The prior offsets row of a cell whose prior value is `value`, if the
-/// head has offsets and the prior reaches the cell (`[BINS]` `i32`s).
+/// head has offsets (`OFFSETS`) and the prior reaches the cell (`[BINS]` `i32`s).
 #[inline(always)]
-fn offsets_row<'a>(p: &CdfHead<'a>, value: Option<&i8>) -> Option<&'a [u8]> {
-    if p.prior_offsets.is_empty() {
+fn offsets_row<'a, const OFFSETS: bool>(p: &CdfHead<'a>, value: Option<&i8>) -> Option<&'a [u8]> {
+    if !OFFSETS {
         return None;
     }
     let k = crate::channel::prior_step_fast(*value?)?;
     p.prior_offsets.get(4 * BINS * k..4 * BINS * (k + 1))
 }
 
-/// Bin `j`'s offset in `row` (0 without a row).
+/// `acc` with bin `j`'s offset in `row` added, saturating (`acc` itself
+/// without offsets or without a row).
 #[inline(always)]
-fn offset(row: Option<&[u8]>, j: usize) -> i32 {
-    row.map_or(0, |r| le_i32(r, j))
+fn with_offset<const OFFSETS: bool>(acc: i32, row: Option<&[u8]>, j: usize) -> i32 {
+    match (OFFSETS, row) {
+        (true, Some(r)) => acc.saturating_add(le_i32(r, j)),
+        _ => acc,
+    }
 }
 
 fn compute(p: &CdfHead<'_>, input: &[i16], prior: &[i8], out: &mut [U5F3], decided: impl Fn(usize) -> bool) {
+    // Two copies of the loops: without offsets the per-bin addition is
+    // compiled out, so a blob without them pays nothing for the feature.
+    if p.prior_offsets.is_empty() {
+        compute_with::<false>(p, input, prior, out, decided);
+    } else {
+        compute_with::<true>(p, input, prior, out, decided);
+    }
+}
+
+/// [`compute`] with (`OFFSETS`) or without the prior offsets.
+#[inline(always)]
+fn compute_with<const OFFSETS: bool>(
+    p: &CdfHead<'_>,
+    input: &[i16],
+    prior: &[i8],
+    out: &mut [U5F3],
+    decided: impl Fn(usize) -> bool,
+) {
     let channels = p.in_channels.max(1); // `check` holds; `.max(1)` lets the compiler see no panic
                                          // Per bin: the bias with the zero point folded in, and its requantizer.
     let mut bias = [0i32; BINS];
@@ -256,11 +278,11 @@ fn compute(p: &CdfHead<'_>, input: &[i16], prior: &[i8], out: &mut [U5F3], decid
                 continue;
             }
             let x: [i32; 8] = core::array::from_fn(|c| pixel.get(c).map_or(0, |&v| v as i32));
-            let row = offsets_row(p, prior.get(cell));
+            let row = offsets_row::<OFFSETS>(p, prior.get(cell));
             *o = decide(p, |j| {
                 let (w, b) = (&w[j], bias[j]);
                 let acc = (0..8).fold(b, |acc, c| acc.wrapping_add(w[c].wrapping_mul(x[c])));
-                requant[j].apply(acc.saturating_add(offset(row, j)))
+                requant[j].apply(with_offset::<OFFSETS>(acc, row, j))
             });
         }
         return;
@@ -270,13 +292,13 @@ fn compute(p: &CdfHead<'_>, input: &[i16], prior: &[i8], out: &mut [U5F3], decid
             *o = U5F3::ZERO;
             continue;
         }
-        let row = offsets_row(p, prior.get(cell));
+        let row = offsets_row::<OFFSETS>(p, prior.get(cell));
         *o = decide(p, |j| {
             let weights = p.weights.get(j * channels..(j + 1) * channels).unwrap_or(&[]);
             let acc = pixel.iter().zip(weights).fold(bias[j], |acc, (&v, &w)| {
                 acc.wrapping_add((w as i8 as i32).wrapping_mul(v as i32))
             });
-            requant[j].apply(acc.saturating_add(offset(row, j)))
+            requant[j].apply(with_offset::<OFFSETS>(acc, row, j))
         });
     }
 }
