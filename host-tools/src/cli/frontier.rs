@@ -18,12 +18,25 @@ pub const FLOAT_SHIFTS: [f64; 29] = [
     1.25, 1.5, 1.75, 2.0, 2.25, 2.5, 2.75, 3.0, 3.5, 4.0,
 ];
 
-/// Trade-offs tried for a distributional float model: 48 from 1e-4 to 0.1,
-/// evenly spaced in log (the curve runs from the map saying "soon" almost
-/// everywhere to the free map over that range), and the model's own.
+/// Trade-offs tried for a distributional model: 48 from 1e-4 to 0.1, evenly
+/// spaced in log (the curve runs from the map saying "soon" almost everywhere
+/// to the free map over that range), one inside each of the steps where
+/// the near-certain cells let go, and the model's own.
+///
+/// A cell sure to be occupied at step `k` costs `λ (C - k)` of aggressiveness
+/// against one miss, so at `λ = 1 / (C - k)` all such cells turn free at
+/// once. The near-certain cells are the seen vehicles' next steps, so the
+/// curve falls in steps between 1/31 and 1/16, and the log-spaced trade-offs
+/// alone step over the steepest (the shipped model: aggressiveness 3.29 to
+/// 2.36 between two neighbours, on 60 scenes of seed 2). A trade-off
+/// between each pair of thresholds, `1 / (C - k - 1/2)` for `k` = 0..15,
+/// reads every step.
 pub fn cdf_tradeoffs(own: f64) -> Vec<f64> {
     let (lo, hi, n) = (1e-4f64, 0.1f64, 48);
-    let mut out: Vec<f64> = (0..n).map(|i| lo * (hi / lo).powf(i as f64 / (n - 1) as f64)).collect();
+    let log_spaced = (0..n).map(|i| lo * (hi / lo).powf(i as f64 / (n - 1) as f64));
+    let c = eomap::geometry::T as f64 + 1.0;
+    let between_thresholds = (0..16).map(|k| 1.0 / (c - k as f64 - 0.5));
+    let mut out: Vec<f64> = log_spaced.chain(between_thresholds).collect();
     out.push(own);
     out.sort_by(f64::total_cmp);
     out.dedup();
@@ -212,5 +225,26 @@ impl FrontierArgs {
             self.out.join("frontier.png").display()
         );
         Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::cdf_tradeoffs;
+
+    #[test]
+    fn the_tradeoffs_read_every_step_of_the_cliff() {
+        let own = 2.21e-3;
+        let lambdas = cdf_tradeoffs(own);
+        assert!(lambdas.windows(2).all(|w| w[0] < w[1]), "sorted, no repeats");
+        assert!(lambdas.contains(&own));
+        assert_eq!((lambdas[0], *lambdas.last().unwrap()), (1e-4, 0.1));
+        // Between the thresholds 1/(C - k) and 1/(C - k - 1) of cells sure
+        // to be occupied at step k and k + 1 there is a trade-off to read.
+        let c = eomap::geometry::T as f64 + 1.0;
+        for k in 0..16 {
+            let (lo, hi) = (1.0 / (c - k as f64), 1.0 / (c - k as f64 - 1.0));
+            assert!(lambdas.iter().any(|&l| lo < l && l < hi), "none between {lo} and {hi}");
+        }
     }
 }
