@@ -9,6 +9,13 @@ use anyhow::{bail, Context, Result};
 use clap::Args;
 use std::path::PathBuf;
 
+/// Scenes of the frontier's calibration set (seed 2). Twelve, the set the
+/// shipped trade-off was set on, have denser traffic than most (CM's
+/// aggressiveness 3.23 there, 2.63 on seed 3), so every method's points
+/// landed short of their budgets elsewhere; on 60 they land nearer
+/// (`weights/MODEL.md`, "The frontier").
+pub const CALIBRATION_SCENES: u64 = 60;
+
 /// `eomap demo`: a fresh synthetic validation set, the baselines, the float
 /// model and the bundled int8 kernel, the agreement, pictures, and the
 /// MR-aggressiveness frontier of every method.
@@ -70,10 +77,13 @@ impl DemoArgs {
             dump: Some(dump),
         }
         .run()?;
-        println!("\n== 4. the MR-aggressiveness frontier: operating points chosen on a calibration set (seed 2), read on the fresh set");
+        println!(
+            "\n== 4. the MR-aggressiveness frontier: operating points chosen on a calibration set \
+             ({CALIBRATION_SCENES} scenes of seed 2), read on the fresh set"
+        );
         let calib = out.join("calib");
         SimulateArgs {
-            scenes: 12,
+            scenes: CALIBRATION_SCENES,
             seed: 2,
             out: calib.clone(),
             scenes_out: None,
