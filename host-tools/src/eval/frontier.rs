@@ -567,16 +567,7 @@ mod tests {
     }
 
     fn row(mr: f64, aggressiveness: f64) -> Row {
-        Row {
-            mr,
-            mr_drivable: mr,
-            mr_unseen: 0.0,
-            aggressiveness,
-            ur_03: 0.0,
-            ur_05: 0.0,
-            ur_07: 0.0,
-            mse: 0.0,
-        }
+        Row::of(mr, aggressiveness)
     }
 
     /// Operating points are chosen on the calibration rows and read on the

@@ -61,6 +61,24 @@ pub struct Row {
     pub mse: f64,
 }
 
+#[cfg(test)]
+impl Row {
+    /// A row with only MR and aggressiveness set (MR on drivable cells the
+    /// same), for tests of what chooses among rows.
+    pub(crate) fn of(mr: f64, aggressiveness: f64) -> Self {
+        Self {
+            mr,
+            mr_drivable: mr,
+            mr_unseen: 0.0,
+            aggressiveness,
+            ur_03: 0.0,
+            ur_05: 0.0,
+            ur_07: 0.0,
+            mse: 0.0,
+        }
+    }
+}
+
 fn percent(n: u64, d: u64) -> f64 {
     if d == 0 {
         0.0

@@ -13,7 +13,7 @@
 //! recorded in the weights' metadata.
 
 use crate::data::shard;
-use crate::eval::metrics::{Metrics, Row};
+use crate::eval::metrics::Row;
 use crate::float::model::{FloatModel, HeadKind};
 use crate::float::train::evaluate_float;
 use anyhow::{bail, Context, Result};
@@ -68,17 +68,11 @@ pub fn calibrate(model: &FloatModel, data: &shard::Shard, target: Target) -> Res
             let (_, bias) = model.params[head].as_ref().context("head without parameters")?;
             // A copy: `Var::set` writes into the variable's storage, which a clone shares.
             let original = bias.as_tensor().copy()?;
+            let rows_at = |shifts: &[f64]| crate::float::head_bias_rows(model, data, shifts);
+            let (shift, before) = bisect(&rows_at, target, 1e-3)?;
             let row_at = |shift: f64| -> Result<Row> {
                 bias.set(&(&original - shift)?)?;
                 Ok(evaluate_float(model, data, 32)?.row())
-            };
-            let found = bisect(&row_at, target, 1e-3);
-            let (shift, before) = match found {
-                Ok(found) => found,
-                Err(e) => {
-                    bias.set(&original)?;
-                    return Err(e);
-                }
             };
             let after = row_at(shift)?;
             Ok(Margin {
@@ -89,32 +83,114 @@ pub fn calibrate(model: &FloatModel, data: &shard::Shard, target: Target) -> Res
             })
         }
         HeadKind::Cdf { lambda } => {
-            let row_at = |shift: f64| -> Result<Row> {
-                let at = lambda * (-shift).exp();
-                let (_, maps) = crate::float::tradeoff_maps(model, data, &[at])?
-                    .pop()
-                    .context("no maps")?;
-                let mut metrics = Metrics::default();
-                for (i, bits) in maps.iter().enumerate() {
-                    metrics.add_sample(bits, data, i);
-                }
-                Ok(metrics.row())
+            let at = |shift: f64| lambda * (-shift).exp();
+            let rows_at = |shifts: &[f64]| {
+                let lambdas: Vec<f64> = shifts.iter().map(|&s| at(s)).collect();
+                crate::float::tradeoff_rows(model, data, &lambdas)
             };
-            let (shift, before) = bisect(&row_at, target, 1e-2)?;
+            let mut rows = Rows::new(&rows_at);
+            let (shift, before) = bisect_with(&mut rows, target, 1e-2)?;
             Ok(Margin {
                 shift,
-                lambda: Some(lambda * (-shift).exp()),
+                lambda: Some(at(shift)),
                 before,
-                after: row_at(shift)?,
+                after: rows.get(shift)?,
             })
         }
     }
 }
 
+/// Steps of the bisection whose candidates one pass over the data reads:
+/// the `2^LEVELS_PER_PASS − 1` midpoints the next steps could visit, all at
+/// once, so a pass (a forward pass of every sample) serves five steps
+/// instead of one. The steps and their answer are the one-at-a-time
+/// bisection's: each midpoint is computed by the same arithmetic.
+pub const LEVELS_PER_PASS: u32 = 5;
+
+/// The calibration rows read so far, by shift, and the batch reader behind them.
+struct Rows<'a, F> {
+    read: &'a F,
+    known: Vec<(f64, Row)>,
+    passes: usize,
+}
+
+impl<'a, F: Fn(&[f64]) -> Result<Vec<Row>>> Rows<'a, F> {
+    fn new(read: &'a F) -> Self {
+        Self {
+            read,
+            known: Vec::new(),
+            passes: 0,
+        }
+    }
+
+    /// Reads every shift of `shifts` not read yet, in one pass.
+    fn prefetch(&mut self, shifts: &[f64]) -> Result<()> {
+        let fresh: Vec<f64> = shifts.iter().copied().filter(|&s| self.lookup(s).is_none()).collect();
+        if fresh.is_empty() {
+            return Ok(());
+        }
+        let rows = (self.read)(&fresh)?;
+        if rows.len() != fresh.len() {
+            bail!("{} rows for {} shifts", rows.len(), fresh.len());
+        }
+        self.passes += 1;
+        self.known.extend(fresh.into_iter().zip(rows));
+        Ok(())
+    }
+
+    fn lookup(&self, shift: f64) -> Option<Row> {
+        self.known
+            .iter()
+            .find(|(s, _)| s.to_bits() == shift.to_bits())
+            .map(|(_, r)| *r)
+    }
+
+    /// The row at `shift`, read now if it was not.
+    fn get(&mut self, shift: f64) -> Result<Row> {
+        self.prefetch(&[shift])?;
+        self.lookup(shift).context("a row read is missing")
+    }
+
+    /// The row at the midpoint of `(lo, hi)`; on a miss, that midpoint and
+    /// every one the next [`LEVELS_PER_PASS`] − 1 steps could visit are read together.
+    fn midpoint(&mut self, lo: f64, hi: f64, tolerance: f64) -> Result<(f64, Row)> {
+        let mid = 0.5 * (lo + hi);
+        if self.lookup(mid).is_none() {
+            let mut ahead = Vec::new();
+            midpoints(lo, hi, tolerance, LEVELS_PER_PASS, &mut ahead);
+            self.prefetch(&ahead)?;
+        }
+        Ok((mid, self.get(mid)?))
+    }
+}
+
+/// The midpoints `levels` steps of bisecting `(lo, hi)` down to
+/// `tolerance` could visit, computed as the bisection computes them.
+fn midpoints(lo: f64, hi: f64, tolerance: f64, levels: u32, out: &mut Vec<f64>) {
+    if levels == 0 || hi - lo <= tolerance {
+        return;
+    }
+    let mid = 0.5 * (lo + hi);
+    out.push(mid);
+    midpoints(lo, mid, tolerance, levels - 1, out);
+    midpoints(mid, hi, tolerance, levels - 1, out);
+}
+
 /// The shift nearest 0 in `-MAX_SHIFT..=MAX_SHIFT` that meets `target`
-/// (an MR target only moves earlier), to within `tolerance`, and the row at 0.
-fn bisect(row_at: &impl Fn(f64) -> Result<Row>, target: Target, tolerance: f64) -> Result<(f64, Row)> {
-    let before = row_at(0.0)?;
+/// (an MR target only moves earlier), to within `tolerance`, and the row at
+/// 0; `rows_at` reads the calibration rows of many shifts in one pass.
+fn bisect(rows_at: &impl Fn(&[f64]) -> Result<Vec<Row>>, target: Target, tolerance: f64) -> Result<(f64, Row)> {
+    bisect_with(&mut Rows::new(rows_at), target, tolerance)
+}
+
+fn bisect_with<F: Fn(&[f64]) -> Result<Vec<Row>>>(
+    rows: &mut Rows<'_, F>,
+    target: Target,
+    tolerance: f64,
+) -> Result<(f64, Row)> {
+    // The ends and 0 in one pass.
+    rows.prefetch(&[0.0, -MAX_SHIFT, MAX_SHIFT])?;
+    let before = rows.get(0.0)?;
     // `ok(row)` holds at large shifts for an MR target and at small ones for an
     // aggressiveness target; bisect for the boundary nearest the unshifted model.
     let shift = match target {
@@ -123,12 +199,12 @@ fn bisect(row_at: &impl Fn(f64) -> Result<Row>, target: Target, tolerance: f64) 
             let (mut lo, mut hi) = (0.0, MAX_SHIFT);
             if ok(&before) {
                 hi = 0.0;
-            } else if !ok(&row_at(MAX_SHIFT)?) {
+            } else if !ok(&rows.get(MAX_SHIFT)?) {
                 bail!("MR {max_mr}% is out of reach: a shift of {MAX_SHIFT} is not enough");
             }
             while hi - lo > tolerance {
-                let mid = 0.5 * (lo + hi);
-                if ok(&row_at(mid)?) {
+                let (mid, row) = rows.midpoint(lo, hi, tolerance)?;
+                if ok(&row) {
                     hi = mid;
                 } else {
                     lo = mid;
@@ -139,15 +215,15 @@ fn bisect(row_at: &impl Fn(f64) -> Result<Row>, target: Target, tolerance: f64) 
         Target::MaxAggressiveness(max) => {
             let ok = |r: &Row| r.aggressiveness <= max;
             let (mut lo, mut hi) = (-MAX_SHIFT, MAX_SHIFT);
-            if !ok(&row_at(lo)?) {
+            if !ok(&rows.get(lo)?) {
                 bail!("aggressiveness {max} is out of reach: a shift of {MAX_SHIFT} the other way is not enough");
             }
-            if ok(&row_at(hi)?) {
+            if ok(&rows.get(hi)?) {
                 lo = hi;
             }
             while hi - lo > tolerance {
-                let mid = 0.5 * (lo + hi);
-                if ok(&row_at(mid)?) {
+                let (mid, row) = rows.midpoint(lo, hi, tolerance)?;
+                if ok(&row) {
                     lo = mid;
                 } else {
                     hi = mid;
@@ -157,4 +233,96 @@ fn bisect(row_at: &impl Fn(f64) -> Result<Row>, target: Target, tolerance: f64) 
         }
     };
     Ok((shift, before))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A monotone curve: MR falls and aggressiveness rises with the shift.
+    fn curve(shift: f64) -> Row {
+        Row::of(5.0 * (-shift).exp(), 2.0 + shift + MAX_SHIFT)
+    }
+
+    /// The one-step-at-a-time bisection, as `eomap margin` ran before
+    /// the passes read several steps at once.
+    fn one_at_a_time(target: Target, tolerance: f64) -> f64 {
+        let before = curve(0.0);
+        match target {
+            Target::MaxMr(max) => {
+                let (mut lo, mut hi) = (0.0, MAX_SHIFT);
+                if before.mr <= max {
+                    hi = 0.0;
+                }
+                while hi - lo > tolerance {
+                    let mid = 0.5 * (lo + hi);
+                    if curve(mid).mr <= max {
+                        hi = mid;
+                    } else {
+                        lo = mid;
+                    }
+                }
+                hi
+            }
+            Target::MaxAggressiveness(max) => {
+                let (mut lo, mut hi) = (-MAX_SHIFT, MAX_SHIFT);
+                if curve(hi).aggressiveness <= max {
+                    lo = hi;
+                }
+                while hi - lo > tolerance {
+                    let mid = 0.5 * (lo + hi);
+                    if curve(mid).aggressiveness <= max {
+                        lo = mid;
+                    } else {
+                        hi = mid;
+                    }
+                }
+                lo
+            }
+        }
+    }
+
+    #[test]
+    fn the_passes_find_the_one_step_bisections_shift_in_fewer_reads() {
+        let read = |shifts: &[f64]| -> Result<Vec<Row>> { Ok(shifts.iter().map(|&s| curve(s)).collect()) };
+        for target in [
+            Target::MaxMr(1.0),
+            Target::MaxMr(0.01),
+            Target::MaxMr(9.0),
+            Target::MaxAggressiveness(3.0),
+            Target::MaxAggressiveness(12.86),
+            Target::MaxAggressiveness(30.0),
+        ] {
+            for tolerance in [1e-2, 1e-3] {
+                let mut rows = Rows::new(&read);
+                let (shift, before) = bisect_with(&mut rows, target, tolerance).unwrap();
+                assert_eq!(
+                    shift.to_bits(),
+                    one_at_a_time(target, tolerance).to_bits(),
+                    "{target:?}"
+                );
+                assert_eq!(before.mr, curve(0.0).mr);
+                // The ends and 0 in one pass, then at most 3 passes of 5 steps
+                // (16 / 2^15 < 1e-3), where one at a time took up to 14 reads.
+                assert!(rows.passes <= 4, "{target:?}: {} passes", rows.passes);
+            }
+        }
+    }
+
+    #[test]
+    fn targets_out_of_reach_are_refused() {
+        let read = |shifts: &[f64]| -> Result<Vec<Row>> { Ok(shifts.iter().map(|&s| curve(s)).collect()) };
+        let err = bisect(&read, Target::MaxMr(1e-9), 1e-2).unwrap_err().to_string();
+        assert!(err.contains("out of reach"), "{err}");
+        let err = bisect(&read, Target::MaxAggressiveness(1.0), 1e-2)
+            .unwrap_err()
+            .to_string();
+        assert!(err.contains("out of reach"), "{err}");
+    }
+
+    #[test]
+    fn a_reader_that_loses_rows_is_an_error() {
+        let read = |_: &[f64]| -> Result<Vec<Row>> { Ok(vec![Row::of(1.0, 1.0)]) };
+        assert!(bisect(&read, Target::MaxMr(0.5), 1e-2).is_err());
+    }
 }

@@ -10,6 +10,7 @@ pub mod train;
 pub mod weight_grid;
 
 use crate::data::shard::{batches, Shard};
+use crate::eval::metrics::{Metrics, Row};
 use crate::eval::Method;
 use anyhow::Result;
 use candle_core::Tensor;
@@ -86,43 +87,92 @@ pub fn predict_bits(
 /// bias): one forward pass per sample, the head's sigmoid once per shift,
 /// through the same ops as [`FloatModel::forward`] (a shift of 0 gives its maps).
 pub fn head_bias_maps(model: &FloatModel, data: &Shard, shifts: &[f64]) -> Result<Vec<(f64, Vec<Vec<u8>>)>> {
-    knob_maps(
-        model,
-        data,
-        shifts,
-        |logit| Ok(logit.clone()),
-        |logit, mask, shift| model::head_steps(&(logit - shift)?, mask),
-    )
+    collect_maps(shifts, data.len(), |visit| {
+        for_each_knob_map(model, data, shifts, |logit| Ok(logit.clone()), head_bias_map(), visit)
+    })
+}
+
+/// [`head_bias_maps`]' metrics over `data`, one row per shift, without
+/// keeping the maps (what `eomap margin` bisects over).
+pub fn head_bias_rows(model: &FloatModel, data: &Shard, shifts: &[f64]) -> Result<Vec<Row>> {
+    knob_rows(shifts, data, |visit| {
+        for_each_knob_map(model, data, shifts, |logit| Ok(logit.clone()), head_bias_map(), visit)
+    })
 }
 
 /// A distributional model's maps (U5F3 bits) of every sample of `data` at
 /// each trade-off of `lambdas` ([`model::cdf_steps`]): one forward pass per
 /// sample, the decision once per trade-off (the model's own gives its maps).
 pub fn tradeoff_maps(model: &FloatModel, data: &Shard, lambdas: &[f64]) -> Result<Vec<(f64, Vec<Vec<u8>>)>> {
-    knob_maps(model, data, lambdas, model::cdf_of, |c, mask, lambda| {
-        model::cdf_steps(c, mask, lambda)
+    collect_maps(lambdas, data.len(), |visit| {
+        for_each_knob_map(model, data, lambdas, model::cdf_of, model::cdf_steps, visit)
     })
 }
 
+/// [`tradeoff_maps`]' metrics over `data`, one row per trade-off, without
+/// keeping the maps (what `eomap margin` bisects over).
+pub fn tradeoff_rows(model: &FloatModel, data: &Shard, lambdas: &[f64]) -> Result<Vec<Row>> {
+    knob_rows(lambdas, data, |visit| {
+        for_each_knob_map(model, data, lambdas, model::cdf_of, model::cdf_steps, visit)
+    })
+}
+
+/// A map head's map with its logit lowered by `shift`.
+fn head_bias_map() -> impl Fn(&Tensor, &Tensor, f64) -> Result<Tensor> {
+    |logit, mask, shift| model::head_steps(&(logit - shift)?, mask)
+}
+
+/// Every map [`for_each_knob_map`] gives, kept per knob.
+fn collect_maps(
+    knobs: &[f64],
+    samples: usize,
+    run: impl FnOnce(&mut dyn FnMut(usize, usize, Vec<u8>) -> Result<()>) -> Result<()>,
+) -> Result<Vec<(f64, Vec<Vec<u8>>)>> {
+    let mut out: Vec<(f64, Vec<Vec<u8>>)> = knobs.iter().map(|&k| (k, Vec::with_capacity(samples))).collect();
+    run(&mut |knob, _, bits| {
+        out[knob].1.push(bits);
+        Ok(())
+    })?;
+    Ok(out)
+}
+
+/// The metrics of every map [`for_each_knob_map`] gives, one row per knob.
+fn knob_rows(
+    knobs: &[f64],
+    data: &Shard,
+    run: impl FnOnce(&mut dyn FnMut(usize, usize, Vec<u8>) -> Result<()>) -> Result<()>,
+) -> Result<Vec<Row>> {
+    let mut metrics: Vec<Metrics> = knobs.iter().map(|_| Metrics::default()).collect();
+    run(&mut |knob, sample, bits| {
+        metrics[knob].add_sample(&bits, data, sample);
+        Ok(())
+    })?;
+    Ok(metrics.iter().map(Metrics::row).collect())
+}
+
 /// The one batch loop of the operating curves: per batch one forward pass,
-/// `prepare(head logit)` once, then `map_at(prepared, mask, knob)` per knob.
-fn knob_maps(
+/// `prepare(head logit)` once, then `map_at(prepared, mask, knob)` per knob,
+/// each sample's map handed to `visit(knob index, sample index, bits)` in
+/// sample order.
+fn for_each_knob_map(
     model: &FloatModel,
     data: &Shard,
     knobs: &[f64],
     prepare: impl Fn(&Tensor) -> Result<Tensor>,
     map_at: impl Fn(&Tensor, &Tensor, f64) -> Result<Tensor>,
-) -> Result<Vec<(f64, Vec<Vec<u8>>)>> {
+    visit: &mut dyn FnMut(usize, usize, Vec<u8>) -> Result<()>,
+) -> Result<()> {
     let dev = candle_core::Device::Cpu;
-    let mut out: Vec<(f64, Vec<Vec<u8>>)> = knobs.iter().map(|&k| (k, Vec::with_capacity(data.len()))).collect();
     for idx in batches(data.len(), 8) {
         let rasters: Vec<&[i8]> = idx.iter().map(|&i| data.input(i)).collect();
         let input = model::input_tensor(&rasters, &dev)?;
         let prepared = prepare(&model.forward(&input, false)?.logit)?;
         let mask = model::free_mask(&input)?;
-        for (knob, maps) in out.iter_mut() {
-            maps.extend(model::to_bits(&map_at(&prepared, &mask, *knob)?)?);
+        for (k, &knob) in knobs.iter().enumerate() {
+            for (&sample, bits) in idx.iter().zip(model::to_bits(&map_at(&prepared, &mask, knob)?)?) {
+                visit(k, sample, bits)?;
+            }
         }
     }
-    Ok(out)
+    Ok(())
 }
