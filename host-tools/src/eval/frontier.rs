@@ -566,10 +566,6 @@ mod tests {
         assert_eq!(d[0], 0);
     }
 
-    fn row(mr: f64, aggressiveness: f64) -> Row {
-        Row::of(mr, aggressiveness)
-    }
-
     /// Operating points are chosen on the calibration rows and read on the
     /// validation rows: a knob that looks best on validation but breaks the
     /// budget on calibration is not chosen.
@@ -581,9 +577,9 @@ mod tests {
             val,
         };
         let points = vec![
-            p(0, row(2.0, 2.5), row(1.9, 2.6)),
-            p(1, row(1.5, 3.5), row(0.5, 2.9)), // over budget 3 on calibration
-            p(2, row(1.0, 5.0), row(0.9, 5.2)),
+            p(0, Row::of(2.0, 2.5), Row::of(1.9, 2.6)),
+            p(1, Row::of(1.5, 3.5), Row::of(0.5, 2.9)), // over budget 3 on calibration
+            p(2, Row::of(1.0, 5.0), Row::of(0.9, 5.2)),
         ];
         let pick = |budget: f64| lowest_mr_within(&points, budget).map(|q| q.val.mr);
         assert_eq!(pick(3.0), Some(1.9));

@@ -70,11 +70,10 @@ pub fn calibrate(model: &FloatModel, data: &shard::Shard, target: Target) -> Res
             let original = bias.as_tensor().copy()?;
             let rows_at = |shifts: &[f64]| crate::float::head_bias_rows(model, data, shifts);
             let (shift, before) = bisect(&rows_at, target, 1e-3)?;
-            let row_at = |shift: f64| -> Result<Row> {
-                bias.set(&(&original - shift)?)?;
-                Ok(evaluate_float(model, data, 32)?.row())
-            };
-            let after = row_at(shift)?;
+            // The bias is set once, and the row after read again from the model
+            // as it will be written (the bisection lowered the logit, not the bias).
+            bias.set(&(&original - shift)?)?;
+            let after = evaluate_float(model, data, 32)?.row();
             Ok(Margin {
                 shift,
                 lambda: None,

@@ -87,65 +87,64 @@ pub fn predict_bits(
 /// bias): one forward pass per sample, the head's sigmoid once per shift,
 /// through the same ops as [`FloatModel::forward`] (a shift of 0 gives its maps).
 pub fn head_bias_maps(model: &FloatModel, data: &Shard, shifts: &[f64]) -> Result<Vec<(f64, Vec<Vec<u8>>)>> {
-    collect_maps(shifts, data.len(), |visit| {
-        for_each_knob_map(model, data, shifts, |logit| Ok(logit.clone()), head_bias_map(), visit)
-    })
+    knob_maps(model, data, shifts, head_logit, head_bias_map)
 }
 
 /// [`head_bias_maps`]' metrics over `data`, one row per shift, without
 /// keeping the maps (what `eomap margin` bisects over).
 pub fn head_bias_rows(model: &FloatModel, data: &Shard, shifts: &[f64]) -> Result<Vec<Row>> {
-    knob_rows(shifts, data, |visit| {
-        for_each_knob_map(model, data, shifts, |logit| Ok(logit.clone()), head_bias_map(), visit)
-    })
+    knob_rows(model, data, shifts, head_logit, head_bias_map)
 }
 
 /// A distributional model's maps (U5F3 bits) of every sample of `data` at
 /// each trade-off of `lambdas` ([`model::cdf_steps`]): one forward pass per
 /// sample, the decision once per trade-off (the model's own gives its maps).
 pub fn tradeoff_maps(model: &FloatModel, data: &Shard, lambdas: &[f64]) -> Result<Vec<(f64, Vec<Vec<u8>>)>> {
-    collect_maps(lambdas, data.len(), |visit| {
-        for_each_knob_map(model, data, lambdas, model::cdf_of, model::cdf_steps, visit)
-    })
+    knob_maps(model, data, lambdas, model::cdf_of, model::cdf_steps)
 }
 
 /// [`tradeoff_maps`]' metrics over `data`, one row per trade-off, without
 /// keeping the maps (what `eomap margin` bisects over).
 pub fn tradeoff_rows(model: &FloatModel, data: &Shard, lambdas: &[f64]) -> Result<Vec<Row>> {
-    knob_rows(lambdas, data, |visit| {
-        for_each_knob_map(model, data, lambdas, model::cdf_of, model::cdf_steps, visit)
-    })
+    knob_rows(model, data, lambdas, model::cdf_of, model::cdf_steps)
+}
+
+/// A map head's curve starts from its logit as it is.
+fn head_logit(logit: &Tensor) -> Result<Tensor> {
+    Ok(logit.clone())
 }
 
 /// A map head's map with its logit lowered by `shift`.
-fn head_bias_map() -> impl Fn(&Tensor, &Tensor, f64) -> Result<Tensor> {
-    |logit, mask, shift| model::head_steps(&(logit - shift)?, mask)
+fn head_bias_map(logit: &Tensor, mask: &Tensor, shift: f64) -> Result<Tensor> {
+    model::head_steps(&(logit - shift)?, mask)
 }
 
-/// Every map [`for_each_knob_map`] gives, kept per knob.
-fn collect_maps(
+/// Every map of [`for_each_knob_map`], kept per knob.
+fn knob_maps(
+    model: &FloatModel,
+    data: &Shard,
     knobs: &[f64],
-    samples: usize,
-    run: impl FnOnce(&mut dyn FnMut(usize, usize, Vec<u8>) -> Result<()>) -> Result<()>,
+    prepare: impl Fn(&Tensor) -> Result<Tensor>,
+    map_at: impl Fn(&Tensor, &Tensor, f64) -> Result<Tensor>,
 ) -> Result<Vec<(f64, Vec<Vec<u8>>)>> {
-    let mut out: Vec<(f64, Vec<Vec<u8>>)> = knobs.iter().map(|&k| (k, Vec::with_capacity(samples))).collect();
-    run(&mut |knob, _, bits| {
-        out[knob].1.push(bits);
-        Ok(())
+    let mut out: Vec<(f64, Vec<Vec<u8>>)> = knobs.iter().map(|&k| (k, Vec::with_capacity(data.len()))).collect();
+    for_each_knob_map(model, data, knobs, prepare, map_at, |knob, _, bits| {
+        out[knob].1.push(bits)
     })?;
     Ok(out)
 }
 
-/// The metrics of every map [`for_each_knob_map`] gives, one row per knob.
+/// The metrics of every map of [`for_each_knob_map`], one row per knob.
 fn knob_rows(
-    knobs: &[f64],
+    model: &FloatModel,
     data: &Shard,
-    run: impl FnOnce(&mut dyn FnMut(usize, usize, Vec<u8>) -> Result<()>) -> Result<()>,
+    knobs: &[f64],
+    prepare: impl Fn(&Tensor) -> Result<Tensor>,
+    map_at: impl Fn(&Tensor, &Tensor, f64) -> Result<Tensor>,
 ) -> Result<Vec<Row>> {
     let mut metrics: Vec<Metrics> = knobs.iter().map(|_| Metrics::default()).collect();
-    run(&mut |knob, sample, bits| {
-        metrics[knob].add_sample(&bits, data, sample);
-        Ok(())
+    for_each_knob_map(model, data, knobs, prepare, map_at, |knob, sample, bits| {
+        metrics[knob].add_sample(&bits, data, sample)
     })?;
     Ok(metrics.iter().map(Metrics::row).collect())
 }
@@ -160,7 +159,7 @@ fn for_each_knob_map(
     knobs: &[f64],
     prepare: impl Fn(&Tensor) -> Result<Tensor>,
     map_at: impl Fn(&Tensor, &Tensor, f64) -> Result<Tensor>,
-    visit: &mut dyn FnMut(usize, usize, Vec<u8>) -> Result<()>,
+    mut visit: impl FnMut(usize, usize, Vec<u8>),
 ) -> Result<()> {
     let dev = candle_core::Device::Cpu;
     for idx in batches(data.len(), 8) {
@@ -170,7 +169,7 @@ fn for_each_knob_map(
         let mask = model::free_mask(&input)?;
         for (k, &knob) in knobs.iter().enumerate() {
             for (&sample, bits) in idx.iter().zip(model::to_bits(&map_at(&prepared, &mask, knob)?)?) {
-                visit(k, sample, bits)?;
+                visit(k, sample, bits);
             }
         }
     }
