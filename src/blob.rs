@@ -8,7 +8,7 @@
 //! 8       4              total length in bytes, CRC included
 //! 12      4              architecture hash (arch::ARCH_HASH)
 //! 16      2              input channels
-//! 18      2              activation bits, 8 to 12 (ops::ActivationBits)
+//! 18      2              activation bits, 8 to 13 (ops::ActivationBits)
 //! 20      88 x layers    layer records, in arch::LAYERS order (below)
 //! ...                    data sections, each 4-byte aligned
 //! len-4   4              CRC-32 (IEEE) of every byte before it

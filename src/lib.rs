@@ -8,7 +8,7 @@
 //! another vehicle ([`Eom::first_conflict`]).
 //!
 //! This crate is the part that links into vehicle firmware: `no_std`, no
-//! heap, integer arithmetic only (int8 weights, activations of 8 to 12 bits
+//! heap, integer arithmetic only (int8 weights, activations of 8 to 13 bits
 //! held in `i16`), no `unsafe` outside the one DSP module
 //! ([`ops::mac`], whose safe twin it is tested against), and every buffer sized at compile
 //! time. Its modules are layered, each using only those above it in this
@@ -175,7 +175,7 @@ pub enum Error {
     /// (the op-level twin of [`Error::AccumulatorRange`], for callers that
     /// build op parameters themselves).
     Overflow,
-    /// The blob's activation width is not one of 8 to 12 bits.
+    /// The blob's activation width is not one of 8 to 13 bits.
     BadActivationBits(u16),
     /// An input activation of an op lies outside the width its parameters
     /// give ([`ops::ActivationBits`]): the op's exact-arithmetic bound would
@@ -214,7 +214,7 @@ impl core::fmt::Display for Error {
             ),
             Error::Overflow => f.write_str("the op's parameters could overflow its 32-bit arithmetic"),
             Error::BadActivationBits(bits) => {
-                write!(f, "the blob's activations have {bits} bits; this kernel runs 8 to 12")
+                write!(f, "the blob's activations have {bits} bits; this kernel runs 8 to 13")
             }
             Error::ActivationRange => f.write_str("an input activation is outside the op's width"),
         }

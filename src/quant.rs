@@ -63,9 +63,12 @@ pub fn requantize(acc: i32, multiplier: i32, shift: i32, zero_point: i32, min: i
 
 /// How many bits the activations carry: each is an `i16` in
 /// `[-2^(bits-1), 2^(bits-1) - 1]`, every op clamping its output there
-/// (TFLite's `activation_min`/`activation_max`). From 8 (int8) to 12: at 12
-/// bits the worst-case accumulator of the spec (4096 · 127 · 432 ≈ 2.2e8)
-/// stays far inside `i32`, and an addition keeps 16 bits of headroom.
+/// (TFLite's `activation_min`/`activation_max`). From 8 (int8) to 13: at 13
+/// bits the worst-case accumulator of the spec (8192 · 127 · 432 ≈ 4.5e8)
+/// stays far inside `i32`, an addition keeps 15 bits of headroom, and the
+/// attention's `K · Q` logits fit `i32` for up to 16 channels
+/// ([`crate::ops::attention::MAX_CHANNELS`]). 14 bits would not leave the
+/// logits room for the spec's 8.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, PartialOrd, Ord, Hash)]
 #[cfg_attr(feature = "defmt", derive(defmt::Format))]
 pub struct ActivationBits(u8);
@@ -78,7 +81,7 @@ impl ActivationBits {
     /// Fewest bits.
     pub const MIN: u8 = 8;
     /// Most bits.
-    pub const MAX: u8 = 12;
+    pub const MAX: u8 = 13;
     /// The widest activations, [`Self::MAX`] bits: what compile-time bounds assume.
     pub const MAX_WIDTH: Self = Self(Self::MAX);
 

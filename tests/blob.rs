@@ -68,8 +68,8 @@ fn wrong_version_and_architecture_have_their_own_errors() {
         Weights::parse(&encode_for(&layers, MAP_HEAD_VERSION, arch::ARCH_HASH ^ 1, 12)).unwrap_err(),
         Error::ArchitectureMismatch
     );
-    // Activation widths outside 8..=12 bits.
-    for bits in [0, 7, 13, 16, 0x0c00] {
+    // Activation widths outside 8..=13 bits.
+    for bits in [0, 7, 14, 16, 0x0c00] {
         assert_eq!(
             Weights::parse(&encode_for(&layers, MAP_HEAD_VERSION, arch::ARCH_HASH, bits)).unwrap_err(),
             Error::BadActivationBits(bits)

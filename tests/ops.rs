@@ -1,5 +1,5 @@
 //! Every fast op against its plain reference, on random shapes and values,
-//! at activation widths from int8 to 12 bits.
+//! at activation widths from int8 to 13 bits.
 
 use eomap::arch::{self, LayerKind, LAYERS};
 use eomap::ops::{add, attention, cdf_head, conv, head, pool, upsample, ActivationBits, Layout};
@@ -19,13 +19,14 @@ fn activations(rng: &mut SmallRng, n: usize, bits: ActivationBits) -> Vec<i16> {
         .collect()
 }
 
-/// int8, 12 bits (the shipped width) or one between.
+/// int8, 12 bits (the shipped width), one between, or the widest.
 fn random_bits(rng: &mut SmallRng) -> ActivationBits {
     [
         ActivationBits::INT8,
         ActivationBits::new(10).unwrap(),
         ActivationBits::INT12,
-    ][rng.random_range(0..3)]
+        ActivationBits::MAX_WIDTH,
+    ][rng.random_range(0..4)]
 }
 
 /// A zero point anywhere in `bits`.

@@ -36,9 +36,10 @@ pub const WEIGHT_BITS: u32 = 15;
 pub const TABLE_ONE: u32 = 1 << 16;
 /// Most entries an exponential table may hold.
 pub const MAX_TABLE_LEN: usize = 4096;
-/// Most channels K and Q may have: with inputs of at most 12 bits each
-/// logit term is at most `4096²` in magnitude, and the gap `max(l) − l_p`
-/// twice a logit, so `2 · channels · 4096² <= i32::MAX` keeps both in `i32`.
+/// Most channels K and Q may have: with inputs of at most 13 bits each
+/// logit term is at most `8192²` in magnitude, and the gap `max(l) − l_p`
+/// twice a logit, so `2 · channels · 8192² <= i32::MAX` keeps both in `i32`
+/// (16 channels).
 pub const MAX_CHANNELS: usize = {
     let span = 2 * ActivationBits::MAX_WIDTH.magnitude() as usize;
     (i32::MAX as usize) / (2 * span * span)
@@ -170,8 +171,8 @@ pub struct Gate {
     pub activations: ActivationBits,
 }
 
-/// `(F − z) · (2^15 + W)` is at most `4096 · (2^15 + 2^16)` in magnitude
-/// for inputs of 12 bits and `|z| <= 2048`: always inside `i32`.
+/// `(F − z) · (2^15 + W)` is at most `8192 · (2^15 + 2^16)` in magnitude
+/// for inputs of 13 bits and `|z| <= 4096`: always inside `i32`.
 fn check_gate(p: &Gate, features: &[i16], weights: &[u16], out: &[i16]) -> Result<(), Error> {
     if !weights.is_empty()
         && features.len().is_multiple_of(weights.len())

@@ -32,7 +32,7 @@ pub struct QuantizeArgs {
     pub head_bits: u32,
     /// Bits of every activation: 8 is TFLite's int8, 12 the default, on which the map follows
     /// float cell by cell (the kernel holds every activation in an i16 either way).
-    #[arg(long, default_value_t = 12, value_parser = clap::value_parser!(u8).range(8..=12))]
+    #[arg(long, default_value_t = 12, value_parser = clap::value_parser!(u8).range(8..=13))]
     pub activation_bits: u8,
     /// Widen every activation range by this factor about 0 (1 to 4): room for activations past
     /// what calibration saw, at the cost of coarser steps (1: the ranges as calibrated).

@@ -84,7 +84,7 @@ pub struct Options {
     pub limit: usize,
     /// Bits of the head's table index (8..=12).
     pub head_bits: u32,
-    /// Bits of every activation (8..=12).
+    /// Bits of every activation (8..=13).
     pub activation_bits: ActivationBits,
     /// Every activation range widened by this factor ([`Grids::headroom`]).
     pub headroom: f32,

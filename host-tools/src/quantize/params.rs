@@ -80,7 +80,7 @@ pub fn layer_params(
                 let b: Vec<f32> = b.as_tensor().to_vec1()?;
                 let out_q = act[i].context("conv without output parameters")?;
                 let shift = correction.get(i).and_then(Option::as_ref);
-                let (codes, scales) = channel_weights_fitting(&w, l.out_channels, &b, qin.scale);
+                let (codes, scales) = channel_weights_fitting(&w, l.out_channels, &b, qin.scale, qin.bits);
                 let wq: Vec<u8> = if l.kind == LayerKind::Conv {
                     // candle's [out][in][ky][kx] to the blob's [out][ky][kx][in], as i16.
                     eomap::blob::conv_weight_section(&codes, l.out_channels, l.in_channels, l.kernel)
@@ -199,17 +199,30 @@ pub fn cdf_table(index: QParams, len: usize) -> Vec<u8> {
 }
 
 /// [`channel_weights`], with each channel's scale raised where needed so
-/// that its bias, at scale `in_scale · w_scale`, stays within `2^30` in
-/// magnitude: with at most `2^30` of the accumulator taken by the bias, the
-/// worst-case input (`Σ|w| · 4096 ≤ 1152 · 127 · 4096` at 12 bits, about
-/// `2^29.2`) always fits, so the kernel accepts the blob. Only a channel whose weights are
-/// nearly zero while its bias is not (a dead channel) needs it; the shipped
-/// model has none, so its blob is unchanged.
-pub fn channel_weights_fitting(w: &[f32], out_channels: usize, bias: &[f32], in_scale: f64) -> (Vec<i8>, Vec<f64>) {
+/// that its bias, at scale `in_scale · w_scale`, stays within
+/// [`bias_bound`] in magnitude: with at most that much of the accumulator
+/// taken by the bias, the worst-case input (`Σ|w| · 2^bits ≤ 1152 · 127 ·
+/// 2^bits`, about `2^29.2` at 12 bits and `2^30.2` at 13) always fits, so
+/// the kernel accepts the blob. Only a channel whose weights are nearly zero
+/// while its bias is not (a dead channel) needs it; the shipped model has
+/// none, so its blob is unchanged.
+/// The largest bias a channel may have, in accumulator units: `2^30` up to
+/// 12 bits, `2^29` at 13, so that it and the worst-case input stay in `i32`.
+pub fn bias_bound(bits: ActivationBits) -> f64 {
+    (1u64 << (30 - bits.bits().saturating_sub(12))) as f64
+}
+
+pub fn channel_weights_fitting(
+    w: &[f32],
+    out_channels: usize,
+    bias: &[f32],
+    in_scale: f64,
+    bits: ActivationBits,
+) -> (Vec<i8>, Vec<f64>) {
     let (mut codes, mut scales) = channel_weights(w, out_channels);
     let per = w.len() / out_channels.max(1);
     for (c, ws) in scales.iter_mut().enumerate() {
-        let floor = bias.get(c).map_or(0.0, |&b| (b as f64).abs()) / (in_scale * (1u64 << 30) as f64);
+        let floor = bias.get(c).map_or(0.0, |&b| (b as f64).abs()) / (in_scale * bias_bound(bits));
         if *ws < floor {
             *ws = floor;
             for (code, &x) in codes[c * per..(c + 1) * per].iter_mut().zip(&w[c * per..(c + 1) * per]) {
@@ -280,22 +293,20 @@ mod tests {
         let (plain_codes, plain) = channel_weights(&w, 2);
         let plain_code = bias[0] as f64 / (in_scale * plain[0]);
         assert!(plain_code > i32::MAX as f64, "the case needs no fix: {plain_code}");
-        let (codes, scales) = channel_weights_fitting(&w, 2, &bias, in_scale);
-        assert_eq!(scales[1], plain[1]);
-        assert_eq!(codes[depth..], plain_codes[depth..]);
-        for c in 0..2 {
-            let code = (bias[c] as f64 / (in_scale * scales[c])).round();
-            assert!(code.abs() <= (1u64 << 30) as f64, "channel {c}: {code}");
-            let abs_sum: u64 = codes[c * depth..(c + 1) * depth]
-                .iter()
-                .map(|&q| q.unsigned_abs() as u64)
-                .sum();
-            assert!(eomap::quant::accumulation_fits(
-                code as i32,
-                abs_sum,
-                -2048,
-                ActivationBits::INT12
-            ));
+        for bits in [ActivationBits::INT8, ActivationBits::INT12, ActivationBits::MAX_WIDTH] {
+            let (codes, scales) = channel_weights_fitting(&w, 2, &bias, in_scale, bits);
+            assert_eq!(scales[1], plain[1]);
+            assert_eq!(codes[depth..], plain_codes[depth..]);
+            for c in 0..2 {
+                let code = (bias[c] as f64 / (in_scale * scales[c])).round();
+                assert!(code.abs() <= bias_bound(bits), "channel {c}: {code}");
+                let abs_sum: u64 = codes[c * depth..(c + 1) * depth]
+                    .iter()
+                    .map(|&q| q.unsigned_abs() as u64)
+                    .sum();
+                // A ReLU output's zero point, the lowest value: inputs span all 2^bits levels.
+                assert!(eomap::quant::accumulation_fits(code as i32, abs_sum, bits.min(), bits));
+            }
         }
     }
 }
