@@ -121,3 +121,61 @@ fn the_floor_only_makes_maps_earlier_and_needs_the_distributional_head() {
     assert!(String::from_utf8_lossy(&o.stderr).contains("distributional head"));
     assert_eq!(std::fs::read(out.join("frontier.json")).unwrap(), out_before);
 }
+
+#[test]
+fn the_oracle_misses_only_unseen_cells_and_ships_nothing() {
+    let dir = tempfile::tempdir().unwrap();
+    let (calib, val, out) = (dir.path().join("calib"), dir.path().join("val"), dir.path().join("out"));
+    common::simulate(&calib, 9, 2);
+    common::simulate(&val, 10, 2);
+    let o = Command::cargo_bin("eomap")
+        .unwrap()
+        .args(["frontier", "--oracle", "--calib"])
+        .arg(&calib)
+        .arg("--data")
+        .arg(&val)
+        .arg("--out")
+        .arg(&out)
+        .output()
+        .unwrap();
+    let text = String::from_utf8_lossy(&o.stdout);
+    assert!(o.status.success(), "{text}\n{}", String::from_utf8_lossy(&o.stderr));
+    assert!(text.contains("ORACLE"), "{text}");
+    let json: serde_json::Value = serde_json::from_slice(&std::fs::read(out.join("frontier.json")).unwrap()).unwrap();
+    let oracle = json["curves"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .find(|c| c["method"] == "oracle")
+        .expect("an oracle curve")
+        .clone();
+    assert!(oracle["shipped"].is_null(), "the oracle ships nothing");
+    let points = oracle["points"].as_array().unwrap();
+    assert!(points.len() >= 48, "{} points", points.len());
+    let mut unseen_missed = 0.0;
+    for set in ["calib", "val"] {
+        let rows: Vec<(f64, f64, f64)> = points
+            .iter()
+            .map(|p| {
+                let r = &p[set];
+                let f = |k: &str| r[k].as_f64().unwrap();
+                (f("mr"), f("mr_unseen"), f("aggressiveness"))
+            })
+            .collect();
+        for (p, &(mr, unseen, _)) in points.iter().zip(&rows) {
+            // Told the truth off the unseen mask, it misses only on it, until
+            // the trade-off is worth a sure miss: a known step `e` turns free
+            // once `λ (C − 1 − e) > 1`, so past `λ = 1/30` at the earliest.
+            if p["lambda"].as_f64().unwrap() < 1.0 / 30.0 {
+                assert!((mr - unseen).abs() < 1e-9, "{set}: {p}");
+            }
+            unseen_missed += unseen;
+        }
+        // A larger trade-off never makes a cell earlier: MR never falls, nor aggressiveness rises.
+        for w in rows.windows(2) {
+            assert!(w[1].0 >= w[0].0 - 1e-12 && w[1].2 <= w[0].2 + 1e-12, "{set}: {w:?}");
+        }
+    }
+    // The sets have unseen vehicles, so somewhere along the curve the oracle misses them.
+    assert!(unseen_missed > 0.0);
+}

@@ -98,6 +98,7 @@ impl DemoArgs {
             int8: Some(int8.clone()),
             out: out.to_path_buf(),
             floor: false,
+            oracle: false,
         }
         .run()?;
         println!(

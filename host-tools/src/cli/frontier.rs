@@ -32,12 +32,20 @@ pub const FLOAT_SHIFTS: [f64; 29] = [
 /// between each pair of thresholds, `1 / (C - k - 1/2)` for `k` = 0..15,
 /// reads every step.
 pub fn cdf_tradeoffs(own: f64) -> Vec<f64> {
+    let mut out = tradeoff_grid();
+    out.push(own);
+    out.sort_by(f64::total_cmp);
+    out.dedup();
+    out
+}
+
+/// [`cdf_tradeoffs`] without a model's own: what the seen-future oracle is moved along by.
+pub fn tradeoff_grid() -> Vec<f64> {
     let (lo, hi, n) = (1e-4f64, 0.1f64, 48);
     let log_spaced = (0..n).map(|i| lo * (hi / lo).powf(i as f64 / (n - 1) as f64));
     let c = eomap::geometry::T as f64 + 1.0;
     let between_thresholds = (0..16).map(|k| 1.0 / (c - k as f64 - 0.5));
     let mut out: Vec<f64> = log_spaced.chain(between_thresholds).collect();
-    out.push(own);
     out.sort_by(f64::total_cmp);
     out.dedup();
     out
@@ -68,6 +76,13 @@ pub struct FrontierArgs {
     /// `Weights::with_floor`; `quantize --floor` writes it into a blob.
     #[arg(long)]
     pub floor: bool,
+    /// Also put the seen-future oracle on the frontier (`oracle`, not a
+    /// method: it is told the truth wherever no unseen vehicle goes, and
+    /// the unseen vehicles' arrival rate by distance to the region's edge,
+    /// counted on the calibration set; `eval::oracle`). What no better
+    /// prediction of the seen vehicles can beat.
+    #[arg(long)]
+    pub oracle: bool,
 }
 
 #[derive(Serialize)]
@@ -97,7 +112,7 @@ impl FrontierArgs {
         if calib.is_empty() || val.is_empty() {
             bail!("the calibration and validation sets must hold samples");
         }
-        let mut methods: Vec<(String, Base, Base, Knob)> = Vec::new();
+        let mut methods: Vec<(String, Base, Base, Option<Knob>)> = Vec::new();
         let mut floored = None;
         for ((name, c), (_, v)) in frontier::rule_bases(&calib).into_iter().zip(frontier::rule_bases(&val)) {
             let shipped = match c {
@@ -110,7 +125,7 @@ impl FrontierArgs {
                     dilate: false,
                 },
             };
-            methods.push((name, c, v, shipped));
+            methods.push((name, c, v, Some(shipped)));
         }
         if let Some(path) = &self.float {
             let model = FloatModel::load(path, &candle_core::Device::Cpu)?;
@@ -127,7 +142,7 @@ impl FrontierArgs {
                         "float".into(),
                         Base::Float(maps(&calib)?),
                         Base::Float(maps(&val)?),
-                        Knob::HeadBias { logits: 0.0 },
+                        Some(Knob::HeadBias { logits: 0.0 }),
                     )
                 }
                 HeadKind::Cdf { lambda } => {
@@ -139,10 +154,15 @@ impl FrontierArgs {
                             "float+cm".to_string(),
                             Base::CdfFloor(c.clone()),
                             Base::CdfFloor(v.clone()),
-                            Knob::TradeoffFloor { lambda, steps: 0 },
+                            Some(Knob::TradeoffFloor { lambda, steps: 0 }),
                         ));
                     }
-                    ("float".into(), Base::Cdf(c), Base::Cdf(v), Knob::Tradeoff { lambda })
+                    (
+                        "float".into(),
+                        Base::Cdf(c),
+                        Base::Cdf(v),
+                        Some(Knob::Tradeoff { lambda }),
+                    )
                 }
             });
         }
@@ -161,7 +181,7 @@ impl FrontierArgs {
                     "int8".into(),
                     Base::Int8(int8.predict_all(&calib, calib.len())?),
                     Base::Int8(int8.predict_all(&val, val.len())?),
-                    Knob::HeadOffset { eighths: 0 },
+                    Some(Knob::HeadOffset { eighths: 0 }),
                 )),
                 // A distributional blob moves by its trade-off, as the kernel would at each.
                 Some(lambda) => {
@@ -182,12 +202,21 @@ impl FrontierArgs {
                             lambda,
                             steps: int8.floor().unwrap_or(0),
                         };
-                        Some(("int8+cm".into(), Base::CdfFloor(pc), Base::CdfFloor(pv), shipped))
+                        Some(("int8+cm".into(), Base::CdfFloor(pc), Base::CdfFloor(pv), Some(shipped)))
                     };
-                    methods.push(("int8".into(), Base::Cdf(c), Base::Cdf(v), Knob::Tradeoff { lambda }));
+                    methods.push((
+                        "int8".into(),
+                        Base::Cdf(c),
+                        Base::Cdf(v),
+                        Some(Knob::Tradeoff { lambda }),
+                    ));
                     methods.extend(floored);
                 }
             }
+        }
+        if self.oracle {
+            let (c, v) = frontier::oracle_bases(&calib, &val, &tradeoff_grid());
+            methods.push(("oracle".into(), c, v, None));
         }
         let curves: Vec<frontier::Curve> = methods
             .iter()

@@ -23,6 +23,7 @@ use crate::data::shard::Shard;
 use crate::eval::baselines::{self, Baseline};
 use crate::eval::inflow;
 use crate::eval::metrics::{Metrics, Row};
+use crate::eval::oracle::{self, ArrivalTable};
 use eomap::geometry::{CELLS, GRID, T};
 use fixed::types::U5F3;
 use rayon::prelude::*;
@@ -108,10 +109,34 @@ pub enum Base {
     /// each trade-off tried, to be floored by the prior channel at each of
     /// [`FLOOR_STEPS`], as the kernel floors them ([`floor_by_prior`]).
     CdfFloor(Vec<(f64, Vec<Vec<u8>>)>),
+    /// The seen-future oracle ([`oracle`]): its arrival table (counted on
+    /// the calibration set, shared by both sets), every sample's cell keys,
+    /// and the trade-offs tried.
+    Oracle {
+        /// `Pr(E_unseen ≤ j | key)`.
+        table: ArrivalTable,
+        /// Per sample, per cell.
+        keys: Vec<Vec<u8>>,
+        /// Trade-offs tried.
+        lambdas: Vec<f64>,
+    },
 }
 
 /// Steps earlier the prior is moved for [`Base::CdfFloor`]'s knobs.
 pub const FLOOR_STEPS: [u8; 5] = [0, 1, 2, 3, 4];
+
+/// The seen-future oracle's bases on the calibration and validation sets,
+/// its arrival table counted on `calib`, moved along by `lambdas`.
+pub fn oracle_bases(calib: &Shard, val: &Shard, lambdas: &[f64]) -> (Base, Base) {
+    let calib_keys = oracle::keys(calib);
+    let table = ArrivalTable::fit(calib, &calib_keys);
+    let base = |keys| Base::Oracle {
+        table: table.clone(),
+        keys,
+        lambdas: lambdas.to_vec(),
+    };
+    (base(calib_keys), base(oracle::keys(val)))
+}
 
 /// The physics models' and `ci`'s bases on `data`.
 pub fn rule_bases(data: &Shard) -> Vec<(String, Base)> {
@@ -146,6 +171,7 @@ pub fn knobs(base: &Base) -> Vec<Knob> {
             .collect(),
         Base::Float(maps) => maps.iter().map(|(s, _)| Knob::HeadBias { logits: *s }).collect(),
         Base::Cdf(maps) => maps.iter().map(|(l, _)| Knob::Tradeoff { lambda: *l }).collect(),
+        Base::Oracle { lambdas, .. } => lambdas.iter().map(|&lambda| Knob::Tradeoff { lambda }).collect(),
         Base::CdfFloor(maps) => maps
             .iter()
             .flat_map(|(l, _)| FLOOR_STEPS.map(|steps| Knob::TradeoffFloor { lambda: *l, steps }))
@@ -237,6 +263,9 @@ fn map_at(base: &Base, knob: Knob, data: &Shard, i: usize) -> Vec<u8> {
             .map(|(_, m)| m[i].clone())
             .unwrap_or_default(),
         (Base::Int8(maps), Knob::HeadOffset { eighths }) => lower_table(&maps[i], eighths),
+        (Base::Oracle { table, keys, .. }, Knob::Tradeoff { lambda }) => {
+            keys.get(i).map(|k| table.map(data, i, k, lambda)).unwrap_or_default()
+        }
         (Base::CdfFloor(maps), Knob::TradeoffFloor { lambda, steps }) => {
             let mut m = maps
                 .iter()
@@ -295,8 +324,9 @@ pub struct Curve {
     pub method: String,
     /// Every knob tried.
     pub points: Vec<Point>,
-    /// The knob as shipped (physics and `ci` as `eval` runs them, the models as shipped).
-    pub shipped: Point,
+    /// The knob as shipped (physics and `ci` as `eval` runs them, the
+    /// models as shipped); none for the oracle, which ships nothing.
+    pub shipped: Option<Point>,
     /// For each budget of [`BUDGETS`]: the point with the lowest calibration MR within it.
     pub at_aggressiveness: Vec<Option<Point>>,
     /// For each target of [`MR_TARGETS`]: the point with the lowest calibration aggressiveness meeting it.
@@ -304,7 +334,7 @@ pub struct Curve {
 }
 
 /// The curve of one method: every knob measured on both sets, the operating points chosen on `calib`.
-pub fn curve(method: &str, calib: (&Base, &Shard), val: (&Base, &Shard), shipped: Knob) -> Curve {
+pub fn curve(method: &str, calib: (&Base, &Shard), val: (&Base, &Shard), shipped: Option<Knob>) -> Curve {
     let points: Vec<Point> = knobs(calib.0)
         .into_iter()
         .map(|knob| Point {
@@ -313,11 +343,11 @@ pub fn curve(method: &str, calib: (&Base, &Shard), val: (&Base, &Shard), shipped
             val: row_at(val.0, knob, val.1),
         })
         .collect();
-    let shipped = Point {
-        knob: shipped,
-        calib: row_at(calib.0, shipped, calib.1),
-        val: row_at(val.0, shipped, val.1),
-    };
+    let shipped = shipped.map(|knob| Point {
+        knob,
+        calib: row_at(calib.0, knob, calib.1),
+        val: row_at(val.0, knob, val.1),
+    });
     let at_aggressiveness = BUDGETS.iter().map(|&b| lowest_mr_within(&points, b)).collect();
     let at_mr = MR_TARGETS
         .iter()
@@ -410,11 +440,12 @@ pub fn format_tables(curves: &[Curve], trivial: &Row) -> String {
     );
     s += "as shipped (validation):\n";
     for c in curves {
-        let r = &c.shipped.val;
+        let Some(shipped) = &c.shipped else { continue };
+        let r = &shipped.val;
         s += &format!(
             "  {:<6} {:<26} MR {:.2} %, aggressiveness {:.2}, UR0.5 {:.1}\n",
             c.method.to_uppercase(),
-            c.shipped.knob.describe(),
+            shipped.knob.describe(),
             r.mr,
             r.aggressiveness,
             r.ur_05
@@ -493,9 +524,11 @@ pub fn plot(curves: &[Curve]) -> crate::render::Image {
         for pair in front.windows(2) {
             img.line((x(pair[0].0), y(pair[0].1)), (x(pair[1].0), y(pair[1].1)), colour);
         }
-        let (sx, sy) = (x(c.shipped.val.aggressiveness), y(c.shipped.val.mr));
-        for d in -4..=4 {
-            img.line((sx - 4.0, sy + d as f64), (sx + 4.0, sy + d as f64), colour);
+        if let Some(shipped) = &c.shipped {
+            let (sx, sy) = (x(shipped.val.aggressiveness), y(shipped.val.mr));
+            for d in -4..=4 {
+                img.line((sx - 4.0, sy + d as f64), (sx + 4.0, sy + d as f64), colour);
+            }
         }
         let ly = top + 10.0 + 22.0 * k as f64;
         img.line((left + w - 150.0, ly + 6.0), (left + w - 120.0, ly + 6.0), colour);

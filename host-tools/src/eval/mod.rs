@@ -1,5 +1,6 @@
 //! Evaluation: the metrics, the physics baselines, the methods that make
-//! maps (one int8 runner), int8-against-float agreement and the tables.
+//! maps (one int8 runner), int8-against-float agreement, the tables and
+//! the seen-future oracle the frontier is read against.
 //! Depends on [`crate::data`] and the kernel.
 
 pub mod agreement;
@@ -8,6 +9,7 @@ pub mod frontier;
 pub mod inflow;
 pub mod methods;
 pub mod metrics;
+pub mod oracle;
 pub mod table;
 
 use crate::data::shard::Shard;

@@ -1,0 +1,215 @@
+//! The seen-future oracle: how low MR could go at each aggressiveness for a
+//! map that knew every seen vehicle's future exactly and, of the unseen
+//! vehicles, only how often they arrive at each distance from the region's
+//! edge.
+//!
+//! It is a yardstick, not a method: it reads the truth. Of a sample it is
+//! told `E` on every cell outside the unseen mask `M` (what the map, the
+//! present and the seen vehicles' futures put there), and on the cells of
+//! `M` nothing: those it treats as free unless an unseen vehicle comes. It
+//! does not know `M` either. For an unseen vehicle it has the arrival curve
+//! `Pr(E_unseen ≤ j | d)`, counted on the calibration set, where `d` is the
+//! cell's upstream distance along lanes to the region's edge
+//! ([`inflow::upstream_distances`], in bins of [`BIN_M`]): what a model of
+//! the visible scene could learn about traffic that has not entered yet.
+//! Each cell's map is then the distributional head's decision
+//! ([`eomap::ops::cdf_head`]): the step `k` in `0..=T` minimising `c_k + λ (C
+//! − k)`, ties to the earliest, with `c_k = Pr(E ≤ k − 1)`, which is 1 from
+//! the known step on. Past `λ = 1/30` it gives up cells it knows, as the
+//! head would: a sure miss is then cheaper than their aggressiveness.
+//!
+//! What it says: if the oracle's frontier stays above a bar at a budget, a
+//! network cannot reach that bar by predicting the seen vehicles better; it
+//! would have to know more about the unseen ones than their lanes and the
+//! calibration set's arrival rates. Two ways it is not a strict bound: a
+//! cell of `M` that a seen vehicle reaches first counts as unknown to it
+//! (so it misses cells a model could catch), and a model could read more
+//! about unseen traffic from the scene than its distance to the edge (how
+//! dense the visible traffic is, what hides behind a truck).
+
+use crate::data::shard::Shard;
+use crate::eval::inflow;
+use eomap::geometry::{CELLS, T};
+use rayon::prelude::*;
+
+/// Width of a distance bin, metres.
+pub const BIN_M: f32 = 1.0;
+/// Distance bins: `0..DISTANCE_BINS − 1` for paths up to that many metres
+/// (longer ones share the last), and one more for cells with no upstream
+/// path ([`inflow::upstream_distances`]'s `None`).
+pub const DISTANCE_BINS: usize = 64;
+/// Keys of the arrival table: the distance bins and "no path".
+pub const KEYS: usize = DISTANCE_BINS + 1;
+
+const C: f64 = T as f64 + 1.0;
+
+/// A cell's key in the arrival table.
+pub fn key(distance: Option<f32>) -> u8 {
+    match distance {
+        Some(d) if d.is_finite() && d >= 0.0 => ((d / BIN_M) as usize).min(DISTANCE_BINS - 1) as u8,
+        _ => DISTANCE_BINS as u8,
+    }
+}
+
+/// Every cell's key, for each sample of `data`.
+pub fn keys(data: &Shard) -> Vec<Vec<u8>> {
+    (0..data.len())
+        .into_par_iter()
+        .map(|i| inflow::upstream_distances(data.input(i)).into_iter().map(key).collect())
+        .collect()
+}
+
+/// `Pr(E_unseen ≤ j | key)` for `j` in `0..T`: the share of decided cells
+/// with that key that an unseen vehicle reaches by step `j`.
+#[derive(Clone, Debug, PartialEq)]
+pub struct ArrivalTable {
+    /// Row per key, `T` cumulative shares each.
+    pub by_key: Vec<[f64; T]>,
+    /// Cells counted per key.
+    pub cells: Vec<u64>,
+}
+
+impl ArrivalTable {
+    /// Counts the table on `data`, with `keys` from [`keys`].
+    ///
+    /// Over the decided cells ([`Shard::decided`]) that are not occupied
+    /// now: each adds one to its key's count, and if it is in the unseen
+    /// mask, one to every step from its `E` on.
+    pub fn fit(data: &Shard, keys: &[Vec<u8>]) -> Self {
+        let mut reached = vec![[0u64; T]; KEYS];
+        let mut cells = vec![0u64; KEYS];
+        for (i, sample_keys) in keys.iter().enumerate().take(data.len()) {
+            let decided = data.decided(i);
+            let (eom, unseen) = (data.eom(i), data.unseen(i));
+            for cell in 0..CELLS.min(sample_keys.len()).min(eom.len()) {
+                let known = known_step(eom[cell], unseen[cell]);
+                if !decided[cell] || known == 0 {
+                    continue;
+                }
+                let k = sample_keys[cell] as usize;
+                cells[k] += 1;
+                if unseen[cell] != 0 {
+                    for r in reached[k].iter_mut().skip(eom[cell] as usize) {
+                        *r += 1;
+                    }
+                }
+            }
+        }
+        let by_key = reached
+            .iter()
+            .zip(&cells)
+            .map(|(r, &n)| r.map(|hits| if n == 0 { 0.0 } else { hits as f64 / n as f64 }))
+            .collect();
+        Self { by_key, cells }
+    }
+
+    /// `Pr(E_unseen ≤ j)` at `key` (0 for a key past the table).
+    pub fn arrival(&self, key: u8, j: usize) -> f64 {
+        self.by_key
+            .get(key as usize)
+            .and_then(|row| row.get(j))
+            .copied()
+            .unwrap_or(0.0)
+    }
+
+    /// The oracle's map (U5F3 bits) of sample `i` of `data` at trade-off
+    /// `lambda`, `keys` the sample's cell keys.
+    pub fn map(&self, data: &Shard, i: usize, keys: &[u8], lambda: f64) -> Vec<u8> {
+        let decided = data.decided(i);
+        let (eom, unseen) = (data.eom(i), data.unseen(i));
+        (0..CELLS)
+            .map(
+                |cell| match (decided.get(cell), eom.get(cell), unseen.get(cell), keys.get(cell)) {
+                    (Some(true), Some(&e), Some(&m), Some(&k)) => 8 * self.decide(known_step(e, m), k, lambda),
+                    _ => 0,
+                },
+            )
+            .collect()
+    }
+
+    /// The step in `0..=T` minimising `c_k + λ (C − k)`, ties to the
+    /// earliest: `c_k` is 1 past the known step `known` and the unseen
+    /// arrival curve before it.
+    pub fn decide(&self, known: u8, key: u8, lambda: f64) -> u8 {
+        let (mut best, mut best_cost) = (0u8, lambda * C);
+        for k in 1..=T {
+            // `P = k` is late when `E ≤ k − 1`: sure once the known step is that early.
+            let late = if k > known as usize {
+                1.0
+            } else {
+                self.arrival(key, k - 1)
+            };
+            let cost = late + lambda * (C - k as f64);
+            if cost < best_cost {
+                (best, best_cost) = (k as u8, cost);
+            }
+        }
+        best
+    }
+}
+
+/// The step the oracle is told: `E` off the unseen mask, `T` (nothing known) on it.
+fn known_step(eom: u8, unseen: u8) -> u8 {
+    if unseen != 0 {
+        T as u8
+    } else {
+        eom
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn table(rows: &[(u8, [f64; T])]) -> ArrivalTable {
+        let mut t = ArrivalTable {
+            by_key: vec![[0.0; T]; KEYS],
+            cells: vec![0; KEYS],
+        };
+        for &(k, row) in rows {
+            t.by_key[k as usize] = row;
+        }
+        t
+    }
+
+    #[test]
+    fn keys_bin_distances_and_keep_no_path_apart() {
+        assert_eq!(key(Some(0.0)), 0);
+        assert_eq!(key(Some(12.7)), 12);
+        assert_eq!(key(Some(1e4)), (DISTANCE_BINS - 1) as u8);
+        assert_eq!(key(None), DISTANCE_BINS as u8);
+        assert_eq!(key(Some(f32::NAN)), DISTANCE_BINS as u8);
+        assert_eq!(key(Some(-1.0)), DISTANCE_BINS as u8);
+    }
+
+    #[test]
+    fn with_no_unseen_traffic_the_oracle_tells_the_truth() {
+        let t = table(&[]);
+        for lambda in [1e-4, 2e-3, 0.03] {
+            for known in 0..=T as u8 {
+                // Any step after the known one is a sure miss; any before costs
+                // aggressiveness for nothing. The free map needs no miss.
+                assert_eq!(t.decide(known, 0, lambda), known, "known {known}, lambda {lambda}");
+            }
+        }
+    }
+
+    #[test]
+    fn a_likely_arrival_makes_the_cell_earlier_at_a_small_tradeoff_only() {
+        // Half the cells at this distance see an unseen vehicle by step 10.
+        let mut row = [0.0; T];
+        for (j, r) in row.iter_mut().enumerate() {
+            *r = if j >= 10 { 0.5 } else { 0.0 };
+        }
+        let t = table(&[(5, row)]);
+        // Small λ: a miss costs more than 20 steps of aggressiveness; say step 10,
+        // the latest that is late only if the vehicle comes before it.
+        assert_eq!(t.decide(T as u8, 5, 1e-3), 10);
+        // Large λ: 0.5 of a miss is cheaper than 20 steps (20 λ = 0.6); the cell stays free.
+        assert_eq!(t.decide(T as u8, 5, 0.03), T as u8);
+        // Never later than the known step, whatever the unseen curve says.
+        assert_eq!(t.decide(4, 5, 0.03), 4);
+        // Another key has no arrivals.
+        assert_eq!(t.decide(T as u8, 6, 1e-3), T as u8);
+    }
+}
