@@ -18,7 +18,9 @@ pub const CALIBRATION_SCENES: u64 = 60;
 
 /// `eomap demo`: a fresh synthetic validation set, the baselines, the float
 /// model and the bundled int8 kernel, the agreement, pictures, and the
-/// MR-aggressiveness frontier of every method.
+/// MR-aggressiveness frontier of every method, with the seen-future oracle
+/// beside them as the yardstick of what better prediction of the seen
+/// vehicles could buy.
 #[derive(Args, Clone, Debug)]
 pub struct DemoArgs {
     /// Folder for everything the demo writes.
@@ -98,7 +100,7 @@ impl DemoArgs {
             int8: Some(int8.clone()),
             out: out.to_path_buf(),
             floor: false,
-            oracle: false,
+            oracle: true,
         }
         .run()?;
         println!(

@@ -472,7 +472,8 @@ pub fn pareto(points: &[Point]) -> Vec<(f64, f64)> {
 /// validation envelope), each shipped point a filled square.
 pub fn plot(curves: &[Curve]) -> crate::render::Image {
     use crate::render::Image;
-    const COLOURS: [[u8; 3]; 8] = [
+    // One per curve of `eomap frontier --float --int8 --floor --oracle`.
+    const COLOURS: [[u8; 3]; 10] = [
         [31, 119, 180],
         [255, 127, 14],
         [44, 160, 44],
@@ -481,6 +482,8 @@ pub fn plot(curves: &[Curve]) -> crate::render::Image {
         [140, 86, 75],
         [23, 190, 207],
         [227, 119, 194],
+        [188, 189, 34],
+        [0, 0, 0],
     ];
     let (w, h, left, top) = (900.0, 560.0, 70.0, 30.0);
     let mut img = Image::new(1000, 650, [255, 255, 255]);
