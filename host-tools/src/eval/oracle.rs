@@ -172,6 +172,57 @@ mod tests {
         t
     }
 
+    /// `n` samples whose every cell is drivable and free (`E = T`), off the lanes.
+    fn open_ground(n: usize) -> Shard {
+        use crate::data::shard::INPUT_LEN;
+        let mut input = vec![0i8; n * INPUT_LEN];
+        for sample in input.chunks_exact_mut(INPUT_LEN) {
+            sample[eomap::channel::DRIVABLE * CELLS..][..CELLS].fill(127);
+        }
+        Shard {
+            input,
+            eom: vec![T as u8; n * CELLS],
+            unseen: vec![0; n * CELLS],
+            ids: (0..n).map(|i| format!("open@{i}")).collect(),
+            ..Shard::default()
+        }
+    }
+
+    #[test]
+    fn the_table_counts_unseen_arrivals_among_cells_not_occupied_now() {
+        let mut data = open_ground(2);
+        // Sample 0: an unseen vehicle reaches cells 0..10 at step 5.
+        for cell in 0..10 {
+            data.eom[cell] = 5;
+            data.unseen[cell] = 1;
+        }
+        // Sample 1: a seen vehicle reaches cell 0 at step 2 (not an arrival),
+        // and cell 1 is occupied now (not counted at all).
+        data.eom[CELLS] = 2;
+        data.eom[CELLS + 1] = 0;
+        let keys = keys(&data);
+        assert!(
+            keys.iter().flatten().all(|&k| k == DISTANCE_BINS as u8),
+            "no lanes, no path"
+        );
+        let table = ArrivalTable::fit(&data, &keys);
+        let no_path = DISTANCE_BINS as u8;
+        let counted = 2 * CELLS as u64 - 1;
+        assert_eq!(table.cells[no_path as usize], counted);
+        assert_eq!(table.cells.iter().sum::<u64>(), counted);
+        assert_eq!(table.arrival(no_path, 4), 0.0);
+        for j in 5..T {
+            assert_eq!(table.arrival(no_path, j), 10.0 / counted as f64);
+        }
+        // The oracle knows sample 1's seen vehicle, and not sample 0's unseen one.
+        let lambda = 1e-3;
+        let map0 = table.map(&data, 0, &keys[0], lambda);
+        let map1 = table.map(&data, 1, &keys[1], lambda);
+        assert_eq!(map1[0], 2 * 8);
+        assert_eq!(map1[1], 8 * table.decide(0, no_path, lambda));
+        assert_eq!(map0[0], map0[20], "cells of the unseen vehicle look like any other");
+    }
+
     #[test]
     fn keys_bin_distances_and_keep_no_path_apart() {
         assert_eq!(key(Some(0.0)), 0);
