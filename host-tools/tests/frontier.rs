@@ -3,9 +3,43 @@
 //! calibration set, and the table, JSON and picture are written.
 
 use assert_cmd::Command;
-use std::path::PathBuf;
+use serde_json::Value;
+use std::path::{Path, PathBuf};
+use std::process::Output;
 
 mod common;
+
+/// `eomap frontier FLAGS --calib CALIB --data VAL --out OUT`.
+fn frontier(flags: &[&str], calib: &Path, val: &Path, out: &Path) -> Output {
+    Command::cargo_bin("eomap")
+        .unwrap()
+        .arg("frontier")
+        .args(flags)
+        .arg("--calib")
+        .arg(calib)
+        .arg("--data")
+        .arg(val)
+        .arg("--out")
+        .arg(out)
+        .output()
+        .unwrap()
+}
+
+/// The `frontier.json` written to `out`.
+fn frontier_json(out: &Path) -> Value {
+    serde_json::from_slice(&std::fs::read(out.join("frontier.json")).unwrap()).unwrap()
+}
+
+/// The curve of `method` in a `frontier.json`.
+fn curve(json: &Value, method: &str) -> Value {
+    json["curves"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .find(|c| c["method"] == method)
+        .unwrap_or_else(|| panic!("no {method} curve"))
+        .clone()
+}
 
 #[test]
 fn the_frontier_chooses_on_calibration_and_reads_on_validation() {
@@ -14,24 +48,13 @@ fn the_frontier_chooses_on_calibration_and_reads_on_validation() {
     common::simulate(&calib, 5, 2);
     common::simulate(&val, 6, 2);
     let weights = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../weights");
-    let o = Command::cargo_bin("eomap")
-        .unwrap()
-        .args(["frontier", "--calib"])
-        .arg(&calib)
-        .arg("--data")
-        .arg(&val)
-        .arg("--float")
-        .arg(weights.join("eomap-f32.safetensors"))
-        .arg("--int8")
-        .arg(weights.join("eomap-int8.bin"))
-        .arg("--out")
-        .arg(&out)
-        .output()
-        .unwrap();
+    let (float, int8) = (weights.join("eomap-f32.safetensors"), weights.join("eomap-int8.bin"));
+    let models = ["--float", float.to_str().unwrap(), "--int8", int8.to_str().unwrap()];
+    let o = frontier(&models, &calib, &val, &out);
     let text = String::from_utf8_lossy(&o.stdout);
     assert!(o.status.success(), "{text}\n{}", String::from_utf8_lossy(&o.stderr));
     assert!(text.contains("trivial map"), "{text}");
-    let json: serde_json::Value = serde_json::from_slice(&std::fs::read(out.join("frontier.json")).unwrap()).unwrap();
+    let json = frontier_json(&out);
     let curves = json["curves"].as_array().unwrap();
     let names: Vec<&str> = curves.iter().map(|c| c["method"].as_str().unwrap()).collect();
     assert_eq!(names, ["cv", "ca", "cm", "cy", "ci", "float", "int8"]);
@@ -65,33 +88,11 @@ fn the_floor_only_makes_maps_earlier_and_needs_the_distributional_head() {
     common::simulate(&calib, 7, 1);
     common::simulate(&val, 8, 1);
     let weights = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../weights");
-    let run = |float: PathBuf| {
-        Command::cargo_bin("eomap")
-            .unwrap()
-            .args(["frontier", "--floor", "--calib"])
-            .arg(&calib)
-            .arg("--data")
-            .arg(&val)
-            .arg("--float")
-            .arg(float)
-            .arg("--out")
-            .arg(&out)
-            .output()
-            .unwrap()
-    };
+    let run = |float: PathBuf| frontier(&["--floor", "--float", float.to_str().unwrap()], &calib, &val, &out);
     let o = run(weights.join("eomap-f32.safetensors"));
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
-    let json: serde_json::Value = serde_json::from_slice(&std::fs::read(out.join("frontier.json")).unwrap()).unwrap();
-    let curve = |name: &str| {
-        json["curves"]
-            .as_array()
-            .unwrap()
-            .iter()
-            .find(|c| c["method"] == name)
-            .unwrap_or_else(|| panic!("no {name} curve"))
-            .clone()
-    };
-    let (plain, floored) = (curve("float"), curve("float+cm"));
+    let json = frontier_json(&out);
+    let (plain, floored) = (curve(&json, "float"), curve(&json, "float+cm"));
     let mut compared = 0;
     for p in floored["points"].as_array().unwrap() {
         assert_eq!(p["knob"], "tradeoff_floor");
@@ -128,27 +129,11 @@ fn the_oracle_misses_only_unseen_cells_and_ships_nothing() {
     let (calib, val, out) = (dir.path().join("calib"), dir.path().join("val"), dir.path().join("out"));
     common::simulate(&calib, 9, 2);
     common::simulate(&val, 10, 2);
-    let o = Command::cargo_bin("eomap")
-        .unwrap()
-        .args(["frontier", "--oracle", "--calib"])
-        .arg(&calib)
-        .arg("--data")
-        .arg(&val)
-        .arg("--out")
-        .arg(&out)
-        .output()
-        .unwrap();
+    let o = frontier(&["--oracle"], &calib, &val, &out);
     let text = String::from_utf8_lossy(&o.stdout);
     assert!(o.status.success(), "{text}\n{}", String::from_utf8_lossy(&o.stderr));
     assert!(text.contains("ORACLE"), "{text}");
-    let json: serde_json::Value = serde_json::from_slice(&std::fs::read(out.join("frontier.json")).unwrap()).unwrap();
-    let oracle = json["curves"]
-        .as_array()
-        .unwrap()
-        .iter()
-        .find(|c| c["method"] == "oracle")
-        .expect("an oracle curve")
-        .clone();
+    let oracle = curve(&frontier_json(&out), "oracle");
     assert!(oracle["shipped"].is_null(), "the oracle ships nothing");
     let points = oracle["points"].as_array().unwrap();
     assert!(points.len() >= 48, "{} points", points.len());
