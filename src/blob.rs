@@ -32,7 +32,8 @@
 //!
 //! The head's "output zero point" is its table index of logit 0 (the
 //! accumulator is requantized straight to an index of the table, which
-//! holds 256 to 4096 entries, a power of two, never decreasing).
+//! holds a power of two of entries, never decreasing: 256 to 4096 for the
+//! map head, 256 to 16384 for the distributional head).
 //!
 //! The head record says which head the blob holds ([`HeadKind`]): 1 output
 //! channel for the map head, [`CDF_BINS`] for the distributional head
@@ -85,7 +86,11 @@ pub const MAGIC: [u8; 4] = *b"EOMQ";
 /// = logit code + 128).
 ///
 /// Version 4 gives the activations' width in the header (bytes 18-19, 8 to
-/// 12 bits; zero points and clamps follow it); versions 1 to 3 were int8.
+/// 12 bits then, 13 now; zero points and clamps follow it); versions 1 to 3
+/// were int8. The format did not change for 13 bits, nor for the
+/// distributional head's tables of more than 4096 entries: a kernel from
+/// before either refuses such a blob ([`Error::BadActivationBits`],
+/// [`Error::BadTable`]) rather than misreading it.
 /// Otherwise versions 1 to 4 are identical, and `upgrade` (with the `std`
 /// feature) converts any of them to version 4 at 8 bits, the same numbers.
 ///

@@ -641,7 +641,7 @@ fn cdf_head_fast_equals_reference() {
             .flat_map(|_| rng.random_range(-5000i32..5000).to_le_bytes())
             .collect();
         let requant = requant_bytes(&mut rng, cdf_head::BINS, in_channels);
-        let len = cdf_head::MIN_TABLE_LEN << rng.random_range(0..=4);
+        let len = cdf_head::MIN_TABLE_LEN << rng.random_range(0..=6);
         let table = probability_table(&mut rng, len);
         // λ over the whole range, its ends often.
         let tradeoff = match rng.random_range(0..6) {

@@ -220,20 +220,38 @@ fn a_distributional_model_trains_round_trips_and_calibrates_its_tradeoff() {
         "a larger trade-off never makes a map earlier"
     );
     let float_maps = eomap_tools::float::tradeoff_maps(&loaded, &data, &[lambda]).unwrap();
-    let (mut same, mut cells) = (0usize, 0usize);
-    for (i, (f, q)) in float_maps[0].1.iter().zip(&direct).enumerate() {
-        for ((a, b), decided) in f.iter().zip(q).zip(data.decided(i)) {
-            if decided {
-                cells += 1;
-                same += usize::from(a == b);
+    // The share of decided cells where a blob's maps decide float's step.
+    let agree = |maps: &[Vec<u8>]| -> f64 {
+        let (mut same, mut cells) = (0usize, 0usize);
+        for (i, (f, q)) in float_maps[0].1.iter().zip(maps).enumerate() {
+            for ((a, b), decided) in f.iter().zip(q).zip(data.decided(i)) {
+                cells += decided as usize;
+                same += (decided && a == b) as usize;
             }
         }
-    }
-    let share = same as f64 / cells as f64;
+        same as f64 / cells as f64
+    };
+    let share = agree(&direct);
     assert!(
         share > 0.9,
         "int8 and float decide the same step on only {share} of the cells"
     );
+
+    // The finest grids the kernel runs: 13-bit activations, a 14-bit table
+    // index (16,384 probabilities, where the default has 4,096).
+    let o = quantize(&["--activation-bits", "13", "--head-bits", "14"]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let finest = std::fs::read(&blob_path).unwrap();
+    assert_eq!(finest[18..20], 13u16.to_le_bytes(), "the header's activation bits");
+    assert_eq!(finest.len(), bytes.len() + 2 * (16384 - 4096), "the table's size");
+    let fine = eomap_tools::eval::methods::Int8::parse(&finest).unwrap();
+    assert_eq!(fine.tradeoff(), int8.tradeoff());
+    let fine_maps = fine.predict_all(&data, n).unwrap();
+    assert!(agree(&fine_maps) > 0.9, "{}", agree(&fine_maps));
+    // A 15-bit index is past the kernel's table.
+    let o = quantize(&["--head-bits", "15"]);
+    assert!(!o.status.success());
+    std::fs::write(&blob_path, &bytes).unwrap();
 
     // The physics floor: the kernel's (`with_floor`) is the host's on the plain
     // maps; `quantize --floor` writes it; `check` gives float the same rule.

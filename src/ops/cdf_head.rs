@@ -39,8 +39,11 @@ pub const BINS: usize = crate::arch::CDF_BINS;
 
 /// Fewest entries of the probability table.
 pub const MIN_TABLE_LEN: usize = super::head::MIN_TABLE_LEN;
-/// Most entries of the probability table: a 12-bit index.
-pub const MAX_TABLE_LEN: usize = super::head::MAX_TABLE_LEN;
+/// Most entries of the probability table: a 14-bit index. Finer than the
+/// map head's: the map is a decision between steps whose costs are often
+/// close, and the index's rounding is what tips most of them (on the
+/// 3,000-step offsets model, `weights/MODEL.md`). The table stays in flash.
+pub const MAX_TABLE_LEN: usize = 1 << 14;
 
 /// Bytes of the prior offsets: `[T][BINS]` little-endian `i32`.
 pub const PRIOR_OFFSETS_BYTES: usize = 4 * crate::geometry::T * BINS;

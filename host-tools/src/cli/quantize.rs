@@ -28,7 +28,7 @@ pub struct QuantizeArgs {
     #[arg(long, value_parser = crate::flags::share_percent)]
     pub max_later: Option<f64>,
     /// Bits of the head's table index: 2^bits entries (8 is an int8 logit).
-    #[arg(long, default_value_t = DEFAULT_HEAD_BITS, value_parser = clap::value_parser!(u32).range(8..=12))]
+    #[arg(long, default_value_t = DEFAULT_HEAD_BITS, value_parser = clap::value_parser!(u32).range(8..=14))]
     pub head_bits: u32,
     /// Bits of every activation: 8 is TFLite's int8, 12 the default, on which the map follows
     /// float cell by cell (the kernel holds every activation in an i16 either way).

@@ -177,8 +177,16 @@ pub fn quantize(model: &FloatModel, data: &Shard, options: Options) -> Result<Qu
     if data.is_empty() {
         bail!("the calibration set is empty");
     }
-    if !(8..=12).contains(&options.head_bits) {
-        bail!("the head table index has 8 to 12 bits, not {}", options.head_bits);
+    let most_head_bits = match model.head {
+        crate::float::model::HeadKind::Map => eomap::ops::head::MAX_TABLE_LEN,
+        crate::float::model::HeadKind::Cdf { .. } => eomap::ops::cdf_head::MAX_TABLE_LEN,
+    }
+    .trailing_zeros();
+    if !(8..=most_head_bits).contains(&options.head_bits) {
+        bail!(
+            "this head's table index has 8 to {most_head_bits} bits, not {}",
+            options.head_bits
+        );
     }
     let head_len = 1usize << options.head_bits;
     let bits = options.activation_bits;
