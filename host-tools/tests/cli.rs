@@ -334,7 +334,7 @@ fn no_flag_value_panics() {
         quantize(&["--max-later", "nan"]),
         quantize(&["--max-later", "101"]),
         quantize(&["--head-bits", "7"]),
-        quantize(&["--head-bits", "13"]),
+        quantize(&["--head-bits", "15"]),
         quantize(&["--activation-bits", "7"]),
         quantize(&["--activation-bits", "16"]),
         quantize(&["--activation-bits", "x"]),
