@@ -77,9 +77,10 @@ pub mod scene;
 
 pub use blob::Weights;
 
-/// The shipped blob (`weights/eomap-int8.bin`: int8 weights, 12-bit
-/// activations, the distributional head at its shipped trade-off, format
-/// 5), quantized from the shipped float weights; see `weights/MODEL.md`.
+/// The shipped blob (`weights/eomap-int8.bin`: int8 weights, 13-bit
+/// activations, the distributional head with prior offsets at its shipped
+/// trade-off and a 16,384-entry probability table, format 6), quantized
+/// from the shipped float weights; see `weights/MODEL.md`.
 /// Parse it with [`Weights::parse`] like any other blob, and move it along
 /// its MR–aggressiveness curve with [`Weights::with_tradeoff`].
 ///
