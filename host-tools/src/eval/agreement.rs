@@ -152,8 +152,8 @@ pub struct Tolerances {
 /// The bar the quantized kernel is held to (issue #11): the metrics within
 /// 0.05 MR points and 0.5 UR points, the map within one code of float on
 /// 99 % of decided cells, later by more than one code on at most 0.01 %.
-/// The shipped blob (12-bit activations) meets it; an int8-activation blob
-/// of this network does not (`weights/MODEL.md`).
+/// The map-head blob (`weights/map-head/`, 12-bit activations) meets it;
+/// an int8-activation blob of that network does not (`weights/MODEL.md`).
 impl Default for Tolerances {
     fn default() -> Self {
         Self {
