@@ -79,8 +79,8 @@ pub struct FrontierArgs {
     /// Also put the seen-future oracle on the frontier (`oracle`, not a
     /// method: it is told the truth wherever no unseen vehicle goes, and
     /// the unseen vehicles' arrival rate by distance to the region's edge,
-    /// counted on the calibration set; `eval::oracle`). What no better
-    /// prediction of the seen vehicles can beat.
+    /// counted on the calibration set; `eval::oracle`): how far better
+    /// prediction of the seen vehicles alone could go.
     #[arg(long)]
     pub oracle: bool,
 }
