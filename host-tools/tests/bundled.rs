@@ -52,10 +52,13 @@ fn bundled_blob_agrees_with_the_float_weights() {
 /// The bar tells a blob that follows float cell by cell from one that only
 /// agrees on the metrics: the same weights with int8 activations
 /// (`quantize --activation-bits 8`) keep the metrics but fail the check.
+/// The weights shipped before the prior offsets (`weights/no-offsets/`):
+/// the shipped ones with int8 activations move UR0.5 by 1.8 points on this
+/// set (two of its 113 samples), past the metric tolerance too.
 #[test]
 fn int8_activations_fail_the_cell_level_bar() {
     let weights = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../weights");
-    let float = weights.join("eomap-f32.safetensors");
+    let float = weights.join("no-offsets/eomap-f32.safetensors");
     let dir = tempfile::tempdir().unwrap();
     let data = dir.path().join("d");
     common::simulate(&data, 31338, 3);
