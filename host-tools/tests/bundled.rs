@@ -51,7 +51,7 @@ fn bundled_blob_agrees_with_the_float_weights() {
 
 /// The bar tells a blob that follows float cell by cell from one that only
 /// agrees on the metrics: the same weights with int8 activations
-/// (`quantize --activation-bits 8`) keep the metrics but fail the check.
+/// (`quantize --activation-bits 8 --head-bits 12`) keep the metrics but fail the check.
 /// The weights shipped before the prior offsets (`weights/no-offsets/`):
 /// the shipped ones with int8 activations move UR0.5 by 1.8 points on this
 /// set (two of its 113 samples), past the metric tolerance too.
@@ -69,6 +69,8 @@ fn int8_activations_fail_the_cell_level_bar() {
             "quantize",
             "--activation-bits",
             "8",
+            "--head-bits",
+            "12",
             "--range-headroom",
             "1",
             "--limit",

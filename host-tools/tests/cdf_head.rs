@@ -237,17 +237,19 @@ fn a_distributional_model_trains_round_trips_and_calibrates_its_tradeoff() {
         "int8 and float decide the same step on only {share} of the cells"
     );
 
-    // The finest grids the kernel runs: 13-bit activations, a 14-bit table
-    // index (16,384 probabilities, where the default has 4,096).
-    let o = quantize(&["--activation-bits", "13", "--head-bits", "14"]);
+    // By default a distributional head gets the finest grids the kernel
+    // runs: 13-bit activations, a 14-bit table index (16,384 probabilities).
+    // Asked for, it takes the map head's 12 and 12 (4,096).
+    assert_eq!(bytes[18..20], 13u16.to_le_bytes(), "the header's activation bits");
+    let o = quantize(&["--activation-bits", "12", "--head-bits", "12"]);
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
-    let finest = std::fs::read(&blob_path).unwrap();
-    assert_eq!(finest[18..20], 13u16.to_le_bytes(), "the header's activation bits");
-    assert_eq!(finest.len(), bytes.len() + 2 * (16384 - 4096), "the table's size");
-    let fine = eomap_tools::eval::methods::Int8::parse(&finest).unwrap();
-    assert_eq!(fine.tradeoff(), int8.tradeoff());
-    let fine_maps = fine.predict_all(&data, n).unwrap();
-    assert!(agree(&fine_maps) > 0.9, "{}", agree(&fine_maps));
+    let coarse = std::fs::read(&blob_path).unwrap();
+    assert_eq!(coarse[18..20], 12u16.to_le_bytes(), "the header's activation bits");
+    assert_eq!(bytes.len(), coarse.len() + 2 * (16384 - 4096), "the table's size");
+    let coarse = eomap_tools::eval::methods::Int8::parse(&coarse).unwrap();
+    assert_eq!(coarse.tradeoff(), int8.tradeoff());
+    let coarse_maps = coarse.predict_all(&data, n).unwrap();
+    assert!(agree(&coarse_maps) > 0.9, "{}", agree(&coarse_maps));
     // A 15-bit index is past the kernel's table.
     let o = quantize(&["--head-bits", "15"]);
     assert!(!o.status.success());

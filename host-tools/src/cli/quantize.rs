@@ -1,9 +1,9 @@
-//! `eomap quantize`: float weights to the kernel's blob (int8 weights, 12-bit activations by default), with the report.
+//! `eomap quantize`: float weights to the kernel's blob (int8 weights, 12- or 13-bit activations by default), with the report.
 
 use crate::data::shard;
 use crate::float::model::FloatModel;
 use crate::io::PendingFile;
-use crate::quantize::{Options, DEFAULT_HEAD_BITS, SAFE_LATER_PERCENT};
+use crate::quantize::{default_grids, Options, SAFE_LATER_PERCENT};
 use anyhow::{bail, Context, Result};
 use clap::Args;
 use std::path::PathBuf;
@@ -27,13 +27,15 @@ pub struct QuantizeArgs {
     /// (default: no offset, the head as float gives it).
     #[arg(long, value_parser = crate::flags::share_percent)]
     pub max_later: Option<f64>,
-    /// Bits of the head's table index: 2^bits entries (8 is an int8 logit).
-    #[arg(long, default_value_t = DEFAULT_HEAD_BITS, value_parser = clap::value_parser!(u32).range(8..=14))]
-    pub head_bits: u32,
-    /// Bits of every activation: 8 is TFLite's int8, 12 the default, on which the map follows
-    /// float cell by cell (the kernel holds every activation in an i16 either way).
-    #[arg(long, default_value_t = 12, value_parser = clap::value_parser!(u8).range(8..=13))]
-    pub activation_bits: u8,
+    /// Bits of the head's table index: 2^bits entries (8 is an int8 logit; up to 12 for a map
+    /// head, 14 for a distributional one) [default: 12 for a map head, 14 for a distributional one]
+    #[arg(long, value_parser = clap::value_parser!(u32).range(8..=14))]
+    pub head_bits: Option<u32>,
+    /// Bits of every activation, 8 to 13: 8 is TFLite's int8; on the default the map follows
+    /// float cell by cell (the kernel holds every activation in an i16 either way)
+    /// [default: 12 for a map head, 13 for a distributional one]
+    #[arg(long, value_parser = clap::value_parser!(u8).range(8..=13))]
+    pub activation_bits: Option<u8>,
     /// Widen every activation range by this factor about 0 (1 to 4): room for activations past
     /// what calibration saw, at the cost of coarser steps (1: the ranges as calibrated).
     #[arg(long, default_value_t = crate::quantize::calibrate::DEFAULT_HEADROOM, value_parser = crate::flags::range_headroom)]
@@ -64,22 +66,25 @@ impl QuantizeArgs {
         } else {
             Some(crate::quantize::report::parse_wide(&self.wide_activations).context("--wide-activations")?)
         };
-        let activation_bits = eomap::ops::ActivationBits::new(self.activation_bits)
-            .with_context(|| format!("--activation-bits {}", self.activation_bits))?;
+        let mut pending = PendingFile::create(out)?;
+        let model = FloatModel::load(weights, &candle_core::Device::Cpu)?;
+        let (default_activation_bits, default_head_bits) = default_grids(model.head);
+        let activation_bits = match self.activation_bits {
+            None => default_activation_bits,
+            Some(bits) => eomap::ops::ActivationBits::new(bits).with_context(|| format!("--activation-bits {bits}"))?,
+        };
         let options = Options {
             wide,
             activation_bits,
             headroom: self.range_headroom,
             limit: self.limit,
-            head_bits: self.head_bits,
+            head_bits: self.head_bits.unwrap_or(default_head_bits),
             max_later: if self.safe {
                 Some(SAFE_LATER_PERCENT)
             } else {
                 self.max_later
             },
         };
-        let mut pending = PendingFile::create(out)?;
-        let model = FloatModel::load(weights, &candle_core::Device::Cpu)?;
         crate::quantize::ensure_whole_network(&model).with_context(|| format!("quantizing {}", weights.display()))?;
         let data = shard::read_dir(calib)?;
         if data.is_empty() {

@@ -2,8 +2,9 @@
 //!
 //! - Weights: int8, symmetric per output channel, `[-127, 127]`.
 //! - Activations: asymmetric per tensor, of [`Options::activation_bits`]
-//!   (12 by default: on int8 grids the map could not follow float cell by
-//!   cell, `weights/MODEL.md`), ranges calibrated on real samples by
+//!   ([`default_grids`]: 12 for a map head, 13 for a distributional one; on
+//!   int8 grids the map could not follow float cell by cell,
+//!   `weights/MODEL.md`), ranges calibrated on real samples by
 //!   one of three [`RangeMethod`]s and widened by a headroom
 //!   ([`calibrate::DEFAULT_HEADROOM`], for activations past what calibration
 //!   saw); the quantizer tries all three methods and keeps
@@ -19,8 +20,8 @@
 //!   softmax's exponential table and the head's
 //!   `min(31 · sigmoid, T)` table are computed here and stored in the blob.
 //! - The head never has a quantized logit: its accumulator is requantized
-//!   straight to the index of a table of `2^head_bits` entries (default
-//!   [`DEFAULT_HEAD_BITS`]) over [`calibrate::HEAD_LOGIT_RANGE`], where the
+//!   straight to the index of a table of `2^head_bits` entries
+//!   ([`default_grids`]) over [`calibrate::HEAD_LOGIT_RANGE`], where the
 //!   output is not yet 0 or `T` in `U5F3`. Each entry takes the lowest logit
 //!   its index stands for ([`params::head_table`]), so the table itself never
 //!   makes int8 later than float.
@@ -48,7 +49,7 @@ use crate::data::shard::Shard;
 use crate::eval::agreement::Agreement;
 use crate::eval::methods::Int8;
 use crate::eval::metrics::{Metrics, Row};
-use crate::float::model::FloatModel;
+use crate::float::model::{FloatModel, HeadKind};
 use anyhow::{bail, Context, Result};
 use bias::bias_correction;
 use calibrate::{activation_params, observe, Grids, QParams, RangeMethod};
@@ -57,8 +58,28 @@ use eomap::Weights;
 
 /// `--safe`: the share of calibration cells (%) on which int8 may be later than float.
 pub const SAFE_LATER_PERCENT: f64 = 0.1;
-/// Bits of the head's table index: 4096 entries, 4 KiB of flash.
+/// Bits of a map head's table index: 4096 entries, 4 KiB of flash.
 pub const DEFAULT_HEAD_BITS: u32 = 12;
+
+/// The grids `eomap quantize` writes unless told otherwise, by head:
+/// `(activation bits, bits of the head's table index)`.
+///
+/// A map head: 12 and [`DEFAULT_HEAD_BITS`]. A distributional head: the
+/// finest the kernel runs, [`ActivationBits::MAX`] and a 14-bit index
+/// ([`eomap::ops::cdf_head::MAX_TABLE_LEN`], 32 KiB of flash). Its map is the
+/// cheapest of 31 steps whose costs often nearly tie, and coarser grids tip
+/// such ties: at 12 and 12 bits the shipped model's blob was later than
+/// float on 0.5-0.7 % of cells, past `eomap check`'s bar, at 13 and 14 on
+/// 0.27-0.31 % (`weights/MODEL.md`).
+pub fn default_grids(head: HeadKind) -> (ActivationBits, u32) {
+    match head {
+        HeadKind::Map => (ActivationBits::INT12, DEFAULT_HEAD_BITS),
+        HeadKind::Cdf { .. } => (
+            ActivationBits::MAX_WIDTH,
+            eomap::ops::cdf_head::MAX_TABLE_LEN.trailing_zeros(),
+        ),
+    }
+}
 /// The largest head offset tried, in 1/8 steps (10 steps).
 pub const MAX_HEAD_OFFSET: u8 = 80;
 
@@ -82,7 +103,7 @@ pub struct Calibration {
 pub struct Options {
     /// Calibration samples used at most.
     pub limit: usize,
-    /// Bits of the head's table index (8..=12).
+    /// Bits of the head's table index (8..=12 for a map head, 8..=14 for a distributional one).
     pub head_bits: u32,
     /// Bits of every activation (8..=13).
     pub activation_bits: ActivationBits,
