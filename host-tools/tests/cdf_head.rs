@@ -147,6 +147,19 @@ fn a_distributional_model_trains_round_trips_and_calibrates_its_tradeoff() {
     }
     assert!(history[19] < 0.9 * history[0], "{history:?}");
 
+    // The score `eval` prints is the training loss, counted cell by cell
+    // (the batch mean divides by one cell-bin more); a map head has none.
+    let score = eomap_tools::float::cross_entropy(&model, &data, 8).unwrap().unwrap();
+    let loss = cdf_loss(&model.forward(&x, false).unwrap().logit, &e, &mask).unwrap();
+    let (loss, terms) = (loss.to_scalar::<f32>().unwrap() as f64, score.terms.0 as f64);
+    assert!(
+        (score.all * terms / (terms + 1.0) - loss).abs() < 1e-4 * loss,
+        "{score:?} against {loss}"
+    );
+    assert!(score.terms.1 > 0 && score.terms.1 < score.terms.0, "{score:?}");
+    let map_head = FloatModel::new(&Device::Cpu, 3, true).unwrap();
+    assert_eq!(eomap_tools::float::cross_entropy(&map_head, &data, 8).unwrap(), None);
+
     // Saved with a trade-off, loaded with it: the same maps.
     let path = dir.path().join("cdf.safetensors");
     let meta = HashMap::from([(CDF_LAMBDA_KEY.to_string(), "0.002".to_string())]);
@@ -162,6 +175,25 @@ fn a_distributional_model_trains_round_trips_and_calibrates_its_tradeoff() {
             .to_vec1()
             .unwrap()
     };
+    // `eval` prints it and writes it to its JSON, over the whole set.
+    let json = dir.path().join("eval.json");
+    let o = eomap(&[
+        "eval".as_ref(),
+        "--data".as_ref(),
+        data_dir.as_os_str(),
+        "--float".as_ref(),
+        path.as_os_str(),
+        "--json".as_ref(),
+        json.as_os_str(),
+    ]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    assert!(String::from_utf8_lossy(&o.stdout).contains("float cross-entropy"));
+    let v: serde_json::Value = serde_json::from_slice(&std::fs::read(&json).unwrap()).unwrap();
+    let whole = eomap_tools::float::cross_entropy(&loaded, &data, data.len())
+        .unwrap()
+        .unwrap();
+    let printed = v["float_cross_entropy"]["all"].as_f64().unwrap();
+    assert!((printed - whole.all).abs() < 1e-9, "{printed} against {whole:?}");
     let mut at_default = FloatModel::load(&path, &Device::Cpu).unwrap();
     at_default.head = HeadKind::Cdf { lambda: 0.002 };
     assert_eq!(maps(&loaded), maps(&at_default));

@@ -128,6 +128,9 @@ struct EvalJson<'a> {
     models: BTreeMap<&'a str, Row>,
     /// The trivial map's row on the same samples: the UR a map gets by never saying "free".
     trivial: Row,
+    /// A distributional float model's cross-entropy on these samples.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    float_cross_entropy: Option<crate::float::CrossEntropy>,
 }
 
 /// An entry speed: finite, 0.5 to 100 m/s.
@@ -239,12 +242,24 @@ pub fn eval(data_dir: &Path, o: &EvalOptions<'_>) -> Result<bool> {
         "(UR against the trivial map, every decided cell one code below T, on these samples: UR0.3 {:.1}, UR0.5 {:.1}, UR0.7 {:.1})",
         trivial.ur_03, trivial.ur_05, trivial.ur_07
     );
+    // `check` holds two forms of one model to each other; the score is for comparing models.
+    let float_cross_entropy = match (&float_method, o.tolerances) {
+        (Some(float), None) => float.cross_entropy(&data)?,
+        _ => None,
+    };
+    if let Some(ce) = float_cross_entropy {
+        println!(
+            "float cross-entropy of its distribution of E (over decided cells and bins, nats; lower is better, no trade-off moves it): {:.5}, on unseen vehicles' cells {:.4}",
+            ce.all, ce.unseen
+        );
+    }
     if let Some(file) = json_out.as_mut() {
         let out = EvalJson {
             n_samples: metrics[0].samples(),
             n_unseen_samples: metrics[0].unseen_samples(),
             models: names.iter().copied().zip(rows.iter().copied()).collect(),
             trivial,
+            float_cross_entropy,
         };
         file.set(serde_json::to_string_pretty(&out)?.as_bytes())?;
     }

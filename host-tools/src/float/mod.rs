@@ -45,6 +45,11 @@ impl FloatMethod {
     pub fn with_floor(self, steps: Option<u8>) -> Self {
         Self { floor: steps, ..self }
     }
+
+    /// Its [`CrossEntropy`] over `data` (`None` for a map head).
+    pub fn cross_entropy(&self, data: &Shard) -> Result<Option<CrossEntropy>> {
+        cross_entropy(&self.model, data, data.len())
+    }
 }
 
 impl Method for FloatMethod {
@@ -80,6 +85,66 @@ pub fn predict_bits(
         }
     }
     Ok(())
+}
+
+/// A distributional head's mean binary cross-entropy on a data set: the
+/// score it is trained on ([`train::loss::cdf_loss`]), which no trade-off
+/// moves. Lower is better; held-out sets against the training set show how
+/// far the model generalises.
+#[derive(Clone, Copy, Debug, Default, PartialEq, serde::Serialize)]
+pub struct CrossEntropy {
+    /// Over every decided cell (not occupied now) and bin, nats.
+    pub all: f64,
+    /// Over the decided cells an unseen vehicle reaches, nats.
+    pub unseen: f64,
+    /// Cell-bin terms counted, all and on unseen vehicles' cells.
+    pub terms: (u64, u64),
+}
+
+/// [`CrossEntropy`] of a distributional `model` over the first `n` samples
+/// of `data`; `None` for a map head, which predicts no probabilities. Each
+/// term is `softplus(z_j) − 1[E ≤ j] · z_j` of bin `j`'s logit `z_j`.
+pub fn cross_entropy(model: &FloatModel, data: &Shard, n: usize) -> Result<Option<CrossEntropy>> {
+    if model.head == model::HeadKind::Map {
+        return Ok(None);
+    }
+    let dev = candle_core::Device::Cpu;
+    let cells = eomap::geometry::CELLS;
+    let (mut sum, mut unseen_sum, mut terms, mut unseen_terms) = (0f64, 0f64, 0u64, 0u64);
+    for idx in batches(n.min(data.len()), 8) {
+        let rasters: Vec<&[i8]> = idx.iter().map(|&i| data.input(i)).collect();
+        let logit = model.forward(&model::input_tensor(&rasters, &dev)?, false)?.logit;
+        let bins = logit.dim(1)?;
+        let z: Vec<f32> = logit.flatten_all()?.to_vec1()?;
+        for (b, &i) in idx.iter().enumerate() {
+            let (eom, unseen) = (data.eom(i), data.unseen(i));
+            for (cell, decided) in data.decided(i).into_iter().enumerate() {
+                if !decided {
+                    continue;
+                }
+                let (e, hidden) = (eom.get(cell).copied(), unseen.get(cell).is_some_and(|&u| u != 0));
+                for j in 0..bins {
+                    let Some(&zj) = z.get((b * bins + j) * cells + cell) else {
+                        continue;
+                    };
+                    let (zj, y) = (zj as f64, e.is_some_and(|e| e as usize <= j));
+                    let term = zj.max(0.0) + (-zj.abs()).exp().ln_1p() - if y { zj } else { 0.0 };
+                    sum += term;
+                    terms += 1;
+                    if hidden {
+                        unseen_sum += term;
+                        unseen_terms += 1;
+                    }
+                }
+            }
+        }
+    }
+    let mean = |s: f64, n: u64| if n == 0 { 0.0 } else { s / n as f64 };
+    Ok(Some(CrossEntropy {
+        all: mean(sum, terms),
+        unseen: mean(unseen_sum, unseen_terms),
+        terms: (terms, unseen_terms),
+    }))
 }
 
 /// The float model's maps (U5F3 bits) of every sample of `data` with the
