@@ -296,6 +296,33 @@ pub fn read_dir(dir: &Path) -> Result<Shard> {
     Ok(all)
 }
 
+/// All samples of several data directories as one shard, in the order
+/// given; its source names every directory's source, ` + ` between them.
+pub fn read_dirs(dirs: &[PathBuf]) -> Result<Shard> {
+    let mut all = Shard::default();
+    for dir in dirs {
+        let s = read_dir(dir)?;
+        if all.source.is_empty() {
+            all.seed = s.seed;
+        } else if all.seed != s.seed {
+            all.seed = None;
+        }
+        if !all.source.split(" + ").any(|known| known == s.source) {
+            all.source = if all.source.is_empty() {
+                s.source
+            } else {
+                format!("{} + {}", all.source, s.source)
+            };
+        }
+        all.input.extend(s.input);
+        all.eom.extend(s.eom);
+        all.unseen.extend(s.unseen);
+        all.agents.extend(s.agents);
+        all.ids.extend(s.ids);
+    }
+    Ok(all)
+}
+
 /// Index batches `0..n` of `size` (the last may be shorter): the one batch
 /// loop of the tools that run the float model over a data set.
 pub fn batches(n: usize, size: usize) -> impl Iterator<Item = Vec<usize>> {
@@ -340,6 +367,29 @@ mod tests {
         assert!(err.contains("format"), "{err}");
         let dir = tempfile::tempdir().unwrap();
         assert!(format!("{:#}", read_dir(dir.path()).unwrap_err()).contains("no .safetensors"));
+    }
+
+    #[test]
+    fn several_directories_read_as_one_set_in_the_order_given() {
+        let (a, b) = (tempfile::tempdir().unwrap(), tempfile::tempdir().unwrap());
+        let first = tiny();
+        let mut second = tiny();
+        second.ids = vec!["b@20".into(), "b@30".into()];
+        second.source = "other".into();
+        second.seed = Some(11);
+        first.write(&a.path().join("shard-00000.safetensors")).unwrap();
+        second.write(&b.path().join("shard-00000.safetensors")).unwrap();
+        let dirs = [a.path().to_path_buf(), b.path().to_path_buf()];
+        let all = read_dirs(&dirs).unwrap();
+        assert_eq!(all.ids, ["a@20", "a@30", "b@20", "b@30"]);
+        assert_eq!(all.input[..first.input.len()], first.input[..]);
+        assert_eq!(all.eom[first.eom.len()..], second.eom[..]);
+        assert_eq!((all.source.as_str(), all.seed), ("test + other", None));
+        // One directory is read_dir's set; the same one twice names its source once.
+        assert_eq!(read_dirs(&dirs[..1]).unwrap(), read_dir(a.path()).unwrap());
+        assert_eq!(read_dirs(&[dirs[0].clone(), dirs[0].clone()]).unwrap().source, "test");
+        let missing = a.path().join("missing");
+        assert!(read_dirs(&[dirs[0].clone(), missing]).is_err());
     }
 
     #[test]

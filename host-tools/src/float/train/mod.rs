@@ -53,9 +53,9 @@ pub use loss::{cdf_loss, losses, Ablation, Late, LossWeights, Losses, BETA, GAMM
 /// documented recipe of `weights/MODEL.md`).
 #[derive(Clone, Debug, clap::Args)]
 pub struct TrainConfig {
-    /// Training data directory.
-    #[arg(long)]
-    pub data: PathBuf,
+    /// Training data directory; repeat the flag to train on several at once.
+    #[arg(long, required = true)]
+    pub data: Vec<PathBuf>,
     /// Validation data, evaluated after every epoch.
     #[arg(long)]
     pub val: Option<PathBuf>,
@@ -212,12 +212,13 @@ pub fn train(cfg: &TrainConfig) -> Result<Option<Row>> {
             bail!("--ablate {} leaves out a map-head loss; --head cdf has none", a.name());
         }
     }
-    let mut data = shard::read_dir(&cfg.data)?;
+    let mut data = shard::read_dirs(&cfg.data)?;
     if let Some(n) = cfg.max_samples {
         data.ids.truncate(n);
     }
     if data.is_empty() {
-        bail!("{} holds no training sample", cfg.data.display());
+        let dirs: Vec<String> = cfg.data.iter().map(|d| d.display().to_string()).collect();
+        bail!("{} holds no training sample", dirs.join(" and "));
     }
     let val = cfg.val.as_deref().map(shard::read_dir).transpose()?;
     let attention = cfg.ablate != Some(Ablation::Attention);
