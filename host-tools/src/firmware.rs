@@ -277,7 +277,7 @@ pub fn sections(elf: &Path) -> Result<Memory> {
 pub fn firmware(worlds: Option<&Path>, n: usize, blob_path: Option<&Path>, seed: u64) -> Result<bool> {
     let (blob, blob_name) = match blob_path {
         Some(p) => (crate::eval::methods::read_blob(p)?, p.display().to_string()),
-        None => crate::eval::methods::default_blob(),
+        None => crate::eval::methods::default_blob()?,
     };
     let head = Weights::parse(&blob)
         .map_err(|e| anyhow::anyhow!("{blob_name}: {e}"))?

@@ -13,7 +13,7 @@ pub struct FirmwareArgs {
     /// Number of scenes to bake in.
     #[arg(long, default_value_t = 8, value_parser = firmware_scenes)]
     pub scenes: usize,
-    /// Blob to run (default: the bundled one).
+    /// Blob to run (default: `weights/eomap-int8.bin` as it is on disk, else the one compiled in).
     #[arg(long)]
     pub blob: Option<PathBuf>,
     /// Seed of the fresh simulation.

@@ -163,6 +163,16 @@ impl Shard {
         decode_agents(&self.agents[i * MAX_AGENTS * AGENT_FIELDS..(i + 1) * MAX_AGENTS * AGENT_FIELDS])
     }
 
+    /// Appends `other`'s samples after this shard's (its source and seed
+    /// are the caller's to merge).
+    fn append(&mut self, other: Shard) {
+        self.input.extend(other.input);
+        self.eom.extend(other.eom);
+        self.unseen.extend(other.unseen);
+        self.agents.extend(other.agents);
+        self.ids.extend(other.ids);
+    }
+
     /// The safetensors bytes.
     pub fn to_bytes(&self) -> Result<Vec<u8>> {
         let n = self.len();
@@ -283,15 +293,11 @@ pub fn read_dir(dir: &Path) -> Result<Shard> {
     let mut all = Shard::default();
     for path in shard_paths(dir)? {
         let s = Shard::read(&path)?;
-        all.input.extend(s.input);
-        all.eom.extend(s.eom);
-        all.unseen.extend(s.unseen);
-        all.agents.extend(s.agents);
-        all.ids.extend(s.ids);
         if all.source.is_empty() {
-            all.source = s.source;
+            all.source.clone_from(&s.source);
             all.seed = s.seed;
         }
+        all.append(s);
     }
     Ok(all)
 }
@@ -309,16 +315,12 @@ pub fn read_dirs(dirs: &[PathBuf]) -> Result<Shard> {
         }
         if !all.source.split(" + ").any(|known| known == s.source) {
             all.source = if all.source.is_empty() {
-                s.source
+                s.source.clone()
             } else {
                 format!("{} + {}", all.source, s.source)
             };
         }
-        all.input.extend(s.input);
-        all.eom.extend(s.eom);
-        all.unseen.extend(s.unseen);
-        all.agents.extend(s.agents);
-        all.ids.extend(s.ids);
+        all.append(s);
     }
     Ok(all)
 }

@@ -37,12 +37,19 @@ pub fn read_blob(path: &Path) -> Result<Vec<u8>> {
     crate::io::read_bounded(path, MAX_BLOB_BYTES, "blob")
 }
 
-/// The blob tools use when none is named: the bundled one.
-pub fn default_blob() -> (Vec<u8>, String) {
-    (
+/// The blob tools use when none is named: `weights/eomap-int8.bin` as it is
+/// on disk now (what `eval` and `demo` read), or without the file the copy
+/// compiled into this binary (`eomap::BUNDLED_BLOB`). Not the compiled copy
+/// first: a binary built before the file last changed holds the old blob.
+pub fn default_blob() -> Result<(Vec<u8>, String)> {
+    let path = weights_dir().join("eomap-int8.bin");
+    if path.exists() {
+        return Ok((read_blob(&path)?, path.display().to_string()));
+    }
+    Ok((
         eomap::BUNDLED_BLOB.to_vec(),
-        "the bundled blob (weights/eomap-int8.bin)".to_string(),
-    )
+        "the blob compiled into this binary (eomap::BUNDLED_BLOB)".to_string(),
+    ))
 }
 
 /// The int8 kernel (the no_std crate itself) on host data: the one int8
