@@ -61,27 +61,36 @@ pub const SAFE_LATER_PERCENT: f64 = 0.1;
 /// Bits of a map head's table index: 4096 entries, 4 KiB of flash.
 pub const DEFAULT_HEAD_BITS: u32 = 12;
 
+/// The largest head offset tried, in 1/8 steps (10 steps).
+pub const MAX_HEAD_OFFSET: u8 = 80;
+
+/// Most bits of a head's table index the kernel runs: 12 for a map head
+/// ([`eomap::ops::head::MAX_TABLE_LEN`]), 14 for a distributional one
+/// ([`eomap::ops::cdf_head::MAX_TABLE_LEN`]).
+pub fn most_head_bits(head: HeadKind) -> u32 {
+    match head {
+        HeadKind::Map => eomap::ops::head::MAX_TABLE_LEN,
+        HeadKind::Cdf { .. } => eomap::ops::cdf_head::MAX_TABLE_LEN,
+    }
+    .trailing_zeros()
+}
+
 /// The grids `eomap quantize` writes unless told otherwise, by head:
 /// `(activation bits, bits of the head's table index)`.
 ///
 /// A map head: 12 and [`DEFAULT_HEAD_BITS`]. A distributional head: the
-/// finest the kernel runs, [`ActivationBits::MAX`] and a 14-bit index
-/// ([`eomap::ops::cdf_head::MAX_TABLE_LEN`], 32 KiB of flash). Its map is the
-/// cheapest of 31 steps whose costs often nearly tie, and coarser grids tip
-/// such ties: at 12 and 12 bits the shipped model's blob was later than
-/// float on 0.5-0.7 % of cells, past `eomap check`'s bar, at 13 and 14 on
-/// 0.27-0.31 % (`weights/MODEL.md`).
+/// finest the kernel runs, [`ActivationBits::MAX`] and [`most_head_bits`]
+/// (14, a table of 32 KiB of flash). Its map is the cheapest of 31 steps
+/// whose costs often nearly tie, and coarser grids tip such ties: at 12 and
+/// 12 bits the shipped model's blob was later than float on 0.5-0.7 % of
+/// cells, past `eomap check`'s bar, at 13 and 14 on 0.27-0.31 %
+/// (`weights/MODEL.md`).
 pub fn default_grids(head: HeadKind) -> (ActivationBits, u32) {
     match head {
         HeadKind::Map => (ActivationBits::INT12, DEFAULT_HEAD_BITS),
-        HeadKind::Cdf { .. } => (
-            ActivationBits::MAX_WIDTH,
-            eomap::ops::cdf_head::MAX_TABLE_LEN.trailing_zeros(),
-        ),
+        HeadKind::Cdf { .. } => (ActivationBits::MAX_WIDTH, most_head_bits(head)),
     }
 }
-/// The largest head offset tried, in 1/8 steps (10 steps).
-pub const MAX_HEAD_OFFSET: u8 = 80;
 
 /// One way of calibrating, and how well its int8 model agrees with float.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -198,11 +207,7 @@ pub fn quantize(model: &FloatModel, data: &Shard, options: Options) -> Result<Qu
     if data.is_empty() {
         bail!("the calibration set is empty");
     }
-    let most_head_bits = match model.head {
-        crate::float::model::HeadKind::Map => eomap::ops::head::MAX_TABLE_LEN,
-        crate::float::model::HeadKind::Cdf { .. } => eomap::ops::cdf_head::MAX_TABLE_LEN,
-    }
-    .trailing_zeros();
+    let most_head_bits = most_head_bits(model.head);
     if !(8..=most_head_bits).contains(&options.head_bits) {
         bail!(
             "this head's table index has 8 to {most_head_bits} bits, not {}",
@@ -215,7 +220,7 @@ pub fn quantize(model: &FloatModel, data: &Shard, options: Options) -> Result<Qu
         let (low, high) = (calibrate::HEADROOMS.start(), calibrate::HEADROOMS.end());
         bail!("the range headroom is {low} to {high}, not {}", options.headroom);
     }
-    if options.max_later.is_some() && model.head != crate::float::model::HeadKind::Map {
+    if options.max_later.is_some() && model.head != HeadKind::Map {
         bail!(
             "--max-later and --safe lower a map head's table; a distributional head (--head cdf) moves \
              by its trade-off instead: choose it with `eomap margin` before quantizing"
