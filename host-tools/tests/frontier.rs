@@ -76,7 +76,24 @@ fn the_frontier_chooses_on_calibration_and_reads_on_validation() {
             );
             assert!(chosen["val"]["mr"].as_f64().is_some());
         }
+        // The best case is chosen on validation, so no point validation reads
+        // within a budget does better there.
+        let best_cases = c["best_case_at_aggressiveness"].as_array().unwrap();
+        assert_eq!(best_cases.len(), budgets.len());
+        for (best, budget) in best_cases.iter().zip(&budgets) {
+            for p in c["points"].as_array().unwrap() {
+                let (a, mr) = (
+                    p["val"]["aggressiveness"].as_f64().unwrap(),
+                    p["val"]["mr"].as_f64().unwrap(),
+                );
+                if a <= *budget {
+                    assert!(best["mr"].as_f64().unwrap() <= mr + 1e-12, "{best} against {p}");
+                    assert!(best["aggressiveness"].as_f64().unwrap() <= *budget);
+                }
+            }
+        }
     }
+    assert!(text.contains("best case"), "{text}");
     let png = std::fs::read(out.join("frontier.png")).unwrap();
     assert_eq!(&png[1..4], b"PNG");
 }
@@ -132,8 +149,15 @@ fn the_oracle_misses_only_unseen_cells_and_ships_nothing() {
     let o = frontier(&["--oracle"], &calib, &val, &out);
     let text = String::from_utf8_lossy(&o.stdout);
     assert!(o.status.success(), "{text}\n{}", String::from_utf8_lossy(&o.stderr));
-    assert!(text.contains("ORACLE"), "{text}");
-    let oracle = curve(&frontier_json(&out), "oracle");
+    assert!(text.contains("ORACLE") && text.contains("ORACLE+RATE"), "{text}");
+    let json = frontier_json(&out);
+    for name in ["oracle", "oracle+rate"] {
+        oracle_curve_holds(&curve(&json, name));
+    }
+}
+
+/// What holds of a seen-future oracle's curve, told the arrival rate or not.
+fn oracle_curve_holds(oracle: &Value) {
     assert!(oracle["shipped"].is_null(), "the oracle ships nothing");
     let points = oracle["points"].as_array().unwrap();
     assert!(points.len() >= 48, "{} points", points.len());

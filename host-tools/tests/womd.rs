@@ -81,3 +81,51 @@ fn damaged_files_are_refused_with_a_clear_error() {
     );
     assert!(err.contains("not a valid TFRecord"), "{err}");
 }
+
+#[test]
+fn on_real_data_the_oracle_is_not_told_an_arrival_rate() {
+    let Some(path) = data() else { return };
+    let dir = tempfile::tempdir().unwrap();
+    let (womd, calib, out) = (
+        dir.path().join("womd"),
+        dir.path().join("calib"),
+        dir.path().join("out"),
+    );
+    let eomap = || assert_cmd::Command::cargo_bin("eomap").unwrap();
+    eomap()
+        .arg("import-womd")
+        .arg("--input")
+        .arg(&path)
+        .arg("--out")
+        .arg(&womd)
+        .assert()
+        .success();
+    eomap()
+        .args(["simulate", "--scenes", "2", "--seed", "9", "--out"])
+        .arg(&calib)
+        .assert()
+        .success();
+    let o = eomap()
+        .args(["frontier", "--oracle", "--calib"])
+        .arg(&calib)
+        .arg("--data")
+        .arg(&womd)
+        .arg("--out")
+        .arg(&out)
+        .output()
+        .unwrap();
+    let text = String::from_utf8_lossy(&o.stdout);
+    assert!(o.status.success(), "{text}{}", String::from_utf8_lossy(&o.stderr));
+    assert!(text.contains("oracle+rate left out"), "{text}");
+    let json: serde_json::Value = serde_json::from_slice(&std::fs::read(out.join("frontier.json")).unwrap()).unwrap();
+    let names: Vec<&str> = json["curves"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|c| c["method"].as_str().unwrap())
+        .collect();
+    assert!(
+        names.contains(&"oracle") && !names.contains(&"oracle+rate"),
+        "{names:?}"
+    );
+}

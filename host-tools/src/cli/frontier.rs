@@ -80,7 +80,9 @@ pub struct FrontierArgs {
     /// method: it is told the truth wherever no unseen vehicle goes, and
     /// the unseen vehicles' arrival rate by distance to the region's edge,
     /// counted on the calibration set; `eval::oracle`): how far better
-    /// prediction of the seen vehicles alone could go.
+    /// prediction of the seen vehicles alone could go. When both sets are
+    /// simulated, also `oracle+rate`: the same told each scene's true
+    /// vehicle arrival rate, which no map of the region sees.
     #[arg(long)]
     pub oracle: bool,
 }
@@ -217,6 +219,14 @@ impl FrontierArgs {
         if self.oracle {
             let (c, v) = frontier::oracle_bases(&calib, &val, &tradeoff_grid());
             methods.push(("oracle".into(), c, v, None));
+            match frontier::rate_oracle_bases(&calib, &val, &tradeoff_grid()) {
+                Some((c, v)) => methods.push(("oracle+rate".into(), c, v, None)),
+                None => println!(
+                    "oracle+rate left out: {} or {} holds samples of no simulated scene, so no arrival rate to tell",
+                    self.calib.display(),
+                    self.data.display()
+                ),
+            }
         }
         let curves: Vec<frontier::Curve> = methods
             .iter()

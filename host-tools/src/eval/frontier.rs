@@ -116,7 +116,7 @@ pub enum Base {
         /// `Pr(E_unseen ≤ j | key)`.
         table: ArrivalTable,
         /// Per sample, per cell.
-        keys: Vec<Vec<u8>>,
+        keys: Vec<Vec<oracle::Key>>,
         /// Trade-offs tried.
         lambdas: Vec<f64>,
     },
@@ -128,14 +128,36 @@ pub const FLOOR_STEPS: [u8; 5] = [0, 1, 2, 3, 4];
 /// The seen-future oracle's bases on the calibration and validation sets,
 /// its arrival table counted on `calib`, moved along by `lambdas`.
 pub fn oracle_bases(calib: &Shard, val: &Shard, lambdas: &[f64]) -> (Base, Base) {
-    let calib_keys = oracle::keys(calib);
-    let table = ArrivalTable::fit(calib, &calib_keys);
+    keyed_oracle_bases(calib, oracle::keys(calib), oracle::keys(val), oracle::KEYS, lambdas)
+}
+
+/// [`oracle_bases`] told each scene's arrival rate too
+/// ([`oracle::keys_by_rate`]); `None` unless both sets are simulated.
+pub fn rate_oracle_bases(calib: &Shard, val: &Shard, lambdas: &[f64]) -> Option<(Base, Base)> {
+    let (calib_keys, val_keys) = (oracle::keys_by_rate(calib)?, oracle::keys_by_rate(val)?);
+    Some(keyed_oracle_bases(
+        calib,
+        calib_keys,
+        val_keys,
+        oracle::RATE_KEYS,
+        lambdas,
+    ))
+}
+
+fn keyed_oracle_bases(
+    calib: &Shard,
+    calib_keys: Vec<Vec<oracle::Key>>,
+    val_keys: Vec<Vec<oracle::Key>>,
+    rows: usize,
+    lambdas: &[f64],
+) -> (Base, Base) {
+    let table = ArrivalTable::fit(calib, &calib_keys, rows);
     let base = |keys| Base::Oracle {
         table: table.clone(),
         keys,
         lambdas: lambdas.to_vec(),
     };
-    (base(calib_keys), base(oracle::keys(val)))
+    (base(calib_keys), base(val_keys))
 }
 
 /// The physics models' and `ci`'s bases on `data`.
@@ -331,6 +353,19 @@ pub struct Curve {
     pub at_aggressiveness: Vec<Option<Point>>,
     /// For each target of [`MR_TARGETS`]: the point with the lowest calibration aggressiveness meeting it.
     pub at_mr: Vec<Option<Point>>,
+    /// For each budget of [`BUDGETS`]: the best case on validation
+    /// ([`best_case_within`]), chosen there, not on calibration.
+    pub best_case_at_aggressiveness: Vec<Option<BestCase>>,
+}
+
+/// The lowest MR a method's curve reaches within a budget on the
+/// validation set itself, two of its points mixed over cells.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize)]
+pub struct BestCase {
+    /// MR %, on validation.
+    pub mr: f64,
+    /// Aggressiveness, on validation: the budget itself unless no point reaches it.
+    pub aggressiveness: f64,
 }
 
 /// The curve of one method: every knob measured on both sets, the operating points chosen on `calib`.
@@ -353,13 +388,51 @@ pub fn curve(method: &str, calib: (&Base, &Shard), val: (&Base, &Shard), shipped
         .iter()
         .map(|&t| least_aggressive_meeting(&points, t))
         .collect();
+    let val: Vec<(f64, f64)> = points.iter().map(|p| (p.val.aggressiveness, p.val.mr)).collect();
+    let best_case_at_aggressiveness = BUDGETS.iter().map(|&b| best_case_within(&val, b)).collect();
     Curve {
         method: method.to_string(),
         points,
         shipped,
         at_aggressiveness,
         at_mr,
+        best_case_at_aggressiveness,
     }
+}
+
+/// The lowest MR within `budget` on a set's own `(aggressiveness, MR)`
+/// points, where a map may also take one point on a share `w` of its cells
+/// and another on the rest: MR and aggressiveness are sums over cells, so
+/// such a map sits, on average, on the line between the two. That reads
+/// every method at the budget itself, free of where a calibration set's
+/// choice lands, so methods compare on even terms; it is a best case (the
+/// set chose its own points), not an operating point.
+pub fn best_case_within(points: &[(f64, f64)], budget: f64) -> Option<BestCase> {
+    let mut best: Option<BestCase> = None;
+    let mut consider = |c: BestCase| {
+        if best.is_none_or(|b| {
+            (c.mr, c.aggressiveness)
+                .total_cmp_pair(&(b.mr, b.aggressiveness))
+                .is_lt()
+        }) {
+            best = Some(c);
+        }
+    };
+    for &(a_lo, mr_lo) in points.iter().filter(|p| p.0 <= budget) {
+        consider(BestCase {
+            mr: mr_lo,
+            aggressiveness: a_lo,
+        });
+        for &(a_hi, mr_hi) in points.iter().filter(|p| p.0 > budget) {
+            // The share on the lower point that spends the budget exactly.
+            let w = (a_hi - budget) / (a_hi - a_lo);
+            consider(BestCase {
+                mr: w * mr_lo + (1.0 - w) * mr_hi,
+                aggressiveness: budget,
+            });
+        }
+    }
+    best
 }
 
 /// The point with the lowest calibration MR at calibration aggressiveness ≤ `budget`.
@@ -395,14 +468,16 @@ impl TotalCmpPair for (f64, f64) {
 /// budget, lowest aggressiveness at each MR target, read on the validation
 /// set, with UR0.5 at each point and the trivial map's UR beside.
 pub fn format_tables(curves: &[Curve], trivial: &Row) -> String {
+    // The method column fits the longest name (`oracle+rate`, `float+cm`).
+    let w = curves.iter().map(|c| c.method.len()).max().unwrap_or(0).max(6);
     let mut s = String::from("lowest MR % (validation) at aggressiveness <= budget, operating point chosen on calibration; UR0.5 in brackets\n");
-    s += &format!("{:<7}", "method");
+    s += &format!("{:<w$}", "method");
     for b in BUDGETS {
         s += &format!(" {:>16}", format!("<= {b}"));
     }
     s.push('\n');
     for c in curves {
-        s += &format!("{:<7}", c.method.to_uppercase());
+        s += &format!("{:<w$}", c.method.to_uppercase());
         for p in &c.at_aggressiveness {
             s += &match p {
                 Some(p) => format!(
@@ -415,14 +490,31 @@ pub fn format_tables(curves: &[Curve], trivial: &Row) -> String {
         s.push('\n');
     }
     s += "(each cell: MR (UR0.5) aggressiveness, on validation)\n\n";
+    s += "best case: lowest MR % within each budget on validation's own curve, two points mixed over cells (chosen on validation: for comparing methods, not an operating point)\n";
+    s += &format!("{:<w$}", "method");
+    for b in BUDGETS {
+        s += &format!(" {:>11}", format!("<= {b}"));
+    }
+    s.push('\n');
+    for c in curves {
+        s += &format!("{:<w$}", c.method.to_uppercase());
+        for p in &c.best_case_at_aggressiveness {
+            s += &match p {
+                Some(p) => format!(" {:>11}", format!("{:.2} {:.1}", p.mr, p.aggressiveness)),
+                None => format!(" {:>11}", "-"),
+            };
+        }
+        s.push('\n');
+    }
+    s += "(each cell: MR aggressiveness)\n\n";
     s += "lowest aggressiveness (validation) at MR <= target, operating point chosen on calibration; (MR, UR0.5)\n";
-    s += &format!("{:<7}", "method");
+    s += &format!("{:<w$}", "method");
     for t in MR_TARGETS {
         s += &format!(" {:>22}", format!("MR <= {t} %"));
     }
     s.push('\n');
     for c in curves {
-        s += &format!("{:<7}", c.method.to_uppercase());
+        s += &format!("{:<w$}", c.method.to_uppercase());
         for p in &c.at_mr {
             s += &match p {
                 Some(p) => format!(
@@ -443,7 +535,7 @@ pub fn format_tables(curves: &[Curve], trivial: &Row) -> String {
         let Some(shipped) = &c.shipped else { continue };
         let r = &shipped.val;
         s += &format!(
-            "  {:<6} {:<26} MR {:.2} %, aggressiveness {:.2}, UR0.5 {:.1}\n",
+            "  {:<w$} {:<26} MR {:.2} %, aggressiveness {:.2}, UR0.5 {:.1}\n",
             c.method.to_uppercase(),
             shipped.knob.describe(),
             r.mr,
@@ -473,7 +565,7 @@ pub fn pareto(points: &[Point]) -> Vec<(f64, f64)> {
 pub fn plot(curves: &[Curve]) -> crate::render::Image {
     use crate::render::Image;
     // One per curve of `eomap frontier --float --int8 --floor --oracle`.
-    const COLOURS: [[u8; 3]; 10] = [
+    const COLOURS: [[u8; 3]; 11] = [
         [31, 119, 180],
         [255, 127, 14],
         [44, 160, 44],
@@ -484,6 +576,7 @@ pub fn plot(curves: &[Curve]) -> crate::render::Image {
         [227, 119, 194],
         [188, 189, 34],
         [0, 0, 0],
+        [127, 127, 127],
     ];
     let (w, h, left, top) = (900.0, 560.0, 70.0, 30.0);
     let mut img = Image::new(1000, 650, [255, 255, 255]);
@@ -550,6 +643,35 @@ pub fn plot(curves: &[Curve]) -> crate::render::Image {
 mod tests {
     use super::*;
     use eomap::channel::{prior_value, COUNT, PRIOR};
+
+    #[test]
+    fn the_best_case_mixes_the_points_either_side_of_the_budget() {
+        // (aggressiveness, MR): a convex curve and one point above it.
+        let points = [(2.0, 3.0), (4.0, 1.0), (8.0, 0.5), (5.0, 2.0)];
+        // Halfway between 2 and 4.
+        assert_eq!(
+            best_case_within(&points, 3.0),
+            Some(BestCase {
+                mr: 2.0,
+                aggressiveness: 3.0
+            })
+        );
+        // A point at the budget is itself the best.
+        assert_eq!(best_case_within(&points, 4.0).map(|b| b.mr), Some(1.0));
+        // Between 4 and 8, a quarter of the way: the point at 5 is above the line.
+        assert_eq!(best_case_within(&points, 5.0).map(|b| b.mr), Some(0.875));
+        // Past every point: the best point there, at its own aggressiveness.
+        assert_eq!(
+            best_case_within(&points, 20.0),
+            Some(BestCase {
+                mr: 0.5,
+                aggressiveness: 8.0
+            })
+        );
+        // Short of every point: nothing is within the budget.
+        assert_eq!(best_case_within(&points, 1.0), None);
+        assert_eq!(best_case_within(&[], 3.0), None);
+    }
 
     #[test]
     fn the_floor_caps_cells_the_prior_covers_and_leaves_the_rest() {

@@ -18,6 +18,14 @@
 //! the known step on. Past `λ = 1/30` it gives up cells it knows, as the
 //! head would: a sure miss is then cheaper than their aggressiveness.
 //!
+//! Told more, the oracle of [`keys_by_rate`] also knows each simulated
+//! scene's true vehicle arrival rate ([`crate::data::sim::arrival_rates`],
+//! in [`RATE_BINS`] bins), which no map of the region can see and a model
+//! could at best estimate from how busy the visible lanes are: its arrival
+//! curve is counted per distance and rate. Where even it stays above a bar,
+//! what is missing is when the traffic the simulator draws beyond the edge
+//! arrives, which nothing in the region shows.
+//!
 //! What it says: if the oracle's frontier stays above a bar at a budget, a
 //! network cannot reach that bar by predicting the seen vehicles better; it
 //! would have to know more about the unseen ones than their lanes and the
@@ -28,6 +36,7 @@
 //! dense the visible traffic is, what hides behind a truck).
 
 use crate::data::shard::Shard;
+use crate::data::sim;
 use crate::eval::inflow;
 use eomap::geometry::{CELLS, T};
 use rayon::prelude::*;
@@ -40,23 +49,67 @@ pub const BIN_M: f32 = 1.0;
 pub const DISTANCE_BINS: usize = 64;
 /// Keys of the arrival table: the distance bins and "no path".
 pub const KEYS: usize = DISTANCE_BINS + 1;
+/// Bins of a scene's vehicle arrival rate, equal widths over the
+/// simulator's range of [`RATE_MIN`] to [`RATE_MAX`] per entry lane per second.
+pub const RATE_BINS: usize = 6;
+/// Keys of the table told the rate: the distance keys of each rate bin.
+pub const RATE_KEYS: usize = KEYS * RATE_BINS;
+/// The simulator's least and greatest vehicle arrival rate, per entry lane per second.
+pub const RATE_MIN: f32 = 0.04;
+/// See [`RATE_MIN`].
+pub const RATE_MAX: f32 = 0.4;
 
 const C: f64 = T as f64 + 1.0;
 
+/// A key of the arrival table: a distance bin, in [`keys_by_rate`] offset by
+/// [`KEYS`] for each rate bin.
+pub type Key = u16;
+
 /// A cell's key in the arrival table.
-pub fn key(distance: Option<f32>) -> u8 {
+pub fn key(distance: Option<f32>) -> Key {
     match distance {
-        Some(d) if d.is_finite() && d >= 0.0 => ((d / BIN_M) as usize).min(DISTANCE_BINS - 1) as u8,
-        _ => DISTANCE_BINS as u8,
+        Some(d) if d.is_finite() && d >= 0.0 => ((d / BIN_M) as usize).min(DISTANCE_BINS - 1) as Key,
+        _ => DISTANCE_BINS as Key,
     }
 }
 
+/// The bin of a vehicle arrival rate (rates outside the range join the end bins).
+pub fn rate_bin(rate: f32) -> usize {
+    let share = (rate - RATE_MIN) / (RATE_MAX - RATE_MIN);
+    if share.is_nan() {
+        return 0;
+    }
+    ((share * RATE_BINS as f32).max(0.0) as usize).min(RATE_BINS - 1)
+}
+
 /// Every cell's key, for each sample of `data`.
-pub fn keys(data: &Shard) -> Vec<Vec<u8>> {
+pub fn keys(data: &Shard) -> Vec<Vec<Key>> {
     (0..data.len())
         .into_par_iter()
         .map(|i| inflow::upstream_distances(data.input(i)).into_iter().map(key).collect())
         .collect()
+}
+
+/// Every cell's key told its scene's vehicle arrival rate, [`RATE_KEYS`] in
+/// all; `None` when a sample's id names no simulated scene (real data has
+/// no rate to tell).
+pub fn keys_by_rate(data: &Shard) -> Option<Vec<Vec<Key>>> {
+    let bins = data
+        .ids
+        .iter()
+        .take(data.len())
+        .map(|id| sim::parse_scene_id(id).map(|(seed, index)| rate_bin(sim::arrival_rates(seed, index).vehicle)))
+        .collect::<Option<Vec<usize>>>()?;
+    if bins.len() < data.len() {
+        return None;
+    }
+    let mut keys = keys(data);
+    for (sample, bin) in keys.iter_mut().zip(bins) {
+        for k in sample.iter_mut() {
+            *k += (KEYS * bin) as Key;
+        }
+    }
+    Some(keys)
 }
 
 /// `Pr(E_unseen ≤ j | key)` for `j` in `0..T`: the share of decided cells
@@ -70,14 +123,16 @@ pub struct ArrivalTable {
 }
 
 impl ArrivalTable {
-    /// Counts the table on `data`, with `keys` from [`keys`].
+    /// Counts the table of `rows` keys on `data`, with `keys` from [`keys`]
+    /// ([`KEYS`] rows) or [`keys_by_rate`] ([`RATE_KEYS`]).
     ///
     /// Over the decided cells ([`Shard::decided`]) that are not occupied
     /// now: each adds one to its key's count, and if it is in the unseen
-    /// mask, one to every step from its `E` on.
-    pub fn fit(data: &Shard, keys: &[Vec<u8>]) -> Self {
-        let mut reached = vec![[0u64; T]; KEYS];
-        let mut cells = vec![0u64; KEYS];
+    /// mask, one to every step from its `E` on. A key past `rows` is not
+    /// counted.
+    pub fn fit(data: &Shard, keys: &[Vec<Key>], rows: usize) -> Self {
+        let mut reached = vec![[0u64; T]; rows];
+        let mut cells = vec![0u64; rows];
         for (i, sample_keys) in keys.iter().enumerate().take(data.len()) {
             let decided = data.decided(i);
             let (eom, unseen) = (data.eom(i), data.unseen(i));
@@ -87,9 +142,12 @@ impl ArrivalTable {
                     continue;
                 }
                 let k = sample_keys[cell] as usize;
-                cells[k] += 1;
+                let (Some(count), Some(row)) = (cells.get_mut(k), reached.get_mut(k)) else {
+                    continue;
+                };
+                *count += 1;
                 if unseen[cell] != 0 {
-                    for r in reached[k].iter_mut().skip(eom[cell] as usize) {
+                    for r in row.iter_mut().skip(eom[cell] as usize) {
                         *r += 1;
                     }
                 }
@@ -104,7 +162,7 @@ impl ArrivalTable {
     }
 
     /// `Pr(E_unseen ≤ j)` at `key` (0 for a key past the table).
-    pub fn arrival(&self, key: u8, j: usize) -> f64 {
+    pub fn arrival(&self, key: Key, j: usize) -> f64 {
         self.by_key
             .get(key as usize)
             .and_then(|row| row.get(j))
@@ -114,7 +172,7 @@ impl ArrivalTable {
 
     /// The oracle's map (U5F3 bits) of sample `i` of `data` at trade-off
     /// `lambda`, `keys` the sample's cell keys.
-    pub fn map(&self, data: &Shard, i: usize, keys: &[u8], lambda: f64) -> Vec<u8> {
+    pub fn map(&self, data: &Shard, i: usize, keys: &[Key], lambda: f64) -> Vec<u8> {
         let decided = data.decided(i);
         let (eom, unseen) = (data.eom(i), data.unseen(i));
         (0..CELLS)
@@ -130,7 +188,7 @@ impl ArrivalTable {
     /// The step in `0..=T` minimising `c_k + λ (C − k)`, ties to the
     /// earliest: `c_k` is 1 past the known step `known` and the unseen
     /// arrival curve before it.
-    pub fn decide(&self, known: u8, key: u8, lambda: f64) -> u8 {
+    pub fn decide(&self, known: u8, key: Key, lambda: f64) -> u8 {
         let (mut best, mut best_cost) = (0u8, lambda * C);
         for k in 1..=T {
             // `P = k` is late when `E ≤ k − 1`: sure once the known step is that early.
@@ -161,7 +219,7 @@ fn known_step(eom: u8, unseen: u8) -> u8 {
 mod tests {
     use super::*;
 
-    fn table(rows: &[(u8, [f64; T])]) -> ArrivalTable {
+    fn table(rows: &[(Key, [f64; T])]) -> ArrivalTable {
         let mut t = ArrivalTable {
             by_key: vec![[0.0; T]; KEYS],
             cells: vec![0; KEYS],
@@ -202,11 +260,11 @@ mod tests {
         data.eom[CELLS + 1] = 0;
         let keys = keys(&data);
         assert!(
-            keys.iter().flatten().all(|&k| k == DISTANCE_BINS as u8),
+            keys.iter().flatten().all(|&k| k == DISTANCE_BINS as Key),
             "no lanes, no path"
         );
-        let table = ArrivalTable::fit(&data, &keys);
-        let no_path = DISTANCE_BINS as u8;
+        let table = ArrivalTable::fit(&data, &keys, KEYS);
+        let no_path = DISTANCE_BINS as Key;
         let counted = 2 * CELLS as u64 - 1;
         assert_eq!(table.cells[no_path as usize], counted);
         assert_eq!(table.cells.iter().sum::<u64>(), counted);
@@ -227,10 +285,63 @@ mod tests {
     fn keys_bin_distances_and_keep_no_path_apart() {
         assert_eq!(key(Some(0.0)), 0);
         assert_eq!(key(Some(12.7)), 12);
-        assert_eq!(key(Some(1e4)), (DISTANCE_BINS - 1) as u8);
-        assert_eq!(key(None), DISTANCE_BINS as u8);
-        assert_eq!(key(Some(f32::NAN)), DISTANCE_BINS as u8);
-        assert_eq!(key(Some(-1.0)), DISTANCE_BINS as u8);
+        assert_eq!(key(Some(1e4)), (DISTANCE_BINS - 1) as Key);
+        assert_eq!(key(None), DISTANCE_BINS as Key);
+        assert_eq!(key(Some(f32::NAN)), DISTANCE_BINS as Key);
+        assert_eq!(key(Some(-1.0)), DISTANCE_BINS as Key);
+    }
+
+    #[test]
+    fn rate_bins_split_the_simulators_range_evenly() {
+        assert_eq!(rate_bin(RATE_MIN), 0);
+        assert_eq!(rate_bin(0.099), 0);
+        assert_eq!(rate_bin(0.101), 1);
+        assert_eq!(rate_bin(0.399), RATE_BINS - 1);
+        for outside in [0.0, -1.0, 1.0, f32::INFINITY, f32::NEG_INFINITY, f32::NAN] {
+            assert!(rate_bin(outside) < RATE_BINS, "{outside}");
+        }
+    }
+
+    #[test]
+    fn keys_by_rate_offset_each_scenes_distances_by_its_rate_bin() {
+        let mut data = open_ground(3);
+        data.ids = vec![
+            "sim-5-0-straight@20".into(),
+            "sim-5-1-cross@25".into(),
+            "sim-5-0-straight@25".into(),
+        ];
+        let by_rate = keys_by_rate(&data).expect("simulated scenes have rates");
+        let plain = keys(&data);
+        for (i, id) in data.ids.iter().enumerate() {
+            let (seed, index) = crate::data::sim::parse_scene_id(id).unwrap();
+            let offset = (KEYS * rate_bin(crate::data::sim::arrival_rates(seed, index).vehicle)) as Key;
+            assert!(by_rate[i].iter().zip(&plain[i]).all(|(&r, &k)| r == k + offset));
+            assert!(by_rate[i].iter().all(|&k| (k as usize) < RATE_KEYS));
+        }
+        assert_eq!(by_rate[0], by_rate[2], "one scene, one rate");
+        data.ids[1] = "womd-0@10".into();
+        assert_eq!(keys_by_rate(&data), None, "real data has no rate to tell");
+    }
+
+    #[test]
+    fn the_table_keeps_each_rate_bins_arrivals_apart() {
+        let mut data = open_ground(2);
+        for cell in 0..10 {
+            data.eom[cell] = 5;
+            data.unseen[cell] = 1;
+        }
+        let no_path = DISTANCE_BINS as Key;
+        // Sample 0 in the densest bin, sample 1 in the lightest.
+        let keys = vec![
+            vec![no_path + (KEYS * (RATE_BINS - 1)) as Key; CELLS],
+            vec![no_path; CELLS],
+        ];
+        let table = ArrivalTable::fit(&data, &keys, RATE_KEYS);
+        assert_eq!(table.arrival(keys[0][0], 5), 10.0 / CELLS as f64);
+        assert_eq!(table.arrival(no_path, 5), 0.0);
+        // A table of distance keys only leaves the rate keys out.
+        let short = ArrivalTable::fit(&data, &keys, KEYS);
+        assert_eq!(short.cells.iter().sum::<u64>(), CELLS as u64);
     }
 
     #[test]

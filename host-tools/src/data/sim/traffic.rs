@@ -427,13 +427,58 @@ impl World {
     }
 }
 
-/// Simulates one scene; deterministic in `seed` and `index`.
-pub fn simulate_scene(seed: u64, index: u64) -> WorldScene {
+/// How often road users arrive in a scene, drawn once per scene.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct ArrivalRates {
+    /// Vehicles per entry lane per second: light (0.04) to dense (0.4).
+    pub vehicle: f32,
+    /// Cyclists per outermost entry lane per second.
+    pub cyclist: f32,
+    /// Pedestrians per crosswalk per second.
+    pub pedestrian: f32,
+}
+
+/// The first draws of scene `index` of `seed`: its layout, placed, and its
+/// rates; the generator is left where the traffic goes on from.
+fn scene_setup(seed: u64, index: u64) -> (ChaCha8Rng, Layout, ArrivalRates) {
     let mut rng = ChaCha8Rng::seed_from_u64(seed.wrapping_mul(0x9E37_79B9_7F4A_7C15) ^ index);
     let mut layout = random_layout(&mut rng);
     let angle = rng.random_range(0.0..std::f32::consts::TAU);
     let shift = [rng.random_range(-500.0..500.0), rng.random_range(-500.0..500.0)];
     transform(&mut layout, angle, shift);
+    let rates = ArrivalRates {
+        vehicle: rng.random_range(0.04..0.4),
+        cyclist: rng.random_range(0.0..0.03),
+        pedestrian: rng.random_range(0.0..0.15),
+    };
+    (rng, layout, rates)
+}
+
+/// The rates scene `index` of `seed` was simulated with, without simulating
+/// it: what the seen-future oracle may be told (`eval::oracle`).
+pub fn arrival_rates(seed: u64, index: u64) -> ArrivalRates {
+    scene_setup(seed, index).2
+}
+
+/// A scene's id: `sim-{seed}-{index}-{kind}`; samples add `@{step}`.
+fn scene_id(seed: u64, index: u64, kind: impl std::fmt::Display) -> String {
+    format!("sim-{seed}-{index}-{kind}")
+}
+
+/// The seed and index of a simulated scene from its id or a sample's id
+/// (`sim-3-0-cross@242`); `None` for any other source's ids.
+pub fn parse_scene_id(id: &str) -> Option<(u64, u64)> {
+    let scene = id.split_once('@').map_or(id, |(scene, _)| scene);
+    let mut parts = scene.strip_prefix("sim-")?.splitn(3, '-');
+    let seed = parts.next()?.parse().ok()?;
+    let index = parts.next()?.parse().ok()?;
+    parts.next().filter(|kind| !kind.is_empty())?;
+    Some((seed, index))
+}
+
+/// Simulates one scene; deterministic in `seed` and `index`.
+pub fn simulate_scene(seed: u64, index: u64) -> WorldScene {
+    let (mut rng, layout, rates) = scene_setup(seed, index);
     let kind = layout.kind;
 
     let mut has_predecessor = vec![false; layout.lanes.len()];
@@ -445,10 +490,11 @@ pub fn simulate_scene(seed: u64, index: u64) -> WorldScene {
     let entries: Vec<usize> = (0..layout.lanes.len())
         .filter(|&l| !has_predecessor[l] && layout.lanes[l].junction.is_none())
         .collect();
-    // Arrivals per entry lane per second: light to dense.
-    let rate = rng.random_range(0.04..0.4);
-    let cyclist_rate = rng.random_range(0.0..0.03);
-    let pedestrian_rate = rng.random_range(0.0..0.15);
+    let ArrivalRates {
+        vehicle: rate,
+        cyclist: cyclist_rate,
+        pedestrian: pedestrian_rate,
+    } = rates;
 
     let mut world = World {
         layout,
@@ -522,7 +568,7 @@ pub fn simulate_scene(seed: u64, index: u64) -> WorldScene {
 
     let World { layout, tracks, .. } = world;
     WorldScene {
-        id: format!("sim-{seed}-{index}-{kind}"),
+        id: scene_id(seed, index, kind),
         source: format!("eomap simulate --seed {seed}"),
         lanes: layout
             .lanes
@@ -559,4 +605,46 @@ pub fn sample_times(scene: &WorldScene) -> Vec<usize> {
         .step_by(5)
         .filter(|&t| (t - history..t + future).all(|k| ego.at(k).is_some()))
         .collect()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_scene_id_and_its_samples_ids_give_back_seed_and_index() {
+        let scene = simulate_scene(3, 4);
+        assert_eq!(parse_scene_id(&scene.id), Some((3, 4)));
+        assert_eq!(parse_scene_id(&format!("{}@242", scene.id)), Some((3, 4)));
+        assert_eq!(
+            parse_scene_id(&scene_id(u64::MAX, 0, "t-junction")),
+            Some((u64::MAX, 0))
+        );
+    }
+
+    #[test]
+    fn ids_of_other_sources_have_no_scene() {
+        for id in [
+            "womd-0@10",
+            "sim-3-0",
+            "sim-3-0-",
+            "sim-x-0-cross@1",
+            "sim--0-cross",
+            "",
+            "@",
+        ] {
+            assert_eq!(parse_scene_id(id), None, "{id}");
+        }
+    }
+
+    #[test]
+    fn the_rates_are_drawn_per_scene_within_their_ranges() {
+        let rates: Vec<ArrivalRates> = (0..20).map(|i| arrival_rates(5, i)).collect();
+        assert!(rates.iter().all(|r| (0.04..0.4).contains(&r.vehicle)));
+        assert!(rates
+            .iter()
+            .all(|r| (0.0..0.03).contains(&r.cyclist) && (0.0..0.15).contains(&r.pedestrian)));
+        assert!(rates.windows(2).any(|w| w[0] != w[1]), "scenes draw their own rates");
+        assert_eq!(arrival_rates(5, 7), rates[7], "deterministic in seed and index");
+    }
 }
