@@ -137,6 +137,8 @@ fn glyph(c: char) -> [u8; 5] {
         'q' => [7, 5, 5, 7, 1],
         ',' => [0, 0, 0, 2, 4],
         ':' => [0, 2, 0, 2, 0],
+        '+' => [0, 2, 7, 2, 0],
+        'j' => [1, 1, 1, 5, 2],
         _ => [0; 5],
     }
 }
@@ -271,4 +273,18 @@ pub fn sample_picture(input: &[i8], eom_steps: &[u8], unseen: &[u8], predictions
     }
     img.text(x0 + bar_w + 18, y, 2, "free", [255, 255, 255]);
     img
+}
+
+#[cfg(test)]
+mod tests {
+    use super::glyph;
+
+    #[test]
+    fn every_letter_digit_and_sign_of_the_labels_has_a_glyph() {
+        // Curve names such as `oracle+rate` and `int8+cm`, axis labels, units.
+        for c in ('a'..='z').chain('0'..='9').chain("+-.%()<=/,:".chars()) {
+            assert_ne!(glyph(c), [0; 5], "{c:?} draws nothing");
+        }
+        assert_eq!(glyph(' '), [0; 5]);
+    }
 }
