@@ -470,62 +470,31 @@ impl TotalCmpPair for (f64, f64) {
 pub fn format_tables(curves: &[Curve], trivial: &Row) -> String {
     // The method column fits the longest name (`oracle+rate`, `float+cm`).
     let w = curves.iter().map(|c| c.method.len()).max().unwrap_or(0).max(6);
+    let budgets: Vec<String> = BUDGETS.iter().map(|b| format!("<= {b}")).collect();
     let mut s = String::from("lowest MR % (validation) at aggressiveness <= budget, operating point chosen on calibration; UR0.5 in brackets\n");
-    s += &format!("{:<w$}", "method");
-    for b in BUDGETS {
-        s += &format!(" {:>16}", format!("<= {b}"));
-    }
-    s.push('\n');
-    for c in curves {
-        s += &format!("{:<w$}", c.method.to_uppercase());
-        for p in &c.at_aggressiveness {
-            s += &match p {
-                Some(p) => format!(
-                    " {:>16}",
-                    format!("{:.2} ({:.1}) {:.1}", p.val.mr, p.val.ur_05, p.val.aggressiveness)
-                ),
-                None => format!(" {:>16}", "-"),
-            };
-        }
-        s.push('\n');
-    }
+    s += &table(curves, w, &budgets, 16, |c| {
+        c.at_aggressiveness
+            .iter()
+            .map(|p| p.map(|p| format!("{:.2} ({:.1}) {:.1}", p.val.mr, p.val.ur_05, p.val.aggressiveness)))
+            .collect()
+    });
     s += "(each cell: MR (UR0.5) aggressiveness, on validation)\n\n";
     s += "best case: lowest MR % within each budget on validation's own curve, two points mixed over cells (chosen on validation: for comparing methods, not an operating point)\n";
-    s += &format!("{:<w$}", "method");
-    for b in BUDGETS {
-        s += &format!(" {:>11}", format!("<= {b}"));
-    }
-    s.push('\n');
-    for c in curves {
-        s += &format!("{:<w$}", c.method.to_uppercase());
-        for p in &c.best_case_at_aggressiveness {
-            s += &match p {
-                Some(p) => format!(" {:>11}", format!("{:.2} {:.1}", p.mr, p.aggressiveness)),
-                None => format!(" {:>11}", "-"),
-            };
-        }
-        s.push('\n');
-    }
+    s += &table(curves, w, &budgets, 11, |c| {
+        c.best_case_at_aggressiveness
+            .iter()
+            .map(|p| p.map(|p| format!("{:.2} {:.1}", p.mr, p.aggressiveness)))
+            .collect()
+    });
     s += "(each cell: MR aggressiveness)\n\n";
     s += "lowest aggressiveness (validation) at MR <= target, operating point chosen on calibration; (MR, UR0.5)\n";
-    s += &format!("{:<w$}", "method");
-    for t in MR_TARGETS {
-        s += &format!(" {:>22}", format!("MR <= {t} %"));
-    }
-    s.push('\n');
-    for c in curves {
-        s += &format!("{:<w$}", c.method.to_uppercase());
-        for p in &c.at_mr {
-            s += &match p {
-                Some(p) => format!(
-                    " {:>22}",
-                    format!("{:.2} (MR {:.2}, {:.1})", p.val.aggressiveness, p.val.mr, p.val.ur_05)
-                ),
-                None => format!(" {:>22}", "-"),
-            };
-        }
-        s.push('\n');
-    }
+    let targets: Vec<String> = MR_TARGETS.iter().map(|t| format!("MR <= {t} %")).collect();
+    s += &table(curves, w, &targets, 22, |c| {
+        c.at_mr
+            .iter()
+            .map(|p| p.map(|p| format!("{:.2} (MR {:.2}, {:.1})", p.val.aggressiveness, p.val.mr, p.val.ur_05)))
+            .collect()
+    });
     s += &format!(
         "\ntrivial map (every decided cell one code below T) on validation: UR0.3 {:.1}, UR0.5 {:.1}, UR0.7 {:.1} %, MR {:.2} %, aggressiveness {:.2}\n",
         trivial.ur_03, trivial.ur_05, trivial.ur_07, trivial.mr, trivial.aggressiveness
@@ -542,6 +511,31 @@ pub fn format_tables(curves: &[Curve], trivial: &Row) -> String {
             r.aggressiveness,
             r.ur_05
         );
+    }
+    s
+}
+
+/// One table of [`format_tables`]: a row per curve (its name `name_width`
+/// wide), a column per heading (`cell_width` wide), `-` where a curve has
+/// no cell.
+fn table(
+    curves: &[Curve],
+    name_width: usize,
+    headings: &[String],
+    cell_width: usize,
+    cells: impl Fn(&Curve) -> Vec<Option<String>>,
+) -> String {
+    let mut s = format!("{:<name_width$}", "method");
+    for h in headings {
+        s += &format!(" {h:>cell_width$}");
+    }
+    s.push('\n');
+    for c in curves {
+        s += &format!("{:<name_width$}", c.method.to_uppercase());
+        for cell in cells(c) {
+            s += &format!(" {:>cell_width$}", cell.as_deref().unwrap_or("-"));
+        }
+        s.push('\n');
     }
     s
 }
