@@ -109,16 +109,15 @@ pub enum Base {
     /// each trade-off tried, to be floored by the prior channel at each of
     /// [`FLOOR_STEPS`], as the kernel floors them ([`floor_by_prior`]).
     CdfFloor(Vec<(f64, Vec<Vec<u8>>)>),
-    /// The seen-future oracle ([`oracle`]): its arrival table (counted on
-    /// the calibration set, shared by both sets), every sample's cell keys,
-    /// and the trade-offs tried.
+    /// The seen-future oracle ([`oracle`]): every sample's cell keys, and
+    /// the decisions of its arrival table (counted on the calibration set,
+    /// shared by both sets) at each trade-off tried.
     Oracle {
-        /// `Pr(E_unseen ≤ j | key)`.
-        table: ArrivalTable,
         /// Per sample, per cell.
         keys: Vec<Vec<oracle::Key>>,
-        /// Trade-offs tried.
-        lambdas: Vec<f64>,
+        /// Each trade-off tried, with every decision of the arrival table
+        /// `Pr(E_unseen ≤ j | key)` at it.
+        decisions: Vec<(f64, oracle::Decisions)>,
     },
 }
 
@@ -152,10 +151,10 @@ fn keyed_oracle_bases(
     lambdas: &[f64],
 ) -> (Base, Base) {
     let table = ArrivalTable::fit(calib, &calib_keys, rows);
+    let decisions: Vec<(f64, oracle::Decisions)> = lambdas.iter().map(|&l| (l, table.decisions(l))).collect();
     let base = |keys| Base::Oracle {
-        table: table.clone(),
         keys,
-        lambdas: lambdas.to_vec(),
+        decisions: decisions.clone(),
     };
     (base(calib_keys), base(val_keys))
 }
@@ -193,7 +192,7 @@ pub fn knobs(base: &Base) -> Vec<Knob> {
             .collect(),
         Base::Float(maps) => maps.iter().map(|(s, _)| Knob::HeadBias { logits: *s }).collect(),
         Base::Cdf(maps) => maps.iter().map(|(l, _)| Knob::Tradeoff { lambda: *l }).collect(),
-        Base::Oracle { lambdas, .. } => lambdas.iter().map(|&lambda| Knob::Tradeoff { lambda }).collect(),
+        Base::Oracle { decisions, .. } => decisions.iter().map(|&(lambda, _)| Knob::Tradeoff { lambda }).collect(),
         Base::CdfFloor(maps) => maps
             .iter()
             .flat_map(|(l, _)| FLOOR_STEPS.map(|steps| Knob::TradeoffFloor { lambda: *l, steps }))
@@ -285,9 +284,12 @@ fn map_at(base: &Base, knob: Knob, data: &Shard, i: usize) -> Vec<u8> {
             .map(|(_, m)| m[i].clone())
             .unwrap_or_default(),
         (Base::Int8(maps), Knob::HeadOffset { eighths }) => lower_table(&maps[i], eighths),
-        (Base::Oracle { table, keys, .. }, Knob::Tradeoff { lambda }) => {
-            keys.get(i).map(|k| table.map(data, i, k, lambda)).unwrap_or_default()
-        }
+        (Base::Oracle { keys, decisions }, Knob::Tradeoff { lambda }) => decisions
+            .iter()
+            .find(|(l, _)| *l == lambda)
+            .zip(keys.get(i))
+            .map(|((_, d), k)| d.map(data, i, k))
+            .unwrap_or_default(),
         (Base::CdfFloor(maps), Knob::TradeoffFloor { lambda, steps }) => {
             let mut m = maps
                 .iter()

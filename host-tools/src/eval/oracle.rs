@@ -170,19 +170,17 @@ impl ArrivalTable {
             .unwrap_or(0.0)
     }
 
-    /// The oracle's map (U5F3 bits) of sample `i` of `data` at trade-off
-    /// `lambda`, `keys` the sample's cell keys.
-    pub fn map(&self, data: &Shard, i: usize, keys: &[Key], lambda: f64) -> Vec<u8> {
-        let decided = data.decided(i);
-        let (eom, unseen) = (data.eom(i), data.unseen(i));
-        (0..CELLS)
-            .map(
-                |cell| match (decided.get(cell), eom.get(cell), unseen.get(cell), keys.get(cell)) {
-                    (Some(true), Some(&e), Some(&m), Some(&k)) => 8 * self.decide(known_step(e, m), k, lambda),
-                    _ => 0,
-                },
-            )
-            .collect()
+    /// Every decision at trade-off `lambda`, for looking up cell by cell
+    /// ([`Decisions::map`]): one [`decide`](Self::decide) per key and known
+    /// step, where a map would make one per cell.
+    pub fn decisions(&self, lambda: f64) -> Decisions {
+        let row = |key: Key| -> [u8; T + 1] { std::array::from_fn(|known| self.decide(known as u8, key, lambda)) };
+        let rows = self.by_key.len();
+        Decisions {
+            by_key: (0..rows).map(|key| row(key as Key)).collect(),
+            // `arrival` is 0 past the table: what any such key decides.
+            past_table: row(rows as Key),
+        }
     }
 
     /// The step in `0..=T` minimising `c_k + λ (C − k)`, ties to the
@@ -203,6 +201,39 @@ impl ArrivalTable {
             }
         }
         best
+    }
+}
+
+/// [`ArrivalTable::decide`] at one trade-off, for every key and known step.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Decisions {
+    /// Per key, the step decided for each known step `0..=T`.
+    by_key: Vec<[u8; T + 1]>,
+    /// The same for a key past the table.
+    past_table: [u8; T + 1],
+}
+
+impl Decisions {
+    /// The step decided for a cell of known step `known` (`T` and above:
+    /// nothing known) and key `key`.
+    pub fn get(&self, known: u8, key: Key) -> u8 {
+        let row = self.by_key.get(key as usize).unwrap_or(&self.past_table);
+        row[(known as usize).min(T)]
+    }
+
+    /// The oracle's map (U5F3 bits) of sample `i` of `data`, `keys` the
+    /// sample's cell keys.
+    pub fn map(&self, data: &Shard, i: usize, keys: &[Key]) -> Vec<u8> {
+        let decided = data.decided(i);
+        let (eom, unseen) = (data.eom(i), data.unseen(i));
+        (0..CELLS)
+            .map(
+                |cell| match (decided.get(cell), eom.get(cell), unseen.get(cell), keys.get(cell)) {
+                    (Some(true), Some(&e), Some(&m), Some(&k)) => 8 * self.get(known_step(e, m), k),
+                    _ => 0,
+                },
+            )
+            .collect()
     }
 }
 
@@ -274,8 +305,8 @@ mod tests {
         }
         // The oracle knows sample 1's seen vehicle, and not sample 0's unseen one.
         let lambda = 1e-3;
-        let map0 = table.map(&data, 0, &keys[0], lambda);
-        let map1 = table.map(&data, 1, &keys[1], lambda);
+        let map0 = table.decisions(lambda).map(&data, 0, &keys[0]);
+        let map1 = table.decisions(lambda).map(&data, 1, &keys[1]);
         assert_eq!(map1[0], 2 * 8);
         assert_eq!(map1[1], 8 * table.decide(0, no_path, lambda));
         assert_eq!(map0[0], map0[20], "cells of the unseen vehicle look like any other");
@@ -342,6 +373,36 @@ mod tests {
         // A table of distance keys only leaves the rate keys out.
         let short = ArrivalTable::fit(&data, &keys, KEYS);
         assert_eq!(short.cells.iter().sum::<u64>(), CELLS as u64);
+    }
+
+    #[test]
+    fn looked_up_decisions_are_the_plain_decisions() {
+        use rand::{Rng, SeedableRng};
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(15);
+        // Random monotone arrival curves on a few keys; the rest of the table empty.
+        let rows: Vec<(Key, [f64; T])> = (0..8)
+            .map(|_| {
+                let mut acc = 0.0f64;
+                let row = std::array::from_fn(|_| {
+                    acc = (acc + rng.random_range(0.0..0.08)).min(1.0);
+                    acc
+                });
+                (rng.random_range(0..KEYS as Key), row)
+            })
+            .collect();
+        let t = table(&rows);
+        for lambda in [1e-4, 7e-4, 3e-3, 0.012, 1.0 / 30.5, 0.08] {
+            let d = t.decisions(lambda);
+            for key in 0..KEYS as Key + 3 {
+                for known in 0..=T as u8 + 2 {
+                    assert_eq!(
+                        d.get(known, key),
+                        t.decide(known, key, lambda),
+                        "key {key}, known {known}, λ {lambda}"
+                    );
+                }
+            }
+        }
     }
 
     #[test]
