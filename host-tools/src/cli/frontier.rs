@@ -51,7 +51,9 @@ pub fn tradeoff_grid() -> Vec<f64> {
     out
 }
 
-/// Each method's MR–aggressiveness frontier: a table, `frontier.json` and `frontier.png` in OUT.
+/// Each method's MR–aggressiveness frontier: tables (the operating points
+/// chosen on calibration, and each method's best case on validation),
+/// `frontier.json` and `frontier.png` in OUT.
 #[derive(Args, Clone, Debug)]
 pub struct FrontierArgs {
     /// Validation data: where operating points are read (never chosen).

@@ -50,7 +50,7 @@ enum Command {
     ExportOnnx(blob::ExportOnnxArgs),
     /// Check that the int8 kernel agrees with the float model; exits 1 outside tolerance.
     Check(eval::CheckArgs),
-    /// Every method's MR-aggressiveness frontier: operating points chosen on --calib, read on --data.
+    /// Every method's MR-aggressiveness frontier: operating points chosen on --calib, read on --data, and each method's best case on --data.
     Frontier(frontier::FrontierArgs),
     /// Build the Cortex-M7 firmware with baked scenes, run it under QEMU, compare with the host.
     Firmware(firmware::FirmwareArgs),
