@@ -50,14 +50,10 @@ pub const DISTANCE_BINS: usize = 64;
 /// Keys of the arrival table: the distance bins and "no path".
 pub const KEYS: usize = DISTANCE_BINS + 1;
 /// Bins of a scene's vehicle arrival rate, equal widths over the
-/// simulator's range of [`RATE_MIN`] to [`RATE_MAX`] per entry lane per second.
+/// simulator's range ([`sim::VEHICLE_RATE`]).
 pub const RATE_BINS: usize = 6;
 /// Keys of the table told the rate: the distance keys of each rate bin.
 pub const RATE_KEYS: usize = KEYS * RATE_BINS;
-/// The simulator's least and greatest vehicle arrival rate, per entry lane per second.
-pub const RATE_MIN: f32 = 0.04;
-/// See [`RATE_MIN`].
-pub const RATE_MAX: f32 = 0.4;
 
 const C: f64 = T as f64 + 1.0;
 
@@ -75,7 +71,8 @@ pub fn key(distance: Option<f32>) -> Key {
 
 /// The bin of a vehicle arrival rate (rates outside the range join the end bins).
 pub fn rate_bin(rate: f32) -> usize {
-    let share = (rate - RATE_MIN) / (RATE_MAX - RATE_MIN);
+    let range = sim::VEHICLE_RATE;
+    let share = (rate - range.start) / (range.end - range.start);
     if share.is_nan() {
         return 0;
     }
@@ -324,7 +321,7 @@ mod tests {
 
     #[test]
     fn rate_bins_split_the_simulators_range_evenly() {
-        assert_eq!(rate_bin(RATE_MIN), 0);
+        assert_eq!(rate_bin(crate::data::sim::VEHICLE_RATE.start), 0);
         assert_eq!(rate_bin(0.099), 0);
         assert_eq!(rate_bin(0.101), 1);
         assert_eq!(rate_bin(0.399), RATE_BINS - 1);

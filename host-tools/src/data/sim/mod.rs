@@ -29,4 +29,4 @@ pub mod occlusion;
 mod traffic;
 
 pub use occlusion::hide_occluded;
-pub use traffic::{arrival_rates, parse_scene_id, sample_times, simulate_scene, ArrivalRates};
+pub use traffic::{arrival_rates, parse_scene_id, sample_times, simulate_scene, ArrivalRates, VEHICLE_RATE};

@@ -427,10 +427,14 @@ impl World {
     }
 }
 
+/// Vehicles per entry lane per second, light to dense: the range each
+/// scene's [`ArrivalRates::vehicle`] is drawn from.
+pub const VEHICLE_RATE: std::ops::Range<f32> = 0.04..0.4;
+
 /// How often road users arrive in a scene, drawn once per scene.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct ArrivalRates {
-    /// Vehicles per entry lane per second: light (0.04) to dense (0.4).
+    /// Vehicles per entry lane per second, in [`VEHICLE_RATE`].
     pub vehicle: f32,
     /// Cyclists per outermost entry lane per second.
     pub cyclist: f32,
@@ -447,7 +451,7 @@ fn scene_setup(seed: u64, index: u64) -> (ChaCha8Rng, Layout, ArrivalRates) {
     let shift = [rng.random_range(-500.0..500.0), rng.random_range(-500.0..500.0)];
     transform(&mut layout, angle, shift);
     let rates = ArrivalRates {
-        vehicle: rng.random_range(0.04..0.4),
+        vehicle: rng.random_range(VEHICLE_RATE),
         cyclist: rng.random_range(0.0..0.03),
         pedestrian: rng.random_range(0.0..0.15),
     };
@@ -640,7 +644,7 @@ mod tests {
     #[test]
     fn the_rates_are_drawn_per_scene_within_their_ranges() {
         let rates: Vec<ArrivalRates> = (0..20).map(|i| arrival_rates(5, i)).collect();
-        assert!(rates.iter().all(|r| (0.04..0.4).contains(&r.vehicle)));
+        assert!(rates.iter().all(|r| VEHICLE_RATE.contains(&r.vehicle)));
         assert!(rates
             .iter()
             .all(|r| (0.0..0.03).contains(&r.cyclist) && (0.0..0.15).contains(&r.pedestrian)));
