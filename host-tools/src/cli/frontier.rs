@@ -219,9 +219,10 @@ impl FrontierArgs {
             }
         }
         if self.oracle {
-            let (c, v) = frontier::oracle_bases(&calib, &val, &tradeoff_grid());
+            let oracles = frontier::oracle_bases(&calib, &val, &tradeoff_grid());
+            let (c, v) = oracles.plain;
             methods.push(("oracle".into(), c, v, None));
-            match frontier::rate_oracle_bases(&calib, &val, &tradeoff_grid()) {
+            match oracles.by_rate {
                 Some((c, v)) => methods.push(("oracle+rate".into(), c, v, None)),
                 None => println!(
                     "oracle+rate left out: {} or {} holds samples of no simulated scene, so no arrival rate to tell",

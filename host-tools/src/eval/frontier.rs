@@ -124,23 +124,26 @@ pub enum Base {
 /// Steps earlier the prior is moved for [`Base::CdfFloor`]'s knobs.
 pub const FLOOR_STEPS: [u8; 5] = [0, 1, 2, 3, 4];
 
-/// The seen-future oracle's bases on the calibration and validation sets,
-/// its arrival table counted on `calib`, moved along by `lambdas`.
-pub fn oracle_bases(calib: &Shard, val: &Shard, lambdas: &[f64]) -> (Base, Base) {
-    keyed_oracle_bases(calib, oracle::keys(calib), oracle::keys(val), oracle::KEYS, lambdas)
+/// The seen-future oracles' bases on the calibration and validation sets,
+/// their arrival tables counted on `calib`, moved along by `lambdas`.
+pub struct OracleBases {
+    /// Told the unseen vehicles' arrival by distance to the edge.
+    pub plain: (Base, Base),
+    /// Told each scene's arrival rate too ([`oracle::keys_by_rate`]);
+    /// `None` unless both sets are simulated.
+    pub by_rate: Option<(Base, Base)>,
 }
 
-/// [`oracle_bases`] told each scene's arrival rate too
-/// ([`oracle::keys_by_rate`]); `None` unless both sets are simulated.
-pub fn rate_oracle_bases(calib: &Shard, val: &Shard, lambdas: &[f64]) -> Option<(Base, Base)> {
-    let (calib_keys, val_keys) = (oracle::keys_by_rate(calib)?, oracle::keys_by_rate(val)?);
-    Some(keyed_oracle_bases(
-        calib,
-        calib_keys,
-        val_keys,
-        oracle::RATE_KEYS,
-        lambdas,
-    ))
+/// Both oracles' bases, the sets' distance keys computed once for both.
+pub fn oracle_bases(calib: &Shard, val: &Shard, lambdas: &[f64]) -> OracleBases {
+    let (calib_keys, val_keys) = (oracle::keys(calib), oracle::keys(val));
+    let by_rate = oracle::keys_by_rate(calib, &calib_keys)
+        .zip(oracle::keys_by_rate(val, &val_keys))
+        .map(|(c, v)| keyed_oracle_bases(calib, c, v, oracle::RATE_KEYS, lambdas));
+    OracleBases {
+        plain: keyed_oracle_bases(calib, calib_keys, val_keys, oracle::KEYS, lambdas),
+        by_rate,
+    }
 }
 
 fn keyed_oracle_bases(

@@ -88,25 +88,31 @@ pub fn keys(data: &Shard) -> Vec<Vec<Key>> {
 }
 
 /// Every cell's key told its scene's vehicle arrival rate, [`RATE_KEYS`] in
-/// all; `None` when a sample's id names no simulated scene (real data has
-/// no rate to tell).
-pub fn keys_by_rate(data: &Shard) -> Option<Vec<Vec<Key>>> {
+/// all: `keys`, the data's distance keys from [`keys`], each offset by its
+/// scene's rate bin. `None` when a sample's id names no simulated scene
+/// (real data has no rate to tell).
+pub fn keys_by_rate(data: &Shard, keys: &[Vec<Key>]) -> Option<Vec<Vec<Key>>> {
+    // A scene's samples share its rate: replay each scene's draws once.
+    let mut rate_bins = std::collections::HashMap::new();
+    let mut bin_of = |id: &str| {
+        let scene = sim::parse_scene_id(id)?;
+        Some(
+            *rate_bins
+                .entry(scene)
+                .or_insert_with(|| rate_bin(sim::arrival_rates(scene.0, scene.1).vehicle)),
+        )
+    };
     let bins = data
         .ids
         .iter()
         .take(data.len())
-        .map(|id| sim::parse_scene_id(id).map(|(seed, index)| rate_bin(sim::arrival_rates(seed, index).vehicle)))
+        .map(|id| bin_of(id))
         .collect::<Option<Vec<usize>>>()?;
-    if bins.len() < data.len() {
+    if bins.len() < data.len() || keys.len() != data.len() {
         return None;
     }
-    let mut keys = keys(data);
-    for (sample, bin) in keys.iter_mut().zip(bins) {
-        for k in sample.iter_mut() {
-            *k += (KEYS * bin) as Key;
-        }
-    }
-    Some(keys)
+    let offset = |sample: &Vec<Key>, bin: usize| sample.iter().map(|&k| k + (KEYS * bin) as Key).collect();
+    Some(keys.iter().zip(bins).map(|(sample, bin)| offset(sample, bin)).collect())
 }
 
 /// `Pr(E_unseen ≤ j | key)` for `j` in `0..T`: the share of decided cells
@@ -338,8 +344,8 @@ mod tests {
             "sim-5-1-cross@25".into(),
             "sim-5-0-straight@25".into(),
         ];
-        let by_rate = keys_by_rate(&data).expect("simulated scenes have rates");
         let plain = keys(&data);
+        let by_rate = keys_by_rate(&data, &plain).expect("simulated scenes have rates");
         for (i, id) in data.ids.iter().enumerate() {
             let (seed, index) = crate::data::sim::parse_scene_id(id).unwrap();
             let offset = (KEYS * rate_bin(crate::data::sim::arrival_rates(seed, index).vehicle)) as Key;
@@ -348,7 +354,9 @@ mod tests {
         }
         assert_eq!(by_rate[0], by_rate[2], "one scene, one rate");
         data.ids[1] = "womd-0@10".into();
-        assert_eq!(keys_by_rate(&data), None, "real data has no rate to tell");
+        assert_eq!(keys_by_rate(&data, &plain), None, "real data has no rate to tell");
+        data.ids[1] = "sim-5-1-cross@25".into();
+        assert_eq!(keys_by_rate(&data, &plain[..2]), None, "keys of another set");
     }
 
     #[test]
