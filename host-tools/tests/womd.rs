@@ -1,8 +1,8 @@
 //! Import of the real Waymo Open Motion Dataset scenario in `../shared/data/womd/`.
 //! Skips with a message when the data is absent, unless `EOMAP_REQUIRE_DATA=1` (CI).
 
+use eomap_tools::data::import::womd::{present_steps, read_file};
 use eomap_tools::data::sample::make_sample;
-use eomap_tools::data::womd::{present_steps, read_file};
 use std::path::PathBuf;
 
 const SCENARIO: &str = "womd/motion_data_one_scenario.tfrecord";

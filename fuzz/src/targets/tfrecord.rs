@@ -1,7 +1,7 @@
 //! TFRecord framing, then the `Scenario` protobuf and its conversion.
 
 use crate::{Outcome, Rng, Target};
-use eomap_tools::data::womd::{decode_scenario, masked_crc, Records};
+use eomap_tools::data::import::womd::{decode_scenario, masked_crc, Records};
 use std::path::PathBuf;
 
 /// The shared WOMD scenario, where [`eomap_tools::shared_data_candidates`] finds it.
@@ -75,7 +75,7 @@ impl Target for TfRecordTarget {
                     };
                 }
             };
-            let samples = eomap_tools::data::womd::present_steps(&world)
+            let samples = eomap_tools::data::import::womd::present_steps(&world)
                 .step_by(10)
                 .filter_map(|t| eomap_tools::data::sample::make_sample(&world, t))
                 .count();

@@ -27,7 +27,7 @@ impl WireTarget {
             }
         }
         if let Some(path) = super::tfrecord::womd_path() {
-            let worlds = eomap_tools::data::womd::read_file(&path).unwrap_or_default();
+            let worlds = eomap_tools::data::import::womd::read_file(&path).unwrap_or_default();
             if let Ok(scenes) = eomap_tools::firmware::pick_scenes_of(&worlds, 2) {
                 seeds.push(wire::encode(&scenes));
             }

@@ -1,11 +1,12 @@
-//! `eomap simulate`, `import-womd` and `samples`: data sets from scenes.
+//! `eomap simulate`, `import` (and its alias `import-womd`) and `samples`: data sets from scenes.
 
 use crate::data::dataset::{stream_samples, PendingDataset};
+use crate::data::import::{self, Format};
 use crate::data::sample::{make_sample, Sample};
 use crate::data::sim::{hide_occluded, sample_times, simulate_scene};
 use crate::data::world::WorldScene;
 use crate::io::{persist_all, PendingFile};
-use anyhow::{bail, Result};
+use anyhow::{bail, Context, Result};
 use clap::Args;
 use std::path::PathBuf;
 use std::time::Instant;
@@ -78,8 +79,101 @@ impl SimulateArgs {
     }
 }
 
-/// `eomap import-womd`: scenario by scenario (memory: a batch of scenarios
-/// and one shard), the outputs appearing together at the end.
+/// `eomap import`: recorded traffic of any format `data::import` reads, a
+/// scenario at a time (memory: a batch of scenarios and one shard), the
+/// outputs appearing together at the end.
+#[derive(Args, Clone, Debug)]
+pub struct ImportArgs {
+    /// Files or directories (a directory stands for the files under it; an
+    /// Argoverse 2 log or forecasting scenario directory is one input).
+    #[arg(long, num_args = 1.., required = true)]
+    pub input: Vec<PathBuf>,
+    /// Output directory for the shards.
+    #[arg(long)]
+    pub out: PathBuf,
+    /// The inputs' format; `auto` tells each file's from its contents.
+    #[arg(long, default_value = "auto", value_parser = parse_format)]
+    pub format: FormatChoice,
+    /// Steps (0.1 s) between the present frames of consecutive samples.
+    #[arg(long, default_value_t = 1, value_parser = clap::value_parser!(u64).range(1..=1000))]
+    pub stride: u64,
+    /// Egos per scenario where the source records none (CommonRoad, WOMD
+    /// JSON without `sdc_track_index`): see `data::import`'s ego rule.
+    #[arg(long, default_value_t = crate::data::import::DEFAULT_MAX_EGOS as u64, value_parser = clap::value_parser!(u64).range(1..=1000))]
+    pub max_egos: u64,
+    /// Also write the world scenes as JSON lines here.
+    #[arg(long)]
+    pub scenes_out: Option<PathBuf>,
+}
+
+/// `--format`: `auto` or one of the formats.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct FormatChoice(pub Option<Format>);
+
+fn parse_format(s: &str) -> Result<FormatChoice, String> {
+    if s == "auto" {
+        Ok(FormatChoice(None))
+    } else {
+        s.parse().map(|f| FormatChoice(Some(f)))
+    }
+}
+
+impl ImportArgs {
+    /// Imports the inputs.
+    pub fn run(&self) -> Result<()> {
+        let out = self.out.as_path();
+        let inputs = import::inputs(&self.input, self.format.0)?;
+        let source = format!(
+            "eomap import {}",
+            inputs
+                .iter()
+                .map(|(p, _)| p.display().to_string())
+                .collect::<Vec<_>>()
+                .join(" ")
+        );
+        let mut data = PendingDataset::create(out, 4096, &source, None)?;
+        let mut worlds_out = PendingFile::create_optional(self.scenes_out.as_deref())?;
+        let options = import::Options {
+            max_egos: self.max_egos as usize,
+        };
+        let start = Instant::now();
+        let mut scenarios: Box<dyn Iterator<Item = Result<WorldScene>>> = Box::new(std::iter::empty());
+        for (path, format) in &inputs {
+            // Opened (and its framing checked) up front where the format allows; read as the import goes.
+            let (path, format) = (path.clone(), *format);
+            let scenes = import::scenes(&path, format, options)
+                .map(|it| it.map(move |s| s.with_context(|| format!("{} ({format})", path.display()))));
+            scenarios = Box::new(scenarios.chain(scenes?));
+        }
+        let stride = self.stride as usize;
+        let samples_of = |w: &WorldScene| -> Vec<Sample> {
+            import::present_steps(w, stride)
+                .filter_map(|t| make_sample(w, t))
+                .collect()
+        };
+        let progress = crate::progress(inputs.len() as u64, "import");
+        progress.set_length(0);
+        let (count, tally) = stream_samples(scenarios, samples_of, &mut data, worlds_out.as_mut(), &progress)?;
+        if tally.samples == 0 {
+            bail!("no sample: no scene has 2 s of history and 3 s of future for its ego");
+        }
+        data.persist()?;
+        persist_all([worlds_out])?;
+        let (lo, hi) = tally.drawn.unwrap_or_default();
+        println!(
+            "{} inputs, {count} scenes, {} samples, {:.1}% with unseen vehicles, {lo}..{hi} agents drawn per sample, in {:.1} s; written to {}",
+            inputs.len(),
+            tally.samples,
+            tally.unseen_share(),
+            start.elapsed().as_secs_f64(),
+            out.display()
+        );
+        Ok(())
+    }
+}
+
+/// `eomap import-womd`: `eomap import --format womd-tfrecord`, kept for the
+/// scripts that call it.
 #[derive(Args, Clone, Debug)]
 pub struct ImportWomdArgs {
     /// TFRecord files.
@@ -96,42 +190,15 @@ pub struct ImportWomdArgs {
 impl ImportWomdArgs {
     /// Imports the scenarios.
     pub fn run(&self) -> Result<()> {
-        let (inputs, out) = (&self.input, self.out.as_path());
-        let source = format!(
-            "eomap import-womd {}",
-            inputs
-                .iter()
-                .map(|p| p.display().to_string())
-                .collect::<Vec<_>>()
-                .join(" ")
-        );
-        let mut data = PendingDataset::create(out, 4096, &source, None)?;
-        let mut worlds_out = PendingFile::create_optional(self.scenes_out.as_deref())?;
-        let mut scenarios: Box<dyn Iterator<Item = Result<WorldScene>>> = Box::new(std::iter::empty());
-        for path in inputs {
-            // Opened (and its emptiness checked) up front; read as the import goes.
-            scenarios = Box::new(scenarios.chain(crate::data::womd::scenarios(path)?));
+        ImportArgs {
+            input: self.input.clone(),
+            out: self.out.clone(),
+            format: FormatChoice(Some(Format::WomdTfrecord)),
+            stride: 1,
+            max_egos: crate::data::import::DEFAULT_MAX_EGOS as u64,
+            scenes_out: self.scenes_out.clone(),
         }
-        let samples_of = |w: &WorldScene| -> Vec<Sample> {
-            crate::data::womd::present_steps(w)
-                .filter_map(|t| make_sample(w, t))
-                .collect()
-        };
-        let progress = indicatif::ProgressBar::hidden();
-        let (count, tally) = stream_samples(scenarios, samples_of, &mut data, worlds_out.as_mut(), &progress)?;
-        if tally.samples == 0 {
-            bail!("no sample: no scenario has 2 s of history and 3 s of future for its self-driving car");
-        }
-        data.persist()?;
-        persist_all([worlds_out])?;
-        let (lo, hi) = tally.drawn.unwrap_or_default();
-        println!(
-            "{count} scenarios, {} samples, {:.1}% with unseen vehicles, {lo}..{hi} agents drawn per sample; written to {}",
-            tally.samples,
-            tally.unseen_share(),
-            out.display()
-        );
-        Ok(())
+        .run()
     }
 }
 

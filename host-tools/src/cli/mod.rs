@@ -30,7 +30,10 @@ pub struct Cli {
 enum Command {
     /// Simulate traffic scenes with unseen vehicles and write samples as dataset shards.
     Simulate(data::SimulateArgs),
-    /// Import Waymo Open Motion Dataset scenarios (TFRecord) as samples at every present step 20..=60.
+    /// Import recorded traffic (WOMD TFRecord or JSON, ScenarioNet pickles, Argoverse 2 sensor logs and
+    /// forecasting scenarios, CommonRoad XML) as samples, the format told from each file.
+    Import(data::ImportArgs),
+    /// `import --format womd-tfrecord`: Waymo Open Motion Dataset TFRecords, a sample at every step 20..=60.
     ImportWomd(data::ImportWomdArgs),
     /// Turn world scenes (JSON lines) into samples and shards.
     Samples(data::SamplesArgs),
@@ -67,6 +70,7 @@ pub fn main() -> ExitCode {
     let passed = |r: anyhow::Result<()>| r.map(|()| true);
     let result = match Cli::parse().command {
         Command::Simulate(a) => passed(a.run()),
+        Command::Import(a) => passed(a.run()),
         Command::ImportWomd(a) => passed(a.run()),
         Command::Samples(a) => passed(a.run()),
         Command::Train(cfg) => passed(train(&cfg)),

@@ -3,8 +3,8 @@
 //! Depends on [`crate::io`] and the kernel only.
 
 pub mod dataset;
+pub mod import;
 pub mod sample;
 pub mod shard;
 pub mod sim;
-pub mod womd;
 pub mod world;

@@ -42,6 +42,8 @@ pub struct Sample {
     pub agents: Vec<AgentKinematics>,
     /// Agents drawn in the raster.
     pub drawn_agents: usize,
+    /// The recorded scene's provenance (`None` when simulated).
+    pub origin: Option<crate::data::world::Origin>,
 }
 
 /// World-to-ego transform at the ego's present pose.
@@ -321,6 +323,7 @@ pub fn make_sample(world: &WorldScene, present: usize) -> Option<Sample> {
         unseen,
         drawn_agents: scene.agents.len(),
         agents,
+        origin: world.origin.clone(),
     })
 }
 
@@ -348,6 +351,7 @@ mod tests {
             hidden: Vec::new(),
         };
         WorldScene {
+            origin: None,
             id: "t".into(),
             source: "test".into(),
             lanes: vec![

@@ -10,12 +10,17 @@
 //! `agents` rows: `valid, class (0 vehicle, 1 pedestrian, 2 cyclist), length,
 //! width`, then for 0 s, -0.5 s, -1.0 s each `observed, x, y, heading` in the
 //! ego frame. Metadata: `format` = `eomap-shard-1`, `source`, `seed`, and
-//! `samples`, a JSON list of `scene@present_step` ids.
+//! `samples`, a JSON list of `scene@present_step` ids. Recorded samples also
+//! carry `origins`, a JSON list beside `samples` of
+//! `{dataset, format, scenario, ego, ego_rule, t0, interpolated,
+//! resampled_from_s}` (`null` for a simulated sample), so that every sample
+//! names its source, scenario, ego and present frame (`t0`, the step index
+//! in the scenario at 10 Hz).
 //!
 //! A data directory holds `*.safetensors` shards, read in name order.
 
 use crate::data::sample::{AgentKinematics, Sample};
-use crate::data::world::Class;
+use crate::data::world::{Class, Origin};
 use anyhow::{bail, Context, Result};
 use eomap::channel;
 use eomap::geometry::{CELLS, GRID};
@@ -59,6 +64,19 @@ pub struct Shard {
     pub source: String,
     /// The seed, when simulated.
     pub seed: Option<u64>,
+    /// Per sample, where a recorded one came from; empty when no sample
+    /// of the shard is recorded.
+    pub origins: Vec<Option<SampleOrigin>>,
+}
+
+/// A recorded sample's provenance: its scene's [`Origin`] and its present frame.
+#[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct SampleOrigin {
+    /// Dataset, format, scenario and ego.
+    #[serde(flatten)]
+    pub origin: Origin,
+    /// The present frame: the step index in the scenario at 10 Hz.
+    pub t0: usize,
 }
 
 fn encode_agents(agents: &[AgentKinematics]) -> Vec<f32> {
@@ -122,6 +140,13 @@ impl Shard {
             s.unseen.extend_from_slice(&sample.unseen);
             s.agents.extend(encode_agents(&sample.agents));
             s.ids.push(format!("{}@{}", sample.scene, sample.present));
+            s.origins.push(sample.origin.clone().map(|origin| SampleOrigin {
+                origin,
+                t0: sample.present,
+            }));
+        }
+        if s.origins.iter().all(Option::is_none) {
+            s.origins.clear();
         }
         s
     }
@@ -170,7 +195,19 @@ impl Shard {
         self.eom.extend(other.eom);
         self.unseen.extend(other.unseen);
         self.agents.extend(other.agents);
+        if !(self.origins.is_empty() && other.origins.is_empty()) {
+            let (n, m) = (self.ids.len(), other.ids.len());
+            self.origins.resize(n, None);
+            let mut theirs = other.origins;
+            theirs.resize(m, None);
+            self.origins.extend(theirs);
+        }
         self.ids.extend(other.ids);
+    }
+
+    /// Sample `i`'s provenance, when it is recorded.
+    pub fn origin(&self, i: usize) -> Option<&SampleOrigin> {
+        self.origins.get(i).and_then(Option::as_ref)
     }
 
     /// The safetensors bytes.
@@ -195,6 +232,9 @@ impl Shard {
         meta.insert("source".to_string(), self.source.clone());
         meta.insert("seed".to_string(), self.seed.map(|s| s.to_string()).unwrap_or_default());
         meta.insert("samples".to_string(), serde_json::to_string(&self.ids)?);
+        if !self.origins.is_empty() {
+            meta.insert("origins".to_string(), serde_json::to_string(&self.origins)?);
+        }
         Ok(safetensors::serialize(tensors, Some(meta))?)
     }
 
@@ -219,8 +259,15 @@ impl Shard {
         }
         let ids: Vec<String> =
             serde_json::from_str(meta.get("samples").map_or("", String::as_str)).context("metadata `samples`")?;
-        let tensors = SafeTensors::deserialize(bytes).context("not a safetensors file")?;
         let n = ids.len();
+        let origins: Vec<Option<SampleOrigin>> = match meta.get("origins") {
+            None => Vec::new(),
+            Some(text) => serde_json::from_str(text).context("metadata `origins`")?,
+        };
+        if !origins.is_empty() && origins.len() != n {
+            bail!("metadata `origins` names {} samples, `samples` {n}", origins.len());
+        }
+        let tensors = SafeTensors::deserialize(bytes).context("not a safetensors file")?;
         let get = |name: &str, dtype: Dtype, shape: Vec<usize>| -> Result<Vec<u8>> {
             let t = tensors
                 .tensor(name)
@@ -267,6 +314,7 @@ impl Shard {
             ids,
             source: meta.get("source").cloned().unwrap_or_default(),
             seed: meta.get("seed").and_then(|s| s.parse().ok()),
+            origins,
         })
     }
 }

@@ -126,6 +126,33 @@ pub struct WorldScene {
     pub tracks: Vec<WorldTrack>,
     /// Index of the ego track.
     pub ego: usize,
+    /// Where a recorded scene came from (dataset, scenario, which vehicle is
+    /// the ego and why); `None` for simulated scenes.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub origin: Option<Origin>,
+}
+
+/// The provenance of a recorded scene, carried into every sample's metadata.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Origin {
+    /// The dataset (`womd`, `nuscenes`, `av2`, `ngsim`, `ind`, ...).
+    pub dataset: String,
+    /// The file format it was read from (`womd-json`, `scenarionet`, ...).
+    pub format: String,
+    /// The scenario's own id in its dataset.
+    pub scenario: String,
+    /// The ego's track id in the source.
+    pub ego: String,
+    /// How the ego was chosen: `recorded` (the recording vehicle) or
+    /// `candidate K of N` (the documented rule where the source has none).
+    pub ego_rule: String,
+    /// The other road users' states between 2 Hz keyframes are
+    /// interpolated (nuScenes): their futures are smoother than real ones.
+    #[serde(default)]
+    pub interpolated: bool,
+    /// The source's time step, seconds, when it was resampled to 0.1 s.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub resampled_from_s: Option<f32>,
 }
 
 impl WorldScene {
@@ -277,6 +304,7 @@ mod tests {
             }],
             crosswalks: vec![],
             drivable: vec![],
+            origin: None,
             tracks: vec![WorldTrack {
                 id: 1,
                 class: Class::Vehicle,

@@ -572,6 +572,7 @@ pub fn simulate_scene(seed: u64, index: u64) -> WorldScene {
 
     let World { layout, tracks, .. } = world;
     WorldScene {
+        origin: None,
         id: scene_id(seed, index, kind),
         source: format!("eomap simulate --seed {seed}"),
         lanes: layout

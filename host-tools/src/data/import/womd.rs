@@ -342,6 +342,7 @@ pub fn convert(s: &proto::Scenario, source: &str) -> Result<WorldScene> {
         drivable: vec![],
         tracks,
         ego,
+        origin: None,
     };
     scene.validate().with_context(|| format!("scenario {}", scene.id))?;
     Ok(scene)
@@ -350,6 +351,20 @@ pub fn convert(s: &proto::Scenario, source: &str) -> Result<WorldScene> {
 /// The scenarios of a TFRecord file, one at a time (memory: one record).
 pub fn scenarios(path: &Path) -> Result<impl Iterator<Item = Result<WorldScene>> + '_> {
     let file = std::fs::File::open(path).with_context(|| format!("cannot read {}", path.display()))?;
+    if file.metadata().map(|m| m.len()).unwrap_or(0) == 0 {
+        bail!("{}: empty file", path.display());
+    }
+    let records = Records::new(std::io::BufReader::new(file));
+    Ok(records.enumerate().map(move |(i, r)| {
+        let r = r.with_context(|| format!("{} is not a valid TFRecord file", path.display()))?;
+        decode_scenario(&r, &format!("{} record {i}", path.display()))
+    }))
+}
+
+/// [`scenarios`] of a path the iterator owns.
+pub fn scenarios_owned(path: &Path) -> Result<impl Iterator<Item = Result<WorldScene>> + 'static> {
+    let path = path.to_path_buf();
+    let file = std::fs::File::open(&path).with_context(|| format!("cannot read {}", path.display()))?;
     if file.metadata().map(|m| m.len()).unwrap_or(0) == 0 {
         bail!("{}: empty file", path.display());
     }
