@@ -167,25 +167,116 @@ fn to_points(frame: &EgoFrame, pts: &[[f32; 2]]) -> Vec<Point> {
     pts.iter().map(|p| frame.point(p[0], p[1])).collect()
 }
 
-/// Polygons near the region, nearest first, simplified to the kernel's vertex limit.
-fn polygons(frame: &EgoFrame, polys: &[Vec<[f32; 2]>], cap: usize) -> Vec<Polygon> {
-    let mut kept: Vec<(f32, Vec<Point>)> = polys
-        .iter()
-        .map(|p| to_points(frame, p))
-        .filter(|p| {
-            let (lo, hi) = bbox(p);
-            near_region(lo, hi, 0.0)
-        })
-        .map(|p| {
-            let mut tol = 0.05;
-            let mut s = simplify(&p, tol);
-            while s.len() > MAX_POLYGON_POINTS {
-                tol *= 2.0;
-                s = simplify(&p, tol);
+/// `points` simplified with a tolerance doubled from 5 cm until it has at
+/// most the kernel's vertex limit.
+fn simplify_to_fit(points: &[Point]) -> Vec<Point> {
+    let mut tol = 0.05;
+    let mut s = simplify(points, tol);
+    while s.len() > MAX_POLYGON_POINTS {
+        tol *= 2.0;
+        s = simplify(points, tol);
+    }
+    s
+}
+
+/// An axis-aligned box of the ego frame: `lo` and `hi` corners.
+type Rect = (Point, Point);
+
+/// The part of a polygon inside `rect` (Sutherland-Hodgman): exact for the
+/// cell centres inside the box, whatever the polygon's shape (even-odd fill).
+pub fn clip_polygon(points: &[Point], rect: Rect) -> Vec<Point> {
+    let (lo, hi) = rect;
+    let mut out = points.to_vec();
+    // Each pass keeps the side of one box edge where `inside` holds.
+    let passes: [(fn(Point, f32) -> bool, fn(Point, Point, f32) -> Point, f32); 4] = [
+        (|p, v| p.x >= v, |a, b, v| lerp_at(a, b, (v - a.x) / (b.x - a.x)), lo.x),
+        (|p, v| p.x <= v, |a, b, v| lerp_at(a, b, (v - a.x) / (b.x - a.x)), hi.x),
+        (|p, v| p.y >= v, |a, b, v| lerp_at(a, b, (v - a.y) / (b.y - a.y)), lo.y),
+        (|p, v| p.y <= v, |a, b, v| lerp_at(a, b, (v - a.y) / (b.y - a.y)), hi.y),
+    ];
+    for (inside, cross, v) in passes {
+        let input = std::mem::take(&mut out);
+        let Some(&last) = input.last() else { break };
+        let mut prev = last;
+        for &cur in &input {
+            match (inside(prev, v), inside(cur, v)) {
+                (true, true) => out.push(cur),
+                (true, false) => out.push(cross(prev, cur, v)),
+                (false, true) => {
+                    out.push(cross(prev, cur, v));
+                    out.push(cur);
+                }
+                (false, false) => {}
             }
-            (distance_to_ego(&s), s)
-        })
-        .collect();
+            prev = cur;
+        }
+    }
+    out
+}
+
+fn lerp_at(a: Point, b: Point, w: f32) -> Point {
+    Point::new(a.x + w * (b.x - a.x), a.y + w * (b.y - a.y))
+}
+
+/// Deepest split of a large polygon into tiles of the region (4 × 4 tiles).
+const MAX_TILE_DEPTH: u32 = 2;
+/// Coarsest simplification a tile may take before it is split further, metres.
+const TILE_TOLERANCE_M: f32 = 0.25;
+
+/// A polygon too detailed for the kernel's vertex limit, as pieces: the
+/// part inside `rect`, split into quarters (at cell edges, so every cell
+/// centre falls in one piece) until each piece fits at [`TILE_TOLERANCE_M`].
+fn pieces(points: &[Point], rect: Rect, depth: u32, out: &mut Vec<Vec<Point>>) {
+    let piece = clip_polygon(points, rect);
+    if piece.len() < 3 {
+        return;
+    }
+    if simplify(&piece, TILE_TOLERANCE_M).len() <= MAX_POLYGON_POINTS || depth >= MAX_TILE_DEPTH {
+        out.push(simplify_to_fit(&piece));
+        return;
+    }
+    let (lo, hi) = rect;
+    let cell = eomap::geometry::CELL_M;
+    // Middles rounded to a cell edge of the grid (whose edges lie at 40 - k · cell).
+    let snap = |v: f32, edge: f32| edge - ((edge - v) / cell).round() * cell;
+    let mx = snap((lo.x + hi.x) / 2.0, AHEAD_M);
+    let my = snap((lo.y + hi.y) / 2.0, SIDE_M);
+    for (a, b) in [
+        (lo, Point::new(mx, my)),
+        (Point::new(mx, lo.y), Point::new(hi.x, my)),
+        (Point::new(lo.x, my), Point::new(mx, hi.y)),
+        (Point::new(mx, my), hi),
+    ] {
+        pieces(points, (a, b), depth + 1, out);
+    }
+}
+
+/// Polygons near the region, nearest first, within the kernel's vertex
+/// limit. A polygon that fits it at 5 cm is kept whole; a larger one (a
+/// city's drivable area of a hundred vertices) is clipped to the region and,
+/// where still too detailed, split into tiles ([`pieces`]), so that its
+/// shape inside the region survives.
+fn polygons(frame: &EgoFrame, polys: &[Vec<[f32; 2]>], cap: usize) -> Vec<Polygon> {
+    let cell = eomap::geometry::CELL_M;
+    let region: Rect = (
+        Point::new(-BEHIND_M - cell, -SIDE_M - cell),
+        Point::new(AHEAD_M + cell, SIDE_M + cell),
+    );
+    let mut kept: Vec<(f32, Vec<Point>)> = Vec::new();
+    for p in polys.iter().map(|p| to_points(frame, p)) {
+        let (lo, hi) = bbox(&p);
+        if !near_region(lo, hi, 0.0) {
+            continue;
+        }
+        let whole = simplify(&p, 0.05);
+        if whole.len() <= MAX_POLYGON_POINTS {
+            kept.push((distance_to_ego(&whole), whole));
+            continue;
+        }
+        let mut split = Vec::new();
+        pieces(&p, region, 0, &mut split);
+        kept.extend(split.into_iter().map(|s| (distance_to_ego(&s), s)));
+    }
     kept.sort_by(|a, b| a.0.total_cmp(&b.0));
     kept.into_iter()
         .filter_map(|(_, p)| Polygon::new(&p).ok())

@@ -395,6 +395,22 @@ mod tests {
             ids: vec!["a@20".into(), "a@30".into()],
             source: "test".into(),
             seed: Some(3),
+            // One recorded sample beside a simulated one: both round-trip.
+            origins: vec![
+                Some(SampleOrigin {
+                    origin: Origin {
+                        dataset: "womd".into(),
+                        format: "womd-json".into(),
+                        scenario: "a".into(),
+                        ego: "17".into(),
+                        ego_rule: "recorded".into(),
+                        interpolated: false,
+                        resampled_from_s: Some(0.04),
+                    },
+                    t0: 20,
+                }),
+                None,
+            ],
         }
     }
 
@@ -427,6 +443,7 @@ mod tests {
         second.ids = vec!["b@20".into(), "b@30".into()];
         second.source = "other".into();
         second.seed = Some(11);
+        second.origins.clear(); // a simulated set after a recorded one
         first.write(&a.path().join("shard-00000.safetensors")).unwrap();
         second.write(&b.path().join("shard-00000.safetensors")).unwrap();
         let dirs = [a.path().to_path_buf(), b.path().to_path_buf()];
@@ -435,6 +452,8 @@ mod tests {
         assert_eq!(all.input[..first.input.len()], first.input[..]);
         assert_eq!(all.eom[first.eom.len()..], second.eom[..]);
         assert_eq!((all.source.as_str(), all.seed), ("test + other", None));
+        assert_eq!(all.origins, [first.origins[0].clone(), None, None, None]);
+        assert_eq!(all.origin(0).map(|o| o.t0), Some(20));
         // One directory is read_dir's set; the same one twice names its source once.
         assert_eq!(read_dirs(&dirs[..1]).unwrap(), read_dir(a.path()).unwrap());
         assert_eq!(read_dirs(&[dirs[0].clone(), dirs[0].clone()]).unwrap().source, "test");

@@ -21,6 +21,9 @@
 //! simulator's line-of-sight rule ([`crate::data::sim::hide_occluded`]):
 //! a road user behind another, from that ego's centre, is not seen.
 //!
+//! A vehicle's box is never wider than long: where a source swaps the two
+//! (ScenarioNet's nuScenes egos), they are swapped back.
+//!
 //! A source at another rate than 10 Hz is resampled (linear in position,
 //! shortest way in heading; a step with no source sample within one source
 //! step on either side is unobserved), and the origin says so.
@@ -328,7 +331,16 @@ pub struct Recording {
 impl Recording {
     /// The scenes of this recording: one with the recording vehicle as ego,
     /// or one per ego the rule picks (each with its own line of sight).
-    pub fn into_scenes(self, options: Options) -> Result<Vec<WorldScene>> {
+    pub fn into_scenes(mut self, options: Options) -> Result<Vec<WorldScene>> {
+        // A vehicle is never wider than long: a swapped pair (ScenarioNet's
+        // nuScenes egos are 1.73 m long and 4.08 m wide) is swapped back.
+        for t in self
+            .tracks
+            .iter_mut()
+            .filter(|t| t.class == Class::Vehicle && t.width > t.length)
+        {
+            std::mem::swap(&mut t.length, &mut t.width);
+        }
         let origin = |ego: &WorldTrack, rule: String| Origin {
             dataset: self.dataset.clone(),
             format: self.format.name().into(),

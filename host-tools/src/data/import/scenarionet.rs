@@ -18,7 +18,7 @@
 //!   `CROSSWALK` polygons; `DRIVEWAY` polygons are drivable.
 //! - **nuScenes**: other road users are 2 Hz keyframes interpolated to 10 Hz
 //!   by the converter; the scenes are marked `interpolated`.
-//! - **Time**: a step other than 0.1 s is resampled ([`super::resample`]).
+//! - **Time**: a step more than 1 ms off 0.1 s is resampled ([`super::resample`]).
 
 use super::pickle::{Id, Pickle};
 use super::{resample, road, Format, Recording};
@@ -193,7 +193,9 @@ pub fn parse(bytes: &[u8], stem: &str, source: &str) -> Result<Recording> {
         raw.push((id, class, l, w, states));
     }
     let ego = ego.with_context(|| format!("the ego track `{sdc}` is not among the tracks"))?;
-    let resampled = (dt - 0.1).abs() > 1e-6;
+    // Time stamps stored as f32 put 10 Hz steps 99.95 ms apart: within a
+    // millisecond of 0.1 s the steps are taken as they are.
+    let resampled = (dt - 0.1).abs() > 1e-3;
     let steps = if resampled {
         (((longest.max(1) - 1) as f64 * dt) / 0.1 + 1e-6).floor() as usize + 1
     } else {
