@@ -1,6 +1,7 @@
 //! The fuzz targets, one per input kind eomap reads.
 
 pub mod blob;
+pub mod recorded;
 pub mod shard;
 pub mod tfrecord;
 pub mod wire;
@@ -21,6 +22,8 @@ pub fn all() -> Vec<(&'static str, Built)> {
             tfrecord::TfRecordTarget::new().map(|t| Box::new(t) as Box<dyn Target>),
         ),
         ("shard", Ok(Box::new(shard::ShardTarget::new()))),
+        ("womd-json", Ok(Box::new(recorded::WomdJsonTarget::new()))),
+        ("pickle", Ok(Box::new(recorded::PickleTarget::new()))),
     ]
 }
 

@@ -160,6 +160,7 @@ impl ImportArgs {
         data.persist()?;
         persist_all([worlds_out])?;
         let (lo, hi) = tally.drawn.unwrap_or_default();
+        let (unseen_on, vehicles_on) = tally.on_drivable();
         println!(
             "{} inputs, {count} scenes, {} samples, {:.1}% with unseen vehicles, {lo}..{hi} agents drawn per sample, in {:.1} s; written to {}",
             inputs.len(),
@@ -167,6 +168,9 @@ impl ImportArgs {
             tally.unseen_share(),
             start.elapsed().as_secs_f64(),
             out.display()
+        );
+        println!(
+            "on the drawn drivable area: {unseen_on:.1}% of the unseen vehicles' cells, {vehicles_on:.1}% of the present vehicles' cells"
         );
         Ok(())
     }

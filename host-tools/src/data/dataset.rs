@@ -23,6 +23,10 @@ pub struct DataTally {
     pub with_unseen: usize,
     /// Fewest and most agents drawn in one sample.
     pub drawn: Option<(usize, usize)>,
+    /// Cells of the unseen mask, and how many of them the raster calls drivable.
+    pub unseen_cells: (usize, usize),
+    /// Cells of vehicles at the present frame, and how many of them are drivable.
+    pub vehicle_cells: (usize, usize),
 }
 
 impl DataTally {
@@ -31,6 +35,26 @@ impl DataTally {
         self.with_unseen += usize::from(sample.unseen.iter().any(|&u| u != 0));
         let (lo, hi) = self.drawn.unwrap_or((usize::MAX, 0));
         self.drawn = Some((lo.min(sample.drawn_agents), hi.max(sample.drawn_agents)));
+        let drivable = sample.input.plane(eomap::channel::DRIVABLE);
+        let vehicles = sample.input.plane(eomap::channel::VEHICLES);
+        for ((&d, &u), &v) in drivable.iter().zip(&sample.unseen).zip(vehicles) {
+            if u != 0 {
+                self.unseen_cells.0 += 1;
+                self.unseen_cells.1 += usize::from(d > 0);
+            }
+            if v == 127 {
+                self.vehicle_cells.0 += 1;
+                self.vehicle_cells.1 += usize::from(d > 0);
+            }
+        }
+    }
+
+    /// Shares (%) of the unseen mask's cells and of the present vehicles'
+    /// cells that the raster calls drivable: a drivable area that misses
+    /// where vehicles drive shows here (a map of lanes only, a parking lot).
+    pub fn on_drivable(&self) -> (f64, f64) {
+        let share = |(n, on): (usize, usize)| 100.0 * on as f64 / n.max(1) as f64;
+        (share(self.unseen_cells), share(self.vehicle_cells))
     }
 
     /// Share of samples with unseen vehicles, %.

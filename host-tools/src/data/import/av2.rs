@@ -258,10 +258,10 @@ fn xy_list(v: &Value, what: &str) -> Result<Vec<[f32; 2]>> {
         .iter()
         .enumerate()
         .map(|(i, p)| {
-            let x = p["x"].as_f64().filter(|x| x.is_finite());
-            let y = p["y"].as_f64().filter(|y| y.is_finite());
+            let x = p["x"].as_f64().map(|x| x as f32).filter(|x| x.is_finite());
+            let y = p["y"].as_f64().map(|y| y as f32).filter(|y| y.is_finite());
             match (x, y) {
-                (Some(x), Some(y)) => Ok([x as f32, y as f32]),
+                (Some(x), Some(y)) => Ok([x, y]),
                 _ => bail!("{what}[{i}] is not a point {{x, y}}"),
             }
         })

@@ -25,6 +25,10 @@ pub const PIECE_M: f32 = 20.0;
 /// A piece is kept where the surface reaches this far past the corridor, metres.
 pub const MIN_EXTRA_M: f32 = 1.0;
 
+/// Most ray positions along one lane (10 km at [`STEP_M`]): a lane longer
+/// than that is no lane of a scenario, and its rest gets no surface.
+pub const MAX_RAYS_PER_LANE: usize = 5_000;
+
 /// Size of the buckets of the edge index, metres.
 const BUCKET_M: f32 = 10.0;
 
@@ -47,9 +51,10 @@ impl EdgeIndex {
                 let (y0, y1) = (a[1].min(b[1]), a[1].max(b[1]));
                 let (bx0, bx1) = ((x0 / BUCKET_M).floor() as i32, (x1 / BUCKET_M).floor() as i32);
                 let (by0, by1) = ((y0 / BUCKET_M).floor() as i32, (y1 / BUCKET_M).floor() as i32);
-                // A segment longer than the reach is bucketed along its whole box
-                // (road edges are dense polylines, so this is rare and short).
-                if (bx1 - bx0) as i64 * (by1 - by0) as i64 > 10_000 {
+                // A segment is bucketed along its whole box; one that spans more
+                // than 10,000 buckets (100 km) is no road edge, and is left out.
+                let spanned = (bx1 as i64 - bx0 as i64 + 1) * (by1 as i64 - by0 as i64 + 1);
+                if spanned > 10_000 || !(x1 - x0).is_finite() || !(y1 - y0).is_finite() {
                     continue;
                 }
                 for bx in bx0..=bx1 {
@@ -117,6 +122,9 @@ fn walk(line: &[[f32; 2]], step: f32) -> Vec<([f32; 2], [f32; 2])> {
         let dir = [(b[0] - a[0]) / len, (b[1] - a[1]) / len];
         let mut s = carry;
         while s < len {
+            if out.len() >= MAX_RAYS_PER_LANE {
+                return out;
+            }
             out.push(([a[0] + dir[0] * s, a[1] + dir[1] * s], dir));
             s += step;
         }

@@ -8,8 +8,9 @@
 //! - **Conversion**: lane centre lines become lanes (direction of travel from
 //!   the polyline order, successors from `exit_lanes`, width
 //!   [`DEFAULT_LANE_WIDTH_M`] since the boundaries only name road lines);
-//!   bike lanes are left out. The drivable area is the union of the lane
-//!   corridors (road edges are not used to close it). Crosswalks are kept.
+//!   bike lanes are left out. The drivable area is the lane corridors, the
+//!   driveway polygons, and the road surface between the lanes and the road
+//!   edges ([`super::road::surface`]), as for WOMD's JSON files. Crosswalks are kept.
 //!   Tracks keep their class (vehicle, pedestrian, cyclist; "other" is left
 //!   out), their box from the current time step (or the first valid one), and
 //!   their validity per step: an invalid state is "not observed". The
@@ -81,6 +82,9 @@ pub mod proto {
         /// Crosswalk.
         #[prost(message, optional, tag = "8")]
         pub crosswalk: Option<Area>,
+        /// Driveway (an entrance to a parking lot or a drive).
+        #[prost(message, optional, tag = "10")]
+        pub driveway: Option<Area>,
     }
 
     /// An object's state at one time stamp.
@@ -313,6 +317,7 @@ pub fn convert(s: &proto::Scenario, source: &str) -> Result<WorldScene> {
     let mut lane_index: HashMap<i64, usize> = HashMap::new();
     let mut exits = Vec::new();
     let mut crosswalks = Vec::new();
+    let (mut drivable, mut edges) = (Vec::new(), Vec::new());
     for f in &s.map_features {
         if let Some(lane) = &f.lane {
             if lane.r#type == Some(3) || lane.polyline.len() < 2 {
@@ -329,6 +334,14 @@ pub fn convert(s: &proto::Scenario, source: &str) -> Result<WorldScene> {
             if cw.polygon.len() >= 3 {
                 crosswalks.push(points(&cw.polygon));
             }
+        } else if let Some(d) = &f.driveway {
+            if d.polygon.len() >= 3 {
+                drivable.push(points(&d.polygon));
+            }
+        } else if let Some(edge) = &f.road_edge {
+            if edge.polyline.len() >= 2 {
+                edges.push(points(&edge.polyline));
+            }
         }
     }
     for (lane, exit) in lanes.iter_mut().zip(exits) {
@@ -337,9 +350,12 @@ pub fn convert(s: &proto::Scenario, source: &str) -> Result<WorldScene> {
     let scene = WorldScene {
         id,
         source: source.to_string(),
+        drivable: {
+            drivable.extend(super::road::surface(&lanes, &edges));
+            drivable
+        },
         lanes,
         crosswalks,
-        drivable: vec![],
         tracks,
         ego,
         origin: None,

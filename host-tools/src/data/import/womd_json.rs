@@ -70,11 +70,11 @@ pub fn read(path: &Path) -> Result<Recording> {
 }
 
 fn f32_of(v: &Value, field: &str) -> Result<f32> {
-    let x = v.as_f64().with_context(|| format!("`{field}` is not a number"))?;
+    let x = v.as_f64().with_context(|| format!("`{field}` is not a number"))? as f32;
     if !x.is_finite() {
-        bail!("`{field}` is not finite");
+        bail!("`{field}` is not a finite f32");
     }
-    Ok(x as f32)
+    Ok(x)
 }
 
 /// `[x, y]` points of a list of `{x, y}` or of `{x: [...], y: [...]}`.
