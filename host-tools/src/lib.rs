@@ -11,7 +11,7 @@
 //! | --- | --- |
 //! | [`io`] | outputs checked before the work and written whole, data sets streamed |
 //! | [`render`] | PNG pictures of samples and predictions |
-//! | [`data::world`], [`data::womd`], [`data::sim`] | scenes in world coordinates; Waymo Open Motion Dataset TFRecords to them; the traffic simulator with unseen vehicles |
+//! | [`data::world`], [`data::import`], [`data::sim`] | scenes in world coordinates; recorded traffic (WOMD, ScenarioNet, Argoverse 2, CommonRoad) to them; the traffic simulator with unseen vehicles |
 //! | [`data::sample`], [`data::shard`], [`data::dataset`] | world scene → ego-frame raster, ground-truth EOM, unseen mask; the shards; the streaming writer |
 //! | [`flags`] | the value parsers the command-line flags share |
 //! | [`eval`] | MR, aggressiveness, UR, MSE exactly as `DESIGN.md`; the physics baselines and the lane-inflow rule `ci`; the int8 runner; cell-level agreement; the frontier |

@@ -369,6 +369,24 @@ fn no_flag_value_panics() {
         plain(&["export-onnx", "--weights", data, "--out", out]),
         plain(&["firmware", "--blob", weights]),
         plain(&["render", "--data", data, "--out", out, "--dump", blob]),
+        plain(&["import", "--input", data, "--out", out]),
+        plain(&["import", "--input", blob, "--out", out]),
+        plain(&["import", "--input", weights, "--out", out, "--format", "nuscenes"]),
+        plain(&["import", "--input", weights, "--out", out, "--format", "scenarionet"]),
+        plain(&["import", "--input", weights, "--out", out, "--format", "womd-json"]),
+        plain(&["import", "--input", weights, "--out", out, "--format", "commonroad"]),
+        plain(&[
+            "import",
+            "--input",
+            weights,
+            "--out",
+            out,
+            "--format",
+            "av2-forecasting",
+        ]),
+        plain(&["import", "--input", d.join("nowhere").to_str().unwrap(), "--out", out]),
+        plain(&["import", "--input", blob, "--out", out, "--stride", "0"]),
+        plain(&["import", "--input", blob, "--out", out, "--max-egos", "-1"]),
     ];
     for args in cases {
         let o = eomap().args(&args).output().unwrap();

@@ -49,7 +49,7 @@ fn sample_count(scenes: &[WorldScene]) -> usize {
         .sum()
 }
 
-fn track<'a>(scene: &'a WorldScene, id: i64) -> &'a eomap_tools::data::world::WorldTrack {
+fn track(scene: &WorldScene, id: i64) -> &eomap_tools::data::world::WorldTrack {
     scene.tracks.iter().find(|t| t.id == id).unwrap()
 }
 

@@ -123,6 +123,8 @@ fn replace_nth(v: &mut serde_json::Value, n: &mut usize, with: serde_json::Value
 /// A pickle writer (protocol 4) of just what the seed needs.
 struct Pickler(Vec<u8>);
 
+// Pickle opcodes read best as the bytes they are.
+#[allow(clippy::byte_char_slices)]
 impl Pickler {
     fn str(&mut self, s: &str) {
         self.0.push(0x8c);
@@ -166,6 +168,7 @@ impl Pickler {
 }
 
 /// A ScenarioNet scenario with the same two cars, its arrays numpy's.
+#[allow(clippy::byte_char_slices)]
 fn pickle_seed() -> Vec<u8> {
     let mut p = Pickler(vec![0x80, 4]);
     p.0.extend_from_slice(&[b'}', b'(']);

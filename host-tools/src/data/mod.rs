@@ -1,5 +1,5 @@
-//! Data: world scenes (simulated or imported from the Waymo Open Motion
-//! Dataset), the samples made from them, and the shards they are stored in.
+//! Data: world scenes (simulated, or imported from recorded traffic by
+//! [`import`]), the samples made from them, and the shards they are stored in.
 //! Depends on [`crate::io`] and the kernel only.
 
 pub mod dataset;

@@ -182,13 +182,17 @@ fn simplify_to_fit(points: &[Point]) -> Vec<Point> {
 /// An axis-aligned box of the ego frame: `lo` and `hi` corners.
 type Rect = (Point, Point);
 
+/// One pass of the clipper: which side of an edge is in, where a segment
+/// crosses the edge, and the edge's coordinate.
+type ClipPass = (fn(Point, f32) -> bool, fn(Point, Point, f32) -> Point, f32);
+
 /// The part of a polygon inside `rect` (Sutherland-Hodgman): exact for the
 /// cell centres inside the box, whatever the polygon's shape (even-odd fill).
 pub fn clip_polygon(points: &[Point], rect: Rect) -> Vec<Point> {
     let (lo, hi) = rect;
     let mut out = points.to_vec();
     // Each pass keeps the side of one box edge where `inside` holds.
-    let passes: [(fn(Point, f32) -> bool, fn(Point, Point, f32) -> Point, f32); 4] = [
+    let passes: [ClipPass; 4] = [
         (|p, v| p.x >= v, |a, b, v| lerp_at(a, b, (v - a.x) / (b.x - a.x)), lo.x),
         (|p, v| p.x <= v, |a, b, v| lerp_at(a, b, (v - a.x) / (b.x - a.x)), hi.x),
         (|p, v| p.y >= v, |a, b, v| lerp_at(a, b, (v - a.y) / (b.y - a.y)), lo.y),

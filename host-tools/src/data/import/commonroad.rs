@@ -233,7 +233,7 @@ pub fn parse(text: &str, source: &str) -> Result<Recording> {
                 y: text_of(point, &["y"], &what("y"))? as f32,
                 heading: eomap::geometry::wrap_angle(number(heading.text().unwrap_or(""), &what("orientation"))? as f32),
             };
-            if step < 0.0 || step > 1e7 || step.fract() != 0.0 {
+            if !(0.0..=1e7).contains(&step) || step.fract() != 0.0 {
                 bail!("{}: {step} is not a time step", what("time"));
             }
             states.push((step as i64, s));

@@ -257,8 +257,7 @@ pub fn scenes(path: &Path, format: Format, options: Options) -> Result<Box<dyn I
     let recordings: Box<dyn Iterator<Item = Result<Recording>>> = match format {
         Format::WomdTfrecord => {
             // The TFRecord reader already makes world scenes (the SDC is the ego).
-            let p = path.clone();
-            let it = womd::scenarios_owned(&p)?;
+            let it = womd::scenarios_owned(&path)?;
             return Ok(Box::new(it.map(move |scene| {
                 let mut scene = scene?;
                 let ego_id = scene
@@ -278,11 +277,12 @@ pub fn scenes(path: &Path, format: Format, options: Options) -> Result<Box<dyn I
                 Ok(scene)
             })));
         }
-        Format::WomdJson => Box::new(std::iter::once(womd_json::read(&path))),
-        Format::Scenarionet => Box::new(std::iter::once(scenarionet::read(&path))),
-        Format::Av2Sensor => Box::new(std::iter::once(av2::read_sensor_log(&path))),
-        Format::Av2Forecasting => Box::new(std::iter::once(av2::read_forecasting(&path))),
-        Format::Commonroad => Box::new(std::iter::once(commonroad::read(&path))),
+        // Read when the import reaches the file, not before: memory is one scenario.
+        Format::WomdJson => Box::new(std::iter::once_with(move || womd_json::read(&path))),
+        Format::Scenarionet => Box::new(std::iter::once_with(move || scenarionet::read(&path))),
+        Format::Av2Sensor => Box::new(std::iter::once_with(move || av2::read_sensor_log(&path))),
+        Format::Av2Forecasting => Box::new(std::iter::once_with(move || av2::read_forecasting(&path))),
+        Format::Commonroad => Box::new(std::iter::once_with(move || commonroad::read(&path))),
     };
     Ok(Box::new(recordings.flat_map(move |r| {
         let scenes = r.and_then(|r| r.into_scenes(options));

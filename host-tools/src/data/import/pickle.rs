@@ -223,7 +223,7 @@ impl<'a> Machine<'a> {
         Ok(())
     }
     fn set_items(&mut self, target: Id, items: Vec<Id>) -> Result<()> {
-        if items.len() % 2 != 0 {
+        if !items.len().is_multiple_of(2) {
             bail!("SETITEMS with an odd number of values");
         }
         let Some(Value::Dict(dict)) = self.values.get_mut(target) else {
@@ -480,7 +480,7 @@ impl<'a> Machine<'a> {
             }
             b'd' => {
                 let items = self.pop_mark()?;
-                if items.len() % 2 != 0 {
+                if !items.len().is_multiple_of(2) {
                     bail!("DICT with an odd number of values");
                 }
                 let pairs = items.chunks_exact(2).map(|kv| (kv[0], kv[1])).collect();

@@ -313,7 +313,8 @@ mod tests {
     fn the_heading_unit_follows_the_velocities() {
         // A car driving north (velocity +y): 90° or π/2.
         assert!(headings_in_degrees(&[(90.0, 0.0, 10.0)], 90.0));
-        assert!(!headings_in_degrees(&[(1.5708, 0.0, 10.0)], 1.5708));
+        let north = std::f32::consts::FRAC_PI_2;
+        assert!(!headings_in_degrees(&[(north, 0.0, 10.0)], north));
         assert!(headings_in_degrees(&[], 12.0));
         assert!(!headings_in_degrees(&[], 3.0));
     }
