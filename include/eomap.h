@@ -41,6 +41,12 @@
 // Most corners of one polygon.
 #define EOMAP_MAX_POLYGON_POINTS 16
 
+// Bytes of a blob's signature file (`eomap sign`), what `eomap_model_init_signed` takes.
+#define EOMAP_SIGNATURE_BYTES 80
+
+// Bytes of an Ed25519 public key.
+#define EOMAP_PUBLIC_KEY_BYTES 32
+
 // 64-bit words of a model's storage (the parsed blob's layer table), on any target.
 #define EOMAP_MODEL_WORDS 384
 
@@ -101,6 +107,16 @@ typedef enum eomap_status {
   EOMAP_STATUS_ACTIVATION_RANGE = 37,
   // The distributional head's trade-off is out of range, or the head has none.
   EOMAP_STATUS_BAD_TRADEOFF = 38,
+  // The signature is shorter than `EOMAP_SIGNATURE_BYTES` (or longer).
+  EOMAP_STATUS_SIGNATURE_TRUNCATED = 40,
+  // Not an eomap signature (magic `EOSG`, version 1).
+  EOMAP_STATUS_SIGNATURE_FORMAT = 41,
+  // The public key is not a valid Ed25519 key.
+  EOMAP_STATUS_BAD_PUBLIC_KEY = 42,
+  // The blob was signed by another key than the one given.
+  EOMAP_STATUS_WRONG_KEY = 43,
+  // The signature does not hold for the blob: it was changed after it was signed.
+  EOMAP_STATUS_BAD_SIGNATURE = 44,
 } eomap_status;
 
 // Storage of a model: a checked blob's layer table. Fill it with
@@ -196,6 +212,27 @@ enum eomap_status eomap_model_init(const uint8_t *blob,
                                    uintptr_t blob_len,
                                    struct eomap_model *model,
                                    int32_t *layer);
+
+#if defined(EOMAP_VERIFY)
+// Checks the signature file `sig` (`sig_len` bytes, `EOMAP_SIGNATURE_BYTES`
+// of `eomap sign`) over every byte of the blob against the Ed25519
+// `public_key` (`EOMAP_PUBLIC_KEY_BYTES`) the firmware holds, before
+// anything of the blob is parsed; then does what `eomap_model_init` does.
+// A short signature, another signer's key, a blob changed after signing
+// each have their own status, and `model` is left uninitialized.
+// Needs the library built with its `verify` feature.
+//
+// # Safety
+// As `eomap_model_init`; `sig` points to `sig_len` readable bytes and
+// `public_key` to `EOMAP_PUBLIC_KEY_BYTES`.
+enum eomap_status eomap_model_init_signed(const uint8_t *blob,
+                                          uintptr_t blob_len,
+                                          const uint8_t *sig,
+                                          uintptr_t sig_len,
+                                          const uint8_t *public_key,
+                                          struct eomap_model *model,
+                                          int32_t *layer);
+#endif
 
 // The trade-off `λ` of a model with the distributional head, in `Q24`
 // (`λ · 2^24`), into `*lambda_q24`. `EOMAP_STATUS_BAD_TRADEOFF` for a model

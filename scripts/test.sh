@@ -43,6 +43,8 @@ cargo clippy --workspace --all-targets --quiet -- -D warnings
 echo "== the kernel for the Cortex-M7 (no_std, no alloc), plain and with defmt"
 cargo build --quiet --release --target "$TARGET" -p eomap
 cargo build --quiet --release --target "$TARGET" -p eomap --features defmt
+echo "== the blob verifier for the Cortex-M7 (no_std, no alloc)"
+cargo build --quiet --release --target "$TARGET" -p eomap-verify
 
 echo "== tests (release: the numerics are heavy)"
 cargo test --release --workspace --no-fail-fast

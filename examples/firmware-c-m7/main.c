@@ -5,6 +5,10 @@
      stack-peak 2048
    and first the refusals of bad input, one line each:
      refuse <what> <status name>
+   Built with EOMAP_VERIFY (and eomap-ffi's `verify` feature), the blob's
+   Ed25519 signature is checked against the baked public key before the blob
+   is parsed (`verify ticks N`), and a tampered blob, another key's signature
+   and a short signature are refused first.
    Under qemu -icount shift=0 one SysTick tick (25 MHz core clock) is 40 instructions. */
 #include <stddef.h>
 #include <stdint.h>
@@ -16,6 +20,15 @@ extern const uint8_t eomap_blob[];
 extern const size_t eomap_blob_len;
 extern const uint8_t eomap_scenes[];
 extern const size_t eomap_scenes_len;
+#if defined(EOMAP_VERIFY)
+extern const uint8_t eomap_sig[];
+extern const size_t eomap_sig_len;
+extern const uint8_t eomap_public_key[];
+extern const uint8_t eomap_tampered[];
+extern const size_t eomap_tampered_len;
+extern const uint8_t eomap_foreign_sig[];
+extern const size_t eomap_foreign_sig_len;
+#endif
 
 static eomap_model model;
 static eomap_scene scene;
@@ -74,6 +87,22 @@ static int bad_input(void) {
     bad |= refuse("uninitialized-model",
                   eomap_predict(&model, &raster, workspace, EOMAP_WORKSPACE_BYTES, &eom), EOMAP_STATUS_NOT_INITIALIZED);
     bad |= refuse("uninitialized-scene", eomap_raster_draw(&raster, &scene), EOMAP_STATUS_NOT_INITIALIZED);
+#if defined(EOMAP_VERIFY)
+    bad |= refuse("tampered-blob",
+                  eomap_model_init_signed(eomap_tampered, eomap_tampered_len, eomap_sig, eomap_sig_len,
+                                          eomap_public_key, &model, &layer),
+                  EOMAP_STATUS_BAD_SIGNATURE);
+    bad |= refuse("foreign-key",
+                  eomap_model_init_signed(eomap_blob, eomap_blob_len, eomap_foreign_sig, eomap_foreign_sig_len,
+                                          eomap_public_key, &model, &layer),
+                  EOMAP_STATUS_WRONG_KEY);
+    bad |= refuse("short-signature",
+                  eomap_model_init_signed(eomap_blob, eomap_blob_len, eomap_sig, eomap_sig_len - 1, eomap_public_key,
+                                          &model, &layer),
+                  EOMAP_STATUS_SIGNATURE_TRUNCATED);
+    bad |= refuse("refused-model",
+                  eomap_predict(&model, &raster, workspace, EOMAP_WORKSPACE_BYTES, &eom), EOMAP_STATUS_NOT_INITIALIZED);
+#endif
     return bad;
 }
 
@@ -90,8 +119,22 @@ int main(void) {
 
     if (bad_input()) return failed("bad input", EOMAP_STATUS_OK);
     int32_t layer = -1;
+#if defined(EOMAP_VERIFY)
+    uint64_t v0 = ticks();
+    eomap_status s = eomap_model_init_signed(eomap_blob, eomap_blob_len, eomap_sig, eomap_sig_len, eomap_public_key,
+                                             &model, &layer);
+    uint64_t v1 = ticks();
+    if (s != EOMAP_STATUS_OK) return failed("blob", s);
+    /* The signed init parses too: its parse alone, timed, is taken off. */
+    uint64_t p0 = ticks();
+    s = eomap_model_init(eomap_blob, eomap_blob_len, &model, &layer);
+    uint64_t p1 = ticks();
+    if (s != EOMAP_STATUS_OK) return failed("blob", s);
+    put("verify ticks "); put_u64((v1 - v0) - (p1 - p0)); flush();
+#else
     eomap_status s = eomap_model_init(eomap_blob, eomap_blob_len, &model, &layer);
     if (s != EOMAP_STATUS_OK) return failed("blob", s);
+#endif
     /* A workspace one byte off its alignment, and one byte short, are refused too. */
     if (refuse("misaligned-workspace", eomap_predict(&model, &raster, workspace + 1, EOMAP_WORKSPACE_BYTES, &eom),
                EOMAP_STATUS_MISALIGNED))

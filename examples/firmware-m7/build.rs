@@ -2,6 +2,8 @@
 //!
 //! `EOMAP_FIRMWARE_DATA` names a directory with `blob.bin` and `scenes.bin`,
 //! written by `eomap firmware`; the files are copied to OUT_DIR and included.
+//! With the `verify` feature also `blob.sig`, `signing.pub` (the public key
+//! the firmware trusts) and the negative cases `tampered.bin` and `foreign.sig`.
 
 use std::path::PathBuf;
 
@@ -13,7 +15,11 @@ fn main() {
     println!("cargo:rerun-if-env-changed=EOMAP_FIRMWARE_DATA");
     let data = std::env::var("EOMAP_FIRMWARE_DATA")
         .expect("set EOMAP_FIRMWARE_DATA to a directory with blob.bin and scenes.bin (the `eomap firmware` command does)");
-    for name in ["blob.bin", "scenes.bin"] {
+    let mut names = vec!["blob.bin", "scenes.bin"];
+    if std::env::var_os("CARGO_FEATURE_VERIFY").is_some() {
+        names.extend(["blob.sig", "signing.pub", "tampered.bin", "foreign.sig"]);
+    }
+    for name in names {
         let from = PathBuf::from(&data).join(name);
         println!("cargo:rerun-if-changed={}", from.display());
         std::fs::copy(&from, out.join(name)).unwrap_or_else(|e| panic!("cannot copy {}: {e}", from.display()));

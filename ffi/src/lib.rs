@@ -102,6 +102,16 @@ pub enum eomap_status {
     ActivationRange = 37,
     /// The distributional head's trade-off is out of range, or the head has none.
     BadTradeoff = 38,
+    /// The signature is shorter than `EOMAP_SIGNATURE_BYTES` (or longer).
+    SignatureTruncated = 40,
+    /// Not an eomap signature (magic `EOSG`, version 1).
+    SignatureFormat = 41,
+    /// The public key is not a valid Ed25519 key.
+    BadPublicKey = 42,
+    /// The blob was signed by another key than the one given.
+    WrongKey = 43,
+    /// The signature does not hold for the blob: it was changed after it was signed.
+    BadSignature = 44,
 }
 
 impl From<Error> for eomap_status {
@@ -168,6 +178,10 @@ pub const EOMAP_MAX_CROSSWALKS: usize = 16;
 pub const EOMAP_MAX_DRIVABLE: usize = 16;
 /// Most corners of one polygon.
 pub const EOMAP_MAX_POLYGON_POINTS: usize = 16;
+/// Bytes of a blob's signature file (`eomap sign`), what `eomap_model_init_signed` takes.
+pub const EOMAP_SIGNATURE_BYTES: usize = 80;
+/// Bytes of an Ed25519 public key.
+pub const EOMAP_PUBLIC_KEY_BYTES: usize = 32;
 /// 64-bit words of a model's storage (the parsed blob's layer table), on any target.
 pub const EOMAP_MODEL_WORDS: usize = 384;
 /// 64-bit words of a scene's storage, on any target.
@@ -189,6 +203,25 @@ const _: () = {
     assert!(size_of::<Model<'static>>() < 8 * EOMAP_MODEL_WORDS && align_of::<Model<'static>>() <= 8);
     assert!(size_of::<Scene>() < 8 * EOMAP_SCENE_WORDS && align_of::<Scene>() <= 8);
 };
+#[cfg(feature = "verify")]
+const _: () = {
+    assert!(EOMAP_SIGNATURE_BYTES == eomap_verify::SIGNATURE_FILE_BYTES);
+    assert!(EOMAP_PUBLIC_KEY_BYTES == eomap_verify::PUBLIC_KEY_BYTES);
+};
+
+#[cfg(feature = "verify")]
+impl From<eomap_verify::Error> for eomap_status {
+    fn from(e: eomap_verify::Error) -> Self {
+        use eomap_verify::Error as V;
+        match e {
+            V::SignatureTruncated | V::SignatureTrailingBytes => Self::SignatureTruncated,
+            V::SignatureFormat => Self::SignatureFormat,
+            V::BadPublicKey => Self::BadPublicKey,
+            V::WrongKey => Self::WrongKey,
+            _ => Self::BadSignature,
+        }
+    }
+}
 
 /// Tags written by the `_init` functions into the first word of their storage.
 const MODEL_TAG: u64 = 0x454F_4D41_504D_4F44; // "EOMAPMOD"
@@ -413,6 +446,56 @@ pub unsafe extern "C" fn eomap_model_init(
         storage.words[0] = MODEL_TAG;
         Ok(())
     })())
+}
+
+/// Checks the signature file `sig` (`sig_len` bytes, `EOMAP_SIGNATURE_BYTES`
+/// of `eomap sign`) over every byte of the blob against the Ed25519
+/// `public_key` (`EOMAP_PUBLIC_KEY_BYTES`) the firmware holds, before
+/// anything of the blob is parsed; then does what `eomap_model_init` does.
+/// A short signature, another signer's key, a blob changed after signing
+/// each have their own status, and `model` is left uninitialized.
+/// Needs the library built with its `verify` feature.
+///
+/// # Safety
+/// As `eomap_model_init`; `sig` points to `sig_len` readable bytes and
+/// `public_key` to `EOMAP_PUBLIC_KEY_BYTES`.
+#[cfg(feature = "verify")]
+#[no_mangle]
+pub unsafe extern "C" fn eomap_model_init_signed(
+    blob: *const u8,
+    blob_len: usize,
+    sig: *const u8,
+    sig_len: usize,
+    public_key: *const u8,
+    model: *mut eomap_model,
+    layer: *mut i32,
+) -> eomap_status {
+    let checked = (|| {
+        // SAFETY: per the contract above.
+        let (bytes, signature, key) = unsafe {
+            (
+                slice(blob, blob_len)?,
+                slice(sig, sig_len)?,
+                slice(public_key, EOMAP_PUBLIC_KEY_BYTES)?,
+            )
+        };
+        let key: &[u8; EOMAP_PUBLIC_KEY_BYTES] = key.try_into().map_err(|_| eomap_status::BadPublicKey)?;
+        eomap_verify::VerifiedBlob::verify(bytes, signature, key)?;
+        Ok(())
+    })();
+    if let Err(e) = checked {
+        // SAFETY: `model` is null or points to writable `eomap_model` storage (the contract).
+        if let Some(storage) = unsafe { model.as_mut() } {
+            storage.words[0] = 0;
+        }
+        if !layer.is_null() {
+            // SAFETY: not null; the caller guarantees it points to an `int32_t`.
+            unsafe { layer.write_unaligned(-1) };
+        }
+        return e;
+    }
+    // SAFETY: per the contract above; the bytes are the ones just verified.
+    unsafe { eomap_model_init(blob, blob_len, model, layer) }
 }
 
 /// The trade-off `λ` of a model with the distributional head, in `Q24`
@@ -835,7 +918,7 @@ pub unsafe extern "C" fn eomap_first_conflict(
 /// Takes the value as an integer, so any value a C caller passes is defined.
 #[no_mangle]
 pub extern "C" fn eomap_status_name(status: i32) -> *const c_char {
-    static NAMES: [(eomap_status, &core::ffi::CStr); 26] = [
+    static NAMES: [(eomap_status, &core::ffi::CStr); 31] = [
         (eomap_status::Ok, c"EOMAP_STATUS_OK"),
         (eomap_status::NullPointer, c"EOMAP_STATUS_NULL_POINTER"),
         (eomap_status::BufferTooSmall, c"EOMAP_STATUS_BUFFER_TOO_SMALL"),
@@ -865,6 +948,11 @@ pub extern "C" fn eomap_status_name(status: i32) -> *const c_char {
         (eomap_status::BadActivationBits, c"EOMAP_STATUS_BAD_ACTIVATION_BITS"),
         (eomap_status::ActivationRange, c"EOMAP_STATUS_ACTIVATION_RANGE"),
         (eomap_status::BadTradeoff, c"EOMAP_STATUS_BAD_TRADEOFF"),
+        (eomap_status::SignatureTruncated, c"EOMAP_STATUS_SIGNATURE_TRUNCATED"),
+        (eomap_status::SignatureFormat, c"EOMAP_STATUS_SIGNATURE_FORMAT"),
+        (eomap_status::BadPublicKey, c"EOMAP_STATUS_BAD_PUBLIC_KEY"),
+        (eomap_status::WrongKey, c"EOMAP_STATUS_WRONG_KEY"),
+        (eomap_status::BadSignature, c"EOMAP_STATUS_BAD_SIGNATURE"),
     ];
     NAMES
         .iter()
@@ -873,7 +961,7 @@ pub extern "C" fn eomap_status_name(status: i32) -> *const c_char {
         .as_ptr()
 }
 
-#[cfg(target_os = "none")]
+#[cfg(all(target_os = "none", not(feature = "verify")))]
 #[panic_handler]
 fn panic(_: &core::panic::PanicInfo) -> ! {
     extern "C" {
@@ -883,4 +971,17 @@ fn panic(_: &core::panic::PanicInfo) -> ! {
     }
     // SAFETY: never linked unless a panic path is reachable, and then the link fails.
     unsafe { eomap_ffi_has_a_reachable_panic() }
+}
+
+/// With the verifier linked in, a panic path is reachable (ed25519-dalek's
+/// scalar multiplication indexes its tables with digits the optimizer
+/// cannot bound), so the link-time proof is made by the build without it
+/// (`eomap firmware`); here a panic stops the core at a breakpoint, before
+/// any model exists (verification runs first).
+#[cfg(all(target_os = "none", feature = "verify"))]
+#[panic_handler]
+fn panic(_: &core::panic::PanicInfo) -> ! {
+    loop {
+        core::hint::spin_loop();
+    }
 }

@@ -118,39 +118,57 @@ pub fn host_run(blob: &[u8], scenes_bin: &[u8]) -> Result<Vec<SceneRun>> {
         .collect()
 }
 
-/// Builds the firmware; returns the ELF path and whether the panic-never link held.
-pub fn build(data_dir: &Path) -> Result<(PathBuf, bool, String)> {
+/// The two builds of the Rust firmware.
+pub struct Built {
+    /// With the signature check (the `verify` feature): what runs.
+    pub elf: PathBuf,
+    /// Without it, linked with the panic handler that cannot link while a
+    /// panic is reachable (the proof; its ELF is not run).
+    pub proof: PathBuf,
+    /// The proof link held.
+    pub panic_never: bool,
+    /// The linker's words when it did not.
+    pub notes: String,
+}
+
+/// Builds the firmware twice: the panic-never proof without the verifier
+/// (ed25519-dalek indexes tables with digits the optimizer cannot bound, so
+/// with it a panic path is always reachable), then the firmware that runs,
+/// with it.
+pub fn build(data_dir: &Path) -> Result<Built> {
     let dir = firmware_dir();
-    let target_dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("../target/firmware");
-    let run = |features: &[&str]| -> Result<std::process::Output> {
+    let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("../target");
+    let run = |features: &[&str], target_dir: &Path| -> Result<std::process::Output> {
         Command::new(std::env::var("CARGO").unwrap_or_else(|_| "cargo".into()))
             .current_dir(&dir)
             .args(["build", "--release", "--quiet"])
             .args(features)
             .env("EOMAP_FIRMWARE_DATA", data_dir)
-            .env("CARGO_TARGET_DIR", &target_dir)
+            .env("CARGO_TARGET_DIR", target_dir)
             .output()
             .context("cannot run cargo to build the firmware")
     };
-    let strict = run(&["--features", "panic-never"])?;
-    let (never, notes) = if strict.status.success() {
+    let elf_in = |target_dir: &Path| target_dir.join("thumbv7em-none-eabihf/release/eomap-firmware-m7");
+    let (proof_dir, run_dir) = (root.join("firmware-proof"), root.join("firmware"));
+    let strict = run(&["--no-default-features", "--features", "panic-never"], &proof_dir)?;
+    let (panic_never, notes) = if strict.status.success() {
         (true, String::new())
     } else {
-        let err = String::from_utf8_lossy(&strict.stderr).to_string();
-        let plain = run(&[])?;
-        if !plain.status.success() {
-            bail!(
-                "the firmware does not build:\n{}",
-                String::from_utf8_lossy(&plain.stderr)
-            );
-        }
-        (false, err)
+        (false, String::from_utf8_lossy(&strict.stderr).to_string())
     };
-    Ok((
-        target_dir.join("thumbv7em-none-eabihf/release/eomap-firmware-m7"),
-        never,
+    let signed = run(&[], &run_dir)?;
+    if !signed.status.success() {
+        bail!(
+            "the firmware does not build:\n{}",
+            String::from_utf8_lossy(&signed.stderr)
+        );
+    }
+    Ok(Built {
+        elf: elf_in(&run_dir),
+        proof: elf_in(&proof_dir),
+        panic_never,
         notes,
-    ))
+    })
 }
 
 /// Runs the ELF under QEMU and parses its lines.
@@ -178,6 +196,7 @@ pub fn run_qemu(elf: &Path) -> Result<DeviceRun> {
     let mut stack = 0;
     let mut layers = vec![0u64; eomap::arch::LAYER_COUNT];
     let mut mac_checked = 0;
+    let mut verify_ticks = None;
     for line in text.lines() {
         let f: Vec<&str> = line.split_whitespace().collect();
         match f.as_slice() {
@@ -194,6 +213,7 @@ pub fn run_qemu(elf: &Path) -> Result<DeviceRun> {
                 }
             }
             ["mac-check", n, "depths", "equal"] => mac_checked = n.parse()?,
+            ["verify", "ticks", t] => verify_ticks = Some(t.parse()?),
             _ => {}
         }
     }
@@ -210,6 +230,7 @@ pub fn run_qemu(elf: &Path) -> Result<DeviceRun> {
         stack_peak: stack,
         layer_ticks: layers,
         mac_checked,
+        verify_ticks,
         log: text,
     })
 }
@@ -226,8 +247,10 @@ pub struct DeviceRun {
     /// Reduction depths at which the device's multiply-accumulate equalled the portable one
     /// (0: not reported; the C firmware has no access to the kernel's internals).
     pub mac_checked: usize,
-    /// Bad inputs the firmware passed and the status each got (the C firmware's `refuse` lines).
+    /// Bad inputs the firmware passed and the status each got (`refuse` lines).
     pub refusals: Vec<(String, String)>,
+    /// SysTick ticks of the blob's signature check at start-up.
+    pub verify_ticks: Option<u64>,
     /// The whole output.
     pub log: String,
 }
@@ -273,12 +296,112 @@ pub fn sections(elf: &Path) -> Result<Memory> {
     })
 }
 
-/// The whole `eomap firmware` run. Returns whether every digest matched.
-pub fn firmware(worlds: Option<&Path>, n: usize, blob_path: Option<&Path>, seed: u64) -> Result<bool> {
+/// What the firmware's signature check gets: the blob's signature, the
+/// public key it trusts, and the cases it must refuse (a copy of the blob
+/// with one byte changed and its CRC fixed, so that it parses; the blob
+/// signed by a key made for this run and dropped after it).
+pub struct SignedInputs {
+    /// The signature file of the blob.
+    pub signature: Vec<u8>,
+    /// The public key the firmware bakes in.
+    pub public_key: [u8; 32],
+    /// The tampered blob.
+    pub tampered: Vec<u8>,
+    /// Another key's signature of the blob.
+    pub foreign: Vec<u8>,
+}
+
+impl SignedInputs {
+    /// Reads the signature and the key, checks them on the host as the
+    /// device will, and makes the negative cases.
+    pub fn new(blob: &[u8], signature: &Path, public_key: &Path) -> Result<Self> {
+        let sig = crate::io::read_bounded(signature, 4096, "signature").with_context(|| {
+            format!(
+                "the blob needs a signature (`eomap sign --blob B --key K` writes B.sig): {}",
+                signature.display()
+            )
+        })?;
+        let key = crate::signing::read_public_key(public_key)?;
+        eomap_verify::VerifiedBlob::verify(blob, &sig, &key).map_err(|e| {
+            anyhow::anyhow!(
+                "{} does not hold for the blob under {}: {e}",
+                signature.display(),
+                public_key.display()
+            )
+        })?;
+        let mut tampered = blob.to_vec();
+        let at = tampered.len() / 2;
+        tampered[at] ^= 0x01;
+        let body = tampered.len() - 4;
+        let crc = eomap::crc::crc32(tampered[..body].iter().copied());
+        tampered[body..].copy_from_slice(&crc.to_le_bytes());
+        Weights::parse(&tampered).map_err(|e| anyhow::anyhow!("the tampered copy should still parse: {e}"))?;
+        let mut other = [0u8; 32];
+        getrandom::fill(&mut other).map_err(|e| anyhow::anyhow!("no randomness from the system: {e}"))?;
+        let foreign = eomap_verify::sign(blob, &other).to_bytes().to_vec();
+        Ok(Self {
+            signature: sig,
+            public_key: key,
+            tampered,
+            foreign,
+        })
+    }
+
+    /// Writes the four files the firmware's build script bakes in.
+    pub fn write(&self, dir: &Path) -> Result<()> {
+        std::fs::write(dir.join("blob.sig"), &self.signature)?;
+        std::fs::write(dir.join("signing.pub"), self.public_key)?;
+        std::fs::write(dir.join("tampered.bin"), &self.tampered)?;
+        std::fs::write(dir.join("foreign.sig"), &self.foreign)?;
+        Ok(())
+    }
+}
+
+/// The refusals a signed firmware must print, by case and error (the Rust
+/// firmware's `Debug` names or the C API's status names).
+const SIGNATURE_REFUSALS: [(&str, &str); 3] = [
+    ("tampered-blob", "BadSignature"),
+    ("foreign-key", "WrongKey"),
+    ("short-signature", "SignatureTruncated"),
+];
+
+/// Whether a device refused every negative case with its own error.
+fn refused_every_forgery(refusals: &[(String, String)]) -> bool {
+    let plain = |s: &str| s.trim_start_matches("EOMAP_STATUS_").replace('_', "").to_lowercase();
+    SIGNATURE_REFUSALS
+        .iter()
+        .all(|(what, want)| refusals.iter().any(|(w, got)| w == what && plain(got) == plain(want)))
+}
+
+/// Bytes of code and constants the signature check adds: the signed build's
+/// flash over the proof build's (which has no verifier), without the baked
+/// negative cases (they are tests, not part of the check).
+fn verifier_flash(signed: &Memory, plain: &Memory, inputs: &SignedInputs) -> i64 {
+    let flash = |m: &Memory| (m.text + m.rodata + m.data) as i64;
+    flash(signed) - flash(plain) - (inputs.tampered.len() + inputs.foreign.len()) as i64
+}
+
+/// The whole `eomap firmware` run. Returns whether every digest matched and
+/// every forged blob was refused.
+pub fn firmware(
+    worlds: Option<&Path>,
+    n: usize,
+    blob_path: Option<&Path>,
+    seed: u64,
+    signature: Option<&Path>,
+    public_key: Option<&Path>,
+) -> Result<bool> {
     let (blob, blob_name) = match blob_path {
         Some(p) => (crate::eval::methods::read_blob(p)?, p.display().to_string()),
         None => crate::eval::methods::default_blob()?,
     };
+    let sig_path = match (signature, blob_path) {
+        (Some(s), _) => s.to_path_buf(),
+        (None, Some(b)) => crate::signing::signature_path(b),
+        (None, None) => crate::signing::signature_path(&crate::eval::methods::weights_dir().join("eomap-int8.bin")),
+    };
+    let pub_path = public_key.map_or_else(|| crate::signing::test_key_paths().1, Path::to_path_buf);
+    let signed = SignedInputs::new(&blob, &sig_path, &pub_path)?;
     let head = Weights::parse(&blob)
         .map_err(|e| anyhow::anyhow!("{blob_name}: {e}"))?
         .head();
@@ -288,8 +411,18 @@ pub fn firmware(worlds: Option<&Path>, n: usize, blob_path: Option<&Path>, seed:
     let data = tempfile::tempdir()?;
     std::fs::write(data.path().join("blob.bin"), &blob)?;
     std::fs::write(data.path().join("scenes.bin"), &scenes_bin)?;
-    println!("building the firmware with {n} scenes and {blob_name} ...");
-    let (elf, panic_never, notes) = build(data.path())?;
+    signed.write(data.path())?;
+    println!(
+        "building the firmware with {n} scenes and {blob_name}, signed ({}), trusting {} ...",
+        sig_path.display(),
+        pub_path.display()
+    );
+    let Built {
+        elf,
+        proof,
+        panic_never,
+        notes,
+    } = build(data.path())?;
     let run = run_qemu(&elf)?;
     if run.mac_checked == 0 {
         bail!(
@@ -349,6 +482,27 @@ pub fn firmware(worlds: Option<&Path>, n: usize, blob_path: Option<&Path>, seed:
     let mut mem = sections(&elf)?;
     mem.stack_peak = stack;
     let ram = mem.data + mem.bss + mem.stack_peak;
+    let rust_refused = refused_every_forgery(&run.refusals);
+    let flash = if panic_never {
+        verifier_flash(&mem, &sections(&proof)?, &signed).to_string()
+    } else {
+        "?".into()
+    };
+    println!(
+        "signature: verified at boot in {} instructions (once per boot), {flash} B of flash; refused: {} ({})",
+        run.verify_ticks
+            .map_or("?".into(), |t| (t * INSTRUCTIONS_PER_TICK).to_string()),
+        run.refusals
+            .iter()
+            .map(|(what, status)| format!("{what} {status}"))
+            .collect::<Vec<_>>()
+            .join(", "),
+        if rust_refused {
+            "every forgery"
+        } else {
+            "NOT every forgery"
+        }
+    );
     println!(
         "memory: .text {} B, .rodata {} B (blob {} B, scenes {} B), .data {} B, .bss {} B, peak stack {} B; RAM {} B ({:.1} KiB)",
         mem.text,
@@ -362,7 +516,7 @@ pub fn firmware(worlds: Option<&Path>, n: usize, blob_path: Option<&Path>, seed:
         ram as f64 / 1024.0
     );
     println!(
-        "kernel workspace {} B; panic-never link: {}",
+        "kernel workspace {} B; panic-never link (the build without the verifier): {}",
         eomap::model::WORKSPACE_BYTES,
         if panic_never {
             "holds (no panic is reachable)"
@@ -382,15 +536,23 @@ pub fn firmware(worlds: Option<&Path>, n: usize, blob_path: Option<&Path>, seed:
             }
             true
         }
-        None => c_firmware(data.path(), &blob, &scenes_bin, &host, (median, all_macs), &mem)?,
+        None => c_firmware(
+            data.path(),
+            &blob,
+            &scenes_bin,
+            &signed,
+            &host,
+            (median, all_macs),
+            &mem,
+        )?,
     };
-    let all_equal = all_equal && c_equal;
+    let all_equal = all_equal && c_equal && rust_refused;
     println!(
         "{}",
         if all_equal {
-            "all digests equal"
+            "all digests equal, every forged blob refused"
         } else {
-            "DIGEST MISMATCH"
+            "DIGEST MISMATCH or a forged blob accepted"
         }
     );
     Ok(all_equal)
@@ -425,9 +587,21 @@ fn c_array(name: &str, bytes: &[u8]) -> String {
 /// Builds `examples/firmware-c-m7` against the `eomap-ffi` staticlib (built for
 /// the Cortex-M7 as the Rust firmware is: fat LTO, one codegen unit) with
 /// `arm-none-eabi-gcc`, the blob and scenes baked in as C arrays. Returns the ELF.
-pub fn build_c(data_dir: &Path, blob: &[u8], scenes_bin: &[u8]) -> Result<PathBuf> {
+/// With `signed`, the library has its `verify` feature and the firmware
+/// checks the blob's signature (`-DEOMAP_VERIFY`); without, the link is the
+/// panic-never proof of `eomap-ffi`.
+pub fn build_c(data_dir: &Path, blob: &[u8], scenes_bin: &[u8], signed: Option<&SignedInputs>) -> Result<PathBuf> {
     let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("..");
-    let target_dir = root.join("target/firmware-c");
+    let target_dir = root.join(if signed.is_some() {
+        "target/firmware-c-signed"
+    } else {
+        "target/firmware-c"
+    });
+    let features: &[&str] = if signed.is_some() {
+        &["--features", "verify"]
+    } else {
+        &[]
+    };
     let lib = Command::new(std::env::var("CARGO").unwrap_or_else(|_| "cargo".into()))
         .current_dir(&root)
         .args([
@@ -439,6 +613,7 @@ pub fn build_c(data_dir: &Path, blob: &[u8], scenes_bin: &[u8]) -> Result<PathBu
             "--target",
             "thumbv7em-none-eabihf",
         ])
+        .args(features)
         .env("CARGO_TARGET_DIR", &target_dir)
         .env("RUSTFLAGS", "-C target-cpu=cortex-m7")
         .env("CARGO_PROFILE_RELEASE_LTO", "fat")
@@ -452,21 +627,26 @@ pub fn build_c(data_dir: &Path, blob: &[u8], scenes_bin: &[u8]) -> Result<PathBu
             String::from_utf8_lossy(&lib.stderr)
         );
     }
-    let data_c = data_dir.join("data.c");
-    std::fs::write(
-        &data_c,
-        format!(
-            "#include <stddef.h>\n#include <stdint.h>\n{}{}",
-            c_array("eomap_blob", blob),
-            c_array("eomap_scenes", scenes_bin)
-        ),
-    )?;
+    let data_c = data_dir.join(if signed.is_some() { "data-signed.c" } else { "data.c" });
+    let mut arrays = format!("{}{}", c_array("eomap_blob", blob), c_array("eomap_scenes", scenes_bin));
+    if let Some(s) = signed {
+        arrays.push_str(&c_array("eomap_sig", &s.signature));
+        arrays.push_str(&c_array("eomap_public_key", &s.public_key));
+        arrays.push_str(&c_array("eomap_tampered", &s.tampered));
+        arrays.push_str(&c_array("eomap_foreign_sig", &s.foreign));
+    }
+    std::fs::write(&data_c, format!("#include <stddef.h>\n#include <stdint.h>\n{arrays}"))?;
     let dir = c_firmware_dir();
-    let elf = data_dir.join("firmware-c-m7.elf");
+    let elf = data_dir.join(if signed.is_some() {
+        "firmware-c-m7-signed.elf"
+    } else {
+        "firmware-c-m7.elf"
+    });
     let gcc = Command::new("arm-none-eabi-gcc")
         .args(["-mcpu=cortex-m7", "-mthumb", "-mfloat-abi=hard", "-mfpu=fpv5-sp-d16"])
         .args(["-O2", "-g", "-std=c11", "-Wall", "-Wextra", "-Werror", "-ffreestanding"])
         .args(["-ffunction-sections", "-fdata-sections", "-nostartfiles"])
+        .args(if signed.is_some() { &["-DEOMAP_VERIFY"][..] } else { &[] })
         .arg("-I")
         .arg(root.join("include"))
         .arg("-T")
@@ -497,12 +677,15 @@ fn c_firmware(
     data_dir: &Path,
     blob: &[u8],
     scenes_bin: &[u8],
+    signed: &SignedInputs,
     host: &[SceneRun],
     (rust_median, all_macs): (u64, usize),
     rust_mem: &Memory,
 ) -> Result<bool> {
     println!("building the C firmware (examples/firmware-c-m7, eomap-ffi, arm-none-eabi-gcc) ...");
-    let elf = build_c(data_dir, blob, scenes_bin)?;
+    // The link without the verifier is the proof; the signed one is what runs.
+    let proof = build_c(data_dir, blob, scenes_bin, None)?;
+    let elf = build_c(data_dir, blob, scenes_bin, Some(signed))?;
     let run = run_qemu(&elf)?;
     let device = &run.scenes;
     if device.len() != host.len() {
@@ -522,6 +705,14 @@ fn c_firmware(
     let median = instr.get(instr.len() / 2).copied().unwrap_or(0);
     let mut mem = sections(&elf)?;
     mem.stack_peak = run.stack_peak;
+    let refused = refused_every_forgery(&run.refusals);
+    println!(
+        "C firmware: signature verified at boot in {} instructions, {} B of flash; forgeries refused: {}",
+        run.verify_ticks
+            .map_or("?".into(), |t| (t * INSTRUCTIONS_PER_TICK).to_string()),
+        verifier_flash(&mem, &sections(&proof)?, signed),
+        if refused { "all" } else { "NOT all" }
+    );
     println!(
         "C firmware: {} scenes, digests equal to the host's: {}; panic-never link: holds; bad input refused: {}",
         device.len(),
@@ -547,5 +738,5 @@ fn c_firmware(
             mem.data + mem.bss + mem.stack_peak
         );
     }
-    Ok(equal)
+    Ok(equal && refused)
 }

@@ -131,6 +131,12 @@ impl PendingFile {
                 .set_permissions(std::fs::Permissions::from_mode(0o644))
                 .with_context(|| format!("cannot set the mode of {}", self.path.display()))?;
         }
+        self.persist_private()
+    }
+
+    /// Renames the finished file over its target, readable by its owner
+    /// only (the temporary file's mode, 0600): for secret keys.
+    pub fn persist_private(self) -> Result<()> {
         let Self { path, tmp, created } = self;
         tmp.persist(&path)
             .with_context(|| format!("cannot rename into {}", path.display()))?;

@@ -10,6 +10,7 @@
 //! | module | what |
 //! | --- | --- |
 //! | [`io`] | outputs checked before the work and written whole, data sets streamed |
+//! | [`signing`] | signed weight blobs: key pairs, signatures and their check, with the device's verifier |
 //! | [`render`] | PNG pictures of samples and predictions |
 //! | [`data::world`], [`data::import`], [`data::sim`] | scenes in world coordinates; recorded traffic (WOMD, ScenarioNet, Argoverse 2, CommonRoad) to them; the traffic simulator with unseen vehicles |
 //! | [`data::sample`], [`data::shard`], [`data::dataset`] | world scene → ego-frame raster, ground-truth EOM, unseen mask; the shards; the streaming writer |
@@ -29,6 +30,7 @@ pub mod float;
 pub mod io;
 pub mod quantize;
 pub mod render;
+pub mod signing;
 
 /// Where a file of the project's shared data (`../shared/data/RELATIVE`) may
 /// be, in order: under `EOMAP_SHARED_DATA`; beside this checkout; and, for a

@@ -42,7 +42,22 @@ fn firmware_digests_equal_the_host_and_no_panic_is_reachable() {
     let text = String::from_utf8_lossy(&out.stdout);
     assert!(out.status.success(), "{text}\n{}", String::from_utf8_lossy(&out.stderr));
     assert!(text.contains("all digests equal"), "{text}");
-    assert!(text.contains("panic-never link: holds"), "{text}");
+    assert!(
+        text.contains("panic-never link (the build without the verifier): holds"),
+        "{text}"
+    );
+    // The baked blob's signature held at boot, and every forgery was refused by name.
+    assert!(
+        text.contains("refused: tampered-blob BadSignature, foreign-key WrongKey, short-signature SignatureTruncated (every forgery)"),
+        "{text}"
+    );
+    let verify: u64 = text
+        .lines()
+        .find_map(|l| l.strip_prefix("signature: verified at boot in "))
+        .and_then(|l| l.split_whitespace().next())
+        .and_then(|n| n.parse().ok())
+        .unwrap_or_else(|| panic!("no verification count: {text}"));
+    assert!(verify > 1_000_000, "{verify} instructions for an Ed25519 verification");
     // Three scene rows (scene, raster, eom, equal, ...), each with equal digests.
     let rows: Vec<Vec<&str>> = text
         .lines()
@@ -71,7 +86,8 @@ fn firmware_digests_equal_the_host_and_no_panic_is_reachable() {
         return;
     }
     assert!(
-        text.contains("C firmware: 3 scenes, digests equal to the host's: yes; panic-never link: holds"),
+        text.contains("C firmware: 3 scenes, digests equal to the host's: yes; panic-never link: holds")
+            && text.contains("forgeries refused: all"),
         "{text}"
     );
     for refusal in [
@@ -80,6 +96,10 @@ fn firmware_digests_equal_the_host_and_no_panic_is_reachable() {
         "foreign-blob EOMAP_STATUS_BAD_MAGIC",
         "misaligned-workspace EOMAP_STATUS_MISALIGNED",
         "short-workspace EOMAP_STATUS_BUFFER_TOO_SMALL",
+        "tampered-blob EOMAP_STATUS_BAD_SIGNATURE",
+        "foreign-key EOMAP_STATUS_WRONG_KEY",
+        "short-signature EOMAP_STATUS_SIGNATURE_TRUNCATED",
+        "refused-model EOMAP_STATUS_NOT_INITIALIZED",
     ] {
         assert!(text.contains(refusal), "{refusal}: {text}");
     }

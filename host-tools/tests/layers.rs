@@ -26,7 +26,7 @@ const KERNEL: &[&str] = &[
 
 /// The host tools' modules, bottom first; `cli` is on top and nothing uses it.
 const HOST: &[&str] = &[
-    "io", "render", "data", "flags", "eval", "float", "quantize", "firmware", "cli",
+    "io", "signing", "render", "data", "flags", "eval", "float", "quantize", "firmware", "cli",
 ];
 
 fn rust_files(dir: &Path, out: &mut Vec<PathBuf>) {

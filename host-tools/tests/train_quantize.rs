@@ -95,10 +95,15 @@ fn loss_falls_and_weights_round_trip() {
             limit: 8,
             wide_activations: Vec::new(),
             floor: None,
+            sign: Some(eomap_tools::signing::test_key_paths().0),
         };
         let err = args.run().unwrap_err();
         assert!(format!("{err:#}").contains("ablate"), "{err:#}");
         assert!(!out.exists());
+        assert!(
+            !eomap_tools::signing::signature_path(&out).exists(),
+            "no signature of a blob never written"
+        );
     }
 }
 

@@ -30,6 +30,18 @@ static BLOB_BYTES: Aligned<{ include_bytes!(concat!(env!("OUT_DIR"), "/blob.bin"
 static BLOB: &[u8] = &BLOB_BYTES.0;
 static SCENES: &[u8] = include_bytes!(concat!(env!("OUT_DIR"), "/scenes.bin"));
 
+/// The blob's signature and the one public key this firmware trusts.
+#[cfg(feature = "verify")]
+mod signed {
+    pub static SIGNATURE: &[u8] = include_bytes!(concat!(env!("OUT_DIR"), "/blob.sig"));
+    pub static PUBLIC_KEY: &[u8; eomap_verify::PUBLIC_KEY_BYTES] = include_bytes!(concat!(env!("OUT_DIR"), "/signing.pub"));
+    /// The blob with one byte changed and its CRC fixed up: it parses, so
+    /// only the signature can stop it.
+    pub static TAMPERED: &[u8] = include_bytes!(concat!(env!("OUT_DIR"), "/tampered.bin"));
+    /// The blob signed by another key.
+    pub static FOREIGN_SIGNATURE: &[u8] = include_bytes!(concat!(env!("OUT_DIR"), "/foreign.sig"));
+}
+
 /// SysTick wraps counted by its exception (the 24-bit counter wraps every 16.7 M ticks).
 static WRAPS: AtomicU32 = AtomicU32::new(0);
 const RELOAD: u32 = 0x00FF_FFFF;
@@ -98,7 +110,11 @@ fn main() -> ! {
     // `black_box`: the blob is a constant of this build, and the optimizer must not
     // specialize inference to it (a real device may load another blob); measured
     // instruction counts then do not move with what else is baked in.
-    let model = match Weights::parse(core::hint::black_box(BLOB)) {
+    #[cfg(feature = "verify")]
+    let parsed = verified_weights(&core.SYST);
+    #[cfg(not(feature = "verify"))]
+    let parsed = Weights::parse(core::hint::black_box(BLOB));
+    let model = match parsed {
         Ok(w) => Model::new(w),
         Err(e) => fail_with("blob", e),
     };
@@ -154,6 +170,42 @@ fn main() -> ! {
     debug::exit(debug::EXIT_SUCCESS);
     loop {
         cortex_m::asm::wfi();
+    }
+}
+
+/// The blob's weights, parsed only after its signature held for the baked
+/// public key; first the negative cases must each be refused, with its own error.
+#[cfg(feature = "verify")]
+fn verified_weights(syst: &cortex_m::peripheral::SYST) -> Result<Weights<'static>, eomap::Error> {
+    use eomap_verify::{Error, VerifiedBlob};
+    let short = signed::SIGNATURE.get(..signed::SIGNATURE.len().saturating_sub(1)).unwrap_or(&[]);
+    let cases: [(&str, &[u8], &[u8], Error); 3] = [
+        ("tampered-blob", signed::TAMPERED, signed::SIGNATURE, Error::BadSignature),
+        ("foreign-key", BLOB, signed::FOREIGN_SIGNATURE, Error::WrongKey),
+        ("short-signature", BLOB, short, Error::SignatureTruncated),
+    ];
+    for (what, blob, signature, want) in cases {
+        match VerifiedBlob::verify(core::hint::black_box(blob), signature, signed::PUBLIC_KEY) {
+            Err(e) if e == want => hprintln!("refuse {} {:?}", what, e),
+            Err(e) => {
+                hprintln!("refuse {} {:?}", what, e);
+                fail("verify: refused with another error than expected")
+            }
+            Ok(_) => fail("verify: a tampered or foreign blob was accepted"),
+        }
+    }
+    let t0 = ticks(syst);
+    let verified = VerifiedBlob::verify(core::hint::black_box(BLOB), signed::SIGNATURE, signed::PUBLIC_KEY);
+    let t1 = ticks(syst);
+    match verified {
+        Ok(v) => {
+            hprintln!("verify ticks {}", t1 - t0);
+            v.weights()
+        }
+        Err(e) => {
+            hprintln!("error: verify: {}", e);
+            fail("the baked blob's signature does not hold")
+        }
     }
 }
 

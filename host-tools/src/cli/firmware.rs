@@ -19,12 +19,26 @@ pub struct FirmwareArgs {
     /// Seed of the fresh simulation.
     #[arg(long, default_value_t = 9001)]
     pub seed: u64,
+    /// The blob's signature file (default: BLOB.sig beside it).
+    #[arg(long)]
+    pub sig: Option<PathBuf>,
+    /// The public key the firmware trusts and bakes in (default: the repository's
+    /// test key, `keys/test-signing.pub`: for examples only).
+    #[arg(long = "pub")]
+    pub public: Option<PathBuf>,
 }
 
 impl FirmwareArgs {
     /// Whether every firmware digest equals the host's.
     pub fn run(&self) -> Result<bool> {
-        crate::firmware::firmware(self.data.as_deref(), self.scenes, self.blob.as_deref(), self.seed)
+        crate::firmware::firmware(
+            self.data.as_deref(),
+            self.scenes,
+            self.blob.as_deref(),
+            self.seed,
+            self.sig.as_deref(),
+            self.public.as_deref(),
+        )
     }
 }
 

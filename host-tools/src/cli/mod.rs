@@ -9,6 +9,7 @@ pub mod firmware;
 pub mod frontier;
 pub mod margin;
 pub mod quantize;
+pub mod sign;
 
 use crate::float::train::TrainConfig;
 use clap::{Parser, Subcommand};
@@ -51,6 +52,12 @@ enum Command {
     /// Write the float model as an ONNX graph (opset 17): input `raster` [batch, 8, 64, 64] (raster / 127),
     /// output `eom_steps` [batch, 64, 64] (steps of 0.1 s, known-occupied cells 0).
     ExportOnnx(blob::ExportOnnxArgs),
+    /// Make an Ed25519 key pair for signing blobs (the secret written owner-only, never printed).
+    Keygen(sign::KeygenArgs),
+    /// Sign a blob: the signature file firmware checks before it parses the blob.
+    Sign(sign::SignArgs),
+    /// Check a blob's signature as the device does; exits 1 when refused.
+    Verify(sign::VerifyArgs),
     /// Check that the int8 kernel agrees with the float model; exits 1 outside tolerance.
     Check(eval::CheckArgs),
     /// Every method's MR-aggressiveness frontier: operating points chosen on --calib, read on --data, and each method's best case on --data.
@@ -80,6 +87,9 @@ pub fn main() -> ExitCode {
         Command::UpgradeBlob(a) => passed(a.run()),
         Command::ExportOnnx(a) => passed(a.run()),
         Command::Check(a) => a.run(),
+        Command::Keygen(a) => passed(a.run()),
+        Command::Sign(a) => passed(a.run()),
+        Command::Verify(a) => a.run(),
         Command::Frontier(a) => passed(a.run()),
         Command::Firmware(a) => a.run(),
         Command::Demo(a) => passed(a.run()),

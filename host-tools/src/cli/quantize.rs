@@ -20,6 +20,9 @@ pub struct QuantizeArgs {
     /// Where the blob goes.
     #[arg(long)]
     pub out: PathBuf,
+    /// Sign the blob with this secret key: OUT.sig is written beside it (`eomap sign`).
+    #[arg(long)]
+    pub sign: Option<PathBuf>,
     /// Lower the head so int8 is later than float on at most 0.1% of calibration cells.
     #[arg(long, conflicts_with = "max_later")]
     pub safe: bool,
@@ -67,6 +70,15 @@ impl QuantizeArgs {
             Some(crate::quantize::report::parse_wide(&self.wide_activations).context("--wide-activations")?)
         };
         let mut pending = PendingFile::create(out)?;
+        let mut pending_sig = PendingFile::create_optional(
+            self.sign
+                .as_ref()
+                .map(|_| crate::signing::signature_path(out))
+                .as_deref(),
+        )?;
+        if let Some(key) = &self.sign {
+            crate::signing::read_secret_key(key)?; // a bad key fails before the work
+        }
         let model = FloatModel::load(weights, &candle_core::Device::Cpu)?;
         let (default_activation_bits, default_head_bits) = default_grids(model.head);
         let activation_bits = match self.activation_bits {
@@ -102,7 +114,14 @@ impl QuantizeArgs {
             None => q.blob.clone(),
         };
         pending.set(&blob)?;
+        if let (Some(key), Some(sig)) = (&self.sign, pending_sig.as_mut()) {
+            sig.set(&crate::signing::sign(&blob, key)?)?;
+        }
         pending.persist()?;
+        crate::io::persist_all([pending_sig])?;
+        if let Some(sig) = self.sign.as_ref().map(|_| crate::signing::signature_path(out)) {
+            println!("signed: {}", sig.display());
+        }
         if let Some(steps) = self.floor {
             println!("physics floor written: the map never later than the prior's step moved {steps} earlier");
         }

@@ -28,9 +28,7 @@ impl Method for BaselineMethod {
     }
 }
 
-/// Largest blob file read: a blob for this architecture is 131 KiB and must
-/// fit the Cortex-M7's flash; a file past this bound is refused unread.
-pub const MAX_BLOB_BYTES: u64 = 1 << 20;
+pub use crate::signing::MAX_BLOB_BYTES;
 
 /// The bytes of a blob file, refused before reading if larger than any blob.
 pub fn read_blob(path: &Path) -> Result<Vec<u8>> {
