@@ -6,6 +6,9 @@
 //! `layer 0 ticks 12345` (one line per layer, first scene only)
 //! `scene 3 raster 1a2b3c4d eom 5e6f7a8b ticks 4321000`
 //! `stack-peak 2048`
+//! With the `verify` feature (the default), first `refuse tampered-blob BadSignature`
+//! (and `foreign-key`, `short-signature`), then `verify ticks N`: the baked blob's
+//! signature checked against the baked public key before the blob is parsed.
 //! Under `qemu-system-arm -icount shift=0` one instruction is 1 ns; SysTick
 //! runs on the 25 MHz core clock, so one tick is 40 instructions.
 
