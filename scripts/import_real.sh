@@ -9,13 +9,7 @@
 set -euo pipefail
 cd "$(dirname "$0")/.."
 out="${1:-eomap-real}"
-real="${EOMAP_SHARED_DATA:-../shared/data}/real"
-if [ ! -d "$real" ]; then
-    echo "no recorded traffic at $real (set EOMAP_SHARED_DATA)" >&2
-    exit 2
-fi
-cargo build --quiet --release -p eomap-tools
-eomap=target/release/eomap
+. scripts/lib/real.sh
 mkdir -p "$out"
 for source in womd_gpudrive_json womd_nocturne_json scenarionet_pkl/womd scenarionet_pkl/womd_legacy_format \
     scenarionet_pkl/nuscenes_mini av2/sensor_logs av2/motion_forecasting commonroad_recorded; do

@@ -322,3 +322,35 @@ fn samples_name_their_origin_in_the_shard() {
     assert_eq!(o.origin.scenario, "0a1e6f0a-1817-4a98-b02e-db8c9327d151");
     assert!(shard.ids[1].ends_with("@30"));
 }
+
+#[test]
+fn a_split_imports_its_own_scenarios_only() {
+    let Some(av2) = real("av2") else { return };
+    let splits = concat!(env!("CARGO_MANIFEST_DIR"), "/../data/real-splits.toml");
+    let out = tempfile::tempdir().unwrap();
+    let run = |role: &str, dir: &str| {
+        std::process::Command::new(env!("CARGO_BIN_EXE_eomap"))
+            .args([
+                "import", "--splits", splits, "--role", role, "--source", "av2", "--input",
+            ])
+            .arg(&av2)
+            .arg("--out")
+            .arg(out.path().join(dir))
+            .output()
+            .unwrap()
+    };
+    // Argoverse 2's report scenario is the forecasting one: its 60 windows, nothing else.
+    let o = run("report", "report");
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let shard = eomap_tools::data::shard::read_dir(&out.path().join("report")).unwrap();
+    assert_eq!(shard.len(), 60);
+    assert!(shard
+        .origins
+        .iter()
+        .flatten()
+        .all(|o| o.origin.format == "av2-forecasting"));
+    // No Argoverse 2 scenario is a decision one: an error, and nothing written.
+    let o = run("decision", "decision");
+    assert_eq!(o.status.code(), Some(2));
+    assert!(!out.path().join("decision").exists());
+}

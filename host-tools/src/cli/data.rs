@@ -104,6 +104,16 @@ pub struct ImportArgs {
     /// Also write the world scenes as JSON lines here.
     #[arg(long)]
     pub scenes_out: Option<PathBuf>,
+    /// A splits file (`data/real-splits.toml`): import only the scenarios it
+    /// gives `--role` (and `--source`); inputs it does not name are left out.
+    #[arg(long, requires = "role")]
+    pub splits: Option<PathBuf>,
+    /// With `--splits`: train, calibration, decision or report.
+    #[arg(long, requires = "splits", value_parser = clap::builder::PossibleValuesParser::new(import::splits::ROLES))]
+    pub role: Option<String>,
+    /// With `--splits`: only this source's scenarios (womd, nuscenes, av2, commonroad).
+    #[arg(long, requires = "splits")]
+    pub source: Option<String>,
 }
 
 /// `--format`: `auto` or one of the formats.
@@ -122,7 +132,27 @@ impl ImportArgs {
     /// Imports the inputs.
     pub fn run(&self) -> Result<()> {
         let out = self.out.as_path();
-        let inputs = import::inputs(&self.input, self.format.0)?;
+        let mut inputs = import::inputs(&self.input, self.format.0)?;
+        if let (Some(file), Some(role)) = (&self.splits, &self.role) {
+            let splits = import::splits::Splits::read(file)?;
+            let before = inputs.len();
+            inputs.retain(|(p, _)| {
+                splits
+                    .entry_of(p)
+                    .is_some_and(|e| e.role == *role && self.source.as_ref().is_none_or(|s| *s == e.source))
+            });
+            println!(
+                "{} of {before} inputs have role {role}{} in {}",
+                inputs.len(),
+                self.source
+                    .as_ref()
+                    .map_or(String::new(), |s| format!(" and source {s}")),
+                file.display()
+            );
+            if inputs.is_empty() {
+                bail!("no input has role {role} in {}", file.display());
+            }
+        }
         let source = format!(
             "eomap import {}",
             inputs
@@ -201,6 +231,9 @@ impl ImportWomdArgs {
             stride: 1,
             max_egos: crate::data::import::DEFAULT_MAX_EGOS as u64,
             scenes_out: self.scenes_out.clone(),
+            splits: None,
+            role: None,
+            source: None,
         }
         .run()
     }

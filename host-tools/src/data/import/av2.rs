@@ -110,15 +110,21 @@ impl Table {
             .collect()
     }
 
-    fn f64s(&self, name: &str) -> Result<Vec<f64>> {
+    /// A numeric column as `T`, cast from whatever the file stores; a null
+    /// or (for floats) a non-finite value is an error naming the row.
+    fn numbers<T: arrow_array::ArrowPrimitiveType>(
+        &self,
+        name: &str,
+        finite: impl Fn(T::Native) -> bool,
+    ) -> Result<Vec<T::Native>> {
         let mut out = Vec::with_capacity(self.rows());
-        for col in self.column(name, &DataType::Float64)? {
+        for col in self.column(name, &T::DATA_TYPE)? {
             let a = col
                 .as_any()
-                .downcast_ref::<arrow_array::Float64Array>()
-                .context("a cast that did not give f64")?;
+                .downcast_ref::<arrow_array::PrimitiveArray<T>>()
+                .context("a cast that did not give its type")?;
             for i in 0..a.len() {
-                if a.is_null(i) || !a.value(i).is_finite() {
+                if a.is_null(i) || !finite(a.value(i)) {
                     bail!("{}: column `{name}` row {} is null or not finite", self.what, out.len());
                 }
                 out.push(a.value(i));
@@ -127,21 +133,12 @@ impl Table {
         Ok(out)
     }
 
+    fn f64s(&self, name: &str) -> Result<Vec<f64>> {
+        self.numbers::<arrow_array::types::Float64Type>(name, f64::is_finite)
+    }
+
     fn i64s(&self, name: &str) -> Result<Vec<i64>> {
-        let mut out = Vec::with_capacity(self.rows());
-        for col in self.column(name, &DataType::Int64)? {
-            let a = col
-                .as_any()
-                .downcast_ref::<arrow_array::Int64Array>()
-                .context("a cast that did not give i64")?;
-            for i in 0..a.len() {
-                if a.is_null(i) {
-                    bail!("{}: column `{name}` row {} is null", self.what, out.len());
-                }
-                out.push(a.value(i));
-            }
-        }
-        Ok(out)
+        self.numbers::<arrow_array::types::Int64Type>(name, |_| true)
     }
 
     fn strings(&self, name: &str) -> Result<Vec<String>> {

@@ -33,6 +33,7 @@ pub mod commonroad;
 pub mod pickle;
 pub mod road;
 pub mod scenarionet;
+pub mod splits;
 pub mod womd;
 pub mod womd_json;
 
@@ -257,7 +258,7 @@ pub fn scenes(path: &Path, format: Format, options: Options) -> Result<Box<dyn I
     let recordings: Box<dyn Iterator<Item = Result<Recording>>> = match format {
         Format::WomdTfrecord => {
             // The TFRecord reader already makes world scenes (the SDC is the ego).
-            let it = womd::scenarios_owned(&path)?;
+            let it = womd::scenarios(&path)?;
             return Ok(Box::new(it.map(move |scene| {
                 let mut scene = scene?;
                 let ego_id = scene

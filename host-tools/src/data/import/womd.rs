@@ -364,21 +364,9 @@ pub fn convert(s: &proto::Scenario, source: &str) -> Result<WorldScene> {
     Ok(scene)
 }
 
-/// The scenarios of a TFRecord file, one at a time (memory: one record).
-pub fn scenarios(path: &Path) -> Result<impl Iterator<Item = Result<WorldScene>> + '_> {
-    let file = std::fs::File::open(path).with_context(|| format!("cannot read {}", path.display()))?;
-    if file.metadata().map(|m| m.len()).unwrap_or(0) == 0 {
-        bail!("{}: empty file", path.display());
-    }
-    let records = Records::new(std::io::BufReader::new(file));
-    Ok(records.enumerate().map(move |(i, r)| {
-        let r = r.with_context(|| format!("{} is not a valid TFRecord file", path.display()))?;
-        decode_scenario(&r, &format!("{} record {i}", path.display()))
-    }))
-}
-
-/// [`scenarios`] of a path the iterator owns.
-pub fn scenarios_owned(path: &Path) -> Result<impl Iterator<Item = Result<WorldScene>> + 'static> {
+/// The scenarios of a TFRecord file, one at a time (memory: one record);
+/// the iterator owns the path, so it may outlive it.
+pub fn scenarios(path: &Path) -> Result<impl Iterator<Item = Result<WorldScene>> + 'static> {
     let path = path.to_path_buf();
     let file = std::fs::File::open(&path).with_context(|| format!("cannot read {}", path.display()))?;
     if file.metadata().map(|m| m.len()).unwrap_or(0) == 0 {
