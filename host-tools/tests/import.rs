@@ -268,6 +268,10 @@ fn argoverse2_forecasting() {
     let at = s.tracks[s.ego].at(50).unwrap();
     assert!(close(at.x, -432.5334, 1e-3) && close(at.y, 1344.10156, 1e-3) && close(at.heading, 1.5013971, 1e-6));
     ego_heads_where_it_drives(s);
+    // Its two drivable areas (153 and 105 vertices) are drawn as they are; the
+    // scenario's map is cropped, so vehicles coming from beyond it arrive off it.
+    let agree = drivable_agreement(s, 50);
+    assert!(agree > 0.97, "drivable agreement {agree:.3}");
 }
 
 #[test]

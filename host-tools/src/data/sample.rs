@@ -230,12 +230,12 @@ const TILE_TOLERANCE_M: f32 = 0.25;
 /// A polygon too detailed for the kernel's vertex limit, as pieces: the
 /// part inside `rect`, split into quarters (at cell edges, so every cell
 /// centre falls in one piece) until each piece fits at [`TILE_TOLERANCE_M`].
-fn pieces(points: &[Point], rect: Rect, depth: u32, out: &mut Vec<Vec<Point>>) {
+fn pieces(points: &[Point], rect: Rect, depth: u32, max_depth: u32, out: &mut Vec<Vec<Point>>) {
     let piece = clip_polygon(points, rect);
     if piece.len() < 3 {
         return;
     }
-    if simplify(&piece, TILE_TOLERANCE_M).len() <= MAX_POLYGON_POINTS || depth >= MAX_TILE_DEPTH {
+    if simplify(&piece, TILE_TOLERANCE_M).len() <= MAX_POLYGON_POINTS || depth >= max_depth {
         out.push(simplify_to_fit(&piece));
         return;
     }
@@ -251,7 +251,7 @@ fn pieces(points: &[Point], rect: Rect, depth: u32, out: &mut Vec<Vec<Point>>) {
         (Point::new(lo.x, my), Point::new(mx, hi.y)),
         (Point::new(mx, my), hi),
     ] {
-        pieces(points, (a, b), depth + 1, out);
+        pieces(points, (a, b), depth + 1, max_depth, out);
     }
 }
 
@@ -259,7 +259,10 @@ fn pieces(points: &[Point], rect: Rect, depth: u32, out: &mut Vec<Vec<Point>>) {
 /// limit. A polygon that fits it at 5 cm is kept whole; a larger one (a
 /// city's drivable area of a hundred vertices) is clipped to the region and,
 /// where still too detailed, split into tiles ([`pieces`]), so that its
-/// shape inside the region survives.
+/// shape inside the region survives. The tiles are as fine as the `cap`
+/// allows for all polygons together: pieces past the cap would be dropped
+/// farthest first, and the far edge of the region is where unseen vehicles
+/// come in, so a coarser whole beats a finer part.
 fn polygons(frame: &EgoFrame, polys: &[Vec<[f32; 2]>], cap: usize) -> Vec<Polygon> {
     let cell = eomap::geometry::CELL_M;
     let region: Rect = (
@@ -267,6 +270,7 @@ fn polygons(frame: &EgoFrame, polys: &[Vec<[f32; 2]>], cap: usize) -> Vec<Polygo
         Point::new(AHEAD_M + cell, SIDE_M + cell),
     );
     let mut kept: Vec<(f32, Vec<Point>)> = Vec::new();
+    let mut large: Vec<Vec<Point>> = Vec::new();
     for p in polys.iter().map(|p| to_points(frame, p)) {
         let (lo, hi) = bbox(&p);
         if !near_region(lo, hi, 0.0) {
@@ -275,12 +279,21 @@ fn polygons(frame: &EgoFrame, polys: &[Vec<[f32; 2]>], cap: usize) -> Vec<Polygo
         let whole = simplify(&p, 0.05);
         if whole.len() <= MAX_POLYGON_POINTS {
             kept.push((distance_to_ego(&whole), whole));
-            continue;
+        } else {
+            large.push(p);
         }
-        let mut split = Vec::new();
-        pieces(&p, region, 0, &mut split);
-        kept.extend(split.into_iter().map(|s| (distance_to_ego(&s), s)));
     }
+    let mut split = Vec::new();
+    for max_depth in (0..=MAX_TILE_DEPTH).rev() {
+        split.clear();
+        for p in &large {
+            pieces(p, region, 0, max_depth, &mut split);
+        }
+        if kept.len() + split.len() <= cap {
+            break;
+        }
+    }
+    kept.extend(split.into_iter().map(|s| (distance_to_ego(&s), s)));
     kept.sort_by(|a, b| a.0.total_cmp(&b.0));
     kept.into_iter()
         .filter_map(|(_, p)| Polygon::new(&p).ok())
