@@ -315,7 +315,7 @@ impl SignedInputs {
     /// Reads the signature and the key, checks them on the host as the
     /// device will, and makes the negative cases.
     pub fn new(blob: &[u8], signature: &Path, public_key: &Path) -> Result<Self> {
-        let sig = crate::io::read_bounded(signature, 4096, "signature").with_context(|| {
+        let sig = crate::signing::read_signature(signature).with_context(|| {
             format!(
                 "the blob needs a signature (`eomap sign --blob B --key K` writes B.sig): {}",
                 signature.display()

@@ -52,6 +52,15 @@ pub fn read_secret_key(path: &Path) -> Result<[u8; 32]> {
     read_32(path, "secret key")
 }
 
+/// Largest signature file read: one is 80 bytes; a larger file is refused
+/// by the verifier by name (`SignatureTrailingBytes`), up to this bound.
+pub const MAX_SIGNATURE_BYTES: u64 = 4096;
+
+/// A signature file's bytes, as the verifier takes them.
+pub fn read_signature(path: &Path) -> Result<Vec<u8>> {
+    crate::io::read_bounded(path, MAX_SIGNATURE_BYTES, "signature")
+}
+
 /// A public key file.
 pub fn read_public_key(path: &Path) -> Result<[u8; PUBLIC_KEY_BYTES]> {
     read_32(path, "public key")
@@ -91,7 +100,7 @@ pub fn sign(blob: &[u8], key: &Path) -> Result<[u8; SIGNATURE_FILE_BYTES]> {
 /// exactly as the device does; `Ok(Err(_))` says why it is refused.
 pub fn verify_files(blob: &Path, sig: &Path, public: &Path) -> Result<std::result::Result<(), eomap_verify::Error>> {
     let blob = crate::io::read_bounded(blob, MAX_BLOB_BYTES, "blob")?;
-    let signature = crate::io::read_bounded(sig, 4096, "signature")?;
+    let signature = read_signature(sig)?;
     let key = read_public_key(public)?;
     Ok(eomap_verify::VerifiedBlob::verify(&blob, &signature, &key).map(|_| ()))
 }

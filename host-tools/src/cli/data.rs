@@ -181,8 +181,7 @@ impl ImportArgs {
                 .filter_map(|t| make_sample(w, t))
                 .collect()
         };
-        let progress = crate::progress(inputs.len() as u64, "import");
-        progress.set_length(0);
+        let progress = indicatif::ProgressBar::hidden();
         let (count, tally) = stream_samples(scenarios, samples_of, &mut data, worlds_out.as_mut(), &progress)?;
         if tally.samples == 0 {
             bail!("no sample: no scene has 2 s of history and 3 s of future for its ego");

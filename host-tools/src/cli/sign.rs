@@ -53,7 +53,7 @@ impl SignArgs {
     pub fn run(&self) -> Result<()> {
         let out = self.out.clone().unwrap_or_else(|| signing::signature_path(&self.blob));
         let mut pending = PendingFile::create(&out)?;
-        let blob = crate::io::read_bounded(&self.blob, signing::MAX_BLOB_BYTES, "blob")?;
+        let blob = crate::eval::methods::read_blob(&self.blob)?;
         eomap::Weights::parse(&blob).map_err(|e| {
             anyhow::anyhow!(
                 "{}: not a blob the kernel accepts, so not signed: {e}",

@@ -29,7 +29,7 @@ pub const MAX_XML_BYTES: u64 = 256 << 20;
 
 /// Reads one scenario file (plain or gzipped XML).
 pub fn read(path: &Path) -> Result<Recording> {
-    let bytes = super::womd_json::read_maybe_gz(path, MAX_XML_BYTES)?;
+    let bytes = super::read_maybe_gz(path, MAX_XML_BYTES)?;
     let text = std::str::from_utf8(&bytes).with_context(|| format!("{}: not UTF-8 text", path.display()))?;
     parse(text, &path.display().to_string()).with_context(|| format!("{}", path.display()))
 }

@@ -111,25 +111,47 @@ impl std::fmt::Display for Format {
 /// Bytes read to tell a file's format.
 const SNIFF_BYTES: usize = 512;
 
-/// The first bytes of a file, through gzip when it is gzipped.
+/// A file's bytes as a stream, through gzip when its first two bytes are
+/// gzip's magic; and whether they were.
+fn open_maybe_gz(path: &Path) -> Result<(Box<dyn std::io::Read>, bool)> {
+    use std::io::Read;
+    let open = || std::fs::File::open(path).with_context(|| format!("cannot open {}", path.display()));
+    let mut head = [0u8; 2];
+    let gz = open()?.read(&mut head).unwrap_or(0) == 2 && head == [0x1f, 0x8b];
+    Ok(if gz {
+        (Box::new(flate2::read::MultiGzDecoder::new(open()?)), true)
+    } else {
+        (Box::new(open()?), false)
+    })
+}
+
+/// The first bytes of a file, through gzip when it is gzipped (a damaged
+/// gzip stream still shows its first bytes, or nothing).
 fn sniff(path: &Path) -> Result<Vec<u8>> {
     use std::io::Read;
+    let (reader, gz) = open_maybe_gz(path)?;
     let mut head = Vec::new();
-    std::fs::File::open(path)
-        .with_context(|| format!("cannot open {}", path.display()))?
-        .take(SNIFF_BYTES as u64)
-        .read_to_end(&mut head)
-        .with_context(|| format!("cannot read {}", path.display()))?;
-    if head.starts_with(&[0x1f, 0x8b]) {
-        let mut inner = Vec::new();
-        let file = std::fs::File::open(path).with_context(|| format!("cannot open {}", path.display()))?;
-        // A damaged stream still shows its first bytes, or nothing.
-        let _ = flate2::read::MultiGzDecoder::new(file)
-            .take(SNIFF_BYTES as u64)
-            .read_to_end(&mut inner);
-        return Ok(inner);
+    let read = reader.take(SNIFF_BYTES as u64).read_to_end(&mut head);
+    if !gz {
+        read.with_context(|| format!("cannot read {}", path.display()))?;
     }
     Ok(head)
+}
+
+/// Reads a file whole, through gzip when it is gzipped, refusing more than
+/// `limit` bytes (decompressed).
+pub fn read_maybe_gz(path: &Path, limit: u64) -> Result<Vec<u8>> {
+    use std::io::Read;
+    let mut bytes = Vec::new();
+    open_maybe_gz(path)?
+        .0
+        .take(limit + 1)
+        .read_to_end(&mut bytes)
+        .with_context(|| format!("{}: cannot read (a damaged gzip stream?)", path.display()))?;
+    if bytes.len() as u64 > limit {
+        bail!("{}: more than {limit} bytes, larger than any scenario", path.display());
+    }
+    Ok(bytes)
 }
 
 /// The format of a file or directory, from its contents (a directory: the
@@ -295,11 +317,15 @@ pub fn scenes(path: &Path, format: Format, options: Options) -> Result<Box<dyn I
     })))
 }
 
-/// Present steps of a recorded scene: every `stride`-th step with 2 s of
-/// history and 3 s of future inside the scene.
+/// Present steps of a recorded scene with 2 s of history and 3 s of future
+/// inside it (a 91-step WOMD scenario: 20 to 60).
+pub fn present_range(scene: &WorldScene) -> std::ops::RangeInclusive<usize> {
+    HISTORY_STEPS..=scene.steps().saturating_sub(T + 1)
+}
+
+/// Every `stride`-th step of [`present_range`].
 pub fn present_steps(scene: &WorldScene, stride: usize) -> impl Iterator<Item = usize> {
-    let steps = scene.steps();
-    (HISTORY_STEPS..=steps.saturating_sub(T + 1)).step_by(stride.max(1))
+    present_range(scene).step_by(stride.max(1))
 }
 
 /// One recorded scenario, as a source module reads it.

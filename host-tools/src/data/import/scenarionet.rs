@@ -32,7 +32,7 @@ pub const MAX_PICKLE_BYTES: u64 = 1 << 30;
 
 /// Reads one scenario pickle.
 pub fn read(path: &Path) -> Result<Recording> {
-    let bytes = super::womd_json::read_maybe_gz(path, MAX_PICKLE_BYTES)?;
+    let bytes = super::read_maybe_gz(path, MAX_PICKLE_BYTES)?;
     let stem = path
         .file_stem()
         .map(|n| n.to_string_lossy().to_string())

@@ -395,6 +395,5 @@ pub fn read_file(path: &Path) -> Result<Vec<WorldScene>> {
 /// Present time steps sampled from a WOMD scenario: every step with 2 s of
 /// history and 3 s of future inside its 91 steps (indices 20 to 60).
 pub fn present_steps(scene: &WorldScene) -> std::ops::RangeInclusive<usize> {
-    let steps = scene.steps();
-    eomap::geometry::HISTORY_STEPS..=steps.saturating_sub(eomap::geometry::T + 1)
+    super::present_range(scene)
 }

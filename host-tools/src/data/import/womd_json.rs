@@ -28,35 +28,9 @@ use std::path::Path;
 /// Largest JSON scenario read (decompressed): the shared ones are under 12 MB.
 pub const MAX_JSON_BYTES: u64 = 256 << 20;
 
-/// Reads a file whole, through gzip when it is gzipped, refusing more than `limit` bytes.
-pub fn read_maybe_gz(path: &Path, limit: u64) -> Result<Vec<u8>> {
-    use std::io::Read;
-    let file = std::fs::File::open(path).with_context(|| format!("cannot open {}", path.display()))?;
-    let mut head = [0u8; 2];
-    let gz = {
-        let mut f = &file;
-        f.read(&mut head).unwrap_or(0) == 2 && head == [0x1f, 0x8b]
-    };
-    let file = std::fs::File::open(path).with_context(|| format!("cannot open {}", path.display()))?;
-    let mut bytes = Vec::new();
-    let reader: Box<dyn Read> = if gz {
-        Box::new(flate2::read::MultiGzDecoder::new(file))
-    } else {
-        Box::new(file)
-    };
-    reader
-        .take(limit + 1)
-        .read_to_end(&mut bytes)
-        .with_context(|| format!("{}: cannot read (a damaged gzip stream?)", path.display()))?;
-    if bytes.len() as u64 > limit {
-        bail!("{}: more than {limit} bytes, larger than any scenario", path.display());
-    }
-    Ok(bytes)
-}
-
 /// Reads one scenario file.
 pub fn read(path: &Path) -> Result<Recording> {
-    let bytes = read_maybe_gz(path, MAX_JSON_BYTES)?;
+    let bytes = super::read_maybe_gz(path, MAX_JSON_BYTES)?;
     let stem = path
         .file_name()
         .map(|n| {
