@@ -440,7 +440,8 @@ pub fn read_sensor_log(dir: &Path) -> Result<Recording> {
     tracks.retain(|t| t.length > 0.0 && t.width > 0.0);
     let mut ego_states = vec![None; n_steps];
     for (&t, &k) in &steps {
-        let (q, p) = pose_at[&t];
+        // A sweep of only skipped rows may have no pose: the ego is unobserved there.
+        let Some(&(q, p)) = pose_at.get(&t) else { continue };
         ego_states[k] = Some(State {
             x: p[0] as f32,
             y: p[1] as f32,
