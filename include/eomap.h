@@ -252,6 +252,29 @@ enum eomap_status eomap_model_tradeoff(const struct eomap_model *model, int32_t 
 // `model` points to an initialized `eomap_model`, not in use by another call.
 enum eomap_status eomap_model_set_tradeoff(struct eomap_model *model, int32_t lambda_q24);
 
+// The tie margin of a model with the distributional head, both parts in
+// `Q24`, into `*base_q24` and `*per_step_q24`: the map is the earliest step
+// whose expected cost is within `base + per_step · (steps earlier)` of the
+// lowest. `EOMAP_STATUS_BAD_TRADEOFF` for a model with the map head.
+//
+// # Safety
+// `model` points to an initialized `eomap_model`; `base_q24` and
+// `per_step_q24` to an `int32_t` each.
+enum eomap_status eomap_model_tie_margin(const struct eomap_model *model,
+                                         int32_t *base_q24,
+                                         int32_t *per_step_q24);
+
+// Sets the tie margin of a model with the distributional head, each part
+// 0 to 2^24 (`Q24`): wider leans near ties earlier, never later; 0 and 0
+// is the decision without a margin. `EOMAP_STATUS_BAD_TRADEOFF` (the model
+// unchanged) for a part out of range or a model with the map head.
+//
+// # Safety
+// `model` points to an initialized `eomap_model`, not in use by another call.
+enum eomap_status eomap_model_set_tie_margin(struct eomap_model *model,
+                                             int32_t base_q24,
+                                             int32_t per_step_q24);
+
 // The physics floor of a model with the distributional head into
 // `*steps`: the map is never later than the prior channel's step moved
 // that many steps earlier; -1 for none. `EOMAP_STATUS_BAD_TRADEOFF` for a

@@ -21,7 +21,9 @@
 //! 4  u16 in_channels   6 u16 out_channels   8 u16 size   10 u16 reserved (head: floor)
 //! 12 i32 input zero point   16 i32 second input zero point   20 i32 output zero point
 //! 24 3 x (i32 multiplier, i32 shift)   scalar requantizations (add: a, b, out;
-//!                                       gate: out; softmax: logit gap to table index)
+//!                                       gate: out; softmax: logit gap to table index;
+//!                                       distributional head: the first is its
+//!                                       tie margin (δ, δ_s), the others unused)
 //! 48 f32 input scale   52 f32 output scale   (for tools only; inference never reads them)
 //! 56 4 x (u32 offset, u32 length)      data sections: conv and head: weights
 //!                                       (conv: [out][ky][kx][in] int8 values as
@@ -104,7 +106,16 @@ pub const MAGIC: [u8; 4] = *b"EOMQ";
 /// [`CDF_BINS`] biases, [`cdf_head::PRIOR_OFFSETS_BYTES`] of offsets. A
 /// distributional head without them is written as version 5
 /// ([`DISTRIBUTION_VERSION`]), byte for byte as before.
-pub const VERSION: u16 = 6;
+///
+/// Version 7 may give the distributional head a tie margin `(δ, δ_s)`
+/// ([`Weights::tie_margin`]) in its first scalar requantization's slot
+/// (the head has no scalar requantization; before, the slot was `(0, 0)`).
+/// A blob without a margin is written as before (5 or 6), so a
+/// version-6 kernel reads it, and refuses one that leans by its version
+/// rather than deciding without the lean.
+pub const VERSION: u16 = 7;
+/// The version a distributional head with prior offsets and no tie margin is written as.
+pub const PRIOR_OFFSETS_VERSION: u16 = 6;
 /// The version a distributional head without prior offsets is written as.
 pub const DISTRIBUTION_VERSION: u16 = 5;
 /// The version a blob with the map head is written as (and the oldest this kernel reads).
@@ -159,6 +170,9 @@ pub mod field {
     pub const FLOOR: usize = 10;
     /// Bytes fixed by the architecture spec (the fields above and 2 reserved).
     pub const SPEC_BYTES: usize = 12;
+    /// 2 x `i32`: the distributional head's tie margin `(δ, δ_s)` (`Q24`,
+    /// version 7), where its first scalar requantization would be: it has none.
+    pub const TIE_MARGIN: usize = REQUANT;
     /// `i32` zero point of the (first) input.
     pub const INPUT_ZERO_POINT: usize = 12;
     /// `i32` zero point of the second input.
@@ -203,6 +217,19 @@ pub struct Record<S> {
 
 /// A layer record borrowed from a parsed blob.
 pub type LayerRecord<'a> = Record<&'a [u8]>;
+
+impl<S> Record<S> {
+    /// A distributional head's tie margin ([`field::TIE_MARGIN`]).
+    pub fn tie_margin(&self) -> cdf_head::TieMargin {
+        let (base, per_step) = self.requant[0];
+        cdf_head::TieMargin { base, per_step }
+    }
+
+    /// Sets a distributional head's tie margin ([`field::TIE_MARGIN`]).
+    pub fn set_tie_margin(&mut self, margin: cdf_head::TieMargin) {
+        self.requant[0] = (margin.base, margin.per_step);
+    }
+}
 
 impl<S: AsRef<[u8]>> Record<S> {
     /// Whether a distributional head's bias section goes on past its
@@ -272,8 +299,12 @@ impl<'a> Weights<'a> {
         for (index, record) in records.iter().enumerate() {
             check_record(index, record, &records, activations, head)?;
         }
-        // Prior offsets came with version 6: an older blob that has them is damaged.
-        if version < VERSION && records.get(HEAD_LAYER).is_some_and(Record::has_prior_offsets) {
+        // Prior offsets came with version 6, the tie margin with 7: an older blob that has them is damaged.
+        let newer = records.get(HEAD_LAYER).is_some_and(|r| {
+            (version < PRIOR_OFFSETS_VERSION && r.has_prior_offsets())
+                || (version < VERSION && r.tie_margin() != cdf_head::TieMargin::NONE)
+        });
+        if newer {
             return Err(Error::BadLayer {
                 layer: HEAD_LAYER as u8,
             });
@@ -313,6 +344,33 @@ impl<'a> Weights<'a> {
         }
         let head = self.records.get_mut(HEAD_LAYER).ok_or(bad)?;
         head.second_zero_point = lambda;
+        Ok(self)
+    }
+
+    /// The distributional head's tie margin ([`crate::ops::cdf_head`]: the
+    /// map is the earliest step whose cost is within the margin of the
+    /// lowest); `None` for the map head, [`cdf_head::TieMargin::NONE`] in
+    /// blobs before version 7.
+    pub fn tie_margin(&self) -> Option<cdf_head::TieMargin> {
+        match self.head {
+            HeadKind::Map => None,
+            HeadKind::Distribution => self.records.get(HEAD_LAYER).map(Record::tie_margin),
+        }
+    }
+
+    /// The same weights at another tie margin (see
+    /// [`cdf_head::TieMargin::from_real`]), like [`Weights::with_tradeoff`]
+    /// a decision parameter firmware may change at run time.
+    /// [`Error::BadTradeoff`] for a part out of `0..=2^24` or a map head.
+    pub fn with_tie_margin(mut self, margin: cdf_head::TieMargin) -> Result<Self, Error> {
+        let bad = Error::BadTradeoff {
+            layer: HEAD_LAYER as u8,
+        };
+        if self.head != HeadKind::Distribution || !margin.is_valid() {
+            return Err(bad);
+        }
+        let head = self.records.get_mut(HEAD_LAYER).ok_or(bad)?;
+        head.set_tie_margin(margin);
         Ok(self)
     }
 
@@ -479,8 +537,10 @@ fn check_record(
         && first == Some(r.input_zero_point)
         && second.is_none_or(|zp| zp == r.second_zero_point);
     require(zps_ok, Error::BadZeroPoint { layer: at })?;
+    // The distributional head's first scalar slot is its tie margin, checked with its table below.
+    let scalars = r.requant.iter().skip(usize::from(tradeoff));
     require(
-        r.requant.iter().all(|&q| valid_requant(q)),
+        scalars.copied().all(valid_requant),
         Error::BadRequantization { layer: at },
     )?;
     require(
@@ -565,7 +625,9 @@ fn check_record(
                 HeadKind::Distribution => {
                     require(cdf_head::valid_table(s3), Error::BadTable { layer: at })?;
                     require(
-                        cdf_head::valid_tradeoff(r.second_zero_point) && floor::valid_code(r.floor),
+                        cdf_head::valid_tradeoff(r.second_zero_point)
+                            && floor::valid_code(r.floor)
+                            && r.tie_margin().is_valid(),
                         Error::BadTradeoff { layer: at },
                     )?;
                     s3.len() / 2
@@ -751,11 +813,14 @@ mod writer {
     /// Encodes a blob for the shipped architecture, its activations
     /// `activations` wide, with the head [`head_of`] finds: a map head as
     /// [`MAP_HEAD_VERSION`], a distributional one as [`DISTRIBUTION_VERSION`],
-    /// or as [`VERSION`] when it has prior offsets.
+    /// as [`PRIOR_OFFSETS_VERSION`] when it has prior offsets, or as
+    /// [`VERSION`] when it has a tie margin: the oldest version that holds it.
     pub fn encode(layers: &[LayerParams], activations: ActivationBits) -> Vec<u8> {
+        let head = layers.get(HEAD_LAYER);
         let version = match head_of(layers) {
             HeadKind::Map => MAP_HEAD_VERSION,
-            HeadKind::Distribution if layers.get(HEAD_LAYER).is_some_and(Record::has_prior_offsets) => VERSION,
+            HeadKind::Distribution if head.is_some_and(|h| h.tie_margin() != cdf_head::TieMargin::NONE) => VERSION,
+            HeadKind::Distribution if head.is_some_and(Record::has_prior_offsets) => PRIOR_OFFSETS_VERSION,
             HeadKind::Distribution => DISTRIBUTION_VERSION,
         };
         encode_for(layers, version, ARCH_HASH, activations.bits() as u16)

@@ -97,7 +97,7 @@ struct Aligned<const N: usize>([u8; N]);
 static BUNDLED: Aligned<{ include_bytes!("../weights/eomap-int8.bin").len() }> =
     Aligned(*include_bytes!("../weights/eomap-int8.bin"));
 pub use eom::{Eom, Verdict};
-pub use model::{Model, Workspace};
+pub use model::{Decision, Model, Workspace};
 pub use raster::Raster;
 pub use scene::Scene;
 

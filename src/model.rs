@@ -78,6 +78,16 @@ impl Workspace {
     }
 }
 
+/// Where the distributional head decides: the trade-off `λ` (`Q24`) and
+/// the tie margin ([`cdf_head`]).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct Decision {
+    /// `λ` ([`cdf_head::valid_tradeoff`]).
+    pub tradeoff: i32,
+    /// The tie margin ([`cdf_head::TieMargin::is_valid`]).
+    pub tie_margin: cdf_head::TieMargin,
+}
+
 /// A network ready to run: the checked weights.
 #[derive(Clone, Copy, Debug)]
 pub struct Model<'a> {
@@ -189,7 +199,7 @@ pub mod params {
         }
     }
 
-    /// The distributional head's parameters (its trade-off from the record;
+    /// The distributional head's parameters (its trade-off and tie margin from the record;
     /// the bias section's bytes past the biases are the prior offsets).
     pub fn cdf_head<'a>(
         layer: &arch::Layer,
@@ -207,6 +217,7 @@ pub mod params {
             requant: r.sections[2],
             table: r.sections[3],
             tradeoff: r.second_zero_point,
+            tie_margin: r.tie_margin(),
             prior_offsets,
         }
     }
@@ -252,26 +263,37 @@ impl<'a> Model<'a> {
     /// head's input the workspace still holds. For tools that read a whole
     /// curve; [`Error::BadTradeoff`] for a map head or a `tradeoff` out of range.
     pub fn map_at_tradeoff(&self, raster: &Raster, ws: &Workspace, tradeoff: i32, out: &mut Eom) -> Result<(), Error> {
+        let tie_margin = self.weights.tie_margin().unwrap_or_default();
+        self.map_at_decision(raster, ws, Decision { tradeoff, tie_margin }, out)
+    }
+
+    /// [`Model::map_at_tradeoff`] at another trade-off and tie margin
+    /// ([`Weights::with_tie_margin`]) both: the map those weights would
+    /// give, from the head's input the workspace still holds.
+    /// [`Error::BadTradeoff`] for a map head or either out of range.
+    pub fn map_at_decision(&self, raster: &Raster, ws: &Workspace, at: Decision, out: &mut Eom) -> Result<(), Error> {
         let bad = Error::BadTradeoff {
             layer: arch::HEAD_LAYER as u8,
         };
-        if self.weights.head() != HeadKind::Distribution || !cdf_head::valid_tradeoff(tradeoff) {
+        let valid = cdf_head::valid_tradeoff(at.tradeoff) && at.tie_margin.is_valid();
+        if self.weights.head() != HeadKind::Distribution || !valid {
             return Err(bad);
         }
         let input = LAYERS.get(arch::HEAD_LAYER).map_or(NONE, |l| l.inputs[0]);
-        self.cdf_head(raster, ws.output(input as usize), tradeoff, out)
+        self.cdf_head(raster, ws.output(input as usize), Some(at), out)
     }
 
-    /// The distributional head at `tradeoff` on `input`, only on the cells
-    /// the raster does not already show occupied (the others are 0), then
-    /// the physics floor if the weights have one ([`Weights::floor`]).
-    fn cdf_head(&self, raster: &Raster, input: &[i16], tradeoff: i32, out: &mut Eom) -> Result<(), Error> {
+    /// The distributional head on `input` (at `at`, or as the weights
+    /// say), only on the cells the raster does not already show occupied
+    /// (the others are 0), then the physics floor if the weights have one
+    /// ([`Weights::floor`]).
+    fn cdf_head(&self, raster: &Raster, input: &[i16], at: Option<Decision>, out: &mut Eom) -> Result<(), Error> {
         let record = self.weights.layer(arch::HEAD_LAYER).ok_or(Error::Shape)?;
         let layer = arch::head_layer(HeadKind::Distribution);
-        let p = cdf_head::CdfHead {
-            tradeoff,
-            ..params::cdf_head(&layer, record, self.weights.activations())
-        };
+        let mut p = params::cdf_head(&layer, record, self.weights.activations());
+        if let Some(at) = at {
+            (p.tradeoff, p.tie_margin) = (at.tradeoff, at.tie_margin);
+        }
         let prior = raster.plane(channel::PRIOR);
         cdf_head::cdf_head_of_parsed_blob_where(&p, input, prior, out.cells_mut(), |cell| {
             !raster.known_occupied(cell)
@@ -341,7 +363,7 @@ impl<'a> Model<'a> {
                         head::head_of_parsed_blob(&params::head(layer, record, bits), a, out.cells_mut())?;
                         clear_known_occupied(raster, out);
                     }
-                    HeadKind::Distribution => self.cdf_head(raster, a, record.second_zero_point, out)?,
+                    HeadKind::Distribution => self.cdf_head(raster, a, None, out)?,
                 },
             }
             observe(index, ws.output(index));

@@ -298,7 +298,7 @@ fn a_distributional_head_parses_and_its_damage_is_named() {
     with_offsets[head].sections[1]
         .extend((0..cdf_head::PRIOR_OFFSETS_BYTES / 4).flat_map(|i| (i as i32 - 400).to_le_bytes()));
     let offset_bytes = blob::encode(&with_offsets, BITS);
-    assert_eq!(offset_bytes[4..6], VERSION.to_le_bytes());
+    assert_eq!(offset_bytes[4..6], blob::PRIOR_OFFSETS_VERSION.to_le_bytes());
     assert!(Weights::parse(&offset_bytes).unwrap().prior_offsets());
     assert!(!Weights::parse(&bytes).unwrap().prior_offsets());
     assert_eq!(
@@ -380,4 +380,86 @@ fn a_distributional_head_parses_and_its_damage_is_named() {
         refused(&|h| h.sections[1][40..44].copy_from_slice(&i32::MAX.to_le_bytes())),
         Error::AccumulatorRange { layer, channel: 10 } if layer == at
     ));
+}
+
+/// The tie margin: version 7 when there is one (the oldest version that
+/// holds it), read back and settable, its damage named; older blobs read
+/// at 0, and one of an older version that has a margin is damaged.
+#[test]
+fn a_tie_margin_needs_version_7_and_reads_back() {
+    use eomap::blob::testing::random_layers_with_head;
+    use eomap::ops::cdf_head::{self, TieMargin};
+    let head = arch::HEAD_LAYER;
+    let at = head as u8;
+    let margin = TieMargin {
+        base: 1 << 16,
+        per_step: 300,
+    };
+    let layers = random_layers_with_head(7, BITS, arch::HeadKind::Distribution);
+    let plain_bytes = blob::encode(&layers, BITS);
+    let plain = Weights::parse(&plain_bytes).unwrap();
+    assert_eq!(plain.tie_margin(), Some(TieMargin::NONE));
+    let mut leaning = layers.clone();
+    leaning[head].set_tie_margin(margin);
+    let bytes = blob::encode(&leaning, BITS);
+    assert_eq!(bytes[4..6], VERSION.to_le_bytes());
+    assert_eq!(VERSION, 7);
+    let weights = Weights::parse(&bytes).unwrap();
+    assert_eq!(weights.tie_margin(), Some(margin));
+    // The field sits where the format table says.
+    let record = HEADER_BYTES + head * RECORD_BYTES + blob::field::TIE_MARGIN;
+    assert_eq!(
+        bytes[record..record + 8],
+        [65536i32.to_le_bytes(), 300i32.to_le_bytes()].concat()
+    );
+    // Set at run time like the trade-off; the same range the op takes.
+    assert_eq!(plain.with_tie_margin(margin).unwrap().tie_margin(), Some(margin));
+    assert_eq!(
+        weights.with_tie_margin(TieMargin::NONE).unwrap().tie_margin(),
+        Some(TieMargin::NONE)
+    );
+    for bad in [-1, cdf_head::MAX_TIE_MARGIN + 1] {
+        for m in [
+            TieMargin { base: bad, per_step: 0 },
+            TieMargin { base: 0, per_step: bad },
+        ] {
+            assert_eq!(plain.with_tie_margin(m).unwrap_err(), Error::BadTradeoff { layer: at });
+        }
+    }
+    let map_bytes = blob::encode(&blob::testing::random_layers(7, BITS), BITS);
+    let map = Weights::parse(&map_bytes).unwrap();
+    assert_eq!(map.tie_margin(), None);
+    assert_eq!(
+        map.with_tie_margin(TieMargin::NONE).unwrap_err(),
+        Error::BadTradeoff { layer: at }
+    );
+    // A version-5 or -6 blob with a margin is damaged, not read without it.
+    for version in [blob::DISTRIBUTION_VERSION, blob::PRIOR_OFFSETS_VERSION] {
+        assert_eq!(
+            Weights::parse(&encode_for(&leaning, version, arch::ARCH_HASH, 12)).unwrap_err(),
+            Error::BadLayer { layer: at }
+        );
+    }
+    // Out of range in the file: refused as the setter refuses.
+    for slot in [
+        (-1, 0),
+        (cdf_head::MAX_TIE_MARGIN + 1, 0),
+        (0, -1),
+        (7, cdf_head::MAX_TIE_MARGIN + 1),
+    ] {
+        let mut bad = layers.clone();
+        bad[head].requant[0] = slot;
+        assert_eq!(
+            Weights::parse(&blob::encode(&bad, BITS)).unwrap_err(),
+            Error::BadTradeoff { layer: at },
+            "{slot:?}"
+        );
+    }
+    // The map head's slot is a requantization as before.
+    let mut map_layers = blob::testing::random_layers(7, BITS);
+    map_layers[head].requant[0] = (1 << 16, 0);
+    assert_eq!(
+        Weights::parse(&blob::encode(&map_layers, BITS)).unwrap_err(),
+        Error::BadRequantization { layer: at }
+    );
 }

@@ -225,12 +225,17 @@ fn reference_predict(layers: &[blob::LayerParams], bits: u32, raster: &Raster) -
                 }
             }
             // The distributional head (a bias per bin): every bin's probability, then
-            // the step of least `c_k + λ (T + 1 − k)`, in floats (exact for these integers).
+            // the earliest step k whose `c_k + λ (T + 1 − k)` is within the tie margin
+            // δ + δ_s (b − k) of the least (step b's), in floats (exact for these integers).
             // Prior offsets (after the biases) add row k to a cell the prior reaches at step k.
             LayerKind::Head if p.sections[1].len() >= 4 * arch::CDF_BINS => {
                 let offsets = p.sections[1].len() > 4 * arch::CDF_BINS;
                 let c_n = layer.in_channels;
                 let lambda = p.second_zero_point as f64 / (1u64 << 24) as f64;
+                let (delta, per_step) = (
+                    p.requant[0].0 as f64 / (1u64 << 24) as f64,
+                    p.requant[0].1 as f64 / (1u64 << 24) as f64,
+                );
                 let entries = p.sections[3].len() / 2;
                 for (pos, cell) in eom.cells_mut().iter_mut().enumerate() {
                     let mut c = vec![0.0f64];
@@ -256,7 +261,11 @@ fn reference_predict(layers: &[blob::LayerParams], bits: u32, raster: &Raster) -
                         c.push(q.max(c[bin]));
                     }
                     let cost = |k: usize| c[k] + lambda * (arch::CDF_BINS + 1 - k) as f64;
-                    let best = (0..=arch::CDF_BINS).fold(0, |b, k| if cost(k) < cost(b) { k } else { b });
+                    let lowest = (0..=arch::CDF_BINS).fold(0, |b, k| if cost(k) < cost(b) { k } else { b });
+                    let margin = |k: usize| delta + per_step * (lowest - k) as f64;
+                    let best = (0..=lowest)
+                        .find(|&k| cost(k) <= cost(lowest) + margin(k))
+                        .unwrap_or(lowest);
                     *cell = U5F3::from_bits(best as u8 * 8);
                 }
             }
@@ -319,7 +328,7 @@ fn prior_offsets_equal_the_reference_interpreter() {
             .flat_map(|_| rng.random_range(-400_000i32..400_000).to_le_bytes()),
     );
     let bytes = blob::encode(&layers, bits);
-    assert_eq!(bytes[4..6], blob::VERSION.to_le_bytes());
+    assert_eq!(bytes[4..6], blob::PRIOR_OFFSETS_VERSION.to_le_bytes());
     let weights = Weights::parse(&bytes).unwrap();
     assert!(weights.prior_offsets());
     let mut eom = Eom::free();
@@ -376,6 +385,13 @@ fn planned_inference_equals_the_reference_interpreter() {
     }
 }
 
+/// The map `weights` give as they are.
+fn plain_map(weights: &Weights<'_>, raster: &Raster, ws: &mut Workspace) -> Eom {
+    let mut eom = Eom::free();
+    Model::new(*weights).predict(raster, ws, &mut eom).unwrap();
+    eom
+}
+
 #[test]
 fn a_distributional_head_equals_the_reference_interpreter_at_every_tradeoff() {
     let mut raster = Raster::new();
@@ -414,6 +430,44 @@ fn a_distributional_head_equals_the_reference_interpreter_at_every_tradeoff() {
         assert!(distinct.len() > 1, "λ {lambda}: {distinct:?}");
         last = Some(eom);
     }
+    // The tie margin: the reference's at every δ, never later than without,
+    // from the blob's own margin and from the head alone run again.
+    let own_tradeoff = weights.tradeoff().unwrap();
+    layers[arch::HEAD_LAYER].second_zero_point = own_tradeoff;
+    let mut last: Option<Eom> = None;
+    for (delta, per_step) in [(0.0, 0.0), (0.002, 0.0), (0.002, 1e-4), (0.02, 1e-3), (0.2, 0.01)] {
+        let q = eomap::ops::cdf_head::TieMargin::from_real(delta, per_step).unwrap();
+        let model = Model::new(weights.with_tie_margin(q).unwrap());
+        let mut eom = Eom::free();
+        model.predict(&raster, &mut ws, &mut eom).unwrap();
+        layers[arch::HEAD_LAYER].set_tie_margin(q);
+        assert_eq!(eom, reference_predict(&layers, bits.bits(), &raster), "δ {delta}");
+        let encoded = blob::encode(&layers, bits);
+        assert_eq!(Weights::parse(&encoded).unwrap().tie_margin(), Some(q));
+        let mut again = Eom::free();
+        let at = eomap::Decision {
+            tradeoff: own_tradeoff,
+            tie_margin: q,
+        };
+        Model::new(weights)
+            .map_at_decision(&raster, &ws, at, &mut again)
+            .unwrap();
+        assert_eq!(again, eom, "δ {delta}, the head alone");
+        if let Some(previous) = &last {
+            assert!(eom
+                .cells()
+                .iter()
+                .zip(previous.cells())
+                .all(|(now, before)| now <= before));
+        }
+        last = Some(eom);
+    }
+    assert_ne!(
+        last,
+        Some(plain_map(&weights, &raster, &mut ws)),
+        "no margin moved a cell"
+    );
+    layers[arch::HEAD_LAYER].set_tie_margin(eomap::ops::cdf_head::TieMargin::NONE);
     // The physics floor: the reference's, at the blob's own trade-off, never
     // later than the prior where it covers a cell, and none is the plain map.
     assert_eq!(weights.floor(), None);
@@ -425,8 +479,6 @@ fn a_distributional_head_equals_the_reference_interpreter_at_every_tradeoff() {
     let prior = raster.plane(channel::PRIOR);
     let covered = prior.iter().filter(|&&v| channel::prior_step(v).is_some()).count();
     assert!(covered > 20, "{covered} cells under the prior");
-    let own_tradeoff = weights.tradeoff().unwrap();
-    layers[arch::HEAD_LAYER].second_zero_point = own_tradeoff;
     let mut changed = false;
     for steps in [0u8, 2, 30] {
         let floored = weights.with_floor(Some(steps)).unwrap();

@@ -622,6 +622,7 @@ fn cdf_head_of<'a>(
         requant,
         table,
         tradeoff,
+        tie_margin: cdf_head::TieMargin::NONE,
         prior_offsets: &[],
     }
 }
@@ -681,6 +682,21 @@ fn cdf_head_fast_equals_reference() {
             requant: &requant,
             table: &table,
             tradeoff,
+            // No tie margin half the time, else anything to a whole probability.
+            tie_margin: {
+                let mut part = |rng: &mut SmallRng| match rng.random_range(0..4) {
+                    0 => 0,
+                    1 => rng.random_range(0..=cdf_head::MAX_TIE_MARGIN),
+                    _ => rng.random_range(0..=1 << 16),
+                };
+                match round % 2 {
+                    0 => cdf_head::TieMargin::NONE,
+                    _ => cdf_head::TieMargin {
+                        base: part(&mut rng),
+                        per_step: part(&mut rng),
+                    },
+                }
+            },
             prior_offsets: &offsets,
         };
         let input = activations(&mut rng, in_channels * cells, bits);
@@ -689,6 +705,18 @@ fn cdf_head_fast_equals_reference() {
         cdf_head::cdf_head(&p, &input, &prior, &mut fast).unwrap();
         cdf_head::cdf_head_reference(&p, &input, &prior, &mut slow).unwrap();
         assert_eq!(fast, slow, "round {round}");
+        // A wider margin, either part, never makes a cell later.
+        let widen = |part: i32, by: i32| (part + by).min(cdf_head::MAX_TIE_MARGIN);
+        let wider = cdf_head::CdfHead {
+            tie_margin: cdf_head::TieMargin {
+                base: widen(p.tie_margin.base, rng.random_range(0..=1 << 20)),
+                per_step: widen(p.tie_margin.per_step, rng.random_range(0..=1 << 16)),
+            },
+            ..p
+        };
+        let mut leaner = vec![U5F3::MAX; cells];
+        cdf_head::cdf_head(&wider, &input, &prior, &mut leaner).unwrap();
+        assert!(leaner.iter().zip(&fast).all(|(w, f)| w <= f), "round {round}");
         // Only some cells: those as the reference, the others 0.
         let decided: Vec<bool> = (0..cells).map(|_| rng.random_bool(0.6)).collect();
         let mut some = vec![U5F3::MAX; cells];
@@ -747,6 +775,73 @@ fn cdf_head_picks_the_step_of_least_miss_plus_lambda_aggressiveness() {
     // λ = 0.04: 10 costs 0.84, 20: 0.94, 30: 0.79: 30; λ = 0.03: 0.63, 0.83, 0.78: 10.
     assert_eq!(decide(0.04), 30);
     assert_eq!(decide(0.03), 10);
+}
+
+/// The tie margin by hand, on the table of the case above: the map is the
+/// earliest step whose cost is within `δ` of the lowest, and at `δ = 0`
+/// the decision is the one without a margin.
+#[test]
+fn cdf_head_tie_margin_takes_the_earliest_step_within_it() {
+    let table: Vec<u8> = (0..4096u32).flat_map(|i| ((i * 16) as u16).to_le_bytes()).collect();
+    let weights = [0u8; cdf_head::BINS * 8];
+    let requant: Vec<u8> = (0..cdf_head::BINS)
+        .flat_map(|_| [(1i32 << 30).to_le_bytes(), 1i32.to_le_bytes()].concat())
+        .collect();
+    let bias: Vec<u8> = (0..cdf_head::BINS)
+        .flat_map(|j| {
+            i32::to_le_bytes(if j < 10 {
+                0
+            } else if j < 20 {
+                2048
+            } else {
+                3072
+            })
+        })
+        .collect();
+    let input = [0i16; 8];
+    let decide_at = |delta: f64, per_step: f64| {
+        let p = cdf_head::CdfHead {
+            tie_margin: cdf_head::TieMargin::from_real(delta, per_step).unwrap(),
+            ..cdf_head_of(&weights, &bias, &requant, &table, cdf_head::tradeoff_q24(0.04).unwrap())
+        };
+        let (mut out, mut reference) = ([U5F3::ZERO; 1], [U5F3::MAX; 1]);
+        cdf_head::cdf_head(&p, &input, &[], &mut out).unwrap();
+        cdf_head::cdf_head_reference(&p, &input, &[], &mut reference).unwrap();
+        assert_eq!(out, reference, "δ {delta}, δ_s {per_step}");
+        out[0].to_bits() / 8
+    };
+    let decide = |delta: f64| decide_at(delta, 0.0);
+    // λ = 0.04: k = 30 costs 0.79 (the lowest), 29 costs 0.83, 20 costs 0.94,
+    // 10 costs 0.84, and k < 10 costs 0.04 · (31 − k): 9 costs 0.88, 0 costs 1.24.
+    assert_eq!(decide(0.0), 30);
+    assert_eq!(decide(0.035), 30, "29 is 0.04 dearer");
+    assert_eq!(decide(0.045), 29);
+    assert_eq!(decide(0.055), 10, "the near tie leans early");
+    assert_eq!(decide(0.1), 9);
+    assert_eq!(decide(0.46), 0, "everything within the margin: occupied now");
+    // The part per step: 10 is 20 steps before 30, so δ_s = 0.0025 adds 0.05
+    // there (and 0.0025 at 29, not enough alone): 10 wins, 9 (0.09 dearer at
+    // 21 steps, 0.0525 of margin) does not.
+    assert_eq!(decide_at(0.0, 0.0015), 30);
+    assert_eq!(decide_at(0.0, 0.0026), 10);
+    assert_eq!(decide_at(0.01, 0.0026), 10);
+    // Out of range, either part: refused.
+    for bad in [-1, cdf_head::MAX_TIE_MARGIN + 1] {
+        for tie_margin in [
+            cdf_head::TieMargin { base: bad, per_step: 0 },
+            cdf_head::TieMargin { base: 0, per_step: bad },
+        ] {
+            let p = cdf_head::CdfHead {
+                tie_margin,
+                ..cdf_head_of(&weights, &bias, &requant, &table, 1)
+            };
+            assert!(cdf_head::cdf_head(&p, &input, &[], &mut [U5F3::ZERO; 1]).is_err());
+        }
+    }
+    assert_eq!(cdf_head::TieMargin::from_real(-0.1, 0.0), None);
+    assert_eq!(cdf_head::TieMargin::from_real(0.0, f64::NAN), None);
+    let whole = cdf_head::TieMargin::from_real(1.0, 0.5).unwrap();
+    assert_eq!((whole.base, whole.per_step), (cdf_head::MAX_TIE_MARGIN, 1 << 23));
 }
 
 /// Prior offsets by hand: a head that on its own says "never occupied"

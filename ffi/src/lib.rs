@@ -534,6 +534,55 @@ pub unsafe extern "C" fn eomap_model_set_tradeoff(model: *mut eomap_model, lambd
     })())
 }
 
+/// The tie margin of a model with the distributional head, both parts in
+/// `Q24`, into `*base_q24` and `*per_step_q24`: the map is the earliest step
+/// whose expected cost is within `base + per_step · (steps earlier)` of the
+/// lowest. `EOMAP_STATUS_BAD_TRADEOFF` for a model with the map head.
+///
+/// # Safety
+/// `model` points to an initialized `eomap_model`; `base_q24` and
+/// `per_step_q24` to an `int32_t` each.
+#[no_mangle]
+pub unsafe extern "C" fn eomap_model_tie_margin(
+    model: *const eomap_model,
+    base_q24: *mut i32,
+    per_step_q24: *mut i32,
+) -> eomap_status {
+    status((|| {
+        // SAFETY: per the contract above.
+        let (storage, base, per_step) = unsafe { (from_ptr(model)?, from_mut(base_q24)?, from_mut(per_step_q24)?) };
+        let margin = model_of(storage)?.weights().tie_margin().ok_or(Error::BadTradeoff {
+            layer: eomap::arch::HEAD_LAYER as u8,
+        })?;
+        (*base, *per_step) = (margin.base, margin.per_step);
+        Ok(())
+    })())
+}
+
+/// Sets the tie margin of a model with the distributional head, each part
+/// 0 to 2^24 (`Q24`): wider leans near ties earlier, never later; 0 and 0
+/// is the decision without a margin. `EOMAP_STATUS_BAD_TRADEOFF` (the model
+/// unchanged) for a part out of range or a model with the map head.
+///
+/// # Safety
+/// `model` points to an initialized `eomap_model`, not in use by another call.
+#[no_mangle]
+pub unsafe extern "C" fn eomap_model_set_tie_margin(
+    model: *mut eomap_model,
+    base_q24: i32,
+    per_step_q24: i32,
+) -> eomap_status {
+    status((|| {
+        // SAFETY: per the contract above.
+        let storage = unsafe { from_mut(model)? };
+        let margin = eomap::ops::cdf_head::TieMargin {
+            base: base_q24,
+            per_step: per_step_q24,
+        };
+        change_weights(storage, |w| w.with_tie_margin(margin))
+    })())
+}
+
 /// The physics floor of a model with the distributional head into
 /// `*steps`: the map is never later than the prior channel's step moved
 /// that many steps earlier; -1 for none. `EOMAP_STATUS_BAD_TRADEOFF` for a

@@ -237,7 +237,15 @@ fn a_distributional_model_trains_round_trips_and_calibrates_its_tradeoff() {
     let o = quantize(&[]);
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
     let bytes = std::fs::read(&blob_path).unwrap();
-    assert_eq!(bytes[4..6], eomap::blob::DISTRIBUTION_VERSION.to_le_bytes());
+    // Version 5, or 7 when the quantizer chose a tie margin.
+    let leans = eomap::Weights::parse(&bytes).unwrap().tie_margin() != Some(eomap::ops::cdf_head::TieMargin::NONE);
+    let version = if leans {
+        eomap::blob::VERSION
+    } else {
+        eomap::blob::DISTRIBUTION_VERSION
+    };
+    assert_eq!(bytes[4..6], version.to_le_bytes());
+    assert!(String::from_utf8_lossy(&o.stdout).contains("tie margin"));
     let int8 = eomap_tools::eval::methods::Int8::parse(&bytes).unwrap();
     assert_eq!(int8.head(), eomap::arch::HeadKind::Distribution);
     let lambda = int8.tradeoff().unwrap();
@@ -472,7 +480,13 @@ fn prior_offsets_follow_the_kernels_prior_step_and_reach_the_blob() {
     ]);
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
     let bytes = std::fs::read(&blob_path).unwrap();
-    assert_eq!(bytes[4..6], eomap::blob::VERSION.to_le_bytes());
+    let leans = eomap::Weights::parse(&bytes).unwrap().tie_margin() != Some(eomap::ops::cdf_head::TieMargin::NONE);
+    let version = if leans {
+        eomap::blob::VERSION
+    } else {
+        eomap::blob::PRIOR_OFFSETS_VERSION
+    };
+    assert_eq!(bytes[4..6], version.to_le_bytes());
     assert!(eomap::Weights::parse(&bytes).unwrap().prior_offsets());
     let int8 = eomap_tools::eval::methods::Int8::parse(&bytes).unwrap();
     let lambda = int8.tradeoff().unwrap();

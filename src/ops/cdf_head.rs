@@ -20,6 +20,19 @@
 //! `λ · k − 256 · c_k` (the same argmin, in `Q24`): at most `30 · 2^24 +
 //! 2^24`, far inside `i32`.
 //!
+//! **Tie margin** `(δ, δ_s)` (`Q24`, blob version 7; 0 before): the map
+//! is the *earliest* step `k` whose cost is within `δ + δ_s · (b − k)` of
+//! the lowest (step `b`'s), so a cell whose costs nearly tie leans early.
+//! The int8 probabilities are a little off the float model's, and where
+//! two steps cost about the same that alone decides which wins: `δ` covers
+//! those errors between neighbouring steps, and `δ_s`, growing with the
+//! distance, the nearly flat cost curves where the error summed over many
+//! steps would otherwise move a cell by up to the whole horizon. The cost
+//! is bounded: no step is taken whose expected cost exceeds the best by
+//! more than the margin. Measured, not proved (`weights/MODEL.md`); at 0
+//! the decision is exactly the one before, and a wider margin never makes
+//! a cell later.
+//!
 //! **Prior offsets** (optional, blob version 6): a table `O[k][j]` in each
 //! bin's accumulator units. A cell the raster's prior channel reaches at
 //! step `k` ([`crate::channel::prior_step`]) adds row `k` to its
@@ -55,6 +68,44 @@ pub const TRADEOFF_BITS: u32 = 24;
 /// The largest trade-off, `λ = 1`: a miss would then cost no more than one
 /// step of aggressiveness on one cell, far past any useful point.
 pub const MAX_TRADEOFF: i32 = 1 << TRADEOFF_BITS;
+
+/// The largest tie margin, `δ = 1` (`Q24`): a whole probability of a miss,
+/// far past any useful lean.
+pub const MAX_TIE_MARGIN: i32 = 1 << TRADEOFF_BITS;
+
+/// The tie margin `(δ, δ_s)`, both `Q24`: the map is the earliest step `k`
+/// whose cost is within `δ + δ_s · (b − k)` of the lowest, step `b`'s.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub struct TieMargin {
+    /// `δ`: the margin between any two steps.
+    pub base: i32,
+    /// `δ_s`: added for every step the earlier one is earlier.
+    pub per_step: i32,
+}
+
+impl TieMargin {
+    /// No margin: the first of the lowest costs, the decision of blobs before version 7.
+    pub const NONE: Self = Self { base: 0, per_step: 0 };
+
+    /// Whether the op accepts it: both parts in `0..=2^24`.
+    pub fn is_valid(&self) -> bool {
+        (0..=MAX_TIE_MARGIN).contains(&self.base) && (0..=MAX_TIE_MARGIN).contains(&self.per_step)
+    }
+
+    /// The margin of real `base` and `per_step` (probabilities, each in
+    /// `[0, 1]`) as the op takes it, `round(x · 2^24)`; `None` out of range.
+    pub fn from_real(base: f64, per_step: f64) -> Option<Self> {
+        let q = |x: f64| {
+            (0.0..=1.0)
+                .contains(&x)
+                .then(|| (x * MAX_TIE_MARGIN as f64 + 0.5) as i32)
+        };
+        Some(Self {
+            base: q(base)?, // also NaN
+            per_step: q(per_step)?,
+        })
+    }
+}
 
 /// `λ` as the op takes it: `round(λ · 2^24)`, or `None` unless `λ` is in
 /// `(0, 1]` and at least one `Q24` unit.
@@ -107,6 +158,8 @@ pub struct CdfHead<'a> {
     pub table: &'a [u8],
     /// The trade-off `λ`, `Q24` ([`valid_tradeoff`]).
     pub tradeoff: i32,
+    /// The tie margin ([`TieMargin::is_valid`]).
+    pub tie_margin: TieMargin,
     /// Empty, or [`PRIOR_OFFSETS_BYTES`]: `[T][BINS]` little-endian `i32`
     /// added to the accumulators of a cell the prior reaches at the row's step.
     pub prior_offsets: &'a [u8],
@@ -129,7 +182,8 @@ impl CdfHead<'_> {
             && (MIN_TABLE_LEN..=MAX_TABLE_LEN).contains(&len)
             && len.is_power_of_two()
             && input.len() == self.in_channels * out.len()
-            && valid_tradeoff(self.tradeoff);
+            && valid_tradeoff(self.tradeoff)
+            && self.tie_margin.is_valid();
         if ok {
             Ok(())
         } else {
@@ -309,19 +363,28 @@ fn compute_with<const OFFSETS: bool>(
 /// The best step of one cell, from each bin's requantized accumulator
 /// (`scaled(j)`, before the index zero point).
 ///
-/// Stops as soon as no later step can win: `c` never falls, so no step
-/// after `k` scores more than `λ · T − 256 · c_k`, and a tie goes to the
-/// earlier step. Cells that fill early (near a vehicle) stop after a few
-/// bins, with the same answer as the full loop.
+/// Scores `λ · k − 256 · c_k` (the negated cost, up to a constant) and
+/// keeps the best. Stops as soon as no later step can win: `c` never
+/// falls, so no step after `k` scores more than `λ · T − 256 · c_k`, and a
+/// tie goes to the earlier step. Cells that fill early (near a vehicle)
+/// stop after a few bins, with the same answer as the full loop. With a
+/// tie margin the map is then the first step `k` scoring at least
+/// `best − δ − δ_s · (b − k)`: never after the best `b`, so among the
+/// steps already scored.
 #[inline(always)]
 fn decide(p: &CdfHead<'_>, mut scaled: impl FnMut(usize) -> i32) -> U5F3 {
     let shift = TRADEOFF_BITS - PROBABILITY_BITS;
     let ceiling = p.tradeoff.wrapping_mul(BINS as i32);
     let (mut c, mut best, mut best_k) = (0i32, 0i32, 0usize);
+    // `scores[k]`: step `k`'s score; step 0 scores 0.
+    let mut scores = [0i32; BINS + 1];
     for j in 0..BINS {
         c = c.max(p.probability(scaled(j).saturating_add(p.index_zero_point)));
         let k = j + 1;
         let score = p.tradeoff.wrapping_mul(k as i32).wrapping_sub(c << shift);
+        if let Some(s) = scores.get_mut(k) {
+            *s = score;
+        }
         if score > best {
             best = score;
             best_k = k;
@@ -330,13 +393,29 @@ fn decide(p: &CdfHead<'_>, mut scaled: impl FnMut(usize) -> i32) -> U5F3 {
             break;
         }
     }
-    step_bits(best_k)
+    let TieMargin { base, per_step } = p.tie_margin;
+    if base == 0 && per_step == 0 {
+        return step_bits(best_k);
+    }
+    // `0 <= best <= λ · T < 2^29`, `δ, δ_s <= 2^24` and `b − k <= 30`: the
+    // threshold stays above `−2^29`, no wrap.
+    let least = |k: usize| {
+        let steps = best_k.saturating_sub(k) as i32;
+        best.wrapping_sub(base).wrapping_sub(per_step.wrapping_mul(steps))
+    };
+    let lean = scores
+        .iter()
+        .take(best_k + 1)
+        .enumerate()
+        .find(|&(k, &s)| s >= least(k));
+    step_bits(lean.map_or(best_k, |(k, _)| k))
 }
 
 /// Reference: one cell at a time, `i64` accumulation, the prior's step
 /// found by search ([`crate::channel::prior_step`]) and its offset added
 /// then clamped to `i32`, every `c_k` first, then the cost
-/// `c_k + λ · (T + 1 − k)` of every step.
+/// `c_k + λ · (T + 1 − k)` of every step, the lowest (the first of
+/// equals, `b`), and the first step `k` within `δ + δ_s · (b − k)` of it.
 pub fn cdf_head_reference(p: &CdfHead<'_>, input: &[i16], prior: &[i8], out: &mut [U5F3]) -> Result<(), Error> {
     p.check(input, prior, out)?;
     let len = p.table.len() as i64 / 2;
@@ -368,7 +447,9 @@ pub fn cdf_head_reference(p: &CdfHead<'_>, input: &[i16], prior: &[i8], out: &mu
         // Cost in Q24: 256 · c_k + λ · (T + 1 − k); the first of the lowest wins.
         let cost = |k: usize| (c[k] << (TRADEOFF_BITS - PROBABILITY_BITS)) + p.tradeoff as i64 * (BINS + 1 - k) as i64;
         let best = (0..=BINS).fold(0, |best, k| if cost(k) < cost(best) { k } else { best });
-        out[cell] = step_bits(best);
+        let margin = |k: usize| p.tie_margin.base as i64 + p.tie_margin.per_step as i64 * (best - k) as i64;
+        let lean = (0..=best).find(|&k| cost(k) <= cost(best) + margin(k));
+        out[cell] = step_bits(lean.unwrap_or(best));
     }
     Ok(())
 }

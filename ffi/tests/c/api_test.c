@@ -91,10 +91,21 @@ int main(int argc, char **argv) {
         expect("floor off", eomap_model_set_floor(&other, -1), EOMAP_STATUS_OK);
         expect("read floor off", eomap_model_floor(&other, &steps), EOMAP_STATUS_OK);
         if (steps != -1) { failed++; printf("FAIL floor off read back %d\n", (int)steps); }
+        /* The tie margin: set, read back, refused out of range (the model unchanged). */
+        int32_t base = -1, per_step = -1;
+        expect("tie margin", eomap_model_tie_margin(&other, &base, &per_step), EOMAP_STATUS_OK);
+        if (base < 0 || per_step < 0) { failed++; printf("FAIL tie margin %d, %d\n", (int)base, (int)per_step); }
+        expect("set tie margin", eomap_model_set_tie_margin(&other, 1024, 192), EOMAP_STATUS_OK);
+        expect("tie margin past 1", eomap_model_set_tie_margin(&other, 0, (1 << 24) + 1), EOMAP_STATUS_BAD_TRADEOFF);
+        expect("tie margin below 0", eomap_model_set_tie_margin(&other, -1, 0), EOMAP_STATUS_BAD_TRADEOFF);
+        expect("read tie margin", eomap_model_tie_margin(&other, &base, &per_step), EOMAP_STATUS_OK);
+        if (base != 1024 || per_step != 192) { failed++; printf("FAIL tie margin read back %d, %d\n", (int)base, (int)per_step); }
+        expect("null tie margin", eomap_model_tie_margin(&other, &base, NULL), EOMAP_STATUS_NULL_POINTER);
     } else {
         expect("map head has no trade-off", has, EOMAP_STATUS_BAD_TRADEOFF);
         expect("nor can one be set", eomap_model_set_tradeoff(&other, 1 << 20), EOMAP_STATUS_BAD_TRADEOFF);
         expect("nor a floor", eomap_model_set_floor(&other, 0), EOMAP_STATUS_BAD_TRADEOFF);
+        expect("nor a tie margin", eomap_model_set_tie_margin(&other, 0, 0), EOMAP_STATUS_BAD_TRADEOFF);
     }
     expect("null trade-off", eomap_model_tradeoff(&other, NULL), EOMAP_STATUS_NULL_POINTER);
     expect("truncated", eomap_model_init(blob, blob_len - 1, &other, NULL), EOMAP_STATUS_TRUNCATED);

@@ -81,12 +81,15 @@ pub struct CheckArgs {
     #[arg(long, value_parser = crate::flags::share_percent)]
     pub max_dur: Option<f64>,
     /// Largest share (%) of decided cells on which int8 is later than float
-    /// by more than one code [default: 0.01 for a map head, 0.5 for a
-    /// distributional one, whose map moves in whole steps].
+    /// by more than one code [default: 0.01].
     #[arg(long, value_parser = crate::flags::share_percent)]
     pub max_later: Option<f64>,
+    /// The most codes (1/8 steps) any decided cell may be later than float
+    /// [default: none for a map head, 8 (one step) for a distributional one].
+    #[arg(long, value_parser = clap::value_parser!(i64).range(0..=240))]
+    pub max_later_codes: Option<i64>,
     /// Least share (%) of decided cells on which |int8 - float| is at most
-    /// --max-cell-off codes [default: 99 for a map head, 98 for a distributional one].
+    /// --max-cell-off codes [default: 99 for a map head, 95 for a distributional one].
     #[arg(long, value_parser = crate::flags::share_percent)]
     pub min_cells_within: Option<f64>,
     /// The codes (1/8 steps) of --min-cells-within [default: 1].
@@ -107,6 +110,7 @@ impl CheckArgs {
                 max_later: self.max_later,
                 max_cell_off: self.max_cell_off,
                 min_cells_within: self.min_cells_within,
+                max_later_codes: self.max_later_codes,
             }),
             ..Default::default()
         };

@@ -58,6 +58,23 @@ pub struct QuantizeArgs {
     /// helps). The report below is of the network, without the floor.
     #[arg(long, value_name = "STEPS", value_parser = clap::value_parser!(u8).range(0..=30))]
     pub floor: Option<u8>,
+    /// The distributional head's tie margin `DELTA,PER_STEP`, probabilities in [0, 1]: the map is
+    /// the earliest step whose expected cost is within DELTA + PER_STEP x (steps earlier) of the
+    /// lowest (`eomap::ops::cdf_head`); `0,0` for none [default: of those that keep int8 later
+    /// than float on at most 0.01% of decided calibration cells and none by more than a step, the
+    /// one of least aggressiveness]
+    #[arg(long, value_name = "DELTA,PER_STEP", value_parser = tie_margin)]
+    pub tie_margin: Option<eomap::ops::cdf_head::TieMargin>,
+}
+
+/// A tie margin `DELTA,PER_STEP`, each in `[0, 1]`, as the kernel's `Q24`.
+fn tie_margin(s: &str) -> Result<eomap::ops::cdf_head::TieMargin, String> {
+    let (base, per_step) = s
+        .split_once(',')
+        .ok_or_else(|| format!("must be DELTA,PER_STEP, not {s}"))?;
+    let real = |x: &str| x.trim().parse::<f64>().map_err(|e| format!("{x}: not a number: {e}"));
+    eomap::ops::cdf_head::TieMargin::from_real(real(base)?, real(per_step)?)
+        .ok_or_else(|| format!("each part must be in [0, 1], not {s}"))
 }
 
 impl QuantizeArgs {
@@ -96,17 +113,23 @@ impl QuantizeArgs {
             } else {
                 self.max_later
             },
+            tie_margin: self.tie_margin,
         };
         crate::quantize::ensure_whole_network(&model).with_context(|| format!("quantizing {}", weights.display()))?;
         let data = shard::read_dir(calib)?;
         if data.is_empty() {
             bail!("the calibration set {} is empty", calib.display());
         }
-        if self.floor.is_some() && model.head.kind() != eomap::arch::HeadKind::Distribution {
-            bail!(
-                "--floor needs a distributional head; {} has the map head",
-                weights.display()
-            );
+        for (given, flag) in [
+            (self.floor.is_some(), "--floor"),
+            (self.tie_margin.is_some(), "--tie-margin"),
+        ] {
+            if given && model.head.kind() != eomap::arch::HeadKind::Distribution {
+                bail!(
+                    "{flag} needs a distributional head; {} has the map head",
+                    weights.display()
+                );
+            }
         }
         let q = crate::quantize::quantize(&model, &data, options)?;
         let blob = match self.floor {
@@ -153,6 +176,9 @@ impl QuantizeArgs {
                 "head table lowered by {}/8 steps: the blob later than float on {:.3}% of decided calibration cells (target {target}%, {:.3}% without)",
                 q.head_offset, c.later.1, c.later.0
             );
+        }
+        if let Some(t) = &q.tie {
+            print_tie_margin(t);
         }
         println!("calibration {}", q.agreement.describe());
         println!(
@@ -242,4 +268,51 @@ impl QuantizeArgs {
         println!("wrote {} ({} bytes)", out.display(), q.blob.len());
         Ok(())
     }
+}
+
+/// What the tie margin bought and cost on the calibration set.
+fn print_tie_margin(t: &crate::quantize::tie::Choice) {
+    let (none, chosen) = (&t.none, &t.chosen);
+    let one = eomap::ops::cdf_head::MAX_TIE_MARGIN as f64;
+    let how = if t.met {
+        "of those tried never later than float, the least aggressive"
+    } else {
+        "NOT never later: none tried is; the least often later"
+    };
+    let (base, per_step) = (chosen.margin.base, chosen.margin.per_step);
+    println!(
+        "tie margin δ {:.3e} + {:.3e} a step (Q24 {base}, {per_step}), {how} on the decided calibration cells:",
+        base as f64 / one,
+        per_step as f64 / one,
+    );
+    println!(
+        "  margins tried within check's bar (later on <= {}%, by <= {} codes), least aggressive first (int8 - float):",
+        crate::quantize::tie::MAX_LATER_PERCENT,
+        crate::quantize::tie::MAX_LATER_CODES
+    );
+    let mut meeting: Vec<_> = t.tried.iter().filter(|r| r.meets_bar()).collect();
+    meeting.sort_by(|a, b| a.int8.aggressiveness.total_cmp(&b.int8.aggressiveness));
+    for r in meeting.iter().take(6) {
+        println!(
+            "  Q24 {:>5} + {:>5} a step: later {:.4}%, most later {:>3} codes, same step {:.2}%, aggressiveness {:+.4}, MR {:+.4}",
+            r.margin.base,
+            r.margin.per_step,
+            r.later,
+            r.most_later_codes,
+            r.same_step,
+            r.int8.aggressiveness - t.float.aggressiveness,
+            r.int8.mr - t.float.mr
+        );
+    }
+    println!(
+        "  later {:.4}% -> {:.4}%, most later {} -> {} codes, same step {:.2}% -> {:.2}%",
+        none.later, chosen.later, none.most_later_codes, chosen.most_later_codes, none.same_step, chosen.same_step
+    );
+    println!(
+        "  int8 - float: aggressiveness {:+.4} -> {:+.4}, MR {:+.4} -> {:+.4} points",
+        none.int8.aggressiveness - t.float.aggressiveness,
+        chosen.int8.aggressiveness - t.float.aggressiveness,
+        none.int8.mr - t.float.mr,
+        chosen.int8.mr - t.float.mr
+    );
 }

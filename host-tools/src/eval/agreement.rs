@@ -104,6 +104,18 @@ impl Agreement {
         sum / 8.0 / self.cells().max(1) as f64
     }
 
+    /// The most any decided cell is later than float (int8 − float), codes; 0 if none is.
+    pub fn most_later_codes(&self) -> i64 {
+        self.histogram
+            .iter()
+            .enumerate()
+            .filter(|&(_, &n)| n > 0)
+            .map(|(i, _)| i as i64 - (CODES as i64 - 1))
+            .max()
+            .unwrap_or(0)
+            .max(0)
+    }
+
     /// Largest |int8 − float|, codes.
     pub fn max_diff_codes(&self) -> i64 {
         self.histogram
@@ -119,7 +131,7 @@ impl Agreement {
     pub fn describe(&self) -> String {
         format!(
             "cells (decided: {}): within 0/1/2/4 codes {:.2}/{:.2}/{:.2}/{:.2}%; int8 later by >0 codes {:.3}%, \
-             by >1 code {:.4}%; mean {:+.4} steps, mean |diff| {:.4} steps, max {} codes",
+             by >1 code {:.4}%, at most {} codes; mean {:+.4} steps, mean |diff| {:.4} steps, max {} codes",
             self.cells(),
             self.within_percent(0),
             self.within_percent(1),
@@ -127,6 +139,7 @@ impl Agreement {
             self.within_percent(4),
             self.later_percent(),
             self.later_by_more_than_percent(1),
+            self.most_later_codes(),
             self.mean_signed_steps(),
             self.mean_diff_steps(),
             self.max_diff_codes()
@@ -147,6 +160,8 @@ pub struct Tolerances {
     /// `(codes, share)`: |int8 − float| at most `codes` on at least `share` %
     /// of decided cells.
     pub cells_within: (i64, f64),
+    /// The most any decided cell may be later than float, codes (`None`: no bar).
+    pub max_later_codes: Option<i64>,
 }
 
 /// The bar the quantized kernel is held to (issue #11): the metrics within
@@ -161,28 +176,36 @@ impl Default for Tolerances {
             max_dur: 0.5,
             max_later: 0.01,
             cells_within: (1, 99.0),
+            max_later_codes: None,
         }
     }
 }
 
 impl Tolerances {
     /// The bar for a blob with `head`. A distributional head's map is a
-    /// decision in whole steps (8 codes): where two steps cost about the
-    /// same, a rounding moves the cell by a step or more, and "one code"
-    /// means "the same step". The metric bars stay; the cell bars are the
-    /// same step on 98 % of decided cells and later on at most 0.5 %
-    /// (issue #15's "later ≤ 0.5 %"), measured in `weights/MODEL.md`.
+    /// decision in whole steps (8 codes), and "one code" means "the same
+    /// step". Its tie margin (`quantize::tie`) leans near ties early, so
+    /// the bar is the map's: later than float on at most 0.01 % of decided
+    /// cells and never by more than one step (issue #38), the metric bars
+    /// as for the map head, and the same step on [`SAME_STEP_PERCENT`] %:
+    /// the lean moves cells earlier, and on the shipped model that is what
+    /// it costs (`weights/MODEL.md`).
     pub fn for_head(head: eomap::arch::HeadKind) -> Self {
         match head {
             eomap::arch::HeadKind::Map => Self::default(),
             eomap::arch::HeadKind::Distribution => Self {
-                max_later: 0.5,
-                cells_within: (1, 98.0),
+                max_later: crate::quantize::tie::MAX_LATER_PERCENT,
+                cells_within: (1, SAME_STEP_PERCENT),
+                max_later_codes: Some(crate::quantize::tie::MAX_LATER_CODES),
                 ..Self::default()
             },
         }
     }
 }
+
+/// `eomap check`'s default least share (%) of decided cells on which a
+/// distributional blob takes float's step.
+pub const SAME_STEP_PERCENT: f64 = 95.0;
 
 /// The bars as `eomap check`'s flags give them: each `None` takes the
 /// default for the blob's head ([`Tolerances::for_head`]), resolved where
@@ -199,6 +222,8 @@ pub struct ToleranceFlags {
     pub max_cell_off: Option<i64>,
     /// The share of [`Tolerances::cells_within`].
     pub min_cells_within: Option<f64>,
+    /// [`Tolerances::max_later_codes`].
+    pub max_later_codes: Option<i64>,
 }
 
 impl ToleranceFlags {
@@ -213,6 +238,7 @@ impl ToleranceFlags {
                 self.max_cell_off.unwrap_or(default.cells_within.0),
                 self.min_cells_within.unwrap_or(default.cells_within.1),
             ),
+            max_later_codes: self.max_later_codes.or(default.max_later_codes),
         }
     }
 }
@@ -257,6 +283,10 @@ pub fn report(data: &Shard, float: (&Row, &[u8]), int8: (&Row, &[u8]), tol: Opti
     let (codes, share) = tol.cells_within;
     ok &= cells.within_percent(codes) >= share;
     held.push(format!("within {codes} code(s) on >= {share}% of decided cells"));
+    if let Some(most) = tol.max_later_codes {
+        ok &= cells.most_later_codes() <= most;
+        held.push(format!("no cell later by more than {most} code(s)"));
+    }
     println!("{}: {}", if ok { "PASS" } else { "FAIL" }, held.join(", "));
     ok
 }

@@ -114,19 +114,54 @@ impl<'a> Int8<'a> {
         })
     }
 
+    /// The trade-off `λ` a distributional blob holds, `Q24`.
+    pub fn model_tradeoff(&self) -> Option<i32> {
+        self.model.weights().tradeoff()
+    }
+
+    /// The blob's tie margin ([`eomap::Weights::tie_margin`]).
+    pub fn tie_margin(&self) -> Option<eomap::ops::cdf_head::TieMargin> {
+        self.model.weights().tie_margin()
+    }
+
+    /// The same blob at tie margin `margin`, as firmware would set it.
+    pub fn with_tie_margin(&self, margin: eomap::ops::cdf_head::TieMargin) -> Result<Self> {
+        let weights = self
+            .model
+            .weights()
+            .with_tie_margin(margin)
+            .map_err(|e| anyhow::anyhow!("tie margin {margin:?}: {e}"))?;
+        Ok(Self {
+            model: eomap::Model::new(weights),
+        })
+    }
+
     /// A distributional blob's maps of every sample of `data` at each
     /// trade-off of `lambdas`, exactly as the kernel makes them at that `λ`
-    /// ([`eomap::Weights::with_tradeoff`]): the network runs once per sample,
-    /// the head once per trade-off on the input it left in the workspace.
+    /// ([`eomap::Weights::with_tradeoff`]), at the blob's own tie margin.
     pub fn tradeoff_maps(&self, data: &Shard, lambdas: &[f64]) -> Result<Vec<(f64, Vec<Vec<u8>>)>> {
+        let tie_margin = self.tie_margin().unwrap_or_default();
+        let decisions: Vec<eomap::Decision> = lambdas
+            .iter()
+            .map(|&l| {
+                let tradeoff = eomap::ops::cdf_head::tradeoff_q24(l)
+                    .with_context(|| format!("trade-off {l} is outside (0, 1]"))?;
+                Ok(eomap::Decision { tradeoff, tie_margin })
+            })
+            .collect::<Result<_>>()?;
+        let maps = self.decision_maps(data, data.len(), &decisions)?;
+        Ok(lambdas.iter().copied().zip(maps).collect())
+    }
+
+    /// A distributional blob's maps of the first `n` samples of `data` at
+    /// each of `decisions` (`[decision][sample]`), exactly as the kernel
+    /// makes them there: the network runs once per sample, the head once
+    /// per decision on the input it left in the workspace.
+    pub fn decision_maps(&self, data: &Shard, n: usize, decisions: &[eomap::Decision]) -> Result<Vec<Vec<Vec<u8>>>> {
         if self.head() != eomap::arch::HeadKind::Distribution {
             anyhow::bail!("the blob has a map head: it has no trade-off to move");
         }
-        let tradeoffs: Vec<i32> = lambdas
-            .iter()
-            .map(|&l| eomap::ops::cdf_head::tradeoff_q24(l).with_context(|| format!("trade-off {l} is outside (0, 1]")))
-            .collect::<Result<_>>()?;
-        let per_sample: Vec<Vec<Vec<u8>>> = (0..data.len())
+        let per_sample: Vec<Vec<Vec<u8>>> = (0..n.min(data.len()))
             .into_par_iter()
             .map(|i| {
                 let raster = eomap::Raster::from_slice(data.input(i)).context("raster size")?;
@@ -135,11 +170,11 @@ impl<'a> Int8<'a> {
                     self.model
                         .predict(&raster, ws, &mut eom)
                         .map_err(|e| anyhow::anyhow!("inference: {e}"))?;
-                    tradeoffs
+                    decisions
                         .iter()
-                        .map(|&tradeoff| {
+                        .map(|&at| {
                             self.model
-                                .map_at_tradeoff(&raster, ws, tradeoff, &mut eom)
+                                .map_at_decision(&raster, ws, at, &mut eom)
                                 .map_err(|e| anyhow::anyhow!("head: {e}"))?;
                             Ok(eom.bits().collect())
                         })
@@ -147,10 +182,8 @@ impl<'a> Int8<'a> {
                 })
             })
             .collect::<Result<_>>()?;
-        Ok(lambdas
-            .iter()
-            .enumerate()
-            .map(|(k, &l)| (l, per_sample.iter().map(|maps| maps[k].clone()).collect()))
+        Ok((0..decisions.len())
+            .map(|k| per_sample.iter().map(|maps| maps[k].clone()).collect())
             .collect())
     }
 }

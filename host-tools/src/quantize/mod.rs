@@ -35,15 +35,23 @@
 //!   by the smallest offset (in 1/8 steps; `T` entries stay `T`, and no entry
 //!   above 0 goes below 1/8) that keeps int8 later than float on at most P %
 //!   of calibration cells; its cost in aggressiveness and MR is reported.
+//! - A distributional head's map is a decision between steps whose costs
+//!   often nearly tie, and the int8 probabilities tip such ties either way.
+//!   Its blob gets the tie margin ([`tie`]) that keeps int8 no later than
+//!   float on all but [`tie::MAX_LATER_PERCENT`] of decided calibration
+//!   cells, none by more than a step, at the least aggressiveness; its cost
+//!   is reported.
 //!
 //! The parts: [`calibrate`] (activation ranges), [`params`] (the blob's
 //! parameters and tables), [`bias`] (bias correction), [`report`] (per-layer
-//! SQNR) and the search here (range method, bias correction, head offset).
+//! SQNR), [`tie`] (the tie margin) and the search here (range method, bias
+//! correction, head offset).
 
 pub mod bias;
 pub mod calibrate;
 pub mod params;
 pub mod report;
+pub mod tie;
 
 use crate::data::shard::Shard;
 use crate::eval::agreement::Agreement;
@@ -124,6 +132,9 @@ pub struct Options {
     /// Also report the map with these layers' activations on the finer grid
     /// and the rest int8 ([`report::RoundingSources::wide`]).
     pub wide: Option<report::Wide>,
+    /// A distributional head's tie margin; `None`: the one [`tie::choose`]
+    /// picks on the calibration set.
+    pub tie_margin: Option<eomap::ops::cdf_head::TieMargin>,
 }
 
 impl Default for Options {
@@ -135,6 +146,7 @@ impl Default for Options {
             headroom: calibrate::DEFAULT_HEADROOM,
             max_later: None,
             wide: None,
+            tie_margin: None,
         }
     }
 }
@@ -159,6 +171,9 @@ pub struct Quantized {
     pub layers: Vec<report::LayerReport>,
     /// What each kind of rounding, on every layer at once, does to the map.
     pub sources: report::RoundingSources,
+    /// A distributional head's tie margin: how int8 stood against float
+    /// without one and with the one written, on the calibration set.
+    pub tie: Option<tie::Choice>,
 }
 
 /// What the head offset costs, on the calibration set.
@@ -293,10 +308,25 @@ pub fn quantize(model: &FloatModel, data: &Shard, options: Options) -> Result<Qu
             hi
         }
     };
-    let blob = params::blob(model, &act, (head_len, head_offset), &correction, bits)?;
+    let mut blob = params::blob(model, &act, (head_len, head_offset), &correction, bits)?;
+    let float_maps = float.get(..n).unwrap_or(&float);
+    let tie = match model.head {
+        HeadKind::Map => None,
+        HeadKind::Cdf { .. } => {
+            let mut choice = tie::choose(&blob, float_maps, data)?;
+            if let Some(margin) = options.tie_margin {
+                choice = tie::at(&blob, margin, float_maps, data, choice)?;
+            }
+            blob = rewrite(&blob, |w| w.with_tie_margin(choice.chosen.margin))?;
+            Some(choice)
+        }
+    };
     // Never hand out a blob the kernel would refuse.
     Weights::parse(&blob).map_err(|e| anyhow::anyhow!("the quantized blob does not pass the kernel's checks: {e}"))?;
-    let shipped = if head_offset == 0 {
+    let leans = tie
+        .as_ref()
+        .is_some_and(|t| t.chosen.margin != eomap::ops::cdf_head::TieMargin::NONE);
+    let shipped = if head_offset == 0 && !leans {
         plain.clone()
     } else {
         Int8::parse(&blob)?.predict_all(data, n)?
@@ -329,6 +359,7 @@ pub fn quantize(model: &FloatModel, data: &Shard, options: Options) -> Result<Qu
         offset_cost,
         layers,
         sources,
+        tie,
     })
 }
 
@@ -336,15 +367,27 @@ pub fn quantize(model: &FloatModel, data: &Shard, options: Options) -> Result<Qu
 /// none) written into its head record ([`eomap::Weights::with_floor`]),
 /// re-encoded and checked: every other byte's meaning is kept.
 pub fn with_floor(blob: &[u8], steps: Option<u8>) -> Result<Vec<u8>> {
+    let out = rewrite(blob, |w| w.with_floor(steps)).with_context(|| format!("physics floor {steps:?}"))?;
+    let again = eomap::Weights::parse(&out).map_err(|e| anyhow::anyhow!("re-encoded blob: {e}"))?;
+    anyhow::ensure!(again.floor() == steps, "the floor did not survive encoding");
+    Ok(out)
+}
+
+/// `blob` with its weights changed by `edit` (a decision parameter:
+/// [`eomap::Weights::with_floor`], [`eomap::Weights::with_tie_margin`]),
+/// re-encoded and checked: every other byte's meaning is kept.
+pub fn rewrite(
+    blob: &[u8],
+    edit: impl FnOnce(eomap::Weights<'_>) -> Result<eomap::Weights<'_>, eomap::Error>,
+) -> Result<Vec<u8>> {
     let weights = eomap::Weights::parse(blob)
-        .and_then(|w| w.with_floor(steps))
-        .map_err(|e| anyhow::anyhow!("physics floor {steps:?}: {e}"))?;
+        .and_then(edit)
+        .map_err(|e| anyhow::anyhow!("{e}"))?;
     let layers: Vec<eomap::blob::LayerParams> = (0..eomap::arch::LAYER_COUNT)
         .map(|i| weights.layer(i).map(eomap::blob::LayerParams::from_record))
         .collect::<Option<_>>()
         .context("a layer record is missing")?;
     let out = eomap::blob::encode(&layers, weights.activations());
-    let again = eomap::Weights::parse(&out).map_err(|e| anyhow::anyhow!("re-encoded blob: {e}"))?;
-    anyhow::ensure!(again.floor() == steps, "the floor did not survive encoding");
+    eomap::Weights::parse(&out).map_err(|e| anyhow::anyhow!("re-encoded blob: {e}"))?;
     Ok(out)
 }
