@@ -684,7 +684,7 @@ fn cdf_head_fast_equals_reference() {
             tradeoff,
             // No tie margin half the time, else anything to a whole probability.
             tie_margin: {
-                let mut part = |rng: &mut SmallRng| match rng.random_range(0..4) {
+                let part = |rng: &mut SmallRng| match rng.random_range(0..4) {
                     0 => 0,
                     1 => rng.random_range(0..=cdf_head::MAX_TIE_MARGIN),
                     _ => rng.random_range(0..=1 << 16),

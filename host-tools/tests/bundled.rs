@@ -36,8 +36,8 @@ fn bundled_blob_agrees_with_the_float_weights() {
     common::simulate(&data, 31337, 6);
     // The check's defaults for the blob's head: |dMR| <= 0.05, |dUR| <= 0.5, and for a
     // map head within one code on >= 99 % of decided cells, later by more than one
-    // code on <= 0.01 %; for a distributional head (whole steps) the same step on
-    // >= 98 %, later on <= 0.5 %.
+    // code on <= 0.01 %; for a distributional head (whole steps, a tie margin) later
+    // on <= 0.01 %, never by more than a step, the same step on >= 95 %.
     let head = eomap::Weights::parse(eomap::BUNDLED_BLOB).unwrap().head();
     let tol = eomap_tools::eval::agreement::Tolerances::for_head(head);
     let out = check(&data, &float, &int8, &[]);
@@ -47,6 +47,21 @@ fn bundled_blob_agrees_with_the_float_weights() {
     let bar = format!("within 1 code(s) on >= {}% of decided cells", tol.cells_within.1);
     assert!(text.contains(&bar), "{text}");
     assert!(text.contains("within 0/1/2/4 codes"), "{text}");
+    if head == eomap::arch::HeadKind::Distribution {
+        assert!(text.contains("no cell later by more than 8 code(s)"), "{text}");
+        // The shipped blob leans: without its tie margin the same blob fails the bar.
+        let weights = eomap::Weights::parse(eomap::BUNDLED_BLOB).unwrap();
+        assert_ne!(weights.tie_margin(), Some(eomap::ops::cdf_head::TieMargin::NONE));
+        let plain = eomap_tools::quantize::rewrite(eomap::BUNDLED_BLOB, |w| {
+            w.with_tie_margin(eomap::ops::cdf_head::TieMargin::NONE)
+        })
+        .unwrap();
+        let plain_path = dir.path().join("no-margin.bin");
+        std::fs::write(&plain_path, plain).unwrap();
+        let out = check(&data, &float, &plain_path, &[]);
+        let text = String::from_utf8_lossy(&out.stdout);
+        assert!(!out.status.success() && text.contains("FAIL"), "{text}");
+    }
 }
 
 /// The bar tells a blob that follows float cell by cell from one that only
@@ -103,6 +118,8 @@ fn int8_activations_fail_the_cell_level_bar() {
         "0.1",
         "--max-dur",
         "1",
+        "--max-later-codes",
+        "240",
     ];
     let out = check(&data, &float, &blob, &metrics_only);
     let text = String::from_utf8_lossy(&out.stdout);

@@ -98,7 +98,7 @@ impl TieMargin {
         let q = |x: f64| {
             (0.0..=1.0)
                 .contains(&x)
-                .then(|| (x * MAX_TIE_MARGIN as f64 + 0.5) as i32)
+                .then_some((x * MAX_TIE_MARGIN as f64 + 0.5) as i32)
         };
         Some(Self {
             base: q(base)?, // also NaN

@@ -184,7 +184,7 @@ impl Default for Tolerances {
 impl Tolerances {
     /// The bar for a blob with `head`. A distributional head's map is a
     /// decision in whole steps (8 codes), and "one code" means "the same
-    /// step". Its tie margin (`quantize::tie`) leans near ties early, so
+    /// step". Its tie margin (`crate::quantize::tie`) leans near ties early, so
     /// the bar is the map's: later than float on at most 0.01 % of decided
     /// cells and never by more than one step (issue #38), the metric bars
     /// as for the map head, and the same step on [`SAME_STEP_PERCENT`] %:
@@ -194,14 +194,21 @@ impl Tolerances {
         match head {
             eomap::arch::HeadKind::Map => Self::default(),
             eomap::arch::HeadKind::Distribution => Self {
-                max_later: crate::quantize::tie::MAX_LATER_PERCENT,
+                max_later: DISTRIBUTION_MAX_LATER_PERCENT,
                 cells_within: (1, SAME_STEP_PERCENT),
-                max_later_codes: Some(crate::quantize::tie::MAX_LATER_CODES),
+                max_later_codes: Some(DISTRIBUTION_MAX_LATER_CODES),
                 ..Self::default()
             },
         }
     }
 }
+
+/// `eomap check`'s default largest share (%) of decided cells on which a
+/// distributional blob is later than float.
+pub const DISTRIBUTION_MAX_LATER_PERCENT: f64 = 0.01;
+/// `eomap check`'s default most codes any decided cell of a distributional
+/// blob may be later than float: one step.
+pub const DISTRIBUTION_MAX_LATER_CODES: i64 = 8;
 
 /// `eomap check`'s default least share (%) of decided cells on which a
 /// distributional blob takes float's step.

@@ -26,9 +26,9 @@ use anyhow::{Context, Result};
 use eomap::ops::cdf_head::TieMargin;
 
 /// `eomap check`'s bar: the share of decided cells (%) on which int8 may be later than float.
-pub const MAX_LATER_PERCENT: f64 = 0.01;
+pub const MAX_LATER_PERCENT: f64 = crate::eval::agreement::DISTRIBUTION_MAX_LATER_PERCENT;
 /// `eomap check`'s bar: the most a cell may be later than float, in codes (one step).
-pub const MAX_LATER_CODES: i64 = 8;
+pub const MAX_LATER_CODES: i64 = crate::eval::agreement::DISTRIBUTION_MAX_LATER_CODES;
 
 /// The margins tried, `Q24`, [`TieMargin::NONE`] first: `δ` from 0 to
 /// `2^11` (`1.2e-4`: above it `δ` alone costs more than the bar allows on
