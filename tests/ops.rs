@@ -728,29 +728,46 @@ fn cdf_head_fast_equals_reference() {
     }
 }
 
+/// The hand cases' head: zero weights, requantization by 1 (the bias is
+/// the index), the identity table (index i stands for probability
+/// i / 4096 · 65536 = 16 i, `Q16`), and biases for no vehicle before step
+/// 10, then one with probability 1/2 (index 2048), then 3/4 from step 20.
+struct HandCase {
+    table: Vec<u8>,
+    weights: [u8; cdf_head::BINS * 8],
+    requant: Vec<u8>,
+    bias: Vec<u8>,
+}
+
+impl HandCase {
+    fn new() -> Self {
+        let index = |j: usize| match j {
+            0..=9 => 0i32,
+            10..=19 => 2048,
+            _ => 3072,
+        };
+        Self {
+            table: (0..4096u32).flat_map(|i| ((i * 16) as u16).to_le_bytes()).collect(),
+            weights: [0u8; cdf_head::BINS * 8],
+            requant: (0..cdf_head::BINS)
+                .flat_map(|_| [(1i32 << 30).to_le_bytes(), 1i32.to_le_bytes()].concat())
+                .collect(),
+            bias: (0..cdf_head::BINS).flat_map(|j| index(j).to_le_bytes()).collect(),
+        }
+    }
+}
+
 /// The decision by hand: every bin's logit is set through its bias alone
 /// (zero weights), and the table is the identity on probabilities, so
 /// `c_k` is known exactly.
 #[test]
 fn cdf_head_picks_the_step_of_least_miss_plus_lambda_aggressiveness() {
-    // Index i stands for probability i / 4096 · 65536 = 16 i (Q16).
-    let table: Vec<u8> = (0..4096u32).flat_map(|i| ((i * 16) as u16).to_le_bytes()).collect();
-    let weights = [0u8; cdf_head::BINS * 8];
-    // Requantization by 1: the bias is the index.
-    let requant: Vec<u8> = (0..cdf_head::BINS)
-        .flat_map(|_| [(1i32 << 30).to_le_bytes(), 1i32.to_le_bytes()].concat())
-        .collect();
-    // No vehicle before step 10, then with probability 1/2 (index 2048), then 3/4 from step 20.
-    let bias: Vec<u8> = (0..cdf_head::BINS)
-        .flat_map(|j| {
-            let index: i32 = match j {
-                0..=9 => 0,
-                10..=19 => 2048,
-                _ => 3072,
-            };
-            index.to_le_bytes()
-        })
-        .collect();
+    let HandCase {
+        table,
+        weights,
+        requant,
+        bias,
+    } = HandCase::new();
     let input = [0i16; 8];
     let decide = |lambda: f64| {
         let p = cdf_head_of(
@@ -782,22 +799,12 @@ fn cdf_head_picks_the_step_of_least_miss_plus_lambda_aggressiveness() {
 /// the decision is the one without a margin.
 #[test]
 fn cdf_head_tie_margin_takes_the_earliest_step_within_it() {
-    let table: Vec<u8> = (0..4096u32).flat_map(|i| ((i * 16) as u16).to_le_bytes()).collect();
-    let weights = [0u8; cdf_head::BINS * 8];
-    let requant: Vec<u8> = (0..cdf_head::BINS)
-        .flat_map(|_| [(1i32 << 30).to_le_bytes(), 1i32.to_le_bytes()].concat())
-        .collect();
-    let bias: Vec<u8> = (0..cdf_head::BINS)
-        .flat_map(|j| {
-            i32::to_le_bytes(if j < 10 {
-                0
-            } else if j < 20 {
-                2048
-            } else {
-                3072
-            })
-        })
-        .collect();
+    let HandCase {
+        table,
+        weights,
+        requant,
+        bias,
+    } = HandCase::new();
     let input = [0i16; 8];
     let decide_at = |delta: f64, per_step: f64| {
         let p = cdf_head::CdfHead {

@@ -293,18 +293,22 @@ fn with_offset<const OFFSETS: bool>(acc: i32, row: Option<&[u8]>, j: usize) -> i
 }
 
 fn compute(p: &CdfHead<'_>, input: &[i16], prior: &[i8], out: &mut [U5F3], decided: impl Fn(usize) -> bool) {
-    // Two copies of the loops: without offsets the per-bin addition is
-    // compiled out, so a blob without them pays nothing for the feature.
-    if p.prior_offsets.is_empty() {
-        compute_with::<false>(p, input, prior, out, decided);
-    } else {
-        compute_with::<true>(p, input, prior, out, decided);
+    // Four copies of the loops: without offsets the per-bin addition is
+    // compiled out, and without a tie margin the scores are not kept, so a
+    // blob without either pays nothing for it.
+    let lean = p.tie_margin != TieMargin::NONE;
+    match (p.prior_offsets.is_empty(), lean) {
+        (true, false) => compute_with::<false, false>(p, input, prior, out, decided),
+        (true, true) => compute_with::<false, true>(p, input, prior, out, decided),
+        (false, false) => compute_with::<true, false>(p, input, prior, out, decided),
+        (false, true) => compute_with::<true, true>(p, input, prior, out, decided),
     }
 }
 
-/// [`compute`] with (`OFFSETS`) or without the prior offsets.
+/// [`compute`] with (`OFFSETS`) or without the prior offsets, with
+/// (`LEAN`) or without the tie margin.
 #[inline(always)]
-fn compute_with<const OFFSETS: bool>(
+fn compute_with<const OFFSETS: bool, const LEAN: bool>(
     p: &CdfHead<'_>,
     input: &[i16],
     prior: &[i8],
@@ -336,7 +340,7 @@ fn compute_with<const OFFSETS: bool>(
             }
             let x: [i32; 8] = core::array::from_fn(|c| pixel.get(c).map_or(0, |&v| v as i32));
             let row = offsets_row::<OFFSETS>(p, prior.get(cell));
-            *o = decide(p, |j| {
+            *o = decide::<LEAN>(p, |j| {
                 let (w, b) = (&w[j], bias[j]);
                 let acc = (0..8).fold(b, |acc, c| acc.wrapping_add(w[c].wrapping_mul(x[c])));
                 requant[j].apply(with_offset::<OFFSETS>(acc, row, j))
@@ -350,7 +354,7 @@ fn compute_with<const OFFSETS: bool>(
             continue;
         }
         let row = offsets_row::<OFFSETS>(p, prior.get(cell));
-        *o = decide(p, |j| {
+        *o = decide::<LEAN>(p, |j| {
             let weights = p.weights.get(j * channels..(j + 1) * channels).unwrap_or(&[]);
             let acc = pixel.iter().zip(weights).fold(bias[j], |acc, (&v, &w)| {
                 acc.wrapping_add((w as i8 as i32).wrapping_mul(v as i32))
@@ -370,9 +374,10 @@ fn compute_with<const OFFSETS: bool>(
 /// stop after a few bins, with the same answer as the full loop. With a
 /// tie margin the map is then the first step `k` scoring at least
 /// `best − δ − δ_s · (b − k)`: never after the best `b`, so among the
-/// steps already scored.
+/// steps already scored; without (`LEAN` false: a margin of 0) the scores
+/// are not kept.
 #[inline(always)]
-fn decide(p: &CdfHead<'_>, mut scaled: impl FnMut(usize) -> i32) -> U5F3 {
+fn decide<const LEAN: bool>(p: &CdfHead<'_>, mut scaled: impl FnMut(usize) -> i32) -> U5F3 {
     let shift = TRADEOFF_BITS - PROBABILITY_BITS;
     let ceiling = p.tradeoff.wrapping_mul(BINS as i32);
     let (mut c, mut best, mut best_k) = (0i32, 0i32, 0usize);
@@ -382,8 +387,10 @@ fn decide(p: &CdfHead<'_>, mut scaled: impl FnMut(usize) -> i32) -> U5F3 {
         c = c.max(p.probability(scaled(j).saturating_add(p.index_zero_point)));
         let k = j + 1;
         let score = p.tradeoff.wrapping_mul(k as i32).wrapping_sub(c << shift);
-        if let Some(s) = scores.get_mut(k) {
-            *s = score;
+        if LEAN {
+            if let Some(s) = scores.get_mut(k) {
+                *s = score;
+            }
         }
         if score > best {
             best = score;
@@ -394,7 +401,7 @@ fn decide(p: &CdfHead<'_>, mut scaled: impl FnMut(usize) -> i32) -> U5F3 {
         }
     }
     let TieMargin { base, per_step } = p.tie_margin;
-    if base == 0 && per_step == 0 {
+    if !LEAN {
         return step_bits(best_k);
     }
     // `0 <= best <= λ · T < 2^29`, `δ, δ_s <= 2^24` and `b − k <= 30`: the
