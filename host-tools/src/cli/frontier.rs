@@ -106,152 +106,263 @@ struct SetJson {
     samples: usize,
 }
 
-impl FrontierArgs {
-    /// Measures, prints and writes the frontier.
-    pub fn run(&self) -> Result<()> {
-        let mut json_out = PendingFile::create(&self.out.join("frontier.json"))?;
-        let mut png_out = PendingFile::create(&self.out.join("frontier.png"))?;
-        let calib = shard::read_dir(&self.calib)?;
-        let val = shard::read_dir(&self.data)?;
-        if calib.is_empty() || val.is_empty() {
-            bail!("the calibration and validation sets must hold samples");
-        }
-        let mut methods: Vec<(String, Base, Base, Option<Knob>)> = Vec::new();
-        let mut floored = None;
-        for ((name, c), (_, v)) in frontier::rule_bases(&calib).into_iter().zip(frontier::rule_bases(&val)) {
-            let shipped = match c {
-                Base::Inflow(_) => Knob::Inflow {
-                    v_in: inflow::DEFAULT_V_IN,
-                    steps: 0,
-                },
-                _ => Knob::Shift {
-                    steps: 0,
-                    dilate: false,
-                },
-            };
-            methods.push((name, c, v, Some(shipped)));
-        }
-        if let Some(path) = &self.float {
-            let model = FloatModel::load(path, &candle_core::Device::Cpu)?;
-            if self.floor && model.head == HeadKind::Map {
-                bail!(
-                    "--floor measures a distributional head; {} has the map head",
-                    path.display()
-                );
-            }
-            methods.push(match model.head {
-                HeadKind::Map => {
-                    let maps = |data: &shard::Shard| crate::float::head_bias_maps(&model, data, &FLOAT_SHIFTS);
-                    (
-                        "float".into(),
-                        Base::Float(maps(&calib)?),
-                        Base::Float(maps(&val)?),
-                        Some(Knob::HeadBias { logits: 0.0 }),
-                    )
-                }
+/// Samples per chunk: `frontier` holds one chunk's maps at a time, and
+/// each knob's sums ([`frontier::Sums`]), whatever the sets' sizes.
+pub const CHUNK_SAMPLES: usize = 256;
+
+/// The methods a frontier reads, ready to make their maps chunk by chunk.
+struct Methods<'a> {
+    float: Option<FloatModel>,
+    int8: Option<Int8<'a>>,
+    /// The int8 blob without its own floor, for `int8+cm` (`None`: the blob has none).
+    int8_unfloored: Option<Int8<'a>>,
+    floor: bool,
+    oracle: Option<frontier::OracleDecisions>,
+}
+
+impl Methods<'_> {
+    /// Every method's maps before any knob on `chunk`, in the order of the tables.
+    fn bases(&self, chunk: &shard::Shard) -> Result<ChunkBases> {
+        let mut out: Vec<MethodBase> = frontier::rule_bases(chunk)
+            .into_iter()
+            .map(|(name, base)| {
+                let shipped = match base {
+                    Base::Inflow(_) => Knob::Inflow {
+                        v_in: inflow::DEFAULT_V_IN,
+                        steps: 0,
+                    },
+                    _ => Knob::Shift {
+                        steps: 0,
+                        dilate: false,
+                    },
+                };
+                MethodBase::new(name, base, Some(shipped))
+            })
+            .collect();
+        if let Some(model) = &self.float {
+            match model.head {
+                HeadKind::Map => out.push(MethodBase::new(
+                    "float",
+                    Base::Float(crate::float::head_bias_maps(model, chunk, &FLOAT_SHIFTS)?),
+                    Some(Knob::HeadBias { logits: 0.0 }),
+                )),
                 HeadKind::Cdf { lambda } => {
-                    let lambdas = cdf_tradeoffs(lambda);
-                    let maps = |data: &shard::Shard| crate::float::tradeoff_maps(&model, data, &lambdas);
-                    let (c, v) = (maps(&calib)?, maps(&val)?);
-                    if self.floor {
-                        floored = Some((
-                            "float+cm".to_string(),
-                            Base::CdfFloor(c.clone()),
-                            Base::CdfFloor(v.clone()),
-                            Some(Knob::TradeoffFloor { lambda, steps: 0 }),
-                        ));
-                    }
-                    (
-                        "float".into(),
-                        Base::Cdf(c),
-                        Base::Cdf(v),
+                    let maps = crate::float::tradeoff_maps(model, chunk, &cdf_tradeoffs(lambda))?;
+                    let floored = self.floor.then(|| {
+                        let shipped = Knob::TradeoffFloor { lambda, steps: 0 };
+                        MethodBase::new("float+cm", Base::CdfFloor(maps.clone()), Some(shipped))
+                    });
+                    out.push(MethodBase::new(
+                        "float",
+                        Base::Cdf(maps),
                         Some(Knob::Tradeoff { lambda }),
-                    )
+                    ));
+                    out.extend(floored);
                 }
-            });
+            }
         }
-        methods.extend(floored);
-        if let Some(path) = &self.int8 {
-            let bytes = read_blob(path)?;
-            let int8 = Int8::parse(&bytes).with_context(|| path.display().to_string())?;
+        if let Some(int8) = &self.int8 {
             match int8.tradeoff() {
-                None if self.floor => {
-                    bail!(
-                        "--floor measures a distributional head; {} has the map head",
-                        path.display()
-                    )
-                }
-                None => methods.push((
-                    "int8".into(),
-                    Base::Int8(int8.predict_all(&calib, calib.len())?),
-                    Base::Int8(int8.predict_all(&val, val.len())?),
+                None => out.push(MethodBase::new(
+                    "int8",
+                    Base::Int8(int8.predict_all(chunk, chunk.len())?),
                     Some(Knob::HeadOffset { eighths: 0 }),
                 )),
                 // A distributional blob moves by its trade-off, as the kernel would at each.
                 Some(lambda) => {
                     let lambdas = cdf_tradeoffs(lambda);
-                    let maps = |m: &Int8| -> Result<_> {
-                        Ok((m.tradeoff_maps(&calib, &lambdas)?, m.tradeoff_maps(&val, &lambdas)?))
-                    };
-                    let (c, v) = maps(&int8)?;
+                    let maps = int8.tradeoff_maps(chunk, &lambdas)?;
                     // Floored at each step count as the kernel floors, from the maps without the blob's own floor.
-                    let floored = if !self.floor {
-                        None
-                    } else {
-                        let (pc, pv) = match int8.floor() {
-                            None => (c.clone(), v.clone()),
-                            Some(_) => maps(&int8.with_floor(None)?)?,
-                        };
+                    let floored = match (self.floor, &self.int8_unfloored) {
+                        (false, _) => None,
+                        (true, None) => Some(maps.clone()),
+                        (true, Some(plain)) => Some(plain.tradeoff_maps(chunk, &lambdas)?),
+                    };
+                    out.push(MethodBase::new(
+                        "int8",
+                        Base::Cdf(maps),
+                        Some(Knob::Tradeoff { lambda }),
+                    ));
+                    if let Some(maps) = floored {
                         let shipped = Knob::TradeoffFloor {
                             lambda,
                             steps: int8.floor().unwrap_or(0),
                         };
-                        Some(("int8+cm".into(), Base::CdfFloor(pc), Base::CdfFloor(pv), Some(shipped)))
-                    };
-                    methods.push((
-                        "int8".into(),
-                        Base::Cdf(c),
-                        Base::Cdf(v),
-                        Some(Knob::Tradeoff { lambda }),
-                    ));
-                    methods.extend(floored);
+                        out.push(MethodBase::new("int8+cm", Base::CdfFloor(maps), Some(shipped)));
+                    }
                 }
             }
         }
-        if self.oracle {
-            let oracles = frontier::oracle_bases(&calib, &val, &tradeoff_grid());
-            let (c, v) = oracles.plain;
-            methods.push(("oracle".into(), c, v, None));
-            match oracles.by_rate {
-                Some((c, v)) => methods.push(("oracle+rate".into(), c, v, None)),
-                None => println!(
-                    "oracle+rate left out: {} or {} holds samples of no simulated scene, so no arrival rate to tell",
-                    self.calib.display(),
-                    self.data.display()
-                ),
+        let mut rate_missing = false;
+        if let Some(oracle) = &self.oracle {
+            let (plain, by_rate) = oracle.bases(chunk);
+            out.push(MethodBase::new("oracle", plain, None));
+            if oracle.has_rate() {
+                rate_missing = by_rate.is_none();
+                let base = by_rate.unwrap_or_else(|| oracle.no_samples());
+                out.push(MethodBase::new("oracle+rate", base, None));
             }
         }
-        let curves: Vec<frontier::Curve> = methods
+        Ok(ChunkBases {
+            methods: out,
+            rate_missing,
+        })
+    }
+}
+
+/// One method's maps of a chunk before any knob, and its shipped knob.
+struct MethodBase {
+    name: String,
+    base: Base,
+    shipped: Option<Knob>,
+}
+
+impl MethodBase {
+    fn new(name: impl Into<String>, base: Base, shipped: Option<Knob>) -> Self {
+        Self {
+            name: name.into(),
+            base,
+            shipped,
+        }
+    }
+}
+
+/// Every method's [`MethodBase`] on one chunk.
+struct ChunkBases {
+    methods: Vec<MethodBase>,
+    /// `oracle+rate` could not be told the rate of some sample here (its base is then empty).
+    rate_missing: bool,
+}
+
+/// What a set held, counted as it streamed by.
+#[derive(Default)]
+struct Tally {
+    source: String,
+    samples: usize,
+}
+
+impl FrontierArgs {
+    /// Measures, prints and writes the frontier: both sets stream by in
+    /// chunks ([`CHUNK_SAMPLES`]), so memory does not grow with them.
+    pub fn run(&self) -> Result<()> {
+        let mut json_out = PendingFile::create(&self.out.join("frontier.json"))?;
+        let mut png_out = PendingFile::create(&self.out.join("frontier.png"))?;
+        // Both sets' shard files are listed before any work.
+        shard::shard_paths(&self.calib)?;
+        shard::shard_paths(&self.data)?;
+        let float = self
+            .float
+            .as_ref()
+            .map(|path| FloatModel::load(path, &candle_core::Device::Cpu))
+            .transpose()?;
+        if let (true, Some(model), Some(path)) = (self.floor, &float, &self.float) {
+            if model.head == HeadKind::Map {
+                bail!(
+                    "--floor measures a distributional head; {} has the map head",
+                    path.display()
+                );
+            }
+        }
+        let bytes = self.int8.as_ref().map(|path| read_blob(path)).transpose()?;
+        let int8 = match (&bytes, &self.int8) {
+            (Some(b), Some(path)) => Some(Int8::parse(b).with_context(|| path.display().to_string())?),
+            _ => None,
+        };
+        if let (true, Some(blob), Some(path)) = (self.floor, &int8, &self.int8) {
+            if blob.tradeoff().is_none() {
+                bail!(
+                    "--floor measures a distributional head; {} has the map head",
+                    path.display()
+                );
+            }
+        }
+        let int8_unfloored = match &int8 {
+            Some(blob) if self.floor && blob.floor().is_some() => Some(blob.with_floor(None)?),
+            _ => None,
+        };
+        // The oracles' arrival tables are counted on the calibration set first.
+        let oracle = if self.oracle {
+            let mut tables = frontier::OracleTables::default();
+            for chunk in shard::chunks(&self.calib, CHUNK_SAMPLES)? {
+                tables.add(&chunk?);
+            }
+            Some(tables.decisions(&tradeoff_grid()))
+        } else {
+            None
+        };
+        let methods = Methods {
+            float,
+            int8,
+            int8_unfloored,
+            floor: self.floor,
+            oracle,
+        };
+        let mut sums: Vec<(String, frontier::Sums, frontier::Sums)> = Vec::new();
+        let mut trivial = crate::eval::metrics::Metrics::default();
+        let mut tallies = [Tally::default(), Tally::default()];
+        let mut rate_missing = false;
+        for (set, dir) in [&self.calib, &self.data].into_iter().enumerate() {
+            for chunk in shard::chunks(dir, CHUNK_SAMPLES)? {
+                let chunk = chunk?;
+                let tally = &mut tallies[set];
+                if tally.source.is_empty() {
+                    tally.source.clone_from(&chunk.source);
+                }
+                tally.samples += chunk.len();
+                let bases = methods.bases(&chunk)?;
+                rate_missing |= bases.rate_missing;
+                if sums.is_empty() {
+                    sums = bases
+                        .methods
+                        .iter()
+                        .map(|m| {
+                            let new = || frontier::Sums::new(&m.base, m.shipped);
+                            (m.name.clone(), new(), new())
+                        })
+                        .collect();
+                }
+                for ((_, calib, val), m) in sums.iter_mut().zip(&bases.methods) {
+                    if set == 0 { calib } else { val }.add(&m.base, &chunk);
+                }
+                if set == 1 {
+                    trivial = trivial.merge(&frontier::trivial_metrics(&chunk));
+                }
+            }
+        }
+        if tallies.iter().any(|t| t.samples == 0) {
+            bail!("the calibration and validation sets must hold samples");
+        }
+        let has_rate = methods.oracle.as_ref().is_some_and(|o| o.has_rate()) && !rate_missing;
+        if self.oracle && !has_rate {
+            println!(
+                "oracle+rate left out: {} or {} holds samples of no simulated scene, so no arrival rate to tell",
+                self.calib.display(),
+                self.data.display()
+            );
+        }
+        let curves: Vec<frontier::Curve> = sums
             .iter()
-            .map(|(name, c, v, shipped)| frontier::curve(name, (c, &calib), (v, &val), *shipped))
+            .filter(|(name, _, _)| has_rate || name != "oracle+rate")
+            .map(|(name, calib, val)| frontier::curve_of_sums(name, calib, val))
             .collect();
-        let trivial = frontier::trivial_row(&val);
+        let trivial = trivial.row();
+        let [calib_tally, val_tally] = &tallies;
         println!(
             "calibration {} ({} samples), validation {} ({} samples)\n",
             self.calib.display(),
-            calib.len(),
+            calib_tally.samples,
             self.data.display(),
-            val.len()
+            val_tally.samples
         );
         print!("{}", frontier::format_tables(&curves, &trivial));
-        let set = |path: &PathBuf, data: &shard::Shard| SetJson {
+        let set = |path: &PathBuf, tally: &Tally| SetJson {
             path: path.display().to_string(),
-            source: data.source.clone(),
-            samples: data.len(),
+            source: tally.source.clone(),
+            samples: tally.samples,
         };
         let json = FrontierJson {
-            calib: set(&self.calib, &calib),
-            val: set(&self.data, &val),
+            calib: set(&self.calib, calib_tally),
+            val: set(&self.data, val_tally),
             budgets: &frontier::BUDGETS,
             mr_targets: &frontier::MR_TARGETS,
             trivial,

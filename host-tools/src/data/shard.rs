@@ -205,6 +205,24 @@ impl Shard {
         self.ids.extend(other.ids);
     }
 
+    /// Samples `range` (clamped to the shard) as a shard of their own, of
+    /// the same source and seed.
+    pub fn slice(&self, range: std::ops::Range<usize>) -> Shard {
+        let (start, end) = (range.start.min(self.len()), range.end.min(self.len()));
+        let end = end.max(start);
+        let agent_rows = MAX_AGENTS * AGENT_FIELDS;
+        Shard {
+            input: self.input[start * INPUT_LEN..end * INPUT_LEN].to_vec(),
+            eom: self.eom[start * CELLS..end * CELLS].to_vec(),
+            unseen: self.unseen[start * CELLS..end * CELLS].to_vec(),
+            agents: self.agents[start * agent_rows..end * agent_rows].to_vec(),
+            ids: self.ids[start..end].to_vec(),
+            source: self.source.clone(),
+            seed: self.seed,
+            origins: self.origins.get(start..end).map(<[_]>::to_vec).unwrap_or_default(),
+        }
+    }
+
     /// Sample `i`'s provenance, when it is recorded.
     pub fn origin(&self, i: usize) -> Option<&SampleOrigin> {
         self.origins.get(i).and_then(Option::as_ref)
@@ -348,6 +366,24 @@ pub fn read_dir(dir: &Path) -> Result<Shard> {
         all.append(s);
     }
     Ok(all)
+}
+
+/// The samples of a data directory in chunks of at most `size`, shard
+/// file by shard file, in [`read_dir`]'s order: a reader holds one shard
+/// file and one chunk at a time, whatever the set's size.
+pub fn chunks(dir: &Path, size: usize) -> Result<impl Iterator<Item = Result<Shard>>> {
+    let size = size.max(1);
+    let paths = shard_paths(dir)?;
+    Ok(paths.into_iter().flat_map(move |path| {
+        let read: Vec<Result<Shard>> = match Shard::read(&path) {
+            Err(e) => vec![Err(e)],
+            Ok(s) => (0..s.len())
+                .step_by(size)
+                .map(|at| Ok(s.slice(at..at + size)))
+                .collect(),
+        };
+        read
+    }))
 }
 
 /// All samples of several data directories as one shard, in the order

@@ -12,6 +12,9 @@
 //!   every entry between 0 and `T`, as `quantize --max-later` does),
 //!   applied exactly to its offset-0 map.
 //!
+//! Each knob's metrics are sums over samples ([`Sums`]), added to chunk by
+//! chunk as a set streams by, so memory does not grow with the sets.
+//!
 //! Operating points are chosen on the calibration set and read on the
 //! validation set: for each aggressiveness budget, the knob with the lowest
 //! calibration MR within it; for each MR target, the knob with the lowest
@@ -136,30 +139,96 @@ pub struct OracleBases {
 
 /// Both oracles' bases, the sets' distance keys computed once for both.
 pub fn oracle_bases(calib: &Shard, val: &Shard, lambdas: &[f64]) -> OracleBases {
-    let (calib_keys, val_keys) = (oracle::keys(calib), oracle::keys(val));
-    let by_rate = oracle::keys_by_rate(calib, &calib_keys)
-        .zip(oracle::keys_by_rate(val, &val_keys))
-        .map(|(c, v)| keyed_oracle_bases(calib, c, v, oracle::RATE_KEYS, lambdas));
+    let mut tables = OracleTables::default();
+    tables.add(calib);
+    let decisions = tables.decisions(lambdas);
+    let (c, c_rate) = decisions.bases(calib);
+    let (v, v_rate) = decisions.bases(val);
     OracleBases {
-        plain: keyed_oracle_bases(calib, calib_keys, val_keys, oracle::KEYS, lambdas),
-        by_rate,
+        plain: (c, v),
+        by_rate: c_rate.zip(v_rate),
     }
 }
 
-fn keyed_oracle_bases(
-    calib: &Shard,
-    calib_keys: Vec<Vec<oracle::Key>>,
-    val_keys: Vec<Vec<oracle::Key>>,
-    rows: usize,
-    lambdas: &[f64],
-) -> (Base, Base) {
-    let table = ArrivalTable::fit(calib, &calib_keys, rows);
-    let decisions: Vec<(f64, oracle::Decisions)> = lambdas.iter().map(|&l| (l, table.decisions(l))).collect();
-    let base = |keys| Base::Oracle {
-        keys,
-        decisions: decisions.clone(),
-    };
-    (base(calib_keys), base(val_keys))
+/// The oracles' arrival tables, counted on a calibration set chunk by chunk
+/// ([`OracleTables::add`]): by distance, and by distance and arrival rate
+/// while every sample so far names its simulated scene.
+#[derive(Clone, Debug)]
+pub struct OracleTables {
+    plain: oracle::ArrivalCounts,
+    by_rate: Option<oracle::ArrivalCounts>,
+}
+
+impl Default for OracleTables {
+    fn default() -> Self {
+        Self {
+            plain: oracle::ArrivalCounts::new(oracle::KEYS),
+            by_rate: Some(oracle::ArrivalCounts::new(oracle::RATE_KEYS)),
+        }
+    }
+}
+
+impl OracleTables {
+    /// Counts the samples of `chunk`.
+    pub fn add(&mut self, chunk: &Shard) {
+        let keys = oracle::keys(chunk);
+        self.plain.add(chunk, &keys);
+        let by_rate = oracle::keys_by_rate(chunk, &keys);
+        self.by_rate = self.by_rate.take().zip(by_rate).map(|(mut counts, rate_keys)| {
+            counts.add(chunk, &rate_keys);
+            counts
+        });
+    }
+
+    /// Every decision of both tables at each of `lambdas`.
+    pub fn decisions(&self, lambdas: &[f64]) -> OracleDecisions {
+        let at = |table: ArrivalTable| lambdas.iter().map(|&l| (l, table.decisions(l))).collect();
+        OracleDecisions {
+            plain: at(self.plain.table()),
+            by_rate: self.by_rate.as_ref().map(|c| at(c.table())),
+        }
+    }
+}
+
+/// The oracles' decisions at each trade-off tried ([`OracleTables::decisions`]).
+#[derive(Clone, Debug)]
+pub struct OracleDecisions {
+    plain: Vec<(f64, oracle::Decisions)>,
+    by_rate: Option<Vec<(f64, oracle::Decisions)>>,
+}
+
+impl OracleDecisions {
+    /// Whether the calibration set told the arrival rate (all of it simulated).
+    pub fn has_rate(&self) -> bool {
+        self.by_rate.is_some()
+    }
+
+    /// The rate oracle's base of no sample: its knobs, for a chunk it cannot read.
+    pub fn no_samples(&self) -> Base {
+        Base::Oracle {
+            keys: Vec::new(),
+            decisions: self.by_rate.clone().unwrap_or_else(|| self.plain.clone()),
+        }
+    }
+
+    /// Both oracles' bases on `chunk`: the rate's `None` when it was not
+    /// counted or a sample of `chunk` names no simulated scene.
+    pub fn bases(&self, chunk: &Shard) -> (Base, Option<Base>) {
+        let keys = oracle::keys(chunk);
+        let by_rate = self
+            .by_rate
+            .as_ref()
+            .zip(oracle::keys_by_rate(chunk, &keys))
+            .map(|(decisions, keys)| Base::Oracle {
+                keys,
+                decisions: decisions.clone(),
+            });
+        let plain = Base::Oracle {
+            keys,
+            decisions: self.plain.clone(),
+        };
+        (plain, by_rate)
+    }
 }
 
 /// The physics models' and `ci`'s bases on `data`.
@@ -308,6 +377,11 @@ fn map_at(base: &Base, knob: Knob, data: &Shard, i: usize) -> Vec<u8> {
 
 /// Metrics of `base` at `knob` over `data`.
 pub fn row_at(base: &Base, knob: Knob, data: &Shard) -> Row {
+    metrics_at(base, knob, data).row()
+}
+
+/// The sums behind [`row_at`].
+fn metrics_at(base: &Base, knob: Knob, data: &Shard) -> Metrics {
     (0..data.len())
         .into_par_iter()
         .fold(Metrics::default, |mut m, i| {
@@ -315,11 +389,15 @@ pub fn row_at(base: &Base, knob: Knob, data: &Shard) -> Row {
             m
         })
         .reduce(Metrics::default, |a, b| a.merge(&b))
-        .row()
 }
 
 /// The trivial map's metrics: every decided cell one code below `T`, the rest 0.
 pub fn trivial_row(data: &Shard) -> Row {
+    trivial_metrics(data).row()
+}
+
+/// The sums behind [`trivial_row`], to add up chunk by chunk.
+pub fn trivial_metrics(data: &Shard) -> Metrics {
     (0..data.len())
         .into_par_iter()
         .fold(Metrics::default, |mut m, i| {
@@ -329,7 +407,75 @@ pub fn trivial_row(data: &Shard) -> Row {
             m
         })
         .reduce(Metrics::default, |a, b| a.merge(&b))
-        .row()
+}
+
+/// One method's metrics on one set at every knob (and at its shipped
+/// knob), summed as the set's chunks stream by: memory holds the sums,
+/// never the maps of more than one chunk.
+#[derive(Clone, Debug)]
+pub struct Sums {
+    knobs: Vec<Knob>,
+    shipped: Option<Knob>,
+    metrics: Vec<Metrics>,
+    shipped_metrics: Metrics,
+}
+
+impl Sums {
+    /// Nothing summed yet, for `base`'s knobs ([`knobs`]) and `shipped`.
+    pub fn new(base: &Base, shipped: Option<Knob>) -> Self {
+        let knobs = knobs(base);
+        Self {
+            metrics: vec![Metrics::default(); knobs.len()],
+            knobs,
+            shipped,
+            shipped_metrics: Metrics::default(),
+        }
+    }
+
+    /// Adds the samples of `chunk`, whose maps before any knob `base` holds.
+    pub fn add(&mut self, base: &Base, chunk: &Shard) {
+        for (&knob, m) in self.knobs.iter().zip(self.metrics.iter_mut()) {
+            *m = std::mem::take(m).merge(&metrics_at(base, knob, chunk));
+        }
+        if let Some(knob) = self.shipped {
+            self.shipped_metrics = std::mem::take(&mut self.shipped_metrics).merge(&metrics_at(base, knob, chunk));
+        }
+    }
+}
+
+/// The curve of one method from its sums on both sets (the same knobs):
+/// every knob's point, the operating points chosen on the calibration set.
+pub fn curve_of_sums(method: &str, calib: &Sums, val: &Sums) -> Curve {
+    let points: Vec<Point> = calib
+        .knobs
+        .iter()
+        .zip(calib.metrics.iter().zip(&val.metrics))
+        .map(|(&knob, (c, v))| Point {
+            knob,
+            calib: c.row(),
+            val: v.row(),
+        })
+        .collect();
+    let shipped = calib.shipped.map(|knob| Point {
+        knob,
+        calib: calib.shipped_metrics.row(),
+        val: val.shipped_metrics.row(),
+    });
+    let at_aggressiveness = BUDGETS.iter().map(|&b| lowest_mr_within(&points, b)).collect();
+    let at_mr = MR_TARGETS
+        .iter()
+        .map(|&t| least_aggressive_meeting(&points, t))
+        .collect();
+    let val: Vec<(f64, f64)> = points.iter().map(|p| (p.val.aggressiveness, p.val.mr)).collect();
+    let best_case_at_aggressiveness = BUDGETS.iter().map(|&b| best_case_within(&val, b)).collect();
+    Curve {
+        method: method.to_string(),
+        points,
+        shipped,
+        at_aggressiveness,
+        at_mr,
+        best_case_at_aggressiveness,
+    }
 }
 
 /// A knob's metrics on both sets.
@@ -373,36 +519,15 @@ pub struct BestCase {
     pub aggressiveness: f64,
 }
 
-/// The curve of one method: every knob measured on both sets, the operating points chosen on `calib`.
+/// The curve of one method: every knob measured on both sets, the
+/// operating points chosen on `calib` (each set whole, [`curve_of_sums`]).
 pub fn curve(method: &str, calib: (&Base, &Shard), val: (&Base, &Shard), shipped: Option<Knob>) -> Curve {
-    let points: Vec<Point> = knobs(calib.0)
-        .into_iter()
-        .map(|knob| Point {
-            knob,
-            calib: row_at(calib.0, knob, calib.1),
-            val: row_at(val.0, knob, val.1),
-        })
-        .collect();
-    let shipped = shipped.map(|knob| Point {
-        knob,
-        calib: row_at(calib.0, knob, calib.1),
-        val: row_at(val.0, knob, val.1),
-    });
-    let at_aggressiveness = BUDGETS.iter().map(|&b| lowest_mr_within(&points, b)).collect();
-    let at_mr = MR_TARGETS
-        .iter()
-        .map(|&t| least_aggressive_meeting(&points, t))
-        .collect();
-    let val: Vec<(f64, f64)> = points.iter().map(|p| (p.val.aggressiveness, p.val.mr)).collect();
-    let best_case_at_aggressiveness = BUDGETS.iter().map(|&b| best_case_within(&val, b)).collect();
-    Curve {
-        method: method.to_string(),
-        points,
-        shipped,
-        at_aggressiveness,
-        at_mr,
-        best_case_at_aggressiveness,
-    }
+    let sums = |(base, data): (&Base, &Shard)| {
+        let mut s = Sums::new(base, shipped);
+        s.add(base, data);
+        s
+    };
+    curve_of_sums(method, &sums(calib), &sums(val))
 }
 
 /// The lowest MR within `budget` on a set's own `(aggressiveness, MR)`

@@ -125,17 +125,34 @@ pub struct ArrivalTable {
     pub cells: Vec<u64>,
 }
 
-impl ArrivalTable {
-    /// Counts the table of `rows` keys on `data`, with `keys` from [`keys`]
-    /// ([`KEYS`] rows) or [`keys_by_rate`] ([`RATE_KEYS`]).
+/// The counts of an [`ArrivalTable`], added to as a set's samples stream
+/// by ([`ArrivalCounts::add`]), so a table is counted on a set of any size.
+#[derive(Clone, Debug, PartialEq)]
+pub struct ArrivalCounts {
+    /// Per key, per step: the cells an unseen vehicle reached by then.
+    reached: Vec<[u64; T]>,
+    /// Cells counted per key.
+    cells: Vec<u64>,
+}
+
+impl ArrivalCounts {
+    /// No cell counted yet, `rows` keys.
+    pub fn new(rows: usize) -> Self {
+        Self {
+            reached: vec![[0u64; T]; rows],
+            cells: vec![0u64; rows],
+        }
+    }
+
+    /// Counts the samples of `data`, with `keys` from [`keys`] ([`KEYS`]
+    /// rows) or [`keys_by_rate`] ([`RATE_KEYS`]).
     ///
     /// Over the decided cells ([`Shard::decided`]) that are not occupied
     /// now: each adds one to its key's count, and if it is in the unseen
-    /// mask, one to every step from its `E` on. A key past `rows` is not
+    /// mask, one to every step from its `E` on. A key past the rows is not
     /// counted.
-    pub fn fit(data: &Shard, keys: &[Vec<Key>], rows: usize) -> Self {
-        let mut reached = vec![[0u64; T]; rows];
-        let mut cells = vec![0u64; rows];
+    pub fn add(&mut self, data: &Shard, keys: &[Vec<Key>]) {
+        let (reached, cells) = (&mut self.reached, &mut self.cells);
         for (i, sample_keys) in keys.iter().enumerate().take(data.len()) {
             let decided = data.decided(i);
             let (eom, unseen) = (data.eom(i), data.unseen(i));
@@ -156,12 +173,29 @@ impl ArrivalTable {
                 }
             }
         }
-        let by_key = reached
+    }
+
+    /// The table of the counts so far.
+    pub fn table(&self) -> ArrivalTable {
+        let by_key = self
+            .reached
             .iter()
-            .zip(&cells)
+            .zip(&self.cells)
             .map(|(r, &n)| r.map(|hits| if n == 0 { 0.0 } else { hits as f64 / n as f64 }))
             .collect();
-        Self { by_key, cells }
+        ArrivalTable {
+            by_key,
+            cells: self.cells.clone(),
+        }
+    }
+}
+
+impl ArrivalTable {
+    /// The table of `rows` keys counted on all of `data` ([`ArrivalCounts::add`]).
+    pub fn fit(data: &Shard, keys: &[Vec<Key>], rows: usize) -> Self {
+        let mut counts = ArrivalCounts::new(rows);
+        counts.add(data, keys);
+        counts.table()
     }
 
     /// `Pr(E_unseen ≤ j)` at `key` (0 for a key past the table).
