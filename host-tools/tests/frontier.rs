@@ -188,3 +188,63 @@ fn oracle_curve_holds(oracle: &Value) {
     // The sets have unseen vehicles, so somewhere along the curve the oracle misses them.
     assert!(unseen_missed > 0.0);
 }
+
+/// The frontier streams its sets in chunks: each knob's sums over chunks
+/// of 7 samples, and the oracle's table counted chunk by chunk, give the
+/// curves of the whole sets, and the chunks are the set's samples in order.
+#[test]
+fn chunked_sums_give_the_curves_of_the_whole_sets() {
+    use eomap_tools::data::shard;
+    use eomap_tools::eval::frontier::{self, Sums};
+    let dir = tempfile::tempdir().unwrap();
+    let (calib_dir, val_dir) = (dir.path().join("calib"), dir.path().join("val"));
+    common::simulate(&calib_dir, 8, 1);
+    common::simulate(&val_dir, 9, 1);
+    let (calib, val) = (shard::read_dir(&calib_dir).unwrap(), shard::read_dir(&val_dir).unwrap());
+    let chunks = |d: &Path| -> Vec<shard::Shard> { shard::chunks(d, 7).unwrap().map(Result::unwrap).collect() };
+    let (calib_chunks, val_chunks) = (chunks(&calib_dir), chunks(&val_dir));
+    assert!(val_chunks.len() > 2 && val_chunks.iter().all(|c| (1..=7).contains(&c.len())));
+    let ids: Vec<String> = val_chunks.iter().flat_map(|c| c.ids.clone()).collect();
+    assert_eq!(ids, val.ids);
+    assert_eq!(val_chunks[1].eom(0), val.eom(7));
+
+    let lambdas = [2e-3, 2e-2];
+    let mut tables = frontier::OracleTables::default();
+    for c in &calib_chunks {
+        tables.add(c);
+    }
+    let decisions = tables.decisions(&lambdas);
+    let whole_oracle = frontier::oracle_bases(&calib, &val, &lambdas);
+    let whole: Vec<(String, frontier::Base, frontier::Base)> = frontier::rule_bases(&calib)
+        .into_iter()
+        .zip(frontier::rule_bases(&val))
+        .map(|((name, c), (_, v))| (name, c, v))
+        .chain([("oracle".to_string(), whole_oracle.plain.0, whole_oracle.plain.1)])
+        .collect();
+    let bases_of = |chunk: &shard::Shard| -> Vec<frontier::Base> {
+        let rules = frontier::rule_bases(chunk).into_iter().map(|(_, b)| b);
+        rules.chain([decisions.bases(chunk).0]).collect()
+    };
+    let shipped = Some(frontier::Knob::Shift {
+        steps: 0,
+        dilate: false,
+    });
+    for (m, (name, c, v)) in whole.iter().enumerate() {
+        let shipped = shipped.filter(|_| name != "ci" && name != "oracle");
+        let expected = frontier::curve(name, (c, &calib), (v, &val), shipped);
+        let sum = |set: &[shard::Shard]| {
+            let mut sums: Option<Sums> = None;
+            for chunk in set {
+                let base = bases_of(chunk).swap_remove(m);
+                sums.get_or_insert_with(|| Sums::new(&base, shipped)).add(&base, chunk);
+            }
+            sums.unwrap()
+        };
+        let streamed = frontier::curve_of_sums(name, &sum(&calib_chunks), &sum(&val_chunks));
+        assert_eq!(
+            serde_json::to_value(&streamed).unwrap(),
+            serde_json::to_value(&expected).unwrap(),
+            "{name}"
+        );
+    }
+}
