@@ -432,13 +432,98 @@ impl Sums {
         }
     }
 
-    /// Adds the samples of `chunk`, whose maps before any knob `base` holds.
+    /// Adds the samples of `chunk`, whose maps before any knob `base` holds:
+    /// sample by sample, every knob's map (sharing what the knobs share,
+    /// [`for_each_knob_map`]) into its sums.
     pub fn add(&mut self, base: &Base, chunk: &Shard) {
-        for (&knob, m) in self.knobs.iter().zip(self.metrics.iter_mut()) {
-            *m = std::mem::take(m).merge(&metrics_at(base, knob, chunk));
+        let knobs: Vec<Knob> = self.knobs.iter().copied().chain(self.shipped).collect();
+        let empty = || vec![Metrics::default(); knobs.len()];
+        let sums = (0..chunk.len())
+            .into_par_iter()
+            .fold(empty, |mut sums, i| {
+                let drivable = chunk.drivable(i);
+                let (eom, unseen) = (chunk.eom(i), chunk.unseen(i));
+                for_each_knob_map(base, &knobs, chunk, i, &drivable, |k, map| {
+                    if let Some(m) = sums.get_mut(k) {
+                        m.add(map, eom, unseen, &drivable);
+                    }
+                });
+                sums
+            })
+            .reduce(empty, |a, b| a.into_iter().zip(&b).map(|(x, y)| x.merge(y)).collect());
+        let mut sums = sums.into_iter();
+        for m in self.metrics.iter_mut() {
+            *m = std::mem::take(m).merge(&sums.next().unwrap_or_default());
         }
-        if let Some(knob) = self.shipped {
-            self.shipped_metrics = std::mem::take(&mut self.shipped_metrics).merge(&metrics_at(base, knob, chunk));
+        if let Some(shipped) = sums.next() {
+            self.shipped_metrics = std::mem::take(&mut self.shipped_metrics).merge(&shipped);
+        }
+    }
+}
+
+/// Calls `f(k, map)` with sample `i`'s map of `base` at each of `knobs`
+/// (`drivable` its drivable cells), as [`map_at`] makes them, computing
+/// what several knobs share once: a physics map's dilation, `ci`'s map
+/// at each entry speed; a model's maps are lent, not copied.
+fn for_each_knob_map(
+    base: &Base,
+    knobs: &[Knob],
+    data: &Shard,
+    i: usize,
+    drivable: &[bool],
+    mut f: impl FnMut(usize, &[u8]),
+) {
+    match base {
+        Base::Physics(maps) => {
+            let Some(plain) = maps.get(i) else { return };
+            let mut dilated: Option<Vec<u8>> = None;
+            for (k, &knob) in knobs.iter().enumerate() {
+                if let Knob::Shift { steps, dilate: d } = knob {
+                    let from = if d {
+                        dilated.get_or_insert_with(|| dilate(plain, drivable))
+                    } else {
+                        plain
+                    };
+                    let mut m = from.clone();
+                    shift(&mut m, steps);
+                    f(k, &m);
+                }
+            }
+        }
+        Base::Inflow(bases) => {
+            let Some((cm, distances)) = bases.get(i) else { return };
+            let mut at_speed: Vec<(f32, Vec<u8>)> = Vec::new();
+            for (k, &knob) in knobs.iter().enumerate() {
+                if let Knob::Inflow { v_in, steps } = knob {
+                    let at = match at_speed.iter().position(|(v, _)| *v == v_in) {
+                        Some(at) => at,
+                        None => {
+                            at_speed.push((v_in, inflow::predict(cm, distances, v_in)));
+                            at_speed.len() - 1
+                        }
+                    };
+                    let mut m = at_speed[at].1.clone();
+                    shift(&mut m, steps);
+                    f(k, &m);
+                }
+            }
+        }
+        Base::Float(maps) | Base::Cdf(maps) => {
+            for (k, &knob) in knobs.iter().enumerate() {
+                let at = match knob {
+                    Knob::HeadBias { logits } => logits,
+                    Knob::Tradeoff { lambda } => lambda,
+                    _ => continue,
+                };
+                if let Some(map) = maps.iter().find(|(s, _)| *s == at).and_then(|(_, m)| m.get(i)) {
+                    f(k, map);
+                }
+            }
+        }
+        _ => {
+            for (k, &knob) in knobs.iter().enumerate() {
+                f(k, &map_at(base, knob, data, i));
+            }
         }
     }
 }

@@ -31,8 +31,11 @@ pub struct Metrics {
     drivable_missed: u64,
     unseen_missed: u64,
     occupied_later_cells: u64,
-    aggressiveness_sum: f64,
-    squared_error_sum: f64,
+    /// Sum of `T + 1 − P` in eighths of a step (`8 (T + 1) − P` in codes):
+    /// integers, so the sums are exact whatever order they are added in.
+    aggressiveness_eighths: u64,
+    /// Sum of `(P − E)²` in codes² (64 to a step²).
+    squared_error_codes: u64,
     unseen_samples: u64,
     ur_hits: [u64; 3],
 }
@@ -107,12 +110,12 @@ impl Metrics {
                 self.drivable_cells += 1;
                 self.drivable_missed += late as u64;
             }
-            let p_steps = p as f64 / BITS_PER_STEP as f64;
             if e != 0 {
                 self.occupied_later_cells += 1;
-                self.aggressiveness_sum += (T + 1) as f64 - p_steps;
+                self.aggressiveness_eighths += u64::from(((T as u32 + 1) * BITS_PER_STEP).saturating_sub(p));
             }
-            self.squared_error_sum += (p_steps - e as f64).powi(2);
+            let error = p.abs_diff(e_bits) as u64;
+            self.squared_error_codes += error * error;
             if m != 0 {
                 self.unseen_missed += late as u64;
                 mask += 1;
@@ -138,8 +141,8 @@ impl Metrics {
         self.drivable_missed += other.drivable_missed;
         self.unseen_missed += other.unseen_missed;
         self.occupied_later_cells += other.occupied_later_cells;
-        self.aggressiveness_sum += other.aggressiveness_sum;
-        self.squared_error_sum += other.squared_error_sum;
+        self.aggressiveness_eighths += other.aggressiveness_eighths;
+        self.squared_error_codes += other.squared_error_codes;
         self.unseen_samples += other.unseen_samples;
         for (a, b) in self.ur_hits.iter_mut().zip(other.ur_hits) {
             *a += b;
@@ -167,7 +170,7 @@ impl Metrics {
             aggressiveness: if self.occupied_later_cells == 0 {
                 0.0
             } else {
-                self.aggressiveness_sum / self.occupied_later_cells as f64
+                self.aggressiveness_eighths as f64 / BITS_PER_STEP as f64 / self.occupied_later_cells as f64
             },
             ur_03: ur(0),
             ur_05: ur(1),
@@ -175,7 +178,7 @@ impl Metrics {
             mse: if self.cells == 0 {
                 0.0
             } else {
-                self.squared_error_sum / self.cells as f64
+                self.squared_error_codes as f64 / (BITS_PER_STEP * BITS_PER_STEP) as f64 / self.cells as f64
             },
         }
     }

@@ -163,9 +163,65 @@ pub fn head_bias_rows(model: &FloatModel, data: &Shard, shifts: &[f64]) -> Resul
 
 /// A distributional model's maps (U5F3 bits) of every sample of `data` at
 /// each trade-off of `lambdas` ([`model::cdf_steps`]): one forward pass per
-/// sample, the decision once per trade-off (the model's own gives its maps).
+/// sample, the decision once per trade-off (the model's own gives its maps),
+/// made cell by cell on the distribution read out once ([`decide_cells`]),
+/// not by tensor ops per trade-off: the same maps, the frontier's largest
+/// cost before.
 pub fn tradeoff_maps(model: &FloatModel, data: &Shard, lambdas: &[f64]) -> Result<Vec<(f64, Vec<Vec<u8>>)>> {
-    knob_maps(model, data, lambdas, model::cdf_of, model::cdf_steps)
+    use rayon::prelude::*;
+    let dev = candle_core::Device::Cpu;
+    let mut out: Vec<(f64, Vec<Vec<u8>>)> = lambdas.iter().map(|&l| (l, Vec::with_capacity(data.len()))).collect();
+    for idx in batches(data.len(), 8) {
+        let rasters: Vec<&[i8]> = idx.iter().map(|&i| data.input(i)).collect();
+        let input = model::input_tensor(&rasters, &dev)?;
+        let c = model::cdf_of(&model.forward(&input, false)?.logit)?;
+        let (b, options, h, w) = c.dims4()?;
+        let cells = h * w;
+        let c: Vec<f32> = c.flatten_all()?.to_vec1()?;
+        let mask: Vec<f32> = model::free_mask(&input)?.flatten_all()?.to_vec1()?;
+        let maps: Vec<Vec<Vec<u8>>> = (0..b)
+            .into_par_iter()
+            .map(|s| {
+                let c = c
+                    .get(s * options * cells..(s + 1) * options * cells)
+                    .unwrap_or_default();
+                let mask = mask.get(s * cells..(s + 1) * cells).unwrap_or_default();
+                lambdas.iter().map(|&l| decide_cells(c, mask, options, l)).collect()
+            })
+            .collect();
+        for sample in maps {
+            for ((_, maps), map) in out.iter_mut().zip(sample) {
+                maps.push(map);
+            }
+        }
+    }
+    Ok(out)
+}
+
+/// [`model::cdf_steps`] on one sample's `c` (`[options][cells]`, f32) and
+/// mask, in plain loops with the same f32 arithmetic and the same tie rule
+/// (the first of the largest `λ·k − c_k`, as candle's `argmax`): U5F3 bits.
+pub fn decide_cells(c: &[f32], mask: &[f32], options: usize, lambda: f64) -> Vec<u8> {
+    let cells = mask.len();
+    let row = |k: usize| c.get(k * cells..(k + 1) * cells).unwrap_or_default();
+    // Step by step over all cells (the rows are contiguous): the best so far per cell.
+    let mut best: Vec<f32> = row(0).iter().map(|&c0| 0.0f32 - c0).collect();
+    best.resize(cells, 0.0);
+    let mut best_k = vec![0u8; cells];
+    for k in 1..options {
+        let lk = (lambda * k as f64) as f32;
+        for ((b, bk), &ck) in best.iter_mut().zip(best_k.iter_mut()).zip(row(k)) {
+            let v = lk - ck;
+            if *b < v {
+                (*b, *bk) = (v, k as u8);
+            }
+        }
+    }
+    best_k
+        .iter()
+        .zip(mask)
+        .map(|(&k, &m)| eomap::eom::quantize_time(k as f32 * m).to_bits())
+        .collect()
 }
 
 /// [`tradeoff_maps`]' metrics over `data`, one row per trade-off, without
