@@ -283,6 +283,74 @@ impl<'a> Model<'a> {
         self.cdf_head(raster, ws.output(input as usize), Some(at), out)
     }
 
+    /// After [`Model::predict`] on `raster` with `ws`, each cell's
+    /// distribution as the head's decision reads it
+    /// ([`cdf_head::cell_distribution`]) into `out`, one per cell (zeros on
+    /// the cells the raster shows occupied): with
+    /// [`Model::map_from_distributions`], the maps of many decisions for the
+    /// price of one head. [`Error::BadTradeoff`] for a map head,
+    /// [`Error::Shape`] for an `out` not of one entry per cell.
+    pub fn head_distributions(
+        &self,
+        raster: &Raster,
+        ws: &Workspace,
+        out: &mut [[i32; cdf_head::BINS]],
+    ) -> Result<(), Error> {
+        let record = self.weights.layer(arch::HEAD_LAYER).ok_or(Error::Shape)?;
+        if self.weights.head() != HeadKind::Distribution {
+            return Err(Error::BadTradeoff {
+                layer: arch::HEAD_LAYER as u8,
+            });
+        }
+        let layer = arch::head_layer(HeadKind::Distribution);
+        let p = params::cdf_head(&layer, record, self.weights.activations());
+        let input = ws.output(LAYERS.get(arch::HEAD_LAYER).map_or(NONE, |l| l.inputs[0]) as usize);
+        let channels = p.in_channels.max(1);
+        if out.len() != input.len() / channels {
+            return Err(Error::Shape);
+        }
+        let prior = raster.plane(channel::PRIOR);
+        for (cell, (c, pixel)) in out.iter_mut().zip(input.chunks_exact(channels)).enumerate() {
+            *c = match raster.known_occupied(cell) {
+                true => [0; cdf_head::BINS],
+                false => cdf_head::cell_distribution(&p, pixel, prior.get(cell)).ok_or(Error::Shape)?,
+            };
+        }
+        Ok(())
+    }
+
+    /// The map at `at` from the cells' distributions
+    /// ([`Model::head_distributions`] of the same raster): what
+    /// [`Model::map_at_decision`] gives, the floor applied if the weights
+    /// have one.
+    pub fn map_from_distributions(
+        &self,
+        raster: &Raster,
+        distributions: &[[i32; cdf_head::BINS]],
+        at: Decision,
+        out: &mut Eom,
+    ) -> Result<(), Error> {
+        let valid = cdf_head::valid_tradeoff(at.tradeoff) && at.tie_margin.is_valid();
+        if self.weights.head() != HeadKind::Distribution || !valid {
+            return Err(Error::BadTradeoff {
+                layer: arch::HEAD_LAYER as u8,
+            });
+        }
+        if distributions.len() != out.cells().len() {
+            return Err(Error::Shape);
+        }
+        for (cell, (o, c)) in out.cells_mut().iter_mut().zip(distributions).enumerate() {
+            *o = match raster.known_occupied(cell) {
+                true => U5F3::ZERO,
+                false => cdf_head::decide_from(c, at.tradeoff, at.tie_margin),
+            };
+        }
+        if let Some(steps) = self.weights.floor() {
+            floor::floor_by_prior(out.cells_mut(), raster.plane(channel::PRIOR), steps);
+        }
+        Ok(())
+    }
+
     /// The distributional head on `input` (at `at`, or as the weights
     /// say), only on the cells the raster does not already show occupied
     /// (the others are 0), then the physics floor if the weights have one

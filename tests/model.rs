@@ -775,3 +775,43 @@ fn one_past_the_accumulation_limit_is_refused() {
         );
     }
 }
+
+/// The cells' distributions read once give the maps of every decision, as
+/// the head run at each: with and without prior offsets, a tie margin and
+/// a floor.
+#[test]
+fn head_distributions_give_every_decisions_map() {
+    use eomap::ops::cdf_head::{self, TieMargin};
+    let mut raster = Raster::new();
+    raster.draw(&scene()).unwrap();
+    let mut ws = Box::new(Workspace::new());
+    let bits = ActivationBits::INT12;
+    let plain = random_layers_with_head(6, bits, arch::HeadKind::Distribution);
+    let mut with_offsets = plain.clone();
+    let mut rng = SmallRng::seed_from_u64(78);
+    with_offsets[arch::HEAD_LAYER].sections[1].extend(
+        (0..cdf_head::PRIOR_OFFSETS_BYTES / 4).flat_map(|_| rng.random_range(-400_000i32..400_000).to_le_bytes()),
+    );
+    for layers in [plain, with_offsets] {
+        let bytes = blob::encode(&layers, bits);
+        for floor in [None, Some(1)] {
+            let model = Model::new(Weights::parse(&bytes).unwrap().with_floor(floor).unwrap());
+            model.predict(&raster, &mut ws, &mut Eom::free()).unwrap();
+            let mut distributions = vec![[0i32; cdf_head::BINS]; eomap::geometry::CELLS];
+            model.head_distributions(&raster, &ws, &mut distributions).unwrap();
+            for (lambda, base, per_step) in [(0.004, 0, 0), (0.0005, 1024, 192), (0.05, 1 << 20, 1 << 12)] {
+                let at = eomap::Decision {
+                    tradeoff: cdf_head::tradeoff_q24(lambda).unwrap(),
+                    tie_margin: TieMargin { base, per_step },
+                };
+                let (mut direct, mut read) = (Eom::free(), Eom::free());
+                model.map_at_decision(&raster, &ws, at, &mut direct).unwrap();
+                model
+                    .map_from_distributions(&raster, &distributions, at, &mut read)
+                    .unwrap();
+                assert_eq!(read, direct, "λ {lambda}, margin {base} + {per_step}, floor {floor:?}");
+            }
+            assert!(model.head_distributions(&raster, &ws, &mut distributions[1..]).is_err());
+        }
+    }
+}

@@ -418,6 +418,70 @@ fn decide<const LEAN: bool>(p: &CdfHead<'_>, mut scaled: impl FnMut(usize) -> i3
     step_bits(lean.map_or(best_k, |(k, _)| k))
 }
 
+/// One cell's distribution as the decision reads it: `c_k` (`Q16`) for
+/// `k` = 1..=[`BINS`], the running maximum of its bins' probabilities
+/// (`c_0` = 0), from the cell's input `pixel` (`in_channels` values) and
+/// its prior value (read only with prior offsets). With [`decide_from`]
+/// it gives the step [`cdf_head`] gives: for tools that read one cell at
+/// many decisions without computing its bins again. `None` for a `pixel`
+/// of another length; the parameters as [`cdf_head_reference`] checks them.
+pub fn cell_distribution(p: &CdfHead<'_>, pixel: &[i16], prior: Option<&i8>) -> Option<[i32; BINS]> {
+    if pixel.len() != p.in_channels {
+        return None;
+    }
+    let step = match p.prior_offsets.is_empty() {
+        true => None,
+        false => prior.and_then(|&v| crate::channel::prior_step(v)),
+    };
+    let mut c = [0i32; BINS];
+    let mut running = 0i32;
+    for (j, slot) in c.iter_mut().enumerate() {
+        let mut acc = le_i32(p.bias, j) as i64;
+        for (ch, &x) in pixel.iter().enumerate() {
+            let w = p.weights.get(j * p.in_channels + ch).map_or(0, |&w| w as i8 as i64);
+            acc += w * (x as i64 - p.input_zero_point as i64);
+        }
+        if let Some(k) = step {
+            acc += le_i32(p.prior_offsets, k * BINS + j) as i64;
+        }
+        let acc = acc.clamp(i32::MIN as i64, i32::MAX as i64) as i32;
+        let scaled = Requantizer::new(le_i32(p.requant, 2 * j), le_i32(p.requant, 2 * j + 1)).apply(acc);
+        running = running.max(p.probability(scaled.saturating_add(p.index_zero_point)));
+        *slot = running;
+    }
+    Some(c)
+}
+
+/// The step of a cell whose distribution is `c` ([`cell_distribution`])
+/// at trade-off `tradeoff` and tie margin `tie_margin`: [`decide`]'s rule
+/// on the whole of `c` (its early stop never changes the step).
+pub fn decide_from(c: &[i32; BINS], tradeoff: i32, tie_margin: TieMargin) -> U5F3 {
+    let shift = TRADEOFF_BITS - PROBABILITY_BITS;
+    let mut scores = [0i32; BINS + 1];
+    let (mut best, mut best_k) = (0i32, 0usize);
+    for (j, &ck) in c.iter().enumerate() {
+        let k = j + 1;
+        let score = tradeoff.wrapping_mul(k as i32).wrapping_sub(ck << shift);
+        if let Some(s) = scores.get_mut(k) {
+            *s = score;
+        }
+        if score > best {
+            (best, best_k) = (score, k);
+        }
+    }
+    let least = |k: usize| {
+        let steps = best_k.saturating_sub(k) as i32;
+        best.wrapping_sub(tie_margin.base)
+            .wrapping_sub(tie_margin.per_step.wrapping_mul(steps))
+    };
+    let lean = scores
+        .iter()
+        .take(best_k + 1)
+        .enumerate()
+        .find(|&(k, &s)| s >= least(k));
+    step_bits(lean.map_or(best_k, |(k, _)| k))
+}
+
 /// Reference: one cell at a time, `i64` accumulation, the prior's step
 /// found by search ([`crate::channel::prior_step`]) and its offset added
 /// then clamped to `i32`, every `c_k` first, then the cost

@@ -155,8 +155,10 @@ impl<'a> Int8<'a> {
 
     /// A distributional blob's maps of the first `n` samples of `data` at
     /// each of `decisions` (`[decision][sample]`), exactly as the kernel
-    /// makes them there: the network runs once per sample, the head once
-    /// per decision on the input it left in the workspace.
+    /// makes them there: the network runs once per sample, the head's
+    /// distributions once ([`eomap::Model::head_distributions`]), and each
+    /// decision on them ([`eomap::Model::map_from_distributions`], the
+    /// head's own step, tested against it).
     pub fn decision_maps(&self, data: &Shard, n: usize, decisions: &[eomap::Decision]) -> Result<Vec<Vec<Vec<u8>>>> {
         if self.head() != eomap::arch::HeadKind::Distribution {
             anyhow::bail!("the blob has a map head: it has no trade-off to move");
@@ -170,11 +172,15 @@ impl<'a> Int8<'a> {
                     self.model
                         .predict(&raster, ws, &mut eom)
                         .map_err(|e| anyhow::anyhow!("inference: {e}"))?;
+                    let mut distributions = vec![[0i32; eomap::ops::cdf_head::BINS]; eomap::geometry::CELLS];
+                    self.model
+                        .head_distributions(&raster, ws, &mut distributions)
+                        .map_err(|e| anyhow::anyhow!("head: {e}"))?;
                     decisions
                         .iter()
                         .map(|&at| {
                             self.model
-                                .map_at_decision(&raster, ws, at, &mut eom)
+                                .map_from_distributions(&raster, &distributions, at, &mut eom)
                                 .map_err(|e| anyhow::anyhow!("head: {e}"))?;
                             Ok(eom.bits().collect())
                         })

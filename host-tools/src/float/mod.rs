@@ -164,7 +164,7 @@ pub fn head_bias_rows(model: &FloatModel, data: &Shard, shifts: &[f64]) -> Resul
 /// A distributional model's maps (U5F3 bits) of every sample of `data` at
 /// each trade-off of `lambdas` ([`model::cdf_steps`]): one forward pass per
 /// sample, the decision once per trade-off (the model's own gives its maps),
-/// made cell by cell on the distribution read out once ([`decide_cells`]),
+/// made cell by cell on the distribution read out once ([`KeptCells`]),
 /// not by tensor ops per trade-off: the same maps, the frontier's largest
 /// cost before.
 pub fn tradeoff_maps(model: &FloatModel, data: &Shard, lambdas: &[f64]) -> Result<Vec<(f64, Vec<Vec<u8>>)>> {
@@ -186,7 +186,8 @@ pub fn tradeoff_maps(model: &FloatModel, data: &Shard, lambdas: &[f64]) -> Resul
                     .get(s * options * cells..(s + 1) * options * cells)
                     .unwrap_or_default();
                 let mask = mask.get(s * cells..(s + 1) * cells).unwrap_or_default();
-                lambdas.iter().map(|&l| decide_cells(c, mask, options, l)).collect()
+                let kept = KeptCells::new(c, mask, options);
+                lambdas.iter().map(|&l| kept.decide(l)).collect()
             })
             .collect();
         for sample in maps {
@@ -198,30 +199,60 @@ pub fn tradeoff_maps(model: &FloatModel, data: &Shard, lambdas: &[f64]) -> Resul
     Ok(out)
 }
 
-/// [`model::cdf_steps`] on one sample's `c` (`[options][cells]`, f32) and
-/// mask, in plain loops with the same f32 arithmetic and the same tie rule
-/// (the first of the largest `λ·k − c_k`, as candle's `argmax`): U5F3 bits.
-pub fn decide_cells(c: &[f32], mask: &[f32], options: usize, lambda: f64) -> Vec<u8> {
-    let cells = mask.len();
-    let row = |k: usize| c.get(k * cells..(k + 1) * cells).unwrap_or_default();
-    // Step by step over all cells (the rows are contiguous): the best so far per cell.
-    let mut best: Vec<f32> = row(0).iter().map(|&c0| 0.0f32 - c0).collect();
-    best.resize(cells, 0.0);
-    let mut best_k = vec![0u8; cells];
-    for k in 1..options {
-        let lk = (lambda * k as f64) as f32;
-        for ((b, bk), &ck) in best.iter_mut().zip(best_k.iter_mut()).zip(row(k)) {
-            let v = lk - ck;
-            if *b < v {
-                (*b, *bk) = (v, k as u8);
-            }
+/// One sample's distribution `c` (`[options][cells]`, f32, from
+/// [`model::cdf_of`]) on the cells its mask keeps, gathered once, to decide
+/// at many trade-offs ([`KeptCells::decide`]).
+pub struct KeptCells {
+    cells: usize,
+    options: usize,
+    /// The cells the mask keeps (the others are 0 at any trade-off).
+    kept: Vec<usize>,
+    /// `[options][kept]`.
+    rows: Vec<f32>,
+}
+
+impl KeptCells {
+    /// Gathers `c` on the cells where `mask` is not 0.
+    pub fn new(c: &[f32], mask: &[f32], options: usize) -> Self {
+        let cells = mask.len();
+        let kept: Vec<usize> = (0..cells).filter(|&cell| mask[cell] != 0.0).collect();
+        let rows = (0..options)
+            .flat_map(|k| {
+                kept.iter()
+                    .map(move |&cell| c.get(k * cells + cell).copied().unwrap_or(0.0))
+            })
+            .collect();
+        Self {
+            cells,
+            options,
+            kept,
+            rows,
         }
     }
-    best_k
-        .iter()
-        .zip(mask)
-        .map(|(&k, &m)| eomap::eom::quantize_time(k as f32 * m).to_bits())
-        .collect()
+
+    /// [`model::cdf_steps`] at `lambda` in plain loops, the same f32
+    /// arithmetic and the same tie rule (the first of the largest
+    /// `λ·k − c_k`, as candle's `argmax`): U5F3 bits.
+    pub fn decide(&self, lambda: f64) -> Vec<u8> {
+        let n = self.kept.len();
+        let row = |k: usize| self.rows.get(k * n..(k + 1) * n).unwrap_or_default();
+        let mut best: Vec<f32> = row(0).iter().map(|&c0| 0.0f32 - c0).collect();
+        let mut best_k = vec![0u8; n];
+        for k in 1..self.options {
+            let lk = (lambda * k as f64) as f32;
+            for ((b, bk), &ck) in best.iter_mut().zip(best_k.iter_mut()).zip(row(k)) {
+                let v = lk - ck;
+                if *b < v {
+                    (*b, *bk) = (v, k as u8);
+                }
+            }
+        }
+        let mut out = vec![0u8; self.cells];
+        for (&cell, &k) in self.kept.iter().zip(&best_k) {
+            out[cell] = eomap::eom::quantize_time(k as f32).to_bits();
+        }
+        out
+    }
 }
 
 /// [`tradeoff_maps`]' metrics over `data`, one row per trade-off, without
