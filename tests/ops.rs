@@ -705,6 +705,12 @@ fn cdf_head_fast_equals_reference() {
         cdf_head::cdf_head(&p, &input, &prior, &mut fast).unwrap();
         cdf_head::cdf_head_reference(&p, &input, &prior, &mut slow).unwrap();
         assert_eq!(fast, slow, "round {round}");
+        // The decision on each cell's distribution read out is the same.
+        for (cell, pixel) in input.chunks_exact(in_channels).enumerate() {
+            let c = cdf_head::cell_distribution(&p, pixel, prior.get(cell)).unwrap();
+            let step = cdf_head::decide_from(&c, p.tradeoff, p.tie_margin);
+            assert_eq!(step, fast[cell], "round {round}, cell {cell}");
+        }
         // A wider margin, either part, never makes a cell later.
         let widen = |part: i32, by: i32| (part + by).min(cdf_head::MAX_TIE_MARGIN);
         let wider = cdf_head::CdfHead {
@@ -755,6 +761,29 @@ impl HandCase {
             bias: (0..cdf_head::BINS).flat_map(|j| index(j).to_le_bytes()).collect(),
         }
     }
+
+    /// The one cell's step at `lambda` and `margin`: the fast path's, held
+    /// equal to the reference's and to the decision on the cell's
+    /// distribution read out (`cell_distribution`, `decide_from`).
+    fn decide(&self, lambda: f64, margin: cdf_head::TieMargin) -> u8 {
+        let tradeoff = cdf_head::tradeoff_q24(lambda).unwrap();
+        let p = cdf_head::CdfHead {
+            tie_margin: margin,
+            ..cdf_head_of(&self.weights, &self.bias, &self.requant, &self.table, tradeoff)
+        };
+        let input = [0i16; 8];
+        let (mut out, mut reference) = ([U5F3::ZERO; 1], [U5F3::MAX; 1]);
+        cdf_head::cdf_head(&p, &input, &[], &mut out).unwrap();
+        cdf_head::cdf_head_reference(&p, &input, &[], &mut reference).unwrap();
+        assert_eq!(out, reference, "λ {lambda}, {margin:?}");
+        let c = cdf_head::cell_distribution(&p, &input, None).unwrap();
+        assert_eq!(
+            cdf_head::decide_from(&c, tradeoff, margin),
+            out[0],
+            "λ {lambda}, {margin:?}"
+        );
+        out[0].to_bits() / 8
+    }
 }
 
 /// The decision by hand: every bin's logit is set through its bias alone
@@ -762,28 +791,8 @@ impl HandCase {
 /// `c_k` is known exactly.
 #[test]
 fn cdf_head_picks_the_step_of_least_miss_plus_lambda_aggressiveness() {
-    let HandCase {
-        table,
-        weights,
-        requant,
-        bias,
-    } = HandCase::new();
-    let input = [0i16; 8];
-    let decide = |lambda: f64| {
-        let p = cdf_head_of(
-            &weights,
-            &bias,
-            &requant,
-            &table,
-            cdf_head::tradeoff_q24(lambda).unwrap(),
-        );
-        let mut out = [U5F3::ZERO; 1];
-        cdf_head::cdf_head(&p, &input, &[], &mut out).unwrap();
-        let mut reference = [U5F3::MAX; 1];
-        cdf_head::cdf_head_reference(&p, &input, &[], &mut reference).unwrap();
-        assert_eq!(out, reference);
-        out[0].to_bits() / 8
-    };
+    let hand = HandCase::new();
+    let decide = |lambda: f64| hand.decide(lambda, cdf_head::TieMargin::NONE);
     // c_k = 0 up to k = 10 (bins 0..9), 1/2 up to 20, 3/4 after. The cost of k:
     // λ = 0.01: k = 10 costs 0.21; k = 20 costs 0.5 + 0.11 = 0.61; k = 30: 0.75 + 0.01. So 10.
     assert_eq!(decide(0.01), 10);
@@ -799,24 +808,9 @@ fn cdf_head_picks_the_step_of_least_miss_plus_lambda_aggressiveness() {
 /// the decision is the one without a margin.
 #[test]
 fn cdf_head_tie_margin_takes_the_earliest_step_within_it() {
-    let HandCase {
-        table,
-        weights,
-        requant,
-        bias,
-    } = HandCase::new();
-    let input = [0i16; 8];
-    let decide_at = |delta: f64, per_step: f64| {
-        let p = cdf_head::CdfHead {
-            tie_margin: cdf_head::TieMargin::from_real(delta, per_step).unwrap(),
-            ..cdf_head_of(&weights, &bias, &requant, &table, cdf_head::tradeoff_q24(0.04).unwrap())
-        };
-        let (mut out, mut reference) = ([U5F3::ZERO; 1], [U5F3::MAX; 1]);
-        cdf_head::cdf_head(&p, &input, &[], &mut out).unwrap();
-        cdf_head::cdf_head_reference(&p, &input, &[], &mut reference).unwrap();
-        assert_eq!(out, reference, "δ {delta}, δ_s {per_step}");
-        out[0].to_bits() / 8
-    };
+    let hand = HandCase::new();
+    let decide_at =
+        |delta: f64, per_step: f64| hand.decide(0.04, cdf_head::TieMargin::from_real(delta, per_step).unwrap());
     let decide = |delta: f64| decide_at(delta, 0.0);
     // λ = 0.04: k = 30 costs 0.79 (the lowest), 29 costs 0.83, 20 costs 0.94,
     // 10 costs 0.84, and k < 10 costs 0.04 · (31 − k): 9 costs 0.88, 0 costs 1.24.
@@ -840,9 +834,9 @@ fn cdf_head_tie_margin_takes_the_earliest_step_within_it() {
         ] {
             let p = cdf_head::CdfHead {
                 tie_margin,
-                ..cdf_head_of(&weights, &bias, &requant, &table, 1)
+                ..cdf_head_of(&hand.weights, &hand.bias, &hand.requant, &hand.table, 1)
             };
-            assert!(cdf_head::cdf_head(&p, &input, &[], &mut [U5F3::ZERO; 1]).is_err());
+            assert!(cdf_head::cdf_head(&p, &[0i16; 8], &[], &mut [U5F3::ZERO; 1]).is_err());
         }
     }
     assert_eq!(cdf_head::TieMargin::from_real(-0.1, 0.0), None);

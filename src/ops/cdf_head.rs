@@ -400,22 +400,30 @@ fn decide<const LEAN: bool>(p: &CdfHead<'_>, mut scaled: impl FnMut(usize) -> i3
             break;
         }
     }
-    let TieMargin { base, per_step } = p.tie_margin;
     if !LEAN {
         return step_bits(best_k);
     }
+    step_bits(lean_early(&scores, best, best_k, p.tie_margin))
+}
+
+/// The first step `k <= b` whose score (`scores[k]`) is at least
+/// `best − δ − δ_s · (b − k)`, `b` (`best_k`) the best step and `best` its
+/// score: the tie margin's lean.
+#[inline(always)]
+fn lean_early(scores: &[i32; BINS + 1], best: i32, best_k: usize, margin: TieMargin) -> usize {
     // `0 <= best <= λ · T < 2^29`, `δ, δ_s <= 2^24` and `b − k <= 30`: the
     // threshold stays above `−2^29`, no wrap.
     let least = |k: usize| {
         let steps = best_k.saturating_sub(k) as i32;
-        best.wrapping_sub(base).wrapping_sub(per_step.wrapping_mul(steps))
+        best.wrapping_sub(margin.base)
+            .wrapping_sub(margin.per_step.wrapping_mul(steps))
     };
     let lean = scores
         .iter()
         .take(best_k + 1)
         .enumerate()
         .find(|&(k, &s)| s >= least(k));
-    step_bits(lean.map_or(best_k, |(k, _)| k))
+    lean.map_or(best_k, |(k, _)| k)
 }
 
 /// One cell's distribution as the decision reads it: `c_k` (`Q16`) for
@@ -469,17 +477,7 @@ pub fn decide_from(c: &[i32; BINS], tradeoff: i32, tie_margin: TieMargin) -> U5F
             (best, best_k) = (score, k);
         }
     }
-    let least = |k: usize| {
-        let steps = best_k.saturating_sub(k) as i32;
-        best.wrapping_sub(tie_margin.base)
-            .wrapping_sub(tie_margin.per_step.wrapping_mul(steps))
-    };
-    let lean = scores
-        .iter()
-        .take(best_k + 1)
-        .enumerate()
-        .find(|&(k, &s)| s >= least(k));
-    step_bits(lean.map_or(best_k, |(k, _)| k))
+    step_bits(lean_early(&scores, best, best_k, tie_margin))
 }
 
 /// Reference: one cell at a time, `i64` accumulation, the prior's step
