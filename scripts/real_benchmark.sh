@@ -22,3 +22,5 @@ for source in womd nuscenes av2 commonroad; do
     "$eomap" frontier --floor --oracle --calib "$out/$source-calibration" --data "$out/$source-report" \
         --float weights/eomap-f32.safetensors --int8 weights/eomap-int8.bin --out "$out/$source-frontier"
 done
+echo "== the README's table (scripts/real_table.py)"
+python3 scripts/real_table.py "$out"
