@@ -105,7 +105,7 @@ typedef enum eomap_status {
   EOMAP_STATUS_OVERFLOW = 36,
   // An op's input activation lies outside its width.
   EOMAP_STATUS_ACTIVATION_RANGE = 37,
-  // The distributional head's trade-off is out of range, or the head has none.
+  // A decision parameter of the distributional head (trade-off, tie margin, floor) is out of range, or the head has none.
   EOMAP_STATUS_BAD_TRADEOFF = 38,
   // The signature is shorter than `EOMAP_SIGNATURE_BYTES` (or longer).
   EOMAP_STATUS_SIGNATURE_TRUNCATED = 40,

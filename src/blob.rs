@@ -68,9 +68,9 @@ use crate::arch::{
     LAYER_COUNT, NONE,
 };
 use crate::crc::crc32;
+use crate::error::Error;
 use crate::ops::{add::Add, attention, cdf_head, floor, head, ActivationBits};
 use crate::quant::{first_overflowing_channel, WeightBytes};
-use crate::Error;
 
 /// The first four bytes of every blob.
 pub const MAGIC: [u8; 4] = *b"EOMQ";

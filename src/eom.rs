@@ -1,9 +1,9 @@
 //! The output: the earliest occupancy map, and the planner's question to it.
 
 use crate::coverage::box_cells;
+use crate::error::Error;
 use crate::geometry::Pose;
 use crate::geometry::{Cell, GRID, T};
-use crate::Error;
 use fixed::types::U5F3;
 
 /// Earliest occupancy time of every cell, in steps of `DT` with 1/8-step

@@ -26,9 +26,9 @@ use crate::arch::{
 use crate::blob::{LayerRecord, Weights};
 use crate::channel;
 use crate::eom::Eom;
+use crate::error::Error;
 use crate::ops::{add, attention, cdf_head, conv, floor, head, pool, ActivationBits, Layout};
 use crate::raster::Raster;
-use crate::Error;
 use fixed::types::U5F3;
 
 /// Scratch for one inference, sized at compile time. `const`-constructible,

@@ -11,10 +11,10 @@
 
 use crate::channel::{self, prior_value, FULL};
 use crate::coverage::{box_cells, lane_cells, polygon_cells};
+use crate::error::Error;
 use crate::geometry::{in_region, CELLS, FRAMES, FRAME_INTENSITY, FRAME_STEPS_AGO, GRID};
 use crate::kinematics::{Kinematics, Model};
 use crate::scene::{AgentClass, Scene};
-use crate::Error;
 use micromath::F32Ext;
 
 /// The network input: `[channel::COUNT][GRID][GRID]` int8, channel-major.
@@ -59,9 +59,9 @@ impl Raster {
     /// The values channels-last (`[row][col][channel]`, the network's
     /// activation layout, one `i16` per value) into `out`; `Error::Shape`
     /// unless `out` has room for exactly all of them.
-    pub fn write_channels_last(&self, out: &mut [i16]) -> Result<(), crate::Error> {
+    pub fn write_channels_last(&self, out: &mut [i16]) -> Result<(), crate::error::Error> {
         if out.len() != self.data.len() {
-            return Err(crate::Error::Shape);
+            return Err(crate::error::Error::Shape);
         }
         for (cell, pixel) in out.chunks_exact_mut(channel::COUNT).enumerate() {
             for (c, v) in pixel.iter_mut().enumerate() {

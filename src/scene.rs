@@ -7,10 +7,10 @@
 
 pub mod wire;
 
+use crate::error::Error;
 /// Poses are geometry; scenes are made of them.
 pub use crate::geometry::Pose;
 use crate::geometry::{in_region, Point, FRAME_STEPS_AGO, HISTORY_LEN};
-use crate::Error;
 use heapless::Vec;
 
 /// Most lanes a scene holds.

@@ -100,7 +100,7 @@ pub enum eomap_status {
     Overflow = 36,
     /// An op's input activation lies outside its width.
     ActivationRange = 37,
-    /// The distributional head's trade-off is out of range, or the head has none.
+    /// A decision parameter of the distributional head (trade-off, tie margin, floor) is out of range, or the head has none.
     BadTradeoff = 38,
     /// The signature is shorter than `EOMAP_SIGNATURE_BYTES` (or longer).
     SignatureTruncated = 40,

@@ -9,6 +9,7 @@ use std::path::{Path, PathBuf};
 
 /// The kernel's modules, bottom first.
 const KERNEL: &[&str] = &[
+    "error",
     "geometry",
     "crc",
     "quant",

@@ -6,8 +6,8 @@
 
 use super::mac::{self, Mac, Tabulated};
 use super::ActivationBits;
+use crate::error::Error;
 use crate::quant::{reference as exact, Requantizer};
-use crate::Error;
 
 /// Zero points and the three requantizations of an addition.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Default)]

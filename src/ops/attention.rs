@@ -27,8 +27,8 @@
 //! and one requantization (`scale_F / (2^15 · scale_out)`) gives `F'`.
 
 use super::{le_u32, ActivationBits};
+use crate::error::Error;
 use crate::quant::Requantizer;
-use crate::Error;
 
 /// `W` is held with this many fractional bits (`1.0 = 2^15`).
 pub const WEIGHT_BITS: u32 = 15;

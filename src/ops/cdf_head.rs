@@ -43,8 +43,8 @@
 //! `prior_offsets`).
 
 use super::{le_i32, ActivationBits};
+use crate::error::Error;
 use crate::quant::Requantizer;
-use crate::Error;
 use fixed::types::U5F3;
 
 /// Bins per cell: one per step of the horizon ([`crate::arch::CDF_BINS`]).

@@ -19,9 +19,9 @@
 
 use super::mac::{self, Columns, Quad, Window, MAX_DEPTH};
 use super::{le_i32, ActivationBits, Layout};
+use crate::error::Error;
 use crate::geometry::GRID;
 use crate::quant::{reference as exact, Requantizer};
-use crate::Error;
 
 /// Most output channels of any convolution of the spec (per-channel
 /// parameters are decoded once per call into a table of this size).

@@ -13,8 +13,8 @@
 //! so no transcendental function runs on the device.
 
 use super::{le_i32, ActivationBits};
+use crate::error::Error;
 use crate::quant::Requantizer;
-use crate::Error;
 use fixed::types::U5F3;
 
 /// The head's sigmoid scale in steps, `T + 1` as in the paper's own code

@@ -20,7 +20,7 @@
 //! place, never copied: `bias` is one `i32` per output channel, `requant` a
 //! `(multiplier, shift)` pair of `i32`s per output channel.
 //!
-//! Every op checks its shapes first and returns [`Error::Shape`](crate::Error::Shape)
+//! Every op checks its shapes first and returns [`Error::Shape`](crate::error::Error::Shape)
 //! rather than indexing out of bounds.
 
 pub mod add;

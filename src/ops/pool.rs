@@ -1,7 +1,7 @@
 //! 2x2 max-pool, stride 2, channels-last. The output keeps the input's scale
 //! and zero point, so the maximum of the quantized values is the quantized maximum.
 
-use crate::Error;
+use crate::error::Error;
 
 fn check(channels: usize, size: usize, input: &[i16], out: &[i16]) -> Result<(), Error> {
     let ok =

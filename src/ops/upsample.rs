@@ -1,7 +1,7 @@
 //! Nearest-neighbour upsampling x2, channels-last: every input pixel becomes
 //! a 2x2 block. Scale and zero point are unchanged.
 
-use crate::Error;
+use crate::error::Error;
 
 fn check(channels: usize, size: usize, input: &[i16], out: &[i16]) -> Result<(), Error> {
     if channels > 0 && input.len() == channels * size * size && out.len() == 4 * input.len() {

@@ -17,8 +17,8 @@
 //! with checked reads, so a damaged input is an [`Error`], never a panic.
 
 use super::{AgentClass, Lane, Polygon, Pose, Scene, Track};
+use crate::error::Error;
 use crate::geometry::Point;
-use crate::Error;
 
 /// Magic of a scene container.
 pub const MAGIC: [u8; 4] = *b"EOMS";
