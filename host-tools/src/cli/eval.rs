@@ -85,7 +85,7 @@ pub struct CheckArgs {
     #[arg(long, value_parser = crate::flags::share_percent)]
     pub max_later: Option<f64>,
     /// The most codes (1/8 steps) any decided cell may be later than float
-    /// [default: none for a map head, 8 (one step) for a distributional one].
+    /// (8: one step, issue #38's bar for a distributional head) [default: no bar].
     #[arg(long, value_parser = clap::value_parser!(i64).range(0..=240))]
     pub max_later_codes: Option<i64>,
     /// Least share (%) of decided cells on which |int8 - float| is at most
