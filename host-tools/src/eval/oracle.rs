@@ -414,6 +414,80 @@ mod tests {
         assert_eq!(short.cells.iter().sum::<u64>(), CELLS as u64);
     }
 
+    /// The decision by its definition, written out apart from
+    /// [`ArrivalTable::decide`]: every step's cost listed, the first of the
+    /// lowest taken.
+    fn by_definition(t: &ArrivalTable, known: u8, key: Key, lambda: f64) -> u8 {
+        let late = |k: usize| match k {
+            0 => 0.0,
+            _ if k > known as usize => 1.0,
+            _ => t.arrival(key, k - 1),
+        };
+        let costs: Vec<f64> = (0..=T).map(|k| late(k) + lambda * (C - k as f64)).collect();
+        let lowest = costs.iter().copied().fold(f64::INFINITY, f64::min);
+        costs.iter().position(|&c| c == lowest).unwrap_or(0) as u8
+    }
+
+    #[test]
+    fn decisions_by_hand_and_by_definition() {
+        // Key 0: no unseen vehicle before step 9, then one on half the cells.
+        let half_from_9: [f64; T] = std::array::from_fn(|j| if j >= 9 { 0.5 } else { 0.0 });
+        let t = table(&[(0, half_from_9)]);
+        let nothing_known = T as u8;
+        // `P = k` is late when `E <= k − 1`: step 9 is never late there, step 10 on half the cells.
+        // λ = 0.01: step 9 costs 0 + 0.01 · 22 = 0.22, the free map 0.5 + 0.01: 9.
+        assert_eq!(t.decide(nothing_known, 0, 0.01), 9);
+        // λ = 0.03: 9 costs 0.66, the free map 0.53: free for the horizon.
+        assert_eq!(t.decide(nothing_known, 0, 0.03), T as u8);
+        // A seen vehicle there at step 4: never later than it at a small λ.
+        assert_eq!(t.decide(4, 0, 0.001), 4);
+        // A key no cell was counted on: nothing arrives, so only the known step binds.
+        assert_eq!(t.decide(nothing_known, 3, 0.001), T as u8);
+        assert_eq!(t.decide(7, 3, 0.001), 7);
+
+        // Random tables, every key and known step, and whole maps through the lookup.
+        use rand::{Rng, SeedableRng};
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(38);
+        let rows: Vec<(Key, [f64; T])> = (0..12)
+            .map(|_| {
+                let mut acc = 0.0f64;
+                let row = std::array::from_fn(|_| {
+                    acc = (acc + rng.random_range(0.0..0.05)).min(1.0);
+                    acc
+                });
+                (rng.random_range(0..KEYS as Key), row)
+            })
+            .collect();
+        let t = table(&rows);
+        let mut data = open_ground(1);
+        for cell in 0..CELLS {
+            data.eom[cell] = rng.random_range(0..=T as u8);
+            data.unseen[cell] = u8::from(rng.random_bool(0.2));
+        }
+        let keys: Vec<Key> = (0..CELLS).map(|_| rng.random_range(0..KEYS as Key + 2)).collect();
+        for lambda in [2e-4, 1.9e-3, 0.01, 1.0 / 29.5, 0.07] {
+            for key in 0..KEYS as Key + 2 {
+                for known in 0..=T as u8 {
+                    assert_eq!(
+                        t.decide(known, key, lambda),
+                        by_definition(&t, known, key, lambda),
+                        "key {key}, known {known}, λ {lambda}"
+                    );
+                }
+            }
+            let map = t.decisions(lambda).map(&data, 0, &keys);
+            for cell in 0..CELLS {
+                let known = if data.unseen[cell] != 0 {
+                    T as u8
+                } else {
+                    data.eom[cell]
+                };
+                let expected = 8 * by_definition(&t, known, keys[cell], lambda);
+                assert_eq!(map[cell], expected, "cell {cell}, λ {lambda}");
+            }
+        }
+    }
+
     #[test]
     fn looked_up_decisions_are_the_plain_decisions() {
         use rand::{Rng, SeedableRng};
