@@ -431,8 +431,11 @@ fn lean_early(scores: &[i32; BINS + 1], best: i32, best_k: usize, margin: TieMar
 /// (`c_0` = 0), from the cell's input `pixel` (`in_channels` values) and
 /// its prior value (read only with prior offsets). With [`decide_from`]
 /// it gives the step [`cdf_head`] gives: for tools that read one cell at
-/// many decisions without computing its bins again. `None` for a `pixel`
-/// of another length; the parameters as [`cdf_head_reference`] checks them.
+/// many decisions without computing its bins again. The reference's own
+/// bins: plain `i64` accumulation and the reference requantization
+/// ([`cdf_head_reference`] reads every cell through it). `None` for a
+/// `pixel` of another length; the parameters as [`cdf_head_reference`]
+/// checks them.
 pub fn cell_distribution(p: &CdfHead<'_>, pixel: &[i16], prior: Option<&i8>) -> Option<[i32; BINS]> {
     if pixel.len() != p.in_channels {
         return None;
@@ -453,8 +456,14 @@ pub fn cell_distribution(p: &CdfHead<'_>, pixel: &[i16], prior: Option<&i8>) -> 
             acc += le_i32(p.prior_offsets, k * BINS + j) as i64;
         }
         let acc = acc.clamp(i32::MIN as i64, i32::MAX as i64) as i32;
-        let scaled = Requantizer::new(le_i32(p.requant, 2 * j), le_i32(p.requant, 2 * j + 1)).apply(acc);
-        running = running.max(p.probability(scaled.saturating_add(p.index_zero_point)));
+        let scaled = crate::quant::reference::multiply_by_quantized_multiplier(
+            acc,
+            le_i32(p.requant, 2 * j),
+            le_i32(p.requant, 2 * j + 1),
+        );
+        let last = (p.table.len() / 2) as i64 - 1;
+        let index = (scaled as i64 + p.index_zero_point as i64).clamp(0, last.max(0)) as i32;
+        running = running.max(p.probability(index));
         *slot = running;
     }
     Some(c)
@@ -482,43 +491,24 @@ pub fn decide_from(c: &[i32; BINS], tradeoff: i32, tie_margin: TieMargin) -> U5F
 
 /// Reference: one cell at a time, `i64` accumulation, the prior's step
 /// found by search ([`crate::channel::prior_step`]) and its offset added
-/// then clamped to `i32`, every `c_k` first, then the cost
+/// then clamped to `i32`, every `c_k` first ([`cell_distribution`]), then the cost
 /// `c_k + λ · (T + 1 − k)` of every step, the lowest (the first of
 /// equals, `b`), and the first step `k` within `δ + δ_s · (b − k)` of it.
 pub fn cdf_head_reference(p: &CdfHead<'_>, input: &[i16], prior: &[i8], out: &mut [U5F3]) -> Result<(), Error> {
     p.check(input, prior, out)?;
-    let len = p.table.len() as i64 / 2;
-    for cell in 0..out.len() {
-        let step = match p.prior_offsets.is_empty() {
-            true => None,
-            false => crate::channel::prior_step(prior[cell]),
-        };
-        let mut c = [0i64; BINS + 1];
-        for j in 0..BINS {
-            let mut acc = le_i32(p.bias, j) as i64;
-            for ch in 0..p.in_channels {
-                let w = p.weights[j * p.in_channels + ch] as i8 as i64;
-                acc += w * (input[cell * p.in_channels + ch] as i64 - p.input_zero_point as i64);
-            }
-            if let Some(k) = step {
-                acc += le_i32(p.prior_offsets, k * BINS + j) as i64;
-            }
-            let acc = acc.clamp(i32::MIN as i64, i32::MAX as i64);
-            let scaled = crate::quant::reference::multiply_by_quantized_multiplier(
-                acc as i32,
-                le_i32(p.requant, 2 * j),
-                le_i32(p.requant, 2 * j + 1),
-            );
-            let index = (scaled as i64 + p.index_zero_point as i64).clamp(0, len - 1) as usize;
-            let probability = u16::from_le_bytes([p.table[2 * index], p.table[2 * index + 1]]) as i64;
-            c[j + 1] = c[j].max(probability);
-        }
+    for (cell, o) in out.iter_mut().enumerate() {
+        let pixel = input.get(cell * p.in_channels..(cell + 1) * p.in_channels);
+        let bins = pixel
+            .and_then(|x| cell_distribution(p, x, prior.get(cell)))
+            .ok_or(Error::Shape)?;
+        // `c[0] = 0`: step 0 is never late.
+        let c: [i64; BINS + 1] = core::array::from_fn(|k| k.checked_sub(1).map_or(0, |j| bins[j] as i64));
         // Cost in Q24: 256 · c_k + λ · (T + 1 − k); the first of the lowest wins.
         let cost = |k: usize| (c[k] << (TRADEOFF_BITS - PROBABILITY_BITS)) + p.tradeoff as i64 * (BINS + 1 - k) as i64;
         let best = (0..=BINS).fold(0, |best, k| if cost(k) < cost(best) { k } else { best });
         let margin = |k: usize| p.tie_margin.base as i64 + p.tie_margin.per_step as i64 * (best - k) as i64;
         let lean = (0..=best).find(|&k| cost(k) <= cost(best) + margin(k));
-        out[cell] = step_bits(lean.unwrap_or(best));
+        *o = step_bits(lean.unwrap_or(best));
     }
     Ok(())
 }
