@@ -298,6 +298,22 @@ mod tests {
         t
     }
 
+    /// A table of `rows` random monotone arrival curves (each step adding
+    /// up to `most_step`) on random keys, the rest of the table empty.
+    fn random_table(rng: &mut impl rand::Rng, rows: usize, most_step: f64) -> ArrivalTable {
+        let rows: Vec<(Key, [f64; T])> = (0..rows)
+            .map(|_| {
+                let mut acc = 0.0f64;
+                let row = std::array::from_fn(|_| {
+                    acc = (acc + rng.random_range(0.0..most_step)).min(1.0);
+                    acc
+                });
+                (rng.random_range(0..KEYS as Key), row)
+            })
+            .collect();
+        table(&rows)
+    }
+
     /// `n` samples whose every cell is drivable and free (`E = T`), off the lanes.
     fn open_ground(n: usize) -> Shard {
         use crate::data::shard::INPUT_LEN;
@@ -448,17 +464,7 @@ mod tests {
         // Random tables, every key and known step, and whole maps through the lookup.
         use rand::{Rng, SeedableRng};
         let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(38);
-        let rows: Vec<(Key, [f64; T])> = (0..12)
-            .map(|_| {
-                let mut acc = 0.0f64;
-                let row = std::array::from_fn(|_| {
-                    acc = (acc + rng.random_range(0.0..0.05)).min(1.0);
-                    acc
-                });
-                (rng.random_range(0..KEYS as Key), row)
-            })
-            .collect();
-        let t = table(&rows);
+        let t = random_table(&mut rng, 12, 0.05);
         let mut data = open_ground(1);
         for cell in 0..CELLS {
             data.eom[cell] = rng.random_range(0..=T as u8);
@@ -490,20 +496,10 @@ mod tests {
 
     #[test]
     fn looked_up_decisions_are_the_plain_decisions() {
-        use rand::{Rng, SeedableRng};
+        use rand::SeedableRng;
         let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(15);
         // Random monotone arrival curves on a few keys; the rest of the table empty.
-        let rows: Vec<(Key, [f64; T])> = (0..8)
-            .map(|_| {
-                let mut acc = 0.0f64;
-                let row = std::array::from_fn(|_| {
-                    acc = (acc + rng.random_range(0.0..0.08)).min(1.0);
-                    acc
-                });
-                (rng.random_range(0..KEYS as Key), row)
-            })
-            .collect();
-        let t = table(&rows);
+        let t = random_table(&mut rng, 8, 0.08);
         for lambda in [1e-4, 7e-4, 3e-3, 0.012, 1.0 / 30.5, 0.08] {
             let d = t.decisions(lambda);
             for key in 0..KEYS as Key + 3 {
