@@ -9,6 +9,7 @@ use anyhow::{bail, Context, Result};
 use eomap::scene::wire::{self, Scenes};
 use eomap::{Eom, Model, Raster, Scene, Weights, Workspace};
 use object::{Object, ObjectSection};
+use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
 use std::process::Command;
 
@@ -30,7 +31,7 @@ pub struct SceneRun {
 }
 
 /// Section sizes and stack use of the firmware.
-#[derive(Clone, Debug, Default)]
+#[derive(Clone, Debug, Default, Serialize, Deserialize)]
 pub struct Memory {
     /// Code.
     pub text: u64,
@@ -42,6 +43,56 @@ pub struct Memory {
     pub bss: u64,
     /// Peak stack, measured by painting.
     pub stack_peak: u64,
+}
+
+impl Memory {
+    /// RAM: initialised and zeroed data and the peak stack.
+    pub fn ram(&self) -> u64 {
+        self.data + self.bss + self.stack_peak
+    }
+}
+
+/// What `eomap firmware` measured, as `--json` writes it.
+#[derive(Clone, Debug, Serialize, Deserialize)]
+pub struct FirmwareReport {
+    /// The blob run, bytes on disk.
+    pub blob_bytes: usize,
+    /// Multiply-accumulates of one inference over the whole network.
+    pub macs: u64,
+    /// Scenes baked in and run.
+    pub scenes: usize,
+    /// Each layer of the first scene's inference.
+    pub layers: Vec<LayerCount>,
+    /// The Rust firmware.
+    pub rust: FirmwareRun,
+    /// The C firmware over `eomap-ffi`; `None` when its toolchain is missing.
+    pub c: Option<FirmwareRun>,
+    /// The kernel's workspace, bytes.
+    pub workspace_bytes: usize,
+    /// Every digest equal to the host's and every forged blob refused.
+    pub all_equal: bool,
+}
+
+/// One layer's count on the device.
+#[derive(Clone, Debug, Serialize, Deserialize)]
+pub struct LayerCount {
+    /// The spec's layer name.
+    pub name: String,
+    /// QEMU instructions.
+    pub instructions: u64,
+    /// Multiply-accumulates.
+    pub macs: u64,
+}
+
+/// One firmware's figures.
+#[derive(Clone, Debug, Serialize, Deserialize)]
+pub struct FirmwareRun {
+    /// Median QEMU instructions of one inference over the scenes.
+    pub median_instructions: u64,
+    /// Sections and peak stack.
+    pub memory: Memory,
+    /// QEMU instructions of the signature check at boot.
+    pub verify_instructions: Option<u64>,
 }
 
 /// The firmware crate's directory.
@@ -256,7 +307,8 @@ pub struct DeviceRun {
 }
 
 /// The per-layer table of the first scene: instructions, MACs, instructions per MAC.
-fn print_layers(layer_ticks: &[u64], head: eomap::arch::HeadKind) {
+fn print_layers(layer_ticks: &[u64], head: eomap::arch::HeadKind) -> Vec<LayerCount> {
+    let mut counts = Vec::new();
     println!(
         "{:>3} {:<8} {:>12} {:>10} {:>10}",
         "#", "layer", "instr", "MACs", "instr/MAC"
@@ -273,6 +325,11 @@ fn print_layers(layer_ticks: &[u64], head: eomap::arch::HeadKind) {
             "-".into()
         };
         println!("{i:>3} {:<8} {instr:>12} {macs:>10} {per:>10}", layer.name);
+        counts.push(LayerCount {
+            name: layer.name.to_string(),
+            instructions: instr,
+            macs: macs as u64,
+        });
     }
     println!(
         "    {:<8} {total:>12} {:>10} {:>10.2}",
@@ -280,6 +337,7 @@ fn print_layers(layer_ticks: &[u64], head: eomap::arch::HeadKind) {
         eomap::arch::macs_with(head),
         total as f64 / eomap::arch::macs_with(head) as f64
     );
+    counts
 }
 
 /// Section sizes of the ELF.
@@ -381,8 +439,8 @@ fn verifier_flash(signed: &Memory, plain: &Memory, inputs: &SignedInputs) -> i64
     flash(signed) - flash(plain) - (inputs.tampered.len() + inputs.foreign.len()) as i64
 }
 
-/// The whole `eomap firmware` run. Returns whether every digest matched and
-/// every forged blob was refused.
+/// The whole `eomap firmware` run: what it measured, and whether every
+/// digest matched and every forged blob was refused.
 pub fn firmware(
     worlds: Option<&Path>,
     n: usize,
@@ -390,7 +448,7 @@ pub fn firmware(
     seed: u64,
     signature: Option<&Path>,
     public_key: Option<&Path>,
-) -> Result<bool> {
+) -> Result<FirmwareReport> {
     let (blob, blob_name) = match blob_path {
         Some(p) => (crate::eval::methods::read_blob(p)?, p.display().to_string()),
         None => crate::eval::methods::default_blob()?,
@@ -440,7 +498,7 @@ pub fn firmware(
         );
     }
     let macs = all_macs as f64;
-    print_layers(&run.layer_ticks, head);
+    let layers = print_layers(&run.layer_ticks, head);
     println!(
         "multiply-accumulate on the device: equal to the portable path at all {} reduction depths",
         run.mac_checked
@@ -481,7 +539,7 @@ pub fn firmware(
     );
     let mut mem = sections(&elf)?;
     mem.stack_peak = stack;
-    let ram = mem.data + mem.bss + mem.stack_peak;
+    let ram = mem.ram();
     let rust_refused = refused_every_forgery(&run.refusals);
     let flash = if panic_never {
         verifier_flash(&mem, &sections(&proof)?, &signed).to_string()
@@ -528,13 +586,13 @@ pub fn firmware(
         let first: Vec<&str> = notes.lines().filter(|l| l.contains("referenced by")).take(20).collect();
         println!("{}", first.join("\n"));
     }
-    let c_equal = match c_toolchain_missing() {
+    let (c_equal, c_run) = match c_toolchain_missing() {
         Some(why) => {
             println!("SKIP C firmware: {why}");
             if std::env::var("EOMAP_REQUIRE_QEMU").is_ok_and(|v| v == "1") {
                 bail!("EOMAP_REQUIRE_QEMU=1 but {why}");
             }
-            true
+            (true, None)
         }
         None => c_firmware(
             data.path(),
@@ -544,7 +602,8 @@ pub fn firmware(
             &host,
             (median, all_macs),
             &mem,
-        )?,
+        )
+        .map(|(equal, run)| (equal, Some(run)))?,
     };
     let all_equal = all_equal && c_equal && rust_refused;
     println!(
@@ -555,7 +614,20 @@ pub fn firmware(
             "DIGEST MISMATCH or a forged blob accepted"
         }
     );
-    Ok(all_equal)
+    Ok(FirmwareReport {
+        blob_bytes: blob.len(),
+        macs: all_macs as u64,
+        scenes: device.len(),
+        layers,
+        rust: FirmwareRun {
+            median_instructions: median,
+            verify_instructions: run.verify_ticks.map(|t| t * INSTRUCTIONS_PER_TICK),
+            memory: mem,
+        },
+        c: c_run,
+        workspace_bytes: eomap::model::WORKSPACE_BYTES,
+        all_equal,
+    })
 }
 
 /// Why the C firmware cannot be built here, if it cannot.
@@ -681,7 +753,7 @@ fn c_firmware(
     host: &[SceneRun],
     (rust_median, all_macs): (u64, usize),
     rust_mem: &Memory,
-) -> Result<bool> {
+) -> Result<(bool, FirmwareRun)> {
     println!("building the C firmware (examples/firmware-c-m7, eomap-ffi, arm-none-eabi-gcc) ...");
     // The link without the verifier is the proof; the signed one is what runs.
     let proof = build_c(data_dir, blob, scenes_bin, None)?;
@@ -735,8 +807,13 @@ fn c_firmware(
             mem.rodata,
             mem.bss,
             mem.stack_peak,
-            mem.data + mem.bss + mem.stack_peak
+            mem.ram()
         );
     }
-    Ok(equal && refused)
+    let c_run = FirmwareRun {
+        median_instructions: median,
+        verify_instructions: run.verify_ticks.map(|t| t * INSTRUCTIONS_PER_TICK),
+        memory: mem,
+    };
+    Ok((equal && refused, c_run))
 }

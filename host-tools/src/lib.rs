@@ -30,6 +30,7 @@ pub mod float;
 pub mod io;
 pub mod quantize;
 pub mod render;
+pub mod report;
 pub mod signing;
 
 /// Where a file of the project's shared data (`../shared/data/RELATIVE`) may

@@ -95,6 +95,9 @@ pub struct CheckArgs {
     /// The codes (1/8 steps) of --min-cells-within [default: 1].
     #[arg(long, value_parser = clap::value_parser!(i64).range(0..=240))]
     pub max_cell_off: Option<i64>,
+    /// Also write both models' metrics and the agreement as JSON.
+    #[arg(long)]
+    pub json: Option<PathBuf>,
 }
 
 impl CheckArgs {
@@ -104,6 +107,7 @@ impl CheckArgs {
         let o = EvalOptions {
             float: Some(&self.float),
             int8: Some(&self.int8),
+            json: self.json.as_deref(),
             tolerances: Some(ToleranceFlags {
                 max_dmr: self.max_dmr,
                 max_dur: self.max_dur,
@@ -135,6 +139,9 @@ struct EvalJson<'a> {
     /// A distributional float model's cross-entropy on these samples.
     #[serde(skip_serializing_if = "Option::is_none")]
     float_cross_entropy: Option<crate::float::CrossEntropy>,
+    /// With both models: how int8 differs from float.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    agreement: Option<crate::eval::agreement::Summary>,
 }
 
 /// An entry speed: finite, 0.5 to 100 m/s.
@@ -257,6 +264,10 @@ pub fn eval(data_dir: &Path, o: &EvalOptions<'_>) -> Result<bool> {
             ce.all, ce.unseen
         );
     }
+    let agreement = both.then(|| {
+        let (f, q) = (names.len() - 2, names.len() - 1);
+        report(&data, (&rows[f], &preds[f]), (&rows[q], &preds[q]), tolerances)
+    });
     if let Some(file) = json_out.as_mut() {
         let out = EvalJson {
             n_samples: metrics[0].samples(),
@@ -264,6 +275,7 @@ pub fn eval(data_dir: &Path, o: &EvalOptions<'_>) -> Result<bool> {
             models: names.iter().copied().zip(rows.iter().copied()).collect(),
             trivial,
             float_cross_entropy,
+            agreement: agreement.clone(),
         };
         file.set(serde_json::to_string_pretty(&out)?.as_bytes())?;
     }
@@ -282,11 +294,7 @@ pub fn eval(data_dir: &Path, o: &EvalOptions<'_>) -> Result<bool> {
         file.set(&safetensors::serialize(tensors, None)?)?;
     }
     persist_all([json_out, dump_out])?;
-    if !both {
-        return Ok(true);
-    }
-    let (f, q) = (names.len() - 2, names.len() - 1);
-    Ok(report(&data, (&rows[f], &preds[f]), (&rows[q], &preds[q]), tolerances))
+    Ok(agreement.and_then(|a| a.passed).unwrap_or(true))
 }
 
 /// `eomap render`: PNG pictures of samples: input, truth, predictions, unseen vehicles.

@@ -1,5 +1,6 @@
 //! `eomap firmware`: the Cortex-M7 firmware under QEMU against the host.
 
+use crate::io::{persist_all, PendingFile};
 use anyhow::Result;
 use clap::Args;
 use std::path::PathBuf;
@@ -26,19 +27,29 @@ pub struct FirmwareArgs {
     /// test key, `keys/test-signing.pub`: for examples only).
     #[arg(long = "pub")]
     pub public: Option<PathBuf>,
+    /// Also write what was measured as JSON (`firmware::FirmwareReport`):
+    /// per-layer instructions, the medians, the memory of both firmwares.
+    #[arg(long)]
+    pub json: Option<PathBuf>,
 }
 
 impl FirmwareArgs {
     /// Whether every firmware digest equals the host's.
     pub fn run(&self) -> Result<bool> {
-        crate::firmware::firmware(
+        let mut json_out = PendingFile::create_optional(self.json.as_deref())?;
+        let report = crate::firmware::firmware(
             self.data.as_deref(),
             self.scenes,
             self.blob.as_deref(),
             self.seed,
             self.sig.as_deref(),
             self.public.as_deref(),
-        )
+        )?;
+        if let Some(file) = json_out.as_mut() {
+            file.set(serde_json::to_string_pretty(&report)?.as_bytes())?;
+        }
+        persist_all([json_out])?;
+        Ok(report.all_equal)
     }
 }
 

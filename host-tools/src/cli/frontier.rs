@@ -9,7 +9,6 @@ use crate::float::model::{FloatModel, HeadKind};
 use crate::io::{persist_all, PendingFile};
 use anyhow::{bail, Context, Result};
 use clap::Args;
-use serde::Serialize;
 use std::path::PathBuf;
 
 /// Head-bias shifts tried for the float model, logits (positive: earlier).
@@ -87,23 +86,6 @@ pub struct FrontierArgs {
     /// vehicle arrival rate, which no map of the region sees.
     #[arg(long)]
     pub oracle: bool,
-}
-
-#[derive(Serialize)]
-struct FrontierJson<'a> {
-    calib: SetJson,
-    val: SetJson,
-    budgets: &'a [f64],
-    mr_targets: &'a [f64],
-    trivial: crate::eval::metrics::Row,
-    curves: &'a [frontier::Curve],
-}
-
-#[derive(Serialize)]
-struct SetJson {
-    path: String,
-    source: String,
-    samples: usize,
 }
 
 /// Samples per chunk: `frontier` holds one chunk's maps at a time, and
@@ -355,21 +337,21 @@ impl FrontierArgs {
             val_tally.samples
         );
         print!("{}", frontier::format_tables(&curves, &trivial));
-        let set = |path: &PathBuf, tally: &Tally| SetJson {
+        let set = |path: &PathBuf, tally: &Tally| frontier::SetReport {
             path: path.display().to_string(),
             source: tally.source.clone(),
             samples: tally.samples,
         };
-        let json = FrontierJson {
+        let picture = frontier::plot(&curves);
+        let json = frontier::FrontierReport {
             calib: set(&self.calib, calib_tally),
             val: set(&self.data, val_tally),
-            budgets: &frontier::BUDGETS,
-            mr_targets: &frontier::MR_TARGETS,
+            budgets: frontier::BUDGETS.to_vec(),
+            mr_targets: frontier::MR_TARGETS.to_vec(),
             trivial,
-            curves: &curves,
+            curves,
         };
         json_out.set(serde_json::to_string_pretty(&json)?.as_bytes())?;
-        let picture = frontier::plot(&curves);
         png_out.fill(|w| picture.write_png(w))?;
         persist_all([Some(json_out), Some(png_out)])?;
         println!(

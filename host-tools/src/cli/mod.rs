@@ -9,6 +9,7 @@ pub mod firmware;
 pub mod frontier;
 pub mod margin;
 pub mod quantize;
+pub mod report;
 pub mod sign;
 
 use crate::float::train::TrainConfig;
@@ -68,6 +69,8 @@ enum Command {
     Demo(demo::DemoArgs),
     /// Draw PNG pictures of samples: input, truth, baseline predictions, unseen vehicles.
     Render(eval::RenderArgs),
+    /// Check the documents' tables against the committed results (`--write`: rewrite them); exits 1 when stale.
+    Report(report::ReportArgs),
 }
 
 /// Parses the command line and runs the subcommand: exit 0 on success, 1
@@ -94,6 +97,7 @@ pub fn main() -> ExitCode {
         Command::Firmware(a) => a.run(),
         Command::Demo(a) => passed(a.run()),
         Command::Render(a) => passed(a.run()),
+        Command::Report(a) => a.run(),
     };
     match result {
         Ok(true) => ExitCode::SUCCESS,

@@ -9,6 +9,7 @@
 use crate::data::shard::Shard;
 use crate::eval::metrics::Row;
 use eomap::geometry::CELLS;
+use serde::{Deserialize, Serialize};
 
 /// Codes a map difference can span: `U5F3` values 0..=240.
 const CODES: usize = 241;
@@ -252,8 +253,32 @@ impl ToleranceFlags {
     }
 }
 
-/// Prints how int8 differs from float; `false` when outside `tol`.
-pub fn report(data: &Shard, float: (&Row, &[u8]), int8: (&Row, &[u8]), tol: Option<Tolerances>) -> bool {
+/// How int8 differs from float on a set, as `eval --json` and `check
+/// --json` write it (`int8 − float` throughout; shares in % of decided cells).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Summary {
+    /// Decided cells counted.
+    pub cells: u64,
+    /// MR, percentage points.
+    pub d_mr: f64,
+    /// UR at α = 0.3, 0.5, 0.7, points.
+    pub d_ur: [f64; 3],
+    /// Aggressiveness.
+    pub d_aggressiveness: f64,
+    /// Cells within 0, 1, 2 and 4 codes.
+    pub within_codes_percent: [f64; 4],
+    /// Cells later by more than 0 codes.
+    pub later_percent: f64,
+    /// Cells later by more than one code.
+    pub later_by_more_than_one_code_percent: f64,
+    /// The most codes any cell is later.
+    pub most_later_codes: i64,
+    /// Whether the tolerances held (`None`: none were asked for).
+    pub passed: Option<bool>,
+}
+
+/// Prints how int8 differs from float; `passed` is `Some(false)` when outside `tol`.
+pub fn report(data: &Shard, float: (&Row, &[u8]), int8: (&Row, &[u8]), tol: Option<Tolerances>) -> Summary {
     let (a, b) = (float.0, int8.0);
     let d = [b.mr - a.mr, b.ur_03 - a.ur_03, b.ur_05 - a.ur_05, b.ur_07 - a.ur_07];
     println!(
@@ -278,7 +303,18 @@ pub fn report(data: &Shard, float: (&Row, &[u8]), int8: (&Row, &[u8]), tol: Opti
     for (n, i) in worst.iter().take(5) {
         println!("  {n:>5}  {}", data.ids[*i]);
     }
-    let Some(tol) = tol else { return true };
+    let mut summary = Summary {
+        cells: cells.cells(),
+        d_mr: d[0],
+        d_ur: [d[1], d[2], d[3]],
+        d_aggressiveness: b.aggressiveness - a.aggressiveness,
+        within_codes_percent: [0, 1, 2, 4].map(|c| cells.within_percent(c)),
+        later_percent: cells.later_percent(),
+        later_by_more_than_one_code_percent: cells.later_by_more_than_percent(1),
+        most_later_codes: cells.most_later_codes(),
+        passed: None,
+    };
+    let Some(tol) = tol else { return summary };
     let mut held = vec![
         format!("|dMR| <= {} points", tol.max_dmr),
         format!("|dUR| <= {} points", tol.max_dur),
@@ -297,7 +333,8 @@ pub fn report(data: &Shard, float: (&Row, &[u8]), int8: (&Row, &[u8]), tol: Opti
         held.push(format!("no cell later by more than {most} code(s)"));
     }
     println!("{}: {}", if ok { "PASS" } else { "FAIL" }, held.join(", "));
-    ok
+    summary.passed = Some(ok);
+    summary
 }
 
 #[cfg(test)]

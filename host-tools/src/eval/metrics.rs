@@ -14,7 +14,7 @@
 //! - **MSE** = mean over all cells of (P - E)².
 
 use eomap::geometry::T;
-use serde::Serialize;
+use serde::{Deserialize, Serialize};
 
 /// The thresholds of the unseen recall.
 pub const UR_ALPHAS: [f64; 3] = [0.3, 0.5, 0.7];
@@ -41,7 +41,7 @@ pub struct Metrics {
 }
 
 /// One method's metrics row, as `eval --json` writes it.
-#[derive(Clone, Copy, Debug, PartialEq, Serialize)]
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
 pub struct Row {
     /// Missing rate, %.
     pub mr: f64,

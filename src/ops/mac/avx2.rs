@@ -1,0 +1,321 @@
+//! The x86-64 back end: the convolution and the addition compiled for AVX2
+//! (and AVX-VNNI), chosen at run time by [`super::with_vector_extensions`].
+
+use super::{Columns, Kernel, Mac, Quad, HALVES};
+use core::arch::x86_64::*;
+
+/// Runs a kernel compiled with AVX2, handing it [`Avx2`].
+#[target_feature(enable = "avx2")]
+pub fn run<K: Kernel>(kernel: K) -> K::Output {
+    kernel.run::<Avx2>()
+}
+
+/// Runs a kernel compiled with AVX2 and AVX-VNNI, handing it [`Vnni`].
+#[target_feature(enable = "avx2,avxvnni")]
+pub fn run_vnni<K: Kernel>(kernel: K) -> K::Output {
+    kernel.run::<Vnni>()
+}
+
+/// The [`Mac`] of a type that only its run function (which needs the
+/// type's features to be called) instantiates kernels with, so every
+/// `unsafe` call below runs on a CPU that has them; `$tile` is its 4x2 tile.
+macro_rules! vector_mac {
+    ($ty:ident, $tile:ident) => {
+        impl super::sealed::Sealed for $ty {}
+        impl Mac for $ty {
+            const QUADS: bool = true;
+
+            #[inline(always)]
+            fn dot_2x2(columns: &Columns, depth: usize, w0: &[u8], w1: &[u8]) -> [i32; 4] {
+                // SAFETY: the type is private to this module and only its
+                // run function, which needs the features, instantiates kernels with it.
+                unsafe { dot_2x2(columns, depth, w0, w1) }
+            }
+
+            #[inline(always)]
+            fn tile_4x2(columns: &Columns, depth: usize, w: [&[u8]; 4], q: &Quad) -> [[i16; 4]; 2] {
+                // SAFETY: as for `dot_2x2` above.
+                unsafe { $tile(columns, depth, w, q) }
+            }
+
+            #[inline(always)]
+            fn add_tabulated(t: &super::Tabulated, a: &[i16], b: &[i16], out: &mut [i16]) {
+                // SAFETY: as for `dot_2x2` above.
+                unsafe { add_tabulated(t, a, b, out) }
+            }
+        }
+    };
+}
+
+/// AVX2 with the 4x2 tile accumulating by AVX-VNNI. Only [`run_vnni`]
+/// names it, so it only runs on a CPU that has both.
+pub struct Vnni;
+vector_mac!(Vnni, tile_4x2_vnni);
+
+/// [`super::dot_2x2`] and the 4x2 tile with AVX2. Only [`run`] names it,
+/// so it only runs on a CPU that has AVX2.
+pub struct Avx2;
+vector_mac!(Avx2, tile_4x2);
+
+/// [`Mac::tile_4x2`]: eight `vpmaddwd` accumulators (4 channels × 2
+/// pixels) per 16 reduction indices, then the sums requantized eight at a
+/// time ([`requantize8`]) when the quad allows it.
+macro_rules! tile_4x2_body {
+    ($columns:ident, $depth:ident, $w:ident, $q:ident, $madd:expr) => {{
+        let (columns, depth, w, q) = ($columns, $depth, $w, $q);
+        let depth = w.iter().fold(depth.min(HALVES / 2), |d, w| d.min(w.len() / 2));
+        let (col0, col1) = columns.halves.split_at(HALVES / 2);
+        let steps = depth / 16;
+        let mut acc = [[_mm256_setzero_si256(); 2]; 4];
+        for i in 0..steps {
+            let at = 16 * i;
+            // SAFETY: `at + 16 <= depth`: halves `at..at + 16` are within both
+            // columns (HALVES / 2 each) and bytes `2 at..2 at + 32` within all
+            // four weight rows (`2 · depth <= len`, checked above); unaligned loads.
+            let (x0, x1) = unsafe {
+                (
+                    _mm256_loadu_si256(col0.as_ptr().add(at).cast()),
+                    _mm256_loadu_si256(col1.as_ptr().add(at).cast()),
+                )
+            };
+            for (a, w) in acc.iter_mut().zip(w) {
+                // SAFETY: as above.
+                let u = unsafe { _mm256_loadu_si256(w.as_ptr().add(2 * at).cast()) };
+                a[0] = $madd(a[0], u, x0);
+                a[1] = $madd(a[1], u, x1);
+            }
+        }
+        // Per pixel, three `vphaddd` leave each channel's sum of lanes 0..4
+        // in the low half and of lanes 4..8 in the high half.
+        let reduce = |p: usize| {
+            let h = _mm256_hadd_epi32(
+                _mm256_hadd_epi32(acc[0][p], acc[1][p]),
+                _mm256_hadd_epi32(acc[2][p], acc[3][p]),
+            );
+            _mm_add_epi32(_mm256_castsi256_si128(h), _mm256_extracti128_si256::<1>(h))
+        };
+        let (mut p0, mut p1) = (reduce(0), reduce(1));
+        let mut k = 16 * steps;
+        if depth - k >= 8 {
+            // SAFETY: `k + 8 <= depth`, within the columns and weights as above.
+            let (x0, x1) = unsafe {
+                (
+                    _mm_loadu_si128(col0.as_ptr().add(k).cast()),
+                    _mm_loadu_si128(col1.as_ptr().add(k).cast()),
+                )
+            };
+            // SAFETY: as above; bytes `2k..2k + 16` of each weight row.
+            let u = w.map(|w| unsafe { _mm_loadu_si128(w.as_ptr().add(2 * k).cast()) });
+            let t0 = [0, 1, 2, 3].map(|c| _mm_madd_epi16(u[c], x0));
+            let t1 = [0, 1, 2, 3].map(|c| _mm_madd_epi16(u[c], x1));
+            let sum4 = |t: [__m128i; 4]| _mm_hadd_epi32(_mm_hadd_epi32(t[0], t[1]), _mm_hadd_epi32(t[2], t[3]));
+            p0 = _mm_add_epi32(p0, sum4(t0));
+            p1 = _mm_add_epi32(p1, sum4(t1));
+            k += 8;
+        }
+        if k < depth || !q.vectorizable() {
+            let mut sums = [[0i32; 4]; 2];
+            // SAFETY: each row of `sums` has room for 4 lanes.
+            unsafe {
+                _mm_storeu_si128(sums[0].as_mut_ptr().cast(), p0);
+                _mm_storeu_si128(sums[1].as_mut_ptr().cast(), p1);
+            }
+            for k in k..depth {
+                let (x, y) = (col0[k] as i32, col1[k] as i32);
+                for (c, w) in w.iter().enumerate() {
+                    let v = super::portable::weight(w, k);
+                    sums[0][c] = sums[0][c].wrapping_add(v * x);
+                    sums[1][c] = sums[1][c].wrapping_add(v * y);
+                }
+            }
+            return q.requantize(sums);
+        }
+        requantize8(_mm256_set_m128i(p1, p0), q)
+    }};
+}
+
+#[target_feature(enable = "avx2")]
+#[inline]
+fn tile_4x2(columns: &Columns, depth: usize, w: [&[u8]; 4], q: &Quad) -> [[i16; 4]; 2] {
+    tile_4x2_body!(columns, depth, w, q, |a, u, x| _mm256_add_epi32(
+        a,
+        _mm256_madd_epi16(u, x)
+    ))
+}
+
+/// [`tile_4x2`] with AVX-VNNI: `vpdpwssd` multiplies, adds pairs and
+/// accumulates in one instruction.
+#[target_feature(enable = "avx2,avxvnni")]
+#[inline]
+fn tile_4x2_vnni(columns: &Columns, depth: usize, w: [&[u8]; 4], q: &Quad) -> [[i16; 4]; 2] {
+    tile_4x2_body!(columns, depth, w, q, |a, u, x| _mm256_dpwssd_avx_epi32(a, u, x))
+}
+
+/// [`Quad::requantize`] on eight lanes `[pixel 0: c0..c3, pixel 1: c0..c3]`
+/// for a [`Quad::vectorizable`] quad, step by step as [`crate::quant::Requantizer::apply`]:
+/// the bias added (wrapping), the doubling high multiply as
+/// `(x · m + 2^30) >> 31` on 64-bit even and odd lanes (no `MIN · MIN`:
+/// multipliers are non-negative), the rounding right shift with its
+/// remainder test, then the zero point and the clamp (the value is first
+/// clamped to ±2^16, which cannot change the int8 result and keeps the
+/// add from overflowing, as `saturating_add` would not either).
+#[target_feature(enable = "avx2")]
+#[inline]
+fn requantize8(sums: __m256i, q: &Quad) -> [[i16; 4]; 2] {
+    // SAFETY: each array holds the 4 lanes read.
+    let lanes = |v: &[i32; 4]| _mm256_broadcastsi128_si256(unsafe { _mm_loadu_si128(v.as_ptr().cast()) });
+    let bias = lanes(&q.bias);
+    let [multiplier, right, mask] = [lanes(&q.lanes[0]), lanes(&q.lanes[1]), lanes(&q.lanes[2])];
+    let x = _mm256_add_epi32(sums, bias);
+    let v = to_lanes(x, multiplier, right, mask, q.zero_point, [q.min, q.max]);
+    [
+        [v[0] as i16, v[1] as i16, v[2] as i16, v[3] as i16],
+        [v[4] as i16, v[5] as i16, v[6] as i16, v[7] as i16],
+    ]
+}
+
+/// `Requantizer::to_activation` on eight lanes with per-lane multiplier
+/// (non-negative), right shift and remainder mask, no left shift, and
+/// zero point and clamps inside `i16` (see [`requantize8`]).
+#[target_feature(enable = "avx2")]
+#[inline]
+fn to_lanes(
+    x: __m256i,
+    multiplier: __m256i,
+    right: __m256i,
+    mask: __m256i,
+    zero_point: i32,
+    [min, max]: [i32; 2],
+) -> [i32; 8] {
+    let round = _mm256_set1_epi64x(1 << 30);
+    let even = _mm256_srli_epi64::<31>(_mm256_add_epi64(_mm256_mul_epi32(x, multiplier), round));
+    let odd = _mm256_add_epi64(
+        _mm256_mul_epi32(_mm256_srli_epi64::<32>(x), _mm256_srli_epi64::<32>(multiplier)),
+        round,
+    );
+    // Bits 31..63 of each product: the even lanes' low words, the odd lanes' moved up.
+    let high = _mm256_blend_epi32::<0b1010_1010>(even, _mm256_slli_epi64::<1>(odd));
+    let remainder = _mm256_and_si256(high, mask);
+    // threshold = (mask >> 1) + (high < 0); `cmpgt` gives −1 for true.
+    let threshold = _mm256_sub_epi32(
+        _mm256_srai_epi32::<1>(mask),
+        _mm256_cmpgt_epi32(_mm256_setzero_si256(), high),
+    );
+    let shifted = _mm256_sub_epi32(_mm256_srav_epi32(high, right), _mm256_cmpgt_epi32(remainder, threshold));
+    // ±2^16 cannot change an output clamped inside i16 with an i16 zero point.
+    let bound = _mm256_set1_epi32(1 << 16);
+    let limited = _mm256_min_epi32(
+        _mm256_max_epi32(shifted, _mm256_sub_epi32(_mm256_setzero_si256(), bound)),
+        bound,
+    );
+    let out = _mm256_add_epi32(limited, _mm256_set1_epi32(zero_point));
+    let out = _mm256_min_epi32(_mm256_max_epi32(out, _mm256_set1_epi32(min)), _mm256_set1_epi32(max));
+    let mut v = [0i32; 8];
+    // SAFETY: `v` has room for the 8 lanes.
+    unsafe { _mm256_storeu_si256(v.as_mut_ptr().cast(), out) };
+    v
+}
+
+/// [`Mac::add_tabulated`] with AVX2: eight elements at a time, both
+/// tables read with `vpgatherdd`, the sum requantized by [`to_lanes`];
+/// the last `len % 8` elements (and sums that [`super::Tabulated::vectorizable`]
+/// refuses) by the scalar definition.
+#[target_feature(enable = "avx2")]
+pub fn add_tabulated(t: &super::Tabulated, a: &[i16], b: &[i16], out: &mut [i16]) {
+    let len = a.len().min(b.len()).min(out.len());
+    let mut done = 0;
+    if t.vectorizable() {
+        let (m, _, right, mask) = t.sum.parts();
+        let (m, right, mask) = (
+            _mm256_set1_epi32(m),
+            _mm256_set1_epi32(right as i32),
+            _mm256_set1_epi32(mask),
+        );
+        let (low, high) = (_mm256_set1_epi32(-128), _mm256_set1_epi32(127));
+        let bias = _mm256_set1_epi32(128);
+        // An input clamped to int8, then its table index.
+        let index = |v: __m256i| _mm256_add_epi32(_mm256_min_epi32(_mm256_max_epi32(v, low), high), bias);
+        for ((a8, b8), o8) in a.chunks_exact(8).zip(b.chunks_exact(8)).zip(out.chunks_exact_mut(8)) {
+            // SAFETY: 8 values (16 bytes) of each chunk are read; every gathered
+            // index is in 0..=255 (clamped just above), inside the 256-entry tables.
+            let (sa, sb) = unsafe {
+                let xa = index(_mm256_cvtepi16_epi32(_mm_loadu_si128(a8.as_ptr().cast())));
+                let xb = index(_mm256_cvtepi16_epi32(_mm_loadu_si128(b8.as_ptr().cast())));
+                (
+                    _mm256_i32gather_epi32::<4>(t.a.as_ptr(), xa),
+                    _mm256_i32gather_epi32::<4>(t.b.as_ptr(), xb),
+                )
+            };
+            let v = to_lanes(_mm256_add_epi32(sa, sb), m, right, mask, t.zero_point, [-128, 127]);
+            for (o, v) in o8.iter_mut().zip(v) {
+                *o = v as i16;
+            }
+            done += 8;
+        }
+    }
+    for ((o, &x), &y) in out[done..len].iter_mut().zip(&a[done..len]).zip(&b[done..len]) {
+        *o = t.one(x, y);
+    }
+}
+
+/// 16 int16 columns × 16 int16 weights per step: `vpmaddwd` multiplies
+/// and adds pairs, four accumulators of
+/// eight `i32` lanes, summed across lanes at the end; then one 8-wide
+/// step if 8 indices remain (every spec depth is a multiple of 8) and
+/// the rest in scalar code. Integer sums in any order: the same result as
+/// [`super::dot_2x2_portable`].
+#[target_feature(enable = "avx2")]
+fn dot_2x2(columns: &Columns, depth: usize, w0: &[u8], w1: &[u8]) -> [i32; 4] {
+    let depth = depth.min(w0.len() / 2).min(w1.len() / 2).min(HALVES / 2);
+    let (col0, col1) = columns.halves.split_at(HALVES / 2);
+    let steps = depth / 16;
+    let (mut a00, mut a01, mut a10, mut a11) = (
+        _mm256_setzero_si256(),
+        _mm256_setzero_si256(),
+        _mm256_setzero_si256(),
+        _mm256_setzero_si256(),
+    );
+    for i in 0..steps {
+        let at = 16 * i;
+        // SAFETY: `at + 16 <= depth`: halves `at..at + 16` within `col0`, `col1`
+        // (HALVES / 2 each), bytes `2 at..2 at + 32` within `w0` and `w1`
+        // (`2 · depth <= len`, checked above); unaligned loads.
+        let (x0, x1, u, v) = unsafe {
+            (
+                _mm256_loadu_si256(col0.as_ptr().add(at).cast()),
+                _mm256_loadu_si256(col1.as_ptr().add(at).cast()),
+                _mm256_loadu_si256(w0.as_ptr().add(2 * at).cast()),
+                _mm256_loadu_si256(w1.as_ptr().add(2 * at).cast()),
+            )
+        };
+        a00 = _mm256_add_epi32(a00, _mm256_madd_epi16(u, x0));
+        a01 = _mm256_add_epi32(a01, _mm256_madd_epi16(u, x1));
+        a10 = _mm256_add_epi32(a10, _mm256_madd_epi16(v, x0));
+        a11 = _mm256_add_epi32(a11, _mm256_madd_epi16(v, x1));
+    }
+    // Across lanes: three `vphaddd` and one add give [a00, a01, a10, a11].
+    let sums = _mm256_hadd_epi32(_mm256_hadd_epi32(a00, a01), _mm256_hadd_epi32(a10, a11));
+    let mut total = _mm_add_epi32(_mm256_castsi256_si128(sums), _mm256_extracti128_si256::<1>(sums));
+    let mut k = 16 * steps;
+    if depth - k >= 8 {
+        // SAFETY: `k + 8 <= depth`, within the columns and weights as above.
+        let (x0, x1, u, v) = unsafe {
+            (
+                _mm_loadu_si128(col0.as_ptr().add(k).cast()),
+                _mm_loadu_si128(col1.as_ptr().add(k).cast()),
+                _mm_loadu_si128(w0.as_ptr().add(2 * k).cast()),
+                _mm_loadu_si128(w1.as_ptr().add(2 * k).cast()),
+            )
+        };
+        let (t00, t01) = (_mm_madd_epi16(u, x0), _mm_madd_epi16(u, x1));
+        let (t10, t11) = (_mm_madd_epi16(v, x0), _mm_madd_epi16(v, x1));
+        let tail = _mm_hadd_epi32(_mm_hadd_epi32(t00, t01), _mm_hadd_epi32(t10, t11));
+        total = _mm_add_epi32(total, tail);
+        k += 8;
+    }
+    let mut acc = [0i32; 4];
+    // SAFETY: `acc` has room for the 4 lanes.
+    unsafe { _mm_storeu_si128(acc.as_mut_ptr().cast(), total) };
+    super::portable::accumulate_2x2(&mut acc, columns, w0, w1, k..depth);
+    acc
+}

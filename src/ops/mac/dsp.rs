@@ -1,0 +1,215 @@
+//! The Cortex-M back end (`thumbv7em`, the DSP extension): `SMLAD` on
+//! pairs of `i16`, in `asm!` because stable Rust has no `__smlad`.
+
+use super::{Columns, Window, GROUP};
+
+/// One group of four reduction indices for the 2x2 tile: the `i16`
+/// weight words of channel 0 (`[w0]`, two words) and channel 1 (`[w1]`)
+/// against the four column words at `[c]` (pixel 0's two, then pixel
+/// 1's), eight `SMLAD`s; `w0`, `w1` advance by 8 bytes and `c` by 16.
+/// `$load` loads a pair of weight words: one `LDRD` (13 instructions a
+/// group) where the weights are 4-byte aligned, two `LDR`s (15) elsewhere.
+macro_rules! group {
+    ($load0:literal, $load1:literal) => {
+        concat!(
+            "ldrd {x0}, {x1}, [{c}]\n",
+            $load0,
+            "smlad {a00}, {t0}, {x0}, {a00}\n",
+            "smlad {a00}, {t1}, {x1}, {a00}\n",
+            "ldrd {x0}, {x1}, [{c}, #8]\n",
+            "smlad {a01}, {t0}, {x0}, {a01}\n",
+            "smlad {a01}, {t1}, {x1}, {a01}\n",
+            $load1,
+            "smlad {a11}, {t0}, {x0}, {a11}\n",
+            "smlad {a11}, {t1}, {x1}, {a11}\n",
+            "ldrd {x0}, {x1}, [{c}], #16\n",
+            "smlad {a10}, {t0}, {x0}, {a10}\n",
+            "smlad {a10}, {t1}, {x1}, {a10}\n",
+        )
+    };
+}
+
+/// The `LDRD` loads of [`group`].
+macro_rules! aligned {
+    () => {
+        group!("ldrd {t0}, {t1}, [{w0}], #8\n", "ldrd {t0}, {t1}, [{w1}], #8\n")
+    };
+}
+
+/// The `LDR` loads of [`group`].
+macro_rules! unaligned {
+    () => {
+        group!(
+            "ldr {t0}, [{w0}], #4\nldr {t1}, [{w0}], #4\n",
+            "ldr {t0}, [{w1}], #4\nldr {t1}, [{w1}], #4\n"
+        )
+    };
+}
+
+/// A loop of `$n` iterations of the given groups over the tile's registers.
+macro_rules! tile_loop {
+    ($n:expr, $w0:ident, $w1:ident, $c:ident, $acc:ident, $($body:tt)*) => {
+        core::arch::asm!(
+            "2:",
+            $($body)*
+            "subs {n}, {n}, #1",
+            "bne 2b",
+            w0 = inout(reg) $w0,
+            w1 = inout(reg) $w1,
+            c = inout(reg) $c,
+            n = inout(reg) $n => _,
+            a00 = inout(reg) $acc[0],
+            a01 = inout(reg) $acc[1],
+            a10 = inout(reg) $acc[2],
+            a11 = inout(reg) $acc[3],
+            t0 = out(reg) _,
+            t1 = out(reg) _,
+            x0 = out(reg) _,
+            x1 = out(reg) _,
+            options(nostack, readonly),
+        )
+    };
+}
+
+/// [`super::copy_run`] in assembly: 5 instructions per four values.
+#[inline(always)]
+pub fn copy_run(dst: &mut [i16], src: &[i16]) {
+    let groups = (src.len() / GROUP).min((dst.len() + GROUP) / (2 * GROUP));
+    if groups == 0 || !(dst.as_ptr() as usize).is_multiple_of(4) {
+        return super::portable::copy_run_portable(dst, src);
+    }
+    // SAFETY: `groups` iterations; iteration g reads the two (possibly
+    // unaligned, allowed for LDR) words at `src + 8g` bytes, inside `src`
+    // since `4 · groups <= src.len()` values, and writes the two words at
+    // `dst + 16g` bytes, i.e. halves `8g..8g + 4`, inside `dst` since
+    // `8 · (groups - 1) + 4 <= dst.len()` halves, and 4-aligned as STRD
+    // needs (checked above; `16g` keeps it). `dst` is a unique borrow, so
+    // nothing else sees the writes. No stack; the loop clobbers the flags.
+    unsafe {
+        core::arch::asm!(
+            "2:",
+            "ldr {a}, [{s}], #4",
+            "ldr {b}, [{s}], #4",
+            "strd {a}, {b}, [{d}], #16",
+            "subs {n}, {n}, #1",
+            "bne 2b",
+            s = inout(reg) src.as_ptr() => _,
+            d = inout(reg) dst.as_mut_ptr() => _,
+            n = inout(reg) groups => _,
+            a = out(reg) _,
+            b = out(reg) _,
+            options(nostack),
+        );
+    }
+}
+
+/// [`super::Columns::put_window`] on the DSP layout, for windows whose
+/// runs are whole groups (`k_stride`, `k_offset`, `run` multiples of 4):
+/// per run, an assembly loop of 9 instructions per four values of each
+/// pixel; the caller has checked the bounds (see `put_window`).
+#[inline(always)]
+pub fn copy_window(halves: &mut [i16; super::HALVES], src: &[i16], w: &Window) {
+    let groups = w.run / GROUP;
+    if groups == 0 {
+        return;
+    }
+    let step = 2 * w.pixel_step;
+    for r in 0..w.rows {
+        for t in 0..w.taps {
+            let at = w.start + r * w.row_stride + t * w.tap_stride;
+            let k = (r * w.taps + t) * w.k_stride + w.k_offset;
+            // With k a multiple of 4, group k / 4 starts at half 8 · k / 4 = 2k.
+            let (a, d) = (src.as_ptr().wrapping_add(at), halves.as_mut_ptr().wrapping_add(2 * k));
+            // SAFETY: `put_window` checked `at + pixel_step + run <= src.len()`
+            // for the last row and tap (so for every one: strides are
+            // non-negative) and `k + run <= HALVES / 2`. Iteration g reads the
+            // (possibly unaligned, allowed for LDR) words at `a + 8g`, `+ 4`
+            // bytes and the same `step` bytes (`pixel_step` values) further on,
+            // inside `src` as `4g + 4 <= run`, and writes the four words at
+            // `d + 16g` bytes, halves `2k + 8g .. + 8 <= 2 (k + run) <= HALVES`,
+            // inside `halves` (a unique borrow) and 4-aligned (`halves` is
+            // 8-aligned, 2k is a multiple of 8 halves) as STRD needs. No stack;
+            // the loop clobbers the flags.
+            unsafe {
+                core::arch::asm!(
+                    "2:",
+                    "ldr {x}, [{s}, {step}]",
+                    "add {p}, {s}, {step}",
+                    "ldr {y}, [{p}, #4]",
+                    "strd {x}, {y}, [{d}, #8]",
+                    "ldr {y}, [{s}, #4]",
+                    "ldr {x}, [{s}], #8",
+                    "strd {x}, {y}, [{d}], #16",
+                    "subs {n}, {n}, #1",
+                    "bne 2b",
+                    s = inout(reg) a => _,
+                    d = inout(reg) d => _,
+                    n = inout(reg) groups => _,
+                    step = in(reg) step,
+                    p = out(reg) _,
+                    x = out(reg) _,
+                    y = out(reg) _,
+                    options(nostack),
+                );
+            }
+        }
+    }
+}
+
+/// [`super::dot_2x2`] with `SMLAD`: whole groups in assembly, the tail in Rust.
+#[inline]
+pub fn dot_2x2(columns: &Columns, depth: usize, w0: &[u8], w1: &[u8]) -> [i32; 4] {
+    let depth = depth.min(w0.len() / 2).min(w1.len() / 2).min(columns.halves.len() / 2);
+    let groups = depth / GROUP;
+    let mut acc = [0i32; 4];
+    if groups > 0 {
+        let (quads, rest) = (groups / 4, groups % 4);
+        let (mut p0, mut p1, mut c) = (w0.as_ptr(), w1.as_ptr(), columns.halves.as_ptr());
+        let aligned = (p0 as usize | p1 as usize).is_multiple_of(4);
+        // SAFETY: the loops run `4 · quads + rest = groups` groups; group g
+        // reads the words at `c + 16g + {0, 4, 8, 12}` (two GROUP halves of
+        // each pixel: inside `halves`, since `2 · GROUP · groups <= 2 · depth
+        // <= halves.len()`, and 4-aligned as LDRD needs, since `Columns` is
+        // 8-aligned and 16g is a multiple of 4), and the 8 bytes at
+        // `w0 + 8g` and at `w1 + 8g`, inside `w0` and `w1` since
+        // `2 · GROUP · groups <= 2 · depth <= len`: with LDRD only when both
+        // are 4-aligned (checked just above; 8g keeps it), else with LDR,
+        // which the Cortex-M4/M7 allow unaligned. The loops write only the
+        // registers they name, touch no stack, and clobber the flags.
+        unsafe {
+            match (aligned, quads > 0) {
+                (true, true) => tile_loop!(quads, p0, p1, c, acc, aligned!(), aligned!(), aligned!(), aligned!(),),
+                (false, true) => {
+                    tile_loop!(
+                        quads,
+                        p0,
+                        p1,
+                        c,
+                        acc,
+                        unaligned!(),
+                        unaligned!(),
+                        unaligned!(),
+                        unaligned!(),
+                    )
+                }
+                _ => {}
+            }
+            match (aligned, rest > 0) {
+                (true, true) => tile_loop!(rest, p0, p1, c, acc, aligned!(),),
+                (false, true) => tile_loop!(rest, p0, p1, c, acc, unaligned!(),),
+                _ => {}
+            }
+        }
+        // The pointers end past the groups; nothing reads them after the loops.
+        let _ = (p0, p1, c);
+    }
+    for k in groups * GROUP..depth {
+        let (a, b) = (columns.get(0, k), columns.get(1, k));
+        let (u, v) = (super::portable::weight(w0, k), super::portable::weight(w1, k));
+        acc[0] = acc[0].wrapping_add(u * a);
+        acc[1] = acc[1].wrapping_add(u * b);
+        acc[2] = acc[2].wrapping_add(v * a);
+        acc[3] = acc[3].wrapping_add(v * b);
+    }
+    acc
+}

@@ -1,0 +1,705 @@
+//! Multiply-accumulate kernels for the convolution: the one module of the
+//! crate allowed `unsafe`, for the Cortex-M DSP instructions and the x86-64
+//! vector intrinsics.
+//!
+//! The convolution ([`super::conv`]) copies the `i16` activations of two output
+//! pixels into [`Columns`] (the raw values: the convolution folds
+//! the input zero point into its bias, so padding is the zero point), then
+//! asks for tiles of dot products against the `i16` weights: 2 output
+//! channels × 2 pixels ([`dot_2x2`]), or 4 × 2 requantized ([`Mac::tile_4x2`])
+//! where the vector width pays. Where the columns' elements sit is this
+//! module's business (`Columns::slot`), chosen per target so that the inner
+//! loop does no shuffling:
+//!
+//! - **Cortex-M with DSP** (`thumbv7em`): per group of four reduction
+//!   indices `k0..k3`, the words `(x_k0, x_k1)`, `(x_k2, x_k3)` of pixel 0,
+//!   then the same of pixel 1. The weights are stored as `i16` (see
+//!   [`crate::blob::VERSION`]), so a word of weights is the other operand of
+//!   one `SMLAD` as it is: 13 instructions for 16 MACs with `LDRD` weight
+//!   loads (weights 4-byte aligned in memory), 15 with `LDR`s otherwise,
+//!   plus a quarter of a loop branch (CMSIS-NN's `arm_nn_mat_mult_kernel_s8_s16`,
+//!   which unpacks int8 weights with `SXTB16`, does 20). Stable Rust has no
+//!   `__smlad`, and LLVM does not form `SMLAD` from safe code here, hence
+//!   `asm!`.
+//! - **Everywhere else**: each pixel's column in reduction order, so that the
+//!   safe loop of [`dot_2x2`] vectorizes; with the `std` feature on x86-64,
+//!   [`with_vector_extensions`] runs the convolution and the addition
+//!   compiled for AVX2 (and AVX-VNNI) when the CPU has them.
+//!
+//! All compute the same integer sums in wrapping `i32` arithmetic, so the
+//! result is the same on every target; [`dot_2x2_portable`] is the safe path
+//! and is compiled everywhere, and the tests (on the host, and in the
+//! firmware under QEMU) hold every other path to it bit for bit.
+//!
+//! One file per back end: `portable.rs` (safe, everywhere), `dsp.rs`
+//! (`SMLAD`, Cortex-M), `avx2.rs` (AVX2 and AVX-VNNI, x86-64 with `std`);
+//! this file holds what they share: the columns, the tiles' requantization
+//! and the dispatch. `unsafe` is allowed in this folder only, each block
+//! with its `SAFETY` comment.
+#![allow(unsafe_code)]
+
+use crate::arch::{LayerKind, LAYERS, LAYER_COUNT};
+use crate::quant::Requantizer;
+
+/// The longest reduction of any convolution of the spec (`in_channels · k²`).
+pub const MAX_DEPTH: usize = {
+    let mut max = 0;
+    let mut i = 0;
+    while i < LAYER_COUNT {
+        let l = &LAYERS[i];
+        if matches!(l.kind, LayerKind::Conv) && l.weight_count() / l.out_channels > max {
+            max = l.weight_count() / l.out_channels;
+        }
+        i += 1;
+    }
+    max
+};
+
+/// Reduction indices per group of the DSP layout.
+const GROUP: usize = 4;
+/// Room for two pixels' columns, rounded up to whole groups.
+const HALVES: usize = 2 * MAX_DEPTH.div_ceil(GROUP) * GROUP;
+
+/// The int16 columns of two output pixels (one value for every tap and
+/// input channel: the convolution writes raw inputs and pads with the zero
+/// point), in the layout of this target.
+#[derive(Clone)]
+#[repr(C, align(8))]
+pub struct Columns {
+    halves: [i16; HALVES],
+}
+
+/// Where [`Columns::put_window`] reads and writes (see there). Offsets,
+/// strides and lengths in the source count activations (`i16`s).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub struct Window {
+    /// Offset of pixel 0's first value.
+    pub start: usize,
+    /// Values between kernel rows.
+    pub row_stride: usize,
+    /// Kernel rows.
+    pub rows: usize,
+    /// Values between the runs of one row.
+    pub tap_stride: usize,
+    /// Runs per row.
+    pub taps: usize,
+    /// Values per run.
+    pub run: usize,
+    /// Reduction indices between runs.
+    pub k_stride: usize,
+    /// Reduction index of the first run.
+    pub k_offset: usize,
+    /// Values from pixel 0's data to pixel 1's.
+    pub pixel_step: usize,
+}
+
+impl Default for Columns {
+    fn default() -> Self {
+        Self::new()
+    }
+}
+
+/// The DSP layout is used: a `thumbv7em` target (Cortex-M4/M7), see `build.rs`.
+const DSP: bool = cfg!(eomap_dsp);
+
+impl Columns {
+    /// Bytes of a [`Columns`] (kept on the stack of [`super::conv::conv2d`]).
+    pub const BYTES: usize = core::mem::size_of::<Self>();
+
+    /// Zeroed columns.
+    pub const fn new() -> Self {
+        Self { halves: [0; HALVES] }
+    }
+
+    /// Index of reduction index `k` of `pixel` (0 or 1).
+    #[inline(always)]
+    const fn slot(pixel: usize, k: usize) -> usize {
+        if DSP {
+            // Group g of pixel p: halves 8g + 4p + [k0, k1, k2, k3].
+            2 * GROUP * (k / GROUP) + GROUP * pixel + k % GROUP
+        } else {
+            pixel * (HALVES / 2) + k
+        }
+    }
+
+    /// Sets reduction index `k` of `pixel` to `value` (ignored past the end).
+    #[inline(always)]
+    pub fn put(&mut self, pixel: usize, k: usize, value: i16) {
+        if let Some(h) = self.halves.get_mut(Self::slot(pixel, k)) {
+            *h = value;
+        }
+    }
+
+    /// Sets reduction indices `k..k + 4` of `pixel` to `four`.
+    #[inline(always)]
+    pub fn put4(&mut self, pixel: usize, k: usize, four: [i16; 4]) {
+        if DSP && k.is_multiple_of(GROUP) {
+            // One group: its four halves are contiguous.
+            let start = Self::slot(pixel, k);
+            if let Some(dst) = self.halves.get_mut(start..start + GROUP) {
+                dst.copy_from_slice(&four);
+            }
+        } else {
+            for (i, &v) in four.iter().enumerate() {
+                self.put(pixel, k + i, v);
+            }
+        }
+    }
+
+    /// Sets `src.len()` consecutive reduction indices from `k` of `pixel` to `src`.
+    #[inline(always)]
+    pub fn put_run(&mut self, pixel: usize, k: usize, src: &[i16]) {
+        if DSP && k.is_multiple_of(GROUP) {
+            let whole = src.len() - src.len() % GROUP;
+            let start = Self::slot(pixel, k);
+            // Whole groups are 8 halves apart; the last needs only its own 4.
+            let end = (start + 2 * whole).saturating_sub(GROUP);
+            if let (Some(dst), Some(body)) = (self.halves.get_mut(start..end), src.get(..whole)) {
+                copy_run(dst, body);
+            }
+            for (i, &v) in src.iter().enumerate().skip(whole) {
+                self.put(pixel, k + i, v);
+            }
+        } else if DSP {
+            for (i, &v) in src.iter().enumerate() {
+                self.put(pixel, k + i, v);
+            }
+        } else {
+            let start = Self::slot(pixel, k);
+            if let Some(dst) = self.halves.get_mut(start..start + src.len()) {
+                dst.copy_from_slice(src);
+            }
+        }
+    }
+
+    /// Fills both pixels from one channels-last input whose taps are all
+    /// inside (no padding): for every row `r < rows` and tap `t < taps`, the
+    /// `run` values at `src[start + r·row_stride + t·tap_stride..]` (pixel 0)
+    /// and `pixel_step` bytes further on (pixel 1) become reduction indices
+    /// `(r·taps + t)·k_stride + k_offset..`. Returns false, writing nothing,
+    /// if any of it is out of bounds.
+    #[inline(always)]
+    pub fn put_window(&mut self, src: &[i16], w: &Window) -> bool {
+        let last_src =
+            w.start + (w.rows.max(1) - 1) * w.row_stride + (w.taps.max(1) - 1) * w.tap_stride + w.pixel_step + w.run;
+        let last_k = ((w.rows * w.taps).max(1) - 1) * w.k_stride + w.k_offset + w.run;
+        if w.rows == 0 || w.taps == 0 || last_src > src.len() || last_k > HALVES / 2 {
+            return false;
+        }
+        #[cfg(eomap_dsp)]
+        if w.k_stride.is_multiple_of(GROUP) && w.k_offset.is_multiple_of(GROUP) && w.run.is_multiple_of(GROUP) {
+            // Checked above: every read inside `src`, every index below `HALVES / 2`.
+            dsp::copy_window(&mut self.halves, src, w);
+            return true;
+        }
+        for r in 0..w.rows {
+            for t in 0..w.taps {
+                let at = w.start + r * w.row_stride + t * w.tap_stride;
+                let k = (r * w.taps + t) * w.k_stride + w.k_offset;
+                let (Some(a), Some(b)) = (
+                    src.get(at..at + w.run),
+                    src.get(at + w.pixel_step..at + w.pixel_step + w.run),
+                ) else {
+                    continue;
+                };
+                self.put_run(0, k, a);
+                self.put_run(1, k, b);
+            }
+        }
+        true
+    }
+
+    /// Sets `len` consecutive reduction indices from `k` of `pixel` to 0.
+    #[inline(always)]
+    pub fn put_zeros(&mut self, pixel: usize, k: usize, len: usize) {
+        self.put_fill(pixel, k, len, 0);
+    }
+
+    /// Sets `len` consecutive reduction indices from `k` of `pixel` to
+    /// `value` (the padding: the input zero point, as the columns are raw).
+    #[inline(always)]
+    pub fn put_fill(&mut self, pixel: usize, k: usize, len: usize, value: i16) {
+        if DSP && k.is_multiple_of(GROUP) && len.is_multiple_of(GROUP) {
+            for g in 0..len / GROUP {
+                let start = Self::slot(pixel, k + GROUP * g);
+                if let Some(dst) = self.halves.get_mut(start..start + GROUP) {
+                    dst.fill(value);
+                }
+            }
+        } else if !DSP {
+            let start = Self::slot(pixel, k);
+            if let Some(dst) = self.halves.get_mut(start..start + len) {
+                dst.fill(value);
+            }
+        } else {
+            for i in 0..len {
+                self.put(pixel, k + i, value);
+            }
+        }
+    }
+
+    /// Reduction index `k` of `pixel` (0 past the end).
+    #[inline(always)]
+    fn get(&self, pixel: usize, k: usize) -> i32 {
+        self.halves.get(Self::slot(pixel, k)).map_or(0, |&h| h as i32)
+    }
+}
+
+/// The DSP layout's runs: every four values of `src` (whole groups) become
+/// the group `(x0, x1, x2, x3)` at the start of each 8 halves of `dst`
+/// (the other 4 belong to the other pixel and are left alone; the last group
+/// needs only its own 4 halves).
+#[cfg_attr(not(eomap_dsp), allow(dead_code))]
+#[inline(always)]
+fn copy_run(dst: &mut [i16], src: &[i16]) {
+    #[cfg(eomap_dsp)]
+    {
+        dsp::copy_run(dst, src)
+    }
+    #[cfg(not(eomap_dsp))]
+    {
+        portable::copy_run_portable(dst, src)
+    }
+}
+
+/// Self-check of the column writers on this target (used by the tests and
+/// run by the firmware under QEMU, where the DSP layout is live): for every
+/// start `k` and length up to [`MAX_DEPTH`], [`Columns::put_run`] and
+/// [`Columns::put_zeros`] leave exactly what single [`Columns::put`]s do, for
+/// both pixels, without touching anything else, and three
+/// [`Columns::put_window`] shapes do too. Returns the number of cases
+/// checked (`MAX_DEPTH + 4`), or 0 at the first difference.
+pub fn check_columns() -> usize {
+    let src: [i16; MAX_DEPTH] = core::array::from_fn(|i| (i as i32 * 37 - 2048) as i16);
+    let mut checked = 0;
+    for k in 0..=MAX_DEPTH {
+        let len = MAX_DEPTH - k;
+        let (mut run, mut single) = (Columns::new(), Columns::new());
+        run.halves.fill(99);
+        single.halves.fill(99);
+        let pixel = k % 2;
+        run.put_run(pixel, k, &src[..len]);
+        for (i, &v) in src[..len].iter().enumerate() {
+            single.put(pixel, k + i, v);
+        }
+        let zeros = len.min(13);
+        run.put_zeros(1 - pixel, k, zeros);
+        for i in 0..zeros {
+            single.put(1 - pixel, k + i, 0);
+        }
+        if run.halves != single.halves {
+            return 0;
+        }
+        checked += 1;
+    }
+    // Windows: a 3x3 kernel over 4-channel pixels of an 8-wide image, one
+    // copy of the whole row (taps 1) and one run per tap (taps 3, the
+    // second input of a concatenation at k_offset 4), against single puts.
+    let image: [i16; 8 * 8 * 8] = core::array::from_fn(|i| (i as i32 * 53 - 2000) as i16);
+    for (taps, run, k_stride, k_offset, channels) in [(1, 24, 24, 0, 8), (3, 4, 12, 4, 8), (3, 8, 8, 0, 8)] {
+        let w = Window {
+            start: 8 * channels + channels,
+            row_stride: 8 * channels,
+            rows: 3,
+            tap_stride: channels,
+            taps,
+            run,
+            k_stride,
+            k_offset,
+            pixel_step: channels,
+        };
+        let (mut window, mut single) = (Columns::new(), Columns::new());
+        if !window.put_window(&image, &w) {
+            return 0;
+        }
+        for r in 0..w.rows {
+            for t in 0..w.taps {
+                let at = w.start + r * w.row_stride + t * w.tap_stride;
+                let k = (r * w.taps + t) * w.k_stride + w.k_offset;
+                for i in 0..w.run {
+                    let value = |at: usize| image.get(at).copied().unwrap_or(0);
+                    single.put(0, k + i, value(at + i));
+                    single.put(1, k + i, value(at + w.pixel_step + i));
+                }
+            }
+        }
+        if window.halves != single.halves {
+            return 0;
+        }
+        checked += 1;
+    }
+    checked
+}
+
+/// `[w0·x0, w0·x1, w1·x0, w1·x1]` over the first `depth` reduction indices:
+/// two output channels' int8 weights `w0`, `w1` against the columns of
+/// pixels 0 and 1, in wrapping `i32` arithmetic. Weights past `depth` are
+/// ignored; missing ones count as 0.
+#[inline(always)]
+pub fn dot_2x2(columns: &Columns, depth: usize, w0: &[u8], w1: &[u8]) -> [i32; 4] {
+    #[cfg(eomap_dsp)]
+    {
+        dsp::dot_2x2(columns, depth, w0, w1)
+    }
+    #[cfg(not(eomap_dsp))]
+    {
+        dot_2x2_vectorizable(columns, depth, w0, w1)
+    }
+}
+
+/// The multiply-accumulate a [`Kernel`] is handed: [`dot_2x2`] (the target's
+/// own) or, on x86-64 hosts with AVX2, the same sums with AVX2 intrinsics.
+/// Sealed: only [`with_vector_extensions`] picks one.
+pub trait Mac: sealed::Sealed {
+    /// Whether [`Mac::tile_4x2`] is faster than two [`Mac::dot_2x2`] tiles
+    /// (it is with AVX2, whose requantization runs eight lanes at a time; on
+    /// the Cortex-M7 the pairs measured 2.5 % fewer instructions).
+    const QUADS: bool = false;
+
+    /// As [`dot_2x2`].
+    fn dot_2x2(columns: &Columns, depth: usize, w0: &[u8], w1: &[u8]) -> [i32; 4];
+
+    /// The int8 addition from its two inputs' tables, element by element
+    /// ([`Tabulated::one`]); AVX2 does eight at a time.
+    #[inline(always)]
+    fn add_tabulated(t: &Tabulated, a: &[i16], b: &[i16], out: &mut [i16]) {
+        for ((o, &x), &y) in out.iter_mut().zip(a).zip(b) {
+            *o = t.one(x, y);
+        }
+    }
+
+    /// Four output channels × the two pixels, requantized: `[pixel][channel]`.
+    /// By default two [`dot_2x2`] tiles and [`Quad::requantize`].
+    #[inline(always)]
+    fn tile_4x2(columns: &Columns, depth: usize, w: [&[u8]; 4], q: &Quad) -> [[i16; 4]; 2] {
+        let [a00, a01, a10, a11] = Self::dot_2x2(columns, depth, w[0], w[1]);
+        let [b00, b01, b10, b11] = Self::dot_2x2(columns, depth, w[2], w[3]);
+        q.requantize([[a00, a10, b00, b10], [a01, a11, b01, b11]])
+    }
+}
+
+/// An int8 addition with each input's rescaling tabulated over its 256
+/// values (see [`super::add`]): `out = sum(a[x] + b[y])`.
+#[derive(Clone, Debug)]
+pub struct Tabulated {
+    /// `a[x + 128]`: the first input's value `x` rescaled.
+    pub a: [i32; 256],
+    /// `b[y + 128]`: the second input's value `y` rescaled.
+    pub b: [i32; 256],
+    /// The sum's requantization.
+    pub sum: Requantizer,
+    /// Zero point of the output.
+    pub zero_point: i32,
+    /// Whether every table entry is within ±2^28 (so the sum of two cannot
+    /// saturate), the sum's shift is a right shift, its multiplier
+    /// non-negative and the zero point an int8: what the vector path needs.
+    vectorizable: bool,
+}
+
+impl Tabulated {
+    /// The tables and the sum's requantization.
+    pub fn new(a: [i32; 256], b: [i32; 256], sum: Requantizer, zero_point: i32) -> Self {
+        let (m, left, _, _) = sum.parts();
+        let small = |t: &[i32; 256]| t.iter().all(|v| v.unsigned_abs() < 1 << 28);
+        let vectorizable = small(&a) && small(&b) && m >= 0 && left == 0 && (-128..=127).contains(&zero_point);
+        Self {
+            a,
+            b,
+            sum,
+            zero_point,
+            vectorizable,
+        }
+    }
+
+    /// One element: both tables, the saturating sum, its requantization.
+    /// Inputs outside int8 count as its nearest end (as [`super::add::add`] says).
+    #[inline(always)]
+    pub fn one(&self, x: i16, y: i16) -> i16 {
+        let index = |v: i16| (v.clamp(-128, 127) + 128) as u8 as usize;
+        let (sa, sb) = (self.a[index(x)], self.b[index(y)]);
+        self.sum
+            .to_activation(sa.saturating_add(sb), self.zero_point, -128, 127)
+    }
+
+    /// See the field of that name.
+    pub fn vectorizable(&self) -> bool {
+        self.vectorizable
+    }
+}
+
+/// Four output channels' bias and requantization, with the output's zero
+/// point and clamp: what [`Mac::tile_4x2`] needs.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub struct Quad {
+    /// Biases.
+    pub bias: [i32; 4],
+    /// Requantizers.
+    pub requantizers: [Requantizer; 4],
+    /// Zero point of the output.
+    pub zero_point: i32,
+    /// Lower clamp (the zero point after a ReLU, else the activations' lowest value).
+    pub min: i32,
+    /// Upper clamp (the activations' highest value).
+    pub max: i32,
+    /// The requantizers' multipliers, right shifts and remainder masks, lane by lane.
+    lanes: [[i32; 4]; 3],
+    /// See [`Quad::vectorizable`].
+    vectorizable: bool,
+}
+
+impl Quad {
+    /// The quad of four channels' biases and requantizers.
+    pub fn new(bias: [i32; 4], requantizers: [Requantizer; 4], zero_point: i32, [min, max]: [i32; 2]) -> Self {
+        let parts = requantizers.map(|r| r.parts());
+        let in_i16 = |v: i32| (-(1 << 15)..1 << 15).contains(&v);
+        let vectorizable = parts.iter().all(|&(m, left, _, _)| m >= 0 && left == 0)
+            && in_i16(zero_point)
+            && in_i16(min)
+            && in_i16(max);
+        Self {
+            bias,
+            requantizers,
+            zero_point,
+            min,
+            max,
+            lanes: [parts.map(|p| p.0), parts.map(|p| p.2 as i32), parts.map(|p| p.3)],
+            vectorizable,
+        }
+    }
+
+    /// `sums[pixel][channel]` plus bias, requantized: the scalar definition.
+    #[inline(always)]
+    pub fn requantize(&self, sums: [[i32; 4]; 2]) -> [[i16; 4]; 2] {
+        sums.map(|pixel| {
+            core::array::from_fn(|c| {
+                self.requantizers[c].to_activation(
+                    self.bias[c].wrapping_add(pixel[c]),
+                    self.zero_point,
+                    self.min,
+                    self.max,
+                )
+            })
+        })
+    }
+
+    /// Whether every shift is a right shift, every multiplier non-negative
+    /// and the zero point and clamps `i16`s (all a valid blob has): the case
+    /// the vector requantization handles.
+    pub fn vectorizable(&self) -> bool {
+        self.vectorizable
+    }
+}
+
+mod sealed {
+    pub trait Sealed {}
+}
+
+/// The target's own multiply-accumulate, [`dot_2x2`].
+pub struct Baseline;
+impl sealed::Sealed for Baseline {}
+impl Mac for Baseline {
+    #[inline(always)]
+    fn dot_2x2(columns: &Columns, depth: usize, w0: &[u8], w1: &[u8]) -> [i32; 4] {
+        dot_2x2(columns, depth, w0, w1)
+    }
+}
+
+/// A loop nest to run with [`with_vector_extensions`]. `run` must be
+/// `#[inline(always)]`, and so must everything it calls that should be
+/// vectorized: only code inlined into the dispatching function is compiled
+/// with the extension.
+pub trait Kernel {
+    /// What the kernel returns.
+    type Output;
+    /// Runs it with the multiply-accumulate `M`.
+    fn run<M: Mac>(self) -> Self::Output;
+}
+
+/// Runs `kernel` compiled for the best vector extension this host has: with
+/// the `std` feature on x86-64, AVX2 when the CPU reports it (`vpmaddwd` on
+/// 16 int16 lanes), with AVX-VNNI too where it has that (`vpdpwssd`), else
+/// the baseline. Both compute the same integer sums,
+/// so the results are the same bit for bit.
+#[inline(always)]
+pub fn with_vector_extensions<K: Kernel>(kernel: K) -> K::Output {
+    #[cfg(all(not(eomap_dsp), feature = "std", target_arch = "x86_64"))]
+    {
+        if std::is_x86_feature_detected!("avx2") && std::is_x86_feature_detected!("avxvnni") {
+            // SAFETY: the CPU has AVX2 and AVX-VNNI (checked just above), the
+            // one requirement of calling a function compiled with them.
+            return unsafe { avx2::run_vnni(kernel) };
+        }
+        if std::is_x86_feature_detected!("avx2") {
+            // SAFETY: the CPU has AVX2 (checked just above), the one
+            // requirement of calling a function compiled with it.
+            return unsafe { avx2::run(kernel) };
+        }
+    }
+    kernel.run::<Baseline>()
+}
+
+#[cfg(all(not(eomap_dsp), feature = "std", target_arch = "x86_64"))]
+mod avx2;
+
+mod portable;
+pub use portable::dot_2x2_portable;
+#[cfg(not(eomap_dsp))]
+use portable::dot_2x2_vectorizable;
+
+#[cfg(eomap_dsp)]
+mod dsp;
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn fill(seed: u32, depth: usize) -> (Columns, [u8; 2 * MAX_DEPTH], [u8; 2 * MAX_DEPTH]) {
+        let mut state = seed | 1;
+        let mut next = move || {
+            state ^= state << 13;
+            state ^= state >> 17;
+            state ^= state << 5;
+            state
+        };
+        let mut columns = Columns::new();
+        for p in 0..2 {
+            for k in 0..depth {
+                columns.put(p, k, (next() % 4095) as i16 - 2047);
+            }
+        }
+        // Any i16 weights: the kernels are exact for all of them.
+        let (mut w0, mut w1) = ([0u8; 2 * MAX_DEPTH], [0u8; 2 * MAX_DEPTH]);
+        w0.iter_mut().chain(w1.iter_mut()).for_each(|w| *w = next() as u8);
+        (columns, w0, w1)
+    }
+
+    #[test]
+    fn dot_equals_the_portable_path_at_every_depth() {
+        struct Dot<'a>(&'a Columns, usize, &'a [u8], &'a [u8]);
+        impl Kernel for Dot<'_> {
+            type Output = [i32; 4];
+            fn run<M: Mac>(self) -> [i32; 4] {
+                M::dot_2x2(self.0, self.1, self.2, self.3)
+            }
+        }
+        for depth in 0..=MAX_DEPTH {
+            let (columns, w0, w1) = fill(depth as u32 + 7, depth);
+            let portable = dot_2x2_portable(&columns, depth, &w0, &w1);
+            assert_eq!(dot_2x2(&columns, depth, &w0, &w1), portable, "depth {depth}");
+            // The host's vector extension (AVX2 where the CPU has it), as inference uses it.
+            let vector = with_vector_extensions(Dot(&columns, depth, &w0, &w1));
+            assert_eq!(vector, portable, "depth {depth}");
+        }
+    }
+
+    /// Every multiply-accumulate this host can run (AVX2, AVX2 with
+    /// AVX-VNNI, the baseline), on 4x2 tiles at every depth with random
+    /// weights and requantizers, against the portable sums requantized by
+    /// the scalar definition.
+    #[test]
+    fn every_host_tile_equals_the_portable_path() {
+        struct Tile<'a>(&'a Columns, usize, [&'a [u8]; 4], &'a Quad);
+        impl Kernel for Tile<'_> {
+            type Output = [[i16; 4]; 2];
+            fn run<M: Mac>(self) -> [[i16; 4]; 2] {
+                M::tile_4x2(self.0, self.1, self.2, self.3)
+            }
+        }
+        let mut ran = 0;
+        for depth in 0..=MAX_DEPTH {
+            let (columns, w0, w1) = fill(depth as u32 * 3 + 1, depth);
+            let (_, w2, w3) = fill(depth as u32 * 5 + 2, depth);
+            let w = [&w0[..], &w1[..], &w2[..], &w3[..]];
+            let shift = -((depth % 20) as i32) - 2;
+            let q = Quad::new(
+                [depth as i32 * 97 - 20_000, 7, -300, 123_456],
+                [0, 1, 2, 3].map(|c| Requantizer::new((1 << 30) + c * 99_991 + depth as i32, shift)),
+                depth as i32 % 200 - 100,
+                // int8 and 12-bit clamps, with and without a ReLU.
+                [
+                    if depth % 2 == 0 {
+                        -2048
+                    } else {
+                        depth as i32 % 200 - 100
+                    },
+                    if depth % 3 == 0 { 127 } else { 2047 },
+                ],
+            );
+            let [a00, a01, a10, a11] = dot_2x2_portable(&columns, depth, w[0], w[1]);
+            let [b00, b01, b10, b11] = dot_2x2_portable(&columns, depth, w[2], w[3]);
+            let expected = q.requantize([[a00, a10, b00, b10], [a01, a11, b01, b11]]);
+            assert_eq!(
+                Baseline::tile_4x2(&columns, depth, w, &q),
+                expected,
+                "baseline, depth {depth}"
+            );
+            assert_eq!(
+                with_vector_extensions(Tile(&columns, depth, w, &q)),
+                expected,
+                "depth {depth}"
+            );
+            #[cfg(all(not(eomap_dsp), feature = "std", target_arch = "x86_64"))]
+            {
+                if std::is_x86_feature_detected!("avx2") {
+                    // SAFETY: AVX2 is present (checked).
+                    assert_eq!(
+                        unsafe { avx2::run(Tile(&columns, depth, w, &q)) },
+                        expected,
+                        "avx2 {depth}"
+                    );
+                    ran += 1;
+                }
+                if std::is_x86_feature_detected!("avx2") && std::is_x86_feature_detected!("avxvnni") {
+                    // SAFETY: AVX2 and AVX-VNNI are present (checked).
+                    assert_eq!(
+                        unsafe { avx2::run_vnni(Tile(&columns, depth, w, &q)) },
+                        expected,
+                        "vnni {depth}"
+                    );
+                    ran += 1;
+                }
+            }
+        }
+        // Where the host has the extensions, say how many tiles ran on them.
+        #[cfg(feature = "std")]
+        std::println!("vector tiles checked: {ran}");
+        let _ = ran;
+    }
+
+    #[test]
+    fn copied_runs_equal_the_portable_path() {
+        let src: [i16; 16] = [-2048, -1, 0, 1, 2047, 5, -7, 9, 33, -90, 64, -64, 2, 3, 4, 5];
+        // 28 halves: the last group has only its own 4.
+        let (mut fast, mut slow) = ([7i16; 28], [7i16; 28]);
+        copy_run(&mut fast, &src);
+        portable::copy_run_portable(&mut slow, &src);
+        assert_eq!(fast, slow);
+        assert_eq!(&slow[..8], &[-2048, -1, 0, 1, 7, 7, 7, 7]);
+        assert_eq!(slow[24..], [2, 3, 4, 5]);
+    }
+
+    #[test]
+    fn every_run_lands_where_single_puts_do() {
+        assert_eq!(check_columns(), MAX_DEPTH + 4);
+    }
+
+    #[test]
+    fn runs_and_zeros_land_where_single_puts_do() {
+        let src: [i16; 12] = [-2048, -1, 0, 1, 2047, 5, -7, 9, 33, -90, 64, -64];
+        for k in [0, 3, 4, 8] {
+            let (mut run, mut one) = (Columns::new(), Columns::new());
+            for p in 0..2 {
+                run.put_run(p, k, &src);
+                for (i, &v) in src.iter().enumerate() {
+                    one.put(p, k + i, v);
+                }
+            }
+            assert_eq!(run.halves, one.halves, "k {k}");
+            run.put_zeros(1, k, src.len());
+            for (i, &v) in src.iter().enumerate() {
+                assert_eq!(run.get(1, k + i), 0);
+                assert_eq!(run.get(0, k + i), v as i32);
+            }
+        }
+    }
+}
