@@ -173,6 +173,9 @@ pub mod field {
     /// 2 x `i32`: the distributional head's tie margin `(δ, δ_s)` (`Q24`,
     /// version 7), where its first scalar requantization would be: it has none.
     pub const TIE_MARGIN: usize = REQUANT;
+    /// `i32`: the distributional head's trade-off `λ` (`Q24`), where a
+    /// second input's zero point would be: it reads one input.
+    pub const TRADEOFF: usize = SECOND_ZERO_POINT;
     /// `i32` zero point of the (first) input.
     pub const INPUT_ZERO_POINT: usize = 12;
     /// `i32` zero point of the second input.
@@ -191,10 +194,32 @@ pub mod field {
 
 const _: () = assert!(field::SECTIONS + 8 * SECTIONS == RECORD_BYTES);
 
-/// One layer's quantization parameters: a layer record with its data
-/// sections, borrowed from a parsed blob ([`LayerRecord`]) or owned by the
-/// writer (`LayerParams`, with `std`). One type, so a field added to the
-/// format is added once.
+/// What each of a record's data sections holds, by layer kind: the one
+/// table the parser, the model and the writer name them by.
+pub mod section {
+    /// Convolution and head: the int8 weights (a convolution's
+    /// `[out][ky][kx][in]` as `i16` LE, a head's `[out][in]` one byte each).
+    pub const WEIGHTS: usize = 0;
+    /// Convolution and head: one `i32` bias per output channel. In the blob
+    /// the distributional head's prior offsets follow them in this section;
+    /// the parser hands them apart ([`super::Record::prior_offsets`]).
+    pub const BIAS: usize = 1;
+    /// Convolution and head: one `(i32 multiplier, i32 shift)` per output channel.
+    pub const CHANNEL_REQUANT: usize = 2;
+    /// Head: its table (the map head's `U5F3` steps, the distributional
+    /// head's `Q16` probabilities as `u16` LE).
+    pub const TABLE: usize = 3;
+    /// Softmax: its table of exponentials (`u32` LE).
+    pub const EXP_TABLE: usize = 0;
+}
+
+/// One layer's quantization parameters as the format lays them out: a
+/// layer record with its data sections, borrowed from a parsed blob
+/// ([`LayerRecord`]) or owned by the writer (`LayerParams`, with `std`). One
+/// type, so a field added to the format is added once. Its slots are the
+/// format's; what a slot means for a kind of layer is read through that
+/// kind's typed view ([`LayerRecord::conv`], [`LayerRecord::cdf_head`], ...)
+/// and written through the named setters below, never by position.
 #[derive(Clone, Copy, Debug, Default, PartialEq)]
 pub struct Record<S> {
     /// Zero point of the (first) input.
@@ -209,7 +234,7 @@ pub struct Record<S> {
     pub input_scale: f32,
     /// Output scale, for tools.
     pub output_scale: f32,
-    /// Data sections (empty when unused).
+    /// Data sections (empty when unused), named by [`section`].
     pub sections: [S; SECTIONS],
     /// The distributional head's floor code ([`Weights::floor`]); 0 elsewhere.
     pub floor: u16,
@@ -219,6 +244,16 @@ pub struct Record<S> {
 pub type LayerRecord<'a> = Record<&'a [u8]>;
 
 impl<S> Record<S> {
+    /// A distributional head's trade-off `λ`, `Q24` ([`field::TRADEOFF`]).
+    pub fn tradeoff(&self) -> i32 {
+        self.second_zero_point
+    }
+
+    /// Sets a distributional head's trade-off ([`field::TRADEOFF`]).
+    pub fn set_tradeoff(&mut self, lambda: i32) {
+        self.second_zero_point = lambda;
+    }
+
     /// A distributional head's tie margin ([`field::TIE_MARGIN`]).
     pub fn tie_margin(&self) -> cdf_head::TieMargin {
         let (base, per_step) = self.requant[0];
@@ -232,10 +267,16 @@ impl<S> Record<S> {
 }
 
 impl<S: AsRef<[u8]>> Record<S> {
-    /// Whether a distributional head's bias section goes on past its
-    /// biases with the prior offsets ([`cdf_head::PRIOR_OFFSETS_BYTES`]).
+    /// A distributional head's biases and its prior offsets, which follow
+    /// them in [`section::BIAS`] (empty: none).
+    pub fn biases_and_prior_offsets(&self) -> (&[u8], &[u8]) {
+        let bias = self.sections[section::BIAS].as_ref();
+        bias.split_at(bias.len().min(4 * CDF_BINS))
+    }
+
+    /// Whether a distributional head has prior offsets ([`cdf_head::PRIOR_OFFSETS_BYTES`]).
     pub fn has_prior_offsets(&self) -> bool {
-        self.sections[1].as_ref().len() > 4 * CDF_BINS
+        !self.biases_and_prior_offsets().1.is_empty()
     }
 }
 
@@ -252,6 +293,138 @@ impl<S> Record<S> {
             a_requant: self.requant[0],
             b_requant: self.requant[1],
             out_requant: self.requant[2],
+        }
+    }
+}
+
+/// A convolution's record, named ([`LayerRecord::conv`]).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct ConvRecord<'a> {
+    /// Zero point of the input (of both, concatenated).
+    pub input_zero_point: i32,
+    /// Zero point of the output.
+    pub output_zero_point: i32,
+    /// [`section::WEIGHTS`].
+    pub weights: &'a [u8],
+    /// [`section::BIAS`].
+    pub bias: &'a [u8],
+    /// [`section::CHANNEL_REQUANT`].
+    pub requant: &'a [u8],
+}
+
+/// The map head's record, named ([`LayerRecord::head`]).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct HeadRecord<'a> {
+    /// Zero point of the input.
+    pub input_zero_point: i32,
+    /// The table index of logit 0 (the record's output zero point slot).
+    pub index_zero_point: i32,
+    /// [`section::WEIGHTS`].
+    pub weights: &'a [u8],
+    /// [`section::BIAS`].
+    pub bias: &'a [u8],
+    /// [`section::CHANNEL_REQUANT`].
+    pub requant: &'a [u8],
+    /// [`section::TABLE`]: `U5F3` steps.
+    pub table: &'a [u8],
+}
+
+/// The distributional head's record, named ([`LayerRecord::cdf_head`]).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct CdfHeadRecord<'a> {
+    /// The weights, biases, requantizations and table, as the map head's
+    /// (the table of `Q16` probabilities).
+    pub head: HeadRecord<'a>,
+    /// The prior offsets (empty: none).
+    pub prior_offsets: &'a [u8],
+    /// The trade-off `λ`, `Q24`.
+    pub tradeoff: i32,
+    /// The tie margin.
+    pub tie_margin: cdf_head::TieMargin,
+    /// The physics floor's code ([`floor::steps_of`]).
+    pub floor: u16,
+}
+
+/// The attention softmax's record, named ([`LayerRecord::softmax`]).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct SoftmaxRecord<'a> {
+    /// Zero point of the keys.
+    pub key_zero_point: i32,
+    /// Zero point of the queries.
+    pub query_zero_point: i32,
+    /// Logit gap to table index (the first scalar requantization).
+    pub index_requant: (i32, i32),
+    /// [`section::EXP_TABLE`].
+    pub table: &'a [u8],
+}
+
+/// The attention gate's record, named ([`LayerRecord::gate`]).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct GateRecord {
+    /// Zero point of the input.
+    pub input_zero_point: i32,
+    /// Zero point of the output.
+    pub output_zero_point: i32,
+    /// Product to output (the first scalar requantization).
+    pub requant: (i32, i32),
+}
+
+impl<'a> LayerRecord<'a> {
+    /// This record read as a convolution's.
+    pub fn conv(&self) -> ConvRecord<'a> {
+        ConvRecord {
+            input_zero_point: self.input_zero_point,
+            output_zero_point: self.output_zero_point,
+            weights: self.sections[section::WEIGHTS],
+            bias: self.sections[section::BIAS],
+            requant: self.sections[section::CHANNEL_REQUANT],
+        }
+    }
+
+    /// This record read as the map head's.
+    pub fn head(&self) -> HeadRecord<'a> {
+        HeadRecord {
+            input_zero_point: self.input_zero_point,
+            index_zero_point: self.output_zero_point,
+            weights: self.sections[section::WEIGHTS],
+            bias: self.sections[section::BIAS],
+            requant: self.sections[section::CHANNEL_REQUANT],
+            table: self.sections[section::TABLE],
+        }
+    }
+
+    /// This record read as the distributional head's.
+    pub fn cdf_head(&self) -> CdfHeadRecord<'a> {
+        let bias = self.sections[section::BIAS];
+        let (biases, prior_offsets) = bias.split_at(bias.len().min(4 * CDF_BINS));
+        CdfHeadRecord {
+            head: HeadRecord {
+                bias: biases,
+                ..self.head()
+            },
+            prior_offsets,
+            tradeoff: self.tradeoff(),
+            tie_margin: self.tie_margin(),
+            floor: self.floor,
+        }
+    }
+
+    /// This record read as the softmax's.
+    pub fn softmax(&self) -> SoftmaxRecord<'a> {
+        SoftmaxRecord {
+            key_zero_point: self.input_zero_point,
+            query_zero_point: self.second_zero_point,
+            index_requant: self.requant[0],
+            table: self.sections[section::EXP_TABLE],
+        }
+    }
+
+    /// This record read as the gate's.
+    pub fn gate(&self) -> GateRecord {
+        GateRecord {
+            input_zero_point: self.input_zero_point,
+            output_zero_point: self.output_zero_point,
+            requant: self.requant[0],
         }
     }
 }
@@ -326,7 +499,7 @@ impl<'a> Weights<'a> {
     pub fn tradeoff(&self) -> Option<i32> {
         match self.head {
             HeadKind::Map => None,
-            HeadKind::Distribution => self.records.get(HEAD_LAYER).map(|r| r.second_zero_point),
+            HeadKind::Distribution => self.records.get(HEAD_LAYER).map(Record::tradeoff),
         }
     }
 
@@ -343,7 +516,7 @@ impl<'a> Weights<'a> {
             return Err(bad);
         }
         let head = self.records.get_mut(HEAD_LAYER).ok_or(bad)?;
-        head.second_zero_point = lambda;
+        head.set_tradeoff(lambda);
         Ok(self)
     }
 
@@ -520,7 +693,7 @@ fn check_record(
     }
     let layer = &layer_with_head(index, head);
     let at = index as u8;
-    // The distributional head reads one input; its second zero point is its trade-off.
+    // The distributional head reads one input; its second zero point's slot is its trade-off.
     let tradeoff = layer.kind == LayerKind::Head && head == HeadKind::Distribution;
     let bad = Error::BadLayer { layer: at };
     let require = |ok: bool, error: Error| if ok { Ok(()) } else { Err(error) };
@@ -548,7 +721,13 @@ fn check_record(
         bad,
     )?;
 
-    let [s0, s1, s2, s3] = r.sections;
+    let [s0, s1, s2, s3] = [
+        section::WEIGHTS,
+        section::BIAS,
+        section::CHANNEL_REQUANT,
+        section::TABLE,
+    ]
+    .map(|s| r.sections[s]);
     let (out, inp, k) = (layer.out_channels, layer.in_channels, layer.kernel);
     match layer.kind {
         LayerKind::Conv => {
@@ -625,7 +804,7 @@ fn check_record(
                 HeadKind::Distribution => {
                     require(cdf_head::valid_table(s3), Error::BadTable { layer: at })?;
                     require(
-                        cdf_head::valid_tradeoff(r.second_zero_point)
+                        cdf_head::valid_tradeoff(r.tradeoff())
                             && floor::valid_code(r.floor)
                             && r.tie_margin().is_valid(),
                         Error::BadTradeoff { layer: at },
@@ -766,11 +945,12 @@ mod writer {
             let r = read_record(raw, body, data_start).ok_or(bad)?;
             let mut params = LayerParams::from_record(&r);
             if layer.kind == LayerKind::Conv && version == 1 {
-                if r.sections[0].len() != layer.weight_count() {
+                if r.sections[section::WEIGHTS].len() != layer.weight_count() {
                     return Err(bad);
                 }
-                let oihw: Vec<i8> = r.sections[0].iter().map(|&b| b as i8).collect();
-                params.sections[0] = conv_weight_section(&oihw, layer.out_channels, layer.in_channels, layer.kernel);
+                let oihw: Vec<i8> = r.sections[section::WEIGHTS].iter().map(|&b| b as i8).collect();
+                params.sections[section::WEIGHTS] =
+                    conv_weight_section(&oihw, layer.out_channels, layer.in_channels, layer.kernel);
             }
             if layer.kind == LayerKind::Head && version <= 2 {
                 params.output_zero_point = r.output_zero_point.saturating_add(128);
@@ -787,6 +967,14 @@ mod writer {
     pub type LayerParams = Record<Vec<u8>>;
 
     impl LayerParams {
+        /// Gives a distributional head prior offsets (`[T][bin]` `i32` LE,
+        /// [`cdf_head::PRIOR_OFFSETS_BYTES`]; empty: none), after its biases.
+        pub fn set_prior_offsets(&mut self, offsets: &[u8]) {
+            let bias = &mut self.sections[section::BIAS];
+            bias.truncate(4 * CDF_BINS);
+            bias.extend_from_slice(offsets);
+        }
+
         /// The parameters a parsed record holds, owned (to re-encode or edit a blob).
         pub fn from_record(r: &LayerRecord<'_>) -> Self {
             Record {
@@ -805,7 +993,7 @@ mod writer {
     /// The head `layers` hold: distributional when the head has a bias per bin.
     pub fn head_of(layers: &[LayerParams]) -> HeadKind {
         match layers.get(HEAD_LAYER) {
-            Some(h) if h.sections[1].len() >= 4 * CDF_BINS => HeadKind::Distribution,
+            Some(h) if h.sections[section::BIAS].len() >= 4 * CDF_BINS => HeadKind::Distribution,
             _ => HeadKind::Map,
         }
     }
@@ -948,12 +1136,12 @@ pub mod testing {
             let fan_in = (l.in_channels * l.kernel * l.kernel).max(1) as f64;
             let per_channel = |p: &mut LayerParams, next: &mut dyn FnMut() -> u64, out: usize, count: usize| {
                 // Int8 values in [-127, 127] (one byte each; the caller widens conv weights).
-                p.sections[0] = (0..count).map(|_| ((next() % 255) as i32 - 127) as i8 as u8).collect();
-                p.sections[1] = (0..out)
+                p.sections[section::WEIGHTS] = (0..count).map(|_| ((next() % 255) as i32 - 127) as i8 as u8).collect();
+                p.sections[section::BIAS] = (0..out)
                     .flat_map(|_| ((((next() % 2001) as i32 - 1000) as f64 * wider) as i32).to_le_bytes())
                     .collect();
                 let (m, s) = quantize_multiplier(1.0 / (fan_in.sqrt() * 60.0 * (1.0 + (next() % 100) as f64 / 100.0)));
-                p.sections[2] = (0..out)
+                p.sections[section::CHANNEL_REQUANT] = (0..out)
                     .flat_map(|_| [m.to_le_bytes(), s.to_le_bytes()].concat())
                     .collect();
             };
@@ -961,8 +1149,8 @@ pub mod testing {
                 LayerKind::Conv => {
                     p.output_zero_point = if l.relu { lowest } else { 0 };
                     per_channel(&mut p, &mut next, l.out_channels, l.weight_count());
-                    let values: Vec<i8> = p.sections[0].iter().map(|&b| b as i8).collect();
-                    p.sections[0] = values.iter().flat_map(|&w| (w as i16).to_le_bytes()).collect();
+                    let values: Vec<i8> = p.sections[section::WEIGHTS].iter().map(|&b| b as i8).collect();
+                    p.sections[section::WEIGHTS] = values.iter().flat_map(|&w| (w as i16).to_le_bytes()).collect();
                 }
                 LayerKind::MaxPool | LayerKind::Upsample => p.output_zero_point = zin,
                 LayerKind::Add => {
@@ -977,7 +1165,7 @@ pub mod testing {
                 }
                 LayerKind::Softmax => {
                     p.requant[0] = quantize_multiplier(0.01 * 64.0 / (wider * wider));
-                    p.sections[0] = attention::exp_table(1.0 / 64.0, 1024)
+                    p.sections[section::EXP_TABLE] = attention::exp_table(1.0 / 64.0, 1024)
                         .iter()
                         .flat_map(|e| e.to_le_bytes())
                         .collect();
@@ -990,18 +1178,18 @@ pub mod testing {
                     let bins = CDF_BINS;
                     per_channel(&mut p, &mut next, bins, bins * l.in_channels);
                     // Logits rising with the bin, about 0.3 per bin (as a distribution function's).
-                    p.sections[1] = (0..bins as i32)
+                    p.sections[section::BIAS] = (0..bins as i32)
                         .flat_map(|j| {
                             ((((j - 15) * 20_000 + (next() % 2001) as i32 - 1000) as f64 * wider) as i32).to_le_bytes()
                         })
                         .collect();
                     let (m, s) = quantize_multiplier(4.0 / (fan_in.sqrt() * 60.0 * wider));
-                    p.sections[2] = (0..bins)
+                    p.sections[section::CHANNEL_REQUANT] = (0..bins)
                         .flat_map(|_| [m.to_le_bytes(), s.to_le_bytes()].concat())
                         .collect();
                     p.output_zero_point = 512;
-                    p.second_zero_point = cdf_head::tradeoff_q24(0.004).unwrap_or(1);
-                    p.sections[3] = (0..1024)
+                    p.set_tradeoff(cdf_head::tradeoff_q24(0.004).unwrap_or(1));
+                    p.sections[section::TABLE] = (0..1024)
                         .flat_map(|i| {
                             let x = (i as f64 - 512.0) * 0.01;
                             let q = (65536.0 / (1.0 + (-x).exp())).floor().min(65535.0) as u16;
@@ -1013,9 +1201,9 @@ pub mod testing {
                     per_channel(&mut p, &mut next, 1, l.in_channels);
                     // A 1024-entry table, its index at a quarter of the step an int8 logit would have.
                     let (m, s) = quantize_multiplier(4.0 / (fan_in.sqrt() * 60.0 * wider));
-                    p.sections[2] = [m.to_le_bytes(), s.to_le_bytes()].concat();
+                    p.sections[section::CHANNEL_REQUANT] = [m.to_le_bytes(), s.to_le_bytes()].concat();
                     p.output_zero_point = 512;
-                    p.sections[3] = (0..1024)
+                    p.sections[section::TABLE] = (0..1024)
                         .map(|i| {
                             let x = (i as f64 - 512.0) * 0.01;
                             let t = crate::geometry::T as f64 / (1.0 + (-x).exp());

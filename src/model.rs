@@ -131,6 +131,7 @@ pub mod params {
 
     /// A convolution's parameters, its activations `activations` wide.
     pub fn conv<'a>(layer: &arch::Layer, r: &LayerRecord<'a>, activations: ActivationBits) -> conv::Conv<'a> {
+        let conv = r.conv();
         conv::Conv {
             in_channels: layer.in_channels,
             out_channels: layer.out_channels,
@@ -142,14 +143,14 @@ pub mod params {
             } else {
                 Layout::ChannelsLast
             },
-            input_zero_point: r.input_zero_point,
-            output_zero_point: r.output_zero_point,
+            input_zero_point: conv.input_zero_point,
+            output_zero_point: conv.output_zero_point,
             relu: layer.relu,
             activations,
             upsampled: layer.inputs.map(arch::is_upsampling),
-            weights: r.sections[0],
-            bias: r.sections[1],
-            requant: r.sections[2],
+            weights: conv.weights,
+            bias: conv.bias,
+            requant: conv.requant,
         }
     }
 
@@ -164,61 +165,63 @@ pub mod params {
         r: &LayerRecord<'a>,
         activations: ActivationBits,
     ) -> attention::Softmax<'a> {
+        let softmax = r.softmax();
         attention::Softmax {
             channels: layer.in_channels,
             positions: ATTENTION_POSITIONS,
-            key_zero_point: r.input_zero_point,
-            query_zero_point: r.second_zero_point,
-            index_requant: r.requant[0],
-            table: r.sections[0],
+            key_zero_point: softmax.key_zero_point,
+            query_zero_point: softmax.query_zero_point,
+            index_requant: softmax.index_requant,
+            table: softmax.table,
             activations,
         }
     }
 
     /// The attention gate's parameters.
     pub fn gate(r: &LayerRecord<'_>, activations: ActivationBits) -> attention::Gate {
+        let gate = r.gate();
         attention::Gate {
-            zero_point: r.input_zero_point,
-            out_zero_point: r.output_zero_point,
-            requant: r.requant[0],
+            zero_point: gate.input_zero_point,
+            out_zero_point: gate.output_zero_point,
+            requant: gate.requant,
             activations,
         }
     }
 
     /// The head's parameters.
     pub fn head<'a>(layer: &arch::Layer, r: &LayerRecord<'a>, activations: ActivationBits) -> head::Head<'a> {
+        let h = r.head();
         head::Head {
             in_channels: layer.in_channels,
-            input_zero_point: r.input_zero_point,
+            input_zero_point: h.input_zero_point,
             activations,
-            index_zero_point: r.output_zero_point,
-            weights: r.sections[0],
-            bias: r.sections[1],
-            requant: r.sections[2],
-            table: r.sections[3],
+            index_zero_point: h.index_zero_point,
+            weights: h.weights,
+            bias: h.bias,
+            requant: h.requant,
+            table: h.table,
         }
     }
 
-    /// The distributional head's parameters (its trade-off and tie margin from the record;
-    /// the bias section's bytes past the biases are the prior offsets).
+    /// The distributional head's parameters.
     pub fn cdf_head<'a>(
         layer: &arch::Layer,
         r: &LayerRecord<'a>,
         activations: ActivationBits,
     ) -> cdf_head::CdfHead<'a> {
-        let (bias, prior_offsets) = r.sections[1].split_at(r.sections[1].len().min(4 * cdf_head::BINS));
+        let cdf = r.cdf_head();
         cdf_head::CdfHead {
             in_channels: layer.in_channels,
-            input_zero_point: r.input_zero_point,
+            input_zero_point: cdf.head.input_zero_point,
             activations,
-            index_zero_point: r.output_zero_point,
-            weights: r.sections[0],
-            bias,
-            requant: r.sections[2],
-            table: r.sections[3],
-            tradeoff: r.second_zero_point,
-            tie_margin: r.tie_margin(),
-            prior_offsets,
+            index_zero_point: cdf.head.index_zero_point,
+            weights: cdf.head.weights,
+            bias: cdf.head.bias,
+            requant: cdf.head.requant,
+            table: cdf.head.table,
+            tradeoff: cdf.tradeoff,
+            tie_margin: cdf.tie_margin,
+            prior_offsets: cdf.prior_offsets,
         }
     }
 }

@@ -337,9 +337,9 @@ fn a_distributional_head_parses_and_its_damage_is_named() {
         Weights::parse(&blob::encode(&bad, BITS)).unwrap_err()
     };
     let at = head as u8;
-    assert_eq!(refused(&|h| h.second_zero_point = 0), Error::BadTradeoff { layer: at });
+    assert_eq!(refused(&|h| h.set_tradeoff(0)), Error::BadTradeoff { layer: at });
     assert_eq!(
-        refused(&|h| h.second_zero_point = cdf_head::MAX_TRADEOFF + 1),
+        refused(&|h| h.set_tradeoff(cdf_head::MAX_TRADEOFF + 1)),
         Error::BadTradeoff { layer: at }
     );
     // The physics floor: a code past the horizon is refused; one in range reads back.
@@ -462,4 +462,20 @@ fn a_tie_margin_needs_version_7_and_reads_back() {
         Weights::parse(&blob::encode(&map_layers, BITS)).unwrap_err(),
         Error::BadRequantization { layer: at }
     );
+}
+
+/// The shipped blob read and written again through the one field table is
+/// the same bytes: the typed views and named setters moved nothing.
+#[cfg(feature = "bundled-weights")]
+#[test]
+fn the_shipped_blob_re_encodes_byte_for_byte() {
+    let weights = Weights::parse(eomap::BUNDLED_BLOB).unwrap();
+    let layers: Vec<blob::LayerParams> = weights.layers().iter().map(blob::LayerParams::from_record).collect();
+    assert_eq!(blob::encode(&layers, weights.activations()), eomap::BUNDLED_BLOB);
+    // Its head read through the typed view: the trade-off, margin and offsets of the accessors.
+    let head = weights.layer(arch::HEAD_LAYER).unwrap().cdf_head();
+    assert_eq!(Some(head.tradeoff), weights.tradeoff());
+    assert_eq!(Some(head.tie_margin), weights.tie_margin());
+    assert_eq!(head.prior_offsets.len(), eomap::ops::cdf_head::PRIOR_OFFSETS_BYTES);
+    assert_eq!(head.head.bias.len(), 4 * arch::CDF_BINS);
 }

@@ -229,12 +229,13 @@ fn reference_predict(layers: &[blob::LayerParams], bits: u32, raster: &Raster) -
             // δ + δ_s (b − k) of the least (step b's), in floats (exact for these integers).
             // Prior offsets (after the biases) add row k to a cell the prior reaches at step k.
             LayerKind::Head if p.sections[1].len() >= 4 * arch::CDF_BINS => {
-                let offsets = p.sections[1].len() > 4 * arch::CDF_BINS;
+                let (biases, prior_offsets) = p.biases_and_prior_offsets();
+                let offsets = !prior_offsets.is_empty();
                 let c_n = layer.in_channels;
-                let lambda = p.second_zero_point as f64 / (1u64 << 24) as f64;
+                let lambda = p.tradeoff() as f64 / (1u64 << 24) as f64;
                 let (delta, per_step) = (
-                    p.requant[0].0 as f64 / (1u64 << 24) as f64,
-                    p.requant[0].1 as f64 / (1u64 << 24) as f64,
+                    p.tie_margin().base as f64 / (1u64 << 24) as f64,
+                    p.tie_margin().per_step as f64 / (1u64 << 24) as f64,
                 );
                 let entries = p.sections[3].len() / 2;
                 for (pos, cell) in eom.cells_mut().iter_mut().enumerate() {
@@ -242,13 +243,13 @@ fn reference_predict(layers: &[blob::LayerParams], bits: u32, raster: &Raster) -
                     let prior_value = raster_values[channel::PRIOR * CELLS + pos];
                     let step = (0..T).find(|&k| offsets && channel::prior_value(k) == prior_value);
                     for bin in 0..arch::CDF_BINS {
-                        let mut acc = i32_at(&p.sections[1], bin);
+                        let mut acc = i32_at(biases, bin);
                         for ch in 0..c_n {
                             let v = value(layer.inputs[0], n, c_n, pos / n, pos % n, ch);
                             acc += (p.sections[0][bin * c_n + ch] as i8 as i64) * (v - p.input_zero_point as i64);
                         }
                         if let Some(k) = step {
-                            acc += i32_at(&p.sections[1], arch::CDF_BINS * (1 + k) + bin);
+                            acc += i32_at(prior_offsets, arch::CDF_BINS * k + bin);
                         }
                         let acc = acc.clamp(i32::MIN as i64, i32::MAX as i64);
                         let (m, s) = (
@@ -323,10 +324,10 @@ fn prior_offsets_equal_the_reference_interpreter() {
     let mut rng = SmallRng::seed_from_u64(77);
     let mut layers = plain.clone();
     // Offsets of the size of a few logits in accumulator units: large enough to move decisions.
-    layers[arch::HEAD_LAYER].sections[1].extend(
-        (0..eomap::ops::cdf_head::PRIOR_OFFSETS_BYTES / 4)
-            .flat_map(|_| rng.random_range(-400_000i32..400_000).to_le_bytes()),
-    );
+    let offsets: Vec<u8> = (0..eomap::ops::cdf_head::PRIOR_OFFSETS_BYTES / 4)
+        .flat_map(|_| rng.random_range(-400_000i32..400_000).to_le_bytes())
+        .collect();
+    layers[arch::HEAD_LAYER].set_prior_offsets(&offsets);
     let bytes = blob::encode(&layers, bits);
     assert_eq!(bytes[4..6], blob::PRIOR_OFFSETS_VERSION.to_le_bytes());
     let weights = Weights::parse(&bytes).unwrap();
@@ -410,7 +411,7 @@ fn a_distributional_head_equals_the_reference_interpreter_at_every_tradeoff() {
         let model = Model::new(weights.with_tradeoff(q).unwrap());
         let mut eom = Eom::free();
         model.predict(&raster, &mut ws, &mut eom).unwrap();
-        layers[arch::HEAD_LAYER].second_zero_point = q;
+        layers[arch::HEAD_LAYER].set_tradeoff(q);
         let expected = reference_predict(&layers, bits.bits(), &raster);
         assert_eq!(eom, expected, "λ {lambda}");
         // The same map from the blob's own trade-off, the head alone run again.
@@ -433,7 +434,7 @@ fn a_distributional_head_equals_the_reference_interpreter_at_every_tradeoff() {
     // The tie margin: the reference's at every δ, never later than without,
     // from the blob's own margin and from the head alone run again.
     let own_tradeoff = weights.tradeoff().unwrap();
-    layers[arch::HEAD_LAYER].second_zero_point = own_tradeoff;
+    layers[arch::HEAD_LAYER].set_tradeoff(own_tradeoff);
     let mut last: Option<Eom> = None;
     for (delta, per_step) in [(0.0, 0.0), (0.002, 0.0), (0.002, 1e-4), (0.02, 1e-3), (0.2, 0.01)] {
         let q = eomap::ops::cdf_head::TieMargin::from_real(delta, per_step).unwrap();

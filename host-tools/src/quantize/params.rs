@@ -8,7 +8,7 @@ use crate::float::model::{FloatModel, HeadKind};
 pub use crate::float::weight_grid::{channel_weights, dequantized_channel_weights};
 use anyhow::{bail, Context, Result};
 use eomap::arch::{LayerKind, LAYERS, NONE};
-use eomap::blob::LayerParams;
+use eomap::blob::{section, LayerParams};
 use eomap::ops::head::{HEAD_SCALE, MAX_BITS};
 use eomap::ops::{add::Add, attention, cdf_head, ActivationBits};
 use eomap::quant::quantize_multiplier;
@@ -114,28 +114,36 @@ pub fn layer_params(
                     requant.push(m);
                     requant.push(s);
                 }
-                // The prior offsets go on after the biases, in each bin's accumulator units.
+                // The prior offsets, in each bin's accumulator units.
                 if let (LayerKind::Head, Some(table)) = (l.kind, &model.prior_offsets) {
                     let rows: Vec<Vec<f32>> = table.as_tensor().to_vec2()?;
+                    let mut offsets = Vec::new();
                     for row in &rows {
                         for (j, &o) in row.iter().enumerate() {
                             let unit = qin.scale * scales.get(j).copied().context("a prior offset past the bins")?;
-                            bias.push((o as f64 / unit).round().clamp(i32::MIN as f64, i32::MAX as f64) as i32);
+                            offsets.push((o as f64 / unit).round().clamp(i32::MIN as f64, i32::MAX as f64) as i32);
                         }
                     }
+                    p.sections[section::BIAS] = le_bytes(&bias, i32::to_le_bytes);
+                    p.set_prior_offsets(&le_bytes(&offsets, i32::to_le_bytes));
+                } else {
+                    p.sections[section::BIAS] = le_bytes(&bias, i32::to_le_bytes);
                 }
-                p.sections[0] = wq;
-                p.sections[1] = le_bytes(&bias, i32::to_le_bytes);
-                p.sections[2] = le_bytes(&requant, i32::to_le_bytes);
+                p.sections[section::WEIGHTS] = wq;
+                p.sections[section::CHANNEL_REQUANT] = le_bytes(&requant, i32::to_le_bytes);
                 match (l.kind, model.head) {
-                    (LayerKind::Head, HeadKind::Map) => p.sections[3] = head_table(out_q, head_len, head_offset),
+                    (LayerKind::Head, HeadKind::Map) => {
+                        p.sections[section::TABLE] = head_table(out_q, head_len, head_offset)
+                    }
                     (LayerKind::Head, HeadKind::Cdf { lambda }) => {
                         if head_offset != 0 {
                             bail!("a distributional head has no table offset: it moves by its trade-off");
                         }
-                        p.sections[3] = cdf_table(out_q, head_len);
-                        p.second_zero_point = cdf_head::tradeoff_q24(lambda)
-                            .with_context(|| format!("the trade-off {lambda} is outside (0, 1] in Q24"))?;
+                        p.sections[section::TABLE] = cdf_table(out_q, head_len);
+                        p.set_tradeoff(
+                            cdf_head::tradeoff_q24(lambda)
+                                .with_context(|| format!("the trade-off {lambda} is outside (0, 1] in Q24"))?,
+                        );
                     }
                     _ => {}
                 }
@@ -152,7 +160,8 @@ pub fn layer_params(
             }
             LayerKind::Softmax => {
                 p.requant[0] = quantize_multiplier(qin.scale * q2.scale / SOFTMAX_STEP);
-                p.sections[0] = le_bytes(&attention::exp_table(SOFTMAX_STEP, SOFTMAX_ENTRIES), u32::to_le_bytes);
+                p.sections[section::EXP_TABLE] =
+                    le_bytes(&attention::exp_table(SOFTMAX_STEP, SOFTMAX_ENTRIES), u32::to_le_bytes);
             }
             LayerKind::Gate => {
                 let out = act[i].context("gate without output parameters")?;
