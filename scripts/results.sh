@@ -5,7 +5,7 @@
 # weights (`eomap report --record`). Then `eomap report --write` renders the
 # tables of README.md, weights/MODEL.md and docs/*.md from results/, and the
 # tests fail when a table or a result no longer matches (host-tools/tests/results.rs).
-# The picture docs/frontier.png is the simulated frontier's, copied.
+# The picture docs/frontier.svg is drawn from results/simulated-frontier.json the same way.
 #
 # Usage: bash scripts/results.sh [OUT] [PART...]
 #   OUT   working folder (default ./eomap-results/: data sets, frontiers, pictures)
@@ -42,7 +42,6 @@ if wants simulated; then
     "$eomap" simulate --scenes 60 --seed 2 --out "$out/tune60"
     "$eomap" simulate --scenes 40 --seed 7 --out "$out/report"
     record simulated-frontier OUT/simulated-frontier/frontier.json frontier --floor --oracle --calib OUT/tune60 --data OUT/report --float weights/eomap-f32.safetensors --int8 weights/eomap-int8.bin --out OUT/simulated-frontier
-    cp "$out/simulated-frontier/frontier.png" docs/frontier.png
     record agreement-simulated OUT/agreement-simulated.json check --data OUT/report --float weights/eomap-f32.safetensors --int8 weights/eomap-int8.bin --json OUT/agreement-simulated.json
 fi
 

@@ -193,6 +193,14 @@ pub mod field {
 }
 
 const _: () = assert!(field::SECTIONS + 8 * SECTIONS == RECORD_BYTES);
+const _: () = assert!(
+    section::WEIGHTS == 0
+        && section::BIAS == 1
+        && section::CHANNEL_REQUANT == 2
+        && section::TABLE == 3
+        && section::EXP_TABLE == 0
+        && SECTIONS == 4
+);
 
 /// What each of a record's data sections holds, by layer kind: the one
 /// table the parser, the model and the writer name them by.
@@ -270,13 +278,12 @@ impl<S: AsRef<[u8]>> Record<S> {
     /// A distributional head's biases and its prior offsets, which follow
     /// them in [`section::BIAS`] (empty: none).
     pub fn biases_and_prior_offsets(&self) -> (&[u8], &[u8]) {
-        let bias = self.sections[section::BIAS].as_ref();
-        bias.split_at(bias.len().min(4 * CDF_BINS))
+        split_biases(self.sections[section::BIAS].as_ref())
     }
 
     /// Whether a distributional head has prior offsets ([`cdf_head::PRIOR_OFFSETS_BYTES`]).
     pub fn has_prior_offsets(&self) -> bool {
-        !self.biases_and_prior_offsets().1.is_empty()
+        self.sections[section::BIAS].as_ref().len() > 4 * CDF_BINS
     }
 }
 
@@ -295,6 +302,13 @@ impl<S> Record<S> {
             out_requant: self.requant[2],
         }
     }
+}
+
+/// A distributional head's bias section: its biases, and the prior offsets
+/// after them (empty: none). Without a panic path (`get`, not `split_at`).
+fn split_biases(bias: &[u8]) -> (&[u8], &[u8]) {
+    let at = bias.len().min(4 * CDF_BINS);
+    (bias.get(..at).unwrap_or_default(), bias.get(at..).unwrap_or_default())
 }
 
 /// A convolution's record, named ([`LayerRecord::conv`]).
@@ -395,8 +409,7 @@ impl<'a> LayerRecord<'a> {
 
     /// This record read as the distributional head's.
     pub fn cdf_head(&self) -> CdfHeadRecord<'a> {
-        let bias = self.sections[section::BIAS];
-        let (biases, prior_offsets) = bias.split_at(bias.len().min(4 * CDF_BINS));
+        let (biases, prior_offsets) = split_biases(self.sections[section::BIAS]);
         CdfHeadRecord {
             head: HeadRecord {
                 bias: biases,
@@ -721,13 +734,8 @@ fn check_record(
         bad,
     )?;
 
-    let [s0, s1, s2, s3] = [
-        section::WEIGHTS,
-        section::BIAS,
-        section::CHANNEL_REQUANT,
-        section::TABLE,
-    ]
-    .map(|s| r.sections[s]);
+    // In the order of [`section`] (a const assertion holds it).
+    let [s0, s1, s2, s3] = r.sections;
     let (out, inp, k) = (layer.out_channels, layer.in_channels, layer.kernel);
     match layer.kind {
         LayerKind::Conv => {

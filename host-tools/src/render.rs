@@ -1,6 +1,8 @@
 //! PNG pictures: the input raster coloured like the nuScenes rasters, the
 //! ground truth and predictions as a colour map with a legend in seconds,
-//! and the unseen vehicles outlined.
+//! and the unseen vehicles outlined; line charts in [`chart`] (`plotters`).
+
+pub mod chart;
 
 use anyhow::Result;
 use eomap::channel;

@@ -35,6 +35,7 @@ fn copy_of_the_repository() -> tempfile::TempDir {
     let root = root();
     let mut files: Vec<String> = report::documents(&root).unwrap();
     files.extend([report::SCRIPT, report::SHIPPED_BLOB, report::SHIPPED_WEIGHTS].map(String::from));
+    files.extend(report::PICTURES.map(|(p, _)| p.to_string()));
     for entry in std::fs::read_dir(root.join(report::RESULTS_DIR)).unwrap() {
         let name = entry.unwrap().file_name().into_string().unwrap();
         files.push(format!("{}/{name}", report::RESULTS_DIR));

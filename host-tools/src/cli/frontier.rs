@@ -52,7 +52,7 @@ pub fn tradeoff_grid() -> Vec<f64> {
 
 /// Each method's MR–aggressiveness frontier: tables (the operating points
 /// chosen on calibration, and each method's best case on validation),
-/// `frontier.json` and `frontier.png` in OUT.
+/// `frontier.json`, `frontier.png` and `frontier.svg` in OUT.
 #[derive(Args, Clone, Debug)]
 pub struct FrontierArgs {
     /// Validation data: where operating points are read (never chosen).
@@ -67,7 +67,7 @@ pub struct FrontierArgs {
     /// int8 blob to put on the frontier.
     #[arg(long)]
     pub int8: Option<PathBuf>,
-    /// Folder for frontier.json and frontier.png.
+    /// Folder for frontier.json, frontier.png and frontier.svg.
     #[arg(long)]
     pub out: PathBuf,
     /// Also put the distributional models on the frontier with the physics
@@ -229,6 +229,7 @@ impl FrontierArgs {
     pub fn run(&self) -> Result<()> {
         let mut json_out = PendingFile::create(&self.out.join("frontier.json"))?;
         let mut png_out = PendingFile::create(&self.out.join("frontier.png"))?;
+        let mut svg_out = PendingFile::create(&self.out.join("frontier.svg"))?;
         // Both sets' shard files are listed before any work.
         shard::shard_paths(&self.calib)?;
         shard::shard_paths(&self.data)?;
@@ -342,7 +343,8 @@ impl FrontierArgs {
             source: tally.source.clone(),
             samples: tally.samples,
         };
-        let picture = frontier::plot(&curves);
+        let picture = frontier::plot(&curves)?;
+        svg_out.set(frontier::plot_svg(&curves)?.as_bytes())?;
         let json = frontier::FrontierReport {
             calib: set(&self.calib, calib_tally),
             val: set(&self.data, val_tally),
@@ -353,11 +355,12 @@ impl FrontierArgs {
         };
         json_out.set(serde_json::to_string_pretty(&json)?.as_bytes())?;
         png_out.fill(|w| picture.write_png(w))?;
-        persist_all([Some(json_out), Some(png_out)])?;
+        persist_all([Some(json_out), Some(png_out), Some(svg_out)])?;
         println!(
-            "wrote {} and {}",
+            "wrote {}, {} and {}",
             self.out.join("frontier.json").display(),
-            self.out.join("frontier.png").display()
+            self.out.join("frontier.png").display(),
+            self.out.join("frontier.svg").display()
         );
         Ok(())
     }

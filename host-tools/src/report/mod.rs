@@ -33,6 +33,9 @@ pub const SCRIPT: &str = "scripts/results.sh";
 pub const SHIPPED_BLOB: &str = "weights/eomap-int8.bin";
 /// See [`SHIPPED_BLOB`].
 pub const SHIPPED_WEIGHTS: &str = "weights/eomap-f32.safetensors";
+/// The pictures drawn from a result: the path and the frontier result it draws.
+pub const PICTURES: [(&str, &str); 1] = [("docs/frontier.svg", "simulated-frontier")];
+
 /// The documents whose markers are rendered, beside every `docs/*.md`
 /// (`docs/log/`, the history, is never rendered: it keeps what it said).
 pub const DOCUMENTS: [&str; 2] = ["README.md", "weights/MODEL.md"];
@@ -128,10 +131,25 @@ pub fn refresh(text: &str, records: &BTreeMap<String, Record>) -> Result<String>
 }
 
 /// The documents under `root` whose tables differ from what the records
-/// render (with `write`, rewritten instead). Returns the stale paths.
+/// render, and the [`PICTURES`] that differ from what they draw (with
+/// `write`, rewritten instead). Returns the stale paths.
 pub fn check_documents(root: &Path, write: bool) -> Result<Vec<String>> {
     let records = read_all(root)?;
     let mut stale = Vec::new();
+    for (picture, name) in PICTURES {
+        let record = records
+            .get(name)
+            .with_context(|| format!("{picture} draws results/{name}.json, which is missing"))?;
+        let frontier: crate::eval::frontier::FrontierReport = serde_json::from_value(record.output.clone())?;
+        let fresh = crate::eval::frontier::plot_svg(&frontier.curves)?;
+        let path = root.join(picture);
+        if std::fs::read_to_string(&path).ok().as_deref() != Some(fresh.as_str()) {
+            stale.push(picture.to_string());
+            if write {
+                crate::io::write_bytes(&path, fresh.as_bytes())?;
+            }
+        }
+    }
     for doc in documents(root)? {
         let path = root.join(&doc);
         let text = std::fs::read_to_string(&path).with_context(|| format!("cannot read {}", path.display()))?;

@@ -31,7 +31,7 @@ mod tables;
 
 pub use knobs::{dilate, floor_by_prior, knobs, lower_table, rule_bases, shift, Base, FLOOR_STEPS};
 pub use oracle_bases::{oracle_bases, OracleBases, OracleDecisions, OracleTables};
-pub use plot::plot;
+pub use plot::{plot, plot_svg};
 pub use points::{
     best_case_within, least_aggressive_meeting, lowest_mr_within, pareto, BestCase, Curve, FrontierReport, Point,
     SetReport,

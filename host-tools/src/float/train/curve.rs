@@ -138,47 +138,50 @@ impl Curve {
         Ok(Self { rows })
     }
 
-    /// Draws the loss (left) and validation MR (right) per row.
+    /// Draws the loss (left) and validation MR (right) against the step.
     pub fn plot(&self, path: &Path) -> Result<()> {
-        let loss: Vec<f64> = self.rows.iter().filter_map(|r| r.loss.map(|m| m[0])).collect();
-        let mr: Vec<f64> = self.rows.iter().filter_map(|r| r.validation.map(|v| v.mr)).collect();
-        plot_panels(&[("loss", &loss), ("val mr", &mr)], path)
+        let at = |r: &CurveRow| r.step as f64;
+        let loss: Vec<(f64, f64)> = self.rows.iter().filter_map(|r| Some((at(r), r.loss?[0]))).collect();
+        let mr: Vec<(f64, f64)> = self
+            .rows
+            .iter()
+            .filter_map(|r| Some((at(r), r.validation?.mr)))
+            .collect();
+        plot_panels(&[("loss", &loss), ("validation MR %", &mr)], path)
     }
 }
 
-/// Draws each series in a panel of its own, side by side.
-fn plot_panels(series: &[(&str, &[f64])], path: &Path) -> Result<()> {
-    use crate::render::Image;
-    let (w, h) = (640usize, 240usize);
-    let mut img = Image::new(series.len() * (w + 10) + 10, h + 40, [255, 255, 255]);
-    for (panel, (label, values)) in series.iter().enumerate() {
-        let values: Vec<f64> = values.iter().copied().filter(|v| v.is_finite()).collect();
-        let x0 = 10 + panel * (w + 10);
-        img.text(x0, 4, 2, label, [0, 0, 0]);
-        if values.is_empty() {
-            continue;
-        }
-        let (lo, hi) = values
-            .iter()
-            .fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), &v| (a.min(v), b.max(v)));
-        let span = (hi - lo).max(1e-9);
-        let point = |i: usize, v: f64| {
-            let x = x0
-                + if values.len() > 1 {
-                    i * (w - 10) / (values.len() - 1)
-                } else {
-                    w / 2
-                };
-            (x as f64, 20.0 + (hi - v) / span * (h - 20) as f64)
-        };
-        for (i, pair) in values.windows(2).enumerate() {
-            img.line(point(i, pair[0]), point(i + 1, pair[1]), [200, 0, 0]);
-        }
-        let (x, y) = point(0, values[0]);
-        img.line((x, y), (x, y), [200, 0, 0]);
-        img.text(x0, h + 24, 2, &format!("{lo:.3}-{hi:.3}"), [0, 0, 0]);
-    }
-    img.save(path)
+/// Draws each series of `(step, value)` in a panel of its own, side by side.
+fn plot_panels(series: &[(&str, &[(f64, f64)])], path: &Path) -> Result<()> {
+    use crate::render::chart::{self, Chart, Series};
+    let charts: Vec<Chart> = series
+        .iter()
+        .map(|(label, values)| {
+            let points: Vec<(f64, f64)> = values.iter().copied().filter(|(_, v)| v.is_finite()).collect();
+            let last = points.iter().map(|p| p.0).fold(1.0f64, f64::max);
+            let (lo, hi) = points
+                .iter()
+                .fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), &(_, v)| {
+                    (a.min(v), b.max(v))
+                });
+            let (lo, hi) = if lo <= hi { (lo, hi) } else { (0.0, 1.0) };
+            let pad = ((hi - lo) * 0.05).max(1e-9);
+            Chart {
+                title: label.to_string(),
+                x_label: "step".into(),
+                y_label: label.to_string(),
+                x_range: 0.0..last,
+                y_range: (lo - pad)..(hi + pad),
+                log_y: false,
+                series: vec![Series {
+                    label: String::new(),
+                    points,
+                    marked: None,
+                }],
+            }
+        })
+        .collect();
+    chart::png(&charts, (640, 320))?.save(path)
 }
 
 #[cfg(test)]
