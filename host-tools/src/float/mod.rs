@@ -327,3 +327,21 @@ fn for_each_knob_map(
     }
     Ok(())
 }
+
+/// The U-Net on the frontier (`eval::frontier`, a layer below this one).
+impl crate::eval::frontier::FloatMaps for FloatModel {
+    fn own_tradeoff(&self) -> Option<f64> {
+        match self.head {
+            model::HeadKind::Map => None,
+            model::HeadKind::Cdf { lambda } => Some(lambda),
+        }
+    }
+
+    fn head_bias_maps(&self, data: &Shard, shifts: &[f64]) -> Result<Vec<(f64, Vec<Vec<u8>>)>> {
+        head_bias_maps(self, data, shifts)
+    }
+
+    fn tradeoff_maps(&self, data: &Shard, lambdas: &[f64]) -> Result<Vec<(f64, Vec<Vec<u8>>)>> {
+        tradeoff_maps(self, data, lambdas)
+    }
+}

@@ -23,6 +23,7 @@
 //! samples: a UR near it says nothing.
 
 mod knobs;
+mod methods;
 mod oracle_bases;
 mod plot;
 mod points;
@@ -30,6 +31,9 @@ mod sums;
 mod tables;
 
 pub use knobs::{dilate, floor_by_prior, knobs, lower_table, rule_bases, shift, Base, FLOOR_STEPS};
+pub use methods::{
+    cdf_tradeoffs, measure, oracle_decisions, tradeoff_grid, FloatMaps, Measured, Methods, CHUNK_SAMPLES, FLOAT_SHIFTS,
+};
 pub use oracle_bases::{oracle_bases, OracleBases, OracleDecisions, OracleTables};
 pub use plot::{plot, plot_svg};
 pub use points::{
