@@ -204,6 +204,46 @@ impl Window {
 /// `eomap train`. Resumes from `OUT.ckpt.safetensors` when it exists.
 pub fn train(cfg: &TrainConfig) -> Result<Option<Row>> {
     let dev = Device::Cpu;
+    check_flags(cfg)?;
+    let (data, val) = read_data(cfg)?;
+    let model = set_up_model(cfg, &dev)?;
+    let mut adam = Adam::new(model.named_vars(), cfg.lr)?;
+    adam.scale_rate(crate::float::model::PRIOR_OFFSETS_NAME, PRIOR_OFFSETS_LR_SCALE);
+    // Every output path is checked before the work.
+    drop(crate::io::PendingFile::create(&cfg.out)?);
+    let mut run = Run {
+        cfg,
+        dev,
+        ckpt: checkpoint::path(&cfg.out),
+        settings: checkpoint::settings(cfg, &data),
+        csv_path: curve_paths(&cfg.out).0,
+        data,
+        val,
+        model,
+        adam,
+        start: Instant::now(),
+    };
+    let (at, curve) = run.resume()?;
+    let resumed_at = at.0 * run.steps_per_epoch() + at.1;
+    let (total_steps, last_row, curve) = run.epochs(at, curve)?;
+    let seconds = run.start.elapsed().as_secs_f64();
+    run.model
+        .save(&cfg.out, &metadata(cfg, &run.data, &run.model, total_steps, seconds))?;
+    let (csv_path, png_path) = curve_paths(&cfg.out);
+    crate::io::write_bytes(&csv_path, curve.to_csv().as_bytes())?;
+    curve.plot(&png_path)?;
+    let _ = std::fs::remove_file(&run.ckpt);
+    let trained = total_steps - resumed_at;
+    eprintln!(
+        "wrote {} ({seconds:.0} s, {total_steps} steps, {:.1} ms per sample per step)",
+        cfg.out.display(),
+        1000.0 * seconds / (trained.max(1) * cfg.batch) as f64
+    );
+    Ok(last_row)
+}
+
+/// Flags that contradict each other or the head, refused before any work.
+fn check_flags(cfg: &TrainConfig) -> Result<()> {
     if cfg.head == HeadFlag::Cdf {
         if cfg.loss != LossWeights::default() {
             bail!("the loss flags balance the map head's losses; --head cdf trains by cross-entropy and takes none");
@@ -212,6 +252,19 @@ pub fn train(cfg: &TrainConfig) -> Result<Option<Row>> {
             bail!("--ablate {} leaves out a map-head loss; --head cdf has none", a.name());
         }
     }
+    if cfg.prior_offsets {
+        if cfg.head != HeadFlag::Cdf {
+            bail!("--prior-offsets belongs to the distributional head: pass --head cdf");
+        }
+        if cfg.ablate == Some(Ablation::Prior) {
+            bail!("--prior-offsets reads the prior channel, which --ablate prior leaves out");
+        }
+    }
+    Ok(())
+}
+
+/// The training set (its first `--max-samples`) and the validation set.
+fn read_data(cfg: &TrainConfig) -> Result<(Shard, Option<Shard>)> {
     let mut data = shard::read_dirs(&cfg.data)?;
     if let Some(n) = cfg.max_samples {
         data.ids.truncate(n);
@@ -221,12 +274,18 @@ pub fn train(cfg: &TrainConfig) -> Result<Option<Row>> {
         bail!("{} holds no training sample", dirs.join(" and "));
     }
     let val = cfg.val.as_deref().map(shard::read_dir).transpose()?;
+    Ok((data, val))
+}
+
+/// The model to train: fresh or `--init`, with the head, the ablation and
+/// the prior offsets the flags ask for.
+fn set_up_model(cfg: &TrainConfig, dev: &Device) -> Result<FloatModel> {
     let attention = cfg.ablate != Some(Ablation::Attention);
     let prior = cfg.ablate != Some(Ablation::Prior);
     let mut model = match &cfg.init {
-        None => FloatModel::new(&dev, cfg.seed, attention)?,
+        None => FloatModel::new(dev, cfg.seed, attention)?,
         Some(path) => {
-            let loaded = FloatModel::load(path, &dev)?;
+            let loaded = FloatModel::load(path, dev)?;
             if (loaded.attention, loaded.prior) != (attention, prior) {
                 bail!(
                     "{} was trained with another --ablate than this run's ({}); pass the same",
@@ -246,154 +305,21 @@ pub fn train(cfg: &TrainConfig) -> Result<Option<Row>> {
         _ => {}
     }
     if cfg.prior_offsets {
-        if cfg.head != HeadFlag::Cdf {
-            bail!("--prior-offsets belongs to the distributional head: pass --head cdf");
-        }
-        if !prior {
-            bail!("--prior-offsets reads the prior channel, which --ablate prior leaves out");
-        }
         model = model.with_prior_offsets()?;
     }
     model.prior = prior;
     model.int8_weights = cfg.int8_weights;
-    let mut adam = Adam::new(model.named_vars(), cfg.lr)?;
-    adam.scale_rate(crate::float::model::PRIOR_OFFSETS_NAME, PRIOR_OFFSETS_LR_SCALE);
-    let steps_per_epoch = data.len().div_ceil(cfg.batch);
+    Ok(model)
+}
 
-    // Every output path is checked before the work.
-    drop(crate::io::PendingFile::create(&cfg.out)?);
-    let ckpt = checkpoint::path(&cfg.out);
-    let settings = checkpoint::settings(cfg, &data);
-    let resumed = checkpoint::resume(&ckpt, &settings, &model, &mut adam, &dev)?;
-    let (epoch0, mut step0, mut curve) = match resumed {
-        Some(r) => {
-            eprintln!(
-                "resuming {} at epoch {}, step {}",
-                ckpt.display(),
-                r.epoch,
-                r.step_in_epoch
-            );
-            (r.epoch, r.step_in_epoch, r.curve)
-        }
-        None => (0, 0, Curve::default()),
-    };
-    let (csv_path, png_path) = curve_paths(&cfg.out);
-    let save = |model: &FloatModel, adam: &Adam, at: (usize, usize), curve: &Curve| -> Result<()> {
-        checkpoint::save(&ckpt, &settings, model, adam, at, curve)?;
-        crate::io::write_bytes(&csv_path, curve.to_csv().as_bytes())
-    };
-
-    let start = Instant::now();
-    let resumed_at = epoch0 * steps_per_epoch + step0;
-    let mut total_steps = resumed_at;
-    let planned_steps = cfg
-        .max_steps
-        .map_or(cfg.epochs * steps_per_epoch, |n| n.min(cfg.epochs * steps_per_epoch));
-    let validate = |model: &FloatModel| -> Result<Option<Row>> {
-        val.as_ref()
-            .map(|v| Ok(evaluate_float(model, v, 32)?.row()))
-            .transpose()
-    };
-    let mut last_row = None;
-    let mut stopped = false;
-
-    for epoch in epoch0..cfg.epochs {
-        let mut order: Vec<usize> = (0..data.len()).collect();
-        order.shuffle(&mut ChaCha8Rng::seed_from_u64(
-            cfg.seed ^ (epoch as u64).wrapping_mul(0x9E37_79B9),
-        ));
-        let bar = crate::progress(steps_per_epoch as u64, &format!("epoch {}", epoch + 1));
-        bar.set_position(step0 as u64);
-        // The epoch's running means (the progress bar) and the curve's window since its last row.
-        let (mut epoch_sums, mut window) = (Window::default(), Window::default());
-        for (step, idx) in order.chunks(cfg.batch).enumerate().skip(step0) {
-            let (x, e, m) = batch_targets(&data, idx, &dev)?;
-            adam.lr = cfg.schedule.rate(cfg.lr, total_steps, planned_steps);
-            let out = model.forward(&x, false)?;
-            let l = if model.head != HeadKind::Map {
-                let total = loss::cdf_loss(&out.logit, &e, &crate::float::model::free_mask(&x)?)?;
-                // The paper's terms are not computed: the curve's `loss` column is the cross-entropy.
-                Losses { terms: [0.0; 4], total }
-            } else {
-                losses(&out.steps, &e, &m, &cfg.loss, cfg.ablate)?
-            };
-            adam.step(&l.total)?;
-            let total = l.total.to_scalar::<f32>()? as f64;
-            if !total.is_finite() {
-                bail!("the loss diverged at epoch {epoch}, step {step}");
-            }
-            let terms = [
-                total,
-                l.terms[0] as f64,
-                l.terms[1] as f64,
-                l.terms[2] as f64,
-                l.terms[3] as f64,
-            ];
-            epoch_sums.add(&terms);
-            window.add(&terms);
-            total_steps += 1;
-            bar.inc(1);
-            if step % 10 == 0 {
-                let m = |k| epoch_sums.mean(k);
-                bar.set_message(format!(
-                    "ep {} L {:.2} rec {:.2} h {:.4} s {:.2} u {:.5}",
-                    epoch + 1,
-                    m(0),
-                    m(1),
-                    m(2),
-                    m(3),
-                    m(4)
-                ));
-            }
-            if cfg.max_steps.is_some_and(|n| total_steps >= n) {
-                // Stopped inside an epoch: the final row is validated here.
-                bar.finish();
-                last_row = validate(&model)?;
-                curve.push(
-                    epoch + 1,
-                    total_steps,
-                    &window.sums,
-                    window.steps,
-                    last_row.as_ref().map(Validation::from),
-                );
-                stopped = true;
-                break;
-            }
-            if (step + 1) % cfg.checkpoint_every == 0 && step + 1 < steps_per_epoch {
-                curve.push(epoch + 1, total_steps, &window.sums, window.steps, None);
-                window = Window::default();
-                save(&model, &adam, (epoch, step + 1), &curve)?;
-            }
-        }
-        if stopped {
-            break;
-        }
-        bar.finish();
-        step0 = 0;
-        last_row = validate(&model)?;
-        if let Some(row) = &last_row {
-            eprintln!(
-                "epoch {}: loss {:.3}; validation MR {:.2}% UR0.3 {:.1}% UR0.5 {:.1}% UR0.7 {:.1}% aggressiveness {:.2} ({:.0} s)",
-                epoch + 1,
-                epoch_sums.mean(0),
-                row.mr,
-                row.ur_03,
-                row.ur_05,
-                row.ur_07,
-                row.aggressiveness,
-                start.elapsed().as_secs_f64()
-            );
-        }
-        curve.push(
-            epoch + 1,
-            total_steps,
-            &window.sums,
-            window.steps,
-            last_row.as_ref().map(Validation::from),
-        );
-        save(&model, &adam, (epoch + 1, 0), &curve)?;
-    }
-
+/// What the training metadata of the saved weights records.
+fn metadata(
+    cfg: &TrainConfig,
+    data: &Shard,
+    model: &FloatModel,
+    total_steps: usize,
+    seconds: f64,
+) -> HashMap<String, String> {
     let mut meta = HashMap::new();
     meta.insert("data".into(), data.source.clone());
     meta.insert("seed".into(), cfg.seed.to_string());
@@ -417,17 +343,166 @@ pub fn train(cfg: &TrainConfig) -> Result<Option<Row>> {
         meta.insert("init".into(), init.display().to_string());
     }
     meta.insert("steps".into(), total_steps.to_string());
-    meta.insert("wall_seconds".into(), format!("{:.0}", start.elapsed().as_secs_f64()));
-    model.save(&cfg.out, &meta)?;
-    crate::io::write_bytes(&csv_path, curve.to_csv().as_bytes())?;
-    curve.plot(&png_path)?;
-    let _ = std::fs::remove_file(&ckpt);
-    let seconds = start.elapsed().as_secs_f64();
-    let trained = total_steps - resumed_at;
-    eprintln!(
-        "wrote {} ({seconds:.0} s, {total_steps} steps, {:.1} ms per sample per step)",
-        cfg.out.display(),
-        1000.0 * seconds / (trained.max(1) * cfg.batch) as f64
-    );
-    Ok(last_row)
+    meta.insert("wall_seconds".into(), format!("{seconds:.0}"));
+    meta
+}
+
+/// One training run: its data, model, optimiser and checkpoint.
+struct Run<'a> {
+    cfg: &'a TrainConfig,
+    dev: Device,
+    ckpt: PathBuf,
+    settings: Vec<(&'static str, String)>,
+    csv_path: PathBuf,
+    data: Shard,
+    val: Option<Shard>,
+    model: FloatModel,
+    adam: Adam,
+    start: Instant,
+}
+
+impl Run<'_> {
+    fn steps_per_epoch(&self) -> usize {
+        self.data.len().div_ceil(self.cfg.batch)
+    }
+
+    /// Where the run starts, `(epoch, step in epoch)`, and its curve so far:
+    /// the checkpoint's, when one of these settings exists.
+    fn resume(&mut self) -> Result<((usize, usize), Curve)> {
+        let resumed = checkpoint::resume(&self.ckpt, &self.settings, &self.model, &mut self.adam, &self.dev)?;
+        Ok(match resumed {
+            Some(r) => {
+                eprintln!(
+                    "resuming {} at epoch {}, step {}",
+                    self.ckpt.display(),
+                    r.epoch,
+                    r.step_in_epoch
+                );
+                ((r.epoch, r.step_in_epoch), r.curve)
+            }
+            None => ((0, 0), Curve::default()),
+        })
+    }
+
+    fn save(&self, at: (usize, usize), curve: &Curve) -> Result<()> {
+        checkpoint::save(&self.ckpt, &self.settings, &self.model, &self.adam, at, curve)?;
+        crate::io::write_bytes(&self.csv_path, curve.to_csv().as_bytes())
+    }
+
+    fn validate(&self) -> Result<Option<Row>> {
+        self.val
+            .as_ref()
+            .map(|v| Ok(evaluate_float(&self.model, v, 32)?.row()))
+            .transpose()
+    }
+
+    /// The training loop from `(epoch0, step0)`: the steps taken in all, the
+    /// last validation row, and the curve.
+    fn epochs(&mut self, (epoch0, mut step0): (usize, usize), mut curve: Curve) -> Result<(usize, Option<Row>, Curve)> {
+        let cfg = self.cfg;
+        let steps_per_epoch = self.steps_per_epoch();
+        let mut total_steps = epoch0 * steps_per_epoch + step0;
+        let planned_steps = cfg
+            .max_steps
+            .map_or(cfg.epochs * steps_per_epoch, |n| n.min(cfg.epochs * steps_per_epoch));
+        let mut last_row = None;
+        let mut stopped = false;
+        for epoch in epoch0..cfg.epochs {
+            let mut order: Vec<usize> = (0..self.data.len()).collect();
+            order.shuffle(&mut ChaCha8Rng::seed_from_u64(
+                cfg.seed ^ (epoch as u64).wrapping_mul(0x9E37_79B9),
+            ));
+            let bar = crate::progress(steps_per_epoch as u64, &format!("epoch {}", epoch + 1));
+            bar.set_position(step0 as u64);
+            // The epoch's running means (the progress bar) and the curve's window since its last row.
+            let (mut epoch_sums, mut window) = (Window::default(), Window::default());
+            for (step, idx) in order.chunks(cfg.batch).enumerate().skip(step0) {
+                let (x, e, m) = batch_targets(&self.data, idx, &self.dev)?;
+                self.adam.lr = cfg.schedule.rate(cfg.lr, total_steps, planned_steps);
+                let out = self.model.forward(&x, false)?;
+                let l = if self.model.head != HeadKind::Map {
+                    let total = loss::cdf_loss(&out.logit, &e, &crate::float::model::free_mask(&x)?)?;
+                    // The paper's terms are not computed: the curve's `loss` column is the cross-entropy.
+                    Losses { terms: [0.0; 4], total }
+                } else {
+                    losses(&out.steps, &e, &m, &cfg.loss, cfg.ablate)?
+                };
+                self.adam.step(&l.total)?;
+                let total = l.total.to_scalar::<f32>()? as f64;
+                if !total.is_finite() {
+                    bail!("the loss diverged at epoch {epoch}, step {step}");
+                }
+                let terms = [
+                    total,
+                    l.terms[0] as f64,
+                    l.terms[1] as f64,
+                    l.terms[2] as f64,
+                    l.terms[3] as f64,
+                ];
+                epoch_sums.add(&terms);
+                window.add(&terms);
+                total_steps += 1;
+                bar.inc(1);
+                if step % 10 == 0 {
+                    let m = |k| epoch_sums.mean(k);
+                    bar.set_message(format!(
+                        "ep {} L {:.2} rec {:.2} h {:.4} s {:.2} u {:.5}",
+                        epoch + 1,
+                        m(0),
+                        m(1),
+                        m(2),
+                        m(3),
+                        m(4)
+                    ));
+                }
+                if cfg.max_steps.is_some_and(|n| total_steps >= n) {
+                    // Stopped inside an epoch: the final row is validated here.
+                    bar.finish();
+                    last_row = self.validate()?;
+                    curve.push(
+                        epoch + 1,
+                        total_steps,
+                        &window.sums,
+                        window.steps,
+                        last_row.as_ref().map(Validation::from),
+                    );
+                    stopped = true;
+                    break;
+                }
+                if (step + 1) % cfg.checkpoint_every == 0 && step + 1 < steps_per_epoch {
+                    curve.push(epoch + 1, total_steps, &window.sums, window.steps, None);
+                    window = Window::default();
+                    self.save((epoch, step + 1), &curve)?;
+                }
+            }
+            if stopped {
+                break;
+            }
+            bar.finish();
+            step0 = 0;
+            last_row = self.validate()?;
+            if let Some(row) = &last_row {
+                eprintln!(
+                    "epoch {}: loss {:.3}; validation MR {:.2}% UR0.3 {:.1}% UR0.5 {:.1}% UR0.7 {:.1}% aggressiveness {:.2} ({:.0} s)",
+                    epoch + 1,
+                    epoch_sums.mean(0),
+                    row.mr,
+                    row.ur_03,
+                    row.ur_05,
+                    row.ur_07,
+                    row.aggressiveness,
+                    self.start.elapsed().as_secs_f64()
+                );
+            }
+            curve.push(
+                epoch + 1,
+                total_steps,
+                &window.sums,
+                window.steps,
+                last_row.as_ref().map(Validation::from),
+            );
+            self.save((epoch + 1, 0), &curve)?;
+        }
+        Ok((total_steps, last_row, curve))
+    }
 }
