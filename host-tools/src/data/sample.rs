@@ -44,6 +44,8 @@ pub struct Sample {
     pub drawn_agents: usize,
     /// The recorded scene's provenance (`None` when simulated).
     pub origin: Option<crate::data::world::Origin>,
+    /// The simulated scene's vehicle arrival rate (`None` when recorded).
+    pub vehicle_arrival_rate: Option<f32>,
 }
 
 /// World-to-ego transform at the ego's present pose.
@@ -432,6 +434,7 @@ pub fn make_sample(world: &WorldScene, present: usize) -> Option<Sample> {
         drawn_agents: scene.agents.len(),
         agents,
         origin: world.origin.clone(),
+        vehicle_arrival_rate: world.vehicle_arrival_rate,
     })
 }
 
@@ -459,6 +462,7 @@ mod tests {
             hidden: Vec::new(),
         };
         WorldScene {
+            vehicle_arrival_rate: None,
             origin: None,
             id: "t".into(),
             source: "test".into(),

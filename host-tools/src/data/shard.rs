@@ -67,6 +67,9 @@ pub struct Shard {
     /// Per sample, where a recorded one came from; empty when no sample
     /// of the shard is recorded.
     pub origins: Vec<Option<SampleOrigin>>,
+    /// Per sample, its simulated scene's vehicle arrival rate; empty when
+    /// no sample of the shard has one (recorded data, older shards).
+    pub vehicle_arrival_rates: Vec<Option<f32>>,
 }
 
 /// A recorded sample's provenance: its scene's [`Origin`] and its present frame.
@@ -144,9 +147,13 @@ impl Shard {
                 origin,
                 t0: sample.present,
             }));
+            s.vehicle_arrival_rates.push(sample.vehicle_arrival_rate);
         }
         if s.origins.iter().all(Option::is_none) {
             s.origins.clear();
+        }
+        if s.vehicle_arrival_rates.iter().all(Option::is_none) {
+            s.vehicle_arrival_rates.clear();
         }
         s
     }
@@ -195,13 +202,9 @@ impl Shard {
         self.eom.extend(other.eom);
         self.unseen.extend(other.unseen);
         self.agents.extend(other.agents);
-        if !(self.origins.is_empty() && other.origins.is_empty()) {
-            let (n, m) = (self.ids.len(), other.ids.len());
-            self.origins.resize(n, None);
-            let mut theirs = other.origins;
-            theirs.resize(m, None);
-            self.origins.extend(theirs);
-        }
+        let (n, m) = (self.ids.len(), other.ids.len());
+        append_padded(&mut self.origins, other.origins, n, m);
+        append_padded(&mut self.vehicle_arrival_rates, other.vehicle_arrival_rates, n, m);
         self.ids.extend(other.ids);
     }
 
@@ -220,7 +223,17 @@ impl Shard {
             source: self.source.clone(),
             seed: self.seed,
             origins: self.origins.get(start..end).map(<[_]>::to_vec).unwrap_or_default(),
+            vehicle_arrival_rates: self
+                .vehicle_arrival_rates
+                .get(start..end)
+                .map(<[_]>::to_vec)
+                .unwrap_or_default(),
         }
+    }
+
+    /// Sample `i`'s simulated vehicle arrival rate, when it has one.
+    pub fn vehicle_arrival_rate(&self, i: usize) -> Option<f32> {
+        self.vehicle_arrival_rates.get(i).copied().flatten()
     }
 
     /// Sample `i`'s provenance, when it is recorded.
@@ -253,6 +266,12 @@ impl Shard {
         if !self.origins.is_empty() {
             meta.insert("origins".to_string(), serde_json::to_string(&self.origins)?);
         }
+        if !self.vehicle_arrival_rates.is_empty() {
+            meta.insert(
+                "vehicle_arrival_rates".to_string(),
+                serde_json::to_string(&self.vehicle_arrival_rates)?,
+            );
+        }
         Ok(safetensors::serialize(tensors, Some(meta))?)
     }
 
@@ -284,6 +303,23 @@ impl Shard {
         };
         if !origins.is_empty() && origins.len() != n {
             bail!("metadata `origins` names {} samples, `samples` {n}", origins.len());
+        }
+        let vehicle_arrival_rates: Vec<Option<f32>> = match meta.get("vehicle_arrival_rates") {
+            None => Vec::new(),
+            Some(text) => serde_json::from_str(text).context("metadata `vehicle_arrival_rates`")?,
+        };
+        if !vehicle_arrival_rates.is_empty() && vehicle_arrival_rates.len() != n {
+            bail!(
+                "metadata `vehicle_arrival_rates` names {} samples, `samples` {n}",
+                vehicle_arrival_rates.len()
+            );
+        }
+        if let Some(r) = vehicle_arrival_rates
+            .iter()
+            .flatten()
+            .find(|r| !r.is_finite() || **r < 0.0)
+        {
+            bail!("metadata `vehicle_arrival_rates` holds {r}: a rate is finite and not negative");
         }
         let tensors = SafeTensors::deserialize(bytes).context("not a safetensors file")?;
         let get = |name: &str, dtype: Dtype, shape: Vec<usize>| -> Result<Vec<u8>> {
@@ -333,8 +369,20 @@ impl Shard {
             source: meta.get("source").cloned().unwrap_or_default(),
             seed: meta.get("seed").and_then(|s| s.parse().ok()),
             origins,
+            vehicle_arrival_rates,
         })
     }
+}
+
+/// `theirs` (of `m` samples) after `ours` (of `n`), each padded with `None`
+/// to its samples, unless neither holds anything.
+fn append_padded<T: Clone>(ours: &mut Vec<Option<T>>, mut theirs: Vec<Option<T>>, n: usize, m: usize) {
+    if ours.is_empty() && theirs.is_empty() {
+        return;
+    }
+    ours.resize(n, None);
+    theirs.resize(m, None);
+    ours.extend(theirs);
 }
 
 /// The shard files of a data directory, in name order (a file is taken as one shard).
@@ -447,6 +495,8 @@ mod tests {
                 }),
                 None,
             ],
+            // The simulated one's arrival rate round-trips too.
+            vehicle_arrival_rates: vec![None, Some(0.35)],
         }
     }
 

@@ -130,6 +130,11 @@ pub struct WorldScene {
     /// the ego and why); `None` for simulated scenes.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub origin: Option<Origin>,
+    /// A simulated scene's vehicle arrival rate (vehicles per entry lane
+    /// per second, [`crate::data::sim::ArrivalRates::vehicle`]), which the
+    /// oracle told the rate reads; `None` for recorded scenes.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub vehicle_arrival_rate: Option<f32>,
 }
 
 /// The provenance of a recorded scene, carried into every sample's metadata.
@@ -295,6 +300,7 @@ mod tests {
         let dir = tempfile::tempdir().unwrap();
         let path = dir.path().join("s.jsonl");
         let good = WorldScene {
+            vehicle_arrival_rate: None,
             id: "a".into(),
             source: "test".into(),
             lanes: vec![WorldLane {

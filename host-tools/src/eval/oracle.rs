@@ -19,8 +19,9 @@
 //! head would: a sure miss is then cheaper than their aggressiveness.
 //!
 //! Told more, the oracle of [`keys_by_rate`] also knows each simulated
-//! scene's true vehicle arrival rate ([`crate::data::sim::arrival_rates`],
-//! in [`RATE_BINS`] bins), which no map of the region can see and a model
+//! scene's true vehicle arrival rate (written by the simulator into each
+//! sample's shard metadata, [`Shard::vehicle_arrival_rate`]; in
+//! [`RATE_BINS`] bins), which no map of the region can see and a model
 //! could at best estimate from how busy the visible lanes are: its arrival
 //! curve is counted per distance and rate. Where even it stays above a bar,
 //! what is missing is when the traffic the simulator draws beyond the edge
@@ -89,24 +90,11 @@ pub fn keys(data: &Shard) -> Vec<Vec<Key>> {
 
 /// Every cell's key told its scene's vehicle arrival rate, [`RATE_KEYS`] in
 /// all: `keys`, the data's distance keys from [`keys`], each offset by its
-/// scene's rate bin. `None` when a sample's id names no simulated scene
-/// (real data has no rate to tell).
+/// scene's rate bin. `None` when a sample's metadata holds no arrival rate
+/// (recorded data has no rate to tell; shards written before the rate was).
 pub fn keys_by_rate(data: &Shard, keys: &[Vec<Key>]) -> Option<Vec<Vec<Key>>> {
-    // A scene's samples share its rate: replay each scene's draws once.
-    let mut rate_bins = std::collections::HashMap::new();
-    let mut bin_of = |id: &str| {
-        let scene = sim::parse_scene_id(id)?;
-        Some(
-            *rate_bins
-                .entry(scene)
-                .or_insert_with(|| rate_bin(sim::arrival_rates(scene.0, scene.1).vehicle)),
-        )
-    };
-    let bins = data
-        .ids
-        .iter()
-        .take(data.len())
-        .map(|id| bin_of(id))
+    let bins = (0..data.len())
+        .map(|i| data.vehicle_arrival_rate(i).map(rate_bin))
         .collect::<Option<Vec<usize>>>()?;
     if bins.len() < data.len() || keys.len() != data.len() {
         return None;
@@ -387,25 +375,28 @@ mod tests {
     }
 
     #[test]
-    fn keys_by_rate_offset_each_scenes_distances_by_its_rate_bin() {
+    fn keys_by_rate_offset_each_samples_distances_by_its_rate_bin() {
         let mut data = open_ground(3);
-        data.ids = vec![
-            "sim-5-0-straight@20".into(),
-            "sim-5-1-cross@25".into(),
-            "sim-5-0-straight@25".into(),
-        ];
+        // Two samples of one scene (one rate), one of another, as the shard's metadata holds them.
+        data.vehicle_arrival_rates = vec![Some(0.02), Some(0.3), Some(0.02)];
         let plain = keys(&data);
-        let by_rate = keys_by_rate(&data, &plain).expect("simulated scenes have rates");
-        for (i, id) in data.ids.iter().enumerate() {
-            let (seed, index) = crate::data::sim::parse_scene_id(id).unwrap();
-            let offset = (KEYS * rate_bin(crate::data::sim::arrival_rates(seed, index).vehicle)) as Key;
+        let by_rate = keys_by_rate(&data, &plain).expect("simulated samples have rates");
+        for (i, rate) in data.vehicle_arrival_rates.iter().enumerate() {
+            let offset = (KEYS * rate_bin(rate.unwrap())) as Key;
             assert!(by_rate[i].iter().zip(&plain[i]).all(|(&r, &k)| r == k + offset));
             assert!(by_rate[i].iter().all(|&k| (k as usize) < RATE_KEYS));
         }
-        assert_eq!(by_rate[0], by_rate[2], "one scene, one rate");
-        data.ids[1] = "womd-0@10".into();
-        assert_eq!(keys_by_rate(&data, &plain), None, "real data has no rate to tell");
-        data.ids[1] = "sim-5-1-cross@25".into();
+        assert_eq!(by_rate[0], by_rate[2], "one rate, one offset");
+        assert_ne!(by_rate[0], by_rate[1], "{} and {}", rate_bin(0.02), rate_bin(0.3));
+        data.vehicle_arrival_rates[1] = None;
+        assert_eq!(
+            keys_by_rate(&data, &plain),
+            None,
+            "a recorded sample has no rate to tell"
+        );
+        data.vehicle_arrival_rates.clear();
+        assert_eq!(keys_by_rate(&data, &plain), None, "nor a shard without rates");
+        data.vehicle_arrival_rates = vec![Some(0.02); 3];
         assert_eq!(keys_by_rate(&data, &plain[..2]), None, "keys of another set");
     }
 

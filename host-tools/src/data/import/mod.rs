@@ -378,6 +378,7 @@ impl Recording {
             resampled_from_s: self.resampled_from_s,
         };
         let base = WorldScene {
+            vehicle_arrival_rate: None,
             id: String::new(),
             source: self.source.clone(),
             lanes: self.lanes.clone(),

@@ -348,6 +348,7 @@ pub fn convert(s: &proto::Scenario, source: &str) -> Result<WorldScene> {
         lane.successors = exit.iter().filter_map(|e| lane_index.get(e).copied()).collect();
     }
     let scene = WorldScene {
+        vehicle_arrival_rate: None,
         id,
         source: source.to_string(),
         drivable: {

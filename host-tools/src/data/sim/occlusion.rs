@@ -136,6 +136,7 @@ mod tests {
 
     fn scene(tracks: Vec<WorldTrack>) -> WorldScene {
         WorldScene {
+            vehicle_arrival_rate: None,
             origin: None,
             id: "occlusion".into(),
             source: "test".into(),

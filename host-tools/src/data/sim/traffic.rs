@@ -573,6 +573,7 @@ pub fn simulate_scene(seed: u64, index: u64) -> WorldScene {
     let World { layout, tracks, .. } = world;
     WorldScene {
         origin: None,
+        vehicle_arrival_rate: Some(rates.vehicle),
         id: scene_id(seed, index, kind),
         source: format!("eomap simulate --seed {seed}"),
         lanes: layout
@@ -651,5 +652,7 @@ mod tests {
             .all(|r| (0.0..0.03).contains(&r.cyclist) && (0.0..0.15).contains(&r.pedestrian)));
         assert!(rates.windows(2).any(|w| w[0] != w[1]), "scenes draw their own rates");
         assert_eq!(arrival_rates(5, 7), rates[7], "deterministic in seed and index");
+        // The scene carries its own rate into its samples' metadata.
+        assert_eq!(simulate_scene(5, 7).vehicle_arrival_rate, Some(rates[7].vehicle));
     }
 }
