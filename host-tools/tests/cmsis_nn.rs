@@ -148,6 +148,12 @@ fn crop(plane: &[i16], n: usize, channels: usize, (w, h): (usize, usize), offset
     out
 }
 
+/// `got`, clamped to the case's activation range, is the case's `expected` output.
+fn check_clamped(got: &[i16], (lo, hi): (i16, i16), expected: &[i16], name: &str, batch: usize, which: &str) {
+    let got: Vec<i16> = got.iter().map(|v| (*v).clamp(lo, hi)).collect();
+    assert_eq!(got, expected, "{name} batch {batch}: {which}");
+}
+
 fn run_conv(c: &Case) -> Outcome {
     let get = |k: &str| c.int(k).unwrap_or_else(|| panic!("{}: no {k}", c.name));
     let (in_c, out_c) = (get("IN_CH") as usize, get("OUT_CH") as usize);
@@ -231,15 +237,14 @@ fn run_conv(c: &Case) -> Outcome {
         ] {
             let mut out = vec![0i16; n * n * out_c];
             op(&p, &[&x], &mut out).unwrap_or_else(|e| panic!("{}: {which}: {e:?}", c.name));
-            let got: Vec<i16> = crop(&out, n, out_c, (ow, oh), offset)
-                .into_iter()
-                .map(|v| v.clamp(lo, hi))
-                .collect();
-            assert_eq!(
-                got,
-                expected[b * plane_out..(b + 1) * plane_out],
-                "{} batch {b}: {which}",
-                c.name
+            let got = crop(&out, n, out_c, (ow, oh), offset);
+            check_clamped(
+                &got,
+                (lo, hi),
+                &expected[b * plane_out..(b + 1) * plane_out],
+                &c.name,
+                b,
+                which,
             );
         }
         matched += plane_out;
@@ -312,15 +317,14 @@ fn run_max_pool(c: &Case) -> Outcome {
         ] {
             let mut out = vec![0i16; n * n * channels / 4];
             op(channels, n, &x, &mut out).unwrap_or_else(|e| panic!("{}: {which}: {e:?}", c.name));
-            let got: Vec<i16> = crop(&out, n / 2, channels, (ow, oh), 0)
-                .into_iter()
-                .map(|v| v.clamp(lo, hi))
-                .collect();
-            assert_eq!(
-                got,
-                expected[b * plane_out..(b + 1) * plane_out],
-                "{} batch {b}: {which}",
-                c.name
+            let got = crop(&out, n / 2, channels, (ow, oh), 0);
+            check_clamped(
+                &got,
+                (lo, hi),
+                &expected[b * plane_out..(b + 1) * plane_out],
+                &c.name,
+                b,
+                which,
             );
         }
     }

@@ -6,7 +6,7 @@
 
 use super::Record;
 use crate::eval::agreement::Summary;
-use crate::eval::frontier::{Curve, FrontierReport};
+use crate::eval::frontier::{Curve, FrontierReport, Point};
 use crate::firmware::{FirmwareReport, FirmwareRun};
 use anyhow::{bail, Context, Result};
 use std::collections::BTreeMap;
@@ -131,47 +131,53 @@ fn sets_line(report: &FrontierReport) -> String {
 /// Lowest MR % within each aggressiveness budget, the point chosen on the
 /// calibration set and read on the validation set: "MR (aggressiveness; UR0.5)".
 fn budgets(report: &FrontierReport) -> String {
-    let mut s = budget_header("method", report);
-    for c in &report.curves {
-        let cells = c.at_aggressiveness.iter().map(|p| match p {
-            Some(p) => format!(
-                "{} ({:.1}; {:.1})",
-                bold_if(is_kernel(&c.method), format!("{:.2}", p.val.mr)),
-                p.val.aggressiveness,
-                p.val.ur_05
-            ),
-            None => "—".into(),
-        });
-        let _ = writeln!(
-            s,
-            "| {} | {} |",
-            label(&c.method),
-            cells.collect::<Vec<_>>().join(" | ")
-        );
-    }
-    s + &sets_line(report)
+    let head = budget_header("method", report);
+    point_rows(
+        report,
+        head,
+        |c| &c.at_aggressiveness,
+        |p| (p.val.mr, format!("({:.1}; {:.1})", p.val.aggressiveness, p.val.ur_05)),
+    )
 }
 
 /// Lowest aggressiveness at each MR target, chosen on calibration, read on
 /// validation: "aggressiveness (MR; UR0.5)".
 fn targets(report: &FrontierReport) -> String {
-    let mut s = header("method", report.mr_targets.iter().map(|t| format!("MR ≤ {t} %")));
+    let head = header("method", report.mr_targets.iter().map(|t| format!("MR ≤ {t} %")));
+    point_rows(
+        report,
+        head,
+        |c| &c.at_mr,
+        |p| {
+            (
+                p.val.aggressiveness,
+                format!("(MR {:.2}; {:.1})", p.val.mr, p.val.ur_05),
+            )
+        },
+    )
+}
+
+/// Under `head`, a row per curve of its chosen `points`, each cell the
+/// figure `cell` picks (bold for the kernel) and its note.
+fn point_rows(
+    report: &FrontierReport,
+    head: String,
+    points: impl Fn(&Curve) -> &[Option<Point>],
+    cell: impl Fn(&Point) -> (f64, String),
+) -> String {
+    let mut s = head;
     for c in &report.curves {
-        let cells = c.at_mr.iter().map(|p| match p {
-            Some(p) => format!(
-                "{} (MR {:.2}; {:.1})",
-                bold_if(is_kernel(&c.method), format!("{:.2}", p.val.aggressiveness)),
-                p.val.mr,
-                p.val.ur_05
-            ),
-            None => "—".into(),
-        });
-        let _ = writeln!(
-            s,
-            "| {} | {} |",
-            label(&c.method),
-            cells.collect::<Vec<_>>().join(" | ")
-        );
+        let cells: Vec<String> = points(c)
+            .iter()
+            .map(|p| match p {
+                Some(p) => {
+                    let (figure, note) = cell(p);
+                    format!("{} {note}", bold_if(is_kernel(&c.method), format!("{figure:.2}")))
+                }
+                None => "—".into(),
+            })
+            .collect();
+        let _ = writeln!(s, "| {} | {} |", label(&c.method), cells.join(" | "));
     }
     s + &sets_line(report)
 }
