@@ -55,7 +55,7 @@ pub const MIN_TABLE_LEN: usize = super::head::MIN_TABLE_LEN;
 /// Most entries of the probability table: a 14-bit index. Finer than the
 /// map head's: the map is a decision between steps whose costs are often
 /// close, and the index's rounding is what tips most of them (on the
-/// 3,000-step offsets model, `weights/MODEL.md`). The table stays in flash.
+/// 3,000-step offsets model, `docs/log/2026-12-22-model-card.md`). The table stays in flash.
 pub const MAX_TABLE_LEN: usize = 1 << 14;
 
 /// Bytes of the prior offsets: `[T][BINS]` little-endian `i32`.

@@ -13,7 +13,7 @@ use std::path::PathBuf;
 /// shipped trade-off was set on, have denser traffic than most (CM's
 /// aggressiveness 3.23 there, 2.63 on seed 3), so every method's points
 /// landed short of their budgets elsewhere; on 60 they land nearer
-/// (`weights/MODEL.md`, "The frontier, read on 60 calibration scenes").
+/// (`docs/log/2026-12-22-model-card.md`, "The frontier, read on 60 calibration scenes").
 pub const CALIBRATION_SCENES: u64 = 60;
 
 /// `eomap demo`: a fresh synthetic validation set, the baselines, the float

@@ -169,7 +169,7 @@ pub struct Tolerances {
 /// 0.05 MR points and 0.5 UR points, the map within one code of float on
 /// 99 % of decided cells, later by more than one code on at most 0.01 %.
 /// The map-head blob (`weights/map-head/`, 12-bit activations) meets it;
-/// an int8-activation blob of that network does not (`weights/MODEL.md`).
+/// an int8-activation blob of that network does not (`docs/log/2026-12-22-model-card.md`).
 impl Default for Tolerances {
     fn default() -> Self {
         Self {
@@ -189,7 +189,7 @@ impl Tolerances {
     /// the bar is the map's: later than float on at most 0.01 % of decided
     /// cells (issue #38), the metric bars as for the map head, and the same
     /// step on [`SAME_STEP_PERCENT`] %: the lean moves cells earlier, and on
-    /// the shipped model that is what it costs (`weights/MODEL.md`). The most
+    /// the shipped model that is what it costs (`docs/log/2026-12-22-model-card.md`). The most
     /// any cell is later is printed; holding it to one step
     /// (`--max-later-codes 8`, [`DISTRIBUTION_MAX_LATER_CODES`]) is asked
     /// for, not the default: a maximum over millions of cells, the shipped

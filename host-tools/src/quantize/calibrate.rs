@@ -224,7 +224,7 @@ pub struct Grids {
 /// activations past them clamp and 0.0022 % of decided cells came out later
 /// than float by more than one code (up to 8 codes); at 1.25, none (at most
 /// one code); wider grids are coarser, and lateness returns (0.0001 % at
-/// 1.5, 0.0019 % at 1.75, 0.0024 % at 2, `weights/MODEL.md`).
+/// 1.5, 0.0019 % at 1.75, 0.0024 % at 2, `docs/log/2026-12-22-model-card.md`).
 pub const DEFAULT_HEADROOM: f32 = 1.25;
 
 /// The headrooms [`activation_params`] accepts: from none to a factor of 4

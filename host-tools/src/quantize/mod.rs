@@ -4,7 +4,7 @@
 //! - Activations: asymmetric per tensor, of [`Options::activation_bits`]
 //!   ([`default_grids`]: 12 for a map head, 13 for a distributional one; on
 //!   int8 grids the map could not follow float cell by cell,
-//!   `weights/MODEL.md`), ranges calibrated on real samples by
+//!   `docs/log/2026-12-22-model-card.md`), ranges calibrated on real samples by
 //!   one of three [`RangeMethod`]s and widened by a headroom
 //!   ([`calibrate::DEFAULT_HEADROOM`], for activations past what calibration
 //!   saw); the quantizer tries all three methods and keeps
@@ -92,7 +92,7 @@ pub fn most_head_bits(head: HeadKind) -> u32 {
 /// whose costs often nearly tie, and coarser grids tip such ties: at 12 and
 /// 12 bits the shipped model's blob was later than float on 0.5-0.7 % of
 /// cells, past `eomap check`'s bar, at 13 and 14 on 0.27-0.31 %
-/// (`weights/MODEL.md`).
+/// (`docs/log/2026-12-22-model-card.md`).
 pub fn default_grids(head: HeadKind) -> (ActivationBits, u32) {
     match head {
         HeadKind::Map => (ActivationBits::INT12, DEFAULT_HEAD_BITS),

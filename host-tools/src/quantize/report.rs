@@ -54,7 +54,7 @@ pub fn alone_agreement(
     let mut out = Vec::with_capacity(LAYER_COUNT);
     for (k, (q, layer)) in act.iter().zip(LAYERS.iter()).enumerate() {
         // The head's grid is its table's index, not an int8 activation: the
-        // head bits were chosen by their own measure (`weights/MODEL.md`).
+        // head bits were chosen by their own measure (`docs/log/2026-12-22-model-card.md`).
         let q = match q {
             Some(q) if layer.kind != eomap::arch::LayerKind::Head => *q,
             _ => {

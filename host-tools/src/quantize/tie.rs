@@ -5,7 +5,7 @@
 //! looser, later on at most [`MAX_LATER_PERCENT`] of the cells and by at
 //! most [`MAX_LATER_CODES`]: a margin chosen to meet that bar exactly on
 //! the calibration set met it there and missed it on a fresh set (one cell
-//! in 2.4 M two steps late, `weights/MODEL.md`), and never later on
+//! in 2.4 M two steps late, `docs/log/2026-12-22-model-card.md`), and never later on
 //! calibration costs 0.01 more aggressiveness.
 //!
 //! The int8 probabilities are a little off the float ones, and where two
@@ -14,7 +14,7 @@
 //! needs to be wide to catch the nearly flat cost curves (a cell moved by
 //! up to the whole horizon), and then leans every near tie between
 //! neighbours too; `δ_s` grows with the distance, so it catches those for
-//! less (`weights/MODEL.md`). The [`grid`] of both is tried on maps of one
+//! less (`docs/log/2026-12-22-model-card.md`). The [`grid`] of both is tried on maps of one
 //! network run per sample; what the lean costs (aggressiveness, MR) is
 //! measured on the same cells.
 

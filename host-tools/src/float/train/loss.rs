@@ -37,7 +37,7 @@ impl Late {
 /// γ_u·L_u`, with `β` the sharpness of "late" in `L_h` and `L_u`. The
 /// defaults are the paper's point (`w_rec = w_s = 1`); `eomap train` takes
 /// every weight as a flag so the balance can be swept as a family
-/// (`weights/MODEL.md`, "Levers measured").
+/// (`docs/log/2026-12-22-model-card.md`, "Levers measured").
 #[derive(Clone, Copy, Debug, PartialEq, clap::Args)]
 pub struct LossWeights {
     /// How a late cell is counted in L_h and L_u.
