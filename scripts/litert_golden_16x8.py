@@ -11,7 +11,7 @@ sums. They round differently by design: LiteRT's 16x8 convolution
 requantizes its 64-bit accumulator with one rounding
 (`MultiplyByQuantizedMultiplier(int64_t, ...)`), the kernel with gemmlowp's
 two (`SaturatingRoundingDoublingHighMul`, then `RoundingDivideByPOT`), as
-TFLite's int8 kernels do; `tests/litert_16x8.rs` holds the kernel within one
+TFLite's int8 kernels do; `tests/litert.rs` holds the kernel within one
 code of LiteRT there and counts the cells that differ. The int16 addition
 has the same rounding on both sides (TFLite's general path, left shift 15)
 and must be equal.
