@@ -124,7 +124,13 @@ fn sets_line(report: &FrontierReport) -> String {
     format!(
         "\n{} samples ({}) read, points chosen on {} samples ({}); the trivial map (every decided cell one code \
          below T) on the same samples: UR0.3 / 0.5 / 0.7 {:.1} / {:.1} / {:.1} %.\n",
-        report.val.samples, report.val.source, report.calib.samples, report.calib.source, t.ur_03, t.ur_05, t.ur_07
+        thousands(report.val.samples as u64),
+        report.val.source,
+        thousands(report.calib.samples as u64),
+        report.calib.source,
+        t.ur_03,
+        t.ur_05,
+        t.ur_07
     )
 }
 
@@ -287,8 +293,8 @@ fn ratio_by_source(frontiers: &[(&str, FrontierReport)]) -> String {
             s,
             "| {} ({} / {}) | {} |",
             name.strip_prefix("real-").unwrap_or(name),
-            f.calib.samples,
-            f.val.samples,
+            thousands(f.calib.samples as u64),
+            thousands(f.val.samples as u64),
             cells.join(" | ")
         );
     }
