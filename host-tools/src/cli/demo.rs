@@ -104,7 +104,7 @@ impl DemoArgs {
         }
         .run()?;
         println!(
-            "\ndemo written to {} (metrics.json, predictions.safetensors, pictures/, frontier.json, frontier.png)",
+            "\ndemo written to {} (metrics.json, predictions.safetensors, pictures/, frontier.json, frontier.png, frontier.svg)",
             out.display()
         );
         if !ok {
