@@ -60,9 +60,10 @@ pub struct QuantizeArgs {
     pub floor: Option<u8>,
     /// The distributional head's tie margin `DELTA,PER_STEP`, probabilities in [0, 1]: the map is
     /// the earliest step whose expected cost is within DELTA + PER_STEP x (steps earlier) of the
-    /// lowest (`eomap::ops::cdf_head`); `0,0` for none [default: of those that keep int8 later
-    /// than float on at most 0.01% of decided calibration cells and none by more than a step, the
-    /// one of least aggressiveness]
+    /// lowest (`eomap::ops::cdf_head`); `0,0` for none [default: of those tried that keep int8
+    /// never later than float on the decided calibration cells, the one of least aggressiveness;
+    /// when that costs `check`'s same-step bar on other data, fix one chosen on decision data, as
+    /// `weights/MODEL.md` does]
     #[arg(long, value_name = "DELTA,PER_STEP", value_parser = tie_margin)]
     pub tie_margin: Option<eomap::ops::cdf_head::TieMargin>,
 }
@@ -178,7 +179,7 @@ impl QuantizeArgs {
             );
         }
         if let Some(t) = &q.tie {
-            print_tie_margin(t);
+            print_tie_margin(t, self.tie_margin.is_some());
         }
         println!("calibration {}", q.agreement.describe());
         println!(
@@ -270,11 +271,18 @@ impl QuantizeArgs {
     }
 }
 
-/// What the tie margin bought and cost on the calibration set.
-fn print_tie_margin(t: &crate::quantize::tie::Choice) {
+/// What the tie margin bought and cost on the calibration set; `given`: the
+/// margin is the one `--tie-margin` fixed, not the one chosen.
+fn print_tie_margin(t: &crate::quantize::tie::Choice, given: bool) {
     let (none, chosen) = (&t.none, &t.chosen);
     let one = eomap::ops::cdf_head::MAX_TIE_MARGIN as f64;
-    let how = if t.met {
+    let how = if given {
+        if t.met {
+            "as --tie-margin gives it, never later than float"
+        } else {
+            "as --tie-margin gives it, NOT never later than float"
+        }
+    } else if t.met {
         "of those tried never later than float, the least aggressive"
     } else {
         "NOT never later: none tried is; the least often later"
