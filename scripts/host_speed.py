@@ -1,5 +1,5 @@
 """Times onnxruntime on the exported float graph and prints it beside the
-criterion medians of `cargo bench -p eomap-tools --bench int8_vs_float`:
+times criterion prints for `cargo bench -p eomap-tools --bench int8_vs_float`:
 the host side of `bash scripts/host_speed.sh`, which runs both.
 
     python3 scripts/host_speed.py MODEL.onnx CRITERION_DIR [--runs N]
@@ -8,8 +8,8 @@ One thread (`intra_op_num_threads=1`, `inter_op_num_threads=1`, sequential
 execution), one map a run, the graph optimised at onnxruntime's highest
 level, as a user picking onnxruntime would run it. The input is a fixed
 random raster: the float graph does the same work on any input. The figure is
-the median over N timed runs after 20 warm-up runs, beside criterion's
-median of the same one-map work.
+the median over N timed runs after 20 warm-up runs, beside the time
+criterion prints for the same one-map work.
 """
 import argparse
 import json
@@ -45,13 +45,16 @@ def onnxruntime_median_ms(model: str, runs: int) -> float:
     return statistics.median(times) * 1e3
 
 
-def criterion_median_ms(criterion: Path, bench: str) -> float:
-    """The median of the newest criterion run of `bench`, in ms."""
+def criterion_ms(criterion: Path, bench: str) -> float:
+    """The time criterion prints for the newest run of `bench`, in ms: its
+    slope estimate (time per iteration fitted over the samples' iteration
+    counts), or the mean where it has none."""
     found = sorted(criterion.glob(f"*/{bench}/new/estimates.json"))
-    if not found:
-        raise SystemExit(f"no criterion result for {bench!r} under {criterion}: run the bench first")
+    if len(found) != 1:
+        raise SystemExit(f"{len(found)} criterion results for {bench!r} under {criterion}: run the bench first")
     estimates = json.loads(found[0].read_text())
-    return estimates["median"]["point_estimate"] / 1e6
+    best = estimates.get("slope") or estimates["mean"]
+    return best["point_estimate"] / 1e6
 
 
 def main() -> None:
@@ -60,14 +63,14 @@ def main() -> None:
     parser.add_argument("criterion", type=Path)
     parser.add_argument("--runs", type=int, default=300)
     args = parser.parse_args()
-    kernel = criterion_median_ms(args.criterion, KERNEL)
-    candle = criterion_median_ms(args.criterion, CANDLE)
+    kernel = criterion_ms(args.criterion, KERNEL)
+    candle = criterion_ms(args.criterion, CANDLE)
     onnx = onnxruntime_median_ms(args.model, args.runs)
-    print("| one map, one thread | median ms | int8 kernel is |")
+    print("| one map, one thread | ms | ÷ int8 kernel (the kernel's speed-up) |")
     print("| --- | --- | --- |")
     print(f"| int8 kernel (criterion) | {kernel:.3f} | |")
-    print(f"| onnxruntime {ort.__version__} float ({args.runs} runs) | {onnx:.3f} | {onnx / kernel:.2f}x faster |")
-    print(f"| candle float (criterion) | {candle:.3f} | {candle / kernel:.2f}x faster |")
+    print(f"| onnxruntime {ort.__version__} float ({args.runs} runs) | {onnx:.3f} | {onnx / kernel:.2f}× |")
+    print(f"| candle float (criterion) | {candle:.3f} | {candle / kernel:.2f}× |")
 
 
 if __name__ == "__main__":
