@@ -306,6 +306,31 @@ pub struct DeviceRun {
     pub log: String,
 }
 
+impl DeviceRun {
+    /// QEMU instructions of each scene's inference.
+    fn inference_instructions(&self) -> Vec<u64> {
+        self.scenes.iter().map(|d| d.ticks * INSTRUCTIONS_PER_TICK).collect()
+    }
+
+    /// The median of [`inference_instructions`](Self::inference_instructions) (0 if no scene ran).
+    fn median_instructions(&self) -> u64 {
+        let mut sorted = self.inference_instructions();
+        sorted.sort_unstable();
+        sorted.get(sorted.len() / 2).copied().unwrap_or(0)
+    }
+}
+
+impl FirmwareRun {
+    /// The figures of `run`, a firmware whose sections and stack are `memory`.
+    fn of(run: &DeviceRun, memory: Memory) -> Self {
+        Self {
+            median_instructions: run.median_instructions(),
+            verify_instructions: run.verify_ticks.map(|t| t * INSTRUCTIONS_PER_TICK),
+            memory,
+        }
+    }
+}
+
 /// The per-layer table of the first scene: instructions, MACs, instructions per MAC.
 fn print_layers(layer_ticks: &[u64], head: eomap::arch::HeadKind) -> Vec<LayerCount> {
     let mut counts = Vec::new();
@@ -523,14 +548,12 @@ pub fn firmware(
             d.raster_ticks * INSTRUCTIONS_PER_TICK
         );
     }
-    let instr: Vec<u64> = device.iter().map(|d| d.ticks * INSTRUCTIONS_PER_TICK).collect();
+    let instr = run.inference_instructions();
     let (lo, hi) = (
         instr.iter().min().copied().unwrap_or(0),
         instr.iter().max().copied().unwrap_or(0),
     );
-    let mut sorted = instr.clone();
-    sorted.sort();
-    let median = sorted.get(sorted.len() / 2).copied().unwrap_or(0);
+    let median = run.median_instructions();
     println!(
         "inference: median {median} instructions ({:.2} per MAC over {} MACs), spread {:.3}% (min {lo}, max {hi})",
         median as f64 / macs,
@@ -619,11 +642,7 @@ pub fn firmware(
         macs: all_macs as u64,
         scenes: device.len(),
         layers,
-        rust: FirmwareRun {
-            median_instructions: median,
-            verify_instructions: run.verify_ticks.map(|t| t * INSTRUCTIONS_PER_TICK),
-            memory: mem,
-        },
+        rust: FirmwareRun::of(&run, mem),
         c: c_run,
         workspace_bytes: eomap::model::WORKSPACE_BYTES,
         all_equal,
@@ -772,9 +791,7 @@ fn c_firmware(
         .iter()
         .zip(host)
         .all(|(d, h)| d.raster == h.raster && d.eom == h.eom);
-    let mut instr: Vec<u64> = device.iter().map(|d| d.ticks * INSTRUCTIONS_PER_TICK).collect();
-    instr.sort();
-    let median = instr.get(instr.len() / 2).copied().unwrap_or(0);
+    let median = run.median_instructions();
     let mut mem = sections(&elf)?;
     mem.stack_peak = run.stack_peak;
     let refused = refused_every_forgery(&run.refusals);
@@ -810,10 +827,5 @@ fn c_firmware(
             mem.ram()
         );
     }
-    let c_run = FirmwareRun {
-        median_instructions: median,
-        verify_instructions: run.verify_ticks.map(|t| t * INSTRUCTIONS_PER_TICK),
-        memory: mem,
-    };
-    Ok((equal && refused, c_run))
+    Ok((equal && refused, FirmwareRun::of(&run, mem)))
 }

@@ -249,19 +249,23 @@ fn best_case_by_source(frontiers: &[(&str, FrontierReport)]) -> String {
             let values: Vec<Option<f64>> = (0..n).map(|i| best_of(std::slice::from_ref(c), &[method], i)).collect();
             row(&mut s, &label(method), &values);
             if method == "int8+cm" || method == "oracle" {
-                let ratios: Vec<String> = values
-                    .iter()
-                    .zip(&physics)
-                    .map(|(v, p)| match (v, p) {
-                        (Some(v), Some(p)) if *p > 0.0 => format!("{:.2}×", v / p),
-                        _ => "—".into(),
-                    })
+                let ratios: Vec<String> = (0..n)
+                    .map(|i| ratio_to_physics(f, method, i).map_or("—".into(), |r| format!("{r:.2}×")))
                     .collect();
                 let _ = writeln!(s, "| {} ÷ best physics | {} |", label(method), ratios.join(" | "));
             }
         }
     }
     s
+}
+
+/// `method`'s best case at budget `i` as a multiple of the best physics
+/// baseline's there; `None` where either has no point or physics misses nothing.
+fn ratio_to_physics(f: &FrontierReport, method: &str, i: usize) -> Option<f64> {
+    let c = f.curves.iter().find(|c| c.method == method)?;
+    let v = best_of(std::slice::from_ref(c), &[method], i)?;
+    let p = best_of(&f.curves, &PHYSICS, i).filter(|&p| p > 0.0)?;
+    Some(v / p)
 }
 
 /// Per source, one row: the kernel's best case (with its floor) as a
@@ -273,15 +277,9 @@ fn ratio_by_source(frontiers: &[(&str, FrontierReport)]) -> String {
     };
     let mut s = budget_header("source (calibration / report samples)", first);
     for (name, f) in frontiers {
-        let ratio = |method: &str, i: usize| {
-            let c = f.curves.iter().find(|c| c.method == method)?;
-            let v = best_of(std::slice::from_ref(c), &[method], i)?;
-            let p = best_of(&f.curves, &PHYSICS, i).filter(|&p| p > 0.0)?;
-            Some(v / p)
-        };
         let cells: Vec<String> = (0..f.budgets.len())
             .map(|i| {
-                let r = |m| ratio(m, i).map(|r| format!("{r:.2}×"));
+                let r = |m| ratio_to_physics(f, m, i).map(|r| format!("{r:.2}×"));
                 format!(
                     "{} ({})",
                     r("int8+cm").map_or("—".into(), |r| format!("**{r}**")),
