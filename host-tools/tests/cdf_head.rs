@@ -293,6 +293,13 @@ fn a_distributional_model_trains_round_trips_and_calibrates_its_tradeoff() {
     // A 15-bit index is past the kernel's table.
     let o = quantize(&["--head-bits", "15"]);
     assert!(!o.status.success());
+    // A margin given by hand is reported as given, and one that leans so far
+    // that `check`'s same-step bar cannot hold is flagged before any check runs.
+    let o = quantize(&["--tie-margin", "0.01,0"]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let text = String::from_utf8_lossy(&o.stdout);
+    assert!(text.contains("as --tie-margin gives it"), "{text}");
+    assert!(text.contains("WARNING: same step on"), "{text}");
     std::fs::write(&blob_path, &bytes).unwrap();
 
     // The physics floor: the kernel's (`with_floor`) is the host's on the plain

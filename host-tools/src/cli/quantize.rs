@@ -323,4 +323,14 @@ fn print_tie_margin(t: &crate::quantize::tie::Choice, given: bool) {
         none.int8.mr - t.float.mr,
         chosen.int8.mr - t.float.mr
     );
+    // The lean that keeps calibration never later can move more cells than
+    // `check` lets through: say so here, not at the user's CI.
+    let same_step_bar = crate::eval::agreement::SAME_STEP_PERCENT;
+    if chosen.same_step < same_step_bar {
+        println!(
+            "  WARNING: same step on {:.2}% of calibration cells, under `check`'s {same_step_bar}%: `check` will likely fail; \
+             read the margins listed above on decision data and fix one with --tie-margin DELTA,PER_STEP (Q24 / 2^24)",
+            chosen.same_step
+        );
+    }
 }
