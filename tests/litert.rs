@@ -48,6 +48,21 @@ fn quant(v: &Value) -> (f32, i32) {
     )
 }
 
+/// A convolution case's weights and biases as the blob stores them: the
+/// filter `[out][kh][kw][in]` (TFLite's order and the kernel's) widened to
+/// `i16` little-endian, the biases `i32` little-endian.
+fn weight_and_bias_bytes(case: &Value) -> (Vec<u8>, Vec<u8>) {
+    let weights = ints::<i8>(&case["weights_ohwi"])
+        .into_iter()
+        .flat_map(|w| (w as i16).to_le_bytes())
+        .collect();
+    let bias = ints::<i32>(&case["bias"])
+        .into_iter()
+        .flat_map(i32::to_le_bytes)
+        .collect();
+    (weights, bias)
+}
+
 fn run_conv(case: &Value) {
     let name = case["name"].as_str().unwrap();
     let (size, out_c, kernel, dilation) = (
@@ -66,15 +81,7 @@ fn run_conv(case: &Value) {
         .iter()
         .map(|s| s.as_f64().unwrap() as f32)
         .collect();
-    // TFLite's filter is [out][kh][kw][in], the kernel's order; stored as i16 LE.
-    let weights: Vec<u8> = ints::<i8>(&case["weights_ohwi"])
-        .into_iter()
-        .flat_map(|w| (w as i16).to_le_bytes())
-        .collect();
-    let bias: Vec<u8> = ints::<i32>(&case["bias"])
-        .into_iter()
-        .flat_map(i32::to_le_bytes)
-        .collect();
+    let (weights, bias) = weight_and_bias_bytes(case);
     let requant: Vec<u8> = w_scales
         .iter()
         .flat_map(|&ws| {
@@ -203,14 +210,7 @@ fn run_conv16(case: &Value) -> (usize, usize) {
         usize_of(&case["out_channels"]),
     );
     let (in_scale, out_scale) = (f32_of(&case["input_scale"]), f32_of(&case["output_scale"]));
-    let weights: Vec<u8> = ints::<i8>(&case["weights_ohwi"])
-        .into_iter()
-        .flat_map(|w| (w as i16).to_le_bytes())
-        .collect();
-    let bias: Vec<u8> = ints::<i32>(&case["bias"])
-        .into_iter()
-        .flat_map(i32::to_le_bytes)
-        .collect();
+    let (weights, bias) = weight_and_bias_bytes(case);
     let requant: Vec<u8> = case["weight_scales"]
         .as_array()
         .unwrap()
