@@ -9,7 +9,7 @@
 #include <stdint.h>
 
 // Bytes of the workspace inference needs (`eomap::Workspace`).
-#define EOMAP_WORKSPACE_BYTES 165376
+#define EOMAP_WORKSPACE_BYTES 132608
 
 // Alignment of the workspace, in bytes.
 #define EOMAP_WORKSPACE_ALIGN 4

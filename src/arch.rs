@@ -389,9 +389,12 @@ const _: () = assert!(
     "the distributional head is over the parameter budget"
 );
 const _: () = assert!(matches!(LAYERS[HEAD_LAYER].kind, LayerKind::Head) && LAYERS[HEAD_LAYER].out_channels == 1);
+// The workspace's share of the firmware's 224 KiB of RAM (beside it the
+// raster's 32 KiB, the map's 4 KiB, the scene's 46 KiB and the stack; the
+// firmware asserts the sum).
 const _: () = assert!(
-    ARENA_BYTES + 6 * ATTENTION_POSITIONS <= 192 * 1024,
-    "over the RAM budget"
+    ARENA_BYTES + 6 * ATTENTION_POSITIONS <= 130 * 1024,
+    "over the workspace budget"
 );
 const _: () = assert!(CELLS == GRID * GRID);
 // The memory plan is within 1.1x of the least any plan can use.
@@ -470,18 +473,215 @@ pub const fn overlap_in_time(a: usize, b: usize) -> bool {
     a <= last_use(b) && b <= last_use(a)
 }
 
-/// Largest sum of output activations alive at once: no plan can use less arena.
+/// Output activations alive while layer `step` runs, each output in a tensor
+/// of its own: from its layer to its last reader.
+const fn live_at(step: usize) -> usize {
+    let mut live = 0;
+    let mut t = 0;
+    while t <= step {
+        if last_use(t) >= step {
+            live += LAYERS[t].output_values();
+        }
+        t += 1;
+    }
+    live
+}
+
+/// Activations of the kernel rows of upsampled inputs that convolution
+/// `layer` keeps written out while it runs ([`crate::ops::conv`]'s kept
+/// rows): `kernel` rows of side `size` of each input it reads through an
+/// upsampling, for kernels up to 3 (wider ones read tap by tap); else 0.
+pub const fn kept_row_values(layer: usize) -> usize {
+    let l = &LAYERS[layer];
+    if !matches!(l.kind, LayerKind::Conv) || l.kernel > 3 {
+        return 0;
+    }
+    let mut values = 0;
+    let mut part = 0;
+    while part < 2 {
+        if is_upsampling(l.inputs[part]) {
+            values += l.kernel * l.size * LAYERS[l.inputs[part] as usize].out_channels;
+        }
+        part += 1;
+    }
+    values
+}
+
+/// Activations of the output rows a convolution writing over its input
+/// holds back: output row `y` may overwrite input row `y` only once no later
+/// output row reads it, `kernel / 2 · dilation` rows on, so that many rows
+/// and the one being computed wait in scratch. An addition holds none (each
+/// output reads only its own element).
+pub const fn held_row_values(layer: usize) -> usize {
+    let l = &LAYERS[layer];
+    match l.kind {
+        LayerKind::Conv => (l.kernel / 2 * l.dilation + 1) * l.size * l.out_channels,
+        _ => 0,
+    }
+}
+
+/// The stored input `layer` can write its output over, or [`NONE`]: its
+/// first input, when this layer is the input's last reader, the output has
+/// exactly the input's shape, and the layer is a convolution (reading that
+/// input as it is, not through an upsampling) or an addition. The output
+/// then takes the input's place and no arena is needed for it.
+const fn overwritable_input(layer: usize) -> u8 {
+    let l = &LAYERS[layer];
+    let first = l.inputs[0];
+    let fits = matches!(l.kind, LayerKind::Conv | LayerKind::Add)
+        && (first as usize) < LAYER_COUNT
+        && !is_upsampling(first)
+        && stored_input(layer, 1) != first
+        && last_use(first as usize) == layer
+        && LAYERS[first as usize].size == l.size
+        && LAYERS[first as usize].out_channels == l.out_channels
+        && LAYERS[first as usize].output_values() == l.output_values();
+    if fits {
+        first
+    } else {
+        NONE
+    }
+}
+
+/// Arena activations step `step` needs with every output in a tensor of its
+/// own: the live outputs, the layer's kept rows, and at step 0 the raster copy.
+const fn need_apart(step: usize) -> usize {
+    let raster = if step == 0 { RASTER_VALUES } else { 0 };
+    live_at(step) + kept_row_values(step) + raster
+}
+
+/// What writing layer `step`'s output over its input saves at its step: its
+/// output, less the rows it holds back.
+const fn overwrite_saving(step: usize) -> usize {
+    if overwritable_input(step) == NONE {
+        0
+    } else {
+        LAYERS[step].output_values().saturating_sub(held_row_values(step))
+    }
+}
+
+/// The most any step needs when every layer that can write over its input
+/// does: what the arena cannot go below with these lifetimes.
+const OVERWRITE_FLOOR: usize = {
+    let mut floor = 0;
+    let mut step = 0;
+    while step < LAYER_COUNT {
+        let need = need_apart(step) - overwrite_saving(step);
+        if need > floor {
+            floor = need;
+        }
+        step += 1;
+    }
+    floor
+};
+
+/// For each layer, the input its output is written over, or [`NONE`].
+///
+/// A layer writes over its input (see [`overwritable_input`]) only where its
+/// step would otherwise need more arena than the floor some other step
+/// needs anyway ([`OVERWRITE_FLOOR`]): writing over costs a copy of the
+/// output (a convolution's rows wait in scratch) and saves nothing
+/// elsewhere. For the shipped spec: the three residual additions and the
+/// first convolution of each decoder level, which writes over its skip input.
+pub const OVERWRITES: [u8; LAYER_COUNT] = {
+    let mut over = [NONE; LAYER_COUNT];
+    let mut step = 0;
+    while step < LAYER_COUNT {
+        if overwrite_saving(step) > 0 && need_apart(step) > OVERWRITE_FLOOR {
+            over[step] = overwritable_input(step);
+        }
+        step += 1;
+    }
+    over
+};
+
+/// Scratch activations of layer `layer` in the arena while it runs: its
+/// kept rows, and the rows it holds back if it writes over its input.
+pub const SCRATCH_VALUES: [usize; LAYER_COUNT] = {
+    let mut scratch = [0; LAYER_COUNT];
+    let mut i = 0;
+    while i < LAYER_COUNT {
+        let held = if OVERWRITES[i] == NONE { 0 } else { held_row_values(i) };
+        scratch[i] = kept_row_values(i) + held;
+        i += 1;
+    }
+    scratch
+};
+
+/// The layer whose storage holds `layer`'s output: itself, or the start
+/// of the chain of outputs written over one another.
+pub const fn storage_of(layer: usize) -> usize {
+    let mut at = layer;
+    while (OVERWRITES[at] as usize) < LAYER_COUNT {
+        at = OVERWRITES[at] as usize;
+    }
+    at
+}
+
+/// The last step the storage of `layer`'s output is needed: the last reader
+/// of the last output written over it.
+const fn storage_last_use(layer: usize) -> usize {
+    let mut i = layer + 1;
+    while i < LAYER_COUNT {
+        if OVERWRITES[i] as usize == layer {
+            return storage_last_use(i);
+        }
+        i += 1;
+    }
+    last_use(layer)
+}
+
+/// What the planner places: each layer's output storage (`0..LAYER_COUNT`,
+/// empty for an output written over its input), each layer's scratch
+/// (`LAYER_COUNT..2 · LAYER_COUNT`), and the raster copy (the last).
+const ITEMS: usize = 2 * LAYER_COUNT + 1;
+
+/// Activations of planner item `item`.
+const fn item_values(item: usize) -> usize {
+    if item < LAYER_COUNT {
+        if OVERWRITES[item] == NONE {
+            LAYERS[item].output_values()
+        } else {
+            0
+        }
+    } else if item < 2 * LAYER_COUNT {
+        SCRATCH_VALUES[item - LAYER_COUNT]
+    } else {
+        RASTER_VALUES
+    }
+}
+
+/// First and last step planner item `item` is alive.
+const fn item_lifetime(item: usize) -> (usize, usize) {
+    if item < LAYER_COUNT {
+        (item, storage_last_use(item))
+    } else if item < 2 * LAYER_COUNT {
+        (item - LAYER_COUNT, item - LAYER_COUNT)
+    } else {
+        (0, 0)
+    }
+}
+
+/// Whether two planner items are alive at a common step.
+const fn items_overlap(a: usize, b: usize) -> bool {
+    let ((a0, a1), (b0, b1)) = (item_lifetime(a), item_lifetime(b));
+    a0 <= b1 && b0 <= a1
+}
+
+/// Largest sum of arena activations alive at once (output storage, scratch,
+/// the raster copy): no placement of them can use less arena.
 pub const PEAK_LIVE_VALUES: usize = {
     let mut peak = 0;
     let mut step = 0;
     while step < LAYER_COUNT {
         let mut live = 0;
-        let mut t = 0;
-        while t <= step {
-            if last_use(t) >= step {
-                live += LAYERS[t].output_values();
+        let mut item = 0;
+        while item < ITEMS {
+            let (first, last) = item_lifetime(item);
+            if first <= step && step <= last {
+                live += item_values(item);
             }
-            t += 1;
+            item += 1;
         }
         if live > peak {
             peak = live;
@@ -491,24 +691,24 @@ pub const PEAK_LIVE_VALUES: usize = {
     peak
 };
 
-/// Offset of each layer's output in the arena.
+/// Offset of every planner item in the arena.
 ///
 /// Planned at compile time the way TFLite Micro's greedy planner does it:
-/// outputs are placed largest first, each at the lowest offset where it
-/// overlaps no already placed output that is alive at the same time.
-pub const PLAN: [usize; LAYER_COUNT] = {
-    // Placement order: by size, descending; ties by layer index.
-    let mut order = [0usize; LAYER_COUNT];
+/// items are placed largest first, each at the lowest offset where it
+/// overlaps no already placed item that is alive at the same time.
+const ITEM_OFFSETS: [usize; ITEMS] = {
+    // Placement order: by size, descending; ties by item index.
+    let mut order = [0usize; ITEMS];
     let mut i = 0;
-    while i < LAYER_COUNT {
+    while i < ITEMS {
         order[i] = i;
         i += 1;
     }
     let mut i = 0;
-    while i < LAYER_COUNT {
+    while i < ITEMS {
         let mut j = i + 1;
-        while j < LAYER_COUNT {
-            if LAYERS[order[j]].output_values() > LAYERS[order[i]].output_values() {
+        while j < ITEMS {
+            if item_values(order[j]) > item_values(order[i]) {
                 let t = order[i];
                 order[i] = order[j];
                 order[j] = t;
@@ -517,29 +717,29 @@ pub const PLAN: [usize; LAYER_COUNT] = {
         }
         i += 1;
     }
-    let mut offsets = [0usize; LAYER_COUNT];
-    let mut placed = [false; LAYER_COUNT];
+    let mut offsets = [0usize; ITEMS];
+    let mut placed = [false; ITEMS];
     let mut k = 0;
-    while k < LAYER_COUNT {
+    while k < ITEMS {
         let t = order[k];
-        let values = LAYERS[t].output_values();
-        // Candidates: 0, and the end of every placed tensor alive with `t`.
+        let values = item_values(t);
+        // Candidates: 0, and the end of every placed item alive with `t`.
         let mut best = usize::MAX;
         let mut c = 0;
-        while c <= LAYER_COUNT {
-            let candidate = if c == LAYER_COUNT {
+        while c <= ITEMS {
+            let candidate = if c == ITEMS {
                 0
-            } else if placed[c] && overlap_in_time(c, t) {
-                offsets[c] + LAYERS[c].output_values()
+            } else if placed[c] && items_overlap(c, t) {
+                offsets[c] + item_values(c)
             } else {
                 c += 1;
                 continue;
             };
             let mut fits = true;
             let mut o = 0;
-            while o < LAYER_COUNT {
-                if placed[o] && overlap_in_time(o, t) {
-                    let (start, end) = (offsets[o], offsets[o] + LAYERS[o].output_values());
+            while o < ITEMS {
+                if placed[o] && items_overlap(o, t) {
+                    let (start, end) = (offsets[o], offsets[o] + item_values(o));
                     if candidate < end && start < candidate + values {
                         fits = false;
                     }
@@ -558,16 +758,39 @@ pub const PLAN: [usize; LAYER_COUNT] = {
     offsets
 };
 
-/// Activations (`i16`s) the arena holds, per [`PLAN`].
-pub const ARENA_VALUES: usize = {
-    let mut end = 0;
+/// Offset of each layer's output in the arena (an output written over its
+/// input at that input's: [`storage_of`]).
+pub const PLAN: [usize; LAYER_COUNT] = {
+    let mut plan = [0usize; LAYER_COUNT];
     let mut i = 0;
     while i < LAYER_COUNT {
-        let e = PLAN[i] + LAYERS[i].output_values();
+        plan[i] = ITEM_OFFSETS[storage_of(i)];
+        i += 1;
+    }
+    plan
+};
+
+/// Offset of each layer's scratch ([`SCRATCH_VALUES`]) in the arena.
+pub const SCRATCH_AT: [usize; LAYER_COUNT] = {
+    let mut at = [0usize; LAYER_COUNT];
+    let mut i = 0;
+    while i < LAYER_COUNT {
+        at[i] = ITEM_OFFSETS[LAYER_COUNT + i];
+        i += 1;
+    }
+    at
+};
+
+/// Activations (`i16`s) the arena holds, per the plan.
+pub const ARENA_VALUES: usize = {
+    let mut end = 0;
+    let mut item = 0;
+    while item < ITEMS {
+        let e = ITEM_OFFSETS[item] + item_values(item);
         if e > end {
             end = e;
         }
-        i += 1;
+        item += 1;
     }
     end
 };
@@ -578,24 +801,16 @@ pub const ARENA_BYTES: usize = 2 * ARENA_VALUES;
 /// Activations of the raster as the first layer reads it (channels-last).
 pub const RASTER_VALUES: usize = ARCH.input_channels * CELLS;
 
-/// Where inference puts the channels-last copy of the raster: arena values
-/// that the first layer's output does not use (nothing else is alive then),
-/// so the copy costs no RAM.
-pub const RASTER_AT: usize = if PLAN[0] >= RASTER_VALUES {
-    0
-} else {
-    PLAN[0] + LAYERS[0].output_values()
-};
-const _: () = assert!(RASTER_AT + RASTER_VALUES <= ARENA_VALUES, "no room for the raster copy");
-const _: () = assert!(
-    RASTER_AT + RASTER_VALUES <= PLAN[0] || PLAN[0] + LAYERS[0].output_values() <= RASTER_AT,
-    "the raster copy overlaps the first layer's output"
-);
+/// Where inference puts the channels-last copy of the raster: planned like
+/// any output, alive during the first layer only.
+pub const RASTER_AT: usize = ITEM_OFFSETS[ITEMS - 1];
 const _: () = assert!(LAYERS[0].inputs[0] == INPUT && LAYERS[0].inputs[1] == NONE);
 
 #[cfg(test)]
 mod tests {
     use super::*;
+    extern crate std;
+    use std::{vec, vec::Vec};
 
     #[test]
     fn inputs_come_first_and_shapes_chain() {
@@ -627,16 +842,56 @@ mod tests {
 
     #[test]
     fn plan_never_overlaps_live_tensors() {
-        for a in 0..LAYER_COUNT {
-            for b in 0..a {
-                let (sa, sb) = (LAYERS[a].output_values(), LAYERS[b].output_values());
-                if sa == 0 || sb == 0 || !overlap_in_time(a, b) {
-                    continue;
+        // Every region alive at each step: output storage, scratch, the raster copy.
+        for step in 0..LAYER_COUNT {
+            let mut regions = vec![];
+            for layer in 0..LAYER_COUNT {
+                let storage = storage_of(layer);
+                assert_eq!(PLAN[layer], PLAN[storage]);
+                let alive = layer <= step && step <= storage_last_use(layer);
+                if storage == layer && LAYERS[layer].output_values() > 0 && alive {
+                    regions.push((LAYERS[layer].name, PLAN[layer], LAYERS[layer].output_values()));
                 }
-                let disjoint = PLAN[a] + sa <= PLAN[b] || PLAN[b] + sb <= PLAN[a];
-                assert!(disjoint, "{} and {}", LAYERS[a].name, LAYERS[b].name);
+                if layer == step && SCRATCH_VALUES[layer] > 0 {
+                    regions.push(("scratch", SCRATCH_AT[layer], SCRATCH_VALUES[layer]));
+                }
+            }
+            if step == 0 {
+                regions.push(("raster", RASTER_AT, RASTER_VALUES));
+            }
+            for (i, a) in regions.iter().enumerate() {
+                assert!(a.1 + a.2 <= ARENA_VALUES, "{} at step {step}", a.0);
+                for b in &regions[..i] {
+                    assert!(
+                        a.1 + a.2 <= b.1 || b.1 + b.2 <= a.1,
+                        "{} and {} at step {step}",
+                        a.0,
+                        b.0
+                    );
+                }
             }
         }
+    }
+
+    #[test]
+    fn outputs_written_over_their_input_take_its_shape_and_end_it() {
+        for (layer, &over) in OVERWRITES.iter().enumerate() {
+            if over == NONE {
+                continue;
+            }
+            let (l, input) = (&LAYERS[layer], &LAYERS[over as usize]);
+            assert_eq!(l.inputs[0], over, "{}", l.name);
+            assert_eq!(last_use(over as usize), layer, "{}", l.name);
+            assert_eq!(l.output_values(), input.output_values(), "{}", l.name);
+            assert_eq!(PLAN[layer], PLAN[over as usize], "{}", l.name);
+        }
+        // The shipped spec: the residual additions and each decoder level's first convolution.
+        let names: Vec<_> = (0..LAYER_COUNT)
+            .filter(|&i| OVERWRITES[i] != NONE)
+            .map(|i| LAYERS[i].name)
+            .collect();
+        assert_eq!(names, ["res1", "res2", "res3", "dec2a", "dec1a"]);
+        assert_eq!(PEAK_LIVE_VALUES, OVERWRITE_FLOOR);
     }
 
     #[test]

@@ -3,25 +3,38 @@
 //! ## Memory plan
 //! Every layer's output (channels-last, `[H][W][C]`, one `i16` per
 //! activation of the blob's width) lives in one arena at the offset
-//! [`arch::PLAN`] gives it, computed at compile time from the spec: outputs
-//! are placed largest first, each at the lowest offset where it overlaps no
-//! output alive at the same time (TFLite Micro's greedy planner). The arena
-//! holds [`arch::ARENA_VALUES`]; no plan can use less than
-//! [`arch::PEAK_LIVE_VALUES`], the most output activations ever alive at once (the
-//! decoder's last concatenation: skip1, the dec2 output and the dec1a
-//! output). Skip connections are not copied: a convolution with two inputs
+//! [`arch::PLAN`] gives it, computed at compile time from the spec: the
+//! planner places each output, each layer's scratch and the raster copy
+//! largest first, each at the lowest offset where it overlaps nothing alive
+//! at the same time (TFLite Micro's greedy planner). The arena holds
+//! [`arch::ARENA_VALUES`]; no placement can use less than
+//! [`arch::PEAK_LIVE_VALUES`], the most ever alive at once.
+//!
+//! Where a step would need more than that floor, the layer writes its
+//! output over its first input, whose last reader it is
+//! ([`arch::OVERWRITES`]): the residual additions (each element read, then
+//! written) and the first convolution of each decoder level, over its skip
+//! input (each output row held back in scratch until no later row reads the
+//! input row beneath, [`conv::conv2d_over_first`]). That takes the arena
+//! from the decoder's last concatenation (skip1, the dec2 output and the
+//! dec1a output: 81,920 activations) to 65,536, the bottleneck's three
+//! 16-cell tensors beside both skips, which no writing over can lower.
+//!
+//! Skip connections are not copied: a convolution with two inputs
 //! reads them as their channel concatenation. Nor are the upsamplings
 //! written out: the convolution after each reads its input through it
 //! ([`conv::Conv::upsampled`]), so an upsampling layer has no tensor, and
-//! [`Workspace::output`] and the observer see it empty. Besides the arena the
+//! [`Workspace::output`] and the observer see it empty. A convolution
+//! reading through an upsampling keeps the kernel rows it reads written out
+//! in its scratch in the arena. Besides the arena the
 //! workspace holds the attention softmax's logits (`i32`) and weights (Q15),
 //! one per bottleneck cell. The raster and the [`Eom`] belong to the caller;
 //! the first layer reads a channels-last copy of the raster that inference
-//! writes into arena values nothing uses before the first layer's output
-//! exists ([`arch::RASTER_AT`]).
+//! writes into arena values alive only during the first layer ([`arch::RASTER_AT`]).
 
 use crate::arch::{
-    self, HeadKind, LayerKind, ARENA_VALUES, ATTENTION_POSITIONS, INPUT, LAYERS, NONE, PLAN, RASTER_AT, RASTER_VALUES,
+    self, HeadKind, LayerKind, ARENA_VALUES, ATTENTION_POSITIONS, INPUT, LAYERS, NONE, OVERWRITES, PLAN, RASTER_AT,
+    RASTER_VALUES, SCRATCH_AT, SCRATCH_VALUES,
 };
 use crate::blob::{LayerRecord, Weights};
 use crate::channel;
@@ -64,7 +77,9 @@ impl Workspace {
     }
 
     /// The output of `layer` as left by the last inference, while its
-    /// arena region has not been reused by a later layer (see [`arch::last_use`]).
+    /// arena region has not been reused by a later layer (see
+    /// [`arch::last_use`]; an output written over, [`arch::OVERWRITES`], is
+    /// gone once its last reader has run).
     /// For tools that compare activations; empty for layers without one.
     pub fn output(&self, layer: usize) -> &[i16] {
         let bytes = LAYERS.get(layer).map_or(0, |l| l.output_values());
@@ -100,7 +115,10 @@ fn range_of(layer: usize) -> (usize, usize) {
 }
 
 /// Splits the arena into the output region and (shared) input regions,
-/// which the plan guarantees are disjoint.
+/// which the plan guarantees are disjoint: [`carve`] for the common case
+/// of a layer without scratch, in a form the compiler sees through (on the
+/// Cortex-M7, `pool1` takes 178,720 instructions after it and 192,000
+/// after [`carve`]).
 fn split<'w>(
     arena: &'w mut [i16],
     out: (usize, usize),
@@ -121,6 +139,37 @@ fn split<'w>(
         }
     };
     Ok((output, [pick(inputs[0])?, pick(inputs[1])?]))
+}
+
+/// Disjoint regions `ranges` (`start..end` in activations) of the arena,
+/// each mutable; [`Error::Shape`] if two non-empty ones overlap or one is
+/// out of the arena. The plan guarantees the regions of one layer are
+/// disjoint; this proves it to the borrow checker.
+fn carve<'w, const N: usize>(arena: &'w mut [i16], ranges: [(usize, usize); N]) -> Result<[&'w mut [i16]; N], Error> {
+    let mut regions: [&'w mut [i16]; N] = core::array::from_fn(|_| <&mut [i16]>::default());
+    let (mut rest, mut cursor) = (arena, 0);
+    let mut taken = [false; N];
+    // The non-empty ranges in the order they start, each cut off what is left.
+    while let Some((i, (start, end))) = ranges
+        .iter()
+        .copied()
+        .enumerate()
+        .filter(|&(i, (start, end))| start != end && !taken.get(i).copied().unwrap_or(true))
+        .min_by_key(|&(_, (start, _))| start)
+    {
+        let (Some(region), Some(done)) = (regions.get_mut(i), taken.get_mut(i)) else {
+            return Err(Error::Shape);
+        };
+        *done = true;
+        let gap = start.checked_sub(cursor).ok_or(Error::Shape)?;
+        let len = end.checked_sub(start).ok_or(Error::Shape)?;
+        let (_, tail) = core::mem::take(&mut rest)
+            .split_at_mut_checked(gap)
+            .ok_or(Error::Shape)?;
+        let (piece, tail) = tail.split_at_mut_checked(len).ok_or(Error::Shape)?;
+        (*region, rest, cursor) = (piece, tail, end);
+    }
+    Ok(regions)
 }
 
 /// The op parameters of a spec layer from its blob record: the one place that
@@ -396,13 +445,42 @@ impl<'a> Model<'a> {
         for (index, layer) in LAYERS.iter().enumerate() {
             let record = self.weights.layer(index).ok_or(Error::Shape)?;
             // An upsampling has no tensor: its reader reads its input (`arch::stored_input`).
-            let inputs = [arch::stored_input(index, 0), arch::stored_input(index, 1)].map(|i| match i {
+            let [a, b] = [arch::stored_input(index, 0), arch::stored_input(index, 1)].map(|i| match i {
                 NONE => (0, 0),
                 INPUT => (RASTER_AT, RASTER_AT + RASTER_VALUES),
                 i => range_of(i as usize),
             });
-            let (output, [a, b]) = split(&mut ws.arena, range_of(index), inputs)?;
+            let scratch_at = SCRATCH_AT.get(index).copied().unwrap_or(0);
+            let scratch = (scratch_at, scratch_at + SCRATCH_VALUES.get(index).copied().unwrap_or(0));
+            let over_first = OVERWRITES.get(index).is_some_and(|&over| over != NONE);
             let from = LAYERS.get(layer.inputs[0] as usize).map_or(layer.size, |l| l.size);
+            if over_first {
+                // The output takes its first input's place (`arch::OVERWRITES`).
+                let [first, second, scratch] = carve(&mut ws.arena, [a, b, scratch])?;
+                match layer.kind {
+                    LayerKind::Conv => {
+                        let p = conv::Conv {
+                            input_layout: Layout::ChannelsLast,
+                            ..params::conv(layer, record, bits)
+                        };
+                        let (held, kept) = scratch
+                            .split_at_mut_checked(arch::held_row_values(index))
+                            .ok_or(Error::Shape)?;
+                        conv::conv2d_over_first_of_parsed_blob(&p, first, second, held, kept)?;
+                    }
+                    LayerKind::Add => add::add_over_first(&params::add(record, bits), first, second)?,
+                    _ => return Err(Error::Shape),
+                }
+                observe(index, ws.output(index));
+                continue;
+            }
+            let (output, a, b, scratch): (&mut [i16], &[i16], &[i16], &mut [i16]) = if scratch.0 == scratch.1 {
+                let (output, [a, b]) = split(&mut ws.arena, range_of(index), [a, b])?;
+                (output, a, b, &mut [])
+            } else {
+                let [output, a, b, scratch] = carve(&mut ws.arena, [range_of(index), a, b, scratch])?;
+                (output, a, b, scratch)
+            };
             match layer.kind {
                 LayerKind::Conv => {
                     let parts = [a, b];
@@ -415,7 +493,7 @@ impl<'a> Model<'a> {
                         input_layout: Layout::ChannelsLast,
                         ..params::conv(layer, record, bits)
                     };
-                    conv::conv2d_of_parsed_blob(&p, parts, output)?;
+                    conv::conv2d_of_parsed_blob(&p, parts, output, scratch)?;
                 }
                 LayerKind::MaxPool => pool::max_pool_2x2(layer.in_channels, from, a, output)?,
                 // Read through by the convolution after it (`conv::Conv::upsampled`).

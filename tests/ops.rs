@@ -282,6 +282,93 @@ fn conv_through_an_upsampling_equals_upsample_then_conv() {
     }
 }
 
+/// A convolution writing over its first input (the arena plan's in-place
+/// layers) equals the reference into a tensor of its own: random sizes
+/// (odd ones too), kernels, dilations up to beyond the size, a second input
+/// read as it is or through an upsampling, kept rows or none.
+#[test]
+fn conv_over_first_equals_reference() {
+    let mut rng = SmallRng::seed_from_u64(13);
+    for case in 0..80 {
+        let bits = random_bits(&mut rng);
+        let upsampled_second = rng.random_bool(0.4);
+        let half = [1, 2, 3, 4, 8, 16][rng.random_range(0..6)];
+        let size = if upsampled_second {
+            2 * half
+        } else {
+            [1, 2, 3, 5, 8, 17, 32][rng.random_range(0..7)]
+        };
+        let kernel = if rng.random_bool(0.2) { 1 } else { 3 };
+        let dilation = [1, 1, 2, 4, 8][rng.random_range(0..5)];
+        let out_channels = rng.random_range(1..9);
+        let second_channels = if upsampled_second || rng.random_bool(0.4) {
+            rng.random_range(1..6)
+        } else {
+            0
+        };
+        let cells = size * size;
+        let second_cells = if upsampled_second { half * half } else { cells };
+        let first = activations(&mut rng, out_channels * cells, bits);
+        let second = activations(&mut rng, second_channels * second_cells, bits);
+        let in_channels = out_channels + second_channels;
+        let weights: Vec<u8> = (0..out_channels * in_channels * kernel * kernel)
+            .flat_map(|_| rng.random_range(-127..=127i16).to_le_bytes())
+            .collect();
+        let (bias, requant) = bias_and_requant(&mut rng, out_channels, in_channels * kernel * kernel);
+        let p = conv::Conv {
+            in_channels,
+            out_channels,
+            size,
+            kernel,
+            dilation,
+            input_layout: Layout::ChannelsLast,
+            input_zero_point: zero_point(&mut rng, bits),
+            output_zero_point: zero_point(&mut rng, bits),
+            relu: rng.random_bool(0.5),
+            activations: bits,
+            upsampled: [false, upsampled_second],
+            weights: &weights,
+            bias: &bias,
+            requant: &requant,
+        };
+        let inputs: Vec<&[i16]> = if second.is_empty() {
+            vec![&first]
+        } else {
+            vec![&first, &second]
+        };
+        let mut expected = vec![1i16; out_channels * cells];
+        conv::conv2d_reference(&p, &inputs, &mut expected).unwrap();
+        let held_rows = kernel / 2 * dilation + 1;
+        let mut held = vec![3i16; held_rows * size * out_channels];
+        let mut kept = vec![
+            0i16;
+            if rng.random_bool(0.7) {
+                kernel * size * second_channels
+            } else {
+                0
+            }
+        ];
+        let mut over = first.clone();
+        conv::conv2d_over_first(&p, &mut over, &second, &mut held, &mut kept).unwrap();
+        let what =
+            format!("case {case}: {size} k{kernel} d{dilation} {out_channels}+{second_channels} up {upsampled_second}");
+        assert_eq!(over, expected, "{what}");
+        // One held row short is refused, and the input is left as it was.
+        let mut short = held.clone();
+        short.pop();
+        let mut untouched = first.clone();
+        assert_eq!(
+            conv::conv2d_over_first(&p, &mut untouched, &second, &mut short, &mut kept),
+            Err(eomap::Error::Shape),
+            "{what}"
+        );
+        assert_eq!(untouched, first);
+        if case == 0 {
+            assert!(over.iter().any(|&v| v != over[0]));
+        }
+    }
+}
+
 #[test]
 fn conv_rejects_wrong_shapes() {
     let w = [0u8; 18];
@@ -438,6 +525,10 @@ fn add_fast_equals_reference() {
         add::add(&p, &a, &b, &mut fast).unwrap();
         add::add_reference(&p, &a, &b, &mut slow).unwrap();
         assert_eq!(fast, slow);
+        // Over its first input: the same sums (300 elements: several chunks and a part).
+        let mut over = a.clone();
+        add::add_over_first(&p, &mut over, &b).unwrap();
+        assert_eq!(over, slow, "over the first input");
         // Requantizations with a left shift (no blob has them) take the general path, equally exact.
         let shifted = add::Add {
             a_requant: (p.a_requant.0, 1),

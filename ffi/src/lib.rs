@@ -157,7 +157,7 @@ fn error_layer(e: Error) -> Option<u8> {
 }
 
 /// Bytes of the workspace inference needs (`eomap::Workspace`).
-pub const EOMAP_WORKSPACE_BYTES: usize = 165_376;
+pub const EOMAP_WORKSPACE_BYTES: usize = 132_608;
 /// Alignment of the workspace, in bytes.
 pub const EOMAP_WORKSPACE_ALIGN: usize = 4;
 /// Bytes of a raster: 8 channels of 64 x 64 int8, channel-major.

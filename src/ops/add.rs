@@ -100,34 +100,77 @@ const CHUNK: usize = 64;
 /// 32 KiB of stack).
 pub fn add(p: &Add, a: &[i16], b: &[i16], out: &mut [i16]) -> Result<(), Error> {
     check(a, b, out)?;
+    let requantizers = requantizers_of(p)?;
+    if p.activations == ActivationBits::INT8 {
+        add_tabulated(p, requantizers, Operands::Apart(a, b, out));
+    } else {
+        let [ra, rb, sum] = &requantizers;
+        add_wide(p, [ra, rb, sum], Operands::Apart(a, b, out));
+    }
+    Ok(())
+}
+
+/// [`add`] writing the sum over its first input: the same outputs, for one
+/// tensor's memory instead of two. Each output reads only its own two
+/// elements, and a chunk's sums are all formed before any is written, so a
+/// wide addition runs over the chunk in place; the int8 one copies each
+/// chunk of the first input aside (on the stack) first.
+pub fn add_over_first(p: &Add, first: &mut [i16], b: &[i16]) -> Result<(), Error> {
+    check(first, b, first)?;
+    let requantizers = requantizers_of(p)?;
+    if p.activations == ActivationBits::INT8 {
+        add_tabulated(p, requantizers, Operands::OverFirst(first, b));
+    } else {
+        let [ra, rb, sum] = &requantizers;
+        add_wide(p, [ra, rb, sum], Operands::OverFirst(first, b));
+    }
+    Ok(())
+}
+
+/// The requantizers of `a`, `b` and the sum; [`Error::Overflow`] if the sum
+/// could wrap ([`Add::fits`]).
+fn requantizers_of(p: &Add) -> Result<[Requantizer; 3], Error> {
     if !p.fits() {
         return Err(Error::Overflow);
     }
-    let (ra, rb) = (
-        Requantizer::new(p.a_requant.0, p.a_requant.1),
-        Requantizer::new(p.b_requant.0, p.b_requant.1),
-    );
-    let sum = Requantizer::new(p.out_requant.0, p.out_requant.1);
-    if p.activations != ActivationBits::INT8 {
-        add_wide(p, [&ra, &rb, &sum], a, b, out);
-        return Ok(());
-    }
+    Ok([p.a_requant, p.b_requant, p.out_requant].map(|(multiplier, shift)| Requantizer::new(multiplier, shift)))
+}
+
+/// The int8 addition through each input's tabulated rescaling (over the
+/// first input: a chunk of it copied aside on the stack, then summed back
+/// over itself). Never inlined: its tables (2 KiB) are on the stack only
+/// while it runs, and not at all for wider activations.
+#[inline(never)]
+fn add_tabulated(p: &Add, [ra, rb, sum]: [Requantizer; 3], operands: Operands<'_, '_>) {
     let table = |r: &Requantizer, zero_point: i32| -> [i32; 256] {
         core::array::from_fn(|i| p.rescale(r, zero_point, i as i16 - 128))
     };
-    let tabulated = Tabulated::new(
+    let t = Tabulated::new(
         table(&ra, p.a_zero_point),
         table(&rb, p.b_zero_point),
         sum,
         p.out_zero_point,
     );
-    mac::with_vector_extensions(Fast {
-        t: &tabulated,
-        a,
-        b,
-        out,
-    });
-    Ok(())
+    match operands {
+        Operands::Apart(a, b, out) => mac::with_vector_extensions(Fast { t: &t, a, b, out }),
+        Operands::OverFirst(first, b) => {
+            let mut copy = [0i16; CHUNK];
+            for (out, b) in first.chunks_mut(CHUNK).zip(b.chunks(CHUNK)) {
+                let Some(a) = copy.get_mut(..out.len()) else {
+                    continue;
+                };
+                a.copy_from_slice(out);
+                mac::with_vector_extensions(Fast { t: &t, a, b, out });
+            }
+        }
+    }
+}
+
+/// The tensors of an addition: `a`, `b` and the output apart, or the
+/// output over `a`.
+enum Operands<'a, 'o> {
+    Apart(&'a [i16], &'a [i16], &'o mut [i16]),
+    OverFirst(&'o mut [i16], &'a [i16]),
 }
 
 /// The addition of inputs wider than int8, a chunk at a time and one
@@ -138,38 +181,76 @@ pub fn add(p: &Add, a: &[i16], b: &[i16], out: &mut [i16]) -> Result<(), Error> 
 /// their sum within `i32::MAX` ([`Add::fits`]), so
 /// [`Requantizer::apply_without_left_shift`] gives what [`Requantizer::apply`]
 /// gives; other shifts take the general one.
-fn add_wide(p: &Add, [ra, rb, sum]: [&Requantizer; 3], a: &[i16], b: &[i16], out: &mut [i16]) {
-    let (min, max) = (p.activations.min(), p.activations.max());
-    let (za, zb) = (p.a_zero_point, p.b_zero_point);
+fn add_wide(p: &Add, requantizers: [&Requantizer; 3], operands: Operands<'_, '_>) {
+    let right_shifts_only = requantizers.iter().all(|r| !r.shifts_left());
     let mut sums = [0i32; CHUNK];
-    let chunks = a.chunks(CHUNK).zip(b.chunks(CHUNK)).zip(out.chunks_mut(CHUNK));
-    if [ra, rb, sum].iter().all(|r| !r.shifts_left()) {
-        for ((a, b), out) in chunks {
-            for (s, &x) in sums.iter_mut().zip(a) {
-                *s = ra.apply_without_left_shift(p.shifted(za, x));
-            }
-            for (s, &y) in sums.iter_mut().zip(b) {
-                *s = s.saturating_add(rb.apply_without_left_shift(p.shifted(zb, y)));
-            }
-            for (o, &s) in out.iter_mut().zip(&sums) {
-                *o = p
-                    .activations
-                    .clamp(sum.apply_without_left_shift(s).saturating_add(p.out_zero_point))
-                    as i16;
+    match (operands, right_shifts_only) {
+        (Operands::Apart(a, b, out), true) => {
+            for ((a, b), out) in a.chunks(CHUNK).zip(b.chunks(CHUNK)).zip(out.chunks_mut(CHUNK)) {
+                wide_chunk::<true>(p, requantizers, &mut sums, a, b);
+                wide_outputs::<true>(p, requantizers[2], &sums, out);
             }
         }
-        return;
+        (Operands::Apart(a, b, out), false) => {
+            for ((a, b), out) in a.chunks(CHUNK).zip(b.chunks(CHUNK)).zip(out.chunks_mut(CHUNK)) {
+                wide_chunk::<false>(p, requantizers, &mut sums, a, b);
+                wide_outputs::<false>(p, requantizers[2], &sums, out);
+            }
+        }
+        (Operands::OverFirst(first, b), true) => {
+            for (chunk, b) in first.chunks_mut(CHUNK).zip(b.chunks(CHUNK)) {
+                wide_chunk::<true>(p, requantizers, &mut sums, chunk, b);
+                wide_outputs::<true>(p, requantizers[2], &sums, chunk);
+            }
+        }
+        (Operands::OverFirst(first, b), false) => {
+            for (chunk, b) in first.chunks_mut(CHUNK).zip(b.chunks(CHUNK)) {
+                wide_chunk::<false>(p, requantizers, &mut sums, chunk, b);
+                wide_outputs::<false>(p, requantizers[2], &sums, chunk);
+            }
+        }
     }
-    for ((a, b), out) in chunks {
-        for (s, &x) in sums.iter_mut().zip(a) {
-            *s = p.rescale(ra, za, x);
-        }
-        for (s, &y) in sums.iter_mut().zip(b) {
-            *s = s.saturating_add(p.rescale(rb, zb, y));
-        }
-        for (o, &s) in out.iter_mut().zip(&sums) {
-            *o = sum.to_activation(s, p.out_zero_point, min, max);
-        }
+}
+
+/// The rescaled sums of one chunk of a wide addition, a pass per input;
+/// `RIGHT`: every requantization shifts right only ([`add_wide`]).
+#[inline(always)]
+fn wide_chunk<const RIGHT: bool>(
+    p: &Add,
+    [ra, rb, _]: [&Requantizer; 3],
+    sums: &mut [i32; CHUNK],
+    a: &[i16],
+    b: &[i16],
+) {
+    let (za, zb) = (p.a_zero_point, p.b_zero_point);
+    for (s, &x) in sums.iter_mut().zip(a) {
+        *s = if RIGHT {
+            ra.apply_without_left_shift(p.shifted(za, x))
+        } else {
+            p.rescale(ra, za, x)
+        };
+    }
+    for (s, &y) in sums.iter_mut().zip(b) {
+        let rescaled = if RIGHT {
+            rb.apply_without_left_shift(p.shifted(zb, y))
+        } else {
+            p.rescale(rb, zb, y)
+        };
+        *s = s.saturating_add(rescaled);
+    }
+}
+
+/// One chunk's outputs from its sums.
+#[inline(always)]
+fn wide_outputs<const RIGHT: bool>(p: &Add, sum: &Requantizer, sums: &[i32; CHUNK], out: &mut [i16]) {
+    let (min, max) = (p.activations.min(), p.activations.max());
+    for (o, &s) in out.iter_mut().zip(sums) {
+        *o = if RIGHT {
+            p.activations
+                .clamp(sum.apply_without_left_shift(s).saturating_add(p.out_zero_point)) as i16
+        } else {
+            sum.to_activation(s, p.out_zero_point, min, max)
+        };
     }
 }
 

@@ -142,7 +142,7 @@ impl Conv<'_> {
         (parts, inputs.len().min(2))
     }
 
-    fn check(&self, inputs: &[&[i16]], out: &[i16]) -> Result<(), Error> {
+    fn check(&self, inputs: &[&[i16]], out_len: usize) -> Result<(), Error> {
         let cells = self.size * self.size;
         let input_channels: usize = inputs
             .iter()
@@ -166,7 +166,7 @@ impl Conv<'_> {
                 .enumerate()
                 .all(|(i, part)| part.len().checked_rem(self.cells_of(i)) == Some(0))
             && input_channels == self.in_channels
-            && out.len() == self.out_channels * cells
+            && out_len == self.out_channels * cells
             && self.weights.len() == 2 * self.out_channels * self.depth()
             && self.bias.len() == 4 * self.out_channels
             && self.requant.len() == 8 * self.out_channels;
@@ -518,10 +518,36 @@ fn border_pair<const UP: bool>(p: &Conv<'_>, parts: &[Part<'_>], y: usize, x0: u
 /// the target prefers quads (AVX2; on the Cortex-M7 all are pairs; the
 /// rest [`mac::dot_2x2`] pairs), requantized at the tile's end.
 pub fn conv2d(p: &Conv<'_>, inputs: &[&[i16]], out: &mut [i16]) -> Result<(), Error> {
-    p.check(inputs, out)?;
+    p.check(inputs, out.len())?;
     check_accumulation(p)?;
     check_inputs(p, inputs)?;
-    mac::with_vector_extensions(Fast { p, inputs, out });
+    let mut kept = [0i16; UPSAMPLED_ROW_VALUES];
+    let target = Target::Apart { inputs, out };
+    run_fast(p, target, &mut kept);
+    Ok(())
+}
+
+/// [`conv2d`] writing its output over its first input, which must have the
+/// output's shape (`out_channels` channels, read as it is, not upsampled):
+/// output row `y` is computed into `held` and copied over input row `y` once
+/// no later output row reads it, `pad = kernel / 2 · dilation` rows on, so
+/// `held` takes `(pad + 1) · size · out_channels` values
+/// ([`crate::arch::held_row_values`]). The same outputs as [`conv2d`], for
+/// one tensor's memory instead of two; `second` is the other input (empty
+/// for none). The kernel rows of an upsampled `second` are kept in `kept`
+/// if it holds them (else read tap by tap).
+pub fn conv2d_over_first(
+    p: &Conv<'_>,
+    first: &mut [i16],
+    second: &[i16],
+    held: &mut [i16],
+    kept: &mut [i16],
+) -> Result<(), Error> {
+    check_over_first(p, first, second, held)?;
+    check_accumulation(p)?;
+    check_inputs(p, &[first, second])?;
+    let target = Target::OverFirst { first, second, held };
+    run_fast(p, target, kept);
     Ok(())
 }
 
@@ -530,11 +556,51 @@ pub fn conv2d(p: &Conv<'_>, inputs: &[&[i16]], out: &mut [i16]) -> Result<(), Er
 /// it is not summed again on every call (on the Cortex-M7 that pass over
 /// the weights cost 0.4 M instructions per inference, 0.7 %), and the
 /// inputs are the model's own, every one clamped to the width by the op
-/// that wrote it (the raster is int8).
-pub(crate) fn conv2d_of_parsed_blob(p: &Conv<'_>, inputs: &[&[i16]], out: &mut [i16]) -> Result<(), Error> {
-    p.check(inputs, out)?;
-    mac::with_vector_extensions(Fast { p, inputs, out });
+/// that wrote it (the raster is int8). The kernel rows of upsampled inputs
+/// are kept in `kept` (the model's arena) if it holds them.
+pub(crate) fn conv2d_of_parsed_blob(
+    p: &Conv<'_>,
+    inputs: &[&[i16]],
+    out: &mut [i16],
+    kept: &mut [i16],
+) -> Result<(), Error> {
+    p.check(inputs, out.len())?;
+    let target = Target::Apart { inputs, out };
+    run_fast(p, target, kept);
     Ok(())
+}
+
+/// [`conv2d_over_first`] for parameters of a parsed blob (as [`conv2d_of_parsed_blob`]).
+pub(crate) fn conv2d_over_first_of_parsed_blob(
+    p: &Conv<'_>,
+    first: &mut [i16],
+    second: &[i16],
+    held: &mut [i16],
+    kept: &mut [i16],
+) -> Result<(), Error> {
+    check_over_first(p, first, second, held)?;
+    let target = Target::OverFirst { first, second, held };
+    run_fast(p, target, kept);
+    Ok(())
+}
+
+/// [`Error::Shape`] unless `first` can take [`conv2d_over_first`]'s output
+/// and `held` its held-back rows.
+fn check_over_first(p: &Conv<'_>, first: &[i16], second: &[i16], held: &[i16]) -> Result<(), Error> {
+    let inputs = [first, second];
+    let inputs = if second.is_empty() { &inputs[..1] } else { &inputs[..] };
+    p.check(inputs, first.len())?;
+    let held_values = (p.kernel / 2)
+        .checked_mul(p.dilation)
+        .and_then(|pad| pad.checked_add(1))
+        .and_then(|rows| rows.checked_mul(p.size * p.out_channels));
+    let fits =
+        !p.upsampled[0] && p.input_layout == Layout::ChannelsLast && held_values.is_some_and(|v| held.len() >= v);
+    if fits {
+        Ok(())
+    } else {
+        Err(Error::Shape)
+    }
 }
 
 /// [`Error::Overflow`] if some input could wrap an output channel's `i32`
@@ -566,24 +632,46 @@ fn check_inputs(p: &Conv<'_>, inputs: &[&[i16]]) -> Result<(), Error> {
     }
 }
 
-/// [`conv2d_checked`] as a [`mac::Kernel`], so that it is compiled for the host's vector extension.
-struct Fast<'p, 'a, 'i, 'o> {
-    p: &'p Conv<'a>,
-    inputs: &'i [&'i [i16]],
-    out: &'o mut [i16],
+/// Where a convolution's output goes.
+enum Target<'t, 'i> {
+    /// A tensor of its own, beside the inputs.
+    Apart {
+        inputs: &'t [&'i [i16]],
+        out: &'t mut [i16],
+    },
+    /// Over the first input, rows waiting in `held` ([`conv2d_over_first`]).
+    OverFirst {
+        first: &'t mut [i16],
+        second: &'t [i16],
+        held: &'t mut [i16],
+    },
 }
 
-impl mac::Kernel for Fast<'_, '_, '_, '_> {
+/// The fast path on checked parameters: one compiled copy for every entry
+/// point and both targets (per layer, a call).
+#[inline(never)]
+fn run_fast(p: &Conv<'_>, target: Target<'_, '_>, kept: &mut [i16]) {
+    mac::with_vector_extensions(Fast { p, target, kept });
+}
+
+/// [`conv2d_checked`] as a [`mac::Kernel`], so that it is compiled for the host's vector extension.
+struct Fast<'p, 'a, 't, 'i, 'k> {
+    p: &'p Conv<'a>,
+    target: Target<'t, 'i>,
+    kept: &'k mut [i16],
+}
+
+impl mac::Kernel for Fast<'_, '_, '_, '_, '_> {
     type Output = ();
     #[inline(always)]
     fn run<M: mac::Mac>(self) {
-        conv2d_checked::<M>(self.p, self.inputs, self.out)
+        conv2d_checked::<M>(self.p, self.target, self.kept)
     }
 }
 
 /// [`conv2d`] once `check` has passed.
 #[inline(always)]
-fn conv2d_checked<M: mac::Mac>(p: &Conv<'_>, inputs: &[&[i16]], out: &mut [i16]) {
+fn conv2d_checked<M: mac::Mac>(p: &Conv<'_>, target: Target<'_, '_>, kept_values: &mut [i16]) {
     let (depth, outs) = (p.depth().max(1), p.out_channels);
     let (act_min, act_max) = (
         p.activations.output_min(p.relu, p.output_zero_point),
@@ -631,12 +719,6 @@ fn conv2d_checked<M: mac::Mac>(p: &Conv<'_>, inputs: &[&[i16]], out: &mut [i16])
             [act_min, act_max],
         );
     }
-    let (parts, count) = p.parts(inputs);
-    let parts = parts.get(..count).unwrap_or(&[]);
-    // One stack frame's scratch for either instance of `rows`.
-    let mut columns = Columns::new();
-    let mut kept_values = [0i16; UPSAMPLED_ROW_VALUES];
-    let mut kept = KeptRows::new(p, parts, &mut kept_values);
     let decoded = Decoded {
         channels: &channels,
         quads: &quad_params,
@@ -644,10 +726,10 @@ fn conv2d_checked<M: mac::Mac>(p: &Conv<'_>, inputs: &[&[i16]], out: &mut [i16])
         act_min,
         act_max,
     };
-    if parts.iter().any(|part| part.upsampled) {
-        rows::<M, true>(p, parts, &mut kept, &decoded, &mut columns, out);
+    if p.upsampled.iter().any(|&u| u) {
+        all_rows::<M, true>(p, target, kept_values, &decoded);
     } else {
-        rows::<M, false>(p, parts, &mut kept, &decoded, &mut columns, out);
+        all_rows::<M, false>(p, target, kept_values, &decoded);
     }
 }
 
@@ -660,15 +742,110 @@ struct Decoded<'c> {
     act_max: i32,
 }
 
-/// The output rows of [`conv2d_checked`], with the per-channel parameters
-/// decoded; `UP`: some input is read through an upsampling.
+impl Target<'_, '_> {
+    /// The inputs, and where output row `y` is written: its place in the
+    /// output, or over the first input its slot in `held` (row `y` of
+    /// `slots` rows, reused in turn).
+    #[inline(always)]
+    fn inputs_and_row(&mut self, y: usize, row_values: usize, slots: usize) -> ([&[i16]; 2], usize, &mut [i16]) {
+        match self {
+            Target::Apart { inputs, out } => {
+                let at = y * row_values;
+                let both = [
+                    inputs.first().copied().unwrap_or(&[]),
+                    inputs.get(1).copied().unwrap_or(&[]),
+                ];
+                (both, inputs.len(), out.get_mut(at..at + row_values).unwrap_or(&mut []))
+            }
+            Target::OverFirst { first, second, held } => {
+                let at = y.checked_rem(slots).unwrap_or(0) * row_values;
+                let count = if second.is_empty() { 1 } else { 2 };
+                (
+                    [&**first, second],
+                    count,
+                    held.get_mut(at..at + row_values).unwrap_or(&mut []),
+                )
+            }
+        }
+    }
+
+    /// Over the first input, copies held output row `y` to its place.
+    #[inline(always)]
+    fn write_back(&mut self, y: usize, row_values: usize, slots: usize) {
+        if let Target::OverFirst { first, held, .. } = self {
+            let slot = y.checked_rem(slots).unwrap_or(0) * row_values;
+            if let (Some(dst), Some(src)) = (
+                first.get_mut(y * row_values..(y + 1) * row_values),
+                held.get(slot..slot + row_values),
+            ) {
+                dst.copy_from_slice(src);
+            }
+        }
+    }
+}
+
+/// Every output row of [`conv2d_checked`] into `target`, with the
+/// per-channel parameters decoded; `UP`: some input is read through an upsampling.
+///
+/// Over the first input, output row `y` waits in `held` until input row
+/// `y` is read no more: after output row `y + pad` (`pad = kernel / 2 ·
+/// dilation`, which `check_over_first` has bounded: `held` holds
+/// `pad + 1` rows). One loop for both targets, so the row's code is
+/// compiled once.
 #[inline(always)]
-fn rows<M: mac::Mac, const UP: bool>(
+fn all_rows<M: mac::Mac, const UP: bool>(
+    p: &Conv<'_>,
+    mut target: Target<'_, '_>,
+    kept_values: &mut [i16],
+    decoded: &Decoded<'_>,
+) {
+    let (n, row_values) = (p.size, p.size * p.out_channels);
+    let over_first = matches!(target, Target::OverFirst { .. });
+    let pad = if over_first {
+        (p.kernel / 2).saturating_mul(p.dilation)
+    } else {
+        0
+    };
+    let slots = pad.saturating_add(1);
+    let mut columns = Columns::new();
+    let mut kept = {
+        let (inputs, count, _) = target.inputs_and_row(0, row_values, slots);
+        let (parts, count) = p.parts(inputs.get(..count).unwrap_or(&[]));
+        KeptRows::new(p, parts.get(..count).unwrap_or(&[]), kept_values)
+    };
+    for y in 0..n {
+        {
+            let (inputs, count, out_row) = target.inputs_and_row(y, row_values, slots);
+            let (parts, count) = p.parts(inputs.get(..count).unwrap_or(&[]));
+            let parts = parts.get(..count).unwrap_or(&[]);
+            if UP {
+                kept.advance(p, parts, y);
+            }
+            row::<M, UP>(p, parts, &kept, decoded, &mut columns, y, out_row);
+        }
+        if over_first {
+            if let Some(done) = y.checked_sub(pad) {
+                target.write_back(done, row_values, slots);
+            }
+        }
+    }
+    if over_first {
+        for y in n.saturating_sub(pad)..n {
+            target.write_back(y, row_values, slots);
+        }
+    }
+}
+
+/// Output row `y` of [`conv2d_checked`] into `out` (`size · out_channels` values).
+#[inline(always)]
+#[allow(clippy::too_many_arguments)]
+fn row<M: mac::Mac, const UP: bool>(
     p: &Conv<'_>,
     parts: &[Part<'_>],
-    kept: &mut KeptRows<'_>,
+    kept: &KeptRows<'_>,
     decoded: &Decoded<'_>,
     columns: &mut Columns,
+    y: usize,
     out: &mut [i16],
 ) {
     let (n, depth, outs) = (p.size, p.depth().max(1), p.out_channels);
@@ -685,66 +862,61 @@ fn rows<M: mac::Mac, const UP: bool>(
     };
     // The two output pixels of a tile, written back together.
     let mut pixels = [[0i16; MAX_OUT_CHANNELS]; 2];
-    for y in 0..n {
-        if UP {
-            kept.advance(p, parts, y);
-        }
-        for x in (0..n).step_by(2) {
-            // An odd last column computes its pixel twice and keeps one.
-            let x1 = (x + 1).min(n - 1);
-            gather::<UP>(p, parts, kept, y, [x, x1], columns);
-            // Adjacent output pixels are adjacent in the output: written in
-            // place; an odd last column goes through the scratch pixels.
-            let first = (y * n + x) * outs;
-            let [scratch0, scratch1] = &mut pixels;
-            let (px0, px1): (&mut [i16], &mut [i16]) = match out.get_mut(first..first + 2 * outs) {
-                Some(both) if x1 == x + 1 => both.split_at_mut(outs.min(both.len())),
-                _ => (&mut scratch0[..], &mut scratch1[..]),
+    for x in (0..n).step_by(2) {
+        // An odd last column computes its pixel twice and keeps one.
+        let x1 = (x + 1).min(n - 1);
+        gather::<UP>(p, parts, kept, y, [x, x1], columns);
+        // Adjacent output pixels are adjacent in the output: written in
+        // place; an odd last column goes through the scratch pixels.
+        let first = x * outs;
+        let [scratch0, scratch1] = &mut pixels;
+        let (px0, px1): (&mut [i16], &mut [i16]) = match out.get_mut(first..first + 2 * outs) {
+            Some(both) if x1 == x + 1 => both.split_at_mut(outs.min(both.len())),
+            _ => (&mut scratch0[..], &mut scratch1[..]),
+        };
+        // Four output channels at a time, then a pair, then a single one.
+        let mut quads = p.weights.chunks_exact((8 * depth).max(1));
+        let outputs = px0.chunks_exact_mut(4).zip(px1.chunks_exact_mut(4));
+        for (((o0, o1), four), q) in outputs.zip(quads.by_ref()).zip(quad_params).take(quad_count) {
+            let Some((a, b)) = four.split_at_checked(4 * depth) else {
+                continue;
             };
-            // Four output channels at a time, then a pair, then a single one.
-            let mut quads = p.weights.chunks_exact((8 * depth).max(1));
-            let outputs = px0.chunks_exact_mut(4).zip(px1.chunks_exact_mut(4));
-            for (((o0, o1), four), q) in outputs.zip(quads.by_ref()).zip(quad_params).take(quad_count) {
-                let Some((a, b)) = four.split_at_checked(4 * depth) else {
-                    continue;
-                };
-                let (Some((w0, w1)), Some((w2, w3))) = (a.split_at_checked(2 * depth), b.split_at_checked(2 * depth))
-                else {
-                    continue;
-                };
-                let [r0, r1] = M::tile_4x2(columns, depth, [w0, w1, w2, w3], q);
-                o0.copy_from_slice(&r0);
-                o1.copy_from_slice(&r1);
+            let (Some((w0, w1)), Some((w2, w3))) = (a.split_at_checked(2 * depth), b.split_at_checked(2 * depth))
+            else {
+                continue;
+            };
+            let [r0, r1] = M::tile_4x2(columns, depth, [w0, w1, w2, w3], q);
+            o0.copy_from_slice(&r0);
+            o1.copy_from_slice(&r1);
+        }
+        let done = 4 * quad_count;
+        let rest = p.weights.get(2 * done * depth..).unwrap_or(&[]);
+        let mut pairs = rest.chunks_exact((4 * depth).max(1));
+        let tail0 = px0.get_mut(done..).unwrap_or(&mut []);
+        let tail1 = px1.get_mut(done..).unwrap_or(&mut []);
+        let outputs = tail0.chunks_exact_mut(2).zip(tail1.chunks_exact_mut(2));
+        let params = channels.get(done..).unwrap_or(&[]).chunks_exact(2);
+        for (((o0, o1), pair), ch) in outputs.zip(pairs.by_ref()).zip(params) {
+            let Some((w0, w1)) = pair.split_at_checked(2 * depth) else {
+                continue;
+            };
+            let [s00, s01, s10, s11] = M::dot_2x2(columns, depth, w0, w1);
+            let (c0, c1) = (&ch[0], &ch[1]);
+            o0.copy_from_slice(&[requantize(c0, s00), requantize(c1, s10)]);
+            o1.copy_from_slice(&[requantize(c0, s01), requantize(c1, s11)]);
+        }
+        // An odd last channel: a tile with the same weights twice.
+        if outs % 2 == 1 {
+            let (w, co) = (pairs.remainder(), outs - 1);
+            let [s00, s01, ..] = M::dot_2x2(columns, depth, w, w);
+            if let (Some(c), Some(o0), Some(o1)) = (channels.get(co), px0.get_mut(co), px1.get_mut(co)) {
+                (*o0, *o1) = (requantize(c, s00), requantize(c, s01));
             }
-            let done = 4 * quad_count;
-            let rest = p.weights.get(2 * done * depth..).unwrap_or(&[]);
-            let mut pairs = rest.chunks_exact((4 * depth).max(1));
-            let tail0 = px0.get_mut(done..).unwrap_or(&mut []);
-            let tail1 = px1.get_mut(done..).unwrap_or(&mut []);
-            let outputs = tail0.chunks_exact_mut(2).zip(tail1.chunks_exact_mut(2));
-            let params = channels.get(done..).unwrap_or(&[]).chunks_exact(2);
-            for (((o0, o1), pair), ch) in outputs.zip(pairs.by_ref()).zip(params) {
-                let Some((w0, w1)) = pair.split_at_checked(2 * depth) else {
-                    continue;
-                };
-                let [s00, s01, s10, s11] = M::dot_2x2(columns, depth, w0, w1);
-                let (c0, c1) = (&ch[0], &ch[1]);
-                o0.copy_from_slice(&[requantize(c0, s00), requantize(c1, s10)]);
-                o1.copy_from_slice(&[requantize(c0, s01), requantize(c1, s11)]);
-            }
-            // An odd last channel: a tile with the same weights twice.
-            if outs % 2 == 1 {
-                let (w, co) = (pairs.remainder(), outs - 1);
-                let [s00, s01, ..] = M::dot_2x2(columns, depth, w, w);
-                if let (Some(c), Some(o0), Some(o1)) = (channels.get(co), px0.get_mut(co), px1.get_mut(co)) {
-                    (*o0, *o1) = (requantize(c, s00), requantize(c, s01));
-                }
-            }
-            if x1 == x {
-                if let (Some(dst), Some(src)) = (out.get_mut(first..first + outs), scratch0.get(..outs)) {
-                    if dst.len() == src.len() {
-                        dst.copy_from_slice(src);
-                    }
+        }
+        if x1 == x {
+            if let (Some(dst), Some(src)) = (out.get_mut(first..first + outs), scratch0.get(..outs)) {
+                if dst.len() == src.len() {
+                    dst.copy_from_slice(src);
                 }
             }
         }
@@ -754,7 +926,7 @@ fn rows<M: mac::Mac, const UP: bool>(
 /// Reference: every output, every tap, padding read as the zero point,
 /// `i64` accumulation, requantization from its exact definition.
 pub fn conv2d_reference(p: &Conv<'_>, inputs: &[&[i16]], out: &mut [i16]) -> Result<(), Error> {
-    p.check(inputs, out)?;
+    p.check(inputs, out.len())?;
     let (n, k, d) = (p.size as i64, p.kernel as i64, p.dilation as i64);
     let value = |c: usize, y: i64, x: i64| -> i64 {
         if y < 0 || y >= n || x < 0 || x >= n {

@@ -33,11 +33,24 @@ static BLOB_BYTES: Aligned<{ include_bytes!(concat!(env!("OUT_DIR"), "/blob.bin"
 static BLOB: &[u8] = &BLOB_BYTES.0;
 static SCENES: &[u8] = include_bytes!(concat!(env!("OUT_DIR"), "/scenes.bin"));
 
+/// Firmware RAM this build must fit: its statics (`.bss`) and its stack.
+const RAM_BUDGET: usize = 224 * 1024;
+/// Stack the firmware may use (measured by painting, checked at the end):
+/// the signature check's at boot or inference's, whichever is deeper.
+const STACK_BUDGET: usize = 13_000;
+// The budget, proven at compile time for the statics: the kernel's planned
+// workspace, the scene, the raster and the map, with room for the stack.
+const _: () = assert!(
+    size_of::<Workspace>() + size_of::<Scene>() + size_of::<Raster>() + size_of::<Eom>() + STACK_BUDGET <= RAM_BUDGET,
+    "over the RAM budget"
+);
+
 /// The blob's signature and the one public key this firmware trusts.
 #[cfg(feature = "verify")]
 mod signed {
     pub static SIGNATURE: &[u8] = include_bytes!(concat!(env!("OUT_DIR"), "/blob.sig"));
-    pub static PUBLIC_KEY: &[u8; eomap_verify::PUBLIC_KEY_BYTES] = include_bytes!(concat!(env!("OUT_DIR"), "/signing.pub"));
+    pub static PUBLIC_KEY: &[u8; eomap_verify::PUBLIC_KEY_BYTES] =
+        include_bytes!(concat!(env!("OUT_DIR"), "/signing.pub"));
     /// The blob with one byte changed and its CRC fixed up: it parses, so
     /// only the signature can stop it.
     pub static TAMPERED: &[u8] = include_bytes!(concat!(env!("OUT_DIR"), "/tampered.bin"));
@@ -107,7 +120,8 @@ fn main() -> ! {
         cortex_m::singleton!(: Workspace = Workspace::new()).unwrap_or_else(|| fail("workspace taken"));
     let scene: &'static mut Scene =
         cortex_m::singleton!(: Scene = Scene::new(4.6, 1.9)).unwrap_or_else(|| fail("scene taken"));
-    let raster: &'static mut Raster = cortex_m::singleton!(: Raster = Raster::new()).unwrap_or_else(|| fail("raster taken"));
+    let raster: &'static mut Raster =
+        cortex_m::singleton!(: Raster = Raster::new()).unwrap_or_else(|| fail("raster taken"));
     let eom: &'static mut Eom = cortex_m::singleton!(: Eom = Eom::free()).unwrap_or_else(|| fail("eom taken"));
 
     // `black_box`: the blob is a constant of this build, and the optimizer must not
@@ -131,13 +145,54 @@ fn main() -> ! {
     }
     let checked = check_mac();
     hprintln!("mac-check {} depths equal", checked);
+    run_scenes(
+        &model,
+        &scenes,
+        &core.SYST,
+        Buffers {
+            workspace,
+            scene,
+            raster,
+            eom,
+        },
+    );
+    let stack = stack_peak();
+    hprintln!("stack-peak {}", stack);
+    if stack > STACK_BUDGET {
+        fail("the stack outgrew its budget");
+    }
+    debug::exit(debug::EXIT_SUCCESS);
+    loop {
+        cortex_m::asm::wfi();
+    }
+}
+
+/// What inference works in: the kernel's workspace, the scene, the raster and the map.
+struct Buffers<'a> {
+    workspace: &'a mut Workspace,
+    scene: &'a mut Scene,
+    raster: &'a mut Raster,
+    eom: &'a mut Eom,
+}
+
+/// Decodes, rasterizes and predicts every baked scene, printing digests and
+/// instruction counts. Not inlined into `main`: the frames of inference are
+/// then only on the stack while it runs, not beside the signature check's.
+#[inline(never)]
+fn run_scenes(model: &Model<'_>, scenes: &Scenes<'_>, syst: &cortex_m::peripheral::SYST, buffers: Buffers<'_>) {
+    let Buffers {
+        workspace,
+        scene,
+        raster,
+        eom,
+    } = buffers;
     for i in 0..scenes.len() {
         if let Err(e) = scenes.decode(i, scene) {
             fail_with("scene decode", e);
         }
-        let t0 = ticks(&core.SYST);
+        let t0 = ticks(syst);
         let drawn = raster.draw(scene);
-        let t1 = ticks(&core.SYST);
+        let t1 = ticks(syst);
         if let Err(e) = drawn {
             fail_with("rasterize", e);
         }
@@ -145,7 +200,7 @@ fn main() -> ! {
         let mut layer_ticks = [0u64; LAYER_COUNT];
         let mut last = t1;
         let observed = model.predict_observed(raster, workspace, eom, |layer, _| {
-            let now = ticks(&core.SYST);
+            let now = ticks(syst);
             if let Some(t) = layer_ticks.get_mut(layer) {
                 *t = now - last;
             }
@@ -154,7 +209,7 @@ fn main() -> ! {
         if let Err(e) = observed {
             fail_with("predict", e);
         }
-        let t2 = ticks(&core.SYST);
+        let t2 = ticks(syst);
         if i == 0 {
             for (layer, t) in layer_ticks.iter().enumerate() {
                 hprintln!("layer {} ticks {}", layer, t);
@@ -169,21 +224,25 @@ fn main() -> ! {
             t2 - t1
         );
     }
-    hprintln!("stack-peak {}", stack_peak());
-    debug::exit(debug::EXIT_SUCCESS);
-    loop {
-        cortex_m::asm::wfi();
-    }
 }
 
 /// The blob's weights, parsed only after its signature held for the baked
 /// public key; first the negative cases must each be refused, with its own error.
+// Not inlined: its frame (the signature check's) is gone before inference starts.
 #[cfg(feature = "verify")]
+#[inline(never)]
 fn verified_weights(syst: &cortex_m::peripheral::SYST) -> Result<Weights<'static>, eomap::Error> {
     use eomap_verify::{Error, VerifiedBlob};
-    let short = signed::SIGNATURE.get(..signed::SIGNATURE.len().saturating_sub(1)).unwrap_or(&[]);
+    let short = signed::SIGNATURE
+        .get(..signed::SIGNATURE.len().saturating_sub(1))
+        .unwrap_or(&[]);
     let cases: [(&str, &[u8], &[u8], Error); 3] = [
-        ("tampered-blob", signed::TAMPERED, signed::SIGNATURE, Error::BadSignature),
+        (
+            "tampered-blob",
+            signed::TAMPERED,
+            signed::SIGNATURE,
+            Error::BadSignature,
+        ),
         ("foreign-key", BLOB, signed::FOREIGN_SIGNATURE, Error::WrongKey),
         ("short-signature", BLOB, short, Error::SignatureTruncated),
     ];
@@ -215,6 +274,8 @@ fn verified_weights(syst: &cortex_m::peripheral::SYST) -> Result<Weights<'static
 /// The target's multiply-accumulate (SMLAD on this core) against the
 /// portable one, at every reduction depth of the spec, on pseudo-random
 /// columns and weights over the full int8/int16 range. Returns the depths checked.
+// Not inlined: its buffers are gone before inference starts.
+#[inline(never)]
 fn check_mac() -> usize {
     let mut state = 0x2545_f491u32;
     let mut next = move || {

@@ -268,7 +268,10 @@ fn copy_run(dst: &mut [i16], src: &[i16]) {
 /// [`Columns::put_zeros`] leave exactly what single [`Columns::put`]s do, for
 /// both pixels, without touching anything else, and three
 /// [`Columns::put_window`] shapes do too. Returns the number of cases
-/// checked (`MAX_DEPTH + 4`), or 0 at the first difference.
+/// checked (`MAX_DEPTH + 4`), or 0 at the first difference. Never inlined:
+/// its two [`Columns`] (7 KiB on the Cortex-M7) are on its own frame, gone
+/// once it returns, not on its caller's for as long as the caller runs.
+#[inline(never)]
 pub fn check_columns() -> usize {
     let src: [i16; MAX_DEPTH] = core::array::from_fn(|i| (i as i32 * 37 - 2048) as i16);
     let mut checked = 0;
