@@ -17,7 +17,7 @@
 //! which is how the decoder's upsamplings run without a tensor four times
 //! their input's size (TFLite Micro would materialize the resize).
 
-use super::mac::{self, Columns, Quad, Window, MAX_DEPTH};
+use super::mac::{self, Columns, Pair, Quad, Window, MAX_DEPTH};
 use super::{le_i32, ActivationBits, Layout};
 use crate::error::Error;
 use crate::geometry::GRID;
@@ -719,10 +719,22 @@ fn conv2d_checked<M: mac::Mac>(p: &Conv<'_>, target: Target<'_, '_>, kept_values
             [act_min, act_max],
         );
     }
+    // The channels after the quads, two at a time.
+    let mut pair_params = [Pair::default(); MAX_OUT_CHANNELS / 2];
+    let paired = channels.get(4 * quad_count..outs).unwrap_or(&[]).chunks_exact(2);
+    for (pair, ch) in pair_params.iter_mut().zip(paired) {
+        *pair = Pair::new(
+            [ch[0].bias, ch[1].bias],
+            [ch[0].requantizer, ch[1].requantizer],
+            p.output_zero_point,
+            [act_min, act_max],
+        );
+    }
     let decoded = Decoded {
         channels: &channels,
         quads: &quad_params,
         quad_count,
+        pairs: &pair_params,
         act_min,
         act_max,
     };
@@ -738,6 +750,8 @@ struct Decoded<'c> {
     channels: &'c [Channel; MAX_OUT_CHANNELS],
     quads: &'c [Quad; MAX_OUT_CHANNELS / 4],
     quad_count: usize,
+    /// The channels after the quads, two at a time.
+    pairs: &'c [Pair; MAX_OUT_CHANNELS / 2],
     act_min: i32,
     act_max: i32,
 }
@@ -853,6 +867,7 @@ fn row<M: mac::Mac, const UP: bool>(
         channels,
         quads: quad_params,
         quad_count,
+        pairs: pair_params,
         act_min,
         act_max,
     } = *decoded;
@@ -895,15 +910,13 @@ fn row<M: mac::Mac, const UP: bool>(
         let tail0 = px0.get_mut(done..).unwrap_or(&mut []);
         let tail1 = px1.get_mut(done..).unwrap_or(&mut []);
         let outputs = tail0.chunks_exact_mut(2).zip(tail1.chunks_exact_mut(2));
-        let params = channels.get(done..).unwrap_or(&[]).chunks_exact(2);
-        for (((o0, o1), pair), ch) in outputs.zip(pairs.by_ref()).zip(params) {
-            let Some((w0, w1)) = pair.split_at_checked(2 * depth) else {
+        for (((o0, o1), weights), pair) in outputs.zip(pairs.by_ref()).zip(pair_params) {
+            let Some((w0, w1)) = weights.split_at_checked(2 * depth) else {
                 continue;
             };
-            let [s00, s01, s10, s11] = M::dot_2x2(columns, depth, w0, w1);
-            let (c0, c1) = (&ch[0], &ch[1]);
-            o0.copy_from_slice(&[requantize(c0, s00), requantize(c1, s10)]);
-            o1.copy_from_slice(&[requantize(c0, s01), requantize(c1, s11)]);
+            let [r0, r1] = M::requantize_pair(pair, M::dot_2x2(columns, depth, w0, w1));
+            o0.copy_from_slice(&r0);
+            o1.copy_from_slice(&r1);
         }
         // An odd last channel: a tile with the same weights twice.
         if outs % 2 == 1 {

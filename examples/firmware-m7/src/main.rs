@@ -143,6 +143,9 @@ fn main() -> ! {
     if mac::check_columns() != MAX_DEPTH + 4 {
         fail("mac-check: the DSP column writer differs from single puts");
     }
+    if mac::check_requantize() == 0 {
+        fail("mac-check: the DSP requantization differs from the scalar one");
+    }
     let checked = check_mac();
     hprintln!("mac-check {} depths equal", checked);
     run_scenes(

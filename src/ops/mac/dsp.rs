@@ -1,7 +1,7 @@
 //! The Cortex-M back end (`thumbv7em`, the DSP extension): `SMLAD` on
 //! pairs of `i16`, in `asm!` because stable Rust has no `__smlad`.
 
-use super::{Columns, Window, GROUP};
+use super::{Columns, Pair, Window, GROUP};
 
 /// One group of four reduction indices for the 2x2 tile: the `i16`
 /// weight words of channel 0 (`[w0]`, two words) and channel 1 (`[w1]`)
@@ -212,4 +212,90 @@ pub fn dot_2x2(columns: &Columns, depth: usize, w0: &[u8], w1: &[u8]) -> [i32; 4
         acc[3] = acc[3].wrapping_add(v * b);
     }
     acc
+}
+
+/// [`Pair::requantize`] in assembly, for a pair whose requantizers shift
+/// right only and whose multipliers are not `i32::MIN`
+/// ([`Pair::shifts_right_only`]): per channel, both pixels' outputs in one
+/// block, 19 instructions each. Step by step what
+/// [`crate::quant::Requantizer::to_activation`] computes:
+/// `x = sum + bias` (wrapping); the high multiply `(x · m + 2^30) >> 31`
+/// (`SMULL`, a 64-bit add, the two halves joined; it cannot saturate with
+/// `m != i32::MIN`); the rounding right shift by `r`, ties away from zero
+/// (`(h >> r) + ((h & mask) > (mask >> 1) + (h < 0))`); the zero point
+/// added with saturation (`QADD`); the clamp to `[min, max]`, the lower
+/// bound first. [`super::check_requantize`] holds it to the scalar path
+/// on the device.
+#[inline(always)]
+pub fn requantize_pair(pair: &Pair, [s00, s01, s10, s11]: [i32; 4]) -> [[i16; 2]; 2] {
+    let channel = |c: usize, sums: [i32; 2]| -> [i16; 2] {
+        let (Some(requantizer), Some(&bias)) = (pair.requantizers.get(c), pair.bias.get(c)) else {
+            return [0; 2];
+        };
+        let (multiplier, _, right, mask) = requantizer.parts();
+        let [mut x0, mut x1] = sums;
+        // SAFETY: register arithmetic only: no memory, no stack; the flags
+        // are clobbered (and the `IT` blocks read only what the `CMP` just
+        // before each set).
+        unsafe {
+            core::arch::asm!(
+                "add {x0}, {x0}, {bias}",
+                "add {x1}, {x1}, {bias}",
+                "smull {lo}, {x0}, {x0}, {m}",
+                "adds {lo}, {lo}, #0x40000000",
+                "adc {x0}, {x0}, #0",
+                "lsls {x0}, {x0}, #1",
+                "orr {x0}, {x0}, {lo}, lsr #31",
+                "and {lo}, {x0}, {mask}",
+                "asr {t}, {mask}, #1",
+                "add {t}, {t}, {x0}, lsr #31",
+                "asr {x0}, {x0}, {r}",
+                "cmp {lo}, {t}",
+                "it gt",
+                "addgt {x0}, {x0}, #1",
+                "qadd {x0}, {x0}, {zp}",
+                "cmp {x0}, {min}",
+                "it lt",
+                "movlt {x0}, {min}",
+                "cmp {x0}, {max}",
+                "it gt",
+                "movgt {x0}, {max}",
+                "smull {lo}, {x1}, {x1}, {m}",
+                "adds {lo}, {lo}, #0x40000000",
+                "adc {x1}, {x1}, #0",
+                "lsls {x1}, {x1}, #1",
+                "orr {x1}, {x1}, {lo}, lsr #31",
+                "and {lo}, {x1}, {mask}",
+                "asr {t}, {mask}, #1",
+                "add {t}, {t}, {x1}, lsr #31",
+                "asr {x1}, {x1}, {r}",
+                "cmp {lo}, {t}",
+                "it gt",
+                "addgt {x1}, {x1}, #1",
+                "qadd {x1}, {x1}, {zp}",
+                "cmp {x1}, {min}",
+                "it lt",
+                "movlt {x1}, {min}",
+                "cmp {x1}, {max}",
+                "it gt",
+                "movgt {x1}, {max}",
+                x0 = inout(reg) x0,
+                x1 = inout(reg) x1,
+                bias = in(reg) bias,
+                m = in(reg) multiplier,
+                mask = in(reg) mask,
+                r = in(reg) right,
+                zp = in(reg) pair.zero_point,
+                min = in(reg) pair.min,
+                max = in(reg) pair.max,
+                lo = out(reg) _,
+                t = out(reg) _,
+                options(pure, nomem, nostack),
+            );
+        }
+        [x0 as i16, x1 as i16]
+    };
+    let [c0p0, c0p1] = channel(0, [s00, s01]);
+    let [c1p0, c1p1] = channel(1, [s10, s11]);
+    [[c0p0, c1p0], [c0p1, c1p1]]
 }

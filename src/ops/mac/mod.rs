@@ -371,6 +371,15 @@ pub trait Mac: sealed::Sealed {
         }
     }
 
+    /// A [`dot_2x2`] tile's sums `[w0·x0, w0·x1, w1·x0, w1·x1]` plus bias,
+    /// requantized: `[pixel][channel]`. By default [`Pair::requantize`] (the
+    /// scalar definition); on the Cortex-M7 in assembly, both pixels of a
+    /// channel at a time (19 instructions an output, against 35 compiled).
+    #[inline(always)]
+    fn requantize_pair(pair: &Pair, sums: [i32; 4]) -> [[i16; 2]; 2] {
+        pair.requantize(sums)
+    }
+
     /// Four output channels × the two pixels, requantized: `[pixel][channel]`.
     /// By default two [`dot_2x2`] tiles and [`Quad::requantize`].
     #[inline(always)]
@@ -427,6 +436,58 @@ impl Tabulated {
     /// See the field of that name.
     pub fn vectorizable(&self) -> bool {
         self.vectorizable
+    }
+}
+
+/// Two output channels' bias and requantization, with the output's zero
+/// point and clamp: what [`Mac::requantize_pair`] needs.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub struct Pair {
+    /// Biases.
+    pub bias: [i32; 2],
+    /// Requantizers.
+    pub requantizers: [Requantizer; 2],
+    /// Zero point of the output.
+    pub zero_point: i32,
+    /// Lower clamp (the zero point after a ReLU, else the activations' lowest value).
+    pub min: i32,
+    /// Upper clamp (the activations' highest value).
+    pub max: i32,
+    /// See [`Pair::shifts_right_only`].
+    right_only: bool,
+}
+
+impl Pair {
+    /// The pair of two channels' biases and requantizers.
+    pub fn new(bias: [i32; 2], requantizers: [Requantizer; 2], zero_point: i32, [min, max]: [i32; 2]) -> Self {
+        let right_only = requantizers.iter().all(|r| {
+            let (multiplier, left, _, _) = r.parts();
+            left == 0 && multiplier != i32::MIN
+        });
+        Self {
+            bias,
+            requantizers,
+            zero_point,
+            min,
+            max,
+            right_only,
+        }
+    }
+
+    /// `sums` (as [`dot_2x2`] returns them) plus bias, requantized: the scalar definition.
+    #[inline(always)]
+    pub fn requantize(&self, [s00, s01, s10, s11]: [i32; 4]) -> [[i16; 2]; 2] {
+        let one = |c: usize, sum: i32| {
+            self.requantizers[c].to_activation(self.bias[c].wrapping_add(sum), self.zero_point, self.min, self.max)
+        };
+        [[one(0, s00), one(1, s10)], [one(0, s01), one(1, s11)]]
+    }
+
+    /// Whether both requantizers shift right only and neither multiplier is
+    /// `i32::MIN` (all a valid blob has): then the high multiply cannot
+    /// saturate and needs no test, the case the Cortex-M7's assembly takes.
+    pub fn shifts_right_only(&self) -> bool {
+        self.right_only
     }
 }
 
@@ -505,6 +566,67 @@ impl Mac for Baseline {
     fn dot_2x2(columns: &Columns, depth: usize, w0: &[u8], w1: &[u8]) -> [i32; 4] {
         dot_2x2(columns, depth, w0, w1)
     }
+
+    #[inline(always)]
+    fn requantize_pair(pair: &Pair, sums: [i32; 4]) -> [[i16; 2]; 2] {
+        #[cfg(eomap_dsp)]
+        {
+            if pair.shifts_right_only() {
+                return dsp::requantize_pair(pair, sums);
+            }
+        }
+        pair.requantize(sums)
+    }
+}
+
+/// Self-check of [`Mac::requantize_pair`] on this target (run by the
+/// firmware under QEMU, where the Cortex-M7's assembly is live, and by the
+/// tests): against [`Pair::requantize`], the scalar definition, over
+/// pseudo-random sums (their extremes too), biases, multipliers across
+/// `[2^30, 2^31)` and zero, right shifts 0 to 31, zero points and clamps of
+/// every activation width with and without a ReLU. Returns the number of
+/// pairs checked, or 0 at the first difference.
+#[inline(never)]
+pub fn check_requantize() -> usize {
+    let mut state = 0x9e37_79b9u32;
+    let mut next = move || {
+        state ^= state << 13;
+        state ^= state >> 17;
+        state ^= state << 5;
+        state
+    };
+    let mut checked = 0;
+    for case in 0..2048u32 {
+        let bits = 8 + case % 6;
+        let (low, high) = (-(1i32 << (bits - 1)), (1i32 << (bits - 1)) - 1);
+        let zero_point = (next() % (1 << bits)) as i32 + low;
+        let min = if case % 2 == 0 { zero_point } else { low };
+        let requantizer = |r: u32| {
+            let multiplier = match r % 8 {
+                0 => 0,
+                1 => i32::MAX,
+                _ => (1 << 30) | (r >> 2) as i32,
+            };
+            Requantizer::new(multiplier, -(((r >> 3) % 32) as i32))
+        };
+        let pair = Pair::new(
+            [next() as i32 >> (next() % 32), next() as i32 >> 8],
+            [requantizer(next()), requantizer(next())],
+            zero_point,
+            [min, high],
+        );
+        let sum = |r: u32| match r % 16 {
+            0 => i32::MIN,
+            1 => i32::MAX,
+            _ => (r as i32) >> (r % 24),
+        };
+        let sums = [sum(next()), sum(next()), sum(next()), sum(next())];
+        if Baseline::requantize_pair(&pair, sums) != pair.requantize(sums) {
+            return 0;
+        }
+        checked += 1;
+    }
+    checked
 }
 
 /// A loop nest to run with [`with_vector_extensions`]. `run` must be
@@ -555,6 +677,7 @@ mod dsp;
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::quant::reference;
 
     fn fill(seed: u32, depth: usize) -> (Columns, [u8; 2 * MAX_DEPTH], [u8; 2 * MAX_DEPTH]) {
         let mut state = seed | 1;
@@ -679,6 +802,28 @@ mod tests {
         assert_eq!(fast, slow);
         assert_eq!(&slow[..8], &[-2048, -1, 0, 1, 7, 7, 7, 7]);
         assert_eq!(slow[24..], [2, 3, 4, 5]);
+    }
+
+    #[test]
+    fn requantized_pairs_equal_the_scalar_definition() {
+        assert_eq!(check_requantize(), 2048);
+        // The scalar definition is the exact one.
+        let pair = Pair::new(
+            [5, -7],
+            [Requantizer::new(1 << 30, -3), Requantizer::new(i32::MAX, 0)],
+            -3,
+            [-2048, 2047],
+        );
+        let sums = [1000, -1000, 77, i32::MIN];
+        let exact = |c: usize, s: i32| {
+            let (m, shift) = [((1 << 30), -3), (i32::MAX, 0)][c];
+            let r = reference::multiply_by_quantized_multiplier([5i32, -7][c].wrapping_add(s), m, shift) as i64 - 3;
+            r.clamp(-2048, 2047) as i16
+        };
+        assert_eq!(
+            pair.requantize(sums),
+            [[exact(0, 1000), exact(1, 77)], [exact(0, -1000), exact(1, i32::MIN)]]
+        );
     }
 
     #[test]
