@@ -910,11 +910,8 @@ fn row<M: mac::Mac, const UP: bool>(
         let tail0 = px0.get_mut(done..).unwrap_or(&mut []);
         let tail1 = px1.get_mut(done..).unwrap_or(&mut []);
         let outputs = tail0.chunks_exact_mut(2).zip(tail1.chunks_exact_mut(2));
-        for (((o0, o1), weights), pair) in outputs.zip(pairs.by_ref()).zip(pair_params) {
-            let Some((w0, w1)) = weights.split_at_checked(2 * depth) else {
-                continue;
-            };
-            let [r0, r1] = M::requantize_pair(pair, M::dot_2x2(columns, depth, w0, w1));
+        for (((o0, o1), rows), pair) in outputs.zip(pairs.by_ref()).zip(pair_params) {
+            let [r0, r1] = M::requantize_pair(pair, M::dot_2x2_rows(columns, depth, rows));
             o0.copy_from_slice(&r0);
             o1.copy_from_slice(&r1);
         }

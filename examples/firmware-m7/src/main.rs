@@ -287,7 +287,9 @@ fn check_mac() -> usize {
         state ^= state << 5;
         state
     };
-    let (mut w0, mut w1) = ([0u8; 2 * MAX_DEPTH], [0u8; 2 * MAX_DEPTH]);
+    let (mut w0, mut w1) = ([0u8; 2 * MAX_DEPTH + 1], [0u8; 2 * MAX_DEPTH + 1]);
+    // Both channels' rows, 4-aligned (the offset-1 case reads it one byte on).
+    let mut rows_buffer = Aligned([0u8; 4 * MAX_DEPTH + 1]);
     let mut columns = Columns::new();
     for depth in 0..=MAX_DEPTH {
         for pixel in 0..2 {
@@ -299,8 +301,16 @@ fn check_mac() -> usize {
         // Aligned weights take the LDRD loop, weights one byte off the LDR one.
         for offset in [0, 1] {
             let (a, b) = (w0.get(offset..).unwrap_or(&[]), w1.get(offset..).unwrap_or(&[]));
-            if mac::dot_2x2(&columns, depth, a, b) != mac::dot_2x2_portable(&columns, depth, a, b) {
+            let portable = mac::dot_2x2_portable(&columns, depth, a, b);
+            if mac::dot_2x2(&columns, depth, a, b) != portable {
                 fail("mac-check: the DSP multiply-accumulate differs from the portable one");
+            }
+            // Both rows adjacent, as in a blob: aligned, the spec's depths take their unrolled tile.
+            let rows = rows_buffer.0.get_mut(offset..offset + 4 * depth).unwrap_or(&mut []);
+            let weights = a.iter().take(2 * depth).chain(b.iter().take(2 * depth));
+            rows.iter_mut().zip(weights).for_each(|(r, &w)| *r = w);
+            if mac::dot_2x2_rows(&columns, depth, rows) != portable {
+                fail("mac-check: the DSP multiply-accumulate of adjacent rows differs from the portable one");
             }
         }
     }

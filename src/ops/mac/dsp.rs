@@ -156,6 +156,98 @@ pub fn copy_window(halves: &mut [i16; super::HALVES], src: &[i16], w: &Window) {
     }
 }
 
+/// The tile of [`dot_2x2`] unrolled for one reduction depth of the spec:
+/// `depth / 4` groups one after another (`.rept`), no loop counter, so the
+/// register it frees holds pixel 1's two words, which the loop of
+/// [`tile_loop`] loads twice: 12 instructions a group (four `LDRD`s, eight
+/// `SMLAD`s) against 13 and a quarter of a loop branch. Channel 1's
+/// weights are read at a constant offset past channel 0's (`2 · depth`
+/// bytes: the rows are adjacent in the blob), so one pointer walks both.
+/// Not inlined: one copy per depth (48 bytes of code a group, 14 KiB for the
+/// spec's five depths).
+macro_rules! unrolled {
+    ($name:ident, $depth:literal) => {
+        #[inline(never)]
+        fn $name(columns: *const i16, weights: *const u8, acc: &mut [i32; 4]) {
+            let [mut a00, mut a01, mut a10, mut a11] = *acc;
+            // SAFETY: the caller (`dot_2x2_rows`) has checked that `columns`
+            // holds `2 · $depth` halves (8-aligned, as `Columns` is) and that
+            // `weights` points to a 4-aligned slice of `4 · $depth` bytes:
+            // channel 0's `2 · $depth`, then channel 1's. Group g reads the words at
+            // `columns + 16g + {0, 4, 8, 12}` bytes and at `weights + 8g + {0,
+            // 4}` and `+ 2 · $depth + 8g + {0, 4}`: inside both. It writes
+            // only the registers it names; no stack; the flags untouched.
+            unsafe {
+                core::arch::asm!(
+                    ".rept {groups}",
+                    "ldrd {x0}, {x1}, [{c}], #16",
+                    "ldrd {y0}, {y1}, [{c}, #-8]",
+                    "ldrd {t0}, {t1}, [{w}], #8",
+                    "smlad {a00}, {t0}, {x0}, {a00}",
+                    "smlad {a00}, {t1}, {x1}, {a00}",
+                    "smlad {a01}, {t0}, {y0}, {a01}",
+                    "smlad {a01}, {t1}, {y1}, {a01}",
+                    "ldrd {t0}, {t1}, [{w}, #{second}]",
+                    "smlad {a10}, {t0}, {x0}, {a10}",
+                    "smlad {a10}, {t1}, {x1}, {a10}",
+                    "smlad {a11}, {t0}, {y0}, {a11}",
+                    "smlad {a11}, {t1}, {y1}, {a11}",
+                    ".endr",
+                    groups = const $depth / 4,
+                    second = const 2 * $depth - 8,
+                    c = inout(reg) columns => _,
+                    w = inout(reg) weights => _,
+                    a00 = inout(reg) a00,
+                    a01 = inout(reg) a01,
+                    a10 = inout(reg) a10,
+                    a11 = inout(reg) a11,
+                    t0 = out(reg) _,
+                    t1 = out(reg) _,
+                    x0 = out(reg) _,
+                    x1 = out(reg) _,
+                    y0 = out(reg) _,
+                    y1 = out(reg) _,
+                    options(nostack, readonly, preserves_flags),
+                );
+            }
+            *acc = [a00, a01, a10, a11];
+        }
+    };
+}
+
+unrolled!(tile_72, 72);
+unrolled!(tile_144, 144);
+unrolled!(tile_216, 216);
+unrolled!(tile_288, 288);
+unrolled!(tile_432, 432);
+
+/// [`super::dot_2x2_rows`] with `SMLAD`: at the spec's reduction depths,
+/// with 4-aligned weights, one [`unrolled`] tile; else [`dot_2x2`] of the
+/// two rows.
+#[inline(always)]
+pub fn dot_2x2_rows(columns: &Columns, depth: usize, rows: &[u8]) -> [i32; 4] {
+    let fits = 4 * depth <= rows.len() && 2 * depth <= columns.halves.len();
+    if fits && (rows.as_ptr() as usize).is_multiple_of(4) {
+        let tile: Option<fn(*const i16, *const u8, &mut [i32; 4])> = match depth {
+            72 => Some(tile_72),
+            144 => Some(tile_144),
+            216 => Some(tile_216),
+            288 => Some(tile_288),
+            432 => Some(tile_432),
+            _ => None,
+        };
+        if let Some(tile) = tile {
+            let mut acc = [0i32; 4];
+            // `rows` holds both channels' `2 · depth` bytes and `columns`
+            // both pixels' `depth` values (checked just above).
+            tile(columns.halves.as_ptr(), rows.as_ptr(), &mut acc);
+            return acc;
+        }
+    }
+    let (w0, w1) = rows.split_at(rows.len().min(2 * depth));
+    dot_2x2(columns, depth, w0, w1)
+}
+
 /// [`super::dot_2x2`] with `SMLAD`: whole groups in assembly, the tail in Rust.
 #[inline]
 pub fn dot_2x2(columns: &Columns, depth: usize, w0: &[u8], w1: &[u8]) -> [i32; 4] {

@@ -350,6 +350,23 @@ pub fn dot_2x2(columns: &Columns, depth: usize, w0: &[u8], w1: &[u8]) -> [i32; 4
     }
 }
 
+/// [`dot_2x2`] of two output channels whose weight rows are adjacent:
+/// `rows` holds channel 0's `2 · depth` bytes, then channel 1's (as a
+/// blob stores them). On the Cortex-M7 the spec's depths then take a tile
+/// unrolled for each, with both channels read through one pointer.
+#[inline(always)]
+pub fn dot_2x2_rows(columns: &Columns, depth: usize, rows: &[u8]) -> [i32; 4] {
+    #[cfg(eomap_dsp)]
+    {
+        dsp::dot_2x2_rows(columns, depth, rows)
+    }
+    #[cfg(not(eomap_dsp))]
+    {
+        let (w0, w1) = rows.split_at(rows.len().min(2 * depth));
+        dot_2x2(columns, depth, w0, w1)
+    }
+}
+
 /// The multiply-accumulate a [`Kernel`] is handed: [`dot_2x2`] (the target's
 /// own) or, on x86-64 hosts with AVX2, the same sums with AVX2 intrinsics.
 /// Sealed: only [`with_vector_extensions`] picks one.
@@ -361,6 +378,13 @@ pub trait Mac: sealed::Sealed {
 
     /// As [`dot_2x2`].
     fn dot_2x2(columns: &Columns, depth: usize, w0: &[u8], w1: &[u8]) -> [i32; 4];
+
+    /// As [`dot_2x2_rows`]: by default [`Mac::dot_2x2`] of the two rows.
+    #[inline(always)]
+    fn dot_2x2_rows(columns: &Columns, depth: usize, rows: &[u8]) -> [i32; 4] {
+        let (w0, w1) = rows.split_at(rows.len().min(2 * depth));
+        Self::dot_2x2(columns, depth, w0, w1)
+    }
 
     /// The int8 addition from its two inputs' tables, element by element
     /// ([`Tabulated::one`]); AVX2 does eight at a time.
@@ -565,6 +589,11 @@ impl Mac for Baseline {
     #[inline(always)]
     fn dot_2x2(columns: &Columns, depth: usize, w0: &[u8], w1: &[u8]) -> [i32; 4] {
         dot_2x2(columns, depth, w0, w1)
+    }
+
+    #[inline(always)]
+    fn dot_2x2_rows(columns: &Columns, depth: usize, rows: &[u8]) -> [i32; 4] {
+        dot_2x2_rows(columns, depth, rows)
     }
 
     #[inline(always)]
