@@ -163,11 +163,13 @@ pub fn copy_window(halves: &mut [i16; super::HALVES], src: &[i16], w: &Window) {
 /// `SMLAD`s) against 13 and a quarter of a loop branch. Channel 1's
 /// weights are read at a constant offset past channel 0's (`2 · depth`
 /// bytes: the rows are adjacent in the blob), so one pointer walks both.
-/// Not inlined: one copy per depth (48 bytes of code a group, 14 KiB for the
-/// spec's five depths).
+/// Inlined where the convolution's row calls it (48 bytes of code a group:
+/// 14 KiB for the spec's five depths at each call site; measured, inlining
+/// saves 0.8 M instructions a map, 1.4 %, the accumulators' trip through
+/// memory on every call, for 31 KB of flash).
 macro_rules! unrolled {
     ($name:ident, $depth:literal) => {
-        #[inline(never)]
+        #[inline(always)]
         fn $name(columns: *const i16, weights: *const u8, acc: &mut [i32; 4]) {
             let [mut a00, mut a01, mut a10, mut a11] = *acc;
             // SAFETY: the caller (`dot_2x2_rows`) has checked that `columns`
@@ -228,21 +230,22 @@ unrolled!(tile_432, 432);
 pub fn dot_2x2_rows(columns: &Columns, depth: usize, rows: &[u8]) -> [i32; 4] {
     let fits = 4 * depth <= rows.len() && 2 * depth <= columns.halves.len();
     if fits && (rows.as_ptr() as usize).is_multiple_of(4) {
-        let tile: Option<fn(*const i16, *const u8, &mut [i32; 4])> = match depth {
-            72 => Some(tile_72),
-            144 => Some(tile_144),
-            216 => Some(tile_216),
-            288 => Some(tile_288),
-            432 => Some(tile_432),
-            _ => None,
-        };
-        if let Some(tile) = tile {
-            let mut acc = [0i32; 4];
-            // `rows` holds both channels' `2 · depth` bytes and `columns`
-            // both pixels' `depth` values (checked just above).
-            tile(columns.halves.as_ptr(), rows.as_ptr(), &mut acc);
-            return acc;
+        let mut acc = [0i32; 4];
+        // `rows` holds both channels' `2 · depth` bytes and `columns`
+        // both pixels' `depth` values (checked just above).
+        let (c, w) = (columns.halves.as_ptr(), rows.as_ptr());
+        match depth {
+            72 => tile_72(c, w, &mut acc),
+            144 => tile_144(c, w, &mut acc),
+            216 => tile_216(c, w, &mut acc),
+            288 => tile_288(c, w, &mut acc),
+            432 => tile_432(c, w, &mut acc),
+            _ => {
+                let (w0, w1) = rows.split_at(rows.len().min(2 * depth));
+                return dot_2x2(columns, depth, w0, w1);
+            }
         }
+        return acc;
     }
     let (w0, w1) = rows.split_at(rows.len().min(2 * depth));
     dot_2x2(columns, depth, w0, w1)
