@@ -178,6 +178,12 @@ impl Conv<'_> {
     }
 }
 
+/// The channels of a single input (0 for none).
+#[inline(always)]
+fn part_channels(part: Option<&Part<'_>>) -> usize {
+    part.map_or(0, |part| part.channels)
+}
+
 /// One input as the gather reads it: channels-last pixels of `side²`, each
 /// standing for one output cell, or for a 2x2 block if `upsampled`.
 #[derive(Clone, Copy, Default)]
@@ -877,10 +883,28 @@ fn row<M: mac::Mac, const UP: bool>(
     };
     // The two output pixels of a tile, written back together.
     let mut pixels = [[0i16; MAX_OUT_CHANNELS]; 2];
+    // Where the target reads 3x3 windows of a single input straight from it
+    // (`mac::reads_windows`: the Cortex-M7's unrolled tiles), interior pairs
+    // skip the gather. Only with whole channel pairs: quads and an odd last
+    // channel read the columns.
+    let single = match parts {
+        [part] if !UP && p.kernel == 3 && p.dilation == 1 && p.input_layout == Layout::ChannelsLast => Some(part),
+        _ => None,
+    };
+    let windows = single
+        .filter(|part| quad_count == 0 && outs % 2 == 0 && mac::reads_windows(part.channels, n))
+        .filter(|_| y >= 1 && y + 1 < n);
     for x in (0..n).step_by(2) {
         // An odd last column computes its pixel twice and keeps one.
         let x1 = (x + 1).min(n - 1);
-        gather::<UP>(p, parts, kept, y, [x, x1], columns);
+        // The input from the pair's window's top-left pixel on, if read in place.
+        let window = windows
+            .filter(|_| x >= 1 && x + 2 < n)
+            .and_then(|part| part.data.get(((y - 1) * n + x - 1) * part.channels..))
+            .map(|src| (src, part_channels(single)));
+        if window.is_none() {
+            gather::<UP>(p, parts, kept, y, [x, x1], columns);
+        }
         // Adjacent output pixels are adjacent in the output: written in
         // place; an odd last column goes through the scratch pixels.
         let first = x * outs;
@@ -911,7 +935,11 @@ fn row<M: mac::Mac, const UP: bool>(
         let tail1 = px1.get_mut(done..).unwrap_or(&mut []);
         let outputs = tail0.chunks_exact_mut(2).zip(tail1.chunks_exact_mut(2));
         for (((o0, o1), rows), pair) in outputs.zip(pairs.by_ref()).zip(pair_params) {
-            let [r0, r1] = M::requantize_pair(pair, M::dot_2x2_rows(columns, depth, rows));
+            let sums = match window {
+                Some((src, c)) => mac::dot_2x2_window(src, c, n, rows),
+                None => M::dot_2x2_rows(columns, depth, rows),
+            };
+            let [r0, r1] = M::requantize_pair(pair, sums);
             o0.copy_from_slice(&r0);
             o1.copy_from_slice(&r1);
         }

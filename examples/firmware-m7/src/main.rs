@@ -314,8 +314,28 @@ fn check_mac() -> usize {
             }
         }
     }
+    // Interior windows read straight from the input, for every shape the device reads so.
+    let mut input = AlignedValues([0i16; 1152]);
+    for (c, n) in [(8, 64), (8, 32), (16, 32), (16, 16), (32, 16)] {
+        if !mac::reads_windows(c, n) {
+            fail("mac-check: a spec shape is not read in place");
+        }
+        input.0.iter_mut().for_each(|v| *v = (next() % 8191) as i16 - 4095);
+        rows_buffer.0.iter_mut().for_each(|w| *w = next() as u8);
+        let (src, rows) = (
+            input.0.get(..(2 * n + 4) * c).unwrap_or(&[]),
+            rows_buffer.0.get(..36 * c).unwrap_or(&[]),
+        );
+        if mac::dot_2x2_window(src, c, n, rows) != mac::dot_2x2_window_portable(src, c, n, rows) {
+            fail("mac-check: the DSP multiply-accumulate of an input window differs from the portable one");
+        }
+    }
     MAX_DEPTH + 1
 }
+
+/// Activations, 4-aligned as the arena's are.
+#[repr(C, align(4))]
+struct AlignedValues<const N: usize>([i16; N]);
 
 fn fail(what: &str) -> ! {
     hprintln!("error: {}", what);

@@ -223,6 +223,104 @@ unrolled!(tile_216, 216);
 unrolled!(tile_288, 288);
 unrolled!(tile_432, 432);
 
+/// The tile of [`dot_2x2_window`] unrolled for one input shape, `$c`
+/// channels of side `$n`: per kernel row, `3 · $c / 4` groups read both
+/// pixels' words straight from the input (pixel 1 `$c` values on), then a
+/// jump to the next input row; 12 instructions a group as in [`unrolled`],
+/// and no gather.
+macro_rules! window {
+    ($name:ident, $c:literal, $n:literal) => {
+        #[inline(always)]
+        fn $name(src: *const i16, weights: *const u8, acc: &mut [i32; 4]) {
+            let [mut a00, mut a01, mut a10, mut a11] = *acc;
+            // SAFETY: the caller (`dot_2x2_window`) has checked that `src`
+            // points to a 4-aligned slice of at least `(2 · $n + 4) · $c`
+            // values and `weights` to a 4-aligned slice of `36 · $c` bytes
+            // (both channels' `9 · $c` weights). Kernel row `ky`, group `g`
+            // reads the words at `src + 2 · (ky · $n · $c + 4g) + {0, 4}` bytes
+            // and `2 · $c` bytes further on: the last, `ky = 2` and
+            // `4g = 3 · $c - 4`, ends at value `2 · $n · $c + 4 · $c`, inside
+            // `src`; and the weights at `8j + {0, 4}` and `18 · $c + 8j +
+            // {0, 4}` for `j < 9 · $c / 4`: inside `weights`. It writes only
+            // the registers it names; no stack; the flags untouched.
+            unsafe {
+                core::arch::asm!(
+                    ".rept 3",
+                    ".rept {groups}",
+                    "ldrd {y0}, {y1}, [{p}, #{pixel1}]",
+                    "ldrd {x0}, {x1}, [{p}], #8",
+                    "ldrd {t0}, {t1}, [{w}], #8",
+                    "smlad {a00}, {t0}, {x0}, {a00}",
+                    "smlad {a00}, {t1}, {x1}, {a00}",
+                    "smlad {a01}, {t0}, {y0}, {a01}",
+                    "smlad {a01}, {t1}, {y1}, {a01}",
+                    "ldrd {t0}, {t1}, [{w}, #{second}]",
+                    "smlad {a10}, {t0}, {x0}, {a10}",
+                    "smlad {a10}, {t1}, {x1}, {a10}",
+                    "smlad {a11}, {t0}, {y0}, {a11}",
+                    "smlad {a11}, {t1}, {y1}, {a11}",
+                    ".endr",
+                    "addw {p}, {p}, #{jump}",
+                    ".endr",
+                    groups = const 3 * $c / 4,
+                    pixel1 = const 2 * $c,
+                    second = const 18 * $c - 8,
+                    jump = const 2 * ($n - 3) * $c,
+                    p = inout(reg) src => _,
+                    w = inout(reg) weights => _,
+                    a00 = inout(reg) a00,
+                    a01 = inout(reg) a01,
+                    a10 = inout(reg) a10,
+                    a11 = inout(reg) a11,
+                    t0 = out(reg) _,
+                    t1 = out(reg) _,
+                    x0 = out(reg) _,
+                    x1 = out(reg) _,
+                    y0 = out(reg) _,
+                    y1 = out(reg) _,
+                    options(nostack, readonly, preserves_flags),
+                );
+            }
+            *acc = [a00, a01, a10, a11];
+        }
+    };
+}
+
+window!(window_8x64, 8, 64);
+window!(window_8x32, 8, 32);
+window!(window_16x32, 16, 32);
+window!(window_16x16, 16, 16);
+window!(window_32x16, 32, 16);
+
+/// Whether [`dot_2x2_window`] has an unrolled tile for this input shape:
+/// the single-input 3x3 convolutions of the spec.
+#[inline(always)]
+pub fn reads_windows(c: usize, n: usize) -> bool {
+    matches!((c, n), (8, 64) | (8, 32) | (16, 32) | (16, 16) | (32, 16))
+}
+
+/// [`super::dot_2x2_window`] with `SMLAD`: the shape's [`window`] tile
+/// where the slices are long enough and 4-aligned, else the portable sum.
+#[inline(always)]
+pub fn dot_2x2_window(src: &[i16], c: usize, n: usize, rows: &[u8]) -> [i32; 4] {
+    let fits = (2 * n + 4) * c <= src.len() && 36 * c <= rows.len();
+    let aligned = (src.as_ptr() as usize | rows.as_ptr() as usize).is_multiple_of(4);
+    if fits && aligned {
+        let mut acc = [0i32; 4];
+        let (s, w) = (src.as_ptr(), rows.as_ptr());
+        match (c, n) {
+            (8, 64) => window_8x64(s, w, &mut acc),
+            (8, 32) => window_8x32(s, w, &mut acc),
+            (16, 32) => window_16x32(s, w, &mut acc),
+            (16, 16) => window_16x16(s, w, &mut acc),
+            (32, 16) => window_32x16(s, w, &mut acc),
+            _ => return super::dot_2x2_window_portable(src, c, n, rows),
+        }
+        return acc;
+    }
+    super::dot_2x2_window_portable(src, c, n, rows)
+}
+
 /// [`super::dot_2x2_rows`] with `SMLAD`: at the spec's reduction depths,
 /// with 4-aligned weights, one [`unrolled`] tile; else [`dot_2x2`] of the
 /// two rows.

@@ -367,6 +367,40 @@ pub fn dot_2x2_rows(columns: &Columns, depth: usize, rows: &[u8]) -> [i32; 4] {
     }
 }
 
+/// Whether [`dot_2x2_window`] reads interior windows of a `c`-channel input
+/// of side `n` straight from the input on this target (on the Cortex-M7:
+/// the spec's single-input 3x3 shapes), so the convolution need not gather
+/// their columns.
+#[inline(always)]
+pub fn reads_windows(c: usize, n: usize) -> bool {
+    #[cfg(eomap_dsp)]
+    {
+        dsp::reads_windows(c, n)
+    }
+    #[cfg(not(eomap_dsp))]
+    {
+        let _ = (c, n);
+        false
+    }
+}
+
+/// The 2x2 tile of an interior pixel pair of a 3x3, dilation-1 convolution
+/// over one channels-last input, read straight from the input
+/// ([`dot_2x2_window_portable`] says exactly what it sums). Where
+/// [`reads_windows`] holds, the Cortex-M7's unrolled tile for the shape;
+/// else the portable sum.
+#[inline(always)]
+pub fn dot_2x2_window(src: &[i16], c: usize, n: usize, rows: &[u8]) -> [i32; 4] {
+    #[cfg(eomap_dsp)]
+    {
+        dsp::dot_2x2_window(src, c, n, rows)
+    }
+    #[cfg(not(eomap_dsp))]
+    {
+        dot_2x2_window_portable(src, c, n, rows)
+    }
+}
+
 /// The multiply-accumulate a [`Kernel`] is handed: [`dot_2x2`] (the target's
 /// own) or, on x86-64 hosts with AVX2, the same sums with AVX2 intrinsics.
 /// Sealed: only [`with_vector_extensions`] picks one.
@@ -696,9 +730,9 @@ pub fn with_vector_extensions<K: Kernel>(kernel: K) -> K::Output {
 mod avx2;
 
 mod portable;
-pub use portable::dot_2x2_portable;
 #[cfg(not(eomap_dsp))]
 use portable::dot_2x2_vectorizable;
+pub use portable::{dot_2x2_portable, dot_2x2_window_portable};
 
 #[cfg(eomap_dsp)]
 mod dsp;
@@ -853,6 +887,32 @@ mod tests {
             pair.requantize(sums),
             [[exact(0, 1000), exact(1, 77)], [exact(0, -1000), exact(1, i32::MIN)]]
         );
+    }
+
+    #[test]
+    fn a_window_read_in_place_equals_its_gathered_columns() {
+        for (c, n) in [(8, 64), (8, 32), (16, 32), (16, 16), (32, 16), (4, 5)] {
+            let depth = 9 * c;
+            let input: std::vec::Vec<i16> = (0..n * n * c).map(|i| ((i * 7919) % 8191) as i16 - 4095).collect();
+            let rows: std::vec::Vec<u8> = (0..4 * depth).map(|i| (i * 31 + 7) as u8).collect();
+            let (y, x) = (n / 2, n / 2 - 1);
+            let mut columns = Columns::new();
+            for pixel in 0..2 {
+                for ky in 0..3 {
+                    for kx in 0..3 {
+                        for ci in 0..c {
+                            let at = ((y - 1 + ky) * n + x - 1 + kx + pixel) * c + ci;
+                            columns.put(pixel, (ky * 3 + kx) * c + ci, input[at]);
+                        }
+                    }
+                }
+            }
+            let (w0, w1) = rows.split_at(2 * depth);
+            let src = &input[((y - 1) * n + x - 1) * c..];
+            let gathered = dot_2x2_portable(&columns, depth, w0, w1);
+            assert_eq!(dot_2x2_window_portable(src, c, n, &rows), gathered, "{c}x{n}");
+            assert_eq!(dot_2x2_window(src, c, n, &rows), gathered, "{c}x{n}");
+        }
     }
 
     #[test]

@@ -36,6 +36,32 @@ pub(super) fn accumulate_2x2(acc: &mut [i32; 4], columns: &Columns, w0: &[u8], w
     }
 }
 
+/// The safe [`super::dot_2x2_window`]: the 2x2 tile of output pixels
+/// `(y, x)`, `(y, x + 1)` of a 3x3, dilation-1 convolution over one
+/// channels-last input of `c` channels and side `n`, read straight from the
+/// input (`src` starting at the window's top-left pixel, `(y - 1, x - 1)`)
+/// instead of from gathered columns: reduction index `(ky · 3 + kx) · c + ci`
+/// is `src[ky · n · c + kx · c + ci]` for pixel 0, `c` values on for pixel
+/// 1. `rows`: both channels' weight rows, adjacent. Missing values count as 0.
+pub fn dot_2x2_window_portable(src: &[i16], c: usize, n: usize, rows: &[u8]) -> [i32; 4] {
+    let depth = 9 * c;
+    let (w0, w1) = rows.split_at(rows.len().min(2 * depth));
+    let mut acc = [0i32; 4];
+    for ky in 0..3 {
+        for j in 0..3 * c {
+            let (k, at) = (ky * 3 * c + j, ky * n * c + j);
+            let a = src.get(at).map_or(0, |&v| v as i32);
+            let b = src.get(at + c).map_or(0, |&v| v as i32);
+            let (u, v) = (weight(w0, k), weight(w1, k));
+            acc[0] = acc[0].wrapping_add(u * a);
+            acc[1] = acc[1].wrapping_add(u * b);
+            acc[2] = acc[2].wrapping_add(v * a);
+            acc[3] = acc[3].wrapping_add(v * b);
+        }
+    }
+    acc
+}
+
 /// The safe path shaped for the autovectorizer (columns in reduction order):
 /// one plain `i16 × i16 → i32` sum per output, the pattern LLVM turns into
 /// widening multiply-adds (`pmaddwd`).
