@@ -18,9 +18,15 @@
 //!   one `SMLAD` as it is: 13 instructions for 16 MACs with `LDRD` weight
 //!   loads (weights 4-byte aligned in memory), 15 with `LDR`s otherwise,
 //!   plus a quarter of a loop branch (CMSIS-NN's `arm_nn_mat_mult_kernel_s8_s16`,
-//!   which unpacks int8 weights with `SXTB16`, does 20). Stable Rust has no
-//!   `__smlad`, and LLVM does not form `SMLAD` from safe code here, hence
-//!   `asm!`.
+//!   which unpacks int8 weights with `SXTB16`, does 20). At the spec's five
+//!   reduction depths the tile is unrolled instead ([`dot_2x2_rows`]: 12 for
+//!   16, no loop), and the interior pixel pairs of its single-input 3x3
+//!   convolutions read their window straight from the input, without a
+//!   gather ([`dot_2x2_window`]); the tile's requantization is assembly too
+//!   ([`Mac::requantize_pair`]). Stable Rust has no `__smlad`, and LLVM does
+//!   not form `SMLAD` from safe code here, hence `asm!`. The firmware checks
+//!   each of these against its safe twin at start-up ([`check_requantize`],
+//!   and its own `check_mac`), the digests of every map against the host's.
 //! - **Everywhere else**: each pixel's column in reduction order, so that the
 //!   safe loop of [`dot_2x2`] vectorizes; with the `std` feature on x86-64,
 //!   [`with_vector_extensions`] runs the convolution and the addition
