@@ -552,9 +552,7 @@ pub fn conv2d_over_first(
     check_over_first(p, first, second, held)?;
     check_accumulation(p)?;
     check_inputs(p, &[first, second])?;
-    let target = Target::OverFirst { first, second, held };
-    run_fast(p, target, kept);
-    Ok(())
+    conv2d_over_first_of_parsed_blob(p, first, second, held, kept)
 }
 
 /// [`conv2d`] for parameters of a blob [`Weights::parse`](crate::Weights::parse)

@@ -156,6 +156,27 @@ pub fn copy_window(halves: &mut [i16; super::HALVES], src: &[i16], w: &Window) {
     }
 }
 
+/// One group of an unrolled tile once both pixels' words are loaded
+/// (`{x0}, {x1}` pixel 0's, `{y0}, {y1}` pixel 1's): channel 0's two weight
+/// words (`{w}`, which advances 8 bytes), four `SMLAD`s, channel 1's (at
+/// `{second}` bytes on), four more.
+macro_rules! both_channels {
+    () => {
+        concat!(
+            "ldrd {t0}, {t1}, [{w}], #8\n",
+            "smlad {a00}, {t0}, {x0}, {a00}\n",
+            "smlad {a00}, {t1}, {x1}, {a00}\n",
+            "smlad {a01}, {t0}, {y0}, {a01}\n",
+            "smlad {a01}, {t1}, {y1}, {a01}\n",
+            "ldrd {t0}, {t1}, [{w}, #{second}]\n",
+            "smlad {a10}, {t0}, {x0}, {a10}\n",
+            "smlad {a10}, {t1}, {x1}, {a10}\n",
+            "smlad {a11}, {t0}, {y0}, {a11}\n",
+            "smlad {a11}, {t1}, {y1}, {a11}\n",
+        )
+    };
+}
+
 /// The tile of [`dot_2x2`] unrolled for one reduction depth of the spec:
 /// `depth / 4` groups one after another (`.rept`), no loop counter, so the
 /// register it frees holds pixel 1's two words, which the loop of
@@ -184,16 +205,7 @@ macro_rules! unrolled {
                     ".rept {groups}",
                     "ldrd {x0}, {x1}, [{c}], #16",
                     "ldrd {y0}, {y1}, [{c}, #-8]",
-                    "ldrd {t0}, {t1}, [{w}], #8",
-                    "smlad {a00}, {t0}, {x0}, {a00}",
-                    "smlad {a00}, {t1}, {x1}, {a00}",
-                    "smlad {a01}, {t0}, {y0}, {a01}",
-                    "smlad {a01}, {t1}, {y1}, {a01}",
-                    "ldrd {t0}, {t1}, [{w}, #{second}]",
-                    "smlad {a10}, {t0}, {x0}, {a10}",
-                    "smlad {a10}, {t1}, {x1}, {a10}",
-                    "smlad {a11}, {t0}, {y0}, {a11}",
-                    "smlad {a11}, {t1}, {y1}, {a11}",
+                    both_channels!(),
                     ".endr",
                     groups = const $depth / 4,
                     second = const 2 * $depth - 8,
@@ -249,16 +261,7 @@ macro_rules! window {
                     ".rept {groups}",
                     "ldrd {y0}, {y1}, [{p}, #{pixel1}]",
                     "ldrd {x0}, {x1}, [{p}], #8",
-                    "ldrd {t0}, {t1}, [{w}], #8",
-                    "smlad {a00}, {t0}, {x0}, {a00}",
-                    "smlad {a00}, {t1}, {x1}, {a00}",
-                    "smlad {a01}, {t0}, {y0}, {a01}",
-                    "smlad {a01}, {t1}, {y1}, {a01}",
-                    "ldrd {t0}, {t1}, [{w}, #{second}]",
-                    "smlad {a10}, {t0}, {x0}, {a10}",
-                    "smlad {a10}, {t1}, {x1}, {a10}",
-                    "smlad {a11}, {t0}, {y0}, {a11}",
-                    "smlad {a11}, {t1}, {y1}, {a11}",
+                    both_channels!(),
                     ".endr",
                     "addw {p}, {p}, #{jump}",
                     ".endr",
