@@ -41,8 +41,9 @@ pub const MAX_OUT_CHANNELS: usize = {
 /// written out ([`UPSAMPLED_ROW_VALUES`]); wider kernels read it tap by tap.
 const MAX_ROWS_KEPT: usize = 3;
 
-/// Activations of the kernel rows of upsampled inputs a convolution keeps
-/// written out (on the stack, per call): the most any spec convolution needs,
+/// Activations of the kernel rows of upsampled inputs [`conv2d`] keeps
+/// written out on its stack (the model's convolutions keep them in their
+/// scratch in the arena, [`crate::arch::kept_row_values`]): the most any spec convolution needs,
 /// `kernel` rows of side `size` of each input it reads through an
 /// upsampling (3,072 values, 6 KiB: `dec1a` and `dec2a` alike). Other shapes
 /// whose rows do not fit read tap by tap.
