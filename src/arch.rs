@@ -577,9 +577,10 @@ const OVERWRITE_FLOOR: usize = {
 
 /// For each layer, the input its output is written over, or [`NONE`].
 ///
-/// A layer writes over its input (see [`overwritable_input`]) only where its
+/// A layer writes over its input (see `overwritable_input`) only where its
 /// step would otherwise need more arena than the floor some other step
-/// needs anyway ([`OVERWRITE_FLOOR`]): writing over costs a copy of the
+/// needs anyway (`OVERWRITE_FLOOR`, the most any step needs when every layer
+/// that can write over its input does): writing over costs a copy of the
 /// output (a convolution's rows wait in scratch) and saves nothing
 /// elsewhere. For the shipped spec: the three residual additions and the
 /// first convolution of each decoder level, which writes over its skip input.
