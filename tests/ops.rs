@@ -78,7 +78,12 @@ fn conv_fast_equals_reference() {
             vec![rng.random_range(1..9)]
         };
         let in_channels: usize = parts.iter().sum();
-        let out_channels = rng.random_range(1..7);
+        // Whole eights too: the host's wide tile takes those.
+        let out_channels = if rng.random_bool(0.3) {
+            8 * rng.random_range(1..4)
+        } else {
+            rng.random_range(1..7)
+        };
         let cells = size * size;
         let inputs: Vec<Vec<i16>> = parts.iter().map(|&c| activations(&mut rng, c * cells, bits)).collect();
         // Any i16 weights (int8 values come from blobs; the op is exact for
@@ -237,7 +242,12 @@ fn conv_through_an_upsampling_equals_upsample_then_conv() {
             _ => [[true, false], [false, true], [true, true]][rng.random_range(0..3)],
         };
         let in_channels: usize = parts.iter().sum();
-        let out_channels = rng.random_range(1..7);
+        // Whole eights too: the host's wide tile takes those.
+        let out_channels = if rng.random_bool(0.3) {
+            8 * rng.random_range(1..4)
+        } else {
+            rng.random_range(1..7)
+        };
         let cells = size * size;
         let inputs: Vec<Vec<i16>> = parts
             .iter()

@@ -104,8 +104,7 @@ pub fn add(p: &Add, a: &[i16], b: &[i16], out: &mut [i16]) -> Result<(), Error> 
     if p.activations == ActivationBits::INT8 {
         add_tabulated(p, requantizers, Operands::Apart(a, b, out));
     } else {
-        let [ra, rb, sum] = &requantizers;
-        add_wide(p, [ra, rb, sum], Operands::Apart(a, b, out));
+        run_wide(p, &requantizers, Operands::Apart(a, b, out));
     }
     Ok(())
 }
@@ -121,8 +120,7 @@ pub fn add_over_first(p: &Add, first: &mut [i16], b: &[i16]) -> Result<(), Error
     if p.activations == ActivationBits::INT8 {
         add_tabulated(p, requantizers, Operands::OverFirst(first, b));
     } else {
-        let [ra, rb, sum] = &requantizers;
-        add_wide(p, [ra, rb, sum], Operands::OverFirst(first, b));
+        run_wide(p, &requantizers, Operands::OverFirst(first, b));
     }
     Ok(())
 }
@@ -173,6 +171,33 @@ enum Operands<'a, 'o> {
     OverFirst(&'o mut [i16], &'a [i16]),
 }
 
+/// [`add_wide`], compiled for the host's vector extension
+/// ([`mac::with_vector_extensions`]: its passes vectorize with AVX2) and
+/// once for every caller.
+#[inline(never)]
+fn run_wide(p: &Add, [ra, rb, sum]: &[Requantizer; 3], operands: Operands<'_, '_>) {
+    mac::with_vector_extensions(Wide {
+        p,
+        requantizers: [ra, rb, sum],
+        operands,
+    });
+}
+
+/// [`add_wide`] as a [`mac::Kernel`].
+struct Wide<'p, 'r, 'a, 'o> {
+    p: &'p Add,
+    requantizers: [&'r Requantizer; 3],
+    operands: Operands<'a, 'o>,
+}
+
+impl mac::Kernel for Wide<'_, '_, '_, '_> {
+    type Output = ();
+    #[inline(always)]
+    fn run<M: Mac>(self) {
+        add_wide(self.p, self.requantizers, self.operands)
+    }
+}
+
 /// The addition of inputs wider than int8, a chunk at a time and one
 /// requantization per pass, so that each pass keeps its parameters in
 /// registers (one pass over all three spilled on the Cortex-M7: 113
@@ -181,6 +206,7 @@ enum Operands<'a, 'o> {
 /// their sum within `i32::MAX` ([`Add::fits`]), so
 /// [`Requantizer::apply_without_left_shift`] gives what [`Requantizer::apply`]
 /// gives; other shifts take the general one.
+#[inline(always)]
 fn add_wide(p: &Add, requantizers: [&Requantizer; 3], operands: Operands<'_, '_>) {
     let right_shifts_only = requantizers.iter().all(|r| !r.shifts_left());
     let mut sums = [0i32; CHUNK];

@@ -26,7 +26,7 @@
 //! The gate then needs no division: `(F - z_F) · (2^15 + W_p)` fits in `i32`
 //! and one requantization (`scale_F / (2^15 · scale_out)`) gives `F'`.
 
-use super::{le_u32, ActivationBits};
+use super::{le_u32, mac, ActivationBits};
 use crate::error::Error;
 use crate::quant::Requantizer;
 
@@ -185,21 +185,71 @@ fn check_gate(p: &Gate, features: &[i16], weights: &[u16], out: &[i16]) -> Resul
     }
 }
 
-/// Fast path: one pass over the pixels, `W` read once per pixel (channels-last).
+/// Fast path: one pass over the pixels, `W` read once per pixel
+/// (channels-last), compiled for the host's vector extension
+/// ([`mac::with_vector_extensions`]: the channels of a pixel vectorize with AVX2).
 pub fn gate(p: &Gate, features: &[i16], weights: &[u16], out: &mut [i16]) -> Result<(), Error> {
     check_gate(p, features, weights, out)?;
+    run_gate(p, features, weights, out);
+    Ok(())
+}
+
+/// [`gate_pixels`] once for every caller.
+#[inline(never)]
+fn run_gate(p: &Gate, features: &[i16], weights: &[u16], out: &mut [i16]) {
+    mac::with_vector_extensions(GateKernel {
+        p,
+        features,
+        weights,
+        out,
+    });
+}
+
+/// [`gate_pixels`] as a [`mac::Kernel`].
+struct GateKernel<'p, 'f, 'o> {
+    p: &'p Gate,
+    features: &'f [i16],
+    weights: &'f [u16],
+    out: &'o mut [i16],
+}
+
+impl mac::Kernel for GateKernel<'_, '_, '_> {
+    type Output = ();
+    #[inline(always)]
+    fn run<M: mac::Mac>(self) {
+        let requant = Requantizer::new(self.p.requant.0, self.p.requant.1);
+        if requant.shifts_left() {
+            gate_pixels::<false>(self.p, &requant, self.features, self.weights, self.out)
+        } else {
+            gate_pixels::<true>(self.p, &requant, self.features, self.weights, self.out)
+        }
+    }
+}
+
+/// The gate on checked inputs. `RIGHT`: the requantization shifts right
+/// only, so [`Requantizer::apply_without_left_shift`] gives what
+/// [`Requantizer::apply`] does (`(F − z) · (2^15 + W)` is never `i32::MIN`,
+/// see [`check_gate`]).
+#[inline(always)]
+fn gate_pixels<const RIGHT: bool>(p: &Gate, requant: &Requantizer, features: &[i16], weights: &[u16], out: &mut [i16]) {
     let channels = (features.len() / weights.len().max(1)).max(1);
-    let requant = Requantizer::new(p.requant.0, p.requant.1);
     let (min, max) = (p.activations.min(), p.activations.max());
     let pixels = features.chunks_exact(channels).zip(out.chunks_exact_mut(channels));
     for ((f_pixel, o_pixel), &w) in pixels.zip(weights) {
         let gain = (1 << WEIGHT_BITS) + w as i32;
         for (o, &f) in o_pixel.iter_mut().zip(f_pixel) {
             let v = (p.activations.clamp(f as i32) - p.zero_point) * gain;
-            *o = requant.to_activation(v, p.out_zero_point, min, max);
+            *o = if RIGHT {
+                requant
+                    .apply_without_left_shift(v)
+                    .saturating_add(p.out_zero_point)
+                    .max(min)
+                    .min(max) as i16
+            } else {
+                requant.to_activation(v, p.out_zero_point, min, max)
+            };
         }
     }
-    Ok(())
 }
 
 /// Reference: by index, with the exact requantization.

@@ -17,7 +17,7 @@
 //! which is how the decoder's upsamplings run without a tensor four times
 //! their input's size (TFLite Micro would materialize the resize).
 
-use super::mac::{self, Columns, Pair, Quad, Window, MAX_DEPTH};
+use super::mac::{self, Channel, Columns, Pair, Plan, Quad, Window, MAX_DEPTH};
 use super::{le_i32, ActivationBits, Layout};
 use crate::error::Error;
 use crate::geometry::GRID;
@@ -229,13 +229,6 @@ impl Part<'_> {
         };
         iy.wrapping_mul(self.side).wrapping_add(ix).wrapping_mul(self.channels)
     }
-}
-
-/// One output channel's bias and requantization, decoded from the blob's bytes once per call.
-#[derive(Clone, Copy, Default)]
-struct Channel {
-    bias: i32,
-    requantizer: Requantizer,
 }
 
 /// Fills the columns of output pixels `(y, x0)` and `(y, x1)` with the raw
@@ -708,9 +701,18 @@ fn conv2d_checked<M: mac::Mac>(p: &Conv<'_>, target: Target<'_, '_>, kept_values
             requantizer: Requantizer::new(le_i32(p.requant, 2 * co), le_i32(p.requant, 2 * co + 1)),
         };
     }
-    // Quads only where the target's multiply-accumulate takes them.
+    // The wide tile where the target has one and takes this convolution,
+    // else quads where it takes them, then pairs.
+    let mut plan = M::Plan::new();
+    let output = mac::Output {
+        zero_point: p.output_zero_point,
+        min: act_min,
+        max: act_max,
+    };
+    let channels_used = channels.get(..outs).unwrap_or(&[]);
+    let wide = M::plan_wide(&mut plan, p.weights, depth, channels_used, output).then_some(&plan);
     let mut quad_params = [Quad::default(); MAX_OUT_CHANNELS / 4];
-    let quad_count = if M::QUADS { outs / 4 } else { 0 };
+    let quad_count = if M::QUADS && wide.is_none() { outs / 4 } else { 0 };
     for (q, ch) in quad_params.iter_mut().zip(channels.chunks_exact(4)).take(quad_count) {
         *q = Quad::new(
             [ch[0].bias, ch[1].bias, ch[2].bias, ch[3].bias],
@@ -736,6 +738,7 @@ fn conv2d_checked<M: mac::Mac>(p: &Conv<'_>, target: Target<'_, '_>, kept_values
         );
     }
     let decoded = Decoded {
+        wide,
         channels: &channels,
         quads: &quad_params,
         quad_count,
@@ -751,7 +754,9 @@ fn conv2d_checked<M: mac::Mac>(p: &Conv<'_>, target: Target<'_, '_>, kept_values
 }
 
 /// A convolution's per-channel parameters, decoded once per call.
-struct Decoded<'c> {
+struct Decoded<'c, P> {
+    /// The wide tile's plan, if the target took the convolution.
+    wide: Option<&'c P>,
     channels: &'c [Channel; MAX_OUT_CHANNELS],
     quads: &'c [Quad; MAX_OUT_CHANNELS / 4],
     quad_count: usize,
@@ -816,7 +821,7 @@ fn all_rows<M: mac::Mac, const UP: bool>(
     p: &Conv<'_>,
     mut target: Target<'_, '_>,
     kept_values: &mut [i16],
-    decoded: &Decoded<'_>,
+    decoded: &Decoded<'_, M::Plan>,
 ) {
     let (n, row_values) = (p.size, p.size * p.out_channels);
     let over_first = matches!(target, Target::OverFirst { .. });
@@ -862,24 +867,13 @@ fn row<M: mac::Mac, const UP: bool>(
     p: &Conv<'_>,
     parts: &[Part<'_>],
     kept: &KeptRows<'_>,
-    decoded: &Decoded<'_>,
+    decoded: &Decoded<'_, M::Plan>,
     columns: &mut Columns,
     y: usize,
     out: &mut [i16],
 ) {
-    let (n, depth, outs) = (p.size, p.depth().max(1), p.out_channels);
-    let Decoded {
-        channels,
-        quads: quad_params,
-        quad_count,
-        pairs: pair_params,
-        act_min,
-        act_max,
-    } = *decoded;
-    let requantize = |ch: &Channel, sum: i32| {
-        ch.requantizer
-            .to_activation(ch.bias.wrapping_add(sum), p.output_zero_point, act_min, act_max)
-    };
+    let (n, outs) = (p.size, p.out_channels);
+    let Decoded { wide, quad_count, .. } = *decoded;
     // The two output pixels of a tile, written back together.
     let mut pixels = [[0i16; MAX_OUT_CHANNELS]; 2];
     // Where the target reads 3x3 windows of a single input straight from it
@@ -891,7 +885,7 @@ fn row<M: mac::Mac, const UP: bool>(
         _ => None,
     };
     let windows = single
-        .filter(|part| quad_count == 0 && outs % 2 == 0 && mac::reads_windows(part.channels, n))
+        .filter(|part| wide.is_none() && quad_count == 0 && outs % 2 == 0 && mac::reads_windows(part.channels, n))
         .filter(|_| y >= 1 && y + 1 < n);
     for x in (0..n).step_by(2) {
         // An odd last column computes its pixel twice and keeps one.
@@ -912,43 +906,10 @@ fn row<M: mac::Mac, const UP: bool>(
             Some(both) if x1 == x + 1 => both.split_at_mut(outs.min(both.len())),
             _ => (&mut scratch0[..], &mut scratch1[..]),
         };
-        // Four output channels at a time, then a pair, then a single one.
-        let mut quads = p.weights.chunks_exact((8 * depth).max(1));
-        let outputs = px0.chunks_exact_mut(4).zip(px1.chunks_exact_mut(4));
-        for (((o0, o1), four), q) in outputs.zip(quads.by_ref()).zip(quad_params).take(quad_count) {
-            let Some((a, b)) = four.split_at_checked(4 * depth) else {
-                continue;
-            };
-            let (Some((w0, w1)), Some((w2, w3))) = (a.split_at_checked(2 * depth), b.split_at_checked(2 * depth))
-            else {
-                continue;
-            };
-            let [r0, r1] = M::tile_4x2(columns, depth, [w0, w1, w2, w3], q);
-            o0.copy_from_slice(&r0);
-            o1.copy_from_slice(&r1);
-        }
-        let done = 4 * quad_count;
-        let rest = p.weights.get(2 * done * depth..).unwrap_or(&[]);
-        let mut pairs = rest.chunks_exact((4 * depth).max(1));
-        let tail0 = px0.get_mut(done..).unwrap_or(&mut []);
-        let tail1 = px1.get_mut(done..).unwrap_or(&mut []);
-        let outputs = tail0.chunks_exact_mut(2).zip(tail1.chunks_exact_mut(2));
-        for (((o0, o1), rows), pair) in outputs.zip(pairs.by_ref()).zip(pair_params) {
-            let sums = match window {
-                Some((src, c)) => mac::dot_2x2_window(src, c, n, rows),
-                None => M::dot_2x2_rows(columns, depth, rows),
-            };
-            let [r0, r1] = M::requantize_pair(pair, sums);
-            o0.copy_from_slice(&r0);
-            o1.copy_from_slice(&r1);
-        }
-        // An odd last channel: a tile with the same weights twice.
-        if outs % 2 == 1 {
-            let (w, co) = (pairs.remainder(), outs - 1);
-            let [s00, s01, ..] = M::dot_2x2(columns, depth, w, w);
-            if let (Some(c), Some(o0), Some(o1)) = (channels.get(co), px0.get_mut(co), px1.get_mut(co)) {
-                (*o0, *o1) = (requantize(c, s00), requantize(c, s01));
-            }
+        if let Some(plan) = wide {
+            M::tile_wide(columns, plan, px0, px1);
+        } else {
+            tiles::<M>(p, decoded, columns, window, px0, px1);
         }
         if x1 == x {
             if let (Some(dst), Some(src)) = (out.get_mut(first..first + outs), scratch0.get(..outs)) {
@@ -956,6 +917,70 @@ fn row<M: mac::Mac, const UP: bool>(
                     dst.copy_from_slice(src);
                 }
             }
+        }
+    }
+}
+
+/// The quads, pairs and odd last channel of one pixel pair, from the
+/// gathered columns or, where `window` is given, straight from the input.
+#[inline(always)]
+fn tiles<M: mac::Mac>(
+    p: &Conv<'_>,
+    decoded: &Decoded<'_, M::Plan>,
+    columns: &Columns,
+    window: Option<(&[i16], usize)>,
+    px0: &mut [i16],
+    px1: &mut [i16],
+) {
+    let (n, depth, outs) = (p.size, p.depth().max(1), p.out_channels);
+    let Decoded {
+        channels,
+        quads: quad_params,
+        quad_count,
+        pairs: pair_params,
+        act_min,
+        act_max,
+        ..
+    } = *decoded;
+    let requantize = |ch: &Channel, sum: i32| {
+        ch.requantizer
+            .to_activation(ch.bias.wrapping_add(sum), p.output_zero_point, act_min, act_max)
+    };
+    // Four output channels at a time, then a pair, then a single one.
+    let mut quads = p.weights.chunks_exact((8 * depth).max(1));
+    let outputs = px0.chunks_exact_mut(4).zip(px1.chunks_exact_mut(4));
+    for (((o0, o1), four), q) in outputs.zip(quads.by_ref()).zip(quad_params).take(quad_count) {
+        let Some((a, b)) = four.split_at_checked(4 * depth) else {
+            continue;
+        };
+        let (Some((w0, w1)), Some((w2, w3))) = (a.split_at_checked(2 * depth), b.split_at_checked(2 * depth)) else {
+            continue;
+        };
+        let [r0, r1] = M::tile_4x2(columns, depth, [w0, w1, w2, w3], q);
+        o0.copy_from_slice(&r0);
+        o1.copy_from_slice(&r1);
+    }
+    let done = 4 * quad_count;
+    let rest = p.weights.get(2 * done * depth..).unwrap_or(&[]);
+    let mut pairs = rest.chunks_exact((4 * depth).max(1));
+    let tail0 = px0.get_mut(done..).unwrap_or(&mut []);
+    let tail1 = px1.get_mut(done..).unwrap_or(&mut []);
+    let outputs = tail0.chunks_exact_mut(2).zip(tail1.chunks_exact_mut(2));
+    for (((o0, o1), rows), pair) in outputs.zip(pairs.by_ref()).zip(pair_params) {
+        let sums = match window {
+            Some((src, c)) => mac::dot_2x2_window(src, c, n, rows),
+            None => M::dot_2x2_rows(columns, depth, rows),
+        };
+        let [r0, r1] = M::requantize_pair(pair, sums);
+        o0.copy_from_slice(&r0);
+        o1.copy_from_slice(&r1);
+    }
+    // An odd last channel: a tile with the same weights twice.
+    if outs % 2 == 1 {
+        let (w, co) = (pairs.remainder(), outs - 1);
+        let [s00, s01, ..] = M::dot_2x2(columns, depth, w, w);
+        if let (Some(c), Some(o0), Some(o1)) = (channels.get(co), px0.get_mut(co), px1.get_mut(co)) {
+            (*o0, *o1) = (requantize(c, s00), requantize(c, s01));
         }
     }
 }

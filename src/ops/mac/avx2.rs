@@ -1,7 +1,18 @@
 //! The x86-64 back end: the convolution and the addition compiled for AVX2
-//! (and AVX-VNNI), chosen at run time by [`super::with_vector_extensions`].
+//! (and AVX-VNNI, or AVX-512 VNNI), chosen at run time by
+//! [`super::with_vector_extensions`].
+//!
+//! Convolutions whose output channels come in whole groups of eight take
+//! the wide tile ([`Mac::tile_wide`]): the weights are laid out once per
+//! call ([`Wide`]) as, per group of eight channels and pair of reduction
+//! indices, the eight channels' two weights as one 32-bit word; each pair
+//! of a pixel's column values is then broadcast to all eight lanes and one
+//! `vpmaddwd` (or `vpdpwssd`) accumulates 16 MACs into the eight channels'
+//! sums, which leave the loop as a vector of outputs: no reduction across
+//! lanes, and eight outputs requantized at a time.
 
-use super::{Columns, Kernel, Mac, Quad, HALVES};
+use super::{Channel, Columns, Kernel, Mac, Output, Quad, HALVES};
+use crate::arch::{LayerKind, LAYERS, LAYER_COUNT};
 use core::arch::x86_64::*;
 
 /// Runs a kernel compiled with AVX2, handing it [`Avx2`].
@@ -16,14 +27,33 @@ pub fn run_vnni<K: Kernel>(kernel: K) -> K::Output {
     kernel.run::<Vnni>()
 }
 
+/// Runs a kernel compiled with AVX2 and AVX-512 VNNI (on 256-bit vectors),
+/// handing it [`Avx512Vnni`].
+#[target_feature(enable = "avx2,avx512f,avx512bw,avx512vl,avx512vnni")]
+pub fn run_avx512_vnni<K: Kernel>(kernel: K) -> K::Output {
+    kernel.run::<Avx512Vnni>()
+}
+
 /// The [`Mac`] of a type that only its run function (which needs the
 /// type's features to be called) instantiates kernels with, so every
 /// `unsafe` call below runs on a CPU that has them; `$tile` is its 4x2 tile.
 macro_rules! vector_mac {
-    ($ty:ident, $tile:ident) => {
+    ($ty:ident, $tile:ident, $wide:ident) => {
         impl super::sealed::Sealed for $ty {}
         impl Mac for $ty {
             const QUADS: bool = true;
+            type Plan = Wide;
+
+            #[inline(always)]
+            fn plan_wide(plan: &mut Wide, weights: &[u8], depth: usize, channels: &[Channel], output: Output) -> bool {
+                plan.lay_out(weights, depth, channels, output)
+            }
+
+            #[inline(always)]
+            fn tile_wide(columns: &Columns, plan: &Wide, px0: &mut [i16], px1: &mut [i16]) {
+                // SAFETY: as for `dot_2x2` below.
+                unsafe { $wide(columns, plan, px0, px1) }
+            }
 
             #[inline(always)]
             fn dot_2x2(columns: &Columns, depth: usize, w0: &[u8], w1: &[u8]) -> [i32; 4] {
@@ -47,15 +77,256 @@ macro_rules! vector_mac {
     };
 }
 
-/// AVX2 with the 4x2 tile accumulating by AVX-VNNI. Only [`run_vnni`]
-/// names it, so it only runs on a CPU that has both.
+/// AVX2 with the 4x2 and wide tiles accumulating by AVX-VNNI. Only
+/// [`run_vnni`] names it, so it only runs on a CPU that has both.
 pub struct Vnni;
-vector_mac!(Vnni, tile_4x2_vnni);
+vector_mac!(Vnni, tile_4x2_vnni, tile_wide_vnni);
 
-/// [`super::dot_2x2`] and the 4x2 tile with AVX2. Only [`run`] names it,
-/// so it only runs on a CPU that has AVX2.
+/// AVX2 with the wide tile accumulating by AVX-512 VNNI on 256-bit vectors
+/// (the CPUs with AVX-512 have no AVX-VNNI). Only [`run_avx512_vnni`]
+/// names it, so it only runs on a CPU that has both.
+pub struct Avx512Vnni;
+vector_mac!(Avx512Vnni, tile_4x2, tile_wide_avx512_vnni);
+
+/// [`super::dot_2x2`], the 4x2 and the wide tile with AVX2. Only [`run`]
+/// names it, so it only runs on a CPU that has AVX2.
 pub struct Avx2;
-vector_mac!(Avx2, tile_4x2);
+vector_mac!(Avx2, tile_4x2, tile_wide);
+
+/// Output channels per group of the wide tile (the `i32` lanes of a 256-bit vector).
+const LANES: usize = 8;
+
+/// The most groups of [`LANES`] output channels, and the most weight words,
+/// of any convolution of the spec: what a [`Wide`] plan has room for.
+const MAX_GROUPS_AND_WORDS: (usize, usize) = {
+    let (mut groups, mut words) = (0, 0);
+    let mut i = 0;
+    while i < LAYER_COUNT {
+        let l = &LAYERS[i];
+        if matches!(l.kind, LayerKind::Conv) {
+            let g = l.out_channels.div_ceil(LANES);
+            let w = g * LANES * (l.weight_count() / l.out_channels).div_ceil(2);
+            if g > groups {
+                groups = g;
+            }
+            if w > words {
+                words = w;
+            }
+        }
+        i += 1;
+    }
+    (groups, words)
+};
+const MAX_GROUPS: usize = MAX_GROUPS_AND_WORDS.0;
+const MAX_WORDS: usize = MAX_GROUPS_AND_WORDS.1;
+
+/// A convolution laid out for the wide tile ([`Wide::lay_out`]).
+pub struct Wide {
+    /// `words[(g · pairs + j) · 8 + lane]`: the weights of reduction indices
+    /// `2j` (low half) and `2j + 1` (high half) of channel `8g + lane`.
+    words: [i32; MAX_WORDS],
+    /// Reduction index pairs (half the depth).
+    pairs: usize,
+    /// Groups of eight output channels.
+    groups: usize,
+    /// Per group, lane by lane: bias, multiplier, right shift, remainder mask.
+    bias: [[i32; LANES]; MAX_GROUPS],
+    multiplier: [[i32; LANES]; MAX_GROUPS],
+    right: [[i32; LANES]; MAX_GROUPS],
+    mask: [[i32; LANES]; MAX_GROUPS],
+    output: Output,
+}
+
+impl super::Plan for Wide {
+    fn new() -> Self {
+        Self {
+            words: [0; MAX_WORDS],
+            pairs: 0,
+            groups: 0,
+            bias: [[0; LANES]; MAX_GROUPS],
+            multiplier: [[0; LANES]; MAX_GROUPS],
+            right: [[0; LANES]; MAX_GROUPS],
+            mask: [[0; LANES]; MAX_GROUPS],
+            output: Output::default(),
+        }
+    }
+}
+
+impl Wide {
+    /// Lays out `channels.len()` rows of `depth` little-endian `i16`
+    /// weights. False where the wide tile does not take the convolution:
+    /// channels not in whole groups of eight, an odd depth, a depth past the
+    /// columns, too few weight bytes, or a requantization the vector path
+    /// does not do (see [`Quad::vectorizable`]: a left shift, a negative
+    /// multiplier, a zero point or clamp outside `i16`).
+    fn lay_out(&mut self, weights: &[u8], depth: usize, channels: &[Channel], output: Output) -> bool {
+        let (outs, pairs) = (channels.len(), depth / 2);
+        let groups = outs / LANES;
+        let in_i16 = |v: i32| (-(1 << 15)..1 << 15).contains(&v);
+        let takes = outs > 0
+            && outs.is_multiple_of(LANES)
+            && depth.is_multiple_of(2)
+            && depth <= HALVES / 2
+            && groups <= MAX_GROUPS
+            && outs * pairs <= MAX_WORDS
+            && weights.len() >= outs * 2 * depth
+            && [output.zero_point, output.min, output.max].into_iter().all(in_i16)
+            && channels.iter().all(|c| {
+                let (m, left, _, _) = c.requantizer.parts();
+                m >= 0 && left == 0
+            });
+        if !takes {
+            return false;
+        }
+        for ((co, ch), row) in channels.iter().enumerate().zip(weights.chunks_exact(2 * depth)) {
+            let (g, lane) = (co / LANES, co % LANES);
+            let (m, _, right, mask) = ch.requantizer.parts();
+            self.bias[g][lane] = ch.bias;
+            self.multiplier[g][lane] = m;
+            self.right[g][lane] = right as i32;
+            self.mask[g][lane] = mask;
+            for (j, w) in row.chunks_exact(4).enumerate() {
+                if let Some(word) = self.words.get_mut((g * pairs + j) * LANES + lane) {
+                    *word = i32::from_le_bytes([w[0], w[1], w[2], w[3]]);
+                }
+            }
+        }
+        self.pairs = pairs;
+        self.groups = groups;
+        self.output = output;
+        true
+    }
+}
+
+/// [`Mac::tile_wide`] on a [`Wide`] plan: `G` groups of eight channels at
+/// a time from group `first` on, `C` accumulators per group and pixel
+/// (reduction pairs `j, j + C, …` in each), so that `2 · G · C` sums are
+/// in flight; `$madd(acc, w, x)` adds the pairwise products of `w` and `x`
+/// to `acc`. The column pairs are read as words, the weight words in
+/// order; every index is below `pairs ≤ HALVES / 4` (checked in
+/// [`Wide::lay_out`]) or below `groups · pairs · 8 ≤ MAX_WORDS`.
+macro_rules! wide_groups_body {
+    ($columns:ident, $plan:ident, $first:ident, $px:ident, $madd:expr) => {{
+        let (columns, plan, first) = ($columns, $plan, $first);
+        let pairs = plan.pairs.min(HALVES / 4);
+        let (col0, col1) = columns.halves.split_at(HALVES / 2);
+        let words = plan.words.as_ptr();
+        if (first + G) * pairs * LANES > MAX_WORDS {
+            return;
+        }
+        let mut acc = [[[_mm256_setzero_si256(); C]; G]; 2];
+        // Pair `at` into accumulator `c` of every group and both pixels.
+        let mut step = |at: usize, c: usize| {
+            // SAFETY: `at < pairs <= HALVES / 4`: halves `2 at, 2 at + 1`
+            // are within both columns (HALVES / 2 halves each); unaligned reads.
+            let (x0, x1) = unsafe {
+                (
+                    _mm256_set1_epi32(col0.as_ptr().add(2 * at).cast::<i32>().read_unaligned()),
+                    _mm256_set1_epi32(col1.as_ptr().add(2 * at).cast::<i32>().read_unaligned()),
+                )
+            };
+            for g in 0..G {
+                // SAFETY: `((first + g) · pairs + at + 1) · 8 <= (first + G) · pairs · 8 <= MAX_WORDS`
+                // (tested above): eight words inside `plan.words`.
+                let w = unsafe { _mm256_loadu_si256(words.add(((first + g) * pairs + at) * LANES).cast()) };
+                acc[0][g][c] = $madd(acc[0][g][c], w, x0);
+                acc[1][g][c] = $madd(acc[1][g][c], w, x1);
+            }
+        };
+        let whole = pairs - pairs % C;
+        for j in (0..whole).step_by(C) {
+            for c in 0..C {
+                step(j + c, c);
+            }
+        }
+        for at in whole..pairs {
+            step(at, 0);
+        }
+        for (pixel, out) in acc.iter().zip($px) {
+            for (g, sums) in pixel.iter().enumerate() {
+                let sum = sums.iter().fold(_mm256_setzero_si256(), |s, &a| _mm256_add_epi32(s, a));
+                let v = requantize_group(sum, plan, first + g);
+                let at = (first + g) * LANES;
+                if let Some(dst) = out.get_mut(at..at + LANES) {
+                    // SAFETY: `dst` holds the 8 values written.
+                    unsafe { _mm_storeu_si128(dst.as_mut_ptr().cast(), v) };
+                }
+            }
+        }
+    }};
+}
+
+/// Defines the wide tile of one back end: `$tile` runs its groups of eight
+/// channels four, two and one at a time (`$groups::<G, C>`), `$madd` its
+/// multiply-accumulate.
+macro_rules! wide_tile {
+    ($tile:ident, $groups:ident, $features:literal, $madd:expr) => {
+        #[target_feature(enable = $features)]
+        #[inline]
+        fn $groups<const G: usize, const C: usize>(columns: &Columns, plan: &Wide, first: usize, px: [&mut [i16]; 2]) {
+            wide_groups_body!(columns, plan, first, px, $madd)
+        }
+
+        /// [`Mac::tile_wide`] (see the module's documentation).
+        #[target_feature(enable = $features)]
+        #[inline]
+        fn $tile(columns: &Columns, plan: &Wide, px0: &mut [i16], px1: &mut [i16]) {
+            let mut first = 0;
+            while first < plan.groups.min(MAX_GROUPS) {
+                let left = plan.groups - first;
+                let px = [&mut *px0, &mut *px1];
+                first += if left >= 4 {
+                    $groups::<4, 1>(columns, plan, first, px);
+                    4
+                } else if left >= 2 {
+                    $groups::<2, 2>(columns, plan, first, px);
+                    2
+                } else {
+                    $groups::<1, 4>(columns, plan, first, px);
+                    1
+                };
+            }
+        }
+    };
+}
+
+wide_tile!(tile_wide, wide_groups, "avx2", |a, w, x| _mm256_add_epi32(
+    a,
+    _mm256_madd_epi16(w, x)
+));
+wide_tile!(tile_wide_vnni, wide_groups_vnni, "avx2,avxvnni", |a, w, x| {
+    _mm256_dpwssd_avx_epi32(a, w, x)
+});
+wide_tile!(
+    tile_wide_avx512_vnni,
+    wide_groups_avx512_vnni,
+    "avx2,avx512f,avx512bw,avx512vl,avx512vnni",
+    |a, w, x| _mm256_dpwssd_epi32(a, w, x)
+);
+
+/// Eight channels' sums of one pixel plus bias, requantized as
+/// [`Quad::requantize`] does (by [`to_lanes`]): eight `i16`s.
+#[target_feature(enable = "avx2")]
+#[inline]
+fn requantize_group(sums: __m256i, plan: &Wide, g: usize) -> __m128i {
+    let g = g.min(MAX_GROUPS - 1);
+    // SAFETY: each array holds the 8 lanes read.
+    let load = |v: &[i32; LANES]| unsafe { _mm256_loadu_si256(v.as_ptr().cast()) };
+    let x = _mm256_add_epi32(sums, load(&plan.bias[g]));
+    let o = plan.output;
+    let v = to_lanes_vector(
+        x,
+        load(&plan.multiplier[g]),
+        load(&plan.right[g]),
+        load(&plan.mask[g]),
+        o.zero_point,
+        [o.min, o.max],
+    );
+    // Clamped inside i16: the saturating pack keeps every value; lanes
+    // 0..4 and 4..8 sit in the two 64-bit words 0 and 2.
+    let packed = _mm256_permute4x64_epi64::<0b1000>(_mm256_packs_epi32(v, v));
+    _mm256_castsi256_si128(packed)
+}
 
 /// [`Mac::tile_4x2`]: eight `vpmaddwd` accumulators (4 channels × 2
 /// pixels) per 16 reduction indices, then the sums requantized eight at a
@@ -185,8 +456,26 @@ fn to_lanes(
     right: __m256i,
     mask: __m256i,
     zero_point: i32,
-    [min, max]: [i32; 2],
+    clamp: [i32; 2],
 ) -> [i32; 8] {
+    let out = to_lanes_vector(x, multiplier, right, mask, zero_point, clamp);
+    let mut v = [0i32; 8];
+    // SAFETY: `v` has room for the 8 lanes.
+    unsafe { _mm256_storeu_si256(v.as_mut_ptr().cast(), out) };
+    v
+}
+
+/// [`to_lanes`], the result left in a vector.
+#[target_feature(enable = "avx2")]
+#[inline]
+fn to_lanes_vector(
+    x: __m256i,
+    multiplier: __m256i,
+    right: __m256i,
+    mask: __m256i,
+    zero_point: i32,
+    [min, max]: [i32; 2],
+) -> __m256i {
     let round = _mm256_set1_epi64x(1 << 30);
     let even = _mm256_srli_epi64::<31>(_mm256_add_epi64(_mm256_mul_epi32(x, multiplier), round));
     let odd = _mm256_add_epi64(
@@ -209,11 +498,7 @@ fn to_lanes(
         bound,
     );
     let out = _mm256_add_epi32(limited, _mm256_set1_epi32(zero_point));
-    let out = _mm256_min_epi32(_mm256_max_epi32(out, _mm256_set1_epi32(min)), _mm256_set1_epi32(max));
-    let mut v = [0i32; 8];
-    // SAFETY: `v` has room for the 8 lanes.
-    unsafe { _mm256_storeu_si256(v.as_mut_ptr().cast(), out) };
-    v
+    _mm256_min_epi32(_mm256_max_epi32(out, _mm256_set1_epi32(min)), _mm256_set1_epi32(max))
 }
 
 /// [`Mac::add_tabulated`] with AVX2: eight elements at a time, both

@@ -173,7 +173,7 @@ impl Columns {
         } else {
             let start = Self::slot(pixel, k);
             if let Some(dst) = self.halves.get_mut(start..start + src.len()) {
-                dst.copy_from_slice(src);
+                copy_in_eights(dst, src);
             }
         }
     }
@@ -248,6 +248,22 @@ impl Columns {
     #[inline(always)]
     fn get(&self, pixel: usize, k: usize) -> i32 {
         self.halves.get(Self::slot(pixel, k)).map_or(0, |&h| h as i32)
+    }
+}
+
+/// `dst.copy_from_slice(src)` for equal lengths, eight values (16 bytes)
+/// at a time: the spec's runs are whole eights, and a run of unknown length
+/// would otherwise be a call to `memcpy` (11 % of the host's inference).
+#[cfg_attr(eomap_dsp, allow(dead_code))]
+#[inline(always)]
+fn copy_in_eights(dst: &mut [i16], src: &[i16]) {
+    let mut to = dst.chunks_exact_mut(8);
+    let mut from = src.chunks_exact(8);
+    for (d, s) in to.by_ref().zip(from.by_ref()) {
+        d.copy_from_slice(s);
+    }
+    for (d, &s) in to.into_remainder().iter_mut().zip(from.remainder()) {
+        *d = s;
     }
 }
 
@@ -444,6 +460,29 @@ pub trait Mac: sealed::Sealed {
         pair.requantize(sums)
     }
 
+    /// What [`Mac::plan_wide`] lays out once per convolution for
+    /// [`Mac::tile_wide`]: [`NoPlan`] where the target has no wide tile.
+    type Plan: Plan;
+
+    /// Lays out a convolution's weights (a row of `depth` little-endian
+    /// `i16`s per channel) and its channels' requantization for
+    /// [`Mac::tile_wide`]. False, the plan unused, where the target has no
+    /// wide tile or does not take this convolution (then the caller takes
+    /// quads and pairs). By default false.
+    #[inline(always)]
+    fn plan_wide(plan: &mut Self::Plan, weights: &[u8], depth: usize, channels: &[Channel], output: Output) -> bool {
+        let _ = (plan, weights, depth, channels, output);
+        false
+    }
+
+    /// Every output channel of both pixels of `columns`, requantized, from
+    /// a plan [`Mac::plan_wide`] accepted: pixel 0's into `px0`, pixel 1's
+    /// into `px1`. By default nothing (no plan is ever accepted).
+    #[inline(always)]
+    fn tile_wide(columns: &Columns, plan: &Self::Plan, px0: &mut [i16], px1: &mut [i16]) {
+        let _ = (columns, plan, px0, px1);
+    }
+
     /// Four output channels × the two pixels, requantized: `[pixel][channel]`.
     /// By default two [`dot_2x2`] tiles and [`Quad::requantize`].
     #[inline(always)]
@@ -451,6 +490,42 @@ pub trait Mac: sealed::Sealed {
         let [a00, a01, a10, a11] = Self::dot_2x2(columns, depth, w[0], w[1]);
         let [b00, b01, b10, b11] = Self::dot_2x2(columns, depth, w[2], w[3]);
         q.requantize([[a00, a10, b00, b10], [a01, a11, b01, b11]])
+    }
+}
+
+/// One output channel of a convolution: its bias (the input zero point
+/// folded in) and its requantization.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub struct Channel {
+    /// Bias, less `input zero point · Σ weights`.
+    pub bias: i32,
+    /// From the accumulator to the output's scale.
+    pub requantizer: Requantizer,
+}
+
+/// A convolution's output: its zero point and clamp.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub struct Output {
+    /// Zero point.
+    pub zero_point: i32,
+    /// Lower clamp (the zero point after a ReLU, else the activations' lowest value).
+    pub min: i32,
+    /// Upper clamp (the activations' highest value).
+    pub max: i32,
+}
+
+/// A [`Mac::Plan`]: made empty once per convolution, filled by [`Mac::plan_wide`].
+pub trait Plan {
+    /// An empty plan.
+    fn new() -> Self;
+}
+
+/// The plan of a target without a wide tile: nothing.
+pub struct NoPlan;
+impl Plan for NoPlan {
+    #[inline(always)]
+    fn new() -> Self {
+        NoPlan
     }
 }
 
@@ -626,6 +701,8 @@ mod sealed {
 pub struct Baseline;
 impl sealed::Sealed for Baseline {}
 impl Mac for Baseline {
+    type Plan = NoPlan;
+
     #[inline(always)]
     fn dot_2x2(columns: &Columns, depth: usize, w0: &[u8], w1: &[u8]) -> [i32; 4] {
         dot_2x2(columns, depth, w0, w1)
@@ -718,6 +795,16 @@ pub trait Kernel {
 pub fn with_vector_extensions<K: Kernel>(kernel: K) -> K::Output {
     #[cfg(all(not(eomap_dsp), feature = "std", target_arch = "x86_64"))]
     {
+        if std::is_x86_feature_detected!("avx2")
+            && std::is_x86_feature_detected!("avx512f")
+            && std::is_x86_feature_detected!("avx512bw")
+            && std::is_x86_feature_detected!("avx512vl")
+            && std::is_x86_feature_detected!("avx512vnni")
+        {
+            // SAFETY: the CPU has AVX2 and these AVX-512 parts (checked just
+            // above), the one requirement of calling a function compiled with them.
+            return unsafe { avx2::run_avx512_vnni(kernel) };
+        }
         if std::is_x86_feature_detected!("avx2") && std::is_x86_feature_detected!("avxvnni") {
             // SAFETY: the CPU has AVX2 and AVX-VNNI (checked just above), the
             // one requirement of calling a function compiled with them.
@@ -858,6 +945,128 @@ mod tests {
         // Where the host has the extensions, say how many tiles ran on them.
         #[cfg(feature = "std")]
         std::println!("vector tiles checked: {ran}");
+        let _ = ran;
+    }
+
+    /// The wide tile of every back end this host can run (AVX2, AVX2 with
+    /// AVX-VNNI, AVX-512 VNNI), at the spec's shapes and a few others, with
+    /// random weights, biases and requantizers, against the portable sums
+    /// requantized by the scalar definition; and the convolutions it must
+    /// refuse (channels not in eights, an odd depth, a left shift).
+    #[test]
+    fn every_host_wide_tile_equals_the_portable_path() {
+        const MAX_OUTS: usize = 32;
+        struct WideTile<'a>(&'a Columns, usize, &'a [u8], &'a [Channel], Output);
+        impl Kernel for WideTile<'_> {
+            type Output = Option<[[i16; MAX_OUTS]; 2]>;
+            fn run<M: Mac>(self) -> Self::Output {
+                let WideTile(columns, depth, weights, channels, output) = self;
+                let mut plan = M::Plan::new();
+                if !M::plan_wide(&mut plan, weights, depth, channels, output) {
+                    return None;
+                }
+                let [mut px0, mut px1] = [[i16::MIN; MAX_OUTS]; 2];
+                M::tile_wide(columns, &plan, &mut px0, &mut px1);
+                Some([px0, px1])
+            }
+        }
+        let mut state = 0x2545_f491u32;
+        let mut next = move || {
+            state ^= state << 13;
+            state ^= state >> 17;
+            state ^= state << 5;
+            state
+        };
+        let mut ran = 0;
+        let shapes = [
+            (8, 72),
+            (8, 216),
+            (16, 144),
+            (16, 432),
+            (32, 288),
+            (32, 72),
+            (8, 2),
+            (24, 30),
+            (16, 6),
+        ];
+        let refused = [(4, 72), (12, 72), (8, 71)];
+        for (case, &(outs, depth)) in shapes.iter().chain(&refused).enumerate() {
+            let (columns, _, _) = fill(case as u32 * 11 + 5, depth);
+            let mut weights = [0u8; MAX_OUTS * 2 * MAX_DEPTH];
+            weights.iter_mut().for_each(|w| *w = next() as u8);
+            let weights = &weights[..outs * 2 * depth];
+            let mut channels = [Channel::default(); MAX_OUTS];
+            for c in channels.iter_mut() {
+                *c = Channel {
+                    bias: next() as i32 >> 8,
+                    requantizer: Requantizer::new((1 << 30) | (next() >> 2) as i32, -((next() % 24) as i32) - 4),
+                };
+            }
+            let left_shift = case == 2;
+            if left_shift {
+                channels[3].requantizer = Requantizer::new(1 << 30, 2);
+            }
+            let channels = &channels[..outs];
+            let zero_point = (next() % 200) as i32 - 100;
+            let output = Output {
+                zero_point,
+                min: if case % 2 == 0 { zero_point } else { -2048 },
+                max: if case % 3 == 0 { 127 } else { 2047 },
+            };
+            let mut expected = [[0i16; MAX_OUTS]; 2];
+            for (co, ch) in channels.iter().enumerate() {
+                let row = &weights[co * 2 * depth..(co + 1) * 2 * depth];
+                let [s0, s1, ..] = dot_2x2_portable(&columns, depth, row, row);
+                for (px, sum) in expected.iter_mut().zip([s0, s1]) {
+                    px[co] = ch.requantizer.to_activation(
+                        ch.bias.wrapping_add(sum),
+                        output.zero_point,
+                        output.min,
+                        output.max,
+                    );
+                }
+            }
+            let takes = outs % 8 == 0 && depth % 2 == 0 && !left_shift;
+            let check = |got: Option<[[i16; MAX_OUTS]; 2]>, what: &str| match got {
+                Some([px0, px1]) => {
+                    assert!(takes, "{what}: took {outs} channels, depth {depth}");
+                    assert_eq!(px0[..outs], expected[0][..outs], "{what}: pixel 0, {outs} x {depth}");
+                    assert_eq!(px1[..outs], expected[1][..outs], "{what}: pixel 1, {outs} x {depth}");
+                    assert!(px0[outs..].iter().chain(&px1[outs..]).all(|&v| v == i16::MIN));
+                }
+                None => assert!(!takes || what == "baseline", "{what}: refused {outs} x {depth}"),
+            };
+            check(
+                WideTile(&columns, depth, weights, channels, output).run::<Baseline>(),
+                "baseline",
+            );
+            #[cfg(all(not(eomap_dsp), feature = "std", target_arch = "x86_64"))]
+            {
+                let tile = || WideTile(&columns, depth, weights, channels, output);
+                if std::is_x86_feature_detected!("avx2") {
+                    // SAFETY: AVX2 is present (checked).
+                    check(unsafe { avx2::run(tile()) }, "avx2");
+                    ran += 1;
+                }
+                if std::is_x86_feature_detected!("avx2") && std::is_x86_feature_detected!("avxvnni") {
+                    // SAFETY: AVX2 and AVX-VNNI are present (checked).
+                    check(unsafe { avx2::run_vnni(tile()) }, "avx-vnni");
+                    ran += 1;
+                }
+                if std::is_x86_feature_detected!("avx2")
+                    && std::is_x86_feature_detected!("avx512f")
+                    && std::is_x86_feature_detected!("avx512bw")
+                    && std::is_x86_feature_detected!("avx512vl")
+                    && std::is_x86_feature_detected!("avx512vnni")
+                {
+                    // SAFETY: AVX2 and the AVX-512 parts are present (checked).
+                    check(unsafe { avx2::run_avx512_vnni(tile()) }, "avx512-vnni");
+                    ran += 1;
+                }
+            }
+        }
+        #[cfg(feature = "std")]
+        std::println!("wide tiles checked: {ran}");
         let _ = ran;
     }
 
