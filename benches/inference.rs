@@ -86,12 +86,11 @@ criterion_group! {
     config = Criterion::default().sample_size(30);
     targets = bench
 }
-/// Median time of every layer over 50 inferences (between the ends of
+/// Median time of every layer of the shipped model (the bundled blob) over 50 inferences (between the ends of
 /// consecutive layers, through `predict_observed`), with its MACs per second:
 /// where a change to an op shows.
 fn layer_table() {
-    let blob = random_blob(1);
-    let model = Model::new(Weights::parse(&blob).unwrap());
+    let model = Model::new(Weights::parse(eomap::BUNDLED_BLOB).unwrap());
     let mut raster = Raster::new();
     raster.draw(&scene()).unwrap();
     let mut ws = Box::new(Workspace::new());

@@ -254,40 +254,15 @@ fn gather<const UP: bool>(
     // tests. Measured on the Cortex-M7: 93 M → 85 M instructions per
     // inference against per-pixel runs; on the host 0.67 → 0.62 s for 215 maps.
     let [x0, x1] = xs;
-    let inside = y >= pad && y + pad < n && x0 >= pad && x1 + pad < n && x1 == x0 + 1;
-    if channels_last && inside {
+    if channels_last && interior_pair(p, y, xs) {
         let mut all = true;
         let mut k_offset = 0;
         for (i, part) in parts.iter().enumerate() {
-            let c = part.channels;
-            if UP && part.upsampled {
-                all &= match kept.rows(i) {
-                    // Kernel row `ky` written out at `ky · n · c` (`KeptRows`): a plain window.
-                    Some(rows) => columns.put_window(rows, &tap_by_tap(p, (x0 - pad) * c, n * c, c, k_offset)),
-                    None => upsampled_window::<UP>(p, part, y, x0, k_offset, columns),
-                };
-                k_offset += c;
-                continue;
-            }
-            let start = part.at::<UP>(y - pad, x0 - pad);
-            let window = if parts.len() == 1 && d == 1 {
-                // One input, no dilation: a kernel row is one run of k pixels.
-                Window {
-                    start,
-                    row_stride: n * c,
-                    rows: k,
-                    tap_stride: 0,
-                    taps: 1,
-                    run: k * c,
-                    k_stride: k * c,
-                    k_offset: 0,
-                    pixel_step: c,
-                }
-            } else {
-                tap_by_tap(p, start, d * n * c, c, k_offset)
+            all &= match part_window::<UP>(p, parts.len(), part, kept.rows(i), y, x0, k_offset) {
+                Some((src, window)) => columns.put_window(src, &window),
+                None => upsampled_window::<UP>(p, part, y, x0, k_offset, columns),
             };
-            all &= columns.put_window(part.data, &window);
-            k_offset += c;
+            k_offset += part.channels;
         }
         if all {
             return;
@@ -349,6 +324,77 @@ fn gather<const UP: bool>(
             }
         }
     }
+}
+
+/// Whether output pixels `(y, x0)`, `(y, x1)` are an adjacent pair whose
+/// every tap is inside the input (no padding).
+#[inline(always)]
+fn interior_pair(p: &Conv<'_>, y: usize, [x0, x1]: [usize; 2]) -> bool {
+    let (n, pad) = (p.size, p.kernel / 2 * p.dilation);
+    y >= pad && y + pad < n && x0 >= pad && x1 + pad < n && x1 == x0 + 1
+}
+
+/// Where the columns of the interior pixel pair `(y, x0)`, `(y, x0 + 1)`
+/// (see [`interior_pair`]) come from in input `part` of `count`, channels-last:
+/// its data (or its kept rows, if upsampled) and the [`Window`] in it, from
+/// reduction index `k_offset` on. None for an upsampled input whose rows
+/// are not kept (its pixels repeat: [`upsampled_window`] reads it).
+#[inline(always)]
+fn part_window<'i, const UP: bool>(
+    p: &Conv<'_>,
+    count: usize,
+    part: &Part<'i>,
+    kept_rows: Option<&'i [i16]>,
+    y: usize,
+    x0: usize,
+    k_offset: usize,
+) -> Option<(&'i [i16], Window)> {
+    let (n, k, d) = (p.size, p.kernel, p.dilation);
+    let (pad, c) = (k / 2 * d, part.channels);
+    if UP && part.upsampled {
+        // Kernel row `ky` written out at `ky · n · c` (`KeptRows`): a plain window.
+        return kept_rows.map(|rows| (rows, tap_by_tap(p, (x0 - pad) * c, n * c, c, k_offset)));
+    }
+    let start = part.at::<UP>(y - pad, x0 - pad);
+    let window = if count == 1 && d == 1 {
+        // One input, no dilation: a kernel row is one run of k pixels.
+        Window {
+            start,
+            row_stride: n * c,
+            rows: k,
+            tap_stride: 0,
+            taps: 1,
+            run: k * c,
+            k_stride: k * c,
+            k_offset: 0,
+            pixel_step: c,
+        }
+    } else {
+        tap_by_tap(p, start, d * n * c, c, k_offset)
+    };
+    Some((part.data, window))
+}
+
+/// The windows of every input of an interior pixel pair (see
+/// [`part_window`]), channels-last; None if some input has none.
+#[inline(always)]
+fn interior_windows<'i, const UP: bool>(
+    p: &Conv<'_>,
+    parts: &[Part<'i>],
+    kept: &'i KeptRows<'_>,
+    y: usize,
+    x0: usize,
+) -> Option<mac::Windows<'i>> {
+    let mut windows = mac::Windows::default();
+    let mut k_offset = 0;
+    for (i, part) in parts.iter().enumerate() {
+        let (src, window) = part_window::<UP>(p, parts.len(), part, kept.rows(i), y, x0, k_offset)?;
+        if !windows.push(src, window) {
+            return None;
+        }
+        k_offset += part.channels;
+    }
+    Some(windows)
 }
 
 /// The window of one `c`-channel input of an interior pixel pair read tap by
@@ -885,19 +931,21 @@ fn row<M: mac::Mac, const UP: bool>(
         _ => None,
     };
     let windows = single
-        .filter(|part| wide.is_none() && quad_count == 0 && outs % 2 == 0 && mac::reads_windows(part.channels, n))
+        .filter(|part| quad_count == 0 && outs % 2 == 0 && mac::reads_windows(part.channels, n))
         .filter(|_| y >= 1 && y + 1 < n);
+    // The wide tile reads the row's interior pairs' windows straight from
+    // the inputs, all in one call, where it takes them: `inner` is the
+    // pairs it wrote.
+    let inner = match wide {
+        Some(plan) if p.input_layout == Layout::ChannelsLast => wide_interior::<M, UP>(p, parts, kept, plan, y, out),
+        _ => 0..0,
+    };
     for x in (0..n).step_by(2) {
+        if inner.contains(&x) {
+            continue;
+        }
         // An odd last column computes its pixel twice and keeps one.
         let x1 = (x + 1).min(n - 1);
-        // The input from the pair's window's top-left pixel on, if read in place.
-        let window = windows
-            .filter(|_| x >= 1 && x + 2 < n)
-            .and_then(|part| part.data.get(((y - 1) * n + x - 1) * part.channels..))
-            .map(|src| (src, part_channels(single)));
-        if window.is_none() {
-            gather::<UP>(p, parts, kept, y, [x, x1], columns);
-        }
         // Adjacent output pixels are adjacent in the output: written in
         // place; an odd last column goes through the scratch pixels.
         let first = x * outs;
@@ -907,8 +955,17 @@ fn row<M: mac::Mac, const UP: bool>(
             _ => (&mut scratch0[..], &mut scratch1[..]),
         };
         if let Some(plan) = wide {
+            gather::<UP>(p, parts, kept, y, [x, x1], columns);
             M::tile_wide(columns, plan, px0, px1);
         } else {
+            // The input from the pair's window's top-left pixel on, if read in place.
+            let window = windows
+                .filter(|_| x >= 1 && x + 2 < n)
+                .and_then(|part| part.data.get(((y - 1) * n + x - 1) * part.channels..))
+                .map(|src| (src, part_channels(single)));
+            if window.is_none() {
+                gather::<UP>(p, parts, kept, y, [x, x1], columns);
+            }
             tiles::<M>(p, decoded, columns, window, px0, px1);
         }
         if x1 == x {
@@ -918,6 +975,40 @@ fn row<M: mac::Mac, const UP: bool>(
                 }
             }
         }
+    }
+}
+
+/// The interior pixel pairs of output row `y` through the wide tile
+/// reading their windows in place ([`mac::Mac::tile_wide_windows`]):
+/// the columns `x` of the pairs written (even, every tap of both pixels
+/// inside), or an empty range where the row has none or the tile refuses.
+#[inline(always)]
+fn wide_interior<M: mac::Mac, const UP: bool>(
+    p: &Conv<'_>,
+    parts: &[Part<'_>],
+    kept: &KeptRows<'_>,
+    plan: &M::Plan,
+    y: usize,
+    out: &mut [i16],
+) -> core::ops::Range<usize> {
+    let (n, pad) = (p.size, p.kernel / 2 * p.dilation);
+    // Pairs `(x, x + 1)` from the first even `x >= pad` while `x + 1 + pad < n`.
+    let first = pad.next_multiple_of(2);
+    let pairs = n.saturating_sub(pad + 1 + first).div_ceil(2);
+    if pairs == 0 || !interior_pair(p, y, [first, first + 1]) {
+        return 0..0;
+    }
+    let end = first + 2 * pairs;
+    let Some(windows) = interior_windows::<UP>(p, parts, kept, y, first) else {
+        return 0..0;
+    };
+    let written = out
+        .get_mut(first * p.out_channels..end * p.out_channels)
+        .is_some_and(|row| M::tile_wide_windows(&windows, pairs, plan, row));
+    if written {
+        first..end
+    } else {
+        0..0
     }
 }
 

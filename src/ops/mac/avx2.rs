@@ -11,7 +11,7 @@
 //! sums, which leave the loop as a vector of outputs: no reduction across
 //! lanes, and eight outputs requantized at a time.
 
-use super::{Channel, Columns, Kernel, Mac, Output, Quad, HALVES};
+use super::{Channel, Columns, Kernel, Mac, Output, Quad, Windows, HALVES};
 use crate::arch::{LayerKind, LAYERS, LAYER_COUNT};
 use core::arch::x86_64::*;
 
@@ -38,7 +38,7 @@ pub fn run_avx512_vnni<K: Kernel>(kernel: K) -> K::Output {
 /// type's features to be called) instantiates kernels with, so every
 /// `unsafe` call below runs on a CPU that has them; `$tile` is its 4x2 tile.
 macro_rules! vector_mac {
-    ($ty:ident, $tile:ident, $wide:ident) => {
+    ($ty:ident, $tile:ident, $wide:ident, $wide_windows:ident) => {
         impl super::sealed::Sealed for $ty {}
         impl Mac for $ty {
             const QUADS: bool = true;
@@ -53,6 +53,12 @@ macro_rules! vector_mac {
             fn tile_wide(columns: &Columns, plan: &Wide, px0: &mut [i16], px1: &mut [i16]) {
                 // SAFETY: as for `dot_2x2` below.
                 unsafe { $wide(columns, plan, px0, px1) }
+            }
+
+            #[inline(always)]
+            fn tile_wide_windows(windows: &Windows<'_>, pairs: usize, plan: &Wide, out: &mut [i16]) -> bool {
+                // SAFETY: as for `dot_2x2` below.
+                unsafe { $wide_windows(windows, pairs, plan, out) }
             }
 
             #[inline(always)]
@@ -80,18 +86,23 @@ macro_rules! vector_mac {
 /// AVX2 with the 4x2 and wide tiles accumulating by AVX-VNNI. Only
 /// [`run_vnni`] names it, so it only runs on a CPU that has both.
 pub struct Vnni;
-vector_mac!(Vnni, tile_4x2_vnni, tile_wide_vnni);
+vector_mac!(Vnni, tile_4x2_vnni, tile_wide_vnni, tile_wide_windows_vnni);
 
 /// AVX2 with the wide tile accumulating by AVX-512 VNNI on 256-bit vectors
 /// (the CPUs with AVX-512 have no AVX-VNNI). Only [`run_avx512_vnni`]
 /// names it, so it only runs on a CPU that has both.
 pub struct Avx512Vnni;
-vector_mac!(Avx512Vnni, tile_4x2, tile_wide_avx512_vnni);
+vector_mac!(
+    Avx512Vnni,
+    tile_4x2,
+    tile_wide_avx512_vnni,
+    tile_wide_windows_avx512_vnni
+);
 
 /// [`super::dot_2x2`], the 4x2 and the wide tile with AVX2. Only [`run`]
 /// names it, so it only runs on a CPU that has AVX2.
 pub struct Avx2;
-vector_mac!(Avx2, tile_4x2, tile_wide);
+vector_mac!(Avx2, tile_4x2, tile_wide, tile_wide_windows);
 
 /// Output channels per group of the wide tile (the `i32` lanes of a 256-bit vector).
 const LANES: usize = 8;
@@ -242,29 +253,162 @@ macro_rules! wide_groups_body {
         for at in whole..pairs {
             step(at, 0);
         }
-        for (pixel, out) in acc.iter().zip($px) {
-            for (g, sums) in pixel.iter().enumerate() {
-                let sum = sums.iter().fold(_mm256_setzero_si256(), |s, &a| _mm256_add_epi32(s, a));
-                let v = requantize_group(sum, plan, first + g);
-                let at = (first + g) * LANES;
-                if let Some(dst) = out.get_mut(at..at + LANES) {
-                    // SAFETY: `dst` holds the 8 values written.
-                    unsafe { _mm_storeu_si128(dst.as_mut_ptr().cast(), v) };
+        store_groups(&acc, plan, first, $px);
+    }};
+}
+
+/// [`wide_groups_body`] reading the columns from pixel pair `i` of a
+/// row's interior in place: per run of a window (its start moved on by
+/// `2 i · pixel_step`), pixel 0's values at `at..at + run`, pixel 1's
+/// `pixel_step` on, reduction pairs from `k / 2` on. Only
+/// [`window_checks`] having passed on `windows` and [`super::Windows::fit_for`]
+/// on every pair of the row make the reads below sound.
+macro_rules! wide_windows_body {
+    ($windows:ident, $i:ident, $plan:ident, $first:ident, $px:ident, $madd:expr) => {{
+        let (windows, i, plan, first) = ($windows, $i, $plan, $first);
+        let pairs = plan.pairs;
+        let words = plan.words.as_ptr();
+        if (first + G) * pairs * LANES > MAX_WORDS {
+            return;
+        }
+        let mut acc = [[[_mm256_setzero_si256(); C]; G]; 2];
+        for (src, w) in windows.iter() {
+            let start = w.start + 2 * i * w.pixel_step;
+            for r in 0..w.rows {
+                for t in 0..w.taps {
+                    let at = start + r * w.row_stride + t * w.tap_stride;
+                    let j0 = ((r * w.taps + t) * w.k_stride + w.k_offset) / 2;
+                    let (p0, p1) = (
+                        src.as_ptr().wrapping_add(at),
+                        src.as_ptr().wrapping_add(at + w.pixel_step),
+                    );
+                    // Pair `h` of the run into accumulator `c`.
+                    let mut step = |h: usize, c: usize| {
+                        // SAFETY: `2 h + 2 <= run`, and `at + pixel_step + run <=
+                        // source_end + 2 i · pixel_step <= src.len()` (`fit_for`):
+                        // both words are inside `src`; unaligned reads.
+                        let (x0, x1) = unsafe {
+                            (
+                                _mm256_set1_epi32(p0.add(2 * h).cast::<i32>().read_unaligned()),
+                                _mm256_set1_epi32(p1.add(2 * h).cast::<i32>().read_unaligned()),
+                            )
+                        };
+                        for g in 0..G {
+                            // SAFETY: `j0 + h < reduction_end / 2 <= pairs`
+                            // (`window_checks`), so as in `wide_groups_body` the
+                            // eight words are inside `plan.words`.
+                            let w =
+                                unsafe { _mm256_loadu_si256(words.add(((first + g) * pairs + j0 + h) * LANES).cast()) };
+                            acc[0][g][c] = $madd(acc[0][g][c], w, x0);
+                            acc[1][g][c] = $madd(acc[1][g][c], w, x1);
+                        }
+                    };
+                    let half = w.run / 2;
+                    let whole = half - half % C;
+                    for h in (0..whole).step_by(C) {
+                        for c in 0..C {
+                            step(h + c, c);
+                        }
+                    }
+                    for h in whole..half {
+                        step(h, 0);
+                    }
                 }
             }
         }
+        store_groups(&acc, plan, first, $px);
     }};
+}
+
+/// Whether the wide tile reads `windows` in place for `plan`: every run,
+/// stride and offset even (a reduction pair never straddles two runs),
+/// every run non-empty, every reduction index below the plan's depth.
+fn window_checks(windows: &Windows<'_>, plan: &Wide) -> bool {
+    let even =
+        |w: &super::Window| (w.run | w.k_stride | w.k_offset | w.pixel_step | w.row_stride | w.tap_stride) % 2 == 0;
+    windows
+        .iter()
+        .all(|(_, w)| even(w) && w.run > 0 && w.reduction_end() <= 2 * plan.pairs)
+}
+
+/// The end of every wide tile: per pixel and group, the accumulators
+/// summed, requantized ([`requantize_group`]) and stored as eight `i16`s.
+#[target_feature(enable = "avx2")]
+#[inline]
+fn store_groups<const G: usize, const C: usize>(
+    acc: &[[[__m256i; C]; G]; 2],
+    plan: &Wide,
+    first: usize,
+    px: [&mut [i16]; 2],
+) {
+    for (pixel, out) in acc.iter().zip(px) {
+        for (g, sums) in pixel.iter().enumerate() {
+            let sum = sums.iter().fold(_mm256_setzero_si256(), |s, &a| _mm256_add_epi32(s, a));
+            let v = requantize_group(sum, plan, first + g);
+            let at = (first + g) * LANES;
+            if let Some(dst) = out.get_mut(at..at + LANES) {
+                // SAFETY: `dst` holds the 8 values written.
+                unsafe { _mm_storeu_si128(dst.as_mut_ptr().cast(), v) };
+            }
+        }
+    }
 }
 
 /// Defines the wide tile of one back end: `$tile` runs its groups of eight
 /// channels four, two and one at a time (`$groups::<G, C>`), `$madd` its
 /// multiply-accumulate.
 macro_rules! wide_tile {
-    ($tile:ident, $groups:ident, $features:literal, $madd:expr) => {
+    ($tile:ident, $groups:ident, $windows:ident, $window_groups:ident, $features:literal, $madd:expr) => {
         #[target_feature(enable = $features)]
         #[inline]
         fn $groups<const G: usize, const C: usize>(columns: &Columns, plan: &Wide, first: usize, px: [&mut [i16]; 2]) {
             wide_groups_body!(columns, plan, first, px, $madd)
+        }
+
+        #[target_feature(enable = $features)]
+        #[inline]
+        fn $window_groups<const G: usize, const C: usize>(
+            windows: &Windows<'_>,
+            i: usize,
+            plan: &Wide,
+            first: usize,
+            px: [&mut [i16]; 2],
+        ) {
+            wide_windows_body!(windows, i, plan, first, px, $madd)
+        }
+
+        /// [`Mac::tile_wide_windows`]: the row's pixel pairs one after the
+        /// other, each as the tile below, reading the windows.
+        #[target_feature(enable = $features)]
+        #[inline]
+        fn $windows(windows: &Windows<'_>, pixel_pairs: usize, plan: &Wide, out: &mut [i16]) -> bool {
+            let outs = plan.groups * LANES;
+            if outs == 0
+                || out.len() < 2 * pixel_pairs * outs
+                || !windows.fit_for(pixel_pairs)
+                || !window_checks(windows, plan)
+            {
+                return false;
+            }
+            for (i, two) in out.chunks_exact_mut(2 * outs).take(pixel_pairs).enumerate() {
+                let (px0, px1) = two.split_at_mut(outs);
+                let mut first = 0;
+                while first < plan.groups.min(MAX_GROUPS) {
+                    let left = plan.groups - first;
+                    let px = [&mut *px0, &mut *px1];
+                    first += if left >= 4 {
+                        $window_groups::<4, 1>(windows, i, plan, first, px);
+                        4
+                    } else if left >= 2 {
+                        $window_groups::<2, 2>(windows, i, plan, first, px);
+                        2
+                    } else {
+                        $window_groups::<1, 4>(windows, i, plan, first, px);
+                        1
+                    };
+                }
+            }
+            true
         }
 
         /// [`Mac::tile_wide`] (see the module's documentation).
@@ -290,16 +434,27 @@ macro_rules! wide_tile {
     };
 }
 
-wide_tile!(tile_wide, wide_groups, "avx2", |a, w, x| _mm256_add_epi32(
-    a,
-    _mm256_madd_epi16(w, x)
-));
-wide_tile!(tile_wide_vnni, wide_groups_vnni, "avx2,avxvnni", |a, w, x| {
-    _mm256_dpwssd_avx_epi32(a, w, x)
-});
+wide_tile!(
+    tile_wide,
+    wide_groups,
+    tile_wide_windows,
+    wide_window_groups,
+    "avx2",
+    |a, w, x| _mm256_add_epi32(a, _mm256_madd_epi16(w, x))
+);
+wide_tile!(
+    tile_wide_vnni,
+    wide_groups_vnni,
+    tile_wide_windows_vnni,
+    wide_window_groups_vnni,
+    "avx2,avxvnni",
+    |a, w, x| _mm256_dpwssd_avx_epi32(a, w, x)
+);
 wide_tile!(
     tile_wide_avx512_vnni,
     wide_groups_avx512_vnni,
+    tile_wide_windows_avx512_vnni,
+    wide_window_groups_avx512_vnni,
     "avx2,avx512f,avx512bw,avx512vl,avx512vnni",
     |a, w, x| _mm256_dpwssd_epi32(a, w, x)
 );

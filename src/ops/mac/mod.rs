@@ -99,6 +99,64 @@ pub struct Window {
     pub pixel_step: usize,
 }
 
+impl Window {
+    /// One past the last value read from the source (pixel 1's last run's
+    /// end), saturating.
+    pub fn source_end(&self) -> usize {
+        let last_row = self.rows.max(1).saturating_sub(1).saturating_mul(self.row_stride);
+        let last_tap = self.taps.max(1).saturating_sub(1).saturating_mul(self.tap_stride);
+        self.start
+            .saturating_add(last_row)
+            .saturating_add(last_tap)
+            .saturating_add(self.pixel_step)
+            .saturating_add(self.run)
+    }
+
+    /// One past the last reduction index written, saturating.
+    pub fn reduction_end(&self) -> usize {
+        (self.rows.saturating_mul(self.taps).max(1) - 1)
+            .saturating_mul(self.k_stride)
+            .saturating_add(self.k_offset)
+            .saturating_add(self.run)
+    }
+}
+
+/// The [`Window`]s of every input of an interior pixel pair, in reduction
+/// order: where its columns are, for a tile that reads them in place.
+#[derive(Clone, Copy, Debug, Default)]
+pub struct Windows<'i> {
+    windows: [(&'i [i16], Window); 2],
+    count: usize,
+}
+
+impl<'i> Windows<'i> {
+    /// Adds input `src`'s window; false if there is no room or it reads past `src`.
+    pub fn push(&mut self, src: &'i [i16], window: Window) -> bool {
+        match self.windows.get_mut(self.count) {
+            Some(slot) if window.source_end() <= src.len() && window.rows > 0 && window.taps > 0 => {
+                *slot = (src, window);
+                self.count += 1;
+                true
+            }
+            _ => false,
+        }
+    }
+
+    /// The windows pushed, each with its source.
+    pub fn iter(&self) -> impl Iterator<Item = &(&'i [i16], Window)> {
+        self.windows.iter().take(self.count)
+    }
+
+    /// Whether every window moved on by `pairs − 1` pixel pairs (start
+    /// `2 (pairs − 1) · pixel_step` further) still reads inside its source.
+    pub fn fit_for(&self, pairs: usize) -> bool {
+        self.iter().all(|(src, w)| {
+            let shift = pairs.saturating_sub(1).saturating_mul(2).saturating_mul(w.pixel_step);
+            w.source_end().saturating_add(shift) <= src.len()
+        })
+    }
+}
+
 impl Default for Columns {
     fn default() -> Self {
         Self::new()
@@ -186,10 +244,7 @@ impl Columns {
     /// if any of it is out of bounds.
     #[inline(always)]
     pub fn put_window(&mut self, src: &[i16], w: &Window) -> bool {
-        let last_src =
-            w.start + (w.rows.max(1) - 1) * w.row_stride + (w.taps.max(1) - 1) * w.tap_stride + w.pixel_step + w.run;
-        let last_k = ((w.rows * w.taps).max(1) - 1) * w.k_stride + w.k_offset + w.run;
-        if w.rows == 0 || w.taps == 0 || last_src > src.len() || last_k > HALVES / 2 {
+        if w.rows == 0 || w.taps == 0 || w.source_end() > src.len() || w.reduction_end() > HALVES / 2 {
             return false;
         }
         #[cfg(eomap_dsp)]
@@ -481,6 +536,18 @@ pub trait Mac: sealed::Sealed {
     #[inline(always)]
     fn tile_wide(columns: &Columns, plan: &Self::Plan, px0: &mut [i16], px1: &mut [i16]) {
         let _ = (columns, plan, px0, px1);
+    }
+
+    /// [`Mac::tile_wide`] for `pairs` adjacent pixel pairs of a row, with
+    /// the columns read straight from the inputs: `windows` are the first
+    /// pair's (an interior pair's, in reduction order), each next pair's
+    /// start `2 · pixel_step` further on. The `2 · pairs` pixels' outputs
+    /// go to `out`, channels-last. False, nothing written, where the target
+    /// does not read these windows (then the caller gathers); by default false.
+    #[inline(always)]
+    fn tile_wide_windows(windows: &Windows<'_>, pairs: usize, plan: &Self::Plan, out: &mut [i16]) -> bool {
+        let _ = (windows, pairs, plan, out);
+        false
     }
 
     /// Four output channels × the two pixels, requantized: `[pixel][channel]`.
