@@ -324,8 +324,9 @@ macro_rules! wide_windows_body {
 /// stride and offset even (a reduction pair never straddles two runs),
 /// every run non-empty, every reduction index below the plan's depth.
 fn window_checks(windows: &Windows<'_>, plan: &Wide) -> bool {
-    let even =
-        |w: &super::Window| (w.run | w.k_stride | w.k_offset | w.pixel_step | w.row_stride | w.tap_stride) % 2 == 0;
+    let even = |w: &super::Window| {
+        (w.run | w.k_stride | w.k_offset | w.pixel_step | w.row_stride | w.tap_stride).is_multiple_of(2)
+    };
     windows
         .iter()
         .all(|(_, w)| even(w) && w.run > 0 && w.reduction_end() <= 2 * plan.pairs)
