@@ -254,15 +254,40 @@ fn gather<const UP: bool>(
     // tests. Measured on the Cortex-M7: 93 M → 85 M instructions per
     // inference against per-pixel runs; on the host 0.67 → 0.62 s for 215 maps.
     let [x0, x1] = xs;
-    if channels_last && interior_pair(p, y, xs) {
+    let inside = y >= pad && y + pad < n && x0 >= pad && x1 + pad < n && x1 == x0 + 1;
+    if channels_last && inside {
         let mut all = true;
         let mut k_offset = 0;
         for (i, part) in parts.iter().enumerate() {
-            all &= match part_window::<UP>(p, parts.len(), part, kept.rows(i), y, x0, k_offset) {
-                Some((src, window)) => columns.put_window(src, &window),
-                None => upsampled_window::<UP>(p, part, y, x0, k_offset, columns),
+            let c = part.channels;
+            if UP && part.upsampled {
+                all &= match kept.rows(i) {
+                    // Kernel row `ky` written out at `ky · n · c` (`KeptRows`): a plain window.
+                    Some(rows) => columns.put_window(rows, &tap_by_tap(p, (x0 - pad) * c, n * c, c, k_offset)),
+                    None => upsampled_window::<UP>(p, part, y, x0, k_offset, columns),
+                };
+                k_offset += c;
+                continue;
+            }
+            let start = part.at::<UP>(y - pad, x0 - pad);
+            let window = if parts.len() == 1 && d == 1 {
+                // One input, no dilation: a kernel row is one run of k pixels.
+                Window {
+                    start,
+                    row_stride: n * c,
+                    rows: k,
+                    tap_stride: 0,
+                    taps: 1,
+                    run: k * c,
+                    k_stride: k * c,
+                    k_offset: 0,
+                    pixel_step: c,
+                }
+            } else {
+                tap_by_tap(p, start, d * n * c, c, k_offset)
             };
-            k_offset += part.channels;
+            all &= columns.put_window(part.data, &window);
+            k_offset += c;
         }
         if all {
             return;
@@ -334,29 +359,24 @@ fn interior_pair(p: &Conv<'_>, y: usize, [x0, x1]: [usize; 2]) -> bool {
     y >= pad && y + pad < n && x0 >= pad && x1 + pad < n && x1 == x0 + 1
 }
 
-/// Where the columns of the interior pixel pair `(y, x0)`, `(y, x0 + 1)`
-/// (see [`interior_pair`]) come from in input `part` of `count`, channels-last:
-/// its data (or its kept rows, if upsampled) and the [`Window`] in it, from
-/// reduction index `k_offset` on. None for an upsampled input whose rows
-/// are not kept (its pixels repeat: [`upsampled_window`] reads it).
+/// The window of a non-upsampled input `part` (of `count`) of the interior
+/// pixel pair `(y, x0)`, `(y, x0 + 1)` (see [`interior_pair`]),
+/// channels-last, from reduction index `k_offset` on: what [`gather`]
+/// copies for it. (`gather` builds its windows inline: called from there,
+/// this function cost the Cortex-M7 37,000 instructions on `enc1a` alone.)
 #[inline(always)]
-fn part_window<'i, const UP: bool>(
+fn plain_window<const UP: bool>(
     p: &Conv<'_>,
     count: usize,
-    part: &Part<'i>,
-    kept_rows: Option<&'i [i16]>,
+    part: &Part<'_>,
     y: usize,
     x0: usize,
     k_offset: usize,
-) -> Option<(&'i [i16], Window)> {
+) -> Window {
     let (n, k, d) = (p.size, p.kernel, p.dilation);
     let (pad, c) = (k / 2 * d, part.channels);
-    if UP && part.upsampled {
-        // Kernel row `ky` written out at `ky · n · c` (`KeptRows`): a plain window.
-        return kept_rows.map(|rows| (rows, tap_by_tap(p, (x0 - pad) * c, n * c, c, k_offset)));
-    }
     let start = part.at::<UP>(y - pad, x0 - pad);
-    let window = if count == 1 && d == 1 {
+    if count == 1 && d == 1 {
         // One input, no dilation: a kernel row is one run of k pixels.
         Window {
             start,
@@ -371,12 +391,20 @@ fn part_window<'i, const UP: bool>(
         }
     } else {
         tap_by_tap(p, start, d * n * c, c, k_offset)
-    };
-    Some((part.data, window))
+    }
 }
 
-/// The windows of every input of an interior pixel pair (see
-/// [`part_window`]), channels-last; None if some input has none.
+/// The window of an upsampled `c`-channel input of the interior pair at
+/// `x0` in its kept rows (`KeptRows`: kernel row `ky` written out at
+/// `ky · n · c`), from reduction index `k_offset` on.
+#[inline(always)]
+fn kept_window(p: &Conv<'_>, x0: usize, c: usize, k_offset: usize) -> Window {
+    let pad = p.kernel / 2 * p.dilation;
+    tap_by_tap(p, (x0 - pad) * c, p.size * c, c, k_offset)
+}
+
+/// The windows of every input of an interior pixel pair, channels-last
+/// ([`plain_window`], [`kept_window`]); None if some input has none.
 #[inline(always)]
 fn interior_windows<'i, const UP: bool>(
     p: &Conv<'_>,
@@ -388,7 +416,12 @@ fn interior_windows<'i, const UP: bool>(
     let mut windows = mac::Windows::default();
     let mut k_offset = 0;
     for (i, part) in parts.iter().enumerate() {
-        let (src, window) = part_window::<UP>(p, parts.len(), part, kept.rows(i), y, x0, k_offset)?;
+        // An upsampled input whose rows are not kept has no window: its pixels repeat.
+        let (src, window) = if UP && part.upsampled {
+            (kept.rows(i)?, kept_window(p, x0, part.channels, k_offset))
+        } else {
+            (part.data, plain_window::<UP>(p, parts.len(), part, y, x0, k_offset))
+        };
         if !windows.push(src, window) {
             return None;
         }
@@ -756,7 +789,7 @@ fn conv2d_checked<M: mac::Mac>(p: &Conv<'_>, target: Target<'_, '_>, kept_values
         max: act_max,
     };
     let channels_used = channels.get(..outs).unwrap_or(&[]);
-    let wide = M::plan_wide(&mut plan, p.weights, depth, channels_used, output).then_some(&plan);
+    let wide = (M::WIDE && M::plan_wide(&mut plan, p.weights, depth, channels_used, output)).then_some(&plan);
     let mut quad_params = [Quad::default(); MAX_OUT_CHANNELS / 4];
     let quad_count = if M::QUADS && wide.is_none() { outs / 4 } else { 0 };
     for (q, ch) in quad_params.iter_mut().zip(channels.chunks_exact(4)).take(quad_count) {
@@ -891,7 +924,10 @@ fn all_rows<M: mac::Mac, const UP: bool>(
             if UP {
                 kept.advance(p, parts, y);
             }
-            row::<M, UP>(p, parts, &kept, decoded, &mut columns, y, out_row);
+            match decoded.wide {
+                Some(plan) if M::WIDE => row_wide::<M, UP>(p, parts, &kept, plan, &mut columns, y, out_row),
+                _ => row::<M, UP>(p, parts, &kept, decoded, &mut columns, y, out_row),
+            }
         }
         if over_first {
             if let Some(done) = y.checked_sub(pad) {
@@ -918,8 +954,20 @@ fn row<M: mac::Mac, const UP: bool>(
     y: usize,
     out: &mut [i16],
 ) {
-    let (n, outs) = (p.size, p.out_channels);
-    let Decoded { wide, quad_count, .. } = *decoded;
+    let (n, depth, outs) = (p.size, p.depth().max(1), p.out_channels);
+    let Decoded {
+        channels,
+        quads: quad_params,
+        quad_count,
+        pairs: pair_params,
+        act_min,
+        act_max,
+        ..
+    } = *decoded;
+    let requantize = |ch: &Channel, sum: i32| {
+        ch.requantizer
+            .to_activation(ch.bias.wrapping_add(sum), p.output_zero_point, act_min, act_max)
+    };
     // The two output pixels of a tile, written back together.
     let mut pixels = [[0i16; MAX_OUT_CHANNELS]; 2];
     // Where the target reads 3x3 windows of a single input straight from it
@@ -933,19 +981,17 @@ fn row<M: mac::Mac, const UP: bool>(
     let windows = single
         .filter(|part| quad_count == 0 && outs % 2 == 0 && mac::reads_windows(part.channels, n))
         .filter(|_| y >= 1 && y + 1 < n);
-    // The wide tile reads the row's interior pairs' windows straight from
-    // the inputs, all in one call, where it takes them: `inner` is the
-    // pairs it wrote.
-    let inner = match wide {
-        Some(plan) if p.input_layout == Layout::ChannelsLast => wide_interior::<M, UP>(p, parts, kept, plan, y, out),
-        _ => 0..0,
-    };
     for x in (0..n).step_by(2) {
-        if inner.contains(&x) {
-            continue;
-        }
         // An odd last column computes its pixel twice and keeps one.
         let x1 = (x + 1).min(n - 1);
+        // The input from the pair's window's top-left pixel on, if read in place.
+        let window = windows
+            .filter(|_| x >= 1 && x + 2 < n)
+            .and_then(|part| part.data.get(((y - 1) * n + x - 1) * part.channels..))
+            .map(|src| (src, part_channels(single)));
+        if window.is_none() {
+            gather::<UP>(p, parts, kept, y, [x, x1], columns);
+        }
         // Adjacent output pixels are adjacent in the output: written in
         // place; an odd last column goes through the scratch pixels.
         let first = x * outs;
@@ -954,24 +1000,93 @@ fn row<M: mac::Mac, const UP: bool>(
             Some(both) if x1 == x + 1 => both.split_at_mut(outs.min(both.len())),
             _ => (&mut scratch0[..], &mut scratch1[..]),
         };
-        if let Some(plan) = wide {
-            gather::<UP>(p, parts, kept, y, [x, x1], columns);
-            M::tile_wide(columns, plan, px0, px1);
-        } else {
-            // The input from the pair's window's top-left pixel on, if read in place.
-            let window = windows
-                .filter(|_| x >= 1 && x + 2 < n)
-                .and_then(|part| part.data.get(((y - 1) * n + x - 1) * part.channels..))
-                .map(|src| (src, part_channels(single)));
-            if window.is_none() {
-                gather::<UP>(p, parts, kept, y, [x, x1], columns);
+        // Four output channels at a time, then a pair, then a single one.
+        let mut quads = p.weights.chunks_exact((8 * depth).max(1));
+        let outputs = px0.chunks_exact_mut(4).zip(px1.chunks_exact_mut(4));
+        for (((o0, o1), four), q) in outputs.zip(quads.by_ref()).zip(quad_params).take(quad_count) {
+            let Some((a, b)) = four.split_at_checked(4 * depth) else {
+                continue;
+            };
+            let (Some((w0, w1)), Some((w2, w3))) = (a.split_at_checked(2 * depth), b.split_at_checked(2 * depth))
+            else {
+                continue;
+            };
+            let [r0, r1] = M::tile_4x2(columns, depth, [w0, w1, w2, w3], q);
+            o0.copy_from_slice(&r0);
+            o1.copy_from_slice(&r1);
+        }
+        let done = 4 * quad_count;
+        let rest = p.weights.get(2 * done * depth..).unwrap_or(&[]);
+        let mut pairs = rest.chunks_exact((4 * depth).max(1));
+        let tail0 = px0.get_mut(done..).unwrap_or(&mut []);
+        let tail1 = px1.get_mut(done..).unwrap_or(&mut []);
+        let outputs = tail0.chunks_exact_mut(2).zip(tail1.chunks_exact_mut(2));
+        for (((o0, o1), rows), pair) in outputs.zip(pairs.by_ref()).zip(pair_params) {
+            let sums = match window {
+                Some((src, c)) => mac::dot_2x2_window(src, c, n, rows),
+                None => M::dot_2x2_rows(columns, depth, rows),
+            };
+            let [r0, r1] = M::requantize_pair(pair, sums);
+            o0.copy_from_slice(&r0);
+            o1.copy_from_slice(&r1);
+        }
+        // An odd last channel: a tile with the same weights twice.
+        if outs % 2 == 1 {
+            let (w, co) = (pairs.remainder(), outs - 1);
+            let [s00, s01, ..] = M::dot_2x2(columns, depth, w, w);
+            if let (Some(c), Some(o0), Some(o1)) = (channels.get(co), px0.get_mut(co), px1.get_mut(co)) {
+                (*o0, *o1) = (requantize(c, s00), requantize(c, s01));
             }
-            tiles::<M>(p, decoded, columns, window, px0, px1);
         }
         if x1 == x {
             if let (Some(dst), Some(src)) = (out.get_mut(first..first + outs), scratch0.get(..outs)) {
                 if dst.len() == src.len() {
                     dst.copy_from_slice(src);
+                }
+            }
+        }
+    }
+}
+
+/// Output row `y` of [`conv2d_checked`] into `out` through the wide tile
+/// (the host's, [`mac::Mac::tile_wide`]): the interior pairs reading their
+/// windows straight from the inputs ([`wide_interior`]), the others from
+/// gathered columns. Apart from [`row`], whose code the Cortex-M7 runs.
+#[inline(always)]
+#[allow(clippy::too_many_arguments)]
+fn row_wide<M: mac::Mac, const UP: bool>(
+    p: &Conv<'_>,
+    parts: &[Part<'_>],
+    kept: &KeptRows<'_>,
+    plan: &M::Plan,
+    columns: &mut Columns,
+    y: usize,
+    out: &mut [i16],
+) {
+    let (n, outs) = (p.size, p.out_channels);
+    let inner = if p.input_layout == Layout::ChannelsLast {
+        wide_interior::<M, UP>(p, parts, kept, plan, y, out)
+    } else {
+        0..0
+    };
+    // The two output pixels of an odd last column's pair.
+    let mut pixels = [[0i16; MAX_OUT_CHANNELS]; 2];
+    for x in (0..n).step_by(2).filter(|x| !inner.contains(x)) {
+        let x1 = (x + 1).min(n - 1);
+        gather::<UP>(p, parts, kept, y, [x, x1], columns);
+        let first = x * outs;
+        let [scratch0, scratch1] = &mut pixels;
+        match out.get_mut(first..first + 2 * outs) {
+            Some(both) if x1 == x + 1 => {
+                let (px0, px1) = both.split_at_mut(outs.min(both.len()));
+                M::tile_wide(columns, plan, px0, px1);
+            }
+            _ => {
+                M::tile_wide(columns, plan, scratch0, scratch1);
+                if let (Some(dst), Some(src)) = (out.get_mut(first..first + outs), scratch0.get(..outs)) {
+                    if dst.len() == src.len() {
+                        dst.copy_from_slice(src);
+                    }
                 }
             }
         }
@@ -1009,70 +1124,6 @@ fn wide_interior<M: mac::Mac, const UP: bool>(
         first..end
     } else {
         0..0
-    }
-}
-
-/// The quads, pairs and odd last channel of one pixel pair, from the
-/// gathered columns or, where `window` is given, straight from the input.
-#[inline(always)]
-fn tiles<M: mac::Mac>(
-    p: &Conv<'_>,
-    decoded: &Decoded<'_, M::Plan>,
-    columns: &Columns,
-    window: Option<(&[i16], usize)>,
-    px0: &mut [i16],
-    px1: &mut [i16],
-) {
-    let (n, depth, outs) = (p.size, p.depth().max(1), p.out_channels);
-    let Decoded {
-        channels,
-        quads: quad_params,
-        quad_count,
-        pairs: pair_params,
-        act_min,
-        act_max,
-        ..
-    } = *decoded;
-    let requantize = |ch: &Channel, sum: i32| {
-        ch.requantizer
-            .to_activation(ch.bias.wrapping_add(sum), p.output_zero_point, act_min, act_max)
-    };
-    // Four output channels at a time, then a pair, then a single one.
-    let mut quads = p.weights.chunks_exact((8 * depth).max(1));
-    let outputs = px0.chunks_exact_mut(4).zip(px1.chunks_exact_mut(4));
-    for (((o0, o1), four), q) in outputs.zip(quads.by_ref()).zip(quad_params).take(quad_count) {
-        let Some((a, b)) = four.split_at_checked(4 * depth) else {
-            continue;
-        };
-        let (Some((w0, w1)), Some((w2, w3))) = (a.split_at_checked(2 * depth), b.split_at_checked(2 * depth)) else {
-            continue;
-        };
-        let [r0, r1] = M::tile_4x2(columns, depth, [w0, w1, w2, w3], q);
-        o0.copy_from_slice(&r0);
-        o1.copy_from_slice(&r1);
-    }
-    let done = 4 * quad_count;
-    let rest = p.weights.get(2 * done * depth..).unwrap_or(&[]);
-    let mut pairs = rest.chunks_exact((4 * depth).max(1));
-    let tail0 = px0.get_mut(done..).unwrap_or(&mut []);
-    let tail1 = px1.get_mut(done..).unwrap_or(&mut []);
-    let outputs = tail0.chunks_exact_mut(2).zip(tail1.chunks_exact_mut(2));
-    for (((o0, o1), rows), pair) in outputs.zip(pairs.by_ref()).zip(pair_params) {
-        let sums = match window {
-            Some((src, c)) => mac::dot_2x2_window(src, c, n, rows),
-            None => M::dot_2x2_rows(columns, depth, rows),
-        };
-        let [r0, r1] = M::requantize_pair(pair, sums);
-        o0.copy_from_slice(&r0);
-        o1.copy_from_slice(&r1);
-    }
-    // An odd last channel: a tile with the same weights twice.
-    if outs % 2 == 1 {
-        let (w, co) = (pairs.remainder(), outs - 1);
-        let [s00, s01, ..] = M::dot_2x2(columns, depth, w, w);
-        if let (Some(c), Some(o0), Some(o1)) = (channels.get(co), px0.get_mut(co), px1.get_mut(co)) {
-            (*o0, *o1) = (requantize(c, s00), requantize(c, s01));
-        }
     }
 }
 

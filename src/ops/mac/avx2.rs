@@ -42,6 +42,7 @@ macro_rules! vector_mac {
         impl super::sealed::Sealed for $ty {}
         impl Mac for $ty {
             const QUADS: bool = true;
+            const WIDE: bool = true;
             type Plan = Wide;
 
             #[inline(always)]
