@@ -210,7 +210,7 @@ pub mod section {
     pub const WEIGHTS: usize = 0;
     /// Convolution and head: one `i32` bias per output channel. In the blob
     /// the distributional head's prior offsets follow them in this section;
-    /// the parser hands them apart ([`super::Record::prior_offsets`]).
+    /// the parser hands them apart ([`super::Record::biases_and_prior_offsets`]).
     pub const BIAS: usize = 1;
     /// Convolution and head: one `(i32 multiplier, i32 shift)` per output channel.
     pub const CHANNEL_REQUANT: usize = 2;

@@ -470,7 +470,7 @@ pub fn cell_distribution(p: &CdfHead<'_>, pixel: &[i16], prior: Option<&i8>) -> 
 }
 
 /// The step of a cell whose distribution is `c` ([`cell_distribution`])
-/// at trade-off `tradeoff` and tie margin `tie_margin`: [`decide`]'s rule
+/// at trade-off `tradeoff` and tie margin `tie_margin`: the fast path's rule
 /// on the whole of `c` (its early stop never changes the step).
 pub fn decide_from(c: &[i32; BINS], tradeoff: i32, tie_margin: TieMargin) -> U5F3 {
     let shift = TRADEOFF_BITS - PROBABILITY_BITS;

@@ -29,8 +29,15 @@
 //!   and its own `check_mac`), the digests of every map against the host's.
 //! - **Everywhere else**: each pixel's column in reduction order, so that the
 //!   safe loop of [`dot_2x2`] vectorizes; with the `std` feature on x86-64,
-//!   [`with_vector_extensions`] runs the convolution and the addition
-//!   compiled for AVX2 (and AVX-VNNI) when the CPU has them.
+//!   [`with_vector_extensions`] runs the convolution, the additions and the
+//!   gate compiled for AVX2 (with AVX-VNNI or AVX-512 VNNI where the CPU has
+//!   them). There a convolution whose channels come in eights takes the
+//!   wide tile ([`Mac::tile_wide`]): weights laid out once per call as
+//!   eight channels' words per reduction pair ([`Mac::plan_wide`]), each
+//!   column pair broadcast, the sums leaving the loop as a vector of eight
+//!   channels (no reduction across lanes), and a row's interior pairs read
+//!   straight from the inputs' [`Windows`] ([`Mac::tile_wide_windows`]),
+//!   not gathered. The Cortex-M7 compiles none of it ([`Mac::WIDE`]).
 //!
 //! All compute the same integer sums in wrapping `i32` arithmetic, so the
 //! result is the same on every target; [`dot_2x2_portable`] is the safe path
@@ -38,7 +45,7 @@
 //! firmware under QEMU) hold every other path to it bit for bit.
 //!
 //! One file per back end: `portable.rs` (safe, everywhere), `dsp.rs`
-//! (`SMLAD`, Cortex-M), `avx2.rs` (AVX2 and AVX-VNNI, x86-64 with `std`);
+//! (`SMLAD`, Cortex-M), `avx2.rs` (AVX2, AVX-VNNI and AVX-512 VNNI, x86-64 with `std`);
 //! this file holds what they share: the columns, the tiles' requantization
 //! and the dispatch. `unsafe` is allowed in this folder only, each block
 //! with its `SAFETY` comment.
@@ -865,9 +872,10 @@ pub trait Kernel {
 
 /// Runs `kernel` compiled for the best vector extension this host has: with
 /// the `std` feature on x86-64, AVX2 when the CPU reports it (`vpmaddwd` on
-/// 16 int16 lanes), with AVX-VNNI too where it has that (`vpdpwssd`), else
-/// the baseline. Both compute the same integer sums,
-/// so the results are the same bit for bit.
+/// 16 int16 lanes), with AVX-512 VNNI (on 256-bit vectors, whose `vpdpwssd`
+/// takes its broadcast operand from memory) or else AVX-VNNI too where it
+/// has that, else the baseline. All compute the same integer sums, so the
+/// results are the same bit for bit.
 #[inline(always)]
 pub fn with_vector_extensions<K: Kernel>(kernel: K) -> K::Output {
     #[cfg(all(not(eomap_dsp), feature = "std", target_arch = "x86_64"))]
