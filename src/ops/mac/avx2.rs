@@ -357,10 +357,21 @@ fn store_groups<const G: usize, const C: usize>(
 }
 
 /// Defines the wide tile of one back end: `$tile` runs its groups of eight
-/// channels four, two and one at a time (`$groups::<G, C>`), `$madd` its
-/// multiply-accumulate.
+/// channels four, two and one at a time (`$groups::<G, C>`, with `C` the
+/// accumulators per group and pixel given for each `G`), `$madd` its
+/// multiply-accumulate. With 16 vector registers (AVX2, AVX-VNNI) eight
+/// accumulators in flight; with AVX-512's 32, sixteen: measured on the
+/// shipped model, 5 to 15 % less time for the layers of 16 and 32 channels.
 macro_rules! wide_tile {
-    ($tile:ident, $groups:ident, $windows:ident, $window_groups:ident, $features:literal, $madd:expr) => {
+    (
+        $tile:ident,
+        $groups:ident,
+        $windows:ident,
+        $window_groups:ident,
+        $features:literal,
+        [$c4:literal, $c2:literal, $c1:literal],
+        $madd:expr
+    ) => {
         #[target_feature(enable = $features)]
         #[inline]
         fn $groups<const G: usize, const C: usize>(columns: &Columns, plan: &Wide, first: usize, px: [&mut [i16]; 2]) {
@@ -399,13 +410,13 @@ macro_rules! wide_tile {
                     let left = plan.groups - first;
                     let px = [&mut *px0, &mut *px1];
                     first += if left >= 4 {
-                        $window_groups::<4, 1>(windows, i, plan, first, px);
+                        $window_groups::<4, $c4>(windows, i, plan, first, px);
                         4
                     } else if left >= 2 {
-                        $window_groups::<2, 2>(windows, i, plan, first, px);
+                        $window_groups::<2, $c2>(windows, i, plan, first, px);
                         2
                     } else {
-                        $window_groups::<1, 4>(windows, i, plan, first, px);
+                        $window_groups::<1, $c1>(windows, i, plan, first, px);
                         1
                     };
                 }
@@ -422,13 +433,13 @@ macro_rules! wide_tile {
                 let left = plan.groups - first;
                 let px = [&mut *px0, &mut *px1];
                 first += if left >= 4 {
-                    $groups::<4, 1>(columns, plan, first, px);
+                    $groups::<4, $c4>(columns, plan, first, px);
                     4
                 } else if left >= 2 {
-                    $groups::<2, 2>(columns, plan, first, px);
+                    $groups::<2, $c2>(columns, plan, first, px);
                     2
                 } else {
-                    $groups::<1, 4>(columns, plan, first, px);
+                    $groups::<1, $c1>(columns, plan, first, px);
                     1
                 };
             }
@@ -442,6 +453,7 @@ wide_tile!(
     tile_wide_windows,
     wide_window_groups,
     "avx2",
+    [1, 2, 4],
     |a, w, x| _mm256_add_epi32(a, _mm256_madd_epi16(w, x))
 );
 wide_tile!(
@@ -450,6 +462,7 @@ wide_tile!(
     tile_wide_windows_vnni,
     wide_window_groups_vnni,
     "avx2,avxvnni",
+    [1, 2, 4],
     |a, w, x| _mm256_dpwssd_avx_epi32(a, w, x)
 );
 wide_tile!(
@@ -458,6 +471,7 @@ wide_tile!(
     tile_wide_windows_avx512_vnni,
     wide_window_groups_avx512_vnni,
     "avx2,avx512f,avx512bw,avx512vl,avx512vnni",
+    [2, 4, 8],
     |a, w, x| _mm256_dpwssd_epi32(a, w, x)
 );
 

@@ -1055,6 +1055,29 @@ mod tests {
                 Some([px0, px1])
             }
         }
+        /// The same through [`Mac::tile_wide_windows`]: the columns laid out in
+        /// `src` as `rows` runs, each run of pixel 0 then of pixel 1.
+        struct WideWindows<'a>(&'a [i16], Window, &'a [u8], usize, &'a [Channel], Output);
+        impl Kernel for WideWindows<'_> {
+            type Output = Option<[[i16; MAX_OUTS]; 2]>;
+            fn run<M: Mac>(self) -> Self::Output {
+                let WideWindows(src, window, weights, depth, channels, output) = self;
+                let mut plan = M::Plan::new();
+                let mut windows = Windows::default();
+                if !M::plan_wide(&mut plan, weights, depth, channels, output) || !windows.push(src, window) {
+                    return None;
+                }
+                let mut out = [i16::MIN; 2 * MAX_OUTS];
+                let outs = channels.len();
+                if !M::tile_wide_windows(&windows, 1, &plan, &mut out[..2 * outs]) {
+                    return None;
+                }
+                let mut px = [[i16::MIN; MAX_OUTS]; 2];
+                px[0][..outs].copy_from_slice(&out[..outs]);
+                px[1][..outs].copy_from_slice(&out[outs..2 * outs]);
+                Some(px)
+            }
+        }
         let mut state = 0x2545_f491u32;
         let mut next = move || {
             state ^= state << 13;
@@ -1119,24 +1142,56 @@ mod tests {
                     assert_eq!(px1[..outs], expected[1][..outs], "{what}: pixel 1, {outs} x {depth}");
                     assert!(px0[outs..].iter().chain(&px1[outs..]).all(|&v| v == i16::MIN));
                 }
-                None => assert!(!takes || what == "baseline", "{what}: refused {outs} x {depth}"),
+                None => assert!(
+                    !takes || what.starts_with("baseline"),
+                    "{what}: refused {outs} x {depth}"
+                ),
             };
+            // The columns as windows: three runs where the depth splits so, else one.
+            let rows = if depth % 6 == 0 { 3 } else { 1 };
+            let run = depth / rows;
+            let mut src = [0i16; 2 * MAX_DEPTH];
+            for (k, v) in src.iter_mut().enumerate().take(2 * depth) {
+                let (r, rest) = (k / (2 * run), k % (2 * run));
+                *v = columns.get(rest / run, r * run + rest % run) as i16;
+            }
+            let window = Window {
+                start: 0,
+                row_stride: 2 * run,
+                rows,
+                tap_stride: 0,
+                taps: 1,
+                run,
+                k_stride: run,
+                k_offset: 0,
+                pixel_step: run,
+            };
+            let src = &src[..2 * depth];
             check(
                 WideTile(&columns, depth, weights, channels, output).run::<Baseline>(),
+                "baseline",
+            );
+            check(
+                WideWindows(src, window, weights, depth, channels, output).run::<Baseline>(),
                 "baseline",
             );
             #[cfg(all(not(eomap_dsp), feature = "std", target_arch = "x86_64"))]
             {
                 let tile = || WideTile(&columns, depth, weights, channels, output);
+                let windows = || WideWindows(src, window, weights, depth, channels, output);
                 if std::is_x86_feature_detected!("avx2") {
                     // SAFETY: AVX2 is present (checked).
                     check(unsafe { avx2::run(tile()) }, "avx2");
-                    ran += 1;
+                    // SAFETY: as above.
+                    check(unsafe { avx2::run(windows()) }, "avx2, windows");
+                    ran += 2;
                 }
                 if std::is_x86_feature_detected!("avx2") && std::is_x86_feature_detected!("avxvnni") {
                     // SAFETY: AVX2 and AVX-VNNI are present (checked).
                     check(unsafe { avx2::run_vnni(tile()) }, "avx-vnni");
-                    ran += 1;
+                    // SAFETY: as above.
+                    check(unsafe { avx2::run_vnni(windows()) }, "avx-vnni, windows");
+                    ran += 2;
                 }
                 if std::is_x86_feature_detected!("avx2")
                     && std::is_x86_feature_detected!("avx512f")
@@ -1146,7 +1201,9 @@ mod tests {
                 {
                     // SAFETY: AVX2 and the AVX-512 parts are present (checked).
                     check(unsafe { avx2::run_avx512_vnni(tile()) }, "avx512-vnni");
-                    ran += 1;
+                    // SAFETY: as above.
+                    check(unsafe { avx2::run_avx512_vnni(windows()) }, "avx512-vnni, windows");
+                    ran += 2;
                 }
             }
         }
