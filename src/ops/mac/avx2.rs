@@ -210,6 +210,47 @@ impl Wide {
     }
 }
 
+/// Adds reduction pairs `j0..j0 + count` to `acc` (`[pixel][group][chain]`):
+/// pair `j0 + h` of each pixel is the word at `p0`, `p1` (`*const i16`) plus
+/// `2 h` halves, broadcast, times the plan's words of groups `first..first +
+/// G`, into chain `h % C` (the last `count % C` pairs into chain 0). The
+/// caller makes sure that `2 · count` halves are readable at `p0` and at
+/// `p1`, that `j0 + count <= plan.pairs`, and that `(first + G) · pairs · 8
+/// <= MAX_WORDS`: then every read below is inside its buffer.
+macro_rules! accumulate_pairs {
+    ($acc:ident, $plan:ident, $first:ident, $p0:expr, $p1:expr, $j0:expr, $count:expr, $madd:expr) => {{
+        let (p0, p1, j0, count): (*const i16, *const i16, usize, usize) = ($p0, $p1, $j0, $count);
+        let (words, pairs) = ($plan.words.as_ptr(), $plan.pairs);
+        let mut step = |h: usize, c: usize| {
+            // SAFETY: `h < count`: halves `2 h, 2 h + 1` are among the `2 · count`
+            // readable at `p0` and `p1` (the caller's promise); unaligned reads.
+            let (x0, x1) = unsafe {
+                (
+                    _mm256_set1_epi32(p0.add(2 * h).cast::<i32>().read_unaligned()),
+                    _mm256_set1_epi32(p1.add(2 * h).cast::<i32>().read_unaligned()),
+                )
+            };
+            for g in 0..G {
+                // SAFETY: `((first + g) · pairs + j0 + h + 1) · 8 <= (first + G) · pairs · 8
+                // <= MAX_WORDS` (`j0 + h < pairs`, the caller's promise): eight
+                // words inside `plan.words`.
+                let w = unsafe { _mm256_loadu_si256(words.add((($first + g) * pairs + j0 + h) * LANES).cast()) };
+                $acc[0][g][c] = $madd($acc[0][g][c], w, x0);
+                $acc[1][g][c] = $madd($acc[1][g][c], w, x1);
+            }
+        };
+        let whole = count - count % C;
+        for h in (0..whole).step_by(C) {
+            for c in 0..C {
+                step(h + c, c);
+            }
+        }
+        for h in whole..count {
+            step(h, 0);
+        }
+    }};
+}
+
 /// [`Mac::tile_wide`] on a [`Wide`] plan: `G` groups of eight channels at
 /// a time from group `first` on, `C` accumulators per group and pixel
 /// (reduction pairs `j, j + C, …` in each), so that `2 · G · C` sums are
@@ -220,40 +261,14 @@ impl Wide {
 macro_rules! wide_groups_body {
     ($columns:ident, $plan:ident, $first:ident, $px:ident, $madd:expr) => {{
         let (columns, plan, first) = ($columns, $plan, $first);
-        let pairs = plan.pairs.min(HALVES / 4);
         let (col0, col1) = columns.halves.split_at(HALVES / 2);
-        let words = plan.words.as_ptr();
-        if (first + G) * pairs * LANES > MAX_WORDS {
+        if (first + G) * plan.pairs * LANES > MAX_WORDS {
             return;
         }
         let mut acc = [[[_mm256_setzero_si256(); C]; G]; 2];
-        // Pair `at` into accumulator `c` of every group and both pixels.
-        let mut step = |at: usize, c: usize| {
-            // SAFETY: `at < pairs <= HALVES / 4`: halves `2 at, 2 at + 1`
-            // are within both columns (HALVES / 2 halves each); unaligned reads.
-            let (x0, x1) = unsafe {
-                (
-                    _mm256_set1_epi32(col0.as_ptr().add(2 * at).cast::<i32>().read_unaligned()),
-                    _mm256_set1_epi32(col1.as_ptr().add(2 * at).cast::<i32>().read_unaligned()),
-                )
-            };
-            for g in 0..G {
-                // SAFETY: `((first + g) · pairs + at + 1) · 8 <= (first + G) · pairs · 8 <= MAX_WORDS`
-                // (tested above): eight words inside `plan.words`.
-                let w = unsafe { _mm256_loadu_si256(words.add(((first + g) * pairs + at) * LANES).cast()) };
-                acc[0][g][c] = $madd(acc[0][g][c], w, x0);
-                acc[1][g][c] = $madd(acc[1][g][c], w, x1);
-            }
-        };
-        let whole = pairs - pairs % C;
-        for j in (0..whole).step_by(C) {
-            for c in 0..C {
-                step(j + c, c);
-            }
-        }
-        for at in whole..pairs {
-            step(at, 0);
-        }
+        // Both columns hold `HALVES / 2 >= 2 · count` halves.
+        let count = plan.pairs.min(HALVES / 4);
+        accumulate_pairs!(acc, plan, first, col0.as_ptr(), col1.as_ptr(), 0, count, $madd);
         store_groups(&acc, plan, first, $px);
     }};
 }
@@ -267,9 +282,7 @@ macro_rules! wide_groups_body {
 macro_rules! wide_windows_body {
     ($windows:ident, $i:ident, $plan:ident, $first:ident, $px:ident, $madd:expr) => {{
         let (windows, i, plan, first) = ($windows, $i, $plan, $first);
-        let pairs = plan.pairs;
-        let words = plan.words.as_ptr();
-        if (first + G) * pairs * LANES > MAX_WORDS {
+        if (first + G) * plan.pairs * LANES > MAX_WORDS {
             return;
         }
         let mut acc = [[[_mm256_setzero_si256(); C]; G]; 2];
@@ -283,37 +296,10 @@ macro_rules! wide_windows_body {
                         src.as_ptr().wrapping_add(at),
                         src.as_ptr().wrapping_add(at + w.pixel_step),
                     );
-                    // Pair `h` of the run into accumulator `c`.
-                    let mut step = |h: usize, c: usize| {
-                        // SAFETY: `2 h + 2 <= run`, and `at + pixel_step + run <=
-                        // source_end + 2 i · pixel_step <= src.len()` (`fit_for`):
-                        // both words are inside `src`; unaligned reads.
-                        let (x0, x1) = unsafe {
-                            (
-                                _mm256_set1_epi32(p0.add(2 * h).cast::<i32>().read_unaligned()),
-                                _mm256_set1_epi32(p1.add(2 * h).cast::<i32>().read_unaligned()),
-                            )
-                        };
-                        for g in 0..G {
-                            // SAFETY: `j0 + h < reduction_end / 2 <= pairs`
-                            // (`window_checks`), so as in `wide_groups_body` the
-                            // eight words are inside `plan.words`.
-                            let w =
-                                unsafe { _mm256_loadu_si256(words.add(((first + g) * pairs + j0 + h) * LANES).cast()) };
-                            acc[0][g][c] = $madd(acc[0][g][c], w, x0);
-                            acc[1][g][c] = $madd(acc[1][g][c], w, x1);
-                        }
-                    };
-                    let half = w.run / 2;
-                    let whole = half - half % C;
-                    for h in (0..whole).step_by(C) {
-                        for c in 0..C {
-                            step(h + c, c);
-                        }
-                    }
-                    for h in whole..half {
-                        step(h, 0);
-                    }
+                    // `at + pixel_step + run <= source_end + 2 i · pixel_step <=
+                    // src.len()` (`fit_for`): both runs are inside `src`; `j0 +
+                    // run / 2 <= reduction_end / 2 <= pairs` (`window_checks`).
+                    accumulate_pairs!(acc, plan, first, p0, p1, j0, w.run / 2, $madd);
                 }
             }
         }
