@@ -1055,11 +1055,11 @@ mod tests {
                 Some([px0, px1])
             }
         }
-        /// The same through [`Mac::tile_wide_windows`]: the columns laid out in
-        /// `src` as `rows` runs, each run of pixel 0 then of pixel 1.
+        /// The same through [`Mac::tile_wide_windows`], two pixel pairs: the
+        /// columns laid out in `src` as `rows` runs, each run of pixels 0, 1, 1, 0.
         struct WideWindows<'a>(&'a [i16], Window, &'a [u8], usize, &'a [Channel], Output);
         impl Kernel for WideWindows<'_> {
-            type Output = Option<[[i16; MAX_OUTS]; 2]>;
+            type Output = Option<[[i16; MAX_OUTS]; 4]>;
             fn run<M: Mac>(self) -> Self::Output {
                 let WideWindows(src, window, weights, depth, channels, output) = self;
                 let mut plan = M::Plan::new();
@@ -1067,14 +1067,15 @@ mod tests {
                 if !M::plan_wide(&mut plan, weights, depth, channels, output) || !windows.push(src, window) {
                     return None;
                 }
-                let mut out = [i16::MIN; 2 * MAX_OUTS];
+                let mut out = [i16::MIN; 4 * MAX_OUTS];
                 let outs = channels.len();
-                if !M::tile_wide_windows(&windows, 1, &plan, &mut out[..2 * outs]) {
+                if !M::tile_wide_windows(&windows, 2, &plan, &mut out[..4 * outs]) {
                     return None;
                 }
-                let mut px = [[i16::MIN; MAX_OUTS]; 2];
-                px[0][..outs].copy_from_slice(&out[..outs]);
-                px[1][..outs].copy_from_slice(&out[outs..2 * outs]);
+                let mut px = [[i16::MIN; MAX_OUTS]; 4];
+                for (q, p) in px.iter_mut().enumerate() {
+                    p[..outs].copy_from_slice(&out[q * outs..(q + 1) * outs]);
+                }
                 Some(px)
             }
         }
@@ -1150,14 +1151,15 @@ mod tests {
             // The columns as windows: three runs where the depth splits so, else one.
             let rows = if depth % 6 == 0 { 3 } else { 1 };
             let run = depth / rows;
-            let mut src = [0i16; 2 * MAX_DEPTH];
-            for (k, v) in src.iter_mut().enumerate().take(2 * depth) {
-                let (r, rest) = (k / (2 * run), k % (2 * run));
-                *v = columns.get(rest / run, r * run + rest % run) as i16;
+            let mut src = [0i16; 4 * MAX_DEPTH];
+            for (k, v) in src.iter_mut().enumerate().take(4 * depth) {
+                let (r, rest) = (k / (4 * run), k % (4 * run));
+                let pixel = [0, 1, 1, 0][rest / run];
+                *v = columns.get(pixel, r * run + rest % run) as i16;
             }
             let window = Window {
                 start: 0,
-                row_stride: 2 * run,
+                row_stride: 4 * run,
                 rows,
                 tap_stride: 0,
                 taps: 1,
@@ -1166,14 +1168,19 @@ mod tests {
                 k_offset: 0,
                 pixel_step: run,
             };
-            let src = &src[..2 * depth];
+            let src = &src[..4 * depth];
+            // Four pixels, 0, 1, 1, 0: the second pair's outputs are the first's swapped.
+            let check_windows = |got: Option<[[i16; MAX_OUTS]; 4]>, what: &str| {
+                check(got.map(|[a, b, ..]| [a, b]), what);
+                check(got.map(|[.., c, d]| [d, c]), what);
+            };
             check(
                 WideTile(&columns, depth, weights, channels, output).run::<Baseline>(),
                 "baseline",
             );
-            check(
+            check_windows(
                 WideWindows(src, window, weights, depth, channels, output).run::<Baseline>(),
-                "baseline",
+                "baseline, windows",
             );
             #[cfg(all(not(eomap_dsp), feature = "std", target_arch = "x86_64"))]
             {
@@ -1183,14 +1190,14 @@ mod tests {
                     // SAFETY: AVX2 is present (checked).
                     check(unsafe { avx2::run(tile()) }, "avx2");
                     // SAFETY: as above.
-                    check(unsafe { avx2::run(windows()) }, "avx2, windows");
+                    check_windows(unsafe { avx2::run(windows()) }, "avx2, windows");
                     ran += 2;
                 }
                 if std::is_x86_feature_detected!("avx2") && std::is_x86_feature_detected!("avxvnni") {
                     // SAFETY: AVX2 and AVX-VNNI are present (checked).
                     check(unsafe { avx2::run_vnni(tile()) }, "avx-vnni");
                     // SAFETY: as above.
-                    check(unsafe { avx2::run_vnni(windows()) }, "avx-vnni, windows");
+                    check_windows(unsafe { avx2::run_vnni(windows()) }, "avx-vnni, windows");
                     ran += 2;
                 }
                 if std::is_x86_feature_detected!("avx2")
@@ -1202,7 +1209,7 @@ mod tests {
                     // SAFETY: AVX2 and the AVX-512 parts are present (checked).
                     check(unsafe { avx2::run_avx512_vnni(tile()) }, "avx512-vnni");
                     // SAFETY: as above.
-                    check(unsafe { avx2::run_avx512_vnni(windows()) }, "avx512-vnni, windows");
+                    check_windows(unsafe { avx2::run_avx512_vnni(windows()) }, "avx512-vnni, windows");
                     ran += 2;
                 }
             }
