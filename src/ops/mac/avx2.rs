@@ -358,7 +358,7 @@ macro_rules! wide_tile {
         $windows:ident,
         $window_groups:ident,
         $features:literal,
-        [$c4:literal, $c2:literal, $c1:literal, $q1:literal],
+        [$c4:literal, $c2:literal, $c1:literal, $q1:literal, $q2:literal],
         $madd:expr
     ) => {
         #[target_feature(enable = $features)]
@@ -392,18 +392,29 @@ macro_rules! wide_tile {
             {
                 return false;
             }
+            // One or two groups of eight channels: four pixels at a time
+            // share each weight load (measured: 0.82× the time of two pairs
+            // for the 8-channel layers at 64×64, about 0.9× for the 16-channel ones).
             let mut done = 0;
-            if plan.groups == 1 {
-                // One group of eight channels: four pixels at a time share
-                // each weight load (measured: 0.82× the time of two pairs for the
-                // 8-channel layers at 64×64).
-                for (n, four) in out.chunks_exact_mut(4 * outs).take(pixel_pairs / 2).enumerate() {
-                    let (a, rest) = four.split_at_mut(outs);
-                    let (b, rest) = rest.split_at_mut(outs);
-                    let (c, d) = rest.split_at_mut(outs);
-                    $window_groups::<1, $q1, 4>(windows, 2 * n, plan, 0, [a, b, c, d]);
-                    done = 2 * n + 2;
-                }
+            macro_rules! four_pixels {
+                ($g:literal, $c:literal) => {
+                    for (n, four) in out
+                        .chunks_exact_mut(4 * outs)
+                        .take(pixel_pairs / 2)
+                        .enumerate()
+                    {
+                        let (a, rest) = four.split_at_mut(outs);
+                        let (b, rest) = rest.split_at_mut(outs);
+                        let (c, d) = rest.split_at_mut(outs);
+                        $window_groups::<$g, $c, 4>(windows, 2 * n, plan, 0, [a, b, c, d]);
+                        done = 2 * n + 2;
+                    }
+                };
+            }
+            match plan.groups {
+                1 => four_pixels!(1, $q1),
+                2 => four_pixels!(2, $q2),
+                _ => {}
             }
             let rest = out.get_mut(done * 2 * outs..).unwrap_or(&mut []);
             for (n, two) in rest
@@ -461,7 +472,7 @@ wide_tile!(
     tile_wide_windows,
     wide_window_groups,
     "avx2",
-    [1, 2, 4, 2],
+    [1, 2, 4, 2, 1],
     |a, w, x| _mm256_add_epi32(a, _mm256_madd_epi16(w, x))
 );
 wide_tile!(
@@ -470,7 +481,7 @@ wide_tile!(
     tile_wide_windows_vnni,
     wide_window_groups_vnni,
     "avx2,avxvnni",
-    [1, 2, 4, 2],
+    [1, 2, 4, 2, 1],
     |a, w, x| _mm256_dpwssd_avx_epi32(a, w, x)
 );
 wide_tile!(
@@ -479,7 +490,7 @@ wide_tile!(
     tile_wide_windows_avx512_vnni,
     wide_window_groups_avx512_vnni,
     "avx2,avx512f,avx512bw,avx512vl,avx512vnni",
-    [2, 4, 8, 4],
+    [2, 4, 8, 4, 2],
     |a, w, x| _mm256_dpwssd_epi32(a, w, x)
 );
 
