@@ -27,6 +27,16 @@ pub fn run_vnni<K: Kernel>(kernel: K) -> K::Output {
     kernel.run::<Vnni>()
 }
 
+/// Whether the CPU has what [`run_avx512_vnni`] is compiled for.
+#[inline]
+pub fn has_avx512_vnni() -> bool {
+    std::is_x86_feature_detected!("avx2")
+        && std::is_x86_feature_detected!("avx512f")
+        && std::is_x86_feature_detected!("avx512bw")
+        && std::is_x86_feature_detected!("avx512vl")
+        && std::is_x86_feature_detected!("avx512vnni")
+}
+
 /// Runs a kernel compiled with AVX2 and AVX-512 VNNI (on 256-bit vectors),
 /// handing it [`Avx512Vnni`].
 #[target_feature(enable = "avx2,avx512f,avx512bw,avx512vl,avx512vnni")]
@@ -345,6 +355,29 @@ fn store_groups<const G: usize, const C: usize, const P: usize>(
     }
 }
 
+/// One pixel pair through `$f`, the plan's groups of eight channels four,
+/// two and one at a time: `$f::<G, C $(, P)?>($($arg,)* first, [px0, px1])`
+/// with `C` the accumulators given for each `G`.
+macro_rules! by_group_blocks {
+    ($plan:ident, $px0:ident, $px1:ident, [$c4:literal, $c2:literal, $c1:literal], $f:ident $(, $p:literal)?; $($arg:expr),*) => {{
+        let mut first = 0;
+        while first < $plan.groups.min(MAX_GROUPS) {
+            let left = $plan.groups - first;
+            let px = [&mut *$px0, &mut *$px1];
+            first += if left >= 4 {
+                $f::<4, $c4 $(, $p)?>($($arg,)* first, px);
+                4
+            } else if left >= 2 {
+                $f::<2, $c2 $(, $p)?>($($arg,)* first, px);
+                2
+            } else {
+                $f::<1, $c1 $(, $p)?>($($arg,)* first, px);
+                1
+            };
+        }
+    }};
+}
+
 /// Defines the wide tile of one back end: `$tile` runs its groups of eight
 /// channels four, two and one at a time (`$groups::<G, C>`, with `C` the
 /// accumulators per group and pixel given for each `G`), `$madd` its
@@ -422,23 +455,8 @@ macro_rules! wide_tile {
                 .take(pixel_pairs - done)
                 .enumerate()
             {
-                let i = done + n;
                 let (px0, px1) = two.split_at_mut(outs);
-                let mut first = 0;
-                while first < plan.groups.min(MAX_GROUPS) {
-                    let left = plan.groups - first;
-                    let px = [&mut *px0, &mut *px1];
-                    first += if left >= 4 {
-                        $window_groups::<4, $c4, 2>(windows, i, plan, first, px);
-                        4
-                    } else if left >= 2 {
-                        $window_groups::<2, $c2, 2>(windows, i, plan, first, px);
-                        2
-                    } else {
-                        $window_groups::<1, $c1, 2>(windows, i, plan, first, px);
-                        1
-                    };
-                }
+                by_group_blocks!(plan, px0, px1, [$c4, $c2, $c1], $window_groups, 2; windows, done + n, plan);
             }
             true
         }
@@ -447,21 +465,7 @@ macro_rules! wide_tile {
         #[target_feature(enable = $features)]
         #[inline]
         fn $tile(columns: &Columns, plan: &Wide, px0: &mut [i16], px1: &mut [i16]) {
-            let mut first = 0;
-            while first < plan.groups.min(MAX_GROUPS) {
-                let left = plan.groups - first;
-                let px = [&mut *px0, &mut *px1];
-                first += if left >= 4 {
-                    $groups::<4, $c4>(columns, plan, first, px);
-                    4
-                } else if left >= 2 {
-                    $groups::<2, $c2>(columns, plan, first, px);
-                    2
-                } else {
-                    $groups::<1, $c1>(columns, plan, first, px);
-                    1
-                };
-            }
+            by_group_blocks!(plan, px0, px1, [$c4, $c2, $c1], $groups; columns, plan);
         }
     };
 }

@@ -880,12 +880,7 @@ pub trait Kernel {
 pub fn with_vector_extensions<K: Kernel>(kernel: K) -> K::Output {
     #[cfg(all(not(eomap_dsp), feature = "std", target_arch = "x86_64"))]
     {
-        if std::is_x86_feature_detected!("avx2")
-            && std::is_x86_feature_detected!("avx512f")
-            && std::is_x86_feature_detected!("avx512bw")
-            && std::is_x86_feature_detected!("avx512vl")
-            && std::is_x86_feature_detected!("avx512vnni")
-        {
+        if avx2::has_avx512_vnni() {
             // SAFETY: the CPU has AVX2 and these AVX-512 parts (checked just
             // above), the one requirement of calling a function compiled with them.
             return unsafe { avx2::run_avx512_vnni(kernel) };
@@ -1200,12 +1195,7 @@ mod tests {
                     check_windows(unsafe { avx2::run_vnni(windows()) }, "avx-vnni, windows");
                     ran += 2;
                 }
-                if std::is_x86_feature_detected!("avx2")
-                    && std::is_x86_feature_detected!("avx512f")
-                    && std::is_x86_feature_detected!("avx512bw")
-                    && std::is_x86_feature_detected!("avx512vl")
-                    && std::is_x86_feature_detected!("avx512vnni")
-                {
+                if avx2::has_avx512_vnni() {
                     // SAFETY: AVX2 and the AVX-512 parts are present (checked).
                     check(unsafe { avx2::run_avx512_vnni(tile()) }, "avx512-vnni");
                     // SAFETY: as above.
