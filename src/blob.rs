@@ -8,7 +8,7 @@
 //! 8       4              total length in bytes, CRC included
 //! 12      4              architecture hash (arch::ARCH_HASH)
 //! 16      2              input channels
-//! 18      2              activation bits, 8 to 13 (ops::ActivationBits)
+//! 18      2              activation bits, 8 to 16 (ops::ActivationBits)
 //! 20      88 x layers    layer records, in arch::LAYERS order (below)
 //! ...                    data sections, each 4-byte aligned
 //! len-4   4              CRC-32 (IEEE) of every byte before it
@@ -23,7 +23,8 @@
 //! 24 3 x (i32 multiplier, i32 shift)   scalar requantizations (add: a, b, out;
 //!                                       gate: out; softmax: logit gap to table index;
 //!                                       distributional head: the first is its
-//!                                       tie margin (δ, δ_s), the others unused)
+//!                                       tie margin (δ, δ_s), the second its
+//!                                       table format (code, 0), the third unused)
 //! 48 f32 input scale   52 f32 output scale   (for tools only; inference never reads them)
 //! 56 4 x (u32 offset, u32 length)      data sections: conv and head: weights
 //!                                       (conv: [out][ky][kx][in] int8 values as
@@ -113,7 +114,15 @@ pub const MAGIC: [u8; 4] = *b"EOMQ";
 /// A blob without a margin is written as before (5 or 6), so a
 /// version-6 kernel reads it, and refuses one that leans by its version
 /// rather than deciding without the lean.
-pub const VERSION: u16 = 7;
+///
+/// Version 8 may give the distributional head a table of `Q24`
+/// probabilities read with an interpolated index
+/// ([`cdf_head::TableFormat::Q24Interpolated`], `u32` LE entries), its
+/// format's code in the second scalar requantization's slot (0 before:
+/// the `Q16` table). A blob with a `Q16` table is written as before.
+pub const VERSION: u16 = 8;
+/// The version a distributional head with a tie margin and a `Q16` table is written as.
+pub const TIE_MARGIN_VERSION: u16 = 7;
 /// The version a distributional head with prior offsets and no tie margin is written as.
 pub const PRIOR_OFFSETS_VERSION: u16 = 6;
 /// The version a distributional head without prior offsets is written as.
@@ -173,6 +182,10 @@ pub mod field {
     /// 2 x `i32`: the distributional head's tie margin `(δ, δ_s)` (`Q24`,
     /// version 7), where its first scalar requantization would be: it has none.
     pub const TIE_MARGIN: usize = REQUANT;
+    /// `i32`: the distributional head's table format's code
+    /// ([`crate::ops::cdf_head::TableFormat::code`], version 8), where its
+    /// second scalar requantization's multiplier would be (its shift 0).
+    pub const TABLE_FORMAT: usize = REQUANT + 8;
     /// `i32`: the distributional head's trade-off `λ` (`Q24`), where a
     /// second input's zero point would be: it reads one input.
     pub const TRADEOFF: usize = SECOND_ZERO_POINT;
@@ -215,7 +228,8 @@ pub mod section {
     /// Convolution and head: one `(i32 multiplier, i32 shift)` per output channel.
     pub const CHANNEL_REQUANT: usize = 2;
     /// Head: its table (the map head's `U5F3` steps, the distributional
-    /// head's `Q16` probabilities as `u16` LE).
+    /// head's probabilities: `Q16` as `u16` LE, or `Q24` as `u32` LE from
+    /// version 8, [`crate::ops::cdf_head::TableFormat`]).
     pub const TABLE: usize = 3;
     /// Softmax: its table of exponentials (`u32` LE).
     pub const EXP_TABLE: usize = 0;
@@ -271,6 +285,20 @@ impl<S> Record<S> {
     /// Sets a distributional head's tie margin ([`field::TIE_MARGIN`]).
     pub fn set_tie_margin(&mut self, margin: cdf_head::TieMargin) {
         self.requant[0] = (margin.base, margin.per_step);
+    }
+
+    /// A distributional head's table format ([`field::TABLE_FORMAT`]);
+    /// `None` for a code no kernel writes or a slot's shift other than 0.
+    pub fn table_format(&self) -> Option<cdf_head::TableFormat> {
+        match self.requant[1] {
+            (code, 0) => cdf_head::TableFormat::from_code(code),
+            _ => None,
+        }
+    }
+
+    /// Sets a distributional head's table format ([`field::TABLE_FORMAT`]).
+    pub fn set_table_format(&mut self, format: cdf_head::TableFormat) {
+        self.requant[1] = (format.code(), 0);
     }
 }
 
@@ -347,8 +375,10 @@ pub struct HeadRecord<'a> {
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct CdfHeadRecord<'a> {
     /// The weights, biases, requantizations and table, as the map head's
-    /// (the table of `Q16` probabilities).
+    /// (the table of probabilities, stored as `table_format` says).
     pub head: HeadRecord<'a>,
+    /// How the table is stored and read (the parser has checked the code).
+    pub table_format: cdf_head::TableFormat,
     /// The prior offsets (empty: none).
     pub prior_offsets: &'a [u8],
     /// The trade-off `λ`, `Q24`.
@@ -416,6 +446,7 @@ impl<'a> LayerRecord<'a> {
                 ..self.head()
             },
             prior_offsets,
+            table_format: self.table_format().unwrap_or_default(),
             tradeoff: self.tradeoff(),
             tie_margin: self.tie_margin(),
             floor: self.floor,
@@ -485,10 +516,14 @@ impl<'a> Weights<'a> {
         for (index, record) in records.iter().enumerate() {
             check_record(index, record, &records, activations, head)?;
         }
-        // Prior offsets came with version 6, the tie margin with 7: an older blob that has them is damaged.
+        // Prior offsets came with version 6, the tie margin with 7, the
+        // interpolated table with 8: an older blob that has them is damaged.
         let newer = records.get(HEAD_LAYER).is_some_and(|r| {
             (version < PRIOR_OFFSETS_VERSION && r.has_prior_offsets())
-                || (version < VERSION && r.tie_margin() != cdf_head::TieMargin::NONE)
+                || (version < TIE_MARGIN_VERSION && r.tie_margin() != cdf_head::TieMargin::NONE)
+                || (version < VERSION
+                    && head == HeadKind::Distribution
+                    && r.table_format() != Some(cdf_head::TableFormat::Q16))
         });
         if newer {
             return Err(Error::BadLayer {
@@ -723,8 +758,9 @@ fn check_record(
         && first == Some(r.input_zero_point)
         && second.is_none_or(|zp| zp == r.second_zero_point);
     require(zps_ok, Error::BadZeroPoint { layer: at })?;
-    // The distributional head's first scalar slot is its tie margin, checked with its table below.
-    let scalars = r.requant.iter().skip(usize::from(tradeoff));
+    // The distributional head's first scalar slot is its tie margin, its
+    // second its table format, both checked with its table below.
+    let scalars = r.requant.iter().skip(2 * usize::from(tradeoff));
     require(
         scalars.copied().all(valid_requant),
         Error::BadRequantization { layer: at },
@@ -810,14 +846,15 @@ fn check_record(
                     s3.len()
                 }
                 HeadKind::Distribution => {
-                    require(cdf_head::valid_table(s3), Error::BadTable { layer: at })?;
+                    let format = r.table_format().ok_or(Error::BadTable { layer: at })?;
+                    require(cdf_head::valid_table(s3, format), Error::BadTable { layer: at })?;
                     require(
                         cdf_head::valid_tradeoff(r.tradeoff())
                             && floor::valid_code(r.floor)
                             && r.tie_margin().is_valid(),
                         Error::BadTradeoff { layer: at },
                     )?;
-                    s3.len() / 2
+                    s3.len() / format.entry_bytes()
                 }
             };
             require(
@@ -1010,12 +1047,17 @@ mod writer {
     /// `activations` wide, with the head [`head_of`] finds: a map head as
     /// [`MAP_HEAD_VERSION`], a distributional one as [`DISTRIBUTION_VERSION`],
     /// as [`PRIOR_OFFSETS_VERSION`] when it has prior offsets, or as
-    /// [`VERSION`] when it has a tie margin: the oldest version that holds it.
+    /// [`TIE_MARGIN_VERSION`] when it has a tie margin, as [`VERSION`]
+    /// when its table is interpolated: the oldest version that holds it.
     pub fn encode(layers: &[LayerParams], activations: ActivationBits) -> Vec<u8> {
         let head = layers.get(HEAD_LAYER);
+        let q16 = Some(cdf_head::TableFormat::Q16);
         let version = match head_of(layers) {
             HeadKind::Map => MAP_HEAD_VERSION,
-            HeadKind::Distribution if head.is_some_and(|h| h.tie_margin() != cdf_head::TieMargin::NONE) => VERSION,
+            HeadKind::Distribution if head.is_some_and(|h| h.table_format() != q16) => VERSION,
+            HeadKind::Distribution if head.is_some_and(|h| h.tie_margin() != cdf_head::TieMargin::NONE) => {
+                TIE_MARGIN_VERSION
+            }
             HeadKind::Distribution if head.is_some_and(Record::has_prior_offsets) => PRIOR_OFFSETS_VERSION,
             HeadKind::Distribution => DISTRIBUTION_VERSION,
         };
@@ -1172,7 +1214,8 @@ pub mod testing {
                     ];
                 }
                 LayerKind::Softmax => {
-                    p.requant[0] = quantize_multiplier(0.01 * 64.0 / (wider * wider));
+                    let shifted = (1u32 << attention::logit_shift(activations)) as f64;
+                    p.requant[0] = quantize_multiplier(0.01 * 64.0 * shifted / (wider * wider));
                     p.sections[section::EXP_TABLE] = attention::exp_table(1.0 / 64.0, 1024)
                         .iter()
                         .flat_map(|e| e.to_le_bytes())
@@ -1180,7 +1223,8 @@ pub mod testing {
                 }
                 LayerKind::Gate => {
                     p.output_zero_point = lowest;
-                    p.requant[0] = quantize_multiplier(1.0 / (1u32 << 16) as f64);
+                    let shifted = (1u32 << attention::gate_shift(activations)) as f64;
+                    p.requant[0] = quantize_multiplier(shifted / (1u32 << 16) as f64);
                 }
                 LayerKind::Head if head == HeadKind::Distribution => {
                     let bins = CDF_BINS;

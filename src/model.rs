@@ -268,6 +268,7 @@ pub mod params {
             bias: cdf.head.bias,
             requant: cdf.head.requant,
             table: cdf.head.table,
+            table_format: cdf.table_format,
             tradeoff: cdf.tradeoff,
             tie_margin: cdf.tie_margin,
             prior_offsets: cdf.prior_offsets,

@@ -63,12 +63,15 @@ pub fn requantize(acc: i32, multiplier: i32, shift: i32, zero_point: i32, min: i
 
 /// How many bits the activations carry: each is an `i16` in
 /// `[-2^(bits-1), 2^(bits-1) - 1]`, every op clamping its output there
-/// (TFLite's `activation_min`/`activation_max`). From 8 (int8) to 13: at 13
-/// bits the worst-case accumulator of the spec (8192 · 127 · 432 ≈ 4.5e8)
-/// stays far inside `i32`, an addition keeps 15 bits of headroom, and the
-/// attention's `K · Q` logits fit `i32` for up to 16 channels
-/// ([`crate::ops::attention::MAX_CHANNELS`]). 14 bits would not leave the
-/// logits room for the spec's 8.
+/// (TFLite's `activation_min`/`activation_max`). From 8 (int8) to 16 (all
+/// of the `i16`). Up to 13 bits the worst-case accumulator of the spec
+/// (8192 · 127 · 432 ≈ 4.5e8) stays far inside `i32` whatever the
+/// weights; above, a convolution fits only if its weights are small enough
+/// ([`accumulation_fits`], checked per channel when a blob is parsed: a
+/// trained model's are, at a quarter of the bound or less). The
+/// attention's logits and gate keep to `i32` by shifts that are 0 up to 13
+/// bits ([`crate::ops::attention::logit_shift`],
+/// [`crate::ops::attention::gate_shift`]).
 #[derive(Clone, Copy, Debug, PartialEq, Eq, PartialOrd, Ord, Hash)]
 #[cfg_attr(feature = "defmt", derive(defmt::Format))]
 pub struct ActivationBits(u8);
@@ -80,8 +83,8 @@ impl ActivationBits {
     pub const INT12: Self = Self(12);
     /// Fewest bits.
     pub const MIN: u8 = 8;
-    /// Most bits.
-    pub const MAX: u8 = 13;
+    /// Most bits: a whole `i16`.
+    pub const MAX: u8 = 16;
     /// The widest activations, [`Self::MAX`] bits: what compile-time bounds assume.
     pub const MAX_WIDTH: Self = Self(Self::MAX);
 

@@ -10,7 +10,8 @@
 //! once that sum reaches 512, and int8 probabilities flush everything below
 //! 1/256 to zero: both break a softmax over hundreds of positions. Here:
 //!
-//! 1. `d_p = max(l) - l_p >= 0` in `i32` (exact);
+//! 1. `d_p = max(l) - l_p >= 0` in `i32` (exact up to 13 bits of
+//!    activations; wider, the logits are shifted right first, [`logit_shift`]);
 //! 2. `index_p = round(d_p · scale_K · scale_Q / step)` through a Q31
 //!    requantization, clamped to the table: the logit gap in units of `step`;
 //! 3. `e_p = table[index_p] = round(2^16 · exp(-index_p · step))`, a table
@@ -24,7 +25,8 @@
 //! `|W_p - W_p,exact| <= 0.02 · W_p,exact + 4 / 2^15`.
 //!
 //! The gate then needs no division: `(F - z_F) · (2^15 + W_p)` fits in `i32`
-//! and one requantization (`scale_F / (2^15 · scale_out)`) gives `F'`.
+//! (above 13 bits with the gain shifted right, [`gate_shift`]) and one
+//! requantization (`scale_F / (2^(15 − gate_shift) · scale_out)`) gives `F'`.
 
 use super::{le_u32, mac, ActivationBits};
 use crate::error::Error;
@@ -36,14 +38,44 @@ pub const WEIGHT_BITS: u32 = 15;
 pub const TABLE_ONE: u32 = 1 << 16;
 /// Most entries an exponential table may hold.
 pub const MAX_TABLE_LEN: usize = 4096;
-/// Most channels K and Q may have: with inputs of at most 13 bits each
-/// logit term is at most `8192²` in magnitude, and the gap `max(l) − l_p`
-/// twice a logit, so `2 · channels · 8192² <= i32::MAX` keeps both in `i32`
-/// (16 channels).
-pub const MAX_CHANNELS: usize = {
-    let span = 2 * ActivationBits::MAX_WIDTH.magnitude() as usize;
-    (i32::MAX as usize) / (2 * span * span)
-};
+/// Most channels K and Q may have: each logit term, after
+/// [`logit_shift`], is at most `2^26` in magnitude (`8192²` at 13 bits),
+/// and the gap `max(l) − l_p` twice a logit, so `2 · channels · 2^26 <=
+/// i32::MAX` keeps both in `i32` (15 channels).
+pub const MAX_CHANNELS: usize = (i32::MAX as usize) / (2 << 26);
+
+/// Bits the logits are shifted right by for activations of `bits`:
+/// `2 (bits − 13)` above 13 bits, so that a term `(K − z_K)(Q − z_Q)`,
+/// below `2^(2 bits)`, comes back within the `2^26` of 13 bits; 0 up to 13
+/// (the logits exact, as before). The quantizer scales the index
+/// requantization by `2^shift` to match. At 16 bits the shift drops a
+/// logit's 6 lowest bits, a millionth of a nat at the shipped scales,
+/// against the table's step of 1/64.
+pub const fn logit_shift(bits: ActivationBits) -> u32 {
+    2 * bits.bits().saturating_sub(13)
+}
+
+/// Bits the gate's gain `2^15 + W` is shifted right by (rounding) for
+/// activations of `bits`: `bits − 13` above 13 bits, so that `(F − z) ·
+/// gain`, with `|F − z| <= 2^bits` and `gain < 2^17`, stays within `2^30`;
+/// 0 up to 13 (the gain exact, as before). The quantizer divides the gate's
+/// requantization by `2^(15 − shift)` to match. At 16 bits the gain keeps
+/// 12 fractional bits, far finer than the softmax's own 2 %.
+pub const fn gate_shift(bits: ActivationBits) -> u32 {
+    bits.bits().saturating_sub(13)
+}
+
+/// `2^15 + w` shifted right by `shift` with rounding (half up): the
+/// gate's gain ([`gate_shift`]); exact at `shift` 0.
+#[inline(always)]
+const fn gain(w: u16, shift: u32) -> i32 {
+    let full = (1 << WEIGHT_BITS) + w as i32;
+    if shift == 0 {
+        full
+    } else {
+        (full + (1 << (shift - 1))) >> shift
+    }
+}
 
 /// Parameters of the attention softmax.
 #[derive(Clone, Copy, Debug)]
@@ -56,7 +88,7 @@ pub struct Softmax<'a> {
     pub key_zero_point: i32,
     /// Zero point of Q.
     pub query_zero_point: i32,
-    /// `scale_K · scale_Q / step` as `(multiplier, shift)`.
+    /// `scale_K · scale_Q · 2^logit_shift / step` as `(multiplier, shift)` ([`logit_shift`]).
     pub index_requant: (i32, i32),
     /// Little-endian `u32` entries `round(2^16 · exp(-i · step))`.
     pub table: &'a [u8],
@@ -104,11 +136,22 @@ pub fn softmax(
     let channels = p.channels.max(1); // `check` holds; `.max(1)` lets the compiler see no panic
     let pixels = key.chunks_exact(channels).zip(query.chunks_exact(channels));
     let value = |v: i16| p.activations.clamp(v as i32);
+    let shift = logit_shift(p.activations);
     for (l, (k, q)) in logits.iter_mut().zip(pixels) {
-        // Inside the bound `check` holds (`MAX_CHANNELS`): no term, sum or gap wraps.
-        *l = k.iter().zip(q).fold(0i32, |sum, (&k, &q)| {
-            sum.wrapping_add((value(k) - p.key_zero_point).wrapping_mul(value(q) - p.query_zero_point))
-        });
+        if shift == 0 {
+            // Inside the bound `check` holds (`MAX_CHANNELS`): no term, sum or gap wraps.
+            *l = k.iter().zip(q).fold(0i32, |sum, (&k, &q)| {
+                sum.wrapping_add((value(k) - p.key_zero_point).wrapping_mul(value(q) - p.query_zero_point))
+            });
+        } else {
+            // Each term below `2^(2 bits)`, the sum of at most 15 in `i64`,
+            // then within `channels · 2^26` once shifted (rounding half up).
+            let sum = k.iter().zip(q).fold(0i64, |sum, (&k, &q)| {
+                let term = (value(k) - p.key_zero_point) as i64 * (value(q) - p.query_zero_point) as i64;
+                sum.wrapping_add(term)
+            });
+            *l = (sum.wrapping_add(1 << (shift - 1)) >> shift) as i32;
+        }
     }
     let max = logits.iter().copied().max().unwrap_or(0);
     let index_requant = Requantizer::new(p.index_requant.0, p.index_requant.1);
@@ -165,14 +208,14 @@ pub struct Gate {
     pub zero_point: i32,
     /// Zero point of F'.
     pub out_zero_point: i32,
-    /// `scale_F / (2^15 · scale_out)` as `(multiplier, shift)`.
+    /// `scale_F / (2^(15 − gate_shift) · scale_out)` as `(multiplier, shift)` ([`gate_shift`]).
     pub requant: (i32, i32),
     /// The width of F and F' (inputs outside it count as its nearest end).
     pub activations: ActivationBits,
 }
 
-/// `(F − z) · (2^15 + W)` is at most `8192 · (2^15 + 2^16)` in magnitude
-/// for inputs of 13 bits and `|z| <= 4096`: always inside `i32`.
+/// `(F − z) · gain` ([`gain`]) is below `2^bits · 2^17 / 2^gate_shift <=
+/// 2^30` in magnitude for `|z| <= 2^(bits − 1)`: always inside `i32`.
 fn check_gate(p: &Gate, features: &[i16], weights: &[u16], out: &[i16]) -> Result<(), Error> {
     if !weights.is_empty()
         && features.len().is_multiple_of(weights.len())
@@ -234,9 +277,10 @@ impl mac::Kernel for GateKernel<'_, '_, '_> {
 fn gate_pixels<const RIGHT: bool>(p: &Gate, requant: &Requantizer, features: &[i16], weights: &[u16], out: &mut [i16]) {
     let channels = (features.len() / weights.len().max(1)).max(1);
     let (min, max) = (p.activations.min(), p.activations.max());
+    let shift = gate_shift(p.activations);
     let pixels = features.chunks_exact(channels).zip(out.chunks_exact_mut(channels));
     for ((f_pixel, o_pixel), &w) in pixels.zip(weights) {
-        let gain = (1 << WEIGHT_BITS) + w as i32;
+        let gain = gain(w, shift);
         for (o, &f) in o_pixel.iter_mut().zip(f_pixel) {
             let v = (p.activations.clamp(f as i32) - p.zero_point) * gain;
             *o = if RIGHT {
@@ -259,7 +303,13 @@ pub fn gate_reference(p: &Gate, features: &[i16], weights: &[u16], out: &mut [i1
     let (min, max) = (p.activations.min() as i64, p.activations.max() as i64);
     for i in 0..features.len() {
         let f = (features[i] as i64).clamp(min, max);
-        let v = (f - p.zero_point as i64) * ((1i64 << WEIGHT_BITS) + weights[i / channels] as i64);
+        let full = (1i64 << WEIGHT_BITS) + weights[i / channels] as i64;
+        let shift = gate_shift(p.activations);
+        let gain = match shift {
+            0 => full,
+            s => (full + (1 << (s - 1))) >> s,
+        };
+        let v = (f - p.zero_point as i64) * gain;
         let r = crate::quant::reference::multiply_by_quantized_multiplier(v as i32, p.requant.0, p.requant.1) as i64;
         out[i] = (r + p.out_zero_point as i64).clamp(min, max) as i16;
     }

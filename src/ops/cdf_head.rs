@@ -15,10 +15,16 @@
 //! All integers: as in [`super::head`], each bin's accumulator is
 //! requantized straight to an index of the table (`clamp(M_j · acc + z, 0,
 //! len − 1)`, one `(M_j, shift_j)` per bin, one table for all); the table
-//! holds `Q16` probabilities (`65536` = 1), never decreasing, so the running
-//! maximum is exact. `λ` is `Q24` (`2^24` = 1), and the decision maximises
-//! `λ · k − 256 · c_k` (the same argmin, in `Q24`): at most `30 · 2^24 +
-//! 2^24`, far inside `i32`.
+//! holds probabilities, never decreasing, so the running maximum is exact.
+//! `λ` is `Q24` (`2^24` = 1), and the decision maximises `λ · k − c_k` with
+//! `c_k` in `Q24` too (the same argmin): at most `30 · 2^24 + 2^24`, far
+//! inside `i32`. The table comes in two formats ([`TableFormat`]): `Q16`
+//! entries, one per index (blob versions 5 to 7, read as `Q24` by a shift),
+//! or `Q24` entries read at [`INDEX_FRACTION_BITS`] bits finer than the
+//! table and interpolated linearly between neighbours (version 8): the
+//! index's rounding and the entries' were what moved most of the cells
+//! whose costs nearly tie once the activations had 16 bits
+//! (`docs/log/2026-12-24-agreement.md`).
 //!
 //! **Tie margin** `(δ, δ_s)` (`Q24`, blob version 7; 0 before): the map
 //! is the *earliest* step `k` whose cost is within `δ + δ_s · (b − k)` of
@@ -61,8 +67,62 @@ pub const MAX_TABLE_LEN: usize = 1 << 14;
 /// Bytes of the prior offsets: `[T][BINS]` little-endian `i32`.
 pub const PRIOR_OFFSETS_BYTES: usize = 4 * crate::geometry::T * BINS;
 
-/// Bits of the fraction of a table probability (`Q16`; the largest entry is 65535).
+/// Bits of the fraction of a [`TableFormat::Q16`] entry (the largest is 65535).
 pub const PROBABILITY_BITS: u32 = 16;
+/// Bits of the fraction of the probabilities the decision compares, and of
+/// a [`TableFormat::Q24Interpolated`] entry (the largest is `2^24 − 1`).
+pub const DECISION_PROBABILITY_BITS: u32 = 24;
+/// Bits of an interpolated table's index below the entries: a bin's
+/// requantized accumulator is `256 ·` (index − zero point), the entry
+/// `index >> 8` and its next neighbour weighted by the low 8 bits.
+pub const INDEX_FRACTION_BITS: u32 = 8;
+
+/// How the table's entries are stored and read.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+#[cfg_attr(feature = "defmt", derive(defmt::Format))]
+pub enum TableFormat {
+    /// Little-endian `u16` `Q16` probabilities, one per index (blob versions 5 to 7).
+    #[default]
+    Q16,
+    /// Little-endian `u32` `Q24` probabilities, the index [`INDEX_FRACTION_BITS`]
+    /// finer than the entries, interpolated linearly (version 8).
+    Q24Interpolated,
+}
+
+impl TableFormat {
+    /// The format's code in a blob's head record (0 for `Q16`, 1 for `Q24Interpolated`).
+    pub const fn code(self) -> i32 {
+        match self {
+            Self::Q16 => 0,
+            Self::Q24Interpolated => 1,
+        }
+    }
+
+    /// The format of `code`, `None` for one no kernel writes.
+    pub const fn from_code(code: i32) -> Option<Self> {
+        match code {
+            0 => Some(Self::Q16),
+            1 => Some(Self::Q24Interpolated),
+            _ => None,
+        }
+    }
+
+    /// Bytes of one entry.
+    pub const fn entry_bytes(self) -> usize {
+        match self {
+            Self::Q16 => 2,
+            Self::Q24Interpolated => 4,
+        }
+    }
+
+    /// The largest entry.
+    pub const fn max_entry(self) -> u32 {
+        match self {
+            Self::Q16 => (1 << PROBABILITY_BITS) - 1,
+            Self::Q24Interpolated => (1 << DECISION_PROBABILITY_BITS) - 1,
+        }
+    }
+}
 /// Bits of the fraction of the trade-off `λ` (`Q24`).
 pub const TRADEOFF_BITS: u32 = 24;
 /// The largest trade-off, `λ = 1`: a miss would then cost no more than one
@@ -123,18 +183,25 @@ pub fn valid_tradeoff(lambda: i32) -> bool {
     (1..=MAX_TRADEOFF).contains(&lambda)
 }
 
-/// Whether `table` (little-endian `u16` entries) is a probability table the
-/// op and the parser accept: a power of two of entries from
-/// [`MIN_TABLE_LEN`] to [`MAX_TABLE_LEN`], never decreasing.
-pub fn valid_table(table: &[u8]) -> bool {
-    let len = table.len() / 2;
-    table.len().is_multiple_of(2)
+/// Whether `table` is a probability table of `format` the op and the
+/// parser accept: a power of two of entries from [`MIN_TABLE_LEN`] to
+/// [`MAX_TABLE_LEN`], never decreasing, none above the format's largest.
+pub fn valid_table(table: &[u8], format: TableFormat) -> bool {
+    let width = format.entry_bytes();
+    let len = table.len() / width;
+    let entry = |e: &[u8]| match *e {
+        [a, b] => u16::from_le_bytes([a, b]) as u32,
+        [a, b, c, d] => u32::from_le_bytes([a, b, c, d]),
+        _ => u32::MAX,
+    };
+    table.len().is_multiple_of(width)
         && (MIN_TABLE_LEN..=MAX_TABLE_LEN).contains(&len)
         && len.is_power_of_two()
+        && table.chunks_exact(width).all(|e| entry(e) <= format.max_entry())
         && table
-            .chunks_exact(2)
-            .zip(table.chunks_exact(2).skip(1))
-            .all(|(a, b)| u16::from_le_bytes([a[0], a[1]]) <= u16::from_le_bytes([b[0], b[1]]))
+            .chunks_exact(width)
+            .zip(table.chunks_exact(width).skip(1))
+            .all(|(a, b)| entry(a) <= entry(b))
 }
 
 /// Parameters of the distributional head.
@@ -154,8 +221,10 @@ pub struct CdfHead<'a> {
     pub bias: &'a [u8],
     /// [`BINS`] `(multiplier, shift)` pairs.
     pub requant: &'a [u8],
-    /// `Q16` probabilities, little-endian `u16`, one per index ([`valid_table`]).
+    /// The probabilities, one per index ([`valid_table`]), stored as `table_format` says.
     pub table: &'a [u8],
+    /// How `table` is stored and read.
+    pub table_format: TableFormat,
     /// The trade-off `λ`, `Q24` ([`valid_tradeoff`]).
     pub tradeoff: i32,
     /// The tie margin ([`TieMargin::is_valid`]).
@@ -168,7 +237,8 @@ pub struct CdfHead<'a> {
 impl CdfHead<'_> {
     /// Shapes and the trade-off (not the table's entries): O(1).
     fn check_shapes(&self, input: &[i16], prior: &[i8], out: &[U5F3]) -> Result<(), Error> {
-        let len = self.table.len() / 2;
+        let width = self.table_format.entry_bytes();
+        let len = self.table.len() / width;
         let offsets_ok = match self.prior_offsets.len() {
             0 => true,
             PRIOR_OFFSETS_BYTES => prior.len() == out.len(),
@@ -178,7 +248,7 @@ impl CdfHead<'_> {
             && self.weights.len() == BINS * self.in_channels
             && self.bias.len() == 4 * BINS
             && self.requant.len() == 8 * BINS
-            && self.table.len().is_multiple_of(2)
+            && self.table.len().is_multiple_of(width)
             && (MIN_TABLE_LEN..=MAX_TABLE_LEN).contains(&len)
             && len.is_power_of_two()
             && input.len() == self.in_channels * out.len()
@@ -195,7 +265,7 @@ impl CdfHead<'_> {
     /// bound of every bin: what a caller's own parameters must pass.
     fn check(&self, input: &[i16], prior: &[i8], out: &[U5F3]) -> Result<(), Error> {
         self.check_shapes(input, prior, out)?;
-        if !valid_table(self.table) {
+        if !valid_table(self.table, self.table_format) {
             return Err(Error::Shape);
         }
         if !self.activations.holds_all(input) {
@@ -214,13 +284,40 @@ impl CdfHead<'_> {
         }
     }
 
-    /// The table's probability at `index`, clamped into the table.
-    fn probability(&self, index: i32) -> i32 {
-        let last = (self.table.len() / 2).saturating_sub(1);
-        let at = (index.max(0) as usize).min(last) * 2;
-        match self.table.get(at..at + 2) {
-            Some(&[a, b]) => u16::from_le_bytes([a, b]) as i32,
-            _ => 0,
+    /// The `Q24` probability of a bin whose requantized accumulator is
+    /// `scaled` (before the index zero point): for a `Q16` table its entry
+    /// at `scaled + z` (clamped into the table) times `2^8`; for an
+    /// interpolated one, at the fine index `f = scaled + 2^8 z` clamped to
+    /// `0..=2^8 (len − 1)`, `e[f >> 8] + ((e[(f >> 8) + 1] − e[f >> 8]) · (f
+    /// & 255) + 128) >> 8` (rounding half up; the product is below `2^32`,
+    /// entries being at most `2^24 − 1` apart).
+    #[inline(always)]
+    fn probability(&self, scaled: i32) -> i32 {
+        match self.table_format {
+            TableFormat::Q16 => {
+                let last = (self.table.len() / 2).saturating_sub(1);
+                let index = scaled.saturating_add(self.index_zero_point);
+                let at = (index.max(0) as usize).min(last) * 2;
+                match self.table.get(at..at + 2) {
+                    Some(&[a, b]) => (u16::from_le_bytes([a, b]) as i32) << (DECISION_PROBABILITY_BITS - PROBABILITY_BITS),
+                    _ => 0,
+                }
+            }
+            TableFormat::Q24Interpolated => {
+                let last = (self.table.len() / 4).saturating_sub(1) as i32;
+                let zero = self.index_zero_point.wrapping_shl(INDEX_FRACTION_BITS);
+                let fine = scaled.saturating_add(zero).clamp(0, last << INDEX_FRACTION_BITS);
+                let (at, weight) = ((fine >> INDEX_FRACTION_BITS) as usize, fine as u32 & 0xff);
+                let entry = |i: usize| match self.table.get(4 * i..4 * i + 4) {
+                    Some(&[a, b, c, d]) => u32::from_le_bytes([a, b, c, d]),
+                    _ => 0,
+                };
+                let low = entry(at);
+                // At the last entry the weight is 0: its missing neighbour reads as itself.
+                let high = entry(at + 1).max(low);
+                let step = (high - low).wrapping_mul(weight).wrapping_add(1 << (INDEX_FRACTION_BITS - 1));
+                (low + (step >> INDEX_FRACTION_BITS)) as i32
+            }
         }
     }
 }
@@ -367,9 +464,9 @@ fn compute_with<const OFFSETS: bool, const LEAN: bool>(
 /// The best step of one cell, from each bin's requantized accumulator
 /// (`scaled(j)`, before the index zero point).
 ///
-/// Scores `λ · k − 256 · c_k` (the negated cost, up to a constant) and
+/// Scores `λ · k − c_k` (`Q24`: the negated cost, up to a constant) and
 /// keeps the best. Stops as soon as no later step can win: `c` never
-/// falls, so no step after `k` scores more than `λ · T − 256 · c_k`, and a
+/// falls, so no step after `k` scores more than `λ · T − c_k`, and a
 /// tie goes to the earlier step. Cells that fill early (near a vehicle)
 /// stop after a few bins, with the same answer as the full loop. With a
 /// tie margin the map is then the first step `k` scoring at least
@@ -378,15 +475,14 @@ fn compute_with<const OFFSETS: bool, const LEAN: bool>(
 /// are not kept.
 #[inline(always)]
 fn decide<const LEAN: bool>(p: &CdfHead<'_>, mut scaled: impl FnMut(usize) -> i32) -> U5F3 {
-    let shift = TRADEOFF_BITS - PROBABILITY_BITS;
     let ceiling = p.tradeoff.wrapping_mul(BINS as i32);
     let (mut c, mut best, mut best_k) = (0i32, 0i32, 0usize);
     // `scores[k]`: step `k`'s score; step 0 scores 0.
     let mut scores = [0i32; BINS + 1];
     for j in 0..BINS {
-        c = c.max(p.probability(scaled(j).saturating_add(p.index_zero_point)));
+        c = c.max(p.probability(scaled(j)));
         let k = j + 1;
-        let score = p.tradeoff.wrapping_mul(k as i32).wrapping_sub(c << shift);
+        let score = p.tradeoff.wrapping_mul(k as i32).wrapping_sub(c);
         if LEAN {
             if let Some(s) = scores.get_mut(k) {
                 *s = score;
@@ -396,7 +492,7 @@ fn decide<const LEAN: bool>(p: &CdfHead<'_>, mut scaled: impl FnMut(usize) -> i3
             best = score;
             best_k = k;
         }
-        if ceiling.wrapping_sub(c << shift) <= best {
+        if ceiling.wrapping_sub(c) <= best {
             break;
         }
     }
@@ -426,7 +522,7 @@ fn lean_early(scores: &[i32; BINS + 1], best: i32, best_k: usize, margin: TieMar
     lean.map_or(best_k, |(k, _)| k)
 }
 
-/// One cell's distribution as the decision reads it: `c_k` (`Q16`) for
+/// One cell's distribution as the decision reads it: `c_k` (`Q24`) for
 /// `k` = 1..=[`BINS`], the running maximum of its bins' probabilities
 /// (`c_0` = 0), from the cell's input `pixel` (`in_channels` values) and
 /// its prior value (read only with prior offsets). With [`decide_from`]
@@ -461,24 +557,49 @@ pub fn cell_distribution(p: &CdfHead<'_>, pixel: &[i16], prior: Option<&i8>) -> 
             le_i32(p.requant, 2 * j),
             le_i32(p.requant, 2 * j + 1),
         );
-        let last = (p.table.len() / 2) as i64 - 1;
-        let index = (scaled as i64 + p.index_zero_point as i64).clamp(0, last.max(0)) as i32;
-        running = running.max(p.probability(index));
+        running = running.max(reference_probability(p, scaled));
         *slot = running;
     }
     Some(c)
+}
+
+/// [`CdfHead::probability`] by its definition, in `i64`: the entry at the
+/// clamped index (`Q16` times `2^8`), or the two entries around the clamped
+/// fine index weighted by its low bits, rounded half up.
+fn reference_probability(p: &CdfHead<'_>, scaled: i32) -> i32 {
+    let width = p.table_format.entry_bytes();
+    let last = (p.table.len() / width) as i64 - 1;
+    let entry = |i: i64| -> i64 {
+        let at = i.clamp(0, last.max(0)) as usize * width;
+        match p.table.get(at..at + width) {
+            Some(&[a, b]) => u16::from_le_bytes([a, b]) as i64,
+            Some(&[a, b, c, d]) => u32::from_le_bytes([a, b, c, d]) as i64,
+            _ => 0,
+        }
+    };
+    let zero = p.index_zero_point as i64;
+    let q24 = match p.table_format {
+        TableFormat::Q16 => entry(scaled as i64 + zero) << (DECISION_PROBABILITY_BITS - PROBABILITY_BITS),
+        TableFormat::Q24Interpolated => {
+            let one = 1i64 << INDEX_FRACTION_BITS;
+            let fine = (scaled as i64 + zero * one).clamp(0, last.max(0) * one);
+            let (i, weight) = (fine / one, fine % one);
+            let (low, high) = (entry(i), entry(i + 1));
+            low + ((high - low) * weight + one / 2) / one
+        }
+    };
+    q24 as i32
 }
 
 /// The step of a cell whose distribution is `c` ([`cell_distribution`])
 /// at trade-off `tradeoff` and tie margin `tie_margin`: the fast path's rule
 /// on the whole of `c` (its early stop never changes the step).
 pub fn decide_from(c: &[i32; BINS], tradeoff: i32, tie_margin: TieMargin) -> U5F3 {
-    let shift = TRADEOFF_BITS - PROBABILITY_BITS;
     let mut scores = [0i32; BINS + 1];
     let (mut best, mut best_k) = (0i32, 0usize);
     for (j, &ck) in c.iter().enumerate() {
         let k = j + 1;
-        let score = tradeoff.wrapping_mul(k as i32).wrapping_sub(ck << shift);
+        let score = tradeoff.wrapping_mul(k as i32).wrapping_sub(ck);
         if let Some(s) = scores.get_mut(k) {
             *s = score;
         }
@@ -503,8 +624,8 @@ pub fn cdf_head_reference(p: &CdfHead<'_>, input: &[i16], prior: &[i8], out: &mu
             .ok_or(Error::Shape)?;
         // `c[0] = 0`: step 0 is never late.
         let c: [i64; BINS + 1] = core::array::from_fn(|k| k.checked_sub(1).map_or(0, |j| bins[j] as i64));
-        // Cost in Q24: 256 · c_k + λ · (T + 1 − k); the first of the lowest wins.
-        let cost = |k: usize| (c[k] << (TRADEOFF_BITS - PROBABILITY_BITS)) + p.tradeoff as i64 * (BINS + 1 - k) as i64;
+        // Cost in Q24: c_k + λ · (T + 1 − k); the first of the lowest wins.
+        let cost = |k: usize| c[k] + p.tradeoff as i64 * (BINS + 1 - k) as i64;
         let best = (0..=BINS).fold(0, |best, k| if cost(k) < cost(best) { k } else { best });
         let margin = |k: usize| p.tie_margin.base as i64 + p.tie_margin.per_step as i64 * (best - k) as i64;
         let lean = (0..=best).find(|&k| cost(k) <= cost(best) + margin(k));

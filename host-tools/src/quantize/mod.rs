@@ -27,7 +27,8 @@
 //!   makes int8 later than float.
 //! - A distributional head (`--head cdf`) is quantized the same way, one
 //!   weight scale and requantization per bin, onto one shared table of
-//!   `Q16` probabilities over [`calibrate::CDF_LOGIT_RANGE`]
+//!   `Q24` probabilities over [`calibrate::CDF_LOGIT_RANGE`], read between
+//!   entries at 8 bits finer
 //!   ([`params::cdf_table`]), with the model's trade-off `λ` in the record
 //!   (`eomap::ops::cdf_head`).
 //! - No offset by default: the head table is used as the float head gives
@@ -87,16 +88,18 @@ pub fn most_head_bits(head: HeadKind) -> u32 {
 /// `(activation bits, bits of the head's table index)`.
 ///
 /// A map head: 12 and [`DEFAULT_HEAD_BITS`]. A distributional head: the
-/// finest the kernel runs, [`ActivationBits::MAX`] and [`most_head_bits`]
-/// (14, a table of 32 KiB of flash). Its map is the cheapest of 31 steps
-/// whose costs often nearly tie, and coarser grids tip such ties: at 12 and
-/// 12 bits the shipped model's blob was later than float on 0.5-0.7 % of
-/// cells, past `eomap check`'s bar, at 13 and 14 on 0.27-0.31 %
-/// (`docs/log/2026-12-22-model-card.md`).
+/// widest activations the kernel runs, [`ActivationBits::MAX`] (16), and a
+/// table of [`DEFAULT_HEAD_BITS`] (4,096 `Q24` entries, 16 KiB of flash,
+/// read between entries at 8 bits finer). Its map is the cheapest of 31
+/// steps whose costs often nearly tie, and coarser grids tip such ties: at
+/// 12 and 12 bits (a `Q16` table, no interpolation) the shipped model's
+/// blob was later than float on 0.5-0.7 % of cells, at 13 and 14 on
+/// 0.27-0.31 % (`docs/log/2026-12-22-model-card.md`), at 16 bits with the
+/// interpolated table on about 0.02 % (`docs/log/2026-12-24-agreement.md`).
 pub fn default_grids(head: HeadKind) -> (ActivationBits, u32) {
     match head {
         HeadKind::Map => (ActivationBits::INT12, DEFAULT_HEAD_BITS),
-        HeadKind::Cdf { .. } => (ActivationBits::MAX_WIDTH, most_head_bits(head)),
+        HeadKind::Cdf { .. } => (ActivationBits::MAX_WIDTH, DEFAULT_HEAD_BITS),
     }
 }
 

@@ -110,7 +110,12 @@ pub fn layer_params(
                         );
                     }
                     bias.push(code);
-                    let (m, s) = quantize_multiplier(qin.scale * ws / out_q.scale);
+                    // A distributional head's index is `2^INDEX_FRACTION_BITS` finer than its table.
+                    let finer = match (l.kind, model.head) {
+                        (LayerKind::Head, HeadKind::Cdf { .. }) => (1u32 << cdf_head::INDEX_FRACTION_BITS) as f64,
+                        _ => 1.0,
+                    };
+                    let (m, s) = quantize_multiplier(qin.scale * ws * finer / out_q.scale);
                     requant.push(m);
                     requant.push(s);
                 }
@@ -140,6 +145,7 @@ pub fn layer_params(
                             bail!("a distributional head has no table offset: it moves by its trade-off");
                         }
                         p.sections[section::TABLE] = cdf_table(out_q, head_len);
+                        p.set_table_format(cdf_head::TableFormat::Q24Interpolated);
                         p.set_tradeoff(
                             cdf_head::tradeoff_q24(lambda)
                                 .with_context(|| format!("the trade-off {lambda} is outside (0, 1] in Q24"))?,
@@ -159,13 +165,17 @@ pub fn layer_params(
                 ];
             }
             LayerKind::Softmax => {
-                p.requant[0] = quantize_multiplier(qin.scale * q2.scale / SOFTMAX_STEP);
+                // The kernel's logits are shifted right by `logit_shift` above 13 bits.
+                let shifted = (1u64 << attention::logit_shift(bits)) as f64;
+                p.requant[0] = quantize_multiplier(qin.scale * q2.scale * shifted / SOFTMAX_STEP);
                 p.sections[section::EXP_TABLE] =
                     le_bytes(&attention::exp_table(SOFTMAX_STEP, SOFTMAX_ENTRIES), u32::to_le_bytes);
             }
             LayerKind::Gate => {
                 let out = act[i].context("gate without output parameters")?;
-                p.requant[0] = quantize_multiplier(qin.scale / ((1u64 << attention::WEIGHT_BITS) as f64 * out.scale));
+                // The kernel's gain `2^15 + W` is shifted right by `gate_shift` above 13 bits.
+                let one = (1u64 << (attention::WEIGHT_BITS - attention::gate_shift(bits))) as f64;
+                p.requant[0] = quantize_multiplier(qin.scale / (one * out.scale));
             }
         }
         layers.push(p);
@@ -193,15 +203,19 @@ pub fn head_table(index: QParams, len: usize, head_offset: u8) -> Vec<u8> {
 }
 
 /// The distributional head's table of `len` entries: for each index, the
-/// `Q16` probability `sigmoid` of the logit the index stands for, `(k − z) ·
-/// scale`, rounded to the nearest (65535 at most). One table for every bin:
-/// each bin's requantization maps its accumulator onto the same logit grid.
+/// `Q24` probability `sigmoid` of the logit the index stands for, `(k − z) ·
+/// scale`, rounded to the nearest (`2^24 − 1` at most), as little-endian
+/// `u32`s ([`cdf_head::TableFormat::Q24Interpolated`]: the kernel reads
+/// between two entries by the index's [`cdf_head::INDEX_FRACTION_BITS`]
+/// finer bits). One table for every bin: each bin's requantization maps
+/// its accumulator onto the same logit grid.
 pub fn cdf_table(index: QParams, len: usize) -> Vec<u8> {
-    let one = (1u32 << cdf_head::PROBABILITY_BITS) as f64;
+    let format = cdf_head::TableFormat::Q24Interpolated;
+    let one = (1u32 << cdf_head::DECISION_PROBABILITY_BITS) as f64;
     (0..len)
         .flat_map(|k| {
             let x = index.dequantize(k as i32);
-            let q = (one / (1.0 + (-x).exp())).round().clamp(0.0, one - 1.0) as u16;
+            let q = (one / (1.0 + (-x).exp())).round().clamp(0.0, format.max_entry() as f64) as u32;
             q.to_le_bytes()
         })
         .collect()
