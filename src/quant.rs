@@ -67,11 +67,10 @@ pub fn requantize(acc: i32, multiplier: i32, shift: i32, zero_point: i32, min: i
 /// of the `i16`). Up to 13 bits the worst-case accumulator of the spec
 /// (8192 · 127 · 432 ≈ 4.5e8) stays far inside `i32` whatever the
 /// weights; above, a convolution fits only if its weights are small enough
-/// ([`accumulation_fits`], checked per channel when a blob is parsed: a
-/// trained model's are, at a quarter of the bound or less). The
-/// attention's logits and gate keep to `i32` by shifts that are 0 up to 13
-/// bits ([`crate::ops::attention::logit_shift`],
-/// [`crate::ops::attention::gate_shift`]).
+/// ([`accumulation_fits`], checked per channel when a blob is parsed and
+/// by the quantizer before it writes one). Above 13 bits
+/// the attention's logits are summed in `i64` and its gate's product
+/// shifted right ([`crate::ops::attention::gate_shift`]).
 #[derive(Clone, Copy, Debug, PartialEq, Eq, PartialOrd, Ord, Hash)]
 #[cfg_attr(feature = "defmt", derive(defmt::Format))]
 pub struct ActivationBits(u8);

@@ -68,8 +68,8 @@ fn wrong_version_and_architecture_have_their_own_errors() {
         Weights::parse(&encode_for(&layers, MAP_HEAD_VERSION, arch::ARCH_HASH ^ 1, 12)).unwrap_err(),
         Error::ArchitectureMismatch
     );
-    // Activation widths outside 8..=13 bits.
-    for bits in [0, 7, 14, 16, 0x0c00] {
+    // Activation widths outside 8..=16 bits.
+    for bits in [0, 7, 17, 32, 0x0c00] {
         assert_eq!(
             Weights::parse(&encode_for(&layers, MAP_HEAD_VERSION, arch::ARCH_HASH, bits)).unwrap_err(),
             Error::BadActivationBits(bits)
@@ -402,8 +402,8 @@ fn a_tie_margin_needs_version_7_and_reads_back() {
     let mut leaning = layers.clone();
     leaning[head].set_tie_margin(margin);
     let bytes = blob::encode(&leaning, BITS);
-    assert_eq!(bytes[4..6], VERSION.to_le_bytes());
-    assert_eq!(VERSION, 7);
+    assert_eq!(bytes[4..6], blob::TIE_MARGIN_VERSION.to_le_bytes());
+    assert_eq!(blob::TIE_MARGIN_VERSION, 7);
     let weights = Weights::parse(&bytes).unwrap();
     assert_eq!(weights.tie_margin(), Some(margin));
     // The field sits where the format table says.
@@ -462,6 +462,63 @@ fn a_tie_margin_needs_version_7_and_reads_back() {
         Weights::parse(&blob::encode(&map_layers, BITS)).unwrap_err(),
         Error::BadRequantization { layer: at }
     );
+}
+
+/// The interpolated table: version 8 when the head has one (the oldest
+/// version that holds it), its code where the format table says, read
+/// back as the op's format; an older blob with it is damaged, and a code
+/// no kernel writes, or a table not of its format, is a bad table.
+#[test]
+fn an_interpolated_table_needs_version_8() {
+    use eomap::blob::testing::random_layers_with_head;
+    use eomap::ops::cdf_head::TableFormat;
+    let head = arch::HEAD_LAYER;
+    let at = head as u8;
+    let layers = random_layers_with_head(7, BITS, arch::HeadKind::Distribution);
+    let q16_bytes = blob::encode(&layers, BITS);
+    let q16 = Weights::parse(&q16_bytes).unwrap();
+    assert_eq!(q16.layer(head).unwrap().cdf_head().table_format, TableFormat::Q16);
+    // The same probabilities as `Q24` entries.
+    let mut q24 = layers.clone();
+    q24[head].sections[blob::section::TABLE] = layers[head].sections[blob::section::TABLE]
+        .chunks_exact(2)
+        .flat_map(|e| ((u16::from_le_bytes([e[0], e[1]]) as u32) << 8).to_le_bytes())
+        .collect();
+    q24[head].set_table_format(TableFormat::Q24Interpolated);
+    let bytes = blob::encode(&q24, BITS);
+    assert_eq!(bytes[4..6], VERSION.to_le_bytes());
+    assert_eq!(VERSION, 8);
+    let weights = Weights::parse(&bytes).unwrap();
+    assert_eq!(
+        weights.layer(head).unwrap().cdf_head().table_format,
+        TableFormat::Q24Interpolated
+    );
+    let record = HEADER_BYTES + head * RECORD_BYTES + blob::field::TABLE_FORMAT;
+    assert_eq!(bytes[record..record + 8], [1i32.to_le_bytes(), 0i32.to_le_bytes()].concat());
+    // Older versions with it are damaged.
+    for version in [blob::DISTRIBUTION_VERSION, blob::PRIOR_OFFSETS_VERSION, blob::TIE_MARGIN_VERSION] {
+        assert_eq!(
+            Weights::parse(&encode_for(&q24, version, arch::ARCH_HASH, BITS.bits() as u16)).unwrap_err(),
+            Error::BadLayer { layer: at },
+            "version {version}"
+        );
+    }
+    // Codes no kernel writes, and tables of the other format's width.
+    for slot in [(2, 0), (-1, 0), (1, 1), (0, 5)] {
+        let mut bad = q24.clone();
+        bad[head].requant[1] = slot;
+        assert_eq!(
+            Weights::parse(&blob::encode(&bad, BITS)).unwrap_err(),
+            Error::BadTable { layer: at },
+            "{slot:?}"
+        );
+    }
+    let mut narrow = layers.clone();
+    narrow[head].set_table_format(TableFormat::Q24Interpolated);
+    assert!(matches!(
+        Weights::parse(&blob::encode(&narrow, BITS)).unwrap_err(),
+        Error::BadTable { .. } | Error::BadZeroPoint { .. }
+    ));
 }
 
 /// The shipped blob read and written again through the one field table is

@@ -19,14 +19,16 @@ fn activations(rng: &mut SmallRng, n: usize, bits: ActivationBits) -> Vec<i16> {
         .collect()
 }
 
-/// int8, 12 bits (the shipped width), one between, or the widest.
+/// int8, 12 bits, one between, 13 (the widest whose accumulators fit
+/// whatever the weights), or the widest (the shipped width).
 fn random_bits(rng: &mut SmallRng) -> ActivationBits {
     [
         ActivationBits::INT8,
         ActivationBits::new(10).unwrap(),
         ActivationBits::INT12,
+        ActivationBits::new(13).unwrap(),
         ActivationBits::MAX_WIDTH,
-    ][rng.random_range(0..4)]
+    ][rng.random_range(0..5)]
 }
 
 /// A zero point anywhere in `bits`.
@@ -603,6 +605,80 @@ fn softmax_is_within_its_documented_bound() {
     }
 }
 
+/// Above 13 bits the logits are summed in `i64` and each gap saturated to
+/// `i32`: the weights are those of the exact integer gaps (computed here
+/// in `i128`), and a scale whose saturated gap would land inside the table
+/// is refused, as are more channels than [`attention::MAX_CHANNELS`].
+#[test]
+fn softmax_of_wide_activations_uses_exact_gaps() {
+    let mut rng = SmallRng::seed_from_u64(41);
+    let step = 1.0 / 64.0;
+    let table: Vec<u8> = attention::exp_table(step, 1024)
+        .iter()
+        .flat_map(|e| e.to_le_bytes())
+        .collect();
+    for case in 0..40 {
+        let bits = [ActivationBits::new(14).unwrap(), ActivationBits::MAX_WIDTH][case % 2];
+        let channels = rng.random_range(1..=attention::MAX_CHANNELS);
+        let positions = [1, 7, 256][case % 3];
+        let logit_scale = [1e-9, 1e-8, 1e-7][rng.random_range(0..3)];
+        let p = attention::Softmax {
+            channels,
+            positions,
+            key_zero_point: rng.random_range(bits.min()..=bits.max()),
+            query_zero_point: rng.random_range(bits.min()..=bits.max()),
+            index_requant: quantize_multiplier(logit_scale / step),
+            table: &table,
+            activations: bits,
+        };
+        let key = activations(&mut rng, channels * positions, bits);
+        let query = activations(&mut rng, channels * positions, bits);
+        let (mut logits, mut weights) = (vec![0i32; positions], vec![0u16; positions]);
+        let saturates_inside = (i32::MAX as f64) * logit_scale / step < 1023.0;
+        let result = attention::softmax(&p, &key, &query, &mut logits, &mut weights);
+        if saturates_inside {
+            assert_eq!(result, Err(eomap::Error::Shape), "case {case}");
+            continue;
+        }
+        result.unwrap();
+        // The integer definition: exact gaps, the index by the reference requantization.
+        let logit = |i: usize| -> i128 {
+            (0..channels)
+                .map(|c| {
+                    let k = key[i * channels + c] as i128 - p.key_zero_point as i128;
+                    let q = query[i * channels + c] as i128 - p.query_zero_point as i128;
+                    k * q
+                })
+                .sum()
+        };
+        let max = (0..positions).map(logit).max().unwrap();
+        let e: Vec<u64> = (0..positions)
+            .map(|i| {
+                let gap = (max - logit(i)).min(i32::MAX as i128) as i32;
+                let index = eomap::quant::reference::multiply_by_quantized_multiplier(gap, p.index_requant.0, p.index_requant.1);
+                let at = index.clamp(0, 1023) as usize * 4;
+                u32::from_le_bytes(table[at..at + 4].try_into().unwrap()) as u64
+            })
+            .collect();
+        let sum: u64 = e.iter().sum();
+        for (i, &w) in weights.iter().enumerate() {
+            assert_eq!(w as u64, ((e[i] << 15) + sum / 2) / sum, "case {case} position {i}");
+        }
+    }
+    let too_many = attention::Softmax {
+        channels: attention::MAX_CHANNELS + 1,
+        positions: 4,
+        key_zero_point: 0,
+        query_zero_point: 0,
+        index_requant: quantize_multiplier(1e-6),
+        table: &table,
+        activations: ActivationBits::MAX_WIDTH,
+    };
+    let n = too_many.channels * 4;
+    let (mut logits, mut weights) = (vec![0i32; 4], vec![0u16; 4]);
+    assert!(attention::softmax(&too_many, &vec![0; n], &vec![0; n], &mut logits, &mut weights).is_err());
+}
+
 #[test]
 fn gate_fast_equals_reference_and_real_value() {
     let mut rng = SmallRng::seed_from_u64(5);
@@ -612,7 +688,8 @@ fn gate_fast_equals_reference_and_real_value() {
         let p = attention::Gate {
             zero_point: rng.random_range(bits.min()..=0),
             out_zero_point: rng.random_range(bits.min()..=0),
-            requant: quantize_multiplier(sf / (32768.0 * so)),
+            // As the quantizer writes it: the product comes shifted right by `gate_shift`.
+            requant: quantize_multiplier(sf / ((32768 >> attention::gate_shift(bits)) as f64 * so)),
             activations: bits,
         };
         let positions = 64;
@@ -698,11 +775,23 @@ fn head_refuses_tables_off_the_format() {
     }
 }
 
-/// A probability table of `len` entries, never decreasing (random steps, as trained bins' sigmoids are).
-fn probability_table(rng: &mut SmallRng, len: usize) -> Vec<u8> {
-    let mut entries: Vec<u16> = (0..len).map(|_| rng.random()).collect();
+/// A probability table of `len` entries of `format`, never decreasing
+/// (random steps, as trained bins' sigmoids are), its ends now and then at
+/// the format's bounds.
+fn probability_table(rng: &mut SmallRng, len: usize, format: cdf_head::TableFormat) -> Vec<u8> {
+    let most = format.max_entry();
+    let mut entries: Vec<u32> = (0..len)
+        .map(|_| match rng.random_range(0..20) {
+            0 => 0,
+            1 => most,
+            _ => rng.random_range(0..=most),
+        })
+        .collect();
     entries.sort_unstable();
-    entries.iter().flat_map(|e| e.to_le_bytes()).collect()
+    match format {
+        cdf_head::TableFormat::Q16 => entries.iter().flat_map(|&e| (e as u16).to_le_bytes()).collect(),
+        cdf_head::TableFormat::Q24Interpolated => entries.iter().flat_map(|e| e.to_le_bytes()).collect(),
+    }
 }
 
 /// A distributional head over 8 channels at 12 bits, zero points 0: the hand cases' parameters.
@@ -722,6 +811,7 @@ fn cdf_head_of<'a>(
         bias,
         requant,
         table,
+        table_format: cdf_head::TableFormat::Q16,
         tradeoff,
         tie_margin: cdf_head::TieMargin::NONE,
         prior_offsets: &[],
@@ -744,7 +834,11 @@ fn cdf_head_fast_equals_reference() {
             .collect();
         let requant = requant_bytes(&mut rng, cdf_head::BINS, in_channels);
         let len = cdf_head::MIN_TABLE_LEN << rng.random_range(0..=6);
-        let table = probability_table(&mut rng, len);
+        let table_format = match round % 4 {
+            0 | 3 => cdf_head::TableFormat::Q24Interpolated,
+            _ => cdf_head::TableFormat::Q16,
+        };
+        let table = probability_table(&mut rng, len, table_format);
         // λ over the whole range, its ends often.
         let tradeoff = match rng.random_range(0..6) {
             0 => 1,
@@ -782,6 +876,7 @@ fn cdf_head_fast_equals_reference() {
             bias: &bias,
             requant: &requant,
             table: &table,
+            table_format,
             tradeoff,
             // No tie margin half the time, else anything to a whole probability.
             tie_margin: {
@@ -884,6 +979,97 @@ impl HandCase {
             "λ {lambda}, {margin:?}"
         );
         out[0].to_bits() / 8
+    }
+}
+
+/// The interpolated table by hand: each bin's requantized accumulator is
+/// its bias (zero weights, requantization by 1), read as a fine index `2^8`
+/// finer than the table; the entries are `1000 i`, and from entry 128 on a
+/// step from 0 to the largest `Q24` value shows the product cannot wrap.
+#[test]
+fn cdf_head_interpolates_between_entries_at_the_fine_index() {
+    let line: Vec<u32> = (0..256).map(|i| 1000 * i).collect();
+    let step: Vec<u32> = (0..256).map(|i| if i < 128 { 0 } else { (1 << 24) - 1 }).collect();
+    let bytes = |t: &[u32]| -> Vec<u8> { t.iter().flat_map(|e| e.to_le_bytes()).collect() };
+    let requant: Vec<u8> = (0..cdf_head::BINS)
+        .flat_map(|_| [(1i32 << 30).to_le_bytes(), 1i32.to_le_bytes()].concat())
+        .collect();
+    let weights = [0u8; cdf_head::BINS * 8];
+    // (table, index zero point, a rising fine index per bin (the rest repeat the last), the expected `c_k`).
+    let cases: [(&[u32], i32, &[i32], &[i32]); 3] = [
+        (
+            &line,
+            0,
+            &[-300, 0, 1, 255, 256, 5 * 256 + 128, 255 * 256, 255 * 256 + 7, i32::MAX],
+            // (1000 · w + 128) >> 8 past entry i: 1 → 4, 255 → 996, 128 past 5 → 5500; the last entry and past it clamp.
+            &[0, 0, 4, 996, 1000, 5500, 255_000, 255_000, 255_000],
+        ),
+        // The zero point moves the whole fine index by 2^8 · z.
+        (&line, 3, &[-3 * 256, -3 * 256 + 64], &[0, 250]),
+        // 0 to 2^24 − 1 in one entry at weight 255: (4,278,189,825 + 128) >> 8, inside `u32`.
+        (&step, 0, &[127 * 256 + 255, 128 * 256], &[16_711_679, (1 << 24) - 1]),
+    ];
+    for (table, zero, fine, expected) in cases {
+        let table = bytes(table);
+        let last = *fine.last().unwrap();
+        let bias: Vec<u8> = (0..cdf_head::BINS)
+            .flat_map(|j| fine.get(j).copied().unwrap_or(last).to_le_bytes())
+            .collect();
+        let p = cdf_head::CdfHead {
+            index_zero_point: zero,
+            table_format: cdf_head::TableFormat::Q24Interpolated,
+            ..cdf_head_of(&weights, &bias, &requant, &table, 1)
+        };
+        let c = cdf_head::cell_distribution(&p, &[0i16; 8], None).unwrap();
+        let last = *expected.last().unwrap();
+        for (j, &ck) in c.iter().enumerate() {
+            assert_eq!(ck, expected.get(j).copied().unwrap_or(last), "zero {zero}, bin {j}");
+        }
+        // The fast path decides as the distribution says, at every trade-off.
+        for tradeoff in [1, 1 << 10, 1 << 16, 1 << 20, cdf_head::MAX_TRADEOFF] {
+            let p = cdf_head::CdfHead { tradeoff, ..p };
+            let mut out = [U5F3::MAX; 1];
+            cdf_head::cdf_head(&p, &[0i16; 8], &[], &mut out).unwrap();
+            assert_eq!(out[0], cdf_head::decide_from(&c, tradeoff, p.tie_margin), "λ {tradeoff}");
+        }
+    }
+}
+
+/// Tables the head refuses, of either format: too short, not a power of
+/// two, falling, an entry past the format's largest.
+#[test]
+fn cdf_head_refuses_tables_off_their_format() {
+    use cdf_head::TableFormat::{Q16, Q24Interpolated};
+    let rising = |n: u32, most: u32| -> Vec<u32> { (0..n).map(|i| i * (most / n)).collect() };
+    let q16 = |t: &[u32]| -> Vec<u8> { t.iter().flat_map(|&e| (e as u16).to_le_bytes()).collect() };
+    let q24 = |t: &[u32]| -> Vec<u8> { t.iter().flat_map(|e| e.to_le_bytes()).collect() };
+    let mut falling = rising(512, 1 << 24);
+    falling.swap(3, 400);
+    let mut past = rising(512, 1 << 24);
+    past[511] = 1 << 24;
+    for (table, format, ok) in [
+        (q16(&rising(512, 65535)), Q16, true),
+        (q24(&rising(512, 1 << 24)), Q24Interpolated, true),
+        (q24(&rising(512, 1 << 24)), Q16, false), // 1024 u16 entries, falling every other
+        (q24(&rising(128, 1 << 24)), Q24Interpolated, false),
+        (q24(&rising(500, 1 << 24)), Q24Interpolated, false),
+        (q24(&falling), Q24Interpolated, false),
+        (q24(&past), Q24Interpolated, false),
+        (q24(&rising(512, 1 << 24))[..2046].to_vec(), Q24Interpolated, false),
+    ] {
+        assert_eq!(cdf_head::valid_table(&table, format), ok, "{} bytes, {format:?}", table.len());
+        let weights = [1u8; cdf_head::BINS * 8];
+        let bias = [0u8; 4 * cdf_head::BINS];
+        let requant: Vec<u8> = (0..cdf_head::BINS)
+            .flat_map(|_| [(1i32 << 30).to_le_bytes(), 0i32.to_le_bytes()].concat())
+            .collect();
+        let p = cdf_head::CdfHead {
+            table_format: format,
+            ..cdf_head_of(&weights, &bias, &requant, &table, 1 << 16)
+        };
+        let mut out = [U5F3::ZERO; 1];
+        assert_eq!(cdf_head::cdf_head(&p, &[0i16; 8], &[], &mut out).is_ok(), ok);
+        assert_eq!(cdf_head::cdf_head_reference(&p, &[0i16; 8], &[], &mut out).is_ok(), ok);
     }
 }
 

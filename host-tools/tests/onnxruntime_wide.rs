@@ -106,7 +106,9 @@ fn run_cdf_head(case: &Value) -> (i64, i64) {
         .unwrap()
         .iter()
         .flat_map(|s| {
-            let (m, sh) = quantize_multiplier(x_scale as f64 * (f64_of(s) as f32) as f64 / index.scale);
+            // The index `2^INDEX_FRACTION_BITS` finer than the table, as the quantizer writes it.
+            let finer = (1u32 << cdf_head::INDEX_FRACTION_BITS) as f64;
+            let (m, sh) = quantize_multiplier(x_scale as f64 * (f64_of(s) as f32) as f64 * finer / index.scale);
             [m.to_le_bytes(), sh.to_le_bytes()].concat()
         })
         .collect();
@@ -119,15 +121,22 @@ fn run_cdf_head(case: &Value) -> (i64, i64) {
         bias: &bias,
         requant: &requant,
         table: &table,
+        table_format: cdf_head::TableFormat::Q24Interpolated,
         tradeoff: 1 << 16,
         tie_margin: cdf_head::TieMargin::NONE,
         prior_offsets: &[],
     };
     let input: Vec<i16> = ints(&case["input"]);
     let probabilities: Vec<f64> = case["probabilities"].as_array().unwrap().iter().map(f64_of).collect();
-    let one = (1u32 << cdf_head::PROBABILITY_BITS) as f64;
-    // Half an index step moves the logit, a sigmoid moves at most a quarter of that; the entry rounds by half a code.
-    let bound = (one * index.scale / 8.0).ceil() as i64 + 1;
+    let one = (1u32 << cdf_head::DECISION_PROBABILITY_BITS) as f64;
+    // Half a fine index step moves the logit, a sigmoid moves at most a
+    // quarter of that; a chord between two entries is off the sigmoid by at
+    // most `h² · max|σ''| / 8` (`max|σ''| < 0.0963`, `h` the entries' step);
+    // the entries and the interpolation each round by half a unit, and
+    // onnxruntime's f32 sigmoid by about one.
+    let fine = index.scale / (1u32 << cdf_head::INDEX_FRACTION_BITS) as f64;
+    let chord = index.scale * index.scale * 0.0963 / 8.0;
+    let bound = (one * (fine / 8.0 + chord)).ceil() as i64 + 2;
     let mut worst = 0;
     for (cell, pixel) in input.chunks_exact(in_c).enumerate().take(cells) {
         let c = cdf_head::cell_distribution(&p, pixel, None).expect("a cell");

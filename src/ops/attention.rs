@@ -10,8 +10,10 @@
 //! once that sum reaches 512, and int8 probabilities flush everything below
 //! 1/256 to zero: both break a softmax over hundreds of positions. Here:
 //!
-//! 1. `d_p = max(l) - l_p >= 0` in `i32` (exact up to 13 bits of
-//!    activations; wider, the logits are shifted right first, [`logit_shift`]);
+//! 1. `d_p = max(l) - l_p >= 0`, exact: the logits in `i32` up to 13 bits
+//!    of activations, wider in `i64` (a second pass recomputes each one
+//!    rather than storing it), the gap saturated to `i32` (a gap past it is
+//!    past the table's end anyway: [`Softmax::check`] makes sure);
 //! 2. `index_p = round(d_p · scale_K · scale_Q / step)` through a Q31
 //!    requantization, clamped to the table: the logit gap in units of `step`;
 //! 3. `e_p = table[index_p] = round(2^16 · exp(-index_p · step))`, a table
@@ -25,8 +27,9 @@
 //! `|W_p - W_p,exact| <= 0.02 · W_p,exact + 4 / 2^15`.
 //!
 //! The gate then needs no division: `(F - z_F) · (2^15 + W_p)` fits in `i32`
-//! (above 13 bits with the gain shifted right, [`gate_shift`]) and one
-//! requantization (`scale_F / (2^(15 − gate_shift) · scale_out)`) gives `F'`.
+//! up to 13 bits (wider, it is formed in `i64` and shifted right by
+//! [`gate_shift`] with rounding) and one requantization (`scale_F /
+//! (2^(15 − gate_shift) · scale_out)`) gives `F'`.
 
 use super::{le_u32, mac, ActivationBits};
 use crate::error::Error;
@@ -38,42 +41,44 @@ pub const WEIGHT_BITS: u32 = 15;
 pub const TABLE_ONE: u32 = 1 << 16;
 /// Most entries an exponential table may hold.
 pub const MAX_TABLE_LEN: usize = 4096;
-/// Most channels K and Q may have: each logit term, after
-/// [`logit_shift`], is at most `2^26` in magnitude (`8192²` at 13 bits),
-/// and the gap `max(l) − l_p` twice a logit, so `2 · channels · 2^26 <=
-/// i32::MAX` keeps both in `i32` (15 channels).
-pub const MAX_CHANNELS: usize = (i32::MAX as usize) / (2 << 26);
+/// Most channels K and Q may have: with inputs of at most 13 bits each
+/// logit term is at most `8192²` in magnitude, and the gap `max(l) − l_p`
+/// twice a logit, so `2 · channels · 8192² <= i32::MAX` keeps both in `i32`
+/// (15 channels); wider inputs take the `i64` path, where 15 terms of
+/// `2^32` are far inside.
+pub const MAX_CHANNELS: usize = {
+    let span = 2 * ActivationBits::new(13).expect("13 bits").magnitude() as usize;
+    (i32::MAX as usize) / (2 * span * span)
+};
 
-/// Bits the logits are shifted right by for activations of `bits`:
-/// `2 (bits − 13)` above 13 bits, so that a term `(K − z_K)(Q − z_Q)`,
-/// below `2^(2 bits)`, comes back within the `2^26` of 13 bits; 0 up to 13
-/// (the logits exact, as before). The quantizer scales the index
-/// requantization by `2^shift` to match. At 16 bits the shift drops a
-/// logit's 6 lowest bits, a millionth of a nat at the shipped scales,
-/// against the table's step of 1/64.
-pub const fn logit_shift(bits: ActivationBits) -> u32 {
-    2 * bits.bits().saturating_sub(13)
+/// Whether activations of `bits` take the logits' `i32` path: every logit
+/// and gap of up to [`MAX_CHANNELS`] terms fits (13 bits or fewer).
+const fn logits_fit_i32(bits: ActivationBits) -> bool {
+    bits.bits() <= 13
 }
 
-/// Bits the gate's gain `2^15 + W` is shifted right by (rounding) for
-/// activations of `bits`: `bits − 13` above 13 bits, so that `(F − z) ·
-/// gain`, with `|F − z| <= 2^bits` and `gain < 2^17`, stays within `2^30`;
-/// 0 up to 13 (the gain exact, as before). The quantizer divides the gate's
-/// requantization by `2^(15 − shift)` to match. At 16 bits the gain keeps
-/// 12 fractional bits, far finer than the softmax's own 2 %.
+/// Bits the gate's product `(F − z) · (2^15 + W)` is shifted right by
+/// (rounding half up) for activations of `bits`: `bits − 13` above 13
+/// bits, so that the product, below `2^bits · 2^17`, comes back within
+/// `2^30`; 0 up to 13 (the product exact in `i32`, as before). The
+/// quantizer divides the gate's requantization by `2^(15 − shift)` to
+/// match: the shift drops at most half a unit of `2^shift` of a product
+/// that the requantization then divides by about `2^15`.
 pub const fn gate_shift(bits: ActivationBits) -> u32 {
     bits.bits().saturating_sub(13)
 }
 
-/// `2^15 + w` shifted right by `shift` with rounding (half up): the
-/// gate's gain ([`gate_shift`]); exact at `shift` 0.
+/// `centred · (2^15 + w)` shifted right by `shift` with rounding (half
+/// up), `|centred| <= 2^16`: the gate's product ([`gate_shift`]); in `i32`
+/// and exact at `shift` 0.
 #[inline(always)]
-const fn gain(w: u16, shift: u32) -> i32 {
-    let full = (1 << WEIGHT_BITS) + w as i32;
+fn gated(centred: i32, w: u16, shift: u32) -> i32 {
+    let gain = (1 << WEIGHT_BITS) + w as i32;
     if shift == 0 {
-        full
+        centred.wrapping_mul(gain)
     } else {
-        (full + (1 << (shift - 1))) >> shift
+        let product = centred as i64 * gain as i64;
+        ((product + (1 << (shift - 1))) >> shift) as i32
     }
 }
 
@@ -88,7 +93,7 @@ pub struct Softmax<'a> {
     pub key_zero_point: i32,
     /// Zero point of Q.
     pub query_zero_point: i32,
-    /// `scale_K · scale_Q · 2^logit_shift / step` as `(multiplier, shift)` ([`logit_shift`]).
+    /// `scale_K · scale_Q / step` as `(multiplier, shift)`.
     pub index_requant: (i32, i32),
     /// Little-endian `u32` entries `round(2^16 · exp(-i · step))`.
     pub table: &'a [u8],
@@ -97,6 +102,16 @@ pub struct Softmax<'a> {
 }
 
 impl Softmax<'_> {
+    /// Whether a gap of `i32::MAX` or more indexes the table's last entry
+    /// or past it, so that saturating a gap to `i32` changes no weight:
+    /// what the `i64` path of activations wider than 13 bits needs (for
+    /// the quantizer's scales a gap of `i32::MAX` is some 40 nats, the
+    /// table's end 16).
+    fn saturated_gap_is_past_the_table(&self) -> bool {
+        let last = (self.table.len() / 4).saturating_sub(1) as i32;
+        Requantizer::new(self.index_requant.0, self.index_requant.1).apply(i32::MAX) >= last
+    }
+
     fn check(&self, key: &[i16], query: &[i16], logits: &[i32], weights: &[u16]) -> Result<(), Error> {
         let n = self.channels * self.positions;
         let entries = self.table.len() / 4;
@@ -107,6 +122,7 @@ impl Softmax<'_> {
             && self.positions > 0
             && self.positions <= 1 << 15
             && self.channels <= MAX_CHANNELS
+            && (logits_fit_i32(self.activations) || self.saturated_gap_is_past_the_table())
             && self.key_zero_point.unsigned_abs() <= self.activations.magnitude()
             && self.query_zero_point.unsigned_abs() <= self.activations.magnitude()
             && self.table.len().is_multiple_of(4)
@@ -136,33 +152,39 @@ pub fn softmax(
     let channels = p.channels.max(1); // `check` holds; `.max(1)` lets the compiler see no panic
     let pixels = key.chunks_exact(channels).zip(query.chunks_exact(channels));
     let value = |v: i16| p.activations.clamp(v as i32);
-    let shift = logit_shift(p.activations);
-    for (l, (k, q)) in logits.iter_mut().zip(pixels) {
-        if shift == 0 {
+    let index_requant = Requantizer::new(p.index_requant.0, p.index_requant.1);
+    let last = (p.table.len() / 4).saturating_sub(1) as i32;
+    let exponential = |gap: i32| le_u32(p.table, index_requant.apply(gap).clamp(0, last) as usize);
+    let mut sum: u32 = 0;
+    if logits_fit_i32(p.activations) {
+        for (l, (k, q)) in logits.iter_mut().zip(pixels) {
             // Inside the bound `check` holds (`MAX_CHANNELS`): no term, sum or gap wraps.
             *l = k.iter().zip(q).fold(0i32, |sum, (&k, &q)| {
                 sum.wrapping_add((value(k) - p.key_zero_point).wrapping_mul(value(q) - p.query_zero_point))
             });
-        } else {
-            // Each term below `2^(2 bits)`, the sum of at most 15 in `i64`,
-            // then within `channels · 2^26` once shifted (rounding half up).
-            let sum = k.iter().zip(q).fold(0i64, |sum, (&k, &q)| {
-                let term = (value(k) - p.key_zero_point) as i64 * (value(q) - p.query_zero_point) as i64;
-                sum.wrapping_add(term)
-            });
-            *l = (sum.wrapping_add(1 << (shift - 1)) >> shift) as i32;
         }
-    }
-    let max = logits.iter().copied().max().unwrap_or(0);
-    let index_requant = Requantizer::new(p.index_requant.0, p.index_requant.1);
-    let last = (p.table.len() / 4).saturating_sub(1) as i32;
-    let mut sum: u32 = 0;
-    for l in logits.iter_mut() {
-        let index = index_requant.apply(max - *l).clamp(0, last);
-        let e = le_u32(p.table, index as usize);
-        sum += e;
-        // Keep e_p in place of the logit until the sum is known.
-        *l = e as i32;
+        let max = logits.iter().copied().max().unwrap_or(0);
+        for l in logits.iter_mut() {
+            let e = exponential(max - *l);
+            sum += e;
+            // Keep e_p in place of the logit until the sum is known.
+            *l = e as i32;
+        }
+    } else {
+        // Each term below `2^32`, at most 15 of them: no `i64` sum wraps.
+        let logit = |(k, q): (&[i16], &[i16])| {
+            k.iter().zip(q).fold(0i64, |sum, (&k, &q)| {
+                sum + (value(k) - p.key_zero_point) as i64 * (value(q) - p.query_zero_point) as i64
+            })
+        };
+        let max = pixels.clone().map(logit).max().unwrap_or(0);
+        for (l, pixel) in logits.iter_mut().zip(pixels) {
+            // A gap past `i32` is past the table's end (`check`): saturating it changes nothing.
+            let gap = (max - logit(pixel)).min(i32::MAX as i64) as i32;
+            let e = exponential(gap);
+            sum += e;
+            *l = e as i32;
+        }
     }
     // sum >= e at the maximum = 2^16 > 0.
     let sum = sum.max(1);
@@ -214,8 +236,9 @@ pub struct Gate {
     pub activations: ActivationBits,
 }
 
-/// `(F − z) · gain` ([`gain`]) is below `2^bits · 2^17 / 2^gate_shift <=
-/// 2^30` in magnitude for `|z| <= 2^(bits − 1)`: always inside `i32`.
+/// `(F − z) · (2^15 + W)` is at most `8192 · (2^15 + 2^16)` in magnitude
+/// for inputs of 13 bits and `|z| <= 4096`: always inside `i32`; wider,
+/// shifted right by [`gate_shift`], below `2^30`.
 fn check_gate(p: &Gate, features: &[i16], weights: &[u16], out: &[i16]) -> Result<(), Error> {
     if !weights.is_empty()
         && features.len().is_multiple_of(weights.len())
@@ -280,9 +303,8 @@ fn gate_pixels<const RIGHT: bool>(p: &Gate, requant: &Requantizer, features: &[i
     let shift = gate_shift(p.activations);
     let pixels = features.chunks_exact(channels).zip(out.chunks_exact_mut(channels));
     for ((f_pixel, o_pixel), &w) in pixels.zip(weights) {
-        let gain = gain(w, shift);
         for (o, &f) in o_pixel.iter_mut().zip(f_pixel) {
-            let v = (p.activations.clamp(f as i32) - p.zero_point) * gain;
+            let v = gated(p.activations.clamp(f as i32) - p.zero_point, w, shift);
             *o = if RIGHT {
                 requant
                     .apply_without_left_shift(v)
@@ -303,13 +325,13 @@ pub fn gate_reference(p: &Gate, features: &[i16], weights: &[u16], out: &mut [i1
     let (min, max) = (p.activations.min() as i64, p.activations.max() as i64);
     for i in 0..features.len() {
         let f = (features[i] as i64).clamp(min, max);
-        let full = (1i64 << WEIGHT_BITS) + weights[i / channels] as i64;
-        let shift = gate_shift(p.activations);
-        let gain = match shift {
-            0 => full,
-            s => (full + (1 << (s - 1))) >> s,
+        let product = (f - p.zero_point as i64) * ((1i64 << WEIGHT_BITS) + weights[i / channels] as i64);
+        // Rounded half up by `gate_shift` (0 up to 13 bits): `floor((v + 2^s / 2) / 2^s)`.
+        let s = gate_shift(p.activations);
+        let v = match s {
+            0 => product,
+            _ => (product + (1 << (s - 1))).div_euclid(1 << s),
         };
-        let v = (f - p.zero_point as i64) * gain;
         let r = crate::quant::reference::multiply_by_quantized_multiplier(v as i32, p.requant.0, p.requant.1) as i64;
         out[i] = (r + p.out_zero_point as i64).clamp(min, max) as i16;
     }

@@ -165,15 +165,13 @@ pub fn layer_params(
                 ];
             }
             LayerKind::Softmax => {
-                // The kernel's logits are shifted right by `logit_shift` above 13 bits.
-                let shifted = (1u64 << attention::logit_shift(bits)) as f64;
-                p.requant[0] = quantize_multiplier(qin.scale * q2.scale * shifted / SOFTMAX_STEP);
+                p.requant[0] = quantize_multiplier(qin.scale * q2.scale / SOFTMAX_STEP);
                 p.sections[section::EXP_TABLE] =
                     le_bytes(&attention::exp_table(SOFTMAX_STEP, SOFTMAX_ENTRIES), u32::to_le_bytes);
             }
             LayerKind::Gate => {
                 let out = act[i].context("gate without output parameters")?;
-                // The kernel's gain `2^15 + W` is shifted right by `gate_shift` above 13 bits.
+                // The kernel's product `(F − z) · (2^15 + W)` is shifted right by `gate_shift` above 13 bits.
                 let one = (1u64 << (attention::WEIGHT_BITS - attention::gate_shift(bits))) as f64;
                 p.requant[0] = quantize_multiplier(qin.scale / (one * out.scale));
             }
