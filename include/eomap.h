@@ -87,7 +87,7 @@ typedef enum eomap_status {
   EOMAP_STATUS_CHECKSUM = 24,
   // The blob was made for another network architecture.
   EOMAP_STATUS_ARCHITECTURE_MISMATCH = 25,
-  // The blob's activations are not 8 to 13 bits wide.
+  // The blob's activations are not 8 to 16 bits wide.
   EOMAP_STATUS_BAD_ACTIVATION_BITS = 26,
   // A layer record disagrees with the architecture spec.
   EOMAP_STATUS_BAD_LAYER = 30,

@@ -30,7 +30,12 @@ record() {
     shift 2
     local args=("${@//OUT/$out}")
     echo "== $name: eomap $*"
-    "$eomap" "${args[@]}"
+    # `check` exits 1 outside its tolerances, its JSON written: the table says "fail".
+    local status=0
+    "$eomap" "${args[@]}" || status=$?
+    if [ "$status" -ne 0 ] && ! { [ "$status" -eq 1 ] && [ "${args[0]}" = check ]; }; then
+        return "$status"
+    fi
     "$eomap" report --record "$name" --from "$file" --command "eomap $*"
 }
 
@@ -58,6 +63,9 @@ if wants real; then
     record real-av2 OUT/av2-frontier/frontier.json frontier --floor --oracle --calib OUT/av2-calibration --data OUT/av2-report --float weights/eomap-f32.safetensors --int8 weights/eomap-int8.bin --out OUT/av2-frontier
     record real-commonroad OUT/commonroad-frontier/frontier.json frontier --floor --oracle --calib OUT/commonroad-calibration --data OUT/commonroad-report --float weights/eomap-f32.safetensors --int8 weights/eomap-int8.bin --out OUT/commonroad-frontier
     record agreement-womd OUT/agreement-womd.json check --data OUT/womd-report --float weights/eomap-f32.safetensors --int8 weights/eomap-int8.bin --json OUT/agreement-womd.json
+    record agreement-nuscenes OUT/agreement-nuscenes.json check --data OUT/nuscenes-report --float weights/eomap-f32.safetensors --int8 weights/eomap-int8.bin --json OUT/agreement-nuscenes.json
+    record agreement-av2 OUT/agreement-av2.json check --data OUT/av2-report --float weights/eomap-f32.safetensors --int8 weights/eomap-int8.bin --json OUT/agreement-av2.json
+    record agreement-commonroad OUT/agreement-commonroad.json check --data OUT/commonroad-report --float weights/eomap-f32.safetensors --int8 weights/eomap-int8.bin --json OUT/agreement-commonroad.json
 fi
 
 if wants firmware; then

@@ -1214,7 +1214,8 @@ pub mod testing {
                     ];
                 }
                 LayerKind::Softmax => {
-                    p.requant[0] = quantize_multiplier(0.01 * 64.0 / (wider * wider));
+                    let shifted = (1u32 << attention::logit_shift(activations)) as f64;
+                    p.requant[0] = quantize_multiplier(0.01 * 64.0 * shifted / (wider * wider));
                     p.sections[section::EXP_TABLE] = attention::exp_table(1.0 / 64.0, 1024)
                         .iter()
                         .flat_map(|e| e.to_le_bytes())

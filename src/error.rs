@@ -78,7 +78,7 @@ pub enum Error {
     /// (the op-level twin of [`Error::AccumulatorRange`], for callers that
     /// build op parameters themselves).
     Overflow,
-    /// The blob's activation width is not one of 8 to 13 bits.
+    /// The blob's activation width is not one of 8 to 16 bits.
     BadActivationBits(u16),
     /// An input activation of an op lies outside the width its parameters
     /// give ([`crate::ops::ActivationBits`]): the op's exact-arithmetic bound would
@@ -117,7 +117,7 @@ impl core::fmt::Display for Error {
             ),
             Error::Overflow => f.write_str("the op's parameters could overflow its 32-bit arithmetic"),
             Error::BadActivationBits(bits) => {
-                write!(f, "the blob's activations have {bits} bits; this kernel runs 8 to 13")
+                write!(f, "the blob's activations have {bits} bits; this kernel runs 8 to 16")
             }
             Error::ActivationRange => f.write_str("an input activation is outside the op's width"),
         }

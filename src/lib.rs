@@ -8,7 +8,7 @@
 //! another vehicle ([`Eom::first_conflict`]).
 //!
 //! This crate is the part that links into vehicle firmware: `no_std`, no
-//! heap, integer arithmetic only (int8 weights, activations of 8 to 13 bits
+//! heap, integer arithmetic only (int8 weights, activations of 8 to 16 bits
 //! held in `i16`), no `unsafe` outside the one DSP module
 //! ([`ops::mac`], whose safe twin it is tested against), and every buffer sized at compile
 //! time. Its modules are layered, each using only those above it in this
@@ -78,9 +78,10 @@ pub mod scene;
 
 pub use blob::Weights;
 
-/// The shipped blob (`weights/eomap-int8.bin`: int8 weights, 13-bit
+/// The shipped blob (`weights/eomap-int8.bin`: int8 weights, 16-bit
 /// activations, the distributional head with prior offsets at its shipped
-/// trade-off and a 16,384-entry probability table, format 6), quantized
+/// trade-off, its tie margin and an interpolated 4,096-entry `Q24`
+/// probability table, format 8), quantized
 /// from the shipped float weights; see `weights/MODEL.md`.
 /// Parse it with [`Weights::parse`] like any other blob, and move it along
 /// its MR–aggressiveness curve with [`Weights::with_tradeoff`].

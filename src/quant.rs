@@ -69,8 +69,9 @@ pub fn requantize(acc: i32, multiplier: i32, shift: i32, zero_point: i32, min: i
 /// weights; above, a convolution fits only if its weights are small enough
 /// ([`accumulation_fits`], checked per channel when a blob is parsed and
 /// by the quantizer before it writes one). Above 13 bits
-/// the attention's logits are summed in `i64` and its gate's product
-/// shifted right ([`crate::ops::attention::gate_shift`]).
+/// the attention's logits are summed in `i64` and shifted right, and so is
+/// its gate's product ([`crate::ops::attention::logit_shift`],
+/// [`crate::ops::attention::gate_shift`]).
 #[derive(Clone, Copy, Debug, PartialEq, Eq, PartialOrd, Ord, Hash)]
 #[cfg_attr(feature = "defmt", derive(defmt::Format))]
 pub struct ActivationBits(u8);

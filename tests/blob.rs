@@ -494,9 +494,16 @@ fn an_interpolated_table_needs_version_8() {
         TableFormat::Q24Interpolated
     );
     let record = HEADER_BYTES + head * RECORD_BYTES + blob::field::TABLE_FORMAT;
-    assert_eq!(bytes[record..record + 8], [1i32.to_le_bytes(), 0i32.to_le_bytes()].concat());
+    assert_eq!(
+        bytes[record..record + 8],
+        [1i32.to_le_bytes(), 0i32.to_le_bytes()].concat()
+    );
     // Older versions with it are damaged.
-    for version in [blob::DISTRIBUTION_VERSION, blob::PRIOR_OFFSETS_VERSION, blob::TIE_MARGIN_VERSION] {
+    for version in [
+        blob::DISTRIBUTION_VERSION,
+        blob::PRIOR_OFFSETS_VERSION,
+        blob::TIE_MARGIN_VERSION,
+    ] {
         assert_eq!(
             Weights::parse(&encode_for(&q24, version, arch::ARCH_HASH, BITS.bits() as u16)).unwrap_err(),
             Error::BadLayer { layer: at },

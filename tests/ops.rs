@@ -583,7 +583,8 @@ fn softmax_is_within_its_documented_bound() {
             positions,
             key_zero_point: rng.random_range(-20..20),
             query_zero_point: rng.random_range(-20..20),
-            index_requant: quantize_multiplier(logit_scale / step),
+            // As the quantizer writes it: above 13 bits the logits come shifted right.
+            index_requant: quantize_multiplier(logit_scale * (1u32 << attention::logit_shift(bits)) as f64 / step),
             table: &table,
             activations: bits,
         };
@@ -605,12 +606,12 @@ fn softmax_is_within_its_documented_bound() {
     }
 }
 
-/// Above 13 bits the logits are summed in `i64` and each gap saturated to
-/// `i32`: the weights are those of the exact integer gaps (computed here
-/// in `i128`), and a scale whose saturated gap would land inside the table
-/// is refused, as are more channels than [`attention::MAX_CHANNELS`].
+/// Above 13 bits each logit is summed in `i64` and shifted right by
+/// `logit_shift` with rounding: the weights are those of that integer
+/// definition (computed here in `i128`), and more channels than
+/// [`attention::MAX_CHANNELS`] are refused.
 #[test]
-fn softmax_of_wide_activations_uses_exact_gaps() {
+fn softmax_of_wide_activations_follows_its_integer_definition() {
     let mut rng = SmallRng::seed_from_u64(41);
     let step = 1.0 / 64.0;
     let table: Vec<u8> = attention::exp_table(step, 1024)
@@ -619,6 +620,7 @@ fn softmax_of_wide_activations_uses_exact_gaps() {
         .collect();
     for case in 0..40 {
         let bits = [ActivationBits::new(14).unwrap(), ActivationBits::MAX_WIDTH][case % 2];
+        let shift = attention::logit_shift(bits);
         let channels = rng.random_range(1..=attention::MAX_CHANNELS);
         let positions = [1, 7, 256][case % 3];
         let logit_scale = [1e-9, 1e-8, 1e-7][rng.random_range(0..3)];
@@ -627,35 +629,33 @@ fn softmax_of_wide_activations_uses_exact_gaps() {
             positions,
             key_zero_point: rng.random_range(bits.min()..=bits.max()),
             query_zero_point: rng.random_range(bits.min()..=bits.max()),
-            index_requant: quantize_multiplier(logit_scale / step),
+            index_requant: quantize_multiplier(logit_scale * (1u32 << shift) as f64 / step),
             table: &table,
             activations: bits,
         };
         let key = activations(&mut rng, channels * positions, bits);
         let query = activations(&mut rng, channels * positions, bits);
         let (mut logits, mut weights) = (vec![0i32; positions], vec![0u16; positions]);
-        let saturates_inside = (i32::MAX as f64) * logit_scale / step < 1023.0;
-        let result = attention::softmax(&p, &key, &query, &mut logits, &mut weights);
-        if saturates_inside {
-            assert_eq!(result, Err(eomap::Error::Shape), "case {case}");
-            continue;
-        }
-        result.unwrap();
-        // The integer definition: exact gaps, the index by the reference requantization.
+        attention::softmax(&p, &key, &query, &mut logits, &mut weights).unwrap();
         let logit = |i: usize| -> i128 {
-            (0..channels)
+            let sum: i128 = (0..channels)
                 .map(|c| {
                     let k = key[i * channels + c] as i128 - p.key_zero_point as i128;
                     let q = query[i * channels + c] as i128 - p.query_zero_point as i128;
                     k * q
                 })
-                .sum()
+                .sum();
+            (sum + (1 << (shift - 1))).div_euclid(1 << shift)
         };
         let max = (0..positions).map(logit).max().unwrap();
         let e: Vec<u64> = (0..positions)
             .map(|i| {
-                let gap = (max - logit(i)).min(i32::MAX as i128) as i32;
-                let index = eomap::quant::reference::multiply_by_quantized_multiplier(gap, p.index_requant.0, p.index_requant.1);
+                let gap = i32::try_from(max - logit(i)).expect("a gap within i32");
+                let index = eomap::quant::reference::multiply_by_quantized_multiplier(
+                    gap,
+                    p.index_requant.0,
+                    p.index_requant.1,
+                );
                 let at = index.clamp(0, 1023) as usize * 4;
                 u32::from_le_bytes(table[at..at + 4].try_into().unwrap()) as u64
             })
@@ -995,8 +995,10 @@ fn cdf_head_interpolates_between_entries_at_the_fine_index() {
         .flat_map(|_| [(1i32 << 30).to_le_bytes(), 1i32.to_le_bytes()].concat())
         .collect();
     let weights = [0u8; cdf_head::BINS * 8];
-    // (table, index zero point, a rising fine index per bin (the rest repeat the last), the expected `c_k`).
-    let cases: [(&[u32], i32, &[i32], &[i32]); 3] = [
+    /// A table, its index zero point, a rising fine index per bin (the rest
+    /// repeat the last) and the expected `c_k`.
+    type Case<'a> = (&'a [u32], i32, &'a [i32], &'a [i32]);
+    let cases: [Case; 3] = [
         (
             &line,
             0,
@@ -1030,7 +1032,11 @@ fn cdf_head_interpolates_between_entries_at_the_fine_index() {
             let p = cdf_head::CdfHead { tradeoff, ..p };
             let mut out = [U5F3::MAX; 1];
             cdf_head::cdf_head(&p, &[0i16; 8], &[], &mut out).unwrap();
-            assert_eq!(out[0], cdf_head::decide_from(&c, tradeoff, p.tie_margin), "λ {tradeoff}");
+            assert_eq!(
+                out[0],
+                cdf_head::decide_from(&c, tradeoff, p.tie_margin),
+                "λ {tradeoff}"
+            );
         }
     }
 }
@@ -1039,7 +1045,7 @@ fn cdf_head_interpolates_between_entries_at_the_fine_index() {
 /// two, falling, an entry past the format's largest.
 #[test]
 fn cdf_head_refuses_tables_off_their_format() {
-    use cdf_head::TableFormat::{Q16, Q24Interpolated};
+    use cdf_head::TableFormat::{Q24Interpolated, Q16};
     let rising = |n: u32, most: u32| -> Vec<u32> { (0..n).map(|i| i * (most / n)).collect() };
     let q16 = |t: &[u32]| -> Vec<u8> { t.iter().flat_map(|&e| (e as u16).to_le_bytes()).collect() };
     let q24 = |t: &[u32]| -> Vec<u8> { t.iter().flat_map(|e| e.to_le_bytes()).collect() };
@@ -1057,7 +1063,12 @@ fn cdf_head_refuses_tables_off_their_format() {
         (q24(&past), Q24Interpolated, false),
         (q24(&rising(512, 1 << 24))[..2046].to_vec(), Q24Interpolated, false),
     ] {
-        assert_eq!(cdf_head::valid_table(&table, format), ok, "{} bytes, {format:?}", table.len());
+        assert_eq!(
+            cdf_head::valid_table(&table, format),
+            ok,
+            "{} bytes, {format:?}",
+            table.len()
+        );
         let weights = [1u8; cdf_head::BINS * 8];
         let bias = [0u8; 4 * cdf_head::BINS];
         let requant: Vec<u8> = (0..cdf_head::BINS)

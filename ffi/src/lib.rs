@@ -82,7 +82,7 @@ pub enum eomap_status {
     Checksum = 24,
     /// The blob was made for another network architecture.
     ArchitectureMismatch = 25,
-    /// The blob's activations are not 8 to 13 bits wide.
+    /// The blob's activations are not 8 to 16 bits wide.
     BadActivationBits = 26,
     /// A layer record disagrees with the architecture spec.
     BadLayer = 30,

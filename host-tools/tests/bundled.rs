@@ -37,7 +37,7 @@ fn bundled_blob_agrees_with_the_float_weights() {
     // The check's defaults for the blob's head: |dMR| <= 0.05, |dUR| <= 0.5, and for a
     // map head within one code on >= 99 % of decided cells, later by more than one
     // code on <= 0.01 %; for a distributional head (whole steps, a tie margin) later
-    // on <= 0.01 %, the same step on >= 95 %.
+    // on <= 0.01 %, no cell more than a step later, the same step on >= 98 % (issue #38).
     let head = eomap::Weights::parse(eomap::BUNDLED_BLOB).unwrap().head();
     let tol = eomap_tools::eval::agreement::Tolerances::for_head(head);
     let out = check(&data, &float, &int8, &[]);
@@ -49,7 +49,7 @@ fn bundled_blob_agrees_with_the_float_weights() {
     assert!(text.contains("within 0/1/2/4 codes"), "{text}");
     if head == eomap::arch::HeadKind::Distribution {
         assert!(text.contains("at most"), "{text}");
-        // Issue #38's step bar, asked for: the shipped blob meets it on this set.
+        // Issue #38's step bar, a default for this head and asked for here too.
         let out = check(&data, &float, &int8, &["--max-later-codes", "8"]);
         let text = String::from_utf8_lossy(&out.stdout);
         assert!(out.status.success(), "{text}");

@@ -237,14 +237,8 @@ fn a_distributional_model_trains_round_trips_and_calibrates_its_tradeoff() {
     let o = quantize(&[]);
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
     let bytes = std::fs::read(&blob_path).unwrap();
-    // Version 5, or 7 when the quantizer chose a tie margin.
-    let leans = eomap::Weights::parse(&bytes).unwrap().tie_margin() != Some(eomap::ops::cdf_head::TieMargin::NONE);
-    let version = if leans {
-        eomap::blob::VERSION
-    } else {
-        eomap::blob::DISTRIBUTION_VERSION
-    };
-    assert_eq!(bytes[4..6], version.to_le_bytes());
+    // Version 8: the quantizer writes the interpolated table.
+    assert_eq!(bytes[4..6], eomap::blob::VERSION.to_le_bytes());
     assert!(String::from_utf8_lossy(&o.stdout).contains("tie margin"));
     let int8 = eomap_tools::eval::methods::Int8::parse(&bytes).unwrap();
     assert_eq!(int8.head(), eomap::arch::HeadKind::Distribution);
@@ -277,15 +271,21 @@ fn a_distributional_model_trains_round_trips_and_calibrates_its_tradeoff() {
         "int8 and float decide the same step on only {share} of the cells"
     );
 
-    // By default a distributional head gets the finest grids the kernel
-    // runs: 13-bit activations, a 14-bit table index (16,384 probabilities).
-    // Asked for, it takes the map head's 12 and 12 (4,096).
-    assert_eq!(bytes[18..20], 13u16.to_le_bytes(), "the header's activation bits");
-    let o = quantize(&["--activation-bits", "12", "--head-bits", "12"]);
+    // By default a distributional head gets the widest activations the
+    // kernel runs, 16 bits, and a 12-bit table index (4,096 `Q24`
+    // probabilities, read interpolated: blob format 8). Asked for, it takes
+    // 12-bit activations and a 14-bit index (16,384 entries).
+    assert_eq!(bytes[18..20], 16u16.to_le_bytes(), "the header's activation bits");
+    assert_eq!(
+        bytes[4..6],
+        eomap::blob::VERSION.to_le_bytes(),
+        "the interpolated table's version"
+    );
+    let o = quantize(&["--activation-bits", "12", "--head-bits", "14"]);
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
     let coarse = std::fs::read(&blob_path).unwrap();
     assert_eq!(coarse[18..20], 12u16.to_le_bytes(), "the header's activation bits");
-    assert_eq!(bytes.len(), coarse.len() + 2 * (16384 - 4096), "the table's size");
+    assert_eq!(coarse.len(), bytes.len() + 4 * (16384 - 4096), "the table's size");
     let coarse = eomap_tools::eval::methods::Int8::parse(&coarse).unwrap();
     assert_eq!(coarse.tradeoff(), int8.tradeoff());
     let coarse_maps = coarse.predict_all(&data, n).unwrap();
@@ -300,6 +300,17 @@ fn a_distributional_model_trains_round_trips_and_calibrates_its_tradeoff() {
     let text = String::from_utf8_lossy(&o.stdout);
     assert!(text.contains("as --tie-margin gives it"), "{text}");
     assert!(text.contains("WARNING: same step on"), "{text}");
+    // The margin chosen on another set (`--tie-calib`) says which; an empty one is refused.
+    let o = quantize(&["--tie-calib", data_dir.to_str().unwrap()]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let text = String::from_utf8_lossy(&o.stdout);
+    assert!(
+        text.contains(&format!("on the decided cells of {}", data_dir.display())),
+        "{text}"
+    );
+    let empty = dir.path().join("no-samples");
+    std::fs::create_dir_all(&empty).unwrap();
+    assert!(!quantize(&["--tie-calib", empty.to_str().unwrap()]).status.success());
     std::fs::write(&blob_path, &bytes).unwrap();
 
     // The physics floor: the kernel's (`with_floor`) is the host's on the plain
@@ -487,13 +498,7 @@ fn prior_offsets_follow_the_kernels_prior_step_and_reach_the_blob() {
     ]);
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
     let bytes = std::fs::read(&blob_path).unwrap();
-    let leans = eomap::Weights::parse(&bytes).unwrap().tie_margin() != Some(eomap::ops::cdf_head::TieMargin::NONE);
-    let version = if leans {
-        eomap::blob::VERSION
-    } else {
-        eomap::blob::PRIOR_OFFSETS_VERSION
-    };
-    assert_eq!(bytes[4..6], version.to_le_bytes());
+    assert_eq!(bytes[4..6], eomap::blob::VERSION.to_le_bytes());
     assert!(eomap::Weights::parse(&bytes).unwrap().prior_offsets());
     let int8 = eomap_tools::eval::methods::Int8::parse(&bytes).unwrap();
     let lambda = int8.tradeoff().unwrap();

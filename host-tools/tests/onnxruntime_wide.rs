@@ -8,10 +8,13 @@
 //! They differ by design, bounded here: onnxruntime computes in float
 //! between its QDQ nodes and rounds once (half to even), the kernel rescales
 //! in integers (a `Q31` multiplier, gemmlowp's rounding), so the gate is held
-//! within one code; the head's probability is a `Q16` table entry at the
-//! logit's nearest index, so each bin is held within what half an index step
-//! moves a sigmoid (at most a quarter of the step, its steepest slope, half
-//! of that for the rounding to the index) plus the entry's own rounding.
+//! within one code; the head's probability is read between two `Q24` table
+//! entries at the logit's nearest fine index (256 to an entry), so each bin
+//! is held within what half a fine index step moves a sigmoid (a quarter of
+//! it at the steepest), the chord's distance from the curve between two
+//! entries, the roundings of the entries and the interpolation, and
+//! onnxruntime's own `f32` error. (The
+//! 13-bit inputs are the golden file's; the kernel runs them as before.)
 
 use eomap::ops::{attention, cdf_head, ActivationBits};
 use eomap::quant::quantize_multiplier;
@@ -81,7 +84,7 @@ fn run_gate(case: &Value) -> (usize, usize) {
     (off, 2 * expected.len())
 }
 
-/// The largest difference of any bin's running maximum, in `Q16` codes, and its bound.
+/// The largest difference of any bin's running maximum, in `Q24` units, and its bound.
 fn run_cdf_head(case: &Value) -> (i64, i64) {
     let name = case["name"].as_str().unwrap();
     let (cells, in_c) = (
@@ -132,11 +135,12 @@ fn run_cdf_head(case: &Value) -> (i64, i64) {
     // Half a fine index step moves the logit, a sigmoid moves at most a
     // quarter of that; a chord between two entries is off the sigmoid by at
     // most `h² · max|σ''| / 8` (`max|σ''| < 0.0963`, `h` the entries' step);
-    // the entries and the interpolation each round by half a unit, and
-    // onnxruntime's f32 sigmoid by about one.
+    // the entries and the interpolation each round by half a unit; and
+    // onnxruntime computes in `f32` with an approximate `Sigmoid` (MLAS's),
+    // off by up to a few 1e-6: 64 units (3.8e-6) for it.
     let fine = index.scale / (1u32 << cdf_head::INDEX_FRACTION_BITS) as f64;
     let chord = index.scale * index.scale * 0.0963 / 8.0;
-    let bound = (one * (fine / 8.0 + chord)).ceil() as i64 + 2;
+    let bound = (one * (fine / 8.0 + chord)).ceil() as i64 + 1 + 64;
     let mut worst = 0;
     for (cell, pixel) in input.chunks_exact(in_c).enumerate().take(cells) {
         let c = cdf_head::cell_distribution(&p, pixel, None).expect("a cell");
@@ -169,7 +173,7 @@ fn the_gate_and_the_head_stay_within_their_bounds_of_onnxruntime() {
             }
             "cdf_head" => {
                 let (worst, bound) = run_cdf_head(&case);
-                println!("{name}: every bin within {worst} Q16 codes of onnxruntime's (bound {bound})");
+                println!("{name}: every bin within {worst} Q24 units of onnxruntime's (bound {bound})");
                 heads += 1;
             }
             other => panic!("unknown op {other}"),

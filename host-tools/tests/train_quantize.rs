@@ -97,6 +97,7 @@ fn loss_falls_and_weights_round_trip() {
             floor: None,
             sign: Some(eomap_tools::signing::test_key_paths().0),
             tie_margin: None,
+            tie_calib: None,
         };
         let err = args.run().unwrap_err();
         assert!(format!("{err:#}").contains("ablate"), "{err:#}");

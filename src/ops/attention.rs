@@ -10,10 +10,9 @@
 //! once that sum reaches 512, and int8 probabilities flush everything below
 //! 1/256 to zero: both break a softmax over hundreds of positions. Here:
 //!
-//! 1. `d_p = max(l) - l_p >= 0`, exact: the logits in `i32` up to 13 bits
-//!    of activations, wider in `i64` (a second pass recomputes each one
-//!    rather than storing it), the gap saturated to `i32` (a gap past it is
-//!    past the table's end anyway: [`Softmax::check`] makes sure);
+//! 1. `d_p = max(l) - l_p >= 0` in `i32`: exact up to 13 bits of
+//!    activations; wider, each logit is summed in `i64` and shifted right
+//!    by [`logit_shift`] (rounding) into the range of 13 bits;
 //! 2. `index_p = round(d_p · scale_K · scale_Q / step)` through a Q31
 //!    requantization, clamped to the table: the logit gap in units of `step`;
 //! 3. `e_p = table[index_p] = round(2^16 · exp(-index_p · step))`, a table
@@ -44,17 +43,22 @@ pub const MAX_TABLE_LEN: usize = 4096;
 /// Most channels K and Q may have: with inputs of at most 13 bits each
 /// logit term is at most `8192²` in magnitude, and the gap `max(l) − l_p`
 /// twice a logit, so `2 · channels · 8192² <= i32::MAX` keeps both in `i32`
-/// (15 channels); wider inputs take the `i64` path, where 15 terms of
-/// `2^32` are far inside.
+/// (15 channels); wider inputs are summed in `i64` and shifted back into
+/// the same bound ([`logit_shift`]).
 pub const MAX_CHANNELS: usize = {
     let span = 2 * ActivationBits::new(13).expect("13 bits").magnitude() as usize;
     (i32::MAX as usize) / (2 * span * span)
 };
 
-/// Whether activations of `bits` take the logits' `i32` path: every logit
-/// and gap of up to [`MAX_CHANNELS`] terms fits (13 bits or fewer).
-const fn logits_fit_i32(bits: ActivationBits) -> bool {
-    bits.bits() <= 13
+/// Bits each logit is shifted right by (rounding half up) for activations
+/// of `bits`: `2 (bits − 13)` above 13 bits, so that a logit of
+/// [`MAX_CHANNELS`] terms, each below `2^(2 bits)`, comes back within the
+/// `i32` range of 13 bits; 0 up to 13 (exact, as before). The quantizer
+/// scales the index requantization by `2^shift` to match. At 16 bits the
+/// shift drops 6 bits of a logit: at the shipped scales a millionth of a
+/// nat, against the table's step of 1/64.
+pub const fn logit_shift(bits: ActivationBits) -> u32 {
+    2 * bits.bits().saturating_sub(13)
 }
 
 /// Bits the gate's product `(F − z) · (2^15 + W)` is shifted right by
@@ -93,7 +97,7 @@ pub struct Softmax<'a> {
     pub key_zero_point: i32,
     /// Zero point of Q.
     pub query_zero_point: i32,
-    /// `scale_K · scale_Q / step` as `(multiplier, shift)`.
+    /// `scale_K · scale_Q · 2^logit_shift / step` as `(multiplier, shift)` ([`logit_shift`]).
     pub index_requant: (i32, i32),
     /// Little-endian `u32` entries `round(2^16 · exp(-i · step))`.
     pub table: &'a [u8],
@@ -102,16 +106,6 @@ pub struct Softmax<'a> {
 }
 
 impl Softmax<'_> {
-    /// Whether a gap of `i32::MAX` or more indexes the table's last entry
-    /// or past it, so that saturating a gap to `i32` changes no weight:
-    /// what the `i64` path of activations wider than 13 bits needs (for
-    /// the quantizer's scales a gap of `i32::MAX` is some 40 nats, the
-    /// table's end 16).
-    fn saturated_gap_is_past_the_table(&self) -> bool {
-        let last = (self.table.len() / 4).saturating_sub(1) as i32;
-        Requantizer::new(self.index_requant.0, self.index_requant.1).apply(i32::MAX) >= last
-    }
-
     fn check(&self, key: &[i16], query: &[i16], logits: &[i32], weights: &[u16]) -> Result<(), Error> {
         let n = self.channels * self.positions;
         let entries = self.table.len() / 4;
@@ -122,7 +116,6 @@ impl Softmax<'_> {
             && self.positions > 0
             && self.positions <= 1 << 15
             && self.channels <= MAX_CHANNELS
-            && (logits_fit_i32(self.activations) || self.saturated_gap_is_past_the_table())
             && self.key_zero_point.unsigned_abs() <= self.activations.magnitude()
             && self.query_zero_point.unsigned_abs() <= self.activations.magnitude()
             && self.table.len().is_multiple_of(4)
@@ -154,37 +147,30 @@ pub fn softmax(
     let value = |v: i16| p.activations.clamp(v as i32);
     let index_requant = Requantizer::new(p.index_requant.0, p.index_requant.1);
     let last = (p.table.len() / 4).saturating_sub(1) as i32;
-    let exponential = |gap: i32| le_u32(p.table, index_requant.apply(gap).clamp(0, last) as usize);
-    let mut sum: u32 = 0;
-    if logits_fit_i32(p.activations) {
-        for (l, (k, q)) in logits.iter_mut().zip(pixels) {
+    let shift = logit_shift(p.activations);
+    for (l, (k, q)) in logits.iter_mut().zip(pixels) {
+        *l = if shift == 0 {
             // Inside the bound `check` holds (`MAX_CHANNELS`): no term, sum or gap wraps.
-            *l = k.iter().zip(q).fold(0i32, |sum, (&k, &q)| {
+            k.iter().zip(q).fold(0i32, |sum, (&k, &q)| {
                 sum.wrapping_add((value(k) - p.key_zero_point).wrapping_mul(value(q) - p.query_zero_point))
-            });
-        }
-        let max = logits.iter().copied().max().unwrap_or(0);
-        for l in logits.iter_mut() {
-            let e = exponential(max - *l);
-            sum += e;
-            // Keep e_p in place of the logit until the sum is known.
-            *l = e as i32;
-        }
-    } else {
-        // Each term below `2^32`, at most 15 of them: no `i64` sum wraps.
-        let logit = |(k, q): (&[i16], &[i16])| {
-            k.iter().zip(q).fold(0i64, |sum, (&k, &q)| {
-                sum + (value(k) - p.key_zero_point) as i64 * (value(q) - p.query_zero_point) as i64
             })
+        } else {
+            // At most 15 terms below `2^32` each: no `i64` sum wraps, and
+            // shifted it is within `15 · 2^26`, like a 13-bit logit.
+            let sum = k.iter().zip(q).fold(0i64, |sum, (&k, &q)| {
+                sum + (value(k) - p.key_zero_point) as i64 * (value(q) - p.query_zero_point) as i64
+            });
+            ((sum + (1 << (shift - 1))) >> shift) as i32
         };
-        let max = pixels.clone().map(logit).max().unwrap_or(0);
-        for (l, pixel) in logits.iter_mut().zip(pixels) {
-            // A gap past `i32` is past the table's end (`check`): saturating it changes nothing.
-            let gap = (max - logit(pixel)).min(i32::MAX as i64) as i32;
-            let e = exponential(gap);
-            sum += e;
-            *l = e as i32;
-        }
+    }
+    let max = logits.iter().copied().max().unwrap_or(0);
+    let mut sum: u32 = 0;
+    for l in logits.iter_mut() {
+        let index = index_requant.apply(max - *l).clamp(0, last);
+        let e = le_u32(p.table, index as usize);
+        sum += e;
+        // Keep e_p in place of the logit until the sum is known.
+        *l = e as i32;
     }
     // sum >= e at the maximum = 2^16 > 0.
     let sum = sum.max(1);
@@ -284,10 +270,18 @@ impl mac::Kernel for GateKernel<'_, '_, '_> {
     #[inline(always)]
     fn run<M: mac::Mac>(self) {
         let requant = Requantizer::new(self.p.requant.0, self.p.requant.1);
-        if requant.shifts_left() {
-            gate_pixels::<false>(self.p, &requant, self.features, self.weights, self.out)
-        } else {
-            gate_pixels::<true>(self.p, &requant, self.features, self.weights, self.out)
+        let (p, f, w, o) = (self.p, self.features, self.weights, self.out);
+        // The shift a compile-time constant: a 64-bit shift by a variable
+        // amount is a branchy sequence on the Cortex-M7.
+        match (requant.shifts_left(), gate_shift(p.activations)) {
+            (true, 0) => gate_pixels::<false, 0>(p, &requant, f, w, o),
+            (false, 0) => gate_pixels::<true, 0>(p, &requant, f, w, o),
+            (true, 1) => gate_pixels::<false, 1>(p, &requant, f, w, o),
+            (false, 1) => gate_pixels::<true, 1>(p, &requant, f, w, o),
+            (true, 2) => gate_pixels::<false, 2>(p, &requant, f, w, o),
+            (false, 2) => gate_pixels::<true, 2>(p, &requant, f, w, o),
+            (true, _) => gate_pixels::<false, 3>(p, &requant, f, w, o),
+            (false, _) => gate_pixels::<true, 3>(p, &requant, f, w, o),
         }
     }
 }
@@ -295,16 +289,22 @@ impl mac::Kernel for GateKernel<'_, '_, '_> {
 /// The gate on checked inputs. `RIGHT`: the requantization shifts right
 /// only, so [`Requantizer::apply_without_left_shift`] gives what
 /// [`Requantizer::apply`] does (`(F − z) · (2^15 + W)` is never `i32::MIN`,
-/// see [`check_gate`]).
+/// see [`check_gate`]). `SHIFT`: [`gate_shift`] of the activations (at
+/// most 3), decided once a call.
 #[inline(always)]
-fn gate_pixels<const RIGHT: bool>(p: &Gate, requant: &Requantizer, features: &[i16], weights: &[u16], out: &mut [i16]) {
+fn gate_pixels<const RIGHT: bool, const SHIFT: u32>(
+    p: &Gate,
+    requant: &Requantizer,
+    features: &[i16],
+    weights: &[u16],
+    out: &mut [i16],
+) {
     let channels = (features.len() / weights.len().max(1)).max(1);
     let (min, max) = (p.activations.min(), p.activations.max());
-    let shift = gate_shift(p.activations);
     let pixels = features.chunks_exact(channels).zip(out.chunks_exact_mut(channels));
     for ((f_pixel, o_pixel), &w) in pixels.zip(weights) {
         for (o, &f) in o_pixel.iter_mut().zip(f_pixel) {
-            let v = gated(p.activations.clamp(f as i32) - p.zero_point, w, shift);
+            let v = gated(p.activations.clamp(f as i32) - p.zero_point, w, SHIFT);
             *o = if RIGHT {
                 requant
                     .apply_without_left_shift(v)

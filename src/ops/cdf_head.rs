@@ -299,24 +299,35 @@ impl CdfHead<'_> {
                 let index = scaled.saturating_add(self.index_zero_point);
                 let at = (index.max(0) as usize).min(last) * 2;
                 match self.table.get(at..at + 2) {
-                    Some(&[a, b]) => (u16::from_le_bytes([a, b]) as i32) << (DECISION_PROBABILITY_BITS - PROBABILITY_BITS),
+                    Some(&[a, b]) => {
+                        (u16::from_le_bytes([a, b]) as i32) << (DECISION_PROBABILITY_BITS - PROBABILITY_BITS)
+                    }
                     _ => 0,
                 }
             }
             TableFormat::Q24Interpolated => {
                 let last = (self.table.len() / 4).saturating_sub(1) as i32;
                 let zero = self.index_zero_point.wrapping_shl(INDEX_FRACTION_BITS);
-                let fine = scaled.saturating_add(zero).clamp(0, last << INDEX_FRACTION_BITS);
+                // `max` then `min`, not `clamp`: no bound order to assert (a panic path).
+                let fine = scaled.saturating_add(zero).max(0).min(last << INDEX_FRACTION_BITS);
                 let (at, weight) = ((fine >> INDEX_FRACTION_BITS) as usize, fine as u32 & 0xff);
-                let entry = |i: usize| match self.table.get(4 * i..4 * i + 4) {
-                    Some(&[a, b, c, d]) => u32::from_le_bytes([a, b, c, d]),
-                    _ => 0,
+                // The entry and its neighbour in one read (one `LDRD` on the device);
+                // the last entry has none, and there the weight is 0.
+                let (low, high) = match self.table.get(4 * at..4 * at + 8) {
+                    Some(&[a, b, c, d, e, f, g, h]) => {
+                        (u32::from_le_bytes([a, b, c, d]), u32::from_le_bytes([e, f, g, h]))
+                    }
+                    _ => match self.table.get(4 * at..4 * at + 4) {
+                        Some(&[a, b, c, d]) => (u32::from_le_bytes([a, b, c, d]), 0),
+                        _ => (0, 0),
+                    },
                 };
-                let low = entry(at);
-                // At the last entry the weight is 0: its missing neighbour reads as itself.
-                let high = entry(at + 1).max(low);
-                let step = (high - low).wrapping_mul(weight).wrapping_add(1 << (INDEX_FRACTION_BITS - 1));
-                (low + (step >> INDEX_FRACTION_BITS)) as i32
+                // `high >= low` in every table the op takes ([`valid_table`]): no wrap.
+                let step = high
+                    .wrapping_sub(low)
+                    .wrapping_mul(weight)
+                    .wrapping_add(1 << (INDEX_FRACTION_BITS - 1));
+                low.wrapping_add(step >> INDEX_FRACTION_BITS) as i32
             }
         }
     }
@@ -570,7 +581,7 @@ fn reference_probability(p: &CdfHead<'_>, scaled: i32) -> i32 {
     let width = p.table_format.entry_bytes();
     let last = (p.table.len() / width) as i64 - 1;
     let entry = |i: i64| -> i64 {
-        let at = i.clamp(0, last.max(0)) as usize * width;
+        let at = i.max(0).min(last.max(0)) as usize * width;
         match p.table.get(at..at + width) {
             Some(&[a, b]) => u16::from_le_bytes([a, b]) as i64,
             Some(&[a, b, c, d]) => u32::from_le_bytes([a, b, c, d]) as i64,
@@ -582,7 +593,7 @@ fn reference_probability(p: &CdfHead<'_>, scaled: i32) -> i32 {
         TableFormat::Q16 => entry(scaled as i64 + zero) << (DECISION_PROBABILITY_BITS - PROBABILITY_BITS),
         TableFormat::Q24Interpolated => {
             let one = 1i64 << INDEX_FRACTION_BITS;
-            let fine = (scaled as i64 + zero * one).clamp(0, last.max(0) * one);
+            let fine = (scaled as i64 + zero * one).max(0).min(last.max(0) * one);
             let (i, weight) = (fine / one, fine % one);
             let (low, high) = (entry(i), entry(i + 1));
             low + ((high - low) * weight + one / 2) / one

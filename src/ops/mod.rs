@@ -1,5 +1,5 @@
 //! Quantized operators with TFLite's conventions, over activations of 8 to
-//! 13 bits ([`ActivationBits`]).
+//! 16 bits ([`ActivationBits`]).
 //!
 //! Each op has a fast path (what inference runs) and, beside it, a plain
 //! reference written for obviousness: straight loops over every index, wide

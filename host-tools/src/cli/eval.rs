@@ -85,11 +85,11 @@ pub struct CheckArgs {
     #[arg(long, value_parser = crate::flags::share_percent)]
     pub max_later: Option<f64>,
     /// The most codes (1/8 steps) any decided cell may be later than float
-    /// (8: one step, issue #38's bar for a distributional head) [default: no bar].
+    /// [default: none for a map head, 8 (one step, issue #38's bar) for a distributional one].
     #[arg(long, value_parser = clap::value_parser!(i64).range(0..=240))]
     pub max_later_codes: Option<i64>,
     /// Least share (%) of decided cells on which |int8 - float| is at most
-    /// --max-cell-off codes [default: 99 for a map head, 95 for a distributional one].
+    /// --max-cell-off codes [default: 99 for a map head, 98 for a distributional one].
     #[arg(long, value_parser = crate::flags::share_percent)]
     pub min_cells_within: Option<f64>,
     /// The codes (1/8 steps) of --min-cells-within [default: 1].

@@ -1,4 +1,4 @@
-//! `eomap quantize`: float weights to the kernel's blob (int8 weights, 12- or 13-bit activations by default), with the report.
+//! `eomap quantize`: float weights to the kernel's blob (int8 weights, 12- or 16-bit activations by default), with the report.
 
 use crate::data::shard;
 use crate::float::model::FloatModel;
@@ -31,13 +31,14 @@ pub struct QuantizeArgs {
     #[arg(long, value_parser = crate::flags::share_percent)]
     pub max_later: Option<f64>,
     /// Bits of the head's table index: 2^bits entries (8 is an int8 logit; up to 12 for a map
-    /// head, 14 for a distributional one) [default: 12 for a map head, 14 for a distributional one]
+    /// head, 14 for a distributional one, whose table is read 8 bits finer, interpolated) [default: 12]
     #[arg(long, value_parser = clap::value_parser!(u32).range(8..=14))]
     pub head_bits: Option<u32>,
-    /// Bits of every activation, 8 to 13: 8 is TFLite's int8; on the default the map follows
-    /// float cell by cell (the kernel holds every activation in an i16 either way)
-    /// [default: 12 for a map head, 13 for a distributional one]
-    #[arg(long, value_parser = clap::value_parser!(u8).range(8..=13))]
+    /// Bits of every activation, 8 to 16: 8 is TFLite's int8; on the default the map follows
+    /// float cell by cell (the kernel holds every activation in an i16 either way; above 13 bits
+    /// a convolution whose weights could overflow its accumulator is refused)
+    /// [default: 12 for a map head, 16 for a distributional one]
+    #[arg(long, value_parser = clap::value_parser!(u8).range(8..=16))]
     pub activation_bits: Option<u8>,
     /// Widen every activation range by this factor about 0 (1 to 4): room for activations past
     /// what calibration saw, at the cost of coarser steps (1: the ranges as calibrated).
@@ -61,11 +62,16 @@ pub struct QuantizeArgs {
     /// The distributional head's tie margin `DELTA,PER_STEP`, probabilities in [0, 1]: the map is
     /// the earliest step whose expected cost is within DELTA + PER_STEP x (steps earlier) of the
     /// lowest (`eomap::ops::cdf_head`); `0,0` for none [default: of those tried that keep int8
-    /// never later than float on the decided calibration cells, the one of least aggressiveness;
-    /// when that costs `check`'s same-step bar on other data, fix one chosen on decision data, as
-    /// `weights/MODEL.md` does]
+    /// never later than float on the decided cells of --tie-calib (or the calibration set), the
+    /// one of least aggressiveness]
     #[arg(long, value_name = "DELTA,PER_STEP", value_parser = tie_margin)]
     pub tie_margin: Option<eomap::ops::cdf_head::TieMargin>,
+    /// Choose (or, with --tie-margin, measure) the tie margin on every sample of this data
+    /// directory instead of on --calib's first --limit: the margin guards against rare near
+    /// ties, a cell in a million, which a few hundred samples may not show (`weights/MODEL.md`
+    /// uses `tune60`) [default: --calib]
+    #[arg(long, value_name = "DIR")]
+    pub tie_calib: Option<PathBuf>,
 }
 
 /// A tie margin `DELTA,PER_STEP`, each in `[0, 1]`, as the kernel's `Q24`.
@@ -132,7 +138,19 @@ impl QuantizeArgs {
                 );
             }
         }
-        let q = crate::quantize::quantize(&model, &data, options)?;
+        let tie_set = match &self.tie_calib {
+            Some(dir) => {
+                if model.head.kind() != eomap::arch::HeadKind::Distribution {
+                    bail!(
+                        "--tie-calib needs a distributional head; {} has the map head",
+                        weights.display()
+                    );
+                }
+                Some(shard::read_dir(dir).with_context(|| format!("--tie-calib {}", dir.display()))?)
+            }
+            None => None,
+        };
+        let q = crate::quantize::quantize_with_tie_set(&model, &data, tie_set.as_ref(), options)?;
         let blob = match self.floor {
             Some(steps) => crate::quantize::with_floor(&q.blob, Some(steps))?,
             None => q.blob.clone(),
@@ -179,7 +197,7 @@ impl QuantizeArgs {
             );
         }
         if let Some(t) = &q.tie {
-            print_tie_margin(t, self.tie_margin.is_some());
+            print_tie_margin(t, self.tie_margin.is_some(), self.tie_calib.as_deref());
         }
         println!("calibration {}", q.agreement.describe());
         println!(
@@ -271,9 +289,10 @@ impl QuantizeArgs {
     }
 }
 
-/// What the tie margin bought and cost on the calibration set; `given`: the
-/// margin is the one `--tie-margin` fixed, not the one chosen.
-fn print_tie_margin(t: &crate::quantize::tie::Choice, given: bool) {
+/// What the tie margin bought and cost on the set it was chosen on (`set`,
+/// or the calibration set); `given`: the margin is the one `--tie-margin`
+/// fixed, not the one chosen.
+fn print_tie_margin(t: &crate::quantize::tie::Choice, given: bool, set: Option<&std::path::Path>) {
     let (none, chosen) = (&t.none, &t.chosen);
     let one = eomap::ops::cdf_head::MAX_TIE_MARGIN as f64;
     let how = if given {
@@ -288,8 +307,12 @@ fn print_tie_margin(t: &crate::quantize::tie::Choice, given: bool) {
         "NOT never later: none tried is; the least often later"
     };
     let (base, per_step) = (chosen.margin.base, chosen.margin.per_step);
+    let cells = match set {
+        Some(dir) => format!("the decided cells of {}", dir.display()),
+        None => "the decided calibration cells".to_string(),
+    };
     println!(
-        "tie margin δ {:.3e} + {:.3e} a step (Q24 {base}, {per_step}), {how} on the decided calibration cells:",
+        "tie margin δ {:.3e} + {:.3e} a step (Q24 {base}, {per_step}), {how} on {cells}:",
         base as f64 / one,
         per_step as f64 / one,
     );

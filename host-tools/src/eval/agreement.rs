@@ -186,20 +186,21 @@ impl Tolerances {
     /// The bar for a blob with `head`. A distributional head's map is a
     /// decision in whole steps (8 codes), and "one code" means "the same
     /// step". Its tie margin (`crate::quantize::tie`) leans near ties early, so
-    /// the bar is the map's: later than float on at most 0.01 % of decided
-    /// cells (issue #38), the metric bars as for the map head, and the same
-    /// step on [`SAME_STEP_PERCENT`] %: the lean moves cells earlier, and on
-    /// the shipped model that is what it costs (`docs/log/2026-12-22-model-card.md`). The most
-    /// any cell is later is printed; holding it to one step
-    /// (`--max-later-codes 8`, [`DISTRIBUTION_MAX_LATER_CODES`]) is asked
-    /// for, not the default: a maximum over millions of cells, the shipped
-    /// blob meets it on half the sets read (one cell in 2.5 M decides it).
+    /// the bar is issue #38's: later than float on at most 0.01 % of decided
+    /// cells and no cell by more than one step
+    /// ([`DISTRIBUTION_MAX_LATER_CODES`]), the metric bars as for the map
+    /// head, and the same step on [`SAME_STEP_PERCENT`] %: the lean moves
+    /// cells earlier, and that is what it costs. With 16-bit activations
+    /// and the interpolated table the shipped blob meets all of it on every
+    /// set read (`docs/log/2026-12-24-agreement.md`); 13-bit blobs with a
+    /// `Q16` table did not (95 % same step was the bar then).
     pub fn for_head(head: eomap::arch::HeadKind) -> Self {
         match head {
             eomap::arch::HeadKind::Map => Self::default(),
             eomap::arch::HeadKind::Distribution => Self {
                 max_later: DISTRIBUTION_MAX_LATER_PERCENT,
                 cells_within: (1, SAME_STEP_PERCENT),
+                max_later_codes: Some(DISTRIBUTION_MAX_LATER_CODES),
                 ..Self::default()
             },
         }
@@ -215,7 +216,7 @@ pub const DISTRIBUTION_MAX_LATER_CODES: i64 = 8;
 
 /// `eomap check`'s default least share (%) of decided cells on which a
 /// distributional blob takes float's step.
-pub const SAME_STEP_PERCENT: f64 = 95.0;
+pub const SAME_STEP_PERCENT: f64 = 98.0;
 
 /// The bars as `eomap check`'s flags give them: each `None` takes the
 /// default for the blob's head ([`Tolerances::for_head`]), resolved where

@@ -125,7 +125,7 @@ pub struct Options {
     pub limit: usize,
     /// Bits of the head's table index (8..=12 for a map head, 8..=14 for a distributional one).
     pub head_bits: u32,
-    /// Bits of every activation (8..=13).
+    /// Bits of every activation (8..=16).
     pub activation_bits: ActivationBits,
     /// Every activation range widened by this factor ([`Grids::headroom`]).
     pub headroom: f32,
@@ -221,6 +221,19 @@ struct Kept {
 
 /// Quantizes `model` with calibration `data` as `options` say.
 pub fn quantize(model: &FloatModel, data: &Shard, options: Options) -> Result<Quantized> {
+    quantize_with_tie_set(model, data, None, options)
+}
+
+/// [`quantize`], a distributional head's tie margin chosen on every sample
+/// of `tie_set` instead of on the first [`Options::limit`] of `data`: the
+/// margin guards against rare near ties (a cell in a million), which a
+/// larger set shows where the ranges' 512 samples do not.
+pub fn quantize_with_tie_set(
+    model: &FloatModel,
+    data: &Shard,
+    tie_set: Option<&Shard>,
+    options: Options,
+) -> Result<Quantized> {
     ensure_whole_network(model)?;
     if data.is_empty() {
         bail!("the calibration set is empty");
@@ -312,13 +325,21 @@ pub fn quantize(model: &FloatModel, data: &Shard, options: Options) -> Result<Qu
         }
     };
     let mut blob = params::blob(model, &act, (head_len, head_offset), &correction, bits)?;
-    let float_maps = float.get(..n).unwrap_or(&float);
     let tie = match model.head {
         HeadKind::Map => None,
         HeadKind::Cdf { .. } => {
-            let mut choice = tie::choose(&blob, float_maps, data)?;
+            let (tie_data, tie_float) = match tie_set {
+                Some(set) if !set.is_empty() => {
+                    let mut maps = vec![Vec::new(); set.len()];
+                    crate::float::predict_bits(model, set, set.len(), 16, |i, bits| maps[i] = bits)?;
+                    (set, maps)
+                }
+                Some(_) => bail!("the tie margin's calibration set is empty"),
+                None => (data, float.get(..n).unwrap_or(&float).to_vec()),
+            };
+            let mut choice = tie::choose(&blob, &tie_float, tie_data)?;
             if let Some(margin) = options.tie_margin {
-                choice = tie::at(&blob, margin, float_maps, data, choice)?;
+                choice = tie::at(&blob, margin, &tie_float, tie_data, choice)?;
             }
             blob = rewrite(&blob, |w| w.with_tie_margin(choice.chosen.margin))?;
             Some(choice)

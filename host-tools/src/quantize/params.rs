@@ -165,7 +165,9 @@ pub fn layer_params(
                 ];
             }
             LayerKind::Softmax => {
-                p.requant[0] = quantize_multiplier(qin.scale * q2.scale / SOFTMAX_STEP);
+                // The kernel's logits come shifted right by `logit_shift` above 13 bits.
+                let shifted = (1u64 << attention::logit_shift(bits)) as f64;
+                p.requant[0] = quantize_multiplier(qin.scale * q2.scale * shifted / SOFTMAX_STEP);
                 p.sections[section::EXP_TABLE] =
                     le_bytes(&attention::exp_table(SOFTMAX_STEP, SOFTMAX_ENTRIES), u32::to_le_bytes);
             }
