@@ -279,9 +279,10 @@ impl Requantizer {
     }
 
     /// [`Self::apply`] for a requantizer that does not [shift
-    /// left](Self::shifts_left) and an `x` other than `i32::MIN`: the high
-    /// multiply's one saturating case cannot arise, so the result is the
-    /// same without testing for it (what an addition's inner loop needs).
+    /// left](Self::shifts_left), and an `x` or a multiplier other than
+    /// `i32::MIN`: the high multiply's one saturating case (`MIN · MIN`)
+    /// cannot arise, so the result is the same without testing for it
+    /// (what an addition's inner loop and the head's bins need).
     #[inline(always)]
     pub fn apply_without_left_shift(&self, x: i32) -> i32 {
         self.round_right(rounding_doubling_high_mul(x, self.multiplier))

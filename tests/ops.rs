@@ -832,7 +832,13 @@ fn cdf_head_fast_equals_reference() {
         let bias: Vec<u8> = (0..cdf_head::BINS)
             .flat_map(|_| rng.random_range(-5000i32..5000).to_le_bytes())
             .collect();
-        let requant = requant_bytes(&mut rng, cdf_head::BINS, in_channels);
+        let mut requant = requant_bytes(&mut rng, cdf_head::BINS, in_channels);
+        // Now and then one bin shifts left: the head's general requantization path.
+        if round % 5 == 4 {
+            let (m, s) = quantize_multiplier(rng.random_range(1.5..6.0));
+            let bin = rng.random_range(0..cdf_head::BINS);
+            requant[8 * bin..8 * bin + 8].copy_from_slice(&[m.to_le_bytes(), s.to_le_bytes()].concat());
+        }
         let len = cdf_head::MIN_TABLE_LEN << rng.random_range(0..=6);
         let table_format = match round % 4 {
             0 | 3 => cdf_head::TableFormat::Q24Interpolated,

@@ -48,7 +48,7 @@
 //! the network learns a correction to physics (the float model's
 //! `prior_offsets`).
 
-use super::{le_i32, ActivationBits};
+use super::{le_i32, mac, ActivationBits};
 use crate::error::Error;
 use crate::quant::Requantizer;
 use fixed::types::U5F3;
@@ -401,22 +401,46 @@ fn with_offset<const OFFSETS: bool>(acc: i32, row: Option<&[u8]>, j: usize) -> i
 }
 
 fn compute(p: &CdfHead<'_>, input: &[i16], prior: &[i8], out: &mut [U5F3], decided: impl Fn(usize) -> bool) {
-    // Four copies of the loops: without offsets the per-bin addition is
-    // compiled out, and without a tie margin the scores are not kept, so a
-    // blob without either pays nothing for it.
+    // Eight copies of the loops: without offsets the per-bin addition is
+    // compiled out, without a tie margin the scores are not kept, and where
+    // every bin's requantization shifts right only its left-shift branch and
+    // saturation test go, so a blob pays only for what it has.
     let lean = p.tie_margin != TieMargin::NONE;
-    match (p.prior_offsets.is_empty(), lean) {
-        (true, false) => compute_with::<false, false>(p, input, prior, out, decided),
-        (true, true) => compute_with::<false, true>(p, input, prior, out, decided),
-        (false, false) => compute_with::<true, false>(p, input, prior, out, decided),
-        (false, true) => compute_with::<true, true>(p, input, prior, out, decided),
+    let right = (0..BINS).all(|j| {
+        let r = Requantizer::new(le_i32(p.requant, 2 * j), le_i32(p.requant, 2 * j + 1));
+        !r.shifts_left() && r.parts().0 != i32::MIN
+    });
+    let (i, o) = (input, out);
+    match (p.prior_offsets.is_empty(), lean, right) {
+        (true, false, false) => compute_with::<false, false, false>(p, i, prior, o, decided),
+        (true, true, false) => compute_with::<false, true, false>(p, i, prior, o, decided),
+        (false, false, false) => compute_with::<true, false, false>(p, i, prior, o, decided),
+        (false, true, false) => compute_with::<true, true, false>(p, i, prior, o, decided),
+        (true, false, true) => compute_with::<false, false, true>(p, i, prior, o, decided),
+        (true, true, true) => compute_with::<false, true, true>(p, i, prior, o, decided),
+        (false, false, true) => compute_with::<true, false, true>(p, i, prior, o, decided),
+        (false, true, true) => compute_with::<true, true, true>(p, i, prior, o, decided),
+    }
+}
+
+/// A bin's requantization: [`Requantizer::apply_without_left_shift`] where
+/// `RIGHT` (no bin shifts left and no multiplier is `i32::MIN`, so the high
+/// multiply never saturates and the two agree on every `x`), else
+/// [`Requantizer::apply`].
+#[inline(always)]
+fn requantized<const RIGHT: bool>(r: &Requantizer, x: i32) -> i32 {
+    if RIGHT {
+        r.apply_without_left_shift(x)
+    } else {
+        r.apply(x)
     }
 }
 
 /// [`compute`] with (`OFFSETS`) or without the prior offsets, with
-/// (`LEAN`) or without the tie margin.
+/// (`LEAN`) or without the tie margin, with (`RIGHT`) requantizations that
+/// shift right only ([`requantized`]).
 #[inline(always)]
-fn compute_with<const OFFSETS: bool, const LEAN: bool>(
+fn compute_with<const OFFSETS: bool, const LEAN: bool, const RIGHT: bool>(
     p: &CdfHead<'_>,
     input: &[i16],
     prior: &[i8],
@@ -433,12 +457,14 @@ fn compute_with<const OFFSETS: bool, const LEAN: bool>(
         *b = le_i32(p.bias, j).wrapping_sub(p.input_zero_point.wrapping_mul(weight_sum));
         *r = Requantizer::new(le_i32(p.requant, 2 * j), le_i32(p.requant, 2 * j + 1));
     }
-    // The spec's head reads 8 channels: fixed-size dot products the compiler unrolls.
+    // The spec's head reads 8 channels: each bin one `mac::dot8_words` (four
+    // `SMLAD`s on the Cortex-M7) of the pixel's and the bin's packed pairs.
     if channels == 8 {
-        let mut w = [[0i32; 8]; BINS];
+        let mut w = [[0u32; 4]; BINS];
         for (j, row) in w.iter_mut().enumerate() {
-            for (c, v) in row.iter_mut().enumerate() {
-                *v = p.weights.get(j * 8 + c).map_or(0, |&w| w as i8 as i32);
+            let weight = |c: usize| p.weights.get(j * 8 + c).map_or(0, |&w| w as i8 as i16);
+            for (k, word) in row.iter_mut().enumerate() {
+                *word = mac::pack_pair(weight(2 * k), weight(2 * k + 1));
             }
         }
         for (cell, (o, pixel)) in out.iter_mut().zip(input.chunks_exact(8)).enumerate() {
@@ -446,12 +472,12 @@ fn compute_with<const OFFSETS: bool, const LEAN: bool>(
                 *o = U5F3::ZERO;
                 continue;
             }
-            let x: [i32; 8] = core::array::from_fn(|c| pixel.get(c).map_or(0, |&v| v as i32));
+            let value = |c: usize| pixel.get(c).copied().unwrap_or(0);
+            let x: [u32; 4] = core::array::from_fn(|k| mac::pack_pair(value(2 * k), value(2 * k + 1)));
             let row = offsets_row::<OFFSETS>(p, prior.get(cell));
             *o = decide::<LEAN>(p, |j| {
-                let (w, b) = (&w[j], bias[j]);
-                let acc = (0..8).fold(b, |acc, c| acc.wrapping_add(w[c].wrapping_mul(x[c])));
-                requant[j].apply(with_offset::<OFFSETS>(acc, row, j))
+                let acc = mac::dot8_words(&x, &w[j], bias[j]);
+                requantized::<RIGHT>(&requant[j], with_offset::<OFFSETS>(acc, row, j))
             });
         }
         return;
@@ -467,7 +493,7 @@ fn compute_with<const OFFSETS: bool, const LEAN: bool>(
             let acc = pixel.iter().zip(weights).fold(bias[j], |acc, (&v, &w)| {
                 acc.wrapping_add((w as i8 as i32).wrapping_mul(v as i32))
             });
-            requant[j].apply(with_offset::<OFFSETS>(acc, row, j))
+            requantized::<RIGHT>(&requant[j], with_offset::<OFFSETS>(acc, row, j))
         });
     }
 }

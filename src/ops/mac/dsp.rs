@@ -71,6 +71,32 @@ macro_rules! tile_loop {
     };
 }
 
+/// [`super::dot8_words`]: four `SMLAD`s, one a word, each its own block so
+/// that the compiler loads the words as it schedules them.
+#[inline(always)]
+pub fn dot8_words(x: &[u32; 4], w: &[u32; 4], acc: i32) -> i32 {
+    let smlad = |acc: i32, x: u32, w: u32| -> i32 {
+        let mut acc = acc;
+        // SAFETY: one instruction on three registers: no memory, no stack
+        // (`SMLAD` may set the sticky Q flag, which nothing reads; the
+        // flags are not declared preserved).
+        unsafe {
+            core::arch::asm!(
+                "smlad {a}, {x}, {w}, {a}",
+                a = inout(reg) acc,
+                x = in(reg) x,
+                w = in(reg) w,
+                options(pure, nomem, nostack),
+            );
+        }
+        acc
+    };
+    let acc = smlad(acc, x[0], w[0]);
+    let acc = smlad(acc, x[1], w[1]);
+    let acc = smlad(acc, x[2], w[2]);
+    smlad(acc, x[3], w[3])
+}
+
 /// [`super::copy_run`] in assembly: 5 instructions per four values.
 #[inline(always)]
 pub fn copy_run(dst: &mut [i16], src: &[i16]) {

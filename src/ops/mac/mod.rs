@@ -440,6 +440,40 @@ pub fn dot_2x2(columns: &Columns, depth: usize, w0: &[u8], w1: &[u8]) -> [i32; 4
     }
 }
 
+/// `acc + Σ x_k · w_k` over the eight `i16` values packed two to a word in
+/// `x` and in `w` (each word's low half first), in wrapping `i32`
+/// arithmetic: one bin of the distributional head over a pixel's eight
+/// channels. Four `SMLAD`s on the Cortex-M7
+/// ([`dot8_words_portable`] says exactly what it sums).
+#[inline(always)]
+pub fn dot8_words(x: &[u32; 4], w: &[u32; 4], acc: i32) -> i32 {
+    #[cfg(eomap_dsp)]
+    {
+        dsp::dot8_words(x, w, acc)
+    }
+    #[cfg(not(eomap_dsp))]
+    {
+        dot8_words_portable(x, w, acc)
+    }
+}
+
+/// [`dot8_words`] by its definition: each word's two halves sign-extended
+/// and multiplied, every product added to `acc`, wrapping.
+#[inline(always)]
+pub fn dot8_words_portable(x: &[u32; 4], w: &[u32; 4], acc: i32) -> i32 {
+    let half = |v: u32, high: bool| (if high { v >> 16 } else { v }) as u16 as i16 as i32;
+    x.iter().zip(w).fold(acc, |acc, (&x, &w)| {
+        acc.wrapping_add(half(x, false).wrapping_mul(half(w, false)))
+            .wrapping_add(half(x, true).wrapping_mul(half(w, true)))
+    })
+}
+
+/// Two `i16` packed as [`dot8_words`] reads them: `low` in the low half.
+#[inline(always)]
+pub const fn pack_pair(low: i16, high: i16) -> u32 {
+    (low as u16 as u32) | ((high as u16 as u32) << 16)
+}
+
 /// [`dot_2x2`] of two output channels whose weight rows are adjacent:
 /// `rows` holds channel 0's `2 · depth` bytes, then channel 1's (as a
 /// blob stores them). On the Cortex-M7 the spec's depths then take a tile
@@ -814,8 +848,10 @@ impl Mac for Baseline {
 /// tests): against [`Pair::requantize`], the scalar definition, over
 /// pseudo-random sums (their extremes too), biases, multipliers across
 /// `[2^30, 2^31)` and zero, right shifts 0 to 31, zero points and clamps of
-/// every activation width with and without a ReLU. Returns the number of
-/// pairs checked, or 0 at the first difference.
+/// every activation width with and without a ReLU; and [`dot8_words`]
+/// (the head's bins) against [`dot8_words_portable`] on words with the
+/// halves' extremes. Returns the number of cases checked, or 0 at the
+/// first difference.
 #[inline(never)]
 pub fn check_requantize() -> usize {
     let mut state = 0x9e37_79b9u32;
@@ -827,7 +863,7 @@ pub fn check_requantize() -> usize {
     };
     let mut checked = 0;
     for case in 0..2048u32 {
-        let bits = 8 + case % 6;
+        let bits = 8 + case % 9;
         let (low, high) = (-(1i32 << (bits - 1)), (1i32 << (bits - 1)) - 1);
         let zero_point = (next() % (1 << bits)) as i32 + low;
         let min = if case % 2 == 0 { zero_point } else { low };
@@ -852,6 +888,25 @@ pub fn check_requantize() -> usize {
         };
         let sums = [sum(next()), sum(next()), sum(next()), sum(next())];
         if Baseline::requantize_pair(&pair, sums) != pair.requantize(sums) {
+            return 0;
+        }
+        // The head's bin: the target's four words against their definition,
+        // the halves' extremes (-32768 · -32768 twice wraps) among them.
+        let word = |r: u32, s: u32| match r % 8 {
+            0 => 0x8000_8000,
+            1 => 0x7fff_7fff,
+            _ => s,
+        };
+        let mut words = [0u32; 8];
+        for v in words.iter_mut() {
+            *v = word(next(), next());
+        }
+        let (x, w) = (
+            [words[0], words[1], words[2], words[3]],
+            [words[4], words[5], words[6], words[7]],
+        );
+        let acc = sum(next());
+        if dot8_words(&x, &w, acc) != dot8_words_portable(&x, &w, acc) {
             return 0;
         }
         checked += 1;
