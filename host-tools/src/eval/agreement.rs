@@ -191,9 +191,10 @@ impl Tolerances {
     /// ([`DISTRIBUTION_MAX_LATER_CODES`]), the metric bars as for the map
     /// head, and the same step on [`SAME_STEP_PERCENT`] %: the lean moves
     /// cells earlier, and that is what it costs. With 16-bit activations
-    /// and the interpolated table the shipped blob meets all of it on every
-    /// set read (`docs/log/2026-12-24-agreement.md`); 13-bit blobs with a
-    /// `Q16` table did not (95 % same step was the bar then).
+    /// and the interpolated table the shipped blob meets the cell-level bars
+    /// on every set read, and the metric bars on all but CommonRoad's report
+    /// part (its ΔUR0.5; `docs/log/2026-12-24-agreement.md`); 13-bit blobs
+    /// with a `Q16` table did not (95 % same step was the bar then).
     pub fn for_head(head: eomap::arch::HeadKind) -> Self {
         match head {
             eomap::arch::HeadKind::Map => Self::default(),
