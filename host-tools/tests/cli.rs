@@ -336,7 +336,7 @@ fn no_flag_value_panics() {
         quantize(&["--head-bits", "7"]),
         quantize(&["--head-bits", "15"]),
         quantize(&["--activation-bits", "7"]),
-        quantize(&["--activation-bits", "16"]),
+        quantize(&["--activation-bits", "17"]),
         quantize(&["--activation-bits", "x"]),
         quantize(&["--range-headroom", "0.9"]),
         quantize(&["--range-headroom", "nan"]),
