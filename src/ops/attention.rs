@@ -323,11 +323,11 @@ pub fn gate_reference(p: &Gate, features: &[i16], weights: &[u16], out: &mut [i1
     check_gate(p, features, weights, out)?;
     let channels = features.len() / weights.len();
     let (min, max) = (p.activations.min() as i64, p.activations.max() as i64);
+    let s = gate_shift(p.activations);
     for i in 0..features.len() {
         let f = (features[i] as i64).clamp(min, max);
         let product = (f - p.zero_point as i64) * ((1i64 << WEIGHT_BITS) + weights[i / channels] as i64);
         // Rounded half up by `gate_shift` (0 up to 13 bits): `floor((v + 2^s / 2) / 2^s)`.
-        let s = gate_shift(p.activations);
         let v = match s {
             0 => product,
             _ => (product + (1 << (s - 1))).div_euclid(1 << s),

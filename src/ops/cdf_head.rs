@@ -189,11 +189,7 @@ pub fn valid_tradeoff(lambda: i32) -> bool {
 pub fn valid_table(table: &[u8], format: TableFormat) -> bool {
     let width = format.entry_bytes();
     let len = table.len() / width;
-    let entry = |e: &[u8]| match *e {
-        [a, b] => u16::from_le_bytes([a, b]) as u32,
-        [a, b, c, d] => u32::from_le_bytes([a, b, c, d]),
-        _ => u32::MAX,
-    };
+    let entry = |e: &[u8]| entry_of(e).unwrap_or(u32::MAX);
     table.len().is_multiple_of(width)
         && (MIN_TABLE_LEN..=MAX_TABLE_LEN).contains(&len)
         && len.is_power_of_two()
@@ -202,6 +198,15 @@ pub fn valid_table(table: &[u8], format: TableFormat) -> bool {
             .chunks_exact(width)
             .zip(table.chunks_exact(width).skip(1))
             .all(|(a, b)| entry(a) <= entry(b))
+}
+
+/// One table entry from its bytes: two (`Q16`) or four (`Q24`), little-endian.
+fn entry_of(bytes: &[u8]) -> Option<u32> {
+    match *bytes {
+        [a, b] => Some(u16::from_le_bytes([a, b]) as u32),
+        [a, b, c, d] => Some(u32::from_le_bytes([a, b, c, d])),
+        _ => None,
+    }
 }
 
 /// Parameters of the distributional head.
@@ -608,11 +613,7 @@ fn reference_probability(p: &CdfHead<'_>, scaled: i32) -> i32 {
     let last = (p.table.len() / width) as i64 - 1;
     let entry = |i: i64| -> i64 {
         let at = i.max(0).min(last.max(0)) as usize * width;
-        match p.table.get(at..at + width) {
-            Some(&[a, b]) => u16::from_le_bytes([a, b]) as i64,
-            Some(&[a, b, c, d]) => u32::from_le_bytes([a, b, c, d]) as i64,
-            _ => 0,
-        }
+        p.table.get(at..at + width).and_then(entry_of).map_or(0, i64::from)
     };
     let zero = p.index_zero_point as i64;
     let q24 = match p.table_format {

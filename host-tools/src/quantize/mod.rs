@@ -328,18 +328,21 @@ pub fn quantize_with_tie_set(
     let tie = match model.head {
         HeadKind::Map => None,
         HeadKind::Cdf { .. } => {
-            let (tie_data, tie_float) = match tie_set {
+            // The tie set's own float maps; the calibration set's are at hand.
+            let set_maps: Vec<Vec<u8>>;
+            let (tie_data, tie_float): (&Shard, &[Vec<u8>]) = match tie_set {
                 Some(set) if !set.is_empty() => {
                     let mut maps = vec![Vec::new(); set.len()];
                     crate::float::predict_bits(model, set, set.len(), 16, |i, bits| maps[i] = bits)?;
-                    (set, maps)
+                    set_maps = maps;
+                    (set, &set_maps)
                 }
                 Some(_) => bail!("the tie margin's calibration set is empty"),
-                None => (data, float.get(..n).unwrap_or(&float).to_vec()),
+                None => (data, float.get(..n).unwrap_or(&float)),
             };
-            let mut choice = tie::choose(&blob, &tie_float, tie_data)?;
+            let mut choice = tie::choose(&blob, tie_float, tie_data)?;
             if let Some(margin) = options.tie_margin {
-                choice = tie::at(&blob, margin, &tie_float, tie_data, choice)?;
+                choice = tie::at(&blob, margin, tie_float, tie_data, choice)?;
             }
             blob = rewrite(&blob, |w| w.with_tie_margin(choice.chosen.margin))?;
             Some(choice)
