@@ -36,6 +36,13 @@ if ! python3 -c "import onnxruntime, numpy" >/dev/null 2>&1; then
     fi
 fi
 
+# A clean build of every test binary takes several GB; a full disk shows up
+# as a linker "Bus error", which says nothing about the cause. Say it first.
+free_kib=$(df -Pk . | awk 'NR == 2 { print $4 }')
+if [ -n "$free_kib" ] && [ "$free_kib" -lt $((6 * 1024 * 1024)) ]; then
+    echo "== WARNING only $((free_kib / 1024)) MiB free here; a clean build needs about 6 GiB (a linker 'Bus error' below means the disk ran out)"
+fi
+
 echo "== format and lints"
 cargo fmt --all --check
 cargo clippy --workspace --all-targets --quiet -- -D warnings

@@ -179,9 +179,16 @@ pub const fn valid_multiplier(multiplier: i32, shift: i32) -> bool {
 /// (`|z·Σw| <= |z|·Σ|w|`, `|Σ w·x| <= m·Σ|w|`), so every add the kernels
 /// make (all `wrapping_*`, to link without a panic path) never wraps.
 pub const fn accumulation_fits(bias: i32, abs_weight_sum: u64, zero_point: i32, bits: ActivationBits) -> bool {
+    accumulation_bound(bias, abs_weight_sum, zero_point, bits) <= i32::MAX as u128
+}
+
+/// The bound of [`accumulation_fits`]: `|bias| + Σ|w| · (m + |z|)`, the
+/// largest magnitude the accumulation can reach. Below `2^30` it may also be
+/// doubled within `i32`, which the Cortex-M7's shortest requantization
+/// needs ([`crate::ops::mac::Pair::with_sums_below_half_range`]).
+pub const fn accumulation_bound(bias: i32, abs_weight_sum: u64, zero_point: i32, bits: ActivationBits) -> u128 {
     let per_weight = bits.magnitude() as u64 + (zero_point as i64).unsigned_abs();
-    let worst = (bias as i64).unsigned_abs() as u128 + abs_weight_sum as u128 * per_weight as u128;
-    worst <= i32::MAX as u128
+    (bias as i64).unsigned_abs() as u128 + abs_weight_sum as u128 * per_weight as u128
 }
 
 /// How an op stores its weights, for [`first_overflowing_channel`].

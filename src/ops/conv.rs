@@ -759,24 +759,41 @@ fn conv2d_checked<M: mac::Mac>(p: &Conv<'_>, target: Target<'_, '_>, kept_values
     // `Σ w · (x − z) = Σ w · x − z · Σ w`: the second term joins the bias,
     // and the gathers subtract nothing.
     let row_bytes = (2 * depth).max(1);
+    // Whether every channel's accumulation stays below 2^30 (then the
+    // Cortex-M7 requantizes on the doubled sum, `Pair::with_sums_below_half_range`).
+    let mut half_range = true;
     for ((co, ch), row) in channels
         .iter_mut()
         .enumerate()
         .take(outs)
         .zip(p.weights.chunks_exact(row_bytes))
     {
-        // Two weights per word read.
+        // Two weights per word read: their sum (for the bias) and the sum
+        // of their magnitudes (for the bound; saturating, which only errs
+        // towards the longer path).
         let mut words = row.chunks_exact(4);
-        let weight_sum = words.by_ref().fold(0i32, |s, w| {
+        let (weight_sum, abs_sum) = words.by_ref().fold((0i32, 0u64), |(s, a), w| {
             let v = u32::from_le_bytes([w[0], w[1], w[2], w[3]]);
-            s.wrapping_add(v as i16 as i32).wrapping_add((v >> 16) as i16 as i32)
+            let (lo, hi) = (v as i16 as i32, (v >> 16) as i16 as i32);
+            (
+                s.wrapping_add(lo).wrapping_add(hi),
+                a.saturating_add(u64::from(lo.unsigned_abs()) + u64::from(hi.unsigned_abs())),
+            )
         });
-        let weight_sum = match words.remainder() {
-            &[a, b] => weight_sum.wrapping_add(i16::from_le_bytes([a, b]) as i32),
-            _ => weight_sum,
+        let (weight_sum, abs_sum) = match words.remainder() {
+            &[a, b] => {
+                let w = i16::from_le_bytes([a, b]) as i32;
+                (
+                    weight_sum.wrapping_add(w),
+                    abs_sum.saturating_add(u64::from(w.unsigned_abs())),
+                )
+            }
+            _ => (weight_sum, abs_sum),
         };
+        let bias = le_i32(p.bias, co);
+        half_range &= crate::quant::accumulation_bound(bias, abs_sum, p.input_zero_point, p.activations) < 1 << 30;
         *ch = Channel {
-            bias: le_i32(p.bias, co).wrapping_sub(p.input_zero_point.wrapping_mul(weight_sum)),
+            bias: bias.wrapping_sub(p.input_zero_point.wrapping_mul(weight_sum)),
             requantizer: Requantizer::new(le_i32(p.requant, 2 * co), le_i32(p.requant, 2 * co + 1)),
         };
     }
@@ -815,6 +832,9 @@ fn conv2d_checked<M: mac::Mac>(p: &Conv<'_>, target: Target<'_, '_>, kept_values
             p.output_zero_point,
             [act_min, act_max],
         );
+        if half_range {
+            *pair = pair.with_sums_below_half_range();
+        }
     }
     let decoded = Decoded {
         wide,

@@ -436,6 +436,96 @@ pub fn dot_2x2(columns: &Columns, depth: usize, w0: &[u8], w1: &[u8]) -> [i32; 4
     acc
 }
 
+/// [`Pair::requantize`] in assembly for a pair [within half
+/// range](Pair::within_half_range): 9.5 instructions an output, against
+/// [`requantize_pair`]'s 19. With `x = bias + sum` in `[-2^30, 2^30)`:
+/// - `2x` fits, and `SMMULR(2x, m) = (2x · m + 2^31) >> 32` is the high
+///   multiply `(x · m + 2^30) >> 31` itself; the doubling joins the bias add
+///   (`2 · bias + (sum << 1)`, wrapping as the scalar add does, so exact
+///   once the true `2x` fits);
+/// - the high part `h` is within `2^30`, so the rounding right shift by
+///   `r >= 1`, ties away from zero, is `(h + 2^(r−1) − (h < 0)) >> r` with
+///   no overflow (`h >> 31` is the `−1`);
+/// - the zero point is added with saturation (`QADD`) and the result
+///   saturated to `i16` (`SSAT`), which leaves the clamp to `[min, max]`
+///   (inside `i16`) the same; the two channels of a pixel are then packed
+///   in one word and clamped as halves (`SSUB16` sets the lanes' flags,
+///   `SEL` picks).
+///
+/// [`super::check_requantize`] holds it to the scalar path on the device.
+#[inline(always)]
+pub fn requantize_pair_half_range(pair: &Pair, [s00, s01, s10, s11]: [i32; 4]) -> [[i16; 2]; 2] {
+    let channel = |c: usize, sums: [i32; 2]| -> [i32; 2] {
+        let (Some(requantizer), Some(&bias)) = (pair.requantizers.get(c), pair.bias.get(c)) else {
+            return [0; 2];
+        };
+        let (multiplier, _, right, _) = requantizer.parts();
+        let half = 1i32.wrapping_shl(right.wrapping_sub(1));
+        let [mut x0, mut x1] = sums;
+        // SAFETY: register arithmetic only: no memory, no stack; the flags
+        // are clobbered (`QADD` may set the sticky Q flag, read by nothing).
+        unsafe {
+            core::arch::asm!(
+                "add {x0}, {b2}, {x0}, lsl #1",
+                "add {x1}, {b2}, {x1}, lsl #1",
+                "smmulr {x0}, {x0}, {m}",
+                "smmulr {x1}, {x1}, {m}",
+                "add {t}, {half}, {x0}, asr #31",
+                "add {x0}, {x0}, {t}",
+                "asr {x0}, {x0}, {r}",
+                "add {t}, {half}, {x1}, asr #31",
+                "add {x1}, {x1}, {t}",
+                "asr {x1}, {x1}, {r}",
+                "qadd {x0}, {x0}, {zp}",
+                "qadd {x1}, {x1}, {zp}",
+                "ssat {x0}, #16, {x0}",
+                "ssat {x1}, #16, {x1}",
+                x0 = inout(reg) x0,
+                x1 = inout(reg) x1,
+                b2 = in(reg) bias.wrapping_shl(1),
+                m = in(reg) multiplier,
+                half = in(reg) half,
+                r = in(reg) right,
+                zp = in(reg) pair.zero_point,
+                t = out(reg) _,
+                options(pure, nomem, nostack),
+            );
+        }
+        [x0, x1]
+    };
+    let [c0p0, c0p1] = channel(0, [s00, s01]);
+    let [c1p0, c1p1] = channel(1, [s10, s11]);
+    let halves = |v: i32| (v as u32 & 0xffff) | ((v as u32) << 16);
+    let (min, max) = (halves(pair.min), halves(pair.max));
+    let (mut p0, mut p1) = (c0p0, c0p1);
+    // SAFETY: register arithmetic only, as above; `SEL` reads the lanes'
+    // flags the `SSUB16` just before it set.
+    unsafe {
+        core::arch::asm!(
+            "pkhbt {p0}, {p0}, {c1p0}, lsl #16",
+            "pkhbt {p1}, {p1}, {c1p1}, lsl #16",
+            "ssub16 {t}, {p0}, {min}",
+            "sel {p0}, {p0}, {min}",
+            "ssub16 {t}, {p1}, {min}",
+            "sel {p1}, {p1}, {min}",
+            "ssub16 {t}, {p0}, {max}",
+            "sel {p0}, {max}, {p0}",
+            "ssub16 {t}, {p1}, {max}",
+            "sel {p1}, {max}, {p1}",
+            p0 = inout(reg) p0,
+            p1 = inout(reg) p1,
+            c1p0 = in(reg) c1p0,
+            c1p1 = in(reg) c1p1,
+            min = in(reg) min,
+            max = in(reg) max,
+            t = out(reg) _,
+            options(pure, nomem, nostack),
+        );
+    }
+    let unpack = |w: i32| [w as i16, (w >> 16) as i16];
+    [unpack(p0), unpack(p1)]
+}
+
 /// [`Pair::requantize`] in assembly, for a pair whose requantizers shift
 /// right only and whose multipliers are not `i32::MIN`
 /// ([`Pair::shifts_right_only`]): per channel, both pixels' outputs in one

@@ -712,6 +712,8 @@ pub struct Pair {
     pub max: i32,
     /// See [`Pair::shifts_right_only`].
     right_only: bool,
+    /// See [`Pair::within_half_range`].
+    half_range: bool,
 }
 
 impl Pair {
@@ -728,7 +730,33 @@ impl Pair {
             min,
             max,
             right_only,
+            half_range: false,
         }
+    }
+
+    /// The same pair, with the caller's promise that every `bias + sum` it
+    /// will requantize (wrapping, as [`Pair::requantize`] adds) lies in
+    /// `[-2^30, 2^30)`: a convolution whose every channel's accumulation
+    /// bound is below `2^30` ([`crate::quant::accumulation_bound`]) can make
+    /// it. Then the high multiply can run on the doubled sum (`SMMULR`) and
+    /// the rounding shift needs no remainder test: the Cortex-M7's shorter
+    /// path ([`Pair::within_half_range`]). A broken promise gives wrong
+    /// outputs, never undefined behaviour: the assembly touches registers only.
+    pub fn with_sums_below_half_range(mut self) -> Self {
+        let shifts = self.requantizers.iter().all(|r| {
+            let (_, _, right, _) = r.parts();
+            (1..=31).contains(&right)
+        });
+        self.half_range = self.right_only && shifts && self.min >= i16::MIN as i32 && self.max <= i16::MAX as i32;
+        self
+    }
+
+    /// Whether the Cortex-M7's shortest path applies: the caller promised
+    /// sums within `[-2^30, 2^30)` ([`Pair::with_sums_below_half_range`]),
+    /// both requantizers shift right only, by 1 to 31, and neither multiplier
+    /// is `i32::MIN`; and the clamp lies within `i16` (it runs on packed halves).
+    pub fn within_half_range(&self) -> bool {
+        self.half_range
     }
 
     /// `sums` (as [`dot_2x2`] returns them) plus bias, requantized: the scalar definition.
@@ -835,6 +863,9 @@ impl Mac for Baseline {
     fn requantize_pair(pair: &Pair, sums: [i32; 4]) -> [[i16; 2]; 2] {
         #[cfg(eomap_dsp)]
         {
+            if pair.within_half_range() {
+                return dsp::requantize_pair_half_range(pair, sums);
+            }
             if pair.shifts_right_only() {
                 return dsp::requantize_pair(pair, sums);
             }
@@ -846,7 +877,8 @@ impl Mac for Baseline {
 /// Self-check of [`Mac::requantize_pair`] on this target (run by the
 /// firmware under QEMU, where the Cortex-M7's assembly is live, and by the
 /// tests): against [`Pair::requantize`], the scalar definition, over
-/// pseudo-random sums (their extremes too), biases, multipliers across
+/// pseudo-random sums (their extremes too; half the cases within the half
+/// range [`Pair::with_sums_below_half_range`] promises, its ends included), biases, multipliers across
 /// `[2^30, 2^31)` and zero, right shifts 0 to 31, zero points and clamps of
 /// every activation width with and without a ReLU; and [`dot8_words`]
 /// (the head's bins) against [`dot8_words_portable`] on words with the
@@ -875,18 +907,39 @@ pub fn check_requantize() -> usize {
             };
             Requantizer::new(multiplier, -(((r >> 3) % 32) as i32))
         };
+        let bias = [next() as i32 >> (next() % 32), next() as i32 >> 8];
         let pair = Pair::new(
-            [next() as i32 >> (next() % 32), next() as i32 >> 8],
+            bias,
             [requantizer(next()), requantizer(next())],
             zero_point,
             [min, high],
         );
-        let sum = |r: u32| match r % 16 {
+        // Every other case promises sums within half range (bias + sum in
+        // `[-2^30, 2^30)`, its ends among them), the Cortex-M7's shortest path.
+        let half_range = case % 4 < 2;
+        let pair = if half_range {
+            pair.with_sums_below_half_range()
+        } else {
+            pair
+        };
+        let any_sum = |r: u32| match r % 16 {
             0 => i32::MIN,
             1 => i32::MAX,
             _ => (r as i32) >> (r % 24),
         };
-        let sums = [sum(next()), sum(next()), sum(next()), sum(next())];
+        let sum = |r: u32, c: usize| {
+            if half_range {
+                let x = match r % 8 {
+                    0 => -(1 << 30),
+                    1 => (1 << 30) - 1,
+                    _ => (r as i32) >> (2 + r % 24),
+                };
+                x.wrapping_sub(bias[c])
+            } else {
+                any_sum(r)
+            }
+        };
+        let sums = [sum(next(), 0), sum(next(), 0), sum(next(), 1), sum(next(), 1)];
         if Baseline::requantize_pair(&pair, sums) != pair.requantize(sums) {
             return 0;
         }
@@ -905,7 +958,7 @@ pub fn check_requantize() -> usize {
             [words[0], words[1], words[2], words[3]],
             [words[4], words[5], words[6], words[7]],
         );
-        let acc = sum(next());
+        let acc = any_sum(next());
         if dot8_words(&x, &w, acc) != dot8_words_portable(&x, &w, acc) {
             return 0;
         }
