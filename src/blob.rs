@@ -473,12 +473,18 @@ impl<'a> LayerRecord<'a> {
     }
 }
 
+// One bit per layer in `Weights::half_range`.
+const _: () = assert!(LAYER_COUNT <= 32);
+
 /// A parsed, checked blob. Borrows the bytes; copies nothing.
 #[derive(Clone, Copy, Debug)]
 pub struct Weights<'a> {
     records: [LayerRecord<'a>; LAYER_COUNT],
     activations: ActivationBits,
     head: HeadKind,
+    /// Bit `i`: every channel of convolution `i` accumulates below `2^30`
+    /// ([`Weights::sums_below_half_range`]).
+    half_range: u32,
 }
 
 impl<'a> Weights<'a> {
@@ -530,11 +536,41 @@ impl<'a> Weights<'a> {
                 layer: HEAD_LAYER as u8,
             });
         }
+        // Which convolutions accumulate below 2^30 (the Cortex-M7's shorter
+        // requantization), decided once here rather than on every call.
+        let half_range = LAYERS
+            .iter()
+            .zip(&records)
+            .enumerate()
+            .fold(0u32, |mask, (index, (layer, r))| {
+                let conv = r.conv();
+                let below = layer.kind == LayerKind::Conv
+                    && crate::quant::accumulations_below_half_range(
+                        conv.weights,
+                        WeightBytes::I16,
+                        layer.in_channels * layer.kernel * layer.kernel,
+                        conv.bias,
+                        conv.input_zero_point,
+                        activations,
+                    );
+                mask | u32::from(below).checked_shl(index as u32).unwrap_or(0)
+            });
         Ok(Self {
             records,
             activations,
             head,
+            half_range,
         })
+    }
+
+    /// Whether every output channel of layer `index`, a convolution, has an
+    /// accumulation bound below `2^30` ([`crate::quant::accumulation_bound`]):
+    /// then twice any of its accumulations fits an `i32`, which the
+    /// Cortex-M7's shorter requantization needs
+    /// ([`crate::ops::mac::Pair::with_sums_below_half_range`]). False for
+    /// every other layer.
+    pub fn sums_below_half_range(&self, index: usize) -> bool {
+        index < 32 && self.half_range & (1 << index) != 0
     }
 
     /// Which head the network has.

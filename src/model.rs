@@ -445,6 +445,7 @@ impl<'a> Model<'a> {
         let bits = self.weights.activations();
         for (index, layer) in LAYERS.iter().enumerate() {
             let record = self.weights.layer(index).ok_or(Error::Shape)?;
+            let half_range = self.weights.sums_below_half_range(index);
             // An upsampling has no tensor: its reader reads its input (`arch::stored_input`).
             let [a, b] = [arch::stored_input(index, 0), arch::stored_input(index, 1)].map(|i| match i {
                 NONE => (0, 0),
@@ -467,7 +468,7 @@ impl<'a> Model<'a> {
                         let (held, kept) = scratch
                             .split_at_mut_checked(arch::held_row_values(index))
                             .ok_or(Error::Shape)?;
-                        conv::conv2d_over_first_of_parsed_blob(&p, first, second, held, kept)?;
+                        conv::conv2d_over_first_of_parsed_blob(&p, first, second, held, kept, half_range)?;
                     }
                     LayerKind::Add => add::add_over_first(&params::add(record, bits), first, second)?,
                     _ => return Err(Error::Shape),
@@ -494,7 +495,7 @@ impl<'a> Model<'a> {
                         input_layout: Layout::ChannelsLast,
                         ..params::conv(layer, record, bits)
                     };
-                    conv::conv2d_of_parsed_blob(&p, parts, output, scratch)?;
+                    conv::conv2d_of_parsed_blob(&p, parts, output, scratch, half_range)?;
                 }
                 LayerKind::MaxPool => pool::max_pool_2x2(layer.in_channels, from, a, output)?,
                 // Read through by the convolution after it (`conv::Conv::upsampled`).

@@ -212,6 +212,33 @@ pub fn first_overflowing_channel(
     zero_point: i32,
     bits: ActivationBits,
 ) -> Option<usize> {
+    channel_bounds(weights, layout, depth, bias, zero_point, bits).position(|bound| bound > i32::MAX as u128)
+}
+
+/// Whether every output channel's accumulation bound ([`accumulation_bound`])
+/// is below `2^30`, so that twice any accumulation fits an `i32`: the
+/// promise [`crate::ops::mac::Pair::with_sums_below_half_range`] takes.
+/// Arguments as [`first_overflowing_channel`]'s.
+pub fn accumulations_below_half_range(
+    weights: &[u8],
+    layout: WeightBytes,
+    depth: usize,
+    bias: &[u8],
+    zero_point: i32,
+    bits: ActivationBits,
+) -> bool {
+    channel_bounds(weights, layout, depth, bias, zero_point, bits).all(|bound| bound < 1 << 30)
+}
+
+/// Each output channel's [`accumulation_bound`], in order.
+fn channel_bounds<'w>(
+    weights: &'w [u8],
+    layout: WeightBytes,
+    depth: usize,
+    bias: &'w [u8],
+    zero_point: i32,
+    bits: ActivationBits,
+) -> impl Iterator<Item = u128> + 'w {
     let width = match layout {
         WeightBytes::I8 => 1,
         WeightBytes::I16 => 2,
@@ -219,7 +246,7 @@ pub fn first_overflowing_channel(
     weights
         .chunks((depth * width).max(1))
         .zip(bias.chunks_exact(4))
-        .position(|(row, b)| {
+        .map(move |(row, b)| {
             let abs_sum: u64 = row
                 .chunks_exact(width)
                 .map(|v| match *v {
@@ -232,7 +259,7 @@ pub fn first_overflowing_channel(
                 [a, b, c, d] => i32::from_le_bytes([a, b, c, d]),
                 _ => i32::MAX,
             };
-            !accumulation_fits(bias, abs_sum, zero_point, bits)
+            accumulation_bound(bias, abs_sum, zero_point, bits)
         })
 }
 

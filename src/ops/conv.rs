@@ -598,11 +598,11 @@ fn border_pair<const UP: bool>(p: &Conv<'_>, parts: &[Part<'_>], y: usize, x0: u
 /// rest [`mac::dot_2x2`] pairs), requantized at the tile's end.
 pub fn conv2d(p: &Conv<'_>, inputs: &[&[i16]], out: &mut [i16]) -> Result<(), Error> {
     p.check(inputs, out.len())?;
-    check_accumulation(p)?;
+    let half_range = check_accumulation(p)?;
     check_inputs(p, inputs)?;
     let mut kept = [0i16; UPSAMPLED_ROW_VALUES];
     let target = Target::Apart { inputs, out };
-    run_fast(p, target, &mut kept);
+    run_fast(p, target, &mut kept, half_range);
     Ok(())
 }
 
@@ -623,9 +623,9 @@ pub fn conv2d_over_first(
     kept: &mut [i16],
 ) -> Result<(), Error> {
     check_over_first(p, first, second, held)?;
-    check_accumulation(p)?;
+    let half_range = check_accumulation(p)?;
     check_inputs(p, &[first, second])?;
-    conv2d_over_first_of_parsed_blob(p, first, second, held, kept)
+    conv2d_over_first_of_parsed_blob(p, first, second, held, kept, half_range)
 }
 
 /// [`conv2d`] for parameters of a blob [`Weights::parse`](crate::Weights::parse)
@@ -634,16 +634,19 @@ pub fn conv2d_over_first(
 /// the weights cost 0.4 M instructions per inference, 0.7 %), and the
 /// inputs are the model's own, every one clamped to the width by the op
 /// that wrote it (the raster is int8). The kernel rows of upsampled inputs
-/// are kept in `kept` (the model's arena) if it holds them.
+/// are kept in `kept` (the model's arena) if it holds them. `half_range`:
+/// the parser found every channel's bound below `2^30`
+/// ([`crate::Weights::sums_below_half_range`]).
 pub(crate) fn conv2d_of_parsed_blob(
     p: &Conv<'_>,
     inputs: &[&[i16]],
     out: &mut [i16],
     kept: &mut [i16],
+    half_range: bool,
 ) -> Result<(), Error> {
     p.check(inputs, out.len())?;
     let target = Target::Apart { inputs, out };
-    run_fast(p, target, kept);
+    run_fast(p, target, kept, half_range);
     Ok(())
 }
 
@@ -654,10 +657,11 @@ pub(crate) fn conv2d_over_first_of_parsed_blob(
     second: &[i16],
     held: &mut [i16],
     kept: &mut [i16],
+    half_range: bool,
 ) -> Result<(), Error> {
     check_over_first(p, first, second, held)?;
     let target = Target::OverFirst { first, second, held };
-    run_fast(p, target, kept);
+    run_fast(p, target, kept, half_range);
     Ok(())
 }
 
@@ -683,19 +687,21 @@ fn check_over_first(p: &Conv<'_>, first: &[i16], second: &[i16], held: &[i16]) -
 /// [`Error::Overflow`] if some input could wrap an output channel's `i32`
 /// accumulator ([`crate::quant::accumulation_fits`]); a parsed blob never
 /// does, `Weights::parse` checks the same bound. With the bound, none of the
-/// kernels' `wrapping_*` adds (nor `SMLAD`) ever wraps.
-fn check_accumulation(p: &Conv<'_>) -> Result<(), Error> {
-    let layout = crate::quant::WeightBytes::I16;
-    match crate::quant::first_overflowing_channel(
-        p.weights,
-        layout,
-        p.depth(),
-        p.bias,
-        p.input_zero_point,
-        p.activations,
-    ) {
+/// kernels' `wrapping_*` adds (nor `SMLAD`) ever wraps. Else whether every
+/// bound is below `2^30` too ([`crate::quant::accumulations_below_half_range`]).
+fn check_accumulation(p: &Conv<'_>) -> Result<bool, Error> {
+    use crate::quant::{accumulations_below_half_range, first_overflowing_channel, WeightBytes};
+    let (depth, zero_point, bits) = (p.depth(), p.input_zero_point, p.activations);
+    match first_overflowing_channel(p.weights, WeightBytes::I16, depth, p.bias, zero_point, bits) {
         Some(_) => Err(Error::Overflow),
-        None => Ok(()),
+        None => Ok(accumulations_below_half_range(
+            p.weights,
+            WeightBytes::I16,
+            depth,
+            p.bias,
+            zero_point,
+            bits,
+        )),
     }
 }
 
@@ -727,8 +733,13 @@ enum Target<'t, 'i> {
 /// The fast path on checked parameters: one compiled copy for every entry
 /// point and both targets (per layer, a call).
 #[inline(never)]
-fn run_fast(p: &Conv<'_>, target: Target<'_, '_>, kept: &mut [i16]) {
-    mac::with_vector_extensions(Fast { p, target, kept });
+fn run_fast(p: &Conv<'_>, target: Target<'_, '_>, kept: &mut [i16], half_range: bool) {
+    mac::with_vector_extensions(Fast {
+        p,
+        target,
+        kept,
+        half_range,
+    });
 }
 
 /// [`conv2d_checked`] as a [`mac::Kernel`], so that it is compiled for the host's vector extension.
@@ -736,19 +747,20 @@ struct Fast<'p, 'a, 't, 'i, 'k> {
     p: &'p Conv<'a>,
     target: Target<'t, 'i>,
     kept: &'k mut [i16],
+    half_range: bool,
 }
 
 impl mac::Kernel for Fast<'_, '_, '_, '_, '_> {
     type Output = ();
     #[inline(always)]
     fn run<M: mac::Mac>(self) {
-        conv2d_checked::<M>(self.p, self.target, self.kept)
+        conv2d_checked::<M>(self.p, self.target, self.kept, self.half_range)
     }
 }
 
 /// [`conv2d`] once `check` has passed.
 #[inline(always)]
-fn conv2d_checked<M: mac::Mac>(p: &Conv<'_>, target: Target<'_, '_>, kept_values: &mut [i16]) {
+fn conv2d_checked<M: mac::Mac>(p: &Conv<'_>, target: Target<'_, '_>, kept_values: &mut [i16], half_range: bool) {
     let (depth, outs) = (p.depth().max(1), p.out_channels);
     let (act_min, act_max) = (
         p.activations.output_min(p.relu, p.output_zero_point),
@@ -759,41 +771,14 @@ fn conv2d_checked<M: mac::Mac>(p: &Conv<'_>, target: Target<'_, '_>, kept_values
     // `Σ w · (x − z) = Σ w · x − z · Σ w`: the second term joins the bias,
     // and the gathers subtract nothing.
     let row_bytes = (2 * depth).max(1);
-    // Whether every channel's accumulation stays below 2^30 (then the
-    // Cortex-M7 requantizes on the doubled sum, `Pair::with_sums_below_half_range`).
-    let mut half_range = true;
     for ((co, ch), row) in channels
         .iter_mut()
         .enumerate()
         .take(outs)
         .zip(p.weights.chunks_exact(row_bytes))
     {
-        // Two weights per word read: their sum (for the bias) and the sum
-        // of their magnitudes (for the bound; saturating, which only errs
-        // towards the longer path).
-        let mut words = row.chunks_exact(4);
-        let (weight_sum, abs_sum) = words.by_ref().fold((0i32, 0u64), |(s, a), w| {
-            let v = u32::from_le_bytes([w[0], w[1], w[2], w[3]]);
-            let (lo, hi) = (v as i16 as i32, (v >> 16) as i16 as i32);
-            (
-                s.wrapping_add(lo).wrapping_add(hi),
-                a.saturating_add(u64::from(lo.unsigned_abs()) + u64::from(hi.unsigned_abs())),
-            )
-        });
-        let (weight_sum, abs_sum) = match words.remainder() {
-            &[a, b] => {
-                let w = i16::from_le_bytes([a, b]) as i32;
-                (
-                    weight_sum.wrapping_add(w),
-                    abs_sum.saturating_add(u64::from(w.unsigned_abs())),
-                )
-            }
-            _ => (weight_sum, abs_sum),
-        };
-        let bias = le_i32(p.bias, co);
-        half_range &= crate::quant::accumulation_bound(bias, abs_sum, p.input_zero_point, p.activations) < 1 << 30;
         *ch = Channel {
-            bias: bias.wrapping_sub(p.input_zero_point.wrapping_mul(weight_sum)),
+            bias: le_i32(p.bias, co).wrapping_sub(p.input_zero_point.wrapping_mul(mac::sum_halves(row))),
             requantizer: Requantizer::new(le_i32(p.requant, 2 * co), le_i32(p.requant, 2 * co + 1)),
         };
     }

@@ -436,6 +436,37 @@ pub fn dot_2x2(columns: &Columns, depth: usize, w0: &[u8], w1: &[u8]) -> [i32; 4
     acc
 }
 
+/// [`super::sum_halves`] with `SMLAD`: each word times `0x0001_0001` adds
+/// both its halves (modulo 2^32, as the wrapping sum), four instructions a
+/// word; an odd last half-word in Rust.
+#[inline(always)]
+pub fn sum_halves(bytes: &[u8]) -> i32 {
+    let words = bytes.len() / 4;
+    let mut sum = 0i32;
+    if words > 0 {
+        // SAFETY: reads the `words` words at `bytes` (inside it: `4 · words
+        // <= len`) with LDR, which the Cortex-M4/M7 allow unaligned; writes
+        // only the registers it names; no stack; the flags are clobbered.
+        unsafe {
+            core::arch::asm!(
+                "2:",
+                "ldr {t}, [{p}], #4",
+                "smlad {sum}, {t}, {ones}, {sum}",
+                "subs {n}, {n}, #1",
+                "bne 2b",
+                p = inout(reg) bytes.as_ptr() => _,
+                n = inout(reg) words => _,
+                sum = inout(reg) sum,
+                ones = in(reg) 0x0001_0001u32,
+                t = out(reg) _,
+                options(nostack, readonly),
+            );
+        }
+    }
+    let tail = bytes.get(4 * words..).unwrap_or(&[]);
+    sum.wrapping_add(super::sum_halves_portable(tail))
+}
+
 /// [`Pair::requantize`] in assembly for a pair [within half
 /// range](Pair::within_half_range): 9.5 instructions an output, against
 /// [`requantize_pair`]'s 19. With `x = bias + sum` in `[-2^30, 2^30)`:
@@ -455,12 +486,14 @@ pub fn dot_2x2(columns: &Columns, depth: usize, w0: &[u8], w1: &[u8]) -> [i32; 4
 /// [`super::check_requantize`] holds it to the scalar path on the device.
 #[inline(always)]
 pub fn requantize_pair_half_range(pair: &Pair, [s00, s01, s10, s11]: [i32; 4]) -> [[i16; 2]; 2] {
+    let (doubled_bias, halves, [min, max]) = pair.half_range_constants();
     let channel = |c: usize, sums: [i32; 2]| -> [i32; 2] {
-        let (Some(requantizer), Some(&bias)) = (pair.requantizers.get(c), pair.bias.get(c)) else {
+        let (Some(requantizer), Some(&b2), Some(&half)) =
+            (pair.requantizers.get(c), doubled_bias.get(c), halves.get(c))
+        else {
             return [0; 2];
         };
         let (multiplier, _, right, _) = requantizer.parts();
-        let half = 1i32.wrapping_shl(right.wrapping_sub(1));
         let [mut x0, mut x1] = sums;
         // SAFETY: register arithmetic only: no memory, no stack; the flags
         // are clobbered (`QADD` may set the sticky Q flag, read by nothing).
@@ -482,7 +515,7 @@ pub fn requantize_pair_half_range(pair: &Pair, [s00, s01, s10, s11]: [i32; 4]) -
                 "ssat {x1}, #16, {x1}",
                 x0 = inout(reg) x0,
                 x1 = inout(reg) x1,
-                b2 = in(reg) bias.wrapping_shl(1),
+                b2 = in(reg) b2,
                 m = in(reg) multiplier,
                 half = in(reg) half,
                 r = in(reg) right,
@@ -495,8 +528,6 @@ pub fn requantize_pair_half_range(pair: &Pair, [s00, s01, s10, s11]: [i32; 4]) -
     };
     let [c0p0, c0p1] = channel(0, [s00, s01]);
     let [c1p0, c1p1] = channel(1, [s10, s11]);
-    let halves = |v: i32| (v as u32 & 0xffff) | ((v as u32) << 16);
-    let (min, max) = (halves(pair.min), halves(pair.max));
     let (mut p0, mut p1) = (c0p0, c0p1);
     // SAFETY: register arithmetic only, as above; `SEL` reads the lanes'
     // flags the `SSUB16` just before it set.

@@ -468,6 +468,32 @@ pub fn dot8_words_portable(x: &[u32; 4], w: &[u32; 4], acc: i32) -> i32 {
     })
 }
 
+/// The wrapping sum of `bytes` read as little-endian `i16`s (an odd last
+/// byte ignored): a convolution row's weight sum, which folds the input zero
+/// point into its bias once per call. On the Cortex-M7 a word at a time,
+/// both halves in one `SMLAD` with `0x0001_0001` (byte loads and sign
+/// extensions cost 0.4 M instructions a map); [`sum_halves_portable`] is
+/// the definition.
+#[inline(always)]
+pub fn sum_halves(bytes: &[u8]) -> i32 {
+    #[cfg(eomap_dsp)]
+    {
+        dsp::sum_halves(bytes)
+    }
+    #[cfg(not(eomap_dsp))]
+    {
+        sum_halves_portable(bytes)
+    }
+}
+
+/// [`sum_halves`] by its definition.
+#[inline(always)]
+pub fn sum_halves_portable(bytes: &[u8]) -> i32 {
+    bytes
+        .chunks_exact(2)
+        .fold(0i32, |s, b| s.wrapping_add(i16::from_le_bytes([b[0], b[1]]) as i32))
+}
+
 /// Two `i16` packed as [`dot8_words`] reads them: `low` in the low half.
 #[inline(always)]
 pub const fn pack_pair(low: i16, high: i16) -> u32 {
@@ -714,6 +740,11 @@ pub struct Pair {
     right_only: bool,
     /// See [`Pair::within_half_range`].
     half_range: bool,
+    /// The shorter path's constants, decoded once: each channel's doubled
+    /// bias and rounding half `2^(r−1)`, and the clamp's ends as packed halves.
+    doubled_bias: [i32; 2],
+    halves: [i32; 2],
+    clamp_words: [u32; 2],
 }
 
 impl Pair {
@@ -731,6 +762,9 @@ impl Pair {
             max,
             right_only,
             half_range: false,
+            doubled_bias: [0; 2],
+            halves: [0; 2],
+            clamp_words: [0; 2],
         }
     }
 
@@ -748,7 +782,22 @@ impl Pair {
             (1..=31).contains(&right)
         });
         self.half_range = self.right_only && shifts && self.min >= i16::MIN as i32 && self.max <= i16::MAX as i32;
+        self.doubled_bias = self.bias.map(|b| b.wrapping_shl(1));
+        self.halves = self.requantizers.map(|r| {
+            let (_, _, right, _) = r.parts();
+            1i32.wrapping_shl(right.wrapping_sub(1))
+        });
+        let packed = |v: i32| pack_pair(v as i16, v as i16);
+        self.clamp_words = [packed(self.min), packed(self.max)];
         self
+    }
+
+    /// Each channel's doubled bias (wrapping) and rounding half `2^(r−1)`,
+    /// and the clamp's `[min, max]` as packed halves: the constants of the
+    /// Cortex-M7's shorter path (meaningful [within half
+    /// range](Pair::within_half_range)).
+    pub fn half_range_constants(&self) -> ([i32; 2], [i32; 2], [u32; 2]) {
+        (self.doubled_bias, self.halves, self.clamp_words)
     }
 
     /// Whether the Cortex-M7's shortest path applies: the caller promised
@@ -882,7 +931,8 @@ impl Mac for Baseline {
 /// `[2^30, 2^31)` and zero, right shifts 0 to 31, zero points and clamps of
 /// every activation width with and without a ReLU; and [`dot8_words`]
 /// (the head's bins) against [`dot8_words_portable`] on words with the
-/// halves' extremes. Returns the number of cases checked, or 0 at the
+/// halves' extremes, and [`sum_halves`] against [`sum_halves_portable`]
+/// on the same bytes. Returns the number of cases checked, or 0 at the
 /// first difference.
 #[inline(never)]
 pub fn check_requantize() -> usize {
@@ -960,6 +1010,14 @@ pub fn check_requantize() -> usize {
         );
         let acc = any_sum(next());
         if dot8_words(&x, &w, acc) != dot8_words_portable(&x, &w, acc) {
+            return 0;
+        }
+        // A weight row's sum: the same words as bytes, from an offset of 0
+        // to 3 (unaligned loads) and of every length up to 32 bytes.
+        let bytes: [u8; 32] = core::array::from_fn(|i| (words[i / 4] >> (8 * (i % 4))) as u8);
+        let (from, len) = ((case % 4) as usize, (case / 4 % 29) as usize);
+        let row = bytes.get(from..from + len).unwrap_or(&[]);
+        if sum_halves(row) != sum_halves_portable(row) {
             return 0;
         }
         checked += 1;
