@@ -322,6 +322,30 @@ impl Requantizer {
         self.round_right(rounding_doubling_high_mul(x, self.multiplier))
     }
 
+    /// Whether [`Self::apply_doubled`] applies: no left shift and a
+    /// multiplier other than `i32::MIN`.
+    pub const fn takes_doubled(&self) -> bool {
+        self.left == 0 && self.right <= 31 && self.multiplier != i32::MIN
+    }
+
+    /// [`Self::apply`] of an `x` in `[-2^30, 2^30)` handed over doubled, for
+    /// a requantizer that [takes it](Self::takes_doubled) ([`Doubled::apply`]).
+    #[inline(always)]
+    pub fn apply_doubled(&self, doubled: i32) -> i32 {
+        self.doubled().apply(doubled)
+    }
+
+    /// The constants of [`Self::apply_doubled`], decoded once for a loop.
+    pub const fn doubled(&self) -> Doubled {
+        let rounds = self.right > 0;
+        Doubled {
+            multiplier: self.multiplier,
+            half: if rounds { (self.mask >> 1) + 1 } else { 0 },
+            negative: if rounds { -1 } else { 0 },
+            right: self.right,
+        }
+    }
+
     /// The rounding right shift of [`Self::apply`] (ties away from zero).
     #[inline(always)]
     fn round_right(&self, high: i32) -> i32 {
@@ -341,6 +365,32 @@ impl Requantizer {
     pub fn to_activation(&self, acc: i32, zero_point: i32, min: i32, max: i32) -> i16 {
         // `max`/`min`, not `clamp`: no panic path for a caller's empty range.
         self.apply(acc).saturating_add(zero_point).max(min).min(max) as i16
+    }
+}
+
+/// A [`Requantizer`] that [takes doubled inputs](Requantizer::takes_doubled),
+/// decoded for [`Doubled::apply`].
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct Doubled {
+    multiplier: i32,
+    /// `2^(r−1)`, 0 for no shift.
+    half: i32,
+    /// `−1` where there is a shift (the tie correction applies), else 0.
+    negative: i32,
+    right: u32,
+}
+
+impl Doubled {
+    /// [`Requantizer::apply`] of an `x` in `[-2^30, 2^30)` handed over as
+    /// `2x`: the high multiply `(x · m + 2^30) >> 31` is `(2x · m + 2^31) >>
+    /// 32` (one `SMMULR` on the Cortex-M7), whose result `h` is within
+    /// `2^30`, so the rounding shift by `r >= 1`, ties away from zero, is
+    /// `(h + 2^(r−1) − (h < 0)) >> r`, with no remainder test and no
+    /// overflow (by 0 it is `h`). Exactly [`Requantizer::apply`] there.
+    #[inline(always)]
+    pub fn apply(self, doubled: i32) -> i32 {
+        let high = ((doubled as i64 * self.multiplier as i64 + (1 << 31)) >> 32) as i32;
+        high.wrapping_add(self.half).wrapping_add((high >> 31) & self.negative) >> self.right
     }
 }
 
@@ -416,6 +466,39 @@ mod tests {
         assert_eq!(saturating_rounding_doubling_high_mul(-1, 1 << 30), 0);
         assert_eq!(saturating_rounding_doubling_high_mul(-3, 1 << 30), -1);
         assert_eq!(saturating_rounding_doubling_high_mul(0, i32::MIN), 0);
+    }
+
+    #[test]
+    fn doubled_inputs_requantize_exactly_as_apply() {
+        // Every multiplier class and right shift 0 to 31, over x in
+        // [-2^30, 2^30): its ends, ties of every shift, and a spread.
+        let mut state = 0x2545_f491u32;
+        let mut next = move || {
+            state ^= state << 13;
+            state ^= state >> 17;
+            state ^= state << 5;
+            state
+        };
+        let mut checked = 0;
+        for shift in 0..=31 {
+            for multiplier in [0, 1 << 30, (1 << 30) + 12345, i32::MAX - 1, i32::MAX] {
+                let r = Requantizer::new(multiplier, -shift);
+                assert!(r.takes_doubled());
+                let mut xs = std::vec![-(1 << 30), (1 << 30) - 1, 0, 1, -1];
+                xs.extend((0..200).map(|_| (next() as i32) >> 1 >> (next() % 31)));
+                xs.extend([1i32 << shift.min(29), -(1i32 << shift.min(29))].map(|t| t.wrapping_add(next() as i32 % 3)));
+                for x in xs {
+                    assert_eq!(r.apply_doubled(2 * x), r.apply(x), "m {multiplier} shift {shift} x {x}");
+                    checked += 1;
+                }
+            }
+        }
+        assert!(checked > 30_000);
+        assert!(
+            !Requantizer::new(1 << 30, 1).takes_doubled(),
+            "a left shift takes the general path"
+        );
+        assert!(!Requantizer::new(i32::MIN, -1).takes_doubled());
     }
 
     #[test]

@@ -4,7 +4,7 @@ use eomap::blob::{
     self, encode_for, testing::random_blob, Weights, HEADER_BYTES, MAP_HEAD_VERSION, RECORD_BYTES, VERSION,
 };
 use eomap::ops::ActivationBits;
-use eomap::{arch, Error};
+use eomap::{arch, quant, Error};
 
 /// The width [`random_blob`] has.
 const BITS: ActivationBits = ActivationBits::INT12;
@@ -174,6 +174,42 @@ fn the_accumulation_bound_is_tight() {
             channel: 0
         }
     );
+    // Half of it: below 2^30 the layer is marked for the Cortex-M7's
+    // shorter requantization, at 2^30 it parses but is not.
+    let half_edge = ((1i64 << 30) - 1 - headroom) as i32;
+    layers[index].sections[1][..4].copy_from_slice(&half_edge.to_le_bytes());
+    let below = blob::encode(&layers, BITS);
+    let parsed = Weights::parse(&below).unwrap();
+    let others_below = parsed.sums_below_half_range(index);
+    layers[index].sections[1][..4].copy_from_slice(&(half_edge + 1).to_le_bytes());
+    let at = blob::encode(&layers, BITS);
+    let parsed_at = Weights::parse(&at).unwrap();
+    assert!(!parsed_at.sums_below_half_range(index));
+    // Channel 0 decided it where the other channels are below too.
+    let rest_below = quant::accumulations_below_half_range(
+        &layers[index].sections[0][2 * depth..],
+        quant::WeightBytes::I16,
+        depth,
+        &layers[index].sections[1][4..],
+        layers[index].input_zero_point,
+        BITS,
+    );
+    assert_eq!(others_below, rest_below);
+}
+
+#[test]
+fn the_shipped_blob_marks_every_convolution_and_nothing_else_below_half_range() {
+    let weights = Weights::parse(eomap::BUNDLED_BLOB).unwrap();
+    for (index, layer) in arch::LAYERS.iter().enumerate() {
+        assert_eq!(
+            weights.sums_below_half_range(index),
+            layer.kind == arch::LayerKind::Conv,
+            "{}",
+            layer.name
+        );
+    }
+    assert!(!weights.sums_below_half_range(arch::LAYERS.len()));
+    assert!(!weights.sums_below_half_range(99));
 }
 
 /// The fields of header and records sit where the format's table (the

@@ -533,6 +533,19 @@ fn add_fast_equals_reference() {
         };
         let a = activations(&mut rng, 300, bits);
         let b = activations(&mut rng, 300, bits);
+        // Valid multipliers (at most 1/2) keep every sum below half range:
+        // the one-pass addition on doubled inputs (the left-shifted
+        // variant below takes the chunked one).
+        assert!(p.sums_below_half_range());
+        if bits != ActivationBits::INT8 {
+            // Inputs outside the width count as its nearest end, on both paths.
+            let mut outside = a.clone();
+            (outside[0], outside[1]) = (i16::MIN, i16::MAX);
+            let (mut fast, mut slow) = (vec![0i16; 300], vec![1i16; 300]);
+            add::add(&p, &outside, &b, &mut fast).unwrap();
+            add::add_reference(&p, &outside, &b, &mut slow).unwrap();
+            assert_eq!(fast, slow, "inputs outside the width");
+        }
         let (mut fast, mut slow) = (vec![0i16; 300], vec![1i16; 300]);
         add::add(&p, &a, &b, &mut fast).unwrap();
         add::add_reference(&p, &a, &b, &mut slow).unwrap();

@@ -75,6 +75,18 @@ impl Add {
         at(bits.min()).unsigned_abs().max(at(bits.max()).unsigned_abs())
     }
 
+    /// Whether the sum of the two rescaled inputs stays within `[-2^30,
+    /// 2^30)` for every pair of inputs (it always fits an `i32` once
+    /// [`Add::fits`]): then it, and each rescaled input, can be requantized
+    /// doubled ([`Requantizer::apply_doubled`]), which the wide addition
+    /// does in one pass. Each input's `(x − z) · 2^left_shift` is within
+    /// `2^28` by construction.
+    pub fn sums_below_half_range(&self) -> bool {
+        let worst = self.rescaled_bound(self.a_zero_point, self.a_requant) as u64
+            + self.rescaled_bound(self.b_zero_point, self.b_requant) as u64;
+        worst < 1 << 30
+    }
+
     /// Whether the sum of the two rescaled inputs fits an `i32` for every
     /// pair of inputs, and both input zero points are inside the activations'
     /// magnitude (TFLite keeps the input multipliers below 1/2 so that it
@@ -198,7 +210,10 @@ impl mac::Kernel for Wide<'_, '_, '_, '_> {
     }
 }
 
-/// The addition of inputs wider than int8, a chunk at a time and one
+/// The addition of inputs wider than int8. Where every sum stays within
+/// half the `i32` range ([`Add::sums_below_half_range`], the shipped
+/// blob's three) in one pass, each requantization on its doubled input
+/// ([`Requantizer::apply_doubled`]); else a chunk at a time and one
 /// requantization per pass, so that each pass keeps its parameters in
 /// registers (one pass over all three spilled on the Cortex-M7: 113
 /// instructions per element). With right shifts only, as every blob's, no
@@ -208,6 +223,14 @@ impl mac::Kernel for Wide<'_, '_, '_, '_> {
 /// gives; other shifts take the general one.
 #[inline(always)]
 fn add_wide(p: &Add, requantizers: [&Requantizer; 3], operands: Operands<'_, '_>) {
+    if p.sums_below_half_range() && requantizers.iter().all(|r| r.takes_doubled()) {
+        if p.activations == ActivationBits::MAX_WIDTH {
+            add_doubled::<true>(p, requantizers, operands);
+        } else {
+            add_doubled::<false>(p, requantizers, operands);
+        }
+        return;
+    }
     let right_shifts_only = requantizers.iter().all(|r| !r.shifts_left());
     let mut sums = [0i32; CHUNK];
     match (operands, right_shifts_only) {
@@ -233,6 +256,52 @@ fn add_wide(p: &Add, requantizers: [&Requantizer; 3], operands: Operands<'_, '_>
             for (chunk, b) in first.chunks_mut(CHUNK).zip(b.chunks(CHUNK)) {
                 wide_chunk::<false>(p, requantizers, &mut sums, chunk, b);
                 wide_outputs::<false>(p, requantizers[2], &sums, chunk);
+            }
+        }
+    }
+}
+
+/// The wide addition whose sums stay below half range
+/// ([`Add::sums_below_half_range`]), in one pass, each requantization on
+/// its doubled input ([`crate::quant::Doubled`], decoded once: read
+/// through `&Requantizer` in the loop, its fields were loaded again for
+/// every element, 75 instructions each on the Cortex-M7). Each output
+/// reads only its own two inputs, so over the first input it is written
+/// where that input was read. `FULL`: the activations are the whole `i16`,
+/// so no input needs clamping and the output's clamp is a saturation.
+#[inline(always)]
+fn add_doubled<const FULL: bool>(p: &Add, [ra, rb, sum]: [&Requantizer; 3], operands: Operands<'_, '_>) {
+    let (da, db, ds) = (ra.doubled(), rb.doubled(), sum.doubled());
+    let bits = p.activations;
+    let shift = Add::left_shift(bits) + 1;
+    let (za, zb, zo) = (
+        p.a_zero_point.wrapping_shl(shift),
+        p.b_zero_point.wrapping_shl(shift),
+        p.out_zero_point,
+    );
+    let (min, max) = if FULL {
+        (i16::MIN as i32, i16::MAX as i32)
+    } else {
+        (bits.min(), bits.max())
+    };
+    // `((x − z) · 2^left_shift) · 2`, within 2^29 for any clamped x.
+    let doubled = move |x: i16, z: i32| {
+        let x = if FULL { x as i32 } else { (x as i32).max(min).min(max) };
+        x.wrapping_shl(shift).wrapping_sub(z)
+    };
+    let one = move |x: i16, y: i16| -> i16 {
+        let s = da.apply(doubled(x, za)).wrapping_add(db.apply(doubled(y, zb)));
+        ds.apply(s.wrapping_shl(1)).saturating_add(zo).max(min).min(max) as i16
+    };
+    match operands {
+        Operands::Apart(a, b, out) => {
+            for ((o, &x), &y) in out.iter_mut().zip(a).zip(b) {
+                *o = one(x, y);
+            }
+        }
+        Operands::OverFirst(first, b) => {
+            for (o, &y) in first.iter_mut().zip(b) {
+                *o = one(*o, y);
             }
         }
     }
