@@ -227,7 +227,22 @@ pub fn accumulations_below_half_range(
     zero_point: i32,
     bits: ActivationBits,
 ) -> bool {
-    channel_bounds(weights, layout, depth, bias, zero_point, bits).all(|bound| bound < 1 << 30)
+    largest_accumulation_bound(weights, layout, depth, bias, zero_point, bits) < 1 << 30
+}
+
+/// The largest output channel's [`accumulation_bound`] (0 for none).
+/// Arguments as [`first_overflowing_channel`]'s.
+pub fn largest_accumulation_bound(
+    weights: &[u8],
+    layout: WeightBytes,
+    depth: usize,
+    bias: &[u8],
+    zero_point: i32,
+    bits: ActivationBits,
+) -> u128 {
+    channel_bounds(weights, layout, depth, bias, zero_point, bits)
+        .max()
+        .unwrap_or(0)
 }
 
 /// Each output channel's [`accumulation_bound`], in order.

@@ -408,13 +408,30 @@ fn with_offset<const OFFSETS: bool>(acc: i32, row: Option<&[u8]>, j: usize) -> i
 fn compute(p: &CdfHead<'_>, input: &[i16], prior: &[i8], out: &mut [U5F3], decided: impl Fn(usize) -> bool) {
     // Eight copies of the loops: without offsets the per-bin addition is
     // compiled out, without a tie margin the scores are not kept, and where
-    // every bin's requantization shifts right only its left-shift branch and
-    // saturation test go, so a blob pays only for what it has.
+    // the accumulations allow, each bin requantizes its doubled accumulation
+    // without a left-shift branch or a remainder test, so a blob pays only
+    // for what it has.
     let lean = p.tie_margin != TieMargin::NONE;
-    let right = (0..BINS).all(|j| {
-        let r = Requantizer::new(le_i32(p.requant, 2 * j), le_i32(p.requant, 2 * j + 1));
-        !r.shifts_left() && r.parts().0 != i32::MIN
-    });
+    // Every bin's accumulation (its prior offset added) below 2^30 and no
+    // bin shifting left: each requantizes its doubled accumulation
+    // (`quant::Doubled`, one `SMMULR` on the Cortex-M7). A pass over the
+    // 240 weights and the offsets, once per call.
+    let largest_offset = p
+        .prior_offsets
+        .chunks_exact(4)
+        .map(|b| i32::from_le_bytes([b[0], b[1], b[2], b[3]]).unsigned_abs())
+        .max()
+        .unwrap_or(0);
+    let largest_accumulation = crate::quant::largest_accumulation_bound(
+        p.weights,
+        crate::quant::WeightBytes::I8,
+        p.in_channels,
+        p.bias,
+        p.input_zero_point,
+        p.activations,
+    );
+    let right = largest_accumulation.saturating_add(u128::from(largest_offset)) < 1 << 30
+        && (0..BINS).all(|j| Requantizer::new(le_i32(p.requant, 2 * j), le_i32(p.requant, 2 * j + 1)).takes_doubled());
     let (i, o) = (input, out);
     match (p.prior_offsets.is_empty(), lean, right) {
         (true, false, false) => compute_with::<false, false, false>(p, i, prior, o, decided),
@@ -428,24 +445,24 @@ fn compute(p: &CdfHead<'_>, input: &[i16], prior: &[i8], out: &mut [U5F3], decid
     }
 }
 
-/// A bin's requantization: [`Requantizer::apply_without_left_shift`] where
-/// `RIGHT` (no bin shifts left and no multiplier is `i32::MIN`, so the high
-/// multiply never saturates and the two agree on every `x`), else
-/// [`Requantizer::apply`].
+/// A bin's requantization: on its doubled accumulation
+/// ([`crate::quant::Doubled`]) where `DOUBLED` (every accumulation below
+/// `2^30` and every bin [taking doubled inputs](Requantizer::takes_doubled),
+/// so the two agree on every accumulation), else [`Requantizer::apply`].
 #[inline(always)]
-fn requantized<const RIGHT: bool>(r: &Requantizer, x: i32) -> i32 {
-    if RIGHT {
-        r.apply_without_left_shift(x)
+fn requantized<const DOUBLED: bool>(r: &Requantizer, doubled: &crate::quant::Doubled, x: i32) -> i32 {
+    if DOUBLED {
+        doubled.apply(x.wrapping_shl(1))
     } else {
         r.apply(x)
     }
 }
 
 /// [`compute`] with (`OFFSETS`) or without the prior offsets, with
-/// (`LEAN`) or without the tie margin, with (`RIGHT`) requantizations that
-/// shift right only ([`requantized`]).
+/// (`LEAN`) or without the tie margin, with (`DOUBLED`) requantizations of
+/// doubled accumulations ([`requantized`]).
 #[inline(always)]
-fn compute_with<const OFFSETS: bool, const LEAN: bool, const RIGHT: bool>(
+fn compute_with<const OFFSETS: bool, const LEAN: bool, const DOUBLED: bool>(
     p: &CdfHead<'_>,
     input: &[i16],
     prior: &[i8],
@@ -462,6 +479,7 @@ fn compute_with<const OFFSETS: bool, const LEAN: bool, const RIGHT: bool>(
         *b = le_i32(p.bias, j).wrapping_sub(p.input_zero_point.wrapping_mul(weight_sum));
         *r = Requantizer::new(le_i32(p.requant, 2 * j), le_i32(p.requant, 2 * j + 1));
     }
+    let doubled = requant.map(|r| r.doubled());
     // The spec's head reads 8 channels: each bin one `mac::dot8_words` (four
     // `SMLAD`s on the Cortex-M7) of the pixel's and the bin's packed pairs.
     if channels == 8 {
@@ -482,7 +500,7 @@ fn compute_with<const OFFSETS: bool, const LEAN: bool, const RIGHT: bool>(
             let row = offsets_row::<OFFSETS>(p, prior.get(cell));
             *o = decide::<LEAN>(p, |j| {
                 let acc = mac::dot8_words(&x, &w[j], bias[j]);
-                requantized::<RIGHT>(&requant[j], with_offset::<OFFSETS>(acc, row, j))
+                requantized::<DOUBLED>(&requant[j], &doubled[j], with_offset::<OFFSETS>(acc, row, j))
             });
         }
         return;
@@ -498,7 +516,7 @@ fn compute_with<const OFFSETS: bool, const LEAN: bool, const RIGHT: bool>(
             let acc = pixel.iter().zip(weights).fold(bias[j], |acc, (&v, &w)| {
                 acc.wrapping_add((w as i8 as i32).wrapping_mul(v as i32))
             });
-            requantized::<RIGHT>(&requant[j], with_offset::<OFFSETS>(acc, row, j))
+            requantized::<DOUBLED>(&requant[j], &doubled[j], with_offset::<OFFSETS>(acc, row, j))
         });
     }
 }

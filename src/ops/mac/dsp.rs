@@ -343,11 +343,29 @@ pub fn dot_2x2_window(src: &[i16], c: usize, n: usize, rows: &[u8]) -> [i32; 4] 
             (16, 32) => window_16x32(s, w, &mut acc),
             (16, 16) => window_16x16(s, w, &mut acc),
             (32, 16) => window_32x16(s, w, &mut acc),
-            _ => return super::dot_2x2_window_portable(src, c, n, rows),
+            _ => return window_fallback(src, c, n, rows),
         }
         return acc;
     }
+    window_fallback(src, c, n, rows)
+}
+
+/// [`super::dot_2x2_window_portable`] out of line: inlined into the
+/// convolution's row, its address arithmetic on `rows` became induction
+/// variables of the channel loop, kept on the stack and advanced on every
+/// tile of the unrolled paths too.
+#[cold]
+#[inline(never)]
+fn window_fallback(src: &[i16], c: usize, n: usize, rows: &[u8]) -> [i32; 4] {
     super::dot_2x2_window_portable(src, c, n, rows)
+}
+
+/// [`dot_2x2`] of two adjacent rows out of line, as [`window_fallback`].
+#[cold]
+#[inline(never)]
+fn rows_fallback(columns: &Columns, depth: usize, rows: &[u8]) -> [i32; 4] {
+    let (w0, w1) = rows.split_at(rows.len().min(2 * depth));
+    dot_2x2(columns, depth, w0, w1)
 }
 
 /// [`super::dot_2x2_rows`] with `SMLAD`: at the spec's reduction depths,
@@ -367,15 +385,11 @@ pub fn dot_2x2_rows(columns: &Columns, depth: usize, rows: &[u8]) -> [i32; 4] {
             216 => tile_216(c, w, &mut acc),
             288 => tile_288(c, w, &mut acc),
             432 => tile_432(c, w, &mut acc),
-            _ => {
-                let (w0, w1) = rows.split_at(rows.len().min(2 * depth));
-                return dot_2x2(columns, depth, w0, w1);
-            }
+            _ => return rows_fallback(columns, depth, rows),
         }
         return acc;
     }
-    let (w0, w1) = rows.split_at(rows.len().min(2 * depth));
-    dot_2x2(columns, depth, w0, w1)
+    rows_fallback(columns, depth, rows)
 }
 
 /// [`super::dot_2x2`] with `SMLAD`: whole groups in assembly, the tail in Rust.
