@@ -545,14 +545,14 @@ impl<'a> Weights<'a> {
             .fold(0u32, |mask, (index, (layer, r))| {
                 let conv = r.conv();
                 let below = layer.kind == LayerKind::Conv
-                    && crate::quant::accumulations_below_half_range(
+                    && crate::quant::largest_accumulation_bound(
                         conv.weights,
                         WeightBytes::I16,
                         layer.in_channels * layer.kernel * layer.kernel,
                         conv.bias,
                         conv.input_zero_point,
                         activations,
-                    );
+                    ) < crate::quant::HALF_RANGE;
                 mask | u32::from(below).checked_shl(index as u32).unwrap_or(0)
             });
         Ok(Self {

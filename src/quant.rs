@@ -215,20 +215,11 @@ pub fn first_overflowing_channel(
     channel_bounds(weights, layout, depth, bias, zero_point, bits).position(|bound| bound > i32::MAX as u128)
 }
 
-/// Whether every output channel's accumulation bound ([`accumulation_bound`])
-/// is below `2^30`, so that twice any accumulation fits an `i32`: the
-/// promise [`crate::ops::mac::Pair::with_sums_below_half_range`] takes.
-/// Arguments as [`first_overflowing_channel`]'s.
-pub fn accumulations_below_half_range(
-    weights: &[u8],
-    layout: WeightBytes,
-    depth: usize,
-    bias: &[u8],
-    zero_point: i32,
-    bits: ActivationBits,
-) -> bool {
-    largest_accumulation_bound(weights, layout, depth, bias, zero_point, bits) < 1 << 30
-}
+/// An accumulation bound below this ([`largest_accumulation_bound`]) can
+/// be doubled within `i32`: the promise
+/// [`crate::ops::mac::Pair::with_sums_below_half_range`] takes, and what
+/// [`Doubled`] requantizes exactly.
+pub const HALF_RANGE: u128 = 1 << 30;
 
 /// The largest output channel's [`accumulation_bound`] (0 for none).
 /// Arguments as [`first_overflowing_channel`]'s.
@@ -487,13 +478,9 @@ mod tests {
     fn doubled_inputs_requantize_exactly_as_apply() {
         // Every multiplier class and right shift 0 to 31, over x in
         // [-2^30, 2^30): its ends, ties of every shift, and a spread.
-        let mut state = 0x2545_f491u32;
-        let mut next = move || {
-            state ^= state << 13;
-            state ^= state >> 17;
-            state ^= state << 5;
-            state
-        };
+        use rand::{rngs::SmallRng, Rng, SeedableRng};
+        let mut rng = SmallRng::seed_from_u64(30);
+        let mut next = move || rng.random::<u32>();
         let mut checked = 0;
         for shift in 0..=31 {
             for multiplier in [0, 1 << 30, (1 << 30) + 12345, i32::MAX - 1, i32::MAX] {

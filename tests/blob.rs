@@ -186,14 +186,14 @@ fn the_accumulation_bound_is_tight() {
     let parsed_at = Weights::parse(&at).unwrap();
     assert!(!parsed_at.sums_below_half_range(index));
     // Channel 0 decided it where the other channels are below too.
-    let rest_below = quant::accumulations_below_half_range(
+    let rest_below = quant::largest_accumulation_bound(
         &layers[index].sections[0][2 * depth..],
         quant::WeightBytes::I16,
         depth,
         &layers[index].sections[1][4..],
         layers[index].input_zero_point,
         BITS,
-    );
+    ) < quant::HALF_RANGE;
     assert_eq!(others_below, rest_below);
 }
 

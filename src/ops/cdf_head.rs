@@ -430,7 +430,7 @@ fn compute(p: &CdfHead<'_>, input: &[i16], prior: &[i8], out: &mut [U5F3], decid
         p.input_zero_point,
         p.activations,
     );
-    let right = largest_accumulation.saturating_add(u128::from(largest_offset)) < 1 << 30
+    let right = largest_accumulation.saturating_add(u128::from(largest_offset)) < crate::quant::HALF_RANGE
         && (0..BINS).all(|j| Requantizer::new(le_i32(p.requant, 2 * j), le_i32(p.requant, 2 * j + 1)).takes_doubled());
     let (i, o) = (input, out);
     match (p.prior_offsets.is_empty(), lean, right) {

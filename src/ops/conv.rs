@@ -688,20 +688,15 @@ fn check_over_first(p: &Conv<'_>, first: &[i16], second: &[i16], held: &[i16]) -
 /// accumulator ([`crate::quant::accumulation_fits`]); a parsed blob never
 /// does, `Weights::parse` checks the same bound. With the bound, none of the
 /// kernels' `wrapping_*` adds (nor `SMLAD`) ever wraps. Else whether every
-/// bound is below `2^30` too ([`crate::quant::accumulations_below_half_range`]).
+/// bound is below `2^30` too ([`crate::quant::HALF_RANGE`]).
 fn check_accumulation(p: &Conv<'_>) -> Result<bool, Error> {
-    use crate::quant::{accumulations_below_half_range, first_overflowing_channel, WeightBytes};
+    use crate::quant::{first_overflowing_channel, largest_accumulation_bound, WeightBytes, HALF_RANGE};
     let (depth, zero_point, bits) = (p.depth(), p.input_zero_point, p.activations);
     match first_overflowing_channel(p.weights, WeightBytes::I16, depth, p.bias, zero_point, bits) {
         Some(_) => Err(Error::Overflow),
-        None => Ok(accumulations_below_half_range(
-            p.weights,
-            WeightBytes::I16,
-            depth,
-            p.bias,
-            zero_point,
-            bits,
-        )),
+        None => {
+            Ok(largest_accumulation_bound(p.weights, WeightBytes::I16, depth, p.bias, zero_point, bits) < HALF_RANGE)
+        }
     }
 }
 
