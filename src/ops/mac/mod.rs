@@ -582,7 +582,8 @@ pub trait Mac: sealed::Sealed {
     /// A [`dot_2x2`] tile's sums `[w0·x0, w0·x1, w1·x0, w1·x1]` plus bias,
     /// requantized: `[pixel][channel]`. By default [`Pair::requantize`] (the
     /// scalar definition); on the Cortex-M7 in assembly, both pixels of a
-    /// channel at a time (19 instructions an output, against 35 compiled).
+    /// channel at a time (19 instructions an output, against 35 compiled;
+    /// 9.5 for a pair [within half range](Pair::within_half_range)).
     #[inline(always)]
     fn requantize_pair(pair: &Pair, sums: [i32; 4]) -> [[i16; 2]; 2] {
         pair.requantize(sums)
