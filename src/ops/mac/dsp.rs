@@ -217,8 +217,8 @@ macro_rules! both_channels {
 macro_rules! unrolled {
     ($name:ident, $depth:literal) => {
         #[inline(always)]
-        fn $name(columns: *const i16, weights: *const u8, acc: &mut [i32; 4]) {
-            let [mut a00, mut a01, mut a10, mut a11] = *acc;
+        fn $name(columns: *const i16, weights: *const u8) -> [i32; 4] {
+            let (mut a00, mut a01, mut a10, mut a11) = (0i32, 0i32, 0i32, 0i32);
             // SAFETY: the caller (`dot_2x2_rows`) has checked that `columns`
             // holds `2 · $depth` halves (8-aligned, as `Columns` is) and that
             // `weights` points to a 4-aligned slice of `4 · $depth` bytes:
@@ -250,7 +250,7 @@ macro_rules! unrolled {
                     options(nostack, readonly, preserves_flags),
                 );
             }
-            *acc = [a00, a01, a10, a11];
+            [a00, a01, a10, a11]
         }
     };
 }
@@ -269,8 +269,8 @@ unrolled!(tile_432, 432);
 macro_rules! window {
     ($name:ident, $c:literal, $n:literal) => {
         #[inline(always)]
-        fn $name(src: *const i16, weights: *const u8, acc: &mut [i32; 4]) {
-            let [mut a00, mut a01, mut a10, mut a11] = *acc;
+        fn $name(src: *const i16, weights: *const u8) -> [i32; 4] {
+            let (mut a00, mut a01, mut a10, mut a11) = (0i32, 0i32, 0i32, 0i32);
             // SAFETY: the caller (`dot_2x2_window`) has checked that `src`
             // points to a 4-aligned slice of at least `(2 · $n + 4) · $c`
             // values and `weights` to a 4-aligned slice of `36 · $c` bytes
@@ -310,7 +310,7 @@ macro_rules! window {
                     options(nostack, readonly, preserves_flags),
                 );
             }
-            *acc = [a00, a01, a10, a11];
+            [a00, a01, a10, a11]
         }
     };
 }
@@ -335,17 +335,17 @@ pub fn dot_2x2_window(src: &[i16], c: usize, n: usize, rows: &[u8]) -> [i32; 4] 
     let fits = (2 * n + 4) * c <= src.len() && 36 * c <= rows.len();
     let aligned = (src.as_ptr() as usize | rows.as_ptr() as usize).is_multiple_of(4);
     if fits && aligned {
-        let mut acc = [0i32; 4];
         let (s, w) = (src.as_ptr(), rows.as_ptr());
-        match (c, n) {
-            (8, 64) => window_8x64(s, w, &mut acc),
-            (8, 32) => window_8x32(s, w, &mut acc),
-            (16, 32) => window_16x32(s, w, &mut acc),
-            (16, 16) => window_16x16(s, w, &mut acc),
-            (32, 16) => window_32x16(s, w, &mut acc),
-            _ => return window_fallback(src, c, n, rows),
-        }
-        return acc;
+        // The sums come back in registers: through a `&mut` array they went
+        // to the stack and back on every tile.
+        return match (c, n) {
+            (8, 64) => window_8x64(s, w),
+            (8, 32) => window_8x32(s, w),
+            (16, 32) => window_16x32(s, w),
+            (16, 16) => window_16x16(s, w),
+            (32, 16) => window_32x16(s, w),
+            _ => window_fallback(src, c, n, rows),
+        };
     }
     window_fallback(src, c, n, rows)
 }
@@ -375,19 +375,17 @@ fn rows_fallback(columns: &Columns, depth: usize, rows: &[u8]) -> [i32; 4] {
 pub fn dot_2x2_rows(columns: &Columns, depth: usize, rows: &[u8]) -> [i32; 4] {
     let fits = 4 * depth <= rows.len() && 2 * depth <= columns.halves.len();
     if fits && (rows.as_ptr() as usize).is_multiple_of(4) {
-        let mut acc = [0i32; 4];
         // `rows` holds both channels' `2 · depth` bytes and `columns`
         // both pixels' `depth` values (checked just above).
         let (c, w) = (columns.halves.as_ptr(), rows.as_ptr());
-        match depth {
-            72 => tile_72(c, w, &mut acc),
-            144 => tile_144(c, w, &mut acc),
-            216 => tile_216(c, w, &mut acc),
-            288 => tile_288(c, w, &mut acc),
-            432 => tile_432(c, w, &mut acc),
-            _ => return rows_fallback(columns, depth, rows),
-        }
-        return acc;
+        return match depth {
+            72 => tile_72(c, w),
+            144 => tile_144(c, w),
+            216 => tile_216(c, w),
+            288 => tile_288(c, w),
+            432 => tile_432(c, w),
+            _ => rows_fallback(columns, depth, rows),
+        };
     }
     rows_fallback(columns, depth, rows)
 }
