@@ -690,13 +690,20 @@ fn check_over_first(p: &Conv<'_>, first: &[i16], second: &[i16], held: &[i16]) -
 /// kernels' `wrapping_*` adds (nor `SMLAD`) ever wraps. Else whether every
 /// bound is below `2^30` too ([`crate::quant::HALF_RANGE`]).
 fn check_accumulation(p: &Conv<'_>) -> Result<bool, Error> {
-    use crate::quant::{first_overflowing_channel, largest_accumulation_bound, WeightBytes, HALF_RANGE};
-    let (depth, zero_point, bits) = (p.depth(), p.input_zero_point, p.activations);
-    match first_overflowing_channel(p.weights, WeightBytes::I16, depth, p.bias, zero_point, bits) {
-        Some(_) => Err(Error::Overflow),
-        None => {
-            Ok(largest_accumulation_bound(p.weights, WeightBytes::I16, depth, p.bias, zero_point, bits) < HALF_RANGE)
-        }
+    use crate::quant::{largest_accumulation_bound, WeightBytes, HALF_RANGE};
+    // One pass over the weights: a channel overflows exactly when the largest bound does.
+    let largest = largest_accumulation_bound(
+        p.weights,
+        WeightBytes::I16,
+        p.depth(),
+        p.bias,
+        p.input_zero_point,
+        p.activations,
+    );
+    if largest > i32::MAX as u128 {
+        Err(Error::Overflow)
+    } else {
+        Ok(largest < HALF_RANGE)
     }
 }
 
