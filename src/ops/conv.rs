@@ -823,12 +823,18 @@ fn conv2d_checked<M: mac::Mac>(p: &Conv<'_>, target: Target<'_, '_>, kept_values
             *pair = pair.with_sums_below_half_range();
         }
     }
+    // Where every output channel is in a pair within half range, a pixel
+    // pair's channels can run in one loop (`mac::pairs_of_window`).
+    let half_range_pairs = (quad_count == 0 && outs % 2 == 0)
+        .then(|| mac::HalfRangePairs::new(pair_params.get(..outs / 2).unwrap_or(&[])))
+        .flatten();
     let decoded = Decoded {
         wide,
         channels: &channels,
         quads: &quad_params,
         quad_count,
         pairs: &pair_params,
+        half_range_pairs,
         act_min,
         act_max,
     };
@@ -848,6 +854,8 @@ struct Decoded<'c, P> {
     quad_count: usize,
     /// The channels after the quads, two at a time.
     pairs: &'c [Pair; MAX_OUT_CHANNELS / 2],
+    /// Every output channel, if they all are in pairs within half range.
+    half_range_pairs: Option<mac::HalfRangePairs<'c>>,
     act_min: i32,
     act_max: i32,
 }
@@ -963,18 +971,10 @@ fn row<M: mac::Mac, const UP: bool>(
 ) {
     let (n, depth, outs) = (p.size, p.depth().max(1), p.out_channels);
     let Decoded {
-        channels,
-        quads: quad_params,
         quad_count,
-        pairs: pair_params,
-        act_min,
-        act_max,
+        half_range_pairs,
         ..
     } = *decoded;
-    let requantize = |ch: &Channel, sum: i32| {
-        ch.requantizer
-            .to_activation(ch.bias.wrapping_add(sum), p.output_zero_point, act_min, act_max)
-    };
     // The two output pixels of a tile, written back together.
     let mut pixels = [[0i16; MAX_OUT_CHANNELS]; 2];
     // Where the target reads 3x3 windows of a single input straight from it
@@ -1007,43 +1007,15 @@ fn row<M: mac::Mac, const UP: bool>(
             Some(both) if x1 == x + 1 => both.split_at_mut(outs.min(both.len())),
             _ => (&mut scratch0[..], &mut scratch1[..]),
         };
-        // Four output channels at a time, then a pair, then a single one.
-        let mut quads = p.weights.chunks_exact((8 * depth).max(1));
-        let outputs = px0.chunks_exact_mut(4).zip(px1.chunks_exact_mut(4));
-        for (((o0, o1), four), q) in outputs.zip(quads.by_ref()).zip(quad_params).take(quad_count) {
-            let Some((a, b)) = four.split_at_checked(4 * depth) else {
-                continue;
-            };
-            let (Some((w0, w1)), Some((w2, w3))) = (a.split_at_checked(2 * depth), b.split_at_checked(2 * depth))
-            else {
-                continue;
-            };
-            let [r0, r1] = M::tile_4x2(columns, depth, [w0, w1, w2, w3], q);
-            o0.copy_from_slice(&r0);
-            o1.copy_from_slice(&r1);
-        }
-        let done = 4 * quad_count;
-        let rest = p.weights.get(2 * done * depth..).unwrap_or(&[]);
-        let mut pairs = rest.chunks_exact((4 * depth).max(1));
-        let tail0 = px0.get_mut(done..).unwrap_or(&mut []);
-        let tail1 = px1.get_mut(done..).unwrap_or(&mut []);
-        let outputs = tail0.chunks_exact_mut(2).zip(tail1.chunks_exact_mut(2));
-        for (((o0, o1), rows), pair) in outputs.zip(pairs.by_ref()).zip(pair_params) {
-            let sums = match window {
-                Some((src, c)) => mac::dot_2x2_window(src, c, n, rows),
-                None => M::dot_2x2_rows(columns, depth, rows),
-            };
-            let [r0, r1] = M::requantize_pair(pair, sums);
-            o0.copy_from_slice(&r0);
-            o1.copy_from_slice(&r1);
-        }
-        // An odd last channel: a tile with the same weights twice.
-        if outs % 2 == 1 {
-            let (w, co) = (pairs.remainder(), outs - 1);
-            let [s00, s01, ..] = M::dot_2x2(columns, depth, w, w);
-            if let (Some(c), Some(o0), Some(o1)) = (channels.get(co), px0.get_mut(co), px1.get_mut(co)) {
-                (*o0, *o1) = (requantize(c, s00), requantize(c, s01));
-            }
+        // Every channel pair in one loop where the target has one for the
+        // shape; else four output channels at a time, then a pair, then a
+        // single one.
+        let all_pairs = half_range_pairs.is_some_and(|pairs| match window {
+            Some((src, c)) => mac::pairs_of_window(src, c, n, p.weights, pairs, px0, px1),
+            None => mac::pairs_of_columns(columns, depth, p.weights, pairs, px0, px1),
+        });
+        if !all_pairs {
+            channels_one_by_one::<M>(p, decoded, columns, window, px0, px1);
         }
         if x1 == x {
             if let (Some(dst), Some(src)) = (out.get_mut(first..first + outs), scratch0.get(..outs)) {
@@ -1051,6 +1023,70 @@ fn row<M: mac::Mac, const UP: bool>(
                     dst.copy_from_slice(src);
                 }
             }
+        }
+    }
+}
+
+/// A pixel pair's output channels tile by tile, where
+/// [`mac::pairs_of_window`] or [`mac::pairs_of_columns`] did not take them:
+/// four channels at a time, then a pair, then a single one.
+#[inline(always)]
+fn channels_one_by_one<M: mac::Mac>(
+    p: &Conv<'_>,
+    decoded: &Decoded<'_, M::Plan>,
+    columns: &Columns,
+    window: Option<(&[i16], usize)>,
+    px0: &mut [i16],
+    px1: &mut [i16],
+) {
+    let (n, depth, outs) = (p.size, p.depth().max(1), p.out_channels);
+    let Decoded {
+        channels,
+        quads: quad_params,
+        quad_count,
+        pairs: pair_params,
+        act_min,
+        act_max,
+        ..
+    } = *decoded;
+    let requantize = |ch: &Channel, sum: i32| {
+        ch.requantizer
+            .to_activation(ch.bias.wrapping_add(sum), p.output_zero_point, act_min, act_max)
+    };
+    let mut quads = p.weights.chunks_exact((8 * depth).max(1));
+    let outputs = px0.chunks_exact_mut(4).zip(px1.chunks_exact_mut(4));
+    for (((o0, o1), four), q) in outputs.zip(quads.by_ref()).zip(quad_params).take(quad_count) {
+        let Some((a, b)) = four.split_at_checked(4 * depth) else {
+            continue;
+        };
+        let (Some((w0, w1)), Some((w2, w3))) = (a.split_at_checked(2 * depth), b.split_at_checked(2 * depth)) else {
+            continue;
+        };
+        let [r0, r1] = M::tile_4x2(columns, depth, [w0, w1, w2, w3], q);
+        o0.copy_from_slice(&r0);
+        o1.copy_from_slice(&r1);
+    }
+    let done = 4 * quad_count;
+    let rest = p.weights.get(2 * done * depth..).unwrap_or(&[]);
+    let mut pairs = rest.chunks_exact((4 * depth).max(1));
+    let tail0 = px0.get_mut(done..).unwrap_or(&mut []);
+    let tail1 = px1.get_mut(done..).unwrap_or(&mut []);
+    let outputs = tail0.chunks_exact_mut(2).zip(tail1.chunks_exact_mut(2));
+    for (((o0, o1), rows), pair) in outputs.zip(pairs.by_ref()).zip(pair_params) {
+        let sums = match window {
+            Some((src, c)) => mac::dot_2x2_window(src, c, n, rows),
+            None => M::dot_2x2_rows(columns, depth, rows),
+        };
+        let [r0, r1] = M::requantize_pair(pair, sums);
+        o0.copy_from_slice(&r0);
+        o1.copy_from_slice(&r1);
+    }
+    // An odd last channel: a tile with the same weights twice.
+    if outs % 2 == 1 {
+        let (w, co) = (pairs.remainder(), outs - 1);
+        let [s00, s01, ..] = M::dot_2x2(columns, depth, w, w);
+        if let (Some(c), Some(o0), Some(o1)) = (channels.get(co), px0.get_mut(co), px1.get_mut(co)) {
+            (*o0, *o1) = (requantize(c, s00), requantize(c, s01));
         }
     }
 }

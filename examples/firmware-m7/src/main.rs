@@ -146,6 +146,9 @@ fn main() -> ! {
     if mac::check_requantize() == 0 {
         fail("mac-check: the DSP requantization differs from the scalar one");
     }
+    if mac::check_pair_loops() != Some(mac::PAIR_LOOP_CASES) {
+        fail("mac-check: a channel pairs' loop differs from its tiles one by one");
+    }
     let checked = check_mac();
     hprintln!("mac-check {} depths equal", checked);
     run_scenes(

@@ -219,7 +219,7 @@ macro_rules! unrolled {
         #[inline(always)]
         fn $name(columns: *const i16, weights: *const u8) -> [i32; 4] {
             let (mut a00, mut a01, mut a10, mut a11) = (0i32, 0i32, 0i32, 0i32);
-            // SAFETY: the caller (`dot_2x2_rows`) has checked that `columns`
+            // SAFETY: the caller (`dot_2x2_rows`, `pairs_of_columns`) has checked that `columns`
             // holds `2 · $depth` halves (8-aligned, as `Columns` is) and that
             // `weights` points to a 4-aligned slice of `4 · $depth` bytes:
             // channel 0's `2 · $depth`, then channel 1's. Group g reads the words at
@@ -271,7 +271,7 @@ macro_rules! window {
         #[inline(always)]
         fn $name(src: *const i16, weights: *const u8) -> [i32; 4] {
             let (mut a00, mut a01, mut a10, mut a11) = (0i32, 0i32, 0i32, 0i32);
-            // SAFETY: the caller (`dot_2x2_window`) has checked that `src`
+            // SAFETY: the caller (`dot_2x2_window`, `pairs_of_window`) has checked that `src`
             // points to a 4-aligned slice of at least `(2 · $n + 4) · $c`
             // values and `weights` to a 4-aligned slice of `36 · $c` bytes
             // (both channels' `9 · $c` weights). Kernel row `ky`, group `g`
@@ -348,6 +348,93 @@ pub fn dot_2x2_window(src: &[i16], c: usize, n: usize, rows: &[u8]) -> [i32; 4] 
         };
     }
     window_fallback(src, c, n, rows)
+}
+
+/// [`super::pairs_of_window`] with `SMLAD`: the shape's [`window`] tile,
+/// then [`requantize_pair_half_range`], for each pair in one loop; the
+/// checks [`dot_2x2_window`] makes per tile made once. Measured, the
+/// per-tile dispatch, checks and the sums' join through the stack came
+/// to about 60 instructions a tile on the 8-channel layers.
+#[inline(always)]
+pub fn pairs_of_window(
+    src: &[i16],
+    c: usize,
+    n: usize,
+    weights: &[u8],
+    pairs: &[Pair],
+    px0: &mut [i16],
+    px1: &mut [i16],
+) -> bool {
+    let fits = (2 * n + 4) * c <= src.len();
+    let aligned = (src.as_ptr() as usize | weights.as_ptr() as usize).is_multiple_of(4);
+    if !fits || !aligned {
+        return false;
+    }
+    let s = src.as_ptr();
+    match (c, n) {
+        (8, 64) => each_pair(36 * 8, weights, pairs, px0, px1, |w| window_8x64(s, w)),
+        (8, 32) => each_pair(36 * 8, weights, pairs, px0, px1, |w| window_8x32(s, w)),
+        (16, 32) => each_pair(36 * 16, weights, pairs, px0, px1, |w| window_16x32(s, w)),
+        (16, 16) => each_pair(36 * 16, weights, pairs, px0, px1, |w| window_16x16(s, w)),
+        (32, 16) => each_pair(36 * 32, weights, pairs, px0, px1, |w| window_32x16(s, w)),
+        _ => false,
+    }
+}
+
+/// [`super::pairs_of_columns`] with `SMLAD`: the depth's [`unrolled`]
+/// tile, then [`requantize_pair_half_range`], for each pair in one loop.
+#[inline(always)]
+pub fn pairs_of_columns(
+    columns: &Columns,
+    depth: usize,
+    weights: &[u8],
+    pairs: &[Pair],
+    px0: &mut [i16],
+    px1: &mut [i16],
+) -> bool {
+    let fits = 2 * depth <= columns.halves.len();
+    if !fits || !(weights.as_ptr() as usize).is_multiple_of(4) {
+        return false;
+    }
+    let c = columns.halves.as_ptr();
+    match depth {
+        72 => each_pair(4 * 72, weights, pairs, px0, px1, |w| tile_72(c, w)),
+        144 => each_pair(4 * 144, weights, pairs, px0, px1, |w| tile_144(c, w)),
+        216 => each_pair(4 * 216, weights, pairs, px0, px1, |w| tile_216(c, w)),
+        288 => each_pair(4 * 288, weights, pairs, px0, px1, |w| tile_288(c, w)),
+        432 => each_pair(4 * 432, weights, pairs, px0, px1, |w| tile_432(c, w)),
+        _ => false,
+    }
+}
+
+/// The loop of [`pairs_of_window`] and [`pairs_of_columns`]: for each pair
+/// (`pairs` [within half range](Pair::within_half_range)), `tile` on its
+/// `rows_bytes` weight bytes (4-aligned where `weights` is: `rows_bytes`
+/// is a multiple of 4), the sums requantized and stored. False, nothing
+/// written, unless `weights` holds every pair's rows and both pixels'
+/// outputs have room for every pair's two channels.
+#[inline(always)]
+fn each_pair(
+    rows_bytes: usize,
+    weights: &[u8],
+    pairs: &[Pair],
+    px0: &mut [i16],
+    px1: &mut [i16],
+    tile: impl Fn(*const u8) -> [i32; 4],
+) -> bool {
+    let count = pairs.len();
+    let room = 2 * count <= px0.len().min(px1.len());
+    if count.saturating_mul(rows_bytes) > weights.len() || !room {
+        return false;
+    }
+    let outputs = px0.chunks_exact_mut(2).zip(px1.chunks_exact_mut(2));
+    for ((rows, pair), (o0, o1)) in weights.chunks_exact(rows_bytes).zip(pairs).zip(outputs) {
+        // Each chunk is the `rows_bytes` the tile reads, 4-aligned.
+        let [r0, r1] = requantize_pair_half_range(pair, tile(rows.as_ptr()));
+        o0.copy_from_slice(&r0);
+        o1.copy_from_slice(&r1);
+    }
+    true
 }
 
 /// [`super::dot_2x2_window_portable`] out of line: inlined into the

@@ -551,6 +551,77 @@ pub fn dot_2x2_window(src: &[i16], c: usize, n: usize, rows: &[u8]) -> [i32; 4] 
     }
 }
 
+/// Channel pairs each [within half range](Pair::within_half_range),
+/// checked once per convolution: what [`pairs_of_window`] and
+/// [`pairs_of_columns`] take, so that their loops need not test it per tile.
+#[derive(Clone, Copy, Debug)]
+pub struct HalfRangePairs<'p>(&'p [Pair]);
+
+impl<'p> HalfRangePairs<'p> {
+    /// The pairs, if every one is within half range.
+    pub fn new(pairs: &'p [Pair]) -> Option<Self> {
+        pairs.iter().all(Pair::within_half_range).then_some(Self(pairs))
+    }
+
+    /// The pairs.
+    pub fn pairs(&self) -> &'p [Pair] {
+        self.0
+    }
+}
+
+/// Every channel pair of one interior pixel pair read in place (each as
+/// [`dot_2x2_window`] of the pair's `4 · 9 · c` weight bytes, `weights`
+/// holding them one pair after another, then [`Mac::requantize_pair`]):
+/// pixel 0's outputs into `px0`, pixel 1's into `px1`. On the Cortex-M7,
+/// for the shapes [`reads_windows`] names, one loop compiled per shape,
+/// with the shape's dispatch and the slices' lengths and alignment checked
+/// once for the pixel pair, not on every tile. False, nothing written,
+/// where the target has no such loop or the slices do not fit: then the
+/// caller takes the pairs one by one.
+#[inline(always)]
+pub fn pairs_of_window(
+    src: &[i16],
+    c: usize,
+    n: usize,
+    weights: &[u8],
+    pairs: HalfRangePairs<'_>,
+    px0: &mut [i16],
+    px1: &mut [i16],
+) -> bool {
+    #[cfg(eomap_dsp)]
+    {
+        dsp::pairs_of_window(src, c, n, weights, pairs.pairs(), px0, px1)
+    }
+    #[cfg(not(eomap_dsp))]
+    {
+        let _ = (src, c, n, weights, pairs, px0, px1);
+        false
+    }
+}
+
+/// [`pairs_of_window`] on gathered columns of reduction depth `depth`
+/// (each pair as [`dot_2x2_rows`] of its `4 · depth` weight bytes): on the
+/// Cortex-M7, one loop per depth of the spec.
+#[inline(always)]
+pub fn pairs_of_columns(
+    columns: &Columns,
+    depth: usize,
+    weights: &[u8],
+    pairs: HalfRangePairs<'_>,
+    px0: &mut [i16],
+    px1: &mut [i16],
+) -> bool {
+    #[cfg(eomap_dsp)]
+    {
+        dsp::pairs_of_columns(columns, depth, weights, pairs.pairs(), px0, px1)
+    }
+    #[cfg(not(eomap_dsp))]
+    {
+        let _ = (columns, depth, weights, pairs, px0, px1);
+        false
+    }
+}
+
 /// The multiply-accumulate a [`Kernel`] is handed: [`dot_2x2`] (the target's
 /// own) or, on x86-64 hosts with AVX2, the same sums with AVX2 intrinsics.
 /// Sealed: only [`with_vector_extensions`] picks one.
@@ -1026,6 +1097,107 @@ pub fn check_requantize() -> usize {
     checked
 }
 
+/// The cases [`check_pair_loops`] runs: four for each input shape
+/// [`reads_windows`] may name and four for each depth of the spec's
+/// gathered convolutions.
+pub const PAIR_LOOP_CASES: usize = 4 * 5 + 4 * 5;
+
+/// The channel pairs' loops ([`pairs_of_window`], [`pairs_of_columns`])
+/// against their definition, tile by tile ([`dot_2x2_window_portable`] or
+/// [`dot_2x2_portable`], then [`Pair::requantize`]), on pseudo-random
+/// inputs, weights and pairs within half range (one to three pairs a
+/// case): run by the firmware at start-up, where the Cortex-M7's loops are
+/// live. Returns how many of the [`PAIR_LOOP_CASES`] the target took (all
+/// of them on the Cortex-M7, none elsewhere), or `None` at the first
+/// difference or at a loop that wrote without taking the case.
+#[inline(never)]
+pub fn check_pair_loops() -> Option<usize> {
+    #[repr(C, align(4))]
+    struct Aligned<T>(T);
+    const PAIRS: usize = 3;
+    const ROWS: usize = 4 * 432;
+    let mut state = 0x6a09_e667u32;
+    let mut next = move || {
+        state ^= state << 13;
+        state ^= state >> 17;
+        state ^= state << 5;
+        state
+    };
+    let mut input = Aligned([0i16; (2 * 16 + 4) * 32]);
+    let mut weights = Aligned([0u8; PAIRS * ROWS]);
+    let mut columns = Columns::new();
+    let mut taken = 0;
+    let shapes = [(8, 64), (8, 32), (16, 32), (16, 16), (32, 16)];
+    let depths = [72, 144, 216, 288, 432];
+    for case in 0..PAIR_LOOP_CASES {
+        let count = 1 + case % PAIRS;
+        let (window, depth) = match (shapes.get(case / 4), depths.get((case / 4).wrapping_sub(shapes.len()))) {
+            (Some(&(c, n)), _) => (Some((c, n)), 9 * c),
+            (None, Some(&depth)) => (None, depth),
+            (None, None) => return None,
+        };
+        // Activations of 13 bits, int8 weights: every sum of the spec's
+        // depths is within `2^28` (`432 · 2^12 · 2^7`), every bias too, so
+        // `bias + sum` is within the half range the pairs promise.
+        input.0.iter_mut().for_each(|v| *v = next() as i16 >> 3);
+        weights.0.iter_mut().for_each(|w| *w = next() as u8);
+        for pixel in 0..2 {
+            for k in 0..depth {
+                columns.put(pixel, k, next() as i16 >> 3);
+            }
+        }
+        let requantizer = |r: u32| Requantizer::new((1 << 30) | (r >> 2) as i32, -(1 + (r % 31) as i32));
+        let mut pairs = [Pair::default(); PAIRS];
+        for pair in pairs.iter_mut() {
+            let zero_point = next() as i16 as i32;
+            let min = if next() % 2 == 0 { zero_point } else { i16::MIN as i32 };
+            let bias = [next() as i32 >> 4, next() as i32 >> 4];
+            *pair = Pair::new(
+                bias,
+                [requantizer(next()), requantizer(next())],
+                zero_point,
+                [min, i16::MAX as i32],
+            )
+            .with_sums_below_half_range();
+        }
+        let pairs = pairs.get(..count).unwrap_or(&[]);
+        let (Some(half_range), Some(rows)) = (HalfRangePairs::new(pairs), weights.0.get(..count * 4 * depth)) else {
+            return None;
+        };
+        let mut got = [[0i16; 2 * PAIRS]; 2];
+        let [px0, px1] = &mut got;
+        let took = match window {
+            Some((c, n)) => {
+                let src = input.0.get(..(2 * n + 4) * c).unwrap_or(&[]);
+                pairs_of_window(src, c, n, rows, half_range, px0, px1)
+            }
+            None => pairs_of_columns(&columns, depth, rows, half_range, px0, px1),
+        };
+        let mut want = [[0i16; 2 * PAIRS]; 2];
+        for (co, (pair, two)) in pairs.iter().zip(rows.chunks_exact(4 * depth)).enumerate() {
+            let sums = match window {
+                Some((c, n)) => dot_2x2_window_portable(input.0.get(..(2 * n + 4) * c).unwrap_or(&[]), c, n, two),
+                None => {
+                    let (w0, w1) = two.split_at(2 * depth);
+                    dot_2x2_portable(&columns, depth, w0, w1)
+                }
+            };
+            let [r0, r1] = pair.requantize(sums);
+            for (pixel, r) in want.iter_mut().zip([r0, r1]) {
+                if let Some(out) = pixel.get_mut(2 * co..2 * co + 2) {
+                    out.copy_from_slice(&r);
+                }
+            }
+        }
+        match (took, got == want) {
+            (true, true) => taken += 1,
+            (false, _) if got == [[0; 2 * PAIRS]; 2] => {}
+            _ => return None,
+        }
+    }
+    Some(taken)
+}
+
 /// A loop nest to run with [`with_vector_extensions`]. `run` must be
 /// `#[inline(always)]`, and so must everything it calls that should be
 /// vectorized: only code inlined into the dispatching function is compiled
@@ -1374,6 +1546,13 @@ mod tests {
         #[cfg(feature = "std")]
         std::println!("wide tiles checked: {ran}");
         let _ = ran;
+    }
+
+    #[test]
+    fn the_pair_loops_check_runs_clean_and_the_host_takes_none() {
+        // The Cortex-M7 takes every case (its firmware checks that at
+        // start-up); the host has no such loops and must write nothing.
+        assert_eq!(check_pair_loops(), Some(0));
     }
 
     #[test]
