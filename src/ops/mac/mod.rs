@@ -1136,11 +1136,14 @@ pub fn check_pair_loops() -> Option<usize> {
             (None, Some(&depth)) => (None, depth),
             (None, None) => return None,
         };
-        // Activations of 13 bits, int8 weights: every sum of the spec's
-        // depths is within `2^28` (`432 · 2^12 · 2^7`), every bias too, so
-        // `bias + sum` is within the half range the pairs promise.
+        // Activations of 13 bits, int8 weights (as the blob widens them to
+        // little-endian `i16`s): every sum of the spec's depths is within
+        // `2^28` (`432 · 2^12 · 2^7`), every bias too, so `bias + sum` is
+        // within the half range the pairs promise.
         input.0.iter_mut().for_each(|v| *v = next() as i16 >> 3);
-        weights.0.iter_mut().for_each(|w| *w = next() as u8);
+        for w in weights.0.chunks_exact_mut(2) {
+            w.copy_from_slice(&(next() as i8 as i16).to_le_bytes());
+        }
         for pixel in 0..2 {
             for k in 0..depth {
                 columns.put(pixel, k, next() as i16 >> 3);
