@@ -330,31 +330,30 @@ pub fn reads_windows(c: usize, n: usize) -> bool {
 
 /// [`super::dot_2x2_window`] with `SMLAD`: the shape's [`window`] tile
 /// where the slices are long enough and 4-aligned, else the portable sum.
-#[inline(always)]
+/// Out of line: the loops of [`pairs_of_window`] inline their own copies
+/// of the tiles, and this one serves every other caller (pairs not within
+/// half range, and the start-up checks), 8.7 KiB of flash once instead of
+/// at each call site.
+#[inline(never)]
 pub fn dot_2x2_window(src: &[i16], c: usize, n: usize, rows: &[u8]) -> [i32; 4] {
     let fits = (2 * n + 4) * c <= src.len() && 36 * c <= rows.len();
     let aligned = (src.as_ptr() as usize | rows.as_ptr() as usize).is_multiple_of(4);
-    if fits && aligned {
-        let (s, w) = (src.as_ptr(), rows.as_ptr());
-        // The sums come back in registers: through a `&mut` array they went
-        // to the stack and back on every tile.
-        return match (c, n) {
-            (8, 64) => window_8x64(s, w),
-            (8, 32) => window_8x32(s, w),
-            (16, 32) => window_16x32(s, w),
-            (16, 16) => window_16x16(s, w),
-            (32, 16) => window_32x16(s, w),
-            _ => window_fallback(src, c, n, rows),
-        };
+    if !fits || !aligned {
+        return super::dot_2x2_window_portable(src, c, n, rows);
     }
-    window_fallback(src, c, n, rows)
+    let (s, w) = (src.as_ptr(), rows.as_ptr());
+    match (c, n) {
+        (8, 64) => window_8x64(s, w),
+        (8, 32) => window_8x32(s, w),
+        (16, 32) => window_16x32(s, w),
+        (16, 16) => window_16x16(s, w),
+        (32, 16) => window_32x16(s, w),
+        _ => super::dot_2x2_window_portable(src, c, n, rows),
+    }
 }
 
-/// [`super::pairs_of_window`] with `SMLAD`: the shape's [`window`] tile,
-/// then [`requantize_pair_half_range`], for each pair in one loop; the
-/// checks [`dot_2x2_window`] makes per tile made once. Measured, the
-/// per-tile dispatch, checks and the sums' join through the stack came
-/// to about 60 instructions a tile on the 8-channel layers.
+/// [`super::pairs_of_window`] with `SMLAD`: for the shapes of
+/// [`reads_windows`], [`window_pairs`] compiled for the shape.
 #[inline(always)]
 pub fn pairs_of_window(
     src: &[i16],
@@ -365,24 +364,50 @@ pub fn pairs_of_window(
     px0: &mut [i16],
     px1: &mut [i16],
 ) -> bool {
-    let fits = (2 * n + 4) * c <= src.len();
+    match (c, n) {
+        (8, 64) => window_pairs::<8, 64>(src, weights, pairs, px0, px1),
+        (8, 32) => window_pairs::<8, 32>(src, weights, pairs, px0, px1),
+        (16, 32) => window_pairs::<16, 32>(src, weights, pairs, px0, px1),
+        (16, 16) => window_pairs::<16, 16>(src, weights, pairs, px0, px1),
+        (32, 16) => window_pairs::<32, 16>(src, weights, pairs, px0, px1),
+        _ => false,
+    }
+}
+
+/// [`pairs_of_window`] for `C` channels of side `N`: the shape's [`window`]
+/// tile, then [`requantize_pair_half_range`], for each pair in one loop,
+/// the checks [`dot_2x2_window`] makes per tile made once. Measured, the
+/// per-tile dispatch, checks and the sums' join through the stack came to
+/// about 60 instructions a tile on the 8-channel layers. Out of line: one
+/// copy a shape, which the convolution and the start-up check share (the
+/// call costs a few instructions a pixel pair, not a tile).
+#[inline(never)]
+fn window_pairs<const C: usize, const N: usize>(
+    src: &[i16],
+    weights: &[u8],
+    pairs: &[Pair],
+    px0: &mut [i16],
+    px1: &mut [i16],
+) -> bool {
+    let fits = (2 * N + 4) * C <= src.len();
     let aligned = (src.as_ptr() as usize | weights.as_ptr() as usize).is_multiple_of(4);
     if !fits || !aligned {
         return false;
     }
     let s = src.as_ptr();
-    match (c, n) {
-        (8, 64) => each_pair(36 * 8, weights, pairs, px0, px1, |w| window_8x64(s, w)),
-        (8, 32) => each_pair(36 * 8, weights, pairs, px0, px1, |w| window_8x32(s, w)),
-        (16, 32) => each_pair(36 * 16, weights, pairs, px0, px1, |w| window_16x32(s, w)),
-        (16, 16) => each_pair(36 * 16, weights, pairs, px0, px1, |w| window_16x16(s, w)),
-        (32, 16) => each_pair(36 * 32, weights, pairs, px0, px1, |w| window_32x16(s, w)),
+    // `C` and `N` are constants: each copy keeps one arm.
+    match (C, N) {
+        (8, 64) => each_pair(36 * C, weights, pairs, px0, px1, |w| window_8x64(s, w)),
+        (8, 32) => each_pair(36 * C, weights, pairs, px0, px1, |w| window_8x32(s, w)),
+        (16, 32) => each_pair(36 * C, weights, pairs, px0, px1, |w| window_16x32(s, w)),
+        (16, 16) => each_pair(36 * C, weights, pairs, px0, px1, |w| window_16x16(s, w)),
+        (32, 16) => each_pair(36 * C, weights, pairs, px0, px1, |w| window_32x16(s, w)),
         _ => false,
     }
 }
 
-/// [`super::pairs_of_columns`] with `SMLAD`: the depth's [`unrolled`]
-/// tile, then [`requantize_pair_half_range`], for each pair in one loop.
+/// [`super::pairs_of_columns`] with `SMLAD`: at the spec's depths,
+/// [`columns_pairs`] compiled for the depth.
 #[inline(always)]
 pub fn pairs_of_columns(
     columns: &Columns,
@@ -392,17 +417,39 @@ pub fn pairs_of_columns(
     px0: &mut [i16],
     px1: &mut [i16],
 ) -> bool {
-    let fits = 2 * depth <= columns.halves.len();
+    match depth {
+        72 => columns_pairs::<72>(columns, weights, pairs, px0, px1),
+        144 => columns_pairs::<144>(columns, weights, pairs, px0, px1),
+        216 => columns_pairs::<216>(columns, weights, pairs, px0, px1),
+        288 => columns_pairs::<288>(columns, weights, pairs, px0, px1),
+        432 => columns_pairs::<432>(columns, weights, pairs, px0, px1),
+        _ => false,
+    }
+}
+
+/// [`pairs_of_columns`] at depth `D`: the depth's [`unrolled`] tile, then
+/// [`requantize_pair_half_range`], for each pair in one loop; out of line
+/// as [`window_pairs`].
+#[inline(never)]
+fn columns_pairs<const D: usize>(
+    columns: &Columns,
+    weights: &[u8],
+    pairs: &[Pair],
+    px0: &mut [i16],
+    px1: &mut [i16],
+) -> bool {
+    let fits = 2 * D <= columns.halves.len();
     if !fits || !(weights.as_ptr() as usize).is_multiple_of(4) {
         return false;
     }
     let c = columns.halves.as_ptr();
-    match depth {
-        72 => each_pair(4 * 72, weights, pairs, px0, px1, |w| tile_72(c, w)),
-        144 => each_pair(4 * 144, weights, pairs, px0, px1, |w| tile_144(c, w)),
-        216 => each_pair(4 * 216, weights, pairs, px0, px1, |w| tile_216(c, w)),
-        288 => each_pair(4 * 288, weights, pairs, px0, px1, |w| tile_288(c, w)),
-        432 => each_pair(4 * 432, weights, pairs, px0, px1, |w| tile_432(c, w)),
+    // `D` is a constant: each copy keeps one arm.
+    match D {
+        72 => each_pair(4 * D, weights, pairs, px0, px1, |w| tile_72(c, w)),
+        144 => each_pair(4 * D, weights, pairs, px0, px1, |w| tile_144(c, w)),
+        216 => each_pair(4 * D, weights, pairs, px0, px1, |w| tile_216(c, w)),
+        288 => each_pair(4 * D, weights, pairs, px0, px1, |w| tile_288(c, w)),
+        432 => each_pair(4 * D, weights, pairs, px0, px1, |w| tile_432(c, w)),
         _ => false,
     }
 }
@@ -437,44 +484,27 @@ fn each_pair(
     true
 }
 
-/// [`super::dot_2x2_window_portable`] out of line: inlined into the
-/// convolution's row, its address arithmetic on `rows` became induction
-/// variables of the channel loop, kept on the stack and advanced on every
-/// tile of the unrolled paths too.
-#[cold]
+/// [`super::dot_2x2_rows`] with `SMLAD`: at the spec's depths, with
+/// 4-aligned weights, one [`unrolled`] tile; else [`dot_2x2`] of the two
+/// rows. Out of line, as [`dot_2x2_window`] (14 KiB of flash once).
 #[inline(never)]
-fn window_fallback(src: &[i16], c: usize, n: usize, rows: &[u8]) -> [i32; 4] {
-    super::dot_2x2_window_portable(src, c, n, rows)
-}
-
-/// [`dot_2x2`] of two adjacent rows out of line, as [`window_fallback`].
-#[cold]
-#[inline(never)]
-fn rows_fallback(columns: &Columns, depth: usize, rows: &[u8]) -> [i32; 4] {
-    let (w0, w1) = rows.split_at(rows.len().min(2 * depth));
-    dot_2x2(columns, depth, w0, w1)
-}
-
-/// [`super::dot_2x2_rows`] with `SMLAD`: at the spec's reduction depths,
-/// with 4-aligned weights, one [`unrolled`] tile; else [`dot_2x2`] of the
-/// two rows.
-#[inline(always)]
 pub fn dot_2x2_rows(columns: &Columns, depth: usize, rows: &[u8]) -> [i32; 4] {
     let fits = 4 * depth <= rows.len() && 2 * depth <= columns.halves.len();
     if fits && (rows.as_ptr() as usize).is_multiple_of(4) {
         // `rows` holds both channels' `2 · depth` bytes and `columns`
         // both pixels' `depth` values (checked just above).
         let (c, w) = (columns.halves.as_ptr(), rows.as_ptr());
-        return match depth {
-            72 => tile_72(c, w),
-            144 => tile_144(c, w),
-            216 => tile_216(c, w),
-            288 => tile_288(c, w),
-            432 => tile_432(c, w),
-            _ => rows_fallback(columns, depth, rows),
-        };
+        match depth {
+            72 => return tile_72(c, w),
+            144 => return tile_144(c, w),
+            216 => return tile_216(c, w),
+            288 => return tile_288(c, w),
+            432 => return tile_432(c, w),
+            _ => {}
+        }
     }
-    rows_fallback(columns, depth, rows)
+    let (w0, w1) = rows.split_at(rows.len().min(2 * depth));
+    dot_2x2(columns, depth, w0, w1)
 }
 
 /// [`super::dot_2x2`] with `SMLAD`: whole groups in assembly, the tail in Rust.
