@@ -398,6 +398,12 @@ impl Doubled {
         let high = ((doubled as i64 * self.multiplier as i64 + (1 << 31)) >> 32) as i32;
         high.wrapping_add(self.half).wrapping_add((high >> 31) & self.negative) >> self.right
     }
+
+    /// `(multiplier, half, negative, right)`: the constants of
+    /// [`Self::apply`] as it uses them, for a vector path to broadcast.
+    pub const fn parts(self) -> (i32, i32, i32, u32) {
+        (self.multiplier, self.half, self.negative, self.right)
+    }
 }
 
 /// The same functions from their exact definitions, in `i128`.

@@ -949,6 +949,104 @@ fn cdf_head_fast_equals_reference() {
     }
 }
 
+/// The shipped head's kind (8 channels, an interpolated `Q24` table, every
+/// bin on its doubled accumulation, prior offsets, a tie margin), which the
+/// host computes eight cells at a time (`cdf_head::runs_in_lanes`): equal
+/// to the reference on every cell, with and without offsets and margin, on
+/// cell counts that leave a partial group, on some cells only, and with
+/// tables and trade-offs at their ends.
+#[test]
+fn cdf_head_in_lanes_equals_reference() {
+    let mut rng = SmallRng::seed_from_u64(38);
+    for round in 0..48 {
+        let bits = random_bits(&mut rng);
+        let cells = match round % 3 {
+            0 => rng.random_range(1..8),
+            1 => 8 * rng.random_range(1..40),
+            _ => rng.random_range(9..400),
+        };
+        let weights: Vec<u8> = (0..cdf_head::BINS * 8)
+            .map(|_| rng.random_range(-127i8..=127) as u8)
+            .collect();
+        let bias: Vec<u8> = (0..cdf_head::BINS)
+            .flat_map(|_| rng.random_range(-50_000i32..50_000).to_le_bytes())
+            .collect();
+        let requant = requant_bytes(&mut rng, cdf_head::BINS, 8);
+        let len = cdf_head::MIN_TABLE_LEN << rng.random_range(0..=6);
+        let table = probability_table(&mut rng, len, cdf_head::TableFormat::Q24Interpolated);
+        let tradeoff = match rng.random_range(0..6) {
+            0 => 1,
+            1 => cdf_head::MAX_TRADEOFF,
+            _ => rng.random_range(1..=1 << 20),
+        };
+        let offsets: Vec<u8> = match round % 2 {
+            0 => Vec::new(),
+            _ => (0..eomap::geometry::T * cdf_head::BINS)
+                .flat_map(|_| rng.random_range(-2_000_000i32..2_000_000).to_le_bytes())
+                .collect(),
+        };
+        let prior: Vec<i8> = (0..cells)
+            .map(|_| match rng.random_range(0..4) {
+                0 => 0,
+                1 => rng.random(),
+                _ => eomap::channel::prior_value(rng.random_range(0..eomap::geometry::T)),
+            })
+            .collect();
+        let part = |rng: &mut SmallRng| match rng.random_range(0..4) {
+            0 => 0,
+            1 => rng.random_range(0..=cdf_head::MAX_TIE_MARGIN),
+            _ => rng.random_range(0..=1 << 18),
+        };
+        let tie_margin = match round % 4 {
+            0 | 1 => cdf_head::TieMargin::NONE,
+            // `δ_s = λ`: a step scores exactly its bound wherever the
+            // distribution is flat up to the best step (the lean's tie).
+            2 if round % 8 == 2 => cdf_head::TieMargin {
+                base: 0,
+                per_step: tradeoff,
+            },
+            _ => cdf_head::TieMargin {
+                base: part(&mut rng),
+                per_step: part(&mut rng),
+            },
+        };
+        let p = cdf_head::CdfHead {
+            in_channels: 8,
+            input_zero_point: zero_point(&mut rng, bits),
+            activations: bits,
+            // Anywhere in the table, its ends too (the fine index clamps at both).
+            index_zero_point: match rng.random_range(0..4) {
+                0 => 0,
+                1 => len as i32 - 1,
+                _ => rng.random_range(0..len as i32),
+            },
+            weights: &weights,
+            bias: &bias,
+            requant: &requant,
+            table: &table,
+            table_format: cdf_head::TableFormat::Q24Interpolated,
+            tradeoff,
+            tie_margin,
+            prior_offsets: &offsets,
+        };
+        assert!(cdf_head::runs_in_lanes(&p), "round {round}");
+        let input = activations(&mut rng, 8 * cells, bits);
+        let mut fast = vec![U5F3::MAX; cells];
+        let mut slow = vec![U5F3::MAX; cells];
+        cdf_head::cdf_head(&p, &input, &prior, &mut fast).unwrap();
+        cdf_head::cdf_head_reference(&p, &input, &prior, &mut slow).unwrap();
+        assert_eq!(fast, slow, "round {round}");
+        // Some cells only (whole groups of none among them): the others 0.
+        let decided: Vec<bool> = (0..cells).map(|c| c / 8 % 3 != 1 && rng.random_bool(0.7)).collect();
+        let mut some = vec![U5F3::MAX; cells];
+        cdf_head::cdf_head_where(&p, &input, &prior, &mut some, |cell| decided[cell]).unwrap();
+        for cell in 0..cells {
+            let expected = if decided[cell] { slow[cell] } else { U5F3::ZERO };
+            assert_eq!(some[cell], expected, "round {round}, cell {cell}");
+        }
+    }
+}
+
 /// The hand cases' head: zero weights, requantization by 1 (the bias is
 /// the index), the identity table (index i stands for probability
 /// i / 4096 · 65536 = 16 i, `Q16`), and biases for no vehicle before step

@@ -339,7 +339,7 @@ impl CdfHead<'_> {
 }
 
 /// The U5F3 bits of step `k` (at most `T`, so at most [`super::head::MAX_BITS`]).
-fn step_bits(k: usize) -> U5F3 {
+pub(crate) fn step_bits(k: usize) -> U5F3 {
     U5F3::from_bits((k.min(crate::geometry::T) * 8) as u8)
 }
 
@@ -412,10 +412,25 @@ fn compute(p: &CdfHead<'_>, input: &[i16], prior: &[i8], out: &mut [U5F3], decid
     // without a left-shift branch or a remainder test, so a blob pays only
     // for what it has.
     let lean = p.tie_margin != TieMargin::NONE;
-    // Every bin's accumulation (its prior offset added) below 2^30 and no
-    // bin shifting left: each requantizes its doubled accumulation
-    // (`quant::Doubled`, one `SMMULR` on the Cortex-M7). A pass over the
-    // 240 weights and the offsets, once per call.
+    let right = doubled_applies(p);
+    let (i, o) = (input, out);
+    match (p.prior_offsets.is_empty(), lean, right) {
+        (true, false, false) => compute_with::<false, false, false>(p, i, prior, o, decided),
+        (true, true, false) => compute_with::<false, true, false>(p, i, prior, o, decided),
+        (false, false, false) => compute_with::<true, false, false>(p, i, prior, o, decided),
+        (false, true, false) => compute_with::<true, true, false>(p, i, prior, o, decided),
+        (true, false, true) => compute_with::<false, false, true>(p, i, prior, o, decided),
+        (true, true, true) => compute_with::<false, true, true>(p, i, prior, o, decided),
+        (false, false, true) => compute_with::<true, false, true>(p, i, prior, o, decided),
+        (false, true, true) => compute_with::<true, true, true>(p, i, prior, o, decided),
+    }
+}
+
+/// Every bin's accumulation (its prior offset added) below 2^30 and no bin
+/// shifting left: then each requantizes its doubled accumulation
+/// (`quant::Doubled`, one `SMMULR` on the Cortex-M7). A pass over the 240
+/// weights and the offsets, once per call.
+fn doubled_applies(p: &CdfHead<'_>) -> bool {
     let largest_offset = p
         .prior_offsets
         .chunks_exact(4)
@@ -430,19 +445,19 @@ fn compute(p: &CdfHead<'_>, input: &[i16], prior: &[i8], out: &mut [U5F3], decid
         p.input_zero_point,
         p.activations,
     );
-    let right = largest_accumulation.saturating_add(u128::from(largest_offset)) < crate::quant::HALF_RANGE
-        && (0..BINS).all(|j| Requantizer::new(le_i32(p.requant, 2 * j), le_i32(p.requant, 2 * j + 1)).takes_doubled());
-    let (i, o) = (input, out);
-    match (p.prior_offsets.is_empty(), lean, right) {
-        (true, false, false) => compute_with::<false, false, false>(p, i, prior, o, decided),
-        (true, true, false) => compute_with::<false, true, false>(p, i, prior, o, decided),
-        (false, false, false) => compute_with::<true, false, false>(p, i, prior, o, decided),
-        (false, true, false) => compute_with::<true, true, false>(p, i, prior, o, decided),
-        (true, false, true) => compute_with::<false, false, true>(p, i, prior, o, decided),
-        (true, true, true) => compute_with::<false, true, true>(p, i, prior, o, decided),
-        (false, false, true) => compute_with::<true, false, true>(p, i, prior, o, decided),
-        (false, true, true) => compute_with::<true, true, true>(p, i, prior, o, decided),
-    }
+    largest_accumulation.saturating_add(u128::from(largest_offset)) < crate::quant::HALF_RANGE
+        && (0..BINS).all(|j| Requantizer::new(le_i32(p.requant, 2 * j), le_i32(p.requant, 2 * j + 1)).takes_doubled())
+}
+
+/// Whether [`cdf_head`] takes this head's cells several at a time where
+/// the target can (AVX2 on the host: eight): the spec's 8 channels, an
+/// interpolated `Q24` table, every bin's accumulation (its prior offset
+/// added) below `2^30` with no bin shifting left, and an index zero point
+/// within `2^22`. Every other head runs cell by cell, to the same result.
+pub fn runs_in_lanes(p: &CdfHead<'_>) -> bool {
+    let (w, b) = ([[0u32; 4]; BINS], [0i32; BINS]);
+    let doubled = [Requantizer::new(0, 0).doubled(); BINS];
+    doubled_applies(p) && Lanes::new::<true>(p, &w, &b, &doubled).is_some()
 }
 
 /// A bin's requantization: on its doubled accumulation
@@ -490,7 +505,20 @@ fn compute_with<const OFFSETS: bool, const LEAN: bool, const DOUBLED: bool>(
                 *word = mac::pack_pair(weight(2 * k), weight(2 * k + 1));
             }
         }
-        for (cell, (o, pixel)) in out.iter_mut().zip(input.chunks_exact(8)).enumerate() {
+        // Where the target computes several cells' bins at a time (AVX2 on
+        // the host), it takes the first cells, in whole groups.
+        let done = match Lanes::new::<DOUBLED>(p, &w, &bias, &doubled) {
+            Some(lanes) => mac::with_vector_extensions(HeadKernel {
+                lanes: &lanes,
+                input,
+                prior,
+                out: &mut *out,
+                decided: &decided,
+            }),
+            None => 0,
+        };
+        let cells = out.iter_mut().zip(input.chunks_exact(8)).enumerate().skip(done);
+        for (cell, (o, pixel)) in cells {
             if !decided(cell) {
                 *o = U5F3::ZERO;
                 continue;
@@ -518,6 +546,97 @@ fn compute_with<const OFFSETS: bool, const LEAN: bool, const DOUBLED: bool>(
             });
             requantized::<DOUBLED>(&requant[j], &doubled[j], with_offset::<OFFSETS>(acc, row, j))
         });
+    }
+}
+
+/// The head's parameters for a target that computes the bins of several
+/// cells at a time ([`mac::Mac::head_cells`]), decoded once per call. Only
+/// for what that path does exactly as the scalar loop: the spec's 8
+/// channels, an interpolated `Q24` table, every bin on its doubled
+/// accumulation (`DOUBLED`: each accumulation, its prior offset added,
+/// below `2^30`, so the offsets' saturating addition never saturates), and
+/// an index zero point within `2^22` (`scaled + 2^8 z` cannot saturate).
+/// Made only here; read by the vector back ends (none on the Cortex-M7).
+#[cfg_attr(not(all(feature = "std", target_arch = "x86_64")), allow(dead_code))]
+pub struct Lanes<'a> {
+    /// Per bin, the 8 channels' weights as four packed pairs.
+    pub(crate) weights: &'a [[u32; 4]; BINS],
+    /// Per bin, the bias with the input zero point folded in.
+    pub(crate) bias: &'a [i32; BINS],
+    /// Per bin, [`crate::quant::Doubled::parts`].
+    pub(crate) requant: [(i32, i32, i32, u32); BINS],
+    /// `[T + 1][BINS]` prior offsets, row `T` zeros (the cells no prior
+    /// step reaches), if the head has offsets.
+    pub(crate) offsets: Option<[i32; (crate::geometry::T + 1) * BINS]>,
+    /// The table: `entries` little-endian `u32`s.
+    pub(crate) table: &'a [u8],
+    pub(crate) entries: usize,
+    /// `index_zero_point · 2^8`.
+    pub(crate) fine_zero: i32,
+    pub(crate) tradeoff: i32,
+    pub(crate) tie_margin: TieMargin,
+}
+
+impl<'a> Lanes<'a> {
+    fn new<const DOUBLED: bool>(
+        p: &CdfHead<'a>,
+        weights: &'a [[u32; 4]; BINS],
+        bias: &'a [i32; BINS],
+        doubled: &[crate::quant::Doubled; BINS],
+    ) -> Option<Self> {
+        let fine_zero = p.index_zero_point.checked_mul(1 << INDEX_FRACTION_BITS)?;
+        let takes = DOUBLED
+            && p.in_channels == 8
+            && p.table_format == TableFormat::Q24Interpolated
+            && fine_zero.unsigned_abs() < 1 << 30;
+        if !takes {
+            return None;
+        }
+        let offsets = (!p.prior_offsets.is_empty()).then(|| {
+            let mut rows = [0i32; (crate::geometry::T + 1) * BINS];
+            for (o, b) in rows.iter_mut().zip(p.prior_offsets.chunks_exact(4)) {
+                *o = i32::from_le_bytes([b[0], b[1], b[2], b[3]]);
+            }
+            rows
+        });
+        Some(Self {
+            weights,
+            bias,
+            requant: doubled.map(|d| d.parts()),
+            offsets,
+            table: p.table,
+            entries: p.table.len() / 4,
+            fine_zero,
+            tradeoff: p.tradeoff,
+            tie_margin: p.tie_margin,
+        })
+    }
+
+    /// The row of [`Lanes::offsets`] of a cell whose prior value is `value`
+    /// (`T` where no step reaches it, as [`offsets_row`] reads no row).
+    #[cfg_attr(not(all(feature = "std", target_arch = "x86_64")), allow(dead_code))]
+    pub(crate) fn offsets_row(&self, value: i8) -> usize {
+        crate::channel::prior_step_fast(value)
+            .filter(|&k| k < crate::geometry::T)
+            .unwrap_or(crate::geometry::T)
+    }
+}
+
+/// The vector path of [`compute_with`]: [`mac::Mac::head_cells`] under
+/// [`mac::with_vector_extensions`].
+struct HeadKernel<'k, 'a, F: Fn(usize) -> bool> {
+    lanes: &'k Lanes<'a>,
+    input: &'k [i16],
+    prior: &'k [i8],
+    out: &'k mut [U5F3],
+    decided: &'k F,
+}
+
+impl<F: Fn(usize) -> bool> mac::Kernel for HeadKernel<'_, '_, F> {
+    type Output = usize;
+    #[inline(always)]
+    fn run<M: mac::Mac>(self) -> usize {
+        M::head_cells(self.lanes, self.input, self.prior, self.out, self.decided)
     }
 }
 

@@ -13,7 +13,9 @@
 
 use super::{Channel, Columns, Kernel, Mac, Output, Quad, Windows, HALVES};
 use crate::arch::{LayerKind, LAYERS, LAYER_COUNT};
+use crate::ops::cdf_head::{step_bits, Lanes, BINS};
 use core::arch::x86_64::*;
+use fixed::types::U5F3;
 
 /// Runs a kernel compiled with AVX2, handing it [`Avx2`].
 #[target_feature(enable = "avx2")]
@@ -89,6 +91,18 @@ macro_rules! vector_mac {
             fn add_tabulated(t: &super::Tabulated, a: &[i16], b: &[i16], out: &mut [i16]) {
                 // SAFETY: as for `dot_2x2` above.
                 unsafe { add_tabulated(t, a, b, out) }
+            }
+
+            #[inline(always)]
+            fn head_cells(
+                lanes: &Lanes<'_>,
+                input: &[i16],
+                prior: &[i8],
+                out: &mut [U5F3],
+                decided: &impl Fn(usize) -> bool,
+            ) -> usize {
+                // SAFETY: as for `dot_2x2` above.
+                unsafe { head_cells(lanes, input, prior, out, decided) }
             }
         }
     };
@@ -797,4 +811,223 @@ fn dot_2x2(columns: &Columns, depth: usize, w0: &[u8], w1: &[u8]) -> [i32; 4] {
     unsafe { _mm_storeu_si128(acc.as_mut_ptr().cast(), total) };
     super::portable::accumulate_2x2(&mut acc, columns, w0, w1, k..depth);
     acc
+}
+
+/// Cells of the head at a time: the `i32` lanes of a 256-bit vector.
+const HEAD_LANES: usize = 8;
+
+/// [`Mac::head_cells`] with AVX2: eight cells at a time, one per lane,
+/// each bin of all eight computed step by step as the scalar loop of
+/// [`crate::ops::cdf_head`] computes it for one:
+/// - the cells' 8 channels transposed once (four `vpgatherdd`: word `k` of
+///   every cell), then per bin four `vpmaddwd` against the bin's broadcast
+///   weight words, the bias and (gathered by each cell's prior row) the
+///   prior offset added: `Lanes` is only made where these sums stay below
+///   `2^30`, so no addition saturates;
+/// - [`crate::quant::Doubled::apply`] on 64-bit even and odd lanes;
+/// - the table read at the fine index and its neighbour (two gathers;
+///   the neighbour's index kept inside the table, where the weight is 0),
+///   interpolated in `u32`;
+/// - the running maximum, the score, the best step (ties to the earlier).
+///
+/// The scalar loop stops a cell once no later step can beat its best; the
+/// group stops once every lane has, and the steps its early lanes go on
+/// computing cannot move their best (a later step `k'` scores at most
+/// `λ · T − c_k <= best`), nor the tie margin's lean, which reads the
+/// scores up to the best step only. Groups no lane of which is decided
+/// are skipped. Returns the cells done: the whole groups.
+#[target_feature(enable = "avx2")]
+fn head_cells(
+    lanes: &Lanes<'_>,
+    input: &[i16],
+    prior: &[i8],
+    out: &mut [U5F3],
+    decided: &impl Fn(usize) -> bool,
+) -> usize {
+    let cells = out.len().min(input.len() / 8);
+    if lanes.offsets.is_some() && prior.len() < cells {
+        return 0;
+    }
+    let entries = lanes.entries.min(lanes.table.len() / 4);
+    if entries < 2 || entries > i32::MAX as usize >> 9 {
+        return 0;
+    }
+    let last = entries as i32 - 1;
+    let groups = cells / HEAD_LANES;
+    let table = lanes.table.as_ptr().cast::<i32>();
+    let lean = lanes.tie_margin != crate::ops::cdf_head::TieMargin::NONE;
+    let ceiling = lanes.tradeoff.wrapping_mul(BINS as i32);
+    let word_of_cell = _mm256_setr_epi32(0, 4, 8, 12, 16, 20, 24, 28);
+    for (g, (outs, pixels)) in out
+        .chunks_exact_mut(HEAD_LANES)
+        .zip(input.chunks_exact(8 * HEAD_LANES))
+        .take(groups)
+        .enumerate()
+    {
+        let first = g * HEAD_LANES;
+        let open: [bool; HEAD_LANES] = core::array::from_fn(|i| decided(first + i));
+        if !open.contains(&true) {
+            outs.fill(U5F3::ZERO);
+            continue;
+        }
+        // Lanes already done (undecided cells) count as stopped.
+        let undecided = _mm256_setr_epi32(
+            -(!open[0] as i32),
+            -(!open[1] as i32),
+            -(!open[2] as i32),
+            -(!open[3] as i32),
+            -(!open[4] as i32),
+            -(!open[5] as i32),
+            -(!open[6] as i32),
+            -(!open[7] as i32),
+        );
+        // SAFETY: `pixels` holds 64 values, 32 words; word `4 i + k` (k < 4,
+        // i < 8) is at most word 31.
+        let x: [__m256i; 4] = core::array::from_fn(|k| unsafe {
+            _mm256_i32gather_epi32::<4>(pixels.as_ptr().cast::<i32>().add(k), word_of_cell)
+        });
+        // Each cell's prior row; where the eight share one (most groups),
+        // its offsets are broadcast, not gathered.
+        let row: [usize; HEAD_LANES] = match &lanes.offsets {
+            Some(_) => core::array::from_fn(|i| lanes.offsets_row(prior.get(first + i).copied().unwrap_or(0))),
+            None => [crate::geometry::T; HEAD_LANES],
+        };
+        let shared_row = row.iter().all(|&r| r == row[0]).then_some(row[0] * BINS);
+        let rows = _mm256_setr_epi32(
+            (row[0] * BINS) as i32,
+            (row[1] * BINS) as i32,
+            (row[2] * BINS) as i32,
+            (row[3] * BINS) as i32,
+            (row[4] * BINS) as i32,
+            (row[5] * BINS) as i32,
+            (row[6] * BINS) as i32,
+            (row[7] * BINS) as i32,
+        );
+        let (mut c, mut best, mut best_k) = (_mm256_setzero_si256(), _mm256_setzero_si256(), _mm256_setzero_si256());
+        let mut scores = [[0i32; HEAD_LANES]; BINS + 1];
+        for j in 0..BINS {
+            let mut acc = _mm256_set1_epi32(lanes.bias[j]);
+            for (xk, &w) in x.iter().zip(&lanes.weights[j]) {
+                acc = _mm256_add_epi32(acc, _mm256_madd_epi16(*xk, _mm256_set1_epi32(w as i32)));
+            }
+            if let Some(offsets) = &lanes.offsets {
+                let off = match shared_row {
+                    Some(r) => _mm256_set1_epi32(offsets.get(r + j).copied().unwrap_or(0)),
+                    // SAFETY: each row index is at most `T · BINS` and `j < BINS`:
+                    // inside the `(T + 1) · BINS` offsets.
+                    None => unsafe {
+                        _mm256_i32gather_epi32::<4>(
+                            offsets.as_ptr(),
+                            _mm256_add_epi32(rows, _mm256_set1_epi32(j as i32)),
+                        )
+                    },
+                };
+                acc = _mm256_add_epi32(acc, off);
+            }
+            let scaled = doubled_lanes(_mm256_slli_epi32::<1>(acc), lanes.requant[j]);
+            // The fine index, clamped into the table; its entry and the next.
+            let fine = _mm256_min_epi32(
+                _mm256_max_epi32(
+                    _mm256_add_epi32(scaled, _mm256_set1_epi32(lanes.fine_zero)),
+                    _mm256_setzero_si256(),
+                ),
+                _mm256_set1_epi32(last << 8),
+            );
+            let at = _mm256_srli_epi32::<8>(fine);
+            let weight = _mm256_and_si256(fine, _mm256_set1_epi32(0xff));
+            let next = _mm256_min_epi32(_mm256_add_epi32(at, _mm256_set1_epi32(1)), _mm256_set1_epi32(last));
+            // SAFETY: `0 <= at <= next <= last < entries`: both reads are
+            // inside the table's `4 · entries` bytes.
+            let (low, high) = unsafe {
+                (
+                    _mm256_i32gather_epi32::<4>(table, at),
+                    _mm256_i32gather_epi32::<4>(table, next),
+                )
+            };
+            let step = _mm256_srli_epi32::<8>(_mm256_add_epi32(
+                _mm256_mullo_epi32(_mm256_sub_epi32(high, low), weight),
+                _mm256_set1_epi32(128),
+            ));
+            c = _mm256_max_epi32(c, _mm256_add_epi32(low, step));
+            let k = j as i32 + 1;
+            let score = _mm256_sub_epi32(_mm256_set1_epi32(lanes.tradeoff.wrapping_mul(k)), c);
+            if lean {
+                // SAFETY: `scores[j + 1]` has room for the 8 lanes.
+                unsafe { _mm256_storeu_si256(scores[j + 1].as_mut_ptr().cast(), score) };
+            }
+            let better = _mm256_cmpgt_epi32(score, best);
+            best = _mm256_max_epi32(best, score);
+            best_k = _mm256_blendv_epi8(best_k, _mm256_set1_epi32(k), better);
+            // A lane goes on while `λ · T − c > best`.
+            let going = _mm256_andnot_si256(
+                undecided,
+                _mm256_cmpgt_epi32(_mm256_sub_epi32(_mm256_set1_epi32(ceiling), c), best),
+            );
+            if _mm256_testz_si256(going, going) == 1 {
+                break;
+            }
+        }
+        let chosen = if lean {
+            lean_lanes(&scores, best, best_k, lanes.tie_margin)
+        } else {
+            best_k
+        };
+        let mut steps = [0i32; HEAD_LANES];
+        // SAFETY: `steps` has room for the 8 lanes.
+        unsafe { _mm256_storeu_si256(steps.as_mut_ptr().cast(), chosen) };
+        for ((o, &k), &open) in outs.iter_mut().zip(&steps).zip(&open) {
+            *o = if open { step_bits(k as usize) } else { U5F3::ZERO };
+        }
+    }
+    groups * HEAD_LANES
+}
+
+/// [`crate::ops::cdf_head::lean_early`] on eight lanes: per lane the first step `k <= b` (`b`
+/// the lane's best step, `best` its score) whose score is at least `best −
+/// δ − δ_s · (b − k)`, found from the last step any lane's `b` reaches
+/// down to 0, keeping the latest that holds (`b` itself always does).
+#[target_feature(enable = "avx2")]
+#[inline]
+fn lean_lanes(
+    scores: &[[i32; HEAD_LANES]; BINS + 1],
+    best: __m256i,
+    best_k: __m256i,
+    margin: crate::ops::cdf_head::TieMargin,
+) -> __m256i {
+    let mut reach = [0i32; HEAD_LANES];
+    // SAFETY: `reach` has room for the 8 lanes.
+    unsafe { _mm256_storeu_si256(reach.as_mut_ptr().cast(), best_k) };
+    let top = reach.iter().copied().max().unwrap_or(0).clamp(0, BINS as i32) as usize;
+    let floor = _mm256_sub_epi32(best, _mm256_set1_epi32(margin.base));
+    let per_step = _mm256_set1_epi32(margin.per_step);
+    let mut chosen = best_k;
+    for (k, row) in scores.iter().enumerate().take(top + 1).rev() {
+        let k_vec = _mm256_set1_epi32(k as i32);
+        // SAFETY: `row` holds the 8 lanes read.
+        let score = unsafe { _mm256_loadu_si256(row.as_ptr().cast()) };
+        let least = _mm256_sub_epi32(floor, _mm256_mullo_epi32(per_step, _mm256_sub_epi32(best_k, k_vec)));
+        // `k <= b` and `score >= least`: neither `k > b` nor `least > score`.
+        let fails = _mm256_or_si256(_mm256_cmpgt_epi32(k_vec, best_k), _mm256_cmpgt_epi32(least, score));
+        chosen = _mm256_blendv_epi8(k_vec, chosen, fails);
+    }
+    chosen
+}
+
+/// [`crate::quant::Doubled::apply`] on eight lanes of doubled accumulations
+/// with one requantizer's `(multiplier, half, negative, right)`: the
+/// product's high word from 64-bit even and odd lanes, then the rounding
+/// shift, wrapping as the scalar one.
+#[target_feature(enable = "avx2")]
+#[inline]
+fn doubled_lanes(doubled: __m256i, (multiplier, half, negative, right): (i32, i32, i32, u32)) -> __m256i {
+    let m = _mm256_set1_epi32(multiplier);
+    let round = _mm256_set1_epi64x(1 << 31);
+    let even = _mm256_srli_epi64::<32>(_mm256_add_epi64(_mm256_mul_epi32(doubled, m), round));
+    let odd = _mm256_add_epi64(_mm256_mul_epi32(_mm256_srli_epi64::<32>(doubled), m), round);
+    let high = _mm256_blend_epi32::<0b1010_1010>(even, odd);
+    let t = _mm256_add_epi32(
+        _mm256_add_epi32(high, _mm256_set1_epi32(half)),
+        _mm256_and_si256(_mm256_srai_epi32::<31>(high), _mm256_set1_epi32(negative)),
+    );
+    _mm256_sra_epi32(t, _mm_cvtsi32_si128(right.min(31) as i32))
 }

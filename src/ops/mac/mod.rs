@@ -699,6 +699,23 @@ pub trait Mac: sealed::Sealed {
         false
     }
 
+    /// The distributional head's decision for the first cells of `out`
+    /// several at a time, each exactly as the scalar loop of
+    /// [`crate::ops::cdf_head`] decides it (0 where `decided` says no):
+    /// how many cells it did, a multiple of its lanes. By default none
+    /// (0): the scalar loop does every cell.
+    #[inline(always)]
+    fn head_cells(
+        lanes: &crate::ops::cdf_head::Lanes<'_>,
+        input: &[i16],
+        prior: &[i8],
+        out: &mut [fixed::types::U5F3],
+        decided: &impl Fn(usize) -> bool,
+    ) -> usize {
+        let _ = (lanes, input, prior, out, decided);
+        0
+    }
+
     /// Four output channels × the two pixels, requantized: `[pixel][channel]`.
     /// By default two [`dot_2x2`] tiles and [`Quad::requantize`].
     #[inline(always)]
