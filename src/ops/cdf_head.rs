@@ -568,9 +568,8 @@ pub struct Lanes<'a> {
     /// `[T + 1][BINS]` prior offsets, row `T` zeros (the cells no prior
     /// step reaches), if the head has offsets.
     pub(crate) offsets: Option<[i32; (crate::geometry::T + 1) * BINS]>,
-    /// The table: `entries` little-endian `u32`s.
+    /// The table: little-endian `u32` entries.
     pub(crate) table: &'a [u8],
-    pub(crate) entries: usize,
     /// `index_zero_point · 2^8`.
     pub(crate) fine_zero: i32,
     pub(crate) tradeoff: i32,
@@ -605,7 +604,6 @@ impl<'a> Lanes<'a> {
             requant: doubled.map(|d| d.parts()),
             offsets,
             table: p.table,
-            entries: p.table.len() / 4,
             fine_zero,
             tradeoff: p.tradeoff,
             tie_margin: p.tie_margin,

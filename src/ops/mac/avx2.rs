@@ -848,13 +848,7 @@ fn head_cells(
     if lanes.offsets.is_some() && prior.len() < cells {
         return 0;
     }
-    let entries = lanes.entries.min(lanes.table.len() / 4);
-    if entries < 2 || entries > i32::MAX as usize >> 9 {
-        return 0;
-    }
-    let last = entries as i32 - 1;
     let groups = cells / HEAD_LANES;
-    let table = lanes.table.as_ptr().cast::<i32>();
     let lean = lanes.tie_margin != crate::ops::cdf_head::TieMargin::NONE;
     let ceiling = lanes.tradeoff.wrapping_mul(BINS as i32);
     let word_of_cell = _mm256_setr_epi32(0, 4, 8, 12, 16, 20, 24, 28);
@@ -925,30 +919,8 @@ fn head_cells(
                 acc = _mm256_add_epi32(acc, off);
             }
             let scaled = doubled_lanes(_mm256_slli_epi32::<1>(acc), lanes.requant[j]);
-            // The fine index, clamped into the table; its entry and the next.
-            let fine = _mm256_min_epi32(
-                _mm256_max_epi32(
-                    _mm256_add_epi32(scaled, _mm256_set1_epi32(lanes.fine_zero)),
-                    _mm256_setzero_si256(),
-                ),
-                _mm256_set1_epi32(last << 8),
-            );
-            let at = _mm256_srli_epi32::<8>(fine);
-            let weight = _mm256_and_si256(fine, _mm256_set1_epi32(0xff));
-            let next = _mm256_min_epi32(_mm256_add_epi32(at, _mm256_set1_epi32(1)), _mm256_set1_epi32(last));
-            // SAFETY: `0 <= at <= next <= last < entries`: both reads are
-            // inside the table's `4 · entries` bytes.
-            let (low, high) = unsafe {
-                (
-                    _mm256_i32gather_epi32::<4>(table, at),
-                    _mm256_i32gather_epi32::<4>(table, next),
-                )
-            };
-            let step = _mm256_srli_epi32::<8>(_mm256_add_epi32(
-                _mm256_mullo_epi32(_mm256_sub_epi32(high, low), weight),
-                _mm256_set1_epi32(128),
-            ));
-            c = _mm256_max_epi32(c, _mm256_add_epi32(low, step));
+            let fine = _mm256_add_epi32(scaled, _mm256_set1_epi32(lanes.fine_zero));
+            c = _mm256_max_epi32(c, interpolated_lanes(lanes.table, fine));
             let k = j as i32 + 1;
             let score = _mm256_sub_epi32(_mm256_set1_epi32(lanes.tradeoff.wrapping_mul(k)), c);
             if lean {
@@ -980,6 +952,50 @@ fn head_cells(
         }
     }
     groups * HEAD_LANES
+}
+
+/// The interpolated `Q24` table's probability at eight fine indices (the
+/// table index times `2^8` plus the weight), as the head's scalar
+/// `probability` reads it: the index clamped to `0..=2^8 (len − 1)`, then
+/// `e[i] + ((e[i + 1] − e[i]) · w + 128) >> 8` in `u32`. The entry and the
+/// next come in one 64-bit read, `i` kept below `len − 1`: at the top end
+/// `i = len − 2` with weight 256 gives `e[len − 1]` exactly (`(e[len − 1]
+/// − e[len − 2]) · 256 + 128 < 2^32` for entries below `2^24`, as every
+/// table the op takes has). A table of fewer than two entries reads as 0.
+#[target_feature(enable = "avx2")]
+#[inline]
+pub(super) fn interpolated_lanes(table: &[u8], fine: __m256i) -> __m256i {
+    let entries = table.len() / 4;
+    if !(2..=1 << 20).contains(&entries) {
+        return _mm256_setzero_si256();
+    }
+    let last = entries as i32 - 1;
+    let fine = _mm256_min_epi32(
+        _mm256_max_epi32(fine, _mm256_setzero_si256()),
+        _mm256_set1_epi32(last << 8),
+    );
+    let at = _mm256_min_epi32(_mm256_srli_epi32::<8>(fine), _mm256_set1_epi32(last - 1));
+    let weight = _mm256_sub_epi32(fine, _mm256_slli_epi32::<8>(at));
+    let base = table.as_ptr().cast::<i64>();
+    // SAFETY: `0 <= at <= last − 1`: each 8-byte read ends at byte `4 (last
+    // + 1) = 4 · entries` at most, inside the table.
+    let (first4, last4) = unsafe {
+        (
+            _mm256_i32gather_epi64::<4>(base, _mm256_castsi256_si128(at)),
+            _mm256_i32gather_epi64::<4>(base, _mm256_extracti128_si256::<1>(at)),
+        )
+    };
+    // `[e0 n0 e1 n1 | e2 n2 e3 n3]`, `[e4 n4 … | …]`: the entries and the
+    // next ones, each in lane order.
+    let split = |pick: __m256| _mm256_permute4x64_epi64::<0b11_01_10_00>(_mm256_castps_si256(pick));
+    let (a, b) = (_mm256_castsi256_ps(first4), _mm256_castsi256_ps(last4));
+    let low = split(_mm256_shuffle_ps::<0b10_00_10_00>(a, b));
+    let high = split(_mm256_shuffle_ps::<0b11_01_11_01>(a, b));
+    let step = _mm256_srli_epi32::<8>(_mm256_add_epi32(
+        _mm256_mullo_epi32(_mm256_sub_epi32(high, low), weight),
+        _mm256_set1_epi32(128),
+    ));
+    _mm256_add_epi32(low, step)
 }
 
 /// [`crate::ops::cdf_head::lean_early`] on eight lanes: per lane the first step `k <= b` (`b`

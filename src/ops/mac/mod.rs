@@ -1568,6 +1568,56 @@ mod tests {
         let _ = ran;
     }
 
+    /// The head's interpolation on eight lanes (`avx2::interpolated_lanes`)
+    /// against its scalar definition at every fine index of small tables,
+    /// and past both ends (clamped), the entries' extremes among them.
+    #[cfg(all(not(eomap_dsp), feature = "std", target_arch = "x86_64"))]
+    #[test]
+    fn interpolated_lanes_equal_the_scalar_definition() {
+        use core::arch::x86_64::*;
+        if !std::is_x86_feature_detected!("avx2") {
+            return;
+        }
+        let mut state = 0x1234_5678u32;
+        let mut next = move || {
+            state ^= state << 13;
+            state ^= state >> 17;
+            state ^= state << 5;
+            state
+        };
+        for round in 0..40 {
+            let len = 2usize << (round % 5);
+            let most = (1u32 << 24) - 1;
+            let mut entries: std::vec::Vec<u32> = (0..len)
+                .map(|i| match (round % 3, i) {
+                    // The largest steps a table can hold, at the top end too.
+                    (0, i) if i >= len / 2 => most,
+                    (0, _) => 0,
+                    _ => next() % (most + 1),
+                })
+                .collect();
+            entries.sort_unstable();
+            let table: std::vec::Vec<u8> = entries.iter().flat_map(|e| e.to_le_bytes()).collect();
+            let last = len as i32 - 1;
+            let scalar = |fine: i32| {
+                let f = fine.clamp(0, last << 8);
+                let (i, w) = ((f >> 8) as usize, f as u32 & 0xff);
+                let (e, n) = (entries[i], entries.get(i + 1).copied().unwrap_or(0));
+                e.wrapping_add(n.wrapping_sub(e).wrapping_mul(w).wrapping_add(128) >> 8) as i32
+            };
+            for start in (-600..(last << 8) + 600).step_by(8) {
+                let fines: [i32; 8] = core::array::from_fn(|i| start + i as i32);
+                let mut got = [0i32; 8];
+                // SAFETY: the CPU has AVX2 (checked above); `got` holds the 8 lanes.
+                unsafe {
+                    let v = avx2::interpolated_lanes(&table, _mm256_loadu_si256(fines.as_ptr().cast()));
+                    _mm256_storeu_si256(got.as_mut_ptr().cast(), v);
+                }
+                assert_eq!(got, fines.map(scalar), "round {round}, from {start}");
+            }
+        }
+    }
+
     #[test]
     fn the_pair_loops_check_runs_clean_and_the_host_takes_none() {
         // The Cortex-M7 takes every case (its firmware checks that at
