@@ -1,42 +1,46 @@
-"""Times onnxruntime on the exported float graph and prints it beside the
-times criterion prints for `cargo bench -p eomap-tools --bench int8_vs_float`:
-the host side of `bash scripts/host_speed.sh`, which runs both.
+"""The host's one-map speed: the int8 kernel and candle's float model
+(`host-tools/examples/one_map.rs`) against onnxruntime on the exported float
+graph, in alternating rounds: the host side of `bash scripts/host_speed.sh`.
 
-    python3 scripts/host_speed.py MODEL.onnx CRITERION_DIR [--runs N]
+    python3 scripts/host_speed.py MODEL.onnx ONE_MAP_BINARY [--rounds R] [--runs N]
 
-One thread (`intra_op_num_threads=1`, `inter_op_num_threads=1`, sequential
-execution), one map a run, the graph optimised at onnxruntime's highest
-level, as a user picking onnxruntime would run it. The input is a fixed
-random raster: the float graph does the same work on any input. The figure is
-the median over N timed runs after 20 warm-up runs, beside the time
-criterion prints for the same one-map work.
+One thread everywhere (onnxruntime: `intra_op_num_threads=1`,
+`inter_op_num_threads=1`, sequential execution, every graph optimisation on,
+as a user picking onnxruntime would run it), one map a run. Each round times
+onnxruntime (the median of N runs, one session kept warm across rounds) and
+then runs the example (the kernel's median of N runs, candle's of N / 4), so
+the two sides of each ratio are read seconds apart: this machine's speed
+moves by up to 2x from minute to minute, and a ratio of two figures taken
+minutes apart moves with it. Prints each round and the medians over the
+rounds, the ratios' medians first.
 """
 import argparse
 import json
 import statistics
+import subprocess
 import time
-from pathlib import Path
 
 import numpy as np
 import onnxruntime as ort
 
-# criterion's names for the benches of `host-tools/benches/int8_vs_float.rs`.
-KERNEL = "int8 kernel"
-CANDLE = "candle float"
 
-
-def onnxruntime_median_ms(model: str, runs: int) -> float:
+def onnxruntime_session(model: str):
     options = ort.SessionOptions()
     options.intra_op_num_threads = 1
     options.inter_op_num_threads = 1
     options.execution_mode = ort.ExecutionMode.ORT_SEQUENTIAL
     options.graph_optimization_level = ort.GraphOptimizationLevel.ORT_ENABLE_ALL
     session = ort.InferenceSession(model, options, providers=["CPUExecutionProvider"])
+    # The float graph does the same work on any input: a fixed random raster.
     rng = np.random.default_rng(2027)
     raster = (rng.integers(0, 128, size=(1, 8, 64, 64)) / 127.0).astype(np.float32)
     feed = {"raster": raster}
     for _ in range(20):
         session.run(["eom_steps"], feed)
+    return session, feed
+
+
+def onnxruntime_median_ms(session, feed, runs: int) -> float:
     times = []
     for _ in range(runs):
         start = time.perf_counter()
@@ -45,32 +49,32 @@ def onnxruntime_median_ms(model: str, runs: int) -> float:
     return statistics.median(times) * 1e3
 
 
-def criterion_ms(criterion: Path, bench: str) -> float:
-    """The time criterion prints for the newest run of `bench`, in ms: its
-    slope estimate (time per iteration fitted over the samples' iteration
-    counts), or the mean where it has none."""
-    found = sorted(criterion.glob(f"*/{bench}/new/estimates.json"))
-    if len(found) != 1:
-        raise SystemExit(f"{len(found)} criterion results for {bench!r} under {criterion}: run the bench first")
-    estimates = json.loads(found[0].read_text())
-    best = estimates.get("slope") or estimates["mean"]
-    return best["point_estimate"] / 1e6
-
-
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("model")
-    parser.add_argument("criterion", type=Path)
-    parser.add_argument("--runs", type=int, default=300)
+    parser.add_argument("one_map")
+    parser.add_argument("--rounds", type=int, default=5)
+    parser.add_argument("--runs", type=int, default=200)
     args = parser.parse_args()
-    kernel = criterion_ms(args.criterion, KERNEL)
-    candle = criterion_ms(args.criterion, CANDLE)
-    onnx = onnxruntime_median_ms(args.model, args.runs)
-    print("| one map, one thread | ms | ÷ int8 kernel (the kernel's speed-up) |")
-    print("| --- | --- | --- |")
-    print(f"| int8 kernel (criterion) | {kernel:.3f} | |")
-    print(f"| onnxruntime {ort.__version__} float ({args.runs} runs) | {onnx:.3f} | {onnx / kernel:.2f}× |")
-    print(f"| candle float (criterion) | {candle:.3f} | {candle / kernel:.2f}× |")
+    session, feed = onnxruntime_session(args.model)
+    rows = []
+    print("| round | int8 kernel ms | onnxruntime float ms | candle float ms | ÷ onnxruntime | ÷ candle |")
+    print("| --- | --- | --- | --- | --- | --- |")
+    for r in range(args.rounds):
+        onnx = onnxruntime_median_ms(session, feed, args.runs)
+        ours = json.loads(subprocess.run([args.one_map, str(args.runs)], check=True, capture_output=True, text=True).stdout)
+        row = (ours["int8_ms"], onnx, ours["candle_ms"])
+        rows.append(row)
+        print(f"| {r + 1} | {row[0]:.3f} | {row[1]:.3f} | {row[2]:.3f} | {row[1] / row[0]:.2f}× | {row[2] / row[0]:.2f}× |")
+    median = lambda values: statistics.median(values)  # noqa: E731
+    kernel, onnx, candle = (median([row[i] for row in rows]) for i in range(3))
+    to_onnx = median([row[1] / row[0] for row in rows])
+    to_candle = median([row[2] / row[0] for row in rows])
+    print(f"| median | {kernel:.3f} | {onnx:.3f} | {candle:.3f} | {to_onnx:.2f}× | {to_candle:.2f}× |")
+    print(
+        f"\nonnxruntime {ort.__version__}, {args.rounds} rounds of {args.runs} runs: the int8 kernel is "
+        f"{to_onnx:.2f}× onnxruntime's float and {to_candle:.2f}× candle's (medians of the rounds' ratios)"
+    )
 
 
 if __name__ == "__main__":
