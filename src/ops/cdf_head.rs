@@ -47,6 +47,12 @@
 //! value at every bin's threshold; the table gives the head that step, so
 //! the network learns a correction to physics (the float model's
 //! `prior_offsets`).
+//!
+//! **Cells at a time.** The fast path computes one cell after another and
+//! stops each once no later step can win. With AVX2 on the host, a head of
+//! the shipped kind ([`runs_in_lanes`]) runs eight cells at a time instead
+//! ([`mac::Mac::head_cells`]), each exactly as the scalar loop would; it
+//! took 28 % of a map's time cell by cell and 10 % eight at a time.
 
 use super::{le_i32, mac, ActivationBits};
 use crate::error::Error;
