@@ -43,7 +43,9 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     let mut ws = Box::new(Workspace::new());
     let mut eom = Eom::free();
     let int8 = median_ms(runs, || {
-        model.predict(black_box(&raster), &mut ws, &mut eom).expect("the bundled blob predicts");
+        model
+            .predict(black_box(&raster), &mut ws, &mut eom)
+            .expect("the bundled blob predicts");
     });
     let weights = Path::new(env!("CARGO_MANIFEST_DIR")).join("../weights/eomap-f32.safetensors");
     let float = FloatModel::load(&weights, &Device::Cpu)?;
@@ -55,6 +57,9 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
             float.forward(black_box(&input), false).expect("the float model runs");
         })
     });
-    println!("{}", serde_json::json!({ "int8_ms": int8, "candle_ms": candle, "runs": runs }));
+    println!(
+        "{}",
+        serde_json::json!({ "int8_ms": int8, "candle_ms": candle, "runs": runs })
+    );
     Ok(())
 }
