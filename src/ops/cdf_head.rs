@@ -513,7 +513,10 @@ fn compute_with<const OFFSETS: bool, const LEAN: bool, const DOUBLED: bool>(
         }
         // Where the target computes several cells' bins at a time (AVX2 on
         // the host), it takes the first cells, in whole groups.
-        let done = match Lanes::new::<DOUBLED>(p, &w, &bias, &doubled) {
+        let lanes = mac::HEAD_LANES
+            .then(|| Lanes::new::<DOUBLED>(p, &w, &bias, &doubled))
+            .flatten();
+        let done = match lanes {
             Some(lanes) => mac::with_vector_extensions(HeadKernel {
                 lanes: &lanes,
                 input,

@@ -622,6 +622,13 @@ pub fn pairs_of_columns(
     }
 }
 
+/// Whether [`with_vector_extensions`] may hand a [`Kernel`] a back end that
+/// computes several of the head's cells at a time ([`Mac::head_cells`]):
+/// on x86-64 hosts with `std`. Elsewhere (the Cortex-M7) the head builds no
+/// [`crate::ops::cdf_head::Lanes`], whose copy of the prior offsets only a
+/// vector back end reads.
+pub const HEAD_LANES: bool = cfg!(all(not(eomap_dsp), feature = "std", target_arch = "x86_64"));
+
 /// The multiply-accumulate a [`Kernel`] is handed: [`dot_2x2`] (the target's
 /// own) or, on x86-64 hosts with AVX2, the same sums with AVX2 intrinsics.
 /// Sealed: only [`with_vector_extensions`] picks one.
