@@ -1201,11 +1201,11 @@ pub fn check_pair_loops() -> Option<usize> {
             None => pairs_of_columns(&columns, depth, rows, half_range, px0, px1),
         };
         let mut want = [[0i16; 2 * PAIRS]; 2];
-        for (co, (pair, two)) in pairs.iter().zip(rows.chunks_exact(4 * depth)).enumerate() {
+        for (co, (pair, two)) in pairs.iter().zip(rows.chunks_exact((4 * depth).max(1))).enumerate() {
             let sums = match window {
                 Some((c, n)) => dot_2x2_window_portable(input.0.get(..(2 * n + 4) * c).unwrap_or(&[]), c, n, two),
                 None => {
-                    let (w0, w1) = two.split_at(2 * depth);
+                    let (w0, w1) = two.split_at(two.len().min(2 * depth));
                     dot_2x2_portable(&columns, depth, w0, w1)
                 }
             };
