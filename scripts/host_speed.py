@@ -66,10 +66,9 @@ def main() -> None:
         row = (ours["int8_ms"], onnx, ours["candle_ms"])
         rows.append(row)
         print(f"| {r + 1} | {row[0]:.3f} | {row[1]:.3f} | {row[2]:.3f} | {row[1] / row[0]:.2f}× | {row[2] / row[0]:.2f}× |")
-    median = lambda values: statistics.median(values)  # noqa: E731
-    kernel, onnx, candle = (median([row[i] for row in rows]) for i in range(3))
-    to_onnx = median([row[1] / row[0] for row in rows])
-    to_candle = median([row[2] / row[0] for row in rows])
+    kernel, onnx, candle = (statistics.median(row[i] for row in rows) for i in range(3))
+    to_onnx = statistics.median(row[1] / row[0] for row in rows)
+    to_candle = statistics.median(row[2] / row[0] for row in rows)
     print(f"| median | {kernel:.3f} | {onnx:.3f} | {candle:.3f} | {to_onnx:.2f}× | {to_candle:.2f}× |")
     print(
         f"\nonnxruntime {ort.__version__}, {args.rounds} rounds of {args.runs} runs: the int8 kernel is "

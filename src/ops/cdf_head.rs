@@ -461,9 +461,18 @@ fn doubled_applies(p: &CdfHead<'_>) -> bool {
 /// added) below `2^30` with no bin shifting left, and an index zero point
 /// within `2^22`. Every other head runs cell by cell, to the same result.
 pub fn runs_in_lanes(p: &CdfHead<'_>) -> bool {
-    let (w, b) = ([[0u32; 4]; BINS], [0i32; BINS]);
-    let doubled = [Requantizer::new(0, 0).doubled(); BINS];
-    doubled_applies(p) && Lanes::new::<true>(p, &w, &b, &doubled).is_some()
+    lanes_fine_zero(p, doubled_applies(p)).is_some()
+}
+
+/// `index_zero_point · 2^8` where the lanes take the head (see
+/// [`runs_in_lanes`]; `doubled`: every bin on its doubled accumulation).
+fn lanes_fine_zero(p: &CdfHead<'_>, doubled: bool) -> Option<i32> {
+    let fine_zero = p.index_zero_point.checked_mul(1 << INDEX_FRACTION_BITS)?;
+    let takes = doubled
+        && p.in_channels == 8
+        && p.table_format == TableFormat::Q24Interpolated
+        && fine_zero.unsigned_abs() < 1 << 30;
+    takes.then_some(fine_zero)
 }
 
 /// A bin's requantization: on its doubled accumulation
@@ -592,14 +601,7 @@ impl<'a> Lanes<'a> {
         bias: &'a [i32; BINS],
         doubled: &[crate::quant::Doubled; BINS],
     ) -> Option<Self> {
-        let fine_zero = p.index_zero_point.checked_mul(1 << INDEX_FRACTION_BITS)?;
-        let takes = DOUBLED
-            && p.in_channels == 8
-            && p.table_format == TableFormat::Q24Interpolated
-            && fine_zero.unsigned_abs() < 1 << 30;
-        if !takes {
-            return None;
-        }
+        let fine_zero = lanes_fine_zero(p, DOUBLED)?;
         let offsets = (!p.prior_offsets.is_empty()).then(|| {
             let mut rows = [0i32; (crate::geometry::T + 1) * BINS];
             for (o, b) in rows.iter_mut().zip(p.prior_offsets.chunks_exact(4)) {

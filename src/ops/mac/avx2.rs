@@ -813,21 +813,19 @@ fn dot_2x2(columns: &Columns, depth: usize, w0: &[u8], w1: &[u8]) -> [i32; 4] {
     acc
 }
 
-/// Cells of the head at a time: the `i32` lanes of a 256-bit vector.
-const HEAD_LANES: usize = 8;
+/// The head's cells a group: the `i32` lanes of a 256-bit vector.
+const CELLS_PER_GROUP: usize = 8;
 
 /// [`Mac::head_cells`] with AVX2: eight cells at a time, one per lane,
 /// each bin of all eight computed step by step as the scalar loop of
 /// [`crate::ops::cdf_head`] computes it for one:
 /// - the cells' 8 channels transposed once (four `vpgatherdd`: word `k` of
 ///   every cell), then per bin four `vpmaddwd` against the bin's broadcast
-///   weight words, the bias and (gathered by each cell's prior row) the
-///   prior offset added: `Lanes` is only made where these sums stay below
-///   `2^30`, so no addition saturates;
+///   weight words, the bias and the prior offset added (broadcast where the
+///   eight share a prior row, else gathered by each cell's): `Lanes` is
+///   only made where these sums stay below `2^30`, so no addition saturates;
 /// - [`crate::quant::Doubled::apply`] on 64-bit even and odd lanes;
-/// - the table read at the fine index and its neighbour (two gathers;
-///   the neighbour's index kept inside the table, where the weight is 0),
-///   interpolated in `u32`;
+/// - the table at the fine index ([`interpolated_lanes`]);
 /// - the running maximum, the score, the best step (ties to the earlier).
 ///
 /// The scalar loop stops a cell once no later step can beat its best; the
@@ -848,18 +846,18 @@ fn head_cells(
     if lanes.offsets.is_some() && prior.len() < cells {
         return 0;
     }
-    let groups = cells / HEAD_LANES;
+    let groups = cells / CELLS_PER_GROUP;
     let lean = lanes.tie_margin != crate::ops::cdf_head::TieMargin::NONE;
     let ceiling = lanes.tradeoff.wrapping_mul(BINS as i32);
     let word_of_cell = _mm256_setr_epi32(0, 4, 8, 12, 16, 20, 24, 28);
     for (g, (outs, pixels)) in out
-        .chunks_exact_mut(HEAD_LANES)
-        .zip(input.chunks_exact(8 * HEAD_LANES))
+        .chunks_exact_mut(CELLS_PER_GROUP)
+        .zip(input.chunks_exact(8 * CELLS_PER_GROUP))
         .take(groups)
         .enumerate()
     {
-        let first = g * HEAD_LANES;
-        let open: [bool; HEAD_LANES] = core::array::from_fn(|i| decided(first + i));
+        let first = g * CELLS_PER_GROUP;
+        let open: [bool; CELLS_PER_GROUP] = core::array::from_fn(|i| decided(first + i));
         if !open.contains(&true) {
             outs.fill(U5F3::ZERO);
             continue;
@@ -882,9 +880,9 @@ fn head_cells(
         });
         // Each cell's prior row; where the eight share one (most groups),
         // its offsets are broadcast, not gathered.
-        let row: [usize; HEAD_LANES] = match &lanes.offsets {
+        let row: [usize; CELLS_PER_GROUP] = match &lanes.offsets {
             Some(_) => core::array::from_fn(|i| lanes.offsets_row(prior.get(first + i).copied().unwrap_or(0))),
-            None => [crate::geometry::T; HEAD_LANES],
+            None => [crate::geometry::T; CELLS_PER_GROUP],
         };
         let shared_row = row.iter().all(|&r| r == row[0]).then_some(row[0] * BINS);
         let rows = _mm256_setr_epi32(
@@ -898,7 +896,7 @@ fn head_cells(
             (row[7] * BINS) as i32,
         );
         let (mut c, mut best, mut best_k) = (_mm256_setzero_si256(), _mm256_setzero_si256(), _mm256_setzero_si256());
-        let mut scores = [[0i32; HEAD_LANES]; BINS + 1];
+        let mut scores = [[0i32; CELLS_PER_GROUP]; BINS + 1];
         for j in 0..BINS {
             let mut acc = _mm256_set1_epi32(lanes.bias[j]);
             for (xk, &w) in x.iter().zip(&lanes.weights[j]) {
@@ -944,14 +942,14 @@ fn head_cells(
         } else {
             best_k
         };
-        let mut steps = [0i32; HEAD_LANES];
+        let mut steps = [0i32; CELLS_PER_GROUP];
         // SAFETY: `steps` has room for the 8 lanes.
         unsafe { _mm256_storeu_si256(steps.as_mut_ptr().cast(), chosen) };
         for ((o, &k), &open) in outs.iter_mut().zip(&steps).zip(&open) {
             *o = if open { step_bits(k as usize) } else { U5F3::ZERO };
         }
     }
-    groups * HEAD_LANES
+    groups * CELLS_PER_GROUP
 }
 
 /// The interpolated `Q24` table's probability at eight fine indices (the
@@ -1005,12 +1003,12 @@ pub(super) fn interpolated_lanes(table: &[u8], fine: __m256i) -> __m256i {
 #[target_feature(enable = "avx2")]
 #[inline]
 fn lean_lanes(
-    scores: &[[i32; HEAD_LANES]; BINS + 1],
+    scores: &[[i32; CELLS_PER_GROUP]; BINS + 1],
     best: __m256i,
     best_k: __m256i,
     margin: crate::ops::cdf_head::TieMargin,
 ) -> __m256i {
-    let mut reach = [0i32; HEAD_LANES];
+    let mut reach = [0i32; CELLS_PER_GROUP];
     // SAFETY: `reach` has room for the 8 lanes.
     unsafe { _mm256_storeu_si256(reach.as_mut_ptr().cast(), best_k) };
     let top = reach.iter().copied().max().unwrap_or(0).clamp(0, BINS as i32) as usize;
