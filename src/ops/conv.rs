@@ -37,6 +37,30 @@ pub const MAX_OUT_CHANNELS: usize = {
     max
 };
 
+/// Values of the padded row band the wide tile reads a row's every pixel
+/// pair from ([`banded_row`]): `kernel` input rows, each `size + 2 · pad`
+/// pixels wide, of any spec convolution with one input read as it is (3,072
+/// values, 6 KiB: `dil3`); 0 where the target has no wide tile
+/// ([`mac::WIDE_TILES`]), so that the Cortex-M7's stack holds none.
+pub const BAND_VALUES: usize = if mac::WIDE_TILES {
+    let mut most = 0;
+    let mut i = 0;
+    while i < crate::arch::LAYER_COUNT {
+        let l = &crate::arch::LAYERS[i];
+        let one_input = l.inputs[1] == crate::arch::NONE && !crate::arch::is_upsampling(l.inputs[0]);
+        if matches!(l.kind, crate::arch::LayerKind::Conv) && one_input {
+            let values = l.kernel * (l.size + 2 * (l.kernel / 2 * l.dilation)) * l.in_channels;
+            if values > most {
+                most = values;
+            }
+        }
+        i += 1;
+    }
+    most
+} else {
+    0
+};
+
 /// Kernel side up to which an upsampled input's kernel rows are kept
 /// written out ([`UPSAMPLED_ROW_VALUES`]); wider kernels read it tap by tap.
 const MAX_ROWS_KEPT: usize = 3;
@@ -926,6 +950,7 @@ fn all_rows<M: mac::Mac, const UP: bool>(
     };
     let slots = pad.saturating_add(1);
     let mut columns = Columns::new();
+    let mut band = [0i16; BAND_VALUES];
     let mut kept = {
         let (inputs, count, _) = target.inputs_and_row(0, row_values, slots);
         let (parts, count) = p.parts(inputs.get(..count).unwrap_or(&[]));
@@ -940,7 +965,11 @@ fn all_rows<M: mac::Mac, const UP: bool>(
                 kept.advance(p, parts, y);
             }
             match decoded.wide {
-                Some(plan) if M::WIDE => row_wide::<M, UP>(p, parts, &kept, plan, &mut columns, y, out_row),
+                Some(plan) if M::WIDE => {
+                    if !banded_row::<M, UP>(p, parts, plan, &mut band, y, out_row) {
+                        row_wide::<M, UP>(p, parts, &kept, plan, &mut columns, y, out_row);
+                    }
+                }
                 _ => row::<M, UP>(p, parts, &kept, decoded, &mut columns, y, out_row),
             }
         }
@@ -1089,6 +1118,87 @@ fn channels_one_by_one<M: mac::Mac>(
             (*o0, *o1) = (requantize(c, s00), requantize(c, s01));
         }
     }
+}
+
+/// Output row `y` of [`conv2d_checked`] into `out` through the wide tile
+/// reading every pixel pair's windows from `band`: the row's `kernel` input
+/// rows copied there one after the other, each with `pad` pixels of the
+/// zero point on both sides (a row in the padding all zero point), so the
+/// border pairs read their padding as the interior ones read their inputs,
+/// with no gathers (those took a third of a map's time on the host). For
+/// one channels-last input read as it is and an even side; false, nothing
+/// written, otherwise (then [`row_wide`] gathers the border pairs).
+#[inline(always)]
+fn banded_row<M: mac::Mac, const UP: bool>(
+    p: &Conv<'_>,
+    parts: &[Part<'_>],
+    plan: &M::Plan,
+    band: &mut [i16],
+    y: usize,
+    out: &mut [i16],
+) -> bool {
+    let (n, k, d) = (p.size, p.kernel, p.dilation);
+    let pad = k / 2 * d;
+    let [part] = parts else {
+        return false;
+    };
+    let c = part.channels;
+    let row_values = (n + 2 * pad) * c;
+    let fits = p.input_layout == Layout::ChannelsLast
+        && !(UP && part.upsampled)
+        && n.is_multiple_of(2)
+        && k * row_values <= band.len();
+    if !fits {
+        return false;
+    }
+    // Raw inputs: the padding is the zero point itself (as in `gather`).
+    let padding = p.input_zero_point as i16;
+    for (ky, dst) in band.chunks_exact_mut(row_values.max(1)).take(k).enumerate() {
+        let iy = (y + ky * d).wrapping_sub(pad);
+        let at = part.at::<UP>(iy, 0);
+        match (iy < n, part.data.get(at..at + n * c)) {
+            (true, Some(src)) => {
+                let (left, rest) = dst.split_at_mut(pad * c);
+                let (middle, right) = rest.split_at_mut(n * c);
+                left.fill(padding);
+                middle.copy_from_slice(src);
+                right.fill(padding);
+            }
+            _ => dst.fill(padding),
+        }
+    }
+    let window = if d == 1 {
+        // A kernel row is one run of `k` pixels.
+        Window {
+            start: 0,
+            row_stride: row_values,
+            rows: k,
+            tap_stride: 0,
+            taps: 1,
+            run: k * c,
+            k_stride: k * c,
+            k_offset: 0,
+            pixel_step: c,
+        }
+    } else {
+        Window {
+            start: 0,
+            row_stride: row_values,
+            rows: k,
+            tap_stride: d * c,
+            taps: k,
+            run: c,
+            k_stride: c,
+            k_offset: 0,
+            pixel_step: c,
+        }
+    };
+    let mut windows = mac::Windows::default();
+    let band = band.get(..k * row_values).unwrap_or(&[]);
+    windows.push(band, window)
+        && out
+            .get_mut(..n * p.out_channels)
+            .is_some_and(|row| M::tile_wide_windows(&windows, n / 2, plan, row))
 }
 
 /// Output row `y` of [`conv2d_checked`] into `out` through the wide tile

@@ -50,7 +50,7 @@ pub fn run_avx512_vnni<K: Kernel>(kernel: K) -> K::Output {
 /// type's features to be called) instantiates kernels with, so every
 /// `unsafe` call below runs on a CPU that has them; `$tile` is its 4x2 tile.
 macro_rules! vector_mac {
-    ($ty:ident, $tile:ident, $wide:ident, $wide_windows:ident) => {
+    ($ty:ident, $tile:ident, $wide:ident, $wide_windows:ident, $pair_pairs:literal) => {
         impl super::sealed::Sealed for $ty {}
         impl Mac for $ty {
             const QUADS: bool = true;
@@ -59,7 +59,7 @@ macro_rules! vector_mac {
 
             #[inline(always)]
             fn plan_wide(plan: &mut Wide, weights: &[u8], depth: usize, channels: &[Channel], output: Output) -> bool {
-                plan.lay_out(weights, depth, channels, output)
+                plan.lay_out(weights, depth, channels, output, $pair_pairs)
             }
 
             #[inline(always)]
@@ -111,50 +111,55 @@ macro_rules! vector_mac {
 /// AVX2 with the 4x2 and wide tiles accumulating by AVX-VNNI. Only
 /// [`run_vnni`] names it, so it only runs on a CPU that has both.
 pub struct Vnni;
-vector_mac!(Vnni, tile_4x2_vnni, tile_wide_vnni, tile_wide_windows_vnni);
+vector_mac!(Vnni, tile_4x2_vnni, tile_wide_vnni, tile_wide_windows_vnni, false);
 
-/// AVX2 with the wide tile accumulating by AVX-512 VNNI on 256-bit vectors
-/// (the CPUs with AVX-512 have no AVX-VNNI). Only [`run_avx512_vnni`]
-/// names it, so it only runs on a CPU that has both.
+/// AVX2 with the wide tile accumulating by AVX-512 VNNI on 512-bit vectors,
+/// two reduction pairs of eight channels a vector ([`tile_wide_zmm`]), or
+/// on 256-bit ones where the windows do not fit that (the CPUs with AVX-512
+/// have no AVX-VNNI). Only [`run_avx512_vnni`] names it, so it only runs on
+/// a CPU that has both.
 pub struct Avx512Vnni;
-vector_mac!(
-    Avx512Vnni,
-    tile_4x2,
-    tile_wide_avx512_vnni,
-    tile_wide_windows_avx512_vnni
-);
+vector_mac!(Avx512Vnni, tile_4x2, tile_wide_zmm, tile_wide_windows_zmm, true);
 
 /// [`super::dot_2x2`], the 4x2 and the wide tile with AVX2. Only [`run`]
 /// names it, so it only runs on a CPU that has AVX2.
 pub struct Avx2;
-vector_mac!(Avx2, tile_4x2, tile_wide, tile_wide_windows);
+vector_mac!(Avx2, tile_4x2, tile_wide, tile_wide_windows, false);
 
 /// Output channels per group of the wide tile (the `i32` lanes of a 256-bit vector).
 const LANES: usize = 8;
 
 /// The most groups of [`LANES`] output channels, and the most weight words,
 /// of any convolution of the spec: what a [`Wide`] plan has room for.
-const MAX_GROUPS_AND_WORDS: (usize, usize) = {
-    let (mut groups, mut words) = (0, 0);
+/// And the most words of the layout by pairs of reduction pairs
+/// ([`Wide::pair_pairs`], the last pair's partner zero where the pairs are odd).
+const MAX_GROUPS_AND_WORDS: (usize, usize, usize) = {
+    let (mut groups, mut words, mut pair_words) = (0, 0, 0);
     let mut i = 0;
     while i < LAYER_COUNT {
         let l = &LAYERS[i];
         if matches!(l.kind, LayerKind::Conv) {
             let g = l.out_channels.div_ceil(LANES);
-            let w = g * LANES * (l.weight_count() / l.out_channels).div_ceil(2);
+            let pairs = (l.weight_count() / l.out_channels).div_ceil(2);
+            let w = g * LANES * pairs;
+            let pw = g * 2 * LANES * pairs.div_ceil(2);
             if g > groups {
                 groups = g;
             }
             if w > words {
                 words = w;
             }
+            if pw > pair_words {
+                pair_words = pw;
+            }
         }
         i += 1;
     }
-    (groups, words)
+    (groups, words, pair_words)
 };
 const MAX_GROUPS: usize = MAX_GROUPS_AND_WORDS.0;
 const MAX_WORDS: usize = MAX_GROUPS_AND_WORDS.1;
+const MAX_PAIR_WORDS: usize = MAX_GROUPS_AND_WORDS.2;
 
 /// A convolution laid out for the wide tile ([`Wide::lay_out`]).
 pub struct Wide {
@@ -163,6 +168,14 @@ pub struct Wide {
     words: [i32; MAX_WORDS],
     /// Reduction index pairs (half the depth).
     pairs: usize,
+    /// The same words two reduction pairs to a 512-bit vector, where the
+    /// back end reads them ([`tile_wide_zmm`]):
+    /// `pair_words[(g · pair_pairs + jj) · 16 + 2 lane + h]` is the word of
+    /// pair `2 jj + h` of channel `8g + lane`, zero past the last pair.
+    pair_words: [i32; MAX_PAIR_WORDS],
+    /// Pairs of reduction pairs (`pairs` halved, rounded up); 0 where
+    /// `pair_words` is not laid out.
+    pair_pairs: usize,
     /// Groups of eight output channels.
     groups: usize,
     /// Per group, lane by lane: bias, multiplier, right shift, remainder mask.
@@ -178,6 +191,8 @@ impl super::Plan for Wide {
         Self {
             words: [0; MAX_WORDS],
             pairs: 0,
+            pair_words: [0; MAX_PAIR_WORDS],
+            pair_pairs: 0,
             groups: 0,
             bias: [[0; LANES]; MAX_GROUPS],
             multiplier: [[0; LANES]; MAX_GROUPS],
@@ -194,8 +209,16 @@ impl Wide {
     /// channels not in whole groups of eight, an odd depth, a depth past the
     /// columns, too few weight bytes, or a requantization the vector path
     /// does not do (see [`Quad::vectorizable`]: a left shift, a negative
-    /// multiplier, a zero point or clamp outside `i16`).
-    fn lay_out(&mut self, weights: &[u8], depth: usize, channels: &[Channel], output: Output) -> bool {
+    /// multiplier, a zero point or clamp outside `i16`). With `pair_pairs`
+    /// the words are also laid out two pairs to a vector.
+    fn lay_out(
+        &mut self,
+        weights: &[u8],
+        depth: usize,
+        channels: &[Channel],
+        output: Output,
+        pair_pairs: bool,
+    ) -> bool {
         let (outs, pairs) = (channels.len(), depth / 2);
         let groups = outs / LANES;
         let in_i16 = |v: i32| (-(1 << 15)..1 << 15).contains(&v);
@@ -230,7 +253,39 @@ impl Wide {
         self.pairs = pairs;
         self.groups = groups;
         self.output = output;
+        self.pair_pairs = 0;
+        if pair_pairs && groups * 2 * LANES * pairs.div_ceil(2) <= MAX_PAIR_WORDS {
+            self.lay_out_pair_pairs();
+        }
         true
+    }
+
+    /// Fills [`Wide::pair_words`] from [`Wide::words`], a group's pair
+    /// after pair, the odd last pair's partner zero.
+    fn lay_out_pair_pairs(&mut self) {
+        let (pairs, pair_pairs) = (self.pairs, self.pairs.div_ceil(2));
+        let group_words = pair_pairs * 2 * LANES;
+        let (words, pair_words) = (&self.words, &mut self.pair_words);
+        for (g, group) in pair_words
+            .chunks_exact_mut(group_words.max(1))
+            .take(self.groups)
+            .enumerate()
+        {
+            for (jj, vector) in group.chunks_exact_mut(2 * LANES).enumerate() {
+                for (h, j) in [2 * jj, 2 * jj + 1].into_iter().enumerate() {
+                    let pair = words.get((g * pairs + j) * LANES..(g * pairs + j + 1) * LANES);
+                    for lane in 0..LANES {
+                        if let Some(slot) = vector.get_mut(2 * lane + h) {
+                            *slot = match pair {
+                                Some(pair) if j < pairs => pair.get(lane).copied().unwrap_or(0),
+                                _ => 0,
+                            };
+                        }
+                    }
+                }
+            }
+        }
+        self.pair_pairs = pair_pairs;
     }
 }
 
@@ -511,6 +566,193 @@ wide_tile!(
     [2, 4, 8, 4, 2],
     |a, w, x| _mm256_dpwssd_epi32(a, w, x)
 );
+
+/// Adds reduction pairs `j0..j0 + count` (`j0` even) to `acc`
+/// (`[pixel][group][chain]`, 512-bit) two pairs a vector: pairs `j0 + 2h`
+/// and `j0 + 2h + 1` of pixel `q`, the four halves at `ps[q]` plus `4 h`
+/// broadcast as one 64-bit word, times the plan's [`Wide::pair_words`] of
+/// groups `first..first + G`, into chain `h % C`; an odd last pair alone,
+/// its partner's lanes zero. Lane `2 l + h` of a group's sum then holds
+/// channel `l`'s pairs of parity `h`. The caller makes sure that `2 ·
+/// count` halves are readable at each `ps[q]`, that `j0 + count <=
+/// plan.pairs`, and that `(first + G) · pair_pairs · 16 <= MAX_PAIR_WORDS`.
+macro_rules! accumulate_pair_pairs {
+    ($acc:ident, $plan:ident, $first:ident, $ps:expr, $j0:expr, $count:expr) => {{
+        let (ps, j0, count): ([*const i16; P], usize, usize) = ($ps, $j0, $count);
+        let (words, pair_pairs) = ($plan.pair_words.as_ptr(), $plan.pair_pairs);
+        let mut step = |h: usize, c: usize, x: [__m512i; P]| {
+            for g in 0..G {
+                // SAFETY: `j0 / 2 + h < pair_pairs` (`j0 + 2h < j0 + count <= pairs`), so
+                // `((first + g) · pair_pairs + j0 / 2 + h + 1) · 16 <= (first + G) ·
+                // pair_pairs · 16 <= MAX_PAIR_WORDS` (the caller's promise): sixteen
+                // words inside `plan.pair_words`.
+                let w = unsafe {
+                    _mm512_loadu_si512(words.add((($first + g) * pair_pairs + j0 / 2 + h) * 2 * LANES).cast())
+                };
+                for q in 0..P {
+                    $acc[q][g][c] = _mm512_dpwssd_epi32($acc[q][g][c], w, x[q]);
+                }
+            }
+        };
+        let (both, odd) = (count / 2, count % 2);
+        let both_pairs = |h: usize| -> [__m512i; P] {
+            // SAFETY: `2h + 1 < count`: halves `4h..4h + 4` are among the `2 · count`
+            // readable at `ps[q]` (the caller's promise); unaligned reads.
+            core::array::from_fn(|q| unsafe { _mm512_set1_epi64(ps[q].add(4 * h).cast::<i64>().read_unaligned()) })
+        };
+        let whole = both - both % C;
+        for h in (0..whole).step_by(C) {
+            for c in 0..C {
+                step(h + c, c, both_pairs(h + c));
+            }
+        }
+        for h in whole..both {
+            step(h, h - whole, both_pairs(h));
+        }
+        if odd == 1 {
+            // SAFETY: `2 · both + 1 == count`: halves `4 · both..4 · both + 2` are
+            // readable at `ps[q]` (the caller's promise); the odd lanes get zero.
+            let last: [__m512i; P] = core::array::from_fn(|q| unsafe {
+                _mm512_maskz_set1_epi32(0x5555, ps[q].add(4 * both).cast::<i32>().read_unaligned())
+            });
+            step(both, 0, last);
+        }
+    }};
+}
+
+/// The end of the 512-bit tile: per pixel and group, the chains summed,
+/// each channel's two lanes added ([`accumulate_pair_pairs`]), then
+/// requantized and stored as [`store_groups`] does.
+#[target_feature(enable = "avx2,avx512f,avx512bw,avx512vl,avx512vnni")]
+#[inline]
+fn store_pair_pair_groups<const G: usize, const C: usize, const P: usize>(
+    acc: &[[[__m512i; C]; G]; P],
+    plan: &Wide,
+    first: usize,
+    px: [&mut [i16]; P],
+) {
+    for (pixel, out) in acc.iter().zip(px) {
+        for (g, chains) in pixel.iter().enumerate() {
+            let lanes = chains
+                .iter()
+                .fold(_mm512_setzero_si512(), |s, &a| _mm512_add_epi32(s, a));
+            // Lane 2l + 1 onto lane 2l, then the low word of each 64-bit lane.
+            let sum = _mm512_cvtepi64_epi32(_mm512_add_epi32(lanes, _mm512_srli_epi64::<32>(lanes)));
+            let v = requantize_group(sum, plan, first + g);
+            let at = (first + g) * LANES;
+            if let Some(dst) = out.get_mut(at..at + LANES) {
+                // SAFETY: `dst` holds the 8 values written.
+                unsafe { _mm_storeu_si128(dst.as_mut_ptr().cast(), v) };
+            }
+        }
+    }
+}
+
+/// [`wide_groups_body`] on 512-bit vectors (two reduction pairs each).
+#[target_feature(enable = "avx2,avx512f,avx512bw,avx512vl,avx512vnni")]
+#[inline]
+fn wide_groups_zmm<const G: usize, const C: usize>(columns: &Columns, plan: &Wide, first: usize, px: [&mut [i16]; 2]) {
+    let (col0, col1) = columns.halves.split_at(HALVES / 2);
+    if (first + G) * plan.pair_pairs * 2 * LANES > MAX_PAIR_WORDS {
+        return;
+    }
+    const P: usize = 2;
+    let mut acc = [[[_mm512_setzero_si512(); C]; G]; P];
+    // Both columns hold `HALVES / 2 >= 2 · count` halves.
+    let count = plan.pairs.min(HALVES / 4);
+    accumulate_pair_pairs!(acc, plan, first, [col0.as_ptr(), col1.as_ptr()], 0, count);
+    store_pair_pair_groups(&acc, plan, first, px);
+}
+
+/// [`wide_windows_body`] on 512-bit vectors (two reduction pairs each):
+/// only where [`pair_pair_window_checks`] passed too.
+#[target_feature(enable = "avx2,avx512f,avx512bw,avx512vl,avx512vnni")]
+#[inline]
+fn wide_window_groups_zmm<const G: usize, const C: usize, const P: usize>(
+    windows: &Windows<'_>,
+    i: usize,
+    plan: &Wide,
+    first: usize,
+    px: [&mut [i16]; P],
+) {
+    if (first + G) * plan.pair_pairs * 2 * LANES > MAX_PAIR_WORDS {
+        return;
+    }
+    let mut acc = [[[_mm512_setzero_si512(); C]; G]; P];
+    for (src, w) in windows.iter() {
+        let start = w.start + 2 * i * w.pixel_step;
+        for r in 0..w.rows {
+            for t in 0..w.taps {
+                let at = start + r * w.row_stride + t * w.tap_stride;
+                let j0 = ((r * w.taps + t) * w.k_stride + w.k_offset) / 2;
+                let ps: [*const i16; P] = core::array::from_fn(|q| src.as_ptr().wrapping_add(at + q * w.pixel_step));
+                // As in `wide_windows_body`: every run is inside `src`, `j0 + run / 2
+                // <= pairs`; `j0` is even (`pair_pair_window_checks`).
+                accumulate_pair_pairs!(acc, plan, first, ps, j0, w.run / 2);
+            }
+        }
+    }
+    store_pair_pair_groups(&acc, plan, first, px);
+}
+
+/// Whether the 512-bit tile reads `windows`: [`window_checks`], and
+/// every run's first reduction pair even, so that a run's pairs start a
+/// vector of [`Wide::pair_words`].
+fn pair_pair_window_checks(windows: &Windows<'_>, plan: &Wide) -> bool {
+    plan.pair_pairs > 0
+        && window_checks(windows, plan)
+        && windows.iter().all(|(_, w)| (w.k_stride | w.k_offset).is_multiple_of(4))
+}
+
+/// [`Mac::tile_wide_windows`] of [`Avx512Vnni`]: on 512-bit vectors where
+/// [`pair_pair_window_checks`] passes, else on 256-bit ones.
+#[target_feature(enable = "avx2,avx512f,avx512bw,avx512vl,avx512vnni")]
+#[inline]
+fn tile_wide_windows_zmm(windows: &Windows<'_>, pixel_pairs: usize, plan: &Wide, out: &mut [i16]) -> bool {
+    let outs = plan.groups * LANES;
+    if !pair_pair_window_checks(windows, plan) {
+        return tile_wide_windows_avx512_vnni(windows, pixel_pairs, plan, out);
+    }
+    if outs == 0 || out.len() < 2 * pixel_pairs * outs || !windows.fit_for(pixel_pairs) {
+        return false;
+    }
+    // One or two groups of eight channels: four pixels at a time share
+    // each weight load, as on 256-bit vectors.
+    let mut done = 0;
+    macro_rules! four_pixels {
+        ($g:literal, $c:literal) => {
+            for (n, four) in out.chunks_exact_mut(4 * outs).take(pixel_pairs / 2).enumerate() {
+                let (a, rest) = four.split_at_mut(outs);
+                let (b, rest) = rest.split_at_mut(outs);
+                let (c, d) = rest.split_at_mut(outs);
+                wide_window_groups_zmm::<$g, $c, 4>(windows, 2 * n, plan, 0, [a, b, c, d]);
+                done = 2 * n + 2;
+            }
+        };
+    }
+    match plan.groups {
+        1 => four_pixels!(1, 4),
+        2 => four_pixels!(2, 2),
+        _ => {}
+    }
+    let rest = out.get_mut(done * 2 * outs..).unwrap_or(&mut []);
+    for (n, two) in rest.chunks_exact_mut(2 * outs).take(pixel_pairs - done).enumerate() {
+        let (px0, px1) = two.split_at_mut(outs);
+        by_group_blocks!(plan, px0, px1, [2, 4, 8], wide_window_groups_zmm, 2; windows, done + n, plan);
+    }
+    true
+}
+
+/// [`Mac::tile_wide`] of [`Avx512Vnni`]: on 512-bit vectors where the plan
+/// holds [`Wide::pair_words`], else on 256-bit ones.
+#[target_feature(enable = "avx2,avx512f,avx512bw,avx512vl,avx512vnni")]
+#[inline]
+fn tile_wide_zmm(columns: &Columns, plan: &Wide, px0: &mut [i16], px1: &mut [i16]) {
+    if plan.pair_pairs == 0 {
+        return tile_wide_avx512_vnni(columns, plan, px0, px1);
+    }
+    by_group_blocks!(plan, px0, px1, [2, 4, 8], wide_groups_zmm; columns, plan);
+}
 
 /// Eight channels' sums of one pixel plus bias, requantized as
 /// [`Quad::requantize`] does (by [`to_lanes`]): eight `i16`s.

@@ -629,6 +629,12 @@ pub fn pairs_of_columns(
 /// vector back end reads.
 pub const HEAD_LANES: bool = cfg!(all(not(eomap_dsp), feature = "std", target_arch = "x86_64"));
 
+/// Whether [`with_vector_extensions`] may hand a [`Kernel`] a back end with
+/// the wide tile ([`Mac::WIDE`]): on x86-64 hosts with `std`, as for
+/// [`HEAD_LANES`]. Elsewhere the convolution keeps no padded row band
+/// (`conv::BAND_VALUES` is 0), which only the wide tile reads.
+pub const WIDE_TILES: bool = HEAD_LANES;
+
 /// The multiply-accumulate a [`Kernel`] is handed: [`dot_2x2`] (the target's
 /// own) or, on x86-64 hosts with AVX2, the same sums with AVX2 intrinsics.
 /// Sealed: only [`with_vector_extensions`] picks one.
