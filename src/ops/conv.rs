@@ -38,9 +38,11 @@ pub const MAX_OUT_CHANNELS: usize = {
 };
 
 /// Values of the padded row band the wide tile reads a row's every pixel
-/// pair from ([`banded_row`]): `kernel` input rows, each `size + 2 · pad`
-/// pixels wide, of any spec convolution with one input read as it is (3,072
-/// values, 6 KiB: `dil3`); 0 where the target has no wide tile
+/// pair from ([`Band`]): input rows `size + 2 · pad` pixels wide, every
+/// input's channels side by side, `2 · kernel` of them for a convolution
+/// without dilation (a ring, each row held twice), `kernel` for a dilated
+/// one with one input read as it is; the most any spec convolution needs
+/// (9,792 values, 19 KiB: `dec2a`). 0 where the target has no wide tile
 /// ([`mac::WIDE_TILES`]), so that the Cortex-M7's stack holds none.
 pub const BAND_VALUES: usize = if mac::WIDE_TILES {
     let mut most = 0;
@@ -48,11 +50,16 @@ pub const BAND_VALUES: usize = if mac::WIDE_TILES {
     while i < crate::arch::LAYER_COUNT {
         let l = &crate::arch::LAYERS[i];
         let one_input = l.inputs[1] == crate::arch::NONE && !crate::arch::is_upsampling(l.inputs[0]);
-        if matches!(l.kind, crate::arch::LayerKind::Conv) && one_input {
-            let values = l.kernel * (l.size + 2 * (l.kernel / 2 * l.dilation)) * l.in_channels;
-            if values > most {
-                most = values;
-            }
+        let rows = if l.dilation == 1 {
+            2 * l.kernel
+        } else if one_input {
+            l.kernel
+        } else {
+            0
+        };
+        let values = rows * (l.size + 2 * (l.kernel / 2 * l.dilation)) * l.in_channels;
+        if matches!(l.kind, crate::arch::LayerKind::Conv) && values > most {
+            most = values;
         }
         i += 1;
     }
@@ -950,7 +957,7 @@ fn all_rows<M: mac::Mac, const UP: bool>(
     };
     let slots = pad.saturating_add(1);
     let mut columns = Columns::new();
-    let mut band = [0i16; BAND_VALUES];
+    let mut band = Band::new();
     let mut kept = {
         let (inputs, count, _) = target.inputs_and_row(0, row_values, slots);
         let (parts, count) = p.parts(inputs.get(..count).unwrap_or(&[]));
@@ -1120,57 +1127,127 @@ fn channels_one_by_one<M: mac::Mac>(
     }
 }
 
+/// The input rows the wide tile reads a row's pixel pairs from
+/// ([`banded_row`]): each row `size + 2 · pad` pixels wide, the pixel's
+/// channels of every input side by side (an upsampled input's pixel
+/// `(y / 2, x / 2)` at `(y, x)`), `pad` pixels of the zero point on both
+/// sides, a row in the padding all zero point. So the border pairs read
+/// their padding as the interior ones read their inputs, with no gathers
+/// (those took a third of a map's time on the host), and the decoder's
+/// two inputs read as one. [`BAND_VALUES`] of them: none on the Cortex-M7.
+struct Band {
+    values: [i16; BAND_VALUES],
+    /// Without dilation, the band is a ring of `kernel` rows, input row `j −
+    /// pad` in slot `j % kernel` and again in slot `j % kernel + kernel`, so
+    /// an output row's `kernel` input rows are always adjacent: the rows
+    /// `j < next` are in.
+    next: usize,
+}
+
+impl Band {
+    const fn new() -> Self {
+        Self {
+            values: [0; BAND_VALUES],
+            next: 0,
+        }
+    }
+}
+
+/// Writes input row `iy` (any `usize`: a row in the padding wraps past `n`)
+/// into `dst` as [`Band`] holds it.
+#[inline(always)]
+fn fill_band_row<const UP: bool>(parts: &[Part<'_>], n: usize, pad: usize, iy: usize, padding: i16, dst: &mut [i16]) {
+    let c: usize = parts.iter().map(|part| part.channels).sum();
+    if iy >= n {
+        dst.fill(padding);
+        return;
+    }
+    let (left, rest) = dst.split_at_mut((pad * c).min(dst.len()));
+    let (middle, right) = rest.split_at_mut((n * c).min(rest.len()));
+    left.fill(padding);
+    right.fill(padding);
+    if let [part] = parts {
+        if !(UP && part.upsampled) {
+            let at = part.at::<UP>(iy, 0);
+            if let Some(src) = part.data.get(at..at + n * c) {
+                middle.copy_from_slice(src);
+            }
+            return;
+        }
+    }
+    for (x, pixel) in middle.chunks_exact_mut(c.max(1)).enumerate() {
+        let mut offset = 0;
+        for part in parts {
+            let at = part.at::<UP>(iy, x);
+            if let (Some(dst), Some(src)) = (
+                pixel.get_mut(offset..offset + part.channels),
+                part.data.get(at..at + part.channels),
+            ) {
+                mac::copy_in_eights(dst, src);
+            }
+            offset += part.channels;
+        }
+    }
+}
+
 /// Output row `y` of [`conv2d_checked`] into `out` through the wide tile
-/// reading every pixel pair's windows from `band`: the row's `kernel` input
-/// rows copied there one after the other, each with `pad` pixels of the
-/// zero point on both sides (a row in the padding all zero point), so the
-/// border pairs read their padding as the interior ones read their inputs,
-/// with no gathers (those took a third of a map's time on the host). For
-/// one channels-last input read as it is and an even side; false, nothing
-/// written, otherwise (then [`row_wide`] gathers the border pairs).
+/// reading every pixel pair's windows from `band` ([`Band`]): the rows
+/// of `y`'s kernel brought in (without dilation only the one not in yet;
+/// rows are taken in order from `y = 0`), then one window a kernel row.
+/// For channels-last inputs and an even side, a dilated convolution with
+/// one input read as it is; false, nothing written, otherwise (then
+/// [`row_wide`] gathers the border pairs).
 #[inline(always)]
 fn banded_row<M: mac::Mac, const UP: bool>(
     p: &Conv<'_>,
     parts: &[Part<'_>],
     plan: &M::Plan,
-    band: &mut [i16],
+    band: &mut Band,
     y: usize,
     out: &mut [i16],
 ) -> bool {
     let (n, k, d) = (p.size, p.kernel, p.dilation);
     let pad = k / 2 * d;
-    let [part] = parts else {
-        return false;
-    };
-    let c = part.channels;
+    let c: usize = parts.iter().map(|part| part.channels).sum();
     let row_values = (n + 2 * pad) * c;
+    let plain = matches!(parts, [part] if !(UP && part.upsampled));
+    let rows_held = if d == 1 { 2 * k } else { k };
     let fits = p.input_layout == Layout::ChannelsLast
-        && !(UP && part.upsampled)
+        && !parts.is_empty()
+        && (d == 1 || plain)
         && n.is_multiple_of(2)
-        && k * row_values <= band.len();
+        && rows_held * row_values <= band.values.len()
+        && row_values > 0;
     if !fits {
         return false;
     }
     // Raw inputs: the padding is the zero point itself (as in `gather`).
     let padding = p.input_zero_point as i16;
-    for (ky, dst) in band.chunks_exact_mut(row_values.max(1)).take(k).enumerate() {
-        let iy = (y + ky * d).wrapping_sub(pad);
-        let at = part.at::<UP>(iy, 0);
-        match (iy < n, part.data.get(at..at + n * c)) {
-            (true, Some(src)) => {
-                let (left, rest) = dst.split_at_mut(pad * c);
-                let (middle, right) = rest.split_at_mut(n * c);
-                left.fill(padding);
-                middle.copy_from_slice(src);
-                right.fill(padding);
-            }
-            _ => dst.fill(padding),
+    let start = if d == 1 {
+        if y == 0 {
+            band.next = 0;
         }
-    }
+        while band.next < y + k {
+            let j = band.next;
+            let slot = j % k;
+            if let Some(dst) = band.values.get_mut(slot * row_values..(slot + 1) * row_values) {
+                fill_band_row::<UP>(parts, n, pad, j.wrapping_sub(pad), padding, dst);
+            }
+            band.values
+                .copy_within(slot * row_values..(slot + 1) * row_values, (slot + k) * row_values);
+            band.next += 1;
+        }
+        y % k * row_values
+    } else {
+        for (ky, dst) in band.values.chunks_exact_mut(row_values).take(k).enumerate() {
+            fill_band_row::<UP>(parts, n, pad, (y + ky * d).wrapping_sub(pad), padding, dst);
+        }
+        0
+    };
     let window = if d == 1 {
         // A kernel row is one run of `k` pixels.
         Window {
-            start: 0,
+            start,
             row_stride: row_values,
             rows: k,
             tap_stride: 0,
@@ -1182,7 +1259,7 @@ fn banded_row<M: mac::Mac, const UP: bool>(
         }
     } else {
         Window {
-            start: 0,
+            start,
             row_stride: row_values,
             rows: k,
             tap_stride: d * c,
@@ -1194,8 +1271,7 @@ fn banded_row<M: mac::Mac, const UP: bool>(
         }
     };
     let mut windows = mac::Windows::default();
-    let band = band.get(..k * row_values).unwrap_or(&[]);
-    windows.push(band, window)
+    windows.push(&band.values, window)
         && out
             .get_mut(..n * p.out_channels)
             .is_some_and(|row| M::tile_wide_windows(&windows, n / 2, plan, row))

@@ -572,7 +572,8 @@ wide_tile!(
 /// and `j0 + 2h + 1` of pixel `q`, the four halves at `ps[q]` plus `4 h`
 /// broadcast as one 64-bit word, times the plan's [`Wide::pair_words`] of
 /// groups `first..first + G`, into chain `h % C`; an odd last pair alone,
-/// its partner's lanes zero. Lane `2 l + h` of a group's sum then holds
+/// its partner's lanes zero (only the gathered columns' last pair, whose
+/// partner's weights are the plan's zero padding too). Lane `2 l + h` of a group's sum then holds
 /// channel `l`'s pairs of parity `h`. The caller makes sure that `2 ·
 /// count` halves are readable at each `ps[q]`, that `j0 + count <=
 /// plan.pairs`, and that `(first + G) · pair_pairs · 16 <= MAX_PAIR_WORDS`.
@@ -696,12 +697,15 @@ fn wide_window_groups_zmm<const G: usize, const C: usize, const P: usize>(
 }
 
 /// Whether the 512-bit tile reads `windows`: [`window_checks`], and
-/// every run's first reduction pair even, so that a run's pairs start a
-/// vector of [`Wide::pair_words`].
+/// every run's first reduction pair even and its pairs even in number, so
+/// that a run's pairs are whole vectors of [`Wide::pair_words`] (every run
+/// of the spec's convolutions is: their channels come in fours).
 fn pair_pair_window_checks(windows: &Windows<'_>, plan: &Wide) -> bool {
     plan.pair_pairs > 0
         && window_checks(windows, plan)
-        && windows.iter().all(|(_, w)| (w.k_stride | w.k_offset).is_multiple_of(4))
+        && windows
+            .iter()
+            .all(|(_, w)| (w.k_stride | w.k_offset | w.run).is_multiple_of(4))
 }
 
 /// [`Mac::tile_wide_windows`] of [`Avx512Vnni`]: on 512-bit vectors where

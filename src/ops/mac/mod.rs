@@ -324,7 +324,7 @@ impl Columns {
 /// would otherwise be a call to `memcpy` (11 % of the host's inference).
 #[cfg_attr(eomap_dsp, allow(dead_code))]
 #[inline(always)]
-fn copy_in_eights(dst: &mut [i16], src: &[i16]) {
+pub(crate) fn copy_in_eights(dst: &mut [i16], src: &[i16]) {
     let mut to = dst.chunks_exact_mut(8);
     let mut from = src.chunks_exact(8);
     for (d, s) in to.by_ref().zip(from.by_ref()) {
@@ -1424,14 +1424,16 @@ mod tests {
         }
         /// The same through [`Mac::tile_wide_windows`], two pixel pairs: the
         /// columns laid out in `src` as `rows` runs, each run of pixels 0, 1, 1, 0.
-        struct WideWindows<'a>(&'a [i16], Window, &'a [u8], usize, &'a [Channel], Output);
+        struct WideWindows<'a>(&'a [(&'a [i16], Window)], &'a [u8], usize, &'a [Channel], Output);
         impl Kernel for WideWindows<'_> {
             type Output = Option<[[i16; MAX_OUTS]; 4]>;
             fn run<M: Mac>(self) -> Self::Output {
-                let WideWindows(src, window, weights, depth, channels, output) = self;
+                let WideWindows(sources, weights, depth, channels, output) = self;
                 let mut plan = M::Plan::new();
                 let mut windows = Windows::default();
-                if !M::plan_wide(&mut plan, weights, depth, channels, output) || !windows.push(src, window) {
+                if !M::plan_wide(&mut plan, weights, depth, channels, output)
+                    || !sources.iter().all(|&(src, window)| windows.push(src, window))
+                {
                     return None;
                 }
                 let mut out = [i16::MIN; 4 * MAX_OUTS];
@@ -1536,6 +1538,29 @@ mod tests {
                 pixel_step: run,
             };
             let src = &src[..4 * depth];
+            // And as two inputs of two values a tap each (a concatenation of
+            // two 2-channel inputs): every run a single reduction pair, its
+            // partner in the other window.
+            let (mut first, mut second) = ([0i16; 2 * MAX_DEPTH], [0i16; 2 * MAX_DEPTH]);
+            for (k, v) in first.iter_mut().zip(second.iter_mut()).enumerate().take(2 * depth) {
+                let (tap, pixel, i) = (k / 8, [0, 1, 1, 0][k % 8 / 2], k % 2);
+                *v.0 = columns.get(pixel, 4 * tap + i) as i16;
+                *v.1 = columns.get(pixel, 4 * tap + 2 + i) as i16;
+            }
+            let tap = |k_offset| Window {
+                start: 0,
+                row_stride: 0,
+                rows: 1,
+                tap_stride: 8,
+                taps: depth / 4,
+                run: 2,
+                k_stride: 4,
+                k_offset,
+                pixel_step: 2,
+            };
+            let two_inputs = [(&first[..2 * depth], tap(0)), (&second[..2 * depth], tap(2))];
+            let sources: &[(&[i16], Window)] = if depth % 4 == 0 { &two_inputs } else { &[] };
+            let one_input = [(src, window)];
             // Four pixels, 0, 1, 1, 0: the second pair's outputs are the first's swapped.
             let check_windows = |got: Option<[[i16; MAX_OUTS]; 4]>, what: &str| {
                 check(got.map(|[a, b, ..]| [a, b]), what);
@@ -1545,14 +1570,16 @@ mod tests {
                 WideTile(&columns, depth, weights, channels, output).run::<Baseline>(),
                 "baseline",
             );
-            check_windows(
-                WideWindows(src, window, weights, depth, channels, output).run::<Baseline>(),
-                "baseline, windows",
-            );
+            for sources in [&one_input[..], sources].into_iter().filter(|s| !s.is_empty()) {
+                check_windows(
+                    WideWindows(sources, weights, depth, channels, output).run::<Baseline>(),
+                    "baseline, windows",
+                );
+            }
             #[cfg(all(not(eomap_dsp), feature = "std", target_arch = "x86_64"))]
-            {
+            for sources in [&one_input[..], sources].into_iter().filter(|s| !s.is_empty()) {
                 let tile = || WideTile(&columns, depth, weights, channels, output);
-                let windows = || WideWindows(src, window, weights, depth, channels, output);
+                let windows = || WideWindows(sources, weights, depth, channels, output);
                 if std::is_x86_feature_detected!("avx2") {
                     // SAFETY: AVX2 is present (checked).
                     check(unsafe { avx2::run(tile()) }, "avx2");
