@@ -968,16 +968,21 @@ fn all_rows<M: mac::Mac, const UP: bool>(
             let (inputs, count, out_row) = target.inputs_and_row(y, row_values, slots);
             let (parts, count) = p.parts(inputs.get(..count).unwrap_or(&[]));
             let parts = parts.get(..count).unwrap_or(&[]);
-            if UP {
-                kept.advance(p, parts, y);
-            }
-            match decoded.wide {
-                Some(plan) if M::WIDE => {
-                    if !banded_row::<M, UP>(p, parts, plan, &mut band, y, out_row) {
-                        row_wide::<M, UP>(p, parts, &kept, plan, &mut columns, y, out_row);
-                    }
+            // The band reads the inputs themselves: the kept rows only where
+            // it does not take the row (`KeptRows::advance` brings in whatever
+            // row a slot lacks, whichever rows came before).
+            let banded = match decoded.wide {
+                Some(plan) if M::WIDE => banded_row::<M, UP>(p, parts, plan, &mut band, y, out_row),
+                _ => false,
+            };
+            if !banded {
+                if UP {
+                    kept.advance(p, parts, y);
                 }
-                _ => row::<M, UP>(p, parts, &kept, decoded, &mut columns, y, out_row),
+                match decoded.wide {
+                    Some(plan) if M::WIDE => row_wide::<M, UP>(p, parts, &kept, plan, &mut columns, y, out_row),
+                    _ => row::<M, UP>(p, parts, &kept, decoded, &mut columns, y, out_row),
+                }
             }
         }
         if over_first {
