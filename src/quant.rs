@@ -139,9 +139,15 @@ impl ActivationBits {
         }
     }
 
-    /// Whether every value of `values` is one of the activations.
+    /// Whether every value of `values` is one of the activations: their
+    /// least and greatest are. A fold without an early exit, which the
+    /// compiler vectorizes: `all` over the values one by one was a third of
+    /// `conv::conv2d`'s time on `dec1a`'s input (host, `benches/inference.rs`).
     pub fn holds_all(self, values: &[i16]) -> bool {
-        values.iter().all(|&v| self.holds(v as i32))
+        let (least, greatest) = values
+            .iter()
+            .fold((i16::MAX, i16::MIN), |(lo, hi), &v| (lo.min(v), hi.max(v)));
+        values.is_empty() || (self.holds(least as i32) && self.holds(greatest as i32))
     }
 
     /// The lower clamp of an output: the zero point after a ReLU, else the lowest value.
@@ -467,6 +473,29 @@ pub fn quantize_multiplier(real: f64) -> (i32, i32) {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// `holds_all` by its extremes equals the test of every value, on
+    /// slices with one value just outside either end, at any place.
+    #[test]
+    fn holds_all_is_every_value_held() {
+        for bits in [ActivationBits::INT8, ActivationBits::INT12] {
+            let (min, max) = (bits.min() as i16, bits.max() as i16);
+            let one_by_one = |values: &[i16]| values.iter().all(|&v| bits.holds(v as i32));
+            assert!(bits.holds_all(&[]));
+            for len in 1..40 {
+                let inside: [i16; 40] = core::array::from_fn(|i| [min, max, 0, min + 1, max - 1][i % 5]);
+                assert!(bits.holds_all(&inside[..len]));
+                for at in 0..len {
+                    for bad in [min - 1, max + 1, i16::MIN, i16::MAX] {
+                        let mut values = inside;
+                        values[at] = bad;
+                        assert_eq!(bits.holds_all(&values[..len]), one_by_one(&values[..len]));
+                        assert!(!bits.holds_all(&values[..len]), "{bad} at {at} of {len}");
+                    }
+                }
+            }
+        }
+    }
 
     #[test]
     fn high_mul_edge_cases() {
