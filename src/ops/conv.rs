@@ -302,18 +302,7 @@ fn gather<const UP: bool>(
             }
             let start = part.at::<UP>(y - pad, x0 - pad);
             let window = if parts.len() == 1 && d == 1 {
-                // One input, no dilation: a kernel row is one run of k pixels.
-                Window {
-                    start,
-                    row_stride: n * c,
-                    rows: k,
-                    tap_stride: 0,
-                    taps: 1,
-                    run: k * c,
-                    k_stride: k * c,
-                    k_offset: 0,
-                    pixel_step: c,
-                }
+                kernel_rows(p, start, n * c, c)
             } else {
                 tap_by_tap(p, start, d * n * c, c, k_offset)
             };
@@ -408,18 +397,7 @@ fn plain_window<const UP: bool>(
     let (pad, c) = (k / 2 * d, part.channels);
     let start = part.at::<UP>(y - pad, x0 - pad);
     if count == 1 && d == 1 {
-        // One input, no dilation: a kernel row is one run of k pixels.
-        Window {
-            start,
-            row_stride: n * c,
-            rows: k,
-            tap_stride: 0,
-            taps: 1,
-            run: k * c,
-            k_stride: k * c,
-            k_offset: 0,
-            pixel_step: c,
-        }
+        kernel_rows(p, start, n * c, c)
     } else {
         tap_by_tap(p, start, d * n * c, c, k_offset)
     }
@@ -459,6 +437,26 @@ fn interior_windows<'i, const UP: bool>(
         k_offset += part.channels;
     }
     Some(windows)
+}
+
+/// The window of the one `c`-channel input of an interior pixel pair
+/// without dilation: `k` rows `row_stride` apart, each one run of `k`
+/// pixels (a kernel row's taps are adjacent pixels, their reduction
+/// indices adjacent too).
+#[inline(always)]
+fn kernel_rows(p: &Conv<'_>, start: usize, row_stride: usize, c: usize) -> Window {
+    let k = p.kernel;
+    Window {
+        start,
+        row_stride,
+        rows: k,
+        tap_stride: 0,
+        taps: 1,
+        run: k * c,
+        k_stride: k * c,
+        k_offset: 0,
+        pixel_step: c,
+    }
 }
 
 /// The window of one `c`-channel input of an interior pixel pair read tap by
@@ -1219,6 +1217,7 @@ fn banded_row<M: mac::Mac, const UP: bool>(
     let rows_held = if d == 1 { 2 * k } else { k };
     let fits = p.input_layout == Layout::ChannelsLast
         && !parts.is_empty()
+        && c == p.in_channels
         && (d == 1 || plain)
         && n.is_multiple_of(2)
         && rows_held * row_values <= band.values.len()
@@ -1249,31 +1248,11 @@ fn banded_row<M: mac::Mac, const UP: bool>(
         }
         0
     };
+    // Every input's channels side by side: the band is one `c`-channel input.
     let window = if d == 1 {
-        // A kernel row is one run of `k` pixels.
-        Window {
-            start,
-            row_stride: row_values,
-            rows: k,
-            tap_stride: 0,
-            taps: 1,
-            run: k * c,
-            k_stride: k * c,
-            k_offset: 0,
-            pixel_step: c,
-        }
+        kernel_rows(p, start, row_values, c)
     } else {
-        Window {
-            start,
-            row_stride: row_values,
-            rows: k,
-            tap_stride: d * c,
-            taps: k,
-            run: c,
-            k_stride: c,
-            k_offset: 0,
-            pixel_step: c,
-        }
+        tap_by_tap(p, start, row_values, c, 0)
     };
     let mut windows = mac::Windows::default();
     windows.push(&band.values, window)

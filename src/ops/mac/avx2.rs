@@ -401,8 +401,8 @@ fn window_checks(windows: &Windows<'_>, plan: &Wide) -> bool {
         .all(|(_, w)| even(w) && w.run > 0 && w.reduction_end() <= 2 * plan.pairs)
 }
 
-/// The end of every wide tile: per pixel and group, the accumulators
-/// summed, requantized ([`requantize_group`]) and stored as eight `i16`s.
+/// The end of the 256-bit tile: per pixel and group, the accumulators
+/// summed, requantized and stored ([`store_group`]).
 #[target_feature(enable = "avx2")]
 #[inline]
 fn store_groups<const G: usize, const C: usize, const P: usize>(
@@ -414,13 +414,21 @@ fn store_groups<const G: usize, const C: usize, const P: usize>(
     for (pixel, out) in acc.iter().zip(px) {
         for (g, sums) in pixel.iter().enumerate() {
             let sum = sums.iter().fold(_mm256_setzero_si256(), |s, &a| _mm256_add_epi32(s, a));
-            let v = requantize_group(sum, plan, first + g);
-            let at = (first + g) * LANES;
-            if let Some(dst) = out.get_mut(at..at + LANES) {
-                // SAFETY: `dst` holds the 8 values written.
-                unsafe { _mm_storeu_si128(dst.as_mut_ptr().cast(), v) };
-            }
+            store_group(sum, plan, first + g, out);
         }
+    }
+}
+
+/// Group `g`'s eight sums of one pixel requantized ([`requantize_group`])
+/// and stored as eight `i16`s at the group's place in `out`.
+#[target_feature(enable = "avx2")]
+#[inline]
+fn store_group(sum: __m256i, plan: &Wide, g: usize, out: &mut [i16]) {
+    let v = requantize_group(sum, plan, g);
+    let at = g * LANES;
+    if let Some(dst) = out.get_mut(at..at + LANES) {
+        // SAFETY: `dst` holds the 8 values written.
+        unsafe { _mm_storeu_si128(dst.as_mut_ptr().cast(), v) };
     }
 }
 
@@ -623,7 +631,7 @@ macro_rules! accumulate_pair_pairs {
 
 /// The end of the 512-bit tile: per pixel and group, the chains summed,
 /// each channel's two lanes added ([`accumulate_pair_pairs`]), then
-/// requantized and stored as [`store_groups`] does.
+/// requantized and stored ([`store_group`]).
 #[target_feature(enable = "avx2,avx512f,avx512bw,avx512vl,avx512vnni")]
 #[inline]
 fn store_pair_pair_groups<const G: usize, const C: usize, const P: usize>(
@@ -639,12 +647,7 @@ fn store_pair_pair_groups<const G: usize, const C: usize, const P: usize>(
                 .fold(_mm512_setzero_si512(), |s, &a| _mm512_add_epi32(s, a));
             // Lane 2l + 1 onto lane 2l, then the low word of each 64-bit lane.
             let sum = _mm512_cvtepi64_epi32(_mm512_add_epi32(lanes, _mm512_srli_epi64::<32>(lanes)));
-            let v = requantize_group(sum, plan, first + g);
-            let at = (first + g) * LANES;
-            if let Some(dst) = out.get_mut(at..at + LANES) {
-                // SAFETY: `dst` holds the 8 values written.
-                unsafe { _mm_storeu_si128(dst.as_mut_ptr().cast(), v) };
-            }
+            store_group(sum, plan, first + g, out);
         }
     }
 }
