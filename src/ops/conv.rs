@@ -44,7 +44,7 @@ pub const MAX_OUT_CHANNELS: usize = {
 /// one with one input read as it is; the most any spec convolution needs
 /// (9,792 values, 19 KiB: `dec2a`). 0 where the target has no wide tile
 /// ([`mac::WIDE_TILES`]), so that the Cortex-M7's stack holds none.
-pub const BAND_VALUES: usize = if mac::WIDE_TILES {
+pub(crate) const BAND_VALUES: usize = if mac::WIDE_TILES {
     let mut most = 0;
     let mut i = 0;
     while i < crate::arch::LAYER_COUNT {

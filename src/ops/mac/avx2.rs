@@ -9,7 +9,10 @@
 //! of a pixel's column values is then broadcast to all eight lanes and one
 //! `vpmaddwd` (or `vpdpwssd`) accumulates 16 MACs into the eight channels'
 //! sums, which leave the loop as a vector of outputs: no reduction across
-//! lanes, and eight outputs requantized at a time.
+//! lanes, and eight outputs requantized at a time. With AVX-512 VNNI a
+//! 512-bit vector holds two reduction pairs of the eight channels
+//! ([`Wide::pair_words`]), a pixel's four values broadcast as one 64-bit
+//! word, so one `vpdpwssd` accumulates 32 MACs ([`tile_wide_zmm`]).
 
 use super::{Channel, Columns, Kernel, Mac, Output, Quad, Windows, HALVES};
 use crate::arch::{LayerKind, LAYERS, LAYER_COUNT};
