@@ -1231,14 +1231,16 @@ fn banded_row<M: mac::Mac, const UP: bool>(
         if y == 0 {
             band.next = 0;
         }
+        let Some((ring, mirror)) = band.values.split_at_mut_checked(k * row_values) else {
+            return false;
+        };
         while band.next < y + k {
             let j = band.next;
-            let slot = j % k;
-            if let Some(dst) = band.values.get_mut(slot * row_values..(slot + 1) * row_values) {
+            let slot = (j % k) * row_values..(j % k + 1) * row_values;
+            if let (Some(dst), Some(again)) = (ring.get_mut(slot.clone()), mirror.get_mut(slot)) {
                 fill_band_row::<UP>(parts, n, pad, j.wrapping_sub(pad), padding, dst);
+                again.copy_from_slice(dst);
             }
-            band.values
-                .copy_within(slot * row_values..(slot + 1) * row_values, (slot + k) * row_values);
             band.next += 1;
         }
         y % k * row_values

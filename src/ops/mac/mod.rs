@@ -1577,7 +1577,17 @@ mod tests {
                 );
             }
             #[cfg(all(not(eomap_dsp), feature = "std", target_arch = "x86_64"))]
-            for sources in [&one_input[..], sources].into_iter().filter(|s| !s.is_empty()) {
+            for (layout, sources) in [&one_input[..], sources]
+                .into_iter()
+                .filter(|s| !s.is_empty())
+                .enumerate()
+            {
+                // The columns' tile once, the windows in each layout.
+                let check = |got, what| {
+                    if layout == 0 {
+                        check(got, what)
+                    }
+                };
                 let tile = || WideTile(&columns, depth, weights, channels, output);
                 let windows = || WideWindows(sources, weights, depth, channels, output);
                 if std::is_x86_feature_detected!("avx2") {
