@@ -277,12 +277,22 @@ enum eomap_status eomap_model_set_tie_margin(struct eomap_model *model,
 
 // The physics floor of a model with the distributional head into
 // `*steps`: the map is never later than the prior channel's step moved
-// that many steps earlier; -1 for none. `EOMAP_STATUS_BAD_TRADEOFF` for a
+// that many steps earlier; -1 for none. Whether the prior is dilated
+// first: `eomap_model_floor_dilated`. `EOMAP_STATUS_BAD_TRADEOFF` for a
 // model with the map head.
 //
 // # Safety
 // `model` points to an initialized `eomap_model`; `steps` to an `int32_t`.
 enum eomap_status eomap_model_floor(const struct eomap_model *model, int32_t *steps);
+
+// Whether the physics floor of a model with the distributional head
+// dilates the prior first (each cell capped by its drivable neighbours'
+// steps too) into `*dilated`: 1 if so, 0 for a plain floor or none.
+// `EOMAP_STATUS_BAD_TRADEOFF` for a model with the map head.
+//
+// # Safety
+// `model` points to an initialized `eomap_model`; `dilated` to an `int32_t`.
+enum eomap_status eomap_model_floor_dilated(const struct eomap_model *model, int32_t *dilated);
 
 // Sets the physics floor of a model with the distributional head: `steps`
 // 0 to 30 (the map never later than the prior's step moved that much
@@ -292,6 +302,13 @@ enum eomap_status eomap_model_floor(const struct eomap_model *model, int32_t *st
 // # Safety
 // `model` points to an initialized `eomap_model`, not in use by another call.
 enum eomap_status eomap_model_set_floor(struct eomap_model *model, int32_t steps);
+
+// `eomap_model_set_floor` with the prior dilated first: each cell is also
+// capped by the steps of its 3x3 drivable neighbours.
+//
+// # Safety
+// `model` points to an initialized `eomap_model`, not in use by another call.
+enum eomap_status eomap_model_set_dilated_floor(struct eomap_model *model, int32_t steps);
 
 // Empties `scene` around an ego box of `ego_length` x `ego_width` metres.
 //

@@ -385,7 +385,7 @@ pub struct CdfHeadRecord<'a> {
     pub tradeoff: i32,
     /// The tie margin.
     pub tie_margin: cdf_head::TieMargin,
-    /// The physics floor's code ([`floor::steps_of`]).
+    /// The physics floor's code ([`floor::floor_of`]).
     pub floor: u16,
 }
 
@@ -632,23 +632,24 @@ impl<'a> Weights<'a> {
     }
 
     /// The physics floor ([`crate::ops::floor`]): the steps the prior is
-    /// moved earlier, or `None` for no floor (and for the map head).
-    pub fn floor(&self) -> Option<u8> {
+    /// moved earlier and whether it is dilated, or `None` for no floor (and
+    /// for the map head).
+    pub fn floor(&self) -> Option<floor::Floor> {
         match self.head {
             HeadKind::Map => None,
-            HeadKind::Distribution => self.records.get(HEAD_LAYER).and_then(|r| floor::steps_of(r.floor)),
+            HeadKind::Distribution => self.records.get(HEAD_LAYER).and_then(|r| floor::floor_of(r.floor)),
         }
     }
 
-    /// The same weights with the physics floor at `steps` earlier than the
-    /// prior (`None`: no floor), like [`Weights::with_tradeoff`] a decision
-    /// parameter firmware may change at run time. [`Error::BadTradeoff`] for
-    /// a map head or more than [`floor::MAX_STEPS`] steps.
-    pub fn with_floor(mut self, steps: Option<u8>) -> Result<Self, Error> {
+    /// The same weights with the physics floor `floor` (`None`: no floor),
+    /// like [`Weights::with_tradeoff`] a decision parameter firmware may
+    /// change at run time. [`Error::BadTradeoff`] for a map head or more
+    /// than [`floor::MAX_STEPS`] steps.
+    pub fn with_floor(mut self, floor: Option<floor::Floor>) -> Result<Self, Error> {
         let bad = Error::BadTradeoff {
             layer: HEAD_LAYER as u8,
         };
-        let code = floor::code_of(steps).ok_or(bad)?;
+        let code = floor::code_of(floor).ok_or(bad)?;
         if self.head != HeadKind::Distribution {
             return Err(bad);
         }

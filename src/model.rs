@@ -398,8 +398,9 @@ impl<'a> Model<'a> {
                 false => cdf_head::decide_from(c, at.tradeoff, at.tie_margin),
             };
         }
-        if let Some(steps) = self.weights.floor() {
-            floor::floor_by_prior(out.cells_mut(), raster.plane(channel::PRIOR), steps);
+        if let Some(at) = self.weights.floor() {
+            let (prior, drivable) = (raster.plane(channel::PRIOR), raster.plane(channel::DRIVABLE));
+            floor::apply(out.cells_mut(), prior, drivable, at);
         }
         Ok(())
     }
@@ -419,8 +420,8 @@ impl<'a> Model<'a> {
         cdf_head::cdf_head_of_parsed_blob_where(&p, input, prior, out.cells_mut(), |cell| {
             !raster.known_occupied(cell)
         })?;
-        if let Some(steps) = self.weights.floor() {
-            floor::floor_by_prior(out.cells_mut(), prior, steps);
+        if let Some(at) = self.weights.floor() {
+            floor::apply(out.cells_mut(), prior, raster.plane(channel::DRIVABLE), at);
         }
         Ok(())
     }

@@ -378,11 +378,20 @@ fn a_distributional_head_parses_and_its_damage_is_named() {
         refused(&|h| h.set_tradeoff(cdf_head::MAX_TRADEOFF + 1)),
         Error::BadTradeoff { layer: at }
     );
-    // The physics floor: a code past the horizon is refused; one in range reads back.
-    assert_eq!(refused(&|h| h.floor = 32), Error::BadTradeoff { layer: at });
+    // The physics floor: a code past the horizon is refused; one in range
+    // reads back, plain (1 + s) or dilated (32 + s).
+    assert_eq!(refused(&|h| h.floor = 63), Error::BadTradeoff { layer: at });
+    assert_eq!(refused(&|h| h.floor = u16::MAX), Error::BadTradeoff { layer: at });
     let mut floored = layers.clone();
     floored[head].floor = 4;
-    assert_eq!(Weights::parse(&blob::encode(&floored, BITS)).unwrap().floor(), Some(3));
+    let floor_of = |l: &[_]| Weights::parse(&blob::encode(l, BITS)).unwrap().floor();
+    assert_eq!(floor_of(&floored), Some(eomap::ops::floor::Floor::plain(3)));
+    floored[head].floor = 31;
+    assert_eq!(floor_of(&floored), Some(eomap::ops::floor::Floor::plain(30)));
+    floored[head].floor = 32;
+    assert_eq!(floor_of(&floored), Some(eomap::ops::floor::Floor::dilated(0)));
+    floored[head].floor = 62;
+    assert_eq!(floor_of(&floored), Some(eomap::ops::floor::Floor::dilated(30)));
     assert_eq!(weights.floor(), None);
     // Only the distributional head's record has a floor: anywhere else the field is off the spec.
     let mut other = layers.clone();

@@ -6,6 +6,7 @@ use eomap::arch::{self, LayerKind, ATTENTION_POSITIONS, INPUT, LAYERS, NONE};
 use eomap::channel;
 use eomap::geometry::{CELLS, HISTORY_LEN, T};
 use eomap::model::WORKSPACE_BYTES;
+use eomap::ops::floor::Floor;
 use eomap::ops::{add, attention, head, ActivationBits};
 use eomap::scene::{AgentClass, Lane, Pose, Track};
 use eomap::{blob, quant};
@@ -298,9 +299,14 @@ fn reference_predict(layers: &[blob::LayerParams], bits: u32, raster: &Raster) -
         }
     }
     // The physics floor (distributional head, code 1 + s): never later than
-    // the prior's step moved s earlier, the step read back by search.
+    // the prior's step moved s earlier, the step read back by search; from
+    // code 2 + T the dilated floor, read cell by cell by the floor's reference.
     let head = &layers[arch::HEAD_LAYER];
-    if head.floor > 0 && head.sections[1].len() >= 4 * arch::CDF_BINS {
+    let dilated_code = eomap::ops::floor::DILATED_CODE;
+    if head.floor >= dilated_code && head.sections[1].len() >= 4 * arch::CDF_BINS {
+        let s = (head.floor - dilated_code) as u8;
+        eomap::ops::floor::floor_by_dilated_prior_reference(eom.cells_mut(), prior, drivable, s);
+    } else if head.floor > 0 && head.sections[1].len() >= 4 * arch::CDF_BINS {
         let s = head.floor as i64 - 1;
         for (i, cell) in eom.cells_mut().iter_mut().enumerate() {
             if let Some(k) = (0..T).find(|&k| channel::prior_value(k) == prior[i]) {
@@ -481,13 +487,19 @@ fn a_distributional_head_equals_the_reference_interpreter_at_every_tradeoff() {
     let covered = prior.iter().filter(|&&v| channel::prior_step(v).is_some()).count();
     assert!(covered > 20, "{covered} cells under the prior");
     let mut changed = false;
-    for steps in [0u8, 2, 30] {
-        let floored = weights.with_floor(Some(steps)).unwrap();
-        assert_eq!(floored.floor(), Some(steps));
+    let floors = [0u8, 2, 30]
+        .map(Floor::plain)
+        .into_iter()
+        .chain([0u8, 1, 30].map(Floor::dilated));
+    let mut dilated_changed = false;
+    for at in floors {
+        let steps = at.steps;
+        let floored = weights.with_floor(Some(at)).unwrap();
+        assert_eq!(floored.floor(), Some(at));
         let model = Model::new(floored);
         let mut eom = Eom::free();
         model.predict(&raster, &mut ws, &mut eom).unwrap();
-        layers[arch::HEAD_LAYER].floor = 1 + steps as u16;
+        layers[arch::HEAD_LAYER].floor = eomap::ops::floor::code_of(Some(at)).unwrap();
         assert_eq!(eom, reference_predict(&layers, bits.bits(), &raster), "floor {steps}");
         let mut again = Eom::free();
         model.map_at_tradeoff(&raster, &ws, own_tradeoff, &mut again).unwrap();
@@ -499,18 +511,32 @@ fn a_distributional_head_equals_the_reference_interpreter_at_every_tradeoff() {
             }
         }
         changed |= eom != plain;
+        if at.dilated {
+            // Dilated, never later than the plain floor at the same steps.
+            let plain_floor = Model::new(weights.with_floor(Some(Floor::plain(steps))).unwrap());
+            let mut undilated = Eom::free();
+            plain_floor.predict(&raster, &mut ws, &mut undilated).unwrap();
+            assert!(eom.cells().iter().zip(undilated.cells()).all(|(d, u)| d <= u));
+            dilated_changed |= eom != undilated;
+        }
         // Encoded with its floor, the blob parses to the same weights.
         let bytes = blob::encode(&layers, bits);
-        assert_eq!(Weights::parse(&bytes).unwrap().floor(), Some(steps));
+        assert_eq!(Weights::parse(&bytes).unwrap().floor(), Some(at));
     }
     assert!(changed, "no floor changed the map");
+    assert!(dilated_changed, "the dilation changed no cell");
     assert_eq!(
-        weights.with_floor(Some(2)).unwrap().with_floor(None).unwrap().floor(),
+        weights
+            .with_floor(Some(Floor::plain(2)))
+            .unwrap()
+            .with_floor(None)
+            .unwrap()
+            .floor(),
         None
     );
     layers[arch::HEAD_LAYER].floor = 0;
     assert_eq!(
-        weights.with_floor(Some(31)).unwrap_err(),
+        weights.with_floor(Some(Floor::plain(31))).unwrap_err(),
         eomap::Error::BadTradeoff {
             layer: arch::HEAD_LAYER as u8
         }
@@ -527,7 +553,7 @@ fn a_distributional_head_equals_the_reference_interpreter_at_every_tradeoff() {
     assert_eq!(map.head(), arch::HeadKind::Map);
     assert_eq!(map.tradeoff(), None);
     assert!(map.with_tradeoff(1000).is_err());
-    assert!(map.with_floor(Some(0)).is_err() && map.floor().is_none());
+    assert!(map.with_floor(Some(Floor::plain(0))).is_err() && map.floor().is_none());
     let map = Model::new(map);
     map.predict(&raster, &mut ws, &mut Eom::free()).unwrap();
     assert!(matches!(
@@ -795,7 +821,7 @@ fn head_distributions_give_every_decisions_map() {
     );
     for layers in [plain, with_offsets] {
         let bytes = blob::encode(&layers, bits);
-        for floor in [None, Some(1)] {
+        for floor in [None, Some(Floor::plain(1)), Some(Floor::dilated(1))] {
             let model = Model::new(Weights::parse(&bytes).unwrap().with_floor(floor).unwrap());
             model.predict(&raster, &mut ws, &mut Eom::free()).unwrap();
             let mut distributions = vec![[0i32; cdf_head::BINS]; eomap::geometry::CELLS];

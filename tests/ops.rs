@@ -2,6 +2,7 @@
 //! at activation widths from int8 to 13 bits.
 
 use eomap::arch::{self, LayerKind, LAYERS};
+use eomap::geometry::{CELLS, GRID};
 use eomap::ops::{add, attention, cdf_head, conv, head, pool, upsample, ActivationBits, Layout};
 use eomap::quant::quantize_multiplier;
 use fixed::types::U5F3;
@@ -1395,19 +1396,94 @@ fn floor_fast_equals_reference() {
     let mut cells = [U5F3::from_bits(240), U5F3::from_bits(16), U5F3::from_bits(240)];
     floor::floor_by_prior(&mut cells, &[prior_value(10), prior_value(10), 0], 3);
     assert_eq!(cells.map(U5F3::to_bits), [56, 16, 240]);
-    // Codes: 0 none, 1 + s for s steps, nothing past the horizon.
+    // Codes: 0 none, 1 + s for s steps, 32 + s dilated, nothing past the horizon.
+    use floor::Floor;
     assert_eq!(
-        (
-            floor::steps_of(0),
-            floor::steps_of(1),
-            floor::steps_of(31),
-            floor::steps_of(32)
-        ),
-        (None, Some(0), Some(30), None)
+        [0, 1, 31, 32, 62, 63].map(floor::floor_of),
+        [
+            None,
+            Some(Floor::plain(0)),
+            Some(Floor::plain(30)),
+            Some(Floor::dilated(0)),
+            Some(Floor::dilated(30)),
+            None
+        ]
     );
     assert_eq!(
-        (floor::code_of(None), floor::code_of(Some(30)), floor::code_of(Some(31))),
-        (Some(0), Some(31), None)
+        [
+            None,
+            Some(Floor::plain(30)),
+            Some(Floor::plain(31)),
+            Some(Floor::dilated(30)),
+            Some(Floor::dilated(31))
+        ]
+        .map(floor::code_of),
+        [Some(0), Some(31), None, Some(62), None]
     );
-    assert!(floor::valid_code(31) && !floor::valid_code(32));
+    for code in 0..=u16::MAX {
+        let floor = floor::floor_of(code);
+        assert_eq!(floor::valid_code(code), code == 0 || floor.is_some(), "code {code}");
+        if floor.is_some() {
+            assert_eq!(floor::code_of(floor), Some(code), "code {code} round trip");
+        }
+    }
+}
+
+#[test]
+fn dilated_floor_fast_equals_reference() {
+    use eomap::channel::prior_value;
+    use eomap::ops::floor;
+    let mut rng = SmallRng::seed_from_u64(43);
+    for round in 0..100 {
+        // Full planes mostly; short ones now and then (they floor only what they hold).
+        let n = match rng.random_range(0..5) {
+            0 => rng.random_range(0..CELLS),
+            _ => CELLS,
+        };
+        let covered = rng.random_range(0.0..0.5);
+        let prior: Vec<i8> = (0..n)
+            .map(|_| match rng.random_bool(covered) {
+                true => prior_value(rng.random_range(0..30)),
+                false if rng.random_bool(0.05) => rng.random_range(-128i16..=127) as i8,
+                false => 0,
+            })
+            .collect();
+        let on_road = rng.random_range(0.3..1.0);
+        let drivable: Vec<i8> = (0..rng.random_range(n..=CELLS))
+            .map(|_| match rng.random_bool(on_road) {
+                true => 127,
+                false => rng.random_range(-128i16..=0) as i8,
+            })
+            .collect();
+        let cells: Vec<U5F3> = (0..CELLS + rng.random_range(0..3))
+            .map(|_| U5F3::from_bits(rng.random_range(0..=240)))
+            .collect();
+        let steps = rng.random_range(0..=floor::MAX_STEPS);
+        let (mut fast, mut reference, mut plain) = (cells.clone(), cells.clone(), cells.clone());
+        floor::floor_by_dilated_prior(&mut fast, &prior, &drivable, steps);
+        floor::floor_by_dilated_prior_reference(&mut reference, &prior, &drivable, steps);
+        floor::floor_by_prior(&mut plain, &prior, steps);
+        assert_eq!(fast, reference, "round {round}");
+        assert!(
+            fast.iter().zip(&plain).all(|(d, p)| d <= p),
+            "round {round}: the dilated floor never later than the plain one"
+        );
+    }
+    // A hand case: one covered cell at step 10, drivable everywhere but (0, 2).
+    let mut prior = vec![0i8; CELLS];
+    prior[GRID + 1] = prior_value(10);
+    let mut drivable = vec![127i8; CELLS];
+    drivable[2] = 0;
+    let mut cells = vec![U5F3::from_bits(240); CELLS];
+    floor::floor_by_dilated_prior(&mut cells, &prior, &drivable, 3);
+    let bits = |r: usize, c: usize| cells[r * GRID + c].to_bits();
+    // Its 3x3 neighbourhood takes step 7; (0, 2) too, being next to it (only the
+    // neighbour giving the step must be drivable); one further, nothing.
+    assert_eq!([bits(0, 0), bits(0, 2), bits(2, 2), bits(1, 1)], [56; 4]);
+    assert_eq!([bits(0, 3), bits(3, 1)], [240; 2]);
+    // Off-road, the covered cell spreads nothing, but still caps itself.
+    drivable[GRID + 1] = 0;
+    let mut cells = vec![U5F3::from_bits(240); CELLS];
+    floor::floor_by_dilated_prior(&mut cells, &prior, &drivable, 3);
+    assert_eq!([cells[0].to_bits(), cells[GRID + 1].to_bits()], [240, 56]);
 }

@@ -585,7 +585,8 @@ pub unsafe extern "C" fn eomap_model_set_tie_margin(
 
 /// The physics floor of a model with the distributional head into
 /// `*steps`: the map is never later than the prior channel's step moved
-/// that many steps earlier; -1 for none. `EOMAP_STATUS_BAD_TRADEOFF` for a
+/// that many steps earlier; -1 for none. Whether the prior is dilated
+/// first: `eomap_model_floor_dilated`. `EOMAP_STATUS_BAD_TRADEOFF` for a
 /// model with the map head.
 ///
 /// # Safety
@@ -602,7 +603,31 @@ pub unsafe extern "C" fn eomap_model_floor(model: *const eomap_model, steps: *mu
             }
             .into());
         }
-        *out = weights.floor().map_or(-1, i32::from);
+        *out = weights.floor().map_or(-1, |f| i32::from(f.steps));
+        Ok(())
+    })())
+}
+
+/// Whether the physics floor of a model with the distributional head
+/// dilates the prior first (each cell capped by its drivable neighbours'
+/// steps too) into `*dilated`: 1 if so, 0 for a plain floor or none.
+/// `EOMAP_STATUS_BAD_TRADEOFF` for a model with the map head.
+///
+/// # Safety
+/// `model` points to an initialized `eomap_model`; `dilated` to an `int32_t`.
+#[no_mangle]
+pub unsafe extern "C" fn eomap_model_floor_dilated(model: *const eomap_model, dilated: *mut i32) -> eomap_status {
+    status((|| {
+        // SAFETY: per the contract above.
+        let (storage, out) = unsafe { (from_ptr(model)?, from_mut(dilated)?) };
+        let weights = model_of(storage)?.weights();
+        if weights.head() != eomap::arch::HeadKind::Distribution {
+            return Err(Error::BadTradeoff {
+                layer: eomap::arch::HEAD_LAYER as u8,
+            }
+            .into());
+        }
+        *out = weights.floor().is_some_and(|f| f.dilated).into();
         Ok(())
     })())
 }
@@ -616,17 +641,40 @@ pub unsafe extern "C" fn eomap_model_floor(model: *const eomap_model, steps: *mu
 /// `model` points to an initialized `eomap_model`, not in use by another call.
 #[no_mangle]
 pub unsafe extern "C" fn eomap_model_set_floor(model: *mut eomap_model, steps: i32) -> eomap_status {
+    // SAFETY: per the contract above.
+    unsafe { set_floor(model, steps, false) }
+}
+
+/// `eomap_model_set_floor` with the prior dilated first: each cell is also
+/// capped by the steps of its 3x3 drivable neighbours.
+///
+/// # Safety
+/// `model` points to an initialized `eomap_model`, not in use by another call.
+#[no_mangle]
+pub unsafe extern "C" fn eomap_model_set_dilated_floor(model: *mut eomap_model, steps: i32) -> eomap_status {
+    // SAFETY: per the contract above.
+    unsafe { set_floor(model, steps, true) }
+}
+
+/// Both floor setters: `steps` -1 for none.
+///
+/// # Safety
+/// As theirs.
+unsafe fn set_floor(model: *mut eomap_model, steps: i32, dilated: bool) -> eomap_status {
     status((|| {
-        // SAFETY: per the contract above.
+        // SAFETY: per the callers' contract.
         let storage = unsafe { from_mut(model)? };
         let bad = Error::BadTradeoff {
             layer: eomap::arch::HEAD_LAYER as u8,
         };
-        let steps = match steps {
+        let floor = match steps {
             -1 => None,
-            s => Some(u8::try_from(s).map_err(|_| bad)?),
+            s => Some(eomap::ops::floor::Floor {
+                steps: u8::try_from(s).map_err(|_| bad)?,
+                dilated,
+            }),
         };
-        change_weights(storage, |w| w.with_floor(steps))
+        change_weights(storage, |w| w.with_floor(floor))
     })())
 }
 

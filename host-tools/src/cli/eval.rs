@@ -197,13 +197,16 @@ pub fn eval(data_dir: &Path, o: &EvalOptions<'_>) -> Result<bool> {
         _ => None,
     };
     // A blob's physics floor is a decision rule, not part of the network: the float model gets it too.
-    if let Some(steps) = int8_method.as_ref().and_then(Int8::floor) {
+    if let Some(floor) = int8_method.as_ref().and_then(Int8::floor) {
         if float_method
             .as_ref()
             .is_some_and(|f| f.head() == eomap::arch::HeadKind::Distribution)
         {
-            println!("the blob's physics floor ({steps} steps earlier than the prior) is applied to the float model's maps too");
-            float_method = float_method.map(|f| f.with_floor(Some(steps)));
+            println!(
+                "the blob's physics floor ({}) is applied to the float model's maps too",
+                crate::eval::frontier::describe_floor(floor)
+            );
+            float_method = float_method.map(|f| f.with_floor(Some(floor)));
         }
     }
     // The agreement is held between one model's two forms only.

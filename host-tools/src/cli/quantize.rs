@@ -59,6 +59,10 @@ pub struct QuantizeArgs {
     /// helps). The report below is of the network, without the floor.
     #[arg(long, value_name = "STEPS", value_parser = clap::value_parser!(u8).range(0..=30))]
     pub floor: Option<u8>,
+    /// With --floor: dilate the prior first, each cell capped by the steps
+    /// of its 3x3 drivable neighbours too (the physics baselines' dilation).
+    #[arg(long, requires = "floor")]
+    pub floor_dilated: bool,
     /// The distributional head's tie margin `DELTA,PER_STEP`, probabilities in [0, 1]: the map is
     /// the earliest step whose expected cost is within DELTA + PER_STEP x (steps earlier) of the
     /// lowest (`eomap::ops::cdf_head`); `0,0` for none [default: of those tried that keep int8
@@ -151,8 +155,12 @@ impl QuantizeArgs {
             None => None,
         };
         let q = crate::quantize::quantize_with_tie_set(&model, &data, tie_set.as_ref(), options)?;
-        let blob = match self.floor {
-            Some(steps) => crate::quantize::with_floor(&q.blob, Some(steps))?,
+        let floor = self.floor.map(|steps| eomap::ops::floor::Floor {
+            steps,
+            dilated: self.floor_dilated,
+        });
+        let blob = match floor {
+            Some(floor) => crate::quantize::with_floor(&q.blob, Some(floor))?,
             None => q.blob.clone(),
         };
         pending.set(&blob)?;
@@ -164,8 +172,12 @@ impl QuantizeArgs {
         if let Some(sig) = self.sign.as_ref().map(|_| crate::signing::signature_path(out)) {
             println!("signed: {}", sig.display());
         }
-        if let Some(steps) = self.floor {
-            println!("physics floor written: the map never later than the prior's step moved {steps} earlier");
+        if let Some(floor) = floor {
+            println!(
+                "physics floor written: the map never later than the prior's step moved {} earlier{}",
+                floor.steps,
+                if floor.dilated { ", the prior dilated first" } else { "" }
+            );
         }
         let bits = activation_bits.bits();
         println!(

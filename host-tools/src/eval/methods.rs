@@ -5,6 +5,7 @@
 use crate::data::shard::Shard;
 use crate::eval::baselines::{self, Baseline};
 use anyhow::{Context, Result};
+use eomap::ops::floor::Floor;
 use rayon::prelude::*;
 use std::path::Path;
 
@@ -97,18 +98,18 @@ impl<'a> Int8<'a> {
     }
 
     /// The physics floor the blob holds ([`eomap::Weights::floor`]).
-    pub fn floor(&self) -> Option<u8> {
+    pub fn floor(&self) -> Option<Floor> {
         self.model.weights().floor()
     }
 
-    /// The same blob with the physics floor at `steps` (`None`: none), as
+    /// The same blob with the physics floor `floor` (`None`: none), as
     /// firmware would set it ([`eomap::Weights::with_floor`]).
-    pub fn with_floor(&self, steps: Option<u8>) -> Result<Self> {
+    pub fn with_floor(&self, floor: Option<Floor>) -> Result<Self> {
         let weights = self
             .model
             .weights()
-            .with_floor(steps)
-            .map_err(|e| anyhow::anyhow!("floor {steps:?}: {e}"))?;
+            .with_floor(floor)
+            .map_err(|e| anyhow::anyhow!("floor {floor:?}: {e}"))?;
         Ok(Self {
             model: eomap::Model::new(weights),
         })

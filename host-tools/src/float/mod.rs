@@ -22,7 +22,7 @@ use std::path::Path;
 pub struct FloatMethod {
     model: FloatModel,
     /// The physics floor its maps get, as the kernel's (`eomap::ops::floor`).
-    floor: Option<u8>,
+    floor: Option<eomap::ops::floor::Floor>,
 }
 
 impl FloatMethod {
@@ -39,11 +39,11 @@ impl FloatMethod {
         self.model.head.kind()
     }
 
-    /// The same model with its maps floored by the physics prior at `steps`
-    /// (a blob's floor, so that float and int8 are compared with the same
+    /// The same model with its maps floored by the physics prior as `floor`
+    /// says (a blob's floor, so that float and int8 are compared with the same
     /// decision rule).
-    pub fn with_floor(self, steps: Option<u8>) -> Self {
-        Self { floor: steps, ..self }
+    pub fn with_floor(self, floor: Option<eomap::ops::floor::Floor>) -> Self {
+        Self { floor, ..self }
     }
 
     /// Its [`CrossEntropy`] over `data` (`None` for a map head).
@@ -60,8 +60,8 @@ impl Method for FloatMethod {
         let x = model::input_tensor(&[data.input(i)], &candle_core::Device::Cpu)?;
         let out = self.model.forward(&x, false)?;
         let mut bits = model::to_bits(&out.steps)?.remove(0);
-        if let Some(steps) = self.floor {
-            crate::eval::frontier::floor_by_prior(&mut bits, data.input(i), steps);
+        if let Some(floor) = self.floor {
+            crate::eval::frontier::floor_by_prior(&mut bits, data.input(i), floor);
         }
         Ok(bits)
     }

@@ -390,13 +390,13 @@ pub fn quantize_with_tie_set(
     })
 }
 
-/// `blob` with the physics floor at `steps` earlier than the prior (`None`:
-/// none) written into its head record ([`eomap::Weights::with_floor`]),
-/// re-encoded and checked: every other byte's meaning is kept.
-pub fn with_floor(blob: &[u8], steps: Option<u8>) -> Result<Vec<u8>> {
-    let out = rewrite(blob, |w| w.with_floor(steps)).with_context(|| format!("physics floor {steps:?}"))?;
+/// `blob` with the physics floor `floor` (`None`: none) written into its
+/// head record ([`eomap::Weights::with_floor`]), re-encoded and checked:
+/// every other byte's meaning is kept.
+pub fn with_floor(blob: &[u8], floor: Option<eomap::ops::floor::Floor>) -> Result<Vec<u8>> {
+    let out = rewrite(blob, |w| w.with_floor(floor)).with_context(|| format!("physics floor {floor:?}"))?;
     let again = eomap::Weights::parse(&out).map_err(|e| anyhow::anyhow!("re-encoded blob: {e}"))?;
-    anyhow::ensure!(again.floor() == steps, "the floor did not survive encoding");
+    anyhow::ensure!(again.floor() == floor, "the floor did not survive encoding");
     Ok(out)
 }
 

@@ -6,6 +6,7 @@ use crate::data::shard::Shard;
 use crate::eval::baselines::{self, Baseline};
 use crate::eval::{inflow, oracle};
 use eomap::geometry::{CELLS, GRID};
+use eomap::ops::floor::Floor;
 use fixed::types::U5F3;
 use rayon::prelude::*;
 
@@ -76,7 +77,15 @@ pub fn knobs(base: &Base) -> Vec<Knob> {
         Base::Oracle { decisions, .. } => decisions.iter().map(|&(lambda, _)| Knob::Tradeoff { lambda }).collect(),
         Base::CdfFloor(maps) => maps
             .iter()
-            .flat_map(|(l, _)| FLOOR_STEPS.map(|steps| Knob::TradeoffFloor { lambda: *l, steps }))
+            .flat_map(|(l, _)| {
+                FLOOR_STEPS.into_iter().flat_map(move |steps| {
+                    [false, true].map(|dilate| Knob::TradeoffFloor {
+                        lambda: *l,
+                        steps,
+                        dilate,
+                    })
+                })
+            })
             .collect(),
         // From the whole horizon later (every entry but 0 at `T`) to 5 steps earlier.
         Base::Int8(_) => (-(FREE as i16)..=40)
@@ -127,18 +136,47 @@ pub fn lower_table(bits: &[u8], eighths: i16) -> Vec<u8> {
 }
 
 /// Never later than the physics prior: the kernel's floor
-/// ([`eomap::ops::floor::floor_by_prior`]) on a map of U5F3 bits, with the
-/// prior plane of `raster` (channel-major values); a raster too short to
-/// hold the plane floors nothing.
-pub fn floor_by_prior(bits: &mut [u8], raster: &[i8], steps: u8) {
-    let prior = raster
-        .get(eomap::channel::PRIOR * CELLS..(eomap::channel::PRIOR + 1) * CELLS)
-        .unwrap_or_default();
+/// ([`eomap::ops::floor::apply`]) on a map of U5F3 bits, with the prior and
+/// drivable planes of `raster` (channel-major values); a raster too short
+/// to hold the planes floors nothing.
+pub fn floor_by_prior(bits: &mut [u8], raster: &[i8], floor: Floor) {
+    let plane = |c: usize| raster.get(c * CELLS..(c + 1) * CELLS);
+    let (Some(prior), Some(drivable)) = (plane(eomap::channel::PRIOR), plane(eomap::channel::DRIVABLE)) else {
+        return;
+    };
     let mut cells: Vec<U5F3> = bits.iter().map(|&b| U5F3::from_bits(b)).collect();
-    eomap::ops::floor::floor_by_prior(&mut cells, prior, steps);
+    eomap::ops::floor::apply(&mut cells, prior, drivable, floor);
     for (b, c) in bits.iter_mut().zip(cells) {
         *b = c.to_bits();
     }
+}
+
+/// Each cell's cap under the floor at 0 steps (dilated or not), [`FREE`]
+/// where there is none: the kernel's floor of the free map. With
+/// [`floor_by_caps`] it floors many maps of one sample at any steps.
+pub fn floor_caps(raster: &[i8], dilated: bool) -> Vec<u8> {
+    let mut caps = vec![FREE; CELLS];
+    floor_by_prior(&mut caps, raster, Floor { steps: 0, dilated });
+    caps
+}
+
+/// [`floor_by_prior`] at `steps` from the caps [`floor_caps`] made: each
+/// cell below [`FREE`] there caps the map at its value `steps` earlier.
+pub fn floor_by_caps(bits: &mut [u8], caps: &[u8], steps: u8) {
+    for (b, &c) in bits.iter_mut().zip(caps) {
+        if c < FREE {
+            *b = (*b).min(c.saturating_sub(8 * steps));
+        }
+    }
+}
+
+/// Short text for a floor, as tables print it.
+pub fn describe_floor(floor: Floor) -> String {
+    format!(
+        "CM floor -{}{}",
+        floor.steps,
+        if floor.dilated { ", dilated" } else { "" }
+    )
 }
 
 /// Sample `i`'s map of `base` at `knob`.
@@ -171,13 +209,20 @@ pub(super) fn map_at(base: &Base, knob: Knob, data: &Shard, i: usize) -> Vec<u8>
             .zip(keys.get(i))
             .map(|((_, d), k)| d.map(data, i, k))
             .unwrap_or_default(),
-        (Base::CdfFloor(maps), Knob::TradeoffFloor { lambda, steps }) => {
+        (
+            Base::CdfFloor(maps),
+            Knob::TradeoffFloor {
+                lambda,
+                steps,
+                dilate: d,
+            },
+        ) => {
             let mut m = maps
                 .iter()
                 .find(|(l, _)| *l == lambda)
                 .map(|(_, m)| m[i].clone())
                 .unwrap_or_default();
-            floor_by_prior(&mut m, data.input(i), steps);
+            floor_by_prior(&mut m, data.input(i), Floor { steps, dilated: d });
             m
         }
         _ => Vec::new(),
@@ -197,16 +242,45 @@ mod tests {
         prior[1] = prior_value(2); // covered at step 2
         prior[2] = prior_value(20);
         let mut bits = vec![240u8, 240, 40, 240];
-        floor_by_prior(&mut bits, &raster, 3);
+        floor_by_prior(&mut bits, &raster, Floor::plain(3));
         // Step 10 - 3 = 7, step 2 - 3 clamps to 0, an earlier map (5) stays, an uncovered cell stays free.
         assert_eq!(bits, [56, 0, 40, 240]);
         let mut bits = vec![240u8; 4];
-        floor_by_prior(&mut bits, &raster, 0);
+        floor_by_prior(&mut bits, &raster, Floor::plain(0));
         assert_eq!(bits, [80, 16, 160, 240]);
         // A short raster floors nothing rather than panicking.
         let mut bits = vec![240u8; 4];
-        floor_by_prior(&mut bits, &raster[..10], 0);
+        floor_by_prior(&mut bits, &raster[..10], Floor::plain(0));
         assert_eq!(bits, [240; 4]);
+    }
+
+    #[test]
+    fn caps_floor_as_the_kernel_floors() {
+        use rand::{rngs::SmallRng, Rng, SeedableRng};
+        let mut rng = SmallRng::seed_from_u64(7);
+        for _ in 0..20 {
+            let mut raster = vec![0i8; COUNT * CELLS];
+            for v in &mut raster[eomap::channel::DRIVABLE * CELLS..(eomap::channel::DRIVABLE + 1) * CELLS] {
+                *v = if rng.random_bool(0.7) { 127 } else { 0 };
+            }
+            for v in &mut raster[PRIOR * CELLS..(PRIOR + 1) * CELLS] {
+                *v = if rng.random_bool(0.2) {
+                    prior_value(rng.random_range(0..30))
+                } else {
+                    0
+                };
+            }
+            let map: Vec<u8> = (0..CELLS).map(|_| rng.random_range(0..=FREE)).collect();
+            for dilated in [false, true] {
+                let caps = floor_caps(&raster, dilated);
+                for steps in [0, 1, 4, 30] {
+                    let (mut by_caps, mut by_kernel) = (map.clone(), map.clone());
+                    floor_by_caps(&mut by_caps, &caps, steps);
+                    floor_by_prior(&mut by_kernel, &raster, Floor { steps, dilated });
+                    assert_eq!(by_caps, by_kernel, "dilated {dilated}, steps {steps}");
+                }
+            }
+        }
     }
 
     #[test]

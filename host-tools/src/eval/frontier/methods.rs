@@ -112,7 +112,11 @@ impl Methods<'_> {
                 Some(lambda) => {
                     let maps = model.tradeoff_maps(chunk, &cdf_tradeoffs(lambda))?;
                     let floored = self.floor.then(|| {
-                        let shipped = Knob::TradeoffFloor { lambda, steps: 0 };
+                        let shipped = Knob::TradeoffFloor {
+                            lambda,
+                            steps: 0,
+                            dilate: false,
+                        };
                         MethodBase::new("float+cm", Base::CdfFloor(maps.clone()), Some(shipped))
                     });
                     out.push(MethodBase::new(
@@ -149,7 +153,8 @@ impl Methods<'_> {
                     if let Some(maps) = floored {
                         let shipped = Knob::TradeoffFloor {
                             lambda,
-                            steps: int8.floor().unwrap_or(0),
+                            steps: int8.floor().map_or(0, |f| f.steps),
+                            dilate: int8.floor().is_some_and(|f| f.dilated),
                         };
                         out.push(MethodBase::new("int8+cm", Base::CdfFloor(maps), Some(shipped)));
                     }

@@ -30,7 +30,7 @@ mod points;
 mod sums;
 mod tables;
 
-pub use knobs::{dilate, floor_by_prior, knobs, lower_table, rule_bases, shift, Base, FLOOR_STEPS};
+pub use knobs::{describe_floor, dilate, floor_by_prior, knobs, lower_table, rule_bases, shift, Base, FLOOR_STEPS};
 pub use methods::{
     cdf_tradeoffs, measure, oracle_decisions, tradeoff_grid, FloatMaps, Measured, Methods, CHUNK_SAMPLES, FLOAT_SHIFTS,
 };
@@ -92,6 +92,9 @@ pub enum Knob {
         lambda: f64,
         /// Steps the prior's step is moved earlier.
         steps: u8,
+        /// Whether the prior is first spread to its 3x3 drivable
+        /// neighbourhood, as the physics baselines' dilation spreads a map.
+        dilate: bool,
     },
 }
 
@@ -104,7 +107,10 @@ impl Knob {
             Knob::HeadBias { logits } => format!("bias {:+.2}", -logits),
             Knob::Tradeoff { lambda } => format!("lambda {lambda:.2e}"),
             Knob::HeadOffset { eighths } => format!("offset {eighths}/8"),
-            Knob::TradeoffFloor { lambda, steps } => format!("lambda {lambda:.2e}, CM floor -{steps}"),
+            Knob::TradeoffFloor { lambda, steps, dilate } => format!(
+                "lambda {lambda:.2e}, {}",
+                describe_floor(eomap::ops::floor::Floor { steps, dilated: dilate })
+            ),
         }
     }
 }

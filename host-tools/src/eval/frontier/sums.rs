@@ -1,7 +1,7 @@
 //! Each knob's metrics summed over a set as its chunks stream by, and the
 //! curve made of them.
 
-use super::knobs::{dilate, knobs, map_at, shift, Base};
+use super::knobs::{dilate, floor_by_caps, floor_caps, knobs, map_at, shift, Base};
 use super::points::{best_case_within, least_aggressive_meeting, lowest_mr_within, Curve, Point};
 use super::{Knob, BUDGETS, FREE, MR_TARGETS};
 use crate::data::shard::Shard;
@@ -153,6 +153,27 @@ fn for_each_knob_map(
                 if let Some(map) = maps.iter().find(|(s, _)| *s == at).and_then(|(_, m)| m.get(i)) {
                     f(k, map);
                 }
+            }
+        }
+        Base::CdfFloor(maps) => {
+            let raster = data.input(i);
+            let mut caps: [Option<Vec<u8>>; 2] = [None, None];
+            for (k, &knob) in knobs.iter().enumerate() {
+                let Knob::TradeoffFloor {
+                    lambda,
+                    steps,
+                    dilate: d,
+                } = knob
+                else {
+                    continue;
+                };
+                let Some(map) = maps.iter().find(|(l, _)| *l == lambda).and_then(|(_, m)| m.get(i)) else {
+                    continue;
+                };
+                let caps = caps[usize::from(d)].get_or_insert_with(|| floor_caps(raster, d));
+                let mut m = map.clone();
+                floor_by_caps(&mut m, caps, steps);
+                f(k, &m);
             }
         }
         _ => {
