@@ -24,7 +24,8 @@ pub enum Base {
     Int8(Vec<Vec<u8>>),
     /// A distributional model's maps (float, or int8 without its floor) for
     /// each trade-off tried, to be floored by the prior channel at each of
-    /// [`FLOOR_STEPS`], as the kernel floors them ([`floor_by_prior`]).
+    /// [`FLOOR_STEPS`], plain and dilated, as the kernel floors them
+    /// ([`floor_by_prior`]).
     CdfFloor(Vec<(f64, Vec<Vec<u8>>)>),
     /// The seen-future oracle ([`oracle`]): every sample's cell keys, and
     /// the decisions of its arrival table (counted on the calibration set,
