@@ -4,7 +4,8 @@
 
 use criterion::{criterion_group, Criterion, Throughput};
 use eomap::geometry::{Point, HISTORY_LEN};
-use eomap::ops::conv;
+use eomap::channel;
+use eomap::ops::{conv, floor};
 use eomap::scene::{AgentClass, Lane, Pose, Track};
 use eomap::{arch, blob::testing::random_blob, Eom, Model, Raster, Scene, Weights, Workspace};
 use std::hint::black_box;
@@ -77,6 +78,22 @@ fn bench(c: &mut Criterion) {
     });
     group.bench_function("reference", |b| {
         b.iter(|| conv::conv2d_reference(&p, &[black_box(&input)], &mut out).unwrap())
+    });
+    group.finish();
+
+    // The physics floors after the head, on the scene's raster: plain, dilated, and the
+    // dilated floor's reference, in one run.
+    let (prior, drivable) = (raster.plane(channel::PRIOR), raster.plane(channel::DRIVABLE));
+    let mut cells = eom.cells().to_vec();
+    let mut group = c.benchmark_group("floor (one map)");
+    group.bench_function("plain", |b| {
+        b.iter(|| floor::floor_by_prior(&mut cells, black_box(prior), 2))
+    });
+    group.bench_function("dilated", |b| {
+        b.iter(|| floor::floor_by_dilated_prior(&mut cells, black_box(prior), drivable, 2))
+    });
+    group.bench_function("dilated, reference", |b| {
+        b.iter(|| floor::floor_by_dilated_prior_reference(&mut cells, black_box(prior), drivable, 2))
     });
     group.finish();
 }
