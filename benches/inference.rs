@@ -3,8 +3,8 @@
 //! table: `cargo bench -p eomap --bench inference`.
 
 use criterion::{criterion_group, Criterion, Throughput};
-use eomap::geometry::{Point, HISTORY_LEN};
 use eomap::channel;
+use eomap::geometry::{Point, HISTORY_LEN};
 use eomap::ops::{conv, floor};
 use eomap::scene::{AgentClass, Lane, Pose, Track};
 use eomap::{arch, blob::testing::random_blob, Eom, Model, Raster, Scene, Weights, Workspace};

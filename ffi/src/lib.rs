@@ -593,19 +593,8 @@ pub unsafe extern "C" fn eomap_model_set_tie_margin(
 /// `model` points to an initialized `eomap_model`; `steps` to an `int32_t`.
 #[no_mangle]
 pub unsafe extern "C" fn eomap_model_floor(model: *const eomap_model, steps: *mut i32) -> eomap_status {
-    status((|| {
-        // SAFETY: per the contract above.
-        let (storage, out) = unsafe { (from_ptr(model)?, from_mut(steps)?) };
-        let weights = model_of(storage)?.weights();
-        if weights.head() != eomap::arch::HeadKind::Distribution {
-            return Err(Error::BadTradeoff {
-                layer: eomap::arch::HEAD_LAYER as u8,
-            }
-            .into());
-        }
-        *out = weights.floor().map_or(-1, |f| i32::from(f.steps));
-        Ok(())
-    })())
+    // SAFETY: per the contract above.
+    unsafe { read_floor(model, steps, |f| f.map_or(-1, |f| i32::from(f.steps))) }
 }
 
 /// Whether the physics floor of a model with the distributional head
@@ -617,9 +606,23 @@ pub unsafe extern "C" fn eomap_model_floor(model: *const eomap_model, steps: *mu
 /// `model` points to an initialized `eomap_model`; `dilated` to an `int32_t`.
 #[no_mangle]
 pub unsafe extern "C" fn eomap_model_floor_dilated(model: *const eomap_model, dilated: *mut i32) -> eomap_status {
+    // SAFETY: per the contract above.
+    unsafe { read_floor(model, dilated, |f| f.is_some_and(|f| f.dilated).into()) }
+}
+
+/// Both floor getters: `*out = read(the floor)`, `EOMAP_STATUS_BAD_TRADEOFF`
+/// for a model with the map head.
+///
+/// # Safety
+/// As theirs.
+unsafe fn read_floor(
+    model: *const eomap_model,
+    out: *mut i32,
+    read: impl FnOnce(Option<eomap::ops::floor::Floor>) -> i32,
+) -> eomap_status {
     status((|| {
-        // SAFETY: per the contract above.
-        let (storage, out) = unsafe { (from_ptr(model)?, from_mut(dilated)?) };
+        // SAFETY: per the callers' contract.
+        let (storage, out) = unsafe { (from_ptr(model)?, from_mut(out)?) };
         let weights = model_of(storage)?.weights();
         if weights.head() != eomap::arch::HeadKind::Distribution {
             return Err(Error::BadTradeoff {
@@ -627,7 +630,7 @@ pub unsafe extern "C" fn eomap_model_floor_dilated(model: *const eomap_model, di
             }
             .into());
         }
-        *out = weights.floor().is_some_and(|f| f.dilated).into();
+        *out = read(weights.floor());
         Ok(())
     })())
 }
