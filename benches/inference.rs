@@ -81,19 +81,21 @@ fn bench(c: &mut Criterion) {
     });
     group.finish();
 
-    // The physics floors after the head, on the scene's raster: plain, dilated, and the
-    // dilated floor's reference, in one run.
+    // The physics floors after the head, on the scene's raster: plain, dilated by one and
+    // two cells, and the dilated floor's reference, in one run.
     let (prior, drivable) = (raster.plane(channel::PRIOR), raster.plane(channel::DRIVABLE));
     let mut cells = eom.cells().to_vec();
     let mut group = c.benchmark_group("floor (one map)");
     group.bench_function("plain", |b| {
         b.iter(|| floor::floor_by_prior(&mut cells, black_box(prior), 2))
     });
-    group.bench_function("dilated", |b| {
-        b.iter(|| floor::floor_by_dilated_prior(&mut cells, black_box(prior), drivable, 2))
-    });
-    group.bench_function("dilated, reference", |b| {
-        b.iter(|| floor::floor_by_dilated_prior_reference(&mut cells, black_box(prior), drivable, 2))
+    for dilation in 1..=floor::MAX_DILATION {
+        group.bench_function(format!("dilated {dilation}"), |b| {
+            b.iter(|| floor::floor_by_dilated_prior(&mut cells, black_box(prior), drivable, 2, dilation))
+        });
+    }
+    group.bench_function("dilated 1, reference", |b| {
+        b.iter(|| floor::floor_by_dilated_prior_reference(&mut cells, black_box(prior), drivable, 2, 1))
     });
     group.finish();
 }

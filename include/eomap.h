@@ -277,22 +277,22 @@ enum eomap_status eomap_model_set_tie_margin(struct eomap_model *model,
 
 // The physics floor of a model with the distributional head into
 // `*steps`: the map is never later than the prior channel's step moved
-// that many steps earlier; -1 for none. Whether the prior is dilated
-// first: `eomap_model_floor_dilated`. `EOMAP_STATUS_BAD_TRADEOFF` for a
-// model with the map head.
+// that many steps earlier; -1 for none. By how many cells the prior is
+// dilated first: `eomap_model_floor_dilation`. `EOMAP_STATUS_BAD_TRADEOFF`
+// for a model with the map head.
 //
 // # Safety
 // `model` points to an initialized `eomap_model`; `steps` to an `int32_t`.
 enum eomap_status eomap_model_floor(const struct eomap_model *model, int32_t *steps);
 
-// Whether the physics floor of a model with the distributional head
-// dilates the prior first (each cell capped by its drivable neighbours'
-// steps too) into `*dilated`: 1 if so, 0 for a plain floor or none.
+// By how many cells the physics floor of a model with the distributional
+// head dilates the prior first (each pass, a cell capped by its drivable
+// 3x3 neighbours' steps too) into `*cells`: 0 for a plain floor or none.
 // `EOMAP_STATUS_BAD_TRADEOFF` for a model with the map head.
 //
 // # Safety
-// `model` points to an initialized `eomap_model`; `dilated` to an `int32_t`.
-enum eomap_status eomap_model_floor_dilated(const struct eomap_model *model, int32_t *dilated);
+// `model` points to an initialized `eomap_model`; `cells` to an `int32_t`.
+enum eomap_status eomap_model_floor_dilation(const struct eomap_model *model, int32_t *cells);
 
 // Sets the physics floor of a model with the distributional head: `steps`
 // 0 to 30 (the map never later than the prior's step moved that much
@@ -303,12 +303,16 @@ enum eomap_status eomap_model_floor_dilated(const struct eomap_model *model, int
 // `model` points to an initialized `eomap_model`, not in use by another call.
 enum eomap_status eomap_model_set_floor(struct eomap_model *model, int32_t steps);
 
-// `eomap_model_set_floor` with the prior dilated first: each cell is also
-// capped by the steps of its 3x3 drivable neighbours.
+// `eomap_model_set_floor` with the prior dilated by `cells` (0 to 2)
+// first: each pass, each cell is also capped by the steps of its 3x3
+// drivable neighbours. `EOMAP_STATUS_BAD_TRADEOFF` (the model unchanged)
+// for `cells` out of range too.
 //
 // # Safety
 // `model` points to an initialized `eomap_model`, not in use by another call.
-enum eomap_status eomap_model_set_dilated_floor(struct eomap_model *model, int32_t steps);
+enum eomap_status eomap_model_set_dilated_floor(struct eomap_model *model,
+                                                int32_t steps,
+                                                int32_t cells);
 
 // Empties `scene` around an ego box of `ego_length` x `ego_width` metres.
 //

@@ -632,7 +632,7 @@ impl<'a> Weights<'a> {
     }
 
     /// The physics floor ([`crate::ops::floor`]): the steps the prior is
-    /// moved earlier and whether it is dilated, or `None` for no floor (and
+    /// moved earlier and the cells it is dilated by, or `None` for no floor (and
     /// for the map head).
     pub fn floor(&self) -> Option<floor::Floor> {
         match self.head {

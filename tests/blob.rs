@@ -379,8 +379,8 @@ fn a_distributional_head_parses_and_its_damage_is_named() {
         Error::BadTradeoff { layer: at }
     );
     // The physics floor: a code past the horizon is refused; one in range
-    // reads back, plain (1 + s) or dilated (32 + s).
-    assert_eq!(refused(&|h| h.floor = 63), Error::BadTradeoff { layer: at });
+    // reads back, plain (1 + s) or dilated by d cells (1 + 31 d + s).
+    assert_eq!(refused(&|h| h.floor = 94), Error::BadTradeoff { layer: at });
     assert_eq!(refused(&|h| h.floor = u16::MAX), Error::BadTradeoff { layer: at });
     let mut floored = layers.clone();
     floored[head].floor = 4;
@@ -389,9 +389,9 @@ fn a_distributional_head_parses_and_its_damage_is_named() {
     floored[head].floor = 31;
     assert_eq!(floor_of(&floored), Some(eomap::ops::floor::Floor::plain(30)));
     floored[head].floor = 32;
-    assert_eq!(floor_of(&floored), Some(eomap::ops::floor::Floor::dilated(0)));
-    floored[head].floor = 62;
-    assert_eq!(floor_of(&floored), Some(eomap::ops::floor::Floor::dilated(30)));
+    assert_eq!(floor_of(&floored), Some(eomap::ops::floor::Floor::dilated(0, 1)));
+    floored[head].floor = 93;
+    assert_eq!(floor_of(&floored), Some(eomap::ops::floor::Floor::dilated(30, 2)));
     assert_eq!(weights.floor(), None);
     // Only the distributional head's record has a floor: anywhere else the field is off the spec.
     let mut other = layers.clone();

@@ -300,12 +300,13 @@ fn reference_predict(layers: &[blob::LayerParams], bits: u32, raster: &Raster) -
     }
     // The physics floor (distributional head, code 1 + s): never later than
     // the prior's step moved s earlier, the step read back by search; from
-    // code 2 + T the dilated floor, read cell by cell by the floor's reference.
+    // code 2 + T the floor dilated by (code - 1) / (1 + T) cells, read cell
+    // by cell by the floor's reference.
     let head = &layers[arch::HEAD_LAYER];
-    let dilated_code = eomap::ops::floor::DILATED_CODE;
-    if head.floor >= dilated_code && head.sections[1].len() >= 4 * arch::CDF_BINS {
-        let s = (head.floor - dilated_code) as u8;
-        eomap::ops::floor::floor_by_dilated_prior_reference(eom.cells_mut(), prior, drivable, s);
+    let per_dilation = 1 + T as u16;
+    if head.floor > per_dilation && head.sections[1].len() >= 4 * arch::CDF_BINS {
+        let (s, d) = ((head.floor - 1) % per_dilation, (head.floor - 1) / per_dilation);
+        eomap::ops::floor::floor_by_dilated_prior_reference(eom.cells_mut(), prior, drivable, s as u8, d as u8);
     } else if head.floor > 0 && head.sections[1].len() >= 4 * arch::CDF_BINS {
         let s = head.floor as i64 - 1;
         for (i, cell) in eom.cells_mut().iter_mut().enumerate() {
@@ -490,7 +491,7 @@ fn a_distributional_head_equals_the_reference_interpreter_at_every_tradeoff() {
     let floors = [0u8, 2, 30]
         .map(Floor::plain)
         .into_iter()
-        .chain([0u8, 1, 30].map(Floor::dilated));
+        .chain([(0u8, 1), (1, 1), (30, 1), (0, 2), (2, 2)].map(|(s, d)| Floor::dilated(s, d)));
     let mut dilated_changed = false;
     for at in floors {
         let steps = at.steps;
@@ -511,9 +512,10 @@ fn a_distributional_head_equals_the_reference_interpreter_at_every_tradeoff() {
             }
         }
         changed |= eom != plain;
-        if at.dilated {
-            // Dilated, never later than the plain floor at the same steps.
-            let plain_floor = Model::new(weights.with_floor(Some(Floor::plain(steps))).unwrap());
+        if at.dilation > 0 {
+            // Dilated, never later than by one cell less at the same steps.
+            let one_less = Floor::dilated(steps, at.dilation - 1);
+            let plain_floor = Model::new(weights.with_floor(Some(one_less)).unwrap());
             let mut undilated = Eom::free();
             plain_floor.predict(&raster, &mut ws, &mut undilated).unwrap();
             assert!(eom.cells().iter().zip(undilated.cells()).all(|(d, u)| d <= u));
@@ -821,7 +823,7 @@ fn head_distributions_give_every_decisions_map() {
     );
     for layers in [plain, with_offsets] {
         let bytes = blob::encode(&layers, bits);
-        for floor in [None, Some(Floor::plain(1)), Some(Floor::dilated(1))] {
+        for floor in [None, Some(Floor::plain(1)), Some(Floor::dilated(1, 2))] {
             let model = Model::new(Weights::parse(&bytes).unwrap().with_floor(floor).unwrap());
             model.predict(&raster, &mut ws, &mut Eom::free()).unwrap();
             let mut distributions = vec![[0i32; cdf_head::BINS]; eomap::geometry::CELLS];

@@ -1396,16 +1396,18 @@ fn floor_fast_equals_reference() {
     let mut cells = [U5F3::from_bits(240), U5F3::from_bits(16), U5F3::from_bits(240)];
     floor::floor_by_prior(&mut cells, &[prior_value(10), prior_value(10), 0], 3);
     assert_eq!(cells.map(U5F3::to_bits), [56, 16, 240]);
-    // Codes: 0 none, 1 + s for s steps, 32 + s dilated, nothing past the horizon.
+    // Codes: 0 none, 1 + 31 d + s for s steps and d cells of dilation, nothing past either end.
     use floor::Floor;
     assert_eq!(
-        [0, 1, 31, 32, 62, 63].map(floor::floor_of),
+        [0, 1, 31, 32, 62, 63, 93, 94].map(floor::floor_of),
         [
             None,
             Some(Floor::plain(0)),
             Some(Floor::plain(30)),
-            Some(Floor::dilated(0)),
-            Some(Floor::dilated(30)),
+            Some(Floor::dilated(0, 1)),
+            Some(Floor::dilated(30, 1)),
+            Some(Floor::dilated(0, 2)),
+            Some(Floor::dilated(30, 2)),
             None
         ]
     );
@@ -1414,11 +1416,12 @@ fn floor_fast_equals_reference() {
             None,
             Some(Floor::plain(30)),
             Some(Floor::plain(31)),
-            Some(Floor::dilated(30)),
-            Some(Floor::dilated(31))
+            Some(Floor::dilated(30, 1)),
+            Some(Floor::dilated(31, 1)),
+            Some(Floor::dilated(0, 3))
         ]
         .map(floor::code_of),
-        [Some(0), Some(31), None, Some(62), None]
+        [Some(0), Some(31), None, Some(62), None, None]
     );
     for code in 0..=u16::MAX {
         let floor = floor::floor_of(code);
@@ -1434,7 +1437,7 @@ fn dilated_floor_fast_equals_reference() {
     use eomap::channel::prior_value;
     use eomap::ops::floor;
     let mut rng = SmallRng::seed_from_u64(43);
-    for round in 0..100 {
+    for round in 0..60 {
         // Full planes mostly; short ones now and then (they floor only what they hold).
         let n = match rng.random_range(0..5) {
             0 => rng.random_range(0..CELLS),
@@ -1459,31 +1462,54 @@ fn dilated_floor_fast_equals_reference() {
             .map(|_| U5F3::from_bits(rng.random_range(0..=240)))
             .collect();
         let steps = rng.random_range(0..=floor::MAX_STEPS);
-        let (mut fast, mut reference, mut plain) = (cells.clone(), cells.clone(), cells.clone());
-        floor::floor_by_dilated_prior(&mut fast, &prior, &drivable, steps);
-        floor::floor_by_dilated_prior_reference(&mut reference, &prior, &drivable, steps);
-        floor::floor_by_prior(&mut plain, &prior, steps);
-        assert_eq!(fast, reference, "round {round}");
-        assert!(
-            fast.iter().zip(&plain).all(|(d, p)| d <= p),
-            "round {round}: the dilated floor never later than the plain one"
-        );
+        let mut less = cells.clone();
+        floor::floor_by_prior(&mut less, &prior, steps);
+        for dilation in 1..=floor::MAX_DILATION {
+            let (mut fast, mut reference) = (cells.clone(), cells.clone());
+            floor::floor_by_dilated_prior(&mut fast, &prior, &drivable, steps, dilation);
+            floor::floor_by_dilated_prior_reference(&mut reference, &prior, &drivable, steps, dilation);
+            assert_eq!(fast, reference, "round {round}, dilation {dilation}");
+            assert!(
+                fast.iter().zip(&less).all(|(d, l)| d <= l),
+                "round {round}: dilated {dilation} cells, never later than by one cell less"
+            );
+            less = fast;
+        }
     }
     // A hand case: one covered cell at step 10, drivable everywhere but (0, 2).
     let mut prior = vec![0i8; CELLS];
     prior[GRID + 1] = prior_value(10);
     let mut drivable = vec![127i8; CELLS];
     drivable[2] = 0;
-    let mut cells = vec![U5F3::from_bits(240); CELLS];
-    floor::floor_by_dilated_prior(&mut cells, &prior, &drivable, 3);
-    let bits = |r: usize, c: usize| cells[r * GRID + c].to_bits();
+    let floored = |drivable: &[i8], dilation: u8| {
+        let mut cells = vec![U5F3::from_bits(240); CELLS];
+        floor::floor_by_dilated_prior(&mut cells, &prior, drivable, 3, dilation);
+        cells
+    };
+    let cells = floored(&drivable, 1);
+    let bits = |cells: &[U5F3], r: usize, c: usize| cells[r * GRID + c].to_bits();
     // Its 3x3 neighbourhood takes step 7; (0, 2) too, being next to it (only the
     // neighbour giving the step must be drivable); one further, nothing.
-    assert_eq!([bits(0, 0), bits(0, 2), bits(2, 2), bits(1, 1)], [56; 4]);
-    assert_eq!([bits(0, 3), bits(3, 1)], [240; 2]);
+    assert_eq!(
+        [(0, 0), (0, 2), (2, 2), (1, 1)].map(|(r, c)| bits(&cells, r, c)),
+        [56; 4]
+    );
+    assert_eq!([(0, 3), (3, 1)].map(|(r, c)| bits(&cells, r, c)), [240; 2]);
+    // Two cells: one further, but not through (0, 2), which is off-road.
+    let cells = floored(&drivable, 2);
+    assert_eq!([(0, 3), (3, 1), (3, 3)].map(|(r, c)| bits(&cells, r, c)), [56; 3]);
+    assert_eq!([(0, 4), (4, 1)].map(|(r, c)| bits(&cells, r, c)), [240; 2]);
+    let mut walled = drivable.clone();
+    for r in 0..3 {
+        walled[r * GRID + 2] = 0;
+    }
+    assert_eq!(
+        bits(&floored(&walled, 2), 0, 3),
+        240,
+        "(0, 3) is reached only through off-road cells"
+    );
     // Off-road, the covered cell spreads nothing, but still caps itself.
     drivable[GRID + 1] = 0;
-    let mut cells = vec![U5F3::from_bits(240); CELLS];
-    floor::floor_by_dilated_prior(&mut cells, &prior, &drivable, 3);
-    assert_eq!([cells[0].to_bits(), cells[GRID + 1].to_bits()], [240, 56]);
+    let cells = floored(&drivable, 2);
+    assert_eq!([bits(&cells, 0, 0), bits(&cells, 1, 1)], [240, 56]);
 }

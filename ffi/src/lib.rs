@@ -585,9 +585,9 @@ pub unsafe extern "C" fn eomap_model_set_tie_margin(
 
 /// The physics floor of a model with the distributional head into
 /// `*steps`: the map is never later than the prior channel's step moved
-/// that many steps earlier; -1 for none. Whether the prior is dilated
-/// first: `eomap_model_floor_dilated`. `EOMAP_STATUS_BAD_TRADEOFF` for a
-/// model with the map head.
+/// that many steps earlier; -1 for none. By how many cells the prior is
+/// dilated first: `eomap_model_floor_dilation`. `EOMAP_STATUS_BAD_TRADEOFF`
+/// for a model with the map head.
 ///
 /// # Safety
 /// `model` points to an initialized `eomap_model`; `steps` to an `int32_t`.
@@ -597,17 +597,17 @@ pub unsafe extern "C" fn eomap_model_floor(model: *const eomap_model, steps: *mu
     unsafe { read_floor(model, steps, |f| f.map_or(-1, |f| i32::from(f.steps))) }
 }
 
-/// Whether the physics floor of a model with the distributional head
-/// dilates the prior first (each cell capped by its drivable neighbours'
-/// steps too) into `*dilated`: 1 if so, 0 for a plain floor or none.
+/// By how many cells the physics floor of a model with the distributional
+/// head dilates the prior first (each pass, a cell capped by its drivable
+/// 3x3 neighbours' steps too) into `*cells`: 0 for a plain floor or none.
 /// `EOMAP_STATUS_BAD_TRADEOFF` for a model with the map head.
 ///
 /// # Safety
-/// `model` points to an initialized `eomap_model`; `dilated` to an `int32_t`.
+/// `model` points to an initialized `eomap_model`; `cells` to an `int32_t`.
 #[no_mangle]
-pub unsafe extern "C" fn eomap_model_floor_dilated(model: *const eomap_model, dilated: *mut i32) -> eomap_status {
+pub unsafe extern "C" fn eomap_model_floor_dilation(model: *const eomap_model, cells: *mut i32) -> eomap_status {
     // SAFETY: per the contract above.
-    unsafe { read_floor(model, dilated, |f| f.is_some_and(|f| f.dilated).into()) }
+    unsafe { read_floor(model, cells, |f| f.map_or(0, |f| i32::from(f.dilation))) }
 }
 
 /// Both floor getters: `*out = read(the floor)`, `EOMAP_STATUS_BAD_TRADEOFF`
@@ -645,25 +645,31 @@ unsafe fn read_floor(
 #[no_mangle]
 pub unsafe extern "C" fn eomap_model_set_floor(model: *mut eomap_model, steps: i32) -> eomap_status {
     // SAFETY: per the contract above.
-    unsafe { set_floor(model, steps, false) }
+    unsafe { set_floor(model, steps, 0) }
 }
 
-/// `eomap_model_set_floor` with the prior dilated first: each cell is also
-/// capped by the steps of its 3x3 drivable neighbours.
+/// `eomap_model_set_floor` with the prior dilated by `cells` (0 to 2)
+/// first: each pass, each cell is also capped by the steps of its 3x3
+/// drivable neighbours. `EOMAP_STATUS_BAD_TRADEOFF` (the model unchanged)
+/// for `cells` out of range too.
 ///
 /// # Safety
 /// `model` points to an initialized `eomap_model`, not in use by another call.
 #[no_mangle]
-pub unsafe extern "C" fn eomap_model_set_dilated_floor(model: *mut eomap_model, steps: i32) -> eomap_status {
+pub unsafe extern "C" fn eomap_model_set_dilated_floor(
+    model: *mut eomap_model,
+    steps: i32,
+    cells: i32,
+) -> eomap_status {
     // SAFETY: per the contract above.
-    unsafe { set_floor(model, steps, true) }
+    unsafe { set_floor(model, steps, cells) }
 }
 
 /// Both floor setters: `steps` -1 for none.
 ///
 /// # Safety
 /// As theirs.
-unsafe fn set_floor(model: *mut eomap_model, steps: i32, dilated: bool) -> eomap_status {
+unsafe fn set_floor(model: *mut eomap_model, steps: i32, dilation: i32) -> eomap_status {
     status((|| {
         // SAFETY: per the callers' contract.
         let storage = unsafe { from_mut(model)? };
@@ -674,7 +680,7 @@ unsafe fn set_floor(model: *mut eomap_model, steps: i32, dilated: bool) -> eomap
             -1 => None,
             s => Some(eomap::ops::floor::Floor {
                 steps: u8::try_from(s).map_err(|_| bad)?,
-                dilated,
+                dilation: u8::try_from(dilation).map_err(|_| bad)?,
             }),
         };
         change_weights(storage, |w| w.with_floor(floor))

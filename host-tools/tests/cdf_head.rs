@@ -316,7 +316,12 @@ fn a_distributional_model_trains_round_trips_and_calibrates_its_tradeoff() {
     // The physics floor: the kernel's (`with_floor`) is the host's on the plain
     // maps; `quantize --floor` writes it; `check` gives float the same rule.
     use eomap::ops::floor::Floor;
-    for floor in [Floor::plain(0), Floor::plain(3), Floor::dilated(1)] {
+    for floor in [
+        Floor::plain(0),
+        Floor::plain(3),
+        Floor::dilated(1, 1),
+        Floor::dilated(0, 2),
+    ] {
         let floored = int8.with_floor(Some(floor)).unwrap();
         for (i, plain) in direct.iter().enumerate() {
             let mut by_host = plain.clone();
@@ -331,7 +336,7 @@ fn a_distributional_model_trains_round_trips_and_calibrates_its_tradeoff() {
     let floored_path = dir.path().join("cdf-floor.bin");
     let o = Command::cargo_bin("eomap")
         .unwrap()
-        .args(["quantize", "--floor", "2", "--floor-dilated", "--weights"])
+        .args(["quantize", "--floor", "2", "--floor-dilation", "2", "--weights"])
         .arg(&path)
         .arg("--calib")
         .arg(&data_dir)
@@ -342,10 +347,10 @@ fn a_distributional_model_trains_round_trips_and_calibrates_its_tradeoff() {
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
     let floored_bytes = std::fs::read(&floored_path).unwrap();
     let floored = eomap_tools::eval::methods::Int8::parse(&floored_bytes).unwrap();
-    assert_eq!(floored.floor(), Some(Floor::dilated(2)));
+    assert_eq!(floored.floor(), Some(Floor::dilated(2, 2)));
     assert_eq!(
         floored.predict(data.input(0)).unwrap(),
-        int8.with_floor(Some(Floor::dilated(2)))
+        int8.with_floor(Some(Floor::dilated(2, 2)))
             .unwrap()
             .predict(data.input(0))
             .unwrap()
@@ -361,7 +366,7 @@ fn a_distributional_model_trains_round_trips_and_calibrates_its_tradeoff() {
         .output()
         .unwrap();
     let said = String::from_utf8_lossy(&o.stdout);
-    assert!(said.contains("physics floor (CM floor -2, dilated)"), "{said}");
+    assert!(said.contains("physics floor (CM floor -2, dilated 2 cells)"), "{said}");
 
     // A trade-off in the metadata that is no positive number is refused when loading.
     let bad = dir.path().join("bad.safetensors");

@@ -95,7 +95,7 @@ fn loss_falls_and_weights_round_trip() {
             limit: 8,
             wide_activations: Vec::new(),
             floor: None,
-            floor_dilated: false,
+            floor_dilation: 0,
             sign: Some(eomap_tools::signing::test_key_paths().0),
             tie_margin: None,
             tie_calib: None,

@@ -91,17 +91,21 @@ int main(int argc, char **argv) {
         expect("floor off", eomap_model_set_floor(&other, -1), EOMAP_STATUS_OK);
         expect("read floor off", eomap_model_floor(&other, &steps), EOMAP_STATUS_OK);
         if (steps != -1) { failed++; printf("FAIL floor off read back %d\n", (int)steps); }
-        /* The dilated floor: set, read back with its kind, refused past the horizon. */
-        int32_t dilated = -1;
-        expect("set dilated floor", eomap_model_set_dilated_floor(&other, 1), EOMAP_STATUS_OK);
+        /* The dilated floor: set, read back with its dilation, refused past the horizon or 2 cells. */
+        int32_t cells = -1;
+        expect("set dilated floor", eomap_model_set_dilated_floor(&other, 1, 2), EOMAP_STATUS_OK);
         expect("read dilated floor", eomap_model_floor(&other, &steps), EOMAP_STATUS_OK);
-        expect("read dilation", eomap_model_floor_dilated(&other, &dilated), EOMAP_STATUS_OK);
-        if (steps != 1 || dilated != 1) { failed++; printf("FAIL dilated floor read back %d, %d\n", (int)steps, (int)dilated); }
-        expect("dilated floor 31", eomap_model_set_dilated_floor(&other, 31), EOMAP_STATUS_BAD_TRADEOFF);
+        expect("read dilation", eomap_model_floor_dilation(&other, &cells), EOMAP_STATUS_OK);
+        if (steps != 1 || cells != 2) { failed++; printf("FAIL dilated floor read back %d, %d\n", (int)steps, (int)cells); }
+        expect("dilated floor 31", eomap_model_set_dilated_floor(&other, 31, 1), EOMAP_STATUS_BAD_TRADEOFF);
+        expect("dilation 3", eomap_model_set_dilated_floor(&other, 1, 3), EOMAP_STATUS_BAD_TRADEOFF);
+        expect("dilation -1", eomap_model_set_dilated_floor(&other, 1, -1), EOMAP_STATUS_BAD_TRADEOFF);
+        expect("read after refusals", eomap_model_floor_dilation(&other, &cells), EOMAP_STATUS_OK);
+        if (cells != 2) { failed++; printf("FAIL a refused dilation changed the model: %d\n", (int)cells); }
         expect("set plain floor", eomap_model_set_floor(&other, 1), EOMAP_STATUS_OK);
-        expect("read plain", eomap_model_floor_dilated(&other, &dilated), EOMAP_STATUS_OK);
-        if (dilated != 0) { failed++; printf("FAIL plain floor read as dilated\n"); }
-        expect("floor off again", eomap_model_set_dilated_floor(&other, -1), EOMAP_STATUS_OK);
+        expect("read plain", eomap_model_floor_dilation(&other, &cells), EOMAP_STATUS_OK);
+        if (cells != 0) { failed++; printf("FAIL plain floor read as dilated\n"); }
+        expect("floor off again", eomap_model_set_dilated_floor(&other, -1, 0), EOMAP_STATUS_OK);
         /* The tie margin: set, read back, refused out of range (the model unchanged). */
         int32_t base = -1, per_step = -1;
         expect("tie margin", eomap_model_tie_margin(&other, &base, &per_step), EOMAP_STATUS_OK);

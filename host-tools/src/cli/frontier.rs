@@ -32,10 +32,10 @@ pub struct FrontierArgs {
     pub out: PathBuf,
     /// Also put the distributional models on the frontier with the physics
     /// floor (`float+cm`, `int8+cm`: the map never later than the prior's
-    /// step moved 0-4 steps earlier, the prior dilated by a cell or not,
+    /// step moved 0-4 steps earlier, the prior dilated by 0-2 cells,
     /// `ops::floor`), the floor chosen with the trade-off per budget on the
     /// calibration set. The kernel sets it with `Weights::with_floor`;
-    /// `quantize --floor [--floor-dilated]` writes it into a blob.
+    /// `quantize --floor S [--floor-dilation CELLS]` writes it into a blob.
     #[arg(long)]
     pub floor: bool,
     /// Also put the seen-future oracle on the frontier (`oracle`, not a

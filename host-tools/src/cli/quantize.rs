@@ -59,10 +59,12 @@ pub struct QuantizeArgs {
     /// helps). The report below is of the network, without the floor.
     #[arg(long, value_name = "STEPS", value_parser = clap::value_parser!(u8).range(0..=30))]
     pub floor: Option<u8>,
-    /// With --floor: dilate the prior first, each cell capped by the steps
-    /// of its 3x3 drivable neighbours too (the physics baselines' dilation).
-    #[arg(long, requires = "floor")]
-    pub floor_dilated: bool,
+    /// With --floor: dilate the prior by CELLS first, each pass each cell
+    /// capped by the steps of its 3x3 drivable neighbours too (the physics
+    /// baselines' dilation).
+    #[arg(long, value_name = "CELLS", requires = "floor", default_value_t = 0,
+          value_parser = clap::value_parser!(u8).range(0..=eomap::ops::floor::MAX_DILATION as i64))]
+    pub floor_dilation: u8,
     /// The distributional head's tie margin `DELTA,PER_STEP`, probabilities in [0, 1]: the map is
     /// the earliest step whose expected cost is within DELTA + PER_STEP x (steps earlier) of the
     /// lowest (`eomap::ops::cdf_head`); `0,0` for none [default: of those tried that keep int8
@@ -157,7 +159,7 @@ impl QuantizeArgs {
         let q = crate::quantize::quantize_with_tie_set(&model, &data, tie_set.as_ref(), options)?;
         let floor = self.floor.map(|steps| eomap::ops::floor::Floor {
             steps,
-            dilated: self.floor_dilated,
+            dilation: self.floor_dilation,
         });
         let blob = match floor {
             Some(floor) => crate::quantize::with_floor(&q.blob, Some(floor))?,
@@ -174,9 +176,8 @@ impl QuantizeArgs {
         }
         if let Some(floor) = floor {
             println!(
-                "physics floor written: the map never later than the prior's step moved {} earlier{}",
-                floor.steps,
-                if floor.dilated { ", the prior dilated first" } else { "" }
+                "physics floor written: the map never later than the prior's step moved {} earlier, the prior dilated by {} cells first",
+                floor.steps, floor.dilation
             );
         }
         let bits = activation_bits.bits();

@@ -24,7 +24,7 @@ pub enum Base {
     Int8(Vec<Vec<u8>>),
     /// A distributional model's maps (float, or int8 without its floor) for
     /// each trade-off tried, to be floored by the prior channel at each of
-    /// [`FLOOR_STEPS`], plain and dilated, as the kernel floors them
+    /// [`FLOOR_STEPS`] and [`FLOOR_DILATIONS`], as the kernel floors them
     /// ([`floor_by_prior`]).
     CdfFloor(Vec<(f64, Vec<Vec<u8>>)>),
     /// The seen-future oracle ([`oracle`]): every sample's cell keys, and
@@ -41,6 +41,10 @@ pub enum Base {
 
 /// Steps earlier the prior is moved for [`Base::CdfFloor`]'s knobs.
 pub const FLOOR_STEPS: [u8; 5] = [0, 1, 2, 3, 4];
+
+/// Cells the prior is dilated by for [`Base::CdfFloor`]'s knobs: the
+/// kernel's every dilation ([`eomap::ops::floor::MAX_DILATION`]).
+pub const FLOOR_DILATIONS: [u8; 3] = [0, 1, 2];
 
 /// The physics models' and `ci`'s bases on `data`.
 pub fn rule_bases(data: &Shard) -> Vec<(String, Base)> {
@@ -80,10 +84,10 @@ pub fn knobs(base: &Base) -> Vec<Knob> {
             .iter()
             .flat_map(|(l, _)| {
                 FLOOR_STEPS.into_iter().flat_map(move |steps| {
-                    [false, true].map(|dilate| Knob::TradeoffFloor {
+                    FLOOR_DILATIONS.map(|dilation| Knob::TradeoffFloor {
                         lambda: *l,
                         steps,
-                        dilate,
+                        dilation,
                     })
                 })
             })
@@ -152,12 +156,13 @@ pub fn floor_by_prior(bits: &mut [u8], raster: &[i8], floor: Floor) {
     }
 }
 
-/// Each cell's cap under the floor at 0 steps (dilated or not), [`FREE`]
-/// where there is none: the kernel's floor of the free map. With
-/// [`floor_by_caps`] it floors many maps of one sample at any steps.
-pub fn floor_caps(raster: &[i8], dilated: bool) -> Vec<u8> {
+/// Each cell's cap under the floor at 0 steps dilated by `dilation`
+/// cells, [`FREE`] where there is none: the kernel's floor of the free
+/// map. With [`floor_by_caps`] it floors many maps of one sample at any
+/// steps.
+pub fn floor_caps(raster: &[i8], dilation: u8) -> Vec<u8> {
     let mut caps = vec![FREE; CELLS];
-    floor_by_prior(&mut caps, raster, Floor { steps: 0, dilated });
+    floor_by_prior(&mut caps, raster, Floor { steps: 0, dilation });
     caps
 }
 
@@ -173,11 +178,11 @@ pub fn floor_by_caps(bits: &mut [u8], caps: &[u8], steps: u8) {
 
 /// Short text for a floor, as tables print it.
 pub fn describe_floor(floor: Floor) -> String {
-    format!(
-        "CM floor -{}{}",
-        floor.steps,
-        if floor.dilated { ", dilated" } else { "" }
-    )
+    match floor.dilation {
+        0 => format!("CM floor -{}", floor.steps),
+        1 => format!("CM floor -{}, dilated 1 cell", floor.steps),
+        d => format!("CM floor -{}, dilated {d} cells", floor.steps),
+    }
 }
 
 /// Sample `i`'s map of `base` at `knob`.
@@ -215,7 +220,7 @@ pub(super) fn map_at(base: &Base, knob: Knob, data: &Shard, i: usize) -> Vec<u8>
             Knob::TradeoffFloor {
                 lambda,
                 steps,
-                dilate: d,
+                dilation,
             },
         ) => {
             let mut m = maps
@@ -223,7 +228,7 @@ pub(super) fn map_at(base: &Base, knob: Knob, data: &Shard, i: usize) -> Vec<u8>
                 .find(|(l, _)| *l == lambda)
                 .map(|(_, m)| m[i].clone())
                 .unwrap_or_default();
-            floor_by_prior(&mut m, data.input(i), Floor { steps, dilated: d });
+            floor_by_prior(&mut m, data.input(i), Floor { steps, dilation });
             m
         }
         _ => Vec::new(),
@@ -272,13 +277,13 @@ mod tests {
                 };
             }
             let map: Vec<u8> = (0..CELLS).map(|_| rng.random_range(0..=FREE)).collect();
-            for dilated in [false, true] {
-                let caps = floor_caps(&raster, dilated);
+            for dilation in FLOOR_DILATIONS {
+                let caps = floor_caps(&raster, dilation);
                 for steps in [0, 1, 4, 30] {
                     let (mut by_caps, mut by_kernel) = (map.clone(), map.clone());
                     floor_by_caps(&mut by_caps, &caps, steps);
-                    floor_by_prior(&mut by_kernel, &raster, Floor { steps, dilated });
-                    assert_eq!(by_caps, by_kernel, "dilated {dilated}, steps {steps}");
+                    floor_by_prior(&mut by_kernel, &raster, Floor { steps, dilation });
+                    assert_eq!(by_caps, by_kernel, "dilation {dilation}, steps {steps}");
                 }
             }
         }

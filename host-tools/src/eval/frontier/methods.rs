@@ -115,7 +115,7 @@ impl Methods<'_> {
                         let shipped = Knob::TradeoffFloor {
                             lambda,
                             steps: 0,
-                            dilate: false,
+                            dilation: 0,
                         };
                         MethodBase::new("float+cm", Base::CdfFloor(maps.clone()), Some(shipped))
                     });
@@ -154,7 +154,7 @@ impl Methods<'_> {
                         let shipped = Knob::TradeoffFloor {
                             lambda,
                             steps: int8.floor().map_or(0, |f| f.steps),
-                            dilate: int8.floor().is_some_and(|f| f.dilated),
+                            dilation: int8.floor().map_or(0, |f| f.dilation),
                         };
                         out.push(MethodBase::new("int8+cm", Base::CdfFloor(maps), Some(shipped)));
                     }

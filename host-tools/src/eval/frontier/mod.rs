@@ -92,9 +92,9 @@ pub enum Knob {
         lambda: f64,
         /// Steps the prior's step is moved earlier.
         steps: u8,
-        /// Whether the prior is first spread to its 3x3 drivable
-        /// neighbourhood, as the physics baselines' dilation spreads a map.
-        dilate: bool,
+        /// Cells the prior is first dilated by through the drivable area
+        /// (0-2), as the physics baselines' dilation spreads a map.
+        dilation: u8,
     },
 }
 
@@ -107,10 +107,16 @@ impl Knob {
             Knob::HeadBias { logits } => format!("bias {:+.2}", -logits),
             Knob::Tradeoff { lambda } => format!("lambda {lambda:.2e}"),
             Knob::HeadOffset { eighths } => format!("offset {eighths}/8"),
-            Knob::TradeoffFloor { lambda, steps, dilate } => format!(
-                "lambda {lambda:.2e}, {}",
-                describe_floor(eomap::ops::floor::Floor { steps, dilated: dilate })
-            ),
+            Knob::TradeoffFloor {
+                lambda,
+                steps,
+                dilation,
+            } => {
+                format!(
+                    "lambda {lambda:.2e}, {}",
+                    describe_floor(eomap::ops::floor::Floor { steps, dilation })
+                )
+            }
         }
     }
 }

@@ -1,7 +1,7 @@
 //! Each knob's metrics summed over a set as its chunks stream by, and the
 //! curve made of them.
 
-use super::knobs::{dilate, floor_by_caps, floor_caps, knobs, map_at, shift, Base};
+use super::knobs::{dilate, floor_by_caps, floor_caps, knobs, map_at, shift, Base, FLOOR_DILATIONS};
 use super::points::{best_case_within, least_aggressive_meeting, lowest_mr_within, Curve, Point};
 use super::{Knob, BUDGETS, FREE, MR_TARGETS};
 use crate::data::shard::Shard;
@@ -157,12 +157,12 @@ fn for_each_knob_map(
         }
         Base::CdfFloor(maps) => {
             let raster = data.input(i);
-            let mut caps: [Option<Vec<u8>>; 2] = [None, None];
+            let mut caps: [Option<Vec<u8>>; FLOOR_DILATIONS.len()] = Default::default();
             for (k, &knob) in knobs.iter().enumerate() {
                 let Knob::TradeoffFloor {
                     lambda,
                     steps,
-                    dilate: d,
+                    dilation,
                 } = knob
                 else {
                     continue;
@@ -170,7 +170,10 @@ fn for_each_knob_map(
                 let Some(map) = maps.iter().find(|(l, _)| *l == lambda).and_then(|(_, m)| m.get(i)) else {
                     continue;
                 };
-                let caps = caps[usize::from(d)].get_or_insert_with(|| floor_caps(raster, d));
+                let Some(caps) = caps.get_mut(usize::from(dilation)) else {
+                    continue;
+                };
+                let caps = caps.get_or_insert_with(|| floor_caps(raster, dilation));
                 let mut m = map.clone();
                 floor_by_caps(&mut m, caps, steps);
                 f(k, &m);
