@@ -176,8 +176,8 @@ impl QuantizeArgs {
         }
         if let Some(floor) = floor {
             println!(
-                "physics floor written: the map never later than the prior's step moved {} earlier, the prior dilated by {} cells first",
-                floor.steps, floor.dilation
+                "physics floor written ({}): the map never later than the prior's step moved that many steps earlier",
+                crate::eval::frontier::describe_floor(floor)
             );
         }
         let bits = activation_bits.bits();

@@ -43,8 +43,17 @@ pub enum Base {
 pub const FLOOR_STEPS: [u8; 5] = [0, 1, 2, 3, 4];
 
 /// Cells the prior is dilated by for [`Base::CdfFloor`]'s knobs: the
-/// kernel's every dilation ([`eomap::ops::floor::MAX_DILATION`]).
-pub const FLOOR_DILATIONS: [u8; 3] = [0, 1, 2];
+/// kernel's every dilation, 0 to [`eomap::ops::floor::MAX_DILATION`] (the
+/// index of each is its value).
+pub const FLOOR_DILATIONS: [u8; eomap::ops::floor::MAX_DILATION as usize + 1] = {
+    let mut all = [0; eomap::ops::floor::MAX_DILATION as usize + 1];
+    let mut d = 0;
+    while d < all.len() {
+        all[d] = d as u8;
+        d += 1;
+    }
+    all
+};
 
 /// The physics models' and `ci`'s bases on `data`.
 pub fn rule_bases(data: &Shard) -> Vec<(String, Base)> {

@@ -151,10 +151,11 @@ impl Methods<'_> {
                         Some(Knob::Tradeoff { lambda }),
                     ));
                     if let Some(maps) = floored {
+                        let floor = int8.floor().unwrap_or(eomap::ops::floor::Floor::plain(0));
                         let shipped = Knob::TradeoffFloor {
                             lambda,
-                            steps: int8.floor().map_or(0, |f| f.steps),
-                            dilation: int8.floor().map_or(0, |f| f.dilation),
+                            steps: floor.steps,
+                            dilation: floor.dilation,
                         };
                         out.push(MethodBase::new("int8+cm", Base::CdfFloor(maps), Some(shipped)));
                     }
